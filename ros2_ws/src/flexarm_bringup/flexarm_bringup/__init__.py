@@ -1,0 +1,1 @@
+"""Launch files, graph configs, the flexarm command (launcher, recorder, replay, analysis, reproduce)."""

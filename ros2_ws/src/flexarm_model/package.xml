@@ -1,0 +1,19 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>flexarm_model</name>
+  <version>0.1.0</version>
+  <description>ROS-free beam model of the flexible manipulator: clamped-tip-mass modes, assumed-mode dynamics, static equilibrium, fixed-step and batched integrators, hydraulics, metrics.</description>
+  <maintainer email="dev@flexarm.local">flexarm developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

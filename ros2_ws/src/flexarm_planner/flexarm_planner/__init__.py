@@ -1,0 +1,1 @@
+"""10 Hz SAC motion planner (ONNX/torch), CPT and input-shaping baselines, training environment and training."""
