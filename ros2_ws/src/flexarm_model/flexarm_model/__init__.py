@@ -1,1 +1,14 @@
-"""ROS-free beam model of the flexible manipulator: clamped-tip-mass modes, assumed-mode dynamics, static equilibrium, fixed-step and batched integrators, hydraulics, metrics."""
+"""ROS-free beam model of the flexible manipulator (the one home of its physics).
+
+Clamped–tip-mass modes, assumed-mode dynamics of the arm, static equilibrium,
+a fixed-step integrator and a batched one. See docs/model.md.
+"""
+from .arm import ArmModel, ArmOutputs, BatchArmModel, DEFAULT_DT, DEFAULT_N_MODES, arm_matrices
+from .modes import Modes, clamped_tip_mass_modes
+from .params import ArmParams, ParameterError, RIG_PARAMS_PATH, load_params
+
+__all__ = [
+    "ArmModel", "ArmOutputs", "ArmParams", "BatchArmModel", "DEFAULT_DT", "DEFAULT_N_MODES",
+    "Modes", "ParameterError", "RIG_PARAMS_PATH", "arm_matrices", "clamped_tip_mass_modes",
+    "load_params",
+]
