@@ -15,6 +15,7 @@ setup(
         (os.path.join("share", package_name, "config"), glob("config/*.yaml")),
         (os.path.join("share", package_name, "launch"), glob("launch/*.launch.py")),
     ],
+    package_data={package_name: ["config/*.yaml"]},
     install_requires=["setuptools"],
     zip_safe=True,
     maintainer="flexarm developers",
