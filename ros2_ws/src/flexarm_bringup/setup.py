@@ -13,6 +13,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         (os.path.join("share", package_name, "config"), glob("config/*.yaml")),
+        (os.path.join("share", package_name, "config", "graphs"), glob("config/graphs/*.yaml")),
         (os.path.join("share", package_name, "launch"), glob("launch/*.launch.py")),
     ],
     install_requires=["setuptools"],
@@ -24,7 +25,9 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            # "exe = flexarm_bringup.module:main",
+            "flexarm = flexarm_bringup.cli:main",
+            "recorder = flexarm_bringup.recorder_node:main",
+            "replay = flexarm_bringup.replay_node:main",
         ],
     },
 )

@@ -24,7 +24,8 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            # "exe = flexarm_control.module:main",
+            "pde_controller = flexarm_control.controller_node:main_pde",
+            "pid_controller = flexarm_control.controller_node:main_pid",
         ],
     },
 )

@@ -24,7 +24,9 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            # "exe = flexarm_driver.module:main",
+            "can_sensors = flexarm_driver.can_sensors:main",
+            "tracker_bridge = flexarm_driver.tracker_bridge:main",
+            "valve_output = flexarm_driver.valve_output:main",
         ],
     },
 )

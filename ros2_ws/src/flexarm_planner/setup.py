@@ -14,6 +14,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         (os.path.join("share", package_name, "config"), glob("config/*.yaml")),
         (os.path.join("share", package_name, "launch"), glob("launch/*.launch.py")),
+        (os.path.join("share", package_name, "policies"), glob("policies/*")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -24,7 +25,9 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            # "exe = flexarm_planner.module:main",
+            "sac_planner = flexarm_planner.planner_node:main",
+            "flexarm_train = flexarm_planner.train:main",
+            "flexarm_evaluate = flexarm_planner.evaluate:main",
         ],
     },
 )

@@ -24,7 +24,7 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            # "exe = flexarm_sim.module:main",
+            "plant = flexarm_sim.plant_node:main",
         ],
     },
 )

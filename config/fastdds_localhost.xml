@@ -1,0 +1,43 @@
+<?xml version="1.0" encoding="UTF-8"?>
+<!--
+  flexarm: loopback-only Fast DDS profile (Fast DDS 2.14, ROS 2 Jazzy).
+
+  ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST alone stops multicast discovery, but
+  Fast DDS still opens UDP sockets on 0.0.0.0 and on every NIC. This profile
+  replaces the built-in transports by:
+    * a UDPv4 transport whitelisted to 127.0.0.1 (discovery + cross-process data),
+    * a shared-memory transport (fast same-host data path).
+  Selected by FASTRTPS_DEFAULT_PROFILES_FILE (scripts/env.sh sets it); the
+  participant profile below is the default one, so every node picks it up.
+  tests/test_dds_loopback.py proves that every UDP socket stays on 127.0.0.1.
+-->
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>flexarm_udpv4_loopback</transport_id>
+        <type>UDPv4</type>
+        <interfaceWhiteList>
+          <address>127.0.0.1</address>
+        </interfaceWhiteList>
+        <!-- initial-peer port probing reaches 32 participants per host and domain
+             (Fast DDS default 4; a sim_full graph runs ~8 processes) -->
+        <maxInitialPeersRange>32</maxInitialPeersRange>
+      </transport_descriptor>
+      <transport_descriptor>
+        <transport_id>flexarm_shm</transport_id>
+        <type>SHM</type>
+      </transport_descriptor>
+    </transport_descriptors>
+
+    <participant profile_name="flexarm_localhost_participant" is_default_profile="true">
+      <rtps>
+        <userTransports>
+          <transport_id>flexarm_udpv4_loopback</transport_id>
+          <transport_id>flexarm_shm</transport_id>
+        </userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>

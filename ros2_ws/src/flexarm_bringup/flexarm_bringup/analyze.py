@@ -1,0 +1,379 @@
+"""``flexarm analyze BAG``: metrics, plots and a Markdown report of one bag.
+
+    flexarm analyze bags/run1 [--out DIR] [--params rig.yaml] [--json]
+    python -m flexarm_bringup.analyze bags/run1
+
+Works on bags from the simulator and from the rig: only the interface-table
+topics are used (docs/CONTRACTS.md), and each absent one is named in the
+report with what it costs. No rclpy: messages are decoded with rosbags.
+
+Signals and their sources (all on the bag's receive-time axis, so that
+messages without a header line up with those that have one):
+
+- θ, θ̇: /joint_states joint ``theta`` (position, velocity). Required; its
+  samples are the common time base.
+- ω(L), ω̇(L): /tip_deflection (position, velocity). If absent, ω(L) from
+  /tip_position (tracker, base frame) as the tip's distance from the
+  undeformed link line, ω = y cos θ − x sin θ (exact for a rigid rotation,
+  unlike y − Lθ), and ω̇ by differentiation. Gaps longer than ``max_gap``
+  (beam interrupts) stay NaN, never bridged.
+- θ_T: /target_angle, held (zero-order) from each message on.
+- θ_d: /desired_trajectory: each message's points at header.stamp +
+  time_from_start, a newer trajectory replacing the older one from its start;
+  linear between points. If the header stamp is more than 1 s away from the
+  receive time (another clock, e.g. sim time vs wall time), the receive time is
+  taken as the start.
+- τ: /torque_command (commanded), else /joint_states effort (measured r·F).
+- valve command: /valve_command (plot only). /e_stop: marked on the plots.
+
+Vibration metrics come raw and dynamic (ω minus the static sag at the current
+θ, from the beam model ``ArmModel(load_params(...)).static_tip_deflection``);
+see flexarm_model.metrics for every definition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from flexarm_bringup.recorder import BagError, deserialize, iter_bag
+from flexarm_model import metrics as M
+
+TOPICS = {
+    "/joint_states": "θ, θ̇ (and measured torque)",
+    "/tip_deflection": "ω(L), ω̇(L)",
+    "/tip_position": "tracker tip position (fallback for ω(L))",
+    "/target_angle": "θ_T (move segmentation, settling time)",
+    "/desired_trajectory": "θ_d (tracking RMSE, motion end)",
+    "/torque_command": "commanded torque τ",
+    "/valve_command": "valve command (plot)",
+    "/e_stop": "e-stop events (plot)",
+}
+
+MAX_GAP_S = 0.02  # ω samples further apart than this are a gap, not interpolated
+CLOCK_MISMATCH_S = 1.0
+
+
+@dataclass
+class Series:
+    """Raw per-topic samples: times [s from bag start] and values."""
+
+    t: np.ndarray
+    v: dict = field(default_factory=dict)
+
+
+@dataclass
+class BagData:
+    path: Path
+    t0_ns: int = 0
+    counts: dict = field(default_factory=dict)  # topic → messages
+    types: dict = field(default_factory=dict)
+    joint: Optional[Series] = None
+    tip_deflection: Optional[Series] = None
+    tip_position: Optional[Series] = None
+    target: Optional[Series] = None
+    torque_cmd: Optional[Series] = None
+    valve: Optional[Series] = None
+    e_stop: Optional[Series] = None
+    traj_points: list = field(default_factory=list)  # (t_start, t_abs[], pos[])
+    notes: list = field(default_factory=list)
+
+
+def _first(seq, default=float("nan")):
+    return float(seq[0]) if len(seq) else default
+
+
+def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = None) -> BagData:
+    """Decode the interface-table topics of a bag (clean or crash-cut)."""
+    path = Path(path)
+    d = BagData(path)
+    rows: dict[str, list] = {k: [] for k in TOPICS}
+    t0 = None
+    bad = 0
+    for m in iter_bag(path, list(TOPICS)):
+        if t0 is None:
+            t0 = m.timestamp
+        t = (m.timestamp - t0) * 1e-9
+        if (t_start is not None and t < t_start) or (t_end is not None and t > t_end):
+            continue
+        d.counts[m.topic] = d.counts.get(m.topic, 0) + 1
+        d.types[m.topic] = m.msgtype
+        try:
+            msg = deserialize(m)
+        except Exception:  # a corrupt message is skipped and counted, not fatal
+            bad += 1
+            continue
+        rows[m.topic].append((t, m.timestamp, msg))
+    if t0 is None:
+        raise BagError(f"{path}: no interface-table topic in the bag "
+                       f"(looked for {', '.join(TOPICS)})")
+    d.t0_ns = t0
+    if bad:
+        d.notes.append(f"{bad} messages could not be decoded and were skipped")
+
+    js = []
+    for t, _, msg in rows["/joint_states"]:
+        names = list(msg.name)
+        i = names.index("theta") if "theta" in names else (0 if len(names) <= 1 else None)
+        if i is None or i >= len(msg.position):
+            continue
+        js.append((t, msg.position[i],
+                   msg.velocity[i] if i < len(msg.velocity) else math.nan,
+                   msg.effort[i] if i < len(msg.effort) else math.nan))
+    if js:
+        a = np.array(js, dtype=float)
+        d.joint = Series(a[:, 0], {"theta": a[:, 1], "theta_dot": a[:, 2], "effort": a[:, 3]})
+    if rows["/tip_deflection"]:
+        a = np.array([(t, _first(m.position), _first(m.velocity))
+                      for t, _, m in rows["/tip_deflection"]], dtype=float)
+        d.tip_deflection = Series(a[:, 0], {"w": a[:, 1], "wdot": a[:, 2]})
+    if rows["/tip_position"]:
+        a = np.array([(t, m.point.x, m.point.y) for t, _, m in rows["/tip_position"]], dtype=float)
+        d.tip_position = Series(a[:, 0], {"x": a[:, 1], "y": a[:, 2]})
+    for key, topic in (("target", "/target_angle"), ("torque_cmd", "/torque_command"),
+                       ("valve", "/valve_command")):
+        if rows[topic]:
+            a = np.array([(t, m.data) for t, _, m in rows[topic]], dtype=float)
+            setattr(d, key, Series(a[:, 0], {"v": a[:, 1]}))
+    if rows["/e_stop"]:
+        a = np.array([(t, float(bool(m.data))) for t, _, m in rows["/e_stop"]], dtype=float)
+        d.e_stop = Series(a[:, 0], {"v": a[:, 1]})
+    shifted = 0
+    for t, ts_ns, m in rows["/desired_trajectory"]:
+        if not len(m.points):
+            continue
+        stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        start = stamp - t0 * 1e-9
+        if not math.isfinite(start) or abs(start - t) > CLOCK_MISMATCH_S:
+            start = t
+            shifted += 1
+        tt, pp = [], []
+        for p in m.points:
+            if not len(p.positions):
+                continue
+            tt.append(start + p.time_from_start.sec + p.time_from_start.nanosec * 1e-9)
+            pp.append(p.positions[0])
+        if tt:
+            d.traj_points.append((start, np.array(tt), np.array(pp)))
+    if shifted:
+        d.notes.append(f"{shifted} /desired_trajectory messages carry stamps of another clock: "
+                       "their receive time was taken as start")
+    return d
+
+
+def _hold(t_src, v_src, t):
+    """Zero-order hold of (t_src, v_src) on t; NaN before the first sample."""
+    idx = np.searchsorted(t_src, t, side="right") - 1
+    out = np.where(idx >= 0, v_src[np.clip(idx, 0, None)], np.nan)
+    return out.astype(float)
+
+
+def _interp_gapped(t_src, v_src, t, max_gap=MAX_GAP_S):
+    """Linear interpolation that leaves NaN across gaps > max_gap and outside the data."""
+    ok = np.isfinite(v_src)
+    t_src, v_src = t_src[ok], v_src[ok]
+    if t_src.size < 2:
+        return np.full(t.shape, np.nan)
+    out = np.interp(t, t_src, v_src, left=np.nan, right=np.nan)
+    j = np.searchsorted(t_src, t)
+    j = np.clip(j, 1, t_src.size - 1)
+    gap = (t_src[j] - t_src[j - 1]) > max_gap
+    exact = np.isclose(t, t_src[j]) | np.isclose(t, t_src[j - 1])
+    out[gap & ~exact] = np.nan
+    return out
+
+
+def desired_on(d: BagData, t: np.ndarray) -> Optional[np.ndarray]:
+    """θ_d on t from the trajectory messages (newer replaces older from its start)."""
+    if not d.traj_points:
+        return None
+    out = np.full(t.shape, np.nan)
+    for k, (start, tt, pp) in enumerate(d.traj_points):
+        end = d.traj_points[k + 1][0] if k + 1 < len(d.traj_points) else np.inf
+        sel = (t >= start) & (t < end)
+        if not sel.any():
+            continue
+        if tt.size == 1:
+            out[sel] = pp[0]
+        else:
+            # before the first point: hold it; after the last: hold the last (the
+            # controller keeps the final setpoint until a new trajectory comes)
+            out[sel] = np.interp(t[sel], tt, pp)
+    return out
+
+
+@dataclass
+class Aligned:
+    t: np.ndarray
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    theta_d: Optional[np.ndarray]
+    theta_T: Optional[np.ndarray]
+    w: Optional[np.ndarray]
+    wdot: Optional[np.ndarray]
+    torque: Optional[np.ndarray]
+    torque_source: str
+    valve: Optional[np.ndarray]
+    w_source: str
+
+
+def align(d: BagData) -> Aligned:
+    if d.joint is None or d.joint.t.size < 2:
+        raise BagError(f"{d.path}: /joint_states (θ) missing or with < 2 samples: "
+                       "no metrics without the joint angle")
+    t = d.joint.t
+    th = d.joint.v["theta"]
+    thd = d.joint.v["theta_dot"]
+    if not np.isfinite(thd).all():
+        d.notes.append("/joint_states has no velocity: θ̇ differentiated from θ")
+        thd = np.gradient(th, t)
+    w = wdot = None
+    w_source = "absent"
+    if d.tip_deflection is not None:
+        w = _interp_gapped(d.tip_deflection.t, d.tip_deflection.v["w"], t)
+        wd = d.tip_deflection.v["wdot"]
+        if np.isfinite(wd).sum() >= 2:
+            wdot = _interp_gapped(d.tip_deflection.t, wd, t)
+        w_source = "/tip_deflection"
+    elif d.tip_position is not None:
+        th_at = np.interp(d.tip_position.t, t, th)
+        x, y = d.tip_position.v["x"], d.tip_position.v["y"]
+        w_tr = y * np.cos(th_at) - x * np.sin(th_at)
+        w = _interp_gapped(d.tip_position.t, w_tr, t)
+        w_source = "/tip_position (y cos θ − x sin θ)"
+        d.notes.append("/tip_deflection absent: ω(L) computed from /tip_position")
+    theta_T = _hold(d.target.t, d.target.v["v"], t) if d.target is not None else None
+    theta_d = desired_on(d, t)
+    if d.torque_cmd is not None:
+        tau, src = _hold(d.torque_cmd.t, d.torque_cmd.v["v"], t), "/torque_command"
+    elif np.isfinite(d.joint.v["effort"]).any():
+        tau, src = d.joint.v["effort"], "/joint_states effort (measured)"
+        d.notes.append("/torque_command absent: torque metrics use the measured effort")
+    else:
+        tau, src = None, "absent"
+    valve = _hold(d.valve.t, d.valve.v["v"], t) if d.valve is not None else None
+    return Aligned(t, th, thd, theta_d, theta_T, w, wdot, tau, src, valve, w_source)
+
+
+def static_model(params_path: Optional[str]) -> tuple[Optional[Callable], str]:
+    """ω_s(θ) from the beam model, and a description (or None and why not)."""
+    try:
+        from flexarm_model import ArmModel, load_params
+
+        p = load_params(params_path) if params_path else load_params()
+        model = ArmModel(p)
+        return model.static_tip_deflection, f"ArmModel({params_path or 'rig.yaml'})"
+    except Exception as exc:  # the report says so; raw metrics still come
+        return None, f"beam model unavailable ({exc})"
+
+
+@dataclass
+class Analysis:
+    bag: BagData
+    data: Aligned
+    metrics: M.RunMetrics
+    static_source: str
+    missing: list
+    static: Optional[Callable] = None  # ω_s(θ) [m], None if unavailable
+
+
+def analyze_bag(path, params_path: Optional[str] = None,
+                band_deflection: float = M.DEFAULT_BAND_DEFLECTION_M,
+                band_angle: float = M.DEFAULT_BAND_ANGLE_RAD,
+                t_start: Optional[float] = None, t_end: Optional[float] = None,
+                static: Optional[Callable] = None) -> Analysis:
+    d = load_bag(path, t_start, t_end)
+    a = align(d)
+    if static is None:
+        static, src = static_model(params_path)
+    else:
+        src = "given"
+    m = M.compute_metrics(a.t, a.theta, theta_dot=a.theta_dot, theta_d=a.theta_d,
+                          theta_T=a.theta_T, tip_deflection=a.w, tip_deflection_rate=a.wdot,
+                          torque=a.torque, static_tip_deflection=static,
+                          band_angle=band_angle, band_deflection=band_deflection)
+    missing = [f"{topic} absent: no {what}" for topic, what in TOPICS.items()
+               if topic not in d.counts and topic not in ("/tip_position", "/e_stop")]
+    if "/tip_deflection" not in d.counts and "/tip_position" not in d.counts:
+        missing.append("neither /tip_deflection nor /tip_position: no vibration metrics")
+    return Analysis(d, a, m, src, missing + d.notes + m.missing, static)
+
+
+def summary_lines(an: Analysis) -> list[str]:
+    m = an.metrics
+
+    def f(v, scale=1.0, fmt="{:.4g}"):
+        return "n/a" if v is None or not math.isfinite(v) else fmt.format(v * scale)
+
+    return [
+        f"duration                 {f(m.duration, fmt='{:.2f}')} s, {m.n_moves} moves "
+        f"({m.n_unsettled} unsettled)",
+        f"RMSE ω̇(L) raw            {f(m.tip_rate_rmse_raw)} m/s",
+        f"RMSE ω̇(L) dynamic        {f(m.tip_rate_rmse_dynamic)} m/s",
+        f"max |ω(L)| raw           {f(m.max_tip_deflection_raw, 1e3)} mm",
+        f"max |ω(L) − ω_s(θ)|      {f(m.max_tip_deflection_dynamic, 1e3)} mm",
+        f"settling time (worst)    {f(m.settling_time_max, fmt='{:.2f}')} s",
+        f"tracking RMSE θ_d − θ    {f(m.tracking_rmse_deg)} deg",
+        f"peak |τ|                 {f(m.peak_torque, fmt='{:.1f}')} N·m",
+        f"hub work ∫|τ θ̇| dt       {f(m.hub_work_abs, fmt='{:.1f}')} J",
+    ]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="flexarm analyze", description=__doc__.split("\n")[0])
+    ap.add_argument("bag", help="rosbag2 directory (mcap or sqlite3; crash-cut bags too)")
+    ap.add_argument("--out", help="report directory (default: <bag>_report next to the bag)")
+    ap.add_argument("--params", help="arm parameters YAML for the static deflection "
+                                     "(default: the rig, flexarm_model/config/rig.yaml)")
+    ap.add_argument("--band-deflection", type=float, default=M.DEFAULT_BAND_DEFLECTION_M,
+                    help="settling band on |ω_dyn| [m] (default 1e-3)")
+    ap.add_argument("--band-angle-deg", type=float, default=math.degrees(M.DEFAULT_BAND_ANGLE_RAD),
+                    help="settling band on |θ_T − θ| [deg] (default 0.1)")
+    ap.add_argument("--t-start", type=float, help="analyse from this many s after the bag start")
+    ap.add_argument("--t-end", type=float, help="analyse until this many s after the bag start")
+    ap.add_argument("--no-plots", action="store_true", help="metrics and Markdown only")
+    ap.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
+    return ap
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_args(argv)
+    for name in ("band_deflection", "band_angle_deg"):
+        v = getattr(a, name)
+        if not (math.isfinite(v) and v > 0):
+            print(f"flexarm analyze: --{name.replace('_', '-')} must be > 0", file=sys.stderr)
+            return 2
+    try:
+        an = analyze_bag(a.bag, a.params, a.band_deflection, math.radians(a.band_angle_deg),
+                         a.t_start, a.t_end)
+    except BagError as exc:
+        print(f"flexarm analyze: {exc}", file=sys.stderr)
+        return 2
+    from flexarm_bringup.report import write_report
+
+    bag = Path(a.bag).resolve()
+    out = Path(a.out) if a.out else bag.with_name(bag.name + "_report")
+    cmd = "flexarm analyze " + " ".join(argv if argv is not None else sys.argv[1:])
+    report = write_report(an, out, command=cmd, plots=not a.no_plots)
+    if a.json:
+        print(json.dumps({"bag": str(bag), "report": str(report), "missing": an.missing,
+                          "metrics": an.metrics.to_dict()}, indent=2))
+    else:
+        print(f"bag {bag}")
+        for line in summary_lines(an):
+            print("  " + line)
+        for note in an.missing:
+            print(f"  note: {note}")
+        print(f"report: {report}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

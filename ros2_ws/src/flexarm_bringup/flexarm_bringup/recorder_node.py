@@ -1,0 +1,288 @@
+"""Recorder node: records topics to a rosbag2 (mcap default, sqlite3 option).
+
+    python -m flexarm_bringup.recorder_node --ros-args --params-file config/recorder.yaml \
+        -p output:=bags/run1
+    flexarm record ...            (the flexarm CLI calls main())
+
+Subscriptions take raw CDR bytes (no deserialise/serialise round trip), stamp
+them with the node clock (sim time under ``use_sim_time``) and hand them to
+:class:`flexarm_bringup.recorder.BagRecorder`'s writer thread. Losses are
+counted, never silent: ``dropped`` (writer queue full) and ``lost`` (gaps in a
+single publisher's DDS sequence numbers, e.g. a subscription history overrun),
+reported on /diagnostics (1 Hz, and at once when a count grows) and at exit.
+SIGINT/SIGTERM close the bag cleanly; after SIGKILL the bag stays readable up
+to the last flush (``flush_period``), see recorder.py.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import threading
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from flexarm_bringup.recorder import INTERFACE_TOPICS, STORAGES, BagError, BagRecorder
+
+# Parameters fixed once the bag is open (changing them needs a new bag).
+_STATIC = ("topics", "output", "storage", "queue_size", "qos_depth", "qos_reliability",
+           "executor")
+
+
+def message_class(msgtype: str):
+    """'pkg/msg/Name' → the rclpy message class."""
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def _validate(name: str, value) -> str | None:
+    """Reason a parameter value is invalid, or None."""
+    if name == "storage" and value not in STORAGES:
+        return f"storage must be one of {sorted(STORAGES)}"
+    if name in ("queue_size", "qos_depth") and not (isinstance(value, int) and value >= 1):
+        return f"{name} must be an integer >= 1"
+    if name in ("flush_period", "diagnostics_period", "discovery_period") and not (
+            isinstance(value, float) and 0.01 <= value <= 60.0):
+        return f"{name} must be in [0.01, 60] s"
+    if name == "qos_reliability" and value not in ("auto", "reliable", "best_effort"):
+        return "qos_reliability must be auto, reliable or best_effort"
+    if name == "executor" and value not in ("events", "single_threaded"):
+        return "executor must be events or single_threaded"
+    if name == "topics":
+        if not value or any(not t.startswith("/") for t in value):
+            return "topics must be a non-empty list of absolute topic names"
+    return None
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("recorder", **kwargs)
+        d = ParameterDescriptor
+        self.declare_parameter("topics", list(INTERFACE_TOPICS), d(
+            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
+            description="Topics to record; types of topics outside the interface table are "
+                        "taken from the graph once a publisher appears"))
+        self.declare_parameter("output", "", d(
+            description="Bag directory to create (must not exist); '' = bags/flexarm_<UTC time>",
+            read_only=True))
+        self.declare_parameter("storage", "mcap", d(description="mcap or sqlite3", read_only=True))
+        self.declare_parameter("queue_size", 200000, d(
+            description="Writer queue length [messages]; a full queue counts drops",
+            read_only=True))
+        self.declare_parameter("flush_period", 0.5, d(
+            description="Seconds between flushes to disk (bound on data lost to a crash)"))
+        self.declare_parameter("qos_depth", 1000, d(
+            description="Subscription history depth [messages]", read_only=True))
+        self.declare_parameter("qos_reliability", "auto", d(
+            description="auto (best_effort if a publisher is), reliable or best_effort",
+            read_only=True))
+        self.declare_parameter("diagnostics_period", 1.0, d(description="[s]"))
+        self.declare_parameter("discovery_period", 0.5, d(
+            description="[s] between graph checks for topics not yet subscribed"))
+        self.declare_parameter("executor", "single_threaded", d(
+            description="single_threaded (counts DDS sequence gaps) or events "
+                        "(rclpy.experimental.EventsExecutor: less CPU, no gap count)",
+            read_only=True))
+        for name in ("storage", "queue_size", "flush_period", "qos_depth", "qos_reliability",
+                     "diagnostics_period", "discovery_period", "executor", "topics"):
+            err = _validate(name, self.get_parameter(name).value)
+            if err:
+                raise ValueError(f"recorder: invalid parameter {name}: {err}")
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        out = self.get_parameter("output").value
+        if not out:
+            out = "bags/flexarm_" + datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
+        self.bag_path = Path(out).resolve()
+        self.recorder = BagRecorder(
+            self.bag_path, storage=self.get_parameter("storage").value,
+            queue_size=self.get_parameter("queue_size").value,
+            flush_period=self.get_parameter("flush_period").value)
+        self._wanted = list(dict.fromkeys(self.get_parameter("topics").value))
+        self._subs = {}
+        self.lost: dict[str, int] = {}
+        self._last_seq: dict[str, int] = {}
+        self._reported = (0, 0)
+        self._last_diag = 0.0
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._subscribe_known()
+        self._discovery_timer = self.create_timer(
+            self.get_parameter("discovery_period").value, self._discover)
+        self._diag_timer = self.create_timer(0.1, self._diag_tick)
+        self.get_logger().info(f"recording {len(self._wanted)} topics to {self.bag_path} "
+                               f"({self.get_parameter('storage').value})")
+
+    # -- parameters -------------------------------------------------------
+    def _on_set_parameters(self, params):
+        for p in params:
+            if p.name in _STATIC:
+                return SetParametersResult(successful=False,
+                                           reason=f"{p.name} is fixed while a bag is open")
+            err = _validate(p.name, p.value)
+            if err:
+                return SetParametersResult(successful=False, reason=err)
+            if p.name == "flush_period":
+                self.recorder.flush_period = float(p.value)
+        return SetParametersResult(successful=True)
+
+    # -- subscriptions ----------------------------------------------------
+    def _qos_for(self, topic: str) -> QoSProfile:
+        mode = self.get_parameter("qos_reliability").value
+        rel = ReliabilityPolicy.RELIABLE
+        if mode == "best_effort":
+            rel = ReliabilityPolicy.BEST_EFFORT
+        elif mode == "auto":
+            # A reliable subscription never matches a best-effort publisher.
+            if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                   for i in self.get_publishers_info_by_topic(topic)):
+                rel = ReliabilityPolicy.BEST_EFFORT
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST,
+                          depth=self.get_parameter("qos_depth").value, reliability=rel)
+
+    def _subscribe(self, topic: str, msgtype: str) -> None:
+        try:
+            cls = message_class(msgtype)
+            self.recorder.add_topic(topic, msgtype)
+        except (BagError, ImportError, AttributeError, ValueError) as exc:
+            self.get_logger().error(f"not recording {topic}: {exc}")
+            self._wanted.remove(topic)
+            return
+        self.lost[topic] = 0
+
+        if self.get_parameter("executor").value == "events":
+            # rclpy 7.1's EventsExecutor fails on callbacks taking MessageInfo
+            # ("SystemError: null argument"), so no sequence-gap count there.
+            def cb(data, topic=topic):
+                self._on_message(topic, data, None)
+        else:
+            def cb(data, info, topic=topic):
+                self._on_message(topic, data, info)
+
+        self._subs[topic] = self.create_subscription(cls, topic, cb, self._qos_for(topic), raw=True)
+
+    def _subscribe_known(self) -> None:
+        for topic in list(self._wanted):
+            if topic not in self._subs and topic in INTERFACE_TOPICS:
+                self._subscribe(topic, INTERFACE_TOPICS[topic])
+
+    def _discover(self) -> None:
+        missing = [t for t in self._wanted if t not in self._subs]
+        if not missing:
+            self._discovery_timer.cancel()
+            return
+        graph = dict(self.get_topic_names_and_types())
+        for topic in missing:
+            types = graph.get(topic)
+            if types:
+                if len(types) > 1:
+                    self.get_logger().warning(f"{topic} has several types {types}; using {types[0]}")
+                self._subscribe(topic, types[0])
+
+    def _on_message(self, topic: str, data: bytes, info) -> None:
+        self.recorder.put(topic, self.get_clock().now().nanoseconds, data)
+        # Sequence gaps are only meaningful with one publisher (numbers are per writer).
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        if seq is None:
+            return
+        last = self._last_seq.get(topic)
+        if last is not None and seq > last + 1 and self.count_publishers(topic) == 1:
+            self.lost[topic] += seq - last - 1
+        self._last_seq[topic] = seq
+
+    # -- diagnostics -------------------------------------------------------
+    def _status(self) -> DiagnosticStatus:
+        tot = self.recorder.totals()
+        lost = sum(self.lost.values())
+        st = DiagnosticStatus(name="flexarm recorder", hardware_id=str(self.bag_path))
+        if self.recorder.error is not None:
+            st.level, st.message = DiagnosticStatus.ERROR, f"writer failed: {self.recorder.error}"
+        elif tot["dropped"] or lost:
+            st.level = DiagnosticStatus.WARN
+            st.message = f"{tot['dropped']} dropped, {lost} lost"
+        else:
+            st.level, st.message = DiagnosticStatus.OK, f"{tot['written']} messages written"
+        vals = [KeyValue(key=k, value=str(v)) for k, v in tot.items()]
+        vals.append(KeyValue(key="lost", value=str(lost)))
+        for topic, s in self.recorder.stats.items():
+            vals.append(KeyValue(key=f"{topic} received/written/dropped/lost",
+                                 value=f"{s.received}/{s.written}/{s.dropped}/{self.lost.get(topic, 0)}"))
+        missing = [t for t in self._wanted if t not in self._subs]
+        if missing:
+            vals.append(KeyValue(key="waiting for publishers", value=" ".join(missing)))
+        st.values = vals
+        return st
+
+    def _diag_tick(self) -> None:
+        now = time.monotonic()
+        counts = (self.recorder.totals()["dropped"], sum(self.lost.values()))
+        grew = counts != self._reported or self.recorder.error is not None
+        if grew or now - self._last_diag >= self.get_parameter("diagnostics_period").value:
+            if counts != self._reported:
+                self.get_logger().warning(f"recorder: {counts[0]} dropped, {counts[1]} lost so far")
+            self._reported = counts
+            self._last_diag = now
+            msg = DiagnosticArray(status=[self._status()])
+            msg.header.stamp = self.get_clock().now().to_msg()
+            self._diag_pub.publish(msg)
+
+    def close(self) -> dict:
+        """Close the bag; returns the final counts."""
+        self.recorder.close()
+        tot = self.recorder.totals()
+        tot["lost"] = sum(self.lost.values())
+        return tot
+
+
+def main(args=None):
+    # Our own SIGINT/SIGTERM handling: the loop below must exit and close the bag
+    # (EventsExecutor ignores rclpy's SIGTERM handling).
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    node = None
+    rc = 0
+    try:
+        node = RecorderNode()
+        if node.get_parameter("executor").value == "events":
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor()
+        else:
+            executor = rclpy.executors.SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+            if node.recorder.error is not None:
+                node.get_logger().fatal(f"bag writer failed: {node.recorder.error}")
+                rc = 1
+                break
+    except (ValueError, BagError) as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        rc = 2
+    finally:
+        if node is not None:
+            try:
+                tot = node.close()
+                print(f"recorder: closed {node.bag_path}: {tot['written']} written, "
+                      f"{tot['dropped']} dropped, {tot['lost']} lost", file=sys.stderr)
+                if tot["dropped"] or tot["lost"]:
+                    rc = rc or 3
+            except BagError as exc:
+                print(f"recorder: {exc}", file=sys.stderr)
+                rc = 1
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,211 @@
+"""Recorder: core round trip, crash-cut bags, and the real node over DDS."""
+
+import math
+import shutil
+import signal
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rosbags.rosbag2 import Reader
+
+from flexarm_bringup import recorder as R
+from test_recorder_helpers import (publisher_argv, recorder_argv, start, stop,
+                                   wait_for_text)
+
+TS = R.typestore()
+
+
+def joint_state(i):
+    JS, H, T = (TS.types[n] for n in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header",
+                                      "builtin_interfaces/msg/Time"))
+    m = JS(header=H(stamp=T(sec=i // 1000, nanosec=(i % 1000) * 1_000_000), frame_id="base_link"),
+           name=["theta"], position=np.array([i * 1e-3]), velocity=np.array([0.5]),
+           effort=np.array([-3.0]))
+    return TS.serialize_cdr(m, "sensor_msgs/msg/JointState")
+
+
+def f64(x):
+    return TS.serialize_cdr(TS.types["std_msgs/msg/Float64"](data=x), "std_msgs/msg/Float64")
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_core_round_trip_every_message_in_order(tmp_path, storage):
+    bag = tmp_path / "bag"
+    rec = R.BagRecorder(bag, storage=storage, flush_period=0.05)
+    rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    rec.add_topic("/target_angle", "std_msgs/msg/Float64")
+    rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")  # idempotent
+    with pytest.raises(R.BagError):
+        rec.add_topic("/joint_states", "std_msgs/msg/Float64")
+    sent = []
+    for i in range(2500):
+        ts = 10_000 + i * 1_000_000
+        rec.put("/joint_states", ts, joint_state(i))
+        sent.append(("/joint_states", ts))
+        if i % 500 == 0:
+            rec.put("/target_angle", ts, f64(i / 1000))
+            sent.append(("/target_angle", ts))
+    rec.close()
+    assert rec.totals() == {"received": len(sent), "written": len(sent), "dropped": 0, "queued": 0}
+    # read with rosbags' own reader (what ros2 bag would see) and with iter_bag
+    with Reader(bag) as r:
+        assert r.message_count == len(sent)
+    got = list(R.iter_bag(bag))
+    assert [(m.topic, m.timestamp) for m in got] == sent
+    js = [R.deserialize(m) for m in got if m.topic == "/joint_states"]
+    assert [round(m.position[0] * 1000) for m in js] == list(range(2500))
+    assert js[1234].header.stamp.sec == 1 and js[1234].header.stamp.nanosec == 234_000_000
+    assert R.bag_topics(bag) == {"/joint_states": "sensor_msgs/msg/JointState",
+                                 "/target_angle": "std_msgs/msg/Float64"}
+
+
+def test_refuses_existing_bag_bad_storage_and_unknown_type(tmp_path):
+    (tmp_path / "exists").mkdir()
+    with pytest.raises(R.BagError, match="already exists"):
+        R.BagRecorder(tmp_path / "exists")
+    with pytest.raises(ValueError):
+        R.BagRecorder(tmp_path / "b1", storage="rosbag1")
+    rec = R.BagRecorder(tmp_path / "b2")
+    with pytest.raises(R.BagError, match="cannot record"):
+        rec.add_topic("/x", "no_pkg/msg/Nothing")
+    with pytest.raises(R.BagError, match="not registered"):
+        rec.put("/y", 0, b"")
+    rec.close()
+
+
+def test_full_queue_counts_drops(tmp_path):
+    rec = R.BagRecorder(tmp_path / "b", queue_size=1, flush_period=10.0)
+    rec.add_topic("/target_angle", "std_msgs/msg/Float64")
+    results = [rec.put("/target_angle", i, f64(float(i))) for i in range(20000)]
+    rec.close()
+    s = rec.stats["/target_angle"]
+    assert s.dropped == results.count(False) > 0
+    assert s.written + s.dropped == s.received == 20000
+    assert len(list(R.iter_bag(tmp_path / "b"))) == s.written
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_unclosed_bag_readable_and_recoverable(tmp_path, storage):
+    """What a crash leaves: the files as they are on disk mid-recording."""
+    bag = tmp_path / "live"
+    rec = R.BagRecorder(bag, storage=storage, flush_period=0.05)
+    rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    for i in range(1500):
+        rec.put("/joint_states", i * 1_000_000, joint_state(i))
+    import time
+    time.sleep(0.4)  # > flush_period: all flushed
+    crash = tmp_path / "crash"
+    shutil.copytree(bag, crash)  # a snapshot of the disk before close()
+    rec.close()
+    assert not R.bag_is_complete(crash)
+    data = next(crash.iterdir())
+    if storage == "mcap":  # cut the file mid-record too, as a kill mid-write would
+        with open(data, "ab") as f:
+            f.write(b"\x06\xff\xff\x00\x00\x00\x00\x00\x00partial")
+    got = [R.deserialize(m).position[0] for m in R.iter_bag(crash)]
+    assert np.allclose(got, np.arange(1500) * 1e-3)
+    info = R.recover_bag(crash)
+    assert info["messages"] == 1500 and R.bag_is_complete(crash)
+    with Reader(crash) as r:
+        assert r.message_count == 1500
+    assert (tmp_path / "crash.crashed").is_dir()
+    with pytest.raises(R.BagError, match="nothing to recover"):
+        R.recover_bag(crash)
+
+
+@settings(max_examples=60, deadline=None)
+@given(cut=st.integers(min_value=0, max_value=10_000), junk=st.binary(max_size=64))
+def test_mcap_scanner_never_crashes_on_truncation(tmp_path_factory, cut, junk):
+    """Property: any prefix of a valid mcap (plus junk) reads as a prefix of its
+    messages or fails with BagError, never another exception."""
+    base = tmp_path_factory.getbasetemp() / "scan_src"
+    if not base.exists():
+        rec = R.BagRecorder(base, flush_period=0.01)
+        rec.add_topic("/target_angle", "std_msgs/msg/Float64")
+        for i in range(300):
+            rec.put("/target_angle", i, f64(float(i)))
+            if i % 50 == 0:
+                import time
+                time.sleep(0.03)  # several chunks
+        rec.close()
+    raw = (base / "scan_src.mcap").read_bytes()
+    d = tmp_path_factory.mktemp("cut")
+    (d / "x.mcap").write_bytes(raw[:cut] + junk)
+    try:
+        vals = [R.deserialize(m).data for m in R.iter_bag(d)]
+    except R.BagError:
+        return
+    assert vals == [float(i) for i in range(len(vals))]
+
+
+def test_node_refuses_invalid_parameters(tmp_path):
+    p = subprocess.run(recorder_argv(tmp_path / "b", "storage:=tape"), capture_output=True,
+                       text=True, timeout=60, env=__import__("test_recorder_helpers").ros_env())
+    assert p.returncode == 2 and "storage must be one of" in p.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def _run_graph(tmp_path, bag, n, rate, params=(), stop_sig=signal.SIGINT):
+    rec = start(recorder_argv(bag, "topics:=[/joint_states,/torque_command]", *params),
+                tmp_path / "rec.log")
+    try:
+        assert wait_for_text(tmp_path / "rec.log", "recording", 30, rec), \
+            (tmp_path / "rec.log").read_text()
+        pub = subprocess.run(publisher_argv(n, rate), capture_output=True, text=True, timeout=90,
+                             env=__import__("test_recorder_helpers").ros_env())
+        assert pub.returncode == 0, pub.stderr
+    finally:
+        rc = stop(rec, stop_sig)
+    return rc, (tmp_path / "rec.log").read_text()
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_node_records_1khz_without_loss_and_closes_on_signal(tmp_path, sig):
+    bag = tmp_path / "bag"
+    n = 2000  # 2 s at 1 kHz on two topics
+    rc, log = _run_graph(tmp_path, bag, n, 1000.0, stop_sig=sig)
+    assert rc == 0, log
+    assert f"{2 * n} written, 0 dropped, 0 lost" in log
+    assert R.bag_is_complete(bag)
+    msgs = list(R.iter_bag(bag))
+    js = [R.deserialize(m) for m in msgs if m.topic == "/joint_states"]
+    tq = [R.deserialize(m).data for m in msgs if m.topic == "/torque_command"]
+    assert [int(m.position[0]) for m in js] == list(range(n))
+    assert [int(v) for v in tq] == list(range(n))
+    # header stamps survive, receive stamps are increasing and ~1 ms apart
+    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in js[998:1001]] == \
+        [(0, 998_000_000), (0, 999_000_000), (1, 0)]
+    ts = np.array([m.timestamp for m in msgs if m.topic == "/joint_states"]) * 1e-9
+    assert np.all(np.diff(ts) >= 0)
+    assert math.isclose(ts[-1] - ts[0], (n - 1) / 1000.0, rel_tol=0.2)
+
+
+def test_node_sigkill_leaves_readable_bag(tmp_path):
+    bag = tmp_path / "bag"
+    rec = start(recorder_argv(bag, "topics:=[/joint_states,/torque_command]",
+                              "flush_period:=0.1", "storage:=mcap"), tmp_path / "rec.log")
+    try:
+        assert wait_for_text(tmp_path / "rec.log", "recording", 30, rec)
+        pub = start(publisher_argv(100000, 1000.0), tmp_path / "pub.log")
+        assert wait_for_text(tmp_path / "pub.log", "publishing", 30, pub)
+        import time
+        time.sleep(1.5)
+        stop(rec, signal.SIGKILL)  # mid-stream
+        stop(pub)
+    finally:
+        stop(rec)
+    assert not R.bag_is_complete(bag)
+    vals = [int(R.deserialize(m).position[0]) for m in R.iter_bag(bag, ["/joint_states"])]
+    # everything up to the last flush, in order, without gaps
+    assert len(vals) > 500 and vals == list(range(vals[0], vals[0] + len(vals)))
+    assert R.recover_bag(bag)["messages"] >= len(vals)
+    with Reader(bag) as r:
+        assert r.message_count >= len(vals)
+
+
+if __name__ == "__main__":
+    sys.exit(pytest.main([__file__, "-v"]))

@@ -1,0 +1,486 @@
+"""The 1 kHz controller node (PDE law or PID baseline), a thin shell over ControllerCore.
+
+Subscribes ``/joint_states`` (theta, theta_dot, effort = load-cell torque),
+``/tip_deflection`` (w(L)), ``/desired_trajectory``, ``/e_stop``; publishes
+``/torque_command`` (tau [N m], always), ``/valve_command`` (spool [-1, 1],
+hydraulic mode), ``/control/estimate`` (sensor_msgs/JointState, names
+``['theta', 'tip_deflection']``: position [theta_hat, w_hat(L)], velocity
+[theta_dot_hat, w_dot_hat(L)], effort [root moment estimate (hub reaction,
+N m), 0]; frame_id ``predicting`` during a tracker beam loss, else
+``tracking``), ``/control/reference`` (trajectory_msgs/JointTrajectory, one
+point: theta_d, theta_d_dot, theta_d_ddot and effort [tau]) and
+``/diagnostics`` (1 Hz and at once on a state change: armed/safe and why,
+estimator mode, loop timing).
+
+Loop modes (parameter ``loop_mode``, read-only):
+* ``thread`` (default): a dedicated thread on ``time.perf_counter`` deadlines
+  (rclpy timers jitter with the executor's load; see benchmarks/bench_control_timing.py);
+* ``timer``: an rclpy wall timer in the executor (kept for comparison);
+* ``sensor``: one cycle per ``/joint_states`` sample (lowest latency; the
+  sensor stream clocks the loop, as in lock-step simulation), with a watchdog
+  that runs a (safe) cycle if samples stop.
+
+Staleness is judged on the monotonic clock, so a dead peer is caught even when
+ROS time (sim time) stops; trajectories use ROS time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import threading
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Bool, Float64
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from flexarm_model.params import load_params
+
+from . import laws
+from .actuation import ForceLoopConfig
+from .core import ControllerConfig, ControllerCore
+from .safety import SafetyLimits
+from .timing import TimingStats
+
+INF = float("inf")
+
+# name: (default, description, (lo, hi) or choices tuple of str, read_only)
+PARAMS = {
+    "law": ("pde", "control law: pde (paper eqs. 17-18) | pid (baseline, eq. 29)", ("pde", "pid"), True),
+    "actuation": ("torque", "torque: ideal-torque plant (/torque_command) | hydraulic: valve via the force loop",
+                  ("torque", "hydraulic"), True),
+    "estimator": ("observer", "observer: modal Kalman filter | tip_mode: static + first mode from the tracker",
+                  ("observer", "tip_mode"), True),
+    "root_moment_content": ("hub_reaction", "what the root-moment estimate contains (see laws.py)",
+                            laws.ROOT_MOMENT_CONTENTS, True),
+    "loop_mode": ("thread", "thread | timer | sensor (see module docstring)", ("thread", "timer", "sensor"), True),
+    "rate_hz": (1000.0, "control rate [Hz]", (10.0, 5000.0), True),
+    "arm_params_file": ("", "arm parameter YAML (flexarm_model format); empty: the rig", None, True),
+    "n_modes": (4, "modes in the estimator's beam model", (1, 10), True),
+    "linkage_kind": ("triangle", "cylinder linkage: triangle (rig) | constant_arm (paper r = 0.29 m)",
+                     ("triangle", "constant_arm"), True),
+    "K_p": (laws.PAPER_K_P, "PDE proportional gain [N m/rad]", (0.0, 1e7), False),
+    "K_d": (laws.PAPER_K_D, "PDE derivative gain [N m s/rad]", (0.0, 1e7), False),
+    "alpha": (laws.DEFAULT_ALPHA, "Lyapunov cross-term weight [1/s] (checked, not in the torque)", (0.0, 1.0), False),
+    "delay_steps": (1, "computation delay assumed by the sampled-loop check [cycles]", (0, 1), False),
+    "max_fast_pole_radius": (0.9, "refuse gains whose sampled fast hub pole lies beyond this radius", (0.01, 0.999),
+                             False),
+    "pid.K_p": (laws.PAPER_PID_K_P, "PID proportional gain [N m/rad]", (0.0, 1e8), False),
+    "pid.K_i": (laws.PAPER_PID_K_I, "PID integral gain [N m/(rad s)]", (0.0, 1e8), False),
+    "pid.K_d": (laws.PAPER_PID_K_D, "PID derivative gain [N m s/rad]", (0.0, 1e8), False),
+    "use_estimated_theta_dot": (True, "feed K_d with the observer's theta_dot instead of the raw one", None, False),
+    "safety.joint_timeout": (0.02, "/joint_states older than this [s] -> safe state", (1e-4, 10.0), False),
+    "safety.tip_timeout": (0.02, "tracker older than this [s] -> beam lost, estimator predicts", (1e-4, 10.0), False),
+    "safety.tip_loss_limit": (0.0, "beam loss longer than this [s] -> safe state (0: never)", (0.0, 3600.0), False),
+    "safety.theta_min_deg": (0.0, "lower joint limit [deg]", (-30.0, 120.0), False),
+    "safety.theta_max_deg": (90.0, "upper joint limit [deg]", (-30.0, 120.0), False),
+    "safety.theta_margin_deg": (2.0, "tolerance beyond the joint limits before a fault [deg]", (0.01, 20.0), False),
+    "safety.tracking_error_limit_deg": (5.0, "|theta_d - theta| beyond this [deg] -> safe state", (0.01, 90.0),
+                                        False),
+    "safety.tau_limit": (5000.0, "torque command saturation [N m]", (1.0, 1e6), False),
+    "safety.safe_torque": ("hold", "ideal-torque safe state: hold (holding torque at the last good angle) | zero",
+                           ("hold", "zero"), False),
+    "force_loop.k_p": (2e-4, "force loop P gain [1/N]", (1e-9, 1.0), False),
+    "force_loop.k_i": (2e-3, "force loop I gain [1/(N s)]", (0.0, 10.0), False),
+    "force_loop.k_v": (3.4, "rod-speed feedforward [s/m]", (0.0, 100.0), False),
+    "force_loop.force_min": (0.0, "minimum rod force [N] (push only: >= 0)", (0.0, 1e5), False),
+    "force_loop.force_max": (12000.0, "maximum rod force [N]", (1.0, 1e6), False),
+    "force_loop.rate_limit": (200.0, "spool command rate limit [1/s]", (1.0, 1e5), False),
+    "interp.blend_time": (0.05, "replanning blend of the trajectory interpolator [s]", (0.002, 1.0), False),
+    "interp.stop_time": (0.5, "the reference comes to rest this long after the last knot [s]", (0.01, 10.0),
+                         False),
+    "diagnostics_period": (1.0, "period of /diagnostics [s]", (0.05, 60.0), True),
+    "timing_report": ("", "write loop timing statistics (JSON) to this path at shutdown", None, True),
+}
+
+
+def _descriptor(name, default, desc, rng, read_only):
+    d = ParameterDescriptor(name=name, description=desc, read_only=read_only)
+    if isinstance(rng, tuple) and rng and isinstance(rng[0], str):
+        d.additional_constraints = "one of: " + ", ".join(rng)
+    elif isinstance(rng, tuple) and isinstance(default, float):
+        d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]), step=0.0)]
+    elif isinstance(rng, tuple) and isinstance(default, int) and not isinstance(default, bool):
+        d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
+    return d
+
+
+class ConfigError(ValueError):
+    pass
+
+
+def build_config(v: dict) -> ControllerConfig:
+    """ControllerConfig from parameter values; raises ValueError with the reason."""
+    for name, (default, _, rng, _) in PARAMS.items():
+        val = v[name]
+        if isinstance(rng, tuple) and rng and isinstance(rng[0], str):
+            if val not in rng:
+                raise ConfigError(f"{name} must be one of {list(rng)}, got {val!r}")
+        elif isinstance(rng, tuple) and isinstance(val, (int, float)) and not isinstance(val, bool):
+            if not (math.isfinite(float(val)) and rng[0] <= val <= rng[1]):
+                raise ConfigError(f"{name} = {val!r} outside [{rng[0]}, {rng[1]}]")
+    tip_loss = v["safety.tip_loss_limit"]
+    limits = SafetyLimits(
+        joint_timeout=v["safety.joint_timeout"],
+        tip_timeout=v["safety.tip_timeout"],
+        tip_loss_limit=INF if tip_loss == 0.0 else tip_loss,
+        theta_min=math.radians(v["safety.theta_min_deg"]),
+        theta_max=math.radians(v["safety.theta_max_deg"]),
+        theta_margin=math.radians(v["safety.theta_margin_deg"]),
+        tracking_error_limit=math.radians(v["safety.tracking_error_limit_deg"]),
+        tau_limit=v["safety.tau_limit"],
+    )
+    fl = ForceLoopConfig(
+        k_p=v["force_loop.k_p"], k_i=v["force_loop.k_i"], k_v=v["force_loop.k_v"],
+        force_min=v["force_loop.force_min"], force_max=v["force_loop.force_max"],
+        rate_limit=v["force_loop.rate_limit"],
+    )
+    return ControllerConfig(
+        law=v["law"], dt=1.0 / v["rate_hz"],
+        gains=laws.PDEGains(v["K_p"], v["K_d"], v["alpha"]),
+        pid_K_p=v["pid.K_p"], pid_K_i=v["pid.K_i"], pid_K_d=v["pid.K_d"],
+        actuation=v["actuation"], estimator=v["estimator"], root_moment_content=v["root_moment_content"],
+        use_estimated_theta_dot=bool(v["use_estimated_theta_dot"]), n_modes=int(v["n_modes"]),
+        delay_steps=int(v["delay_steps"]), max_fast_pole_radius=v["max_fast_pole_radius"],
+        linkage_kind=v["linkage_kind"], force_loop=fl, limits=limits,
+        blend_time=v["interp.blend_time"], stop_time=v["interp.stop_time"], safe_torque=v["safety.safe_torque"],
+    )
+
+
+class ControllerNode(Node):
+    def __init__(self, law_default: str = "pde", node_name: str = "pde_controller", **kwargs):
+        super().__init__(node_name, **kwargs)
+        self._values = {}
+        for name, (default, desc, rng, ro) in PARAMS.items():
+            if name == "law":
+                default = law_default
+            self.declare_parameter(name, default, _descriptor(name, default, desc, rng, ro))
+            self._values[name] = self.get_parameter(name).value
+        # Refuse an invalid start-up configuration with the reason (main() exits 2).
+        path = self._values["arm_params_file"]
+        self.arm_params = load_params(path or None)
+        self.config = build_config(self._values).validate(self.arm_params)
+        self.core = ControllerCore(self.arm_params, self.config)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.dt = self.config.dt
+        self._lock = threading.Lock()
+        self._joint = None  # (theta, theta_dot, effort|None, t_recv_wall, stamp_s)
+        self._joint_seq = 0
+        self._joint_seq_used = -1
+        self._tip = None  # (w, t_recv_wall)
+        self._e_stop = False
+        self.timing = TimingStats(self.dt)
+        self._last_armed = None
+        self._last_reasons = []
+        self._last_out = None
+        self._running = True
+
+        self.pub_tau = self.create_publisher(Float64, "/torque_command", 10)
+        self.pub_valve = (self.create_publisher(Float64, "/valve_command", 10)
+                          if self.config.actuation == "hydraulic" else None)
+        self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)
+        self.pub_ref = self.create_publisher(JointTrajectory, "/control/reference", 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._cycle_event = threading.Event()
+        mode = self._values["loop_mode"]
+        self.create_subscription(JointState, "/joint_states", self._on_joint_states, qos_profile_sensor_data)
+        self.create_subscription(JointState, "/tip_deflection", self._on_tip, qos_profile_sensor_data)
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        self.create_subscription(JointTrajectory, "/desired_trajectory", self._on_trajectory, reliable)
+        self.create_subscription(Bool, "/e_stop", self._on_e_stop, reliable)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_timer(self._values["diagnostics_period"], self._publish_diagnostics)
+        self._thread = None
+        if mode == "thread":
+            self._thread = threading.Thread(target=self._loop_thread, name="control_1khz", daemon=True)
+            self._thread.start()
+        elif mode == "timer":
+            self.create_timer(self.dt, self._cycle)
+        else:  # sensor-clocked, with a watchdog so a dead sensor still ends in the safe state
+            self._thread = threading.Thread(target=self._sensor_thread, name="control_sensor", daemon=True)
+            self._thread.start()
+        g = self.config.gains
+        self.get_logger().info(
+            f"{node_name}: law={self.config.law} actuation={self.config.actuation} "
+            f"estimator={self.config.estimator} loop={mode} at {1.0 / self.dt:.0f} Hz; "
+            f"K_p={g.K_p:g} K_d={g.K_d:g} alpha={g.alpha:g} I_m={self.arm_params.I_m:g} kg m^2 "
+            f"(sampled-loop bound I_m >= "
+            f"{laws.min_hub_inertia(g.K_p, g.K_d, self.dt, self.config.delay_steps, self.config.max_fast_pole_radius):.1f})")
+
+    # ---------------------------------------------------------------- inputs
+    def _on_joint_states(self, msg: JointState) -> None:
+        t = time.perf_counter()
+        try:
+            i = list(msg.name).index("theta") if msg.name else 0
+            theta = float(msg.position[i])
+            theta_dot = float(msg.velocity[i]) if len(msg.velocity) > i else math.nan
+            effort = float(msg.effort[i]) if len(msg.effort) > i else None
+        except (ValueError, IndexError):
+            self.timing.count("joint_states_malformed")
+            return  # no update: staleness catches a stream of malformed samples
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        self._joint = (theta, theta_dot, effort, t, stamp)
+        self._joint_seq += 1
+        if self._values["loop_mode"] == "sensor":
+            self._cycle_event.set()
+
+    def _on_tip(self, msg: JointState) -> None:
+        t = time.perf_counter()
+        try:
+            i = list(msg.name).index("tip_deflection") if msg.name else 0
+            w = float(msg.position[i])
+        except (ValueError, IndexError):
+            self.timing.count("tip_deflection_malformed")
+            return
+        if math.isfinite(w):
+            self._tip = (w, t)
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        now = self._ros_now()
+        try:
+            j = list(msg.joint_names).index("theta") if msg.joint_names else 0
+            pts = msg.points
+            times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in pts]
+            pos = [p.positions[j] for p in pts]
+            vel = [p.velocities[j] for p in pts] if all(len(p.velocities) > j for p in pts) else None
+            acc = [p.accelerations[j] for p in pts] if all(len(p.accelerations) > j for p in pts) else None
+        except (ValueError, IndexError) as exc:
+            self._trajectory_refused(f"malformed /desired_trajectory: {exc}")
+            return
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        t_start = stamp if stamp > 0 else now
+        with self._lock:
+            err = self.core.set_trajectory(t_start, times, pos, vel, acc, now=now)
+        if err:
+            self._trajectory_refused(err)
+
+    def _trajectory_refused(self, why: str) -> None:
+        self.timing.count("trajectories_refused")
+        self.get_logger().warning(f"desired trajectory refused: {why}", throttle_duration_sec=1.0)
+
+    def _on_e_stop(self, msg: Bool) -> None:
+        new = bool(msg.data)
+        if self._e_stop and not new:
+            self.core.request_reset()  # clearing the e-stop acknowledges latched faults
+        self._e_stop = new
+
+    def _on_reset(self, request, response):
+        self.core.request_reset()
+        response.success = True
+        response.message = "reset requested: re-arms on the next healthy cycle, holding the measured angle"
+        return response
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        new = dict(self._values)
+        for p in params:
+            if p.name not in PARAMS:
+                continue
+            new[p.name] = p.value
+        try:
+            cfg = build_config(new).validate(self.arm_params)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        with self._lock:
+            old = self.config
+            self.config = cfg
+            # Core config: gains, limits and loop tuning apply from the next cycle.
+            self.core.config = cfg
+            self.core.safety.limits = cfg.limits
+            self.core.force_loop.config = cfg.force_loop
+            self.core.interp.blend_time = cfg.blend_time
+            self.core.interp.stop_time = cfg.stop_time
+            if (cfg.pid_K_p, cfg.pid_K_i, cfg.pid_K_d) != (old.pid_K_p, old.pid_K_i, old.pid_K_d):
+                self.core.set_pid_gains(cfg.pid_K_p, cfg.pid_K_i, cfg.pid_K_d)
+        self._values = new
+        return SetParametersResult(successful=True)
+
+    # ---------------------------------------------------------------- loop
+    def _ros_now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _loop_thread(self) -> None:
+        dt = self.dt
+        next_t = time.perf_counter() + dt
+        while self._running and rclpy.ok(context=self.context):
+            now = time.perf_counter()
+            if now < next_t:
+                time.sleep(next_t - now)
+            start = time.perf_counter()
+            late = start - next_t
+            if late > dt:
+                # Overran whole periods: count them missed, do not burst to catch up.
+                missed = int(late // dt)
+                self.timing.missed += missed
+                next_t += missed * dt
+            self._cycle(scheduled=next_t)
+            next_t += dt
+
+    def _sensor_thread(self) -> None:
+        timeout = self.config.limits.joint_timeout
+        while self._running and rclpy.ok(context=self.context):
+            got = self._cycle_event.wait(timeout)
+            self._cycle_event.clear()
+            self._cycle()
+            if not got:
+                self.timing.count("watchdog_cycles")
+
+    def _cycle(self, scheduled: float | None = None) -> None:
+        t0 = time.perf_counter()
+        ros_now = self._ros_now()
+        joint = self._joint
+        tip = self._tip
+        j = None
+        joint_new = False
+        if joint is not None:
+            seq = self._joint_seq
+            joint_new = seq != self._joint_seq_used
+            self._joint_seq_used = seq
+            # Ages on the monotonic clock, times on ROS time: t_recv = now - age.
+            j = (joint[0], joint[1], joint[2], ros_now - (t0 - joint[3]))
+        tp = (tip[0], ros_now - (t0 - tip[1])) if tip is not None else None
+        try:
+            with self._lock:
+                out = self.core.step(ros_now, j, tp, self._e_stop, joint_new)
+        except Exception as exc:  # never leave the valve open on a bug
+            self.get_logger().error(f"control cycle failed: {exc!r}", throttle_duration_sec=1.0)
+            out = None
+        self._publish(out, ros_now)
+        t1 = time.perf_counter()
+        self.timing.cycle(t0 if scheduled is None else scheduled, t0, t1,
+                          (t1 - joint[3]) if (joint is not None and joint_new) else None)
+        state = (out.armed, tuple(out.reasons)) if out is not None else (False, ("exception",))
+        if state != (self._last_armed, tuple(self._last_reasons)):
+            self._last_armed, self._last_reasons = state[0], list(state[1])
+            self._publish_diagnostics()
+
+    def _publish(self, out, ros_now) -> None:
+        if out is None:
+            tau, valve = self.core.tau_cmd if math.isfinite(self.core.tau_cmd) else 0.0, 0.0
+        else:
+            tau, valve = out.tau, out.valve
+        if not math.isfinite(tau):
+            tau = 0.0
+        if not math.isfinite(valve):
+            valve = 0.0
+        self._last_out = out
+        if self.pub_valve is not None:
+            self.pub_valve.publish(Float64(data=float(valve)))
+        if out is not None and not out.armed and self.core._theta_trusted is None:
+            return  # never had a good sample: no torque to hold with, say nothing rather than 0
+        self.pub_tau.publish(Float64(data=float(tau)))
+        if out is None or not out.armed:
+            return
+        stamp = self.get_clock().now().to_msg()
+        est = out.estimate
+        if est is not None:
+            m = JointState()
+            m.header.stamp = stamp
+            m.header.frame_id = "predicting" if est.predicting else "tracking"
+            m.name = ["theta", "tip_deflection"]
+            m.position = [est.theta, est.tip_deflection]
+            m.velocity = [est.theta_dot, est.tip_deflection_rate]
+            m.effort = [est.root_moment, 0.0]
+            self.pub_est.publish(m)
+        r = JointTrajectory()
+        r.header.stamp = stamp
+        r.joint_names = ["theta"]
+        pt = JointTrajectoryPoint()
+        pt.positions = [out.theta_d]
+        pt.velocities = [out.theta_d_dot]
+        pt.accelerations = [out.theta_d_ddot]
+        pt.effort = [tau]
+        r.points = [pt]
+        self.pub_ref.publish(r)
+
+    # ---------------------------------------------------------------- diagnostics
+    def _publish_diagnostics(self) -> None:
+        out = self._last_out
+        st = DiagnosticStatus()
+        st.name = f"flexarm_control: {self.get_name()}"
+        st.hardware_id = "flexarm"
+        kv = []
+        if out is None:
+            st.level = DiagnosticStatus.ERROR
+            st.message = "safe state: control cycle failed" if self._last_armed is False else "starting"
+        elif out.armed:
+            st.level = DiagnosticStatus.OK
+            st.message = "armed"
+            if out.estimate is not None and out.estimate.predicting:
+                st.level = DiagnosticStatus.WARN
+                st.message = f"armed; tracker beam lost {out.estimate.tip_age:.2f} s: estimator predicting"
+        else:
+            st.level = DiagnosticStatus.ERROR
+            st.message = "safe state (valve closed / holding): " + "; ".join(out.reasons)
+        s = self.timing.summary()
+        kv += [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in s.items()]
+        if out is not None and out.armed:
+            kv += [KeyValue(key="tau_Nm", value=f"{out.tau:.3f}"),
+                   KeyValue(key="e_deg", value=f"{math.degrees(out.e):.5f}"),
+                   KeyValue(key="estimator_predicting", value=str(bool(out.estimate and out.estimate.predicting)))]
+        kv += [KeyValue(key="law", value=self.config.law), KeyValue(key="actuation", value=self.config.actuation),
+               KeyValue(key="estimator", value=self.config.estimator),
+               KeyValue(key="trajectories", value=str(self.core.trajectory_count)),
+               KeyValue(key="last_trajectory_error", value=self.core.last_trajectory_error)]
+        st.values = kv
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st]
+        self.pub_diag.publish(arr)
+        self.timing.reset_window()
+
+    def close(self) -> None:
+        self._running = False
+        self._cycle_event.set()
+        if self._thread is not None:
+            self._thread.join(timeout=1.0)
+        path = self._values.get("timing_report")
+        if path:
+            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+            with open(path, "w") as f:
+                json.dump(self.timing.report(), f, indent=1)
+
+
+def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:
+    # rclpy's default signal handlers turn SIGINT and SIGTERM into a context
+    # shutdown: spin() returns (ExternalShutdownException) and close() runs.
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = ControllerNode(law_default=law, node_name=node_name)
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        print(f"[ERROR] {node_name}: refused configuration: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def main_pde(args=None) -> int:
+    return main(args, "pde", "pde_controller")
+
+
+def main_pid(args=None) -> int:
+    return main(args, "pid", "pid_controller")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

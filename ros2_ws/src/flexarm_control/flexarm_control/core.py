@@ -1,0 +1,284 @@
+"""The controller, ROS-free: one call per 1 kHz cycle.
+
+:class:`ControllerCore` owns everything between the sensor samples and the
+actuator command, for both laws (``law = "pde" | "pid"``), so the PDE
+controller and the PID baseline share input handling, estimation, trajectory
+interpolation, actuation, safety and timing. The ROS node
+(:mod:`flexarm_control.controller_node`) only moves messages in and out.
+
+Per cycle (:meth:`ControllerCore.step`):
+
+1. safety on the inputs (stale / non-finite / out of range / e-stop);
+2. estimator update with the newest encoder angle, the torque applied over
+   the last step (load cell, or the last command in ideal-torque mode) and
+   the tracker tip deflection (None during a beam loss);
+3. reference from the interpolator;
+4. the law -> tau, saturated to +-tau_limit; tracking-error check;
+5. hydraulic mode: the force loop -> spool command.
+Any fault -> safe output (valve 0; torque: holding torque at the last
+trusted angle, see :mod:`flexarm_control.safety`). Outputs are always finite.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from flexarm_model import linkage
+from flexarm_model.arm import ArmModel
+
+from . import laws
+from .actuation import ForceLoop, ForceLoopConfig
+from .estimator import make_estimator
+from .interpolator import TrajectoryError, TrajectoryInterpolator
+from .safety import SafetyLimits, SafetySupervisor
+
+LAWS = ("pde", "pid")
+ACTUATIONS = ("torque", "hydraulic")
+ESTIMATORS = ("observer", "tip_mode")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    law: str = "pde"
+    dt: float = 1e-3  # s, nominal cycle
+    gains: laws.PDEGains = laws.PDEGains()
+    pid_K_p: float = laws.PAPER_PID_K_P
+    pid_K_i: float = laws.PAPER_PID_K_I
+    pid_K_d: float = laws.PAPER_PID_K_D
+    actuation: str = "torque"  # "torque": ideal-torque plant; "hydraulic": valve via force loop
+    estimator: str = "observer"
+    root_moment_content: str = "hub_reaction"  # what the estimate contains (laws module docstring)
+    use_estimated_theta_dot: bool = True  # K_d multiplies theta_dot: use the observer's, not the raw one
+    n_modes: int = 4
+    delay_steps: int = 1  # sampled-loop check: compute/publish/apply delay
+    max_fast_pole_radius: float = 0.9
+    linkage_kind: str = "triangle"  # or "constant_arm" (the paper's r = 0.29 m)
+    force_loop: ForceLoopConfig = ForceLoopConfig()
+    limits: SafetyLimits = SafetyLimits()
+    blend_time: float = 0.05  # s, replanning blend of the interpolator
+    stop_time: float = 0.5  # s, the reference comes to rest after the last knot
+    safe_torque: str = "hold"  # "hold" | "zero" (ideal-torque mode only)
+    estimator_options: dict = field(default_factory=dict)
+
+    def validate(self, params) -> "ControllerConfig":
+        """Raise ValueError naming what is wrong (gains against the lemmas and the sampled loop)."""
+        if self.law not in LAWS:
+            raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
+        if self.actuation not in ACTUATIONS:
+            raise ValueError(f"actuation must be one of {ACTUATIONS}, got {self.actuation!r}")
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.root_moment_content not in laws.ROOT_MOMENT_CONTENTS:
+            raise ValueError(f"root_moment_content must be one of {laws.ROOT_MOMENT_CONTENTS}")
+        if self.safe_torque not in ("hold", "zero"):
+            raise ValueError("safe_torque must be 'hold' or 'zero'")
+        if self.linkage_kind not in ("triangle", "constant_arm"):
+            raise ValueError("linkage_kind must be 'triangle' or 'constant_arm'")
+        if not (math.isfinite(self.dt) and 1e-5 <= self.dt <= 0.1):
+            raise ValueError(f"dt = {self.dt} s outside [1e-5, 0.1]")
+        if not (isinstance(self.n_modes, int) and 1 <= self.n_modes <= 10):
+            raise ValueError("n_modes must be an integer in [1, 10]")
+        if self.delay_steps not in (0, 1):
+            raise ValueError("delay_steps must be 0 or 1")
+        if not (0 < self.max_fast_pole_radius < 1):
+            raise ValueError("max_fast_pole_radius must be in (0, 1)")
+        if self.law == "pde":
+            self.gains.validate(params.I_m, self.dt, self.delay_steps, self.max_fast_pole_radius)
+        else:
+            laws.PIDLaw(self.pid_K_p, self.pid_K_i, self.pid_K_d, self.limits.tau_limit)
+        self.force_loop.validate()
+        self.limits.validate()
+        return self
+
+
+@dataclass
+class CycleOutput:
+    tau: float  # commanded hub torque [N m] (finite)
+    valve: float  # spool command [-1, 1] (0 in the safe state; 0 in torque mode)
+    armed: bool  # False -> safe state
+    reasons: list  # why not armed (empty when armed)
+    theta_d: float = math.nan
+    theta_d_dot: float = math.nan
+    theta_d_ddot: float = math.nan
+    e: float = math.nan
+    e_dot: float = math.nan
+    estimate: object = None  # estimator.Estimate or None
+    force_demand: float = math.nan  # N
+
+
+class ControllerCore:
+    def __init__(self, params, config: ControllerConfig = ControllerConfig()):
+        self.params = params
+        self.config = config.validate(params)
+        self.geometry = (linkage.DEFAULT_GEOMETRY if config.linkage_kind == "triangle"
+                         else linkage.PAPER_GEOMETRY)
+        # Holding torque for the safe state and the bumpless start: the
+        # controller's own (nominal) model.
+        self._model = ArmModel(params, n_modes=config.n_modes, dt=config.dt)
+        self.estimator = make_estimator(config.estimator, params, config.n_modes, config.dt,
+                                        **config.estimator_options)
+        lim = config.limits
+        self.interp = TrajectoryInterpolator(config.blend_time, config.stop_time, lim.theta_min, lim.theta_max)
+        self.pid = laws.PIDLaw(config.pid_K_p, config.pid_K_i, config.pid_K_d, lim.tau_limit)
+        self.force_loop = ForceLoop(config.force_loop, self.geometry)
+        self.safety = SafetySupervisor(lim)
+        self.tau_cmd = 0.0  # last torque command actually output
+        self._theta_trusted = None
+        self._was_armed = False
+        self._pending_traj = None
+        self.last_trajectory_error = ""
+        self.trajectory_count = 0
+
+    # -- parameters changed at run time (already validated by the caller) --
+    def set_gains(self, gains: laws.PDEGains) -> None:
+        gains.validate(self.params.I_m, self.config.dt, self.config.delay_steps,
+                       self.config.max_fast_pole_radius)
+        self.config = _replace(self.config, gains=gains)
+
+    def set_pid_gains(self, K_p: float, K_i: float, K_d: float) -> None:
+        new = laws.PIDLaw(K_p, K_i, K_d, self.config.limits.tau_limit)
+        new.integral = self.pid.integral * (self.pid.K_i / K_i if K_i > 0 else 0.0)  # keep the torque bumpless
+        self.pid = new
+        self.config = _replace(self.config, pid_K_p=K_p, pid_K_i=K_i, pid_K_d=K_d)
+
+    # -- inputs --
+    def set_trajectory(self, t_start, times, positions, velocities=None, accelerations=None, now=None) -> str:
+        """Hand a desired trajectory to the interpolator. Returns '' or the refusal reason."""
+        try:
+            if not self.interp.initialised:
+                # Not armed yet: keep the newest until we know where the arm is.
+                self._pending_traj = (t_start, times, positions, velocities, accelerations)
+                return ""
+            self.interp.set_trajectory(t_start, times, positions, velocities, accelerations, now)
+            self.trajectory_count += 1
+            self.last_trajectory_error = ""
+            return ""
+        except (TrajectoryError, ValueError) as exc:
+            self.last_trajectory_error = str(exc)
+            return str(exc)
+
+    def request_reset(self) -> None:
+        self.safety.request_reset()
+
+    # -- the cycle --
+    def step(self, now: float, joint, tip, e_stop: bool = False, joint_new: bool = True) -> CycleOutput:
+        """One control cycle.
+
+        now: controller clock [s] (same clock as trajectory times and the
+        receipt times below). joint: (theta [rad], theta_dot [rad/s],
+        measured torque [N m] or None, t_recv [s]) or None. tip: (w(L) [m],
+        t_recv [s]) or None. joint_new: False when no new encoder sample came
+        since the last cycle (the estimator then only predicts).
+        """
+        cfg = self.config
+        faults = self.safety.input_faults(now, joint, e_stop)
+        if not faults and cfg.actuation == "hydraulic" and joint[2] is None:
+            faults = ["load-cell torque missing from /joint_states (effort empty): no force loop feedback"]
+        if not faults:
+            theta, theta_dot, effort, _ = joint
+            tau_applied = self._applied_torque(effort)
+            if not self._was_armed or not self.estimator.initialised:
+                pass  # (re)initialised below once the supervisor agrees
+            else:
+                try:
+                    est = self._estimate(theta, tau_applied, tip, now, joint_new)
+                except ValueError as exc:
+                    faults = [f"estimator: {exc}"]
+        if faults:
+            self.safety.decide(faults, e_stop)
+            return self._safe_output()
+        if not self.safety.decide([], e_stop):
+            return self._safe_output()
+        if not self._was_armed:
+            self._arm(theta, tau_applied, now)
+            est = self._estimate(theta, tau_applied, tip, now, True)
+        self._theta_trusted = theta
+        th_d, thd_d, thdd_d = self.interp.sample(now)
+        th_dot_used = est.theta_dot if cfg.use_estimated_theta_dot else theta_dot
+        e = th_d - theta
+        e_dot = thd_d - th_dot_used
+        if cfg.law == "pde":
+            tau = float(laws.pde_torque(th_d, thd_d, thdd_d, theta, th_dot_used, est.root_moment,
+                                        est.tip_deflection, cfg.gains, self.params,
+                                        root_moment_content=cfg.root_moment_content))
+        else:
+            tau = float(self.pid.step(e, e_dot, cfg.dt))
+        lim = cfg.limits
+        extra = []
+        fault = self.safety.tracking_fault(e)
+        if fault:
+            extra.append(fault)
+        if not math.isfinite(tau):
+            extra.append("law produced a non-finite torque")
+        if est.predicting and est.tip_age > lim.tip_loss_limit:
+            extra.append(f"tracker beam lost for {est.tip_age:.2f} s > {lim.tip_loss_limit:.2f} s")
+        valve = 0.0
+        F_d = math.nan
+        if not extra:
+            tau = min(max(tau, -lim.tau_limit), lim.tau_limit)
+            if cfg.actuation == "hydraulic":
+                try:
+                    F_meas = (effort if effort is not None and math.isfinite(effort) else tau_applied) \
+                        / float(linkage.moment_arm(theta, self.geometry))
+                    valve = self.force_loop.step(tau, theta, theta_dot, F_meas, cfg.dt)
+                    F_d = self.force_loop.force_demand
+                except ValueError as exc:
+                    extra.append(f"force loop: {exc}")
+        if extra:
+            self.safety.decide(extra, e_stop)
+            return self._safe_output()
+        self.tau_cmd = tau
+        return CycleOutput(tau, valve, True, [], th_d, thd_d, thdd_d, e, e_dot, est, F_d)
+
+    # -- helpers --
+    def _applied_torque(self, effort):
+        # The load cell (r F) is what really acted; in ideal-torque mode the
+        # plant applies the command, and a missing effort falls back to it.
+        if effort is not None and math.isfinite(effort):
+            return float(effort)
+        return self.tau_cmd
+
+    def _estimate(self, theta, tau_applied, tip, now, joint_new):
+        lim = self.config.limits
+        w = None
+        if tip is not None:
+            w_val, t_tip = tip
+            if now - t_tip <= lim.tip_timeout and math.isfinite(w_val):
+                w = w_val
+        return self.estimator.update(theta, tau_applied, w, now)
+
+    def _arm(self, theta, tau_applied, now):
+        """(Re)start bumplessly holding the measured angle."""
+        self.interp.hold(theta)
+        self.estimator.reset(theta, tau_applied, now)
+        tau_hold = self._model.holding_torque(theta)
+        self.pid.reset(tau_hold)
+        self.force_loop.reset(0.0)
+        self._was_armed = True
+        self.tau_cmd = tau_applied
+        if self._pending_traj is not None:
+            args, self._pending_traj = self._pending_traj, None
+            try:
+                self.interp.set_trajectory(*args, now=now)
+                self.trajectory_count += 1
+            except (TrajectoryError, ValueError) as exc:
+                self.last_trajectory_error = str(exc)
+
+    def _safe_output(self) -> CycleOutput:
+        self._was_armed = False
+        self.force_loop.reset(0.0)
+        if self.config.safe_torque == "hold" and self._theta_trusted is not None:
+            tau = self._model.holding_torque(self._theta_trusted)
+        else:
+            tau = 0.0
+        if not math.isfinite(tau):
+            tau = 0.0
+        self.tau_cmd = tau
+        return CycleOutput(tau, 0.0, False, list(self.safety.state.reasons))
+
+
+def _replace(cfg, **kw):
+    import dataclasses
+
+    return dataclasses.replace(cfg, **kw)

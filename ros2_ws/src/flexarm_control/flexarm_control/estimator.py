@@ -1,0 +1,261 @@
+"""Estimation of what the PDE law needs and the rig does not measure.
+
+The law (eqs. 17-18) needs the root moment EI w''(0,t) and, for the planner
+state and analysis, the tip rate w_dot(L,t). The rig measures the hub angle
+(encoder), the cylinder force (load cell: the applied hub torque r(theta) F)
+and the tip position (laser tracker: w(L) = y(L) - L theta), the last with
+beam interruptions.
+
+Two estimators, same interface (:meth:`update` -> :class:`Estimate`):
+
+* :class:`ModalObserver` -- a steady-state Kalman filter on the beam model
+  (flexarm_model.ArmModel, n modes). Prediction is the model's own nonlinear
+  exponential-integrator step driven by the measured hub torque; the
+  correction uses gains from the model's discrete linearisation (numerical
+  Jacobian of ``ArmModel.step``) at a grid of angles, interpolated in theta.
+  Two gain sets: with the tracker (y = [theta, w(L)]) and without
+  (y = [theta]). During a beam loss it keeps predicting and correcting with
+  the encoder alone, and says so (``Estimate.predicting``). The root moment
+  is the model's force-summation hub reaction ``I_m theta_ddot - tau``
+  (``root_moment_content = "hub_reaction"`` in :mod:`flexarm_control.laws`).
+* :class:`TipModeReconstruction` -- the simplest reconstruction: the static
+  gravity part of the root moment at the measured angle plus the first mode's
+  share, with q_1 read off the tip deflection through phi_1(L); w_dot(L) by a
+  filtered difference of the tracker. During a beam loss it holds the last
+  dynamic deflection (and says so).
+
+Which one the controller uses is the ``estimator`` parameter; the
+comparison is benchmarks/bench_control_estimator.py and docs/control.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_discrete_are
+
+from flexarm_model.arm import ArmModel
+
+
+@dataclass(frozen=True)
+class Estimate:
+    theta: float  # rad
+    theta_dot: float  # rad/s
+    tip_deflection: float  # w(L) [m]
+    tip_deflection_rate: float  # w_dot(L) [m/s]
+    root_moment: float  # hub reaction I_m theta_ddot - tau [N m], paper sign
+    predicting: bool  # True: no tracker data this cycle, the tip comes from the model
+    tip_age: float  # s since the last tracker sample used (0 when fresh)
+
+
+def _finite(*vals) -> bool:
+    return all(math.isfinite(v) for v in vals)
+
+
+class ModalObserver:
+    """Steady-state Kalman filter on the assumed-mode beam model at dt.
+
+    Noise figures (standard deviations) set the gains: ``sigma_theta`` encoder
+    [rad], ``sigma_tip`` tracker w(L) [m], ``sigma_torque`` unmodelled hub
+    torque (friction, load-cell error) [N m], ``sigma_modal`` unmodelled modal
+    force per mode [N per modal unit].
+    """
+
+    def __init__(
+        self,
+        params,
+        n_modes: int = 4,
+        dt: float = 1e-3,
+        sigma_theta: float = 2e-5,
+        sigma_tip: float = 2e-4,
+        sigma_torque: float = 5.0,
+        sigma_modal: float = 0.5,
+        theta_grid_deg=tuple(range(-10, 101, 10)),
+        tip_gate: float = 0.05,
+    ):
+        for k, v in dict(sigma_theta=sigma_theta, sigma_tip=sigma_tip, sigma_torque=sigma_torque,
+                         sigma_modal=sigma_modal, tip_gate=tip_gate).items():
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ModalObserver: {k} = {v} must be finite and > 0")
+        self.model = ArmModel(params, n_modes=n_modes, dt=dt)
+        self.params = params
+        self.dt = float(dt)
+        self.N = self.model.N
+        self.tip_gate = float(tip_gate)  # m: innovations beyond this are outliers
+        self._tip_row = np.zeros(2 * self.N)
+        self._tip_row[1:self.N] = self.model.modes.tip
+        self._theta_grid = np.radians(np.asarray(theta_grid_deg, dtype=float))
+        gam = self.model.matrices.step_full[:, 2 * self.N:]  # generalised force -> state, over dt
+        W = np.diag([sigma_torque**2] + [sigma_modal**2] * n_modes)
+        Qd = gam @ W @ gam.T + 1e-12 * np.eye(2 * self.N)
+        C_full = np.vstack([np.eye(1, 2 * self.N), self._tip_row])
+        C_theta = np.eye(1, 2 * self.N)
+        R_full = np.diag([sigma_theta**2, sigma_tip**2])
+        R_theta = np.array([[sigma_theta**2]])
+        self._K_full, self._K_theta = [], []
+        for th in self._theta_grid:
+            F = self._jacobian(th)
+            self._K_full.append(self._kalman_gain(F, C_full, Qd, R_full))
+            self._K_theta.append(self._kalman_gain(F, C_theta, Qd, R_theta))
+        self._K_full = np.array(self._K_full)
+        self._K_theta = np.array(self._K_theta)
+        self.x = None
+        self._tau_prev = 0.0
+        self._tip_last_t = None
+
+    def _jacobian(self, theta0: float) -> np.ndarray:
+        x0 = self.model.equilibrium(theta0)
+        tau0 = self.model.holding_torque(theta0)
+        n = x0.size
+        F = np.empty((n, n))
+        for i in range(n):
+            h = 1e-6 * max(1.0, abs(x0[i]))
+            xp, xm = x0.copy(), x0.copy()
+            xp[i] += h
+            xm[i] -= h
+            F[:, i] = (self.model.step(xp, tau0) - self.model.step(xm, tau0)) / (2 * h)
+        return F
+
+    @staticmethod
+    def _kalman_gain(F, C, Q, R):
+        # Filter form: P = a-priori covariance, K = P C^T (C P C^T + R)^-1
+        P = solve_discrete_are(F.T, C.T, Q, R)
+        return P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+
+    def _gain(self, table, theta):
+        g = self._theta_grid
+        th = min(max(theta, g[0]), g[-1])
+        i = int(np.clip(np.searchsorted(g, th) - 1, 0, g.size - 2))
+        w = (th - g[i]) / (g[i + 1] - g[i])
+        return (1 - w) * table[i] + w * table[i + 1]
+
+    @property
+    def initialised(self) -> bool:
+        return self.x is not None
+
+    def reset(self, theta: float, tau: float | None = None, t: float | None = None) -> None:
+        """Start at rest in the gravity-deflected equilibrium at theta [rad]."""
+        if not math.isfinite(theta):
+            raise ValueError(f"observer reset with non-finite theta {theta!r}")
+        self.x = self.model.equilibrium(theta)
+        self._tau_prev = self.model.holding_torque(theta) if tau is None or not math.isfinite(tau) else float(tau)
+        self._tip_last_t = t
+
+    def update(self, theta_meas: float, tau_applied: float, tip_meas: float | None = None,
+               t: float | None = None) -> Estimate:
+        """One dt: predict with the torque applied over the last step, correct.
+
+        theta_meas [rad]; tau_applied [N m] (load cell r F, or the commanded
+        torque in ideal-torque mode); tip_meas w(L) [m] or None during a beam
+        loss. Raises ValueError on non-finite theta/tau (a non-finite tip
+        sample counts as a loss).
+        """
+        if not _finite(theta_meas, tau_applied):
+            raise ValueError(f"observer input not finite: theta={theta_meas!r}, tau={tau_applied!r}")
+        if self.x is None:
+            self.reset(theta_meas, tau_applied, t)
+        x = self.model.step(self.x, tau_applied)
+        use_tip = tip_meas is not None and math.isfinite(tip_meas)
+        if use_tip:
+            innov_tip = tip_meas - float(self._tip_row @ x)
+            if abs(innov_tip) > self.tip_gate:
+                use_tip = False  # an outlier (reflector glitch): trust the model this cycle
+        if use_tip:
+            K = self._gain(self._K_full, theta_meas)
+            x = x + K @ np.array([theta_meas - x[0], innov_tip])
+            self._tip_last_t = t
+        else:
+            K = self._gain(self._K_theta, theta_meas)
+            x = x + K[:, 0] * (theta_meas - x[0])
+        if not np.all(np.isfinite(x)):
+            # Cannot happen with finite inputs and a stable filter; never pass NaN on.
+            self.reset(theta_meas, tau_applied, t)
+            x = self.x
+        self.x = x
+        self._tau_prev = float(tau_applied)
+        o = self.model.outputs(x, tau_applied)
+        age = 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
+        return Estimate(o.theta, o.theta_dot, o.tip_deflection, o.tip_deflection_rate, o.root_moment,
+                        predicting=not use_tip, tip_age=age)
+
+
+class TipModeReconstruction:
+    """Static gravity part + first mode read off the tracker (the simplest way).
+
+    root_moment = RM_static(theta) + kappa * (w(L) - w_static(theta)), with
+    RM_static = -holding_torque(theta) and kappa = d RM / d q_1 / phi_1(L) of
+    the model; w_dot(L) by a first-order filtered difference (cut-off
+    ``rate_cutoff_hz``); theta_dot by the same filter on the encoder.
+    """
+
+    def __init__(self, params, n_modes: int = 4, dt: float = 1e-3, rate_cutoff_hz: float = 20.0):
+        if not (math.isfinite(rate_cutoff_hz) and rate_cutoff_hz > 0):
+            raise ValueError(f"rate_cutoff_hz = {rate_cutoff_hz} must be > 0")
+        self.model = ArmModel(params, n_modes=n_modes, dt=dt)
+        self.dt = float(dt)
+        N = self.model.N
+        phi1 = float(self.model.modes.tip[0])
+        x0 = self.model.equilibrium(0.0)
+        tau0 = self.model.holding_torque(0.0)
+        h = 1e-4
+        xp = x0.copy()
+        xp[1] += h
+        d_rm = (self.model.outputs(xp, tau0).root_moment - self.model.outputs(x0, tau0).root_moment) / h
+        self.kappa = d_rm / phi1  # N m per m of tip deflection
+        self._a = math.exp(-2 * math.pi * rate_cutoff_hz * dt)  # low-pass pole
+        self._N = N
+        self.reset_state()
+
+    def reset_state(self):
+        self._w_dyn = 0.0
+        self._w_prev = None
+        self._w_rate = 0.0
+        self._th_prev = None
+        self._th_rate = 0.0
+        self._tip_last_t = None
+
+    @property
+    def initialised(self) -> bool:
+        return self._th_prev is not None
+
+    def reset(self, theta: float, tau: float | None = None, t: float | None = None) -> None:
+        self.reset_state()
+        self._th_prev = float(theta)
+        self._tip_last_t = t
+
+    def update(self, theta_meas: float, tau_applied: float, tip_meas: float | None = None,
+               t: float | None = None) -> Estimate:
+        if not _finite(theta_meas, tau_applied):
+            raise ValueError(f"reconstruction input not finite: theta={theta_meas!r}, tau={tau_applied!r}")
+        if self._th_prev is None:
+            self._th_prev = theta_meas
+        a, dt = self._a, self.dt
+        self._th_rate = a * self._th_rate + (1 - a) * (theta_meas - self._th_prev) / dt
+        self._th_prev = theta_meas
+        w_static = float(self.model.static_tip_deflection(theta_meas))
+        use_tip = tip_meas is not None and math.isfinite(tip_meas)
+        if use_tip:
+            if self._w_prev is not None:
+                self._w_rate = a * self._w_rate + (1 - a) * (tip_meas - self._w_prev) / dt
+            self._w_prev = tip_meas
+            self._w_dyn = tip_meas - w_static
+            self._tip_last_t = t
+        else:
+            # Beam lost: keep the last dynamic part, no rate information.
+            self._w_rate = 0.0
+            self._w_prev = None
+        w = w_static + self._w_dyn
+        rm = -self.model.holding_torque(theta_meas) + self.kappa * self._w_dyn
+        age = 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
+        return Estimate(theta_meas, self._th_rate, w, self._w_rate, rm, predicting=not use_tip, tip_age=age)
+
+
+def make_estimator(kind: str, params, n_modes: int = 4, dt: float = 1e-3, **kw):
+    """'observer' -> ModalObserver, 'tip_mode' -> TipModeReconstruction."""
+    if kind == "observer":
+        return ModalObserver(params, n_modes=n_modes, dt=dt, **kw)
+    if kind == "tip_mode":
+        return TipModeReconstruction(params, n_modes=n_modes, dt=dt, **kw)
+    raise ValueError(f"estimator must be 'observer' or 'tip_mode', got {kind!r}")

@@ -1,0 +1,386 @@
+"""Control laws of the paper, ROS-free and vectorised over a batch of arms.
+
+* :func:`pde_torque` — the nonlinear PDE law, eqs. (17)-(18):
+  ``tau = K_p e + K_d e_dot - H``,
+  ``H = EI w''(0) - 1/2 m g L cos(theta) + M g w(L) sin(theta) - I_m theta_d_ddot``.
+* :class:`PDEGains` — K_p, K_d and the Lyapunov weight alpha, with the
+  stability checks of Lemmas 1-2 and a sampled-data check at dt.
+* :class:`PIDLaw` — the paper's PID baseline (eq. 29) with a batched integral
+  and anti-windup.
+* :func:`lyapunov_V`, :func:`lyapunov_V_dot` — the candidate Lyapunov function
+  (eq. 19) and its closed-loop derivative (eq. 24), for tests and analysis.
+
+Every function accepts scalars or numpy arrays of shape (B,) and broadcasts.
+
+Gravity bookkeeping (why ``root_moment_content``): the paper's hub equation
+(4) carries the beam's own weight as ``1/2 m g L cos(theta)`` and the
+deflection term ``M g w(L) sin(theta)`` beside ``EI w''(0)``, and its beam
+equation (5) has no gravity, so the paper's ``EI w''(0)`` is the elastic
+curvature *without* the beam weight. What an estimate of the root moment
+contains decides which of those terms H must still add, or the hub carries a
+steady torque error (~1/2 m g L = 530 N m at 0 deg for the beam weight):
+
+* ``"hub_reaction"`` (default): the total moment the link exerts on the hub,
+  ``I_m theta_ddot - tau`` -- what ``flexarm_model``'s
+  ``outputs().root_moment`` gives (force summation, gravity on the whole
+  beam, deflection terms included) and what the modal observer estimates.
+  Then ``H = root_moment - I_m theta_d_ddot`` and the closed loop is exactly
+  ``I_m e_ddot + K_d e_dot + K_p e = 0``.
+* ``"curvature"``: the physical bending moment ``EI w''(0)`` of a beam with
+  gravity on it (beam weight included, e.g. a strain gauge at the root):
+  ``H = root_moment + M g w(L) sin(theta) - I_m theta_d_ddot``.
+* ``"paper"``: the paper's elastic ``EI w''(0)`` without the beam weight:
+  eq. (18) verbatim.
+
+``beam_weight_in_root_moment=False`` is shorthand for ``"paper"``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+G_DEFAULT = 9.81  # m/s^2, used when the params object carries no g
+
+# Paper values (section IV).
+PAPER_K_P = 12000.0  # N m / rad
+PAPER_K_D = 15000.0  # N m s / rad
+PAPER_PID_K_P = 150000.0  # N m / rad
+PAPER_PID_K_I = 100000.0  # N m / (rad s)
+PAPER_PID_K_D = 20000.0  # N m s / rad
+
+# The paper gives no alpha: it only weighs the Lyapunov function, not the law.
+# 0.5 satisfies every condition for any I_m < 12000 kg m^2 and gives a
+# certified decay rate of ~0.84 1/s for V (see docs/control.md).
+DEFAULT_ALPHA = 0.5
+
+
+def _g(params: Any) -> float:
+    return float(getattr(params, "g", G_DEFAULT))
+
+
+# --------------------------------------------------------------------------
+# Gains and their checks
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PDEGains:
+    """Gains of the PDE law. K_p [N m/rad], K_d [N m s/rad], alpha [1/s].
+
+    alpha does not enter the torque; it is the weight of the cross term of the
+    Lyapunov function and must satisfy the lemmas' conditions together with
+    the hub inertia I_m, which is why :meth:`validate` needs I_m.
+    """
+
+    K_p: float = PAPER_K_P
+    K_d: float = PAPER_K_D
+    alpha: float = DEFAULT_ALPHA
+
+    def replace(self, **kw) -> "PDEGains":
+        return replace(self, **kw)
+
+    def conditions(self, I_m: float) -> dict[str, bool]:
+        """Each stability condition by name -> satisfied?"""
+        a, Kp, Kd = self.alpha, self.K_p, self.K_d
+        return {
+            "K_p > 0": Kp > 0.0,
+            "K_d > 0": Kd > 0.0,
+            "alpha > 0": a > 0.0,
+            "alpha < 1 (Lemma 1)": a < 1.0,
+            "alpha*I_m < K_p (Lemma 1)": a * I_m < Kp,
+            "alpha*I_m < K_d (Lemma 2)": a * I_m < Kd,
+            # Lemma 2's proof bounds -lambda_3*alpha*I_m*e*e_dot by -lambda*(...)
+            # which fails when e*e_dot < 0; V_dot is negative definite exactly
+            # when this holds (discriminant of eq. 24's quadratic form).
+            "4*K_p*(K_d - alpha*I_m) > alpha*K_d^2 (V_dot < 0 definite)": 4.0 * Kp * (Kd - a * I_m)
+            > a * Kd * Kd,
+        }
+
+    def validate(
+        self,
+        I_m: float,
+        dt: float | None = 1e-3,
+        delay_steps: int = 1,
+        max_fast_pole_radius: float = 0.9,
+    ) -> "PDEGains":
+        """Raise ValueError naming the broken condition; return self if fine.
+
+        Continuous checks: Lemma 1 (alpha < 1, alpha I_m < K_p), Lemma 2
+        (alpha I_m < K_d) and negative definiteness of V_dot. Sampled check at
+        ``dt`` (skipped if None): see :func:`check_sampled_loop`.
+        """
+        vals = {"K_p": self.K_p, "K_d": self.K_d, "alpha": self.alpha, "I_m": I_m}
+        for k, v in vals.items():
+            if not (isinstance(v, (int, float, np.floating)) and math.isfinite(float(v))):
+                raise ValueError(f"PDE gains: {k} = {v!r} is not a finite number")
+        if I_m <= 0.0:
+            raise ValueError(f"PDE gains: hub inertia I_m = {I_m} kg m^2 must be > 0")
+        for name, ok in self.conditions(I_m).items():
+            if not ok:
+                raise ValueError(
+                    f"PDE gains refused: condition {name} violated "
+                    f"(K_p={self.K_p:g}, K_d={self.K_d:g}, alpha={self.alpha:g}, I_m={I_m:g} kg m^2)"
+                )
+        if dt is not None:
+            check_sampled_loop(self.K_p, self.K_d, I_m, dt, delay_steps, max_fast_pole_radius)
+        return self
+
+
+def sampled_closed_loop(K_p: float, K_d: float, I_m: float, dt: float, delay_steps: int = 1) -> np.ndarray:
+    """Transition matrix of the sampled error loop.
+
+    With H exact the hub reduces to ``I_m e_ddot = -u`` with u = K_p e + K_d e_dot
+    (feedforward and gravity cancel), the plant sees u through a zero-order
+    hold, and u computed from sample k acts ``delay_steps`` (0 or 1) samples
+    later (1 = the conservative model of a 1 kHz loop: compute, publish, apply).
+    State: [e, e_dot] (+ [u_{k-1}] when delayed).
+    """
+    Ad = np.array([[1.0, dt], [0.0, 1.0]])
+    Bd = np.array([[0.5 * dt * dt], [dt]]) / I_m
+    K = np.array([[K_p, K_d]])
+    if delay_steps == 0:
+        return Ad - Bd @ K
+    if delay_steps != 1:
+        raise ValueError("delay_steps must be 0 or 1")
+    M = np.zeros((3, 3))
+    M[:2, :2] = Ad
+    M[:2, 2:] = -Bd
+    M[2, :2] = K
+    return M
+
+
+def _fast_pole_radii(K_p, K_d, I_m, dt, delay_steps):
+    z = np.linalg.eigvals(sampled_closed_loop(K_p, K_d, I_m, dt, delay_steps))
+    s_slow = (-K_d + math.sqrt(max(K_d * K_d - 4 * I_m * K_p, 0.0))) / (2 * I_m)
+    z_slow = math.exp(s_slow * dt) if K_d * K_d >= 4 * I_m * K_p else None
+    if z_slow is not None:
+        i = int(np.argmin(np.abs(z - z_slow)))
+        fast = np.delete(z, i)
+    else:  # under-damped: no separate slow pole, every pole counts
+        fast = z
+    # The continuous fast pole sampled exactly: a slow "fast" pole (large I_m)
+    # is not a sampling artefact and must not be refused.
+    disc = K_d * K_d - 4 * I_m * K_p
+    re_fast = (-K_d - math.sqrt(disc)) / (2 * I_m) if disc >= 0 else -K_d / (2 * I_m)
+    return np.abs(z), np.abs(fast), math.exp(re_fast * dt)
+
+
+def check_sampled_loop(
+    K_p: float, K_d: float, I_m: float, dt: float, delay_steps: int = 1, max_fast_pole_radius: float = 0.9
+) -> float:
+    """Refuse gains whose sampled loop is unstable or whose fast hub pole
+    (near -K_d/I_m) is pushed to the unit circle by sampling.
+
+    Returns the largest fast-pole radius. Allowed radius: max(max_fast_pole_radius,
+    exp(Re s_fast dt) + 0.02), so a pole that is slow in continuous time anyway
+    passes. Raises ValueError with the figures otherwise.
+    """
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ValueError(f"dt = {dt} s must be > 0")
+    all_r, fast_r, z_ref = _fast_pole_radii(K_p, K_d, I_m, dt, delay_steps)
+    rho = float(all_r.max())
+    r_fast = float(fast_r.max()) if fast_r.size else 0.0
+    allowed = max(max_fast_pole_radius, z_ref + 0.02)
+    if rho >= 1.0 or r_fast > allowed:
+        i_min = min_hub_inertia(K_p, K_d, dt, delay_steps, max_fast_pole_radius)
+        raise ValueError(
+            f"PDE gains refused: sampled closed loop at dt={dt * 1e3:g} ms (delay {delay_steps} step) "
+            f"has fast hub pole radius {r_fast:.3f} (spectral radius {rho:.4f}), allowed {allowed:.3f}; "
+            f"K_d*dt/I_m = {K_d * dt / I_m:.2f}. With K_p={K_p:g}, K_d={K_d:g} this needs "
+            f"I_m >= {i_min:.2f} kg m^2 (got {I_m:g}), or a smaller K_d"
+        )
+    return r_fast
+
+
+def min_hub_inertia(
+    K_p: float, K_d: float, dt: float = 1e-3, delay_steps: int = 1, max_fast_pole_radius: float = 0.9
+) -> float:
+    """Smallest I_m [kg m^2] that passes :func:`check_sampled_loop` (bisection)."""
+
+    def ok(I_m):
+        all_r, fast_r, z_ref = _fast_pole_radii(K_p, K_d, I_m, dt, delay_steps)
+        return all_r.max() < 1.0 and (fast_r.max() if fast_r.size else 0.0) <= max(
+            max_fast_pole_radius, z_ref + 0.02
+        )
+
+    lo, hi = 1e-6, 1.0
+    while not ok(hi):
+        hi *= 2.0
+        if hi > 1e9:
+            return math.inf
+    for _ in range(80):
+        mid = math.sqrt(lo * hi)
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def certified_decay_rate(gains: PDEGains, I_m: float) -> float:
+    """Largest lambda with V_dot <= -lambda V for the exact closed loop [1/s].
+
+    V = x^T P x, V_dot = -x^T Q x (x = [e, e_dot]); lambda = min eig(P^-1 Q).
+    """
+    a, Kp, Kd = gains.alpha, gains.K_p, gains.K_d
+    P = np.array([[0.5 * Kp, 0.5 * a * I_m], [0.5 * a * I_m, 0.5 * I_m]])
+    Q = np.array([[a * Kp, 0.5 * a * Kd], [0.5 * a * Kd, Kd - a * I_m]])
+    ev = np.linalg.eigvals(np.linalg.solve(P, Q))
+    return float(np.min(ev.real))
+
+
+# --------------------------------------------------------------------------
+# Lyapunov function (eq. 19) and its derivative (eq. 24)
+# --------------------------------------------------------------------------
+
+
+def lyapunov_V(e, e_dot, gains: PDEGains, I_m: float):
+    """V = 1/2 K_p e^2 + 1/2 I_m e_dot^2 + alpha I_m e e_dot  [J]."""
+    e = np.asarray(e, dtype=float)
+    e_dot = np.asarray(e_dot, dtype=float)
+    return 0.5 * gains.K_p * e * e + 0.5 * I_m * e_dot * e_dot + gains.alpha * I_m * e * e_dot
+
+
+def lyapunov_V_dot(e, e_dot, gains: PDEGains, I_m: float):
+    """Closed-loop V_dot with H exact (eq. 24) [W]:
+    -alpha K_p e^2 - (K_d - alpha I_m) e_dot^2 - K_d alpha e e_dot."""
+    e = np.asarray(e, dtype=float)
+    e_dot = np.asarray(e_dot, dtype=float)
+    a = gains.alpha
+    return -a * gains.K_p * e * e - (gains.K_d - a * I_m) * e_dot * e_dot - gains.K_d * a * e * e_dot
+
+
+def lyapunov_V_dot_general(e, e_dot, e_ddot, gains: PDEGains, I_m: float):
+    """V_dot from the error trajectory itself (eq. 21, first line), any plant."""
+    e, e_dot, e_ddot = (np.asarray(v, dtype=float) for v in (e, e_dot, e_ddot))
+    a = gains.alpha
+    return gains.K_p * e * e_dot + I_m * e_dot * e_ddot + a * I_m * (e_dot * e_dot + e * e_ddot)
+
+
+# --------------------------------------------------------------------------
+# The PDE law (eqs. 17-18)
+# --------------------------------------------------------------------------
+
+
+ROOT_MOMENT_CONTENTS = ("hub_reaction", "curvature", "paper")
+
+
+def _content(beam_weight_in_root_moment: bool, root_moment_content: str | None) -> str:
+    if root_moment_content is None:
+        return "hub_reaction" if beam_weight_in_root_moment else "paper"
+    if root_moment_content not in ROOT_MOMENT_CONTENTS:
+        raise ValueError(f"root_moment_content must be one of {ROOT_MOMENT_CONTENTS}, got {root_moment_content!r}")
+    if not beam_weight_in_root_moment and root_moment_content != "paper":
+        raise ValueError("beam_weight_in_root_moment=False contradicts root_moment_content=" + root_moment_content)
+    return root_moment_content
+
+
+def pde_H(
+    theta,
+    theta_d_ddot,
+    root_moment_est,
+    tip_deflection,
+    params: Any,
+    beam_weight_in_root_moment: bool = True,
+    root_moment_content: str | None = None,
+):
+    """H of eq. (18) [N m].
+
+    root_moment_est: the estimate of the root moment [N m] in the paper's sign;
+    what it contains is ``root_moment_content`` (module docstring).
+    tip_deflection: w(L,t) [m]. params: needs m [kg], L [m], M [kg], I_m
+    [kg m^2] (g optional).
+    """
+    content = _content(beam_weight_in_root_moment, root_moment_content)
+    theta = np.asarray(theta, dtype=float)
+    g = _g(params)
+    H = np.asarray(root_moment_est, dtype=float) - params.I_m * np.asarray(theta_d_ddot, dtype=float)
+    if content != "hub_reaction":
+        H = H + params.M * g * np.asarray(tip_deflection, dtype=float) * np.sin(theta)
+    if content == "paper":
+        H = H - 0.5 * params.m * g * params.L * np.cos(theta)
+    return H
+
+
+def pde_torque(
+    theta_d,
+    theta_d_dot,
+    theta_d_ddot,
+    theta,
+    theta_dot,
+    root_moment_est,
+    tip_deflection,
+    gains: PDEGains,
+    params: Any,
+    beam_weight_in_root_moment: bool = True,
+    root_moment_content: str | None = None,
+):
+    """Hub torque tau [N m] of eq. (17): K_p e + K_d e_dot - H.
+
+    Angles [rad], rates [rad/s], theta_d_ddot [rad/s^2], root_moment_est [N m]
+    (content: see module docstring), tip_deflection = w(L) [m]. Arrays of
+    shape (B,) broadcast.
+    """
+    e = np.asarray(theta_d, dtype=float) - np.asarray(theta, dtype=float)
+    e_dot = np.asarray(theta_d_dot, dtype=float) - np.asarray(theta_dot, dtype=float)
+    H = pde_H(theta, theta_d_ddot, root_moment_est, tip_deflection, params,
+              beam_weight_in_root_moment, root_moment_content)
+    return gains.K_p * e + gains.K_d * e_dot - H
+
+
+# --------------------------------------------------------------------------
+# PID baseline (eq. 29)
+# --------------------------------------------------------------------------
+
+
+class PIDLaw:
+    """tau = K_p e + K_i int(e) + K_d e_dot, batched, with anti-windup.
+
+    Anti-windup by conditional integration: while the output sits at
+    +-tau_limit and the error would drive it further out, the integral is
+    frozen; the integral term itself is also clamped to +-tau_limit. The
+    paper's PID has no gravity feedforward, so the integral carries the holding
+    torque; :meth:`reset` with ``tau0`` preloads it for a bumpless start.
+    """
+
+    def __init__(
+        self,
+        K_p: float = PAPER_PID_K_P,
+        K_i: float = PAPER_PID_K_I,
+        K_d: float = PAPER_PID_K_D,
+        tau_limit: float = math.inf,
+        batch: int | None = None,
+    ):
+        for k, v in {"K_p": K_p, "K_i": K_i, "K_d": K_d}.items():
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"PID gains refused: {k} = {v} must be finite and >= 0")
+        if not tau_limit > 0.0:
+            raise ValueError(f"PID tau_limit = {tau_limit} N m must be > 0")
+        self.K_p, self.K_i, self.K_d, self.tau_limit = float(K_p), float(K_i), float(K_d), float(tau_limit)
+        self.integral = np.zeros(()) if batch is None else np.zeros(batch)  # rad s
+
+    def reset(self, tau0=0.0, batch: int | None = None):
+        """Zero the state, or preload the integral so the first output is tau0 at e = 0."""
+        tau0 = np.asarray(tau0, dtype=float)
+        shape = tau0.shape if batch is None else (batch,)
+        pre = tau0 / self.K_i if self.K_i > 0 else 0.0 * tau0
+        self.integral = np.broadcast_to(pre, shape).astype(float).copy()
+
+    def step(self, e, e_dot, dt: float):
+        """Advance by dt [s] and return tau [N m] (same shape as e)."""
+        e = np.asarray(e, dtype=float)
+        e_dot = np.asarray(e_dot, dtype=float)
+        integral_new = self.integral + e * dt
+        if self.K_i > 0 and math.isfinite(self.tau_limit):
+            lim = self.tau_limit / self.K_i
+            integral_new = np.clip(integral_new, -lim, lim)
+        tau_unsat = self.K_p * e + self.K_i * integral_new + self.K_d * e_dot
+        # Freeze the integral where the output saturates and e pushes outward.
+        winding = ((tau_unsat > self.tau_limit) & (e > 0)) | ((tau_unsat < -self.tau_limit) & (e < 0))
+        self.integral = np.where(winding, self.integral, integral_new)
+        tau = self.K_p * e + self.K_i * self.integral + self.K_d * e_dot
+        return np.clip(tau, -self.tau_limit, self.tau_limit)

@@ -1,0 +1,123 @@
+"""Safety supervision of the 1 kHz loop.
+
+What "safe" means here. The actuator is a single-acting cylinder holding a
+20 kg payload at 4.5 m (~1.4 kN m at 0 deg). Letting oil out drops the arm;
+pressurising raises it; a *closed* valve (spool centred, 0 V) traps the oil
+and holds the load where it is (up to valve leakage, which lowers it slowly).
+So the valve safe state is command 0, not "torque 0". In the plant's
+ideal-torque mode there is no valve to close; the equivalent of the trapped
+oil is the model's holding torque at the last trusted angle
+(``safe_torque = "hold"``); ``"zero"`` lets the arm fall and exists only for
+benches.
+
+Faults latch: once in the safe state the controller stays there until a reset
+(the ``~/reset`` service, or clearing ``/e_stop`` after it was set) *and* the
+inputs are healthy again; it then re-arms holding the measured angle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    joint_timeout: float = 0.02  # s without a new /joint_states sample -> fault
+    tip_timeout: float = 0.02  # s without tracker data -> "beam lost, predicting" (not a fault)
+    tip_loss_limit: float = math.inf  # s of beam loss tolerated before a fault (inf: never)
+    trajectory_timeout: float = math.inf  # s; not a fault: the reference comes to rest by itself
+    theta_min: float = 0.0  # rad
+    theta_max: float = math.pi / 2  # rad
+    theta_margin: float = math.radians(2.0)  # rad beyond the range before a fault
+    tracking_error_limit: float = math.radians(5.0)  # rad |theta_d - theta|
+    tau_limit: float = 5000.0  # N m, command saturation
+
+    def validate(self) -> "SafetyLimits":
+        for k in ("joint_timeout", "tip_timeout", "theta_margin", "tracking_error_limit", "tau_limit"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"safety: {k} = {v} must be finite and > 0")
+        for k in ("tip_loss_limit", "trajectory_timeout"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"safety: {k} must be > 0 (inf disables)")
+        if not (math.isfinite(self.theta_min) and math.isfinite(self.theta_max) and self.theta_min < self.theta_max):
+            raise ValueError("safety: need finite theta_min < theta_max")
+        return self
+
+
+@dataclass
+class SafetyState:
+    armed: bool = False
+    latched: bool = False
+    reasons: list = field(default_factory=list)  # why we are safe (latched reasons first)
+    fault_count: int = 0
+
+
+class SafetySupervisor:
+    """Decides each cycle whether the law's output may reach the actuator."""
+
+    def __init__(self, limits: SafetyLimits = SafetyLimits()):
+        self.limits = limits.validate()
+        self.state = SafetyState()
+        self._reset_requested = False
+        self.last_fault: str = ""
+
+    def request_reset(self) -> None:
+        self._reset_requested = True
+
+    def input_faults(self, now: float, joint, e_stop: bool) -> list[str]:
+        """Faults visible before the law runs. joint: (theta, theta_dot, effort, t_recv) or None."""
+        lim = self.limits
+        out = []
+        if e_stop:
+            out.append("e-stop active")
+        if joint is None:
+            out.append("no /joint_states received yet")
+            return out
+        theta, theta_dot, effort, t_recv = joint
+        age = now - t_recv
+        if age > lim.joint_timeout:
+            out.append(f"/joint_states stale ({age * 1e3:.1f} ms > {lim.joint_timeout * 1e3:.1f} ms)")
+        if not (math.isfinite(theta) and math.isfinite(theta_dot)):
+            out.append(f"/joint_states non-finite (theta={theta!r}, theta_dot={theta_dot!r})")
+        elif not (lim.theta_min - lim.theta_margin <= theta <= lim.theta_max + lim.theta_margin):
+            out.append(
+                f"theta {math.degrees(theta):.2f} deg outside [{math.degrees(lim.theta_min):.1f}, "
+                f"{math.degrees(lim.theta_max):.1f}] deg (+-{math.degrees(lim.theta_margin):.1f})"
+            )
+        if effort is not None and not math.isfinite(effort):
+            out.append(f"measured torque (load cell) non-finite ({effort!r})")
+        return out
+
+    def tracking_fault(self, e: float) -> str | None:
+        if not math.isfinite(e):
+            return "tracking error non-finite"
+        if abs(e) > self.limits.tracking_error_limit:
+            return (f"tracking error {math.degrees(e):.2f} deg beyond "
+                    f"{math.degrees(self.limits.tracking_error_limit):.2f} deg")
+        return None
+
+    def decide(self, faults: list[str], e_stop: bool) -> bool:
+        """Update the latch with this cycle's faults; True -> run the law (armed)."""
+        st = self.state
+        if faults:
+            if st.armed:
+                st.latched = True
+                st.fault_count += 1
+                self.last_fault = "; ".join(faults)
+            st.armed = False
+            st.reasons = ([f"latched: {self.last_fault}"] if st.latched and self.last_fault not in faults
+                          else []) + faults
+            self._reset_requested = False if not e_stop else self._reset_requested
+            return False
+        if st.latched:
+            if self._reset_requested:
+                st.latched = False
+                self._reset_requested = False
+            else:
+                st.reasons = [f"latched: {self.last_fault} (call ~/reset or cycle /e_stop)"]
+                return False
+        st.armed = True
+        st.reasons = []
+        return True

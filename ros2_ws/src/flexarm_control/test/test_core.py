@@ -1,0 +1,109 @@
+"""ControllerCore: safety (stale, NaN, range, tracking error, e-stop latch), safe outputs, both laws."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flexarm_control.core import ControllerConfig, ControllerCore
+from flexarm_control.laws import PDEGains
+from flexarm_control.sim_loop import SensorModel, cpt_up_down, run_move
+from flexarm_model.arm import ArmModel
+from flexarm_model.params import ArmParams
+
+P = ArmParams()
+M = ArmModel(P, 4, 1e-3)
+TH = 0.5
+TAU = M.holding_torque(TH)
+
+
+def _core(**kw):
+    c = ControllerCore(P, ControllerConfig(**kw))
+    out = c.step(0.0, (TH, 0.0, TAU, 0.0), (M.static_tip_deflection(TH), 0.0))
+    assert out.armed and math.isfinite(out.tau)
+    return c
+
+
+def test_arms_bumplessly_holding_the_measured_angle():
+    c = _core()
+    out = c.step(0.001, (TH, 0.0, TAU, 0.001), (M.static_tip_deflection(TH), 0.001))
+    assert out.theta_d == pytest.approx(TH)
+    assert out.tau == pytest.approx(TAU, rel=1e-3)  # no torque step at start
+
+
+@pytest.mark.parametrize("joint,why", [
+    ((float("nan"), 0.0, TAU, 0.001), "non-finite"),
+    ((TH, float("inf"), TAU, 0.001), "non-finite"),
+    ((math.radians(95), 0.0, TAU, 0.001), "outside"),
+    ((TH, 0.0, TAU, -1.0), "stale"),
+    ((TH, 0.0, float("nan"), 0.001), "load cell"),
+])
+def test_bad_input_gives_safe_state_with_reason(joint, why):
+    c = _core()
+    out = c.step(0.001, joint, None)
+    assert not out.armed and out.valve == 0.0
+    assert any(why in r for r in out.reasons), out.reasons
+    assert math.isfinite(out.tau) and out.tau == pytest.approx(TAU, rel=1e-6)  # hold at last good angle
+    # latched: healthy input does not re-arm by itself ...
+    out = c.step(0.002, (TH, 0.0, TAU, 0.002), None)
+    assert not out.armed and "latched" in out.reasons[0]
+    # ... a reset does, holding the measured angle
+    c.request_reset()
+    out = c.step(0.003, (TH, 0.0, TAU, 0.003), None)
+    assert out.armed and out.theta_d == pytest.approx(TH)
+
+
+def test_tracking_error_limit_trips():
+    c = _core(limits=ControllerConfig().limits.__class__(tracking_error_limit=math.radians(1.0)))
+    out = c.step(0.001, (TH + math.radians(1.5), 0.0, TAU, 0.001), None)
+    assert not out.armed and "tracking error" in out.reasons[0]
+
+
+def test_e_stop_and_zero_safe_torque_option():
+    c = _core(safe_torque="zero")
+    out = c.step(0.001, (TH, 0.0, TAU, 0.001), None, e_stop=True)
+    assert not out.armed and out.tau == 0.0 and "e-stop" in out.reasons[0]
+
+
+def test_hydraulic_needs_the_load_cell():
+    c = ControllerCore(P, ControllerConfig(actuation="hydraulic", gains=PDEGains(K_d=3000.0)))
+    out = c.step(0.0, (TH, 0.0, None, 0.0), None)
+    assert not out.armed and "load-cell" in out.reasons[0] and out.valve == 0.0
+
+
+def test_refuses_bad_config_with_reason():
+    with pytest.raises(ValueError, match="alpha < 1"):
+        ControllerCore(P, ControllerConfig(gains=PDEGains(alpha=1.5)))
+    with pytest.raises(ValueError, match=r"I_m >= "):
+        ControllerCore(P.replace(I_m=5.0), ControllerConfig())
+    with pytest.raises(ValueError, match="law"):
+        ControllerCore(P, ControllerConfig(law="lqr"))
+
+
+def test_bad_trajectory_refused_and_hold_kept():
+    c = _core()
+    err = c.set_trajectory(0.0, [0.1, 0.2], [0.6, float("nan")], now=0.001)
+    assert "non-finite" in err
+    out = c.step(0.002, (TH, 0.0, TAU, 0.002), None)
+    assert out.armed and out.theta_d == pytest.approx(TH)
+
+
+@pytest.mark.parametrize("law", ["pde", "pid"])
+def test_cpt_move_tracks_in_process(law):
+    # 10 -> 80 deg and back (faster than the paper's move to keep the test short)
+    sched, T = cpt_up_down(t_move=5.0, t_rest=0.5, t0=0.3)
+    r = run_move(P, P, ControllerConfig(law=law), sched, T, math.radians(10), SensorModel())
+    assert r.armed.all()
+    assert np.all(np.isfinite(r.tau))
+    assert r.rmse_deg() < (0.01 if law == "pde" else 0.1875)
+
+
+@pytest.mark.slow
+def test_hydraulic_cpt_move_tracks():
+    # valve + cylinder + linkage (flexarm_model.hydraulics) under the force loop
+    sched, T = cpt_up_down(t_move=10.0, t_rest=0.5, t0=0.3)
+    cfg = ControllerConfig(actuation="hydraulic", gains=PDEGains(K_d=3000.0))
+    r = run_move(P, P, cfg, sched, T, math.radians(10), SensorModel())
+    assert r.armed.all()
+    assert np.all(np.abs(r.valve) <= 1.0)
+    assert r.rmse_deg() < 0.1875

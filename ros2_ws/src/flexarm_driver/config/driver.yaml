@@ -1,0 +1,53 @@
+# Drivers of the rig (flexarm_driver can_sensors, tracker_bridge, valve_output).
+# ROS 2 params file. In the simulator the bus is python-can's socketcand client on
+# the plant's loopback server; on the rig set can.interface: socketcan, can.channel: can0.
+/**:
+  ros__parameters:
+    can.interface: socketcand
+    can.channel: can0
+    can.host: 127.0.0.1
+    can.port: 29536
+    # Wire formats (docs/wire_format.md): keep equal to the plant's.
+    wire.encoder_id: 385        # 0x181
+    wire.load_cell_id: 386      # 0x182
+    wire.valve_id: 528          # 0x210
+    wire.torque_id: 529         # 0x211
+    wire.encoder_counts_per_rev: 262144
+    wire.encoder_zero_offset: 0
+    wire.velocity_lsb: 0.0001
+    wire.force_lsb: 0.1
+    wire.torque_lsb: 0.001
+    linkage.kind: triangle
+    linkage.base_pivot: [0.29, -0.50]
+    linkage.link_pivot: [0.24, 0.0]
+
+can_sensors:
+  ros__parameters:
+    joint_name: theta
+    stale_timeout: 0.010
+    load_cell_stale_timeout: 0.010
+    frozen_frames: 5
+    stamp_source: frame
+
+tracker_bridge:
+  ros__parameters:
+    transport: tcp            # tcp | serial
+    tcp.host: 127.0.0.1
+    tcp.port: 29537
+    serial.device: /tmp/flexarm_tracker
+    serial.baud: 921600
+    link_length: 4.5
+    along_tolerance: 0.10
+    theta_max_age: 0.003
+    theta_max_gap: 0.0025     # interpolate theta only between samples this close [s]
+    theta_wait: 0.020
+    stale_timeout: 0.05
+    rate_filter_hz: 0.0       # > 0 publishes a filtered omega_dot(L)
+    stamp_source: line
+
+valve_output:
+  ros__parameters:
+    mode: torque              # torque | hydraulic: must match the plant's actuator
+    command_timeout: 0.020
+    watchdog_period: 0.002
+    max_torque: 5000.0

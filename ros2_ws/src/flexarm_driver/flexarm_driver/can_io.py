@@ -1,0 +1,147 @@
+"""A CAN connection that survives a dead or late peer (reconnects in its own thread).
+
+Used by the sensor and valve nodes: the receive loop runs in a thread of its own so
+frames are handled the moment they arrive (not at the executor's pace).
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+import time
+from typing import Any, Callable
+
+log = logging.getLogger(__name__)
+# python-can's socketcand client warns on every TCP read that splits a frame (normal
+# on a 1 kHz stream); keep its real errors only.
+logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
+
+
+class CanLink:
+    """Open the bus from the can.* parameters, call on_frame for each frame, reconnect.
+
+    on_frame(can_id, data: bytes, timestamp: float); on_state(connected: bool, reason: str).
+    """
+
+    def __init__(self, values: dict[str, Any], on_frame: Callable[[int, bytes, float], None] | None,
+                 on_state: Callable[[bool, str], None], retry_period: float = 0.5,
+                 silence_timeout: float = 2.0):
+        self.values = values
+        self.on_frame = on_frame
+        self.on_state = on_state
+        self.retry_period = retry_period
+        self.silence_timeout = silence_timeout
+        self._bus = None
+        self._lock = threading.Lock()
+        self._running = True
+        self._failed: str | None = None
+        self._thread = threading.Thread(target=self._run, name="can-rx", daemon=True)
+        self._thread.start()
+
+    @property
+    def connected(self) -> bool:
+        return self._bus is not None
+
+    def send(self, can_id: int, data: bytes) -> bool:
+        """Send a standard-id frame; False if the bus is down (the caller reports it)."""
+        import can
+
+        bus = self._bus
+        if bus is None:
+            return False
+        try:
+            with self._lock:
+                bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            return True
+        except (can.CanError, OSError) as exc:
+            # Only the receive thread closes the bus (closing under its recv() makes
+            # python-can log a traceback); tell it to.
+            self._failed = f"send failed: {exc}"
+            return False
+
+    def close(self) -> None:
+        self._running = False
+        self._thread.join(timeout=2.0)
+        if not self._thread.is_alive():
+            self._drop("closed", report=False)
+
+    def _drop(self, reason: str, report: bool = True) -> None:
+        with self._lock:
+            bus, self._bus = self._bus, None
+        if bus is not None:
+            try:
+                bus.shutdown()
+            except Exception:
+                pass
+            if report:
+                self.on_state(False, reason)
+
+    def _open(self):
+        from .common import open_bus
+
+        v = self.values
+        if v["can.interface"] == "socketcand":
+            # Probe first: python-can's client retries connect() in a busy loop for 10 s.
+            with socket.create_connection((v["can.host"], int(v["can.port"])), timeout=0.5):
+                pass
+        return open_bus(v)
+
+    def _run(self) -> None:
+        import can
+
+        while self._running:
+            if self._bus is None:
+                try:
+                    bus = self._open()
+                except (OSError, can.CanError, TimeoutError, ValueError) as exc:
+                    self.on_state(False, f"bus unavailable: {exc}")
+                    time.sleep(self.retry_period)
+                    continue
+                with self._lock:
+                    self._bus = bus
+                self._failed = None
+                last_rx = time.monotonic()
+                self.on_state(True, "connected")
+            if self._failed is not None:
+                reason, self._failed = self._failed, None
+                self._drop(reason)
+                continue
+            try:
+                msg = self._bus.recv(timeout=0.1)
+            except (can.CanError, OSError, AttributeError) as exc:
+                self._drop(f"receive failed: {exc}")
+                continue
+            now = time.monotonic()
+            if msg is None:
+                # python-can's socketcand client reads a closed peer as "no frame", so a
+                # silent bus (the plant emits 3 kHz of sensor frames) means a dead peer.
+                if self.values["can.interface"] == "socketcand":
+                    if _peer_closed(self._bus):
+                        self._drop("socketcand server closed the connection")
+                    elif now - last_rx > self.silence_timeout:
+                        self._drop(f"no frames for {self.silence_timeout:.1f} s: peer dead?")
+                continue
+            last_rx = now
+            if self.on_frame is None:
+                continue
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                self.on_frame(-1, b"", msg.timestamp)  # counted as foreign by the caller
+                continue
+            self.on_frame(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+
+
+def _peer_closed(bus) -> bool:
+    """True if the socketcand TCP peer has closed (a peek reads EOF).
+
+    python-can keeps the socket private; without it, fall back to the silence timeout.
+    """
+    sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
+    if sock is None:
+        return False
+    try:
+        return sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) == b""
+    except BlockingIOError:
+        return False
+    except OSError:
+        return True

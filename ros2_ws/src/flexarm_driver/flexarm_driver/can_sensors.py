@@ -1,0 +1,209 @@
+"""CAN sensors node: encoder + load cell -> /joint_states (theta, theta_dot, r(theta) F).
+
+Run: ``ros2 run flexarm_driver can_sensors`` or ``python -m flexarm_driver.can_sensors``
+(``--ros-args --params-file config/driver.yaml``).
+
+One JointState per encoder frame (1 kHz on the rig), stamped with the frame's
+timestamp (SocketCAN receive time on the rig; the plant's sample time in the
+simulator) unless ``stamp_source`` is ``receive``.  Effort is the measured hub torque
+r(theta) * F from the latest load-cell frame, or empty when the load cell is stale,
+invalid or frozen: never a stale number.
+
+Stale data: no valid encoder frame within ``stale_timeout`` -> nothing is published
+(a consumer's own timeout sees the silence) and /diagnostics says ERROR at once.
+A producer that repeats its rolling counter for ``frozen_frames`` frames is frozen:
+its frames are dropped until the counter moves again.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.time import Time
+from sensor_msgs.msg import JointState
+
+from flexarm_model.linkage import moment_arm
+
+from .can_io import CanLink
+from .common import safe_publish, CAN_PARAMS, LINKAGE_PARAMS, WIRE_PARAMS, Diagnostics, Param, declare_params, linkage_geometry, run_node, wire_config
+from .wire import WireFormatError, decode_encoder, decode_load_cell
+
+NODE_PARAMS = [
+    Param("joint_name", "theta", "joint name in /joint_states", read_only=True),
+    Param("stale_timeout", 0.010, "no valid encoder frame for this long [s] -> stale", lo=1e-3, hi=10.0),
+    Param("load_cell_stale_timeout", 0.010, "no valid load-cell frame for this long [s] -> effort unknown",
+          lo=1e-3, hi=10.0),
+    Param("frozen_frames", 5, "repeated rolling counters before a producer counts as frozen", lo=2, hi=1000),
+    Param("stamp_source", "frame", "header.stamp from the CAN frame timestamp or the receive time",
+          choices=("frame", "receive")),
+    Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
+    Param("check_period", 0.005, "period of the stale-data check [s]", lo=1e-3, hi=1.0, read_only=True),
+]
+
+
+class _Track:
+    """Freshness and counter bookkeeping of one producer."""
+
+    def __init__(self):
+        self.last_ok = None      # node-clock time [ns] of the last accepted frame
+        self.last_counter = None
+        self.repeats = 0
+        self.frozen = False
+
+    def counter(self, c: int, frozen_frames: int) -> tuple[bool, int]:
+        """Update with a frame's counter; return (accept, frames lost since the last one)."""
+        lost = 0
+        if self.last_counter is not None:
+            step = (c - self.last_counter) % 16
+            if step == 0:
+                self.repeats += 1
+                if self.repeats + 1 >= frozen_frames:
+                    self.frozen = True
+                return (not self.frozen and self.repeats < 1), 0
+            lost = step - 1
+        self.repeats = 0
+        self.frozen = False
+        self.last_counter = c
+        return True, lost
+
+
+class CanSensorsNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("can_sensors", **kwargs)
+        self.p = declare_params(self, CAN_PARAMS + WIRE_PARAMS + LINKAGE_PARAMS + NODE_PARAMS)
+        self.wire = wire_config(self.p)
+        self.geometry = linkage_geometry(self.p)
+        # Deep history: a slow reliable reader (a loaded bridge) must not lose samples.
+        self.pub = self.create_publisher(JointState, "/joint_states", 100)
+        self.diag = Diagnostics(self, "flexarm_driver: can_sensors",
+                                f"{self.p['can.interface']}:{self.p['can.channel']}",
+                                self.p["diagnostics_period"])
+        self._lock = threading.Lock()
+        self.enc = _Track()
+        self.lc = _Track()
+        self.force = None
+        self.enc_stale = True
+        self.connected = False
+        self.link = CanLink(self.p, self._on_frame, self._on_link)
+        self.create_timer(self.p["check_period"], self._check)
+        self.get_logger().info(
+            f"can_sensors on {self.p['can.interface']}:{self.p['can.channel']} "
+            f"(encoder 0x{self.wire.encoder_id:x}, load cell 0x{self.wire.load_cell_id:x})")
+
+    def close(self) -> None:
+        self.link.close()
+
+    # --- bus thread -----------------------------------------------------------------------
+    def _on_link(self, up: bool, reason: str) -> None:
+        self.connected = up
+        if not up:
+            self.diag.count("bus_errors")
+            self.diag.set("ERROR", f"CAN {reason}")
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _on_frame(self, can_id: int, data: bytes, ts: float) -> None:
+        now = self._now_ns()
+        w = self.wire
+        try:
+            if can_id == w.encoder_id:
+                s = decode_encoder(can_id, data, w)
+                self._encoder(s, ts, now)
+            elif can_id == w.load_cell_id:
+                s = decode_load_cell(can_id, data, w)
+                self._load_cell(s, now)
+            elif can_id in (w.valve_id, w.torque_id):
+                pass  # command traffic of the valve node on the same bus
+            else:
+                self.diag.count("foreign_frames")
+        except WireFormatError as exc:
+            self.diag.count("bad_frames")
+            self.diag.values["last_bad_frame"] = str(exc)
+
+    def _load_cell(self, s, now: int) -> None:
+        fr = self.p["frozen_frames"]
+        with self._lock:
+            ok, lost = self.lc.counter(s.counter, fr)
+            if lost:
+                self.diag.count("load_cell_lost_frames", lost)
+            if self.lc.frozen:
+                self.diag.count("load_cell_frozen_frames")
+                self.force = None
+                return
+            if not ok:
+                return
+            if not s.valid or s.saturated:
+                self.diag.count("load_cell_invalid")
+                self.force = None
+                return
+            self.force = s.force
+            self.lc.last_ok = now
+
+    def _encoder(self, s, ts: float, now: int) -> None:
+        fr = self.p["frozen_frames"]
+        with self._lock:
+            ok, lost = self.enc.counter(s.counter, fr)
+            if lost:
+                self.diag.count("encoder_lost_frames", lost)
+            if self.enc.frozen:
+                self.diag.count("encoder_frozen_frames")
+                return
+            if not ok:
+                return
+            if not s.valid or s.saturated or not (math.isfinite(s.theta) and math.isfinite(s.theta_dot)):
+                self.diag.count("encoder_invalid")
+                return
+            self.enc.last_ok = now
+            lc_fresh = (self.force is not None and self.lc.last_ok is not None
+                        and now - self.lc.last_ok <= self.p["load_cell_stale_timeout"] * 1e9)
+            force = self.force if lc_fresh else None
+        msg = JointState()
+        if self.p["stamp_source"] == "frame" and ts > 0:
+            sec = int(ts)
+            msg.header.stamp.sec = sec
+            msg.header.stamp.nanosec = min(int(round((ts - sec) * 1e9)), 999_999_999)
+        else:
+            msg.header.stamp = Time(nanoseconds=now).to_msg()
+        msg.name = [self.p["joint_name"]]
+        msg.position = [s.theta]
+        msg.velocity = [s.theta_dot]
+        msg.effort = [float(moment_arm(s.theta, self.geometry)) * force] if force is not None else []
+        safe_publish(self, self.pub, msg)
+        self.diag.count("published")
+
+    # --- executor thread ----------------------------------------------------------------------
+    def _check(self) -> None:
+        now = self._now_ns()
+        with self._lock:
+            last = self.enc.last_ok
+            frozen = self.enc.frozen
+            lc_last, lc_frozen, force = self.lc.last_ok, self.lc.frozen, self.force
+        stale = last is None or now - last > self.p["stale_timeout"] * 1e9
+        lc_stale = lc_last is None or force is None or now - lc_last > self.p["load_cell_stale_timeout"] * 1e9
+        if stale and not self.enc_stale:
+            self.diag.count("encoder_stale_events")
+        self.enc_stale = stale
+        if not self.connected:
+            return  # the link callback already said why
+        if frozen:
+            self.diag.set("ERROR", "encoder frozen (rolling counter stuck): /joint_states withheld")
+        elif stale:
+            self.diag.set("ERROR", "encoder stale: /joint_states withheld")
+        elif lc_frozen:
+            self.diag.set("WARN", "load cell frozen: effort withheld")
+        elif lc_stale:
+            self.diag.set("WARN", "load cell stale: effort withheld")
+        else:
+            self.diag.set("OK", "encoder and load cell live")
+
+
+def main(args=None):
+    return run_node(CanSensorsNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

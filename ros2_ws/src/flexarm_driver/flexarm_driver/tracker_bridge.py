@@ -1,0 +1,345 @@
+"""Laser-tracker bridge: tracker line stream (TCP or serial) -> /tip_position, /tip_deflection.
+
+Run: ``ros2 run flexarm_driver tracker_bridge`` or ``python -m flexarm_driver.tracker_bridge``.
+
+Each valid tracker line (wire format in flexarm_driver.wire) gives the tip position
+(X, Y, Z) in base_link; with theta at the line's sample time (from /joint_states,
+interpolated, or extrapolated with theta_dot over at most ``theta_max_age``) the tip
+deflection is the component of the tip position perpendicular to the undeformed
+link:
+
+    omega(L) = -X sin(theta) + Y cos(theta)
+
+which is the paper's omega(L, t) = y(L, t) - L theta(t) with y measured across the
+link (exact for the model's kinematics, tip = L e_link + omega e_normal).  The
+along-link component X cos(theta) + Y sin(theta) must be within ``along_tolerance``
+of ``link_length``, else the target is not the tip (reflector moved, wrong frame)
+and nothing is published.
+
+A beam interrupt (status BI) or any malformed line is counted on /diagnostics and
+never published.  omega_dot(L) is published only when ``rate_filter_hz`` > 0
+(first-order filtered difference); otherwise the velocity array is empty (unknown).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import os
+import socket
+import termios
+import threading
+import time
+from collections import deque
+
+from geometry_msgs.msg import PointStamped
+from rclpy.node import Node
+from rclpy.time import Time
+from sensor_msgs.msg import JointState
+
+from .common import safe_publish, Diagnostics, Param, declare_params, run_node
+from .wire import TrackerLineSplitter, TrackerSample, WireFormatError, decode_tracker_line
+
+_BAUDS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400, 57600: termios.B57600,
+          115200: termios.B115200, 230400: termios.B230400, 460800: termios.B460800,
+          921600: termios.B921600}
+
+NODE_PARAMS = [
+    Param("transport", "tcp", "tracker stream transport", choices=("tcp", "serial"), read_only=True),
+    Param("tcp.host", "127.0.0.1", "tracker bridge TCP host", read_only=True),
+    Param("tcp.port", 29537, "tracker bridge TCP port", lo=1, hi=65535, read_only=True),
+    Param("serial.device", "/tmp/flexarm_tracker", "serial device (tty path)", read_only=True),
+    Param("serial.baud", 921600, "serial baud rate", read_only=True,
+          check=lambda v: None if v in _BAUDS else f"serial.baud must be one of {sorted(_BAUDS)}"),
+    Param("frame_id", "base_link", "frame of /tip_position", read_only=True),
+    Param("link_length", 4.5, "link length L [m] (plausibility check of the target)", lo=0.1, hi=100.0),
+    Param("along_tolerance", 0.10, "allowed |along-link distance - L| of the target [m]", lo=1e-4, hi=10.0),
+    Param("theta_max_age", 0.003, "max extrapolation of theta to the tracker sample time [s]", lo=0.0, hi=1.0),
+    Param("theta_max_gap", 0.0025, "max spacing of the encoder samples theta is interpolated between [s]",
+          lo=1e-4, hi=1.0),
+    Param("theta_wait", 0.020, "how long a tracker sample waits for theta at its time [s]", lo=0.0, hi=1.0),
+    Param("stale_timeout", 0.05, "no valid tracker sample for this long [s] -> stale", lo=1e-3, hi=10.0),
+    Param("rate_filter_hz", 0.0, "cut-off of the omega_dot(L) filter [Hz]; 0 = do not publish a rate",
+          lo=0.0, hi=500.0),
+    Param("stamp_source", "line", "header.stamp from the tracker's sample time or the receive time",
+          choices=("line", "receive")),
+    Param("reconnect_period", 0.5, "retry period after a lost stream [s]", lo=0.01, hi=60.0),
+    Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
+]
+
+
+class ThetaHistory:
+    """Recent (stamp [s], theta, theta_dot) samples for interpolation at a tracker stamp."""
+
+    def __init__(self, size: int = 512):
+        self.t: deque[float] = deque(maxlen=size)
+        self.th: deque[float] = deque(maxlen=size)
+        self.thd: deque[float] = deque(maxlen=size)
+        self.lock = threading.Lock()
+
+    def add(self, t: float, theta: float, theta_dot: float) -> None:
+        with self.lock:
+            if self.t and t <= self.t[-1]:
+                if t == self.t[-1]:
+                    return
+                # time went back (sim restart): forget the old timeline
+                self.t.clear(); self.th.clear(); self.thd.clear()
+            self.t.append(t); self.th.append(theta); self.thd.append(theta_dot)
+
+    def at(self, t: float, max_age: float, max_gap: float = math.inf) -> float | None:
+        """theta at t, or None if the samples cannot answer it well enough.
+
+        Interpolates only between samples at most ``max_gap`` apart (lost encoder
+        samples around t would make a linear interpolation wrong on a vibrating arm);
+        extrapolates at most ``max_age`` beyond the newest sample.
+        """
+        with self.lock:
+            if not self.t:
+                return None
+            i = bisect.bisect_left(self.t, t)
+            if i < len(self.t) and self.t[i] == t:
+                return self.th[i]
+            if 0 < i < len(self.t):
+                t0, t1 = self.t[i - 1], self.t[i]
+                if t1 - t0 > max_gap:
+                    return None
+                a = (t - t0) / (t1 - t0)
+                return self.th[i - 1] + a * (self.th[i] - self.th[i - 1])
+            if i == len(self.t) and t - self.t[-1] <= max_age:
+                return self.th[-1] + self.thd[-1] * (t - self.t[-1])
+            return None
+
+    def newest(self) -> float | None:
+        with self.lock:
+            return self.t[-1] if self.t else None
+
+
+def tip_deflection(x: float, y: float, theta: float) -> tuple[float, float]:
+    """(omega(L), along-link distance) of a tip at (x, y) in base_link for hub angle theta."""
+    c, s = math.cos(theta), math.sin(theta)
+    return -x * s + y * c, x * c + y * s
+
+
+class TrackerBridgeNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("tracker_bridge", **kwargs)
+        self.p = declare_params(self, NODE_PARAMS)
+        where = (f"tcp://{self.p['tcp.host']}:{self.p['tcp.port']}" if self.p["transport"] == "tcp"
+                 else f"serial:{self.p['serial.device']}")
+        self.diag = Diagnostics(self, "flexarm_driver: tracker_bridge", where, self.p["diagnostics_period"])
+        self.pub_pos = self.create_publisher(PointStamped, "/tip_position", 100)
+        self.pub_def = self.create_publisher(JointState, "/tip_deflection", 100)
+        self.create_subscription(JointState, "/joint_states", self._on_joint_states, 500)
+        self.theta = ThetaHistory()
+        self.last_ok = None           # node-clock ns of the last valid sample
+        self.beam_interrupted = False
+        self.connected = False
+        self._prev = None             # (stamp, omega) for the rate filter
+        self._pending: deque = deque(maxlen=1000)  # samples waiting for theta
+        self._pending_lock = threading.Lock()
+        self._rate = 0.0
+        self._running = True
+        self._fd_lock = threading.Lock()
+        self._sock = None
+        self._fd = None
+        self._thread = threading.Thread(target=self._run, name="tracker-rx", daemon=True)
+        self._thread.start()
+        self.create_timer(0.01, self._check)
+        self.get_logger().info(f"tracker_bridge reading {where}")
+
+    def close(self) -> None:
+        self._running = False
+        with self._fd_lock:
+            if self._sock is not None:
+                try:
+                    self._sock.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+        self._thread.join(timeout=2.0)
+
+    # --- inputs ------------------------------------------------------------------------------
+    def _on_joint_states(self, msg: JointState) -> None:
+        try:
+            i = msg.name.index("theta")
+        except ValueError:
+            return
+        if len(msg.position) <= i:
+            return
+        th = msg.position[i]
+        thd = msg.velocity[i] if len(msg.velocity) > i else 0.0
+        if not (math.isfinite(th) and math.isfinite(thd)):
+            self.diag.count("bad_joint_states")
+            return
+        self.theta.add(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, th, thd)
+        self._resolve_pending()
+
+    def _open(self):
+        if self.p["transport"] == "tcp":
+            s = socket.create_connection((self.p["tcp.host"], int(self.p["tcp.port"])), timeout=1.0)
+            s.settimeout(0.2)
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            return s, None
+        fd = os.open(self.p["serial.device"], os.O_RDONLY | os.O_NOCTTY)
+        try:
+            attrs = termios.tcgetattr(fd)
+            # raw 8N1, blocking reads with a 0.1 s inter-byte timeout (VMIN 0, VTIME 1)
+            attrs[0] = 0
+            attrs[1] = 0
+            attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
+            attrs[3] = 0
+            attrs[4] = attrs[5] = _BAUDS[int(self.p["serial.baud"])]
+            attrs[6][termios.VMIN] = 0
+            attrs[6][termios.VTIME] = 1
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error:
+            os.close(fd)
+            raise
+        return None, fd
+
+    def _run(self) -> None:
+        while self._running:
+            try:
+                sock, fd = self._open()
+            except (OSError, termios.error) as exc:
+                self._link(False, f"tracker stream unavailable: {exc}")
+                time.sleep(self.p["reconnect_period"])
+                continue
+            with self._fd_lock:
+                self._sock, self._fd = sock, fd
+            self._link(True, "connected")
+            splitter = TrackerLineSplitter()
+            try:
+                while self._running:
+                    try:
+                        chunk = sock.recv(4096) if sock is not None else os.read(fd, 4096)
+                    except socket.timeout:
+                        continue
+                    if not chunk:
+                        if sock is not None:
+                            break  # peer closed
+                        continue   # serial: VTIME timeout
+                    before = splitter.overflows
+                    for line in splitter.feed(chunk):
+                        self._line(line)
+                    if splitter.overflows != before:
+                        self.diag.count("bad_lines", splitter.overflows - before)
+            except OSError as exc:
+                self._link(False, f"tracker stream lost: {exc}")
+            finally:
+                with self._fd_lock:
+                    self._sock = self._fd = None
+                if sock is not None:
+                    sock.close()
+                if fd is not None:
+                    os.close(fd)
+            self._link(False, "tracker stream closed by peer")
+            time.sleep(self.p["reconnect_period"])
+
+    def _link(self, up: bool, reason: str) -> None:
+        self.connected = up
+        if not up:
+            self.diag.set("ERROR", reason)
+
+    # --- one line --------------------------------------------------------------------------------
+    def _line(self, line: bytes) -> None:
+        try:
+            s = decode_tracker_line(line)
+        except WireFormatError as exc:
+            self.diag.count("bad_lines")
+            self.diag.values["last_bad_line"] = str(exc)
+            return
+        if not s.beam_ok:
+            self.diag.count("beam_interrupts")
+            if not self.beam_interrupted:
+                self.beam_interrupted = True
+                self.diag.set("WARN", "beam interrupted: no tip data")
+            return
+        self.beam_interrupted = False
+        self._publish(s)
+
+    def _publish(self, s: TrackerSample) -> None:
+        now = self.get_clock().now()
+        if self.p["stamp_source"] == "line":
+            sec = int(s.stamp)
+            stamp = Time(seconds=sec, nanoseconds=int(round((s.stamp - sec) * 1e9))).to_msg()
+            t = s.stamp
+        else:
+            stamp = now.to_msg()
+            t = now.nanoseconds * 1e-9
+        pos = PointStamped()
+        pos.header.stamp = stamp
+        pos.header.frame_id = self.p["frame_id"]
+        pos.point.x, pos.point.y, pos.point.z = s.x, s.y, s.z
+        safe_publish(self, self.pub_pos, pos)
+        self.last_ok = now.nanoseconds
+        # theta at this instant may still be on its way (CAN -> can_sensors -> DDS): queue
+        # the sample and publish it, in order, once theta at its time is known.
+        with self._pending_lock:
+            self._pending.append((s, stamp, t, time.monotonic()))
+        self._resolve_pending()
+
+    def _resolve_pending(self, force: bool = False) -> None:
+        """Publish held samples whose theta is now known; expire the ones that waited too long."""
+        # One lock over pop + publish: both threads resolve, the output stays in order.
+        with self._pending_lock:
+            newest = self.theta.newest()
+            now = time.monotonic()
+            while self._pending:
+                s, stamp, t, since = self._pending[0]
+                if newest is not None and t <= newest:
+                    theta = self.theta.at(t, 0.0, self.p["theta_max_gap"])  # between encoder samples
+                elif now - since > self.p["theta_wait"] or force:
+                    # Late theta: extrapolate over at most theta_max_age, else give up.
+                    theta = self.theta.at(t, self.p["theta_max_age"], self.p["theta_max_gap"])
+                else:
+                    break
+                self._pending.popleft()
+                self._deflection(s, stamp, t, theta)
+
+    def _deflection(self, s: TrackerSample, stamp, t: float, theta: float | None) -> None:
+        if theta is None:
+            self.diag.count("no_theta")
+            return
+        omega, along = tip_deflection(s.x, s.y, theta)
+        if abs(along - self.p["link_length"]) > self.p["along_tolerance"]:
+            self.diag.count("implausible_target")
+            self.diag.values["last_along"] = f"{along:.4f}"
+            return
+        self._publish_deflection(stamp, t, omega)
+
+    def _publish_deflection(self, stamp, t: float, omega: float) -> None:
+        msg = JointState()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.p["frame_id"]
+        msg.name = ["tip_deflection"]
+        msg.position = [omega]
+        fc = self.p["rate_filter_hz"]
+        if fc > 0.0 and self._prev is not None and t > self._prev[0]:
+            dt = t - self._prev[0]
+            raw = (omega - self._prev[1]) / dt
+            a = 1.0 - math.exp(-2 * math.pi * fc * dt)
+            self._rate += a * (raw - self._rate)
+            msg.velocity = [self._rate]
+        self._prev = (t, omega)
+        safe_publish(self, self.pub_def, msg)
+        self.diag.count("published")
+
+    def _check(self) -> None:
+        self._resolve_pending()
+        if not self.connected:
+            return
+        now = self.get_clock().now().nanoseconds
+        if self.beam_interrupted:
+            self.diag.set("WARN", "beam interrupted: no tip data")
+        elif self.last_ok is None or now - self.last_ok > self.p["stale_timeout"] * 1e9:
+            self.diag.set("ERROR", "tracker stale: no valid sample")
+        else:
+            self.diag.set("OK", "tracker live")
+
+
+def main(args=None):
+    return run_node(TrackerBridgeNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

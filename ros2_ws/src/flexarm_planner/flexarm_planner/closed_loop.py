@@ -1,0 +1,114 @@
+"""Batched closed loop: B arms (``flexarm_model.BatchArmModel``) under the PDE or PID law.
+
+The training environment and ``flexarm evaluate`` both drive the plant
+through this one loop, so what the policy is trained on is what it is
+evaluated on. Per 1 ms sample k, for every arm at once:
+
+    o_k   = plant outputs at x_k with the torque held over the last step
+    τ_k   = law(θ_d[k], θ̇_d[k], θ̈_d[k], o_k)           (flexarm_control.laws)
+    x_k+1 = plant step with τ_k held (zero-order hold)
+
+The root moment EI ω''(0) fed to the PDE law is the plant's own (force
+summation, :class:`flexarm_model.ArmOutputs`.root_moment) at the sample, i.e.
+the ideal-sensing setting of the paper's simulation; the controller uses the
+*nominal* parameters even when the plant's are perturbed (domain
+randomisation, robustness runs), as on the rig.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from flexarm_control.laws import PDEGains, PIDLaw, pde_torque
+from flexarm_model import ArmParams, BatchArmModel
+
+CONTROLLERS = ("pde", "pid")
+
+
+class BatchClosedLoop:
+    """B arms with their own (possibly perturbed) parameters under one control law."""
+
+    def __init__(self, plant_params: Sequence[ArmParams], controller_params: ArmParams,
+                 controller: str = "pde", n_modes: int = 3, dt_s: float = 1e-3,
+                 pde_gains: PDEGains | None = None, pid: dict | None = None) -> None:
+        if controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+        self.controller = controller
+        self.batch = BatchArmModel(list(plant_params), n_modes=n_modes, dt=dt_s)
+        self.B = self.batch.size
+        self.dt_s = self.batch.dt
+        self.controller_params = controller_params
+        self.gains = (pde_gains or PDEGains()).validate(controller_params.I_m, dt=dt_s)
+        self.pid = PIDLaw(**(pid or {}), batch=self.B) if controller == "pid" else None
+        self.X = self.batch.equilibrium(np.full(self.B, np.pi / 4))
+        self.tau = self.batch.holding_torque(self.X[:, 0])   # torque held over the last step [N m]
+
+    # ------------------------------------------------------------------ arms
+    def set_params(self, index: int, p: ArmParams) -> None:
+        self.batch.set_params(index, p)
+
+    def reset_arm(self, index: int, theta0: float) -> None:
+        """Put one arm at rest in its gravity-deflected equilibrium at θ0, holding it."""
+        th = self.X[:, 0].copy()
+        th[index] = theta0
+        self.X[index] = self.batch.equilibrium(th)[index]
+        self.tau[index] = self.batch.holding_torque(th)[index]
+        if self.pid is not None:
+            # Bumpless start: the integral carries the holding torque.
+            self.pid.integral[index] = self.tau[index] / self.pid.K_i if self.pid.K_i > 0 else 0.0
+
+    def reset_all(self, theta0: np.ndarray) -> None:
+        theta0 = np.broadcast_to(np.asarray(theta0, float), (self.B,))
+        self.X = self.batch.equilibrium(theta0)
+        self.tau = self.batch.holding_torque(theta0)
+        if self.pid is not None:
+            self.pid.reset(self.tau)
+
+    def static_tip_gain(self) -> np.ndarray:
+        """g_s with ω_s(θ) = −g_s cos θ for each arm [m]."""
+        return self.batch._static_tip_gain.copy()
+
+    # ------------------------------------------------------------------ loop
+    def outputs(self):
+        return self.batch.outputs(self.X, self.tau)
+
+    def advance(self, theta_d: np.ndarray, theta_d_dot: np.ndarray, theta_d_ddot: np.ndarray,
+                record: bool = False) -> dict:
+        """Run K samples; θ_d arrays have shape (B, K). Returns the final outputs
+        (and, with ``record``, (B, K) logs of every sample before its step).
+
+        Also returns ``theta_min``/``theta_max`` over the samples (failure checks)
+        and ``finite`` (False for an arm whose state went non-finite).
+        """
+        K = theta_d.shape[1]
+        p = self.controller_params
+        th_min = np.full(self.B, np.inf)
+        th_max = np.full(self.B, -np.inf)
+        logs = {k: np.empty((self.B, K)) for k in ("theta", "theta_dot", "tip_deflection",
+                                                    "tip_deflection_rate", "torque", "root_moment")} if record else None
+        for k in range(K):
+            o = self.batch.outputs(self.X, self.tau)
+            if self.controller == "pde":
+                tau = pde_torque(theta_d[:, k], theta_d_dot[:, k], theta_d_ddot[:, k], o.theta, o.theta_dot,
+                                 o.root_moment, o.tip_deflection, self.gains, p)
+            else:
+                tau = self.pid.step(theta_d[:, k] - o.theta, theta_d_dot[:, k] - o.theta_dot, self.dt_s)
+            if record:
+                logs["theta"][:, k] = o.theta
+                logs["theta_dot"][:, k] = o.theta_dot
+                logs["tip_deflection"][:, k] = o.tip_deflection
+                logs["tip_deflection_rate"][:, k] = o.tip_deflection_rate
+                logs["torque"][:, k] = tau
+                logs["root_moment"][:, k] = o.root_moment
+            np.minimum(th_min, o.theta, out=th_min)
+            np.maximum(th_max, o.theta, out=th_max)
+            self.tau = tau
+            self.X = self.batch.step(self.X, tau)
+        finite = np.all(np.isfinite(self.X), axis=1) & np.isfinite(self.tau)
+        o = self.batch.outputs(self.X, self.tau)
+        out = {"outputs": o, "theta_min": np.minimum(th_min, o.theta), "theta_max": np.maximum(th_max, o.theta),
+               "finite": finite}
+        if record:
+            out["logs"] = logs
+        return out

@@ -1,0 +1,312 @@
+"""Training environment of the SAC planner: a gymnasium env and a truly batched SB3 VecEnv.
+
+One planner step = 0.1 s = 100 samples of the 1 kHz PDE closed loop
+(:class:`flexarm_planner.closed_loop.BatchClosedLoop`); all arms of the
+:class:`FlexArmVecEnv` advance in one vectorised call per sample.
+
+Paper section III-B / IV-C, with the choices the paper leaves open:
+
+* state s_t = ⟨e_T, θ, θ̇, τ, ω(L), ω̇(L)⟩, raw ω̇(L); normalised by fixed
+  physical scales (:mod:`flexarm_planner.observation`);
+* action a ∈ [−1, 1]; θ̇_d = θ̇_max·a held over the step (θ̇_max = 5 deg/s),
+  θ_d = ∫θ̇_d, θ̈_d = 0; θ_d starts at θ(0);
+* reward R = W_e|e_T| + W_θ̇|θ̇| + W_ω̇|ω̇_dyn(L)| + R_reach + R_failure with the
+  paper's weights, **in degrees, deg/s and cm/s** (the paper prints no units;
+  these make the paper's three reach thresholds "0.1" one consistent set:
+  |e_T| < 0.1°, |θ̇| < 0.1°/s, |ω̇(L)| < 0.1 cm/s = 1 mm/s, the last
+  ≈ 0.1 mm of residual amplitude at the 1.55 Hz first mode);
+* the vibration term and the reach test use the *dynamic* tip rate
+  ω̇_dyn = ω̇(L) − ω_s'(θ)θ̇ (ω_s the static sag, ≈ −0.117 m·cos θ): the raw
+  rate of a vibration-free 5 deg/s move is ≈ 1 cm/s from the changing static
+  sag alone (DESIGN.md), which is not vibration and would make the reach test
+  depend on speed;
+* reaching ends the episode (terminated, +200); leaving [0°, 90°] at any
+  1 ms sample ends it (terminated, −200); 300 steps truncate it;
+* random θ(0), θ_T uniform in [0°, 90°] (at least ``min_move_deg`` apart);
+  domain randomisation ±10 % (uniform) on L, M, I_m, ρA (via ρ) and EI (via E)
+  per arm per episode; the beam mass m = ρA·L follows from ρA and L (the
+  paper lists m separately, but it is not an independent parameter of the
+  beam). The PDE controller keeps the nominal parameters.
+
+Seeding: arm i of a VecEnv seeded with s draws from ``np.random.default_rng(s + i)``,
+exactly as a single :class:`FlexArmEnv` seeded with s + i, so the two agree
+step by step (tested).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+
+from flexarm_model import ArmParams, load_params
+
+from . import observation as obsmod
+from .closed_loop import BatchClosedLoop
+
+RANDOMISED = ("L", "M", "I_m", "rho", "E")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Environment settings (``env:`` section of the training config)."""
+
+    n_modes: int = 3                 # the paper simulates three modes
+    plant_dt_s: float = 1e-3         # 1 kHz controller and plant step
+    planner_dt_s: float = 0.1        # 10 Hz decisions
+    max_episode_steps: int = 300
+    theta_dot_max_deg_s: float = 5.0
+    theta_min_deg: float = 0.0
+    theta_max_deg: float = 90.0
+    min_move_deg: float = 1.0
+    w_e_per_deg: float = -5e-3
+    w_theta_dot_per_deg_s: float = -1e-3
+    w_omega_dot_per_cm_s: float = -0.3
+    r_reach: float = 200.0
+    r_failure: float = -200.0
+    reach_e_T_deg: float = 0.1
+    reach_theta_dot_deg_s: float = 0.1
+    reach_omega_dot_cm_s: float = 0.1
+    randomise_fraction: float = 0.1
+    controller: str = "pde"
+    params_file: str = ""            # "" = the rig (flexarm_model/config/rig.yaml)
+
+    def __post_init__(self) -> None:
+        checks = {
+            "n_modes": self.n_modes >= 1, "plant_dt_s": self.plant_dt_s > 0,
+            "planner_dt_s": self.planner_dt_s >= self.plant_dt_s,
+            "max_episode_steps": self.max_episode_steps >= 1,
+            "theta_dot_max_deg_s": self.theta_dot_max_deg_s > 0,
+            "theta range": 0 <= self.theta_min_deg < self.theta_max_deg <= 90,
+            "min_move_deg": 0 <= self.min_move_deg < self.theta_max_deg - self.theta_min_deg,
+            "randomise_fraction": 0 <= self.randomise_fraction < 0.5,
+            "reach thresholds": min(self.reach_e_T_deg, self.reach_theta_dot_deg_s, self.reach_omega_dot_cm_s) > 0,
+            "controller": self.controller in ("pde", "pid"),
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"invalid env config: {', '.join(bad)} ({self})")
+        ratio = self.planner_dt_s / self.plant_dt_s
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError("planner_dt_s must be a whole number of plant steps")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.planner_dt_s / self.plant_dt_s))
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "EnvConfig":
+        d = dict(d or {})
+        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown env config key(s) {sorted(unknown)}")
+        return cls(**d)
+
+
+def nominal_params(cfg: EnvConfig) -> ArmParams:
+    return load_params(cfg.params_file or None)
+
+
+def randomise_params(p: ArmParams, rng: np.random.Generator, fraction: float) -> ArmParams:
+    """±fraction uniform on L, M, I_m, ρ (→ ρA) and E (→ EI)."""
+    f = rng.uniform(1.0 - fraction, 1.0 + fraction, size=len(RANDOMISED))
+    return p.scaled(**dict(zip(RANDOMISED, f)))
+
+
+class _ArmTask:
+    """The batched task core shared by the single env and the VecEnv."""
+
+    def __init__(self, n: int, cfg: EnvConfig) -> None:
+        self.cfg = cfg
+        self.n = n
+        self.nominal = nominal_params(cfg)
+        self.loop = BatchClosedLoop([self.nominal] * n, self.nominal, controller=cfg.controller,
+                                    n_modes=cfg.n_modes, dt_s=cfg.plant_dt_s)
+        self.rngs = [np.random.default_rng() for _ in range(n)]
+        self.theta_T = np.zeros(n)
+        self.theta_d = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.static_gain = self.loop.static_tip_gain()
+        self.lo = math.radians(cfg.theta_min_deg)
+        self.hi = math.radians(cfg.theta_max_deg)
+        self.theta_dot_max = math.radians(cfg.theta_dot_max_deg_s)
+        self.episode_params: list[ArmParams] = [self.nominal] * n
+        self._tau_axis = np.arange(cfg.substeps) * cfg.plant_dt_s
+
+    def seed_arm(self, i: int, seed: int | None) -> None:
+        self.rngs[i] = np.random.default_rng(seed)
+
+    def reset_arm(self, i: int, options: dict | None = None) -> None:
+        rng, cfg = self.rngs[i], self.cfg
+        options = options or {}
+        p = randomise_params(self.nominal, rng, cfg.randomise_fraction) if cfg.randomise_fraction > 0 else self.nominal
+        if "params" in options:
+            p = options["params"]
+        theta0 = rng.uniform(self.lo, self.hi)
+        theta_T = rng.uniform(self.lo, self.hi)
+        while abs(theta_T - theta0) < math.radians(cfg.min_move_deg):
+            theta_T = rng.uniform(self.lo, self.hi)
+        theta0 = float(options.get("theta0", theta0))
+        theta_T = float(options.get("theta_T", theta_T))
+        self.loop.set_params(i, p)
+        self.episode_params[i] = p
+        self.static_gain[i] = self.loop.batch._static_tip_gain[i]
+        self.loop.reset_arm(i, theta0)
+        self.theta_T[i] = theta_T
+        self.theta_d[i] = theta0
+        self.steps[i] = 0
+
+    def observe(self, o=None) -> np.ndarray:
+        o = o if o is not None else self.loop.outputs()
+        return obsmod.normalise(obsmod.build_state(self.theta_T, o.theta, o.theta_dot, self.loop.tau,
+                                                   o.tip_deflection, o.tip_deflection_rate))
+
+    def dynamic_rate(self, o) -> np.ndarray:
+        """ω̇_dyn = ω̇(L) − ω_s'(θ)θ̇ with ω_s = −g_s cos θ [m/s]."""
+        return o.tip_deflection_rate - self.static_gain * np.sin(o.theta) * o.theta_dot
+
+    def step(self, actions: np.ndarray):
+        cfg = self.cfg
+        a = np.clip(np.asarray(actions, dtype=float).reshape(self.n), -1.0, 1.0)
+        a = np.where(np.isfinite(a), a, 0.0)  # a NaN action holds θ_d (SB3 never sends one)
+        v = self.theta_dot_max * a
+        theta_d = self.theta_d[:, None] + v[:, None] * self._tau_axis[None, :]
+        vel = np.repeat(v[:, None], cfg.substeps, axis=1)
+        res = self.loop.advance(theta_d, vel, np.zeros_like(vel))
+        self.theta_d = self.theta_d + v * cfg.planner_dt_s
+        self.steps += 1
+        o = res["outputs"]
+        e_T_deg = np.degrees(self.theta_T - o.theta)
+        theta_dot_deg_s = np.degrees(o.theta_dot)
+        omega_dot_cm_s = 100.0 * self.dynamic_rate(o)
+        failed = (res["theta_min"] < self.lo) | (res["theta_max"] > self.hi) | ~res["finite"]
+        reached = ((np.abs(e_T_deg) < cfg.reach_e_T_deg) & (np.abs(theta_dot_deg_s) < cfg.reach_theta_dot_deg_s)
+                   & (np.abs(omega_dot_cm_s) < cfg.reach_omega_dot_cm_s) & ~failed)
+        reward = (cfg.w_e_per_deg * np.abs(e_T_deg) + cfg.w_theta_dot_per_deg_s * np.abs(theta_dot_deg_s)
+                  + cfg.w_omega_dot_per_cm_s * np.abs(omega_dot_cm_s)
+                  + np.where(reached, cfg.r_reach, 0.0) + np.where(failed, cfg.r_failure, 0.0))
+        reward = np.where(np.isfinite(reward), reward, cfg.r_failure)
+        terminated = reached | failed
+        truncated = (self.steps >= cfg.max_episode_steps) & ~terminated
+        obs = self.observe(o)
+        obs = np.where(np.isfinite(obs), obs, 0.0).astype(np.float32)
+        info = {"reached": reached, "failed": failed, "e_T_deg": e_T_deg, "omega_dot_dyn_cm_s": omega_dot_cm_s}
+        return obs, reward.astype(np.float64), terminated, truncated, info
+
+
+def _spaces():
+    obs = spaces.Box(-obsmod.CLIP, obsmod.CLIP, shape=(len(obsmod.STATE_NAMES),), dtype=np.float32)
+    act = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+    return obs, act
+
+
+class FlexArmEnv(gym.Env):
+    """One arm (gymnasium API). ``reset(options=...)`` accepts ``theta0``, ``theta_T`` [rad] and ``params``."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, config: EnvConfig | dict | None = None) -> None:
+        super().__init__()
+        self.cfg = config if isinstance(config, EnvConfig) else EnvConfig.from_dict(config)
+        self.observation_space, self.action_space = _spaces()
+        self.task = _ArmTask(1, self.cfg)
+        self.render_mode = None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.task.seed_arm(0, seed)
+        self.task.reset_arm(0, options)
+        return self.task.observe()[0], {}
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.task.step(np.asarray(action, dtype=float).reshape(1))
+        return (obs[0], float(r[0]), bool(term[0]), bool(trunc[0]),
+                {k: (bool(v[0]) if v.dtype == bool else float(v[0])) for k, v in info.items()})
+
+
+class FlexArmVecEnv(VecEnv):
+    """N arms stepped in one vectorised call (not a loop over envs), SB3 auto-reset semantics."""
+
+    def __init__(self, num_envs: int, config: EnvConfig | dict | None = None, seed: int | None = None) -> None:
+        self.cfg = config if isinstance(config, EnvConfig) else EnvConfig.from_dict(config)
+        self.render_mode = None
+        obs_space, act_space = _spaces()
+        self.task = _ArmTask(int(num_envs), self.cfg)
+        super().__init__(int(num_envs), obs_space, act_space)
+        self._actions = np.zeros(self.num_envs)
+        self._episode_returns = np.zeros(self.num_envs)
+        self._episode_lengths = np.zeros(self.num_envs, dtype=np.int64)
+        if seed is not None:
+            self.seed(seed)
+
+    def seed(self, seed: int | None = None):
+        seeds = [None if seed is None else int(seed) + i for i in range(self.num_envs)]
+        self._seeds = list(seeds)
+        return seeds
+
+    def reset(self):
+        for i in range(self.num_envs):
+            if self._seeds[i] is not None:
+                self.task.seed_arm(i, self._seeds[i])
+            self.task.reset_arm(i, self._options[i] or None)
+        self._reset_seeds()
+        self._reset_options()
+        self._episode_returns[:] = 0.0
+        self._episode_lengths[:] = 0
+        self.reset_infos = [{} for _ in range(self.num_envs)]
+        return self.task.observe()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs)
+
+    def step_wait(self):
+        obs, rew, term, trunc, info = self.task.step(self._actions)
+        self._episode_returns += rew
+        self._episode_lengths += 1
+        dones = term | trunc
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        for i in np.flatnonzero(dones):
+            infos[i] = {
+                "terminal_observation": obs[i].copy(),
+                "TimeLimit.truncated": bool(trunc[i]),
+                "episode": {"r": float(self._episode_returns[i]), "l": int(self._episode_lengths[i])},
+                "is_success": bool(info["reached"][i]),
+                "failed": bool(info["failed"][i]),
+            }
+            self.task.reset_arm(i)
+            obs[i] = self.task.observe()[i]
+            self._episode_returns[i] = 0.0
+            self._episode_lengths[i] = 0
+        return obs, rew.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        idx = self._get_indices(indices)
+        if attr_name == "render_mode":
+            return [None for _ in idx]
+        if not hasattr(self, attr_name):
+            raise AttributeError(attr_name)
+        return [getattr(self, attr_name) for _ in idx]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        raise AttributeError(f"FlexArmVecEnv has no per-env method {method_name!r}")
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    def _get_indices(self, indices) -> Sequence[int]:
+        if indices is None:
+            return range(self.num_envs)
+        if isinstance(indices, int):
+            return [indices]
+        return list(indices)

@@ -1,0 +1,326 @@
+"""``flexarm evaluate``: every planner × controller combination on a fixed, seeded set of moves.
+
+    flexarm evaluate [--policy STEM] [--seed 2024] [--n-random 4] [--out docs/results]
+
+Combinations: PID+CPT, PDE+CPT, PDE+ZV, PDE+ZVD, PDE+SAC. Moves: 10°→80°
+(raise), 80°→10° (lower) and ``--n-random`` random pairs (≥ 10° apart),
+each on the nominal plant and on a plant whose L, M, I_m, ρ (ρA), E (EI) are
+perturbed by seeded uniform ±10 % factors (the controllers keep the nominal
+values). Simulation in-process, all arms of a controller batched in one
+:class:`~flexarm_planner.closed_loop.BatchClosedLoop`; ideal sensing (the
+paper's simulation setting). Each run lasts the CPT duration 1.5·|Δ|/θ̇_max
+plus ``--settle-s`` for every planner, so all planners of a move are
+judged on the same window.
+
+Metrics from :mod:`flexarm_model.metrics` (one definition for evaluate,
+analyze and reproduce): RMSE of ω̇(L) raw and dynamic (minus the static-sag
+rate), max |ω(L) − ω_s(θ)| during and after the move, settling time (|e_T| ≤
+0.1° and |ω_dyn| ≤ 1 mm for good), tracking RMSE θ_d − θ, peak |τ|, hub work
+∫|τθ̇|dt. Writes ``evaluation.md`` (tables, verdict, the command) and
+``evaluation.csv`` (one row per combination × move).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from flexarm_model import ArmParams, load_params
+from flexarm_model import metrics as fm
+
+from .closed_loop import BatchClosedLoop
+from .env import RANDOMISED
+from .planners import Observation, cubic_duration_s, make_planner
+
+COMBOS = (("pid", "cpt"), ("pde", "cpt"), ("pde", "zv"), ("pde", "zvd"), ("pde", "sac"))
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    name: str
+    group: str            # raise / lower / random
+    theta0: float         # rad
+    theta_T: float        # rad
+    perturbed: bool
+    params: ArmParams
+    factors: dict
+
+
+def build_cases(nominal: ArmParams, seed: int, n_random: int, fraction: float = 0.1) -> list[Case]:
+    rng = np.random.default_rng(seed)
+    pairs = [("raise 10->80", "raise", 10.0, 80.0), ("lower 80->10", "lower", 80.0, 10.0)]
+    for k in range(n_random):
+        while True:
+            a, b = rng.uniform(0.0, 90.0, size=2)
+            if abs(a - b) >= 10.0:
+                break
+        pairs.append((f"random {a:.1f}->{b:.1f}", "random", float(a), float(b)))
+    cases = []
+    for name, group, a, b in pairs:
+        cases.append(Case(name, group, math.radians(a), math.radians(b), False, nominal, {}))
+        f = dict(zip(RANDOMISED, (float(x) for x in rng.uniform(1 - fraction, 1 + fraction, len(RANDOMISED)))))
+        cases.append(Case(name + " perturbed", group, math.radians(a), math.radians(b), True,
+                          nominal.scaled(**f), f))
+    return cases
+
+
+def simulate(controller: str, planners: list[str], cases: list[Case], nominal: ArmParams, policy,
+             n_modes: int, settle_s: float, plant_dt_s: float = 1e-3) -> list[dict]:
+    """Run every (planner, case) pair under one controller, batched. Returns per-run logs."""
+    arms = [(pk, c) for pk in planners for c in cases]
+    loop = BatchClosedLoop([c.params for _, c in arms], nominal, controller=controller, n_modes=n_modes,
+                           dt_s=plant_dt_s)
+    B = len(arms)
+    loop.reset_all(np.array([c.theta0 for _, c in arms]))
+    sub = int(round(0.1 / plant_dt_s))
+    objs = [make_planner(pk, params=nominal, policy=policy, n_samples=sub) for pk, _ in arms]
+    horizons = np.array([cubic_duration_s(c.theta_T - c.theta0) + settle_s for _, c in arms])
+    n_int = int(math.ceil(horizons.max() / 0.1))
+    keys = ("theta", "theta_dot", "tip_deflection", "tip_deflection_rate", "torque")
+    logs = {k: np.empty((B, n_int * sub), dtype=np.float64) for k in keys + ("theta_d",)}
+    o = loop.outputs()
+    for i, (pl, (_, c)) in enumerate(zip(objs, arms)):
+        pl.reset(c.theta0, c.theta_T, Observation(o.theta[i], o.theta_dot[i], loop.tau[i], o.tip_deflection[i],
+                                                  o.tip_deflection_rate[i]))
+    td = np.empty((B, sub))
+    tdd = np.empty((B, sub))
+    tddd = np.empty((B, sub))
+    for k in range(n_int):
+        o = loop.outputs()
+        for i, pl in enumerate(objs):
+            seg = pl.step(Observation(o.theta[i], o.theta_dot[i], loop.tau[i], o.tip_deflection[i],
+                                      o.tip_deflection_rate[i]))
+            td[i], tdd[i], tddd[i] = seg.theta_d[:-1], seg.theta_d_dot[:-1], seg.theta_d_ddot[:-1]
+        r = loop.advance(td, tdd, tddd, record=True)
+        sl = slice(k * sub, (k + 1) * sub)
+        for key in keys:
+            logs[key][:, sl] = r["logs"][key]
+        logs["theta_d"][:, sl] = td
+    gains = loop.static_tip_gain()
+    runs = []
+    for i, (pk, c) in enumerate(arms):
+        n = int(round(horizons[i] / plant_dt_s))
+        runs.append({"controller": controller, "planner": pk, "case": c, "static_gain": float(gains[i]),
+                     "t": np.arange(n) * plant_dt_s, **{k: logs[k][i, :n].copy() for k in logs}})
+    return runs
+
+
+def static_model(gain: float):
+    """ω_s(θ) = −g_s cos θ with its θ-derivative (what fm.compute_metrics uses for ω̇_dyn)."""
+    def f(theta):
+        return -gain * np.cos(np.asarray(theta, dtype=float))
+    f.derivative = lambda theta: gain * np.sin(np.asarray(theta, dtype=float))  # type: ignore[attr-defined]
+    return f
+
+
+def run_metrics(run: dict) -> dict:
+    c: Case = run["case"]
+    m = fm.compute_metrics(run["t"], run["theta"], theta_dot=run["theta_dot"], theta_d=run["theta_d"],
+                           theta_T=np.full(run["t"].size, c.theta_T), tip_deflection=run["tip_deflection"],
+                           tip_deflection_rate=run["tip_deflection_rate"], torque=run["torque"],
+                           static_tip_deflection=static_model(run["static_gain"]))
+    mv = m.moves[0] if m.moves else None
+    return {
+        "combo": f"{run['controller'].upper()}+{run['planner'].upper()}",
+        "controller": run["controller"], "planner": run["planner"], "case": c.name, "group": c.group,
+        "perturbed": c.perturbed, "theta0_deg": round(math.degrees(c.theta0), 3),
+        "theta_T_deg": round(math.degrees(c.theta_T), 3), "duration_s": m.duration,
+        "rmse_tip_rate_dynamic_m_s": m.tip_rate_rmse_dynamic, "rmse_tip_rate_raw_m_s": m.tip_rate_rmse_raw,
+        "max_dyn_deflection_during_mm": 1e3 * mv.max_dynamic_deflection_during if mv else float("nan"),
+        "max_dyn_deflection_after_mm": 1e3 * mv.max_dynamic_deflection_after if mv else float("nan"),
+        "settling_time_s": mv.settling_time if mv else float("nan"),
+        "motion_end_s": mv.motion_end_time if mv else float("nan"),
+        "final_error_deg": mv.final_error_deg if mv else float("nan"),
+        "tracking_rmse_deg": m.tracking_rmse_deg, "peak_torque_N_m": m.peak_torque,
+        "hub_work_J": m.hub_work_abs,
+    }
+
+
+def _mean(rows, key):
+    v = np.array([r[key] for r in rows], dtype=float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if v.size else float("nan")
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    out = []
+    for ctrl, pk in COMBOS:
+        sel = [r for r in rows if r["controller"] == ctrl and r["planner"] == pk]
+        if not sel:
+            continue
+        unsettled = sum(1 for r in sel if not math.isfinite(r["settling_time_s"]))
+        out.append({
+            "combo": sel[0]["combo"], "n": len(sel), "unsettled": unsettled,
+            **{k: _mean(sel, k) for k in ("rmse_tip_rate_dynamic_m_s", "rmse_tip_rate_raw_m_s",
+                                          "max_dyn_deflection_during_mm", "max_dyn_deflection_after_mm",
+                                          "settling_time_s", "tracking_rmse_deg", "peak_torque_N_m",
+                                          "hub_work_J", "final_error_deg")},
+        })
+    return out
+
+
+def _fmt(v, spec):
+    return "n/a" if not (isinstance(v, (int, float)) and math.isfinite(v)) else format(v, spec)
+
+
+def verdict(rows: list[dict]) -> tuple[bool, str]:
+    """SAC must beat CPT (PDE) and ZVD on dynamic ω̇(L) RMSE without settling later, move by move."""
+    by = {}
+    for r in rows:
+        by[(r["combo"], r["case"])] = r
+    cases = sorted({r["case"] for r in rows})
+    lines, ok_all = [], True
+    for ref in ("PDE+CPT", "PDE+ZVD"):
+        better = later = unsettled = 0
+        for c in cases:
+            s, b = by.get(("PDE+SAC", c)), by.get((ref, c))
+            if s is None or b is None:
+                continue
+            better += s["rmse_tip_rate_dynamic_m_s"] < b["rmse_tip_rate_dynamic_m_s"]
+            ts, tb = s["settling_time_s"], b["settling_time_s"]
+            if not math.isfinite(ts):
+                unsettled += 1
+            elif math.isfinite(tb) and ts > tb:
+                later += 1
+        ok = better == len(cases) and later == 0 and unsettled == 0
+        ok_all &= ok
+        lines.append(f"- vs {ref}: lower dynamic ω̇(L) RMSE on {better}/{len(cases)} moves; "
+                     f"settles later on {later}, never settles on {unsettled} → "
+                     f"**{'beats it' if ok else 'does not beat it'}**")
+    return ok_all, "\n".join(lines)
+
+
+def write_outputs(rows, summary, out_dir: Path, command: str, meta: dict, note: str) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / "evaluation.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(rows)
+    ok, vtext = verdict(rows)
+    L = [f"# Planner × controller evaluation (simulation)", "",
+         f"Produced by: `{command}`", "",
+         f"Plant: flexarm_model, {meta['n_modes']} clamped–tip-mass modes, 1 kHz, ideal torque and ideal sensing; "
+         f"{meta['n_cases']} moves ({meta['n_moves']} angle pairs, each nominal and ±10 % perturbed, seed "
+         f"{meta['seed']}); window per move = CPT duration + {meta['settle_s']:g} s. SAC policy: "
+         f"`{meta['policy']}` ({meta['policy_info']}). Wall time {meta['wall_s']:.0f} s.", "",
+         "Vibration columns: *dyn* = ω(L) minus the static sag at the current θ (and its rate), "
+         "*raw* = ω̇(L) as simulated (contains the ≈ mm/s static-sag rate of any move). "
+         "Settling: |e_T| ≤ 0.1° and |ω_dyn| ≤ 1 mm from then on (mean over settled moves; "
+         "'unsettled' counts moves that never settle in the window).", "",
+         "## Mean over all moves", "",
+         "| combination | RMSE ω̇ dyn [m/s] | RMSE ω̇ raw [m/s] | max ω_dyn during [mm] | max ω_dyn after [mm] "
+         "| settling [s] | unsettled | tracking RMSE [deg] | peak τ [N m] | hub work [J] | final error [deg] |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for s in summary:
+        L.append(f"| {s['combo']} | {_fmt(s['rmse_tip_rate_dynamic_m_s'], '.3e')} | "
+                 f"{_fmt(s['rmse_tip_rate_raw_m_s'], '.3e')} | {_fmt(s['max_dyn_deflection_during_mm'], '.2f')} | "
+                 f"{_fmt(s['max_dyn_deflection_after_mm'], '.2f')} | {_fmt(s['settling_time_s'], '.1f')} | "
+                 f"{s['unsettled']}/{s['n']} | {_fmt(s['tracking_rmse_deg'], '.4f')} | "
+                 f"{_fmt(s['peak_torque_N_m'], '.0f')} | {_fmt(s['hub_work_J'], '.0f')} | "
+                 f"{_fmt(s['final_error_deg'], '.3f')} |")
+    L += ["", "## RMSE of dynamic ω̇(L) [m/s] per move", "",
+          "| move | " + " | ".join(s["combo"] for s in summary) + " |",
+          "|---|" + "---|" * len(summary)]
+    for case in dict.fromkeys(r["case"] for r in rows):
+        cells = []
+        for s in summary:
+            r = next((x for x in rows if x["combo"] == s["combo"] and x["case"] == case), None)
+            cells.append(_fmt(r["rmse_tip_rate_dynamic_m_s"], ".2e") if r else "")
+        L.append(f"| {case} | " + " | ".join(cells) + " |")
+    L += ["", "## Settling time [s] per move", "",
+          "| move | " + " | ".join(s["combo"] for s in summary) + " |",
+          "|---|" + "---|" * len(summary)]
+    for case in dict.fromkeys(r["case"] for r in rows):
+        cells = []
+        for s in summary:
+            r = next((x for x in rows if x["combo"] == s["combo"] and x["case"] == case), None)
+            cells.append(_fmt(r["settling_time_s"], ".1f") if r else "")
+        L.append(f"| {case} | " + " | ".join(cells) + " |")
+    L += ["", "## Verdict: does PDE+SAC beat PDE+CPT and PDE+ZVD?", "", vtext, "",
+          f"Overall: **{'yes' if ok else 'no'}**.", ""]
+    if note:
+        L += ["## Note", "", note, ""]
+    L += ["Per-move figures: `evaluation.csv` next to this file."]
+    (out_dir / "evaluation.md").write_text("\n".join(L) + "\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="flexarm evaluate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy", type=Path, default=None, help="policy stem (default: the shipped policy)")
+    ap.add_argument("--backend", default="auto", choices=("auto", "onnxruntime", "torch"))
+    ap.add_argument("--seed", type=int, default=2024, help="seed of the random moves and perturbations")
+    ap.add_argument("--n-random", type=int, default=4, help="random angle pairs (besides the raise and lower)")
+    ap.add_argument("--settle-s", type=float, default=20.0, help="window after the CPT duration [s]")
+    ap.add_argument("--n-modes", type=int, default=4, help="modes of the simulated plant")
+    ap.add_argument("--params", type=Path, default=None, help="nominal arm parameters (default: the rig)")
+    ap.add_argument("--out", type=Path, default=Path("docs/results"), help="directory for evaluation.md/.csv")
+    ap.add_argument("--combos", default="all",
+                    help="comma list, e.g. pde+cpt,pde+sac (default: all five)")
+    ap.add_argument("--note", default="", help="text for the note section (or @file)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.n_random < 0 or not (args.settle_s > 0) or args.n_modes < 1:
+        print("flexarm evaluate: --n-random >= 0, --settle-s > 0, --n-modes >= 1 required", file=sys.stderr)
+        return 2
+    combos = list(COMBOS) if args.combos == "all" else [tuple(c.strip().lower().split("+")) for c in
+                                                         args.combos.split(",")]
+    for c in combos:
+        if c not in COMBOS:
+            print(f"flexarm evaluate: unknown combination {'+'.join(c)}; known: "
+                  f"{', '.join('+'.join(x) for x in COMBOS)}", file=sys.stderr)
+            return 2
+    nominal = load_params(args.params)
+    cases = build_cases(nominal, args.seed, args.n_random)
+    policy, policy_info, policy_name = None, "not used", "-"
+    if any(p == "sac" for _, p in combos):
+        from .policy import PolicyLoadError, default_policy_stem, load_metadata, load_policy
+        stem = args.policy or default_policy_stem()
+        try:
+            policy = load_policy(stem, args.backend)
+            _, meta = load_metadata(stem)
+        except PolicyLoadError as exc:
+            print(f"flexarm evaluate: {exc}", file=sys.stderr)
+            return 1
+        policy_name = str(stem)
+        policy_info = (f"{policy.backend}, {meta.get('total_timesteps', '?')} training steps, seed "
+                       f"{meta.get('seed', '?')}, commit {meta.get('commit', '?')}")
+    t0 = time.monotonic()
+    rows = []
+    for ctrl in ("pid", "pde"):
+        pks = [p for c, p in combos if c == ctrl]
+        if not pks:
+            continue
+        for run in simulate(ctrl, pks, cases, nominal, policy, args.n_modes, args.settle_s):
+            rows.append(run_metrics(run))
+        print(f"flexarm evaluate: {ctrl.upper()} with {', '.join(pks)} done ({time.monotonic() - t0:.0f} s)",
+              file=sys.stderr)
+    summary = summarise(rows)
+    note = args.note
+    if note.startswith("@"):
+        note = Path(note[1:]).read_text()
+    command = "flexarm evaluate " + " ".join(sys.argv[1:] if argv is None else argv)
+    meta = {"n_modes": args.n_modes, "n_cases": len(cases), "n_moves": len(cases) // 2, "seed": args.seed,
+            "settle_s": args.settle_s, "policy": policy_name, "policy_info": policy_info,
+            "wall_s": time.monotonic() - t0}
+    write_outputs(rows, summary, args.out, command.strip(), meta, note)
+    for s in summary:
+        print(f"{s['combo']:8s} rmse_dyn {s['rmse_tip_rate_dynamic_m_s']:.3e} raw {s['rmse_tip_rate_raw_m_s']:.3e} "
+              f"settle {s['settling_time_s']:.1f} s (unsettled {s['unsettled']}/{s['n']}) "
+              f"track {s['tracking_rmse_deg']:.4f} deg peak_tau {s['peak_torque_N_m']:.0f}")
+    ok, vtext = verdict(rows)
+    print(vtext)
+    print(f"flexarm evaluate: wrote {args.out / 'evaluation.md'} and {args.out / 'evaluation.csv'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

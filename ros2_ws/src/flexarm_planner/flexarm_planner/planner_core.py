@@ -1,0 +1,183 @@
+"""The planner node's logic without ROS: inputs, target handling, staleness, one tick.
+
+The node (:mod:`flexarm_planner.planner_node`) only converts messages and
+calls this; the tests drive it directly.
+
+* Measurements arrive with their receive time; a non-finite value is
+  dropped (counted) rather than used, so a corrupt message never becomes a
+  state the policy acts on.
+* ``request_target`` validates θ_T (finite, inside [0°, 90°]); a refused target
+  changes nothing — an ongoing move continues, a resting arm stays put —
+  and the refusal is returned for the log and the diagnostics.
+* ``tick`` returns the next 0.1 s of θ_d. With no target yet, or when an input
+  the planner needs is stale (older than ``stale_timeout_s``) or missing,
+  it returns a *hold* segment (θ_d constant at its last value, zero velocity
+  and acceleration): a planner in doubt stops the reference where it is and
+  reports an error, it never extrapolates. Before the first joint state it
+  returns nothing (there is no safe angle to hold yet).
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import time
+from typing import Callable
+
+import numpy as np
+
+from .planners import (PLANNER_DT_S, THETA_DOT_MAX_RAD_S, Observation, Planner, PlannerError, Segment,
+                       make_planner, validate_angle)
+
+OK, WARN, ERROR = 0, 1, 2
+
+
+@dataclasses.dataclass
+class _Sample:
+    value: tuple
+    t_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class TickResult:
+    segment: Segment | None
+    state: str            # waiting | idle | moving | settled | holding
+    level: int            # OK / WARN / ERROR
+    message: str
+
+
+class PlannerCore:
+    """State machine of the planner node (ROS-free)."""
+
+    def __init__(self, kind: str, params=None, policy: Callable | None = None, stale_timeout_s: float = 0.5,
+                 dt_s: float = PLANNER_DT_S, n_points: int = 10,
+                 theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S, shaper_mode: str = "clamped") -> None:
+        if not (math.isfinite(stale_timeout_s) and stale_timeout_s > 0):
+            raise PlannerError(f"stale_timeout_s must be > 0, got {stale_timeout_s}")
+        self.kind = str(kind).lower()
+        self.stale_timeout_s = float(stale_timeout_s)
+        self.dt_s = float(dt_s)
+        self.n_points = int(n_points)
+        self.planner: Planner = make_planner(self.kind, params=params, policy=policy, shaper_mode=shaper_mode,
+                                             dt_s=dt_s, n_samples=n_points, theta_dot_max_rad_s=theta_dot_max_rad_s)
+        self.joint: _Sample | None = None    # (θ, θ̇, effort)
+        self.tip: _Sample | None = None      # (ω(L), ω̇(L))
+        self.torque: _Sample | None = None   # (τ,)
+        self._tip_prev: tuple[float, float] | None = None
+        self.theta_hold = float("nan")       # θ_d when not moving [rad]
+        self.theta_T = float("nan")
+        self.moving = False
+        self.dropped = collections.Counter()
+        self.last_refusal = ""
+        self.ticks = 0
+        self.latencies_s: collections.deque = collections.deque(maxlen=200)
+
+    # ----------------------------------------------------------------- inputs
+    def on_joint_state(self, theta: float, theta_dot: float, effort: float, t_s: float) -> bool:
+        vals = (float(theta), float(theta_dot), float(effort))
+        if not all(math.isfinite(v) for v in vals[:2]):
+            self.dropped["joint_states"] += 1
+            return False
+        self.joint = _Sample(vals, t_s)
+        if not math.isfinite(self.theta_hold):
+            # First angle seen: the reference holds here until a target arrives.
+            self.theta_hold = min(max(vals[0], 0.0), math.pi / 2)
+        return True
+
+    def on_tip_deflection(self, deflection: float, rate: float | None, t_s: float) -> bool:
+        w = float(deflection)
+        if not math.isfinite(w):
+            self.dropped["tip_deflection"] += 1
+            return False
+        if rate is None or not math.isfinite(float(rate)):
+            # No rate in the message: backward difference of successive positions.
+            if self._tip_prev is not None and t_s > self._tip_prev[1]:
+                rate = (w - self._tip_prev[0]) / (t_s - self._tip_prev[1])
+            else:
+                rate = float("nan")
+        self._tip_prev = (w, t_s)
+        self.tip = _Sample((w, float(rate)), t_s)
+        return True
+
+    def on_torque(self, tau: float, t_s: float) -> bool:
+        if not math.isfinite(float(tau)):
+            self.dropped["torque_command"] += 1
+            return False
+        self.torque = _Sample((float(tau),), t_s)
+        return True
+
+    # ----------------------------------------------------------------- target
+    def request_target(self, theta_T, now_s: float) -> tuple[bool, str]:
+        """Start a move to θ_T [rad]; returns (accepted, message)."""
+        try:
+            target = validate_angle("target angle", theta_T)
+        except PlannerError as exc:
+            self.last_refusal = f"refused target: {exc}; nothing moves"
+            return False, self.last_refusal
+        if not math.isfinite(self.theta_hold) or self.joint is None:
+            self.last_refusal = "refused target: no /joint_states received yet; nothing moves"
+            return False, self.last_refusal
+        start = self.current_theta_d()
+        self.planner.reset(start, target, self._observation())
+        self.theta_T = target
+        self.moving = True
+        return True, (f"move {math.degrees(start):.2f} deg -> {math.degrees(target):.2f} deg "
+                      f"with planner {self.kind}")
+
+    def current_theta_d(self) -> float:
+        if self.moving and self.kind == "sac":
+            return float(self.planner.theta_d)
+        return self.theta_hold
+
+    # ------------------------------------------------------------------- tick
+    def _stale(self, now_s: float) -> list[str]:
+        need = {"joint_states": self.joint}
+        if self.kind == "sac":
+            need.update({"tip_deflection": self.tip, "torque_command": self.torque})
+        return [name for name, s in need.items() if s is None or now_s - s.t_s > self.stale_timeout_s]
+
+    def _observation(self) -> Observation:
+        j = self.joint.value if self.joint else (math.nan,) * 3
+        w = self.tip.value if self.tip else (math.nan, math.nan)
+        tau = self.torque.value[0] if self.torque else math.nan
+        return Observation(j[0], j[1], tau, w[0], w[1])
+
+    def _hold(self, now_s: float) -> Segment:
+        tau = np.linspace(0.0, self.dt_s, self.n_points + 1)
+        return Segment(tau, np.full_like(tau, self.theta_hold), np.zeros_like(tau), np.zeros_like(tau))
+
+    def tick(self, now_s: float) -> TickResult:
+        self.ticks += 1
+        if not math.isfinite(self.theta_hold):
+            return TickResult(None, "waiting", WARN, "waiting for /joint_states")
+        if not self.moving:
+            return TickResult(self._hold(now_s), "idle", OK, "holding; no target")
+        stale = self._stale(now_s)
+        if stale:
+            self.theta_hold = self.current_theta_d()
+            if self.kind == "sac":
+                self.planner.theta_d = self.theta_hold
+            return TickResult(self._hold(now_s), "holding", ERROR,
+                              f"input(s) stale or missing: {', '.join(stale)} "
+                              f"(> {self.stale_timeout_s:g} s): holding theta_d at "
+                              f"{math.degrees(self.theta_hold):.3f} deg")
+        t0 = time.perf_counter()
+        try:
+            seg = self.planner.step(self._observation())
+        except PlannerError as exc:
+            self.theta_hold = self.current_theta_d()
+            return TickResult(self._hold(now_s), "holding", ERROR, f"{exc}: holding theta_d")
+        self.latencies_s.append(time.perf_counter() - t0)
+        seg = Segment(seg.t - seg.t[0], seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot)
+        self.theta_hold = float(seg.theta_d[-1])
+        if self.kind != "sac" and self.planner.done():
+            self.moving = False
+            self.theta_hold = self.theta_T
+            return TickResult(seg, "settled", OK, f"move done at {math.degrees(self.theta_T):.2f} deg")
+        return TickResult(seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg")
+
+    def latency_percentiles_us(self) -> tuple[float, float]:
+        if not self.latencies_s:
+            return math.nan, math.nan
+        a = np.array(self.latencies_s) * 1e6
+        return float(np.percentile(a, 50)), float(np.percentile(a, 99))

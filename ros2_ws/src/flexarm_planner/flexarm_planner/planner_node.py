@@ -1,0 +1,269 @@
+"""``ros2 run flexarm_planner sac_planner``: the 10 Hz motion planner node.
+
+Subscribes ``/joint_states`` (θ, θ̇), ``/tip_deflection`` (ω(L), ω̇(L)),
+``/torque_command`` (τ) and ``/target_angle`` (θ_T [rad]); publishes
+``/desired_trajectory`` (θ_d, θ̇_d, θ̈_d over the next interval, joint
+``theta``) at ``rate_hz`` and ``/diagnostics`` at 1 Hz (and at once on a
+refusal or a fault). Parameter ``planner``: ``sac`` (the exported ONNX policy,
+onnxruntime with torch as fallback), ``cpt``, ``zv`` or ``zvd``. The logic
+lives in :class:`flexarm_planner.planner_core.PlannerCore`.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import rclpy
+from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, DurabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from .planner_core import ERROR, OK, WARN, PlannerCore
+from .planners import PlannerError, planner_kinds
+from .policy import PolicyLoadError
+
+NODE_NAME = "sac_planner"
+
+
+def _desc(text: str, *, read_only: bool = False, frange=None, irange=None) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=text, read_only=read_only)
+    if frange:
+        d.floating_point_range = [FloatingPointRange(from_value=frange[0], to_value=frange[1], step=0.0)]
+    if irange:
+        d.integer_range = [IntegerRange(from_value=irange[0], to_value=irange[1], step=1)]
+    return d
+
+
+def _validate(name: str, value) -> str | None:
+    """Reason to refuse a parameter value, or None."""
+    if name == "planner" and value not in planner_kinds():
+        return f"planner must be one of {list(planner_kinds())}, got {value!r}"
+    if name == "backend" and value not in ("auto", "onnxruntime", "torch"):
+        return f"backend must be auto, onnxruntime or torch, got {value!r}"
+    if name == "shaper_mode" and value not in ("clamped", "pinned"):
+        return f"shaper_mode must be clamped or pinned, got {value!r}"
+    if name in ("rate_hz", "stale_timeout_s", "theta_dot_max_deg_s") and not (
+            isinstance(value, float) and math.isfinite(value) and value > 0):
+        return f"{name} must be a finite number > 0, got {value!r}"
+    if name == "theta_dot_max_deg_s" and value > 5.0:
+        return f"theta_dot_max_deg_s must be <= 5 deg/s (the policy's training limit), got {value}"
+    if name == "n_points" and not (isinstance(value, int) and 1 <= value <= 1000):
+        return f"n_points must be an integer in [1, 1000], got {value!r}"
+    return None
+
+
+class SacPlannerNode(Node):
+    """Planner node: one planner (by parameter) behind one interface."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        p = {
+            "planner": ("sac", _desc("planner: sac | cpt | zv | zvd (changed only while no move is running)")),
+            "policy_path": ("", _desc("stem or .onnx/.json of the exported policy; '' = the shipped policy",
+                                      read_only=True)),
+            "backend": ("auto", _desc("policy runtime: auto (onnxruntime, else torch) | onnxruntime | torch",
+                                      read_only=True)),
+            "params_file": ("", _desc("arm parameters for shaper tuning; '' = the rig (flexarm_model)",
+                                      read_only=True)),
+            "shaper_mode": ("clamped", _desc("mode the ZV/ZVD shapers are tuned to: clamped | pinned",
+                                             read_only=True)),
+            "rate_hz": (10.0, _desc("planner rate [Hz]; the policy was trained at 10 Hz", read_only=True,
+                                    frange=(1.0, 50.0))),
+            "n_points": (10, _desc("trajectory points per interval (plus the start point)", read_only=True,
+                                   irange=(1, 1000))),
+            "stale_timeout_s": (0.5, _desc("an input older than this [s] holds theta_d", frange=(0.01, 10.0))),
+            "theta_dot_max_deg_s": (5.0, _desc("maximum desired joint speed [deg/s]", read_only=True,
+                                               frange=(0.1, 5.0))),
+        }
+        for name, (default, desc) in p.items():
+            self.declare_parameter(name, default, desc)
+        values = {name: self.get_parameter(name).value for name in p}
+        for name, v in values.items():
+            reason = _validate(name, v)
+            if reason:
+                raise ValueError(f"parameter refused at start: {reason}")
+        if values["planner"] == "sac" and abs(values["rate_hz"] - 10.0) > 1e-9:
+            raise ValueError(f"parameter refused at start: planner 'sac' runs at the 10 Hz it was trained at, "
+                             f"got rate_hz={values['rate_hz']}")
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        from flexarm_model import load_params
+        self.arm_params = load_params(values["params_file"] or None)
+        self.rate_hz = float(values["rate_hz"])
+        self.policy = None
+        self.backend = "-"
+        self._policy_args = (values["policy_path"], values["backend"])
+        self.core = self._make_core(values["planner"], values)
+
+        qos_sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+        qos_cmd = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                             durability=DurabilityPolicy.VOLATILE)
+        # Sensors: best effort accepts both reliable and best-effort publishers.
+        self.create_subscription(JointState, "/joint_states", self._on_joint_states, qos_sensor)
+        self.create_subscription(JointState, "/tip_deflection", self._on_tip, qos_sensor)
+        self.create_subscription(Float64, "/torque_command", self._on_torque, qos_sensor)
+        self.create_subscription(Float64, "/target_angle", self._on_target, qos_cmd)
+        self.pub_traj = self.create_publisher(JointTrajectory, "/desired_trajectory", qos_cmd)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.last = None
+        self.create_timer(1.0 / self.rate_hz, self._tick)
+        self.create_timer(1.0, self._publish_diagnostics)
+        self.get_logger().info(
+            f"planner '{self.core.kind}' at {self.rate_hz:g} Hz (policy backend: {self.backend})")
+
+    # -------------------------------------------------------------- set-up
+    def _load_policy(self):
+        if self.policy is None:
+            from .policy import default_policy_stem, load_policy
+            path, backend = self._policy_args
+            stem = Path(path) if path else default_policy_stem()
+            self.policy = load_policy(stem, backend)
+            self.backend = self.policy.backend
+        return self.policy
+
+    def _make_core(self, kind: str, values: dict) -> PlannerCore:
+        policy = self._load_policy() if kind == "sac" else None
+        return PlannerCore(kind, params=self.arm_params, policy=policy,
+                           stale_timeout_s=float(values["stale_timeout_s"]), dt_s=1.0 / float(values["rate_hz"]),
+                           n_points=int(values["n_points"]),
+                           theta_dot_max_rad_s=math.radians(float(values["theta_dot_max_deg_s"])),
+                           shaper_mode=values["shaper_mode"])
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for prm in params:
+            reason = _validate(prm.name, prm.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            if prm.name == "planner" and prm.value != self.core.kind:
+                if prm.value == "sac" and abs(self.rate_hz - 10.0) > 1e-9:
+                    return SetParametersResult(successful=False, reason="planner 'sac' needs rate_hz = 10")
+                if self.core.moving:
+                    return SetParametersResult(successful=False,
+                                               reason="planner cannot change while a move is running")
+                try:
+                    values = {n: self.get_parameter(n).value for n in
+                              ("stale_timeout_s", "rate_hz", "n_points", "theta_dot_max_deg_s", "shaper_mode")}
+                    new = self._make_core(prm.value, values)
+                except Exception as exc:  # a missing policy must refuse the change, not kill the node
+                    return SetParametersResult(successful=False, reason=f"cannot switch to {prm.value}: {exc}")
+                # Carry the measurements and the held angle over.
+                new.joint, new.tip, new.torque, new.theta_hold = (self.core.joint, self.core.tip,
+                                                                  self.core.torque, self.core.theta_hold)
+                self.core = new
+                self.get_logger().info(f"planner switched to '{prm.value}'")
+            if prm.name == "stale_timeout_s":
+                self.core.stale_timeout_s = float(prm.value)
+        return SetParametersResult(successful=True)
+
+    # -------------------------------------------------------------- inputs
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        try:
+            i = list(msg.name).index("theta") if msg.name else 0
+            theta = msg.position[i]
+            theta_dot = msg.velocity[i] if len(msg.velocity) > i else math.nan
+            effort = msg.effort[i] if len(msg.effort) > i else math.nan
+        except (ValueError, IndexError):
+            self.core.dropped["joint_states"] += 1
+            return
+        self.core.on_joint_state(theta, theta_dot, effort, self._now())
+
+    def _on_tip(self, msg: JointState) -> None:
+        if not msg.position:
+            self.core.dropped["tip_deflection"] += 1
+            return
+        rate = msg.velocity[0] if msg.velocity else None
+        self.core.on_tip_deflection(msg.position[0], rate, self._now())
+
+    def _on_torque(self, msg: Float64) -> None:
+        self.core.on_torque(msg.data, self._now())
+
+    def _on_target(self, msg: Float64) -> None:
+        ok, text = self.core.request_target(msg.data, self._now())
+        if ok:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().error(text)
+            self._publish_diagnostics(ERROR, text)
+
+    # ---------------------------------------------------------------- tick
+    def _tick(self) -> None:
+        res = self.core.tick(self._now())
+        if res.level == ERROR and (self.last is None or self.last.message != res.message):
+            self.get_logger().error(res.message)
+            self._publish_diagnostics(ERROR, res.message)
+        self.last = res
+        if res.segment is None:
+            return
+        msg = JointTrajectory()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.header.frame_id = "base_link"
+        msg.joint_names = ["theta"]
+        seg = res.segment
+        for k in range(seg.t.size):
+            pt = JointTrajectoryPoint()
+            pt.positions = [float(seg.theta_d[k])]
+            pt.velocities = [float(seg.theta_d_dot[k])]
+            pt.accelerations = [float(seg.theta_d_ddot[k])]
+            ns = int(round(float(seg.t[k]) * 1e9))
+            pt.time_from_start = Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+            msg.points.append(pt)
+        self.pub_traj.publish(msg)
+
+    def _publish_diagnostics(self, level: int | None = None, message: str | None = None) -> None:
+        st = DiagnosticStatus()
+        st.name = f"{self.get_name()}: planner"
+        st.hardware_id = "flexarm"
+        res = self.last
+        lvl = level if level is not None else (res.level if res else WARN)
+        st.level = bytes([{OK: 0, WARN: 1, ERROR: 2}[lvl]])
+        st.message = message or (res.message if res else "starting")
+        p50, p99 = self.core.latency_percentiles_us()
+        kv = {
+            "planner": self.core.kind, "backend": self.backend, "state": res.state if res else "starting",
+            "theta_T_deg": f"{math.degrees(self.core.theta_T):.3f}",
+            "theta_d_deg": f"{math.degrees(self.core.current_theta_d()):.3f}",
+            "last_refusal": self.core.last_refusal or "-",
+            "dropped_inputs": ", ".join(f"{k}={v}" for k, v in self.core.dropped.items()) or "0",
+            "step_latency_p50_us": f"{p50:.1f}", "step_latency_p99_us": f"{p99:.1f}",
+        }
+        st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [st]
+        self.pub_diag.publish(arr)
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SacPlannerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, PlannerError, PolicyLoadError) as exc:
+        # Refused configuration: say why and exit non-zero (no traceback).
+        import sys
+        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
+        if node is not None:
+            node.destroy_node()
+            node = None
+        rclpy.try_shutdown()
+        raise SystemExit(2)
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,385 @@
+"""Motion planners behind one interface (ROS-free).
+
+Every planner produces the desired joint trajectory θ_d(t) for the PDE (or
+PID) controller, one 0.1 s planner interval at a time:
+
+    planner.reset(theta0, theta_T, observation)   # start a move θ0 → θ_T [rad]
+    seg = planner.step(observation)               # the next 0.1 s
+    seg.t, seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot   # [s], [rad], [rad/s], [rad/s^2]
+
+``seg.t`` is the time since ``reset`` of each sample (``n_samples + 1``
+points from the start to the end of the interval, both included, so that a
+controller interpolating the segments sees no gap).
+
+Planners:
+
+* :class:`CubicPlanner` — the paper's cubic polynomial trajectory (CPT),
+  θ_d = θ0 + Δ(3s² − 2s³), s = t/T, zero velocity at both ends. Its peak
+  velocity is 1.5·Δ/T (at s = ½), so the duration is T = 1.5·|Δ|/θ̇_max: the
+  CPT just reaches the planner's speed limit θ̇_max = 5 deg/s, as the SAC
+  planner's action bound does (``min_duration_s`` keeps tiny moves from
+  becoming steps).
+* :class:`ShapedCubicPlanner` — classical input shaping (ZV or ZVD) of that
+  CPT: θ_d = Σ A_k θ_cpt(t − t_k). The impulses are a convex combination, so
+  the shaped path never exceeds θ̇_max or leaves [θ0, θ_T]; it ends
+  ``shaper.duration`` later. Tuned from the first mode (ω_n, ζ).
+* :class:`SACPlanner` — the trained policy: θ̇_d = θ̇_max·a held over the
+  interval, θ_d = ∫θ̇_d (paper eqs. 25–27), θ̈_d = 0.
+"""
+from __future__ import annotations
+
+import abc
+import dataclasses
+import math
+from typing import Callable, Sequence
+
+import numpy as np
+
+#: Planner interval [s] (10 Hz, paper Table "Parameters of the DRL agent").
+PLANNER_DT_S = 0.1
+#: Maximum desired joint speed [rad/s] (paper: 5 deg/s).
+THETA_DOT_MAX_RAD_S = math.radians(5.0)
+#: The joint's operating range [rad] (paper: [0°, 90°]).
+THETA_MIN_RAD = 0.0
+THETA_MAX_RAD = math.pi / 2
+
+
+@dataclasses.dataclass(frozen=True)
+class Observation:
+    """What a planner may look at each interval (all SI, radians).
+
+    Field names follow the paper's state s_t (eq. 24) minus e_T, which the
+    planner forms from its target.
+    """
+
+    theta: float = float("nan")                 # θ [rad]
+    theta_dot: float = float("nan")             # θ̇ [rad/s]
+    torque: float = float("nan")                # τ, hub torque [N m]
+    tip_deflection: float = float("nan")        # ω(L) [m]
+    tip_deflection_rate: float = float("nan")   # ω̇(L) [m/s]
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.theta, self.theta_dot, self.torque,
+                         self.tip_deflection, self.tip_deflection_rate], dtype=float)
+
+    def is_finite(self) -> bool:
+        return bool(np.all(np.isfinite(self.as_array())))
+
+
+@dataclasses.dataclass(frozen=True)
+class Segment:
+    """The desired trajectory over one planner interval."""
+
+    t: np.ndarray             # time since reset [s]
+    theta_d: np.ndarray       # [rad]
+    theta_d_dot: np.ndarray   # [rad/s]
+    theta_d_ddot: np.ndarray  # [rad/s^2]
+
+
+class PlannerError(ValueError):
+    """A planner was asked for something it must refuse (the message says why)."""
+
+
+def validate_angle(name: str, value: float, lo: float = THETA_MIN_RAD, hi: float = THETA_MAX_RAD) -> float:
+    """Return ``value`` as float or raise :class:`PlannerError` (non-finite or outside [lo, hi])."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise PlannerError(f"{name} must be a number in rad, got {value!r}") from None
+    if not math.isfinite(v):
+        raise PlannerError(f"{name} must be finite, got {v}")
+    if not lo <= v <= hi:
+        raise PlannerError(
+            f"{name} = {v:.6g} rad ({math.degrees(v):.3f} deg) is outside "
+            f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg")
+    return v
+
+
+class Planner(abc.ABC):
+    """One interface for every planner (see the module docstring)."""
+
+    name = "planner"
+
+    def __init__(self, dt_s: float = PLANNER_DT_S, n_samples: int = 10,
+                 theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S) -> None:
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise PlannerError(f"dt_s must be > 0, got {dt_s}")
+        if int(n_samples) < 1:
+            raise PlannerError(f"n_samples must be >= 1, got {n_samples}")
+        if not (math.isfinite(theta_dot_max_rad_s) and theta_dot_max_rad_s > 0):
+            raise PlannerError(f"theta_dot_max_rad_s must be > 0, got {theta_dot_max_rad_s}")
+        self.dt_s = float(dt_s)
+        self.n_samples = int(n_samples)
+        self.theta_dot_max_rad_s = float(theta_dot_max_rad_s)
+        self.t_s = 0.0              # time since reset at the start of the next interval
+        self.theta0 = float("nan")
+        self.theta_T = float("nan")
+        self.active = False
+
+    def reset(self, theta0: float, theta_T: float, observation: Observation | None = None) -> None:
+        """Start a move from θ0 to θ_T [rad]; both must lie in [0°, 90°]."""
+        self.theta0 = validate_angle("theta0", theta0)
+        self.theta_T = validate_angle("theta_T (target angle)", theta_T)
+        self.t_s = 0.0
+        self.active = True
+        self._reset(observation)
+
+    def _reset(self, observation: Observation | None) -> None:  # pragma: no cover - hook
+        pass
+
+    def _times(self) -> np.ndarray:
+        return self.t_s + np.linspace(0.0, self.dt_s, self.n_samples + 1)
+
+    def step(self, observation: Observation | None = None) -> Segment:
+        """The desired trajectory over the next interval; advances the clock by dt."""
+        if not self.active:
+            raise PlannerError(f"{self.name}: step() before reset()")
+        seg = self._step(observation)
+        self.t_s += self.dt_s
+        return seg
+
+    @abc.abstractmethod
+    def _step(self, observation: Observation | None) -> Segment:
+        ...
+
+    @abc.abstractmethod
+    def done(self) -> bool:
+        """True once θ_d has come to rest at θ_T for good."""
+
+
+# --------------------------------------------------------------------------- CPT
+
+def cubic_duration_s(delta_rad: float, theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S,
+                     min_duration_s: float = 1.0) -> float:
+    """Duration of the CPT whose peak speed 1.5·|Δ|/T equals θ̇_max."""
+    return max(1.5 * abs(delta_rad) / theta_dot_max_rad_s, min_duration_s)
+
+
+def cubic_trajectory(t: np.ndarray, theta0: np.ndarray, theta_T: np.ndarray,
+                     duration_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """θ, θ̇, θ̈ of the CPT at times t (broadcasts; held at θ_T after T, at θ0 before 0)."""
+    t = np.asarray(t, dtype=float)
+    T = np.asarray(duration_s, dtype=float)
+    d = np.asarray(theta_T, dtype=float) - np.asarray(theta0, dtype=float)
+    s = np.clip(t / T, 0.0, 1.0)
+    inside = (t > 0.0) & (t < T)
+    pos = np.asarray(theta0) + d * (3.0 * s ** 2 - 2.0 * s ** 3)
+    vel = np.where(inside, d * (6.0 * s - 6.0 * s ** 2) / T, 0.0)
+    acc = np.where(inside, d * (6.0 - 12.0 * s) / T ** 2, 0.0)
+    return pos, vel, acc
+
+
+class CubicPlanner(Planner):
+    """The paper's cubic polynomial trajectory between two angles."""
+
+    name = "cpt"
+
+    def __init__(self, min_duration_s: float = 1.0, **kw) -> None:
+        super().__init__(**kw)
+        if not (math.isfinite(min_duration_s) and min_duration_s > 0):
+            raise PlannerError(f"min_duration_s must be > 0, got {min_duration_s}")
+        self.min_duration_s = float(min_duration_s)
+        self.duration_s = float("nan")
+
+    def _reset(self, observation: Observation | None) -> None:
+        self.duration_s = cubic_duration_s(self.theta_T - self.theta0, self.theta_dot_max_rad_s,
+                                           self.min_duration_s)
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """θ_d, θ̇_d, θ̈_d at times t since reset."""
+        return cubic_trajectory(t, self.theta0, self.theta_T, self.duration_s)
+
+    @property
+    def total_duration_s(self) -> float:
+        return self.duration_s
+
+    def _step(self, observation: Observation | None) -> Segment:
+        t = self._times()
+        return Segment(t, *self.sample(t))
+
+    def done(self) -> bool:
+        return self.active and self.t_s >= self.total_duration_s
+
+
+# ------------------------------------------------------------------ input shaping
+
+@dataclasses.dataclass(frozen=True)
+class InputShaper:
+    """Impulse sequence (amplitudes sum to 1) at times ``times_s``."""
+
+    kind: str
+    amplitudes: np.ndarray
+    times_s: np.ndarray
+    omega_n_rad_s: float
+    zeta: float
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times_s[-1])
+
+    @classmethod
+    def design(cls, kind: str, omega_n_rad_s: float, zeta: float) -> "InputShaper":
+        """ZV or ZVD shaper for a mode of natural frequency ω_n and damping ratio ζ.
+
+        K = exp(−ζπ/√(1−ζ²)), damped half period T_d/2 = π/(ω_n√(1−ζ²))
+        (Singer & Seering 1990): ZV = [1, K]/(1+K) at [0, T_d/2];
+        ZVD = [1, 2K, K²]/(1+K)² at [0, T_d/2, T_d].
+        """
+        kind = str(kind).lower()
+        if not (math.isfinite(omega_n_rad_s) and omega_n_rad_s > 0):
+            raise PlannerError(f"shaper frequency must be > 0 rad/s, got {omega_n_rad_s}")
+        if not (math.isfinite(zeta) and 0 <= zeta < 1):
+            raise PlannerError(f"shaper damping ratio must be in [0, 1), got {zeta}")
+        wd = omega_n_rad_s * math.sqrt(1.0 - zeta ** 2)
+        half = math.pi / wd
+        K = math.exp(-zeta * math.pi / math.sqrt(1.0 - zeta ** 2))
+        if kind == "zv":
+            a = np.array([1.0, K]) / (1.0 + K)
+            t = np.array([0.0, half])
+        elif kind == "zvd":
+            a = np.array([1.0, 2.0 * K, K * K]) / (1.0 + K) ** 2
+            t = np.array([0.0, half, 2.0 * half])
+        else:
+            raise PlannerError(f"unknown shaper kind {kind!r} (zv or zvd)")
+        return cls(kind, a, t, float(omega_n_rad_s), float(zeta))
+
+    def residual_vibration(self, omega_rad_s: float, zeta: float | None = None) -> float:
+        """Residual vibration ratio V(ω) of the shaper on a mode (1 = unshaped)."""
+        z = self.zeta if zeta is None else zeta
+        wd = omega_rad_s * math.sqrt(1.0 - z ** 2)
+        tn = self.times_s[-1]
+        w = self.amplitudes * np.exp(-z * omega_rad_s * (tn - self.times_s))
+        return float(math.hypot(np.sum(w * np.cos(wd * self.times_s)), np.sum(w * np.sin(wd * self.times_s))))
+
+
+class ShapedCubicPlanner(CubicPlanner):
+    """ZV/ZVD input shaping of the CPT."""
+
+    def __init__(self, shaper: InputShaper, **kw) -> None:
+        super().__init__(**kw)
+        self.shaper = shaper
+        self.name = shaper.kind
+
+    def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        pos = np.zeros_like(t)
+        vel = np.zeros_like(t)
+        acc = np.zeros_like(t)
+        for a, tk in zip(self.shaper.amplitudes, self.shaper.times_s):
+            p, v, ac = cubic_trajectory(t - tk, self.theta0, self.theta_T, self.duration_s)
+            pos += a * p
+            vel += a * v
+            acc += a * ac
+        return pos, vel, acc
+
+    @property
+    def total_duration_s(self) -> float:
+        return self.duration_s + self.shaper.duration_s
+
+
+def first_mode(params, mode: str = "clamped") -> tuple[float, float]:
+    """(ω_n [rad/s], ζ) of the mode the shaper is tuned to.
+
+    ``clamped``: the first clamped–tip-mass mode of ``flexarm_model.modes``
+    (hub held fixed). Under the PDE controller the hub is held stiffly
+    (K_p = 12000 N m/rad against a link stiffness of order 3EI/L·L² ≈ 1e4
+    N m/rad at the tip): docs/planner.md gives the ring frequency measured
+    in closed loop, which is what this must match.
+    ``pinned``: the hub-free (pinned, I_m) first mode from a modal model with
+    the hub inertia, for reference.
+    """
+    from flexarm_model.modes import clamped_tip_mass_modes
+    modes = clamped_tip_mass_modes(params, 1)
+    if mode == "clamped":
+        return float(modes.omega[0]), float(params.zeta)
+    if mode == "pinned":
+        # Free hub: the coupled hub+modes mass matrix [[J, b], [b, 1]] with
+        # J = I_m + ∫ρA x² + M L², b = ∫ρA x φ + M L φ(L); stiffness diag(0, ω²).
+        J = params.I_m + params.rigid_inertia
+        b = float(modes.rhoA_x_int[0] + params.M * params.L * modes.tip[0])
+        w1 = float(modes.omega[0])
+        # det(K − λ M) = 0 with K = diag(0, w1²): λ = w1² J / (J − b²)
+        return math.sqrt(w1 ** 2 * J / (J - b * b)), float(params.zeta)
+    raise PlannerError(f"unknown mode {mode!r} (clamped or pinned)")
+
+
+# -------------------------------------------------------------------------- SAC
+
+class SACPlanner(Planner):
+    """Runs a trained policy: θ̇_d = θ̇_max·a over each interval, θ_d = ∫θ̇_d.
+
+    ``policy`` maps the raw physical state s_t (see :mod:`flexarm_planner.observation`)
+    to θ̇_d [rad/s] (the exported ONNX graph includes normalisation, tanh and
+    scaling). θ_d is kept inside [0°, 90°] as a safety net: the policy was
+    trained to stay inside (R_failure), so this only acts on a fault.
+    """
+
+    name = "sac"
+
+    def __init__(self, policy: Callable[[np.ndarray], np.ndarray], **kw) -> None:
+        super().__init__(**kw)
+        self.policy = policy
+        self.theta_d = float("nan")
+        self.last_theta_d_dot = 0.0
+        self._rest_intervals = 0
+
+    def _reset(self, observation: Observation | None) -> None:
+        # θ_d starts at θ0: the measured angle at rest (as in training) or, when
+        # re-targeted mid-move, the current θ_d, so θ_d never steps.
+        self.theta_d = self.theta0
+        self.last_theta_d_dot = 0.0
+        self._rest_intervals = 0
+
+    def _step(self, observation: Observation | None) -> Segment:
+        from .observation import build_state
+        if observation is None or not observation.is_finite():
+            raise PlannerError("sac: the observation is missing or not finite")
+        s = build_state(self.theta_T, observation.theta, observation.theta_dot, observation.torque,
+                        observation.tip_deflection, observation.tip_deflection_rate)
+        v = float(np.asarray(self.policy(s[None, :].astype(np.float32))).reshape(-1)[0])
+        if not math.isfinite(v):
+            raise PlannerError("sac: the policy returned a non-finite velocity")
+        v = min(max(v, -self.theta_dot_max_rad_s), self.theta_dot_max_rad_s)
+        tau = np.linspace(0.0, self.dt_s, self.n_samples + 1)
+        pos = self.theta_d + v * tau
+        vel = np.full_like(tau, v)
+        clipped = (pos < THETA_MIN_RAD) | (pos > THETA_MAX_RAD)
+        pos = np.clip(pos, THETA_MIN_RAD, THETA_MAX_RAD)
+        vel[clipped] = 0.0
+        self.theta_d = float(pos[-1])
+        self.last_theta_d_dot = v
+        self._rest_intervals = self._rest_intervals + 1 if abs(v) < 1e-3 * self.theta_dot_max_rad_s else 0
+        return Segment(self.t_s + tau, pos, vel, np.zeros_like(tau))
+
+    def done(self) -> bool:
+        return self.active and abs(self.theta_d - self.theta_T) < math.radians(0.1) and self._rest_intervals > 0
+
+
+def make_planner(kind: str, params=None, policy=None, shaper_mode: str = "clamped",
+                 shaper_omega_rad_s: float | None = None, shaper_zeta: float | None = None,
+                 **kw) -> Planner:
+    """Build a planner by name: ``cpt``, ``zv``, ``zvd`` or ``sac``.
+
+    The shapers are tuned from ``params`` (an ``ArmParams``) via
+    :func:`first_mode`, unless ``shaper_omega_rad_s``/``shaper_zeta`` are given.
+    """
+    kind = str(kind).lower()
+    if kind == "cpt":
+        return CubicPlanner(**kw)
+    if kind in ("zv", "zvd"):
+        if shaper_omega_rad_s is None or shaper_zeta is None:
+            if params is None:
+                raise PlannerError(f"{kind}: need the arm parameters (or an explicit frequency) to tune the shaper")
+            w, z = first_mode(params, shaper_mode)
+            shaper_omega_rad_s = w if shaper_omega_rad_s is None else shaper_omega_rad_s
+            shaper_zeta = z if shaper_zeta is None else shaper_zeta
+        return ShapedCubicPlanner(InputShaper.design(kind, float(shaper_omega_rad_s), float(shaper_zeta)), **kw)
+    if kind == "sac":
+        if policy is None:
+            raise PlannerError("sac: need a policy")
+        return SACPlanner(policy, **kw)
+    raise PlannerError(f"unknown planner {kind!r}: one of cpt, zv, zvd, sac")
+
+
+def planner_kinds() -> Sequence[str]:
+    return ("cpt", "zv", "zvd", "sac")

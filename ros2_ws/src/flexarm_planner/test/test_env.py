@@ -1,0 +1,110 @@
+"""The training environment: API, batched == single, reward and termination by hand."""
+import math
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_checker import check_env
+
+from flexarm_model import ArmModel, load_params
+from flexarm_planner import observation as obsmod
+from flexarm_planner.env import EnvConfig, FlexArmEnv, FlexArmVecEnv, randomise_params
+
+FAST = {"n_modes": 2}
+
+
+def test_check_env():
+    check_env(FlexArmEnv(FAST), warn=True, skip_render_check=True)
+
+
+def test_batched_env_equals_single_env_step_by_step():
+    n, seed = 3, 42
+    vec = FlexArmVecEnv(n, FAST, seed=seed)
+    obs_v = vec.reset()
+    singles = [FlexArmEnv(FAST) for _ in range(n)]
+    obs_s = np.array([e.reset(seed=seed + i)[0] for i, e in enumerate(singles)])
+    np.testing.assert_array_equal(obs_v, obs_s)
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        a = rng.uniform(-1, 1, size=(n, 1)).astype(np.float32)
+        ov, rv, dv, _ = vec.step(a)
+        for i, e in enumerate(singles):
+            o, r, term, trunc, _ = e.step(a[i])
+            np.testing.assert_allclose(ov[i], o, rtol=0, atol=1e-6)
+            assert rv[i] == pytest.approx(r, rel=1e-5, abs=1e-5)
+            assert bool(dv[i]) == (term or trunc)
+
+
+def test_randomisation_within_ten_percent_and_fresh_per_episode():
+    p = load_params()
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        q = randomise_params(p, rng, 0.1)
+        for name in ("L", "M", "I_m", "rho", "E"):
+            assert 0.9 * getattr(p, name) <= getattr(q, name) <= 1.1 * getattr(p, name)
+        assert 0.9 <= q.rhoA / p.rhoA <= 1.1 and 0.9 <= q.EI / p.EI <= 1.1
+    env = FlexArmEnv(FAST)
+    env.reset(seed=3)
+    p1 = env.task.episode_params[0]
+    env.reset()
+    assert env.task.episode_params[0] != p1
+
+
+def test_reward_terms_by_hand_and_holding_still_at_target_reaches():
+    cfg = EnvConfig(n_modes=2, randomise_fraction=0.0)
+    env = FlexArmEnv(cfg)
+    th0 = math.radians(30.0)
+    env.reset(seed=0, options={"theta0": th0, "theta_T": th0 + math.radians(0.05)})
+    # a = 0: theta_d stays at theta0; the arm starts at rest in equilibrium, so it is already "reached"
+    obs, r, term, trunc, info = env.step(np.zeros(1, dtype=np.float32))
+    o = env.task.loop.outputs()
+    e_deg = math.degrees(env.task.theta_T[0] - o.theta[0])
+    gain = ArmModel(load_params(), n_modes=2).matrices.static_tip_gain
+    wdyn = o.tip_deflection_rate[0] - gain * math.sin(o.theta[0]) * o.theta_dot[0]
+    expected = (-5e-3 * abs(e_deg) - 1e-3 * abs(math.degrees(o.theta_dot[0])) - 0.3 * abs(100 * wdyn) + 200.0)
+    assert term and not trunc and info["reached"]
+    assert r == pytest.approx(expected, rel=1e-9)
+    # the observation is the normalised raw state
+    raw = obsmod.build_state(env.task.theta_T[0], o.theta[0], o.theta_dot[0], env.task.loop.tau[0],
+                             o.tip_deflection[0], o.tip_deflection_rate[0])
+    np.testing.assert_allclose(obs, obsmod.normalise(raw), atol=1e-6)
+
+
+def test_leaving_the_range_fails_with_penalty():
+    env = FlexArmEnv(EnvConfig(n_modes=2, randomise_fraction=0.0))
+    env.reset(seed=0, options={"theta0": math.radians(0.2), "theta_T": math.radians(45.0)})
+    total, term, info = 0.0, False, {}
+    for _ in range(20):
+        _, r, term, trunc, info = env.step(-np.ones(1, dtype=np.float32))   # full speed down
+        total += r
+        if term:
+            break
+    assert term and info["failed"] and not info["reached"]
+    assert r < -199.0
+
+
+def test_truncation_after_max_steps_and_autoreset():
+    vec = FlexArmVecEnv(2, {"n_modes": 2, "max_episode_steps": 3}, seed=5)
+    vec.reset()
+    for k in range(3):
+        obs, rew, done, infos = vec.step(np.zeros((2, 1), dtype=np.float32))
+    for i in range(2):
+        if done[i] and not infos[i].get("is_success"):
+            assert infos[i]["TimeLimit.truncated"] is True
+            assert "terminal_observation" in infos[i] and infos[i]["episode"]["l"] == 3
+    assert vec.task.steps.max() <= 1
+
+
+def test_nan_action_holds_and_nothing_nonfinite_comes_out():
+    vec = FlexArmVecEnv(2, FAST, seed=1)
+    vec.reset()
+    obs, rew, done, _ = vec.step(np.array([[np.nan], [np.inf]], dtype=np.float32))
+    assert np.all(np.isfinite(obs)) and np.all(np.isfinite(rew))
+
+
+def test_invalid_config_refused():
+    with pytest.raises(ValueError):
+        EnvConfig(n_modes=0)
+    with pytest.raises(ValueError):
+        EnvConfig.from_dict({"no_such_key": 1})
+    with pytest.raises(ValueError):
+        EnvConfig(planner_dt_s=0.1005)

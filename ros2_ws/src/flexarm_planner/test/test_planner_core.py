@@ -1,0 +1,122 @@
+"""The planner node's core: refusal of bad targets, staleness, holding."""
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from flexarm_model import load_params
+from flexarm_planner.planner_core import ERROR, OK, PlannerCore
+from flexarm_planner.planners import THETA_DOT_MAX_RAD_S
+
+P = load_params()
+
+
+def _core(kind="cpt", policy=None):
+    c = PlannerCore(kind, params=P, policy=policy, stale_timeout_s=0.5)
+    return c
+
+
+def _feed(c, t, theta=0.5):
+    c.on_joint_state(theta, 0.0, 800.0, t)
+    c.on_tip_deflection(-0.08, 0.0, t)
+    c.on_torque(800.0, t)
+
+
+def test_waits_for_joint_states_and_refuses_targets_before():
+    c = _core()
+    assert c.tick(0.0).segment is None
+    ok, msg = c.request_target(0.3, 0.0)
+    assert not ok and "joint_states" in msg
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), -0.001, math.radians(90.01), 10.0])
+@pytest.mark.parametrize("kind", ["cpt", "zvd", "sac"])
+def test_bad_target_refused_nothing_moves(bad, kind):
+    policy = (lambda s: np.full((1, 1), THETA_DOT_MAX_RAD_S, np.float32)) if kind == "sac" else None
+    c = _core(kind, policy)
+    _feed(c, 0.0, theta=0.5)
+    before = c.tick(0.0)
+    ok, msg = c.request_target(bad, 0.05)
+    assert not ok and "refused" in msg and "nothing moves" in msg
+    assert c.last_refusal == msg
+    for k in range(5):
+        _feed(c, 0.1 * (k + 1), theta=0.5)
+        r = c.tick(0.1 * (k + 1))
+        assert r.state == "idle"
+        np.testing.assert_array_equal(r.segment.theta_d, before.segment.theta_d)
+        assert np.all(r.segment.theta_d_dot == 0.0)
+
+
+def test_refused_target_does_not_disturb_a_running_move():
+    c = _core("cpt")
+    _feed(c, 0.0)
+    assert c.request_target(0.8, 0.0)[0]
+    c.tick(0.0)
+    plan_t = c.planner.t_s
+    assert not c.request_target(float("nan"), 0.1)[0]
+    assert c.theta_T == 0.8 and c.moving and c.planner.t_s == plan_t
+    _feed(c, 0.1)
+    r = c.tick(0.1)
+    assert r.state == "moving" and r.segment.theta_d[-1] > 0.5
+
+
+def test_good_move_reaches_target_then_idles():
+    c = _core("cpt")
+    _feed(c, 0.0, theta=0.5)
+    assert c.request_target(0.6, 0.0)[0]
+    t, last = 0.0, None
+    for _ in range(200):
+        _feed(c, t)
+        last = c.tick(t)
+        t += 0.1
+        if last.state == "settled":
+            break
+    assert last.state == "settled" and last.segment.theta_d[-1] == pytest.approx(0.6)
+    r = c.tick(t)
+    assert r.state == "idle" and np.all(r.segment.theta_d == pytest.approx(0.6))
+
+
+def test_stale_inputs_hold_theta_d_and_report_error():
+    policy = lambda s: np.full((1, 1), THETA_DOT_MAX_RAD_S, np.float32)  # noqa: E731
+    c = _core("sac", policy)
+    _feed(c, 0.0)
+    assert c.request_target(1.0, 0.0)[0]
+    r1 = c.tick(0.0)
+    assert r1.level == OK and r1.segment.theta_d[-1] > r1.segment.theta_d[0]
+    c.on_joint_state(0.51, 0.0, 800.0, 0.1)  # tip and torque not refreshed
+    r2 = c.tick(0.9)
+    assert r2.level == ERROR and "tip_deflection" in r2.message and r2.state == "holding"
+    assert np.all(r2.segment.theta_d == pytest.approx(r1.segment.theta_d[-1]))
+    assert np.all(r2.segment.theta_d_dot == 0.0)
+    _feed(c, 1.0)
+    r3 = c.tick(1.0)                          # fresh again: continues from where it held
+    assert r3.level == OK and r3.segment.theta_d[0] == pytest.approx(r1.segment.theta_d[-1])
+
+
+def test_nonfinite_measurements_are_dropped_not_used():
+    c = _core("sac", lambda s: np.zeros((1, 1), np.float32))
+    _feed(c, 0.0)
+    assert not c.on_joint_state(float("nan"), 0.0, 0.0, 0.1)
+    assert not c.on_tip_deflection(float("inf"), 0.0, 0.1)
+    assert not c.on_torque(float("nan"), 0.1)
+    assert c.joint.value[0] == 0.5 and c.dropped["joint_states"] == 1
+
+
+def test_tip_rate_from_positions_when_message_has_none():
+    c = _core("sac", lambda s: np.zeros((1, 1), np.float32))
+    c.on_tip_deflection(-0.080, None, 1.0)
+    c.on_tip_deflection(-0.079, None, 1.001)
+    assert c.tip.value[1] == pytest.approx(1.0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(allow_nan=True, allow_infinity=True))
+def test_any_float_target_is_either_a_valid_move_or_refused(x):
+    c = _core("cpt")
+    _feed(c, 0.0)
+    ok, _ = c.request_target(x, 0.0)
+    assert ok == (math.isfinite(x) and 0.0 <= x <= math.pi / 2)
+    r = c.tick(0.0)
+    assert np.all(np.isfinite(r.segment.theta_d)) and np.all((r.segment.theta_d >= 0) &
+                                                              (r.segment.theta_d <= math.pi / 2))

@@ -1,0 +1,52 @@
+# Simulated plant (flexarm_sim plant). ROS 2 params file; every key is documented
+# by its parameter descriptor (see docs/sim.md) and validated at start and at run time.
+/**:
+  ros__parameters:
+    # Wire formats and linkage: keep equal to flexarm_driver/config/driver.yaml
+    # (the defaults of flexarm_driver.wire.WireConfig / flexarm_model.linkage).
+    wire.encoder_id: 385        # 0x181
+    wire.load_cell_id: 386      # 0x182
+    wire.valve_id: 528          # 0x210
+    wire.torque_id: 529         # 0x211
+    wire.encoder_counts_per_rev: 262144
+    linkage.kind: triangle
+    linkage.base_pivot: [0.29, -0.50]
+    linkage.link_pivot: [0.24, 0.0]
+
+plant:
+  ros__parameters:
+    actuator: torque          # torque (ideal, the paper's) | hydraulic
+    timing: realtime          # realtime | lockstep (publishes /clock)
+    rate_hz: 1000.0
+    n_modes: 4
+    theta0: 0.0               # start angle [rad], at rest in the gravity-deflected equilibrium
+    arm_params_file: ""       # empty = flexarm_model/config/rig.yaml
+    seed: 0
+    device_timeout: 0.05      # drive electronics' own watchdog [s]
+    lockstep_timeout: 1.0
+    hold_until_first_command: true  # torque drive holds the start pose until a first command
+    can.host: 127.0.0.1
+    can.port: 29536
+    can.channel: can0
+    tracker.host: 127.0.0.1
+    tracker.port: 29537
+    tracker.serial_link: ""   # e.g. /tmp/flexarm_tracker to also serve the serial line
+    latency.encoder: 0.0003
+    latency.load_cell: 0.0005
+    latency.tracker: 0.001
+    noise.encoder: 0.0
+    noise.encoder_velocity: 0.0002
+    noise.force: 5.0
+    noise.tracker: 1.5e-5
+    ground_truth.decimation: 1
+    ground_truth.full_decimation: 10
+    hydraulics.supply_pressure: 1.4e+7
+    fault.encoder_dropout: false
+    fault.encoder_frozen: false
+    fault.load_cell_dropout: false
+    fault.load_cell_frozen: false
+    fault.tracker_beam_interrupt: false
+    fault.tracker_dropout: false
+    fault.valve_stuck: false
+    fault.can_corrupt_rate: 0.0
+    fault.can_loss_rate: 0.0

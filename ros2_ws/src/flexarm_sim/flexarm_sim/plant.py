@@ -1,0 +1,312 @@
+"""ROS-free core of the simulated plant: arm + actuator + sensors + faults at the wire.
+
+:class:`PlantCore` owns one :class:`flexarm_model.ArmModel`, the actuator (ideal
+torque or :class:`flexarm_model.hydraulics.HydraulicActuator`), the emulated devices
+(encoder, load cell, tracker, valve/torque drive electronics) and the faults.  Each
+tick the node calls :meth:`sample` (sensor frames and tracker line for the current
+state), then :meth:`advance` (one step with the command the drive holds).  Command
+frames from the bus go to :meth:`on_command_frame` (any thread).
+
+Time ``t`` is whatever clock the node runs on (wall time in real time, sim time in
+lock-step); frames carry it as their sample time.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flexarm_driver.wire import (
+    WireConfig,
+    WireFormatError,
+    decode_torque,
+    decode_valve,
+    encode_encoder,
+    encode_load_cell,
+    encode_tracker_line,
+)
+from flexarm_model import ArmModel, ArmParams
+from flexarm_model.hydraulics import HydraulicActuator, HydraulicParams
+from flexarm_model.linkage import LinkageGeometry, moment_arm
+
+ACTUATORS = ("torque", "hydraulic")
+
+#: Faults that can be switched at run time (plant parameters ``fault.<name>``).
+BOOL_FAULTS = (
+    "encoder_dropout",        # encoder sends nothing
+    "encoder_frozen",         # encoder repeats its last frame (counter included)
+    "load_cell_dropout",
+    "load_cell_frozen",
+    "tracker_beam_interrupt",  # tracker sends BI lines (no position)
+    "tracker_dropout",         # tracker sends nothing
+    "valve_stuck",             # spool frozen where it is (hydraulic) / torque frozen (torque)
+)
+RATE_FAULTS = (
+    "can_corrupt_rate",  # probability a sensor frame has one bit flipped (fails its CRC)
+    "can_loss_rate",     # probability a sensor frame is lost
+)
+
+
+@dataclass
+class SensorNoise:
+    """Standard deviations of the sensor noise (before quantisation on the wire)."""
+
+    encoder: float = 0.0          # [rad]: an absolute encoder's error is its quantisation
+    encoder_velocity: float = 2e-4  # [rad/s]
+    force: float = 5.0            # [N]: U9B 20 kN class 0.1 % -> ~20 N, amplifier-filtered
+    tracker: float = 1.5e-5       # [m]: AT960 MPE +-15 um + 6 um/m (dynamic mode)
+
+
+@dataclass
+class Faults:
+    encoder_dropout: bool = False
+    encoder_frozen: bool = False
+    load_cell_dropout: bool = False
+    load_cell_frozen: bool = False
+    tracker_beam_interrupt: bool = False
+    tracker_dropout: bool = False
+    valve_stuck: bool = False
+    can_corrupt_rate: float = 0.0
+    can_loss_rate: float = 0.0
+
+    def active(self) -> list[str]:
+        out = [n for n in BOOL_FAULTS if getattr(self, n)]
+        out += [f"{n}={getattr(self, n):g}" for n in RATE_FAULTS if getattr(self, n) > 0]
+        return out
+
+
+@dataclass
+class Truth:
+    """Ground truth of one tick."""
+
+    t: float
+    x: np.ndarray
+    theta: float
+    theta_dot: float
+    tip_deflection: float
+    tip_deflection_rate: float
+    tip_x: float
+    tip_y: float
+    torque: float           # true hub torque acting now (applied over the step that just ended) [N m]
+    root_moment: float      # EI w''(0) [N m]
+    rod_force: float        # force the rod puts on the link now [N] (what the load cell reads)
+    spool: float
+    chamber_pressure: float
+
+
+@dataclass
+class PlantStats:
+    ticks: int = 0
+    bad_command_frames: int = 0
+    command_frames: int = 0
+    device_timeouts: int = 0
+    lost_frames: int = 0
+    corrupted_frames: int = 0
+    endstop_ticks: int = 0
+
+
+class PlantCore:
+    def __init__(self, arm: ArmParams, actuator: str = "torque", dt: float = 1e-3, n_modes: int = 4,
+                 theta0: float = 0.0, geometry: LinkageGeometry = LinkageGeometry(),
+                 hydraulics: HydraulicParams = HydraulicParams(), wire: WireConfig = WireConfig(),
+                 noise: SensorNoise = SensorNoise(), device_timeout: float = 0.05, seed: int = 0,
+                 gravity: str = "physical", hold_until_first_command: bool = True):
+        if actuator not in ACTUATORS:
+            raise ValueError(f"actuator must be one of {ACTUATORS}, got {actuator!r}")
+        if not (arm.theta_min <= theta0 <= arm.theta_max):
+            raise ValueError(f"theta0 {theta0} outside [{arm.theta_min}, {arm.theta_max}] rad")
+        self.arm_params = arm
+        self.model = ArmModel(arm, n_modes=n_modes, dt=dt, gravity=gravity)
+        self.dt = dt
+        self.actuator = actuator
+        self.geometry = geometry
+        self.wire = wire
+        self.noise = noise
+        self.faults = Faults()
+        self.device_timeout = device_timeout
+        self.rng = np.random.default_rng(seed)
+        self.stats = PlantStats()
+        self._lock = threading.Lock()
+        self.x = self.model.equilibrium(theta0)
+        self.tau_hold0 = self.model.holding_torque(theta0)
+        self.hyd = None
+        if actuator == "hydraulic":
+            self.hyd = HydraulicActuator(hydraulics, geometry)
+            self.hyd.hold(theta0, self.tau_hold0)
+        # Drive electronics: the last valid enabled command and when it arrived.
+        self.command = 0.0
+        self.enabled = False
+        self.command_t: float | None = None
+        self.new_command = threading.Event()
+        self.torque = 0.0
+        self.rod_force = self.hyd.last_force if self.hyd else 0.0
+        self._stuck_value = None
+        # Torque drive: hold the start pose (exact static torque) until a first enabled
+        # command arrives, as a brake would; the arm then starts at rest in equilibrium.
+        self.holding = hold_until_first_command and actuator == "torque"
+        # Device counters and the last frames (for frozen faults).
+        self._counters = {"enc": 0, "lc": 0}
+        self._last = {"enc": None, "lc": None}
+        self.tracker_seq = 0
+        self.t = 0.0
+        self._noise_block = np.empty((0, 6))
+        self._noise_i = 0
+
+    # --- commands from the bus ----------------------------------------------------------
+    def on_command_frame(self, can_id: int, data: bytes, t: float) -> bool:
+        """Handle a frame from the bus (valve or torque command); False if not ours/bad."""
+        w = self.wire
+        want = w.valve_id if self.actuator == "hydraulic" else w.torque_id
+        if can_id not in (w.valve_id, w.torque_id):
+            return False
+        try:
+            if can_id != want:
+                return False  # a frame for the other drive: not connected to this actuator
+            if self.actuator == "hydraulic":
+                c = decode_valve(can_id, data, w)
+                value = c.spool
+            else:
+                c = decode_torque(can_id, data, w)
+                value = c.torque
+        except WireFormatError:
+            with self._lock:
+                self.stats.bad_command_frames += 1
+            return False
+        with self._lock:
+            self.stats.command_frames += 1
+            self.enabled = c.enable
+            self.command = value if c.enable else 0.0
+            self.command_t = t
+        self.new_command.set()
+        return True
+
+    def _drive_command(self, t: float) -> tuple[float, bool]:
+        """Command the drive applies at t: its own watchdog drops to safe on silence."""
+        with self._lock:
+            if self.command_t is None or not self.enabled:
+                return 0.0, False
+            if t - self.command_t > self.device_timeout:
+                if self.enabled:
+                    self.stats.device_timeouts += 1
+                    self.enabled = False
+                return 0.0, False
+            return self.command, True
+
+    # --- one tick -----------------------------------------------------------------------------
+    def truth(self) -> Truth:
+        o = self.model.outputs(self.x, self.torque)
+        return Truth(
+            t=self.t, x=self.x.copy(), theta=o.theta, theta_dot=o.theta_dot,
+            tip_deflection=o.tip_deflection, tip_deflection_rate=o.tip_deflection_rate,
+            tip_x=o.tip_x, tip_y=o.tip_y, torque=self.torque, root_moment=o.root_moment,
+            rod_force=self.rod_force,
+            spool=self.hyd.state.spool if self.hyd else 0.0,
+            chamber_pressure=self.hyd.state.pressure if self.hyd else 0.0,
+        )
+
+    def _frame(self, key: str, can_id: int, make) -> tuple[int, bytes] | None:
+        f = self.faults
+        if getattr(f, "encoder_dropout" if key == "enc" else "load_cell_dropout"):
+            return None
+        if getattr(f, "encoder_frozen" if key == "enc" else "load_cell_frozen") and self._last[key] is not None:
+            data = self._last[key]
+        else:
+            self._counters[key] = (self._counters[key] + 1) & 0x0F
+            data = make(self._counters[key])
+            self._last[key] = data
+        if f.can_loss_rate > 0 and self.rng.random() < f.can_loss_rate:
+            self.stats.lost_frames += 1
+            return None
+        if f.can_corrupt_rate > 0 and self.rng.random() < f.can_corrupt_rate:
+            b = bytearray(data)
+            i = int(self.rng.integers(len(b)))
+            b[i] ^= 1 << int(self.rng.integers(8))
+            data = bytes(b)
+            self.stats.corrupted_frames += 1
+        return can_id, data
+
+    def _normals(self) -> np.ndarray:
+        """Six standard normals for this tick (drawn in blocks: one RNG call per 1000 ticks)."""
+        if self._noise_i >= len(self._noise_block):
+            self._noise_block = self.rng.standard_normal((1000, 6))
+            self._noise_i = 0
+        z = self._noise_block[self._noise_i]
+        self._noise_i += 1
+        return z
+
+    def sample(self, t: float) -> tuple[list[tuple[int, bytes]], bytes | None, Truth]:
+        """Sensor frames and tracker line for the state at time t (plus the truth)."""
+        self.t = t
+        tr = self.truth()
+        n = self.noise
+        z = self._normals()
+        theta_m = tr.theta + n.encoder * z[0]
+        thd_m = tr.theta_dot + n.encoder_velocity * z[1]
+        force_m = tr.rod_force + n.force * z[2]
+        frames = []
+        w = self.wire
+        enc = self._frame("enc", w.encoder_id, lambda c: encode_encoder(theta_m, thd_m, c, w))
+        if enc:
+            frames.append(enc)
+        lc = self._frame("lc", w.load_cell_id, lambda c: encode_load_cell(force_m, c, w))
+        if lc:
+            frames.append(lc)
+        line = None
+        if not self.faults.tracker_dropout:
+            self.tracker_seq = (self.tracker_seq + 1) & 0xFFFFFFFF
+            if self.faults.tracker_beam_interrupt:
+                line = encode_tracker_line(self.tracker_seq, max(t, 0.0), None)
+            else:
+                e = n.tracker * z[3:6]
+                line = encode_tracker_line(self.tracker_seq, max(t, 0.0),
+                                           (tr.tip_x + float(e[0]), tr.tip_y + float(e[1]), float(e[2])))
+        return frames, line, tr
+
+    def advance(self, t: float) -> None:
+        """One step dt from time t with what the drive applies."""
+        cmd, on = self._drive_command(t)
+        theta, theta_dot = float(self.x[0]), float(self.x[self.model.N])
+        if self.faults.valve_stuck:
+            if self._stuck_value is None:
+                self._stuck_value = cmd if self.actuator == "torque" else None
+            if self.hyd is not None:
+                self.hyd.stuck = True
+            elif self._stuck_value is not None:
+                cmd = self._stuck_value
+        else:
+            self._stuck_value = None
+            if self.hyd is not None:
+                self.hyd.stuck = False
+        if self.hyd is not None:
+            f = self.hyd.step(cmd if on else 0.0, theta, theta_dot, self.dt)
+            tau = float(moment_arm(theta, self.geometry)) * f
+            self.rod_force = f
+        else:
+            if self.holding and on:
+                self.holding = False  # first enabled command: the drive takes over
+            if self.holding:
+                cmd, on = self.tau_hold0, True
+            tau = cmd if (on or self.faults.valve_stuck) else 0.0
+            tau += self._hub_endstop(theta, theta_dot)
+            self.rod_force = tau / float(moment_arm(theta, self.geometry))
+        self.torque = tau
+        self.x = self.model.step(self.x, tau)
+        if not np.all(np.isfinite(self.x)):
+            raise FloatingPointError("plant state became non-finite")
+        self.stats.ticks += 1
+
+    def _hub_endstop(self, theta: float, theta_dot: float) -> float:
+        """Mechanical stops just outside [theta_min, theta_max] for the torque drive
+        (the hydraulic mode has the cylinder's own end stops)."""
+        p = self.arm_params
+        k, c, margin = 2e5, 2e4, math.radians(2.0)
+        if theta < p.theta_min - margin:
+            self.stats.endstop_ticks += 1
+            return k * (p.theta_min - margin - theta) - c * min(theta_dot, 0.0)
+        if theta > p.theta_max + margin:
+            self.stats.endstop_ticks += 1
+            return -k * (theta - p.theta_max - margin) - c * max(theta_dot, 0.0)
+        return 0.0

@@ -1,0 +1,358 @@
+"""Simulated plant node: the arm at 1 kHz, its hardware emulated at the wire.
+
+Run: ``ros2 run flexarm_sim plant`` or ``python -m flexarm_sim.plant_node``
+(``--ros-args --params-file config/plant.yaml``).  See docs/sim.md.
+
+* CAN: serves the socketcand protocol on 127.0.0.1:``can.port`` (python-can's
+  ``socketcand`` interface connects to it); sends encoder and load-cell frames every
+  tick, reads valve/torque command frames (wire formats: flexarm_driver.wire).
+* Tracker: lines on TCP 127.0.0.1:``tracker.port`` and on a pty whose slave is
+  symlinked at ``tracker.serial_link`` (empty = no pty).
+* ``timing: realtime`` (default): ticks on time.perf_counter deadlines, stamps are
+  wall time.  ``timing: lockstep``: tick k is stamped k*dt, /clock is published, and
+  the plant steps only after a command frame for the tick arrived (or after
+  ``lockstep_timeout`` wall seconds, counted).
+* Ground truth under /sim/ground_truth/ (docs/sim.md).
+* Faults: parameters ``fault.*``, settable at run time.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import threading
+import time
+
+from geometry_msgs.msg import PointStamped
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from flexarm_driver.common import (
+    LINKAGE_PARAMS,
+    WIRE_PARAMS,
+    Diagnostics,
+    Param,
+    ParamError,
+    declare_params,
+    linkage_geometry,
+    run_node,
+    wire_config,
+)
+from flexarm_model import load_params
+from flexarm_model.hydraulics import HydraulicParams
+from flexarm_model.linkage import LinkageError, check_stroke_covers, check_supply_pressure
+
+from .plant import ACTUATORS, BOOL_FAULTS, RATE_FAULTS, Faults, PlantCore, SensorNoise
+from .socketcand_server import SocketcandServer
+from .tracker_server import TrackerPty, TrackerTcpServer
+
+_HYD = HydraulicParams()
+
+NODE_PARAMS = [
+    Param("actuator", "torque", "actuator mode: torque (ideal, the paper's) or hydraulic (valve + cylinder)",
+          choices=ACTUATORS, read_only=True),
+    Param("timing", "realtime", "realtime (perf_counter deadlines) or lockstep (publishes /clock)",
+          choices=("realtime", "lockstep"), read_only=True),
+    Param("rate_hz", 1000.0, "plant and sensor rate [Hz]", lo=10.0, hi=5000.0, read_only=True),
+    Param("n_modes", 4, "number of assumed modes", lo=1, hi=10, read_only=True),
+    Param("theta0", 0.0, "initial angle [rad] (starts at rest in the gravity-deflected equilibrium)",
+          lo=0.0, hi=math.pi / 2, read_only=True),
+    Param("arm_params_file", "", "ArmParams YAML (empty = the rig, flexarm_model/config/rig.yaml)", read_only=True),
+    Param("seed", 0, "noise / fault RNG seed", lo=0, hi=2**31 - 1, read_only=True),
+    Param("hold_until_first_command", True, "torque drive: hold the start pose (static torque) until the first "
+          "command frame", read_only=True),
+    Param("lockstep_timeout", 1.0, "lock-step: wall seconds to wait for a command before stepping anyway",
+          lo=1e-3, hi=60.0),
+    Param("device_timeout", 0.05, "drive electronics' own watchdog: no command frame for this long [s] -> safe",
+          lo=1e-3, hi=10.0),
+    Param("can.host", "127.0.0.1", "socketcand server bind address (loopback only)", read_only=True,
+          check=lambda v: None if v.startswith("127.") else "can.host must be a loopback address"),
+    Param("can.port", 29536, "socketcand server TCP port", lo=0, hi=65535, read_only=True),
+    Param("can.channel", "can0", "channel name the socketcand server offers", read_only=True),
+    Param("tracker.host", "127.0.0.1", "tracker TCP bind address (loopback only)", read_only=True,
+          check=lambda v: None if v.startswith("127.") else "tracker.host must be a loopback address"),
+    Param("tracker.port", 29537, "tracker TCP port", lo=0, hi=65535, read_only=True),
+    Param("tracker.serial_link", "", "path of a symlink to the tracker pty (empty = no serial line)",
+          read_only=True),
+    Param("tracker.decimation", 1, "tracker line every N ticks", lo=1, hi=1000, read_only=True),
+    Param("latency.encoder", 0.0003, "encoder sample-to-wire latency [s] (realtime timing)", lo=0.0, hi=0.1),
+    Param("latency.load_cell", 0.0005, "load-cell latency [s] (amplifier filter + PDO)", lo=0.0, hi=0.1),
+    Param("latency.tracker", 0.0010, "tracker latency [s] (AT960 real-time output)", lo=0.0, hi=0.1),
+    Param("noise.encoder", 0.0, "encoder noise std [rad] (quantisation is on the wire)", lo=0.0, hi=0.1),
+    Param("noise.encoder_velocity", 2e-4, "encoder velocity noise std [rad/s]", lo=0.0, hi=1.0),
+    Param("noise.force", 5.0, "load-cell noise std [N]", lo=0.0, hi=1000.0),
+    Param("noise.tracker", 1.5e-5, "tracker noise std per axis [m]", lo=0.0, hi=0.01),
+    Param("ground_truth.decimation", 1, "ground-truth joint_states/tip_deflection every N ticks",
+          lo=1, hi=1000, read_only=True),
+    Param("ground_truth.full_decimation", 10, "ground-truth state/actuator/tip_position every N ticks",
+          lo=1, hi=10000, read_only=True),
+    Param("hydraulics.supply_pressure", _HYD.supply_pressure, "supply pressure [Pa]", lo=1e5, hi=4e7,
+          read_only=True),
+    Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
+]
+FAULT_PARAMS = [Param(f"fault.{n}", False, f"fault: {n.replace('_', ' ')}") for n in BOOL_FAULTS] + [
+    Param(f"fault.{n}", 0.0, f"fault: {n.replace('_', ' ')} [0..1]", lo=0.0, hi=1.0) for n in RATE_FAULTS
+]
+
+
+def _stamp(msg, t: float) -> None:
+    sec = math.floor(t)
+    msg.header.stamp.sec = int(sec)
+    msg.header.stamp.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
+
+
+class PlantNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("plant", **kwargs)
+        self.p = declare_params(self, WIRE_PARAMS + LINKAGE_PARAMS + NODE_PARAMS + FAULT_PARAMS,
+                                on_change=self._on_params)
+        p = self.p
+        try:
+            arm = load_params(p["arm_params_file"] or None)
+            geometry = linkage_geometry(p)
+            hyd = HydraulicParams(supply_pressure=p["hydraulics.supply_pressure"])
+        except Exception as exc:
+            raise ParamError(str(exc)) from exc
+        self.dt = 1.0 / p["rate_hz"]
+        self.core = PlantCore(
+            arm, actuator=p["actuator"], dt=self.dt, n_modes=p["n_modes"], theta0=p["theta0"],
+            geometry=geometry, hydraulics=hyd, wire=wire_config(p),
+            noise=SensorNoise(encoder=p["noise.encoder"], encoder_velocity=p["noise.encoder_velocity"],
+                              force=p["noise.force"], tracker=p["noise.tracker"]),
+            device_timeout=p["device_timeout"], seed=p["seed"],
+            hold_until_first_command=p["hold_until_first_command"])
+        self._apply_faults(p)
+        if p["actuator"] == "hydraulic":
+            # Refuse a rig that cannot hold itself or reach its range.
+            try:
+                check_stroke_covers(arm.theta_min, arm.theta_max, geometry)
+                check_supply_pressure(hyd.supply_pressure, lambda th: [self.core.model.holding_torque(t) for t in th],
+                                      geometry, arm.theta_min, arm.theta_max, hyd.tank_pressure)
+            except LinkageError as exc:
+                raise ParamError(f"hydraulic actuator: {exc}") from exc
+        self.lockstep = p["timing"] == "lockstep"
+        # Publishers.
+        self.pub_gt_js = self.create_publisher(JointState, "/sim/ground_truth/joint_states", 100)
+        self.pub_gt_tip = self.create_publisher(JointState, "/sim/ground_truth/tip_deflection", 100)
+        self.pub_gt_state = self.create_publisher(JointState, "/sim/ground_truth/state", 100)
+        self.pub_gt_act = self.create_publisher(JointState, "/sim/ground_truth/actuator", 100)
+        self.pub_gt_pos = self.create_publisher(PointStamped, "/sim/ground_truth/tip_position", 100)
+        self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lockstep else None
+        self.diag = Diagnostics(self, "flexarm_sim: plant", f"socketcand 127.0.0.1:{p['can.port']}",
+                                p["diagnostics_period"])
+        self.n_modes = self.core.model.n_modes
+        # Wire servers.
+        self.bus = SocketcandServer(on_frame=self._on_can, host=p["can.host"], port=p["can.port"],
+                                    channel=p["can.channel"]).start()
+        self.tracker_tcp = TrackerTcpServer(p["tracker.host"], p["tracker.port"])
+        self.tracker_pty = TrackerPty(p["tracker.serial_link"] or None) if p["tracker.serial_link"] else None
+        self.overruns = 0
+        self.lockstep_timeouts = 0
+        self.max_lag = 0.0
+        self._running = True
+        self._error = None
+        self._thread = threading.Thread(target=self._loop, name="plant-loop", daemon=True)
+        self._thread.start()
+        self.create_timer(p["diagnostics_period"], self._diag_values)
+        pty = f", tracker pty {self.tracker_pty.slave_name}" if self.tracker_pty else ""
+        self.get_logger().info(
+            f"plant up: {p['actuator']} actuator, {p['timing']} at {p['rate_hz']:.0f} Hz, "
+            f"theta0 {p['theta0']:.3f} rad; socketcand 127.0.0.1:{self.bus.port} channel {p['can.channel']}, "
+            f"tracker tcp 127.0.0.1:{self.tracker_tcp.port}{pty}")
+
+    def close(self) -> None:
+        self._running = False
+        self.core.new_command.set()
+        self._thread.join(timeout=2.0)
+        self.bus.stop()
+        self.tracker_tcp.stop()
+        if self.tracker_pty:
+            self.tracker_pty.stop()
+
+    # --- parameters -------------------------------------------------------------------------
+    def _apply_faults(self, values) -> None:
+        f = self.core.faults
+        for n in BOOL_FAULTS + RATE_FAULTS:
+            key = f"fault.{n}"
+            if key in values:
+                setattr(f, n, values[key])
+
+    def _on_params(self, new) -> None:
+        if hasattr(self, "core"):
+            self._apply_faults(new)
+            if "device_timeout" in new:
+                self.core.device_timeout = new["device_timeout"]
+            active = self.core.faults.active()
+            if any(k.startswith("fault.") for k in new):
+                self.get_logger().warning(f"faults now: {active or 'none'}")
+                self.diag.set("WARN" if active else "OK", f"faults: {', '.join(active)}" if active else "running")
+        return None
+
+    # --- bus ------------------------------------------------------------------------------------
+    def _clock_now(self) -> float:
+        return self._t_now if self.lockstep else time.time()
+
+    def _on_can(self, can_id: int, data: bytes, ext: bool) -> None:
+        if ext:
+            return
+        w = self.core.wire
+        if can_id in (w.valve_id, w.torque_id):
+            if not self.core.on_command_frame(can_id, data, self._clock_now()):
+                self.diag.count("bad_or_foreign_command_frames")
+
+    # --- loop -------------------------------------------------------------------------------------
+    def _loop(self) -> None:
+        try:
+            self._run()
+        except Exception as exc:  # the plant is dead: say so loudly, then stop the node
+            if not self._running or not self.context.ok():
+                return  # shutting down (SIGINT/SIGTERM): publishers are gone, not an error
+            self._error = exc
+            self.get_logger().fatal(f"plant loop died: {exc!r}")
+            self.diag.set("ERROR", f"plant loop died: {exc!r}")
+
+    def _run(self) -> None:
+        p = self.p
+        dt = self.dt
+        gt_dec, full_dec, trk_dec = p["ground_truth.decimation"], p["ground_truth.full_decimation"], p["tracker.decimation"]
+        pending: list = []   # heap of (due perf_counter, seq, kind, payload)
+        seq = itertools.count()
+        k = 0
+        self._t_now = 0.0
+        t0_perf = time.perf_counter()
+        t0_wall = time.time()
+        skipped = 0.0
+        while self._running:
+            if self.lockstep:
+                t = k * dt
+                sample_perf = 0.0
+            else:
+                # The simulated world's clock: tick k happens at t0 + k dt (+ resync skips),
+                # so samples stay dt apart in their stamps; if the plant runs late its frames
+                # leave late, which the receivers see as latency (and /diagnostics as lag).
+                sample_perf = t0_perf + k * dt + skipped
+                t = t0_wall + k * dt + skipped
+            self._t_now = t
+            frames, line, truth = self.core.sample(t)
+            if k % trk_dec != 0:
+                line = None
+            if self.lockstep:
+                self.core.new_command.clear()
+                clk = Clock()
+                _stamp_clock(clk, t)
+                self.pub_clock.publish(clk)
+                for cid, data in frames:
+                    self.bus.send_frame(cid, data, t)
+                if line:
+                    self._send_line(line)
+            else:
+                tick_perf = sample_perf
+                lat = {self.core.wire.encoder_id: p["latency.encoder"], self.core.wire.load_cell_id: p["latency.load_cell"]}
+                for cid, data in frames:
+                    heapq.heappush(pending, (tick_perf + lat.get(cid, 0.0), next(seq), "can", (cid, data, t)))
+                if line:
+                    heapq.heappush(pending, (tick_perf + p["latency.tracker"], next(seq), "trk", line))
+            if k % gt_dec == 0:
+                self._publish_truth(truth, full=(k % full_dec == 0))
+            if self.lockstep:
+                if not self.core.new_command.wait(p["lockstep_timeout"]):
+                    self.lockstep_timeouts += 1
+                if not self._running:
+                    break
+                self.core.advance(t)
+            else:
+                self.core.advance(t)
+                # Wait for the next tick, sending delayed frames when they fall due.
+                next_tick = t0_perf + (k + 1) * dt + skipped
+                while True:
+                    now = time.perf_counter()
+                    while pending and pending[0][0] <= now:
+                        _, _, kind, payload = heapq.heappop(pending)
+                        if kind == "can":
+                            self.bus.send_frame(*payload)
+                        else:
+                            self._send_line(payload)
+                    if now >= next_tick:
+                        break
+                    due = min(next_tick, pending[0][0]) if pending else next_tick
+                    time.sleep(max(due - now, 0.0))
+                lag = time.perf_counter() - next_tick
+                self.max_lag = max(self.max_lag, lag)
+                if lag > dt:
+                    self.overruns += 1
+                if lag > 0.1:
+                    # Far behind (machine stalled): the world pauses (stamps jump by the
+                    # skipped time) instead of racing through ticks to catch up.
+                    skipped += int(lag / dt) * dt
+                    self.diag.count("resyncs")
+            k += 1
+
+    def _send_line(self, line: bytes) -> None:
+        self.tracker_tcp.send(line)
+        if self.tracker_pty:
+            self.tracker_pty.send(line)
+
+    def _publish_truth(self, tr, full: bool) -> None:
+        js = JointState()
+        _stamp(js, tr.t)
+        js.header.frame_id = "base_link"
+        js.name = ["theta"]
+        js.position = [tr.theta]
+        js.velocity = [tr.theta_dot]
+        js.effort = [tr.torque]
+        self.pub_gt_js.publish(js)
+        tip = JointState()
+        tip.header = js.header
+        tip.name = ["tip_deflection"]
+        tip.position = [tr.tip_deflection]
+        tip.velocity = [tr.tip_deflection_rate]
+        self.pub_gt_tip.publish(tip)
+        if not full:
+            return
+        n = self.n_modes
+        st = JointState()
+        st.header = js.header
+        st.name = ["theta"] + [f"q{i + 1}" for i in range(n)]
+        st.position = [float(v) for v in tr.x[: n + 1]]
+        st.velocity = [float(v) for v in tr.x[n + 1:]]
+        self.pub_gt_state.publish(st)
+        act = JointState()
+        act.header = js.header
+        act.name = ["torque", "root_moment", "rod_force", "spool", "chamber_pressure"]
+        act.position = [tr.torque, tr.root_moment, tr.rod_force, tr.spool, tr.chamber_pressure]
+        self.pub_gt_act.publish(act)
+        pos = PointStamped()
+        pos.header = js.header
+        pos.point.x, pos.point.y = tr.tip_x, tr.tip_y
+        self.pub_gt_pos.publish(pos)
+
+    def _diag_values(self) -> None:
+        s = self.core.stats
+        v = self.diag.values
+        v.update(ticks=str(s.ticks), overruns=str(self.overruns), max_lag_ms=f"{self.max_lag * 1e3:.3f}",
+                 lockstep_timeouts=str(self.lockstep_timeouts), command_frames=str(s.command_frames),
+                 bad_command_frames=str(s.bad_command_frames), device_timeouts=str(s.device_timeouts),
+                 lost_frames=str(s.lost_frames), corrupted_frames=str(s.corrupted_frames),
+                 bus_clients=str(self.bus.stats.clients), bus_bad_commands=str(self.bus.stats.bad_commands),
+                 tracker_clients=str(self.tracker_tcp.clients), faults=",".join(self.core.faults.active()) or "none")
+        if self._error is not None:
+            self.diag.set("ERROR", f"plant loop died: {self._error!r}")
+            raise SystemExit(1)
+        if self.diag.level == "OK" and self.diag.message == "starting":
+            self.diag.set("OK", "running")
+
+
+def _stamp_clock(clk: Clock, t: float) -> None:
+    sec = math.floor(t)
+    clk.clock.sec = int(sec)
+    clk.clock.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
+
+
+def main(args=None):
+    return run_node(PlantNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

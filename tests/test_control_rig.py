@@ -1,0 +1,141 @@
+"""The PDE controller against the simulated rig, over real DDS and the emulated CAN bus.
+
+Processes: flexarm_sim plant (ideal-torque drive, realtime), the three drivers
+(CAN sensors, tracker bridge, valve output) and flexarm_control's
+pde_controller. The test plays the planner: a CPT move 10 deg -> 80 deg and
+back, published as /desired_trajectory at 10 Hz, and checks the tracking RMSE
+of theta (from /joint_states) against the paper's nominal 0.1875 deg, plus
+what the controller says on /diagnostics and /control/estimate.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import REPO_ROOT
+
+SRC = REPO_ROOT / "ros2_ws" / "src"
+PLANT_YAML = SRC / "flexarm_sim" / "config" / "plant.yaml"
+DRIVER_YAML = SRC / "flexarm_driver" / "config" / "driver.yaml"
+CONTROLLER_YAML = SRC / "flexarm_control" / "config" / "controller.yaml"
+
+THETA_A, THETA_B = math.radians(10.0), math.radians(80.0)
+T_MOVE = 10.0  # s per direction (the paper's 5 deg/s planner needs 21 s; faster is harder)
+T_REST = 1.0
+PAPER_RMSE_DEG = 0.1875
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _overrides(tmp_path: Path) -> Path:
+    can_port, trk_port = _free_port(), _free_port()
+    doc = {
+        "plant": {"ros__parameters": {"can.port": can_port, "tracker.port": trk_port, "theta0": THETA_A,
+                                      "device_timeout": 1.0}},
+        "can_sensors": {"ros__parameters": {"can.port": can_port}},
+        "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 0.5}},
+        "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
+        # 2 shared, busy cores: a 20 ms scheduling stall is not a dead sensor here.
+        "pde_controller": {"ros__parameters": {"safety.joint_timeout": 0.25, "safety.tip_timeout": 0.1}},
+    }
+    path = tmp_path / "overrides.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def _cpt(t, t0):
+    """10 -> 80 deg over T_MOVE from t0, rest, back: (p, v, a)."""
+    def one(t, ts, a, b):
+        s = min(max((t - ts) / T_MOVE, 0.0), 1.0)
+        inside = ts <= t <= ts + T_MOVE
+        return (a + (b - a) * (3 * s * s - 2 * s ** 3),
+                (b - a) * (6 * s - 6 * s * s) / T_MOVE if inside else 0.0,
+                (b - a) * (6 - 12 * s) / T_MOVE ** 2 if inside else 0.0)
+    t_down = t0 + T_MOVE + T_REST
+    return one(t, t0, THETA_A, THETA_B) if t < t_down else one(t, t_down, THETA_B, THETA_A)
+
+
+def _stamp(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
+    from builtin_interfaces.msg import Duration
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    over = _overrides(tmp_path)
+    plant = processes.start_module("flexarm_sim.plant_node", name="plant",
+                                   ros_args=["--params-file", str(PLANT_YAML), "--params-file", str(over)])
+    plant.wait_for_line(r"plant up", timeout=60)
+    for n in ("can_sensors", "tracker_bridge", "valve_output"):
+        processes.start_module(f"flexarm_driver.{n}", name=n,
+                               ros_args=["--params-file", str(DRIVER_YAML), "--params-file", str(over)])
+    ctrl = processes.start_module("flexarm_control.pde_controller", name="pde_controller",
+                                  ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over)])
+    ctrl.wait_for_line(r"law=pde", timeout=60)
+
+    node = ros_node("control_rig_probe")
+    samples = []  # (stamp, theta)
+    estimates = []
+    diags = []
+    node.create_subscription(JointState, "/joint_states",
+                             lambda m: samples.append((_stamp(m), m.position[0])), qos_profile_sensor_data)
+    node.create_subscription(JointState, "/control/estimate", lambda m: estimates.append(m), 10)
+    node.create_subscription(
+        DiagnosticArray, "/diagnostics",
+        lambda m: diags.extend(s for s in m.status if s.name.endswith("pde_controller")), 10)
+    pub = node.create_publisher(JointTrajectory, "/desired_trajectory", 10)
+
+    # Wait until the controller is armed (holding the start angle) on a live sensor stream.
+    assert ros_node.spin_until(lambda: any(d.message == "armed" for d in diags), timeout=60), \
+        [d.message for d in diags[-3:]]
+    n_diag_before = len(diags)
+    t0 = node.get_clock().now().nanoseconds * 1e-9 + 1.0
+    t_end = t0 + 2 * T_MOVE + T_REST
+
+    def publish():
+        now = node.get_clock().now().nanoseconds * 1e-9
+        msg = JointTrajectory()
+        msg.header.stamp = node.get_clock().now().to_msg()
+        msg.joint_names = ["theta"]
+        for k in range(11):  # 0.2 s ahead every 20 ms: robust to a late message
+            dt = 0.02 * k
+            p, v, a = _cpt(now + dt, t0)
+            pt = JointTrajectoryPoint(positions=[p], velocities=[v], accelerations=[a])
+            pt.time_from_start = Duration(sec=int(dt), nanosec=int(round((dt % 1.0) * 1e9)))
+            msg.points.append(pt)
+        pub.publish(msg)
+
+    node.create_timer(0.1, publish)
+    ros_node.spin_until(lambda: node.get_clock().now().nanoseconds * 1e-9 > t_end + 1.0,
+                        timeout=2 * T_MOVE + T_REST + 30)
+
+    s = np.array([x for x in samples if t0 <= x[0] <= t_end + 1.0])
+    assert s.shape[0] > 0.5 * (t_end + 1.0 - t0) * 1000, "lost most of /joint_states"
+    ref = np.array([_cpt(t, t0)[0] for t in s[:, 0]])
+    err = ref - s[:, 1]
+    rmse_deg = math.degrees(float(np.sqrt(np.mean(err ** 2))))
+    print(f"CPT 10->80->10 deg over DDS/CAN: tracking RMSE {rmse_deg:.4f} deg "
+          f"(max {math.degrees(float(np.max(np.abs(err)))):.4f} deg, {s.shape[0]} samples)")
+    assert math.degrees(abs(s[-1, 1] - THETA_A)) < 0.5  # came back
+    assert rmse_deg < PAPER_RMSE_DEG
+    # The controller stayed armed during the move and published finite estimates.
+    moving = [d for d in diags[n_diag_before:] if d.message.startswith("safe")]
+    assert not moving, moving[-1].message
+    assert estimates and all(all(math.isfinite(v) for v in m.position) for m in estimates[-100:])

@@ -1,0 +1,242 @@
+"""Plant + the three drivers as separate processes over real DDS and the emulated bus.
+
+Checks, against the plant's ground truth matched by stamp: /joint_states (theta,
+theta_dot, r F) and /tip_deflection agree within quantisation and noise; faults at
+run time (corrupted CAN frames, beam interrupt, encoder drop-out) are counted and never
+published as data; the valve watchdog trips on silence, NaN and e-stop.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import REPO_ROOT
+
+SRC = REPO_ROOT / "ros2_ws" / "src"
+PLANT_YAML = SRC / "flexarm_sim" / "config" / "plant.yaml"
+DRIVER_YAML = SRC / "flexarm_driver" / "config" / "driver.yaml"
+
+THETA0 = 0.5
+COUNT = 2 * math.pi / (1 << 18)        # encoder LSB [rad]
+SIGMA_V, SIGMA_F, SIGMA_TRK = 2e-4, 5.0, 1.5e-5
+LC_STALE = 0.2                          # load-cell stale limit in the test [s]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _overrides(tmp_path: Path, can_port: int, trk_port: int) -> Path:
+    # Generous timeouts where the behaviour is not under test: 2 shared cores.
+    doc = {
+        "plant": {"ros__parameters": {
+            "can.port": can_port, "tracker.port": trk_port, "theta0": THETA0, "seed": 7,
+            "noise.encoder_velocity": SIGMA_V, "noise.force": SIGMA_F, "noise.tracker": SIGMA_TRK,
+            "device_timeout": 3.0}},
+        "can_sensors": {"ros__parameters": {"can.port": can_port, "stale_timeout": 0.2,
+                                            "load_cell_stale_timeout": LC_STALE}},
+        # A starved test process must not trip the watchdog before step 5 tests it.
+        "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 2.0}},
+        "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port, "stale_timeout": 0.5}},
+    }
+    path = tmp_path / "ports.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+def _t(msg) -> float:
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+@pytest.mark.slow
+def test_plant_and_drivers(processes, ros_node, tmp_path):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from geometry_msgs.msg import PointStamped
+    from std_msgs.msg import Bool, Float64
+
+    from flexarm_model import ArmModel, load_params
+    from flexarm_model.linkage import moment_arm
+
+    tau_hold = ArmModel(load_params()).holding_torque(THETA0)
+    over = _overrides(tmp_path, _free_port(), _free_port())
+    plant = processes.start_module("flexarm_sim.plant_node", name="plant",
+                                   ros_args=["--params-file", str(PLANT_YAML), "--params-file", str(over)])
+    plant.wait_for_line(r"plant up", timeout=30)
+    drivers = [processes.start_module(f"flexarm_driver.{n}", name=n,
+                                      ros_args=["--params-file", str(DRIVER_YAML), "--params-file", str(over)])
+               for n in ("can_sensors", "tracker_bridge", "valve_output")]
+
+    node = ros_node("sim_drivers_probe")
+    qos = QoSProfile(depth=2000)
+    rx = {k: [] for k in ("js", "tip", "pos", "gt_js", "gt_tip")}
+    diag: dict[str, list] = {}
+    node.create_subscription(JointState, "/joint_states", lambda m: rx["js"].append((time.monotonic(), m)), qos)
+    node.create_subscription(JointState, "/tip_deflection", lambda m: rx["tip"].append((time.monotonic(), m)), qos)
+    node.create_subscription(PointStamped, "/tip_position", lambda m: rx["pos"].append((time.monotonic(), m)), qos)
+    node.create_subscription(JointState, "/sim/ground_truth/joint_states", lambda m: rx["gt_js"].append(m), qos)
+    node.create_subscription(JointState, "/sim/ground_truth/tip_deflection", lambda m: rx["gt_tip"].append(m), qos)
+
+    def on_diag(m):
+        for s in m.status:
+            diag.setdefault(s.name, []).append((time.monotonic(), s.level, s.message,
+                                                {kv.key: kv.value for kv in s.values}))
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
+    pub_tau = node.create_publisher(Float64, "/torque_command", 10)
+    pub_estop = node.create_publisher(Bool, "/e_stop", 10)
+    sending = {"on": True, "value": None}
+    t_start = time.monotonic()
+
+    def command():
+        if sending["on"]:
+            # A slow torque wobble around the hold: the arm moves, so matching by stamp matters.
+            v = sending["value"] if sending["value"] is not None else \
+                tau_hold + 10.0 * math.sin(2 * math.pi * 0.5 * (time.monotonic() - t_start))
+            pub_tau.publish(Float64(data=v))
+    node.create_timer(0.01, command)
+    clients = {n: node.create_client(SetParameters, f"/{n}/set_parameters") for n in ("plant", "valve_output")}
+
+    def set_params(target, **kw):
+        cli = clients[target]
+        assert cli.wait_for_service(timeout_sec=10.0)
+        req = SetParameters.Request(parameters=[Parameter(k.replace("__", "."), value=v).to_parameter_msg()
+                                                for k, v in kw.items()])
+        fut = cli.call_async(req)
+        assert ros_node.spin_until(fut.done, timeout=10.0)
+        return [r.successful for r in fut.result().results]
+
+    def set_plant(**kw):
+        return set_params("plant", **kw)
+
+    def last_diag(name):
+        return diag[name][-1] if diag.get(name) else None
+
+    def alive():
+        for p in [plant, *drivers]:
+            assert p.poll() is None, f"{p.name} died:\n{p.tail()}"
+
+    # 1. Live data that agrees with the ground truth.
+    assert ros_node.spin_until(lambda: len(rx["js"]) > 800 and len(rx["tip"]) > 400, timeout=40), \
+        f"js {len(rx['js'])} tip {len(rx['tip'])}\n" + "\n".join(p.tail(10) for p in [plant, *drivers])
+    alive()
+    gt_list = rx["gt_js"]
+    gt = {round(_t(m), 6): m for m in gt_list}
+    gt_index = {round(_t(m), 6): i for i, m in enumerate(gt_list)}
+    gt_tip = {round(_t(m), 6): m for m in rx["gt_tip"]}
+    n_js = n_eff = 0
+    for _, m in rx["js"]:
+        key = round(_t(m), 6)
+        g = gt.get(key)
+        if g is None:
+            continue
+        n_js += 1
+        assert m.name == ["theta"]
+        assert abs(m.position[0] - g.position[0]) <= 0.5 * COUNT + 1e-12
+        assert abs(m.velocity[0] - g.velocity[0]) <= 6 * SIGMA_V + 0.5e-4
+        if m.effort:
+            n_eff += 1
+            # The effort comes from the latest load-cell frame, which lags the encoder's
+            # (latency 0.5 vs 0.3 ms, more on a loaded machine, up to the 0.2 s stale
+            # limit): it must be the truth of a tick in that window, within the noise (the
+            # wobble moves the torque < 6.3 N m in 0.2 s; the window bounds the slack).
+            r = float(moment_arm(m.position[0]))
+            i = gt_index[key]
+            errs = [abs(m.effort[0] - gt_list[j].effort[0]) for j in range(max(i - 300, 0), i + 1)
+                    if _t(gt_list[j]) >= _t(m) - LC_STALE]
+            assert min(errs) <= r * (6 * SIGMA_F + 0.05) + 0.5, errs
+    assert n_js > 200 and n_eff > 0.8 * n_js, (n_js, n_eff, len(rx["js"]), len(rx["gt_js"]))
+    n_tip = 0
+    for _, m in rx["tip"]:
+        g = gt_tip.get(round(_t(m), 6))
+        if g is None:
+            continue
+        n_tip += 1
+        assert m.name == ["tip_deflection"] and list(m.velocity) == []
+        assert abs(m.position[0] - g.position[0]) <= 4.5 * 0.5 * COUNT + 6 * SIGMA_TRK * math.sqrt(2)
+    assert n_tip > 100, (n_tip, len(rx["tip"]), len(rx["gt_tip"]),
+                         [_t(m) for _, m in rx["tip"][:3]], [_t(m) for m in rx["gt_tip"][:3]])
+    # The arm really moved during the comparison (not a trivial static check).
+    thetas = [m.position[0] for _, m in rx["js"]]
+    assert max(thetas) - min(thetas) > 10 * COUNT
+
+    # 2. Corrupted CAN frames: counted by can_sensors, never published.
+    assert set_plant(fault__can_corrupt_rate=0.3) == [True]
+    n0 = len(rx["js"])
+    ros_node.spin_for(1.5)
+    assert set_plant(fault__can_corrupt_rate=0.0) == [True]
+    bad = int(last_diag("flexarm_driver: can_sensors")[3].get("bad_frames", 0))
+    assert bad > 50
+    gt = {round(_t(m), 6): m for m in rx["gt_js"]}
+    checked = 0
+    for _, m in rx["js"][n0:]:
+        g = gt.get(round(_t(m), 6))
+        if g is not None:
+            checked += 1
+            assert abs(m.position[0] - g.position[0]) <= 0.5 * COUNT + 1e-12
+    assert checked > 100
+    # An invalid fault value is refused by the plant's parameter validation.
+    assert set_plant(fault__can_loss_rate=2.0) == [False]
+
+    # 3. Beam interrupt: flagged on /diagnostics, nothing published meanwhile.
+    assert set_plant(fault__tracker_beam_interrupt=True) == [True]
+    t_fault = time.monotonic()
+    ros_node.spin_for(0.3)  # let lines already in flight drain
+    t_quiet = time.monotonic()
+    ros_node.spin_for(1.0)
+    during = [m for t, m in rx["tip"] if t >= t_quiet] + [m for t, m in rx["pos"] if t >= t_quiet]
+    assert during == [], f"{len(during)} tip messages published during a beam interrupt"
+    d = last_diag("flexarm_driver: tracker_bridge")
+    assert d[1] == b"\x01" and "beam interrupted" in d[2], d
+    assert int(d[3]["beam_interrupts"]) > 100
+    assert set_plant(fault__tracker_beam_interrupt=False) == [True]
+    n_tip = len(rx["tip"])
+    assert ros_node.spin_until(lambda: len(rx["tip"]) > n_tip + 50, timeout=10)
+    assert t_fault > 0
+
+    # 4. Encoder drop-out: stale -> /joint_states withheld and said on /diagnostics.
+    assert set_plant(fault__encoder_dropout=True) == [True]
+    ros_node.spin_for(0.5)
+    t_quiet = time.monotonic()
+    ros_node.spin_for(0.7)
+    assert [m for t, m in rx["js"] if t >= t_quiet] == []
+    d = last_diag("flexarm_driver: can_sensors")
+    assert d[1] == b"\x02" and "stale" in d[2], d
+    assert set_plant(fault__encoder_dropout=False) == [True]
+    n_js = len(rx["js"])
+    assert ros_node.spin_until(lambda: len(rx["js"]) > n_js + 100, timeout=10)
+
+    # 5. Valve watchdog: non-finite command, e-stop, then silence -> safe state.
+    assert set_params("valve_output", command_timeout=-1.0) == [False]   # refused at run time
+    assert set_params("valve_output", command_timeout=0.1) == [True]
+    def valve_msg():
+        d = last_diag("flexarm_driver: valve_output")
+        return (d[1], d[2]) if d else (None, "")
+    sending["value"] = float("nan")
+    assert ros_node.spin_until(lambda: "non-finite" in valve_msg()[1], timeout=5), valve_msg()
+    sending["value"] = None
+    assert ros_node.spin_until(lambda: valve_msg()[0] == b"\x00", timeout=5), valve_msg()
+    pub_estop.publish(Bool(data=True))
+    assert ros_node.spin_until(lambda: "e-stop" in valve_msg()[1], timeout=5), valve_msg()
+    pub_estop.publish(Bool(data=False))
+    assert ros_node.spin_until(lambda: valve_msg()[0] == b"\x00", timeout=5), valve_msg()
+    sending["on"] = False
+    t_stop = time.monotonic()
+    assert ros_node.spin_until(lambda: "watchdog" in valve_msg()[1], timeout=5), valve_msg()
+    assert valve_msg()[0] == b"\x02"
+    # The drive got the safe (disabled) frames: the plant's true torque goes to zero.
+    n_gt = len(rx["gt_js"])
+    assert ros_node.spin_until(
+        lambda: sum(m.effort[0] == 0.0 for m in rx["gt_js"][n_gt:]) >= 50, timeout=5)
+    assert time.monotonic() - t_stop < 5
+    alive()
