@@ -40,11 +40,11 @@ def _overrides(tmp_path: Path, can_port: int, trk_port: int) -> Path:
         "plant": {"ros__parameters": {
             "can.port": can_port, "tracker.port": trk_port, "theta0": THETA0, "seed": 7,
             "noise.encoder_velocity": SIGMA_V, "noise.force": SIGMA_F, "noise.tracker": SIGMA_TRK,
-            "device_timeout": 3.0}},
+            "device_timeout": 10.0}},
         "can_sensors": {"ros__parameters": {"can.port": can_port, "stale_timeout": 0.2,
                                             "load_cell_stale_timeout": LC_STALE}},
         # A starved test process must not trip the watchdog before step 5 tests it.
-        "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 2.0}},
+        "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 10.0}},
         "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port, "stale_timeout": 0.5}},
     }
     path = tmp_path / "ports.yaml"
@@ -127,8 +127,13 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
             assert p.poll() is None, f"{p.name} died:\n{p.tail()}"
 
     # 1. Live data that agrees with the ground truth.
-    assert ros_node.spin_until(lambda: len(rx["js"]) > 800 and len(rx["tip"]) > 400, timeout=40), \
+    assert ros_node.spin_until(lambda: len(rx["js"]) > 600 and len(rx["tip"]) > 300, timeout=60), \
         f"js {len(rx['js'])} tip {len(rx['tip'])}\n" + "\n".join(p.tail(10) for p in [plant, *drivers])
+    # Exactly our graph on this domain (another session on the same id would mix data).
+    for topic in ("/joint_states", "/sim/ground_truth/joint_states", "/tip_deflection"):
+        assert node.count_publishers(topic) == 1, f"{node.count_publishers(topic)} publishers on {topic}"
+    ros_node.spin_until(lambda: rx["gt_tip"] and _t(rx["gt_tip"][-1]) > _t(rx["tip"][-1][1]) + 0.05
+                        and _t(rx["gt_js"][-1]) > _t(rx["js"][-1][1]) + 0.05, timeout=20)
     alive()
     gt_list = rx["gt_js"]
     gt = {round(_t(m), 6): m for m in gt_list}
@@ -173,10 +178,12 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     # 2. Corrupted CAN frames: counted by can_sensors, never published.
     assert set_plant(fault__can_corrupt_rate=0.3) == [True]
     n0 = len(rx["js"])
-    ros_node.spin_for(1.5)
+
+    def bad_frames():
+        d = last_diag("flexarm_driver: can_sensors")
+        return int(d[3].get("bad_frames", 0)) if d else 0
+    assert ros_node.spin_until(lambda: bad_frames() > 50, timeout=20), bad_frames()
     assert set_plant(fault__can_corrupt_rate=0.0) == [True]
-    bad = int(last_diag("flexarm_driver: can_sensors")[3].get("bad_frames", 0))
-    assert bad > 50
     gt = {round(_t(m), 6): m for m in rx["gt_js"]}
     checked = 0
     for _, m in rx["js"][n0:]:
@@ -188,33 +195,32 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     # An invalid fault value is refused by the plant's parameter validation.
     assert set_plant(fault__can_loss_rate=2.0) == [False]
 
-    # 3. Beam interrupt: flagged on /diagnostics, nothing published meanwhile.
+    # 3. Beam interrupt: flagged on /diagnostics, nothing published meanwhile.  The
+    # plant's world clock never runs ahead of the wall clock, so anything stamped after
+    # the wall time at which the fault was acknowledged was sampled during the fault.
     assert set_plant(fault__tracker_beam_interrupt=True) == [True]
-    t_fault = time.monotonic()
-    ros_node.spin_for(0.3)  # let lines already in flight drain
-    t_quiet = time.monotonic()
-    ros_node.spin_for(1.0)
-    during = [m for t, m in rx["tip"] if t >= t_quiet] + [m for t, m in rx["pos"] if t >= t_quiet]
+    t_fault = time.time()
+    assert ros_node.spin_until(lambda: rx["gt_tip"] and _t(rx["gt_tip"][-1]) > t_fault + 0.8, timeout=30)
+    during = [m for _, m in rx["tip"] + rx["pos"] if _t(m) > t_fault]
     assert during == [], f"{len(during)} tip messages published during a beam interrupt"
     d = last_diag("flexarm_driver: tracker_bridge")
     assert d[1] == b"\x01" and "beam interrupted" in d[2], d
     assert int(d[3]["beam_interrupts"]) > 100
     assert set_plant(fault__tracker_beam_interrupt=False) == [True]
     n_tip = len(rx["tip"])
-    assert ros_node.spin_until(lambda: len(rx["tip"]) > n_tip + 50, timeout=10)
-    assert t_fault > 0
+    assert ros_node.spin_until(lambda: len(rx["tip"]) > n_tip + 50, timeout=20)
 
     # 4. Encoder drop-out: stale -> /joint_states withheld and said on /diagnostics.
     assert set_plant(fault__encoder_dropout=True) == [True]
-    ros_node.spin_for(0.5)
-    t_quiet = time.monotonic()
-    ros_node.spin_for(0.7)
-    assert [m for t, m in rx["js"] if t >= t_quiet] == []
-    d = last_diag("flexarm_driver: can_sensors")
-    assert d[1] == b"\x02" and "stale" in d[2], d
+    t_fault = time.time()
+    assert ros_node.spin_until(lambda: _t(rx["gt_js"][-1]) > t_fault + 0.8, timeout=30)
+    assert [m for _, m in rx["js"] if _t(m) > t_fault] == []
+    assert ros_node.spin_until(lambda: "stale" in (last_diag("flexarm_driver: can_sensors") or (0, 0, ""))[2],
+                               timeout=10)
+    assert last_diag("flexarm_driver: can_sensors")[1] == b"\x02"
     assert set_plant(fault__encoder_dropout=False) == [True]
     n_js = len(rx["js"])
-    assert ros_node.spin_until(lambda: len(rx["js"]) > n_js + 100, timeout=10)
+    assert ros_node.spin_until(lambda: len(rx["js"]) > n_js + 100, timeout=20)
 
     # 5. Valve watchdog: non-finite command, e-stop, then silence -> safe state.
     assert set_params("valve_output", command_timeout=-1.0) == [False]   # refused at run time

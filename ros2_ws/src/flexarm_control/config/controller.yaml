@@ -12,19 +12,25 @@
     arm_params_file: ""           # "" = the rig (flexarm_model/config/rig.yaml)
     n_modes: 4
     linkage_kind: triangle        # triangle (rig) | constant_arm (paper, r = 0.29 m)
-    # PDE law (paper: K_p = 12000 N m/rad, K_d = 15000 N m s/rad); alpha weighs the
-    # Lyapunov function only. Checked against Lemmas 1-2, V_dot < 0 and the sampled loop.
+    # PDE law. Paper: K_p = 12000 N m/rad, K_d = 15000 N m s/rad (the node's built-in
+    # defaults). alpha weighs the Lyapunov function only. Checked against Lemmas 1-2,
+    # V_dot < 0 and the sampled loop with `delay_steps` cycles of sensor-to-actuator
+    # delay. Over DDS + CAN to the drive the delay is 2-4 ms (docs/control.md); with
+    # I_m = 30 kg m^2 the paper's K_d puts the hub pole at K_d/I_m = 500 rad/s and the
+    # sampled loop is unstable from 3 cycles of delay (refused: it needs I_m >= 50).
+    # K_d = 3000 (100 rad/s) is stable to beyond 5 cycles and tracks better (slow
+    # pole K_p/K_d = 4 1/s instead of 0.8).
     K_p: 12000.0
-    K_d: 15000.0
+    K_d: 3000.0
     alpha: 0.5
-    delay_steps: 1
+    delay_steps: 3
     max_fast_pole_radius: 0.9
     # PID baseline (paper: 150000, 100000, 20000)
     pid.K_p: 150000.0
     pid.K_i: 100000.0
     pid.K_d: 20000.0
-    use_estimated_theta_dot: true
-    safety.joint_timeout: 0.02          # s
+    use_estimated_theta_dot: false      # K_d on the encoder's rate (model-free)
+    safety.joint_timeout: 0.05          # s (gap -> valve closed; re-arms on fresh data)
     safety.tip_timeout: 0.02            # s -> beam lost, estimator predicts
     safety.tip_loss_limit: 0.0          # s, 0 = beam loss never faults
     safety.theta_min_deg: 0.0

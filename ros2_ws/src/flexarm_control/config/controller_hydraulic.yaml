@@ -1,9 +1,8 @@
-# flexarm_control in hydraulic mode (the rig's valve + cylinder), on top of controller.yaml.
-# Why a lower K_d: with I_m = 30 kg m^2 the paper's K_d = 15000 puts the hub pole at
-# K_d/I_m = 500 rad/s, far beyond what the valve/cylinder force loop (~60-100 rad/s)
-# can realise; the loop then rings and trips (docs/control.md). K_d = 3000 (100 rad/s)
-# keeps the cascade separated. K_p stays the paper's.
+# flexarm_control in hydraulic mode (the rig's valve + cylinder through the linkage):
+# load after controller.yaml. The force loop (force_loop.*) turns the PDE torque into a
+# spool command on the load-cell force; K_d = 3000 from controller.yaml keeps the hub
+# pole (100 rad/s) below the force loop's bandwidth, which the paper's K_d = 15000
+# (500 rad/s) is not (docs/control.md).
 /**:
   ros__parameters:
     actuation: hydraulic
-    K_d: 3000.0

@@ -74,14 +74,14 @@ PARAMS = {
     "K_p": (laws.PAPER_K_P, "PDE proportional gain [N m/rad]", (0.0, 1e7), False),
     "K_d": (laws.PAPER_K_D, "PDE derivative gain [N m s/rad]", (0.0, 1e7), False),
     "alpha": (laws.DEFAULT_ALPHA, "Lyapunov cross-term weight [1/s] (checked, not in the torque)", (0.0, 1.0), False),
-    "delay_steps": (1, "computation delay assumed by the sampled-loop check [cycles]", (0, 1), False),
+    "delay_steps": (1, "sensor-to-actuator delay assumed by the sampled-loop check [cycles]", (0, 50), False),
     "max_fast_pole_radius": (0.9, "refuse gains whose sampled fast hub pole lies beyond this radius", (0.01, 0.999),
                              False),
     "pid.K_p": (laws.PAPER_PID_K_P, "PID proportional gain [N m/rad]", (0.0, 1e8), False),
     "pid.K_i": (laws.PAPER_PID_K_I, "PID integral gain [N m/(rad s)]", (0.0, 1e8), False),
     "pid.K_d": (laws.PAPER_PID_K_D, "PID derivative gain [N m s/rad]", (0.0, 1e8), False),
-    "use_estimated_theta_dot": (True, "feed K_d with the observer's theta_dot instead of the raw one", None, False),
-    "safety.joint_timeout": (0.02, "/joint_states older than this [s] -> safe state", (1e-4, 10.0), False),
+    "use_estimated_theta_dot": (False, "feed K_d with the observer's theta_dot instead of the raw one", None, False),
+    "safety.joint_timeout": (0.05, "/joint_states older than this [s] -> safe state", (1e-4, 10.0), False),
     "safety.tip_timeout": (0.02, "tracker older than this [s] -> beam lost, estimator predicts", (1e-4, 10.0), False),
     "safety.tip_loss_limit": (0.0, "beam loss longer than this [s] -> safe state (0: never)", (0.0, 3600.0), False),
     "safety.theta_min_deg": (0.0, "lower joint limit [deg]", (-30.0, 120.0), False),
@@ -183,7 +183,7 @@ class ControllerNode(Node):
         self._e_stop = False
         self.timing = TimingStats(self.dt)
         self._last_armed = None
-        self._last_reasons = []
+        self._last_reasons = ()
         self._last_out = None
         self._running = True
 
@@ -324,7 +324,12 @@ class ControllerNode(Node):
                 missed = int(late // dt)
                 self.timing.missed += missed
                 next_t += missed * dt
-            self._cycle(scheduled=next_t)
+            try:
+                self._cycle(scheduled=next_t)
+            except Exception as exc:  # noqa: BLE001 - shutdown races (context gone) end the loop
+                if not rclpy.ok(context=self.context) or not self._running:
+                    return
+                self.get_logger().error(f"control cycle failed: {exc!r}", throttle_duration_sec=1.0)
             next_t += dt
 
     def _sensor_thread(self) -> None:
@@ -332,7 +337,12 @@ class ControllerNode(Node):
         while self._running and rclpy.ok(context=self.context):
             got = self._cycle_event.wait(timeout)
             self._cycle_event.clear()
-            self._cycle()
+            try:
+                self._cycle()
+            except Exception as exc:  # noqa: BLE001
+                if not rclpy.ok(context=self.context) or not self._running:
+                    return
+                self.get_logger().error(f"control cycle failed: {exc!r}", throttle_duration_sec=1.0)
             if not got:
                 self.timing.count("watchdog_cycles")
 
@@ -348,7 +358,7 @@ class ControllerNode(Node):
             joint_new = seq != self._joint_seq_used
             self._joint_seq_used = seq
             # Ages on the monotonic clock, times on ROS time: t_recv = now - age.
-            j = (joint[0], joint[1], joint[2], ros_now - (t0 - joint[3]))
+            j = (joint[0], joint[1], joint[2], ros_now - (t0 - joint[3]), joint[4] if joint[4] > 0 else None)
         tp = (tip[0], ros_now - (t0 - tip[1])) if tip is not None else None
         try:
             with self._lock:
@@ -360,9 +370,12 @@ class ControllerNode(Node):
         t1 = time.perf_counter()
         self.timing.cycle(t0 if scheduled is None else scheduled, t0, t1,
                           (t1 - joint[3]) if (joint is not None and joint_new) else None)
-        state = (out.armed, tuple(out.reasons)) if out is not None else (False, ("exception",))
-        if state != (self._last_armed, tuple(self._last_reasons)):
-            self._last_armed, self._last_reasons = state[0], list(state[1])
+        # At once on a change of state or of the kind of fault (text before the
+        # figures), not on every changing number: no 1 kHz diagnostics storm.
+        kinds = tuple(r.split("(")[0] for r in out.reasons) if out is not None else ("exception",)
+        state = (out.armed if out is not None else False, kinds)
+        if state != (self._last_armed, self._last_reasons):
+            self._last_armed, self._last_reasons = state
             self._publish_diagnostics()
 
     def _publish(self, out, ros_now) -> None:

@@ -49,9 +49,11 @@ class ControllerConfig:
     actuation: str = "torque"  # "torque": ideal-torque plant; "hydraulic": valve via force loop
     estimator: str = "observer"
     root_moment_content: str = "hub_reaction"  # what the estimate contains (laws module docstring)
-    use_estimated_theta_dot: bool = True  # K_d multiplies theta_dot: use the observer's, not the raw one
+    # K_d multiplies theta_dot: the encoder's own rate (model-free, what the
+    # driver publishes) by default; True uses the observer's.
+    use_estimated_theta_dot: bool = False
     n_modes: int = 4
-    delay_steps: int = 1  # sampled-loop check: compute/publish/apply delay
+    delay_steps: int = 1  # sampled-loop check: sensor-to-actuator delay [cycles]
     max_fast_pole_radius: float = 0.9
     linkage_kind: str = "triangle"  # or "constant_arm" (the paper's r = 0.29 m)
     force_loop: ForceLoopConfig = ForceLoopConfig()
@@ -79,8 +81,8 @@ class ControllerConfig:
             raise ValueError(f"dt = {self.dt} s outside [1e-5, 0.1]")
         if not (isinstance(self.n_modes, int) and 1 <= self.n_modes <= 10):
             raise ValueError("n_modes must be an integer in [1, 10]")
-        if self.delay_steps not in (0, 1):
-            raise ValueError("delay_steps must be 0 or 1")
+        if not (isinstance(self.delay_steps, int) and 0 <= self.delay_steps <= 50):
+            raise ValueError("delay_steps must be an integer in [0, 50]")
         if not (0 < self.max_fast_pole_radius < 1):
             raise ValueError("max_fast_pole_radius must be in (0, 1)")
         if self.law == "pde":
@@ -127,6 +129,8 @@ class ControllerCore:
         self._theta_trusted = None
         self._was_armed = False
         self._pending_traj = None
+        self._last_est = None
+        self._last_stamp = None
         self.last_trajectory_error = ""
         self.trajectory_count = 0
 
@@ -167,7 +171,8 @@ class ControllerCore:
 
         now: controller clock [s] (same clock as trajectory times and the
         receipt times below). joint: (theta [rad], theta_dot [rad/s],
-        measured torque [N m] or None, t_recv [s]) or None. tip: (w(L) [m],
+        measured torque [N m] or None, t_recv [s][, sensor stamp [s]]) or None;
+        the stamp (if given) sets how many model steps the estimator takes. tip: (w(L) [m],
         t_recv [s]) or None. joint_new: False when no new encoder sample came
         since the last cycle (the estimator then only predicts).
         """
@@ -176,13 +181,16 @@ class ControllerCore:
         if not faults and cfg.actuation == "hydraulic" and joint[2] is None:
             faults = ["load-cell torque missing from /joint_states (effort empty): no force loop feedback"]
         if not faults:
-            theta, theta_dot, effort, _ = joint
+            theta, theta_dot, effort = joint[0], joint[1], joint[2]
+            stamp = joint[4] if len(joint) > 4 else None
             tau_applied = self._applied_torque(effort)
             if not self._was_armed or not self.estimator.initialised:
                 pass  # (re)initialised below once the supervisor agrees
+            elif not joint_new and self._last_est is not None:
+                est = self._last_est  # no new sample: nothing new to estimate from
             else:
                 try:
-                    est = self._estimate(theta, tau_applied, tip, now, joint_new)
+                    est = self._estimate(theta, tau_applied, tip, now, self._steps_since(stamp))
                 except ValueError as exc:
                     faults = [f"estimator: {exc}"]
         if faults:
@@ -192,7 +200,9 @@ class ControllerCore:
             return self._safe_output()
         if not self._was_armed:
             self._arm(theta, tau_applied, now)
-            est = self._estimate(theta, tau_applied, tip, now, True)
+            self._last_stamp = stamp
+            est = self._estimate(theta, tau_applied, tip, now, 1)
+        self._last_est = est
         self._theta_trusted = theta
         th_d, thd_d, thdd_d = self.interp.sample(now)
         th_dot_used = est.theta_dot if cfg.use_estimated_theta_dot else theta_dot
@@ -239,14 +249,25 @@ class ControllerCore:
             return float(effort)
         return self.tau_cmd
 
-    def _estimate(self, theta, tau_applied, tip, now, joint_new):
+    def _steps_since(self, stamp) -> int:
+        # Plant steps between samples from their stamps; 1 when unknown. Capped:
+        # a long gap is a stale fault anyway, not something to integrate across.
+        n = 1
+        if stamp is not None and self._last_stamp is not None:
+            n = int(round((stamp - self._last_stamp) / self.config.dt))
+            n = min(max(n, 1), 50)
+        if stamp is not None:
+            self._last_stamp = stamp
+        return n
+
+    def _estimate(self, theta, tau_applied, tip, now, n_steps=1):
         lim = self.config.limits
         w = None
         if tip is not None:
             w_val, t_tip = tip
             if now - t_tip <= lim.tip_timeout and math.isfinite(w_val):
                 w = w_val
-        return self.estimator.update(theta, tau_applied, w, now)
+        return self.estimator.update(theta, tau_applied, w, now, n_steps)
 
     def _arm(self, theta, tau_applied, now):
         """(Re)start bumplessly holding the measured angle."""

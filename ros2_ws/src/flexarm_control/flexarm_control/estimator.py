@@ -144,8 +144,11 @@ class ModalObserver:
         self._tip_last_t = t
 
     def update(self, theta_meas: float, tau_applied: float, tip_meas: float | None = None,
-               t: float | None = None) -> Estimate:
-        """One dt: predict with the torque applied over the last step, correct.
+               t: float | None = None, n_steps: int = 1) -> Estimate:
+        """n_steps x dt: predict with the torque applied over the last step, correct.
+
+        n_steps: plant steps since the previous sample (from the sample stamps),
+        so a late or skipped cycle does not slow the model's clock down.
 
         theta_meas [rad]; tau_applied [N m] (load cell r F, or the commanded
         torque in ideal-torque mode); tip_meas w(L) [m] or None during a beam
@@ -156,7 +159,9 @@ class ModalObserver:
             raise ValueError(f"observer input not finite: theta={theta_meas!r}, tau={tau_applied!r}")
         if self.x is None:
             self.reset(theta_meas, tau_applied, t)
-        x = self.model.step(self.x, tau_applied)
+        x = self.x
+        for _ in range(max(1, int(n_steps))):
+            x = self.model.step(x, tau_applied)
         use_tip = tip_meas is not None and math.isfinite(tip_meas)
         if use_tip:
             innov_tip = tip_meas - float(self._tip_row @ x)
@@ -226,12 +231,13 @@ class TipModeReconstruction:
         self._tip_last_t = t
 
     def update(self, theta_meas: float, tau_applied: float, tip_meas: float | None = None,
-               t: float | None = None) -> Estimate:
+               t: float | None = None, n_steps: int = 1) -> Estimate:
         if not _finite(theta_meas, tau_applied):
             raise ValueError(f"reconstruction input not finite: theta={theta_meas!r}, tau={tau_applied!r}")
         if self._th_prev is None:
             self._th_prev = theta_meas
-        a, dt = self._a, self.dt
+        n = max(1, int(n_steps))
+        a, dt = self._a ** n, self.dt * n
         self._th_rate = a * self._th_rate + (1 - a) * (theta_meas - self._th_prev) / dt
         self._th_prev = theta_meas
         w_static = float(self.model.static_tip_deflection(theta_meas))

@@ -135,21 +135,25 @@ def sampled_closed_loop(K_p: float, K_d: float, I_m: float, dt: float, delay_ste
 
     With H exact the hub reduces to ``I_m e_ddot = -u`` with u = K_p e + K_d e_dot
     (feedforward and gravity cancel), the plant sees u through a zero-order
-    hold, and u computed from sample k acts ``delay_steps`` (0 or 1) samples
-    later (1 = the conservative model of a 1 kHz loop: compute, publish, apply).
-    State: [e, e_dot] (+ [u_{k-1}] when delayed).
+    hold, and u computed from sample k acts ``delay_steps`` samples later
+    (1: compute-publish-apply in one cycle; over DDS + CAN to a drive it is the
+    measured sensor-to-actuator delay in cycles). State: [e, e_dot, u_{k-1}, ..., u_{k-d}].
     """
+    if not (isinstance(delay_steps, (int, np.integer)) and 0 <= delay_steps <= 50):
+        raise ValueError(f"delay_steps must be an integer in [0, 50], got {delay_steps!r}")
     Ad = np.array([[1.0, dt], [0.0, 1.0]])
     Bd = np.array([[0.5 * dt * dt], [dt]]) / I_m
     K = np.array([[K_p, K_d]])
-    if delay_steps == 0:
+    d = int(delay_steps)
+    if d == 0:
         return Ad - Bd @ K
-    if delay_steps != 1:
-        raise ValueError("delay_steps must be 0 or 1")
-    M = np.zeros((3, 3))
+    n = 2 + d
+    M = np.zeros((n, n))
     M[:2, :2] = Ad
-    M[:2, 2:] = -Bd
+    M[:2, n - 1:n] = -Bd  # the oldest command is the one acting now
     M[2, :2] = K
+    for i in range(1, d):
+        M[2 + i, 2 + i - 1] = 1.0
     return M
 
 

@@ -13,6 +13,9 @@ benches.
 Faults latch: once in the safe state the controller stays there until a reset
 (the ``~/reset`` service, or clearing ``/e_stop`` after it was set) *and* the
 inputs are healthy again; it then re-arms holding the measured angle.
+Exception: a stale or missing sensor stream (``TRANSIENT``) is a gap, not a
+verdict on the arm: the valve stays closed while it lasts and the controller
+re-arms by itself, holding the measured angle, once fresh samples return.
 """
 
 from __future__ import annotations
@@ -21,9 +24,13 @@ import math
 from dataclasses import dataclass, field
 
 
+# Faults that clear themselves when the condition goes away (see module docstring).
+TRANSIENT = ("/joint_states stale", "no /joint_states received yet")
+
+
 @dataclass(frozen=True)
 class SafetyLimits:
-    joint_timeout: float = 0.02  # s without a new /joint_states sample -> fault
+    joint_timeout: float = 0.05  # s without a new /joint_states sample -> fault (50 samples)
     tip_timeout: float = 0.02  # s without tracker data -> "beam lost, predicting" (not a fault)
     tip_loss_limit: float = math.inf  # s of beam loss tolerated before a fault (inf: never)
     trajectory_timeout: float = math.inf  # s; not a fault: the reference comes to rest by itself
@@ -102,11 +109,14 @@ class SafetySupervisor:
         """Update the latch with this cycle's faults; True -> run the law (armed)."""
         st = self.state
         if faults:
-            if st.armed:
+            latching = [f for f in faults if not f.startswith(TRANSIENT)]
+            if st.armed and latching:
                 st.latched = True
                 st.fault_count += 1
-                self.last_fault = "; ".join(faults)
+                self.last_fault = "; ".join(latching)
             st.armed = False
+            if st.armed:
+                st.fault_count += 1 if not latching else 0
             st.reasons = ([f"latched: {self.last_fault}"] if st.latched and self.last_fault not in faults
                           else []) + faults
             self._reset_requested = False if not e_stop else self._reset_requested

@@ -34,6 +34,7 @@ def cpt(t, t0, t1, a, b):
 class SensorModel:
     encoder_resolution: float = 2 * math.pi / 2**18  # rad (18-bit absolute encoder)
     torque_noise: float = 2.0  # N m std (load cell through the linkage)
+    velocity_noise: float = 2e-4  # rad/s std (encoder rate)
     tip_noise: float = 5e-5  # m std (tracker)
     beam_loss: tuple = ()  # ((t0, t1), ...) windows without tracker data
     seed: int = 0
@@ -102,7 +103,8 @@ def run_move(plant_params, ctrl_params, config: ControllerConfig, schedule, T: f
         effort = tau_applied + sensors.torque_noise * rng.standard_normal()
         lost = any(a <= t < b for a, b in sensors.beam_loss)
         tip = None if lost else (o.tip_deflection + sensors.tip_noise * rng.standard_normal(), t)
-        out = ctrl.step(t, (th_meas, o.theta_dot, effort, t), tip)
+        thd_meas = o.theta_dot + sensors.velocity_noise * rng.standard_normal()
+        out = ctrl.step(t, (th_meas, thd_meas, effort, t), tip)
         if hyd is None:
             tau_next = out.tau
         else:

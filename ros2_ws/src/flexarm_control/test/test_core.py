@@ -35,7 +35,6 @@ def test_arms_bumplessly_holding_the_measured_angle():
     ((float("nan"), 0.0, TAU, 0.001), "non-finite"),
     ((TH, float("inf"), TAU, 0.001), "non-finite"),
     ((math.radians(95), 0.0, TAU, 0.001), "outside"),
-    ((TH, 0.0, TAU, -1.0), "stale"),
     ((TH, 0.0, float("nan"), 0.001), "load cell"),
 ])
 def test_bad_input_gives_safe_state_with_reason(joint, why):
@@ -51,6 +50,14 @@ def test_bad_input_gives_safe_state_with_reason(joint, why):
     c.request_reset()
     out = c.step(0.003, (TH, 0.0, TAU, 0.003), None)
     assert out.armed and out.theta_d == pytest.approx(TH)
+
+
+def test_stale_stream_closes_valve_and_rearms_when_fresh():
+    c = _core(actuation="hydraulic", gains=PDEGains(K_d=3000.0))
+    out = c.step(0.5, (TH, 0.0, TAU, 0.3), None)  # last sample 200 ms old
+    assert not out.armed and out.valve == 0.0 and "stale" in out.reasons[0]
+    out = c.step(0.501, (TH + 0.01, 0.0, TAU, 0.501), None)  # fresh again: re-arms, no latch
+    assert out.armed and out.theta_d == pytest.approx(TH + 0.01)
 
 
 def test_tracking_error_limit_trips():

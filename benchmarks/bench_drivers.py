@@ -1,0 +1,225 @@
+#!/usr/bin/env python3
+"""Benchmark of the simulated rig + drivers: latency, rates, CPU per node.
+
+Starts the plant and the three driver nodes as processes (loopback DDS, a domain of
+its own, free ports), holds the arm with a torque command, and measures for
+``--duration`` seconds:
+
+* latency from the plant's sample (the stamp every frame/line/message of a tick
+  carries) to the arrival of /joint_states and /tip_deflection in this process
+  (p50/p99/max), beside the same figure for the plant's own ground-truth topic (one
+  DDS hop, no wire: the baseline);
+* achieved rates of those topics;
+* CPU of each node process (utime+stime from /proc over the window, % of one core);
+* the plant's overruns and max lag from its /diagnostics.
+
+Writes benchmarks/results/drivers.json.  Figures depend on the machine's load, which
+is recorded with them (os.getloadavg()).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "ros2_ws" / "src"
+RESULTS = ROOT / "benchmarks" / "results" / "drivers.json"
+NODES = [("plant", "flexarm_sim.plant_node", SRC / "flexarm_sim" / "config" / "plant.yaml"),
+         ("can_sensors", "flexarm_driver.can_sensors", SRC / "flexarm_driver" / "config" / "driver.yaml"),
+         ("tracker_bridge", "flexarm_driver.tracker_bridge", SRC / "flexarm_driver" / "config" / "driver.yaml"),
+         ("valve_output", "flexarm_driver.valve_output", SRC / "flexarm_driver" / "config" / "driver.yaml")]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _env(domain: int) -> dict:
+    env = dict(os.environ)
+    pkgs = [str(p) for p in sorted(SRC.iterdir()) if (p / "package.xml").exists()]
+    env["PYTHONPATH"] = os.pathsep.join(pkgs + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _stats_ms(x: list[float]) -> dict:
+    if not x:
+        return {"n": 0}
+    a = np.asarray(x) * 1e3
+    return {"n": int(a.size), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max()), "mean_ms": float(a.mean())}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=10.0, help="measurement window [s]")
+    ap.add_argument("--warmup", type=float, default=3.0, help="settling time after all data flows [s]")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args()
+
+    domain = random.SystemRandom().randint(100, 200)
+    env = _env(domain)
+    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                                           "ROS_DOMAIN_ID")})
+    can_port, trk_port = _free_port(), _free_port()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_drivers_"))
+    over = tmp / "over.yaml"
+    over.write_text(
+        f"plant:\n  ros__parameters:\n    can.port: {can_port}\n    tracker.port: {trk_port}\n    theta0: 0.5\n"
+        f"can_sensors:\n  ros__parameters:\n    can.port: {can_port}\n"
+        f"valve_output:\n  ros__parameters:\n    can.port: {can_port}\n    command_timeout: 2.0\n"
+        f"tracker_bridge:\n  ros__parameters:\n    tcp.port: {trk_port}\n")
+    procs: dict[str, subprocess.Popen] = {}
+    logs = {}
+    try:
+        for name, module, yaml_path in NODES:
+            logs[name] = open(tmp / f"{name}.log", "w")
+            procs[name] = subprocess.Popen(
+                [sys.executable, "-m", module, "--ros-args", "-r", f"__node:={name}",
+                 "--params-file", str(yaml_path), "--params-file", str(over)],
+                env=env, stdout=logs[name], stderr=subprocess.STDOUT, start_new_session=True)
+            if name == "plant":
+                time.sleep(1.0)
+        return _measure(args, procs, tmp)
+    finally:
+        for p in procs.values():
+            try:
+                os.killpg(p.pid, signal.SIGINT)
+            except ProcessLookupError:
+                pass
+        for p in procs.values():
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=5)
+        for f in logs.values():
+            f.close()
+
+
+def _measure(args, procs, tmp: Path) -> int:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import QoSProfile
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexarm_model import ArmModel, load_params
+
+    tau = ArmModel(load_params()).holding_torque(0.5)
+    rclpy.init()
+    node = rclpy.create_node("bench_drivers")
+    rec = {"js": [], "tip": [], "gt": []}
+    window = {"on": False}
+    diag = {}
+
+    def cb(key):
+        def f(m):
+            if window["on"]:
+                rec[key].append(time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))
+        return f
+    qos = QoSProfile(depth=1000)
+    node.create_subscription(JointState, "/joint_states", cb("js"), qos)
+    node.create_subscription(JointState, "/tip_deflection", cb("tip"), qos)
+    node.create_subscription(JointState, "/sim/ground_truth/joint_states", cb("gt"), qos)
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(
+        {s.name: {kv.key: kv.value for kv in s.values} | {"message": s.message} for s in m.status}), 50)
+    pub = node.create_publisher(Float64, "/torque_command", 10)
+    node.create_timer(0.01, lambda: pub.publish(Float64(data=tau)))
+    seen = {"js": 0, "tip": 0}
+    node.create_subscription(JointState, "/joint_states", lambda m: seen.__setitem__("js", seen["js"] + 1), 10)
+    node.create_subscription(JointState, "/tip_deflection", lambda m: seen.__setitem__("tip", seen["tip"] + 1), 10)
+    try:
+        end = time.monotonic() + 90
+        while time.monotonic() < end and not (seen["js"] > 100 and seen["tip"] > 100):
+            rclpy.spin_once(node, timeout_sec=0.01)
+            for name, p in procs.items():
+                if p.poll() is not None:
+                    print(f"{name} exited: {(tmp / f'{name}.log').read_text()[-2000:]}", file=sys.stderr)
+                    return 1
+        if not (seen["js"] > 100 and seen["tip"] > 100):
+            print("no data flowing", file=sys.stderr)
+            return 1
+        t_end = time.monotonic() + args.warmup
+        while time.monotonic() < t_end:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        cpu0 = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
+        t0 = time.monotonic()
+        load0 = os.getloadavg()
+        window["on"] = True
+        while time.monotonic() < t0 + args.duration:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        window["on"] = False
+        dt = time.monotonic() - t0
+        cpu = {n: 100.0 * (_cpu_seconds(p.pid) - cpu0[n]) / dt for n, p in procs.items()}
+        # Let one more /diagnostics round arrive.
+        t_end = time.monotonic() + 1.5
+        while time.monotonic() < t_end:
+            rclpy.spin_once(node, timeout_sec=0.01)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+    plant_diag = diag.get("flexarm_sim: plant", {})
+    result = {
+        "benchmark": "bench_drivers",
+        "when_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "duration_s": round(dt, 3),
+        "loadavg_1_5_15": list(load0),
+        "cpu_count": os.cpu_count(),
+        "latency_sample_to_arrival": {
+            "joint_states": _stats_ms(rec["js"]),
+            "tip_deflection": _stats_ms(rec["tip"]),
+            "ground_truth_joint_states (baseline: plant -> DDS, no wire)": _stats_ms(rec["gt"]),
+        },
+        "rate_hz": {"joint_states": len(rec["js"]) / dt, "tip_deflection": len(rec["tip"]) / dt,
+                    "ground_truth_joint_states": len(rec["gt"]) / dt},
+        "cpu_percent_of_one_core": cpu,
+        "plant": {k: plant_diag.get(k) for k in ("ticks", "overruns", "max_lag_ms", "resyncs")},
+        "drivers_diagnostics": {k: v for k, v in diag.items() if k.startswith("flexarm_driver")},
+        "note": ("latency = arrival time in the benchmark process - the sample's stamp (the plant's "
+                 "world time of the tick, = wall time when it keeps up); includes the emulated sensor "
+                 "latencies (encoder 0.3 ms, tracker 1 ms) and any plant lateness"),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2))
+    lat = result["latency_sample_to_arrival"]
+    print(f"load average {load0[0]:.2f} on {os.cpu_count()} cores, window {dt:.1f} s")
+    for k, v in lat.items():
+        if v.get("n"):
+            print(f"  latency {k:60s} p50 {v['p50_ms']:7.2f} ms  p99 {v['p99_ms']:8.2f} ms  max {v['max_ms']:8.2f} ms")
+    for k, v in result["rate_hz"].items():
+        print(f"  rate {k:28s} {v:7.1f} Hz")
+    for k, v in cpu.items():
+        print(f"  cpu {k:16s} {v:5.1f} % of one core")
+    print(f"  plant {result['plant']}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,74 @@
+"""Driver logic without a bus: counters, theta interpolation, tip projection, config refusal."""
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from flexarm_driver.can_sensors import _Track
+from flexarm_driver.tracker_bridge import ThetaHistory, tip_deflection
+
+
+def test_track_counts_losses_and_freezes():
+    t = _Track()
+    assert t.counter(3, 5) == (True, 0)
+    assert t.counter(4, 5) == (True, 0)
+    assert t.counter(7, 5) == (True, 2)          # 5, 6 lost
+    assert t.counter(7, 5) == (False, 0)         # duplicate: dropped
+    for _ in range(3):
+        t.counter(7, 5)
+    assert t.frozen                              # 5 identical counters: frozen producer
+    assert t.counter(8, 5) == (True, 0) and not t.frozen
+    assert t.counter(0, 5) == (True, 7)          # wrap-around 8 -> 0 skips 9..15
+
+
+@given(st.floats(-math.pi, math.pi), st.floats(-0.2, 0.2), st.floats(4.0, 5.0))
+def test_tip_projection_inverts_the_model_kinematics(theta, w, L):
+    # tip = L e_link + w e_normal (flexarm_model.ArmModel.outputs): the projection gives w back.
+    x = L * math.cos(theta) - w * math.sin(theta)
+    y = L * math.sin(theta) + w * math.cos(theta)
+    omega, along = tip_deflection(x, y, theta)
+    assert omega == pytest.approx(w, abs=1e-12) and along == pytest.approx(L, abs=1e-12)
+
+
+def test_theta_history_interpolates_and_refuses_gaps():
+    h = ThetaHistory()
+    for k in range(10):
+        h.add(k * 1e-3, 0.1 * k, 100.0)
+    assert h.at(3e-3, 0.0) == pytest.approx(0.3)
+    assert h.at(3.5e-3, 0.0, max_gap=2e-3) == pytest.approx(0.35)
+    assert h.at(-1e-3, 0.0) is None               # before the history
+    assert h.at(10e-3, 2e-3) == pytest.approx(0.9 + 100.0 * 1e-3)  # bounded extrapolation
+    assert h.at(20e-3, 2e-3) is None
+    h.add(20e-3, 2.0, 0.0)                        # a 11 ms hole (lost samples)
+    assert h.at(15e-3, 0.0, max_gap=2.5e-3) is None
+    h.add(20e-3, 5.0, 0.0)                        # duplicate stamp: ignored
+    assert h.at(20e-3, 0.0) == 2.0
+    h.add(1e-3, 7.0, 0.0)                         # time went back (sim restart): fresh history
+    assert h.newest() == 1e-3 and h.at(1e-3, 0.0) == 7.0
+
+
+def _run_node(module, *ros_args):
+    root = Path(__file__).resolve().parents[4]
+    env = dict(os.environ)
+    src = root / "ros2_ws" / "src"
+    env["PYTHONPATH"] = os.pathsep.join(str(p) for p in sorted(src.iterdir()) if (p / "package.xml").exists())
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(root / "config" / "fastdds_localhost.xml")
+    env["ROS_DOMAIN_ID"] = "199"
+    return subprocess.run([sys.executable, "-m", module, "--ros-args", *ros_args], env=env,
+                          capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.slow
+def test_nodes_refuse_invalid_parameters_at_start():
+    r = _run_node("flexarm_driver.valve_output", "-p", "mode:=pneumatic")
+    assert r.returncode == 2 and "mode must be one of" in r.stderr
+    r = _run_node("flexarm_driver.can_sensors", "-p", "stale_timeout:=-1.0")
+    assert r.returncode == 2 and "stale_timeout" in r.stderr

@@ -1,0 +1,150 @@
+"""PlantCore (ROS-free): sensors at the wire, drive electronics, faults, actuators."""
+
+import math
+
+import numpy as np
+import pytest
+
+from flexarm_driver.wire import (
+    WireConfig,
+    WireFormatError,
+    decode_encoder,
+    decode_load_cell,
+    decode_tracker_line,
+    encode_torque,
+    encode_valve,
+)
+from flexarm_model import ArmModel, load_params
+from flexarm_model.linkage import moment_arm
+from flexarm_sim.plant import PlantCore, SensorNoise
+
+W = WireConfig()
+QUIET = SensorNoise(encoder=0.0, encoder_velocity=0.0, force=0.0, tracker=0.0)
+
+
+def _frames(core, t):
+    frames, line, truth = core.sample(t)
+    return dict(frames), line, truth
+
+
+def test_starts_at_rest_in_equilibrium_and_holds():
+    p = load_params()
+    core = PlantCore(p, theta0=0.6, noise=QUIET)
+    ref = ArmModel(p).equilibrium(0.6)
+    assert np.allclose(core.x, ref)
+    for k in range(200):  # no command yet: the drive holds the start pose exactly
+        core.sample(k * 1e-3)
+        core.advance(k * 1e-3)
+    assert np.allclose(core.x, ref, atol=1e-9)
+
+
+def test_sensor_frames_carry_the_truth():
+    core = PlantCore(load_params(), theta0=0.4, noise=QUIET)
+    fr, line, tr = _frames(core, 1.5)
+    enc = decode_encoder(W.encoder_id, fr[W.encoder_id], W)
+    assert abs(enc.theta - tr.theta) <= 0.5 * W.rad_per_count
+    lc = decode_load_cell(W.load_cell_id, fr[W.load_cell_id], W)
+    # load cell * moment arm = hub torque (hold torque at rest)
+    assert float(moment_arm(tr.theta)) * lc.force == pytest.approx(tr.torque, abs=0.1)
+    s = decode_tracker_line(line)
+    assert s.beam_ok and s.stamp == pytest.approx(1.5)
+    assert (s.x, s.y) == pytest.approx((tr.tip_x, tr.tip_y), abs=1e-9)
+    # omega(L) from the tracker's tip by projection is the model's tip deflection
+    w = -s.x * math.sin(enc.theta) + s.y * math.cos(enc.theta)
+    assert w == pytest.approx(tr.tip_deflection, abs=4.5 * W.rad_per_count)
+
+
+def test_torque_command_and_device_timeout():
+    p = load_params()
+    core = PlantCore(p, theta0=0.3, noise=QUIET, device_timeout=0.05)
+    tau = core.tau_hold0 + 100.0
+    assert core.on_command_frame(W.torque_id, encode_torque(tau, 1, True, W), 0.0)
+    x_ref = core.x.copy()
+    model = ArmModel(p)
+    for k in range(20):
+        core.sample(k * 1e-3)
+        core.advance(k * 1e-3)
+        x_ref = model.step(x_ref, round(tau / W.torque_lsb) * W.torque_lsb)
+    assert np.allclose(core.x, x_ref, atol=1e-12)
+    # 60 ms later without a frame the drive's own watchdog has switched it off.
+    core.advance(0.08)
+    assert core.torque == 0.0 and core.stats.device_timeouts == 1
+    # A disabled frame is the safe state at once; bad frames are counted, ignored.
+    core.on_command_frame(W.torque_id, encode_torque(0.0, 2, False, W), 0.1)
+    core.advance(0.1)
+    assert core.torque == 0.0
+    assert not core.on_command_frame(W.torque_id, b"\x00\x01", 0.1)
+    assert core.stats.bad_command_frames == 1
+    # The valve frame is not this (torque) drive's.
+    assert not core.on_command_frame(W.valve_id, encode_valve(0.5, 1, True, W), 0.1)
+
+
+def test_faults_at_the_wire():
+    core = PlantCore(load_params(), theta0=0.3, seed=3)
+    core.faults.encoder_dropout = True
+    fr, _, _ = _frames(core, 0.0)
+    assert W.encoder_id not in fr and W.load_cell_id in fr
+    core.faults.encoder_dropout = False
+    fr1, _, _ = _frames(core, 0.001)
+    core.faults.encoder_frozen = True
+    fr2, _, _ = _frames(core, 0.002)
+    assert fr2[W.encoder_id] == fr1[W.encoder_id]  # same bytes, counter included
+    core.faults.encoder_frozen = False
+    core.faults.tracker_beam_interrupt = True
+    _, line, _ = _frames(core, 0.003)
+    assert not decode_tracker_line(line).beam_ok
+    core.faults.tracker_beam_interrupt = False
+    core.faults.tracker_dropout = True
+    assert _frames(core, 0.004)[1] is None
+    core.faults.tracker_dropout = False
+    core.faults.can_corrupt_rate = 1.0
+    fr, _, _ = _frames(core, 0.005)
+    with pytest.raises(WireFormatError):
+        decode_encoder(W.encoder_id, fr[W.encoder_id], W)
+    core.faults.can_corrupt_rate = 0.0
+    core.faults.can_loss_rate = 1.0
+    assert _frames(core, 0.006)[0] == {}
+    assert core.stats.lost_frames == 2 and core.stats.corrupted_frames == 2
+
+
+def test_noise_statistics():
+    core = PlantCore(load_params(), theta0=0.3, seed=1,
+                     noise=SensorNoise(encoder=0.0, encoder_velocity=2e-4, force=5.0, tracker=1.5e-5))
+    f, y = [], []
+    for k in range(2000):
+        fr, line, tr = _frames(core, k * 1e-3)
+        f.append(decode_load_cell(W.load_cell_id, fr[W.load_cell_id], W).force - tr.rod_force)
+        y.append(decode_tracker_line(line).y - tr.tip_y)
+    assert np.std(f) == pytest.approx(5.0, rel=0.1) and abs(np.mean(f)) < 0.5
+    assert np.std(y) == pytest.approx(1.5e-5, rel=0.1)
+
+
+def test_hydraulic_mode_holds_then_raises():
+    core = PlantCore(load_params(), actuator="hydraulic", theta0=0.5, noise=QUIET)
+    th0 = core.x[0]
+    for k in range(500):  # spool centred (drive has no command yet): the cylinder holds
+        core.sample(k * 1e-3)
+        core.advance(k * 1e-3)
+    assert abs(core.x[0] - th0) < math.radians(0.2)  # leakage drift only
+    t = 0.5
+    for k in range(500):
+        core.on_command_frame(W.valve_id, encode_valve(0.2, k % 16, True, W), t)
+        core.sample(t)
+        core.advance(t)
+        t += 1e-3
+    assert core.x[0] > th0 + math.radians(1.0)
+    # Stuck valve: a closing command no longer moves the spool.
+    core.faults.valve_stuck = True
+    spool = core.hyd.state.spool
+    for k in range(50):
+        core.on_command_frame(W.valve_id, encode_valve(-1.0, k % 16, True, W), t)
+        core.advance(t)
+        t += 1e-3
+    assert core.hyd.state.spool == spool
+
+
+def test_refuses_bad_setup():
+    with pytest.raises(ValueError):
+        PlantCore(load_params(), actuator="pneumatic")
+    with pytest.raises(ValueError):
+        PlantCore(load_params(), theta0=2.0)

@@ -1,0 +1,140 @@
+"""The plant node in lock-step, driven tick by tick over its real socketcand bus.
+
+Starts ``python -m flexarm_sim.plant_node`` as a process (own process group, always
+killed), talks to it with python-can's socketcand client like a driver would, and
+checks: no tick without a command; frames stamped k*dt; the encoder trajectory equals
+an in-test ArmModel run with the same torques (the wire's quantisation aside); /clock.
+"""
+
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from flexarm_driver.wire import WireConfig, decode_encoder, encode_torque
+from flexarm_model import ArmModel, load_params
+
+W = WireConfig()
+ROOT = Path(__file__).resolve().parents[4]
+SRC = ROOT / "ros2_ws" / "src"
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _env(domain):
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(p) for p in sorted(SRC.iterdir()) if (p / "package.xml").exists()]
+                                        + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
+    env["ROS_DOMAIN_ID"] = str(domain)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@pytest.fixture
+def plant(tmp_path):
+    port = _free_port()
+    over = tmp_path / "lockstep.yaml"
+    # A node section in a later params file is what overrides the shipped plant.yaml.
+    over.write_text(
+        "plant:\n  ros__parameters:\n"
+        f"    timing: lockstep\n    can.port: {port}\n    tracker.port: 0\n    theta0: 0.7\n"
+        "    lockstep_timeout: 30.0\n    seed: 5\n")
+    domain = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
+    env = _env(domain)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "flexarm_sim.plant_node", "--ros-args",
+         "--params-file", str(SRC / "flexarm_sim" / "config" / "plant.yaml"),
+         "--params-file", str(over)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        yield p, port, domain
+    finally:
+        try:
+            os.killpg(p.pid, signal.SIGINT)
+            p.wait(timeout=10)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(timeout=5)
+        assert p.returncode is not None
+
+
+def _connect(port, timeout=40.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                pass
+            return can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=port)
+        except OSError:
+            time.sleep(0.2)
+    raise TimeoutError("plant's socketcand server did not come up")
+
+
+def _next_encoder(bus, timeout=20.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        m = bus.recv(timeout=0.5)
+        if m is not None and m.arbitration_id == W.encoder_id:
+            return m
+    return None
+
+
+@pytest.mark.slow
+def test_lockstep_ticks_only_on_commands(plant):
+    proc, port, domain = plant
+    bus = _connect(port)
+    try:
+        p = load_params()
+        model = ArmModel(p)
+        tau_hold = model.holding_torque(0.7)
+        # Tick 0 went out before we connected: a first (holding) command releases tick 1.
+        time.sleep(0.2)
+        bus.send(can.Message(arbitration_id=W.torque_id, data=encode_torque(tau_hold, 15, True, W),
+                             is_extended_id=False))
+        first = _next_encoder(bus)
+        assert first is not None, proc.stdout.read() if proc.poll() is not None else "no frames"
+        k0 = round(first.timestamp * 1000)
+        assert k0 >= 1
+        # Nothing more arrives while no command is sent: the plant waits.
+        time.sleep(0.3)
+        extra = []
+        while (m := bus.recv(timeout=0.05)) is not None:
+            extra.append(m)
+        assert not [m for m in extra if m.arbitration_id == W.encoder_id and round(m.timestamp * 1000) > k0]
+
+        # The holding torque kept the start (equilibrium) state up to tick k0, to within
+        # the torque frame's 1 mN m quantisation.
+        x = model.equilibrium(0.7)
+        for _ in range(k0 - 1):
+            x = model.step(x, tau_hold)
+        x = model.step(x, round(tau_hold / W.torque_lsb) * W.torque_lsb)
+        taus = tau_hold + 150.0 * np.sin(np.arange(150) * 0.05)
+        thetas = []
+        for k, tau in enumerate(taus):
+            bus.send(can.Message(arbitration_id=W.torque_id, data=encode_torque(float(tau), k % 16, True, W),
+                                 is_extended_id=False))
+            m = _next_encoder(bus)
+            assert m is not None, f"no frame after command {k}"
+            assert round(m.timestamp * 1000) == k0 + k + 1  # stamped (k0+k+1) * dt
+            thetas.append(decode_encoder(m.arbitration_id, bytes(m.data), W).theta)
+            x = model.step(x, round(float(tau) / W.torque_lsb) * W.torque_lsb)
+            assert abs(thetas[-1] - x[0]) <= 0.5 * W.rad_per_count + 1e-12
+        assert max(thetas) - min(thetas) > 100 * W.rad_per_count  # it moved
+    finally:
+        bus.shutdown()
+    assert proc.poll() is None
