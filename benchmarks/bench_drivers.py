@@ -130,17 +130,21 @@ def _measure(args, procs, tmp: Path) -> int:
 
     from flexarm_model import ArmModel, load_params
 
-    tau = ArmModel(load_params()).holding_torque(0.5)
     rclpy.init()
     node = rclpy.create_node("bench_drivers")
     rec = {"js": [], "tip": [], "gt": []}
     window = {"on": False}
     diag = {}
 
+    state = {"theta": 0.5, "theta_dot": 0.0}
+
     def cb(key):
         def f(m):
+            now = time.time()
+            if key == "js":
+                state["theta"], state["theta_dot"] = m.position[0], m.velocity[0]
             if window["on"]:
-                rec[key].append(time.time() - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))
+                rec[key].append(now - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))
         return f
     qos = QoSProfile(depth=1000)
     node.create_subscription(JointState, "/joint_states", cb("js"), qos)
@@ -149,7 +153,10 @@ def _measure(args, procs, tmp: Path) -> int:
     node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(
         {s.name: {kv.key: kv.value for kv in s.values} | {"message": s.message} for s in m.status}), 50)
     pub = node.create_publisher(Float64, "/torque_command", 10)
-    node.create_timer(0.01, lambda: pub.publish(Float64(data=tau)))
+    model = ArmModel(load_params())
+    # Open-loop holding is unstable for a torque-driven arm: a soft PD keeps it at 0.5 rad.
+    node.create_timer(0.01, lambda: pub.publish(Float64(data=model.holding_torque(state["theta"])
+                                                       + 1500.0 * (0.5 - state["theta"]) - 800.0 * state["theta_dot"])))
     seen = {"js": 0, "tip": 0}
     node.create_subscription(JointState, "/joint_states", lambda m: seen.__setitem__("js", seen["js"] + 1), 10)
     node.create_subscription(JointState, "/tip_deflection", lambda m: seen.__setitem__("tip", seen["tip"] + 1), 10)

@@ -85,9 +85,9 @@ def _start_probe(processes, role, env=None):
 def test_every_listening_socket_is_on_loopback(processes, ros_domain_id):
     pub = _start_probe(processes, "pub")
     sub = _start_probe(processes, "sub")
-    pub.wait_for_line(r"READY pub", timeout=30)
+    pub.wait_for_line(r"READY pub", timeout=60)
     # Cross-process delivery proves the profile still lets discovery work.
-    sub.wait_for_line(r"READY sub", timeout=30)
+    sub.wait_for_line(r"READY sub", timeout=60)
 
     for proc in (pub, sub):
         # Fast DDS reports a malformed profile on stderr and falls back to its defaults.
@@ -121,7 +121,7 @@ def test_without_profile_rtps_ports_listen_on_all_interfaces(processes, ros_doma
     env = {"FASTRTPS_DEFAULT_PROFILES_FILE": None,
            "ROS_DOMAIN_ID": str(ros_domain_id + 1 if ros_domain_id < 200 else ros_domain_id - 1)}
     pub = _start_probe(processes, "pub", env=env)
-    pub.wait_for_line(r"READY pub", timeout=30)
+    pub.wait_for_line(r"READY pub", timeout=60)
     sockets = udp_sockets_of(pub.pid)
     dds_ports = _dds_ports(int(env["ROS_DOMAIN_ID"]))
     wildcard = [s for s in sockets if s[1] == "0.0.0.0" and s[2] in dds_ports]

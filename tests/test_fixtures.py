@@ -32,11 +32,11 @@ def test_process_and_in_test_node_share_the_session_domain(processes, ros_node, 
 
     assert ros_env["ROS_DOMAIN_ID"] == str(ros_domain_id) and 100 <= ros_domain_id <= 200
     pub = processes.start([sys.executable, "-c", PUBLISHER], name="fixture_pub")
-    pub.wait_for_line("publishing", timeout=30)
+    pub.wait_for_line("publishing", timeout=60)
     node = ros_node("fixture_probe")
     got = []
     node.create_subscription(Float64, "fixture_topic", lambda m: got.append(m.data), 10)
-    assert ros_node.spin_until(lambda: len(got) >= 3, timeout=30), pub.tail()
+    assert ros_node.spin_until(lambda: len(got) >= 3, timeout=60), pub.tail()
     assert got[0] == 4.25
 
 

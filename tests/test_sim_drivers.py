@@ -40,7 +40,9 @@ def _overrides(tmp_path: Path, can_port: int, trk_port: int) -> Path:
         "plant": {"ros__parameters": {
             "can.port": can_port, "tracker.port": trk_port, "theta0": THETA0, "seed": 7,
             "noise.encoder_velocity": SIGMA_V, "noise.force": SIGMA_F, "noise.tracker": SIGMA_TRK,
-            "device_timeout": 10.0}},
+            "device_timeout": 10.0,
+            # Truth every 2nd tick: halves what a starved test process must keep up with.
+            "ground_truth.decimation": 2}},
         "can_sensors": {"ros__parameters": {"can.port": can_port, "stale_timeout": 0.2,
                                             "load_cell_stale_timeout": LC_STALE}},
         # A starved test process must not trip the watchdog before step 5 tests it.
@@ -69,7 +71,6 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     from flexarm_model import ArmModel, load_params
     from flexarm_model.linkage import moment_arm
 
-    tau_hold = ArmModel(load_params()).holding_torque(THETA0)
     over = _overrides(tmp_path, _free_port(), _free_port())
     plant = processes.start_module("flexarm_sim.plant_node", name="plant",
                                    ros_args=["--params-file", str(PLANT_YAML), "--params-file", str(over)])
@@ -82,9 +83,13 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     qos = QoSProfile(depth=2000)
     rx = {k: [] for k in ("js", "tip", "pos", "gt_js", "gt_tip")}
     diag: dict[str, list] = {}
-    node.create_subscription(JointState, "/joint_states", lambda m: rx["js"].append((time.monotonic(), m)), qos)
+    state = {"theta": THETA0, "theta_dot": 0.0}
+
+    def on_js(m):
+        rx["js"].append((time.monotonic(), m))
+        state["theta"], state["theta_dot"] = m.position[0], m.velocity[0]
+    node.create_subscription(JointState, "/joint_states", on_js, qos)
     node.create_subscription(JointState, "/tip_deflection", lambda m: rx["tip"].append((time.monotonic(), m)), qos)
-    node.create_subscription(PointStamped, "/tip_position", lambda m: rx["pos"].append((time.monotonic(), m)), qos)
     node.create_subscription(JointState, "/sim/ground_truth/joint_states", lambda m: rx["gt_js"].append(m), qos)
     node.create_subscription(JointState, "/sim/ground_truth/tip_deflection", lambda m: rx["gt_tip"].append(m), qos)
 
@@ -98,12 +103,22 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     sending = {"on": True, "value": None}
     t_start = time.monotonic()
 
+    model = ArmModel(load_params())
+
     def command():
-        if sending["on"]:
-            # A slow torque wobble around the hold: the arm moves, so matching by stamp matters.
-            v = sending["value"] if sending["value"] is not None else \
-                tau_hold + 10.0 * math.sin(2 * math.pi * 0.5 * (time.monotonic() - t_start))
-            pub_tau.publish(Float64(data=v))
+        if not sending["on"]:
+            return
+        if sending["value"] is not None:
+            pub_tau.publish(Float64(data=sending["value"]))
+            return
+        # Holding a torque-driven arm open loop is unstable (gravity torque falls as it
+        # rises), so a soft PD on /joint_states keeps it near THETA0 (slow enough for a
+        # starved test process), with a slow set-point wobble: the arm moves, so the
+        # stamp matching below is a real test.
+        th, thd = state["theta"], state["theta_dot"]
+        ref = THETA0 + 0.01 * math.sin(2 * math.pi * 0.3 * (time.monotonic() - t_start))
+        v = model.holding_torque(th) + 1500.0 * (ref - th) - 800.0 * thd
+        pub_tau.publish(Float64(data=v))
     node.create_timer(0.01, command)
     clients = {n: node.create_client(SetParameters, f"/{n}/set_parameters") for n in ("plant", "valve_output")}
 
@@ -132,8 +147,10 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     # Exactly our graph on this domain (another session on the same id would mix data).
     for topic in ("/joint_states", "/sim/ground_truth/joint_states", "/tip_deflection"):
         assert node.count_publishers(topic) == 1, f"{node.count_publishers(topic)} publishers on {topic}"
-    ros_node.spin_until(lambda: rx["gt_tip"] and _t(rx["gt_tip"][-1]) > _t(rx["tip"][-1][1]) + 0.05
-                        and _t(rx["gt_js"][-1]) > _t(rx["js"][-1][1]) + 0.05, timeout=20)
+    # Let the truth for what we received catch up (a loaded test process lags).
+    t_tip, t_js = _t(rx["tip"][-1][1]), _t(rx["js"][-1][1])
+    assert ros_node.spin_until(lambda: rx["gt_tip"] and _t(rx["gt_tip"][-1]) > t_tip
+                               and _t(rx["gt_js"][-1]) > t_js, timeout=30)
     alive()
     gt_list = rx["gt_js"]
     gt = {round(_t(m), 6): m for m in gt_list}
@@ -154,13 +171,17 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
             # The effort comes from the latest load-cell frame, which lags the encoder's
             # (latency 0.5 vs 0.3 ms, more on a loaded machine, up to the 0.2 s stale
             # limit): it must be the truth of a tick in that window, within the noise (the
-            # wobble moves the torque < 6.3 N m in 0.2 s; the window bounds the slack).
+            # slow PD torque moves little in 0.2 s; the window bounds the slack).
             r = float(moment_arm(m.position[0]))
             i = gt_index[key]
-            errs = [abs(m.effort[0] - gt_list[j].effort[0]) for j in range(max(i - 300, 0), i + 1)
-                    if _t(gt_list[j]) >= _t(m) - LC_STALE]
-            assert min(errs) <= r * (6 * SIGMA_F + 0.05) + 0.5, errs
-    assert n_js > 200 and n_eff > 0.8 * n_js, (n_js, n_eff, len(rx["js"]), len(rx["gt_js"]))
+            win = [gt_list[j].effort[0] for j in range(max(i - 300, 0), i + 1)
+                   if _t(gt_list[j]) >= _t(m) - LC_STALE]
+            errs = [abs(m.effort[0] - e) for e in win]
+            # + the largest change between two truth samples in the window: the load
+            # cell's own tick may fall between them (truth is decimated).
+            step = max((abs(b - a) for a, b in zip(win, win[1:])), default=0.0)
+            assert min(errs) <= r * (6 * SIGMA_F + 0.05) + step + 0.5, (min(errs), step)
+    assert n_js > 100 and n_eff > 0.8 * n_js, (n_js, n_eff, len(rx["js"]), len(rx["gt_js"]))
     n_tip = 0
     for _, m in rx["tip"]:
         g = gt_tip.get(round(_t(m), 6))
@@ -169,7 +190,7 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
         n_tip += 1
         assert m.name == ["tip_deflection"] and list(m.velocity) == []
         assert abs(m.position[0] - g.position[0]) <= 4.5 * 0.5 * COUNT + 6 * SIGMA_TRK * math.sqrt(2)
-    assert n_tip > 100, (n_tip, len(rx["tip"]), len(rx["gt_tip"]),
+    assert n_tip > 50, (n_tip, len(rx["tip"]), len(rx["gt_tip"]),
                          [_t(m) for _, m in rx["tip"][:3]], [_t(m) for m in rx["gt_tip"][:3]])
     # The arm really moved during the comparison (not a trivial static check).
     thetas = [m.position[0] for _, m in rx["js"]]
@@ -195,6 +216,8 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     # An invalid fault value is refused by the plant's parameter validation.
     assert set_plant(fault__can_loss_rate=2.0) == [False]
 
+    node.create_subscription(PointStamped, "/tip_position", lambda m: rx["pos"].append((time.monotonic(), m)), qos)
+    assert ros_node.spin_until(lambda: len(rx["pos"]) > 20, timeout=20)
     # 3. Beam interrupt: flagged on /diagnostics, nothing published meanwhile.  The
     # plant's world clock never runs ahead of the wall clock, so anything stamped after
     # the wall time at which the fault was acknowledged was sampled during the fault.

@@ -50,7 +50,7 @@ def _validate(name: str, value) -> str | None:
         return f"storage must be one of {sorted(STORAGES)}"
     if name in ("queue_size", "qos_depth") and not (isinstance(value, int) and value >= 1):
         return f"{name} must be an integer >= 1"
-    if name in ("flush_period", "diagnostics_period", "discovery_period") and not (
+    if name in ("flush_period", "diagnostics_period", "discovery_period", "drain_timeout") and not (
             isinstance(value, float) and 0.01 <= value <= 60.0):
         return f"{name} must be in [0.01, 60] s"
     if name == "qos_reliability" and value not in ("auto", "reliable", "best_effort"):
@@ -80,7 +80,7 @@ class RecorderNode(Node):
             read_only=True))
         self.declare_parameter("flush_period", 0.5, d(
             description="Seconds between flushes to disk (bound on data lost to a crash)"))
-        self.declare_parameter("qos_depth", 1000, d(
+        self.declare_parameter("qos_depth", 10000, d(
             description="Subscription history depth [messages]", read_only=True))
         self.declare_parameter("qos_reliability", "auto", d(
             description="auto (best_effort if a publisher is), reliable or best_effort",
@@ -88,12 +88,16 @@ class RecorderNode(Node):
         self.declare_parameter("diagnostics_period", 1.0, d(description="[s]"))
         self.declare_parameter("discovery_period", 0.5, d(
             description="[s] between graph checks for topics not yet subscribed"))
+        self.declare_parameter("drain_timeout", 3.0, d(
+            description="[s] at most, after SIGINT/SIGTERM, to take messages DDS already "
+                        "delivered before closing the bag"))
         self.declare_parameter("executor", "single_threaded", d(
             description="single_threaded (counts DDS sequence gaps) or events "
                         "(rclpy.experimental.EventsExecutor: less CPU, no gap count)",
             read_only=True))
         for name in ("storage", "queue_size", "flush_period", "qos_depth", "qos_reliability",
-                     "diagnostics_period", "discovery_period", "executor", "topics"):
+                     "diagnostics_period", "discovery_period", "drain_timeout", "executor",
+                     "topics"):
             err = _validate(name, self.get_parameter(name).value)
             if err:
                 raise ValueError(f"recorder: invalid parameter {name}: {err}")
@@ -109,7 +113,9 @@ class RecorderNode(Node):
             flush_period=self.get_parameter("flush_period").value)
         self._wanted = list(dict.fromkeys(self.get_parameter("topics").value))
         self._subs = {}
+        self.received = 0
         self.lost: dict[str, int] = {}
+        self.before_subscription: dict[str, int] = {}
         self._last_seq: dict[str, int] = {}
         self._reported = (0, 0)
         self._last_diag = 0.0
@@ -188,13 +194,18 @@ class RecorderNode(Node):
                 self._subscribe(topic, types[0])
 
     def _on_message(self, topic: str, data: bytes, info) -> None:
+        self.received += 1
         self.recorder.put(topic, self.get_clock().now().nanoseconds, data)
         # Sequence gaps are only meaningful with one publisher (numbers are per writer).
         seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
         if seq is None:
             return
         last = self._last_seq.get(topic)
-        if last is not None and seq > last + 1 and self.count_publishers(topic) == 1:
+        if last is None:
+            if seq > 1 and self.count_publishers(topic) == 1:
+                # published before we matched: not a loss, but worth knowing
+                self.before_subscription[topic] = seq - 1
+        elif seq > last + 1 and self.count_publishers(topic) == 1:
             self.lost[topic] += seq - last - 1
         self._last_seq[topic] = seq
 
@@ -212,6 +223,8 @@ class RecorderNode(Node):
             st.level, st.message = DiagnosticStatus.OK, f"{tot['written']} messages written"
         vals = [KeyValue(key=k, value=str(v)) for k, v in tot.items()]
         vals.append(KeyValue(key="lost", value=str(lost)))
+        vals.append(KeyValue(key="published before subscription",
+                             value=str(sum(self.before_subscription.values()))))
         for topic, s in self.recorder.stats.items():
             vals.append(KeyValue(key=f"{topic} received/written/dropped/lost",
                                  value=f"{s.received}/{s.written}/{s.dropped}/{self.lost.get(topic, 0)}"))
@@ -239,6 +252,7 @@ class RecorderNode(Node):
         self.recorder.close()
         tot = self.recorder.totals()
         tot["lost"] = sum(self.lost.values())
+        tot["before_subscription"] = sum(self.before_subscription.values())
         return tot
 
 
@@ -265,6 +279,15 @@ def main(args=None):
                 node.get_logger().fatal(f"bag writer failed: {node.recorder.error}")
                 rc = 1
                 break
+        if rc == 0 and rclpy.ok():
+            # Take what DDS already holds for us (a busy executor lags) before closing:
+            # spin until 0.3 s pass without a message, at most drain_timeout.
+            t_end = time.monotonic() + node.get_parameter("drain_timeout").value
+            last_n, quiet_since = node.received, time.monotonic()
+            while time.monotonic() < t_end and time.monotonic() - quiet_since < 0.3:
+                executor.spin_once(timeout_sec=0.05)
+                if node.received != last_n:
+                    last_n, quiet_since = node.received, time.monotonic()
     except (ValueError, BagError) as exc:
         print(f"recorder: {exc}", file=sys.stderr)
         rc = 2
@@ -273,7 +296,9 @@ def main(args=None):
             try:
                 tot = node.close()
                 print(f"recorder: closed {node.bag_path}: {tot['written']} written, "
-                      f"{tot['dropped']} dropped, {tot['lost']} lost", file=sys.stderr)
+                      f"{tot['dropped']} dropped, {tot['lost']} lost "
+                      f"({tot['before_subscription']} published before subscription)",
+                      file=sys.stderr)
                 if tot["dropped"] or tot["lost"]:
                     rc = rc or 3
             except BagError as exc:

@@ -14,6 +14,7 @@ late message is published at once and counted in ``late``.
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from dataclasses import dataclass
@@ -90,11 +91,14 @@ class Player:
     def run(self) -> PlaybackStats:
         """Play (blocking) until the end (or forever with loop) or ``stop_event``."""
         while not self.stop_event.is_set():
+            it = self._messages()
+            first = next(it, None)  # opening the bag must not make the first message late
+            if first is None:
+                raise BagError(f"{self.path}: no messages to play (topics {self.topics}, "
+                               f"start_offset {self.start_offset} s)")
             start = time.monotonic()
             next_clock = None
-            any_msg = False
-            for m in self._messages():
-                any_msg = True
+            for m in itertools.chain([first], it):
                 bag_ns = m.timestamp
                 due = start + (bag_ns - self.t0_ns) * 1e-9 / self.rate
                 # /clock ticks of bag time between the previous message and this one
@@ -117,9 +121,6 @@ class Player:
                 self.stats.max_lateness = max(self.stats.max_lateness, late)
                 self.publish(m)
                 self.stats.published += 1
-            if not any_msg:
-                raise BagError(f"{self.path}: no messages to play (topics {self.topics}, "
-                               f"start_offset {self.start_offset} s)")
             if not self.loop:
                 break
             self.stats.loops += 1

@@ -35,6 +35,8 @@ EXPECTED = {
     "sim_pid": [PLANT, *DRIVERS, PID],
     "sim_full": [PLANT, *DRIVERS, PDE, PLANNER, RECORDER],
     "rig": [*DRIVERS, PDE, PLANNER, RECORDER],
+    "sim_hydraulic": [PLANT, *DRIVERS, PDE + ("flexarm_control/config/controller_hydraulic.yaml",),
+                      PLANNER, RECORDER],
 }
 
 
@@ -59,6 +61,9 @@ def test_plant_first_and_required_recorder_optional():
     assert full.node("can_sensors").delay_s > 0  # drivers connect to the plant's servers
     assert full.node("recorder").required is False
     assert all(n.required for n in full.nodes if n.name != "recorder")
+    hyd = g.load_graph("sim_hydraulic")
+    assert hyd.node("plant").overrides == {"actuator": "hydraulic"}
+    assert hyd.node("valve_output").overrides == {"mode": "hydraulic"}
     rig = g.load_graph("rig")
     assert "plant" not in rig.node_names()
 

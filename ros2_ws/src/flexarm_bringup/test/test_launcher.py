@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -25,11 +26,12 @@ from flexarm_bringup.launcher import GraphLauncher, graph_environment, pick_doma
 DUMMY = textwrap.dedent(r'''
     import os, signal, subprocess, sys, time
     mode = sys.argv[1] if len(sys.argv) > 1 else "run"
-    print(f"pid {os.getpid()} pgid {os.getpgid(0)}", flush=True)
     if mode in ("ignore_int", "ignore_all"):
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     if mode == "ignore_all":
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # Printed once the signal dispositions are set: tests stop the graph only after this line.
+    print(f"pid {os.getpid()} pgid {os.getpgid(0)}", flush=True)
     if mode == "crash":
         for i in range(80):
             print(f"work line {i}", flush=True)
@@ -69,14 +71,50 @@ def write_graph(tmp_path: Path, nodes: str, name: str = "test_graph") -> Path:
     return path
 
 
-def run_graph(path: Path, duration: float = 1.5, sets=None, **kwargs):
+class _Out(io.StringIO):
+    """Launcher output that can be waited on (thread-safe enough: the launcher writes under a lock)."""
+
+    def __init__(self):
+        super().__init__()
+        self.changed = threading.Condition()
+
+    def write(self, s):
+        with self.changed:
+            n = super().write(s)
+            self.changed.notify_all()
+        return n
+
+    def wait_for(self, patterns, timeout):
+        deadline = time.monotonic() + timeout
+        with self.changed:
+            while not all(re.search(p, self.getvalue(), re.M) for p in patterns):
+                if time.monotonic() > deadline:
+                    return False
+                self.changed.wait(0.1)
+        return True
+
+
+def run_graph(path: Path, stop_after=None, duration: float = 60.0, sets=None, **kwargs):
+    """Run a graph; with ``stop_after`` (regexes), request the stop once all of them were printed.
+
+    Stopping on output instead of on a fixed time keeps the tests independent of machine load.
+    """
     graph = g.load_graph(str(path))
     env = graph_environment(pick_domain_id(150, {}))
     commands = g.resolve_graph(graph, env, g.parse_set(sets or [], graph))
-    out = io.StringIO()
+    out = _Out()
     launcher = GraphLauncher(graph, commands, env, out=out, **kwargs)
+    if stop_after:
+        def stopper():
+            if out.wait_for(stop_after, timeout=duration):
+                launcher.request_stop("test: expected output seen")
+        threading.Thread(target=stopper, daemon=True).start()
     rc = launcher.run(duration=duration)
     return rc, out.getvalue(), launcher
+
+
+def pid_line(name: str) -> str:
+    return rf"^\[{name} *\] pid \d+ pgid"
 
 
 def pids_in(text: str, key: str = "pid") -> list[int]:
@@ -112,7 +150,7 @@ def test_duration_stops_every_node_cleanly_and_prefixes_output(tmp_path, dummy):
           - {{name: alpha, command: ["{{python}}", "{dummy}"]}}
           - {{name: beta_node, command: ["{{python}}", "{dummy}"]}}
     """)
-    rc, out, launcher = run_graph(path, duration=1.0)
+    rc, out, launcher = run_graph(path, stop_after=[pid_line("alpha"), pid_line("beta_node")])
     assert rc == 0, out
     assert re.search(r"^\[alpha    \] pid \d+", out, re.M), out
     assert re.search(r"^\[beta_node\] bye$", out, re.M), out
@@ -129,7 +167,7 @@ def test_each_node_gets_its_own_process_group(tmp_path, dummy):
           - {{name: one, command: ["{{python}}", "{dummy}"]}}
           - {{name: two, command: ["{{python}}", "{dummy}"]}}
     """)
-    rc, out, _ = run_graph(path, duration=0.8)
+    rc, out, _ = run_graph(path, stop_after=[pid_line("one"), pid_line("two")])
     assert rc == 0
     pairs = [(int(a), int(b)) for a, b in re.findall(r"pid (\d+) pgid (\d+)", out)]
     assert len(pairs) == 2 and all(pid == pgid for pid, pgid in pairs), out
@@ -142,27 +180,26 @@ def test_optional_node_crash_is_reported_and_graph_goes_on(tmp_path, dummy):
           - {{name: steady, command: ["{{python}}", "{dummy}"]}}
           - {{name: flaky, command: ["{{python}}", "{dummy}", crash], required: false}}
     """)
-    rc, out, launcher = run_graph(path, duration=1.5, log_lines=10)
+    rc, out, launcher = run_graph(path, stop_after=[r"node 'flaky' exited", pid_line("steady")], log_lines=10)
     assert rc == 0, out
     report = re.search(r"node 'flaky' exited with code 3; last 10 lines:\n((?:    .*\n){10})", out)
     assert report, out
     assert "fatal: simulated failure" in report.group(1)
     assert "work line 0" not in report.group(1)  # only the last N lines are kept
     steady = launcher.running[0]
-    assert steady.exit_code == 0 and "--duration 1.5 s elapsed" in out
+    assert steady.exit_code == 0 and "stop: test: expected output seen" in out
     assert_all_gone(pids_in(out))
 
 
 def test_required_node_death_stops_graph_with_nonzero_exit(tmp_path, dummy):
     path = write_graph(tmp_path, f"""
         nodes:
-          - {{name: watcher, command: ["{{python}}", "{dummy}"]}}
+          - {{name: watcher, command: ["{{python}}", "{dummy}"], wait_for: "pid"}}
           - {{name: vital, command: ["{{python}}", "{dummy}", crash], required: true}}
     """)
-    t0 = time.monotonic()
-    rc, out, launcher = run_graph(path, duration=30.0)
+    rc, out, launcher = run_graph(path, duration=120.0)
     assert rc == 1, out
-    assert time.monotonic() - t0 < 20.0  # stopped by the crash, not by --duration
+    assert "--duration" not in out  # stopped by the crash
     assert "graph failed: required node 'vital' exited with code 3" in out
     assert launcher.running[0].exit_code == 0  # the other node was stopped with SIGINT
     assert_all_gone(pids_in(out))
@@ -174,7 +211,8 @@ def test_escalates_to_sigterm_and_sigkill(tmp_path, dummy):
           - {{name: deaf_int, command: ["{{python}}", "{dummy}", ignore_int]}}
           - {{name: deaf_all, command: ["{{python}}", "{dummy}", ignore_all]}}
     """)
-    rc, out, launcher = run_graph(path, duration=0.8, sigint_timeout=0.5, sigterm_timeout=0.5)
+    rc, out, launcher = run_graph(path, stop_after=[pid_line("deaf_int"), pid_line("deaf_all")],
+                                  sigint_timeout=0.5, sigterm_timeout=0.5)
     assert rc == 0, out
     assert "SIGTERM to deaf_all, deaf_int" in out or "SIGTERM to deaf_int, deaf_all" in out, out
     assert "SIGKILL to deaf_all" in out, out
@@ -188,7 +226,7 @@ def test_grandchildren_are_not_left_behind(tmp_path, dummy):
         nodes:
           - {{name: parent, command: ["{{python}}", "{dummy}", grandchild]}}
     """)
-    rc, out, _ = run_graph(path, duration=1.0, sigint_timeout=0.5, sigterm_timeout=0.5)
+    rc, out, _ = run_graph(path, stop_after=[r"\] grandchild \d+"], sigint_timeout=0.5, sigterm_timeout=0.5)
     assert rc == 0, out
     grandchildren = pids_in(out, "grandchild")
     assert len(grandchildren) == 1, out
@@ -204,7 +242,7 @@ def test_wait_for_orders_the_start(tmp_path, dummy):
             wait_timeout_s: 5
           - {{name: client, command: ["{{python}}", "{dummy}"]}}
     """)
-    rc, out, _ = run_graph(path, duration=2.0)
+    rc, out, _ = run_graph(path, stop_after=[pid_line("client")])
     assert rc == 0, out
     assert out.index("ready now") < out.index("started 'client'"), out
 
@@ -218,7 +256,7 @@ def test_wait_for_timeout_of_required_node_fails(tmp_path, dummy):
             wait_timeout_s: 0.5
           - {{name: never_started, command: ["{{python}}", "{dummy}"]}}
     """)
-    rc, out, _ = run_graph(path, duration=10.0)
+    rc, out, _ = run_graph(path)
     assert rc == 1, out
     assert "printed no line matching /never printed/ within 0.5 s" in out
     assert "started 'never_started'" not in out
@@ -230,7 +268,7 @@ def test_unstartable_command_is_a_crash(tmp_path):
         nodes:
           - {name: ghost, command: ["/nonexistent/binary"], required: true}
     """)
-    rc, out, launcher = run_graph(path, duration=5.0)
+    rc, out, launcher = run_graph(path)
     assert rc == 1
     assert launcher.running[0].exit_code == 127
     assert "could not start" in out
@@ -247,7 +285,7 @@ def test_ros_environment_set_and_ros_args(tmp_path, dummy):
             remaps: {{/joint_states: /sim/joint_states}}
             env: {{EXTRA: "42"}}
     """)
-    rc, out, _ = run_graph(path, duration=0.8, sets=["probe.rate_hz=250", "probe.label=arm one"])
+    rc, out, _ = run_graph(path, stop_after=[r"\] argv "], sets=["probe.rate_hz=250", "probe.label=arm one"])
     assert rc == 0, out
     assert "env ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in out
     assert "env ROS_DOMAIN_ID=150" in out

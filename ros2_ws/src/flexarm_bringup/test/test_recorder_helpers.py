@@ -17,6 +17,9 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1]
 REPO = PKG.parents[2]
 _DOMAIN = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID", random.randint(100, 200)))
+# Domains 100-200 are shared by every run on this machine; a prefix of our own
+# keeps another graph's /joint_states out of the tests' streams.
+PREFIX = f"/t{os.getpid()}_{random.randint(0, 10**6)}"
 
 
 def ros_env(**extra) -> dict:
@@ -75,27 +78,27 @@ def wait_for_text(log: Path, text: str, timeout: float = 20.0, proc=None) -> boo
     return False
 
 
-def recorder_argv(bag: Path, *params: str) -> list[str]:
+def recorder_argv(bag: Path, *params: str, remap=()) -> list[str]:
     argv = [sys.executable, "-m", "flexarm_bringup.recorder_node", "--ros-args",
-            "-p", f"output:={bag}"]
+            *remap_args(*remap), "-p", f"output:={bag}"]
     for p in params:
         argv += ["-p", p]
     return argv
 
 
-# A publisher of numbered messages: /joint_states (JointState, position = i,
-# header.stamp = i ms) and /torque_command (Float64 = i) at RATE Hz, N each;
-# waits until SUBS subscriptions match first.
+# A publisher of numbered messages: PREFIX/joint_states (JointState, position = i,
+# header.stamp = i ms) and PREFIX/torque_command (Float64 = i) at RATE Hz, N each;
+# waits until both have a subscription first.
 PUBLISHER = r"""
 import sys, time, rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
-N, rate, hold = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+N, rate, hold, prefix = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 rclpy.init()
 n = Node('numbered_publisher')
-pj = n.create_publisher(JointState, '/joint_states', 1000)
-pt = n.create_publisher(Float64, '/torque_command', 1000)
+pj = n.create_publisher(JointState, prefix + '/joint_states', 10000)
+pt = n.create_publisher(Float64, prefix + '/torque_command', 10000)
 deadline = time.monotonic() + 15
 while time.monotonic() < deadline and (pj.get_subscription_count() == 0 or pt.get_subscription_count() == 0):
     time.sleep(0.05)
@@ -109,11 +112,23 @@ for i in range(N):
     m.header.stamp.sec, m.header.stamp.nanosec = i // 1000, (i % 1000) * 1000000
     pj.publish(m)
     pt.publish(Float64(data=float(i)))
-print('published', N, flush=True)
+# reliable QoS: a writer that exits before its reader acknowledged takes the
+# unacknowledged tail with it, so wait for the acks (as a long-lived node would)
+from rclpy.duration import Duration
+acked = all(p.wait_for_all_acked(Duration(seconds=30)) for p in (pj, pt))
+print('published', N, 'acked', acked, flush=True)
 time.sleep(hold)
 n.destroy_node(); rclpy.try_shutdown()
 """
 
 
-def publisher_argv(n: int, rate: float, hold: float = 0.5) -> list[str]:
-    return [sys.executable, "-c", PUBLISHER, str(n), str(rate), str(hold)]
+def publisher_argv(n: int, rate: float, hold: float = 0.5, prefix: str = PREFIX) -> list[str]:
+    return [sys.executable, "-c", PUBLISHER, str(n), str(rate), str(hold), prefix]
+
+
+def remap_args(*topics: str) -> list[str]:
+    """--ros-args remaps of interface topics to their PREFIX-ed names."""
+    out = []
+    for t in topics:
+        out += ["-r", f"{t}:={PREFIX}{t}"]
+    return out

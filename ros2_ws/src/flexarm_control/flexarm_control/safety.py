@@ -82,7 +82,7 @@ class SafetySupervisor:
         if joint is None:
             out.append("no /joint_states received yet")
             return out
-        theta, theta_dot, effort, t_recv = joint
+        theta, theta_dot, effort, t_recv = joint[:4]
         age = now - t_recv
         if age > lim.joint_timeout:
             out.append(f"/joint_states stale ({age * 1e3:.1f} ms > {lim.joint_timeout * 1e3:.1f} ms)")

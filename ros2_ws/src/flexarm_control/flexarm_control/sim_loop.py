@@ -67,13 +67,16 @@ class RunResult:
 
 def run_move(plant_params, ctrl_params, config: ControllerConfig, schedule, T: float,
              theta0: float, sensors: SensorModel | None = None, n_modes_plant: int = 4,
-             hydraulic_params=None) -> RunResult:
+             hydraulic_params=None, command_delay_steps: int = 0) -> RunResult:
     """Simulate T seconds. schedule(t) -> (theta_d, theta_d_dot, theta_d_ddot) or None.
 
     The reference is handed to the controller as a 10 Hz trajectory of 11
     knots over the next 0.1 s (what the planner publishes), so the
     interpolator is in the loop. Controller clock = sim time.
+    command_delay_steps: extra cycles between the command and the actuator
+    (what DDS + CAN + the drive add on the simulated rig).
     """
+    from collections import deque
     dt = config.dt
     sensors = sensors or SensorModel()
     rng = np.random.default_rng(sensors.seed)
@@ -92,6 +95,7 @@ def run_move(plant_params, ctrl_params, config: ControllerConfig, schedule, T: f
     rec = {k: np.empty(n) for k in ("t", "theta", "theta_d", "tau", "armed", "rm", "rme", "wd", "wde",
                                      "w", "we", "pred", "valve")}
     knots = np.linspace(0.0, 0.1, 11)
+    pipe = deque()
     for k in range(n):
         t = k * dt
         if k % 100 == 0 and schedule is not None:
@@ -105,10 +109,12 @@ def run_move(plant_params, ctrl_params, config: ControllerConfig, schedule, T: f
         tip = None if lost else (o.tip_deflection + sensors.tip_noise * rng.standard_normal(), t)
         thd_meas = o.theta_dot + sensors.velocity_noise * rng.standard_normal()
         out = ctrl.step(t, (th_meas, thd_meas, effort, t), tip)
+        pipe.append((out.tau, out.valve))
+        cmd_tau, cmd_valve = pipe.popleft() if len(pipe) > command_delay_steps else (tau_applied, 0.0)
         if hyd is None:
-            tau_next = out.tau
+            tau_next = cmd_tau
         else:
-            force = hyd.step(out.valve, o.theta, o.theta_dot, dt)
+            force = hyd.step(cmd_valve, o.theta, o.theta_dot, dt)
             tau_next = hyd.torque(o.theta, force)
         est = out.estimate
         rec["t"][k] = t

@@ -60,6 +60,17 @@ def test_stale_stream_closes_valve_and_rearms_when_fresh():
     assert out.armed and out.theta_d == pytest.approx(TH + 0.01)
 
 
+def test_sample_stamps_drive_the_estimator_clock():
+    # (theta, theta_dot, effort, t_recv, stamp): a sample 3 ms after the last one
+    # advances the estimator 3 steps; the output stays finite and armed.
+    c = ControllerCore(P, ControllerConfig())
+    assert c.step(0.0, (TH, 0.0, TAU, 0.0, 10.0), None).armed
+    out = c.step(0.003, (TH, 0.0, TAU, 0.003, 10.003), None)
+    assert out.armed and math.isfinite(out.tau)
+    out2 = c.step(0.004, (TH, 0.0, TAU, 0.003, 10.003), None, joint_new=False)
+    assert out2.estimate is out.estimate  # nothing new: the estimate is not advanced
+
+
 def test_tracking_error_limit_trips():
     c = _core(limits=ControllerConfig().limits.__class__(tracking_error_limit=math.radians(1.0)))
     out = c.step(0.001, (TH + math.radians(1.5), 0.0, TAU, 0.001), None)

@@ -20,34 +20,33 @@
     linkage.kind: triangle
     linkage.base_pivot: [0.29, -0.50]
     linkage.link_pivot: [0.24, 0.0]
-
-can_sensors:
-  ros__parameters:
-    joint_name: theta
-    stale_timeout: 0.010
-    load_cell_stale_timeout: 0.010
-    frozen_frames: 5
-    stamp_source: frame
-
-tracker_bridge:
-  ros__parameters:
-    transport: tcp            # tcp | serial
+    # Names used by one node only live here too, so `-p` / launch dicts override them;
+    # the node sections below hold the names two nodes use with different meanings.
+    joint_name: theta                 # can_sensors
+    load_cell_stale_timeout: 0.010    # can_sensors
+    frozen_frames: 5                  # can_sensors
+    mode: torque              # valve_output: torque | hydraulic, must match the plant's actuator
+    command_timeout: 0.020    # valve_output
+    watchdog_period: 0.002    # valve_output
+    max_torque: 5000.0        # valve_output
+    transport: tcp            # tracker_bridge: tcp | serial
     tcp.host: 127.0.0.1
     tcp.port: 29537
     serial.device: /tmp/flexarm_tracker
     serial.baud: 921600
     link_length: 4.5
     along_tolerance: 0.10
-    theta_max_age: 0.003
-    theta_max_gap: 0.0025     # interpolate theta only between samples this close [s]
-    theta_wait: 0.020
-    stale_timeout: 0.05
+    theta_max_age: 0.0015
+    theta_max_gap: 0.0015     # interpolate theta only between adjacent 1 kHz samples [s]
+    theta_wait: 0.100
     rate_filter_hz: 0.0       # > 0 publishes a filtered omega_dot(L)
-    stamp_source: line
 
-valve_output:
+can_sensors:
   ros__parameters:
-    mode: torque              # torque | hydraulic: must match the plant's actuator
-    command_timeout: 0.020
-    watchdog_period: 0.002
-    max_torque: 5000.0
+    stale_timeout: 0.010
+    stamp_source: frame
+
+tracker_bridge:
+  ros__parameters:
+    stale_timeout: 0.05
+    stamp_source: line

@@ -4,7 +4,8 @@
 # and section IV-C (R_reach = +200, R_failure = -200, theta_dot_max = 5 deg/s,
 # random angles in [0, 90] deg, +-10 % domain randomisation). What the paper
 # does not give (network size, entropy coefficient, train frequency, number of
-# parallel arms, units of the weights/thresholds) is marked "ours"; see
+# parallel arms, the vibration reach threshold) is marked "ours"; units: angles in
+# degrees (the paper's failure test reads "theta > 90"), the beam in SI; see
 # docs/planner.md. Used by: flexarm train --config <this file>.
 /**:
   ros__parameters:
@@ -31,12 +32,12 @@
       min_move_deg: 1.0            # ours: no zero-length moves
       w_e_per_deg: -0.005          # paper W_e; unit ours (deg)
       w_theta_dot_per_deg_s: -0.001  # paper W_thetadot; unit ours (deg/s)
-      w_omega_dot_per_cm_s: -0.3   # paper W_omegadot; unit ours (cm/s, dynamic tip rate)
+      w_omega_dot_per_cm_s: -0.003 # paper W_omegadot = -0.3 per m/s (SI for the beam); dynamic tip rate
       r_reach: 200.0               # paper
       r_failure: -200.0            # paper
       reach_e_T_deg: 0.1           # paper 0.1; unit ours (deg)
       reach_theta_dot_deg_s: 0.1   # paper 0.1; unit ours (deg/s)
-      reach_omega_dot_cm_s: 0.1    # paper 0.1; unit ours (cm/s)
+      reach_omega_dot_cm_s: 0.1    # ours: 1 mm/s (the paper's "0.1", read as m/s, would never bind)
       randomise_fraction: 0.1      # paper: +-10 % on L, m, M, I_m, rhoA, EI
       controller: pde              # paper: the PDE controller inside each planner step
       params_file: ""              # "" = the rig (flexarm_model/config/rig.yaml)

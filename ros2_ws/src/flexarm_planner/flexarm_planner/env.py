@@ -11,10 +11,17 @@ Paper section III-B / IV-C, with the choices the paper leaves open:
 * action a ∈ [−1, 1]; θ̇_d = θ̇_max·a held over the step (θ̇_max = 5 deg/s),
   θ_d = ∫θ̇_d, θ̈_d = 0; θ_d starts at θ(0);
 * reward R = W_e|e_T| + W_θ̇|θ̇| + W_ω̇|ω̇_dyn(L)| + R_reach + R_failure with the
-  paper's weights, **in degrees, deg/s and cm/s** (the paper prints no units;
-  these make the paper's three reach thresholds "0.1" one consistent set:
-  |e_T| < 0.1°, |θ̇| < 0.1°/s, |ω̇(L)| < 0.1 cm/s = 1 mm/s, the last
-  ≈ 0.1 mm of residual amplitude at the 1.55 Hz first mode);
+  paper's weights, reading its units as degrees for angles (its failure test
+  is "θ > 90") and SI for the beam: W_e = −5e-3 per deg, W_θ̇ = −1e-3 per deg/s,
+  W_ω̇ = −0.3 per m/s (the config key is per cm/s: −0.003). Reach: |e_T| <
+  0.1°, |θ̇| < 0.1°/s as printed; for the tip the printed 0.1 m/s would never
+  bind, so ours is 0.1 cm/s = 1 mm/s (≈ 0.1 mm of residual amplitude at the
+  1.55 Hz first mode): the +200 then pays for a move that ends without
+  ringing, since at ζ = 0.01 a CPT's residual vibration takes ~20 s to decay
+  below it. (A first run with W_ω̇ = −0.3 per cm/s made the vibration term
+  100× larger than the target term; with the exploration noise it drowned
+  the target signal: in two runs of 50k and 120k steps the policy did not learn
+  to head for the target.);
 * the vibration term and the reach test use the *dynamic* tip rate
   ω̇_dyn = ω̇(L) − ω_s'(θ)θ̇ (ω_s the static sag, ≈ −0.117 m·cos θ): the raw
   rate of a vibration-free 5 deg/s move is ≈ 1 cm/s from the changing static
@@ -65,7 +72,7 @@ class EnvConfig:
     min_move_deg: float = 1.0
     w_e_per_deg: float = -5e-3
     w_theta_dot_per_deg_s: float = -1e-3
-    w_omega_dot_per_cm_s: float = -0.3
+    w_omega_dot_per_cm_s: float = -0.003  # = paper's -0.3 per m/s
     r_reach: float = 200.0
     r_failure: float = -200.0
     reach_e_T_deg: float = 0.1

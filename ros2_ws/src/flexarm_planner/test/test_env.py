@@ -60,7 +60,7 @@ def test_reward_terms_by_hand_and_holding_still_at_target_reaches():
     e_deg = math.degrees(env.task.theta_T[0] - o.theta[0])
     gain = ArmModel(load_params(), n_modes=2).matrices.static_tip_gain
     wdyn = o.tip_deflection_rate[0] - gain * math.sin(o.theta[0]) * o.theta_dot[0]
-    expected = (-5e-3 * abs(e_deg) - 1e-3 * abs(math.degrees(o.theta_dot[0])) - 0.3 * abs(100 * wdyn) + 200.0)
+    expected = (-5e-3 * abs(e_deg) - 1e-3 * abs(math.degrees(o.theta_dot[0])) - 0.3 * abs(wdyn) + 200.0)
     assert term and not trunc and info["reached"]
     assert r == pytest.approx(expected, rel=1e-9)
     # the observation is the normalised raw state

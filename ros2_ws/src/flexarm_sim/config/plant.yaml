@@ -12,9 +12,9 @@
     linkage.kind: triangle
     linkage.base_pivot: [0.29, -0.50]
     linkage.link_pivot: [0.24, 0.0]
-
-plant:
-  ros__parameters:
+    # Plant parameters: under /** too (their names are the plant's own), so that
+    # `-p name:=value` and launch-file dicts override them (a node-name section
+    # would win over those).
     actuator: torque          # torque (ideal, the paper's) | hydraulic
     timing: realtime          # realtime | lockstep (publishes /clock)
     rate_hz: 1000.0

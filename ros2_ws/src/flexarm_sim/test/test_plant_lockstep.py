@@ -135,6 +135,44 @@ def test_lockstep_ticks_only_on_commands(plant):
             x = model.step(x, round(float(tau) / W.torque_lsb) * W.torque_lsb)
             assert abs(thetas[-1] - x[0]) <= 0.5 * W.rad_per_count + 1e-12
         assert max(thetas) - min(thetas) > 100 * W.rad_per_count  # it moved
+        _check_clock(bus, domain, tau_hold)
     finally:
         bus.shutdown()
     assert proc.poll() is None
+
+
+def _check_clock(bus, domain, tau):
+    """/clock carries the tick's time: equal to the stamp of that tick's encoder frame."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile
+    from rosgraph_msgs.msg import Clock
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("clock_probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    clocks = []
+    node.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec + m.clock.nanosec * 1e-9),
+                             QoSProfile(depth=100))
+    try:
+        frames = []
+        end = time.monotonic() + 30
+        while time.monotonic() < end and not (clocks and frames and abs(clocks[-1] - frames[-1]) < 1e-6):
+            # Each command releases one tick; keep going until discovery lets /clock through.
+            bus.send(can.Message(arbitration_id=W.torque_id, data=encode_torque(tau, 3, True, W),
+                                 is_extended_id=False))
+            m = _next_encoder(bus)
+            assert m is not None
+            frames.append(m.timestamp)
+            t_end = time.monotonic() + 0.3
+            while time.monotonic() < t_end:
+                ex.spin_once(timeout_sec=0.05)
+        assert clocks, "no /clock from the lock-step plant"
+        assert abs(clocks[-1] - frames[-1]) < 1e-6
+        assert all(b > a for a, b in zip(clocks, clocks[1:]))
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        ctx.try_shutdown()
