@@ -1,11 +1,18 @@
 """The PDE controller against the simulated rig, over real DDS and the emulated CAN bus.
 
-Processes: flexarm_sim plant (ideal-torque drive, realtime), the three drivers
+Processes: flexarm_sim plant (ideal-torque drive, lock-step timing), the three drivers
 (CAN sensors, tracker bridge, valve output) and flexarm_control's
 pde_controller. The test plays the planner: a CPT move 10 deg -> 80 deg and
 back, published as /desired_trajectory at 10 Hz, and checks the tracking RMSE
 of theta (from /joint_states) against the paper's nominal 0.1875 deg, plus
 what the controller says on /diagnostics and /control/estimate.
+
+Why lock-step: on 2 shared cores a Python 1 kHz loop over DDS + CAN sees
+10-40 ms stalls, which no controller of this plant survives (see
+docs/control.md, timing). In lock-step the plant advances one 1 ms tick per
+command frame and stamps sim time (/clock), the controller runs one cycle per
+encoder sample (``loop_mode: sensor``, ``use_sim_time``): every process and
+message is real, only wall-clock speed is taken out of the test.
 """
 
 from __future__ import annotations
@@ -42,12 +49,13 @@ def _overrides(tmp_path: Path) -> Path:
     can_port, trk_port = _free_port(), _free_port()
     doc = {
         "plant": {"ros__parameters": {"can.port": can_port, "tracker.port": trk_port, "theta0": THETA_A,
-                                      "device_timeout": 1.0}},
+                                      "device_timeout": 1.0, "timing": "lockstep", "lockstep_timeout": 1.0}},
         "can_sensors": {"ros__parameters": {"can.port": can_port}},
         "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 0.5}},
         "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
         # 2 shared, busy cores: a 20 ms scheduling stall is not a dead sensor here.
-        "pde_controller": {"ros__parameters": {"safety.joint_timeout": 0.25, "safety.tip_timeout": 0.1}},
+        "pde_controller": {"ros__parameters": {"safety.joint_timeout": 0.5, "safety.tip_timeout": 0.2,
+                                               "loop_mode": "sensor", "use_sim_time": True}},
     }
     path = tmp_path / "overrides.yaml"
     path.write_text(yaml.safe_dump(doc))
@@ -71,9 +79,10 @@ def _stamp(msg) -> float:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(600)
 def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
     from builtin_interfaces.msg import Duration
+    from rclpy.parameter import Parameter
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
@@ -90,7 +99,7 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
                                   ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over)])
     ctrl.wait_for_line(r"law=pde", timeout=60)
 
-    node = ros_node("control_rig_probe")
+    node = ros_node("control_rig_probe", parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
     samples = []  # (stamp, theta)
     estimates = []
     diags = []
@@ -103,7 +112,7 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
     pub = node.create_publisher(JointTrajectory, "/desired_trajectory", 10)
 
     # Wait until the controller is armed (holding the start angle) on a live sensor stream.
-    assert ros_node.spin_until(lambda: any(d.message == "armed" for d in diags), timeout=60), \
+    assert ros_node.spin_until(lambda: any(d.message == "armed" for d in diags), timeout=120), \
         [d.message for d in diags[-3:]]
     n_diag_before = len(diags)
     t0 = node.get_clock().now().nanoseconds * 1e-9 + 1.0
@@ -123,8 +132,8 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
         pub.publish(msg)
 
     node.create_timer(0.1, publish)
-    ros_node.spin_until(lambda: node.get_clock().now().nanoseconds * 1e-9 > t_end + 1.0,
-                        timeout=2 * T_MOVE + T_REST + 30)
+    # sim time: however slowly the machine runs it (wall timeout generous)
+    ros_node.spin_until(lambda: node.get_clock().now().nanoseconds * 1e-9 > t_end + 1.0, timeout=480)
 
     s = np.array([x for x in samples if t0 <= x[0] <= t_end + 1.0])
     assert s.shape[0] > 0.5 * (t_end + 1.0 - t0) * 1000, "lost most of /joint_states"

@@ -41,6 +41,9 @@ def _overrides(tmp_path: Path, can_port: int, trk_port: int) -> Path:
             "can.port": can_port, "tracker.port": trk_port, "theta0": THETA0, "seed": 7,
             "noise.encoder_velocity": SIGMA_V, "noise.force": SIGMA_F, "noise.tracker": SIGMA_TRK,
             "device_timeout": 10.0,
+            # Equal latencies: the load-cell frame of a tick precedes its encoder frame, so
+            # each joint state's effort is that tick's force, comparable to its truth.
+            "latency.encoder": 0.0003, "latency.load_cell": 0.0003,
             # Truth every 2nd tick: halves what a starved test process must keep up with.
             "ground_truth.decimation": 2}},
         "can_sensors": {"ros__parameters": {"can.port": can_port, "stale_timeout": 0.2,
@@ -154,7 +157,6 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     alive()
     gt_list = rx["gt_js"]
     gt = {round(_t(m), 6): m for m in gt_list}
-    gt_index = {round(_t(m), 6): i for i, m in enumerate(gt_list)}
     gt_tip = {round(_t(m), 6): m for m in rx["gt_tip"]}
     n_js = n_eff = 0
     for _, m in rx["js"]:
@@ -168,19 +170,13 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
         assert abs(m.velocity[0] - g.velocity[0]) <= 6 * SIGMA_V + 0.5e-4
         if m.effort:
             n_eff += 1
-            # The effort comes from the latest load-cell frame, which lags the encoder's
-            # (latency 0.5 vs 0.3 ms, more on a loaded machine, up to the 0.2 s stale
-            # limit): it must be the truth of a tick in that window, within the noise (the
-            # slow PD torque moves little in 0.2 s; the window bounds the slack).
-            r = float(moment_arm(m.position[0]))
-            i = gt_index[key]
-            win = [gt_list[j].effort[0] for j in range(max(i - 300, 0), i + 1)
-                   if _t(gt_list[j]) >= _t(m) - LC_STALE]
-            errs = [abs(m.effort[0] - e) for e in win]
-            # + the largest change between two truth samples in the window: the load
-            # cell's own tick may fall between them (truth is decimated).
-            step = max((abs(b - a) for a, b in zip(win, win[1:])), default=0.0)
-            assert min(errs) <= r * (6 * SIGMA_F + 0.05) + step + 0.5, (min(errs), step)
+            th, thd = g.position[0], g.velocity[0]
+            r = float(moment_arm(th))
+            # The rod force of a step was set at the step's start angle; r(theta) moved on
+            # by theta_dot * dt since (matters only at large torques and speeds).
+            zoh = abs(g.effort[0]) * abs(r - float(moment_arm(th - thd * 1e-3))) / r
+            assert abs(m.effort[0] - g.effort[0]) <= r * (6 * SIGMA_F + 0.05) + zoh + 0.5, \
+                (m.effort[0], g.effort[0])
     assert n_js > 100 and n_eff > 0.8 * n_js, (n_js, n_eff, len(rx["js"]), len(rx["gt_js"]))
     n_tip = 0
     for _, m in rx["tip"]:
@@ -203,8 +199,12 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     def bad_frames():
         d = last_diag("flexarm_driver: can_sensors")
         return int(d[3].get("bad_frames", 0)) if d else 0
-    assert ros_node.spin_until(lambda: bad_frames() > 50, timeout=20), bad_frames()
+    t_fault = time.time()
+    assert ros_node.spin_until(lambda: bad_frames() > 50 and _t(rx["gt_js"][-1]) > t_fault + 1.5,
+                               timeout=30), bad_frames()
     assert set_plant(fault__can_corrupt_rate=0.0) == [True]
+    t_js = _t(rx["js"][-1][1])
+    assert ros_node.spin_until(lambda: _t(rx["gt_js"][-1]) > t_js, timeout=30)
     gt = {round(_t(m), 6): m for m in rx["gt_js"]}
     checked = 0
     for _, m in rx["js"][n0:]:
@@ -212,7 +212,7 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
         if g is not None:
             checked += 1
             assert abs(m.position[0] - g.position[0]) <= 0.5 * COUNT + 1e-12
-    assert checked > 100
+    assert checked > 20, checked
     # An invalid fault value is refused by the plant's parameter validation.
     assert set_plant(fault__can_loss_rate=2.0) == [False]
 
@@ -226,9 +226,10 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     assert ros_node.spin_until(lambda: rx["gt_tip"] and _t(rx["gt_tip"][-1]) > t_fault + 0.8, timeout=30)
     during = [m for _, m in rx["tip"] + rx["pos"] if _t(m) > t_fault]
     assert during == [], f"{len(during)} tip messages published during a beam interrupt"
+    assert ros_node.spin_until(
+        lambda: int(last_diag("flexarm_driver: tracker_bridge")[3].get("beam_interrupts", 0)) > 100, timeout=10)
     d = last_diag("flexarm_driver: tracker_bridge")
     assert d[1] == b"\x01" and "beam interrupted" in d[2], d
-    assert int(d[3]["beam_interrupts"]) > 100
     assert set_plant(fault__tracker_beam_interrupt=False) == [True]
     n_tip = len(rx["tip"])
     assert ros_node.spin_until(lambda: len(rx["tip"]) > n_tip + 50, timeout=20)

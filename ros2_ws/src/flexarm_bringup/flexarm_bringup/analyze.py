@@ -7,8 +7,14 @@ Works on bags from the simulator and from the rig: only the interface-table
 topics are used (docs/CONTRACTS.md), and each absent one is named in the
 report with what it costs. No rclpy: messages are decoded with rosbags.
 
-Signals and their sources (all on the bag's receive-time axis, so that
-messages without a header line up with those that have one):
+Time axis: the header stamps of the stamped topics (/joint_states,
+/tip_deflection, /tip_position: the sample instants; receive times arrive in
+bursts on a busy machine), the bag's receive time for header-less messages.
+Stamps on another clock than the recorder's (sim time vs wall time, > 1 s
+apart) are mapped onto the receive time by a least-squares line.
+``--time-base receive`` uses receive times throughout.
+
+Signals and their sources:
 
 - θ, θ̇: /joint_states joint ``theta`` (position, velocity). Required; its
   samples are the common time base.
@@ -84,14 +90,75 @@ class BagData:
     e_stop: Optional[Series] = None
     traj_points: list = field(default_factory=list)  # (t_start, t_abs[], pos[])
     notes: list = field(default_factory=list)
+    time_base: str = "receive time"
+    stamp_map: Optional[Callable] = None  # header stamp [s] → analysis time [s]
 
 
 def _first(seq, default=float("nan")):
     return float(seq[0]) if len(seq) else default
 
 
-def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = None) -> BagData:
-    """Decode the interface-table topics of a bag (clean or crash-cut)."""
+STAMPED = ("/joint_states", "/tip_deflection", "/tip_position")
+
+
+def _stamp_rel(stamp, t0_ns: int) -> float:
+    """A builtin_interfaces/Time as seconds after t0 (integer ns first: no
+    float rounding of epoch-sized values)."""
+    return (int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec) - t0_ns) * 1e-9
+
+
+def _sorted_unique(a: np.ndarray) -> np.ndarray:
+    """Rows sorted by time (column 0), one per instant (the last one wins)."""
+    a = a[np.argsort(a[:, 0], kind="stable")]
+    keep = np.append(np.diff(a[:, 0]) > 0, True)
+    return a[keep]
+
+
+def _stamp_axis(d: "BagData", rows: dict, t0: int, time_base: str):
+    """A function topic → [(t, msg)] on the analysis time axis (see load_bag)."""
+    pairs = [(_stamp_rel(m.header.stamp, t0), t)
+             for topic in STAMPED for t, _, m in rows[topic]
+             if m.header.stamp.sec or m.header.stamp.nanosec]
+    d.stamp_map = None
+    if time_base == "header" or (time_base == "auto" and len(pairs) >= 2):
+        if len(pairs) < 2:
+            raise BagError("--time-base header: no header stamps in the stamped topics")
+        st, rc = np.array(pairs).T
+        off = float(np.median(rc - st))
+        if abs(off) <= CLOCK_MISMATCH_S:
+            d.stamp_map = lambda s: s
+            d.time_base = "header stamps (same clock as the recorder)"
+        else:
+            b, a = np.polyfit(st - st[0], rc, 1)
+            s0 = st[0]
+            d.stamp_map = lambda s: a + b * (s - s0)
+            d.time_base = (f"header stamps, mapped onto receive time (other clock: offset "
+                           f"{off:.1f} s, rate {b:.4f})")
+            d.notes.append(f"header stamps are on another clock than the bag (offset {off:.1f} s): "
+                           "mapped onto the receive time by a linear fit")
+    else:
+        d.time_base = "receive time"
+
+    def to_t(topic):
+        out = []
+        for t, _, m in rows[topic]:
+            has = m.header.stamp.sec or m.header.stamp.nanosec
+            out.append((d.stamp_map(_stamp_rel(m.header.stamp, t0))
+                        if d.stamp_map is not None and has else t, m))
+        return out
+
+    return to_t
+
+
+def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = None,
+             time_base: str = "auto") -> BagData:
+    """Decode the interface-table topics of a bag (clean or crash-cut).
+
+    ``time_base``: ``auto`` (header stamps of JointState/PointStamped topics where
+    set, receive time for the others), ``header`` (require stamps) or ``receive``.
+    """
+    if time_base not in ("auto", "header", "receive"):
+        raise ValueError(f"time_base must be auto, header or receive, not {time_base!r}")
     path = Path(path)
     d = BagData(path)
     rows: dict[str, list] = {k: [] for k in TOPICS}
@@ -118,8 +185,14 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
     if bad:
         d.notes.append(f"{bad} messages could not be decoded and were skipped")
 
+    # Time axis of stamped messages: their header stamps (the sample instants;
+    # receive times come in bursts on a busy machine and would turn a 1 ms step
+    # of ω into a 0.1 ms one). Stamps on another clock than the recorder's
+    # (sim time vs wall time) are mapped onto it by a least-squares line.
+    to_t = _stamp_axis(d, rows, t0, time_base)
+
     js = []
-    for t, _, msg in rows["/joint_states"]:
+    for t, msg in to_t("/joint_states"):
         names = list(msg.name)
         i = names.index("theta") if "theta" in names else (0 if len(names) <= 1 else None)
         if i is None or i >= len(msg.position):
@@ -128,14 +201,15 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
                    msg.velocity[i] if i < len(msg.velocity) else math.nan,
                    msg.effort[i] if i < len(msg.effort) else math.nan))
     if js:
-        a = np.array(js, dtype=float)
+        a = _sorted_unique(np.array(js, dtype=float))
         d.joint = Series(a[:, 0], {"theta": a[:, 1], "theta_dot": a[:, 2], "effort": a[:, 3]})
     if rows["/tip_deflection"]:
-        a = np.array([(t, _first(m.position), _first(m.velocity))
-                      for t, _, m in rows["/tip_deflection"]], dtype=float)
+        a = _sorted_unique(np.array([(t, _first(m.position), _first(m.velocity))
+                                     for t, m in to_t("/tip_deflection")], dtype=float))
         d.tip_deflection = Series(a[:, 0], {"w": a[:, 1], "wdot": a[:, 2]})
     if rows["/tip_position"]:
-        a = np.array([(t, m.point.x, m.point.y) for t, _, m in rows["/tip_position"]], dtype=float)
+        a = _sorted_unique(np.array([(t, m.point.x, m.point.y) for t, m in to_t("/tip_position")],
+                                    dtype=float))
         d.tip_position = Series(a[:, 0], {"x": a[:, 1], "y": a[:, 2]})
     for key, topic in (("target", "/target_angle"), ("torque_cmd", "/torque_command"),
                        ("valve", "/valve_command")):
@@ -149,8 +223,8 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
     for t, ts_ns, m in rows["/desired_trajectory"]:
         if not len(m.points):
             continue
-        stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
-        start = stamp - t0 * 1e-9
+        rel = _stamp_rel(m.header.stamp, t0)
+        start = d.stamp_map(rel) if d.stamp_map is not None else rel
         if not math.isfinite(start) or abs(start - t) > CLOCK_MISMATCH_S:
             start = t
             shifted += 1
@@ -187,6 +261,19 @@ def _interp_gapped(t_src, v_src, t, max_gap=MAX_GAP_S):
     gap = (t_src[j] - t_src[j - 1]) > max_gap
     exact = np.isclose(t, t_src[j]) | np.isclose(t, t_src[j - 1])
     out[gap & ~exact] = np.nan
+    return out
+
+
+def segmented_rate(t_src, v_src, max_gap=MAX_GAP_S):
+    """dv/dt on the source samples, differentiating each run of samples without a
+    gap > max_gap (or NaN) on its own, so that a gap never becomes a slope."""
+    out = np.full(t_src.shape, np.nan)
+    ok = np.isfinite(v_src)
+    brk = np.flatnonzero((np.diff(t_src) > max_gap) | ~ok[1:] | ~ok[:-1]) + 1
+    for seg in np.split(np.arange(t_src.size), brk):
+        seg = seg[ok[seg]]
+        if seg.size >= 2 and np.all(np.diff(t_src[seg]) > 0):
+            out[seg] = np.gradient(v_src[seg], t_src[seg])
     return out
 
 
@@ -236,19 +323,27 @@ def align(d: BagData) -> Aligned:
         thd = np.gradient(th, t)
     w = wdot = None
     w_source = "absent"
+    w_src = None
     if d.tip_deflection is not None:
-        w = _interp_gapped(d.tip_deflection.t, d.tip_deflection.v["w"], t)
+        t_w, w_src = d.tip_deflection.t, d.tip_deflection.v["w"]
         wd = d.tip_deflection.v["wdot"]
         if np.isfinite(wd).sum() >= 2:
-            wdot = _interp_gapped(d.tip_deflection.t, wd, t)
+            wdot = _interp_gapped(t_w, wd, t)
         w_source = "/tip_deflection"
     elif d.tip_position is not None:
-        th_at = np.interp(d.tip_position.t, t, th)
+        t_w = d.tip_position.t
+        th_at = np.interp(t_w, t, th)
         x, y = d.tip_position.v["x"], d.tip_position.v["y"]
-        w_tr = y * np.cos(th_at) - x * np.sin(th_at)
-        w = _interp_gapped(d.tip_position.t, w_tr, t)
+        w_src = y * np.cos(th_at) - x * np.sin(th_at)
         w_source = "/tip_position (y cos θ − x sin θ)"
         d.notes.append("/tip_deflection absent: ω(L) computed from /tip_position")
+    if w_src is not None:
+        w = _interp_gapped(t_w, w_src, t)
+        if wdot is None:
+            # differentiate on ω's own samples, not on the θ time base
+            wdot = _interp_gapped(t_w, segmented_rate(t_w, w_src), t)
+            d.notes.append(f"ω̇(L) not in {w_source.split()[0]}: differentiated from ω(L) "
+                           "(per gap-free run of samples)")
     theta_T = _hold(d.target.t, d.target.v["v"], t) if d.target is not None else None
     theta_d = desired_on(d, t)
     if d.torque_cmd is not None:
@@ -288,8 +383,8 @@ def analyze_bag(path, params_path: Optional[str] = None,
                 band_deflection: float = M.DEFAULT_BAND_DEFLECTION_M,
                 band_angle: float = M.DEFAULT_BAND_ANGLE_RAD,
                 t_start: Optional[float] = None, t_end: Optional[float] = None,
-                static: Optional[Callable] = None) -> Analysis:
-    d = load_bag(path, t_start, t_end)
+                static: Optional[Callable] = None, time_base: str = "auto") -> Analysis:
+    d = load_bag(path, t_start, t_end, time_base)
     a = align(d)
     if static is None:
         static, src = static_model(params_path)
@@ -338,6 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="settling band on |θ_T − θ| [deg] (default 0.1)")
     ap.add_argument("--t-start", type=float, help="analyse from this many s after the bag start")
     ap.add_argument("--t-end", type=float, help="analyse until this many s after the bag start")
+    ap.add_argument("--time-base", choices=("auto", "header", "receive"), default="auto",
+                    help="time of stamped messages: header stamps (auto: where set) or "
+                         "bag receive time")
     ap.add_argument("--no-plots", action="store_true", help="metrics and Markdown only")
     ap.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     return ap
@@ -352,7 +450,7 @@ def main(argv=None) -> int:
             return 2
     try:
         an = analyze_bag(a.bag, a.params, a.band_deflection, math.radians(a.band_angle_deg),
-                         a.t_start, a.t_end)
+                         a.t_start, a.t_end, time_base=a.time_base)
     except BagError as exc:
         print(f"flexarm analyze: {exc}", file=sys.stderr)
         return 2

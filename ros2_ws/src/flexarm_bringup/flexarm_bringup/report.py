@@ -133,7 +133,7 @@ def write_report(an, out, command: str = "", plots: bool = True) -> Path:
     L = [f"# Run analysis: `{d.path.name}`", ""]
     L += [f"Bag: `{d.path}`  ", f"Produced by: `{command}`  " if command else "",
           f"Static deflection ω_s(θ): {an.static_source}; ω source: {a.w_source}; "
-          f"torque source: {a.torque_source}.", ""]
+          f"torque source: {a.torque_source}; time axis: {d.time_base}.", ""]
     L += ["## Topics", "", "| topic | type | messages | mean rate [Hz] |", "|---|---|---:|---:|"]
     span = max(float(a.t[-1] - a.t[0]), 1e-9)
     for topic in sorted(d.counts):

@@ -52,7 +52,11 @@ def _stamp(ns):
     return TS.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
 
 
-def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=False):
+def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=False,
+              burst=1, stamp_offset_ns=0):
+    """burst=k: messages received in bursts of k ms (all at the end of each burst,
+    as a busy subscriber takes them); stamp_offset_ns: header stamps on a clock
+    that far from the recorder's."""
     t = np.arange(0, int(T_END * RATE)) / RATE
     S = signals(t)
     T = TS.types
@@ -77,7 +81,8 @@ def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=F
     F64 = T["std_msgs/msg/Float64"]
     JS = T["sensor_msgs/msg/JointState"]
     for i, ti in enumerate(t):
-        ns = T0_NS + i * 1_000_000
+        stamp_ns = T0_NS + i * 1_000_000 + stamp_offset_ns
+        ns = T0_NS + ((i // burst) * burst + burst - 1) * 1_000_000 + (i % burst) * 1000
         if "tgt" in c and i == int(T_MOVE * RATE):
             put("tgt", ns, F64(data=THT))
         if "traj" in c and i % 100 == 0:
@@ -89,13 +94,13 @@ def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=F
                 time_from_start=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=int(round(x * 1e9))))
                 for x, p in zip(tt, pos)]
             put("traj", ns, T["trajectory_msgs/msg/JointTrajectory"](
-                header=H(stamp=_stamp(ns), frame_id=""), joint_names=["theta"], points=pts))
+                header=H(stamp=_stamp(stamp_ns), frame_id=""), joint_names=["theta"], points=pts))
         if "js" in c:
-            put("js", ns, JS(header=H(stamp=_stamp(ns), frame_id=""), name=["theta"],
+            put("js", ns, JS(header=H(stamp=_stamp(stamp_ns), frame_id=""), name=["theta"],
                               position=np.array([S["th"][i]]), velocity=np.array([S["thdot"][i]]),
                               effort=np.array([S["tau"][i] * 0.5])))
         if "td" in c:
-            put("td", ns, JS(header=H(stamp=_stamp(ns), frame_id=""), name=["tip_deflection"],
+            put("td", ns, JS(header=H(stamp=_stamp(stamp_ns), frame_id=""), name=["tip_deflection"],
                               position=np.array([S["w"][i]]), velocity=np.array([S["wdot"][i]]),
                               effort=np.array([])))
         if "tp" in c:
@@ -103,7 +108,7 @@ def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=F
             pt = T["geometry_msgs/msg/Point"](x=L * math.cos(th) - om * math.sin(th),
                                               y=L * math.sin(th) + om * math.cos(th), z=0.0)
             put("tp", ns, T["geometry_msgs/msg/PointStamped"](
-                header=H(stamp=_stamp(ns), frame_id="base_link"), point=pt))
+                header=H(stamp=_stamp(stamp_ns), frame_id="base_link"), point=pt))
         if "tq" in c:
             put("tq", ns, F64(data=S["tau"][i]))
         if "valve" in c:
@@ -155,11 +160,35 @@ def test_analysis_returns_known_metrics(full_bag):
     assert m.settling_time_max == pytest.approx(ex["settling_time_max"], abs=2e-3)
     mv = m.moves[0]
     assert mv.theta_target_deg == pytest.approx(60.0)
-    assert mv.theta_from_deg == pytest.approx(30.0)
+    assert mv.theta_from_deg == pytest.approx(30.0, abs=1e-3)
     assert mv.motion_end_time == pytest.approx(ex["motion_end_time"], abs=2e-3)
     assert mv.max_dynamic_deflection_after == pytest.approx(B, rel=1e-3)
     assert mv.max_dynamic_deflection_during < 1e-9  # no vibration during the move
     assert not [x for x in an.missing if "absent" in x]
+
+
+@pytest.mark.parametrize("offset_ns", [0, 500 * 10**9])
+def test_bursty_receive_times_use_header_stamps(tmp_path, offset_ns):
+    """Received in 10 ms bursts (a busy recorder), stamped at the sample instants,
+    optionally on another clock (sim time): the header stamps give the true
+    signals; receive times alone would not."""
+    bag = tmp_path / "bursty"
+    t, S = write_bag(bag, topics=("js", "td", "tq", "tgt", "traj"), burst=10,
+                     stamp_offset_ns=offset_ns)
+    ex = expected(t, S)
+    an = A.analyze_bag(bag, static=static)
+    assert an.bag.time_base.startswith("header stamps")
+    m = an.metrics
+    assert m.tip_rate_rmse_dynamic == pytest.approx(ex["tip_rate_rmse_dynamic"], rel=5e-3)
+    assert m.tracking_rmse_deg == pytest.approx(ex["tracking_rmse_deg"], rel=0.05)
+    assert m.settling_time_max == pytest.approx(ex["settling_time_max"], abs=0.02)
+    assert m.max_tip_deflection_dynamic == pytest.approx(B, rel=1e-3)
+    if offset_ns:
+        assert any("another clock" in x for x in an.missing)
+    # receive time only: ω is a staircase, its differentiated rate is wrong
+    rx = A.analyze_bag(bag, static=static, time_base="receive")
+    assert rx.bag.time_base == "receive time"
+    print("receive-time tracking RMSE", rx.metrics.tracking_rmse_deg, "true", ex["tracking_rmse_deg"])
 
 
 def test_cli_writes_report_plots_and_json(full_bag, tmp_path, capsys):

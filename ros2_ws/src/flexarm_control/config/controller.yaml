@@ -6,6 +6,7 @@
     law: pde                      # pde | pid (the pid_controller executable presets pid)
     actuation: torque             # torque: ideal-torque plant | hydraulic: valve via the force loop
     estimator: observer           # observer (modal Kalman filter) | tip_mode (static + first mode)
+    estimator.sigma_bias: 30000.0 # N m/sqrt(s): disturbance state; robust to +-40 % model error, noisier torque
     root_moment_content: hub_reaction
     loop_mode: thread             # thread (perf_counter deadlines) | timer (rclpy) | sensor (per sample)
     rate_hz: 1000.0

@@ -36,6 +36,7 @@ import time
 
 import numpy as np
 import rclpy
+import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.executors import ExternalShutdownException
@@ -68,6 +69,8 @@ PARAMS = {
     "loop_mode": ("thread", "thread | timer | sensor (see module docstring)", ("thread", "timer", "sensor"), True),
     "rate_hz": (1000.0, "control rate [Hz]", (10.0, 5000.0), True),
     "arm_params_file": ("", "arm parameter YAML (flexarm_model format); empty: the rig", None, True),
+    "estimator.sigma_bias": (3e4, "observer: random-walk rate of the hub-torque disturbance state [N m/sqrt(s)] "
+                             "(robustness to model error vs torque noise; 0: no disturbance state)", (0.0, 1e7), True),
     "n_modes": (4, "modes in the estimator's beam model", (1, 10), True),
     "linkage_kind": ("triangle", "cylinder linkage: triangle (rig) | constant_arm (paper r = 0.29 m)",
                      ("triangle", "constant_arm"), True),
@@ -101,6 +104,10 @@ PARAMS = {
     "interp.blend_time": (0.05, "replanning blend of the trajectory interpolator [s]", (0.002, 1.0), False),
     "interp.stop_time": (0.5, "the reference comes to rest this long after the last knot [s]", (0.01, 10.0),
                          False),
+    "aux_decimation": (10, "publish /control/estimate and /control/reference every N cycles (CPU)", (1, 1000),
+                       True),
+    "executor": ("events", "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
+                 ("events", "single"), True),
     "diagnostics_period": (1.0, "period of /diagnostics [s]", (0.05, 60.0), True),
     "timing_report": ("", "write loop timing statistics (JSON) to this path at shutdown", None, True),
 }
@@ -156,6 +163,7 @@ def build_config(v: dict) -> ControllerConfig:
         delay_steps=int(v["delay_steps"]), max_fast_pole_radius=v["max_fast_pole_radius"],
         linkage_kind=v["linkage_kind"], force_loop=fl, limits=limits,
         blend_time=v["interp.blend_time"], stop_time=v["interp.stop_time"], safe_torque=v["safety.safe_torque"],
+        estimator_options=({"sigma_bias": v["estimator.sigma_bias"]} if v["estimator"] == "observer" else {}),
     )
 
 
@@ -186,6 +194,7 @@ class ControllerNode(Node):
         self._last_reasons = ()
         self._last_out = None
         self._running = True
+        self._aux_count = 0
 
         self.pub_tau = self.create_publisher(Float64, "/torque_command", 10)
         self.pub_valve = (self.create_publisher(Float64, "/valve_command", 10)
@@ -395,6 +404,9 @@ class ControllerNode(Node):
         self.pub_tau.publish(Float64(data=float(tau)))
         if out is None or not out.armed:
             return
+        self._aux_count += 1
+        if self._aux_count % self._values["aux_decimation"]:
+            return
         stamp = self.get_clock().now().to_msg()
         est = out.estimate
         if est is not None:
@@ -471,9 +483,20 @@ def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:
     rclpy.init(args=args)
     node = None
     code = 0
+    executor = None
     try:
         node = ControllerNode(law_default=law, node_name=node_name)
-        rclpy.spin(node)
+        if node._values["executor"] == "events":
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor(context=node.context)
+        else:
+            executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        # spin_once with a timeout (not spin()): returns to check the context,
+        # so SIGINT/SIGTERM (rclpy's handlers shut the context down) end the loop.
+        while rclpy.ok(context=node.context):
+            executor.spin_once(timeout_sec=0.2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except ValueError as exc:
@@ -482,6 +505,8 @@ def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:
     finally:
         if node is not None:
             node.close()
+            if executor is not None:
+                executor.shutdown(timeout_sec=1.0)
             node.destroy_node()
         rclpy.try_shutdown()
     return code

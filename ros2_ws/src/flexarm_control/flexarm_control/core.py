@@ -62,12 +62,6 @@ class ControllerConfig:
     stop_time: float = 0.5  # s, the reference comes to rest after the last knot
     safe_torque: str = "hold"  # "hold" | "zero" (ideal-torque mode only)
     estimator_options: dict = field(default_factory=dict)
-    # First-order low-pass on the root-moment estimate fed to H [Hz] (0: off). Why:
-    # H cancels the beam's reaction on the hub, inertial part included (~19x I_m);
-    # delayed by a slow, jittery loop that cancellation turns into positive
-    # acceleration feedback. Filtered, H cancels the gravity/first-mode part and
-    # the hub keeps the beam's inertia at high frequency.
-    root_moment_filter_hz: float = 0.0
 
     def validate(self, params) -> "ControllerConfig":
         """Raise ValueError naming what is wrong (gains against the lemmas and the sampled loop)."""
@@ -89,8 +83,6 @@ class ControllerConfig:
             raise ValueError("n_modes must be an integer in [1, 10]")
         if not (isinstance(self.delay_steps, int) and 0 <= self.delay_steps <= 50):
             raise ValueError("delay_steps must be an integer in [0, 50]")
-        if not (math.isfinite(self.root_moment_filter_hz) and self.root_moment_filter_hz >= 0):
-            raise ValueError("root_moment_filter_hz must be finite and >= 0")
         if not (0 < self.max_fast_pole_radius < 1):
             raise ValueError("max_fast_pole_radius must be in (0, 1)")
         if self.law == "pde":
@@ -139,7 +131,6 @@ class ControllerCore:
         self._pending_traj = None
         self._last_est = None
         self._last_stamp = None
-        self._rm_filt = None
         self.last_trajectory_error = ""
         self.trajectory_count = 0
 
@@ -218,12 +209,6 @@ class ControllerCore:
         e = th_d - theta
         e_dot = thd_d - th_dot_used
         rm = est.root_moment
-        if cfg.root_moment_filter_hz > 0:
-            if self._rm_filt is None:
-                self._rm_filt = rm
-            a = math.exp(-2 * math.pi * cfg.root_moment_filter_hz * cfg.dt)
-            self._rm_filt = a * self._rm_filt + (1 - a) * rm
-            rm = self._rm_filt
         if cfg.law == "pde":
             tau = float(laws.pde_torque(th_d, thd_d, thdd_d, theta, th_dot_used, rm,
                                         est.tip_deflection, cfg.gains, self.params,
@@ -289,7 +274,6 @@ class ControllerCore:
         """(Re)start bumplessly holding the measured angle."""
         self.interp.hold(theta)
         self.estimator.reset(theta, tau_applied, now)
-        self._rm_filt = None
         tau_hold = self._model.holding_torque(theta)
         self.pid.reset(tau_hold)
         self.force_loop.reset(0.0)

@@ -60,7 +60,16 @@ class ModalObserver:
     Noise figures (standard deviations) set the gains: ``sigma_theta`` encoder
     [rad], ``sigma_tip`` tracker w(L) [m], ``sigma_torque`` unmodelled hub
     torque (friction, load-cell error) [N m], ``sigma_modal`` unmodelled modal
-    force per mode [N per modal unit].
+    force per mode [N per modal unit], ``sigma_bias`` random-walk rate of the
+    hub-torque disturbance state [N m / sqrt(s)] (0: no disturbance state).
+
+    The disturbance state d (a hub torque the model does not explain: a wrong
+    payload or beam mass, friction, a load-cell offset) is why the root-moment
+    estimate stays unbiased when the controller's model is off: the model
+    alone would put e.g. a 20 % payload error (~280 N m at 0 deg) straight into
+    H, a 1.3 deg steady error at K_p = 12000. The estimate handed to the law is
+    ``root_moment = (I_m theta_ddot - tau)_model + d``, i.e. what the hub must
+    be given beside K_p e + K_d e_dot to follow theta_d_ddot.
     """
 
     def __init__(
@@ -72,6 +81,7 @@ class ModalObserver:
         sigma_tip: float = 2e-4,
         sigma_torque: float = 5.0,
         sigma_modal: float = 0.5,
+        sigma_bias: float = 3e4,
         theta_grid_deg=tuple(range(-10, 101, 10)),
         tip_gate: float = 0.05,
     ):
@@ -79,6 +89,9 @@ class ModalObserver:
                          sigma_modal=sigma_modal, tip_gate=tip_gate).items():
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ModalObserver: {k} = {v} must be finite and > 0")
+        if not (math.isfinite(sigma_bias) and sigma_bias >= 0):
+            raise ValueError(f"ModalObserver: sigma_bias = {sigma_bias} must be finite and >= 0")
+        self.with_bias = sigma_bias > 0
         self.model = ArmModel(params, n_modes=n_modes, dt=dt)
         self.params = params
         self.dt = float(dt)
@@ -89,9 +102,17 @@ class ModalObserver:
         self._theta_grid = np.radians(np.asarray(theta_grid_deg, dtype=float))
         gam = self.model.matrices.step_full[:, 2 * self.N:]  # generalised force -> state, over dt
         W = np.diag([sigma_torque**2] + [sigma_modal**2] * n_modes)
-        Qd = gam @ W @ gam.T + 1e-12 * np.eye(2 * self.N)
-        C_full = np.vstack([np.eye(1, 2 * self.N), self._tip_row])
-        C_theta = np.eye(1, 2 * self.N)
+        nx = 2 * self.N
+        nz = nx + (1 if self.with_bias else 0)
+        Qd = np.zeros((nz, nz))
+        Qd[:nx, :nx] = gam @ W @ gam.T
+        if self.with_bias:
+            Qd[nx, nx] = sigma_bias**2 * dt
+        Qd += 1e-12 * np.eye(nz)
+        tip_row = np.zeros(nz)
+        tip_row[:nx] = self._tip_row
+        C_full = np.vstack([np.eye(1, nz), tip_row])
+        C_theta = np.eye(1, nz)
         R_full = np.diag([sigma_theta**2, sigma_tip**2])
         R_theta = np.array([[sigma_theta**2]])
         self._K_full, self._K_theta = [], []
@@ -102,20 +123,26 @@ class ModalObserver:
         self._K_full = np.array(self._K_full)
         self._K_theta = np.array(self._K_theta)
         self.x = None
+        self.d = 0.0  # hub-torque disturbance estimate [N m]
         self._tau_prev = 0.0
         self._tip_last_t = None
 
     def _jacobian(self, theta0: float) -> np.ndarray:
+        """Discrete Jacobian of ArmModel.step at rest at theta0 (augmented with d)."""
         x0 = self.model.equilibrium(theta0)
         tau0 = self.model.holding_torque(theta0)
         n = x0.size
-        F = np.empty((n, n))
+        nz = n + (1 if self.with_bias else 0)
+        F = np.zeros((nz, nz))
         for i in range(n):
             h = 1e-6 * max(1.0, abs(x0[i]))
             xp, xm = x0.copy(), x0.copy()
             xp[i] += h
             xm[i] -= h
-            F[:, i] = (self.model.step(xp, tau0) - self.model.step(xm, tau0)) / (2 * h)
+            F[:n, i] = (self.model.step(xp, tau0) - self.model.step(xm, tau0)) / (2 * h)
+        if self.with_bias:
+            F[:n, n] = (self.model.step(x0, tau0 + 1.0) - self.model.step(x0, tau0 - 1.0)) / 2.0
+            F[n, n] = 1.0
         return F
 
     @staticmethod
@@ -140,6 +167,7 @@ class ModalObserver:
         if not math.isfinite(theta):
             raise ValueError(f"observer reset with non-finite theta {theta!r}")
         self.x = self.model.equilibrium(theta)
+        self.d = 0.0
         self._tau_prev = self.model.holding_torque(theta) if tau is None or not math.isfinite(tau) else float(tau)
         self._tip_last_t = t
 
@@ -160,29 +188,34 @@ class ModalObserver:
         if self.x is None:
             self.reset(theta_meas, tau_applied, t)
         x = self.x
+        tau_model = tau_applied + self.d
         for _ in range(max(1, int(n_steps))):
-            x = self.model.step(x, tau_applied)
+            x = self.model.step(x, tau_model)
         use_tip = tip_meas is not None and math.isfinite(tip_meas)
         if use_tip:
             innov_tip = tip_meas - float(self._tip_row @ x)
             if abs(innov_tip) > self.tip_gate:
                 use_tip = False  # an outlier (reflector glitch): trust the model this cycle
+        nx = x.size
         if use_tip:
             K = self._gain(self._K_full, theta_meas)
-            x = x + K @ np.array([theta_meas - x[0], innov_tip])
+            dz = K @ np.array([theta_meas - x[0], innov_tip])
             self._tip_last_t = t
         else:
             K = self._gain(self._K_theta, theta_meas)
-            x = x + K[:, 0] * (theta_meas - x[0])
-        if not np.all(np.isfinite(x)):
+            dz = K[:, 0] * (theta_meas - x[0])
+        x = x + dz[:nx]
+        if self.with_bias:
+            self.d += float(dz[nx])
+        if not (np.all(np.isfinite(x)) and math.isfinite(self.d)):
             # Cannot happen with finite inputs and a stable filter; never pass NaN on.
             self.reset(theta_meas, tau_applied, t)
             x = self.x
         self.x = x
         self._tau_prev = float(tau_applied)
-        o = self.model.outputs(x, tau_applied)
+        o = self.model.outputs(x, tau_applied + self.d)
         age = 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
-        return Estimate(o.theta, o.theta_dot, o.tip_deflection, o.tip_deflection_rate, o.root_moment,
+        return Estimate(o.theta, o.theta_dot, o.tip_deflection, o.tip_deflection_rate, o.root_moment + self.d,
                         predicting=not use_tip, tip_age=age)
 
 

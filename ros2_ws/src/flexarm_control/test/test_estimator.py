@@ -23,8 +23,10 @@ def runs():
     sched, T = cpt_up_down(t_move=4.0, t_rest=0.5, t0=0.3)
     out = {}
     for kind in ("observer", "tip_mode"):
-        out[kind] = run_move(P, P, ControllerConfig(estimator=kind), sched, T, math.radians(10),
-                             SensorModel(beam_loss=((2.0, 3.5),)))
+        # the pure modal observer here (no disturbance state): its figures against truth
+        opts = {"sigma_bias": 0.0} if kind == "observer" else {}
+        out[kind] = run_move(P, P, ControllerConfig(estimator=kind, estimator_options=opts), sched, T,
+                             math.radians(10), SensorModel(beam_loss=((2.0, 3.5),)))
     return out
 
 
@@ -48,9 +50,21 @@ def test_observer_beats_the_simplest_reconstruction(runs):
     assert o.rmse_deg() < s.rmse_deg()
 
 
+def test_disturbance_state_makes_tracking_robust_to_model_error():
+    # controller's model 20 % light in every parameter the paper lists (E, I, m, L, M)
+    wrong = P.replace(E=0.8 * P.E, I=0.8 * P.I, rho=0.8 * P.rho, L=0.8 * P.L, M=0.8 * P.M)
+    sched, T = cpt_up_down(t_move=4.0, t_rest=0.5, t0=0.3)
+    plain = run_move(P, wrong, ControllerConfig(estimator_options={"sigma_bias": 0.0}), sched, T,
+                     math.radians(10), SensorModel())
+    robust = run_move(P, wrong, ControllerConfig(), sched, T, math.radians(10), SensorModel())
+    assert robust.armed.all()
+    assert robust.rmse_deg() < 0.1875
+    assert robust.rmse_deg() < 0.5 * plain.rmse_deg()
+
+
 def test_open_loop_observer_converges_from_wrong_start():
     m = ArmModel(P, 4, 1e-3)
-    obs = ModalObserver(P)
+    obs = ModalObserver(P, sigma_bias=0.0)
     x = m.equilibrium(0.5)
     tau = m.holding_torque(0.5) + 100.0  # excite
     obs.reset(0.45)  # 3 deg off, wrong deflection

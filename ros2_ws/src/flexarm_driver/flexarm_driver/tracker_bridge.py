@@ -68,6 +68,10 @@ NODE_PARAMS = [
 ]
 
 
+#: stamps this close [s] are the same sample (socketcand frame timestamps have 1 us resolution)
+STAMP_TOLERANCE = 1e-6
+
+
 class ThetaHistory:
     """Recent (stamp [s], theta, theta_dot) samples for interpolation at a tracker stamp."""
 
@@ -97,8 +101,10 @@ class ThetaHistory:
             if not self.t:
                 return None
             i = bisect.bisect_left(self.t, t)
-            if i < len(self.t) and self.t[i] == t:
-                return self.th[i]
+            # Same sample: CAN frame stamps carry microseconds, tracker lines nanoseconds.
+            for j in (i - 1, i):
+                if 0 <= j < len(self.t) and abs(self.t[j] - t) <= STAMP_TOLERANCE:
+                    return self.th[j]
             if 0 < i < len(self.t):
                 t0, t1 = self.t[i - 1], self.t[i]
                 if t1 - t0 > max_gap:
@@ -286,7 +292,7 @@ class TrackerBridgeNode(Node):
             now = time.monotonic()
             while self._pending:
                 s, stamp, t, since = self._pending[0]
-                if newest is not None and t <= newest:
+                if newest is not None and t <= newest + STAMP_TOLERANCE:
                     theta = self.theta.at(t, 0.0, self.p["theta_max_gap"])  # between encoder samples
                 elif now - since > self.p["theta_wait"] or force:
                     # Late theta: extrapolate over at most theta_max_age, else give up.

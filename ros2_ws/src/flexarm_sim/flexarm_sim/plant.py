@@ -248,12 +248,14 @@ class PlantCore:
         force_m = tr.rod_force + n.force * z[2]
         frames = []
         w = self.wire
-        enc = self._frame("enc", w.encoder_id, lambda c: encode_encoder(theta_m, thd_m, c, w))
-        if enc:
-            frames.append(enc)
+        # Load cell first: with equal latencies its frame reaches the bus before the
+        # encoder's, so a joint state built on the encoder frame carries this tick's force.
         lc = self._frame("lc", w.load_cell_id, lambda c: encode_load_cell(force_m, c, w))
         if lc:
             frames.append(lc)
+        enc = self._frame("enc", w.encoder_id, lambda c: encode_encoder(theta_m, thd_m, c, w))
+        if enc:
+            frames.append(enc)
         line = None
         if not self.faults.tracker_dropout:
             self.tracker_seq = (self.tracker_seq + 1) & 0xFFFFFFFF
