@@ -35,9 +35,15 @@ def main():
     sched, T = cpt_up_down(math.radians(10), math.radians(80), t_move=10.0, t_rest=1.0, t0=0.5)
     loss = (4.0, 6.0)
     out = {"scenario": "CPT 10->80->10 deg, 10 s per direction; beam loss 4-6 s; K_p=12000, K_d=3000", "runs": {}}
-    for kind in ("observer", "tip_mode"):
+    variants = {
+        "observer (modal Kalman + disturbance state, default)": ("observer", {}),
+        "observer without disturbance state (sigma_bias 0)": ("observer", {"sigma_bias": 0.0}),
+        "tip_mode (static + first mode from the tracker)": ("tip_mode", {}),
+    }
+    for kind, (est, opts) in variants.items():
         t0 = time.perf_counter()
-        r = run_move(p, p, ControllerConfig(estimator=kind, gains=PDEGains(12000.0, 3000.0, 0.5)), sched, T,
+        r = run_move(p, p, ControllerConfig(estimator=est, estimator_options=opts,
+                                            gains=PDEGains(12000.0, 3000.0, 0.5)), sched, T,
                      math.radians(10), SensorModel(beam_loss=(loss,)))
         m = (r.t >= loss[0]) & (r.t < loss[1])
         d = {
@@ -54,6 +60,15 @@ def main():
         }
         out["runs"][kind] = d
         print(kind, json.dumps(d, indent=None), flush=True)
+    # robustness: the same move with the controller's model 20 % light in E, I, m, L, M
+    wrong = p.replace(E=0.8 * p.E, I=0.8 * p.I, rho=0.8 * p.rho, L=0.8 * p.L, M=0.8 * p.M)
+    for kind, (est, opts) in variants.items():
+        r = run_move(p, wrong, ControllerConfig(estimator=est, estimator_options=opts,
+                                                gains=PDEGains(12000.0, 3000.0, 0.5)), sched, T,
+                     math.radians(10), SensorModel())
+        out["runs"][kind]["tracking_rmse_deg_model_minus20pct"] = r.rmse_deg()
+        out["runs"][kind]["stayed_armed_model_minus20pct"] = bool(r.armed.all())
+        print(kind, "-20 % model: RMSE", r.rmse_deg(), "armed", bool(r.armed.all()), flush=True)
     path = Path(__file__).parent / "results" / "control_estimator.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))

@@ -132,7 +132,20 @@ def _measure(args, procs, tmp: Path) -> int:
 
     rclpy.init()
     node = rclpy.create_node("bench_drivers")
-    rec = {"js": [], "tip": [], "gt": []}
+    # The events executor costs a fraction of the default one per message (DESIGN.md):
+    # the measuring process must not be what limits the figures.
+    try:
+        from rclpy.experimental import EventsExecutor
+        executor = EventsExecutor()
+    except ImportError:
+        from rclpy.executors import SingleThreadedExecutor
+        executor = SingleThreadedExecutor()
+    executor.add_node(node)
+
+    def spin_once():
+        executor.spin_once(timeout_sec=0.01)
+    rec = {"js": [], "tip": [], "gt": [], "gt_tip": []}
+    arrivals = {"js": {}, "tip": {}, "gt": {}, "gt_tip": {}}  # stamp (us) -> arrival time
     window = {"on": False}
     diag = {}
 
@@ -144,12 +157,15 @@ def _measure(args, procs, tmp: Path) -> int:
             if key == "js":
                 state["theta"], state["theta_dot"] = m.position[0], m.velocity[0]
             if window["on"]:
-                rec[key].append(now - (m.header.stamp.sec + m.header.stamp.nanosec * 1e-9))
+                stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+                rec[key].append(now - stamp)
+                arrivals[key][round(stamp * 1e6)] = now
         return f
     qos = QoSProfile(depth=1000)
     node.create_subscription(JointState, "/joint_states", cb("js"), qos)
     node.create_subscription(JointState, "/tip_deflection", cb("tip"), qos)
     node.create_subscription(JointState, "/sim/ground_truth/joint_states", cb("gt"), qos)
+    node.create_subscription(JointState, "/sim/ground_truth/tip_deflection", cb("gt_tip"), qos)
     node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(
         {s.name: {kv.key: kv.value for kv in s.values} | {"message": s.message} for s in m.status}), 50)
     pub = node.create_publisher(Float64, "/torque_command", 10)
@@ -163,7 +179,7 @@ def _measure(args, procs, tmp: Path) -> int:
     try:
         end = time.monotonic() + 90
         while time.monotonic() < end and not (seen["js"] > 100 and seen["tip"] > 100):
-            rclpy.spin_once(node, timeout_sec=0.01)
+            spin_once()
             for name, p in procs.items():
                 if p.poll() is not None:
                     print(f"{name} exited: {(tmp / f'{name}.log').read_text()[-2000:]}", file=sys.stderr)
@@ -173,21 +189,22 @@ def _measure(args, procs, tmp: Path) -> int:
             return 1
         t_end = time.monotonic() + args.warmup
         while time.monotonic() < t_end:
-            rclpy.spin_once(node, timeout_sec=0.01)
+            spin_once()
         cpu0 = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
         t0 = time.monotonic()
         load0 = os.getloadavg()
         window["on"] = True
         while time.monotonic() < t0 + args.duration:
-            rclpy.spin_once(node, timeout_sec=0.01)
+            spin_once()
         window["on"] = False
         dt = time.monotonic() - t0
         cpu = {n: 100.0 * (_cpu_seconds(p.pid) - cpu0[n]) / dt for n, p in procs.items()}
         # Let one more /diagnostics round arrive.
         t_end = time.monotonic() + 1.5
         while time.monotonic() < t_end:
-            rclpy.spin_once(node, timeout_sec=0.01)
+            spin_once()
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
 
@@ -202,6 +219,14 @@ def _measure(args, procs, tmp: Path) -> int:
             "joint_states": _stats_ms(rec["js"]),
             "tip_deflection": _stats_ms(rec["tip"]),
             "ground_truth_joint_states (baseline: plant -> DDS, no wire)": _stats_ms(rec["gt"]),
+        },
+        # Same tick, same receiving process: arrival of the driver's message minus arrival
+        # of the plant's truth for that tick = what the wire + driver chain adds on top of
+        # one direct DDS hop (plant lateness and this process's own lag cancel out).
+        "driver_chain_delay_vs_truth": {
+            "joint_states": _stats_ms([t - arrivals["gt"][k] for k, t in arrivals["js"].items() if k in arrivals["gt"]]),
+            "tip_deflection": _stats_ms([t - arrivals["gt_tip"][k] for k, t in arrivals["tip"].items()
+                                         if k in arrivals["gt_tip"]]),
         },
         "rate_hz": {"joint_states": len(rec["js"]) / dt, "tip_deflection": len(rec["tip"]) / dt,
                     "ground_truth_joint_states": len(rec["gt"]) / dt},
@@ -219,6 +244,9 @@ def _measure(args, procs, tmp: Path) -> int:
     for k, v in lat.items():
         if v.get("n"):
             print(f"  latency {k:60s} p50 {v['p50_ms']:7.2f} ms  p99 {v['p99_ms']:8.2f} ms  max {v['max_ms']:8.2f} ms")
+    for k, v in result["driver_chain_delay_vs_truth"].items():
+        if v.get("n"):
+            print(f"  chain delay vs truth {k:47s} p50 {v['p50_ms']:7.2f} ms  p99 {v['p99_ms']:8.2f} ms  max {v['max_ms']:8.2f} ms")
     for k, v in result["rate_hz"].items():
         print(f"  rate {k:28s} {v:7.1f} Hz")
     for k, v in cpu.items():

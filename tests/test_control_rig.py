@@ -34,7 +34,7 @@ DRIVER_YAML = SRC / "flexarm_driver" / "config" / "driver.yaml"
 CONTROLLER_YAML = SRC / "flexarm_control" / "config" / "controller.yaml"
 
 THETA_A, THETA_B = math.radians(10.0), math.radians(80.0)
-T_MOVE = 10.0  # s per direction (the paper's 5 deg/s planner needs 21 s; faster is harder)
+T_MOVE = 6.0  # s per direction (the paper's 5 deg/s planner needs 21 s; faster is harder)
 T_REST = 1.0
 PAPER_RMSE_DEG = 0.1875
 

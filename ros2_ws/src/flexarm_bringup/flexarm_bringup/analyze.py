@@ -114,11 +114,11 @@ def _sorted_unique(a: np.ndarray) -> np.ndarray:
     return a[keep]
 
 
-def _stamp_axis(d: "BagData", rows: dict, t0: int, time_base: str):
-    """A function topic → [(t, msg)] on the analysis time axis (see load_bag)."""
-    pairs = [(_stamp_rel(m.header.stamp, t0), t)
-             for topic in STAMPED for t, _, m in rows[topic]
-             if m.header.stamp.sec or m.header.stamp.nanosec]
+def _stamp_axis(d: "BagData", rows: dict, time_base: str):
+    """Set d.stamp_map (header stamp [s after t0] → analysis time [s]) from the
+    (receive, stamp) pairs of the stamped topics; returns topic → rows (t, *values)
+    with t the mapped stamp where there is one, else the receive time."""
+    pairs = [(r[1], r[0]) for topic in STAMPED for r in rows[topic] if math.isfinite(r[1])]
     d.stamp_map = None
     if time_base == "header" or (time_base == "auto" and len(pairs) >= 2):
         if len(pairs) < 2:
@@ -141,13 +141,45 @@ def _stamp_axis(d: "BagData", rows: dict, t0: int, time_base: str):
 
     def to_t(topic):
         out = []
-        for t, _, m in rows[topic]:
-            has = m.header.stamp.sec or m.header.stamp.nanosec
-            out.append((d.stamp_map(_stamp_rel(m.header.stamp, t0))
-                        if d.stamp_map is not None and has else t, m))
+        for r in rows[topic]:
+            t = d.stamp_map(r[1]) if d.stamp_map is not None and math.isfinite(r[1]) else r[0]
+            out.append((t, *r[2:]))
         return out
 
     return to_t
+
+
+def _extract(topic: str, msg, t0: int):
+    """The few numbers analysis needs from one message, kept instead of the
+    message (an hour at 1 kHz is millions of them). Stamped topics give
+    (stamp [s after t0] or NaN, values...). None: skip the message."""
+    def stamp(h):
+        return _stamp_rel(h.stamp, t0) if (h.stamp.sec or h.stamp.nanosec) else math.nan
+
+    if topic == "/joint_states":
+        names = list(msg.name)
+        i = names.index("theta") if "theta" in names else (0 if len(names) <= 1 else None)
+        if i is None or i >= len(msg.position):
+            return None
+        return (stamp(msg.header), float(msg.position[i]),
+                float(msg.velocity[i]) if i < len(msg.velocity) else math.nan,
+                float(msg.effort[i]) if i < len(msg.effort) else math.nan)
+    if topic == "/tip_deflection":
+        return (stamp(msg.header), _first(msg.position), _first(msg.velocity))
+    if topic == "/tip_position":
+        return (stamp(msg.header), float(msg.point.x), float(msg.point.y))
+    if topic == "/e_stop":
+        return (float(bool(msg.data)),)
+    if topic == "/desired_trajectory":
+        tt, pp = [], []
+        for p in msg.points:
+            if len(p.positions):
+                tt.append(p.time_from_start.sec + p.time_from_start.nanosec * 1e-9)
+                pp.append(float(p.positions[0]))
+        if not tt:
+            return None
+        return (_stamp_rel(msg.header.stamp, t0), np.array(tt), np.array(pp))
+    return (float(msg.data),)  # the Float64 topics
 
 
 def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = None,
@@ -173,11 +205,12 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
         d.counts[m.topic] = d.counts.get(m.topic, 0) + 1
         d.types[m.topic] = m.msgtype
         try:
-            msg = deserialize(m)
+            r = _extract(m.topic, deserialize(m), t0)
         except Exception:  # a corrupt message is skipped and counted, not fatal
             bad += 1
             continue
-        rows[m.topic].append((t, m.timestamp, msg))
+        if r is not None:
+            rows[m.topic].append((t, *r))
     if t0 is None:
         raise BagError(f"{path}: no interface-table topic in the bag "
                        f"(looked for {', '.join(TOPICS)})")
@@ -189,53 +222,29 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
     # receive times come in bursts on a busy machine and would turn a 1 ms step
     # of ω into a 0.1 ms one). Stamps on another clock than the recorder's
     # (sim time vs wall time) are mapped onto it by a least-squares line.
-    to_t = _stamp_axis(d, rows, t0, time_base)
+    to_t = _stamp_axis(d, rows, time_base)
 
-    js = []
-    for t, msg in to_t("/joint_states"):
-        names = list(msg.name)
-        i = names.index("theta") if "theta" in names else (0 if len(names) <= 1 else None)
-        if i is None or i >= len(msg.position):
-            continue
-        js.append((t, msg.position[i],
-                   msg.velocity[i] if i < len(msg.velocity) else math.nan,
-                   msg.effort[i] if i < len(msg.effort) else math.nan))
-    if js:
-        a = _sorted_unique(np.array(js, dtype=float))
+    if rows["/joint_states"]:
+        a = _sorted_unique(np.array(to_t("/joint_states"), dtype=float))
         d.joint = Series(a[:, 0], {"theta": a[:, 1], "theta_dot": a[:, 2], "effort": a[:, 3]})
     if rows["/tip_deflection"]:
-        a = _sorted_unique(np.array([(t, _first(m.position), _first(m.velocity))
-                                     for t, m in to_t("/tip_deflection")], dtype=float))
+        a = _sorted_unique(np.array(to_t("/tip_deflection"), dtype=float))
         d.tip_deflection = Series(a[:, 0], {"w": a[:, 1], "wdot": a[:, 2]})
     if rows["/tip_position"]:
-        a = _sorted_unique(np.array([(t, m.point.x, m.point.y) for t, m in to_t("/tip_position")],
-                                    dtype=float))
+        a = _sorted_unique(np.array(to_t("/tip_position"), dtype=float))
         d.tip_position = Series(a[:, 0], {"x": a[:, 1], "y": a[:, 2]})
     for key, topic in (("target", "/target_angle"), ("torque_cmd", "/torque_command"),
-                       ("valve", "/valve_command")):
+                       ("valve", "/valve_command"), ("e_stop", "/e_stop")):
         if rows[topic]:
-            a = np.array([(t, m.data) for t, _, m in rows[topic]], dtype=float)
+            a = np.array(rows[topic], dtype=float)
             setattr(d, key, Series(a[:, 0], {"v": a[:, 1]}))
-    if rows["/e_stop"]:
-        a = np.array([(t, float(bool(m.data))) for t, _, m in rows["/e_stop"]], dtype=float)
-        d.e_stop = Series(a[:, 0], {"v": a[:, 1]})
     shifted = 0
-    for t, ts_ns, m in rows["/desired_trajectory"]:
-        if not len(m.points):
-            continue
-        rel = _stamp_rel(m.header.stamp, t0)
+    for t, rel, tt, pp in rows["/desired_trajectory"]:
         start = d.stamp_map(rel) if d.stamp_map is not None else rel
         if not math.isfinite(start) or abs(start - t) > CLOCK_MISMATCH_S:
             start = t
             shifted += 1
-        tt, pp = [], []
-        for p in m.points:
-            if not len(p.positions):
-                continue
-            tt.append(start + p.time_from_start.sec + p.time_from_start.nanosec * 1e-9)
-            pp.append(p.positions[0])
-        if tt:
-            d.traj_points.append((start, np.array(tt), np.array(pp)))
+        d.traj_points.append((start, start + tt, pp))
     if shifted:
         d.notes.append(f"{shifted} /desired_trajectory messages carry stamps of another clock: "
                        "their receive time was taken as start")

@@ -502,3 +502,40 @@ def deserialize(msg: BagMessage):
     """Decode a message's CDR with rosbags (no rclpy needed)."""
     return typestore().deserialize_cdr(msg.data, msg.msgtype)
 
+
+
+def main(argv=None) -> int:
+    """``python -m flexarm_bringup.recorder info|recover BAG``: inspect a bag, or
+    rewrite a crash-cut one as a clean bag (the original kept as BAG.crashed)."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m flexarm_bringup.recorder",
+                                 description="inspect or recover a rosbag2 (clean or crash-cut)")
+    ap.add_argument("action", choices=("info", "recover"))
+    ap.add_argument("bag")
+    a = ap.parse_args(argv)
+    try:
+        if a.action == "recover":
+            r = recover_bag(a.bag)
+            print(f"recovered {r['messages']} messages into {a.bag} (original: {r['original']})")
+            for t, n in sorted(r["topics"].items()):
+                print(f"  {t}: {n}")
+            return 0
+        counts: dict[str, list] = {}
+        for m in iter_bag(a.bag):
+            c = counts.setdefault(m.topic, [m.msgtype, 0, m.timestamp, m.timestamp])
+            c[1] += 1
+            c[3] = m.timestamp
+        state = "complete" if bag_is_complete(a.bag) else "no metadata.yaml (crash-cut?)"
+        print(f"{a.bag}: {state}, {sum(c[1] for c in counts.values())} messages")
+        for t, (ty, n, t0, t1) in sorted(counts.items()):
+            print(f"  {t} [{ty}]: {n} messages over {(t1 - t0) * 1e-9:.3f} s")
+        return 0
+    except BagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -188,7 +188,8 @@ def test_bursty_receive_times_use_header_stamps(tmp_path, offset_ns):
     # receive time only: ω is a staircase, its differentiated rate is wrong
     rx = A.analyze_bag(bag, static=static, time_base="receive")
     assert rx.bag.time_base == "receive time"
-    print("receive-time tracking RMSE", rx.metrics.tracking_rmse_deg, "true", ex["tracking_rmse_deg"])
+    # θ taken up to 9 ms late against θ_d: the tracking figure is off by > 25 %
+    assert abs(rx.metrics.tracking_rmse_deg / ex["tracking_rmse_deg"] - 1) > 0.25
 
 
 def test_cli_writes_report_plots_and_json(full_bag, tmp_path, capsys):

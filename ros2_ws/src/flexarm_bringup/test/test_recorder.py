@@ -89,7 +89,7 @@ def test_full_queue_counts_drops(tmp_path):
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
-def test_unclosed_bag_readable_and_recoverable(tmp_path, storage):
+def test_unclosed_bag_readable_and_recoverable(tmp_path, storage, capsys):
     """What a crash leaves: the files as they are on disk mid-recording."""
     bag = tmp_path / "live"
     rec = R.BagRecorder(bag, storage=storage, flush_period=0.05)
@@ -108,6 +108,8 @@ def test_unclosed_bag_readable_and_recoverable(tmp_path, storage):
             f.write(b"\x06\xff\xff\x00\x00\x00\x00\x00\x00partial")
     got = [R.deserialize(m).position[0] for m in R.iter_bag(crash)]
     assert np.allclose(got, np.arange(1500) * 1e-3)
+    assert R.main(["info", str(crash)]) == 0
+    assert "crash-cut" in capsys.readouterr().out
     info = R.recover_bag(crash)
     assert info["messages"] == 1500 and R.bag_is_complete(crash)
     with Reader(crash) as r:
@@ -115,6 +117,7 @@ def test_unclosed_bag_readable_and_recoverable(tmp_path, storage):
     assert (tmp_path / "crash.crashed").is_dir()
     with pytest.raises(R.BagError, match="nothing to recover"):
         R.recover_bag(crash)
+    assert R.main(["recover", str(crash)]) == 2
 
 
 @settings(max_examples=60, deadline=None)

@@ -253,16 +253,14 @@ def segment_moves(t, theta_T, theta=None, tol: float = DEFAULT_TARGET_TOL_RAD) -
     t = _check_time(t)
     th_T = _as_1d("theta_T", theta_T, t.size)
     th = None if theta is None else _as_1d("theta", theta, t.size)
-    starts: list[int] = []
-    last = float("nan")
-    for i in np.flatnonzero(np.isfinite(th_T)):
-        v = th_T[i]
-        if math.isnan(last):
-            if th is None or abs(v - th[i]) > tol:
-                starts.append(int(i))
-        elif abs(v - last) > tol:
-            starts.append(int(i))
-        last = v
+    fin = np.flatnonzero(np.isfinite(th_T))
+    if fin.size == 0:
+        return []
+    # vectorised: a change between consecutive finite targets (bags are long)
+    starts = [int(i) for i in fin[1:][np.abs(np.diff(th_T[fin])) > tol]]
+    i0 = int(fin[0])
+    if th is None or abs(th_T[i0] - th[i0]) > tol:
+        starts.insert(0, i0)
     moves = []
     for k, i0 in enumerate(starts):
         i1 = starts[k + 1] if k + 1 < len(starts) else t.size

@@ -295,8 +295,15 @@ def main(argv: list[str] | None = None) -> int:
 
     repo = Path(__file__).resolve().parents[4]
     stem = args.policy_out or (out / "policy" / "sac_policy")
+    command = "flexarm train " + " ".join(sys.argv[1:] if argv is None else argv)
+    # Every invocation that contributed to this run (a resume may change the env config).
+    hist_path = out / "run_history.json"
+    history = json.loads(hist_path.read_text()) if hist_path.exists() else []
+    history.append({"command": command, "from_timesteps": n0, "to_timesteps": steps, "config": cfg,
+                    "wall_s": round(wall, 1)})
+    hist_path.write_text(json.dumps(history, indent=2) + "\n")
     meta = {
-        "command": "flexarm train " + " ".join(sys.argv[1:] if argv is None else argv),
+        "command": command, "history": history,
         "seed": seed, "commit": git_commit(repo), "config": cfg, "total_timesteps": steps,
         "complete": steps >= total, "train_wall_s_last_run": round(wall, 1),
         "torch_version": torch.__version__, "trained_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

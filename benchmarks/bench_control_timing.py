@@ -1,0 +1,131 @@
+"""Benchmark (a): the controller's 1 kHz loop timing while the whole simulated rig runs.
+
+Starts the simulated rig (flexarm_sim plant in realtime timing, the three
+drivers over the emulated CAN bus and the tracker stream) and the PDE
+controller, holds for --duration seconds (the controller arms and holds its
+start angle), stops everything with SIGINT and reads the controller's own
+timing report (parameter timing_report): period error |t_k - t_{k-1} - 1 ms|
+p50/p99/max, sensor-to-command latency (encoder sample received -> torque
+command published) p50/p99/max, missed cycles, compute time and CPU of the
+controller process. One run per --modes entry (loop_mode thread | timer |
+sensor) for the before/after comparison.
+
+Run:  .venv/bin/python benchmarks/bench_control_timing.py --duration 60 --modes thread timer
+Writes benchmarks/results/control_timing.json. Figures depend on the machine's
+load at the time (printed with them: load average, cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+SRC = ROOT / "ros2_ws" / "src"
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _env():
+    env = dict(os.environ)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
+    env["ROS_DOMAIN_ID"] = str(random.randint(100, 200))
+    env["PYTHONPATH"] = ":".join(str(p) for p in sorted(SRC.iterdir()) if p.is_dir()) + (
+        ":" + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    venv = ROOT / ".venv"
+    env["AMENT_PREFIX_PATH"] = str(venv) + (":" + env["AMENT_PREFIX_PATH"] if env.get("AMENT_PREFIX_PATH") else "")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def _start(module, name, params, env, log):
+    argv = [sys.executable, "-m", module, "--ros-args", "-r", f"__node:={name}"]
+    for p in params:
+        argv += ["--params-file", str(p)]
+    return subprocess.Popen(argv, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(procs):
+    for p in procs:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGINT)
+    deadline = time.monotonic() + 20
+    for p in procs:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(5)
+
+
+def run(mode, duration, tmp):
+    can_port, trk_port = _free_port(), _free_port()
+    report = Path(tmp) / f"timing_{mode}.json"
+    over = Path(tmp) / f"over_{mode}.yaml"
+    over.write_text(yaml.safe_dump({
+        "plant": {"ros__parameters": {"can.port": can_port, "tracker.port": trk_port, "theta0": 0.5}},
+        "can_sensors": {"ros__parameters": {"can.port": can_port}},
+        "valve_output": {"ros__parameters": {"can.port": can_port}},
+        "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
+        "pde_controller": {"ros__parameters": {"loop_mode": mode, "timing_report": str(report)}},
+    }))
+    env = _env()
+    log = open(Path(tmp) / f"log_{mode}.txt", "w")
+    procs = [_start("flexarm_sim.plant_node", "plant", [SRC / "flexarm_sim/config/plant.yaml", over], env, log)]
+    time.sleep(3.0)
+    for n in ("can_sensors", "tracker_bridge", "valve_output"):
+        procs.append(_start(f"flexarm_driver.{n}", n, [SRC / "flexarm_driver/config/driver.yaml", over], env, log))
+    procs.append(_start("flexarm_control.pde_controller", "pde_controller",
+                        [SRC / "flexarm_control/config/controller.yaml", over], env, log))
+    load0 = os.getloadavg()
+    time.sleep(duration + 8.0)  # + start-up of the controller
+    load1 = os.getloadavg()
+    _stop(procs)
+    log.close()
+    if not report.exists():
+        raise RuntimeError(f"{mode}: no timing report; log:\n" + (Path(tmp) / f"log_{mode}.txt").read_text()[-3000:])
+    r = json.loads(report.read_text())
+    r["loadavg_1min_start_end"] = [load0[0], load1[0]]
+    r["cpu_count"] = os.cpu_count()
+    return r
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--modes", nargs="+", default=["thread", "timer", "sensor"])
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "control_timing.json"))
+    a = ap.parse_args()
+    out = {"duration_s": a.duration, "scenario": "sim rig realtime (plant + can_sensors + tracker_bridge + "
+           "valve_output) + pde_controller holding, controller.yaml", "runs": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for m in a.modes:
+            r = run(m, a.duration, tmp)
+            out["runs"][m] = r
+            print(f"{m:7s} cycles {r['cycles']} missed {r['missed_cycles']} | period error p50/p99/max "
+                  f"{r['period_error_ms']['p50']:.3f}/{r['period_error_ms']['p99']:.3f}/{r['period_error_ms']['max']:.1f} ms"
+                  f" | latency p50/p99 {r['latency_ms']['p50']:.3f}/{r['latency_ms']['p99']:.3f} ms"
+                  f" | CPU {r['cpu_percent_process']:.1f} % | load {r['loadavg_1min_start_end']}", flush=True)
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(out, indent=1))
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    main()
