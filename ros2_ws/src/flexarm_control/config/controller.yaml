@@ -3,7 +3,7 @@
 # (refused with the reason, never clamped). Units in the names / comments.
 /**:
   ros__parameters:
-    law: pde                      # pde | pid (the pid_controller executable presets pid)
+    # law: pde | pid is preset by the executable (pde_controller / pid_controller); not set here
     actuation: torque             # torque: ideal-torque plant | hydraulic: valve via the force loop
     estimator: observer           # observer (modal Kalman filter) | tip_mode (static + first mode)
     estimator.sigma_bias: 30000.0 # N m/sqrt(s): disturbance state; robust to +-40 % model error, noisier torque

@@ -6,3 +6,7 @@
 /**:
   ros__parameters:
     actuation: hydraulic
+    # The disturbance state at 3e4 N m/sqrt(s) puts ~250 N m of sample-to-sample noise
+    # into the torque demand, which the force loop turns into spool chatter and a
+    # 0.2 deg RMSE (in-process, 10 s CPT moves); 3e3 gives 0.011 deg.
+    estimator.sigma_bias: 3000.0

@@ -310,6 +310,8 @@ class ControllerNode(Node):
             self.core.force_loop.config = cfg.force_loop
             self.core.interp.blend_time = cfg.blend_time
             self.core.interp.stop_time = cfg.stop_time
+            self.core.interp.theta_min = cfg.limits.theta_min
+            self.core.interp.theta_max = cfg.limits.theta_max
             if (cfg.pid_K_p, cfg.pid_K_i, cfg.pid_K_d) != (old.pid_K_p, old.pid_K_i, old.pid_K_d):
                 self.core.set_pid_gains(cfg.pid_K_p, cfg.pid_K_i, cfg.pid_K_d)
         self._values = new

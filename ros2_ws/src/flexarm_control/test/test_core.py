@@ -120,7 +120,8 @@ def test_cpt_move_tracks_in_process(law):
 def test_hydraulic_cpt_move_tracks():
     # valve + cylinder + linkage (flexarm_model.hydraulics) under the force loop
     sched, T = cpt_up_down(t_move=10.0, t_rest=0.5, t0=0.3)
-    cfg = ControllerConfig(actuation="hydraulic", gains=PDEGains(K_d=3000.0))
+    # as config/controller_hydraulic.yaml: a slower disturbance state (less torque noise for the valve)
+    cfg = ControllerConfig(actuation="hydraulic", gains=PDEGains(K_d=3000.0), estimator_options={"sigma_bias": 3e3})
     r = run_move(P, P, cfg, sched, T, math.radians(10), SensorModel())
     assert r.armed.all()
     assert np.all(np.abs(r.valve) <= 1.0)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Any
 
 from rclpy.node import Node
 from rclpy.time import Time
@@ -28,7 +27,18 @@ from sensor_msgs.msg import JointState
 from flexarm_model.linkage import moment_arm
 
 from .can_io import CanLink
-from .common import safe_publish, CAN_PARAMS, LINKAGE_PARAMS, WIRE_PARAMS, Diagnostics, Param, declare_params, linkage_geometry, run_node, wire_config
+from .common import (
+    CAN_PARAMS,
+    LINKAGE_PARAMS,
+    WIRE_PARAMS,
+    Diagnostics,
+    Param,
+    declare_params,
+    linkage_geometry,
+    run_node,
+    safe_publish,
+    wire_config,
+)
 from .wire import WireFormatError, decode_encoder, decode_load_cell
 
 NODE_PARAMS = [

@@ -37,7 +37,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
-from .common import safe_publish, Diagnostics, Param, declare_params, run_node
+from .common import Diagnostics, Param, declare_params, run_node, safe_publish
 from .wire import TrackerLineSplitter, TrackerSample, WireFormatError, decode_tracker_line
 
 _BAUDS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400, 57600: termios.B57600,

@@ -2,6 +2,7 @@
 
 import math
 import os
+import random
 import subprocess
 import sys
 from pathlib import Path
@@ -61,7 +62,7 @@ def _run_node(module, *ros_args):
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(root / "config" / "fastdds_localhost.xml")
-    env["ROS_DOMAIN_ID"] = "199"
+    env["ROS_DOMAIN_ID"] = os.environ.get("FLEXARM_TEST_DOMAIN_ID") or str(random.SystemRandom().randint(100, 200))
     return subprocess.run([sys.executable, "-m", module, "--ros-args", *ros_args], env=env,
                           capture_output=True, text=True, timeout=120)
 

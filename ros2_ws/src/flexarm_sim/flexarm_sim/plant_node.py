@@ -44,7 +44,7 @@ from flexarm_model import load_params
 from flexarm_model.hydraulics import HydraulicParams
 from flexarm_model.linkage import LinkageError, check_stroke_covers, check_supply_pressure
 
-from .plant import ACTUATORS, BOOL_FAULTS, RATE_FAULTS, Faults, PlantCore, SensorNoise
+from .plant import ACTUATORS, BOOL_FAULTS, RATE_FAULTS, PlantCore, SensorNoise
 from .socketcand_server import SocketcandServer
 from .tracker_server import TrackerPty, TrackerTcpServer
 

@@ -56,14 +56,18 @@ def plant(tmp_path):
         "    lockstep_timeout: 30.0\n    seed: 5\n")
     domain = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
     env = _env(domain)
+    # Output to a file: a pipe nobody drains could fill and block the plant.
+    log = open(tmp_path / "plant.log", "w")
     p = subprocess.Popen(
         [sys.executable, "-m", "flexarm_sim.plant_node", "--ros-args",
          "--params-file", str(SRC / "flexarm_sim" / "config" / "plant.yaml"),
          "--params-file", str(over)],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    p.log_path = tmp_path / "plant.log"
     try:
         yield p, port, domain
     finally:
+        log.close()
         try:
             os.killpg(p.pid, signal.SIGINT)
             p.wait(timeout=10)
@@ -107,7 +111,7 @@ def test_lockstep_ticks_only_on_commands(plant):
         bus.send(can.Message(arbitration_id=W.torque_id, data=encode_torque(tau_hold, 15, True, W),
                              is_extended_id=False))
         first = _next_encoder(bus)
-        assert first is not None, proc.stdout.read() if proc.poll() is not None else "no frames"
+        assert first is not None, proc.log_path.read_text()[-3000:]
         k0 = round(first.timestamp * 1000)
         assert k0 >= 1
         # Nothing more arrives while no command is sent: the plant waits.

@@ -1,0 +1,88 @@
+"""The controller node as a process over real DDS: refusals at start and at run time,
+arming on a live sensor stream, safe state with the reason on bad input, never NaN."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from conftest import REPO_ROOT
+
+CONTROLLER_YAML = REPO_ROOT / "ros2_ws" / "src" / "flexarm_control" / "config" / "controller.yaml"
+
+
+def test_refuses_unstable_gains_at_start(processes):
+    # alpha I_m = 15 > K_d = 10 breaks Lemma 2: a clear refusal, exit code 2, no clamping.
+    ctrl = processes.start_module("flexarm_control.pde_controller", name="pde_controller",
+                                  ros_args=["-p", "K_d:=10.0"])
+    ctrl.wait_for_line(r"refused configuration: .*alpha\*I_m < K_d", timeout=90)
+    assert ctrl.wait(30) == 2
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_runtime_refusal_arming_and_safe_state(processes, ros_node):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    from flexarm_model import ArmModel, load_params
+
+    theta = 0.5
+    tau_hold = ArmModel(load_params()).holding_torque(theta)
+    ctrl = processes.start_module(
+        "flexarm_control.pde_controller", name="pde_controller",
+        ros_args=["--params-file", str(CONTROLLER_YAML), "-p", "safety.joint_timeout:=0.5"])
+    ctrl.wait_for_line(r"law=pde", timeout=90)
+
+    node = ros_node("control_node_probe")
+    diags, taus = [], []
+    node.create_subscription(DiagnosticArray, "/diagnostics",
+                             lambda m: diags.extend(s for s in m.status if s.name.endswith("pde_controller")), 10)
+    node.create_subscription(Float64, "/torque_command", lambda m: taus.append(m.data), 10)
+    pub = node.create_publisher(JointState, "/joint_states", 10)
+    state = {"theta": theta}
+
+    def send():
+        m = JointState()
+        m.header.stamp = node.get_clock().now().to_msg()
+        m.name = ["theta"]
+        m.position = [state["theta"]]
+        m.velocity = [0.0]
+        m.effort = [tau_hold]
+        pub.publish(m)
+
+    node.create_timer(0.005, send)
+    assert ros_node.spin_until(lambda: any(d.message.startswith("armed") for d in diags), timeout=90), \
+        [d.message for d in diags[-3:]]
+    assert ros_node.spin_until(lambda: len(taus) > 20, timeout=30)
+    assert all(math.isfinite(t) for t in taus)
+    assert taus[-1] == pytest.approx(tau_hold, rel=0.05)  # holds the measured angle, no torque step
+
+    cli = node.create_client(SetParameters, "/pde_controller/set_parameters")
+    assert cli.wait_for_service(timeout_sec=30)
+
+    def set_param(name, value):
+        req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        fut = cli.call_async(req)
+        assert ros_node.spin_until(fut.done, timeout=30)
+        return fut.result().results[0]
+
+    r = set_param("K_d", 10.0)
+    assert not r.successful and "alpha*I_m < K_d" in r.reason
+    r = set_param("alpha", 1.5)  # beyond the descriptor's range and Lemma 1
+    assert not r.successful
+    assert set_param("K_p", 13000.0).successful
+
+    # Non-finite input: safe state with the reason, commands stay finite (hold torque).
+    n_before = len(diags)
+    state["theta"] = float("nan")
+    assert ros_node.spin_until(
+        lambda: any("non-finite" in d.message for d in diags[n_before:]), timeout=30), \
+        [d.message for d in diags[-3:]]
+    n_tau = len(taus)
+    ros_node.spin_for(0.5)
+    assert all(math.isfinite(t) for t in taus[n_tau:])
