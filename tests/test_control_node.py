@@ -60,6 +60,7 @@ def test_runtime_refusal_arming_and_safe_state(processes, ros_node):
         [d.message for d in diags[-3:]]
     assert ros_node.spin_until(lambda: len(taus) > 20, timeout=30)
     assert all(math.isfinite(t) for t in taus)
+
     assert taus[-1] == pytest.approx(tau_hold, rel=0.05)  # holds the measured angle, no torque step
 
     cli = node.create_client(SetParameters, "/pde_controller/set_parameters")

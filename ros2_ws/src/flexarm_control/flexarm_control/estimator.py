@@ -187,26 +187,32 @@ class ModalObserver:
             raise ValueError(f"observer input not finite: theta={theta_meas!r}, tau={tau_applied!r}")
         if self.x is None:
             self.reset(theta_meas, tau_applied, t)
+        # One designed predict/correct step per plant step: after a gap of n steps
+        # the sample is applied at each of them (a held measurement), since the
+        # one-step steady-state gain after an n-step prediction is not stable.
         x = self.x
-        tau_model = tau_applied + self.d
-        for _ in range(max(1, int(n_steps))):
-            x = self.model.step(x, tau_model)
         use_tip = tip_meas is not None and math.isfinite(tip_meas)
-        if use_tip:
-            innov_tip = tip_meas - float(self._tip_row @ x)
-            if abs(innov_tip) > self.tip_gate:
-                use_tip = False  # an outlier (reflector glitch): trust the model this cycle
+        if use_tip and abs(tip_meas - float(self._tip_row @ x)) > self.tip_gate + 0.01:
+            use_tip = False  # an outlier (reflector glitch) against the current estimate
+        K_full = self._gain(self._K_full, theta_meas) if use_tip else None
+        K_theta = None if use_tip else self._gain(self._K_theta, theta_meas)
         nx = x.size
+        for _ in range(max(1, int(n_steps))):
+            x = self.model.step(x, tau_applied + self.d)
+            if use_tip:
+                innov_tip = tip_meas - float(self._tip_row @ x)
+                if abs(innov_tip) > self.tip_gate:
+                    use_tip = False  # an outlier (reflector glitch): trust the model this cycle
+                    K_theta = self._gain(self._K_theta, theta_meas)
+            if use_tip:
+                dz = K_full @ np.array([theta_meas - x[0], innov_tip])
+            else:
+                dz = K_theta[:, 0] * (theta_meas - x[0])
+            x = x + dz[:nx]
+            if self.with_bias:
+                self.d += float(dz[nx])
         if use_tip:
-            K = self._gain(self._K_full, theta_meas)
-            dz = K @ np.array([theta_meas - x[0], innov_tip])
             self._tip_last_t = t
-        else:
-            K = self._gain(self._K_theta, theta_meas)
-            dz = K[:, 0] * (theta_meas - x[0])
-        x = x + dz[:nx]
-        if self.with_bias:
-            self.d += float(dz[nx])
         if not (np.all(np.isfinite(x)) and math.isfinite(self.d)):
             # Cannot happen with finite inputs and a stable filter; never pass NaN on.
             self.reset(theta_meas, tau_applied, t)
