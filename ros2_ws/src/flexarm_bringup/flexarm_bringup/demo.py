@@ -140,9 +140,13 @@ class _TargetSender:
 
     def move(self, target_rad: float, timeout: float, tolerance_rad: float, stop: threading.Event) -> bool:
         end = time.monotonic() + timeout
+        # One command per move, as a user would send it: a planner restarts its move
+        # on every new target, so wait until the planner has subscribed, then send once.
+        while self.pub.get_subscription_count() == 0 and time.monotonic() < end and not stop.is_set():
+            self.spin(0.2)
+        self.pub.publish(self._Float64(data=target_rad))
         settled_since = None
         while time.monotonic() < end and not stop.is_set():
-            self.pub.publish(self._Float64(data=target_rad))  # repeated: late joiners get it too
             self.spin(0.2)
             if self.theta is not None and abs(self.theta - target_rad) < tolerance_rad:
                 settled_since = settled_since or time.monotonic()
@@ -175,10 +179,11 @@ def choose_planner(requested: str) -> tuple[str, str]:
 
 
 def stage_graph(out_dir: Path, targets_deg: Sequence[float], move_timeout: float, planner: str = "auto",
-                python: str = sys.executable) -> tuple[str, str, Path | None]:
-    ok, why = graph_ready("sim_full")
+                python: str = sys.executable, graph: str = "sim_full_lockstep",
+                settle_s: float = 5.0) -> tuple[str, str, Path | None]:
+    ok, why = graph_ready(graph)
     if not ok:
-        return "skipped", "sim_full graph not complete yet:\n" + why, None
+        return "skipped", f"{graph} graph not complete yet:\n" + why, None
     from flexarm_bringup.launcher import pick_domain_id
 
     planner, planner_note = choose_planner(planner)
@@ -187,7 +192,7 @@ def stage_graph(out_dir: Path, targets_deg: Sequence[float], move_timeout: float
     domain = pick_domain_id(None, {})
     bag = out_dir / "bag"
     duration = 10.0 + move_timeout * len(targets_deg)
-    cmd = [python, "-m", "flexarm_bringup.cli", "launch", "sim_full", "--domain", str(domain),
+    cmd = [python, "-m", "flexarm_bringup.cli", "launch", graph, "--domain", str(domain),
            "--duration", f"{duration:g}", "--log-dir", str(out_dir / "logs"),
            "--set", f"recorder.output={bag}", "--set", f"sac_planner.planner={planner}"]
     _say("starting: " + " ".join(cmd))
@@ -209,6 +214,7 @@ def stage_graph(out_dir: Path, targets_deg: Sequence[float], move_timeout: float
             theta = math.degrees(sender.theta) if sender.theta is not None else float("nan")
             results.append({"target_deg": target, "reached": reached, "theta_deg": theta})
             _say(f"  {'reached' if reached else 'NOT reached'}: theta = {theta:.2f} deg")
+            sender.spin(settle_s)  # record the residual vibration after the move
             if launch.poll() is not None:
                 break
     finally:
@@ -223,7 +229,7 @@ def stage_graph(out_dir: Path, targets_deg: Sequence[float], move_timeout: float
             rc = launch.wait(10)
     (out_dir / "moves.json").write_text(json.dumps(results, indent=2))
     if rc != 0:
-        return "failed", f"flexarm launch sim_full exited {rc} (logs in {out_dir / 'logs'})", bag
+        return "failed", f"flexarm launch {graph} exited {rc} (logs in {out_dir / 'logs'})", bag
     if not results or not all(r["reached"] for r in results):
         return "failed", f"targets not all reached: {results}", bag
     moves = ", ".join(f"{r['target_deg']:g} deg -> {r['theta_deg']:.2f}" for r in results)
@@ -246,7 +252,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", help="output directory (default runs/demo-<UTC time>)")
     ap.add_argument("--targets-deg", type=float, nargs="+", default=[60.0, 10.0],
                     help="targets sent in turn (default: raise to 60, lower to 10)")
-    ap.add_argument("--move-timeout", type=float, default=40.0, help="seconds allowed per move")
+    ap.add_argument("--move-timeout", type=float, default=120.0,
+                    help="wall-clock seconds allowed per move (lock-step runs slower than real time)")
+    ap.add_argument("--graph", default="sim_full_lockstep",
+                    help="graph of the graph stage (sim_full_lockstep: deterministic on any machine; "
+                         "sim_full: the plant in real time)")
     ap.add_argument("--theta0-deg", type=float, default=10.0, help="start angle of the open-loop run")
     ap.add_argument("--planner", choices=["auto", "sac", "cpt", "zv", "zvd"], default="auto",
                     help="planner of the graph stage (auto: SAC if a policy is shipped, else CPT)")
@@ -269,7 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _say("stage 1/3: beam model")
         stages.append(("model", *stage_model(out_dir, args.theta0_deg)))
     _say("stage 2/3: simulated rig, raise and lower")
-    status, detail, bag = stage_graph(out_dir, args.targets_deg, args.move_timeout, args.planner)
+    status, detail, bag = stage_graph(out_dir, args.targets_deg, args.move_timeout, args.planner, graph=args.graph)
     stages.append(("graph", status, detail))
     _say("stage 3/3: analysis")
     stages.append(("analyze", *stage_analyze(bag)))

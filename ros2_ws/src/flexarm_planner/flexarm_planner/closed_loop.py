@@ -67,7 +67,7 @@ class BatchClosedLoop:
 
     def static_tip_gain(self) -> np.ndarray:
         """g_s with ω_s(θ) = −g_s cos θ for each arm [m]."""
-        return self.batch._static_tip_gain.copy()
+        return -self.batch.static_tip_deflection(np.zeros(self.B))
 
     # ------------------------------------------------------------------ loop
     def outputs(self):

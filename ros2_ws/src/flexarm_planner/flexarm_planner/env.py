@@ -161,7 +161,7 @@ class _ArmTask:
         theta_T = float(options.get("theta_T", theta_T))
         self.loop.set_params(i, p)
         self.episode_params[i] = p
-        self.static_gain[i] = self.loop.batch._static_tip_gain[i]
+        self.static_gain[i] = self.loop.static_tip_gain()[i]
         self.loop.reset_arm(i, theta0)
         self.theta_T[i] = theta_T
         self.theta_d[i] = theta0
