@@ -18,6 +18,10 @@ pde_controller:
     loop_mode: sensor
     safety.joint_timeout: 0.5
     safety.tip_timeout: 0.2
+    # Nominal model here: without the disturbance state the torque is clean (demo, measured:
+    # peak |tau| 5000 -> 1695 N m, max dynamic tip deflection 30 -> 19 mm). Robustness runs
+    # to model error keep the controller.yaml default.
+    estimator.sigma_bias: 0.0
 sac_planner:
   ros__parameters:
     use_sim_time: true

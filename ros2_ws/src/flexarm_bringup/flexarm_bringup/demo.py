@@ -115,6 +115,7 @@ class _TargetSender:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64
+        from trajectory_msgs.msg import JointTrajectory
 
         self._rclpy = rclpy
         self.context = rclpy.Context()
@@ -123,6 +124,10 @@ class _TargetSender:
         self.pub = self.node.create_publisher(Float64, "/target_angle", 10)
         self.theta: float | None = None
         self.node.create_subscription(JointState, "/joint_states", self._on_joint_states, 10)
+        # The planner publishes /desired_trajectory only once it has fresh inputs:
+        # its first message says it is ready for a target.
+        self.theta_d: float | None = None
+        self.node.create_subscription(JointTrajectory, "/desired_trajectory", self._on_trajectory, 10)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._Float64 = Float64
@@ -133,6 +138,10 @@ class _TargetSender:
             if math.isfinite(value):
                 self.theta = value
 
+    def _on_trajectory(self, msg) -> None:
+        if msg.points and msg.points[-1].positions and math.isfinite(msg.points[-1].positions[0]):
+            self.theta_d = msg.points[-1].positions[0]
+
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -140,13 +149,25 @@ class _TargetSender:
 
     def move(self, target_rad: float, timeout: float, tolerance_rad: float, stop: threading.Event) -> bool:
         end = time.monotonic() + timeout
-        # One command per move, as a user would send it: a planner restarts its move
-        # on every new target, so wait until the planner has subscribed, then send once.
-        while self.pub.get_subscription_count() == 0 and time.monotonic() < end and not stop.is_set():
+        # One command per move, as a user would send it (a planner restarts its move on
+        # every new target): wait until the planner is ready, then send once; send again
+        # only if the plan has not started toward the target (the planner refused it).
+        while ((self.pub.get_subscription_count() == 0 or self.theta_d is None)
+               and time.monotonic() < end and not stop.is_set()):
             self.spin(0.2)
-        self.pub.publish(self._Float64(data=target_rad))
+        sends = 0
         settled_since = None
+        next_check = 0.0
         while time.monotonic() < end and not stop.is_set():
+            if time.monotonic() >= next_check:
+                started = (self.theta_d is not None and self.theta is not None and sends > 0
+                           and abs(self.theta_d - target_rad) < abs(self.theta - target_rad) - 1e-4)
+                near = self.theta is not None and abs(self.theta - target_rad) < tolerance_rad
+                if not started and not near and sends < 3:
+                    self.pub.publish(self._Float64(data=target_rad))
+                    sends += 1
+                    _say(f"  sent target (attempt {sends})")
+                next_check = time.monotonic() + 10.0
             self.spin(0.2)
             if self.theta is not None and abs(self.theta - target_rad) < tolerance_rad:
                 settled_since = settled_since or time.monotonic()
@@ -258,8 +279,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="graph of the graph stage (sim_full_lockstep: deterministic on any machine; "
                          "sim_full: the plant in real time)")
     ap.add_argument("--theta0-deg", type=float, default=10.0, help="start angle of the open-loop run")
-    ap.add_argument("--planner", choices=["auto", "sac", "cpt", "zv", "zvd"], default="auto",
-                    help="planner of the graph stage (auto: SAC if a policy is shipped, else CPT)")
+    ap.add_argument("--planner", choices=["auto", "sac", "cpt", "zv", "zvd"], default="zvd",
+                    help="planner of the graph stage (default zvd: the best one in docs/results/evaluation.md; the shipped SAC policy is under-trained; auto: SAC if a policy is shipped, else CPT)")
     ap.add_argument("--skip-model", action="store_true", help="skip the model stage")
     ap.add_argument("--require-full", action="store_true", help="fail if a stage had to be skipped")
     args = ap.parse_args(argv)
