@@ -24,21 +24,10 @@ from pathlib import Path
 from flexarm_control.core import ControllerConfig
 from flexarm_control.laws import PDEGains
 from flexarm_control.sim_loop import SensorModel, cpt_up_down, run_move
+from flexarm_control.uncertainty import PAPER_RIG_RMSE_DEG as PAPER, PARAMS, scaled
 from flexarm_model.params import load_params
 
-PAPER = {-40: 0.2934, -20: 0.2257, 0: 0.1875, 20: 0.2041, 40: 0.2712}  # deg, on the rig
 LEVELS = (-40, -20, 0, 20, 40)
-PARAMS = ("E", "I", "m", "L", "M")
-
-
-def scaled(p, which, f):
-    kw = {}
-    for w in which:
-        if w == "m":
-            kw["rho"] = p.rho * f
-        else:
-            kw[w] = getattr(p, w) * f
-    return p.replace(**kw)
 
 
 def main():

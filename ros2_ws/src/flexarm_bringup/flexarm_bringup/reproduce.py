@@ -118,7 +118,10 @@ def run_uncertainty(out: Path, args) -> dict:
             res = mod.run(levels=levels, params=nominal)
             rows = [{"uncertainty_pct": int(r["uncertainty_pct"]),
                      "tracking_rmse_deg": float(r["tracking_rmse_deg"])} for r in res]
-            return {"rows": rows, "source": "flexarm_control.uncertainty.run", "moves": "see module"}
+            paras = [" ".join(x.split()) for x in (mod.__doc__ or "").split("\n\n")]
+            scenario = next((x[len("Scenario: "):] for x in paras if x.startswith("Scenario: ")),
+                            "see flexarm_control.uncertainty")
+            return {"rows": rows, "source": "flexarm_control.uncertainty.run", "moves": scenario}
     from flexarm_planner import evaluate as ev
 
     moves = [("raise 10->80", "raise", 10.0, 80.0), ("lower 80->10", "lower", 80.0, 10.0)]

@@ -27,6 +27,7 @@ DRIVERS = [
 PDE = ("pde_controller", "flexarm_control", "pde_controller", "flexarm_control/config/controller.yaml")
 PID = ("pid_controller", "flexarm_control", "pid_controller", "flexarm_control/config/controller.yaml")
 PLANNER = ("sac_planner", "flexarm_planner", "sac_planner", "flexarm_planner/config/planner.yaml")
+LOCKSTEP = "flexarm_bringup/config/lockstep.yaml"
 RECORDER = ("recorder", "flexarm_bringup", "recorder", "flexarm_bringup/config/recorder.yaml")
 
 EXPECTED = {
@@ -37,6 +38,9 @@ EXPECTED = {
     "rig": [*DRIVERS, PDE, PLANNER, RECORDER],
     "sim_hydraulic": [PLANT, *DRIVERS, PDE + ("flexarm_control/config/controller_hydraulic.yaml",),
                       PLANNER, RECORDER],
+    # lock-step: the same nodes, lockstep.yaml layered over the timing-relevant ones
+    "sim_full_lockstep": [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1], DRIVERS[2] + (LOCKSTEP,),
+                          PDE + (LOCKSTEP,), PLANNER + (LOCKSTEP,), RECORDER + (LOCKSTEP,)],
 }
 
 
