@@ -224,24 +224,17 @@ def write_outputs(rows, summary, out_dir: Path, command: str, meta: dict, note: 
                  f"{s['unsettled']}/{s['n']} | {_fmt(s['tracking_rmse_deg'], '.4f')} | "
                  f"{_fmt(s['peak_torque_N_m'], '.0f')} | {_fmt(s['hub_work_J'], '.0f')} | "
                  f"{_fmt(s['final_error_deg'], '.3f')} |")
-    L += ["", "## RMSE of dynamic ω̇(L) [m/s] per move", "",
-          "| move | " + " | ".join(s["combo"] for s in summary) + " |",
-          "|---|" + "---|" * len(summary)]
-    for case in dict.fromkeys(r["case"] for r in rows):
-        cells = []
-        for s in summary:
-            r = next((x for x in rows if x["combo"] == s["combo"] and x["case"] == case), None)
-            cells.append(_fmt(r["rmse_tip_rate_dynamic_m_s"], ".2e") if r else "")
-        L.append(f"| {case} | " + " | ".join(cells) + " |")
-    L += ["", "## Settling time [s] per move", "",
-          "| move | " + " | ".join(s["combo"] for s in summary) + " |",
-          "|---|" + "---|" * len(summary)]
-    for case in dict.fromkeys(r["case"] for r in rows):
-        cells = []
-        for s in summary:
-            r = next((x for x in rows if x["combo"] == s["combo"] and x["case"] == case), None)
-            cells.append(_fmt(r["settling_time_s"], ".1f") if r else "")
-        L.append(f"| {case} | " + " | ".join(cells) + " |")
+    for title, key, spec in (("RMSE of dynamic ω̇(L) [m/s]", "rmse_tip_rate_dynamic_m_s", ".2e"),
+                             ("Settling time [s]", "settling_time_s", ".1f")):
+        L += ["", f"## {title} per move", "",
+              "| move | " + " | ".join(s["combo"] for s in summary) + " |",
+              "|---|" + "---|" * len(summary)]
+        for case in dict.fromkeys(r["case"] for r in rows):
+            cells = []
+            for s in summary:
+                r = next((x for x in rows if x["combo"] == s["combo"] and x["case"] == case), None)
+                cells.append(_fmt(r[key], spec) if r else "")
+            L.append(f"| {case} | " + " | ".join(cells) + " |")
     L += ["", "## Verdict: does PDE+SAC beat PDE+CPT and PDE+ZVD?", "", vtext, "",
           f"Overall: **{'yes' if ok else 'no'}**.", ""]
     if note:
