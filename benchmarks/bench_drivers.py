@@ -33,6 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flexarm_bringup.launcher import graph_environment
+
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "ros2_ws" / "src"
 RESULTS = ROOT / "benchmarks" / "results" / "drivers.json"
@@ -46,18 +48,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-def _env(domain: int) -> dict:
-    env = dict(os.environ)
-    pkgs = [str(p) for p in sorted(SRC.iterdir()) if (p / "package.xml").exists()]
-    env["PYTHONPATH"] = os.pathsep.join(pkgs + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
-    env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
-    env["ROS_DOMAIN_ID"] = str(domain)
-    env["PYTHONUNBUFFERED"] = "1"
-    return env
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -82,7 +72,7 @@ def main() -> int:
     args = ap.parse_args()
 
     domain = random.SystemRandom().randint(100, 200)
-    env = _env(domain)
+    env = graph_environment(domain)  # the launcher's loopback-only ROS environment
     os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
                                            "ROS_DOMAIN_ID")})
     can_port, trk_port = _free_port(), _free_port()
