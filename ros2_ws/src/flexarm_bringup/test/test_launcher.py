@@ -30,6 +30,13 @@ DUMMY = textwrap.dedent(r'''
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     if mode == "ignore_all":
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if mode not in ("ignore_int", "ignore_all"):
+        # A SIGINT right after the pid line must still end in "bye" (KeyboardInterrupt
+        # could otherwise land before the try below: a race seen in CI).
+        def _bye(*_):
+            print("bye", flush=True)
+            sys.exit(0)
+        signal.signal(signal.SIGINT, _bye)
     # Printed once the signal dispositions are set: tests stop the graph only after this line.
     print(f"pid {os.getpid()} pgid {os.getpgid(0)}", flush=True)
     if mode == "crash":
@@ -50,11 +57,8 @@ DUMMY = textwrap.dedent(r'''
         for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", "FASTRTPS_DEFAULT_PROFILES_FILE", "EXTRA"):
             print(f"env {key}={os.environ.get(key)}", flush=True)
         print("argv " + " ".join(sys.argv[2:]), flush=True)
-    try:
-        while True:
-            time.sleep(0.05)
-    except KeyboardInterrupt:
-        print("bye", flush=True)
+    while True:  # until a signal: _bye, SIGTERM or SIGKILL
+        time.sleep(0.05)
 ''')
 
 
