@@ -259,6 +259,12 @@ def main(args=None) -> None:
             node = None
         rclpy.try_shutdown()
         raise SystemExit(2)
+    except RuntimeError:
+        # rclpy 7.1: a SIGINT/SIGTERM that shuts the context down while the executor is
+        # taking a message surfaces as RuntimeError("Unable to convert call argument '0'")
+        # from take_message (seen in CI at stop). Once the context is down it is a clean stop.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
