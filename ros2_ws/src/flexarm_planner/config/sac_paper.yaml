@@ -37,7 +37,10 @@
       r_failure: -200.0            # paper
       reach_e_T_deg: 0.1           # paper 0.1; unit ours (deg)
       reach_theta_dot_deg_s: 0.1   # paper 0.1; unit ours (deg/s)
-      reach_omega_dot_cm_s: 0.1    # ours: 1 mm/s (the paper's "0.1", read as m/s, would never bind)
+      reach_omega_dot_cm_s: 1.0    # ours: 1 cm/s on the dynamic rate (the paper's "0.1", read as m/s, would never bind)
+      reach_tip_deflection_mm: 1.0 # ours: |omega_dyn(L)| < 1 mm too (a rate test alone passes at each turning point)
+      action_hold: foh             # ours: theta_d_dot ramps between decisions (paper: not said; zoh = held)
+      w_theta_d_ddot_per_deg_s2: -0.002  # ours: price of a change of command (0 = the paper's reward)
       randomise_fraction: 0.1      # paper: +-10 % on L, m, M, I_m, rhoA, EI
       controller: pde              # paper: the PDE controller inside each planner step
       params_file: ""              # "" = the rig (flexarm_model/config/rig.yaml)

@@ -8,9 +8,14 @@ Paper section III-B / IV-C, with the choices the paper leaves open:
 
 * state s_t = ⟨e_T, θ, θ̇, τ, ω(L), ω̇(L)⟩, raw ω̇(L); normalised by fixed
   physical scales (:mod:`flexarm_planner.observation`);
-* action a ∈ [−1, 1]; θ̇_d = θ̇_max·a held over the step (θ̇_max = 5 deg/s),
-  θ_d = ∫θ̇_d, θ̈_d = 0; θ_d starts at θ(0);
-* reward R = W_e|e_T| + W_θ̇|θ̇| + W_ω̇|ω̇_dyn(L)| + R_reach + R_failure with the
+* action a ∈ [−1, 1]; θ̇_d = θ̇_max·a (θ̇_max = 5 deg/s), θ_d = ∫θ̇_d, θ_d
+  starts at θ(0). ``action_hold``: ``foh`` (default, ours) ramps θ̇_d from the
+  previous command to the new one over the step (θ̈_d = Δθ̇_d/0.1 s), ``zoh``
+  (the paper) holds it (θ̈_d = 0): with ``zoh`` every change of command is a
+  velocity step, which rings a 1.55 Hz beam by centimetres and which no
+  exploration noise avoids (:func:`flexarm_planner.planners.velocity_hold`,
+  the same code the planner node runs);
+* reward R = W_e|e_T| + W_θ̇|θ̇| + W_ω̇|ω̇_dyn(L)| + W_θ̈d|θ̈_d| + R_reach + R_failure with the
   paper's weights, reading its units as degrees for angles (its failure test
   is "θ > 90") and SI for the beam: W_e = −5e-3 per deg, W_θ̇ = −1e-3 per deg/s,
   W_ω̇ = −0.3 per m/s (the config key is per cm/s: −0.003). Reach: |e_T| <
@@ -18,10 +23,17 @@ Paper section III-B / IV-C, with the choices the paper leaves open:
   bind, so ours is 0.1 cm/s = 1 mm/s (≈ 0.1 mm of residual amplitude at the
   1.55 Hz first mode): the +200 then pays for a move that ends without
   ringing, since at ζ = 0.01 a CPT's residual vibration takes ~20 s to decay
-  below it. (A first run with W_ω̇ = −0.3 per cm/s made the vibration term
+  below it. The reach test (:class:`~flexarm_planner.planners.ReachBand`,
+  shared with the planner) also bounds |ω_dyn(L)| < 1 mm, ours: a rate test
+  alone passes at each turning point of a ringing tip; with it the band is the
+  evaluation's settling band (1 mm), so 0.1 cm/s is relaxed to 1 cm/s (the
+  rate of a 1 mm first-mode ring is 0.97 cm/s). (A first run with W_ω̇ = −0.3 per cm/s made the vibration term
   100× larger than the target term; with the exploration noise it drowned
   the target signal: in two runs of 50k and 120k steps the policy did not learn
-  to head for the target.);
+  to head for the target.) W_θ̈d (ours, −2e-3 per deg/s², 0 = the paper)
+  prices a change of command directly, where the vibration it causes is paid
+  for later and noisily: a 1 deg/s change costs 0.02, a smooth 0→5 deg/s
+  start over 1 s 0.01 per step;
 * the vibration term and the reach test use the *dynamic* tip rate
   ω̇_dyn = ω̇(L) − ω_s'(θ)θ̇ (ω_s the static sag, ≈ −0.117 m·cos θ): the raw
   rate of a vibration-free 5 deg/s move is ≈ 1 cm/s from the changing static
@@ -54,6 +66,7 @@ from flexarm_model import ArmParams, load_params
 
 from . import observation as obsmod
 from .closed_loop import BatchClosedLoop
+from .planners import ACTION_HOLDS, ReachBand, velocity_hold
 
 RANDOMISED = ("L", "M", "I_m", "rho", "E")
 
@@ -77,7 +90,10 @@ class EnvConfig:
     r_failure: float = -200.0
     reach_e_T_deg: float = 0.1
     reach_theta_dot_deg_s: float = 0.1
-    reach_omega_dot_cm_s: float = 0.1
+    reach_omega_dot_cm_s: float = 1.0
+    reach_tip_deflection_mm: float = 1.0
+    action_hold: str = "foh"          # foh (ours) | zoh (the paper)
+    w_theta_d_ddot_per_deg_s2: float = -2e-3  # ours; 0 = the paper's reward
     randomise_fraction: float = 0.1
     controller: str = "pde"
     params_file: str = ""            # "" = the rig (flexarm_model/config/rig.yaml)
@@ -91,7 +107,10 @@ class EnvConfig:
             "theta range": 0 <= self.theta_min_deg < self.theta_max_deg <= 90,
             "min_move_deg": 0 <= self.min_move_deg < self.theta_max_deg - self.theta_min_deg,
             "randomise_fraction": 0 <= self.randomise_fraction < 0.5,
-            "reach thresholds": min(self.reach_e_T_deg, self.reach_theta_dot_deg_s, self.reach_omega_dot_cm_s) > 0,
+            "reach thresholds": min(self.reach_e_T_deg, self.reach_theta_dot_deg_s, self.reach_omega_dot_cm_s,
+                                    self.reach_tip_deflection_mm) > 0,
+            "action_hold": self.action_hold in ACTION_HOLDS,
+            "w_theta_d_ddot_per_deg_s2": self.w_theta_d_ddot_per_deg_s2 <= 0,
             "controller": self.controller in ("pde", "pid"),
         }
         bad = [k for k, ok in checks.items() if not ok]
@@ -136,6 +155,9 @@ class _ArmTask:
         self.rngs = [np.random.default_rng() for _ in range(n)]
         self.theta_T = np.zeros(n)
         self.theta_d = np.zeros(n)
+        self.theta_d_dot = np.zeros(n)   # last command [rad/s] (the ramp's start with foh)
+        self.reach = ReachBand(cfg.reach_e_T_deg, cfg.reach_theta_dot_deg_s, cfg.reach_omega_dot_cm_s,
+                               cfg.reach_tip_deflection_mm)
         self.steps = np.zeros(n, dtype=np.int64)
         self.static_gain = self.loop.static_tip_gain()
         self.lo = math.radians(cfg.theta_min_deg)
@@ -165,6 +187,7 @@ class _ArmTask:
         self.loop.reset_arm(i, theta0)
         self.theta_T[i] = theta_T
         self.theta_d[i] = theta0
+        self.theta_d_dot[i] = 0.0
         self.steps[i] = 0
 
     def observe(self, o=None) -> np.ndarray:
@@ -181,20 +204,24 @@ class _ArmTask:
         a = np.clip(np.asarray(actions, dtype=float).reshape(self.n), -1.0, 1.0)
         a = np.where(np.isfinite(a), a, 0.0)  # a NaN action holds θ_d (SB3 never sends one)
         v = self.theta_dot_max * a
-        theta_d = self.theta_d[:, None] + v[:, None] * self._tau_axis[None, :]
-        vel = np.repeat(v[:, None], cfg.substeps, axis=1)
-        res = self.loop.advance(theta_d, vel, np.zeros_like(vel))
-        self.theta_d = self.theta_d + v * cfg.planner_dt_s
+        theta_d, vel, acc = velocity_hold(self.theta_d[:, None], self.theta_d_dot[:, None], v[:, None],
+                                          self._tau_axis[None, :], cfg.planner_dt_s, cfg.action_hold)
+        res = self.loop.advance(theta_d, vel, acc)
+        end = velocity_hold(self.theta_d, self.theta_d_dot, v, cfg.planner_dt_s, cfg.planner_dt_s, cfg.action_hold)
+        theta_d_ddot_deg_s2 = np.degrees(np.abs(v - self.theta_d_dot)) / cfg.planner_dt_s
+        self.theta_d, self.theta_d_dot = end[0], end[1]
         self.steps += 1
         o = res["outputs"]
         e_T_deg = np.degrees(self.theta_T - o.theta)
         theta_dot_deg_s = np.degrees(o.theta_dot)
-        omega_dot_cm_s = 100.0 * self.dynamic_rate(o)
+        omega_dot_dyn = self.dynamic_rate(o)
+        omega_dot_cm_s = 100.0 * omega_dot_dyn
+        omega_dyn = o.tip_deflection + self.static_gain * np.cos(o.theta)
         failed = (res["theta_min"] < self.lo) | (res["theta_max"] > self.hi) | ~res["finite"]
-        reached = ((np.abs(e_T_deg) < cfg.reach_e_T_deg) & (np.abs(theta_dot_deg_s) < cfg.reach_theta_dot_deg_s)
-                   & (np.abs(omega_dot_cm_s) < cfg.reach_omega_dot_cm_s) & ~failed)
+        reached = self.reach.holds(self.theta_T - o.theta, o.theta_dot, omega_dyn, omega_dot_dyn) & ~failed
         reward = (cfg.w_e_per_deg * np.abs(e_T_deg) + cfg.w_theta_dot_per_deg_s * np.abs(theta_dot_deg_s)
                   + cfg.w_omega_dot_per_cm_s * np.abs(omega_dot_cm_s)
+                  + cfg.w_theta_d_ddot_per_deg_s2 * theta_d_ddot_deg_s2
                   + np.where(reached, cfg.r_reach, 0.0) + np.where(failed, cfg.r_failure, 0.0))
         reward = np.where(np.isfinite(reward), reward, cfg.r_failure)
         terminated = reached | failed

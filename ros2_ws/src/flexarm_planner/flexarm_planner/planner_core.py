@@ -170,9 +170,11 @@ class PlannerCore:
         self.latencies_s.append(time.perf_counter() - t0)
         seg = Segment(seg.t - seg.t[0], seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot)
         self.theta_hold = float(seg.theta_d[-1])
-        if self.kind != "sac" and self.planner.done():
+        if self.planner.done():
             self.moving = False
-            self.theta_hold = self.theta_T
+            # The shapers end exactly on θ_T; SAC ends inside its reach band,
+            # where θ_d already holds (jumping to θ_T would step the reference).
+            self.theta_hold = self.theta_T if self.kind != "sac" else float(seg.theta_d[-1])
             return TickResult(seg, "settled", OK, f"move done at {math.degrees(self.theta_T):.2f} deg")
         return TickResult(seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg")
 

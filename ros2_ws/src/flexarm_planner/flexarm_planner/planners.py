@@ -23,8 +23,15 @@ Planners:
   CPT: θ_d = Σ A_k θ_cpt(t − t_k). The impulses are a convex combination, so
   the shaped path never exceeds θ̇_max or leaves [θ0, θ_T]; it ends
   ``shaper.duration`` later. Tuned from the first mode (ω_n, ζ).
-* :class:`SACPlanner` — the trained policy: θ̇_d = θ̇_max·a held over the
-  interval, θ_d = ∫θ̇_d (paper eqs. 25–27), θ̈_d = 0.
+* :class:`SACPlanner` — the trained policy: θ̇_d = θ̇_max·a, θ_d = ∫θ̇_d
+  (paper eqs. 25–27). ``zoh``: θ̇_d held over the interval (the paper, θ̈_d =
+  0, a velocity step each 0.1 s); ``foh`` (ours, the shipped policy): θ̇_d
+  ramps from the previous command to the new one over the interval, so θ_d
+  is C¹ and a change of command is a bounded θ̈_d, not an impulse. The
+  policy's metadata says which one it was trained with (:func:`velocity_hold`
+  is the one implementation, used by the training env too). A move ends when
+  the arm is inside the reach band (:class:`ReachBand`, the env's terminal
+  test): θ_d then holds.
 """
 from __future__ import annotations
 
@@ -93,6 +100,51 @@ def validate_angle(name: str, value: float, lo: float = THETA_MIN_RAD, hi: float
             f"{name} = {v:.6g} rad ({math.degrees(v):.3f} deg) is outside "
             f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg")
     return v
+
+
+ACTION_HOLDS = ("zoh", "foh")
+
+
+def velocity_hold(theta_d0, v_prev, v, tau, dt_s: float, hold: str):
+    """θ_d, θ̇_d, θ̈_d over one interval for the commanded velocity ``v`` [rad/s].
+
+    ``tau`` are the sample times in the interval [s] (0 … dt_s); arrays broadcast
+    (e.g. (B, 1) commands with a (1, K) time axis). ``zoh`` holds ``v``;
+    ``foh`` ramps linearly from ``v_prev`` (the previous command) to ``v`` and
+    integrates the ramp exactly.
+    """
+    if hold == "zoh":
+        vel = v + 0.0 * tau
+        return theta_d0 + v * tau, vel, 0.0 * vel
+    if hold == "foh":
+        acc = (v - v_prev) / dt_s
+        vel = v_prev + acc * tau
+        return theta_d0 + v_prev * tau + 0.5 * acc * tau * tau, vel, acc + 0.0 * tau
+    raise PlannerError(f"action hold must be one of {ACTION_HOLDS}, got {hold!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReachBand:
+    """The reach test of the SAC task (paper eq. 28), on the *dynamic* tip motion.
+
+    |e_T| < e_T_deg, |θ̇| < theta_dot_deg_s, |ω̇_dyn(L)| < omega_dot_cm_s and
+    |ω_dyn(L)| < tip_deflection_mm, where ω_dyn = ω(L) − ω_s(θ) is the
+    deflection minus the static sag (ω_s = −g_s cos θ). The deflection bound is
+    ours: an instantaneous rate test alone passes at every turning point of a
+    ringing tip.
+    """
+
+    e_T_deg: float = 0.1
+    theta_dot_deg_s: float = 0.1
+    omega_dot_cm_s: float = 1.0
+    tip_deflection_mm: float = 1.0
+
+    def holds(self, e_T_rad, theta_dot_rad_s, omega_dyn_m, omega_dot_dyn_m_s):
+        """Elementwise: inside the band (arrays or floats)."""
+        return ((np.abs(np.degrees(e_T_rad)) < self.e_T_deg)
+                & (np.abs(np.degrees(theta_dot_rad_s)) < self.theta_dot_deg_s)
+                & (np.abs(100.0 * np.asarray(omega_dot_dyn_m_s)) < self.omega_dot_cm_s)
+                & (np.abs(1000.0 * np.asarray(omega_dyn_m)) < self.tip_deflection_mm))
 
 
 class Planner(abc.ABC):
@@ -306,53 +358,98 @@ def first_mode(params, mode: str = "clamped") -> tuple[float, float]:
 # -------------------------------------------------------------------------- SAC
 
 class SACPlanner(Planner):
-    """Runs a trained policy: θ̇_d = θ̇_max·a over each interval, θ_d = ∫θ̇_d.
+    """Runs a trained policy: θ̇_d = θ̇_max·a each interval (``action_hold``), θ_d = ∫θ̇_d.
 
     ``policy`` maps the raw physical state s_t (see :mod:`flexarm_planner.observation`)
     to θ̇_d [rad/s] (the exported ONNX graph includes normalisation, tanh and
     scaling). θ_d is kept inside [0°, 90°] as a safety net: the policy was
-    trained to stay inside (R_failure), so this only acts on a fault.
+    trained to stay inside (R_failure), so this only acts on a fault. Once
+    the measured state is inside ``reach`` (the training task's terminal
+    test; ``static_tip_gain_m`` = g_s of the static sag ω_s = −g_s cos θ) the
+    move is done and θ_d holds where it is.
     """
 
     name = "sac"
 
-    def __init__(self, policy: Callable[[np.ndarray], np.ndarray], **kw) -> None:
+    def __init__(self, policy: Callable[[np.ndarray], np.ndarray], action_hold: str = "zoh",
+                 reach: ReachBand | None = None, static_tip_gain_m: float = 0.0, **kw) -> None:
         super().__init__(**kw)
+        if action_hold not in ACTION_HOLDS:
+            raise PlannerError(f"action hold must be one of {ACTION_HOLDS}, got {action_hold!r}")
+        if not math.isfinite(static_tip_gain_m):
+            raise PlannerError(f"static_tip_gain_m must be finite, got {static_tip_gain_m}")
         self.policy = policy
+        self.action_hold = action_hold
+        self.reach = reach or ReachBand()
+        self.static_tip_gain_m = float(static_tip_gain_m)
         self.theta_d = float("nan")
         self.last_theta_d_dot = 0.0
-        self._rest_intervals = 0
+        self.reached = False
 
     def _reset(self, observation: Observation | None) -> None:
         # θ_d starts at θ0: the measured angle at rest (as in training) or, when
-        # re-targeted mid-move, the current θ_d, so θ_d never steps.
+        # re-targeted mid-move, the current θ_d, so θ_d never steps; the ramp
+        # starts from the last command so θ̇_d does not step either.
         self.theta_d = self.theta0
-        self.last_theta_d_dot = 0.0
-        self._rest_intervals = 0
+        self.reached = False
+
+    def in_reach(self, observation: Observation) -> bool:
+        g = self.static_tip_gain_m
+        o = observation
+        omega_dyn = o.tip_deflection + g * math.cos(o.theta)
+        omega_dot_dyn = o.tip_deflection_rate - g * math.sin(o.theta) * o.theta_dot
+        return bool(self.reach.holds(self.theta_T - o.theta, o.theta_dot, omega_dyn, omega_dot_dyn))
 
     def _step(self, observation: Observation | None) -> Segment:
         from .observation import build_state
         if observation is None or not observation.is_finite():
             raise PlannerError("sac: the observation is missing or not finite")
-        s = build_state(self.theta_T, observation.theta, observation.theta_dot, observation.torque,
-                        observation.tip_deflection, observation.tip_deflection_rate)
-        v = float(np.asarray(self.policy(s[None, :].astype(np.float32))).reshape(-1)[0])
-        if not math.isfinite(v):
-            raise PlannerError("sac: the policy returned a non-finite velocity")
-        v = min(max(v, -self.theta_dot_max_rad_s), self.theta_dot_max_rad_s)
+        if not self.reached and self.in_reach(observation):
+            self.reached = True
+        if self.reached:
+            v = 0.0
+        else:
+            s = build_state(self.theta_T, observation.theta, observation.theta_dot, observation.torque,
+                            observation.tip_deflection, observation.tip_deflection_rate)
+            v = float(np.asarray(self.policy(s[None, :].astype(np.float32))).reshape(-1)[0])
+            if not math.isfinite(v):
+                raise PlannerError("sac: the policy returned a non-finite velocity")
+            v = min(max(v, -self.theta_dot_max_rad_s), self.theta_dot_max_rad_s)
         tau = np.linspace(0.0, self.dt_s, self.n_samples + 1)
-        pos = self.theta_d + v * tau
-        vel = np.full_like(tau, v)
+        pos, vel, acc = velocity_hold(self.theta_d, self.last_theta_d_dot, v, tau, self.dt_s, self.action_hold)
         clipped = (pos < THETA_MIN_RAD) | (pos > THETA_MAX_RAD)
         pos = np.clip(pos, THETA_MIN_RAD, THETA_MAX_RAD)
-        vel[clipped] = 0.0
+        vel = np.where(clipped, 0.0, vel)
+        acc = np.where(clipped, 0.0, acc)
         self.theta_d = float(pos[-1])
-        self.last_theta_d_dot = v
-        self._rest_intervals = self._rest_intervals + 1 if abs(v) < 1e-3 * self.theta_dot_max_rad_s else 0
-        return Segment(self.t_s + tau, pos, vel, np.zeros_like(tau))
+        self.last_theta_d_dot = float(vel[-1])
+        return Segment(self.t_s + tau, pos, vel, acc)
 
     def done(self) -> bool:
-        return self.active and abs(self.theta_d - self.theta_T) < math.radians(0.1) and self._rest_intervals > 0
+        return self.active and self.reached
+
+
+def sac_settings_from_policy(policy) -> dict:
+    """``action_hold`` and ``reach`` of the task a policy was trained on (its metadata).
+
+    Policies exported before these settings existed were trained with the
+    paper's zero-order hold and the rate-only reach test of 0.1 cm/s.
+    """
+    meta = getattr(policy, "metadata", None) or {}
+    env = (meta.get("config") or {}).get("env") or {}
+    return {
+        "action_hold": env.get("action_hold", "zoh"),
+        "reach": ReachBand(e_T_deg=float(env.get("reach_e_T_deg", 0.1)),
+                           theta_dot_deg_s=float(env.get("reach_theta_dot_deg_s", 0.1)),
+                           omega_dot_cm_s=float(env.get("reach_omega_dot_cm_s", 0.1)),
+                           tip_deflection_mm=float(env.get("reach_tip_deflection_mm", math.inf))),
+    }
+
+
+def static_tip_gain(params, n_modes: int = 3) -> float:
+    """g_s [m] of the static sag ω_s(θ) = −g_s cos θ (flexarm_model)."""
+    from flexarm_model import ArmModel
+    return float(ArmModel(params, n_modes=n_modes).matrices.static_tip_gain)
 
 
 def make_planner(kind: str, params=None, policy=None, shaper_mode: str = "clamped",
@@ -377,7 +474,8 @@ def make_planner(kind: str, params=None, policy=None, shaper_mode: str = "clampe
     if kind == "sac":
         if policy is None:
             raise PlannerError("sac: need a policy")
-        return SACPlanner(policy, **kw)
+        gain = static_tip_gain(params) if params is not None else 0.0
+        return SACPlanner(policy, static_tip_gain_m=gain, **sac_settings_from_policy(policy), **kw)
     raise PlannerError(f"unknown planner {kind!r}: one of cpt, zv, zvd, sac")
 
 

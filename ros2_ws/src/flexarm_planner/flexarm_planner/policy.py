@@ -191,15 +191,20 @@ def load_policy(stem_or_file: Path, backend: str = "auto", threads: int = 1):
     """Load a shipped policy. ``backend``: ``onnxruntime``, ``torch`` or ``auto`` (onnxruntime, else torch)."""
     stem, meta = load_metadata(stem_or_file)
     errors = []
+    policy = None
     if backend in ("auto", "onnxruntime"):
         try:
-            return OnnxPolicy(stem.with_suffix(".onnx"), threads)
+            policy = OnnxPolicy(stem.with_suffix(".onnx"), threads)
         except (ImportError, PolicyLoadError) as exc:
             if backend == "onnxruntime":
                 raise PolicyLoadError(str(exc)) from exc
             errors.append(str(exc))
-    if backend in ("auto", "torch"):
-        return TorchPolicy(stem.with_suffix(".pt"), meta, threads)
+    if policy is None and backend in ("auto", "torch"):
+        policy = TorchPolicy(stem.with_suffix(".pt"), meta, threads)
+    if policy is not None:
+        # The planner reads the task settings (action hold, reach band) from here.
+        policy.metadata = meta
+        return policy
     raise PolicyLoadError(f"unknown backend {backend!r} (auto, onnxruntime, torch); {errors}")
 
 

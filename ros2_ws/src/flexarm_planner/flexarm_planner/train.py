@@ -61,12 +61,18 @@ def apply_overrides(cfg: dict, items: list[str]) -> dict:
     return cfg
 
 
+#: What a training run imports (a policy's commit is "-dirty" if these differ from HEAD).
+TRAINING_SOURCES = ("ros2_ws/src/flexarm_planner/flexarm_planner", "ros2_ws/src/flexarm_planner/config",
+                    "ros2_ws/src/flexarm_model/flexarm_model", "ros2_ws/src/flexarm_control/flexarm_control/laws.py")
+
+
 def git_commit(repo_dir: Path) -> str:
     try:
         head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo_dir, capture_output=True, text=True,
                               timeout=10).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo_dir,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
+        # Dirty only if what training runs differs from HEAD (others may be editing nodes meanwhile).
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *TRAINING_SOURCES],
+                               cwd=repo_dir, capture_output=True, text=True, timeout=10).stdout.strip()
         return (head or "unknown") + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
