@@ -50,3 +50,4 @@
       checkpoint_every: 25000      # transitions between checkpoints (model + replay buffer)
       log_interval_episodes: 20    # episodes between rows of progress.csv
       seed: 0
+      demonstrations: 0            # ours: transitions of a scripted smooth planner seeded into the replay buffer (0 = none, as the paper)

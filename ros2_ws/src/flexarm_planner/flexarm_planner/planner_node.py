@@ -17,18 +17,21 @@ import rclpy
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, DurabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from flexarm_driver.node_support import clean_stop, foreign_publishers
+
 from .planner_core import ERROR, OK, WARN, PlannerCore
 from .planners import PlannerError, planner_kinds
 from .policy import PolicyLoadError
 
 NODE_NAME = "sac_planner"
+INPUT_TYPES = {"/joint_states": "sensor_msgs/msg/JointState", "/tip_deflection": "sensor_msgs/msg/JointState",
+               "/torque_command": "std_msgs/msg/Float64", "/target_angle": "std_msgs/msg/Float64"}
 
 
 def _desc(text: str, *, read_only: bool = False, frange=None, irange=None) -> ParameterDescriptor:
@@ -114,6 +117,9 @@ class SacPlannerNode(Node):
         self.last = None
         self.create_timer(1.0 / self.rate_hz, self._tick)
         self.create_timer(1.0, self._publish_diagnostics)
+        # A wrong-type publisher on an input never matches in DDS: look for one on the graph.
+        self.foreign: list[str] = []
+        self.create_timer(1.0, self._check_foreign_publishers)
         self.get_logger().info(
             f"planner '{self.core.kind}' at {self.rate_hz:g} Hz (policy backend: {self.backend})")
 
@@ -218,14 +224,27 @@ class SacPlannerNode(Node):
             msg.points.append(pt)
         self.pub_traj.publish(msg)
 
+    def _check_foreign_publishers(self) -> None:
+        found = foreign_publishers(self, INPUT_TYPES)
+        if found != self.foreign:
+            self.foreign = found
+            for line in found:
+                self.get_logger().error(f"publisher of the wrong type on an input topic: {line}")
+            if found:
+                self._publish_diagnostics(WARN, "wrong-type publisher(s): " + "; ".join(found))
+
     def _publish_diagnostics(self, level: int | None = None, message: str | None = None) -> None:
         st = DiagnosticStatus()
         st.name = f"{self.get_name()}: planner"
         st.hardware_id = "flexarm"
         res = self.last
         lvl = level if level is not None else (res.level if res else WARN)
+        text = message or (res.message if res else "starting")
+        if self.foreign and message is None:
+            lvl = max(lvl, WARN)
+            text += "; wrong-type publisher(s): " + "; ".join(self.foreign)
         st.level = bytes([{OK: 0, WARN: 1, ERROR: 2}[lvl]])
-        st.message = message or (res.message if res else "starting")
+        st.message = text
         p50, p99 = self.core.latency_percentiles_us()
         kv = {
             "planner": self.core.kind, "backend": self.backend, "state": res.state if res else "starting",
@@ -234,6 +253,7 @@ class SacPlannerNode(Node):
             "last_refusal": self.core.last_refusal or "-",
             "dropped_inputs": ", ".join(f"{k}={v}" for k, v in self.core.dropped.items()) or "0",
             "step_latency_p50_us": f"{p50:.1f}", "step_latency_p99_us": f"{p99:.1f}",
+            "foreign_publishers": "; ".join(self.foreign) or "none",
         }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
         arr = DiagnosticArray()
@@ -248,8 +268,6 @@ def main(args=None) -> None:
     try:
         node = SacPlannerNode()
         rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     except (ValueError, PlannerError, PolicyLoadError) as exc:
         # Refused configuration: say why and exit non-zero (no traceback).
         import sys
@@ -259,11 +277,10 @@ def main(args=None) -> None:
             node = None
         rclpy.try_shutdown()
         raise SystemExit(2)
-    except RuntimeError:
-        # rclpy 7.1: a SIGINT/SIGTERM that shuts the context down while the executor is
-        # taking a message surfaces as RuntimeError("Unable to convert call argument '0'")
-        # from take_message (seen in CI at stop). Once the context is down it is a clean stop.
-        if rclpy.ok():
+    except BaseException as exc:
+        # rclpy 7.1 stop race (RuntimeError from take_message once the context is down):
+        # a clean stop; anything else propagates (flexarm_driver.node_support).
+        if not clean_stop(exc):
             raise
     finally:
         if node is not None:

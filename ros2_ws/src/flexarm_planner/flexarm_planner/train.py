@@ -197,6 +197,50 @@ def export_policy(model, stem: Path, metadata: dict) -> dict:
     return meta
 
 
+def demonstration_action(obs: np.ndarray, T_s: np.ndarray, rate: np.ndarray) -> np.ndarray:
+    """A smooth scripted planner in the policy's own terms (normalised state → action).
+
+    a = a_prev + clip(clip(e_T/(T θ̇_max), ±1) − a_prev, ±rate), with a_prev read
+    from the measured θ̇ (the PDE loop tracks θ̇_d closely): head for the target
+    with a time constant T, never changing the command by more than ``rate``
+    per step. It reaches most targets without ringing, which a random policy
+    almost never does; its transitions seed the replay buffer
+    (``train.demonstrations``) so the critic sees the reach bonus from the start.
+    """
+    from . import observation as obsmod
+    raw = np.asarray(obs, dtype=float) * obsmod.SCALE + obsmod.OFFSET
+    vmax = obsmod.SCALE[2]          # θ̇ is normalised by θ̇_max
+    a_prev = np.clip(raw[:, 2] / vmax, -1.0, 1.0)
+    want = np.clip(raw[:, 0] / (T_s * vmax), -1.0, 1.0)
+    return np.clip(a_prev + np.clip(want - a_prev, -rate, rate), -1.0, 1.0)
+
+
+def prefill_with_demonstrations(model, env, n_transitions: int, seed: int) -> dict:
+    """Add ``n_transitions`` of :func:`demonstration_action` (each arm its own T, rate
+    and a little noise, fresh per episode) to ``model.replay_buffer``, with SB3's
+    own terminal-observation handling. Returns counts for the run record."""
+    rng = np.random.default_rng(seed + 7919)
+    n = env.num_envs
+    draw = lambda k: (rng.uniform(2.0, 4.0, k), rng.uniform(0.03, 0.1, k), rng.uniform(0.0, 0.03, k))  # noqa: E731
+    T_s, rate, noise = draw(n)
+    obs = env.reset()
+    added, episodes, reached = 0, 0, 0
+    while added < n_transitions:
+        a = demonstration_action(obs, T_s, rate) + noise * rng.standard_normal(n)
+        a = np.clip(a, -1.0, 1.0).astype(np.float32)[:, None]
+        new_obs, rewards, dones, infos = env.step(a)
+        next_obs = new_obs.copy()
+        for i in np.flatnonzero(dones):
+            next_obs[i] = infos[i]["terminal_observation"]
+            episodes += 1
+            reached += int(infos[i].get("is_success", False))
+            T_s[i], rate[i], noise[i] = (x[0] for x in draw(1))
+        model.replay_buffer.add(obs, next_obs, a, rewards, dones, infos)
+        obs = new_obs
+        added += n
+    return {"transitions": added, "episodes": episodes, "reached": reached}
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="flexarm train", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -272,6 +316,12 @@ def main(argv: list[str] | None = None) -> int:
         env = FlexArmVecEnv(n_envs, env_cfg, seed=seed)
         model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": net_arch}, seed=seed, device="cpu", verbose=0,
                     **sac_cfg)
+        n_demo = int(tr.get("demonstrations", 0))
+        if n_demo > 0:
+            demo = prefill_with_demonstrations(model, env, n_demo, seed)
+            print(f"flexarm train: replay buffer seeded with {demo['transitions']} demonstration transitions "
+                  f"({demo['episodes']} episodes, {demo['reached']} reached)", file=sys.stderr)
+            env.seed(seed + 1)   # SB3's own episodes then start from fresh streams
     model.set_logger(configure(str(out), ["csv"]))
 
     remaining = max(total - int(model.num_timesteps), 0)

@@ -108,3 +108,33 @@ def test_invalid_config_refused():
         EnvConfig.from_dict({"no_such_key": 1})
     with pytest.raises(ValueError):
         EnvConfig(planner_dt_s=0.1005)
+
+
+def _scripted_returns(T_s: float, rate_limit: float | None, n: int = 8, seed: int = 1):
+    """Episode return and reach of a proportional policy a = e_T/(T θ̇_max), optionally rate-limited."""
+    env = FlexArmVecEnv(n, EnvConfig(), seed=seed)
+    env.reset()
+    task = env.task
+    a = np.zeros(n)
+    ret, alive, reached = np.zeros(n), np.ones(n, bool), np.zeros(n, bool)
+    for _ in range(EnvConfig().max_episode_steps):
+        e = task.theta_T - task.loop.outputs().theta
+        want = np.clip(e / (T_s * task.theta_dot_max), -1.0, 1.0)
+        a = want if rate_limit is None else a + np.clip(want - a, -rate_limit, rate_limit)
+        _, r, done, infos = env.step(a[:, None])
+        ret += np.where(alive, r, 0.0)
+        for i in np.flatnonzero(done & alive):
+            reached[i] = infos[i]["is_success"]
+            alive[i] = False
+        if not alive.any():
+            break
+    return ret, reached
+
+
+def test_smooth_scripted_policy_earns_more_and_reaches():
+    # The reward must prefer a move that starts and stops smoothly (no ringing,
+    # reach bonus) to the same proportional law switching its command abruptly.
+    jerky_ret, jerky_reached = _scripted_returns(1.0, None)
+    smooth_ret, smooth_reached = _scripted_returns(3.0, 0.05)
+    assert smooth_reached.sum() >= 7 and jerky_reached.sum() <= 3
+    assert smooth_ret.mean() > jerky_ret.mean() + 100.0

@@ -82,3 +82,34 @@ def test_bad_config_is_refused(tmp_path):
 def test_missing_policy_is_a_clear_error(tmp_path):
     with pytest.raises(PolicyLoadError):
         load_policy(tmp_path / "nothing")
+
+
+def test_demonstration_action_by_hand():
+    from flexarm_planner import observation as obsmod
+    from flexarm_planner.train import demonstration_action
+    vmax = math.radians(5.0)
+    # e_T = +10°, at rest: the command may only rise by `rate` this step
+    s = obsmod.normalise(obsmod.build_state(math.radians(40.0), math.radians(30.0), 0.0, 1000.0, -0.1, 0.0))
+    assert demonstration_action(s[None, :], np.array([3.0]), np.array([0.05]))[0] == pytest.approx(0.05, abs=1e-6)
+    # moving at full speed 0.2° short of the target with T = 2 s: wants 0.2°/(2 s·5°/s) = 0.02, falls by 0.1
+    s = obsmod.normalise(obsmod.build_state(math.radians(40.0), math.radians(39.8), vmax, 1000.0, -0.1, 0.0))
+    assert demonstration_action(s[None, :], np.array([2.0]), np.array([0.1]))[0] == pytest.approx(0.9, abs=1e-5)
+
+
+def test_replay_buffer_prefill_with_demonstrations():
+    from stable_baselines3 import SAC
+    from flexarm_planner.env import EnvConfig, FlexArmVecEnv
+    from flexarm_planner.train import prefill_with_demonstrations
+    env = FlexArmVecEnv(4, EnvConfig(n_modes=2, max_episode_steps=60), seed=3)
+    model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [16, 16]}, seed=0, device="cpu", buffer_size=2000,
+                learning_starts=10, batch_size=16)
+    info = prefill_with_demonstrations(model, env, 400, seed=0)
+    assert info["transitions"] == 400 and model.replay_buffer.size() == 100   # rows of 4 arms
+    assert info["episodes"] >= 4
+    rb = model.replay_buffer
+    acts = rb.actions[:100]
+    assert np.all(np.abs(acts) <= 1.0) and np.isfinite(rb.rewards[:100]).all()
+    # consecutive commands of one arm differ by at most the largest rate (0.1) plus noise
+    steps = np.abs(np.diff(acts[:, 0, 0]))
+    assert np.percentile(steps, 90) < 0.2
+    model.learn(total_timesteps=40)   # trains on top of the demonstrations
