@@ -255,6 +255,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override a config value, e.g. --set sac.gradient_steps=1 (repeatable)")
     ap.add_argument("--policy-out", type=Path, default=None,
                     help="stem of the exported policy files (default: <out>/policy/sac_policy)")
+    ap.add_argument("--reset-buffer", action="store_true",
+                    help="with --resume: keep the networks, start an empty replay buffer (after a reward change)")
     ap.add_argument("--buffer-size", type=int, default=None, help="replay buffer size (default: config)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return ap
@@ -310,7 +312,17 @@ def main(argv: list[str] | None = None) -> int:
         # A different env seed after resuming, so the resumed run does not replay the first episodes.
         env = FlexArmVecEnv(n_envs, env_cfg, seed=seed + 100003 * (1 + done // 1000))
         model = SAC.load(ck / "model.zip", env=env, device="cpu")
-        model.load_replay_buffer(ck / "replay.pkl")
+        if args.reset_buffer:
+            # The reward changed (e.g. a weight): old transitions carry the old reward, so
+            # keep the networks and start the buffer afresh (demonstrations first, if any).
+            n_demo = int(tr.get("demonstrations", 0))
+            if n_demo > 0:
+                demo = prefill_with_demonstrations(model, env, n_demo, seed + done)
+                print(f"flexarm train: replay buffer reset and seeded with {demo['transitions']} demonstration "
+                      f"transitions ({demo['episodes']} episodes, {demo['reached']} reached)", file=sys.stderr)
+                env.seed(seed + 100003 * (1 + done // 1000) + 1)
+        else:
+            model.load_replay_buffer(ck / "replay.pkl")
         print(f"flexarm train: resumed at {model.num_timesteps} steps from {ck}", file=sys.stderr)
     else:
         env = FlexArmVecEnv(n_envs, env_cfg, seed=seed)
