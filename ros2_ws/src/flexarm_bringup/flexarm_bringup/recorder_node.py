@@ -31,6 +31,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from flexarm_driver.node_support import clean_stop
 from flexarm_bringup.recorder import INTERFACE_TOPICS, STORAGES, BagError, BagRecorder
 
 # Parameters fixed once the bag is open (changing them needs a new bag).
@@ -291,6 +292,10 @@ def main(args=None):
     except (ValueError, BagError) as exc:
         print(f"recorder: {exc}", file=sys.stderr)
         rc = 2
+    except BaseException as exc:
+        # rclpy 7.1 stop race once the context is down: a clean stop (flexarm_driver.node_support).
+        if not clean_stop(exc):
+            raise
     finally:
         if node is not None:
             try:

@@ -24,6 +24,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
+from flexarm_driver.node_support import clean_stop
 from flexarm_bringup.recorder import BagError, bag_topics
 from flexarm_bringup.recorder_node import message_class
 from flexarm_bringup.replay import Player
@@ -154,6 +155,10 @@ def main(args=None):
     except (ValueError, BagError) as exc:
         print(f"replay: {exc}", file=sys.stderr)
         rc = 2
+    except BaseException as exc:
+        # rclpy 7.1 stop race once the context is down: a clean stop (flexarm_driver.node_support).
+        if not clean_stop(exc):
+            raise
     finally:
         if node is not None:
             node.stop_event.set()

@@ -39,7 +39,6 @@ import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -47,6 +46,7 @@ from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from flexarm_driver.node_support import clean_stop, foreign_publishers
 from flexarm_model.params import load_params
 
 from . import laws
@@ -104,6 +104,11 @@ PARAMS = {
     "interp.blend_time": (0.05, "replanning blend of the trajectory interpolator [s]", (0.002, 1.0), False),
     "interp.stop_time": (0.5, "the reference comes to rest this long after the last knot [s]", (0.01, 10.0),
                          False),
+    "interp.max_speed_deg_s": (30.0, "refuse a /desired_trajectory whose knots, or the blend to its first knot, "
+                               "need a speed beyond this [deg/s] (the planners' limit is 5)", (0.1, 1000.0), False),
+    "trajectory_warn_timeout": (0.5, "no /desired_trajectory for this long [s, ROS time] after one came -> "
+                                "WARN on /diagnostics (the reference is at rest at the last plan's end)",
+                                (0.01, 3600.0), False),
     "aux_decimation": (10, "publish /control/estimate and /control/reference every N cycles (CPU)", (1, 1000),
                        True),
     "executor": ("events", "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
@@ -126,6 +131,40 @@ def _descriptor(name, default, desc, rng, read_only):
 
 class ConfigError(ValueError):
     pass
+
+
+INPUT_TYPES = {"/joint_states": "sensor_msgs/msg/JointState", "/tip_deflection": "sensor_msgs/msg/JointState",
+               "/desired_trajectory": "trajectory_msgs/msg/JointTrajectory", "/e_stop": "std_msgs/msg/Bool"}
+
+
+def parse_trajectory(msg):
+    """(times, positions, velocities|None, accelerations|None) of joint ``theta``; ValueError says why.
+
+    Each point holds one value per joint name in positions, and in velocities /
+    accelerations either one per joint or none, the same for every point.
+    """
+    names = list(msg.joint_names)
+    if "theta" not in names:
+        raise ValueError(f"joint_names {names} has no 'theta'")
+    j, n_j = names.index("theta"), len(names)
+    if not msg.points:
+        raise ValueError("no points")
+    times, pos, vel, acc = [], [], [], []
+    for k, p in enumerate(msg.points):
+        if len(p.positions) != n_j:
+            raise ValueError(f"point {k}: {len(p.positions)} positions for {n_j} joint(s)")
+        for field, out in (("velocities", vel), ("accelerations", acc)):
+            values = getattr(p, field)
+            if len(values) not in (0, n_j):
+                raise ValueError(f"point {k}: {len(values)} {field} for {n_j} joint(s)")
+            if len(values):
+                out.append(values[j])
+        times.append(p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec)
+        pos.append(p.positions[j])
+    for field, out in (("velocities", vel), ("accelerations", acc)):
+        if out and len(out) != len(pos):
+            raise ValueError(f"{field} given for {len(out)} of {len(pos)} points")
+    return times, pos, vel or None, acc or None
 
 
 def build_config(v: dict) -> ControllerConfig:
@@ -163,6 +202,7 @@ def build_config(v: dict) -> ControllerConfig:
         delay_steps=int(v["delay_steps"]), max_fast_pole_radius=v["max_fast_pole_radius"],
         linkage_kind=v["linkage_kind"], force_loop=fl, limits=limits,
         blend_time=v["interp.blend_time"], stop_time=v["interp.stop_time"], safe_torque=v["safety.safe_torque"],
+        max_reference_speed=math.radians(v["interp.max_speed_deg_s"]),
         estimator_options=({"sigma_bias": v["estimator.sigma_bias"]} if v["estimator"] == "observer" else {}),
     )
 
@@ -190,11 +230,19 @@ class ControllerNode(Node):
         self._tip = None  # (w, t_recv_wall)
         self._e_stop = False
         self.timing = TimingStats(self.dt)
+        for key in ("late_cycles", "samples_skipped"):  # on /diagnostics from the start, 0 until seen
+            self.timing.count(key, 0)
         self._last_armed = None
         self._last_reasons = ()
         self._last_out = None
         self._running = True
         self._aux_count = 0
+        self._traj_last_ros = None      # ROS time of the last accepted /desired_trajectory
+        self._refusal_wall = -1e9        # monotonic time of the last refused trajectory
+        self._refusal_text = ""
+        self._refusal_diag_wall = -1e9
+        self._traj_stale = False
+        self._foreign = []
 
         self.pub_tau = self.create_publisher(Float64, "/torque_command", 10)
         self.pub_valve = (self.create_publisher(Float64, "/valve_command", 10)
@@ -211,6 +259,8 @@ class ControllerNode(Node):
         self.create_subscription(Bool, "/e_stop", self._on_e_stop, reliable)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_timer(self._values["diagnostics_period"], self._publish_diagnostics)
+        # A wrong-type publisher on an input never matches in DDS: look for one on the graph.
+        self.create_timer(1.0, self._check_foreign_publishers)
         self._thread = None
         if mode == "thread":
             self._thread = threading.Thread(target=self._loop_thread, name="control_1khz", daemon=True)
@@ -259,13 +309,8 @@ class ControllerNode(Node):
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         now = self._ros_now()
         try:
-            j = list(msg.joint_names).index("theta") if msg.joint_names else 0
-            pts = msg.points
-            times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in pts]
-            pos = [p.positions[j] for p in pts]
-            vel = [p.velocities[j] for p in pts] if all(len(p.velocities) > j for p in pts) else None
-            acc = [p.accelerations[j] for p in pts] if all(len(p.accelerations) > j for p in pts) else None
-        except (ValueError, IndexError) as exc:
+            times, pos, vel, acc = parse_trajectory(msg)
+        except ValueError as exc:
             self._trajectory_refused(f"malformed /desired_trajectory: {exc}")
             return
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
@@ -274,10 +319,20 @@ class ControllerNode(Node):
             err = self.core.set_trajectory(t_start, times, pos, vel, acc, now=now)
         if err:
             self._trajectory_refused(err)
+        elif now > 0.0:  # sim time before the first /clock is 0: no age to judge from yet
+            self._traj_last_ros = now
 
     def _trajectory_refused(self, why: str) -> None:
         self.timing.count("trajectories_refused")
-        self.get_logger().warning(f"desired trajectory refused: {why}", throttle_duration_sec=1.0)
+        self.core.last_trajectory_error = why
+        self.get_logger().warning(f"desired trajectory refused (previous reference kept): {why}",
+                                  throttle_duration_sec=1.0)
+        # Said at once on /diagnostics too (at most 10 Hz: a flood of bad plans is no diagnostics storm).
+        t = time.monotonic()
+        self._refusal_wall, self._refusal_text = t, why
+        if t - self._refusal_diag_wall > 0.1:
+            self._refusal_diag_wall = t
+            self._publish_diagnostics()
 
     def _on_e_stop(self, msg: Bool) -> None:
         new = bool(msg.data)
@@ -330,6 +385,10 @@ class ControllerNode(Node):
                 time.sleep(next_t - now)
             start = time.perf_counter()
             late = start - next_t
+            if late > 0.5 * dt:
+                # Started over half a period after its deadline (the sample it acts on is
+                # that much older): counted on /diagnostics for soak runs, missed or not.
+                self.timing.count("late_cycles")
             if late > dt:
                 # Overran whole periods: count them missed, do not burst to catch up.
                 missed = int(late // dt)
@@ -344,9 +403,12 @@ class ControllerNode(Node):
             next_t += dt
 
     def _sensor_thread(self) -> None:
-        timeout = self.config.limits.joint_timeout
         while self._running and rclpy.ok(context=self.context):
-            got = self._cycle_event.wait(timeout)
+            # Half the stale timeout: a single lost sample (a corrupt CAN frame) gets a cycle
+            # on the last sample while it is still fresh, so the command stream (and, in
+            # lock-step, the plant) goes on; samples that stay away are stale at the next
+            # watchdog cycle -> safe state. Read each time: joint_timeout may change at run time.
+            got = self._cycle_event.wait(0.5 * self.config.limits.joint_timeout)
             self._cycle_event.clear()
             try:
                 self._cycle()
@@ -367,6 +429,9 @@ class ControllerNode(Node):
         if joint is not None:
             seq = self._joint_seq
             joint_new = seq != self._joint_seq_used
+            if self._joint_seq_used > 0 and seq - self._joint_seq_used > 1:
+                # Samples that arrived and were overwritten before a cycle used them.
+                self.timing.count("samples_skipped", seq - self._joint_seq_used - 1)
             self._joint_seq_used = seq
             # Ages on the monotonic clock, times on ROS time: t_recv = now - age.
             j = (joint[0], joint[1], joint[2], ros_now - (t0 - joint[3]), joint[4] if joint[4] > 0 else None)
@@ -384,7 +449,11 @@ class ControllerNode(Node):
         # At once on a change of state or of the kind of fault (text before the
         # figures), not on every changing number: no 1 kHz diagnostics storm.
         kinds = tuple(r.split("(")[0] for r in out.reasons) if out is not None else ("exception",)
-        state = (out.armed if out is not None else False, kinds)
+        self._traj_stale = (self._traj_last_ros is not None
+                            and ros_now - self._traj_last_ros > self._values["trajectory_warn_timeout"])
+        predicting = bool(out is not None and out.armed and out.estimate is not None and out.estimate.predicting)
+        state = (out.armed if out is not None else False,
+                 kinds + (("trajectory stale",) if self._traj_stale else ()) + (("predicting",) if predicting else ()))
         if state != (self._last_armed, self._last_reasons):
             self._last_armed, self._last_reasons = state
             self._publish_diagnostics()
@@ -432,6 +501,14 @@ class ControllerNode(Node):
         self.pub_ref.publish(r)
 
     # ---------------------------------------------------------------- diagnostics
+    def _check_foreign_publishers(self) -> None:
+        found = foreign_publishers(self, INPUT_TYPES)
+        if found != self._foreign:
+            self._foreign = found
+            for line in found:
+                self.get_logger().error(f"publisher of the wrong type on an input topic: {line}")
+            self._publish_diagnostics()
+
     def _publish_diagnostics(self) -> None:
         out = self._last_out
         st = DiagnosticStatus()
@@ -444,9 +521,19 @@ class ControllerNode(Node):
         elif out.armed:
             st.level = DiagnosticStatus.OK
             st.message = "armed"
+            notes = []
             if out.estimate is not None and out.estimate.predicting:
+                notes.append(f"tracker beam lost {out.estimate.tip_age:.2f} s: estimator predicting")
+            if self._traj_stale:
+                notes.append(f"no /desired_trajectory for {self._ros_now() - self._traj_last_ros:.2f} s: "
+                             f"reference at rest at the last plan's end (theta_d {math.degrees(out.theta_d):.3f} deg)")
+            if time.monotonic() - self._refusal_wall < 2.0:
+                notes.append(f"/desired_trajectory refused, previous reference kept: {self._refusal_text}")
+            if self._foreign:
+                notes.append("wrong-type publisher(s): " + "; ".join(self._foreign))
+            if notes:
                 st.level = DiagnosticStatus.WARN
-                st.message = f"armed; tracker beam lost {out.estimate.tip_age:.2f} s: estimator predicting"
+                st.message = "armed; " + "; ".join(notes)
         else:
             st.level = DiagnosticStatus.ERROR
             st.message = "safe state (valve closed / holding): " + "; ".join(out.reasons)
@@ -459,7 +546,10 @@ class ControllerNode(Node):
         kv += [KeyValue(key="law", value=self.config.law), KeyValue(key="actuation", value=self.config.actuation),
                KeyValue(key="estimator", value=self.config.estimator),
                KeyValue(key="trajectories", value=str(self.core.trajectory_count)),
-               KeyValue(key="last_trajectory_error", value=self.core.last_trajectory_error)]
+               KeyValue(key="last_trajectory_error", value=self.core.last_trajectory_error),
+               KeyValue(key="trajectory_age_s", value=(f"{self._ros_now() - self._traj_last_ros:.3f}"
+                                                       if self._traj_last_ros is not None else "-")),
+               KeyValue(key="foreign_publishers", value="; ".join(self._foreign) or "none")]
         st.values = kv
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -499,11 +589,17 @@ def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:
         # so SIGINT/SIGTERM (rclpy's handlers shut the context down) end the loop.
         while rclpy.ok(context=node.context):
             executor.spin_once(timeout_sec=0.2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     except ValueError as exc:
-        print(f"[ERROR] {node_name}: refused configuration: {exc}", file=sys.stderr, flush=True)
-        code = 2
+        if not rclpy.ok():
+            pass  # a stop race that happens to raise ValueError: clean stop
+        else:
+            print(f"[ERROR] {node_name}: refused configuration: {exc}", file=sys.stderr, flush=True)
+            code = 2
+    except BaseException as exc:
+        # rclpy 7.1 stop race (RuntimeError from take_message once the context is down):
+        # a clean stop; anything else propagates (flexarm_driver.node_support).
+        if not clean_stop(exc):
+            raise
     finally:
         if node is not None:
             node.close()

@@ -24,6 +24,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from flexarm_model import linkage
 from flexarm_model.arm import ArmModel
 
@@ -60,6 +62,9 @@ class ControllerConfig:
     limits: SafetyLimits = SafetyLimits()
     blend_time: float = 0.05  # s, replanning blend of the interpolator
     stop_time: float = 0.5  # s, the reference comes to rest after the last knot
+    # rad/s: a plan (or the blend to it) faster than this is refused, not followed: a stale
+    # stamp or a wild knot would otherwise become a jump of the reference (planners: 5 deg/s).
+    max_reference_speed: float = math.radians(30.0)
     safe_torque: str = "hold"  # "hold" | "zero" (ideal-torque mode only)
     estimator_options: dict = field(default_factory=dict)
 
@@ -83,6 +88,8 @@ class ControllerConfig:
             raise ValueError("n_modes must be an integer in [1, 10]")
         if not (isinstance(self.delay_steps, int) and 0 <= self.delay_steps <= 50):
             raise ValueError("delay_steps must be an integer in [0, 50]")
+        if not (math.isfinite(self.max_reference_speed) and self.max_reference_speed > 0):
+            raise ValueError(f"max_reference_speed = {self.max_reference_speed} rad/s must be finite and > 0")
         if not (0 < self.max_fast_pole_radius < 1):
             raise ValueError("max_fast_pole_radius must be in (0, 1)")
         if self.law == "pde":
@@ -154,6 +161,7 @@ class ControllerCore:
                 # Not armed yet: keep the newest until we know where the arm is.
                 self._pending_traj = (t_start, times, positions, velocities, accelerations)
                 return ""
+            self._check_speed(t_start, times, positions, velocities, now)
             self.interp.set_trajectory(t_start, times, positions, velocities, accelerations, now)
             self.trajectory_count += 1
             self.last_trajectory_error = ""
@@ -161,6 +169,41 @@ class ControllerCore:
         except (TrajectoryError, ValueError) as exc:
             self.last_trajectory_error = str(exc)
             return str(exc)
+
+    def _check_speed(self, t_start, times, positions, velocities, now) -> None:
+        """Refuse a plan that needs a speed beyond max_reference_speed (TrajectoryError).
+
+        Malformed arrays are left to the interpolator's checks (clearer messages)."""
+        vmax = self.config.max_reference_speed
+        t = np.asarray(times, dtype=float).ravel()
+        p = np.asarray(positions, dtype=float).ravel()
+        if p.size == 0 or t.size != p.size or not (np.all(np.isfinite(t)) and np.all(np.isfinite(p))):
+            return
+        if not math.isfinite(t_start) or (p.size > 1 and np.any(np.diff(t) <= 0)):
+            return
+        if np.any(p < self.interp.theta_min) or np.any(p > self.interp.theta_max):
+            return  # the interpolator names the range violation
+        deg = math.degrees
+        if velocities is not None and len(velocities):
+            v = np.asarray(velocities, dtype=float).ravel()
+            if v.size == p.size and np.all(np.isfinite(v)) and np.max(np.abs(v)) > vmax:
+                raise TrajectoryError(f"knot velocity {deg(float(np.max(np.abs(v)))):.1f} deg/s beyond "
+                                      f"{deg(vmax):.1f} deg/s")
+        if p.size > 1:
+            speed = float(np.max(np.abs(np.diff(p) / np.diff(t))))
+            if speed > vmax:
+                raise TrajectoryError(f"knots {deg(speed):.1f} deg/s apart beyond {deg(vmax):.1f} deg/s")
+        now = t_start if now is None else float(now)
+        tk = t_start + t
+        keep = tk >= now + self.interp.blend_time
+        k = int(np.argmax(keep)) if np.any(keep) else p.size - 1
+        t_first = tk[k] if np.any(keep) else now + self.interp.blend_time
+        p_now = self.interp.sample(now)[0]
+        speed = abs(float(p[k]) - p_now) / (t_first - now)
+        if speed > vmax:
+            raise TrajectoryError(
+                f"joining it needs {deg(speed):.1f} deg/s (theta_d {deg(p_now):.2f} -> {deg(float(p[k])):.2f} deg "
+                f"in {t_first - now:.3f} s; stamp {t_start:.3f} s, now {now:.3f} s) beyond {deg(vmax):.1f} deg/s")
 
     def request_reset(self) -> None:
         self.safety.request_reset()

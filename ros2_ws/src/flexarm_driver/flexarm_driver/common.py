@@ -14,11 +14,11 @@ from typing import Any, Callable, Sequence
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from flexarm_model.linkage import LinkageGeometry
 
+from .node_support import clean_stop
 from .wire import WireConfig
 
 
@@ -234,15 +234,13 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
     try:
         node = factory()
         rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
     except ParamError as exc:
         print(f"[ERROR] invalid parameter: {exc}", file=sys.stderr, flush=True)
         code = 2
-    except Exception:
-        # A signal can shut the context down between two executor calls; rclpy then
-        # raises RCLError instead of ExternalShutdownException.  That is a clean stop.
-        if rclpy.ok():
+    except BaseException as exc:
+        # A signal can shut the context down between two executor calls (rclpy then
+        # raises RCLError / RuntimeError instead of ExternalShutdownException): clean stop.
+        if not clean_stop(exc):
             raise
     finally:
         if node is not None:

@@ -186,7 +186,11 @@ class PlantNode(Node):
                 self.core.device_timeout = new["device_timeout"]
             active = self.core.faults.active()
             if any(k.startswith("fault.") for k in new):
-                self.get_logger().warning(f"faults now: {active or 'none'}")
+                # The tick time the change applies after (sim time in lock-step): lets a test or
+                # an analysis judge stamped data against the exact start/end of a fault.
+                t = getattr(self, "_t_now", 0.0)
+                self.diag.values["faults_changed_at"] = f"{t:.6f}"
+                self.get_logger().warning(f"faults now: {active or 'none'} (from t = {t:.6f} s)")
                 self.diag.set("WARN" if active else "OK", f"faults: {', '.join(active)}" if active else "running")
         return None
 

@@ -1,0 +1,381 @@
+"""Harness of the fault suite (tests/test_fault_suite.py, benchmarks/bench_faults.py).
+
+Starts the whole lock-step graph (plant, can_sensors, tracker_bridge,
+valve_output, pde_controller, planner, recorder) with ``flexarm launch`` as
+separate processes over DDS, and a probe node in this process that records
+every topic the suite judges (with its receive time on sim time and on the
+wall clock), sends targets and sets plant faults with a real
+``rcl_interfaces/srv/SetParameters`` call.
+
+The graph is a small YAML file that extends ``sim_full_lockstep``: the
+controller and the planner are made non-required so that killing one of them
+(a fault under test) does not make the launcher stop the whole graph, and the
+plant's CAN and tracker ports are free ports of this run.
+"""
+
+from __future__ import annotations
+
+import array
+import collections
+import dataclasses
+import math
+import os
+import re
+import signal
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+import yaml
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def stamp_s(stamp) -> float:
+    return stamp.sec + 1e-9 * stamp.nanosec
+
+
+@dataclasses.dataclass
+class Diag:
+    wall: float      # probe receive time, time.monotonic() [s]
+    sim: float       # probe receive time, sim time [s]
+    name: str
+    level: int
+    message: str
+    values: dict
+    stamp: float = math.nan  # header stamp of the DiagnosticArray (the node's clock: sim or wall)
+
+
+@dataclasses.dataclass
+class Reaction:
+    fault: str
+    t_inject_wall: float
+    t_inject_sim: float
+    t_react_wall: float = math.nan
+    t_react_sim: float = math.nan
+    what: str = ""
+    t_tick: float = math.nan  # the plant's tick time the fault applies after (sim) [s]
+    t_inject_realtime: float = dataclasses.field(default_factory=time.time)
+    wall_s: float = math.nan  # reaction [wall s]
+    sim_s: float = math.nan   # reaction [sim s], nan if the reacting node stamps wall time
+    wall_how: str = ""
+
+    def react(self, d: "Diag", what: str) -> None:
+        """Reaction = this diagnostic. Wall: from the node's own stamp when it stamps wall time
+        (same machine clock as the injection), else from the probe's receipt (an upper bound:
+        includes the probe's delivery lag). Sim: node stamp - fault tick, for nodes on sim time."""
+        self.what = what
+        self.t_react_wall, self.t_react_sim = d.wall, d.sim
+        if d.stamp > 1e8:  # wall-clock stamp (drivers and plant are not on sim time in lock-step)
+            self.wall_s, self.wall_how = d.stamp - self.t_inject_realtime, "node stamp"
+        else:
+            self.wall_s, self.wall_how = d.wall - self.t_inject_wall, "probe receipt"
+            base = self.t_tick if math.isfinite(self.t_tick) else self.t_inject_sim
+            self.sim_s = d.stamp - base
+
+
+FAULT_KEYS = ("encoder_dropout", "encoder_frozen", "load_cell_dropout", "load_cell_frozen",
+              "tracker_beam_interrupt", "tracker_dropout", "valve_stuck")
+
+
+class Probe:
+    """An rclpy node on sim time, spun by a thread of its own; all data under one lock."""
+
+    RECORDED = ("/joint_states", "/tip_deflection", "/tip_position", "/desired_trajectory", "/torque_command",
+                "/valve_command", "/diagnostics", "/target_angle")
+
+    def __init__(self, domain_id: int, topics: tuple[str, ...] | None = None):
+        """topics: subscribe only these (None: all below). A Python probe on every 1 kHz topic of a
+        lock-step graph falls behind on a loaded machine: take only what a test judges."""
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PointStamped
+        from rcl_interfaces.srv import SetParameters
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64
+        from trajectory_msgs.msg import JointTrajectory
+
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(
+            "fault_probe", context=self.context,
+            parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+        self.lock = threading.Lock()
+        # Deep histories: the probe must not lose what it later compares with the bag.
+        best = QoSProfile(depth=10000, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+        rel = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        self.msgs: dict[str, list] = collections.defaultdict(list)  # topic -> [(sim, wall, msg)]
+        self.diags: list[Diag] = []
+        n = self.node
+        for topic, typ, qos in (("/joint_states", JointState, best), ("/tip_deflection", JointState, best),
+                                ("/tip_position", PointStamped, best), ("/torque_command", Float64, best),
+                                ("/valve_command", Float64, best), ("/desired_trajectory", JointTrajectory, rel),
+                                ("/control/estimate", JointState, best),
+                                ("/control/reference", JointTrajectory, best),
+                                ("/sim/ground_truth/joint_states", JointState, best),
+                                ("/diagnostics", DiagnosticArray, rel), ("/target_angle", Float64, rel)):
+            if topics is None or topic in topics:
+                n.create_subscription(typ, topic, self._make_cb(topic), qos)
+        self.pub_target = n.create_publisher(Float64, "/target_angle", rel)
+        self._Float64 = Float64
+        self._SetParameters = SetParameters
+        self._param_clients = {}
+        self._last_fault_tick = None  # the plant's faults_changed_at of the last change we made
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(n)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name="probe-spin", daemon=True)
+        self._thread.start()
+
+    # ------------------------------------------------------------------ spinning
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            try:
+                self.executor.spin_once(timeout_sec=0.05)
+            except Exception:  # noqa: BLE001 - context shut down under us at close
+                if self._stop.is_set() or not self.context.ok():
+                    return
+                raise
+
+    def _make_cb(self, topic: str):
+        def cb(msg):
+            sim = self.now()
+            wall = time.monotonic()
+            with self.lock:
+                if topic == "/diagnostics":
+                    for st in msg.status:
+                        level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+                        self.diags.append(Diag(wall, sim, st.name, level, st.message,
+                                               {kv.key: kv.value for kv in st.values}, stamp_s(msg.header.stamp)))
+                self.msgs[topic].append((sim, wall, msg))
+        return cb
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            if self.context.ok():
+                self.context.try_shutdown()
+
+    # ------------------------------------------------------------------ queries
+    def now(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def count(self, topic: str) -> int:
+        with self.lock:
+            return len(self.msgs[topic])
+
+    def snapshot(self, topic: str, since: int = 0) -> list:
+        with self.lock:
+            return list(self.msgs[topic][since:])
+
+    def diags_since(self, wall: float) -> list[Diag]:
+        with self.lock:
+            return [d for d in self.diags if d.wall >= wall]
+
+    def theta(self) -> float:
+        """Latest measured theta [rad] (nan before the first sample)."""
+        with self.lock:
+            js = self.msgs["/joint_states"]
+            return js[-1][2].position[0] if js else math.nan
+
+    def truth_theta(self) -> float:
+        with self.lock:
+            js = self.msgs["/sim/ground_truth/joint_states"]
+            return js[-1][2].position[0] if js else math.nan
+
+    def theta_d_end(self) -> float:
+        """theta_d at the end of the planner's newest segment [rad]."""
+        with self.lock:
+            tr = self.msgs["/desired_trajectory"]
+            return tr[-1][2].points[-1].positions[0] if tr and tr[-1][2].points else math.nan
+
+    def wait(self, predicate, timeout: float, what: str, poll: float = 0.02):
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            value = predicate()
+            if value:
+                return value
+            time.sleep(poll)
+        raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+    def wait_diag(self, since_wall: float, match, timeout: float, what: str) -> Diag:
+        def find():
+            for d in self.diags_since(since_wall):
+                if match(d):
+                    return d
+            return None
+        return self.wait(find, timeout, what)
+
+    # ------------------------------------------------------------------ actions
+    def send_target(self, theta_T: float) -> None:
+        self.pub_target.publish(self._Float64(data=float(theta_T)))
+
+    def set_parameters(self, node_name: str, values: dict, timeout: float = 30.0):
+        """SetParameters on /<node>/set_parameters; returns the list of SetParametersResult."""
+        from rclpy.parameter import Parameter
+
+        client = self._param_clients.get(node_name)
+        if client is None:
+            client = self.node.create_client(self._SetParameters, f"/{node_name}/set_parameters")
+            self._param_clients[node_name] = client
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise AssertionError(f"/{node_name}/set_parameters not available")
+        req = self._SetParameters.Request()
+        req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
+        future = client.call_async(req)
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.005)  # the probe's thread spins the response in
+        if not future.done():
+            raise AssertionError(f"/{node_name}/set_parameters: no response within {timeout} s")
+        return list(future.result().results)
+
+    def get_parameters(self, node_name: str, names: list[str], timeout: float = 30.0) -> dict:
+        """GetParameters on /<node>/get_parameters: name -> Python value."""
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        key = ("get", node_name)
+        client = self._param_clients.get(key)
+        if client is None:
+            client = self.node.create_client(GetParameters, f"/{node_name}/get_parameters")
+            self._param_clients[key] = client
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise AssertionError(f"/{node_name}/get_parameters not available")
+        future = client.call_async(GetParameters.Request(names=list(names)))
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            time.sleep(0.005)
+        if not future.done():
+            raise AssertionError(f"/{node_name}/get_parameters: no response within {timeout} s")
+        return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
+
+    def inject(self, fault: str, values: dict) -> Reaction:
+        """Set plant fault parameters now; the Reaction's clocks start here."""
+        r = Reaction(fault, time.monotonic(), self.now())
+        res = self.set_parameters("plant", values)
+        assert all(x.successful for x in res), [x.reason for x in res]
+        # The plant says at once (diagnostics) from which tick the change applies.
+        prev = self._last_fault_tick
+        d = self.wait_diag(r.t_inject_wall, lambda d: d.name.endswith("plant")
+                           and d.values.get("faults_changed_at", prev) != prev, 30,
+                           "the plant to report the fault change")
+        r.t_tick = float(d.values["faults_changed_at"])
+        self._last_fault_tick = d.values["faults_changed_at"]
+        return r
+
+
+class Graph:
+    """The lock-step graph started by ``flexarm launch`` (one launcher process)."""
+
+    NODES = ("plant", "can_sensors", "tracker_bridge", "valve_output", "pde_controller", "sac_planner", "recorder")
+
+    def __init__(self, group, tmp: Path, domain_id: int, planner: str = "zvd", theta0_deg: float = 10.0,
+                 actuator: str = "torque", extra_sets: tuple[str, ...] = ()):
+        self.tmp = Path(tmp)
+        self.tmp.mkdir(parents=True, exist_ok=True)
+        self.bag = self.tmp / "bag"
+        can_port, trk_port = free_port(), free_port()
+        nodes = [
+            {"name": "plant", "overrides": {"can.port": can_port, "tracker.port": trk_port,
+                                            "theta0": math.radians(theta0_deg), "actuator": actuator}},
+            {"name": "can_sensors", "overrides": {"can.port": can_port}},
+            {"name": "tracker_bridge", "overrides": {"tcp.port": trk_port}},
+            {"name": "valve_output", "overrides": {"can.port": can_port, "mode": actuator}},
+            # Killed on purpose by the suite: the launcher must not stop the graph for it.
+            {"name": "pde_controller", "required": False},
+            {"name": "sac_planner", "required": False},
+        ]
+        if actuator == "hydraulic":
+            nodes[4]["parameters"] = ["flexarm_control/config/controller.yaml",
+                                      "flexarm_control/config/controller_hydraulic.yaml",
+                                      "flexarm_bringup/config/lockstep.yaml"]
+            nodes[4]["overrides"] = {"actuation": "hydraulic", "estimator.sigma_bias": 3000.0}
+        graph = {"description": "fault suite: sim_full_lockstep, free ports, controller/planner not required",
+                 "extends": "sim_full_lockstep", "nodes": nodes}
+        self.graph_file = self.tmp / "fault_graph.yaml"
+        self.graph_file.write_text(yaml.safe_dump(graph, sort_keys=False))
+        argv = [sys.executable, "-m", "flexarm_bringup.cli", "launch", str(self.graph_file),
+                "--domain", str(domain_id), "--log-dir", str(self.tmp / "logs"),
+                "--set", f"recorder.output={self.bag}", "--set", f"sac_planner.planner={planner}",
+                *[a for s in extra_sets for a in ("--set", s)]]
+        self.launcher = group.start(argv, name="launcher")
+        self.pids: dict[str, int] = {}
+        for name in self.NODES:
+            m = self.launcher.wait_for_line(rf"started '{name}' pid (\d+)", timeout=120)
+            self.pids[name] = int(m.group(1))
+
+    def alive(self, name: str) -> bool:
+        try:
+            os.kill(self.pids[name], 0)
+        except ProcessLookupError:
+            return False
+        # a zombie (not reaped yet) is dead too
+        try:
+            return Path(f"/proc/{self.pids[name]}/stat").read_text().split()[2] != "Z"
+        except OSError:  # gone between the kill(0) and the read (ENOENT / ESRCH)
+            return False
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        os.killpg(self.pids[name], sig)  # each node leads its own process group
+
+    def stop(self) -> int | None:
+        return self.launcher.stop(sigint_grace=30.0, sigterm_grace=10.0)
+
+    def node_log(self, name: str) -> str:
+        path = self.tmp / "logs" / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+
+def controller_diag(d: Diag) -> bool:
+    return d.name.endswith("pde_controller")
+
+
+def finite_msg(msg) -> list[str]:
+    """Names of the numeric fields of a ROS or rosbags message that are not finite."""
+    bad = []
+
+    def walk(obj, path):
+        if isinstance(obj, float):
+            if not math.isfinite(obj):
+                bad.append(path)
+        elif isinstance(obj, array.array):  # rclpy float64[] fields
+            if obj.typecode in "fd" and not all(math.isfinite(v) for v in obj):
+                bad.append(path)
+        elif isinstance(obj, (list, tuple)):
+            for i, v in enumerate(obj):
+                walk(v, f"{path}[{i}]")
+        elif hasattr(obj, "__slots__") or hasattr(obj, "__dataclass_fields__"):
+            names = getattr(obj, "__dataclass_fields__", None) or [s.lstrip("_") for s in obj.__slots__]
+            for f in names:
+                if f in ("check_fields",):
+                    continue
+                try:
+                    walk(getattr(obj, f), f"{path}.{f}")
+                except AttributeError:
+                    pass
+        else:
+            try:
+                import numpy as np
+                if isinstance(obj, np.ndarray) and obj.dtype.kind == "f" and not np.all(np.isfinite(obj)):
+                    bad.append(path)
+            except ImportError:
+                pass
+    walk(msg, "")
+    return bad
