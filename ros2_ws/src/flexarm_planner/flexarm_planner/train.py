@@ -367,11 +367,18 @@ def main(argv: list[str] | None = None) -> int:
     # Every invocation that contributed to this run (a resume may change the env config).
     hist_path = out / "run_history.json"
     history = json.loads(hist_path.read_text()) if hist_path.exists() else []
-    history.append({"command": command, "from_timesteps": n0, "to_timesteps": steps, "config": cfg,
-                    "wall_s": round(wall, 1)})
-    hist_path.write_text(json.dumps(history, indent=2) + "\n")
+    exported_by = command
+    if steps > n0 or not history:
+        history.append({"command": command, "from_timesteps": n0, "to_timesteps": steps, "config": cfg,
+                        "wall_s": round(wall, 1)})
+        hist_path.write_text(json.dumps(history, indent=2) + "\n")
+    else:
+        # Nothing trained (a checkpoint exported as it is): the policy's command is the
+        # one that trained it; this invocation is recorded as the exporter.
+        command = history[-1]["command"]
+        total = int(history[-1]["config"]["train"]["total_steps"])
     meta = {
-        "command": command, "history": history,
+        "command": command, "exported_by": exported_by, "history": history,
         "seed": seed, "commit": git_commit(repo), "config": cfg, "total_timesteps": steps,
         "complete": steps >= total, "train_wall_s_last_run": round(wall, 1),
         "torch_version": torch.__version__, "trained_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
