@@ -300,7 +300,12 @@ def main(argv: list[str] | None = None) -> int:
     note = args.note
     if note.startswith("@"):
         note = Path(note[1:]).read_text()
-    command = "flexarm evaluate " + " ".join(sys.argv[1:] if argv is None else argv)
+    # The note is prose added to the page, not an input of the figures: the command
+    # that reproduces them leaves it out.
+    words = list(sys.argv[1:] if argv is None else argv)
+    keep = [w for i, w in enumerate(words)
+            if not (w == "--note" or w.startswith("--note=") or (i > 0 and words[i - 1] == "--note"))]
+    command = "flexarm evaluate " + " ".join(keep)
     meta = {"n_modes": args.n_modes, "n_cases": len(cases), "n_moves": len(cases) // 2, "seed": args.seed,
             "settle_s": args.settle_s, "policy": policy_name, "policy_info": policy_info,
             "wall_s": time.monotonic() - t0}
