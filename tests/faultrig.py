@@ -31,6 +31,17 @@ from pathlib import Path
 import yaml
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+#: What both suites measured (docs/faults.md copies its tables from here).
+RESULTS = REPO_ROOT / "benchmarks" / "results" / "faults.json"
+
+
+def update_results(update) -> None:
+    """Read the results file, let ``update(doc)`` change its part in place, write it back."""
+    import json
+    doc = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    update(doc)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
 
 
 def free_port() -> int:

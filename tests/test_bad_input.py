@@ -10,19 +10,17 @@ keeps its previous value, and the plant's true theta does not move.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from datetime import datetime, timezone
 
 import pytest
 
-from conftest import REPO_ROOT, ProcessGroup
+from conftest import ProcessGroup
 import faultrig as fr
 
 pytestmark = [pytest.mark.slow]
 
-RESULTS = REPO_ROOT / "benchmarks" / "results" / "faults.json"
 _refusals: list[dict] = []  # what each refusal said, for the table of docs/faults.md
 
 
@@ -31,14 +29,14 @@ def _write_results():
     yield
     if not _refusals:
         return
-    doc = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    old = {r["input"]: r for r in doc.get("bad_input", {}).get("refusals", [])}
-    old.update({r["input"]: r for r in _refusals})  # a partial run (-k) updates its own rows only
-    doc["bad_input"] = {"command": ".venv/bin/python -m pytest tests/test_bad_input.py -s",
-                        "updated": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-                        "refusals": list(old.values())}
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+
+    def update(doc: dict) -> None:
+        old = {r["input"]: r for r in doc.get("bad_input", {}).get("refusals", [])}
+        old.update({r["input"]: r for r in _refusals})  # a partial run (-k) updates its own rows only
+        doc["bad_input"] = {"command": ".venv/bin/python -m pytest tests/test_bad_input.py -s",
+                            "updated": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                            "refusals": list(old.values())}
+    fr.update_results(update)
 
 THETA0_DEG = 20.0
 STILL_RAD = math.radians(0.02)  # "nothing moves": the true theta stays within this of where it was

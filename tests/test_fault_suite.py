@@ -35,12 +35,11 @@ from datetime import datetime, timezone
 import numpy as np
 import pytest
 
-from conftest import REPO_ROOT, ProcessGroup
+from conftest import ProcessGroup
 import faultrig as fr
 
 pytestmark = [pytest.mark.slow]
 
-RESULTS = REPO_ROOT / "benchmarks" / "results" / "faults.json"
 THETA_A, THETA_B = 10.0, 25.0        # deg: the moves go back and forth between these
 PAPER_RMSE_DEG = 0.1875
 MOVE_TIMEOUT = 240.0                 # wall s per move (lock-step runs ~3x slower than real time here)
@@ -82,14 +81,14 @@ def _write_results():
     yield
     if not _measured:
         return
-    doc = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    doc.setdefault("faults", {}).update(_measured)
-    doc["command"] = ".venv/bin/python -m pytest tests/test_fault_suite.py -s"
-    doc["updated"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-    doc["load_average_1min"] = round(os.getloadavg()[0], 2)
-    doc["graph"] = "sim_full_lockstep (ideal-torque plant), planner zvd, moves 10 <-> 25 deg"
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+
+    def update(doc: dict) -> None:
+        doc.setdefault("faults", {}).update(_measured)
+        doc["command"] = ".venv/bin/python -m pytest tests/test_fault_suite.py -s"
+        doc["updated"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+        doc["load_average_1min"] = round(os.getloadavg()[0], 2)
+        doc["graph"] = "sim_full_lockstep (ideal-torque plant), planner zvd, moves 10 <-> 25 deg"
+    fr.update_results(update)
 
 
 # --------------------------------------------------------------------------- helpers
