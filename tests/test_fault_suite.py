@@ -28,7 +28,6 @@ import collections
 import json
 import math
 import os
-import signal
 import time
 from datetime import datetime, timezone
 
