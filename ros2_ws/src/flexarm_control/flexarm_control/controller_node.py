@@ -229,7 +229,8 @@ class ControllerNode(Node):
         self._joint_seq_used = -1
         self._tip = None  # (w, t_recv_wall)
         self._e_stop = False
-        self.timing = TimingStats(self.dt)
+        # The whole-run samples only when a report will be written (they cost ~80 MB per 10 min).
+        self.timing = TimingStats(self.dt, keep_run=bool(self._values.get("timing_report")))
         for key in ("late_cycles", "samples_skipped"):  # on /diagnostics from the start, 0 until seen
             self.timing.count(key, 0)
         self._last_armed = None

@@ -22,10 +22,14 @@ class TimingStats:
     deadline (thread mode); latency = command published - the encoder sample
     it used arrived in the node (None when the cycle reused an old sample);
     missed = deadlines skipped because a cycle overran whole periods.
+    ``keep_run``: also keep every cycle (up to 10 min) for :meth:`report`; off,
+    only the 1 s window is held (four lists of floats for 10 min are ~80 MB,
+    which a soak showed as growth of the node's memory).
     """
 
-    def __init__(self, dt: float):
+    def __init__(self, dt: float, keep_run: bool = True):
         self.dt = dt
+        self.keep_run = bool(keep_run)
         self.missed = 0
         self.cycles = 0
         self.counters = Counter()
@@ -48,17 +52,17 @@ class TimingStats:
         if self._prev_start is not None:
             pe = start - self._prev_start - self.dt
             self._win["period_error"].append(pe)
-            if len(self._all["period_error"]) < _MAX_SAMPLES:
+            if self.keep_run and len(self._all["period_error"]) < _MAX_SAMPLES:
                 self._all["period_error"].append(pe)
         self._prev_start = start
         c = end - start
         self._win["compute"].append(c)
-        if len(self._all["compute"]) < _MAX_SAMPLES:
+        if self.keep_run and len(self._all["compute"]) < _MAX_SAMPLES:
             self._all["compute"].append(c)
             self._all["lateness"].append(start - scheduled)
         if latency is not None:
             self._win["latency"].append(latency)
-            if len(self._all["latency"]) < _MAX_SAMPLES:
+            if self.keep_run and len(self._all["latency"]) < _MAX_SAMPLES:
                 self._all["latency"].append(latency)
 
     def summary(self) -> dict:
