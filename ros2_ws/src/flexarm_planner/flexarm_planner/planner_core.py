@@ -117,6 +117,10 @@ class PlannerCore:
         if not math.isfinite(self.theta_hold) or self.joint is None:
             self.last_refusal = "refused target: no /joint_states received yet; nothing moves"
             return False, self.last_refusal
+        if self.moving and target == self.theta_T:
+            # The same target again (a client retrying): restarting the move would
+            # re-plan from rest at the current θ_d, a velocity step of the reference.
+            return True, f"already moving to {math.degrees(target):.2f} deg"
         start = self.current_theta_d()
         self.planner.reset(start, target, self._observation())
         self.theta_T = target

@@ -120,3 +120,23 @@ def test_any_float_target_is_either_a_valid_move_or_refused(x):
     r = c.tick(0.0)
     assert np.all(np.isfinite(r.segment.theta_d)) and np.all((r.segment.theta_d >= 0) &
                                                               (r.segment.theta_d <= math.pi / 2))
+
+
+def test_the_same_target_again_mid_move_does_not_restart_the_move():
+    c = _core("cpt", None)
+    _feed(c, 0.0, math.radians(10.0))
+    ok, _ = c.request_target(math.radians(60.0), 0.0)
+    assert ok
+    segs = []
+    for k in range(1, 40):
+        _feed(c, 0.1 * k, math.radians(10.0))
+        segs.append(c.tick(0.1 * k).segment)
+    v_before = segs[-1].theta_d_dot[-1]
+    assert v_before > 0.0
+    ok, msg = c.request_target(math.radians(60.0), 4.0)     # a client retrying
+    assert ok and "already moving" in msg
+    _feed(c, 4.0, math.radians(10.0))
+    nxt = c.tick(4.0).segment
+    # the reference goes on: no re-plan from rest (velocity continues, no step)
+    assert nxt.theta_d_dot[0] == pytest.approx(v_before, rel=0.05)
+    assert nxt.theta_d[0] == pytest.approx(segs[-1].theta_d[-1], abs=1e-9)
