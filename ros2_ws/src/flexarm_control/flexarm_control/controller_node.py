@@ -46,7 +46,7 @@ from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from flexarm_driver.node_support import clean_stop, foreign_publishers
+from flexarm_driver.node_support import changed_foreign_publishers, clean_stop
 from flexarm_model.params import load_params
 
 from . import laws
@@ -503,11 +503,9 @@ class ControllerNode(Node):
 
     # ---------------------------------------------------------------- diagnostics
     def _check_foreign_publishers(self) -> None:
-        found = foreign_publishers(self, INPUT_TYPES)
-        if found != self._foreign:
+        found = changed_foreign_publishers(self, INPUT_TYPES, self._foreign)
+        if found is not None:
             self._foreign = found
-            for line in found:
-                self.get_logger().error(f"publisher of the wrong type on an input topic: {line}")
             self._publish_diagnostics()
 
     def _publish_diagnostics(self) -> None:

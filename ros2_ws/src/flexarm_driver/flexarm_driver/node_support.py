@@ -60,3 +60,14 @@ def foreign_publishers(node, expected: Mapping[str, str]) -> list[str]:
                 who = f"{info.node_namespace.rstrip('/')}/{info.node_name}" if known else "a node not discovered yet"
                 out.append(f"{topic}: {info.topic_type} from {who} (expected {want}; never delivered)")
     return sorted(set(out))
+
+
+def changed_foreign_publishers(node, expected: Mapping[str, str], previous: list[str]) -> list[str] | None:
+    """:func:`foreign_publishers`, logged once per change: the new list when it
+    differs from ``previous`` (each line logged as an error), else None."""
+    found = foreign_publishers(node, expected)
+    if found == previous:
+        return None
+    for line in found:
+        node.get_logger().error(f"publisher of the wrong type on an input topic: {line}")
+    return found

@@ -23,7 +23,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from flexarm_driver.node_support import clean_stop, foreign_publishers
+from flexarm_driver.node_support import changed_foreign_publishers, clean_stop
 
 from .planner_core import ERROR, OK, WARN, PlannerCore
 from .planners import PlannerError, planner_kinds
@@ -225,11 +225,9 @@ class SacPlannerNode(Node):
         self.pub_traj.publish(msg)
 
     def _check_foreign_publishers(self) -> None:
-        found = foreign_publishers(self, INPUT_TYPES)
-        if found != self.foreign:
+        found = changed_foreign_publishers(self, INPUT_TYPES, self.foreign)
+        if found is not None:
             self.foreign = found
-            for line in found:
-                self.get_logger().error(f"publisher of the wrong type on an input topic: {line}")
             if found:
                 self._publish_diagnostics(WARN, "wrong-type publisher(s): " + "; ".join(found))
 
