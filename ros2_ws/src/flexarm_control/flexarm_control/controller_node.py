@@ -545,6 +545,7 @@ class ControllerNode(Node):
         kv += [KeyValue(key="law", value=self.config.law), KeyValue(key="actuation", value=self.config.actuation),
                KeyValue(key="estimator", value=self.config.estimator),
                KeyValue(key="trajectories", value=str(self.core.trajectory_count)),
+               KeyValue(key="trajectories_ignored", value=str(self.core.trajectories_ignored)),
                KeyValue(key="last_trajectory_error", value=self.core.last_trajectory_error),
                KeyValue(key="trajectory_age_s", value=(f"{self._ros_now() - self._traj_last_ros:.3f}"
                                                        if self._traj_last_ros is not None else "-")),

@@ -36,6 +36,7 @@ from .interpolator import TrajectoryError, TrajectoryInterpolator
 from .safety import SafetyLimits, SafetySupervisor
 
 LAWS = ("pde", "pid")
+_PLAN_EPS = 1e-6  # s: stamps of one plan compare equal within this
 ACTUATIONS = ("torque", "hydraulic")
 ESTIMATORS = ("observer", "tip_mode")
 
@@ -62,6 +63,10 @@ class ControllerConfig:
     limits: SafetyLimits = SafetyLimits()
     blend_time: float = 0.05  # s, replanning blend of the interpolator
     stop_time: float = 0.5  # s, the reference comes to rest after the last knot
+    # rad/s^2: a plan that does not pass through the reference (a late SAC decision, a new
+    # target) is joined at the first knot a blend reaches within this (the planners' own
+    # steps of theta_d_dot are 5 deg/s per 0.1 s, 0.87 rad/s^2).
+    blend_max_accel: float = 1.0
     # rad/s: a plan (or the blend to it) faster than this is refused, not followed: a stale
     # stamp or a wild knot would otherwise become a jump of the reference (planners: 5 deg/s).
     max_reference_speed: float = math.radians(30.0)
@@ -128,7 +133,8 @@ class ControllerCore:
         self.estimator = make_estimator(config.estimator, params, config.n_modes, config.dt,
                                         **config.estimator_options)
         lim = config.limits
-        self.interp = TrajectoryInterpolator(config.blend_time, config.stop_time, lim.theta_min, lim.theta_max)
+        self.interp = TrajectoryInterpolator(config.blend_time, config.stop_time, lim.theta_min, lim.theta_max,
+                                             config.blend_max_accel)
         self.pid = laws.PIDLaw(config.pid_K_p, config.pid_K_i, config.pid_K_d, lim.tau_limit)
         self.force_loop = ForceLoop(config.force_loop, self.geometry)
         self.safety = SafetySupervisor(lim)
@@ -140,6 +146,8 @@ class ControllerCore:
         self._last_stamp = None
         self.last_trajectory_error = ""
         self.trajectory_count = 0
+        self.trajectories_ignored = 0
+        self._plan = None  # (time base, first knot time) of the last accepted message
 
     # -- parameters changed at run time (already validated by the caller) --
     def set_gains(self, gains: laws.PDEGains) -> None:
@@ -155,7 +163,22 @@ class ControllerCore:
 
     # -- inputs --
     def set_trajectory(self, t_start, times, positions, velocities=None, accelerations=None, now=None) -> str:
-        """Hand a desired trajectory to the interpolator. Returns '' or the refusal reason."""
+        """Hand a desired trajectory to the interpolator. Returns '' or the refusal reason.
+
+        ``t_start`` is the plan's time base (docs/CONTRACTS.md): a message of an
+        older plan, or of the current plan whose first knot is not newer than
+        the last accepted one (a duplicate, or reordered), changes nothing and
+        is counted in ``trajectories_ignored``.
+        """
+        try:
+            t_first = float(t_start) + float(np.asarray(times, dtype=float).ravel()[0])
+        except (TypeError, ValueError, IndexError):
+            t_first = math.nan
+        if self._plan is not None and math.isfinite(t_first):
+            stamp0, first0 = self._plan
+            if t_start < stamp0 - _PLAN_EPS or (abs(t_start - stamp0) <= _PLAN_EPS and t_first <= first0 + _PLAN_EPS):
+                self.trajectories_ignored += 1
+                return ""
         try:
             if not self.interp.initialised:
                 # Not armed yet: keep the newest until we know where the arm is.
@@ -165,6 +188,7 @@ class ControllerCore:
             self.interp.set_trajectory(t_start, times, positions, velocities, accelerations, now)
             self.trajectory_count += 1
             self.last_trajectory_error = ""
+            self._plan = (float(t_start), t_first)
             return ""
         except (TrajectoryError, ValueError) as exc:
             self.last_trajectory_error = str(exc)
@@ -204,6 +228,10 @@ class ControllerCore:
             raise TrajectoryError(
                 f"joining it needs {deg(speed):.1f} deg/s (theta_d {deg(p_now):.2f} -> {deg(float(p[k])):.2f} deg "
                 f"in {t_first - now:.3f} s; stamp {t_start:.3f} s, now {now:.3f} s) beyond {deg(vmax):.1f} deg/s")
+
+    def reference(self, t: float):
+        """(theta_d, theta_d_dot, theta_d_ddot) the interpolator gives at time t [s]."""
+        return self.interp.sample(t)
 
     def request_reset(self) -> None:
         self.safety.request_reset()
@@ -322,11 +350,13 @@ class ControllerCore:
         self.force_loop.reset(0.0)
         self._was_armed = True
         self.tau_cmd = tau_applied
+        self._plan = None  # after a (re)start the current plan may be joined again
         if self._pending_traj is not None:
             args, self._pending_traj = self._pending_traj, None
             try:
                 self.interp.set_trajectory(*args, now=now)
                 self.trajectory_count += 1
+                self._plan = (float(args[0]), float(args[0]) + float(np.asarray(args[1], float).ravel()[0]))
             except (TrajectoryError, ValueError) as exc:
                 self.last_trajectory_error = str(exc)
 

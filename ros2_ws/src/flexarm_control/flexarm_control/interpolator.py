@@ -1,7 +1,8 @@
 """1 kHz interpolation of the planner's 10 Hz desired trajectory.
 
-The planner publishes a short JointTrajectory (theta_d, theta_d_dot,
-theta_d_ddot at a few time_from_start) every 0.1 s. The controller needs
+The planner publishes a JointTrajectory (theta_d, theta_d_dot, theta_d_ddot
+at time_from_start, on the plan's own time base, with look-ahead: see
+docs/CONTRACTS.md) every 0.1 s. The controller needs
 theta_d, theta_d_dot and theta_d_ddot at every 1 ms tick, and theta_d_ddot
 enters the torque through I_m theta_d_ddot: a step there is a torque step.
 
@@ -9,7 +10,10 @@ So every segment is a quintic Hermite polynomial matching position, velocity
 and acceleration at both knots (theta_d_ddot continuous, jerk bounded), and a
 new trajectory is joined to the one being followed by a quintic blend from
 the *current* interpolated (p, v, a) to the first new knot at least
-``blend_time`` ahead: replanning never steps theta_d_ddot. Past the last knot
+``blend_time`` ahead (later if the blend would need more than
+``blend_max_accel``): replanning never steps theta_d_ddot. A plan whose own
+interpolant passes through the current reference (the same plan re-sent) is
+followed from its knots exactly, with no blend. Past the last knot
 the reference comes smoothly to rest (a quintic to v = a = 0 over
 ``stop_time``). With no trajectory at all the interpolator holds the angle it
 was initialised with (the measured angle at start, or after a fault).
@@ -25,6 +29,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+
+#: A plan whose interpolant matches the reference to these (rad, rad/s, rad/s^2) is
+#: joined without a blend: only the same curve (to rounding) qualifies.
+_JOIN_TOL = (1e-9, 1e-8, 1e-6)
 
 
 class TrajectoryError(ValueError):
@@ -68,12 +77,16 @@ class TrajectoryInterpolator:
         stop_time: float = 0.5,
         theta_min: float = -math.inf,
         theta_max: float = math.inf,
+        blend_max_accel: float = math.inf,
     ):
         if not (blend_time > 0 and math.isfinite(blend_time)):
             raise ValueError(f"blend_time = {blend_time} s must be > 0")
         if not (stop_time > 0 and math.isfinite(stop_time)):
             raise ValueError(f"stop_time = {stop_time} s must be > 0")
+        if not blend_max_accel > 0:
+            raise ValueError(f"blend_max_accel = {blend_max_accel} rad/s^2 must be > 0")
         self.blend_time = float(blend_time)
+        self.blend_max_accel = float(blend_max_accel)
         self.stop_time = float(stop_time)
         self.theta_min, self.theta_max = float(theta_min), float(theta_max)
         self._segments: list[_Segment] = []
@@ -149,18 +162,33 @@ class TrajectoryInterpolator:
         if not self.initialised:
             raise TrajectoryError("interpolator not initialised: hold(theta) before the first trajectory")
         tk = t_start + times
-        keep = tk >= now + self.blend_time
-        if not np.any(keep):
-            # The whole trajectory is (nearly) past: blend to its last knot.
-            tk, pos, vel, acc = np.array([now + self.blend_time]), pos[-1:], vel[-1:], acc[-1:]
-        else:
-            tk, pos, vel, acc = tk[keep], pos[keep], vel[keep], acc[keep]
         p0, v0, a0 = self.sample(now)
-        segs = []
-        knots = [(now, p0, v0, a0)] + list(zip(tk, pos, vel, acc))
-        for (ta, pa, va, aa), (tb, pb, vb, ab) in zip(knots[:-1], knots[1:]):
-            segs.append(_Segment(ta, tb, quintic_coeffs(pa, va, aa, pb, vb, ab, tb - ta)))
-        t_end, p_end, v_end, a_end = knots[-1]
+        join = self._seamless_join(now, (p0, v0, a0), tk, pos, vel, acc)
+        if join is not None:
+            # The plan passes through the current reference (the same plan again, or one
+            # that starts where the reference is): follow its knots exactly, no blend.
+            tk, pos, vel, acc = tk[join:], pos[join:], vel[join:], acc[join:]
+            if tk[0] <= now:
+                now, (p0, v0, a0) = tk[0], (pos[0], vel[0], acc[0])
+                tk, pos, vel, acc = tk[1:], pos[1:], vel[1:], acc[1:]
+        else:
+            keep = tk >= now + self.blend_time
+            if not np.any(keep):
+                # The whole trajectory is (nearly) past: blend to its last knot.
+                tk, pos, vel, acc = np.array([now + self.blend_time]), pos[-1:], vel[-1:], acc[-1:]
+            else:
+                tk, pos, vel, acc = tk[keep], pos[keep], vel[keep], acc[keep]
+                # A plan far from the reference (a late decision) is joined at a later knot,
+                # so that the blend needs no more than blend_max_accel.
+                j = self._gentle_join(now, (p0, v0, a0), tk, pos, vel, acc)
+                tk, pos, vel, acc = tk[j:], pos[j:], vel[j:], acc[j:]
+        ta = np.concatenate([[now], tk[:-1]])
+        pa = np.concatenate([[p0], pos[:-1]])
+        va = np.concatenate([[v0], vel[:-1]])
+        aa = np.concatenate([[a0], acc[:-1]])
+        C = np.stack(quintic_coeffs(pa, va, aa, pos, vel, acc, tk - ta), axis=1)
+        segs = [_Segment(float(t0), float(t1), tuple(c)) for t0, t1, c in zip(ta, tk, C.tolist())]
+        t_end, p_end, v_end, a_end = float(tk[-1]), float(pos[-1]), float(vel[-1]), float(acc[-1])
         # Come to rest beyond the last knot: the distance a constant deceleration
         # would need, so the rest segment does not overshoot wildly.
         T = self.stop_time
@@ -169,6 +197,42 @@ class TrajectoryInterpolator:
         self._segments = segs
         self._starts = [s.t0 for s in segs]
         self.has_trajectory = True
+
+    def _gentle_join(self, now, ref, tk, pos, vel, acc) -> int:
+        """First knot a quintic blend from the reference reaches within blend_max_accel
+        (the last knot if none does)."""
+        if not math.isfinite(self.blend_max_accel):
+            return 0
+        s = np.linspace(0.0, 1.0, 21)
+        for j in range(tk.size):
+            T = tk[j] - now
+            c = quintic_coeffs(*ref, pos[j], vel[j], acc[j], T)
+            _, _, a = _eval(c, s * T)
+            if np.max(np.abs(a)) <= max(self.blend_max_accel, abs(acc[j])):
+                return j
+        return tk.size - 1
+
+    @staticmethod
+    def _seamless_join(now, ref, tk, pos, vel, acc):
+        """Index of the knot to follow the plan from without a blend, or None.
+
+        The plan's own interpolant at ``now`` (the knot interval around it, or the
+        hold before a first knot at rest) must equal the current reference: then
+        the join is exact by construction."""
+        p0, v0, a0 = ref
+        n = tk.size
+        i = int(np.searchsorted(tk, now, side="right")) - 1
+        if i < 0:
+            same = abs(pos[0] - p0) < _JOIN_TOL[0] and vel[0] == 0.0 and acc[0] == 0.0 \
+                and abs(v0) < _JOIN_TOL[1] and abs(a0) < _JOIN_TOL[2]
+            return 0 if same else None
+        if i >= n - 1:
+            return None
+        c = quintic_coeffs(pos[i], vel[i], acc[i], pos[i + 1], vel[i + 1], acc[i + 1], tk[i + 1] - tk[i])
+        p, v, a = _eval(c, now - tk[i])
+        if abs(p - p0) < _JOIN_TOL[0] and abs(v - v0) < _JOIN_TOL[1] and abs(a - a0) < _JOIN_TOL[2]:
+            return i
+        return None
 
     @staticmethod
     def _optional(arr, n, name):

@@ -9,12 +9,18 @@ calls this; the tests drive it directly.
 * ``request_target`` validates θ_T (finite, inside [0°, 90°]); a refused target
   changes nothing — an ongoing move continues, a resting arm stays put —
   and the refusal is returned for the log and the diagnostics.
-* ``tick`` returns the next 0.1 s of θ_d. With no target yet, or when an input
-  the planner needs is stale (older than ``stale_timeout_s``) or missing,
-  it returns a *hold* segment (θ_d constant at its last value, zero velocity
-  and acceleration): a planner in doubt stops the reference where it is and
-  reports an error, it never extrapolates. Before the first joint state it
-  returns nothing (there is no safe angle to hold yet).
+* ``tick`` returns the plan to publish (the trajectory contract,
+  docs/CONTRACTS.md): the next 0.1 s of θ_d plus look-ahead (open-loop
+  planners: the whole rest of the plan; SAC: the continuation of its
+  command), with times relative to ``stamp_s``, the plan's own time base
+  (the ROS time at which the move started), not the publish time. Repeated
+  messages of one plan therefore describe the same curve, and a late, lost,
+  duplicated or reordered message does not change the reference. With no
+  target yet, or when an input the planner needs is stale (older than
+  ``stale_timeout_s``) or missing, it returns a *hold* (θ_d constant at its
+  last value, zero velocity and acceleration): a planner in doubt stops the
+  reference where it is and reports an error, it never extrapolates. Before
+  the first joint state it returns nothing (there is no safe angle to hold yet).
 """
 from __future__ import annotations
 
@@ -40,10 +46,21 @@ class _Sample:
 
 @dataclasses.dataclass(frozen=True)
 class TickResult:
-    segment: Segment | None
+    segment: Segment | None   # knots; ``segment.t`` relative to stamp_s [s]
     state: str            # waiting | idle | moving | settled | holding
     level: int            # OK / WARN / ERROR
     message: str
+    stamp_s: float = math.nan  # the plan's time base [s, the caller's clock]
+    n_interval: int = 0   # the first n knots are the interval decided now; the rest is look-ahead
+
+    @property
+    def interval(self) -> Segment | None:
+        """The knots of the interval decided this tick (without the look-ahead)."""
+        if self.segment is None:
+            return None
+        n = self.n_interval or self.segment.t.size
+        s = self.segment
+        return Segment(s.t[:n], s.theta_d[:n], s.theta_d_dot[:n], s.theta_d_ddot[:n])
 
 
 class PlannerCore:
@@ -51,9 +68,15 @@ class PlannerCore:
 
     def __init__(self, kind: str, params=None, policy: Callable | None = None, stale_timeout_s: float = 0.5,
                  dt_s: float = PLANNER_DT_S, n_points: int = 10,
-                 theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S, shaper_mode: str = "clamped") -> None:
+                 theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S, shaper_mode: str = "clamped",
+                 plan_lead_s: float = 0.5) -> None:
         if not (math.isfinite(stale_timeout_s) and stale_timeout_s > 0):
             raise PlannerError(f"stale_timeout_s must be > 0, got {stale_timeout_s}")
+        if not (math.isfinite(plan_lead_s) and 0.0 <= plan_lead_s <= 10.0):
+            raise PlannerError(f"plan_lead_s must be in [0, 10] s, got {plan_lead_s}")
+        # Open-loop plans start this long after their first message, so a message up to
+        # this late still joins the plan exactly (SAC decides in closed loop: no lead).
+        self.plan_lead_s = float(plan_lead_s)
         self.kind = str(kind).lower()
         self.stale_timeout_s = float(stale_timeout_s)
         self.dt_s = float(dt_s)
@@ -70,6 +93,10 @@ class PlannerCore:
         self.dropped = collections.Counter()
         self.last_refusal = ""
         self.ticks = 0
+        # The plan being published: its time base and, when holding, the hold's knot time.
+        self.plan_stamp_s = math.nan
+        self.hold_t_s = 0.0
+        self._interrupted = False
         self.latencies_s: collections.deque = collections.deque(maxlen=200)
 
     # ----------------------------------------------------------------- inputs
@@ -125,6 +152,8 @@ class PlannerCore:
         self.planner.reset(start, target, self._observation())
         self.theta_T = target
         self.moving = True
+        self._interrupted = False
+        self.plan_stamp_s = math.nan  # a new plan: its time base is set by the next tick
         return True, (f"move {math.degrees(start):.2f} deg -> {math.degrees(target):.2f} deg "
                       f"with planner {self.kind}")
 
@@ -146,41 +175,95 @@ class PlannerCore:
         tau = self.torque.value[0] if self.torque else math.nan
         return Observation(j[0], j[1], tau, w[0], w[1])
 
-    def _hold(self, now_s: float) -> Segment:
-        tau = np.linspace(0.0, self.dt_s, self.n_points + 1)
-        return Segment(tau, np.full_like(tau, self.theta_hold), np.zeros_like(tau), np.zeros_like(tau))
+    def _hold(self, now_s: float, state: str, level: int, message: str, new: bool) -> TickResult:
+        """A hold of θ_hold: one knot. ``new``: a new plan from now (the reference stops
+        here); else the current plan's end, re-sent (the same curve, a no-op)."""
+        if new or not math.isfinite(self.plan_stamp_s):
+            self.plan_stamp_s, self.hold_t_s = float(now_s), 0.0
+        t = np.array([self.hold_t_s])
+        seg = Segment(t, np.array([self.theta_hold]), np.zeros(1), np.zeros(1))
+        return TickResult(seg, state, level, message, self.plan_stamp_s)
 
     def tick(self, now_s: float) -> TickResult:
         self.ticks += 1
         if not math.isfinite(self.theta_hold):
             return TickResult(None, "waiting", WARN, "waiting for /joint_states")
         if not self.moving:
-            return TickResult(self._hold(now_s), "idle", OK, "holding; no target")
+            return self._hold(now_s, "idle", OK, "holding; no target", new=False)
         stale = self._stale(now_s)
         if stale:
             self.theta_hold = self.current_theta_d()
+            if self.kind != "sac" and math.isfinite(self.plan_stamp_s):
+                # Where the reference is now (not at the last tick): no step back.
+                t_plan = min(max(float(now_s) - self.plan_stamp_s, 0.0), self.planner.total_duration_s)
+                self.theta_hold = float(self.planner.sample(np.array([t_plan]))[0][0])
+            self._interrupted = True
             if self.kind == "sac":
-                self.planner.theta_d = self.theta_hold
-            return TickResult(self._hold(now_s), "holding", ERROR,
+                self.planner.last_theta_d_dot = 0.0  # the hold stopped the reference
+            return self._hold(now_s, "holding", ERROR,
                               f"input(s) stale or missing: {', '.join(stale)} "
                               f"(> {self.stale_timeout_s:g} s): holding theta_d at "
-                              f"{math.degrees(self.theta_hold):.3f} deg")
+                              f"{math.degrees(self.theta_hold):.3f} deg", new=True)
+        if self._interrupted:
+            # After a hold mid-move the plan restarts from where θ_d stopped (a new plan).
+            self._interrupted = False
+            self.planner.reset(self.theta_hold, self.theta_T, self._observation())
+            self.plan_stamp_s = math.nan
+        if self.kind == "sac":
+            return self._tick_sac(now_s)
+        return self._tick_open_loop(now_s)
+
+    def _tick_open_loop(self, now_s: float) -> TickResult:
+        """CPT / ZV / ZVD: the whole rest of the plan, on the plan's time base."""
+        if not math.isfinite(self.plan_stamp_s):
+            self.plan_stamp_s, self.hold_t_s = float(now_s) + self.plan_lead_s, 0.0
+        t_plan = max(float(now_s) - self.plan_stamp_s, 0.0)
+        t0 = time.perf_counter()
+        try:
+            seg = self.planner.knots_from(t_plan)
+            self.theta_hold = float(self.planner.sample(np.array([t_plan]))[0][0])
+        except PlannerError as exc:
+            self._interrupted = True
+            return self._hold(now_s, "holding", ERROR, f"{exc}: holding theta_d", new=True)
+        self.latencies_s.append(time.perf_counter() - t0)
+        if t_plan >= self.planner.total_duration_s:
+            self.moving = False
+            # Later holds re-send the plan's last knot: the same curve, no new plan.
+            self.theta_hold, self.hold_t_s = self.theta_T, float(seg.t[-1])
+            return TickResult(seg, "settled", OK, f"move done at {math.degrees(self.theta_T):.2f} deg",
+                              self.plan_stamp_s, seg.t.size)
+        return TickResult(seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg",
+                          self.plan_stamp_s, seg.t.size)
+
+    def _tick_sac(self, now_s: float) -> TickResult:
+        """SAC: this interval's decision plus the continuation of its command."""
+        if self.planner.t_s == 0.0:
+            self.plan_stamp_s, self.hold_t_s = float(now_s), 0.0
         t0 = time.perf_counter()
         try:
             seg = self.planner.step(self._observation())
+            cont = self.planner.continuation()
         except PlannerError as exc:
             self.theta_hold = self.current_theta_d()
-            return TickResult(self._hold(now_s), "holding", ERROR, f"{exc}: holding theta_d")
+            self._interrupted = True
+            self.planner.last_theta_d_dot = 0.0
+            return self._hold(now_s, "holding", ERROR, f"{exc}: holding theta_d", new=True)
         self.latencies_s.append(time.perf_counter() - t0)
-        seg = Segment(seg.t - seg.t[0], seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot)
+        n_interval = seg.t.size
         self.theta_hold = float(seg.theta_d[-1])
+        if cont is not None:
+            seg = Segment(*(np.concatenate([a, b]) for a, b in
+                            zip((seg.t, seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot),
+                                (cont.t, cont.theta_d, cont.theta_d_dot, cont.theta_d_ddot))))
         if self.planner.done():
+            # SAC ends inside its reach band, where θ_d already holds (jumping to θ_T
+            # would step the reference).
             self.moving = False
-            # The shapers end exactly on θ_T; SAC ends inside its reach band,
-            # where θ_d already holds (jumping to θ_T would step the reference).
-            self.theta_hold = self.theta_T if self.kind != "sac" else float(seg.theta_d[-1])
-            return TickResult(seg, "settled", OK, f"move done at {math.degrees(self.theta_T):.2f} deg")
-        return TickResult(seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg")
+            self.hold_t_s = float(seg.t[-1])
+            return TickResult(seg, "settled", OK, f"move done at {math.degrees(self.theta_T):.2f} deg",
+                              self.plan_stamp_s, n_interval)
+        return TickResult(seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg",
+                          self.plan_stamp_s, n_interval)
 
     def latency_percentiles_us(self) -> tuple[float, float]:
         if not self.latencies_s:

@@ -2,8 +2,8 @@
 
 Subscribes ``/joint_states`` (θ, θ̇), ``/tip_deflection`` (ω(L), ω̇(L)),
 ``/torque_command`` (τ) and ``/target_angle`` (θ_T [rad]); publishes
-``/desired_trajectory`` (θ_d, θ̇_d, θ̈_d over the next interval, joint
-``theta``) at ``rate_hz`` and ``/diagnostics`` at 1 Hz (and at once on a
+``/desired_trajectory`` (θ_d, θ̇_d, θ̈_d over the next interval plus look-ahead,
+stamped on the plan's own time base; joint ``theta``) at ``rate_hz`` and ``/diagnostics`` at 1 Hz (and at once on a
 refusal or a fault). Parameter ``planner``: ``sac`` (the exported ONNX policy,
 onnxruntime with torch as fallback), ``cpt``, ``zv`` or ``zvd``. The logic
 lives in :class:`flexarm_planner.planner_core.PlannerCore`.
@@ -51,6 +51,8 @@ def _validate(name: str, value) -> str | None:
         return f"backend must be auto, onnxruntime or torch, got {value!r}"
     if name == "shaper_mode" and value not in ("clamped", "pinned"):
         return f"shaper_mode must be clamped or pinned, got {value!r}"
+    if name == "plan_lead_s" and not (isinstance(value, float) and 0.0 <= value <= 10.0):
+        return f"plan_lead_s must be a number in [0, 10] s, got {value!r}"
     if name in ("rate_hz", "stale_timeout_s", "theta_dot_max_deg_s") and not (
             isinstance(value, float) and math.isfinite(value) and value > 0):
         return f"{name} must be a finite number > 0, got {value!r}"
@@ -81,6 +83,9 @@ class SacPlannerNode(Node):
             "n_points": (10, _desc("trajectory points per interval (plus the start point)", read_only=True,
                                    irange=(1, 1000))),
             "stale_timeout_s": (0.5, _desc("an input older than this [s] holds theta_d", frange=(0.01, 10.0))),
+            "plan_lead_s": (0.5, _desc("cpt/zv/zvd: a plan starts this long [s] after its first message, so a "
+                                       "message up to this late still joins it exactly", read_only=True,
+                                       frange=(0.0, 10.0))),
             "theta_dot_max_deg_s": (5.0, _desc("maximum desired joint speed [deg/s]", read_only=True,
                                                frange=(0.1, 5.0))),
         }
@@ -139,7 +144,7 @@ class SacPlannerNode(Node):
                            stale_timeout_s=float(values["stale_timeout_s"]), dt_s=1.0 / float(values["rate_hz"]),
                            n_points=int(values["n_points"]),
                            theta_dot_max_rad_s=math.radians(float(values["theta_dot_max_deg_s"])),
-                           shaper_mode=values["shaper_mode"])
+                           shaper_mode=values["shaper_mode"], plan_lead_s=float(values["plan_lead_s"]))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         for prm in params:
@@ -154,7 +159,8 @@ class SacPlannerNode(Node):
                                                reason="planner cannot change while a move is running")
                 try:
                     values = {n: self.get_parameter(n).value for n in
-                              ("stale_timeout_s", "rate_hz", "n_points", "theta_dot_max_deg_s", "shaper_mode")}
+                              ("stale_timeout_s", "rate_hz", "n_points", "theta_dot_max_deg_s", "shaper_mode",
+                               "plan_lead_s")}
                     new = self._make_core(prm.value, values)
                 except Exception as exc:  # a missing policy must refuse the change, not kill the node
                     return SetParametersResult(successful=False, reason=f"cannot switch to {prm.value}: {exc}")
@@ -210,7 +216,9 @@ class SacPlannerNode(Node):
         if res.segment is None:
             return
         msg = JointTrajectory()
-        msg.header.stamp = self.get_clock().now().to_msg()
+        # The plan's own time base (docs/CONTRACTS.md): knots at stamp + time_from_start.
+        ns = int(round(res.stamp_s * 1e9))
+        msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
         msg.header.frame_id = "base_link"
         msg.joint_names = ["theta"]
         seg = res.segment

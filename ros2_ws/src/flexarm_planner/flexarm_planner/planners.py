@@ -49,6 +49,8 @@ THETA_DOT_MAX_RAD_S = math.radians(5.0)
 #: The joint's operating range [rad] (paper: [0°, 90°]).
 THETA_MIN_RAD = 0.0
 THETA_MAX_RAD = math.pi / 2
+#: Half-width of the knot pair that brackets a jump of θ̈_d in a plan [s].
+_BREAK_S = 1e-3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -198,6 +200,12 @@ class Planner(abc.ABC):
     def done(self) -> bool:
         """True once θ_d has come to rest at θ_T for good."""
 
+    def continuation(self) -> Segment | None:
+        """What the plan does after the interval the last :meth:`step` returned
+        (look-ahead published with it, docs/CONTRACTS.md), or None. The open-loop
+        planners publish their whole plan instead (:meth:`CubicPlanner.knots_from`)."""
+        return None
+
 
 # --------------------------------------------------------------------------- CPT
 
@@ -251,6 +259,27 @@ class CubicPlanner(Planner):
 
     def done(self) -> bool:
         return self.active and self.t_s >= self.total_duration_s
+
+    def breakpoints_s(self) -> np.ndarray:
+        """Times where θ̈_d jumps (knots must sit there for exact interpolation)."""
+        return np.array([0.0, self.duration_s])
+
+    def knots_from(self, t_from: float) -> Segment:
+        """The whole plan from plan time ``t_from`` [s] to its end, as knots: every
+        ``dt_s`` on a grid fixed to the plan (so successive messages share their knots),
+        the breakpoints, and the end. Between breakpoints θ_d is a cubic, which the
+        controller's quintic Hermite interpolation reproduces exactly."""
+        t_end = self.total_duration_s
+        k0 = math.floor(min(max(t_from, 0.0), t_end) / self.dt_s + 1e-9)
+        grid = np.arange(k0, math.ceil(t_end / self.dt_s) + 1) * self.dt_s
+        # θ̈_d jumps at a breakpoint: a knot just before and just after it carry the
+        # one-sided values, so the interpolated θ̈_d steps within 2 ms, never overshoots.
+        bp = self.breakpoints_s()
+        bp = np.concatenate([bp - _BREAK_S, bp + _BREAK_S])
+        grid = grid[np.all(np.abs(grid[:, None] - bp[None, :]) > 1.5 * _BREAK_S, axis=1)]
+        t = np.unique(np.round(np.concatenate([[0.0], grid, bp, [t_end]]), 9))
+        t = t[(t >= k0 * self.dt_s - 1e-9) & (t <= t_end + 1e-9)]
+        return Segment(t, *self.sample(t))
 
 
 # ------------------------------------------------------------------ input shaping
@@ -328,6 +357,10 @@ class ShapedCubicPlanner(CubicPlanner):
     def total_duration_s(self) -> float:
         return self.duration_s + self.shaper.duration_s
 
+    def breakpoints_s(self) -> np.ndarray:
+        tk = np.asarray(self.shaper.times_s, dtype=float)
+        return np.concatenate([tk, tk + self.duration_s])
+
 
 def first_mode(params, mode: str = "clamped") -> tuple[float, float]:
     """(ω_n [rad/s], ζ) of the mode the shaper is tuned to.
@@ -372,8 +405,12 @@ class SACPlanner(Planner):
     name = "sac"
 
     def __init__(self, policy: Callable[[np.ndarray], np.ndarray], action_hold: str = "zoh",
-                 reach: ReachBand | None = None, static_tip_gain_m: float = 0.0, **kw) -> None:
+                 reach: ReachBand | None = None, static_tip_gain_m: float = 0.0,
+                 lookahead_s: float = 0.5, **kw) -> None:
         super().__init__(**kw)
+        if not (math.isfinite(lookahead_s) and lookahead_s >= 0):
+            raise PlannerError(f"lookahead_s must be >= 0, got {lookahead_s}")
+        self.lookahead_s = float(lookahead_s)
         if action_hold not in ACTION_HOLDS:
             raise PlannerError(f"action hold must be one of {ACTION_HOLDS}, got {action_hold!r}")
         if not math.isfinite(static_tip_gain_m):
@@ -427,6 +464,22 @@ class SACPlanner(Planner):
 
     def done(self) -> bool:
         return self.active and self.reached
+
+    def continuation(self) -> Segment | None:
+        """The last command θ̇_d held for ``lookahead_s`` (inside [0°, 90°]): what the next
+        decision continues from (first-order hold), so a late decision is a small blend,
+        not a stop of the reference."""
+        v = self.last_theta_d_dot
+        if self.lookahead_s <= 0 or v == 0.0:
+            return None
+        n = max(1, int(round(self.lookahead_s / self.dt_s)))
+        tau = np.linspace(0.0, self.lookahead_s, n + 1)[1:]
+        pos = self.theta_d + v * tau
+        inside = (pos >= THETA_MIN_RAD) & (pos <= THETA_MAX_RAD)
+        if not np.any(inside):
+            return None
+        tau, pos = tau[inside], pos[inside]
+        return Segment(self.t_s + tau, pos, np.full_like(tau, v), np.zeros_like(tau))
 
 
 def sac_settings_from_policy(policy) -> dict:

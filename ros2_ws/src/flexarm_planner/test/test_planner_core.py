@@ -83,15 +83,18 @@ def test_stale_inputs_hold_theta_d_and_report_error():
     _feed(c, 0.0)
     assert c.request_target(1.0, 0.0)[0]
     r1 = c.tick(0.0)
-    assert r1.level == OK and r1.segment.theta_d[-1] > r1.segment.theta_d[0]
+    i1 = r1.interval
+    assert r1.level == OK and i1.theta_d[-1] > i1.theta_d[0]
     c.on_joint_state(0.51, 0.0, 800.0, 0.1)  # tip and torque not refreshed
     r2 = c.tick(0.9)
     assert r2.level == ERROR and "tip_deflection" in r2.message and r2.state == "holding"
-    assert np.all(r2.segment.theta_d == pytest.approx(r1.segment.theta_d[-1]))
+    assert np.all(r2.segment.theta_d == pytest.approx(i1.theta_d[-1]))
     assert np.all(r2.segment.theta_d_dot == 0.0)
+    assert r2.stamp_s == 0.9 and r2.segment.t[0] == 0.0   # a new plan: stop here, from now
     _feed(c, 1.0)
-    r3 = c.tick(1.0)                          # fresh again: continues from where it held
-    assert r3.level == OK and r3.segment.theta_d[0] == pytest.approx(r1.segment.theta_d[-1])
+    r3 = c.tick(1.0)                          # fresh again: a new plan from where it held
+    assert r3.level == OK and r3.segment.theta_d[0] == pytest.approx(i1.theta_d[-1])
+    assert r3.stamp_s == 1.0
 
 
 def test_nonfinite_measurements_are_dropped_not_used():
@@ -130,13 +133,13 @@ def test_the_same_target_again_mid_move_does_not_restart_the_move():
     segs = []
     for k in range(1, 40):
         _feed(c, 0.1 * k, math.radians(10.0))
-        segs.append(c.tick(0.1 * k).segment)
+        segs.append(c.tick(0.1 * k).interval)
     v_before = segs[-1].theta_d_dot[-1]
     assert v_before > 0.0
     ok, msg = c.request_target(math.radians(60.0), 4.0)     # a client retrying
     assert ok and "already moving" in msg
     _feed(c, 4.0, math.radians(10.0))
-    nxt = c.tick(4.0).segment
+    nxt = c.tick(4.0).interval
     # the reference goes on: no re-plan from rest (velocity continues, no step)
     assert nxt.theta_d_dot[0] == pytest.approx(v_before, rel=0.05)
     assert nxt.theta_d[0] == pytest.approx(segs[-1].theta_d[-1], abs=1e-9)
