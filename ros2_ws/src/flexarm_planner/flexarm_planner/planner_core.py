@@ -81,8 +81,14 @@ class PlannerCore:
         self.stale_timeout_s = float(stale_timeout_s)
         self.dt_s = float(dt_s)
         self.n_points = int(n_points)
-        self.planner: Planner = make_planner(self.kind, params=params, policy=policy, shaper_mode=shaper_mode,
-                                             dt_s=dt_s, n_samples=n_points, theta_dot_max_rad_s=theta_dot_max_rad_s)
+        self._make_planner = lambda: make_planner(self.kind, params=params, policy=policy, shaper_mode=shaper_mode,
+                                                  dt_s=dt_s, n_samples=n_points,
+                                                  theta_dot_max_rad_s=theta_dot_max_rad_s)
+        self.planner: Planner = self._make_planner()
+        # Open-loop plans chain: a target that comes during a move is queued and starts,
+        # at rest, where the current plan ends (offsets on the chain's time base).
+        self._offset_s = 0.0
+        self._queued: Planner | None = None
         self.joint: _Sample | None = None    # (θ, θ̇, effort)
         self.tip: _Sample | None = None      # (ω(L), ω̇(L))
         self.torque: _Sample | None = None   # (τ,)
@@ -148,8 +154,18 @@ class PlannerCore:
             # The same target again (a client retrying): restarting the move would
             # re-plan from rest at the current θ_d, a velocity step of the reference.
             return True, f"already moving to {math.degrees(target):.2f} deg"
+        if self.moving and self.kind != "sac" and math.isfinite(self.plan_stamp_s) and not self._interrupted:
+            # An open-loop plan cannot be left mid-way without exciting the link: the new
+            # move follows on from the end of this one (replacing any queued move).
+            nxt = self._make_planner()
+            nxt.reset(self.planner.theta_T, target, self._observation())
+            self._queued = nxt
+            self.theta_T = target
+            return True, (f"move to {math.degrees(target):.2f} deg queued: starts when the move to "
+                          f"{math.degrees(self.planner.theta_T):.2f} deg ends")
         start = self.current_theta_d()
         self.planner.reset(start, target, self._observation())
+        self._offset_s, self._queued = 0.0, None
         self.theta_T = target
         self.moving = True
         self._interrupted = False
@@ -195,8 +211,9 @@ class PlannerCore:
             self.theta_hold = self.current_theta_d()
             if self.kind != "sac" and math.isfinite(self.plan_stamp_s):
                 # Where the reference is now (not at the last tick): no step back.
-                t_plan = min(max(float(now_s) - self.plan_stamp_s, 0.0), self.planner.total_duration_s)
-                self.theta_hold = float(self.planner.sample(np.array([t_plan]))[0][0])
+                t_local = float(now_s) - self.plan_stamp_s - self._offset_s
+                t_local = min(max(t_local, 0.0), self.planner.total_duration_s)
+                self.theta_hold = float(self.planner.sample(np.array([t_local]))[0][0])
             self._interrupted = True
             if self.kind == "sac":
                 self.planner.last_theta_d_dot = 0.0  # the hold stopped the reference
@@ -208,25 +225,36 @@ class PlannerCore:
             # After a hold mid-move the plan restarts from where θ_d stopped (a new plan).
             self._interrupted = False
             self.planner.reset(self.theta_hold, self.theta_T, self._observation())
-            self.plan_stamp_s = math.nan
+            self.plan_stamp_s, self._offset_s, self._queued = math.nan, 0.0, None
         if self.kind == "sac":
             return self._tick_sac(now_s)
         return self._tick_open_loop(now_s)
 
     def _tick_open_loop(self, now_s: float) -> TickResult:
-        """CPT / ZV / ZVD: the whole rest of the plan, on the plan's time base."""
+        """CPT / ZV / ZVD: the whole rest of the plan (and of a queued move), on the plan's
+        time base."""
         if not math.isfinite(self.plan_stamp_s):
-            self.plan_stamp_s, self.hold_t_s = float(now_s) + self.plan_lead_s, 0.0
+            self.plan_stamp_s, self.hold_t_s, self._offset_s = float(now_s) + self.plan_lead_s, 0.0, 0.0
         t_plan = max(float(now_s) - self.plan_stamp_s, 0.0)
         t0 = time.perf_counter()
         try:
-            seg = self.planner.knots_from(t_plan)
-            self.theta_hold = float(self.planner.sample(np.array([t_plan]))[0][0])
+            if self._queued is not None and t_plan >= self._offset_s + self.planner.total_duration_s:
+                self._offset_s += self.planner.total_duration_s
+                self.planner, self._queued = self._queued, None
+            t_local = t_plan - self._offset_s
+            seg = self._shifted(self.planner.knots_from(t_local), self._offset_s)
+            if self._queued is not None:
+                nxt = self._shifted(self._queued.knots_from(0.0), self._offset_s + self.planner.total_duration_s)
+                keep = nxt.t > seg.t[-1] + 1e-9
+                seg = Segment(*(np.concatenate([a, b[keep]]) for a, b in
+                                zip((seg.t, seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot),
+                                    (nxt.t, nxt.theta_d, nxt.theta_d_dot, nxt.theta_d_ddot))))
+            self.theta_hold = float(self.planner.sample(np.array([max(t_local, 0.0)]))[0][0])
         except PlannerError as exc:
             self._interrupted = True
             return self._hold(now_s, "holding", ERROR, f"{exc}: holding theta_d", new=True)
         self.latencies_s.append(time.perf_counter() - t0)
-        if t_plan >= self.planner.total_duration_s:
+        if self._queued is None and t_local >= self.planner.total_duration_s:
             self.moving = False
             # Later holds re-send the plan's last knot: the same curve, no new plan.
             self.theta_hold, self.hold_t_s = self.theta_T, float(seg.t[-1])
@@ -234,6 +262,10 @@ class PlannerCore:
                               self.plan_stamp_s, seg.t.size)
         return TickResult(seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg",
                           self.plan_stamp_s, seg.t.size)
+
+    @staticmethod
+    def _shifted(seg: Segment, offset_s: float) -> Segment:
+        return Segment(seg.t + offset_s, seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot)
 
     def _tick_sac(self, now_s: float) -> TickResult:
         """SAC: this interval's decision plus the continuation of its command."""

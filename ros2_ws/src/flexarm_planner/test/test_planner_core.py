@@ -130,16 +130,18 @@ def test_the_same_target_again_mid_move_does_not_restart_the_move():
     _feed(c, 0.0, math.radians(10.0))
     ok, _ = c.request_target(math.radians(60.0), 0.0)
     assert ok
-    segs = []
+    res = []
     for k in range(1, 40):
         _feed(c, 0.1 * k, math.radians(10.0))
-        segs.append(c.tick(0.1 * k).interval)
-    v_before = segs[-1].theta_d_dot[-1]
-    assert v_before > 0.0
+        res.append(c.tick(0.1 * k))
     ok, msg = c.request_target(math.radians(60.0), 4.0)     # a client retrying
     assert ok and "already moving" in msg
     _feed(c, 4.0, math.radians(10.0))
-    nxt = c.tick(4.0).interval
-    # the reference goes on: no re-plan from rest (velocity continues, no step)
-    assert nxt.theta_d_dot[0] == pytest.approx(v_before, rel=0.05)
-    assert nxt.theta_d[0] == pytest.approx(segs[-1].theta_d[-1], abs=1e-9)
+    nxt = c.tick(4.0)
+    # the plan goes on: same time base, and its knots are the old plan's (no re-plan from rest)
+    assert nxt.stamp_s == res[-1].stamp_s == res[0].stamp_s
+    old = res[-1].segment
+    common = np.isin(np.round(old.t, 9), np.round(nxt.segment.t, 9))
+    assert common.sum() > 10
+    assert np.allclose(old.theta_d[common], nxt.segment.theta_d[np.isin(np.round(nxt.segment.t, 9),
+                                                                         np.round(old.t, 9))])

@@ -22,8 +22,9 @@ DT = 1e-3
 THETA0, THETA_T = math.radians(10.0), math.radians(40.0)
 
 
-def _messages(core: PlannerCore, t_end: float, theta_of_t=None):
+def _messages(core: PlannerCore, t_end: float, theta_of_t=None, targets=None):
     """Tick the planner at 10 Hz until t_end: [(publish time, stamp, t, p, v, a)]."""
+    targets = {1: THETA_T} if targets is None else targets
     out = []
     for k in range(int(round(t_end / 0.1))):
         now = 0.1 * k
@@ -31,8 +32,8 @@ def _messages(core: PlannerCore, t_end: float, theta_of_t=None):
         core.on_joint_state(th, 0.0, 800.0, now)
         core.on_tip_deflection(-0.08, 0.0, now)
         core.on_torque(800.0, now)
-        if k == 1:
-            assert core.request_target(THETA_T, now)[0]
+        if k in targets:
+            assert core.request_target(targets[k], now)[0]
         r = core.tick(now)
         s = r.segment
         out.append((now, r.stamp_s, s.t.copy(), s.theta_d.copy(), s.theta_d_dot.copy(), s.theta_d_ddot.copy()))
@@ -131,3 +132,22 @@ def test_sac_decisions_late_lost_duplicated_stay_close_and_smooth():
     # the last one; with delays up to 300 ms and 20 % loss, and commands sweeping +-5 deg/s
     # every 4 s (far harder than a trained policy), the reference stays within 1.5 deg.
     assert math.degrees(worst) < 1.5
+
+
+def test_a_target_during_an_open_loop_move_follows_on_at_rest_without_a_blend():
+    from flexarm_planner.planners import make_planner
+    theta_2 = math.radians(25.0)
+    core = PlannerCore("zvd", params=P, stale_timeout_s=0.5)
+    msgs = _messages(core, 20.0, targets={1: THETA_T, 30: theta_2})
+    assert len({m[1] for m in msgs[1:]}) == 1          # one plan: the second move is chained onto it
+    ref, _ = _reference(_deliver(msgs, np.random.default_rng(5)), 20.0)
+    first, second = (make_planner("zvd", params=P) for _ in range(2))
+    first.reset(THETA0, THETA_T)
+    second.reset(THETA_T, theta_2)
+    stamp, T1 = msgs[1][1], first.total_duration_s
+    t = np.arange(ref.shape[0]) * DT
+    plan = np.where(t - stamp < T1, first.sample(np.maximum(t - stamp, 0.0))[0],
+                    second.sample(np.maximum(t - stamp - T1, 0.0))[0])
+    assert np.abs(ref[:, 0] - plan).max() < 1e-8
+    assert np.abs(ref[:, 2]).max() <= 1.05 * max(np.abs(first.sample(t)[2]).max(), np.abs(second.sample(t)[2]).max())
+    assert ref[-1, 0] == pytest.approx(theta_2, abs=1e-9)

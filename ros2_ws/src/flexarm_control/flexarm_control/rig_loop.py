@@ -1,0 +1,204 @@
+"""The deployed loop, in one process: what `flexarm evaluate`, `reproduce`, the
+uncertainty table and the parity benchmark run.
+
+Per 1 ms tick, exactly the graph's path without DDS:
+
+    PlantCore.sample   sensor frames on the wire (encoder counts, load-cell force,
+                       tracker line): the simulator's noise and quantisation
+    drivers' decoding  flexarm_driver.wire decoders; effort = r(θ)·F (can_sensors);
+                       ω(L) from the tracker point and θ (tracker_bridge)
+    ControllerCore     the node's core with its config (estimator, interpolator,
+                       safety, force loop), one cycle per encoder sample
+                       (lock-step ``loop_mode: sensor``)
+    command frame      encode_torque / encode_valve → PlantCore.on_command_frame
+    PlantCore.advance  one step with what the drive holds
+
+and at 10 Hz a planner core (:class:`flexarm_planner.planner_core.PlannerCore`,
+or anything with its ``on_*``/``tick``/``request_target`` interface) whose
+plans reach the controller after ``transport_delay_s``, as messages do.
+
+Delays (``LoopDelays``) default to what the lock-step graph has: the controller
+acts on tick k's encoder sample within tick k (the plant waits for the
+command), the tracker's ω(L) reaches it one tick later (the bridge waits for
+θ at the line's stamp), a plan a few ms after its tick.
+"""
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+
+import numpy as np
+
+from flexarm_driver.wire import (WireConfig, WireFormatError, decode_encoder, decode_load_cell,
+                                 decode_tracker_line, encode_torque, encode_valve)
+from flexarm_model import ArmParams
+from flexarm_model.linkage import moment_arm
+
+from .core import ControllerConfig, ControllerCore
+
+
+def tip_deflection(x: float, y: float, theta: float) -> float:
+    """ω(L) of a tip at (x, y) in base_link for hub angle θ (tracker_bridge's formula)."""
+    from flexarm_driver.tracker_bridge import tip_deflection as bridge
+    return bridge(x, y, theta)[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopDelays:
+    tip_ticks: int = 1              # tracker ω(L): ticks between its sample and the controller using it
+    transport_delay_s: float = 2e-3  # planner tick → controller (/desired_trajectory over DDS)
+    planner_input_ticks: int = 1    # planner sees measurements this many ticks old
+
+
+@dataclasses.dataclass
+class LoopResult:
+    t: np.ndarray
+    theta: np.ndarray          # true θ [rad]
+    theta_dot: np.ndarray
+    theta_d: np.ndarray        # controller reference (θ when not armed)
+    theta_T: np.ndarray        # the active target [rad] (nan before the first)
+    tip_deflection: np.ndarray        # true ω(L) [m]
+    tip_deflection_rate: np.ndarray   # true ω̇(L) [m/s]
+    torque: np.ndarray         # commanded τ [N m]
+    armed: np.ndarray
+    tip_estimate: np.ndarray   # controller's ω̂(L)
+    planner_states: list       # (t, state) whenever the planner's state changed
+
+    @property
+    def e(self):
+        return self.theta_d - self.theta
+
+    def rmse_deg(self, mask=None) -> float:
+        e = self.e if mask is None else self.e[mask]
+        return math.degrees(float(np.sqrt(np.mean(e * e))))
+
+
+class RigLoop:
+    """One simulated rig: plant + drivers' decoding + controller core (+ a planner core)."""
+
+    def __init__(self, plant, controller_params: ArmParams, config: ControllerConfig,
+                 planner=None, delays: LoopDelays = LoopDelays()):
+        self.plant = plant                  # flexarm_sim.plant.PlantCore
+        self.wire: WireConfig = plant.wire
+        self.ctrl = ControllerCore(controller_params, config)
+        if plant.actuator != config.actuation:
+            raise ValueError(f"plant actuator {plant.actuator!r} does not match the controller's actuation "
+                             f"{config.actuation!r}")
+        self.planner = planner
+        self.delays = delays
+        self.dt = plant.dt
+        self._counter = 0
+        self._force = None
+        self._tips = collections.deque()
+        self._plans = collections.deque()   # (arrival time, stamp, t, p, v, a)
+        self._k = 0
+        self.theta_T = math.nan
+
+    # ----------------------------------------------------------------- driver side
+    def _decode(self, frames, line, t):
+        w = self.wire
+        joint = None
+        for can_id, data in frames:
+            try:
+                if can_id == w.load_cell_id:
+                    s = decode_load_cell(can_id, data, w)
+                    self._force = s.force if (s.valid and not s.saturated) else None
+                elif can_id == w.encoder_id:
+                    s = decode_encoder(can_id, data, w)
+                    if s.valid and not s.saturated:
+                        joint = (s.theta, s.theta_dot)
+            except WireFormatError:
+                pass  # counted by the drivers; here a lost sample
+        tip = None
+        if line is not None and joint is not None:
+            try:
+                ts = decode_tracker_line(line)
+                if ts.beam_ok:
+                    tip = tip_deflection(ts.x, ts.y, joint[0])
+            except WireFormatError:
+                pass
+        return joint, tip
+
+    def _send(self, out, t):
+        self._counter = (self._counter + 1) & 0x0F
+        w = self.wire
+        if self.plant.actuator == "hydraulic":
+            data = encode_valve(out.valve if out.armed else 0.0, self._counter, out.armed, w)
+            self.plant.on_command_frame(w.valve_id, data, t)
+        else:
+            data = encode_torque(out.tau, self._counter, True, w)
+            self.plant.on_command_frame(w.torque_id, data, t)
+
+    # ----------------------------------------------------------------- the run
+    def run(self, duration_s: float, targets=(), record: bool = True) -> LoopResult:
+        """Run ``duration_s``; ``targets``: [(t [s], θ_T [rad]), ...] sent to the planner."""
+        n = int(round(duration_s / self.dt))
+        targets = sorted(targets)
+        ti = 0
+        keys = ("t", "theta", "theta_dot", "theta_d", "theta_T", "w", "wd", "tau", "armed", "we")
+        rec = {k: np.full(n, np.nan) for k in keys}
+        sub = int(round(0.1 / self.dt))
+        states = []
+        last_state = None
+        hist = collections.deque(maxlen=self.delays.planner_input_ticks + 1)
+        for i in range(n):
+            k = self._k
+            t = k * self.dt
+            frames, line, truth = self.plant.sample(t)
+            joint, tip = self._decode(frames, line, t)
+            effort = None
+            if joint is not None and self._force is not None:
+                effort = float(moment_arm(joint[0], self.plant.geometry)) * self._force
+            self._tips.append((tip, t))
+            tip_in = None
+            if len(self._tips) > self.delays.tip_ticks:
+                w, tw = self._tips.popleft()
+                tip_in = (w, tw) if w is not None else None
+            # Keep the newest tip the controller has (as the node does), through beam losses.
+            if tip_in is not None:
+                self._tip_latest = tip_in
+            tip_for_ctrl = getattr(self, "_tip_latest", None)
+            if self.planner is not None:
+                hist.append((joint, effort, tip_in, t))
+                while ti < len(targets) and targets[ti][0] <= t:
+                    self.theta_T = float(targets[ti][1])
+                    self.planner.request_target(self.theta_T, t)
+                    ti += 1
+                old = hist[0]
+                if old[2] is not None:
+                    self.planner.on_tip_deflection(old[2][0], None, old[3])
+                if k % sub == 0:
+                    if old[0] is not None:
+                        self.planner.on_joint_state(old[0][0], old[0][1], old[1] if old[1] is not None else math.nan,
+                                                    old[3])
+                    self.planner.on_torque(self.ctrl.tau_cmd, t)
+                    res = self.planner.tick(t)
+                    if res.state != last_state:
+                        states.append((t, res.state))
+                        last_state = res.state
+                    if res.segment is not None:
+                        s = res.segment
+                        self._plans.append((t + self.delays.transport_delay_s, res.stamp_s, s.t, s.theta_d,
+                                            s.theta_d_dot, s.theta_d_ddot))
+            while self._plans and self._plans[0][0] <= t + 1e-12:
+                _, stamp, tt, p, v, a = self._plans.popleft()
+                self.ctrl.set_trajectory(stamp, tt, p, v, a, now=t)
+            j = (joint[0], joint[1], effort, t, t) if joint is not None else None
+            out = self.ctrl.step(t, j, tip_for_ctrl, False, joint is not None)
+            self._send(out, t)
+            self.plant.advance(t)
+            self._k += 1
+            if record:
+                rec["t"][i] = t
+                rec["theta"][i] = truth.theta
+                rec["theta_dot"][i] = truth.theta_dot
+                rec["theta_d"][i] = out.theta_d if out.armed else truth.theta
+                rec["theta_T"][i] = self.theta_T
+                rec["w"][i] = truth.tip_deflection
+                rec["wd"][i] = truth.tip_deflection_rate
+                rec["tau"][i] = out.tau
+                rec["armed"][i] = out.armed
+                rec["we"][i] = out.estimate.tip_deflection if out.estimate is not None else math.nan
+        return LoopResult(rec["t"], rec["theta"], rec["theta_dot"], rec["theta_d"], rec["theta_T"], rec["w"],
+                          rec["wd"], rec["tau"], rec["armed"].astype(bool), rec["we"], states)
