@@ -74,6 +74,26 @@ class LoopResult:
         return math.degrees(float(np.sqrt(np.mean(e * e))))
 
 
+def make_rig_loop(plant_params: ArmParams, controller_params: ArmParams, config: ControllerConfig,
+                  planner=None, theta0: float = 0.0, seed: int = 0, n_modes: int = 4, noise=None,
+                  delays: LoopDelays = LoopDelays(), geometry=None, wire: WireConfig | None = None) -> "RigLoop":
+    """A RigLoop on the simulator's plant (:class:`flexarm_sim.plant.PlantCore`) with the rig's
+    wire format and linkage; ``noise=None``: the simulator's sensor noise, ``"ideal"``: none
+    (the paper's ideal sensing; the encoder's counts remain)."""
+    from flexarm_model import linkage
+    from flexarm_sim.plant import PlantCore, SensorNoise
+
+    if noise is None:
+        noise = SensorNoise()
+    elif noise == "ideal":
+        noise = SensorNoise(encoder=0.0, encoder_velocity=0.0, force=0.0, tracker=0.0)
+    if geometry is None:
+        geometry = linkage.DEFAULT_GEOMETRY if config.linkage_kind == "triangle" else linkage.PAPER_GEOMETRY
+    plant = PlantCore(plant_params, actuator=config.actuation, dt=config.dt, n_modes=n_modes, theta0=theta0,
+                      geometry=geometry, wire=wire or WireConfig(), noise=noise, seed=seed)
+    return RigLoop(plant, controller_params, config, planner, delays)
+
+
 class RigLoop:
     """One simulated rig: plant + drivers' decoding + controller core (+ a planner core)."""
 

@@ -3,14 +3,15 @@
     flexarm evaluate [--policy STEM] [--seed 2024] [--n-random 4] [--out docs/results]
 
 Combinations: PID+CPT, PDE+CPT, PDE+ZV, PDE+ZVD, PDE+SAC. Moves: 10°→80°
-(raise), 80°→10° (lower) and ``--n-random`` random pairs (≥ 10° apart),
-each on the nominal plant and on a plant whose L, M, I_m, ρ (ρA), E (EI) are
-perturbed by seeded uniform ±10 % factors (the controllers keep the nominal
-values). Simulation in-process, all arms of a controller batched in one
-:class:`~flexarm_planner.closed_loop.BatchClosedLoop`; ideal sensing (the
-paper's simulation setting). Each run lasts the CPT duration 1.5·|Δ|/θ̇_max
-plus ``--settle-s`` for every planner, so all planners of a move are
-judged on the same window.
+(raise), 80°→10° (lower) and ``--n-random`` random pairs (≥ 10° apart), or
+``--pairs``, each on the nominal plant and on a plant whose L, M, I_m, ρ (ρA),
+E (EI) are perturbed by seeded uniform ±10 % factors (the controllers keep the
+nominal values). Every run is the deployed loop in one process
+(:mod:`flexarm_control.rig_loop`: plant on the wire, the drivers' decoding,
+ControllerCore, PlannerCore), configured as the graph ``sim_full_lockstep``
+(``--profile paper``: the paper's printed gains and ideal sensing). Each run
+lasts the plan lead plus the CPT duration 1.5·|Δ|/θ̇_max plus ``--settle-s``
+for every planner, so all planners of a move are judged on the same window.
 
 Metrics from :mod:`flexarm_model.metrics` (one definition for evaluate,
 analyze and reproduce): RMSE of ω̇(L) raw and dynamic (minus the static-sag
@@ -34,9 +35,9 @@ import numpy as np
 from flexarm_model import ArmParams, load_params
 from flexarm_model import metrics as fm
 
-from .closed_loop import BatchClosedLoop
 from .env import RANDOMISED
-from .planners import Observation, cubic_duration_s, make_planner
+from .planner_core import PlannerCore
+from .planners import cubic_duration_s, static_tip_gain
 
 COMBOS = (("pid", "cpt"), ("pde", "cpt"), ("pde", "zv"), ("pde", "zvd"), ("pde", "sac"))
 
@@ -52,9 +53,26 @@ class Case:
     factors: dict
 
 
-def build_cases(nominal: ArmParams, seed: int, n_random: int, fraction: float = 0.1) -> list[Case]:
+def _parse_pairs(text: str) -> list[tuple[float, float]]:
+    out = []
+    for item in text.split(","):
+        a, b = (float(x) for x in item.split(":"))
+        if not (0.0 <= a <= 90.0 and 0.0 <= b <= 90.0 and a != b):
+            raise ValueError(f"{item!r}: two different angles in [0, 90] deg")
+        out.append((a, b))
+    return out
+
+
+def build_cases(nominal: ArmParams, seed: int, n_random: int, fraction: float = 0.1,
+                pairs: list[tuple[float, float]] | None = None) -> list[Case]:
     rng = np.random.default_rng(seed)
-    pairs = [("raise 10->80", "raise", 10.0, 80.0), ("lower 80->10", "lower", 80.0, 10.0)]
+    if pairs is not None:
+        named = [(f"{'raise' if b > a else 'lower'} {a:g}->{b:g}", "raise" if b > a else "lower", a, b)
+                 for a, b in pairs]
+        n_random = 0
+    else:
+        named = [("raise 10->80", "raise", 10.0, 80.0), ("lower 80->10", "lower", 80.0, 10.0)]
+    pairs = named
     for k in range(n_random):
         while True:
             a, b = rng.uniform(0.0, 90.0, size=2)
@@ -70,45 +88,61 @@ def build_cases(nominal: ArmParams, seed: int, n_random: int, fraction: float = 
     return cases
 
 
-def simulate(controller: str, planners: list[str], cases: list[Case], nominal: ArmParams, policy,
-             n_modes: int, settle_s: float, plant_dt_s: float = 1e-3) -> list[dict]:
-    """Run every (planner, case) pair under one controller, batched. Returns per-run logs."""
-    arms = [(pk, c) for pk in planners for c in cases]
-    loop = BatchClosedLoop([c.params for _, c in arms], nominal, controller=controller, n_modes=n_modes,
-                           dt_s=plant_dt_s)
-    B = len(arms)
-    loop.reset_all(np.array([c.theta0 for _, c in arms]))
-    sub = int(round(0.1 / plant_dt_s))
-    objs = [make_planner(pk, params=nominal, policy=policy, n_samples=sub) for pk, _ in arms]
-    horizons = np.array([cubic_duration_s(c.theta_T - c.theta0) + settle_s for _, c in arms])
-    n_int = int(math.ceil(horizons.max() / 0.1))
-    keys = ("theta", "theta_dot", "tip_deflection", "tip_deflection_rate", "torque")
-    logs = {k: np.empty((B, n_int * sub), dtype=np.float64) for k in keys + ("theta_d",)}
-    o = loop.outputs()
-    for i, (pl, (_, c)) in enumerate(zip(objs, arms)):
-        pl.reset(c.theta0, c.theta_T, Observation(o.theta[i], o.theta_dot[i], loop.tau[i], o.tip_deflection[i],
-                                                  o.tip_deflection_rate[i]))
-    td = np.empty((B, sub))
-    tdd = np.empty((B, sub))
-    tddd = np.empty((B, sub))
-    for k in range(n_int):
-        o = loop.outputs()
-        for i, pl in enumerate(objs):
-            seg = pl.step(Observation(o.theta[i], o.theta_dot[i], loop.tau[i], o.tip_deflection[i],
-                                      o.tip_deflection_rate[i]))
-            td[i], tdd[i], tddd[i] = seg.theta_d[:-1], seg.theta_d_dot[:-1], seg.theta_d_ddot[:-1]
-        r = loop.advance(td, tdd, tddd, record=True)
-        sl = slice(k * sub, (k + 1) * sub)
-        for key in keys:
-            logs[key][:, sl] = r["logs"][key]
-        logs["theta_d"][:, sl] = td
-    gains = loop.static_tip_gain()
-    runs = []
-    for i, (pk, c) in enumerate(arms):
-        n = int(round(horizons[i] / plant_dt_s))
-        runs.append({"controller": controller, "planner": pk, "case": c, "static_gain": float(gains[i]),
-                     "t": np.arange(n) * plant_dt_s, **{k: logs[k][i, :n].copy() for k in logs}})
-    return runs
+#: The target is sent this long after the start (the arm at rest, the controller armed).
+TARGET_AT_S = 0.5
+
+
+def run_case(controller: str, planner: str, case: Case, nominal: ArmParams, settle_s: float,
+             profile: str | None = None, policy=None, n_modes: int = 4, seed: int = 0) -> dict:
+    """One move in the unified loop (:mod:`flexarm_control.rig_loop`): the plant on the wire,
+    the drivers' decoding, ControllerCore and PlannerCore with the graph's configuration
+    (``profile``: see :func:`loop_configs`). Returns the run's logs."""
+    from flexarm_control.rig_loop import make_rig_loop
+
+    ctrl_cfg, planner_kw, noise = loop_configs(controller, profile)
+    core = PlannerCore(planner, params=nominal, policy=policy, **planner_kw)
+    loop = make_rig_loop(case.params, nominal, ctrl_cfg, core, theta0=case.theta0, seed=seed,
+                         n_modes=n_modes, noise=noise)
+    horizon = TARGET_AT_S + core.plan_lead_s + cubic_duration_s(case.theta_T - case.theta0) + settle_s
+    r = loop.run(horizon, targets=[(TARGET_AT_S, case.theta_T)])
+    return {"controller": controller, "planner": planner, "case": case,
+            "static_gain": static_tip_gain(case.params, n_modes), "t": r.t, "theta": r.theta,
+            "theta_dot": r.theta_dot, "theta_d": r.theta_d, "theta_T": r.theta_T,
+            "tip_deflection": r.tip_deflection, "tip_deflection_rate": r.tip_deflection_rate,
+            "torque": r.torque, "armed_all": bool(r.armed.all())}
+
+
+def loop_configs(controller: str, profile: str | None = None):
+    """(ControllerConfig, PlannerCore keyword arguments, sensor noise) the graph runs.
+
+    ``profile`` None: the lock-step simulated rig (graph ``sim_full_lockstep``, what the
+    demo runs); ``"paper"``: the paper's printed gains and ideal sensing (its tables)."""
+    from flexarm_control.config import controller_config
+    from .config import planner_config
+
+    ctrl = controller_config(law=controller, profile=profile)
+    return ctrl, planner_config(profile=profile), ("ideal" if profile == "paper" else None)
+
+
+def _run_job(job):
+    controller, planner, case, nominal, settle_s, profile, policy_stem, backend, n_modes = job
+    policy = None
+    if planner == "sac":
+        from .policy import load_policy
+        policy = load_policy(policy_stem, backend)
+    return run_metrics(run_case(controller, planner, case, nominal, settle_s, profile, policy, n_modes))
+
+
+def simulate(combos, cases: list[Case], nominal: ArmParams, settle_s: float, profile: str | None = None,
+             policy_stem=None, backend: str = "auto", n_modes: int = 4, jobs: int = 1) -> list[dict]:
+    """Metrics rows for every (controller, planner) × case, ``jobs`` processes at once."""
+    work = [(c, p, case, nominal, settle_s, profile, policy_stem, backend, n_modes)
+            for c, p in combos for case in cases]
+    if jobs <= 1:
+        return [_run_job(w) for w in work]
+    import multiprocessing as mp
+    with mp.get_context("spawn").Pool(jobs) as pool:
+        return pool.map(_run_job, work, chunksize=1)
 
 
 def static_model(gain: float):
@@ -122,7 +156,7 @@ def static_model(gain: float):
 def run_metrics(run: dict) -> dict:
     c: Case = run["case"]
     m = fm.compute_metrics(run["t"], run["theta"], theta_dot=run["theta_dot"], theta_d=run["theta_d"],
-                           theta_T=np.full(run["t"].size, c.theta_T), tip_deflection=run["tip_deflection"],
+                           theta_T=run["theta_T"], tip_deflection=run["tip_deflection"],
                            tip_deflection_rate=run["tip_deflection_rate"], torque=run["torque"],
                            static_tip_deflection=static_model(run["static_gain"]))
     mv = m.moves[0] if m.moves else None
@@ -138,7 +172,7 @@ def run_metrics(run: dict) -> dict:
         "motion_end_s": mv.motion_end_time if mv else float("nan"),
         "final_error_deg": mv.final_error_deg if mv else float("nan"),
         "tracking_rmse_deg": m.tracking_rmse_deg, "peak_torque_N_m": m.peak_torque,
-        "hub_work_J": m.hub_work_abs,
+        "hub_work_J": m.hub_work_abs, "armed_all": run.get("armed_all", True),
     }
 
 
@@ -205,9 +239,12 @@ def write_outputs(rows, summary, out_dir: Path, command: str, meta: dict, note: 
     ok, vtext = verdict(rows)
     L = [f"# Planner × controller evaluation (simulation)", "",
          f"Produced by: `{command}`", "",
-         f"Plant: flexarm_model, {meta['n_modes']} clamped–tip-mass modes, 1 kHz, ideal torque and ideal sensing; "
-         f"{meta['n_cases']} moves ({meta['n_moves']} angle pairs, each nominal and ±10 % perturbed, seed "
-         f"{meta['seed']}); window per move = CPT duration + {meta['settle_s']:g} s. SAC policy: "
+         f"Loop: the deployed loop in one process (`flexarm_control.rig_loop`: the simulated plant, "
+         f"{meta['n_modes']} modes, on the wire with {meta['sensing']}; the drivers' decoding; ControllerCore "
+         f"and PlannerCore with the configuration of {meta['config']}; lock-step delays). "
+         f"{meta['n_cases']} moves ({meta['n_moves']} angle pairs, each nominal and ±10 % perturbed plant, seed "
+         f"{meta['seed']}); target at {TARGET_AT_S:g} s, window = plan lead + CPT duration + "
+         f"{meta['settle_s']:g} s. SAC policy: "
          f"`{meta['policy']}` ({meta['policy_info']}). Wall time {meta['wall_s']:.0f} s.", "",
          "Vibration columns: *dyn* = ω(L) minus the static sag at the current θ (and its rate), "
          "*raw* = ω̇(L) as simulated (contains the ≈ mm/s static-sag rate of any move). "
@@ -256,13 +293,20 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--combos", default="all",
                     help="comma list, e.g. pde+cpt,pde+sac (default: all five)")
     ap.add_argument("--note", default="", help="text for the note section (or @file)")
+    ap.add_argument("--profile", default=None, choices=("paper",),
+                    help="default: the graph the demo runs (sim_full_lockstep); paper: its printed gains, "
+                         "ideal sensing")
+    ap.add_argument("--pairs", default="", help="angle pairs instead of the default moves, e.g. 10:80,80:10 "
+                                                 "(deg; each also perturbed)")
+    ap.add_argument("--jobs", type=int, default=2, help="processes (these machines have 2 cores)")
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.n_random < 0 or not (args.settle_s > 0) or args.n_modes < 1:
-        print("flexarm evaluate: --n-random >= 0, --settle-s > 0, --n-modes >= 1 required", file=sys.stderr)
+    if args.n_random < 0 or not (args.settle_s > 0) or args.n_modes < 1 or args.jobs < 1:
+        print("flexarm evaluate: --n-random >= 0, --settle-s > 0, --n-modes >= 1, --jobs >= 1 required",
+              file=sys.stderr)
         return 2
     combos = list(COMBOS) if args.combos == "all" else [tuple(c.strip().lower().split("+")) for c in
                                                          args.combos.split(",")]
@@ -272,7 +316,12 @@ def main(argv: list[str] | None = None) -> int:
                   f"{', '.join('+'.join(x) for x in COMBOS)}", file=sys.stderr)
             return 2
     nominal = load_params(args.params)
-    cases = build_cases(nominal, args.seed, args.n_random)
+    try:
+        pairs = _parse_pairs(args.pairs) if args.pairs else None
+    except ValueError as exc:
+        print(f"flexarm evaluate: --pairs: {exc}", file=sys.stderr)
+        return 2
+    cases = build_cases(nominal, args.seed, args.n_random, pairs=pairs)
     policy, policy_info, policy_name = None, "not used", "-"
     if any(p == "sac" for _, p in combos):
         from .policy import PolicyLoadError, default_policy_stem, load_metadata, load_policy
@@ -287,15 +336,9 @@ def main(argv: list[str] | None = None) -> int:
         policy_info = (f"{policy.backend}, {meta.get('total_timesteps', '?')} training steps, seed "
                        f"{meta.get('seed', '?')}, commit {meta.get('commit', '?')}")
     t0 = time.monotonic()
-    rows = []
-    for ctrl in ("pid", "pde"):
-        pks = [p for c, p in combos if c == ctrl]
-        if not pks:
-            continue
-        for run in simulate(ctrl, pks, cases, nominal, policy, args.n_modes, args.settle_s):
-            rows.append(run_metrics(run))
-        print(f"flexarm evaluate: {ctrl.upper()} with {', '.join(pks)} done ({time.monotonic() - t0:.0f} s)",
-              file=sys.stderr)
+    rows = simulate(combos, cases, nominal, args.settle_s, args.profile, policy_name if policy else None,
+                    args.backend, args.n_modes, args.jobs)
+    print(f"flexarm evaluate: {len(rows)} runs done ({time.monotonic() - t0:.0f} s)", file=sys.stderr)
     summary = summarise(rows)
     note = args.note
     if note.startswith("@"):
@@ -308,6 +351,9 @@ def main(argv: list[str] | None = None) -> int:
     command = "flexarm evaluate " + " ".join(keep)
     meta = {"n_modes": args.n_modes, "n_cases": len(cases), "n_moves": len(cases) // 2, "seed": args.seed,
             "settle_s": args.settle_s, "policy": policy_name, "policy_info": policy_info,
+            "sensing": "ideal sensing" if args.profile == "paper" else "the simulator's sensor noise",
+            "config": ("the paper's printed gains (profile paper)" if args.profile == "paper"
+                       else "graph sim_full_lockstep (what `flexarm demo` runs)"),
             "wall_s": time.monotonic() - t0}
     write_outputs(rows, summary, args.out, command.strip(), meta, note)
     for s in summary:
