@@ -22,7 +22,7 @@ import numpy as np
 
 from flexarm_control.core import ControllerConfig
 from flexarm_control.laws import PDEGains
-from flexarm_control.sim_loop import SensorModel, cpt_up_down, run_move
+from flexarm_control.sim_loop import cpt_up_down, run_move
 from flexarm_model.params import load_params
 
 
@@ -44,7 +44,7 @@ def main():
         t0 = time.perf_counter()
         r = run_move(p, p, ControllerConfig(estimator=est, estimator_options=opts,
                                             gains=PDEGains(12000.0, 3000.0, 0.5)), sched, T,
-                     math.radians(10), SensorModel(beam_loss=(loss,)))
+                     math.radians(10), beam_loss=(loss,))
         m = (r.t >= loss[0]) & (r.t < loss[1])
         d = {
             "tracking_rmse_deg": r.rmse_deg(),
@@ -65,7 +65,7 @@ def main():
     for kind, (est, opts) in variants.items():
         r = run_move(p, wrong, ControllerConfig(estimator=est, estimator_options=opts,
                                                 gains=PDEGains(12000.0, 3000.0, 0.5)), sched, T,
-                     math.radians(10), SensorModel())
+                     math.radians(10))
         out["runs"][kind]["tracking_rmse_deg_model_minus20pct"] = r.rmse_deg()
         out["runs"][kind]["stayed_armed_model_minus20pct"] = bool(r.armed.all())
         print(kind, "-20 % model: RMSE", r.rmse_deg(), "armed", bool(r.armed.all()), flush=True)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from flexarm_control.core import ControllerConfig
 from flexarm_control.laws import PDEGains
-from flexarm_control.sim_loop import SensorModel, cpt_up_down, run_move
+from flexarm_control.sim_loop import cpt_up_down, run_move
 from flexarm_control.uncertainty import PAPER_RIG_RMSE_DEG as PAPER, PARAMS, scaled
 from flexarm_model.params import load_params
 
@@ -51,7 +51,7 @@ def main():
         res["joint"][name] = {}
         for lv in LEVELS:
             cp = scaled(p, PARAMS, 1 + lv / 100)
-            r = run_move(p, cp, cfg, sched, T, math.radians(10), SensorModel())
+            r = run_move(p, cp, cfg, sched, T, math.radians(10))
             res["joint"][name][lv] = {"rmse_deg": r.rmse_deg(), "armed_all": bool(r.armed.all()),
                                       "max_err_deg": math.degrees(float(abs(r.e).max()))}
             print(f"{name:38s} all {lv:+4d} %: RMSE {r.rmse_deg():.4f} deg (paper {PAPER[lv]:.4f})", flush=True)
@@ -63,7 +63,7 @@ def main():
                 if lv == 0:
                     res["single"][w][lv] = res["joint"]["shipped (K_p=12000, K_d=3000)"][0]
                     continue
-                r = run_move(p, scaled(p, (w,), 1 + lv / 100), cfg, sched, T, math.radians(10), SensorModel())
+                r = run_move(p, scaled(p, (w,), 1 + lv / 100), cfg, sched, T, math.radians(10))
                 res["single"][w][lv] = {"rmse_deg": r.rmse_deg(), "armed_all": bool(r.armed.all()),
                                         "max_err_deg": math.degrees(float(abs(r.e).max()))}
                 print(f"shipped, {w} {lv:+4d} %: RMSE {r.rmse_deg():.4f} deg", flush=True)

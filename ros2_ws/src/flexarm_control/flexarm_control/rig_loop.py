@@ -47,6 +47,7 @@ def tip_deflection(x: float, y: float, theta: float) -> float:
 @dataclasses.dataclass(frozen=True)
 class LoopDelays:
     tip_ticks: int = 1              # tracker ω(L): ticks between its sample and the controller using it
+    command_ticks: int = 0          # extra ticks between the command and the drive (0 in lock-step)
     transport_delay_s: float = 2e-3  # planner tick → controller (/desired_trajectory over DDS)
     planner_input_ticks: int = 1    # planner sees measurements this many ticks old
 
@@ -64,6 +65,40 @@ class LoopResult:
     armed: np.ndarray
     tip_estimate: np.ndarray   # controller's ω̂(L)
     planner_states: list       # (t, state) whenever the planner's state changed
+    root_moment: np.ndarray = None            # true EI ω''(0) [N m]
+    root_moment_estimate: np.ndarray = None
+    tip_rate_estimate: np.ndarray = None
+    predicting: np.ndarray = None             # estimator without tracker data
+    valve: np.ndarray = None                  # spool command
+
+    # The names of the schedule-driven loop's results (flexarm_control.sim_loop).
+    @property
+    def tau(self):
+        return self.torque
+
+    @property
+    def tip_true(self):
+        return self.tip_deflection
+
+    @property
+    def tip_est(self):
+        return self.tip_estimate
+
+    @property
+    def root_moment_true(self):
+        return self.root_moment
+
+    @property
+    def root_moment_est(self):
+        return self.root_moment_estimate
+
+    @property
+    def tip_rate_true(self):
+        return self.tip_deflection_rate
+
+    @property
+    def tip_rate_est(self):
+        return self.tip_rate_estimate
 
     @property
     def e(self):
@@ -76,7 +111,8 @@ class LoopResult:
 
 def make_rig_loop(plant_params: ArmParams, controller_params: ArmParams, config: ControllerConfig,
                   planner=None, theta0: float = 0.0, seed: int = 0, n_modes: int = 4, noise=None,
-                  delays: LoopDelays = LoopDelays(), geometry=None, wire: WireConfig | None = None) -> "RigLoop":
+                  delays: LoopDelays = LoopDelays(), geometry=None, wire: WireConfig | None = None,
+                  hydraulics=None) -> "RigLoop":
     """A RigLoop on the simulator's plant (:class:`flexarm_sim.plant.PlantCore`) with the rig's
     wire format and linkage; ``noise=None``: the simulator's sensor noise, ``"ideal"``: none
     (the paper's ideal sensing; the encoder's counts remain)."""
@@ -89,8 +125,9 @@ def make_rig_loop(plant_params: ArmParams, controller_params: ArmParams, config:
         noise = SensorNoise(encoder=0.0, encoder_velocity=0.0, force=0.0, tracker=0.0)
     if geometry is None:
         geometry = linkage.DEFAULT_GEOMETRY if config.linkage_kind == "triangle" else linkage.PAPER_GEOMETRY
+    kw = {} if hydraulics is None else {"hydraulics": hydraulics}
     plant = PlantCore(plant_params, actuator=config.actuation, dt=config.dt, n_modes=n_modes, theta0=theta0,
-                      geometry=geometry, wire=wire or WireConfig(), noise=noise, seed=seed)
+                      geometry=geometry, wire=wire or WireConfig(), noise=noise, seed=seed, **kw)
     return RigLoop(plant, controller_params, config, planner, delays)
 
 
@@ -151,12 +188,15 @@ class RigLoop:
             self.plant.on_command_frame(w.torque_id, data, t)
 
     # ----------------------------------------------------------------- the run
-    def run(self, duration_s: float, targets=(), record: bool = True) -> LoopResult:
-        """Run ``duration_s``; ``targets``: [(t [s], θ_T [rad]), ...] sent to the planner."""
+    def run(self, duration_s: float, targets=(), record: bool = True, faults=()) -> LoopResult:
+        """Run ``duration_s``; ``targets``: [(t [s], θ_T [rad]), ...] sent to the planner;
+        ``faults``: [(t0, t1, name), ...] plant faults (``flexarm_sim.plant.BOOL_FAULTS``) on in [t0, t1)."""
         n = int(round(duration_s / self.dt))
+        pipe = collections.deque()
         targets = sorted(targets)
         ti = 0
-        keys = ("t", "theta", "theta_dot", "theta_d", "theta_T", "w", "wd", "tau", "armed", "we")
+        keys = ("t", "theta", "theta_dot", "theta_d", "theta_T", "w", "wd", "tau", "armed", "we", "rm", "rme",
+                "wde", "pred", "valve")
         rec = {k: np.full(n, np.nan) for k in keys}
         sub = int(round(0.1 / self.dt))
         states = []
@@ -165,6 +205,8 @@ class RigLoop:
         for i in range(n):
             k = self._k
             t = k * self.dt
+            for t0, t1, name in faults:
+                setattr(self.plant.faults, name, t0 <= t < t1)
             frames, line, truth = self.plant.sample(t)
             joint, tip = self._decode(frames, line, t)
             effort = None
@@ -206,7 +248,9 @@ class RigLoop:
                 self.ctrl.set_trajectory(stamp, tt, p, v, a, now=t)
             j = (joint[0], joint[1], effort, t, t) if joint is not None else None
             out = self.ctrl.step(t, j, tip_for_ctrl, False, joint is not None)
-            self._send(out, t)
+            pipe.append(out)
+            if len(pipe) > self.delays.command_ticks:
+                self._send(pipe.popleft(), t)
             self.plant.advance(t)
             self._k += 1
             if record:
@@ -219,6 +263,53 @@ class RigLoop:
                 rec["wd"][i] = truth.tip_deflection_rate
                 rec["tau"][i] = out.tau
                 rec["armed"][i] = out.armed
-                rec["we"][i] = out.estimate.tip_deflection if out.estimate is not None else math.nan
+                est = out.estimate
+                rec["we"][i] = est.tip_deflection if est is not None else math.nan
+                rec["rm"][i] = truth.root_moment
+                rec["rme"][i] = est.root_moment if est is not None else math.nan
+                rec["wde"][i] = est.tip_deflection_rate if est is not None else math.nan
+                rec["pred"][i] = est.predicting if est is not None else True
+                rec["valve"][i] = out.valve
         return LoopResult(rec["t"], rec["theta"], rec["theta_dot"], rec["theta_d"], rec["theta_T"], rec["w"],
-                          rec["wd"], rec["tau"], rec["armed"].astype(bool), rec["we"], states)
+                          rec["wd"], rec["tau"], rec["armed"].astype(bool), rec["we"], states, rec["rm"],
+                          rec["rme"], rec["wde"], rec["pred"].astype(bool), rec["valve"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+    """A plan message: knots at ``stamp_s + t`` (the trajectory contract, docs/CONTRACTS.md)."""
+
+    stamp_s: float
+    t: np.ndarray
+    theta_d: np.ndarray
+    theta_d_dot: np.ndarray
+    theta_d_ddot: np.ndarray
+    state: str = "moving"
+
+    @property
+    def segment(self):
+        return self
+
+
+class SchedulePlanner:
+    """A fixed reference θ_d(t) = schedule(t) (controller tests and benchmarks), published
+    as one plan with every 10 ms a knot, as an open-loop planner would."""
+
+    def __init__(self, schedule, duration_s: float, knot_s: float = 0.01):
+        t = np.arange(0.0, duration_s + knot_s, knot_s)
+        self.plan = Plan(0.0, t, *(np.asarray(a, dtype=float) for a in schedule(t)))
+
+    def request_target(self, theta_T, now_s):
+        return True, ""
+
+    def on_joint_state(self, *a):
+        return True
+
+    def on_tip_deflection(self, *a):
+        return True
+
+    def on_torque(self, *a):
+        return True
+
+    def tick(self, now_s):
+        return self.plan

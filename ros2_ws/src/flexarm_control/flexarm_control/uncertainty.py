@@ -18,7 +18,7 @@ from flexarm_model.params import ArmParams, load_params
 
 from .core import ControllerConfig
 from .laws import PDEGains
-from .sim_loop import SensorModel, cpt_up_down, run_move
+from .sim_loop import cpt_up_down, run_move
 
 PAPER_RIG_RMSE_DEG = {-40: 0.2934, -20: 0.2257, 0: 0.1875, 20: 0.2041, 40: 0.2712}
 PARAMS = ("E", "I", "m", "L", "M")
@@ -47,7 +47,7 @@ def run(levels: Sequence[int] = (-40, -20, 0, 20, 40), params: ArmParams | None 
     cfg = ControllerConfig(gains=gains)
     rows = []
     for lv in levels:
-        r = run_move(p, scaled(p, which, 1 + lv / 100), cfg, sched, T, math.radians(10), SensorModel())
+        r = run_move(p, scaled(p, which, 1 + lv / 100), cfg, sched, T, math.radians(10))
         rows.append({"uncertainty_pct": int(lv), "tracking_rmse_deg": r.rmse_deg(),
                      "max_error_deg": math.degrees(float(abs(r.e).max())), "armed_all": bool(r.armed.all()),
                      "paper_rig_rmse_deg": PAPER_RIG_RMSE_DEG.get(int(lv))})

@@ -7,7 +7,7 @@ import pytest
 
 from flexarm_control.core import ControllerConfig, ControllerCore
 from flexarm_control.laws import PDEGains
-from flexarm_control.sim_loop import SensorModel, cpt_up_down, run_move
+from flexarm_control.sim_loop import cpt_up_down, run_move
 from flexarm_model.arm import ArmModel
 from flexarm_model.params import ArmParams
 
@@ -110,7 +110,7 @@ def test_bad_trajectory_refused_and_hold_kept():
 def test_cpt_move_tracks_in_process(law):
     # 10 -> 80 deg and back (faster than the paper's move to keep the test short)
     sched, T = cpt_up_down(t_move=5.0, t_rest=0.5, t0=0.3)
-    r = run_move(P, P, ControllerConfig(law=law), sched, T, math.radians(10), SensorModel())
+    r = run_move(P, P, ControllerConfig(law=law), sched, T, math.radians(10))
     assert r.armed.all()
     assert np.all(np.isfinite(r.tau))
     assert r.rmse_deg() < (0.01 if law == "pde" else 0.1875)
@@ -122,7 +122,7 @@ def test_hydraulic_cpt_move_tracks():
     sched, T = cpt_up_down(t_move=10.0, t_rest=0.5, t0=0.3)
     # as config/controller_hydraulic.yaml: a slower disturbance state (less torque noise for the valve)
     cfg = ControllerConfig(actuation="hydraulic", gains=PDEGains(K_d=3000.0), estimator_options={"sigma_bias": 3e3})
-    r = run_move(P, P, cfg, sched, T, math.radians(10), SensorModel())
+    r = run_move(P, P, cfg, sched, T, math.radians(10))
     assert r.armed.all()
     assert np.all(np.abs(r.valve) <= 1.0)
     assert r.rmse_deg() < 0.1875

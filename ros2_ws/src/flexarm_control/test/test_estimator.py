@@ -7,7 +7,7 @@ import pytest
 
 from flexarm_control.core import ControllerConfig
 from flexarm_control.estimator import ModalObserver, TipModeReconstruction, make_estimator
-from flexarm_control.sim_loop import SensorModel, cpt_up_down, run_move
+from flexarm_control.sim_loop import cpt_up_down, run_move
 from flexarm_model.arm import ArmModel
 from flexarm_model.params import ArmParams
 
@@ -26,14 +26,19 @@ def runs():
         # the pure modal observer here (no disturbance state): its figures against truth
         opts = {"sigma_bias": 0.0} if kind == "observer" else {}
         out[kind] = run_move(P, P, ControllerConfig(estimator=kind, estimator_options=opts), sched, T,
-                             math.radians(10), SensorModel(beam_loss=((2.0, 3.5),)))
+                             math.radians(10), beam_loss=((2.0, 3.5),))
     return out
 
 
 def test_observer_tracks_truth_and_predicts_through_beam_loss(runs):
     r = runs["observer"]
     loss = (r.t >= 2.0) & (r.t < 3.5)
-    assert np.array_equal(r.predicting, loss)  # says exactly when it is predicting
+    # Predicting through the loss and only then: the tracker's last sample counts for
+    # safety.tip_timeout (20 ms) and reaches the controller one tick late (lock-step).
+    lim = ControllerConfig().limits
+    inside = (r.t >= 2.0 + lim.tip_timeout + 2e-3) & (r.t < 3.5)
+    outside = (r.t >= 2e-3) & ((r.t < 2.0) | (r.t >= 3.5 + 2e-3))
+    assert r.predicting[inside].all() and not r.predicting[outside].any()
     assert r.armed.all()
     # root moment: ~1.4 kN m signal, estimate within a few N m (encoder 18 bit, load cell 2 N m noise)
     assert _rms(r.root_moment_est - r.root_moment_true) < 3.0
@@ -55,8 +60,8 @@ def test_disturbance_state_makes_tracking_robust_to_model_error():
     wrong = P.replace(E=0.8 * P.E, I=0.8 * P.I, rho=0.8 * P.rho, L=0.8 * P.L, M=0.8 * P.M)
     sched, T = cpt_up_down(t_move=4.0, t_rest=0.5, t0=0.3)
     plain = run_move(P, wrong, ControllerConfig(estimator_options={"sigma_bias": 0.0}), sched, T,
-                     math.radians(10), SensorModel())
-    robust = run_move(P, wrong, ControllerConfig(), sched, T, math.radians(10), SensorModel())
+                     math.radians(10))
+    robust = run_move(P, wrong, ControllerConfig(), sched, T, math.radians(10))
     assert robust.armed.all()
     assert robust.rmse_deg() < 0.1875
     assert robust.rmse_deg() < 0.5 * plain.rmse_deg()

@@ -42,6 +42,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from flexarm_model.trajectory import cubic_trajectory  # noqa: F401  (the one CPT; re-exported)
+
 #: Planner interval [s] (10 Hz, paper Table "Parameters of the DRL agent").
 PLANNER_DT_S = 0.1
 #: Maximum desired joint speed [rad/s] (paper: 5 deg/s).
@@ -213,20 +215,6 @@ def cubic_duration_s(delta_rad: float, theta_dot_max_rad_s: float = THETA_DOT_MA
                      min_duration_s: float = 1.0) -> float:
     """Duration of the CPT whose peak speed 1.5·|Δ|/T equals θ̇_max."""
     return max(1.5 * abs(delta_rad) / theta_dot_max_rad_s, min_duration_s)
-
-
-def cubic_trajectory(t: np.ndarray, theta0: np.ndarray, theta_T: np.ndarray,
-                     duration_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """θ, θ̇, θ̈ of the CPT at times t (broadcasts; held at θ_T after T, at θ0 before 0)."""
-    t = np.asarray(t, dtype=float)
-    T = np.asarray(duration_s, dtype=float)
-    d = np.asarray(theta_T, dtype=float) - np.asarray(theta0, dtype=float)
-    s = np.clip(t / T, 0.0, 1.0)
-    inside = (t > 0.0) & (t < T)
-    pos = np.asarray(theta0) + d * (3.0 * s ** 2 - 2.0 * s ** 3)
-    vel = np.where(inside, d * (6.0 * s - 6.0 * s ** 2) / T, 0.0)
-    acc = np.where(inside, d * (6.0 - 12.0 * s) / T ** 2, 0.0)
-    return pos, vel, acc
 
 
 class CubicPlanner(Planner):
