@@ -5,8 +5,8 @@ in [E, I, m, L, M] (measured on the rig with a CPT move). Here: in-process
 simulation (flexarm_control.sim_loop: flexarm_model plant with nominal
 parameters, sensors with quantisation and noise, the full ControllerCore with
 its observer and the 10 Hz -> 1 kHz interpolator), the *controller's* model
-scaled. m is scaled through rho (m = rho A L); L scales the length (and so m)
-in the controller's model only. Two tables: all five parameters off by the
+perturbed (flexarm_model.params.perturbed: with m and L both off by u, m = rho A L
+is off by u, rho A unchanged), in the controller's model only. Two tables: all five parameters off by the
 same fraction at once (the paper's rows), and one parameter at a time.
 
 Run:  .venv/bin/python benchmarks/bench_control_uncertainty.py [--quick]
@@ -21,11 +21,10 @@ import math
 import time
 from pathlib import Path
 
-from flexarm_control.core import ControllerConfig
-from flexarm_control.laws import PDEGains
+from flexarm_control.config import controller_config
 from flexarm_control.sim_loop import SensorModel, cpt_up_down, run_move
-from flexarm_control.uncertainty import PAPER_RIG_RMSE_DEG as PAPER, PARAMS, scaled
-from flexarm_model.params import load_params
+from flexarm_control.uncertainty import PAPER_RIG_RMSE_DEG as PAPER, PARAMS
+from flexarm_model.params import load_params, perturbed
 
 LEVELS = (-40, -20, 0, 20, 40)
 
@@ -39,8 +38,8 @@ def main():
     t_move = 6.0 if a.quick else 14.0
     sched, T = cpt_up_down(math.radians(10), math.radians(80), t_move=t_move, t_rest=1.0, t0=0.5)
     configs = {
-        "shipped (K_p=12000, K_d=3000)": ControllerConfig(gains=PDEGains(12000.0, 3000.0, 0.5)),
-        "paper gains (K_p=12000, K_d=15000)": ControllerConfig(gains=PDEGains(12000.0, 15000.0, 0.5)),
+        "shipped (K_p=12000, K_d=3000)": controller_config(),
+        "paper gains (K_p=12000, K_d=15000)": controller_config("paper"),
     }
     res = {"scenario": f"CPT 10->80->10 deg, {t_move:g} s per direction, 1 s rests; plant nominal "
                        f"(flexarm_model, 4 modes, ideal torque, 1 ms); sensors: 18-bit encoder, 2 N m load-cell "
@@ -50,7 +49,7 @@ def main():
     for name, cfg in configs.items():
         res["joint"][name] = {}
         for lv in LEVELS:
-            cp = scaled(p, PARAMS, 1 + lv / 100)
+            cp = perturbed(p, lv / 100, PARAMS)
             r = run_move(p, cp, cfg, sched, T, math.radians(10), SensorModel())
             res["joint"][name][lv] = {"rmse_deg": r.rmse_deg(), "armed_all": bool(r.armed.all()),
                                       "max_err_deg": math.degrees(float(abs(r.e).max()))}
@@ -63,7 +62,7 @@ def main():
                 if lv == 0:
                     res["single"][w][lv] = res["joint"]["shipped (K_p=12000, K_d=3000)"][0]
                     continue
-                r = run_move(p, scaled(p, (w,), 1 + lv / 100), cfg, sched, T, math.radians(10), SensorModel())
+                r = run_move(p, perturbed(p, lv / 100, (w,)), cfg, sched, T, math.radians(10), SensorModel())
                 res["single"][w][lv] = {"rmse_deg": r.rmse_deg(), "armed_all": bool(r.armed.all()),
                                         "max_err_deg": math.degrees(float(abs(r.e).max()))}
                 print(f"shipped, {w} {lv:+4d} %: RMSE {r.rmse_deg():.4f} deg", flush=True)

@@ -316,7 +316,7 @@ class Graph:
         if actuator == "hydraulic":
             nodes[4]["parameters"] = ["flexarm_control/config/controller.yaml",
                                       "flexarm_control/config/controller_hydraulic.yaml",
-                                      "flexarm_bringup/config/lockstep.yaml"]
+                                      "flexarm_control/config/controller_lockstep.yaml"]
             nodes[4]["overrides"] = {"actuation": "hydraulic", "estimator.sigma_bias": 3000.0}
         graph = {"description": "fault suite: sim_full_lockstep, free ports, controller/planner not required",
                  "extends": "sim_full_lockstep", "nodes": nodes}

@@ -507,6 +507,19 @@ def ros_arguments(spec: NodeSpec, parameter_files: Sequence[Path], global_parame
     return out
 
 
+def node_parameters(graph: Graph | str, node: str, env: Mapping[str, str] | None = None,
+                    extra_parameters: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """The parameter values a graph's node gets from its files and ``-p`` arguments, resolved
+    as rcl does (its name's and ``/**`` sections, later wins); unset ones keep the node's defaults."""
+    from flexarm_driver.config_params import read_params_files
+
+    g = load_graph(graph, env) if isinstance(graph, str) else graph
+    spec = g.node(node)
+    values = read_params_files([resolve_package_file(ref, env) for ref in spec.parameters], spec.name)
+    values.update({**g.global_parameters, **spec.overrides, **(extra_parameters or {})})
+    return values
+
+
 def resolve_node(spec: NodeSpec, graph: Graph, env: Mapping[str, str] | None = None,
                  extra_parameters: Mapping[str, Any] | None = None,
                  python: str = sys.executable) -> NodeCommand:

@@ -100,9 +100,10 @@ def run_comparison(out: Path, args) -> dict:
 
 
 def uncertainty_controller_params(nominal, u: float):
-    """The controller's model with the paper's [E, I, m, L, M] scaled by 1+u (m via L)."""
-    f = 1.0 + u
-    return nominal.scaled(E=f, I=f, L=f, M=f)
+    """The controller's model with the paper's [E, I, m, L, M] scaled by 1+u (flexarm_model.params.perturbed)."""
+    from flexarm_model.params import perturbed
+
+    return perturbed(nominal, u)
 
 
 def run_uncertainty(out: Path, args) -> dict:

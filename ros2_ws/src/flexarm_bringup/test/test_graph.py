@@ -38,9 +38,11 @@ EXPECTED = {
     "rig": [*DRIVERS, PDE, PLANNER, RECORDER],
     "sim_hydraulic": [PLANT, *DRIVERS, PDE + ("flexarm_control/config/controller_hydraulic.yaml",),
                       PLANNER, RECORDER],
-    # lock-step: the same nodes, lockstep.yaml layered over the timing-relevant ones
+    # lock-step: the same nodes, lockstep.yaml layered over the timing-relevant ones; the
+    # controller and planner get their packages' lockstep profiles
     "sim_full_lockstep": [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1], DRIVERS[2] + (LOCKSTEP,),
-                          PDE + (LOCKSTEP,), PLANNER + (LOCKSTEP,), RECORDER + (LOCKSTEP,)],
+                          PDE + ("flexarm_control/config/controller_lockstep.yaml",),
+                          PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",), RECORDER + (LOCKSTEP,)],
 }
 
 

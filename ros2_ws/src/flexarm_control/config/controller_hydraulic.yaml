@@ -1,6 +1,6 @@
-# flexarm_control in hydraulic mode (the rig's valve + cylinder through the linkage):
-# load after controller.yaml. The force loop (force_loop.*) turns the PDE torque into a
-# spool command on the load-cell force; K_d = 3000 from controller.yaml keeps the hub
+# Profile `hydraulic`: the rig's valve + cylinder through the linkage; load after
+# controller.yaml. The force loop (force_loop.*) turns the PDE torque into a
+# spool command on the load-cell force; the shipped K_d = 3000 keeps the hub
 # pole (100 rad/s) below the force loop's bandwidth, which the paper's K_d = 15000
 # (500 rad/s) is not (docs/control.md).
 /**:

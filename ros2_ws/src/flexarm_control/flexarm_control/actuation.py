@@ -22,7 +22,7 @@ chain only runs in hydraulic mode.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,22 +31,29 @@ from flexarm_model import linkage
 
 @dataclass(frozen=True)
 class ForceLoopConfig:
-    k_p: float = 2e-4  # 1/N: spool per newton of force error
-    k_i: float = 2e-3  # 1/(N s)
-    k_v: float = 3.4  # s/m: rod-speed feedforward, A_p / (Q_N sqrt(2)) at p ~ p_s/2
-    force_min: float = 0.0  # N, push only
-    force_max: float = 12000.0  # N, ~ supply pressure x piston area
-    rate_limit: float = 200.0  # 1/s: full travel in 10 ms at most
-    tracking_time: float = 0.05  # s, anti-windup back-calculation time constant
-    u_limit: float = 1.0  # spool command saturation (+-10 V)
+    # Parameters force_loop.<name>; the valve/cylinder constants below are not parameters.
+    k_p: float = field(default=2e-4, metadata={  # spool per newton of force error
+        "description": "force loop P gain", "unit": "1/N", "range": (1e-9, 1.0)})
+    k_i: float = field(default=2e-3, metadata={
+        "description": "force loop I gain", "unit": "1/(N s)", "range": (0.0, 10.0)})
+    k_v: float = field(default=3.4, metadata={  # A_p / (Q_N sqrt(2)) at p ~ p_s/2
+        "description": "rod-speed feedforward", "unit": "s/m", "range": (0.0, 100.0)})
+    force_min: float = field(default=0.0, metadata={
+        "description": "minimum rod force (push only: >= 0)", "unit": "N", "range": (0.0, 1e5)})
+    force_max: float = field(default=12000.0, metadata={  # ~ supply pressure x piston area
+        "description": "maximum rod force", "unit": "N", "range": (1.0, 1e6)})
+    rate_limit: float = field(default=200.0, metadata={  # full travel in 10 ms at most
+        "description": "spool command rate limit", "unit": "1/s", "range": (1.0, 1e5)})
+    tracking_time: float = field(default=0.05, metadata={"ros": False})  # s, anti-windup time constant
+    u_limit: float = field(default=1.0, metadata={"ros": False})  # spool command saturation (+-10 V)
     # Flow linearisation: the valve's flow goes with sqrt of the metering-edge drop
     # (p_s - p raising, p - p_t lowering), so the same spool moves the force 2-4x
     # slower when lowering near 90 deg (low chamber pressure). Dividing by
     # sqrt(dp / dp_ref) keeps the loop gain uniform. 0 disables.
-    supply_pressure: float = 140e5  # Pa
-    tank_pressure: float = 2e5  # Pa
-    piston_area: float = 9.621e-4  # m^2 (35 mm bore)
-    max_flow_gain: float = 4.0  # cap of the linearisation factor
+    supply_pressure: float = field(default=140e5, metadata={"ros": False})  # Pa
+    tank_pressure: float = field(default=2e5, metadata={"ros": False})  # Pa
+    piston_area: float = field(default=9.621e-4, metadata={"ros": False})  # m^2 (35 mm bore)
+    max_flow_gain: float = field(default=4.0, metadata={"ros": False})  # cap of the linearisation factor
 
     def validate(self) -> "ForceLoopConfig":
         for k in ("k_p", "k_i", "k_v", "force_min", "force_max", "rate_limit", "tracking_time", "u_limit",

@@ -38,7 +38,7 @@ import numpy as np
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import JointState
@@ -46,88 +46,14 @@ from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from flexarm_driver.config_params import declare
 from flexarm_driver.node_support import changed_foreign_publishers, clean_stop
 from flexarm_model.params import load_params
 
 from . import laws
-from .actuation import ForceLoopConfig
+from .config import ControllerNodeConfig, defaults, split_parameters
 from .core import ControllerConfig, ControllerCore
-from .safety import SafetyLimits
 from .timing import TimingStats
-
-INF = float("inf")
-
-# name: (default, description, (lo, hi) or choices tuple of str, read_only)
-PARAMS = {
-    "law": ("pde", "control law: pde (paper eqs. 17-18) | pid (baseline, eq. 29)", ("pde", "pid"), True),
-    "actuation": ("torque", "torque: ideal-torque plant (/torque_command) | hydraulic: valve via the force loop",
-                  ("torque", "hydraulic"), True),
-    "estimator": ("observer", "observer: modal Kalman filter | tip_mode: static + first mode from the tracker",
-                  ("observer", "tip_mode"), True),
-    "root_moment_content": ("hub_reaction", "what the root-moment estimate contains (see laws.py)",
-                            laws.ROOT_MOMENT_CONTENTS, True),
-    "loop_mode": ("thread", "thread | timer | sensor (see module docstring)", ("thread", "timer", "sensor"), True),
-    "rate_hz": (1000.0, "control rate [Hz]", (10.0, 5000.0), True),
-    "arm_params_file": ("", "arm parameter YAML (flexarm_model format); empty: the rig", None, True),
-    "estimator.sigma_bias": (3e4, "observer: random-walk rate of the hub-torque disturbance state [N m/sqrt(s)] "
-                             "(robustness to model error vs torque noise; 0: no disturbance state)", (0.0, 1e7), True),
-    "n_modes": (4, "modes in the estimator's beam model", (1, 10), True),
-    "linkage_kind": ("triangle", "cylinder linkage: triangle (rig) | constant_arm (paper r = 0.29 m)",
-                     ("triangle", "constant_arm"), True),
-    "K_p": (laws.PAPER_K_P, "PDE proportional gain [N m/rad]", (0.0, 1e7), False),
-    "K_d": (laws.PAPER_K_D, "PDE derivative gain [N m s/rad]", (0.0, 1e7), False),
-    "alpha": (laws.DEFAULT_ALPHA, "Lyapunov cross-term weight [1/s] (checked, not in the torque)", (0.0, 1.0), False),
-    "delay_steps": (1, "sensor-to-actuator delay assumed by the sampled-loop check [cycles]", (0, 50), False),
-    "max_fast_pole_radius": (0.9, "refuse gains whose sampled fast hub pole lies beyond this radius", (0.01, 0.999),
-                             False),
-    "pid.K_p": (laws.PAPER_PID_K_P, "PID proportional gain [N m/rad]", (0.0, 1e8), False),
-    "pid.K_i": (laws.PAPER_PID_K_I, "PID integral gain [N m/(rad s)]", (0.0, 1e8), False),
-    "pid.K_d": (laws.PAPER_PID_K_D, "PID derivative gain [N m s/rad]", (0.0, 1e8), False),
-    "use_estimated_theta_dot": (False, "feed K_d with the observer's theta_dot instead of the raw one", None, False),
-    "safety.joint_timeout": (0.05, "/joint_states older than this [s] -> safe state", (1e-4, 10.0), False),
-    "safety.tip_timeout": (0.02, "tracker older than this [s] -> beam lost, estimator predicts", (1e-4, 10.0), False),
-    "safety.tip_loss_limit": (0.0, "beam loss longer than this [s] -> safe state (0: never)", (0.0, 3600.0), False),
-    "safety.theta_min_deg": (0.0, "lower joint limit [deg]", (-30.0, 120.0), False),
-    "safety.theta_max_deg": (90.0, "upper joint limit [deg]", (-30.0, 120.0), False),
-    "safety.theta_margin_deg": (2.0, "tolerance beyond the joint limits before a fault [deg]", (0.01, 20.0), False),
-    "safety.tracking_error_limit_deg": (5.0, "|theta_d - theta| beyond this [deg] -> safe state", (0.01, 90.0),
-                                        False),
-    "safety.tau_limit": (5000.0, "torque command saturation [N m]", (1.0, 1e6), False),
-    "safety.safe_torque": ("hold", "ideal-torque safe state: hold (holding torque at the last good angle) | zero",
-                           ("hold", "zero"), False),
-    "force_loop.k_p": (2e-4, "force loop P gain [1/N]", (1e-9, 1.0), False),
-    "force_loop.k_i": (2e-3, "force loop I gain [1/(N s)]", (0.0, 10.0), False),
-    "force_loop.k_v": (3.4, "rod-speed feedforward [s/m]", (0.0, 100.0), False),
-    "force_loop.force_min": (0.0, "minimum rod force [N] (push only: >= 0)", (0.0, 1e5), False),
-    "force_loop.force_max": (12000.0, "maximum rod force [N]", (1.0, 1e6), False),
-    "force_loop.rate_limit": (200.0, "spool command rate limit [1/s]", (1.0, 1e5), False),
-    "interp.blend_time": (0.05, "replanning blend of the trajectory interpolator [s]", (0.002, 1.0), False),
-    "interp.stop_time": (0.5, "the reference comes to rest this long after the last knot [s]", (0.01, 10.0),
-                         False),
-    "interp.max_speed_deg_s": (30.0, "refuse a /desired_trajectory whose knots, or the blend to its first knot, "
-                               "need a speed beyond this [deg/s] (the planners' limit is 5)", (0.1, 1000.0), False),
-    "trajectory_warn_timeout": (0.5, "no /desired_trajectory for this long [s, ROS time] after one came -> "
-                                "WARN on /diagnostics (the reference is at rest at the last plan's end)",
-                                (0.01, 3600.0), False),
-    "aux_decimation": (10, "publish /control/estimate and /control/reference every N cycles (CPU)", (1, 1000),
-                       True),
-    "executor": ("events", "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
-                 ("events", "single"), True),
-    "diagnostics_period": (1.0, "period of /diagnostics [s]", (0.05, 60.0), True),
-    "timing_report": ("", "write loop timing statistics (JSON) to this path at shutdown", None, True),
-}
-
-
-def _descriptor(name, default, desc, rng, read_only):
-    d = ParameterDescriptor(name=name, description=desc, read_only=read_only)
-    if isinstance(rng, tuple) and rng and isinstance(rng[0], str):
-        d.additional_constraints = "one of: " + ", ".join(rng)
-    elif isinstance(rng, tuple) and isinstance(default, float):
-        d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]), step=0.0)]
-    elif isinstance(rng, tuple) and isinstance(default, int) and not isinstance(default, bool):
-        d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
-    return d
-
 
 class ConfigError(ValueError):
     pass
@@ -167,59 +93,27 @@ def parse_trajectory(msg):
     return times, pos, vel or None, acc or None
 
 
-def build_config(v: dict) -> ControllerConfig:
-    """ControllerConfig from parameter values; raises ValueError with the reason."""
-    for name, (default, _, rng, _) in PARAMS.items():
-        val = v[name]
-        if isinstance(rng, tuple) and rng and isinstance(rng[0], str):
-            if val not in rng:
-                raise ConfigError(f"{name} must be one of {list(rng)}, got {val!r}")
-        elif isinstance(rng, tuple) and isinstance(val, (int, float)) and not isinstance(val, bool):
-            if not (math.isfinite(float(val)) and rng[0] <= val <= rng[1]):
-                raise ConfigError(f"{name} = {val!r} outside [{rng[0]}, {rng[1]}]")
-    tip_loss = v["safety.tip_loss_limit"]
-    limits = SafetyLimits(
-        joint_timeout=v["safety.joint_timeout"],
-        tip_timeout=v["safety.tip_timeout"],
-        tip_loss_limit=INF if tip_loss == 0.0 else tip_loss,
-        theta_min=math.radians(v["safety.theta_min_deg"]),
-        theta_max=math.radians(v["safety.theta_max_deg"]),
-        theta_margin=math.radians(v["safety.theta_margin_deg"]),
-        tracking_error_limit=math.radians(v["safety.tracking_error_limit_deg"]),
-        tau_limit=v["safety.tau_limit"],
-    )
-    fl = ForceLoopConfig(
-        k_p=v["force_loop.k_p"], k_i=v["force_loop.k_i"], k_v=v["force_loop.k_v"],
-        force_min=v["force_loop.force_min"], force_max=v["force_loop.force_max"],
-        rate_limit=v["force_loop.rate_limit"],
-    )
-    return ControllerConfig(
-        law=v["law"], dt=1.0 / v["rate_hz"],
-        gains=laws.PDEGains(v["K_p"], v["K_d"], v["alpha"]),
-        pid_K_p=v["pid.K_p"], pid_K_i=v["pid.K_i"], pid_K_d=v["pid.K_d"],
-        actuation=v["actuation"], estimator=v["estimator"], root_moment_content=v["root_moment_content"],
-        use_estimated_theta_dot=bool(v["use_estimated_theta_dot"]), n_modes=int(v["n_modes"]),
-        delay_steps=int(v["delay_steps"]), max_fast_pole_radius=v["max_fast_pole_radius"],
-        linkage_kind=v["linkage_kind"], force_loop=fl, limits=limits,
-        blend_time=v["interp.blend_time"], stop_time=v["interp.stop_time"], safe_torque=v["safety.safe_torque"],
-        max_reference_speed=math.radians(v["interp.max_speed_deg_s"]),
-        estimator_options=({"sigma_bias": v["estimator.sigma_bias"]} if v["estimator"] == "observer" else {}),
-    )
+def build_config(values: dict, law: str = "pde") -> tuple[ControllerConfig, ControllerNodeConfig]:
+    """(core config, node config) from flat parameter values; ConfigError says why.
+
+    The parameters, their ranges and defaults are the config dataclasses' fields
+    (flexarm_driver.config_params): there is no table here."""
+    try:
+        return split_parameters(values, law)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 class ControllerNode(Node):
     def __init__(self, law_default: str = "pde", node_name: str = "pde_controller", **kwargs):
         super().__init__(node_name, **kwargs)
-        self._values = {}
-        for name, (default, desc, rng, ro) in PARAMS.items():
-            if name == "law":
-                default = law_default
-            self.declare_parameter(name, default, _descriptor(name, default, desc, rng, ro))
-            self._values[name] = self.get_parameter(name).value
+        self._law = law_default
+        core0, node0 = defaults(law_default)
+        self._values = {**declare(self, core0), **declare(self, node0)}
         # Refuse an invalid start-up configuration with the reason (main() exits 2).
-        path = self._values["arm_params_file"]
-        self.arm_params = load_params(path or None)
-        self.config = build_config(self._values).validate(self.arm_params)
+        self.config, self.node_config = build_config(self._values, law_default)
+        self.arm_params = load_params(self.node_config.arm_params_file or None)
+        self.config = self.config.validate(self.arm_params)
         self.core = ControllerCore(self.arm_params, self.config)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.dt = self.config.dt
@@ -350,11 +244,11 @@ class ControllerNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         new = dict(self._values)
         for p in params:
-            if p.name not in PARAMS:
+            if p.name not in new:
                 continue
             new[p.name] = p.value
         try:
-            cfg = build_config(new).validate(self.arm_params)
+            cfg = build_config(new, self._law)[0].validate(self.arm_params)
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         with self._lock:

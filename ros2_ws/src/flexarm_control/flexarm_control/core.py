@@ -40,33 +40,78 @@ ACTUATIONS = ("torque", "hydraulic")
 ESTIMATORS = ("observer", "tip_mode")
 
 
+def _p(description, unit="", read_only=False, **kw):
+    """Field metadata of a ROS parameter (flexarm_driver.config_params derives the node's from it)."""
+    return {"description": description, "unit": unit, "read_only": read_only, **kw}
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
-    law: str = "pde"
-    dt: float = 1e-3  # s, nominal cycle
-    gains: laws.PDEGains = laws.PDEGains()
-    pid_K_p: float = laws.PAPER_PID_K_P
-    pid_K_i: float = laws.PAPER_PID_K_I
-    pid_K_d: float = laws.PAPER_PID_K_D
-    actuation: str = "torque"  # "torque": ideal-torque plant; "hydraulic": valve via force loop
-    estimator: str = "observer"
-    root_moment_content: str = "hub_reaction"  # what the estimate contains (laws module docstring)
+    """Everything the controller core runs with; the defaults are the SHIPPED values (what
+    the graph runs). Profiles (config/controller_<name>.yaml, e.g. ``paper``) hold only
+    deviations; :func:`flexarm_control.config.controller_config` applies them."""
+
+    law: str = field(default="pde", metadata=_p(
+        "control law: pde (paper eqs. 17-18) | pid (baseline, eq. 29); preset by the executable",
+        read_only=True, choices=LAWS))
+    dt: float = field(default=1e-3, metadata=_p(  # s, nominal cycle
+        "control rate", "Hz", True, param="rate_hz", ros="inverse", range=(10.0, 5000.0)))
+    gains: laws.PDEGains = field(default=laws.PDEGains(), metadata={"prefix": ""})  # K_p, K_d, alpha
+    pid_K_p: float = field(default=laws.PAPER_PID_K_P, metadata=_p(
+        "PID proportional gain", "N m/rad", param="pid.K_p", range=(0.0, 1e8)))
+    pid_K_i: float = field(default=laws.PAPER_PID_K_I, metadata=_p(
+        "PID integral gain", "N m/(rad s)", param="pid.K_i", range=(0.0, 1e8)))
+    pid_K_d: float = field(default=laws.PAPER_PID_K_D, metadata=_p(
+        "PID derivative gain", "N m s/rad", param="pid.K_d", range=(0.0, 1e8)))
+    actuation: str = field(default="torque", metadata=_p(
+        "torque: ideal-torque plant (/torque_command) | hydraulic: valve via the force loop",
+        read_only=True, choices=ACTUATIONS))
+    estimator: str = field(default="observer", metadata=_p(
+        "observer: modal Kalman filter | tip_mode: static + first mode from the tracker",
+        read_only=True, choices=ESTIMATORS))
+    # Observer: random-walk rate of the hub-torque disturbance state (robustness to model
+    # error against torque noise; 0: no disturbance state). Not used by tip_mode.
+    sigma_bias: float = field(default=3e4, metadata=_p(
+        "observer: random-walk rate of the hub-torque disturbance state (0: none)", "N m/sqrt(s)", True,
+        param="estimator.sigma_bias", range=(0.0, 1e7)))
+    root_moment_content: str = field(default="hub_reaction", metadata=_p(
+        "what the root-moment estimate contains (see laws.py)", read_only=True,
+        choices=laws.ROOT_MOMENT_CONTENTS))
     # K_d multiplies theta_dot: the encoder's own rate (model-free, what the
     # driver publishes) by default; True uses the observer's.
-    use_estimated_theta_dot: bool = False
-    n_modes: int = 4
-    delay_steps: int = 1  # sampled-loop check: sensor-to-actuator delay [cycles]
-    max_fast_pole_radius: float = 0.9
-    linkage_kind: str = "triangle"  # or "constant_arm" (the paper's r = 0.29 m)
-    force_loop: ForceLoopConfig = ForceLoopConfig()
-    limits: SafetyLimits = SafetyLimits()
-    blend_time: float = 0.05  # s, replanning blend of the interpolator
-    stop_time: float = 0.5  # s, the reference comes to rest after the last knot
+    use_estimated_theta_dot: bool = field(default=False, metadata=_p(
+        "feed K_d with the observer's theta_dot instead of the raw one"))
+    n_modes: int = field(default=4, metadata=_p("modes in the estimator's beam model", "", True, range=(1, 10)))
+    # Over DDS + CAN to the drive the measured loop delay is several ms (docs/control.md).
+    delay_steps: int = field(default=3, metadata=_p(
+        "sensor-to-actuator delay assumed by the sampled-loop check", "cycles", range=(0, 50)))
+    max_fast_pole_radius: float = field(default=0.9, metadata=_p(
+        "refuse gains whose sampled fast hub pole lies beyond this radius", range=(0.01, 0.999)))
+    linkage_kind: str = field(default="triangle", metadata=_p(
+        "cylinder linkage: triangle (rig) | constant_arm (paper r = 0.29 m)", read_only=True,
+        choices=("triangle", "constant_arm")))
+    force_loop: ForceLoopConfig = field(default=ForceLoopConfig(), metadata={"prefix": "force_loop."})
+    limits: SafetyLimits = field(default=SafetyLimits(), metadata={"prefix": "safety."})
+    blend_time: float = field(default=0.05, metadata=_p(
+        "replanning blend of the trajectory interpolator", "s", param="interp.blend_time", range=(0.002, 1.0)))
+    stop_time: float = field(default=0.5, metadata=_p(
+        "the reference comes to rest this long after the last knot", "s", param="interp.stop_time",
+        range=(0.01, 10.0)))
     # rad/s: a plan (or the blend to it) faster than this is refused, not followed: a stale
     # stamp or a wild knot would otherwise become a jump of the reference (planners: 5 deg/s).
-    max_reference_speed: float = math.radians(30.0)
-    safe_torque: str = "hold"  # "hold" | "zero" (ideal-torque mode only)
-    estimator_options: dict = field(default_factory=dict)
+    max_reference_speed: float = field(default=math.radians(30.0), metadata=_p(
+        "refuse a /desired_trajectory whose knots, or the blend to its first knot, need a speed beyond "
+        "this (the planners' limit is 5)", "deg/s", param="interp.max_speed_deg_s", ros="deg",
+        range=(0.1, 1000.0)))
+    safe_torque: str = field(default="hold", metadata=_p(  # ideal-torque mode only
+        "ideal-torque safe state: hold (holding torque at the last good angle) | zero",
+        param="safety.safe_torque", choices=("hold", "zero")))
+    # Further estimator keyword arguments (tests, benchmarks); they override sigma_bias.
+    estimator_options: dict = field(default_factory=dict, metadata={"ros": False})
+
+    def estimator_kwargs(self) -> dict:
+        base = {"sigma_bias": self.sigma_bias} if self.estimator == "observer" else {}
+        return {**base, **self.estimator_options}
 
     def validate(self, params) -> "ControllerConfig":
         """Raise ValueError naming what is wrong (gains against the lemmas and the sampled loop)."""
@@ -126,7 +171,7 @@ class ControllerCore:
         # controller's own (nominal) model.
         self._model = ArmModel(params, n_modes=config.n_modes, dt=config.dt)
         self.estimator = make_estimator(config.estimator, params, config.n_modes, config.dt,
-                                        **config.estimator_options)
+                                        **config.estimator_kwargs())
         lim = config.limits
         self.interp = TrajectoryInterpolator(config.blend_time, config.stop_time, lim.theta_min, lim.theta_max)
         self.pid = laws.PIDLaw(config.pid_K_p, config.pid_K_i, config.pid_K_d, lim.tau_limit)

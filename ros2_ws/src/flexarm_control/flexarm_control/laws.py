@@ -38,7 +38,7 @@ steady torque error (~1/2 m g L = 530 N m at 0 deg for the beam weight):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -51,6 +51,9 @@ PAPER_K_D = 15000.0  # N m s / rad
 PAPER_PID_K_P = 150000.0  # N m / rad
 PAPER_PID_K_I = 100000.0  # N m / (rad s)
 PAPER_PID_K_D = 20000.0  # N m s / rad
+# Shipped (what the graph runs, docs/control.md): the paper's K_d puts the hub pole at
+# K_d/I_m = 500 rad/s, unstable at I_m = 30 kg m^2 with the ROS graph's 3 cycles of delay.
+SHIPPED_K_D = 3000.0  # N m s / rad
 
 # The paper gives no alpha: it only weighs the Lyapunov function, not the law.
 # 0.5 satisfies every condition for any I_m < 12000 kg m^2 and gives a
@@ -76,9 +79,14 @@ class PDEGains:
     the hub inertia I_m, which is why :meth:`validate` needs I_m.
     """
 
-    K_p: float = PAPER_K_P
-    K_d: float = PAPER_K_D
-    alpha: float = DEFAULT_ALPHA
+    # The shipped gains; the paper's (K_d = 15000) are the `paper` profile (flexarm_control.config).
+    K_p: float = field(default=PAPER_K_P, metadata={
+        "description": "PDE proportional gain", "unit": "N m/rad", "range": (0.0, 1e7)})
+    K_d: float = field(default=SHIPPED_K_D, metadata={
+        "description": "PDE derivative gain", "unit": "N m s/rad", "range": (0.0, 1e7)})
+    alpha: float = field(default=DEFAULT_ALPHA, metadata={
+        "description": "Lyapunov cross-term weight (checked, not in the torque)", "unit": "1/s",
+        "range": (0.0, 1.0)})
 
     def replace(self, **kw) -> "PDEGains":
         return replace(self, **kw)

@@ -30,15 +30,31 @@ TRANSIENT = ("/joint_states stale", "no /joint_states received yet")
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    joint_timeout: float = 0.05  # s without a new /joint_states sample -> fault (50 samples)
-    tip_timeout: float = 0.02  # s without tracker data -> "beam lost, predicting" (not a fault)
-    tip_loss_limit: float = math.inf  # s of beam loss tolerated before a fault (inf: never)
-    trajectory_timeout: float = math.inf  # s; not a fault: the reference comes to rest by itself
-    theta_min: float = 0.0  # rad
-    theta_max: float = math.pi / 2  # rad
-    theta_margin: float = math.radians(2.0)  # rad beyond the range before a fault
-    tracking_error_limit: float = math.radians(5.0)  # rad |theta_d - theta|
-    tau_limit: float = 5000.0  # N m, command saturation
+    # Parameters safety.<name> (flexarm_driver.config_params); angles in degrees there.
+    joint_timeout: float = field(default=0.05, metadata={  # 50 samples
+        "description": "/joint_states older than this -> safe state", "unit": "s", "range": (1e-4, 10.0)})
+    tip_timeout: float = field(default=0.02, metadata={
+        "description": "tracker older than this -> beam lost, estimator predicts (not a fault)", "unit": "s",
+        "range": (1e-4, 10.0)})
+    tip_loss_limit: float = field(default=math.inf, metadata={
+        "description": "beam loss longer than this -> safe state (0: never)", "unit": "s",
+        "range": (0.0, 3600.0), "ros": "zero_is_inf"})
+    # not a fault: the reference comes to rest by itself
+    trajectory_timeout: float = field(default=math.inf, metadata={"ros": False})
+    theta_min: float = field(default=0.0, metadata={
+        "param": "theta_min_deg", "ros": "deg", "description": "lower joint limit", "unit": "deg",
+        "range": (-30.0, 120.0)})
+    theta_max: float = field(default=math.pi / 2, metadata={
+        "param": "theta_max_deg", "ros": "deg", "description": "upper joint limit", "unit": "deg",
+        "range": (-30.0, 120.0)})
+    theta_margin: float = field(default=math.radians(2.0), metadata={
+        "param": "theta_margin_deg", "ros": "deg", "description": "tolerance beyond the joint limits before a fault",
+        "unit": "deg", "range": (0.01, 20.0)})
+    tracking_error_limit: float = field(default=math.radians(5.0), metadata={
+        "param": "tracking_error_limit_deg", "ros": "deg", "description": "|theta_d - theta| beyond this -> safe state",
+        "unit": "deg", "range": (0.01, 90.0)})
+    tau_limit: float = field(default=5000.0, metadata={
+        "description": "torque command saturation", "unit": "N m", "range": (1.0, 1e6)})
 
     def validate(self) -> "SafetyLimits":
         for k in ("joint_timeout", "tip_timeout", "theta_margin", "tracking_error_limit", "tau_limit"):

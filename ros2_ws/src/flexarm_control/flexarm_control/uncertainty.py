@@ -7,35 +7,25 @@ plant (flexarm_model, 4 modes, ideal torque, 1 ms) with the sensors of
 :class:`~flexarm_control.sim_loop.SensorModel` (18-bit encoder, load-cell and
 tracker noise), the full ControllerCore with its modal observer and the
 10 Hz → 1 kHz interpolator; only the *controller's* model is mis-set: E, I, m,
-L, M all scaled by the same 1 + u (m through ρ, since m = ρAL).
+L, M all scaled by the same 1 + u (``flexarm_model.params.perturbed``: m = ρAL
+scaled once, so +20 % is a 1.2x longer, 1.2x heavier beam).
 """
 from __future__ import annotations
 
 import math
 from typing import Iterable, Sequence
 
-from flexarm_model.params import ArmParams, load_params
+from flexarm_model.params import UNCERTAIN_PARAMS, ArmParams, load_params, perturbed
 
 from .core import ControllerConfig
 from .laws import PDEGains
 from .sim_loop import SensorModel, cpt_up_down, run_move
 
 PAPER_RIG_RMSE_DEG = {-40: 0.2934, -20: 0.2257, 0: 0.1875, 20: 0.2041, 40: 0.2712}
-PARAMS = ("E", "I", "m", "L", "M")
-#: the shipped gains (config/controller.yaml); the paper's K_d = 15000 needs a larger I_m
+PARAMS = UNCERTAIN_PARAMS
+#: the shipped gains (the PDEGains defaults); the paper's K_d = 15000 needs a larger I_m
 #: at the loop delay of the ROS graph (docs/control.md)
-SHIPPED_GAINS = PDEGains(12000.0, 3000.0, 0.5)
-
-
-def scaled(p: ArmParams, which: Iterable[str], factor: float) -> ArmParams:
-    """p with the paper's parameters in ``which`` multiplied by factor (m via ρ)."""
-    kw = {}
-    for w in which:
-        if w == "m":
-            kw["rho"] = p.rho * factor
-        else:
-            kw[w] = getattr(p, w) * factor
-    return p.replace(**kw)
+SHIPPED_GAINS = PDEGains()
 
 
 def run(levels: Sequence[int] = (-40, -20, 0, 20, 40), params: ArmParams | None = None,
@@ -47,7 +37,7 @@ def run(levels: Sequence[int] = (-40, -20, 0, 20, 40), params: ArmParams | None 
     cfg = ControllerConfig(gains=gains)
     rows = []
     for lv in levels:
-        r = run_move(p, scaled(p, which, 1 + lv / 100), cfg, sched, T, math.radians(10), SensorModel())
+        r = run_move(p, perturbed(p, lv / 100, which), cfg, sched, T, math.radians(10), SensorModel())
         rows.append({"uncertainty_pct": int(lv), "tracking_rmse_deg": r.rmse_deg(),
                      "max_error_deg": math.degrees(float(abs(r.e).max())), "armed_all": bool(r.armed.all()),
                      "paper_rig_rmse_deg": PAPER_RIG_RMSE_DEG.get(int(lv))})

@@ -11,6 +11,9 @@ from flexarm_control.laws import PDEGains, PIDLaw, lyapunov_V, lyapunov_V_dot, p
 from flexarm_model.arm import ArmModel
 from flexarm_model.params import ArmParams
 
+#: the paper's printed gains (these tests check its law and lemmas; the shipped K_d is 3000)
+PAPER = PDEGains(laws.PAPER_K_P, laws.PAPER_K_D)
+
 P = ArmParams()
 
 
@@ -38,7 +41,7 @@ def test_lemma1_counterexample_when_violated():
 
 def test_V_dot_formula_matches_closed_loop_derivative():
     # exact closed loop I_m e_ddot = -K_p e - K_d e_dot; V_dot from eq. 24 vs finite difference
-    g, I_m = PDEGains(), 30.0
+    g, I_m = PAPER, 30.0
     sol = solve_ivp(lambda t, x: [x[1], -(g.K_p * x[0] + g.K_d * x[1]) / I_m], (0, 0.5), [0.02, 0.1],
                     dense_output=True, rtol=1e-11, atol=1e-14, method="Radau")
     ts = np.linspace(0.01, 0.49, 50)
@@ -88,15 +91,15 @@ def test_sampled_check_against_characteristic_polynomial():
     assert 15.0 < i1 < 25.0
     # just below the bound: refused with the bound in the message; above: accepted
     with pytest.raises(ValueError, match=r"I_m >= 18\.5"):
-        PDEGains().validate(0.98 * i1, dt=1e-3, delay_steps=1)
-    PDEGains().validate(1.02 * i1, dt=1e-3, delay_steps=1)
-    PDEGains().validate(3000.0, dt=1e-3)  # a slow continuous fast pole is no sampling artefact
+        PAPER.validate(0.98 * i1, dt=1e-3, delay_steps=1)
+    PAPER.validate(1.02 * i1, dt=1e-3, delay_steps=1)
+    PAPER.validate(3000.0, dt=1e-3)  # a slow continuous fast pole is no sampling artefact
 
 
 def test_pde_torque_hand_computation_and_batch():
     th, thd = np.array([0.1, 0.5]), np.array([0.0, 0.2])
     rm, w = np.array([-1300.0, -900.0]), np.array([-0.11, -0.08])
-    g = PDEGains()
+    g = PAPER
     tau = pde_torque(0.2, 0.1, 0.3, th, thd, rm, w, g, P, root_moment_content="paper")
     H = rm - 0.5 * P.m * P.g * P.L * np.cos(th) + P.M * P.g * w * np.sin(th) - P.I_m * 0.3
     assert tau.shape == (2,)
@@ -111,7 +114,7 @@ def _closed_loop(content, T=3.0, e0_deg=1.0, theta=0.6):
     m = ArmModel(P, 4, 1e-3)
     x = m.equilibrium(theta - math.radians(e0_deg))
     tau = m.holding_torque(theta - math.radians(e0_deg))
-    g = PDEGains()
+    g = PAPER
     es, eds = [], []
     for _ in range(int(T / 1e-3)):
         o = m.outputs(x, tau)
@@ -150,7 +153,7 @@ def test_wrong_gravity_bookkeeping_leaves_steady_error():
     for _ in range(8000):
         o = m.outputs(x, tau)
         tau = float(pde_torque(theta, 0, 0, o.theta, o.theta_dot, o.root_moment, o.tip_deflection,
-                               PDEGains(), P, root_moment_content="paper"))
+                               PAPER, P, root_moment_content="paper"))
         x = m.step(x, tau)
     e_ss = theta - x[0]
     expected = -(0.5 * P.m * P.g * P.L * math.cos(theta) + P.M * P.g * o.tip_deflection * math.sin(theta)) / 12000

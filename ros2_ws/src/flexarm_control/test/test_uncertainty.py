@@ -1,13 +1,17 @@
 """The uncertainty sweep used by `flexarm reproduce` (the paper's Table "Uncertainties")."""
-from flexarm_control.uncertainty import run, scaled
+from flexarm_control.uncertainty import PARAMS, run
 from flexarm_model import load_params
+from flexarm_model.params import perturbed
 
 
-def test_scaled_scales_the_papers_parameters_with_m_through_rho():
+def test_the_table_perturbs_each_paper_parameter_once():
+    # one perturbation for every caller (flexarm_model.params.perturbed): m = rho A L by 1 + u, not (1 + u)^2
     p = load_params()
-    q = scaled(p, ("E", "m", "M"), 0.6)
-    assert q.E == 0.6 * p.E and q.rho == 0.6 * p.rho and q.M == 0.6 * p.M and q.L == p.L
-    assert abs(q.m - 0.6 * p.m) < 1e-9
+    assert PARAMS == ("E", "I", "m", "L", "M")
+    q = perturbed(p, 0.2, PARAMS)
+    assert abs(q.m - 1.2 * p.m) < 1e-9 and abs(q.L - 1.2 * p.L) < 1e-12 and q.rho == p.rho
+    q = perturbed(p, -0.4, ("E", "m", "M"))
+    assert q.E == 0.6 * p.E and abs(q.rho - 0.6 * p.rho) < 1e-9 and q.M == 0.6 * p.M and q.L == p.L
 
 
 def test_model_error_costs_tracking_but_the_loop_stays_armed():

@@ -5,10 +5,10 @@ a fixed-step integrator and a batched one. See docs/model.md.
 """
 from .arm import ArmModel, ArmOutputs, BatchArmModel, DEFAULT_DT, DEFAULT_N_MODES, arm_matrices
 from .modes import Modes, clamped_tip_mass_modes
-from .params import ArmParams, ParameterError, RIG_PARAMS_PATH, load_params
+from .params import ArmParams, ParameterError, RIG_PARAMS_PATH, load_params, perturbed
 
 __all__ = [
     "ArmModel", "ArmOutputs", "ArmParams", "BatchArmModel", "DEFAULT_DT", "DEFAULT_N_MODES",
     "Modes", "ParameterError", "RIG_PARAMS_PATH", "arm_matrices", "clamped_tip_mass_modes",
-    "load_params",
+    "load_params", "perturbed",
 ]

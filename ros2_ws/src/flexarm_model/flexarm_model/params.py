@@ -133,3 +133,49 @@ def load_params(path: str | Path | None = None) -> ArmParams:
     except yaml.YAMLError as exc:
         raise ParameterError(f"{path}: not valid YAML: {exc}") from None
     return ArmParams.from_dict(data or {}, source=str(path))
+
+
+#: the paper's Table "Uncertainties": E, I, m, L and M each off by the same fraction
+UNCERTAIN_PARAMS: tuple[str, ...] = ("E", "I", "m", "L", "M")
+
+
+def perturbed(p: ArmParams, fraction: float, which=UNCERTAIN_PARAMS) -> ArmParams:
+    """``p`` with each quantity named in ``which`` multiplied by exactly ``1 + fraction``.
+
+    Names are :class:`ArmParams` fields (``E``, ``I``, ``L``, ``M``, ``I_m``, ``rho``,
+    ``A``, ...) or the derived ``m`` (link mass ρAL), ``rhoA`` (mass per length) and
+    ``EI``. The link mass is scaled once, never twice:
+
+    * ``m`` named: the result's ρAL is ``(1 + fraction)`` times the nominal, whatever
+      ``L`` does (ρ is set to m'/(A L')). With ``L`` also named (the paper's set), ρA
+      is unchanged: at +20 % the beam is 1.2x longer and 1.2x heavier (not 1.44x);
+    * ``rhoA`` named: ρ is scaled (m then follows ρA and L);
+    * neither: ρ and A keep their values, so m follows L.
+
+    ``m`` with ``rhoA`` (or with ``rho``/``A``) is refused: m = ρAL fixes one by the
+    others. ``EI`` scales E. Used by the uncertainty table everywhere (flexarm_control.
+    uncertainty, flexarm reproduce); domain randomisation draws per-field factors instead.
+    """
+    f = 1.0 + float(fraction)
+    if not (math.isfinite(f) and f > 0.0):
+        raise ParameterError(f"perturbation fraction {fraction} must be finite and > -1")
+    names = tuple(which)
+    known = set(FIELDS) | {"m", "rhoA", "EI"}
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise ParameterError(f"cannot perturb {unknown}; known: {sorted(known)}")
+    if len(set(names)) != len(names):
+        raise ParameterError(f"a quantity named twice in {names}")
+    if "m" in names and ({"rhoA", "rho", "A"} & set(names)):
+        raise ParameterError("perturb the link mass m or its density (rho, A, rhoA), not both: m = rho A L")
+    if "EI" in names and "E" in names:
+        raise ParameterError("perturb EI or E, not both")
+    kw = {n: getattr(p, n) * f for n in names if n in FIELDS}
+    if "EI" in names:
+        kw["E"] = p.E * f
+    if "rhoA" in names:
+        kw["rho"] = p.rho * f
+    if "m" in names and "L" not in names:
+        kw["rho"] = p.rho * f  # m = rho A L with L kept
+    # m and L both: rho A stays as it is, so m' = rho A (1 + fraction) L exactly
+    return p.replace(**kw)

@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-from flexarm_control.laws import PDEGains, PIDLaw, pde_torque
+from flexarm_control.laws import PAPER_K_D, PAPER_K_P, PDEGains, PIDLaw, pde_torque
 from flexarm_model import ArmParams, BatchArmModel
 
 CONTROLLERS = ("pde", "pid")
@@ -39,7 +39,8 @@ class BatchClosedLoop:
         self.B = self.batch.size
         self.dt_s = self.batch.dt
         self.controller_params = controller_params
-        self.gains = (pde_gains or PDEGains()).validate(controller_params.I_m, dt=dt_s)
+        # The paper's gains (its idealised loop, as before): PDEGains() is now the shipped K_d = 3000.
+        self.gains = (pde_gains or PDEGains(PAPER_K_P, PAPER_K_D)).validate(controller_params.I_m, dt=dt_s)
         self.pid = PIDLaw(**(pid or {}), batch=self.B) if controller == "pid" else None
         self.X = self.batch.equilibrium(np.full(self.B, np.pi / 4))
         self.tau = self.batch.holding_torque(self.X[:, 0])   # torque held over the last step [N m]

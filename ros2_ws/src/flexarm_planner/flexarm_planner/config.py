@@ -2,9 +2,10 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping, Sequence
 
 import yaml
 
@@ -54,3 +55,72 @@ def load_training_config(path: Path | None = None) -> dict[str, dict[str, Any]]:
 
 def dump_ros_params(cfg: dict, path: Path) -> None:
     Path(path).write_text(yaml.safe_dump({"/**": {"ros__parameters": cfg}}, sort_keys=False))
+
+
+# --------------------------------------------------------------------------- the planner node
+
+PACKAGE = "flexarm_planner"
+#: profiles config/planner_<name>.yaml, layered after config/planner.yaml
+PROFILES = ("lockstep",)
+NODE_NAME = "sac_planner"
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerConfig:
+    """The planner node's settings; the defaults are the shipped values. The node's ROS
+    parameters are derived from these fields (flexarm_driver.config_params); YAML files
+    hold only deviations (config/planner.yaml, profiles config/planner_<name>.yaml)."""
+
+    planner: str = dataclasses.field(default="sac", metadata={
+        "description": "planner: sac | cpt | zv | zvd (changed only while no move is running)",
+        "choices": ("cpt", "zv", "zvd", "sac")})
+    policy_path: str = dataclasses.field(default="", metadata={
+        "description": "stem or .onnx/.json of the exported policy; '' = the shipped policy", "read_only": True})
+    backend: str = dataclasses.field(default="auto", metadata={
+        "description": "policy runtime: auto (onnxruntime, else torch) | onnxruntime | torch", "read_only": True,
+        "choices": ("auto", "onnxruntime", "torch")})
+    params_file: str = dataclasses.field(default="", metadata={
+        "description": "arm parameters for shaper tuning; '' = the rig (flexarm_model)", "read_only": True})
+    shaper_mode: str = dataclasses.field(default="clamped", metadata={
+        "description": "mode the ZV/ZVD shapers are tuned to: clamped | pinned", "read_only": True,
+        "choices": ("clamped", "pinned")})
+    rate_hz: float = dataclasses.field(default=10.0, metadata={
+        "description": "planner rate; the policy was trained at 10 Hz", "unit": "Hz", "read_only": True,
+        "range": (1.0, 50.0)})
+    n_points: int = dataclasses.field(default=10, metadata={
+        "description": "trajectory points per interval (plus the start point)", "read_only": True,
+        "range": (1, 1000)})
+    stale_timeout_s: float = dataclasses.field(default=0.5, metadata={
+        "description": "an input older than this holds theta_d", "unit": "s", "range": (0.01, 10.0)})
+    theta_dot_max_deg_s: float = dataclasses.field(default=5.0, metadata={
+        "description": "maximum desired joint speed (<= 5: the policy's training limit)", "unit": "deg/s",
+        "read_only": True, "range": (0.1, 5.0)})
+
+    def validate(self) -> "PlannerConfig":
+        """Cross-parameter checks (each value's own range is checked on the way in)."""
+        if self.planner == "sac" and abs(self.rate_hz - 10.0) > 1e-9:
+            raise ValueError(f"planner 'sac' runs at the 10 Hz it was trained at, got rate_hz={self.rate_hz}")
+        return self
+
+
+def planner_profile_files(profile: str | Sequence[str] | None = None) -> list[Path]:
+    from flexarm_driver.config_params import package_file
+
+    names = [] if profile is None else [profile] if isinstance(profile, str) else list(profile)
+    for n in names:
+        if n not in PROFILES:
+            raise ValueError(f"unknown planner profile {n!r}; known: {', '.join(PROFILES)}")
+    return [package_file(PACKAGE, "config/planner.yaml")] + [
+        package_file(PACKAGE, f"config/planner_{n}.yaml") for n in names]
+
+
+def planner_config(profile: str | Sequence[str] | None = None,
+                   overrides: Mapping[str, Any] | None = None) -> PlannerConfig:
+    """The effective, validated :class:`PlannerConfig` of a planner node started with
+    ``profile`` (None | "lockstep" | several, layered in order) and ``overrides`` (flat
+    parameter names); ValueError says why a configuration would be refused."""
+    from flexarm_driver.config_params import from_parameters, read_params_files
+
+    values = read_params_files(planner_profile_files(profile), NODE_NAME)
+    values.update(overrides or {})
+    return from_parameters(PlannerConfig(), values).validate()

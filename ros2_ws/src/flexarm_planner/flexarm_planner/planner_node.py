@@ -16,15 +16,17 @@ from pathlib import Path
 import rclpy
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, DurabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from flexarm_driver.config_params import declare, from_parameters
 from flexarm_driver.node_support import changed_foreign_publishers, clean_stop
 
+from .config import PlannerConfig
 from .planner_core import ERROR, OK, WARN, PlannerCore
 from .planners import PlannerError, planner_kinds
 from .policy import PolicyLoadError
@@ -34,30 +36,12 @@ INPUT_TYPES = {"/joint_states": "sensor_msgs/msg/JointState", "/tip_deflection":
                "/torque_command": "std_msgs/msg/Float64", "/target_angle": "std_msgs/msg/Float64"}
 
 
-def _desc(text: str, *, read_only: bool = False, frange=None, irange=None) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=text, read_only=read_only)
-    if frange:
-        d.floating_point_range = [FloatingPointRange(from_value=frange[0], to_value=frange[1], step=0.0)]
-    if irange:
-        d.integer_range = [IntegerRange(from_value=irange[0], to_value=irange[1], step=1)]
-    return d
-
-
 def _validate(name: str, value) -> str | None:
-    """Reason to refuse a parameter value, or None."""
-    if name == "planner" and value not in planner_kinds():
-        return f"planner must be one of {list(planner_kinds())}, got {value!r}"
-    if name == "backend" and value not in ("auto", "onnxruntime", "torch"):
-        return f"backend must be auto, onnxruntime or torch, got {value!r}"
-    if name == "shaper_mode" and value not in ("clamped", "pinned"):
-        return f"shaper_mode must be clamped or pinned, got {value!r}"
-    if name in ("rate_hz", "stale_timeout_s", "theta_dot_max_deg_s") and not (
-            isinstance(value, float) and math.isfinite(value) and value > 0):
-        return f"{name} must be a finite number > 0, got {value!r}"
-    if name == "theta_dot_max_deg_s" and value > 5.0:
-        return f"theta_dot_max_deg_s must be <= 5 deg/s (the policy's training limit), got {value}"
-    if name == "n_points" and not (isinstance(value, int) and 1 <= value <= 1000):
-        return f"n_points must be an integer in [1, 1000], got {value!r}"
+    """Reason to refuse a parameter value, or None (the checks are PlannerConfig's fields')."""
+    try:
+        from_parameters(PlannerConfig(), {name: value})
+    except ValueError as exc:
+        return str(exc)
     return None
 
 
@@ -66,34 +50,12 @@ class SacPlannerNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        p = {
-            "planner": ("sac", _desc("planner: sac | cpt | zv | zvd (changed only while no move is running)")),
-            "policy_path": ("", _desc("stem or .onnx/.json of the exported policy; '' = the shipped policy",
-                                      read_only=True)),
-            "backend": ("auto", _desc("policy runtime: auto (onnxruntime, else torch) | onnxruntime | torch",
-                                      read_only=True)),
-            "params_file": ("", _desc("arm parameters for shaper tuning; '' = the rig (flexarm_model)",
-                                      read_only=True)),
-            "shaper_mode": ("clamped", _desc("mode the ZV/ZVD shapers are tuned to: clamped | pinned",
-                                             read_only=True)),
-            "rate_hz": (10.0, _desc("planner rate [Hz]; the policy was trained at 10 Hz", read_only=True,
-                                    frange=(1.0, 50.0))),
-            "n_points": (10, _desc("trajectory points per interval (plus the start point)", read_only=True,
-                                   irange=(1, 1000))),
-            "stale_timeout_s": (0.5, _desc("an input older than this [s] holds theta_d", frange=(0.01, 10.0))),
-            "theta_dot_max_deg_s": (5.0, _desc("maximum desired joint speed [deg/s]", read_only=True,
-                                               frange=(0.1, 5.0))),
-        }
-        for name, (default, desc) in p.items():
-            self.declare_parameter(name, default, desc)
-        values = {name: self.get_parameter(name).value for name in p}
-        for name, v in values.items():
-            reason = _validate(name, v)
-            if reason:
-                raise ValueError(f"parameter refused at start: {reason}")
-        if values["planner"] == "sac" and abs(values["rate_hz"] - 10.0) > 1e-9:
-            raise ValueError(f"parameter refused at start: planner 'sac' runs at the 10 Hz it was trained at, "
-                             f"got rate_hz={values['rate_hz']}")
+        # Parameters, ranges and defaults: PlannerConfig's fields (no table here).
+        values = declare(self, PlannerConfig())
+        try:
+            self.planner_config = from_parameters(PlannerConfig(), values).validate()
+        except ValueError as exc:
+            raise ValueError(f"parameter refused at start: {exc}") from None
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         from flexarm_model import load_params

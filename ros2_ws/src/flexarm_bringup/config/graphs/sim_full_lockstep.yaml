@@ -8,8 +8,8 @@ nodes:
   - name: valve_output
     parameters: [flexarm_driver/config/driver.yaml, flexarm_bringup/config/lockstep.yaml]
   - name: pde_controller
-    parameters: [flexarm_control/config/controller.yaml, flexarm_bringup/config/lockstep.yaml]
+    parameters: [flexarm_control/config/controller.yaml, flexarm_control/config/controller_lockstep.yaml]
   - name: sac_planner
-    parameters: [flexarm_planner/config/planner.yaml, flexarm_bringup/config/lockstep.yaml]
+    parameters: [flexarm_planner/config/planner.yaml, flexarm_planner/config/planner_lockstep.yaml]
   - name: recorder
     parameters: [flexarm_bringup/config/recorder.yaml, flexarm_bringup/config/lockstep.yaml]

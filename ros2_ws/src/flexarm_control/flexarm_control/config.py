@@ -1,0 +1,127 @@
+"""The controller's effective configuration, ROS-free: what a graph's controller node runs.
+
+Defaults live in the dataclasses (:class:`~flexarm_control.core.ControllerConfig`
+and its parts, :class:`ControllerNodeConfig` for the node-only settings); they
+are the shipped values. The node's ROS parameters are derived from them
+(``flexarm_driver.config_params``). YAML files hold only deviations:
+
+* ``config/controller.yaml`` — the file every graph passes (the rig's own
+  deviations; none today);
+* profiles ``config/controller_<name>.yaml``, layered after it in the order given:
+  ``paper`` (the paper's printed gains, for its tables), ``hydraulic`` (the valve
+  and force loop), ``lockstep`` (one cycle per sample on sim time, the demo's
+  nominal-model observer).
+
+A graph lists the same files (``flexarm_bringup/config/graphs/*.yaml``), so
+``controller_config("lockstep")`` is what ``sim_full_lockstep``'s controller
+runs (tests/test_config_graph.py checks it over the real parameter services).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+from flexarm_driver.config_params import (from_parameters, package_file, param_specs, read_params_files,
+                                          to_parameters)
+
+from .core import ControllerConfig
+
+PACKAGE = "flexarm_control"
+PROFILES = ("paper", "hydraulic", "lockstep")
+
+
+@dataclass(frozen=True)
+class ControllerNodeConfig:
+    """Settings of the ROS node only (no effect on the control law)."""
+
+    loop_mode: str = field(default="thread", metadata={
+        "description": "thread (perf_counter deadlines) | timer (rclpy) | sensor (one cycle per sample); "
+                       "see controller_node", "read_only": True, "choices": ("thread", "timer", "sensor")})
+    arm_params_file: str = field(default="", metadata={
+        "description": "arm parameter YAML (flexarm_model format); empty: the rig", "read_only": True})
+    trajectory_warn_timeout: float = field(default=0.5, metadata={
+        "description": "no /desired_trajectory for this long (ROS time) after one came -> WARN on /diagnostics "
+                       "(the reference is at rest at the last plan's end)", "unit": "s", "range": (0.01, 3600.0)})
+    aux_decimation: int = field(default=10, metadata={
+        "description": "publish /control/estimate and /control/reference every N cycles (CPU)",
+        "read_only": True, "range": (1, 1000)})
+    executor: str = field(default="events", metadata={
+        "description": "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
+        "read_only": True, "choices": ("events", "single")})
+    diagnostics_period: float = field(default=1.0, metadata={
+        "description": "period of /diagnostics", "unit": "s", "read_only": True, "range": (0.05, 60.0)})
+    timing_report: str = field(default="", metadata={
+        "description": "write loop timing statistics (JSON) to this path at shutdown", "read_only": True})
+
+
+def node_name(law: str = "pde") -> str:
+    return f"{law}_controller"
+
+
+def _profiles(profile: str | Iterable[str] | None) -> list[str]:
+    names = [] if profile is None else [profile] if isinstance(profile, str) else list(profile)
+    for n in names:
+        if n not in PROFILES:
+            raise ValueError(f"unknown controller profile {n!r}; known: {', '.join(PROFILES)}")
+    return names
+
+
+def profile_files(profile: str | Iterable[str] | None = None) -> list[Path]:
+    """The parameter files a node gets for ``profile``: controller.yaml, then each profile's."""
+    return [package_file(PACKAGE, "config/controller.yaml")] + [
+        package_file(PACKAGE, f"config/controller_{n}.yaml") for n in _profiles(profile)]
+
+
+def defaults(law: str = "pde") -> tuple[ControllerConfig, ControllerNodeConfig]:
+    """The shipped defaults; ``law`` is what the executable presets (pde_controller / pid_controller)."""
+    return ControllerConfig(law=law), ControllerNodeConfig()
+
+
+def split_parameters(values: Mapping[str, Any], law: str = "pde") -> tuple[ControllerConfig, ControllerNodeConfig]:
+    """(core config, node config) from flat parameter values over the defaults; ValueError says why.
+
+    The node's start-up and run-time checks and :func:`controller_config` all go through here."""
+    core0, node0 = defaults(law)
+    core_names, node_names = param_specs(core0), param_specs(node0)
+    core = from_parameters(core0, {k: v for k, v in values.items() if k not in node_names}, ignore=())
+    node = from_parameters(node0, {k: v for k, v in values.items() if k not in core_names}, ignore=core_names)
+    return core, node
+
+
+def controller_parameters(profile: str | Iterable[str] | None = None, overrides: Mapping[str, Any] | None = None,
+                          *, law: str = "pde") -> dict[str, Any]:
+    """The flat ROS parameter values the node ends up with (defaults, files, overrides)."""
+    values = read_params_files(profile_files(profile), node_name(law))
+    values.update(overrides or {})
+    core, node = split_parameters(values, law)
+    return {**to_parameters(core), **to_parameters(node)}
+
+
+def controller_config(profile: str | Iterable[str] | None = None, overrides: Mapping[str, Any] | None = None,
+                      *, law: str = "pde", params=None) -> ControllerConfig:
+    """The effective, validated :class:`ControllerConfig` of a controller node started with
+    ``profile`` (None | "paper" | "hydraulic" | "lockstep" | several, layered in order) and
+    ``overrides`` (flat parameter names, as ``-p name:=value``).
+
+    ``params``: the arm parameters the gains are checked against (default: the node's
+    ``arm_params_file``, i.e. the rig); a configuration the node would refuse raises ValueError.
+    """
+    values = read_params_files(profile_files(profile), node_name(law))
+    values.update(overrides or {})
+    core, node = split_parameters(values, law)
+    if params is None:
+        from flexarm_model.params import load_params
+        params = load_params(node.arm_params_file or None)
+    return core.validate(params)
+
+
+def controller_node_config(profile: str | Iterable[str] | None = None,
+                           overrides: Mapping[str, Any] | None = None, *, law: str = "pde") -> ControllerNodeConfig:
+    values = read_params_files(profile_files(profile), node_name(law))
+    values.update(overrides or {})
+    return split_parameters(values, law)[1]
+
+
+__all__ = ["ControllerNodeConfig", "PROFILES", "controller_config", "controller_node_config",
+           "controller_parameters", "defaults", "profile_files", "split_parameters"]

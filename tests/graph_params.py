@@ -1,0 +1,48 @@
+"""Start a graph's node as its own process (the argv the launcher builds) and read
+its parameters back over the real rclpy parameter services."""
+from __future__ import annotations
+
+import math
+
+from flexarm_bringup.graph import load_graph, resolve_node
+
+#: (graph, node) pairs whose effective parameters the config tests pin
+GRAPH_NODES = (("sim_full_lockstep", "pde_controller"), ("sim_full_lockstep", "sac_planner"),
+               ("sim_full", "pde_controller"), ("sim_full", "sac_planner"), ("sim_pid", "pid_controller"))
+#: ROS' own parameters, not the node's configuration
+ROS_BUILTIN = ("use_sim_time", "start_type_description_service", "qos_overrides")
+
+
+def start_graph_node(processes, graph: str, node: str):
+    g = load_graph(graph)
+    cmd = resolve_node(g.node(node), g)
+    return processes.start(list(cmd.argv), name=node)
+
+
+def read_parameters(ros_node, probe, node: str, timeout: float = 60.0) -> dict:
+    """{name: value} of every parameter of ``/node`` (ListParameters + GetParameters)."""
+    from rcl_interfaces.srv import GetParameters, ListParameters
+    from rclpy.parameter import parameter_value_to_python
+
+    lst = probe.create_client(ListParameters, f"/{node}/list_parameters")
+    get = probe.create_client(GetParameters, f"/{node}/get_parameters")
+    assert ros_node.spin_until(lambda: lst.service_is_ready() and get.service_is_ready(), timeout=timeout), \
+        f"/{node} parameter services not up"
+    fut = lst.call_async(ListParameters.Request())
+    assert ros_node.spin_until(fut.done, timeout=30)
+    names = sorted(n for n in fut.result().result.names if not n.startswith(ROS_BUILTIN))
+    fut = get.call_async(GetParameters.Request(names=names))
+    assert ros_node.spin_until(fut.done, timeout=30)
+    out = {}
+    for n, v in zip(names, fut.result().values):
+        val = parameter_value_to_python(v)
+        out[n] = list(val) if isinstance(val, (list, tuple)) else val
+    probe.destroy_client(lst)
+    probe.destroy_client(get)
+    return out
+
+
+def same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return a == b and type(a) is type(b)
