@@ -6,9 +6,15 @@ import math
 
 from flexarm_bringup.graph import load_graph, resolve_node
 
-#: (graph, node) pairs whose effective parameters the config tests pin
+#: (graph, node) pairs whose effective parameters the config tests pin: every shipped graph's
+#: controller and planner. tests/data/graph_parameters.json holds what they ran before the
+#: parameters were derived from the dataclasses (read from the running nodes of commit fc55383).
 GRAPH_NODES = (("sim_full_lockstep", "pde_controller"), ("sim_full_lockstep", "sac_planner"),
-               ("sim_full", "pde_controller"), ("sim_full", "sac_planner"), ("sim_pid", "pid_controller"))
+               ("sim_full", "pde_controller"), ("sim_full", "sac_planner"), ("sim_pid", "pid_controller"),
+               ("sim_control", "pde_controller"), ("sim_hydraulic", "pde_controller"),
+               ("sim_hydraulic", "sac_planner"), ("rig", "pde_controller"), ("rig", "sac_planner"))
+#: graph -> the controller profile(s) its parameter files amount to
+GRAPH_PROFILE = {"sim_full_lockstep": "lockstep", "sim_hydraulic": "hydraulic"}
 #: ROS' own parameters, not the node's configuration
 ROS_BUILTIN = ("use_sim_time", "start_type_description_service", "qos_overrides")
 

@@ -16,6 +16,7 @@ import math
 import pytest
 
 from conftest import REPO_ROOT
+from graph_params import GRAPH_NODES, GRAPH_PROFILE
 from flexarm_bringup.effective import effective_config
 from flexarm_bringup.graph import available_graphs, load_graph, node_parameters
 from flexarm_control import config as CC
@@ -26,8 +27,6 @@ from flexarm_planner.config import PlannerConfig, planner_config, planner_profil
 from flexarm_planner.planners import planner_kinds
 
 GOLDEN = json.loads((REPO_ROOT / "tests" / "data" / "graph_parameters.json").read_text())
-#: graph -> controller profile(s) its file list amounts to
-GRAPH_PROFILE = {"sim_full_lockstep": "lockstep", "sim_full": None, "sim_pid": None}
 
 
 def _specs(law="pde"):
@@ -128,9 +127,14 @@ def test_graph_overrides_hold_only_deviations():
     assert checked >= 6
 
 
+def test_every_graph_node_is_pinned():
+    assert sorted(GOLDEN) == sorted(f"{g}/{n}" for g, n in GRAPH_NODES)
+
+
 @pytest.mark.parametrize("key", sorted(GOLDEN))
 def test_graph_parameters_unchanged_and_equal_to_config_functions(key):
     graph, node = key.split("/")
+    profile = GRAPH_PROFILE.get(graph)
     law = "pid" if node == "pid_controller" else "pde"
     if node == "sac_planner":
         eff = to_parameters(from_parameters(PlannerConfig(), node_parameters(graph, node)))
@@ -139,7 +143,7 @@ def test_graph_parameters_unchanged_and_equal_to_config_functions(key):
     else:
         core, nc = CC.split_parameters(node_parameters(graph, node), law)
         eff = {**to_parameters(core), **to_parameters(nc)}
-        assert eff == CC.controller_parameters(GRAPH_PROFILE[graph], law=law)
-        assert effective_config(graph, node) == CC.controller_config(GRAPH_PROFILE[graph], law=law)
+        assert eff == CC.controller_parameters(profile, law=law)
+        assert effective_config(graph, node) == CC.controller_config(profile, law=law)
     want = GOLDEN[key]
     assert {k: (v, type(v)) for k, v in eff.items()} == {k: (v, type(v)) for k, v in want.items()}

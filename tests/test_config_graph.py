@@ -8,7 +8,7 @@ import json
 import pytest
 
 from conftest import REPO_ROOT
-from graph_params import GRAPH_NODES, read_parameters, start_graph_node
+from graph_params import GRAPH_NODES, GRAPH_PROFILE, read_parameters, start_graph_node
 
 GOLDEN = json.loads((REPO_ROOT / "tests" / "data" / "graph_parameters.json").read_text())
 
@@ -18,14 +18,13 @@ def _expected(graph: str, node: str) -> dict:
     from flexarm_driver.config_params import to_parameters
     from flexarm_planner.config import planner_config
 
-    profile = "lockstep" if graph == "sim_full_lockstep" else None
     if node == "sac_planner":
-        return to_parameters(planner_config(profile))
-    return controller_parameters(profile, law=node[:3])
+        return to_parameters(planner_config("lockstep" if graph == "sim_full_lockstep" else None))
+    return controller_parameters(GRAPH_PROFILE.get(graph), law=node[:3])
 
 
 @pytest.mark.timeout(240)
-def test_lockstep_graph_nodes_run_what_the_evaluation_uses(processes, ros_node):
+def test_graph_nodes_run_what_the_evaluation_uses(processes, ros_node):
     from rcl_interfaces.srv import DescribeParameters
 
     from flexarm_control.config import controller_config
