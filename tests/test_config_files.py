@@ -107,6 +107,18 @@ def test_yaml_holds_only_deviations(path, node, configs):
     assert set(values) <= known, f"{path.name}: unknown keys {sorted(set(values) - known)}"
 
 
+def test_training_config_env_holds_only_deviations():
+    import dataclasses
+
+    from flexarm_planner.config import load_training_config
+    from flexarm_planner.env import EnvConfig
+
+    env = load_training_config()["env"]
+    defaults = dataclasses.asdict(EnvConfig())
+    repeats = sorted(k for k, v in env.items() if k in defaults and v == defaults[k])
+    assert not repeats, f"sac_paper.yaml env repeats the EnvConfig defaults of {repeats}"
+
+
 def test_graph_overrides_hold_only_deviations():
     checked = 0
     for name in available_graphs():

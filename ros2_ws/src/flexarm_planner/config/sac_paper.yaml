@@ -21,29 +21,12 @@
       ent_coef: auto               # ours: SB3 default, learned temperature (paper: beta, value not given)
       net_arch: [256, 256]         # ours: SB3 default MLP for actor and critics
       torch_threads: 1             # ours: the machine is shared
-    env:
-      n_modes: 3                   # paper: "considering three modes"
-      plant_dt_s: 0.001            # paper: controller at 1 kHz
-      planner_dt_s: 0.1            # paper: time step 0.1 s
-      max_episode_steps: 300       # paper
-      theta_dot_max_deg_s: 5.0     # paper
-      theta_min_deg: 0.0           # paper: [0, 90] deg
-      theta_max_deg: 90.0
-      min_move_deg: 1.0            # ours: no zero-length moves
-      w_e_per_deg: -0.005          # paper W_e; unit ours (deg)
-      w_theta_dot_per_deg_s: -0.001  # paper W_thetadot; unit ours (deg/s)
-      w_omega_dot_per_cm_s: -0.003 # paper W_omegadot = -0.3 per m/s (SI for the beam); dynamic tip rate
-      r_reach: 200.0               # paper
-      r_failure: -200.0            # paper
-      reach_e_T_deg: 0.1           # paper 0.1; unit ours (deg)
-      reach_theta_dot_deg_s: 0.1   # paper 0.1; unit ours (deg/s)
-      reach_omega_dot_cm_s: 1.0    # ours: 1 cm/s on the dynamic rate (the paper's "0.1", read as m/s, would never bind)
-      reach_tip_deflection_mm: 1.0 # ours: |omega_dyn(L)| < 1 mm too (a rate test alone passes at each turning point)
-      action_hold: foh             # ours: theta_d_dot ramps between decisions (paper: not said; zoh = held)
-      w_theta_d_ddot_per_deg_s2: -0.002  # ours: price of a change of command (0 = the paper's reward)
-      randomise_fraction: 0.1      # paper: +-10 % on L, m, M, I_m, rhoA, EI
-      controller: pde              # paper: the PDE controller inside each planner step
-      params_file: ""              # "" = the rig (flexarm_model/config/rig.yaml)
+    # env: the defaults of flexarm_planner.env.EnvConfig are the paper's table (n_modes 3, 1 kHz plant,
+    # 0.1 s steps, 300 steps, 5 deg/s, [0, 90] deg, W_e -5e-3/deg, W_thetadot -1e-3/(deg/s),
+    # W_omegadot -0.3/(m/s), R_reach +200, R_failure -200, reach 0.1 deg and 0.1 deg/s, +-10 %
+    # randomisation, PDE controller) plus ours (foh hold, W_thetaddot_d, 1 cm/s and 1 mm reach band;
+    # docs/planner.md, "Training environment"). List only deviations here; a run records the whole env.
+    env: {}
     train:
       n_envs: 8                    # ours: arms stepped together in one vectorised call
       total_steps: 1500000         # paper: 5000 episodes x 300 steps (upper bound)

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -298,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TypeError) as exc:
         print(f"flexarm train: {exc}", file=sys.stderr)
         return 2
+    # The YAML holds only deviations from EnvConfig: record the whole resolved env in the run.
+    cfg["env"] = dataclasses.asdict(env_cfg)
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
