@@ -113,15 +113,21 @@ def run_case(controller: str, planner: str, case: Case, nominal: ArmParams, sett
 
 
 def loop_configs(controller: str, profile: str | None = None):
-    """(ControllerConfig, PlannerCore keyword arguments, sensor noise) the graph runs.
+    """(ControllerConfig, PlannerCore keyword arguments, sensor noise) of the graph.
 
     ``profile`` None: the lock-step simulated rig (graph ``sim_full_lockstep``, what the
-    demo runs); ``"paper"``: the paper's printed gains and ideal sensing (its tables)."""
+    demo runs: the controller and planner ``lockstep`` profiles); ``"paper"``: on top, the
+    paper's printed gains (controller profile ``paper``) and ideal sensing (its tables)."""
     from flexarm_control.config import controller_config
     from .config import planner_config
 
-    ctrl = controller_config(law=controller, profile=profile)
-    return ctrl, planner_config(profile=profile), ("ideal" if profile == "paper" else None)
+    profiles = ["lockstep"] + ([profile] if profile else [])
+    ctrl = controller_config(profiles, law=controller)
+    pc = planner_config("lockstep")
+    planner_kw = {"stale_timeout_s": pc.stale_timeout_s, "dt_s": 1.0 / pc.rate_hz, "n_points": pc.n_points,
+                  "theta_dot_max_rad_s": math.radians(pc.theta_dot_max_deg_s), "shaper_mode": pc.shaper_mode,
+                  "plan_lead_s": pc.plan_lead_s}
+    return ctrl, planner_kw, ("ideal" if profile == "paper" else None)
 
 
 def _run_job(job):
