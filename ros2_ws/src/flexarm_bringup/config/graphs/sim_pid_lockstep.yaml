@@ -8,8 +8,5 @@ nodes:
   - name: pid_controller
     package: flexarm_control
     executable: pid_controller
-    parameters: [flexarm_control/config/controller.yaml]
-    # lockstep.yaml's pde_controller section, for this node's name
-    overrides: {use_sim_time: true, loop_mode: sensor, safety.joint_timeout: 0.5, safety.tip_timeout: 0.2,
-                estimator.sigma_bias: 0.0}
+    parameters: [flexarm_control/config/controller.yaml, flexarm_control/config/controller_lockstep.yaml]
     required: true
