@@ -55,14 +55,20 @@ def _read_bag(bag: Path):
     """(t, θ, ω(L), θ_d-free) of the ground truth and θ_T, on sim time."""
     from rosbags.highlevel import AnyReader
 
-    js, tip, tgt = [], [], []
+    js, tip, tgt, plans = [], [], [], []
     with AnyReader([bag]) as r:
         conns = [c for c in r.connections if c.topic in ("/sim/ground_truth/joint_states",
-                                                         "/sim/ground_truth/tip_deflection", "/target_angle")]
+                                                         "/sim/ground_truth/tip_deflection", "/target_angle",
+                                                         "/desired_trajectory")]
         for c, ts, raw in r.messages(connections=conns):
             m = r.deserialize(raw, c.msgtype)
             if c.topic == "/target_angle":
                 tgt.append((ts * 1e-9, float(m.data)))
+                continue
+            if c.topic == "/desired_trajectory":
+                st = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+                plans.append(np.array([(st + p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec,
+                                        p.positions[0]) for p in m.points]))
                 continue
             st = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
             if c.topic.endswith("joint_states"):
@@ -70,7 +76,19 @@ def _read_bag(bag: Path):
                            m.effort[0] if m.effort else math.nan))
             else:
                 tip.append((st, m.position[0], m.velocity[0] if m.velocity else math.nan))
-    return np.array(js), np.array(tip), tgt
+    return np.array(js), np.array(tip), tgt, plans
+
+
+def plan_reference(plans, t):
+    """θ_d(t) as published: each message's knots (linear between them) until the next
+    message's first knot (what the controller's reference follows, to the interpolation)."""
+    knots = []
+    for k, m in enumerate(plans):
+        nxt = plans[k + 1][0, 0] if k + 1 < len(plans) else np.inf
+        knots.append(m[m[:, 0] < nxt] if np.any(m[:, 0] < nxt) else m[:1])
+    kn = np.concatenate(knots)
+    kn = kn[np.argsort(kn[:, 0], kind="stable")]
+    return np.interp(t, kn[:, 0], kn[:, 1])
 
 
 def graph_run(controller: str, planner: str, theta0: float, theta_T: float, horizon_s: float,
@@ -129,7 +147,7 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
         except subprocess.TimeoutExpired:
             os.killpg(launch.pid, signal.SIGKILL)
             launch.wait(10)
-    js, tip, tgt = _read_bag(bag)
+    js, tip, tgt, plans = _read_bag(bag)
     # One time base: the ground truth's 1 ms ticks from the target on, the window of run_case.
     t0 = tgt[0][0] if tgt else t_target
     t = js[:, 0]
@@ -142,7 +160,7 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
                    math.radians(theta_T[-1] if False else float(np.nanmax(theta_T))), False, P, {})
     return {"controller": controller, "planner": planner, "case": case,
             "static_gain": ev.static_tip_gain(P, 4), "t": t[sel] - t[sel][0], "theta": js[sel, 1],
-            "theta_dot": js[sel, 2], "theta_d": None, "theta_T": theta_T[sel], "tip_deflection": w[sel],
+            "theta_dot": js[sel, 2], "theta_d": plan_reference(plans, t[sel]), "theta_T": theta_T[sel], "tip_deflection": w[sel],
             "tip_deflection_rate": wd[sel], "torque": js[sel, 3], "armed_all": True}
 
 

@@ -49,7 +49,7 @@ class LoopDelays:
     tip_ticks: int = 1              # tracker ω(L): ticks between its sample and the controller using it
     command_ticks: int = 0          # extra ticks between the command and the drive (0 in lock-step)
     transport_delay_s: float = 2e-3  # planner tick → controller (/desired_trajectory over DDS)
-    planner_input_ticks: int = 1    # planner sees measurements this many ticks old
+    planner_input_ticks: int = 0    # planner sees measurements this many ticks old (lock-step: its own sample)
 
 
 @dataclasses.dataclass

@@ -90,6 +90,11 @@ class PlannerConfig:
     n_points: int = dataclasses.field(default=10, metadata={
         "description": "trajectory points per interval (plus the start point)", "read_only": True,
         "range": (1, 1000)})
+    tick_source: str = dataclasses.field(default="timer", metadata={
+        "description": "timer: a rate_hz timer on the node's clock | sensor: tick on the /joint_states sample "
+                       "whose stamp reaches the next 1/rate_hz (lock-step: the plan is decided on the sample "
+                       "at its own instant, however late the process wakes)", "read_only": True,
+        "choices": ("timer", "sensor")})
     stale_timeout_s: float = dataclasses.field(default=0.5, metadata={
         "description": "an input older than this holds theta_d", "unit": "s", "range": (0.01, 10.0)})
     plan_lead_s: float = dataclasses.field(default=0.5, metadata={

@@ -77,7 +77,10 @@ class SacPlannerNode(Node):
         self.pub_traj = self.create_publisher(JointTrajectory, "/desired_trajectory", qos_cmd)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.last = None
-        self.create_timer(1.0 / self.rate_hz, self._tick)
+        self.tick_source = values["tick_source"]
+        self._tick_index = None  # sensor ticks: index of the last period ticked
+        if self.tick_source == "timer":
+            self.create_timer(1.0 / self.rate_hz, self._tick)
         self.create_timer(1.0, self._publish_diagnostics)
         # A wrong-type publisher on an input never matches in DDS: look for one on the graph.
         self.foreign: list[str] = []
@@ -143,7 +146,14 @@ class SacPlannerNode(Node):
         except (ValueError, IndexError):
             self.core.dropped["joint_states"] += 1
             return
-        self.core.on_joint_state(theta, theta_dot, effort, self._now())
+        now = self._now()
+        self.core.on_joint_state(theta, theta_dot, effort, now)
+        if self.tick_source == "sensor":
+            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+            k = math.floor(stamp * self.rate_hz + 1e-6)
+            if self._tick_index is None or k > self._tick_index:
+                self._tick_index = k
+                self._tick(stamp)
 
     def _on_tip(self, msg: JointState) -> None:
         if not msg.position:
@@ -164,8 +174,8 @@ class SacPlannerNode(Node):
             self._publish_diagnostics(ERROR, text)
 
     # ---------------------------------------------------------------- tick
-    def _tick(self) -> None:
-        res = self.core.tick(self._now())
+    def _tick(self, now: float | None = None) -> None:
+        res = self.core.tick(self._now() if now is None else now)
         if res.level == ERROR and (self.last is None or self.last.message != res.message):
             self.get_logger().error(res.message)
             self._publish_diagnostics(ERROR, res.message)
