@@ -11,9 +11,7 @@ Three steps, progress on stderr:
 2. Uncertainty table (paper, Table "Uncertainties"): PDE controller + CPT on
    the nominal plant, the controller's model parameters [E, I, m, L, M] all
    scaled by 1+u for u ∈ {−40, −20, 0, +20, +40} %, m through L (ρA held, as
-   m = ρAL). Uses ``flexarm_control.uncertainty.run`` if the controller
-   package provides it, else the same closed loop ``flexarm evaluate`` uses
-   (flexarm_planner.evaluate.simulate) with the mis-set controller model.
+   m = ρAL), in the deployed loop (``flexarm_control.uncertainty.run``).
    Writes uncertainty.md/.csv/.png.
 3. reproduce.md + paper_comparison.png: our figures beside the paper's, each
    table naming the command that produced it and the metric it uses (the
@@ -22,16 +20,15 @@ Three steps, progress on stderr:
 The paper's numbers are its simulation (MATLAB/Simulink, three modes) for the
 ω̇(L) RMSEs and the 1.5 cm vibration bound, and its rig experiment for the
 uncertainty table; its scenario (moves, duration) is not stated. Ours: the
-moves of ``flexarm evaluate`` (10°→80°, 80°→10°, seeded random pairs), ideal
-torque and sensing.
+moves of ``flexarm evaluate`` (10°→80°, 80°→10°, seeded random pairs) in the
+deployed loop (the lock-step graph's configuration and sensor models; see
+``flexarm evaluate --profile paper`` for the paper's idealised setting).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import importlib
-import importlib.util
 import math
 import sys
 import time
@@ -45,13 +42,6 @@ PAPER_SAC_MAX_VIBRATION_M = 0.015  # "keeping them under 1.5 cm"
 PAPER_UNCERTAINTY_RMSE_DEG = {-40: 0.2934, -20: 0.2257, 0: 0.1875, 20: 0.2041, 40: 0.2712}
 UNCERTAINTY_LEVELS = (-40, -20, 0, 20, 40)
 COMPARISON_COMBOS = "pid+cpt,pde+cpt,pde+zvd,pde+sac"
-IDEAL_SENSING_NOTE = (
-    "With ideal sensing the PDE law takes the plant's own root moment EI·ω''(0), so E, I, m "
-    "and L do not enter it at all and M only through M g ω(L) sin θ: the column is flat by "
-    "construction. The paper's table is from the rig, where EI·ω''(0) has to be estimated from "
-    "measured signals with the (mis-set) E, I; reproducing it needs that estimator in the loop "
-    "(flexarm_control.uncertainty.run, when the controller package provides it, is used instead "
-    "of this fallback).")
 
 
 def progress(msg: str) -> None:
@@ -99,57 +89,21 @@ def run_comparison(out: Path, args) -> dict:
 # --------------------------------------------------------------- step 2
 
 
-def uncertainty_controller_params(nominal, u: float):
-    """The controller's model with the paper's [E, I, m, L, M] scaled by 1+u (flexarm_model.params.perturbed)."""
-    from flexarm_model.params import perturbed
-
-    return perturbed(nominal, u)
-
-
 def run_uncertainty(out: Path, args) -> dict:
     from flexarm_model import load_params
 
     nominal = load_params(args.params) if args.params else load_params()
     levels = list(UNCERTAINTY_LEVELS)
-    spec = importlib.util.find_spec("flexarm_control.uncertainty")
-    if spec is not None:
-        mod = importlib.import_module("flexarm_control.uncertainty")
-        if hasattr(mod, "run"):
-            progress("[2/3] uncertainty table: flexarm_control.uncertainty.run")
-            res = mod.run(levels=levels, params=nominal)
-            rows = [{"uncertainty_pct": int(r["uncertainty_pct"]),
-                     "tracking_rmse_deg": float(r["tracking_rmse_deg"])} for r in res]
-            paras = [" ".join(x.split()) for x in (mod.__doc__ or "").split("\n\n")]
-            scenario = next((x[len("Scenario: "):] for x in paras if x.startswith("Scenario: ")),
-                            "see flexarm_control.uncertainty")
-            return {"rows": rows, "source": "flexarm_control.uncertainty.run", "moves": scenario}
-    from flexarm_planner import evaluate as ev
+    from flexarm_control import uncertainty
 
-    moves = [("raise 10->80", "raise", 10.0, 80.0), ("lower 80->10", "lower", 80.0, 10.0)]
-    cases = [ev.Case(n, g, math.radians(a), math.radians(b), False, nominal, {})
-             for n, g, a, b in moves]
-    rows = []
-    for k, u in enumerate(levels):
-        progress(f"[2/3] uncertainty {u:+d} % ({k + 1}/{len(levels)}): PDE+CPT, controller model "
-                 f"[E, I, m, L, M] x {1 + u / 100:.1f}")
-        ctrl = uncertainty_controller_params(nominal, u / 100.0)
-        runs = ev.simulate("pde", ["cpt"], cases, ctrl, None, args.n_modes, args.settle_s)
-        per = []
-        for run in runs:
-            m = ev.run_metrics(run)
-            per.append(m)
-        # RMSE over the two moves together (time-weighted: equal windows → mean of squares)
-        dur = np.array([m["duration_s"] for m in per])
-        rmse = math.sqrt(float(np.sum(dur * np.array([m["tracking_rmse_deg"] for m in per]) ** 2)
-                               / dur.sum()))
-        rows.append({"uncertainty_pct": u, "tracking_rmse_deg": rmse,
-                     "final_error_deg": max(m["final_error_deg"] for m in per),
-                     "rmse_tip_rate_dynamic_m_s": float(np.mean([m["rmse_tip_rate_dynamic_m_s"]
-                                                                 for m in per]))})
-    return {"rows": rows, "source": "flexarm_planner.evaluate.simulate (PDE + CPT, mis-set model)",
-            "moves": "10°→80° and 80°→10°, nominal plant, CPT + "
-                     f"{args.settle_s:g} s window, {args.n_modes} modes",
-            "note": IDEAL_SENSING_NOTE}
+    progress("[2/3] uncertainty table: flexarm_control.uncertainty.run (the deployed loop)")
+    res = uncertainty.run(levels=levels, params=nominal)
+    rows = [{"uncertainty_pct": int(r["uncertainty_pct"]), "tracking_rmse_deg": float(r["tracking_rmse_deg"])}
+            for r in res]
+    paras = [" ".join(x.split()) for x in (uncertainty.__doc__ or "").split("\n\n")]
+    scenario = next((x[len("Scenario: "):] for x in paras if x.startswith("Scenario: ")),
+                    "see flexarm_control.uncertainty")
+    return {"rows": rows, "source": "flexarm_control.uncertainty.run", "moves": scenario}
 
 
 def write_uncertainty(out: Path, res: dict, command: str) -> None:
@@ -242,7 +196,9 @@ def write_reproduce_md(out: Path, command: str, comp: dict | None, unc: dict | N
          f"Produced by: `{command}` ({wall_s:.0f} s wall time on this machine).", "",
          "Paper: its simulation (MATLAB/Simulink, three modes) for the ω̇(L) RMSEs and the "
          "1.5 cm bound; its rig experiment for the uncertainty table; its scenario is not stated. "
-         "Ours: flexarm_model, ideal torque and sensing, the moves of `flexarm evaluate`; "
+         "Ours: the deployed loop in one process (flexarm_control.rig_loop: the lock-step graph's "
+         "configuration, the simulator's sensors on the wire, the drivers' decoding), ideal torque, "
+         "the moves of `flexarm evaluate`; "
          "nominal plant (the ±10 % perturbed moves are in evaluation.md). "
          "*raw* = ω̇(L) as simulated; *dynamic* = minus the static-sag rate (DESIGN.md): compare "
          "like with like, the paper does not say which it used.", ""]

@@ -285,6 +285,15 @@ class ArmModel:
         self.gravity = gravity
         self.matrices = self._batch.matrices[0]
         self.modes = self.matrices.modes
+        # One arm's matrices as plain 1-D/2-D arrays: the per-sample path (plant, estimator)
+        # without the batch's einsum overhead; the same arithmetic.
+        b = self._batch
+        self._sf, self._sh = b._step_full[0], b._step_half[0]
+        self._A1, self._B1 = b._A[0], b._B[0]
+        self._gt, self._gm = float(b._g_theta[0]), b._g_modal[0]
+        self._tip1, self._rc1 = b._tip[0], b._root_curv_EI[0]
+        self._Im1, self._L1 = float(b._I_m[0]), float(b._L[0])
+        self._zf1 = np.zeros(3 * self.N)
 
     def _check(self, x: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
         x = np.asarray(x, dtype=float)
@@ -295,9 +304,25 @@ class ArmModel:
             raise ValueError(f"torque must be finite, got {tau}")
         return x[None, :], np.array([tau])
 
+    def _forces(self, x: np.ndarray, tau: float, out: np.ndarray) -> None:
+        th = x[0]
+        c, s = math.cos(th), math.sin(th)
+        out[0] = tau - self._gt * c + float(self._gm @ x[1:self.N]) * s
+        out[1:] = -self._gm * c
+
     def step(self, x: np.ndarray, tau: float) -> np.ndarray:
-        X, T = self._check(x, tau)
-        return self._batch.step(X, T)[0]
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.state_dim,):
+            raise ValueError(f"state must have shape ({self.state_dim},), got {x.shape}")
+        tau = float(tau)
+        if not math.isfinite(tau):
+            raise ValueError(f"torque must be finite, got {tau}")
+        n2, zf = self.state_dim, self._zf1
+        zf[:n2] = x
+        self._forces(x, tau, zf[n2:])
+        xh = self._sh @ zf
+        self._forces(xh, tau, zf[n2:])
+        return self._sf @ zf
 
     def derivative(self, x: np.ndarray, tau: float) -> np.ndarray:
         X, T = self._check(x, tau)
@@ -314,9 +339,23 @@ class ArmModel:
         return -self.matrices.static_tip_gain * np.cos(np.asarray(theta, dtype=float))
 
     def outputs(self, x: np.ndarray, tau: float = 0.0) -> ArmOutputs:
-        X, T = self._check(x, tau)
-        o = self._batch.outputs(X, T)
-        return ArmOutputs(*(float(v[0]) for v in o))
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.state_dim,):
+            raise ValueError(f"state must have shape ({self.state_dim},), got {x.shape}")
+        tau = float(tau)
+        if not math.isfinite(tau):
+            raise ValueError(f"torque must be finite, got {tau}")
+        N = self.N
+        f = np.empty(N)
+        self._forces(x, tau, f)
+        theta_ddot = float(self._A1[N] @ x + self._B1[N] @ f)
+        q = x[1:N]
+        w_tip = float(self._tip1 @ q)
+        theta = float(x[0])
+        c, s = math.cos(theta), math.sin(theta)
+        return ArmOutputs(theta, float(x[N]), theta_ddot, w_tip, float(self._tip1 @ x[N + 1:]),
+                          self._Im1 * theta_ddot - tau, float(self._rc1 @ q),
+                          self._L1 * c - w_tip * s, self._L1 * s + w_tip * c)
 
     def deflection(self, x: np.ndarray, xs: np.ndarray) -> np.ndarray:
         return self._batch.deflection(np.asarray(x, float)[None, :], xs)[0]
