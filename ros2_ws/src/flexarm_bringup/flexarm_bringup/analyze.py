@@ -63,8 +63,34 @@ TOPICS = {
     "/e_stop": "e-stop events (plot)",
 }
 
+# Recorded when present, never named as missing (rig bags have none of them):
+# the observer's estimate and the simulator's truth, for the ω̇(L) comparison.
+OPTIONAL_TOPICS = {
+    "/control/estimate": "observer's ω̂(L), ω̂̇(L) (position[1], velocity[1])",
+    "/sim/ground_truth/tip_deflection": "true ω(L), ω̇(L) (simulator)",
+    "/sim/ground_truth/joint_states": "true θ, θ̇ (simulator)",
+}
+
 MAX_GAP_S = 0.02  # ω samples further apart than this are a gap, not interpolated
 CLOCK_MISMATCH_S = 1.0
+
+# ω̇(L) estimate of a bag (docs/analysis.md, "Tip rate"): zero-phase low-pass
+# derivative of ω(L). A Butterworth low-pass of this order run forward and
+# backward (scipy.signal.sosfiltfilt: no phase lag, magnitude |H(f)|², so
+# −6 dB at the bandwidth and 8th-order roll-off), then a central difference.
+# The default passes the first mode (1.55 Hz) untouched (gain 1 − 2e-7) and
+# takes the tracker's white noise off above it; the second mode (15.2 Hz,
+# hub held) is outside it: a bag with ground truth shows what that leaves out
+# (the "truth, same bandwidth" row of the report).
+DEFAULT_RATE_BANDWIDTH_HZ = 10.0
+RATE_FILTER_ORDER = 4
+TIP_RATE_SOURCES = {
+    "smooth": "zero-phase low-pass derivative of ω(L)",
+    "difference": "sample-to-sample difference of ω(L)",
+    "recorded": "/tip_deflection velocity (driver's estimate)",
+    "observer": "/control/estimate ω̂̇(L) (controller's observer)",
+    "truth": "/sim/ground_truth/tip_deflection ω̇(L) (simulator's truth)",
+}
 
 
 @dataclass
@@ -88,6 +114,9 @@ class BagData:
     torque_cmd: Optional[Series] = None
     valve: Optional[Series] = None
     e_stop: Optional[Series] = None
+    estimate: Optional[Series] = None  # /control/estimate: w, wdot
+    truth_tip: Optional[Series] = None  # /sim/ground_truth/tip_deflection: w, wdot
+    truth_joint: Optional[Series] = None  # /sim/ground_truth/joint_states: theta, theta_dot
     traj_points: list = field(default_factory=list)  # (t_start, t_abs[], pos[])
     notes: list = field(default_factory=list)
     time_base: str = "receive time"
@@ -98,7 +127,8 @@ def _first(seq, default=float("nan")):
     return float(seq[0]) if len(seq) else default
 
 
-STAMPED = ("/joint_states", "/tip_deflection", "/tip_position")
+STAMPED = ("/joint_states", "/tip_deflection", "/tip_position", "/control/estimate",
+           "/sim/ground_truth/tip_deflection", "/sim/ground_truth/joint_states")
 
 
 def _stamp_rel(stamp, t0_ns: int) -> float:
@@ -156,7 +186,13 @@ def _extract(topic: str, msg, t0: int):
     def stamp(h):
         return _stamp_rel(h.stamp, t0) if (h.stamp.sec or h.stamp.nanosec) else math.nan
 
-    if topic == "/joint_states":
+    if topic == "/control/estimate":
+        names = list(msg.name)
+        i = names.index("tip_deflection") if "tip_deflection" in names else 1
+        return (stamp(msg.header),
+                float(msg.position[i]) if i < len(msg.position) else math.nan,
+                float(msg.velocity[i]) if i < len(msg.velocity) else math.nan)
+    if topic in ("/joint_states", "/sim/ground_truth/joint_states"):
         names = list(msg.name)
         i = names.index("theta") if "theta" in names else (0 if len(names) <= 1 else None)
         if i is None or i >= len(msg.position):
@@ -164,7 +200,7 @@ def _extract(topic: str, msg, t0: int):
         return (stamp(msg.header), float(msg.position[i]),
                 float(msg.velocity[i]) if i < len(msg.velocity) else math.nan,
                 float(msg.effort[i]) if i < len(msg.effort) else math.nan)
-    if topic == "/tip_deflection":
+    if topic in ("/tip_deflection", "/sim/ground_truth/tip_deflection"):
         return (stamp(msg.header), _first(msg.position), _first(msg.velocity))
     if topic == "/tip_position":
         return (stamp(msg.header), float(msg.point.x), float(msg.point.y))
@@ -193,10 +229,10 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
         raise ValueError(f"time_base must be auto, header or receive, not {time_base!r}")
     path = Path(path)
     d = BagData(path)
-    rows: dict[str, list] = {k: [] for k in TOPICS}
+    rows: dict[str, list] = {k: [] for k in (*TOPICS, *OPTIONAL_TOPICS)}
     t0 = None
     bad = 0
-    for m in iter_bag(path, list(TOPICS)):
+    for m in iter_bag(path, list(rows)):
         if t0 is None:
             t0 = m.timestamp
         t = (m.timestamp - t0) * 1e-9
@@ -233,6 +269,13 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
     if rows["/tip_position"]:
         a = _sorted_unique(np.array(to_t("/tip_position"), dtype=float))
         d.tip_position = Series(a[:, 0], {"x": a[:, 1], "y": a[:, 2]})
+    for key, topic, names in (("estimate", "/control/estimate", ("w", "wdot")),
+                              ("truth_tip", "/sim/ground_truth/tip_deflection", ("w", "wdot")),
+                              ("truth_joint", "/sim/ground_truth/joint_states",
+                               ("theta", "theta_dot", "effort"))):
+        if rows[topic]:
+            a = _sorted_unique(np.array(to_t(topic), dtype=float))
+            setattr(d, key, Series(a[:, 0], {n: a[:, i + 1] for i, n in enumerate(names)}))
     for key, topic in (("target", "/target_angle"), ("torque_cmd", "/torque_command"),
                        ("valve", "/valve_command"), ("e_stop", "/e_stop")):
         if rows[topic]:
@@ -273,16 +316,67 @@ def _interp_gapped(t_src, v_src, t, max_gap=MAX_GAP_S):
     return out
 
 
-def segmented_rate(t_src, v_src, max_gap=MAX_GAP_S):
-    """dv/dt on the source samples, differentiating each run of samples without a
-    gap > max_gap (or NaN) on its own, so that a gap never becomes a slope."""
-    out = np.full(t_src.shape, np.nan)
+def _median_step(t) -> float:
+    return float(np.median(np.diff(t))) if len(t) > 1 else MAX_GAP_S
+
+
+def _runs(t_src, v_src, max_gap):
+    """Index arrays of the gap-free runs of finite samples (gap: > max_gap or NaN)."""
     ok = np.isfinite(v_src)
     brk = np.flatnonzero((np.diff(t_src) > max_gap) | ~ok[1:] | ~ok[:-1]) + 1
     for seg in np.split(np.arange(t_src.size), brk):
         seg = seg[ok[seg]]
         if seg.size >= 2 and np.all(np.diff(t_src[seg]) > 0):
-            out[seg] = np.gradient(v_src[seg], t_src[seg])
+            yield seg
+
+
+def smooth_rate(t_src, v_src, bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ,
+                order: int = RATE_FILTER_ORDER, max_gap: float = MAX_GAP_S) -> np.ndarray:
+    """dv/dt by a zero-phase low-pass derivative, on the source samples.
+
+    Each gap-free run (no step > ``max_gap``, no NaN) on its own: resampled
+    linearly onto a uniform grid at its median step, low-passed by a Butterworth
+    filter of ``order`` at ``bandwidth_hz`` run forward and backward
+    (``scipy.signal.sosfiltfilt``, each end extended over 3/bandwidth by odd
+    reflection, so a ramp keeps its slope at the edges), differentiated by central
+    differences (``np.gradient``) and interpolated back onto the run's samples.
+    Zero phase: a sinusoid below the bandwidth comes out with its exact phase and
+    gain |H(f)|² = 1/(1 + (f/f_c)^(2·order)). Runs shorter than 1/bandwidth stay
+    NaN (too short to separate signal from noise), as do runs sampled at less
+    than 2.2 × the bandwidth (no room for the filter). Within about 1/bandwidth
+    of a run's ends the estimate is less certain (no data beyond: tested to
+    within 15 % of a sinusoid's rate amplitude there).
+    """
+    from scipy.signal import butter, sosfiltfilt
+
+    t_src = np.asarray(t_src, dtype=float)
+    v_src = np.asarray(v_src, dtype=float)
+    out = np.full(t_src.shape, np.nan)
+    if not (math.isfinite(bandwidth_hz) and bandwidth_hz > 0):
+        raise ValueError("bandwidth_hz must be > 0")
+    for seg in _runs(t_src, v_src, max_gap):
+        ts, vs = t_src[seg], v_src[seg]
+        dt = float(np.median(np.diff(ts)))
+        fs = 1.0 / dt
+        if ts[-1] - ts[0] < 1.0 / bandwidth_hz or bandwidth_hz >= fs / 2.2:
+            continue
+        n = int(round((ts[-1] - ts[0]) / dt)) + 1
+        grid = ts[0] + dt * np.arange(n)
+        vg = np.interp(grid, ts, vs)
+        sos = butter(order, bandwidth_hz, fs=fs, output="sos")
+        pad = min(n - 1, int(math.ceil(3.0 * fs / bandwidth_hz)))
+        vf = sosfiltfilt(sos, vg, padtype="odd", padlen=pad)
+        out[seg] = np.interp(ts, grid, np.gradient(vf, dt))
+    return out
+
+
+def segmented_rate(t_src, v_src, max_gap=MAX_GAP_S):
+    """dv/dt on the source samples, differentiating each run of samples without a
+    gap > max_gap (or NaN) on its own, so that a gap never becomes a slope
+    (sample to sample: central differences, no smoothing)."""
+    out = np.full(t_src.shape, np.nan)
+    for seg in _runs(t_src, v_src, max_gap):
+        out[seg] = np.gradient(v_src[seg], t_src[seg])
     return out
 
 
@@ -318,9 +412,19 @@ class Aligned:
     torque_source: str
     valve: Optional[np.ndarray]
     w_source: str
+    rates: dict = field(default_factory=dict)  # TIP_RATE_SOURCES key (+ truth_band) → ω̇(L) on t
+    tip_rate: str = "smooth"  # the key of wdot
+    rate_bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ
+    w_truth: Optional[np.ndarray] = None  # true ω(L) on t (simulator bags)
+    theta_truth: Optional[np.ndarray] = None
+    theta_dot_truth: Optional[np.ndarray] = None
 
 
-def align(d: BagData) -> Aligned:
+def align(d: BagData, tip_rate: str = "smooth",
+          rate_bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ) -> Aligned:
+    """All signals on the /joint_states time base. ``tip_rate`` picks the ω̇(L)
+    the metrics use (``TIP_RATE_SOURCES``); every available one is kept in
+    ``rates`` for the side-by-side table."""
     if d.joint is None or d.joint.t.size < 2:
         raise BagError(f"{d.path}: /joint_states (θ) missing or with < 2 samples: "
                        "no metrics without the joint angle")
@@ -330,15 +434,34 @@ def align(d: BagData) -> Aligned:
     if not np.isfinite(thd).all():
         d.notes.append("/joint_states has no velocity: θ̇ differentiated from θ")
         thd = np.gradient(th, t)
-    w = wdot = None
+    w = None
     w_source = "absent"
     w_src = None
+    rates: dict[str, np.ndarray] = {}
     if d.tip_deflection is not None:
         t_w, w_src = d.tip_deflection.t, d.tip_deflection.v["w"]
         wd = d.tip_deflection.v["wdot"]
         if np.isfinite(wd).sum() >= 2:
-            wdot = _interp_gapped(t_w, wd, t)
+            rates["recorded"] = _interp_gapped(t_w, wd, t)
         w_source = "/tip_deflection"
+        if d.tip_position is not None:
+            # Samples the bridge did not publish (no θ in time) but the tracker gave:
+            # ω from /tip_position with the bag's θ of the same instant, so that a
+            # late θ in the bridge does not cut ω into short runs.
+            tp = d.tip_position
+            j = np.clip(np.searchsorted(t_w, tp.t), 1, max(t_w.size - 1, 1))
+            near = np.minimum(np.abs(tp.t - t_w[j - 1]), np.abs(tp.t - t_w[np.minimum(j, t_w.size - 1)]))
+            fill = (near > 0.5 * _median_step(t_w)) & (tp.t >= t[0]) & (tp.t <= t[-1])
+            if t_w.size >= 2 and fill.any():
+                th_at = np.interp(tp.t[fill], t, th)
+                w_fill = tp.v["y"][fill] * np.cos(th_at) - tp.v["x"][fill] * np.sin(th_at)
+                order = np.argsort(np.concatenate([t_w, tp.t[fill]]), kind="stable")
+                t_w = np.concatenate([t_w, tp.t[fill]])[order]
+                w_src = np.concatenate([w_src, w_fill])[order]
+                w_source = "/tip_deflection (gaps filled from /tip_position)"
+                d.notes.append(f"{int(fill.sum())} ω(L) samples absent from /tip_deflection but "
+                               "present in /tip_position: filled as y cos θ − x sin θ with the "
+                               "bag's θ")
     elif d.tip_position is not None:
         t_w = d.tip_position.t
         th_at = np.interp(t_w, t, th)
@@ -348,11 +471,29 @@ def align(d: BagData) -> Aligned:
         d.notes.append("/tip_deflection absent: ω(L) computed from /tip_position")
     if w_src is not None:
         w = _interp_gapped(t_w, w_src, t)
-        if wdot is None:
-            # differentiate on ω's own samples, not on the θ time base
-            wdot = _interp_gapped(t_w, segmented_rate(t_w, w_src), t)
-            d.notes.append(f"ω̇(L) not in {w_source.split()[0]}: differentiated from ω(L) "
-                           "(per gap-free run of samples)")
+        # differentiated on ω's own samples (per gap-free run), not on the θ time base
+        rates["smooth"] = _interp_gapped(t_w, smooth_rate(t_w, w_src, rate_bandwidth_hz), t)
+        rates["difference"] = _interp_gapped(t_w, segmented_rate(t_w, w_src), t)
+    if d.estimate is not None and np.isfinite(d.estimate.v["wdot"]).sum() >= 2:
+        te = d.estimate.t
+        gap = max(MAX_GAP_S, 2.5 * float(np.median(np.diff(te)))) if te.size > 1 else MAX_GAP_S
+        rates["observer"] = _interp_gapped(te, d.estimate.v["wdot"], t, max_gap=gap)
+    w_truth = theta_truth = theta_dot_truth = None
+    if d.truth_tip is not None:
+        tt = d.truth_tip.t
+        w_truth = _interp_gapped(tt, d.truth_tip.v["w"], t)
+        if np.isfinite(d.truth_tip.v["wdot"]).sum() >= 2:
+            rates["truth"] = _interp_gapped(tt, d.truth_tip.v["wdot"], t)
+        rates["truth_band"] = _interp_gapped(tt, smooth_rate(tt, d.truth_tip.v["w"],
+                                                             rate_bandwidth_hz), t)
+    if d.truth_joint is not None:
+        theta_truth = _interp_gapped(d.truth_joint.t, d.truth_joint.v["theta"], t)
+        theta_dot_truth = _interp_gapped(d.truth_joint.t, d.truth_joint.v["theta_dot"], t)
+    if tip_rate not in TIP_RATE_SOURCES:
+        raise ValueError(f"tip_rate must be one of {', '.join(TIP_RATE_SOURCES)}, not {tip_rate!r}")
+    wdot = rates.get(tip_rate)
+    if wdot is None and w is not None:
+        raise BagError(f"--tip-rate {tip_rate} ({TIP_RATE_SOURCES[tip_rate]}): not in the bag")
     theta_T = _hold(d.target.t, d.target.v["v"], t) if d.target is not None else None
     theta_d = desired_on(d, t)
     if d.torque_cmd is not None:
@@ -363,7 +504,8 @@ def align(d: BagData) -> Aligned:
     else:
         tau, src = None, "absent"
     valve = _hold(d.valve.t, d.valve.v["v"], t) if d.valve is not None else None
-    return Aligned(t, th, thd, theta_d, theta_T, w, wdot, tau, src, valve, w_source)
+    return Aligned(t, th, thd, theta_d, theta_T, w, wdot, tau, src, valve, w_source,
+                   rates, tip_rate, rate_bandwidth_hz, w_truth, theta_truth, theta_dot_truth)
 
 
 def static_model(params_path: Optional[str]) -> tuple[Optional[Callable], str]:
@@ -378,6 +520,113 @@ def static_model(params_path: Optional[str]) -> tuple[Optional[Callable], str]:
         return None, f"beam model unavailable ({exc})"
 
 
+RATE_ROWS = (  # order and labels of the side-by-side ω̇(L) table
+    ("smooth", "ω(L), zero-phase low-pass derivative"),
+    ("difference", "ω(L), sample-to-sample difference"),
+    ("recorded", "/tip_deflection velocity (driver)"),
+    ("observer", "/control/estimate ω̂̇(L) (observer)"),
+    ("truth", "/sim/ground_truth ω̇(L) (true)"),
+    ("truth_band", "true ω(L), same low-pass derivative"),
+)
+
+
+@dataclass
+class TipRateRow:
+    key: str
+    label: str
+    rmse_raw: float  # m/s over the analysed span
+    rmse_dynamic: float  # m/s, static-sag rate removed
+    rest_rms_raw: float  # m/s in the rest window: the noise floor
+    rest_rms_dynamic: float
+    rms_error_vs_truth: float  # m/s, rms(ω̇ − ω̇_true) (raw), NaN without truth
+    # m/s, rms(ω̇ − the true ω(L) through the same smoothing derivative): what is
+    # left when the bandwidth's loss is taken out (the measurement's own error)
+    rms_error_vs_truth_band: float = float("nan")
+
+
+@dataclass
+class TipRates:
+    """The ω̇(L) estimates of one bag side by side (docs/analysis.md, "Tip rate")."""
+
+    source: str  # the key the metrics use
+    bandwidth_hz: float
+    rest_window: tuple  # (t0, t1) [s] of the noise floor, NaN if none
+    rest_window_note: str
+    rows: list = field(default_factory=list)
+    max_dynamic_deflection_truth: float = float("nan")  # m, max |ω_true − ω_s(θ)|
+
+    def row(self, key: str) -> Optional[TipRateRow]:
+        return next((r for r in self.rows if r.key == key), None)
+
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+
+        def clean(v):  # JSON has no NaN: None means "not available"
+            if isinstance(v, float) and not math.isfinite(v):
+                return None
+            if isinstance(v, dict):
+                return {k: clean(x) for k, x in v.items()}
+            if isinstance(v, (list, tuple)):
+                return [clean(x) for x in v]
+            return v
+        return clean(asdict(self))
+
+
+def _window_rms(t, x, t0, t1) -> float:
+    sel = (t >= t0) & (t <= t1)
+    return M.time_rmse(t[sel], x[sel]) if sel.sum() >= 2 else float("nan")
+
+
+def tip_rates(a: Aligned, static: Optional[Callable], moves: list,
+              rest_window: Optional[tuple] = None) -> TipRates:
+    """Every available ω̇(L) of ``a``: RMSE raw and dynamic, rms at rest (the
+    noise floor), rms error against the simulator's truth when recorded.
+
+    Rest window: ``rest_window`` (analysis seconds) if given, else from the first
+    ω(L) sample to the first move's start (the arm holds its start angle)."""
+    t = a.t
+    if rest_window is not None:
+        t0, t1 = (float(v) for v in rest_window)
+        note = "given (--rest-window)"
+    elif moves and a.w is not None and np.isfinite(a.w).any():
+        # the smoothing derivative sees ~1/bandwidth either side: trim twice that
+        trim = 2.0 / a.rate_bandwidth_hz
+        t0 = float(t[np.flatnonzero(np.isfinite(a.w))[0]]) + trim
+        t1 = float(moves[0].t_start) - trim
+        note = (f"from the first ω(L) sample to the first move's start, {trim:g} s "
+                "(2/bandwidth) trimmed at each end")
+        if not t1 > t0:
+            t0 = t1 = float("nan")
+            note = "the first move starts too early: no rest window (give one with --rest-window)"
+    else:
+        t0 = t1 = float("nan")
+        note = "no move in the bag: no rest window (give one with --rest-window)"
+    out = TipRates(a.tip_rate, a.rate_bandwidth_hz, (t0, t1), note)
+    truth = a.rates.get("truth")
+    truth_band = a.rates.get("truth_band")
+    for key, label in RATE_ROWS:
+        r = a.rates.get(key)
+        if r is None:
+            continue
+        true_sig = key in ("truth", "truth_band")
+        th = a.theta_truth if true_sig and a.theta_truth is not None else a.theta
+        thd = a.theta_dot_truth if true_sig and a.theta_dot_truth is not None else a.theta_dot
+        dyn = (M.dynamic_tip_deflection_rate(t, th, np.zeros_like(t), static,
+                                             tip_deflection_rate=r, theta_dot=thd)
+               if static is not None else np.full_like(t, np.nan))
+        out.rows.append(TipRateRow(
+            key, label, M.time_rmse(t, r), M.time_rmse(t, dyn),
+            _window_rms(t, r, t0, t1), _window_rms(t, dyn, t0, t1),
+            M.time_rmse(t, r - truth) if truth is not None and key != "truth" else float("nan"),
+            M.time_rmse(t, r - truth_band) if truth_band is not None and key == "smooth"
+            else float("nan")))
+    if a.w_truth is not None and static is not None:
+        th = a.theta_truth if a.theta_truth is not None else a.theta
+        out.max_dynamic_deflection_truth = M.peak_abs(
+            M.dynamic_tip_deflection(th, a.w_truth, static))
+    return out
+
+
 @dataclass
 class Analysis:
     bag: BagData
@@ -386,15 +635,18 @@ class Analysis:
     static_source: str
     missing: list
     static: Optional[Callable] = None  # ω_s(θ) [m], None if unavailable
+    tip_rates: Optional[TipRates] = None
 
 
 def analyze_bag(path, params_path: Optional[str] = None,
                 band_deflection: float = M.DEFAULT_BAND_DEFLECTION_M,
                 band_angle: float = M.DEFAULT_BAND_ANGLE_RAD,
                 t_start: Optional[float] = None, t_end: Optional[float] = None,
-                static: Optional[Callable] = None, time_base: str = "auto") -> Analysis:
+                static: Optional[Callable] = None, time_base: str = "auto",
+                tip_rate: str = "smooth", rate_bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ,
+                rest_window: Optional[tuple] = None) -> Analysis:
     d = load_bag(path, t_start, t_end, time_base)
-    a = align(d)
+    a = align(d, tip_rate, rate_bandwidth_hz)
     if static is None:
         static, src = static_model(params_path)
     else:
@@ -407,27 +659,60 @@ def analyze_bag(path, params_path: Optional[str] = None,
                if topic not in d.counts and topic not in ("/tip_position", "/e_stop")]
     if "/tip_deflection" not in d.counts and "/tip_position" not in d.counts:
         missing.append("neither /tip_deflection nor /tip_position: no vibration metrics")
-    return Analysis(d, a, m, src, missing + d.notes + m.missing, static)
+    rates = tip_rates(a, static, m.moves, rest_window) if a.rates else None
+    return Analysis(d, a, m, src, missing + d.notes + m.missing, static, rates)
+
+
+def _f(v, scale=1.0, fmt="{:.4g}"):
+    return "n/a" if v is None or not math.isfinite(v) else fmt.format(v * scale)
+
+
+def rate_source_text(a: Aligned) -> str:
+    """What the metrics' ω̇(L) is, in words."""
+    text = TIP_RATE_SOURCES[a.tip_rate]
+    if a.tip_rate == "smooth":
+        text += (f", {a.rate_bandwidth_hz:g} Hz (Butterworth order {RATE_FILTER_ORDER}, "
+                 "forward-backward)")
+    return text
 
 
 def summary_lines(an: Analysis) -> list[str]:
     m = an.metrics
-
-    def f(v, scale=1.0, fmt="{:.4g}"):
-        return "n/a" if v is None or not math.isfinite(v) else fmt.format(v * scale)
-
-    return [
+    f = _f
+    lines = [
         f"duration                 {f(m.duration, fmt='{:.2f}')} s, {m.n_moves} moves "
         f"({m.n_unsettled} unsettled)",
+        f"ω̇(L) from               {rate_source_text(an.data)}",
         f"RMSE ω̇(L) raw            {f(m.tip_rate_rmse_raw)} m/s",
         f"RMSE ω̇(L) dynamic        {f(m.tip_rate_rmse_dynamic)} m/s",
+    ]
+    tr = an.tip_rates
+    if tr is not None and tr.row(tr.source) is not None:
+        r = tr.row(tr.source)
+        if math.isfinite(tr.rest_window[0]):
+            lines.append(f"ω̇(L) noise floor at rest {f(r.rest_rms_raw)} m/s rms "
+                         f"(t {tr.rest_window[0]:.2f}–{tr.rest_window[1]:.2f} s)")
+        else:
+            lines.append(f"ω̇(L) noise floor at rest n/a: {tr.rest_window_note}")
+        if math.isfinite(r.rms_error_vs_truth):
+            lines.append(f"ω̇(L) error vs truth     {f(r.rms_error_vs_truth)} m/s rms"
+                         + (f" ({f(r.rms_error_vs_truth_band)} against the truth through the "
+                            "same filter)" if math.isfinite(r.rms_error_vs_truth_band) else ""))
+        others = [x for x in tr.rows if x.key != tr.source]
+        if others:
+            lines.append("ω̇(L) side by side       RMSE dynamic / at rest rms [m/s]: " + "; ".join(
+                f"{x.key} {f(x.rmse_dynamic)} / {f(x.rest_rms_raw)}" for x in others))
+    lines += [
         f"max |ω(L)| raw           {f(m.max_tip_deflection_raw, 1e3)} mm",
-        f"max |ω(L) − ω_s(θ)|      {f(m.max_tip_deflection_dynamic, 1e3)} mm",
+        f"max |ω(L) − ω_s(θ)|      {f(m.max_tip_deflection_dynamic, 1e3)} mm"
+        + (f" (true: {f(tr.max_dynamic_deflection_truth, 1e3)} mm)"
+           if tr is not None and math.isfinite(tr.max_dynamic_deflection_truth) else ""),
         f"settling time (worst)    {f(m.settling_time_max, fmt='{:.2f}')} s",
         f"tracking RMSE θ_d − θ    {f(m.tracking_rmse_deg)} deg",
         f"peak |τ|                 {f(m.peak_torque, fmt='{:.1f}')} N·m",
         f"hub work ∫|τ θ̇| dt       {f(m.hub_work_abs, fmt='{:.1f}')} J",
     ]
+    return lines
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -440,6 +725,16 @@ def build_parser() -> argparse.ArgumentParser:
                     help="settling band on |ω_dyn| [m] (default 1e-3)")
     ap.add_argument("--band-angle-deg", type=float, default=math.degrees(M.DEFAULT_BAND_ANGLE_RAD),
                     help="settling band on |θ_T − θ| [deg] (default 0.1)")
+    ap.add_argument("--tip-rate", choices=list(TIP_RATE_SOURCES), default="smooth",
+                    help="the ω̇(L) the metrics use: " + "; ".join(
+                        f"{k}: {v}" for k, v in TIP_RATE_SOURCES.items()) + " (default smooth; "
+                    "every one the bag has is shown side by side in the report)")
+    ap.add_argument("--rate-bandwidth-hz", type=float, default=DEFAULT_RATE_BANDWIDTH_HZ,
+                    help="bandwidth of the smoothing derivative [Hz] (default "
+                         f"{DEFAULT_RATE_BANDWIDTH_HZ:g}: above the first mode, 1.55 Hz)")
+    ap.add_argument("--rest-window", type=float, nargs=2, metavar=("T0", "T1"),
+                    help="noise-floor window [s of the analysis time axis] (default: from the "
+                         "first sample to the first move)")
     ap.add_argument("--t-start", type=float, help="analyse from this many s after the bag start")
     ap.add_argument("--t-end", type=float, help="analyse until this many s after the bag start")
     ap.add_argument("--time-base", choices=("auto", "header", "receive"), default="auto",
@@ -450,19 +745,24 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def main(argv=None) -> int:
+class AnalyzeError(ValueError):
+    """A bad option value (exit 2, like a bad bag)."""
+
+
+def run(argv=None):
+    """``flexarm analyze`` without the exit code: parse ``argv``, analyse, write the
+    report, print the summary (or JSON); returns (Analysis, report path). Raises
+    AnalyzeError (bad option) or BagError (bad bag). Used by main() and the demo."""
     a = build_parser().parse_args(argv)
-    for name in ("band_deflection", "band_angle_deg"):
+    for name in ("band_deflection", "band_angle_deg", "rate_bandwidth_hz"):
         v = getattr(a, name)
         if not (math.isfinite(v) and v > 0):
-            print(f"flexarm analyze: --{name.replace('_', '-')} must be > 0", file=sys.stderr)
-            return 2
-    try:
-        an = analyze_bag(a.bag, a.params, a.band_deflection, math.radians(a.band_angle_deg),
-                         a.t_start, a.t_end, time_base=a.time_base)
-    except BagError as exc:
-        print(f"flexarm analyze: {exc}", file=sys.stderr)
-        return 2
+            raise AnalyzeError(f"--{name.replace('_', '-')} must be > 0")
+    if a.rest_window is not None and not (a.rest_window[1] > a.rest_window[0]):
+        raise AnalyzeError("--rest-window needs T1 > T0")
+    an = analyze_bag(a.bag, a.params, a.band_deflection, math.radians(a.band_angle_deg),
+                     a.t_start, a.t_end, time_base=a.time_base, tip_rate=a.tip_rate,
+                     rate_bandwidth_hz=a.rate_bandwidth_hz, rest_window=a.rest_window)
     from flexarm_bringup.report import write_report
 
     bag = Path(a.bag).resolve()
@@ -471,7 +771,8 @@ def main(argv=None) -> int:
     report = write_report(an, out, command=cmd, plots=not a.no_plots)
     if a.json:
         print(json.dumps({"bag": str(bag), "report": str(report), "missing": an.missing,
-                          "metrics": an.metrics.to_dict()}, indent=2))
+                          "metrics": an.metrics.to_dict(),
+                          "tip_rates": an.tip_rates.to_dict() if an.tip_rates else None}, indent=2))
     else:
         print(f"bag {bag}")
         for line in summary_lines(an):
@@ -479,6 +780,15 @@ def main(argv=None) -> int:
         for note in an.missing:
             print(f"  note: {note}")
         print(f"report: {report}")
+    return an, report
+
+
+def main(argv=None) -> int:
+    try:
+        run(argv)
+    except (AnalyzeError, BagError) as exc:
+        print(f"flexarm analyze: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

@@ -2,7 +2,10 @@
 
 Writes into OUT: ``report.md``, ``metrics.json``, ``theta.png`` (θ, θ_d, θ_T),
 ``tip_deflection.png`` (ω(L) raw and dynamic, ω̇(L) raw and dynamic),
-``torque.png`` (τ and valve command); move starts are marked on every plot.
+``torque.png`` (τ and valve command), ``tip_rate.png`` (the dynamic ω̇(L)
+of every estimate in the bag side by side, when there is more than one);
+move starts are marked on every plot. The "Tip rate" section says which ω̇(L)
+the metrics use, its bandwidth and noise floor, and puts the others beside it.
 """
 
 from __future__ import annotations
@@ -77,6 +80,39 @@ def _plots(an, out: Path) -> list[tuple[str, str]]:
         plt.close(fig)
         made.append(("tip_deflection.png", "ω(L,t) raw and dynamic, and their rates"))
 
+    tr = getattr(an, "tip_rates", None)
+    if tr is not None and len(tr.rows) > 1 and an.static is not None:
+        fig, ax = plt.subplots(figsize=(9, 4.2))
+        styles = {"smooth": dict(lw=1.1, color="C0", zorder=5), "difference": dict(lw=0.4, color="0.7"),
+                  "recorded": dict(lw=0.7, color="C4"), "observer": dict(lw=0.8, color="C2"),
+                  "truth": dict(lw=0.8, color="k", ls="--"), "truth_band": dict(lw=0.8, color="C3", ls=":")}
+        for row in tr.rows:
+            r = a.rates[row.key]
+            true_sig = row.key in ("truth", "truth_band")
+            th = a.theta_truth if true_sig and a.theta_truth is not None else a.theta
+            thd = a.theta_dot_truth if true_sig and a.theta_dot_truth is not None else a.theta_dot
+            dyn = M.dynamic_tip_deflection_rate(a.t, th, np.zeros_like(a.t), an.static,
+                                                tip_deflection_rate=r, theta_dot=thd)
+            ax.plot(a.t, dyn * 1e3, label=row.label, **styles.get(row.key, {}))
+        # the noisy sample-to-sample difference would set the scale: clip to the others
+        others = [row.rmse_dynamic for row in tr.rows if row.key != "difference"
+                  and math.isfinite(row.rmse_dynamic)]
+        if others:
+            lim = 4e3 * max(others)
+            ax.set_ylim(-lim, lim)
+        if math.isfinite(tr.rest_window[0]):
+            ax.axvspan(tr.rest_window[0], tr.rest_window[1], color="C1", alpha=0.15,
+                       label="rest window (noise floor)")
+        _mark(ax, an)
+        ax.set(xlabel="t [s]", ylabel="dynamic ω̇(L) [mm/s]",
+               title=f"Tip rate estimates, static-sag rate removed (metrics use: {tr.source})")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "tip_rate.png", dpi=110)
+        plt.close(fig)
+        made.append(("tip_rate.png", "dynamic ω̇(L) of every estimate in the bag"))
+
     if a.torque is not None or a.valve is not None:
         fig, ax = plt.subplots(figsize=(9, 3.6))
         if a.torque is not None:
@@ -99,11 +135,12 @@ def _plots(an, out: Path) -> list[tuple[str, str]]:
     return made
 
 
-def metrics_table(m: M.RunMetrics) -> list[str]:
+def metrics_table(m: M.RunMetrics, rate_source: str | None = None) -> list[str]:
+    src = f" (ω̇(L): {rate_source}, see Tip rate)" if rate_source else ""
     rows = [
-        ("RMSE ω̇(L) raw", _fmt(m.tip_rate_rmse_raw), "m/s", "as measured (paper's figure)"),
+        ("RMSE ω̇(L) raw", _fmt(m.tip_rate_rmse_raw), "m/s", "as measured (paper's figure)" + src),
         ("RMSE ω̇(L) dynamic", _fmt(m.tip_rate_rmse_dynamic), "m/s",
-         "ω̇(L) − ω_s'(θ)·θ̇: static-sag rate removed"),
+         "ω̇(L) − ω_s'(θ)·θ̇: static-sag rate removed" + src),
         ("max ω(L) raw", _fmt(m.max_tip_deflection_raw, 1e3), "mm", "max |ω(L)|, includes sag"),
         ("max ω(L) dynamic", _fmt(m.max_tip_deflection_dynamic, 1e3), "mm",
          "max |ω(L) − ω_s(θ)|"),
@@ -122,14 +159,65 @@ def metrics_table(m: M.RunMetrics) -> list[str]:
     return out
 
 
+def tip_rate_section(an) -> list[str]:
+    """The "Tip rate" section: which ω̇(L) the metrics use, its noise floor, and every
+    other estimate in the bag beside it (raw and dynamic columns)."""
+    from flexarm_bringup.analyze import RATE_FILTER_ORDER, rate_source_text
+
+    tr = getattr(an, "tip_rates", None)
+    if tr is None:
+        return []
+    a = an.data
+    t0, t1 = tr.rest_window
+    L = ["## Tip rate ω̇(L)", "",
+         f"The metrics' ω̇(L) (`--tip-rate {tr.source}`): {rate_source_text(a)}."]
+    if tr.source == "smooth":
+        L[-1] += (f" Each gap-free run of ω(L) samples is low-passed by a Butterworth filter of "
+                  f"order {RATE_FILTER_ORDER} at {tr.bandwidth_hz:g} Hz run forward and backward "
+                  f"(`scipy.signal.sosfiltfilt`: no phase lag, gain 1/(1 + (f/{tr.bandwidth_hz:g} Hz)"
+                  f"^{2 * RATE_FILTER_ORDER}), −6 dB at {tr.bandwidth_hz:g} Hz), then differentiated "
+                  "by central differences. The first mode (1.55 Hz) passes unchanged; the second "
+                  "(15.2 Hz with the hub held) is attenuated: where the bag has the simulator's "
+                  "truth, the row 'true ω(L), same low-pass derivative' against 'true' shows "
+                  "what the bandwidth leaves out.")
+    rest = (f"t = {t0:.2f}–{t1:.2f} s ({tr.rest_window_note})" if math.isfinite(t0)
+            else tr.rest_window_note)
+    L += ["", f"Noise floor: the rms of each estimate in the rest window, {rest}, before any "
+          "motion is commanded. *Raw* columns are ω̇(L) as estimated; *dynamic* columns subtract "
+          "the static-sag rate ω_s'(θ)·θ̇ (`flexarm_model.metrics.dynamic_tip_deflection_rate`). "
+          "RMSEs are over the analysed span. Error columns (raw): rms(ω̇ − ω̇_true), and for "
+          "the smoothing derivative also against the true ω(L) through the same filter (its "
+          "measurement error alone, the bandwidth's loss taken out).", "",
+          "| ω̇(L) estimate | RMSE raw [m/s] | RMSE dynamic [m/s] | at rest rms raw [m/s] | "
+          "at rest rms dynamic [m/s] | rms error vs truth [m/s] | vs truth, same filter [m/s] |",
+          "|---|---:|---:|---:|---:|---:|---:|"]
+    for r in tr.rows:
+        name = r.label + (" **(metrics)**" if r.key == tr.source else "")
+        L.append(f"| {name} | {_fmt(r.rmse_raw)} | {_fmt(r.rmse_dynamic)} | {_fmt(r.rest_rms_raw)} | "
+                 f"{_fmt(r.rest_rms_dynamic)} | {_fmt(r.rms_error_vs_truth)} | "
+                 f"{_fmt(r.rms_error_vs_truth_band)} |")
+    absent = [k for k in ("observer", "truth") if tr.row(k) is None]
+    if absent:
+        L += ["", "Not in this bag: " + ", ".join(
+            {"observer": "/control/estimate (the observer's ω̂̇(L))",
+             "truth": "/sim/ground_truth/tip_deflection (the simulator's truth)"}[k] for k in absent)
+            + "."]
+    if math.isfinite(tr.max_dynamic_deflection_truth):
+        L += ["", f"Max dynamic tip deflection: measured {_fmt(an.metrics.max_tip_deflection_dynamic, 1e3)} mm, "
+              f"true {_fmt(tr.max_dynamic_deflection_truth, 1e3)} mm."]
+    return L + [""]
+
+
 def write_report(an, out, command: str = "", plots: bool = True) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     m, d, a = an.metrics, an.bag, an.data
     made = _plots(an, out) if plots else []
+    tr = getattr(an, "tip_rates", None)
     (out / "metrics.json").write_text(json.dumps(
         {"bag": str(d.path), "command": command, "static_deflection": an.static_source,
-         "missing": an.missing, "metrics": m.to_dict()}, indent=2))
+         "missing": an.missing, "metrics": m.to_dict(),
+         "tip_rates": tr.to_dict() if tr is not None else None}, indent=2))
     L = [f"# Run analysis: `{d.path.name}`", ""]
     L += [f"Bag: `{d.path}`  ", f"Produced by: `{command}`  " if command else "",
           f"Static deflection ω_s(θ): {an.static_source}; ω source: {a.w_source}; "
@@ -142,7 +230,8 @@ def write_report(an, out, command: str = "", plots: bool = True) -> Path:
     L.append("")
     if an.missing:
         L += ["## Missing or substituted", ""] + [f"- {x}" for x in an.missing] + [""]
-    L += ["## Metrics", ""] + metrics_table(m) + [""]
+    L += ["## Metrics", ""] + metrics_table(m, tr.source if tr is not None else None) + [""]
+    L += tip_rate_section(an)
     if m.moves:
         L += ["## Moves", "",
               "| # | t start [s] | θ from → θ_T [deg] | settling [s] | after motion [s] | "

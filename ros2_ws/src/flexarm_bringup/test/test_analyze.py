@@ -146,7 +146,8 @@ def full_bag(tmp_path_factory):
 
 def test_analysis_returns_known_metrics(full_bag):
     bag, ex = full_bag
-    an = A.analyze_bag(bag, static=static)
+    # the bag carries the exact ω̇(L) as /tip_deflection velocity: metrics from it
+    an = A.analyze_bag(bag, static=static, tip_rate="recorded")
     m = an.metrics
     assert m.n_moves == 1 and m.n_unsettled == 0
     assert m.tip_rate_rmse_dynamic == pytest.approx(ex["tip_rate_rmse_dynamic"], rel=2e-3)
@@ -176,7 +177,7 @@ def test_bursty_receive_times_use_header_stamps(tmp_path, offset_ns):
     t, S = write_bag(bag, topics=("js", "td", "tq", "tgt", "traj"), burst=10,
                      stamp_offset_ns=offset_ns)
     ex = expected(t, S)
-    an = A.analyze_bag(bag, static=static)
+    an = A.analyze_bag(bag, static=static, tip_rate="recorded")
     assert an.bag.time_base.startswith("header stamps")
     m = an.metrics
     assert m.tip_rate_rmse_dynamic == pytest.approx(ex["tip_rate_rmse_dynamic"], rel=5e-3)
