@@ -663,6 +663,21 @@ def analyze_bag(path, params_path: Optional[str] = None,
     return Analysis(d, a, m, src, missing + d.notes + m.missing, static, rates)
 
 
+def inside_bands_at_end(metrics: M.RunMetrics, t_end: float) -> list:
+    """Per move: how long it stays inside the settling bands before its window
+    ends (next move's start, else ``t_end``) — NaN if not settled. A move settled
+    only a fraction of the 1.55 Hz period before its window ends is a ring whose
+    last sample happens to lie in the band, not a settled arm."""
+    out = []
+    for k, mv in enumerate(metrics.moves):
+        end = metrics.moves[k + 1].t_start if k + 1 < len(metrics.moves) else t_end
+        out.append(end - (mv.t_start + mv.settling_time))
+    return out
+
+
+SETTLED_FOR_MIN_S = 1.0  # summary flag: settled less than this before the window ends
+
+
 def _f(v, scale=1.0, fmt="{:.4g}"):
     return "n/a" if v is None or not math.isfinite(v) else fmt.format(v * scale)
 
@@ -679,9 +694,13 @@ def rate_source_text(a: Aligned) -> str:
 def summary_lines(an: Analysis) -> list[str]:
     m = an.metrics
     f = _f
+    short = sum(1 for x in inside_bands_at_end(m, float(an.data.t[-1]))
+                if math.isfinite(x) and x < SETTLED_FOR_MIN_S)
     lines = [
         f"duration                 {f(m.duration, fmt='{:.2f}')} s, {m.n_moves} moves "
-        f"({m.n_unsettled} unsettled)",
+        f"({m.n_unsettled} unsettled"
+        + (f"; {short} inside the bands less than {SETTLED_FOR_MIN_S:g} s before the next move"
+           if short else "") + ")",
         f"ω̇(L) from               {rate_source_text(an.data)}",
         f"RMSE ω̇(L) raw            {f(m.tip_rate_rmse_raw)} m/s",
         f"RMSE ω̇(L) dynamic        {f(m.tip_rate_rmse_dynamic)} m/s",

@@ -567,14 +567,14 @@ def verdict(metrics: M.RunMetrics, criterion: SettleCriterion, n_targets: int,
     next move's start, or ``t_end`` for the last move). Without that, a ring
     whose last sample happens to lie inside the band would count as settled a
     fraction of a period before the window ends."""
+    from flexarm_bringup.analyze import inside_bands_at_end
+
     bound = criterion.max_dynamic_tip
     confirm = 0.5 * criterion.hold
     lines = [f"moves ({source}; {criterion.describe()}; settled at least {confirm:g} s "
              "before the next move):"]
     reasons = []
-    for k, mv in enumerate(metrics.moves):
-        window_end = metrics.moves[k + 1].t_start if k + 1 < len(metrics.moves) else t_end
-        inside_for = window_end - (mv.t_start + mv.settling_time)
+    for mv, inside_for in zip(metrics.moves, inside_bands_at_end(metrics, t_end)):
         settled = math.isfinite(mv.settling_time) and inside_for >= confirm
         worst = max((v for v in (mv.max_dynamic_deflection_during, mv.max_dynamic_deflection_after)
                      if math.isfinite(v)), default=math.nan)

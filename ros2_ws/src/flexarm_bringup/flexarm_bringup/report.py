@@ -233,18 +233,24 @@ def write_report(an, out, command: str = "", plots: bool = True) -> Path:
     L += ["## Metrics", ""] + metrics_table(m, tr.source if tr is not None else None) + [""]
     L += tip_rate_section(an)
     if m.moves:
+        from flexarm_bringup.analyze import inside_bands_at_end
+
+        inside = inside_bands_at_end(m, float(a.t[-1]))
         L += ["## Moves", "",
               "| # | t start [s] | θ from → θ_T [deg] | settling [s] | after motion [s] | "
-              "max ω_dyn during / after [mm] | final error [deg] |",
-              "|---:|---:|---|---:|---:|---|---:|"]
-        for mv in m.moves:
+              "max ω_dyn during / after [mm] | final error [deg] | inside bands at window end [s] |",
+              "|---:|---:|---|---:|---:|---|---:|---:|"]
+        for mv, ins in zip(m.moves, inside):
             L.append(f"| {mv.index} | {mv.t_start:.2f} | {_fmt(mv.theta_from_deg, fmt='{:.1f}')}"
                      f" → {mv.theta_target_deg:.1f} | {_fmt(mv.settling_time, fmt='{:.2f}')} | "
                      f"{_fmt(mv.settling_after_motion, fmt='{:.2f}')} | "
                      f"{_fmt(mv.max_dynamic_deflection_during, 1e3, '{:.2f}')} / "
                      f"{_fmt(mv.max_dynamic_deflection_after, 1e3, '{:.2f}')} | "
-                     f"{_fmt(mv.final_error_deg, fmt='{:.3f}')} |")
-        L.append("")
+                     f"{_fmt(mv.final_error_deg, fmt='{:.3f}')} | {_fmt(ins, fmt='{:.2f}')} |")
+        L += ["", "*Inside bands at window end*: how long the move stays inside both settling "
+              "bands before the next move (or the end of the bag). A settling time whose stretch "
+              "is shorter than a period of the first mode (0.65 s) is a ring whose last samples "
+              "happen to lie in the band, not a settled arm.", ""]
     if made:
         L += ["## Plots", ""]
         for fn, caption in made:
