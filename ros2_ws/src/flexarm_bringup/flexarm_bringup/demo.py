@@ -197,6 +197,8 @@ class MoveWatch:
     def add(self, t: float, theta: float, w_dyn: float) -> None:
         if not (math.isfinite(t) and math.isfinite(theta)):
             return
+        if self.t_last is not None and t <= self.t_last:
+            return  # a late sample (best-effort, reordered): the watch runs forward only
         if self.t_first is None:
             self.t_first = t
             self._next_print = t + self.period
@@ -279,6 +281,7 @@ class _DemoNode:
         self.theta: Optional[float] = None
         self.t_now: Optional[float] = None  # stamp of the latest paired sample [s]
         self._theta_by_key: dict[int, float] = {}
+        self._tip_pending: dict[int, tuple[float, float]] = {}  # ω waiting for its θ
         self.samples: list[tuple[float, float, float, float]] = []  # (t, θ, ω, θ_T)
         self.theta_T = math.nan
         self.watch: Optional[MoveWatch] = None
@@ -313,6 +316,9 @@ class _DemoNode:
                 if len(self._theta_by_key) > 64:
                     for old in sorted(self._theta_by_key)[:-32]:
                         del self._theta_by_key[old]
+                pending = self._tip_pending.pop(k, None)
+                if pending is not None:
+                    self._take(pending[0], value, pending[1])
 
     def _on_tip(self, raw: bytes) -> None:
         k = self._key(raw)
@@ -321,13 +327,22 @@ class _DemoNode:
         msg = self._deserialize(raw, self._JointState)
         if not len(msg.position) or not math.isfinite(msg.position[0]):
             return
-        # θ of the same stamp (the bridge computes ω with it); else the latest one
-        theta = self._theta_by_key.get(k, self.theta)
-        if theta is None:
-            return
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         w = float(msg.position[0])
-        self.t_now = t
+        # θ of the same stamp (the bridge computed ω with it); if it has not come
+        # yet, wait for it a few samples, then take the latest θ
+        theta = self._theta_by_key.get(k)
+        if theta is not None:
+            self._take(t, theta, w)
+            return
+        self._tip_pending[k] = (t, w)
+        for old in [j for j in self._tip_pending if j < k - 5 * self.decimation]:
+            t_old, w_old = self._tip_pending.pop(old)
+            if self.theta is not None:
+                self._take(t_old, self.theta, w_old)
+
+    def _take(self, t: float, theta: float, w: float) -> None:
+        self.t_now = t if self.t_now is None else max(self.t_now, t)
         self.samples.append((t, theta, w, self.theta_T))
         if self.watch is not None:
             w_dyn = (float(M.dynamic_tip_deflection([theta], [w], self.static)[0])
