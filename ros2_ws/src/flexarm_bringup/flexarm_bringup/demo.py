@@ -291,7 +291,9 @@ class _DemoNode:
         # The planner publishes /desired_trajectory only once it has fresh inputs:
         # its first message says it is ready for a target.
         self.theta_d: Optional[float] = None
-        self.node.create_subscription(JointTrajectory, prefix + "/desired_trajectory", self._on_trajectory, 10)
+        # depth 1: only the newest plan matters (a queue of 10 read by a busy executor
+        # was up to a second old and made a moving plan look as if it had not started)
+        self.node.create_subscription(JointTrajectory, prefix + "/desired_trajectory", self._on_trajectory, 1)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._Float64 = Float64
@@ -371,6 +373,7 @@ class _DemoNode:
         self.watch = watch
         sends = 0
         next_check = 0.0
+        theta_at_send = None
         n_seen, seen_at = len(self.samples), time.monotonic()
         while time.monotonic() < end and not stop.is_set() and not watch.done:
             if len(self.samples) != n_seen:
@@ -379,12 +382,16 @@ class _DemoNode:
                 _say(f"  no sample from the rig for {STALL_TIMEOUT_S:g} s (wall): the graph has stalled")
                 break
             if time.monotonic() >= next_check:
-                started = (self.theta_d is not None and self.theta is not None and sends > 0
-                           and abs(self.theta_d - target_rad) < abs(self.theta - target_rad) - 1e-4)
+                started = sends > 0 and self.theta is not None and (
+                    (self.theta_d is not None
+                     and abs(self.theta_d - target_rad) < abs(self.theta - target_rad) - 1e-4)
+                    # or the arm itself has moved toward the target since the send
+                    or abs(theta_at_send - target_rad) - abs(self.theta - target_rad) > 1e-3)
                 near = self.theta is not None and abs(self.theta - target_rad) < watch.reach_tolerance
                 if not started and not near and sends < 3:
                     self.pub.publish(self._Float64(data=target_rad))
                     self.theta_T = target_rad
+                    theta_at_send = self.theta if self.theta is not None else math.nan
                     sends += 1
                     _say(f"  sent target (attempt {sends})")
                 elif sends == 0:  # already there: still a move for the record
