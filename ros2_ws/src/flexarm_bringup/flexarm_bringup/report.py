@@ -86,6 +86,7 @@ def _plots(an, out: Path) -> list[tuple[str, str]]:
         styles = {"smooth": dict(lw=1.1, color="C0", zorder=5), "difference": dict(lw=0.4, color="0.7"),
                   "recorded": dict(lw=0.7, color="C4"), "observer": dict(lw=0.8, color="C2"),
                   "truth": dict(lw=0.8, color="k", ls="--"), "truth_band": dict(lw=0.8, color="C3", ls=":")}
+        peaks = []
         for row in tr.rows:
             r = a.rates[row.key]
             true_sig = row.key in ("truth", "truth_band")
@@ -94,12 +95,11 @@ def _plots(an, out: Path) -> list[tuple[str, str]]:
             dyn = M.dynamic_tip_deflection_rate(a.t, th, np.zeros_like(a.t), an.static,
                                                 tip_deflection_rate=r, theta_dot=thd)
             ax.plot(a.t, dyn * 1e3, label=row.label, **styles.get(row.key, {}))
-        # the noisy sample-to-sample difference would set the scale: clip to the others
-        others = [row.rmse_dynamic for row in tr.rows if row.key != "difference"
-                  and math.isfinite(row.rmse_dynamic)]
-        if others:
-            lim = 4e3 * max(others)
-            ax.set_ylim(-lim, lim)
+            if row.key != "difference" and np.isfinite(dyn).any():
+                peaks.append(float(np.nanmax(np.abs(dyn))))
+        # the noisy sample-to-sample difference would set the scale: the others do
+        if peaks:
+            ax.set_ylim(-1.1e3 * max(peaks), 1.1e3 * max(peaks))
         if math.isfinite(tr.rest_window[0]):
             ax.axvspan(tr.rest_window[0], tr.rest_window[1], color="C1", alpha=0.15,
                        label="rest window (noise floor)")
