@@ -553,7 +553,26 @@ def stage_graph(out_dir: Path, targets_deg: Sequence[float], move_timeout: float
     else:
         moves = ", ".join(f"{r['target_deg']:g} deg -> {r['theta_deg']:.2f}" for r in results)
         run.detail = f"raised and lowered with {planner}: {moves}"
+    note = recorder_losses(out_dir / "logs" / "recorder.log")
+    if note:
+        run.detail += "\n" + note
     return run
+
+
+def recorder_losses(log: Path) -> str:
+    """The recorder's exit line, if it lost or dropped messages (the bag then has
+    gaps, which the analysis leaves out rather than bridges)."""
+    import re
+
+    try:
+        text = log.read_text(errors="replace")
+    except OSError:
+        return ""
+    m = re.search(r"closed .*?: (\d+) written, (\d+) dropped, (\d+) lost", text)
+    if not m or (m.group(2) == "0" and m.group(3) == "0"):
+        return ""
+    return (f"recorder: {m.group(1)} messages written, {m.group(2)} dropped, {m.group(3)} lost "
+            "(DDS sequence gaps): the bag has gaps there")
 
 
 def stage_analyze(bag: Optional[Path], criterion: SettleCriterion):

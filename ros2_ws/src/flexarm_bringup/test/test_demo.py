@@ -224,3 +224,16 @@ def test_live_monitor_over_dds_pairs_and_decimates_real_messages():
     expected_max = max(abs(w_dyn_of(k)) for k in ks)
     assert watch.max_abs_dyn == pytest.approx(expected_max, abs=1e-12)
     assert any("θ " in x for x in lines)  # progress lines on the sample stamps
+
+
+def test_recorder_losses_are_reported(tmp_path):
+    """The recorder's exit line (recorder_node's format) with losses gives a note; a
+    clean one or no log gives none."""
+    log = tmp_path / "recorder.log"
+    log.write_text("recorder: closed /x/bag: 288776 written, 0 dropped, 34 lost "
+                   "(714 published before subscription)\n")
+    assert D.recorder_losses(log) == ("recorder: 288776 messages written, 0 dropped, 34 lost "
+                                      "(DDS sequence gaps): the bag has gaps there")
+    log.write_text("recorder: closed /x/bag: 10 written, 0 dropped, 0 lost\n")
+    assert D.recorder_losses(log) == ""
+    assert D.recorder_losses(tmp_path / "absent.log") == ""
