@@ -18,11 +18,17 @@ Signals and their sources:
 
 - θ, θ̇: /joint_states joint ``theta`` (position, velocity). Required; its
   samples are the common time base.
-- ω(L), ω̇(L): /tip_deflection (position, velocity). If absent, ω(L) from
-  /tip_position (tracker, base frame) as the tip's distance from the
-  undeformed link line, ω = y cos θ − x sin θ (exact for a rigid rotation,
-  unlike y − Lθ), and ω̇ by differentiation. Gaps longer than ``max_gap``
-  (beam interrupts) stay NaN, never bridged.
+- ω(L): /tip_deflection (position); samples it lacks but /tip_position has
+  are filled from the tracker; if it is absent, ω(L) from /tip_position
+  (tracker, base frame) as the tip's distance from the undeformed link line,
+  ω = y cos θ − x sin θ (exact for a rigid rotation, unlike y − Lθ). Gaps
+  longer than ``max_gap`` (beam interrupts) stay NaN, never bridged.
+- ω̇(L): by default the zero-phase low-pass derivative of ω(L)
+  (:func:`smooth_rate`, 10 Hz); ``--tip-rate`` picks the sample-to-sample
+  difference, /tip_deflection's velocity, the observer's /control/estimate or
+  the simulator's /sim/ground_truth/tip_deflection instead. Every one the bag
+  has is put side by side, with its noise floor (rms at rest before the first
+  move) and its error against the truth (:func:`tip_rates`).
 - θ_T: /target_angle, held (zero-order) from each message on.
 - θ_d: /desired_trajectory: each message's points at header.stamp +
   time_from_start, a newer trajectory replacing the older one from its start;
