@@ -98,6 +98,7 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
     from rclpy.executors import SingleThreadedExecutor
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64
+    from trajectory_msgs.msg import JointTrajectory
 
     from flexarm_bringup.launcher import pick_domain_id
     from flexarm_model import load_params
@@ -121,13 +122,18 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
     sim = {"t": None}
     node.create_subscription(Clock, "/clock", lambda m: sim.update(t=m.clock.sec + 1e-9 * m.clock.nanosec), 10)
     pub = node.create_publisher(Float64, "/target_angle", 10)
+    planned = {"n": 0}
+    # The planner publishes (a hold) once it has /joint_states: only then does it take a target.
+    node.create_subscription(JointTrajectory, "/desired_trajectory", lambda m: planned.update(n=planned["n"] + 1),
+                             10)
     t_target = None
     try:
         deadline = time.monotonic() + 60.0
         # The planner subscribes and the recorder records /target_angle before the target goes out.
         while time.monotonic() < deadline and launch.poll() is None:
             ex.spin_once(timeout_sec=0.05)
-            if sim["t"] is not None and pub.get_subscription_count() >= 2 and sim["t"] >= ev.TARGET_AT_S:
+            if (sim["t"] is not None and pub.get_subscription_count() >= 2 and planned["n"] >= 3
+                    and sim["t"] >= ev.TARGET_AT_S):
                 break
         if sim["t"] is None or launch.poll() is not None:
             raise RuntimeError(f"{graph} did not come up (logs in {bag}_logs)")

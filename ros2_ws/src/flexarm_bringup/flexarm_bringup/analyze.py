@@ -31,10 +31,11 @@ Signals and their sources:
   move) and its error against the truth (:func:`tip_rates`).
 - θ_T: /target_angle, held (zero-order) from each message on.
 - θ_d: /desired_trajectory: each message's points at header.stamp +
-  time_from_start, a newer trajectory replacing the older one from its start;
-  linear between points. If the header stamp is more than 1 s away from the
-  receive time (another clock, e.g. sim time vs wall time), the receive time is
-  taken as the start.
+  time_from_start (the plan's own time base, on the clock of the other header
+  stamps), a newer trajectory replacing the older one from its start; linear
+  between points. Without header stamps to map (receive-time base), a stamp more
+  than 1 s away from its receive time is taken as another clock and the receive
+  time as the start.
 - τ: /torque_command (commanded), else /joint_states effort (measured r·F).
 - valve command: /valve_command (plot only). /e_stop: marked on the plots.
 
@@ -289,8 +290,10 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
             setattr(d, key, Series(a[:, 0], {"v": a[:, 1]}))
     shifted = 0
     for t, rel, tt, pp in rows["/desired_trajectory"]:
+        # A plan's stamp is its own time base (docs/CONTRACTS.md), on the planner's clock,
+        # the clock of the other header stamps: legitimately far from its receive time.
         start = d.stamp_map(rel) if d.stamp_map is not None else rel
-        if not math.isfinite(start) or abs(start - t) > CLOCK_MISMATCH_S:
+        if not math.isfinite(start) or (d.stamp_map is None and abs(start - t) > CLOCK_MISMATCH_S):
             start = t
             shifted += 1
         d.traj_points.append((start, start + tt, pp))
