@@ -51,6 +51,14 @@ def tolerance_ok(graph: dict, inproc: dict) -> dict:
             or abs(a2 - b2) <= tol(a2, b2), "settling_ok": settle_ok}
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def _read_bag(bag: Path):
     """(t, θ, ω(L), θ_d-free) of the ground truth and θ_T, on sim time."""
     from rosbags.highlevel import AnyReader
@@ -113,6 +121,11 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
            "--duration", "3600", "--log-dir", str(bag) + "_logs",
            "--set", f"plant.theta0={math.radians(theta0)!r}", "--set", f"sac_planner.planner={planner}",
            "--set", f"recorder.output={bag}", "--set", f"recorder.topics={topics}"]
+    # Ports of this run's own: other graphs (tests, a demo) may run on the machine.
+    can_port, trk_port = _free_port(), _free_port()
+    for spec in (f"plant.can.port={can_port}", f"plant.tracker.port={trk_port}", f"can_sensors.can.port={can_port}",
+                 f"valve_output.can.port={can_port}", f"tracker_bridge.tcp.port={trk_port}"):
+        cmd += ["--set", spec]
     launch = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
@@ -170,12 +183,46 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
             "tip_deflection_rate": wd[sel], "torque": js[sel, 3], "armed_all": True}
 
 
+MD = ROOT / "docs" / "results" / "parity.md"
+
+
+def write_markdown(res: dict, path: Path) -> None:
+    """The parity table (docs/results/parity.md) from the benchmark's JSON."""
+    f = lambda v, spec: "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)  # noqa: E731
+    L = ["# Parity: lock-step graph over DDS against the in-process loop", "",
+         f"Produced by: `{res['command'].strip()}`; the JSON is `benchmarks/results/parity.json`.", "",
+         "Graph: `flexarm launch sim_full_lockstep` (`sim_pid_lockstep` for PID), seven processes over DDS, "
+         "CAN through socketcand, the tracker over TCP; metrics from the recorded /sim/ground_truth. "
+         "In-process: `flexarm_planner.evaluate.run_case` (flexarm_control.rig_loop) with the same "
+         f"configuration and window (target at 0.5 s, plan lead, CPT duration + {res['settle_s']:g} s). "
+         f"Parity: {res['tolerance']}. Nominal plant, ground truth on both sides.", "",
+         "| combination | move | max ω_dyn during [mm] graph / in-process | after [mm] | settling [s] | parity |",
+         "|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        g, i = r["graph"], r["in_process"]
+        marks = "".join("✓" if r[k] else "✗" for k in ("during_ok", "after_ok", "settling_ok"))
+        L.append(f"| {r['combo']} | {r['move']} | {f(g['max_dyn_deflection_during_mm'], '.2f')} / "
+                 f"{f(i['max_dyn_deflection_during_mm'], '.2f')} | {f(g['max_dyn_deflection_after_mm'], '.2f')} / "
+                 f"{f(i['max_dyn_deflection_after_mm'], '.2f')} | {f(g['settling_time_s'], '.2f')} / "
+                 f"{f(i['settling_time_s'], '.2f')} | {'yes' if r['parity'] else 'no'} ({marks}: during, after, "
+                 f"settling) |")
+    L += ["", f"All within tolerance: **{'yes' if res['all_parity'] else 'no'}**.", ""]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(L) + "\n")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="PDE+ZVD, 10 -> 30 deg only")
     ap.add_argument("--combos", default="", help="comma list, e.g. pde+zvd,pid+cpt")
     ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--md", type=Path, default=MD, help="markdown table (docs/results/parity.md)")
+    ap.add_argument("--from-json", type=Path, default=None, help="only write the table from an earlier run's JSON")
     args = ap.parse_args(argv)
+    if args.from_json:
+        write_markdown(json.loads(args.from_json.read_text()), args.md)
+        print(f"wrote {args.md}")
+        return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     from flexarm_model import load_params
     from flexarm_planner import evaluate as ev
@@ -221,6 +268,8 @@ def main(argv=None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2, default=lambda v: None if isinstance(v, float) and
                                    not math.isfinite(v) else v))
+    if not args.quick:
+        write_markdown(out, args.md)
     print(f"wrote {args.out}; parity on {sum(r['parity'] for r in rows)}/{len(rows)}")
     return 0 if out["all_parity"] else 1
 

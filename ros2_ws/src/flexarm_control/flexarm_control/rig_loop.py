@@ -205,8 +205,12 @@ class RigLoop:
         for i in range(n):
             k = self._k
             t = k * self.dt
-            for t0, t1, name in faults:
-                setattr(self.plant.faults, name, t0 <= t < t1)
+            if faults:
+                on = {name: False for _, _, name in faults}
+                for t0, t1, name in faults:
+                    on[name] = on[name] or t0 <= t < t1
+                for name, v in on.items():
+                    setattr(self.plant.faults, name, v)
             frames, line, truth = self.plant.sample(t)
             joint, tip = self._decode(frames, line, t)
             effort = None
