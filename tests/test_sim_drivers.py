@@ -49,7 +49,10 @@ def _overrides(tmp_path: Path, can_port: int, trk_port: int) -> Path:
         "can_sensors": {"ros__parameters": {"can.port": can_port, "stale_timeout": 0.2,
                                             "load_cell_stale_timeout": LC_STALE}},
         # A starved test process must not trip the watchdog before step 5 tests it.
-        "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 10.0}},
+        # The probe stands in for the controller and the e-stop panel (single-source rule).
+        "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 10.0,
+                                             "sources.command": ["sim_drivers_probe"],
+                                             "sources.e_stop": ["sim_drivers_probe"]}},
         "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port, "stale_timeout": 0.5}},
     }
     path = tmp_path / "ports.yaml"
@@ -70,6 +73,7 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     from sensor_msgs.msg import JointState
     from geometry_msgs.msg import PointStamped
     from std_msgs.msg import Bool, Float64
+    from std_srvs.srv import Trigger
 
     from flexarm_model import ArmModel, load_params
     from flexarm_model.linkage import moment_arm
@@ -102,7 +106,8 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
                                                 {kv.key: kv.value for kv in s.values}))
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
     pub_tau = node.create_publisher(Float64, "/torque_command", 10)
-    pub_estop = node.create_publisher(Bool, "/e_stop", 10)
+    from flexarm_driver.valve_output import E_STOP_QOS
+    pub_estop = node.create_publisher(Bool, "/e_stop", E_STOP_QOS)
     sending = {"on": True, "value": None}
     t_start = time.monotonic()
 
@@ -259,6 +264,12 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     pub_estop.publish(Bool(data=True))
     assert ros_node.spin_until(lambda: "e-stop" in valve_msg()[1], timeout=5), valve_msg()
     pub_estop.publish(Bool(data=False))
+    # Released by its source, still safe until acknowledged.
+    assert ros_node.spin_until(lambda: "acknowledge" in valve_msg()[1], timeout=5), valve_msg()
+    ack = node.create_client(Trigger, "/valve_output/acknowledge_e_stop")
+    assert ack.wait_for_service(timeout_sec=10.0)
+    fut = ack.call_async(Trigger.Request())
+    assert ros_node.spin_until(fut.done, timeout=10.0) and fut.result().success, fut.result()
     assert ros_node.spin_until(lambda: valve_msg()[0] == b"\x00", timeout=5), valve_msg()
     sending["on"] = False
     assert ros_node.spin_until(lambda: "watchdog" in valve_msg()[1], timeout=5), valve_msg()

@@ -71,3 +71,70 @@ def changed_foreign_publishers(node, expected: Mapping[str, str], previous: list
     for line in found:
         node.get_logger().error(f"publisher of the wrong type on an input topic: {line}")
     return found
+
+
+def publisher_sources(node, topic: str, allowed: "tuple[str, ...] | list[str]") -> tuple[int, list[str]]:
+    """(publishers of ``topic`` from an allowed node, lines naming every other publisher).
+
+    ``allowed``: node names (without namespace) whose publisher on the topic is the
+    one expected source.  Node names are not authenticated on a DDS without security
+    (docs/rig.md): this catches a second publisher, not a determined impostor.
+    """
+    try:
+        infos = node.get_publishers_info_by_topic(topic)
+    except Exception:  # noqa: BLE001 - graph query during shutdown
+        return 0, []
+    ok, other = 0, []
+    for info in infos:
+        known = info.node_name and not info.node_name.startswith("_NODE_NAME_UNKNOWN_")
+        who = f"{info.node_namespace.rstrip('/')}/{info.node_name}" if known else "a node not discovered yet"
+        if known and info.node_name in allowed:
+            ok += 1
+            if ok > 1:
+                other.append(f"{topic}: a second publisher from {who} ({info.topic_type})")
+        else:
+            other.append(f"{topic}: {info.topic_type} from {who} (allowed: {', '.join(allowed)})")
+    return ok, sorted(set(other))
+
+
+class SourceWatch:
+    """Graph side of the single-source rule for a node's input topics.
+
+    ``sources``: topic -> allowed node names.  :meth:`refresh` (a timer, a few Hz)
+    re-reads the graph; :meth:`may_lock` says whether exactly one allowed publisher,
+    and no other, is on the topic; :attr:`foreign` names the others (logged once per
+    change as errors, and for /diagnostics).
+    """
+
+    def __init__(self, node, sources: Mapping[str, "tuple[str, ...] | list[str]"]):
+        self.node = node
+        self.sources = {t: tuple(a) for t, a in sources.items()}
+        self._single = {t: False for t in self.sources}
+        self.foreign: list[str] = []
+        self.changed = False
+
+    def refresh(self) -> bool:
+        """Re-read the graph; True when the list of foreign publishers changed."""
+        found = []
+        for topic, allowed in self.sources.items():
+            ok, other = publisher_sources(self.node, topic, allowed)
+            self._single[topic] = ok == 1 and not other
+            found += other
+        found = sorted(set(found))
+        if found == self.foreign:
+            return False
+        for line in found:
+            if line not in self.foreign:
+                self.node.get_logger().error(f"second source on an input topic (its messages are ignored): {line}")
+        for line in self.foreign:
+            if line not in found:
+                self.node.get_logger().info(f"second source gone: {line}")
+        self.foreign = found
+        return True
+
+    def may_lock(self, topic: str) -> bool:
+        return self._single.get(topic, False)
+
+    def present(self, topic: str) -> bool:
+        """True if a publisher other than the one allowed is on ``topic``."""
+        return any(line.startswith(topic + ":") for line in self.foreign)

@@ -11,13 +11,24 @@ Safe state (spool 0 with enable off: the 4WRPEH's centred, closed spool holds th
 cylinder; torque 0 with the drive disabled) whenever
 
 * no fresh command arrived within ``command_timeout`` (watchdog),
-* /e_stop is true (latched until a false /e_stop, then a fresh command is needed),
+* /e_stop is true, from any publisher (latched: released only after the configured
+  e-stop source (``sources.e_stop``) published false *and* ``~/acknowledge_e_stop``
+  (std_srvs/Trigger) was called; then a fresh command is needed),
 * a command is not finite (until the next finite one),
 * the bus is down.
 
 While safe, disabled frames go out every ``watchdog_period`` so the device sees an
 explicit safe command, not just silence.  Every trip is said on /diagnostics at
 once.  Commands beyond range are clipped to it and counted (WARN).
+
+Single source (issue 12): commands are taken only from the configured controller
+(``sources.command``, node names).  The graph names every other publisher of the
+command topic (console ERROR, /diagnostics WARN, key ``foreign_publishers``);
+per message, rclpy 7.1 gives no publisher GID, so the controller's stream is
+followed by its DDS publication sequence numbers (flexarm_driver.plausibility.
+StreamGate) and the other writer's messages are dropped and counted
+(``ignored_commands``).  Two streams whose numbers interleave cannot be told
+apart: safe state.  /e_stop is TRANSIENT_LOCAL (a late joiner sees the latest state).
 """
 
 from __future__ import annotations
@@ -26,10 +37,14 @@ import math
 import threading
 
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64
+from std_srvs.srv import Trigger
 
 from .can_io import CanLink
 from .common import CAN_PARAMS, WIRE_PARAMS, Diagnostics, Param, declare_params, run_node, wire_config
+from .node_support import SourceWatch
+from .plausibility import StreamGate
 from .wire import encode_torque, encode_valve
 
 NODE_PARAMS = [
@@ -40,7 +55,26 @@ NODE_PARAMS = [
     Param("watchdog_period", 0.002, "watchdog check / safe-frame period [s]", lo=5e-4, hi=1.0, read_only=True),
     Param("max_torque", 5000.0, "|torque command| clip [N m]", lo=1.0, hi=1e5),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
+    # --- single source and e-stop (issue 12) ---
+    Param("sources.command", ["pde_controller", "pid_controller"], "node names allowed to publish the command "
+          "topic (one publisher at a time)", read_only=True, check=lambda v: _names(v)),
+    Param("sources.e_stop", ["e_stop"], "node names whose /e_stop false may release the e-stop", read_only=True,
+          check=lambda v: _names(v)),
+    Param("sources.check_period", 0.2, "graph check of the input topics' publishers [s]", lo=0.01, hi=10.0,
+          read_only=True),
+    Param("sources.sequence_window", 200, "publication sequence numbers a command may run ahead of the last "
+          "(lost messages)", lo=1, hi=100000, read_only=True),
 ]
+
+#: QoS of /e_stop everywhere: the latest state reaches late joiners.
+E_STOP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _names(v) -> str | None:
+    if not (isinstance(v, (list, tuple)) and v and all(isinstance(x, str) and x for x in v)):
+        return "must be a non-empty list of node names"
+    return None
 
 
 class ValveOutputNode(Node):
@@ -59,11 +93,22 @@ class ValveOutputNode(Node):
         self.nonfinite = False
         self.safe_reason = "no command yet"
         self.connected = False
+        self.e_stop_released_by_source = False
+        self.cmd_topic = "/valve_command" if self.mode == "hydraulic" else "/torque_command"
+        self.watch = SourceWatch(self, {self.cmd_topic: self.p["sources.command"],
+                                        "/e_stop": self.p["sources.e_stop"]})
+        self._watch_t = -1.0
+        self.gate = StreamGate(self.p["sources.sequence_window"], relock_after=self.p["command_timeout"])
+        self.diag.values["foreign_publishers"] = "none"
+        for key in ("ignored_commands", "ignored_e_stop_releases"):
+            self.diag.count(key, 0)
         self.link = CanLink(self.p, None, self._on_link)
         self.create_subscription(Float64, "/valve_command", self._on_valve, 10)
         self.create_subscription(Float64, "/torque_command", self._on_torque, 10)
-        self.create_subscription(Bool, "/e_stop", self._on_estop, 10)
+        self.create_subscription(Bool, "/e_stop", self._on_estop, E_STOP_QOS)
+        self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack)
         self.create_timer(self.p["watchdog_period"], self._watchdog)
+        self.create_timer(self.p["sources.check_period"], self._refresh_sources)
         self.diag.set("ERROR", "safe state: no command yet")
         self.get_logger().info(f"valve_output in {self.mode} mode, timeout {self.p['command_timeout']*1e3:.0f} ms")
 
@@ -113,7 +158,7 @@ class ValveOutputNode(Node):
             self.diag.count("clipped_commands")
             value = math.copysign(limit, value)
         if self.e_stop:
-            self._trip("e-stop")
+            self._trip(self._e_stop_reason())
             return
         self.last_cmd_ns = self.get_clock().now().nanoseconds
         if not self.connected:
@@ -126,31 +171,101 @@ class ValveOutputNode(Node):
             self.diag.values["last_command"] = f"{value:.6g} {unit}"
             self.diag.set("OK", f"forwarding {'/valve_command' if self.mode == 'hydraulic' else '/torque_command'}")
 
-    def _on_valve(self, msg: Float64) -> None:
+    # --- single source -------------------------------------------------------------------------
+    def _refresh_sources(self, force: bool = True) -> None:
+        t = self.get_clock().now().nanoseconds * 1e-9
+        if not force and t - self._watch_t < 0.05:
+            return  # a refused burst does not turn into a graph query per message
+        self._watch_t = t
+        if self.watch.refresh():
+            self.diag.values["foreign_publishers"] = "; ".join(self.watch.foreign) or "none"
+            self.diag.publish()
+
+    def _from_controller(self, info) -> bool:
+        """True if this command continues the configured controller's stream."""
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if not self.watch.may_lock(self.cmd_topic):
+            self._refresh_sources(force=False)
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        single = self.watch.may_lock(self.cmd_topic)
+        if seq is None:
+            # No sequence numbers from this rmw: the graph alone decides.
+            ok, why = single, "no single allowed publisher on the graph"
+        else:
+            ok, why = self.gate.check(float(seq), now, single)
+        if self.gate.ambiguous(now):
+            self.diag.count("ignored_commands")
+            self._trip(f"two publishers on {self.cmd_topic} cannot be told apart "
+                       f"({'; '.join(self.watch.foreign) or 'second stream'})")
+            return False
+        if not ok:
+            self.diag.count("ignored_commands")
+            self.diag.values["last_ignored_command"] = why
+            if self.watch.foreign:
+                self.get_logger().error(f"ignoring a command not from the configured controller: {why} "
+                                        f"({'; '.join(self.watch.foreign)})", throttle_duration_sec=1.0)
+            return False
+        return True
+
+    def _on_valve(self, msg: Float64, info) -> None:
         if self.mode != "hydraulic":
             self.diag.count("ignored_valve_commands")  # the torque drive takes /torque_command
             return
-        self._command(msg.data, 1.0, "")
+        if self._from_controller(info):
+            self._command(msg.data, 1.0, "")
 
-    def _on_torque(self, msg: Float64) -> None:
+    def _on_torque(self, msg: Float64, info) -> None:
         if self.mode != "torque":
             return  # in hydraulic mode /torque_command is the controller's analysis output
-        self._command(msg.data, self.p["max_torque"], "N m")
+        if self._from_controller(info):
+            self._command(msg.data, self.p["max_torque"], "N m")
 
-    def _on_estop(self, msg: Bool) -> None:
+    # --- e-stop ----------------------------------------------------------------------------------
+    def _on_estop(self, msg: Bool, info) -> None:
         if msg.data:
+            # From anyone: stopping is never refused.
             self.diag.count("e_stops")
             self.e_stop = True
-            self._trip("e-stop")
-        elif self.e_stop:
+            self.e_stop_released_by_source = False
+            self._trip(self._e_stop_reason())
+            return
+        self._refresh_sources()
+        if self.watch.present("/e_stop") or not self.watch.may_lock("/e_stop"):
+            self.diag.count("ignored_e_stop_releases")
+            self.get_logger().error(
+                "/e_stop false ignored: /e_stop must have exactly one publisher, from "
+                f"{', '.join(self.p['sources.e_stop'])} ({'; '.join(self.watch.foreign) or 'none on the graph'})")
+            return
+        self.e_stop_released_by_source = True
+
+    def _e_stop_reason(self) -> str:
+        return "e-stop" + (" released by its source, waiting for ~/acknowledge_e_stop"
+                           if self.e_stop_released_by_source else "")
+
+    def _on_ack(self, request, response):
+        self._refresh_sources()
+        if not self.e_stop:
+            response.success, response.message = True, "no e-stop to acknowledge"
+        elif not self.e_stop_released_by_source:
+            response.success = False
+            response.message = (f"refused: the e-stop source ({', '.join(self.p['sources.e_stop'])}) has not "
+                                "released /e_stop")
+        elif self.watch.present("/e_stop"):
+            response.success = False
+            response.message = "refused: a second publisher on /e_stop: " + "; ".join(self.watch.foreign)
+        else:
             self.e_stop = False
-            self.last_cmd_ns = None  # resume only on a command that comes after the clear
-            self.diag.set("ERROR", "safe state: e-stop cleared, waiting for a fresh command")
+            self.last_cmd_ns = None  # resume only on a command that comes after the release
+            self.safe_reason = "e-stop acknowledged, waiting for a fresh command"
+            self.diag.set("ERROR", f"safe state: {self.safe_reason}")
+            response.success, response.message = True, "e-stop released: forwarding resumes on a fresh command"
+        self.get_logger().warning(f"acknowledge_e_stop: {response.message}")
+        return response
 
     def _watchdog(self) -> None:
         now = self.get_clock().now().nanoseconds
         if self.e_stop:
-            self._trip("e-stop")
+            self._trip(self._e_stop_reason())
         elif self.nonfinite:
             self._trip("non-finite command")
         elif self.last_cmd_ns is None:

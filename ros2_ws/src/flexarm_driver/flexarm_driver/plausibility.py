@@ -1,0 +1,212 @@
+"""Plausibility of sensor streams and single-source checks, ROS-free (drivers and controller).
+
+A frame with a valid CRC is only well-formed; these checks ask whether it can be
+what the sensor measured (issue 12):
+
+* :class:`ContinuityGate`: a joint sample must follow from the last accepted one
+  within what the arm can do (hub speed and acceleration bounded from the
+  model: :func:`joint_bounds`), its velocity field must agree with the position
+  difference, and its stamp must be after the last one.  A stream that jumps
+  and then stays self-consistent (a re-zeroed encoder) is taken again only
+  after ``relock_time`` of continuity: a short burst of wrong samples never is.
+* :class:`CounterWindow`: the 4-bit rolling counter must advance by 1..``window``
+  (a few lost frames); a repeat is a duplicate, anything further back is a
+  replay (or a long gap) and is refused until the counter runs on from the new
+  value for ``resync`` frames.
+* :class:`StreamGate`: one DDS stream per topic.  rclpy 7.1 (Jazzy) gives no
+  publisher GID in the message info (ros2/rclpy#1465, added after Jazzy), so a
+  stream is followed by its order key (the per-writer
+  ``publication_sequence_number``, or a header stamp): keys that do not run on
+  from the locked stream are another writer's and are dropped; two streams whose
+  keys interleave closely cannot be told apart, which the gate reports as
+  ``ambiguous`` (the caller then goes to its safe state).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+def joint_bounds(params, tau_limit: float, dynamic_factor: float = 2.0) -> tuple[float, float]:
+    """(max hub speed [rad/s], max hub acceleration [rad/s^2]) the arm can reach.
+
+    Acceleration: the hub alone (I_m) under the full torque plus the root moment
+    (``dynamic_factor`` times the static (M g L + m g L / 2), the beam's pull at 0 deg);
+    the beam can only slow it.  Speed: a hub swinging at that acceleration for
+    a quarter of the first mode's period on top of the fastest planned motion is
+    far below it, so the velocity field's full scale (3.28 rad/s at 1e-4) is
+    used as the hard bound and the acceleration does the work.
+    """
+    g = 9.81
+    root = dynamic_factor * (params.M * g * params.L + 0.5 * params.m * g * params.L)
+    return 3.2767, (tau_limit + root) / params.I_m
+
+
+@dataclass
+class GateVerdict:
+    ok: bool
+    reason: str = ""     # why refused (or "relocked ...")
+    relocked: bool = False
+
+
+class ContinuityGate:
+    """Accept a joint sample (t, theta, theta_dot) only if it can follow the last accepted one."""
+
+    def __init__(self, max_speed: float, max_accel: float, theta_margin: float = 2e-4,
+                 speed_margin: float = 0.01, relock_time: float = 0.5, max_gap: float = 0.05):
+        self.max_speed = max_speed
+        self.max_accel = max_accel
+        self.theta_margin = theta_margin
+        self.speed_margin = speed_margin
+        self.relock_time = relock_time
+        self.max_gap = max_gap            # beyond this silence the prediction is no longer tight
+        self.last = None                  # (t, theta, theta_dot) of the last accepted sample
+        self._cand = None                 # (t, theta, theta_dot) last refused sample
+        self._cand_since = None           # stamp from which the refused samples were self-consistent
+        self.refused = 0
+        self.relocks = 0
+
+    def reset(self) -> None:
+        self.last = self._cand = self._cand_since = None
+
+    def _follows(self, prev, t, theta, theta_dot) -> str:
+        """'' if (t, theta, theta_dot) can follow prev, else why not."""
+        t0, th0, thd0 = prev
+        dt = t - t0
+        if abs(theta_dot) > self.max_speed:
+            return f"velocity {theta_dot:.3f} rad/s beyond {self.max_speed:.3f}"
+        dv = abs(theta_dot - thd0)
+        if dv > self.max_accel * dt + self.speed_margin:
+            return f"velocity step {dv:.4f} rad/s in {dt * 1e3:.1f} ms beyond the arm's {self.max_accel:.0f} rad/s^2"
+        # Trapezoid prediction from both velocity fields: a position step the velocities
+        # do not explain (a jump with a near-zero velocity field) fails here.
+        pred = th0 + 0.5 * (thd0 + theta_dot) * dt
+        tol = 0.5 * self.max_accel * dt * dt + self.theta_margin
+        tol = min(tol, self.max_speed * dt + self.theta_margin)
+        if abs(theta - pred) > tol:
+            return (f"step {math.degrees(theta - th0):+.3f} deg in {dt * 1e3:.1f} ms not explained by the "
+                    f"velocity (predicted {math.degrees(pred - th0):+.4f} deg, tolerance {math.degrees(tol):.4f})")
+        return ""
+
+    def check(self, t: float, theta: float, theta_dot: float) -> GateVerdict:
+        if not (math.isfinite(t) and math.isfinite(theta) and math.isfinite(theta_dot)):
+            self.refused += 1
+            return GateVerdict(False, "non-finite sample")
+        if self.last is None:
+            self.last = (t, theta, theta_dot)
+            return GateVerdict(True)
+        if t <= self.last[0]:
+            self.refused += 1
+            return GateVerdict(False, f"stamp {t:.6f} s not after the last accepted {self.last[0]:.6f} s")
+        if t - self.last[0] > self.max_gap and self._cand is None:
+            # After a silence (stale link) the arm may have moved anywhere the speed
+            # bound allows: take the first sample, the consumer re-arms on it anyway.
+            self.last = (t, theta, theta_dot)
+            return GateVerdict(True)
+        why = self._follows(self.last, t, theta, theta_dot)
+        if not why:
+            self.last = (t, theta, theta_dot)
+            self._cand = self._cand_since = None
+            return GateVerdict(True)
+        # Refused: is it a new stream that stays self-consistent (re-zeroed encoder)?
+        if self._cand is not None and t > self._cand[0] and not self._follows(self._cand, t, theta, theta_dot):
+            if t - self._cand_since >= self.relock_time:
+                self.relocks += 1
+                step = theta - self.last[1]
+                self.last = (t, theta, theta_dot)
+                self._cand = self._cand_since = None
+                return GateVerdict(True, f"relocked after {self.relock_time:.2f} s of a consistent stream "
+                                         f"{math.degrees(step):+.3f} deg away", relocked=True)
+        else:
+            self._cand_since = t
+        self._cand = (t, theta, theta_dot)
+        self.refused += 1
+        return GateVerdict(False, why)
+
+
+class CounterWindow:
+    """4-bit rolling counter of one CAN producer: duplicates, gaps and replays."""
+
+    def __init__(self, window: int = 4, resync: int = 3, modulo: int = 16):
+        self.window = window
+        self.resync = resync
+        self.modulo = modulo
+        self.last = None
+        self.repeats = 0
+        self._cand = None
+        self._cand_run = 0
+
+    def check(self, c: int) -> tuple[str, int]:
+        """('ok' | 'repeat' | 'out_of_window', frames lost) for a frame with counter c."""
+        if self.last is None:
+            self.last = c
+            return "ok", 0
+        step = (c - self.last) % self.modulo
+        if step == 0:
+            self.repeats += 1
+            return "repeat", 0
+        if step <= self.window:
+            self.repeats = 0
+            self.last = c
+            self._cand, self._cand_run = None, 0
+            return "ok", step - 1
+        # Behind (a replayed frame) or a jump beyond a few lost frames: refused until the
+        # counter runs on from the new value (a real long gap resynchronises by itself).
+        if self._cand is not None and (c - self._cand) % self.modulo == 1:
+            self._cand_run += 1
+        else:
+            self._cand_run = 1
+        self._cand = c
+        if self._cand_run >= self.resync:
+            self.last = c
+            self.repeats = 0
+            self._cand, self._cand_run = None, 0
+            return "ok", 0
+        return "out_of_window", 0
+
+
+class StreamGate:
+    """Follow one DDS writer's messages by their order key; drop the others'.
+
+    ``key``: the message's ``publication_sequence_number`` (or a stamp, with
+    ``window`` in its units).  A key in (last, last + window] continues the
+    locked stream.  Anything else is another writer (or a replay) and is dropped;
+    a dropped key within ``window`` *behind* the last one means two writers whose
+    keys interleave: the gate cannot tell them apart and sets ``ambiguous_until``.
+    ``may_lock``: the caller's graph check says exactly one publisher, the allowed
+    one, is on the topic: only then does the gate (re)lock onto a new stream
+    (first message, or after ``relock_after`` of nothing accepted).
+    """
+
+    def __init__(self, window: float, relock_after: float, ambiguous_hold: float = 1.0):
+        self.window = window
+        self.relock_after = relock_after
+        self.ambiguous_hold = ambiguous_hold
+        self.last_key = None
+        self.last_accept = None       # caller's clock [s]
+        self.ambiguous_until = -math.inf
+        self.dropped = 0
+        self.accepted = 0
+
+    def ambiguous(self, now: float) -> bool:
+        return now < self.ambiguous_until
+
+    def check(self, key: float, now: float, may_lock: bool) -> tuple[bool, str]:
+        stale = self.last_accept is None or now - self.last_accept > self.relock_after
+        if self.last_key is None or (stale and may_lock and not (self.last_key < key <= self.last_key + self.window)):
+            if not may_lock:
+                self.dropped += 1
+                return False, "no single allowed publisher on the graph: not locked"
+            self.last_key, self.last_accept = key, now
+            self.accepted += 1
+            return True, "locked"
+        if self.last_key < key <= self.last_key + self.window:
+            self.last_key, self.last_accept = key, now
+            self.accepted += 1
+            return True, ""
+        self.dropped += 1
+        if self.last_key - self.window < key <= self.last_key:
+            self.ambiguous_until = now + self.ambiguous_hold
+            return False, "another writer's keys interleave with the locked stream: sources cannot be told apart"
+        return False, "not from the locked stream"
