@@ -35,7 +35,9 @@ def test_runtime_refusal_arming_and_safe_state(processes, ros_node):
     tau_hold = ArmModel(load_params()).holding_torque(theta)
     ctrl = processes.start_module(
         "flexarm_control.pde_controller", name="pde_controller",
-        ros_args=["--params-file", str(CONTROLLER_YAML), "-p", "safety.joint_timeout:=0.5"])
+        ros_args=["--params-file", str(CONTROLLER_YAML), "-p", "safety.joint_timeout:=0.5",
+                  # the probe stands in for can_sensors (single-source rule)
+                  "-p", "sources.joint_states:=[control_node_probe]"])
     ctrl.wait_for_line(r"law=pde", timeout=90)
 
     node = ros_node("control_node_probe")

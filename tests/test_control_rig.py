@@ -55,7 +55,9 @@ def _overrides(tmp_path: Path) -> Path:
         "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
         # 2 shared, busy cores: a 20 ms scheduling stall is not a dead sensor here.
         "pde_controller": {"ros__parameters": {"safety.joint_timeout": 0.5, "safety.tip_timeout": 0.2,
-                                               "loop_mode": "sensor", "use_sim_time": True}},
+                                               "loop_mode": "sensor", "use_sim_time": True,
+                                               # the probe is the planner here (single-source rule)
+                                               "sources.desired_trajectory": ["control_rig_probe"]}},
     }
     path = tmp_path / "overrides.yaml"
     path.write_text(yaml.safe_dump(doc))

@@ -46,7 +46,8 @@ from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from flexarm_driver.node_support import changed_foreign_publishers, clean_stop
+from flexarm_driver.node_support import E_STOP_QOS, SourceWatch, changed_foreign_publishers, clean_stop
+from flexarm_driver.plausibility import ContinuityGate, joint_bounds
 from flexarm_model.params import load_params
 
 from . import laws
@@ -116,6 +117,36 @@ PARAMS = {
     "diagnostics_period": (1.0, "period of /diagnostics [s]", (0.05, 60.0), True),
     "timing_report": ("", "write loop timing statistics (JSON) to this path at shutdown", None, True),
 }
+
+
+# --- issue 12 (safety): safe hold, e-stop release, single-source inputs. Kept apart from the
+# table above; the SafetyLimits fields are applied at the end of build_config.
+SAFETY_PARAMS = {
+    "safety.hold_K_p": (6000.0, "torque-mode safe hold: PD gain on the trusted angle [N m/rad]", (1.0, 1e7), False),
+    "safety.hold_K_d": (3000.0, "torque-mode safe hold: damping [N m s/rad]", (1.0, 1e7), False),
+    "safety.hold_error_limit_deg": (1.0, "the hold's P term acts on at most this error [deg]", (0.01, 30.0), False),
+    "safety.rest_speed_deg_s": (0.5, "e-stop release: |theta_dot| below this counts as at rest [deg/s]",
+                                (0.001, 90.0), False),
+    "safety.rest_time": (0.5, "e-stop release: at rest inside the range for this long [s]", (0.001, 60.0), False),
+    "sources.joint_states": (["can_sensors"], "node names allowed to publish /joint_states", None, True),
+    "sources.tip_deflection": (["tracker_bridge"], "node names allowed to publish /tip_deflection", None, True),
+    "sources.desired_trajectory": (["sac_planner"], "node names allowed to publish /desired_trajectory", None,
+                                   True),
+    "sources.e_stop": (["e_stop"], "node names whose /e_stop false may release the e-stop", None, True),
+    "sources.relock_time": (0.5, "a /joint_states stream that jumped is taken again after this long of "
+                            "self-consistent samples [s]", (0.0, 60.0), False),
+    "sources.tip_max_lag": (0.05, "a /tip_deflection stamp this far behind the newest /joint_states stamp is "
+                            "stale, this far ahead is refused (clock sanity) [s]", (1e-4, 10.0), False),
+}
+PARAMS.update(SAFETY_PARAMS)
+
+
+def _apply_safety_params(cfg: ControllerConfig, v: dict) -> ControllerConfig:
+    lim = dataclasses.replace(
+        cfg.limits, hold_K_p=v["safety.hold_K_p"], hold_K_d=v["safety.hold_K_d"],
+        hold_error_limit=math.radians(v["safety.hold_error_limit_deg"]),
+        rest_speed=math.radians(v["safety.rest_speed_deg_s"]), rest_time=v["safety.rest_time"])
+    return dataclasses.replace(cfg, limits=lim)
 
 
 def _descriptor(name, default, desc, rng, read_only):
@@ -193,7 +224,7 @@ def build_config(v: dict) -> ControllerConfig:
         force_min=v["force_loop.force_min"], force_max=v["force_loop.force_max"],
         rate_limit=v["force_loop.rate_limit"],
     )
-    return ControllerConfig(
+    return _apply_safety_params(ControllerConfig(
         law=v["law"], dt=1.0 / v["rate_hz"],
         gains=laws.PDEGains(v["K_p"], v["K_d"], v["alpha"]),
         pid_K_p=v["pid.K_p"], pid_K_i=v["pid.K_i"], pid_K_d=v["pid.K_d"],
@@ -204,7 +235,7 @@ def build_config(v: dict) -> ControllerConfig:
         blend_time=v["interp.blend_time"], stop_time=v["interp.stop_time"], safe_torque=v["safety.safe_torque"],
         max_reference_speed=math.radians(v["interp.max_speed_deg_s"]),
         estimator_options=({"sigma_bias": v["estimator.sigma_bias"]} if v["estimator"] == "observer" else {}),
-    )
+    ), v)
 
 
 class ControllerNode(Node):
@@ -244,6 +275,7 @@ class ControllerNode(Node):
         self._refusal_diag_wall = -1e9
         self._traj_stale = False
         self._foreign = []
+        self._init_sources()
 
         self.pub_tau = self.create_publisher(Float64, "/torque_command", 10)
         self.pub_valve = (self.create_publisher(Float64, "/valve_command", 10)
@@ -257,8 +289,10 @@ class ControllerNode(Node):
         self.create_subscription(JointState, "/tip_deflection", self._on_tip, qos_profile_sensor_data)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         self.create_subscription(JointTrajectory, "/desired_trajectory", self._on_trajectory, reliable)
-        self.create_subscription(Bool, "/e_stop", self._on_e_stop, reliable)
+        self.create_subscription(Bool, "/e_stop", self._on_e_stop, E_STOP_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack_e_stop)
+        self.create_timer(0.2, self._refresh_sources)
         self.create_timer(self._values["diagnostics_period"], self._publish_diagnostics)
         # A wrong-type publisher on an input never matches in DDS: look for one on the graph.
         self.create_timer(1.0, self._check_foreign_publishers)
@@ -291,6 +325,8 @@ class ControllerNode(Node):
             self.timing.count("joint_states_malformed")
             return  # no update: staleness catches a stream of malformed samples
         stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        if not self._joint_plausible(stamp if stamp > 0 else t, theta, theta_dot):
+            return
         self._joint = (theta, theta_dot, effort, t, stamp)
         self._joint_seq += 1
         if self._values["loop_mode"] == "sensor":
@@ -304,10 +340,19 @@ class ControllerNode(Node):
         except (ValueError, IndexError):
             self.timing.count("tip_deflection_malformed")
             return
+        stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+        if not self._tip_plausible(stamp):
+            return
         if math.isfinite(w):
-            self._tip = (w, t)
+            self._tip = (w, t, stamp)
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
+        if self._sources.present("/desired_trajectory"):
+            # Without a publisher GID the plans cannot be told apart: follow none (the reference
+            # comes to rest at the last accepted plan's end).
+            self._trajectory_refused("second publisher on /desired_trajectory: " + "; ".join(
+                line for line in self._sources.foreign if line.startswith("/desired_trajectory")))
+            return
         now = self._ros_now()
         try:
             times, pos, vel, acc = parse_trajectory(msg)
@@ -335,11 +380,124 @@ class ControllerNode(Node):
             self._refusal_diag_wall = t
             self._publish_diagnostics()
 
+    # ---------------------------------------------------------------- single source, e-stop (issue 12)
+    def _init_sources(self) -> None:
+        v = self._values
+        self._sources = SourceWatch(self, {"/joint_states": v["sources.joint_states"],
+                                           "/tip_deflection": v["sources.tip_deflection"],
+                                           "/desired_trajectory": v["sources.desired_trajectory"],
+                                           "/e_stop": v["sources.e_stop"]})
+        vmax, amax = joint_bounds(self.arm_params, self.config.limits.tau_limit)
+        self._joint_gate = ContinuityGate(vmax, amax, relock_time=v["sources.relock_time"],
+                                          max_gap=self.config.limits.joint_timeout)
+        self._tip_last_stamp = None
+        self._e_stop_released_by_source = False
+        self._input_note = ""          # last refused input, for /diagnostics
+        self._input_note_wall = -1e9
+        for key in ("joint_states_refused", "tip_deflection_refused", "e_stop_releases_ignored"):
+            self.timing.count(key, 0)
+
+    def _safety_notes(self) -> list:
+        notes = []
+        if self._sources.foreign:
+            notes.append("second source(s), ignored: " + "; ".join(self._sources.foreign))
+        if time.monotonic() - self._input_note_wall < 2.0:
+            notes.append(self._input_note)
+        if self._e_stop and self._e_stop_released_by_source:
+            notes.append("e-stop released by its source: call ~/acknowledge_e_stop")
+        return notes
+
+    def _refresh_sources(self) -> None:
+        if self._sources.refresh():
+            self._publish_diagnostics()
+
+    def _refuse_input(self, key: str, why: str) -> None:
+        self.timing.count(key)
+        first = time.monotonic() - self._input_note_wall > 2.0
+        self._input_note, self._input_note_wall = f"{key.replace('_refused', '')} refused: {why}", time.monotonic()
+        self.get_logger().warning(f"/{key.replace('_refused', '')} sample refused: {why}",
+                                  throttle_duration_sec=1.0)
+        if first:
+            self._publish_diagnostics()
+
+    def _joint_plausible(self, t: float, theta: float, theta_dot: float) -> bool:
+        """Continuity gate on /joint_states (stamps, steps, velocity): drops a second source's samples."""
+        if not (math.isfinite(theta) and math.isfinite(theta_dot)):
+            return True  # the core's input check latches on it with the reason
+        v = self._joint_gate.check(t, theta, theta_dot)
+        foreign = self._sources.present("/joint_states")
+        if v.ok and v.relocked and foreign:
+            # A new stream while a second publisher is on the graph: not ours to trust.
+            self._joint_gate.last = None
+            self._joint_gate.reset()
+            self._refuse_input("joint_states_refused", "stream re-lock refused: " + "; ".join(self._sources.foreign))
+            return False
+        if v.ok:
+            if v.relocked:
+                self.get_logger().warning(f"/joint_states: {v.reason}")
+            return True
+        extra = (" (" + "; ".join(x for x in self._sources.foreign if x.startswith("/joint_states")) + ")"
+                 if foreign else "")
+        self._refuse_input("joint_states_refused", v.reason + extra)
+        return False
+
+    def _tip_plausible(self, stamp: float) -> bool:
+        """Tip samples in stamp order, not from the future of the joint stream (clock sanity)."""
+        if stamp <= 0:
+            return True  # unstamped (tests): judged on arrival time only
+        if self._tip_last_stamp is not None and stamp <= self._tip_last_stamp:
+            self._refuse_input("tip_deflection_refused", f"stamp {stamp:.6f} s not after the last "
+                               f"{self._tip_last_stamp:.6f} s (replay or a second source)")
+            return False
+        joint = self._joint
+        if joint is not None and joint[4] > 0 and stamp - joint[4] > self._values["sources.tip_max_lag"]:
+            self._refuse_input("tip_deflection_refused", f"stamp {stamp - joint[4]:+.3f} s ahead of /joint_states")
+            return False
+        self._tip_last_stamp = stamp
+        return True
+
     def _on_e_stop(self, msg: Bool) -> None:
-        new = bool(msg.data)
-        if self._e_stop and not new:
-            self.core.request_reset()  # clearing the e-stop acknowledges latched faults
-        self._e_stop = new
+        if msg.data:
+            # From anyone: stopping is never refused.
+            if not self._e_stop:
+                self.get_logger().error("e-stop engaged: safe state until released by its source and acknowledged")
+            self._e_stop = True
+            self._e_stop_released_by_source = False
+            return
+        self._sources.refresh()
+        if not self._sources.may_lock("/e_stop"):
+            self.timing.count("e_stop_releases_ignored")
+            self.get_logger().error(
+                f"/e_stop false ignored: it must come from the only /e_stop publisher, "
+                f"{', '.join(self._values['sources.e_stop'])} ({'; '.join(self._sources.foreign) or 'none seen'})")
+            return
+        self._e_stop_released_by_source = True
+        if self._e_stop:
+            self.get_logger().warning("e-stop released by its source: waiting for ~/acknowledge_e_stop")
+
+    def _on_ack_e_stop(self, request, response):
+        self._sources.refresh()
+        if not self._e_stop:
+            response.success, response.message = True, "no e-stop to acknowledge"
+        elif not self._e_stop_released_by_source:
+            response.success = False
+            response.message = (f"refused: the e-stop source ({', '.join(self._values['sources.e_stop'])}) "
+                                "has not released /e_stop")
+        elif self._sources.present("/e_stop"):
+            response.success = False
+            response.message = "refused: a second publisher on /e_stop: " + "; ".join(self._sources.foreign)
+        else:
+            with self._lock:
+                why = self.core.acknowledge_e_stop(self._ros_now())
+            if why:
+                response.success, response.message = False, f"refused: {why}"
+            else:
+                self._e_stop = False
+                response.success = True
+                response.message = "e-stop released: re-arms on the next healthy cycle, holding the measured angle"
+        self.get_logger().warning(f"acknowledge_e_stop: {response.message}")
+        self._publish_diagnostics()
+        return response
 
     def _on_reset(self, request, response):
         self.core.request_reset()
@@ -436,7 +594,7 @@ class ControllerNode(Node):
             self._joint_seq_used = seq
             # Ages on the monotonic clock, times on ROS time: t_recv = now - age.
             j = (joint[0], joint[1], joint[2], ros_now - (t0 - joint[3]), joint[4] if joint[4] > 0 else None)
-        tp = (tip[0], ros_now - (t0 - tip[1])) if tip is not None else None
+        tp = (tip[0], ros_now - (t0 - self._tip_age_ref(tip, joint, t0))) if tip is not None else None
         try:
             with self._lock:
                 out = self.core.step(ros_now, j, tp, self._e_stop, joint_new)
@@ -458,6 +616,16 @@ class ControllerNode(Node):
         if state != (self._last_armed, self._last_reasons):
             self._last_armed, self._last_reasons = state
             self._publish_diagnostics()
+
+    def _tip_age_ref(self, tip, joint, t0) -> float:
+        """Monotonic time the tip sample counts as taken: its arrival, or earlier if its stamp lags
+        the newest joint sample's (a delayed or flooded tracker stream is judged by its stamps)."""
+        arrival = tip[1]
+        if len(tip) > 2 and tip[2] > 0 and joint is not None and joint[4] > 0:
+            lag = joint[4] - tip[2]
+            if lag > 0:
+                return min(arrival, joint[3] - lag)
+        return arrival
 
     def _publish(self, out, ros_now) -> None:
         if out is None:
@@ -530,12 +698,13 @@ class ControllerNode(Node):
                 notes.append(f"/desired_trajectory refused, previous reference kept: {self._refusal_text}")
             if self._foreign:
                 notes.append("wrong-type publisher(s): " + "; ".join(self._foreign))
+            notes += self._safety_notes()
             if notes:
                 st.level = DiagnosticStatus.WARN
                 st.message = "armed; " + "; ".join(notes)
         else:
             st.level = DiagnosticStatus.ERROR
-            st.message = "safe state (valve closed / holding): " + "; ".join(out.reasons)
+            st.message = "safe state (valve closed / holding): " + "; ".join(out.reasons + self._safety_notes())
         s = self.timing.summary()
         kv += [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in s.items()]
         if out is not None and out.armed:
@@ -548,7 +717,11 @@ class ControllerNode(Node):
                KeyValue(key="last_trajectory_error", value=self.core.last_trajectory_error),
                KeyValue(key="trajectory_age_s", value=(f"{self._ros_now() - self._traj_last_ros:.3f}"
                                                        if self._traj_last_ros is not None else "-")),
-               KeyValue(key="foreign_publishers", value="; ".join(self._foreign) or "none")]
+               KeyValue(key="foreign_publishers", value="; ".join(self._foreign) or "none"),
+               KeyValue(key="second_sources", value="; ".join(self._sources.foreign) or "none"),
+               KeyValue(key="e_stop", value=("engaged" + (", released by its source: acknowledge"
+                                                          if self._e_stop_released_by_source else ""))
+                        if self._e_stop else "clear")]
         st.values = kv
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()

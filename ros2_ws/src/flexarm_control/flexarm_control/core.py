@@ -15,8 +15,9 @@ Per cycle (:meth:`ControllerCore.step`):
 3. reference from the interpolator;
 4. the law -> tau, saturated to +-tau_limit; tracking-error check;
 5. hydraulic mode: the force loop -> spool command.
-Any fault -> safe output (valve 0; torque: holding torque at the last
-trusted angle, see :mod:`flexarm_control.safety`). Outputs are always finite.
+Any fault -> safe output (valve 0; torque: a PD hold on the last trusted
+angle with the holding torque as feed-forward, see :mod:`flexarm_control.safety`).
+Outputs are always finite.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from . import laws
 from .actuation import ForceLoop, ForceLoopConfig
 from .estimator import make_estimator
 from .interpolator import TrajectoryError, TrajectoryInterpolator
-from .safety import SafetyLimits, SafetySupervisor
+from .safety import RestMonitor, SafetyLimits, SafetySupervisor
 
 LAWS = ("pde", "pid")
 ACTUATIONS = ("torque", "hydraulic")
@@ -98,6 +99,12 @@ class ControllerConfig:
             laws.PIDLaw(self.pid_K_p, self.pid_K_i, self.pid_K_d, self.limits.tau_limit)
         self.force_loop.validate()
         self.limits.validate()
+        # The torque-mode hold is a PD law too: the same lemmas and sampled-loop check.
+        try:
+            laws.PDEGains(self.limits.hold_K_p, self.limits.hold_K_d, self.gains.alpha).validate(
+                params.I_m, self.dt, self.delay_steps, self.max_fast_pole_radius)
+        except ValueError as exc:
+            raise ValueError(f"safe-hold gains (safety.hold_K_p/K_d): {exc}") from exc
         return self
 
 
@@ -132,6 +139,7 @@ class ControllerCore:
         self.pid = laws.PIDLaw(config.pid_K_p, config.pid_K_i, config.pid_K_d, lim.tau_limit)
         self.force_loop = ForceLoop(config.force_loop, self.geometry)
         self.safety = SafetySupervisor(lim)
+        self.rest = RestMonitor(lim)
         self.tau_cmd = 0.0  # last torque command actually output
         self._theta_trusted = None
         self._was_armed = False
@@ -220,6 +228,9 @@ class ControllerCore:
         since the last cycle (the estimator then only predicts).
         """
         cfg = self.config
+        self.rest.limits = cfg.limits
+        if joint is not None and joint_new:
+            self.rest.update(now, joint[0], joint[1])
         faults = self.safety.input_faults(now, joint, e_stop)
         if not faults and cfg.actuation == "hydraulic" and joint[2] is None:
             faults = ["load-cell torque missing from /joint_states (effort empty): no force loop feedback"]
@@ -238,15 +249,14 @@ class ControllerCore:
                     faults = [f"estimator: {exc}"]
         if faults:
             self.safety.decide(faults, e_stop)
-            return self._safe_output()
+            return self._safe_output(now, joint)
         if not self.safety.decide([], e_stop):
-            return self._safe_output()
+            return self._safe_output(now, joint)
         if not self._was_armed:
             self._arm(theta, tau_applied, now)
             self._last_stamp = stamp
             est = self._estimate(theta, tau_applied, tip, now, 1)
         self._last_est = est
-        self._theta_trusted = theta
         th_d, thd_d, thdd_d = self.interp.sample(now)
         th_dot_used = est.theta_dot if cfg.use_estimated_theta_dot else theta_dot
         e = th_d - theta
@@ -281,7 +291,9 @@ class ControllerCore:
                     extra.append(f"force loop: {exc}")
         if extra:
             self.safety.decide(extra, e_stop)
-            return self._safe_output()
+            return self._safe_output(now, joint)
+        # Only a sample that passed every check of this cycle is one to hold at.
+        self._theta_trusted = theta
         self.tau_cmd = tau
         return CycleOutput(tau, valve, True, [], th_d, thd_d, thdd_d, e, e_dot, est, F_d)
 
@@ -330,13 +342,41 @@ class ControllerCore:
             except (TrajectoryError, ValueError) as exc:
                 self.last_trajectory_error = str(exc)
 
-    def _safe_output(self) -> CycleOutput:
+    def acknowledge_e_stop(self, now: float) -> str:
+        """'' and a reset request if the arm is at rest inside its range, else why not."""
+        why = self.rest.verdict(now)
+        if not why:
+            self.safety.request_reset()
+        return why
+
+    def _hold_sample(self, now, joint):
+        """(theta, theta_dot) of a fresh, finite, in-range sample for the hold's PD, else None."""
+        if joint is None:
+            return None
+        lim = self.config.limits
+        theta, theta_dot, _, t_recv = joint[:4]
+        if now - t_recv > lim.joint_timeout or not (math.isfinite(theta) and math.isfinite(theta_dot)):
+            return None
+        if not (lim.theta_min - lim.theta_margin <= theta <= lim.theta_max + lim.theta_margin):
+            return None
+        return theta, theta_dot
+
+    def _safe_output(self, now=None, joint=None) -> CycleOutput:
         self._was_armed = False
         self.force_loop.reset(0.0)
+        lim = self.config.limits
+        tau = 0.0
         if self.config.safe_torque == "hold" and self._theta_trusted is not None:
-            tau = self._model.holding_torque(self._theta_trusted)
-        else:
-            tau = 0.0
+            th0 = self._theta_trusted
+            tau = float(self._model.holding_torque(th0))
+            sample = self._hold_sample(now, joint) if now is not None else None
+            if sample is not None:
+                # PD on the trusted angle: the feed-forward balances gravity there, the PD
+                # makes it a stable equilibrium (the error clipped: a wrong sample that got
+                # this far moves the torque by a bounded amount).
+                e = min(max(th0 - sample[0], -lim.hold_error_limit), lim.hold_error_limit)
+                tau += lim.hold_K_p * e - lim.hold_K_d * sample[1]
+            tau = min(max(tau, -lim.tau_limit), lim.tau_limit)
         if not math.isfinite(tau):
             tau = 0.0
         self.tau_cmd = tau

@@ -5,14 +5,22 @@ What "safe" means here. The actuator is a single-acting cylinder holding a
 pressurising raises it; a *closed* valve (spool centred, 0 V) traps the oil
 and holds the load where it is (up to valve leakage, which lowers it slowly).
 So the valve safe state is command 0, not "torque 0". In the plant's
-ideal-torque mode there is no valve to close; the equivalent of the trapped
-oil is the model's holding torque at the last trusted angle
-(``safe_torque = "hold"``); ``"zero"`` lets the arm fall and exists only for
-benches.
+ideal-torque mode there is no valve to close. A constant torque is no
+equivalent of the trapped oil: the gravity torque falls as the arm rises, so a
+constant holding torque runs the arm away from any angle it is not exactly
+balanced at (issue 12: 30 deg -> the 90 deg stop in 3.2 s). The torque-mode
+hold (``safe_torque = "hold"``) is therefore a conservative PD on the last
+*trusted* angle (the last sample that passed every check of an armed cycle)
+with the model's holding torque there as feed-forward, on fresh, finite,
+in-range samples only; without such a sample, the feed-forward alone.
+``"zero"`` lets the arm fall and exists only for benches.
 
 Faults latch: once in the safe state the controller stays there until a reset
-(the ``~/reset`` service, or clearing ``/e_stop`` after it was set) *and* the
-inputs are healthy again; it then re-arms holding the measured angle.
+(the ``~/reset`` service, or an acknowledged e-stop release) *and* the inputs
+are healthy again; it then re-arms holding the measured angle. The e-stop is
+engaged by any ``/e_stop`` true and released only after its configured source
+published false and ``~/acknowledge_e_stop`` was called with the arm at rest
+(``|theta_dot| < rest_speed`` for ``rest_time``) inside its range.
 Exception: a stale or missing sensor stream (``TRANSIENT``) is a gap, not a
 verdict on the arm: the valve stays closed while it lasts and the controller
 re-arms by itself, holding the measured angle, once fresh samples return.
@@ -39,9 +47,16 @@ class SafetyLimits:
     theta_margin: float = math.radians(2.0)  # rad beyond the range before a fault
     tracking_error_limit: float = math.radians(5.0)  # rad |theta_d - theta|
     tau_limit: float = 5000.0  # N m, command saturation
+    # --- torque-mode safe hold and e-stop release (issue 12) ---
+    hold_K_p: float = 6000.0  # N m/rad: PD of the hold on the trusted angle (half the law's)
+    hold_K_d: float = 3000.0  # N m s/rad: checked like the law's gains (lemmas, sampled loop)
+    hold_error_limit: float = math.radians(1.0)  # rad: the hold's P term acts on at most this error
+    rest_speed: float = math.radians(0.5)  # rad/s: "at rest" for the e-stop release
+    rest_time: float = 0.5  # s the arm must have been at rest, inside its range
 
     def validate(self) -> "SafetyLimits":
-        for k in ("joint_timeout", "tip_timeout", "theta_margin", "tracking_error_limit", "tau_limit"):
+        for k in ("joint_timeout", "tip_timeout", "theta_margin", "tracking_error_limit", "tau_limit",
+                  "hold_K_p", "hold_K_d", "hold_error_limit", "rest_speed", "rest_time"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"safety: {k} = {v} must be finite and > 0")
@@ -126,8 +141,41 @@ class SafetySupervisor:
                 st.latched = False
                 self._reset_requested = False
             else:
-                st.reasons = [f"latched: {self.last_fault} (call ~/reset or cycle /e_stop)"]
+                st.reasons = [f"latched: {self.last_fault} (call ~/reset)"]
                 return False
         st.armed = True
         st.reasons = []
         return True
+
+
+class RestMonitor:
+    """How long the arm has been at rest inside its range (for the e-stop release)."""
+
+    def __init__(self, limits: SafetyLimits):
+        self.limits = limits
+        self.since = None      # time from which every sample was at rest and in range
+        self.last = None       # (now, theta, theta_dot) of the newest sample
+
+    def update(self, now: float, theta: float, theta_dot: float) -> None:
+        lim = self.limits
+        ok = (math.isfinite(theta) and math.isfinite(theta_dot) and abs(theta_dot) < lim.rest_speed
+              and lim.theta_min <= theta <= lim.theta_max)
+        if not ok:
+            self.since = None
+        elif self.since is None:
+            self.since = now
+        self.last = (now, theta, theta_dot)
+
+    def verdict(self, now: float) -> str:
+        """'' if at rest in range for rest_time (with a fresh sample), else why not."""
+        lim = self.limits
+        if self.last is None or now - self.last[0] > lim.joint_timeout:
+            return "no fresh /joint_states sample"
+        _, th, thd = self.last
+        if not (lim.theta_min <= th <= lim.theta_max):
+            return (f"arm outside its range (theta {math.degrees(th):.2f} deg, range "
+                    f"[{math.degrees(lim.theta_min):.1f}, {math.degrees(lim.theta_max):.1f}] deg)")
+        if self.since is None or now - self.since < lim.rest_time:
+            return (f"arm not at rest (theta_dot {math.degrees(thd):.2f} deg/s; needs < "
+                    f"{math.degrees(lim.rest_speed):.2f} deg/s for {lim.rest_time:.2f} s)")
+        return ""

@@ -19,6 +19,12 @@ from __future__ import annotations
 from typing import Mapping
 
 from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: QoS of /e_stop for every publisher and subscriber: reliable, TRANSIENT_LOCAL, depth 1, so a
+#: node that starts (or restarts) after the e-stop was pressed still sees it.
+E_STOP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def clean_stop(exc: BaseException, context=None) -> bool:

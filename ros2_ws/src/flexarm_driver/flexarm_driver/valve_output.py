@@ -37,13 +37,12 @@ import math
 import threading
 
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
 from .can_io import CanLink
 from .common import CAN_PARAMS, WIRE_PARAMS, Diagnostics, Param, declare_params, run_node, wire_config
-from .node_support import SourceWatch
+from .node_support import E_STOP_QOS, SourceWatch
 from .plausibility import StreamGate
 from .wire import encode_torque, encode_valve
 
@@ -65,10 +64,6 @@ NODE_PARAMS = [
     Param("sources.sequence_window", 200, "publication sequence numbers a command may run ahead of the last "
           "(lost messages)", lo=1, hi=100000, read_only=True),
 ]
-
-#: QoS of /e_stop everywhere: the latest state reaches late joiners.
-E_STOP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def _names(v) -> str | None:
