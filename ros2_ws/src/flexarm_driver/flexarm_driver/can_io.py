@@ -17,6 +17,35 @@ log = logging.getLogger(__name__)
 # on a 1 kHz stream); keep its real errors only.
 logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
 
+#: Malformed socketcand tokens skipped in this process (see _tolerant_socketcand_parser).
+MALFORMED_TOKENS = [0]
+
+
+def _tolerant_socketcand_parser() -> None:
+    """python-can 4.6's socketcand client raises on a token it cannot parse (``< frame zz ... >``),
+    the receive buffer keeps the token, and every later recv raises again: the link has to be
+    dropped (issue 12: a 0.255 s gap). Wrap its parser so such a token is counted and skipped
+    (its loop then moves past it) and the frames around it are kept."""
+    try:
+        from can.interfaces.socketcand import socketcand as sc
+    except ImportError:
+        return
+    if getattr(sc.convert_ascii_message_to_can_message, "_flexarm_tolerant", False):
+        return
+    original = sc.convert_ascii_message_to_can_message
+
+    def tolerant(ascii_msg):
+        try:
+            msg = original(ascii_msg)
+        except (ValueError, IndexError, TypeError):
+            msg = None
+        if msg is None and not ascii_msg.startswith(("< hi", "< ok")):
+            MALFORMED_TOKENS[0] += 1
+        return msg
+
+    tolerant._flexarm_tolerant = True
+    sc.convert_ascii_message_to_can_message = tolerant
+
 
 class CanLink:
     """Open the bus from the can.* parameters, call on_frame for each frame, reconnect.
@@ -81,6 +110,7 @@ class CanLink:
         from .common import open_bus
 
         v = self.values
+        _tolerant_socketcand_parser()
         if v["can.interface"] == "socketcand":
             # Probe first: python-can's client retries connect() in a busy loop for 10 s.
             with socket.create_connection((v["can.host"], int(v["can.port"])), timeout=0.5):

@@ -13,6 +13,19 @@ Stale data: no valid encoder frame within ``stale_timeout`` -> nothing is publis
 (a consumer's own timeout sees the silence) and /diagnostics says ERROR at once.
 A producer that repeats its rolling counter for ``frozen_frames`` frames is frozen:
 its frames are dropped until the counter moves again.
+
+Plausibility (issue 12; a valid CRC says a frame is well-formed, not that it is
+true), each dropped, counted and raised on /diagnostics (WARN while frames are
+being dropped, ERROR once the encoder is stale because of it):
+
+* counter: a frame must advance the rolling counter by 1..``counter_window``
+  (replays and long jumps refused until the counter runs on from the new value);
+* stamps: a frame whose timestamp is not after the last accepted one;
+* encoder continuity (flexarm_driver.plausibility.ContinuityGate): a step the
+  arm cannot make in one sample (hub acceleration bounded from the model) or a
+  velocity field that does not explain the position difference.  A stream that
+  jumped is taken again only after ``plausibility.relock_time`` of continuity.
+* a malformed socketcand token is counted (``malformed_tokens``) and skipped.
 """
 
 from __future__ import annotations
@@ -26,6 +39,9 @@ from sensor_msgs.msg import JointState
 
 from flexarm_model.linkage import moment_arm
 
+from flexarm_model import load_params
+
+from . import can_io
 from .can_io import CanLink
 from .common import (
     CAN_PARAMS,
@@ -39,7 +55,10 @@ from .common import (
     safe_publish,
     wire_config,
 )
+from .plausibility import ContinuityGate, CounterWindow, joint_bounds
 from .wire import WireFormatError, decode_encoder, decode_load_cell
+
+_V_MAX, _A_MAX = joint_bounds(load_params(), tau_limit=5000.0)
 
 NODE_PARAMS = [
     Param("joint_name", "theta", "joint name in /joint_states", read_only=True),
@@ -51,6 +70,15 @@ NODE_PARAMS = [
           choices=("frame", "receive")),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
     Param("check_period", 0.005, "period of the stale-data check [s]", lo=1e-3, hi=1.0, read_only=True),
+    # --- plausibility (issue 12) ---
+    Param("counter_window", 4, "a frame may advance the rolling counter by at most this (lost frames)",
+          lo=1, hi=14),
+    Param("plausibility.max_accel", round(_A_MAX, 1), "hub acceleration bound [rad/s^2] (default: full torque "
+          "plus twice the static root moment on the hub inertia, rig model)", lo=1.0, hi=1e5),
+    Param("plausibility.theta_margin", 2e-4, "position tolerance on top of the model bound [rad] "
+          "(quantisation, noise)", lo=0.0, hi=0.1),
+    Param("plausibility.relock_time", 0.5, "a stream that jumped is taken again after this long of "
+          "self-consistent frames [s]", lo=0.0, hi=60.0),
 ]
 
 
@@ -94,6 +122,17 @@ class CanSensorsNode(Node):
         self._lock = threading.Lock()
         self.enc = _Track()
         self.lc = _Track()
+        self.enc_window = CounterWindow(self.p["counter_window"])
+        self.lc_window = CounterWindow(self.p["counter_window"])
+        self.gate = ContinuityGate(_V_MAX, self.p["plausibility.max_accel"],
+                                   theta_margin=self.p["plausibility.theta_margin"],
+                                   relock_time=self.p["plausibility.relock_time"],
+                                   max_gap=self.p["stale_timeout"])
+        self.last_ts = {"enc": None, "lc": None}
+        self.last_refusal_ns = None    # node-clock time of the last plausibility refusal
+        self.last_refusal = ""
+        for key in ("encoder_implausible", "counter_out_of_window", "stamp_backwards", "malformed_tokens"):
+            self.diag.count(key, 0)
         self.force = None
         self.enc_stale = True
         self.connected = False
@@ -125,7 +164,7 @@ class CanSensorsNode(Node):
                 self._encoder(s, ts, now)
             elif can_id == w.load_cell_id:
                 s = decode_load_cell(can_id, data, w)
-                self._load_cell(s, now)
+                self._load_cell(s, now, ts)
             elif can_id in (w.valve_id, w.torque_id):
                 pass  # command traffic of the valve node on the same bus
             else:
@@ -134,9 +173,31 @@ class CanSensorsNode(Node):
             self.diag.count("bad_frames")
             self.diag.values["last_bad_frame"] = str(exc)
 
-    def _load_cell(self, s, now: int) -> None:
+    def _refuse(self, key: str, why: str, now: int) -> None:
+        self.diag.count(key)
+        # The level's message names the kind (no changing figures: no diagnostics storm);
+        # the latest detail is a value.
+        self.last_refusal_ns, self.last_refusal = now, key
+        self.diag.values["last_refused_frame"] = why
+
+    def _order_ok(self, which: str, win: CounterWindow, counter: int, ts: float, now: int) -> bool:
+        """Counter inside its window and stamp after the last accepted one (replays, gaps)."""
+        last = self.last_ts[which]
+        if ts > 0 and last is not None and ts <= last and win.last is not None and counter != win.last:
+            self._refuse("stamp_backwards", f"{which}: frame stamp {ts:.6f} s not after {last:.6f} s", now)
+            return False
+        verdict, _ = win.check(counter)
+        if verdict == "out_of_window":
+            self._refuse("counter_out_of_window", f"{which}: counter {counter} after {win.last} "
+                         f"(window {win.window}): replayed or out of order", now)
+            return False
+        return True
+
+    def _load_cell(self, s, now: int, ts: float = 0.0) -> None:
         fr = self.p["frozen_frames"]
         with self._lock:
+            if not self._order_ok("lc", self.lc_window, s.counter, ts, now):
+                return
             ok, lost = self.lc.counter(s.counter, fr)
             if lost:
                 self.diag.count("load_cell_lost_frames", lost)
@@ -150,12 +211,16 @@ class CanSensorsNode(Node):
                 self.diag.count("load_cell_invalid")
                 self.force = None
                 return
+            if ts > 0:
+                self.last_ts["lc"] = ts
             self.force = s.force
             self.lc.last_ok = now
 
     def _encoder(self, s, ts: float, now: int) -> None:
         fr = self.p["frozen_frames"]
         with self._lock:
+            if not self._order_ok("enc", self.enc_window, s.counter, ts, now):
+                return
             ok, lost = self.enc.counter(s.counter, fr)
             if lost:
                 self.diag.count("encoder_lost_frames", lost)
@@ -167,6 +232,16 @@ class CanSensorsNode(Node):
             if not s.valid or s.saturated or not (math.isfinite(s.theta) and math.isfinite(s.theta_dot)):
                 self.diag.count("encoder_invalid")
                 return
+            # Continuity on the sensor's own time base (frame stamps; receive time without them).
+            v = self.gate.check(ts if ts > 0 else now * 1e-9, s.theta, s.theta_dot)
+            if not v.ok:
+                self._refuse("encoder_implausible", f"encoder: {v.reason}", now)
+                return
+            if v.relocked:
+                self.diag.count("encoder_relocks")
+                self.diag.values["last_relock"] = v.reason
+            if ts > 0:
+                self.last_ts["enc"] = ts
             self.enc.last_ok = now
             lc_fresh = (self.force is not None and self.lc.last_ok is not None
                         and now - self.lc.last_ok <= self.p["load_cell_stale_timeout"] * 1e9)
@@ -193,6 +268,12 @@ class CanSensorsNode(Node):
             frozen = self.enc.frozen
             lc_last, lc_frozen, force = self.lc.last_ok, self.lc.frozen, self.force
         stale = last is None or now - last > self.p["stale_timeout"] * 1e9
+        malformed = can_io.MALFORMED_TOKENS[0]
+        if malformed != self.diag.counters.get("malformed_tokens", 0):
+            self.diag.counters["malformed_tokens"] = malformed
+        # Refusals within the last second: the level says so, not only a counter.
+        refusing = self.last_refusal_ns is not None and now - self.last_refusal_ns < 1e9
+        why = f" ({self.last_refusal})" if refusing else ""
         lc_stale = lc_last is None or force is None or now - lc_last > self.p["load_cell_stale_timeout"] * 1e9
         if stale and not self.enc_stale:
             self.diag.count("encoder_stale_events")
@@ -202,7 +283,9 @@ class CanSensorsNode(Node):
         if frozen:
             self.diag.set("ERROR", "encoder frozen (rolling counter stuck): /joint_states withheld")
         elif stale:
-            self.diag.set("ERROR", "encoder stale: /joint_states withheld")
+            self.diag.set("ERROR", f"encoder stale: /joint_states withheld{why}")
+        elif refusing:
+            self.diag.set("WARN", f"implausible frames dropped{why}")
         elif lc_frozen:
             self.diag.set("WARN", "load cell frozen: effort withheld")
         elif lc_stale:

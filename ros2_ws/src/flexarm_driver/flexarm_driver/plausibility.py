@@ -210,3 +210,46 @@ class StreamGate:
             self.ambiguous_until = now + self.ambiguous_hold
             return False, "another writer's keys interleave with the locked stream: sources cannot be told apart"
         return False, "not from the locked stream"
+
+
+class RateGate:
+    """A scalar stream (the tip deflection) may change by at most ``max_rate`` * dt + ``margin``
+    between accepted samples; a stream that jumped is taken again after ``relock_time`` of
+    self-consistent samples (as :class:`ContinuityGate`)."""
+
+    def __init__(self, max_rate: float, margin: float, relock_time: float, max_gap: float):
+        self.max_rate = max_rate
+        self.margin = margin
+        self.relock_time = relock_time
+        self.max_gap = max_gap
+        self.last = None
+        self._cand = None
+        self._cand_since = None
+
+    def reset(self) -> None:
+        self.last = self._cand = self._cand_since = None
+
+    def _follows(self, prev, t, x) -> bool:
+        return t > prev[0] and abs(x - prev[1]) <= self.max_rate * (t - prev[0]) + self.margin
+
+    def check(self, t: float, x: float) -> GateVerdict:
+        if self.last is None or (t - self.last[0] > self.max_gap and self._cand is None):
+            self.last = (t, x)
+            return GateVerdict(True)
+        if self._follows(self.last, t, x):
+            self.last = (t, x)
+            self._cand = self._cand_since = None
+            return GateVerdict(True)
+        if self._cand is not None and self._follows(self._cand, t, x):
+            if t - self._cand_since >= self.relock_time:
+                step = x - self.last[1]
+                self.last = (t, x)
+                self._cand = self._cand_since = None
+                return GateVerdict(True, f"relocked after {self.relock_time:.2f} s of a consistent stream "
+                                         f"{step * 1e3:+.1f} mm away", relocked=True)
+        else:
+            self._cand_since = t
+        self._cand = (t, x)
+        dt = t - self.last[0]
+        return GateVerdict(False, f"step {(x - self.last[1]) * 1e3:+.1f} mm in {dt * 1e3:.1f} ms beyond "
+                                  f"{(self.max_rate * dt + self.margin) * 1e3:.2f} mm")

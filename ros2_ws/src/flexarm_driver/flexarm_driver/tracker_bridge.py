@@ -17,7 +17,25 @@ of ``link_length``, else the target is not the tip (reflector moved, wrong frame
 and nothing is published.
 
 A beam interrupt (status BI) or any malformed line is counted on /diagnostics and
-never published.  omega_dot(L) is published only when ``rate_filter_hz`` > 0
+never published.
+
+Plausibility (issue 12), each refusal counted and named on /diagnostics:
+
+* across the link: |omega(L) - omega_static(theta)| <= ``max_dynamic_deflection``
+  (the model's static sag plus a vibration allowance), and omega may change by
+  at most ``max_deflection_rate`` * dt between lines (a step the beam cannot make;
+  a stream that jumped is taken again after ``plausibility.relock_time``);
+* sequence numbers must increase within a connection (replays refused), line
+  stamps must increase, and a line older than ``max_sample_age`` behind the
+  newest encoder stamp is stale (freshness by stamps, not arrival), one ahead of
+  it by more than ``max_sample_lead`` is refused (clock sanity);
+* a connection that delivers no byte for ``silence_timeout`` is half-open: it is
+  closed and reconnected;
+* the level reflects the share of lines dropped over the last ``drop_window``
+  (WARN beyond ``drop_warn_share``, ERROR beyond ``drop_error_share``).
+* /joint_states (theta) is taken only from ``sources.joint_states``; another
+  writer's samples are dropped (DDS publication sequence numbers, see
+  flexarm_driver.plausibility.StreamGate).  omega_dot(L) is published only when ``rate_filter_hz`` > 0
 (first-order filtered difference); otherwise the velocity array is empty (unknown).
 """
 
@@ -37,7 +55,12 @@ from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
+from flexarm_model import load_params
+from flexarm_model.arm import ArmModel
+
 from .common import Diagnostics, Param, declare_params, run_node, safe_publish
+from .node_support import SourceWatch
+from .plausibility import RateGate, StreamGate
 from .wire import TrackerLineSplitter, TrackerSample, WireFormatError, decode_tracker_line
 
 _BAUDS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400, 57600: termios.B57600,
@@ -65,6 +88,24 @@ NODE_PARAMS = [
           choices=("line", "receive")),
     Param("reconnect_period", 0.5, "retry period after a lost stream [s]", lo=0.01, hi=60.0),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
+    # --- plausibility and single source (issue 12) ---
+    Param("max_dynamic_deflection", 0.06, "allowed |omega(L) - static sag at theta| [m] (vibration allowance)",
+          lo=1e-4, hi=10.0),
+    Param("max_deflection_rate", 1.0, "allowed |d omega(L)/dt| between lines [m/s] (first mode 1.55 Hz at "
+          "the allowance: 0.6 m/s)", lo=1e-3, hi=100.0),
+    Param("plausibility.relock_time", 1.0, "a deflection stream that jumped is taken again after this long of "
+          "self-consistent lines [s]", lo=0.0, hi=60.0),
+    Param("max_sample_age", 0.05, "a line this far [s] behind the newest encoder stamp is stale", lo=1e-3, hi=10.0),
+    Param("max_sample_lead", 1.0, "a line this far [s] ahead of the newest encoder stamp is refused (clock "
+          "sanity; a smaller lead waits for theta, theta_wait)", lo=1e-3, hi=100.0),
+    Param("silence_timeout", 0.5, "no byte for this long [s] on an open connection -> reconnect (half-open)",
+          lo=0.01, hi=60.0),
+    Param("drop_window", 0.5, "window of the dropped-line share [s]", lo=0.05, hi=60.0),
+    Param("drop_warn_share", 0.05, "share of dropped lines -> WARN", lo=0.0, hi=1.0),
+    Param("drop_error_share", 0.5, "share of dropped lines -> ERROR", lo=0.0, hi=1.0),
+    Param("sources.joint_states", ["can_sensors"], "node names allowed to publish /joint_states", read_only=True,
+          check=lambda v: None if isinstance(v, (list, tuple)) and v and all(isinstance(x, str) and x for x in v)
+          else "must be a non-empty list of node names"),
 ]
 
 
@@ -136,6 +177,21 @@ class TrackerBridgeNode(Node):
         self.pub_pos = self.create_publisher(PointStamped, "/tip_position", 100)
         self.pub_def = self.create_publisher(JointState, "/tip_deflection", 100)
         self.create_subscription(JointState, "/joint_states", self._on_joint_states, 500)
+        self.watch = SourceWatch(self, {"/joint_states": self.p["sources.joint_states"]})
+        self.js_gate = StreamGate(1000, relock_after=0.2)
+        self.create_timer(0.2, self._refresh_sources)
+        model = ArmModel(load_params(), n_modes=1)
+        self._static = model.static_tip_deflection
+        self.rate_gate = RateGate(self.p["max_deflection_rate"], 1e-4, self.p["plausibility.relock_time"],
+                                  self.p["stale_timeout"])
+        self.last_seq = None
+        self.last_stamp = None
+        self._win = {"t0": time.monotonic(), "lines": 0, "dropped": 0, "why": ""}
+        self._share = (0.0, "")        # dropped share of the last window, main reason
+        self.diag.values["foreign_publishers"] = "none"
+        for key in ("implausible_lines", "replayed_lines", "stale_lines", "future_lines", "silence_reconnects",
+                    "ignored_joint_states"):
+            self.diag.count(key, 0)
         self.theta = ThetaHistory()
         self.last_ok = None           # node-clock ns of the last valid sample
         self.beam_interrupted = False
@@ -164,7 +220,19 @@ class TrackerBridgeNode(Node):
         self._thread.join(timeout=2.0)
 
     # --- inputs ------------------------------------------------------------------------------
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _refresh_sources(self) -> None:
+        if self.watch.refresh():
+            self.diag.values["foreign_publishers"] = "; ".join(self.watch.foreign) or "none"
+            self.diag.publish()
+
+    def _on_joint_states(self, msg: JointState, info) -> None:
+        seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
+        if seq is not None:
+            ok, why = self.js_gate.check(float(seq), time.monotonic(), self.watch.may_lock("/joint_states"))
+            if not ok:
+                self.diag.count("ignored_joint_states")
+                self.diag.values["last_ignored_joint_states"] = why
+                return
         try:
             i = msg.name.index("theta")
         except ValueError:
@@ -214,8 +282,15 @@ class TrackerBridgeNode(Node):
                 self._sock, self._fd = sock, fd
             self._link(True, "connected")
             splitter = TrackerLineSplitter()
+            self.last_seq = None  # a new connection is a new sequence
+            last_rx = time.monotonic()
             try:
                 while self._running:
+                    if time.monotonic() - last_rx > self.p["silence_timeout"]:
+                        # Half-open (peer silent, socket open): reconnect rather than wait forever.
+                        self.diag.count("silence_reconnects")
+                        self._link(False, f"tracker silent for {self.p['silence_timeout']:.2f} s: reconnecting")
+                        break
                     try:
                         chunk = sock.recv(4096) if sock is not None else os.read(fd, 4096)
                     except socket.timeout:
@@ -224,11 +299,13 @@ class TrackerBridgeNode(Node):
                         if sock is not None:
                             break  # peer closed
                         continue   # serial: VTIME timeout
+                    last_rx = time.monotonic()
                     before = splitter.overflows
                     for line in splitter.feed(chunk):
                         self._line(line)
                     if splitter.overflows != before:
                         self.diag.count("bad_lines", splitter.overflows - before)
+                        self._tally(splitter.overflows - before, "bad_lines")
             except OSError as exc:
                 self._link(False, f"tracker stream lost: {exc}")
             finally:
@@ -247,13 +324,44 @@ class TrackerBridgeNode(Node):
             self.diag.set("ERROR", reason)
 
     # --- one line --------------------------------------------------------------------------------
+    def _tally(self, dropped: int, why: str = "", lines: int = 0) -> None:
+        """Count lines (and dropped ones) for the dropped-share window."""
+        w = self._win
+        w["lines"] += lines + dropped
+        w["dropped"] += dropped
+        if dropped:
+            w["why"] = why
+
+    def _drop(self, key: str, why: str) -> None:
+        self.diag.count(key)
+        self.diag.values["last_dropped_line"] = why
+        self._tally(1, key)
+
     def _line(self, line: bytes) -> None:
         try:
             s = decode_tracker_line(line)
         except WireFormatError as exc:
             self.diag.count("bad_lines")
             self.diag.values["last_bad_line"] = str(exc)
+            self._tally(1, "bad_lines")
             return
+        # Order: a line must be newer than the last in sequence and in time (replays).
+        if self.last_seq is not None and s.seq <= self.last_seq:
+            self._drop("replayed_lines", f"seq {s.seq} not after {self.last_seq}")
+            return
+        if self.last_stamp is not None and s.stamp <= self.last_stamp:
+            self._drop("replayed_lines", f"stamp {s.stamp:.6f} s not after {self.last_stamp:.6f} s")
+            return
+        newest = self.theta.newest()
+        if newest is not None and self.p["stamp_source"] == "line":
+            if newest - s.stamp > self.p["max_sample_age"]:
+                self._drop("stale_lines", f"line {newest - s.stamp:.3f} s behind the encoder (delayed stream)")
+                return
+            if s.stamp - newest > self.p["max_sample_lead"]:
+                self._drop("future_lines", f"line {s.stamp - newest:.3f} s ahead of the encoder (clock)")
+                return
+        self.last_seq, self.last_stamp = s.seq, s.stamp
+        self._tally(0, lines=1)
         if not s.beam_ok:
             self.diag.count("beam_interrupts")
             if not self.beam_interrupted:
@@ -310,7 +418,20 @@ class TrackerBridgeNode(Node):
         if abs(along - self.p["link_length"]) > self.p["along_tolerance"]:
             self.diag.count("implausible_target")
             self.diag.values["last_along"] = f"{along:.4f}"
+            self._tally(1, "implausible_target")
             return
+        dyn = omega - float(self._static(theta))
+        if abs(dyn) > self.p["max_dynamic_deflection"]:
+            self._drop("implausible_lines", f"deflection {dyn * 1e3:+.1f} mm off the static sag beyond "
+                       f"{self.p['max_dynamic_deflection'] * 1e3:.0f} mm")
+            return
+        v = self.rate_gate.check(t, omega)
+        if not v.ok:
+            self._drop("implausible_lines", f"deflection {v.reason}")
+            return
+        if v.relocked:
+            self.diag.count("deflection_relocks")
+            self.diag.values["last_relock"] = v.reason
         self._publish_deflection(stamp, t, omega)
 
     def _publish_deflection(self, stamp, t: float, omega: float) -> None:
@@ -332,11 +453,21 @@ class TrackerBridgeNode(Node):
 
     def _check(self) -> None:
         self._resolve_pending()
+        w = self._win
+        if time.monotonic() - w["t0"] >= self.p["drop_window"]:
+            self._share = (w["dropped"] / w["lines"] if w["lines"] else 0.0, w["why"])
+            self.diag.values["dropped_share"] = f"{self._share[0]:.3f}"
+            self._win = {"t0": time.monotonic(), "lines": 0, "dropped": 0, "why": ""}
         if not self.connected:
             return
         now = self.get_clock().now().nanoseconds
-        if self.beam_interrupted:
+        share, why = self._share
+        if share > self.p["drop_error_share"]:
+            self.diag.set("ERROR", f"dropping most tracker lines ({why})")
+        elif self.beam_interrupted:
             self.diag.set("WARN", "beam interrupted: no tip data")
+        elif share > self.p["drop_warn_share"]:
+            self.diag.set("WARN", f"dropping tracker lines ({why})")
         elif self.last_ok is None or now - self.last_ok > self.p["stale_timeout"] * 1e9:
             self.diag.set("ERROR", "tracker stale: no valid sample")
         else:
