@@ -104,13 +104,16 @@ class ContinuityGate:
             # bound allows: take the first sample, the consumer re-arms on it anyway.
             self.last = (t, theta, theta_dot)
             return GateVerdict(True)
-        why = self._follows(self.last, t, theta, theta_dot)
+        # A sample that runs on from the stream that jumped is that stream, however far the
+        # tolerance from the last accepted sample has grown meanwhile (it grows with dt^2).
+        on_cand = self._cand is not None and t > self._cand[0] and not self._follows(self._cand, t, theta, theta_dot)
+        why = "continues the refused stream" if on_cand else self._follows(self.last, t, theta, theta_dot)
         if not why:
             self.last = (t, theta, theta_dot)
             self._cand = self._cand_since = None
             return GateVerdict(True)
         # Refused: is it a new stream that stays self-consistent (re-zeroed encoder)?
-        if self._cand is not None and t > self._cand[0] and not self._follows(self._cand, t, theta, theta_dot):
+        if on_cand:
             if t - self._cand_since >= self.relock_time:
                 self.relocks += 1
                 step = theta - self.last[1]
@@ -236,11 +239,12 @@ class RateGate:
         if self.last is None or (t - self.last[0] > self.max_gap and self._cand is None):
             self.last = (t, x)
             return GateVerdict(True)
-        if self._follows(self.last, t, x):
+        on_cand = self._cand is not None and self._follows(self._cand, t, x)
+        if not on_cand and self._follows(self.last, t, x):
             self.last = (t, x)
             self._cand = self._cand_since = None
             return GateVerdict(True)
-        if self._cand is not None and self._follows(self._cand, t, x):
+        if on_cand:
             if t - self._cand_since >= self.relock_time:
                 step = x - self.last[1]
                 self.last = (t, x)

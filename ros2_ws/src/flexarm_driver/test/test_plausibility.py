@@ -1,0 +1,96 @@
+"""Plausibility gates (issue 12): what a valid CRC does not catch, and no false alarm on a real move."""
+
+import math
+
+import numpy as np
+
+from flexarm_driver.plausibility import ContinuityGate, CounterWindow, RateGate, StreamGate, joint_bounds
+from flexarm_model import load_params
+
+P = load_params()
+VMAX, AMAX = joint_bounds(P, 5000.0)
+LSB = 2 * math.pi / 2**18
+
+
+def _move_samples():
+    """A real closed-loop move (the controller core on the model, 10 -> 80 deg and back) as the
+    encoder reports it: quantised angle, noisy velocity, 1 ms stamps."""
+    from flexarm_control.core import ControllerConfig
+    from flexarm_control.laws import PDEGains
+    from flexarm_control.sim_loop import SensorModel, cpt_up_down, run_move
+
+    sched, T = cpt_up_down(t_move=5.0, t_rest=0.5, t0=0.3)
+    r = run_move(P, P, ControllerConfig(gains=PDEGains(K_d=3000.0)), sched, T, math.radians(10), SensorModel())
+    rng = np.random.default_rng(0)
+    th = np.round(r.theta / LSB) * LSB
+    thd = np.gradient(r.theta, r.t) + rng.normal(0.0, 2e-4, r.t.size)
+    return r.t, th, thd
+
+
+def test_no_false_refusal_on_a_real_move():
+    t, th, thd = _move_samples()
+    g = ContinuityGate(VMAX, AMAX)
+    refused = [k for k in range(t.size) if not g.check(t[k], th[k], thd[k]).ok]
+    assert not refused, (len(refused), refused[:5])
+
+
+def test_steps_with_a_quiet_velocity_field_are_refused_and_a_burst_never_relocks():
+    for step_deg in (30.0, 3.0, 0.1):
+        g = ContinuityGate(VMAX, AMAX, relock_time=0.5)
+        th0 = math.radians(20.0)
+        for k in range(100):
+            assert g.check(k * 1e-3, th0, 0.0).ok
+        # 20 frames offset (valid CRC and counters on the wire), then the truth again
+        bad = [g.check((100 + k) * 1e-3, th0 + math.radians(step_deg), 0.0) for k in range(20)]
+        assert not any(v.ok for v in bad), step_deg
+        assert "not explained by the velocity" in bad[0].reason
+        assert g.check(0.120, th0, 0.0).ok
+
+
+def test_a_velocity_that_does_not_match_the_positions_is_refused():
+    g = ContinuityGate(VMAX, AMAX)
+    for k in range(10):
+        assert g.check(k * 1e-3, 0.3, 0.0).ok
+    assert not g.check(0.010, 0.3, 0.8).ok            # 0.8 rad/s while the position stands still
+    assert not g.check(0.011, 0.3 + 1e-3, 0.0).ok     # moved 1 mrad in 2 ms with a zero velocity field
+
+
+def test_a_persistent_offset_is_taken_after_relock_time_and_stamps_must_advance():
+    g = ContinuityGate(VMAX, AMAX, relock_time=0.5)
+    for k in range(10):
+        g.check(k * 1e-3, 0.3, 0.0)
+    assert not g.check(0.009, 0.3, 0.0).ok            # same stamp: duplicate / replay
+    off = 0.3 + math.radians(5.0)
+    verdicts = [g.check(0.010 + k * 1e-3, off, 0.0) for k in range(600)]
+    first_ok = next(i for i, v in enumerate(verdicts) if v.ok)
+    assert verdicts[first_ok].relocked and 495 <= first_ok <= 505
+
+
+def test_counter_window_refuses_replays_and_resyncs_after_a_real_gap():
+    w = CounterWindow(window=4, resync=3)
+    for c in range(16):
+        assert w.check(c)[0] == "ok"
+    assert w.check(15)[0] == "repeat"
+    assert w.check(10)[0] == "out_of_window"           # replayed old frame
+    assert w.check(2) == ("ok", 2)                     # two lost frames
+    assert [w.check(c)[0] for c in (9, 10, 11)] == ["out_of_window", "out_of_window", "ok"]
+
+
+def test_stream_gate_follows_one_writer_and_flags_interleaving():
+    g = StreamGate(window=200, relock_after=0.5)
+    assert not g.check(1, 0.0, may_lock=False)[0]     # a second publisher present at start: no lock
+    assert g.check(1000, 0.0, may_lock=True)[0]
+    for k in range(1, 50):
+        assert g.check(1000 + k, k * 1e-3, may_lock=False)[0]
+    ok, why = g.check(3, 0.05, may_lock=False)         # a rogue writer starting at 1
+    assert not ok and not g.ambiguous(0.05)
+    ok, why = g.check(1040, 0.051, may_lock=False)     # keys close behind: two writers interleave
+    assert not ok and g.ambiguous(0.051) and "cannot be told apart" in why
+
+
+def test_rate_gate_refuses_a_tip_step():
+    g = RateGate(1.0, 1e-4, relock_time=1.0, max_gap=0.05)
+    for k in range(10):
+        assert g.check(k * 1e-3, -0.1).ok
+    assert not g.check(0.010, -0.07).ok                # a 3 cm step in 1 ms
+    assert g.check(0.011, -0.1).ok
