@@ -136,6 +136,7 @@ class Probe:
                                 ("/control/estimate", JointState, best),
                                 ("/control/reference", JointTrajectory, best),
                                 ("/sim/ground_truth/joint_states", JointState, best),
+                                ("/sim/ground_truth/tip_deflection", JointState, best),
                                 ("/diagnostics", DiagnosticArray, rel), ("/target_angle", Float64, rel)):
             if topics is None or topic in topics:
                 n.create_subscription(typ, topic, self._make_cb(topic), qos)
@@ -298,16 +299,22 @@ class Graph:
     NODES = ("plant", "can_sensors", "tracker_bridge", "valve_output", "pde_controller", "sac_planner", "recorder")
 
     def __init__(self, group, tmp: Path, domain_id: int, planner: str = "zvd", theta0_deg: float = 10.0,
-                 actuator: str = "torque", extra_sets: tuple[str, ...] = ()):
+                 actuator: str = "torque", extra_sets: tuple[str, ...] = (), proxies: bool = False):
         self.tmp = Path(tmp)
         self.tmp.mkdir(parents=True, exist_ok=True)
         self.bag = self.tmp / "bag"
         can_port, trk_port = free_port(), free_port()
+        # proxies: can_sensors and tracker_bridge reach the plant through men in the middle
+        # (TokenProxy); valve_output talks to the plant directly.
+        self.can_proxy = TokenProxy(can_port, b">") if proxies else None
+        self.trk_proxy = TokenProxy(trk_port, b"\n") if proxies else None
+        sensors_port = self.can_proxy.port if proxies else can_port
+        bridge_port = self.trk_proxy.port if proxies else trk_port
         nodes = [
             {"name": "plant", "overrides": {"can.port": can_port, "tracker.port": trk_port,
                                             "theta0": math.radians(theta0_deg), "actuator": actuator}},
-            {"name": "can_sensors", "overrides": {"can.port": can_port}},
-            {"name": "tracker_bridge", "overrides": {"tcp.port": trk_port}},
+            {"name": "can_sensors", "overrides": {"can.port": sensors_port}},
+            {"name": "tracker_bridge", "overrides": {"tcp.port": bridge_port}},
             {"name": "valve_output", "overrides": {"can.port": can_port, "mode": actuator}},
             # Killed on purpose by the suite: the launcher must not stop the graph for it.
             {"name": "pde_controller", "required": False},
@@ -390,3 +397,183 @@ def finite_msg(msg) -> list[str]:
                 pass
     walk(msg, "")
     return bad
+
+
+# --------------------------------------------------------------------------- man in the middle (issue 12)
+
+
+class TokenProxy:
+    """A loopback TCP man-in-the-middle between a driver and the plant's wire server.
+
+    The driver connects to ``port``; each connection gets its own upstream connection to
+    ``upstream`` (retried while the plant starts). Client -> plant bytes pass unchanged.
+    Plant -> client bytes are split into tokens (``sep``: b">" for socketcand, b"\\n" for
+    tracker lines) and handed to ``self.mutate(token) -> list[bytes]`` (set at run time;
+    None = pass through), then re-sent as one write per received chunk, so the socketcand
+    handshake (one reply per write) keeps its boundaries. ``self.hold`` True: the plant's
+    bytes are swallowed while the connection stays open (a half-open link).
+    """
+
+    def __init__(self, upstream_port: int, sep: bytes, host: str = "127.0.0.1"):
+        self.upstream = (host, upstream_port)
+        self.sep = sep
+        self.mutate = None
+        self.hold = False
+        self.connections = 0
+        self.lock = threading.Lock()
+        self._srv = socket.socket()
+        self._srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._srv.bind((host, 0))
+        self._srv.listen(4)
+        self.port = self._srv.getsockname()[1]
+        self._stop = threading.Event()
+        self._socks: list = []
+        threading.Thread(target=self._accept, name=f"proxy-{self.port}", daemon=True).start()
+
+    def close(self) -> None:
+        self._stop.set()
+        for s in [self._srv, *self._socks]:
+            try:
+                s.close()
+            except OSError:
+                pass
+
+    def _accept(self) -> None:
+        while not self._stop.is_set():
+            try:
+                client, _ = self._srv.accept()
+            except OSError:
+                return
+            up = None
+            end = time.monotonic() + 5.0
+            while up is None and time.monotonic() < end and not self._stop.is_set():
+                try:
+                    up = socket.create_connection(self.upstream, timeout=1.0)
+                except OSError:
+                    time.sleep(0.1)
+            if up is None:
+                client.close()
+                continue
+            for s in (client, up):
+                s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                s.settimeout(None)
+            self._socks += [client, up]
+            with self.lock:
+                self.connections += 1
+            threading.Thread(target=self._pump_up, args=(client, up), daemon=True).start()
+            threading.Thread(target=self._pump_down, args=(up, client), daemon=True).start()
+
+    @staticmethod
+    def _close_pair(a, b) -> None:
+        for s in (a, b):
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            try:
+                s.close()
+            except OSError:
+                pass
+
+    def _pump_up(self, client, up) -> None:
+        try:
+            while True:
+                data = client.recv(4096)
+                if not data:
+                    break
+                up.sendall(data)
+        except OSError:
+            pass
+        self._close_pair(client, up)
+
+    def _pump_down(self, up, client) -> None:
+        buf = b""
+        try:
+            while True:
+                data = up.recv(65536)
+                if not data:
+                    break
+                if self.hold:
+                    continue
+                buf += data
+                *tokens, buf = buf.split(self.sep)
+                out = []
+                mutate = self.mutate
+                for tok in tokens:
+                    tok += self.sep
+                    out += mutate(tok) if mutate is not None else [tok]
+                if out:
+                    client.sendall(b"".join(out))
+        except OSError:
+            pass
+        self._close_pair(up, client)
+
+
+_FRAME_RE = re.compile(rb"\s*< frame ([0-9A-Fa-f]+) ([0-9.]+) ([0-9A-Fa-f]*) >")
+
+
+def parse_frame_token(tok: bytes):
+    """(can_id, timestamp, data) of a socketcand ``< frame ... >`` token, else None."""
+    m = _FRAME_RE.fullmatch(tok)
+    if m is None:
+        return None
+    return int(m.group(1), 16), float(m.group(2)), bytes.fromhex(m.group(3).decode())
+
+
+def frame_token(can_id: int, ts: float, data: bytes) -> bytes:
+    return f"< frame {can_id:03X} {ts:.6f} {data.hex().upper()} >".encode()
+
+
+class RogueNode:
+    """An rclpy node of its own context (its own DDS participant), publishing from a plain thread.
+
+    Nothing of it is waited on by an executor, so it can be torn down at any time (destroying a
+    publisher under a spinning executor raises InvalidHandle in rclpy 7.1). ``publish_at(pub,
+    make, hz)`` starts a stream; ``close()`` ends it and removes the node from the graph.
+    """
+
+    def __init__(self, domain_id: int, name: str):
+        import rclpy
+        self.rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.context)
+        self._stop = threading.Event()
+        self._threads: list = []
+        self.t_first_wall = None
+        self.t_first_sim = math.nan
+
+    def publish_at(self, pub, make, hz: float, sim_clock=None) -> None:
+        """Publish make() at hz once a subscriber matched; the first publish's wall (and sim,
+        from sim_clock()) time go to t_first_wall / t_first_sim: the reaction clock's start."""
+        def run():
+            while not self._stop.is_set() and pub.get_subscription_count() == 0:
+                time.sleep(0.005)
+            self.t_first_wall = time.monotonic()
+            self.t_first_sim = sim_clock() if sim_clock is not None else math.nan
+            period = 1.0 / hz
+            nxt = time.monotonic()
+            while not self._stop.is_set():
+                try:
+                    pub.publish(make())
+                except Exception:  # noqa: BLE001 - context going down
+                    return
+                nxt += period
+                time.sleep(max(nxt - time.monotonic(), 0.0))
+        t = threading.Thread(target=run, daemon=True)
+        t.start()
+        self._threads.append(t)
+
+    def stop_streams(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(2.0)
+        self._threads = []
+        self._stop = threading.Event()
+
+    def close(self) -> None:
+        self.stop_streams()
+        try:
+            self.node.destroy_node()
+        finally:
+            self.context.try_shutdown()

@@ -424,14 +424,9 @@ class ControllerNode(Node):
         """Continuity gate on /joint_states (stamps, steps, velocity): drops a second source's samples."""
         if not (math.isfinite(theta) and math.isfinite(theta_dot)):
             return True  # the core's input check latches on it with the reason
-        v = self._joint_gate.check(t, theta, theta_dot)
         foreign = self._sources.present("/joint_states")
-        if v.ok and v.relocked and foreign:
-            # A new stream while a second publisher is on the graph: not ours to trust.
-            self._joint_gate.last = None
-            self._joint_gate.reset()
-            self._refuse_input("joint_states_refused", "stream re-lock refused: " + "; ".join(self._sources.foreign))
-            return False
+        # While a second publisher is on the graph, a stream that jumped is never taken again.
+        v = self._joint_gate.check(t, theta, theta_dot, allow_relock=not foreign)
         if v.ok:
             if v.relocked:
                 self.get_logger().warning(f"/joint_states: {v.reason}")

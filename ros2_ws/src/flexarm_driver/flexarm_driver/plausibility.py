@@ -89,7 +89,8 @@ class ContinuityGate:
                     f"velocity (predicted {math.degrees(pred - th0):+.4f} deg, tolerance {math.degrees(tol):.4f})")
         return ""
 
-    def check(self, t: float, theta: float, theta_dot: float) -> GateVerdict:
+    def check(self, t: float, theta: float, theta_dot: float, allow_relock: bool = True) -> GateVerdict:
+        """allow_relock False (a second publisher on the topic): a jumped stream is never taken."""
         if not (math.isfinite(t) and math.isfinite(theta) and math.isfinite(theta_dot)):
             self.refused += 1
             return GateVerdict(False, "non-finite sample")
@@ -114,7 +115,7 @@ class ContinuityGate:
             return GateVerdict(True)
         # Refused: is it a new stream that stays self-consistent (re-zeroed encoder)?
         if on_cand:
-            if t - self._cand_since >= self.relock_time:
+            if allow_relock and t - self._cand_since >= self.relock_time:
                 self.relocks += 1
                 step = theta - self.last[1]
                 self.last = (t, theta, theta_dot)
@@ -174,9 +175,11 @@ class StreamGate:
 
     ``key``: the message's ``publication_sequence_number`` (or a stamp, with
     ``window`` in its units).  A key in (last, last + window] continues the
-    locked stream.  Anything else is another writer (or a replay) and is dropped;
-    a dropped key within ``window`` *behind* the last one means two writers whose
-    keys interleave: the gate cannot tell them apart and sets ``ambiguous_until``.
+    locked stream.  Anything else is another writer (or a replay) and is dropped.
+    A key that skips ahead (a gap: lost messages, or another writer's key that
+    happened to land just ahead) followed by keys between the one before the gap
+    and the new one means the gate followed the wrong writer: it cannot tell them
+    apart and sets ``ambiguous_until``.
     ``may_lock``: the caller's graph check says exactly one publisher, the allowed
     one, is on the topic: only then does the gate (re)lock onto a new stream
     (first message, or after ``relock_after`` of nothing accepted).
@@ -189,6 +192,7 @@ class StreamGate:
         self.last_key = None
         self.last_accept = None       # caller's clock [s]
         self.ambiguous_until = -math.inf
+        self._jump = None             # (key before a gap, key after it, when)
         self.dropped = 0
         self.accepted = 0
 
@@ -205,11 +209,17 @@ class StreamGate:
             self.accepted += 1
             return True, "locked"
         if self.last_key < key <= self.last_key + self.window:
+            if key - self.last_key > 1:
+                self._jump = (self.last_key, key, now)
+            elif self._jump is not None and now - self._jump[2] > self.ambiguous_hold:
+                self._jump = None
             self.last_key, self.last_accept = key, now
             self.accepted += 1
             return True, ""
         self.dropped += 1
-        if self.last_key - self.window < key <= self.last_key:
+        # Only right after the gap: the wrongly followed writer's successor keys come at once,
+        # a slower writer far behind falls into an old gap only by chance.
+        if self._jump is not None and self._jump[0] < key < self._jump[1] and now - self._jump[2] < 0.05:
             self.ambiguous_until = now + self.ambiguous_hold
             return False, "another writer's keys interleave with the locked stream: sources cannot be told apart"
         return False, "not from the locked stream"

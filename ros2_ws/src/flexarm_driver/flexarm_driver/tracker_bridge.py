@@ -179,6 +179,7 @@ class TrackerBridgeNode(Node):
         self.create_subscription(JointState, "/joint_states", self._on_joint_states, 500)
         self.watch = SourceWatch(self, {"/joint_states": self.p["sources.joint_states"]})
         self.js_gate = StreamGate(1000, relock_after=0.2)
+        self._js_ignored_t = None
         self.create_timer(0.2, self._refresh_sources)
         model = ArmModel(load_params(), n_modes=1)
         self._static = model.static_tip_deflection
@@ -232,6 +233,14 @@ class TrackerBridgeNode(Node):
             if not ok:
                 self.diag.count("ignored_joint_states")
                 self.diag.values["last_ignored_joint_states"] = why
+                now = time.monotonic()
+                if self._js_ignored_t is None or now - self._js_ignored_t > 1.0:
+                    self.watch.refresh()
+                    self.diag.values["foreign_publishers"] = "; ".join(self.watch.foreign) or "none"
+                    self.get_logger().error(f"ignoring /joint_states not from {self.p['sources.joint_states']}: "
+                                            f"{why}")
+                    self.diag.publish()
+                self._js_ignored_t = now
                 return
         try:
             i = msg.name.index("theta")

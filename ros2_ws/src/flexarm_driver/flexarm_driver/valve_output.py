@@ -93,6 +93,7 @@ class ValveOutputNode(Node):
         self.watch = SourceWatch(self, {self.cmd_topic: self.p["sources.command"],
                                         "/e_stop": self.p["sources.e_stop"]})
         self._watch_t = -1.0
+        self._ignored_t = None         # node-clock time [s] of the last ignored command
         self.gate = StreamGate(self.p["sources.sequence_window"], relock_after=self.p["command_timeout"])
         self.diag.values["foreign_publishers"] = "none"
         for key in ("ignored_commands", "ignored_e_stop_releases"):
@@ -164,7 +165,7 @@ class ValveOutputNode(Node):
                 self.get_logger().info(f"valve live again (was: {self.safe_reason})")
                 self.safe_reason = None
             self.diag.values["last_command"] = f"{value:.6g} {unit}"
-            self.diag.set("OK", f"forwarding {'/valve_command' if self.mode == 'hydraulic' else '/torque_command'}")
+            self._forwarding_status()
 
     # --- single source -------------------------------------------------------------------------
     def _refresh_sources(self, force: bool = True) -> None:
@@ -175,6 +176,16 @@ class ValveOutputNode(Node):
         if self.watch.refresh():
             self.diag.values["foreign_publishers"] = "; ".join(self.watch.foreign) or "none"
             self.diag.publish()
+
+    def _forwarding_status(self) -> None:
+        if self.safe_reason is not None:
+            return
+        now = self.get_clock().now().nanoseconds * 1e-9
+        if self.watch.foreign or (self._ignored_t is not None and now - self._ignored_t < 1.0):
+            self.diag.set("WARN", f"forwarding {self.cmd_topic} from the controller only; ignoring another "
+                          "publisher's commands")
+        else:
+            self.diag.set("OK", f"forwarding {self.cmd_topic}")
 
     def _from_controller(self, info) -> bool:
         """True if this command continues the configured controller's stream."""
@@ -196,6 +207,12 @@ class ValveOutputNode(Node):
         if not ok:
             self.diag.count("ignored_commands")
             self.diag.values["last_ignored_command"] = why
+            first = self._ignored_t is None or now - self._ignored_t > 1.0
+            self._ignored_t = now
+            if first:
+                # Said at once (not at the next graph check): the level turns WARN below.
+                self._refresh_sources(force=True)
+                self._forwarding_status()
             if self.watch.foreign:
                 self.get_logger().error(f"ignoring a command not from the configured controller: {why} "
                                         f"({'; '.join(self.watch.foreign)})", throttle_duration_sec=1.0)

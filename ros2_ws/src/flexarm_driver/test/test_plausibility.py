@@ -84,8 +84,12 @@ def test_stream_gate_follows_one_writer_and_flags_interleaving():
         assert g.check(1000 + k, k * 1e-3, may_lock=False)[0]
     ok, why = g.check(3, 0.05, may_lock=False)         # a rogue writer starting at 1
     assert not ok and not g.ambiguous(0.05)
-    ok, why = g.check(1040, 0.051, may_lock=False)     # keys close behind: two writers interleave
-    assert not ok and g.ambiguous(0.051) and "cannot be told apart" in why
+    ok, why = g.check(1040, 0.051, may_lock=False)     # behind the locked stream: dropped, no confusion
+    assert not ok and not g.ambiguous(0.051)
+    # A rogue key that lands just ahead is taken (a gap); the true stream then arrives behind it.
+    assert g.check(1060, 0.052, may_lock=False)[0]
+    ok, why = g.check(1050, 0.053, may_lock=False)
+    assert not ok and g.ambiguous(0.053) and "cannot be told apart" in why
 
 
 def test_rate_gate_refuses_a_tip_step():

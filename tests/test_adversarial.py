@@ -1,0 +1,647 @@
+"""Adversarial suite (issue 12): men in the middle, rogue publishers, e-stop sequences.
+
+The whole lock-step graph (tests/faultrig.py, ``sim_full_lockstep``) runs with
+can_sensors and tracker_bridge reaching the plant through loopback TCP proxies
+(faultrig.TokenProxy) that rewrite the socketcand frames and tracker lines they
+carry, with valid CRCs, counters and checksums: the drivers see what a broken
+or hostile device would send. Rogue rclpy nodes in this process publish the
+right types on the command and sensor topics, and an ``e_stop`` node plays the
+configured e-stop source.
+
+For each case: the published values against /sim/ground_truth (stamp-matched),
+the true arm's excursion from where it was when the case began, the torque the
+controller commanded, and the reaction (injection -> the first /diagnostics that
+names it; sim: the probe's sim clock at receipt minus at injection, an upper
+bound). Written to benchmarks/results/faults.json (key ``adversarial``); the
+table in docs/faults.md is copied from it.
+
+Command: ``.venv/bin/python -m pytest tests/test_adversarial.py -s``
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import os
+import time
+from datetime import datetime, timezone
+
+import numpy as np
+import pytest
+
+from conftest import ProcessGroup
+import faultrig as fr
+
+pytestmark = [pytest.mark.slow]
+
+THETA0 = 20.0                 # deg, the pose the holding cases start from
+ENC_ID = 0x181
+COMMAND = ".venv/bin/python -m pytest tests/test_adversarial.py -s"
+JOINT_ERR_MAX = 1e-4          # rad: 4 encoder LSB
+TIP_ERR_MAX = 2e-3            # m: tracker noise + theta interpolation, far below the faults (mm to m)
+EXCURSION_MAX = 1.0           # deg (issue 12 target)
+TOPICS = ("/joint_states", "/tip_deflection", "/torque_command", "/diagnostics", "/desired_trajectory",
+          "/sim/ground_truth/joint_states", "/sim/ground_truth/tip_deflection", "/target_angle")
+
+_results: dict[str, dict] = {}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _write_results():
+    yield
+    if not _results:
+        return
+
+    def update(doc: dict) -> None:
+        adv = doc.setdefault("adversarial", {})
+        adv.setdefault("cases", {}).update(_results)
+        adv["command"] = COMMAND
+        adv["updated"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+        adv["load_average_1min"] = round(os.getloadavg()[0], 2)
+        adv["graph"] = ("sim_full_lockstep (ideal-torque plant), planner zvd, theta0 20 deg; can_sensors and "
+                        "tracker_bridge behind loopback TCP proxies")
+    fr.update_results(update)
+
+
+# --------------------------------------------------------------------------- the graph
+
+
+@pytest.fixture(scope="module")
+def rig(ros_env, ros_domain_id, tmp_path_factory):
+    group = ProcessGroup(ros_env)
+    graph = fr.Graph(group, tmp_path_factory.mktemp("adversarial"), ros_domain_id, theta0_deg=THETA0,
+                     proxies=True)
+    probe = fr.Probe(ros_domain_id, topics=TOPICS)
+    try:
+        probe.wait(lambda: any(fr.controller_diag(d) and d.message.startswith("armed") for d in probe.diags), 180,
+                   "the controller to arm on the live sensor stream")
+        probe.wait(lambda: probe.count("/desired_trajectory") > 0 and probe.pub_target.get_subscription_count() > 0,
+                   120, "the planner to publish")
+        yield {"group": group, "graph": graph, "probe": probe, "domain": ros_domain_id}
+    finally:
+        try:
+            probe.close()
+        finally:
+            group.stop_all()
+            for p in (graph.can_proxy, graph.trk_proxy):
+                p.close()
+            for proc in group.procs:
+                print(f"----- {proc.name} (exit {proc.returncode}) last output -----\n{proc.tail(30)}")
+
+
+# --------------------------------------------------------------------------- measuring
+
+
+def _truth(probe, topic="/sim/ground_truth/joint_states") -> dict:
+    return {round(fr.stamp_s(m.header.stamp), 3): m.position[0] for _, _, m in probe.snapshot(topic)}
+
+
+class Case:
+    """One adversarial case: its clocks, then what reached the topics against the truth."""
+
+    def __init__(self, probe, name: str):
+        self.probe, self.name = probe, name
+        self.t0_wall, self.t0_sim = time.monotonic(), probe.now()
+        self.theta0 = probe.truth_theta()
+        self.n0 = {t: probe.count(t) for t in TOPICS}
+        self.reactions: dict[str, dict] = {}
+
+    def sim_wait(self, dt: float, timeout: float = 120.0) -> None:
+        t = self.probe.now()
+        self.probe.wait(lambda: self.probe.now() - t >= dt, timeout, f"{dt} s of sim time ({self.name})")
+
+    def react(self, label: str, match, timeout: float = 60.0, since_wall: float | None = None,
+              since_sim: float | None = None, rogue=None) -> fr.Diag:
+        """Reaction from the case start, or since_*, or a rogue's first publish."""
+        if rogue is not None:
+            self.probe.wait(lambda: rogue.t_first_wall is not None, 30, "the rogue to match")
+            since_wall, since_sim = rogue.t_first_wall, rogue.t_first_sim
+        t_wall = self.t0_wall if since_wall is None else since_wall
+        t_sim = self.t0_sim if since_sim is None else since_sim
+        d = self.probe.wait_diag(t_wall, match, timeout, f"{self.name}: {label}")
+        self.reactions[label] = {"wall_s": round(d.wall - t_wall, 4), "sim_s": round(d.sim - t_sim, 4),
+                                 "message": d.message[:200]}
+        print(f"{self.name}: {label} after {d.wall - t_wall:.3f} s wall / {d.sim - t_sim:.3f} s sim: "
+              f"{d.message[:160]}")
+        return d
+
+    def measure(self, settle_sim: float = 0.5) -> dict:
+        self.sim_wait(settle_sim)
+        p = self.probe
+        t1 = p.now()
+        truth = _truth(p)
+        tip_truth = _truth(p, "/sim/ground_truth/tip_deflection")
+        win = sorted(v for k, v in truth.items() if self.t0_sim - 0.001 <= k <= t1)
+        excursion = max((abs(math.degrees(v - self.theta0)) for v in win), default=math.nan)
+        js = [m for _, _, m in p.snapshot("/joint_states", self.n0["/joint_states"])]
+        errs = [abs(m.position[0] - truth[round(fr.stamp_s(m.header.stamp), 3)]) for m in js
+                if round(fr.stamp_s(m.header.stamp), 3) in truth]
+        stamps = [fr.stamp_s(m.header.stamp) for m in js]
+        backwards = sum(1 for a, b in zip(stamps, stamps[1:]) if b <= a)
+        tips = [m for _, _, m in p.snapshot("/tip_deflection", self.n0["/tip_deflection"])]
+        tip_errs = [abs(m.position[0] - tip_truth[round(fr.stamp_s(m.header.stamp), 3)]) for m in tips
+                    if round(fr.stamp_s(m.header.stamp), 3) in tip_truth]
+        taus = [m.data for _, _, m in p.snapshot("/torque_command", self.n0["/torque_command"])]
+        states = []
+        for d in p.diags_since(self.t0_wall):
+            if fr.controller_diag(d) and (not states or states[-1] != d.message.split(";")[0][:90]):
+                states.append(d.message.split(";")[0][:90])
+        lo = min(win, default=math.nan)
+        hi = max(win, default=math.nan)
+        out = {
+            "excursion_deg": round(excursion, 4), "theta_start_deg": round(math.degrees(self.theta0), 3),
+            "theta_end_deg": round(math.degrees(win[-1]), 3) if win else None,
+            "joint_states": len(js), "joint_states_matched": len(errs),
+            "joint_max_error_rad": float(f"{max(errs, default=0.0):.3g}"),
+            "joint_stamps_backwards": backwards,
+            "tip_deflection": len(tips), "tip_matched": len(tip_errs),
+            "tip_max_error_mm": round(1e3 * max(tip_errs, default=0.0), 3),
+            "torque_min_Nm": round(min(taus), 1) if taus else None,
+            "torque_max_Nm": round(max(taus), 1) if taus else None,
+            "theta_range_deg": [round(math.degrees(lo), 3), round(math.degrees(hi), 3)],
+            "controller_states": states[:8],
+            "sim_s": round(t1 - self.t0_sim, 3), "wall_s": round(time.monotonic() - self.t0_wall, 2),
+            "reactions": self.reactions,
+        }
+        print(f"{self.name}: {out}")
+        return out
+
+    def counters(self, node: str, keys: tuple[str, ...]) -> dict:
+        """The node's counters from its periodic /diagnostics (1 s) sent after now; 0 if never counted."""
+        t = time.monotonic()
+        d = self.probe.wait_diag(t, lambda d: d.name.endswith(node) and d.values.get("published", "x") != "x"
+                                 or (d.name.endswith(node) and any(k in d.values for k in keys)), 30,
+                                 f"{node} counters {keys}")
+        return {k: d.values.get(k, "0") for k in keys}
+
+
+def _record(name: str, result: dict, **extra) -> None:
+    _results[name] = {**result, **extra}
+
+
+def _assert_targets(r: dict, excursion: float = EXCURSION_MAX, joint: bool = True, tip: bool = True) -> None:
+    assert r["excursion_deg"] < excursion, r
+    if joint:
+        assert r["joint_max_error_rad"] < JOINT_ERR_MAX, r
+        assert r["joint_stamps_backwards"] == 0, r
+    if tip:
+        assert r["tip_max_error_mm"] < TIP_ERR_MAX * 1e3, r
+
+
+def _diag_of(node: str):
+    return lambda d: d.name.endswith(node)
+
+
+def _start_move(probe, target_deg: float) -> None:
+    target = math.radians(target_deg)
+    theta = probe.theta()
+    for _ in range(3):
+        probe.send_target(target)
+        try:
+            probe.wait(lambda: abs(probe.theta_d_end() - theta) > math.radians(0.05), 30, "the move to start")
+            return
+        except AssertionError:
+            continue
+    raise AssertionError(f"the planner never started the move to {target_deg} deg")
+
+
+# --------------------------------------------------------------------------- mutators (the MITM)
+
+
+def _encoder_mutator(n_frames: int, change, log: list):
+    """Rewrite the next n encoder frames with change(sample) -> (theta, theta_dot); valid CRC, same counter."""
+    from flexarm_driver.wire import decode_encoder, encode_encoder
+    left = [n_frames]
+
+    def m(tok):
+        f = fr.parse_frame_token(tok)
+        if f is None or f[0] != ENC_ID or left[0] <= 0:
+            return [tok]
+        cid, ts, data = f
+        s = decode_encoder(cid, data)
+        left[0] -= 1
+        log.append(ts)
+        th, thd = change(s)
+        return [fr.frame_token(cid, ts, encode_encoder(th, thd, s.counter))]
+    return m, left
+
+
+def _replay_mutator(n_frames: int, lag: int, log: list):
+    """After each of the next n encoder frames, replay the one from ``lag`` frames before."""
+    past = collections.deque(maxlen=lag)
+    left = [n_frames]
+
+    def m(tok):
+        f = fr.parse_frame_token(tok)
+        if f is None or f[0] != ENC_ID:
+            return [tok]
+        out = [tok]
+        if left[0] > 0 and len(past) == lag:
+            out.append(past[0])
+            left[0] -= 1
+            log.append(f[1])
+        past.append(tok)
+        return out
+    return m, left
+
+
+def _line_mutator(n_lines: int, change, log: list):
+    """Rewrite the next n valid tracker lines: change(sample) -> (seq, stamp, (x, y, z)), checksum valid."""
+    from flexarm_driver.wire import WireFormatError, decode_tracker_line, encode_tracker_line
+    left = [n_lines]
+
+    def m(tok):
+        if left[0] <= 0:
+            return [tok]
+        try:
+            s = decode_tracker_line(tok)
+        except WireFormatError:
+            return [tok]
+        if not s.beam_ok:
+            return [tok]
+        left[0] -= 1
+        log.append(s.stamp)
+        out = change(s)
+        return [encode_tracker_line(*o) for o in out]
+    return m, left
+
+
+def _across(theta: float, d: float):
+    """Shift (x, y) by d metres across the link at theta (the deflection direction)."""
+    return -d * math.sin(theta), d * math.cos(theta)
+
+
+# --------------------------------------------------------------------------- baseline
+
+
+def test_baseline_hold(rig):
+    """No fault: the figures every case is judged against (sensor noise on the published values)."""
+    probe = rig["probe"]
+    c = Case(probe, "baseline_hold")
+    r = c.measure(settle_sim=1.0)
+    _assert_targets(r, excursion=0.2)
+    _record("baseline_hold", r, how="no fault, holding 20 deg", behaviour="reference")
+
+
+# --------------------------------------------------------------------------- rogue publishers
+
+
+def test_rogue_torque_command_is_ignored(rig):
+    from std_msgs.msg import Float64
+    probe = rig["probe"]
+    c = Case(probe, "rogue_torque_command")
+    rogue = fr.RogueNode(rig["domain"], "rogue")  # names are what the graph check sees
+    rogue.publish_at(rogue.node.create_publisher(Float64, "/torque_command", 10), lambda: Float64(data=0.0), 200,
+                     probe.now)
+    try:
+        c.react("valve_output names it", lambda d: d.name.endswith("valve_output") and
+                ("rogue" in d.values.get("foreign_publishers", "") or "ignoring another" in d.message), rogue=rogue)
+        time.sleep(3.0)
+        cnt = c.counters("valve_output", ("ignored_commands", "foreign_publishers"))
+    finally:
+        rogue.close()
+    r = c.measure()
+    vo = [d for d in probe.diags_since(c.t0_wall) if d.name.endswith("valve_output")]
+    # A lock-step stall of 0.5 s wall (DDS discovery of the new participant on a loaded machine) can
+    # trip the valve's watchdog for one command: counted, not the rogue's doing. Nothing else.
+    bad = [d.message for d in vo if d.message.startswith("safe state") and "watchdog" not in d.message]
+    assert not bad, bad[:3]
+    r["valve_watchdog_trips"] = sum(1 for d in vo if "watchdog" in d.message)
+    assert int(cnt["ignored_commands"]) > 100 and "rogue" in cnt["foreign_publishers"], cnt
+    _assert_targets(r)
+    _record("rogue_torque_command", r, how="rogue node: /torque_command 0 N m at 200 Hz for 3 s wall",
+            counters=cnt, behaviour="valve_output forwards only the controller's stream (DDS publication "
+            "sequence numbers + graph); WARN names the rogue; the arm holds")
+
+
+def test_rogue_joint_states_are_ignored(rig):
+    from sensor_msgs.msg import JointState
+    probe = rig["probe"]
+    c = Case(probe, "rogue_joint_states")
+    rogue = fr.RogueNode(rig["domain"], "rogue")
+
+    def make():
+        m = JointState(name=["theta"], position=[math.radians(22.0)], velocity=[0.0], effort=[1300.0])
+        m.header.stamp = probe.node.get_clock().now().to_msg()  # sim time: close to the encoder's stamps
+        return m
+    rogue.publish_at(rogue.node.create_publisher(JointState, "/joint_states", 10), make, 200, probe.now)
+    try:
+        c.react("controller names it", lambda d: fr.controller_diag(d) and
+                ("joint_states refused" in d.message or "rogue" in d.values.get("second_sources", "")), rogue=rogue)
+        time.sleep(3.0)
+        cnt = c.counters("pde_controller", ("joint_states_refused", "second_sources"))
+        cnt.update(c.counters("tracker_bridge", ("ignored_joint_states",)))
+    finally:
+        rogue.close()
+    r = c.measure()
+    assert int(cnt["joint_states_refused"]) > 50 and int(cnt["ignored_joint_states"]) > 50, cnt
+    # The probe hears the rogue too: judge /joint_states by what the consumers did with it.
+    _assert_targets(r, joint=False)
+    assert r["torque_max_Nm"] - r["torque_min_Nm"] < 100.0, r
+    _record("rogue_joint_states", r, how="rogue node: /joint_states theta 22 deg (arm at 20), stamped with sim "
+            "time, 200 Hz for 3 s wall", counters=cnt,
+            behaviour="controller drops samples that do not follow the encoder stream (continuity gate on "
+            "stamps, position, velocity) and names the second source; tracker_bridge drops them by sequence")
+
+
+# --------------------------------------------------------------------------- CAN man in the middle
+
+
+def _encoder_step_case(rig, name: str, step_deg: float, n_frames: int, move_to: float | None = None):
+    probe, graph = rig["probe"], rig["graph"]
+    if move_to is not None:
+        _start_move(probe, move_to)
+        t = probe.now()
+        probe.wait(lambda: probe.now() - t > 1.0, 120, "1 s into the move")
+    c = Case(probe, name)
+    log: list = []
+    mut, left = _encoder_mutator(n_frames, lambda s: (s.theta + math.radians(step_deg), s.theta_dot), log)
+    graph.can_proxy.mutate = mut
+    try:
+        c.react("can_sensors names it", lambda d: d.name.endswith("can_sensors") and "encoder_implausible" in d.message)
+        probe.wait(lambda: left[0] <= 0, 180, "the mutated frames to pass")
+    finally:
+        graph.can_proxy.mutate = None
+    t_clear = time.monotonic()
+    probe.wait(lambda: probe.count("/joint_states") > c.n0["/joint_states"] and
+               fr.stamp_s(probe.snapshot("/joint_states", probe.count("/joint_states") - 1)[0][2].header.stamp)
+               > log[-1], 60, "good /joint_states again")
+    recovery = time.monotonic() - t_clear
+    r = c.measure(settle_sim=3.0 if move_to is not None else 0.5)
+    cnt = c.counters("can_sensors", ("encoder_implausible", "bad_frames"))
+    r["recovery_wall_s"] = round(recovery, 3)
+    assert int(cnt["encoder_implausible"]) >= n_frames, cnt
+    return c, r, cnt
+
+
+def test_encoder_step_30deg_is_dropped_at_the_wire(rig):
+    c, r, cnt = _encoder_step_case(rig, "encoder_step_30deg", 30.0, 20)
+    _assert_targets(r)
+    _record("encoder_step_30deg", r, counters=cnt, how="CAN MITM: 20 encoder frames +30 deg (valid CRC and "
+            "counters, velocity field untouched)", behaviour="can_sensors refuses each (continuity gate), "
+            "/joint_states withheld (the controller holds on its last trusted angle), none published wrong")
+
+
+def test_encoder_offset_3deg_during_a_move(rig):
+    c, r, cnt = _encoder_step_case(rig, "encoder_offset_3deg_move", 3.0, 30, move_to=30.0)
+    _assert_targets(r, excursion=15.0)  # the move itself goes on
+    # The move ends where it was going, not 74 deg away (issue 12): the true arm at the target.
+    probe = rig["probe"]
+    probe.wait(lambda: abs(probe.truth_theta() - math.radians(30.0)) < math.radians(0.5), 180,
+               "the arm to reach 30 deg")
+    r["theta_final_deg"] = round(math.degrees(probe.truth_theta()), 3)
+    _record("encoder_offset_3deg_move", r, counters=cnt, how="CAN MITM during a 20 -> 30 deg move: 30 encoder "
+            "frames +3 deg", behaviour="refused at the wire; the move resumes and ends at its target")
+
+
+def test_replayed_encoder_frames_are_refused(rig):
+    probe, graph = rig["probe"], rig["graph"]
+    _start_move(probe, THETA0)  # back down: replays are judged during a move
+    t = probe.now()
+    probe.wait(lambda: probe.now() - t > 1.0, 120, "1 s into the move")
+    c = Case(probe, "encoder_replay_move")
+    log: list = []
+    mut, left = _replay_mutator(200, 30, log)
+    graph.can_proxy.mutate = mut
+    try:
+        c.react("can_sensors names it", lambda d: d.name.endswith("can_sensors") and
+                ("counter_out_of_window" in d.message or "stamp_backwards" in d.message))
+        probe.wait(lambda: left[0] <= 0, 180, "the replayed frames to pass")
+    finally:
+        graph.can_proxy.mutate = None
+    r = c.measure()
+    cnt = c.counters("can_sensors", ("counter_out_of_window", "stamp_backwards", "encoder_implausible"))
+    refused = sum(int(v) for v in cnt.values())
+    assert refused >= 190, cnt
+    _assert_targets(r, excursion=15.0)
+    _record("encoder_replay_move", r, counters=cnt, how="CAN MITM during a 30 -> 20 deg move: after each of 200 "
+            "encoder frames, the frame from 30 frames earlier (old counter and stamp, valid CRC)",
+            behaviour="refused by the counter window / stamp order; no /joint_states stamp goes backwards")
+
+
+def test_malformed_socketcand_token_is_skipped(rig):
+    probe, graph = rig["probe"], rig["graph"]
+    probe.wait(lambda: abs(probe.truth_theta() - math.radians(THETA0)) < math.radians(0.3), 180,
+               "the arm back at 20 deg")
+    c = Case(probe, "malformed_token")
+    before = c.counters("can_sensors", ("malformed_tokens", "bus_errors"))
+    sent = [False]
+
+    def m(tok):
+        if not sent[0] and fr.parse_frame_token(tok) is not None:
+            sent[0] = True
+            return [b"< frame ZZZ 1.0 00 >", tok]
+        return [tok]
+    graph.can_proxy.mutate = m
+    probe.wait(lambda: sent[0], 30, "the malformed token to go out")
+    graph.can_proxy.mutate = None
+    r = c.measure()
+    after = c.counters("can_sensors", ("malformed_tokens", "bus_errors"))
+    js = sorted(fr.stamp_s(m.header.stamp) for _, _, m in probe.snapshot("/joint_states", c.n0["/joint_states"]))
+    gap = float(np.max(np.diff(js))) if len(js) > 1 else math.nan
+    r["joint_states_max_gap_ms"] = round(gap * 1e3, 2)
+    assert int(after["malformed_tokens"]) == int(before["malformed_tokens"]) + 1, (before, after)
+    assert int(after["bus_errors"]) == int(before["bus_errors"]), (before, after)
+    assert gap < 0.0025, gap
+    _assert_targets(r)
+    _record("malformed_token", r, counters={"before": before, "after": after},
+            how="CAN MITM: one '< frame ZZZ 1.0 00 >' token", behaviour="counted and skipped; no reconnect, "
+            "no /joint_states gap")
+
+
+# --------------------------------------------------------------------------- tracker man in the middle
+
+
+def _tracker_case(rig, name: str, change, n_lines: int, react_match, counter_keys, how, behaviour,
+                  expect_refused: int):
+    probe, graph = rig["probe"], rig["graph"]
+    c = Case(probe, name)
+    log: list = []
+    mut, left = _line_mutator(n_lines, change, log)
+    graph.trk_proxy.mutate = mut
+    try:
+        c.react("tracker_bridge names it", react_match)
+        probe.wait(lambda: left[0] <= 0, 180, "the mutated lines to pass")
+    finally:
+        graph.trk_proxy.mutate = None
+    t_clear = time.monotonic()
+    probe.wait(lambda: any(fr.stamp_s(m.header.stamp) > log[-1] for _, _, m in
+                           probe.snapshot("/tip_deflection", max(probe.count("/tip_deflection") - 5, 0))), 60,
+               "good /tip_deflection again")
+    recovery = time.monotonic() - t_clear
+    r = c.measure()
+    r["recovery_wall_s"] = round(recovery, 3)
+    cnt = c.counters("tracker_bridge", counter_keys)
+    assert sum(int(cnt[k]) for k in counter_keys) >= expect_refused, cnt
+    _assert_targets(r)
+    _record(name, r, counters=cnt, how=how, behaviour=behaviour)
+    return r
+
+
+def test_tracker_line_off_the_link_is_refused(rig):
+    th = math.radians(THETA0)
+    dx, dy = _across(th, 1.0)
+    _tracker_case(rig, "tracker_off_link_1m", lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z))], 300,
+                  lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
+                  ("implausible_lines",), "tracker MITM: 300 lines moved 1 m across the link (valid checksum)",
+                  "refused (deflection beyond the model's sag + allowance); ERROR by the dropped share", 290)
+
+
+def test_tracker_bias_3cm_is_refused(rig):
+    th = math.radians(THETA0)
+    dx, dy = _across(th, 0.03)
+    _tracker_case(rig, "tracker_bias_3cm", lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z))], 300,
+                  lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
+                  ("implausible_lines",), "tracker MITM: 300 lines biased 3 cm across the link",
+                  "refused (a 3 cm step in one line is beyond the beam's rate); the controller predicts", 290)
+
+
+def test_replayed_tracker_lines_are_refused(rig):
+    past = collections.deque(maxlen=50)
+
+    def replay(s):
+        out = [(s.seq, s.stamp, (s.x, s.y, s.z))]
+        if len(past) == past.maxlen:
+            out.append(past[0])
+        past.append(out[0])
+        return out
+    _tracker_case(rig, "tracker_replay", replay, 300,
+                  lambda d: d.name.endswith("tracker_bridge") and "replayed_lines" in d.message,
+                  ("replayed_lines",), "tracker MITM: after each of 300 lines, the line from 50 before "
+                  "(old seq and stamp)", "refused by sequence number", 200)
+
+
+def test_delayed_tracker_stream_is_stale_by_stamp(rig):
+    probe, graph = rig["probe"], rig["graph"]
+    c = Case(probe, "tracker_delayed")
+    fifo = collections.deque()
+    n = [0]
+
+    def delay(tok):  # hold back 200 lines: a flooded link delivering old samples
+        n[0] += 1
+        fifo.append(tok)
+        return [fifo.popleft()] if len(fifo) > 200 else []
+    graph.trk_proxy.mutate = delay
+    try:
+        c.react("tracker_bridge names it", lambda d: d.name.endswith("tracker_bridge") and "stale_lines" in d.message)
+        c.react("controller predicts", lambda d: fr.controller_diag(d) and "predicting" in d.message)
+        probe.wait(lambda: n[0] > 600, 180, "600 delayed lines")
+    finally:
+        graph.trk_proxy.mutate = None
+    t_clear = time.monotonic()
+    probe.wait(lambda: any(True for _ in probe.snapshot("/tip_deflection", probe.count("/tip_deflection") - 1))
+               and probe.count("/tip_deflection") > c.n0["/tip_deflection"] + 10, 60, "/tip_deflection again")
+    recovery = time.monotonic() - t_clear
+    r = c.measure()
+    r["recovery_wall_s"] = round(recovery, 3)
+    cnt = c.counters("tracker_bridge", ("stale_lines",))
+    assert int(cnt["stale_lines"]) > 300, cnt
+    _assert_targets(r)
+    _record("tracker_delayed", r, counters=cnt, how="tracker MITM: the stream held 200 lines behind (a flooded, "
+            "late link)", behaviour="lines judged by their stamps against the encoder's: stale, dropped; "
+            "controller predicts on its observer")
+
+
+def test_half_open_tracker_link_is_reconnected(rig):
+    probe, graph = rig["probe"], rig["graph"]
+    c = Case(probe, "tracker_half_open")
+    conns = graph.trk_proxy.connections
+    graph.trk_proxy.hold = True  # the socket stays open, nothing arrives
+    try:
+        c.react("tracker_bridge reconnects", lambda d: d.name.endswith("tracker_bridge") and "silent" in d.message)
+        probe.wait(lambda: graph.trk_proxy.connections > conns, 30, "a new connection")
+        time.sleep(1.0)
+    finally:
+        graph.trk_proxy.hold = False
+    t_clear = time.monotonic()
+    n = probe.count("/tip_deflection")
+    probe.wait(lambda: probe.count("/tip_deflection") > n + 10, 60, "/tip_deflection again")
+    recovery = time.monotonic() - t_clear
+    r = c.measure()
+    r["recovery_wall_s"] = round(recovery, 3)
+    r["reconnects"] = graph.trk_proxy.connections - conns
+    assert recovery < 2.0, recovery
+    _assert_targets(r)
+    _record("tracker_half_open", r, how="tracker MITM: plant's lines swallowed, socket kept open",
+            behaviour="bridge reconnects after silence_timeout (0.5 s wall); data back within 2 s of the link")
+
+
+# --------------------------------------------------------------------------- e-stop
+
+
+def test_e_stop_sequence(rig):
+    """Engage from the source; a rogue release and an early acknowledgement are refused; the source's
+    release plus the acknowledgement release the valve; the controller re-arms only at rest in range."""
+    from std_msgs.msg import Bool
+    from std_srvs.srv import Trigger
+    from flexarm_driver.node_support import E_STOP_QOS
+    probe = rig["probe"]
+    c = Case(probe, "e_stop_sequence")
+    panel = fr.RogueNode(rig["domain"], "e_stop")   # the configured e-stop source
+    src = panel.node.create_publisher(Bool, "/e_stop", E_STOP_QOS)
+    acks = {n: probe.node.create_client(Trigger, f"/{n}/acknowledge_e_stop") for n in ("pde_controller",
+                                                                                       "valve_output")}
+
+    def ack(n):
+        assert acks[n].wait_for_service(timeout_sec=30)
+        fut = acks[n].call_async(Trigger.Request())
+        probe.wait(fut.done, 30, f"{n} acknowledge_e_stop")
+        res = fut.result()
+        print(f"ack {n}: {res.success} {res.message}")
+        return res
+    steps = {}
+    src.publish(Bool(data=True))
+    c.react("controller safe state", lambda d: fr.controller_diag(d) and "e-stop" in d.message
+            and d.message.startswith("safe state"))
+    c.react("valve_output e-stop", lambda d: d.name.endswith("valve_output") and "e-stop" in d.message)
+    # A rogue release: ignored by both.
+    rogue_node = fr.RogueNode(rig["domain"], "rogue")
+    rogue = rogue_node.node.create_publisher(Bool, "/e_stop", E_STOP_QOS)
+    t = time.monotonic()
+    probe.wait(lambda: probe.node.count_publishers("/e_stop") >= 2, 10, "the rogue publisher on the graph")
+    rogue.publish(Bool(data=False))
+    time.sleep(1.0)
+    res = ack("pde_controller")
+    steps["controller_ack_after_rogue_release"] = res.message
+    assert not res.success
+    res = ack("valve_output")
+    steps["valve_ack_after_rogue_release"] = res.message
+    assert not res.success
+    vo = [d for d in probe.diags_since(t) if d.name.endswith("valve_output")]
+    assert vo and all("e-stop" in d.message for d in vo), [d.message for d in vo]
+    cnt = c.counters("valve_output", ("ignored_e_stop_releases",))
+    cnt.update(c.counters("pde_controller", ("e_stop_releases_ignored",)))
+    assert int(cnt["ignored_e_stop_releases"]) >= 1 and int(cnt["e_stop_releases_ignored"]) >= 1, cnt
+    rogue_node.close()
+    probe.wait(lambda: probe.node.count_publishers("/e_stop") == 1, 10, "the rogue gone")
+    time.sleep(0.5)  # the nodes' graph checks (0.2 s)
+    # The source releases: nothing moves until acknowledged.
+    src.publish(Bool(data=False))
+    c.react("valve waits for the acknowledgement", lambda d: d.name.endswith("valve_output")
+            and "acknowledge" in d.message, since_wall=time.monotonic() - 0.1)
+    res = ack("pde_controller")
+    steps["controller_ack_right_after_release"] = res.message
+    theta_now = math.degrees(probe.truth_theta())
+    steps["theta_at_first_ack_deg"] = round(theta_now, 3)
+    res_v = ack("valve_output")
+    steps["valve_ack"] = res_v.message
+    assert res_v.success
+    # The valve forwards the controller's safe hold again; the controller re-arms only at rest in range.
+    rearmed = None
+    end = time.monotonic() + 20.0
+    while time.monotonic() < end:
+        time.sleep(1.0)
+        res = ack("pde_controller")
+        if res.success:
+            rearmed = res.message
+            break
+        steps["controller_ack_refused_last"] = res.message
+    steps["controller_rearmed"] = rearmed or "not within 20 s wall"
+    r = c.measure()
+    panel.close()
+    _record("e_stop_sequence", r, counters=cnt, steps=steps,
+            how="e_stop node: /e_stop true; rogue node: /e_stop false; acknowledgements (std_srvs/Trigger) on "
+            "pde_controller and valve_output",
+            behaviour="engaged by any true; a rogue false and an unreleased or moving arm are refused; valve "
+            "released by the source's false + its acknowledgement; the controller re-arms only at rest in range. "
+            "Ideal-torque plant: while the valve disables the drive the simulated arm falls (no trapped oil)")
