@@ -547,8 +547,10 @@ class RogueNode:
         """Publish make() at hz once a subscriber matched; the first publish's wall (and sim,
         from sim_clock()) time go to t_first_wall / t_first_sim: the reaction clock's start."""
         def run():
-            while not self._stop.is_set() and pub.get_subscription_count() == 0:
-                time.sleep(0.005)
+            # Matched by every subscriber the graph knows of (the probe's own matches first).
+            while not self._stop.is_set() and (pub.get_subscription_count() == 0 or pub.get_subscription_count()
+                                               < self.node.count_subscribers(pub.topic_name)):
+                time.sleep(0.002)
             self.t_first_wall = time.monotonic()
             self.t_first_sim = sim_clock() if sim_clock is not None else math.nan
             period = 1.0 / hz

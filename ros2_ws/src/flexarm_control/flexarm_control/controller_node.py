@@ -125,6 +125,8 @@ SAFETY_PARAMS = {
     "safety.hold_K_p": (6000.0, "torque-mode safe hold: PD gain on the trusted angle [N m/rad]", (1.0, 1e7), False),
     "safety.hold_K_d": (3000.0, "torque-mode safe hold: damping [N m s/rad]", (1.0, 1e7), False),
     "safety.hold_error_limit_deg": (1.0, "the hold's P term acts on at most this error [deg]", (0.01, 30.0), False),
+    "safety.hold_torque_band": (1000.0, "the hold's PD correction around the feed-forward is clipped to this "
+                                "[N m]", (1.0, 1e6), False),
     "safety.rest_speed_deg_s": (0.5, "e-stop release: |theta_dot| below this counts as at rest [deg/s]",
                                 (0.001, 90.0), False),
     "safety.rest_time": (0.5, "e-stop release: at rest inside the range for this long [s]", (0.001, 60.0), False),
@@ -144,7 +146,7 @@ PARAMS.update(SAFETY_PARAMS)
 def _apply_safety_params(cfg: ControllerConfig, v: dict) -> ControllerConfig:
     lim = dataclasses.replace(
         cfg.limits, hold_K_p=v["safety.hold_K_p"], hold_K_d=v["safety.hold_K_d"],
-        hold_error_limit=math.radians(v["safety.hold_error_limit_deg"]),
+        hold_error_limit=math.radians(v["safety.hold_error_limit_deg"]), hold_torque_band=v["safety.hold_torque_band"],
         rest_speed=math.radians(v["safety.rest_speed_deg_s"]), rest_time=v["safety.rest_time"])
     return dataclasses.replace(cfg, limits=lim)
 

@@ -375,7 +375,9 @@ class ControllerCore:
                 # makes it a stable equilibrium (the error clipped: a wrong sample that got
                 # this far moves the torque by a bounded amount).
                 e = min(max(th0 - sample[0], -lim.hold_error_limit), lim.hold_error_limit)
-                tau += lim.hold_K_p * e - lim.hold_K_d * sample[1]
+                # Bounded correction: an arm bouncing on its end stop gets damping, not 5 kN m.
+                pd = lim.hold_K_p * e - lim.hold_K_d * sample[1]
+                tau += min(max(pd, -lim.hold_torque_band), lim.hold_torque_band)
             tau = min(max(tau, -lim.tau_limit), lim.tau_limit)
         if not math.isfinite(tau):
             tau = 0.0

@@ -51,12 +51,13 @@ class SafetyLimits:
     hold_K_p: float = 6000.0  # N m/rad: PD of the hold on the trusted angle (half the law's)
     hold_K_d: float = 3000.0  # N m s/rad: checked like the law's gains (lemmas, sampled loop)
     hold_error_limit: float = math.radians(1.0)  # rad: the hold's P term acts on at most this error
+    hold_torque_band: float = 1000.0  # N m: the PD's correction around the feed-forward is clipped to this
     rest_speed: float = math.radians(0.5)  # rad/s: "at rest" for the e-stop release
     rest_time: float = 0.5  # s the arm must have been at rest, inside its range
 
     def validate(self) -> "SafetyLimits":
         for k in ("joint_timeout", "tip_timeout", "theta_margin", "tracking_error_limit", "tau_limit",
-                  "hold_K_p", "hold_K_d", "hold_error_limit", "rest_speed", "rest_time"):
+                  "hold_K_p", "hold_K_d", "hold_error_limit", "hold_torque_band", "rest_speed", "rest_time"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"safety: {k} = {v} must be finite and > 0")

@@ -28,19 +28,21 @@ import math
 from dataclasses import dataclass
 
 
-def joint_bounds(params, tau_limit: float, dynamic_factor: float = 2.0) -> tuple[float, float]:
+def joint_bounds(params, tau_limit: float, dynamic_factor: float = 2.0,
+                 end_stop_moment: float = 20000.0) -> tuple[float, float]:
     """(max hub speed [rad/s], max hub acceleration [rad/s^2]) the arm can reach.
 
-    Acceleration: the hub alone (I_m) under the full torque plus the root moment
-    (``dynamic_factor`` times the static (M g L + m g L / 2), the beam's pull at 0 deg);
-    the beam can only slow it.  Speed: a hub swinging at that acceleration for
-    a quarter of the first mode's period on top of the fastest planned motion is
-    far below it, so the velocity field's full scale (3.28 rad/s at 1e-4) is
-    used as the hard bound and the acceleration does the work.
+    Acceleration: the hub alone (I_m) under the full torque, the root moment
+    (``dynamic_factor`` times the static (M g L + m g L / 2), the beam's pull at 0 deg)
+    and an end-stop contact (``end_stop_moment``: issue 12 measured 17.5 kN m on the
+    simulated stop); the beam can only slow it.  A real impact must not be taken for a
+    forged step (the encoder would be dropped for ``relock_time``); a forged step of
+    0.1 deg is still 3x beyond one sample's bound.  Speed: the velocity field's full
+    scale (3.28 rad/s at 1e-4) is the hard bound; the acceleration does the work.
     """
     g = 9.81
     root = dynamic_factor * (params.M * g * params.L + 0.5 * params.m * g * params.L)
-    return 3.2767, (tau_limit + root) / params.I_m
+    return 3.2767, (tau_limit + root + end_stop_moment) / params.I_m
 
 
 @dataclass

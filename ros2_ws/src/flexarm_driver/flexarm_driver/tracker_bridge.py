@@ -98,7 +98,7 @@ NODE_PARAMS = [
     Param("max_sample_age", 0.05, "a line this far [s] behind the newest encoder stamp is stale", lo=1e-3, hi=10.0),
     Param("max_sample_lead", 1.0, "a line this far [s] ahead of the newest encoder stamp is refused (clock "
           "sanity; a smaller lead waits for theta, theta_wait)", lo=1e-3, hi=100.0),
-    Param("silence_timeout", 0.5, "no byte for this long [s] on an open connection -> reconnect (half-open)",
+    Param("silence_timeout", 0.25, "no byte for this long [s] on an open connection -> reconnect (half-open)",
           lo=0.01, hi=60.0),
     Param("drop_window", 0.5, "window of the dropped-line share [s]", lo=0.05, hi=60.0),
     Param("drop_warn_share", 0.05, "share of dropped lines -> WARN", lo=0.0, hi=1.0),
@@ -189,6 +189,7 @@ class TrackerBridgeNode(Node):
         self.last_stamp = None
         self._win = {"t0": time.monotonic(), "lines": 0, "dropped": 0, "why": ""}
         self._share = (0.0, "")        # dropped share of the last window, main reason
+        self._last_drop = (-1e9, "")   # monotonic time and reason of the last dropped line
         self.diag.values["foreign_publishers"] = "none"
         for key in ("implausible_lines", "replayed_lines", "stale_lines", "future_lines", "silence_reconnects",
                     "ignored_joint_states"):
@@ -340,6 +341,7 @@ class TrackerBridgeNode(Node):
         w["dropped"] += dropped
         if dropped:
             w["why"] = why
+            self._last_drop = (time.monotonic(), why)
 
     def _drop(self, key: str, why: str) -> None:
         self.diag.count(key)
@@ -475,8 +477,9 @@ class TrackerBridgeNode(Node):
             self.diag.set("ERROR", f"dropping most tracker lines ({why})")
         elif self.beam_interrupted:
             self.diag.set("WARN", "beam interrupted: no tip data")
-        elif share > self.p["drop_warn_share"]:
-            self.diag.set("WARN", f"dropping tracker lines ({why})")
+        elif share > self.p["drop_warn_share"] or time.monotonic() - self._last_drop[0] < self.p["drop_window"]:
+            # At once on a drop (the share only comes with the window's end).
+            self.diag.set("WARN", f"dropping tracker lines ({why or self._last_drop[1]})")
         elif self.last_ok is None or now - self.last_ok > self.p["stale_timeout"] * 1e9:
             self.diag.set("ERROR", "tracker stale: no valid sample")
         else:

@@ -51,8 +51,8 @@ def test_a_velocity_that_does_not_match_the_positions_is_refused():
     g = ContinuityGate(VMAX, AMAX)
     for k in range(10):
         assert g.check(k * 1e-3, 0.3, 0.0).ok
-    assert not g.check(0.010, 0.3, 0.8).ok            # 0.8 rad/s while the position stands still
-    assert not g.check(0.011, 0.3 + 1e-3, 0.0).ok     # moved 1 mrad in 2 ms with a zero velocity field
+    assert not g.check(0.010, 0.3, 2.0).ok            # 2 rad/s while the position stands still
+    assert not g.check(0.011, 0.3 + 3e-3, 0.0).ok     # moved 0.17 deg in 2 ms with a zero velocity field
 
 
 def test_a_persistent_offset_is_taken_after_relock_time_and_stamps_must_advance():
