@@ -543,13 +543,13 @@ class RogueNode:
         self.t_first_wall = None
         self.t_first_sim = math.nan
 
-    def publish_at(self, pub, make, hz: float, sim_clock=None) -> None:
-        """Publish make() at hz once a subscriber matched; the first publish's wall (and sim,
-        from sim_clock()) time go to t_first_wall / t_first_sim: the reaction clock's start."""
+    def publish_at(self, pub, make, hz: float, sim_clock=None, expected=None) -> None:
+        """Publish make() at hz once matched by ``expected()`` subscribers (the probe's long-lived
+        view of the graph; default: any one); the first publish's wall (and sim, from sim_clock())
+        time go to t_first_wall / t_first_sim: the reaction clock's start, discovery excluded."""
         def run():
-            # Matched by every subscriber the graph knows of (the probe's own matches first).
-            while not self._stop.is_set() and (pub.get_subscription_count() == 0 or pub.get_subscription_count()
-                                               < self.node.count_subscribers(pub.topic_name)):
+            while not self._stop.is_set() and (pub.get_subscription_count() == 0 or (
+                    expected is not None and pub.get_subscription_count() < expected())):
                 time.sleep(0.002)
             self.t_first_wall = time.monotonic()
             self.t_first_sim = sim_clock() if sim_clock is not None else math.nan

@@ -304,7 +304,7 @@ def test_rogue_torque_command_is_ignored(rig):
     c = Case(probe, "rogue_torque_command")
     rogue = fr.RogueNode(rig["domain"], "rogue")  # names are what the graph check sees
     rogue.publish_at(rogue.node.create_publisher(Float64, "/torque_command", 10), lambda: Float64(data=0.0), 200,
-                     probe.now)
+                     probe.now, lambda: probe.node.count_subscribers("/torque_command"))
     try:
         c.react("valve_output names it", lambda d: d.name.endswith("valve_output") and
                 ("rogue" in d.values.get("foreign_publishers", "") or "ignoring another" in d.message), rogue=rogue)
@@ -336,7 +336,8 @@ def test_rogue_joint_states_are_ignored(rig):
         m = JointState(name=["theta"], position=[math.radians(22.0)], velocity=[0.0], effort=[1300.0])
         m.header.stamp = probe.node.get_clock().now().to_msg()  # sim time: close to the encoder's stamps
         return m
-    rogue.publish_at(rogue.node.create_publisher(JointState, "/joint_states", 10), make, 200, probe.now)
+    rogue.publish_at(rogue.node.create_publisher(JointState, "/joint_states", 10), make, 200, probe.now,
+                     lambda: probe.node.count_subscribers("/joint_states"))
     try:
         c.react("controller names it", lambda d: fr.controller_diag(d) and
                 ("joint_states refused" in d.message or "rogue" in d.values.get("second_sources", "")), rogue=rogue)
@@ -429,8 +430,8 @@ def test_replayed_encoder_frames_are_refused(rig):
     assert refused >= 190, cnt
     _assert_targets(r, excursion=15.0)
     # The move (20 -> 30 deg, offset and replays in it) ends where it was going, not 74 deg away (issue 12).
-    probe.wait(lambda: abs(probe.truth_theta() - math.radians(30.0)) < math.radians(0.5), 180,
-               "the arm to reach 30 deg")
+    probe.wait(lambda: abs(probe.truth_theta() - math.radians(30.0)) < math.radians(0.1)
+               and abs(probe.theta_d_end() - math.radians(30.0)) < 1e-9, 180, "the arm to settle at 30 deg")
     r["move_final_theta_deg"] = round(math.degrees(probe.truth_theta()), 3)
     _record("encoder_replay_move", r, counters=cnt, how="CAN MITM late in the 20 -> 30 deg move: after each of 200 "
             "encoder frames, the frame from 30 frames earlier (old counter and stamp, valid CRC)",
@@ -615,8 +616,8 @@ def test_e_stop_sequence(rig):
         return res
     steps = {}
 
-    def matched(pub, node):  # every subscriber the graph knows of has matched (discovery done)
-        probe.wait(lambda: 0 < pub.get_subscription_count() >= node.count_subscribers("/e_stop"), 30,
+    def matched(pub, node):  # every subscriber the probe knows of has matched (discovery done)
+        probe.wait(lambda: 0 < pub.get_subscription_count() >= probe.node.count_subscribers("/e_stop"), 30,
                    "the /e_stop publisher to match")
     matched(src, panel.node)
     t_wall, t_sim = time.monotonic(), probe.now()
@@ -650,9 +651,10 @@ def test_e_stop_sequence(rig):
     probe.wait(lambda: probe.node.count_publishers("/e_stop") == 1, 10, "the rogue gone")
     time.sleep(0.5)  # the nodes' graph checks (0.2 s)
     # The source releases: nothing moves until acknowledged.
+    t_wall, t_sim = time.monotonic(), probe.now()
     src.publish(Bool(data=False))
     c.react("valve waits for the acknowledgement", lambda d: d.name.endswith("valve_output")
-            and "acknowledge" in d.message, since_wall=time.monotonic() - 0.1)
+            and "acknowledge" in d.message, since_wall=t_wall, since_sim=t_sim)
     res = ack("pde_controller")
     steps["controller_ack_right_after_release"] = res.message
     theta_now = math.degrees(probe.truth_theta())
@@ -662,7 +664,7 @@ def test_e_stop_sequence(rig):
     assert res_v.success
     # The valve forwards the controller's safe hold again; the controller re-arms only at rest in range.
     rearmed = None
-    end = time.monotonic() + 15.0
+    end = time.monotonic() + 5.0
     while time.monotonic() < end:
         time.sleep(1.0)
         res = ack("pde_controller")
@@ -670,7 +672,7 @@ def test_e_stop_sequence(rig):
             rearmed = res.message
             break
         steps["controller_ack_refused_last"] = res.message
-    steps["controller_rearmed"] = rearmed or "not within 15 s wall"
+    steps["controller_rearmed"] = rearmed or "not within 5 s wall"
     r = c.measure()
     panel.close()
     _record("e_stop_sequence", r, counters=cnt, steps=steps,

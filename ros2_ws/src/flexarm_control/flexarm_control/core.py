@@ -142,6 +142,7 @@ class ControllerCore:
         self.rest = RestMonitor(lim)
         self.tau_cmd = 0.0  # last torque command actually output
         self._theta_trusted = None
+        self._e_stop_hold = False
         self._was_armed = False
         self._pending_traj = None
         self._last_est = None
@@ -228,6 +229,7 @@ class ControllerCore:
         since the last cycle (the estimator then only predicts).
         """
         cfg = self.config
+        self._e_stop_hold = bool(e_stop)
         self.rest.limits = cfg.limits
         if joint is not None and joint_new:
             self.rest.update(now, joint[0], joint[1])
@@ -367,9 +369,13 @@ class ControllerCore:
         lim = self.config.limits
         tau = 0.0
         if self.config.safe_torque == "hold" and self._theta_trusted is not None:
+            sample = self._hold_sample(now, joint) if now is not None else None
+            if self._e_stop_hold and sample is not None:
+                # E-stop (the operator's act, not a doubt about the sensors): hold where the arm
+                # is, so that a released valve does not drive it back to where the stop began.
+                self._theta_trusted = sample[0]
             th0 = self._theta_trusted
             tau = float(self._model.holding_torque(th0))
-            sample = self._hold_sample(now, joint) if now is not None else None
             if sample is not None:
                 # PD on the trusted angle: the feed-forward balances gravity there, the PD
                 # makes it a stable equilibrium (the error clipped: a wrong sample that got
