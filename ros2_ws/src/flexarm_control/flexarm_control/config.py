@@ -53,6 +53,26 @@ class ControllerNodeConfig:
         "description": "period of /diagnostics", "unit": "s", "read_only": True, "range": (0.05, 60.0)})
     timing_report: str = field(default="", metadata={
         "description": "write loop timing statistics (JSON) to this path at shutdown", "read_only": True})
+    # Single-source inputs (issue 12): the node names allowed to publish each input.
+    sources_joint_states: list = field(default_factory=lambda: ["can_sensors"], metadata={
+        "param": "sources.joint_states", "description": "node names allowed to publish /joint_states",
+        "read_only": True})
+    sources_tip_deflection: list = field(default_factory=lambda: ["tracker_bridge"], metadata={
+        "param": "sources.tip_deflection", "description": "node names allowed to publish /tip_deflection",
+        "read_only": True})
+    sources_desired_trajectory: list = field(default_factory=lambda: ["sac_planner"], metadata={
+        "param": "sources.desired_trajectory", "description": "node names allowed to publish /desired_trajectory",
+        "read_only": True})
+    sources_e_stop: list = field(default_factory=lambda: ["e_stop"], metadata={
+        "param": "sources.e_stop", "description": "node names whose /e_stop false may release the e-stop",
+        "read_only": True})
+    sources_relock_time: float = field(default=0.5, metadata={
+        "param": "sources.relock_time", "description": "a /joint_states stream that jumped is taken again after "
+        "this long of self-consistent samples", "unit": "s", "range": (0.0, 60.0)})
+    sources_tip_max_lag: float = field(default=0.05, metadata={
+        "param": "sources.tip_max_lag", "description": "a /tip_deflection stamp this far behind the newest "
+        "/joint_states stamp is stale, this far ahead is refused (clock sanity)", "unit": "s",
+        "range": (1e-4, 10.0)})
 
 
 def node_name(law: str = "pde") -> str:
