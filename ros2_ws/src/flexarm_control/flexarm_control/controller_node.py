@@ -453,7 +453,8 @@ class ControllerNode(Node):
             self._joint_seq_used = seq
             # Ages on the monotonic clock, times on ROS time: t_recv = now - age.
             j = (joint[0], joint[1], joint[2], ros_now - (t0 - joint[3]), joint[4] if joint[4] > 0 else None)
-        tp = (tip[0], ros_now - (t0 - self._tip_age_ref(tip, joint, t0))) if tip is not None else None
+        # The sample's stamp identifies it: the estimator takes each tracker sample once.
+        tp = (tip[0], ros_now - (t0 - self._tip_age_ref(tip, joint, t0)), tip[2]) if tip is not None else None
         try:
             with self._lock:
                 out = self.core.step(ros_now, j, tp, self._e_stop, joint_new)

@@ -22,6 +22,7 @@ Outputs are always finite.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -203,6 +204,7 @@ class ControllerCore:
         self.trajectory_count = 0
         self.trajectories_ignored = 0
         self._plan = None  # (time base, first knot time) of the last accepted message
+        self._tip_sample = None  # id of the last tracker sample the estimator used
 
     # -- parameters changed at run time (already validated by the caller) --
     def set_gains(self, gains: laws.PDEGains) -> None:
@@ -393,13 +395,24 @@ class ControllerCore:
         return n
 
     def _estimate(self, theta, tau_applied, tip, now, n_steps=1):
+        """Estimator update. ``tip``: (w(L), t_recv[, sample id]); with an id, a sample is
+        a measurement once: a cycle without a new one predicts (a tracker sample used again
+        and again would pull the estimate toward a stale deflection), and is not a beam
+        loss while the last sample is younger than ``tip_timeout``."""
         lim = self.config.limits
         w = None
+        fresh = False
         if tip is not None:
-            w_val, t_tip = tip
-            if now - t_tip <= lim.tip_timeout and math.isfinite(w_val):
+            w_val, t_tip = tip[0], tip[1]
+            fresh = now - t_tip <= lim.tip_timeout and math.isfinite(w_val)
+            sample = tip[2] if len(tip) > 2 else None
+            if fresh and (sample is None or sample != self._tip_sample):
                 w = w_val
-        return self.estimator.update(theta, tau_applied, w, now, n_steps)
+                self._tip_sample = sample
+        est = self.estimator.update(theta, tau_applied, w, now, n_steps)
+        if w is None and fresh and est.predicting:
+            est = dataclasses.replace(est, predicting=False, tip_age=max(now - tip[1], 0.0))
+        return est
 
     def _arm(self, theta, tau_applied, now):
         """(Re)start bumplessly holding the measured angle."""

@@ -220,7 +220,7 @@ class RigLoop:
             tip_in = None
             if len(self._tips) > self.delays.tip_ticks:
                 w, tw = self._tips.popleft()
-                tip_in = (w, tw) if w is not None else None
+                tip_in = (w, tw, tw) if w is not None else None  # the sample time identifies it
             # Keep the newest tip the controller has (as the node does), through beam losses.
             if tip_in is not None:
                 self._tip_latest = tip_in
