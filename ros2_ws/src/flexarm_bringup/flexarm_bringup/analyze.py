@@ -390,13 +390,15 @@ def segmented_rate(t_src, v_src, max_gap=MAX_GAP_S):
 
 
 def desired_on(d: BagData, t: np.ndarray) -> Optional[np.ndarray]:
-    """θ_d on t from the trajectory messages (newer replaces older from its start)."""
+    """θ_d on t from the trajectory messages: a newer one replaces the older from its first
+    point on (as the controller joins a plan: docs/CONTRACTS.md)."""
     if not d.traj_points:
         return None
     out = np.full(t.shape, np.nan)
     for k, (start, tt, pp) in enumerate(d.traj_points):
-        end = d.traj_points[k + 1][0] if k + 1 < len(d.traj_points) else np.inf
-        sel = (t >= start) & (t < end)
+        first = tt[0] if tt.size else start
+        end = d.traj_points[k + 1][1][0] if k + 1 < len(d.traj_points) and d.traj_points[k + 1][1].size else np.inf
+        sel = (t >= (first if k else -np.inf)) & (t < end)
         if not sel.any():
             continue
         if tt.size == 1:
