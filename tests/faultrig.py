@@ -317,14 +317,16 @@ class Graph:
             {"name": "tracker_bridge", "overrides": {"tcp.port": bridge_port}},
             {"name": "valve_output", "overrides": {"can.port": can_port, "mode": actuator}},
             # Killed on purpose by the suite: the launcher must not stop the graph for it.
-            {"name": "pde_controller", "required": False},
+            # The probe sends plans of its own (bad-input suite): a second allowed source.
+            {"name": "pde_controller", "required": False,
+             "overrides": {"sources.desired_trajectory": ["sac_planner", "fault_probe"]}},
             {"name": "sac_planner", "required": False},
         ]
         if actuator == "hydraulic":
             nodes[4]["parameters"] = ["flexarm_control/config/controller.yaml",
                                       "flexarm_control/config/controller_hydraulic.yaml",
                                       "flexarm_bringup/config/lockstep.yaml"]
-            nodes[4]["overrides"] = {"actuation": "hydraulic", "estimator.sigma_bias": 3000.0}
+            nodes[4]["overrides"].update({"actuation": "hydraulic", "estimator.sigma_bias": 3000.0})
         graph = {"description": "fault suite: sim_full_lockstep, free ports, controller/planner not required",
                  "extends": "sim_full_lockstep", "nodes": nodes}
         self.graph_file = self.tmp / "fault_graph.yaml"

@@ -22,6 +22,15 @@ Loop modes (parameter ``loop_mode``, read-only):
 
 Staleness is judged on the monotonic clock, so a dead peer is caught even when
 ROS time (sim time) stops; trajectories use ROS time.
+
+Single source and e-stop (issue 12): each input has one allowed publisher
+(``sources.*``, node names; docs/rig.md). A second one is named on the console
+and on /diagnostics (``second_sources``); its /joint_states samples fail the
+continuity gate (stamps, steps, velocity: flexarm_driver.plausibility) and are
+dropped; while it is on /desired_trajectory no plan is followed. /e_stop is
+TRANSIENT_LOCAL; any true engages it; it is released only after its source
+published false and ``~/acknowledge_e_stop`` (std_srvs/Trigger) found the arm at
+rest inside its range.
 """
 
 from __future__ import annotations
@@ -349,7 +358,7 @@ class ControllerNode(Node):
             self._tip = (w, t, stamp)
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
-        if self._sources.present("/desired_trajectory"):
+        if self._sources.unallowed("/desired_trajectory"):
             # Without a publisher GID the plans cannot be told apart: follow none (the reference
             # comes to rest at the last accepted plan's end).
             self._trajectory_refused("second publisher on /desired_trajectory: " + "; ".join(
@@ -388,7 +397,7 @@ class ControllerNode(Node):
         self._sources = SourceWatch(self, {"/joint_states": v["sources.joint_states"],
                                            "/tip_deflection": v["sources.tip_deflection"],
                                            "/desired_trajectory": v["sources.desired_trajectory"],
-                                           "/e_stop": v["sources.e_stop"]})
+                                           "/e_stop": v["sources.e_stop"]}, INPUT_TYPES)
         vmax, amax = joint_bounds(self.arm_params, self.config.limits.tau_limit)
         self._joint_gate = ContinuityGate(vmax, amax, relock_time=v["sources.relock_time"],
                                           max_gap=self.config.limits.joint_timeout)

@@ -79,7 +79,8 @@ def changed_foreign_publishers(node, expected: Mapping[str, str], previous: list
     return found
 
 
-def publisher_sources(node, topic: str, allowed: "tuple[str, ...] | list[str]") -> tuple[int, list[str]]:
+def publisher_sources(node, topic: str, allowed: "tuple[str, ...] | list[str]",
+                      type_name: str | None = None) -> tuple[int, list[str]]:
     """(publishers of ``topic`` from an allowed node, lines naming every other publisher).
 
     ``allowed``: node names (without namespace) whose publisher on the topic is the
@@ -92,6 +93,8 @@ def publisher_sources(node, topic: str, allowed: "tuple[str, ...] | list[str]") 
         return 0, []
     ok, other = 0, []
     for info in infos:
+        if type_name is not None and info.topic_type != type_name:
+            continue  # never delivered: foreign_publishers names it
         known = info.node_name and not info.node_name.startswith("_NODE_NAME_UNKNOWN_")
         who = f"{info.node_namespace.rstrip('/')}/{info.node_name}" if known else "a node not discovered yet"
         if known and info.node_name in allowed:
@@ -112,9 +115,11 @@ class SourceWatch:
     change as errors, and for /diagnostics).
     """
 
-    def __init__(self, node, sources: Mapping[str, "tuple[str, ...] | list[str]"]):
+    def __init__(self, node, sources: Mapping[str, "tuple[str, ...] | list[str]"],
+                 types: Mapping[str, str] | None = None):
         self.node = node
         self.sources = {t: tuple(a) for t, a in sources.items()}
+        self.types = dict(types or {})
         self._single = {t: False for t in self.sources}
         self.foreign: list[str] = []
         self.changed = False
@@ -123,7 +128,7 @@ class SourceWatch:
         """Re-read the graph; True when the list of foreign publishers changed."""
         found = []
         for topic, allowed in self.sources.items():
-            ok, other = publisher_sources(self.node, topic, allowed)
+            ok, other = publisher_sources(self.node, topic, allowed, self.types.get(topic))
             self._single[topic] = ok == 1 and not other
             found += other
         found = sorted(set(found))
@@ -144,3 +149,8 @@ class SourceWatch:
     def present(self, topic: str) -> bool:
         """True if a publisher other than the one allowed is on ``topic``."""
         return any(line.startswith(topic + ":") for line in self.foreign)
+
+    def unallowed(self, topic: str) -> bool:
+        """True if a publisher from a node not in the allowed list is on ``topic`` (a second
+        publisher from an allowed node, configured on purpose, does not count)."""
+        return any(line.startswith(topic + ":") and "a second publisher from" not in line for line in self.foreign)

@@ -177,7 +177,8 @@ class TrackerBridgeNode(Node):
         self.pub_pos = self.create_publisher(PointStamped, "/tip_position", 100)
         self.pub_def = self.create_publisher(JointState, "/tip_deflection", 100)
         self.create_subscription(JointState, "/joint_states", self._on_joint_states, 500)
-        self.watch = SourceWatch(self, {"/joint_states": self.p["sources.joint_states"]})
+        self.watch = SourceWatch(self, {"/joint_states": self.p["sources.joint_states"]},
+                                 {"/joint_states": "sensor_msgs/msg/JointState"})
         self.js_gate = StreamGate(1000, relock_after=0.2)
         self._js_ignored_t = None
         self.create_timer(0.2, self._refresh_sources)

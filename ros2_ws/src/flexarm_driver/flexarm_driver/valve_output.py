@@ -91,7 +91,8 @@ class ValveOutputNode(Node):
         self.e_stop_released_by_source = False
         self.cmd_topic = "/valve_command" if self.mode == "hydraulic" else "/torque_command"
         self.watch = SourceWatch(self, {self.cmd_topic: self.p["sources.command"],
-                                        "/e_stop": self.p["sources.e_stop"]})
+                                        "/e_stop": self.p["sources.e_stop"]},
+                                 {self.cmd_topic: "std_msgs/msg/Float64", "/e_stop": "std_msgs/msg/Bool"})
         self._watch_t = -1.0
         self._ignored_t = None         # node-clock time [s] of the last ignored command
         self.gate = StreamGate(self.p["sources.sequence_window"], relock_after=self.p["command_timeout"])
