@@ -131,7 +131,7 @@ class Case:
         t1 = p.now()
         truth = _truth(p)
         tip_truth = _truth(p, "/sim/ground_truth/tip_deflection")
-        win = sorted(v for k, v in truth.items() if self.t0_sim - 0.001 <= k <= t1)
+        win = [v for k, v in sorted(truth.items()) if self.t0_sim - 0.001 <= k <= t1]  # in time order
         excursion = max((abs(math.degrees(v - self.theta0)) for v in win), default=math.nan)
         js = [m for _, _, m in p.snapshot("/joint_states", self.n0["/joint_states"])]
         errs = [abs(m.position[0] - truth[round(fr.stamp_s(m.header.stamp), 3)]) for m in js

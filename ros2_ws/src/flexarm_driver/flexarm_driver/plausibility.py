@@ -78,11 +78,11 @@ class ContinuityGate:
         dt = t - t0
         if abs(theta_dot) > self.max_speed:
             return f"velocity {theta_dot:.3f} rad/s beyond {self.max_speed:.3f}"
-        dv = abs(theta_dot - thd0)
-        if dv > self.max_accel * dt + self.speed_margin:
-            return f"velocity step {dv:.4f} rad/s in {dt * 1e3:.1f} ms beyond the arm's {self.max_accel:.0f} rad/s^2"
-        # Trapezoid prediction from both velocity fields: a position step the velocities
-        # do not explain (a jump with a near-zero velocity field) fails here.
+        # No bound on the velocity step alone: an end-stop impact reverses the velocity within a
+        # sample while the position stays continuous, and must not cost the encoder for
+        # relock_time. The trapezoid prediction from both velocity fields catches what matters:
+        # a position step the velocities do not explain, and a velocity field the positions
+        # do not follow.
         pred = th0 + 0.5 * (thd0 + theta_dot) * dt
         tol = 0.5 * self.max_accel * dt * dt + self.theta_margin
         tol = min(tol, self.max_speed * dt + self.theta_margin)
