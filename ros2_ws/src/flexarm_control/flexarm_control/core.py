@@ -370,9 +370,11 @@ class ControllerCore:
         tau = 0.0
         if self.config.safe_torque == "hold" and self._theta_trusted is not None:
             sample = self._hold_sample(now, joint) if now is not None else None
-            if self._e_stop_hold and sample is not None:
+            if self._e_stop_hold and sample is not None and abs(sample[1]) < 4.0 * lim.rest_speed:
                 # E-stop (the operator's act, not a doubt about the sensors): hold where the arm
-                # is, so that a released valve does not drive it back to where the stop began.
+                # came to rest, so that a released valve does not drive it back to where the stop
+                # began. Only a slow sample moves the target: a falling or bouncing arm is not
+                # followed (that would leave the hold without stiffness).
                 self._theta_trusted = sample[0]
             th0 = self._theta_trusted
             tau = float(self._model.holding_torque(th0))
