@@ -67,6 +67,7 @@ DEFAULT_REST_BEFORE_S = 3.0  # sim s at rest before the first move: the analysis
 STALL_TIMEOUT_S = 30.0  # wall s without a live sample: the graph has stalled
 REACH_TOLERANCE_DEG = 0.5  # "arrived": the settle timeout runs from here
 LIVE_DECIMATION = 10  # the live monitor decodes every 10th 1 kHz sample (CPU)
+LIVE_BAND_MARGIN = 0.8  # the live settle watch's deflection band, as a share of the verdict's
 # Recorded beside the interface table, for the analysis' side-by-side ω̇(L) figures.
 EXTRA_RECORDED_TOPICS = ("/control/estimate", "/sim/ground_truth/tip_deflection")
 def _say(text: str) -> None:
@@ -212,7 +213,9 @@ class MoveWatch:
             self.say(f"  t {self._t(t):7.1f} s  reached {math.degrees(self.target):.1f}° "
                      f"± {math.degrees(self.reach_tolerance):g}°; waiting up to {self.c.timeout:g} s "
                      f"for {self.c.hold:g} s inside the settle bands")
-        inside = err <= self.c.band_angle and a <= self.c.band_deflection
+        # The live check sees every 10th sample: a margin on the band, so that the bag's
+        # every-sample verdict agrees with it (noise peaks between the decoded samples).
+        inside = err <= self.c.band_angle and a <= LIVE_BAND_MARGIN * self.c.band_deflection
         if not inside:
             self.in_band_since = None
         elif self.in_band_since is None:

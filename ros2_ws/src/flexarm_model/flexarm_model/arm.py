@@ -296,12 +296,7 @@ class ArmModel:
         self._zf1 = np.zeros(3 * self.N)
 
     def _check(self, x: np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.state_dim,):
-            raise ValueError(f"state must have shape ({self.state_dim},), got {x.shape}")
-        tau = float(tau)
-        if not math.isfinite(tau):
-            raise ValueError(f"torque must be finite, got {tau}")
+        x, tau = self._check1(x, tau)
         return x[None, :], np.array([tau])
 
     def _forces(self, x: np.ndarray, tau: float, out: np.ndarray) -> None:
@@ -310,13 +305,17 @@ class ArmModel:
         out[0] = tau - self._gt * c + float(self._gm @ x[1:self.N]) * s
         out[1:] = -self._gm * c
 
-    def step(self, x: np.ndarray, tau: float) -> np.ndarray:
+    def _check1(self, x: np.ndarray, tau: float) -> tuple[np.ndarray, float]:
         x = np.asarray(x, dtype=float)
         if x.shape != (self.state_dim,):
             raise ValueError(f"state must have shape ({self.state_dim},), got {x.shape}")
         tau = float(tau)
         if not math.isfinite(tau):
             raise ValueError(f"torque must be finite, got {tau}")
+        return x, tau
+
+    def step(self, x: np.ndarray, tau: float) -> np.ndarray:
+        x, tau = self._check1(x, tau)
         n2, zf = self.state_dim, self._zf1
         zf[:n2] = x
         self._forces(x, tau, zf[n2:])
@@ -339,12 +338,7 @@ class ArmModel:
         return -self.matrices.static_tip_gain * np.cos(np.asarray(theta, dtype=float))
 
     def outputs(self, x: np.ndarray, tau: float = 0.0) -> ArmOutputs:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.state_dim,):
-            raise ValueError(f"state must have shape ({self.state_dim},), got {x.shape}")
-        tau = float(tau)
-        if not math.isfinite(tau):
-            raise ValueError(f"torque must be finite, got {tau}")
+        x, tau = self._check1(x, tau)
         N = self.N
         f = np.empty(N)
         self._forces(x, tau, f)
