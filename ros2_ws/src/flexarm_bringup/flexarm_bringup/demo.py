@@ -61,7 +61,7 @@ EXIT_STAGE_FAILED = 1
 EXIT_VERDICT_FAILED = 3
 
 DEFAULT_MAX_DYNAMIC_TIP_MM = 2.0  # issue 11: max dynamic tip deflection ≤ 2 mm
-DEFAULT_SETTLE_HOLD_S = 2.0  # sim s in band before the next move (3 periods of the 1.55 Hz mode)
+DEFAULT_SETTLE_HOLD_S = 4.0  # sim s in band before the next move (6 periods of the 1.55 Hz mode: a ring at the band edge decays with a 10 s time constant)
 DEFAULT_SETTLE_TIMEOUT_S = 10.0  # sim s after reaching the target
 DEFAULT_REST_BEFORE_S = 3.0  # sim s at rest before the first move: the analysis' noise-floor window
 STALL_TIMEOUT_S = 30.0  # wall s without a live sample: the graph has stalled
