@@ -41,9 +41,9 @@ def test_watch_settles_when_the_envelope_enters_the_band():
     t = np.arange(0, 30, 0.01)
     amp = 5e-3
     feed(w, t, np.full(t.size, TARGET), ring(t, amp))
-    # the envelope amp·e^{−ζωt} crosses the 1 mm band at t* (closed form); the last
+    # the envelope amp·e^{−ζωt} crosses the live band (0.8 mm) at t* (closed form); the last
     # excursion above the band lies within half a period before t*
-    t_star = math.log(amp / c.band_deflection) / (ZETA * OMEGA)
+    t_star = math.log(amp / (D.LIVE_BAND_MARGIN * c.band_deflection)) / (ZETA * OMEGA)
     assert w.t_reached == 0.0
     assert w.done and w.t_settled is not None
     assert t_star - 0.5 * 2 * math.pi / OMEGA - 0.02 <= w.t_settled <= t_star + 0.02
