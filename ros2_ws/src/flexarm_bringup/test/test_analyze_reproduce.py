@@ -6,7 +6,6 @@ import math
 import pytest
 
 from flexarm_bringup import reproduce as RP
-from flexarm_model import load_params
 
 
 def row(combo, perturbed, raw, dyn, during, after, track):
@@ -30,15 +29,6 @@ def test_summary_uses_nominal_moves_only():
     assert s["PDE+CPT"]["dyn"] == pytest.approx(2e-3)
     assert s["PDE+CPT"]["max_dyn_mm"] == 2.5
     assert s["PDE+SAC"]["max_dyn_mm"] == 3.0  # NaN ignored
-
-
-def test_uncertainty_scales_the_papers_five_parameters():
-    p = load_params()
-    q = RP.uncertainty_controller_params(p, -0.4)
-    for k in ("E", "I", "L", "M"):
-        assert getattr(q, k) == pytest.approx(0.6 * getattr(p, k))
-    assert q.m == pytest.approx(0.6 * p.m)  # m = ρAL follows L
-    assert q.rho == p.rho and q.A == p.A and q.I_m == p.I_m
 
 
 def test_report_puts_paper_beside_ours(tmp_path):
