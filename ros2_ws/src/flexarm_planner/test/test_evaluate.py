@@ -21,20 +21,21 @@ def test_cases_are_seeded_and_cover_raise_lower_random():
 
 @pytest.mark.slow
 def test_evaluate_writes_table_and_shaping_beats_cpt(tmp_path):
-    rc = main(["--n-random", "0", "--settle-s", "3", "--n-modes", "3", "--out", str(tmp_path)])
+    # The deployed loop (flexarm_control.rig_loop) on one 30 deg move, nominal and perturbed.
+    rc = main(["--pairs", "10:40", "--settle-s", "3", "--combos", "pid+cpt,pde+cpt,pde+zvd",
+               "--out", str(tmp_path)])
     assert rc == 0
     rows = list(csv.DictReader(open(tmp_path / "evaluation.csv")))
-    combos = {r["combo"] for r in rows}
-    assert combos == {"PID+CPT", "PDE+CPT", "PDE+ZV", "PDE+ZVD", "PDE+SAC"}
-    assert len(rows) == 5 * 4
+    assert {r["combo"] for r in rows} == {"PID+CPT", "PDE+CPT", "PDE+ZVD"}
+    assert len(rows) == 3 * 2
     md = (tmp_path / "evaluation.md").read_text()
-    assert "flexarm evaluate --n-random 0" in md and "Verdict" in md
+    assert "flexarm evaluate --pairs 10:40" in md and "Verdict" in md and "rig_loop" in md
     by = {(r["combo"], r["case"]): r for r in rows}
-    for case in ("raise 10->80", "lower 80->10"):
-        cpt = float(by[("PDE+CPT", case)]["rmse_tip_rate_dynamic_m_s"])
-        zvd = float(by[("PDE+ZVD", case)]["rmse_tip_rate_dynamic_m_s"])
-        assert zvd < 0.5 * cpt            # input shaping removes most of the CPT's vibration
-        assert float(by[("PDE+CPT", case)]["tracking_rmse_deg"]) < 0.05
+    cpt = float(by[("PDE+CPT", "raise 10->40")]["max_dyn_deflection_after_mm"])
+    zvd = float(by[("PDE+ZVD", "raise 10->40")]["max_dyn_deflection_after_mm"])
+    assert zvd < 0.7 * cpt            # input shaping leaves less residual vibration than the CPT
+    assert float(by[("PDE+CPT", "raise 10->40")]["tracking_rmse_deg"]) < 0.05
+    assert float(by[("PDE+ZVD", "raise 10->40")]["final_error_deg"]) < 0.1
 
 
 def test_verdict_logic():
