@@ -146,8 +146,11 @@ def _bad_trajectories(theta0: float, now: float):
         ("no points", _traj([], stamp_s=now), "no points"),
         ("non-monotonic times", _traj([(0.0, [th], [], []), (0.2, [th], [], []), (0.1, [th], [], [])], stamp_s=now),
          "strictly increasing"),
+        # A stamp older than the current plan's: a message of an older plan (docs/CONTRACTS.md).
         ("jump (stale stamp, 10 deg away)", _traj([(0.0, [th + math.radians(10.0)], [0.0], [0.0])],
-                                                  stamp_s=max(now - 5.0, 1e-3)), "joining it needs"),
+                                                  stamp_s=max(now - 5.0, 1e-3)), "older plan"),
+        ("jump (10 deg away, now)", _traj([(0.0, [th + math.radians(10.0)], [0.0], [0.0])], stamp_s=now + 1e-3),
+         "joining it needs"),
         ("knots too fast", ramp(th + math.radians(10.0)), "deg/s apart"),
     ]
 

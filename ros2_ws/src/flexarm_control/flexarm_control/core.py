@@ -233,8 +233,14 @@ class ControllerCore:
             t_first = math.nan
         if self._plan is not None and math.isfinite(t_first):
             stamp0, first0 = self._plan
-            if t_start < stamp0 - _PLAN_EPS or (abs(t_start - stamp0) <= _PLAN_EPS and t_first <= first0 + _PLAN_EPS):
+            if t_start < stamp0 - _PLAN_EPS:
+                # A message of an older plan (late, or a stale stamp): said, and ignored.
                 self.trajectories_ignored += 1
+                self.last_trajectory_error = (f"older plan (stamp {t_start:.3f} s, current plan {stamp0:.3f} s): "
+                                              "ignored")
+                return self.last_trajectory_error
+            if abs(t_start - stamp0) <= _PLAN_EPS and t_first <= first0 + _PLAN_EPS:
+                self.trajectories_ignored += 1  # the current plan again (duplicate, reordered)
                 return ""
         try:
             if not self.interp.initialised:

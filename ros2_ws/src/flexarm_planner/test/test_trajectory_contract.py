@@ -65,7 +65,8 @@ def _reference(events, t_end):
         t = k * DT
         while j < len(events) and events[j][0] <= t:
             _, (_, stamp, tt, p, v, a) = events[j]
-            assert ctrl.set_trajectory(stamp, tt, p, v, a, now=t) == ""
+            err = ctrl.set_trajectory(stamp, tt, p, v, a, now=t)
+            assert err == "" or err.startswith("older plan"), err   # a late message of the idle hold
             j += 1
         ref[k] = ctrl.reference(t)
     return ref, ctrl
