@@ -61,9 +61,10 @@ def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planne
     proc.wait_for_line(r"planner '%s' at 10 Hz" % planner, timeout=30)
     node, got, pub_target = _probe(ros_node)
     first = _wait_traj(ros_node, got, 3)
-    assert list(first.joint_names) == ["theta"] and len(first.points) == 11
+    # A hold is a plan of one knot, on the plan's own time base (docs/CONTRACTS.md).
+    assert list(first.joint_names) == ["theta"] and len(first.points) == 1
     assert all(p.positions[0] == pytest.approx(0.5) for p in first.points)
-    assert first.points[-1].time_from_start.nanosec == 100_000_000
+    assert first.points[0].velocities[0] == 0.0
     # wait until the planner has subscribed to /target_angle
     assert ros_node.spin_until(lambda: pub_target.get_subscription_count() > 0, 10)
     for bad in (float("nan"), float("inf"), -0.2, math.radians(95.0)):
