@@ -223,7 +223,9 @@ def main(argv=None) -> int:
         write_markdown(json.loads(args.from_json.read_text()), args.md)
         print(f"wrote {args.md}")
         return 0
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # This process's own rclpy client stays on loopback too (the launcher confines the graph).
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
     from flexarm_model import load_params
     from flexarm_planner import evaluate as ev
 
