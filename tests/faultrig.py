@@ -212,10 +212,33 @@ class Probe:
             return js[-1][2].position[0] if js else math.nan
 
     def theta_d_end(self) -> float:
-        """theta_d at the end of the planner's newest segment [rad]."""
+        """theta_d at the end of the newest plan (by its stamp, the plan's time base) [rad]."""
         with self.lock:
-            tr = self.msgs["/desired_trajectory"]
-            return tr[-1][2].points[-1].positions[0] if tr and tr[-1][2].points else math.nan
+            tr = [m for _, _, m in self.msgs["/desired_trajectory"] if m.points]
+        if not tr:
+            return math.nan
+        return max(tr, key=lambda m: stamp_s(m.header.stamp)).points[-1].positions[0]
+
+    def plan_ends_at(self, theta_T: float, since: int = 0, tol: float = 1e-6) -> float | None:
+        """The time base [s] (header.stamp) of the earliest plan sent from index ``since`` on that
+        ends at theta_T [rad]; None if there is none yet."""
+        with self.lock:
+            tr = self.msgs["/desired_trajectory"][since:]
+            stamps = [stamp_s(m.header.stamp) for _, _, m in tr
+                      if m.points and abs(m.points[-1].positions[0] - theta_T) < tol]
+        return min(stamps) if stamps else None
+
+    def settled_at(self, theta_T: float, tol: float, after: float) -> float | None:
+        """The stamp [s] of the earliest /joint_states sample after ``after`` from which every sample
+        received so far is within tol [rad] of theta_T; None if the latest is outside."""
+        with self.lock:
+            js = sorted((stamp_s(m.header.stamp), m.position[0]) for _, _, m in self.msgs["/joint_states"])
+        t_in = None
+        for t, th in reversed(js):
+            if t <= after or abs(th - theta_T) >= tol:
+                break
+            t_in = t
+        return t_in
 
     def wait(self, predicate, timeout: float, what: str, poll: float = 0.02):
         end = time.monotonic() + timeout

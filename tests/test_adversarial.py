@@ -194,11 +194,11 @@ def _diag_of(node: str):
 
 def _start_move(probe, target_deg: float) -> None:
     target = math.radians(target_deg)
-    theta = probe.theta()
     for _ in range(3):
+        since = probe.count("/desired_trajectory")
         probe.send_target(target)
         try:
-            probe.wait(lambda: abs(probe.theta_d_end() - theta) > math.radians(0.05), 30, "the move to start")
+            probe.wait(lambda: probe.plan_ends_at(target, since), 30, "the move to start")
             return
         except AssertionError:
             continue

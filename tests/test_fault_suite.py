@@ -36,6 +36,7 @@ import pytest
 
 from conftest import ProcessGroup
 import faultrig as fr
+from flexarm_planner.config import PlannerConfig
 
 pytestmark = [pytest.mark.slow]
 
@@ -124,12 +125,15 @@ def _safe_states(probe, since_wall: float) -> list[fr.Diag]:
 def _start_move(probe, target_deg: float) -> dict:
     """Send a target once the planner is idle; returns the move's start (wall, sim, theta)."""
     target = math.radians(target_deg)
+    probe.wait(lambda: math.isfinite(probe.theta()), 60, "a /joint_states sample at the probe")
     start = {"wall": time.monotonic(), "sim": probe.now(), "theta": probe.theta(), "target": target}
     for _attempt in range(3):
+        since = probe.count("/desired_trajectory")
         probe.send_target(target)
         try:
-            probe.wait(lambda: abs(probe.theta_d_end() - start["theta"]) > math.radians(0.05), 30,
-                       "the planner to start the move")
+            # Taken when a plan sent after the target ends at it (judged by content, not by receive order).
+            start["plan_stamp"] = probe.wait(lambda: probe.plan_ends_at(target, since), 30,
+                                             "the planner to start the move")
             return start
         except AssertionError:
             continue  # the planner did not take it (e.g. lost): send again, as a user would
@@ -201,15 +205,17 @@ def test_raise_and_lower_within_spec(rig):
               f"tracking RMSE {rmse:.4f} deg")
         assert rmse < PAPER_RMSE_DEG
         assert not _safe_states(probe, m["wall"]), _safe_states(probe, m["wall"])[0].message
-        # ZVD at 5 deg/s: 15 deg in 4.5 s, the shaper's 0.65 s, the plan lead 0.5 s; the planner
-        # node takes the target late in sim time on a loaded machine (measured up to 11.7 s in all)
-        assert t_end - m["sim"] < 15.0 / 5.0 + 4.0 + 8.0
+        # Judged on stamps (the probe's receive times lag the plant under load): from the plan's
+        # time base to the first sample from which theta stays within 0.2 deg of the target.
+        # ZVD at 5 deg/s: 15 deg in 3 s plus the shaper's 0.65 s; 1.5 s to come inside the band.
+        t_settled = probe.settled_at(m["target"], math.radians(0.2), m["plan_stamp"])
+        take = m["plan_stamp"] - PlannerConfig().plan_lead_s - m["sim"]
+        print(f"  planner took the target {take:.3f} s sim after it was sent; settled "
+              f"{t_settled - m['plan_stamp']:.3f} s sim after the plan's start")
+        assert t_settled - m["plan_stamp"] < 15.0 / 5.0 + 0.65 + 1.5
 
 
 @pytest.mark.timeout(900)
-@pytest.mark.xfail(strict=False, reason="failed in the session-3 CI run after the trajectory contract "
-                   "(moves start plan_lead_s later; the probe's window of /tip_deflection stamps came back "
-                   "empty); not re-verified: see the closing note")
 def test_tracker_beam_interrupt_is_ridden_through_on_the_observer(rig):
     probe = rig["probe"]
     m = _start_move(probe, THETA_B)
@@ -257,9 +263,6 @@ def test_tracker_beam_interrupt_is_ridden_through_on_the_observer(rig):
 
 
 @pytest.mark.timeout(900)
-@pytest.mark.xfail(strict=False, reason="failed in the session-3 CI run after the trajectory contract "
-                   "(moves start plan_lead_s later; the probe's window of /tip_deflection stamps came back "
-                   "empty); not re-verified: see the closing note")
 def test_frozen_load_cell_withholds_the_effort_and_the_move_goes_on(rig):
     probe = rig["probe"]
     m = _start_move(probe, THETA_A)
