@@ -217,7 +217,16 @@ class Probe:
             tr = [m for _, _, m in self.msgs["/desired_trajectory"] if m.points]
         if not tr:
             return math.nan
-        return max(tr, key=lambda m: stamp_s(m.header.stamp)).points[-1].positions[0]
+        # Newest plan by its time base; within one plan (a chained target keeps the plan's
+        # time base) the last received.
+        return max(enumerate(tr), key=lambda im: (stamp_s(im[1].header.stamp), im[0]))[1].points[-1].positions[0]
+
+    def holding_at(self, theta_T: float, tol: float = 1e-9) -> bool:
+        """The planner's newest message is a hold (one knot) at theta_T [rad]: its plan is over."""
+        with self.lock:
+            tr = self.msgs["/desired_trajectory"]
+            m = tr[-1][2] if tr else None
+        return m is not None and len(m.points) == 1 and abs(m.points[0].positions[0] - theta_T) < tol
 
     def plan_ends_at(self, theta_T: float, since: int = 0, tol: float = 1e-6) -> float | None:
         """The time base [s] (header.stamp) of the earliest plan sent from index ``since`` on that

@@ -94,10 +94,15 @@ def _write_results():
 # --------------------------------------------------------------------------- helpers
 
 
+# What the suite judges (a Python probe on every 1 kHz topic falls behind on a loaded machine).
+PROBE_TOPICS = ("/joint_states", "/tip_deflection", "/tip_position", "/desired_trajectory", "/diagnostics", "/torque_command",
+                "/target_angle", "/control/estimate", "/control/reference", "/sim/ground_truth/joint_states")
+
+
 def _start_graph(ros_env, ros_domain_id, tmp, **kw):
     group = ProcessGroup(ros_env)
     graph = fr.Graph(group, tmp, ros_domain_id, **kw)
-    probe = fr.Probe(ros_domain_id)
+    probe = fr.Probe(ros_domain_id, topics=PROBE_TOPICS)
     try:
         probe.wait(lambda: any(fr.controller_diag(d) and d.message.startswith("armed") for d in probe.diags), 180,
                    "the controller to arm on the live sensor stream")
@@ -147,11 +152,12 @@ def _wait_fraction(probe, start: dict, fraction: float) -> None:
 
 
 def _wait_settled(probe, start: dict, tol_deg: float = 0.2) -> float:
-    """Wait until theta is within tol of the target with the plan at its end; returns the sim time."""
+    """Wait until theta is within tol of the target and the planner holds there (its plan is
+    over, so the next target starts a plan of its own); returns the sim time."""
     target = start["target"]
 
     def settled():
-        return abs(probe.theta() - target) < math.radians(tol_deg) and abs(probe.theta_d_end() - target) < 1e-9
+        return abs(probe.theta() - target) < math.radians(tol_deg) and probe.holding_at(target)
     probe.wait(settled, MOVE_TIMEOUT, f"the move to {math.degrees(target):.1f} deg to complete")
     return probe.now()
 

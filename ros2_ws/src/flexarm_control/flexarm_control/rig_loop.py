@@ -35,13 +35,14 @@ from flexarm_driver.wire import (WireConfig, WireFormatError, decode_encoder, de
 from flexarm_model import ArmParams
 from flexarm_model.linkage import moment_arm
 
+from flexarm_driver.tip_matching import tip_deflection as bridge_tip_deflection
+
 from .core import ControllerConfig, ControllerCore
 
 
 def tip_deflection(x: float, y: float, theta: float) -> float:
     """ω(L) of a tip at (x, y) in base_link for hub angle θ (tracker_bridge's formula)."""
-    from flexarm_driver.tracker_bridge import tip_deflection as bridge
-    return bridge(x, y, theta)[0]
+    return bridge_tip_deflection(x, y, theta)[0]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -41,14 +41,12 @@ Plausibility (issue 12), each refusal counted and named on /diagnostics:
 
 from __future__ import annotations
 
-import bisect
 import math
 import os
 import socket
 import termios
 import threading
 import time
-from collections import deque
 
 from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
@@ -57,6 +55,8 @@ from sensor_msgs.msg import JointState
 
 from flexarm_model import load_params
 from flexarm_model.arm import ArmModel
+
+from .tip_matching import STAMP_TOLERANCE, ThetaHistory, TipMatcher, tip_deflection  # noqa: F401 (re-exported)
 
 from .common import Diagnostics, Param, declare_params, run_node, safe_publish
 from .node_support import SourceWatch
@@ -80,7 +80,9 @@ NODE_PARAMS = [
     Param("theta_max_age", 0.0015, "max extrapolation of theta to the tracker sample time [s]", lo=0.0, hi=1.0),
     Param("theta_max_gap", 0.0015, "max spacing of the encoder samples theta is interpolated between [s]",
           lo=1e-4, hi=1.0),
-    Param("theta_wait", 0.100, "how long a tracker sample waits for theta at its time [s]", lo=0.0, hi=1.0),
+    Param("theta_wait", 0.100, "how long a tracker sample waits for theta at its time [s]: on the samples' "
+          "stamps while lines come in (theta merely late is not lost), on wall time once theta stops",
+          lo=0.0, hi=1.0),
     Param("stale_timeout", 0.05, "no valid tracker sample for this long [s] -> stale", lo=1e-3, hi=10.0),
     Param("rate_filter_hz", 0.0, "cut-off of the omega_dot(L) filter [Hz]; 0 = do not publish a rate",
           lo=0.0, hi=500.0),
@@ -107,64 +109,6 @@ NODE_PARAMS = [
           check=lambda v: None if isinstance(v, (list, tuple)) and v and all(isinstance(x, str) and x for x in v)
           else "must be a non-empty list of node names"),
 ]
-
-
-#: stamps this close [s] are the same sample (socketcand frame timestamps have 1 us resolution)
-STAMP_TOLERANCE = 1e-6
-
-
-class ThetaHistory:
-    """Recent (stamp [s], theta, theta_dot) samples for interpolation at a tracker stamp."""
-
-    def __init__(self, size: int = 512):
-        self.t: deque[float] = deque(maxlen=size)
-        self.th: deque[float] = deque(maxlen=size)
-        self.thd: deque[float] = deque(maxlen=size)
-        self.lock = threading.Lock()
-
-    def add(self, t: float, theta: float, theta_dot: float) -> None:
-        with self.lock:
-            if self.t and t <= self.t[-1]:
-                if t == self.t[-1]:
-                    return
-                # time went back (sim restart): forget the old timeline
-                self.t.clear(); self.th.clear(); self.thd.clear()
-            self.t.append(t); self.th.append(theta); self.thd.append(theta_dot)
-
-    def at(self, t: float, max_age: float, max_gap: float = math.inf) -> float | None:
-        """theta at t, or None if the samples cannot answer it well enough.
-
-        Interpolates only between samples at most ``max_gap`` apart (lost encoder
-        samples around t would make a linear interpolation wrong on a vibrating arm);
-        extrapolates at most ``max_age`` beyond the newest sample.
-        """
-        with self.lock:
-            if not self.t:
-                return None
-            i = bisect.bisect_left(self.t, t)
-            # Same sample: CAN frame stamps carry microseconds, tracker lines nanoseconds.
-            for j in (i - 1, i):
-                if 0 <= j < len(self.t) and abs(self.t[j] - t) <= STAMP_TOLERANCE:
-                    return self.th[j]
-            if 0 < i < len(self.t):
-                t0, t1 = self.t[i - 1], self.t[i]
-                if t1 - t0 > max_gap:
-                    return None
-                a = (t - t0) / (t1 - t0)
-                return self.th[i - 1] + a * (self.th[i] - self.th[i - 1])
-            if i == len(self.t) and t - self.t[-1] <= max_age:
-                return self.th[-1] + self.thd[-1] * (t - self.t[-1])
-            return None
-
-    def newest(self) -> float | None:
-        with self.lock:
-            return self.t[-1] if self.t else None
-
-
-def tip_deflection(x: float, y: float, theta: float) -> tuple[float, float]:
-    """(omega(L), along-link distance) of a tip at (x, y) in base_link for hub angle theta."""
-    c, s = math.cos(theta), math.sin(theta)
-    return -x * s + y * c, x * c + y * s
 
 
 class TrackerBridgeNode(Node):
@@ -200,7 +144,7 @@ class TrackerBridgeNode(Node):
         self.beam_interrupted = False
         self.connected = False
         self._prev = None             # (stamp, omega) for the rate filter
-        self._pending: deque = deque(maxlen=1000)  # samples waiting for theta
+        self._tips = TipMatcher(self.theta)  # samples waiting for theta at their stamp
         self._pending_lock = threading.Lock()
         self._rate = 0.0
         self._running = True
@@ -255,7 +199,8 @@ class TrackerBridgeNode(Node):
         if not (math.isfinite(th) and math.isfinite(thd)):
             self.diag.count("bad_joint_states")
             return
-        self.theta.add(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, th, thd)
+        with self._pending_lock:
+            self._tips.add_theta(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9, th, thd, time.monotonic())
         self._resolve_pending()
 
     def _open(self):
@@ -401,25 +346,15 @@ class TrackerBridgeNode(Node):
         # theta at this instant may still be on its way (CAN -> can_sensors -> DDS): queue
         # the sample and publish it, in order, once theta at its time is known.
         with self._pending_lock:
-            self._pending.append((s, stamp, t, time.monotonic()))
+            self._tips.add((s, stamp), t, time.monotonic())
         self._resolve_pending()
 
     def _resolve_pending(self, force: bool = False) -> None:
         """Publish held samples whose theta is now known; expire the ones that waited too long."""
-        # One lock over pop + publish: both threads resolve, the output stays in order.
+        # One lock over resolve + publish: both threads resolve, the output stays in order.
         with self._pending_lock:
-            newest = self.theta.newest()
-            now = time.monotonic()
-            while self._pending:
-                s, stamp, t, since = self._pending[0]
-                if newest is not None and t <= newest + STAMP_TOLERANCE:
-                    theta = self.theta.at(t, 0.0, self.p["theta_max_gap"])  # between encoder samples
-                elif now - since > self.p["theta_wait"] or force:
-                    # Late theta: extrapolate over at most theta_max_age, else give up.
-                    theta = self.theta.at(t, self.p["theta_max_age"], self.p["theta_max_gap"])
-                else:
-                    break
-                self._pending.popleft()
+            for (s, stamp), t, theta in self._tips.resolve(time.monotonic(), self.p["theta_wait"],
+                                                          self.p["theta_max_age"], self.p["theta_max_gap"], force):
                 self._deflection(s, stamp, t, theta)
 
     def _deflection(self, s: TrackerSample, stamp, t: float, theta: float | None) -> None:

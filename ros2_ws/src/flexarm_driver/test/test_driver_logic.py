@@ -12,7 +12,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from flexarm_driver.can_sensors import _Track
-from flexarm_driver.tracker_bridge import ThetaHistory, tip_deflection
+from flexarm_driver.tip_matching import ThetaHistory, TipMatcher, tip_deflection
 
 
 def test_track_counts_losses_and_freezes():
@@ -52,6 +52,41 @@ def test_theta_history_interpolates_and_refuses_gaps():
     assert h.at(20e-3, 0.0) == 2.0
     h.add(1e-3, 7.0, 0.0)                         # time went back (sim restart): fresh history
     assert h.newest() == 1e-3 and h.at(1e-3, 0.0) == 7.0
+
+
+
+def test_tip_matcher_waits_for_late_theta_on_the_stamps_not_the_wall_clock():
+    """Lock-step: θ arrives seconds of wall time after the tracker line of its tick, yet no
+    sample is lost; a sample is given up once the lines are `wait` past it on their stamps, or
+    once θ has stopped coming for `wait` of wall time."""
+    m = TipMatcher(ThetaHistory(size=2000))
+    wait = 0.1
+    # Tick k (1 ms of sim, 100 ms of wall: a loaded lock-step graph): its line arrives at wall
+    # 0.1 s * k, its θ 3.5 ticks later (0.35 s of wall, beyond `wait`; 3.5 ms of stamps).
+    events = sorted([(0.1 * k, 0, k) for k in range(200)] + [(0.1 * k + 0.35, 1, k) for k in range(-10, 150)])
+    out = []
+    for wall, kind, k in events:
+        if kind == 0:
+            m.add(k, k * 1e-3, wall)
+        else:
+            m.add_theta(k * 1e-3, 0.01 * k, 10.0, wall)  # θ̇ = 10 rad/s: exact extrapolation
+        out += m.resolve(wall, wait, 1.5e-3, 1.5e-3)
+    out += m.resolve(21.0, wait, 1.5e-3, 1.5e-3)   # the bridge's 10 ms timer, later
+    # Ticks 0..149 matched exactly, in order; θ stops after tick 149, so the lines after it
+    # are given up `wait` of wall time later: tick 150 extrapolated (1 ms <= max_age), the rest unknown.
+    assert [i for i, _, _ in out] == list(range(200))
+    assert all(th == pytest.approx(0.01 * i) for i, _, th in out[:151])
+    assert all(th is None for _, _, th in out[151:]) and len(m) == 0
+    m2 = TipMatcher(ThetaHistory())
+    for k in range(3):
+        m2.add_theta(k * 1e-3, 0.0, 0.0, wall=0.0)
+    m2.add("late", 10e-3, wall=0.0)          # beyond θ by 8 ms: waits
+    assert m2.resolve(0.05, wait, 1.5e-3, 1.5e-3) == []
+    m2.add("next", 150e-3, wall=0.06)        # the stream moved on 0.14 s: give up (no θ at 10 ms)
+    assert m2.resolve(0.06, wait, 1.5e-3, 1.5e-3) == [("late", 10e-3, None)]
+    m2.add_theta(3e-3, 0.0, 0.0, wall=0.06)
+    assert m2.resolve(0.10, wait, 1.5e-3, 1.5e-3) == []       # θ still coming: "next" waits
+    assert m2.resolve(0.30, wait, 1.5e-3, 1.5e-3) == [("next", 150e-3, None)]  # θ stopped 0.24 s ago
 
 
 def _run_node(module, *ros_args):
