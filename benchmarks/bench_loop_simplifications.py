@@ -4,13 +4,13 @@
     python benchmarks/bench_loop_simplifications.py [--out FILE]
 
 ``flexarm train`` steps many arms at once through
-:class:`flexarm_planner.closed_loop.BatchClosedLoop`, which simplifies the loop
-the graph runs: the paper's gains (K_d = 15000, not the shipped 3000), the
-plant's own root moment (ideal sensing: no estimator, no sensor noise or
+:class:`flexarm_planner.closed_loop.BatchClosedLoop`, which has the deployed
+controller's gains (profile ``lockstep``) but simplifies the loop the graph runs:
+the plant's own root moment (ideal sensing: no estimator, no sensor noise or
 quantisation), θ_d handed over per 1 ms sample (no interpolator, no plan
-contract), no delays. This runs the same moves through it and through
-:mod:`flexarm_control.rig_loop` (the deployed loop, graph ``sim_full_lockstep``'s
-configuration) and writes the difference of each metric to
+contract), no delays. This runs the same moves through it (with the shipped and
+with the paper's gains) and through :mod:`flexarm_control.rig_loop` (the deployed
+loop, graph ``sim_full_lockstep``'s configuration) and writes each metric to
 ``benchmarks/results/loop_simplifications.json``.
 """
 from __future__ import annotations
@@ -32,13 +32,14 @@ KEYS = ("max_dyn_deflection_during_mm", "max_dyn_deflection_after_mm", "rmse_tip
         "settling_time_s", "tracking_rmse_deg", "peak_torque_N_m")
 
 
-def batched_run(planner: str, case, P, settle_s: float) -> dict:
+def batched_run(planner: str, case, P, settle_s: float, profile: str = "lockstep") -> dict:
     """The move through BatchClosedLoop, as the training environment drives it."""
     from flexarm_planner import evaluate as ev
     from flexarm_planner.closed_loop import BatchClosedLoop
     from flexarm_planner.planners import cubic_duration_s, make_planner
 
-    loop = BatchClosedLoop([case.params], P, controller="pde", n_modes=4)
+    loop = BatchClosedLoop([case.params], P, controller="pde", n_modes=4,
+                           profile=["lockstep"] + (["paper"] if profile == "paper" else []))
     loop.reset_all(np.array([case.theta0]))
     pl = make_planner(planner, params=P, n_samples=100)
     pl.reset(case.theta0, case.theta_T)
@@ -77,14 +78,16 @@ def main(argv=None) -> int:
                            False, P, {})
             dep = ev.run_metrics(ev.run_case("pde", planner, case, P, SETTLE_S))
             bat = ev.run_metrics(batched_run(planner, case, P, SETTLE_S))
+            pap = ev.run_metrics(batched_run(planner, case, P, SETTLE_S, "paper"))
             row = {"planner": planner, "move": case.name, "deployed": {k: dep[k] for k in KEYS},
-                   "batched": {k: bat[k] for k in KEYS}}
+                   "batched": {k: bat[k] for k in KEYS}, "batched_paper_gains": {k: pap[k] for k in KEYS}}
             rows.append(row)
             print(f"PDE+{planner.upper():4s} {case.name:6s} " + "  ".join(
-                f"{k.split('_')[0]}:{k.split('_')[1]} {dep[k]:.3g}/{bat[k]:.3g}" for k in KEYS[:4]), flush=True)
+                f"{k}: {dep[k]:.3g} / {bat[k]:.3g} / {pap[k]:.3g}" for k in KEYS), flush=True)
     res = {"command": "python benchmarks/bench_loop_simplifications.py", "settle_s": SETTLE_S,
            "columns": "deployed = flexarm_control.rig_loop (sim_full_lockstep configuration), "
-                      "batched = flexarm_planner.closed_loop.BatchClosedLoop as flexarm train uses it",
+                      "batched = flexarm_planner.closed_loop.BatchClosedLoop as flexarm train uses it (lockstep gains), "
+                      "batched_paper_gains = the same with the paper's printed gains (training config sac_paper.yaml)",
            "rows": rows, "wall_s": round(time.monotonic() - t0, 1)}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=2, default=lambda v: None if isinstance(v, float) and

@@ -26,7 +26,8 @@
     # W_omegadot -0.3/(m/s), R_reach +200, R_failure -200, reach 0.1 deg and 0.1 deg/s, +-10 %
     # randomisation, PDE controller) plus ours (foh hold, W_thetaddot_d, 1 cm/s and 1 mm reach band;
     # docs/planner.md, "Training environment"). List only deviations here; a run records the whole env.
-    env: {}
+    env:
+      controller_profile: paper    # the paper's printed gains (K_d 15000); default: lockstep, the shipped gains
     train:
       n_envs: 8                    # ours: arms stepped together in one vectorised call
       total_steps: 1500000         # paper: 5000 episodes x 300 steps (upper bound)

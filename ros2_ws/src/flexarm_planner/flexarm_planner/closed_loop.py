@@ -8,11 +8,15 @@ evaluated on. Per 1 ms sample k, for every arm at once:
     τ_k   = law(θ_d[k], θ̇_d[k], θ̈_d[k], o_k)           (flexarm_control.laws)
     x_k+1 = plant step with τ_k held (zero-order hold)
 
-The root moment EI ω''(0) fed to the PDE law is the plant's own (force
-summation, :class:`flexarm_model.ArmOutputs`.root_moment) at the sample, i.e.
-the ideal-sensing setting of the paper's simulation; the controller uses the
-*nominal* parameters even when the plant's are perturbed (domain
-randomisation, robustness runs), as on the rig.
+The gains are the controller's (``flexarm_control.config.controller_config``:
+profile ``lockstep``, what the graph and ``flexarm evaluate`` run; ``paper``: the
+paper's printed gains). What batching leaves out of the deployed loop
+(:mod:`flexarm_control.rig_loop`), measured by ``benchmarks/bench_loop_simplifications.py``:
+the root moment EI ω''(0) fed to the PDE law is the plant's own (force summation,
+:class:`flexarm_model.ArmOutputs`.root_moment) at the sample, i.e. ideal sensing,
+no estimator; θ_d is handed over per 1 ms sample (no interpolator, no plan
+contract); no delays. The controller uses the *nominal* parameters even when the
+plant's are perturbed (domain randomisation, robustness runs), as on the rig.
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
-from flexarm_control.laws import PAPER_K_D, PAPER_K_P, PDEGains, PIDLaw, pde_torque
+from flexarm_control.laws import PIDLaw, pde_torque
 from flexarm_model import ArmParams, BatchArmModel
 
 CONTROLLERS = ("pde", "pid")
@@ -31,7 +35,9 @@ class BatchClosedLoop:
 
     def __init__(self, plant_params: Sequence[ArmParams], controller_params: ArmParams,
                  controller: str = "pde", n_modes: int = 3, dt_s: float = 1e-3,
-                 pde_gains: PDEGains | None = None, pid: dict | None = None) -> None:
+                 profile: str | Sequence[str] | None = "lockstep") -> None:
+        from flexarm_control.config import controller_config
+
         if controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
         self.controller = controller
@@ -39,9 +45,11 @@ class BatchClosedLoop:
         self.B = self.batch.size
         self.dt_s = self.batch.dt
         self.controller_params = controller_params
-        # The paper's gains (its idealised loop, as before): PDEGains() is now the shipped K_d = 3000.
-        self.gains = (pde_gains or PDEGains(PAPER_K_P, PAPER_K_D)).validate(controller_params.I_m, dt=dt_s)
-        self.pid = PIDLaw(**(pid or {}), batch=self.B) if controller == "pid" else None
+        # The gains from the controller's own config home (validated as the node validates them).
+        self.config = controller_config(profile, law=controller, params=controller_params)
+        self.gains = self.config.gains.validate(controller_params.I_m, dt=dt_s)
+        self.pid = (PIDLaw(self.config.pid_K_p, self.config.pid_K_i, self.config.pid_K_d, batch=self.B)
+                    if controller == "pid" else None)
         self.X = self.batch.equilibrium(np.full(self.B, np.pi / 4))
         self.tau = self.batch.holding_torque(self.X[:, 0])   # torque held over the last step [N m]
 

@@ -96,6 +96,9 @@ class EnvConfig:
     w_theta_d_ddot_per_deg_s2: float = -2e-3  # ours; 0 = the paper's reward
     randomise_fraction: float = 0.1
     controller: str = "pde"
+    # The controller's gains: its config profile (flexarm_control.config), "lockstep" = what the
+    # graph and `flexarm evaluate` run; "paper" = the paper's printed gains.
+    controller_profile: str = "lockstep"
     params_file: str = ""            # "" = the rig (flexarm_model/config/rig.yaml)
 
     def __post_init__(self) -> None:
@@ -112,6 +115,7 @@ class EnvConfig:
             "action_hold": self.action_hold in ACTION_HOLDS,
             "w_theta_d_ddot_per_deg_s2": self.w_theta_d_ddot_per_deg_s2 <= 0,
             "controller": self.controller in ("pde", "pid"),
+            "controller_profile": self.controller_profile in ("lockstep", "paper"),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -151,7 +155,8 @@ class _ArmTask:
         self.n = n
         self.nominal = nominal_params(cfg)
         self.loop = BatchClosedLoop([self.nominal] * n, self.nominal, controller=cfg.controller,
-                                    n_modes=cfg.n_modes, dt_s=cfg.plant_dt_s)
+                                    n_modes=cfg.n_modes, dt_s=cfg.plant_dt_s,
+                                    profile=["lockstep"] + (["paper"] if cfg.controller_profile == "paper" else []))
         self.rngs = [np.random.default_rng() for _ in range(n)]
         self.theta_T = np.zeros(n)
         self.theta_d = np.zeros(n)
