@@ -24,7 +24,7 @@
     seed: 0
     device_timeout: 0.05      # drive electronics' own watchdog [s]
     lockstep_timeout: 1.0
-    hold_until_first_command: true  # torque drive holds the start pose until a first command
+    hold_until_first_command: true  # torque drive starts locked (static torque at theta0) until a first command
     can.host: 127.0.0.1
     can.port: 29536
     can.channel: can0

@@ -9,6 +9,11 @@ frames from the bus go to :meth:`on_command_frame` (any thread).
 
 Time ``t`` is whatever clock the node runs on (wall time in real time, sim time in
 lock-step); frames carry it as their sample time.
+
+The ideal-torque drive stands for the rig's valve and cylinder, so when it stops
+applying its command (a disabled frame, its own ``device_timeout`` watchdog, and
+before the first command) it does what the closed 4WRPEH does: the trapped oil holds
+the load (:class:`HydraulicLock`), never zero torque.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from flexarm_driver.wire import (
 )
 from flexarm_model import ArmModel, ArmParams
 from flexarm_model.hydraulics import HydraulicActuator, HydraulicParams
-from flexarm_model.linkage import LinkageGeometry, moment_arm
+from flexarm_model.linkage import LinkageGeometry, moment_arm, stroke
 
 ACTUATORS = ("torque", "hydraulic")
 
@@ -106,6 +111,61 @@ class PlantStats:
     lost_frames: int = 0
     corrupted_frames: int = 0
     endstop_ticks: int = 0
+    drive_locks: int = 0   # torque drive: times the hydraulic lock engaged after a command
+
+
+class HydraulicLock:
+    """The torque drive's closed valve: the trapped oil holds the hub where it locked.
+
+    Engaged with the torque the drive applied at that instant (the pressure the oil is
+    trapped at) and the hub angle; while engaged the hub torque is
+
+        tau = tau_lock - k (theta - theta_lock) - c theta_dot.
+
+    k is the trapped oil column seen at the hub (why these values: they are the rig's
+    hydraulics, ``flexarm_model.hydraulics.HydraulicParams`` and the linkage):
+    k = r(theta)^2 beta A_p^2 / (V_dead + A_p s(theta)) at the lock angle: 6.1e5 N m/rad at
+    0 deg, 3.3e5 at 20 deg, 2.2e4 at 90 deg (longer column, shorter arm).  c gives the
+    oil-column mode (the hub, I_m, on k: 23 Hz at 0 deg) a damping ratio of
+    ``damping_ratio`` 0.3, the order hydraulics texts give for a valve-closed column
+    (seal friction, hose walls, leakage across the lands); it is also what keeps the
+    explicit 1 ms evaluation stable (the torque is held over the step: with no damping
+    the sampled spring undamps the 23 Hz mode at 0 deg; flexarm_sim/test checks that
+    every mode of a locked plant tick decays).  Not modelled: the leakage drift of the
+    real valve (the hydraulic actuator mode has it).
+    """
+
+    def __init__(self, model: ArmModel, geometry: LinkageGeometry, hydraulics: HydraulicParams,
+                 damping_ratio: float = 0.3):
+        self.model = model
+        self.geometry = geometry
+        self.hydraulics = hydraulics
+        self.damping_ratio = damping_ratio
+        self.engaged = False
+        self.theta = 0.0
+        self.tau = 0.0
+        self.k = 0.0
+        self.c = 0.0
+
+    def stiffness(self, theta: float) -> float:
+        """Hub stiffness of the trapped oil at theta [N m/rad]."""
+        h, g = self.hydraulics, self.geometry
+        area = g.piston_area
+        s = min(max(float(stroke(theta, g)), 0.0), g.stroke_max)
+        k_rod = h.bulk_modulus * area * area / (h.dead_volume + area * s)
+        return float(moment_arm(theta, g)) ** 2 * k_rod
+
+    def engage(self, theta: float, tau: float) -> None:
+        self.engaged = True
+        self.theta, self.tau = float(theta), float(tau)
+        self.k = self.stiffness(self.theta)
+        self.c = 2.0 * self.damping_ratio * math.sqrt(self.k * self.model.params.I_m)
+
+    def release(self) -> None:
+        self.engaged = False
+
+    def torque(self, theta: float, theta_dot: float) -> float:
+        return self.tau - self.k * (theta - self.theta) - self.c * theta_dot
 
 
 class PlantCore:
@@ -144,9 +204,13 @@ class PlantCore:
         self.torque = 0.0
         self.rod_force = self.hyd.last_force if self.hyd else 0.0
         self._stuck_value = None
-        # Torque drive: hold the start pose (exact static torque) until a first enabled
-        # command arrives, as a brake would; the arm then starts at rest in equilibrium.
-        self.holding = hold_until_first_command and actuator == "torque"
+        # Torque drive: the closed valve's hydraulic lock. At the start it is the same lock
+        # as after a stop, trapped at the exact static torque at theta0: the arm stays at rest
+        # in its equilibrium until the first enabled command.
+        self.lock = HydraulicLock(self.model, geometry, hydraulics)
+        self._drive_tau: float | None = None  # torque the drive applied last step, None if it did not
+        if hold_until_first_command and actuator == "torque":
+            self.lock.engage(theta0, self.tau_hold0)
         # Device counters and the last frames (for frozen faults).
         self._counters = {"enc": 0, "lc": 0}
         self._last = {"enc": None, "lc": None}
@@ -271,34 +335,44 @@ class PlantCore:
         """One step dt from time t with what the drive applies."""
         cmd, on = self._drive_command(t)
         theta, theta_dot = float(self.x[0]), float(self.x[self.model.N])
-        if self.faults.valve_stuck:
-            if self._stuck_value is None:
-                self._stuck_value = cmd if self.actuator == "torque" else None
-            if self.hyd is not None:
-                self.hyd.stuck = True
-            elif self._stuck_value is not None:
-                cmd = self._stuck_value
-        else:
-            self._stuck_value = None
-            if self.hyd is not None:
-                self.hyd.stuck = False
         if self.hyd is not None:
+            self.hyd.stuck = self.faults.valve_stuck
             f = self.hyd.step(cmd if on else 0.0, theta, theta_dot, self.dt)
             tau = float(moment_arm(theta, self.geometry)) * f
             self.rod_force = f
         else:
-            if self.holding and on:
-                self.holding = False  # first enabled command: the drive takes over
-            if self.holding:
-                cmd, on = self.tau_hold0, True
-            tau = cmd if (on or self.faults.valve_stuck) else 0.0
-            tau += self._hub_endstop(theta, theta_dot)
+            tau = self._torque_drive(cmd, on, theta, theta_dot) + self._hub_endstop(theta, theta_dot)
             self.rod_force = tau / float(moment_arm(theta, self.geometry))
         self.torque = tau
         self.x = self.model.step(self.x, tau)
         if not np.all(np.isfinite(self.x)):
             raise FloatingPointError("plant state became non-finite")
         self.stats.ticks += 1
+
+    def _torque_drive(self, cmd: float, on: bool, theta: float, theta_dot: float) -> float:
+        """Hub torque of the ideal-torque drive (end stops aside) over the next step."""
+        if self.faults.valve_stuck and self._stuck_value is not None:
+            # Frozen as it was when it stuck, whatever the command: its torque, or locked.
+            if self._stuck_value != "locked":
+                return self._stuck_value
+            return self.lock.torque(theta, theta_dot) if self.lock.engaged else 0.0
+        if not self.faults.valve_stuck:
+            self._stuck_value = None
+        if on:
+            self.lock.release()
+            self._drive_tau = cmd
+            out = cmd
+        else:
+            if self._drive_tau is not None:
+                # The drive stops applying its command: the valve closes on the oil, trapped at
+                # the torque of this instant, about the angle the hub is at.
+                self.lock.engage(theta, self._drive_tau)
+                self.stats.drive_locks += 1
+                self._drive_tau = None
+            out = self.lock.torque(theta, theta_dot) if self.lock.engaged else 0.0
+        if self.faults.valve_stuck:  # sticks now: keeps what it does at this tick
+            self._stuck_value = cmd if on else "locked"
+        return out
 
     def _hub_endstop(self, theta: float, theta_dot: float) -> float:
         """Mechanical stops just outside [theta_min, theta_max] for the torque drive

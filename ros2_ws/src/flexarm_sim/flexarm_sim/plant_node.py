@@ -61,8 +61,8 @@ NODE_PARAMS = [
           lo=0.0, hi=math.pi / 2, read_only=True),
     Param("arm_params_file", "", "ArmParams YAML (empty = the rig, flexarm_model/config/rig.yaml)", read_only=True),
     Param("seed", 0, "noise / fault RNG seed", lo=0, hi=2**31 - 1, read_only=True),
-    Param("hold_until_first_command", True, "torque drive: hold the start pose (static torque) until the first "
-          "command frame", read_only=True),
+    Param("hold_until_first_command", True, "torque drive: start with its hydraulic lock engaged at theta0 (the "
+          "static torque) until the first enabled command frame (false: no torque before it)", read_only=True),
     Param("lockstep_timeout", 1.0, "lock-step: wall seconds to wait for a command before stepping anyway",
           lo=1e-3, hi=60.0),
     Param("device_timeout", 0.05, "drive electronics' own watchdog: no command frame for this long [s] -> safe",
@@ -340,7 +340,12 @@ class PlantNode(Node):
                  bad_command_frames=str(s.bad_command_frames), device_timeouts=str(s.device_timeouts),
                  lost_frames=str(s.lost_frames), corrupted_frames=str(s.corrupted_frames),
                  bus_clients=str(self.bus.stats.clients), bus_bad_commands=str(self.bus.stats.bad_commands),
-                 tracker_clients=str(self.tracker_tcp.clients), faults=",".join(self.core.faults.active()) or "none")
+                 tracker_clients=str(self.tracker_tcp.clients), faults=",".join(self.core.faults.active()) or "none",
+                 drive_locks=str(s.drive_locks))
+        if self.core.actuator == "torque":
+            lock = self.core.lock
+            v["drive_lock"] = (f"engaged at {math.degrees(lock.theta):.3f} deg, {lock.tau:.1f} N m"
+                               if lock.engaged else "released")
         if self._error is not None:
             self.diag.set("ERROR", f"plant loop died: {self._error!r}")
             raise SystemExit(1)

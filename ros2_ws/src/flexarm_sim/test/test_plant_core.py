@@ -66,13 +66,23 @@ def test_torque_command_and_device_timeout():
         core.advance(k * 1e-3)
         x_ref = model.step(x_ref, round(tau / W.torque_lsb) * W.torque_lsb)
     assert np.allclose(core.x, x_ref, atol=1e-12)
-    # 60 ms later without a frame the drive's own watchdog has switched it off.
+    # 60 ms later without a frame the drive's own watchdog has switched it off: the valve
+    # closes, the oil is trapped at the torque it applied, about the angle of this instant.
+    theta, theta_dot = core.x[0], core.x[model.N]
     core.advance(0.08)
-    assert core.torque == 0.0 and core.stats.device_timeouts == 1
-    # A disabled frame is the safe state at once; bad frames are counted, ignored.
-    core.on_command_frame(W.torque_id, encode_torque(0.0, 2, False, W), 0.1)
+    assert core.stats.device_timeouts == 1 and core.stats.drive_locks == 1 and core.lock.engaged
+    tau_q = round(tau / W.torque_lsb) * W.torque_lsb
+    assert core.torque == pytest.approx(tau_q - core.lock.k * 0.0 - core.lock.c * theta_dot)
+    assert core.lock.theta == theta and core.lock.tau == tau_q
+    # An enabled frame releases the lock (the drive applies its command again); a disabled
+    # frame locks it at once; bad frames are counted, ignored.
+    core.on_command_frame(W.torque_id, encode_torque(tau, 2, True, W), 0.09)
+    core.advance(0.09)
+    assert core.torque == tau_q and not core.lock.engaged
+    core.on_command_frame(W.torque_id, encode_torque(0.0, 3, False, W), 0.1)
+    theta = core.x[0]
     core.advance(0.1)
-    assert core.torque == 0.0
+    assert core.lock.engaged and core.lock.theta == theta and core.stats.drive_locks == 2
     assert not core.on_command_frame(W.torque_id, b"\x00\x01", 0.1)
     assert core.stats.bad_command_frames == 1
     # The valve frame is not this (torque) drive's.
