@@ -542,24 +542,39 @@ def test_controller_killed_mid_move_valve_watchdog_goes_safe(ros_env, ros_domain
         d = _first_diag(probe, r, lambda d: d.name.endswith("valve_output") and "watchdog" in d.message, 60,
                         "valve_output ERROR safe state: watchdog")
         assert d.level == 2 and d.message.startswith("safe state"), d.message
-        # The drive gets disabled frames from then on: the plant's torque drive applies no torque
-        # (ideal-torque simulation: the arm falls onto its hub end stop; the rig's closed valve holds).
+        # The drive gets disabled frames from then on: the plant's torque drive locks as the rig's
+        # closed valve does (trapped oil at the torque of that instant, about the angle it locked).
+        # In lock-step the plant hardly steps between the kill and the watchdog (no command frames).
         n0 = probe.count("/sim/ground_truth/joint_states")
-        probe.wait(lambda: probe.count("/sim/ground_truth/joint_states") > n0 + 500, 60, "the plant to go on")
-        # Judged on stamps (the probe lags the plant): ground-truth effort is the true hub torque; from
-        # the first tick the disabled drive acts on it is exactly 0 (until the hub end stop at -2 deg).
-        truth = sorted((x for _, _, x in probe.snapshot("/sim/ground_truth/joint_states", max(n0 - 2000, 0))),
+        probe.wait(lambda: probe.count("/sim/ground_truth/joint_states") > n0 + 2000, 120, "2 s sim of the plant")
+        truth = sorted((x for _, _, x in probe.snapshot("/sim/ground_truth/joint_states")),
                        key=lambda x: fr.stamp_s(x.header.stamp))
         assert all(all(math.isfinite(v) for v in (*x.position, *x.velocity, *x.effort)) for x in truth)
-        k0 = next(i for i, x in enumerate(truth) if x.effort[0] == 0.0)
-        after = truth[k0:]
-        free = [x for x in after if x.position[0] > math.radians(-2.0)]
-        assert len(after) > 300 and all(x.effort[0] == 0.0 for x in free), "the drive applies torque again"
-        theta_min_deg = min(math.degrees(x.position[0]) for x in after)
+        before = [x for x in truth if fr.stamp_s(x.header.stamp) <= r.t_inject_sim]
+        theta_fault = before[-1].position[0]  # the true arm when the controller died
+        after = [x for x in truth if fr.stamp_s(x.header.stamp) > r.t_inject_sim]
+        assert len(after) > 2000
+        dev = [math.degrees(x.position[0] - theta_fault) for x in after]
+        # Held near where the fault began (issue 12: within 1 deg), never at an end stop (they sit
+        # 2 deg outside [0, 90] deg), the hub torque the trapped oil's (push-only cylinder: > 0).
+        assert max(abs(v) for v in dev) < 1.0, (min(dev), max(dev))
+        assert all(0.0 < math.degrees(x.position[0]) < 90.0 for x in after)
+        assert all(x.effort[0] > 0.0 for x in after), min(x.effort[0] for x in after)
+        # The plant says its drive locked (its 1 s diagnostics).
+        lock = probe.wait_diag(d.wall, lambda x: x.name.endswith("plant") and
+                               x.values.get("drive_lock", "").startswith("engaged"), 30, "the plant's drive lock")
+        assert int(lock.values["drive_locks"]) >= 1, lock.values
         assert graph.alive("valve_output") and not graph.alive("pde_controller")
+        tail = [x.position[0] for x in after[-500:]]
         _record(r, "valve_output watchdog: safe state (drive disabled / spool 0) within command_timeout, "
                    "ERROR 'safe state: watchdog: no command for 500 ms'; ideal-torque sim: the disabled drive "
-                   "gives zero torque", theta_min_after_deg=round(theta_min_deg, 3))
+                   "locks (trapped oil), the arm is held where it was",
+                theta_at_fault_deg=round(math.degrees(theta_fault), 3),
+                excursion_after_deg=round(max(abs(v) for v in dev), 4),
+                theta_range_after_deg=[round(math.degrees(theta_fault) + min(dev), 3),
+                                       round(math.degrees(theta_fault) + max(dev), 3)],
+                last_500_ticks_span_deg=round(math.degrees(max(tail) - min(tail)), 4),
+                plant_drive_lock=lock.values["drive_lock"])
         # The recorder dies too (SIGKILL): the crash-cut bag still holds everything up to the fault.
         time.sleep(1.5)  # > recorder flush_period (0.5 s): what came before the fault is on disk
         graph.kill("recorder")
