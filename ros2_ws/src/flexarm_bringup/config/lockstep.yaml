@@ -13,6 +13,11 @@ plant:
 valve_output:
   ros__parameters:
     command_timeout: 0.5        # wall clock: a scheduling stall is not a dead controller here
+tracker_bridge:
+  ros__parameters:
+    # Its stale and half-open (silence_timeout) judgements on sim time: a plant paused
+    # for a late command sends nothing and is not silent.
+    use_sim_time: true
 recorder:
   ros__parameters:
     use_sim_time: true

@@ -40,11 +40,11 @@ EXPECTED = {
                       PLANNER, RECORDER],
     # lock-step: the same nodes, lockstep.yaml layered over the timing-relevant ones; the
     # controller and planner get their packages' lockstep profiles
-    "sim_full_lockstep": [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1], DRIVERS[2] + (LOCKSTEP,),
+    "sim_full_lockstep": [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1] + (LOCKSTEP,), DRIVERS[2] + (LOCKSTEP,),
                           PDE + ("flexarm_control/config/controller_lockstep.yaml",),
                           PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",), RECORDER + (LOCKSTEP,)],
     # sim_full_lockstep with the PID baseline (the parity benchmark's PID runs)
-    "sim_pid_lockstep": [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1], DRIVERS[2] + (LOCKSTEP,),
+    "sim_pid_lockstep": [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1] + (LOCKSTEP,), DRIVERS[2] + (LOCKSTEP,),
                          PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",), RECORDER + (LOCKSTEP,),
                          PID + ("flexarm_control/config/controller_lockstep.yaml",)],
 }

@@ -14,6 +14,7 @@ from typing import Any, Callable, Sequence
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from flexarm_model.linkage import LinkageGeometry
@@ -188,7 +189,9 @@ class Diagnostics:
         self.counters: dict[str, int] = {}
         self.values: dict[str, str] = {}
         self._lock = threading.Lock()
-        self.timer = node.create_timer(period, self.publish)
+        # The period on the wall clock even for a node on sim time: a lock-step graph runs sim
+        # time many times slower than wall, and /diagnostics would fall silent for seconds.
+        self.timer = node.create_timer(period, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def count(self, key: str, n: int = 1) -> None:
         with self._lock:

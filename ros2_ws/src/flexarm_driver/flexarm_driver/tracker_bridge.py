@@ -29,8 +29,14 @@ Plausibility (issue 12), each refusal counted and named on /diagnostics:
   stamps must increase, and a line older than ``max_sample_age`` behind the
   newest encoder stamp is stale (freshness by stamps, not arrival), one ahead of
   it by more than ``max_sample_lead`` is refused (clock sanity);
-* a connection that delivers no byte for ``silence_timeout`` is half-open: it is
-  closed and reconnected;
+* a connection that delivers no byte for ``silence_timeout`` (a new one: for
+  ``reconnect_period``) is half-open: it is closed and reconnected (at once if it had
+  delivered data). Silence is judged only after a read that found no
+  byte (a thread descheduled with bytes waiting reads them first), and on two clocks,
+  both of which must exceed the timeout: the node's ROS clock (sim time in lock-step,
+  where a plant paused for the controller sends nothing and is not silent; wall time
+  on the rig) and the wall clock (a sim clock racing ahead of a briefly late TCP
+  stream is not silence either);
 * the level reflects the share of lines dropped over the last ``drop_window``
   (WARN beyond ``drop_warn_share``, ERROR beyond ``drop_error_share``).
 * /joint_states (theta) is taken only from ``sources.joint_states``; another
@@ -44,6 +50,7 @@ from __future__ import annotations
 import bisect
 import math
 import os
+import select
 import socket
 import termios
 import threading
@@ -51,6 +58,7 @@ import time
 from collections import deque
 
 from geometry_msgs.msg import PointStamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
@@ -98,8 +106,8 @@ NODE_PARAMS = [
     Param("max_sample_age", 0.05, "a line this far [s] behind the newest encoder stamp is stale", lo=1e-3, hi=10.0),
     Param("max_sample_lead", 1.0, "a line this far [s] ahead of the newest encoder stamp is refused (clock "
           "sanity; a smaller lead waits for theta, theta_wait)", lo=1e-3, hi=100.0),
-    Param("silence_timeout", 0.25, "no byte for this long [s] on an open connection -> reconnect (half-open)",
-          lo=0.01, hi=60.0),
+    Param("silence_timeout", 0.03, "no byte for this long [s] on an open connection, on the node's clock and on "
+          "wall time -> reconnect (half-open); several line periods of the stream (1 kHz: 30)", lo=0.005, hi=60.0),
     Param("drop_window", 0.5, "window of the dropped-line share [s]", lo=0.05, hi=60.0),
     Param("drop_warn_share", 0.05, "share of dropped lines -> WARN", lo=0.0, hi=1.0),
     Param("drop_error_share", 0.5, "share of dropped lines -> ERROR", lo=0.0, hi=1.0),
@@ -161,6 +169,31 @@ class ThetaHistory:
             return self.t[-1] if self.t else None
 
 
+class LinkSilence:
+    """How long a link has been silent, on the node's clock and on the wall clock [s].
+
+    ``quiet`` is True only when both exceed the timeout: in lock-step the node's clock is
+    sim time, which stands still while the plant waits (no lines, no silence), and the
+    wall clock keeps a sim clock that runs ahead of a late stream from calling it silent.
+    """
+
+    def __init__(self, timeout: float):
+        self.timeout = timeout
+        self._ros = self._wall = None
+
+    def heard(self, ros_s: float, wall_s: float) -> None:
+        self._ros, self._wall = ros_s, wall_s
+
+    def silent_for(self, ros_s: float, wall_s: float) -> tuple[float, float]:
+        if self._ros is None:
+            self.heard(ros_s, wall_s)
+        return ros_s - self._ros, wall_s - self._wall
+
+    def quiet(self, ros_s: float, wall_s: float) -> bool:
+        r, w = self.silent_for(ros_s, wall_s)
+        return r > self.timeout and w > self.timeout
+
+
 def tip_deflection(x: float, y: float, theta: float) -> tuple[float, float]:
     """(omega(L), along-link distance) of a tip at (x, y) in base_link for hub angle theta."""
     c, s = math.cos(theta), math.sin(theta)
@@ -181,7 +214,10 @@ class TrackerBridgeNode(Node):
                                  {"/joint_states": "sensor_msgs/msg/JointState"})
         self.js_gate = StreamGate(1000, relock_after=0.2)
         self._js_ignored_t = None
-        self.create_timer(0.2, self._refresh_sources)
+        # Housekeeping on the wall clock: on sim time (lock-step, many times slower than wall)
+        # these would fall silent for seconds.
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(0.2, self._refresh_sources, clock=self._steady)
         model = ArmModel(load_params(), n_modes=1)
         self._static = model.static_tip_deflection
         self.rate_gate = RateGate(self.p["max_deflection_rate"], 1e-4, self.p["plausibility.relock_time"],
@@ -204,16 +240,18 @@ class TrackerBridgeNode(Node):
         self._pending_lock = threading.Lock()
         self._rate = 0.0
         self._running = True
+        self._closing = threading.Event()  # wakes the retry waits at close
         self._fd_lock = threading.Lock()
         self._sock = None
         self._fd = None
         self._thread = threading.Thread(target=self._run, name="tracker-rx", daemon=True)
         self._thread.start()
-        self.create_timer(0.01, self._check)
+        self.create_timer(0.01, self._check, clock=self._steady)
         self.get_logger().info(f"tracker_bridge reading {where}")
 
     def close(self) -> None:
         self._running = False
+        self._closing.set()
         with self._fd_lock:
             if self._sock is not None:
                 try:
@@ -261,25 +299,43 @@ class TrackerBridgeNode(Node):
     def _open(self):
         if self.p["transport"] == "tcp":
             s = socket.create_connection((self.p["tcp.host"], int(self.p["tcp.port"])), timeout=1.0)
-            s.settimeout(0.2)
             s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             return s, None
         fd = os.open(self.p["serial.device"], os.O_RDONLY | os.O_NOCTTY)
         try:
             attrs = termios.tcgetattr(fd)
-            # raw 8N1, blocking reads with a 0.1 s inter-byte timeout (VMIN 0, VTIME 1)
+            # raw 8N1, non-blocking reads (VMIN 0, VTIME 0): waiting is select()'s, to the poll period
             attrs[0] = 0
             attrs[1] = 0
             attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
             attrs[3] = 0
             attrs[4] = attrs[5] = _BAUDS[int(self.p["serial.baud"])]
             attrs[6][termios.VMIN] = 0
-            attrs[6][termios.VTIME] = 1
+            attrs[6][termios.VTIME] = 0
             termios.tcsetattr(fd, termios.TCSANOW, attrs)
         except termios.error:
             os.close(fd)
             raise
         return None, fd
+
+    def _poll_period(self) -> float:
+        """How long one read waits for a byte [s]: short next to the silence timeout."""
+        return min(0.005, self.p["silence_timeout"] / 4.0)
+
+    def _ros_now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _read(self, sock, fd) -> bytes | None:
+        """Bytes that arrived within one poll period; None if none did, b"" if the TCP peer closed."""
+        poll = self._poll_period()
+        if sock is not None:
+            sock.settimeout(poll)
+            try:
+                return sock.recv(4096)
+            except socket.timeout:
+                return None
+        ready, _, _ = select.select([fd], [], [], poll)
+        return (os.read(fd, 4096) or None) if ready else None
 
     def _run(self) -> None:
         while self._running:
@@ -287,30 +343,44 @@ class TrackerBridgeNode(Node):
                 sock, fd = self._open()
             except (OSError, termios.error) as exc:
                 self._link(False, f"tracker stream unavailable: {exc}")
-                time.sleep(self.p["reconnect_period"])
+                self._closing.wait(self.p["reconnect_period"])
                 continue
             with self._fd_lock:
                 self._sock, self._fd = sock, fd
             self._link(True, "connected")
             splitter = TrackerLineSplitter()
             self.last_seq = None  # a new connection is a new sequence
-            last_rx = time.monotonic()
+            silence = LinkSilence(self.p["silence_timeout"])
+            silence.heard(self._ros_now(), time.monotonic())
+            reason, retry_at_once, got_data = "tracker stream closed by peer", False, False
             try:
                 while self._running:
-                    if time.monotonic() - last_rx > self.p["silence_timeout"]:
-                        # Half-open (peer silent, socket open): reconnect rather than wait forever.
-                        self.diag.count("silence_reconnects")
-                        self._link(False, f"tracker silent for {self.p['silence_timeout']:.2f} s: reconnecting")
-                        break
-                    try:
-                        chunk = sock.recv(4096) if sock is not None else os.read(fd, 4096)
-                    except socket.timeout:
+                    chunk = self._read(sock, fd)
+                    if chunk == b"":
+                        break  # TCP peer closed
+                    if chunk is None:
+                        # Judged only after a read found no byte: a thread that was merely
+                        # descheduled reads what waits for it first.
+                        # A new connection has reconnect_period to deliver its first byte (a
+                        # stream starting), after that silence_timeout.
+                        silence.timeout = (self.p["silence_timeout"] if got_data else
+                                           max(self.p["silence_timeout"], self.p["reconnect_period"]))
+                        now_ros, now_wall = self._ros_now(), time.monotonic()
+                        if silence.quiet(now_ros, now_wall):
+                            quiet_ros, quiet_wall = silence.silent_for(now_ros, now_wall)
+                            self.diag.count("silence_reconnects")
+                            reason = (f"tracker silent for {quiet_ros:.3f} s ({quiet_wall:.3f} s wall) on an open "
+                                      f"connection: half-open, reconnecting")
+                            self.diag.values["last_silence"] = reason
+                            self.diag.values["last_silence_ros_s"] = f"{quiet_ros:.6f}"
+                            self.diag.values["last_silence_wall_s"] = f"{quiet_wall:.6f}"
+                            # A link that was delivering: a new connection at once (a stalled
+                            # peer costs one reconnect); one that never did: the retry period.
+                            retry_at_once = got_data
+                            break
                         continue
-                    if not chunk:
-                        if sock is not None:
-                            break  # peer closed
-                        continue   # serial: VTIME timeout
-                    last_rx = time.monotonic()
+                    silence.heard(self._ros_now(), time.monotonic())
+                    got_data = True
                     before = splitter.overflows
                     for line in splitter.feed(chunk):
                         self._line(line)
@@ -318,7 +388,7 @@ class TrackerBridgeNode(Node):
                         self.diag.count("bad_lines", splitter.overflows - before)
                         self._tally(splitter.overflows - before, "bad_lines")
             except OSError as exc:
-                self._link(False, f"tracker stream lost: {exc}")
+                reason = f"tracker stream lost: {exc}"
             finally:
                 with self._fd_lock:
                     self._sock = self._fd = None
@@ -326,8 +396,9 @@ class TrackerBridgeNode(Node):
                     sock.close()
                 if fd is not None:
                     os.close(fd)
-            self._link(False, "tracker stream closed by peer")
-            time.sleep(self.p["reconnect_period"])
+            self._link(False, reason)
+            if not retry_at_once:
+                self._closing.wait(self.p["reconnect_period"])
 
     def _link(self, up: bool, reason: str) -> None:
         self.connected = up
@@ -350,6 +421,7 @@ class TrackerBridgeNode(Node):
         self._tally(1, key)
 
     def _line(self, line: bytes) -> None:
+        self.diag.count("lines_received")
         try:
             s = decode_tracker_line(line)
         except WireFormatError as exc:

@@ -1,0 +1,200 @@
+"""tracker_bridge: a half-open link (peer silent, socket open) is reconnected, judged on two clocks.
+
+Silence counts only after a read that found no byte, and only when the node's ROS clock
+(sim time in lock-step) and the wall clock both passed ``silence_timeout``. The node runs
+in this process against a loopback TCP tracker of the test's; no wall-clock speed is
+asserted, only what the node judged and did.
+"""
+
+import math
+import os
+import random
+import socket
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from flexarm_driver.tracker_bridge import LinkSilence
+from flexarm_driver.wire import encode_tracker_line
+
+ROOT = Path(__file__).resolve().parents[4]
+
+
+def test_link_silence_needs_both_clocks():
+    s = LinkSilence(0.03)
+    s.heard(10.0, 100.0)
+    assert not s.quiet(10.0, 101.0)      # sim paused (plant waiting), wall went on: not silent
+    assert not s.quiet(10.5, 100.01)     # sim ahead of a briefly late stream: not silent
+    assert s.quiet(10.031, 100.031)
+    assert s.silent_for(10.031, 100.031) == pytest.approx((0.031, 0.031))
+    s.heard(10.031, 100.031)
+    assert not s.quiet(10.05, 100.05)
+    # Sim time going back (a plant restart) is not silence either.
+    assert not s.quiet(0.0, 101.0)
+
+
+class _Tracker:
+    """A loopback tracker that sends lines only when told to (``send(n)``: n lines in one write
+    to the newest connection) and otherwise keeps the socket open and silent (half-open). What
+    the node judges then does not depend on how this process is scheduled."""
+
+    def __init__(self):
+        self.srv = socket.socket()
+        self.srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(4)
+        self.port = self.srv.getsockname()[1]
+        self.connections = 0
+        self.seq = 0
+        self._socks = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self):
+        while True:
+            try:
+                c, _ = self.srv.accept()
+            except OSError:
+                return
+            self._socks.append(c)
+            self.connections += 1
+
+    def send(self, n: int) -> None:
+        lines = []
+        for _ in range(n):
+            self.seq += 1
+            lines.append(encode_tracker_line(self.seq, 1.0 + 1e-3 * self.seq, (4.5, -0.1, 0.0)))
+        self._socks[-1].sendall(b"".join(lines))
+
+    def close(self):
+        for s in [self.srv, *self._socks]:
+            try:
+                s.close()
+            except OSError:
+                pass
+
+
+@pytest.fixture
+def bridge():
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(ROOT / "config" / "fastdds_localhost.xml"))
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from flexarm_driver.tracker_bridge import TrackerBridgeNode
+
+    domain = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    made = []
+    tracker = _Tracker()
+    ex = SingleThreadedExecutor(context=ctx)
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set() and ctx.ok():
+            ex.spin_once(timeout_sec=0.02)
+    spinner = threading.Thread(target=spin, daemon=True)
+
+    def make(sim_time: bool):
+        # reconnect_period 30 s: a new connection's grace for its first byte, so only a link that
+        # delivered and went silent is judged here.
+        node = TrackerBridgeNode(context=ctx, parameter_overrides=[
+            Parameter("tcp.port", value=tracker.port), Parameter("use_sim_time", value=sim_time),
+            Parameter("reconnect_period", value=30.0)])
+        made.append(node)
+        ex.add_node(node)
+        helper = rclpy.create_node("silence_test", context=ctx)
+        made.append(helper)
+        ex.add_node(helper)
+        spinner.start()
+        assert _wait(lambda: tracker.connections == 1 and node.connected)
+        return node, helper
+
+    try:
+        yield make, tracker
+    finally:
+        stop.set()
+        if spinner.is_alive():
+            spinner.join(2.0)
+        for n in made:
+            if hasattr(n, "close"):
+                n.close()
+            n.destroy_node()
+        tracker.close()
+        ctx.try_shutdown()
+
+
+def _wait(pred, timeout=20.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def _lines(node) -> int:
+    return node.diag.counters.get("lines_received", 0)
+
+
+def _silence(node) -> tuple[float, float]:
+    return tuple(float(node.diag.values[f"last_silence_{k}_s"]) for k in ("ros", "wall"))
+
+
+@pytest.mark.slow
+def test_half_open_link_is_reconnected_on_wall_time(bridge):
+    make, tracker = bridge
+    node, _ = make(sim_time=False)  # the rig: the node's clock is wall time
+    tracker.send(100)
+    assert _wait(lambda: tracker.connections >= 2), "never reconnected"
+    assert node.diag.counters["silence_reconnects"] == 1 and _lines(node) == 100
+    timeout = node.p["silence_timeout"]
+    assert all(v > timeout for v in _silence(node)), _silence(node)
+    assert "half-open" in node.diag.values["last_silence"]
+
+
+@pytest.mark.slow
+def test_a_descheduled_reader_with_bytes_waiting_does_not_reconnect(bridge):
+    make, tracker = bridge
+    node, _ = make(sim_time=False)
+    timeout = node.p["silence_timeout"]
+    # Stop the reader thread inside its first line (its publish queue's lock) for ten silence
+    # timeouts while 1000 more lines wait in the socket: it must read them all before it may
+    # judge silence (the old check, before the read, reconnected here and dropped them).
+    with node._pending_lock:
+        tracker.send(1)
+        assert _wait(lambda: _lines(node) == 1)
+        tracker.send(1000)
+        time.sleep(10 * timeout)
+    # Then the tracker is silent for real: one reconnect, after every line was read.
+    assert _wait(lambda: tracker.connections >= 2), "never reconnected"
+    assert node.diag.counters["silence_reconnects"] == 1 and _lines(node) == 1001
+
+
+@pytest.mark.slow
+def test_on_sim_time_a_paused_plant_is_not_silence(bridge):
+    from rosgraph_msgs.msg import Clock
+
+    make, tracker = bridge
+    node, helper = make(sim_time=True)
+    pub = helper.create_publisher(Clock, "/clock", 10)
+
+    def clock(t):
+        msg = Clock()
+        msg.clock.sec, msg.clock.nanosec = int(t), int(round((t - int(t)) * 1e9))
+        pub.publish(msg)
+    clock(5.0)
+    assert _wait(lambda: node.get_clock().now().nanoseconds == 5_000_000_000)
+    tracker.send(100)
+    assert _wait(lambda: _lines(node) == 100)
+    # The plant pauses (sim time stands still) and sends nothing for 20 silence timeouts of wall.
+    time.sleep(20 * node.p["silence_timeout"])
+    assert tracker.connections == 1 and node.diag.counters["silence_reconnects"] == 0
+    # Sim time goes on 40 ms (> silence_timeout) with nothing on the link: half-open.
+    clock(5.04)
+    assert _wait(lambda: tracker.connections >= 2), "never reconnected"
+    ros_s, wall_s = _silence(node)
+    assert ros_s == pytest.approx(0.04, abs=1e-6) and wall_s >= 20 * node.p["silence_timeout"]
