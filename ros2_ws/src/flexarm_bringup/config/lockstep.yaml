@@ -9,7 +9,9 @@ plant:
   ros__parameters:
     timing: lockstep
     lockstep_timeout: 1.0
-    device_timeout: 1.0
+    # The drive's own watchdog, here on wall time too: a tick stepped after lockstep_timeout
+    # without a command finds the drive safe (locked), as the rig's valve is after 50 ms.
+    device_timeout: 0.5
 valve_output:
   ros__parameters:
     command_timeout: 0.5        # wall clock: a scheduling stall is not a dead controller here

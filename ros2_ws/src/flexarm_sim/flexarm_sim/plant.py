@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,7 +174,8 @@ class PlantCore:
                  theta0: float = 0.0, geometry: LinkageGeometry = LinkageGeometry(),
                  hydraulics: HydraulicParams = HydraulicParams(), wire: WireConfig = WireConfig(),
                  noise: SensorNoise = SensorNoise(), device_timeout: float = 0.05, seed: int = 0,
-                 gravity: str = "physical", hold_until_first_command: bool = True):
+                 gravity: str = "physical", hold_until_first_command: bool = True,
+                 wall_watchdog: bool = False):
         if actuator not in ACTUATORS:
             raise ValueError(f"actuator must be one of {ACTUATORS}, got {actuator!r}")
         if not (arm.theta_min <= theta0 <= arm.theta_max):
@@ -187,6 +189,9 @@ class PlantCore:
         self.noise = noise
         self.faults = Faults()
         self.device_timeout = device_timeout
+        # Lock-step: sim time stands still while no command comes (the plant waits for one), so
+        # the drive's watchdog also counts wall-clock silence, as every other lock-step watchdog.
+        self.wall_watchdog = wall_watchdog
         self.rng = np.random.default_rng(seed)
         self.stats = PlantStats()
         self._lock = threading.Lock()
@@ -200,6 +205,7 @@ class PlantCore:
         self.command = 0.0
         self.enabled = False
         self.command_t: float | None = None
+        self.command_wall = 0.0  # time.monotonic() of the last valid command frame
         self.new_command = threading.Event()
         self.torque = 0.0
         self.rod_force = self.hyd.last_force if self.hyd else 0.0
@@ -244,6 +250,7 @@ class PlantCore:
             self.enabled = c.enable
             self.command = value if c.enable else 0.0
             self.command_t = t
+            self.command_wall = time.monotonic()
         self.new_command.set()
         return True
 
@@ -252,7 +259,9 @@ class PlantCore:
         with self._lock:
             if self.command_t is None or not self.enabled:
                 return 0.0, False
-            if t - self.command_t > self.device_timeout:
+            silent = t - self.command_t > self.device_timeout or (
+                self.wall_watchdog and time.monotonic() - self.command_wall > self.device_timeout)
+            if silent:
                 if self.enabled:
                     self.stats.device_timeouts += 1
                     self.enabled = False

@@ -65,8 +65,8 @@ NODE_PARAMS = [
           "static torque) until the first enabled command frame (false: no torque before it)", read_only=True),
     Param("lockstep_timeout", 1.0, "lock-step: wall seconds to wait for a command before stepping anyway",
           lo=1e-3, hi=60.0),
-    Param("device_timeout", 0.05, "drive electronics' own watchdog: no command frame for this long [s] -> safe",
-          lo=1e-3, hi=10.0),
+    Param("device_timeout", 0.05, "drive electronics' own watchdog: no command frame for this long [s] -> safe "
+          "(lock-step: of sim time or of wall time, sim time standing still without commands)", lo=1e-3, hi=10.0),
     Param("can.host", "127.0.0.1", "socketcand server bind address (loopback only)", read_only=True,
           check=lambda v: None if v.startswith("127.") else "can.host must be a loopback address"),
     Param("can.port", 29536, "socketcand server TCP port", lo=0, hi=65535, read_only=True),
@@ -122,7 +122,7 @@ class PlantNode(Node):
             noise=SensorNoise(encoder=p["noise.encoder"], encoder_velocity=p["noise.encoder_velocity"],
                               force=p["noise.force"], tracker=p["noise.tracker"]),
             device_timeout=p["device_timeout"], seed=p["seed"],
-            hold_until_first_command=p["hold_until_first_command"])
+            hold_until_first_command=p["hold_until_first_command"], wall_watchdog=p["timing"] == "lockstep")
         self._apply_faults(p)
         if p["actuator"] == "hydraulic":
             # Refuse a rig that cannot hold itself or reach its range.

@@ -185,3 +185,22 @@ def test_valve_stuck_keeps_what_the_drive_did():
     core.on_command_frame(W.torque_id, encode_torque(tau + 500.0, 4, True, W), 0.023)
     core.advance(0.023)
     assert not core.lock.engaged and core.torque == round((tau + 500.0) / W.torque_lsb) * W.torque_lsb
+
+
+def test_lockstep_drive_watchdog_counts_wall_silence(monkeypatch):
+    # Lock-step: the plant steps a tick without a command only after lockstep_timeout of wall
+    # time, and sim time barely moves; the drive's watchdog then judges the wall silence.
+    import flexarm_sim.plant as plant_mod
+    wall = [100.0]
+    monkeypatch.setattr(plant_mod.time, "monotonic", lambda: wall[0])
+    p = load_params()
+    for wall_watchdog, locks in ((True, 1), (False, 0)):
+        core = PlantCore(p, theta0=0.4, noise=QUIET, device_timeout=0.5, wall_watchdog=wall_watchdog)
+        core.on_command_frame(W.torque_id, encode_torque(core.tau_hold0, 1, True, W), 0.0)
+        core.advance(0.0)
+        wall[0] += 0.4           # a slow command: no trip
+        core.advance(0.001)
+        assert not core.lock.engaged
+        wall[0] += 0.7           # 1.1 s of wall since the last command, 2 ms of sim
+        core.advance(0.002)
+        assert core.stats.device_timeouts == locks and core.lock.engaged == bool(locks)
