@@ -9,10 +9,17 @@ plant:
   ros__parameters:
     timing: lockstep
     lockstep_timeout: 1.0
-    device_timeout: 1.0
+    # The drive's own watchdog, here on wall time too: a tick stepped after lockstep_timeout
+    # without a command finds the drive safe (locked), as the rig's valve is after 50 ms.
+    device_timeout: 0.5
 valve_output:
   ros__parameters:
     command_timeout: 0.5        # wall clock: a scheduling stall is not a dead controller here
+tracker_bridge:
+  ros__parameters:
+    # Its stale and half-open (silence_timeout) judgements on sim time: a plant paused
+    # for a late command sends nothing and is not silent.
+    use_sim_time: true
 recorder:
   ros__parameters:
     use_sim_time: true
