@@ -217,6 +217,10 @@ class PlantCore:
         self._drive_tau: float | None = None  # torque the drive applied last step, None if it did not
         if hold_until_first_command and actuator == "torque":
             self.lock.engage(theta0, self.tau_hold0)
+            # The lock holds the static torque from the first tick on: the load cell reads it
+            # (a controller arming on the first sample starts from the torque that acts).
+            self.torque = self.tau_hold0
+            self.rod_force = self.tau_hold0 / float(moment_arm(theta0, geometry))
         # Device counters and the last frames (for frozen faults).
         self._counters = {"enc": 0, "lc": 0}
         self._last = {"enc": None, "lc": None}

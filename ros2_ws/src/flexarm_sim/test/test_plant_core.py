@@ -44,8 +44,9 @@ def test_sensor_frames_carry_the_truth():
     enc = decode_encoder(W.encoder_id, fr[W.encoder_id], W)
     assert abs(enc.theta - tr.theta) <= 0.5 * W.rad_per_count
     lc = decode_load_cell(W.load_cell_id, fr[W.load_cell_id], W)
-    # load cell * moment arm = hub torque (hold torque at rest)
+    # load cell * moment arm = hub torque: the start lock's static torque, from the first sample on
     assert float(moment_arm(tr.theta)) * lc.force == pytest.approx(tr.torque, abs=0.1)
+    assert tr.torque == pytest.approx(ArmModel(load_params()).holding_torque(0.4), rel=1e-9)
     s = decode_tracker_line(line)
     assert s.beam_ok and s.stamp == pytest.approx(1.5)
     assert (s.x, s.y) == pytest.approx((tr.tip_x, tr.tip_y), abs=1e-9)
