@@ -51,14 +51,6 @@ def tolerance_ok(graph: dict, inproc: dict) -> dict:
             or abs(a2 - b2) <= tol(a2, b2), "settling_ok": settle_ok}
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _read_bag(bag: Path):
     """(t, θ, ω(L), θ_d-free) of the ground truth and θ_T, on sim time."""
     from rosbags.highlevel import AnyReader
@@ -122,9 +114,8 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
            "--set", f"plant.theta0={math.radians(theta0)!r}", "--set", f"sac_planner.planner={planner}",
            "--set", f"recorder.output={bag}", "--set", f"recorder.topics={topics}"]
     # Ports of this run's own: other graphs (tests, a demo) may run on the machine.
-    can_port, trk_port = _free_port(), _free_port()
-    for spec in (f"plant.can.port={can_port}", f"plant.tracker.port={trk_port}", f"can_sensors.can.port={can_port}",
-                 f"valve_output.can.port={can_port}", f"tracker_bridge.tcp.port={trk_port}"):
+    from flexarm_bringup.ports import wire_port_sets
+    for spec in wire_port_sets():
         cmd += ["--set", spec]
     launch = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     ctx = rclpy.Context()

@@ -495,6 +495,12 @@ def stage_graph(out_dir: Path, targets_deg: Sequence[float], move_timeout: float
            "--duration", f"{duration:g}", "--log-dir", str(out_dir / "logs"),
            "--set", f"recorder.output={bag}", "--set", f"sac_planner.planner={planner}",
            "--set", "recorder.topics=[" + ", ".join(topics) + "]"]
+    if graph.startswith("sim_"):
+        from flexarm_bringup.graph import load_graph
+        from flexarm_bringup.ports import wire_port_sets
+        # Free loopback ports: other graphs (tests, another demo) may run on this machine.
+        for spec in wire_port_sets(nodes=load_graph(graph).node_names()):
+            cmd += ["--set", spec]
     _say("starting: " + " ".join(cmd))
     launch = subprocess.Popen(cmd, start_new_session=True)
     stop = threading.Event()
