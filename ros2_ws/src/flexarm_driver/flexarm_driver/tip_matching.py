@@ -73,6 +73,10 @@ class ThetaHistory:
         with self.lock:
             return self.t[-1] if self.t else None
 
+    def oldest(self) -> float | None:
+        with self.lock:
+            return self.t[0] if self.t else None
+
 
 class TipMatcher:
     """Tracker samples waiting for θ at their stamp (not thread-safe: the caller locks,
@@ -94,21 +98,25 @@ class TipMatcher:
         self._pending.append((item, t, wall))
 
     def resolve(self, wall: float, wait: float, max_age: float, max_gap: float,
-                force: bool = False) -> list[tuple[object, float, float | None]]:
-        """(item, t, theta) of the samples that are done waiting, in order; theta None
-        where θ at t cannot be known (a gap in the encoder stream, or θ given up on)."""
+                force: bool = False) -> list[tuple[object, float, float | None, str]]:
+        """(item, t, theta, why) of the samples that are done waiting, in order; theta None
+        where θ at t cannot be known, ``why`` then says so: "gap" (encoder samples around t
+        missing), "evicted" (t older than the history kept), "late" (θ given up on)."""
         out = []
         newest = self.history.newest()
+        oldest = self.history.oldest()
         theta_stopped = wall - self._theta_rx > wait
         t_last = self._pending[-1][1] if self._pending else -math.inf
         while self._pending:
             item, t, since = self._pending[0]
             if newest is not None and t <= newest + STAMP_TOLERANCE:
                 theta = self.history.at(t, 0.0, max_gap)  # between encoder samples
+                why = "" if theta is not None else ("evicted" if t < oldest - STAMP_TOLERANCE else "gap")
             elif force or t_last - t > wait or (theta_stopped and wall - since > wait):
                 theta = self.history.at(t, max_age, max_gap)  # late θ: extrapolate a little, else none
+                why = "" if theta is not None else "late"
             else:
                 break
             self._pending.popleft()
-            out.append((item, t, theta))
+            out.append((item, t, theta, why))
         return out

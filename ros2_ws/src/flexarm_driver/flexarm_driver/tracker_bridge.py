@@ -175,7 +175,7 @@ class TrackerBridgeNode(Node):
         for key in ("implausible_lines", "replayed_lines", "stale_lines", "future_lines", "silence_reconnects",
                     "ignored_joint_states"):
             self.diag.count(key, 0)
-        self.theta = ThetaHistory()
+        self.theta = ThetaHistory(size=2048)  # 2 s at 1 kHz: beyond any lag a line waits out (theta_wait)
         self.last_ok = None           # node-clock ns of the last valid sample
         self.beam_interrupted = False
         self.connected = False
@@ -425,8 +425,11 @@ class TrackerBridgeNode(Node):
         """Publish held samples whose theta is now known; expire the ones that waited too long."""
         # One lock over resolve + publish: both threads resolve, the output stays in order.
         with self._pending_lock:
-            for (s, stamp), t, theta in self._tips.resolve(time.monotonic(), self.p["theta_wait"],
-                                                          self.p["theta_max_age"], self.p["theta_max_gap"], force):
+            for (s, stamp), t, theta, why in self._tips.resolve(time.monotonic(), self.p["theta_wait"],
+                                                               self.p["theta_max_age"], self.p["theta_max_gap"],
+                                                               force):
+                if theta is None:
+                    self.diag.count(f"no_theta_{why}")
                 self._deflection(s, stamp, t, theta)
 
     def _deflection(self, s: TrackerSample, stamp, t: float, theta: float | None) -> None:

@@ -74,19 +74,27 @@ def test_tip_matcher_waits_for_late_theta_on_the_stamps_not_the_wall_clock():
     out += m.resolve(21.0, wait, 1.5e-3, 1.5e-3)   # the bridge's 10 ms timer, later
     # Ticks 0..149 matched exactly, in order; θ stops after tick 149, so the lines after it
     # are given up `wait` of wall time later: tick 150 extrapolated (1 ms <= max_age), the rest unknown.
-    assert [i for i, _, _ in out] == list(range(200))
-    assert all(th == pytest.approx(0.01 * i) for i, _, th in out[:151])
-    assert all(th is None for _, _, th in out[151:]) and len(m) == 0
+    assert [i for i, _, _, _ in out] == list(range(200))
+    assert all(th == pytest.approx(0.01 * i) and why == "" for i, _, th, why in out[:151])
+    assert all(th is None and why == "late" for _, _, th, why in out[151:]) and len(m) == 0
     m2 = TipMatcher(ThetaHistory())
     for k in range(3):
         m2.add_theta(k * 1e-3, 0.0, 0.0, wall=0.0)
     m2.add("late", 10e-3, wall=0.0)          # beyond θ by 8 ms: waits
     assert m2.resolve(0.05, wait, 1.5e-3, 1.5e-3) == []
     m2.add("next", 150e-3, wall=0.06)        # the stream moved on 0.14 s: give up (no θ at 10 ms)
-    assert m2.resolve(0.06, wait, 1.5e-3, 1.5e-3) == [("late", 10e-3, None)]
+    assert m2.resolve(0.06, wait, 1.5e-3, 1.5e-3) == [("late", 10e-3, None, "late")]
     m2.add_theta(3e-3, 0.0, 0.0, wall=0.06)
     assert m2.resolve(0.10, wait, 1.5e-3, 1.5e-3) == []       # θ still coming: "next" waits
-    assert m2.resolve(0.30, wait, 1.5e-3, 1.5e-3) == [("next", 150e-3, None)]  # θ stopped 0.24 s ago
+    assert m2.resolve(0.30, wait, 1.5e-3, 1.5e-3) == [("next", 150e-3, None, "late")]  # θ stopped 0.24 s ago
+    # Why a sample has no θ: its encoder sample lost ("gap"), or older than the history kept.
+    m3 = TipMatcher(ThetaHistory(size=4))
+    for k in (3, 4, 6, 7):                   # 5 lost; 0..2 not kept (size 4)
+        m3.add_theta(k * 1e-3, 0.1 * k, 0.0, wall=0.0)
+    for k in (1, 4, 5):
+        m3.add(k, k * 1e-3, wall=0.0)
+    assert m3.resolve(0.0, wait, 1.5e-3, 1.5e-3) == [(1, 1e-3, None, "evicted"), (4, 4e-3, pytest.approx(0.4), ""),
+                                                     (5, 5e-3, None, "gap")]
 
 
 def _run_node(module, *ros_args):
