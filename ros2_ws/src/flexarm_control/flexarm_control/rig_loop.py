@@ -149,6 +149,7 @@ class RigLoop:
         self._counter = 0
         self._force = None
         self._tips = collections.deque()
+        self._tip_latest = None             # newest (ω, t_recv, stamp) the controller has
         self._plans = collections.deque()   # (arrival time, stamp, t, p, v, a)
         self._k = 0
         self.theta_T = math.nan
@@ -225,7 +226,7 @@ class RigLoop:
             # Keep the newest tip the controller has (as the node does), through beam losses.
             if tip_in is not None:
                 self._tip_latest = tip_in
-            tip_for_ctrl = getattr(self, "_tip_latest", None)
+            tip_for_ctrl = self._tip_latest
             if self.planner is not None:
                 hist.append((joint, effort, tip_in, t))
                 while ti < len(targets) and targets[ti][0] <= t:

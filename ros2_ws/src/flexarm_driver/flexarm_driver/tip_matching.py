@@ -5,8 +5,9 @@ The tracker line and the encoder frame of one instant reach the bridge by differ
 paths (TCP against CAN → can_sensors → DDS), so a line often arrives before θ at its
 time. :class:`TipMatcher` holds such samples until θ at their stamp is known, and gives
 up only when the stream has moved on ``wait`` past them (on their own stamps: in
-lock-step θ is late in wall time but never in sim time) or when θ has stopped coming
-for ``wait`` of wall time.
+lock-step θ is late in wall time, by seconds on a loaded machine, but never in sim
+time), or when θ and the lines have both stood still for ``stall_s`` of wall time (a
+stopped graph: what waits is flushed).
 """
 
 from __future__ import annotations
@@ -82,8 +83,9 @@ class TipMatcher:
     """Tracker samples waiting for θ at their stamp (not thread-safe: the caller locks,
     so that resolving and publishing stay in order)."""
 
-    def __init__(self, history: ThetaHistory):
+    def __init__(self, history: ThetaHistory, stall_s: float = 1.0):
         self.history = history
+        self.stall_s = float(stall_s)
         self._pending: deque = deque()   # (item, t [s], wall time queued)
         self._theta_rx = -math.inf       # wall time of the last θ received
 
@@ -105,14 +107,14 @@ class TipMatcher:
         out = []
         newest = self.history.newest()
         oldest = self.history.oldest()
-        theta_stopped = wall - self._theta_rx > wait
+        theta_stopped = wall - self._theta_rx > self.stall_s
         t_last = self._pending[-1][1] if self._pending else -math.inf
         while self._pending:
             item, t, since = self._pending[0]
             if newest is not None and t <= newest + STAMP_TOLERANCE:
                 theta = self.history.at(t, 0.0, max_gap)  # between encoder samples
                 why = "" if theta is not None else ("evicted" if t < oldest - STAMP_TOLERANCE else "gap")
-            elif force or t_last - t > wait or (theta_stopped and wall - since > wait):
+            elif force or t_last - t > wait or (theta_stopped and wall - since > self.stall_s):
                 theta = self.history.at(t, max_age, max_gap)  # late θ: extrapolate a little, else none
                 why = "" if theta is not None else "late"
             else:

@@ -33,10 +33,10 @@ Plausibility (issue 12), each refusal counted and named on /diagnostics:
   ``reconnect_period``) is half-open: it is closed and reconnected (at once if it had
   delivered data). Silence is judged only after a read that found no
   byte (a thread descheduled with bytes waiting reads them first), and on two clocks,
-  both of which must exceed the timeout: the node's ROS clock (sim time in lock-step,
-  where a plant paused for the controller sends nothing and is not silent; wall time
-  on the rig) and the wall clock (a sim clock racing ahead of a briefly late TCP
-  stream is not silence either);
+  both of which must exceed the timeout: the plant's timeline (how far the encoder
+  stamps have moved past the last line's; the node's ROS clock when the encoder stream
+  stands still too: in lock-step a plant paused for the controller is not silent, and a
+  /clock that reaches a busy node in a burst is not silence either) and the wall clock;
 * the level reflects the share of lines dropped over the last ``drop_window``
   (WARN beyond ``drop_warn_share``, ERROR beyond ``drop_error_share``).
 * /joint_states (theta) is taken only from ``sources.joint_states``; another
@@ -120,27 +120,36 @@ NODE_PARAMS = [
 
 
 class LinkSilence:
-    """How long a link has been silent, on the node's clock and on the wall clock [s].
+    """How long a link has been silent, on the plant's timeline and on the wall clock [s].
 
-    ``quiet`` is True only when both exceed the timeout: in lock-step the node's clock is
-    sim time, which stands still while the plant waits (no lines, no silence), and the
-    wall clock keeps a sim clock that runs ahead of a late stream from calling it silent.
+    ``quiet`` is True only when both exceed the timeout. The plant's timeline is the
+    encoder's: how far the newest encoder stamp has moved past the last line's stamp (the
+    tracker and the encoder sample the same instants, and a line reaches the bridge over
+    TCP before the encoder sample over CAN and DDS). It is immune to a late ROS clock: in
+    lock-step /clock reaches a busy node in bursts, and a clock that catches up is not a
+    silent link. Without an advancing encoder stream it falls back on the node's ROS clock
+    (sim time in lock-step, where a plant paused for the controller is not silent).
     """
 
     def __init__(self, timeout: float):
         self.timeout = timeout
-        self._ros = self._wall = None
+        self._ros = self._wall = self._enc = None
 
-    def heard(self, ros_s: float, wall_s: float) -> None:
-        self._ros, self._wall = ros_s, wall_s
+    def heard(self, ros_s: float, wall_s: float, encoder_s: float | None = None) -> None:
+        self._ros, self._wall, self._enc = ros_s, wall_s, encoder_s
 
-    def silent_for(self, ros_s: float, wall_s: float) -> tuple[float, float]:
+    def silent_for(self, ros_s: float, wall_s: float, encoder_s: float | None = None,
+                   line_s: float | None = None) -> tuple[float, float]:
+        """(silence on the plant's timeline, on the wall clock) [s]."""
         if self._ros is None:
-            self.heard(ros_s, wall_s)
+            self.heard(ros_s, wall_s, encoder_s)
+        if encoder_s is not None and line_s is not None and encoder_s != self._enc:
+            return encoder_s - line_s, wall_s - self._wall
         return ros_s - self._ros, wall_s - self._wall
 
-    def quiet(self, ros_s: float, wall_s: float) -> bool:
-        r, w = self.silent_for(ros_s, wall_s)
+    def quiet(self, ros_s: float, wall_s: float, encoder_s: float | None = None,
+              line_s: float | None = None) -> bool:
+        r, w = self.silent_for(ros_s, wall_s, encoder_s, line_s)
         return r > self.timeout and w > self.timeout
 
 
@@ -310,9 +319,10 @@ class TrackerBridgeNode(Node):
                         # stream starting), after that silence_timeout.
                         silence.timeout = (self.p["silence_timeout"] if got_data else
                                            max(self.p["silence_timeout"], self.p["reconnect_period"]))
-                        now_ros, now_wall = self._ros_now(), time.monotonic()
-                        if silence.quiet(now_ros, now_wall):
-                            quiet_ros, quiet_wall = silence.silent_for(now_ros, now_wall)
+                        now_ros, now_wall, enc = self._ros_now(), time.monotonic(), self.theta.newest()
+                        line_s = self.last_stamp if got_data else None
+                        if silence.quiet(now_ros, now_wall, enc, line_s):
+                            quiet_ros, quiet_wall = silence.silent_for(now_ros, now_wall, enc, line_s)
                             self.diag.count("silence_reconnects")
                             reason = (f"tracker silent for {quiet_ros:.3f} s ({quiet_wall:.3f} s wall) on an open "
                                       f"connection: half-open, reconnecting")
@@ -324,7 +334,7 @@ class TrackerBridgeNode(Node):
                             retry_at_once = got_data
                             break
                         continue
-                    silence.heard(self._ros_now(), time.monotonic())
+                    silence.heard(self._ros_now(), time.monotonic(), self.theta.newest())
                     got_data = True
                     before = splitter.overflows
                     for line in splitter.feed(chunk):

@@ -58,7 +58,7 @@ def test_theta_history_interpolates_and_refuses_gaps():
 def test_tip_matcher_waits_for_late_theta_on_the_stamps_not_the_wall_clock():
     """Lock-step: θ arrives seconds of wall time after the tracker line of its tick, yet no
     sample is lost; a sample is given up once the lines are `wait` past it on their stamps, or
-    once θ has stopped coming for `wait` of wall time."""
+    once θ and the lines have stood still for `stall_s` of wall time."""
     m = TipMatcher(ThetaHistory(size=2000))
     wait = 0.1
     # Tick k (1 ms of sim, 100 ms of wall: a loaded lock-step graph): its line arrives at wall
@@ -73,7 +73,8 @@ def test_tip_matcher_waits_for_late_theta_on_the_stamps_not_the_wall_clock():
         out += m.resolve(wall, wait, 1.5e-3, 1.5e-3)
     out += m.resolve(21.0, wait, 1.5e-3, 1.5e-3)   # the bridge's 10 ms timer, later
     # Ticks 0..149 matched exactly, in order; θ stops after tick 149, so the lines after it
-    # are given up `wait` of wall time later: tick 150 extrapolated (1 ms <= max_age), the rest unknown.
+    # are given up: 150..(199 - wait) once the lines run `wait` past them, the rest after `stall_s`
+    # of wall time; tick 150 extrapolated (1 ms <= max_age), the rest unknown.
     assert [i for i, _, _, _ in out] == list(range(200))
     assert all(th == pytest.approx(0.01 * i) and why == "" for i, _, th, why in out[:151])
     assert all(th is None and why == "late" for _, _, th, why in out[151:]) and len(m) == 0
@@ -86,7 +87,8 @@ def test_tip_matcher_waits_for_late_theta_on_the_stamps_not_the_wall_clock():
     assert m2.resolve(0.06, wait, 1.5e-3, 1.5e-3) == [("late", 10e-3, None, "late")]
     m2.add_theta(3e-3, 0.0, 0.0, wall=0.06)
     assert m2.resolve(0.10, wait, 1.5e-3, 1.5e-3) == []       # θ still coming: "next" waits
-    assert m2.resolve(0.30, wait, 1.5e-3, 1.5e-3) == [("next", 150e-3, None, "late")]  # θ stopped 0.24 s ago
+    assert m2.resolve(0.50, wait, 1.5e-3, 1.5e-3) == []       # both streams still 0.44 s: a pause, waits
+    assert m2.resolve(1.10, wait, 1.5e-3, 1.5e-3) == [("next", 150e-3, None, "late")]  # stood still 1.04 s: flushed
     # Why a sample has no θ: its encoder sample lost ("gap"), or older than the history kept.
     m3 = TipMatcher(ThetaHistory(size=4))
     for k in (3, 4, 6, 7):                   # 5 lost; 0..2 not kept (size 4)

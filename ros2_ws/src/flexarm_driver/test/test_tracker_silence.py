@@ -35,6 +35,20 @@ def test_link_silence_needs_both_clocks():
     assert not s.quiet(0.0, 101.0)
 
 
+def test_link_silence_on_the_encoders_timeline():
+    """With the encoder stream moving, silence is how far its stamps ran past the last line's:
+    a ROS clock that jumps (a burst of /clock at a busy node) does not count."""
+    s = LinkSilence(0.03)
+    s.heard(10.0, 100.0, encoder_s=10.000)
+    # /clock caught up by 50 ms at once, the wall clock 40 ms on, the encoder 2 ms past the last line.
+    assert not s.quiet(10.05, 100.04, encoder_s=10.002, line_s=10.000)
+    # The encoder 40 ms past the last line (the plant sends lines with its frames): silent.
+    assert s.quiet(10.05, 100.04, encoder_s=10.040, line_s=10.000)
+    assert s.silent_for(10.05, 100.04, encoder_s=10.040, line_s=10.000) == pytest.approx((0.040, 0.040))
+    # The encoder standing still as well: the ROS clock decides (as above).
+    assert s.quiet(10.031, 100.04, encoder_s=10.000, line_s=10.000)
+
+
 class _Tracker:
     """A loopback tracker that sends lines only when told to (``send(n)``: n lines in one write
     to the newest connection) and otherwise keeps the socket open and silent (half-open). What
