@@ -17,6 +17,10 @@ valve_output:
     command_timeout: 0.5        # wall clock: a scheduling stall is not a dead controller here
 tracker_bridge:
   ros__parameters:
+    # A line waits for theta at its stamp up to 1 s of sim time: on a loaded machine the
+    # bridge's /joint_states queue runs that far behind its TCP reader, and a line given up
+    # is a hole in the bag (the controller judges a tip by its stamp and predicts meanwhile).
+    theta_wait: 1.0
     # Its stale and half-open (silence_timeout) judgements on sim time: a plant paused
     # for a late command sends nothing and is not silent.
     use_sim_time: true
