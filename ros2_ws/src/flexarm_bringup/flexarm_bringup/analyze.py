@@ -449,11 +449,11 @@ def align(d: BagData, tip_rate: str = "smooth",
     w_source = "absent"
     w_src = None
     rates: dict[str, np.ndarray] = {}
+    effort = d.joint.v["effort"]
+    wd = None
     if d.tip_deflection is not None:
         t_w, w_src = d.tip_deflection.t, d.tip_deflection.v["w"]
         wd = d.tip_deflection.v["wdot"]
-        if np.isfinite(wd).sum() >= 2:
-            rates["recorded"] = _interp_gapped(t_w, wd, t)
         w_source = "/tip_deflection"
         if d.tip_position is not None:
             # Samples the bridge did not publish (no θ in time) but the tracker gave:
@@ -480,6 +480,16 @@ def align(d: BagData, tip_rate: str = "smooth",
         w_src = y * np.cos(th_at) - x * np.sin(th_at)
         w_source = "/tip_position (y cos θ − x sin θ)"
         d.notes.append("/tip_deflection absent: ω(L) computed from /tip_position")
+    if w_src is not None and t_w.size:
+        # Nodes start and stop apart: a bag's ω(L) stream may begin after θ's or end before it
+        # (the bridge stopped first). Judged where both are recorded, not as a missing tail.
+        keep = (t >= t_w[0]) & (t <= t_w[-1])
+        if keep.sum() >= 2 and not keep.all():
+            d.notes.append(f"ω(L) recorded over {t_w[0]:.3f}–{t_w[-1]:.3f} s, θ over {t[0]:.3f}–{t[-1]:.3f} s: "
+                           f"metrics where both are ({int((~keep).sum())} θ samples outside)")
+            t, th, thd, effort = t[keep], th[keep], thd[keep], effort[keep]
+    if d.tip_deflection is not None and wd is not None and np.isfinite(wd).sum() >= 2:
+        rates["recorded"] = _interp_gapped(d.tip_deflection.t, wd, t)
     if w_src is not None:
         w = _interp_gapped(t_w, w_src, t)
         # differentiated on ω's own samples (per gap-free run), not on the θ time base
@@ -509,8 +519,8 @@ def align(d: BagData, tip_rate: str = "smooth",
     theta_d = desired_on(d, t)
     if d.torque_cmd is not None:
         tau, src = _hold(d.torque_cmd.t, d.torque_cmd.v["v"], t), "/torque_command"
-    elif np.isfinite(d.joint.v["effort"]).any():
-        tau, src = d.joint.v["effort"], "/joint_states effort (measured)"
+    elif np.isfinite(effort).any():
+        tau, src = effort, "/joint_states effort (measured)"
         d.notes.append("/torque_command absent: torque metrics use the measured effort")
     else:
         tau, src = None, "absent"

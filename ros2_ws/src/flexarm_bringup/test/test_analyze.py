@@ -53,7 +53,7 @@ def _stamp(ns):
 
 
 def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=False,
-              burst=1, stamp_offset_ns=0):
+              burst=1, stamp_offset_ns=0, tip_span_s=(0.0, T_END)):
     """burst=k: messages received in bursts of k ms (all at the end of each burst,
     as a busy subscriber takes them); stamp_offset_ns: header stamps on a clock
     that far from the recorder's."""
@@ -99,7 +99,7 @@ def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=F
             put("js", ns, JS(header=H(stamp=_stamp(stamp_ns), frame_id=""), name=["theta"],
                               position=np.array([S["th"][i]]), velocity=np.array([S["thdot"][i]]),
                               effort=np.array([S["tau"][i] * 0.5])))
-        if "td" in c:
+        if "td" in c and tip_span_s[0] <= ti <= tip_span_s[1]:
             put("td", ns, JS(header=H(stamp=_stamp(stamp_ns), frame_id=""), name=["tip_deflection"],
                               position=np.array([S["w"][i]]), velocity=np.array([S["wdot"][i]]),
                               effort=np.array([])))
@@ -166,6 +166,19 @@ def test_analysis_returns_known_metrics(full_bag):
     assert mv.max_dynamic_deflection_after == pytest.approx(B, rel=1e-3)
     assert mv.max_dynamic_deflection_during < 1e-9  # no vibration during the move
     assert not [x for x in an.missing if "absent" in x]
+
+
+def test_tip_stream_shorter_than_theta_is_judged_where_both_are(tmp_path):
+    """Nodes stop apart: the bridge's last ω(L) 5 ms before the last θ (and its first 0.2 s
+    after the first). The move settles as in the full bag; a note says what was cut."""
+    bag = tmp_path / "ragged"
+    t, S = write_bag(bag, tip_span_s=(0.2, T_END - 0.005 - 1e-9))
+    ex = expected(t, S)
+    m = A.analyze_bag(bag, static=static, tip_rate="recorded").metrics
+    assert m.n_moves == 1 and m.n_unsettled == 0
+    assert m.settling_time_max == pytest.approx(ex["settling_time_max"], abs=2e-3)
+    an = A.analyze_bag(bag, static=static, tip_rate="recorded")
+    assert any("metrics where both are" in x for x in an.missing)
 
 
 @pytest.mark.parametrize("offset_ns", [0, 500 * 10**9])
