@@ -31,6 +31,13 @@ PACKAGE = "flexarm_control"
 PROFILES = ("paper", "hydraulic", "lockstep")
 
 
+
+def _sources(topic: str, default: str, description: str | None = None):
+    """A ``sources.<topic>`` parameter: the node names allowed to publish /<topic>."""
+    return field(default_factory=lambda: [default], metadata={
+        "param": f"sources.{topic}", "read_only": True,
+        "description": description or f"node names allowed to publish /{topic}"})
+
 @dataclass(frozen=True)
 class ControllerNodeConfig:
     """Settings of the ROS node only (no effect on the control law)."""
@@ -54,18 +61,10 @@ class ControllerNodeConfig:
     timing_report: str = field(default="", metadata={
         "description": "write loop timing statistics (JSON) to this path at shutdown", "read_only": True})
     # Single-source inputs (issue 12): the node names allowed to publish each input.
-    sources_joint_states: list = field(default_factory=lambda: ["can_sensors"], metadata={
-        "param": "sources.joint_states", "description": "node names allowed to publish /joint_states",
-        "read_only": True})
-    sources_tip_deflection: list = field(default_factory=lambda: ["tracker_bridge"], metadata={
-        "param": "sources.tip_deflection", "description": "node names allowed to publish /tip_deflection",
-        "read_only": True})
-    sources_desired_trajectory: list = field(default_factory=lambda: ["sac_planner"], metadata={
-        "param": "sources.desired_trajectory", "description": "node names allowed to publish /desired_trajectory",
-        "read_only": True})
-    sources_e_stop: list = field(default_factory=lambda: ["e_stop"], metadata={
-        "param": "sources.e_stop", "description": "node names whose /e_stop false may release the e-stop",
-        "read_only": True})
+    sources_joint_states: list = _sources("joint_states", "can_sensors")
+    sources_tip_deflection: list = _sources("tip_deflection", "tracker_bridge")
+    sources_desired_trajectory: list = _sources("desired_trajectory", "sac_planner")
+    sources_e_stop: list = _sources("e_stop", "e_stop", "node names whose /e_stop false may release the e-stop")
     sources_relock_time: float = field(default=0.5, metadata={
         "param": "sources.relock_time", "description": "a /joint_states stream that jumped is taken again after "
         "this long of self-consistent samples", "unit": "s", "range": (0.0, 60.0)})
