@@ -56,7 +56,7 @@ BOUNDS = {
                         "safety.joint_timeout (0.5 s lock-step)"},
     "planner_killed": {"wall": 20.0, "sim": 1.5, "mechanism": "controller trajectory_warn_timeout (0.5 s sim) "
                        "+ its diagnostics"},
-    "controller_killed": {"wall": 5.0, "sim": 0.1, "mechanism": "valve_output command_timeout (0.5 s lock-step)"},
+    "controller_killed": {"wall": 5.0, "sim": 0.1, "mechanism": "valve_output command_timeout (2 s wall in lock-step)"},
 }
 
 _measured: dict[str, dict] = {}
@@ -573,7 +573,7 @@ def test_controller_killed_mid_move_valve_watchdog_goes_safe(ros_env, ros_domain
         assert graph.alive("valve_output") and not graph.alive("pde_controller")
         tail = [x.position[0] for x in after[-500:]]
         _record(r, "valve_output watchdog: safe state (drive disabled / spool 0) within command_timeout, "
-                   "ERROR 'safe state: watchdog: no command for 500 ms'; ideal-torque sim: the disabled drive "
+                   "ERROR 'safe state: watchdog: no command for 2000 ms' (lock-step); ideal-torque sim: the disabled drive "
                    "locks (trapped oil), the arm is held where it was",
                 theta_at_fault_deg=round(math.degrees(theta_fault), 3),
                 excursion_after_deg=round(max(abs(v) for v in dev), 4),

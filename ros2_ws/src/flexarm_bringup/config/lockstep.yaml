@@ -14,7 +14,10 @@ plant:
     device_timeout: 0.5
 valve_output:
   ros__parameters:
-    command_timeout: 0.5        # wall clock: a scheduling stall is not a dead controller here
+    # Wall clock: in lock-step a scheduling stall is not a dead controller (sim time stands
+    # still with it); a trip closes the valve, and its lock mid-move rings the link by
+    # centimetres. 2 s: beyond the stalls of a loaded 2-core machine (0.5 s tripped mid-demo).
+    command_timeout: 2.0
 tracker_bridge:
   ros__parameters:
     # A line waits for theta at its stamp up to 1 s of sim time: on a loaded machine the
