@@ -328,7 +328,7 @@ class ControllerCore:
                 est = self._last_est  # no new sample: nothing new to estimate from
             else:
                 try:
-                    est = self._estimate(theta, tau_applied, tip, now, self._steps_since(stamp))
+                    est = self._estimate(theta, tau_applied, tip, now, self._steps_since(stamp), stamp)
                 except ValueError as exc:
                     faults = [f"estimator: {exc}"]
         if faults:
@@ -339,7 +339,7 @@ class ControllerCore:
         if not self._was_armed:
             self._arm(theta, tau_applied, now)
             self._last_stamp = stamp
-            est = self._estimate(theta, tau_applied, tip, now, 1)
+            est = self._estimate(theta, tau_applied, tip, now, 1, stamp)
         self._last_est = est
         th_d, thd_d, thdd_d = self.interp.sample(now)
         th_dot_used = est.theta_dot if cfg.use_estimated_theta_dot else theta_dot
@@ -400,11 +400,12 @@ class ControllerCore:
             self._last_stamp = stamp
         return n
 
-    def _estimate(self, theta, tau_applied, tip, now, n_steps=1):
-        """Estimator update. ``tip``: (w(L), t_recv[, sample id]); with an id, a sample is
-        a measurement once: a cycle without a new one predicts (a tracker sample used again
+    def _estimate(self, theta, tau_applied, tip, now, n_steps=1, joint_stamp=None):
+        """Estimator update. ``tip``: (w(L), t_recv[, sample stamp]); with a stamp, a sample
+        is a measurement once: a cycle without a new one predicts (a tracker sample used again
         and again would pull the estimate toward a stale deflection), and is not a beam
-        loss while the last sample is younger than ``tip_timeout``."""
+        loss while the last sample is younger than ``tip_timeout``. A sample more than
+        ``tip_fuse_lag`` behind the joint sample (``joint_stamp``) is not fused either."""
         lim = self.config.limits
         w = None
         fresh = False
@@ -412,7 +413,9 @@ class ControllerCore:
             w_val, t_tip = tip[0], tip[1]
             fresh = now - t_tip <= lim.tip_timeout and math.isfinite(w_val)
             sample = tip[2] if len(tip) > 2 else None
-            if fresh and (sample is None or sample != self._tip_sample):
+            lagging = (sample is not None and joint_stamp is not None and joint_stamp > 0
+                       and joint_stamp - float(sample) > lim.tip_fuse_lag)
+            if fresh and not lagging and (sample is None or sample != self._tip_sample):
                 w = w_val
                 self._tip_sample = sample
         est = self.estimator.update(theta, tau_applied, w, now, n_steps)

@@ -44,6 +44,13 @@ class SafetyLimits:
     tip_timeout: float = field(default=0.02, metadata={
         "description": "tracker older than this -> beam lost, estimator predicts (not a fault)", "unit": "s",
         "range": (1e-4, 10.0)})
+    # A tracker sample corrects the observer only while it is this close behind the joint sample
+    # of the cycle: an old deflection taken as the present one drives the estimate (and the law's
+    # root moment) off on a ringing link (50 ms is 28 deg of the 1.55 Hz mode). Older samples
+    # still count as a live beam (no loss warning) until tip_timeout; the observer predicts.
+    tip_fuse_lag: float = field(default=0.005, metadata={
+        "description": "tracker sample stamp at most this far behind the joint sample's -> fused, else the "
+                       "observer predicts", "unit": "s", "range": (1e-4, 10.0)})
     tip_loss_limit: float = field(default=math.inf, metadata={
         "description": "beam loss longer than this -> safe state (0: never)", "unit": "s",
         "range": (0.0, 3600.0), "ros": "zero_is_inf"})
@@ -84,7 +91,7 @@ class SafetyLimits:
         "range": (0.001, 60.0)})
 
     def validate(self) -> "SafetyLimits":
-        for k in ("joint_timeout", "tip_timeout", "theta_margin", "tracking_error_limit", "tau_limit",
+        for k in ("joint_timeout", "tip_timeout", "tip_fuse_lag", "theta_margin", "tracking_error_limit", "tau_limit",
                   "hold_K_p", "hold_K_d", "hold_error_limit", "hold_torque_band", "rest_speed", "rest_time"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):

@@ -71,6 +71,27 @@ def test_sample_stamps_drive_the_estimator_clock():
     assert out2.estimate is out.estimate  # nothing new: the estimate is not advanced
 
 
+def test_a_tracker_sample_far_behind_the_joint_sample_is_not_fused():
+    """A deflection 50 ms old taken as the present one would pull the observer off (a ringing
+    link moves 28 deg of its 1.55 Hz cycle in that time): such a sample leaves the estimate as
+    pure prediction leaves it; one 1 ms behind corrects it. Neither is a beam loss."""
+    w_s = M.static_tip_deflection(TH)
+
+    def run(tip_lag_s):
+        c = ControllerCore(P, ControllerConfig())
+        for k in range(20):
+            t = 10.0 + 1e-3 * k
+            tip = None if tip_lag_s is None or k < 10 else (w_s + 5e-3, t, t - tip_lag_s)
+            out = c.step(t, (TH, 0.0, TAU, t, t), tip)
+            assert out.armed
+        return out.estimate
+
+    pred, late, fresh = run(None), run(0.05), run(1e-3)
+    assert late.tip_deflection == pytest.approx(pred.tip_deflection, abs=1e-12)
+    assert abs(fresh.tip_deflection - pred.tip_deflection) > 1e-4  # a 5 mm innovation moved it
+    assert not late.predicting and not fresh.predicting  # a live beam, not a loss
+
+
 def test_tracking_error_limit_trips():
     c = _core(limits=ControllerConfig().limits.__class__(tracking_error_limit=math.radians(1.0)))
     out = c.step(0.001, (TH + math.radians(1.5), 0.0, TAU, 0.001), None)
