@@ -147,10 +147,23 @@ class CanSensorsNode(Node):
 
     # --- bus thread -----------------------------------------------------------------------
     def _on_link(self, up: bool, reason: str) -> None:
-        self.connected = up
+        was, self.connected = self.connected, up
         if not up:
             self.diag.count("bus_errors")
             self.diag.set("ERROR", f"CAN {reason}")
+            if was:  # the console says it once per loss, not at every retry
+                self.get_logger().error(f"CAN link lost: {reason}; /joint_states withheld, reconnecting")
+        elif not was:
+            # A new connection is a new stream: the rolling counters run on from wherever the
+            # producers got to while the link was down (not a replay; resynchronising would
+            # withhold a few frames, in lock-step a few plant ticks of wall time). Stamps must
+            # still follow the last accepted ones: an old frame replayed after a reconnect is refused.
+            with self._lock:
+                self.enc_window = CounterWindow(self.p["counter_window"])
+                self.lc_window = CounterWindow(self.p["counter_window"])
+                for track in (self.enc, self.lc):
+                    track.last_counter, track.repeats, track.frozen = None, 0, False
+            self.get_logger().info("CAN link up")
 
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
@@ -183,7 +196,7 @@ class CanSensorsNode(Node):
     def _order_ok(self, which: str, win: CounterWindow, counter: int, ts: float, now: int) -> bool:
         """Counter inside its window and stamp after the last accepted one (replays, gaps)."""
         last = self.last_ts[which]
-        if ts > 0 and last is not None and ts <= last and win.last is not None and counter != win.last:
+        if ts > 0 and last is not None and ts <= last and (win.last is None or counter != win.last):
             self._refuse("stamp_backwards", f"{which}: frame stamp {ts:.6f} s not after {last:.6f} s", now)
             return False
         verdict, _ = win.check(counter)
