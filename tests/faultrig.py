@@ -328,17 +328,20 @@ class Graph:
         self.bag = self.tmp / "bag"
         can_port, trk_port = free_port(), free_port()
         # proxies: can_sensors and tracker_bridge reach the plant through men in the middle
-        # (TokenProxy); valve_output talks to the plant directly.
+        # (TokenProxy) that rewrite what they carry; valve_output through a pass-through one of
+        # its own (so that a dropped CAN link, cut on both, drops it too).
         self.can_proxy = TokenProxy(can_port, b">") if proxies else None
+        self.valve_proxy = TokenProxy(can_port, b">") if proxies else None
         self.trk_proxy = TokenProxy(trk_port, b"\n") if proxies else None
         sensors_port = self.can_proxy.port if proxies else can_port
+        valve_port = self.valve_proxy.port if proxies else can_port
         bridge_port = self.trk_proxy.port if proxies else trk_port
         nodes = [
             {"name": "plant", "overrides": {"can.port": can_port, "tracker.port": trk_port,
                                             "theta0": math.radians(theta0_deg), "actuator": actuator}},
             {"name": "can_sensors", "overrides": {"can.port": sensors_port}},
             {"name": "tracker_bridge", "overrides": {"tcp.port": bridge_port}},
-            {"name": "valve_output", "overrides": {"can.port": can_port, "mode": actuator}},
+            {"name": "valve_output", "overrides": {"can.port": valve_port, "mode": actuator}},
             # Killed on purpose by the suite: the launcher must not stop the graph for it.
             # The probe sends plans of its own (bad-input suite): a second allowed source.
             {"name": "pde_controller", "required": False,
@@ -436,7 +439,8 @@ class TokenProxy:
     tracker lines) and handed to ``self.mutate(token) -> list[bytes]`` (set at run time;
     None = pass through), then re-sent as one write per received chunk, so the socketcand
     handshake (one reply per write) keeps its boundaries. ``self.hold`` True: the plant's
-    bytes are swallowed while the connection stays open (a half-open link).
+    bytes are swallowed while the connection stays open (a half-open link). ``cut()`` drops
+    the link (every connection closed, new ones refused) until ``restore()``.
     """
 
     def __init__(self, upstream_port: int, sep: bytes, host: str = "127.0.0.1"):
@@ -446,14 +450,20 @@ class TokenProxy:
         self.hold = False
         self.connections = 0
         self.lock = threading.Lock()
-        self._srv = socket.socket()
-        self._srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._srv.bind((host, 0))
-        self._srv.listen(4)
-        self.port = self._srv.getsockname()[1]
+        self.host = host
+        self.port = 0
         self._stop = threading.Event()
         self._socks: list = []
-        threading.Thread(target=self._accept, name=f"proxy-{self.port}", daemon=True).start()
+        self._listen()
+
+    def _listen(self) -> None:
+        srv = socket.socket()
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind((self.host, self.port))
+        srv.listen(4)
+        self.port = srv.getsockname()[1]
+        self._srv = srv
+        threading.Thread(target=self._accept, args=(srv,), name=f"proxy-{self.port}", daemon=True).start()
 
     def close(self) -> None:
         self._stop.set()
@@ -463,10 +473,23 @@ class TokenProxy:
             except OSError:
                 pass
 
-    def _accept(self) -> None:
+    def cut(self) -> None:
+        """Drop the link: refuse new connections and close every current one, both ends (the
+        driver reads EOF, the plant's server loses its client)."""
+        with self.lock:
+            srv, socks, self._socks = self._srv, self._socks, []
+        srv.close()
+        for a, b in zip(socks[::2], socks[1::2]):
+            self._close_pair(a, b)
+
+    def restore(self) -> None:
+        """The link is available again: listen on the same port."""
+        self._listen()
+
+    def _accept(self, srv) -> None:
         while not self._stop.is_set():
             try:
-                client, _ = self._srv.accept()
+                client, _ = srv.accept()
             except OSError:
                 return
             up = None
@@ -482,8 +505,11 @@ class TokenProxy:
             for s in (client, up):
                 s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 s.settimeout(None)
-            self._socks += [client, up]
             with self.lock:
+                if srv is not self._srv:  # cut meanwhile
+                    self._close_pair(client, up)
+                    return
+                self._socks += [client, up]
                 self.connections += 1
             threading.Thread(target=self._pump_up, args=(client, up), daemon=True).start()
             threading.Thread(target=self._pump_down, args=(up, client), daemon=True).start()
@@ -519,6 +545,9 @@ class TokenProxy:
                 if not data:
                     break
                 if self.hold:
+                    continue
+                if self.mutate is None and not buf:
+                    client.sendall(data)  # pass-through: no parsing
                     continue
                 buf += data
                 *tokens, buf = buf.split(self.sep)

@@ -4,7 +4,8 @@ The whole lock-step graph (tests/faultrig.py, ``sim_full_lockstep``) runs with
 can_sensors and tracker_bridge reaching the plant through loopback TCP proxies
 (faultrig.TokenProxy) that rewrite the socketcand frames and tracker lines they
 carry, with valid CRCs, counters and checksums: the drivers see what a broken
-or hostile device would send. Rogue rclpy nodes in this process publish the
+or hostile device would send. valve_output goes through a pass-through proxy of
+its own: the CAN link drop cuts both. Rogue rclpy nodes in this process publish the
 right types on the command and sensor topics, and an ``e_stop`` node plays the
 configured e-stop source.
 
@@ -40,6 +41,7 @@ COMMAND = ".venv/bin/python -m pytest tests/test_adversarial.py -s"
 JOINT_ERR_MAX = 1e-4          # rad: 4 encoder LSB
 TIP_ERR_MAX = 2e-3            # m: tracker noise + theta interpolation, far below the faults (mm to m)
 EXCURSION_MAX = 1.0           # deg (issue 12 target)
+RECOVERY_MAX = 2.0            # wall s: every link recovers by itself once the input is good (issue 12)
 TOPICS = ("/joint_states", "/tip_deflection", "/torque_command", "/diagnostics", "/desired_trajectory",
           "/sim/ground_truth/joint_states", "/sim/ground_truth/tip_deflection", "/target_angle")
 
@@ -59,7 +61,7 @@ def _write_results():
         adv["updated"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
         adv["load_average_1min"] = round(os.getloadavg()[0], 2)
         adv["graph"] = ("sim_full_lockstep (ideal-torque plant), planner zvd, theta0 20 deg; can_sensors and "
-                        "tracker_bridge behind loopback TCP proxies")
+                        "tracker_bridge behind loopback TCP proxies, valve_output behind a pass-through one")
     fr.update_results(update)
 
 
@@ -83,7 +85,7 @@ def rig(ros_env, ros_domain_id, tmp_path_factory):
             probe.close()
         finally:
             group.stop_all()
-            for p in (graph.can_proxy, graph.trk_proxy):
+            for p in (graph.can_proxy, graph.valve_proxy, graph.trk_proxy):
                 p.close()
             for proc in group.procs:
                 print(f"----- {proc.name} (exit {proc.returncode}) last output -----\n{proc.tail(30)}")
@@ -390,6 +392,7 @@ def _encoder_step_case(rig, name: str, step_deg: float, n_frames: int, move_to: 
     cnt = c.counters("can_sensors", ("encoder_implausible", "bad_frames"))
     r["recovery_wall_s"] = round(recovery, 3)
     assert int(cnt["encoder_implausible"]) >= n_frames, cnt
+    assert recovery < RECOVERY_MAX, recovery
     return c, r, cnt
 
 
@@ -467,6 +470,66 @@ def test_malformed_socketcand_token_is_skipped(rig):
             "no /joint_states gap")
 
 
+def test_can_link_drop_recovers_by_itself(rig):
+    """The socketcand link drops while holding (both drivers' connections cut, new ones refused):
+    both drivers say so, the drive's own watchdog closes the valve (the plant's lock holds the arm),
+    and once the link is available again the drivers reconnect by themselves."""
+    probe, graph = rig["probe"], rig["graph"]
+    proxies = (graph.can_proxy, graph.valve_proxy)
+    locks_before = int(Case(probe, "-").counters("plant", ("drive_locks",))["drive_locks"])
+    c = Case(probe, "can_link_drop")
+    conns = [px.connections for px in proxies]
+    n_js = probe.count("/joint_states")
+    for px in proxies:
+        px.cut()
+    try:
+        c.react("can_sensors says so", lambda d: d.name.endswith("can_sensors") and d.message.startswith("CAN"))
+        c.react("valve_output safe state", lambda d: d.name.endswith("valve_output")
+                and d.message.startswith("safe state: CAN"))
+        c.react("controller safe state", lambda d: fr.controller_diag(d) and d.message.startswith("safe state"))
+        # The drive hears no command: its watchdog (lock-step: on wall time, the plant stepping
+        # without one after lockstep_timeout) closes the valve and the oil holds the arm.
+        lock = c.react("plant: the drive locked", lambda d: d.name.endswith("plant") and
+                       d.values.get("drive_lock", "").startswith("engaged")
+                       and int(d.values.get("drive_locks", "0")) > locks_before)
+        js_down = probe.count("/joint_states")
+    finally:
+        t_avail = time.monotonic()
+        for px in proxies:
+            px.restore()
+    probe.wait(lambda: probe.count("/joint_states") > js_down, 30, "/joint_states again")
+    t_data = time.monotonic()
+    armed = probe.wait_diag(t_avail, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30,
+                            "the controller armed again")
+    fwd = probe.wait_diag(t_avail, lambda d: d.name.endswith("valve_output") and d.message.startswith("forwarding"),
+                          30, "valve_output forwarding again")
+    recovery = max(t_data, armed.wall) - t_avail
+    print(f"can_link_drop: data after {t_data - t_avail:.3f} s, armed after {armed.wall - t_avail:.3f} s, "
+          f"valve forwarding after {fwd.wall - t_avail:.3f} s wall of the link being available")
+    r = c.measure(settle_sim=0.5)
+    r["recovery_wall_s"] = round(recovery, 3)
+    r["recovery_detail_wall_s"] = {"joint_states": round(t_data - t_avail, 3), "armed": round(armed.wall - t_avail, 3),
+                                   "valve_forwarding": round(fwd.wall - t_avail, 3)}
+    r["joint_states_during_cut"] = js_down - n_js
+    r["plant_drive_lock"] = lock.values["drive_lock"]
+    r["reconnects"] = [px.connections - n for px, n in zip(proxies, conns)]  # (a probe connect + the bus) each
+    for node in ("can_sensors", "valve_output"):
+        seen = []
+        for d in probe.diags_since(c.t0_wall):
+            if d.name.endswith(node) and (not seen or seen[-1] != d.message[:120]):
+                seen.append(d.message[:120])
+        r[f"{node}_states"] = seen[:12]
+    assert all(k >= 1 for k in r["reconnects"]), r["reconnects"]
+    assert recovery < RECOVERY_MAX, r["recovery_detail_wall_s"]
+    _assert_targets(r)
+    assert 0.0 < r["theta_range_deg"][0] and r["theta_range_deg"][1] < 90.0, r  # never at an end stop
+    _record("can_link_drop", r, how="CAN MITM: both drivers' socketcand connections cut, new ones refused until "
+            "the drive has locked, then the link is available again",
+            behaviour="can_sensors ERROR 'CAN ...', valve_output safe state, controller safe state "
+            "(/joint_states stale); the drive's own watchdog closes the valve: the plant's lock holds the arm; "
+            "both drivers reconnect by themselves (retry_period 0.5 s), the controller re-arms")
+
+
 # --------------------------------------------------------------------------- tracker man in the middle
 
 
@@ -493,6 +556,7 @@ def _tracker_case(rig, name: str, change, n_lines: int, react_match, counter_key
     r["recovery_wall_s"] = round(recovery, 3)
     cnt = c.counters("tracker_bridge", counter_keys)
     assert sum(int(cnt[k]) for k in counter_keys) >= expect_refused, cnt
+    assert recovery < RECOVERY_MAX, recovery
     _assert_targets(r)
     _record(name, r, counters=cnt, how=how, behaviour=behaviour)
     return r
@@ -561,6 +625,7 @@ def test_delayed_tracker_stream_is_stale_by_stamp(rig):
     r["recovery_wall_s"] = round(recovery, 3)
     cnt = c.counters("tracker_bridge", ("stale_lines",))
     assert int(cnt["stale_lines"]) > 100, cnt
+    assert recovery < RECOVERY_MAX, recovery
     _assert_targets(r)
     _record("tracker_delayed", r, counters=cnt, how="tracker MITM: the stream held 200 lines behind (a flooded, "
             "late link)", behaviour="lines judged by their stamps against the encoder's: stale, dropped; "
@@ -571,9 +636,12 @@ def test_half_open_tracker_link_is_reconnected(rig):
     probe, graph = rig["probe"], rig["graph"]
     c = Case(probe, "tracker_half_open")
     conns = graph.trk_proxy.connections
+    before = c.counters("tracker_bridge", ("silence_reconnects",))
+    t_wall, t_sim = time.monotonic(), probe.now()
     graph.trk_proxy.hold = True  # the socket stays open, nothing arrives
     try:
-        c.react("tracker_bridge reconnects", lambda d: d.name.endswith("tracker_bridge") and "silent" in d.message)
+        c.react("tracker_bridge reconnects", lambda d: d.name.endswith("tracker_bridge") and "silent" in d.message,
+                since_wall=t_wall, since_sim=t_sim)
         probe.wait(lambda: graph.trk_proxy.connections > conns, 30, "a new connection")
         time.sleep(1.0)
     finally:
@@ -582,13 +650,22 @@ def test_half_open_tracker_link_is_reconnected(rig):
     n = probe.count("/tip_deflection")
     probe.wait(lambda: probe.count("/tip_deflection") > n + 10, 60, "/tip_deflection again")
     recovery = time.monotonic() - t_clear
-    r = c.measure()
+    # Back on a live link: no further silence reconnects (no flapping).
+    mid = c.counters("tracker_bridge", ("silence_reconnects",))
+    r = c.measure(settle_sim=0.5)
+    after = c.counters("tracker_bridge", ("silence_reconnects",))
     r["recovery_wall_s"] = round(recovery, 3)
     r["reconnects"] = graph.trk_proxy.connections - conns
-    assert recovery < 2.0, recovery
+    r["silence_reconnects"] = {"before": before["silence_reconnects"], "after_recovery": mid["silence_reconnects"],
+                               "end": after["silence_reconnects"]}
+    assert recovery < RECOVERY_MAX, recovery
+    # Named within 50 ms of sim time (issue 12): silence_timeout 0.03 s on sim and wall time.
+    assert c.reactions["tracker_bridge reconnects"]["sim_s"] <= 0.05, c.reactions
+    assert after["silence_reconnects"] == mid["silence_reconnects"], r["silence_reconnects"]
     _assert_targets(r)
     _record("tracker_half_open", r, how="tracker MITM: plant's lines swallowed, socket kept open",
-            behaviour="bridge reconnects after silence_timeout (0.25 s wall); data back within 2 s of the link")
+            behaviour="bridge reconnects after silence_timeout (0.03 s, on sim and on wall time, judged only "
+            "after a read found no byte); data back within 2 s of the link")
 
 
 # --------------------------------------------------------------------------- e-stop
@@ -655,29 +732,39 @@ def test_e_stop_sequence(rig):
     src.publish(Bool(data=False))
     c.react("valve waits for the acknowledgement", lambda d: d.name.endswith("valve_output")
             and "acknowledge" in d.message, since_wall=t_wall, since_sim=t_sim)
+    t_ack = time.monotonic()
     res = ack("pde_controller")
     steps["controller_ack_right_after_release"] = res.message
-    theta_now = math.degrees(probe.truth_theta())
-    steps["theta_at_first_ack_deg"] = round(theta_now, 3)
+    controller_acked = res.success
+    steps["theta_at_first_ack_deg"] = round(math.degrees(probe.truth_theta()), 3)
     res_v = ack("valve_output")
     steps["valve_ack"] = res_v.message
     assert res_v.success
-    # The valve forwards the controller's safe hold again; the controller re-arms only at rest in range.
-    rearmed = None
+    # The locked arm is at rest in range: the controller takes the acknowledgement (at once, or
+    # once its rest time has passed) and re-arms; the valve forwards again.
     end = time.monotonic() + 5.0
-    while time.monotonic() < end:
-        time.sleep(1.0)
+    while not controller_acked and time.monotonic() < end:
+        time.sleep(0.5)
         res = ack("pde_controller")
-        if res.success:
-            rearmed = res.message
-            break
-        steps["controller_ack_refused_last"] = res.message
-    steps["controller_rearmed"] = rearmed or "not within 5 s wall"
+        controller_acked = res.success
+        steps["controller_ack_refused_last" if not res.success else "controller_ack"] = res.message
+    assert controller_acked, steps
+    armed = probe.wait_diag(t_ack, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30,
+                            "the controller to re-arm")
+    fwd = probe.wait_diag(t_ack, lambda d: d.name.endswith("valve_output") and d.message.startswith("forwarding"),
+                          30, "valve_output to forward again")
+    steps["controller_rearmed"] = f"armed {armed.wall - t_ack:.3f} s wall after the acknowledgements"
+    steps["valve_forwarding"] = f"{fwd.message} {fwd.wall - t_ack:.3f} s wall after the acknowledgements"
+    released = probe.wait_diag(max(armed.wall, fwd.wall), lambda d: d.name.endswith("plant")
+                               and d.values.get("drive_lock") == "released", 30, "the plant's drive to take commands")
+    steps["plant_drive_lock"] = released.values["drive_lock"]
     r = c.measure()
     panel.close()
+    _assert_targets(r)
+    assert 0.0 < r["theta_range_deg"][0] and r["theta_range_deg"][1] < 90.0, r  # never at an end stop
     _record("e_stop_sequence", r, counters=cnt, steps=steps,
             how="e_stop node: /e_stop true; rogue node: /e_stop false; acknowledgements (std_srvs/Trigger) on "
             "pde_controller and valve_output",
             behaviour="engaged by any true; a rogue false and an unreleased or moving arm are refused; valve "
             "released by the source's false + its acknowledgement; the controller re-arms only at rest in range. "
-            "Ideal-torque plant: while the valve disables the drive the simulated arm falls (no trapped oil)")
+            "Ideal-torque plant: while the valve disables the drive the drive's lock (trapped oil) holds the arm")
