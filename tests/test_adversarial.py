@@ -720,7 +720,7 @@ def test_e_stop_sequence(rig):
     steps["valve_ack_after_rogue_release"] = res.message
     assert not res.success
     vo = [d for d in probe.diags_since(t) if d.name.endswith("valve_output")]
-    assert vo and all("e-stop" in d.message for d in vo), [d.message for d in vo]
+    assert vo and all("e-stop" in d.message for d in vo), [(d.message, d.values) for d in vo if "e-stop" not in d.message]
     cnt = c.counters("valve_output", ("ignored_e_stop_releases",))
     cnt.update(c.counters("pde_controller", ("e_stop_releases_ignored",)))
     assert int(cnt["ignored_e_stop_releases"]) >= 1 and int(cnt["e_stop_releases_ignored"]) >= 1, cnt
@@ -740,14 +740,17 @@ def test_e_stop_sequence(rig):
     res_v = ack("valve_output")
     steps["valve_ack"] = res_v.message
     assert res_v.success
-    # The locked arm is at rest in range: the controller takes the acknowledgement (at once, or
-    # once its rest time has passed) and re-arms; the valve forwards again.
-    end = time.monotonic() + 5.0
-    while not controller_acked and time.monotonic() < end:
+    # The locked arm is at rest in range: the controller takes the acknowledgement once it has been
+    # at rest for safety.rest_time (0.5 s of sim time: in lock-step many seconds of wall time on a
+    # loaded machine) and re-arms; the valve forwards again.
+    t_sim_ack = probe.now()
+    end = time.monotonic() + 120.0
+    while not controller_acked and probe.now() - t_sim_ack < 2.0 and time.monotonic() < end:
         time.sleep(0.5)
         res = ack("pde_controller")
         controller_acked = res.success
         steps["controller_ack_refused_last" if not res.success else "controller_ack"] = res.message
+    steps["controller_ack_after_sim_s"] = round(probe.now() - t_sim_ack, 3)
     assert controller_acked, steps
     armed = probe.wait_diag(t_ack, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30,
                             "the controller to re-arm")
