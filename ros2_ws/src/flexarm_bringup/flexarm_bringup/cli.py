@@ -113,7 +113,14 @@ def launch_main(argv: Sequence[str] | None = None) -> int:
             raise g.GraphError(f"--duration must be > 0, got {args.duration}")
         if args.log_lines < 1:
             raise g.GraphError("--log-lines must be >= 1")
-        sets = g.parse_set(args.set, graph)
+        from flexarm_bringup import param_types
+
+        # Numbers as the declared type (rcl reads -p rate_hz:=1000 as an INTEGER), then
+        # one actuator for plant, valve driver and controller.
+        sets = param_types.convert_sets(graph, g.parse_set(args.set, graph))
+        problem = param_types.actuation_problems(graph, sets)
+        if problem:
+            raise g.GraphError(problem)
         domain = pick_domain_id(args.domain, os.environ)
         env = graph_environment(domain)
         commands = g.resolve_graph(graph, env, sets)

@@ -34,7 +34,12 @@ class LaunchNodeSpec:
 def launch_node_specs(graph_name: str, env: Mapping[str, str] | None = None,
                       resolve_files: bool = True) -> list[LaunchNodeSpec]:
     """Node/ExecuteProcess kwargs of each node; ``resolve_files=False`` keeps ``pkg/path`` references."""
+    from flexarm_bringup import param_types
+
     graph = g.load_graph(graph_name, env)
+    problem = param_types.actuation_problems(graph, env=env) if resolve_files else None
+    if problem:
+        raise g.GraphError(problem)
     specs, t = [], 0.0
     problems = []
     for node in graph.nodes:
