@@ -3,8 +3,10 @@
     flexarm launch <graph> [--duration S] [--set node.param=value] [--domain N] [--list]
     flexarm demo                 raise and lower the simulated arm, analyse (falls back to what exists)
     flexarm train / evaluate     flexarm_planner.train / flexarm_planner.evaluate
-    flexarm record / replay      flexarm_bringup.recorder_node / replay_node
+    flexarm record / replay      record a rosbag2 / play one (flexarm_bringup.bag_cli)
     flexarm analyze / report / reproduce   flexarm_bringup.analyze / report / reproduce
+    flexarm topic | node | param | status  the graph tools of the ros2 CLI (flexarm_bringup.rostools)
+    flexarm view                 live Foxglove WebSocket server of the graph (flexarm_bringup.view)
 
 Also ``python -m flexarm_bringup.cli ...`` or ``scripts/flexarm ...`` (which sources
 the environment first). Subcommands other than ``launch`` and ``demo`` are
@@ -25,13 +27,21 @@ SUBCOMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
     "demo": (("flexarm_bringup.demo:main",), "run the demo (sim rig, raise and lower, analyse)"),
     "train": (("flexarm_planner.train:main",), "train the SAC planner"),
     "evaluate": (("flexarm_planner.evaluate:main",), "evaluate planners/controllers in simulation"),
-    "record": (("flexarm_bringup.recorder_node:main", "flexarm_bringup.recorder:main"),
-               "record topics to a rosbag2"),
-    "replay": (("flexarm_bringup.replay_node:main", "flexarm_bringup.replay:main"), "replay a rosbag2"),
+    "record": (("flexarm_bringup.bag_cli:record_main",), "record topics to a rosbag2 (mcap, zstd chunks)"),
+    "replay": (("flexarm_bringup.bag_cli:replay_main",), "replay a rosbag2"),
     "analyze": (("flexarm_bringup.analyze:main",), "metrics and plots from bags"),
-    "report": (("flexarm_bringup.report:main",), "tables and plots from analysed runs"),
+    "report": (("flexarm_bringup.report:main",), "compare analysed runs in one table"),
     "reproduce": (("flexarm_bringup.reproduce:main",), "reproduce the paper's results"),
+    "topic": (("flexarm_bringup.rostools:topic_main",), "list | info | echo | hz: topics of the running graph"),
+    "node": (("flexarm_bringup.rostools:node_main",), "list: nodes of the running graph"),
+    "param": (("flexarm_bringup.rostools:param_main",), "list | get | set | describe: parameters of a node"),
+    "status": (("flexarm_bringup.rostools:status_main",), "latest /diagnostics status of every node"),
+    "view": (("flexarm_bringup.view:main",), "live Foxglove WebSocket server of the graph's topics"),
 }
+
+
+# Subcommands whose function takes the argument list; the others parse sys.argv themselves.
+ARGV_SUBCOMMANDS = {"launch", "demo", "record", "replay", "report", "topic", "node", "param", "status", "view"}
 
 
 class SubcommandUnavailable(RuntimeError):
@@ -156,8 +166,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SubcommandUnavailable as exc:
         print(f"flexarm: {exc}", file=sys.stderr)
         return 2
-    if name == "launch" or name == "demo":
-        return int(fn(rest) or 0)
+    if name in ARGV_SUBCOMMANDS:
+        try:
+            return int(fn(rest) or 0)
+        except KeyboardInterrupt:
+            return 130
     # Others parse sys.argv themselves (argparse mains and ROS mains alike).
     saved = sys.argv
     sys.argv = [f"flexarm {name}", *rest]
