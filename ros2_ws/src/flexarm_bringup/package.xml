@@ -14,6 +14,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>flexarm_model</exec_depend>
   <exec_depend>flexarm_driver</exec_depend>
   <exec_depend>flexarm_control</exec_depend>
