@@ -15,9 +15,11 @@
       - /valve_command
       - /e_stop
       - /diagnostics
-    # Bag directory to create (must not exist). "" = bags/flexarm_<UTC time> under the working directory.
+    # Bag directory to create (must not exist). "" = runs/bags/flexarm_<UTC time> under the
+    # repository (git-ignored), else under the working directory.
     output: ""
     storage: mcap              # mcap | sqlite3
+    compression: auto          # auto (zstd chunks for mcap, none for sqlite3) | zstd | none
     flush_period: 0.5          # s between flushes to disk: at most this much is lost to a crash
     queue_size: 200000         # writer queue [messages]; when full, messages are counted as dropped
     qos_depth: 10000           # subscription history [messages]: absorbs executor stalls of ~10 s at 1 kHz

@@ -4,6 +4,13 @@ recovery, and one reader for clean and crash-cut bags.
 - :class:`BagRecorder` takes serialized CDR messages from any thread
   (``put`` never blocks: a full queue counts a drop per topic) and writes them
   from one thread with the ``rosbags`` writer, mcap (default) or sqlite3.
+  mcap chunks are zstd-compressed (``compression="zstd"``, rosbag2's
+  ``--compression-mode storage`` equivalent: the MCAP chunk records carry
+  ``zstd``, every MCAP reader and ``ros2 bag`` decode them) unless
+  ``compression="none"``. Each topic's connection is written with the QoS its
+  publishers offered (``set_qos``, rosbag2's ``offered_qos_profiles`` in
+  metadata.yaml and in the MCAP channel): the connection is created at the
+  topic's first message (by then the publishers are known) or at ``close()``.
   Every ``flush_period`` it makes what it has written durable on disk: mcap
   closes the pending chunk and flushes the file; sqlite3 commits. rosbags only
   does this at ``close()`` (1 MiB chunks / one transaction), so without it a
@@ -29,7 +36,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Optional, Sequence
 
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                QosTime)
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 # The interface table of docs/CONTRACTS.md: what the recorder takes by default.
@@ -46,6 +55,31 @@ INTERFACE_TOPICS: dict[str, str] = {
 }
 
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+#: chunk compression of mcap bags: zstd by default (benchmarks/bench_recorder.py --compression:
+#: see docs/analysis.md for what it costs the recorder)
+COMPRESSIONS = ("zstd", "none")
+DEFAULT_COMPRESSION = "zstd"
+
+
+def qos_from_rclpy(profile) -> Qos:
+    """An rclpy QoSProfile (e.g. a TopicEndpointInfo's) as rosbags' Qos (names map 1:1)."""
+    def t(d) -> QosTime:
+        ns = int(getattr(d, "nanoseconds", 0))
+        return QosTime(*divmod(ns, 1_000_000_000))
+
+    def enum(cls, policy):
+        try:
+            return cls[policy.name]
+        except KeyError:
+            return cls.UNKNOWN
+
+    return Qos(history=enum(QosHistory, profile.history), depth=int(profile.depth),
+               reliability=enum(QosReliability, profile.reliability),
+               durability=enum(QosDurability, profile.durability),
+               deadline=t(profile.deadline), lifespan=t(profile.lifespan),
+               liveliness=enum(QosLiveliness, profile.liveliness),
+               liveliness_lease_duration=t(profile.liveliness_lease_duration),
+               avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
 
 _TYPESTORE = None
 
@@ -82,9 +116,17 @@ class BagRecorder:
     """Thread-safe rosbag2 writer fed through a bounded queue."""
 
     def __init__(self, path, storage: str = "mcap", queue_size: int = 200_000,
-                 flush_period: float = 0.5):
+                 flush_period: float = 0.5, compression: str | None = None):
         if storage not in STORAGES:
             raise ValueError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
+        if compression is None:
+            compression = DEFAULT_COMPRESSION if storage == "mcap" else "none"
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"compression must be one of {list(COMPRESSIONS)}, got {compression!r}")
+        if compression != "none" and storage != "mcap":
+            raise ValueError(f"compression {compression} is for mcap chunks; sqlite3 bags are "
+                             "written uncompressed (compression none)")
+        self.compression = compression
         if queue_size < 1:
             raise ValueError("queue_size must be >= 1")
         if not flush_period > 0:
@@ -96,6 +138,7 @@ class BagRecorder:
         self.storage = storage
         self.flush_period = float(flush_period)
         self._conns: dict[str, object] = {}
+        self._qos: dict[str, list] = {}  # topic -> offered QoS (rosbags Qos), set before its first put
         self.stats: dict[str, TopicStats] = {}
         self._q: "queue.Queue[tuple[str, int, bytes]]" = queue.Queue(maxsize=queue_size)
         # Registrations go to the writer thread too: sqlite3 objects may only be
@@ -104,6 +147,7 @@ class BagRecorder:
         self._stop = threading.Event()
         self._error: Optional[BaseException] = None
         self.flushes = 0
+        self._types: dict[str, str] = {}
         self._closed = False
         ready: "queue.Queue[Optional[BaseException]]" = queue.Queue()
         self._thread = threading.Thread(target=self._run, args=(ready,), name="bag-writer",
@@ -132,6 +176,11 @@ class BagRecorder:
         if err is not None:
             raise BagError(f"cannot record {topic} [{msgtype}]: {err}") from err
         self.stats[topic] = TopicStats(msgtype)
+
+    def set_qos(self, topic: str, profiles) -> None:
+        """The QoS the topic's publishers offer (rosbags ``Qos`` or rclpy ``QoSProfile``), recorded
+        with the topic; takes effect if set before the topic's first message is written."""
+        self._qos[topic] = [p if isinstance(p, Qos) else qos_from_rclpy(p) for p in profiles]
 
     def put(self, topic: str, timestamp_ns: int, data: bytes) -> bool:
         """Queue one message; False (and a counted drop) if the queue is full."""
@@ -181,16 +230,25 @@ class BagRecorder:
             except queue.Empty:
                 return
             try:
-                if topic not in self._conns:
-                    self._conns[topic] = writer.add_connection(topic, msgtype,
-                                                               typestore=typestore())
+                typestore().generate_msgdef(msgtype, ros_version=2)  # unknown type: refused now
+                self._types[topic] = msgtype
                 done.put(None)
             except Exception as exc:  # unknown type etc.: the caller gets it
                 done.put(exc)
 
+    def _connection(self, writer, topic: str):
+        conn = self._conns.get(topic)
+        if conn is None:
+            conn = self._conns[topic] = writer.add_connection(
+                topic, self._types[topic], typestore=typestore(),
+                offered_qos_profiles=self._qos.get(topic, []))
+        return conn
+
     def _run(self, ready) -> None:
         try:
             writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
+            if self.compression == "zstd":
+                writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             writer.open()
         except BaseException as exc:
             ready.put(exc)
@@ -208,7 +266,7 @@ class BagRecorder:
                     n = 0
                     while True:
                         topic, ts, data = item
-                        writer.write(self._conns[topic], ts, data)
+                        writer.write(self._connection(writer, topic), ts, data)
                         self.stats[topic].written += 1
                         n += 1
                         if n >= 5000:
@@ -226,6 +284,13 @@ class BagRecorder:
         except BaseException as exc:  # disk full etc.: kept for the node to report
             self._error = exc
         finally:
+            try:
+                self._register_pending(writer)
+                for topic in list(self._types):  # topics without a message: in the bag all the same
+                    self._connection(writer, topic)
+            except BaseException as exc:
+                if self._error is None:
+                    self._error = exc
             try:
                 writer.close()
             except BaseException as exc:
@@ -465,7 +530,41 @@ def bag_topics(path) -> dict[str, str]:
     return {m.topic: m.msgtype for m in iter_bag(path)}
 
 
-def recover_bag(path, storage: Optional[str] = None) -> dict:
+def bag_qos(path) -> dict[str, list]:
+    """topic -> the offered QoS profiles (rosbags ``Qos``) recorded in a clean bag's metadata
+    ({} for a crash-cut bag or topics recorded without them)."""
+    path = Path(path)
+    if not bag_is_complete(path):
+        return {}
+    from rosbags.rosbag2 import Reader
+
+    with Reader(path) as reader:
+        return {c.topic: list(getattr(c.ext, "offered_qos_profiles", []) or [])
+                for c in reader.connections}
+
+
+def bag_compression(path) -> dict[str, int]:
+    """Chunk compression -> count of chunks, of the mcap files of a bag ({'': n} uncompressed)."""
+    out: dict[str, int] = {}
+    for f in sorted(Path(path).glob("*.mcap")):
+        data = f.read_bytes()
+        o = len(_MCAP_MAGIC)
+        while o + 9 <= len(data):
+            op = data[o]
+            n = struct.unpack_from("<Q", data, o + 1)[0]
+            if o + 9 + n > len(data):
+                break
+            if op == 0x06:
+                rec = data[o + 9:o + 9 + n]
+                comp, _ = _str(rec, 28)
+                out[comp] = out.get(comp, 0) + 1
+            elif op in (0x0F, 0x02):
+                break
+            o += 9 + n
+    return out
+
+
+def recover_bag(path, storage: Optional[str] = None, compression: Optional[str] = None) -> dict:
     """Rewrite a crash-cut bag as a clean one in place; the original directory is
     kept as ``<bag>.crashed``. Returns {'messages': n, 'topics': {...}}."""
     path = Path(path)
@@ -481,6 +580,8 @@ def recover_bag(path, storage: Optional[str] = None) -> dict:
     path.rename(crashed)
     try:
         w = Writer(path, version=9, storage_plugin=STORAGES[storage])
+        if (compression or (DEFAULT_COMPRESSION if storage == "mcap" else "none")) == "zstd":
+            w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         w.open()
         conns = {}
         counts: dict[str, int] = {}
@@ -528,9 +629,16 @@ def main(argv=None) -> int:
             c[1] += 1
             c[3] = m.timestamp
         state = "complete" if bag_is_complete(a.bag) else "no metadata.yaml (crash-cut?)"
-        print(f"{a.bag}: {state}, {sum(c[1] for c in counts.values())} messages")
+        chunks = bag_compression(a.bag)
+        comp = (", chunks: " + ", ".join(f"{n} {c or 'uncompressed'}" for c, n in sorted(chunks.items()))
+                if chunks else "")
+        print(f"{a.bag}: {state}, {sum(c[1] for c in counts.values())} messages{comp}")
+        qos = bag_qos(a.bag)
         for t, (ty, n, t0, t1) in sorted(counts.items()):
-            print(f"  {t} [{ty}]: {n} messages over {(t1 - t0) * 1e-9:.3f} s")
+            offered = qos.get(t) or []
+            q = (" (offered: " + "; ".join(f"{p.reliability.name.lower()}, {p.durability.name.lower()}"
+                                         for p in offered) + ")") if offered else ""
+            print(f"  {t} [{ty}]: {n} messages over {(t1 - t0) * 1e-9:.3f} s{q}")
         return 0
     except BagError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -1,8 +1,13 @@
-"""Recorder node: records topics to a rosbag2 (mcap default, sqlite3 option).
+"""Recorder node: records topics to a rosbag2 (mcap with zstd chunks by default, sqlite3 option).
 
     python -m flexarm_bringup.recorder_node --ros-args --params-file config/recorder.yaml \
-        -p output:=bags/run1
-    flexarm record ...            (the flexarm CLI calls main())
+        -p output:=runs/bags/run1
+    flexarm record [-o DIR] [--topics ...] ...   (flexarm_bringup.bag_cli: options -> parameters)
+
+The default output is ``runs/bags/flexarm_<UTC time>`` under the repository
+(``$FLEXARM_ROOT``; git-ignored), else under the working directory. Each
+topic is recorded with the QoS its publishers offer (taken from the graph at
+its first message), as ``ros2 bag record`` does.
 
 Subscriptions take raw CDR bytes (no deserialise/serialise round trip), stamp
 them with the node clock (sim time under ``use_sim_time``) and hand them to
@@ -32,11 +37,20 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from flexarm_driver.node_support import clean_stop
-from flexarm_bringup.recorder import INTERFACE_TOPICS, STORAGES, BagError, BagRecorder
+from flexarm_bringup.recorder import COMPRESSIONS, INTERFACE_TOPICS, STORAGES, BagError, BagRecorder
 
 # Parameters fixed once the bag is open (changing them needs a new bag).
-_STATIC = ("topics", "output", "storage", "queue_size", "qos_depth", "qos_reliability",
+_STATIC = ("topics", "output", "storage", "compression", "queue_size", "qos_depth", "qos_reliability",
            "executor")
+
+
+def default_output(now: datetime | None = None) -> Path:
+    """runs/bags/flexarm_<UTC time> under the repository root if there is one, else the cwd."""
+    from flexarm_bringup.launcher import repo_root
+
+    stamp = (now or datetime.now(timezone.utc)).strftime("%Y%m%d_%H%M%S")
+    root = repo_root()
+    return (root if root is not None else Path.cwd()) / "runs" / "bags" / f"flexarm_{stamp}"
 
 
 def message_class(msgtype: str):
@@ -49,6 +63,8 @@ def _validate(name: str, value) -> str | None:
     """Reason a parameter value is invalid, or None."""
     if name == "storage" and value not in STORAGES:
         return f"storage must be one of {sorted(STORAGES)}"
+    if name == "compression" and value not in ("auto", *COMPRESSIONS):
+        return f"compression must be auto, {' or '.join(COMPRESSIONS)}"
     if name in ("queue_size", "qos_depth") and not (isinstance(value, int) and value >= 1):
         return f"{name} must be an integer >= 1"
     if name in ("flush_period", "diagnostics_period", "discovery_period", "drain_timeout") and not (
@@ -73,9 +89,13 @@ class RecorderNode(Node):
             description="Topics to record; types of topics outside the interface table are "
                         "taken from the graph once a publisher appears"))
         self.declare_parameter("output", "", d(
-            description="Bag directory to create (must not exist); '' = bags/flexarm_<UTC time>",
+            description="Bag directory to create (must not exist); '' = runs/bags/flexarm_<UTC time> "
+                        "under the repository (else the working directory)",
             read_only=True))
         self.declare_parameter("storage", "mcap", d(description="mcap or sqlite3", read_only=True))
+        self.declare_parameter("compression", "auto", d(
+            description="mcap chunk compression: auto (zstd for mcap, none for sqlite3), zstd or none",
+            read_only=True))
         self.declare_parameter("queue_size", 200000, d(
             description="Writer queue length [messages]; a full queue counts drops",
             read_only=True))
@@ -96,7 +116,7 @@ class RecorderNode(Node):
             description="single_threaded (counts DDS sequence gaps) or events "
                         "(rclpy.experimental.EventsExecutor: less CPU, no gap count)",
             read_only=True))
-        for name in ("storage", "queue_size", "flush_period", "qos_depth", "qos_reliability",
+        for name in ("storage", "compression", "queue_size", "flush_period", "qos_depth", "qos_reliability",
                      "diagnostics_period", "discovery_period", "drain_timeout", "executor",
                      "topics"):
             err = _validate(name, self.get_parameter(name).value)
@@ -105,13 +125,14 @@ class RecorderNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         out = self.get_parameter("output").value
-        if not out:
-            out = "bags/flexarm_" + datetime.now(timezone.utc).strftime("%Y%m%d_%H%M%S")
-        self.bag_path = Path(out).resolve()
+        self.bag_path = Path(out).resolve() if out else default_output()
+        compression = self.get_parameter("compression").value
         self.recorder = BagRecorder(
             self.bag_path, storage=self.get_parameter("storage").value,
             queue_size=self.get_parameter("queue_size").value,
-            flush_period=self.get_parameter("flush_period").value)
+            flush_period=self.get_parameter("flush_period").value,
+            compression=None if compression == "auto" else compression)
+        self._qos_taken: set[str] = set()
         self._wanted = list(dict.fromkeys(self.get_parameter("topics").value))
         self._subs = {}
         self.received = 0
@@ -126,7 +147,8 @@ class RecorderNode(Node):
             self.get_parameter("discovery_period").value, self._discover)
         self._diag_timer = self.create_timer(0.1, self._diag_tick)
         self.get_logger().info(f"recording {len(self._wanted)} topics to {self.bag_path} "
-                               f"({self.get_parameter('storage').value})")
+                               f"({self.get_parameter('storage').value}, compression "
+                               f"{self.recorder.compression})")
 
     # -- parameters -------------------------------------------------------
     def _on_set_parameters(self, params):
@@ -194,8 +216,18 @@ class RecorderNode(Node):
                     self.get_logger().warning(f"{topic} has several types {types}; using {types[0]}")
                 self._subscribe(topic, types[0])
 
+    def _take_qos(self, topic: str) -> None:
+        """Record the QoS the topic's publishers offer (once, before its first message)."""
+        self._qos_taken.add(topic)
+        try:
+            self.recorder.set_qos(topic, [i.qos_profile for i in self.get_publishers_info_by_topic(topic)])
+        except Exception as exc:  # the bag is still good without it
+            self.get_logger().warning(f"{topic}: publishers' QoS not recorded: {exc}")
+
     def _on_message(self, topic: str, data: bytes, info) -> None:
         self.received += 1
+        if topic not in self._qos_taken:
+            self._take_qos(topic)
         self.recorder.put(topic, self.get_clock().now().nanoseconds, data)
         # Sequence gaps are only meaningful with one publisher (numbers are per writer).
         seq = info.get("publication_sequence_number") if isinstance(info, dict) else None
@@ -250,6 +282,9 @@ class RecorderNode(Node):
 
     def close(self) -> dict:
         """Close the bag; returns the final counts."""
+        for topic in self._subs:
+            if topic not in self._qos_taken:  # no message: what the graph offers now, if anything
+                self._take_qos(topic)
         self.recorder.close()
         tot = self.recorder.totals()
         tot["lost"] = sum(self.lost.values())

@@ -8,7 +8,10 @@ Like ``ros2 bag play``: rate factor, loop, topic filter, start offset [s] and
 for ``use_sim_time`` consumers. The bag's own /clock is not replayed when
 ``clock`` is true. Messages go out as the recorded CDR bytes (no decode).
 Remap with the usual ``-r /joint_states:=/replay/joint_states``. Exits 0 at
-the end of the bag (not with loop), on SIGINT/SIGTERM.
+the end of the bag (not with loop), on SIGINT/SIGTERM. Each topic is
+published with the reliability and durability its publishers offered when it
+was recorded (the bag's ``offered_qos_profiles``: a latched ``/e_stop`` stays
+TRANSIENT_LOCAL), RELIABLE/VOLATILE where the bag has none, as ``ros2 bag play``.
 """
 
 from __future__ import annotations
@@ -25,9 +28,26 @@ from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from flexarm_driver.node_support import clean_stop
-from flexarm_bringup.recorder import BagError, bag_topics
+from flexarm_bringup.recorder import BagError, bag_qos, bag_topics
 from flexarm_bringup.recorder_node import message_class
 from flexarm_bringup.replay import Player
+
+
+def playback_qos(offered, default: QoSProfile) -> QoSProfile:
+    """The publisher QoS for a recorded topic: ``default`` with the reliability and durability
+    every recorded publisher offered (rosbag2's rule: only where they all agree)."""
+    from rclpy.qos import DurabilityPolicy
+
+    qos = QoSProfile(history=default.history, depth=default.depth, reliability=default.reliability,
+                     durability=default.durability)
+    if offered:
+        rel = {p.reliability.name for p in offered}
+        dur = {p.durability.name for p in offered}
+        if len(rel) == 1 and rel <= {"RELIABLE", "BEST_EFFORT"}:
+            qos.reliability = ReliabilityPolicy[rel.pop()]
+        if len(dur) == 1 and dur <= {"VOLATILE", "TRANSIENT_LOCAL"}:
+            qos.durability = DurabilityPolicy[dur.pop()]
+    return qos
 
 
 class ReplayNode(Node):
@@ -74,13 +94,15 @@ class ReplayNode(Node):
                 raise ValueError(f"topics not in bag {bag}: {unknown} (bag has {sorted(available)})")
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=g("qos_depth"),
                          reliability=ReliabilityPolicy.RELIABLE)
+        recorded = bag_qos(bag)
         exclude = {"/clock"} if g("clock") else set()
         self._pubs = {}
         for topic, msgtype in available.items():
             if (topics and topic not in topics) or topic in exclude:
                 continue
             try:
-                self._pubs[topic] = self.create_publisher(message_class(msgtype), topic, qos)
+                self._pubs[topic] = self.create_publisher(message_class(msgtype), topic,
+                                                          playback_qos(recorded.get(topic), qos))
             except (ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().warning(f"skipping {topic} [{msgtype}]: {exc}")
                 exclude.add(topic)

@@ -265,3 +265,71 @@ def write_report(an, out, command: str = "", plots: bool = True) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(L))
     return path
+
+
+# --------------------------------------------------------------------------- flexarm report
+
+#: (column, metrics key, scale, format) of the comparison table
+COMPARE_COLUMNS = (
+    ("RMSE ω̇(L) raw [m/s]", "tip_rate_rmse_raw", 1.0, "{:.3g}"),
+    ("RMSE ω̇(L) dyn [m/s]", "tip_rate_rmse_dynamic", 1.0, "{:.3g}"),
+    ("max ω_dyn [mm]", "max_tip_deflection_dynamic", 1e3, "{:.2f}"),
+    ("settling (worst) [s]", "settling_time_max", 1.0, "{:.2f}"),
+    ("tracking RMSE [deg]", "tracking_rmse_deg", 1.0, "{:.3g}"),
+    ("peak |τ| [N·m]", "peak_torque", 1.0, "{:.0f}"),
+)
+
+
+def find_metrics(path) -> Path:
+    """metrics.json of an analysed run: a report directory, a bag (its ``<bag>_report``), or a
+    demo run directory (``bag_report``); the file itself is accepted too."""
+    p = Path(path)
+    candidates = [p] if p.is_file() else [p / "metrics.json", p.with_name(p.name + "_report") / "metrics.json",
+                                          p / "bag_report" / "metrics.json"]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise FileNotFoundError(f"{path}: no metrics.json (analyse the bag first: flexarm analyze BAG)")
+
+
+def compare_table(runs: list[tuple[str, dict]]) -> list[str]:
+    """Markdown table: one row per analysed run, the headline metrics of analyze's report."""
+    head = "| run | moves | " + " | ".join(c for c, *_ in COMPARE_COLUMNS) + " |"
+    out = [head, "|---|---:|" + "---:|" * len(COMPARE_COLUMNS)]
+    for name, data in runs:
+        m = data.get("metrics") or {}
+        cells = [_fmt(m.get(key), scale, fmt) for _, key, scale, fmt in COMPARE_COLUMNS]
+        out.append(f"| {name} | {len(m.get('moves') or [])} | " + " | ".join(cells) + " |")
+    return out
+
+
+def main(argv=None) -> int:
+    """``flexarm report RUN [RUN ...] [--out FILE]``: the analysed runs side by side."""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(
+        prog="flexarm report", description="Compare analysed runs in one Markdown table (the headline "
+        "metrics of each run's metrics.json, written by flexarm analyze).",
+        epilog="A RUN is a report directory, a bag whose <bag>_report exists, a demo run directory "
+               "(runs/demo-<time>), or a metrics.json. Example: flexarm analyze runs/a/bag && "
+               "flexarm analyze runs/b/bag && flexarm report runs/a/bag runs/b/bag")
+    ap.add_argument("runs", nargs="+", metavar="RUN")
+    ap.add_argument("--out", metavar="FILE", help="also write the table (Markdown) to FILE")
+    a = ap.parse_args(argv)
+    runs = []
+    for r in a.runs:
+        try:
+            f = find_metrics(r)
+            runs.append((Path(r).name or str(r), json.loads(f.read_text())))
+        except (FileNotFoundError, json.JSONDecodeError) as exc:
+            print(f"flexarm report: {exc}", file=sys.stderr)
+            return 2
+    lines = compare_table(runs)
+    lines += ["", "Definitions: docs/analysis.md (dyn: the static sag at the current θ removed)."]
+    text = "\n".join(lines) + "\n"
+    print(text, end="")
+    if a.out:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(text)
+    return 0

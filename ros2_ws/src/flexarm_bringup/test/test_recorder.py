@@ -63,6 +63,57 @@ def test_core_round_trip_every_message_in_order(tmp_path, storage):
                                  "/target_angle": "std_msgs/msg/Float64"}
 
 
+@pytest.mark.parametrize("storage, compression, chunks", [("mcap", None, "zstd"), ("mcap", "zstd", "zstd"),
+                                                          ("mcap", "none", ""), ("sqlite3", None, None)])
+def test_compression_and_qos_in_the_bag(tmp_path, storage, compression, chunks):
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    bag = tmp_path / "bag"
+    rec = R.BagRecorder(bag, storage=storage, flush_period=0.05, compression=compression)
+    latched = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
+                  QosTime(9223372036, 854775807), QosTime(9223372036, 854775807), QosLiveliness.AUTOMATIC,
+                  QosTime(9223372036, 854775807), False)
+    rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+    rec.add_topic("/e_stop", "std_msgs/msg/Bool")
+    rec.add_topic("/target_angle", "std_msgs/msg/Float64")  # no message: still in the bag
+    rec.set_qos("/e_stop", [latched])
+    for i in range(3000):
+        rec.put("/joint_states", i * 1_000_000, joint_state(i))
+    rec.put("/e_stop", 5, TS.serialize_cdr(TS.types["std_msgs/msg/Bool"](data=True), "std_msgs/msg/Bool"))
+    rec.close()
+    if chunks is None:
+        assert R.bag_compression(bag) == {}
+    else:
+        assert set(R.bag_compression(bag)) == {chunks}
+    with Reader(bag) as r:  # rosbags' reader (ros2 bag's format) decodes the chunks
+        assert r.message_count == 3001
+        assert {c.topic: c.msgcount for c in r.connections} == {"/joint_states": 3000, "/e_stop": 1,
+                                                                  "/target_angle": 0}
+    assert [round(R.deserialize(m).position[0] * 1000) for m in R.iter_bag(bag, ["/joint_states"])] \
+        == list(range(3000))
+    qos = R.bag_qos(bag)
+    assert qos["/e_stop"] == [latched] and qos["/joint_states"] == []
+    meta = (bag / "metadata.yaml").read_text()
+    assert "transient_local" in meta and "offered_qos_profiles" in meta
+
+
+def test_compressed_bag_is_smaller_and_bad_options_refused(tmp_path):
+    sizes = {}
+    for comp in ("zstd", "none"):
+        bag = tmp_path / comp
+        rec = R.BagRecorder(bag, flush_period=0.05, compression=comp)
+        rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        for i in range(5000):
+            rec.put("/joint_states", i * 1_000_000, joint_state(i))
+        rec.close()
+        sizes[comp] = sum(f.stat().st_size for f in bag.glob("*.mcap"))
+    assert sizes["zstd"] < 0.5 * sizes["none"], sizes
+    with pytest.raises(ValueError, match="sqlite3"):
+        R.BagRecorder(tmp_path / "s", storage="sqlite3", compression="zstd")
+    with pytest.raises(ValueError, match="compression"):
+        R.BagRecorder(tmp_path / "s", compression="lz4")
+
+
 def test_refuses_existing_bag_bad_storage_and_unknown_type(tmp_path):
     (tmp_path / "exists").mkdir()
     with pytest.raises(R.BagError, match="already exists"):
@@ -110,8 +161,12 @@ def test_unclosed_bag_readable_and_recoverable(tmp_path, storage, capsys):
     assert np.allclose(got, np.arange(1500) * 1e-3)
     assert R.main(["info", str(crash)]) == 0
     assert "crash-cut" in capsys.readouterr().out
+    if storage == "mcap":  # the crash-cut chunks were zstd: the scanner decoded them
+        assert set(R.bag_compression(crash)) == {"zstd"}
     info = R.recover_bag(crash)
     assert info["messages"] == 1500 and R.bag_is_complete(crash)
+    if storage == "mcap":
+        assert set(R.bag_compression(crash)) == {"zstd"}
     with Reader(crash) as r:
         assert r.message_count == 1500
     assert (tmp_path / "crash.crashed").is_dir()
@@ -191,6 +246,10 @@ def test_node_records_1khz_every_message_or_counts_it(tmp_path, sig):
         assert s and all(b > a for a, b in zip(s, s[1:])) and s[-1] < n
     if lost == 0:
         assert seq == list(range(n)) and tq == list(range(n))
+    # zstd chunks by default, and the publisher's offered QoS in the metadata (reliable, volatile)
+    assert set(R.bag_compression(bag)) == {"zstd"}
+    qos = R.bag_qos(bag)[f"{PREFIX}/joint_states"]
+    assert qos and qos[0].reliability.name == "RELIABLE" and qos[0].durability.name == "VOLATILE"
     # header stamps survive: message i carries i ms
     assert all(x.header.stamp.sec * 1000 + x.header.stamp.nanosec // 1_000_000 == i
                for x, i in zip(js, seq))
