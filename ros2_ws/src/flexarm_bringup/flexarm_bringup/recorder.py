@@ -147,6 +147,7 @@ class BagRecorder:
         self._stop = threading.Event()
         self._error: Optional[BaseException] = None
         self.flushes = 0
+        self.compression_cpu_s = 0.0  # writer-thread CPU time spent compressing chunks
         self._types: dict[str, str] = {}
         self._closed = False
         ready: "queue.Queue[Optional[BaseException]]" = queue.Queue()
@@ -223,6 +224,20 @@ class BagRecorder:
             st.conn.commit()
         self.flushes += 1
 
+    def _time_compressor(self, storage) -> None:
+        """Count the writer thread's CPU time in zstd (``compression_cpu_s``: what compression
+        costs, measured where it runs)."""
+        inner = storage.compressor
+
+        def timed(data):
+            t0 = time.thread_time()
+            try:
+                return inner(data)
+            finally:
+                self.compression_cpu_s += time.thread_time() - t0
+
+        storage.compressor = timed
+
     def _register_pending(self, writer) -> None:
         while True:
             try:
@@ -250,6 +265,8 @@ class BagRecorder:
             if self.compression == "zstd":
                 writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             writer.open()
+            if self.compression == "zstd":
+                self._time_compressor(writer.storage)
         except BaseException as exc:
             ready.put(exc)
             return

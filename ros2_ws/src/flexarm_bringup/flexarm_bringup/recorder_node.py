@@ -255,6 +255,8 @@ class RecorderNode(Node):
         else:
             st.level, st.message = DiagnosticStatus.OK, f"{tot['written']} messages written"
         vals = [KeyValue(key=k, value=str(v)) for k, v in tot.items()]
+        vals.append(KeyValue(key="compression", value=self.recorder.compression))
+        vals.append(KeyValue(key="compression_cpu_s", value=f"{self.recorder.compression_cpu_s:.4f}"))
         vals.append(KeyValue(key="lost", value=str(lost)))
         vals.append(KeyValue(key="published before subscription",
                              value=str(sum(self.before_subscription.values()))))
@@ -337,7 +339,9 @@ def main(args=None):
                 tot = node.close()
                 print(f"recorder: closed {node.bag_path}: {tot['written']} written, "
                       f"{tot['dropped']} dropped, {tot['lost']} lost "
-                      f"({tot['before_subscription']} published before subscription)",
+                      f"({tot['before_subscription']} published before subscription); "
+                      f"compression {node.recorder.compression}, "
+                      f"{node.recorder.compression_cpu_s:.4f} s CPU compressing",
                       file=sys.stderr)
                 if tot["dropped"] or tot["lost"]:
                     rc = rc or 3
