@@ -19,7 +19,7 @@ from conftest import REPO_ROOT
 BIN = Path(sys.executable).parent
 SHELL_SCRIPTS = sorted(
     [p for p in (REPO_ROOT / "scripts").iterdir() if p.suffix == ".sh" or p.name == "flexarm"]
-    + [REPO_ROOT / ".ci" / "run", REPO_ROOT / "docker" / "entrypoint.sh"])
+    + [REPO_ROOT / ".ci" / "run", REPO_ROOT / "docker" / "entrypoint.sh", REPO_ROOT / "docker" / "smoke.sh"])
 DOCKERFILE = REPO_ROOT / "docker" / "Dockerfile"
 
 
