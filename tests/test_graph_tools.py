@@ -20,6 +20,9 @@ import yaml
 
 from conftest import ProcessGroup
 
+# One sim_rig for the module: 45-95 s on 2 shared cores with the tools' process starts.
+pytestmark = [pytest.mark.slow]
+
 WAIT = ["--wait", "60"]
 
 
@@ -157,7 +160,9 @@ def test_view_streams_topics_with_ros2msg_schemas(sim_rig, ros_env, processes):
     port = int(view.wait_for_line(r"serving ws://127\.0\.0\.1:(\d+)", timeout=60).group(1))
     view.wait_for_line(r"channel /tip_deflection", timeout=60)
     out = asyncio.run(_foxglove_client(
-        port, {"/joint_states", "/tip_deflection", "/flexarm/dynamic_tip_deflection"}, 5, timeout=90))
+        port, {"/joint_states", "/tip_deflection", "/flexarm/dynamic_tip_deflection", "/flexarm/arm"}, 5,
+        timeout=90))
+    assert out["channels"]["/flexarm/arm"]["schemaName"] == "foxglove.SceneUpdate"
     ch = out["channels"]["/joint_states"]
     assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"]) == ("cdr", "sensor_msgs/msg/JointState",
                                                                        "ros2msg")

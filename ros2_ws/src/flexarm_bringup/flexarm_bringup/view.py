@@ -10,13 +10,19 @@ store) and ``cdr`` encoding; messages go out as the raw CDR bytes received
 subscribes to its channel (checked 5 times a second), so an idle viewer costs
 the graph nothing.
 
-One derived channel, ``/flexarm/dynamic_tip_deflection`` (JSON: ``theta`` [rad],
-``tip_deflection`` ω(L) [m], ``static`` ω_s(θ) [m], ``dynamic`` ω(L) − ω_s(θ) [m]),
-computed from ``/tip_deflection`` and the latest ``/joint_states`` θ with the
-static sag of the rig's beam model (``flexarm_model``; ``--params`` for
-another arm), at most ``--derived-rate`` (100) Hz: the plots of the layout
-``config/foxglove/flexarm.json`` (θ, θ_d, raw and dynamic tip deflection,
-torque, the tip's path) use it.
+Two derived channels, computed from ``/tip_deflection`` and the latest
+``/joint_states`` θ with the rig's beam model (``flexarm_model``; ``--params``
+for another arm), at most ``--derived-rate`` (100) Hz:
+
+- ``/flexarm/dynamic_tip_deflection`` (JSON: ``theta`` [rad], ``tip_deflection``
+  ω(L) [m], ``static`` ω_s(θ) [m], ``dynamic`` ω(L) − ω_s(θ) [m]);
+- ``/flexarm/arm`` (foxglove.SceneUpdate in ``base_link``, at most 30 Hz): the link
+  drawn as y(x) = xθ + ω(x) with ω(x) = ω(L)·(3s² − s³)/2, s = x/L (the shape of a
+  clamped beam under a tip load: a drawing, not the modal state), the undeformed
+  link, and the tracker's tip point from ``/tip_position``.
+
+The layout ``config/foxglove/flexarm.json`` (θ, θ_d, raw and dynamic tip
+deflection, torque, the tip's path, the arm in 3D, diagnostics) uses them.
 
 Open Foxglove (desktop or web), "Open connection" → Foxglove WebSocket →
 ``ws://127.0.0.1:8765``, then import the layout. The server listens on
@@ -35,6 +41,8 @@ from pathlib import Path
 from typing import Sequence
 
 DERIVED_TOPIC = "/flexarm/dynamic_tip_deflection"
+ARM_TOPIC = "/flexarm/arm"
+ARM_PERIOD_NS = 1_000_000_000 // 30
 DERIVED_SCHEMA = {
     "type": "object",
     "title": "flexarm.DynamicTipDeflection",
@@ -77,11 +85,48 @@ class StaticSag:
         from flexarm_model import ArmModel, load_params
         from flexarm_model.metrics import static_deflection_interpolant
 
-        model = ArmModel(load_params(params_file), n_modes=4, dt=1e-3)
+        params = load_params(params_file)
+        self.length = float(params.L)
+        model = ArmModel(params, n_modes=4, dt=1e-3)
         self.f = static_deflection_interpolant(model.static_tip_deflection)
 
     def __call__(self, theta: float) -> float:
         return float(self.f(theta))
+
+
+def arm_points(theta: float, tip_deflection: float, length: float, n: int = 21) -> list[tuple[float, float]]:
+    """(x, y) in base_link of the link drawn with the clamped-beam tip-load shape (see module doc)."""
+    import math
+
+    c, s_ = math.cos(theta), math.sin(theta)
+    out = []
+    for k in range(n):
+        x = length * k / (n - 1)
+        s = x / length
+        w = tip_deflection * (3 * s * s - s ** 3) / 2
+        out.append((x * c - w * s_, x * s_ + w * c))
+    return out
+
+
+def arm_scene(theta: float, tip_deflection: float, length: float, tip_xy=None, stamp_ns: int = 0):
+    """The foxglove SceneUpdate of the arm (see module doc)."""
+    from foxglove.messages import (Color, LinePrimitive, Point3, Pose, Quaternion, SceneEntity, SceneUpdate,
+                                   SpherePrimitive, Timestamp, Vector3)
+
+    ts = Timestamp(sec=stamp_ns // 1_000_000_000, nsec=stamp_ns % 1_000_000_000)
+    import math
+
+    rigid = [Point3(x=0.0, y=0.0, z=0.0), Point3(x=length * math.cos(theta), y=length * math.sin(theta), z=0.0)]
+    lines = [LinePrimitive(points=[Point3(x=x, y=y, z=0.0) for x, y in arm_points(theta, tip_deflection, length)],
+                           thickness=0.04, color=Color(r=0.1, g=0.4, b=0.9, a=1.0)),
+             LinePrimitive(points=rigid, thickness=0.01, color=Color(r=0.5, g=0.5, b=0.5, a=0.6))]
+    spheres = []
+    if tip_xy is not None:
+        spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=tip_xy[0], y=tip_xy[1], z=0.0),
+                                                 orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+                                       size=Vector3(x=0.08, y=0.08, z=0.08), color=Color(r=0.9, g=0.2, b=0.1, a=1.0)))
+    return SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id="base_link", id="arm", lines=lines,
+                                             spheres=spheres)])
 
 
 class FoxgloveBridge:
@@ -105,14 +150,17 @@ class FoxgloveBridge:
         self.sent: dict[str, int] = {}
         self.skipped: dict[str, str] = {}         # topic -> why it is not advertised
         self.derived = None
+        self.arm = None
         self._sag = None
         self._theta_raw = None
+        self._tip_pos_raw = None
         self._last_derived_ns = 0
+        self._last_arm_ns = 0
         self._lock = threading.Lock()
 
     # -- channels -----------------------------------------------------------------
     def wanted(self, topic: str) -> bool:
-        if topic == DERIVED_TOPIC:
+        if topic in (DERIVED_TOPIC, ARM_TOPIC):
             return False
         if self.only is not None:
             return topic in self.only
@@ -145,14 +193,24 @@ class FoxgloveBridge:
             self.types[topic] = msgtype
             new.append(topic)
         if self.derived is None and self.only is None:
+            from foxglove.channels import SceneUpdateChannel
+
             self.derived = self._channel(DERIVED_TOPIC, DERIVED_SCHEMA, "json")
+            kw = {"context": self.context} if self.context is not None else {}
+            self.arm = SceneUpdateChannel(ARM_TOPIC, **kw)
         return new
+
+    def _derived_wanted(self) -> bool:
+        return bool((self.derived is not None and self.derived.has_sinks())
+                    or (self.arm is not None and self.arm.has_sinks()))
 
     # -- subscriptions ----------------------------------------------------------------
     def _needed_topics(self) -> set[str]:
         need = {t for t, ch in self.channels.items() if ch.has_sinks()}
-        if self.derived is not None and self.derived.has_sinks():
+        if self._derived_wanted():
             need |= {t for t in ("/joint_states", "/tip_deflection") if t in self.channels}
+        if self.arm is not None and self.arm.has_sinks() and "/tip_position" in self.channels:
+            need.add("/tip_position")
         return need
 
     def update_subscriptions(self) -> None:
@@ -176,7 +234,9 @@ class FoxgloveBridge:
         now = time.time_ns()
         if topic == "/joint_states":
             self._theta_raw = data
-        elif topic == "/tip_deflection" and self.derived is not None and self.derived.has_sinks():
+        elif topic == "/tip_position":
+            self._tip_pos_raw = data
+        elif topic == "/tip_deflection" and self._derived_wanted():
             self._derive(data, now)
         ch = self.channels.get(topic)
         if ch is None or not ch.has_sinks():
@@ -190,6 +250,7 @@ class FoxgloveBridge:
     def _derive(self, tip_raw: bytes, now: int) -> None:
         if self._theta_raw is None or now - self._last_derived_ns < self.derived_period_ns:
             return
+        self._last_derived_ns = now
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import JointState
 
@@ -200,12 +261,22 @@ class FoxgloveBridge:
         if self._sag is None:
             self._sag = StaticSag(self.params_file)
         theta, w = float(js.position[0]), float(tip.position[0])
-        s = self._sag(theta)
-        self._last_derived_ns = now
-        self.derived.log({"timestamp": {"sec": tip.header.stamp.sec, "nsec": tip.header.stamp.nanosec},
-                          "theta": theta, "tip_deflection": w, "static": s, "dynamic": w - s},
-                         log_time=now)
-        self.sent[DERIVED_TOPIC] = self.sent.get(DERIVED_TOPIC, 0) + 1
+        if self.derived is not None and self.derived.has_sinks():
+            s = self._sag(theta)
+            self.derived.log({"timestamp": {"sec": tip.header.stamp.sec, "nsec": tip.header.stamp.nanosec},
+                              "theta": theta, "tip_deflection": w, "static": s, "dynamic": w - s},
+                             log_time=now)
+            self.sent[DERIVED_TOPIC] = self.sent.get(DERIVED_TOPIC, 0) + 1
+        if self.arm is not None and self.arm.has_sinks() and now - self._last_arm_ns >= ARM_PERIOD_NS:
+            self._last_arm_ns = now
+            tip_xy = None
+            if self._tip_pos_raw is not None:
+                from geometry_msgs.msg import PointStamped
+
+                p = deserialize_message(self._tip_pos_raw, PointStamped).point
+                tip_xy = (p.x, p.y)
+            self.arm.log(arm_scene(theta, w, self._sag.length, tip_xy, now), log_time=now)
+            self.sent[ARM_TOPIC] = self.sent.get(ARM_TOPIC, 0) + 1
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -308,13 +379,17 @@ def build_layout() -> dict:
         paths=[fl.PlotSeries(value="/tip_position.point.y", x_value_path="/tip_position.point.x",
                              label="tip (tracker)")],
         x_axis_val="custom", show_legend=False))
+    arm = fl.ThreeDeePanel(title="the arm in base_link (x along the link at θ = 0, y up)",
+                           config=fl.ThreeDeeConfig(follow_tf="base_link",
+                                                    topics={ARM_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(
+                                                        visible=True)}))
     diag = fl.DiagnosticsSummaryPanel(config=fl.DiagnosticsSummaryConfig(topic_to_render="/diagnostics",
                                                                           sort_by_level=True))
     layout = fl.Layout(content=fl.SplitContainer(direction="row", items=[
         fl.SplitItem(proportion=2, content=fl.SplitContainer(direction="column", items=[
             fl.SplitItem(content=theta), fl.SplitItem(content=tip), fl.SplitItem(content=torque)])),
         fl.SplitItem(proportion=1, content=fl.SplitContainer(direction="column", items=[
-            fl.SplitItem(content=path), fl.SplitItem(content=diag)])),
+            fl.SplitItem(content=arm), fl.SplitItem(content=path), fl.SplitItem(content=diag)])),
     ]))
     return json.loads(layout.to_json())
 

@@ -139,7 +139,8 @@ def test_shipped_layout_is_the_generated_one_and_names_graph_topics():
     # every topic the layout plots is one of the contract's or the view's own
     from flexarm_bringup.recorder import INTERFACE_TOPICS
 
-    known = set(INTERFACE_TOPICS) | {"/control/reference", view.DERIVED_TOPIC}
+    known = set(INTERFACE_TOPICS) | {"/control/reference", view.DERIVED_TOPIC, view.ARM_TOPIC}
+    assert view.ARM_TOPIC in text
     import re
 
     used = set(re.findall(r'"(/[a-z_/]+)(?:\.|")', text))
@@ -154,3 +155,17 @@ def test_static_sag_is_the_models():
     for theta in (0.0, 0.7, 1.5):
         assert sag(theta) == pytest.approx(float(model.static_tip_deflection(theta)), abs=1e-7)
     assert -0.13 < sag(0.0) < -0.10  # about 0.117 m at θ = 0 (DESIGN.md)
+
+
+def test_arm_drawing_is_the_deflected_link_in_base_link():
+    import math
+
+    pts = view.arm_points(0.0, -0.117, 4.5)
+    assert pts[0] == (0.0, 0.0) and pts[-1] == pytest.approx((4.5, -0.117))
+    # the shape is clamped at the hub: no deflection or slope at the root
+    assert abs(pts[1][1]) < 0.117 * 0.02
+    up = view.arm_points(math.pi / 2, 0.05, 4.5)[-1]
+    assert up == pytest.approx((-0.05, 4.5), abs=1e-9)  # positive ω towards increasing θ
+    scene = view.arm_scene(0.3, -0.1, 4.5, (4.2, 1.2), 1_500_000_000)
+    encoded = scene.encode()  # the SDK's protobuf encoding, what the channel sends
+    assert b"base_link" in encoded and len(encoded) > 200
