@@ -178,6 +178,26 @@ class BagRecorder:
             raise BagError(f"cannot record {topic} [{msgtype}]: {err}") from err
         self.stats[topic] = TopicStats(msgtype)
 
+    def retype(self, topic: str, msgtype: str, timeout: float = 10.0) -> None:
+        """Record ``topic`` as ``msgtype`` instead (its graph type turned out to differ from the
+        one it was registered with); only before its first message was written."""
+        st = self.stats.get(topic)
+        if st is None:
+            raise BagError(f"topic {topic} not registered")
+        if st.msgtype == msgtype:
+            return
+        if st.written or st.received or topic in self._conns:
+            raise BagError(f"{topic} already has messages as {st.msgtype}")
+        done: "queue.Queue[Optional[BaseException]]" = queue.Queue()
+        self._ctl.put((topic, msgtype, done))
+        try:
+            err = done.get(timeout=timeout)
+        except queue.Empty:
+            raise BagError(f"writer thread did not register {topic} within {timeout} s") from None
+        if err is not None:
+            raise BagError(f"cannot record {topic} [{msgtype}]: {err}") from err
+        st.msgtype = msgtype
+
     def set_qos(self, topic: str, profiles) -> None:
         """The QoS the topic's publishers offer (rosbags ``Qos`` or rclpy ``QoSProfile``), recorded
         with the topic; takes effect if set before the topic's first message is written."""

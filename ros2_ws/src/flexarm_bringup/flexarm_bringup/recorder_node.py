@@ -133,6 +133,10 @@ class RecorderNode(Node):
             flush_period=self.get_parameter("flush_period").value,
             compression=None if compression == "auto" else compression)
         self._qos_taken: set[str] = set()
+        self._retyped: set[str] = set()
+        # Checks of the subscribed topics' publisher types go on until every topic has a
+        # publisher, or for this many discovery periods (60 s at the default 0.5 s) after the rest.
+        self._type_checks = 120
         self._wanted = list(dict.fromkeys(self.get_parameter("topics").value))
         self._subs = {}
         self.received = 0
@@ -172,7 +176,7 @@ class RecorderNode(Node):
         elif mode == "auto":
             # A reliable subscription never matches a best-effort publisher.
             if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-                   for i in self.get_publishers_info_by_topic(topic)):
+                   for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))):
                 rel = ReliabilityPolicy.BEST_EFFORT
         return QoSProfile(history=HistoryPolicy.KEEP_LAST,
                           depth=self.get_parameter("qos_depth").value, reliability=rel)
@@ -185,6 +189,9 @@ class RecorderNode(Node):
             self.get_logger().error(f"not recording {topic}: {exc}")
             self._wanted.remove(topic)
             return
+        self._subscribe_with(topic, cls)
+
+    def _subscribe_with(self, topic: str, cls) -> None:
         self.lost[topic] = 0
 
         if self.get_parameter("executor").value == "events":
@@ -203,14 +210,49 @@ class RecorderNode(Node):
             if topic not in self._subs and topic in INTERFACE_TOPICS:
                 self._subscribe(topic, INTERFACE_TOPICS[topic])
 
+    def _check_types(self) -> bool:
+        """A topic subscribed with the interface table's type before any publisher existed whose
+        publishers all have another type (the table is out of date): resubscribe with theirs, as
+        long as nothing was recorded for it (else say so: the bag cannot hold both). Our own
+        subscription is on the graph too, so the publishers' types are what counts. Returns True
+        once every subscribed topic has a publisher (nothing left to check)."""
+        settled = True
+        for topic in list(self._subs):
+            if topic in self._retyped:
+                continue
+            pubs = {i.topic_type for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))}
+            if not pubs:
+                settled = False
+                continue
+            if self.recorder.stats[topic].msgtype in pubs:
+                self._retyped.add(topic)  # checked: the table's type is the graph's
+                continue
+            self._retyped.add(topic)
+            new = sorted(pubs)[0]
+            try:
+                cls = message_class(new)
+                self.recorder.retype(topic, new)
+            except (BagError, ImportError, AttributeError, ValueError) as exc:
+                self.get_logger().error(f"{topic}: publishers are {sorted(pubs)}, recorded as "
+                                        f"{self.recorder.stats[topic].msgtype}: {exc}")
+                continue
+            self.destroy_subscription(self._subs.pop(topic))
+            self.get_logger().warning(f"{topic}: its publishers' type is {new}, not the interface "
+                                      f"table's; recording it as {new}")
+            self._subscribe_with(topic, cls)
+        return settled
+
     def _discover(self) -> None:
+        settled = self._check_types()
+        graph = dict(self.get_topic_names_and_types())
         missing = [t for t in self._wanted if t not in self._subs]
         if not missing:
-            self._discovery_timer.cancel()
+            self._type_checks -= 1
+            if settled or self._type_checks <= 0:
+                self._discovery_timer.cancel()
             return
-        graph = dict(self.get_topic_names_and_types())
         for topic in missing:
-            types = graph.get(topic)
+            types = graph.get(self.resolve_topic_name(topic))
             if types:
                 if len(types) > 1:
                     self.get_logger().warning(f"{topic} has several types {types}; using {types[0]}")
@@ -220,7 +262,8 @@ class RecorderNode(Node):
         """Record the QoS the topic's publishers offer (once, before its first message)."""
         self._qos_taken.add(topic)
         try:
-            self.recorder.set_qos(topic, [i.qos_profile for i in self.get_publishers_info_by_topic(topic)])
+            self.recorder.set_qos(topic, [i.qos_profile for i in self.get_publishers_info_by_topic(
+                self.resolve_topic_name(topic))])
         except Exception as exc:  # the bag is still good without it
             self.get_logger().warning(f"{topic}: publishers' QoS not recorded: {exc}")
 
@@ -235,10 +278,10 @@ class RecorderNode(Node):
             return
         last = self._last_seq.get(topic)
         if last is None:
-            if seq > 1 and self.count_publishers(topic) == 1:
+            if seq > 1 and self.count_publishers(self.resolve_topic_name(topic)) == 1:
                 # published before we matched: not a loss, but worth knowing
                 self.before_subscription[topic] = seq - 1
-        elif seq > last + 1 and self.count_publishers(topic) == 1:
+        elif seq > last + 1 and self.count_publishers(self.resolve_topic_name(topic)) == 1:
             self.lost[topic] += seq - last - 1
         self._last_seq[topic] = seq
 

@@ -285,3 +285,43 @@ def test_node_sigkill_leaves_readable_bag(tmp_path):
 
 if __name__ == "__main__":
     sys.exit(pytest.main([__file__, "-v"]))
+
+
+RETYPED_PUBLISHER = r"""
+import sys, time, rclpy
+from geometry_msgs.msg import WrenchStamped
+rclpy.init()
+n = rclpy.create_node('retyped_publisher')
+p = n.create_publisher(WrenchStamped, sys.argv[1], 10)
+deadline = time.monotonic() + 30
+while p.get_subscription_count() == 0 and time.monotonic() < deadline:
+    rclpy.spin_once(n, timeout_sec=0.05)
+print('publishing', flush=True)
+for i in range(200):
+    m = WrenchStamped()
+    m.wrench.torque.z = float(i)
+    p.publish(m)
+    time.sleep(0.01)
+time.sleep(1.0)
+"""
+
+
+def test_node_follows_the_graphs_type_of_an_interface_topic(tmp_path):
+    """/torque_command in the interface table is Float64; a graph where it is another type (a
+    stamped command) is recorded with the graph's type, not silently missed."""
+    bag = tmp_path / "bag"
+    rec = start(recorder_argv(bag, "topics:=[/torque_command]", "discovery_period:=0.1",
+                              remap=("/torque_command",)), tmp_path / "rec.log")
+    try:
+        assert wait_for_text(tmp_path / "rec.log", "recording", 30, rec)
+        pub = subprocess.run([sys.executable, "-c", RETYPED_PUBLISHER, f"{PREFIX}/torque_command"],
+                             env=__import__("test_recorder_helpers").ros_env(), capture_output=True,
+                             text=True, timeout=90)
+        assert pub.returncode == 0, pub.stderr
+    finally:
+        stop(rec)
+    log = (tmp_path / "rec.log").read_text()
+    assert "recording it as geometry_msgs/msg/WrenchStamped" in log, log
+    assert R.bag_topics(bag) == {"/torque_command": "geometry_msgs/msg/WrenchStamped"}  # as remapped from
+    vals = [R.deserialize(m).wrench.torque.z for m in R.iter_bag(bag)]
+    assert vals and vals == [float(i) for i in range(int(vals[0]), int(vals[0]) + len(vals))]
