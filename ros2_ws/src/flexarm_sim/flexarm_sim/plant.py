@@ -132,8 +132,11 @@ class HydraulicLock:
     (seal friction, hose walls, leakage across the lands); it is also what keeps the
     explicit 1 ms evaluation stable (the torque is held over the step: with no damping
     the sampled spring undamps the 23 Hz mode at 0 deg; flexarm_sim/test checks that
-    every mode of a locked plant tick decays).  Not modelled: the leakage drift of the
-    real valve (the hydraulic actuator mode has it).
+    every mode of a locked plant tick decays).  The oil pushes, it cannot pull: the torque
+    stays between what the chamber gives at vapour pressure and at the relief setting
+    (single-acting cylinder; an arm rising fast near 90 deg, where gravity barely loads
+    it, coasts on).  Not modelled: the leakage drift of the real valve (the hydraulic
+    actuator mode has it).
     """
 
     def __init__(self, model: ArmModel, geometry: LinkageGeometry, hydraulics: HydraulicParams,
@@ -147,6 +150,7 @@ class HydraulicLock:
         self.tau = 0.0
         self.k = 0.0
         self.c = 0.0
+        self.tau_min = self.tau_max = 0.0
 
     def stiffness(self, theta: float) -> float:
         """Hub stiffness of the trapped oil at theta [N m/rad]."""
@@ -161,12 +165,17 @@ class HydraulicLock:
         self.theta, self.tau = float(theta), float(tau)
         self.k = self.stiffness(self.theta)
         self.c = 2.0 * self.damping_ratio * math.sqrt(self.k * self.model.params.I_m)
+        h, r = self.hydraulics, float(moment_arm(self.theta, self.geometry))
+        area = self.geometry.piston_area
+        self.tau_min = (h.vapour_pressure - h.tank_pressure) * area * r
+        self.tau_max = (h.relief_pressure - h.tank_pressure) * area * r
 
     def release(self) -> None:
         self.engaged = False
 
     def torque(self, theta: float, theta_dot: float) -> float:
-        return self.tau - self.k * (theta - self.theta) - self.c * theta_dot
+        tau = self.tau - self.k * (theta - self.theta) - self.c * theta_dot
+        return min(max(tau, self.tau_min), self.tau_max)
 
 
 class PlantCore:
