@@ -3,7 +3,8 @@
 Checks, against the plant's ground truth matched by stamp: /joint_states (theta,
 theta_dot, r F) and /tip_deflection agree within quantisation and noise; faults at
 run time (corrupted CAN frames, beam interrupt, encoder drop-out) are counted and never
-published as data; the valve watchdog trips on silence, NaN and e-stop.
+published as data; the valve watchdog trips on silence, NaN and e-stop, and the drive then
+holds the arm (its lock).
 """
 
 from __future__ import annotations
@@ -53,7 +54,9 @@ def _overrides(tmp_path: Path, can_port: int, trk_port: int) -> Path:
         "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 10.0,
                                              "sources.command": ["sim_drivers_probe"],
                                              "sources.e_stop": ["sim_drivers_probe"]}},
-        "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port, "stale_timeout": 0.5}},
+        # A real-time plant on a loaded box stalls for tens of ms: for the bridge a real silence.
+        "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port, "stale_timeout": 0.5,
+                                               "silence_timeout": 0.5}},
     }
     path = tmp_path / "ports.yaml"
     path.write_text(yaml.safe_dump(doc))
@@ -274,13 +277,23 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     sending["on"] = False
     assert ros_node.spin_until(lambda: "watchdog" in valve_msg()[1], timeout=5), valve_msg()
     assert valve_msg()[0] == b"\x02"
-    # The drive got the safe (disabled) frames: the true drive torque is zero, so the
-    # arm drops (torque exactly 0 in the truth) until it rests on the lower hub stop.
-    n_gt = len(rx["gt_js"])
+    # The drive got the safe (disabled) frames: it locks as the rig's closed valve does (the
+    # torque of that instant trapped in the oil, docs/sim.md): the plant says so, and the true
+    # arm stays where it was (the old drive gave exactly 0 N m and the arm fell onto its stop).
+    t_trip, n_gt = time.monotonic(), len(rx["gt_js"])
 
-    def drive_off():
-        new = rx["gt_js"][n_gt:]
-        on_stop = new and new[-1].position[0] < -0.02 and abs(new[-1].velocity[0]) < 0.05
-        return sum(m.effort[0] == 0.0 for m in new) >= 3 or on_stop
-    assert ros_node.spin_until(drive_off, timeout=10)
+    def locked():
+        d = last_diag("flexarm_sim: plant")
+        return d is not None and d[0] > t_trip and d[3].get("drive_lock", "").startswith("engaged")
+    assert ros_node.spin_until(locked, timeout=10), last_diag("flexarm_sim: plant")
+    # "engaged at <deg> deg, <torque> N m": where it locked. Judged on the truth that comes after
+    # (this process' backlog lags the plant), 2 s of it: the starved PD above may have left the arm
+    # swinging when it locked, so it comes to rest near the lock angle, never on an end stop.
+    theta_lock = math.radians(float(last_diag("flexarm_sim: plant")[3]["drive_lock"].split()[2]))
+    n_gt = len(rx["gt_js"])
+    assert ros_node.spin_until(lambda: len(rx["gt_js"]) > n_gt + 1000, timeout=20)
+    held = [m.position[0] for m in rx["gt_js"][n_gt:]]
+    rest = sum(held[-100:]) / 100
+    assert abs(rest - theta_lock) < math.radians(1.0), (math.degrees(theta_lock), math.degrees(rest))
+    assert 0.0 < min(held) and max(held) < math.pi / 2, (math.degrees(min(held)), math.degrees(max(held)))
     alive()
