@@ -489,23 +489,26 @@ def test_planner_killed_mid_move_controller_comes_to_rest(ros_env, ros_domain_id
                         "controller WARN no /desired_trajectory")
         assert d.level == 1 and d.message.startswith("armed"), d.message
         # Judged on stamps (the probe's /joint_states backlog lags the plant under load): the last plan
-        # the planner sent, and /joint_states from 2 to 2.5 s of sim time after it.
-        last_plan = max((m_ for _, _, m_ in probe.snapshot("/desired_trajectory")),
-                        key=lambda m_: fr.stamp_s(m_.header.stamp))
-        t_plan = fr.stamp_s(last_plan.header.stamp)
+        # the planner sent (it carries the whole rest of the move: the controller follows it to its
+        # end), and /joint_states from 2 to 2.5 s of sim time after that end.
+        last_plan = max(enumerate(m_ for _, _, m_ in probe.snapshot("/desired_trajectory")),
+                        key=lambda im: (fr.stamp_s(im[1].header.stamp), im[0]))[1]
+        end = last_plan.points[-1].time_from_start
+        t_plan = fr.stamp_s(last_plan.header.stamp) + end.sec + 1e-9 * end.nanosec
         probe.wait(lambda: any(fr.stamp_s(x.header.stamp) >= t_plan + 2.5 for _, _, x in
                                probe.snapshot("/joint_states", max(probe.count("/joint_states") - 50, 0))),
-                   120, "/joint_states 2.5 s sim after the last plan")
+                   120, "/joint_states 2.5 s sim after the last plan's end")
         theta_kill = last_plan.points[-1].positions[0]
-        r.t_tick = t_plan  # sim reaction from the last plan the planner sent
+        # Sim reaction from the last plan message the probe received (a plan's stamp is its time base).
+        r.t_tick = max(sim for sim, _, _ in probe.snapshot("/desired_trajectory"))
         r.react(d, r.what)
         js = sorted((x for _, _, x in probe.snapshot("/joint_states")
                      if t_plan + 2.0 <= fr.stamp_s(x.header.stamp) <= t_plan + 2.5),
                     key=lambda x: fr.stamp_s(x.header.stamp))
         assert len(js) > 300
         theta_end = js[-1].position[0]
-        # At rest near the last plan's end: its rest segment (stop_time 0.5 s from at most 5 deg/s,
-        # 0.5 v T) adds < 1.25 deg; no runaway.
+        # At rest at the last plan's end (the move completes on the plan the controller holds);
+        # no runaway.
         assert abs(theta_end - theta_kill) < math.radians(2.0), math.degrees(theta_end - theta_kill)
         # At rest: no drift over the last 0.5 s (the hub still rings a little with the beam's first mode).
         drift = abs(js[-1].position[0] - js[0].position[0])
