@@ -168,6 +168,11 @@ class BagRecorder:
             return
         if self._closed or not self._thread.is_alive():
             raise BagError("recorder is closed")
+        self._register_on_writer(topic, msgtype, timeout)
+        self.stats[topic] = TopicStats(msgtype)
+
+    def _register_on_writer(self, topic: str, msgtype: str, timeout: float) -> None:
+        """Have the writer thread open ``topic``'s connection as ``msgtype``; raise on failure."""
         done: "queue.Queue[Optional[BaseException]]" = queue.Queue()
         self._ctl.put((topic, msgtype, done))
         try:
@@ -176,7 +181,6 @@ class BagRecorder:
             raise BagError(f"writer thread did not register {topic} within {timeout} s") from None
         if err is not None:
             raise BagError(f"cannot record {topic} [{msgtype}]: {err}") from err
-        self.stats[topic] = TopicStats(msgtype)
 
     def retype(self, topic: str, msgtype: str, timeout: float = 10.0) -> None:
         """Record ``topic`` as ``msgtype`` instead (its graph type turned out to differ from the
@@ -188,14 +192,7 @@ class BagRecorder:
             return
         if st.written or st.received or topic in self._conns:
             raise BagError(f"{topic} already has messages as {st.msgtype}")
-        done: "queue.Queue[Optional[BaseException]]" = queue.Queue()
-        self._ctl.put((topic, msgtype, done))
-        try:
-            err = done.get(timeout=timeout)
-        except queue.Empty:
-            raise BagError(f"writer thread did not register {topic} within {timeout} s") from None
-        if err is not None:
-            raise BagError(f"cannot record {topic} [{msgtype}]: {err}") from err
+        self._register_on_writer(topic, msgtype, timeout)
         st.msgtype = msgtype
 
     def set_qos(self, topic: str, profiles) -> None:

@@ -92,7 +92,7 @@ def _wait(pred, timeout=20.0):
 
 @pytest.fixture
 def sensors():
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(ROOT / "config" / "fastdds_localhost.xml"))
     import rclpy
     from rclpy.executors import SingleThreadedExecutor

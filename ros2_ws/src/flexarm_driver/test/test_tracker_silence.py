@@ -91,7 +91,7 @@ class _Tracker:
 
 @pytest.fixture
 def bridge():
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(ROOT / "config" / "fastdds_localhost.xml"))
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
