@@ -59,12 +59,14 @@ def tool(ros_env, *args, timeout=120) -> subprocess.CompletedProcess:
 
 
 def test_topic_and_node_list(sim_rig, ros_env):
-    res = tool(ros_env, "topic", "list", "-t", "--spin-time", "3")
+    # No daemon caches the graph: a fresh participant on a loaded box needs seconds to learn
+    # every endpoint (CI once missed /joint_states after 3 s).
+    res = tool(ros_env, "topic", "list", "-t", "--spin-time", "10")
     assert res.returncode == 0, res.stderr
     lines = res.stdout.splitlines()
     assert "/joint_states [sensor_msgs/msg/JointState]" in lines
     assert "/tip_deflection [sensor_msgs/msg/JointState]" in lines
-    res = tool(ros_env, "node", "list", "--spin-time", "3")
+    res = tool(ros_env, "node", "list", "--spin-time", "10")
     assert res.returncode == 0, res.stderr
     assert {"/plant", "/can_sensors", "/tracker_bridge", "/valve_output"} <= set(res.stdout.split())
     assert not any(n.startswith("/_") for n in res.stdout.split())  # the tool's own node is hidden
