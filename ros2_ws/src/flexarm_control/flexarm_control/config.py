@@ -10,7 +10,8 @@ are the shipped values. The node's ROS parameters are derived from them
 * profiles ``config/controller_<name>.yaml``, layered after it in the order given:
   ``paper`` (the paper's printed gains, for its tables), ``hydraulic`` (the valve
   and force loop), ``lockstep`` (one cycle per sample on sim time, the demo's
-  nominal-model observer).
+  nominal-model observer), ``damped`` (the PDE law with partial cancellation: it
+  damps the link).
 
 A graph lists the same files (``flexarm_bringup/config/graphs/*.yaml``), so
 ``controller_config("lockstep")`` is what ``sim_full_lockstep``'s controller
@@ -28,7 +29,7 @@ from flexarm_driver.config_params import (from_parameters, package_file, param_s
 from .core import ControllerConfig
 
 PACKAGE = "flexarm_control"
-PROFILES = ("paper", "hydraulic", "lockstep")
+PROFILES = ("paper", "hydraulic", "lockstep", "damped")
 
 
 

@@ -60,6 +60,12 @@ class ControllerConfig:
     dt: float = field(default=1e-3, metadata=_p(  # s, nominal cycle
         "control rate", "Hz", True, param="rate_hz", ros="inverse", range=(10.0, 5000.0)))
     gains: laws.PDEGains = field(default=laws.PDEGains(), metadata={"prefix": ""})  # K_p, K_d, alpha
+    cancel_fraction: float = field(default=1.0, metadata=_p(
+        "PDE law: share of the dynamic root moment H cancels (1: the paper's eq. 18)", "", True,
+        param="pde.cancel_fraction", range=(0.0, 1.0)))
+    pde_K_i: float = field(default=0.0, metadata=_p(
+        "PDE law: integral gain on the hub error (0: the paper's law)", "N m/(rad s)", True,
+        param="pde.K_i", range=(0.0, 1e7)))
     pid_K_p: float = field(default=laws.PAPER_PID_K_P, metadata=_p(
         "PID proportional gain", "N m/rad", param="pid.K_p", range=(0.0, 1e8)))
     pid_K_i: float = field(default=laws.PAPER_PID_K_I, metadata=_p(
@@ -145,6 +151,13 @@ class ControllerConfig:
             raise ValueError(f"max_reference_speed = {self.max_reference_speed} rad/s must be finite and > 0")
         if not (0 < self.max_fast_pole_radius < 1):
             raise ValueError("max_fast_pole_radius must be in (0, 1)")
+        if not (math.isfinite(self.cancel_fraction) and 0.0 <= self.cancel_fraction <= 1.0):
+            raise ValueError(f"pde.cancel_fraction = {self.cancel_fraction} must be in [0, 1]")
+        if not (math.isfinite(self.pde_K_i) and self.pde_K_i >= 0.0):
+            raise ValueError(f"pde.K_i = {self.pde_K_i} must be finite and >= 0")
+        if self.cancel_fraction < 1.0 and self.root_moment_content != "hub_reaction":
+            raise ValueError("pde.cancel_fraction < 1 needs root_moment_content hub_reaction "
+                             "(the static moment it keeps is the model's hub reaction)")
         if self.law == "pde":
             self.gains.validate(params.I_m, self.dt, self.delay_steps, self.max_fast_pole_radius)
         else:
@@ -190,6 +203,7 @@ class ControllerCore:
         self.interp = TrajectoryInterpolator(config.blend_time, config.stop_time, lim.theta_min, lim.theta_max,
                                              config.blend_max_accel)
         self.pid = laws.PIDLaw(config.pid_K_p, config.pid_K_i, config.pid_K_d, lim.tau_limit)
+        self._pde_integral = laws.PIDLaw(0.0, config.pde_K_i, 0.0, lim.tau_limit)
         self.force_loop = ForceLoop(config.force_loop, self.geometry)
         self.safety = SafetySupervisor(lim)
         self.rest = RestMonitor(lim)
@@ -346,10 +360,19 @@ class ControllerCore:
         e = th_d - theta
         e_dot = thd_d - th_dot_used
         rm = est.root_moment
+        if cfg.law == "pde" and cfg.cancel_fraction < 1.0:
+            # Partial cancellation (docs/control.md, profile damped): the static moment and
+            # the disturbance state are cancelled, only a share b of the dynamic rest, so the
+            # hub's K_d damps the link; the rigid inertia left on the hub is fed forward.
+            b = cfg.cancel_fraction
+            rm_s = -self._model.holding_torque(theta) + est.hub_disturbance
+            rm = rm_s + b * (rm - rm_s) - (1.0 - b) * self.params.rigid_inertia * thdd_d
         if cfg.law == "pde":
             tau = float(laws.pde_torque(th_d, thd_d, thdd_d, theta, th_dot_used, rm,
                                         est.tip_deflection, cfg.gains, self.params,
                                         root_moment_content=cfg.root_moment_content))
+            if cfg.pde_K_i > 0.0:
+                tau += float(self._pde_integral.step(e, 0.0, cfg.dt))
         else:
             tau = float(self.pid.step(e, e_dot, cfg.dt))
         lim = cfg.limits
@@ -429,6 +452,7 @@ class ControllerCore:
         self.estimator.reset(theta, tau_applied, now)
         tau_hold = self._model.holding_torque(theta)
         self.pid.reset(tau_hold)
+        self._pde_integral.reset(0.0)
         self.force_loop.reset(0.0)
         self._was_armed = True
         self.tau_cmd = tau_applied

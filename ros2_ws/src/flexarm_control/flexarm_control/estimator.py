@@ -48,6 +48,7 @@ class Estimate:
     root_moment: float  # hub reaction I_m theta_ddot - tau [N m], paper sign
     predicting: bool  # True: no tracker data this cycle, the tip comes from the model
     tip_age: float  # s since the last tracker sample used (0 when fresh)
+    hub_disturbance: float = 0.0  # the part of root_moment the model does not explain [N m]
 
 
 def _finite(*vals) -> bool:
@@ -222,7 +223,7 @@ class ModalObserver:
         o = self.model.outputs(x, tau_applied + self.d)
         age = 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
         return Estimate(o.theta, o.theta_dot, o.tip_deflection, o.tip_deflection_rate, o.root_moment + self.d,
-                        predicting=not use_tip, tip_age=age)
+                        predicting=not use_tip, tip_age=age, hub_disturbance=self.d)
 
 
 class TipModeReconstruction:

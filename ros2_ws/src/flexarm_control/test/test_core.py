@@ -147,3 +147,59 @@ def test_hydraulic_cpt_move_tracks():
     assert r.armed.all()
     assert np.all(np.abs(r.valve) <= 1.0)
     assert r.rmse_deg() < 0.1875
+
+
+@pytest.mark.slow
+def test_damped_profile_rings_down_a_tip_impulse_much_faster_than_the_paper_law():
+    # Holding at 45 deg, a 10 N s tip impulse: the paper's law cancels the whole root moment and
+    # leaves the link to its 1 % structural damping; the damped profile lets half of it act on
+    # the hub (docs/control.md).
+    from flexarm_control.config import controller_config
+    from flexarm_control.rig_loop import SchedulePlanner, make_rig_loop
+    from flexarm_model import load_params
+
+    rig = load_params()
+    th0 = math.radians(45.0)
+
+    def hold(t):
+        t = np.asarray(t, dtype=float)
+        return np.full_like(t, th0), np.zeros_like(t), np.zeros_like(t)
+
+    gain = ArmModel(rig, n_modes=4).matrices.static_tip_gain
+    settle = {}
+    for name, profiles in (("paper_law", ["lockstep"]), ("damped", ["lockstep", "damped"])):
+        T = 12.0
+        loop = make_rig_loop(rig, rig, controller_config(profiles), SchedulePlanner(hold, T), theta0=th0)
+        r = loop.run(T, tip_forces=[(1.0, 1.05, 200.0)])
+        assert r.armed.all()
+        w_dyn = r.tip_deflection + gain * np.cos(r.theta)
+        assert np.abs(w_dyn[r.t > 1.0]).max() > 5e-3  # the impulse did ring the link
+        out = np.nonzero((np.abs(w_dyn) > 1e-3) & (r.t >= 1.0))[0]
+        settle[name] = r.t[out[-1]] - 1.0
+    assert settle["damped"] < 2.0
+    assert settle["paper_law"] >= 10.0  # still ringing beyond 1 mm 10 s after the impulse
+
+
+def test_partial_cancellation_settings_are_checked():
+    ControllerConfig(cancel_fraction=0.5, pde_K_i=6000.0).validate(P)
+    with pytest.raises(ValueError, match="cancel_fraction"):
+        ControllerConfig(cancel_fraction=1.5).validate(P)
+    with pytest.raises(ValueError, match="hub_reaction"):
+        ControllerConfig(cancel_fraction=0.5, root_moment_content="paper").validate(P)
+    with pytest.raises(ValueError, match="K_i"):
+        ControllerConfig(pde_K_i=float("nan")).validate(P)
+
+
+def test_partial_cancellation_holds_at_rest_as_the_paper_law_does():
+    # At rest on the model's equilibrium the damped law gives the holding torque, as the paper's.
+    th = math.radians(30.0)
+    torques = []
+    for b in (1.0, 0.5):
+        core = ControllerCore(P, ControllerConfig(cancel_fraction=b, estimator="tip_mode"))
+        w = float(ArmModel(P, n_modes=4).static_tip_deflection(th))
+        for k in range(20):
+            out = core.step(k * 1e-3, (th, 0.0, ArmModel(P).holding_torque(th), k * 1e-3, k * 1e-3),
+                            (w, k * 1e-3, k * 1e-3), False, True)
+        torques.append(out.tau)
+    assert torques[1] == pytest.approx(torques[0], abs=1.0)
+    assert torques[0] == pytest.approx(ArmModel(P).holding_torque(th), rel=1e-3)

@@ -198,14 +198,25 @@ class BatchArmModel:
         f = self.generalized_forces(X, tau)
         return (np.einsum("bij,bj->bi", self._A, X) + np.einsum("bij,bj->bi", self._B, f))
 
-    def step(self, X: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """Advance every arm by dt with its torque held over the step."""
+    def tip_force_generalized(self, tip_force: np.ndarray) -> np.ndarray:
+        """Generalised forces of a force F [N] at the tip, normal to the link (along +ω),
+        shape (B, N): virtual work F·δω(L) = F (L δθ + Σ φ_i(L) δq_i)."""
+        F = np.asarray(tip_force, dtype=float).reshape(-1, 1)
+        return F * np.concatenate([self._L[:, None], self._tip], axis=1)
+
+    def step(self, X: np.ndarray, tau: np.ndarray, tip_force: np.ndarray | None = None) -> np.ndarray:
+        """Advance every arm by dt with its torque (and ``tip_force`` [N], if any) held over the step."""
         n2 = self.state_dim
         zf = self._zf if X.shape[0] == self.size else np.empty((X.shape[0], 3 * self.N))
+        ext = None if tip_force is None else self.tip_force_generalized(tip_force)
         zf[:, :n2] = X
         zf[:, n2:] = self.generalized_forces(X, tau)
+        if ext is not None:
+            zf[:, n2:] += ext
         Xh = np.matmul(self._step_half, zf[:, :, None])[:, :, 0]
         zf[:, n2:] = self.generalized_forces(Xh, tau)
+        if ext is not None:
+            zf[:, n2:] += ext
         return np.matmul(self._step_full, zf[:, :, None])[:, :, 0]
 
     # --- rest ---------------------------------------------------------------
@@ -314,13 +325,24 @@ class ArmModel:
             raise ValueError(f"torque must be finite, got {tau}")
         return x, tau
 
-    def step(self, x: np.ndarray, tau: float) -> np.ndarray:
+    def step(self, x: np.ndarray, tau: float, tip_force: float = 0.0) -> np.ndarray:
+        """Advance by dt with the hub torque ``tau`` [N m] and a ``tip_force`` [N] (normal to
+        the link, along +ω; a disturbance) held over the step."""
         x, tau = self._check1(x, tau)
         n2, zf = self.state_dim, self._zf1
+        ext = None
+        if tip_force:
+            if not math.isfinite(tip_force):
+                raise ValueError(f"tip force must be finite, got {tip_force}")
+            ext = self._batch.tip_force_generalized(np.array([float(tip_force)]))[0]
         zf[:n2] = x
         self._forces(x, tau, zf[n2:])
+        if ext is not None:
+            zf[n2:] += ext
         xh = self._sh @ zf
         self._forces(xh, tau, zf[n2:])
+        if ext is not None:
+            zf[n2:] += ext
         return self._sf @ zf
 
     def derivative(self, x: np.ndarray, tau: float) -> np.ndarray:

@@ -216,3 +216,28 @@ def test_step_refuses_non_finite_torque():
     model = ArmModel(RIG)
     with pytest.raises(ValueError, match="finite"):
         model.step(model.equilibrium(0.0), float("nan"))
+
+
+def test_tip_force_static_deflection_matches_cantilever_formula():
+    # Hub held, a force F normal to the link at the tip: w(L) = F L^3 / (3 EI) (Euler-Bernoulli
+    # cantilever; the tip mass does not enter the statics). The modal sum converges from below.
+    model = ArmModel(RIG, n_modes=4)
+    F = 100.0
+    gen = model._batch.tip_force_generalized(np.array([F]))[0]
+    assert gen[0] == pytest.approx(F * RIG.L)  # the moment about the hub
+    modes = model.modes
+    w_tip = float(np.sum(modes.tip * gen[1:] / modes.omega ** 2))
+    assert w_tip == pytest.approx(F * RIG.L ** 3 / (3 * RIG.EI), rel=3e-3)
+
+
+def test_tip_force_pushes_the_tip_and_zero_force_is_the_plain_step():
+    model = ArmModel(RIG, n_modes=4)
+    x0 = model.equilibrium(0.5)
+    tau = model.holding_torque(0.5)
+    np.testing.assert_array_equal(model.step(x0, tau, 0.0), model.step(x0, tau))
+    x = x0.copy()
+    for _ in range(50):  # 50 ms of a lifting 200 N
+        x = model.step(x, tau, 200.0)
+    assert model.outputs(x, tau).tip_deflection > model.outputs(x0, tau).tip_deflection
+    with pytest.raises(ValueError):
+        model.step(x0, tau, float("nan"))

@@ -39,7 +39,11 @@ from .env import RANDOMISED
 from .planner_core import PlannerCore
 from .planners import cubic_duration_s, static_tip_gain
 
-COMBOS = (("pid", "cpt"), ("pde", "cpt"), ("pde", "zv"), ("pde", "zvd"), ("pde", "sac"))
+COMBOS = (("pid", "cpt"), ("pde", "cpt"), ("pde", "zv"), ("pde", "zvd"), ("pde", "sac"),
+          ("pde_damped", "cpt"), ("pde_damped", "zvd"))
+#: controller name -> (law, extra controller profiles): pde_damped is the PDE law with the
+#: ``damped`` profile (partial cancellation; docs/control.md)
+CONTROLLERS = {"pid": ("pid", []), "pde": ("pde", []), "pde_damped": ("pde", ["damped"])}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,8 +125,11 @@ def loop_configs(controller: str, profile: str | None = None):
     from flexarm_control.config import controller_config
     from .config import planner_config
 
-    profiles = ["lockstep"] + ([profile] if profile else [])
-    ctrl = controller_config(profiles, law=controller)
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; known: {', '.join(CONTROLLERS)}")
+    law, extra = CONTROLLERS[controller]
+    profiles = ["lockstep"] + ([profile] if profile else []) + extra
+    ctrl = controller_config(profiles, law=law)
     pc = planner_config("lockstep")
     planner_kw = {"stale_timeout_s": pc.stale_timeout_s, "dt_s": 1.0 / pc.rate_hz, "n_points": pc.n_points,
                   "theta_dot_max_rad_s": math.radians(pc.theta_dot_max_deg_s), "shaper_mode": pc.shaper_mode,
@@ -297,7 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--params", type=Path, default=None, help="nominal arm parameters (default: the rig)")
     ap.add_argument("--out", type=Path, default=Path("docs/results"), help="directory for evaluation.md/.csv")
     ap.add_argument("--combos", default="all",
-                    help="comma list, e.g. pde+cpt,pde+sac (default: all five)")
+                    help="comma list, e.g. pde+cpt,pde+sac (default: all)")
     ap.add_argument("--note", default="", help="text for the note section (or @file)")
     ap.add_argument("--profile", default=None, choices=("paper",),
                     help="default: the graph the demo runs (sim_full_lockstep); paper: its printed gains, "

@@ -85,6 +85,16 @@ class Faults:
 
 
 @dataclass
+class Disturbances:
+    """External loads on the link, set at run time like the faults (ground truth in Truth)."""
+
+    tip_force: float = 0.0  # [N] at the tip, normal to the link (+ along +ω, i.e. lifting)
+
+    def active(self) -> list[str]:
+        return [f"tip_force={self.tip_force:g} N"] if self.tip_force else []
+
+
+@dataclass
 class Truth:
     """Ground truth of one tick."""
 
@@ -101,6 +111,7 @@ class Truth:
     rod_force: float        # force the rod puts on the link now [N] (what the load cell reads)
     spool: float
     chamber_pressure: float
+    tip_force: float = 0.0  # external tip force acting over the step that just ended [N]
 
 
 @dataclass
@@ -197,6 +208,8 @@ class PlantCore:
         self.wire = wire
         self.noise = noise
         self.faults = Faults()
+        self.disturbances = Disturbances()
+        self._tip_force = 0.0  # what acted over the last step
         self.device_timeout = device_timeout
         # Lock-step: sim time stands still while no command comes (the plant waits for one), so
         # the drive's watchdog also counts wall-clock silence, as every other lock-step watchdog.
@@ -291,6 +304,7 @@ class PlantCore:
             rod_force=self.rod_force,
             spool=self.hyd.state.spool if self.hyd else 0.0,
             chamber_pressure=self.hyd.state.pressure if self.hyd else 0.0,
+            tip_force=self._tip_force,
         )
 
     def _frame(self, key: str, can_id: int, make) -> tuple[int, bytes] | None:
@@ -366,7 +380,8 @@ class PlantCore:
             tau = self._torque_drive(cmd, on, theta, theta_dot) + self._hub_endstop(theta, theta_dot)
             self.rod_force = tau / float(moment_arm(theta, self.geometry))
         self.torque = tau
-        self.x = self.model.step(self.x, tau)
+        self._tip_force = float(self.disturbances.tip_force)
+        self.x = self.model.step(self.x, tau, self._tip_force)
         if not np.all(np.isfinite(self.x)):
             raise FloatingPointError("plant state became non-finite")
         self.stats.ticks += 1

@@ -159,3 +159,16 @@ def test_refuses_bad_setup():
         PlantCore(load_params(), actuator="pneumatic")
     with pytest.raises(ValueError):
         PlantCore(load_params(), theta0=2.0)
+
+
+def test_tip_force_disturbance_acts_and_is_in_the_ground_truth():
+    p = load_params()
+    quiet, pushed = (PlantCore(p, theta0=0.6, noise=QUIET) for _ in range(2))
+    pushed.disturbances.tip_force = 150.0
+    assert pushed.disturbances.active() == ["tip_force=150 N"]
+    for k in range(30):
+        for core in (quiet, pushed):
+            core.sample(k * 1e-3)
+            core.advance(k * 1e-3)
+    assert pushed.truth().tip_force == 150.0 and quiet.truth().tip_force == 0.0
+    assert pushed.truth().tip_deflection > quiet.truth().tip_deflection + 1e-4
