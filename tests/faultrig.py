@@ -137,6 +137,7 @@ class Probe:
                                 ("/control/reference", JointTrajectory, best),
                                 ("/sim/ground_truth/joint_states", JointState, best),
                                 ("/sim/ground_truth/tip_deflection", JointState, best),
+                                ("/sim/ground_truth/actuator", JointState, best),
                                 ("/diagnostics", DiagnosticArray, rel), ("/target_angle", Float64, rel)):
             if topics is None or topic in topics:
                 n.create_subscription(typ, topic, self._make_cb(topic), qos)

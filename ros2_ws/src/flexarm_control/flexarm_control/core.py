@@ -160,6 +160,11 @@ class ControllerConfig:
                              "(the static moment it keeps is the model's hub reaction)")
         if self.law == "pde":
             self.gains.validate(params.I_m, self.dt, self.delay_steps, self.max_fast_pole_radius)
+            if self.cancel_fraction < 1.0 or self.pde_K_i > 0.0:
+                # The lemmas assume the whole root moment cancelled; this law is certified on
+                # the sampled loop with the link's modes instead (docs/control.md).
+                laws.check_flexible_loop(params, self.gains.K_p, self.gains.K_d, self.pde_K_i,
+                                         self.cancel_fraction, self.dt, self.delay_steps, self.n_modes)
         else:
             laws.PIDLaw(self.pid_K_p, self.pid_K_i, self.pid_K_d, self.limits.tau_limit)
         self.force_loop.validate()

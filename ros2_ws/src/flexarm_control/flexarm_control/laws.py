@@ -37,6 +37,7 @@ steady torque error (~1/2 m g L = 530 N m at 0 deg for the beam weight):
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -396,3 +397,116 @@ class PIDLaw:
         self.integral = np.where(winding, self.integral, integral_new)
         tau = self.K_p * e + self.K_i * self.integral + self.K_d * e_dot
         return np.clip(tau, -self.tau_limit, self.tau_limit)
+
+
+# --------------------------------------------------------------------------
+# The sampled loop with the link's modes (the damped law's certificate)
+# --------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=64)
+def _linearised(plant_params: Any, ctrl_params: Any, theta: float, dt: float, n_modes: int):
+    """(F, G, r_x, r_t, dR_s/dθ): the plant's step and hub reaction linearised at rest at θ,
+    and the slope of the controller model's static root moment."""
+    from flexarm_model.arm import ArmModel
+
+    pm = ArmModel(plant_params, n_modes=n_modes, dt=dt)
+    cm = pm if ctrl_params == plant_params else ArmModel(ctrl_params, n_modes=n_modes, dt=dt)
+    x0, t0 = pm.equilibrium(theta), pm.holding_torque(theta)
+    n = x0.size
+    F = np.zeros((n, n))
+    r_x = np.zeros(n)
+    for i in range(n):
+        h = 1e-6 * max(1.0, abs(x0[i]))
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += h
+        xm[i] -= h
+        F[:, i] = (pm.step(xp, t0) - pm.step(xm, t0)) / (2 * h)
+        r_x[i] = (pm.outputs(xp, t0).root_moment - pm.outputs(xm, t0).root_moment) / (2 * h)
+    G = (pm.step(x0, t0 + 1.0) - pm.step(x0, t0 - 1.0)) / 2.0
+    r_t = (pm.outputs(x0, t0 + 1.0).root_moment - pm.outputs(x0, t0 - 1.0).root_moment) / 2.0
+    h = 1e-6
+    s = -(cm.holding_torque(theta + h) - cm.holding_torque(theta - h)) / (2 * h)
+    return F, G, r_x, r_t, s
+
+
+def flexible_closed_loop(plant_params: Any, ctrl_params: Any, K_p: float, K_d: float, K_i: float,
+                         cancel_fraction: float, dt: float, delay_steps: int, theta: float,
+                         estimate_gain: float = 1.0, n_modes: int = 4) -> np.ndarray:
+    """Transition matrix of the regulated loop, linearised at rest at ``theta`` [rad].
+
+    Plant: the assumed-mode arm of ``plant_params`` (flexarm_model.ArmModel, its flexible
+    modes and gravity), the torque held over each step and acting ``delay_steps`` cycles
+    after the sample it was computed from. Law: the PDE law with partial cancellation
+    (docs/control.md): the static root moment R_s(θ) of the controller's model
+    (``ctrl_params``) and a share ``cancel_fraction`` of the dynamic rest, whose estimate is
+    the plant's true one times ``estimate_gain`` (an estimator that is that far off), the
+    hub integral ``K_i``. The root-moment estimate uses the torque acting now (the load
+    cell). State: [δx (2N), ∫e (if K_i > 0), u_{k-1} .. u_{k-d}].
+    """
+    F, G, r_x, r_t, s = _linearised(plant_params, ctrl_params, float(theta), float(dt), int(n_modes))
+    n = G.size
+    bg = cancel_fraction * estimate_gain
+    N = n // 2
+    # u = L_x δx + L_z ∫e + L_t τ_now, from τ = K_p e + K_d ė + K_i ∫e - [R_s + bg (R - R_s)]
+    L_x = -bg * r_x
+    L_x[0] += -K_p - (1.0 - bg) * s
+    L_x[N] += -K_d
+    L_t = -bg * r_t
+    nz = 1 if K_i > 0 else 0
+    d = int(delay_steps)
+    if d == 0:  # τ = (L_x δx + L_z z) / (1 - L_t)
+        c = 1.0 / (1.0 - L_t)
+        M = np.zeros((n + nz, n + nz))
+        M[:n, :n] = F + np.outer(G, c * L_x)
+        if nz:
+            M[:n, n] = G * c * K_i
+            M[n, 0], M[n, n] = -dt, 1.0
+        return M
+    m = n + nz + d
+    M = np.zeros((m, m))
+    u0 = n + nz  # u_{k-1} .. u_{k-d} at u0 .. u0 + d - 1; the oldest acts
+    M[:n, :n] = F
+    M[:n, u0 + d - 1] = G
+    if nz:
+        M[n, 0], M[n, n] = -dt, 1.0
+    M[u0, :n] = L_x
+    if nz:
+        M[u0, n] = K_i
+    M[u0, u0 + d - 1] += L_t
+    for i in range(1, d):
+        M[u0 + i, u0 + i - 1] = 1.0
+    return M
+
+
+#: what the certificate covers: the paper's uncertainty set at ±20 %, an estimate of the
+#: dynamic root moment 20 % off either way, the whole joint range
+CERT_PLANT_ERRORS = (-0.2, 0.0, 0.2)
+CERT_ESTIMATE_GAINS = (0.8, 1.0, 1.2)
+CERT_THETAS_DEG = (0.0, 45.0, 90.0)
+CERT_MAX_RADIUS = 1.0 - 1e-5  # per cycle: decay faster than ~0.01 1/s
+
+
+def check_flexible_loop(params: Any, K_p: float, K_d: float, K_i: float, cancel_fraction: float,
+                        dt: float, delay_steps: int, n_modes: int = 4) -> float:
+    """Refuse a PDE law whose sampled loop with the link's modes is not stable over the
+    certificate's cases (:data:`CERT_PLANT_ERRORS` × :data:`CERT_ESTIMATE_GAINS` ×
+    :data:`CERT_THETAS_DEG`); returns the largest pole radius. ValueError names the case."""
+    from flexarm_model.params import perturbed
+
+    worst = 0.0
+    for frac in CERT_PLANT_ERRORS:
+        plant = perturbed(params, frac) if frac else params
+        for g in CERT_ESTIMATE_GAINS:
+            for th in CERT_THETAS_DEG:
+                M = flexible_closed_loop(plant, params, K_p, K_d, K_i, cancel_fraction, dt, delay_steps,
+                                         math.radians(th), g, n_modes)
+                r = float(np.abs(np.linalg.eigvals(M)).max())
+                if not (r < CERT_MAX_RADIUS):
+                    raise ValueError(
+                        f"PDE law refused: the sampled loop with the link's modes is unstable (pole radius "
+                        f"{r:.6f} >= {CERT_MAX_RADIUS}) with the plant's parameters {frac:+.0%} off, the root-"
+                        f"moment estimate x{g:g}, at {th:g} deg (K_p={K_p:g}, K_d={K_d:g}, K_i={K_i:g}, "
+                        f"cancel_fraction={cancel_fraction:g}, delay {delay_steps} cycles)")
+                worst = max(worst, r)
+    return worst

@@ -188,6 +188,8 @@ def test_partial_cancellation_settings_are_checked():
         ControllerConfig(cancel_fraction=0.5, root_moment_content="paper").validate(P)
     with pytest.raises(ValueError, match="K_i"):
         ControllerConfig(pde_K_i=float("nan")).validate(P)
+    with pytest.raises(ValueError, match="link's modes"):  # the certificate (laws.check_flexible_loop)
+        ControllerConfig(cancel_fraction=0.95, pde_K_i=6000.0).validate(P)
 
 
 def test_partial_cancellation_holds_at_rest_as_the_paper_law_does():

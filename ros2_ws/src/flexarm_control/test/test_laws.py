@@ -174,3 +174,28 @@ def test_pid_anti_windup_and_bumpless_reset():
     assert np.all(tau < 2000.0)
     with pytest.raises(ValueError, match="K_i"):
         PIDLaw(K_i=-1.0)
+
+
+def test_flexible_loop_with_full_cancellation_has_the_hub_poles_of_the_paper_law():
+    # With the whole root moment cancelled exactly and no delay, the hub obeys
+    # I_m e'' + K_d e' + K_p e = 0 whatever the link does: its sampled poles (the hub-only
+    # model of sampled_closed_loop) are among the flexible loop's.
+    from flexarm_model import load_params
+    rig = load_params()
+    z = np.linalg.eigvals(laws.flexible_closed_loop(rig, rig, 12000.0, 3000.0, 0.0, 1.0, 1e-3, 0, math.radians(30)))
+    for hub in np.linalg.eigvals(laws.sampled_closed_loop(12000.0, 3000.0, rig.I_m, 1e-3, 0)):
+        assert np.min(np.abs(z - hub)) < 3e-3
+
+
+def test_flexible_loop_certificate_passes_the_damped_profile_and_refuses_with_the_reason():
+    from flexarm_model import load_params
+    rig = load_params()
+    assert laws.check_flexible_loop(rig, 12000.0, 3000.0, 6000.0, 0.5, 1e-3, 3) < 1.0
+    # Nearly full cancellation: a root-moment estimate 20 % high over-cancels and feeds the mode.
+    with pytest.raises(ValueError, match=r"estimate x1\.2"):
+        laws.check_flexible_loop(rig, 12000.0, 3000.0, 6000.0, 0.95, 1e-3, 3)
+    with pytest.raises(ValueError, match="unstable"):  # an integral far too strong
+        laws.check_flexible_loop(rig, 12000.0, 3000.0, 5e5, 0.5, 1e-3, 3)
+    # The paper's law itself (cancel_fraction 1) does not pass it: why it is not the damped law.
+    with pytest.raises(ValueError):
+        laws.check_flexible_loop(rig, 12000.0, 3000.0, 0.0, 1.0, 1e-3, 3)

@@ -89,9 +89,16 @@ class Disturbances:
     """External loads on the link, set at run time like the faults (ground truth in Truth)."""
 
     tip_force: float = 0.0  # [N] at the tip, normal to the link (+ along +ω, i.e. lifting)
+    tip_force_until: float = math.inf  # [s] plant time the force ends (an impulse: force x duration)
+
+    def tip_force_at(self, t: float) -> float:
+        return self.tip_force if t < self.tip_force_until else 0.0
 
     def active(self) -> list[str]:
-        return [f"tip_force={self.tip_force:g} N"] if self.tip_force else []
+        if not self.tip_force:
+            return []
+        until = "" if math.isinf(self.tip_force_until) else f" until t = {self.tip_force_until:.3f} s"
+        return [f"tip_force={self.tip_force:g} N{until}"]
 
 
 @dataclass
@@ -380,7 +387,7 @@ class PlantCore:
             tau = self._torque_drive(cmd, on, theta, theta_dot) + self._hub_endstop(theta, theta_dot)
             self.rod_force = tau / float(moment_arm(theta, self.geometry))
         self.torque = tau
-        self._tip_force = float(self.disturbances.tip_force)
+        self._tip_force = float(self.disturbances.tip_force_at(t))
         self.x = self.model.step(self.x, tau, self._tip_force)
         if not np.all(np.isfinite(self.x)):
             raise FloatingPointError("plant state became non-finite")

@@ -95,6 +95,13 @@ NODE_PARAMS = [
 FAULT_PARAMS = [Param(f"fault.{n}", False, f"fault: {n.replace('_', ' ')}") for n in BOOL_FAULTS] + [
     Param(f"fault.{n}", 0.0, f"fault: {n.replace('_', ' ')} [0..1]", lo=0.0, hi=1.0) for n in RATE_FAULTS
 ]
+# Disturbances on the link, set at run time like the faults: setting either starts the force
+# at the next tick (duration 0: until set back to 0; > 0: an impulse of force x duration).
+DISTURBANCE_PARAMS = [
+    Param("disturbance.tip_force", 0.0, "force at the tip normal to the link, + lifting [N]", lo=-5000.0, hi=5000.0),
+    Param("disturbance.tip_force_duration", 0.0, "how long the tip force acts, plant time; 0: until reset [s]",
+          lo=0.0, hi=3600.0),
+]
 
 
 def _stamp(msg, t: float) -> None:
@@ -106,7 +113,7 @@ def _stamp(msg, t: float) -> None:
 class PlantNode(Node):
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
-        self.p = declare_params(self, WIRE_PARAMS + LINKAGE_PARAMS + NODE_PARAMS + FAULT_PARAMS,
+        self.p = declare_params(self, WIRE_PARAMS + LINKAGE_PARAMS + NODE_PARAMS + FAULT_PARAMS + DISTURBANCE_PARAMS,
                                 on_change=self._on_params)
         p = self.p
         try:
@@ -179,9 +186,22 @@ class PlantNode(Node):
             if key in values:
                 setattr(f, n, values[key])
 
+    def _apply_disturbance(self, new) -> None:
+        if not any(k.startswith("disturbance.") for k in new):
+            return
+        t = getattr(self, "_t_now", 0.0)
+        F = float(new.get("disturbance.tip_force", self.p["disturbance.tip_force"]))
+        dur = float(new.get("disturbance.tip_force_duration", self.p["disturbance.tip_force_duration"]))
+        d = self.core.disturbances
+        d.tip_force_until = t + dur if dur > 0 else math.inf
+        d.tip_force = F
+        self.diag.values["disturbance_changed_at"] = f"{t:.6f}"
+        self.get_logger().warning(f"disturbance now: {d.active() or 'none'} (from t = {t:.6f} s)")
+
     def _on_params(self, new) -> None:
         if hasattr(self, "core"):
             self._apply_faults(new)
+            self._apply_disturbance(new)
             if "device_timeout" in new:
                 self.core.device_timeout = new["device_timeout"]
             active = self.core.faults.active()
@@ -324,8 +344,8 @@ class PlantNode(Node):
         self.pub_gt_state.publish(st)
         act = JointState()
         act.header = js.header
-        act.name = ["torque", "root_moment", "rod_force", "spool", "chamber_pressure"]
-        act.position = [tr.torque, tr.root_moment, tr.rod_force, tr.spool, tr.chamber_pressure]
+        act.name = ["torque", "root_moment", "rod_force", "spool", "chamber_pressure", "tip_force"]
+        act.position = [tr.torque, tr.root_moment, tr.rod_force, tr.spool, tr.chamber_pressure, tr.tip_force]
         self.pub_gt_act.publish(act)
         pos = PointStamped()
         pos.header = js.header
