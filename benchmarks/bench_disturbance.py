@@ -9,7 +9,9 @@ with a tip force from the plant's ``Disturbances`` (ground truth):
 
 * ``tip_impulse``: 200 N for 50 ms (10 N s) normal to the link, holding at 45 deg;
 * ``tip_impulse_moving``: the same at the middle of a CPT move 10 -> 80 deg (planner: CPT);
-* ``tip_force_step``: a sustained 50 N from t0 on, holding at 45 deg.
+* ``tip_force_step``: a sustained 50 N from t0 on, holding at 45 deg;
+* ``payload_step``: the payload grows by 10 kg (20 -> 30 kg) at t0, holding at 45 deg
+  (the link's shape carries over; ω_dyn after it against the new payload's static sag).
 
 Laws: ``pde`` (the paper's eqs. 17-18, profile lockstep), ``pde_damped`` (+ profile
 ``damped``: partial cancellation of the root moment, docs/control.md) and ``pid`` (eq. 29).
@@ -43,6 +45,7 @@ PLANTS = {"nominal": 0.0, "-20 %": -0.2, "+20 %": 0.2}
 T0 = 2.0           # s: the disturbance starts
 IMPULSE = (200.0, 0.05)  # N, s
 STEP_FORCE = 50.0  # N
+PAYLOAD_STEP_KG = 10.0
 HOLD_DEG = 45.0
 WINDOW_S = 30.0    # after the disturbance
 
@@ -79,17 +82,22 @@ def run_case(job) -> dict:
             return np.full_like(t, th0), np.zeros_like(t), np.zeros_like(t)
 
         planner = SchedulePlanner(hold, T)
+    payload = []
     if disturbance == "tip_force_step":
         forces = [(t_dist, math.inf, STEP_FORCE)]
+    elif disturbance == "payload_step":
+        forces, payload = [], [(t_dist, PAYLOAD_STEP_KG)]
     else:
         forces = [(t_dist, t_dist + IMPULSE[1], IMPULSE[0])]
     loop = make_rig_loop(plant, nominal, ctrl, planner, theta0=th0, seed=0, n_modes=4, noise=noise)
     wall = time.perf_counter()
-    r = loop.run(T, targets=targets, tip_forces=forces)
+    r = loop.run(T, targets=targets, tip_forces=forces, payload_steps=payload)
     wall = time.perf_counter() - wall
-    gain = ArmModel(plant, n_modes=4).matrices.static_tip_gain
-    w_dyn = r.tip_deflection + gain * np.cos(r.theta)
     after = r.t >= t_dist
+    gain = np.full(r.t.shape, ArmModel(plant, n_modes=4).matrices.static_tip_gain)
+    if payload:
+        gain[after] = ArmModel(plant.replace(M=plant.M + PAYLOAD_STEP_KG), n_modes=4).matrices.static_tip_gain
+    w_dyn = r.tip_deflection + gain * np.cos(r.theta)
     out = np.nonzero((np.abs(w_dyn) > 1e-3) & after)[0]
     settling = None
     if disturbance != "tip_force_step":
@@ -115,7 +123,7 @@ def write_md(path: Path, cases: list[dict], command: str) -> None:
          "Deployed loop in one process (`flexarm_control.rig_loop`, graph sim_full_lockstep's controller "
          "configuration, the simulator's sensor noise); the controller always has the nominal model. "
          f"Tip impulse {IMPULSE[0]:g} N × {IMPULSE[1] * 1e3:g} ms normal to the link, at hold {HOLD_DEG:g}° "
-         f"or mid-move (CPT 10° → 80°); step: {STEP_FORCE:g} N sustained. Settling: |ω_dyn| ≤ 1 mm from "
+         f"or mid-move (CPT 10° → 80°); step: {STEP_FORCE:g} N sustained; payload step +{PAYLOAD_STEP_KG:g} kg at hold (ω_dyn against the new static sag). Settling: |ω_dyn| ≤ 1 mm from "
          "then on, from the disturbance ('never': not within the window).", "",
          "| disturbance | plant | law | settling [s] | max ω_dyn [mm] | tracking RMSE [deg] | peak τ [N m] |",
          "|---|---|---|---|---|---|---|"]
@@ -133,7 +141,8 @@ def main(argv=None) -> int:
     ap.add_argument("--md", type=Path, default=MD)
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
-    kinds = ("tip_impulse",) if args.quick else ("tip_impulse", "tip_impulse_moving", "tip_force_step")
+    kinds = ("tip_impulse",) if args.quick else ("tip_impulse", "tip_impulse_moving", "tip_force_step",
+                                                 "payload_step")
     jobs = [(law, d, p) for d in kinds for p in PLANTS for law in LAWS]
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(max(1, args.jobs)) as pool:

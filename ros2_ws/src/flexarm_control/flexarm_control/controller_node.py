@@ -184,7 +184,9 @@ class ControllerNode(Node):
             f"estimator={self.config.estimator} loop={mode} at {1.0 / self.dt:.0f} Hz; "
             f"K_p={g.K_p:g} K_d={g.K_d:g} alpha={g.alpha:g} I_m={self.arm_params.I_m:g} kg m^2 "
             f"(sampled-loop bound I_m >= "
-            f"{laws.min_hub_inertia(g.K_p, g.K_d, self.dt, self.config.delay_steps, self.config.max_fast_pole_radius):.1f})")
+            f"{laws.min_hub_inertia(g.K_p, g.K_d, self.dt, self.config.delay_steps, self.config.max_fast_pole_radius):.1f})"
+            + ("" if self.config.law != "pde" or (self.config.cancel_fraction == 1.0 and self.config.pde_K_i == 0.0)
+               else f"; damped: cancel_fraction={self.config.cancel_fraction:g} K_i={self.config.pde_K_i:g}"))
 
     # ---------------------------------------------------------------- inputs
     def _on_joint_states(self, msg: JointState) -> None:

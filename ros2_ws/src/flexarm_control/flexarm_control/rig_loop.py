@@ -190,10 +190,12 @@ class RigLoop:
             self.plant.on_command_frame(w.torque_id, data, t)
 
     # ----------------------------------------------------------------- the run
-    def run(self, duration_s: float, targets=(), record: bool = True, faults=(), tip_forces=()) -> LoopResult:
+    def run(self, duration_s: float, targets=(), record: bool = True, faults=(), tip_forces=(),
+            payload_steps=()) -> LoopResult:
         """Run ``duration_s``; ``targets``: [(t [s], θ_T [rad]), ...] sent to the planner;
         ``faults``: [(t0, t1, name), ...] plant faults (``flexarm_sim.plant.BOOL_FAULTS``) on in [t0, t1);
-        ``tip_forces``: [(t0, t1, F [N]), ...] a tip force (``Disturbances.tip_force``) in [t0, t1)."""
+        ``tip_forces``: [(t0, t1, F [N]), ...] a tip force (``Disturbances.tip_force``) in [t0, t1);
+        ``payload_steps``: [(t, ΔM [kg]), ...] the payload is the nominal + ΔM from t on."""
         n = int(round(duration_s / self.dt))
         pipe = collections.deque()
         targets = sorted(targets)
@@ -216,6 +218,9 @@ class RigLoop:
                     setattr(self.plant.faults, name, v)
             if tip_forces:
                 self.plant.disturbances.tip_force = sum(F for t0, t1, F in tip_forces if t0 <= t < t1)
+            for ts, dM in payload_steps:
+                if ts <= t:
+                    self.plant.disturbances.payload_change = dM
             frames, line, truth = self.plant.sample(t)
             joint, tip = self._decode(frames, line, t)
             effort = None

@@ -39,7 +39,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 from scipy.linalg import expm
 
-from .modes import Modes, clamped_tip_mass_modes
+from .modes import Modes, clamped_tip_mass_modes, gauss_points
 from .params import ArmParams
 
 DEFAULT_N_MODES = 4
@@ -390,3 +390,26 @@ class ArmModel:
         for k in range(tau.size):
             X[k + 1] = b.step(X[k:k + 1], tau[k:k + 1])[0]
         return X
+
+
+def transfer_state(x: np.ndarray, old: "ArmModel", new: "ArmModel") -> np.ndarray:
+    """The state ``x`` of ``old`` in ``new``'s coordinates: θ and θ̇ as they are, the link's
+    deflection ω(x) and its rate projected on ``new``'s modes in its mass inner product
+    (∫ρA φ_j ω dx + M φ_j(L) ω(L)). For a parameter change at run time (a payload step): the
+    link's shape and its velocity field are kept, so the payload's new mass starts at the tip's
+    velocity (no impact modelled). The links must have the same length."""
+    if not math.isclose(old.params.L, new.params.L, rel_tol=1e-12):
+        raise ValueError(f"transfer_state: link lengths differ ({old.params.L} m, {new.params.L} m)")
+    x = np.asarray(x, dtype=float)
+    if x.shape != (old.state_dim,):
+        raise ValueError(f"state must have shape ({old.state_dim},), got {x.shape}")
+    xg, wg = gauss_points(new.params.L)
+    phi_old, phi_new = old.modes.shape(xg), new.modes.shape(xg)
+    P = new.params.rhoA * (phi_new * wg) @ phi_old.T + new.params.M * np.outer(new.modes.tip, old.modes.tip)
+    No, Nn = old.N, new.N
+    out = np.zeros(new.state_dim)
+    out[0], out[Nn] = x[0], x[No]
+    out[1:Nn] = P @ x[1:No]
+    out[Nn + 1:] = P @ x[No + 1:]
+    return out
+

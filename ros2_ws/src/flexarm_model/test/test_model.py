@@ -241,3 +241,18 @@ def test_tip_force_pushes_the_tip_and_zero_force_is_the_plain_step():
     assert model.outputs(x, tau).tip_deflection > model.outputs(x0, tau).tip_deflection
     with pytest.raises(ValueError):
         model.step(x0, tau, float("nan"))
+
+
+def test_transfer_state_keeps_the_shape_and_is_the_identity_on_the_same_model():
+    from flexarm_model.arm import transfer_state
+    a = ArmModel(RIG, n_modes=4)
+    x = a.equilibrium(0.4)
+    x[a.N + 1:] = [0.01, -0.002, 0.001, 0.0]  # some modal velocity
+    np.testing.assert_allclose(transfer_state(x, a, a), x, atol=1e-9)  # the modes are mass-orthonormal
+    b = ArmModel(RIG.replace(M=RIG.M + 10.0), n_modes=4)
+    y = transfer_state(x, a, b)
+    assert y[0] == x[0] and y[b.N] == x[a.N]
+    # The tip deflection (the shape) carries over; the modal truncation costs a little.
+    assert b.outputs(y, 0.0).tip_deflection == pytest.approx(a.outputs(x, 0.0).tip_deflection, rel=2e-3)
+    with pytest.raises(ValueError, match="lengths"):
+        transfer_state(x, a, ArmModel(RIG.replace(L=RIG.L * 1.1), n_modes=4))

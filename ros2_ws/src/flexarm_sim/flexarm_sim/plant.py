@@ -35,6 +35,7 @@ from flexarm_driver.wire import (
     encode_tracker_line,
 )
 from flexarm_model import ArmModel, ArmParams
+from flexarm_model.arm import transfer_state
 from flexarm_model.hydraulics import HydraulicActuator, HydraulicParams
 from flexarm_model.linkage import LinkageGeometry, moment_arm, stroke
 
@@ -90,15 +91,19 @@ class Disturbances:
 
     tip_force: float = 0.0  # [N] at the tip, normal to the link (+ along +ω, i.e. lifting)
     tip_force_until: float = math.inf  # [s] plant time the force ends (an impulse: force x duration)
+    payload_change: float = 0.0  # [kg] added to the arm file's payload M (a payload step), from the next tick
 
     def tip_force_at(self, t: float) -> float:
         return self.tip_force if t < self.tip_force_until else 0.0
 
     def active(self) -> list[str]:
-        if not self.tip_force:
-            return []
-        until = "" if math.isinf(self.tip_force_until) else f" until t = {self.tip_force_until:.3f} s"
-        return [f"tip_force={self.tip_force:g} N{until}"]
+        out = []
+        if self.tip_force:
+            until = "" if math.isinf(self.tip_force_until) else f" until t = {self.tip_force_until:.3f} s"
+            out.append(f"tip_force={self.tip_force:g} N{until}")
+        if self.payload_change:
+            out.append(f"payload_change={self.payload_change:+g} kg")
+        return out
 
 
 @dataclass
@@ -119,6 +124,7 @@ class Truth:
     spool: float
     chamber_pressure: float
     tip_force: float = 0.0  # external tip force acting over the step that just ended [N]
+    payload: float = math.nan  # the payload mass M the link carries now [kg]
 
 
 @dataclass
@@ -217,6 +223,7 @@ class PlantCore:
         self.faults = Faults()
         self.disturbances = Disturbances()
         self._tip_force = 0.0  # what acted over the last step
+        self._payload_change = 0.0  # the payload change the model has
         self.device_timeout = device_timeout
         # Lock-step: sim time stands still while no command comes (the plant waits for one), so
         # the drive's watchdog also counts wall-clock silence, as every other lock-step watchdog.
@@ -311,7 +318,7 @@ class PlantCore:
             rod_force=self.rod_force,
             spool=self.hyd.state.spool if self.hyd else 0.0,
             chamber_pressure=self.hyd.state.pressure if self.hyd else 0.0,
-            tip_force=self._tip_force,
+            tip_force=self._tip_force, payload=self.model.params.M,
         )
 
     def _frame(self, key: str, can_id: int, make) -> tuple[int, bytes] | None:
@@ -388,10 +395,25 @@ class PlantCore:
             self.rod_force = tau / float(moment_arm(theta, self.geometry))
         self.torque = tau
         self._tip_force = float(self.disturbances.tip_force_at(t))
+        if self.disturbances.payload_change != self._payload_change:
+            self._set_payload(self.disturbances.payload_change)
         self.x = self.model.step(self.x, tau, self._tip_force)
         if not np.all(np.isfinite(self.x)):
             raise FloatingPointError("plant state became non-finite")
         self.stats.ticks += 1
+
+    def _set_payload(self, change: float) -> None:
+        """The payload becomes the arm file's M + ``change`` [kg]: the link's shape and velocity
+        carry over into the new modes (flexarm_model.arm.transfer_state)."""
+        M = self.arm_params.M + float(change)
+        if not (math.isfinite(M) and M >= 0.0):
+            raise ValueError(f"payload {M} kg (change {change:+g} kg) must be finite and >= 0")
+        new = ArmModel(self.arm_params.replace(M=M), n_modes=self.model.n_modes, dt=self.dt,
+                       gravity=self.model.gravity)
+        self.x = transfer_state(self.x, self.model, new)
+        self.model = new
+        self.lock.model = new
+        self._payload_change = float(change)
 
     def _torque_drive(self, cmd: float, on: bool, theta: float, theta_dot: float) -> float:
         """Hub torque of the ideal-torque drive (end stops aside) over the next step."""

@@ -101,6 +101,8 @@ DISTURBANCE_PARAMS = [
     Param("disturbance.tip_force", 0.0, "force at the tip normal to the link, + lifting [N]", lo=-5000.0, hi=5000.0),
     Param("disturbance.tip_force_duration", 0.0, "how long the tip force acts, plant time; 0: until reset [s]",
           lo=0.0, hi=3600.0),
+    Param("disturbance.payload_change", 0.0, "added to the arm file's payload M from the next tick (a payload "
+          "step; the payload stays >= 0) [kg]", lo=-1000.0, hi=1000.0),
 ]
 
 
@@ -150,6 +152,10 @@ class PlantNode(Node):
         self.diag = Diagnostics(self, "flexarm_sim: plant", f"socketcand 127.0.0.1:{p['can.port']}",
                                 p["diagnostics_period"])
         self.n_modes = self.core.model.n_modes
+        if p["disturbance.tip_force"] or p["disturbance.payload_change"]:  # set at launch
+            err = self._apply_disturbance(p)
+            if err:
+                raise ParamError(err)
         # Wire servers.
         self.bus = SocketcandServer(on_frame=self._on_can, host=p["can.host"], port=p["can.port"],
                                     channel=p["can.channel"]).start()
@@ -186,22 +192,32 @@ class PlantNode(Node):
             if key in values:
                 setattr(f, n, values[key])
 
-    def _apply_disturbance(self, new) -> None:
+    def _apply_disturbance(self, new) -> str | None:
         if not any(k.startswith("disturbance.") for k in new):
-            return
+            return None
         t = getattr(self, "_t_now", 0.0)
-        F = float(new.get("disturbance.tip_force", self.p["disturbance.tip_force"]))
-        dur = float(new.get("disturbance.tip_force_duration", self.p["disturbance.tip_force_duration"]))
+        if "disturbance.payload_change" in new:
+            dM = float(new["disturbance.payload_change"])
+            M = self.core.arm_params.M + dM
+            if M < 0.0:
+                return f"disturbance.payload_change {dM:+g} kg leaves a payload of {M:g} kg < 0"
+            self.core.disturbances.payload_change = dM
         d = self.core.disturbances
-        d.tip_force_until = t + dur if dur > 0 else math.inf
-        d.tip_force = F
+        if "disturbance.tip_force" in new or "disturbance.tip_force_duration" in new:
+            F = float(new.get("disturbance.tip_force", self.p["disturbance.tip_force"]))
+            dur = float(new.get("disturbance.tip_force_duration", self.p["disturbance.tip_force_duration"]))
+            d.tip_force_until = t + dur if dur > 0 else math.inf
+            d.tip_force = F
         self.diag.values["disturbance_changed_at"] = f"{t:.6f}"
         self.get_logger().warning(f"disturbance now: {d.active() or 'none'} (from t = {t:.6f} s)")
+        return None
 
-    def _on_params(self, new) -> None:
+    def _on_params(self, new) -> str | None:
         if hasattr(self, "core"):
+            err = self._apply_disturbance(new)
+            if err:
+                return err
             self._apply_faults(new)
-            self._apply_disturbance(new)
             if "device_timeout" in new:
                 self.core.device_timeout = new["device_timeout"]
             active = self.core.faults.active()
@@ -344,8 +360,9 @@ class PlantNode(Node):
         self.pub_gt_state.publish(st)
         act = JointState()
         act.header = js.header
-        act.name = ["torque", "root_moment", "rod_force", "spool", "chamber_pressure", "tip_force"]
-        act.position = [tr.torque, tr.root_moment, tr.rod_force, tr.spool, tr.chamber_pressure, tr.tip_force]
+        act.name = ["torque", "root_moment", "rod_force", "spool", "chamber_pressure", "tip_force", "payload"]
+        act.position = [tr.torque, tr.root_moment, tr.rod_force, tr.spool, tr.chamber_pressure, tr.tip_force,
+                        tr.payload]
         self.pub_gt_act.publish(act)
         pos = PointStamped()
         pos.header = js.header

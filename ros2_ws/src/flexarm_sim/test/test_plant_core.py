@@ -172,3 +172,17 @@ def test_tip_force_disturbance_acts_and_is_in_the_ground_truth():
             core.advance(k * 1e-3)
     assert pushed.truth().tip_force == 150.0 and quiet.truth().tip_force == 0.0
     assert pushed.truth().tip_deflection > quiet.truth().tip_deflection + 1e-4
+
+
+def test_payload_step_changes_the_plant_and_the_arm_sags_more():
+    p = load_params()
+    core = PlantCore(p, theta0=0.3, noise=QUIET)
+    core.disturbances.payload_change = 10.0
+    assert core.disturbances.active() == ["payload_change=+10 kg"]
+    w0 = core.truth().tip_deflection
+    for k in range(2000):  # 2 s held by the start lock
+        core.sample(k * 1e-3)
+        core.advance(k * 1e-3)
+    tr = core.truth()
+    assert tr.payload == p.M + 10.0 and core.model.params.M == p.M + 10.0
+    assert tr.tip_deflection < w0 - 1e-3  # 10 kg more at the tip: it sags further
