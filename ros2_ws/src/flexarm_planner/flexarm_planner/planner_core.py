@@ -38,6 +38,18 @@ from .planners import (PLANNER_DT_S, THETA_DOT_MAX_RAD_S, Observation, Planner, 
 OK, WARN, ERROR = 0, 1, 2
 
 
+#: a sample stamped further ahead of the node's clock than this is timed on receipt instead
+MAX_STAMP_AHEAD_S = 0.05
+
+
+def sample_time(stamp_s: float, now_s: float, max_ahead_s: float = MAX_STAMP_AHEAD_S) -> float:
+    """When a sensor sample was taken: its stamp, which the tip rate is differenced on (receive
+    times bunch up when a busy node drains its queue, so their differences are no rate); the
+    receive time ``now_s`` when unstamped (0) or stamped beyond ``max_ahead_s`` ahead of it
+    (a stamp from the future would never go stale)."""
+    return stamp_s if 0.0 < stamp_s <= now_s + max_ahead_s else now_s
+
+
 @dataclasses.dataclass
 class _Sample:
     value: tuple

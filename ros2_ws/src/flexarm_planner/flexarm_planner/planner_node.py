@@ -27,7 +27,7 @@ from flexarm_driver.config_params import declare, from_parameters
 from flexarm_driver.node_support import changed_foreign_publishers, clean_stop
 
 from .config import PlannerConfig
-from .planner_core import ERROR, OK, WARN, PlannerCore
+from .planner_core import ERROR, OK, WARN, PlannerCore, sample_time
 from .planners import PlannerError, planner_kinds
 from .policy import PolicyLoadError
 
@@ -146,8 +146,7 @@ class SacPlannerNode(Node):
         except (ValueError, IndexError):
             self.core.dropped["joint_states"] += 1
             return
-        now = self._now()
-        self.core.on_joint_state(theta, theta_dot, effort, now)
+        self.core.on_joint_state(theta, theta_dot, effort, self._sample_time(msg))
         if self.tick_source == "sensor":
             stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             k = math.floor(stamp * self.rate_hz + 1e-6)
@@ -155,12 +154,15 @@ class SacPlannerNode(Node):
                 self._tick_index = k
                 self._tick(stamp)
 
+    def _sample_time(self, msg) -> float:
+        return sample_time(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, self._now())
+
     def _on_tip(self, msg: JointState) -> None:
         if not msg.position:
             self.core.dropped["tip_deflection"] += 1
             return
         rate = msg.velocity[0] if msg.velocity else None
-        self.core.on_tip_deflection(msg.position[0], rate, self._now())
+        self.core.on_tip_deflection(msg.position[0], rate, self._sample_time(msg))
 
     def _on_torque(self, msg: Float64) -> None:
         self.core.on_torque(msg.data, self._now())

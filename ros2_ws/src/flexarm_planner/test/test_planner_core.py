@@ -145,3 +145,21 @@ def test_the_same_target_again_mid_move_does_not_restart_the_move():
     assert common.sum() > 10
     assert np.allclose(old.theta_d[common], nxt.segment.theta_d[np.isin(np.round(nxt.segment.t, 9),
                                                                          np.round(old.t, 9))])
+
+
+def test_sample_time_is_the_stamp_unless_missing_or_ahead():
+    from flexarm_planner.planner_core import sample_time
+    assert sample_time(10.001, 10.2) == 10.001       # late in arriving: still its own time
+    assert sample_time(0.0, 10.2) == 10.2            # unstamped: on receipt
+    assert sample_time(11.0, 10.2) == 10.2           # from the future: on receipt
+    assert sample_time(10.22, 10.2) == 10.22         # within the clock tolerance
+
+
+def test_tip_rate_from_stamps_survives_a_burst():
+    # Ten tracker samples 1 ms apart drained at one receive instant: differenced on their stamps
+    # the rate is right; on the receive time every difference would be 0/0.
+    from flexarm_planner.planner_core import PlannerCore, sample_time
+    core = PlannerCore("cpt")
+    for k in range(10):
+        core.on_tip_deflection(-0.1 + 0.2e-3 * k, None, sample_time(5.0 + 1e-3 * k, 5.02))
+    assert core.tip.value[1] == pytest.approx(0.2, rel=1e-6)  # m/s
