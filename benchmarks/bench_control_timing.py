@@ -22,7 +22,6 @@ import json
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -30,15 +29,10 @@ import time
 from pathlib import Path
 
 import yaml
+from flexarm_bringup.ports import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
 SRC = ROOT / "ros2_ws" / "src"
-
-
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _env():
@@ -75,7 +69,7 @@ def _stop(procs):
 
 
 def run(mode, duration, tmp):
-    can_port, trk_port = _free_port(), _free_port()
+    can_port, trk_port = free_port(), free_port()
     report = Path(tmp) / f"timing_{mode}.json"
     over = Path(tmp) / f"over_{mode}.yaml"
     over.write_text(yaml.safe_dump({

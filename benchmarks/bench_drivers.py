@@ -24,7 +24,6 @@ import json
 import os
 import random
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -34,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from flexarm_bringup.launcher import graph_environment
+from flexarm_bringup.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "ros2_ws" / "src"
@@ -42,12 +42,6 @@ NODES = [("plant", "flexarm_sim.plant_node", SRC / "flexarm_sim" / "config" / "p
          ("can_sensors", "flexarm_driver.can_sensors", SRC / "flexarm_driver" / "config" / "driver.yaml"),
          ("tracker_bridge", "flexarm_driver.tracker_bridge", SRC / "flexarm_driver" / "config" / "driver.yaml"),
          ("valve_output", "flexarm_driver.valve_output", SRC / "flexarm_driver" / "config" / "driver.yaml")]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -75,7 +69,7 @@ def main() -> int:
     env = graph_environment(domain)  # the launcher's loopback-only ROS environment
     os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
                                            "ROS_DOMAIN_ID")})
-    can_port, trk_port = _free_port(), _free_port()
+    can_port, trk_port = free_port(), free_port()
     tmp = Path(tempfile.mkdtemp(prefix="bench_drivers_"))
     over = tmp / "over.yaml"
     over.write_text(

@@ -43,7 +43,6 @@ import platform
 import random
 import re
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -54,6 +53,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+from flexarm_bringup.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "soak.json"
@@ -75,11 +75,6 @@ CONTROLLER_WINDOW_KEYS = ("period_error_p99_ms", "period_error_max_ms", "latency
 
 
 # ----------------------------------------------------------------------------- helpers
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _stats_ms(x) -> dict:
@@ -705,7 +700,7 @@ def main() -> int:
     env = graph_environment(domain)     # the launcher's loopback-only ROS environment
     os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
                                            "ROS_DOMAIN_ID") if k in env})
-    can_port, trk_port = _free_port(), _free_port()
+    can_port, trk_port = free_port(), free_port()
     sets = {"plant": {"can.port": can_port, "tracker.port": trk_port, "seed": args.seed},
             "can_sensors": {"can.port": can_port}, "valve_output": {"can.port": can_port},
             "tracker_bridge": {"tcp.port": trk_port},

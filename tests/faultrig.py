@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import yaml
+from flexarm_bringup.ports import free_port
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 #: What both suites measured (docs/faults.md copies its tables from here).
@@ -42,12 +43,6 @@ def update_results(update) -> None:
     update(doc)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def stamp_s(stamp) -> float:

@@ -18,7 +18,6 @@ message is real, only wall-clock speed is taken out of the test.
 from __future__ import annotations
 
 import math
-import socket
 import time
 from pathlib import Path
 
@@ -27,6 +26,7 @@ import pytest
 import yaml
 
 from conftest import REPO_ROOT
+from flexarm_bringup.ports import free_port
 
 SRC = REPO_ROOT / "ros2_ws" / "src"
 PLANT_YAML = SRC / "flexarm_sim" / "config" / "plant.yaml"
@@ -39,14 +39,8 @@ T_REST = 1.0
 PAPER_RMSE_DEG = 0.1875
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _overrides(tmp_path: Path) -> Path:
-    can_port, trk_port = _free_port(), _free_port()
+    can_port, trk_port = free_port(), free_port()
     doc = {
         "plant": {"ros__parameters": {"can.port": can_port, "tracker.port": trk_port, "theta0": THETA_A,
                                       "device_timeout": 1.0, "timing": "lockstep", "lockstep_timeout": 1.0}},

@@ -19,6 +19,7 @@ import pytest
 import yaml
 
 from conftest import ProcessGroup
+from flexarm_bringup.ports import free_port
 
 # One sim_rig for the module: 45-95 s on 2 shared cores with the tools' process starts.
 pytestmark = [pytest.mark.slow]
@@ -26,15 +27,9 @@ pytestmark = [pytest.mark.slow]
 WAIT = ["--wait", "60"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def sim_rig(ros_env):
-    can, trk = _free_port(), _free_port()
+    can, trk = free_port(), free_port()
     sets = [f"plant.can.port={can}", f"plant.tracker.port={trk}", f"can_sensors.can.port={can}",
             f"valve_output.can.port={can}", f"tracker_bridge.tcp.port={trk}"]
     group = ProcessGroup(ros_env)

@@ -10,7 +10,6 @@ holds the arm (its lock).
 from __future__ import annotations
 
 import math
-import socket
 import time
 from pathlib import Path
 
@@ -18,6 +17,7 @@ import pytest
 import yaml
 
 from conftest import REPO_ROOT
+from flexarm_bringup.ports import free_port
 
 SRC = REPO_ROOT / "ros2_ws" / "src"
 PLANT_YAML = SRC / "flexarm_sim" / "config" / "plant.yaml"
@@ -27,12 +27,6 @@ THETA0 = 0.5
 COUNT = 2 * math.pi / (1 << 18)        # encoder LSB [rad]
 SIGMA_V, SIGMA_F, SIGMA_TRK = 2e-4, 5.0, 1.5e-5
 LC_STALE = 0.2                          # load-cell stale limit in the test [s]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _overrides(tmp_path: Path, can_port: int, trk_port: int) -> Path:
@@ -81,7 +75,7 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     from flexarm_model import ArmModel, load_params
     from flexarm_model.linkage import moment_arm
 
-    over = _overrides(tmp_path, _free_port(), _free_port())
+    over = _overrides(tmp_path, free_port(), free_port())
     plant = processes.start_module("flexarm_sim.plant_node", name="plant",
                                    ros_args=["--params-file", str(PLANT_YAML), "--params-file", str(over)])
     plant.wait_for_line(r"plant up", timeout=30)
