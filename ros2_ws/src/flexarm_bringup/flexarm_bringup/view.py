@@ -322,6 +322,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"flexarm view: serving ws://{a.host}:{server.port} (Foxglove WebSocket); layout {layout_path()}",
           flush=True)
     start = time.monotonic()
+    from rclpy.executors import ExternalShutdownException
+
     next_scan = next_subs = 0.0
     try:
         while a.duration is None or time.monotonic() - start < a.duration:
@@ -334,13 +336,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 bridge.update_subscriptions()
                 next_subs = now + 0.2
             t.executor.spin_once(timeout_sec=0.05)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        server.stop()
-        t.close()
-    sent = ", ".join(f"{k} {v}" for k, v in sorted(bridge.sent.items())) or "none"
-    print(f"flexarm view: stopped; messages sent: {sent}", flush=True)
+        # Whatever ended the loop (Ctrl-C, or rclpy's own SIGINT handling shutting the context
+        # down under spin_once), say what was sent.
+        try:
+            server.stop()
+            t.close()
+        finally:
+            sent = ", ".join(f"{k} {v}" for k, v in sorted(bridge.sent.items())) or "none"
+            print(f"flexarm view: stopped; messages sent: {sent}", flush=True)
     return 0
 
 
