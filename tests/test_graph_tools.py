@@ -175,5 +175,5 @@ def test_view_streams_topics_with_ros2msg_schemas(sim_rig, ros_env, processes):
         assert d["tip_deflection"] < -0.05          # raw ω(L): the sag, about -0.117 m at θ = 0
         assert abs(d["dynamic"]) < 0.01             # at rest in the equilibrium: no vibration
         assert d["dynamic"] == pytest.approx(d["tip_deflection"] - d["static"])
-    view.stop()
+    view.stop(sigint_grace=30.0)  # closing the server and the node takes seconds on a loaded box
     assert "messages sent" in view.output()

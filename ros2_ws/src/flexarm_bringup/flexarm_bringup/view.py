@@ -324,6 +324,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     start = time.monotonic()
     from rclpy.executors import ExternalShutdownException
 
+    def _stop_on_sigterm(signum, frame):  # a launcher's or a test's stop: the same clean exit as Ctrl-C
+        raise KeyboardInterrupt
+
+    import signal
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
     next_scan = next_subs = 0.0
     try:
         while a.duration is None or time.monotonic() - start < a.duration:
