@@ -402,12 +402,20 @@ class PlantCore:
             raise FloatingPointError("plant state became non-finite")
         self.stats.ticks += 1
 
+    def payload_change_error(self, change: float) -> str | None:
+        """Why ``disturbances.payload_change = change`` [kg] is refused, or None."""
+        M = self.arm_params.M + float(change)
+        if not (math.isfinite(M) and M >= 0.0):
+            return f"payload change {float(change):+g} kg leaves a payload of {M:g} kg: it must be finite and >= 0"
+        return None
+
     def _set_payload(self, change: float) -> None:
         """The payload becomes the arm file's M + ``change`` [kg]: the link's shape and velocity
         carry over into the new modes (flexarm_model.arm.transfer_state)."""
+        err = self.payload_change_error(change)
+        if err:
+            raise ValueError(err)
         M = self.arm_params.M + float(change)
-        if not (math.isfinite(M) and M >= 0.0):
-            raise ValueError(f"payload {M} kg (change {change:+g} kg) must be finite and >= 0")
         new = ArmModel(self.arm_params.replace(M=M), n_modes=self.model.n_modes, dt=self.dt,
                        gravity=self.model.gravity)
         self.x = transfer_state(self.x, self.model, new)

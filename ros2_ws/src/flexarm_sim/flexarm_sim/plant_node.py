@@ -198,9 +198,9 @@ class PlantNode(Node):
         t = getattr(self, "_t_now", 0.0)
         if "disturbance.payload_change" in new:
             dM = float(new["disturbance.payload_change"])
-            M = self.core.arm_params.M + dM
-            if M < 0.0:
-                return f"disturbance.payload_change {dM:+g} kg leaves a payload of {M:g} kg < 0"
+            err = self.core.payload_change_error(dM)
+            if err:
+                return f"disturbance.payload_change: {err}"
             self.core.disturbances.payload_change = dM
         d = self.core.disturbances
         if "disturbance.tip_force" in new or "disturbance.tip_force_duration" in new:

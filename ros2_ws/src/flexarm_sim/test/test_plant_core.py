@@ -186,3 +186,14 @@ def test_payload_step_changes_the_plant_and_the_arm_sags_more():
     tr = core.truth()
     assert tr.payload == p.M + 10.0 and core.model.params.M == p.M + 10.0
     assert tr.tip_deflection < w0 - 1e-3  # 10 kg more at the tip: it sags further
+
+
+def test_payload_change_that_leaves_no_payload_is_refused():
+    p = load_params()
+    core = PlantCore(p, theta0=0.3, noise=QUIET)
+    assert core.payload_change_error(5.0) is None
+    assert "must be finite and >= 0" in core.payload_change_error(-p.M - 1.0)
+    core.disturbances.payload_change = -p.M - 1.0
+    core.sample(0.0)
+    with pytest.raises(ValueError, match=">= 0"):
+        core.advance(0.0)
