@@ -45,6 +45,10 @@ def _validate(name: str, value) -> str | None:
     return None
 
 
+def _stamp_s(msg) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+
+
 class SacPlannerNode(Node):
     """Planner node: one planner (by parameter) behind one interface."""
 
@@ -146,23 +150,20 @@ class SacPlannerNode(Node):
         except (ValueError, IndexError):
             self.core.dropped["joint_states"] += 1
             return
-        self.core.on_joint_state(theta, theta_dot, effort, self._sample_time(msg))
+        stamp = _stamp_s(msg)
+        self.core.on_joint_state(theta, theta_dot, effort, sample_time(stamp, self._now()))
         if self.tick_source == "sensor":
-            stamp = msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
             k = math.floor(stamp * self.rate_hz + 1e-6)
             if self._tick_index is None or k > self._tick_index:
                 self._tick_index = k
                 self._tick(stamp)
-
-    def _sample_time(self, msg) -> float:
-        return sample_time(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec, self._now())
 
     def _on_tip(self, msg: JointState) -> None:
         if not msg.position:
             self.core.dropped["tip_deflection"] += 1
             return
         rate = msg.velocity[0] if msg.velocity else None
-        self.core.on_tip_deflection(msg.position[0], rate, self._sample_time(msg))
+        self.core.on_tip_deflection(msg.position[0], rate, sample_time(_stamp_s(msg), self._now()))
 
     def _on_torque(self, msg: Float64) -> None:
         self.core.on_torque(msg.data, self._now())
