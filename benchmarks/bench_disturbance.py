@@ -54,11 +54,10 @@ def run_case(job) -> dict:
     law, disturbance, plant_name = job
     from flexarm_control.rig_loop import SchedulePlanner, make_rig_loop
     from flexarm_model import load_params
-    from flexarm_model.arm import ArmModel
     from flexarm_model.params import perturbed
     from flexarm_planner.evaluate import TARGET_AT_S, loop_configs
     from flexarm_planner.planner_core import PlannerCore
-    from flexarm_planner.planners import cubic_duration_s
+    from flexarm_planner.planners import cubic_duration_s, static_tip_gain
 
     nominal = load_params()
     frac = PLANTS[plant_name]
@@ -94,9 +93,9 @@ def run_case(job) -> dict:
     r = loop.run(T, targets=targets, tip_forces=forces, payload_steps=payload)
     wall = time.perf_counter() - wall
     after = r.t >= t_dist
-    gain = np.full(r.t.shape, ArmModel(plant, n_modes=4).matrices.static_tip_gain)
+    gain = np.full(r.t.shape, static_tip_gain(plant, 4))
     if payload:
-        gain[after] = ArmModel(plant.replace(M=plant.M + PAYLOAD_STEP_KG), n_modes=4).matrices.static_tip_gain
+        gain[after] = static_tip_gain(plant.replace(M=plant.M + PAYLOAD_STEP_KG), 4)
     w_dyn = r.tip_deflection + gain * np.cos(r.theta)
     out = np.nonzero((np.abs(w_dyn) > 1e-3) & after)[0]
     settling = None
