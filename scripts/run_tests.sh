@@ -47,6 +47,10 @@ if [ "$FAST" = 1 ]; then
 fi
 
 failures=()
+# Each phase has a hard limit (a hang fails the run, it does not hold it until CI's own
+# limit): colcon and pytest and everything they started get SIGTERM, then SIGKILL.
+PACKAGES_LIMIT_S=${FLEXARM_PACKAGES_LIMIT_S:-1800}
+TESTS_LIMIT_S=${FLEXARM_TESTS_LIMIT_S:-2400}
 
 if [ "$PACKAGES" = 1 ]; then
     t=$(date +%s)
@@ -55,10 +59,11 @@ if [ "$PACKAGES" = 1 ]; then
         cd ros2_ws || exit 1
         # Fresh results only: colcon test-result reads every pytest.xml under build/.
         find build -maxdepth 2 -name pytest.xml -delete 2>/dev/null
-        colcon test --base-paths src --executor sequential --event-handlers console_direct+ \
+        timeout -k 30 "$PACKAGES_LIMIT_S" colcon test --base-paths src --executor sequential --event-handlers console_direct+ \
             "${COLCON_PYTEST[@]}"
     )
     rc_test=$?
+    [ "$rc_test" = 124 ] && failures+=("colcon test: over its ${PACKAGES_LIMIT_S} s limit, stopped")
     [ "$rc_test" = 0 ] || failures+=("colcon test exited $rc_test")
     (cd ros2_ws && colcon test-result --test-result-base build --verbose)
     rc_result=$?
@@ -71,10 +76,11 @@ fi
 if [ "$TESTS" = 1 ]; then
     t=$(date +%s)
     echo "[run_tests] pytest tests/ (cross-package integration)"
-    python -m pytest tests/ -p no:cacheprovider "${MARK[@]}"
+    timeout -k 30 "$TESTS_LIMIT_S" python -m pytest tests/ -p no:cacheprovider "${MARK[@]}"
     rc=$?
     case "$rc" in
         0) ;;
+        124) failures+=("pytest tests/: over its ${TESTS_LIMIT_S} s limit, stopped") ;;
         5) failures+=("pytest tests/: no tests collected") ;;
         *) failures+=("pytest tests/ exited $rc") ;;
     esac

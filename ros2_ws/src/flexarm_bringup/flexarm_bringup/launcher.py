@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import IO, Mapping, Sequence
 
+from flexarm_bringup.dds_shm import clean_stale_segments
 from flexarm_bringup.graph import Graph, NodeCommand
 
 _PR_SET_PDEATHSIG = 1
@@ -313,6 +314,10 @@ class GraphLauncher:
                 signal.signal(sig, old)
 
     def _run(self, duration: float | None) -> int:
+        removed = clean_stale_segments()
+        if removed:
+            # Left by nodes that were killed; one would hang a node's start (dds_shm.py).
+            self.say(f"removed {len(removed)} stale Fast DDS shared-memory file(s) from /dev/shm")
         self.say(f"graph '{self.graph.name}' ({len(self.commands)} nodes), "
                  f"ROS_DOMAIN_ID={self.env.get('ROS_DOMAIN_ID')}, "
                  f"discovery {self.env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'default')}"

@@ -54,24 +54,35 @@ class _Socketcand:
             pass
 
     def frame(self, counter: int, stamp: float, theta: float = 0.3) -> None:
-        """One encoder frame to the newest live client (one that gave up its handshake is skipped)."""
+        """One encoder frame to every live client, as a socketcand server sends the bus's frames.
+
+        Every client through its handshake gets it (under load a connection the node gave up
+        may finish its handshake after the one it reads), so the frame reaches the node's."""
         data = encode_encoder(theta, 0.0, counter & 0x0F, W)
         token = f"< frame {W.encoder_id:03X} {stamp:.6f} {data.hex().upper()} >".encode()
         end = time.monotonic() + 10.0
         while time.monotonic() < end:
-            if self.ready:
+            sent = False
+            for c in list(self.ready):
                 try:
-                    self.ready[-1].sendall(token)
-                    return
+                    c.sendall(token)
+                    sent = True
                 except OSError:
-                    self.ready.pop()
+                    self.ready.remove(c)
+            if sent:
+                return
             time.sleep(0.01)
         raise AssertionError("no live client")
 
     def drop(self):
-        c = self.ready.pop()
-        c.shutdown(socket.SHUT_RDWR)
-        c.close()
+        """The link drops: every connection closed."""
+        while self.ready:
+            c = self.ready.pop()
+            try:
+                c.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+            c.close()
 
     def close(self):
         for s in [self.srv, *self.ready]:

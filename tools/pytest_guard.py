@@ -1,0 +1,66 @@
+"""pytest plugin of the whole suite (pytest.ini loads it for tests/ and the package tests).
+
+* Before the session and before each test, Fast DDS shared-memory files that no live
+  process uses are removed (flexarm_bringup.dds_shm: a node killed while starting leaves
+  one that hangs the next participant inside rclpy.create_node).
+* A hard deadline per test: pytest-timeout's signal method cannot interrupt a thread
+  stuck in C++ (rcl, Fast DDS). At the test's timeout plus a grace period, faulthandler's
+  own watchdog thread prints every thread's stack and ends the process, so a hung test
+  fails the run instead of holding it until CI's own limit.
+"""
+
+from __future__ import annotations
+
+import faulthandler
+import os
+import sys
+
+import pytest
+
+GRACE_S = 120.0  # beyond pytest-timeout's limit: its own (signal) failure comes first
+# The real stderr, taken at import (before pytest's capture swaps fd 2 for a file that
+# an _exit would lose).
+_STDERR = os.fdopen(os.dup(2), "w", buffering=1)
+
+
+def _clean():
+    try:
+        from flexarm_bringup.dds_shm import clean_stale_segments
+    except ImportError:  # not built yet: nothing of ours has run either
+        return
+    removed = clean_stale_segments()
+    if removed:
+        sys.stderr.write(f"[pytest_guard] removed {len(removed)} stale Fast DDS shm file(s)\n")
+
+
+def pytest_sessionstart(session):
+    _clean()
+
+
+def _timeout_of(item) -> float:
+    marker = item.get_closest_marker("timeout")
+    if marker is not None and marker.args:
+        return float(marker.args[0])
+    try:
+        return float(item.config.getini("timeout") or 0.0)
+    except (ValueError, KeyError):
+        return 0.0
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    _clean()
+    limit = _timeout_of(item)
+    if limit > 0:
+        # exit=True: the C watchdog dumps the stacks and calls _exit(1).
+        faulthandler.dump_traceback_later(limit + GRACE_S, exit=True, file=_STDERR)
+    try:
+        yield
+    finally:
+        if limit > 0:
+            faulthandler.cancel_dump_traceback_later()
+
+
+def pytest_unconfigure(config):
+    faulthandler.cancel_dump_traceback_later()
+    _STDERR.close()
