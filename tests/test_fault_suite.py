@@ -28,6 +28,7 @@ import collections
 import json
 import math
 import os
+import re
 import time
 from datetime import datetime, timezone
 
@@ -350,8 +351,20 @@ def test_corrupt_can_burst_is_dropped_and_ridden_through(rig):
 
 
 @pytest.mark.timeout(900)
+def _said_since(graph, node: str, pattern: str, t0: float) -> bool:
+    """A console line of ``node`` matching ``pattern`` logged at or after t0 (wall, rcutils' stamp)."""
+    rx = re.compile(pattern)
+    for line in graph.node_log(node).splitlines():
+        m = re.search(r"\[(\d{9,}\.\d+)\]", line)
+        if m and float(m.group(1)) >= t0 and rx.search(line):
+            return True
+    return False
+
+
 def test_encoder_dropout_closes_the_loop_safely_and_rearms(rig):
-    probe = rig["probe"]
+    probe, graph = rig["probe"], rig["graph"]
+    said_safe = r"WARN.*safe state until the inputs recover: /joint_states stale"
+    said_armed = r"INFO.*armed again"
     m = _start_move(probe, THETA_A)
     _wait_fraction(probe, m, 0.3)
     r = probe.inject("encoder_dropout", {"fault.encoder_dropout": True})
@@ -366,6 +379,15 @@ def test_encoder_dropout_closes_the_loop_safely_and_rearms(rig):
     clear = probe.inject("clear", {"fault.encoder_dropout": False})
     rearm = probe.wait_diag(clear.t_inject_wall, lambda d: fr.controller_diag(d) and d.message.startswith("armed"),
                             60, "controller to re-arm by itself")
+    # The console said both (issue 15: faults visible), not only /diagnostics.
+    said = lambda: (_said_since(graph, "pde_controller", said_safe, r.t_inject_realtime)  # noqa: E731
+                    and _said_since(graph, "pde_controller", said_armed, clear.t_inject_realtime))
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and not said():
+        time.sleep(0.2)
+    log = graph.node_log("pde_controller")
+    assert _said_since(graph, "pde_controller", said_safe, r.t_inject_realtime), log[-4000:]
+    assert _said_since(graph, "pde_controller", said_armed, clear.t_inject_realtime), log[-4000:]
     t_end = _wait_settled(probe, m)
     # While safe, the controller sent its holding torque and the valve driver forwarded it: the arm
     # stayed. Judged on stamps (the probe lags the plant under load): the dropout is the largest gap

@@ -23,18 +23,31 @@ GRACE_S = 120.0  # beyond pytest-timeout's limit: its own (signal) failure comes
 _STDERR = os.fdopen(os.dup(2), "w", buffering=1)
 
 
-def _clean():
+_removed = {"files": 0, "tests": 0}
+
+
+def _clean() -> int:
     try:
         from flexarm_bringup.dds_shm import clean_stale_segments
     except ImportError:  # not built yet: nothing of ours has run either
-        return
-    removed = clean_stale_segments()
-    if removed:
-        sys.stderr.write(f"[pytest_guard] removed {len(removed)} stale Fast DDS shm file(s)\n")
+        return 0
+    n = len(clean_stale_segments())
+    if n:
+        _removed["files"] += n
+        _removed["tests"] += 1
+    return n
 
 
 def pytest_sessionstart(session):
-    _clean()
+    n = _clean()
+    if n:
+        _STDERR.write(f"[pytest_guard] removed {n} stale Fast DDS shm file(s) before the session\n")
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _removed["files"]:
+        terminalreporter.write_line(f"[pytest_guard] removed {_removed['files']} stale Fast DDS shm file(s), "
+                                    f"before {_removed['tests']} test(s)")
 
 
 def _timeout_of(item) -> float:

@@ -359,12 +359,25 @@ class GraphLauncher:
             self.say(f"stop: {self.stop_reason or 'launcher exiting'}")
             self.stop_all()
         self._summary()
+        # Exit 1 only for what stopped the graph (a required node, a failed start): an
+        # optional node's code, or a node the stop had to force, is said in the summary.
         return 1 if self.failed else 0
 
-    def _summary(self) -> None:
+    def _summary(self) -> list[str]:
+        """Say how each node ended; return the nodes that exited non-zero."""
+        bad = []
         for run in self.running:
             spec = run.command.spec
             pid = run.popen.pid if run.popen is not None else "-"
             self.say(f"  {spec.name:<{self._width}} pid {pid}: exit {_signal_name(run.exit_code)}"
                      + ("  [required]" if spec.required else ""))
-        self.say("graph failed: " + self.stop_reason if self.failed else "graph stopped cleanly")
+            if run.exit_code not in (0, None):
+                bad.append(f"{spec.name} ({_signal_name(run.exit_code)})")
+        if self.failed:
+            self.say("graph failed: " + self.stop_reason)
+        elif bad:
+            # e.g. the recorder's 3: messages dropped or lost (its last lines say how many).
+            self.say(f"graph stopped, but {len(bad)} node(s) exited non-zero: {', '.join(bad)}")
+        else:
+            self.say("graph stopped cleanly")
+        return bad

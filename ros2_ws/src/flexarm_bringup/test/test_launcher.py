@@ -192,6 +192,7 @@ def test_optional_node_crash_is_reported_and_graph_goes_on(tmp_path, dummy):
     assert "work line 0" not in report.group(1)  # only the last N lines are kept
     steady = launcher.running[0]
     assert steady.exit_code == 0 and "stop: test: expected output seen" in out
+    assert "graph stopped, but 1 node(s) exited non-zero: flaky (3)" in out and "stopped cleanly" not in out
     assert_all_gone(pids_in(out))
 
 
@@ -222,6 +223,7 @@ def test_escalates_to_sigterm_and_sigkill(tmp_path, dummy):
     assert "SIGKILL to deaf_all" in out, out
     codes = {r.command.spec.name: r.exit_code for r in launcher.running}
     assert codes == {"deaf_int": -signal.SIGTERM, "deaf_all": -signal.SIGKILL}
+    assert "graph stopped, but 2 node(s) exited non-zero" in out and "-9 (SIGKILL)" in out, out
     assert_all_gone(pids_in(out))
 
 

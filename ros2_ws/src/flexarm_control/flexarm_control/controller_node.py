@@ -63,6 +63,7 @@ from flexarm_model.params import load_params
 from . import laws
 from .config import ControllerNodeConfig, defaults, split_parameters
 from .core import ControllerConfig, ControllerCore
+from .safety import SafeStateLog
 from .timing import TimingStats
 
 class ConfigError(ValueError):
@@ -139,6 +140,8 @@ class ControllerNode(Node):
             self.timing.count(key, 0)
         self._last_armed = None
         self._last_reasons = ()
+        self._safe_log = SafeStateLog()  # entries into the safe state, on the console
+        self._console_armed = None
         self._last_out = None
         self._running = True
         self._aux_count = 0
@@ -487,6 +490,13 @@ class ControllerNode(Node):
         if state != (self._last_armed, self._last_reasons):
             self._last_armed, self._last_reasons = state
             self._publish_diagnostics()
+        armed = bool(out is not None and out.armed)
+        if armed != self._console_armed or self._safe_log.pending:
+            self._console_armed = armed
+            status = self.core.status()
+            reasons = status["reasons"] if out is not None else ["control cycle failed"]
+            for level, text in self._safe_log.update(ros_now, armed, reasons, status["latched"]):
+                getattr(self.get_logger(), "warning" if level == "warn" else level)(text)
 
     def _tip_age_ref(self, tip, joint, t0) -> float:
         """Monotonic time the tip sample counts as taken: its arrival, or earlier if its stamp lags

@@ -318,6 +318,12 @@ class ControllerCore:
     def request_reset(self) -> None:
         self.safety.request_reset()
 
+    def status(self) -> dict:
+        """The supervisor's verdict for the node's console and diagnostics."""
+        st = self.safety.state
+        return {"armed": st.armed, "latched": st.latched, "reasons": list(st.reasons),
+                "fault_count": st.fault_count, "last_fault": self.safety.last_fault}
+
     # -- the cycle --
     def step(self, now: float, joint, tip, e_stop: bool = False, joint_new: bool = True) -> CycleOutput:
         """One control cycle.

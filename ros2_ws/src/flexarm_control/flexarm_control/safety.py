@@ -215,3 +215,64 @@ class RestMonitor:
             return (f"arm not at rest (theta_dot {math.degrees(thd):.2f} deg/s; needs < "
                     f"{math.degrees(lim.rest_speed):.2f} deg/s for {lim.rest_time:.2f} s)")
         return ""
+
+
+class SafeStateLog:
+    """What the console says about the safe state (issue 15: faults visible).
+
+    :meth:`update` takes each cycle's verdict and returns the lines to log, as
+    (level, text) with level "info" | "warn" | "error": entering the safe state is
+    said at once (ERROR when latched, WARN for a sensor gap the loop recovers from by
+    itself), and so is arming again. A state that flaps (more than ``burst`` entries
+    within ``window_s``) is not said entry by entry: one summary line per window
+    counts the entries and names the last reasons.
+    """
+
+    def __init__(self, window_s: float = 5.0, burst: int = 3):
+        self.window_s = float(window_s)
+        self.burst = int(burst)
+        self._armed = None
+        self._entries = []          # times of recent entries (within the window)
+        self._suppressed = 0
+        self._window_start = None
+        self._last_reasons = ""
+        self.entries_total = 0
+
+    @property
+    def pending(self) -> bool:
+        """True while a flapping summary is still to be said (call update each cycle then)."""
+        return self._suppressed > 0
+
+    def update(self, now: float, armed: bool, reasons, latched: bool) -> list[tuple[str, str]]:
+        out = []
+        if self._suppressed and now - self._window_start >= self.window_s:
+            out.append(("warn", f"safe state entered {self._suppressed} more time(s) in the last "
+                                f"{now - self._window_start:.1f} s (flapping); last: {self._last_reasons}"))
+            self._suppressed = 0
+            self._window_start = now
+        if armed == self._armed:
+            return out
+        first = self._armed is None
+        self._armed = armed
+        text = "; ".join(reasons) or "unknown"
+        if armed:
+            if not self._suppressed:
+                out.append(("info", "armed: the law drives the actuator" if first or not self.entries_total
+                            else "armed again: the law drives the actuator"))
+            return out
+        if first:
+            out.append(("info", f"not armed yet: {text}"))
+            return out
+        self.entries_total += 1
+        self._last_reasons = text
+        self._entries = [t for t in self._entries if now - t < self.window_s] + [now]
+        if len(self._entries) > self.burst:
+            if not self._suppressed:
+                self._window_start = now
+            self._suppressed += 1
+            return out
+        if latched:
+            out.append(("error", f"SAFE STATE (latched until ~/reset): {text}"))
+        else:
+            out.append(("warn", f"safe state until the inputs recover: {text}"))
+        return out
