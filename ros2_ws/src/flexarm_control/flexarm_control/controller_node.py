@@ -495,8 +495,15 @@ class ControllerNode(Node):
             self._console_armed = armed
             status = self.core.status()
             reasons = status["reasons"] if out is not None else ["control cycle failed"]
+            log = self.get_logger()
             for level, text in self._safe_log.update(ros_now, armed, reasons, status["latched"]):
-                getattr(self.get_logger(), "warning" if level == "warn" else level)(text)
+                # One call site per severity: rclpy refuses a site whose severity changes.
+                if level == "error":
+                    log.error(text)
+                elif level == "warn":
+                    log.warning(text)
+                else:
+                    log.info(text)
 
     def _tip_age_ref(self, tip, joint, t0) -> float:
         """Monotonic time the tip sample counts as taken: its arrival, or earlier if its stamp lags
