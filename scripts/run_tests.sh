@@ -47,10 +47,17 @@ if [ "$FAST" = 1 ]; then
 fi
 
 failures=()
-# Each phase has a hard limit (a hang fails the run, it does not hold it until CI's own
-# limit): colcon and pytest and everything they started get SIGTERM, then SIGKILL.
+# Without a terminal (CI) each phase has a hard limit: a hang fails the run instead of
+# holding it until CI's own limit (colcon or pytest and their children get SIGTERM, then
+# SIGKILL). At a terminal there is none: timeout(1) would take the run out of the
+# terminal's foreground group, and Ctrl-C would no longer reach it.
 PACKAGES_LIMIT_S=${FLEXARM_PACKAGES_LIMIT_S:-1800}
 TESTS_LIMIT_S=${FLEXARM_TESTS_LIMIT_S:-2400}
+PACKAGES_TIMEOUT=() TESTS_TIMEOUT=()
+if [ ! -t 0 ]; then
+    PACKAGES_TIMEOUT=(timeout -k 30 "$PACKAGES_LIMIT_S")
+    TESTS_TIMEOUT=(timeout -k 30 "$TESTS_LIMIT_S")
+fi
 
 if [ "$PACKAGES" = 1 ]; then
     t=$(date +%s)
@@ -59,7 +66,7 @@ if [ "$PACKAGES" = 1 ]; then
         cd ros2_ws || exit 1
         # Fresh results only: colcon test-result reads every pytest.xml under build/.
         find build -maxdepth 2 -name pytest.xml -delete 2>/dev/null
-        timeout -k 30 "$PACKAGES_LIMIT_S" colcon test --base-paths src --executor sequential --event-handlers console_direct+ \
+        "${PACKAGES_TIMEOUT[@]}" colcon test --base-paths src --executor sequential --event-handlers console_direct+ \
             "${COLCON_PYTEST[@]}"
     )
     rc_test=$?
@@ -76,7 +83,7 @@ fi
 if [ "$TESTS" = 1 ]; then
     t=$(date +%s)
     echo "[run_tests] pytest tests/ (cross-package integration)"
-    timeout -k 30 "$TESTS_LIMIT_S" python -m pytest tests/ -p no:cacheprovider "${MARK[@]}"
+    "${TESTS_TIMEOUT[@]}" python -m pytest tests/ -p no:cacheprovider "${MARK[@]}"
     rc=$?
     case "$rc" in
         0) ;;

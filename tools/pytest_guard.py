@@ -3,6 +3,7 @@
 * Before the session and before each test, Fast DDS shared-memory files that no live
   process uses are removed (flexarm_bringup.dds_shm: a node killed while starting leaves
   one that hangs the next participant inside rclpy.create_node).
+* SIGTERM ends the session as Ctrl-C does (fixtures torn down, no orphaned graphs).
 * A hard deadline per test: pytest-timeout's signal method cannot interrupt a thread
   stuck in C++ (rcl, Fast DDS). At the test's timeout plus a grace period, faulthandler's
   own watchdog thread prints every thread's stack and ends the process, so a hung test
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import faulthandler
 import os
+import signal
 import sys
 
 import pytest
@@ -38,7 +40,15 @@ def _clean() -> int:
     return n
 
 
+def _sigterm_as_interrupt(signum, frame):
+    # SIGTERM (run_tests.sh's phase limit, a CI runner stopping) ends the run as Ctrl-C does:
+    # fixtures are torn down, so the graphs the tests started do not outlive it.
+    raise KeyboardInterrupt(f"signal {signal.Signals(signum).name}")
+
+
 def pytest_sessionstart(session):
+    if signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None):
+        signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     n = _clean()
     if n:
         _STDERR.write(f"[pytest_guard] removed {n} stale Fast DDS shm file(s) before the session\n")
