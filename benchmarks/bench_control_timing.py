@@ -11,6 +11,7 @@ controller process. One run per --modes entry (loop_mode thread | timer |
 sensor) for the before/after comparison.
 
 Run:  .venv/bin/python benchmarks/bench_control_timing.py --duration 60 --modes thread timer
+      .venv/bin/python benchmarks/bench_control_timing.py --duration 40 --modes thread thread-rt
 Writes benchmarks/results/control_timing.json. Figures depend on the machine's
 load at the time (printed with them: load average, cores).
 """
@@ -68,7 +69,15 @@ def _stop(procs):
             p.wait(5)
 
 
-def run(mode, duration, tmp):
+def run(mode, duration, tmp, rt_priority=50, rt_switch_ms=0.5):
+    """``mode``: a loop_mode, or ``<loop_mode>-rt``: the same with the loop thread under
+    SCHED_FIFO ``rt_priority`` and the GIL switch interval at ``rt_switch_ms`` (realtime.*)."""
+    loop_mode, _, rt = mode.partition("-")
+    ctrl = {"loop_mode": loop_mode, "timing_report": str(Path(tmp) / f"timing_{mode}.json")}
+    if rt == "rt":
+        ctrl.update({"realtime.priority": rt_priority, "realtime.switch_interval_ms": rt_switch_ms})
+    elif rt:
+        raise SystemExit(f"unknown mode {mode!r}: a loop_mode, optionally with -rt")
     can_port, trk_port = free_port(), free_port()
     report = Path(tmp) / f"timing_{mode}.json"
     over = Path(tmp) / f"over_{mode}.yaml"
@@ -77,7 +86,7 @@ def run(mode, duration, tmp):
         "can_sensors": {"ros__parameters": {"can.port": can_port}},
         "valve_output": {"ros__parameters": {"can.port": can_port}},
         "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
-        "pde_controller": {"ros__parameters": {"loop_mode": mode, "timing_report": str(report)}},
+        "pde_controller": {"ros__parameters": ctrl},
     }))
     env = _env()
     log = open(Path(tmp) / f"log_{mode}.txt", "w")
@@ -103,14 +112,17 @@ def run(mode, duration, tmp):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--modes", nargs="+", default=["thread", "timer", "sensor"])
+    ap.add_argument("--modes", nargs="+", default=["thread", "timer", "sensor"],
+                    help="loop modes; <mode>-rt: the loop thread under SCHED_FIFO (realtime.*)")
+    ap.add_argument("--rt-priority", type=int, default=50)
+    ap.add_argument("--rt-switch-ms", type=float, default=0.5)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "control_timing.json"))
     a = ap.parse_args()
     out = {"duration_s": a.duration, "scenario": "sim rig realtime (plant + can_sensors + tracker_bridge + "
            "valve_output) + pde_controller holding, controller.yaml", "runs": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for m in a.modes:
-            r = run(m, a.duration, tmp)
+            r = run(m, a.duration, tmp, a.rt_priority, a.rt_switch_ms)
             out["runs"][m] = r
             print(f"{m:7s} cycles {r['cycles']} missed {r['missed_cycles']} | period error p50/p99/max "
                   f"{r['period_error_ms']['p50']:.3f}/{r['period_error_ms']['p99']:.3f}/{r['period_error_ms']['max']:.1f} ms"

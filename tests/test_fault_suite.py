@@ -598,6 +598,9 @@ def test_controller_killed_mid_move_valve_watchdog_goes_safe(ros_env, ros_domain
                                x.values.get("drive_lock", "").startswith("engaged"), 30, "the plant's drive lock")
         assert int(lock.values["drive_locks"]) >= 1, lock.values
         assert graph.alive("valve_output") and not graph.alive("pde_controller")
+        # The console said it (issue 15: faults visible).
+        assert _said_since(graph, "valve_output", r"WARN.*valve safe state: watchdog: no command",
+                           r.t_inject_realtime), graph.node_log("valve_output")[-3000:]
         tail = [x.position[0] for x in after[-500:]]
         _record(r, "valve_output watchdog: safe state (drive disabled / spool 0) within command_timeout, "
                    "ERROR 'safe state: watchdog: no command for 2000 ms' (lock-step); ideal-torque sim: the disabled drive "

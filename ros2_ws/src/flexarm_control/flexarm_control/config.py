@@ -57,6 +57,18 @@ class ControllerNodeConfig:
     executor: str = field(default="events", metadata={
         "description": "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
         "read_only": True, "choices": ("events", "single")})
+    # Real time (issue 15): the 1 kHz loop thread (loop_mode thread or sensor) only.
+    realtime_priority: int = field(default=0, metadata={
+        "param": "realtime.priority", "description": "SCHED_FIFO priority of the loop thread (1-99; 0: "
+        "SCHED_OTHER). Needs CAP_SYS_NICE or an rtprio limit; refused with a WARN otherwise",
+        "read_only": True, "range": (0, 99)})
+    realtime_cpus: str = field(default="", metadata={
+        "param": "realtime.cpus", "description": "CPUs for the loop thread, e.g. '1' or '0-1' (empty: any)",
+        "read_only": True})
+    realtime_switch_interval: float = field(default=0.0, metadata={
+        "param": "realtime.switch_interval_ms", "description": "the process's GIL switch interval "
+        "(0: Python's 5 ms): how long the loop waits at most for a thread holding the GIL",
+        "unit": "ms", "read_only": True, "range": (0.0, 100.0)})
     diagnostics_period: float = field(default=1.0, metadata={
         "description": "period of /diagnostics", "unit": "s", "read_only": True, "range": (0.05, 60.0)})
     timing_report: str = field(default="", metadata={

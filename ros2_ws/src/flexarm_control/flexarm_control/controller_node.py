@@ -58,12 +58,13 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from flexarm_driver.config_params import declare
 from flexarm_driver.node_support import E_STOP_QOS, SourceWatch, changed_foreign_publishers, clean_stop
 from flexarm_driver.plausibility import ContinuityGate, joint_bounds
+from flexarm_driver.realtime import make_current_thread_realtime, parse_cpus
+from flexarm_driver.safe_state_log import SafeStateLog, log_lines
 from flexarm_model.params import load_params
 
 from . import laws
 from .config import ControllerNodeConfig, defaults, split_parameters
 from .core import ControllerConfig, ControllerCore
-from .safety import SafeStateLog
 from .timing import TimingStats
 
 class ConfigError(ValueError):
@@ -161,6 +162,7 @@ class ControllerNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._cycle_event = threading.Event()
         mode = self._values["loop_mode"]
+        self._rt_cpus = parse_cpus(self._values["realtime.cpus"])  # ValueError: refused configuration
         self.create_subscription(JointState, "/joint_states", self._on_joint_states, qos_profile_sensor_data)
         self.create_subscription(JointState, "/tip_deflection", self._on_tip, qos_profile_sensor_data)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
@@ -408,7 +410,18 @@ class ControllerNode(Node):
     def _ros_now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
+    def _make_realtime(self) -> None:
+        """The loop thread's scheduling (realtime.*), said on the console either way."""
+        v = self._values
+        res = make_current_thread_realtime(v["realtime.priority"], self._rt_cpus,
+                                           v["realtime.switch_interval_ms"] * 1e-3)
+        if res.refused:
+            self.get_logger().warning(f"loop thread: {res.summary()}")
+        elif res.applied:
+            self.get_logger().info(f"loop thread: {res.summary()}")
+
     def _loop_thread(self) -> None:
+        self._make_realtime()
         dt = self.dt
         next_t = time.perf_counter() + dt
         while self._running and rclpy.ok(context=self.context):
@@ -435,6 +448,7 @@ class ControllerNode(Node):
             next_t += dt
 
     def _sensor_thread(self) -> None:
+        self._make_realtime()
         while self._running and rclpy.ok(context=self.context):
             # Half the stale timeout: a single lost sample (a corrupt CAN frame) gets a cycle
             # on the last sample while it is still fresh, so the command stream (and, in
@@ -495,15 +509,8 @@ class ControllerNode(Node):
             self._console_armed = armed
             status = self.core.status()
             reasons = status["reasons"] if out is not None else ["control cycle failed"]
-            log = self.get_logger()
-            for level, text in self._safe_log.update(ros_now, armed, reasons, status["latched"]):
-                # One call site per severity: rclpy refuses a site whose severity changes.
-                if level == "error":
-                    log.error(text)
-                elif level == "warn":
-                    log.warning(text)
-                else:
-                    log.info(text)
+            # Wall time: flapping is about the console, whatever the clock of the graph.
+            log_lines(self.get_logger(), self._safe_log.update(time.monotonic(), armed, reasons, status["latched"]))
 
     def _tip_age_ref(self, tip, joint, t0) -> float:
         """Monotonic time the tip sample counts as taken: its arrival, or earlier if its stamp lags

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 from rclpy.node import Node
 from std_msgs.msg import Bool, Float64
@@ -44,6 +45,7 @@ from .can_io import CanLink
 from .common import CAN_PARAMS, WIRE_PARAMS, Diagnostics, Param, declare_params, run_node, wire_config
 from .node_support import E_STOP_QOS, SourceWatch
 from .plausibility import StreamGate
+from .safe_state_log import SafeStateLog, log_lines
 from .wire import encode_torque, encode_valve
 
 NODE_PARAMS = [
@@ -107,6 +109,12 @@ class ValveOutputNode(Node):
         self.create_timer(self.p["watchdog_period"], self._watchdog)
         self.create_timer(self.p["sources.check_period"], self._refresh_sources)
         self.diag.set("ERROR", "safe state: no command yet")
+        # The console's account: each trip and recovery at once, a flapping watchdog summarised.
+        self._safe_log = SafeStateLog(
+            what="valve safe state", waiting="valve closed until the first command ({reasons})",
+            live="valve live: forwarding the controller's commands", live_again="valve live again",
+            transient="valve safe state: {reasons}",
+            latched="VALVE SAFE STATE (released only by the e-stop's source and ~/acknowledge_e_stop): {reasons}")
         self.get_logger().info(f"valve_output in {self.mode} mode, timeout {self.p['command_timeout']*1e3:.0f} ms")
 
     def close(self) -> None:
@@ -139,7 +147,7 @@ class ValveOutputNode(Node):
         self.safe_reason = reason
         if first:
             self.diag.count("trips")
-            self.get_logger().warning(f"valve safe state: {reason}")
+            self._say(False, reason)
         self.diag.set("ERROR", f"safe state: {reason}")
         self._send(0.0, enable=False)
 
@@ -163,8 +171,8 @@ class ValveOutputNode(Node):
             return
         if self._send(value, enable=True):
             if self.safe_reason is not None:
-                self.get_logger().info(f"valve live again (was: {self.safe_reason})")
                 self.safe_reason = None
+                self._say(True)
             self.diag.values["last_command"] = f"{value:.6g} {unit}"
             self._forwarding_status()
 
@@ -275,7 +283,14 @@ class ValveOutputNode(Node):
         self.get_logger().warning(f"acknowledge_e_stop: {response.message}")
         return response
 
+    def _say(self, live: bool, reason: str = "") -> None:
+        # Wall time: flapping is about the console, whatever the clock of the graph.
+        log_lines(self.get_logger(), self._safe_log.update(time.monotonic(), live, [reason] if reason else [],
+                                                           latched=self.e_stop))
+
     def _watchdog(self) -> None:
+        if self._safe_log.pending:
+            self._say(self.safe_reason is None, self.safe_reason or "")
         now = self.get_clock().now().nanoseconds
         if self.e_stop:
             self._trip(self._e_stop_reason())

@@ -1,6 +1,6 @@
 """The console's account of the safe state: entries said at once, flapping summarised."""
 
-from flexarm_control.safety import SafeStateLog
+from flexarm_driver.safe_state_log import SafeStateLog
 
 
 def test_entries_and_rearming_are_said_at_once_with_their_level():
@@ -39,3 +39,16 @@ def test_a_flapping_state_is_summarised_once_per_window():
     assert level == "warn" and "17 more time(s)" in text and "flapping" in text and "stale" in text
     assert abs(t - (0.35 + 5.0)) < 0.01 and not log.pending  # the window opened at the 4th entry
     assert log.entries_total == 20
+
+
+def test_a_node_gives_its_own_words():
+    log = SafeStateLog(what="valve safe state", waiting="valve closed until the first command ({reasons})",
+                       live="valve live", live_again="valve live again", transient="valve safe state: {reasons}",
+                       latched="VALVE SAFE STATE: {reasons}")
+    assert log.update(0.0, False, ["no fresh command"]) == [("info", "valve closed until the first command "
+                                                                     "(no fresh command)")]
+    assert log.update(0.1, True) == [("info", "valve live")]
+    assert log.update(0.2, False, ["watchdog: no command for 20 ms"]) == [
+        ("warn", "valve safe state: watchdog: no command for 20 ms")]
+    assert log.update(0.3, True) == [("info", "valve live again")]
+    assert log.update(0.4, False, ["e-stop engaged"], latched=True) == [("error", "VALVE SAFE STATE: e-stop engaged")]

@@ -1,0 +1,74 @@
+"""Real-time scheduling of a loop thread, where the OS allows it (ROS-free).
+
+A 1 kHz loop in a Python process shares two cores with the rest of the graph: under
+SCHED_OTHER it waits behind whatever the kernel prefers (the issue's bare 1 kHz loop:
+p99 period error 1.0 ms, 242 late periods in 15 s under load, against 0.020 ms and 10
+under SCHED_FIFO). Inside the process it also waits for the GIL: a thread that asks for
+it waits up to ``sys.getswitchinterval()`` (5 ms by default) for the holder to let go.
+
+:func:`make_current_thread_realtime` puts the *calling* thread under SCHED_FIFO (Linux:
+pid 0 names the calling thread), optionally pins it to CPUs, and shortens the
+interpreter's switch interval. Without the privilege (CAP_SYS_NICE, or an rtprio limit
+as a rig PC gets from /etc/security/limits.conf) it says so and the loop runs as before.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RealtimeResult:
+    applied: list          # what took effect, e.g. ["SCHED_FIFO 50", "CPUs {1}"]
+    refused: list          # what did not, with why
+
+    def summary(self) -> str:
+        parts = []
+        if self.applied:
+            parts.append("real time: " + ", ".join(self.applied))
+        if self.refused:
+            parts.append("not applied: " + "; ".join(self.refused))
+        return "; ".join(parts) or "real time: off (SCHED_OTHER)"
+
+
+def parse_cpus(text: str) -> set[int]:
+    """'' -> empty; '1' / '0,1' / '0-1' -> CPU numbers (ValueError on anything else)."""
+    cpus: set[int] = set()
+    for part in (p.strip() for p in str(text).split(",") if p.strip()):
+        lo, sep, hi = part.partition("-")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        if a < 0 or b < a:
+            raise ValueError(f"bad CPU range {part!r}")
+        cpus.update(range(a, b + 1))
+    return cpus
+
+
+def make_current_thread_realtime(priority: int = 0, cpus: set[int] | frozenset = frozenset(),
+                                 switch_interval_s: float = 0.0) -> RealtimeResult:
+    """SCHED_FIFO at ``priority`` (1-99; 0: leave the policy), affinity ``cpus`` (empty: leave it),
+    ``sys.setswitchinterval(switch_interval_s)`` (0: leave it) for the calling thread/process."""
+    applied, refused = [], []
+    if switch_interval_s > 0:
+        sys.setswitchinterval(switch_interval_s)
+        applied.append(f"GIL switch interval {switch_interval_s * 1e3:g} ms")
+    if cpus:
+        try:
+            os.sched_setaffinity(0, cpus)
+            applied.append(f"CPUs {sorted(cpus)}")
+        except (OSError, ValueError) as exc:
+            refused.append(f"CPU affinity {sorted(cpus)}: {exc}")
+    if priority > 0:
+        if not hasattr(os, "SCHED_FIFO"):
+            refused.append("SCHED_FIFO: not on this OS")
+        else:
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+                applied.append(f"SCHED_FIFO {int(priority)}")
+            except PermissionError as exc:
+                refused.append(f"SCHED_FIFO {int(priority)} not permitted ({exc.strerror}): grant CAP_SYS_NICE "
+                               "or an rtprio limit (/etc/security/limits.conf: '<user> - rtprio 60')")
+            except OSError as exc:
+                refused.append(f"SCHED_FIFO {int(priority)}: {exc}")
+    return RealtimeResult(applied, refused)

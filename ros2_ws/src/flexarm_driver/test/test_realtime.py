@@ -1,0 +1,55 @@
+"""Real-time scheduling helper: CPU lists parsed strictly; the calling thread's policy set or refused."""
+
+import os
+import sys
+import threading
+
+import pytest
+
+from flexarm_driver.realtime import make_current_thread_realtime, parse_cpus
+
+
+def test_cpu_lists():
+    assert parse_cpus("") == set()
+    assert parse_cpus("1") == {1}
+    assert parse_cpus("0, 2-3") == {0, 2, 3}
+    for bad in ("x", "3-1", "-1", "1-"):
+        with pytest.raises(ValueError):
+            parse_cpus(bad)
+
+
+def test_nothing_asked_nothing_changed():
+    before = (os.sched_getscheduler(0), sys.getswitchinterval())
+    res = make_current_thread_realtime()
+    assert res.applied == [] and res.refused == [] and "off" in res.summary()
+    assert (os.sched_getscheduler(0), sys.getswitchinterval()) == before
+
+
+def test_fifo_applies_to_the_calling_thread_only_or_is_refused_with_the_reason():
+    seen = {}
+
+    def worker():
+        seen["res"] = make_current_thread_realtime(priority=10)
+        seen["policy"] = os.sched_getscheduler(0)
+        seen["prio"] = os.sched_getparam(0).sched_priority
+
+    t = threading.Thread(target=worker)
+    t.start()
+    t.join()
+    res = seen["res"]
+    if res.refused:  # no CAP_SYS_NICE here: said, and the thread runs as before
+        assert "SCHED_FIFO 10 not permitted" in res.refused[0] and "rtprio" in res.refused[0]
+        assert seen["policy"] == os.SCHED_OTHER
+    else:
+        assert res.applied == ["SCHED_FIFO 10"]
+        assert seen["policy"] == os.SCHED_FIFO and seen["prio"] == 10
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # this (main) thread untouched
+
+
+def test_switch_interval_is_set_and_restorable():
+    old = sys.getswitchinterval()
+    try:
+        res = make_current_thread_realtime(switch_interval_s=2e-4)
+        assert sys.getswitchinterval() == pytest.approx(2e-4) and res.applied == ["GIL switch interval 0.2 ms"]
+    finally:
+        sys.setswitchinterval(old)
