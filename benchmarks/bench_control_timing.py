@@ -70,21 +70,26 @@ def _stop(procs):
 
 
 def run(mode, duration, tmp, rt_priority=50, rt_switch_ms=0.5):
-    """``mode``: a loop_mode, or ``<loop_mode>-rt``: the same with the loop thread under
-    SCHED_FIFO ``rt_priority`` and the GIL switch interval at ``rt_switch_ms`` (realtime.*)."""
+    """``mode``: a loop_mode, or ``<loop_mode>-rt``: the same with the controller's loop thread,
+    the plant's tick loop and the drivers' CAN receive threads under SCHED_FIFO ``rt_priority``,
+    the GIL switch interval at ``rt_switch_ms`` (realtime.*, can.rx_realtime_priority)."""
     loop_mode, _, rt = mode.partition("-")
     ctrl = {"loop_mode": loop_mode, "timing_report": str(Path(tmp) / f"timing_{mode}.json")}
+    plant = {"can.port": None, "tracker.port": None, "theta0": 0.5}
+    can_rx = {}
     if rt == "rt":
         ctrl.update({"realtime.priority": rt_priority, "realtime.switch_interval_ms": rt_switch_ms})
+        plant.update({"realtime.priority": rt_priority, "realtime.switch_interval_ms": rt_switch_ms})
+        can_rx = {"can.rx_realtime_priority": rt_priority}
     elif rt:
         raise SystemExit(f"unknown mode {mode!r}: a loop_mode, optionally with -rt")
     can_port, trk_port = free_port(), free_port()
     report = Path(tmp) / f"timing_{mode}.json"
     over = Path(tmp) / f"over_{mode}.yaml"
     over.write_text(yaml.safe_dump({
-        "plant": {"ros__parameters": {"can.port": can_port, "tracker.port": trk_port, "theta0": 0.5}},
-        "can_sensors": {"ros__parameters": {"can.port": can_port}},
-        "valve_output": {"ros__parameters": {"can.port": can_port}},
+        "plant": {"ros__parameters": {**plant, "can.port": can_port, "tracker.port": trk_port}},
+        "can_sensors": {"ros__parameters": {"can.port": can_port, **can_rx}},
+        "valve_output": {"ros__parameters": {"can.port": can_port, **can_rx}},
         "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
         "pde_controller": {"ros__parameters": ctrl},
     }))

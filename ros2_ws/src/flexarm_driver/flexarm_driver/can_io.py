@@ -55,7 +55,7 @@ class CanLink:
 
     def __init__(self, values: dict[str, Any], on_frame: Callable[[int, bytes, float], None] | None,
                  on_state: Callable[[bool, str], None], retry_period: float = 0.5,
-                 silence_timeout: float = 2.0):
+                 silence_timeout: float = 2.0, on_realtime: Callable[[Any], None] | None = None):
         self.values = values
         self.on_frame = on_frame
         self.on_state = on_state
@@ -65,6 +65,7 @@ class CanLink:
         self._lock = threading.Lock()
         self._running = True
         self._failed: str | None = None
+        self._on_realtime = on_realtime
         self._thread = threading.Thread(target=self._run, name="can-rx", daemon=True)
         self._thread.start()
 
@@ -120,6 +121,13 @@ class CanLink:
     def _run(self) -> None:
         import can
 
+        priority = int(self.values.get("can.rx_realtime_priority", 0) or 0)
+        if priority > 0:
+            from .realtime import make_current_thread_realtime
+
+            res = make_current_thread_realtime(priority)
+            if self._on_realtime is not None:
+                self._on_realtime(res)
         while self._running:
             if self._bus is None:
                 try:

@@ -136,11 +136,17 @@ class CanSensorsNode(Node):
         self.force = None
         self.enc_stale = True
         self.connected = False
-        self.link = CanLink(self.p, self._on_frame, self._on_link)
+        self.link = CanLink(self.p, self._on_frame, self._on_link, on_realtime=self._on_realtime)
         self.create_timer(self.p["check_period"], self._check)
         self.get_logger().info(
             f"can_sensors on {self.p['can.interface']}:{self.p['can.channel']} "
             f"(encoder 0x{self.wire.encoder_id:x}, load cell 0x{self.wire.load_cell_id:x})")
+
+    def _on_realtime(self, res) -> None:
+        if res.refused:
+            self.get_logger().warning(f"CAN receive thread: {res.summary()}")
+        else:
+            self.get_logger().info(f"CAN receive thread: {res.summary()}")
 
     def close(self) -> None:
         self.link.close()

@@ -119,6 +119,8 @@ CAN_PARAMS = [
     Param("can.host", "127.0.0.1", "socketcand server host (socketcand interface only)", read_only=True),
     Param("can.port", 29536, "socketcand server TCP port (socketcand interface only)", lo=1, hi=65535,
           read_only=True),
+    Param("can.rx_realtime_priority", 0, "SCHED_FIFO priority of the CAN receive thread (1-99; 0: SCHED_OTHER); "
+          "refused with a WARN without CAP_SYS_NICE / an rtprio limit", lo=0, hi=99, read_only=True),
 ]
 
 _W = WireConfig()

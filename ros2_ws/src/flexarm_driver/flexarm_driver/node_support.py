@@ -40,11 +40,23 @@ def clean_stop(exc: BaseException, context=None) -> bool:
         return True
     if not isinstance(exc, Exception):
         return False  # SystemExit and friends: not ours to swallow
-    try:
-        up = rclpy.ok(context=context) if context is not None else rclpy.ok()
-    except Exception:  # noqa: BLE001 - a context torn down far enough to raise is down
-        up = False
-    return not up
+    import time
+
+    def up() -> bool:
+        try:
+            return rclpy.ok(context=context) if context is not None else rclpy.ok()
+        except Exception:  # noqa: BLE001 - a context torn down far enough to raise is down
+            return False
+
+    # rclpy's signal handling shuts the context down from a thread of its own: the spin can
+    # fail on the half-torn-down context (take_message's "Unable to convert call argument")
+    # a moment before ok() turns False. Give the shutdown that moment.
+    deadline = time.monotonic() + 1.0
+    while up():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
 
 
 def foreign_publishers(node, expected: Mapping[str, str]) -> list[str]:

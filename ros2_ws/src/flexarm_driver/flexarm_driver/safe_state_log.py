@@ -11,7 +11,8 @@ changed and returns the lines to log, as (level, text), level "info" | "warn" |
   clears by itself once the inputs recover;
 * leaving it, at once (INFO);
 * more than ``burst`` entries within ``window_s``: no line per entry; one WARN per
-  window counts them and names the last reasons (call update while ``pending``).
+  window counts them and names the last reasons (call update while ``pending``). A
+  latched entry is always said.
 """
 
 from __future__ import annotations
@@ -66,13 +67,14 @@ class SafeStateLog:
         self.entries_total += 1
         self._last_reasons = text
         self._entries = [t for t in self._entries if now - t < self.window_s] + [now]
+        if latched:  # needs an operator: always said, flapping or not
+            return out + [("error", self.texts["latched"].format(reasons=text))]
         if len(self._entries) > self.burst:
             if not self._suppressed:
                 self._window_start = now
             self._suppressed += 1
             return out
-        out.append(("error", self.texts["latched"].format(reasons=text)) if latched
-                   else ("warn", self.texts["transient"].format(reasons=text)))
+        out.append(("warn", self.texts["transient"].format(reasons=text)))
         return out
 
 

@@ -52,3 +52,17 @@ def test_a_node_gives_its_own_words():
         ("warn", "valve safe state: watchdog: no command for 20 ms")]
     assert log.update(0.3, True) == [("info", "valve live again")]
     assert log.update(0.4, False, ["e-stop engaged"], latched=True) == [("error", "VALVE SAFE STATE: e-stop engaged")]
+
+
+def test_a_latched_entry_is_said_even_while_flapping():
+    log = SafeStateLog(window_s=5.0, burst=3)
+    log.update(0.0, True)
+    t = 0.0
+    for _ in range(6):
+        t += 0.05
+        log.update(t, False, ["/joint_states stale"])
+        t += 0.05
+        log.update(t, True)
+    assert log.pending
+    (level, text), = log.update(t + 0.01, False, ["tracking error 5.63 deg beyond 5.00 deg"], latched=True)
+    assert level == "error" and "tracking error" in text

@@ -40,6 +40,7 @@ from flexarm_driver.common import (
     run_node,
     wire_config,
 )
+from flexarm_driver.realtime import make_current_thread_realtime
 from flexarm_model import load_params
 from flexarm_model.hydraulics import HydraulicParams
 from flexarm_model.linkage import LinkageError, check_stroke_covers, check_supply_pressure
@@ -63,6 +64,10 @@ NODE_PARAMS = [
     Param("seed", 0, "noise / fault RNG seed", lo=0, hi=2**31 - 1, read_only=True),
     Param("hold_until_first_command", True, "torque drive: start with its hydraulic lock engaged at theta0 (the "
           "static torque) until the first enabled command frame (false: no torque before it)", read_only=True),
+    Param("realtime.priority", 0, "SCHED_FIFO priority of the tick loop (1-99; 0: SCHED_OTHER); refused with a "
+          "WARN without CAP_SYS_NICE / an rtprio limit", lo=0, hi=99, read_only=True),
+    Param("realtime.switch_interval_ms", 0.0, "the process's GIL switch interval (0: Python's 5 ms)", lo=0.0,
+          hi=100.0, read_only=True),
     Param("lockstep_timeout", 1.0, "lock-step: wall seconds to wait for a command before stepping anyway",
           lo=1e-3, hi=60.0),
     Param("device_timeout", 0.05, "drive electronics' own watchdog: no command frame for this long [s] -> safe "
@@ -244,6 +249,12 @@ class PlantNode(Node):
 
     # --- loop -------------------------------------------------------------------------------------
     def _loop(self) -> None:
+        res = make_current_thread_realtime(self.p["realtime.priority"],
+                                           switch_interval_s=self.p["realtime.switch_interval_ms"] * 1e-3)
+        if res.refused:
+            self.get_logger().warning(f"tick loop: {res.summary()}")
+        elif res.applied:
+            self.get_logger().info(f"tick loop: {res.summary()}")
         try:
             self._run()
         except Exception as exc:  # the plant is dead: say so loudly, then stop the node
