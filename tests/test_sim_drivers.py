@@ -268,6 +268,10 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     fut = ack.call_async(Trigger.Request())
     assert ros_node.spin_until(fut.done, timeout=10.0) and fut.result().success, fut.result()
     assert ros_node.spin_until(lambda: valve_msg()[0] == b"\x00", timeout=5), valve_msg()
+    # The lock is judged from a controlled arm: the soft PD has it back near THETA0 (after the
+    # e-stop's lock and release) before the commands stop, not swinging on an end stop.
+    assert ros_node.spin_until(lambda: abs(state["theta"] - THETA0) < math.radians(3.0)
+                               and abs(state["theta_dot"]) < math.radians(5.0), timeout=30), state
     sending["on"] = False
     assert ros_node.spin_until(lambda: "watchdog" in valve_msg()[1], timeout=5), valve_msg()
     assert valve_msg()[0] == b"\x02"
