@@ -110,7 +110,8 @@ def test_param_get_set_describe_list(sim_rig, ros_env):
 
 
 def test_status_shows_each_nodes_latest_diagnostics(sim_rig, ros_env):
-    res = tool(ros_env, "status", "--duration", "3", "-v", *WAIT)
+    # 6 s: a 1 Hz publisher matched late by the new subscription (a loaded CI machine) still shows.
+    res = tool(ros_env, "status", "--duration", "6", "-v", *WAIT)
     assert res.returncode in (0, 3), res.stderr  # 3: a driver reports ERROR on a loaded machine
     for name in ("flexarm_sim: plant", "flexarm_driver: can_sensors", "flexarm_driver: valve_output"):
         assert name in res.stdout, res.stdout
