@@ -415,10 +415,7 @@ class ControllerNode(Node):
         v = self._values
         res = make_current_thread_realtime(v["realtime.priority"], self._rt_cpus,
                                            v["realtime.switch_interval_ms"] * 1e-3)
-        if res.refused:
-            self.get_logger().warning(f"loop thread: {res.summary()}")
-        elif res.applied:
-            self.get_logger().info(f"loop thread: {res.summary()}")
+        log_lines(self.get_logger(), res.lines("loop thread"))
 
     def _loop_thread(self) -> None:
         self._make_realtime()

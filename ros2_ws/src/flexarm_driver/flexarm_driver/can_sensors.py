@@ -56,6 +56,7 @@ from .common import (
     wire_config,
 )
 from .plausibility import ContinuityGate, CounterWindow, joint_bounds
+from .safe_state_log import log_lines
 from .wire import WireFormatError, decode_encoder, decode_load_cell
 
 _V_MAX, _A_MAX = joint_bounds(load_params(), tau_limit=5000.0)
@@ -136,17 +137,12 @@ class CanSensorsNode(Node):
         self.force = None
         self.enc_stale = True
         self.connected = False
-        self.link = CanLink(self.p, self._on_frame, self._on_link, on_realtime=self._on_realtime)
+        self.link = CanLink(self.p, self._on_frame, self._on_link,
+                            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")))
         self.create_timer(self.p["check_period"], self._check)
         self.get_logger().info(
             f"can_sensors on {self.p['can.interface']}:{self.p['can.channel']} "
             f"(encoder 0x{self.wire.encoder_id:x}, load cell 0x{self.wire.load_cell_id:x})")
-
-    def _on_realtime(self, res) -> None:
-        if res.refused:
-            self.get_logger().warning(f"CAN receive thread: {res.summary()}")
-        else:
-            self.get_logger().info(f"CAN receive thread: {res.summary()}")
 
     def close(self) -> None:
         self.link.close()

@@ -32,6 +32,13 @@ class RealtimeResult:
             parts.append("not applied: " + "; ".join(self.refused))
         return "; ".join(parts) or "real time: off (SCHED_OTHER)"
 
+    def lines(self, what: str) -> list[tuple[str, str]]:
+        """What a node logs about ``what`` (safe_state_log.log_lines): WARN if anything was
+        refused, INFO if something took effect, nothing if nothing was asked."""
+        if self.refused:
+            return [("warn", f"{what}: {self.summary()}")]
+        return [("info", f"{what}: {self.summary()}")] if self.applied else []
+
 
 def parse_cpus(text: str) -> set[int]:
     """'' -> empty; '1' / '0,1' / '0-1' -> CPU numbers (ValueError on anything else)."""

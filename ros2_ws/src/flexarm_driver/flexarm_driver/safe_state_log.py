@@ -36,7 +36,6 @@ class SafeStateLog:
         self._suppressed = 0
         self._window_start = 0.0
         self._last_reasons = ""
-        self._last_reason_list = ()
         self.entries_total = 0
 
     @property

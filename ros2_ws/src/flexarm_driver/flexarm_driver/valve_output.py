@@ -101,7 +101,8 @@ class ValveOutputNode(Node):
         self.diag.values["foreign_publishers"] = "none"
         for key in ("ignored_commands", "ignored_e_stop_releases"):
             self.diag.count(key, 0)
-        self.link = CanLink(self.p, None, self._on_link, on_realtime=self._on_realtime)
+        self.link = CanLink(self.p, None, self._on_link,
+                            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")))
         self.create_subscription(Float64, "/valve_command", self._on_valve, 10)
         self.create_subscription(Float64, "/torque_command", self._on_torque, 10)
         self.create_subscription(Bool, "/e_stop", self._on_estop, E_STOP_QOS)
@@ -116,12 +117,6 @@ class ValveOutputNode(Node):
             transient="valve safe state: {reasons}",
             latched="VALVE SAFE STATE (released only by the e-stop's source and ~/acknowledge_e_stop): {reasons}")
         self.get_logger().info(f"valve_output in {self.mode} mode, timeout {self.p['command_timeout']*1e3:.0f} ms")
-
-    def _on_realtime(self, res) -> None:
-        if res.refused:
-            self.get_logger().warning(f"CAN receive thread: {res.summary()}")
-        else:
-            self.get_logger().info(f"CAN receive thread: {res.summary()}")
 
     def close(self) -> None:
         # Leave the actuator safe on the way out.

@@ -41,6 +41,7 @@ from flexarm_driver.common import (
     wire_config,
 )
 from flexarm_driver.realtime import make_current_thread_realtime
+from flexarm_driver.safe_state_log import log_lines
 from flexarm_model import load_params
 from flexarm_model.hydraulics import HydraulicParams
 from flexarm_model.linkage import LinkageError, check_stroke_covers, check_supply_pressure
@@ -251,10 +252,7 @@ class PlantNode(Node):
     def _loop(self) -> None:
         res = make_current_thread_realtime(self.p["realtime.priority"],
                                            switch_interval_s=self.p["realtime.switch_interval_ms"] * 1e-3)
-        if res.refused:
-            self.get_logger().warning(f"tick loop: {res.summary()}")
-        elif res.applied:
-            self.get_logger().info(f"tick loop: {res.summary()}")
+        log_lines(self.get_logger(), res.lines("tick loop"))
         try:
             self._run()
         except Exception as exc:  # the plant is dead: say so loudly, then stop the node
