@@ -65,8 +65,8 @@ def test_tip_impulse_over_ros_rings_down_as_in_process(ros_env, ros_domain_id, t
     probe = fr.Probe(ros_domain_id, topics=("/diagnostics", "/sim/ground_truth/joint_states",
                                             "/sim/ground_truth/tip_deflection", "/sim/ground_truth/actuator"))
     try:
-        probe.wait(lambda: any(fr.controller_diag(d) and d.message.startswith("armed") for d in probe.diags), 180,
-                   "the controller to arm")
+        armed = probe.wait(lambda: next((d for d in probe.diags if fr.controller_diag(d)
+                                         and d.message.startswith("armed")), None), 180, "the controller to arm")
         got = probe.get_parameters("pde_controller", list(DAMPED))
         assert got == DAMPED, got
         t_armed = probe.now()
@@ -90,7 +90,10 @@ def test_tip_impulse_over_ros_rings_down_as_in_process(ros_env, ros_domain_id, t
         assert ts.size > 0.9 * (ts[-1] - ts[0]) / 1e-3, "the probe lost ground truth samples"
         w_dyn = _dynamic_tip(ts, np.array([js[t] for t in ts]), np.array([tip[t] for t in ts]))
         settle_graph, max_graph = _settling(ts, w_dyn, t_dist)
-        assert not any(fr.controller_diag(d) and d.message.startswith("safe state") for d in probe.diags)
+        # From the arming on (before it, "safe state" only says the inputs are not all in yet).
+        safe = [d.message for d in probe.diags_since(armed.wall)
+                if fr.controller_diag(d) and d.message.startswith("safe state")]
+        assert not safe, safe[:3]
     finally:
         probe.close()
         group.stop_all()

@@ -138,6 +138,28 @@ def sensors():
         ctx.try_shutdown()
 
 
+def _served(node, server) -> bool:
+    """The node's current connection is one the server sends frames to.
+
+    Not just "some client is ready and the node says connected": under load a connection
+    the node already gave up can still sit in the server's list and swallow the frames."""
+    bus = node.link._bus
+    sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
+    if sock is None:
+        return False
+    try:
+        mine = sock.getsockname()
+    except OSError:
+        return False
+    for c in list(server.ready):
+        try:
+            if c.getpeername() == mine:
+                return True
+        except OSError:
+            continue    # a connection already gone
+    return False
+
+
 def _published(node) -> int:
     return node.diag.counters.get("published", 0)
 
@@ -145,14 +167,14 @@ def _published(node) -> int:
 @pytest.mark.slow
 def test_frames_of_a_new_connection_are_taken_at_once_and_old_ones_refused(sensors):
     node, server = sensors
-    assert _wait(lambda: server.ready and node.connected)
+    assert _wait(lambda: _served(node, server))
     for k in range(20):
         server.frame(k, 1.0 + 1e-3 * k)
     assert _wait(lambda: _published(node) == 20), node.diag.counters
     # The link drops; the producer runs on (7 frames nobody received: beyond the counter window).
     server.drop()
     assert _wait(lambda: not node.connected)
-    assert _wait(lambda: server.ready and node.connected), "can_sensors did not reconnect"
+    assert _wait(lambda: _served(node, server)), "can_sensors did not reconnect"
     for k in range(27, 32):
         server.frame(k, 1.0 + 1e-3 * k)
     assert _wait(lambda: _published(node) == 25), node.diag.counters
