@@ -33,7 +33,7 @@ def write_bag(path, seconds):
     w.open()
     cj = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=ts)
     cd = w.add_connection("/tip_deflection", "sensor_msgs/msg/JointState", typestore=ts)
-    cq = w.add_connection("/torque_command", "std_msgs/msg/Float64", typestore=ts)
+    cq = w.add_connection("/torque_command", "sensor_msgs/msg/JointState", typestore=ts)
     ct = w.add_connection("/target_angle", "std_msgs/msg/Float64", typestore=ts)
     cr = w.add_connection("/desired_trajectory", "trajectory_msgs/msg/JointTrajectory",
                           typestore=ts)
@@ -65,7 +65,9 @@ def write_bag(path, seconds):
                                             position=np.array([-0.117 * math.cos(th[i])]),
                                             velocity=np.array([]), effort=np.array([])),
                                          "sensor_msgs/msg/JointState"))
-        w.write(cq, ns, ts.serialize_cdr(F(data=1000.0 * math.cos(th[i])), "std_msgs/msg/Float64"))
+        w.write(cq, ns, ts.serialize_cdr(JS(header=hdr, name=["theta"], position=np.array([]),
+                                            velocity=np.array([]), effort=np.array([1000.0 * math.cos(th[i])])),
+                                         "sensor_msgs/msg/JointState"))
     w.close()
     return 3 * n + n // 100 + 2
 

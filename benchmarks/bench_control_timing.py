@@ -88,10 +88,11 @@ def run(mode, duration, tmp, rt_priority=50, rt_switch_ms=0.5):
     over = Path(tmp) / f"over_{mode}.yaml"
     over.write_text(yaml.safe_dump({
         "plant": {"ros__parameters": {**plant, "can.port": can_port, "tracker.port": trk_port}},
-        "can_sensors": {"ros__parameters": {"can.port": can_port, **can_rx}},
-        "valve_output": {"ros__parameters": {"can.port": can_port, **can_rx}},
-        "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
-        "pde_controller": {"ros__parameters": ctrl},
+        # Managed nodes with no launcher to drive them: autostart.
+        "can_sensors": {"ros__parameters": {"can.port": can_port, "autostart": True, **can_rx}},
+        "valve_output": {"ros__parameters": {"can.port": can_port, "autostart": True, **can_rx}},
+        "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port, "autostart": True}},
+        "pde_controller": {"ros__parameters": {**ctrl, "autostart": True}},
     }))
     env = _env()
     log = open(Path(tmp) / f"log_{mode}.txt", "w")

@@ -74,9 +74,9 @@ def main() -> int:
     over = tmp / "over.yaml"
     over.write_text(
         f"plant:\n  ros__parameters:\n    can.port: {can_port}\n    tracker.port: {trk_port}\n    theta0: 0.5\n"
-        f"can_sensors:\n  ros__parameters:\n    can.port: {can_port}\n"
-        f"valve_output:\n  ros__parameters:\n    can.port: {can_port}\n    command_timeout: 2.0\n"
-        f"tracker_bridge:\n  ros__parameters:\n    tcp.port: {trk_port}\n")
+        f"can_sensors:\n  ros__parameters:\n    can.port: {can_port}\n    autostart: true\n"
+        f"valve_output:\n  ros__parameters:\n    can.port: {can_port}\n    command_timeout: 2.0\n    autostart: true\n"
+        f"tracker_bridge:\n  ros__parameters:\n    tcp.port: {trk_port}\n    autostart: true\n")
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
     try:
@@ -110,7 +110,6 @@ def _measure(args, procs, tmp: Path) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
 
     from flexarm_model import ArmModel, load_params
 
@@ -152,11 +151,16 @@ def _measure(args, procs, tmp: Path) -> int:
     node.create_subscription(JointState, "/sim/ground_truth/tip_deflection", cb("gt_tip"), qos)
     node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(
         {s.name: {kv.key: kv.value for kv in s.values} | {"message": s.message} for s in m.status}), 50)
-    pub = node.create_publisher(Float64, "/torque_command", 10)
+    pub = node.create_publisher(JointState, "/torque_command", 10)
     model = ArmModel(load_params())
-    # Open-loop holding is unstable for a torque-driven arm: a soft PD keeps it at 0.5 rad.
-    node.create_timer(0.01, lambda: pub.publish(Float64(data=model.holding_torque(state["theta"])
-                                                       + 1500.0 * (0.5 - state["theta"]) - 800.0 * state["theta_dot"])))
+
+    def command():
+        # Open-loop holding is unstable for a torque-driven arm: a soft PD keeps it at 0.5 rad.
+        tau = model.holding_torque(state["theta"]) + 1500.0 * (0.5 - state["theta"]) - 800.0 * state["theta_dot"]
+        m = JointState(name=["theta"], effort=[float(tau)])  # the controller's command layout
+        m.header.stamp = node.get_clock().now().to_msg()
+        pub.publish(m)
+    node.create_timer(0.01, command)
     seen = {"js": 0, "tip": 0}
     node.create_subscription(JointState, "/joint_states", lambda m: seen.__setitem__("js", seen["js"] + 1), 10)
     node.create_subscription(JointState, "/tip_deflection", lambda m: seen.__setitem__("tip", seen["tip"] + 1), 10)

@@ -3,8 +3,9 @@
 
     source scripts/env.sh && python benchmarks/bench_recorder.py [--seconds 10]
 
-A publisher process sends /joint_states, /tip_deflection (JointState),
-/torque_command and /valve_command (Float64), each at 1 kHz (4000 msg/s);
+A publisher process sends /joint_states, /tip_deflection, /torque_command (JointState;
+the command as the controller sends it: name [theta], effort [tau]) and /valve_command
+(a Float64), each at 1 kHz (4000 msg/s);
 the recorder node (a separate process) records them; after SIGINT the bag is
 read back and every sequence number checked. Prints figures and writes
 benchmarks/results/recorder.json.
@@ -32,10 +33,11 @@ from std_msgs.msg import Float64
 rclpy.init()
 n = Node('bench_publisher')
 pubs = {t: n.create_publisher(JointState, t, 1000) for t in ('/joint_states', '/tip_deflection')}
-fl = {t: n.create_publisher(Float64, t, 1000) for t in ('/torque_command', '/valve_command')}
+cmd = n.create_publisher(JointState, '/torque_command', 1000)
+fl = {t: n.create_publisher(Float64, t, 1000) for t in ('/valve_command',)}
 N, rate = int(sys.argv[1]), float(sys.argv[2])
 deadline = time.monotonic() + 10
-while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in [*pubs.values(), *fl.values()]):
+while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in [*pubs.values(), cmd, *fl.values()]):
     time.sleep(0.05)
 time.sleep(0.5)
 t0 = time.perf_counter()
@@ -44,6 +46,7 @@ for i in range(N):
         pass
     for p in pubs.values():
         p.publish(JointState(name=['theta'], position=[float(i)], velocity=[0.0], effort=[0.0]))
+    cmd.publish(JointState(name=['theta'], effort=[float(i)]))
     for p in fl.values():
         p.publish(Float64(data=float(i)))
 time.sleep(1.0)
@@ -81,7 +84,8 @@ def run(executor, seconds, rate, tmp):
     counts, ok = {}, True
     for m in iter_bag(bag):
         v = deserialize(m)
-        val = v.position[0] if m.topic in ("/joint_states", "/tip_deflection") else v.data
+        val = (v.position[0] if m.topic in ("/joint_states", "/tip_deflection")
+               else v.effort[0] if m.topic == "/torque_command" else v.data)
         seq = counts.setdefault(m.topic, [])
         seq.append(int(val))
     for t, seq in counts.items():

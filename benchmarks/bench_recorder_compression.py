@@ -5,9 +5,9 @@
 
 1. End to end: the recorder node (a process of its own,
    default single-threaded executor) records the 4000 msg/s of bench_recorder.py's publisher
-   (/joint_states, /tip_deflection JointState, /torque_command, /valve_command Float64, 1 kHz
-   each) with ``compression:=zstd`` and ``compression:=none``, runs alternating; its CPU time
-   (utime + stime from /proc) over the publishing window, per message sent.
+   (/joint_states, /tip_deflection, /torque_command: JointState; /valve_command:
+   a Float64; 1 kHz each) with ``compression:=zstd`` and ``compression:=none``, runs alternating;
+   its CPU time (utime + stime from /proc) over the publishing window, per message sent.
    On this shared machine the recorder's CPU for one and the same run varies by +-25 % from
    run to run (other engineers' graphs load it), so this comparison cannot resolve a cost of a
    few per cent; its medians and ranges are reported, not decided on.

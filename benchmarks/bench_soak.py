@@ -18,7 +18,8 @@ the moves.  Over the window (after the planner is ready + --warmup) it measures:
 * latency p50/p99/p99.9/max of sample -> /joint_states arrival (real time: arrival -
   header stamp, the plant's world time of the tick; lock-step: arrival - arrival of
   the /clock of that tick) and of /joint_states -> /torque_command (the first command
-  after each sample, both arrivals in this process: std_msgs/Float64 has no stamp);
+  after each sample, both arrivals in this process; the command's stamp is the
+  controller's cycle time, not an arrival, so the arrivals are compared as before);
 * message rates; VmRSS of every process every --sample-period s (start, end, max,
   slope in MB/h from a linear fit after --mem-warmup, and over the last half) and CPU;
 * diagnostics: reports per level per node, entries into ERROR (safe states), messages;
@@ -228,7 +229,7 @@ class SoakNode:
         n.create_subscription(JointState, "/joint_states", self._on_joint_states, qos, raw=True)
         n.create_subscription(JointState, "/tip_deflection", self._stamped_cb("/tip_deflection", True), qos, raw=True)
         n.create_subscription(PointStamped, "/tip_position", self._stamped_cb("/tip_position", False), qos, raw=True)
-        n.create_subscription(Float64, "/torque_command", self._on_torque, qos, raw=True)
+        n.create_subscription(JointState, "/torque_command", self._on_torque, qos, raw=True)
         for topic, cls in (("/valve_command", Float64), ("/target_angle", Float64), ("/e_stop", Bool)):
             n.create_subscription(cls, topic, self._receive_cb(topic), qos, raw=True)
         n.create_subscription(JointTrajectory, "/desired_trajectory", self._on_trajectory, qos)
@@ -880,7 +881,7 @@ def main() -> int:
     result["latency"]["definition"] = (
         "sample_to_*: arrival here - the sample's time (real time: its header stamp, the plant's world time of the "
         "tick; lock-step: the arrival here of that tick's /clock); joint_states_to_torque_command: arrival of the "
-        "first /torque_command after each /joint_states - that sample's arrival (Float64 has no stamp)")
+        "first /torque_command after each /joint_states - that sample's arrival (both arrivals here)")
     pl0, pl1 = diag_start.get(PLANT, {}), diag_end.get(PLANT, {})
     plant_d = _counter_deltas(pl0, pl1)
     result["plant"] = {

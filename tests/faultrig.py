@@ -126,7 +126,7 @@ class Probe:
         self.diags: list[Diag] = []
         n = self.node
         for topic, typ, qos in (("/joint_states", JointState, best), ("/tip_deflection", JointState, best),
-                                ("/tip_position", PointStamped, best), ("/torque_command", Float64, best),
+                                ("/tip_position", PointStamped, best), ("/torque_command", JointState, best),
                                 ("/valve_command", Float64, best), ("/desired_trajectory", JointTrajectory, rel),
                                 ("/control/estimate", JointState, best),
                                 ("/control/reference", JointTrajectory, best),
@@ -392,6 +392,19 @@ class Graph:
     def node_log(self, name: str) -> str:
         path = self.tmp / "logs" / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""
+
+
+def shipped_tracker_pose():
+    """The tracker's pose in base_link the graph runs with: the plant's truth (plant.yaml), equal to
+    the bridge's calibration (driver.yaml). The tracker line carries the tip in that frame."""
+    from flexarm_driver.extrinsics import TrackerPose
+
+    files = {pkg: yaml.safe_load((REPO_ROOT / "ros2_ws/src" / pkg / "config" / f"{name}.yaml").read_text())
+             ["/**"]["ros__parameters"] for pkg, name in (("flexarm_sim", "plant"), ("flexarm_driver", "driver"))}
+    poses = {pkg: TrackerPose(tuple(p["tracker_to_base.translation"]), tuple(p["tracker_to_base.rpy"]))
+             for pkg, p in files.items()}
+    assert poses["flexarm_sim"] == poses["flexarm_driver"], f"tracker_to_base differs: {poses}"
+    return poses["flexarm_sim"]
 
 
 def controller_diag(d: Diag) -> bool:

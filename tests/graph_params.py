@@ -16,7 +16,8 @@ GRAPH_NODES = (("sim_full_lockstep", "pde_controller"), ("sim_full_lockstep", "s
 #: graph -> the controller profile(s) its parameter files amount to
 GRAPH_PROFILE = {"sim_full_lockstep": "lockstep", "sim_hydraulic": "hydraulic"}
 #: ROS' own parameters, not the node's configuration
-ROS_BUILTIN = ("use_sim_time", "start_type_description_service", "qos_overrides")
+ROS_BUILTIN = ("use_sim_time", "start_type_description_service", "qos_overrides",
+               "autostart")  # how a managed node is driven (flexarm_driver.managed), not its configuration
 
 
 def start_graph_node(processes, graph: str, node: str):

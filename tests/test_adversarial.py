@@ -143,7 +143,7 @@ class Case:
         tips = [m for _, _, m in p.snapshot("/tip_deflection", self.n0["/tip_deflection"])]
         tip_errs = [abs(m.position[0] - tip_truth[round(fr.stamp_s(m.header.stamp), 3)]) for m in tips
                     if round(fr.stamp_s(m.header.stamp), 3) in tip_truth]
-        taus = [m.data for _, _, m in p.snapshot("/torque_command", self.n0["/torque_command"])]
+        taus = [m.effort[0] for _, _, m in p.snapshot("/torque_command", self.n0["/torque_command"]) if m.effort]
         states = []
         for d in p.diags_since(self.t0_wall):
             if fr.controller_diag(d) and (not states or states[-1] != d.message.split(";")[0][:90]):
@@ -281,8 +281,9 @@ def _line_mutator(n_lines: int, change, log: list, first: dict, probe):
 
 
 def _across(theta: float, d: float):
-    """Shift (x, y) by d metres across the link at theta (the deflection direction)."""
-    return -d * math.sin(theta), d * math.cos(theta)
+    """A shift of d metres across the link at theta (the deflection direction: base_link
+    (-d sin, 0, d cos), z up) as the tracker line carries it: in the tracker's own frame."""
+    return fr.shipped_tracker_pose().vector_to_tracker((-d * math.sin(theta), 0.0, d * math.cos(theta)))
 
 
 # --------------------------------------------------------------------------- baseline
@@ -301,11 +302,13 @@ def test_baseline_hold(rig):
 
 
 def test_rogue_torque_command_is_ignored(rig):
-    from std_msgs.msg import Float64
+    from sensor_msgs.msg import JointState
     probe = rig["probe"]
     c = Case(probe, "rogue_torque_command")
     rogue = fr.RogueNode(rig["domain"], "rogue")  # names are what the graph check sees
-    rogue.publish_at(rogue.node.create_publisher(Float64, "/torque_command", 10), lambda: Float64(data=0.0), 200,
+    # A well-formed command (the controller's layout and type) from the wrong node.
+    rogue.publish_at(rogue.node.create_publisher(JointState, "/torque_command", 10),
+                     lambda: JointState(name=["theta"], effort=[0.0]), 200,
                      probe.now, lambda: probe.node.count_subscribers("/torque_command"))
     try:
         c.react("valve_output names it", lambda d: d.name.endswith("valve_output") and
@@ -563,16 +566,16 @@ def _tracker_case(rig, name: str, change, n_lines: int, react_match, counter_key
 
 
 def test_tracker_line_off_the_link_is_refused(rig):
-    dx, dy = _across(rig["probe"].truth_theta(), 1.0)
-    _tracker_case(rig, "tracker_off_link_1m", lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z))], 150,
+    dx, dy, dz = _across(rig["probe"].truth_theta(), 1.0)
+    _tracker_case(rig, "tracker_off_link_1m", lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z + dz))], 150,
                   lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
                   ("implausible_lines",), "tracker MITM: 150 lines moved 1 m across the link (valid checksum)",
                   "refused (deflection beyond the model's sag + allowance); ERROR by the dropped share", 145)
 
 
 def test_tracker_bias_3cm_is_refused(rig):
-    dx, dy = _across(rig["probe"].truth_theta(), 0.03)
-    _tracker_case(rig, "tracker_bias_3cm", lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z))], 150,
+    dx, dy, dz = _across(rig["probe"].truth_theta(), 0.03)
+    _tracker_case(rig, "tracker_bias_3cm", lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z + dz))], 150,
                   lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
                   ("implausible_lines",), "tracker MITM: 150 lines biased 3 cm across the link",
                   "refused (a 3 cm step in one line is beyond the beam's rate); the controller predicts", 145)

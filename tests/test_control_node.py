@@ -27,7 +27,6 @@ def test_runtime_refusal_arming_and_safe_state(processes, ros_node):
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
-    from std_msgs.msg import Float64
 
     from flexarm_model import ArmModel, load_params
 
@@ -35,16 +34,21 @@ def test_runtime_refusal_arming_and_safe_state(processes, ros_node):
     tau_hold = ArmModel(load_params()).holding_torque(theta)
     ctrl = processes.start_module(
         "flexarm_control.pde_controller", name="pde_controller",
-        ros_args=["--params-file", str(CONTROLLER_YAML), "-p", "safety.joint_timeout:=0.5",
+        ros_args=["--params-file", str(CONTROLLER_YAML), "-p", "safety.joint_timeout:=0.5", "-p", "autostart:=true",
                   # the probe stands in for can_sensors (single-source rule)
                   "-p", "sources.joint_states:=[control_node_probe]"])
     ctrl.wait_for_line(r"law=pde", timeout=90)
 
     node = ros_node("control_node_probe")
-    diags, taus = [], []
+    diags, taus, cmds, ests = [], [], [], []
     node.create_subscription(DiagnosticArray, "/diagnostics",
                              lambda m: diags.extend(s for s in m.status if s.name.endswith("pde_controller")), 10)
-    node.create_subscription(Float64, "/torque_command", lambda m: taus.append(m.data), 10)
+
+    def on_tau(m):
+        cmds.append(m)
+        taus.append(m.effort[0] if len(m.effort) == 1 else math.nan)
+    node.create_subscription(JointState, "/torque_command", on_tau, 10)
+    node.create_subscription(JointState, "/control/estimate", ests.append, 10)
     pub = node.create_publisher(JointState, "/joint_states", 10)
     state = {"theta": theta}
 
@@ -64,6 +68,19 @@ def test_runtime_refusal_arming_and_safe_state(processes, ros_node):
     assert all(math.isfinite(t) for t in taus)
 
     assert taus[-1] == pytest.approx(tau_hold, rel=0.05)  # holds the measured angle, no torque step
+    # The stamped command (docs/CONTRACTS.md): joint theta, one effort, nothing else, stamped with the
+    # controller's cycle time (ROS time: wall clock here), frame_id empty (joint space).
+    m = cmds[-1]
+    assert list(m.name) == ["theta"] and len(m.effort) == 1 and not len(m.position) and not len(m.velocity)
+    assert m.header.frame_id == ""
+    age = node.get_clock().now().nanoseconds * 1e-9 - (m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec)
+    assert -0.05 < age < 10.0, age
+    stamps = [c.header.stamp.sec + 1e-9 * c.header.stamp.nanosec for c in cmds]
+    assert all(b >= a for a, b in zip(stamps, stamps[1:]))  # one per cycle, in cycle order
+    # No state in frame_id: the estimate is joint space too (its mode is on /diagnostics).
+    assert ros_node.spin_until(lambda: len(ests) > 5, timeout=30)
+    assert all(e.header.frame_id == "" for e in ests)
+    assert any(kv.key == "estimator_predicting" for d in diags if d.message.startswith("armed") for kv in d.values)
 
     cli = node.create_client(SetParameters, "/pde_controller/set_parameters")
     assert cli.wait_for_service(timeout_sec=30)

@@ -90,9 +90,11 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
     plant.wait_for_line(r"plant up", timeout=60)
     for n in ("can_sensors", "tracker_bridge", "valve_output"):
         processes.start_module(f"flexarm_driver.{n}", name=n,
-                               ros_args=["--params-file", str(DRIVER_YAML), "--params-file", str(over)])
+                               ros_args=["--params-file", str(DRIVER_YAML), "--params-file", str(over),
+                                         "-p", "autostart:=true"])  # managed nodes, no launcher here
     ctrl = processes.start_module("flexarm_control.pde_controller", name="pde_controller",
-                                  ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over)])
+                                  ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over),
+                                            "-p", "autostart:=true"])
     ctrl.wait_for_line(r"law=pde", timeout=60)
 
     node = ros_node("control_rig_probe", parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])

@@ -23,6 +23,7 @@ pytestmark = [pytest.mark.slow]
 HOLD_DEG = 45.0
 FORCE_N, DURATION_S = 200.0, 0.05
 WINDOW_S = 8.0
+REST_TIP_M = 0.3e-3  # before the impulse: the start transient rung down
 DAMPED = {"pde.cancel_fraction": 0.5, "pde.K_i": 6000.0}  # config/controller_damped.yaml
 
 
@@ -70,7 +71,22 @@ def test_tip_impulse_over_ros_rings_down_as_in_process(ros_env, ros_domain_id, t
         got = probe.get_parameters("pde_controller", list(DAMPED))
         assert got == DAMPED, got
         t_armed = probe.now()
-        probe.wait(lambda: probe.now() > t_armed + 1.0, 120, "1 s of sim time at rest")
+        probe.wait(lambda: probe.now() > t_armed + 1.0, 120, "1 s of sim time after the arming")
+
+        def at_rest() -> bool:
+            # The start's own ring must be gone, or the impulse's max is read on top of it.
+            js = {fr.stamp_s(m.header.stamp): m.position[0]
+                  for _, _, m in probe.snapshot("/sim/ground_truth/joint_states")}
+            tip = {fr.stamp_s(m.header.stamp): m.position[0]
+                   for _, _, m in probe.snapshot("/sim/ground_truth/tip_deflection")}
+            ts = np.array(sorted(set(js) & set(tip)))
+            if ts.size < 2 or ts[-1] - ts[0] < 0.5:
+                return False
+            ts = ts[ts >= ts[-1] - 0.5]
+            w = _dynamic_tip(ts, np.array([js[t] for t in ts]), np.array([tip[t] for t in ts]))
+            return float(np.abs(w).max()) < REST_TIP_M
+        probe.wait(at_rest, 180, f"the link at rest (dynamic tip within {REST_TIP_M * 1e3:.1f} mm for 0.5 s)",
+                   poll=0.5)
         res = probe.set_parameters("plant", {"disturbance.tip_force_duration": DURATION_S,
                                              "disturbance.tip_force": FORCE_N})
         assert all(r.successful for r in res), [r.reason for r in res]

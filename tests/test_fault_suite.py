@@ -257,13 +257,17 @@ def test_tracker_beam_interrupt_is_ridden_through_on_the_observer(rig):
     assert abs(n_bi - ticks) <= 2, f"{n_bi} BI lines for {ticks} ticks of interrupt"
     est = [m_ for _, _, m_ in probe.snapshot("/control/estimate")
            if ctrl.stamp + 0.002 <= fr.stamp_s(m_.header.stamp) <= clear.t_tick - 0.002]
-    assert len(est) > 10 and all(m_.header.frame_id == "predicting" for m_ in est)
+    assert len(est) > 10 and all(m_.header.frame_id == "" for m_ in est)  # joint space: no state in frame_id
+    # The estimator's mode is on the controller's /diagnostics (key estimator_predicting).
+    pred = [d for d in probe.diags if fr.controller_diag(d) and ctrl.stamp <= d.stamp <= clear.t_tick - 0.002]
+    assert pred and all(d.values.get("estimator_predicting") == "True" for d in pred), \
+        [(d.stamp, d.values.get("estimator_predicting")) for d in pred]
     assert not _safe_states(probe, m["wall"]), _safe_states(probe, m["wall"])[0].message
     rmse = _tracking_rmse_deg(probe, m["sim"], t_end)
     assert rmse < PAPER_RMSE_DEG
     rig["faults"].append(("tracker_beam_interrupt", r.t_inject_sim))
     _record(r, "graceful continuation: the observer predicts (controller WARN 'estimator predicting', "
-               "/control/estimate frame_id predicting), no /tip_deflection during the loss, the move completes",
+               "/diagnostics estimator_predicting True), no /tip_deflection during the loss, the move completes",
             controller_predicting_wall_s=round(r_ctrl.wall_s, 4), controller_predicting_sim_s=round(r_ctrl.sim_s, 4),
             tracking_rmse_deg=round(rmse, 5),
             beam_interrupt_lines=n_bi, tip_gap_ms=round(gap * 1e3, 1))
@@ -438,7 +442,7 @@ def _check_bag(probe, bag, t_fault: float, slack_frac: float = 0.01, slack_min: 
     report = {}
     rec = [d for d in probe.diags if "recorder" in d.name]
     assert rec, "no recorder diagnostics"
-    for topic in ("/joint_states", "/tip_deflection", "/tip_position", "/desired_trajectory"):
+    for topic in ("/joint_states", "/tip_deflection", "/tip_position", "/desired_trajectory", "/torque_command"):
         bag_keys = {round(fr.stamp_s(m.header.stamp), 4) for _, m in msgs.get(topic, [])}
         assert bag_keys, f"the bag has no {topic}"
         # From the recorder's first message on (it may match a publisher later than the probe).
@@ -472,7 +476,7 @@ def _check_bag(probe, bag, t_fault: float, slack_frac: float = 0.01, slack_min: 
     assert len(pd - bd) <= slack_min, sorted(pd - bd)[:5]
     # Unstamped topics: every value the probe got (recorder matched .. fault) is in the bag as often
     # (multisets: receive clocks of two subscribers differ, values do not), but reported losses.
-    for topic in ("/torque_command", "/target_angle"):
+    for topic in ("/target_angle",):
         bag_vals = [round(float(m.data), 9) for _, m in msgs.get(topic, [])]
         got = [(s, round(m.data, 9)) for s, _, m in probe.snapshot(topic)]
         # From the recorder's first message of the topic (it matches each publisher at its own time).

@@ -118,6 +118,33 @@ def test_status_shows_each_nodes_latest_diagnostics(sim_rig, ros_env):
     assert re.search(r"^summary: ", res.stdout, re.M)
 
 
+def test_lifecycle_nodes_driven_by_the_launcher_and_by_hand(sim_rig, ros_env):
+    # The launcher brought each driver to active (flexarm_bringup.launcher, graph key lifecycle).
+    for n in ("can_sensors", "tracker_bridge", "valve_output"):
+        assert re.search(rf"node '{n}' configured and active \(lifecycle\)", "\n".join(sim_rig.lines)), n
+    res = tool(ros_env, "lifecycle", "nodes", "--spin-time", "10")
+    assert res.returncode == 0, res.stderr
+    assert {"/can_sensors", "/tracker_bridge", "/valve_output"} <= set(res.stdout.split()), res.stdout
+    assert "/plant" not in res.stdout.split()  # the simulator is not a managed node
+    res = tool(ros_env, "lifecycle", "get", "tracker_bridge", *WAIT)
+    assert res.returncode == 0 and res.stdout.strip() == "active [3]", (res.stdout, res.stderr)
+    # By hand: the tracker bridge deactivated stops publishing (echo times out), then resumes.
+    res = tool(ros_env, "lifecycle", "set", "tracker_bridge", "deactivate", *WAIT)
+    assert res.returncode == 0, res.stderr
+    assert tool(ros_env, "lifecycle", "get", "tracker_bridge", *WAIT).stdout.strip() == "inactive [2]"
+    time.sleep(1.0)  # what was in flight at the transition
+    res = tool(ros_env, "topic", "echo", "/tip_deflection", "--once", "--timeout", "4", *WAIT)
+    assert res.returncode == 1, "inactive, yet /tip_deflection was published"
+    res = tool(ros_env, "lifecycle", "set", "tracker_bridge", "activate", *WAIT)
+    assert res.returncode == 0, res.stderr
+    res = tool(ros_env, "topic", "echo", "/tip_deflection", "--once", "--timeout", "60", *WAIT)
+    assert res.returncode == 0, res.stderr
+    # A transition the state does not have: refused with exit 1, the node lives on.
+    res = tool(ros_env, "lifecycle", "set", "tracker_bridge", "configure", *WAIT)
+    assert res.returncode == 1 and "refused" in res.stderr, (res.stdout, res.stderr)
+    assert tool(ros_env, "lifecycle", "get", "tracker_bridge", *WAIT).stdout.strip() == "active [3]"
+
+
 async def _foxglove_client(port: int, want: set[str], n_each: int, timeout: float) -> dict:
     import websockets
 

@@ -31,7 +31,7 @@ def _probe(ros_node):
     node.create_subscription(DiagnosticArray, "/diagnostics", got["diag"].append, 10)
     pub_js = node.create_publisher(JointState, "/joint_states", 10)
     pub_tip = node.create_publisher(JointState, "/tip_deflection", 10)
-    pub_tau = node.create_publisher(Float64, "/torque_command", 10)
+    pub_tau = node.create_publisher(JointState, "/torque_command", 10)
     pub_target = node.create_publisher(Float64, "/target_angle", 10)
 
     def sense():
@@ -39,7 +39,9 @@ def _probe(ros_node):
         js.header.stamp = node.get_clock().now().to_msg()
         pub_js.publish(js)
         pub_tip.publish(JointState(name=["tip_deflection"], position=[-0.1], velocity=[0.0]))
-        pub_tau.publish(Float64(data=900.0))
+        tau = JointState(name=["theta"], effort=[900.0])  # the controller's stamped command
+        tau.header.stamp = js.header.stamp
+        pub_tau.publish(tau)
 
     node.create_timer(0.02, sense)
     return node, got, pub_target

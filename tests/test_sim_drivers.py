@@ -3,8 +3,11 @@
 Checks, against the plant's ground truth matched by stamp: /joint_states (theta,
 theta_dot, r F) and /tip_deflection agree within quantisation and noise; faults at
 run time (corrupted CAN frames, beam interrupt, encoder drop-out) are counted and never
-published as data; the valve watchdog trips on silence, NaN and e-stop, and the drive then
-holds the arm (its lock).
+published as data; /tip_position is the true tip in base_link (REP-103: (x, 0, z)) though the
+plant sends it in the frame of a tracker standing elsewhere (the shipped, non-identity
+tracker_to_base of plant.yaml = driver.yaml); the valve refuses malformed torque commands
+(wrong joint, no effort: counted, no command) and trips on silence, NaN and e-stop, and the
+drive then holds the arm (its lock).
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
     from geometry_msgs.msg import PointStamped
-    from std_msgs.msg import Bool, Float64
+    from std_msgs.msg import Bool
     from std_srvs.srv import Trigger
 
     from flexarm_model import ArmModel, load_params
@@ -80,12 +83,13 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
                                    ros_args=["--params-file", str(PLANT_YAML), "--params-file", str(over)])
     plant.wait_for_line(r"plant up", timeout=30)
     drivers = [processes.start_module(f"flexarm_driver.{n}", name=n,
-                                      ros_args=["--params-file", str(DRIVER_YAML), "--params-file", str(over)])
+                                      ros_args=["--params-file", str(DRIVER_YAML), "--params-file", str(over),
+                                                "-p", "autostart:=true"])  # managed: no launcher here
                for n in ("can_sensors", "tracker_bridge", "valve_output")]
 
     node = ros_node("sim_drivers_probe")
     qos = QoSProfile(depth=2000)
-    rx = {k: [] for k in ("js", "tip", "pos", "gt_js", "gt_tip")}
+    rx = {k: [] for k in ("js", "tip", "pos", "gt_js", "gt_tip", "gt_pos")}
     diag: dict[str, list] = {}
     state = {"theta": THETA0, "theta_dot": 0.0}
 
@@ -96,16 +100,23 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     node.create_subscription(JointState, "/tip_deflection", lambda m: rx["tip"].append((time.monotonic(), m)), qos)
     node.create_subscription(JointState, "/sim/ground_truth/joint_states", lambda m: rx["gt_js"].append(m), qos)
     node.create_subscription(JointState, "/sim/ground_truth/tip_deflection", lambda m: rx["gt_tip"].append(m), qos)
+    node.create_subscription(PointStamped, "/sim/ground_truth/tip_position", lambda m: rx["gt_pos"].append(m), qos)
 
     def on_diag(m):
         for s in m.status:
             diag.setdefault(s.name, []).append((time.monotonic(), s.level, s.message,
                                                 {kv.key: kv.value for kv in s.values}))
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
-    pub_tau = node.create_publisher(Float64, "/torque_command", 10)
+    pub_tau = node.create_publisher(JointState, "/torque_command", 10)
+
+    def tau_msg(v, name=("theta",), effort=None):
+        # The controller's stamped command: name [theta], effort [tau] (docs/CONTRACTS.md).
+        m = JointState(name=list(name), effort=[float(v)] if effort is None else effort)
+        m.header.stamp = node.get_clock().now().to_msg()
+        return m
     from flexarm_driver.valve_output import E_STOP_QOS
     pub_estop = node.create_publisher(Bool, "/e_stop", E_STOP_QOS)
-    sending = {"on": True, "value": None}
+    sending = {"on": True, "value": None, "bad": None}
     t_start = time.monotonic()
 
     model = ArmModel(load_params())
@@ -113,8 +124,11 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     def command():
         if not sending["on"]:
             return
+        if sending["bad"] is not None:
+            pub_tau.publish(sending["bad"]())
+            return
         if sending["value"] is not None:
-            pub_tau.publish(Float64(data=sending["value"]))
+            pub_tau.publish(tau_msg(sending["value"]))
             return
         # Holding a torque-driven arm open loop is unstable (gravity torque falls as it
         # rises), so a soft PD on /joint_states keeps it near THETA0 (slow enough for a
@@ -123,7 +137,7 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
         th, thd = state["theta"], state["theta_dot"]
         ref = THETA0 + 0.01 * math.sin(2 * math.pi * 0.3 * (time.monotonic() - t_start))
         v = model.holding_torque(th) + 1500.0 * (ref - th) - 800.0 * thd
-        pub_tau.publish(Float64(data=v))
+        pub_tau.publish(tau_msg(v))
     node.create_timer(0.01, command)
     clients = {n: node.create_client(SetParameters, f"/{n}/set_parameters") for n in ("plant", "valve_output")}
 
@@ -220,6 +234,26 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
 
     node.create_subscription(PointStamped, "/tip_position", lambda m: rx["pos"].append((time.monotonic(), m)), qos)
     assert ros_node.spin_until(lambda: len(rx["pos"]) > 20, timeout=20)
+    # /tip_position is the tip in base_link, REP-103: the true (x, 0, z) of the plant, though the
+    # line came in the frame of a tracker standing elsewhere (the shipped pose is not identity).
+    pose = {k: yaml.safe_load(f.read_text())["/**"]["ros__parameters"][f"tracker_to_base.{k}"]
+            for f in (PLANT_YAML, DRIVER_YAML) for k in ("translation", "rpy")}
+    assert pose["translation"] != [0.0, 0.0, 0.0] and pose["rpy"] != [0.0, 0.0, 0.0], pose
+    assert ros_node.spin_until(lambda: len(rx["pos"]) > 300, timeout=30)  # truth every 10 ticks: 30 to match
+    t_pos = _t(rx["pos"][-1][1])
+    assert ros_node.spin_until(lambda: rx["gt_pos"] and _t(rx["gt_pos"][-1]) > t_pos, timeout=30)
+    gt_pos = {round(_t(m), 6): m.point for m in rx["gt_pos"]}
+    n_pos = 0
+    for _, m in rx["pos"]:
+        g = gt_pos.get(round(_t(m), 6))
+        if g is None:
+            continue
+        n_pos += 1
+        assert m.header.frame_id == "base_link" and g.y == 0.0
+        err = (m.point.x - g.x, m.point.y - g.y, m.point.z - g.z)
+        assert max(map(abs, err)) <= 6 * SIGMA_TRK + 1e-8, err  # tracker noise (rotated: same per axis)
+        assert 4.0 < math.hypot(g.x, g.z) < 4.6 and g.z > 0.0  # the tip, up at THETA0
+    assert n_pos > 10, (n_pos, len(rx["pos"]), len(rx["gt_pos"]))
     # 3. Beam interrupt: flagged on /diagnostics, nothing published meanwhile.  The
     # plant's world clock never runs ahead of the wall clock, so anything stamped after
     # the wall time at which the fault was acknowledged was sampled during the fault.
@@ -258,6 +292,23 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
     assert ros_node.spin_until(lambda: "non-finite" in valve_msg()[1], timeout=5), valve_msg()
     sending["value"] = None
     assert ros_node.spin_until(lambda: valve_msg()[0] == b"\x00", timeout=5), valve_msg()
+
+    # A torque command that is not one (another joint's name, no effort) is refused with its
+    # reason, counted, and is no command: the watchdog (0.1 s) trips, saying why.
+    def malformed():
+        d = last_diag("flexarm_driver: valve_output")
+        return (int(d[3].get("malformed_commands", 0)), d[3].get("last_malformed_command", "")) if d else (0, "")
+    for bad, why in ((lambda: tau_msg(0.0, name=("tip_deflection",)), "name"),
+                     (lambda: tau_msg(0.0, effort=[]), "0 effort values")):
+        n_bad = malformed()[0]
+        sending["bad"] = bad
+        assert ros_node.spin_until(lambda: malformed()[0] > n_bad + 5 and why in malformed()[1], timeout=10), \
+            malformed()
+        assert ros_node.spin_until(lambda: "watchdog" in valve_msg()[1] and "refused" in valve_msg()[1],
+                                   timeout=5), valve_msg()
+        assert valve_msg()[0] == b"\x02"
+        sending["bad"] = None
+        assert ros_node.spin_until(lambda: valve_msg()[0] == b"\x00", timeout=5), valve_msg()
     pub_estop.publish(Bool(data=True))
     assert ros_node.spin_until(lambda: "e-stop" in valve_msg()[1], timeout=5), valve_msg()
     pub_estop.publish(Bool(data=False))

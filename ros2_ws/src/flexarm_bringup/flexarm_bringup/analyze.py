@@ -8,7 +8,8 @@ topics are used (docs/CONTRACTS.md), and each absent one is named in the
 report with what it costs. No rclpy: messages are decoded with rosbags.
 
 Time axis: the header stamps of the stamped topics (/joint_states,
-/tip_deflection, /tip_position: the sample instants; receive times arrive in
+/tip_deflection, /tip_position: the sample instants; /torque_command: the
+controller's cycle time; receive times arrive in
 bursts on a busy machine), the bag's receive time for header-less messages.
 Stamps on another clock than the recorder's (sim time vs wall time, > 1 s
 apart) are mapped onto the receive time by a least-squares line.
@@ -20,8 +21,9 @@ Signals and their sources:
   samples are the common time base.
 - ω(L): /tip_deflection (position); samples it lacks but /tip_position has
   are filled from the tracker; if it is absent, ω(L) from /tip_position
-  (tracker, base frame) as the tip's distance from the undeformed link line,
-  ω = y cos θ − x sin θ (exact for a rigid rotation, unlike y − Lθ). Gaps
+  (tracker tip in base_link, REP-103: x forward, z up, the arm in the x–z plane)
+  as the tip's distance from the undeformed link line,
+  ω = z cos θ − x sin θ (exact for a rigid rotation, unlike z − Lθ). Gaps
   longer than ``max_gap`` (beam interrupts) stay NaN, never bridged.
 - ω̇(L): by default the zero-phase low-pass derivative of ω(L)
   (:func:`smooth_rate`, 10 Hz); ``--tip-rate`` picks the sample-to-sample
@@ -36,7 +38,9 @@ Signals and their sources:
   between points. Without header stamps to map (receive-time base), a stamp more
   than 1 s away from its receive time is taken as another clock and the receive
   time as the start.
-- τ: /torque_command (commanded), else /joint_states effort (measured r·F).
+- τ: /torque_command (commanded: sensor_msgs/JointState joint ``theta``,
+  effort[0], at its stamp; a bag of the older std_msgs/Float64 command is read
+  by receive time), else /joint_states effort (measured r·F).
 - valve command: /valve_command (plot only). /e_stop: marked on the plots.
 
 Vibration metrics come raw and dynamic (ω minus the static sag at the current
@@ -134,7 +138,7 @@ def _first(seq, default=float("nan")):
     return float(seq[0]) if len(seq) else default
 
 
-STAMPED = ("/joint_states", "/tip_deflection", "/tip_position", "/control/estimate",
+STAMPED = ("/joint_states", "/tip_deflection", "/tip_position", "/torque_command", "/control/estimate",
            "/sim/ground_truth/tip_deflection", "/sim/ground_truth/joint_states")
 
 
@@ -209,8 +213,16 @@ def _extract(topic: str, msg, t0: int):
                 float(msg.effort[i]) if i < len(msg.effort) else math.nan)
     if topic in ("/tip_deflection", "/sim/ground_truth/tip_deflection"):
         return (stamp(msg.header), _first(msg.position), _first(msg.velocity))
-    if topic == "/tip_position":
-        return (stamp(msg.header), float(msg.point.x), float(msg.point.y))
+    if topic == "/tip_position":  # base_link: the plane of motion is x-z
+        return (stamp(msg.header), float(msg.point.x), float(msg.point.z))
+    if topic == "/torque_command":
+        if not hasattr(msg, "effort"):  # an older bag: std_msgs/Float64, no stamp
+            return (math.nan, float(msg.data))
+        names = list(msg.name)
+        i = names.index("theta") if "theta" in names else (0 if len(names) <= 1 else None)
+        if i is None or i >= len(msg.effort):
+            return None
+        return (stamp(msg.header), float(msg.effort[i]))
     if topic == "/e_stop":
         return (float(bool(msg.data)),)
     if topic == "/desired_trajectory":
@@ -275,7 +287,10 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
         d.tip_deflection = Series(a[:, 0], {"w": a[:, 1], "wdot": a[:, 2]})
     if rows["/tip_position"]:
         a = _sorted_unique(np.array(to_t("/tip_position"), dtype=float))
-        d.tip_position = Series(a[:, 0], {"x": a[:, 1], "y": a[:, 2]})
+        d.tip_position = Series(a[:, 0], {"x": a[:, 1], "z": a[:, 2]})
+    if rows["/torque_command"]:
+        a = _sorted_unique(np.array(to_t("/torque_command"), dtype=float))
+        d.torque_cmd = Series(a[:, 0], {"v": a[:, 1]})
     for key, topic, names in (("estimate", "/control/estimate", ("w", "wdot")),
                               ("truth_tip", "/sim/ground_truth/tip_deflection", ("w", "wdot")),
                               ("truth_joint", "/sim/ground_truth/joint_states",
@@ -283,8 +298,7 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
         if rows[topic]:
             a = _sorted_unique(np.array(to_t(topic), dtype=float))
             setattr(d, key, Series(a[:, 0], {n: a[:, i + 1] for i, n in enumerate(names)}))
-    for key, topic in (("target", "/target_angle"), ("torque_cmd", "/torque_command"),
-                       ("valve", "/valve_command"), ("e_stop", "/e_stop")):
+    for key, topic in (("target", "/target_angle"), ("valve", "/valve_command"), ("e_stop", "/e_stop")):
         if rows[topic]:
             a = np.array(rows[topic], dtype=float)
             setattr(d, key, Series(a[:, 0], {"v": a[:, 1]}))
@@ -465,20 +479,20 @@ def align(d: BagData, tip_rate: str = "smooth",
             fill = (near > 0.5 * _median_step(t_w)) & (tp.t >= t[0]) & (tp.t <= t[-1])
             if t_w.size >= 2 and fill.any():
                 th_at = np.interp(tp.t[fill], t, th)
-                w_fill = tp.v["y"][fill] * np.cos(th_at) - tp.v["x"][fill] * np.sin(th_at)
+                w_fill = tp.v["z"][fill] * np.cos(th_at) - tp.v["x"][fill] * np.sin(th_at)
                 order = np.argsort(np.concatenate([t_w, tp.t[fill]]), kind="stable")
                 t_w = np.concatenate([t_w, tp.t[fill]])[order]
                 w_src = np.concatenate([w_src, w_fill])[order]
                 w_source = "/tip_deflection (gaps filled from /tip_position)"
                 d.notes.append(f"{int(fill.sum())} ω(L) samples absent from /tip_deflection but "
-                               "present in /tip_position: filled as y cos θ − x sin θ with the "
+                               "present in /tip_position: filled as z cos θ − x sin θ with the "
                                "bag's θ")
     elif d.tip_position is not None:
         t_w = d.tip_position.t
         th_at = np.interp(t_w, t, th)
-        x, y = d.tip_position.v["x"], d.tip_position.v["y"]
-        w_src = y * np.cos(th_at) - x * np.sin(th_at)
-        w_source = "/tip_position (y cos θ − x sin θ)"
+        x, z = d.tip_position.v["x"], d.tip_position.v["z"]
+        w_src = z * np.cos(th_at) - x * np.sin(th_at)
+        w_source = "/tip_position (z cos θ − x sin θ)"
         d.notes.append("/tip_deflection absent: ω(L) computed from /tip_position")
     if w_src is not None and t_w.size:
         # Nodes start and stop apart: a bag's ω(L) stream may begin after θ's or end before it

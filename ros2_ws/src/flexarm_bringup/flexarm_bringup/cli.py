@@ -5,7 +5,7 @@
     flexarm train / evaluate     flexarm_planner.train / flexarm_planner.evaluate
     flexarm record / replay      record a rosbag2 / play one (flexarm_bringup.bag_cli)
     flexarm analyze / report / reproduce   flexarm_bringup.analyze / report / reproduce
-    flexarm topic | node | param | status  the graph tools of the ros2 CLI (flexarm_bringup.rostools)
+    flexarm topic | node | param | status | lifecycle  the graph tools of the ros2 CLI (flexarm_bringup.rostools)
     flexarm view                 live Foxglove WebSocket server of the graph (flexarm_bringup.view)
 
 Also ``python -m flexarm_bringup.cli ...`` or ``scripts/flexarm ...`` (which sources
@@ -36,12 +36,14 @@ SUBCOMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
     "node": (("flexarm_bringup.rostools:node_main",), "list: nodes of the running graph"),
     "param": (("flexarm_bringup.rostools:param_main",), "list | get | set | describe: parameters of a node"),
     "status": (("flexarm_bringup.rostools:status_main",), "latest /diagnostics status of every node"),
+    "lifecycle": (("flexarm_bringup.rostools:lifecycle_main",), "nodes | get | set: managed nodes' states"),
     "view": (("flexarm_bringup.view:main",), "live Foxglove WebSocket server of the graph's topics"),
 }
 
 
 # Subcommands whose function takes the argument list; the others parse sys.argv themselves.
-ARGV_SUBCOMMANDS = {"launch", "demo", "record", "replay", "report", "topic", "node", "param", "status", "view"}
+ARGV_SUBCOMMANDS = {"launch", "demo", "record", "replay", "report", "topic", "node", "param", "status", "view",
+                    "lifecycle"}
 
 
 class SubcommandUnavailable(RuntimeError):

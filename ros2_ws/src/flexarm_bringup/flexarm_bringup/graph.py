@@ -23,6 +23,8 @@ Graph file format::
         delay_s: 0.0              # wait this long after the previous node started
         wait_for: "serving"       # optional regex: later nodes wait for this output line
         wait_timeout_s: 10.0
+        lifecycle: false          # a managed node: the launcher drives configure -> activate
+                                  # after it starts, deactivate before the stop signal
       - name: helper              # any process: `command` instead of package/executable
         command: ["{python}", "-m", "some.module"]
         ros: false                # no --ros-args appended (default true for package nodes)
@@ -51,7 +53,7 @@ _NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _PARAM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
 _NODE_KEYS = {
     "name", "package", "executable", "command", "ros", "parameters", "overrides", "remaps",
-    "args", "env", "required", "delay_s", "wait_for", "wait_timeout_s", "enabled",
+    "args", "env", "required", "delay_s", "wait_for", "wait_timeout_s", "enabled", "lifecycle",
 }
 _GRAPH_KEYS = {"description", "extends", "global_parameters", "nodes"}
 
@@ -76,6 +78,7 @@ class NodeSpec:
     delay_s: float = 0.0
     wait_for: str | None = None
     wait_timeout_s: float = 10.0
+    lifecycle: bool = False
 
 
 @dataclasses.dataclass(frozen=True)
@@ -313,6 +316,7 @@ def _build_node(raw: dict, graph_name: str) -> NodeSpec:
         delay_s=_as_float(raw.get("delay_s", 0.0), f"{where}: delay_s"),
         wait_for=wait_for,
         wait_timeout_s=_as_float(raw.get("wait_timeout_s", 10.0), f"{where}: wait_timeout_s"),
+        lifecycle=_as_bool(raw.get("lifecycle", False), f"{where}: lifecycle"),
     )
 
 

@@ -50,6 +50,10 @@ def launch_node_specs(graph_name: str, env: Mapping[str, str] | None = None,
             problems.append(f"  {node.name}: {exc}")
             continue
         params = {**graph.global_parameters, **node.overrides}
+        if node.lifecycle and "autostart" not in params:
+            # Under ros2 launch no lifecycle manager drives these managed nodes: they take
+            # configure and activate themselves (flexarm launch drives them instead).
+            params["autostart"] = True
         if node.command is not None:
             cmd = ["python3" if a == "{python}" else a for a in node.command] + list(node.args)
             if node.ros:

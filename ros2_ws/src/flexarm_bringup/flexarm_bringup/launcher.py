@@ -9,6 +9,15 @@ output with the node name and keeps the last lines of each; supervises them
 on Ctrl-C / SIGTERM / ``--duration`` expiry: SIGINT to every group, then
 SIGTERM, then SIGKILL after timeouts, so nothing is left running.
 
+Managed nodes (``lifecycle: true``: the drivers and the controller) are driven as a
+lifecycle manager drives them: each is configured as soon as it has started (the next
+node starts after that); once every node has started and the other ROS nodes are on the
+graph (their imports and set-up, the CPU spike of a start, are over), all are activated
+in graph order, drivers before the controller; before the stop signal they are
+deactivated in reverse order (the controller first, the valve driver into its safe state). The launcher's
+own rclpy node for this (:mod:`flexarm_bringup.lifecycle`) runs in the graph's domain
+on the same loopback-only DDS settings as the nodes.
+
 Exit codes: 0 clean stop; 1 a required node died or failed to get ready;
 2 bad graph/arguments (nothing started).
 """
@@ -123,6 +132,8 @@ class _Running:
     exit_code: int | None = None
     reported: bool = False
     log_file: IO | None = None
+    configured: bool = False
+    activated: bool = False
 
 
 class GraphLauncher:
@@ -146,6 +157,7 @@ class GraphLauncher:
         self._print_lock = threading.Lock()
         self._width = max((len(c.spec.name) for c in self.commands), default=8)
         self._signals = 0
+        self._lifecycle = None  # flexarm_bringup.lifecycle.LifecycleClient, made at the first managed node
 
     # ------------------------------------------------------------------ output
 
@@ -252,6 +264,74 @@ class GraphLauncher:
             time.sleep(0.02)
         return not self._alive()
 
+    # ------------------------------------------------------------------ managed nodes
+
+    def _lifecycle_client(self):
+        if self._lifecycle is None:
+            from flexarm_bringup.lifecycle import LifecycleClient
+
+            # The launcher's own participant: the graph's domain, on the graph's DDS settings.
+            for key in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_STATIC_PEERS"):
+                if key in self.env:
+                    os.environ[key] = self.env[key]
+                else:
+                    os.environ.pop(key, None)
+            os.environ.pop("ROS_LOCALHOST_ONLY", None)
+            self._lifecycle = LifecycleClient("flexarm_launch", domain_id=int(self.env.get("ROS_DOMAIN_ID", "0")))
+        return self._lifecycle
+
+    def _transition(self, run: _Running, transition: str) -> bool:
+        """One lifecycle transition of a started managed node; on failure say why and stop the
+        graph if the node is required. False if it did not happen."""
+        spec = run.command.spec
+        timeout = max(spec.wait_timeout_s, 30.0)  # the process's start and discovery included
+
+        def cancelled() -> bool:
+            return self.stop_event.is_set() or run.popen is None or run.popen.poll() is not None
+        ok, what = self._lifecycle_client().change_state(spec.name, transition, timeout=timeout,
+                                                         cancelled=cancelled)
+        if not ok and not cancelled():  # a dead node: _check_exits reports it
+            msg = f"managed node '{spec.name}': lifecycle {what}"
+            if spec.required:
+                self.say(msg + "; stopping (required)")
+                self.failed = True
+                self.request_stop(msg)
+            else:
+                self.say(msg + "; going on")
+        return ok
+
+    def _activate_managed(self) -> None:
+        """Activate the configured managed nodes in graph order once the rest of the graph is up."""
+        managed = [r for r in self.running if r.configured and not r.activated]
+        if not managed:
+            return
+        others = {r.command.spec.name for r in self.running
+                  if r.command.spec.ros and not r.command.spec.lifecycle and r.popen is not None}
+        client = self._lifecycle_client()
+        deadline = time.monotonic() + 60.0
+        while not self.stop_event.is_set() and time.monotonic() < deadline:
+            self._check_exits()
+            alive = {r.command.spec.name for r in self._alive()}
+            if others & alive <= set(client.node.get_node_names()):
+                break
+            time.sleep(0.05)
+        for run in managed:
+            if self.stop_event.is_set():
+                return
+            if self._transition(run, "activate"):
+                run.activated = True
+                self.say(f"node '{run.command.spec.name}' configured and active (lifecycle)")
+
+    def _deactivate_managed(self) -> None:
+        """Deactivate the active managed nodes, last started first, before the stop signal."""
+        for run in reversed(self.running):
+            if not run.activated or run.popen is None or run.popen.poll() is not None:
+                continue
+            ok, what = self._lifecycle.change_state(run.command.spec.name, "deactivate", timeout=3.0,
+                                                    cancelled=lambda: self._signals > 1)
+            self.say(f"node '{run.command.spec.name}' deactivated (lifecycle)" if ok
+                     else f"node '{run.command.spec.name}': lifecycle {what}")
+
     def stop_all(self) -> None:
         alive = self._alive()
         if alive:
@@ -326,6 +406,7 @@ class GraphLauncher:
         pending = list(self.commands)
         last_start = t0
         waiting_on: _Running | None = None
+        activation_done = False
         try:
             while True:
                 self._check_exits()
@@ -350,13 +431,25 @@ class GraphLauncher:
                     elif now - last_start >= pending[0].spec.delay_s:
                         waiting_on = self._start(pending.pop(0))
                         last_start = time.monotonic()
+                        if waiting_on.command.spec.lifecycle and waiting_on.popen is not None:
+                            waiting_on.configured = self._transition(waiting_on, "configure")
+                            last_start = time.monotonic()
                         continue  # a failed start is reported at once
+                elif not activation_done:
+                    self._activate_managed()
+                    activation_done = True
                 if duration is not None and now - t0 >= duration:
                     self.request_stop(f"--duration {duration:g} s elapsed")
                     continue
                 self.stop_event.wait(0.02)
         finally:
             self.say(f"stop: {self.stop_reason or 'launcher exiting'}")
+            if self._lifecycle is not None:
+                try:
+                    self._deactivate_managed()
+                finally:
+                    self._lifecycle.close()
+                    self._lifecycle = None
             self.stop_all()
         self._summary()
         # Exit 1 only for what stopped the graph (a required node, a failed start): an

@@ -48,7 +48,7 @@ INTERFACE_TOPICS: dict[str, str] = {
     "/tip_deflection": "sensor_msgs/msg/JointState",
     "/target_angle": "std_msgs/msg/Float64",
     "/desired_trajectory": "trajectory_msgs/msg/JointTrajectory",
-    "/torque_command": "std_msgs/msg/Float64",
+    "/torque_command": "sensor_msgs/msg/JointState",  # stamped: name [theta], effort [tau]
     "/valve_command": "std_msgs/msg/Float64",
     "/e_stop": "std_msgs/msg/Bool",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",

@@ -452,6 +452,60 @@ def status(t: ToolNode, a) -> int:
     return 3 if ("ERROR" in levels or "STALE" in levels) else 0
 
 
+# --------------------------------------------------------------------------- lifecycle
+
+
+def _lifecycle_nodes(t: ToolNode) -> list[str]:
+    """Nodes that offer the lifecycle services (ros2 lifecycle nodes)."""
+    out = []
+    for name, ns in t.node.get_node_names_and_namespaces():
+        full = ins.node_full_name(name, ns)
+        try:
+            services = t.node.get_service_names_and_types_by_node(name, ns)
+        except Exception:  # the node left the graph meanwhile
+            continue
+        if any(n == f"{full}/change_state" and "lifecycle_msgs/srv/ChangeState" in ty for n, ty in services):
+            out.append(full)
+    return sorted(set(out))
+
+
+def lifecycle_nodes(t: ToolNode, a) -> int:
+    t.spin_for(a.spin_time)
+    for name in _lifecycle_nodes(t):
+        print(name)
+    return 0
+
+
+def _lifecycle_call(t: ToolNode, node_name: str, service: str, request, wait: float):
+    full = t.wait_for_node(node_name, wait)
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    client = t.node.create_client(ChangeState if service == "change_state" else GetState, f"{full}/{service}")
+    if not t.spin_until(client.service_is_ready, wait):
+        raise ToolError(f"node {full} is not a managed (lifecycle) node: no {service} service within {wait:g} s")
+    return full, t.call(client.call_async(request), wait, f"{full}/{service}")
+
+
+def lifecycle_get(t: ToolNode, a) -> int:
+    from lifecycle_msgs.srv import GetState
+
+    _, res = _lifecycle_call(t, a.node_name, "get_state", GetState.Request(), a.wait)
+    print(f"{res.current_state.label} [{res.current_state.id}]")
+    return 0
+
+
+def lifecycle_set(t: ToolNode, a) -> int:
+    from lifecycle_msgs.srv import ChangeState
+
+    req = ChangeState.Request()
+    req.transition.label = a.transition
+    full, res = _lifecycle_call(t, a.node_name, "change_state", req, a.wait)
+    if not res.success:
+        raise ToolError(f"transition '{a.transition}' refused by {full} (see its log)")
+    print("Transitioning successful")
+    return 0
+
+
 # --------------------------------------------------------------------------- parsers
 
 
@@ -550,6 +604,27 @@ def build_param_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def build_lifecycle_parser() -> argparse.ArgumentParser:
+    from flexarm_bringup.lifecycle import TRANSITIONS
+
+    ap = argparse.ArgumentParser(prog="flexarm lifecycle", description="States of managed (lifecycle) nodes "
+                                 "(ros2 lifecycle on the pip install): the drivers and the controller.")
+    sub = ap.add_subparsers(dest="verb", required=True, metavar="{nodes,get,set}")
+    p = sub.add_parser("nodes", help="the graph's managed nodes")
+    _common(p, spin=True)
+    p.set_defaults(fn=lifecycle_nodes)
+    p = sub.add_parser("get", help="a node's current state")
+    p.add_argument("node_name")
+    _common(p)
+    p.set_defaults(fn=lifecycle_get)
+    p = sub.add_parser("set", help="ask a node for a transition")
+    p.add_argument("node_name")
+    p.add_argument("transition", choices=TRANSITIONS)
+    _common(p)
+    p.set_defaults(fn=lifecycle_set)
+    return ap
+
+
 def build_status_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="flexarm status", description="The latest /diagnostics status of "
                                  "every node (by status name), as a diagnostics monitor shows them. "
@@ -593,6 +668,10 @@ def node_main(argv: Sequence[str] | None = None) -> int:
 
 def param_main(argv: Sequence[str] | None = None) -> int:
     return _run(build_param_parser(), argv, "param")
+
+
+def lifecycle_main(argv: Sequence[str] | None = None) -> int:
+    return _run(build_lifecycle_parser(), argv, "lifecycle")
 
 
 def status_main(argv: Sequence[str] | None = None) -> int:

@@ -16,10 +16,11 @@ for another arm), at most ``--derived-rate`` (100) Hz:
 
 - ``/flexarm/dynamic_tip_deflection`` (JSON: ``theta`` [rad], ``tip_deflection``
   ω(L) [m], ``static`` ω_s(θ) [m], ``dynamic`` ω(L) − ω_s(θ) [m]);
-- ``/flexarm/arm`` (foxglove.SceneUpdate in ``base_link``, at most 30 Hz): the link
-  drawn as y(x) = xθ + ω(x) with ω(x) = ω(L)·(3s² − s³)/2, s = x/L (the shape of a
+- ``/flexarm/arm`` (foxglove.SceneUpdate in ``base_link``, at most 30 Hz; REP-103:
+  x forward, y left, z up, the arm moving in the x–z plane): the link drawn as
+  y(x) = xθ + ω(x) with ω(x) = ω(L)·(3s² − s³)/2, s = x/L (the shape of a
   clamped beam under a tip load: a drawing, not the modal state), the undeformed
-  link, and the tracker's tip point from ``/tip_position``.
+  link, and the tracker's tip point from ``/tip_position`` (already in base_link).
 
 The layout ``config/foxglove/flexarm.json`` (θ, θ_d, raw and dynamic tip
 deflection, torque, the tip's path, the arm in 3D, diagnostics) uses them.
@@ -95,7 +96,8 @@ class StaticSag:
 
 
 def arm_points(theta: float, tip_deflection: float, length: float, n: int = 21) -> list[tuple[float, float]]:
-    """(x, y) in base_link of the link drawn with the clamped-beam tip-load shape (see module doc)."""
+    """(along, up) in the plane of motion, i.e. base_link (x, z), of the link drawn with the
+    clamped-beam tip-load shape (see module doc)."""
     import math
 
     c, s_ = math.cos(theta), math.sin(theta)
@@ -108,21 +110,31 @@ def arm_points(theta: float, tip_deflection: float, length: float, n: int = 21) 
     return out
 
 
-def arm_scene(theta: float, tip_deflection: float, length: float, tip_xy=None, stamp_ns: int = 0):
-    """The foxglove SceneUpdate of the arm (see module doc)."""
+def arm_geometry(theta: float, tip_deflection: float, length: float):
+    """(deflected link, undeformed link) as (x, y, z) points in base_link: the plane of
+    motion is its x-z (y = 0, z up; REP-103)."""
+    import math
+
+    link = [(u, 0.0, v) for u, v in arm_points(theta, tip_deflection, length)]
+    rigid = [(0.0, 0.0, 0.0), (length * math.cos(theta), 0.0, length * math.sin(theta))]
+    return link, rigid
+
+
+def arm_scene(theta: float, tip_deflection: float, length: float, tip_xyz=None, stamp_ns: int = 0):
+    """The foxglove SceneUpdate of the arm in base_link (see module doc); ``tip_xyz``: the
+    tracker's tip from /tip_position (x, y, z) in base_link, drawn where it was measured."""
     from foxglove.messages import (Color, LinePrimitive, Point3, Pose, Quaternion, SceneEntity, SceneUpdate,
                                    SpherePrimitive, Timestamp, Vector3)
 
     ts = Timestamp(sec=stamp_ns // 1_000_000_000, nsec=stamp_ns % 1_000_000_000)
-    import math
-
-    rigid = [Point3(x=0.0, y=0.0, z=0.0), Point3(x=length * math.cos(theta), y=length * math.sin(theta), z=0.0)]
-    lines = [LinePrimitive(points=[Point3(x=x, y=y, z=0.0) for x, y in arm_points(theta, tip_deflection, length)],
+    link, rigid = arm_geometry(theta, tip_deflection, length)
+    lines = [LinePrimitive(points=[Point3(x=x, y=y, z=z) for x, y, z in link],
                            thickness=0.04, color=Color(r=0.1, g=0.4, b=0.9, a=1.0)),
-             LinePrimitive(points=rigid, thickness=0.01, color=Color(r=0.5, g=0.5, b=0.5, a=0.6))]
+             LinePrimitive(points=[Point3(x=x, y=y, z=z) for x, y, z in rigid], thickness=0.01,
+                           color=Color(r=0.5, g=0.5, b=0.5, a=0.6))]
     spheres = []
-    if tip_xy is not None:
-        spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=tip_xy[0], y=tip_xy[1], z=0.0),
+    if tip_xyz is not None:
+        spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=tip_xyz[0], y=tip_xyz[1], z=tip_xyz[2]),
                                                  orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
                                        size=Vector3(x=0.08, y=0.08, z=0.08), color=Color(r=0.9, g=0.2, b=0.1, a=1.0)))
     return SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id="base_link", id="arm", lines=lines,
@@ -269,13 +281,13 @@ class FoxgloveBridge:
             self.sent[DERIVED_TOPIC] = self.sent.get(DERIVED_TOPIC, 0) + 1
         if self.arm is not None and self.arm.has_sinks() and now - self._last_arm_ns >= ARM_PERIOD_NS:
             self._last_arm_ns = now
-            tip_xy = None
+            tip_xyz = None
             if self._tip_pos_raw is not None:
                 from geometry_msgs.msg import PointStamped
 
                 p = deserialize_message(self._tip_pos_raw, PointStamped).point
-                tip_xy = (p.x, p.y)
-            self.arm.log(arm_scene(theta, w, self._sag.length, tip_xy, now), log_time=now)
+                tip_xyz = (p.x, p.y, p.z)
+            self.arm.log(arm_scene(theta, w, self._sag.length, tip_xyz, now), log_time=now)
             self.sent[ARM_TOPIC] = self.sent.get(ARM_TOPIC, 0) + 1
 
 
@@ -383,14 +395,14 @@ def build_layout() -> dict:
         ("/tip_deflection.position[0]", "ω(L) (tracker, raw)"),
     ])
     torque = plot("torque [N·m]", [
-        ("/torque_command.data", "τ command"),
+        ("/torque_command.effort[0]", "τ command"),
         ("/joint_states.effort[0]", "r·F measured"),
     ])
     path = fl.PlotPanel(title="tip path in base_link [m] (the arm's reach)", config=fl.PlotConfig(
-        paths=[fl.PlotSeries(value="/tip_position.point.y", x_value_path="/tip_position.point.x",
+        paths=[fl.PlotSeries(value="/tip_position.point.z", x_value_path="/tip_position.point.x",
                              label="tip (tracker)")],
         x_axis_val="custom", show_legend=False))
-    arm = fl.ThreeDeePanel(title="the arm in base_link (x along the link at θ = 0, y up)",
+    arm = fl.ThreeDeePanel(title="the arm in base_link (x along the link at θ = 0, z up)",
                            config=fl.ThreeDeeConfig(follow_tf="base_link",
                                                     topics={ARM_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(
                                                         visible=True)}))

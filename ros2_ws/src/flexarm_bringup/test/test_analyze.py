@@ -15,6 +15,7 @@ from flexarm_bringup import recorder as R
 TS = R.typestore()
 C = 0.117  # m: synthetic static sag ω_s(θ) = −C cos θ
 T_END, RATE = 9.0, 1000
+LEGACY_COMMAND_TYPE = "std_msgs/msg/Float64"  # the unstamped command older bags hold
 TH0, THT = math.radians(30), math.radians(60)
 T_MOVE, DUR = 1.0, 4.0  # move starts at 1 s, θ_d is a cubic over 4 s
 E_AMP = 0.002  # rad, tracking error amplitude: e = E_AMP sin(π(t−1)/4) during the move
@@ -66,7 +67,8 @@ def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=F
     c = {}
     spec = {"js": ("/joint_states", "sensor_msgs/msg/JointState"),
             "td": ("/tip_deflection", "sensor_msgs/msg/JointState"),
-            "tq": ("/torque_command", "std_msgs/msg/Float64"),
+            "tq": ("/torque_command", "sensor_msgs/msg/JointState"),   # stamped (the controller's)
+            "tq64": ("/torque_command", LEGACY_COMMAND_TYPE),          # an older bag's command
             "tgt": ("/target_angle", "std_msgs/msg/Float64"),
             "traj": ("/desired_trajectory", "trajectory_msgs/msg/JointTrajectory"),
             "valve": ("/valve_command", "std_msgs/msg/Float64")}
@@ -105,12 +107,16 @@ def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=F
                               effort=np.array([])))
         if "tp" in c:
             L, th, om = 4.5, S["th"][i], S["w"][i]
-            pt = T["geometry_msgs/msg/Point"](x=L * math.cos(th) - om * math.sin(th),
-                                              y=L * math.sin(th) + om * math.cos(th), z=0.0)
+            # base_link, REP-103: the arm moves in the x-z plane (z up)
+            pt = T["geometry_msgs/msg/Point"](x=L * math.cos(th) - om * math.sin(th), y=0.0,
+                                              z=L * math.sin(th) + om * math.cos(th))
             put("tp", ns, T["geometry_msgs/msg/PointStamped"](
                 header=H(stamp=_stamp(stamp_ns), frame_id="base_link"), point=pt))
         if "tq" in c:
-            put("tq", ns, F64(data=S["tau"][i]))
+            put("tq", ns, JS(header=H(stamp=_stamp(stamp_ns), frame_id=""), name=["theta"],
+                              position=np.array([]), velocity=np.array([]), effort=np.array([S["tau"][i]])))
+        if "tq64" in c:
+            put("tq64", ns, F64(data=S["tau"][i]))
         if "valve" in c:
             put("valve", ns, F64(data=0.1))
     w.close()
@@ -238,6 +244,19 @@ def test_missing_topics_are_named(tmp_path, capsys):
     assert m["tip_rate_rmse_raw"] is None and m["tracking_rmse_deg"] is None
     assert m["peak_torque"] == pytest.approx(0.5 * 1400 * math.cos(TH0), rel=1e-4)  # effort = τ/2
     assert "Missing or substituted" in (tmp_path / "r" / "report.md").read_text()
+
+
+def test_torque_command_is_taken_at_its_stamp_and_older_float64_bags_still_read(tmp_path):
+    """The stamped command (sensor_msgs/JointState) is placed at its header stamp, like the
+    sensors: received in 10 ms bursts it still gives the exact torque. A bag of the older
+    std_msgs/Float64 command is read on its receive time."""
+    for key, burst, rel in (("tq", 10, 1e-9), ("tq64", 1, 1e-9)):
+        bag = tmp_path / key
+        t, S = write_bag(bag, topics=("js", "td", key, "tgt", "traj"), burst=burst)
+        an = A.analyze_bag(bag, static=static, tip_rate="recorded")
+        assert an.data.torque_source == "/torque_command"
+        assert an.data.torque == pytest.approx(S["tau"][-an.data.t.size:], rel=rel, abs=1e-9), key
+        assert an.metrics.peak_torque == pytest.approx(expected(t, S)["peak_torque"], rel=1e-9)
 
 
 def test_tracker_only_bag_gives_deflection(tmp_path):

@@ -66,6 +66,14 @@ def test_shipped_graphs_name_the_contract_nodes(name):
     assert graph.description
 
 
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_drivers_and_controllers_are_managed_nodes_in_every_graph(name):
+    managed = {n.name for n in g.load_graph(name).nodes if n.lifecycle}
+    want = {n for n in ("can_sensors", "tracker_bridge", "valve_output", "pde_controller", "pid_controller")
+            if n in g.load_graph(name).node_names()}
+    assert managed == want
+
+
 def test_every_shipped_graph_is_tested():
     assert set(g.available_graphs()) == set(EXPECTED)
 

@@ -133,8 +133,8 @@ def test_shipped_layout_is_the_generated_one_and_names_graph_topics():
     assert shipped == view.build_layout(), "regenerate: python -m flexarm_bringup.view --write-layout"
     text = json.dumps(shipped)
     for path in ("/joint_states.position[0]", "/control/reference.points[0].positions[0]",
-                 f"{view.DERIVED_TOPIC}.dynamic", "/tip_deflection.position[0]", "/torque_command.data",
-                 "/tip_position.point.x", "/diagnostics"):
+                 f"{view.DERIVED_TOPIC}.dynamic", "/tip_deflection.position[0]",
+                 "/torque_command.effort[0]", "/tip_position.point.x", "/tip_position.point.z", "/diagnostics"):
         assert path in text, path
     # every topic the layout plots is one of the contract's or the view's own
     from flexarm_bringup.recorder import INTERFACE_TOPICS
@@ -166,6 +166,13 @@ def test_arm_drawing_is_the_deflected_link_in_base_link():
     assert abs(pts[1][1]) < 0.117 * 0.02
     up = view.arm_points(math.pi / 2, 0.05, 4.5)[-1]
     assert up == pytest.approx((-0.05, 4.5), abs=1e-9)  # positive ω towards increasing θ
-    scene = view.arm_scene(0.3, -0.1, 4.5, (4.2, 1.2), 1_500_000_000)
+    scene = view.arm_scene(0.3, -0.1, 4.5, (4.2, 0.0, 1.2), 1_500_000_000)
     encoded = scene.encode()  # the SDK's protobuf encoding, what the channel sends
     assert b"base_link" in encoded and len(encoded) > 200
+    # REP-103: the arm is drawn in base_link's x-z plane (z up)
+    link, rigid = view.arm_geometry(0.3, -0.1, 4.5)
+    assert all(p[1] == 0.0 for p in link + rigid) and link[0] == rigid[0] == (0.0, 0.0, 0.0)
+    assert rigid[1] == pytest.approx((4.5 * math.cos(0.3), 0.0, 4.5 * math.sin(0.3)))
+    # the tip deflected by ω = -0.1 m along the normal (-sin θ, 0, cos θ)
+    assert link[-1] == pytest.approx((4.5 * math.cos(0.3) + 0.1 * math.sin(0.3), 0.0,
+                                      4.5 * math.sin(0.3) - 0.1 * math.cos(0.3)))

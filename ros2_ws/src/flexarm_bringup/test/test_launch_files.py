@@ -58,6 +58,9 @@ def test_node_kwargs_match_the_graph_yaml(name):
         assert (kw["package"], kw["executable"], kw["name"]) == (node.package, node.executable, node.name)
         assert kw["parameters"][: len(node.parameters)] == list(node.parameters)
         assert kw["remappings"] == list(node.remaps.items())
+        # No lifecycle manager under ros2 launch: managed nodes configure and activate themselves.
+        autostart = [p for p in kw["parameters"] if isinstance(p, dict) and "autostart" in p]
+        assert (autostart and autostart[0]["autostart"] is True) if node.lifecycle else not autostart
 
 
 def test_overrides_remaps_and_commands_map_to_launch_kwargs(tmp_path, monkeypatch):

@@ -240,7 +240,7 @@ def test_node_records_1khz_every_message_or_counts_it(tmp_path, sig):
     assert len(msgs) == written
     assert {x.topic for x in msgs} == {f"{PREFIX}/joint_states", f"{PREFIX}/torque_command"}
     js = [R.deserialize(x) for x in msgs if x.topic.endswith("/joint_states")]
-    tq = [int(R.deserialize(x).data) for x in msgs if x.topic.endswith("/torque_command")]
+    tq = [int(R.deserialize(x).effort[0]) for x in msgs if x.topic.endswith("/torque_command")]
     seq = [int(x.position[0]) for x in js]
     for s in (seq, tq):  # strictly increasing: in order, no duplicates
         assert s and all(b > a for a, b in zip(s, s[1:])) and s[-1] < n
@@ -307,8 +307,8 @@ time.sleep(1.0)
 
 
 def test_node_follows_the_graphs_type_of_an_interface_topic(tmp_path):
-    """/torque_command in the interface table is Float64; a graph where it is another type (a
-    stamped command) is recorded with the graph's type, not silently missed."""
+    """/torque_command in the interface table is sensor_msgs/JointState; a graph where it is
+    another type (a wrench) is recorded with the graph's type, not silently missed."""
     bag = tmp_path / "bag"
     rec = start(recorder_argv(bag, "topics:=[/torque_command]", "discovery_period:=0.1",
                               remap=("/torque_command",)), tmp_path / "rec.log")

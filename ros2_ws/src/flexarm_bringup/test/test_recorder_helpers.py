@@ -87,18 +87,18 @@ def recorder_argv(bag: Path, *params: str, remap=()) -> list[str]:
 
 
 # A publisher of numbered messages: PREFIX/joint_states (JointState, position = i,
-# header.stamp = i ms) and PREFIX/torque_command (Float64 = i) at RATE Hz, N each;
+# header.stamp = i ms) and PREFIX/torque_command (the controller's JointState command,
+# effort = [i], header.stamp = i ms) at RATE Hz, N each;
 # waits until both have a subscription first.
 PUBLISHER = r"""
 import sys, time, rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
 N, rate, hold, prefix = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
 rclpy.init()
 n = Node('numbered_publisher')
 pj = n.create_publisher(JointState, prefix + '/joint_states', 10000)
-pt = n.create_publisher(Float64, prefix + '/torque_command', 10000)
+pt = n.create_publisher(JointState, prefix + '/torque_command', 10000)
 deadline = time.monotonic() + 15
 while time.monotonic() < deadline and (pj.get_subscription_count() == 0 or pt.get_subscription_count() == 0):
     time.sleep(0.05)
@@ -111,7 +111,9 @@ for i in range(N):
     m = JointState(name=['theta'], position=[float(i)], velocity=[0.0], effort=[0.0])
     m.header.stamp.sec, m.header.stamp.nanosec = i // 1000, (i % 1000) * 1000000
     pj.publish(m)
-    pt.publish(Float64(data=float(i)))
+    c = JointState(name=['theta'], effort=[float(i)])
+    c.header.stamp = m.header.stamp
+    pt.publish(c)
 # reliable QoS: a writer that exits before its reader acknowledged takes the
 # unacknowledged tail with it, so wait for the acks (as a long-lived node would)
 from rclpy.duration import Duration

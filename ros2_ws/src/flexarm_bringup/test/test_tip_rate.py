@@ -292,9 +292,9 @@ def test_gaps_in_tip_deflection_are_filled_from_the_tracker(tmp_path):
             wr.write(ct, ns, TS.serialize_cdr(JS(header=hdr, name=["tip_deflection"],
                                                  position=np.array([w[i]]), velocity=np.array([]),
                                                  effort=np.array([])), "sensor_msgs/msg/JointState"))
-        x = 4.5 * math.cos(th[i]) - w[i] * math.sin(th[i])
-        y = 4.5 * math.sin(th[i]) + w[i] * math.cos(th[i])
-        wr.write(cp, ns, TS.serialize_cdr(PS(header=hdr, point=P(x=x, y=y, z=0.0)),
+        x = 4.5 * math.cos(th[i]) - w[i] * math.sin(th[i])   # base_link (REP-103): the arm in x-z, z up
+        z = 4.5 * math.sin(th[i]) + w[i] * math.cos(th[i])
+        wr.write(cp, ns, TS.serialize_cdr(PS(header=hdr, point=P(x=x, y=0.0, z=z)),
                                           "geometry_msgs/msg/PointStamped"))
     wr.close()
     an = A.analyze_bag(path, static=static)

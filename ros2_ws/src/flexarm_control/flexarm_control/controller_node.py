@@ -2,12 +2,14 @@
 
 Subscribes ``/joint_states`` (theta, theta_dot, effort = load-cell torque),
 ``/tip_deflection`` (w(L)), ``/desired_trajectory``, ``/e_stop``; publishes
-``/torque_command`` (tau [N m], always), ``/valve_command`` (spool [-1, 1],
-hydraulic mode), ``/control/estimate`` (sensor_msgs/JointState, names
-``['theta', 'tip_deflection']``: position [theta_hat, w_hat(L)], velocity
+``/torque_command`` (sensor_msgs/JointState, always: name ``['theta']``, effort
+[tau] [N m], header.stamp the cycle's ROS time, frame_id empty), ``/valve_command``
+(spool [-1, 1], hydraulic mode), ``/control/estimate`` (sensor_msgs/JointState,
+names ``['theta', 'tip_deflection']``: position [theta_hat, w_hat(L)], velocity
 [theta_dot_hat, w_dot_hat(L)], effort [root moment estimate (hub reaction,
-N m), 0]; frame_id ``predicting`` during a tracker beam loss, else
-``tracking``), ``/control/reference`` (trajectory_msgs/JointTrajectory, one
+N m), 0]; frame_id empty (joint space); whether the estimator is predicting
+through a tracker beam loss is the /diagnostics key ``estimator_predicting``),
+``/control/reference`` (trajectory_msgs/JointTrajectory, one
 point: theta_d, theta_d_dot, theta_d_ddot and effort [tau]) and
 ``/diagnostics`` (1 Hz and at once on a state change: armed/safe and why,
 estimator mode, loop timing).
@@ -48,14 +50,15 @@ import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, qos_profile_sensor_data
+from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from flexarm_driver.config_params import declare
+from flexarm_driver.managed import ManagedNode
 from flexarm_driver.node_support import E_STOP_QOS, SourceWatch, changed_foreign_publishers, clean_stop
 from flexarm_driver.plausibility import ContinuityGate, joint_bounds
 from flexarm_driver.realtime import make_current_thread_realtime, parse_cpus
@@ -116,7 +119,10 @@ def build_config(values: dict, law: str = "pde") -> tuple[ControllerConfig, Cont
         raise ConfigError(str(exc)) from None
 
 
-class ControllerNode(Node):
+class ControllerNode(ManagedNode):
+    """Lifecycle (flexarm_driver.managed): the loop runs while active; inactive, no command
+    goes out and the valve driver's watchdog takes the valve to its safe state."""
+
     def __init__(self, law_default: str = "pde", node_name: str = "pde_controller", **kwargs):
         super().__init__(node_name, **kwargs)
         self._law = law_default
@@ -154,7 +160,7 @@ class ControllerNode(Node):
         self._foreign = []
         self._init_sources()
 
-        self.pub_tau = self.create_publisher(Float64, "/torque_command", 10)
+        self.pub_tau = self.create_publisher(JointState, "/torque_command", 10)
         self.pub_valve = (self.create_publisher(Float64, "/valve_command", 10)
                           if self.config.actuation == "hydraulic" else None)
         self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)
@@ -175,14 +181,7 @@ class ControllerNode(Node):
         # A wrong-type publisher on an input never matches in DDS: look for one on the graph.
         self.create_timer(1.0, self._check_foreign_publishers)
         self._thread = None
-        if mode == "thread":
-            self._thread = threading.Thread(target=self._loop_thread, name="control_1khz", daemon=True)
-            self._thread.start()
-        elif mode == "timer":
-            self.create_timer(self.dt, self._cycle)
-        else:  # sensor-clocked, with a watchdog so a dead sensor still ends in the safe state
-            self._thread = threading.Thread(target=self._sensor_thread, name="control_sensor", daemon=True)
-            self._thread.start()
+        self._cycle_timer = None
         g = self.config.gains
         self.get_logger().info(
             f"{node_name}: law={self.config.law} actuation={self.config.actuation} "
@@ -192,6 +191,41 @@ class ControllerNode(Node):
             f"{laws.min_hub_inertia(g.K_p, g.K_d, self.dt, self.config.delay_steps, self.config.max_fast_pole_radius):.1f})"
             + ("" if self.config.law != "pde" or (self.config.cancel_fraction == 1.0 and self.config.pde_K_i == 0.0)
                else f"; damped: cancel_fraction={self.config.cancel_fraction:g} K_i={self.config.pde_K_i:g}"))
+        self.autostart()
+
+    # ---------------------------------------------------------------- lifecycle
+    def on_active_changed(self, active: bool) -> None:
+        if active:
+            self._start_loop()
+        else:
+            self._stop_loop()
+            self.get_logger().warning("inactive: no commands (the valve driver's watchdog takes the valve safe)")
+        self._publish_diagnostics()
+
+    def _start_loop(self) -> None:
+        self._running = True
+        mode = self._values["loop_mode"]
+        if mode == "thread":
+            self._thread = threading.Thread(target=self._loop_thread, name="control_1khz", daemon=True)
+            self._thread.start()
+        elif mode == "timer":
+            self._cycle_timer = self.create_timer(self.dt, self._cycle)
+        else:  # sensor-clocked, with a watchdog so a dead sensor still ends in the safe state
+            self._thread = threading.Thread(target=self._sensor_thread, name="control_sensor", daemon=True)
+            self._thread.start()
+
+    def _stop_loop(self) -> None:
+        self._running = False
+        self._cycle_event.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+        self._thread = None
+        if self._cycle_timer is not None:
+            try:
+                self.destroy_timer(self._cycle_timer)
+            except Exception:  # the context already down at the process's end
+                pass
+            self._cycle_timer = None
 
     # ---------------------------------------------------------------- inputs
     def _on_joint_states(self, msg: JointState) -> None:
@@ -533,7 +567,11 @@ class ControllerNode(Node):
             self.pub_valve.publish(Float64(data=float(valve)))
         if out is not None and not out.armed and self.core._theta_trusted is None:
             return  # never had a good sample: no torque to hold with, say nothing rather than 0
-        self.pub_tau.publish(Float64(data=float(tau)))
+        cmd = JointState()  # stamped with the cycle's ROS time: analysis measures sensor -> command latency
+        cmd.header.stamp = Time(nanoseconds=int(round(ros_now * 1e9))).to_msg()
+        cmd.name = ["theta"]
+        cmd.effort = [float(tau)]
+        self.pub_tau.publish(cmd)
         if out is None or not out.armed:
             return
         self._aux_count += 1
@@ -544,7 +582,7 @@ class ControllerNode(Node):
         if est is not None:
             m = JointState()
             m.header.stamp = stamp
-            m.header.frame_id = "predicting" if est.predicting else "tracking"
+            # frame_id stays empty (joint space); the mode is /diagnostics' estimator_predicting
             m.name = ["theta", "tip_deflection"]
             m.position = [est.theta, est.tip_deflection]
             m.velocity = [est.theta_dot, est.tip_deflection_rate]
@@ -574,7 +612,10 @@ class ControllerNode(Node):
         st.name = f"flexarm_control: {self.get_name()}"
         st.hardware_id = "flexarm"
         kv = []
-        if out is None:
+        if not self.active:
+            st.level = DiagnosticStatus.ERROR
+            st.message = f"{self.lifecycle_state} (lifecycle): no commands"
+        elif out is None:
             st.level = DiagnosticStatus.ERROR
             st.message = "safe state: control cycle failed" if self._last_armed is False else "starting"
         elif out.armed:
@@ -623,10 +664,7 @@ class ControllerNode(Node):
         self.timing.reset_window()
 
     def close(self) -> None:
-        self._running = False
-        self._cycle_event.set()
-        if self._thread is not None:
-            self._thread.join(timeout=1.0)
+        self._stop_loop()
         path = self._values.get("timing_report")
         if path:
             os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)

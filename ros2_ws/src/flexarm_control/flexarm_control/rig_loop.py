@@ -40,9 +40,9 @@ from flexarm_driver.tip_matching import tip_deflection as bridge_tip_deflection
 from .core import ControllerConfig, ControllerCore
 
 
-def tip_deflection(x: float, y: float, theta: float) -> float:
-    """ω(L) of a tip at (x, y) in base_link for hub angle θ (tracker_bridge's formula)."""
-    return bridge_tip_deflection(x, y, theta)[0]
+def tip_deflection(x: float, z: float, theta: float) -> float:
+    """ω(L) of a tip at (x, ·, z) in base_link (REP-103, z up) for hub angle θ (tracker_bridge's formula)."""
+    return bridge_tip_deflection(x, z, theta)[0]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,7 +174,9 @@ class RigLoop:
             try:
                 ts = decode_tracker_line(line)
                 if ts.beam_ok:
-                    tip = tip_deflection(ts.x, ts.y, joint[0])
+                    # the line is in the tracker's frame: to base_link with the plant's tracker pose
+                    x, _, z = self.plant.tracker_pose.to_base((ts.x, ts.y, ts.z))
+                    tip = tip_deflection(x, z, joint[0])
             except WireFormatError:
                 pass
         return joint, tip

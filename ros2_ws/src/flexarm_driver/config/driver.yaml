@@ -20,9 +20,15 @@
     linkage.kind: triangle
     linkage.base_pivot: [0.29, -0.50]
     linkage.link_pivot: [0.24, 0.0]
+    # Where the laser tracker stands in base_link (tracker_bridge converts each line with it;
+    # docs/wire_format.md): keep equal to the plant's (flexarm_sim/config/plant.yaml), the
+    # simulated tracker's true pose. Not identity on purpose: every graph run exercises the
+    # transform. p_base = Rz(yaw) Ry(pitch) Rx(roll) p_tracker + translation. Floats only.
+    tracker_to_base.translation: [6.0, -2.5, 0.8]   # [m]
+    tracker_to_base.rpy: [0.0, 0.0, 2.3]            # [rad] roll, pitch, yaw
     # Names used by one node only live here too, so `-p` / launch dicts override them;
     # the node sections below hold the names two nodes use with different meanings.
-    joint_name: theta                 # can_sensors
+    joint_name: theta                 # can_sensors (/joint_states), valve_output (/torque_command)
     load_cell_stale_timeout: 0.010    # can_sensors
     frozen_frames: 5                  # can_sensors
     mode: torque              # valve_output: torque | hydraulic, must match the plant's actuator

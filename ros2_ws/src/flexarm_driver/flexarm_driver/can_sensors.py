@@ -1,7 +1,8 @@
 """CAN sensors node: encoder + load cell -> /joint_states (theta, theta_dot, r(theta) F).
 
 Run: ``ros2 run flexarm_driver can_sensors`` or ``python -m flexarm_driver.can_sensors``
-(``--ros-args --params-file config/driver.yaml``).
+(``--ros-args --params-file config/driver.yaml``). A managed node (flexarm_driver.managed):
+configure opens the bus, activate starts /joint_states; ``autostart:=true`` does both at start.
 
 One JointState per encoder frame (1 kHz on the rig), stamped with the frame's
 timestamp (SocketCAN receive time on the rig; the plant's sample time in the
@@ -33,7 +34,6 @@ from __future__ import annotations
 import math
 import threading
 
-from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
@@ -55,6 +55,7 @@ from .common import (
     safe_publish,
     wire_config,
 )
+from .managed import ManagedNode
 from .plausibility import ContinuityGate, CounterWindow, joint_bounds
 from .safe_state_log import log_lines
 from .wire import WireFormatError, decode_encoder, decode_load_cell
@@ -109,7 +110,9 @@ class _Track:
         return True, lost
 
 
-class CanSensorsNode(Node):
+class CanSensorsNode(ManagedNode):
+    """Lifecycle (flexarm_driver.managed): configure opens the bus, activate publishes."""
+
     def __init__(self, **kwargs):
         super().__init__("can_sensors", **kwargs)
         self.p = declare_params(self, CAN_PARAMS + WIRE_PARAMS + LINKAGE_PARAMS + NODE_PARAMS)
@@ -137,15 +140,25 @@ class CanSensorsNode(Node):
         self.force = None
         self.enc_stale = True
         self.connected = False
-        self.link = CanLink(self.p, self._on_frame, self._on_link,
-                            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")))
+        self.link: CanLink | None = None
         self.create_timer(self.p["check_period"], self._check)
+        self.diag.set("ERROR", "unconfigured (lifecycle): bus closed")
         self.get_logger().info(
             f"can_sensors on {self.p['can.interface']}:{self.p['can.channel']} "
             f"(encoder 0x{self.wire.encoder_id:x}, load cell 0x{self.wire.load_cell_id:x})")
+        self.autostart()
+
+    def open_hardware(self) -> None:
+        self.link = CanLink(self.p, self._on_frame, self._on_link,
+                            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")))
+
+    def close_hardware(self) -> None:
+        if self.link is not None:
+            self.link.close()
+        self.link, self.connected = None, False
 
     def close(self) -> None:
-        self.link.close()
+        self.close_hardware()
 
     # --- bus thread -----------------------------------------------------------------------
     def _on_link(self, up: bool, reason: str) -> None:
@@ -272,6 +285,8 @@ class CanSensorsNode(Node):
         msg.position = [s.theta]
         msg.velocity = [s.theta_dot]
         msg.effort = [float(moment_arm(s.theta, self.geometry)) * force] if force is not None else []
+        if not self.active:
+            return  # inactive (lifecycle): the stream is followed, nothing published
         safe_publish(self, self.pub, msg)
         self.diag.count("published")
 
@@ -293,8 +308,14 @@ class CanSensorsNode(Node):
         if stale and not self.enc_stale:
             self.diag.count("encoder_stale_events")
         self.enc_stale = stale
+        if self.link is None:
+            self.diag.set("ERROR", "unconfigured (lifecycle): bus closed")
+            return
         if not self.connected:
             return  # the link callback already said why
+        if not self.active:
+            self.diag.set("ERROR", "inactive (lifecycle): /joint_states withheld")
+            return
         if frozen:
             self.diag.set("ERROR", "encoder frozen (rolling counter stuck): /joint_states withheld")
         elif stale:

@@ -20,6 +20,7 @@ from rclpy.node import Node
 from flexarm_model.linkage import LinkageGeometry
 
 from .node_support import clean_stop
+from .extrinsics import TrackerPose, vector3_error
 from .wire import WireConfig
 
 
@@ -142,7 +143,7 @@ _G = LinkageGeometry()
 LINKAGE_PARAMS = [
     Param("linkage.kind", _G.kind, "cylinder linkage: triangle (rig, 0-90 deg) or constant_arm (paper, r = 0.29 m)",
           choices=("triangle", "constant_arm"), read_only=True),
-    Param("linkage.base_pivot", list(_G.base_pivot), "cylinder base pivot (x, y) in base_link [m]",
+    Param("linkage.base_pivot", list(_G.base_pivot), "cylinder base pivot (x, z) in base_link's plane of motion [m]",
           check=_pair, read_only=True),
     Param("linkage.link_pivot", list(_G.link_pivot), "rod-eye pivot (along, normal) in the link frame [m]",
           check=_pair, read_only=True),
@@ -151,6 +152,27 @@ LINKAGE_PARAMS = [
     Param("linkage.stroke_max", _G.stroke_max, "cylinder stroke [m]", lo=1e-3, hi=10.0, read_only=True),
     Param("linkage.piston_diameter", _G.piston_diameter, "piston diameter [m]", lo=1e-3, hi=1.0, read_only=True),
 ]
+
+
+# The tracker's pose in base_link (flexarm_driver.extrinsics): the bridge's calibration and the
+# simulated plant's truth, under the same names (their files say "keep equal").
+TRACKER_POSE_PARAMS = [
+    Param("tracker_to_base.translation", [0.0, 0.0, 0.0], "tracker frame origin in base_link [x, y, z] [m] "
+          "(p_base = R(rpy) p_tracker + t)", read_only=True,
+          check=lambda v: _vec3("tracker_to_base.translation", v, "m")),
+    Param("tracker_to_base.rpy", [0.0, 0.0, 0.0], "tracker frame orientation in base_link [roll, pitch, yaw] [rad] "
+          "(R = Rz(yaw) Ry(pitch) Rx(roll), REP-103 / tf2)", read_only=True,
+          check=lambda v: _vec3("tracker_to_base.rpy", v, "rad")),
+]
+
+
+def _vec3(name: str, value, unit: str) -> str | None:
+    err = vector3_error(value, unit)
+    return f"{name} {err}" if err else None
+
+
+def tracker_pose(values: dict[str, Any]) -> TrackerPose:
+    return TrackerPose.from_params(values)
 
 
 def wire_config(values: dict[str, Any]) -> WireConfig:

@@ -21,10 +21,11 @@ from collections import deque
 STAMP_TOLERANCE = 1e-6
 
 
-def tip_deflection(x: float, y: float, theta: float) -> tuple[float, float]:
-    """(omega(L), along-link distance) of a tip at (x, y) in base_link for hub angle theta."""
+def tip_deflection(x: float, z: float, theta: float) -> tuple[float, float]:
+    """(omega(L), along-link distance) of a tip at (x, ·, z) in base_link (REP-103: x forward,
+    z up; the plane of motion is x-z) for hub angle theta: (-x sin + z cos, x cos + z sin)."""
     c, s = math.cos(theta), math.sin(theta)
-    return -x * s + y * c, x * c + y * s
+    return -x * s + z * c, x * c + z * s
 
 
 class ThetaHistory:

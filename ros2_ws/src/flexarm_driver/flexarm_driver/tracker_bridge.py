@@ -2,19 +2,22 @@
 
 Run: ``ros2 run flexarm_driver tracker_bridge`` or ``python -m flexarm_driver.tracker_bridge``.
 
-Each valid tracker line (wire format in flexarm_driver.wire) gives the tip position
-(X, Y, Z) in base_link; with theta at the line's sample time (from /joint_states,
-interpolated, or extrapolated with theta_dot over at most ``theta_max_age``) the tip
-deflection is the component of the tip position perpendicular to the undeformed
-link:
+Each valid tracker line (wire format in flexarm_driver.wire) gives the tip position in
+the tracker's own frame; it is converted at once to base_link with the tracker's pose
+there (``tracker_to_base.translation`` t, ``tracker_to_base.rpy``: p_base = R p + t,
+flexarm_driver.extrinsics), and /tip_position is that point (X, Y, Z) in base_link
+(REP-103: x forward along the link at theta = 0, y left, z up; the arm moves in x-z).
+With theta at the line's sample time (from /joint_states, interpolated, or
+extrapolated with theta_dot over at most ``theta_max_age``) the tip deflection is the
+component of the tip position perpendicular to the undeformed link:
 
-    omega(L) = -X sin(theta) + Y cos(theta)
+    omega(L) = -X sin(theta) + Z cos(theta)
 
 which is the paper's omega(L, t) = y(L, t) - L theta(t) with y measured across the
 link (exact for the model's kinematics, tip = L e_link + omega e_normal).  The
-along-link component X cos(theta) + Y sin(theta) must be within ``along_tolerance``
-of ``link_length``, else the target is not the tip (reflector moved, wrong frame)
-and nothing is published.
+along-link component X cos(theta) + Z sin(theta) must be within ``along_tolerance``
+of ``link_length``, else the target is not the tip (reflector moved, wrong frame or
+a wrong ``tracker_to_base``): counted as ``implausible_target`` and nothing is published.
 
 A beam interrupt (status BI) or any malformed line is counted on /diagnostics and
 never published.
@@ -57,7 +60,6 @@ import time
 
 from geometry_msgs.msg import PointStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
@@ -66,7 +68,8 @@ from flexarm_model.arm import ArmModel
 
 from .tip_matching import STAMP_TOLERANCE, ThetaHistory, TipMatcher, tip_deflection  # noqa: F401 (re-exported)
 
-from .common import Diagnostics, Param, declare_params, run_node, safe_publish
+from .common import TRACKER_POSE_PARAMS, Diagnostics, Param, declare_params, run_node, safe_publish, tracker_pose
+from .managed import ManagedNode
 from .node_support import SourceWatch
 from .plausibility import RateGate, StreamGate
 from .wire import TrackerLineSplitter, TrackerSample, WireFormatError, decode_tracker_line
@@ -83,6 +86,7 @@ NODE_PARAMS = [
     Param("serial.baud", 921600, "serial baud rate", read_only=True,
           check=lambda v: None if v in _BAUDS else f"serial.baud must be one of {sorted(_BAUDS)}"),
     Param("frame_id", "base_link", "frame of /tip_position", read_only=True),
+    *TRACKER_POSE_PARAMS,  # the tracker's pose in base_link: each line is converted with it
     Param("link_length", 4.5, "link length L [m] (plausibility check of the target)", lo=0.1, hi=100.0),
     Param("along_tolerance", 0.10, "allowed |along-link distance - L| of the target [m]", lo=1e-4, hi=10.0),
     Param("theta_max_age", 0.0015, "max extrapolation of theta to the tracker sample time [s]", lo=0.0, hi=1.0),
@@ -153,10 +157,13 @@ class LinkSilence:
         return r > self.timeout and w > self.timeout
 
 
-class TrackerBridgeNode(Node):
+class TrackerBridgeNode(ManagedNode):
+    """Lifecycle (flexarm_driver.managed): configure opens the stream, activate publishes."""
+
     def __init__(self, **kwargs):
         super().__init__("tracker_bridge", **kwargs)
         self.p = declare_params(self, NODE_PARAMS)
+        self.pose = tracker_pose(self.p)  # tracker frame -> base_link (read-only parameters)
         where = (f"tcp://{self.p['tcp.host']}:{self.p['tcp.port']}" if self.p["transport"] == "tcp"
                  else f"serial:{self.p['serial.device']}")
         self.diag = Diagnostics(self, "flexarm_driver: tracker_bridge", where, self.p["diagnostics_period"])
@@ -181,8 +188,8 @@ class TrackerBridgeNode(Node):
         self._share = (0.0, "")        # dropped share of the last window, main reason
         self._last_drop = (-1e9, "")   # monotonic time and reason of the last dropped line
         self.diag.values["foreign_publishers"] = "none"
-        for key in ("implausible_lines", "replayed_lines", "stale_lines", "future_lines", "silence_reconnects",
-                    "ignored_joint_states"):
+        for key in ("implausible_lines", "implausible_target", "replayed_lines", "stale_lines", "future_lines",
+                    "silence_reconnects", "ignored_joint_states"):
             self.diag.count(key, 0)
         self.theta = ThetaHistory(size=2048)  # 2 s at 1 kHz: beyond any lag a line waits out (theta_wait)
         self.last_ok = None           # node-clock ns of the last valid sample
@@ -197,12 +204,19 @@ class TrackerBridgeNode(Node):
         self._fd_lock = threading.Lock()
         self._sock = None
         self._fd = None
+        self._thread: threading.Thread | None = None
+        self.create_timer(0.01, self._check, clock=self._steady)
+        self.diag.set("ERROR", "unconfigured (lifecycle): tracker stream closed")
+        self.get_logger().info(f"tracker_bridge for {where}")
+        self.autostart()
+
+    def open_hardware(self) -> None:
+        self._running = True
+        self._closing.clear()
         self._thread = threading.Thread(target=self._run, name="tracker-rx", daemon=True)
         self._thread.start()
-        self.create_timer(0.01, self._check, clock=self._steady)
-        self.get_logger().info(f"tracker_bridge reading {where}")
 
-    def close(self) -> None:
+    def close_hardware(self) -> None:
         self._running = False
         self._closing.set()
         with self._fd_lock:
@@ -211,7 +225,12 @@ class TrackerBridgeNode(Node):
                     self._sock.shutdown(socket.SHUT_RDWR)
                 except OSError:
                     pass
-        self._thread.join(timeout=2.0)
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._thread, self.connected = None, False
+
+    def close(self) -> None:
+        self.close_hardware()
 
     # --- inputs ------------------------------------------------------------------------------
     def _refresh_sources(self) -> None:
@@ -408,7 +427,8 @@ class TrackerBridgeNode(Node):
                 self.diag.set("WARN", "beam interrupted: no tip data")
             return
         self.beam_interrupted = False
-        self._publish(s)
+        p = self.pose.to_base((s.x, s.y, s.z))  # the line is in the tracker's frame
+        self._publish(TrackerSample(seq=s.seq, stamp=s.stamp, beam_ok=True, x=p[0], y=p[1], z=p[2]))
 
     def _publish(self, s: TrackerSample) -> None:
         now = self.get_clock().now()
@@ -423,7 +443,8 @@ class TrackerBridgeNode(Node):
         pos.header.stamp = stamp
         pos.header.frame_id = self.p["frame_id"]
         pos.point.x, pos.point.y, pos.point.z = s.x, s.y, s.z
-        safe_publish(self, self.pub_pos, pos)
+        if self.active:  # inactive (lifecycle): followed, not published
+            safe_publish(self, self.pub_pos, pos)
         self.last_ok = now.nanoseconds
         # theta at this instant may still be on its way (CAN -> can_sensors -> DDS): queue
         # the sample and publish it, in order, once theta at its time is known.
@@ -446,11 +467,12 @@ class TrackerBridgeNode(Node):
         if theta is None:
             self.diag.count("no_theta")
             return
-        omega, along = tip_deflection(s.x, s.y, theta)
+        omega, along = tip_deflection(s.x, s.z, theta)
         if abs(along - self.p["link_length"]) > self.p["along_tolerance"]:
-            self.diag.count("implausible_target")
             self.diag.values["last_along"] = f"{along:.4f}"
-            self._tally(1, "implausible_target")
+            self._drop("implausible_target", f"target {along:.3f} m along the link, not L = "
+                       f"{self.p['link_length']:g} +- {self.p['along_tolerance']:g} m: not the tip (reflector "
+                       "moved, or tracker_to_base wrong)")
             return
         dyn = omega - float(self._static(theta))
         if abs(dyn) > self.p["max_dynamic_deflection"]:
@@ -480,8 +502,9 @@ class TrackerBridgeNode(Node):
             self._rate += a * (raw - self._rate)
             msg.velocity = [self._rate]
         self._prev = (t, omega)
-        safe_publish(self, self.pub_def, msg)
-        self.diag.count("published")
+        if self.active:
+            safe_publish(self, self.pub_def, msg)
+            self.diag.count("published")
 
     def _check(self) -> None:
         self._resolve_pending()
@@ -490,7 +513,13 @@ class TrackerBridgeNode(Node):
             self._share = (w["dropped"] / w["lines"] if w["lines"] else 0.0, w["why"])
             self.diag.values["dropped_share"] = f"{self._share[0]:.3f}"
             self._win = {"t0": time.monotonic(), "lines": 0, "dropped": 0, "why": ""}
+        if self._thread is None:
+            self.diag.set("ERROR", "unconfigured (lifecycle): tracker stream closed")
+            return
         if not self.connected:
+            return
+        if not self.active:
+            self.diag.set("ERROR", "inactive (lifecycle): /tip_position and /tip_deflection withheld")
             return
         now = self.get_clock().now().nanoseconds
         share, why = self._share

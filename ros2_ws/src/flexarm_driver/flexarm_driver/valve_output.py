@@ -3,9 +3,14 @@
 Run: ``ros2 run flexarm_driver valve_output`` or ``python -m flexarm_driver.valve_output``.
 
 ``mode`` says which command the actuator takes: ``hydraulic`` forwards /valve_command
-(spool in [-1, 1]) as the valve frame, ``torque`` forwards /torque_command [N m] as the
-torque frame of the simulator's ideal-torque drive (the paper's setting).  Each
-command is sent the moment it arrives.
+(a Float64 spool command in [-1, 1]) as the valve frame;
+``torque`` forwards /torque_command (sensor_msgs/JointState: name ``[joint_name]``,
+effort ``[tau]`` [N m], header.stamp the controller's cycle time) as the torque frame of
+the simulator's ideal-torque drive (the paper's setting).  Each command is sent the moment it arrives.
+A torque command that names another joint or has not exactly one effort value is
+refused (``malformed_commands``, ``last_malformed_command`` on /diagnostics, a throttled
+console ERROR) and counts as no command: the watchdog goes safe on its timeout.
+Freshness stays the arrival time (the stamp is for analysis: sensor -> command latency).
 
 Safe state (spool 0 with enable off: the 4WRPEH's centred, closed spool holds the
 cylinder; torque 0 with the drive disabled) whenever
@@ -37,12 +42,13 @@ import math
 import threading
 import time
 
-from rclpy.node import Node
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
 from .can_io import CanLink
 from .common import CAN_PARAMS, WIRE_PARAMS, Diagnostics, Param, declare_params, run_node, wire_config
+from .managed import ManagedNode
 from .node_support import E_STOP_QOS, SourceWatch
 from .plausibility import StreamGate
 from .safe_state_log import SafeStateLog, log_lines
@@ -55,6 +61,8 @@ NODE_PARAMS = [
     Param("command_timeout", 0.020, "no fresh command for this long [s] -> safe state", lo=1e-3, hi=10.0),
     Param("watchdog_period", 0.002, "watchdog check / safe-frame period [s]", lo=5e-4, hi=1.0, read_only=True),
     Param("max_torque", 5000.0, "|torque command| clip [N m]", lo=1.0, hi=1e5),
+    Param("joint_name", "theta", "joint a /torque_command must name (name == [joint_name], one effort)",
+          read_only=True),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
     # --- single source and e-stop (issue 12) ---
     Param("sources.command", ["pde_controller", "pid_controller"], "node names allowed to publish the command "
@@ -74,7 +82,10 @@ def _names(v) -> str | None:
     return None
 
 
-class ValveOutputNode(Node):
+class ValveOutputNode(ManagedNode):
+    """Lifecycle (flexarm_driver.managed): configure opens the bus (safe frames from then on),
+    activate forwards commands, deactivate is the safe state at once."""
+
     def __init__(self, **kwargs):
         super().__init__("valve_output", **kwargs)
         self.p = declare_params(self, CAN_PARAMS + WIRE_PARAMS + NODE_PARAMS)
@@ -88,23 +99,25 @@ class ValveOutputNode(Node):
         self.last_cmd_ns = None       # node-clock time of the last accepted command
         self.e_stop = False
         self.nonfinite = False
+        self._malformed = ""          # why the last torque command was refused (until a good one)
         self.safe_reason = "no command yet"
         self.connected = False
         self.e_stop_released_by_source = False
         self.cmd_topic = "/valve_command" if self.mode == "hydraulic" else "/torque_command"
         self.watch = SourceWatch(self, {self.cmd_topic: self.p["sources.command"],
                                         "/e_stop": self.p["sources.e_stop"]},
-                                 {self.cmd_topic: "std_msgs/msg/Float64", "/e_stop": "std_msgs/msg/Bool"})
+                                 {self.cmd_topic: ("std_msgs/msg/Float64" if self.mode == "hydraulic"
+                                                   else "sensor_msgs/msg/JointState"),
+                                  "/e_stop": "std_msgs/msg/Bool"})
         self._watch_t = -1.0
         self._ignored_t = None         # node-clock time [s] of the last ignored command
         self.gate = StreamGate(self.p["sources.sequence_window"], relock_after=self.p["command_timeout"])
         self.diag.values["foreign_publishers"] = "none"
-        for key in ("ignored_commands", "ignored_e_stop_releases"):
+        for key in ("ignored_commands", "ignored_e_stop_releases", "malformed_commands"):
             self.diag.count(key, 0)
-        self.link = CanLink(self.p, None, self._on_link,
-                            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")))
+        self.link: CanLink | None = None
         self.create_subscription(Float64, "/valve_command", self._on_valve, 10)
-        self.create_subscription(Float64, "/torque_command", self._on_torque, 10)
+        self.create_subscription(JointState, "/torque_command", self._on_torque, 10)
         self.create_subscription(Bool, "/e_stop", self._on_estop, E_STOP_QOS)
         self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack)
         self.create_timer(self.p["watchdog_period"], self._watchdog)
@@ -117,12 +130,31 @@ class ValveOutputNode(Node):
             transient="valve safe state: {reasons}",
             latched="VALVE SAFE STATE (released only by the e-stop's source and ~/acknowledge_e_stop): {reasons}")
         self.get_logger().info(f"valve_output in {self.mode} mode, timeout {self.p['command_timeout']*1e3:.0f} ms")
+        self.autostart()
 
-    def close(self) -> None:
+    def open_hardware(self) -> None:
+        self.link = CanLink(self.p, None, self._on_link,
+                            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")))
+
+    def close_hardware(self) -> None:
+        if self.link is None:
+            return
         # Leave the actuator safe on the way out.
         for _ in range(3):
             self._send(0.0, enable=False)
         self.link.close()
+        self.link, self.connected = None, False
+
+    def on_active_changed(self, active: bool) -> None:
+        if active:
+            self.last_cmd_ns = None  # forwarding starts with a command that comes after the activation
+            self.safe_reason = "activated, waiting for a command"
+            self.diag.set("ERROR", f"safe state: {self.safe_reason}")
+        else:
+            self._trip("inactive (lifecycle)")
+
+    def close(self) -> None:
+        self.close_hardware()
 
     def _on_link(self, up: bool, reason: str) -> None:
         self.connected = up
@@ -139,7 +171,7 @@ class ValveOutputNode(Node):
             data, cid = encode_valve(value if enable else 0.0, c, enable, self.wire), self.wire.valve_id
         else:
             data, cid = encode_torque(value if enable else 0.0, c, enable, self.wire), self.wire.torque_id
-        ok = self.link.send(cid, data)
+        ok = self.link is not None and self.link.send(cid, data)
         self.diag.count("frames_sent" if ok else "frames_failed")
         return ok
 
@@ -165,6 +197,9 @@ class ValveOutputNode(Node):
             value = math.copysign(limit, value)
         if self.e_stop:
             self._trip(self._e_stop_reason())
+            return
+        if not self.active:
+            self._trip("inactive (lifecycle)")
             return
         self.last_cmd_ns = self.get_clock().now().nanoseconds
         if not self.connected:
@@ -236,11 +271,22 @@ class ValveOutputNode(Node):
         if self._from_controller(info):
             self._command(msg.data, 1.0, "")
 
-    def _on_torque(self, msg: Float64, info) -> None:
+    def _on_torque(self, msg: JointState, info) -> None:
         if self.mode != "torque":
             return  # in hydraulic mode /torque_command is the controller's analysis output
-        if self._from_controller(info):
-            self._command(msg.data, self.p["max_torque"], "N m")
+        if not self._from_controller(info):
+            return
+        why = torque_command_error(msg, self.p["joint_name"])
+        if why:
+            # Not a command: the watchdog sees none and goes safe on its timeout.
+            self.diag.count("malformed_commands")
+            self.diag.values["last_malformed_command"] = why
+            self._malformed = why
+            self.get_logger().error(f"refusing /torque_command: {why}", throttle_duration_sec=1.0)
+            return
+        self._malformed = ""
+        # A non-finite effort goes on as a non-finite command: safe state at once, as ever.
+        self._command(float(msg.effort[0]), self.p["max_torque"], "N m")
 
     # --- e-stop ----------------------------------------------------------------------------------
     def _on_estop(self, msg: Bool, info) -> None:
@@ -293,14 +339,28 @@ class ValveOutputNode(Node):
         if self._safe_log.pending:
             self._say(self.safe_reason is None, self.safe_reason or "")
         now = self.get_clock().now().nanoseconds
+        if self.link is None:
+            return  # unconfigured: no bus to send the safe frames on
         if self.e_stop:
             self._trip(self._e_stop_reason())
+        elif not self.active:
+            self._trip("inactive (lifecycle)")
         elif self.nonfinite:
             self._trip("non-finite command")
         elif self.last_cmd_ns is None:
             self._trip(self.safe_reason or "no fresh command")
         elif now - self.last_cmd_ns > self.p["command_timeout"] * 1e9:
-            self._trip(f"watchdog: no command for {self.p['command_timeout']*1e3:.0f} ms")
+            self._trip(f"watchdog: no command for {self.p['command_timeout']*1e3:.0f} ms"
+                       + (f" (refused: {self._malformed})" if self._malformed else ""))
+
+
+def torque_command_error(msg, joint_name: str) -> str | None:
+    """Why a /torque_command JointState is not a command, or None (a NaN effort is one: it trips)."""
+    if list(msg.name) != [joint_name]:
+        return f"name {list(msg.name)!r}, expected [{joint_name!r}]"
+    if len(msg.effort) != 1:
+        return f"{len(msg.effort)} effort values, expected 1 (tau [N m])"
+    return None
 
 
 def main(args=None):

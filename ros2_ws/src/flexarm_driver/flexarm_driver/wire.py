@@ -24,7 +24,8 @@ Tracker line (the same ASCII line over TCP and over a serial line), NMEA-like:
     $TRK,<seq>,<t>,<x>,<y>,<z>,<status>*<CS>\\r\\n
 
 seq: uint32 decimal; t: sample time [s] (decimal, up to 9 fraction digits);
-x, y, z: tip position in ``base_link`` [m] (decimal, up to 9 fraction digits), empty
+x, y, z: tip position in the tracker's own frame [m] (decimal, up to 9 fraction digits;
+tracker_bridge converts it to ``base_link`` with flexarm_driver.extrinsics), empty
 when status is ``BI``; status: ``OK`` (valid) or ``BI`` (beam interrupted, no data);
 CS: XOR of every byte between ``$`` and ``*``, two upper-case hex digits.  At most
 ``TRACKER_MAX_LINE`` bytes including the terminator.

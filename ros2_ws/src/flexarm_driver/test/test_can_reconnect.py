@@ -6,48 +6,29 @@ The node runs in this process against a loopback socketcand server of the test's
 python-can client's handshake, then encoder frames the test writes).
 """
 
-import os
-import random
 import socket
-import threading
 import time
-from pathlib import Path
 
 import pytest
+from conftest import LoopbackServer, socketcand_handshake
+from conftest import wait_until as _wait
 
 from flexarm_driver.wire import WireConfig, encode_encoder
 
-ROOT = Path(__file__).resolve().parents[4]
 W = WireConfig()
 
 
-class _Socketcand:
+class _Socketcand(LoopbackServer):
     """Minimal socketcand server: the handshake python-can expects, then frames on request."""
 
     def __init__(self):
-        self.srv = socket.socket()
-        self.srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.srv.bind(("127.0.0.1", 0))
-        self.srv.listen(4)
-        self.port = self.srv.getsockname()[1]
         self.ready = []          # connections through the handshake, in rawmode
-        threading.Thread(target=self._accept, daemon=True).start()
+        super().__init__()
 
-    def _accept(self):
-        while True:
-            try:
-                c, _ = self.srv.accept()
-            except OSError:
-                return
-            threading.Thread(target=self._handshake, args=(c,), daemon=True).start()
-
-    def _handshake(self, c):
+    def handle(self, c):
         try:
-            c.sendall(b"< hi >")
-            for _ in range(2):  # < open can0 >, < rawmode >
-                if not c.recv(256):
-                    return      # can_io's connect probe: closed at once
-                c.sendall(b"< ok >")
+            if not socketcand_handshake(c):
+                return
             time.sleep(0.05)    # python-can reads each reply on its own
             self.ready.append(c)
         except OSError:
@@ -85,57 +66,30 @@ class _Socketcand:
             c.close()
 
     def close(self):
-        for s in [self.srv, *self.ready]:
+        super().close()
+        for s in self.ready:
             try:
                 s.close()
             except OSError:
                 pass
 
 
-def _wait(pred, timeout=20.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return False
-
-
 @pytest.fixture
-def sensors():
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(ROOT / "config" / "fastdds_localhost.xml"))
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+def sensors(in_process_graph):
     from rclpy.parameter import Parameter
 
     from flexarm_driver.can_sensors import CanSensorsNode
 
-    domain = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
+    g = in_process_graph()
     server = _Socketcand()
     # stale_timeout 10 s: the frames come when the test writes them, not at 1 kHz.
-    node = CanSensorsNode(context=ctx, parameter_overrides=[
-        Parameter("can.port", value=server.port), Parameter("stale_timeout", value=10.0)])
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set() and ctx.ok():
-            ex.spin_once(timeout_sec=0.02)
-    t = threading.Thread(target=spin, daemon=True)
-    t.start()
+    node = g.add(CanSensorsNode(context=g.ctx, parameter_overrides=[
+        Parameter("can.port", value=server.port), Parameter("stale_timeout", value=10.0),
+        Parameter("autostart", value=True)]))
     try:
         yield node, server
     finally:
-        stop.set()
-        t.join(2.0)
-        node.close()
-        node.destroy_node()
         server.close()
-        ctx.try_shutdown()
 
 
 def _served(node, server) -> bool:

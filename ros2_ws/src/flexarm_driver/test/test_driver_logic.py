@@ -118,3 +118,8 @@ def test_nodes_refuse_invalid_parameters_at_start():
     assert r.returncode == 2 and "mode must be one of" in r.stderr
     r = _run_node("flexarm_driver.can_sensors", "-p", "stale_timeout:=-1.0")
     assert r.returncode == 2 and "stale_timeout" in r.stderr
+    # the tracker's pose: three finite numbers each (a pair, or a NaN, is refused with its name)
+    r = _run_node("flexarm_driver.tracker_bridge", "-p", "tracker_to_base.translation:=[1.0, 2.0]")
+    assert r.returncode == 2 and "tracker_to_base.translation must be three finite numbers" in r.stderr, r.stderr
+    r = _run_node("flexarm_driver.tracker_bridge", "-p", "tracker_to_base.rpy:=[0.0, .nan, 0.0]")
+    assert r.returncode == 2 and "tracker_to_base.rpy must be three finite numbers" in r.stderr, r.stderr

@@ -6,20 +6,14 @@ in this process against a loopback TCP tracker of the test's; no wall-clock spee
 asserted, only what the node judged and did.
 """
 
-import math
-import os
-import random
-import socket
-import threading
 import time
-from pathlib import Path
 
 import pytest
+from conftest import LoopbackServer
+from conftest import wait_until as _wait
 
 from flexarm_driver.tracker_bridge import LinkSilence
 from flexarm_driver.wire import encode_tracker_line
-
-ROOT = Path(__file__).resolve().parents[4]
 
 
 def test_link_silence_needs_both_clocks():
@@ -49,106 +43,46 @@ def test_link_silence_on_the_encoders_timeline():
     assert s.quiet(10.031, 100.04, encoder_s=10.000, line_s=10.000)
 
 
-class _Tracker:
+class _Tracker(LoopbackServer):
     """A loopback tracker that sends lines only when told to (``send(n)``: n lines in one write
     to the newest connection) and otherwise keeps the socket open and silent (half-open). What
     the node judges then does not depend on how this process is scheduled."""
 
     def __init__(self):
-        self.srv = socket.socket()
-        self.srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.srv.bind(("127.0.0.1", 0))
-        self.srv.listen(4)
-        self.port = self.srv.getsockname()[1]
-        self.connections = 0
+        super().__init__()
         self.seq = 0
-        self._socks = []
-        threading.Thread(target=self._accept, daemon=True).start()
-
-    def _accept(self):
-        while True:
-            try:
-                c, _ = self.srv.accept()
-            except OSError:
-                return
-            self._socks.append(c)
-            self.connections += 1
 
     def send(self, n: int) -> None:
         lines = []
         for _ in range(n):
             self.seq += 1
-            lines.append(encode_tracker_line(self.seq, 1.0 + 1e-3 * self.seq, (4.5, -0.1, 0.0)))
-        self._socks[-1].sendall(b"".join(lines))
-
-    def close(self):
-        for s in [self.srv, *self._socks]:
-            try:
-                s.close()
-            except OSError:
-                pass
+            lines.append(encode_tracker_line(self.seq, 1.0 + 1e-3 * self.seq, (4.5, 0.0, -0.1)))
+        self.socks[-1].sendall(b"".join(lines))
 
 
 @pytest.fixture
-def bridge():
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(ROOT / "config" / "fastdds_localhost.xml"))
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+def bridge(in_process_graph):
     from rclpy.parameter import Parameter
 
     from flexarm_driver.tracker_bridge import TrackerBridgeNode
 
-    domain = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    made = []
     tracker = _Tracker()
-    ex = SingleThreadedExecutor(context=ctx)
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set() and ctx.ok():
-            ex.spin_once(timeout_sec=0.02)
-    spinner = threading.Thread(target=spin, daemon=True)
 
     def make(sim_time: bool):
+        g = in_process_graph()
         # reconnect_period 30 s: a new connection's grace for its first byte, so only a link that
         # delivered and went silent is judged here.
-        node = TrackerBridgeNode(context=ctx, parameter_overrides=[
+        node = g.add(TrackerBridgeNode(context=g.ctx, parameter_overrides=[
             Parameter("tcp.port", value=tracker.port), Parameter("use_sim_time", value=sim_time),
-            Parameter("reconnect_period", value=30.0)])
-        made.append(node)
-        ex.add_node(node)
-        helper = rclpy.create_node("silence_test", context=ctx)
-        made.append(helper)
-        ex.add_node(helper)
-        spinner.start()
+            Parameter("reconnect_period", value=30.0), Parameter("autostart", value=True)]))
+        helper = g.helper("silence_test")
         assert _wait(lambda: tracker.connections == 1 and node.connected)
         return node, helper
 
     try:
         yield make, tracker
     finally:
-        stop.set()
-        if spinner.is_alive():
-            spinner.join(2.0)
-        for n in made:
-            if hasattr(n, "close"):
-                n.close()
-            n.destroy_node()
         tracker.close()
-        ctx.try_shutdown()
-
-
-def _wait(pred, timeout=20.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return False
-
 
 def _lines(node) -> int:
     return node.diag.counters.get("lines_received", 0)

@@ -57,8 +57,8 @@ class ArmOutputs(NamedTuple):
     tip_deflection_rate: np.ndarray  # ω̇(L) [m/s]
     root_moment: np.ndarray         # EI ω''(0) [N m], paper sign, force summation
     root_moment_modal: np.ndarray   # EI Σ φ_i''(0) q_i [N m]
-    tip_x: np.ndarray               # tip position in base_link [m]
-    tip_y: np.ndarray
+    tip_x: np.ndarray               # tip position in the plane of motion [m]: along the link at θ = 0
+    tip_y: np.ndarray               # ... and up; in base_link (REP-103, z up) it is (tip_x, 0, tip_y)
 
     @property
     def tip_position(self):

@@ -1,7 +1,8 @@
 """``ros2 run flexarm_planner sac_planner``: the 10 Hz motion planner node.
 
 Subscribes ``/joint_states`` (θ, θ̇), ``/tip_deflection`` (ω(L), ω̇(L)),
-``/torque_command`` (τ) and ``/target_angle`` (θ_T [rad]); publishes
+``/torque_command`` (τ: sensor_msgs/JointState, joint ``theta``, effort[0]) and
+``/target_angle`` (θ_T [rad]); publishes
 ``/desired_trajectory`` (θ_d, θ̇_d, θ̈_d over the next interval plus look-ahead,
 stamped on the plan's own time base; joint ``theta``) at ``rate_hz`` and ``/diagnostics`` at 1 Hz (and at once on a
 refusal or a fault). Parameter ``planner``: ``sac`` (the exported ONNX policy,
@@ -33,7 +34,8 @@ from .policy import PolicyLoadError
 
 NODE_NAME = "sac_planner"
 INPUT_TYPES = {"/joint_states": "sensor_msgs/msg/JointState", "/tip_deflection": "sensor_msgs/msg/JointState",
-               "/torque_command": "std_msgs/msg/Float64", "/target_angle": "std_msgs/msg/Float64"}
+               "/torque_command": "sensor_msgs/msg/JointState",
+               "/target_angle": "std_msgs/msg/Float64"}
 
 
 def _validate(name: str, value) -> str | None:
@@ -76,7 +78,7 @@ class SacPlannerNode(Node):
         # Sensors: best effort accepts both reliable and best-effort publishers.
         self.create_subscription(JointState, "/joint_states", self._on_joint_states, qos_sensor)
         self.create_subscription(JointState, "/tip_deflection", self._on_tip, qos_sensor)
-        self.create_subscription(Float64, "/torque_command", self._on_torque, qos_sensor)
+        self.create_subscription(JointState, "/torque_command", self._on_torque, qos_sensor)
         self.create_subscription(Float64, "/target_angle", self._on_target, qos_cmd)
         self.pub_traj = self.create_publisher(JointTrajectory, "/desired_trajectory", qos_cmd)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -165,8 +167,12 @@ class SacPlannerNode(Node):
         rate = msg.velocity[0] if msg.velocity else None
         self.core.on_tip_deflection(msg.position[0], rate, sample_time(_stamp_s(msg), self._now()))
 
-    def _on_torque(self, msg: Float64) -> None:
-        self.core.on_torque(msg.data, self._now())
+    def _on_torque(self, msg: JointState) -> None:
+        # The controller's command: name ['theta'], effort [tau], stamped with its cycle time.
+        if list(msg.name) != ["theta"] or len(msg.effort) != 1:
+            self.core.dropped["torque_command"] += 1
+            return
+        self.core.on_torque(msg.effort[0], self._now())  # fresh by arrival, as before the stamp
 
     def _on_target(self, msg: Float64) -> None:
         ok, text = self.core.request_target(msg.data, self._now())

@@ -12,6 +12,10 @@
     linkage.kind: triangle
     linkage.base_pivot: [0.29, -0.50]
     linkage.link_pivot: [0.24, 0.0]
+    # The simulated tracker's pose in base_link (the tip goes out in its frame): keep equal to
+    # flexarm_driver/config/driver.yaml (the bridge's calibration). Floats only.
+    tracker_to_base.translation: [6.0, -2.5, 0.8]   # [m]
+    tracker_to_base.rpy: [0.0, 0.0, 2.3]            # [rad] roll, pitch, yaw
     # Plant parameters: under /** too (their names are the plant's own), so that
     # `-p name:=value` and launch-file dicts override them (a node-name section
     # would win over those).

@@ -10,6 +10,12 @@ frames from the bus go to :meth:`on_command_frame` (any thread).
 Time ``t`` is whatever clock the node runs on (wall time in real time, sim time in
 lock-step); frames carry it as their sample time.
 
+The tracker line carries the tip in the tracker's own frame, as a real laser tracker
+does: the model's planar tip (tip_x along the link at theta = 0, tip_y up) is
+(tip_x, 0, tip_y) in base_link (REP-103), and ``tracker_pose`` (where the simulated
+tracker stands in base_link, flexarm_driver.extrinsics) maps it to
+p_tracker = R^T (p_base - t); the tracker's noise is added in its frame.
+
 The ideal-torque drive stands for the rig's valve and cylinder, so when it stops
 applying its command (a disabled frame, its own ``device_timeout`` watchdog, and
 before the first command) it does what the closed 4WRPEH does: the trapped oil holds
@@ -25,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flexarm_driver.extrinsics import TrackerPose, plane_to_base_link
 from flexarm_driver.wire import (
     WireConfig,
     WireFormatError,
@@ -116,8 +123,8 @@ class Truth:
     theta_dot: float
     tip_deflection: float
     tip_deflection_rate: float
-    tip_x: float
-    tip_y: float
+    tip_x: float            # tip in the plane of motion [m]: along the link at theta = 0 (base_link x)
+    tip_y: float            # ... and up (base_link z): base_link (tip_x, 0, tip_y)
     torque: float           # true hub torque acting now (applied over the step that just ended) [N m]
     root_moment: float      # EI w''(0) [N m]
     rod_force: float        # force the rod puts on the link now [N] (what the load cell reads)
@@ -208,7 +215,7 @@ class PlantCore:
                  hydraulics: HydraulicParams = HydraulicParams(), wire: WireConfig = WireConfig(),
                  noise: SensorNoise = SensorNoise(), device_timeout: float = 0.05, seed: int = 0,
                  gravity: str = "physical", hold_until_first_command: bool = True,
-                 wall_watchdog: bool = False):
+                 wall_watchdog: bool = False, tracker_pose: TrackerPose = TrackerPose()):
         if actuator not in ACTUATORS:
             raise ValueError(f"actuator must be one of {ACTUATORS}, got {actuator!r}")
         if not (arm.theta_min <= theta0 <= arm.theta_max):
@@ -220,6 +227,7 @@ class PlantCore:
         self.geometry = geometry
         self.wire = wire
         self.noise = noise
+        self.tracker_pose = tracker_pose
         self.faults = Faults()
         self.disturbances = Disturbances()
         self._tip_force = 0.0  # what acted over the last step
@@ -376,9 +384,10 @@ class PlantCore:
             if self.faults.tracker_beam_interrupt:
                 line = encode_tracker_line(self.tracker_seq, max(t, 0.0), None)
             else:
-                e = n.tracker * z[3:6]
+                e = n.tracker * z[3:6]  # in the tracker's frame
+                p = self.tracker_pose.to_tracker(plane_to_base_link(tr.tip_x, tr.tip_y))
                 line = encode_tracker_line(self.tracker_seq, max(t, 0.0),
-                                           (tr.tip_x + float(e[0]), tr.tip_y + float(e[1]), float(e[2])))
+                                           (p[0] + float(e[0]), p[1] + float(e[1]), p[2] + float(e[2])))
         return frames, line, tr
 
     def advance(self, t: float) -> None:

@@ -7,7 +7,8 @@ Run: ``ros2 run flexarm_sim plant`` or ``python -m flexarm_sim.plant_node``
   ``socketcand`` interface connects to it); sends encoder and load-cell frames every
   tick, reads valve/torque command frames (wire formats: flexarm_driver.wire).
 * Tracker: lines on TCP 127.0.0.1:``tracker.port`` and on a pty whose slave is
-  symlinked at ``tracker.serial_link`` (empty = no pty).
+  symlinked at ``tracker.serial_link`` (empty = no pty); the tip in the tracker's own
+  frame, the tracker standing at ``tracker_to_base.*`` in base_link.
 * ``timing: realtime`` (default): ticks on time.perf_counter deadlines, stamps are
   wall time.  ``timing: lockstep``: tick k is stamped k*dt, /clock is published, and
   the plant steps only after a command frame for the tick arrived (or after
@@ -31,6 +32,7 @@ from sensor_msgs.msg import JointState
 
 from flexarm_driver.common import (
     LINKAGE_PARAMS,
+    TRACKER_POSE_PARAMS,
     WIRE_PARAMS,
     Diagnostics,
     Param,
@@ -38,8 +40,10 @@ from flexarm_driver.common import (
     declare_params,
     linkage_geometry,
     run_node,
+    tracker_pose,
     wire_config,
 )
+from flexarm_driver.extrinsics import plane_to_base_link
 from flexarm_driver.realtime import make_current_thread_realtime
 from flexarm_driver.safe_state_log import log_lines
 from flexarm_model import load_params
@@ -121,13 +125,14 @@ def _stamp(msg, t: float) -> None:
 class PlantNode(Node):
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
-        self.p = declare_params(self, WIRE_PARAMS + LINKAGE_PARAMS + NODE_PARAMS + FAULT_PARAMS + DISTURBANCE_PARAMS,
-                                on_change=self._on_params)
+        self.p = declare_params(self, WIRE_PARAMS + LINKAGE_PARAMS + TRACKER_POSE_PARAMS + NODE_PARAMS + FAULT_PARAMS
+                                + DISTURBANCE_PARAMS, on_change=self._on_params)
         p = self.p
         try:
             arm = load_params(p["arm_params_file"] or None)
             geometry = linkage_geometry(p)
             hyd = HydraulicParams(supply_pressure=p["hydraulics.supply_pressure"])
+            pose = tracker_pose(p)  # where the simulated tracker stands in base_link
         except Exception as exc:
             raise ParamError(str(exc)) from exc
         self.dt = 1.0 / p["rate_hz"]
@@ -137,7 +142,8 @@ class PlantNode(Node):
             noise=SensorNoise(encoder=p["noise.encoder"], encoder_velocity=p["noise.encoder_velocity"],
                               force=p["noise.force"], tracker=p["noise.tracker"]),
             device_timeout=p["device_timeout"], seed=p["seed"],
-            hold_until_first_command=p["hold_until_first_command"], wall_watchdog=p["timing"] == "lockstep")
+            hold_until_first_command=p["hold_until_first_command"], wall_watchdog=p["timing"] == "lockstep",
+            tracker_pose=pose)
         self._apply_faults(p)
         if p["actuator"] == "hydraulic":
             # Refuse a rig that cannot hold itself or reach its range.
@@ -375,7 +381,7 @@ class PlantNode(Node):
         self.pub_gt_act.publish(act)
         pos = PointStamped()
         pos.header = js.header
-        pos.point.x, pos.point.y = tr.tip_x, tr.tip_y
+        pos.point.x, pos.point.y, pos.point.z = plane_to_base_link(tr.tip_x, tr.tip_y)  # REP-103: (x, 0, z)
         self.pub_gt_pos.publish(pos)
 
     def _diag_values(self) -> None:

@@ -49,10 +49,24 @@ def test_sensor_frames_carry_the_truth():
     assert tr.torque == pytest.approx(ArmModel(load_params()).holding_torque(0.4), rel=1e-9)
     s = decode_tracker_line(line)
     assert s.beam_ok and s.stamp == pytest.approx(1.5)
-    assert (s.x, s.y) == pytest.approx((tr.tip_x, tr.tip_y), abs=1e-9)
+    # A tracker at the origin of base_link (the default pose): the model's planar tip (along, up)
+    # is base_link (x, 0, z) (REP-103: z up, the arm moves in x-z).
+    assert (s.x, s.y, s.z) == pytest.approx((tr.tip_x, 0.0, tr.tip_y), abs=1e-9)
     # omega(L) from the tracker's tip by projection is the model's tip deflection
-    w = -s.x * math.sin(enc.theta) + s.y * math.cos(enc.theta)
+    w = -s.x * math.sin(enc.theta) + s.z * math.cos(enc.theta)
     assert w == pytest.approx(tr.tip_deflection, abs=4.5 * W.rad_per_count)
+
+
+def test_tracker_line_is_in_the_tracker_frame():
+    from flexarm_driver.extrinsics import TrackerPose
+
+    # A tracker at (1, 2, 3) m in base_link, turned 90 deg about z: its x axis is base_link's y,
+    # its y axis base_link's -x. So base (X, 0, Z) is, in its frame, (-2, 1 - X, Z - 3).
+    core = PlantCore(load_params(), theta0=0.4, noise=QUIET,
+                     tracker_pose=TrackerPose((1.0, 2.0, 3.0), (0.0, 0.0, math.pi / 2)))
+    _, line, tr = _frames(core, 0.5)
+    s = decode_tracker_line(line)
+    assert (s.x, s.y, s.z) == pytest.approx((-2.0, 1.0 - tr.tip_x, tr.tip_y - 3.0), abs=2e-9)
 
 
 def test_torque_command_and_device_timeout():
@@ -121,13 +135,14 @@ def test_faults_at_the_wire():
 def test_noise_statistics():
     core = PlantCore(load_params(), theta0=0.3, seed=1,
                      noise=SensorNoise(encoder=0.0, encoder_velocity=2e-4, force=5.0, tracker=1.5e-5))
-    f, y = [], []
+    f, e = [], []
     for k in range(2000):
         fr, line, tr = _frames(core, k * 1e-3)
         f.append(decode_load_cell(W.load_cell_id, fr[W.load_cell_id], W).force - tr.rod_force)
-        y.append(decode_tracker_line(line).y - tr.tip_y)
+        s = decode_tracker_line(line)
+        e.append((s.x - tr.tip_x, s.y, s.z - tr.tip_y))  # default pose: base (tip_x, 0, tip_y)
     assert np.std(f) == pytest.approx(5.0, rel=0.1) and abs(np.mean(f)) < 0.5
-    assert np.std(y) == pytest.approx(1.5e-5, rel=0.1)
+    assert np.std(e, axis=0) == pytest.approx([1.5e-5] * 3, rel=0.1)
 
 
 def test_hydraulic_mode_holds_then_raises():

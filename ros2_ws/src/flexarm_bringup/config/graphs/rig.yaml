@@ -6,21 +6,25 @@ nodes:
   - name: can_sensors
     package: flexarm_driver
     executable: can_sensors
+    lifecycle: true
     parameters: [flexarm_driver/config/driver.yaml]
     required: true
   - name: tracker_bridge
     package: flexarm_driver
     executable: tracker_bridge
+    lifecycle: true
     parameters: [flexarm_driver/config/driver.yaml]
     required: true
   - name: valve_output
     package: flexarm_driver
     executable: valve_output
+    lifecycle: true
     parameters: [flexarm_driver/config/driver.yaml]
     required: true
   - name: pde_controller
     package: flexarm_control
     executable: pde_controller
+    lifecycle: true
     parameters: [flexarm_control/config/controller.yaml]
     required: true
   - name: sac_planner

@@ -6,5 +6,6 @@ nodes:
   - name: pde_controller
     package: flexarm_control
     executable: pde_controller
+    lifecycle: true
     parameters: [flexarm_control/config/controller.yaml]
     required: true

@@ -7,5 +7,6 @@ nodes:
   - name: pid_controller
     package: flexarm_control
     executable: pid_controller
+    lifecycle: true
     parameters: [flexarm_control/config/controller.yaml]
     required: true

@@ -8,5 +8,6 @@ nodes:
   - name: pid_controller
     package: flexarm_control
     executable: pid_controller
+    lifecycle: true
     parameters: [flexarm_control/config/controller.yaml, flexarm_control/config/controller_lockstep.yaml]
     required: true

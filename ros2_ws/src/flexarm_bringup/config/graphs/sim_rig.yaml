@@ -12,16 +12,19 @@ nodes:
   - name: can_sensors
     package: flexarm_driver
     executable: can_sensors
+    lifecycle: true
     parameters: [flexarm_driver/config/driver.yaml]
     required: true
     delay_s: 1.0
   - name: tracker_bridge
     package: flexarm_driver
     executable: tracker_bridge
+    lifecycle: true
     parameters: [flexarm_driver/config/driver.yaml]
     required: true
   - name: valve_output
     package: flexarm_driver
     executable: valve_output
+    lifecycle: true
     parameters: [flexarm_driver/config/driver.yaml]
     required: true

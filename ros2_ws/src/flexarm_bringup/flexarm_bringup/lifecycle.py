@@ -1,0 +1,103 @@
+"""Lifecycle transitions of managed nodes over their standard services (as ``launch_ros`` and
+``ros2 lifecycle`` drive them): ``<node>/get_state`` and ``<node>/change_state``
+(lifecycle_msgs). Used by the launcher and by ``flexarm lifecycle``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+#: The transitions a user asks for by name, as ``ros2 lifecycle set`` takes them.
+TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
+
+
+class LifecycleClient:
+    """One rclpy node of its own (its own context, no signal handlers: the caller keeps
+    SIGINT) that calls the lifecycle services of other nodes."""
+
+    def __init__(self, node_name: str = "flexarm_lifecycle", domain_id: int | None = None):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
+
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node(node_name, context=self.context, start_parameter_services=False)
+        self._executor = SingleThreadedExecutor(context=self.context)
+        self._executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name="lifecycle-client", daemon=True)
+        self._thread.start()
+        self._clients: dict[tuple[str, str], object] = {}
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.context.ok():
+            try:
+                self._executor.spin_once(timeout_sec=0.05)
+            except Exception:  # context going down under us at close
+                if self._stop.is_set() or not self.context.ok():
+                    return
+                raise
+
+    def _client(self, node: str, service: str):
+        from lifecycle_msgs.srv import ChangeState, GetState
+
+        key = (node, service)
+        if key not in self._clients:
+            srv_type = ChangeState if service == "change_state" else GetState
+            name = node if node.startswith("/") else "/" + node
+            self._clients[key] = self.node.create_client(srv_type, f"{name}/{service}")
+        return self._clients[key]
+
+    def _call(self, client, request, timeout: float, cancelled: Callable[[], bool]):
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() > deadline or cancelled():
+                return None
+            time.sleep(0.02)
+        future = client.call_async(request)
+        while not future.done():
+            if time.monotonic() > deadline or cancelled():
+                client.remove_pending_request(future)
+                return None
+            time.sleep(0.005)
+        return future.result()
+
+    def get_state(self, node: str, timeout: float = 5.0,
+                  cancelled: Callable[[], bool] = lambda: False) -> str | None:
+        """The node's current state label ('unconfigured', 'inactive', 'active', ...) or None."""
+        from lifecycle_msgs.srv import GetState
+
+        res = self._call(self._client(node, "get_state"), GetState.Request(), timeout, cancelled)
+        return None if res is None else res.current_state.label
+
+    def change_state(self, node: str, transition: str, timeout: float = 10.0,
+                     cancelled: Callable[[], bool] = lambda: False) -> tuple[bool, str]:
+        """Ask for a transition by label; (succeeded, what happened in words)."""
+        from lifecycle_msgs.srv import ChangeState
+
+        if transition not in TRANSITIONS:
+            raise ValueError(f"unknown transition {transition!r} (one of {', '.join(TRANSITIONS)})")
+        req = ChangeState.Request()
+        req.transition.label = transition
+        res = self._call(self._client(node, "change_state"), req, timeout, cancelled)
+        if res is None:
+            return False, (f"no answer from {node}/change_state within {timeout:g} s"
+                           if not cancelled() else "cancelled")
+        if not res.success:
+            state = self.get_state(node, timeout=2.0, cancelled=cancelled)
+            return False, f"'{transition}' refused by {node} (now {state or 'unknown'}; its log says why)"
+        return True, f"{node}: {transition} done"
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        try:
+            self._executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        except Exception:
+            pass
+        self._rclpy.try_shutdown(context=self.context)

@@ -1,0 +1,134 @@
+"""In-process graphs for the driver tests: a node of the package, the test's own helper nodes,
+one executor spun in a thread, a ROS domain of the test's own, DDS on loopback."""
+
+from __future__ import annotations
+
+import os
+import random
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[4]
+
+
+def wait_until(pred, timeout: float = 20.0, poll: float = 0.005) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(poll)
+    return False
+
+
+class InProcessGraph:
+    """rclpy context + executor thread; ``add(node)`` spins a node, ``helper(name)`` makes one.
+
+    Every node added is closed (``close()`` if it has one) and destroyed at the end."""
+
+    def __init__(self, threads: int = 1, spin_period: float = 0.02):
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(ROOT / "config" / "fastdds_localhost.xml"))
+        self._rclpy = rclpy
+        domain = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.executor = (SingleThreadedExecutor(context=self.ctx) if threads == 1
+                         else MultiThreadedExecutor(num_threads=threads, context=self.ctx))
+        self.nodes: list = []
+        self._stop = threading.Event()
+        self._period = spin_period
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.ctx.ok():
+            self.executor.spin_once(timeout_sec=self._period)
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        if not self._thread.is_alive() and not self._stop.is_set():
+            self._thread.start()
+        return node
+
+    def helper(self, name: str, **kwargs):
+        return self.add(self._rclpy.create_node(name, context=self.ctx, **kwargs))
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+        for n in self.nodes:
+            close = getattr(n, "close", None)
+            if close is not None:
+                close()
+            n.destroy_node()
+        self.ctx.try_shutdown()
+
+
+@pytest.fixture
+def in_process_graph():
+    """A factory: ``graph = in_process_graph(threads=1)``; closed at the test's end."""
+    made = []
+
+    def make(**kwargs) -> InProcessGraph:
+        made.append(InProcessGraph(**kwargs))
+        return made[-1]
+    try:
+        yield make
+    finally:
+        for g in made:
+            g.close()
+
+
+class LoopbackServer:
+    """A TCP server on 127.0.0.1 (a free port) standing in for a device: each accepted
+    connection goes to ``handle(conn)`` in a thread of its own (default: kept, silent)."""
+
+    def __init__(self):
+        import socket
+
+        self.srv = socket.socket()
+        self.srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.srv.bind(("127.0.0.1", 0))
+        self.srv.listen(4)
+        self.port = self.srv.getsockname()[1]
+        self.socks: list = []
+        self.connections = 0
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                c, _ = self.srv.accept()
+            except OSError:
+                return
+            self.socks.append(c)
+            self.connections += 1
+            threading.Thread(target=self.handle, args=(c,), daemon=True).start()
+
+    def handle(self, conn) -> None:
+        """What the device does with a connection (override)."""
+
+    def close(self) -> None:
+        for s in [self.srv, *self.socks]:
+            try:
+                s.close()
+            except OSError:
+                pass
+
+
+def socketcand_handshake(conn) -> bool:
+    """The server's side of python-can's socketcand handshake (``< hi >``, open, rawmode);
+    False for can_io's connect probe (closed at once)."""
+    conn.sendall(b"< hi >")
+    for _ in range(2):  # < open can0 >, < rawmode >
+        if not conn.recv(256):
+            return False
+        conn.sendall(b"< ok >")
+    return True
