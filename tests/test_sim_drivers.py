@@ -60,12 +60,45 @@ def _overrides(tmp_path: Path, can_port: int, trk_port: int) -> Path:
     return path
 
 
+class _Commander:
+    """A node in a context of its own, spun by a thread of its own."""
+
+    def __init__(self, domain_id: int, name: str):
+        import threading
+
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain_id)
+        self.node = rclpy.create_node(name, context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.ctx.ok():
+            self.executor.spin_once(timeout_sec=0.005)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(2.0)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
 def _t(msg) -> float:
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
 @pytest.mark.slow
-def test_plant_and_drivers(processes, ros_node, tmp_path):
+def test_plant_and_drivers(processes, ros_node, tmp_path, request):
     from diagnostic_msgs.msg import DiagnosticArray
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
@@ -87,16 +120,21 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
                                                 "-p", "autostart:=true"])  # managed: no launcher here
                for n in ("can_sensors", "tracker_bridge", "valve_output")]
 
-    node = ros_node("sim_drivers_probe")
+    # Two nodes: this one records everything (a deep backlog on a loaded box), the commander
+    # (the allowed command and e-stop source) spins in a thread of its own on the newest
+    # /joint_states only, so its soft PD below acts on fresh samples, not on the backlog.
+    node = ros_node("sim_drivers_rx")
     qos = QoSProfile(depth=2000)
     rx = {k: [] for k in ("js", "tip", "pos", "gt_js", "gt_tip", "gt_pos")}
     diag: dict[str, list] = {}
     state = {"theta": THETA0, "theta_dot": 0.0}
+    commander = _Commander(ros_node.domain_id, "sim_drivers_probe")
+    request.addfinalizer(commander.close)
 
-    def on_js(m):
-        rx["js"].append((time.monotonic(), m))
+    def on_state(m):
         state["theta"], state["theta_dot"] = m.position[0], m.velocity[0]
-    node.create_subscription(JointState, "/joint_states", on_js, qos)
+    commander.node.create_subscription(JointState, "/joint_states", on_state, QoSProfile(depth=1))
+    node.create_subscription(JointState, "/joint_states", lambda m: rx["js"].append((time.monotonic(), m)), qos)
     node.create_subscription(JointState, "/tip_deflection", lambda m: rx["tip"].append((time.monotonic(), m)), qos)
     node.create_subscription(JointState, "/sim/ground_truth/joint_states", lambda m: rx["gt_js"].append(m), qos)
     node.create_subscription(JointState, "/sim/ground_truth/tip_deflection", lambda m: rx["gt_tip"].append(m), qos)
@@ -107,15 +145,15 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
             diag.setdefault(s.name, []).append((time.monotonic(), s.level, s.message,
                                                 {kv.key: kv.value for kv in s.values}))
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
-    pub_tau = node.create_publisher(JointState, "/torque_command", 10)
+    pub_tau = commander.node.create_publisher(JointState, "/torque_command", 10)
 
     def tau_msg(v, name=("theta",), effort=None):
         # The controller's stamped command: name [theta], effort [tau] (docs/CONTRACTS.md).
         m = JointState(name=list(name), effort=[float(v)] if effort is None else effort)
-        m.header.stamp = node.get_clock().now().to_msg()
+        m.header.stamp = commander.node.get_clock().now().to_msg()
         return m
     from flexarm_driver.valve_output import E_STOP_QOS
-    pub_estop = node.create_publisher(Bool, "/e_stop", E_STOP_QOS)
+    pub_estop = commander.node.create_publisher(Bool, "/e_stop", E_STOP_QOS)
     sending = {"on": True, "value": None, "bad": None}
     t_start = time.monotonic()
 
@@ -138,7 +176,8 @@ def test_plant_and_drivers(processes, ros_node, tmp_path):
         ref = THETA0 + 0.01 * math.sin(2 * math.pi * 0.3 * (time.monotonic() - t_start))
         v = model.holding_torque(th) + 1500.0 * (ref - th) - 800.0 * thd
         pub_tau.publish(tau_msg(v))
-    node.create_timer(0.01, command)
+    commander.node.create_timer(0.01, command)
+    commander.start()
     clients = {n: node.create_client(SetParameters, f"/{n}/set_parameters") for n in ("plant", "valve_output")}
 
     def set_params(target, **kw):

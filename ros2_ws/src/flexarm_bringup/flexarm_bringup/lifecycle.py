@@ -9,8 +9,15 @@ import threading
 import time
 from typing import Callable
 
-#: The transitions a user asks for by name, as ``ros2 lifecycle set`` takes them.
-TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
+#: The transitions a user asks for by name, as ``ros2 lifecycle set`` takes them, and the
+#: state each one ends in.
+TARGET_STATE = {"configure": "inactive", "activate": "active", "deactivate": "inactive",
+                "cleanup": "unconfigured", "shutdown": "finalized"}
+TRANSITIONS = tuple(TARGET_STATE)
+#: One request's wait for its answer [s]. A service's response can be lost while the
+#: server has not yet matched the client's response reader (rmw_fastrtps: "failed to send
+#: response (timeout)"): the state is then asked for, and the request sent again if needed.
+ATTEMPT_S = 3.0
 
 
 class LifecycleClient:
@@ -83,14 +90,36 @@ class LifecycleClient:
             raise ValueError(f"unknown transition {transition!r} (one of {', '.join(TRANSITIONS)})")
         req = ChangeState.Request()
         req.transition.label = transition
-        res = self._call(self._client(node, "change_state"), req, timeout, cancelled)
-        if res is None:
-            return False, (f"no answer from {node}/change_state within {timeout:g} s"
-                           if not cancelled() else "cancelled")
-        if not res.success:
-            state = self.get_state(node, timeout=2.0, cancelled=cancelled)
-            return False, f"'{transition}' refused by {node} (now {state or 'unknown'}; its log says why)"
-        return True, f"{node}: {transition} done"
+        client = self._client(node, "change_state")
+        deadline = time.monotonic() + timeout
+        # The server's discovery of us first: a request it can answer (service_is_ready only
+        # says that it can hear us).
+        while not client.service_is_ready():
+            if time.monotonic() > deadline or cancelled():
+                return False, (f"no {node}/change_state service within {timeout:g} s"
+                               if not cancelled() else "cancelled")
+            time.sleep(0.02)
+        attempts = 0
+        while True:
+            attempts += 1
+            left = deadline - time.monotonic()
+            if left <= 0 or cancelled():
+                return False, (f"no answer from {node}/change_state within {timeout:g} s"
+                               if not cancelled() else "cancelled")
+            res = self._call(client, req, min(ATTEMPT_S, left), cancelled)
+            if res is not None:
+                if res.success:
+                    return True, f"{node}: {transition} done"
+                state = self.get_state(node, timeout=ATTEMPT_S, cancelled=cancelled)
+                if attempts > 1 and state == TARGET_STATE[transition]:
+                    # A request sent again after an answer that was late, not lost: done by the first.
+                    return True, f"{node}: {transition} done"
+                return False, f"'{transition}' refused by {node} (now {state or 'unknown'}; its log says why)"
+            # No answer: the transition may have happened with its response lost.
+            state = self.get_state(node, timeout=min(ATTEMPT_S, max(0.1, deadline - time.monotonic())),
+                                   cancelled=cancelled)
+            if state == TARGET_STATE[transition]:
+                return True, f"{node}: {transition} done (its answer was lost; the state says so)"
 
     def close(self) -> None:
         self._stop.set()

@@ -455,6 +455,10 @@ def status(t: ToolNode, a) -> int:
 # --------------------------------------------------------------------------- lifecycle
 
 
+#: lifecycle_msgs/State ids of the primary states, as ros2 lifecycle get prints them.
+STATE_IDS = {"unconfigured": 1, "inactive": 2, "active": 3, "finalized": 4}
+
+
 def _lifecycle_nodes(t: ToolNode) -> list[str]:
     """Nodes that offer the lifecycle services (ros2 lifecycle nodes)."""
     out = []
@@ -476,32 +480,35 @@ def lifecycle_nodes(t: ToolNode, a) -> int:
     return 0
 
 
-def _lifecycle_call(t: ToolNode, node_name: str, service: str, request, wait: float):
-    full = t.wait_for_node(node_name, wait)
-    from lifecycle_msgs.srv import ChangeState, GetState
+def _lifecycle(t: ToolNode, node_name: str, wait: float):
+    """(full name, LifecycleClient): through flexarm_bringup.lifecycle, which asks for the state
+    when a service's answer is lost (a server that has not matched our response reader yet)."""
+    from flexarm_bringup.lifecycle import LifecycleClient
 
-    client = t.node.create_client(ChangeState if service == "change_state" else GetState, f"{full}/{service}")
-    if not t.spin_until(client.service_is_ready, wait):
-        raise ToolError(f"node {full} is not a managed (lifecycle) node: no {service} service within {wait:g} s")
-    return full, t.call(client.call_async(request), wait, f"{full}/{service}")
+    full = t.wait_for_node(node_name, wait)
+    return full, LifecycleClient(f"_flexarm_cli_lifecycle_{os.getpid()}")
 
 
 def lifecycle_get(t: ToolNode, a) -> int:
-    from lifecycle_msgs.srv import GetState
-
-    _, res = _lifecycle_call(t, a.node_name, "get_state", GetState.Request(), a.wait)
-    print(f"{res.current_state.label} [{res.current_state.id}]")
+    full, client = _lifecycle(t, a.node_name, a.wait)
+    try:
+        state = client.get_state(full, timeout=a.wait)
+    finally:
+        client.close()
+    if state is None:
+        raise ToolError(f"node {full} is not a managed (lifecycle) node, or did not answer within {a.wait:g} s")
+    print(f"{state} [{STATE_IDS.get(state, '?')}]")
     return 0
 
 
 def lifecycle_set(t: ToolNode, a) -> int:
-    from lifecycle_msgs.srv import ChangeState
-
-    req = ChangeState.Request()
-    req.transition.label = a.transition
-    full, res = _lifecycle_call(t, a.node_name, "change_state", req, a.wait)
-    if not res.success:
-        raise ToolError(f"transition '{a.transition}' refused by {full} (see its log)")
+    full, client = _lifecycle(t, a.node_name, a.wait)
+    try:
+        ok, what = client.change_state(full, a.transition, timeout=a.wait)
+    finally:
+        client.close()
+    if not ok:
+        raise ToolError(what)
     print("Transitioning successful")
     return 0
 
