@@ -24,10 +24,6 @@ from typing import Any
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
-#: Transitions by label, as ``ros2 lifecycle set`` names them.
-TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
-
-
 class ManagedNode(LifecycleNode):
     """A LifecycleNode whose subclass says what its hardware and its output are.
 
