@@ -252,7 +252,15 @@ class Probe:
             if value:
                 return value
             time.sleep(poll)
-        raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}; sim time "
+                             f"{self.now():.3f} s; last /diagnostics: {self.last_diag_messages()}")
+
+    def last_diag_messages(self) -> str:
+        """Each node's latest /diagnostics message, short: what a failed wait says it saw."""
+        last: dict[str, str] = {}
+        for d in list(self.diags):
+            last[d.name.rsplit(":", 1)[-1].strip()] = d.message[:90]
+        return "; ".join(f"{k}: {v}" for k, v in last.items()) or "none"
 
     def wait_diag(self, since_wall: float, match, timeout: float, what: str) -> Diag:
         def find():

@@ -33,7 +33,8 @@ import pytest
 from conftest import ProcessGroup
 import faultrig as fr
 
-pytestmark = [pytest.mark.slow]
+# The module's graph starts in the first test's setup: its timeout covers that too.
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
 THETA0 = 20.0                 # deg, the pose the holding cases start from
 ENC_ID = 0x181
@@ -75,8 +76,11 @@ def rig(ros_env, ros_domain_id, tmp_path_factory):
                      proxies=True)
     probe = fr.Probe(ros_domain_id, topics=TOPICS)
     try:
-        probe.wait(lambda: any(fr.controller_diag(d) and d.message.startswith("armed") for d in probe.diags), 180,
-                   "the controller to arm on the live sensor stream")
+        try:
+            probe.wait(lambda: any(fr.controller_diag(d) and d.message.startswith("armed") for d in probe.diags),
+                       180, "the controller to arm on the live sensor stream")
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; launcher: {' | '.join(graph.launcher.tail(8).splitlines())}") from None
         probe.wait(lambda: probe.count("/desired_trajectory") > 0 and probe.pub_target.get_subscription_count() > 0,
                    120, "the planner to publish")
         yield {"group": group, "graph": graph, "probe": probe, "domain": ros_domain_id}
@@ -320,15 +324,20 @@ def test_rogue_torque_command_is_ignored(rig):
     r = c.measure()
     vo = [d for d in probe.diags_since(c.t0_wall) if d.name.endswith("valve_output")]
     # A lock-step stall of 0.5 s wall (DDS discovery of the new participant on a loaded machine) can
-    # trip the valve's watchdog for one command: counted, not the rogue's doing. Nothing else.
-    bad = [d.message for d in vo if d.message.startswith("safe state") and "watchdog" not in d.message]
+    # trip the valve's watchdog for one command: counted, not the rogue's doing. A rogue whose
+    # sequence numbers come near the controller's (it publishes faster than the lock-step loop
+    # runs) cannot be told from it: the valve's safe state, named. Nothing else.
+    bad = [d.message for d in vo if d.message.startswith("safe state") and "watchdog" not in d.message
+           and "cannot be told apart" not in d.message]
     assert not bad, bad[:3]
     r["valve_watchdog_trips"] = sum(1 for d in vo if "watchdog" in d.message)
+    r["valve_safe_ambiguous"] = sum(1 for d in vo if "cannot be told apart" in d.message)
     assert int(cnt["ignored_commands"]) > 100 and "rogue" in cnt["foreign_publishers"], cnt
     _assert_targets(r)
     _record("rogue_torque_command", r, how="rogue node: /torque_command 0 N m at 200 Hz for 2 s wall",
             counters=cnt, behaviour="valve_output forwards only the controller's stream (DDS publication "
-            "sequence numbers + graph); WARN names the rogue; the arm holds")
+            "sequence numbers + graph); WARN names the rogue; a rogue within the sequence window of the "
+            "controller's stream: safe state (cannot be told apart); the arm holds")
 
 
 def test_rogue_joint_states_are_ignored(rig):

@@ -19,6 +19,7 @@ import bench_parity as bp  # noqa: E402
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(600)  # the lock-step move runs at a fraction of real time on a loaded machine
 def test_graph_and_in_process_loop_ring_alike(tmp_path):
     from flexarm_model import load_params
     from flexarm_planner import evaluate as ev

@@ -166,3 +166,43 @@ class SourceWatch:
         """True if a publisher from a node not in the allowed list is on ``topic`` (a second
         publisher from an allowed node, configured on purpose, does not count)."""
         return any(line.startswith(topic + ":") and "a second publisher from" not in line for line in self.foreign)
+
+
+class PolledSubscription:
+    """A subscription read on its owner's schedule, as rclcpp's ``Subscription::take``: the
+    executor never wakes for its messages; ``take_all()`` returns those that arrived since
+    the last call (at most ``depth``, oldest first).
+
+    For a slow node on fast topics (the 10 Hz planner on 1 kHz /joint_states): one wake per
+    tick instead of one per message. The subscription lives on a helper node of the same
+    context (``<owner>_inputs``) that is never added to an executor, so it is on the graph
+    as a subscriber like any other.
+    """
+
+    def __init__(self, owner, msg_type, topic: str, qos):
+        import rclpy
+
+        if not hasattr(owner, "_polled_inputs_node"):
+            owner._polled_inputs_node = rclpy.create_node(
+                f"{owner.get_name()}_inputs", namespace=owner.get_namespace(), context=owner.context,
+                start_parameter_services=False, enable_rosout=False)
+        self.node = owner._polled_inputs_node
+        self.topic = topic
+        self._sub = self.node.create_subscription(msg_type, topic, lambda _msg: None, qos)
+
+    def take_all(self) -> list:
+        out = []
+        sub = self._sub
+        with sub.handle:
+            while True:
+                taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                if taken is None:
+                    return out
+                out.append(taken[0])
+
+    @staticmethod
+    def destroy(owner) -> None:
+        node = getattr(owner, "_polled_inputs_node", None)
+        if node is not None:
+            owner._polled_inputs_node = None
+            node.destroy_node()

@@ -177,7 +177,9 @@ class StreamGate:
 
     ``key``: the message's ``publication_sequence_number`` (or a stamp, with
     ``window`` in its units).  A key in (last, last + window] continues the
-    locked stream.  Anything else is another writer (or a replay) and is dropped.
+    locked stream.  Anything else is another writer (or a replay) and is dropped; while the
+    graph shows a second writer (``may_lock`` false), one whose keys come within ``window``
+    of the locked stream's (or repeat its last) is about to cross it: ``ambiguous``.
     A key that skips ahead (a gap: lost messages, or another writer's key that
     happened to land just ahead) followed by keys between the one before the gap
     and the new one means the gate followed the wrong writer: it cannot tell them
@@ -219,6 +221,13 @@ class StreamGate:
             self.accepted += 1
             return True, ""
         self.dropped += 1
+        if not may_lock and self.last_key - self.window <= key <= self.last_key:
+            # A second writer is on the graph and its keys run within the window of the locked
+            # stream: it is about to cross it (or did: a repeated key), after which the two
+            # could no longer be told apart. Said before that happens.
+            self.ambiguous_until = now + self.ambiguous_hold
+            return False, ("another writer's keys run within the window of the locked stream: "
+                           "sources cannot be told apart")
         # Only right after the gap: the wrongly followed writer's successor keys come at once,
         # a slower writer far behind falls into an old gap only by chance.
         if self._jump is not None and self._jump[0] < key < self._jump[1] and now - self._jump[2] < 0.05:

@@ -84,12 +84,36 @@ def test_stream_gate_follows_one_writer_and_flags_interleaving():
         assert g.check(1000 + k, k * 1e-3, may_lock=False)[0]
     ok, why = g.check(3, 0.05, may_lock=False)         # a rogue writer starting at 1
     assert not ok and not g.ambiguous(0.05)
-    ok, why = g.check(1040, 0.051, may_lock=False)     # behind the locked stream: dropped, no confusion
+    ok, why = g.check(500, 0.051, may_lock=False)      # far behind the locked stream: dropped, no confusion
     assert not ok and not g.ambiguous(0.051)
     # A rogue key that lands just ahead is taken (a gap); the true stream then arrives behind it.
     assert g.check(1060, 0.052, may_lock=False)[0]
     ok, why = g.check(1050, 0.053, may_lock=False)
     assert not ok and g.ambiguous(0.053) and "cannot be told apart" in why
+
+
+def test_stream_gate_flags_a_second_writer_before_it_crosses():
+    g = StreamGate(window=200, relock_after=0.5)
+    assert g.check(300, 0.0, may_lock=True)[0]
+    assert g.check(301, 0.001, may_lock=True)[0]
+    # A rogue writer counting up from 1, faster than the locked one: dropped while far behind...
+    for k, key in enumerate(range(1, 100)):
+        ok, _ = g.check(key, 0.002 + k * 1e-4, may_lock=False)
+        assert not ok and not g.ambiguous(0.002 + k * 1e-4)
+    # ...and said before it reaches the locked stream, where its keys would be taken as ours.
+    ok, why = g.check(150, 0.02, may_lock=False)
+    assert not ok and g.ambiguous(0.02) and "cannot be told apart" in why
+    assert not g.ambiguous(0.02 + g.ambiguous_hold + 1e-3)
+    # A repeated key is two writers at once.
+    g2 = StreamGate(window=200, relock_after=0.5)
+    assert g2.check(10, 0.0, may_lock=True)[0]
+    ok, _ = g2.check(10, 0.001, may_lock=False)
+    assert not ok and g2.ambiguous(0.001)
+    # With one allowed publisher on the graph, an old key is a late duplicate: dropped quietly.
+    g3 = StreamGate(window=200, relock_after=0.5)
+    assert g3.check(400, 0.0, may_lock=True)[0]
+    ok, _ = g3.check(350, 0.001, may_lock=True)
+    assert not ok and not g3.ambiguous(0.001)
 
 
 def test_rate_gate_refuses_a_tip_step():

@@ -25,7 +25,7 @@ from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from flexarm_driver.config_params import declare, from_parameters
-from flexarm_driver.node_support import changed_foreign_publishers, clean_stop
+from flexarm_driver.node_support import PolledSubscription, changed_foreign_publishers, clean_stop
 
 from .config import PlannerConfig
 from .planner_core import ERROR, OK, WARN, PlannerCore, sample_time
@@ -76,14 +76,25 @@ class SacPlannerNode(Node):
         qos_cmd = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                              durability=DurabilityPolicy.VOLATILE)
         # Sensors: best effort accepts both reliable and best-effort publishers.
-        self.create_subscription(JointState, "/joint_states", self._on_joint_states, qos_sensor)
-        self.create_subscription(JointState, "/tip_deflection", self._on_tip, qos_sensor)
-        self.create_subscription(JointState, "/torque_command", self._on_torque, qos_sensor)
+        self.tick_source = values["tick_source"]
+        # On the timer the 1 kHz inputs are read at each tick (the newest joint state and
+        # command, every tip sample since the last): the node wakes 10 times a second, not
+        # 3000 (flexarm_driver.node_support.PolledSubscription). Ticking on the sensor, the
+        # joint states come by callback.
+        self._polled: list[tuple[PolledSubscription, object]] = []
+        inputs = (("/joint_states", self._on_joint_states, 1), ("/tip_deflection", self._on_tip, 20),
+                  ("/torque_command", self._on_torque, 1))
+        for topic, handler, depth in inputs:
+            if self.tick_source == "sensor" and topic == "/joint_states":
+                self.create_subscription(JointState, topic, handler, qos_sensor)
+            else:
+                qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
+                                 history=HistoryPolicy.KEEP_LAST)
+                self._polled.append((PolledSubscription(self, JointState, topic, qos), handler))
         self.create_subscription(Float64, "/target_angle", self._on_target, qos_cmd)
         self.pub_traj = self.create_publisher(JointTrajectory, "/desired_trajectory", qos_cmd)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.last = None
-        self.tick_source = values["tick_source"]
         self._tick_index = None  # sensor ticks: index of the last period ticked
         if self.tick_source == "timer":
             self.create_timer(1.0 / self.rate_hz, self._tick)
@@ -93,6 +104,10 @@ class SacPlannerNode(Node):
         self.create_timer(1.0, self._check_foreign_publishers)
         self.get_logger().info(
             f"planner '{self.core.kind}' at {self.rate_hz:g} Hz (policy backend: {self.backend})")
+
+    def destroy_node(self):
+        PolledSubscription.destroy(self)
+        return super().destroy_node()
 
     # -------------------------------------------------------------- set-up
     def _load_policy(self):
@@ -172,7 +187,7 @@ class SacPlannerNode(Node):
         if list(msg.name) != ["theta"] or len(msg.effort) != 1:
             self.core.dropped["torque_command"] += 1
             return
-        self.core.on_torque(msg.effort[0], self._now())  # fresh by arrival, as before the stamp
+        self.core.on_torque(msg.effort[0], sample_time(_stamp_s(msg), self._now()))
 
     def _on_target(self, msg: Float64) -> None:
         ok, text = self.core.request_target(msg.data, self._now())
@@ -184,6 +199,9 @@ class SacPlannerNode(Node):
 
     # ---------------------------------------------------------------- tick
     def _tick(self, now: float | None = None) -> None:
+        for polled, handler in self._polled:
+            for msg in polled.take_all():
+                handler(msg)
         res = self.core.tick(self._now() if now is None else now)
         if res.level == ERROR and (self.last is None or self.last.message != res.message):
             self.get_logger().error(res.message)
