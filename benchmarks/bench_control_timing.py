@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 import yaml
+
 from flexarm_bringup.ports import free_port
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -131,7 +132,8 @@ def main():
             r = run(m, a.duration, tmp, a.rt_priority, a.rt_switch_ms)
             out["runs"][m] = r
             print(f"{m:7s} cycles {r['cycles']} missed {r['missed_cycles']} | period error p50/p99/max "
-                  f"{r['period_error_ms']['p50']:.3f}/{r['period_error_ms']['p99']:.3f}/{r['period_error_ms']['max']:.1f} ms"
+                  f"{r['period_error_ms']['p50']:.3f}/{r['period_error_ms']['p99']:.3f}/"
+                  f"{r['period_error_ms']['max']:.1f} ms"
                   f" | latency p50/p99 {r['latency_ms']['p50']:.3f}/{r['latency_ms']['p99']:.3f} ms"
                   f" | CPU {r['cpu_percent_process']:.1f} % | load {r['loadavg_1min_start_end']}", flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)

@@ -23,7 +23,8 @@ from pathlib import Path
 
 from flexarm_control.config import controller_config
 from flexarm_control.sim_loop import cpt_up_down, run_move
-from flexarm_control.uncertainty import PAPER_RIG_RMSE_DEG as PAPER, PARAMS
+from flexarm_control.uncertainty import PAPER_RIG_RMSE_DEG as PAPER
+from flexarm_control.uncertainty import PARAMS
 from flexarm_model.params import load_params, perturbed
 
 LEVELS = (-40, -20, 0, 20, 40)

@@ -122,7 +122,8 @@ def write_md(path: Path, cases: list[dict], command: str) -> None:
          "Deployed loop in one process (`flexarm_control.rig_loop`, graph sim_full_lockstep's controller "
          "configuration, the simulator's sensor noise); the controller always has the nominal model. "
          f"Tip impulse {IMPULSE[0]:g} N × {IMPULSE[1] * 1e3:g} ms normal to the link, at hold {HOLD_DEG:g}° "
-         f"or mid-move (CPT 10° → 80°); step: {STEP_FORCE:g} N sustained; payload step +{PAYLOAD_STEP_KG:g} kg at hold (ω_dyn against the new static sag). Settling: |ω_dyn| ≤ 1 mm from "
+         f"or mid-move (CPT 10° → 80°); step: {STEP_FORCE:g} N sustained; payload step +{PAYLOAD_STEP_KG:g} kg at hold "
+         "(ω_dyn against the new static sag). Settling: |ω_dyn| ≤ 1 mm from "
          "then on, from the disturbance ('never': not within the window).", "",
          "| disturbance | plant | law | settling [s] | max ω_dyn [mm] | tracking RMSE [deg] | peak τ [N m] |",
          "|---|---|---|---|---|---|---|"]
@@ -148,7 +149,8 @@ def main(argv=None) -> int:
         cases = pool.map(run_case, jobs, chunksize=1)
     for c in cases:
         print(f"{c['disturbance']:19s} {c['plant']:8s} {c['law']:10s} settling {_fmt(c['settling_s'], '6.2f')} s  "
-              f"max {c['max_tip_mm']:6.1f} mm  rmse {c['tracking_rmse_deg']:.3f} deg  peak {c['peak_torque_Nm']:5.0f} N m")
+              f"max {c['max_tip_mm']:6.1f} mm  rmse {c['tracking_rmse_deg']:.3f} deg  "
+              f"peak {c['peak_torque_Nm']:5.0f} N m")
     command = "python benchmarks/bench_disturbance.py" + (" --quick" if args.quick else "")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"command": command, "wall_s": round(time.perf_counter() - t0, 1),

@@ -115,7 +115,7 @@ def _measure(args, procs, tmp: Path) -> int:
 
     rclpy.init()
     node = rclpy.create_node("bench_drivers")
-    # The events executor costs a fraction of the default one per message (DESIGN.md):
+    # The events executor costs a fraction of the default one per message (docs/control.md):
     # the measuring process must not be what limits the figures.
     try:
         from rclpy.experimental import EventsExecutor
@@ -212,7 +212,8 @@ def _measure(args, procs, tmp: Path) -> int:
         # of the plant's truth for that tick = what the wire + driver chain adds on top of
         # one direct DDS hop (plant lateness and this process's own lag cancel out).
         "driver_chain_delay_vs_truth": {
-            "joint_states": _stats_ms([t - arrivals["gt"][k] for k, t in arrivals["js"].items() if k in arrivals["gt"]]),
+            "joint_states": _stats_ms([t - arrivals["gt"][k] for k, t in arrivals["js"].items()
+                                       if k in arrivals["gt"]]),
             "tip_deflection": _stats_ms([t - arrivals["gt_tip"][k] for k, t in arrivals["tip"].items()
                                          if k in arrivals["gt_tip"]]),
         },
@@ -234,7 +235,8 @@ def _measure(args, procs, tmp: Path) -> int:
             print(f"  latency {k:60s} p50 {v['p50_ms']:7.2f} ms  p99 {v['p99_ms']:8.2f} ms  max {v['max_ms']:8.2f} ms")
     for k, v in result["driver_chain_delay_vs_truth"].items():
         if v.get("n"):
-            print(f"  chain delay vs truth {k:47s} p50 {v['p50_ms']:7.2f} ms  p99 {v['p99_ms']:8.2f} ms  max {v['max_ms']:8.2f} ms")
+            print(f"  chain delay vs truth {k:47s} p50 {v['p50_ms']:7.2f} ms  p99 {v['p99_ms']:8.2f} ms  "
+                  f"max {v['max_ms']:8.2f} ms")
     for k, v in result["rate_hz"].items():
         print(f"  rate {k:28s} {v:7.1f} Hz")
     for k, v in cpu.items():

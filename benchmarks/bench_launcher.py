@@ -117,7 +117,8 @@ def main() -> int:
            "machine": {"cpus": __import__("os").cpu_count(), "python": platform.python_version()},
            "runs": runs, "summary": summary}
     print(f"launcher, {args.nodes} dummy nodes, {args.repeats} runs (median / max):")
-    print(f"  start (all nodes printed)  {summary['start_all_up_s']['median']:.3f} / {summary['start_all_up_s']['max']:.3f} s")
+    print(f"  start (all nodes printed)  {summary['start_all_up_s']['median']:.3f} / "
+          f"{summary['start_all_up_s']['max']:.3f} s")
     print(f"  stop (SIGINT, all gone)    {summary['stop_s']['median']:.3f} / {summary['stop_s']['max']:.3f} s")
     print(f"  log relay, one node        {summary['relay_lines_per_s']['median']:.0f} lines/s (median)")
     dest = ROOT / "benchmarks" / "results" / "launcher.json"

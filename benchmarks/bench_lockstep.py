@@ -73,7 +73,7 @@ def run(graph: str, duration: float, sets: list[str], domain: int) -> dict:
             m = re.search(r"started '(\w+)' pid (\d+)", line)
             if m:
                 pids[m.group(1)] = int(m.group(2))
-            if "node 'pde_controller' configured and active" in line or "node 'pid_controller' configured and active" in line:
+            if re.search(r"node '(pde|pid)_controller' configured and active", line):
                 t_active = time.time()
                 break
         if t_active is None:

@@ -86,7 +86,8 @@ def main(argv=None) -> int:
                 f"{k}: {dep[k]:.3g} / {bat[k]:.3g} / {pap[k]:.3g}" for k in KEYS), flush=True)
     res = {"command": "python benchmarks/bench_loop_simplifications.py", "settle_s": SETTLE_S,
            "columns": "deployed = flexarm_control.rig_loop (sim_full_lockstep configuration), "
-                      "batched = flexarm_planner.closed_loop.BatchClosedLoop as flexarm train uses it (lockstep gains), "
+                      "batched = flexarm_planner.closed_loop.BatchClosedLoop as flexarm train uses it "
+                      "(lockstep gains), "
                       "batched_paper_gains = the same with the paper's printed gains (training config sac_paper.yaml)",
            "rows": rows, "wall_s": round(time.monotonic() - t0, 1)}
     args.out.parent.mkdir(parents=True, exist_ok=True)

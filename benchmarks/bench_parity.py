@@ -170,7 +170,8 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
                    math.radians(theta_T[-1] if False else float(np.nanmax(theta_T))), False, P, {})
     return {"controller": controller, "planner": planner, "case": case,
             "static_gain": ev.static_tip_gain(P, 4), "t": t[sel] - t[sel][0], "theta": js[sel, 1],
-            "theta_dot": js[sel, 2], "theta_d": plan_reference(plans, t[sel]), "theta_T": theta_T[sel], "tip_deflection": w[sel],
+            "theta_dot": js[sel, 2], "theta_d": plan_reference(plans, t[sel]), "theta_T": theta_T[sel],
+            "tip_deflection": w[sel],
             "tip_deflection_rate": wd[sel], "torque": js[sel, 3], "armed_all": True}
 
 

@@ -84,8 +84,14 @@ def bench_inference(calls: int) -> dict:
     import torch
 
     from flexarm_planner import observation as obsmod
-    from flexarm_planner.policy import (OnnxPolicy, TorchPolicy, build_deployed_actor, default_policy_stem,
-                                        load_metadata, save_policy)
+    from flexarm_planner.policy import (
+        OnnxPolicy,
+        TorchPolicy,
+        build_deployed_actor,
+        default_policy_stem,
+        load_metadata,
+        save_policy,
+    )
     torch.set_num_threads(1)
     stem = default_policy_stem()
     source = str(stem)

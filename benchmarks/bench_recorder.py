@@ -88,7 +88,7 @@ def run(executor, seconds, rate, tmp):
                else v.effort[0] if m.topic == "/torque_command" else v.data)
         seq = counts.setdefault(m.topic, [])
         seq.append(int(val))
-    for t, seq in counts.items():
+    for _topic, seq in counts.items():
         ok &= seq == list(range(n))
     size = sum(f.stat().st_size for f in bag.iterdir())
     return {"executor": executor, "messages_sent": 4 * n, "rate_hz_per_topic": rate,

@@ -54,6 +54,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
+
 from flexarm_bringup.ports import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -168,13 +169,13 @@ class SoakNode:
 
     def __init__(self, domain: int, lockstep: bool, args):
         import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PointStamped
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message
         from rclpy.signals import SignalHandlerOptions
-        from diagnostic_msgs.msg import DiagnosticArray
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
-        from geometry_msgs.msg import PointStamped
         from std_msgs.msg import Bool, Float64
         from trajectory_msgs.msg import JointTrajectory
 
@@ -187,7 +188,7 @@ class SoakNode:
         # Our own SIGINT handling (main): end the soak early but still write results.
         rclpy.init(context=self.context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node("bench_soak", context=self.context)
-        # The events executor costs a fraction of the default one per message (DESIGN.md):
+        # The events executor costs a fraction of the default one per message (docs/control.md):
         # this process must not be what limits the figures.
         try:
             from rclpy.experimental import EventsExecutor
@@ -543,7 +544,8 @@ def check_bag(bag: Path, node: SoakNode, margin_ns: int) -> dict:
         for c in reader.connections:
             per.setdefault(c.topic, {"msgtype": c.msgtype, "n": 0, "log": array("q"), "stamp": array("q"),
                                      "nan": 0, "decode_errors": 0})
-        fast = {"sensor_msgs/msg/JointState": _parse_joint_state, "geometry_msgs/msg/PointStamped": _parse_point_stamped}
+        fast = {"sensor_msgs/msg/JointState": _parse_joint_state,
+                "geometry_msgs/msg/PointStamped": _parse_point_stamped}
         checked = mismatched = 0
         for conn, log_ns, raw in reader.messages():
             p = per[conn.topic]
@@ -626,7 +628,8 @@ def _recorder_exit_line(log: Path) -> dict:
     except OSError:
         return {}
     m = None
-    for m in re.finditer(r"recorder: closed .*?: (\d+) written, (\d+) dropped, (\d+) lost \((\d+) published", text):
+    for m in re.finditer(  # noqa: B007 - the last match is read after the loop
+            r"recorder: closed .*?: (\d+) written, (\d+) dropped, (\d+) lost \((\d+) published", text):
         pass
     if m is None:
         return {}
@@ -716,12 +719,14 @@ def main() -> int:
     machine = {"cpu_count": os.cpu_count(), "python": platform.python_version(), "host": platform.node(),
                "loadavg_before_1_5_15": [round(x, 2) for x in os.getloadavg()],
                "training_running_at_start": _training_running(),
-               "git_commit": _git("rev-parse", "HEAD"), "git_dirty_files": len(_git("status", "--porcelain").splitlines())}
+               "git_commit": _git("rev-parse", "HEAD"),
+               "git_dirty_files": len(_git("status", "--porcelain").splitlines())}
     result: dict = {"benchmark": "soak", "complete": False, "graph": args.graph, "planner": args.planner,
                     "seed": args.seed, "duration_requested_s": args.duration, "ros_domain_id": domain,
                     "run_dir": str(run_dir), "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                    "settings": {k: getattr(args, k) for k in ("warmup", "move_timeout", "settle_tol_deg", "settle_hold",
-                                                               "min_step_deg", "sample_period", "mem_warmup")}}
+                    "settings": {k: getattr(args, k) for k in ("warmup", "move_timeout", "settle_tol_deg",
+                                                               "settle_hold", "min_step_deg", "sample_period",
+                                                               "mem_warmup")}}
     print(f"soak: graph {args.graph}, planner {args.planner}, seed {args.seed}, {args.duration:g} s, "
           f"domain {domain}, load {machine['loadavg_before_1_5_15']}, run dir {run_dir}", flush=True)
 
@@ -886,9 +891,11 @@ def main() -> int:
     plant_d = _counter_deltas(pl0, pl1)
     result["plant"] = {
         "ticks": plant_d.get("ticks"),
-        "tick_rate_hz": round(plant_d["ticks"] / window_s, 1) if plant_d.get("ticks") is not None and window_s else None,
+        "tick_rate_hz": (round(plant_d["ticks"] / window_s, 1)
+                         if plant_d.get("ticks") is not None and window_s else None),
         # Simulated seconds per wall second (1 kHz ticks): < 1 = the plant fell behind / lock-step pacing.
-        "real_time_factor": round(plant_d["ticks"] / 1000.0 / window_s, 3) if plant_d.get("ticks") and window_s else None,
+        "real_time_factor": (round(plant_d["ticks"] / 1000.0 / window_s, 3)
+                             if plant_d.get("ticks") and window_s else None),
         "overruns (tick > 1 ms late)": plant_d.get("overruns"),
         "resyncs (> 100 ms behind, world paused)": plant_d.get("resyncs", 0 if pl1 else None),
         "lockstep_timeouts": plant_d.get("lockstep_timeouts"),
@@ -900,7 +907,8 @@ def main() -> int:
     ctrl_d = _counter_deltas(c0, c1)
     result["controller"] = {
         "cycles": ctrl_d.get("cycles"),
-        "cycle_rate_hz": round(ctrl_d["cycles"] / window_s, 1) if ctrl_d.get("cycles") is not None and window_s else None,
+        "cycle_rate_hz": (round(ctrl_d["cycles"] / window_s, 1)
+                          if ctrl_d.get("cycles") is not None and window_s else None),
         "missed_cycles": ctrl_d.get("missed_cycles"),
         "late_cycles (> 0.5 ms late)": ctrl_d.get("late_cycles"),
         "samples_skipped": ctrl_d.get("samples_skipped"),
@@ -912,7 +920,8 @@ def main() -> int:
     }
     result["diagnostics"] = {
         name: {"reports": dict(node.diag_levels[name]), "error_entries": node.diag_error_entries[name],
-               "warn_error_messages": {node.diag_examples[name][k]: c for k, c in node.diag_messages[name].most_common(6)},
+               "warn_error_messages": {node.diag_examples[name][k]: c
+                                       for k, c in node.diag_messages[name].most_common(6)},
                "counters_delta": _counter_deltas(diag_start.get(name, {}), diag_end.get(name, {}))}
         for name in sorted(set(node.diag_levels) | set(diag_end))}
     valve = next((v for k, v in result["diagnostics"].items() if "valve_output" in k), {})

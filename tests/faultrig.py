@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 
 import yaml
+
 from flexarm_bringup.ports import free_port
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -102,12 +103,12 @@ class Probe:
         """topics: subscribe only these (None: all below). A Python probe on every 1 kHz topic of a
         lock-step graph falls behind on a loaded machine: take only what a test judges."""
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.parameter import Parameter
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PointStamped
         from rcl_interfaces.srv import SetParameters
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Float64
         from trajectory_msgs.msg import JointTrajectory

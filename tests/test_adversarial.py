@@ -30,8 +30,8 @@ from datetime import datetime, timezone
 import numpy as np
 import pytest
 
-from conftest import ProcessGroup
 import faultrig as fr
+from conftest import ProcessGroup
 
 # The module's graph starts in the first test's setup: its timeout covers that too.
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
@@ -688,6 +688,7 @@ def test_e_stop_sequence(rig):
     release plus the acknowledgement release the valve; the controller re-arms only at rest in range."""
     from std_msgs.msg import Bool
     from std_srvs.srv import Trigger
+
     from flexarm_driver.node_support import E_STOP_QOS
     probe = rig["probe"]
     c = Case(probe, "e_stop_sequence")
@@ -732,7 +733,8 @@ def test_e_stop_sequence(rig):
     steps["valve_ack_after_rogue_release"] = res.message
     assert not res.success
     vo = [d for d in probe.diags_since(t) if d.name.endswith("valve_output")]
-    assert vo and all("e-stop" in d.message for d in vo), [(d.message, d.values) for d in vo if "e-stop" not in d.message]
+    assert vo and all("e-stop" in d.message for d in vo), \
+        [(d.message, d.values) for d in vo if "e-stop" not in d.message]
     cnt = c.counters("valve_output", ("ignored_e_stop_releases",))
     cnt.update(c.counters("pde_controller", ("e_stop_releases_ignored",)))
     assert int(cnt["ignored_e_stop_releases"]) >= 1 and int(cnt["e_stop_releases_ignored"]) >= 1, cnt

@@ -16,8 +16,8 @@ from datetime import datetime, timezone
 
 import pytest
 
-from conftest import ProcessGroup
 import faultrig as fr
+from conftest import ProcessGroup
 
 pytestmark = [pytest.mark.slow]
 
@@ -177,8 +177,8 @@ def test_bad_desired_trajectories_refused_and_held(rig):
     for name, reason in seen:
         print(f"{name}: {reason}")
         _refusals.append({"input": f"/desired_trajectory: {name}", "refused_by": "pde_controller", "said": reason})
-    rig["graph"].launcher.wait_for_line(r"\[pde_controller\s*\].*desired trajectory refused \(previous reference kept\)",
-                                        timeout=10)
+    rig["graph"].launcher.wait_for_line(
+        r"\[pde_controller\s*\].*desired trajectory refused \(previous reference kept\)", timeout=10)
     probe.node.destroy_publisher(pub)
     _assert_still(rig, n_truth)
 

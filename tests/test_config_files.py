@@ -14,15 +14,21 @@ import json
 import math
 
 import pytest
+from graph_params import GRAPH_NODES, GRAPH_PROFILE
 
 from conftest import REPO_ROOT
-from graph_params import GRAPH_NODES, GRAPH_PROFILE
 from flexarm_bringup.effective import effective_config
 from flexarm_bringup.graph import available_graphs, load_graph, node_parameters
 from flexarm_control import config as CC
 from flexarm_control.core import ControllerConfig
-from flexarm_driver.config_params import (ConfigError, from_parameters, param_specs, read_params_files,
-                                          repeated_defaults, to_parameters)
+from flexarm_driver.config_params import (
+    ConfigError,
+    from_parameters,
+    param_specs,
+    read_params_files,
+    repeated_defaults,
+    to_parameters,
+)
 from flexarm_planner.config import PlannerConfig, planner_config, planner_profile_files
 from flexarm_planner.planners import planner_kinds
 

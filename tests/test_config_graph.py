@@ -6,9 +6,9 @@ from __future__ import annotations
 import json
 
 import pytest
+from graph_params import GRAPH_NODES, GRAPH_PROFILE, read_parameters, start_graph_node
 
 from conftest import REPO_ROOT
-from graph_params import GRAPH_NODES, GRAPH_PROFILE, read_parameters, start_graph_node
 
 GOLDEN = json.loads((REPO_ROOT / "tests" / "data" / "graph_parameters.json").read_text())
 

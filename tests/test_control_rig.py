@@ -18,7 +18,6 @@ message is real, only wall-clock speed is taken out of the test.
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 
 import numpy as np
@@ -78,8 +77,8 @@ def _stamp(msg) -> float:
 @pytest.mark.timeout(600)
 def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
     from builtin_interfaces.msg import Duration
-    from rclpy.parameter import Parameter
     from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import Parameter
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint

@@ -62,7 +62,7 @@ def _in_process(t_dist: float):
 def test_tip_impulse_over_ros_rings_down_as_in_process(ros_env, ros_domain_id, tmp_path):
     group = ProcessGroup(ros_env)
     sets = tuple(f"pde_controller.{k}={v}" for k, v in DAMPED.items())
-    graph = fr.Graph(group, tmp_path, ros_domain_id, theta0_deg=HOLD_DEG, extra_sets=sets)
+    fr.Graph(group, tmp_path, ros_domain_id, theta0_deg=HOLD_DEG, extra_sets=sets)
     probe = fr.Probe(ros_domain_id, topics=("/diagnostics", "/sim/ground_truth/joint_states",
                                             "/sim/ground_truth/tip_deflection", "/sim/ground_truth/actuator"))
     try:

@@ -13,9 +13,9 @@ import subprocess
 import sys
 
 import pytest
+from test_static_checks import DOCKERFILE, _instructions
 
 from conftest import REPO_ROOT
-from test_static_checks import DOCKERFILE, _instructions
 
 sys.path.insert(0, str(REPO_ROOT / "scripts"))
 import check_image_requirements as cir  # noqa: E402
@@ -44,7 +44,8 @@ def test_numpy_stays_apts_and_the_grep_is_the_checked_one():
     pip_run = next(r for r in _runs() if "requirements-docker.txt" in r and "pip install -r" in r)
     assert f"grep -v -E '{cir.DOCKER_EXCLUDE}' requirements.txt" in pip_run
     assert "numpy==" in cir.DOCKER_EXCLUDE
-    assert "import numpy; print(f\"numpy=={numpy.__version__}\")" in pip_run and "-c /tmp/constraints-apt.txt" in pip_run
+    assert ("import numpy; print(f\"numpy=={numpy.__version__}\")" in pip_run
+            and "-c /tmp/constraints-apt.txt" in pip_run)
     reqs = cir.docker_requirements()
     assert not any(re.match(r"^(numpy|torch|ros-jazzy-)", r) for r in reqs)
     assert "foxglove-sdk==0.30.3" in reqs and "rosbags==0.11.9" in reqs

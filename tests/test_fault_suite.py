@@ -35,8 +35,8 @@ from datetime import datetime, timezone
 import numpy as np
 import pytest
 
-from conftest import ProcessGroup
 import faultrig as fr
+from conftest import ProcessGroup
 from flexarm_planner.config import PlannerConfig
 
 pytestmark = [pytest.mark.slow]
@@ -96,8 +96,9 @@ def _write_results():
 
 
 # What the suite judges (a Python probe on every 1 kHz topic falls behind on a loaded machine).
-PROBE_TOPICS = ("/joint_states", "/tip_deflection", "/tip_position", "/desired_trajectory", "/diagnostics", "/torque_command",
-                "/target_angle", "/control/estimate", "/control/reference", "/sim/ground_truth/joint_states")
+PROBE_TOPICS = ("/joint_states", "/tip_deflection", "/tip_position", "/desired_trajectory", "/diagnostics",
+                "/torque_command", "/target_angle", "/control/estimate", "/control/reference",
+                "/sim/ground_truth/joint_states")
 
 
 def _start_graph(ros_env, ros_domain_id, tmp, **kw):
@@ -375,8 +376,8 @@ def test_encoder_dropout_closes_the_loop_safely_and_rearms(rig):
     drv = probe.wait_diag(r.t_inject_wall, lambda d: d.name.endswith("can_sensors") and "encoder stale" in d.message,
                           60, "can_sensors ERROR encoder stale")
     assert drv.level == 2
-    d = _first_diag(probe, r, lambda d: fr.controller_diag(d) and d.message.startswith("safe state")
-                    and "/joint_states stale" in d.message, 60, "controller safe state: /joint_states stale")
+    _first_diag(probe, r, lambda d: fr.controller_diag(d) and d.message.startswith("safe state")
+                and "/joint_states stale" in d.message, 60, "controller safe state: /joint_states stale")
     time.sleep(2.0)  # the dropout lasts 2 s wall (sim time barely moves: no samples, no commands)
     vo = [x for x in probe.diags_since(r.t_inject_wall) if x.name.endswith("valve_output")]
     assert not any("watchdog" in x.message for x in vo), [x.message for x in vo]
@@ -471,7 +472,6 @@ def _check_bag(probe, bag, t_fault: float, slack_frac: float = 0.01, slack_min: 
           for s, _, a in probe.snapshot("/diagnostics") if s <= t_fault for st in a.status
           if round(fr.stamp_s(a.header.stamp), 4) >= first.get(st.name, math.inf)}
     assert len(first) >= 7, f"diagnostics of only {sorted(first)} in the bag"
-    t_rec0 = min(t for t, _ in msgs.get("/diagnostics", [(math.inf, None)])) + 0.5  # recorder matched by then
     report["/diagnostics"] = {"probe": len(pd), "bag": len(bd), "missing": len(pd - bd)}
     assert len(pd - bd) <= slack_min, sorted(pd - bd)[:5]
     # Unstamped topics: every value the probe got (recorder matched .. fault) is in the bag as often
@@ -539,8 +539,8 @@ def test_planner_killed_mid_move_controller_comes_to_rest(ros_env, ros_domain_id
         # At rest: no drift over the last 0.5 s (the hub still rings a little with the beam's first mode).
         drift = abs(js[-1].position[0] - js[0].position[0])
         peak = max(abs(x.velocity[0]) for x in js)
-        print(f"planner killed: at rest {math.degrees(theta_end - theta_kill):.3f} deg past the last plan's end; 2-2.5 s after: "
-              f"drift {math.degrees(drift):.4f} deg, peak speed {math.degrees(peak):.3f} deg/s")
+        print(f"planner killed: at rest {math.degrees(theta_end - theta_kill):.3f} deg past the last plan's end; "
+              f"2-2.5 s after: drift {math.degrees(drift):.4f} deg, peak speed {math.degrees(peak):.3f} deg/s")
         # Bounded, not running away: every sample 2-2.5 s after the last plan within 2 deg of its end and
         # slower than the planner ever asks (5 deg/s); what remains is the beam's ringing after the stop.
         assert all(abs(x.position[0] - theta_kill) < math.radians(2.0) for x in js)
@@ -557,7 +557,8 @@ def test_planner_killed_mid_move_controller_comes_to_rest(ros_env, ros_domain_id
         _record(r, "graceful: the controller stays armed, its reference comes to rest at the last plan's end "
                    "(interp.stop_time), WARN 'no /desired_trajectory for ...'; no runaway",
                 rest_past_last_plan_end_deg=round(math.degrees(theta_end - theta_kill), 4),
-                drift_last_half_s_deg=round(math.degrees(drift), 5), peak_speed_last_half_s_deg_s=round(math.degrees(peak), 4),
+                drift_last_half_s_deg=round(math.degrees(drift), 5),
+                peak_speed_last_half_s_deg_s=round(math.degrees(peak), 4),
                 transient_stale_safe_states=len(safe))
         time.sleep(0.5)
         graph.stop()
@@ -607,8 +608,8 @@ def test_controller_killed_mid_move_valve_watchdog_goes_safe(ros_env, ros_domain
                            r.t_inject_realtime), graph.node_log("valve_output")[-3000:]
         tail = [x.position[0] for x in after[-500:]]
         _record(r, "valve_output watchdog: safe state (drive disabled / spool 0) within command_timeout, "
-                   "ERROR 'safe state: watchdog: no command for 2000 ms' (lock-step); ideal-torque sim: the disabled drive "
-                   "locks (trapped oil), the arm is held where it was",
+                   "ERROR 'safe state: watchdog: no command for 2000 ms' (lock-step); ideal-torque sim: "
+                   "the disabled drive locks (trapped oil), the arm is held where it was",
                 theta_at_fault_deg=round(math.degrees(theta_fault), 3),
                 excursion_after_deg=round(max(abs(v) for v in dev), 4),
                 theta_range_after_deg=[round(math.degrees(theta_fault) + min(dev), 3),

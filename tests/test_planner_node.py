@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import pytest
 
@@ -83,6 +82,7 @@ def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planne
     if planner == "sac":
         # the node must send exactly what the shipped policy says for the probe's state
         import numpy as np
+
         from flexarm_planner.observation import build_state
         from flexarm_planner.policy import load_policy
         expected = float(load_policy(POLICY)(build_state(0.8, 0.5, 0.0, 900.0, -0.1, 0.0)[None].astype(

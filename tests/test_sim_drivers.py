@@ -100,11 +100,11 @@ def _t(msg) -> float:
 @pytest.mark.slow
 def test_plant_and_drivers(processes, ros_node, tmp_path, request):
     from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PointStamped
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import JointState
-    from geometry_msgs.msg import PointStamped
     from std_msgs.msg import Bool
     from std_srvs.srv import Trigger
 

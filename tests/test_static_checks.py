@@ -1,4 +1,4 @@
-"""Static checks of what cannot run here: shell scripts, the Dockerfile, the Fast DDS profile.
+"""Static checks: the Python lint, and what cannot run here: shell scripts, the Dockerfile, the Fast DDS profile.
 
 shellcheck and hadolint come from PyPI wheels that carry the binaries
 (pinned in requirements.txt), so these checks need no system package.
@@ -33,6 +33,13 @@ def _tool(name: str) -> str:
 def test_shellcheck(script):
     res = subprocess.run([_tool("shellcheck"), "-x", "-S", "warning", str(script)],
                          cwd=script.parent, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_ruff_lint():
+    """The whole tree against ruff.toml (pyflakes, pycodestyle, bugbear, import order)."""
+    res = subprocess.run([_tool("ruff"), "check", "--no-cache", "--output-format", "concise", str(REPO_ROOT)],
+                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import faulthandler
 import os
 import signal
-import sys
 
 import pytest
 

@@ -142,7 +142,8 @@ def launch_main(argv: Sequence[str] | None = None) -> int:
     if args.list:
         print(f"graph {graph.name}: {graph.description}  ({graph.source})")
         for c in commands:
-            flags = ("required" if c.spec.required else "optional") + (f", delay {c.spec.delay_s:g} s" if c.spec.delay_s else "")
+            flags = (("required" if c.spec.required else "optional")
+                     + (f", delay {c.spec.delay_s:g} s" if c.spec.delay_s else ""))
             print(f"  {c.spec.name} [{flags}] ({c.how}):\n    {' '.join(c.argv)}")
         return 0
     launcher = GraphLauncher(graph, commands, env, log_lines=args.log_lines,

@@ -61,7 +61,9 @@ EXIT_STAGE_FAILED = 1
 EXIT_VERDICT_FAILED = 3
 
 DEFAULT_MAX_DYNAMIC_TIP_MM = 2.0  # issue 11: max dynamic tip deflection ≤ 2 mm
-DEFAULT_SETTLE_HOLD_S = 4.0  # sim s in band before the next move (6 periods of the 1.55 Hz mode: a ring at the band edge decays with a 10 s time constant)
+# sim s in band before the next move (6 periods of the 1.55 Hz mode: a ring at the band edge
+# decays with a 10 s time constant)
+DEFAULT_SETTLE_HOLD_S = 4.0
 DEFAULT_SETTLE_TIMEOUT_S = 10.0  # sim s after reaching the target
 DEFAULT_REST_BEFORE_S = 3.0  # sim s at rest before the first move: the analysis' noise-floor window
 STALL_TIMEOUT_S = 30.0  # wall s without a live sample: the graph has stalled
@@ -699,7 +701,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "sim_full: the plant in real time)")
     ap.add_argument("--theta0-deg", type=float, default=10.0, help="start angle of the open-loop run")
     ap.add_argument("--planner", choices=["auto", "sac", "cpt", "zv", "zvd"], default="zvd",
-                    help="planner of the graph stage (default zvd: the best one in docs/results/evaluation.md; the shipped SAC policy is under-trained; auto: SAC if a policy is shipped, else CPT)")
+                    help="planner of the graph stage (default zvd: the best one in docs/results/evaluation.md; "
+                         "the shipped SAC policy is under-trained; auto: SAC if a policy is shipped, else CPT)")
     ap.add_argument("--skip-model", action="store_true", help="skip the model stage")
     ap.add_argument("--require-full", action="store_true", help="fail if a stage had to be skipped")
     args = ap.parse_args(argv)

@@ -427,7 +427,8 @@ def console_scripts_from_setup(setup_py: Path) -> dict[str, str]:
     for node in ast.walk(tree):
         if isinstance(node, ast.Dict):
             for key, value in zip(node.keys, node.values):
-                if isinstance(key, ast.Constant) and key.value == "console_scripts" and isinstance(value, (ast.List, ast.Tuple)):
+                if (isinstance(key, ast.Constant) and key.value == "console_scripts"
+                        and isinstance(value, (ast.List, ast.Tuple))):
                     for elt in value.elts:
                         if isinstance(elt, ast.Constant) and isinstance(elt.value, str) and "=" in elt.value:
                             exe, _, target = elt.value.partition("=")

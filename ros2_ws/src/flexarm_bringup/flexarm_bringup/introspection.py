@@ -19,7 +19,7 @@ import math
 import sys
 from collections import OrderedDict, deque
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Iterable
 
 import yaml
 

@@ -92,8 +92,7 @@ def generate_graph_launch_description(graph_name: str):  # pragma: no cover - ne
     """The LaunchDescription of a graph (imports ``launch``/``launch_ros``: full ROS 2 installs only)."""
     try:
         from launch import LaunchDescription
-        from launch.actions import (DeclareLaunchArgument, ExecuteProcess, SetEnvironmentVariable,
-                                    Shutdown, TimerAction)
+        from launch.actions import DeclareLaunchArgument, ExecuteProcess, SetEnvironmentVariable, Shutdown, TimerAction
         from launch.conditions import IfCondition
         from launch.substitutions import LaunchConfiguration
         from launch_ros.actions import Node

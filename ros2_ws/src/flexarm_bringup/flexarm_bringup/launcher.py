@@ -361,7 +361,8 @@ class GraphLauncher:
                     pass
             if run.reader is not None:
                 run.reader.join(2.0)
-            if run.popen is not None and run.popen.stdout is not None and (run.reader is None or not run.reader.is_alive()):
+            if (run.popen is not None and run.popen.stdout is not None
+                    and (run.reader is None or not run.reader.is_alive())):
                 run.popen.stdout.close()
             if run.log_file is not None:
                 run.log_file.close()

@@ -103,7 +103,7 @@ def coerce(value, reference):
 
 
 def _param_like(x) -> bool:
-    return hasattr(x, "name") and hasattr(x, "default") and isinstance(getattr(x, "name"), str)
+    return hasattr(x, "name") and hasattr(x, "default") and isinstance(x.name, str)
 
 
 def _config_dataclass(x) -> bool:

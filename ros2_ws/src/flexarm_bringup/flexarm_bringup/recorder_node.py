@@ -36,8 +36,8 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from flexarm_driver.node_support import clean_stop
 from flexarm_bringup.recorder import COMPRESSIONS, INTERFACE_TOPICS, STORAGES, BagError, BagRecorder
+from flexarm_driver.node_support import clean_stop
 
 # Parameters fixed once the bag is open (changing them needs a new bag).
 _STATIC = ("topics", "output", "storage", "compression", "queue_size", "qos_depth", "qos_reliability",

@@ -27,10 +27,10 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
-from flexarm_driver.node_support import clean_stop
 from flexarm_bringup.recorder import BagError, bag_qos, bag_topics
 from flexarm_bringup.recorder_node import message_class
 from flexarm_bringup.replay import Player
+from flexarm_driver.node_support import clean_stop
 
 
 def playback_qos(offered, default: QoSProfile) -> QoSProfile:

@@ -257,7 +257,7 @@ def write_report(an, out, command: str = "", plots: bool = True) -> Path:
             L += [f"![{caption}]({fn})", ""]
     L += ["## Definitions", "",
           "Raw ω(L) includes the static gravity sag, which changes with θ; the dynamic figures "
-          "subtract the model's static tip deflection at the current θ (DESIGN.md). RMSEs are "
+          "subtract the model's static tip deflection at the current θ (docs/analysis.md). RMSEs are "
           "time-weighted over the analysed span. A move starts when θ_T changes; its settling "
           "time runs from there until |ω(L) − ω_s(θ)| ≤ band and |θ_T − θ| ≤ band hold to the "
           "next move (n/a: not settled). See `flexarm_model/metrics.py` and docs/analysis.md.",

@@ -200,7 +200,7 @@ def write_reproduce_md(out: Path, command: str, comp: dict | None, unc: dict | N
          "configuration, the simulator's sensors on the wire, the drivers' decoding), ideal torque, "
          "the moves of `flexarm evaluate`; "
          "nominal plant (the ±10 % perturbed moves are in evaluation.md). "
-         "*raw* = ω̇(L) as simulated; *dynamic* = minus the static-sag rate (DESIGN.md): compare "
+         "*raw* = ω̇(L) as simulated; *dynamic* = minus the static-sag rate (docs/analysis.md): compare "
          "like with like, the paper does not say which it used.", ""]
     if comp is not None:
         summ = comparison_summary(comp["rows"])

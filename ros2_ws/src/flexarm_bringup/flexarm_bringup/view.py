@@ -123,8 +123,18 @@ def arm_geometry(theta: float, tip_deflection: float, length: float):
 def arm_scene(theta: float, tip_deflection: float, length: float, tip_xyz=None, stamp_ns: int = 0):
     """The foxglove SceneUpdate of the arm in base_link (see module doc); ``tip_xyz``: the
     tracker's tip from /tip_position (x, y, z) in base_link, drawn where it was measured."""
-    from foxglove.messages import (Color, LinePrimitive, Point3, Pose, Quaternion, SceneEntity, SceneUpdate,
-                                   SpherePrimitive, Timestamp, Vector3)
+    from foxglove.messages import (
+        Color,
+        LinePrimitive,
+        Point3,
+        Pose,
+        Quaternion,
+        SceneEntity,
+        SceneUpdate,
+        SpherePrimitive,
+        Timestamp,
+        Vector3,
+    )
 
     ts = Timestamp(sec=stamp_ns // 1_000_000_000, nsec=stamp_ns % 1_000_000_000)
     link, rigid = arm_geometry(theta, tip_deflection, length)

@@ -8,11 +8,11 @@ import sys
 from pathlib import Path
 
 import pytest
+from test_recorder_helpers import ros_env
 
 from flexarm_bringup import bag_cli, cli, report
 from flexarm_bringup import recorder as R
 from flexarm_bringup.recorder_node import default_output
-from test_recorder_helpers import ros_env
 
 REPO = Path(__file__).resolve().parents[4]
 

@@ -8,11 +8,11 @@ import shutil
 
 import pytest
 from rosbags.rosbag2 import Reader
+from test_analyze import write_bag
 
 from flexarm_bringup import analyze as A
 from flexarm_bringup import recorder as R
 from flexarm_bringup.replay import Player
-from test_analyze import write_bag
 
 
 @pytest.fixture(scope="module")

@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 import pytest
+from test_recorder_helpers import _DOMAIN, PREFIX, apply_ros_env_here
 
 from flexarm_bringup import demo as D
 from flexarm_model import metrics as M
-from test_recorder_helpers import PREFIX, _DOMAIN, apply_ros_env_here
 
 OMEGA = 2 * math.pi * 1.55
 ZETA = 0.05  # fast decay, so the test signals are short

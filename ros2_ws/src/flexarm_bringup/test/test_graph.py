@@ -5,8 +5,8 @@ from __future__ import annotations
 import importlib
 import math
 import os
-import sys
 import stat
+import sys
 import textwrap
 from pathlib import Path
 

@@ -14,7 +14,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from flexarm_bringup import cli, introspection as ins, rostools, view
+from flexarm_bringup import cli, rostools, view
+from flexarm_bringup import introspection as ins
 
 
 def test_message_yaml_is_ros2cli_block_yaml_in_msg_order():
@@ -124,7 +125,7 @@ def test_ros2msg_schema_is_the_mcap_definition():
     text = view.ros2msg_schema("sensor_msgs/msg/JointState").decode()
     assert text.startswith("std_msgs/Header header\n") and "\nMSG: std_msgs/Header\n" in text
     assert "float64[] position" in text
-    with pytest.raises(Exception):
+    with pytest.raises(Exception):  # noqa: B017 - rosbags raises TypesysError
         view.ros2msg_schema("nonexistent_pkg/msg/X")
 
 
@@ -154,7 +155,7 @@ def test_static_sag_is_the_models():
     model = ArmModel(load_params(), n_modes=4, dt=1e-3)
     for theta in (0.0, 0.7, 1.5):
         assert sag(theta) == pytest.approx(float(model.static_tip_deflection(theta)), abs=1e-7)
-    assert -0.13 < sag(0.0) < -0.10  # about 0.117 m at θ = 0 (DESIGN.md)
+    assert -0.13 < sag(0.0) < -0.10  # about 0.117 m at θ = 0 (docs/model.md)
 
 
 def test_arm_drawing_is_the_deflected_link_in_base_link():

@@ -11,10 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader
+from test_recorder_helpers import PREFIX, publisher_argv, recorder_argv, start, stop, wait_for_text
 
 from flexarm_bringup import recorder as R
-from test_recorder_helpers import (PREFIX, publisher_argv, recorder_argv, start, stop,
-                                   wait_for_text)
 
 TS = R.typestore()
 

@@ -9,11 +9,10 @@ import time
 import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
+from test_recorder_helpers import PREFIX, apply_ros_env_here, remap_args, start, stop, wait_for_text
 
 from flexarm_bringup import recorder as R
 from flexarm_bringup.replay import Player
-from test_recorder_helpers import (PREFIX, apply_ros_env_here, remap_args, start, stop,
-                                   wait_for_text)
 
 TS = R.typestore()
 T0 = 1_700_000_000_000_000_000  # bag start [ns]

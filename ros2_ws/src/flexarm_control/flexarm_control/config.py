@@ -23,8 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from flexarm_driver.config_params import (from_parameters, package_file, param_specs, read_params_files,
-                                          to_parameters)
+from flexarm_driver.config_params import from_parameters, package_file, param_specs, read_params_files, to_parameters
 
 from .core import ControllerConfig
 

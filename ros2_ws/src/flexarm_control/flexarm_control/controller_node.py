@@ -37,7 +37,6 @@ rest inside its range.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import os
@@ -45,12 +44,11 @@ import sys
 import threading
 import time
 
-import numpy as np
 import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
@@ -69,6 +67,7 @@ from . import laws
 from .config import ControllerNodeConfig, defaults, split_parameters
 from .core import ControllerConfig, ControllerCore
 from .timing import TimingStats
+
 
 class ConfigError(ValueError):
     pass
@@ -183,12 +182,12 @@ class ControllerNode(ManagedNode):
         self._thread = None
         self._cycle_timer = None
         g = self.config.gains
+        i_m_min = laws.min_hub_inertia(g.K_p, g.K_d, self.dt, self.config.delay_steps, self.config.max_fast_pole_radius)
         self.get_logger().info(
             f"{node_name}: law={self.config.law} actuation={self.config.actuation} "
             f"estimator={self.config.estimator} loop={mode} at {1.0 / self.dt:.0f} Hz; "
             f"K_p={g.K_p:g} K_d={g.K_d:g} alpha={g.alpha:g} I_m={self.arm_params.I_m:g} kg m^2 "
-            f"(sampled-loop bound I_m >= "
-            f"{laws.min_hub_inertia(g.K_p, g.K_d, self.dt, self.config.delay_steps, self.config.max_fast_pole_radius):.1f})"
+            f"(sampled-loop bound I_m >= {i_m_min:.1f})"
             + ("" if self.config.law != "pde" or (self.config.cancel_fraction == 1.0 and self.config.pde_K_i == 0.0)
                else f"; damped: cancel_fraction={self.config.cancel_fraction:g} K_i={self.config.pde_K_i:g}"))
         self.autostart()

@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 #: A plan whose interpolant matches the reference to these (rad, rad/s, rad/s^2) is
 #: joined without a blend: only the same curve (to rounding) qualifies.
 _JOIN_TOL = (1e-9, 1e-8, 1e-6)

@@ -30,12 +30,18 @@ import math
 
 import numpy as np
 
-from flexarm_driver.wire import (WireConfig, WireFormatError, decode_encoder, decode_load_cell,
-                                 decode_tracker_line, encode_torque, encode_valve)
+from flexarm_driver.tip_matching import tip_deflection as bridge_tip_deflection
+from flexarm_driver.wire import (
+    WireConfig,
+    WireFormatError,
+    decode_encoder,
+    decode_load_cell,
+    decode_tracker_line,
+    encode_torque,
+    encode_valve,
+)
 from flexarm_model import ArmParams
 from flexarm_model.linkage import moment_arm
-
-from flexarm_driver.tip_matching import tip_deflection as bridge_tip_deflection
 
 from .core import ControllerConfig, ControllerCore
 

@@ -31,7 +31,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-
 # Faults that clear themselves when the condition goes away (see module docstring).
 TRANSIENT = ("/joint_states stale", "no /joint_states received yet")
 

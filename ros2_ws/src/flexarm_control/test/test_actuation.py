@@ -28,7 +28,7 @@ def test_saturation_rate_limit_and_anti_windup():
     # back-calculation keeps the integral bounded: after the error flips, u leaves
     # saturation within a few cycles (limited by the rate limit, not by a wound-up integral)
     F_d = fl.force_demand
-    for k in range(40):
+    for _ in range(40):
         u = fl.step(0.0, 0.3, 0.0, F_d, 1e-3)
     assert u < 0.0
 

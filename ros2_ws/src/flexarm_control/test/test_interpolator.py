@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flexarm_control.interpolator import TrajectoryError, TrajectoryInterpolator, quintic_coeffs, _eval
+from flexarm_control.interpolator import TrajectoryError, TrajectoryInterpolator, _eval, quintic_coeffs
 
 
 def test_quintic_matches_boundary_conditions():
@@ -42,7 +42,9 @@ def _run_planner(it, t_end, f, jitter=0.0, seed=0):
 def test_exact_on_polynomial_and_smooth_on_replans():
     it = TrajectoryInterpolator()
     it.hold(0.2)
-    f = lambda t: (0.2 + 0.05 * t**3, 0.15 * t**2, 0.3 * t)  # a cubic: quintics reproduce it
+    def f(t):  # a cubic: quintics reproduce it
+        return (0.2 + 0.05 * t**3, 0.15 * t**2, 0.3 * t)
+
     out = _run_planner(it, 2.0, f, jitter=0.003)
     t = np.arange(out.shape[0]) * 1e-3
     p, v, a = f(t)

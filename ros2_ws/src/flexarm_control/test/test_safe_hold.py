@@ -73,7 +73,7 @@ def test_e_stop_acknowledgement_needs_the_arm_at_rest_in_range():
     assert not out.armed
     assert "not at rest" in core.acknowledge_e_stop(0.002)  # at rest only 2 ms so far
     t = 0.001
-    for k in range(700):
+    for _ in range(700):
         t += DT
         core.step(t, (th0, 0.0, None, t, t), None, e_stop=True)
     assert core.acknowledge_e_stop(t) == ""
@@ -82,7 +82,7 @@ def test_e_stop_acknowledgement_needs_the_arm_at_rest_in_range():
     # Outside the range (on the lower end stop): refused, however still.
     core2 = ControllerCore(P, ControllerConfig(gains=PDEGains(K_d=3000.0)))
     t = 0.0
-    for k in range(700):
+    for _ in range(700):
         t += DT
         core2.step(t, (math.radians(-1.5), 0.0, None, t, t), None, e_stop=True)
     assert "outside its range" in core2.acknowledge_e_stop(t)

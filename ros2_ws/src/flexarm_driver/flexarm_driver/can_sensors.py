@@ -37,9 +37,8 @@ import threading
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
 
-from flexarm_model.linkage import moment_arm
-
 from flexarm_model import load_params
+from flexarm_model.linkage import moment_arm
 
 from . import can_io
 from .can_io import CanLink

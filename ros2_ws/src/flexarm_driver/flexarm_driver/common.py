@@ -19,8 +19,8 @@ from rclpy.node import Node
 
 from flexarm_model.linkage import LinkageGeometry
 
-from .node_support import clean_stop
 from .extrinsics import TrackerPose, vector3_error
+from .node_support import clean_stop
 from .wire import WireConfig
 
 

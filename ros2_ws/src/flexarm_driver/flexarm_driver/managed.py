@@ -24,6 +24,7 @@ from typing import Any
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
+
 class ManagedNode(LifecycleNode):
     """A LifecycleNode whose subclass says what its hardware and its output are.
 

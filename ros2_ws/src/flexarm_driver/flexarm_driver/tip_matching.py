@@ -43,8 +43,12 @@ class ThetaHistory:
                 if t == self.t[-1]:
                     return
                 # time went back (sim restart): forget the old timeline
-                self.t.clear(); self.th.clear(); self.thd.clear()
-            self.t.append(t); self.th.append(theta); self.thd.append(theta_dot)
+                self.t.clear()
+                self.th.clear()
+                self.thd.clear()
+            self.t.append(t)
+            self.th.append(theta)
+            self.thd.append(theta_dot)
 
     def at(self, t: float, max_age: float, max_gap: float = math.inf) -> float | None:
         """theta at t, or None if the samples cannot answer it well enough.

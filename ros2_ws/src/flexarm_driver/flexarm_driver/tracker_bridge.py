@@ -66,12 +66,11 @@ from sensor_msgs.msg import JointState
 from flexarm_model import load_params
 from flexarm_model.arm import ArmModel
 
-from .tip_matching import STAMP_TOLERANCE, ThetaHistory, TipMatcher, tip_deflection  # noqa: F401 (re-exported)
-
 from .common import TRACKER_POSE_PARAMS, Diagnostics, Param, declare_params, run_node, safe_publish, tracker_pose
 from .managed import ManagedNode
 from .node_support import SourceWatch
 from .plausibility import RateGate, StreamGate
+from .tip_matching import STAMP_TOLERANCE, ThetaHistory, TipMatcher, tip_deflection  # noqa: F401 (re-exported)
 from .wire import TrackerLineSplitter, TrackerSample, WireFormatError, decode_tracker_line
 
 _BAUDS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400, 57600: termios.B57600,

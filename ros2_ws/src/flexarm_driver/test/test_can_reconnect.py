@@ -10,9 +10,9 @@ import socket
 import time
 
 import pytest
+
 from conftest import LoopbackServer, socketcand_handshake
 from conftest import wait_until as _wait
-
 from flexarm_driver.wire import WireConfig, encode_encoder
 
 W = WireConfig()

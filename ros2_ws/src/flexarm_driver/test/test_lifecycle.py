@@ -11,9 +11,9 @@ import threading
 import time
 
 import pytest
+
 from conftest import LoopbackServer, socketcand_handshake
 from conftest import wait_until as _wait
-
 from flexarm_driver.wire import WireConfig, decode_valve
 
 W = WireConfig()

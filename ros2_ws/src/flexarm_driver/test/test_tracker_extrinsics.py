@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 import pytest
-from conftest import LoopbackServer
 
+from conftest import LoopbackServer
 from flexarm_driver.wire import encode_tracker_line
 
 L, THETA, OMEGA = 4.5, 0.5, -0.09          # link length [m], hub angle [rad], tip deflection [m]

@@ -9,9 +9,9 @@ asserted, only what the node judged and did.
 import time
 
 import pytest
+
 from conftest import LoopbackServer
 from conftest import wait_until as _wait
-
 from flexarm_driver.tracker_bridge import LinkSilence
 from flexarm_driver.wire import encode_tracker_line
 

@@ -16,8 +16,8 @@ import threading
 import time
 
 import pytest
-from conftest import wait_until
 
+from conftest import wait_until
 from flexarm_driver.wire import WireConfig, decode_torque
 
 TIMEOUT = 0.3  # command_timeout [s]: generous on 2 shared cores

@@ -124,10 +124,13 @@ def test_random_frames_never_crash(dec, data, can_id):
 
 def _valid_frames():
     return st.one_of(
-        st.builds(lambda t, c: (decode_encoder, CFG.encoder_id, encode_encoder(t, 0.01, c, CFG)), st.floats(-3, 3), counters),
-        st.builds(lambda f, c: (decode_load_cell, CFG.load_cell_id, encode_load_cell(f, c, CFG)), st.floats(-1e4, 1e4), counters),
+        st.builds(lambda t, c: (decode_encoder, CFG.encoder_id, encode_encoder(t, 0.01, c, CFG)),
+                  st.floats(-3, 3), counters),
+        st.builds(lambda f, c: (decode_load_cell, CFG.load_cell_id, encode_load_cell(f, c, CFG)),
+                  st.floats(-1e4, 1e4), counters),
         st.builds(lambda u, c: (decode_valve, CFG.valve_id, encode_valve(u, c, True, CFG)), st.floats(-1, 1), counters),
-        st.builds(lambda t, c: (decode_torque, CFG.torque_id, encode_torque(t, c, True, CFG)), st.floats(-1e4, 1e4), counters),
+        st.builds(lambda t, c: (decode_torque, CFG.torque_id, encode_torque(t, c, True, CFG)),
+                  st.floats(-1e4, 1e4), counters),
     )
 
 

@@ -88,7 +88,7 @@ def arm_matrices(p: ArmParams, n_modes: int = DEFAULT_N_MODES, dt: float = DEFAU
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"time step dt must be finite and > 0, got {dt}")
     modes = clamped_tip_mass_modes(p, n_modes)
-    n, N = n_modes, n_modes + 1
+    N = n_modes + 1
     b = modes.rhoA_x_int + p.M * p.L * modes.tip
     mass = np.eye(N)
     mass[0, 0] = p.I_m + p.rigid_inertia

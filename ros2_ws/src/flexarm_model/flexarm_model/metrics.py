@@ -9,8 +9,7 @@ common time base ``t`` [s]; signal names follow the paper:
 - ``tip_deflection`` ω(L,t) [m], ``tip_deflection_rate`` ω̇(L,t) [m/s]
 - ``torque`` τ [N·m] (commanded or measured hub torque)
 
-Raw versus dynamic vibration (DESIGN.md, "Define the vibration metrics with
-care"): the static gravity sag of the tip changes with θ (≈ −0.117 m·cos θ on
+Raw versus dynamic vibration (docs/analysis.md): the static gravity sag of the tip changes with θ (≈ −0.117 m·cos θ on
 the rig), so the raw ω̇(L) of a slow, vibration-free move is of the order of
 mm/s. Every vibration figure therefore exists twice:
 

@@ -41,7 +41,7 @@ class ArmParams:
     rho: float = 7850.0
     A: float = 6.84e-4
     E: float = 200e9
-    I: float = 3.71e-7
+    I: float = 3.71e-7  # noqa: E741 - beam's second moment of area (physics notation)
     M: float = 20.0
     I_m: float = 30.0
     g: float = 9.81

@@ -37,7 +37,7 @@ Paper section III-B / IV-C, with the choices the paper leaves open:
 * the vibration term and the reach test use the *dynamic* tip rate
   ω̇_dyn = ω̇(L) − ω_s'(θ)θ̇ (ω_s the static sag, ≈ −0.117 m·cos θ): the raw
   rate of a vibration-free 5 deg/s move is ≈ 1 cm/s from the changing static
-  sag alone (DESIGN.md), which is not vibration and would make the reach test
+  sag alone (flexarm_model.metrics), which is not vibration and would make the reach test
   depend on speed;
 * reaching ends the episode (terminated, +200); leaving [0°, 90°] at any
   1 ms sample ends it (terminated, −200); 300 steps truncate it;

@@ -77,7 +77,7 @@ def build_cases(nominal: ArmParams, seed: int, n_random: int, fraction: float = 
     else:
         named = [("raise 10->80", "raise", 10.0, 80.0), ("lower 80->10", "lower", 80.0, 10.0)]
     pairs = named
-    for k in range(n_random):
+    for _ in range(n_random):
         while True:
             a, b = rng.uniform(0.0, 90.0, size=2)
             if abs(a - b) >= 10.0:
@@ -123,6 +123,7 @@ def loop_configs(controller: str, profile: str | None = None):
     demo runs: the controller and planner ``lockstep`` profiles); ``"paper"``: on top, the
     paper's printed gains (controller profile ``paper``) and ideal sensing (its tables)."""
     from flexarm_control.config import controller_config
+
     from .config import planner_config
 
     if controller not in CONTROLLERS:
@@ -250,7 +251,7 @@ def write_outputs(rows, summary, out_dir: Path, command: str, meta: dict, note: 
         w.writeheader()
         w.writerows(rows)
     ok, vtext = verdict(rows)
-    L = [f"# Planner × controller evaluation (simulation)", "",
+    L = ["# Planner × controller evaluation (simulation)", "",
          f"Produced by: `{command}`", "",
          f"Loop: the deployed loop in one process (`flexarm_control.rig_loop`: the simulated plant, "
          f"{meta['n_modes']} modes, on the wire with {meta['sensing']}; the drivers' decoding; ControllerCore "

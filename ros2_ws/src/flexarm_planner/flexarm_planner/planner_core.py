@@ -32,8 +32,16 @@ from typing import Callable
 
 import numpy as np
 
-from .planners import (PLANNER_DT_S, THETA_DOT_MAX_RAD_S, Observation, Planner, PlannerError, Segment,
-                       make_planner, validate_angle)
+from .planners import (
+    PLANNER_DT_S,
+    THETA_DOT_MAX_RAD_S,
+    Observation,
+    Planner,
+    PlannerError,
+    Segment,
+    make_planner,
+    validate_angle,
+)
 
 OK, WARN, ERROR = 0, 1, 2
 

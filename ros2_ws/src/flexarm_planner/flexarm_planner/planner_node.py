@@ -19,7 +19,7 @@ from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, DurabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -29,7 +29,7 @@ from flexarm_driver.node_support import PolledSubscription, changed_foreign_publ
 
 from .config import PlannerConfig
 from .planner_core import ERROR, OK, WARN, PlannerCore, sample_time
-from .planners import PlannerError, planner_kinds
+from .planners import PlannerError
 from .policy import PolicyLoadError
 
 NODE_NAME = "sac_planner"
@@ -276,7 +276,7 @@ def main(args=None) -> None:
             node.destroy_node()
             node = None
         rclpy.try_shutdown()
-        raise SystemExit(2)
+        raise SystemExit(2) from None
     except BaseException as exc:
         # rclpy 7.1 stop race (RuntimeError from take_message once the context is down):
         # a clean stop; anything else propagates (flexarm_driver.node_support).

@@ -180,7 +180,7 @@ class Planner(abc.ABC):
         self.active = True
         self._reset(observation)
 
-    def _reset(self, observation: Observation | None) -> None:  # pragma: no cover - hook
+    def _reset(self, observation: Observation | None) -> None:  # noqa: B027 - optional hook  # pragma: no cover - hook
         pass
 
     def _times(self) -> np.ndarray:

@@ -94,7 +94,7 @@ def export_onnx(deployed, path: Path) -> str:
                           external_data=False, verbose=False)
         return "dynamo"
     except Exception as exc:  # exporter internals raise many types; the fallback is checked by parity
-        warnings.warn(f"dynamo ONNX export failed ({exc}); using the TorchScript exporter")
+        warnings.warn(f"dynamo ONNX export failed ({exc}); using the TorchScript exporter", stacklevel=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         torch.onnx.export(deployed, (dummy,), str(path), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],

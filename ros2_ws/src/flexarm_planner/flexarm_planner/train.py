@@ -22,7 +22,6 @@ import argparse
 import csv
 import dataclasses
 import json
-import math
 import os
 import signal
 import subprocess
@@ -34,7 +33,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .config import default_training_config, dump_ros_params, load_training_config
+from .config import dump_ros_params, load_training_config
 
 PARITY_TOL = 1e-5  # rad/s; float32 MLP, identical weights
 

@@ -85,7 +85,7 @@ def test_leaving_the_range_fails_with_penalty():
 def test_truncation_after_max_steps_and_autoreset():
     vec = FlexArmVecEnv(2, {"n_modes": 2, "max_episode_steps": 3}, seed=5)
     vec.reset()
-    for k in range(3):
+    for _ in range(3):
         obs, rew, done, infos = vec.step(np.zeros((2, 1), dtype=np.float32))
     for i in range(2):
         if done[i] and not infos[i].get("is_success"):

@@ -3,7 +3,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from flexarm_model import load_params
 from flexarm_planner.planner_core import ERROR, OK, PlannerCore

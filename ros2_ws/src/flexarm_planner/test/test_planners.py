@@ -3,13 +3,23 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from flexarm_model import load_params
-from flexarm_planner.planners import (THETA_DOT_MAX_RAD_S, CubicPlanner, InputShaper, PlannerError,
-                                      SACPlanner, ShapedCubicPlanner, cubic_duration_s, first_mode,
-                                      make_planner, validate_angle)
+from flexarm_planner.planners import (
+    THETA_DOT_MAX_RAD_S,
+    CubicPlanner,
+    InputShaper,
+    PlannerError,
+    SACPlanner,
+    ShapedCubicPlanner,
+    cubic_duration_s,
+    first_mode,
+    make_planner,
+    validate_angle,
+)
 
 
 def _run(planner, theta0, theta_T, extra_s=5.0):

@@ -98,6 +98,7 @@ def test_demonstration_action_by_hand():
 
 def test_replay_buffer_prefill_with_demonstrations():
     from stable_baselines3 import SAC
+
     from flexarm_planner.env import EnvConfig, FlexArmVecEnv
     from flexarm_planner.train import prefill_with_demonstrations
     env = FlexArmVecEnv(4, EnvConfig(n_modes=2, max_episode_steps=60), seed=3)

@@ -271,7 +271,8 @@ class PlantNode(Node):
     def _run(self) -> None:
         p = self.p
         dt = self.dt
-        gt_dec, full_dec, trk_dec = p["ground_truth.decimation"], p["ground_truth.full_decimation"], p["tracker.decimation"]
+        gt_dec, full_dec, trk_dec = (p["ground_truth.decimation"], p["ground_truth.full_decimation"],
+                                     p["tracker.decimation"])
         pending: list = []   # heap of (due perf_counter, seq, kind, payload)
         seq = itertools.count()
         k = 0
@@ -304,7 +305,8 @@ class PlantNode(Node):
                     self._send_line(line)
             else:
                 tick_perf = sample_perf
-                lat = {self.core.wire.encoder_id: p["latency.encoder"], self.core.wire.load_cell_id: p["latency.load_cell"]}
+                lat = {self.core.wire.encoder_id: p["latency.encoder"],
+                       self.core.wire.load_cell_id: p["latency.load_cell"]}
                 for cid, data in frames:
                     heapq.heappush(pending, (tick_perf + lat.get(cid, 0.0), next(seq), "can", (cid, data, t)))
                 if line:
