@@ -403,6 +403,11 @@ class GraphLauncher:
                  f"ROS_DOMAIN_ID={self.env.get('ROS_DOMAIN_ID')}, "
                  f"discovery {self.env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'default')}"
                  + (f", for {duration:g} s" if duration is not None else ", Ctrl-C to stop"))
+        managed = [c.spec.name for c in self.commands if c.spec.lifecycle]
+        if managed:
+            client = self._lifecycle_client()
+            for name in managed:
+                client.prepare(name)
         t0 = time.monotonic()
         pending = list(self.commands)
         last_start = t0

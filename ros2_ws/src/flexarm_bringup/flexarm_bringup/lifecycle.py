@@ -18,6 +18,9 @@ TRANSITIONS = tuple(TARGET_STATE)
 #: server has not yet matched the client's response reader (rmw_fastrtps: "failed to send
 #: response (timeout)"): the state is then asked for, and the request sent again if needed.
 ATTEMPT_S = 3.0
+#: Wait after a service first shows as ready before the first request: its server has then
+#: matched our response reader too (service_is_ready only says that it hears our requests).
+SETTLE_S = 0.25
 
 
 class LifecycleClient:
@@ -48,6 +51,12 @@ class LifecycleClient:
                 if self._stop.is_set() or not self.context.ok():
                     return
                 raise
+
+    def prepare(self, node: str) -> None:
+        """Make the node's service clients now (before its process is up): by the time it
+        serves, each side has discovered the other, and the first answer is not lost."""
+        self._client(node, "change_state")
+        self._client(node, "get_state")
 
     def _client(self, node: str, service: str):
         from lifecycle_msgs.srv import ChangeState, GetState
@@ -94,11 +103,15 @@ class LifecycleClient:
         deadline = time.monotonic() + timeout
         # The server's discovery of us first: a request it can answer (service_is_ready only
         # says that it can hear us).
+        waited = False
         while not client.service_is_ready():
             if time.monotonic() > deadline or cancelled():
                 return False, (f"no {node}/change_state service within {timeout:g} s"
                                if not cancelled() else "cancelled")
+            waited = True
             time.sleep(0.02)
+        if waited:
+            time.sleep(SETTLE_S)
         attempts = 0
         while True:
             attempts += 1
