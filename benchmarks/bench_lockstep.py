@@ -1,7 +1,7 @@
 """Lock-step graph throughput: sim time per wall second, and each node's CPU.
 
     .venv/bin/python benchmarks/bench_lockstep.py [--graph sim_full_lockstep] [--duration 20]
-        [--set node.param=value ...] [--label NAME] [--out FILE]
+        [--set node.param=value ...] [--exclude NODE ...] [--label NAME] [--out FILE]
 
 Runs ``flexarm launch GRAPH`` (the real graph: seven processes over DDS, socketcand CAN
 and the tracker's TCP line; the plant steps one 1 ms tick per command frame), holding
@@ -55,13 +55,13 @@ def joint_stamps(bag: Path) -> list[float]:
             for m in iter_bag(bag, ["/joint_states"])]
 
 
-def run(graph: str, duration: float, sets: list[str], domain: int) -> dict:
+def run(graph: str, duration: float, sets: list[str], domain: int, exclude: list[str] = ()) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="bench_lockstep_"))
     bag = tmp / "bag"
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
     argv = [sys.executable, "-m", "flexarm_bringup.cli", "launch", graph, "--domain", str(domain),
             "--log-dir", str(tmp / "logs"), "--set", f"recorder.output={bag}",
-            *[a for s in sets for a in ("--set", s)]]
+            *[a for s in sets for a in ("--set", s)], *[a for n in exclude for a in ("--exclude", n)]]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
                             start_new_session=True)
     pids: dict[str, int] = {}
@@ -95,7 +95,7 @@ def run(graph: str, duration: float, sets: list[str], domain: int) -> dict:
     sim = max(stamps)  # ticks before activation: one per lockstep_timeout, a few ms of sim time
     wall = w1 - w0
     return {
-        "graph": graph, "sets": sets, "wall_s": round(wall, 2), "sim_s": round(sim, 3),
+        "graph": graph, "sets": sets, "excluded": list(exclude), "wall_s": round(wall, 2), "sim_s": round(sim, 3),
         "sim_per_wall": round(sim / wall, 4), "ticks_per_s": round(sim * 1000.0 / wall, 1),
         "cpu_percent": {n: round(100 * (c1[n] - c0[n]) / wall, 1) for n in pids},
         "cpu_percent_total": round(100 * sum(c1[n] - c0[n] for n in pids) / wall, 1),
@@ -109,11 +109,14 @@ def main(argv=None) -> int:
     ap.add_argument("--graph", default="sim_full_lockstep")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--set", action="append", default=[], dest="sets")
+    ap.add_argument("--exclude", action="append", default=[], help="leave a node out (not the recorder)")
     ap.add_argument("--label", default=None, help="key in the results file (default: the graph)")
     ap.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "0") or 0) or 87)
     ap.add_argument("--out", type=Path, default=OUT)
     a = ap.parse_args(argv)
-    res = run(a.graph, a.duration, a.sets, a.domain)
+    if "recorder" in a.exclude:
+        ap.error("the recorder's bag is where the sim time is read")
+    res = run(a.graph, a.duration, a.sets, a.domain, a.exclude)
     res["command"] = "benchmarks/bench_lockstep.py " + " ".join(sys.argv[1:] if argv is None else argv)
     res["updated"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
     print(f"{res['graph']}: {res['ticks_per_s']:.0f} ticks/s ({res['sim_per_wall']:.3f} x real time) over "

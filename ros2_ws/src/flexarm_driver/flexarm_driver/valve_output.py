@@ -120,7 +120,13 @@ class ValveOutputNode(ManagedNode):
         self.create_subscription(JointState, "/torque_command", self._on_torque, 10)
         self.create_subscription(Bool, "/e_stop", self._on_estop, E_STOP_QOS)
         self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack)
-        self.create_timer(self.p["watchdog_period"], self._watchdog)
+        # The watchdog on a thread of its own (wall clock): as an executor timer, each of its
+        # 500 checks a second cost a whole rclpy executor wake, a quarter of a core. Everything
+        # that decides what goes on the bus holds _state_lock, so a check and a command never
+        # interleave (a trip sent after the command that made it stale).
+        self._state_lock = threading.RLock()
+        self._watchdog_stop = threading.Event()
+        self._watchdog_thread = threading.Thread(target=self._watchdog_loop, name="valve-watchdog", daemon=True)
         self.create_timer(self.p["sources.check_period"], self._refresh_sources)
         self.diag.set("ERROR", "safe state: no command yet")
         # The console's account: each trip and recovery at once, a flapping watchdog summarised.
@@ -130,6 +136,7 @@ class ValveOutputNode(ManagedNode):
             transient="valve safe state: {reasons}",
             latched="VALVE SAFE STATE (released only by the e-stop's source and ~/acknowledge_e_stop): {reasons}")
         self.get_logger().info(f"valve_output in {self.mode} mode, timeout {self.p['command_timeout']*1e3:.0f} ms")
+        self._watchdog_thread.start()
         self.autostart()
 
     def open_hardware(self) -> None:
@@ -146,6 +153,10 @@ class ValveOutputNode(ManagedNode):
         self.link, self.connected = None, False
 
     def on_active_changed(self, active: bool) -> None:
+        with self._state_lock:
+            self._on_active_changed(active)
+
+    def _on_active_changed(self, active: bool) -> None:
         if active:
             self.last_cmd_ns = None  # forwarding starts with a command that comes after the activation
             self.safe_reason = "activated, waiting for a command"
@@ -153,14 +164,23 @@ class ValveOutputNode(ManagedNode):
         else:
             self._trip("inactive (lifecycle)")
 
+    def destroy_node(self):
+        self._watchdog_stop.set()
+        return super().destroy_node()
+
     def close(self) -> None:
-        self.close_hardware()
+        self._watchdog_stop.set()
+        if self._watchdog_thread is not threading.current_thread():
+            self._watchdog_thread.join(timeout=1.0)
+        with self._state_lock:
+            self.close_hardware()
 
     def _on_link(self, up: bool, reason: str) -> None:
-        self.connected = up
-        if not up:
-            self.diag.count("bus_errors")
-            self._trip(f"CAN {reason}")
+        with self._state_lock:
+            self.connected = up
+            if not up:
+                self.diag.count("bus_errors")
+                self._trip(f"CAN {reason}")
 
     # --- frames ----------------------------------------------------------------------------
     def _send(self, value: float, enable: bool) -> bool:
@@ -269,7 +289,8 @@ class ValveOutputNode(ManagedNode):
             self.diag.count("ignored_valve_commands")  # the torque drive takes /torque_command
             return
         if self._from_controller(info):
-            self._command(msg.data, 1.0, "")
+            with self._state_lock:
+                self._command(msg.data, 1.0, "")
 
     def _on_torque(self, msg: JointState, info) -> None:
         if self.mode != "torque":
@@ -286,16 +307,18 @@ class ValveOutputNode(ManagedNode):
             return
         self._malformed = ""
         # A non-finite effort goes on as a non-finite command: safe state at once, as ever.
-        self._command(float(msg.effort[0]), self.p["max_torque"], "N m")
+        with self._state_lock:
+            self._command(float(msg.effort[0]), self.p["max_torque"], "N m")
 
     # --- e-stop ----------------------------------------------------------------------------------
     def _on_estop(self, msg: Bool, info) -> None:
         if msg.data:
             # From anyone: stopping is never refused.
             self.diag.count("e_stops")
-            self.e_stop = True
-            self.e_stop_released_by_source = False
-            self._trip(self._e_stop_reason())
+            with self._state_lock:
+                self.e_stop = True
+                self.e_stop_released_by_source = False
+                self._trip(self._e_stop_reason())
             return
         self._refresh_sources()
         if self.watch.present("/e_stop") or not self.watch.may_lock("/e_stop"):
@@ -322,10 +345,11 @@ class ValveOutputNode(ManagedNode):
             response.success = False
             response.message = "refused: a second publisher on /e_stop: " + "; ".join(self.watch.foreign)
         else:
-            self.e_stop = False
-            self.last_cmd_ns = None  # resume only on a command that comes after the release
-            self.safe_reason = "e-stop acknowledged, waiting for a fresh command"
-            self.diag.set("ERROR", f"safe state: {self.safe_reason}")
+            with self._state_lock:
+                self.e_stop = False
+                self.last_cmd_ns = None  # resume only on a command that comes after the release
+                self.safe_reason = "e-stop acknowledged, waiting for a fresh command"
+                self.diag.set("ERROR", f"safe state: {self.safe_reason}")
             response.success, response.message = True, "e-stop released: forwarding resumes on a fresh command"
         self.get_logger().warning(f"acknowledge_e_stop: {response.message}")
         return response
@@ -334,6 +358,21 @@ class ValveOutputNode(ManagedNode):
         # Wall time: flapping is about the console, whatever the clock of the graph.
         log_lines(self.get_logger(), self._safe_log.update(time.monotonic(), live, [reason] if reason else [],
                                                            latched=self.e_stop))
+
+    def _watchdog_loop(self) -> None:
+        period = self.p["watchdog_period"]
+        next_t = time.monotonic()
+        while not self._watchdog_stop.wait(max(0.0, next_t - time.monotonic())):
+            next_t = max(next_t + period, time.monotonic())  # late: the next check, no burst
+            if not self.context.ok():
+                return
+            try:
+                with self._state_lock:
+                    self._watchdog()
+            except Exception as exc:  # noqa: BLE001 - the context going down at the process's end
+                if not self.context.ok() or self._watchdog_stop.is_set():
+                    return
+                self.get_logger().error(f"valve watchdog check failed: {exc!r}", throttle_duration_sec=1.0)
 
     def _watchdog(self) -> None:
         if self._safe_log.pending:
