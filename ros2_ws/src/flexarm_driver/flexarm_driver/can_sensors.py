@@ -55,6 +55,7 @@ from .common import (
     wire_config,
 )
 from .managed import ManagedNode
+from .node_support import PeriodicThread
 from .plausibility import ContinuityGate, CounterWindow, joint_bounds
 from .safe_state_log import log_lines
 from .wire import WireFormatError, decode_encoder, decode_load_cell
@@ -140,11 +141,13 @@ class CanSensorsNode(ManagedNode):
         self.enc_stale = True
         self.connected = False
         self.link: CanLink | None = None
-        self.create_timer(self.p["check_period"], self._check)
+        # A thread, not an executor timer: 200 checks a second would be 200 executor wakes.
+        self._checker = PeriodicThread(self, self.p["check_period"], self._check, "can-sensors-check")
         self.diag.set("ERROR", "unconfigured (lifecycle): bus closed")
         self.get_logger().info(
             f"can_sensors on {self.p['can.interface']}:{self.p['can.channel']} "
             f"(encoder 0x{self.wire.encoder_id:x}, load cell 0x{self.wire.load_cell_id:x})")
+        self._checker.start()
         self.autostart()
 
     def open_hardware(self) -> None:
@@ -156,7 +159,12 @@ class CanSensorsNode(ManagedNode):
             self.link.close()
         self.link, self.connected = None, False
 
+    def destroy_node(self):
+        self._checker.stop()
+        return super().destroy_node()
+
     def close(self) -> None:
+        self._checker.stop()
         self.close_hardware()
 
     # --- bus thread -----------------------------------------------------------------------
@@ -289,7 +297,7 @@ class CanSensorsNode(ManagedNode):
         safe_publish(self, self.pub, msg)
         self.diag.count("published")
 
-    # --- executor thread ----------------------------------------------------------------------
+    # --- check thread -------------------------------------------------------------------------
     def _check(self) -> None:
         now = self._now_ns()
         with self._lock:

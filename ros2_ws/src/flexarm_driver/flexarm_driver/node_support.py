@@ -16,8 +16,12 @@ dependency cycle (flexarm_driver depends only on flexarm_model).
 
 from __future__ import annotations
 
+import contextlib
+import threading
+import time
 from typing import Mapping
 
+import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -180,8 +184,6 @@ class PolledSubscription:
     """
 
     def __init__(self, owner, msg_type, topic: str, qos):
-        import rclpy
-
         if not hasattr(owner, "_polled_inputs_node"):
             owner._polled_inputs_node = rclpy.create_node(
                 f"{owner.get_name()}_inputs", namespace=owner.get_namespace(), context=owner.context,
@@ -206,3 +208,41 @@ class PolledSubscription:
         if node is not None:
             owner._polled_inputs_node = None
             node.destroy_node()
+
+
+class PeriodicThread:
+    """``fn()`` every ``period`` wall seconds on a thread of its own, for a node's fast checks
+    (the valve's watchdog, the sensors' staleness): as an rclpy timer, each call would cost a
+    whole executor wake (about 0.5 ms of CPU in rclpy 7.1), a quarter of a core at 500 Hz.
+
+    ``lock``: held around each call, the node's lock for whatever ``fn`` decides. A late call
+    is not repeated to catch up. An exception while the node's context is up is logged
+    (throttled) and the checks go on; once it is down, the thread ends.
+    """
+
+    def __init__(self, node, period: float, fn, name: str, lock=None):
+        self.node, self.period, self.fn, self.lock = node, float(period), fn, lock
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.wait(max(0.0, next_t - time.monotonic())):
+            next_t = max(next_t + self.period, time.monotonic())
+            if not self.node.context.ok():
+                return
+            try:
+                with self.lock if self.lock is not None else contextlib.nullcontext():
+                    self.fn()
+            except Exception as exc:  # noqa: BLE001 - the context going down at the process's end
+                if self._stop.is_set() or not self.node.context.ok():
+                    return
+                self.node.get_logger().error(f"{self._thread.name} failed: {exc!r}", throttle_duration_sec=1.0)

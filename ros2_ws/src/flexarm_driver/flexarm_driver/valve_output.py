@@ -49,7 +49,7 @@ from std_srvs.srv import Trigger
 from .can_io import CanLink
 from .common import CAN_PARAMS, WIRE_PARAMS, Diagnostics, Param, declare_params, run_node, wire_config
 from .managed import ManagedNode
-from .node_support import E_STOP_QOS, SourceWatch
+from .node_support import E_STOP_QOS, PeriodicThread, SourceWatch
 from .plausibility import StreamGate
 from .safe_state_log import SafeStateLog, log_lines
 from .wire import encode_torque, encode_valve
@@ -125,8 +125,8 @@ class ValveOutputNode(ManagedNode):
         # that decides what goes on the bus holds _state_lock, so a check and a command never
         # interleave (a trip sent after the command that made it stale).
         self._state_lock = threading.RLock()
-        self._watchdog_stop = threading.Event()
-        self._watchdog_thread = threading.Thread(target=self._watchdog_loop, name="valve-watchdog", daemon=True)
+        self._watchdog_thread = PeriodicThread(self, self.p["watchdog_period"], self._watchdog, "valve-watchdog",
+                                               lock=self._state_lock)
         self.create_timer(self.p["sources.check_period"], self._refresh_sources)
         self.diag.set("ERROR", "safe state: no command yet")
         # The console's account: each trip and recovery at once, a flapping watchdog summarised.
@@ -165,13 +165,11 @@ class ValveOutputNode(ManagedNode):
             self._trip("inactive (lifecycle)")
 
     def destroy_node(self):
-        self._watchdog_stop.set()
+        self._watchdog_thread.stop()
         return super().destroy_node()
 
     def close(self) -> None:
-        self._watchdog_stop.set()
-        if self._watchdog_thread is not threading.current_thread():
-            self._watchdog_thread.join(timeout=1.0)
+        self._watchdog_thread.stop()
         with self._state_lock:
             self.close_hardware()
 
@@ -358,21 +356,6 @@ class ValveOutputNode(ManagedNode):
         # Wall time: flapping is about the console, whatever the clock of the graph.
         log_lines(self.get_logger(), self._safe_log.update(time.monotonic(), live, [reason] if reason else [],
                                                            latched=self.e_stop))
-
-    def _watchdog_loop(self) -> None:
-        period = self.p["watchdog_period"]
-        next_t = time.monotonic()
-        while not self._watchdog_stop.wait(max(0.0, next_t - time.monotonic())):
-            next_t = max(next_t + period, time.monotonic())  # late: the next check, no burst
-            if not self.context.ok():
-                return
-            try:
-                with self._state_lock:
-                    self._watchdog()
-            except Exception as exc:  # noqa: BLE001 - the context going down at the process's end
-                if not self.context.ok() or self._watchdog_stop.is_set():
-                    return
-                self.get_logger().error(f"valve watchdog check failed: {exc!r}", throttle_duration_sec=1.0)
 
     def _watchdog(self) -> None:
         if self._safe_log.pending:
