@@ -37,6 +37,8 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "parity.json"
 COMBOS = (("pid", "cpt"), ("pde", "cpt"), ("pde", "zvd"), ("pde", "sac"))
 MOVES = ((10.0, 80.0), (80.0, 10.0))
+#: controller -> the lock-step graph that runs it (evaluate.CONTROLLERS' names)
+GRAPHS = {"pid": "sim_pid_lockstep", "pde": "sim_full_lockstep", "pde_damped": "sim_damped_lockstep"}
 SETTLE_S = 8.0
 
 
@@ -92,7 +94,7 @@ def plan_reference(plans, t):
 
 
 def graph_run(controller: str, planner: str, theta0: float, theta_T: float, horizon_s: float,
-              work: Path) -> dict:
+              work: Path, policy_path: Path | None = None) -> dict:
     """One move on the lock-step graph; the run dict of evaluate.run_case, from the bag."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -104,7 +106,7 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
     from flexarm_model import load_params
     from flexarm_planner import evaluate as ev
 
-    graph = "sim_pid_lockstep" if controller == "pid" else "sim_full_lockstep"
+    graph = GRAPHS[controller]
     domain = pick_domain_id(None, {})
     bag = work / f"{controller}_{planner}_{theta0:.0f}_{theta_T:.0f}"
     topics = ("[/joint_states,/tip_deflection,/target_angle,/desired_trajectory,/torque_command,"
@@ -113,6 +115,8 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
            "--duration", "3600", "--log-dir", str(bag) + "_logs",
            "--set", f"plant.theta0={math.radians(theta0)!r}", "--set", f"sac_planner.planner={planner}",
            "--set", f"recorder.output={bag}", "--set", f"recorder.topics={topics}"]
+    if policy_path is not None:
+        cmd += ["--set", f"sac_planner.policy_path={policy_path}"]
     # Ports of this run's own: other graphs (tests, a demo) may run on the machine.
     from flexarm_bringup.ports import wire_port_sets
     for spec in wire_port_sets():
@@ -188,15 +192,18 @@ def write_markdown(res: dict, path: Path) -> None:
          "In-process: `flexarm_planner.evaluate.run_case` (flexarm_control.rig_loop) with the same "
          f"configuration and window (target at 0.5 s, plan lead, CPT duration + {res['settle_s']:g} s). "
          f"Parity: {res['tolerance']}. Nominal plant, ground truth on both sides.", "",
-         "| combination | move | max ω_dyn during [mm] graph / in-process | after [mm] | settling [s] | parity |",
-         "|---|---|---|---|---|---|"]
+         "| combination | move | max ω_dyn during [mm] graph / in-process | after [mm] | settling [s] "
+         "| RMSE ω̇ dyn [mm/s] | parity |",
+         "|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
         g, i = r["graph"], r["in_process"]
         marks = "".join("✓" if r[k] else "✗" for k in ("during_ok", "after_ok", "settling_ok"))
         L.append(f"| {r['combo']} | {r['move']} | {f(g['max_dyn_deflection_during_mm'], '.2f')} / "
                  f"{f(i['max_dyn_deflection_during_mm'], '.2f')} | {f(g['max_dyn_deflection_after_mm'], '.2f')} / "
                  f"{f(i['max_dyn_deflection_after_mm'], '.2f')} | {f(g['settling_time_s'], '.2f')} / "
-                 f"{f(i['settling_time_s'], '.2f')} | {'yes' if r['parity'] else 'no'} ({marks}: during, after, "
+                 f"{f(i['settling_time_s'], '.2f')} | {f(1e3 * g['rmse_tip_rate_dynamic_m_s'], '.2f')} / "
+                 f"{f(1e3 * i['rmse_tip_rate_dynamic_m_s'], '.2f')} | {'yes' if r['parity'] else 'no'} "
+                 f"({marks}: during, after, "
                  f"settling) |")
     L += ["", f"All within tolerance: **{'yes' if res['all_parity'] else 'no'}**.", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -207,6 +214,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="PDE+ZVD, 10 -> 30 deg only")
     ap.add_argument("--combos", default="", help="comma list, e.g. pde+zvd,pid+cpt")
+    ap.add_argument("--pairs", default="", help="moves instead of the default, e.g. 10:80,30:40 (deg)")
+    ap.add_argument("--policy", type=Path, default=None, help="SAC policy stem (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--md", type=Path, default=MD, help="markdown table (docs/results/parity.md)")
     ap.add_argument("--from-json", type=Path, default=None, help="only write the table from an earlier run's JSON")
@@ -225,6 +234,8 @@ def main(argv=None) -> int:
     if args.combos:
         combos = [tuple(c.strip().lower().split("+")) for c in args.combos.split(",")]
     moves = [(10.0, 30.0)] if args.quick else list(MOVES)
+    if args.pairs:
+        moves = [tuple(float(x) for x in item.split(":")) for item in args.pairs.split(",")]
     P = load_params()
     policy = None
     rows = []
@@ -232,7 +243,7 @@ def main(argv=None) -> int:
     for ctrl, pk in combos:
         if pk == "sac" and policy is None:
             from flexarm_planner.policy import default_policy_stem, load_policy
-            policy = load_policy(default_policy_stem(), "auto")
+            policy = load_policy(args.policy or default_policy_stem(), "auto")
         for a, b in moves:
             case = ev.Case(f"{a:g}->{b:g}", "raise" if b > a else "lower", math.radians(a), math.radians(b),
                            False, P, {})
@@ -241,7 +252,7 @@ def main(argv=None) -> int:
             horizon = inproc_run["t"][-1] + 1e-3
             inproc = ev.run_metrics(inproc_run)
             t1 = time.monotonic()
-            g = ev.run_metrics(graph_run(ctrl, pk, a, b, horizon, work))
+            g = ev.run_metrics(graph_run(ctrl, pk, a, b, horizon, work, args.policy if pk == "sac" else None))
             t2 = time.monotonic()
             keys = ("max_dyn_deflection_during_mm", "max_dyn_deflection_after_mm", "settling_time_s",
                     "rmse_tip_rate_dynamic_m_s", "peak_torque_N_m", "final_error_deg")

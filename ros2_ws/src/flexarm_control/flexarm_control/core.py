@@ -375,9 +375,8 @@ class ControllerCore:
             # Partial cancellation (docs/control.md, profile damped): the static moment and
             # the disturbance state are cancelled, only a share b of the dynamic rest, so the
             # hub's K_d damps the link; the rigid inertia left on the hub is fed forward.
-            b = cfg.cancel_fraction
-            rm_s = -self._model.holding_torque(theta) + est.hub_disturbance
-            rm = rm_s + b * (rm - rm_s) - (1.0 - b) * self.params.rigid_inertia * thdd_d
+            rm = float(laws.partially_cancelled_moment(rm, -self._model.holding_torque(theta) + est.hub_disturbance,
+                                                       cfg.cancel_fraction, self.params.rigid_inertia, thdd_d))
         if cfg.law == "pde":
             tau = float(laws.pde_torque(th_d, thd_d, thdd_d, theta, th_dot_used, rm,
                                         est.tip_deflection, cfg.gains, self.params,

@@ -319,6 +319,19 @@ def pde_H(
     return H
 
 
+def partially_cancelled_moment(root_moment_est, static_moment, cancel_fraction, rigid_inertia, theta_d_ddot):
+    """The root moment the PDE law cancels under partial cancellation [N m] (profile ``damped``,
+    docs/control.md): the static part ``static_moment`` (the model's hub reaction at rest,
+    −holding torque, plus any estimated disturbance) in full, a share b of the dynamic rest, so
+    the hub's K_d takes energy out of the link; the rigid inertia the uncancelled share leaves
+    on the hub is fed forward on θ̈_d. b = 1 returns ``root_moment_est`` (the paper's law).
+    Arrays broadcast."""
+    b = cancel_fraction
+    rm_s = np.asarray(static_moment, dtype=float)
+    return rm_s + b * (np.asarray(root_moment_est, dtype=float) - rm_s) - (1.0 - b) * rigid_inertia * np.asarray(
+        theta_d_ddot, dtype=float)
+
+
 def pde_torque(
     theta_d,
     theta_d_dot,

@@ -232,6 +232,11 @@ class BatchArmModel:
         X[:, 1:self.N] = self.static_modal(theta)
         return X
 
+    def holding_torque_coefficients(self) -> tuple[np.ndarray, np.ndarray]:
+        """(a, b), shape (B,), with holding_torque(θ) = a cos θ + b cos θ sin θ (the static
+        modal deflection is ∝ cos θ): a hot loop evaluates it without the modal sums."""
+        return self._g_theta.copy(), np.sum(self._g_modal ** 2 / self._stiff_diag, axis=1)
+
     def holding_torque(self, theta: np.ndarray) -> np.ndarray:
         """Hub torque that holds each arm at rest at θ [N m]."""
         theta = np.broadcast_to(np.asarray(theta, dtype=float), (self.size,))

@@ -65,8 +65,16 @@ from stable_baselines3.common.vec_env import VecEnv
 from flexarm_model import ArmParams, load_params
 
 from . import observation as obsmod
-from .closed_loop import BatchClosedLoop
-from .planners import ACTION_HOLDS, ReachBand, velocity_hold
+from .closed_loop import CONTROLLERS, BatchClosedLoop
+from .planners import (
+    ACTION_HOLDS,
+    InputShaper,
+    ReachBand,
+    cubic_duration_s,
+    first_mode,
+    shaped_cubic,
+    velocity_hold,
+)
 
 RANDOMISED = ("L", "M", "I_m", "rho", "E")
 
@@ -100,6 +108,17 @@ class EnvConfig:
     # graph and `flexarm evaluate` run; "paper" = the paper's printed gains.
     controller_profile: str = "lockstep"
     params_file: str = ""            # "" = the rig (flexarm_model/config/rig.yaml)
+    # The task (ours, docs/planner.md): "velocity" = the paper's (the action is θ̇_d);
+    # "residual_zvd" = the action is a bounded residual rate added to the ZVD-shaped CPT.
+    task: str = "velocity"
+    residual_scale_deg_s: float = 1.0   # |δθ̇| bound of the residual task
+    # Sensing as the deployed planner sees it (ours): per episode a factor u in [0, max] on the
+    # simulator's sensor noise (flexarm_sim SensorNoise: tracker, encoder rate), the tip rate
+    # then fitted over observation.TIP_RATE_WINDOW_S as planner_core does; 0 = ideal sensing.
+    sensor_noise_max: float = 0.0
+    # Decision latency (ours): each step the observation is taken this many 1 ms samples
+    # before the decision's interval starts, uniform in [0, max].
+    latency_max_samples: int = 0
 
     def __post_init__(self) -> None:
         checks = {
@@ -114,7 +133,11 @@ class EnvConfig:
                                     self.reach_tip_deflection_mm) > 0,
             "action_hold": self.action_hold in ACTION_HOLDS,
             "w_theta_d_ddot_per_deg_s2": self.w_theta_d_ddot_per_deg_s2 <= 0,
-            "controller": self.controller in ("pde", "pid"),
+            "controller": self.controller in CONTROLLERS,
+            "task": self.task in obsmod.TASKS,
+            "residual_scale_deg_s": 0 < self.residual_scale_deg_s <= self.theta_dot_max_deg_s,
+            "sensor_noise_max": 0 <= self.sensor_noise_max <= 10,
+            "latency_max_samples": 0 <= self.latency_max_samples < self.planner_dt_s / self.plant_dt_s,
             "controller_profile": self.controller_profile in ("lockstep", "paper"),
         }
         bad = [k for k, ok in checks.items() if not ok]
@@ -151,6 +174,8 @@ class _ArmTask:
     """The batched task core shared by the single env and the VecEnv."""
 
     def __init__(self, n: int, cfg: EnvConfig) -> None:
+        from flexarm_sim.plant import SensorNoise
+
         self.cfg = cfg
         self.n = n
         self.nominal = nominal_params(cfg)
@@ -170,9 +195,33 @@ class _ArmTask:
         self.theta_dot_max = math.radians(cfg.theta_dot_max_deg_s)
         self.episode_params: list[ArmParams] = [self.nominal] * n
         self._tau_axis = np.arange(cfg.substeps) * cfg.plant_dt_s
+        # Sensing: the deployed planner's (simulator noise × a per-episode factor, fitted tip rate).
+        noise = SensorNoise()
+        self.sigma_tip_m, self.sigma_theta_dot = float(noise.tracker), float(noise.encoder_velocity)
+        self.noise_factor = np.zeros(n)
+        self.n_fit = max(2, int(round(obsmod.TIP_RATE_WINDOW_S / cfg.plant_dt_s)))
+        self._fit_t = np.arange(self.n_fit) * cfg.plant_dt_s
+        self._tail = None                 # (B, n_fit) ω(L) samples behind the last observation
+        self._latency = 0
+        self._noise_rng = np.random.default_rng()
+        # Residual task: the ZVD-shaped CPT each arm follows (the shaper tuned to the nominal
+        # arm, as the planner node tunes it), the residual's offset δθ and last rate δθ̇.
+        self.residual = cfg.task == "residual_zvd"
+        self.residual_max = math.radians(cfg.residual_scale_deg_s)
+        w, z = first_mode(self.nominal, "clamped")
+        self.shaper = InputShaper.design("zvd", w, z)
+        self.ref_theta0 = np.zeros(n)
+        self.ref_T = np.ones(n)           # the CPT's duration [s]
+        self.t_move = np.zeros(n)         # time since the episode's start [s]
+        self.offset = np.zeros(n)         # δθ [rad]
+        self.r_prev = np.zeros(n)         # δθ̇ [rad/s]
 
     def seed_arm(self, i: int, seed: int | None) -> None:
         self.rngs[i] = np.random.default_rng(seed)
+        if i == 0:
+            # Sensor noise and latency draw from a stream of their own (the arms' streams stay
+            # those of the paper's task).
+            self._noise_rng = np.random.default_rng(None if seed is None else [int(seed), 1])
 
     def reset_arm(self, i: int, options: dict | None = None) -> None:
         rng, cfg = self.rngs[i], self.cfg
@@ -184,6 +233,9 @@ class _ArmTask:
         theta_T = rng.uniform(self.lo, self.hi)
         while abs(theta_T - theta0) < math.radians(cfg.min_move_deg):
             theta_T = rng.uniform(self.lo, self.hi)
+        # Drawn only when used, so the paper's task keeps its random streams.
+        if cfg.sensor_noise_max > 0:
+            self.noise_factor[i] = rng.uniform(0.0, cfg.sensor_noise_max)
         theta0 = float(options.get("theta0", theta0))
         theta_T = float(options.get("theta_T", theta_T))
         self.loop.set_params(i, p)
@@ -194,27 +246,101 @@ class _ArmTask:
         self.theta_d[i] = theta0
         self.theta_d_dot[i] = 0.0
         self.steps[i] = 0
+        self.ref_theta0[i] = theta0
+        self.ref_T[i] = cubic_duration_s(theta_T - theta0, self.theta_dot_max)
+        self.t_move[i] = 0.0
+        self.offset[i] = 0.0
+        self.r_prev[i] = 0.0
+        if self._tail is not None:
+            self._tail[i] = self.loop.outputs().tip_deflection[i]
+
+    # ------------------------------------------------------------------ reference
+    def reference(self, t: np.ndarray):
+        """θ_ref, θ̇_ref, θ̈_ref of each arm's ZVD-shaped CPT at times ``t`` since its start
+        ((n,) or (n, K)); the same sum of delayed CPTs as planners.ShapedCubicPlanner."""
+        t = np.asarray(t, dtype=float)
+        shape = (self.n,) + (1,) * (t.ndim - 1)
+        return shaped_cubic(t, self.ref_theta0.reshape(shape), self.theta_T.reshape(shape),
+                            self.ref_T.reshape(shape), self.shaper)
+
+    def reference_time_to_go(self) -> np.ndarray:
+        return np.maximum(self.ref_T + self.shaper.duration_s - self.t_move, 0.0)
+
+    # ------------------------------------------------------------------ observation
+    def _sensed(self, o):
+        """(ω(L), ω̇(L), θ̇) as the deployed planner sees them."""
+        if self.cfg.sensor_noise_max <= 0 or self._tail is None:
+            return o.tip_deflection, o.tip_deflection_rate, o.theta_dot
+        rng = self._noise_rng
+        f = self.noise_factor[:, None]
+        w = self._tail + f * self.sigma_tip_m * rng.standard_normal(self._tail.shape)
+        rate = obsmod.fitted_rate(self._fit_t[None, :], w)
+        theta_dot = o.theta_dot + self.noise_factor * self.sigma_theta_dot * rng.standard_normal(self.n)
+        return w[:, -1], rate, theta_dot
 
     def observe(self, o=None) -> np.ndarray:
         o = o if o is not None else self.loop.outputs()
-        return obsmod.normalise(obsmod.build_state(self.theta_T, o.theta, o.theta_dot, self.loop.tau,
-                                                   o.tip_deflection, o.tip_deflection_rate))
+        w, wd, thd = self._sensed(o)
+        raw = obsmod.build_state(self.theta_T, o.theta, thd, self.loop.tau, w, wd)
+        if self.residual:
+            ref, ref_v, ref_a = self.reference(self.t_move)
+            raw = np.concatenate([raw, np.stack([ref - o.theta, ref_v, ref_a, self.offset, self.r_prev,
+                                                 self.reference_time_to_go()], axis=-1)], axis=-1)
+        return obsmod.normalise(raw, self.cfg.task)
 
     def dynamic_rate(self, o) -> np.ndarray:
         """ω̇_dyn = ω̇(L) − ω_s'(θ)θ̇ with ω_s = −g_s cos θ [m/s]."""
         return o.tip_deflection_rate - self.static_gain * np.sin(o.theta) * o.theta_dot
 
+    # ------------------------------------------------------------------ step
+    def _plan(self, a: np.ndarray):
+        """θ_d, θ̇_d, θ̈_d (n, K) of this interval for the actions, the interval's end state, and
+        |Δ command|/dt [deg/s²] (the θ̈_d price)."""
+        cfg = self.cfg
+        if not self.residual:
+            v = self.theta_dot_max * a
+            theta_d, vel, acc = velocity_hold(self.theta_d[:, None], self.theta_d_dot[:, None], v[:, None],
+                                              self._tau_axis[None, :], cfg.planner_dt_s, cfg.action_hold)
+            end = velocity_hold(self.theta_d, self.theta_d_dot, v, cfg.planner_dt_s, cfg.planner_dt_s,
+                                cfg.action_hold)
+            price = np.degrees(np.abs(v - self.theta_d_dot)) / cfg.planner_dt_s
+            return theta_d, vel, acc, (end[0], end[1], None, v), price
+        # residual: θ_d = θ_ref + δθ; δθ̇ ramps (foh) or holds (zoh) to r, where r is bounded so
+        # that |θ̇_ref + r| ≤ θ̇_max at the interval's end (the reference alone never exceeds it).
+        r = self.residual_max * a
+        ref_end_v = self.reference(self.t_move + cfg.planner_dt_s)[1]
+        r = np.clip(r, -self.theta_dot_max - ref_end_v, self.theta_dot_max - ref_end_v)
+        ref, ref_v, ref_a = self.reference(self.t_move[:, None] + self._tau_axis[None, :])
+        dp, dv, da = velocity_hold(self.offset[:, None], self.r_prev[:, None], r[:, None], self._tau_axis[None, :],
+                                   cfg.planner_dt_s, cfg.action_hold)
+        end = velocity_hold(self.offset, self.r_prev, r, cfg.planner_dt_s, cfg.planner_dt_s, cfg.action_hold)
+        price = np.degrees(np.abs(r - self.r_prev)) / cfg.planner_dt_s
+        ref_end = self.reference(self.t_move + cfg.planner_dt_s)
+        return (ref + dp, ref_v + dv, ref_a + da, (ref_end[0] + end[0], ref_end[1] + end[1], end[0], end[1]),
+                price)
+
     def step(self, actions: np.ndarray):
         cfg = self.cfg
         a = np.clip(np.asarray(actions, dtype=float).reshape(self.n), -1.0, 1.0)
         a = np.where(np.isfinite(a), a, 0.0)  # a NaN action holds θ_d (SB3 never sends one)
-        v = self.theta_dot_max * a
-        theta_d, vel, acc = velocity_hold(self.theta_d[:, None], self.theta_d_dot[:, None], v[:, None],
-                                          self._tau_axis[None, :], cfg.planner_dt_s, cfg.action_hold)
-        res = self.loop.advance(theta_d, vel, acc)
-        end = velocity_hold(self.theta_d, self.theta_d_dot, v, cfg.planner_dt_s, cfg.planner_dt_s, cfg.action_hold)
-        theta_d_ddot_deg_s2 = np.degrees(np.abs(v - self.theta_d_dot)) / cfg.planner_dt_s
-        self.theta_d, self.theta_d_dot = end[0], end[1]
+        theta_d, vel, acc, end, theta_d_ddot_deg_s2 = self._plan(a)
+        K = theta_d.shape[1]
+        self.theta_d, self.theta_d_dot = end[0], end[1]     # at the interval's end
+        if self.residual:
+            self.offset, self.r_prev = end[2], end[3]
+            self.t_move = self.t_move + cfg.planner_dt_s
+        # The next decision's observation is taken `latency` samples before its interval starts.
+        lat = self._latency
+        tail = self.n_fit if cfg.sensor_noise_max > 0 else 0
+        res = self.loop.advance(theta_d[:, :K - lat], vel[:, :K - lat], acc[:, :K - lat], tail=tail)
+        if tail:
+            self._tail = res["tail_tip_deflection"]
+        obs = self.observe(res["outputs"])
+        if lat:
+            res2 = self.loop.advance(theta_d[:, K - lat:], vel[:, K - lat:], acc[:, K - lat:])
+            res = {"outputs": res2["outputs"], "theta_min": np.minimum(res["theta_min"], res2["theta_min"]),
+                   "theta_max": np.maximum(res["theta_max"], res2["theta_max"]),
+                   "finite": res["finite"] & res2["finite"]}
         self.steps += 1
         o = res["outputs"]
         e_T_deg = np.degrees(self.theta_T - o.theta)
@@ -224,6 +350,9 @@ class _ArmTask:
         omega_dyn = o.tip_deflection + self.static_gain * np.cos(o.theta)
         failed = (res["theta_min"] < self.lo) | (res["theta_max"] > self.hi) | ~res["finite"]
         reached = self.reach.holds(self.theta_T - o.theta, o.theta_dot, omega_dyn, omega_dot_dyn) & ~failed
+        if self.residual:
+            # The move is over when the reference is (θ_d then holds θ_T + δθ, inside the band).
+            reached &= self.reference_time_to_go() <= 1e-9
         reward = (cfg.w_e_per_deg * np.abs(e_T_deg) + cfg.w_theta_dot_per_deg_s * np.abs(theta_dot_deg_s)
                   + cfg.w_omega_dot_per_cm_s * np.abs(omega_dot_cm_s)
                   + cfg.w_theta_d_ddot_per_deg_s2 * theta_d_ddot_deg_s2
@@ -231,14 +360,15 @@ class _ArmTask:
         reward = np.where(np.isfinite(reward), reward, cfg.r_failure)
         terminated = reached | failed
         truncated = (self.steps >= cfg.max_episode_steps) & ~terminated
-        obs = self.observe(o)
         obs = np.where(np.isfinite(obs), obs, 0.0).astype(np.float32)
+        if cfg.latency_max_samples > 0:
+            self._latency = int(self._noise_rng.integers(0, cfg.latency_max_samples + 1))
         info = {"reached": reached, "failed": failed, "e_T_deg": e_T_deg, "omega_dot_dyn_cm_s": omega_dot_cm_s}
         return obs, reward.astype(np.float64), terminated, truncated, info
 
 
-def _spaces():
-    obs = spaces.Box(-obsmod.CLIP, obsmod.CLIP, shape=(len(obsmod.STATE_NAMES),), dtype=np.float32)
+def _spaces(task: str = "velocity"):
+    obs = spaces.Box(-obsmod.CLIP, obsmod.CLIP, shape=(len(obsmod.spec(task)[0]),), dtype=np.float32)
     act = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
     return obs, act
 
@@ -251,7 +381,7 @@ class FlexArmEnv(gym.Env):
     def __init__(self, config: EnvConfig | dict | None = None) -> None:
         super().__init__()
         self.cfg = config if isinstance(config, EnvConfig) else EnvConfig.from_dict(config)
-        self.observation_space, self.action_space = _spaces()
+        self.observation_space, self.action_space = _spaces(self.cfg.task)
         self.task = _ArmTask(1, self.cfg)
         self.render_mode = None
 
@@ -274,7 +404,7 @@ class FlexArmVecEnv(VecEnv):
     def __init__(self, num_envs: int, config: EnvConfig | dict | None = None, seed: int | None = None) -> None:
         self.cfg = config if isinstance(config, EnvConfig) else EnvConfig.from_dict(config)
         self.render_mode = None
-        obs_space, act_space = _spaces()
+        obs_space, act_space = _spaces(self.cfg.task)
         self.task = _ArmTask(int(num_envs), self.cfg)
         super().__init__(int(num_envs), obs_space, act_space)
         self._actions = np.zeros(self.num_envs)

@@ -35,15 +35,16 @@ import numpy as np
 from flexarm_model import ArmParams, load_params
 from flexarm_model import metrics as fm
 
+from .closed_loop import CONTROLLER_PROFILES
 from .env import RANDOMISED
 from .planner_core import PlannerCore
 from .planners import cubic_duration_s, static_tip_gain
 
 COMBOS = (("pid", "cpt"), ("pde", "cpt"), ("pde", "zv"), ("pde", "zvd"), ("pde", "sac"),
-          ("pde_damped", "cpt"), ("pde_damped", "zvd"))
+          ("pde_damped", "cpt"), ("pde_damped", "zvd"), ("pde_damped", "sac"))
 #: controller name -> (law, extra controller profiles): pde_damped is the PDE law with the
 #: ``damped`` profile (partial cancellation; docs/control.md)
-CONTROLLERS = {"pid": ("pid", []), "pde": ("pde", []), "pde_damped": ("pde", ["damped"])}
+CONTROLLERS = CONTROLLER_PROFILES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +91,35 @@ def build_cases(nominal: ArmParams, seed: int, n_random: int, fraction: float = 
         cases.append(Case(name + " perturbed", group, math.radians(a), math.radians(b), True,
                           nominal.scaled(**f), f))
     return cases
+
+
+def build_heldout_cases(nominal: ArmParams, seed: int = 7, n_pairs: int = 12,
+                        fraction: float = 0.1) -> list[Case]:
+    """A fixed move set (``MOVE_SETS``): ``n_pairs`` moves whose sizes are spread log-uniformly
+    over 2°–85° (smallest to largest, alternating raise and lower, a seeded start), each nominal
+    and perturbed (seeded ±``fraction`` factors). The held-out set's seed (7) is used nowhere in
+    training (seeds 0… and their offsets) or tuning (validation 11, evaluation 2024)."""
+    rng = np.random.default_rng(seed)
+    sizes = np.geomspace(2.0, 85.0, n_pairs)
+    pairs = []
+    for k, d in enumerate(sizes):
+        up = k % 2 == 0
+        a = float(rng.uniform(0.0, 90.0 - d))
+        pairs.append((a, a + d) if up else (a + d, a))
+    cases = []
+    for a, b in pairs:
+        name = f"{'raise' if b > a else 'lower'} {a:.1f}->{b:.1f}"
+        group = "raise" if b > a else "lower"
+        cases.append(Case(name, group, math.radians(a), math.radians(b), False, nominal, {}))
+        f = dict(zip(RANDOMISED, (float(x) for x in rng.uniform(1 - fraction, 1 + fraction, len(RANDOMISED)))))
+        cases.append(Case(name + " perturbed", group, math.radians(a), math.radians(b), True, nominal.scaled(**f), f))
+    return cases
+
+
+#: name -> (seed, angle pairs) of the fixed move sets besides the evaluation set: ``heldout`` is
+#: reported beside the evaluation, never tuned on; ``validation`` is what the ablation tunes on.
+MOVE_SETS = ("evaluation", "heldout", "validation")
+_FIXED_SETS = {"heldout": (7, 12), "validation": (11, 4)}
 
 
 #: The target is sent this long after the start (the arm at rest, the controller armed).
@@ -217,36 +247,56 @@ def _fmt(v, spec):
     return "n/a" if not (isinstance(v, (int, float)) and math.isfinite(v)) else format(v, spec)
 
 
+#: The issue's bound on the dynamic tip deflection during a move [mm] (the paper's < 1.5 cm).
+MAX_DURING_MM = 15.0
+
+
 def verdict(rows: list[dict]) -> tuple[bool, str]:
-    """SAC must beat CPT (PDE) and ZVD on dynamic ω̇(L) RMSE without settling later, move by move."""
-    by = {}
-    for r in rows:
-        by[(r["combo"], r["case"])] = r
-    cases = sorted({r["case"] for r in rows})
-    lines, ok_all = [], True
-    for ref in ("PDE+CPT", "PDE+ZVD"):
-        better = later = unsettled = 0
-        for c in cases:
-            s, b = by.get(("PDE+SAC", c)), by.get((ref, c))
-            if s is None or b is None:
+    """For each controller C with a SAC run: C+SAC must have a lower dynamic ω̇(L) RMSE than C+CPT
+    and PID+CPT on every move (the paper's claim), be at least as good as C+ZVD on both that RMSE
+    and the settling time on at least half of the moves, and keep the dynamic tip deflection
+    during the motion under MAX_DURING_MM on every move."""
+    by = {(r["combo"], r["case"]): r for r in rows}
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    lines, ok_all, any_sac = [], True, False
+    for ctrl in dict.fromkeys(r["controller"] for r in rows if r["planner"] == "sac"):
+        any_sac = True
+        sac = f"{ctrl.upper()}+SAC"
+        lines.append(f"**{sac}**")
+        for ref in (f"{ctrl.upper()}+CPT", "PID+CPT"):
+            pairs = [(by[(sac, c)], by[(ref, c)]) for c in cases if (sac, c) in by and (ref, c) in by]
+            if not pairs:
                 continue
-            better += s["rmse_tip_rate_dynamic_m_s"] < b["rmse_tip_rate_dynamic_m_s"]
-            ts, tb = s["settling_time_s"], b["settling_time_s"]
-            if not math.isfinite(ts):
-                unsettled += 1
-            elif math.isfinite(tb) and ts > tb:
-                later += 1
-        ok = better == len(cases) and later == 0 and unsettled == 0
+            better = sum(s["rmse_tip_rate_dynamic_m_s"] < b["rmse_tip_rate_dynamic_m_s"] for s, b in pairs)
+            ok = better == len(pairs)
+            ok_all &= ok
+            lines.append(f"- vs {ref}: lower dynamic ω̇(L) RMSE on {better}/{len(pairs)} moves "
+                         f"(target: all) → **{'met' if ok else 'missed'}**")
+        ref = f"{ctrl.upper()}+ZVD"
+        pairs = [(by[(sac, c)], by[(ref, c)]) for c in cases if (sac, c) in by and (ref, c) in by]
+        if pairs:
+            def settle(r):
+                v = r["settling_time_s"]
+                return v if math.isfinite(v) else math.inf
+            good = sum(s["rmse_tip_rate_dynamic_m_s"] <= b["rmse_tip_rate_dynamic_m_s"] and settle(s) <= settle(b)
+                       for s, b in pairs)
+            ok = 2 * good >= len(pairs)
+            ok_all &= ok
+            lines.append(f"- vs {ref}: at least as good on both dynamic ω̇(L) RMSE and settling time on "
+                         f"{good}/{len(pairs)} moves (target: half) → **{'met' if ok else 'missed'}**")
+        sel = [by[(sac, c)] for c in cases if (sac, c) in by]
+        worst = max((r["max_dyn_deflection_during_mm"] for r in sel), default=math.nan)
+        ok = all(r["max_dyn_deflection_during_mm"] < MAX_DURING_MM for r in sel)
         ok_all &= ok
-        lines.append(f"- vs {ref}: lower dynamic ω̇(L) RMSE on {better}/{len(cases)} moves; "
-                     f"settles later on {later}, never settles on {unsettled} → "
-                     f"**{'beats it' if ok else 'does not beat it'}**")
-    return ok_all, "\n".join(lines)
+        lines.append(f"- max dynamic tip deflection during the motion: worst {worst:.2f} mm "
+                     f"(target: < {MAX_DURING_MM:g} mm on every move) → **{'met' if ok else 'missed'}**")
+    return ok_all and any_sac, "\n".join(lines)
 
 
-def write_outputs(rows, summary, out_dir: Path, command: str, meta: dict, note: str) -> None:
+def write_outputs(rows, summary, out_dir: Path, command: str, meta: dict, note: str,
+                  name: str = "evaluation") -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
-    with open(out_dir / "evaluation.csv", "w", newline="") as f:
+    with open(out_dir / f"{name}.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
         w.writeheader()
         w.writerows(rows)
@@ -286,12 +336,12 @@ def write_outputs(rows, summary, out_dir: Path, command: str, meta: dict, note: 
                 r = next((x for x in rows if x["combo"] == s["combo"] and x["case"] == case), None)
                 cells.append(_fmt(r[key], spec) if r else "")
             L.append(f"| {case} | " + " | ".join(cells) + " |")
-    L += ["", "## Verdict: does PDE+SAC beat PDE+CPT and PDE+ZVD?", "", vtext, "",
-          f"Overall: **{'yes' if ok else 'no'}**.", ""]
+    L += ["", "## Verdict: the SAC planner's targets", "", vtext, "",
+          f"Overall: **{'all met' if ok else 'not all met'}**.", ""]
     if note:
         L += ["## Note", "", note, ""]
-    L += ["Per-move figures: `evaluation.csv` next to this file."]
-    (out_dir / "evaluation.md").write_text("\n".join(L) + "\n")
+    L += [f"Per-move figures: `{name}.csv` next to this file."]
+    (out_dir / f"{name}.md").write_text("\n".join(L) + "\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -312,6 +362,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "ideal sensing")
     ap.add_argument("--pairs", default="", help="angle pairs instead of the default moves, e.g. 10:80,80:10 "
                                                  "(deg; each also perturbed)")
+    ap.add_argument("--moves", default="evaluation", choices=MOVE_SETS,
+                    help="evaluation: raise, lower and --n-random seeded pairs (--seed); heldout: the "
+                         "generalisation set (build_heldout_cases: 12 sizes 2-85 deg, seed 7, 24 moves); "
+                         "validation: the tuning set of the ablation (4 sizes 2-85 deg, seed 11, 8 moves)")
     ap.add_argument("--jobs", type=int, default=2, help="processes (these machines have 2 cores)")
     return ap
 
@@ -335,7 +389,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"flexarm evaluate: --pairs: {exc}", file=sys.stderr)
         return 2
-    cases = build_cases(nominal, args.seed, args.n_random, pairs=pairs)
+    if args.moves in _FIXED_SETS:
+        set_seed, n_pairs = _FIXED_SETS[args.moves]
+        cases = build_heldout_cases(nominal, set_seed, n_pairs)
+    else:
+        set_seed = args.seed
+        cases = build_cases(nominal, args.seed, args.n_random, pairs=pairs)
     policy, policy_info, policy_name = None, "not used", "-"
     if any(p == "sac" for _, p in combos):
         from .policy import PolicyLoadError, default_policy_stem, load_metadata, load_policy
@@ -363,20 +422,21 @@ def main(argv: list[str] | None = None) -> int:
     keep = [w for i, w in enumerate(words)
             if not (w == "--note" or w.startswith("--note=") or (i > 0 and words[i - 1] == "--note"))]
     command = "flexarm evaluate " + " ".join(keep)
-    meta = {"n_modes": args.n_modes, "n_cases": len(cases), "n_moves": len(cases) // 2, "seed": args.seed,
+    meta = {"n_modes": args.n_modes, "n_cases": len(cases), "n_moves": len(cases) // 2,
+            "seed": set_seed,
             "settle_s": args.settle_s, "policy": policy_name, "policy_info": policy_info,
             "sensing": "ideal sensing" if args.profile == "paper" else "the simulator's sensor noise",
             "config": ("the paper's printed gains (profile paper)" if args.profile == "paper"
                        else "graph sim_full_lockstep (what `flexarm demo` runs)"),
             "wall_s": time.monotonic() - t0}
-    write_outputs(rows, summary, args.out, command.strip(), meta, note)
+    write_outputs(rows, summary, args.out, command.strip(), meta, note, args.moves)
     for s in summary:
         print(f"{s['combo']:8s} rmse_dyn {s['rmse_tip_rate_dynamic_m_s']:.3e} raw {s['rmse_tip_rate_raw_m_s']:.3e} "
               f"settle {s['settling_time_s']:.1f} s (unsettled {s['unsettled']}/{s['n']}) "
               f"track {s['tracking_rmse_deg']:.4f} deg peak_tau {s['peak_torque_N_m']:.0f}")
     ok, vtext = verdict(rows)
     print(vtext)
-    print(f"flexarm evaluate: wrote {args.out / 'evaluation.md'} and {args.out / 'evaluation.csv'}")
+    print(f"flexarm evaluate: wrote {args.out / (args.moves + '.md')} and {args.out / (args.moves + '.csv')}")
     return 0
 
 

@@ -112,7 +112,9 @@ class PlannerCore:
         self.joint: _Sample | None = None    # (θ, θ̇, effort)
         self.tip: _Sample | None = None      # (ω(L), ω̇(L))
         self.torque: _Sample | None = None   # (τ,)
-        self._tip_prev: tuple[float, float] | None = None
+        # Recent (t, ω(L)) for the fitted rate when /tip_deflection carries none.
+        self._tip_hist: collections.deque = collections.deque(maxlen=256)
+        self._tip_rate_fitted = False
         self.theta_hold = float("nan")       # θ_d when not moving [rad]
         self.theta_T = float("nan")
         self.moving = False
@@ -142,15 +144,28 @@ class PlannerCore:
         if not math.isfinite(w):
             self.dropped["tip_deflection"] += 1
             return False
-        if rate is None or not math.isfinite(float(rate)):
-            # No rate in the message: backward difference of successive positions.
-            if self._tip_prev is not None and t_s > self._tip_prev[1]:
-                rate = (w - self._tip_prev[0]) / (t_s - self._tip_prev[1])
-            else:
-                rate = float("nan")
-        self._tip_prev = (w, t_s)
-        self.tip = _Sample((w, float(rate)), t_s)
+        if self._tip_hist and t_s <= self._tip_hist[-1][0]:
+            self._tip_hist.clear()   # time went back (a restarted sim clock): a new series
+        self._tip_hist.append((float(t_s), w))
+        self._tip_rate_fitted = rate is None or not math.isfinite(float(rate))
+        # No rate in the message: fitted when the observation is formed (tip_rate()).
+        self.tip = _Sample((w, math.nan if self._tip_rate_fitted else float(rate)), t_s)
         return True
+
+    def tip_rate(self) -> float:
+        """ω̇(L) for the observation: the message's, or the slope of a least-squares line through
+        the samples of the last ``observation.TIP_RATE_WINDOW_S`` (what the training env does)."""
+        if self.tip is None:
+            return math.nan
+        if not self._tip_rate_fitted:
+            return self.tip.value[1]
+        from .observation import TIP_RATE_WINDOW_S, fitted_rate
+        t_last = self._tip_hist[-1][0]
+        pts = [p for p in self._tip_hist if p[0] >= t_last - TIP_RATE_WINDOW_S + 1e-9]
+        if len(pts) < 2:
+            return math.nan
+        a = np.array(pts)
+        return float(fitted_rate(a[:, 0], a[:, 1]))
 
     def on_torque(self, tau: float, t_s: float) -> bool:
         if not math.isfinite(float(tau)):
@@ -207,9 +222,9 @@ class PlannerCore:
 
     def _observation(self) -> Observation:
         j = self.joint.value if self.joint else (math.nan,) * 3
-        w = self.tip.value if self.tip else (math.nan, math.nan)
+        w = self.tip.value[0] if self.tip else math.nan
         tau = self.torque.value[0] if self.torque else math.nan
-        return Observation(j[0], j[1], tau, w[0], w[1])
+        return Observation(j[0], j[1], tau, w, self.tip_rate())
 
     def _hold(self, now_s: float, state: str, level: int, message: str, new: bool) -> TickResult:
         """A hold of θ_hold: one knot. ``new``: a new plan from now (the reference stops

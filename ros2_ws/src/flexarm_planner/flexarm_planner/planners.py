@@ -321,6 +321,20 @@ class InputShaper:
         return float(math.hypot(np.sum(w * np.cos(wd * self.times_s)), np.sum(w * np.sin(wd * self.times_s))))
 
 
+def shaped_cubic(t, theta0, theta_T, duration_s, shaper: InputShaper):
+    """θ_d, θ̇_d, θ̈_d of the shaped CPT Σ A_k θ_cpt(t − t_k) (arguments broadcast): the ZV/ZVD
+    planner's path and the residual task's reference."""
+    t = np.asarray(t, dtype=float)
+    shape = np.broadcast_shapes(t.shape, np.shape(theta0), np.shape(theta_T), np.shape(duration_s))
+    pos, vel, acc = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    for a, tk in zip(shaper.amplitudes, shaper.times_s):
+        p, v, ac = cubic_trajectory(t - tk, theta0, theta_T, duration_s)
+        pos += a * p
+        vel += a * v
+        acc += a * ac
+    return pos, vel, acc
+
+
 class ShapedCubicPlanner(CubicPlanner):
     """ZV/ZVD input shaping of the CPT."""
 
@@ -330,16 +344,7 @@ class ShapedCubicPlanner(CubicPlanner):
         self.name = shaper.kind
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        t = np.asarray(t, dtype=float)
-        pos = np.zeros_like(t)
-        vel = np.zeros_like(t)
-        acc = np.zeros_like(t)
-        for a, tk in zip(self.shaper.amplitudes, self.shaper.times_s):
-            p, v, ac = cubic_trajectory(t - tk, self.theta0, self.theta_T, self.duration_s)
-            pos += a * p
-            vel += a * v
-            acc += a * ac
-        return pos, vel, acc
+        return shaped_cubic(t, self.theta0, self.theta_T, self.duration_s, self.shaper)
 
     @property
     def total_duration_s(self) -> float:
@@ -382,19 +387,23 @@ class SACPlanner(Planner):
     """Runs a trained policy: θ̇_d = θ̇_max·a each interval (``action_hold``), θ_d = ∫θ̇_d.
 
     ``policy`` maps the raw physical state s_t (see :mod:`flexarm_planner.observation`)
-    to θ̇_d [rad/s] (the exported ONNX graph includes normalisation, tanh and
-    scaling). θ_d is kept inside [0°, 90°] as a safety net: the policy was
-    trained to stay inside (R_failure), so this only acts on a fault. Once
-    the measured state is inside ``reach`` (the training task's terminal
-    test; ``static_tip_gain_m`` = g_s of the static sag ω_s = −g_s cos θ) the
-    move is done and θ_d holds where it is.
+    to a velocity [rad/s] (the exported ONNX graph includes normalisation, tanh and
+    scaling). ``task``: ``velocity`` (the paper) — that velocity is θ̇_d;
+    ``residual_zvd`` (ours) — it is a residual δθ̇ (|δθ̇| ≤ ``residual_max_rad_s``)
+    added to the ZVD-shaped CPT ``reference`` (a shaper tuned as the ZVD planner's):
+    θ_d = θ_ref + ∫δθ̇, with |θ̇_d| ≤ θ̇_max at every decision. θ_d is kept inside
+    [0°, 90°] as a safety net: the policy was trained to stay inside (R_failure), so
+    this only acts on a fault. Once the measured state is inside ``reach`` (the
+    training task's terminal test; ``static_tip_gain_m`` = g_s of the static sag
+    ω_s = −g_s cos θ) the move is done and θ_d holds where it is.
     """
 
     name = "sac"
 
     def __init__(self, policy: Callable[[np.ndarray], np.ndarray], action_hold: str = "zoh",
                  reach: ReachBand | None = None, static_tip_gain_m: float = 0.0,
-                 lookahead_s: float = 0.5, **kw) -> None:
+                 lookahead_s: float = 0.5, task: str = "velocity", reference: InputShaper | None = None,
+                 residual_max_rad_s: float = math.radians(1.0), **kw) -> None:
         super().__init__(**kw)
         if not (math.isfinite(lookahead_s) and lookahead_s >= 0):
             raise PlannerError(f"lookahead_s must be >= 0, got {lookahead_s}")
@@ -403,20 +412,51 @@ class SACPlanner(Planner):
             raise PlannerError(f"action hold must be one of {ACTION_HOLDS}, got {action_hold!r}")
         if not math.isfinite(static_tip_gain_m):
             raise PlannerError(f"static_tip_gain_m must be finite, got {static_tip_gain_m}")
+        if task not in ("velocity", "residual_zvd"):
+            raise PlannerError(f"sac: unknown task {task!r} (velocity or residual_zvd)")
+        if task == "residual_zvd" and reference is None:
+            raise PlannerError("sac: the residual task needs its reference shaper")
+        if not (math.isfinite(residual_max_rad_s) and residual_max_rad_s > 0):
+            raise PlannerError(f"residual_max_rad_s must be > 0, got {residual_max_rad_s}")
         self.policy = policy
         self.action_hold = action_hold
         self.reach = reach or ReachBand()
         self.static_tip_gain_m = float(static_tip_gain_m)
+        self.task = task
+        self.reference = reference
+        self.residual_max_rad_s = float(residual_max_rad_s)
         self.theta_d = float("nan")
         self.last_theta_d_dot = 0.0
         self.reached = False
+        self.ref_duration_s = float("nan")   # the reference CPT's duration
+        self.offset = 0.0                    # δθ [rad]
+        self.residual_rate = 0.0             # δθ̇, last command [rad/s]
 
     def _reset(self, observation: Observation | None) -> None:
         # θ_d starts at θ0: the measured angle at rest (as in training) or, when
         # re-targeted mid-move, the current θ_d, so θ_d never steps; the ramp
-        # starts from the last command so θ̇_d does not step either.
+        # starts from the last command so θ̇_d does not step either (for the residual
+        # task the reference starts at rest, so the residual carries that command).
         self.theta_d = self.theta0
         self.reached = False
+        self.ref_duration_s = cubic_duration_s(self.theta_T - self.theta0, self.theta_dot_max_rad_s)
+        self.offset = 0.0
+        self.residual_rate = self.last_theta_d_dot
+
+    def reference_at(self, t_s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """θ_ref, θ̇_ref, θ̈_ref at time(s) since reset (residual task)."""
+        return shaped_cubic(t_s, self.theta0, self.theta_T, self.ref_duration_s, self.reference)
+
+    def state(self, observation: Observation) -> np.ndarray:
+        """The raw policy input for this decision (the task's state, observation module)."""
+        from .observation import build_state
+        o = observation
+        s = build_state(self.theta_T, o.theta, o.theta_dot, o.torque, o.tip_deflection, o.tip_deflection_rate)
+        if self.task == "residual_zvd":
+            ref, ref_v, ref_a = (float(x) for x in self.reference_at(self.t_s))
+            to_go = max(self.ref_duration_s + self.reference.duration_s - self.t_s, 0.0)
+            s = np.concatenate([s, [ref - o.theta, ref_v, ref_a, self.offset, self.residual_rate, to_go]])
+        return s
 
     def in_reach(self, observation: Observation) -> bool:
         g = self.static_tip_gain_m
@@ -425,23 +465,34 @@ class SACPlanner(Planner):
         omega_dot_dyn = o.tip_deflection_rate - g * math.sin(o.theta) * o.theta_dot
         return bool(self.reach.holds(self.theta_T - o.theta, o.theta_dot, omega_dyn, omega_dot_dyn))
 
+    def _decide(self, observation: Observation) -> float:
+        v = float(np.asarray(self.policy(self.state(observation)[None, :].astype(np.float32))).reshape(-1)[0])
+        if not math.isfinite(v):
+            raise PlannerError("sac: the policy returned a non-finite velocity")
+        return v
+
     def _step(self, observation: Observation | None) -> Segment:
-        from .observation import build_state
         if observation is None or not observation.is_finite():
             raise PlannerError("sac: the observation is missing or not finite")
-        if not self.reached and self.in_reach(observation):
+        ref_over = self.task != "residual_zvd" or self.t_s >= self.ref_duration_s + self.reference.duration_s - 1e-9
+        if not self.reached and ref_over and self.in_reach(observation):
             self.reached = True
-        if self.reached:
-            v = 0.0
-        else:
-            s = build_state(self.theta_T, observation.theta, observation.theta_dot, observation.torque,
-                            observation.tip_deflection, observation.tip_deflection_rate)
-            v = float(np.asarray(self.policy(s[None, :].astype(np.float32))).reshape(-1)[0])
-            if not math.isfinite(v):
-                raise PlannerError("sac: the policy returned a non-finite velocity")
-            v = min(max(v, -self.theta_dot_max_rad_s), self.theta_dot_max_rad_s)
         tau = np.linspace(0.0, self.dt_s, self.n_samples + 1)
-        pos, vel, acc = velocity_hold(self.theta_d, self.last_theta_d_dot, v, tau, self.dt_s, self.action_hold)
+        if self.task == "residual_zvd" and not self.reached:
+            # As the training env: r bounded, and |θ̇_ref + r| ≤ θ̇_max at the interval's end.
+            r = min(max(self._decide(observation), -self.residual_max_rad_s), self.residual_max_rad_s)
+            ref_end_v = float(self.reference_at(self.t_s + self.dt_s)[1])
+            r = min(max(r, -self.theta_dot_max_rad_s - ref_end_v), self.theta_dot_max_rad_s - ref_end_v)
+            ref, ref_v, ref_a = self.reference_at(self.t_s + tau)
+            dp, dv, da = velocity_hold(self.offset, self.residual_rate, r, tau, self.dt_s, self.action_hold)
+            pos, vel, acc = ref + dp, ref_v + dv, ref_a + da
+            self.offset, self.residual_rate = float(dp[-1]), float(dv[-1])
+        else:
+            if self.reached:
+                v = 0.0
+            else:
+                v = min(max(self._decide(observation), -self.theta_dot_max_rad_s), self.theta_dot_max_rad_s)
+            pos, vel, acc = velocity_hold(self.theta_d, self.last_theta_d_dot, v, tau, self.dt_s, self.action_hold)
         clipped = (pos < THETA_MIN_RAD) | (pos > THETA_MAX_RAD)
         pos = np.clip(pos, THETA_MIN_RAD, THETA_MAX_RAD)
         vel = np.where(clipped, 0.0, vel)
@@ -454,20 +505,27 @@ class SACPlanner(Planner):
         return self.active and self.reached
 
     def continuation(self) -> Segment | None:
-        """The last command θ̇_d held for ``lookahead_s`` (inside [0°, 90°]): what the next
-        decision continues from (first-order hold), so a late decision is a small blend,
-        not a stop of the reference."""
-        v = self.last_theta_d_dot
-        if self.lookahead_s <= 0 or v == 0.0:
+        """What the next decision continues from (called after :meth:`step`, so ``t_s`` is the
+        next interval's start), for ``lookahead_s``: the last command θ̇_d
+        held (velocity task) or the reference with the last residual rate held (residual task),
+        inside [0°, 90°]; so a late decision is a small blend, not a stop of the reference."""
+        if self.lookahead_s <= 0:
             return None
         n = max(1, int(round(self.lookahead_s / self.dt_s)))
         tau = np.linspace(0.0, self.lookahead_s, n + 1)[1:]
-        pos = self.theta_d + v * tau
+        if self.task == "residual_zvd" and not self.reached:
+            ref, ref_v, ref_a = self.reference_at(self.t_s + tau)
+            pos = ref + self.offset + self.residual_rate * tau
+            vel, acc = ref_v + self.residual_rate, ref_a
+        else:
+            v = self.last_theta_d_dot
+            if v == 0.0:
+                return None
+            pos, vel, acc = self.theta_d + v * tau, np.full_like(tau, v), np.zeros_like(tau)
         inside = (pos >= THETA_MIN_RAD) & (pos <= THETA_MAX_RAD)
         if not np.any(inside):
             return None
-        tau, pos = tau[inside], pos[inside]
-        return Segment(self.t_s + tau, pos, np.full_like(tau, v), np.zeros_like(tau))
+        return Segment(self.t_s + tau[inside], pos[inside], vel[inside], acc[inside])
 
 
 def sac_settings_from_policy(policy) -> dict:
@@ -479,6 +537,8 @@ def sac_settings_from_policy(policy) -> dict:
     meta = getattr(policy, "metadata", None) or {}
     env = (meta.get("config") or {}).get("env") or {}
     return {
+        "task": str(meta.get("task") or env.get("task") or "velocity"),
+        "residual_max_rad_s": math.radians(float(env.get("residual_scale_deg_s", 1.0))),
         "action_hold": env.get("action_hold", "zoh"),
         "reach": ReachBand(e_T_deg=float(env.get("reach_e_T_deg", 0.1)),
                            theta_dot_deg_s=float(env.get("reach_theta_dot_deg_s", 0.1)),
@@ -516,7 +576,13 @@ def make_planner(kind: str, params=None, policy=None, shaper_mode: str = "clampe
         if policy is None:
             raise PlannerError("sac: need a policy")
         gain = static_tip_gain(params) if params is not None else 0.0
-        return SACPlanner(policy, static_tip_gain_m=gain, **sac_settings_from_policy(policy), **kw)
+        settings = sac_settings_from_policy(policy)
+        if settings["task"] == "residual_zvd":
+            if params is None:
+                raise PlannerError("sac: the residual task needs the arm parameters to tune its ZVD reference")
+            # The reference the policy was trained on: ZVD tuned to the clamped first mode.
+            settings["reference"] = InputShaper.design("zvd", *first_mode(params, "clamped"))
+        return SACPlanner(policy, static_tip_gain_m=gain, **settings, **kw)
     raise PlannerError(f"unknown planner {kind!r}: one of cpt, zv, zvd, sac")
 
 

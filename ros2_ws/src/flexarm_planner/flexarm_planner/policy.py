@@ -1,10 +1,13 @@
 """The deployed SAC policy: export to ONNX and run it (onnxruntime, torch fallback).
 
-The deployed graph maps the raw physical state s_t (float32, shape (B, 6), see
-:mod:`flexarm_planner.observation`) to the desired joint velocity θ̇_d
-[rad/s], shape (B, 1):
+The deployed graph maps the raw physical state s_t (float32, shape (B, 6) for the
+paper's task, (B, 12) for the residual one, see :mod:`flexarm_planner.observation`)
+to a velocity [rad/s], shape (B, 1): the desired joint velocity θ̇_d (paper) or the
+residual δθ̇ added to the ZVD reference (``task: residual_zvd``):
 
-    θ̇_d = θ̇_max · tanh(μ(MLP(clip((s − offset)/scale))))
+    out = scale · tanh(μ(MLP(clip((s − offset)/scale_s))))
+
+with scale = θ̇_max (paper) or the residual's bound.
 
 i.e. SAC's deterministic action (the mean of the squashed Gaussian) with the
 observation normalisation, the tanh squashing and the action scaling inside,
@@ -39,23 +42,26 @@ def _torch():
 
 
 def build_deployed_actor(net_arch: Sequence[int], activation: str = "relu",
-                         theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S):
-    """A torch module with the deployed structure (weights uninitialised)."""
+                         theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S, task: str = "velocity"):
+    """A torch module with the deployed structure (weights uninitialised). ``theta_dot_max_rad_s``
+    scales the output (the residual's bound for ``task: residual_zvd``)."""
     torch = _torch()
     nn = torch.nn
     act = {"relu": nn.ReLU, "tanh": nn.Tanh}[activation]
+    _, offset, scale = obsmod.spec(task)
 
     class DeployedActor(nn.Module):
         def __init__(self):
             super().__init__()
-            layers, last = [], len(obsmod.STATE_NAMES)
+            layers, last = [], len(offset)
             for width in net_arch:
                 layers += [nn.Linear(last, int(width)), act()]
                 last = int(width)
             self.latent_pi = nn.Sequential(*layers)
             self.mu = nn.Linear(last, 1)
-            self.register_buffer("offset", torch.tensor(obsmod.OFFSET, dtype=torch.float32))
-            self.register_buffer("scale", torch.tensor(obsmod.SCALE, dtype=torch.float32))
+            self.register_buffer("offset", torch.tensor(offset, dtype=torch.float32))
+            self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32))
+            self.task = task
             self.clip = float(obsmod.CLIP)
             self.theta_dot_max = float(theta_dot_max_rad_s)
 
@@ -66,13 +72,13 @@ def build_deployed_actor(net_arch: Sequence[int], activation: str = "relu",
     return DeployedActor()
 
 
-def deployed_actor_from_sac(model, theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S):
+def deployed_actor_from_sac(model, theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S, task: str = "velocity"):
     """Copy an SB3 SAC actor's weights into the deployed module (eval mode, CPU)."""
     actor = model.actor
     linears = [m for m in actor.latent_pi if hasattr(m, "weight")]
     net_arch = [int(m.out_features) for m in linears]
     act_name = "tanh" if any(type(m).__name__ == "Tanh" for m in actor.latent_pi) else "relu"
-    dep = build_deployed_actor(net_arch, act_name, theta_dot_max_rad_s)
+    dep = build_deployed_actor(net_arch, act_name, theta_dot_max_rad_s, task)
     dep.latent_pi.load_state_dict(actor.latent_pi.state_dict())
     dep.mu.load_state_dict(actor.mu.state_dict())
     return dep.eval().cpu(), net_arch, act_name
@@ -87,7 +93,7 @@ def export_onnx(deployed, path: Path) -> str:
     """
     import warnings
     torch = _torch()
-    dummy = torch.zeros(1, len(obsmod.STATE_NAMES), dtype=torch.float32)
+    dummy = torch.zeros(1, int(deployed.offset.shape[0]), dtype=torch.float32)
     try:
         torch.onnx.export(deployed, (dummy,), str(path), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
                           dynamic_shapes={"state": {0: torch.export.Dim("batch")}}, dynamo=True,
@@ -111,14 +117,18 @@ def save_policy(deployed, net_arch, activation: str, stem: Path, metadata: dict)
     exporter = export_onnx(deployed, stem.with_suffix(".onnx"))
     torch.save(deployed.state_dict(), stem.with_suffix(".pt"))
     meta = dict(metadata)
+    names = obsmod.spec(deployed.task)[0]
     meta.update({
         "onnx": stem.with_suffix(".onnx").name, "torch_state_dict": stem.with_suffix(".pt").name,
-        "input": {"name": INPUT_NAME, "shape": ["batch", len(obsmod.STATE_NAMES)], "dtype": "float32",
-                  "units": "SI, radians: " + ", ".join(obsmod.STATE_NAMES)},
-        "output": {"name": OUTPUT_NAME, "shape": ["batch", 1], "units": "rad/s"},
+        "input": {"name": INPUT_NAME, "shape": ["batch", len(names)], "dtype": "float32",
+                  "units": "SI, radians: " + ", ".join(names)},
+        "output": {"name": OUTPUT_NAME, "shape": ["batch", 1], "units": "rad/s",
+                   "meaning": "theta_d_dot" if deployed.task == "velocity" else "residual rate added to the ZVD "
+                                                                                 "reference's theta_d_dot"},
+        "task": deployed.task,
         "net_arch": list(net_arch), "activation": activation, "onnx_exporter": exporter,
         "theta_dot_max_rad_s": float(deployed.theta_dot_max),
-        "normalisation": obsmod.normalisation_metadata(),
+        "normalisation": obsmod.normalisation_metadata(deployed.task),
     })
     stem.with_suffix(".json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return meta
@@ -129,7 +139,7 @@ class OnnxPolicy:
 
     backend = "onnxruntime"
 
-    def __init__(self, onnx_path: Path, threads: int = 1) -> None:
+    def __init__(self, onnx_path: Path, threads: int = 1, width: int = len(obsmod.STATE_NAMES)) -> None:
         import onnxruntime as ort
         so = ort.SessionOptions()
         so.intra_op_num_threads = int(threads)
@@ -140,8 +150,8 @@ class OnnxPolicy:
         except Exception as exc:  # onnxruntime raises its own exception types
             raise PolicyLoadError(f"cannot load ONNX policy {onnx_path}: {exc}") from exc
         inputs = self.session.get_inputs()
-        if len(inputs) != 1 or inputs[0].shape[-1] != len(obsmod.STATE_NAMES):
-            raise PolicyLoadError(f"{onnx_path}: expected one input of width {len(obsmod.STATE_NAMES)}")
+        if len(inputs) != 1 or inputs[0].shape[-1] != width:
+            raise PolicyLoadError(f"{onnx_path}: expected one input of width {width}")
         self.input_name = inputs[0].name
 
     def __call__(self, state: np.ndarray) -> np.ndarray:
@@ -159,7 +169,8 @@ class TorchPolicy:
         if threads:
             torch.set_num_threads(int(threads))
         self.module = build_deployed_actor(metadata["net_arch"], metadata.get("activation", "relu"),
-                                           metadata.get("theta_dot_max_rad_s", THETA_DOT_MAX_RAD_S))
+                                           metadata.get("theta_dot_max_rad_s", THETA_DOT_MAX_RAD_S),
+                                           policy_task(metadata))
         try:
             self.module.load_state_dict(torch.load(str(pt_path), map_location="cpu", weights_only=True))
         except Exception as exc:
@@ -182,9 +193,19 @@ def load_metadata(stem_or_file: Path) -> tuple[Path, dict]:
     except (OSError, ValueError) as exc:
         raise PolicyLoadError(f"cannot read policy metadata {meta_path}: {exc}") from exc
     norm = meta.get("normalisation", {})
-    if (not np.allclose(norm.get("offset", []), obsmod.OFFSET) or not np.allclose(norm.get("scale", []), obsmod.SCALE)):
+    try:
+        _, offset, scale = obsmod.spec(policy_task(meta))
+    except ValueError as exc:
+        raise PolicyLoadError(f"{meta_path}: {exc}") from None
+    if (np.shape(norm.get("offset", [])) != offset.shape or not np.allclose(norm.get("offset", []), offset)
+            or np.shape(norm.get("scale", [])) != scale.shape or not np.allclose(norm.get("scale", []), scale)):
         raise PolicyLoadError(f"{meta_path}: normalisation differs from this code's observation module")
     return stem, meta
+
+
+def policy_task(meta: dict) -> str:
+    """The task a policy was trained on (policies exported before tasks existed: the paper's)."""
+    return str(meta.get("task") or ((meta.get("config") or {}).get("env") or {}).get("task") or "velocity")
 
 
 def load_policy(stem_or_file: Path, backend: str = "auto", threads: int = 1):
@@ -194,7 +215,7 @@ def load_policy(stem_or_file: Path, backend: str = "auto", threads: int = 1):
     policy = None
     if backend in ("auto", "onnxruntime"):
         try:
-            policy = OnnxPolicy(stem.with_suffix(".onnx"), threads)
+            policy = OnnxPolicy(stem.with_suffix(".onnx"), threads, len(obsmod.spec(policy_task(meta))[0]))
         except (ImportError, PolicyLoadError) as exc:
             if backend == "onnxruntime":
                 raise PolicyLoadError(str(exc)) from exc
@@ -225,11 +246,12 @@ def parity(deployed, onnx_path: Path, n: int = 1000, seed: int = 0) -> float:
     """Max |ONNX − torch| over n random raw states spanning (and exceeding) the training range."""
     torch = _torch()
     rng = np.random.default_rng(seed)
-    s = obsmod.OFFSET + obsmod.SCALE * rng.uniform(-1.5, 1.5, size=(n, len(obsmod.STATE_NAMES)))
+    _, offset, scale = obsmod.spec(deployed.task)
+    s = offset + scale * rng.uniform(-1.5, 1.5, size=(n, len(offset)))
     s = s.astype(np.float32)
     with torch.inference_mode():
         ref = deployed(torch.as_tensor(s)).numpy()
-    out = OnnxPolicy(onnx_path)(s)
+    out = OnnxPolicy(onnx_path, width=len(offset))(s)
     if out.shape != ref.shape:
         raise AssertionError(f"ONNX output shape {out.shape} != torch {ref.shape}")
     return float(np.max(np.abs(out - ref))) if n else 0.0

@@ -22,6 +22,7 @@ import argparse
 import csv
 import dataclasses
 import json
+import math
 import os
 import signal
 import subprocess
@@ -186,7 +187,12 @@ def plot_learning_curve(episodes_csv: Path, png: Path, title: str = "") -> None:
 def export_policy(model, stem: Path, metadata: dict) -> dict:
     """ONNX + torch weights + metadata; fails if ONNX and torch disagree on 1000 states."""
     from .policy import deployed_actor_from_sac, parity, save_policy
-    deployed, net_arch, act = deployed_actor_from_sac(model)
+    env = (metadata.get("config") or {}).get("env") or {}
+    task = str(env.get("task", "velocity"))
+    # The output's scale: θ̇_max (the paper's task) or the residual's bound.
+    scale_deg_s = float(env.get("residual_scale_deg_s", 1.0) if task == "residual_zvd"
+                        else env.get("theta_dot_max_deg_s", 5.0))
+    deployed, net_arch, act = deployed_actor_from_sac(model, math.radians(scale_deg_s), task)
     meta = save_policy(deployed, net_arch, act, stem, metadata)
     err = parity(deployed, stem.with_suffix(".onnx"), n=1000, seed=1)
     meta["onnx_torch_parity_max_abs_rad_s"] = err
@@ -221,12 +227,14 @@ def prefill_with_demonstrations(model, env, n_transitions: int, seed: int) -> di
     own terminal-observation handling. Returns counts for the run record."""
     rng = np.random.default_rng(seed + 7919)
     n = env.num_envs
+    residual = getattr(env, "cfg", None) is not None and env.cfg.task == "residual_zvd"
     draw = lambda k: (rng.uniform(2.0, 4.0, k), rng.uniform(0.03, 0.1, k), rng.uniform(0.0, 0.03, k))  # noqa: E731
     T_s, rate, noise = draw(n)
     obs = env.reset()
     added, episodes, reached = 0, 0, 0
     while added < n_transitions:
-        a = demonstration_action(obs, T_s, rate) + noise * rng.standard_normal(n)
+        # The residual task's demonstration is the reference itself (a zero residual).
+        a = (0.0 if residual else demonstration_action(obs, T_s, rate)) + noise * rng.standard_normal(n)
         a = np.clip(a, -1.0, 1.0).astype(np.float32)[:, None]
         new_obs, rewards, dones, infos = env.step(a)
         next_obs = new_obs.copy()

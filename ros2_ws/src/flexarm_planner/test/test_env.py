@@ -138,3 +138,42 @@ def test_smooth_scripted_policy_earns_more_and_reaches():
     smooth_ret, smooth_reached = _scripted_returns(3.0, 0.05)
     assert smooth_reached.sum() >= 7 and jerky_reached.sum() <= 3
     assert smooth_ret.mean() > jerky_ret.mean() + 100.0
+
+
+def test_residual_task_planner_sees_and_plans_what_the_env_trained_on():
+    # The residual task has two implementations of its step (the batched env, SACPlanner);
+    # fed the same measurements and residual commands they must give the same state and θ_d.
+    import math
+
+    from flexarm_planner.planners import Observation, make_planner
+
+    cfg = {"task": "residual_zvd", "controller": "pde_damped", "randomise_fraction": 0.0}
+    env = FlexArmEnv(cfg)
+    obs, _ = env.reset(seed=5, options={"theta0": math.radians(20.0), "theta_T": math.radians(32.0)})
+    actions = np.concatenate([np.linspace(0.0, 1.0, 8), np.full(10, -0.6), np.linspace(-0.6, 0.3, 20)])
+    seen = []
+
+    def policy(state):
+        seen.append(np.asarray(state, float)[0])
+        return np.array([[math.radians(1.0) * actions[len(seen) - 1]]], np.float32)
+
+    class _P:
+        metadata = {"config": {"env": {"task": "residual_zvd", "residual_scale_deg_s": 1.0, "action_hold": "foh",
+                                       "reach_e_T_deg": 0.1, "reach_theta_dot_deg_s": 0.1,
+                                       "reach_omega_dot_cm_s": 1.0, "reach_tip_deflection_mm": 1.0}}}
+
+        def __call__(self, s):
+            return policy(s)
+
+    pl = make_planner("sac", params=env.task.nominal, policy=_P())
+    pl.reset(math.radians(20.0), math.radians(32.0))
+    for a in actions:
+        o = env.task.loop.outputs()
+        ob = Observation(o.theta[0], o.theta_dot[0], env.task.loop.tau[0], o.tip_deflection[0],
+                         o.tip_deflection_rate[0])
+        seg = pl.step(ob)
+        np.testing.assert_allclose(obsmod.normalise(seen[-1], "residual_zvd"), obs, atol=1e-5)
+        obs, *_ = env.step(np.array([a], np.float32))
+        assert seg.theta_d[-1] == pytest.approx(env.task.theta_d[0], abs=1e-9)
+        assert seg.theta_d_dot[-1] == pytest.approx(env.task.theta_d_dot[0], abs=1e-9)
+    assert len(seen) == len(actions)

@@ -39,14 +39,43 @@ def test_evaluate_writes_table_and_shaping_beats_cpt(tmp_path):
 
 
 def test_verdict_logic():
-    def row(combo, case, rmse, settle):
-        return {"combo": combo, "case": case, "rmse_tip_rate_dynamic_m_s": rmse, "settling_time_s": settle}
-    rows = [row("PDE+SAC", "a", 1e-4, 10.0), row("PDE+CPT", "a", 1e-3, 12.0), row("PDE+ZVD", "a", 2e-4, 11.0)]
-    assert verdict(rows)[0]
-    rows[0]["settling_time_s"] = 11.5          # later than ZVD
+    def row(combo, case, rmse, settle, during=2.0):
+        ctrl, planner = combo.lower().split("+")
+        return {"combo": combo, "controller": ctrl, "planner": planner, "case": case,
+                "rmse_tip_rate_dynamic_m_s": rmse, "settling_time_s": settle, "max_dyn_deflection_during_mm": during}
+    rows = [row("PDE_DAMPED+SAC", "a", 1e-4, 10.0), row("PDE_DAMPED+CPT", "a", 1e-3, 12.0),
+            row("PDE_DAMPED+ZVD", "a", 2e-4, 11.0), row("PID+CPT", "a", 5e-4, 12.0),
+            row("PDE_DAMPED+SAC", "b", 3e-4, 10.0), row("PDE_DAMPED+CPT", "b", 1e-3, 12.0),
+            row("PDE_DAMPED+ZVD", "b", 2e-4, 11.0), row("PID+CPT", "b", 5e-4, 12.0)]
+    ok, text = verdict(rows)
+    assert ok and "1/2 moves (target: half)" in text    # ZVD is better on b: half is enough
+    rows[0]["settling_time_s"] = 11.5          # later than ZVD on a too: 0/2
     assert not verdict(rows)[0]
-    rows[0]["settling_time_s"] = float("nan")  # never settles
+    rows[0]["settling_time_s"] = 10.0
+    rows[3]["rmse_tip_rate_dynamic_m_s"] = 5e-5   # PID+CPT better on one move
     assert not verdict(rows)[0]
+    rows[3]["rmse_tip_rate_dynamic_m_s"] = 5e-4
+    rows[4]["max_dyn_deflection_during_mm"] = 15.5   # rings 15.5 mm during a move
+    assert not verdict(rows)[0]
+    rows[4]["max_dyn_deflection_during_mm"] = 2.0
+    rows[0]["settling_time_s"] = float("nan")  # never settles: not as good as ZVD there
+    assert not verdict(rows)[0]
+    assert not verdict([r for r in rows if r["planner"] != "sac"])[0]   # no SAC run: nothing met
+
+
+def test_fixed_move_sets_are_seeded_distinct_and_span_2_to_85_deg():
+    from flexarm_planner.evaluate import build_heldout_cases
+    p = load_params()
+    held, val = build_heldout_cases(p, 7, 12), build_heldout_cases(p, 11, 4)
+    assert len(held) == 24 and len(val) == 8
+    assert [c.name for c in held] == [c.name for c in build_heldout_cases(p, 7, 12)]
+    sizes = sorted(abs(math.degrees(c.theta_T - c.theta0)) for c in held)
+    assert sizes[0] == pytest.approx(2.0) and sizes[-1] == pytest.approx(85.0)
+    assert {c.group for c in held} == {"raise", "lower"} and sum(c.perturbed for c in held) == 12
+    for c in held + val:
+        assert 0 <= c.theta0 <= math.pi / 2 and 0 <= c.theta_T <= math.pi / 2
+    evaluation = {(round(c.theta0, 6), round(c.theta_T, 6)) for c in build_cases(p, 2024, 4)}
+    assert not evaluation & {(round(c.theta0, 6), round(c.theta_T, 6)) for c in held + val}
 
 
 def test_bad_arguments_refused(tmp_path):

@@ -111,7 +111,27 @@ def test_tip_rate_from_positions_when_message_has_none():
     c = _core("sac", lambda s: np.zeros((1, 1), np.float32))
     c.on_tip_deflection(-0.080, None, 1.0)
     c.on_tip_deflection(-0.079, None, 1.001)
-    assert c.tip.value[1] == pytest.approx(1.0)
+    assert c.tip_rate() == pytest.approx(1.0)
+
+
+def test_fitted_tip_rate_rejects_tracker_noise():
+    # A 1.55 Hz ring of 5 mm seen through the tracker's 15 um noise at 1 kHz: the fitted rate
+    # follows the analytic derivative (10 ms late: the window's centre) within 0.1 cm/s, where a
+    # 1 ms difference of the same samples is off by about 2 cm/s.
+    c = _core("sac", lambda s: np.zeros((1, 1), np.float32))
+    rng = np.random.default_rng(3)
+    w_n, amp = 2 * np.pi * 1.55, 5e-3
+    t = 2.0 + 1e-3 * np.arange(200)
+    w = amp * np.sin(w_n * t) + 1.5e-5 * rng.standard_normal(t.size)
+    errors, diffs = [], []
+    for k in range(t.size):
+        c.on_tip_deflection(w[k], None, t[k])
+        if k >= 20:
+            truth = amp * w_n * np.cos(w_n * (t[k] - 0.0095))
+            errors.append(c.tip_rate() - truth)
+            diffs.append((w[k] - w[k - 1]) / 1e-3 - truth)
+    assert np.sqrt(np.mean(np.square(errors))) < 1e-3
+    assert np.sqrt(np.mean(np.square(diffs))) > 1e-2
 
 
 @settings(max_examples=200, deadline=None)
@@ -163,4 +183,4 @@ def test_tip_rate_from_stamps_survives_a_burst():
     core = PlannerCore("cpt")
     for k in range(10):
         core.on_tip_deflection(-0.1 + 0.2e-3 * k, None, sample_time(5.0 + 1e-3 * k, 5.02))
-    assert core.tip.value[1] == pytest.approx(0.2, rel=1e-6)  # m/s
+    assert core.tip_rate() == pytest.approx(0.2, rel=1e-6)  # m/s
