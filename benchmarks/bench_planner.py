@@ -90,6 +90,7 @@ def bench_inference(calls: int) -> dict:
         build_deployed_actor,
         default_policy_stem,
         load_metadata,
+        policy_task,
         save_policy,
     )
     torch.set_num_threads(1)
@@ -100,9 +101,11 @@ def bench_inference(calls: int) -> dict:
         save_policy(build_deployed_actor([256, 256]).eval(), [256, 256], "relu", tmp, {"note": "benchmark"})
         stem, source = tmp, "random weights, 256x256 (no shipped policy)"
     _, meta = load_metadata(stem)
-    pols = {"onnxruntime": OnnxPolicy(stem.with_suffix(".onnx")), "torch": TorchPolicy(stem.with_suffix(".pt"), meta)}
+    _, offset, scale = obsmod.spec(policy_task(meta))
+    pols = {"onnxruntime": OnnxPolicy(stem.with_suffix(".onnx"), width=len(offset)),
+            "torch": TorchPolicy(stem.with_suffix(".pt"), meta)}
     rng = np.random.default_rng(0)
-    states = (obsmod.OFFSET + obsmod.SCALE * rng.uniform(-1, 1, (calls, 6))).astype(np.float32)
+    states = (offset + scale * rng.uniform(-1, 1, (calls, len(offset)))).astype(np.float32)
     out = {"policy": source, "net_arch": meta.get("net_arch"), "batch": 1, "threads": 1, "calls": calls}
     for name, pol in pols.items():
         for s in states[:50]:

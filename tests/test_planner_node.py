@@ -80,14 +80,23 @@ def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planne
     pub_target.publish(Float64(data=0.8))
     proc.wait_for_line(r"move 28\.6\d deg -> 45\.84 deg", timeout=10)
     if planner == "sac":
-        # the node must send exactly what the shipped policy says for the probe's state
+        # The node must send exactly what the shipped policy, run by SACPlanner offline on the
+        # probe's (constant) measurements, says: one of its decisions' intervals, point by point.
         import numpy as np
 
-        from flexarm_planner.observation import build_state
+        from flexarm_model import load_params
+        from flexarm_planner.planners import Observation, make_planner
         from flexarm_planner.policy import load_policy
-        expected = float(load_policy(POLICY)(build_state(0.8, 0.5, 0.0, 900.0, -0.1, 0.0)[None].astype(
-            np.float32))[0, 0])
-        ok = lambda m: abs(m.points[0].velocities[0] - expected) < 1e-6  # noqa: E731
+        offline = make_planner("sac", params=load_params(), policy=load_policy(POLICY))
+        offline.reset(0.5, 0.8)
+        obs = Observation(0.5, 0.0, 900.0, -0.1, 0.0)
+        segs = [offline.step(obs) for _ in range(300)]
+        moving = [s.theta_d for s in segs[1:] if np.ptp(s.theta_d) > 1e-9]
+        assert moving, "the shipped policy does not move the probe's arm offline"
+
+        def ok(m):
+            pos = np.array([p.positions[0] for p in m.points[:len(segs[0].t)]])
+            return any(pos.shape == q.shape and np.max(np.abs(pos - q)) < 1e-6 for q in moving)
     else:
         ok = lambda m: m.points[-1].positions[0] > 0.5 + 1e-5 and m.points[-1].velocities[0] > 0  # noqa: E731
     deadline = time.monotonic() + 10

@@ -199,3 +199,13 @@ def test_flexible_loop_certificate_passes_the_damped_profile_and_refuses_with_th
     # The paper's law itself (cancel_fraction 1) does not pass it: why it is not the damped law.
     with pytest.raises(ValueError):
         laws.check_flexible_loop(rig, 12000.0, 3000.0, 0.0, 1.0, 1e-3, 3)
+
+
+def test_partially_cancelled_moment_by_hand():
+    from flexarm_control.laws import partially_cancelled_moment
+    rm, rm_s, J, acc = 1500.0, 1200.0, 400.0, 0.2
+    assert partially_cancelled_moment(rm, rm_s, 1.0, J, acc) == pytest.approx(rm)          # the paper's law
+    assert partially_cancelled_moment(rm, rm_s, 0.0, J, acc) == pytest.approx(rm_s - J * acc)
+    assert partially_cancelled_moment(rm, rm_s, 0.5, J, acc) == pytest.approx(1200 + 150 - 40)
+    out = partially_cancelled_moment(np.array([rm, rm]), np.array([rm_s, 0.0]), 0.5, J, np.array([acc, 0.0]))
+    np.testing.assert_allclose(out, [1310.0, 750.0])

@@ -29,7 +29,12 @@
       latency_max_samples: 3
       min_move_deg: 2.0
       max_episode_steps: 350
-      w_omega_dot_per_cm_s: -0.03  # ours: 10x the paper's (docs/planner.md)
+      # ours: the reference already heads for the target, so the reward prices vibration, not
+      # progress: W_omega_dot 100x the paper's, W_e 1/10 (it still pulls the offset back to the
+      # target once the reference has ended). With the paper's balance (W_e -5e-3, W_omega_dot
+      # -0.03) the policy learnt to run ahead of the reference and rang more (docs/planner.md).
+      w_omega_dot_per_cm_s: -0.3
+      w_e_per_deg: -5.0e-4
     train:
       n_envs: 16
       total_steps: 1000000

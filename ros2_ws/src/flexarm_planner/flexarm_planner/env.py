@@ -112,6 +112,7 @@ class EnvConfig:
     # "residual_zvd" = the action is a bounded residual rate added to the ZVD-shaped CPT.
     task: str = "velocity"
     residual_scale_deg_s: float = 1.0   # |δθ̇| bound of the residual task
+    w_residual_per_deg_s: float = 0.0   # residual task: price on |δθ̇| (0 = none)
     # Sensing as the deployed planner sees it (ours): per episode a factor u in [0, max] on the
     # simulator's sensor noise (flexarm_sim SensorNoise: tracker, encoder rate), the tip rate
     # then fitted over observation.TIP_RATE_WINDOW_S as planner_core does; 0 = ideal sensing.
@@ -136,6 +137,7 @@ class EnvConfig:
             "controller": self.controller in CONTROLLERS,
             "task": self.task in obsmod.TASKS,
             "residual_scale_deg_s": 0 < self.residual_scale_deg_s <= self.theta_dot_max_deg_s,
+            "w_residual_per_deg_s": self.w_residual_per_deg_s <= 0,
             "sensor_noise_max": 0 <= self.sensor_noise_max <= 10,
             "latency_max_samples": 0 <= self.latency_max_samples < self.planner_dt_s / self.plant_dt_s,
             "controller_profile": self.controller_profile in ("lockstep", "paper"),
@@ -356,6 +358,7 @@ class _ArmTask:
         reward = (cfg.w_e_per_deg * np.abs(e_T_deg) + cfg.w_theta_dot_per_deg_s * np.abs(theta_dot_deg_s)
                   + cfg.w_omega_dot_per_cm_s * np.abs(omega_dot_cm_s)
                   + cfg.w_theta_d_ddot_per_deg_s2 * theta_d_ddot_deg_s2
+                  + (cfg.w_residual_per_deg_s * np.degrees(np.abs(self.r_prev)) if self.residual else 0.0)
                   + np.where(reached, cfg.r_reach, 0.0) + np.where(failed, cfg.r_failure, 0.0))
         reward = np.where(np.isfinite(reward), reward, cfg.r_failure)
         terminated = reached | failed

@@ -177,3 +177,72 @@ def test_residual_task_planner_sees_and_plans_what_the_env_trained_on():
         assert seg.theta_d[-1] == pytest.approx(env.task.theta_d[0], abs=1e-9)
         assert seg.theta_d_dot[-1] == pytest.approx(env.task.theta_d_dot[0], abs=1e-9)
     assert len(seen) == len(actions)
+
+
+def _zvd_by_hand(t, theta0, theta_T, params):
+    """The ZVD-shaped CPT written out (Singer & Seering; CPT θ0 + Δ(3s² − 2s³)), independent of
+    planners.shaped_cubic."""
+    import math
+
+    from flexarm_model.modes import clamped_tip_mass_modes
+    w = float(clamped_tip_mass_modes(params, 1).omega[0])
+    z = float(params.zeta)
+    K = math.exp(-z * math.pi / math.sqrt(1 - z * z))
+    half = math.pi / (w * math.sqrt(1 - z * z))
+    T = max(1.5 * abs(theta_T - theta0) / math.radians(5.0), 1.0)
+    out = np.zeros_like(t)
+    for a, tk in zip(np.array([1.0, 2 * K, K * K]) / (1 + K) ** 2, (0.0, half, 2 * half)):
+        s = np.clip((t - tk) / T, 0.0, 1.0)
+        out += a * (theta0 + (theta_T - theta0) * (3 * s * s - 2 * s ** 3))
+    return out
+
+
+def test_residual_task_with_zero_action_is_the_zvd_reference_and_reaches_after_it():
+    import math
+    env = FlexArmEnv({"task": "residual_zvd", "controller": "pde_damped", "randomise_fraction": 0.0})
+    th0, thT = math.radians(30.0), math.radians(42.0)
+    env.reset(seed=1, options={"theta0": th0, "theta_T": thT})
+    t_ref_end = 1.5 * 12.0 / 5.0 + env.task.shaper.duration_s
+    for k in range(1, 120):
+        _, r, term, trunc, info = env.step(np.array([0.0], np.float32))
+        assert env.task.theta_d[0] == pytest.approx(_zvd_by_hand(np.array([0.1 * k]), th0, thT,
+                                                                 env.task.nominal)[0], abs=1e-9)
+        if term:
+            break
+    assert info["reached"] and not info["failed"]
+    assert 0.1 * k >= t_ref_end - 1e-9           # the move is over only when the reference is
+
+
+def test_residual_command_is_bounded_and_the_total_speed_stays_within_theta_dot_max():
+    import math
+    env = FlexArmVecEnv(8, {"task": "residual_zvd", "controller": "pde_damped"}, seed=3)
+    env.reset()
+    rng = np.random.default_rng(0)
+    vmax = math.radians(5.0)
+    for _ in range(60):
+        env.step(rng.choice([-1.0, 1.0], size=(8, 1)).astype(np.float32))
+        assert np.all(np.abs(env.task.r_prev) <= math.radians(1.0) + 1e-12)
+        assert np.all(np.abs(env.task.theta_d_dot) <= vmax + 1e-9)   # at each decision
+
+
+def test_sensed_tip_rate_is_the_fitted_one_and_close_to_the_truth():
+    # Sensor noise on (up to 2x the simulator's): the policy's ω̇(L) is the 20 ms fit of noisy
+    # samples, within ~0.2 cm/s of the true rate at the window's centre; ideal sensing gives the truth.
+    import math
+    cfg = {"task": "residual_zvd", "controller": "pde", "sensor_noise_max": 2.0, "randomise_fraction": 0.0}
+    env = FlexArmVecEnv(16, cfg, seed=2)
+    env.reset()
+    errs = []
+    for _ in range(30):
+        obs, *_ = env.step(np.full((16, 1), 0.5, np.float32))
+        raw = obs[:, 5].astype(float) * obsmod.SCALE[5] + obsmod.OFFSET[5]
+        o = env.task.loop.outputs()
+        errs.append(raw - o.tip_deflection_rate)
+    errs = np.concatenate(errs)
+    assert np.sqrt(np.mean(errs ** 2)) < 3e-3          # lag of 10 ms on a ring of cm/s plus noise
+    assert math.isfinite(float(np.mean(errs)))
+    ideal = FlexArmVecEnv(4, {**cfg, "sensor_noise_max": 0.0}, seed=2)
+    ideal.reset()
+    obs, *_ = ideal.step(np.zeros((4, 1), np.float32))
+    o = ideal.task.loop.outputs()
+    np.testing.assert_allclose(obs[:, 5] * obsmod.SCALE[5] + obsmod.OFFSET[5], o.tip_deflection_rate, atol=1e-6)
