@@ -218,10 +218,16 @@ def main(argv=None) -> int:
     ap.add_argument("--policy", type=Path, default=None, help="SAC policy stem (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--md", type=Path, default=MD, help="markdown table (docs/results/parity.md)")
-    ap.add_argument("--from-json", type=Path, default=None, help="only write the table from an earlier run's JSON")
+    ap.add_argument("--from-json", type=Path, action="append", default=[],
+                    help="only write the table from earlier runs' JSON (repeatable: the runs' rows together)")
     args = ap.parse_args(argv)
     if args.from_json:
-        write_markdown(json.loads(args.from_json.read_text()), args.md)
+        runs = [json.loads(p.read_text()) for p in args.from_json]
+        merged = dict(runs[0])
+        merged["command"] = "; ".join(r["command"].strip() for r in runs)
+        merged["rows"] = [row for r in runs for row in r["rows"]]
+        merged["all_parity"] = all(r["all_parity"] for r in runs)
+        write_markdown(merged, args.md)
         print(f"wrote {args.md}")
         return 0
     # This process's own rclpy client stays on loopback too (the launcher confines the graph).
@@ -273,7 +279,7 @@ def main(argv=None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2, default=lambda v: None if isinstance(v, float) and
                                    not math.isfinite(v) else v))
-    if not args.quick:
+    if not args.quick and args.out == RESULTS:
         write_markdown(out, args.md)
     print(f"wrote {args.out}; parity on {sum(r['parity'] for r in rows)}/{len(rows)}")
     return 0 if out["all_parity"] else 1

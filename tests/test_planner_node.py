@@ -96,14 +96,21 @@ def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planne
 
         def ok(m):
             pos = np.array([p.positions[0] for p in m.points[:len(segs[0].t)]])
-            return any(pos.shape == q.shape and np.max(np.abs(pos - q)) < 1e-6 for q in moving)
+            if any(pos.shape == q.shape and np.max(np.abs(pos - q)) < 1e-6 for q in moving):
+                return True
+            # A hold on a late input (a loaded machine) restarts the move from where θ_d
+            # stopped: then the message is the first decision of a move from there.
+            again = make_planner("sac", params=load_params(), policy=load_policy(POLICY))
+            again.reset(float(pos[0]), 0.8)
+            q = again.step(obs).theta_d
+            return pos.shape == q.shape and np.ptp(q) > 1e-9 and np.max(np.abs(pos - q)) < 1e-6
     else:
         ok = lambda m: m.points[-1].positions[0] > 0.5 + 1e-5 and m.points[-1].velocities[0] > 0  # noqa: E731
     deadline = time.monotonic() + 10
     moved = False
     while time.monotonic() < deadline and not moved:
         moved = ok(_wait_traj(ros_node, got, 1))
-    assert moved, "theta_d did not start the move as the planner prescribes"
+    assert moved, f"theta_d did not start the move as the planner prescribes; node said: {proc.output()[-1500:]}"
     assert proc.poll() is None
     assert proc.stop() == 0
 

@@ -35,6 +35,7 @@
       # -0.03) the policy learnt to run ahead of the reference and rang more (docs/planner.md).
       w_omega_dot_per_cm_s: -0.3
       w_e_per_deg: -5.0e-4
+      w_residual_per_deg_s: -0.05  # ours: a price on the residual itself (it leaves ZVD alone where it cannot do better)
     train:
       n_envs: 16
       total_steps: 1000000
