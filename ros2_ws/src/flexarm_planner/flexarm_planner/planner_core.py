@@ -144,9 +144,14 @@ class PlannerCore:
         if not math.isfinite(w):
             self.dropped["tip_deflection"] += 1
             return False
-        if self._tip_hist and t_s <= self._tip_hist[-1][0]:
-            self._tip_hist.clear()   # time went back (a restarted sim clock): a new series
-        self._tip_hist.append((float(t_s), w))
+        if self._tip_hist and t_s < self._tip_hist[-1][0] - 1.0:
+            self._tip_hist.clear()   # time jumped back (a restarted sim clock): a new series
+        if not self._tip_hist or t_s > self._tip_hist[-1][0]:
+            self._tip_hist.append((float(t_s), w))
+        elif t_s == self._tip_hist[-1][0]:
+            self._tip_hist[-1] = (float(t_s), w)   # the same instant again (a burst timed on receipt)
+        else:
+            return True   # older than the newest (reordered): neither fitted nor the latest
         self._tip_rate_fitted = rate is None or not math.isfinite(float(rate))
         # No rate in the message: fitted when the observation is formed (tip_rate()).
         self.tip = _Sample((w, math.nan if self._tip_rate_fitted else float(rate)), t_s)
@@ -163,7 +168,10 @@ class PlannerCore:
         t_last = self._tip_hist[-1][0]
         pts = [p for p in self._tip_hist if p[0] >= t_last - TIP_RATE_WINDOW_S + 1e-9]
         if len(pts) < 2:
-            return math.nan
+            # Sparse samples: the last two, however far apart (the staleness check bounds them).
+            pts = list(self._tip_hist)[-2:]
+            if len(pts) < 2:
+                return math.nan
         a = np.array(pts)
         return float(fitted_rate(a[:, 0], a[:, 1]))
 

@@ -114,6 +114,20 @@ def test_tip_rate_from_positions_when_message_has_none():
     assert c.tip_rate() == pytest.approx(1.0)
 
 
+def test_fitted_tip_rate_survives_repeated_reordered_and_sparse_samples():
+    c = _core("sac", lambda s: np.zeros((1, 1), np.float32))
+    for k in range(10):
+        c.on_tip_deflection(0.001 * k, None, 1.0 + 1e-3 * k)
+    c.on_tip_deflection(0.009, None, 1.009)       # the same instant again (a burst on receipt)
+    c.on_tip_deflection(0.5, None, 1.002)         # reordered: older than the newest, not fitted
+    assert c.tip_rate() == pytest.approx(1.0)
+    s = _core("sac", lambda s: np.zeros((1, 1), np.float32))
+    s.on_tip_deflection(0.0, None, 1.0)
+    assert math.isnan(s.tip_rate())
+    s.on_tip_deflection(0.01, None, 1.05)         # 50 ms apart: outside the window, still a rate
+    assert s.tip_rate() == pytest.approx(0.2)
+
+
 def test_fitted_tip_rate_rejects_tracker_noise():
     # A 1.55 Hz ring of 5 mm seen through the tracker's 15 um noise at 1 kHz: the fitted rate
     # follows the analytic derivative (10 ms late: the window's centre) within 0.1 cm/s, where a
