@@ -701,8 +701,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                          "sim_full: the plant in real time)")
     ap.add_argument("--theta0-deg", type=float, default=10.0, help="start angle of the open-loop run")
     ap.add_argument("--planner", choices=["auto", "sac", "cpt", "zv", "zvd"], default="zvd",
-                    help="planner of the graph stage (default zvd: the best one in docs/results/evaluation.md; "
-                         "the shipped SAC policy is under-trained; auto: SAC if a policy is shipped, else CPT)")
+                    help="planner of the graph stage (default zvd; sac: the shipped policy, a residual on ZVD "
+                         "trained for the damped law: use it with --graph sim_damped_lockstep, docs/planner.md; "
+                         "auto: SAC if a policy is shipped, else CPT)")
     ap.add_argument("--skip-model", action="store_true", help="skip the model stage")
     ap.add_argument("--require-full", action="store_true", help="fail if a stage had to be skipped")
     args = ap.parse_args(argv)
