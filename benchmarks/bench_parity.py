@@ -187,7 +187,8 @@ def write_markdown(res: dict, path: Path) -> None:
     f = lambda v, spec: "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)  # noqa: E731
     L = ["# Parity: lock-step graph over DDS against the in-process loop", "",
          f"Produced by: `{res['command'].strip()}`; the JSON is `benchmarks/results/parity.json`.", "",
-         "Graph: `flexarm launch sim_full_lockstep` (`sim_pid_lockstep` for PID), seven processes over DDS, "
+         "Graph: `flexarm launch sim_full_lockstep` (`sim_pid_lockstep` for PID, `sim_damped_lockstep` for "
+         "PDE_DAMPED), seven processes over DDS, "
          "CAN through socketcand, the tracker over TCP; metrics from the recorded /sim/ground_truth. "
          "In-process: `flexarm_planner.evaluate.run_case` (flexarm_control.rig_loop) with the same "
          f"configuration and window (target at 0.5 s, plan lead, CPT duration + {res['settle_s']:g} s). "
