@@ -199,8 +199,12 @@ def test_plant_and_drivers(processes, ros_node, tmp_path, request):
         for p in [plant, *drivers]:
             assert p.poll() is None, f"{p.name} died:\n{p.tail()}"
 
-    # 1. Live data that agrees with the ground truth.
-    assert ros_node.spin_until(lambda: len(rx["js"]) > 600 and len(rx["tip"]) > 300, timeout=60), \
+    # 1. Live data that agrees with the ground truth, once the arm moves: until valve_output
+    # is active (a managed node on its own) the drive is locked and the arm stands still.
+    def moving():
+        th = [m.position[0] for _, m in rx["js"]]
+        return len(th) > 600 and len(rx["tip"]) > 300 and max(th) - min(th) > 10 * COUNT
+    assert ros_node.spin_until(moving, timeout=60), \
         f"js {len(rx['js'])} tip {len(rx['tip'])}\n" + "\n".join(p.tail(10) for p in [plant, *drivers])
     # Exactly our graph on this domain (another session on the same id would mix data).
     for topic in ("/joint_states", "/sim/ground_truth/joint_states", "/tip_deflection"):
