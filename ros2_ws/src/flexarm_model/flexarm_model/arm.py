@@ -232,17 +232,13 @@ class BatchArmModel:
         X[:, 1:self.N] = self.static_modal(theta)
         return X
 
-    def holding_torque_coefficients(self) -> tuple[np.ndarray, np.ndarray]:
-        """(a, b), shape (B,), with holding_torque(θ) = a cos θ + b cos θ sin θ (the static
-        modal deflection is ∝ cos θ): a hot loop evaluates it without the modal sums."""
-        return self._g_theta.copy(), np.sum(self._g_modal ** 2 / self._stiff_diag, axis=1)
-
     def holding_torque(self, theta: np.ndarray) -> np.ndarray:
-        """Hub torque that holds each arm at rest at θ [N m]."""
+        """Hub torque that holds each arm at rest at θ [N m]: g_θ cos θ − (g_q·q_s) sin θ with the
+        static modal deflection q_s = −g_q cos θ / k (static_modal), written out so the 1 kHz
+        loops that call it skip the modal sums."""
         theta = np.broadcast_to(np.asarray(theta, dtype=float), (self.size,))
-        q = self.static_modal(theta)
-        cq = np.einsum("bi,bi->b", self._g_modal, q)
-        return self._g_theta * np.cos(theta) - cq * np.sin(theta)
+        c = np.cos(theta)
+        return c * (self._g_theta + np.sin(theta) * np.sum(self._g_modal ** 2 / self._stiff_diag, axis=1))
 
     def static_tip_deflection(self, theta: np.ndarray) -> np.ndarray:
         """ω(L) at rest at θ [m] (negative: the tip sags)."""

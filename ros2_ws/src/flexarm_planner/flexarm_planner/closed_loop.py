@@ -55,7 +55,6 @@ class BatchClosedLoop:
         self.controller_params = controller_params
         # The controller's own (nominal) model: the static moment of partial cancellation.
         self._nominal = BatchArmModel([controller_params] * self.B, n_modes=n_modes, dt=dt_s)
-        self._hold_a, self._hold_b = self._nominal.holding_torque_coefficients()
         # The gains from the controller's own config home (validated as the node validates them).
         profiles = ([profile] if isinstance(profile, str) else list(profile or [])) + list(extra)
         self.config = controller_config(profiles, law=law, params=controller_params)
@@ -123,9 +122,7 @@ class BatchClosedLoop:
             if self.law == "pde":
                 rm = o.root_moment
                 if self.cancel_fraction < 1.0:
-                    c = np.cos(o.theta)
-                    hold = self._hold_a * c + self._hold_b * c * np.sin(o.theta)   # the nominal holding torque
-                    rm = partially_cancelled_moment(rm, -hold,
+                    rm = partially_cancelled_moment(rm, -self._nominal.holding_torque(o.theta),
                                                     self.cancel_fraction, p.rigid_inertia, theta_d_ddot[:, k])
                 tau = pde_torque(theta_d[:, k], theta_d_dot[:, k], theta_d_ddot[:, k], o.theta, o.theta_dot,
                                  rm, o.tip_deflection, self.gains, p)

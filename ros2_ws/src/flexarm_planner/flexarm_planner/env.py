@@ -310,14 +310,13 @@ class _ArmTask:
         # residual: θ_d = θ_ref + δθ; δθ̇ ramps (foh) or holds (zoh) to r, where r is bounded so
         # that |θ̇_ref + r| ≤ θ̇_max at the interval's end (the reference alone never exceeds it).
         r = self.residual_max * a
-        ref_end_v = self.reference(self.t_move + cfg.planner_dt_s)[1]
-        r = np.clip(r, -self.theta_dot_max - ref_end_v, self.theta_dot_max - ref_end_v)
+        ref_end = self.reference(self.t_move + cfg.planner_dt_s)
+        r = np.clip(r, -self.theta_dot_max - ref_end[1], self.theta_dot_max - ref_end[1])
         ref, ref_v, ref_a = self.reference(self.t_move[:, None] + self._tau_axis[None, :])
         dp, dv, da = velocity_hold(self.offset[:, None], self.r_prev[:, None], r[:, None], self._tau_axis[None, :],
                                    cfg.planner_dt_s, cfg.action_hold)
         end = velocity_hold(self.offset, self.r_prev, r, cfg.planner_dt_s, cfg.planner_dt_s, cfg.action_hold)
         price = np.degrees(np.abs(r - self.r_prev)) / cfg.planner_dt_s
-        ref_end = self.reference(self.t_move + cfg.planner_dt_s)
         return (ref + dp, ref_v + dv, ref_a + da, (ref_end[0] + end[0], ref_end[1] + end[1], end[0], end[1]),
                 price)
 

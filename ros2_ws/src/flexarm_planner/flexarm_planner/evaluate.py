@@ -93,7 +93,7 @@ def build_cases(nominal: ArmParams, seed: int, n_random: int, fraction: float = 
     return cases
 
 
-def build_heldout_cases(nominal: ArmParams, seed: int = 7, n_pairs: int = 12,
+def build_spread_cases(nominal: ArmParams, seed: int = 7, n_pairs: int = 12,
                         fraction: float = 0.1) -> list[Case]:
     """A fixed move set (``MOVE_SETS``): ``n_pairs`` moves whose sizes are spread log-uniformly
     over 2°–85° (smallest to largest, alternating raise and lower, a seeded start), each nominal
@@ -116,8 +116,9 @@ def build_heldout_cases(nominal: ArmParams, seed: int = 7, n_pairs: int = 12,
     return cases
 
 
-#: name -> (seed, angle pairs) of the fixed move sets besides the evaluation set: ``heldout`` is
-#: reported beside the evaluation, never tuned on; ``validation`` is what the ablation tunes on.
+#: name -> (seed, number of angle pairs) of the fixed move sets besides the evaluation set:
+#: ``heldout`` is reported beside the evaluation, never tuned on; ``validation`` is what the
+#: ablation tunes on.
 MOVE_SETS = ("evaluation", "heldout", "validation")
 _FIXED_SETS = {"heldout": (7, 12), "validation": (11, 4)}
 
@@ -364,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                  "(deg; each also perturbed)")
     ap.add_argument("--moves", default="evaluation", choices=MOVE_SETS,
                     help="evaluation: raise, lower and --n-random seeded pairs (--seed); heldout: the "
-                         "generalisation set (build_heldout_cases: 12 sizes 2-85 deg, seed 7, 24 moves); "
+                         "generalisation set (build_spread_cases: 12 sizes 2-85 deg, seed 7, 24 moves); "
                          "validation: the tuning set of the ablation (4 sizes 2-85 deg, seed 11, 8 moves)")
     ap.add_argument("--jobs", type=int, default=2, help="processes (these machines have 2 cores)")
     return ap
@@ -391,7 +392,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.moves in _FIXED_SETS:
         set_seed, n_pairs = _FIXED_SETS[args.moves]
-        cases = build_heldout_cases(nominal, set_seed, n_pairs)
+        cases = build_spread_cases(nominal, set_seed, n_pairs)
     else:
         set_seed = args.seed
         cases = build_cases(nominal, args.seed, args.n_random, pairs=pairs)

@@ -481,9 +481,8 @@ class SACPlanner(Planner):
         if self.task == "residual_zvd" and not self.reached:
             # As the training env: r bounded, and |θ̇_ref + r| ≤ θ̇_max at the interval's end.
             r = min(max(self._decide(observation), -self.residual_max_rad_s), self.residual_max_rad_s)
-            ref_end_v = float(self.reference_at(self.t_s + self.dt_s)[1])
-            r = min(max(r, -self.theta_dot_max_rad_s - ref_end_v), self.theta_dot_max_rad_s - ref_end_v)
-            ref, ref_v, ref_a = self.reference_at(self.t_s + tau)
+            ref, ref_v, ref_a = self.reference_at(self.t_s + tau)   # tau ends at dt: the decision's end
+            r = min(max(r, -self.theta_dot_max_rad_s - ref_v[-1]), self.theta_dot_max_rad_s - ref_v[-1])
             dp, dv, da = velocity_hold(self.offset, self.residual_rate, r, tau, self.dt_s, self.action_hold)
             pos, vel, acc = ref + dp, ref_v + dv, ref_a + da
             self.offset, self.residual_rate = float(dp[-1]), float(dv[-1])

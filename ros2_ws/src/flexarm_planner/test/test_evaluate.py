@@ -64,11 +64,11 @@ def test_verdict_logic():
 
 
 def test_fixed_move_sets_are_seeded_distinct_and_span_2_to_85_deg():
-    from flexarm_planner.evaluate import build_heldout_cases
+    from flexarm_planner.evaluate import build_spread_cases
     p = load_params()
-    held, val = build_heldout_cases(p, 7, 12), build_heldout_cases(p, 11, 4)
+    held, val = build_spread_cases(p, 7, 12), build_spread_cases(p, 11, 4)
     assert len(held) == 24 and len(val) == 8
-    assert [c.name for c in held] == [c.name for c in build_heldout_cases(p, 7, 12)]
+    assert [c.name for c in held] == [c.name for c in build_spread_cases(p, 7, 12)]
     sizes = sorted(abs(math.degrees(c.theta_T - c.theta0)) for c in held)
     assert sizes[0] == pytest.approx(2.0) and sizes[-1] == pytest.approx(85.0)
     assert {c.group for c in held} == {"raise", "lower"} and sum(c.perturbed for c in held) == 12
