@@ -216,6 +216,7 @@ class ControllerCore:
         self._theta_trusted = None
         self._e_stop_hold = False
         self._was_armed = False
+        self._bumpless_torque = None  # measured torque to start from at the first armed cycle
         self._pending_traj = None
         self._last_est = None
         self._last_stamp = None
@@ -362,7 +363,7 @@ class ControllerCore:
         if not self.safety.decide([], e_stop):
             return self._safe_output(now, joint)
         if not self._was_armed:
-            self._arm(theta, tau_applied, now)
+            self._arm(theta, effort, tau_applied, tip, now)
             self._last_stamp = stamp
             est = self._estimate(theta, tau_applied, tip, now, 1, stamp)
         self._last_est = est
@@ -382,9 +383,14 @@ class ControllerCore:
                                         est.tip_deflection, cfg.gains, self.params,
                                         root_moment_content=cfg.root_moment_content))
             if cfg.pde_K_i > 0.0:
+                if self._bumpless_torque is not None:
+                    # Bumpless start: the integral takes up what the nominal static model
+                    # misses of the torque that holds the arm (a heavier payload, a softer link).
+                    self._pde_integral.reset(self._bumpless_torque - tau)
                 tau += float(self._pde_integral.step(e, 0.0, cfg.dt))
         else:
             tau = float(self.pid.step(e, e_dot, cfg.dt))
+        self._bumpless_torque = None
         lim = cfg.limits
         extra = []
         fault = self.safety.tracking_fault(e)
@@ -456,13 +462,20 @@ class ControllerCore:
             est = dataclasses.replace(est, predicting=False, tip_age=max(now - tip[1], 0.0))
         return est
 
-    def _arm(self, theta, tau_applied, now):
+    def _arm(self, theta, effort, tau_applied, tip, now):
         """(Re)start bumplessly holding the measured angle."""
         self.interp.hold(theta)
-        self.estimator.reset(theta, tau_applied, now)
-        tau_hold = self._model.holding_torque(theta)
+        # Start from the torque that holds the arm: the load cell's (effort) when it reads one,
+        # else the nominal model's holding torque.
+        measured = effort is not None and math.isfinite(effort)
+        tau_hold = float(effort) if measured else self._model.holding_torque(theta)
+        lim = self.config.limits
+        w_rest = tip[0] if tip is not None and now - tip[1] <= lim.tip_timeout and math.isfinite(tip[0]) else None
+        self.estimator.reset(theta, tau_applied, now, holding_torque=tau_hold if measured else None,
+                             tip_deflection=w_rest)
         self.pid.reset(tau_hold)
         self._pde_integral.reset(0.0)
+        self._bumpless_torque = tau_hold if measured else None
         self.force_loop.reset(0.0)
         self._was_armed = True
         self.tau_cmd = tau_applied

@@ -125,6 +125,8 @@ class ModalObserver:
         self._K_theta = np.array(self._K_theta)
         self.x = None
         self.d = 0.0  # hub-torque disturbance estimate [N m]
+        self._tip_excess = 0.0  # measured static sag / modelled - 1, from the tare at rest
+        self._tare_by = None  # time until which the first tip sample is the tare [s]
         self._tau_prev = 0.0
         self._tip_last_t = None
 
@@ -163,14 +165,40 @@ class ModalObserver:
     def initialised(self) -> bool:
         return self.x is not None
 
-    def reset(self, theta: float, tau: float | None = None, t: float | None = None) -> None:
-        """Start at rest in the gravity-deflected equilibrium at theta [rad]."""
+    #: the tare needs this much modelled sag to read a gain off [m], and accepts a gain error up to
+    #: this (a larger one is a sensor fault or a wrong model, left to the gate and the supervisor)
+    TARE_MIN_SAG_M = 0.02
+    TARE_MAX_GAIN_ERROR = 0.3
+    #: without a tip sample at the reset, the first one this soon after it is the tare [s]
+    TARE_WINDOW_S = 0.1
+
+    def reset(self, theta: float, tau: float | None = None, t: float | None = None,
+              holding_torque: float | None = None, tip_deflection: float | None = None) -> None:
+        """Start at rest in the gravity-deflected equilibrium at theta [rad]. Measured at rest:
+        ``holding_torque`` [N m] (load cell) starts the disturbance state with what the model
+        does not explain of it, ``tip_deflection`` w(L) [m] scales the model's static sag, so a
+        model error (a heavier payload, a softer link) does not read as motion."""
         if not math.isfinite(theta):
             raise ValueError(f"observer reset with non-finite theta {theta!r}")
         self.x = self.model.equilibrium(theta)
         self.d = 0.0
+        if holding_torque is not None and math.isfinite(holding_torque):
+            self.d = float(self.model.holding_torque(theta)) - float(holding_torque)
         self._tau_prev = self.model.holding_torque(theta) if tau is None or not math.isfinite(tau) else float(tau)
         self._tip_last_t = t
+        self._tip_excess = 0.0
+        self._tare_by = None if t is None else t + self.TARE_WINDOW_S
+        if tip_deflection is not None and math.isfinite(tip_deflection):
+            self._tare(theta, tip_deflection)
+
+    def _tare(self, theta: float, tip_deflection: float) -> None:
+        # At rest, a static sag the model does not predict (a softer or heavier link) is a gain
+        # on the model's -g_s cos(theta), not a deflection to damp.
+        self._tare_by = None
+        w_s = float(self.model.static_tip_deflection(theta))
+        k = tip_deflection / w_s if abs(w_s) > self.TARE_MIN_SAG_M else 1.0
+        if abs(k - 1.0) <= self.TARE_MAX_GAIN_ERROR:
+            self._tip_excess = k - 1.0
 
     def update(self, theta_meas: float, tau_applied: float, tip_meas: float | None = None,
                t: float | None = None, n_steps: int = 1) -> Estimate:
@@ -193,6 +221,14 @@ class ModalObserver:
         # one-step steady-state gain after an n-step prediction is not stable.
         x = self.x
         use_tip = tip_meas is not None and math.isfinite(tip_meas)
+        if use_tip and self._tare_by is not None:
+            if t is not None and t <= self._tare_by:
+                self._tare(theta_meas, tip_meas)
+            else:
+                self._tare_by = None
+        tip_tare = self._tip_excess * float(self.model.static_tip_deflection(theta_meas)) if self._tip_excess else 0.0
+        if use_tip:
+            tip_meas = tip_meas - tip_tare
         if use_tip and abs(tip_meas - float(self._tip_row @ x)) > self.tip_gate + 0.01:
             use_tip = False  # an outlier (reflector glitch) against the current estimate
         K_full = self._gain(self._K_full, theta_meas) if use_tip else None
@@ -222,7 +258,7 @@ class ModalObserver:
         self._tau_prev = float(tau_applied)
         o = self.model.outputs(x, tau_applied + self.d)
         age = 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
-        return Estimate(o.theta, o.theta_dot, o.tip_deflection, o.tip_deflection_rate, o.root_moment + self.d,
+        return Estimate(o.theta, o.theta_dot, o.tip_deflection + tip_tare, o.tip_deflection_rate, o.root_moment + self.d,
                         predicting=not use_tip, tip_age=age, hub_disturbance=self.d)
 
 
@@ -265,7 +301,8 @@ class TipModeReconstruction:
     def initialised(self) -> bool:
         return self._th_prev is not None
 
-    def reset(self, theta: float, tau: float | None = None, t: float | None = None) -> None:
+    def reset(self, theta: float, tau: float | None = None, t: float | None = None,
+              holding_torque: float | None = None, tip_deflection: float | None = None) -> None:
         self.reset_state()
         self._th_prev = float(theta)
         self._tip_last_t = t

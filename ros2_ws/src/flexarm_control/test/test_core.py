@@ -205,3 +205,31 @@ def test_partial_cancellation_holds_at_rest_as_the_paper_law_does():
         torques.append(out.tau)
     assert torques[1] == pytest.approx(torques[0], abs=1.0)
     assert torques[0] == pytest.approx(ArmModel(P).holding_torque(th), rel=1e-3)
+
+
+@pytest.mark.parametrize("law,extra", [("pde", ["damped"]), ("pid", [])])
+def test_arming_on_a_plant_the_model_gets_wrong_starts_without_a_jolt(law, extra):
+    # A softer, heavier link than the controller's model (E -10 %, M +10 %): the plant's true
+    # holding torque is not the model's (the reference below is the plant model's own). Arming
+    # from the load cell's torque and the tracker's sag at rest keeps the arm where it was;
+    # arming from the model's holding torque dropped it 0.2 deg and rang the tip 9 mm.
+    from flexarm_control.config import controller_config
+    from flexarm_control.rig_loop import SchedulePlanner, make_rig_loop
+
+    th0 = math.radians(10.0)
+    plant = P.scaled(E=0.9, M=1.1)
+    true_hold = ArmModel(plant, n_modes=4).holding_torque(th0)
+    assert abs(true_hold - M.holding_torque(th0)) > 50.0  # a model error worth a jolt
+
+    def hold(t):
+        t = np.asarray(t, dtype=float)
+        return np.full_like(t, th0), np.zeros_like(t), np.zeros_like(t)
+
+    loop = make_rig_loop(plant, P, controller_config(["lockstep"] + extra, law=law), SchedulePlanner(hold, 1.0),
+                         theta0=th0)
+    r = loop.run(1.0)
+    assert r.armed.all()
+    assert r.tau[0] == pytest.approx(true_hold, abs=15.0)  # the load cell's noise
+    assert np.abs(np.degrees(r.theta - th0)).max() < 0.01
+    gain = ArmModel(plant, n_modes=4).matrices.static_tip_gain
+    assert np.abs(r.tip_deflection + gain * np.cos(r.theta)).max() < 0.5e-3

@@ -101,3 +101,24 @@ def test_unknown_estimator_refused():
         ModalObserver(P, sigma_tip=0.0)
     with pytest.raises(ValueError):
         TipModeReconstruction(P, rate_cutoff_hz=-1)
+
+
+def test_observer_reset_at_rest_takes_the_measured_torque_and_sag_as_the_model_error():
+    # At rest on a plant 10 % softer and heavier than the model, the measured holding torque
+    # and sag are the plant model's own; the observer, told them at reset, reads no motion:
+    # its root moment is the hub reaction that holds the arm (-torque) and its tip the sag.
+    th = math.radians(20.0)
+    plant = ArmModel(P.scaled(E=0.9, M=1.1), n_modes=4)
+    tau, w = plant.holding_torque(th), float(plant.static_tip_deflection(th))
+    obs = ModalObserver(P, n_modes=4, sigma_bias=0.0)
+    obs.reset(th, tau, 0.0, holding_torque=tau)
+    for k in range(1, 200):
+        est = obs.update(th, tau, w, k * 1e-3)
+    assert est.root_moment == pytest.approx(-tau, abs=1.0)
+    assert est.tip_deflection == pytest.approx(w, abs=1e-5)
+    assert abs(est.tip_deflection_rate) < 1e-5 and abs(est.theta_dot) < 1e-5
+    # without them the same readings look like a deflection the model must explain
+    obs.reset(th, tau, 0.0)
+    for k in range(1, 200):
+        est = obs.update(th, tau, w, k * 1e-3)
+    assert abs(est.root_moment + tau) > 20.0

@@ -81,7 +81,7 @@ class BatchClosedLoop:
             # Bumpless start: the integral carries the holding torque.
             self.pid.integral[index] = self.tau[index] / self.pid.K_i if self.pid.K_i > 0 else 0.0
         if self.pde_integral is not None:
-            self.pde_integral.integral[index] = 0.0
+            self.pde_integral.integral[index] = self._preload_integral()[index] / self.pde_integral.K_i
 
     def reset_all(self, theta0: np.ndarray) -> None:
         theta0 = np.broadcast_to(np.asarray(theta0, float), (self.B,))
@@ -90,11 +90,28 @@ class BatchClosedLoop:
         if self.pid is not None:
             self.pid.reset(self.tau)
         if self.pde_integral is not None:
-            self.pde_integral.reset(0.0, batch=self.B)
+            self.pde_integral.reset(self._preload_integral())
 
     def static_tip_gain(self) -> np.ndarray:
         """g_s with ω_s(θ) = −g_s cos θ for each arm [m]."""
         return -self.batch.static_tip_deflection(np.zeros(self.B))
+
+    def _pde_law(self, theta_d, theta_d_dot, theta_d_ddot, o):
+        """The PDE law's torque without the integral [N m], (B,)."""
+        p = self.controller_params
+        rm = o.root_moment
+        if self.cancel_fraction < 1.0:
+            rm = partially_cancelled_moment(rm, -self._nominal.holding_torque(o.theta),
+                                            self.cancel_fraction, p.rigid_inertia, theta_d_ddot)
+        return pde_torque(theta_d, theta_d_dot, theta_d_ddot, o.theta, o.theta_dot, rm, o.tip_deflection,
+                          self.gains, p)
+
+    def _preload_integral(self) -> np.ndarray:
+        """Bumpless start at rest (as ControllerCore arms): the integral's share of the torque
+        that holds each arm, what the law at zero error leaves of it [N m]."""
+        o = self.batch.outputs(self.X, self.tau)
+        zero = np.zeros(self.B)
+        return self.tau - self._pde_law(o.theta, zero, zero, o)
 
     # ------------------------------------------------------------------ loop
     def outputs(self):
@@ -110,7 +127,6 @@ class BatchClosedLoop:
         and ``finite`` (False for an arm whose state went non-finite).
         """
         K = theta_d.shape[1]
-        p = self.controller_params
         th_min = np.full(self.B, np.inf)
         th_max = np.full(self.B, -np.inf)
         n_tail = min(int(tail), K + 1)
@@ -120,12 +136,7 @@ class BatchClosedLoop:
         for k in range(K):
             o = self.batch.outputs(self.X, self.tau)
             if self.law == "pde":
-                rm = o.root_moment
-                if self.cancel_fraction < 1.0:
-                    rm = partially_cancelled_moment(rm, -self._nominal.holding_torque(o.theta),
-                                                    self.cancel_fraction, p.rigid_inertia, theta_d_ddot[:, k])
-                tau = pde_torque(theta_d[:, k], theta_d_dot[:, k], theta_d_ddot[:, k], o.theta, o.theta_dot,
-                                 rm, o.tip_deflection, self.gains, p)
+                tau = self._pde_law(theta_d[:, k], theta_d_dot[:, k], theta_d_ddot[:, k], o)
                 if self.pde_integral is not None:
                     tau = tau + self.pde_integral.step(theta_d[:, k] - o.theta, 0.0, self.dt_s)
             else:

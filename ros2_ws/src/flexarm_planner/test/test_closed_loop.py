@@ -43,3 +43,21 @@ def test_tail_holds_the_last_samples_of_the_tip():
     full = loop.advance(k, 0 * k, 0 * k, record=True, tail=5)
     np.testing.assert_allclose(full["tail_tip_deflection"][:, :4], full["logs"]["tip_deflection"][:, -4:])
     np.testing.assert_allclose(full["tail_tip_deflection"][:, -1], full["outputs"].tip_deflection)
+
+
+def test_arms_start_at_rest_on_plants_the_model_gets_wrong():
+    # The batched loop starts as ControllerCore arms: from the torque that holds each arm, so
+    # a holding move on a perturbed plant stays at rest (the training env's episodes start so).
+    nominal = load_params()
+    plants = [nominal, nominal.scaled(E=0.9, M=1.1), nominal.scaled(M=0.9, rho=1.1)]
+    for controller in ("pde_damped", "pid"):
+        loop = BatchClosedLoop(plants, nominal, controller=controller, n_modes=3)
+        th0 = np.radians([10.0, 30.0, 60.0])
+        loop.reset_all(th0)
+        hold = np.tile(th0[:, None], (1, 500))
+        r = loop.advance(hold, np.zeros_like(hold), np.zeros_like(hold), record=True)
+        np.testing.assert_allclose(r["logs"]["theta"], hold, atol=math.radians(1e-3))
+        loop.reset_arm(1, math.radians(45.0))
+        hold[1] = math.radians(45.0)
+        r = loop.advance(hold, np.zeros_like(hold), np.zeros_like(hold), record=True)
+        np.testing.assert_allclose(r["logs"]["theta"], hold, atol=math.radians(1e-3))
