@@ -258,8 +258,8 @@ class ModalObserver:
         self._tau_prev = float(tau_applied)
         o = self.model.outputs(x, tau_applied + self.d)
         age = 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
-        return Estimate(o.theta, o.theta_dot, o.tip_deflection + tip_tare, o.tip_deflection_rate, o.root_moment + self.d,
-                        predicting=not use_tip, tip_age=age, hub_disturbance=self.d)
+        return Estimate(o.theta, o.theta_dot, o.tip_deflection + tip_tare, o.tip_deflection_rate,
+                        o.root_moment + self.d, predicting=not use_tip, tip_age=age, hub_disturbance=self.d)
 
 
 class TipModeReconstruction:
