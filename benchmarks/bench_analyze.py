@@ -35,39 +35,90 @@ def write_bag(path, seconds):
     cd = w.add_connection("/tip_deflection", "sensor_msgs/msg/JointState", typestore=ts)
     cq = w.add_connection("/torque_command", "sensor_msgs/msg/JointState", typestore=ts)
     ct = w.add_connection("/target_angle", "std_msgs/msg/Float64", typestore=ts)
-    cr = w.add_connection("/desired_trajectory", "trajectory_msgs/msg/JointTrajectory",
-                          typestore=ts)
-    H, Ti, JS, F = (T[n] for n in ("std_msgs/msg/Header", "builtin_interfaces/msg/Time",
-                                  "sensor_msgs/msg/JointState", "std_msgs/msg/Float64"))
+    cr = w.add_connection("/desired_trajectory", "trajectory_msgs/msg/JointTrajectory", typestore=ts)
+    H, Ti, JS, F = (
+        T[n]
+        for n in (
+            "std_msgs/msg/Header",
+            "builtin_interfaces/msg/Time",
+            "sensor_msgs/msg/JointState",
+            "std_msgs/msg/Float64",
+        )
+    )
     n = int(seconds * 1000)
     t = np.arange(n) / 1000.0
     half = seconds / 2
-    th = np.where(t < half, math.radians(10) + math.radians(60) * np.clip(t / 14, 0, 1),
-                  math.radians(70) - math.radians(60) * np.clip((t - half) / 14, 0, 1))
+    th = np.where(
+        t < half,
+        math.radians(10) + math.radians(60) * np.clip(t / 14, 0, 1),
+        math.radians(70) - math.radians(60) * np.clip((t - half) / 14, 0, 1),
+    )
     for i in range(n):
         ns = 10**12 + i * 10**6
         hdr = H(stamp=Ti(sec=ns // 10**9, nanosec=ns % 10**9), frame_id="")
         if i in (0, n // 2):
-            w.write(ct, ns, ts.serialize_cdr(F(data=math.radians(70 if i == 0 else 10)),
-                                             "std_msgs/msg/Float64"))
+            w.write(ct, ns, ts.serialize_cdr(F(data=math.radians(70 if i == 0 else 10)), "std_msgs/msg/Float64"))
         if i % 100 == 0:
-            pts = [T["trajectory_msgs/msg/JointTrajectoryPoint"](
-                positions=np.array([th[min(i + k * 10, n - 1)]]), velocities=np.array([]),
-                accelerations=np.array([]), effort=np.array([]),
-                time_from_start=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=k * 10**7))
-                for k in range(11)]
-            w.write(cr, ns, ts.serialize_cdr(T["trajectory_msgs/msg/JointTrajectory"](
-                header=hdr, joint_names=["theta"], points=pts), "trajectory_msgs/msg/JointTrajectory"))
-        w.write(cj, ns, ts.serialize_cdr(JS(header=hdr, name=["theta"], position=np.array([th[i]]),
-                                            velocity=np.array([0.0]), effort=np.array([0.0])),
-                                         "sensor_msgs/msg/JointState"))
-        w.write(cd, ns, ts.serialize_cdr(JS(header=hdr, name=["tip_deflection"],
-                                            position=np.array([-0.117 * math.cos(th[i])]),
-                                            velocity=np.array([]), effort=np.array([])),
-                                         "sensor_msgs/msg/JointState"))
-        w.write(cq, ns, ts.serialize_cdr(JS(header=hdr, name=["theta"], position=np.array([]),
-                                            velocity=np.array([]), effort=np.array([1000.0 * math.cos(th[i])])),
-                                         "sensor_msgs/msg/JointState"))
+            pts = [
+                T["trajectory_msgs/msg/JointTrajectoryPoint"](
+                    positions=np.array([th[min(i + k * 10, n - 1)]]),
+                    velocities=np.array([]),
+                    accelerations=np.array([]),
+                    effort=np.array([]),
+                    time_from_start=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=k * 10**7),
+                )
+                for k in range(11)
+            ]
+            w.write(
+                cr,
+                ns,
+                ts.serialize_cdr(
+                    T["trajectory_msgs/msg/JointTrajectory"](header=hdr, joint_names=["theta"], points=pts),
+                    "trajectory_msgs/msg/JointTrajectory",
+                ),
+            )
+        w.write(
+            cj,
+            ns,
+            ts.serialize_cdr(
+                JS(
+                    header=hdr,
+                    name=["theta"],
+                    position=np.array([th[i]]),
+                    velocity=np.array([0.0]),
+                    effort=np.array([0.0]),
+                ),
+                "sensor_msgs/msg/JointState",
+            ),
+        )
+        w.write(
+            cd,
+            ns,
+            ts.serialize_cdr(
+                JS(
+                    header=hdr,
+                    name=["tip_deflection"],
+                    position=np.array([-0.117 * math.cos(th[i])]),
+                    velocity=np.array([]),
+                    effort=np.array([]),
+                ),
+                "sensor_msgs/msg/JointState",
+            ),
+        )
+        w.write(
+            cq,
+            ns,
+            ts.serialize_cdr(
+                JS(
+                    header=hdr,
+                    name=["theta"],
+                    position=np.array([]),
+                    velocity=np.array([]),
+                    effort=np.array([1000.0 * math.cos(th[i])]),
+                ),
+                "sensor_msgs/msg/JointState",
+            ),
+        )
     w.close()
     return 3 * n + n // 100 + 2
 
@@ -87,10 +138,15 @@ def main():
         t1 = time.perf_counter()
         write_report(an, Path(tmp) / "rep", plots=True)
         t2 = time.perf_counter()
-    res = {"command": f"python benchmarks/bench_analyze.py --seconds {a.seconds}",
-           "bag_seconds": a.seconds, "messages": nmsg,
-           "analyze_s": round(t1 - t0, 3), "report_with_plots_s": round(t2 - t1, 3),
-           "messages_per_s": round(nmsg / (t1 - t0)), "machine": "2 shared cores"}
+    res = {
+        "command": f"python benchmarks/bench_analyze.py --seconds {a.seconds}",
+        "bag_seconds": a.seconds,
+        "messages": nmsg,
+        "analyze_s": round(t1 - t0, 3),
+        "report_with_plots_s": round(t2 - t1, 3),
+        "messages_per_s": round(nmsg / (t1 - t0)),
+        "machine": "2 shared cores",
+    }
     print(json.dumps(res))
     out = ROOT / "benchmarks/results/analyze.json"
     out.write_text(json.dumps(res, indent=2))

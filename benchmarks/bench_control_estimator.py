@@ -42,9 +42,15 @@ def main():
     }
     for kind, (est, opts) in variants.items():
         t0 = time.perf_counter()
-        r = run_move(p, p, ControllerConfig(estimator=est, estimator_options=opts,
-                                            gains=PDEGains(12000.0, 3000.0, 0.5)), sched, T,
-                     math.radians(10), beam_loss=(loss,))
+        r = run_move(
+            p,
+            p,
+            ControllerConfig(estimator=est, estimator_options=opts, gains=PDEGains(12000.0, 3000.0, 0.5)),
+            sched,
+            T,
+            math.radians(10),
+            beam_loss=(loss,),
+        )
         m = (r.t >= loss[0]) & (r.t < loss[1])
         d = {
             "tracking_rmse_deg": r.rmse_deg(),
@@ -63,9 +69,14 @@ def main():
     # robustness: the same move with the controller's model 20 % light in E, I, m, L, M
     wrong = p.replace(E=0.8 * p.E, I=0.8 * p.I, rho=0.8 * p.rho, L=0.8 * p.L, M=0.8 * p.M)
     for kind, (est, opts) in variants.items():
-        r = run_move(p, wrong, ControllerConfig(estimator=est, estimator_options=opts,
-                                                gains=PDEGains(12000.0, 3000.0, 0.5)), sched, T,
-                     math.radians(10))
+        r = run_move(
+            p,
+            wrong,
+            ControllerConfig(estimator=est, estimator_options=opts, gains=PDEGains(12000.0, 3000.0, 0.5)),
+            sched,
+            T,
+            math.radians(10),
+        )
         out["runs"][kind]["tracking_rmse_deg_model_minus20pct"] = r.rmse_deg()
         out["runs"][kind]["stayed_armed_model_minus20pct"] = bool(r.armed.all())
         print(kind, "-20 % model: RMSE", r.rmse_deg(), "armed", bool(r.armed.all()), flush=True)

@@ -43,7 +43,8 @@ def _env():
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
     env["ROS_DOMAIN_ID"] = str(random.randint(100, 200))
     env["PYTHONPATH"] = ":".join(str(p) for p in sorted(SRC.iterdir()) if p.is_dir()) + (
-        ":" + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        ":" + env["PYTHONPATH"] if env.get("PYTHONPATH") else ""
+    )
     venv = ROOT / ".venv"
     env["AMENT_PREFIX_PATH"] = str(venv) + (":" + env["AMENT_PREFIX_PATH"] if env.get("AMENT_PREFIX_PATH") else "")
     env["PYTHONUNBUFFERED"] = "1"
@@ -87,22 +88,33 @@ def run(mode, duration, tmp, rt_priority=50, rt_switch_ms=0.5):
     can_port, trk_port = free_port(), free_port()
     report = Path(tmp) / f"timing_{mode}.json"
     over = Path(tmp) / f"over_{mode}.yaml"
-    over.write_text(yaml.safe_dump({
-        "plant": {"ros__parameters": {**plant, "can.port": can_port, "tracker.port": trk_port}},
-        # Managed nodes with no launcher to drive them: autostart.
-        "can_sensors": {"ros__parameters": {"can.port": can_port, "autostart": True, **can_rx}},
-        "valve_output": {"ros__parameters": {"can.port": can_port, "autostart": True, **can_rx}},
-        "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port, "autostart": True}},
-        "pde_controller": {"ros__parameters": {**ctrl, "autostart": True}},
-    }))
+    over.write_text(
+        yaml.safe_dump(
+            {
+                "plant": {"ros__parameters": {**plant, "can.port": can_port, "tracker.port": trk_port}},
+                # Managed nodes with no launcher to drive them: autostart.
+                "can_sensors": {"ros__parameters": {"can.port": can_port, "autostart": True, **can_rx}},
+                "valve_output": {"ros__parameters": {"can.port": can_port, "autostart": True, **can_rx}},
+                "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port, "autostart": True}},
+                "pde_controller": {"ros__parameters": {**ctrl, "autostart": True}},
+            }
+        )
+    )
     env = _env()
     log = open(Path(tmp) / f"log_{mode}.txt", "w")
     procs = [_start("flexarm_sim.plant_node", "plant", [SRC / "flexarm_sim/config/plant.yaml", over], env, log)]
     time.sleep(3.0)
     for n in ("can_sensors", "tracker_bridge", "valve_output"):
         procs.append(_start(f"flexarm_driver.{n}", n, [SRC / "flexarm_driver/config/driver.yaml", over], env, log))
-    procs.append(_start("flexarm_control.pde_controller", "pde_controller",
-                        [SRC / "flexarm_control/config/controller.yaml", over], env, log))
+    procs.append(
+        _start(
+            "flexarm_control.pde_controller",
+            "pde_controller",
+            [SRC / "flexarm_control/config/controller.yaml", over],
+            env,
+            log,
+        )
+    )
     load0 = os.getloadavg()
     time.sleep(duration + 8.0)  # + start-up of the controller
     load1 = os.getloadavg()
@@ -119,23 +131,34 @@ def run(mode, duration, tmp, rt_priority=50, rt_switch_ms=0.5):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--duration", type=float, default=60.0)
-    ap.add_argument("--modes", nargs="+", default=["thread", "timer", "sensor"],
-                    help="loop modes; <mode>-rt: the loop thread under SCHED_FIFO (realtime.*)")
+    ap.add_argument(
+        "--modes",
+        nargs="+",
+        default=["thread", "timer", "sensor"],
+        help="loop modes; <mode>-rt: the loop thread under SCHED_FIFO (realtime.*)",
+    )
     ap.add_argument("--rt-priority", type=int, default=50)
     ap.add_argument("--rt-switch-ms", type=float, default=0.5)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "control_timing.json"))
     a = ap.parse_args()
-    out = {"duration_s": a.duration, "scenario": "sim rig realtime (plant + can_sensors + tracker_bridge + "
-           "valve_output) + pde_controller holding, controller.yaml", "runs": {}}
+    out = {
+        "duration_s": a.duration,
+        "scenario": "sim rig realtime (plant + can_sensors + tracker_bridge + "
+        "valve_output) + pde_controller holding, controller.yaml",
+        "runs": {},
+    }
     with tempfile.TemporaryDirectory() as tmp:
         for m in a.modes:
             r = run(m, a.duration, tmp, a.rt_priority, a.rt_switch_ms)
             out["runs"][m] = r
-            print(f"{m:7s} cycles {r['cycles']} missed {r['missed_cycles']} | period error p50/p99/max "
-                  f"{r['period_error_ms']['p50']:.3f}/{r['period_error_ms']['p99']:.3f}/"
-                  f"{r['period_error_ms']['max']:.1f} ms"
-                  f" | latency p50/p99 {r['latency_ms']['p50']:.3f}/{r['latency_ms']['p99']:.3f} ms"
-                  f" | CPU {r['cpu_percent_process']:.1f} % | load {r['loadavg_1min_start_end']}", flush=True)
+            print(
+                f"{m:7s} cycles {r['cycles']} missed {r['missed_cycles']} | period error p50/p99/max "
+                f"{r['period_error_ms']['p50']:.3f}/{r['period_error_ms']['p99']:.3f}/"
+                f"{r['period_error_ms']['max']:.1f} ms"
+                f" | latency p50/p99 {r['latency_ms']['p50']:.3f}/{r['latency_ms']['p99']:.3f} ms"
+                f" | CPU {r['cpu_percent_process']:.1f} % | load {r['loadavg_1min_start_end']}",
+                flush=True,
+            )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(out, indent=1))
     print(f"wrote {a.out}")

@@ -42,18 +42,25 @@ def main():
         "shipped (K_p=12000, K_d=3000)": controller_config(),
         "paper gains (K_p=12000, K_d=15000)": controller_config("paper"),
     }
-    res = {"scenario": f"CPT 10->80->10 deg, {t_move:g} s per direction, 1 s rests; plant nominal "
-                       f"(flexarm_model, 4 modes, ideal torque, 1 ms); sensors: 18-bit encoder, 2 N m load-cell "
-                       f"noise, 50 um tracker noise; controller model scaled; observer estimator",
-           "paper_rig_rmse_deg": PAPER, "joint": {}, "single": {}}
+    res = {
+        "scenario": f"CPT 10->80->10 deg, {t_move:g} s per direction, 1 s rests; plant nominal "
+        f"(flexarm_model, 4 modes, ideal torque, 1 ms); sensors: 18-bit encoder, 2 N m load-cell "
+        f"noise, 50 um tracker noise; controller model scaled; observer estimator",
+        "paper_rig_rmse_deg": PAPER,
+        "joint": {},
+        "single": {},
+    }
     t0 = time.perf_counter()
     for name, cfg in configs.items():
         res["joint"][name] = {}
         for lv in LEVELS:
             cp = perturbed(p, lv / 100, PARAMS)
             r = run_move(p, cp, cfg, sched, T, math.radians(10))
-            res["joint"][name][lv] = {"rmse_deg": r.rmse_deg(), "armed_all": bool(r.armed.all()),
-                                      "max_err_deg": math.degrees(float(abs(r.e).max()))}
+            res["joint"][name][lv] = {
+                "rmse_deg": r.rmse_deg(),
+                "armed_all": bool(r.armed.all()),
+                "max_err_deg": math.degrees(float(abs(r.e).max())),
+            }
             print(f"{name:38s} all {lv:+4d} %: RMSE {r.rmse_deg():.4f} deg (paper {PAPER[lv]:.4f})", flush=True)
     if not a.quick:
         cfg = configs["shipped (K_p=12000, K_d=3000)"]
@@ -64,8 +71,11 @@ def main():
                     res["single"][w][lv] = res["joint"]["shipped (K_p=12000, K_d=3000)"][0]
                     continue
                 r = run_move(p, perturbed(p, lv / 100, (w,)), cfg, sched, T, math.radians(10))
-                res["single"][w][lv] = {"rmse_deg": r.rmse_deg(), "armed_all": bool(r.armed.all()),
-                                        "max_err_deg": math.degrees(float(abs(r.e).max()))}
+                res["single"][w][lv] = {
+                    "rmse_deg": r.rmse_deg(),
+                    "armed_all": bool(r.armed.all()),
+                    "max_err_deg": math.degrees(float(abs(r.e).max())),
+                }
                 print(f"shipped, {w} {lv:+4d} %: RMSE {r.rmse_deg():.4f} deg", flush=True)
     res["wall_s"] = time.perf_counter() - t0
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)

@@ -25,6 +25,7 @@ static deflection under the load is part of ω_dyn, so the step case reports the
 Writes JSON ``{"cases": [{"law", "disturbance", "plant", "settling_s", "max_tip_mm",
 "tracking_rmse_deg", "peak_torque_Nm"}, ...]}`` and a markdown table.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -42,12 +43,12 @@ OUT = ROOT / "benchmarks" / "results" / "disturbance.json"
 MD = ROOT / "docs" / "results" / "disturbance.md"
 LAWS = ("pde", "pde_damped", "pid")
 PLANTS = {"nominal": 0.0, "-20 %": -0.2, "+20 %": 0.2}
-T0 = 2.0           # s: the disturbance starts
+T0 = 2.0  # s: the disturbance starts
 IMPULSE = (200.0, 0.05)  # N, s
 STEP_FORCE = 50.0  # N
 PAYLOAD_STEP_KG = 10.0
 HOLD_DEG = 45.0
-WINDOW_S = 30.0    # after the disturbance
+WINDOW_S = 30.0  # after the disturbance
 
 
 def run_case(job) -> dict:
@@ -105,11 +106,17 @@ def run_case(job) -> dict:
         elif out[-1] < r.t.size - 1 - int(1.0 / loop.dt):  # within 1 mm for the window's last second
             settling = float(r.t[out[-1] + 1] - t_dist)
     e = r.theta_d - r.theta
-    return {"law": law, "disturbance": disturbance, "plant": plant_name, "settling_s": settling,
-            "max_tip_mm": float(1e3 * np.abs(w_dyn[after]).max()),
-            "tracking_rmse_deg": float(np.degrees(np.sqrt(np.mean(e[r.armed] ** 2)))),
-            "peak_torque_Nm": float(np.abs(r.tau).max()), "armed_all": bool(r.armed.all()),
-            "wall_s": round(wall, 1)}
+    return {
+        "law": law,
+        "disturbance": disturbance,
+        "plant": plant_name,
+        "settling_s": settling,
+        "max_tip_mm": float(1e3 * np.abs(w_dyn[after]).max()),
+        "tracking_rmse_deg": float(np.degrees(np.sqrt(np.mean(e[r.armed] ** 2)))),
+        "peak_torque_Nm": float(np.abs(r.tau).max()),
+        "armed_all": bool(r.armed.all()),
+        "wall_s": round(wall, 1),
+    }
 
 
 def _fmt(v, spec):
@@ -117,19 +124,26 @@ def _fmt(v, spec):
 
 
 def write_md(path: Path, cases: list[dict], command: str) -> None:
-    L = ["# Disturbances on the link: the paper's law against the damped profile", "",
-         f"Produced by: `{command}`; the JSON is `benchmarks/results/disturbance.json`.", "",
-         "Deployed loop in one process (`flexarm_control.rig_loop`, graph sim_full_lockstep's controller "
-         "configuration, the simulator's sensor noise); the controller always has the nominal model. "
-         f"Tip impulse {IMPULSE[0]:g} N × {IMPULSE[1] * 1e3:g} ms normal to the link, at hold {HOLD_DEG:g}° "
-         f"or mid-move (CPT 10° → 80°); step: {STEP_FORCE:g} N sustained; payload step +{PAYLOAD_STEP_KG:g} kg at hold "
-         "(ω_dyn against the new static sag). Settling: |ω_dyn| ≤ 1 mm from "
-         "then on, from the disturbance ('never': not within the window).", "",
-         "| disturbance | plant | law | settling [s] | max ω_dyn [mm] | tracking RMSE [deg] | peak τ [N m] |",
-         "|---|---|---|---|---|---|---|"]
+    L = [
+        "# Disturbances on the link: the paper's law against the damped profile",
+        "",
+        f"Produced by: `{command}`; the JSON is `benchmarks/results/disturbance.json`.",
+        "",
+        "Deployed loop in one process (`flexarm_control.rig_loop`, graph sim_full_lockstep's controller "
+        "configuration, the simulator's sensor noise); the controller always has the nominal model. "
+        f"Tip impulse {IMPULSE[0]:g} N × {IMPULSE[1] * 1e3:g} ms normal to the link, at hold {HOLD_DEG:g}° "
+        f"or mid-move (CPT 10° → 80°); step: {STEP_FORCE:g} N sustained; payload step +{PAYLOAD_STEP_KG:g} kg at hold "
+        "(ω_dyn against the new static sag). Settling: |ω_dyn| ≤ 1 mm from "
+        "then on, from the disturbance ('never': not within the window).",
+        "",
+        "| disturbance | plant | law | settling [s] | max ω_dyn [mm] | tracking RMSE [deg] | peak τ [N m] |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for c in cases:
-        L.append(f"| {c['disturbance']} | {c['plant']} | {c['law']} | {_fmt(c['settling_s'], '.2f')} | "
-                 f"{c['max_tip_mm']:.1f} | {c['tracking_rmse_deg']:.3f} | {c['peak_torque_Nm']:.0f} |")
+        L.append(
+            f"| {c['disturbance']} | {c['plant']} | {c['law']} | {_fmt(c['settling_s'], '.2f')} | "
+            f"{c['max_tip_mm']:.1f} | {c['tracking_rmse_deg']:.3f} | {c['peak_torque_Nm']:.0f} |"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")
 
@@ -141,20 +155,22 @@ def main(argv=None) -> int:
     ap.add_argument("--md", type=Path, default=MD)
     ap.add_argument("--jobs", type=int, default=2)
     args = ap.parse_args(argv)
-    kinds = ("tip_impulse",) if args.quick else ("tip_impulse", "tip_impulse_moving", "tip_force_step",
-                                                 "payload_step")
+    kinds = ("tip_impulse",) if args.quick else ("tip_impulse", "tip_impulse_moving", "tip_force_step", "payload_step")
     jobs = [(law, d, p) for d in kinds for p in PLANTS for law in LAWS]
     t0 = time.perf_counter()
     with mp.get_context("spawn").Pool(max(1, args.jobs)) as pool:
         cases = pool.map(run_case, jobs, chunksize=1)
     for c in cases:
-        print(f"{c['disturbance']:19s} {c['plant']:8s} {c['law']:10s} settling {_fmt(c['settling_s'], '6.2f')} s  "
-              f"max {c['max_tip_mm']:6.1f} mm  rmse {c['tracking_rmse_deg']:.3f} deg  "
-              f"peak {c['peak_torque_Nm']:5.0f} N m")
+        print(
+            f"{c['disturbance']:19s} {c['plant']:8s} {c['law']:10s} settling {_fmt(c['settling_s'], '6.2f')} s  "
+            f"max {c['max_tip_mm']:6.1f} mm  rmse {c['tracking_rmse_deg']:.3f} deg  "
+            f"peak {c['peak_torque_Nm']:5.0f} N m"
+        )
     command = "python benchmarks/bench_disturbance.py" + (" --quick" if args.quick else "")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"command": command, "wall_s": round(time.perf_counter() - t0, 1),
-                                    "cases": cases}, indent=1) + "\n")
+    args.out.write_text(
+        json.dumps({"command": command, "wall_s": round(time.perf_counter() - t0, 1), "cases": cases}, indent=1) + "\n"
+    )
     if not args.quick:
         write_md(args.md, cases, command)
     print(f"wrote {args.out}" + ("" if args.quick else f" and {args.md}"))

@@ -38,10 +38,12 @@ from flexarm_bringup.ports import free_port
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "ros2_ws" / "src"
 RESULTS = ROOT / "benchmarks" / "results" / "drivers.json"
-NODES = [("plant", "flexarm_sim.plant_node", SRC / "flexarm_sim" / "config" / "plant.yaml"),
-         ("can_sensors", "flexarm_driver.can_sensors", SRC / "flexarm_driver" / "config" / "driver.yaml"),
-         ("tracker_bridge", "flexarm_driver.tracker_bridge", SRC / "flexarm_driver" / "config" / "driver.yaml"),
-         ("valve_output", "flexarm_driver.valve_output", SRC / "flexarm_driver" / "config" / "driver.yaml")]
+NODES = [
+    ("plant", "flexarm_sim.plant_node", SRC / "flexarm_sim" / "config" / "plant.yaml"),
+    ("can_sensors", "flexarm_driver.can_sensors", SRC / "flexarm_driver" / "config" / "driver.yaml"),
+    ("tracker_bridge", "flexarm_driver.tracker_bridge", SRC / "flexarm_driver" / "config" / "driver.yaml"),
+    ("valve_output", "flexarm_driver.valve_output", SRC / "flexarm_driver" / "config" / "driver.yaml"),
+]
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -54,8 +56,13 @@ def _stats_ms(x: list[float]) -> dict:
     if not x:
         return {"n": 0}
     a = np.asarray(x) * 1e3
-    return {"n": int(a.size), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
-            "max_ms": float(a.max()), "mean_ms": float(a.mean())}
+    return {
+        "n": int(a.size),
+        "p50_ms": float(np.percentile(a, 50)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+        "mean_ms": float(a.mean()),
+    }
 
 
 def main() -> int:
@@ -67,8 +74,9 @@ def main() -> int:
 
     domain = random.SystemRandom().randint(100, 200)
     env = graph_environment(domain)  # the launcher's loopback-only ROS environment
-    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                                           "ROS_DOMAIN_ID")})
+    os.environ.update(
+        {k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID")}
+    )
     can_port, trk_port = free_port(), free_port()
     tmp = Path(tempfile.mkdtemp(prefix="bench_drivers_"))
     over = tmp / "over.yaml"
@@ -76,16 +84,31 @@ def main() -> int:
         f"plant:\n  ros__parameters:\n    can.port: {can_port}\n    tracker.port: {trk_port}\n    theta0: 0.5\n"
         f"can_sensors:\n  ros__parameters:\n    can.port: {can_port}\n    autostart: true\n"
         f"valve_output:\n  ros__parameters:\n    can.port: {can_port}\n    command_timeout: 2.0\n    autostart: true\n"
-        f"tracker_bridge:\n  ros__parameters:\n    tcp.port: {trk_port}\n    autostart: true\n")
+        f"tracker_bridge:\n  ros__parameters:\n    tcp.port: {trk_port}\n    autostart: true\n"
+    )
     procs: dict[str, subprocess.Popen] = {}
     logs = {}
     try:
         for name, module, yaml_path in NODES:
             logs[name] = open(tmp / f"{name}.log", "w")
             procs[name] = subprocess.Popen(
-                [sys.executable, "-m", module, "--ros-args", "-r", f"__node:={name}",
-                 "--params-file", str(yaml_path), "--params-file", str(over)],
-                env=env, stdout=logs[name], stderr=subprocess.STDOUT, start_new_session=True)
+                [
+                    sys.executable,
+                    "-m",
+                    module,
+                    "--ros-args",
+                    "-r",
+                    f"__node:={name}",
+                    "--params-file",
+                    str(yaml_path),
+                    "--params-file",
+                    str(over),
+                ],
+                env=env,
+                stdout=logs[name],
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
             if name == "plant":
                 time.sleep(1.0)
         return _measure(args, procs, tmp)
@@ -119,14 +142,17 @@ def _measure(args, procs, tmp: Path) -> int:
     # the measuring process must not be what limits the figures.
     try:
         from rclpy.experimental import EventsExecutor
+
         executor = EventsExecutor()
     except ImportError:
         from rclpy.executors import SingleThreadedExecutor
+
         executor = SingleThreadedExecutor()
     executor.add_node(node)
 
     def spin_once():
         executor.spin_once(timeout_sec=0.01)
+
     rec = {"js": [], "tip": [], "gt": [], "gt_tip": []}
     arrivals = {"js": {}, "tip": {}, "gt": {}, "gt_tip": {}}  # stamp (us) -> arrival time
     window = {"on": False}
@@ -143,14 +169,22 @@ def _measure(args, procs, tmp: Path) -> int:
                 stamp = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
                 rec[key].append(now - stamp)
                 arrivals[key][round(stamp * 1e6)] = now
+
         return f
+
     qos = QoSProfile(depth=1000)
     node.create_subscription(JointState, "/joint_states", cb("js"), qos)
     node.create_subscription(JointState, "/tip_deflection", cb("tip"), qos)
     node.create_subscription(JointState, "/sim/ground_truth/joint_states", cb("gt"), qos)
     node.create_subscription(JointState, "/sim/ground_truth/tip_deflection", cb("gt_tip"), qos)
-    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diag.update(
-        {s.name: {kv.key: kv.value for kv in s.values} | {"message": s.message} for s in m.status}), 50)
+    node.create_subscription(
+        DiagnosticArray,
+        "/diagnostics",
+        lambda m: diag.update(
+            {s.name: {kv.key: kv.value for kv in s.values} | {"message": s.message} for s in m.status}
+        ),
+        50,
+    )
     pub = node.create_publisher(JointState, "/torque_command", 10)
     model = ArmModel(load_params())
 
@@ -160,6 +194,7 @@ def _measure(args, procs, tmp: Path) -> int:
         m = JointState(name=["theta"], effort=[float(tau)])  # the controller's command layout
         m.header.stamp = node.get_clock().now().to_msg()
         pub.publish(m)
+
     node.create_timer(0.01, command)
     seen = {"js": 0, "tip": 0}
     node.create_subscription(JointState, "/joint_states", lambda m: seen.__setitem__("js", seen["js"] + 1), 10)
@@ -212,19 +247,26 @@ def _measure(args, procs, tmp: Path) -> int:
         # of the plant's truth for that tick = what the wire + driver chain adds on top of
         # one direct DDS hop (plant lateness and this process's own lag cancel out).
         "driver_chain_delay_vs_truth": {
-            "joint_states": _stats_ms([t - arrivals["gt"][k] for k, t in arrivals["js"].items()
-                                       if k in arrivals["gt"]]),
-            "tip_deflection": _stats_ms([t - arrivals["gt_tip"][k] for k, t in arrivals["tip"].items()
-                                         if k in arrivals["gt_tip"]]),
+            "joint_states": _stats_ms(
+                [t - arrivals["gt"][k] for k, t in arrivals["js"].items() if k in arrivals["gt"]]
+            ),
+            "tip_deflection": _stats_ms(
+                [t - arrivals["gt_tip"][k] for k, t in arrivals["tip"].items() if k in arrivals["gt_tip"]]
+            ),
         },
-        "rate_hz": {"joint_states": len(rec["js"]) / dt, "tip_deflection": len(rec["tip"]) / dt,
-                    "ground_truth_joint_states": len(rec["gt"]) / dt},
+        "rate_hz": {
+            "joint_states": len(rec["js"]) / dt,
+            "tip_deflection": len(rec["tip"]) / dt,
+            "ground_truth_joint_states": len(rec["gt"]) / dt,
+        },
         "cpu_percent_of_one_core": cpu,
         "plant": {k: plant_diag.get(k) for k in ("ticks", "overruns", "max_lag_ms", "resyncs")},
         "drivers_diagnostics": {k: v for k, v in diag.items() if k.startswith("flexarm_driver")},
-        "note": ("latency = arrival time in the benchmark process - the sample's stamp (the plant's "
-                 "world time of the tick, = wall time when it keeps up); includes the emulated sensor "
-                 "latencies (encoder 0.3 ms, tracker 1 ms) and any plant lateness"),
+        "note": (
+            "latency = arrival time in the benchmark process - the sample's stamp (the plant's "
+            "world time of the tick, = wall time when it keeps up); includes the emulated sensor "
+            "latencies (encoder 0.3 ms, tracker 1 ms) and any plant lateness"
+        ),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
@@ -235,8 +277,10 @@ def _measure(args, procs, tmp: Path) -> int:
             print(f"  latency {k:60s} p50 {v['p50_ms']:7.2f} ms  p99 {v['p99_ms']:8.2f} ms  max {v['max_ms']:8.2f} ms")
     for k, v in result["driver_chain_delay_vs_truth"].items():
         if v.get("n"):
-            print(f"  chain delay vs truth {k:47s} p50 {v['p50_ms']:7.2f} ms  p99 {v['p99_ms']:8.2f} ms  "
-                  f"max {v['max_ms']:8.2f} ms")
+            print(
+                f"  chain delay vs truth {k:47s} p50 {v['p50_ms']:7.2f} ms  p99 {v['p99_ms']:8.2f} ms  "
+                f"max {v['max_ms']:8.2f} ms"
+            )
     for k, v in result["rate_hz"].items():
         print(f"  rate {k:28s} {v:7.1f} Hz")
     for k, v in cpu.items():

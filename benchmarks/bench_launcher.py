@@ -72,7 +72,8 @@ def one_run(tmp: Path, n_nodes: int, chatty_lines: int) -> dict:
     script.write_text(DUMMY)
     nodes = "\n".join(
         f'  - {{name: n{i}, command: ["{{python}}", "{script}", "{chatty_lines if i == 0 else 0}"]}}'
-        for i in range(n_nodes))
+        for i in range(n_nodes)
+    )
     path = tmp / "bench.yaml"
     path.write_text("nodes:\n" + nodes + "\n")
     graph = g.load_graph(str(path))
@@ -111,14 +112,21 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(args.repeats):
             runs.append(one_run(Path(tmp), args.nodes, args.lines))
-    summary = {k: {"median": statistics.median(r[k] for r in runs), "max": max(r[k] for r in runs)}
-               for k in runs[0]}
-    out = {"benchmark": "launcher", "nodes": args.nodes, "repeats": args.repeats, "chatty_lines": args.lines,
-           "machine": {"cpus": __import__("os").cpu_count(), "python": platform.python_version()},
-           "runs": runs, "summary": summary}
+    summary = {k: {"median": statistics.median(r[k] for r in runs), "max": max(r[k] for r in runs)} for k in runs[0]}
+    out = {
+        "benchmark": "launcher",
+        "nodes": args.nodes,
+        "repeats": args.repeats,
+        "chatty_lines": args.lines,
+        "machine": {"cpus": __import__("os").cpu_count(), "python": platform.python_version()},
+        "runs": runs,
+        "summary": summary,
+    }
     print(f"launcher, {args.nodes} dummy nodes, {args.repeats} runs (median / max):")
-    print(f"  start (all nodes printed)  {summary['start_all_up_s']['median']:.3f} / "
-          f"{summary['start_all_up_s']['max']:.3f} s")
+    print(
+        f"  start (all nodes printed)  {summary['start_all_up_s']['median']:.3f} / "
+        f"{summary['start_all_up_s']['max']:.3f} s"
+    )
     print(f"  stop (SIGINT, all gone)    {summary['stop_s']['median']:.3f} / {summary['stop_s']['max']:.3f} s")
     print(f"  log relay, one node        {summary['relay_lines_per_s']['median']:.0f} lines/s (median)")
     dest = ROOT / "benchmarks" / "results" / "launcher.json"

@@ -51,19 +51,31 @@ def joint_stamps(bag: Path) -> list[float]:
     """Sim-time stamps [s] of the /joint_states samples in the bag."""
     from flexarm_bringup.recorder import deserialize, iter_bag
 
-    return [(lambda s: s.sec + 1e-9 * s.nanosec)(deserialize(m).header.stamp)
-            for m in iter_bag(bag, ["/joint_states"])]
+    return [(lambda s: s.sec + 1e-9 * s.nanosec)(deserialize(m).header.stamp) for m in iter_bag(bag, ["/joint_states"])]
 
 
 def run(graph: str, duration: float, sets: list[str], domain: int, exclude: list[str] = ()) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="bench_lockstep_"))
     bag = tmp / "bag"
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
-    argv = [sys.executable, "-m", "flexarm_bringup.cli", "launch", graph, "--domain", str(domain),
-            "--log-dir", str(tmp / "logs"), "--set", f"recorder.output={bag}",
-            *[a for s in sets for a in ("--set", s)], *[a for n in exclude for a in ("--exclude", n)]]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
-                            start_new_session=True)
+    argv = [
+        sys.executable,
+        "-m",
+        "flexarm_bringup.cli",
+        "launch",
+        graph,
+        "--domain",
+        str(domain),
+        "--log-dir",
+        str(tmp / "logs"),
+        "--set",
+        f"recorder.output={bag}",
+        *[a for s in sets for a in ("--set", s)],
+        *[a for n in exclude for a in ("--exclude", n)],
+    ]
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True
+    )
     pids: dict[str, int] = {}
     t_active = None
     lines = []
@@ -95,8 +107,13 @@ def run(graph: str, duration: float, sets: list[str], domain: int, exclude: list
     sim = max(stamps)  # ticks before activation: one per lockstep_timeout, a few ms of sim time
     wall = w1 - w0
     return {
-        "graph": graph, "sets": sets, "excluded": list(exclude), "wall_s": round(wall, 2), "sim_s": round(sim, 3),
-        "sim_per_wall": round(sim / wall, 4), "ticks_per_s": round(sim * 1000.0 / wall, 1),
+        "graph": graph,
+        "sets": sets,
+        "excluded": list(exclude),
+        "wall_s": round(wall, 2),
+        "sim_s": round(sim, 3),
+        "sim_per_wall": round(sim / wall, 4),
+        "ticks_per_s": round(sim * 1000.0 / wall, 1),
         "cpu_percent": {n: round(100 * (c1[n] - c0[n]) / wall, 1) for n in pids},
         "cpu_percent_total": round(100 * sum(c1[n] - c0[n] for n in pids) / wall, 1),
         "cpu_ms_per_tick": {n: round(1000 * (c1[n] - c0[n]) / max(sim * 1000.0, 1), 3) for n in pids},
@@ -119,8 +136,10 @@ def main(argv=None) -> int:
     res = run(a.graph, a.duration, a.sets, a.domain, a.exclude)
     res["command"] = "benchmarks/bench_lockstep.py " + " ".join(sys.argv[1:] if argv is None else argv)
     res["updated"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-    print(f"{res['graph']}: {res['ticks_per_s']:.0f} ticks/s ({res['sim_per_wall']:.3f} x real time) over "
-          f"{res['wall_s']:.0f} s; CPU {res['cpu_percent_total']:.0f} % of a core")
+    print(
+        f"{res['graph']}: {res['ticks_per_s']:.0f} ticks/s ({res['sim_per_wall']:.3f} x real time) over "
+        f"{res['wall_s']:.0f} s; CPU {res['cpu_percent_total']:.0f} % of a core"
+    )
     for n in res["cpu_percent"]:
         print(f"  {n:<15} {res['cpu_percent'][n]:6.1f} %   {res['cpu_ms_per_tick'][n]:7.3f} ms/tick")
     doc = json.loads(a.out.read_text()) if a.out.exists() else {}

@@ -13,6 +13,7 @@ with the paper's gains) and through :mod:`flexarm_control.rig_loop` (the deploye
 loop, graph ``sim_full_lockstep``'s configuration) and writes each metric to
 ``benchmarks/results/loop_simplifications.json``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -28,8 +29,14 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "loop_simplifications.json"
 MOVES = ((10.0, 80.0), (80.0, 10.0), (30.0, 40.0))
 SETTLE_S = 8.0
-KEYS = ("max_dyn_deflection_during_mm", "max_dyn_deflection_after_mm", "rmse_tip_rate_dynamic_m_s",
-        "settling_time_s", "tracking_rmse_deg", "peak_torque_N_m")
+KEYS = (
+    "max_dyn_deflection_during_mm",
+    "max_dyn_deflection_after_mm",
+    "rmse_tip_rate_dynamic_m_s",
+    "settling_time_s",
+    "tracking_rmse_deg",
+    "peak_torque_N_m",
+)
 
 
 def batched_run(planner: str, case, P, settle_s: float, profile: str = "lockstep") -> dict:
@@ -38,8 +45,9 @@ def batched_run(planner: str, case, P, settle_s: float, profile: str = "lockstep
     from flexarm_planner.closed_loop import BatchClosedLoop
     from flexarm_planner.planners import cubic_duration_s, make_planner
 
-    loop = BatchClosedLoop([case.params], P, controller="pde", n_modes=4,
-                           profile=["lockstep"] + (["paper"] if profile == "paper" else []))
+    loop = BatchClosedLoop(
+        [case.params], P, controller="pde", n_modes=4, profile=["lockstep"] + (["paper"] if profile == "paper" else [])
+    )
     loop.reset_all(np.array([case.theta0]))
     pl = make_planner(planner, params=P, n_samples=100)
     pl.reset(case.theta0, case.theta_T)
@@ -58,8 +66,15 @@ def batched_run(planner: str, case, P, settle_s: float, profile: str = "lockstep
             logs[key].append(r["logs"][key][0] if key != "theta_d" else td[0])
     out = {k: np.concatenate(v) for k, v in logs.items()}
     t = np.arange(out["theta"].size) * 1e-3
-    return {"controller": "pde", "planner": planner, "case": case, "static_gain": ev.static_tip_gain(case.params, 4),
-            "t": t, "theta_T": np.where(t >= ev.TARGET_AT_S, case.theta_T, np.nan), **out}
+    return {
+        "controller": "pde",
+        "planner": planner,
+        "case": case,
+        "static_gain": ev.static_tip_gain(case.params, 4),
+        "t": t,
+        "theta_T": np.where(t >= ev.TARGET_AT_S, case.theta_T, np.nan),
+        **out,
+    }
 
 
 def main(argv=None) -> int:
@@ -74,25 +89,39 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     for planner in ("cpt", "zvd"):
         for a, b in MOVES:
-            case = ev.Case(f"{a:g}->{b:g}", "raise" if b > a else "lower", math.radians(a), math.radians(b),
-                           False, P, {})
+            case = ev.Case(
+                f"{a:g}->{b:g}", "raise" if b > a else "lower", math.radians(a), math.radians(b), False, P, {}
+            )
             dep = ev.run_metrics(ev.run_case("pde", planner, case, P, SETTLE_S))
             bat = ev.run_metrics(batched_run(planner, case, P, SETTLE_S))
             pap = ev.run_metrics(batched_run(planner, case, P, SETTLE_S, "paper"))
-            row = {"planner": planner, "move": case.name, "deployed": {k: dep[k] for k in KEYS},
-                   "batched": {k: bat[k] for k in KEYS}, "batched_paper_gains": {k: pap[k] for k in KEYS}}
+            row = {
+                "planner": planner,
+                "move": case.name,
+                "deployed": {k: dep[k] for k in KEYS},
+                "batched": {k: bat[k] for k in KEYS},
+                "batched_paper_gains": {k: pap[k] for k in KEYS},
+            }
             rows.append(row)
-            print(f"PDE+{planner.upper():4s} {case.name:6s} " + "  ".join(
-                f"{k}: {dep[k]:.3g} / {bat[k]:.3g} / {pap[k]:.3g}" for k in KEYS), flush=True)
-    res = {"command": "python benchmarks/bench_loop_simplifications.py", "settle_s": SETTLE_S,
-           "columns": "deployed = flexarm_control.rig_loop (sim_full_lockstep configuration), "
-                      "batched = flexarm_planner.closed_loop.BatchClosedLoop as flexarm train uses it "
-                      "(lockstep gains), "
-                      "batched_paper_gains = the same with the paper's printed gains (training config sac_paper.yaml)",
-           "rows": rows, "wall_s": round(time.monotonic() - t0, 1)}
+            print(
+                f"PDE+{planner.upper():4s} {case.name:6s} "
+                + "  ".join(f"{k}: {dep[k]:.3g} / {bat[k]:.3g} / {pap[k]:.3g}" for k in KEYS),
+                flush=True,
+            )
+    res = {
+        "command": "python benchmarks/bench_loop_simplifications.py",
+        "settle_s": SETTLE_S,
+        "columns": "deployed = flexarm_control.rig_loop (sim_full_lockstep configuration), "
+        "batched = flexarm_planner.closed_loop.BatchClosedLoop as flexarm train uses it "
+        "(lockstep gains), "
+        "batched_paper_gains = the same with the paper's printed gains (training config sac_paper.yaml)",
+        "rows": rows,
+        "wall_s": round(time.monotonic() - t0, 1),
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(res, indent=2, default=lambda v: None if isinstance(v, float) and
-                                   not math.isfinite(v) else v))
+    args.out.write_text(
+        json.dumps(res, indent=2, default=lambda v: None if isinstance(v, float) and not math.isfinite(v) else v)
+    )
     print(f"wrote {args.out}")
     return 0
 

@@ -7,6 +7,7 @@ tight-tolerance reference over 10 s.
 
 Prints the figures and writes benchmarks/results/model.json.
 """
+
 import argparse
 import json
 import os
@@ -65,8 +66,9 @@ def main(argv=None):
     results["single_arm_raw_steps_per_s"] = steps_per_second(one_raw, min_time)
 
     for B in (64, 256, 1024):
-        params = [p.scaled(**{k: 1 + 0.1 * (2 * rng.random() - 1) for k in ("L", "rho", "E", "M", "I_m")})
-                  for _ in range(B)]
+        params = [
+            p.scaled(**{k: 1 + 0.1 * (2 * rng.random() - 1) for k in ("L", "rho", "E", "M", "I_m")}) for _ in range(B)
+        ]
         batch = BatchArmModel(params, n_modes=args.modes)
         thetas = rng.uniform(0, np.pi / 2, B)
         XB = batch.equilibrium(thetas)
@@ -82,8 +84,9 @@ def main(argv=None):
     T = 10.0
     n = int(round(T / single.dt))
     t = np.arange(n) * single.dt
-    tau_prof = (single.holding_torque(0.2) + 400 * np.sin(2 * np.pi * 0.5 * t)
-                + 300 * np.sign(np.sin(2 * np.pi * 2.3 * t)))
+    tau_prof = (
+        single.holding_torque(0.2) + 400 * np.sin(2 * np.pi * 0.5 * t) + 300 * np.sign(np.sin(2 * np.pi * 2.3 * t))
+    )
     x0 = single.equilibrium(0.2)
     t0 = time.perf_counter()
     X = single.simulate(x0, tau_prof)
@@ -92,19 +95,24 @@ def main(argv=None):
     err_theta = err_tip = 0.0
     t0 = time.perf_counter()
     for k in range(n):
-        z = solve_ivp(lambda _t, y: single.derivative(y, tau_prof[k]), (0, single.dt), z,
-                      method="DOP853", rtol=1e-11, atol=1e-13).y[:, -1]
+        z = solve_ivp(
+            lambda _t, y: single.derivative(y, tau_prof[k]), (0, single.dt), z, method="DOP853", rtol=1e-11, atol=1e-13
+        ).y[:, -1]
         err_theta = max(err_theta, abs(z[0] - X[k + 1, 0]))
         err_tip = max(err_tip, abs(single.outputs(z).tip_deflection - single.outputs(X[k + 1]).tip_deflection))
     ref_s = time.perf_counter() - t0
-    results.update({
-        "integrator_10s_max_theta_error_rad": err_theta,
-        "integrator_10s_max_tip_deflection_error_m": err_tip,
-        "integrator_10s_wall_s": sim_s, "reference_10s_wall_s": ref_s,
-        "training_budget_1p5e8_steps_minutes_at_batch_256": 1.5e8 / results["batch_256_arm_steps_per_s"] / 60,
-        "machine": platform.processor() or platform.machine(), "python": sys.version.split()[0],
-        "command": "python benchmarks/bench_model.py" + (" --quick" if args.quick else ""),
-    })
+    results.update(
+        {
+            "integrator_10s_max_theta_error_rad": err_theta,
+            "integrator_10s_max_tip_deflection_error_m": err_tip,
+            "integrator_10s_wall_s": sim_s,
+            "reference_10s_wall_s": ref_s,
+            "training_budget_1p5e8_steps_minutes_at_batch_256": 1.5e8 / results["batch_256_arm_steps_per_s"] / 60,
+            "machine": platform.processor() or platform.machine(),
+            "python": sys.version.split()[0],
+            "command": "python benchmarks/bench_model.py" + (" --quick" if args.quick else ""),
+        }
+    )
     for k, v in results.items():
         print(f"{k:55s} {v:.4g}" if isinstance(v, float) else f"{k:55s} {v}")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ Parity holds when the max dynamic tip deflection agrees within 10 % or
 0.5 mm (whichever is larger) and the settling time within 0.5 s. Writes
 ``benchmarks/results/parity.json``; ``--quick`` runs PDE+ZVD on 10°→30° only.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,10 +48,14 @@ def tolerance_ok(graph: dict, inproc: dict) -> dict:
     a2, b2 = graph["max_dyn_deflection_after_mm"], inproc["max_dyn_deflection_after_mm"]
     tol = lambda x, y: max(0.1 * max(abs(x), abs(y)), 0.5)  # noqa: E731
     ts_g, ts_i = graph["settling_time_s"], inproc["settling_time_s"]
-    settle_ok = (math.isfinite(ts_g) and math.isfinite(ts_i) and abs(ts_g - ts_i) <= 0.5) or \
-        (not math.isfinite(ts_g) and not math.isfinite(ts_i))
-    return {"during_ok": abs(a - b) <= tol(a, b), "after_ok": (not (math.isfinite(a2) and math.isfinite(b2)))
-            or abs(a2 - b2) <= tol(a2, b2), "settling_ok": settle_ok}
+    settle_ok = (math.isfinite(ts_g) and math.isfinite(ts_i) and abs(ts_g - ts_i) <= 0.5) or (
+        not math.isfinite(ts_g) and not math.isfinite(ts_i)
+    )
+    return {
+        "during_ok": abs(a - b) <= tol(a, b),
+        "after_ok": (not (math.isfinite(a2) and math.isfinite(b2))) or abs(a2 - b2) <= tol(a2, b2),
+        "settling_ok": settle_ok,
+    }
 
 
 def _read_bag(bag: Path):
@@ -59,9 +64,17 @@ def _read_bag(bag: Path):
 
     js, tip, tgt, plans = [], [], [], []
     with AnyReader([bag]) as r:
-        conns = [c for c in r.connections if c.topic in ("/sim/ground_truth/joint_states",
-                                                         "/sim/ground_truth/tip_deflection", "/target_angle",
-                                                         "/desired_trajectory")]
+        conns = [
+            c
+            for c in r.connections
+            if c.topic
+            in (
+                "/sim/ground_truth/joint_states",
+                "/sim/ground_truth/tip_deflection",
+                "/target_angle",
+                "/desired_trajectory",
+            )
+        ]
         for c, ts, raw in r.messages(connections=conns):
             m = r.deserialize(raw, c.msgtype)
             if c.topic == "/target_angle":
@@ -69,13 +82,25 @@ def _read_bag(bag: Path):
                 continue
             if c.topic == "/desired_trajectory":
                 st = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
-                plans.append(np.array([(st + p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec,
-                                        p.positions[0]) for p in m.points]))
+                plans.append(
+                    np.array(
+                        [
+                            (st + p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec, p.positions[0])
+                            for p in m.points
+                        ]
+                    )
+                )
                 continue
             st = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
             if c.topic.endswith("joint_states"):
-                js.append((st, m.position[0], m.velocity[0] if m.velocity else math.nan,
-                           m.effort[0] if m.effort else math.nan))
+                js.append(
+                    (
+                        st,
+                        m.position[0],
+                        m.velocity[0] if m.velocity else math.nan,
+                        m.effort[0] if m.effort else math.nan,
+                    )
+                )
             else:
                 tip.append((st, m.position[0], m.velocity[0] if m.velocity else math.nan))
     return np.array(js), np.array(tip), tgt, plans
@@ -93,8 +118,15 @@ def plan_reference(plans, t):
     return np.interp(t, kn[:, 0], kn[:, 1])
 
 
-def graph_run(controller: str, planner: str, theta0: float, theta_T: float, horizon_s: float,
-              work: Path, policy_path: Path | None = None) -> dict:
+def graph_run(
+    controller: str,
+    planner: str,
+    theta0: float,
+    theta_T: float,
+    horizon_s: float,
+    work: Path,
+    policy_path: Path | None = None,
+) -> dict:
     """One move on the lock-step graph; the run dict of evaluate.run_case, from the bag."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
@@ -109,16 +141,36 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
     graph = GRAPHS[controller]
     domain = pick_domain_id(None, {})
     bag = work / f"{controller}_{planner}_{theta0:.0f}_{theta_T:.0f}"
-    topics = ("[/joint_states,/tip_deflection,/target_angle,/desired_trajectory,/torque_command,"
-              "/sim/ground_truth/joint_states,/sim/ground_truth/tip_deflection]")
-    cmd = [sys.executable, "-m", "flexarm_bringup.cli", "launch", graph, "--domain", str(domain),
-           "--duration", "3600", "--log-dir", str(bag) + "_logs",
-           "--set", f"plant.theta0={math.radians(theta0)!r}", "--set", f"sac_planner.planner={planner}",
-           "--set", f"recorder.output={bag}", "--set", f"recorder.topics={topics}"]
+    topics = (
+        "[/joint_states,/tip_deflection,/target_angle,/desired_trajectory,/torque_command,"
+        "/sim/ground_truth/joint_states,/sim/ground_truth/tip_deflection]"
+    )
+    cmd = [
+        sys.executable,
+        "-m",
+        "flexarm_bringup.cli",
+        "launch",
+        graph,
+        "--domain",
+        str(domain),
+        "--duration",
+        "3600",
+        "--log-dir",
+        str(bag) + "_logs",
+        "--set",
+        f"plant.theta0={math.radians(theta0)!r}",
+        "--set",
+        f"sac_planner.planner={planner}",
+        "--set",
+        f"recorder.output={bag}",
+        "--set",
+        f"recorder.topics={topics}",
+    ]
     if policy_path is not None:
         cmd += ["--set", f"sac_planner.policy_path={policy_path}"]
     # Ports of this run's own: other graphs (tests, a demo) may run on the machine.
     from flexarm_bringup.ports import wire_port_sets
+
     for spec in wire_port_sets():
         cmd += ["--set", spec]
     launch = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
@@ -132,16 +184,19 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
     pub = node.create_publisher(Float64, "/target_angle", 10)
     planned = {"n": 0}
     # The planner publishes (a hold) once it has /joint_states: only then does it take a target.
-    node.create_subscription(JointTrajectory, "/desired_trajectory", lambda m: planned.update(n=planned["n"] + 1),
-                             10)
+    node.create_subscription(JointTrajectory, "/desired_trajectory", lambda m: planned.update(n=planned["n"] + 1), 10)
     t_target = None
     try:
         deadline = time.monotonic() + 60.0
         # The planner subscribes and the recorder records /target_angle before the target goes out.
         while time.monotonic() < deadline and launch.poll() is None:
             ex.spin_once(timeout_sec=0.05)
-            if (sim["t"] is not None and pub.get_subscription_count() >= 2 and planned["n"] >= 3
-                    and sim["t"] >= ev.TARGET_AT_S):
+            if (
+                sim["t"] is not None
+                and pub.get_subscription_count() >= 2
+                and planned["n"] >= 3
+                and sim["t"] >= ev.TARGET_AT_S
+            ):
                 break
         if sim["t"] is None or launch.poll() is not None:
             raise RuntimeError(f"{graph} did not come up (logs in {bag}_logs)")
@@ -170,13 +225,30 @@ def graph_run(controller: str, planner: str, theta0: float, theta_T: float, hori
     theta_T = np.where(t >= t0, math.radians(theta_T), np.nan)
     sel = t <= t0 + horizon_s - ev.TARGET_AT_S
     P = load_params()
-    case = ev.Case("parity", "raise" if theta_T[-1] > math.radians(theta0) else "lower", math.radians(theta0),
-                   math.radians(theta_T[-1] if False else float(np.nanmax(theta_T))), False, P, {})
-    return {"controller": controller, "planner": planner, "case": case,
-            "static_gain": ev.static_tip_gain(P, 4), "t": t[sel] - t[sel][0], "theta": js[sel, 1],
-            "theta_dot": js[sel, 2], "theta_d": plan_reference(plans, t[sel]), "theta_T": theta_T[sel],
-            "tip_deflection": w[sel],
-            "tip_deflection_rate": wd[sel], "torque": js[sel, 3], "armed_all": True}
+    case = ev.Case(
+        "parity",
+        "raise" if theta_T[-1] > math.radians(theta0) else "lower",
+        math.radians(theta0),
+        math.radians(theta_T[-1] if False else float(np.nanmax(theta_T))),
+        False,
+        P,
+        {},
+    )
+    return {
+        "controller": controller,
+        "planner": planner,
+        "case": case,
+        "static_gain": ev.static_tip_gain(P, 4),
+        "t": t[sel] - t[sel][0],
+        "theta": js[sel, 1],
+        "theta_dot": js[sel, 2],
+        "theta_d": plan_reference(plans, t[sel]),
+        "theta_T": theta_T[sel],
+        "tip_deflection": w[sel],
+        "tip_deflection_rate": wd[sel],
+        "torque": js[sel, 3],
+        "armed_all": True,
+    }
 
 
 MD = ROOT / "docs" / "results" / "parity.md"
@@ -185,27 +257,34 @@ MD = ROOT / "docs" / "results" / "parity.md"
 def write_markdown(res: dict, path: Path) -> None:
     """The parity table (docs/results/parity.md) from the benchmark's JSON."""
     f = lambda v, spec: "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)  # noqa: E731
-    L = ["# Parity: lock-step graph over DDS against the in-process loop", "",
-         f"Produced by: `{res['command'].strip()}`; the JSON is `benchmarks/results/parity.json`.", "",
-         "Graph: `flexarm launch sim_full_lockstep` (`sim_pid_lockstep` for PID, `sim_damped_lockstep` for "
-         "PDE_DAMPED), seven processes over DDS, "
-         "CAN through socketcand, the tracker over TCP; metrics from the recorded /sim/ground_truth. "
-         "In-process: `flexarm_planner.evaluate.run_case` (flexarm_control.rig_loop) with the same "
-         f"configuration and window (target at 0.5 s, plan lead, CPT duration + {res['settle_s']:g} s). "
-         f"Parity: {res['tolerance']}. Nominal plant, ground truth on both sides.", "",
-         "| combination | move | max ω_dyn during [mm] graph / in-process | after [mm] | settling [s] "
-         "| RMSE ω̇ dyn [mm/s] | parity |",
-         "|---|---|---|---|---|---|---|"]
+    L = [
+        "# Parity: lock-step graph over DDS against the in-process loop",
+        "",
+        f"Produced by: `{res['command'].strip()}`; the JSON is `benchmarks/results/parity.json`.",
+        "",
+        "Graph: `flexarm launch sim_full_lockstep` (`sim_pid_lockstep` for PID, `sim_damped_lockstep` for "
+        "PDE_DAMPED), seven processes over DDS, "
+        "CAN through socketcand, the tracker over TCP; metrics from the recorded /sim/ground_truth. "
+        "In-process: `flexarm_planner.evaluate.run_case` (flexarm_control.rig_loop) with the same "
+        f"configuration and window (target at 0.5 s, plan lead, CPT duration + {res['settle_s']:g} s). "
+        f"Parity: {res['tolerance']}. Nominal plant, ground truth on both sides.",
+        "",
+        "| combination | move | max ω_dyn during [mm] graph / in-process | after [mm] | settling [s] "
+        "| RMSE ω̇ dyn [mm/s] | parity |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in res["rows"]:
         g, i = r["graph"], r["in_process"]
         marks = "".join("✓" if r[k] else "✗" for k in ("during_ok", "after_ok", "settling_ok"))
-        L.append(f"| {r['combo']} | {r['move']} | {f(g['max_dyn_deflection_during_mm'], '.2f')} / "
-                 f"{f(i['max_dyn_deflection_during_mm'], '.2f')} | {f(g['max_dyn_deflection_after_mm'], '.2f')} / "
-                 f"{f(i['max_dyn_deflection_after_mm'], '.2f')} | {f(g['settling_time_s'], '.2f')} / "
-                 f"{f(i['settling_time_s'], '.2f')} | {f(1e3 * g['rmse_tip_rate_dynamic_m_s'], '.2f')} / "
-                 f"{f(1e3 * i['rmse_tip_rate_dynamic_m_s'], '.2f')} | {'yes' if r['parity'] else 'no'} "
-                 f"({marks}: during, after, "
-                 f"settling) |")
+        L.append(
+            f"| {r['combo']} | {r['move']} | {f(g['max_dyn_deflection_during_mm'], '.2f')} / "
+            f"{f(i['max_dyn_deflection_during_mm'], '.2f')} | {f(g['max_dyn_deflection_after_mm'], '.2f')} / "
+            f"{f(i['max_dyn_deflection_after_mm'], '.2f')} | {f(g['settling_time_s'], '.2f')} / "
+            f"{f(i['settling_time_s'], '.2f')} | {f(1e3 * g['rmse_tip_rate_dynamic_m_s'], '.2f')} / "
+            f"{f(1e3 * i['rmse_tip_rate_dynamic_m_s'], '.2f')} | {'yes' if r['parity'] else 'no'} "
+            f"({marks}: during, after, "
+            f"settling) |"
+        )
     L += ["", f"All within tolerance: **{'yes' if res['all_parity'] else 'no'}**.", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(L) + "\n")
@@ -219,8 +298,13 @@ def main(argv=None) -> int:
     ap.add_argument("--policy", type=Path, default=None, help="SAC policy stem (default: the shipped one)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--md", type=Path, default=MD, help="markdown table (docs/results/parity.md)")
-    ap.add_argument("--from-json", type=Path, action="append", default=[],
-                    help="only write the table from earlier runs' JSON (repeatable: the runs' rows together)")
+    ap.add_argument(
+        "--from-json",
+        type=Path,
+        action="append",
+        default=[],
+        help="only write the table from earlier runs' JSON (repeatable: the runs' rows together)",
+    )
     args = ap.parse_args(argv)
     if args.from_json:
         runs = [json.loads(p.read_text()) for p in args.from_json]
@@ -250,10 +334,12 @@ def main(argv=None) -> int:
     for ctrl, pk in combos:
         if pk == "sac" and policy is None:
             from flexarm_planner.policy import default_policy_stem, load_policy
+
             policy = load_policy(args.policy or default_policy_stem(), "auto")
         for a, b in moves:
-            case = ev.Case(f"{a:g}->{b:g}", "raise" if b > a else "lower", math.radians(a), math.radians(b),
-                           False, P, {})
+            case = ev.Case(
+                f"{a:g}->{b:g}", "raise" if b > a else "lower", math.radians(a), math.radians(b), False, P, {}
+            )
             t0 = time.monotonic()
             inproc_run = ev.run_case(ctrl, pk, case, P, SETTLE_S, policy=policy if pk == "sac" else None)
             horizon = inproc_run["t"][-1] + 1e-3
@@ -261,25 +347,43 @@ def main(argv=None) -> int:
             t1 = time.monotonic()
             g = ev.run_metrics(graph_run(ctrl, pk, a, b, horizon, work, args.policy if pk == "sac" else None))
             t2 = time.monotonic()
-            keys = ("max_dyn_deflection_during_mm", "max_dyn_deflection_after_mm", "settling_time_s",
-                    "rmse_tip_rate_dynamic_m_s", "peak_torque_N_m", "final_error_deg")
-            row = {"combo": f"{ctrl.upper()}+{pk.upper()}", "move": case.name,
-                   "graph": {k: g[k] for k in keys}, "in_process": {k: inproc[k] for k in keys},
-                   "wall_s": {"in_process": round(t1 - t0, 1), "graph": round(t2 - t1, 1)}}
+            keys = (
+                "max_dyn_deflection_during_mm",
+                "max_dyn_deflection_after_mm",
+                "settling_time_s",
+                "rmse_tip_rate_dynamic_m_s",
+                "peak_torque_N_m",
+                "final_error_deg",
+            )
+            row = {
+                "combo": f"{ctrl.upper()}+{pk.upper()}",
+                "move": case.name,
+                "graph": {k: g[k] for k in keys},
+                "in_process": {k: inproc[k] for k in keys},
+                "wall_s": {"in_process": round(t1 - t0, 1), "graph": round(t2 - t1, 1)},
+            }
             row.update(tolerance_ok(g, inproc))
             row["parity"] = row["during_ok"] and row["after_ok"] and row["settling_ok"]
             rows.append(row)
-            print(f"{row['combo']:8s} {case.name:7s} max dyn during graph {g['max_dyn_deflection_during_mm']:.2f} "
-                  f"in-process {inproc['max_dyn_deflection_during_mm']:.2f} mm; after "
-                  f"{g['max_dyn_deflection_after_mm']:.2f} / {inproc['max_dyn_deflection_after_mm']:.2f} mm; "
-                  f"settling {g['settling_time_s']:.2f} / {inproc['settling_time_s']:.2f} s  "
-                  f"{'PARITY' if row['parity'] else 'NO PARITY'}", flush=True)
-    out = {"command": "python benchmarks/bench_parity.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-           "settle_s": SETTLE_S, "tolerance": "max dyn deflection within max(10 %, 0.5 mm); settling within 0.5 s",
-           "rows": rows, "all_parity": all(r["parity"] for r in rows)}
+            print(
+                f"{row['combo']:8s} {case.name:7s} max dyn during graph {g['max_dyn_deflection_during_mm']:.2f} "
+                f"in-process {inproc['max_dyn_deflection_during_mm']:.2f} mm; after "
+                f"{g['max_dyn_deflection_after_mm']:.2f} / {inproc['max_dyn_deflection_after_mm']:.2f} mm; "
+                f"settling {g['settling_time_s']:.2f} / {inproc['settling_time_s']:.2f} s  "
+                f"{'PARITY' if row['parity'] else 'NO PARITY'}",
+                flush=True,
+            )
+    out = {
+        "command": "python benchmarks/bench_parity.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "settle_s": SETTLE_S,
+        "tolerance": "max dyn deflection within max(10 %, 0.5 mm); settling within 0.5 s",
+        "rows": rows,
+        "all_parity": all(r["parity"] for r in rows),
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=2, default=lambda v: None if isinstance(v, float) and
-                                   not math.isfinite(v) else v))
+    args.out.write_text(
+        json.dumps(out, indent=2, default=lambda v: None if isinstance(v, float) and not math.isfinite(v) else v)
+    )
     if not args.quick and args.out == RESULTS:
         write_markdown(out, args.md)
     print(f"wrote {args.out}; parity on {sum(r['parity'] for r in rows)}/{len(rows)}")

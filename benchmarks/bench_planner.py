@@ -14,6 +14,7 @@
 
 Prints the figures and writes benchmarks/results/planner.json.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,6 +36,7 @@ for _p in sorted((ROOT / "ros2_ws" / "src").glob("*")):
 
 def bench_env(n_envs: int, vec_steps: int, n_modes: int) -> dict:
     from flexarm_planner.env import FlexArmEnv, FlexArmVecEnv
+
     rng = np.random.default_rng(0)
     v = FlexArmVecEnv(n_envs, {"n_modes": n_modes}, seed=0)
     v.reset()
@@ -51,9 +53,14 @@ def bench_env(n_envs: int, vec_steps: int, n_modes: int) -> dict:
         if term or trunc:
             e.reset()
     dt1 = time.perf_counter() - t1
-    return {"n_envs": n_envs, "n_modes": n_modes, "vec_env_steps_per_s": n_envs * vec_steps / dt,
-            "vec_step_ms": 1e3 * dt / vec_steps, "single_env_steps_per_s": vec_steps / dt1,
-            "plant_samples_per_env_step": 100}
+    return {
+        "n_envs": n_envs,
+        "n_modes": n_modes,
+        "vec_env_steps_per_s": n_envs * vec_steps / dt,
+        "vec_step_ms": 1e3 * dt / vec_steps,
+        "single_env_steps_per_s": vec_steps / dt1,
+        "plant_samples_per_env_step": 100,
+    }
 
 
 def bench_sac(n_envs: int, grad_steps: int, n_modes: int) -> dict:
@@ -61,12 +68,26 @@ def bench_sac(n_envs: int, grad_steps: int, n_modes: int) -> dict:
     from stable_baselines3 import SAC
 
     from flexarm_planner.env import FlexArmVecEnv
+
     torch.set_num_threads(1)
     env = FlexArmVecEnv(n_envs, {"n_modes": n_modes}, seed=0)
-    model = SAC("MlpPolicy", env, batch_size=128, buffer_size=20000, learning_rate=1e-4, gamma=0.99, tau=1e-3,
-                learning_starts=500, train_freq=1, gradient_steps=2, policy_kwargs={"net_arch": [256, 256]},
-                seed=0, device="cpu", verbose=0)
-    model.learn(total_timesteps=1000)       # fills the buffer past learning_starts
+    model = SAC(
+        "MlpPolicy",
+        env,
+        batch_size=128,
+        buffer_size=20000,
+        learning_rate=1e-4,
+        gamma=0.99,
+        tau=1e-3,
+        learning_starts=500,
+        train_freq=1,
+        gradient_steps=2,
+        policy_kwargs={"net_arch": [256, 256]},
+        seed=0,
+        device="cpu",
+        verbose=0,
+    )
+    model.learn(total_timesteps=1000)  # fills the buffer past learning_starts
     model.train(gradient_steps=10, batch_size=128)
     t = time.perf_counter()
     model.train(gradient_steps=grad_steps, batch_size=128)
@@ -75,9 +96,18 @@ def bench_sac(n_envs: int, grad_steps: int, n_modes: int) -> dict:
     t = time.perf_counter()
     model.learn(total_timesteps=50 * n_envs, reset_num_timesteps=False)
     e2e = (model.num_timesteps - n0) / (time.perf_counter() - t)
-    return {"gradient_steps_per_s": g, "train_env_steps_per_s_end_to_end": e2e,
-            "train_config": {"n_envs": n_envs, "train_freq": 1, "gradient_steps": 2, "batch_size": 128,
-                             "net_arch": [256, 256], "torch_threads": 1}}
+    return {
+        "gradient_steps_per_s": g,
+        "train_env_steps_per_s_end_to_end": e2e,
+        "train_config": {
+            "n_envs": n_envs,
+            "train_freq": 1,
+            "gradient_steps": 2,
+            "batch_size": 128,
+            "net_arch": [256, 256],
+            "torch_threads": 1,
+        },
+    }
 
 
 def bench_inference(calls: int) -> dict:
@@ -93,6 +123,7 @@ def bench_inference(calls: int) -> dict:
         policy_task,
         save_policy,
     )
+
     torch.set_num_threads(1)
     stem = default_policy_stem()
     source = str(stem)
@@ -102,8 +133,10 @@ def bench_inference(calls: int) -> dict:
         stem, source = tmp, "random weights, 256x256 (no shipped policy)"
     _, meta = load_metadata(stem)
     _, offset, scale = obsmod.spec(policy_task(meta))
-    pols = {"onnxruntime": OnnxPolicy(stem.with_suffix(".onnx"), width=len(offset)),
-            "torch": TorchPolicy(stem.with_suffix(".pt"), meta)}
+    pols = {
+        "onnxruntime": OnnxPolicy(stem.with_suffix(".onnx"), width=len(offset)),
+        "torch": TorchPolicy(stem.with_suffix(".pt"), meta),
+    }
     rng = np.random.default_rng(0)
     states = (offset + scale * rng.uniform(-1, 1, (calls, len(offset)))).astype(np.float32)
     out = {"policy": source, "net_arch": meta.get("net_arch"), "batch": 1, "threads": 1, "calls": calls}
@@ -115,8 +148,11 @@ def bench_inference(calls: int) -> dict:
             t = time.perf_counter()
             pol(s[None])
             lat[i] = time.perf_counter() - t
-        out[name] = {"p50_us": float(np.percentile(lat, 50) * 1e6), "p99_us": float(np.percentile(lat, 99) * 1e6),
-                     "max_us": float(lat.max() * 1e6)}
+        out[name] = {
+            "p50_us": float(np.percentile(lat, 50) * 1e6),
+            "p99_us": float(np.percentile(lat, 99) * 1e6),
+            "max_us": float(lat.max() * 1e6),
+        }
     return out
 
 
@@ -126,17 +162,27 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "planner.json")
     args = ap.parse_args(argv)
     q = args.quick
-    res = {"benchmark": "planner", "host": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                                            "machine": platform.machine(),
-                                            "load_avg_at_start": os.getloadavg()},
-           "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    res = {
+        "benchmark": "planner",
+        "host": {
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+            "load_avg_at_start": os.getloadavg(),
+        },
+        "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
     res["env"] = [bench_env(n, 20 if q else 60, m) for n, m in ((1, 3), (8, 3), (16, 3), (8, 4))]
     for r in res["env"]:
-        print(f"env  n_envs={r['n_envs']:2d} n_modes={r['n_modes']}: {r['vec_env_steps_per_s']:7.0f} env steps/s "
-              f"({r['vec_step_ms']:.1f} ms per vectorised step; single env {r['single_env_steps_per_s']:.0f}/s)")
+        print(
+            f"env  n_envs={r['n_envs']:2d} n_modes={r['n_modes']}: {r['vec_env_steps_per_s']:7.0f} env steps/s "
+            f"({r['vec_step_ms']:.1f} ms per vectorised step; single env {r['single_env_steps_per_s']:.0f}/s)"
+        )
     res["sac"] = bench_sac(8, 100 if q else 400, 3)
-    print(f"sac  {res['sac']['gradient_steps_per_s']:.0f} gradient steps/s, "
-          f"{res['sac']['train_env_steps_per_s_end_to_end']:.0f} env steps/s end to end (8 envs, 2 grad steps/step)")
+    print(
+        f"sac  {res['sac']['gradient_steps_per_s']:.0f} gradient steps/s, "
+        f"{res['sac']['train_env_steps_per_s_end_to_end']:.0f} env steps/s end to end (8 envs, 2 grad steps/step)"
+    )
     res["inference"] = bench_inference(500 if q else 5000)
     for k in ("onnxruntime", "torch"):
         r = res["inference"][k]

@@ -63,20 +63,36 @@ def cpu_seconds(pid):
 def run(executor, seconds, rate, tmp):
     from flexarm_bringup.recorder import deserialize, iter_bag
 
-    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(100, 200)),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / "config/fastdds_localhost.xml"))
+    env = dict(
+        os.environ,
+        ROS_DOMAIN_ID=str(random.randint(100, 200)),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / "config/fastdds_localhost.xml"),
+    )
     bag = Path(tmp) / f"bag_{executor}"
     topics = "[/joint_states,/tip_deflection,/torque_command,/valve_command]"
-    rec = subprocess.Popen([sys.executable, "-m", "flexarm_bringup.recorder_node", "--ros-args",
-                            "-p", f"output:={bag}", "-p", f"executor:={executor}",
-                            "-p", f"topics:={topics}"], env=env, stderr=subprocess.PIPE, text=True)
+    rec = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "flexarm_bringup.recorder_node",
+            "--ros-args",
+            "-p",
+            f"output:={bag}",
+            "-p",
+            f"executor:={executor}",
+            "-p",
+            f"topics:={topics}",
+        ],
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     n = int(seconds * rate)
     try:
         time.sleep(1.0)
         c0, w0 = cpu_seconds(rec.pid), time.monotonic()
-        subprocess.run([sys.executable, "-c", PUBLISHER, str(n), str(rate)], env=env, check=True,
-                       timeout=seconds + 60)
+        subprocess.run([sys.executable, "-c", PUBLISHER, str(n), str(rate)], env=env, check=True, timeout=seconds + 60)
         cpu = (cpu_seconds(rec.pid) - c0) / (time.monotonic() - w0)
     finally:
         rec.send_signal(signal.SIGINT)
@@ -84,18 +100,29 @@ def run(executor, seconds, rate, tmp):
     counts, ok = {}, True
     for m in iter_bag(bag):
         v = deserialize(m)
-        val = (v.position[0] if m.topic in ("/joint_states", "/tip_deflection")
-               else v.effort[0] if m.topic == "/torque_command" else v.data)
+        val = (
+            v.position[0]
+            if m.topic in ("/joint_states", "/tip_deflection")
+            else v.effort[0]
+            if m.topic == "/torque_command"
+            else v.data
+        )
         seq = counts.setdefault(m.topic, [])
         seq.append(int(val))
     for _topic, seq in counts.items():
         ok &= seq == list(range(n))
     size = sum(f.stat().st_size for f in bag.iterdir())
-    return {"executor": executor, "messages_sent": 4 * n, "rate_hz_per_topic": rate,
-            "messages_recorded": sum(len(s) for s in counts.values()),
-            "all_in_order_complete": bool(ok and len(counts) == 4),
-            "recorder_cpu_fraction": round(cpu, 3), "bag_bytes": size,
-            "recorder_exit": rec.returncode, "recorder_summary": err.strip().splitlines()[-1]}
+    return {
+        "executor": executor,
+        "messages_sent": 4 * n,
+        "rate_hz_per_topic": rate,
+        "messages_recorded": sum(len(s) for s in counts.values()),
+        "all_in_order_complete": bool(ok and len(counts) == 4),
+        "recorder_cpu_fraction": round(cpu, 3),
+        "bag_bytes": size,
+        "recorder_exit": rec.returncode,
+        "recorder_summary": err.strip().splitlines()[-1],
+    }
 
 
 def main():
@@ -110,9 +137,16 @@ def main():
             print(json.dumps(r))
             res.append(r)
     out = ROOT / "benchmarks/results/recorder.json"
-    out.write_text(json.dumps({"command": "python benchmarks/bench_recorder.py "
-                                          f"--seconds {a.seconds} --rate {a.rate}",
-                               "machine": "2 shared cores", "results": res}, indent=2))
+    out.write_text(
+        json.dumps(
+            {
+                "command": f"python benchmarks/bench_recorder.py --seconds {a.seconds} --rate {a.rate}",
+                "machine": "2 shared cores",
+                "results": res,
+            },
+            indent=2,
+        )
+    )
     print(f"wrote {out}")
 
 

@@ -23,6 +23,7 @@
 CPU seconds, not wall time: on a shared machine they still vary with cache and scheduler
 contention, hence the repeats and medians. Writes benchmarks/results/recorder_compression.json.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,19 +48,35 @@ TOPICS = "[/joint_states,/tip_deflection,/torque_command,/valve_command]"
 
 
 def end_to_end(compression: str, seconds: float, rate: float, tmp: Path, tag: str) -> dict:
-    env = dict(os.environ, ROS_DOMAIN_ID=str(random.randint(100, 200)),
-               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-               FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / "config/fastdds_localhost.xml"))
+    env = dict(
+        os.environ,
+        ROS_DOMAIN_ID=str(random.randint(100, 200)),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / "config/fastdds_localhost.xml"),
+    )
     bag = tmp / f"bag_{compression}_{tag}"
-    rec = subprocess.Popen([sys.executable, "-m", "flexarm_bringup.recorder_node", "--ros-args",
-                            "-p", f"output:={bag}", "-p", f"compression:={compression}",
-                            "-p", f"topics:={TOPICS}"], env=env, stderr=subprocess.PIPE, text=True)
+    rec = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "flexarm_bringup.recorder_node",
+            "--ros-args",
+            "-p",
+            f"output:={bag}",
+            "-p",
+            f"compression:={compression}",
+            "-p",
+            f"topics:={TOPICS}",
+        ],
+        env=env,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     n = int(seconds * rate)
     try:
         time.sleep(1.5)
         c0, w0 = cpu_seconds(rec.pid), time.monotonic()
-        subprocess.run([sys.executable, "-c", PUBLISHER, str(n), str(rate)], env=env, check=True,
-                       timeout=seconds + 60)
+        subprocess.run([sys.executable, "-c", PUBLISHER, str(n), str(rate)], env=env, check=True, timeout=seconds + 60)
         cpu, wall = cpu_seconds(rec.pid) - c0, time.monotonic() - w0
     finally:
         rec.send_signal(signal.SIGINT)
@@ -71,15 +88,21 @@ def end_to_end(compression: str, seconds: float, rate: float, tmp: Path, tag: st
 
     m = re.search(r"([0-9.]+) s CPU compressing", err)
     comp_cpu = float(m.group(1)) if m else None
-    return {"compression": compression, "messages_sent": 4 * n, "messages_recorded": recorded,
-            "compression_cpu_s": comp_cpu,
-            "in_situ_overhead": round(comp_cpu / (cpu - comp_cpu), 5) if comp_cpu is not None and cpu > comp_cpu
-            else None,
-            "recorder_cpu_s": round(cpu, 3), "window_s": round(wall, 2),
-            "cpu_us_per_message": round(cpu / (4 * n) * 1e6, 2),
-            "bag_bytes": sum(f.stat().st_size for f in bag.iterdir()),
-            "chunks": bag_compression(bag), "recorder_exit": rec.returncode,
-            "recorder_summary": err.strip().splitlines()[-1] if err.strip() else "", "bag": str(bag)}
+    return {
+        "compression": compression,
+        "messages_sent": 4 * n,
+        "messages_recorded": recorded,
+        "compression_cpu_s": comp_cpu,
+        "in_situ_overhead": round(comp_cpu / (cpu - comp_cpu), 5) if comp_cpu is not None and cpu > comp_cpu else None,
+        "recorder_cpu_s": round(cpu, 3),
+        "window_s": round(wall, 2),
+        "cpu_us_per_message": round(cpu / (4 * n) * 1e6, 2),
+        "bag_bytes": sum(f.stat().st_size for f in bag.iterdir()),
+        "chunks": bag_compression(bag),
+        "recorder_exit": rec.returncode,
+        "recorder_summary": err.strip().splitlines()[-1] if err.strip() else "",
+        "bag": str(bag),
+    }
 
 
 def isolated(bag: Path, tmp: Path, repeats: int) -> dict:
@@ -108,8 +131,11 @@ def isolated(bag: Path, tmp: Path, repeats: int) -> dict:
                     w.storage.close_chunk()
             w.close()
             times.append(time.process_time() - t0)
-        out[comp] = {"cpu_s_median": round(statistics.median(times), 4), "cpu_s": [round(t, 4) for t in times],
-                     "bag_bytes": sum(f.stat().st_size for f in (tmp / f"iso_{comp}_0").iterdir())}
+        out[comp] = {
+            "cpu_s_median": round(statistics.median(times), 4),
+            "cpu_s": [round(t, 4) for t in times],
+            "bag_bytes": sum(f.stat().st_size for f in (tmp / f"iso_{comp}_0").iterdir()),
+        }
     out["messages"] = len(msgs)
     out["compression_cpu_s"] = round(out["zstd"]["cpu_s_median"] - out["none"]["cpu_s_median"], 4)
     return out
@@ -131,10 +157,10 @@ def main() -> int:
             r = end_to_end(comp, a.seconds, a.rate, tmp, str(i))
             print(json.dumps({k: v for k, v in r.items() if k != "bag"}), flush=True)
             runs.append(r)
-        med = {c: statistics.median(r["recorder_cpu_s"] for r in runs if r["compression"] == c)
-               for c in ("zstd", "none")}
-        size = {c: statistics.median(r["bag_bytes"] for r in runs if r["compression"] == c)
-                for c in ("zstd", "none")}
+        med = {
+            c: statistics.median(r["recorder_cpu_s"] for r in runs if r["compression"] == c) for c in ("zstd", "none")
+        }
+        size = {c: statistics.median(r["bag_bytes"] for r in runs if r["compression"] == c) for c in ("zstd", "none")}
         base_bag = Path(next(r["bag"] for r in runs if r["compression"] == "none"))
         iso = isolated(base_bag, tmp, 7)
     e2e_overhead = med["zstd"] / med["none"] - 1.0
@@ -143,33 +169,47 @@ def main() -> int:
     iso_overhead = iso["compression_cpu_s"] / med["none"]
     result = {
         "command": f"python benchmarks/bench_recorder_compression.py --seconds {a.seconds} --rate {a.rate} "
-                   f"--repeats {a.repeats}",
+        f"--repeats {a.repeats}",
         "machine": f"2 shared cores, load average {os.getloadavg()[0]:.1f} at the end",
         "stream": f"4 topics x {a.rate:g} Hz for {a.seconds:g} s (bench_recorder.py's publisher)",
         "runs": [{k: v for k, v in r.items() if k != "bag"} for r in runs],
         "recorder_cpu_s_median": {c: round(v, 3) for c, v in med.items()},
         "end_to_end_cpu_overhead": round(e2e_overhead, 4),
-        "in_situ_compression_cpu_over_rest_of_recorder_cpu": {"max": round(in_situ_max, 5),
-                                                              "runs": in_situ},
+        "in_situ_compression_cpu_over_rest_of_recorder_cpu": {"max": round(in_situ_max, 5), "runs": in_situ},
         "isolated_writer": iso,
         "isolated_compression_cpu_over_recorder_cpu": round(iso_overhead, 4),
         "bag_bytes_median": size,
         "size_ratio_zstd_over_none": round(size["zstd"] / size["none"], 3),
-        "recorder_cpu_s_range": {c: [min(r["recorder_cpu_s"] for r in runs if r["compression"] == c),
-                                     max(r["recorder_cpu_s"] for r in runs if r["compression"] == c)]
-                                 for c in ("zstd", "none")},
+        "recorder_cpu_s_range": {
+            c: [
+                min(r["recorder_cpu_s"] for r in runs if r["compression"] == c),
+                max(r["recorder_cpu_s"] for r in runs if r["compression"] == c),
+            ]
+            for c in ("zstd", "none")
+        },
         "decision_rule": "zstd on by default only if it costs the recorder < 10 % more CPU: decided on the "
-                         "in-situ figure (CPU inside zstd over the rest of the recorder's CPU, worst run), "
-                         "cross-checked by the isolated one; the end-to-end medians differ by less than "
-                         "their run-to-run ranges",
+        "in-situ figure (CPU inside zstd over the rest of the recorder's CPU, worst run), "
+        "cross-checked by the isolated one; the end-to-end medians differ by less than "
+        "their run-to-run ranges",
         "zstd_default": bool(in_situ_max < 0.10 and iso_overhead < 0.10),
     }
     out = ROOT / "benchmarks/results/recorder_compression.json"
     out.write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps({k: result[k] for k in ("recorder_cpu_s_median", "end_to_end_cpu_overhead",
-                                             "in_situ_compression_cpu_over_rest_of_recorder_cpu",
-                                             "isolated_compression_cpu_over_recorder_cpu",
-                                             "size_ratio_zstd_over_none", "zstd_default")}))
+    print(
+        json.dumps(
+            {
+                k: result[k]
+                for k in (
+                    "recorder_cpu_s_median",
+                    "end_to_end_cpu_overhead",
+                    "in_situ_compression_cpu_over_rest_of_recorder_cpu",
+                    "isolated_compression_cpu_over_recorder_cpu",
+                    "size_ratio_zstd_over_none",
+                    "zstd_default",
+                )
+            }
+        )
+    )
     print(f"wrote {out}")
     return 0
 

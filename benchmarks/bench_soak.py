@@ -61,8 +61,14 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "soak.json"
 GRAPHS = ("sim_full", "sim_full_lockstep")
 STAMPED = ("/joint_states", "/tip_position", "/tip_deflection")  # compared by header stamp
-BY_RECEIVE = ("/torque_command", "/valve_command", "/target_angle", "/desired_trajectory", "/e_stop",
-              "/diagnostics")  # no per-sample stamp: compared by receive time
+BY_RECEIVE = (
+    "/torque_command",
+    "/valve_command",
+    "/target_angle",
+    "/desired_trajectory",
+    "/e_stop",
+    "/diagnostics",
+)  # no per-sample stamp: compared by receive time
 COUNT_TOLERANCE = 2  # messages, for the receive-time count comparison of header-less topics
 # Integer diagnostics values that are not counters (no window delta).
 GAUGES = {"missed_in_window", "bus_clients", "tracker_clients"}
@@ -72,8 +78,14 @@ PLANT = "flexarm_sim: plant"
 PLANNER = "sac_planner: planner"
 RECORDER = "flexarm recorder"
 # Per-window controller figures worth aggregating over the soak (keys of its /diagnostics).
-CONTROLLER_WINDOW_KEYS = ("period_error_p99_ms", "period_error_max_ms", "latency_p50_ms", "latency_p99_ms",
-                          "compute_p99_ms", "cpu_percent")
+CONTROLLER_WINDOW_KEYS = (
+    "period_error_p99_ms",
+    "period_error_max_ms",
+    "latency_p50_ms",
+    "latency_p99_ms",
+    "compute_p99_ms",
+    "cpu_percent",
+)
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -85,9 +97,14 @@ def _stats_ms(x) -> dict:
         return {"n": 0}
     a = a * 1e3
     p = np.percentile(a, [50, 99, 99.9])
-    return {"n": int(a.size), "p50_ms": round(float(p[0]), 4), "p99_ms": round(float(p[1]), 4),
-            "p99.9_ms": round(float(p[2]), 4), "max_ms": round(float(a.max()), 4),
-            "mean_ms": round(float(a.mean()), 4)}
+    return {
+        "n": int(a.size),
+        "p50_ms": round(float(p[0]), 4),
+        "p99_ms": round(float(p[1]), 4),
+        "p99.9_ms": round(float(p[2]), 4),
+        "max_ms": round(float(a.max()), 4),
+        "mean_ms": round(float(a.mean()), 4),
+    }
 
 
 def _git(*args: str) -> str:
@@ -99,8 +116,9 @@ def _git(*args: str) -> str:
 
 def _training_running() -> list[str]:
     try:
-        out = subprocess.run(["pgrep", "-af", "flexarm_planner.train|flexarm train"], capture_output=True,
-                             text=True, timeout=5).stdout
+        out = subprocess.run(
+            ["pgrep", "-af", "flexarm_planner.train|flexarm train"], capture_output=True, text=True, timeout=5
+        ).stdout
     except (OSError, subprocess.SubprocessError):
         return []
     return [line for line in out.splitlines() if "bench_soak" not in line and "pgrep" not in line]
@@ -164,6 +182,7 @@ def _slope_mb_per_h(t: np.ndarray, y: np.ndarray) -> float | None:
 
 # ----------------------------------------------------------------------------- the ROS side
 
+
 class SoakNode:
     """Subscribers that measure, the random-target driver, and the bookkeeping of both."""
 
@@ -192,9 +211,11 @@ class SoakNode:
         # this process must not be what limits the figures.
         try:
             from rclpy.experimental import EventsExecutor
+
             self.executor = EventsExecutor(context=self.context)
         except ImportError:
             from rclpy.executors import SingleThreadedExecutor
+
             self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -203,14 +224,21 @@ class SoakNode:
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000, reliability=ReliabilityPolicy.RELIABLE)
         self.window_on = False
         self.t_window = (None, None)  # wall (time.time) start, end
-        self.sim_now_ns = 0           # lock-step: latest /clock [ns] (the recorder's clock there)
+        self.sim_now_ns = 0  # lock-step: latest /clock [ns] (the recorder's clock there)
         self._clock_arrival: collections.OrderedDict[int, float] = collections.OrderedDict()
         self.counts_window = collections.Counter()
         self.counts_total = collections.Counter()
-        self.stamps = {t: array("q") for t in STAMPED}   # header stamps [ns], whole run
-        self.recv = {t: array("q") for t in BY_RECEIVE}   # receive times on the recorder's clock [ns]
-        self.lat = {k: array("d") for k in ("sample_to_joint_states", "sample_to_tip_deflection",
-                                            "joint_states_to_torque_command", "sample_to_torque_command")}
+        self.stamps = {t: array("q") for t in STAMPED}  # header stamps [ns], whole run
+        self.recv = {t: array("q") for t in BY_RECEIVE}  # receive times on the recorder's clock [ns]
+        self.lat = {
+            k: array("d")
+            for k in (
+                "sample_to_joint_states",
+                "sample_to_tip_deflection",
+                "joint_states_to_torque_command",
+                "sample_to_torque_command",
+            )
+        }
         self._last_js: tuple[float, float | None] | None = None  # (arrival, sample time), until a command pairs it
         self.theta: float | None = None
         self.theta_d: float | None = None
@@ -223,8 +251,11 @@ class SoakNode:
         self.diag_received: dict[str, float] = {}  # monotonic arrival of each node's latest status
         self._diag_prev_level: dict[str, str] = {}
         self.ctrl_windows: dict[str, list[float]] = {k: [] for k in CONTROLLER_WINDOW_KEYS}
-        self.pub_target = self.node.create_publisher(Float64, "/target_angle", QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST))
+        self.pub_target = self.node.create_publisher(
+            Float64,
+            "/target_angle",
+            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST),
+        )
 
         n = self.node
         n.create_subscription(JointState, "/joint_states", self._on_joint_states, qos, raw=True)
@@ -297,12 +328,14 @@ class SoakNode:
                 t_sample = self._sample_time(st, pop=False)
                 if t_sample is not None:
                     self.lat["sample_to_tip_deflection"].append(now - t_sample)
+
         return cb
 
     def _receive_cb(self, topic: str):
         def cb(_data: bytes) -> None:
             self.recv[topic].append(self.recorder_clock_ns(time.time()))
             self._count(topic)
+
         return cb
 
     def _on_torque(self, data: bytes) -> None:
@@ -383,8 +416,11 @@ class Mover:
     def _draw(self) -> float:
         while True:
             t = self.rng.uniform(0.0, 90.0)
-            ref = self._prev_target_deg if self._prev_target_deg is not None else (
-                math.degrees(self.node.theta) if self.node.theta is not None else None)
+            ref = (
+                self._prev_target_deg
+                if self._prev_target_deg is not None
+                else (math.degrees(self.node.theta) if self.node.theta is not None else None)
+            )
             if ref is None or abs(t - ref) >= self.args.min_step_deg:
                 return t
 
@@ -402,8 +438,13 @@ class Mover:
         if cur is None:
             target = self._draw()
             self._prev_target_deg = target
-            self.current = {"target_deg": round(target, 4), "start_deg": round(math.degrees(n.theta), 4),
-                            "t_sent": now, "sends": 0, "settled_since": None}
+            self.current = {
+                "target_deg": round(target, 4),
+                "start_deg": round(math.degrees(n.theta), 4),
+                "t_sent": now,
+                "sends": 0,
+                "settled_since": None,
+            }
             self._send(now)
             return
         target = math.radians(cur["target_deg"])
@@ -426,15 +467,26 @@ class Mover:
         except ValueError:
             planner_target = math.nan
         fresh = n.diag_received.get(PLANNER, -math.inf) > cur["t_last_send"] + 0.5
-        if (fresh and not abs(planner_target - cur["target_deg"]) < 0.01 and now - cur["t_last_send"] > 5.0
-                and cur["sends"] < 3):
+        if (
+            fresh
+            and not abs(planner_target - cur["target_deg"]) < 0.01
+            and now - cur["t_last_send"] > 5.0
+            and cur["sends"] < 3
+        ):
             self._send(now)
 
     def _finish(self, outcome: str, now: float) -> None:
         cur = self.current
-        self.moves.append({"target_deg": cur["target_deg"], "start_deg": cur["start_deg"], "outcome": outcome,
-                           "duration_s": round(now - cur["t_sent"], 3), "sends": cur["sends"],
-                           "end_deg": round(math.degrees(self.node.theta), 4)})
+        self.moves.append(
+            {
+                "target_deg": cur["target_deg"],
+                "start_deg": cur["start_deg"],
+                "outcome": outcome,
+                "duration_s": round(now - cur["t_sent"], 3),
+                "sends": cur["sends"],
+                "end_deg": round(math.degrees(self.node.theta), 4),
+            }
+        )
         self.current = None
 
     def summary(self) -> dict:
@@ -446,14 +498,17 @@ class Mover:
             "timed_out": sum(m["outcome"] == "timed_out" for m in self.moves),
             "unfinished_at_end": int(self.current is not None),
             "resends": sum(max(m["sends"] - 1, 0) for m in self.moves),
-            "completed_duration_s": ({"p50": round(float(np.median(dur)), 2), "max": round(float(dur.max()), 2)}
-                                     if dur.size else None),
+            "completed_duration_s": (
+                {"p50": round(float(np.median(dur)), 2), "max": round(float(dur.max()), 2)} if dur.size else None
+            ),
             "mean_step_deg": round(float(np.mean([abs(m["target_deg"] - m["start_deg"]) for m in self.moves])), 2)
-            if self.moves else None,
+            if self.moves
+            else None,
         }
 
 
 # ----------------------------------------------------------------------------- the bag
+
 
 class _Cdr:
     """Minimal CDR reader for the 1 kHz types (rosbags' generic deserializer costs ~36 us a
@@ -497,8 +552,8 @@ def _parse_joint_state(raw: bytes) -> tuple[int, tuple]:
     """(header stamp ns, position + velocity + effort) of a sensor_msgs/JointState CDR."""
     c = _Cdr(raw)
     st = c.stamp_ns()
-    c.string()                      # frame_id
-    for _ in range(c.u32()):        # name[]
+    c.string()  # frame_id
+    for _ in range(c.u32()):  # name[]
         c.string()
     return st, c.doubles() + c.doubles() + c.doubles()
 
@@ -508,6 +563,7 @@ def _parse_point_stamped(raw: bytes) -> tuple[int, tuple]:
     st = c.stamp_ns()
     c.string()
     return st, c.doubles(3)
+
 
 def _nan_in(obj) -> bool:
     for v in obj:
@@ -542,10 +598,14 @@ def check_bag(bag: Path, node: SoakNode, margin_ns: int) -> dict:
             meta[c.topic] += c.msgcount
         per = {}
         for c in reader.connections:
-            per.setdefault(c.topic, {"msgtype": c.msgtype, "n": 0, "log": array("q"), "stamp": array("q"),
-                                     "nan": 0, "decode_errors": 0})
-        fast = {"sensor_msgs/msg/JointState": _parse_joint_state,
-                "geometry_msgs/msg/PointStamped": _parse_point_stamped}
+            per.setdefault(
+                c.topic,
+                {"msgtype": c.msgtype, "n": 0, "log": array("q"), "stamp": array("q"), "nan": 0, "decode_errors": 0},
+            )
+        fast = {
+            "sensor_msgs/msg/JointState": _parse_joint_state,
+            "geometry_msgs/msg/PointStamped": _parse_point_stamped,
+        }
         checked = mismatched = 0
         for conn, log_ns, raw in reader.messages():
             p = per[conn.topic]
@@ -563,8 +623,11 @@ def check_bag(bag: Path, node: SoakNode, margin_ns: int) -> dict:
                     if p["n"] % 997 == 1:  # the fast parser against rosbags' own, on a sample
                         checked += 1
                         msg = ts.deserialize_cdr(raw, conn.msgtype)
-                        ref = ([*msg.position, *msg.velocity, *msg.effort] if conn.msgtype.endswith("JointState")
-                               else [msg.point.x, msg.point.y, msg.point.z])
+                        ref = (
+                            [*msg.position, *msg.velocity, *msg.effort]
+                            if conn.msgtype.endswith("JointState")
+                            else [msg.point.x, msg.point.y, msg.point.z]
+                        )
                         ref_st = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                         if ref_st != st or not np.array_equal(np.asarray(ref), np.asarray(values), equal_nan=True):
                             mismatched += 1
@@ -590,9 +653,14 @@ def check_bag(bag: Path, node: SoakNode, margin_ns: int) -> dict:
 
     for topic, p in sorted(per.items()):
         log = np.frombuffer(p["log"], dtype=np.int64)
-        r = {"msgtype": p["msgtype"], "bag": p["n"], "metadata": int(meta[topic]),
-             "receive_time_decreases": int(np.sum(np.diff(log) < 0)) if log.size > 1 else 0,
-             "nan_messages": p["nan"], "decode_errors": p["decode_errors"]}
+        r = {
+            "msgtype": p["msgtype"],
+            "bag": p["n"],
+            "metadata": int(meta[topic]),
+            "receive_time_decreases": int(np.sum(np.diff(log) < 0)) if log.size > 1 else 0,
+            "nan_messages": p["nan"],
+            "decode_errors": p["decode_errors"],
+        }
         if topic in STAMPED:
             bag_st = np.frombuffer(p["stamp"], dtype=np.int64)
             ours = np.frombuffer(node.stamps[topic], dtype=np.int64)
@@ -603,9 +671,13 @@ def check_bag(bag: Path, node: SoakNode, margin_ns: int) -> dict:
                 hi = min(bag_st.max(), ours.max()) - margin_ns
                 b = np.unique(bag_st[(bag_st >= lo) & (bag_st <= hi)])
                 o = np.unique(ours[(ours >= lo) & (ours <= hi)])
-                r.update(window_s=round((hi - lo) * 1e-9, 1), bag_in_window=int(b.size), bench_in_window=int(o.size),
-                         missing_in_bag=int(np.setdiff1d(o, b, assume_unique=True).size),
-                         missing_in_bench=int(np.setdiff1d(b, o, assume_unique=True).size))
+                r.update(
+                    window_s=round((hi - lo) * 1e-9, 1),
+                    bag_in_window=int(b.size),
+                    bench_in_window=int(o.size),
+                    missing_in_bag=int(np.setdiff1d(o, b, assume_unique=True).size),
+                    missing_in_bench=int(np.setdiff1d(b, o, assume_unique=True).size),
+                )
         elif topic in node.recv:
             ours = np.frombuffer(node.recv[topic], dtype=np.int64)
             r["compared_by"] = "receive time (count)"
@@ -614,8 +686,9 @@ def check_bag(bag: Path, node: SoakNode, margin_ns: int) -> dict:
                 hi = min(log.max(), ours.max()) - margin_ns
                 nb = int(np.sum((log >= lo) & (log <= hi)))
                 no = int(np.sum((ours >= lo) & (ours <= hi)))
-                r.update(window_s=round((hi - lo) * 1e-9, 1), bag_in_window=nb, bench_in_window=no,
-                         count_difference=nb - no)
+                r.update(
+                    window_s=round((hi - lo) * 1e-9, 1), bag_in_window=nb, bench_in_window=no, count_difference=nb - no
+                )
         topics[topic] = r
     out["topics"] = topics
     return out
@@ -629,7 +702,8 @@ def _recorder_exit_line(log: Path) -> dict:
         return {}
     m = None
     for m in re.finditer(  # noqa: B007 - the last match is read after the loop
-            r"recorder: closed .*?: (\d+) written, (\d+) dropped, (\d+) lost \((\d+) published", text):
+        r"recorder: closed .*?: (\d+) written, (\d+) dropped, (\d+) lost \((\d+) published", text
+    ):
         pass
     if m is None:
         return {}
@@ -637,6 +711,7 @@ def _recorder_exit_line(log: Path) -> dict:
 
 
 # ----------------------------------------------------------------------------- main
+
 
 def _int(v) -> int | None:
     try:
@@ -660,24 +735,39 @@ def _counter_deltas(start: dict, end: dict) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--graph", choices=GRAPHS, default="sim_full",
-                    help="sim_full: plant in real time at 1 kHz (default); sim_full_lockstep: lock-step on /clock")
+    ap.add_argument(
+        "--graph",
+        choices=GRAPHS,
+        default="sim_full",
+        help="sim_full: plant in real time at 1 kHz (default); sim_full_lockstep: lock-step on /clock",
+    )
     ap.add_argument("--duration", type=float, default=1800.0, help="measurement window [s] (default 1800)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the targets and of the plant's noise")
-    ap.add_argument("--planner", choices=("zvd", "zv", "cpt", "sac"), default="zvd",
-                    help="planner of the graph (default zvd, the best in docs/results/evaluation.md)")
+    ap.add_argument(
+        "--planner",
+        choices=("zvd", "zv", "cpt", "sac"),
+        default="zvd",
+        help="planner of the graph (default zvd, the best in docs/results/evaluation.md)",
+    )
     ap.add_argument("--out", type=Path, default=RESULTS)
     ap.add_argument("--run-dir", type=Path, default=None, help="bag and logs (default runs/soak-<UTC time>)")
     ap.add_argument("--warmup", type=float, default=10.0, help="after the planner is ready, before the window [s]")
-    ap.add_argument("--move-timeout", type=float, default=None,
-                    help="wall seconds per move (default 60; 240 in lock-step, slower than real time)")
+    ap.add_argument(
+        "--move-timeout",
+        type=float,
+        default=None,
+        help="wall seconds per move (default 60; 240 in lock-step, slower than real time)",
+    )
     ap.add_argument("--settle-tol-deg", type=float, default=0.5, help="|theta_T - theta| of a settled move [deg]")
     ap.add_argument("--settle-hold", type=float, default=2.0, help="seconds within tolerance to call it settled")
     ap.add_argument("--min-step-deg", type=float, default=5.0, help="smallest |target - previous target| [deg]")
     ap.add_argument("--sample-period", type=float, default=10.0, help="VmRSS / CPU sampling period [s]")
-    ap.add_argument("--mem-warmup", type=float, default=None,
-                    help="samples before this (s into the window) are left out of the RSS slope "
-                         "(default min(300, window/4))")
+    ap.add_argument(
+        "--mem-warmup",
+        type=float,
+        default=None,
+        help="samples before this (s into the window) are left out of the RSS slope (default min(300, window/4))",
+    )
     ap.add_argument("--progress-period", type=float, default=30.0)
     ap.add_argument("--start-timeout", type=float, default=120.0, help="wall s for data + planner to come up")
     args = ap.parse_args()
@@ -701,14 +791,23 @@ def main() -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
     bag = run_dir / "bag"
     domain = pick_domain_id(None, {})  # random: never the caller's domain
-    env = graph_environment(domain)     # the launcher's loopback-only ROS environment
-    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                                           "ROS_DOMAIN_ID") if k in env})
+    env = graph_environment(domain)  # the launcher's loopback-only ROS environment
+    os.environ.update(
+        {
+            k: env[k]
+            for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID")
+            if k in env
+        }
+    )
     can_port, trk_port = free_port(), free_port()
-    sets = {"plant": {"can.port": can_port, "tracker.port": trk_port, "seed": args.seed},
-            "can_sensors": {"can.port": can_port}, "valve_output": {"can.port": can_port},
-            "tracker_bridge": {"tcp.port": trk_port},
-            "sac_planner": {"planner": args.planner}, "recorder": {"output": str(bag)}}
+    sets = {
+        "plant": {"can.port": can_port, "tracker.port": trk_port, "seed": args.seed},
+        "can_sensors": {"can.port": can_port},
+        "valve_output": {"can.port": can_port},
+        "tracker_bridge": {"tcp.port": trk_port},
+        "sac_planner": {"planner": args.planner},
+        "recorder": {"output": str(bag)},
+    }
     try:
         graph = g.load_graph(args.graph)
         commands = g.resolve_graph(graph, env, sets)
@@ -716,19 +815,43 @@ def main() -> int:
         print(f"bench_soak: {exc}", file=sys.stderr)
         return 2
 
-    machine = {"cpu_count": os.cpu_count(), "python": platform.python_version(), "host": platform.node(),
-               "loadavg_before_1_5_15": [round(x, 2) for x in os.getloadavg()],
-               "training_running_at_start": _training_running(),
-               "git_commit": _git("rev-parse", "HEAD"),
-               "git_dirty_files": len(_git("status", "--porcelain").splitlines())}
-    result: dict = {"benchmark": "soak", "complete": False, "graph": args.graph, "planner": args.planner,
-                    "seed": args.seed, "duration_requested_s": args.duration, "ros_domain_id": domain,
-                    "run_dir": str(run_dir), "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                    "settings": {k: getattr(args, k) for k in ("warmup", "move_timeout", "settle_tol_deg",
-                                                               "settle_hold", "min_step_deg", "sample_period",
-                                                               "mem_warmup")}}
-    print(f"soak: graph {args.graph}, planner {args.planner}, seed {args.seed}, {args.duration:g} s, "
-          f"domain {domain}, load {machine['loadavg_before_1_5_15']}, run dir {run_dir}", flush=True)
+    machine = {
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "host": platform.node(),
+        "loadavg_before_1_5_15": [round(x, 2) for x in os.getloadavg()],
+        "training_running_at_start": _training_running(),
+        "git_commit": _git("rev-parse", "HEAD"),
+        "git_dirty_files": len(_git("status", "--porcelain").splitlines()),
+    }
+    result: dict = {
+        "benchmark": "soak",
+        "complete": False,
+        "graph": args.graph,
+        "planner": args.planner,
+        "seed": args.seed,
+        "duration_requested_s": args.duration,
+        "ros_domain_id": domain,
+        "run_dir": str(run_dir),
+        "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "settings": {
+            k: getattr(args, k)
+            for k in (
+                "warmup",
+                "move_timeout",
+                "settle_tol_deg",
+                "settle_hold",
+                "min_step_deg",
+                "sample_period",
+                "mem_warmup",
+            )
+        },
+    }
+    print(
+        f"soak: graph {args.graph}, planner {args.planner}, seed {args.seed}, {args.duration:g} s, "
+        f"domain {domain}, load {machine['loadavg_before_1_5_15']}, run dir {run_dir}",
+        flush=True,
+    )
 
     stop = threading.Event()
     why = {"reason": ""}
@@ -738,6 +861,7 @@ def main() -> int:
             why["reason"] = f"{signal.Signals(signum).name} received"
             print(f"\nsoak: {why['reason']}: ending early, results will be marked incomplete", flush=True)
         stop.set()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, on_signal)
 
@@ -747,8 +871,9 @@ def main() -> int:
     launcher = GraphLauncher(graph, commands, env, out=launch_log, log_dir=run_dir / "logs")
     launch_rc: dict = {}
     # PR_SET_PDEATHSIG follows the thread that forked: this thread lives until the graph is down.
-    th = threading.Thread(target=lambda: launch_rc.__setitem__("rc", launcher.run(duration=None)),
-                          name="launcher", daemon=True)
+    th = threading.Thread(
+        target=lambda: launch_rc.__setitem__("rc", launcher.run(duration=None)), name="launcher", daemon=True
+    )
     th.start()
     sampler = ProcSampler()
     series_t: list[float] = []
@@ -769,8 +894,11 @@ def main() -> int:
                     node.spin_once(0.05)
             rec_rc = rec.popen.poll()
         # Exit 0: closed, nothing lost; 3: closed, but it counted dropped/lost messages.
-        result["recorder_stop"] = {"exit_code": rec_rc,
-                                   "closed_cleanly": rec_rc in (0, 3) and (bag / "metadata.yaml").is_file()}
+        result["recorder_stop"] = {
+            "exit_code": rec_rc,
+            "closed_cleanly": rec_rc in (0, 3) and (bag / "metadata.yaml").is_file(),
+        }
+
     try:
         # --- up: data flowing and the planner ready ---------------------------------------------
         t_up = time.monotonic()
@@ -778,13 +906,18 @@ def main() -> int:
             node.spin_once(0.02)
             if launcher.stop_event.is_set():
                 break
-            if (node.planner_ready and node.theta is not None and node.counts_total["/torque_command"] > 100
-                    and node.pub_target.get_subscription_count() > 0
-                    and node.diag_latest.get(CONTROLLER, {}).get("level") in ("OK", "WARN")):
+            if (
+                node.planner_ready
+                and node.theta is not None
+                and node.counts_total["/torque_command"] > 100
+                and node.pub_target.get_subscription_count() > 0
+                and node.diag_latest.get(CONTROLLER, {}).get("level") in ("OK", "WARN")
+            ):
                 break
         if not node.planner_ready or node.theta is None:
-            why["reason"] = why["reason"] or (launcher.stop_reason or
-                                              f"graph not up within {args.start_timeout:g} s (logs in {run_dir})")
+            why["reason"] = why["reason"] or (
+                launcher.stop_reason or f"graph not up within {args.start_timeout:g} s (logs in {run_dir})"
+            )
             raise RuntimeError(why["reason"])
         print(f"soak: graph up after {time.monotonic() - t_up:.1f} s; warm-up {args.warmup:g} s", flush=True)
         t_end = time.monotonic() + args.warmup
@@ -829,13 +962,17 @@ def main() -> int:
                 rate = lambda t: (node.counts_window[t] - last_prog[1][t]) / dt if dt > 0 else 0.0  # noqa: E731
                 pl, ct = node.diag_latest.get(PLANT, {}), node.diag_latest.get(CONTROLLER, {})
                 ms = mover.summary()
-                rss = sum(v[-1][0] for k, v in series.items() if v and not k.startswith("bench") and
-                          math.isfinite(v[-1][0]))
-                print(f"soak: {now - w0:7.0f}/{args.duration:g} s  moves {ms['completed']} done, "
-                      f"{ms['timed_out']} timed out  /joint_states {rate('/joint_states'):6.0f} Hz  "
-                      f"/torque_command {rate('/torque_command'):6.0f} Hz  plant overruns {pl.get('overruns', '?')} "
-                      f"resyncs {pl.get('resyncs', 0)}  controller missed {ct.get('missed_cycles', '?')} "
-                      f"({ct.get('message', '?')[:24]})  RSS {rss:.0f} MB  load {os.getloadavg()[0]:.2f}", flush=True)
+                rss = sum(
+                    v[-1][0] for k, v in series.items() if v and not k.startswith("bench") and math.isfinite(v[-1][0])
+                )
+                print(
+                    f"soak: {now - w0:7.0f}/{args.duration:g} s  moves {ms['completed']} done, "
+                    f"{ms['timed_out']} timed out  /joint_states {rate('/joint_states'):6.0f} Hz  "
+                    f"/torque_command {rate('/torque_command'):6.0f} Hz  plant overruns {pl.get('overruns', '?')} "
+                    f"resyncs {pl.get('resyncs', 0)}  controller missed {ct.get('missed_cycles', '?')} "
+                    f"({ct.get('message', '?')[:24]})  RSS {rss:.0f} MB  load {os.getloadavg()[0]:.2f}",
+                    flush=True,
+                )
                 last_prog = (now, collections.Counter(node.counts_window))
                 next_progress = now + args.progress_period
             if now - w0 >= args.duration:
@@ -875,27 +1012,33 @@ def main() -> int:
     result["complete"] = bool(complete and not stop.is_set())
     result["stop_reason"] = "duration elapsed" if result["complete"] else (why["reason"] or "ended early")
     result["window_s"] = round(window_s, 2)
-    result["window_utc"] = [datetime.fromtimestamp(w0_wall, timezone.utc).isoformat(timespec="seconds"),
-                            datetime.fromtimestamp(w1_wall, timezone.utc).isoformat(timespec="seconds")]
+    result["window_utc"] = [
+        datetime.fromtimestamp(w0_wall, timezone.utc).isoformat(timespec="seconds"),
+        datetime.fromtimestamp(w1_wall, timezone.utc).isoformat(timespec="seconds"),
+    ]
     result["machine"] = machine
     result["moves"] = mover.summary()
     result["moves"]["list"] = mover.moves
-    result["rates_hz"] = {t: round(node.counts_window[t] / window_s, 2) if window_s > 0 else None
-                          for t in STAMPED + BY_RECEIVE}
+    result["rates_hz"] = {
+        t: round(node.counts_window[t] / window_s, 2) if window_s > 0 else None for t in STAMPED + BY_RECEIVE
+    }
     result["latency"] = {k: _stats_ms(v) for k, v in node.lat.items()}
     result["latency"]["definition"] = (
         "sample_to_*: arrival here - the sample's time (real time: its header stamp, the plant's world time of the "
         "tick; lock-step: the arrival here of that tick's /clock); joint_states_to_torque_command: arrival of the "
-        "first /torque_command after each /joint_states - that sample's arrival (both arrivals here)")
+        "first /torque_command after each /joint_states - that sample's arrival (both arrivals here)"
+    )
     pl0, pl1 = diag_start.get(PLANT, {}), diag_end.get(PLANT, {})
     plant_d = _counter_deltas(pl0, pl1)
     result["plant"] = {
         "ticks": plant_d.get("ticks"),
-        "tick_rate_hz": (round(plant_d["ticks"] / window_s, 1)
-                         if plant_d.get("ticks") is not None and window_s else None),
+        "tick_rate_hz": (
+            round(plant_d["ticks"] / window_s, 1) if plant_d.get("ticks") is not None and window_s else None
+        ),
         # Simulated seconds per wall second (1 kHz ticks): < 1 = the plant fell behind / lock-step pacing.
-        "real_time_factor": (round(plant_d["ticks"] / 1000.0 / window_s, 3)
-                             if plant_d.get("ticks") and window_s else None),
+        "real_time_factor": (
+            round(plant_d["ticks"] / 1000.0 / window_s, 3) if plant_d.get("ticks") and window_s else None
+        ),
         "overruns (tick > 1 ms late)": plant_d.get("overruns"),
         "resyncs (> 100 ms behind, world paused)": plant_d.get("resyncs", 0 if pl1 else None),
         "lockstep_timeouts": plant_d.get("lockstep_timeouts"),
@@ -907,23 +1050,28 @@ def main() -> int:
     ctrl_d = _counter_deltas(c0, c1)
     result["controller"] = {
         "cycles": ctrl_d.get("cycles"),
-        "cycle_rate_hz": (round(ctrl_d["cycles"] / window_s, 1)
-                          if ctrl_d.get("cycles") is not None and window_s else None),
+        "cycle_rate_hz": (
+            round(ctrl_d["cycles"] / window_s, 1) if ctrl_d.get("cycles") is not None and window_s else None
+        ),
         "missed_cycles": ctrl_d.get("missed_cycles"),
         "late_cycles (> 0.5 ms late)": ctrl_d.get("late_cycles"),
         "samples_skipped": ctrl_d.get("samples_skipped"),
         "watchdog_cycles": ctrl_d.get("watchdog_cycles", 0 if c1 else None),
         "per_window (1 s /diagnostics windows): median / max": {
             k: [round(float(np.median(v)), 3), round(float(np.max(v)), 3)] if v else None
-            for k, v in node.ctrl_windows.items()},
+            for k, v in node.ctrl_windows.items()
+        },
         "counters_delta": ctrl_d,
     }
     result["diagnostics"] = {
-        name: {"reports": dict(node.diag_levels[name]), "error_entries": node.diag_error_entries[name],
-               "warn_error_messages": {node.diag_examples[name][k]: c
-                                       for k, c in node.diag_messages[name].most_common(6)},
-               "counters_delta": _counter_deltas(diag_start.get(name, {}), diag_end.get(name, {}))}
-        for name in sorted(set(node.diag_levels) | set(diag_end))}
+        name: {
+            "reports": dict(node.diag_levels[name]),
+            "error_entries": node.diag_error_entries[name],
+            "warn_error_messages": {node.diag_examples[name][k]: c for k, c in node.diag_messages[name].most_common(6)},
+            "counters_delta": _counter_deltas(diag_start.get(name, {}), diag_end.get(name, {})),
+        }
+        for name in sorted(set(node.diag_levels) | set(diag_end))
+    }
     valve = next((v for k, v in result["diagnostics"].items() if "valve_output" in k), {})
     result["safe_state"] = {
         "controller_entries_into_safe_state": node.diag_error_entries[CONTROLLER],
@@ -945,18 +1093,25 @@ def main() -> int:
         late = ok & (t >= t[-1] / 2)
         procs[name] = {
             "pid": groups_pids.get(name, os.getpid()),
-            "rss_mb": {"start": round(float(rss[ok][0]), 1) if ok.any() else None,
-                       "end": round(float(rss[ok][-1]), 1) if ok.any() else None,
-                       "max": round(float(rss[ok].max()), 1) if ok.any() else None},
+            "rss_mb": {
+                "start": round(float(rss[ok][0]), 1) if ok.any() else None,
+                "end": round(float(rss[ok][-1]), 1) if ok.any() else None,
+                "max": round(float(rss[ok].max()), 1) if ok.any() else None,
+            },
             "rss_slope_mb_per_h_after_warmup": _slope_mb_per_h(t[warm], rss[warm]),
             "rss_slope_mb_per_h_last_half": _slope_mb_per_h(t[late], rss[late]),
-            "cpu_percent_of_one_core": (round(float(100 * (cpu[ok][-1] - cpu[ok][0]) / (t[ok][-1] - t[ok][0])), 1)
-                                        if ok.sum() > 1 and t[ok][-1] > t[ok][0] else None),
+            "cpu_percent_of_one_core": (
+                round(float(100 * (cpu[ok][-1] - cpu[ok][0]) / (t[ok][-1] - t[ok][0])), 1)
+                if ok.sum() > 1 and t[ok][-1] > t[ok][0]
+                else None
+            ),
             "exit_code": exits.get(name),
         }
     result["processes"] = procs
-    result["memory_series"] = {"t_s": series_t, "rss_mb": {k: [round(v[0], 1) for v in vals]
-                                                          for k, vals in series.items()}}
+    result["memory_series"] = {
+        "t_s": series_t,
+        "rss_mb": {k: [round(v[0], 1) for v in vals] for k, vals in series.items()},
+    }
 
     # The bag.
     if bag.exists():
@@ -971,16 +1126,29 @@ def main() -> int:
     # Two verdicts: a sound bag (closed, readable, consistent, in order, finite) and a
     # complete one (nothing the recorder counted as lost, nothing we got that it lacks).
     result["bag"]["integrity_ok"] = bool(
-        topics and result.get("recorder_stop", {}).get("closed_cleanly")
-        and all(r["bag"] == r["metadata"] and not r["nan_messages"] and not r["decode_errors"]
-                and not r["receive_time_decreases"] and not r.get("stamp_not_increasing") for r in topics.values())
-        and not result["bag"].get("fast_parser_check", {}).get("mismatched"))
+        topics
+        and result.get("recorder_stop", {}).get("closed_cleanly")
+        and all(
+            r["bag"] == r["metadata"]
+            and not r["nan_messages"]
+            and not r["decode_errors"]
+            and not r["receive_time_decreases"]
+            and not r.get("stamp_not_increasing")
+            for r in topics.values()
+        )
+        and not result["bag"].get("fast_parser_check", {}).get("mismatched")
+    )
     rx = result["bag"]["recorder_exit"]
     result["bag"]["no_loss"] = bool(
-        topics and rx and not rx.get("dropped") and not rx.get("lost")
+        topics
+        and rx
+        and not rx.get("dropped")
+        and not rx.get("lost")
         # Counts by receive time: two clocks' views of the window edges may differ by a message or two.
-        and all(not r.get("missing_in_bag") and r.get("count_difference", 0) >= -COUNT_TOLERANCE
-                for r in topics.values()))
+        and all(
+            not r.get("missing_in_bag") and r.get("count_difference", 0) >= -COUNT_TOLERANCE for r in topics.values()
+        )
+    )
     result["bag"]["count_tolerance"] = COUNT_TOLERANCE
     result["launcher_exit"] = launch_rc.get("rc")
     result["ended_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
@@ -994,29 +1162,47 @@ def main() -> int:
 
 def _print_summary(r: dict) -> None:
     m = r["machine"]
-    print(f"\n== soak {r['graph']} / {r['planner']}, window {r['window_s']:.0f} s, complete {r['complete']} "
-          f"({r['stop_reason']}); {m['cpu_count']} cores, load {m.get('loadavg_before_1_5_15')} -> "
-          f"{m.get('loadavg_after_1_5_15')}, commit {m['git_commit'][:10]}")
+    print(
+        f"\n== soak {r['graph']} / {r['planner']}, window {r['window_s']:.0f} s, complete {r['complete']} "
+        f"({r['stop_reason']}); {m['cpu_count']} cores, load {m.get('loadavg_before_1_5_15')} -> "
+        f"{m.get('loadavg_after_1_5_15')}, commit {m['git_commit'][:10]}"
+    )
     mv = r["moves"]
-    print(f"moves: {mv['sent']} sent, {mv['completed']} completed, {mv['timed_out']} timed out, "
-          f"{mv['unfinished_at_end']} unfinished at the end; completed in {mv['completed_duration_s']} s")
+    print(
+        f"moves: {mv['sent']} sent, {mv['completed']} completed, {mv['timed_out']} timed out, "
+        f"{mv['unfinished_at_end']} unfinished at the end; completed in {mv['completed_duration_s']} s"
+    )
     print("| figure | value |\n|---|---|")
     pl, ct = r["plant"], r["controller"]
-    rows = [("plant ticks / rate / real-time factor",
-             f"{pl['ticks']} / {pl['tick_rate_hz']} Hz / {pl['real_time_factor']}"),
-            ("plant overruns / resyncs / lock-step timeouts",
-             f"{pl['overruns (tick > 1 ms late)']} / {pl['resyncs (> 100 ms behind, world paused)']} / "
-             f"{pl['lockstep_timeouts']}"),
-            ("controller cycles / rate", f"{ct['cycles']} / {ct['cycle_rate_hz']} Hz"),
-            ("controller missed / late / samples skipped",
-             f"{ct['missed_cycles']} / {ct['late_cycles (> 0.5 ms late)']} / {ct['samples_skipped']}"),
-            ("safe-state entries (controller) / valve trips / ERROR entries (all)",
-             f"{r['safe_state']['controller_entries_into_safe_state']} / {r['safe_state']['valve_output_trips']} / "
-             f"{r['safe_state']['error_entries_all_nodes']}")]
+    rows = [
+        (
+            "plant ticks / rate / real-time factor",
+            f"{pl['ticks']} / {pl['tick_rate_hz']} Hz / {pl['real_time_factor']}",
+        ),
+        (
+            "plant overruns / resyncs / lock-step timeouts",
+            f"{pl['overruns (tick > 1 ms late)']} / {pl['resyncs (> 100 ms behind, world paused)']} / "
+            f"{pl['lockstep_timeouts']}",
+        ),
+        ("controller cycles / rate", f"{ct['cycles']} / {ct['cycle_rate_hz']} Hz"),
+        (
+            "controller missed / late / samples skipped",
+            f"{ct['missed_cycles']} / {ct['late_cycles (> 0.5 ms late)']} / {ct['samples_skipped']}",
+        ),
+        (
+            "safe-state entries (controller) / valve trips / ERROR entries (all)",
+            f"{r['safe_state']['controller_entries_into_safe_state']} / {r['safe_state']['valve_output_trips']} / "
+            f"{r['safe_state']['error_entries_all_nodes']}",
+        ),
+    ]
     for k, v in r["latency"].items():
         if isinstance(v, dict) and v.get("n"):
-            rows.append((f"latency {k} p50 / p99 / p99.9 / max [ms]",
-                         f"{v['p50_ms']:.2f} / {v['p99_ms']:.2f} / {v['p99.9_ms']:.2f} / {v['max_ms']:.1f}"))
+            rows.append(
+                (
+                    f"latency {k} p50 / p99 / p99.9 / max [ms]",
+                    f"{v['p50_ms']:.2f} / {v['p99_ms']:.2f} / {v['p99.9_ms']:.2f} / {v['max_ms']:.1f}",
+                )
+            )
     rows.append(("rates [Hz]", ", ".join(f"{k} {v}" for k, v in r["rates_hz"].items() if v)))
     for k, v in rows:
         print(f"| {k} | {v} |")
@@ -1024,21 +1210,29 @@ def _print_summary(r: dict) -> None:
     print("|---|---|---|---|---|")
     for name, p in r["processes"].items():
         rs = p["rss_mb"]
-        print(f"| {name} | {rs['start']} / {rs['end']} / {rs['max']} | {p['rss_slope_mb_per_h_after_warmup']} / "
-              f"{p['rss_slope_mb_per_h_last_half']} | {p['cpu_percent_of_one_core']} | {p['exit_code']} |")
+        print(
+            f"| {name} | {rs['start']} / {rs['end']} / {rs['max']} | {p['rss_slope_mb_per_h_after_warmup']} / "
+            f"{p['rss_slope_mb_per_h_last_half']} | {p['cpu_percent_of_one_core']} | {p['exit_code']} |"
+        )
     b = r["bag"]
-    print(f"\nbag {b.get('path')}: {b.get('size_mb')} MB, integrity_ok {b.get('integrity_ok')}, "
-          f"no_loss {b.get('no_loss')}, recorder exit "
-          f"{r.get('recorder_stop', {}).get('exit_code')} {b.get('recorder_exit')}" +
-          (f", open error {b['open_error']}" if "open_error" in b else ""))
+    print(
+        f"\nbag {b.get('path')}: {b.get('size_mb')} MB, integrity_ok {b.get('integrity_ok')}, "
+        f"no_loss {b.get('no_loss')}, recorder exit "
+        f"{r.get('recorder_stop', {}).get('exit_code')} {b.get('recorder_exit')}"
+        + (f", open error {b['open_error']}" if "open_error" in b else "")
+    )
     if b.get("topics"):
-        print("| topic | bag | metadata | bag / here in window | missing in bag (stamped) or count diff "
-              "| not increasing | NaN |")
+        print(
+            "| topic | bag | metadata | bag / here in window | missing in bag (stamped) or count diff "
+            "| not increasing | NaN |"
+        )
         print("|---|---|---|---|---|---|---|")
         for t, v in b["topics"].items():
-            print(f"| {t} | {v['bag']} | {v['metadata']} | {v.get('bag_in_window')} / {v.get('bench_in_window')} | "
-                  f"{v.get('missing_in_bag', v.get('count_difference'))} | "
-                  f"{v.get('stamp_not_increasing', v['receive_time_decreases'])} | {v['nan_messages']} |")
+            print(
+                f"| {t} | {v['bag']} | {v['metadata']} | {v.get('bag_in_window')} / {v.get('bench_in_window')} | "
+                f"{v.get('missing_in_bag', v.get('count_difference'))} | "
+                f"{v.get('stamp_not_increasing', v['receive_time_decreases'])} | {v['nan_messages']} |"
+            )
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ Exit 0 if all hold, 1 if something does not resolve (what pip said is printed), 
 could not be reached (nothing was concluded). The downloads are PyPI wheels into a
 temporary directory (about 150 MB, a minute), thrown away after.
 """
+
 from __future__ import annotations
 
 import json
@@ -35,11 +36,26 @@ IMAGE_NUMPY = "1.26.4"
 DOCKER_EXCLUDE = r"^(ros-jazzy-|colcon-common-extensions|torch==|numpy==)"
 #: taken from elsewhere in the image: resolved separately below
 SEPARATE = ("stable_baselines3", "stable-baselines3")
-PLATFORMS = ("manylinux_2_39_x86_64", "manylinux_2_35_x86_64", "manylinux_2_28_x86_64",
-             "manylinux_2_27_x86_64", "manylinux_2_24_x86_64", "manylinux_2_17_x86_64",
-             "manylinux2014_x86_64", "manylinux_2_5_x86_64", "manylinux1_x86_64", "linux_x86_64")
-NETWORK_ERRORS = ("NewConnectionError", "Network is unreachable", "Temporary failure in name resolution",
-                  "Max retries exceeded", "ConnectTimeout", "ReadTimeoutError")
+PLATFORMS = (
+    "manylinux_2_39_x86_64",
+    "manylinux_2_35_x86_64",
+    "manylinux_2_28_x86_64",
+    "manylinux_2_27_x86_64",
+    "manylinux_2_24_x86_64",
+    "manylinux_2_17_x86_64",
+    "manylinux2014_x86_64",
+    "manylinux_2_5_x86_64",
+    "manylinux1_x86_64",
+    "linux_x86_64",
+)
+NETWORK_ERRORS = (
+    "NewConnectionError",
+    "Network is unreachable",
+    "Temporary failure in name resolution",
+    "Max retries exceeded",
+    "ConnectTimeout",
+    "ReadTimeoutError",
+)
 
 
 class Unreachable(RuntimeError):
@@ -74,8 +90,17 @@ def _pip(args: list[str], timeout: float = 600) -> subprocess.CompletedProcess:
 
 
 def _target_args(tmp: str, python: str) -> list[str]:
-    args = ["--dry-run", "--target", tmp, "--python-version", python, "--implementation", "cp",
-            "--only-binary=:all:", "--no-input"]
+    args = [
+        "--dry-run",
+        "--target",
+        tmp,
+        "--python-version",
+        python,
+        "--implementation",
+        "cp",
+        "--only-binary=:all:",
+        "--no-input",
+    ]
     for p in PLATFORMS:
         args += ["--platform", p]
     return args
@@ -88,38 +113,82 @@ def resolve(reqs: list[str], python: str = IMAGE_PYTHON, numpy: str = IMAGE_NUMP
     out: dict = {"python": python, "numpy": numpy, "checks": []}
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "req.txt").write_text("\n".join(main + [f"numpy=={numpy}"]) + "\n")
-        res = _pip(["install", *_target_args(str(Path(tmp) / "t"), python), "--report",
-                    str(Path(tmp) / "report.json"), "-r", str(Path(tmp) / "req.txt")])
+        res = _pip(
+            [
+                "install",
+                *_target_args(str(Path(tmp) / "t"), python),
+                "--report",
+                str(Path(tmp) / "report.json"),
+                "-r",
+                str(Path(tmp) / "req.txt"),
+            ]
+        )
         ok = res.returncode == 0
         installs = {}
         if ok:
             rep = json.loads((Path(tmp) / "report.json").read_text())
             installs = {i["metadata"]["name"]: i["metadata"]["version"] for i in rep["install"]}
-        out["checks"].append({"what": f"{len(main)} pins + numpy=={numpy}, with dependencies, cp{python}",
-                              "ok": ok, "tail": "" if ok else (res.stdout + res.stderr)[-3000:]})
+        out["checks"].append(
+            {
+                "what": f"{len(main)} pins + numpy=={numpy}, with dependencies, cp{python}",
+                "ok": ok,
+                "tail": "" if ok else (res.stdout + res.stderr)[-3000:],
+            }
+        )
         for r in sep:
             (Path(tmp) / "sep.txt").write_text(r + "\n")
-            res = _pip(["install", *_target_args(str(Path(tmp) / "s"), python), "--no-deps", "--report",
-                        str(Path(tmp) / "sep.json"), "-r", str(Path(tmp) / "sep.txt")])
+            res = _pip(
+                [
+                    "install",
+                    *_target_args(str(Path(tmp) / "s"), python),
+                    "--no-deps",
+                    "--report",
+                    str(Path(tmp) / "sep.json"),
+                    "-r",
+                    str(Path(tmp) / "sep.txt"),
+                ]
+            )
             ok = res.returncode == 0
             problems = []
             if ok:
                 rep = json.loads((Path(tmp) / "sep.json").read_text())
                 meta = rep["install"][0]["metadata"]
                 installs[meta["name"]] = meta["version"]
-                problems = check_requires(meta.get("requires_dist") or [], {
-                    **{k.lower(): v for k, v in installs.items()}, "torch": pin_of(
-                        (ROOT / "requirements.txt").read_text().splitlines(), "torch") or ""}, python)
-            out["checks"].append({"what": f"{r} (no deps) and its requirements against the pins",
-                                  "ok": ok and not problems, "problems": problems,
-                                  "tail": "" if ok else (res.stdout + res.stderr)[-3000:]})
-    res = _pip(["index", "versions", "torch", "--python-version", python, "--only-binary=:all:",
-                "--platform", "manylinux_2_28_x86_64"], timeout=120)
+                problems = check_requires(
+                    meta.get("requires_dist") or [],
+                    {
+                        **{k.lower(): v for k, v in installs.items()},
+                        "torch": pin_of((ROOT / "requirements.txt").read_text().splitlines(), "torch") or "",
+                    },
+                    python,
+                )
+            out["checks"].append(
+                {
+                    "what": f"{r} (no deps) and its requirements against the pins",
+                    "ok": ok and not problems,
+                    "problems": problems,
+                    "tail": "" if ok else (res.stdout + res.stderr)[-3000:],
+                }
+            )
+    res = _pip(
+        [
+            "index",
+            "versions",
+            "torch",
+            "--python-version",
+            python,
+            "--only-binary=:all:",
+            "--platform",
+            "manylinux_2_28_x86_64",
+        ],
+        timeout=120,
+    )
     torch_pin = pin_of((ROOT / "requirements.txt").read_text().splitlines(), "torch")
     listed = re.search(r"Available versions: (.*)", res.stdout)
     have = [v.strip() for v in listed.group(1).split(",")] if listed else []
-    out["checks"].append({"what": f"torch=={torch_pin} published for cp{python} manylinux x86_64 (PyPI index)",
-                          "ok": torch_pin in have})
+    out["checks"].append(
+        {"what": f"torch=={torch_pin} published for cp{python} manylinux x86_64 (PyPI index)", "ok": torch_pin in have}
+    )
     out["installs"] = installs
     out["ok"] = all(c["ok"] for c in out["checks"])
     return out
@@ -131,9 +200,16 @@ def check_requires(requires: list[str], have: dict[str, str], python: str) -> li
     from packaging.requirements import Requirement
     from packaging.version import Version
 
-    env = {"python_version": python, "python_full_version": python + ".0", "sys_platform": "linux",
-           "platform_system": "Linux", "platform_machine": "x86_64", "implementation_name": "cpython",
-           "os_name": "posix", "extra": ""}
+    env = {
+        "python_version": python,
+        "python_full_version": python + ".0",
+        "sys_platform": "linux",
+        "platform_system": "Linux",
+        "platform_machine": "x86_64",
+        "implementation_name": "cpython",
+        "os_name": "posix",
+        "extra": "",
+    }
     bad = []
     for text in requires:
         req = Requirement(text)

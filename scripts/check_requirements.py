@@ -7,6 +7,7 @@ network. Compares installed distribution versions (importlib.metadata) with
 ``name==version`` pins; a local version suffix (torch 2.13.0+cpu) satisfies a
 pin without one. Lines that are not exact pins are checked for presence only.
 """
+
 from __future__ import annotations
 
 import importlib.metadata as md

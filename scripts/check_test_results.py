@@ -7,6 +7,7 @@ test files (test/test_*.py, test/*_test.py) must report at least one test that
 ran (not all skipped, unless FLEXARM_ALLOW_ALL_SKIPPED=1); a package without
 test files gets a warning. Prints one line per problem and exits 1 if any.
 """
+
 from __future__ import annotations
 
 import os

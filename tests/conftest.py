@@ -121,9 +121,12 @@ def flexarm_ros_env(domain_id: int, base: Mapping[str, str] | None = None) -> di
 _DOMAIN_ID = _session_domain_id()
 # Confine the pytest process itself, before any test imports rclpy.
 os.environ.update(
-    {k: v for k, v in flexarm_ros_env(_DOMAIN_ID).items()
-     if k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID",
-              "AMENT_PREFIX_PATH")}
+    {
+        k: v
+        for k, v in flexarm_ros_env(_DOMAIN_ID).items()
+        if k
+        in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID", "AMENT_PREFIX_PATH")
+    }
 )
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
 for _p in sorted(str(p) for p in WS_SRC.glob("*") if (p / "package.xml").is_file()):
@@ -151,17 +154,29 @@ def ros_env(ros_domain_id) -> dict[str, str]:
 class ManagedProcess:
     """A child process in its own process group, with its output collected line by line."""
 
-    def __init__(self, argv: Sequence[str], name: str, env: Mapping[str, str],
-                 cwd: str | os.PathLike | None = None, keep_lines: int = 2000):
+    def __init__(
+        self,
+        argv: Sequence[str],
+        name: str,
+        env: Mapping[str, str],
+        cwd: str | os.PathLike | None = None,
+        keep_lines: int = 2000,
+    ):
         self.name = name
         self.argv = list(argv)
         self.lines: collections.deque[str] = collections.deque(maxlen=keep_lines)
         self._cond = threading.Condition()
         self._popen = subprocess.Popen(
-            self.argv, env=dict(env), cwd=str(cwd or REPO_ROOT),
-            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            self.argv,
+            env=dict(env),
+            cwd=str(cwd or REPO_ROOT),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
             start_new_session=True,  # own session and process group: killpg reaches its children
-            text=True, errors="replace", bufsize=1,
+            text=True,
+            errors="replace",
+            bufsize=1,
         )
         self.pid = self._popen.pid
         self._reader = threading.Thread(target=self._read, name=f"reader-{name}", daemon=True)
@@ -200,12 +215,13 @@ class ManagedProcess:
                 if self._popen.poll() is not None and not self._reader.is_alive():
                     raise AssertionError(
                         f"{self.name} exited with {self._popen.returncode} before printing "
-                        f"/{pattern}/; last output:\n{self.tail()}")
+                        f"/{pattern}/; last output:\n{self.tail()}"
+                    )
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     raise AssertionError(
-                        f"{self.name}: no line matching /{pattern}/ within {timeout} s; "
-                        f"last output:\n{self.tail()}")
+                        f"{self.name}: no line matching /{pattern}/ within {timeout} s; last output:\n{self.tail()}"
+                    )
                 self._cond.wait(min(remaining, 0.2))
 
     def wait(self, timeout: float) -> int:
@@ -249,8 +265,13 @@ class ProcessGroup:
         self.env = dict(env)
         self.procs: list[ManagedProcess] = []
 
-    def start(self, argv: Sequence[str], name: str | None = None,
-              env: Mapping[str, str] | None = None, cwd: str | os.PathLike | None = None) -> ManagedProcess:
+    def start(
+        self,
+        argv: Sequence[str],
+        name: str | None = None,
+        env: Mapping[str, str] | None = None,
+        cwd: str | os.PathLike | None = None,
+    ) -> ManagedProcess:
         merged = dict(self.env)
         for key, value in (env or {}).items():
             if value is None:
@@ -261,8 +282,14 @@ class ProcessGroup:
         self.procs.append(proc)
         return proc
 
-    def start_module(self, module: str, args: Sequence[str] = (), ros_args: Sequence[str] = (),
-                     name: str | None = None, env: Mapping[str, str] | None = None) -> ManagedProcess:
+    def start_module(
+        self,
+        module: str,
+        args: Sequence[str] = (),
+        ros_args: Sequence[str] = (),
+        name: str | None = None,
+        env: Mapping[str, str] | None = None,
+    ) -> ManagedProcess:
         """``python -m module args --ros-args [-r __node:=name] ros_args``."""
         argv = [sys.executable, "-m", module, *args]
         extra = (["-r", f"__node:={name}"] if name else []) + list(ros_args)
@@ -355,7 +382,7 @@ def _socket_inodes(pid: int) -> set[str]:
         except OSError:
             continue  # fd closed meanwhile
         if target.startswith("socket:["):
-            inodes.add(target[len("socket:["):-1])
+            inodes.add(target[len("socket:[") : -1])
     return inodes
 
 

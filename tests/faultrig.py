@@ -40,6 +40,7 @@ RESULTS = REPO_ROOT / "benchmarks" / "results" / "faults.json"
 def update_results(update) -> None:
     """Read the results file, let ``update(doc)`` change its part in place, write it back."""
     import json
+
     doc = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     update(doc)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
@@ -52,8 +53,8 @@ def stamp_s(stamp) -> float:
 
 @dataclasses.dataclass
 class Diag:
-    wall: float      # probe receive time, time.monotonic() [s]
-    sim: float       # probe receive time, sim time [s]
+    wall: float  # probe receive time, time.monotonic() [s]
+    sim: float  # probe receive time, sim time [s]
     name: str
     level: int
     message: str
@@ -72,7 +73,7 @@ class Reaction:
     t_tick: float = math.nan  # the plant's tick time the fault applies after (sim) [s]
     t_inject_realtime: float = dataclasses.field(default_factory=time.time)
     wall_s: float = math.nan  # reaction [wall s]
-    sim_s: float = math.nan   # reaction [sim s], nan if the reacting node stamps wall time
+    sim_s: float = math.nan  # reaction [sim s], nan if the reacting node stamps wall time
     wall_how: str = ""
 
     def react(self, d: "Diag", what: str) -> None:
@@ -89,15 +90,30 @@ class Reaction:
             self.sim_s = d.stamp - base
 
 
-FAULT_KEYS = ("encoder_dropout", "encoder_frozen", "load_cell_dropout", "load_cell_frozen",
-              "tracker_beam_interrupt", "tracker_dropout", "valve_stuck")
+FAULT_KEYS = (
+    "encoder_dropout",
+    "encoder_frozen",
+    "load_cell_dropout",
+    "load_cell_frozen",
+    "tracker_beam_interrupt",
+    "tracker_dropout",
+    "valve_stuck",
+)
 
 
 class Probe:
     """An rclpy node on sim time, spun by a thread of its own; all data under one lock."""
 
-    RECORDED = ("/joint_states", "/tip_deflection", "/tip_position", "/desired_trajectory", "/torque_command",
-                "/valve_command", "/diagnostics", "/target_angle")
+    RECORDED = (
+        "/joint_states",
+        "/tip_deflection",
+        "/tip_position",
+        "/desired_trajectory",
+        "/torque_command",
+        "/valve_command",
+        "/diagnostics",
+        "/target_angle",
+    )
 
     def __init__(self, domain_id: int, topics: tuple[str, ...] | None = None):
         """topics: subscribe only these (None: all below). A Python probe on every 1 kHz topic of a
@@ -117,8 +133,10 @@ class Probe:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(
-            "fault_probe", context=self.context,
-            parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+            "fault_probe",
+            context=self.context,
+            parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)],
+        )
         self.lock = threading.Lock()
         # Deep histories: the probe must not lose what it later compares with the bag.
         best = QoSProfile(depth=10000, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
@@ -126,15 +144,21 @@ class Probe:
         self.msgs: dict[str, list] = collections.defaultdict(list)  # topic -> [(sim, wall, msg)]
         self.diags: list[Diag] = []
         n = self.node
-        for topic, typ, qos in (("/joint_states", JointState, best), ("/tip_deflection", JointState, best),
-                                ("/tip_position", PointStamped, best), ("/torque_command", JointState, best),
-                                ("/valve_command", Float64, best), ("/desired_trajectory", JointTrajectory, rel),
-                                ("/control/estimate", JointState, best),
-                                ("/control/reference", JointTrajectory, best),
-                                ("/sim/ground_truth/joint_states", JointState, best),
-                                ("/sim/ground_truth/tip_deflection", JointState, best),
-                                ("/sim/ground_truth/actuator", JointState, best),
-                                ("/diagnostics", DiagnosticArray, rel), ("/target_angle", Float64, rel)):
+        for topic, typ, qos in (
+            ("/joint_states", JointState, best),
+            ("/tip_deflection", JointState, best),
+            ("/tip_position", PointStamped, best),
+            ("/torque_command", JointState, best),
+            ("/valve_command", Float64, best),
+            ("/desired_trajectory", JointTrajectory, rel),
+            ("/control/estimate", JointState, best),
+            ("/control/reference", JointTrajectory, best),
+            ("/sim/ground_truth/joint_states", JointState, best),
+            ("/sim/ground_truth/tip_deflection", JointState, best),
+            ("/sim/ground_truth/actuator", JointState, best),
+            ("/diagnostics", DiagnosticArray, rel),
+            ("/target_angle", Float64, rel),
+        ):
             if topics is None or topic in topics:
                 n.create_subscription(typ, topic, self._make_cb(topic), qos)
         self.pub_target = n.create_publisher(Float64, "/target_angle", rel)
@@ -166,9 +190,19 @@ class Probe:
                 if topic == "/diagnostics":
                     for st in msg.status:
                         level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
-                        self.diags.append(Diag(wall, sim, st.name, level, st.message,
-                                               {kv.key: kv.value for kv in st.values}, stamp_s(msg.header.stamp)))
+                        self.diags.append(
+                            Diag(
+                                wall,
+                                sim,
+                                st.name,
+                                level,
+                                st.message,
+                                {kv.key: kv.value for kv in st.values},
+                                stamp_s(msg.header.stamp),
+                            )
+                        )
                 self.msgs[topic].append((sim, wall, msg))
+
         return cb
 
     def close(self) -> None:
@@ -230,8 +264,9 @@ class Probe:
         ends at theta_T [rad]; None if there is none yet."""
         with self.lock:
             tr = self.msgs["/desired_trajectory"][since:]
-            stamps = [stamp_s(m.header.stamp) for _, _, m in tr
-                      if m.points and abs(m.points[-1].positions[0] - theta_T) < tol]
+            stamps = [
+                stamp_s(m.header.stamp) for _, _, m in tr if m.points and abs(m.points[-1].positions[0] - theta_T) < tol
+            ]
         return min(stamps) if stamps else None
 
     def settled_at(self, theta_T: float, tol: float, after: float) -> float | None:
@@ -253,8 +288,10 @@ class Probe:
             if value:
                 return value
             time.sleep(poll)
-        raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}; sim time "
-                             f"{self.now():.3f} s; last /diagnostics: {self.last_diag_messages()}")
+        raise AssertionError(
+            f"timed out after {timeout:.0f} s waiting for {what}; sim time "
+            f"{self.now():.3f} s; last /diagnostics: {self.last_diag_messages()}"
+        )
 
     def last_diag_messages(self) -> str:
         """Each node's latest /diagnostics message, short: what a failed wait says it saw."""
@@ -269,6 +306,7 @@ class Probe:
                 if match(d):
                     return d
             return None
+
         return self.wait(find, timeout, what)
 
     # ------------------------------------------------------------------ actions
@@ -322,9 +360,12 @@ class Probe:
         assert all(x.successful for x in res), [x.reason for x in res]
         # The plant says at once (diagnostics) from which tick the change applies.
         prev = self._last_fault_tick
-        d = self.wait_diag(r.t_inject_wall, lambda d: d.name.endswith("plant")
-                           and d.values.get("faults_changed_at", prev) != prev, 30,
-                           "the plant to report the fault change")
+        d = self.wait_diag(
+            r.t_inject_wall,
+            lambda d: d.name.endswith("plant") and d.values.get("faults_changed_at", prev) != prev,
+            30,
+            "the plant to report the fault change",
+        )
         r.t_tick = float(d.values["faults_changed_at"])
         self._last_fault_tick = d.values["faults_changed_at"]
         return r
@@ -335,8 +376,17 @@ class Graph:
 
     NODES = ("plant", "can_sensors", "tracker_bridge", "valve_output", "pde_controller", "sac_planner", "recorder")
 
-    def __init__(self, group, tmp: Path, domain_id: int, planner: str = "zvd", theta0_deg: float = 10.0,
-                 actuator: str = "torque", extra_sets: tuple[str, ...] = (), proxies: bool = False):
+    def __init__(
+        self,
+        group,
+        tmp: Path,
+        domain_id: int,
+        planner: str = "zvd",
+        theta0_deg: float = 10.0,
+        actuator: str = "torque",
+        extra_sets: tuple[str, ...] = (),
+        proxies: bool = False,
+    ):
         self.tmp = Path(tmp)
         self.tmp.mkdir(parents=True, exist_ok=True)
         self.bag = self.tmp / "bag"
@@ -351,30 +401,57 @@ class Graph:
         valve_port = self.valve_proxy.port if proxies else can_port
         bridge_port = self.trk_proxy.port if proxies else trk_port
         nodes = [
-            {"name": "plant", "overrides": {"can.port": can_port, "tracker.port": trk_port,
-                                            "theta0": math.radians(theta0_deg), "actuator": actuator}},
+            {
+                "name": "plant",
+                "overrides": {
+                    "can.port": can_port,
+                    "tracker.port": trk_port,
+                    "theta0": math.radians(theta0_deg),
+                    "actuator": actuator,
+                },
+            },
             {"name": "can_sensors", "overrides": {"can.port": sensors_port}},
             {"name": "tracker_bridge", "overrides": {"tcp.port": bridge_port}},
             {"name": "valve_output", "overrides": {"can.port": valve_port, "mode": actuator}},
             # Killed on purpose by the suite: the launcher must not stop the graph for it.
             # The probe sends plans of its own (bad-input suite): a second allowed source.
-            {"name": "pde_controller", "required": False,
-             "overrides": {"sources.desired_trajectory": ["sac_planner", "fault_probe"]}},
+            {
+                "name": "pde_controller",
+                "required": False,
+                "overrides": {"sources.desired_trajectory": ["sac_planner", "fault_probe"]},
+            },
             {"name": "sac_planner", "required": False},
         ]
         if actuator == "hydraulic":
-            nodes[4]["parameters"] = ["flexarm_control/config/controller.yaml",
-                                      "flexarm_control/config/controller_hydraulic.yaml",
-                                      "flexarm_control/config/controller_lockstep.yaml"]
+            nodes[4]["parameters"] = [
+                "flexarm_control/config/controller.yaml",
+                "flexarm_control/config/controller_hydraulic.yaml",
+                "flexarm_control/config/controller_lockstep.yaml",
+            ]
             nodes[4]["overrides"].update({"actuation": "hydraulic", "estimator.sigma_bias": 3000.0})
-        graph = {"description": "fault suite: sim_full_lockstep, free ports, controller/planner not required",
-                 "extends": "sim_full_lockstep", "nodes": nodes}
+        graph = {
+            "description": "fault suite: sim_full_lockstep, free ports, controller/planner not required",
+            "extends": "sim_full_lockstep",
+            "nodes": nodes,
+        }
         self.graph_file = self.tmp / "fault_graph.yaml"
         self.graph_file.write_text(yaml.safe_dump(graph, sort_keys=False))
-        argv = [sys.executable, "-m", "flexarm_bringup.cli", "launch", str(self.graph_file),
-                "--domain", str(domain_id), "--log-dir", str(self.tmp / "logs"),
-                "--set", f"recorder.output={self.bag}", "--set", f"sac_planner.planner={planner}",
-                *[a for s in extra_sets for a in ("--set", s)]]
+        argv = [
+            sys.executable,
+            "-m",
+            "flexarm_bringup.cli",
+            "launch",
+            str(self.graph_file),
+            "--domain",
+            str(domain_id),
+            "--log-dir",
+            str(self.tmp / "logs"),
+            "--set",
+            f"recorder.output={self.bag}",
+            "--set",
+            f"sac_planner.planner={planner}",
+            *[a for s in extra_sets for a in ("--set", s)],
+        ]
         self.launcher = group.start(argv, name="launcher")
         self.pids: dict[str, int] = {}
         for name in self.NODES:
@@ -408,10 +485,16 @@ def shipped_tracker_pose():
     the bridge's calibration (driver.yaml). The tracker line carries the tip in that frame."""
     from flexarm_driver.extrinsics import TrackerPose
 
-    files = {pkg: yaml.safe_load((REPO_ROOT / "ros2_ws/src" / pkg / "config" / f"{name}.yaml").read_text())
-             ["/**"]["ros__parameters"] for pkg, name in (("flexarm_sim", "plant"), ("flexarm_driver", "driver"))}
-    poses = {pkg: TrackerPose(tuple(p["tracker_to_base.translation"]), tuple(p["tracker_to_base.rpy"]))
-             for pkg, p in files.items()}
+    files = {
+        pkg: yaml.safe_load((REPO_ROOT / "ros2_ws/src" / pkg / "config" / f"{name}.yaml").read_text())["/**"][
+            "ros__parameters"
+        ]
+        for pkg, name in (("flexarm_sim", "plant"), ("flexarm_driver", "driver"))
+    }
+    poses = {
+        pkg: TrackerPose(tuple(p["tracker_to_base.translation"]), tuple(p["tracker_to_base.rpy"]))
+        for pkg, p in files.items()
+    }
     assert poses["flexarm_sim"] == poses["flexarm_driver"], f"tracker_to_base differs: {poses}"
     return poses["flexarm_sim"]
 
@@ -446,10 +529,12 @@ def finite_msg(msg) -> list[str]:
         else:
             try:
                 import numpy as np
+
                 if isinstance(obj, np.ndarray) and obj.dtype.kind == "f" and not np.all(np.isfinite(obj)):
                     bad.append(path)
             except ImportError:
                 pass
+
     walk(msg, "")
     return bad
 
@@ -615,6 +700,7 @@ class RogueNode:
 
     def __init__(self, domain_id: int, name: str):
         import rclpy
+
         self.rclpy = rclpy
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
@@ -628,9 +714,12 @@ class RogueNode:
         """Publish make() at hz once matched by ``expected()`` subscribers (the probe's long-lived
         view of the graph; default: any one); the first publish's wall (and sim, from sim_clock())
         time go to t_first_wall / t_first_sim: the reaction clock's start, discovery excluded."""
+
         def run():
-            while not self._stop.is_set() and (pub.get_subscription_count() == 0 or (
-                    expected is not None and pub.get_subscription_count() < expected())):
+            while not self._stop.is_set() and (
+                pub.get_subscription_count() == 0
+                or (expected is not None and pub.get_subscription_count() < expected())
+            ):
                 time.sleep(0.002)
             self.t_first_wall = time.monotonic()
             self.t_first_sim = sim_clock() if sim_clock is not None else math.nan
@@ -643,6 +732,7 @@ class RogueNode:
                     return
                 nxt += period
                 time.sleep(max(nxt - time.monotonic(), 0.0))
+
         t = threading.Thread(target=run, daemon=True)
         t.start()
         self._threads.append(t)

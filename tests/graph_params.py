@@ -1,5 +1,6 @@
 """Start a graph's node as its own process (the argv the launcher builds) and read
 its parameters back over the real rclpy parameter services."""
+
 from __future__ import annotations
 
 import math
@@ -9,15 +10,27 @@ from flexarm_bringup.graph import load_graph, resolve_node
 #: (graph, node) pairs whose effective parameters the config tests pin: every shipped graph's
 #: controller and planner. tests/data/graph_parameters.json holds what they ran before the
 #: parameters were derived from the dataclasses (read from the running nodes of commit fc55383).
-GRAPH_NODES = (("sim_full_lockstep", "pde_controller"), ("sim_full_lockstep", "sac_planner"),
-               ("sim_full", "pde_controller"), ("sim_full", "sac_planner"), ("sim_pid", "pid_controller"),
-               ("sim_control", "pde_controller"), ("sim_hydraulic", "pde_controller"),
-               ("sim_hydraulic", "sac_planner"), ("rig", "pde_controller"), ("rig", "sac_planner"))
+GRAPH_NODES = (
+    ("sim_full_lockstep", "pde_controller"),
+    ("sim_full_lockstep", "sac_planner"),
+    ("sim_full", "pde_controller"),
+    ("sim_full", "sac_planner"),
+    ("sim_pid", "pid_controller"),
+    ("sim_control", "pde_controller"),
+    ("sim_hydraulic", "pde_controller"),
+    ("sim_hydraulic", "sac_planner"),
+    ("rig", "pde_controller"),
+    ("rig", "sac_planner"),
+)
 #: graph -> the controller profile(s) its parameter files amount to
 GRAPH_PROFILE = {"sim_full_lockstep": "lockstep", "sim_hydraulic": "hydraulic"}
 #: ROS' own parameters, not the node's configuration
-ROS_BUILTIN = ("use_sim_time", "start_type_description_service", "qos_overrides",
-               "autostart")  # how a managed node is driven (flexarm_driver.managed), not its configuration
+ROS_BUILTIN = (
+    "use_sim_time",
+    "start_type_description_service",
+    "qos_overrides",
+    "autostart",
+)  # how a managed node is driven (flexarm_driver.managed), not its configuration
 
 
 def start_graph_node(processes, graph: str, node: str):
@@ -33,8 +46,9 @@ def read_parameters(ros_node, probe, node: str, timeout: float = 60.0) -> dict:
 
     lst = probe.create_client(ListParameters, f"/{node}/list_parameters")
     get = probe.create_client(GetParameters, f"/{node}/get_parameters")
-    assert ros_node.spin_until(lambda: lst.service_is_ready() and get.service_is_ready(), timeout=timeout), \
+    assert ros_node.spin_until(lambda: lst.service_is_ready() and get.service_is_ready(), timeout=timeout), (
         f"/{node} parameter services not up"
+    )
     fut = lst.call_async(ListParameters.Request())
     assert ros_node.spin_until(fut.done, timeout=30)
     names = sorted(n for n in fut.result().result.names if not n.startswith(ROS_BUILTIN))

@@ -36,15 +36,23 @@ from conftest import ProcessGroup
 # The module's graph starts in the first test's setup: its timeout covers that too.
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(420)]
 
-THETA0 = 20.0                 # deg, the pose the holding cases start from
+THETA0 = 20.0  # deg, the pose the holding cases start from
 ENC_ID = 0x181
 COMMAND = ".venv/bin/python -m pytest tests/test_adversarial.py -s"
-JOINT_ERR_MAX = 1e-4          # rad: 4 encoder LSB
-TIP_ERR_MAX = 2e-3            # m: tracker noise + theta interpolation, far below the faults (mm to m)
-EXCURSION_MAX = 1.0           # deg (issue 12 target)
-RECOVERY_MAX = 2.0            # wall s: every link recovers by itself once the input is good (issue 12)
-TOPICS = ("/joint_states", "/tip_deflection", "/torque_command", "/diagnostics", "/desired_trajectory",
-          "/sim/ground_truth/joint_states", "/sim/ground_truth/tip_deflection", "/target_angle")
+JOINT_ERR_MAX = 1e-4  # rad: 4 encoder LSB
+TIP_ERR_MAX = 2e-3  # m: tracker noise + theta interpolation, far below the faults (mm to m)
+EXCURSION_MAX = 1.0  # deg (issue 12 target)
+RECOVERY_MAX = 2.0  # wall s: every link recovers by itself once the input is good (issue 12)
+TOPICS = (
+    "/joint_states",
+    "/tip_deflection",
+    "/torque_command",
+    "/diagnostics",
+    "/desired_trajectory",
+    "/sim/ground_truth/joint_states",
+    "/sim/ground_truth/tip_deflection",
+    "/target_angle",
+)
 
 _results: dict[str, dict] = {}
 
@@ -61,8 +69,11 @@ def _write_results():
         adv["command"] = COMMAND
         adv["updated"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
         adv["load_average_1min"] = round(os.getloadavg()[0], 2)
-        adv["graph"] = ("sim_full_lockstep (ideal-torque plant), planner zvd, theta0 20 deg; can_sensors and "
-                        "tracker_bridge behind loopback TCP proxies, valve_output behind a pass-through one")
+        adv["graph"] = (
+            "sim_full_lockstep (ideal-torque plant), planner zvd, theta0 20 deg; can_sensors and "
+            "tracker_bridge behind loopback TCP proxies, valve_output behind a pass-through one"
+        )
+
     fr.update_results(update)
 
 
@@ -72,17 +83,22 @@ def _write_results():
 @pytest.fixture(scope="module")
 def rig(ros_env, ros_domain_id, tmp_path_factory):
     group = ProcessGroup(ros_env)
-    graph = fr.Graph(group, tmp_path_factory.mktemp("adversarial"), ros_domain_id, theta0_deg=THETA0,
-                     proxies=True)
+    graph = fr.Graph(group, tmp_path_factory.mktemp("adversarial"), ros_domain_id, theta0_deg=THETA0, proxies=True)
     probe = fr.Probe(ros_domain_id, topics=TOPICS)
     try:
         try:
-            probe.wait(lambda: any(fr.controller_diag(d) and d.message.startswith("armed") for d in probe.diags),
-                       180, "the controller to arm on the live sensor stream")
+            probe.wait(
+                lambda: any(fr.controller_diag(d) and d.message.startswith("armed") for d in probe.diags),
+                180,
+                "the controller to arm on the live sensor stream",
+            )
         except AssertionError as exc:
             raise AssertionError(f"{exc}; launcher: {' | '.join(graph.launcher.tail(8).splitlines())}") from None
-        probe.wait(lambda: probe.count("/desired_trajectory") > 0 and probe.pub_target.get_subscription_count() > 0,
-                   120, "the planner to publish")
+        probe.wait(
+            lambda: probe.count("/desired_trajectory") > 0 and probe.pub_target.get_subscription_count() > 0,
+            120,
+            "the planner to publish",
+        )
         yield {"group": group, "graph": graph, "probe": probe, "domain": ros_domain_id}
     finally:
         try:
@@ -116,8 +132,15 @@ class Case:
         t = self.probe.now()
         self.probe.wait(lambda: self.probe.now() - t >= dt, timeout, f"{dt} s of sim time ({self.name})")
 
-    def react(self, label: str, match, timeout: float = 60.0, since_wall: float | None = None,
-              since_sim: float | None = None, rogue=None) -> fr.Diag:
+    def react(
+        self,
+        label: str,
+        match,
+        timeout: float = 60.0,
+        since_wall: float | None = None,
+        since_sim: float | None = None,
+        rogue=None,
+    ) -> fr.Diag:
         """Reaction from the case start, or since_*, or a rogue's first publish."""
         if rogue is not None:
             self.probe.wait(lambda: rogue.t_first_wall is not None, 30, "the rogue to match")
@@ -125,10 +148,12 @@ class Case:
         t_wall = self.t0_wall if since_wall is None else since_wall
         t_sim = self.t0_sim if since_sim is None else since_sim
         d = self.probe.wait_diag(t_wall, match, timeout, f"{self.name}: {label}")
-        self.reactions[label] = {"wall_s": round(d.wall - t_wall, 4), "sim_s": round(d.sim - t_sim, 4),
-                                 "message": d.message[:200]}
-        print(f"{self.name}: {label} after {d.wall - t_wall:.3f} s wall / {d.sim - t_sim:.3f} s sim: "
-              f"{d.message[:160]}")
+        self.reactions[label] = {
+            "wall_s": round(d.wall - t_wall, 4),
+            "sim_s": round(d.sim - t_sim, 4),
+            "message": d.message[:200],
+        }
+        print(f"{self.name}: {label} after {d.wall - t_wall:.3f} s wall / {d.sim - t_sim:.3f} s sim: {d.message[:160]}")
         return d
 
     def measure(self, settle_sim: float = 0.3) -> dict:
@@ -140,13 +165,19 @@ class Case:
         win = [v for k, v in sorted(truth.items()) if self.t0_sim - 0.001 <= k <= t1]  # in time order
         excursion = max((abs(math.degrees(v - self.theta0)) for v in win), default=math.nan)
         js = [m for _, _, m in p.snapshot("/joint_states", self.n0["/joint_states"])]
-        errs = [abs(m.position[0] - truth[round(fr.stamp_s(m.header.stamp), 3)]) for m in js
-                if round(fr.stamp_s(m.header.stamp), 3) in truth]
+        errs = [
+            abs(m.position[0] - truth[round(fr.stamp_s(m.header.stamp), 3)])
+            for m in js
+            if round(fr.stamp_s(m.header.stamp), 3) in truth
+        ]
         stamps = [fr.stamp_s(m.header.stamp) for m in js]
         backwards = sum(1 for a, b in zip(stamps, stamps[1:]) if b <= a)
         tips = [m for _, _, m in p.snapshot("/tip_deflection", self.n0["/tip_deflection"])]
-        tip_errs = [abs(m.position[0] - tip_truth[round(fr.stamp_s(m.header.stamp), 3)]) for m in tips
-                    if round(fr.stamp_s(m.header.stamp), 3) in tip_truth]
+        tip_errs = [
+            abs(m.position[0] - tip_truth[round(fr.stamp_s(m.header.stamp), 3)])
+            for m in tips
+            if round(fr.stamp_s(m.header.stamp), 3) in tip_truth
+        ]
         taus = [m.effort[0] for _, _, m in p.snapshot("/torque_command", self.n0["/torque_command"]) if m.effort]
         states = []
         for d in p.diags_since(self.t0_wall):
@@ -155,18 +186,22 @@ class Case:
         lo = min(win, default=math.nan)
         hi = max(win, default=math.nan)
         out = {
-            "excursion_deg": round(excursion, 4), "theta_start_deg": round(math.degrees(self.theta0), 3),
+            "excursion_deg": round(excursion, 4),
+            "theta_start_deg": round(math.degrees(self.theta0), 3),
             "theta_end_deg": round(math.degrees(win[-1]), 3) if win else None,
-            "joint_states": len(js), "joint_states_matched": len(errs),
+            "joint_states": len(js),
+            "joint_states_matched": len(errs),
             "joint_max_error_rad": float(f"{max(errs, default=0.0):.3g}"),
             "joint_stamps_backwards": backwards,
-            "tip_deflection": len(tips), "tip_matched": len(tip_errs),
+            "tip_deflection": len(tips),
+            "tip_matched": len(tip_errs),
             "tip_max_error_mm": round(1e3 * max(tip_errs, default=0.0), 3),
             "torque_min_Nm": round(min(taus), 1) if taus else None,
             "torque_max_Nm": round(max(taus), 1) if taus else None,
             "theta_range_deg": [round(math.degrees(lo), 3), round(math.degrees(hi), 3)],
             "controller_states": states[:8],
-            "sim_s": round(t1 - self.t0_sim, 3), "wall_s": round(time.monotonic() - self.t0_wall, 2),
+            "sim_s": round(t1 - self.t0_sim, 3),
+            "wall_s": round(time.monotonic() - self.t0_wall, 2),
             "reactions": self.reactions,
         }
         print(f"{self.name}: {out}")
@@ -175,9 +210,16 @@ class Case:
     def counters(self, node: str, keys: tuple[str, ...]) -> dict:
         """The node's counters from its periodic /diagnostics (1 s) sent after now; 0 if never counted."""
         t = time.monotonic()
-        d = self.probe.wait_diag(t, lambda d: d.name.endswith(node) and d.values.get("published", "x") != "x"
-                                 or (d.name.endswith(node) and any(k in d.values for k in keys)), 30,
-                                 f"{node} counters {keys}")
+        d = self.probe.wait_diag(
+            t,
+            lambda d: (
+                d.name.endswith(node)
+                and d.values.get("published", "x") != "x"
+                or (d.name.endswith(node) and any(k in d.values for k in keys))
+            ),
+            30,
+            f"{node} counters {keys}",
+        )
         return {k: d.values.get(k, "0") for k in keys}
 
 
@@ -223,6 +265,7 @@ def _first(log: list, first: dict, probe) -> None:
 def _encoder_mutator(n_frames: int, change, log: list, first: dict | None = None, probe=None):
     """Rewrite the next n encoder frames with change(sample) -> (theta, theta_dot); valid CRC, same counter."""
     from flexarm_driver.wire import decode_encoder, encode_encoder
+
     left = [n_frames]
     first = {} if first is None else first
 
@@ -237,6 +280,7 @@ def _encoder_mutator(n_frames: int, change, log: list, first: dict | None = None
         log.append(ts)
         th, thd = change(s)
         return [fr.frame_token(cid, ts, encode_encoder(th, thd, s.counter))]
+
     return m, left
 
 
@@ -257,6 +301,7 @@ def _replay_mutator(n_frames: int, lag: int, log: list, first: dict, probe):
             log.append(f[1])
         past.append(tok)
         return out
+
     return m, left
 
 
@@ -264,6 +309,7 @@ def _line_mutator(n_lines: int, change, log: list, first: dict, probe):
     """Rewrite the next n valid tracker lines: change(sample) -> [(seq, stamp, (x, y, z)), ...] (the
     first item of the list is the line itself, further items are added lines), checksum valid."""
     from flexarm_driver.wire import WireFormatError, decode_tracker_line, encode_tracker_line
+
     left = [n_lines]
 
     def m(tok):
@@ -281,6 +327,7 @@ def _line_mutator(n_lines: int, change, log: list, first: dict, probe):
             _first(log, first, probe)
             log.append(s.stamp)
         return [encode_tracker_line(*o) for o in out]
+
     return m, left
 
 
@@ -307,16 +354,27 @@ def test_baseline_hold(rig):
 
 def test_rogue_torque_command_is_ignored(rig):
     from sensor_msgs.msg import JointState
+
     probe = rig["probe"]
     c = Case(probe, "rogue_torque_command")
     rogue = fr.RogueNode(rig["domain"], "rogue")  # names are what the graph check sees
     # A well-formed command (the controller's layout and type) from the wrong node.
-    rogue.publish_at(rogue.node.create_publisher(JointState, "/torque_command", 10),
-                     lambda: JointState(name=["theta"], effort=[0.0]), 200,
-                     probe.now, lambda: probe.node.count_subscribers("/torque_command"))
+    rogue.publish_at(
+        rogue.node.create_publisher(JointState, "/torque_command", 10),
+        lambda: JointState(name=["theta"], effort=[0.0]),
+        200,
+        probe.now,
+        lambda: probe.node.count_subscribers("/torque_command"),
+    )
     try:
-        c.react("valve_output names it", lambda d: d.name.endswith("valve_output") and
-                ("rogue" in d.values.get("foreign_publishers", "") or "ignoring another" in d.message), rogue=rogue)
+        c.react(
+            "valve_output names it",
+            lambda d: (
+                d.name.endswith("valve_output")
+                and ("rogue" in d.values.get("foreign_publishers", "") or "ignoring another" in d.message)
+            ),
+            rogue=rogue,
+        )
         time.sleep(2.0)
         cnt = c.counters("valve_output", ("ignored_commands", "foreign_publishers"))
     finally:
@@ -327,21 +385,32 @@ def test_rogue_torque_command_is_ignored(rig):
     # trip the valve's watchdog for one command: counted, not the rogue's doing. A rogue whose
     # sequence numbers come near the controller's (it publishes faster than the lock-step loop
     # runs) cannot be told from it: the valve's safe state, named. Nothing else.
-    bad = [d.message for d in vo if d.message.startswith("safe state") and "watchdog" not in d.message
-           and "cannot be told apart" not in d.message]
+    bad = [
+        d.message
+        for d in vo
+        if d.message.startswith("safe state")
+        and "watchdog" not in d.message
+        and "cannot be told apart" not in d.message
+    ]
     assert not bad, bad[:3]
     r["valve_watchdog_trips"] = sum(1 for d in vo if "watchdog" in d.message)
     r["valve_safe_ambiguous"] = sum(1 for d in vo if "cannot be told apart" in d.message)
     assert int(cnt["ignored_commands"]) > 100 and "rogue" in cnt["foreign_publishers"], cnt
     _assert_targets(r)
-    _record("rogue_torque_command", r, how="rogue node: /torque_command 0 N m at 200 Hz for 2 s wall",
-            counters=cnt, behaviour="valve_output forwards only the controller's stream (DDS publication "
-            "sequence numbers + graph); WARN names the rogue; a rogue within the sequence window of the "
-            "controller's stream: safe state (cannot be told apart); the arm holds")
+    _record(
+        "rogue_torque_command",
+        r,
+        how="rogue node: /torque_command 0 N m at 200 Hz for 2 s wall",
+        counters=cnt,
+        behaviour="valve_output forwards only the controller's stream (DDS publication "
+        "sequence numbers + graph); WARN names the rogue; a rogue within the sequence window of the "
+        "controller's stream: safe state (cannot be told apart); the arm holds",
+    )
 
 
 def test_rogue_joint_states_are_ignored(rig):
     from sensor_msgs.msg import JointState
+
     probe = rig["probe"]
     c = Case(probe, "rogue_joint_states")
     rogue = fr.RogueNode(rig["domain"], "rogue")
@@ -350,11 +419,23 @@ def test_rogue_joint_states_are_ignored(rig):
         m = JointState(name=["theta"], position=[math.radians(22.0)], velocity=[0.0], effort=[1300.0])
         m.header.stamp = probe.node.get_clock().now().to_msg()  # sim time: close to the encoder's stamps
         return m
-    rogue.publish_at(rogue.node.create_publisher(JointState, "/joint_states", 10), make, 200, probe.now,
-                     lambda: probe.node.count_subscribers("/joint_states"))
+
+    rogue.publish_at(
+        rogue.node.create_publisher(JointState, "/joint_states", 10),
+        make,
+        200,
+        probe.now,
+        lambda: probe.node.count_subscribers("/joint_states"),
+    )
     try:
-        c.react("controller names it", lambda d: fr.controller_diag(d) and
-                ("joint_states refused" in d.message or "rogue" in d.values.get("second_sources", "")), rogue=rogue)
+        c.react(
+            "controller names it",
+            lambda d: (
+                fr.controller_diag(d)
+                and ("joint_states refused" in d.message or "rogue" in d.values.get("second_sources", ""))
+            ),
+            rogue=rogue,
+        )
         time.sleep(2.0)
         cnt = c.counters("pde_controller", ("joint_states_refused", "second_sources"))
         cnt.update(c.counters("tracker_bridge", ("ignored_joint_states",)))
@@ -367,10 +448,14 @@ def test_rogue_joint_states_are_ignored(rig):
     # Issue 12, before: -956 ... 4893 N m. A loaded box adds transient '/joint_states stale' re-arms
     # (lock-step stalls), which swing the torque too: bounded, not zero.
     assert 0.0 < r["torque_min_Nm"] and r["torque_max_Nm"] < 3000.0, r
-    _record("rogue_joint_states", r, how="rogue node: /joint_states theta 22 deg (arm at 20), stamped with sim "
-            "time, 200 Hz for 2 s wall", counters=cnt,
-            behaviour="controller drops samples that do not follow the encoder stream (continuity gate on "
-            "stamps, position, velocity) and names the second source; tracker_bridge drops them by sequence")
+    _record(
+        "rogue_joint_states",
+        r,
+        how="rogue node: /joint_states theta 22 deg (arm at 20), stamped with sim time, 200 Hz for 2 s wall",
+        counters=cnt,
+        behaviour="controller drops samples that do not follow the encoder stream (continuity gate on "
+        "stamps, position, velocity) and names the second source; tracker_bridge drops them by sequence",
+    )
 
 
 # --------------------------------------------------------------------------- CAN man in the middle
@@ -385,20 +470,29 @@ def _encoder_step_case(rig, name: str, step_deg: float, n_frames: int, move_to: 
     c = Case(probe, name)
     log: list = []
     first: dict = {}
-    mut, left = _encoder_mutator(n_frames, lambda s: (s.theta + math.radians(step_deg), s.theta_dot), log,
-                                 first, probe)
+    mut, left = _encoder_mutator(n_frames, lambda s: (s.theta + math.radians(step_deg), s.theta_dot), log, first, probe)
     graph.can_proxy.mutate = mut
     try:
         probe.wait(lambda: log, 30, "the first altered frame")
-        c.react("can_sensors names it", lambda d: d.name.endswith("can_sensors") and "encoder_implausible" in d.message,
-                since_wall=first["wall"], since_sim=first["sim"])
+        c.react(
+            "can_sensors names it",
+            lambda d: d.name.endswith("can_sensors") and "encoder_implausible" in d.message,
+            since_wall=first["wall"],
+            since_sim=first["sim"],
+        )
         probe.wait(lambda: left[0] <= 0, 180, "the mutated frames to pass")
     finally:
         graph.can_proxy.mutate = None
     t_clear = time.monotonic()
-    probe.wait(lambda: probe.count("/joint_states") > c.n0["/joint_states"] and
-               fr.stamp_s(probe.snapshot("/joint_states", probe.count("/joint_states") - 1)[0][2].header.stamp)
-               > log[-1], 60, "good /joint_states again")
+    probe.wait(
+        lambda: (
+            probe.count("/joint_states") > c.n0["/joint_states"]
+            and fr.stamp_s(probe.snapshot("/joint_states", probe.count("/joint_states") - 1)[0][2].header.stamp)
+            > log[-1]
+        ),
+        60,
+        "good /joint_states again",
+    )
     recovery = time.monotonic() - t_clear
     r = c.measure(settle_sim=0.5)
     cnt = c.counters("can_sensors", ("encoder_implausible", "bad_frames"))
@@ -411,16 +505,26 @@ def _encoder_step_case(rig, name: str, step_deg: float, n_frames: int, move_to: 
 def test_encoder_step_30deg_is_dropped_at_the_wire(rig):
     c, r, cnt = _encoder_step_case(rig, "encoder_step_30deg", 30.0, 20)
     _assert_targets(r)
-    _record("encoder_step_30deg", r, counters=cnt, how="CAN MITM: 20 encoder frames +30 deg (valid CRC and "
-            "counters, velocity field untouched)", behaviour="can_sensors refuses each (continuity gate), "
-            "/joint_states withheld (the controller holds on its last trusted angle), none published wrong")
+    _record(
+        "encoder_step_30deg",
+        r,
+        counters=cnt,
+        how="CAN MITM: 20 encoder frames +30 deg (valid CRC and counters, velocity field untouched)",
+        behaviour="can_sensors refuses each (continuity gate), "
+        "/joint_states withheld (the controller holds on its last trusted angle), none published wrong",
+    )
 
 
 def test_encoder_offset_3deg_during_a_move(rig):
     c, r, cnt = _encoder_step_case(rig, "encoder_offset_3deg_move", 3.0, 20, move_to=30.0)
     _assert_targets(r, excursion=15.0)  # the move itself goes on
-    _record("encoder_offset_3deg_move", r, counters=cnt, how="CAN MITM during a 20 -> 30 deg move: 20 encoder "
-            "frames +3 deg", behaviour="refused at the wire; the move resumes and ends at its target")
+    _record(
+        "encoder_offset_3deg_move",
+        r,
+        counters=cnt,
+        how="CAN MITM during a 20 -> 30 deg move: 20 encoder frames +3 deg",
+        behaviour="refused at the wire; the move resumes and ends at its target",
+    )
 
 
 def test_replayed_encoder_frames_are_refused(rig):
@@ -433,9 +537,15 @@ def test_replayed_encoder_frames_are_refused(rig):
     graph.can_proxy.mutate = mut
     try:
         probe.wait(lambda: log, 30, "the first replayed frame")
-        c.react("can_sensors names it", lambda d: d.name.endswith("can_sensors") and
-                ("counter_out_of_window" in d.message or "stamp_backwards" in d.message),
-                since_wall=first["wall"], since_sim=first["sim"])
+        c.react(
+            "can_sensors names it",
+            lambda d: (
+                d.name.endswith("can_sensors")
+                and ("counter_out_of_window" in d.message or "stamp_backwards" in d.message)
+            ),
+            since_wall=first["wall"],
+            since_sim=first["sim"],
+        )
         probe.wait(lambda: left[0] <= 0, 180, "the replayed frames to pass")
     finally:
         graph.can_proxy.mutate = None
@@ -445,12 +555,23 @@ def test_replayed_encoder_frames_are_refused(rig):
     assert refused >= 190, cnt
     _assert_targets(r, excursion=15.0)
     # The move (20 -> 30 deg, offset and replays in it) ends where it was going, not 74 deg away (issue 12).
-    probe.wait(lambda: abs(probe.truth_theta() - math.radians(30.0)) < math.radians(0.1)
-               and abs(probe.theta_d_end() - math.radians(30.0)) < 1e-9, 180, "the arm to settle at 30 deg")
+    probe.wait(
+        lambda: (
+            abs(probe.truth_theta() - math.radians(30.0)) < math.radians(0.1)
+            and abs(probe.theta_d_end() - math.radians(30.0)) < 1e-9
+        ),
+        180,
+        "the arm to settle at 30 deg",
+    )
     r["move_final_theta_deg"] = round(math.degrees(probe.truth_theta()), 3)
-    _record("encoder_replay_move", r, counters=cnt, how="CAN MITM late in the 20 -> 30 deg move: after each of 200 "
-            "encoder frames, the frame from 30 frames earlier (old counter and stamp, valid CRC)",
-            behaviour="refused by the counter window / stamp order; no /joint_states stamp goes backwards")
+    _record(
+        "encoder_replay_move",
+        r,
+        counters=cnt,
+        how="CAN MITM late in the 20 -> 30 deg move: after each of 200 "
+        "encoder frames, the frame from 30 frames earlier (old counter and stamp, valid CRC)",
+        behaviour="refused by the counter window / stamp order; no /joint_states stamp goes backwards",
+    )
 
 
 def test_malformed_socketcand_token_is_skipped(rig):
@@ -464,6 +585,7 @@ def test_malformed_socketcand_token_is_skipped(rig):
             sent[0] = True
             return [b"< frame ZZZ 1.0 00 >", tok]
         return [tok]
+
     graph.can_proxy.mutate = m
     probe.wait(lambda: sent[0], 30, "the malformed token to go out")
     graph.can_proxy.mutate = None
@@ -477,9 +599,13 @@ def test_malformed_socketcand_token_is_skipped(rig):
     assert int(after["bus_errors"]) == int(before["bus_errors"]), (before, after, cs)
     assert gap < 0.0025, gap
     _assert_targets(r)
-    _record("malformed_token", r, counters={"before": before, "after": after},
-            how="CAN MITM: one '< frame ZZZ 1.0 00 >' token", behaviour="counted and skipped; no reconnect, "
-            "no /joint_states gap")
+    _record(
+        "malformed_token",
+        r,
+        counters={"before": before, "after": after},
+        how="CAN MITM: one '< frame ZZZ 1.0 00 >' token",
+        behaviour="counted and skipped; no reconnect, no /joint_states gap",
+    )
 
 
 def test_can_link_drop_recovers_by_itself(rig):
@@ -496,14 +622,21 @@ def test_can_link_drop_recovers_by_itself(rig):
         px.cut()
     try:
         c.react("can_sensors says so", lambda d: d.name.endswith("can_sensors") and d.message.startswith("CAN"))
-        c.react("valve_output safe state", lambda d: d.name.endswith("valve_output")
-                and d.message.startswith("safe state: CAN"))
+        c.react(
+            "valve_output safe state",
+            lambda d: d.name.endswith("valve_output") and d.message.startswith("safe state: CAN"),
+        )
         c.react("controller safe state", lambda d: fr.controller_diag(d) and d.message.startswith("safe state"))
         # The drive hears no command: its watchdog (lock-step: on wall time, the plant stepping
         # without one after lockstep_timeout) closes the valve and the oil holds the arm.
-        lock = c.react("plant: the drive locked", lambda d: d.name.endswith("plant") and
-                       d.values.get("drive_lock", "").startswith("engaged")
-                       and int(d.values.get("drive_locks", "0")) > locks_before)
+        lock = c.react(
+            "plant: the drive locked",
+            lambda d: (
+                d.name.endswith("plant")
+                and d.values.get("drive_lock", "").startswith("engaged")
+                and int(d.values.get("drive_locks", "0")) > locks_before
+            ),
+        )
         js_down = probe.count("/joint_states")
     finally:
         t_avail = time.monotonic()
@@ -511,17 +644,27 @@ def test_can_link_drop_recovers_by_itself(rig):
             px.restore()
     probe.wait(lambda: probe.count("/joint_states") > js_down, 30, "/joint_states again")
     t_data = time.monotonic()
-    armed = probe.wait_diag(t_avail, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30,
-                            "the controller armed again")
-    fwd = probe.wait_diag(t_avail, lambda d: d.name.endswith("valve_output") and d.message.startswith("forwarding"),
-                          30, "valve_output forwarding again")
+    armed = probe.wait_diag(
+        t_avail, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30, "the controller armed again"
+    )
+    fwd = probe.wait_diag(
+        t_avail,
+        lambda d: d.name.endswith("valve_output") and d.message.startswith("forwarding"),
+        30,
+        "valve_output forwarding again",
+    )
     recovery = max(t_data, armed.wall) - t_avail
-    print(f"can_link_drop: data after {t_data - t_avail:.3f} s, armed after {armed.wall - t_avail:.3f} s, "
-          f"valve forwarding after {fwd.wall - t_avail:.3f} s wall of the link being available")
+    print(
+        f"can_link_drop: data after {t_data - t_avail:.3f} s, armed after {armed.wall - t_avail:.3f} s, "
+        f"valve forwarding after {fwd.wall - t_avail:.3f} s wall of the link being available"
+    )
     r = c.measure(settle_sim=0.5)
     r["recovery_wall_s"] = round(recovery, 3)
-    r["recovery_detail_wall_s"] = {"joint_states": round(t_data - t_avail, 3), "armed": round(armed.wall - t_avail, 3),
-                                   "valve_forwarding": round(fwd.wall - t_avail, 3)}
+    r["recovery_detail_wall_s"] = {
+        "joint_states": round(t_data - t_avail, 3),
+        "armed": round(armed.wall - t_avail, 3),
+        "valve_forwarding": round(fwd.wall - t_avail, 3),
+    }
     r["joint_states_during_cut"] = js_down - n_js
     r["plant_drive_lock"] = lock.values["drive_lock"]
     r["reconnects"] = [px.connections - n for px, n in zip(proxies, conns)]  # (a probe connect + the bus) each
@@ -535,18 +678,21 @@ def test_can_link_drop_recovers_by_itself(rig):
     assert recovery < RECOVERY_MAX, r["recovery_detail_wall_s"]
     _assert_targets(r)
     assert 0.0 < r["theta_range_deg"][0] and r["theta_range_deg"][1] < 90.0, r  # never at an end stop
-    _record("can_link_drop", r, how="CAN MITM: both drivers' socketcand connections cut, new ones refused until "
-            "the drive has locked, then the link is available again",
-            behaviour="can_sensors ERROR 'CAN ...', valve_output safe state, controller safe state "
-            "(/joint_states stale); the drive's own watchdog closes the valve: the plant's lock holds the arm; "
-            "both drivers reconnect by themselves (retry_period 0.5 s), the controller re-arms")
+    _record(
+        "can_link_drop",
+        r,
+        how="CAN MITM: both drivers' socketcand connections cut, new ones refused until "
+        "the drive has locked, then the link is available again",
+        behaviour="can_sensors ERROR 'CAN ...', valve_output safe state, controller safe state "
+        "(/joint_states stale); the drive's own watchdog closes the valve: the plant's lock holds the arm; "
+        "both drivers reconnect by themselves (retry_period 0.5 s), the controller re-arms",
+    )
 
 
 # --------------------------------------------------------------------------- tracker man in the middle
 
 
-def _tracker_case(rig, name: str, change, n_lines: int, react_match, counter_keys, how, behaviour,
-                  expect_refused: int):
+def _tracker_case(rig, name: str, change, n_lines: int, react_match, counter_keys, how, behaviour, expect_refused: int):
     probe, graph = rig["probe"], rig["graph"]
     c = Case(probe, name)
     log: list = []
@@ -560,9 +706,14 @@ def _tracker_case(rig, name: str, change, n_lines: int, react_match, counter_key
     finally:
         graph.trk_proxy.mutate = None
     t_clear = time.monotonic()
-    probe.wait(lambda: any(fr.stamp_s(m.header.stamp) > log[-1] for _, _, m in
-                           probe.snapshot("/tip_deflection", max(probe.count("/tip_deflection") - 5, 0))), 60,
-               "good /tip_deflection again")
+    probe.wait(
+        lambda: any(
+            fr.stamp_s(m.header.stamp) > log[-1]
+            for _, _, m in probe.snapshot("/tip_deflection", max(probe.count("/tip_deflection") - 5, 0))
+        ),
+        60,
+        "good /tip_deflection again",
+    )
     recovery = time.monotonic() - t_clear
     r = c.measure()
     r["recovery_wall_s"] = round(recovery, 3)
@@ -576,18 +727,32 @@ def _tracker_case(rig, name: str, change, n_lines: int, react_match, counter_key
 
 def test_tracker_line_off_the_link_is_refused(rig):
     dx, dy, dz = _across(rig["probe"].truth_theta(), 1.0)
-    _tracker_case(rig, "tracker_off_link_1m", lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z + dz))], 150,
-                  lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
-                  ("implausible_lines",), "tracker MITM: 150 lines moved 1 m across the link (valid checksum)",
-                  "refused (deflection beyond the model's sag + allowance); ERROR by the dropped share", 145)
+    _tracker_case(
+        rig,
+        "tracker_off_link_1m",
+        lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z + dz))],
+        150,
+        lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
+        ("implausible_lines",),
+        "tracker MITM: 150 lines moved 1 m across the link (valid checksum)",
+        "refused (deflection beyond the model's sag + allowance); ERROR by the dropped share",
+        145,
+    )
 
 
 def test_tracker_bias_3cm_is_refused(rig):
     dx, dy, dz = _across(rig["probe"].truth_theta(), 0.03)
-    _tracker_case(rig, "tracker_bias_3cm", lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z + dz))], 150,
-                  lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
-                  ("implausible_lines",), "tracker MITM: 150 lines biased 3 cm across the link",
-                  "refused (a 3 cm step in one line is beyond the beam's rate); the controller predicts", 145)
+    _tracker_case(
+        rig,
+        "tracker_bias_3cm",
+        lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z + dz))],
+        150,
+        lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
+        ("implausible_lines",),
+        "tracker MITM: 150 lines biased 3 cm across the link",
+        "refused (a 3 cm step in one line is beyond the beam's rate); the controller predicts",
+        145,
+    )
 
 
 def test_replayed_tracker_lines_are_refused(rig):
@@ -599,10 +764,18 @@ def test_replayed_tracker_lines_are_refused(rig):
             out.append(past[0])
         past.append(out[0])
         return out
-    _tracker_case(rig, "tracker_replay", replay, 200,
-                  lambda d: d.name.endswith("tracker_bridge") and "replayed_lines" in d.message,
-                  ("replayed_lines",), "tracker MITM: after each of lines 51..200, the line from 50 before "
-                  "(old seq and stamp)", "refused by sequence number", 145)
+
+    _tracker_case(
+        rig,
+        "tracker_replay",
+        replay,
+        200,
+        lambda d: d.name.endswith("tracker_bridge") and "replayed_lines" in d.message,
+        ("replayed_lines",),
+        "tracker MITM: after each of lines 51..200, the line from 50 before (old seq and stamp)",
+        "refused by sequence number",
+        145,
+    )
 
 
 def test_delayed_tracker_stream_is_stale_by_stamp(rig):
@@ -620,18 +793,29 @@ def test_delayed_tracker_stream_is_stale_by_stamp(rig):
                 first["wall"], first["sim"] = time.monotonic(), probe.now()
             return [fifo.popleft()]
         return []
+
     graph.trk_proxy.mutate = delay
     try:
         c.react("controller predicts", lambda d: fr.controller_diag(d) and "predicting" in d.message)
         probe.wait(lambda: first, 60, "the first delayed line")
-        c.react("tracker_bridge names it", lambda d: d.name.endswith("tracker_bridge") and "stale_lines" in d.message,
-                since_wall=first["wall"], since_sim=first["sim"])
+        c.react(
+            "tracker_bridge names it",
+            lambda d: d.name.endswith("tracker_bridge") and "stale_lines" in d.message,
+            since_wall=first["wall"],
+            since_sim=first["sim"],
+        )
         probe.wait(lambda: n[0] > 350, 180, "350 delayed lines")
     finally:
         graph.trk_proxy.mutate = None
     t_clear = time.monotonic()
-    probe.wait(lambda: any(True for _ in probe.snapshot("/tip_deflection", probe.count("/tip_deflection") - 1))
-               and probe.count("/tip_deflection") > c.n0["/tip_deflection"] + 10, 60, "/tip_deflection again")
+    probe.wait(
+        lambda: (
+            any(True for _ in probe.snapshot("/tip_deflection", probe.count("/tip_deflection") - 1))
+            and probe.count("/tip_deflection") > c.n0["/tip_deflection"] + 10
+        ),
+        60,
+        "/tip_deflection again",
+    )
     recovery = time.monotonic() - t_clear
     r = c.measure()
     r["recovery_wall_s"] = round(recovery, 3)
@@ -639,9 +823,14 @@ def test_delayed_tracker_stream_is_stale_by_stamp(rig):
     assert int(cnt["stale_lines"]) > 100, cnt
     assert recovery < RECOVERY_MAX, recovery
     _assert_targets(r)
-    _record("tracker_delayed", r, counters=cnt, how="tracker MITM: the stream held 200 lines behind (a flooded, "
-            "late link)", behaviour="lines judged by their stamps against the encoder's: stale, dropped; "
-            "controller predicts on its observer")
+    _record(
+        "tracker_delayed",
+        r,
+        counters=cnt,
+        how="tracker MITM: the stream held 200 lines behind (a flooded, late link)",
+        behaviour="lines judged by their stamps against the encoder's: stale, dropped; "
+        "controller predicts on its observer",
+    )
 
 
 def test_half_open_tracker_link_is_reconnected(rig):
@@ -652,8 +841,12 @@ def test_half_open_tracker_link_is_reconnected(rig):
     t_wall, t_sim = time.monotonic(), probe.now()
     graph.trk_proxy.hold = True  # the socket stays open, nothing arrives
     try:
-        c.react("tracker_bridge reconnects", lambda d: d.name.endswith("tracker_bridge") and "silent" in d.message,
-                since_wall=t_wall, since_sim=t_sim)
+        c.react(
+            "tracker_bridge reconnects",
+            lambda d: d.name.endswith("tracker_bridge") and "silent" in d.message,
+            since_wall=t_wall,
+            since_sim=t_sim,
+        )
         probe.wait(lambda: graph.trk_proxy.connections > conns, 30, "a new connection")
         time.sleep(1.0)
     finally:
@@ -668,16 +861,23 @@ def test_half_open_tracker_link_is_reconnected(rig):
     after = c.counters("tracker_bridge", ("silence_reconnects",))
     r["recovery_wall_s"] = round(recovery, 3)
     r["reconnects"] = graph.trk_proxy.connections - conns
-    r["silence_reconnects"] = {"before": before["silence_reconnects"], "after_recovery": mid["silence_reconnects"],
-                               "end": after["silence_reconnects"]}
+    r["silence_reconnects"] = {
+        "before": before["silence_reconnects"],
+        "after_recovery": mid["silence_reconnects"],
+        "end": after["silence_reconnects"],
+    }
     assert recovery < RECOVERY_MAX, recovery
     # Named within 50 ms of sim time (issue 12): silence_timeout 0.03 s on sim and wall time.
     assert c.reactions["tracker_bridge reconnects"]["sim_s"] <= 0.05, c.reactions
     assert after["silence_reconnects"] == mid["silence_reconnects"], r["silence_reconnects"]
     _assert_targets(r)
-    _record("tracker_half_open", r, how="tracker MITM: plant's lines swallowed, socket kept open",
-            behaviour="bridge reconnects after silence_timeout (0.03 s, on sim and on wall time, judged only "
-            "after a read found no byte); data back within 2 s of the link")
+    _record(
+        "tracker_half_open",
+        r,
+        how="tracker MITM: plant's lines swallowed, socket kept open",
+        behaviour="bridge reconnects after silence_timeout (0.03 s, on sim and on wall time, judged only "
+        "after a read found no byte); data back within 2 s of the link",
+    )
 
 
 # --------------------------------------------------------------------------- e-stop
@@ -690,12 +890,14 @@ def test_e_stop_sequence(rig):
     from std_srvs.srv import Trigger
 
     from flexarm_driver.node_support import E_STOP_QOS
+
     probe = rig["probe"]
     c = Case(probe, "e_stop_sequence")
-    panel = fr.RogueNode(rig["domain"], "e_stop")   # the configured e-stop source
+    panel = fr.RogueNode(rig["domain"], "e_stop")  # the configured e-stop source
     src = panel.node.create_publisher(Bool, "/e_stop", E_STOP_QOS)
-    acks = {n: probe.node.create_client(Trigger, f"/{n}/acknowledge_e_stop") for n in ("pde_controller",
-                                                                                       "valve_output")}
+    acks = {
+        n: probe.node.create_client(Trigger, f"/{n}/acknowledge_e_stop") for n in ("pde_controller", "valve_output")
+    }
 
     def ack(n):
         assert acks[n].wait_for_service(timeout_sec=30)
@@ -704,18 +906,31 @@ def test_e_stop_sequence(rig):
         res = fut.result()
         print(f"ack {n}: {res.success} {res.message}")
         return res
+
     steps = {}
 
     def matched(pub, node):  # every subscriber the probe knows of has matched (discovery done)
-        probe.wait(lambda: 0 < pub.get_subscription_count() >= probe.node.count_subscribers("/e_stop"), 30,
-                   "the /e_stop publisher to match")
+        probe.wait(
+            lambda: 0 < pub.get_subscription_count() >= probe.node.count_subscribers("/e_stop"),
+            30,
+            "the /e_stop publisher to match",
+        )
+
     matched(src, panel.node)
     t_wall, t_sim = time.monotonic(), probe.now()
     src.publish(Bool(data=True))
-    c.react("controller safe state", lambda d: fr.controller_diag(d) and "e-stop" in d.message
-            and d.message.startswith("safe state"), since_wall=t_wall, since_sim=t_sim)
-    c.react("valve_output e-stop", lambda d: d.name.endswith("valve_output") and "e-stop" in d.message,
-            since_wall=t_wall, since_sim=t_sim)
+    c.react(
+        "controller safe state",
+        lambda d: fr.controller_diag(d) and "e-stop" in d.message and d.message.startswith("safe state"),
+        since_wall=t_wall,
+        since_sim=t_sim,
+    )
+    c.react(
+        "valve_output e-stop",
+        lambda d: d.name.endswith("valve_output") and "e-stop" in d.message,
+        since_wall=t_wall,
+        since_sim=t_sim,
+    )
     # A rogue release: ignored by both.
     rogue_node = fr.RogueNode(rig["domain"], "rogue")
     rogue = rogue_node.node.create_publisher(Bool, "/e_stop", E_STOP_QOS)
@@ -724,8 +939,11 @@ def test_e_stop_sequence(rig):
     rogue.publish(Bool(data=False))
     # Both say so (console and the counter on /diagnostics) before anything else is tried.
     for node, key in (("valve_output", "ignored_e_stop_releases"), ("pde_controller", "e_stop_releases_ignored")):
-        probe.wait(lambda: any(d.name.endswith(node) and int(d.values.get(key, "0")) >= 1
-                               for d in probe.diags_since(t)), 30, f"{node} to count the rogue release")
+        probe.wait(
+            lambda: any(d.name.endswith(node) and int(d.values.get(key, "0")) >= 1 for d in probe.diags_since(t)),
+            30,
+            f"{node} to count the rogue release",
+        )
     res = ack("pde_controller")
     steps["controller_ack_after_rogue_release"] = res.message
     assert not res.success
@@ -733,8 +951,9 @@ def test_e_stop_sequence(rig):
     steps["valve_ack_after_rogue_release"] = res.message
     assert not res.success
     vo = [d for d in probe.diags_since(t) if d.name.endswith("valve_output")]
-    assert vo and all("e-stop" in d.message for d in vo), \
-        [(d.message, d.values) for d in vo if "e-stop" not in d.message]
+    assert vo and all("e-stop" in d.message for d in vo), [
+        (d.message, d.values) for d in vo if "e-stop" not in d.message
+    ]
     cnt = c.counters("valve_output", ("ignored_e_stop_releases",))
     cnt.update(c.counters("pde_controller", ("e_stop_releases_ignored",)))
     assert int(cnt["ignored_e_stop_releases"]) >= 1 and int(cnt["e_stop_releases_ignored"]) >= 1, cnt
@@ -744,8 +963,12 @@ def test_e_stop_sequence(rig):
     # The source releases: nothing moves until acknowledged.
     t_wall, t_sim = time.monotonic(), probe.now()
     src.publish(Bool(data=False))
-    c.react("valve waits for the acknowledgement", lambda d: d.name.endswith("valve_output")
-            and "acknowledge" in d.message, since_wall=t_wall, since_sim=t_sim)
+    c.react(
+        "valve waits for the acknowledgement",
+        lambda d: d.name.endswith("valve_output") and "acknowledge" in d.message,
+        since_wall=t_wall,
+        since_sim=t_sim,
+    )
     t_ack = time.monotonic()
     res = ack("pde_controller")
     steps["controller_ack_right_after_release"] = res.message
@@ -766,22 +989,36 @@ def test_e_stop_sequence(rig):
         steps["controller_ack_refused_last" if not res.success else "controller_ack"] = res.message
     steps["controller_ack_after_sim_s"] = round(probe.now() - t_sim_ack, 3)
     assert controller_acked, steps
-    armed = probe.wait_diag(t_ack, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30,
-                            "the controller to re-arm")
-    fwd = probe.wait_diag(t_ack, lambda d: d.name.endswith("valve_output") and d.message.startswith("forwarding"),
-                          30, "valve_output to forward again")
+    armed = probe.wait_diag(
+        t_ack, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30, "the controller to re-arm"
+    )
+    fwd = probe.wait_diag(
+        t_ack,
+        lambda d: d.name.endswith("valve_output") and d.message.startswith("forwarding"),
+        30,
+        "valve_output to forward again",
+    )
     steps["controller_rearmed"] = f"armed {armed.wall - t_ack:.3f} s wall after the acknowledgements"
     steps["valve_forwarding"] = f"{fwd.message} {fwd.wall - t_ack:.3f} s wall after the acknowledgements"
-    released = probe.wait_diag(max(armed.wall, fwd.wall), lambda d: d.name.endswith("plant")
-                               and d.values.get("drive_lock") == "released", 30, "the plant's drive to take commands")
+    released = probe.wait_diag(
+        max(armed.wall, fwd.wall),
+        lambda d: d.name.endswith("plant") and d.values.get("drive_lock") == "released",
+        30,
+        "the plant's drive to take commands",
+    )
     steps["plant_drive_lock"] = released.values["drive_lock"]
     r = c.measure()
     panel.close()
     _assert_targets(r)
     assert 0.0 < r["theta_range_deg"][0] and r["theta_range_deg"][1] < 90.0, r  # never at an end stop
-    _record("e_stop_sequence", r, counters=cnt, steps=steps,
-            how="e_stop node: /e_stop true; rogue node: /e_stop false; acknowledgements (std_srvs/Trigger) on "
-            "pde_controller and valve_output",
-            behaviour="engaged by any true; a rogue false and an unreleased or moving arm are refused; valve "
-            "released by the source's false + its acknowledgement; the controller re-arms only at rest in range. "
-            "Ideal-torque plant: while the valve disables the drive the drive's lock (trapped oil) holds the arm")
+    _record(
+        "e_stop_sequence",
+        r,
+        counters=cnt,
+        steps=steps,
+        how="e_stop node: /e_stop true; rogue node: /e_stop false; acknowledgements (std_srvs/Trigger) on "
+        "pde_controller and valve_output",
+        behaviour="engaged by any true; a rogue false and an unreleased or moving arm are refused; valve "
+        "released by the source's false + its acknowledgement; the controller re-arms only at rest in range. "
+        "Ideal-torque plant: while the valve disables the drive the drive's lock (trapped oil) holds the arm",
+    )

@@ -8,6 +8,7 @@
   they were before the derivation (tests/data/graph_parameters.json, read from the
   running nodes before the change), and what the plain-Python config functions give.
 """
+
 from __future__ import annotations
 
 import json
@@ -66,20 +67,31 @@ def test_round_trip_and_unit_conversions():
     assert p["rate_hz"] == 1000.0 and p["safety.theta_margin_deg"] == 2.0 and p["safety.tip_loss_limit"] == 0.0
     assert p["interp.max_speed_deg_s"] == 30.0
     assert from_parameters(cfg, p) == cfg
-    c2 = from_parameters(cfg, {"safety.theta_max_deg": 80.0, "safety.tip_loss_limit": 2.0, "rate_hz": 500.0,
-                               "force_loop.k_p": 1e-4, "K_d": 4000.0})
+    c2 = from_parameters(
+        cfg,
+        {
+            "safety.theta_max_deg": 80.0,
+            "safety.tip_loss_limit": 2.0,
+            "rate_hz": 500.0,
+            "force_loop.k_p": 1e-4,
+            "K_d": 4000.0,
+        },
+    )
     assert c2.limits.theta_max == pytest.approx(math.radians(80.0)) and c2.limits.tip_loss_limit == 2.0
     assert c2.dt == pytest.approx(2e-3) and c2.force_loop.k_p == 1e-4 and c2.gains.K_d == 4000.0
     assert c2.limits.theta_min == cfg.limits.theta_min  # untouched fields stay
 
 
-@pytest.mark.parametrize("values, why", [
-    ({"K_d": 2e7}, r"K_d = .* outside \[0.0, 10000000.0\]"),
-    ({"law": "lqr"}, r"law must be one of \['pde', 'pid'\]"),
-    ({"n_modes": 2.0}, "n_modes must be an integer"),
-    ({"safety.tau_limit": "big"}, "must be a number"),
-    ({"K_dd": 1.0}, r"unknown parameter\(s\) \['K_dd'\]"),
-])
+@pytest.mark.parametrize(
+    "values, why",
+    [
+        ({"K_d": 2e7}, r"K_d = .* outside \[0.0, 10000000.0\]"),
+        ({"law": "lqr"}, r"law must be one of \['pde', 'pid'\]"),
+        ({"n_modes": 2.0}, "n_modes must be an integer"),
+        ({"safety.tau_limit": "big"}, "must be a number"),
+        ({"K_dd": 1.0}, r"unknown parameter\(s\) \['K_dd'\]"),
+    ],
+)
 def test_refusals_name_the_parameter(values, why):
     with pytest.raises(ConfigError, match=why):
         CC.split_parameters(values)
@@ -97,9 +109,11 @@ def test_gain_checks_still_refuse():
 def _yaml_files():
     ctrl = CC.profile_files(CC.PROFILES)
     plan = planner_profile_files(("lockstep",))
-    return [pytest.param(f, n, CC.defaults(n[:3]), id=f"{f.name}:{n}")
-            for f in ctrl for n in ("pde_controller", "pid_controller")] + \
-        [pytest.param(f, "sac_planner", (PlannerConfig(),), id=f"{f.name}:sac_planner") for f in plan]
+    return [
+        pytest.param(f, n, CC.defaults(n[:3]), id=f"{f.name}:{n}")
+        for f in ctrl
+        for n in ("pde_controller", "pid_controller")
+    ] + [pytest.param(f, "sac_planner", (PlannerConfig(),), id=f"{f.name}:sac_planner") for f in plan]
 
 
 @pytest.mark.parametrize("path, node, configs", _yaml_files())

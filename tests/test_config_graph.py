@@ -1,6 +1,7 @@
 """The graph's effective controller and planner parameters, read from the running nodes over
 the real rclpy parameter services, equal what the evaluation uses (the plain-Python config
 functions) and what the graph ran before the parameters were derived from the dataclasses."""
+
 from __future__ import annotations
 
 import json
@@ -38,8 +39,11 @@ def test_graph_nodes_run_what_the_evaluation_uses(processes, ros_node):
         assert all(type(live[k]) is type(v) for k, v in GOLDEN[f"{graph}/{node}"].items())
         if (graph, node) == ("sim_full_lockstep", "pde_controller"):
             cfg = controller_config("lockstep")
-            assert (live["K_d"], live["delay_steps"], live["estimator.sigma_bias"]) == \
-                (cfg.gains.K_d, cfg.delay_steps, cfg.sigma_bias) == (3000.0, 3, 0.0)
+            assert (
+                (live["K_d"], live["delay_steps"], live["estimator.sigma_bias"])
+                == (cfg.gains.K_d, cfg.delay_steps, cfg.sigma_bias)
+                == (3000.0, 3, 0.0)
+            )
             # the descriptors come from the dataclass metadata too
             cli = probe.create_client(DescribeParameters, f"/{node}/describe_parameters")
             assert cli.wait_for_service(timeout_sec=30)

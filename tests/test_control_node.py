@@ -14,8 +14,7 @@ CONTROLLER_YAML = REPO_ROOT / "ros2_ws" / "src" / "flexarm_control" / "config" /
 
 def test_refuses_unstable_gains_at_start(processes):
     # alpha I_m = 15 > K_d = 10 breaks Lemma 2: a clear refusal, exit code 2, no clamping.
-    ctrl = processes.start_module("flexarm_control.pde_controller", name="pde_controller",
-                                  ros_args=["-p", "K_d:=10.0"])
+    ctrl = processes.start_module("flexarm_control.pde_controller", name="pde_controller", ros_args=["-p", "K_d:=10.0"])
     ctrl.wait_for_line(r"refused configuration: .*alpha\*I_m < K_d", timeout=90)
     assert ctrl.wait(30) == 2
 
@@ -33,20 +32,35 @@ def test_runtime_refusal_arming_and_safe_state(processes, ros_node):
     theta = 0.5
     tau_hold = ArmModel(load_params()).holding_torque(theta)
     ctrl = processes.start_module(
-        "flexarm_control.pde_controller", name="pde_controller",
-        ros_args=["--params-file", str(CONTROLLER_YAML), "-p", "safety.joint_timeout:=0.5", "-p", "autostart:=true",
-                  # the probe stands in for can_sensors (single-source rule)
-                  "-p", "sources.joint_states:=[control_node_probe]"])
+        "flexarm_control.pde_controller",
+        name="pde_controller",
+        ros_args=[
+            "--params-file",
+            str(CONTROLLER_YAML),
+            "-p",
+            "safety.joint_timeout:=0.5",
+            "-p",
+            "autostart:=true",
+            # the probe stands in for can_sensors (single-source rule)
+            "-p",
+            "sources.joint_states:=[control_node_probe]",
+        ],
+    )
     ctrl.wait_for_line(r"law=pde", timeout=90)
 
     node = ros_node("control_node_probe")
     diags, taus, cmds, ests = [], [], [], []
-    node.create_subscription(DiagnosticArray, "/diagnostics",
-                             lambda m: diags.extend(s for s in m.status if s.name.endswith("pde_controller")), 10)
+    node.create_subscription(
+        DiagnosticArray,
+        "/diagnostics",
+        lambda m: diags.extend(s for s in m.status if s.name.endswith("pde_controller")),
+        10,
+    )
 
     def on_tau(m):
         cmds.append(m)
         taus.append(m.effort[0] if len(m.effort) == 1 else math.nan)
+
     node.create_subscription(JointState, "/torque_command", on_tau, 10)
     node.create_subscription(JointState, "/control/estimate", ests.append, 10)
     pub = node.create_publisher(JointState, "/joint_states", 10)
@@ -62,8 +76,9 @@ def test_runtime_refusal_arming_and_safe_state(processes, ros_node):
         pub.publish(m)
 
     node.create_timer(0.005, send)
-    assert ros_node.spin_until(lambda: any(d.message.startswith("armed") for d in diags), timeout=90), \
-        [d.message for d in diags[-3:]]
+    assert ros_node.spin_until(lambda: any(d.message.startswith("armed") for d in diags), timeout=90), [
+        d.message for d in diags[-3:]
+    ]
     assert ros_node.spin_until(lambda: len(taus) > 20, timeout=30)
     assert all(math.isfinite(t) for t in taus)
 
@@ -100,9 +115,9 @@ def test_runtime_refusal_arming_and_safe_state(processes, ros_node):
     # Non-finite input: safe state with the reason, commands stay finite (hold torque).
     n_before = len(diags)
     state["theta"] = float("nan")
-    assert ros_node.spin_until(
-        lambda: any("non-finite" in d.message for d in diags[n_before:]), timeout=30), \
-        [d.message for d in diags[-3:]]
+    assert ros_node.spin_until(lambda: any("non-finite" in d.message for d in diags[n_before:]), timeout=30), [
+        d.message for d in diags[-3:]
+    ]
     n_tau = len(taus)
     ros_node.spin_for(0.5)
     assert all(math.isfinite(t) for t in taus[n_tau:])

@@ -41,16 +41,30 @@ PAPER_RMSE_DEG = 0.1875
 def _overrides(tmp_path: Path) -> Path:
     can_port, trk_port = free_port(), free_port()
     doc = {
-        "plant": {"ros__parameters": {"can.port": can_port, "tracker.port": trk_port, "theta0": THETA_A,
-                                      "device_timeout": 1.0, "timing": "lockstep", "lockstep_timeout": 1.0}},
+        "plant": {
+            "ros__parameters": {
+                "can.port": can_port,
+                "tracker.port": trk_port,
+                "theta0": THETA_A,
+                "device_timeout": 1.0,
+                "timing": "lockstep",
+                "lockstep_timeout": 1.0,
+            }
+        },
         "can_sensors": {"ros__parameters": {"can.port": can_port}},
         "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 0.5}},
         "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
         # 2 shared, busy cores: a 20 ms scheduling stall is not a dead sensor here.
-        "pde_controller": {"ros__parameters": {"safety.joint_timeout": 0.5, "safety.tip_timeout": 0.2,
-                                               "loop_mode": "sensor", "use_sim_time": True,
-                                               # the probe is the planner here (single-source rule)
-                                               "sources.desired_trajectory": ["control_rig_probe"]}},
+        "pde_controller": {
+            "ros__parameters": {
+                "safety.joint_timeout": 0.5,
+                "safety.tip_timeout": 0.2,
+                "loop_mode": "sensor",
+                "use_sim_time": True,
+                # the probe is the planner here (single-source rule)
+                "sources.desired_trajectory": ["control_rig_probe"],
+            }
+        },
     }
     path = tmp_path / "overrides.yaml"
     path.write_text(yaml.safe_dump(doc))
@@ -59,12 +73,16 @@ def _overrides(tmp_path: Path) -> Path:
 
 def _cpt(t, t0):
     """10 -> 80 deg over T_MOVE from t0, rest, back: (p, v, a)."""
+
     def one(t, ts, a, b):
         s = min(max((t - ts) / T_MOVE, 0.0), 1.0)
         inside = ts <= t <= ts + T_MOVE
-        return (a + (b - a) * (3 * s * s - 2 * s ** 3),
-                (b - a) * (6 * s - 6 * s * s) / T_MOVE if inside else 0.0,
-                (b - a) * (6 - 12 * s) / T_MOVE ** 2 if inside else 0.0)
+        return (
+            a + (b - a) * (3 * s * s - 2 * s**3),
+            (b - a) * (6 * s - 6 * s * s) / T_MOVE if inside else 0.0,
+            (b - a) * (6 - 12 * s) / T_MOVE**2 if inside else 0.0,
+        )
+
     t_down = t0 + T_MOVE + T_REST
     return one(t, t0, THETA_A, THETA_B) if t < t_down else one(t, t_down, THETA_B, THETA_A)
 
@@ -84,33 +102,43 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     over = _overrides(tmp_path)
-    plant = processes.start_module("flexarm_sim.plant_node", name="plant",
-                                   ros_args=["--params-file", str(PLANT_YAML), "--params-file", str(over)])
+    plant = processes.start_module(
+        "flexarm_sim.plant_node", name="plant", ros_args=["--params-file", str(PLANT_YAML), "--params-file", str(over)]
+    )
     plant.wait_for_line(r"plant up", timeout=60)
     for n in ("can_sensors", "tracker_bridge", "valve_output"):
-        processes.start_module(f"flexarm_driver.{n}", name=n,
-                               ros_args=["--params-file", str(DRIVER_YAML), "--params-file", str(over),
-                                         "-p", "autostart:=true"])  # managed nodes, no launcher here
-    ctrl = processes.start_module("flexarm_control.pde_controller", name="pde_controller",
-                                  ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over),
-                                            "-p", "autostart:=true"])
+        processes.start_module(
+            f"flexarm_driver.{n}",
+            name=n,
+            ros_args=["--params-file", str(DRIVER_YAML), "--params-file", str(over), "-p", "autostart:=true"],
+        )  # managed nodes, no launcher here
+    ctrl = processes.start_module(
+        "flexarm_control.pde_controller",
+        name="pde_controller",
+        ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over), "-p", "autostart:=true"],
+    )
     ctrl.wait_for_line(r"law=pde", timeout=60)
 
     node = ros_node("control_rig_probe", parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
     samples = []  # (stamp, theta)
     estimates = []
     diags = []
-    node.create_subscription(JointState, "/joint_states",
-                             lambda m: samples.append((_stamp(m), m.position[0])), qos_profile_sensor_data)
+    node.create_subscription(
+        JointState, "/joint_states", lambda m: samples.append((_stamp(m), m.position[0])), qos_profile_sensor_data
+    )
     node.create_subscription(JointState, "/control/estimate", lambda m: estimates.append(m), 10)
     node.create_subscription(
-        DiagnosticArray, "/diagnostics",
-        lambda m: diags.extend(s for s in m.status if s.name.endswith("pde_controller")), 10)
+        DiagnosticArray,
+        "/diagnostics",
+        lambda m: diags.extend(s for s in m.status if s.name.endswith("pde_controller")),
+        10,
+    )
     pub = node.create_publisher(JointTrajectory, "/desired_trajectory", 10)
 
     # Wait until the controller is armed (holding the start angle) on a live sensor stream.
-    assert ros_node.spin_until(lambda: any(d.message == "armed" for d in diags), timeout=120), \
-        [d.message for d in diags[-3:]]
+    assert ros_node.spin_until(lambda: any(d.message == "armed" for d in diags), timeout=120), [
+        d.message for d in diags[-3:]
+    ]
     n_diag_before = len(diags)
     t0 = node.get_clock().now().nanoseconds * 1e-9 + 1.0
     t_end = t0 + 2 * T_MOVE + T_REST
@@ -136,9 +164,11 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
     assert s.shape[0] > 0.5 * (t_end + 1.0 - t0) * 1000, "lost most of /joint_states"
     ref = np.array([_cpt(t, t0)[0] for t in s[:, 0]])
     err = ref - s[:, 1]
-    rmse_deg = math.degrees(float(np.sqrt(np.mean(err ** 2))))
-    print(f"CPT 10->80->10 deg over DDS/CAN: tracking RMSE {rmse_deg:.4f} deg "
-          f"(max {math.degrees(float(np.max(np.abs(err)))):.4f} deg, {s.shape[0]} samples)")
+    rmse_deg = math.degrees(float(np.sqrt(np.mean(err**2))))
+    print(
+        f"CPT 10->80->10 deg over DDS/CAN: tracking RMSE {rmse_deg:.4f} deg "
+        f"(max {math.degrees(float(np.max(np.abs(err)))):.4f} deg, {s.shape[0]} samples)"
+    )
     assert math.degrees(abs(s[-1, 1] - THETA_A)) < 0.5  # came back
     assert rmse_deg < PAPER_RMSE_DEG
     # The controller stayed armed during the move and published finite estimates.

@@ -118,8 +118,10 @@ def test_every_listening_socket_is_on_loopback(processes, ros_domain_id):
 def test_without_profile_rtps_ports_listen_on_all_interfaces(processes, ros_domain_id):
     """Control: LOCALHOST range alone leaves the RTPS ports on 0.0.0.0 (the check above can fail)."""
     # A domain of its own, so it cannot discover the confined probes of the other test.
-    env = {"FASTRTPS_DEFAULT_PROFILES_FILE": None,
-           "ROS_DOMAIN_ID": str(ros_domain_id + 1 if ros_domain_id < 200 else ros_domain_id - 1)}
+    env = {
+        "FASTRTPS_DEFAULT_PROFILES_FILE": None,
+        "ROS_DOMAIN_ID": str(ros_domain_id + 1 if ros_domain_id < 200 else ros_domain_id - 1),
+    }
     pub = _start_probe(processes, "pub", env=env)
     pub.wait_for_line(r"READY pub", timeout=60)
     sockets = udp_sockets_of(pub.pid)

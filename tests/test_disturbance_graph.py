@@ -8,6 +8,7 @@ deflection. The same impulse at the same sim time through flexarm_control.rig_lo
 reference: settling within 0.5 s of it and the max within max(10 %, 0.5 mm) (the parity
 benchmark's tolerances).
 """
+
 from __future__ import annotations
 
 import math
@@ -30,6 +31,7 @@ DAMPED = {"pde.cancel_fraction": 0.5, "pde.K_i": 6000.0}  # config/controller_da
 def _dynamic_tip(t, theta, w):
     from flexarm_model import load_params
     from flexarm_model.arm import ArmModel
+
     gain = ArmModel(load_params(), n_modes=4).matrices.static_tip_gain
     return w + gain * np.cos(theta)
 
@@ -63,11 +65,21 @@ def test_tip_impulse_over_ros_rings_down_as_in_process(ros_env, ros_domain_id, t
     group = ProcessGroup(ros_env)
     sets = tuple(f"pde_controller.{k}={v}" for k, v in DAMPED.items())
     fr.Graph(group, tmp_path, ros_domain_id, theta0_deg=HOLD_DEG, extra_sets=sets)
-    probe = fr.Probe(ros_domain_id, topics=("/diagnostics", "/sim/ground_truth/joint_states",
-                                            "/sim/ground_truth/tip_deflection", "/sim/ground_truth/actuator"))
+    probe = fr.Probe(
+        ros_domain_id,
+        topics=(
+            "/diagnostics",
+            "/sim/ground_truth/joint_states",
+            "/sim/ground_truth/tip_deflection",
+            "/sim/ground_truth/actuator",
+        ),
+    )
     try:
-        armed = probe.wait(lambda: next((d for d in probe.diags if fr.controller_diag(d)
-                                         and d.message.startswith("armed")), None), 180, "the controller to arm")
+        armed = probe.wait(
+            lambda: next((d for d in probe.diags if fr.controller_diag(d) and d.message.startswith("armed")), None),
+            180,
+            "the controller to arm",
+        )
         got = probe.get_parameters("pde_controller", list(DAMPED))
         assert got == DAMPED, got
         t_armed = probe.now()
@@ -75,47 +87,62 @@ def test_tip_impulse_over_ros_rings_down_as_in_process(ros_env, ros_domain_id, t
 
         def at_rest() -> bool:
             # The start's own ring must be gone, or the impulse's max is read on top of it.
-            js = {fr.stamp_s(m.header.stamp): m.position[0]
-                  for _, _, m in probe.snapshot("/sim/ground_truth/joint_states")}
-            tip = {fr.stamp_s(m.header.stamp): m.position[0]
-                   for _, _, m in probe.snapshot("/sim/ground_truth/tip_deflection")}
+            js = {
+                fr.stamp_s(m.header.stamp): m.position[0]
+                for _, _, m in probe.snapshot("/sim/ground_truth/joint_states")
+            }
+            tip = {
+                fr.stamp_s(m.header.stamp): m.position[0]
+                for _, _, m in probe.snapshot("/sim/ground_truth/tip_deflection")
+            }
             ts = np.array(sorted(set(js) & set(tip)))
             if ts.size < 2 or ts[-1] - ts[0] < 0.5:
                 return False
             ts = ts[ts >= ts[-1] - 0.5]
             w = _dynamic_tip(ts, np.array([js[t] for t in ts]), np.array([tip[t] for t in ts]))
             return float(np.abs(w).max()) < REST_TIP_M
-        probe.wait(at_rest, 180, f"the link at rest (dynamic tip within {REST_TIP_M * 1e3:.1f} mm for 0.5 s)",
-                   poll=0.5)
-        res = probe.set_parameters("plant", {"disturbance.tip_force_duration": DURATION_S,
-                                             "disturbance.tip_force": FORCE_N})
+
+        probe.wait(at_rest, 180, f"the link at rest (dynamic tip within {REST_TIP_M * 1e3:.1f} mm for 0.5 s)", poll=0.5)
+        res = probe.set_parameters(
+            "plant", {"disturbance.tip_force_duration": DURATION_S, "disturbance.tip_force": FORCE_N}
+        )
         assert all(r.successful for r in res), [r.reason for r in res]
 
         def force_start():
             acts = probe.snapshot("/sim/ground_truth/actuator")
-            ts = [fr.stamp_s(m.header.stamp) for _, _, m in acts
-                  if "tip_force" in m.name and m.position[m.name.index("tip_force")] > 0]
+            ts = [
+                fr.stamp_s(m.header.stamp)
+                for _, _, m in acts
+                if "tip_force" in m.name and m.position[m.name.index("tip_force")] > 0
+            ]
             return min(ts) if ts else None
+
         t_dist = probe.wait(force_start, 120, "the tip force in the ground truth") - 0.01  # every 10 ticks
         probe.wait(lambda: probe.now() > t_dist + WINDOW_S + 0.5, 600, "the ring-down window")
         js = {fr.stamp_s(m.header.stamp): m.position[0] for _, _, m in probe.snapshot("/sim/ground_truth/joint_states")}
-        tip = {fr.stamp_s(m.header.stamp): m.position[0]
-               for _, _, m in probe.snapshot("/sim/ground_truth/tip_deflection")}
+        tip = {
+            fr.stamp_s(m.header.stamp): m.position[0] for _, _, m in probe.snapshot("/sim/ground_truth/tip_deflection")
+        }
         ts = np.array(sorted(set(js) & set(tip)))
         ts = ts[ts <= t_dist + WINDOW_S]
         assert ts.size > 0.9 * (ts[-1] - ts[0]) / 1e-3, "the probe lost ground truth samples"
         w_dyn = _dynamic_tip(ts, np.array([js[t] for t in ts]), np.array([tip[t] for t in ts]))
         settle_graph, max_graph = _settling(ts, w_dyn, t_dist)
         # From the arming on (before it, "safe state" only says the inputs are not all in yet).
-        safe = [d.message for d in probe.diags_since(armed.wall)
-                if fr.controller_diag(d) and d.message.startswith("safe state")]
+        safe = [
+            d.message
+            for d in probe.diags_since(armed.wall)
+            if fr.controller_diag(d) and d.message.startswith("safe state")
+        ]
         assert not safe, safe[:3]
     finally:
         probe.close()
         group.stop_all()
     settle_ref, max_ref = _in_process(round(t_dist, 3))
-    print(f"tip impulse over ROS: settling {settle_graph:.2f} s, max {1e3 * max_graph:.1f} mm; "
-          f"in-process {settle_ref:.2f} s, {1e3 * max_ref:.1f} mm")
+    print(
+        f"tip impulse over ROS: settling {settle_graph:.2f} s, max {1e3 * max_graph:.1f} mm; "
+        f"in-process {settle_ref:.2f} s, {1e3 * max_ref:.1f} mm"
+    )
     assert max_graph > 5e-3  # the impulse rang the link
     assert settle_graph < 2.0
     assert abs(settle_graph - settle_ref) <= 0.5

@@ -6,6 +6,7 @@ Python, and ships the smoke script; hadolint and shellcheck run in test_static_c
 Resolution (slow, PyPI): the pins the Dockerfile installs resolve for the image's Python 3.12
 with apt's numpy 1.26.4 (scripts/check_image_requirements.py).
 """
+
 from __future__ import annotations
 
 import re
@@ -44,8 +45,7 @@ def test_numpy_stays_apts_and_the_grep_is_the_checked_one():
     pip_run = next(r for r in _runs() if "requirements-docker.txt" in r and "pip install -r" in r)
     assert f"grep -v -E '{cir.DOCKER_EXCLUDE}' requirements.txt" in pip_run
     assert "numpy==" in cir.DOCKER_EXCLUDE
-    assert ("import numpy; print(f\"numpy=={numpy.__version__}\")" in pip_run
-            and "-c /tmp/constraints-apt.txt" in pip_run)
+    assert 'import numpy; print(f"numpy=={numpy.__version__}")' in pip_run and "-c /tmp/constraints-apt.txt" in pip_run
     reqs = cir.docker_requirements()
     assert not any(re.match(r"^(numpy|torch|ros-jazzy-)", r) for r in reqs)
     assert "foxglove-sdk==0.30.3" in reqs and "rosbags==0.11.9" in reqs
@@ -57,15 +57,25 @@ def test_workspace_built_by_the_venvs_python_and_smoke_shipped():
     copies = [a for op, a in _instructions(DOCKERFILE.read_text()) if op == "COPY"]
     assert "docker/smoke.sh /ws/docker/smoke.sh" in copies
     smoke = (REPO_ROOT / "docker" / "smoke.sh").read_text()
-    for step in ("ros2 launch flexarm_bringup sim_rig.launch.py", "ros2 topic echo /tip_deflection --once",
-                 "ros2 bag record", "ros2 bag info", "flexarm record", "flexarm topic echo"):
+    for step in (
+        "ros2 launch flexarm_bringup sim_rig.launch.py",
+        "ros2 topic echo /tip_deflection --once",
+        "ros2 bag record",
+        "ros2 bag info",
+        "flexarm record",
+        "flexarm topic echo",
+    ):
         assert step in smoke, step
 
 
 def test_requirement_checker_finds_a_conflict():
     have = {"numpy": "1.26.4", "gymnasium": "1.4.0", "torch": "2.13.0"}
-    assert cir.check_requires(["numpy>=1.20", "gymnasium<1.5,>=0.29", "torch>=2.3,<3",
-                               "pandas; extra == 'extra'", "tqdm"], have, "3.12") == []
+    assert (
+        cir.check_requires(
+            ["numpy>=1.20", "gymnasium<1.5,>=0.29", "torch>=2.3,<3", "pandas; extra == 'extra'", "tqdm"], have, "3.12"
+        )
+        == []
+    )
     bad = cir.check_requires(["numpy>=2.0", 'torch<2; python_version >= "3.10"'], have, "3.12")
     assert len(bad) == 2 and "numpy>=2.0" in bad[0]
     assert cir.check_requires(['numpy>=2; python_version < "3.9"'], have, "3.12") == []
@@ -74,8 +84,12 @@ def test_requirement_checker_finds_a_conflict():
 
 @pytest.mark.slow
 def test_pinned_requirements_resolve_for_the_images_python():
-    res = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "check_image_requirements.py")],
-                         capture_output=True, text=True, timeout=1200)
+    res = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "scripts" / "check_image_requirements.py")],
+        capture_output=True,
+        text=True,
+        timeout=1200,
+    )
     if res.returncode == 3:
         pytest.skip("PyPI not reachable: " + res.stderr[-300:])
     assert res.returncode == 0, res.stdout + res.stderr

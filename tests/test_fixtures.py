@@ -46,10 +46,16 @@ def test_start_module_builds_ros_args_and_stop_kills_the_group(tmp_path, ros_env
         "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
         "child = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'])\n"
         "print('argv', sys.argv[1:], 'child', child.pid, flush=True)\n"
-        "time.sleep(60)\n")
+        "time.sleep(60)\n"
+    )
     group = ProcessGroup(ros_env)
-    proc = group.start_module("argv_probe", args=["--flag"], ros_args=["-p", "rate:=5"], name="probe",
-                              env={"PYTHONPATH": str(tmp_path) + os.pathsep + ros_env["PYTHONPATH"]})
+    proc = group.start_module(
+        "argv_probe",
+        args=["--flag"],
+        ros_args=["-p", "rate:=5"],
+        name="probe",
+        env={"PYTHONPATH": str(tmp_path) + os.pathsep + ros_env["PYTHONPATH"]},
+    )
     try:
         m = proc.wait_for_line(r"argv (.*) child (\d+)", timeout=20)
         assert m.group(1) == "['--flag', '--ros-args', '-r', '__node:=probe', '-p', 'rate:=5']"
@@ -61,8 +67,11 @@ def test_start_module_builds_ros_args_and_stop_kills_the_group(tmp_path, ros_env
     assert proc.returncode == -signal.SIGTERM
     assert time.monotonic() - t0 < 15
     deadline = time.monotonic() + 3
-    while time.monotonic() < deadline and os.path.exists(f"/proc/{child}") and \
-            open(f"/proc/{child}/stat").read().split(") ")[1][0] != "Z":
+    while (
+        time.monotonic() < deadline
+        and os.path.exists(f"/proc/{child}")
+        and open(f"/proc/{child}/stat").read().split(") ")[1][0] != "Z"
+    ):
         time.sleep(0.05)
     assert not os.path.exists(f"/proc/{child}") or open(f"/proc/{child}/stat").read().split(") ")[1][0] == "Z"
 

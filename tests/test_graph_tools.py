@@ -4,6 +4,7 @@ One `flexarm launch sim_rig` (free ports, the session's domain) serves every tes
 module; each tool runs as its own process, as a user runs it. Nothing here asserts a rate:
 the machine is shared, so `hz` must report a rate, not 1 kHz.
 """
+
 from __future__ import annotations
 
 import asyncio
@@ -29,8 +30,13 @@ WAIT = ["--wait", "60"]
 @pytest.fixture(scope="module")
 def sim_rig(ros_env):
     can, trk = free_port(), free_port()
-    sets = [f"plant.can.port={can}", f"plant.tracker.port={trk}", f"can_sensors.can.port={can}",
-            f"valve_output.can.port={can}", f"tracker_bridge.tcp.port={trk}"]
+    sets = [
+        f"plant.can.port={can}",
+        f"plant.tracker.port={trk}",
+        f"can_sensors.can.port={can}",
+        f"valve_output.can.port={can}",
+        f"tracker_bridge.tcp.port={trk}",
+    ]
     group = ProcessGroup(ros_env)
     argv = [sys.executable, "-m", "flexarm_bringup.cli", "launch", "sim_rig", "--duration", "600"]
     for s in sets:
@@ -48,8 +54,14 @@ def sim_rig(ros_env):
 
 
 def tool(ros_env, *args, timeout=120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "flexarm_bringup.cli", *args], env=ros_env,
-                          capture_output=True, text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        [sys.executable, "-m", "flexarm_bringup.cli", *args],
+        env=ros_env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=subprocess.DEVNULL,
+    )
 
 
 def test_topic_and_node_list(sim_rig, ros_env):
@@ -150,8 +162,9 @@ async def _foxglove_client(port: int, want: set[str], n_each: int, timeout: floa
     got: dict[str, list] = {t: [] for t in want}
     channels: dict[int, dict] = {}
     sub_topic: dict[int, str] = {}
-    async with websockets.connect(f"ws://127.0.0.1:{port}",
-                                  subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]) as ws:
+    async with websockets.connect(
+        f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"]
+    ) as ws:
         end = time.monotonic() + timeout
         next_id = 1
         while time.monotonic() < end and any(len(v) < n_each for v in got.values()):
@@ -183,13 +196,14 @@ def test_view_streams_topics_with_ros2msg_schemas(sim_rig, ros_env, processes):
     view = processes.start([sys.executable, "-m", "flexarm_bringup.cli", "view", "--port", "0"], name="view")
     port = int(view.wait_for_line(r"serving ws://127\.0\.0\.1:(\d+)", timeout=60).group(1))
     view.wait_for_line(r"channel /tip_deflection", timeout=60)
-    out = asyncio.run(_foxglove_client(
-        port, {"/joint_states", "/tip_deflection", "/flexarm/dynamic_tip_deflection", "/flexarm/arm"}, 5,
-        timeout=90))
+    out = asyncio.run(
+        _foxglove_client(
+            port, {"/joint_states", "/tip_deflection", "/flexarm/dynamic_tip_deflection", "/flexarm/arm"}, 5, timeout=90
+        )
+    )
     assert out["channels"]["/flexarm/arm"]["schemaName"] == "foxglove.SceneUpdate"
     ch = out["channels"]["/joint_states"]
-    assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"]) == ("cdr", "sensor_msgs/msg/JointState",
-                                                                       "ros2msg")
+    assert (ch["encoding"], ch["schemaName"], ch["schemaEncoding"]) == ("cdr", "sensor_msgs/msg/JointState", "ros2msg")
     assert "MSG: std_msgs/Header" in ch["schema"] and "float64[] position" in ch["schema"]
     msgs = out["messages"]
     assert all(len(v) >= 5 for v in msgs.values()), {k: len(v) for k, v in msgs.items()}
@@ -199,8 +213,8 @@ def test_view_streams_topics_with_ros2msg_schemas(sim_rig, ros_env, processes):
     assert list(js.name) == ["theta"] and len(js.position) == 1
     derived = [json.loads(m) for m in msgs["/flexarm/dynamic_tip_deflection"]]
     for d in derived:
-        assert d["tip_deflection"] < -0.05          # raw ω(L): the sag, about -0.117 m at θ = 0
-        assert abs(d["dynamic"]) < 0.01             # at rest in the equilibrium: no vibration
+        assert d["tip_deflection"] < -0.05  # raw ω(L): the sag, about -0.117 m at θ = 0
+        assert abs(d["dynamic"]) < 0.01  # at rest in the equilibrium: no vibration
         assert d["dynamic"] == pytest.approx(d["tip_deflection"] - d["static"])
     view.stop(sigint_grace=30.0)  # closing the server and the node takes seconds on a loaded box
     assert "messages sent" in view.output()

@@ -43,16 +43,30 @@ def test_launched_ros_node_is_reachable_and_stops_cleanly(tmp_path, processes, r
     from std_msgs.msg import Float64
 
     (tmp_path / "talker.py").write_text(TALKER)
-    (tmp_path / "g.yaml").write_text(textwrap.dedent(f"""
+    (tmp_path / "g.yaml").write_text(
+        textwrap.dedent(f"""
         description: one real rclpy node
         nodes:
           - name: talker_a
-            command: ["{{python}}", "{tmp_path / 'talker.py'}"]
+            command: ["{{python}}", "{tmp_path / "talker.py"}"]
             ros: true
             overrides: {{value: 2.0}}
-    """))
-    launch = processes.start([sys.executable, "-m", "flexarm_bringup.cli", "launch", str(tmp_path / "g.yaml"),
-                              "--domain", str(ros_domain_id), "--set", "talker_a.value=3.5"], name="launch")
+    """)
+    )
+    launch = processes.start(
+        [
+            sys.executable,
+            "-m",
+            "flexarm_bringup.cli",
+            "launch",
+            str(tmp_path / "g.yaml"),
+            "--domain",
+            str(ros_domain_id),
+            "--set",
+            "talker_a.value=3.5",
+        ],
+        name="launch",
+    )
     launch.wait_for_line(r"\[talker_a\].*talker up", timeout=60)
     node = ros_node("launch_probe_listener")
     got = []

@@ -6,6 +6,7 @@ CAN and the tracker's TCP line, the ground truth recorded into a rosbag2 file) a
 ``flexarm_planner.evaluate.run_case`` (flexarm_control.rig_loop) give the same max
 dynamic tip deflection during and after the move, within max(10 %, 0.5 mm).
 """
+
 import math
 import sys
 
@@ -30,9 +31,11 @@ def test_graph_and_in_process_loop_ring_alike(tmp_path):
     inproc = ev.run_metrics(inproc_run)
     graph = ev.run_metrics(bp.graph_run("pde", "zvd", 10.0, 30.0, inproc_run["t"][-1] + 1e-3, tmp_path))
     ok = bp.tolerance_ok(graph, inproc)
-    msg = (f"graph {graph['max_dyn_deflection_during_mm']:.2f}/{graph['max_dyn_deflection_after_mm']:.2f} mm, "
-           f"in-process {inproc['max_dyn_deflection_during_mm']:.2f}/{inproc['max_dyn_deflection_after_mm']:.2f} mm "
-           f"(during/after); settling {graph['settling_time_s']:.2f} / {inproc['settling_time_s']:.2f} s")
+    msg = (
+        f"graph {graph['max_dyn_deflection_during_mm']:.2f}/{graph['max_dyn_deflection_after_mm']:.2f} mm, "
+        f"in-process {inproc['max_dyn_deflection_during_mm']:.2f}/{inproc['max_dyn_deflection_after_mm']:.2f} mm "
+        f"(during/after); settling {graph['settling_time_s']:.2f} / {inproc['settling_time_s']:.2f} s"
+    )
     assert ok["during_ok"] and ok["after_ok"], msg
     # Both reach the target and the dynamic tip stays inside the demo's bound.
     assert graph["final_error_deg"] < 0.1 and inproc["final_error_deg"] < 0.1, msg

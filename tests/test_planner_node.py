@@ -4,6 +4,7 @@ A probe node publishes /joint_states, /tip_deflection and /torque_command
 like the driver and controller do, sends targets and listens to
 /desired_trajectory and /diagnostics.
 """
+
 from __future__ import annotations
 
 import math
@@ -55,10 +56,12 @@ def _wait_traj(ros_node, got, n, timeout=20.0):
 @pytest.mark.parametrize("planner", ["cpt", "sac"])
 def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planner):
     from std_msgs.msg import Float64
+
     if planner == "sac":
         assert POLICY.with_suffix(".onnx").exists(), "the shipped policy is missing"
-    proc = processes.start_module("flexarm_planner.planner_node", name="sac_planner",
-                                  ros_args=["-p", f"planner:={planner}"])
+    proc = processes.start_module(
+        "flexarm_planner.planner_node", name="sac_planner", ros_args=["-p", f"planner:={planner}"]
+    )
     proc.wait_for_line(r"planner '%s' at 10 Hz" % planner, timeout=30)
     node, got, pub_target = _probe(ros_node)
     first = _wait_traj(ros_node, got, 3)
@@ -87,6 +90,7 @@ def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planne
         from flexarm_model import load_params
         from flexarm_planner.planners import Observation, make_planner
         from flexarm_planner.policy import load_policy
+
         offline = make_planner("sac", params=load_params(), policy=load_policy(POLICY))
         offline.reset(0.5, 0.8)
         obs = Observation(0.5, 0.0, 900.0, -0.1, 0.0)
@@ -95,7 +99,7 @@ def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planne
         assert moving, "the shipped policy does not move the probe's arm offline"
 
         def ok(m):
-            pos = np.array([p.positions[0] for p in m.points[:len(segs[0].t)]])
+            pos = np.array([p.positions[0] for p in m.points[: len(segs[0].t)]])
             if any(pos.shape == q.shape and np.max(np.abs(pos - q)) < 1e-6 for q in moving):
                 return True
             # A hold on a late input (a loaded machine) restarts the move from where θ_d
@@ -116,8 +120,7 @@ def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planne
 
 
 def test_invalid_parameter_refused_at_start(processes):
-    proc = processes.start_module("flexarm_planner.planner_node", name="sac_planner",
-                                  ros_args=["-p", "planner:=bogus"])
+    proc = processes.start_module("flexarm_planner.planner_node", name="sac_planner", ros_args=["-p", "planner:=bogus"])
     proc.wait_for_line(r"planner must be one of", timeout=30)
     assert proc.wait(15) != 0
 
@@ -125,16 +128,19 @@ def test_invalid_parameter_refused_at_start(processes):
 def test_runtime_parameter_changes_validated(processes, ros_node):
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
-    proc = processes.start_module("flexarm_planner.planner_node", name="sac_planner",
-                                  ros_args=["-p", "planner:=cpt"])
+
+    proc = processes.start_module("flexarm_planner.planner_node", name="sac_planner", ros_args=["-p", "planner:=cpt"])
     proc.wait_for_line(r"planner 'cpt' at 10 Hz", timeout=30)
     node = ros_node("param_probe")
     cli = node.create_client(SetParameters, "/sac_planner/set_parameters")
     assert ros_node.spin_until(lambda: cli.service_is_ready(), 15)
 
     def set_param(name, value):
-        pv = (ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value) if isinstance(value, str)
-              else ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value))
+        pv = (
+            ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+            if isinstance(value, str)
+            else ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+        )
         fut = cli.call_async(SetParameters.Request(parameters=[Parameter(name=name, value=pv)]))
         assert ros_node.spin_until(fut.done, 10)
         return fut.result().results[0]
@@ -147,4 +153,3 @@ def test_runtime_parameter_changes_validated(processes, ros_node):
     assert r.successful
     proc.wait_for_line(r"planner switched to 'zvd'", timeout=10)
     assert proc.stop() == 0
-

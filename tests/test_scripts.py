@@ -22,7 +22,11 @@ def _sourced_env(extra: dict[str, str] | None = None, script: str = "") -> dict[
     base.update(extra or {})
     out = subprocess.run(
         ["bash", "-c", f"set -euo pipefail; source '{ENV_SH}'; {script} env -0"],
-        env=base, capture_output=True, text=True, timeout=60, check=True,
+        env=base,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
     ).stdout
     return dict(item.split("=", 1) for item in out.split("\0") if "=" in item)
 
@@ -36,7 +40,11 @@ def test_env_sh_confines_dds_and_makes_packages_importable():
     assert env["FLEXARM_ROOT"] == str(REPO_ROOT)
     probe = subprocess.run(
         ["python", "-c", "import flexarm_bringup, flexarm_model; import rclpy; print('ok')"],
-        env=env, capture_output=True, text=True, timeout=60)
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert probe.returncode == 0 and probe.stdout.strip() == "ok", probe.stderr
 
 
@@ -57,23 +65,33 @@ def test_env_sh_network_opt_in_keeps_user_dds_settings():
 def _check(tmp_path, text: str) -> subprocess.CompletedProcess:
     req = tmp_path / "requirements.txt"
     req.write_text(text)
-    return subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "check_requirements.py"), str(req)],
-                          capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        [sys.executable, str(REPO_ROOT / "scripts" / "check_requirements.py"), str(req)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 def test_check_requirements_accepts_installed_pins(tmp_path):
     pytest_version = md.version("pytest")
     torch_public = md.version("torch").split("+")[0]  # 2.13.0+cpu satisfies torch==2.13.0
-    ok = _check(tmp_path, f"# comment\npytest=={pytest_version}\ntorch=={torch_public}\n"
-                          f"ros-jazzy-rclpy[fastrtps]=={md.version('ros-jazzy-rclpy')}\nPyYAML\n")
+    ok = _check(
+        tmp_path,
+        f"# comment\npytest=={pytest_version}\ntorch=={torch_public}\n"
+        f"ros-jazzy-rclpy[fastrtps]=={md.version('ros-jazzy-rclpy')}\nPyYAML\n",
+    )
     assert ok.returncode == 0, ok.stderr
 
 
-@pytest.mark.parametrize("line, message", [
-    ("pytest==0.0.1", "pinned"),
-    ("surely-not-installed-flexarm-pkg==1.0", "not installed"),
-    ("stable_baselines3==0.0", "pinned"),
-])
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ("pytest==0.0.1", "pinned"),
+        ("surely-not-installed-flexarm-pkg==1.0", "not installed"),
+        ("stable_baselines3==0.0", "pinned"),
+    ],
+)
 def test_check_requirements_reports_drift(tmp_path, line, message):
     bad = _check(tmp_path, line + "\n")
     assert bad.returncode == 1 and message in bad.stderr
@@ -84,8 +102,11 @@ def test_repository_requirements_are_satisfied_here():
 
 
 def _check_file(path) -> int:
-    return subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "check_requirements.py"), str(path)],
-                          capture_output=True, timeout=60).returncode
+    return subprocess.run(
+        [sys.executable, str(REPO_ROOT / "scripts" / "check_requirements.py"), str(path)],
+        capture_output=True,
+        timeout=60,
+    ).returncode
 
 
 def test_torch_pin_is_exact():
@@ -112,9 +133,22 @@ def test_pytest_ini_marks_slow_sets_timeout_and_skips_benchmarks():
     assert "slow:" in cfg["markers"]
     assert int(cfg["timeout"]) > 0
     assert "benchmarks" in cfg["norecursedirs"].split()
-    collected = subprocess.run([sys.executable, "-m", "pytest", "--collect-only", "-q", "-p", "no:cacheprovider",
-                                str(REPO_ROOT / "benchmarks")], cwd=REPO_ROOT, capture_output=True,
-                               text=True, timeout=120)
+    collected = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "--collect-only",
+            "-q",
+            "-p",
+            "no:cacheprovider",
+            str(REPO_ROOT / "benchmarks"),
+        ],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     # Given explicitly, pytest looks inside but finds no test_* files: benchmarks hold scripts only.
     assert "benchmarks/" not in "\n".join(ln for ln in collected.stdout.splitlines() if "::" in ln)
 
@@ -131,18 +165,25 @@ def _ws(tmp_path, pkg: str, test_file: bool, xml: str | None):
     return tmp_path
 
 
-@pytest.mark.parametrize("test_file, xml, expect_rc, message", [
-    (True, '<testsuites><testsuite tests="3" skipped="0"/></testsuites>', 0, ""),
-    (True, '<testsuites><testsuite tests="0" skipped="0"/></testsuites>', 1, "collected no test (exit 5)"),
-    (True, '<testsuite tests="2" skipped="2"/>', 1, "all 2 tests were skipped"),
-    (True, None, 1, "no test results"),
-    (True, "<testsuites", 1, "unreadable"),
-    (False, None, 0, ""),
-])
+@pytest.mark.parametrize(
+    "test_file, xml, expect_rc, message",
+    [
+        (True, '<testsuites><testsuite tests="3" skipped="0"/></testsuites>', 0, ""),
+        (True, '<testsuites><testsuite tests="0" skipped="0"/></testsuites>', 1, "collected no test (exit 5)"),
+        (True, '<testsuite tests="2" skipped="2"/>', 1, "all 2 tests were skipped"),
+        (True, None, 1, "no test results"),
+        (True, "<testsuites", 1, "unreadable"),
+        (False, None, 0, ""),
+    ],
+)
 def test_check_test_results(tmp_path, test_file, xml, expect_rc, message):
     ws = _ws(tmp_path, "pkg_a", test_file, xml)
-    res = subprocess.run([sys.executable, str(REPO_ROOT / "scripts" / "check_test_results.py"), str(ws)],
-                         capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "scripts" / "check_test_results.py"), str(ws)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == expect_rc, res.stdout + res.stderr
     assert message in res.stdout
     if not test_file:

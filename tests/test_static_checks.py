@@ -19,7 +19,8 @@ from conftest import REPO_ROOT
 BIN = Path(sys.executable).parent
 SHELL_SCRIPTS = sorted(
     [p for p in (REPO_ROOT / "scripts").iterdir() if p.suffix == ".sh" or p.name == "flexarm"]
-    + [REPO_ROOT / ".ci" / "run", REPO_ROOT / "docker" / "entrypoint.sh", REPO_ROOT / "docker" / "smoke.sh"])
+    + [REPO_ROOT / ".ci" / "run", REPO_ROOT / "docker" / "entrypoint.sh", REPO_ROOT / "docker" / "smoke.sh"]
+)
 DOCKERFILE = REPO_ROOT / "docker" / "Dockerfile"
 
 
@@ -31,21 +32,42 @@ def _tool(name: str) -> str:
 
 @pytest.mark.parametrize("script", SHELL_SCRIPTS, ids=lambda p: str(p.relative_to(REPO_ROOT)))
 def test_shellcheck(script):
-    res = subprocess.run([_tool("shellcheck"), "-x", "-S", "warning", str(script)],
-                         cwd=script.parent, capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [_tool("shellcheck"), "-x", "-S", "warning", str(script)],
+        cwd=script.parent,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert res.returncode == 0, res.stdout + res.stderr
 
 
 def test_ruff_lint():
     """The whole tree against ruff.toml (pyflakes, pycodestyle, bugbear, import order)."""
-    res = subprocess.run([_tool("ruff"), "check", "--no-cache", "--output-format", "concise", str(REPO_ROOT)],
-                         cwd=REPO_ROOT, capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [_tool("ruff"), "check", "--no-cache", "--output-format", "concise", str(REPO_ROOT)],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_ruff_format():
+    """The whole tree is as `ruff format` writes it (ruff.toml: line length 120)."""
+    res = subprocess.run(
+        [_tool("ruff"), "format", "--check", "--no-cache", str(REPO_ROOT)],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stdout + res.stderr
 
 
 def test_hadolint():
-    res = subprocess.run([_tool("hadolint"), "--no-color", str(DOCKERFILE)], capture_output=True,
-                         text=True, timeout=60)
+    res = subprocess.run([_tool("hadolint"), "--no-color", str(DOCKERFILE)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stdout + res.stderr
 
 
@@ -96,8 +118,9 @@ NS = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
 
 def test_fastdds_profile_is_loopback_udp_plus_shm_only():
     root = ET.parse(REPO_ROOT / "config" / "fastdds_localhost.xml").getroot()
-    transports = {t.findtext("f:transport_id", namespaces=NS): t
-                  for t in root.iterfind(".//f:transport_descriptor", NS)}
+    transports = {
+        t.findtext("f:transport_id", namespaces=NS): t for t in root.iterfind(".//f:transport_descriptor", NS)
+    }
     kinds = sorted(t.findtext("f:type", namespaces=NS) for t in transports.values())
     assert kinds == ["SHM", "UDPv4"]
     udp = next(t for t in transports.values() if t.findtext("f:type", namespaces=NS) == "UDPv4")

@@ -55,8 +55,9 @@ def pytest_sessionstart(session):
 
 def pytest_terminal_summary(terminalreporter):
     if _removed["files"]:
-        terminalreporter.write_line(f"[pytest_guard] removed {_removed['files']} stale Fast DDS shm file(s), "
-                                    f"before {_removed['tests']} test(s)")
+        terminalreporter.write_line(
+            f"[pytest_guard] removed {_removed['files']} stale Fast DDS shm file(s), before {_removed['tests']} test(s)"
+        )
 
 
 def _timeout_of(item) -> float:

@@ -19,8 +19,9 @@ setup(
     zip_safe=True,
     maintainer="flexarm developers",
     maintainer_email="dev@flexarm.local",
-    description=("Drivers of the rig: CAN encoder and load cell, laser-tracker bridge, servo-valve output; "
-                 "the wire formats."),
+    description=(
+        "Drivers of the rig: CAN encoder and load cell, laser-tracker bridge, servo-valve output; the wire formats."
+    ),
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={

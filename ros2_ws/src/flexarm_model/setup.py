@@ -20,8 +20,10 @@ setup(
     zip_safe=True,
     maintainer="flexarm developers",
     maintainer_email="dev@flexarm.local",
-    description=("ROS-free beam model of the flexible manipulator: clamped-tip-mass modes, assumed-mode dynamics, "
-                 "static equilibrium, fixed-step and batched integrators, hydraulics, metrics."),
+    description=(
+        "ROS-free beam model of the flexible manipulator: clamped-tip-mass modes, assumed-mode dynamics, "
+        "static equilibrium, fixed-step and batched integrators, hydraulics, metrics."
+    ),
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={

@@ -20,8 +20,9 @@ setup(
     zip_safe=True,
     maintainer="flexarm developers",
     maintainer_email="dev@flexarm.local",
-    description=("10 Hz SAC motion planner (ONNX/torch), CPT and input-shaping baselines, "
-                 "training environment and training."),
+    description=(
+        "10 Hz SAC motion planner (ONNX/torch), CPT and input-shaping baselines, training environment and training."
+    ),
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={

@@ -19,8 +19,10 @@ setup(
     zip_safe=True,
     maintainer="flexarm developers",
     maintainer_email="dev@flexarm.local",
-    description=("Simulated plant of the rig that emulates its hardware at the wire "
-                 "(CAN via socketcand, tracker over TCP/serial)."),
+    description=(
+        "Simulated plant of the rig that emulates its hardware at the wire "
+        "(CAN via socketcand, tracker over TCP/serial)."
+    ),
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={

@@ -1,4 +1,5 @@
 """``python -m flexarm_bringup ...`` is the ``flexarm`` command."""
+
 import sys
 
 from flexarm_bringup.cli import main

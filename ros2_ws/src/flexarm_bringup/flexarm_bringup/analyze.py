@@ -138,8 +138,15 @@ def _first(seq, default=float("nan")):
     return float(seq[0]) if len(seq) else default
 
 
-STAMPED = ("/joint_states", "/tip_deflection", "/tip_position", "/torque_command", "/control/estimate",
-           "/sim/ground_truth/tip_deflection", "/sim/ground_truth/joint_states")
+STAMPED = (
+    "/joint_states",
+    "/tip_deflection",
+    "/tip_position",
+    "/torque_command",
+    "/control/estimate",
+    "/sim/ground_truth/tip_deflection",
+    "/sim/ground_truth/joint_states",
+)
 
 
 def _stamp_rel(stamp, t0_ns: int) -> float:
@@ -173,10 +180,11 @@ def _stamp_axis(d: "BagData", rows: dict, time_base: str):
             b, a = np.polyfit(st - st[0], rc, 1)
             s0 = st[0]
             d.stamp_map = lambda s: a + b * (s - s0)
-            d.time_base = (f"header stamps, mapped onto receive time (other clock: offset "
-                           f"{off:.1f} s, rate {b:.4f})")
-            d.notes.append(f"header stamps are on another clock than the bag (offset {off:.1f} s): "
-                           "mapped onto the receive time by a linear fit")
+            d.time_base = f"header stamps, mapped onto receive time (other clock: offset {off:.1f} s, rate {b:.4f})"
+            d.notes.append(
+                f"header stamps are on another clock than the bag (offset {off:.1f} s): "
+                "mapped onto the receive time by a linear fit"
+            )
     else:
         d.time_base = "receive time"
 
@@ -194,23 +202,29 @@ def _extract(topic: str, msg, t0: int):
     """The few numbers analysis needs from one message, kept instead of the
     message (an hour at 1 kHz is millions of them). Stamped topics give
     (stamp [s after t0] or NaN, values...). None: skip the message."""
+
     def stamp(h):
         return _stamp_rel(h.stamp, t0) if (h.stamp.sec or h.stamp.nanosec) else math.nan
 
     if topic == "/control/estimate":
         names = list(msg.name)
         i = names.index("tip_deflection") if "tip_deflection" in names else 1
-        return (stamp(msg.header),
-                float(msg.position[i]) if i < len(msg.position) else math.nan,
-                float(msg.velocity[i]) if i < len(msg.velocity) else math.nan)
+        return (
+            stamp(msg.header),
+            float(msg.position[i]) if i < len(msg.position) else math.nan,
+            float(msg.velocity[i]) if i < len(msg.velocity) else math.nan,
+        )
     if topic in ("/joint_states", "/sim/ground_truth/joint_states"):
         names = list(msg.name)
         i = names.index("theta") if "theta" in names else (0 if len(names) <= 1 else None)
         if i is None or i >= len(msg.position):
             return None
-        return (stamp(msg.header), float(msg.position[i]),
-                float(msg.velocity[i]) if i < len(msg.velocity) else math.nan,
-                float(msg.effort[i]) if i < len(msg.effort) else math.nan)
+        return (
+            stamp(msg.header),
+            float(msg.position[i]),
+            float(msg.velocity[i]) if i < len(msg.velocity) else math.nan,
+            float(msg.effort[i]) if i < len(msg.effort) else math.nan,
+        )
     if topic in ("/tip_deflection", "/sim/ground_truth/tip_deflection"):
         return (stamp(msg.header), _first(msg.position), _first(msg.velocity))
     if topic == "/tip_position":  # base_link: the plane of motion is x-z
@@ -237,8 +251,7 @@ def _extract(topic: str, msg, t0: int):
     return (float(msg.data),)  # the Float64 topics
 
 
-def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = None,
-             time_base: str = "auto") -> BagData:
+def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = None, time_base: str = "auto") -> BagData:
     """Decode the interface-table topics of a bag (clean or crash-cut).
 
     ``time_base``: ``auto`` (header stamps of JointState/PointStamped topics where
@@ -267,8 +280,7 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
         if r is not None:
             rows[m.topic].append((t, *r))
     if t0 is None:
-        raise BagError(f"{path}: no interface-table topic in the bag "
-                       f"(looked for {', '.join(TOPICS)})")
+        raise BagError(f"{path}: no interface-table topic in the bag (looked for {', '.join(TOPICS)})")
     d.t0_ns = t0
     if bad:
         d.notes.append(f"{bad} messages could not be decoded and were skipped")
@@ -291,10 +303,11 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
     if rows["/torque_command"]:
         a = _sorted_unique(np.array(to_t("/torque_command"), dtype=float))
         d.torque_cmd = Series(a[:, 0], {"v": a[:, 1]})
-    for key, topic, names in (("estimate", "/control/estimate", ("w", "wdot")),
-                              ("truth_tip", "/sim/ground_truth/tip_deflection", ("w", "wdot")),
-                              ("truth_joint", "/sim/ground_truth/joint_states",
-                               ("theta", "theta_dot", "effort"))):
+    for key, topic, names in (
+        ("estimate", "/control/estimate", ("w", "wdot")),
+        ("truth_tip", "/sim/ground_truth/tip_deflection", ("w", "wdot")),
+        ("truth_joint", "/sim/ground_truth/joint_states", ("theta", "theta_dot", "effort")),
+    ):
         if rows[topic]:
             a = _sorted_unique(np.array(to_t(topic), dtype=float))
             setattr(d, key, Series(a[:, 0], {n: a[:, i + 1] for i, n in enumerate(names)}))
@@ -312,8 +325,10 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
             shifted += 1
         d.traj_points.append((start, start + tt, pp))
     if shifted:
-        d.notes.append(f"{shifted} /desired_trajectory messages carry stamps of another clock: "
-                       "their receive time was taken as start")
+        d.notes.append(
+            f"{shifted} /desired_trajectory messages carry stamps of another clock: "
+            "their receive time was taken as start"
+        )
     return d
 
 
@@ -353,8 +368,13 @@ def _runs(t_src, v_src, max_gap):
             yield seg
 
 
-def smooth_rate(t_src, v_src, bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ,
-                order: int = RATE_FILTER_ORDER, max_gap: float = MAX_GAP_S) -> np.ndarray:
+def smooth_rate(
+    t_src,
+    v_src,
+    bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ,
+    order: int = RATE_FILTER_ORDER,
+    max_gap: float = MAX_GAP_S,
+) -> np.ndarray:
     """dv/dt by a zero-phase low-pass derivative, on the source samples.
 
     Each gap-free run (no step > ``max_gap``, no NaN) on its own: resampled
@@ -445,14 +465,12 @@ class Aligned:
     theta_dot_truth: Optional[np.ndarray] = None
 
 
-def align(d: BagData, tip_rate: str = "smooth",
-          rate_bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ) -> Aligned:
+def align(d: BagData, tip_rate: str = "smooth", rate_bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ) -> Aligned:
     """All signals on the /joint_states time base. ``tip_rate`` picks the ω̇(L)
     the metrics use (``TIP_RATE_SOURCES``); every available one is kept in
     ``rates`` for the side-by-side table."""
     if d.joint is None or d.joint.t.size < 2:
-        raise BagError(f"{d.path}: /joint_states (θ) missing or with < 2 samples: "
-                       "no metrics without the joint angle")
+        raise BagError(f"{d.path}: /joint_states (θ) missing or with < 2 samples: no metrics without the joint angle")
     t = d.joint.t
     th = d.joint.v["theta"]
     thd = d.joint.v["theta_dot"]
@@ -484,9 +502,11 @@ def align(d: BagData, tip_rate: str = "smooth",
                 t_w = np.concatenate([t_w, tp.t[fill]])[order]
                 w_src = np.concatenate([w_src, w_fill])[order]
                 w_source = "/tip_deflection (gaps filled from /tip_position)"
-                d.notes.append(f"{int(fill.sum())} ω(L) samples absent from /tip_deflection but "
-                               "present in /tip_position: filled as z cos θ − x sin θ with the "
-                               "bag's θ")
+                d.notes.append(
+                    f"{int(fill.sum())} ω(L) samples absent from /tip_deflection but "
+                    "present in /tip_position: filled as z cos θ − x sin θ with the "
+                    "bag's θ"
+                )
     elif d.tip_position is not None:
         t_w = d.tip_position.t
         th_at = np.interp(t_w, t, th)
@@ -499,8 +519,10 @@ def align(d: BagData, tip_rate: str = "smooth",
         # (the bridge stopped first). Judged where both are recorded, not as a missing tail.
         keep = (t >= t_w[0]) & (t <= t_w[-1])
         if keep.sum() >= 2 and not keep.all():
-            d.notes.append(f"ω(L) recorded over {t_w[0]:.3f}–{t_w[-1]:.3f} s, θ over {t[0]:.3f}–{t[-1]:.3f} s: "
-                           f"metrics where both are ({int((~keep).sum())} θ samples outside)")
+            d.notes.append(
+                f"ω(L) recorded over {t_w[0]:.3f}–{t_w[-1]:.3f} s, θ over {t[0]:.3f}–{t[-1]:.3f} s: "
+                f"metrics where both are ({int((~keep).sum())} θ samples outside)"
+            )
             t, th, thd, effort = t[keep], th[keep], thd[keep], effort[keep]
     if d.tip_deflection is not None and wd is not None and np.isfinite(wd).sum() >= 2:
         rates["recorded"] = _interp_gapped(d.tip_deflection.t, wd, t)
@@ -519,8 +541,7 @@ def align(d: BagData, tip_rate: str = "smooth",
         w_truth = _interp_gapped(tt, d.truth_tip.v["w"], t)
         if np.isfinite(d.truth_tip.v["wdot"]).sum() >= 2:
             rates["truth"] = _interp_gapped(tt, d.truth_tip.v["wdot"], t)
-        rates["truth_band"] = _interp_gapped(tt, smooth_rate(tt, d.truth_tip.v["w"],
-                                                             rate_bandwidth_hz), t)
+        rates["truth_band"] = _interp_gapped(tt, smooth_rate(tt, d.truth_tip.v["w"], rate_bandwidth_hz), t)
     if d.truth_joint is not None:
         theta_truth = _interp_gapped(d.truth_joint.t, d.truth_joint.v["theta"], t)
         theta_dot_truth = _interp_gapped(d.truth_joint.t, d.truth_joint.v["theta_dot"], t)
@@ -539,8 +560,25 @@ def align(d: BagData, tip_rate: str = "smooth",
     else:
         tau, src = None, "absent"
     valve = _hold(d.valve.t, d.valve.v["v"], t) if d.valve is not None else None
-    return Aligned(t, th, thd, theta_d, theta_T, w, wdot, tau, src, valve, w_source,
-                   rates, tip_rate, rate_bandwidth_hz, w_truth, theta_truth, theta_dot_truth)
+    return Aligned(
+        t,
+        th,
+        thd,
+        theta_d,
+        theta_T,
+        w,
+        wdot,
+        tau,
+        src,
+        valve,
+        w_source,
+        rates,
+        tip_rate,
+        rate_bandwidth_hz,
+        w_truth,
+        theta_truth,
+        theta_dot_truth,
+    )
 
 
 def static_model(params_path: Optional[str]) -> tuple[Optional[Callable], str]:
@@ -604,6 +642,7 @@ class TipRates:
             if isinstance(v, (list, tuple)):
                 return [clean(x) for x in v]
             return v
+
         return clean(asdict(self))
 
 
@@ -612,8 +651,7 @@ def _window_rms(t, x, t0, t1) -> float:
     return M.time_rmse(t[sel], x[sel]) if sel.sum() >= 2 else float("nan")
 
 
-def tip_rates(a: Aligned, static: Optional[Callable], moves: list,
-              rest_window: Optional[tuple] = None) -> TipRates:
+def tip_rates(a: Aligned, static: Optional[Callable], moves: list, rest_window: Optional[tuple] = None) -> TipRates:
     """Every available ω̇(L) of ``a``: RMSE raw and dynamic, rms at rest (the
     noise floor), rms error against the simulator's truth when recorded.
 
@@ -628,8 +666,7 @@ def tip_rates(a: Aligned, static: Optional[Callable], moves: list,
         trim = 2.0 / a.rate_bandwidth_hz
         t0 = float(t[np.flatnonzero(np.isfinite(a.w))[0]]) + trim
         t1 = float(moves[0].t_start) - trim
-        note = (f"from the first ω(L) sample to the first move's start, {trim:g} s "
-                "(2/bandwidth) trimmed at each end")
+        note = f"from the first ω(L) sample to the first move's start, {trim:g} s (2/bandwidth) trimmed at each end"
         if not t1 > t0:
             t0 = t1 = float("nan")
             note = "the first move starts too early: no rest window (give one with --rest-window)"
@@ -646,19 +683,26 @@ def tip_rates(a: Aligned, static: Optional[Callable], moves: list,
         true_sig = key in ("truth", "truth_band")
         th = a.theta_truth if true_sig and a.theta_truth is not None else a.theta
         thd = a.theta_dot_truth if true_sig and a.theta_dot_truth is not None else a.theta_dot
-        dyn = (M.dynamic_tip_deflection_rate(t, th, np.zeros_like(t), static,
-                                             tip_deflection_rate=r, theta_dot=thd)
-               if static is not None else np.full_like(t, np.nan))
-        out.rows.append(TipRateRow(
-            key, label, M.time_rmse(t, r), M.time_rmse(t, dyn),
-            _window_rms(t, r, t0, t1), _window_rms(t, dyn, t0, t1),
-            M.time_rmse(t, r - truth) if truth is not None and key != "truth" else float("nan"),
-            M.time_rmse(t, r - truth_band) if truth_band is not None and key == "smooth"
-            else float("nan")))
+        dyn = (
+            M.dynamic_tip_deflection_rate(t, th, np.zeros_like(t), static, tip_deflection_rate=r, theta_dot=thd)
+            if static is not None
+            else np.full_like(t, np.nan)
+        )
+        out.rows.append(
+            TipRateRow(
+                key,
+                label,
+                M.time_rmse(t, r),
+                M.time_rmse(t, dyn),
+                _window_rms(t, r, t0, t1),
+                _window_rms(t, dyn, t0, t1),
+                M.time_rmse(t, r - truth) if truth is not None and key != "truth" else float("nan"),
+                M.time_rmse(t, r - truth_band) if truth_band is not None and key == "smooth" else float("nan"),
+            )
+        )
     if a.w_truth is not None and static is not None:
         th = a.theta_truth if a.theta_truth is not None else a.theta
-        out.max_dynamic_deflection_truth = M.peak_abs(
-            M.dynamic_tip_deflection(th, a.w_truth, static))
+        out.max_dynamic_deflection_truth = M.peak_abs(M.dynamic_tip_deflection(th, a.w_truth, static))
     return out
 
 
@@ -673,25 +717,43 @@ class Analysis:
     tip_rates: Optional[TipRates] = None
 
 
-def analyze_bag(path, params_path: Optional[str] = None,
-                band_deflection: float = M.DEFAULT_BAND_DEFLECTION_M,
-                band_angle: float = M.DEFAULT_BAND_ANGLE_RAD,
-                t_start: Optional[float] = None, t_end: Optional[float] = None,
-                static: Optional[Callable] = None, time_base: str = "auto",
-                tip_rate: str = "smooth", rate_bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ,
-                rest_window: Optional[tuple] = None) -> Analysis:
+def analyze_bag(
+    path,
+    params_path: Optional[str] = None,
+    band_deflection: float = M.DEFAULT_BAND_DEFLECTION_M,
+    band_angle: float = M.DEFAULT_BAND_ANGLE_RAD,
+    t_start: Optional[float] = None,
+    t_end: Optional[float] = None,
+    static: Optional[Callable] = None,
+    time_base: str = "auto",
+    tip_rate: str = "smooth",
+    rate_bandwidth_hz: float = DEFAULT_RATE_BANDWIDTH_HZ,
+    rest_window: Optional[tuple] = None,
+) -> Analysis:
     d = load_bag(path, t_start, t_end, time_base)
     a = align(d, tip_rate, rate_bandwidth_hz)
     if static is None:
         static, src = static_model(params_path)
     else:
         src = "given"
-    m = M.compute_metrics(a.t, a.theta, theta_dot=a.theta_dot, theta_d=a.theta_d,
-                          theta_T=a.theta_T, tip_deflection=a.w, tip_deflection_rate=a.wdot,
-                          torque=a.torque, static_tip_deflection=static,
-                          band_angle=band_angle, band_deflection=band_deflection)
-    missing = [f"{topic} absent: no {what}" for topic, what in TOPICS.items()
-               if topic not in d.counts and topic not in ("/tip_position", "/e_stop")]
+    m = M.compute_metrics(
+        a.t,
+        a.theta,
+        theta_dot=a.theta_dot,
+        theta_d=a.theta_d,
+        theta_T=a.theta_T,
+        tip_deflection=a.w,
+        tip_deflection_rate=a.wdot,
+        torque=a.torque,
+        static_tip_deflection=static,
+        band_angle=band_angle,
+        band_deflection=band_deflection,
+    )
+    missing = [
+        f"{topic} absent: no {what}"
+        for topic, what in TOPICS.items()
+        if topic not in d.counts and topic not in ("/tip_position", "/e_stop")
+    ]
     if "/tip_deflection" not in d.counts and "/tip_position" not in d.counts:
         missing.append("neither /tip_deflection nor /tip_position: no vibration metrics")
     rates = tip_rates(a, static, m.moves, rest_window) if a.rates else None
@@ -721,21 +783,19 @@ def rate_source_text(a: Aligned) -> str:
     """What the metrics' ω̇(L) is, in words."""
     text = TIP_RATE_SOURCES[a.tip_rate]
     if a.tip_rate == "smooth":
-        text += (f", {a.rate_bandwidth_hz:g} Hz (Butterworth order {RATE_FILTER_ORDER}, "
-                 "forward-backward)")
+        text += f", {a.rate_bandwidth_hz:g} Hz (Butterworth order {RATE_FILTER_ORDER}, forward-backward)"
     return text
 
 
 def summary_lines(an: Analysis) -> list[str]:
     m = an.metrics
     f = _f
-    short = sum(1 for x in inside_bands_at_end(m, float(an.data.t[-1]))
-                if math.isfinite(x) and x < SETTLED_FOR_MIN_S)
+    short = sum(1 for x in inside_bands_at_end(m, float(an.data.t[-1])) if math.isfinite(x) and x < SETTLED_FOR_MIN_S)
     lines = [
         f"duration                 {f(m.duration, fmt='{:.2f}')} s, {m.n_moves} moves "
         f"({m.n_unsettled} unsettled"
-        + (f"; {short} inside the bands less than {SETTLED_FOR_MIN_S:g} s before the next move"
-           if short else "") + ")",
+        + (f"; {short} inside the bands less than {SETTLED_FOR_MIN_S:g} s before the next move" if short else "")
+        + ")",
         f"ω̇(L) from               {rate_source_text(an.data)}",
         f"RMSE ω̇(L) raw            {f(m.tip_rate_rmse_raw)} m/s",
         f"RMSE ω̇(L) dynamic        {f(m.tip_rate_rmse_dynamic)} m/s",
@@ -744,23 +804,35 @@ def summary_lines(an: Analysis) -> list[str]:
     if tr is not None and tr.row(tr.source) is not None:
         r = tr.row(tr.source)
         if math.isfinite(tr.rest_window[0]):
-            lines.append(f"ω̇(L) noise floor at rest {f(r.rest_rms_raw)} m/s rms "
-                         f"(t {tr.rest_window[0]:.2f}–{tr.rest_window[1]:.2f} s)")
+            lines.append(
+                f"ω̇(L) noise floor at rest {f(r.rest_rms_raw)} m/s rms "
+                f"(t {tr.rest_window[0]:.2f}–{tr.rest_window[1]:.2f} s)"
+            )
         else:
             lines.append(f"ω̇(L) noise floor at rest n/a: {tr.rest_window_note}")
         if math.isfinite(r.rms_error_vs_truth):
-            lines.append(f"ω̇(L) error vs truth     {f(r.rms_error_vs_truth)} m/s rms"
-                         + (f" ({f(r.rms_error_vs_truth_band)} against the truth through the "
-                            "same filter)" if math.isfinite(r.rms_error_vs_truth_band) else ""))
+            lines.append(
+                f"ω̇(L) error vs truth     {f(r.rms_error_vs_truth)} m/s rms"
+                + (
+                    f" ({f(r.rms_error_vs_truth_band)} against the truth through the same filter)"
+                    if math.isfinite(r.rms_error_vs_truth_band)
+                    else ""
+                )
+            )
         others = [x for x in tr.rows if x.key != tr.source]
         if others:
-            lines.append("ω̇(L) side by side       RMSE dynamic / at rest rms [m/s]: " + "; ".join(
-                f"{x.key} {f(x.rmse_dynamic)} / {f(x.rest_rms_raw)}" for x in others))
+            lines.append(
+                "ω̇(L) side by side       RMSE dynamic / at rest rms [m/s]: "
+                + "; ".join(f"{x.key} {f(x.rmse_dynamic)} / {f(x.rest_rms_raw)}" for x in others)
+            )
     lines += [
         f"max |ω(L)| raw           {f(m.max_tip_deflection_raw, 1e3)} mm",
         f"max |ω(L) − ω_s(θ)|      {f(m.max_tip_deflection_dynamic, 1e3)} mm"
-        + (f" (true: {f(tr.max_dynamic_deflection_truth, 1e3)} mm)"
-           if tr is not None and math.isfinite(tr.max_dynamic_deflection_truth) else ""),
+        + (
+            f" (true: {f(tr.max_dynamic_deflection_truth, 1e3)} mm)"
+            if tr is not None and math.isfinite(tr.max_dynamic_deflection_truth)
+            else ""
+        ),
         f"settling time (worst)    {f(m.settling_time_max, fmt='{:.2f}')} s",
         f"tracking RMSE θ_d − θ    {f(m.tracking_rmse_deg)} deg",
         f"peak |τ|                 {f(m.peak_torque, fmt='{:.1f}')} N·m",
@@ -773,27 +845,53 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="flexarm analyze", description=__doc__.split("\n")[0])
     ap.add_argument("bag", help="rosbag2 directory (mcap or sqlite3; crash-cut bags too)")
     ap.add_argument("--out", help="report directory (default: <bag>_report next to the bag)")
-    ap.add_argument("--params", help="arm parameters YAML for the static deflection "
-                                     "(default: the rig, flexarm_model/config/rig.yaml)")
-    ap.add_argument("--band-deflection", type=float, default=M.DEFAULT_BAND_DEFLECTION_M,
-                    help="settling band on |ω_dyn| [m] (default 1e-3)")
-    ap.add_argument("--band-angle-deg", type=float, default=math.degrees(M.DEFAULT_BAND_ANGLE_RAD),
-                    help="settling band on |θ_T − θ| [deg] (default 0.1)")
-    ap.add_argument("--tip-rate", choices=list(TIP_RATE_SOURCES), default="smooth",
-                    help="the ω̇(L) the metrics use: " + "; ".join(
-                        f"{k}: {v}" for k, v in TIP_RATE_SOURCES.items()) + " (default smooth; "
-                    "every one the bag has is shown side by side in the report)")
-    ap.add_argument("--rate-bandwidth-hz", type=float, default=DEFAULT_RATE_BANDWIDTH_HZ,
-                    help="bandwidth of the smoothing derivative [Hz] (default "
-                         f"{DEFAULT_RATE_BANDWIDTH_HZ:g}: above the first mode, 1.55 Hz)")
-    ap.add_argument("--rest-window", type=float, nargs=2, metavar=("T0", "T1"),
-                    help="noise-floor window [s of the analysis time axis] (default: from the "
-                         "first sample to the first move)")
+    ap.add_argument(
+        "--params",
+        help="arm parameters YAML for the static deflection (default: the rig, flexarm_model/config/rig.yaml)",
+    )
+    ap.add_argument(
+        "--band-deflection",
+        type=float,
+        default=M.DEFAULT_BAND_DEFLECTION_M,
+        help="settling band on |ω_dyn| [m] (default 1e-3)",
+    )
+    ap.add_argument(
+        "--band-angle-deg",
+        type=float,
+        default=math.degrees(M.DEFAULT_BAND_ANGLE_RAD),
+        help="settling band on |θ_T − θ| [deg] (default 0.1)",
+    )
+    ap.add_argument(
+        "--tip-rate",
+        choices=list(TIP_RATE_SOURCES),
+        default="smooth",
+        help="the ω̇(L) the metrics use: "
+        + "; ".join(f"{k}: {v}" for k, v in TIP_RATE_SOURCES.items())
+        + " (default smooth; "
+        "every one the bag has is shown side by side in the report)",
+    )
+    ap.add_argument(
+        "--rate-bandwidth-hz",
+        type=float,
+        default=DEFAULT_RATE_BANDWIDTH_HZ,
+        help="bandwidth of the smoothing derivative [Hz] (default "
+        f"{DEFAULT_RATE_BANDWIDTH_HZ:g}: above the first mode, 1.55 Hz)",
+    )
+    ap.add_argument(
+        "--rest-window",
+        type=float,
+        nargs=2,
+        metavar=("T0", "T1"),
+        help="noise-floor window [s of the analysis time axis] (default: from the first sample to the first move)",
+    )
     ap.add_argument("--t-start", type=float, help="analyse from this many s after the bag start")
     ap.add_argument("--t-end", type=float, help="analyse until this many s after the bag start")
-    ap.add_argument("--time-base", choices=("auto", "header", "receive"), default="auto",
-                    help="time of stamped messages: header stamps (auto: where set) or "
-                         "bag receive time")
+    ap.add_argument(
+        "--time-base",
+        choices=("auto", "header", "receive"),
+        default="auto",
+        help="time of stamped messages: header stamps (auto: where set) or bag receive time",
+    )
     ap.add_argument("--no-plots", action="store_true", help="metrics and Markdown only")
     ap.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout")
     return ap
@@ -814,9 +912,18 @@ def run(argv=None):
             raise AnalyzeError(f"--{name.replace('_', '-')} must be > 0")
     if a.rest_window is not None and not (a.rest_window[1] > a.rest_window[0]):
         raise AnalyzeError("--rest-window needs T1 > T0")
-    an = analyze_bag(a.bag, a.params, a.band_deflection, math.radians(a.band_angle_deg),
-                     a.t_start, a.t_end, time_base=a.time_base, tip_rate=a.tip_rate,
-                     rate_bandwidth_hz=a.rate_bandwidth_hz, rest_window=a.rest_window)
+    an = analyze_bag(
+        a.bag,
+        a.params,
+        a.band_deflection,
+        math.radians(a.band_angle_deg),
+        a.t_start,
+        a.t_end,
+        time_base=a.time_base,
+        tip_rate=a.tip_rate,
+        rate_bandwidth_hz=a.rate_bandwidth_hz,
+        rest_window=a.rest_window,
+    )
     from flexarm_bringup.report import write_report
 
     bag = Path(a.bag).resolve()
@@ -824,9 +931,18 @@ def run(argv=None):
     cmd = "flexarm analyze " + " ".join(argv if argv is not None else sys.argv[1:])
     report = write_report(an, out, command=cmd, plots=not a.no_plots)
     if a.json:
-        print(json.dumps({"bag": str(bag), "report": str(report), "missing": an.missing,
-                          "metrics": an.metrics.to_dict(),
-                          "tip_rates": an.tip_rates.to_dict() if an.tip_rates else None}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "bag": str(bag),
+                    "report": str(report),
+                    "missing": an.missing,
+                    "metrics": an.metrics.to_dict(),
+                    "tip_rates": an.tip_rates.to_dict() if an.tip_rates else None,
+                },
+                indent=2,
+            )
+        )
     else:
         print(f"bag {bag}")
         for line in summary_lines(an):

@@ -11,6 +11,7 @@ The recorder starts from ``config/recorder.yaml`` (the interface topics), and
 writes ``runs/bags/flexarm_<UTC time>`` under the repository unless ``-o`` is
 given. Both stop cleanly on Ctrl-C / SIGTERM (the bag is closed).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,7 +27,7 @@ def _split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
     argv = list(argv)
     if "--ros-args" in argv:
         i = argv.index("--ros-args")
-        return argv[:i], argv[i + 1:]
+        return argv[:i], argv[i + 1 :]
     return argv, []
 
 
@@ -64,19 +65,33 @@ def _stop_after(seconds: float | None) -> None:
 
 def build_record_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="flexarm record", description="Record topics of the running graph to a rosbag2 (mcap, zstd "
+        prog="flexarm record",
+        description="Record topics of the running graph to a rosbag2 (mcap, zstd "
         "chunks; readable by ros2 bag, rosbags, flexarm analyze). Stop with Ctrl-C.",
         epilog="Anything after --ros-args goes to the recorder node, e.g. --ros-args -p flush_period:=0.2 "
-               "-p use_sim_time:=true.")
-    ap.add_argument("-o", "--output", metavar="DIR",
-                    help="bag directory to create (default: runs/bags/flexarm_<UTC time> under the repository)")
-    ap.add_argument("--topics", nargs="+", metavar="TOPIC",
-                    help="topics to record (default: the interface table, config/recorder.yaml)")
+        "-p use_sim_time:=true.",
+    )
+    ap.add_argument(
+        "-o",
+        "--output",
+        metavar="DIR",
+        help="bag directory to create (default: runs/bags/flexarm_<UTC time> under the repository)",
+    )
+    ap.add_argument(
+        "--topics",
+        nargs="+",
+        metavar="TOPIC",
+        help="topics to record (default: the interface table, config/recorder.yaml)",
+    )
     ap.add_argument("--storage", choices=("mcap", "sqlite3"), help="default mcap")
-    ap.add_argument("--compression", choices=("auto", "zstd", "none"),
-                    help="mcap chunk compression (default auto: zstd for mcap, none for sqlite3)")
-    ap.add_argument("--params-file", metavar="YAML",
-                    help="recorder parameters (default flexarm_bringup/config/recorder.yaml)")
+    ap.add_argument(
+        "--compression",
+        choices=("auto", "zstd", "none"),
+        help="mcap chunk compression (default auto: zstd for mcap, none for sqlite3)",
+    )
+    ap.add_argument(
+        "--params-file", metavar="YAML", help="recorder parameters (default flexarm_bringup/config/recorder.yaml)"
+    )
     ap.add_argument("--duration", type=_positive, metavar="S", help="stop after S seconds")
     return ap
 
@@ -126,21 +141,32 @@ def record_main(argv: Sequence[str] | None = None) -> int:
 
 def build_replay_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="flexarm replay", description="Publish a bag's messages with their recorded timing and QoS "
+        prog="flexarm replay",
+        description="Publish a bag's messages with their recorded timing and QoS "
         "(like ros2 bag play; mcap or sqlite3, compressed or not, crash-cut too).",
         epilog="Anything after --ros-args goes to the replay node, e.g. --ros-args -r "
-               "/joint_states:=/replay/joint_states.")
+        "/joint_states:=/replay/joint_states.",
+    )
     ap.add_argument("bag", help="bag directory")
     ap.add_argument("-r", "--rate", type=_positive, default=1.0, help="playback rate factor (default 1)")
     ap.add_argument("-l", "--loop", action="store_true", help="restart at the end")
     ap.add_argument("--topics", nargs="+", metavar="TOPIC", help="only these topics (default: all)")
-    ap.add_argument("--start-offset", type=_non_negative, default=0.0, metavar="S",
-                    help="start S seconds into the bag")
+    ap.add_argument("--start-offset", type=_non_negative, default=0.0, metavar="S", help="start S seconds into the bag")
     ap.add_argument("--clock", action="store_true", help="publish /clock (bag time) for use_sim_time nodes")
-    ap.add_argument("--clock-period", type=_positive, default=0.01, metavar="S",
-                    help="bag-time seconds between /clock messages (default 0.01)")
-    ap.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
-                    help="before playing, wait until every topic has N subscribers (at most 10 s)")
+    ap.add_argument(
+        "--clock-period",
+        type=_positive,
+        default=0.01,
+        metavar="S",
+        help="bag-time seconds between /clock messages (default 0.01)",
+    )
+    ap.add_argument(
+        "--wait-for-subscribers",
+        type=int,
+        default=0,
+        metavar="N",
+        help="before playing, wait until every topic has N subscribers (at most 10 s)",
+    )
     return ap
 
 

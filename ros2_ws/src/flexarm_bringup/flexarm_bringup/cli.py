@@ -42,8 +42,19 @@ SUBCOMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
 
 
 # Subcommands whose function takes the argument list; the others parse sys.argv themselves.
-ARGV_SUBCOMMANDS = {"launch", "demo", "record", "replay", "report", "topic", "node", "param", "status", "view",
-                    "lifecycle"}
+ARGV_SUBCOMMANDS = {
+    "launch",
+    "demo",
+    "record",
+    "replay",
+    "report",
+    "topic",
+    "node",
+    "param",
+    "status",
+    "view",
+    "lifecycle",
+}
 
 
 class SubcommandUnavailable(RuntimeError):
@@ -74,24 +85,48 @@ def resolve_subcommand(name: str) -> Callable:
 
 
 def _build_launch_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="flexarm launch", description="Start a flexarm node graph, "
-                                 "supervise it and stop it cleanly (Ctrl-C, SIGTERM or --duration).")
+    ap = argparse.ArgumentParser(
+        prog="flexarm launch",
+        description="Start a flexarm node graph, supervise it and stop it cleanly (Ctrl-C, SIGTERM or --duration).",
+    )
     ap.add_argument("graph", nargs="?", help="graph name (config/graphs/<graph>.yaml) or a path to one")
-    ap.add_argument("--list", action="store_true",
-                    help="list the graphs, or with a graph its nodes and resolved commands, and exit")
+    ap.add_argument(
+        "--list", action="store_true", help="list the graphs, or with a graph its nodes and resolved commands, and exit"
+    )
     ap.add_argument("--duration", type=float, metavar="S", help="run S seconds, then stop cleanly")
-    ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
-                    help="parameter override for one node (value parsed as YAML); repeatable")
-    ap.add_argument("--domain", type=int, metavar="N",
-                    help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else random in 100..200)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NODE.PARAM=VALUE",
+        help="parameter override for one node (value parsed as YAML); repeatable",
+    )
+    ap.add_argument(
+        "--domain", type=int, metavar="N", help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else random in 100..200)"
+    )
     ap.add_argument("--exclude", action="append", default=[], metavar="NODE", help="leave a node out")
     ap.add_argument("--log-dir", metavar="DIR", help="also write each node's output to DIR/<node>.log")
-    ap.add_argument("--log-lines", type=int, default=50, metavar="N",
-                    help="last lines of each node kept for crash reports (default 50)")
-    ap.add_argument("--sigint-timeout", type=float, default=10.0, metavar="S",
-                    help="seconds between SIGINT and SIGTERM when stopping (default 10)")
-    ap.add_argument("--sigterm-timeout", type=float, default=5.0, metavar="S",
-                    help="seconds between SIGTERM and SIGKILL (default 5)")
+    ap.add_argument(
+        "--log-lines",
+        type=int,
+        default=50,
+        metavar="N",
+        help="last lines of each node kept for crash reports (default 50)",
+    )
+    ap.add_argument(
+        "--sigint-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds between SIGINT and SIGTERM when stopping (default 10)",
+    )
+    ap.add_argument(
+        "--sigterm-timeout",
+        type=float,
+        default=5.0,
+        metavar="S",
+        help="seconds between SIGTERM and SIGKILL (default 5)",
+    )
     return ap
 
 
@@ -142,13 +177,20 @@ def launch_main(argv: Sequence[str] | None = None) -> int:
     if args.list:
         print(f"graph {graph.name}: {graph.description}  ({graph.source})")
         for c in commands:
-            flags = (("required" if c.spec.required else "optional")
-                     + (f", delay {c.spec.delay_s:g} s" if c.spec.delay_s else ""))
+            flags = ("required" if c.spec.required else "optional") + (
+                f", delay {c.spec.delay_s:g} s" if c.spec.delay_s else ""
+            )
             print(f"  {c.spec.name} [{flags}] ({c.how}):\n    {' '.join(c.argv)}")
         return 0
-    launcher = GraphLauncher(graph, commands, env, log_lines=args.log_lines,
-                             sigint_timeout=args.sigint_timeout, sigterm_timeout=args.sigterm_timeout,
-                             log_dir=args.log_dir)
+    launcher = GraphLauncher(
+        graph,
+        commands,
+        env,
+        log_lines=args.log_lines,
+        sigint_timeout=args.sigint_timeout,
+        sigterm_timeout=args.sigterm_timeout,
+        log_dir=args.log_dir,
+    )
     return launcher.run(duration=args.duration)
 
 

@@ -72,6 +72,8 @@ LIVE_DECIMATION = 10  # the live monitor decodes every 10th 1 kHz sample (CPU)
 LIVE_BAND_MARGIN = 0.8  # the live settle watch's deflection band, as a share of the verdict's
 # Recorded beside the interface table, for the analysis' side-by-side ω̇(L) figures.
 EXTRA_RECORDED_TOPICS = ("/control/estimate", "/sim/ground_truth/tip_deflection")
+
+
 def _say(text: str) -> None:
     print(f"[demo] {text}", flush=True)
 
@@ -101,9 +103,27 @@ def stage_model(out_dir: Path, theta0_deg: float, python: str = sys.executable) 
     rows = [(0.0, tau0), (0.5, 1.1 * tau0), (0.7, tau0), (3.0, tau0)]
     torque_csv.write_text("t,tau\n" + "".join(f"{t:.3f},{tau:.6f}\n" for t, tau in rows))
     result_csv = out_dir / "open_loop.csv"
-    sim = subprocess.run([python, "-m", "flexarm_model", "simulate", "--torque", str(torque_csv),
-                          "--out", str(result_csv), "--theta0-deg", str(theta0_deg), "--duration", "3.0",
-                          "--every", "10"], text=True, capture_output=True, timeout=300)
+    sim = subprocess.run(
+        [
+            python,
+            "-m",
+            "flexarm_model",
+            "simulate",
+            "--torque",
+            str(torque_csv),
+            "--out",
+            str(result_csv),
+            "--theta0-deg",
+            str(theta0_deg),
+            "--duration",
+            "3.0",
+            "--every",
+            "10",
+        ],
+        text=True,
+        capture_output=True,
+        timeout=300,
+    )
     sys.stdout.write(sim.stdout)
     if sim.returncode != 0:
         sys.stdout.write(sim.stderr)
@@ -160,9 +180,11 @@ class SettleCriterion:
     timeout: float = DEFAULT_SETTLE_TIMEOUT_S  # sim s allowed after reaching the target
 
     def describe(self) -> str:
-        return (f"settled: |ω_dyn| ≤ {self.band_deflection * 1e3:g} mm and |θ_T − θ| ≤ "
-                f"{math.degrees(self.band_angle):g}° until the next move; "
-                f"bound: max |ω_dyn| ≤ {self.max_dynamic_tip * 1e3:g} mm")
+        return (
+            f"settled: |ω_dyn| ≤ {self.band_deflection * 1e3:g} mm and |θ_T − θ| ≤ "
+            f"{math.degrees(self.band_angle):g}° until the next move; "
+            f"bound: max |ω_dyn| ≤ {self.max_dynamic_tip * 1e3:g} mm"
+        )
 
 
 class MoveWatch:
@@ -175,9 +197,15 @@ class MoveWatch:
     once settled or ``criterion.timeout`` after reaching.
     """
 
-    def __init__(self, target: float, criterion: SettleCriterion, say: Callable[[str], None],
-                 progress_period: float = 1.0, t_origin: float = 0.0,
-                 reach_tolerance: float = math.radians(REACH_TOLERANCE_DEG)):
+    def __init__(
+        self,
+        target: float,
+        criterion: SettleCriterion,
+        say: Callable[[str], None],
+        progress_period: float = 1.0,
+        t_origin: float = 0.0,
+        reach_tolerance: float = math.radians(REACH_TOLERANCE_DEG),
+    ):
         self.target = target
         self.c = criterion
         self.say = say
@@ -212,9 +240,11 @@ class MoveWatch:
         err = abs(self.target - theta)
         if self.t_reached is None and err <= self.reach_tolerance:
             self.t_reached = t
-            self.say(f"  t {self._t(t):7.1f} s  reached {math.degrees(self.target):.1f}° "
-                     f"± {math.degrees(self.reach_tolerance):g}°; waiting up to {self.c.timeout:g} s "
-                     f"for {self.c.hold:g} s inside the settle bands")
+            self.say(
+                f"  t {self._t(t):7.1f} s  reached {math.degrees(self.target):.1f}° "
+                f"± {math.degrees(self.reach_tolerance):g}°; waiting up to {self.c.timeout:g} s "
+                f"for {self.c.hold:g} s inside the settle bands"
+            )
         # The live check sees every 10th sample: a margin on the band, so that the bag's
         # every-sample verdict agrees with it (noise peaks between the decoded samples).
         inside = err <= self.c.band_angle and a <= LIVE_BAND_MARGIN * self.c.band_deflection
@@ -223,9 +253,11 @@ class MoveWatch:
         elif self.in_band_since is None:
             self.in_band_since = t
         if t >= self._next_print:
-            self.say(f"  t {self._t(t):7.1f} s  θ {math.degrees(theta):6.2f}°  "
-                     f"ω_dyn {w_dyn * 1e3:+7.2f} mm  (max |ω_dyn| {self._window_max * 1e3:6.2f} mm "
-                     f"over the last {self.period:g} s)")
+            self.say(
+                f"  t {self._t(t):7.1f} s  θ {math.degrees(theta):6.2f}°  "
+                f"ω_dyn {w_dyn * 1e3:+7.2f} mm  (max |ω_dyn| {self._window_max * 1e3:6.2f} mm "
+                f"over the last {self.period:g} s)"
+            )
             self._window_max = 0.0
             while self._next_print <= t:
                 self._next_print += self.period
@@ -234,12 +266,15 @@ class MoveWatch:
         if self.in_band_since is not None and t - self.in_band_since >= self.c.hold:
             self.t_settled = self.in_band_since
             self.done = True
-            self.say(f"  t {self._t(t):7.1f} s  settled (live): inside the bands since "
-                     f"t {self._t(self.in_band_since):.1f} s")
+            self.say(
+                f"  t {self._t(t):7.1f} s  settled (live): inside the bands since t {self._t(self.in_band_since):.1f} s"
+            )
         elif self.t_reached is not None and t - self.t_reached >= self.c.timeout:
             self.done = True
-            self.say(f"  t {self._t(t):7.1f} s  NOT settled {self.c.timeout:g} s after reaching the "
-                     f"target (|ω_dyn| {a * 1e3:.2f} mm now, max {self.max_abs_dyn * 1e3:.2f} mm)")
+            self.say(
+                f"  t {self._t(t):7.1f} s  NOT settled {self.c.timeout:g} s after reaching the "
+                f"target (|ω_dyn| {a * 1e3:.2f} mm now, max {self.max_abs_dyn * 1e3:.2f} mm)"
+            )
 
 
 # ------------------------------------------------------------------ live monitor (rclpy)
@@ -265,8 +300,7 @@ class _DemoNode:
     ω_dyn = ω − ω_s(θ) goes to the current :class:`MoveWatch` and to ``samples``.
     """
 
-    def __init__(self, domain_id: int, static: Optional[Callable], decimation: int = LIVE_DECIMATION,
-                 prefix: str = ""):
+    def __init__(self, domain_id: int, static: Optional[Callable], decimation: int = LIVE_DECIMATION, prefix: str = ""):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import qos_profile_sensor_data
@@ -352,8 +386,9 @@ class _DemoNode:
         self.t_now = t if self.t_now is None else max(self.t_now, t)
         self.samples.append((t, theta, w, self.theta_T))
         if self.watch is not None:
-            w_dyn = (float(M.dynamic_tip_deflection([theta], [w], self.static)[0])
-                     if self.static is not None else math.nan)
+            w_dyn = (
+                float(M.dynamic_tip_deflection([theta], [w], self.static)[0]) if self.static is not None else math.nan
+            )
             self.watch.add(t, theta, w_dyn)
 
     def _on_trajectory(self, msg) -> None:
@@ -372,8 +407,11 @@ class _DemoNode:
         # One command per move, as a user would send it (a planner restarts its move on
         # every new target): wait until the planner is ready, then send once; send again
         # only if the plan has not started toward the target (the planner refused it).
-        while ((self.pub.get_subscription_count() == 0 or self.theta_d is None)
-               and time.monotonic() < end and not stop.is_set()):
+        while (
+            (self.pub.get_subscription_count() == 0 or self.theta_d is None)
+            and time.monotonic() < end
+            and not stop.is_set()
+        ):
             self.spin(0.2)
         self.watch = watch
         sends = 0
@@ -387,11 +425,18 @@ class _DemoNode:
                 _say(f"  no sample from the rig for {STALL_TIMEOUT_S:g} s (wall): the graph has stalled")
                 break
             if time.monotonic() >= next_check:
-                started = sends > 0 and self.theta is not None and (
-                    (self.theta_d is not None
-                     and abs(self.theta_d - target_rad) < abs(self.theta - target_rad) - 1e-4)
-                    # or the arm itself has moved toward the target since the send
-                    or abs(theta_at_send - target_rad) - abs(self.theta - target_rad) > 1e-3)
+                started = (
+                    sends > 0
+                    and self.theta is not None
+                    and (
+                        (
+                            self.theta_d is not None
+                            and abs(self.theta_d - target_rad) < abs(self.theta - target_rad) - 1e-4
+                        )
+                        # or the arm itself has moved toward the target since the send
+                        or abs(theta_at_send - target_rad) - abs(self.theta - target_rad) > 1e-3
+                    )
+                )
                 near = self.theta is not None and abs(self.theta - target_rad) < watch.reach_tolerance
                 if not started and not near and sends < 3:
                     self.pub.publish(self._Float64(data=target_rad))
@@ -468,15 +513,28 @@ def live_metrics(samples, static, criterion: SettleCriterion) -> Optional[M.RunM
     a = np.array(sorted(samples), dtype=float)
     keep = np.append(np.diff(a[:, 0]) > 0, True)
     a = a[keep]
-    return M.compute_metrics(a[:, 0], a[:, 1], theta_T=a[:, 3], tip_deflection=a[:, 2],
-                             static_tip_deflection=static, band_angle=criterion.band_angle,
-                             band_deflection=criterion.band_deflection)
+    return M.compute_metrics(
+        a[:, 0],
+        a[:, 1],
+        theta_T=a[:, 3],
+        tip_deflection=a[:, 2],
+        static_tip_deflection=static,
+        band_angle=criterion.band_angle,
+        band_deflection=criterion.band_deflection,
+    )
 
 
-def stage_graph(out_dir: Path, targets_deg: Sequence[float], move_timeout: float, planner: str = "auto",
-                python: str = sys.executable, graph: str = "sim_full_lockstep",
-                criterion: SettleCriterion = SettleCriterion(),
-                progress_period: float = 1.0, rest_before: float = DEFAULT_REST_BEFORE_S) -> GraphRun:
+def stage_graph(
+    out_dir: Path,
+    targets_deg: Sequence[float],
+    move_timeout: float,
+    planner: str = "auto",
+    python: str = sys.executable,
+    graph: str = "sim_full_lockstep",
+    criterion: SettleCriterion = SettleCriterion(),
+    progress_period: float = 1.0,
+    rest_before: float = DEFAULT_REST_BEFORE_S,
+) -> GraphRun:
     ok, why = graph_ready(graph)
     if not ok:
         return GraphRun("skipped", f"{graph} graph not complete yet:\n" + why)
@@ -493,13 +551,29 @@ def stage_graph(out_dir: Path, targets_deg: Sequence[float], move_timeout: float
     bag = out_dir / "bag"
     duration = 10.0 + move_timeout * (len(targets_deg) + (1 if rest_before > 0 else 0))
     topics = list(INTERFACE_TOPICS) + list(EXTRA_RECORDED_TOPICS)
-    cmd = [python, "-m", "flexarm_bringup.cli", "launch", graph, "--domain", str(domain),
-           "--duration", f"{duration:g}", "--log-dir", str(out_dir / "logs"),
-           "--set", f"recorder.output={bag}", "--set", f"sac_planner.planner={planner}",
-           "--set", "recorder.topics=[" + ", ".join(topics) + "]"]
+    cmd = [
+        python,
+        "-m",
+        "flexarm_bringup.cli",
+        "launch",
+        graph,
+        "--domain",
+        str(domain),
+        "--duration",
+        f"{duration:g}",
+        "--log-dir",
+        str(out_dir / "logs"),
+        "--set",
+        f"recorder.output={bag}",
+        "--set",
+        f"sac_planner.planner={planner}",
+        "--set",
+        "recorder.topics=[" + ", ".join(topics) + "]",
+    ]
     if graph.startswith("sim_"):
         from flexarm_bringup.graph import load_graph
         from flexarm_bringup.ports import wire_port_sets
+
         # Free loopback ports: other graphs (tests, another demo) may run on this machine.
         for spec in wire_port_sets(nodes=load_graph(graph).node_names()):
             cmd += ["--set", spec]
@@ -511,33 +585,41 @@ def stage_graph(out_dir: Path, targets_deg: Sequence[float], move_timeout: float
     try:
         node = _DemoNode(domain, static)
         wait_end = time.monotonic() + 20.0
-        while (node.theta is None or node.t_now is None) and time.monotonic() < wait_end \
-                and launch.poll() is None:
+        while (node.theta is None or node.t_now is None) and time.monotonic() < wait_end and launch.poll() is None:
             node.spin(0.2)
         if node.theta is None or node.t_now is None:
-            return GraphRun("failed", "no /joint_states and /tip_deflection from the simulated rig "
-                            "within 20 s", None)
+            return GraphRun("failed", "no /joint_states and /tip_deflection from the simulated rig within 20 s", None)
         # Sim time (lock-step: stamps from 0) is printed as it is; wall-clock stamps
         # (the real-time graph) from the first sample on.
         t_origin = node.t_now if node.t_now > 1e6 else 0.0
-        _say(f"arm at theta = {math.degrees(node.theta):.2f} deg (t {node.t_now - t_origin:.1f} s); "
-             f"{criterion.describe()}; progress every {progress_period:g} sim s")
+        _say(
+            f"arm at theta = {math.degrees(node.theta):.2f} deg (t {node.t_now - t_origin:.1f} s); "
+            f"{criterion.describe()}; progress every {progress_period:g} sim s"
+        )
         if rest_before > 0:
             _say(f"holding {rest_before:g} s at rest (the analysis' noise-floor window)")
             if not node.rest(rest_before, move_timeout):
-                return GraphRun("failed", f"the rig stopped sending samples while at rest "
-                                f"(logs in {out_dir / 'logs'})", None)
+                return GraphRun(
+                    "failed", f"the rig stopped sending samples while at rest (logs in {out_dir / 'logs'})", None
+                )
         for target in targets_deg:
             _say(f"target {target:.1f} deg")
             watch = MoveWatch(math.radians(target), criterion, _say, progress_period, t_origin)
             reached = node.move(math.radians(target), watch, move_timeout, stop)
             theta = math.degrees(node.theta) if node.theta is not None else float("nan")
-            live_settle = (watch.t_settled - watch.t_first
-                           if watch.t_settled is not None and watch.t_first is not None else None)
-            results.append({"target_deg": target, "reached": reached, "theta_deg": theta,
-                            "live_settled": watch.t_settled is not None,
-                            "live_settling_time_s": live_settle,
-                            "live_max_dynamic_tip_mm": watch.max_abs_dyn * 1e3})
+            live_settle = (
+                watch.t_settled - watch.t_first if watch.t_settled is not None and watch.t_first is not None else None
+            )
+            results.append(
+                {
+                    "target_deg": target,
+                    "reached": reached,
+                    "theta_deg": theta,
+                    "live_settled": watch.t_settled is not None,
+                    "live_settling_time_s": live_settle,
+                    "live_max_dynamic_tip_mm": watch.max_abs_dyn * 1e3,
+                }
+            )
             if not reached:
                 _say(f"  NOT reached within {move_timeout:g} s (wall): theta = {theta:.2f} deg")
             if launch.poll() is not None:
@@ -582,8 +664,10 @@ def recorder_losses(log: Path) -> str:
     m = re.search(r"closed .*?: (\d+) written, (\d+) dropped, (\d+) lost", text)
     if not m or (m.group(2) == "0" and m.group(3) == "0"):
         return ""
-    return (f"recorder: {m.group(1)} messages written, {m.group(2)} dropped, {m.group(3)} lost "
-            "(DDS sequence gaps): the bag has gaps there")
+    return (
+        f"recorder: {m.group(1)} messages written, {m.group(2)} dropped, {m.group(3)} lost "
+        "(DDS sequence gaps): the bag has gaps there"
+    )
 
 
 def stage_analyze(bag: Optional[Path], criterion: SettleCriterion):
@@ -596,8 +680,13 @@ def stage_analyze(bag: Optional[Path], criterion: SettleCriterion):
     from flexarm_bringup import analyze as A
     from flexarm_bringup.recorder import BagError
 
-    argv = [str(bag), "--band-deflection", f"{criterion.band_deflection:g}",
-            "--band-angle-deg", f"{math.degrees(criterion.band_angle):g}"]
+    argv = [
+        str(bag),
+        "--band-deflection",
+        f"{criterion.band_deflection:g}",
+        "--band-angle-deg",
+        f"{math.degrees(criterion.band_angle):g}",
+    ]
     try:
         an, report = A.run(argv)
     except BagError as exc:
@@ -609,8 +698,9 @@ def _mm(v: float) -> str:
     return "n/a" if v is None or not math.isfinite(v) else f"{v * 1e3:.2f} mm"
 
 
-def verdict(metrics: M.RunMetrics, criterion: SettleCriterion, n_targets: int,
-            source: str, t_end: float) -> tuple[bool, list[str]]:
+def verdict(
+    metrics: M.RunMetrics, criterion: SettleCriterion, n_targets: int, source: str, t_end: float
+) -> tuple[bool, list[str]]:
     """PASS/FAIL of a run from its metrics; the lines the summary prints.
 
     Settled: the metrics' settling time exists (``flexarm_model.metrics``: inside
@@ -623,13 +713,14 @@ def verdict(metrics: M.RunMetrics, criterion: SettleCriterion, n_targets: int,
 
     bound = criterion.max_dynamic_tip
     confirm = 0.5 * criterion.hold
-    lines = [f"moves ({source}; {criterion.describe()}; settled at least {confirm:g} s "
-             "before the next move):"]
+    lines = [f"moves ({source}; {criterion.describe()}; settled at least {confirm:g} s before the next move):"]
     reasons = []
     for mv, inside_for in zip(metrics.moves, inside_bands_at_end(metrics, t_end)):
         settled = math.isfinite(mv.settling_time) and inside_for >= confirm
-        worst = max((v for v in (mv.max_dynamic_deflection_during, mv.max_dynamic_deflection_after)
-                     if math.isfinite(v)), default=math.nan)
+        worst = max(
+            (v for v in (mv.max_dynamic_deflection_during, mv.max_dynamic_deflection_after) if math.isfinite(v)),
+            default=math.nan,
+        )
         ok = settled and math.isfinite(worst) and worst <= bound
         why = []
         if not settled and math.isfinite(mv.settling_time):
@@ -641,11 +732,13 @@ def verdict(metrics: M.RunMetrics, criterion: SettleCriterion, n_targets: int,
         elif worst > bound:
             why.append(f"{worst * 1e3:.2f} mm > {bound * 1e3:g} mm")
         settle = f"{mv.settling_time:.2f} s" if settled else "n/a"
-        lines.append(f"  move {mv.index + 1}: {mv.theta_from_deg:5.1f} → {mv.theta_target_deg:5.1f} deg  "
-                     f"settled {'yes' if settled else 'NO '}  settling time {settle:>8}  "
-                     f"max |ω_dyn| during {_mm(mv.max_dynamic_deflection_during)} / after "
-                     f"{_mm(mv.max_dynamic_deflection_after)}  "
-                     f"{'PASS' if ok else 'FAIL: ' + ', '.join(why)}")
+        lines.append(
+            f"  move {mv.index + 1}: {mv.theta_from_deg:5.1f} → {mv.theta_target_deg:5.1f} deg  "
+            f"settled {'yes' if settled else 'NO '}  settling time {settle:>8}  "
+            f"max |ω_dyn| during {_mm(mv.max_dynamic_deflection_during)} / after "
+            f"{_mm(mv.max_dynamic_deflection_after)}  "
+            f"{'PASS' if ok else 'FAIL: ' + ', '.join(why)}"
+        )
         if not ok:
             reasons.append(f"move {mv.index + 1} ({mv.theta_target_deg:.1f} deg) " + ", ".join(why))
     run_max = metrics.max_tip_deflection_dynamic
@@ -653,8 +746,9 @@ def verdict(metrics: M.RunMetrics, criterion: SettleCriterion, n_targets: int,
     if not math.isfinite(run_max):
         reasons.append("no dynamic tip deflection in the data")
     elif run_max > bound:
-        reasons.append(f"max dynamic tip deflection {run_max * 1e3:.2f} mm over the run "
-                       f"exceeds the bound {bound * 1e3:g} mm")
+        reasons.append(
+            f"max dynamic tip deflection {run_max * 1e3:.2f} mm over the run exceeds the bound {bound * 1e3:g} mm"
+        )
     if len(metrics.moves) != n_targets:
         reasons.append(f"{len(metrics.moves)} moves found in the data for {n_targets} targets sent")
     if reasons:
@@ -665,45 +759,86 @@ def verdict(metrics: M.RunMetrics, criterion: SettleCriterion, n_targets: int,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="flexarm demo", description=__doc__.split("\n\n")[0],
-                                 epilog="Exit code: 0 PASS; 1 a stage failed; 3 the run completed "
-                                        "but a move did not settle or the dynamic tip exceeded "
-                                        "the bound.")
+    ap = argparse.ArgumentParser(
+        prog="flexarm demo",
+        description=__doc__.split("\n\n")[0],
+        epilog="Exit code: 0 PASS; 1 a stage failed; 3 the run completed "
+        "but a move did not settle or the dynamic tip exceeded "
+        "the bound.",
+    )
     ap.add_argument("--out", help="output directory (default runs/demo-<UTC time>)")
-    ap.add_argument("--targets-deg", type=float, nargs="+", default=[60.0, 10.0],
-                    help="targets sent in turn (default: raise to 60, lower to 10)")
-    ap.add_argument("--move-timeout", type=float, default=600.0,
-                    help="wall-clock seconds allowed per move, settling included (default 600: "
-                         "lock-step runs slower than real time, 0.2x on a loaded 2-core machine; "
-                         "the settle criteria are in sim time)")
-    ap.add_argument("--max-dynamic-tip-mm", type=float, default=DEFAULT_MAX_DYNAMIC_TIP_MM,
-                    help="acceptance bound on max |ω(L) − ω_s(θ)| per move and over the run "
-                         f"[mm] (default {DEFAULT_MAX_DYNAMIC_TIP_MM:g}, issue 11)")
-    ap.add_argument("--settle-band-mm", type=float, default=M.DEFAULT_BAND_DEFLECTION_M * 1e3,
-                    help="settled: |ω_dyn| within this [mm] (default "
-                         f"{M.DEFAULT_BAND_DEFLECTION_M * 1e3:g}, flexarm_model.metrics)")
-    ap.add_argument("--settle-band-deg", type=float, default=math.degrees(M.DEFAULT_BAND_ANGLE_RAD),
-                    help="settled: |θ_T − θ| within this [deg] (default "
-                         f"{math.degrees(M.DEFAULT_BAND_ANGLE_RAD):g}, flexarm_model.metrics)")
-    ap.add_argument("--settle-hold", type=float, default=DEFAULT_SETTLE_HOLD_S,
-                    help="sim seconds inside both bands before the next move "
-                         f"(default {DEFAULT_SETTLE_HOLD_S:g})")
-    ap.add_argument("--settle-timeout", type=float, default=DEFAULT_SETTLE_TIMEOUT_S,
-                    help="sim seconds allowed to settle after the arm is within "
-                         f"{REACH_TOLERANCE_DEG:g}° of the target (default {DEFAULT_SETTLE_TIMEOUT_S:g})")
-    ap.add_argument("--rest-before", type=float, default=DEFAULT_REST_BEFORE_S,
-                    help="sim seconds the arm rests before the first move: the window where "
-                         f"the analysis measures the ω̇(L) noise floor (default {DEFAULT_REST_BEFORE_S:g}; 0: none)")
-    ap.add_argument("--progress-period", type=float, default=1.0,
-                    help="sim seconds between progress lines (default 1)")
-    ap.add_argument("--graph", default="sim_full_lockstep",
-                    help="graph of the graph stage (sim_full_lockstep: deterministic on any machine; "
-                         "sim_full: the plant in real time)")
+    ap.add_argument(
+        "--targets-deg",
+        type=float,
+        nargs="+",
+        default=[60.0, 10.0],
+        help="targets sent in turn (default: raise to 60, lower to 10)",
+    )
+    ap.add_argument(
+        "--move-timeout",
+        type=float,
+        default=600.0,
+        help="wall-clock seconds allowed per move, settling included (default 600: "
+        "lock-step runs slower than real time, 0.2x on a loaded 2-core machine; "
+        "the settle criteria are in sim time)",
+    )
+    ap.add_argument(
+        "--max-dynamic-tip-mm",
+        type=float,
+        default=DEFAULT_MAX_DYNAMIC_TIP_MM,
+        help="acceptance bound on max |ω(L) − ω_s(θ)| per move and over the run "
+        f"[mm] (default {DEFAULT_MAX_DYNAMIC_TIP_MM:g}, issue 11)",
+    )
+    ap.add_argument(
+        "--settle-band-mm",
+        type=float,
+        default=M.DEFAULT_BAND_DEFLECTION_M * 1e3,
+        help="settled: |ω_dyn| within this [mm] (default "
+        f"{M.DEFAULT_BAND_DEFLECTION_M * 1e3:g}, flexarm_model.metrics)",
+    )
+    ap.add_argument(
+        "--settle-band-deg",
+        type=float,
+        default=math.degrees(M.DEFAULT_BAND_ANGLE_RAD),
+        help="settled: |θ_T − θ| within this [deg] (default "
+        f"{math.degrees(M.DEFAULT_BAND_ANGLE_RAD):g}, flexarm_model.metrics)",
+    )
+    ap.add_argument(
+        "--settle-hold",
+        type=float,
+        default=DEFAULT_SETTLE_HOLD_S,
+        help=f"sim seconds inside both bands before the next move (default {DEFAULT_SETTLE_HOLD_S:g})",
+    )
+    ap.add_argument(
+        "--settle-timeout",
+        type=float,
+        default=DEFAULT_SETTLE_TIMEOUT_S,
+        help="sim seconds allowed to settle after the arm is within "
+        f"{REACH_TOLERANCE_DEG:g}° of the target (default {DEFAULT_SETTLE_TIMEOUT_S:g})",
+    )
+    ap.add_argument(
+        "--rest-before",
+        type=float,
+        default=DEFAULT_REST_BEFORE_S,
+        help="sim seconds the arm rests before the first move: the window where "
+        f"the analysis measures the ω̇(L) noise floor (default {DEFAULT_REST_BEFORE_S:g}; 0: none)",
+    )
+    ap.add_argument("--progress-period", type=float, default=1.0, help="sim seconds between progress lines (default 1)")
+    ap.add_argument(
+        "--graph",
+        default="sim_full_lockstep",
+        help="graph of the graph stage (sim_full_lockstep: deterministic on any machine; "
+        "sim_full: the plant in real time)",
+    )
     ap.add_argument("--theta0-deg", type=float, default=10.0, help="start angle of the open-loop run")
-    ap.add_argument("--planner", choices=["auto", "sac", "cpt", "zv", "zvd"], default="zvd",
-                    help="planner of the graph stage (default zvd; sac: the shipped policy, a residual on ZVD "
-                         "trained for the damped law: use it with --graph sim_damped_lockstep, docs/planner.md; "
-                         "auto: SAC if a policy is shipped, else CPT)")
+    ap.add_argument(
+        "--planner",
+        choices=["auto", "sac", "cpt", "zv", "zvd"],
+        default="zvd",
+        help="planner of the graph stage (default zvd; sac: the shipped policy, a residual on ZVD "
+        "trained for the damped law: use it with --graph sim_damped_lockstep, docs/planner.md; "
+        "auto: SAC if a policy is shipped, else CPT)",
+    )
     ap.add_argument("--skip-model", action="store_true", help="skip the model stage")
     ap.add_argument("--require-full", action="store_true", help="fail if a stage had to be skipped")
     args = ap.parse_args(argv)
@@ -712,17 +847,27 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f"target {t} deg outside the arm's range [0, 90]")
     if not (0.0 <= args.theta0_deg <= 90.0):
         ap.error("--theta0-deg outside [0, 90]")
-    for name in ("max_dynamic_tip_mm", "settle_band_mm", "settle_band_deg", "settle_hold",
-                 "settle_timeout", "progress_period", "move_timeout"):
+    for name in (
+        "max_dynamic_tip_mm",
+        "settle_band_mm",
+        "settle_band_deg",
+        "settle_hold",
+        "settle_timeout",
+        "progress_period",
+        "move_timeout",
+    ):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             ap.error(f"--{name.replace('_', '-')} must be > 0")
     if not (math.isfinite(args.rest_before) and args.rest_before >= 0):
         ap.error("--rest-before must be >= 0")
-    criterion = SettleCriterion(band_deflection=args.settle_band_mm * 1e-3,
-                                band_angle=math.radians(args.settle_band_deg),
-                                max_dynamic_tip=args.max_dynamic_tip_mm * 1e-3,
-                                hold=args.settle_hold, timeout=args.settle_timeout)
+    criterion = SettleCriterion(
+        band_deflection=args.settle_band_mm * 1e-3,
+        band_angle=math.radians(args.settle_band_deg),
+        max_dynamic_tip=args.max_dynamic_tip_mm * 1e-3,
+        hold=args.settle_hold,
+        timeout=args.settle_timeout,
+    )
     stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     root = Path(os.environ.get("FLEXARM_ROOT", "."))
     out_dir = Path(args.out) if args.out else root / "runs" / f"demo-{stamp}"
@@ -734,9 +879,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         _say("stage 1/4: beam model")
         stages.append(("model", *stage_model(out_dir, args.theta0_deg)))
     _say("stage 2/4: simulated rig, raise and lower")
-    run = stage_graph(out_dir, args.targets_deg, args.move_timeout, args.planner, graph=args.graph,
-                      criterion=criterion, progress_period=args.progress_period,
-                      rest_before=args.rest_before)
+    run = stage_graph(
+        out_dir,
+        args.targets_deg,
+        args.move_timeout,
+        args.planner,
+        graph=args.graph,
+        criterion=criterion,
+        progress_period=args.progress_period,
+        rest_before=args.rest_before,
+    )
     stages.append(("graph", run.status, run.detail))
     _say("stage 3/4: analysis")
     status, detail, an = stage_analyze(run.bag, criterion)
@@ -746,14 +898,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     passed = None
     verdict_lines: list[str] = []
     if an is not None:
-        passed, verdict_lines = verdict(an.metrics, criterion, len(args.targets_deg),
-                                        "from the bag, flexarm_model.metrics",
-                                        float(an.data.t[-1]))
+        passed, verdict_lines = verdict(
+            an.metrics, criterion, len(args.targets_deg), "from the bag, flexarm_model.metrics", float(an.data.t[-1])
+        )
     elif run.live is not None:
-        passed, verdict_lines = verdict(run.live, criterion, len(args.targets_deg),
-                                        "from the demo's live samples (no bag analysis), "
-                                        "flexarm_model.metrics",
-                                        max(s[0] for s in run.samples))
+        passed, verdict_lines = verdict(
+            run.live,
+            criterion,
+            len(args.targets_deg),
+            "from the demo's live samples (no bag analysis), flexarm_model.metrics",
+            max(s[0] for s in run.samples),
+        )
     if passed is None:
         stages.append(("verdict", "skipped", "no data to judge the moves by"))
     else:
@@ -769,16 +924,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         failed |= status == "failed" or (args.require_full and status == "skipped")
     for line in verdict_lines:
         _say(line)
-    (out_dir / "demo.json").write_text(json.dumps({
-        "stages": [{"stage": n, "status": s, "detail": d} for n, s, d in stages],
-        "criterion": {"settle_band_mm": criterion.band_deflection * 1e3,
-                      "settle_band_deg": math.degrees(criterion.band_angle),
-                      "max_dynamic_tip_mm": criterion.max_dynamic_tip * 1e3,
-                      "settle_hold_s": criterion.hold, "settle_timeout_s": criterion.timeout},
-        "verdict": None if passed is None else ("PASS" if passed else "FAIL"),
-        "verdict_lines": verdict_lines,
-        "moves_live": run.moves,
-    }, indent=2))
+    (out_dir / "demo.json").write_text(
+        json.dumps(
+            {
+                "stages": [{"stage": n, "status": s, "detail": d} for n, s, d in stages],
+                "criterion": {
+                    "settle_band_mm": criterion.band_deflection * 1e3,
+                    "settle_band_deg": math.degrees(criterion.band_angle),
+                    "max_dynamic_tip_mm": criterion.max_dynamic_tip * 1e3,
+                    "settle_hold_s": criterion.hold,
+                    "settle_timeout_s": criterion.timeout,
+                },
+                "verdict": None if passed is None else ("PASS" if passed else "FAIL"),
+                "verdict_lines": verdict_lines,
+                "moves_live": run.moves,
+            },
+            indent=2,
+        )
+    )
     if failed:
         return EXIT_STAGE_FAILED
     if passed is False:

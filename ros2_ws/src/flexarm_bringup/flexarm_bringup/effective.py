@@ -7,6 +7,7 @@ loop can run exactly what the graph runs. Per package:
 :func:`flexarm_control.config.controller_config` and
 :func:`flexarm_planner.config.planner_config` give the same by profile name.
 """
+
 from __future__ import annotations
 
 from typing import Any, Mapping

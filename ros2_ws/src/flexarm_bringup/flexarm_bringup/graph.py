@@ -52,8 +52,22 @@ PACKAGE = "flexarm_bringup"
 _NODE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _PARAM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*$")
 _NODE_KEYS = {
-    "name", "package", "executable", "command", "ros", "parameters", "overrides", "remaps",
-    "args", "env", "required", "delay_s", "wait_for", "wait_timeout_s", "enabled", "lifecycle",
+    "name",
+    "package",
+    "executable",
+    "command",
+    "ros",
+    "parameters",
+    "overrides",
+    "remaps",
+    "args",
+    "env",
+    "required",
+    "delay_s",
+    "wait_for",
+    "wait_timeout_s",
+    "enabled",
+    "lifecycle",
 }
 _GRAPH_KEYS = {"description", "extends", "global_parameters", "nodes"}
 
@@ -171,8 +185,9 @@ def find_graph_file(graph: str, env: Mapping[str, str] | None = None) -> Path:
     graphs = available_graphs(env)
     if graph not in graphs:
         known = ", ".join(sorted(graphs)) or "none"
-        raise GraphError(f"unknown graph '{graph}' (available: {known}; looked in "
-                         f"{', '.join(str(d) for d in graph_dirs(env))})")
+        raise GraphError(
+            f"unknown graph '{graph}' (available: {known}; looked in {', '.join(str(d) for d in graph_dirs(env))})"
+        )
     return graphs[graph]
 
 
@@ -254,8 +269,9 @@ def check_parameter_value(value, what: str) -> None:
         kinds = {bool if isinstance(v, bool) else (float if isinstance(v, (int, float)) else str) for v in value}
         if len(kinds) == 1:
             return
-    raise GraphError(f"{what}: {value!r} is not a ROS parameter value "
-                     "(bool, int, float, string, or a non-empty list of one type)")
+    raise GraphError(
+        f"{what}: {value!r} is not a ROS parameter value (bool, int, float, string, or a non-empty list of one type)"
+    )
 
 
 def _parse_node(raw, graph_name: str, index: int) -> dict:
@@ -384,8 +400,13 @@ def load_graph(graph: str, env: Mapping[str, str] | None = None, _seen: tuple[st
     if not specs:
         raise GraphError(f"graph '{name}' has no nodes")
     description = data.get("description") or ""
-    return Graph(name=name, description=str(description).strip(), nodes=tuple(specs),
-                 global_parameters=global_parameters, source=path)
+    return Graph(
+        name=name,
+        description=str(description).strip(),
+        nodes=tuple(specs),
+        global_parameters=global_parameters,
+        source=path,
+    )
 
 
 # --------------------------------------------------------------------------- --set
@@ -401,8 +422,9 @@ def parse_set(items: Sequence[str], graph: Graph) -> dict[str, dict[str, Any]]:
         if not sep or not dot or not node or not param:
             raise GraphError(f"--set {item!r}: expected node.param=value")
         if node not in names:
-            raise GraphError(f"--set {item!r}: no node '{node}' in graph '{graph.name}' "
-                             f"(nodes: {', '.join(graph.node_names())})")
+            raise GraphError(
+                f"--set {item!r}: no node '{node}' in graph '{graph.name}' (nodes: {', '.join(graph.node_names())})"
+            )
         if not _PARAM_NAME.match(param):
             raise GraphError(f"--set {item!r}: invalid parameter name {param!r}")
         try:
@@ -427,8 +449,11 @@ def console_scripts_from_setup(setup_py: Path) -> dict[str, str]:
     for node in ast.walk(tree):
         if isinstance(node, ast.Dict):
             for key, value in zip(node.keys, node.values):
-                if (isinstance(key, ast.Constant) and key.value == "console_scripts"
-                        and isinstance(value, (ast.List, ast.Tuple))):
+                if (
+                    isinstance(key, ast.Constant)
+                    and key.value == "console_scripts"
+                    and isinstance(value, (ast.List, ast.Tuple))
+                ):
                     for elt in value.elts:
                         if isinstance(elt, ast.Constant) and isinstance(elt.value, str) and "=" in elt.value:
                             exe, _, target = elt.value.partition("=")
@@ -449,8 +474,9 @@ class ResolvedExecutable:
     how: str  # "installed" | "entry point" | "command"
 
 
-def resolve_executable(package: str, executable: str, env: Mapping[str, str] | None = None,
-                       python: str = sys.executable) -> ResolvedExecutable:
+def resolve_executable(
+    package: str, executable: str, env: Mapping[str, str] | None = None, python: str = sys.executable
+) -> ResolvedExecutable:
     """Like ``ros2 run``: lib/<pkg>/<exe> of a sourced prefix, else the console_scripts entry point."""
     for prefix in ament_prefixes(env):
         candidate = prefix / "lib" / package / executable
@@ -462,14 +488,16 @@ def resolve_executable(package: str, executable: str, env: Mapping[str, str] | N
     scripts = console_scripts_from_setup(src / "setup.py")
     if executable not in scripts:
         known = ", ".join(sorted(scripts)) or "none yet"
-        raise GraphError(f"package '{package}' has no executable '{executable}' "
-                         f"(console_scripts in {src / 'setup.py'}: {known})")
+        raise GraphError(
+            f"package '{package}' has no executable '{executable}' (console_scripts in {src / 'setup.py'}: {known})"
+        )
     target = scripts[executable]
     module, _, func = target.partition(":")
     func = func.strip() or "main"
     if not _module_exists(module):
-        raise GraphError(f"executable '{executable}' of '{package}' points to module '{module}', "
-                         "which does not exist yet")
+        raise GraphError(
+            f"executable '{executable}' of '{package}' points to module '{module}', which does not exist yet"
+        )
     if func == "main":
         return ResolvedExecutable((python, "-m", module), "entry point")
     code = f"import sys; from {module} import {func} as _f; sys.exit(_f())"
@@ -498,8 +526,12 @@ class NodeCommand:
     parameter_files: tuple[Path, ...]
 
 
-def ros_arguments(spec: NodeSpec, parameter_files: Sequence[Path], global_parameters: Mapping[str, Any],
-                  extra: Mapping[str, Any] | None = None) -> list[str]:
+def ros_arguments(
+    spec: NodeSpec,
+    parameter_files: Sequence[Path],
+    global_parameters: Mapping[str, Any],
+    extra: Mapping[str, Any] | None = None,
+) -> list[str]:
     """The ``--ros-args`` part: node name, parameter files, parameters (later wins), remaps."""
     out = ["--ros-args", "-r", f"__node:={spec.name}"]
     for f in parameter_files:
@@ -512,8 +544,12 @@ def ros_arguments(spec: NodeSpec, parameter_files: Sequence[Path], global_parame
     return out
 
 
-def node_parameters(graph: Graph | str, node: str, env: Mapping[str, str] | None = None,
-                    extra_parameters: Mapping[str, Any] | None = None) -> dict[str, Any]:
+def node_parameters(
+    graph: Graph | str,
+    node: str,
+    env: Mapping[str, str] | None = None,
+    extra_parameters: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
     """The parameter values a graph's node gets from its files and ``-p`` arguments, resolved
     as rcl does (its name's and ``/**`` sections, later wins); unset ones keep the node's defaults."""
     from flexarm_driver.config_params import read_params_files
@@ -525,9 +561,13 @@ def node_parameters(graph: Graph | str, node: str, env: Mapping[str, str] | None
     return values
 
 
-def resolve_node(spec: NodeSpec, graph: Graph, env: Mapping[str, str] | None = None,
-                 extra_parameters: Mapping[str, Any] | None = None,
-                 python: str = sys.executable) -> NodeCommand:
+def resolve_node(
+    spec: NodeSpec,
+    graph: Graph,
+    env: Mapping[str, str] | None = None,
+    extra_parameters: Mapping[str, Any] | None = None,
+    python: str = sys.executable,
+) -> NodeCommand:
     problems: list[str] = []
     files = []
     for ref in spec.parameters:
@@ -553,9 +593,12 @@ def resolve_node(spec: NodeSpec, graph: Graph, env: Mapping[str, str] | None = N
     return NodeCommand(spec=spec, argv=tuple(argv), env=dict(spec.env), how=how, parameter_files=files)
 
 
-def resolve_graph(graph: Graph, env: Mapping[str, str] | None = None,
-                  sets: Mapping[str, Mapping[str, Any]] | None = None,
-                  python: str = sys.executable) -> list[NodeCommand]:
+def resolve_graph(
+    graph: Graph,
+    env: Mapping[str, str] | None = None,
+    sets: Mapping[str, Mapping[str, Any]] | None = None,
+    python: str = sys.executable,
+) -> list[NodeCommand]:
     """Resolve every node, collecting all problems into one GraphError."""
     commands, problems = [], []
     for spec in graph.nodes:

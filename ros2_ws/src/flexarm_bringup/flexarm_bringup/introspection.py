@@ -11,6 +11,7 @@ order as block YAML, sequences longer than ``truncate_length`` (128, as
 Nothing here creates an rclpy node; message classes are imported on demand
 (``sensor_msgs.msg`` etc. need no rclpy context).
 """
+
 from __future__ import annotations
 
 import array
@@ -113,8 +114,10 @@ def _convert(value, field_type=None, truncate_length=None, no_arr=False, no_str=
         out = [_convert(v, truncate_length=truncate_length, no_arr=no_arr, no_str=no_str) for v in items]
         return kind(out + ["..."] if cut else out)
     if isinstance(value, dict):
-        return {_convert(k): _convert(v, truncate_length=truncate_length, no_arr=no_arr, no_str=no_str)
-                for k, v in value.items()}
+        return {
+            _convert(k): _convert(v, truncate_length=truncate_length, no_arr=no_arr, no_str=no_str)
+            for k, v in value.items()
+        }
     if isinstance(value, numpy.number):
         return value.item()
     if isinstance(value, (bool, float, int)) or value is None:
@@ -126,8 +129,9 @@ def message_to_ordereddict(msg, *, truncate_length=None, no_arr=False, no_str=Fa
     """Fields in ``.msg`` order (``get_fields_and_field_types`` zipped with ``SLOT_TYPES``)."""
     out: OrderedDict = OrderedDict()
     for name, ftype in zip(msg.get_fields_and_field_types().keys(), msg.SLOT_TYPES):
-        out[name] = _convert(getattr(msg, name, None), field_type=ftype, truncate_length=truncate_length,
-                             no_arr=no_arr, no_str=no_str)
+        out[name] = _convert(
+            getattr(msg, name, None), field_type=ftype, truncate_length=truncate_length, no_arr=no_arr, no_str=no_str
+        )
     return out
 
 
@@ -142,15 +146,28 @@ def _represent_ordereddict(dumper, data):
 _OrderedDumper.add_representer(OrderedDict, _represent_ordereddict)
 
 
-def message_to_yaml(msg, *, truncate_length: int | None = DEFAULT_TRUNCATE_LENGTH, no_arr: bool = False,
-                    no_str: bool = False, flow_style: bool = False) -> str:
+def message_to_yaml(
+    msg,
+    *,
+    truncate_length: int | None = DEFAULT_TRUNCATE_LENGTH,
+    no_arr: bool = False,
+    no_str: bool = False,
+    flow_style: bool = False,
+) -> str:
     """A message as ``ros2 topic echo`` prints it (without the ``---`` that follows)."""
     if _ros_message_to_yaml is not None:
-        return _ros_message_to_yaml(msg, truncate_length=truncate_length, no_arr=no_arr, no_str=no_str,
-                                    flow_style=flow_style)
+        return _ros_message_to_yaml(
+            msg, truncate_length=truncate_length, no_arr=no_arr, no_str=no_str, flow_style=flow_style
+        )
     data = message_to_ordereddict(msg, truncate_length=truncate_length, no_arr=no_arr, no_str=no_str)
-    return yaml.dump(data, Dumper=_OrderedDumper, allow_unicode=True, width=sys.maxsize,
-                     default_flow_style=flow_style, sort_keys=False)
+    return yaml.dump(
+        data,
+        Dumper=_OrderedDumper,
+        allow_unicode=True,
+        width=sys.maxsize,
+        default_flow_style=flow_style,
+        sort_keys=False,
+    )
 
 
 def select_field(msg, path: str | None):
@@ -170,8 +187,14 @@ def field_to_text(value, **kw) -> str:
     if hasattr(value, "SLOT_TYPES"):
         return message_to_yaml(value, **kw)
     plain = _convert(value, truncate_length=kw.get("truncate_length"))
-    return yaml.dump(plain, Dumper=_OrderedDumper, allow_unicode=True, width=sys.maxsize,
-                     default_flow_style=kw.get("flow_style", False), sort_keys=False)
+    return yaml.dump(
+        plain,
+        Dumper=_OrderedDumper,
+        allow_unicode=True,
+        width=sys.maxsize,
+        default_flow_style=kw.get("flow_style", False),
+        sort_keys=False,
+    )
 
 
 # --------------------------------------------------------------------------- rate
@@ -179,16 +202,18 @@ def field_to_text(value, **kw) -> str:
 
 @dataclass(frozen=True)
 class RateStats:
-    rate: float        # Hz: 1 / mean interval
-    min_delta: float   # s
-    max_delta: float   # s
-    std_dev: float     # s
-    window: int        # intervals in the window
+    rate: float  # Hz: 1 / mean interval
+    min_delta: float  # s
+    max_delta: float  # s
+    std_dev: float  # s
+    window: int  # intervals in the window
 
     def line(self) -> str:
         """``ros2 topic hz``'s two lines."""
-        return (f"average rate: {self.rate:.3f}\n\tmin: {self.min_delta:.3f}s max: {self.max_delta:.3f}s "
-                f"std dev: {self.std_dev:.5f}s window: {self.window}")
+        return (
+            f"average rate: {self.rate:.3f}\n\tmin: {self.min_delta:.3f}s max: {self.max_delta:.3f}s "
+            f"std dev: {self.std_dev:.5f}s window: {self.window}"
+        )
 
 
 class RateWindow:
@@ -219,8 +244,13 @@ class RateWindow:
             return None
         mean = sum(self.intervals) / n
         std = math.sqrt(sum((x - mean) ** 2 for x in self.intervals) / n)
-        return RateStats(rate=1e9 / mean if mean > 0 else 0.0, min_delta=min(self.intervals) * 1e-9,
-                         max_delta=max(self.intervals) * 1e-9, std_dev=std * 1e-9, window=n)
+        return RateStats(
+            rate=1e9 / mean if mean > 0 else 0.0,
+            min_delta=min(self.intervals) * 1e-9,
+            max_delta=max(self.intervals) * 1e-9,
+            std_dev=std * 1e-9,
+            window=n,
+        )
 
 
 # --------------------------------------------------------------------------- names

@@ -31,8 +31,9 @@ class LaunchNodeSpec:
     process_kwargs: Mapping[str, Any] | None  # launch.actions.ExecuteProcess(**process_kwargs), for `command` nodes
 
 
-def launch_node_specs(graph_name: str, env: Mapping[str, str] | None = None,
-                      resolve_files: bool = True) -> list[LaunchNodeSpec]:
+def launch_node_specs(
+    graph_name: str, env: Mapping[str, str] | None = None, resolve_files: bool = True
+) -> list[LaunchNodeSpec]:
     """Node/ExecuteProcess kwargs of each node; ``resolve_files=False`` keeps ``pkg/path`` references."""
     from flexarm_bringup import param_types
 
@@ -58,10 +59,20 @@ def launch_node_specs(graph_name: str, env: Mapping[str, str] | None = None,
             cmd = ["python3" if a == "{python}" else a for a in node.command] + list(node.args)
             if node.ros:
                 cmd += g.ros_arguments(node, [Path(f) for f in files], graph.global_parameters)
-            specs.append(LaunchNodeSpec(node.name, node.required, t, None, {
-                "cmd": cmd, "name": node.name, "output": "screen",
-                "additional_env": dict(node.env),
-            }))
+            specs.append(
+                LaunchNodeSpec(
+                    node.name,
+                    node.required,
+                    t,
+                    None,
+                    {
+                        "cmd": cmd,
+                        "name": node.name,
+                        "output": "screen",
+                        "additional_env": dict(node.env),
+                    },
+                )
+            )
             continue
         kwargs: dict[str, Any] = {
             "package": node.package,
@@ -97,12 +108,17 @@ def generate_graph_launch_description(graph_name: str):  # pragma: no cover - ne
         from launch.substitutions import LaunchConfiguration
         from launch_ros.actions import Node
     except ImportError as exc:
-        raise ImportError(f"{exc}: ros2 launch needs a full ROS 2 install (docker/); "
-                          f"with pip wheels use `flexarm launch {graph_name}`") from exc
+        raise ImportError(
+            f"{exc}: ros2 launch needs a full ROS 2 install (docker/); "
+            f"with pip wheels use `flexarm launch {graph_name}`"
+        ) from exc
 
     actions: list = [
-        DeclareLaunchArgument("localhost_only", default_value="true",
-                              description="keep DDS on loopback (LOCALHOST range + loopback Fast DDS profile)"),
+        DeclareLaunchArgument(
+            "localhost_only",
+            default_value="true",
+            description="keep DDS on loopback (LOCALHOST range + loopback Fast DDS profile)",
+        ),
     ]
     localhost = IfCondition(LaunchConfiguration("localhost_only"))
     actions.append(SetEnvironmentVariable("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST", condition=localhost))

@@ -101,8 +101,11 @@ def graph_environment(domain_id: int, base: Mapping[str, str] | None = None) -> 
         if root is not None:
             env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(root / "config" / "fastdds_localhost.xml")
         elif "FASTRTPS_DEFAULT_PROFILES_FILE" not in env:
-            print("flexarm launch: warning: config/fastdds_localhost.xml not found; "
-                  "DDS relies on ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST alone", file=sys.stderr)
+            print(
+                "flexarm launch: warning: config/fastdds_localhost.xml not found; "
+                "DDS relies on ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST alone",
+                file=sys.stderr,
+            )
     env["ROS_DOMAIN_ID"] = str(domain_id)
     paths = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
     if root is not None:
@@ -139,9 +142,17 @@ class _Running:
 class GraphLauncher:
     """Start, supervise and stop the processes of one resolved graph."""
 
-    def __init__(self, graph: Graph, commands: Sequence[NodeCommand], env: Mapping[str, str],
-                 out: IO | None = None, log_lines: int = 50, sigint_timeout: float = 10.0,
-                 sigterm_timeout: float = 5.0, log_dir: str | os.PathLike | None = None):
+    def __init__(
+        self,
+        graph: Graph,
+        commands: Sequence[NodeCommand],
+        env: Mapping[str, str],
+        out: IO | None = None,
+        log_lines: int = 50,
+        sigint_timeout: float = 10.0,
+        sigterm_timeout: float = 5.0,
+        log_dir: str | os.PathLike | None = None,
+    ):
         self.graph = graph
         self.commands = list(commands)
         self.env = dict(env)
@@ -199,11 +210,16 @@ class GraphLauncher:
             run.log_file = open(self.log_dir / f"{spec.name}.log", "w", encoding="utf-8")
         try:
             run.popen = subprocess.Popen(
-                list(command.argv), env=env, stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                list(command.argv),
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
                 start_new_session=True,  # own process group; Ctrl-C reaches it only through us
                 preexec_fn=_die_with_parent if _prctl is not None else None,
-                text=True, errors="replace", bufsize=1,
+                text=True,
+                errors="replace",
+                bufsize=1,
             )
         except OSError as exc:
             run.exit_code = 127
@@ -213,8 +229,7 @@ class GraphLauncher:
             return run
         run.started_at = time.monotonic()
         run.ready = spec.wait_for is None
-        run.reader = threading.Thread(target=self._reader, args=(run,), daemon=True,
-                                      name=f"log-{spec.name}")
+        run.reader = threading.Thread(target=self._reader, args=(run,), daemon=True, name=f"log-{spec.name}")
         run.reader.start()
         self.say(f"started '{spec.name}' pid {run.popen.pid} ({command.how}): {' '.join(command.argv)}")
         self.running.append(run)
@@ -236,8 +251,10 @@ class GraphLauncher:
             if self.stop_event.is_set():
                 continue  # exits during the stop are summarised later
             tail = "\n".join(f"    {line}" for line in run.lines)
-            self.say(f"node '{spec.name}' exited with code {_signal_name(run.exit_code)}"
-                     + (f"; last {len(run.lines)} lines:\n{tail}" if run.lines else " (no output)"))
+            self.say(
+                f"node '{spec.name}' exited with code {_signal_name(run.exit_code)}"
+                + (f"; last {len(run.lines)} lines:\n{tail}" if run.lines else " (no output)")
+            )
             if spec.required:
                 self.failed = True
                 self.request_stop(f"required node '{spec.name}' exited with code {_signal_name(run.exit_code)}")
@@ -288,8 +305,8 @@ class GraphLauncher:
 
         def cancelled() -> bool:
             return self.stop_event.is_set() or run.popen is None or run.popen.poll() is not None
-        ok, what = self._lifecycle_client().change_state(spec.name, transition, timeout=timeout,
-                                                         cancelled=cancelled)
+
+        ok, what = self._lifecycle_client().change_state(spec.name, transition, timeout=timeout, cancelled=cancelled)
         if not ok and not cancelled():  # a dead node: _check_exits reports it
             msg = f"managed node '{spec.name}': lifecycle {what}"
             if spec.required:
@@ -305,8 +322,11 @@ class GraphLauncher:
         managed = [r for r in self.running if r.configured and not r.activated]
         if not managed:
             return
-        others = {r.command.spec.name for r in self.running
-                  if r.command.spec.ros and not r.command.spec.lifecycle and r.popen is not None}
+        others = {
+            r.command.spec.name
+            for r in self.running
+            if r.command.spec.ros and not r.command.spec.lifecycle and r.popen is not None
+        }
         client = self._lifecycle_client()
         deadline = time.monotonic() + 60.0
         while not self.stop_event.is_set() and time.monotonic() < deadline:
@@ -327,10 +347,14 @@ class GraphLauncher:
         for run in reversed(self.running):
             if not run.activated or run.popen is None or run.popen.poll() is not None:
                 continue
-            ok, what = self._lifecycle.change_state(run.command.spec.name, "deactivate", timeout=3.0,
-                                                    cancelled=lambda: self._signals > 1)
-            self.say(f"node '{run.command.spec.name}' deactivated (lifecycle)" if ok
-                     else f"node '{run.command.spec.name}': lifecycle {what}")
+            ok, what = self._lifecycle.change_state(
+                run.command.spec.name, "deactivate", timeout=3.0, cancelled=lambda: self._signals > 1
+            )
+            self.say(
+                f"node '{run.command.spec.name}' deactivated (lifecycle)"
+                if ok
+                else f"node '{run.command.spec.name}': lifecycle {what}"
+            )
 
     def stop_all(self) -> None:
         alive = self._alive()
@@ -340,8 +364,11 @@ class GraphLauncher:
                 self._signal_group(run, signal.SIGINT)
             if not self._wait_all(self.sigint_timeout):
                 stubborn = self._alive()
-                self.say("SIGTERM to " + ", ".join(r.command.spec.name for r in stubborn)
-                         + f" (still running {self.sigint_timeout:g} s after SIGINT)")
+                self.say(
+                    "SIGTERM to "
+                    + ", ".join(r.command.spec.name for r in stubborn)
+                    + f" (still running {self.sigint_timeout:g} s after SIGINT)"
+                )
                 for run in stubborn:
                     self._signal_group(run, signal.SIGTERM)
                 if not self._wait_all(self.sigterm_timeout):
@@ -361,8 +388,11 @@ class GraphLauncher:
                     pass
             if run.reader is not None:
                 run.reader.join(2.0)
-            if (run.popen is not None and run.popen.stdout is not None
-                    and (run.reader is None or not run.reader.is_alive())):
+            if (
+                run.popen is not None
+                and run.popen.stdout is not None
+                and (run.reader is None or not run.reader.is_alive())
+            ):
                 run.popen.stdout.close()
             if run.log_file is not None:
                 run.log_file.close()
@@ -399,10 +429,12 @@ class GraphLauncher:
         if removed:
             # Left by nodes that were killed; one would hang a node's start (dds_shm.py).
             self.say(f"removed {len(removed)} stale Fast DDS shared-memory file(s) from /dev/shm")
-        self.say(f"graph '{self.graph.name}' ({len(self.commands)} nodes), "
-                 f"ROS_DOMAIN_ID={self.env.get('ROS_DOMAIN_ID')}, "
-                 f"discovery {self.env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'default')}"
-                 + (f", for {duration:g} s" if duration is not None else ", Ctrl-C to stop"))
+        self.say(
+            f"graph '{self.graph.name}' ({len(self.commands)} nodes), "
+            f"ROS_DOMAIN_ID={self.env.get('ROS_DOMAIN_ID')}, "
+            f"discovery {self.env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', 'default')}"
+            + (f", for {duration:g} s" if duration is not None else ", Ctrl-C to stop")
+        )
         managed = [c.spec.name for c in self.commands if c.spec.lifecycle]
         if managed:
             client = self._lifecycle_client()
@@ -425,8 +457,10 @@ class GraphLauncher:
                         if waiting_on.popen is None or waiting_on.popen.poll() is not None:
                             waiting_on.ready = True  # it died; _check_exits reports it (and stops if required)
                         elif now - waiting_on.started_at > spec.wait_timeout_s:
-                            msg = (f"node '{spec.name}' printed no line matching /{spec.wait_for}/ "
-                                   f"within {spec.wait_timeout_s:g} s")
+                            msg = (
+                                f"node '{spec.name}' printed no line matching /{spec.wait_for}/ "
+                                f"within {spec.wait_timeout_s:g} s"
+                            )
                             if spec.required:
                                 self.say(msg + "; stopping (required)")
                                 self.failed = True
@@ -468,8 +502,10 @@ class GraphLauncher:
         for run in self.running:
             spec = run.command.spec
             pid = run.popen.pid if run.popen is not None else "-"
-            self.say(f"  {spec.name:<{self._width}} pid {pid}: exit {_signal_name(run.exit_code)}"
-                     + ("  [required]" if spec.required else ""))
+            self.say(
+                f"  {spec.name:<{self._width}} pid {pid}: exit {_signal_name(run.exit_code)}"
+                + ("  [required]" if spec.required else "")
+            )
             if run.exit_code not in (0, None):
                 bad.append(f"{spec.name} ({_signal_name(run.exit_code)})")
         if self.failed:

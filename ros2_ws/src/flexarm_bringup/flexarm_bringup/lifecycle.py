@@ -11,8 +11,13 @@ from typing import Callable
 
 #: The transitions a user asks for by name, as ``ros2 lifecycle set`` takes them, and the
 #: state each one ends in.
-TARGET_STATE = {"configure": "inactive", "activate": "active", "deactivate": "inactive",
-                "cleanup": "unconfigured", "shutdown": "finalized"}
+TARGET_STATE = {
+    "configure": "inactive",
+    "activate": "active",
+    "deactivate": "inactive",
+    "cleanup": "unconfigured",
+    "shutdown": "finalized",
+}
 TRANSITIONS = tuple(TARGET_STATE)
 #: One request's wait for its answer [s]. A service's response can be lost while the
 #: server has not yet matched the client's response reader (rmw_fastrtps: "failed to send
@@ -82,16 +87,16 @@ class LifecycleClient:
             time.sleep(0.005)
         return future.result()
 
-    def get_state(self, node: str, timeout: float = 5.0,
-                  cancelled: Callable[[], bool] = lambda: False) -> str | None:
+    def get_state(self, node: str, timeout: float = 5.0, cancelled: Callable[[], bool] = lambda: False) -> str | None:
         """The node's current state label ('unconfigured', 'inactive', 'active', ...) or None."""
         from lifecycle_msgs.srv import GetState
 
         res = self._call(self._client(node, "get_state"), GetState.Request(), timeout, cancelled)
         return None if res is None else res.current_state.label
 
-    def change_state(self, node: str, transition: str, timeout: float = 10.0,
-                     cancelled: Callable[[], bool] = lambda: False) -> tuple[bool, str]:
+    def change_state(
+        self, node: str, transition: str, timeout: float = 10.0, cancelled: Callable[[], bool] = lambda: False
+    ) -> tuple[bool, str]:
         """Ask for a transition by label; (succeeded, what happened in words)."""
         from lifecycle_msgs.srv import ChangeState
 
@@ -106,8 +111,9 @@ class LifecycleClient:
         waited = False
         while not client.service_is_ready():
             if time.monotonic() > deadline or cancelled():
-                return False, (f"no {node}/change_state service within {timeout:g} s"
-                               if not cancelled() else "cancelled")
+                return False, (
+                    f"no {node}/change_state service within {timeout:g} s" if not cancelled() else "cancelled"
+                )
             waited = True
             time.sleep(0.02)
         if waited:
@@ -117,8 +123,9 @@ class LifecycleClient:
             attempts += 1
             left = deadline - time.monotonic()
             if left <= 0 or cancelled():
-                return False, (f"no answer from {node}/change_state within {timeout:g} s"
-                               if not cancelled() else "cancelled")
+                return False, (
+                    f"no answer from {node}/change_state within {timeout:g} s" if not cancelled() else "cancelled"
+                )
             res = self._call(client, req, min(ATTEMPT_S, left), cancelled)
             if res is not None:
                 if res.success:
@@ -129,8 +136,9 @@ class LifecycleClient:
                     return True, f"{node}: {transition} done"
                 return False, f"'{transition}' refused by {node} (now {state or 'unknown'}; its log says why)"
             # No answer: the transition may have happened with its response lost.
-            state = self.get_state(node, timeout=min(ATTEMPT_S, max(0.1, deadline - time.monotonic())),
-                                   cancelled=cancelled)
+            state = self.get_state(
+                node, timeout=min(ATTEMPT_S, max(0.1, deadline - time.monotonic())), cancelled=cancelled
+            )
             if state == TARGET_STATE[transition]:
                 return True, f"{node}: {transition} done (its answer was lost; the state says so)"
 

@@ -26,6 +26,7 @@ controller's ``actuation`` must name the same actuator (``torque`` or
 at all. :func:`actuation_problems` says which nodes disagree; the launchers
 refuse such a graph.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -65,8 +66,16 @@ def _kind(v) -> str | None:
 
 
 #: rcl_interfaces/ParameterType -> kind
-TYPE_KINDS = {1: "bool", 2: "int", 3: "float", 4: "str", 6: "list[bool]", 7: "list[int]",
-              8: "list[float]", 9: "list[str]"}
+TYPE_KINDS = {
+    1: "bool",
+    2: "int",
+    3: "float",
+    4: "str",
+    6: "list[bool]",
+    7: "list[int]",
+    8: "list[float]",
+    9: "list[str]",
+}
 
 
 def _scalar(value, kind: str):
@@ -188,15 +197,15 @@ def _needs_reference(v) -> bool:
         return False
     if isinstance(v, (int, float)):
         return True
-    return isinstance(v, (list, tuple)) and any(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                for x in v)
+    return isinstance(v, (list, tuple)) and any(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
 
 
 # --------------------------------------------------------------------------- actuator mode
 
 
-def actuation_settings(graph, sets: Mapping[str, Mapping[str, Any]] | None = None,
-                       env: Mapping[str, str] | None = None) -> dict[str, tuple[str, Any]]:
+def actuation_settings(
+    graph, sets: Mapping[str, Mapping[str, Any]] | None = None, env: Mapping[str, str] | None = None
+) -> dict[str, tuple[str, Any]]:
     """node -> (parameter, value) of every node of the graph that names an actuator mode."""
     from flexarm_bringup import graph as g
 
@@ -211,8 +220,9 @@ def actuation_settings(graph, sets: Mapping[str, Mapping[str, Any]] | None = Non
     return out
 
 
-def actuation_problems(graph, sets: Mapping[str, Mapping[str, Any]] | None = None,
-                       env: Mapping[str, str] | None = None) -> str | None:
+def actuation_problems(
+    graph, sets: Mapping[str, Mapping[str, Any]] | None = None, env: Mapping[str, str] | None = None
+) -> str | None:
     """None if the graph's nodes agree on the actuator mode, else the message that says which."""
     settings = actuation_settings(graph, sets, env)
     modes = {v for _, v in settings.values()}
@@ -223,7 +233,9 @@ def actuation_problems(graph, sets: Mapping[str, Mapping[str, Any]] | None = Non
     for mode in ("torque", "hydraulic"):
         fix = " ".join(f"--set {n}.{p}={mode}" for n, (p, v) in settings.items() if v != mode)
         options.append(f"all {mode}: {fix}")
-    return (f"graph '{graph.name}': the nodes disagree on the actuator mode ({listing}); the plant, "
-            f"the valve driver and the controller must name the same actuator, either "
-            f"{options[0]}, or {options[1]} (graph sim_hydraulic is the hydraulic one, with the "
-            f"controller's hydraulic profile)")
+    return (
+        f"graph '{graph.name}': the nodes disagree on the actuator mode ({listing}); the plant, "
+        f"the valve driver and the controller must name the same actuator, either "
+        f"{options[0]}, or {options[1]} (graph sim_hydraulic is the hydraulic one, with the "
+        f"controller's hydraulic profile)"
+    )

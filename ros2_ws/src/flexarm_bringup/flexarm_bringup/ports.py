@@ -20,14 +20,19 @@ def free_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def wire_port_sets(can_port: int | None = None, tracker_port: int | None = None,
-                   nodes: Iterable[str] | None = None) -> list[str]:
+def wire_port_sets(
+    can_port: int | None = None, tracker_port: int | None = None, nodes: Iterable[str] | None = None
+) -> list[str]:
     """``--set`` specs of the plant and the drivers for these (default: free) link ports;
     ``nodes``: only for these node names (a graph's)."""
     can_port = free_port() if can_port is None else int(can_port)
     tracker_port = free_port() if tracker_port is None else int(tracker_port)
-    specs = [f"plant.can.port={can_port}", f"plant.tracker.port={tracker_port}",
-             f"can_sensors.can.port={can_port}", f"valve_output.can.port={can_port}",
-             f"tracker_bridge.tcp.port={tracker_port}"]
+    specs = [
+        f"plant.can.port={can_port}",
+        f"plant.tracker.port={tracker_port}",
+        f"can_sensors.can.port={can_port}",
+        f"valve_output.can.port={can_port}",
+        f"tracker_bridge.tcp.port={tracker_port}",
+    ]
     keep = None if nodes is None else set(nodes)
     return [s for s in specs if keep is None or s.split(".", 1)[0] in keep]

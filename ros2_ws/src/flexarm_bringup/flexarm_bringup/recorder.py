@@ -62,6 +62,7 @@ DEFAULT_COMPRESSION = "zstd"
 
 def qos_from_rclpy(profile) -> Qos:
     """An rclpy QoSProfile (e.g. a TopicEndpointInfo's) as rosbags' Qos (names map 1:1)."""
+
     def t(d) -> QosTime:
         ns = int(getattr(d, "nanoseconds", 0))
         return QosTime(*divmod(ns, 1_000_000_000))
@@ -72,13 +73,18 @@ def qos_from_rclpy(profile) -> Qos:
         except KeyError:
             return cls.UNKNOWN
 
-    return Qos(history=enum(QosHistory, profile.history), depth=int(profile.depth),
-               reliability=enum(QosReliability, profile.reliability),
-               durability=enum(QosDurability, profile.durability),
-               deadline=t(profile.deadline), lifespan=t(profile.lifespan),
-               liveliness=enum(QosLiveliness, profile.liveliness),
-               liveliness_lease_duration=t(profile.liveliness_lease_duration),
-               avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+    return Qos(
+        history=enum(QosHistory, profile.history),
+        depth=int(profile.depth),
+        reliability=enum(QosReliability, profile.reliability),
+        durability=enum(QosDurability, profile.durability),
+        deadline=t(profile.deadline),
+        lifespan=t(profile.lifespan),
+        liveliness=enum(QosLiveliness, profile.liveliness),
+        liveliness_lease_duration=t(profile.liveliness_lease_duration),
+        avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions),
+    )
+
 
 _TYPESTORE = None
 
@@ -114,8 +120,14 @@ class BagMessage:
 class BagRecorder:
     """Thread-safe rosbag2 writer fed through a bounded queue."""
 
-    def __init__(self, path, storage: str = "mcap", queue_size: int = 200_000,
-                 flush_period: float = 0.5, compression: str | None = None):
+    def __init__(
+        self,
+        path,
+        storage: str = "mcap",
+        queue_size: int = 200_000,
+        flush_period: float = 0.5,
+        compression: str | None = None,
+    ):
         if storage not in STORAGES:
             raise ValueError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
         if compression is None:
@@ -123,8 +135,10 @@ class BagRecorder:
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {list(COMPRESSIONS)}, got {compression!r}")
         if compression != "none" and storage != "mcap":
-            raise ValueError(f"compression {compression} is for mcap chunks; sqlite3 bags are "
-                             "written uncompressed (compression none)")
+            raise ValueError(
+                f"compression {compression} is for mcap chunks; sqlite3 bags are "
+                "written uncompressed (compression none)"
+            )
         self.compression = compression
         if queue_size < 1:
             raise ValueError("queue_size must be >= 1")
@@ -150,8 +164,7 @@ class BagRecorder:
         self._types: dict[str, str] = {}
         self._closed = False
         ready: "queue.Queue[Optional[BaseException]]" = queue.Queue()
-        self._thread = threading.Thread(target=self._run, args=(ready,), name="bag-writer",
-                                        daemon=True)
+        self._thread = threading.Thread(target=self._run, args=(ready,), name="bag-writer", daemon=True)
         self._thread.start()
         err = ready.get()
         if err is not None:
@@ -225,9 +238,12 @@ class BagRecorder:
 
     def totals(self) -> dict:
         stats = list(self.stats.values())
-        return {"received": sum(s.received for s in stats),
-                "written": sum(s.written for s in stats),
-                "dropped": sum(s.dropped for s in stats), "queued": self._q.qsize()}
+        return {
+            "received": sum(s.received for s in stats),
+            "written": sum(s.written for s in stats),
+            "dropped": sum(s.dropped for s in stats),
+            "queued": self._q.qsize(),
+        }
 
     # -- writer thread ---------------------------------------------------
     def _flush(self, writer) -> None:
@@ -271,8 +287,8 @@ class BagRecorder:
         conn = self._conns.get(topic)
         if conn is None:
             conn = self._conns[topic] = writer.add_connection(
-                topic, self._types[topic], typestore=typestore(),
-                offered_qos_profiles=self._qos.get(topic, []))
+                topic, self._types[topic], typestore=typestore(), offered_qos_profiles=self._qos.get(topic, [])
+            )
         return conn
 
     def _run(self, ready) -> None:
@@ -362,7 +378,7 @@ def _str(b, o):
     n, o = _u32(b, o)
     if o + n > len(b):
         raise ValueError("string past record end")
-    return bytes(b[o:o + n]).decode(), o + n
+    return bytes(b[o : o + n]).decode(), o + n
 
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -400,7 +416,7 @@ def _scan_mcap(path: Path) -> Iterator[BagMessage]:
             n = struct.unpack_from("<Q", buf, o + 1)[0]
             if o + 9 + n > end:
                 return  # cut short: everything before is intact
-            yield op, memoryview(buf)[o + 9:o + 9 + n]
+            yield op, memoryview(buf)[o + 9 : o + 9 + n]
             o += 9 + n
 
     def handle(op, rec):
@@ -409,7 +425,7 @@ def _scan_mcap(path: Path) -> Iterator[BagMessage]:
             name, o = _str(rec, o)
             enc, o = _str(rec, o)
             n, o = _u32(rec, o)
-            schemas[sid] = (name, enc, bytes(rec[o:o + n]).decode())
+            schemas[sid] = (name, enc, bytes(rec[o : o + n]).decode())
         elif op == 0x04:
             cid, o = _u16(rec, 0)
             sid, o = _u16(rec, o)
@@ -425,7 +441,7 @@ def _scan_mcap(path: Path) -> Iterator[BagMessage]:
             topic, name = channels.get(cid, (None, None))
             if topic is None:
                 raise BagError(f"{path}: message on unknown channel {cid}")
-            return BagMessage(topic, name, log_time, bytes(rec[o + 8:]))
+            return BagMessage(topic, name, log_time, bytes(rec[o + 8 :]))
         return None
 
     # A chunk's messages are released only once the message-index records that
@@ -465,7 +481,7 @@ def _scan_mcap(path: Path) -> Iterator[BagMessage]:
             crc, p = _u32(rec, p)
             comp, p = _str(rec, p)
             csize, p = _u64(rec, p)
-            payload = bytes(rec[p:p + csize])
+            payload = bytes(rec[p : p + csize])
             if comp:  # chunks compressed elsewhere (lz4/zstd): rosbags checks size and crc
                 from rosbags.rosbag2.storage_mcap import decompress
 
@@ -496,8 +512,7 @@ def _scan_sqlite(path: Path) -> Iterator[BagMessage]:
     con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
     try:
         topics = {r[0]: (r[1], r[2]) for r in con.execute("SELECT id, name, type FROM topics")}
-        for tid, ts, data in con.execute(
-                "SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id"):
+        for tid, ts, data in con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id"):
             name, msgtype = topics[tid]
             yield BagMessage(name, msgtype, int(ts), bytes(data))
     finally:
@@ -572,8 +587,7 @@ def bag_qos(path) -> dict[str, list]:
     from rosbags.rosbag2 import Reader
 
     with Reader(path) as reader:
-        return {c.topic: list(getattr(c.ext, "offered_qos_profiles", []) or [])
-                for c in reader.connections}
+        return {c.topic: list(getattr(c.ext, "offered_qos_profiles", []) or []) for c in reader.connections}
 
 
 def bag_compression(path) -> dict[str, int]:
@@ -588,7 +602,7 @@ def bag_compression(path) -> dict[str, int]:
             if o + 9 + n > len(data):
                 break
             if op == 0x06:
-                rec = data[o + 9:o + 9 + n]
+                rec = data[o + 9 : o + 9 + n]
                 comp, _ = _str(rec, 28)
                 out[comp] = out.get(comp, 0) + 1
             elif op in (0x0F, 0x02):
@@ -637,15 +651,15 @@ def deserialize(msg: BagMessage):
     return typestore().deserialize_cdr(msg.data, msg.msgtype)
 
 
-
 def main(argv=None) -> int:
     """``python -m flexarm_bringup.recorder info|recover BAG``: inspect a bag, or
     rewrite a crash-cut one as a clean bag (the original kept as BAG.crashed)."""
     import argparse
     import sys
 
-    ap = argparse.ArgumentParser(prog="python -m flexarm_bringup.recorder",
-                                 description="inspect or recover a rosbag2 (clean or crash-cut)")
+    ap = argparse.ArgumentParser(
+        prog="python -m flexarm_bringup.recorder", description="inspect or recover a rosbag2 (clean or crash-cut)"
+    )
     ap.add_argument("action", choices=("info", "recover"))
     ap.add_argument("bag")
     a = ap.parse_args(argv)
@@ -663,14 +677,22 @@ def main(argv=None) -> int:
             c[3] = m.timestamp
         state = "complete" if bag_is_complete(a.bag) else "no metadata.yaml (crash-cut?)"
         chunks = bag_compression(a.bag)
-        comp = (", chunks: " + ", ".join(f"{n} {c or 'uncompressed'}" for c, n in sorted(chunks.items()))
-                if chunks else "")
+        comp = (
+            ", chunks: " + ", ".join(f"{n} {c or 'uncompressed'}" for c, n in sorted(chunks.items())) if chunks else ""
+        )
         print(f"{a.bag}: {state}, {sum(c[1] for c in counts.values())} messages{comp}")
         qos = bag_qos(a.bag)
         for t, (ty, n, t0, t1) in sorted(counts.items()):
             offered = qos.get(t) or []
-            q = (" (offered: " + "; ".join(f"{p.reliability.name.lower()}, {p.durability.name.lower()}"
-                                         for p in offered) + ")") if offered else ""
+            q = (
+                (
+                    " (offered: "
+                    + "; ".join(f"{p.reliability.name.lower()}, {p.durability.name.lower()}" for p in offered)
+                    + ")"
+                )
+                if offered
+                else ""
+            )
             print(f"  {t} [{ty}]: {n} messages over {(t1 - t0) * 1e-9:.3f} s{q}")
         return 0
     except BagError as exc:

@@ -40,8 +40,7 @@ from flexarm_bringup.recorder import COMPRESSIONS, INTERFACE_TOPICS, STORAGES, B
 from flexarm_driver.node_support import clean_stop
 
 # Parameters fixed once the bag is open (changing them needs a new bag).
-_STATIC = ("topics", "output", "storage", "compression", "queue_size", "qos_depth", "qos_reliability",
-           "executor")
+_STATIC = ("topics", "output", "storage", "compression", "queue_size", "qos_depth", "qos_reliability", "executor")
 
 
 def default_output(now: datetime | None = None) -> Path:
@@ -68,7 +67,8 @@ def _validate(name: str, value) -> str | None:
     if name in ("queue_size", "qos_depth") and not (isinstance(value, int) and value >= 1):
         return f"{name} must be an integer >= 1"
     if name in ("flush_period", "diagnostics_period", "discovery_period", "drain_timeout") and not (
-            isinstance(value, float) and 0.01 <= value <= 60.0):
+        isinstance(value, float) and 0.01 <= value <= 60.0
+    ):
         return f"{name} must be in [0.01, 60] s"
     if name == "qos_reliability" and value not in ("auto", "reliable", "best_effort"):
         return "qos_reliability must be auto, reliable or best_effort"
@@ -84,41 +84,84 @@ class RecorderNode(Node):
     def __init__(self, **kwargs):
         super().__init__("recorder", **kwargs)
         d = ParameterDescriptor
-        self.declare_parameter("topics", list(INTERFACE_TOPICS), d(
-            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
-            description="Topics to record; types of topics outside the interface table are "
-                        "taken from the graph once a publisher appears"))
-        self.declare_parameter("output", "", d(
-            description="Bag directory to create (must not exist); '' = runs/bags/flexarm_<UTC time> "
-                        "under the repository (else the working directory)",
-            read_only=True))
+        self.declare_parameter(
+            "topics",
+            list(INTERFACE_TOPICS),
+            d(
+                type=ParameterType.PARAMETER_STRING_ARRAY,
+                read_only=True,
+                description="Topics to record; types of topics outside the interface table are "
+                "taken from the graph once a publisher appears",
+            ),
+        )
+        self.declare_parameter(
+            "output",
+            "",
+            d(
+                description="Bag directory to create (must not exist); '' = runs/bags/flexarm_<UTC time> "
+                "under the repository (else the working directory)",
+                read_only=True,
+            ),
+        )
         self.declare_parameter("storage", "mcap", d(description="mcap or sqlite3", read_only=True))
-        self.declare_parameter("compression", "auto", d(
-            description="mcap chunk compression: auto (zstd for mcap, none for sqlite3), zstd or none",
-            read_only=True))
-        self.declare_parameter("queue_size", 200000, d(
-            description="Writer queue length [messages]; a full queue counts drops",
-            read_only=True))
-        self.declare_parameter("flush_period", 0.5, d(
-            description="Seconds between flushes to disk (bound on data lost to a crash)"))
-        self.declare_parameter("qos_depth", 10000, d(
-            description="Subscription history depth [messages]", read_only=True))
-        self.declare_parameter("qos_reliability", "auto", d(
-            description="auto (best_effort if a publisher is), reliable or best_effort",
-            read_only=True))
+        self.declare_parameter(
+            "compression",
+            "auto",
+            d(
+                description="mcap chunk compression: auto (zstd for mcap, none for sqlite3), zstd or none",
+                read_only=True,
+            ),
+        )
+        self.declare_parameter(
+            "queue_size",
+            200000,
+            d(description="Writer queue length [messages]; a full queue counts drops", read_only=True),
+        )
+        self.declare_parameter(
+            "flush_period", 0.5, d(description="Seconds between flushes to disk (bound on data lost to a crash)")
+        )
+        self.declare_parameter(
+            "qos_depth", 10000, d(description="Subscription history depth [messages]", read_only=True)
+        )
+        self.declare_parameter(
+            "qos_reliability",
+            "auto",
+            d(description="auto (best_effort if a publisher is), reliable or best_effort", read_only=True),
+        )
         self.declare_parameter("diagnostics_period", 1.0, d(description="[s]"))
-        self.declare_parameter("discovery_period", 0.5, d(
-            description="[s] between graph checks for topics not yet subscribed"))
-        self.declare_parameter("drain_timeout", 3.0, d(
-            description="[s] at most, after SIGINT/SIGTERM, to take messages DDS already "
-                        "delivered before closing the bag"))
-        self.declare_parameter("executor", "single_threaded", d(
-            description="single_threaded (counts DDS sequence gaps) or events "
-                        "(rclpy.experimental.EventsExecutor: less CPU, no gap count)",
-            read_only=True))
-        for name in ("storage", "compression", "queue_size", "flush_period", "qos_depth", "qos_reliability",
-                     "diagnostics_period", "discovery_period", "drain_timeout", "executor",
-                     "topics"):
+        self.declare_parameter(
+            "discovery_period", 0.5, d(description="[s] between graph checks for topics not yet subscribed")
+        )
+        self.declare_parameter(
+            "drain_timeout",
+            3.0,
+            d(
+                description="[s] at most, after SIGINT/SIGTERM, to take messages DDS already "
+                "delivered before closing the bag"
+            ),
+        )
+        self.declare_parameter(
+            "executor",
+            "single_threaded",
+            d(
+                description="single_threaded (counts DDS sequence gaps) or events "
+                "(rclpy.experimental.EventsExecutor: less CPU, no gap count)",
+                read_only=True,
+            ),
+        )
+        for name in (
+            "storage",
+            "compression",
+            "queue_size",
+            "flush_period",
+            "qos_depth",
+            "qos_reliability",
+            "diagnostics_period",
+            "discovery_period",
+            "drain_timeout",
+            "executor",
+            "topics",
+        ):
             err = _validate(name, self.get_parameter(name).value)
             if err:
                 raise ValueError(f"recorder: invalid parameter {name}: {err}")
@@ -128,10 +171,12 @@ class RecorderNode(Node):
         self.bag_path = Path(out).resolve() if out else default_output()
         compression = self.get_parameter("compression").value
         self.recorder = BagRecorder(
-            self.bag_path, storage=self.get_parameter("storage").value,
+            self.bag_path,
+            storage=self.get_parameter("storage").value,
             queue_size=self.get_parameter("queue_size").value,
             flush_period=self.get_parameter("flush_period").value,
-            compression=None if compression == "auto" else compression)
+            compression=None if compression == "auto" else compression,
+        )
         self._qos_taken: set[str] = set()
         self._retyped: set[str] = set()
         # Checks of the subscribed topics' publisher types go on until every topic has a
@@ -147,19 +192,19 @@ class RecorderNode(Node):
         self._last_diag = 0.0
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._subscribe_known()
-        self._discovery_timer = self.create_timer(
-            self.get_parameter("discovery_period").value, self._discover)
+        self._discovery_timer = self.create_timer(self.get_parameter("discovery_period").value, self._discover)
         self._diag_timer = self.create_timer(0.1, self._diag_tick)
-        self.get_logger().info(f"recording {len(self._wanted)} topics to {self.bag_path} "
-                               f"({self.get_parameter('storage').value}, compression "
-                               f"{self.recorder.compression})")
+        self.get_logger().info(
+            f"recording {len(self._wanted)} topics to {self.bag_path} "
+            f"({self.get_parameter('storage').value}, compression "
+            f"{self.recorder.compression})"
+        )
 
     # -- parameters -------------------------------------------------------
     def _on_set_parameters(self, params):
         for p in params:
             if p.name in _STATIC:
-                return SetParametersResult(successful=False,
-                                           reason=f"{p.name} is fixed while a bag is open")
+                return SetParametersResult(successful=False, reason=f"{p.name} is fixed while a bag is open")
             err = _validate(p.name, p.value)
             if err:
                 return SetParametersResult(successful=False, reason=err)
@@ -175,11 +220,12 @@ class RecorderNode(Node):
             rel = ReliabilityPolicy.BEST_EFFORT
         elif mode == "auto":
             # A reliable subscription never matches a best-effort publisher.
-            if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-                   for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))):
+            if any(
+                i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))
+            ):
                 rel = ReliabilityPolicy.BEST_EFFORT
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST,
-                          depth=self.get_parameter("qos_depth").value, reliability=rel)
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.get_parameter("qos_depth").value, reliability=rel)
 
     def _subscribe(self, topic: str, msgtype: str) -> None:
         try:
@@ -200,6 +246,7 @@ class RecorderNode(Node):
             def cb(data, topic=topic):
                 self._on_message(topic, data, None)
         else:
+
             def cb(data, info, topic=topic):
                 self._on_message(topic, data, info)
 
@@ -233,12 +280,14 @@ class RecorderNode(Node):
                 cls = message_class(new)
                 self.recorder.retype(topic, new)
             except (BagError, ImportError, AttributeError, ValueError) as exc:
-                self.get_logger().error(f"{topic}: publishers are {sorted(pubs)}, recorded as "
-                                        f"{self.recorder.stats[topic].msgtype}: {exc}")
+                self.get_logger().error(
+                    f"{topic}: publishers are {sorted(pubs)}, recorded as {self.recorder.stats[topic].msgtype}: {exc}"
+                )
                 continue
             self.destroy_subscription(self._subs.pop(topic))
-            self.get_logger().warning(f"{topic}: its publishers' type is {new}, not the interface "
-                                      f"table's; recording it as {new}")
+            self.get_logger().warning(
+                f"{topic}: its publishers' type is {new}, not the interface table's; recording it as {new}"
+            )
             self._subscribe_with(topic, cls)
         return settled
 
@@ -262,8 +311,9 @@ class RecorderNode(Node):
         """Record the QoS the topic's publishers offer (once, before its first message)."""
         self._qos_taken.add(topic)
         try:
-            self.recorder.set_qos(topic, [i.qos_profile for i in self.get_publishers_info_by_topic(
-                self.resolve_topic_name(topic))])
+            self.recorder.set_qos(
+                topic, [i.qos_profile for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))]
+            )
         except Exception as exc:  # the bag is still good without it
             self.get_logger().warning(f"{topic}: publishers' QoS not recorded: {exc}")
 
@@ -301,11 +351,14 @@ class RecorderNode(Node):
         vals.append(KeyValue(key="compression", value=self.recorder.compression))
         vals.append(KeyValue(key="compression_cpu_s", value=f"{self.recorder.compression_cpu_s:.4f}"))
         vals.append(KeyValue(key="lost", value=str(lost)))
-        vals.append(KeyValue(key="published before subscription",
-                             value=str(sum(self.before_subscription.values()))))
+        vals.append(KeyValue(key="published before subscription", value=str(sum(self.before_subscription.values()))))
         for topic, s in self.recorder.stats.items():
-            vals.append(KeyValue(key=f"{topic} received/written/dropped/lost",
-                                 value=f"{s.received}/{s.written}/{s.dropped}/{self.lost.get(topic, 0)}"))
+            vals.append(
+                KeyValue(
+                    key=f"{topic} received/written/dropped/lost",
+                    value=f"{s.received}/{s.written}/{s.dropped}/{self.lost.get(topic, 0)}",
+                )
+            )
         missing = [t for t in self._wanted if t not in self._subs]
         if missing:
             vals.append(KeyValue(key="waiting for publishers", value=" ".join(missing)))
@@ -350,6 +403,7 @@ def main(args=None):
         node = RecorderNode()
         if node.get_parameter("executor").value == "events":
             from rclpy.experimental import EventsExecutor
+
             executor = EventsExecutor()
         else:
             executor = rclpy.executors.SingleThreadedExecutor()
@@ -380,12 +434,14 @@ def main(args=None):
         if node is not None:
             try:
                 tot = node.close()
-                print(f"recorder: closed {node.bag_path}: {tot['written']} written, "
-                      f"{tot['dropped']} dropped, {tot['lost']} lost "
-                      f"({tot['before_subscription']} published before subscription); "
-                      f"compression {node.recorder.compression}, "
-                      f"{node.recorder.compression_cpu_s:.4f} s CPU compressing",
-                      file=sys.stderr)
+                print(
+                    f"recorder: closed {node.bag_path}: {tot['written']} written, "
+                    f"{tot['dropped']} dropped, {tot['lost']} lost "
+                    f"({tot['before_subscription']} published before subscription); "
+                    f"compression {node.recorder.compression}, "
+                    f"{node.recorder.compression_cpu_s:.4f} s CPU compressing",
+                    file=sys.stderr,
+                )
                 if tot["dropped"] or tot["lost"]:
                     rc = rc or 3
             except BagError as exc:

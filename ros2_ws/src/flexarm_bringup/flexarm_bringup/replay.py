@@ -49,12 +49,20 @@ class PlaybackStats:
 
 
 class Player:
-    def __init__(self, path, publish: Callable[[BagMessage], None], *,
-                 clock: Optional[Callable[[int], None]] = None,
-                 rate: float = 1.0, loop: bool = False,
-                 topics: Optional[Iterable[str]] = None, exclude: Iterable[str] = (),
-                 start_offset: float = 0.0, clock_period: float = 0.01,
-                 stop_event: Optional[threading.Event] = None):
+    def __init__(
+        self,
+        path,
+        publish: Callable[[BagMessage], None],
+        *,
+        clock: Optional[Callable[[int], None]] = None,
+        rate: float = 1.0,
+        loop: bool = False,
+        topics: Optional[Iterable[str]] = None,
+        exclude: Iterable[str] = (),
+        start_offset: float = 0.0,
+        clock_period: float = 0.01,
+        stop_event: Optional[threading.Event] = None,
+    ):
         if not (rate > 0 and rate < 1e6):
             raise ValueError(f"rate must be > 0, got {rate}")
         if not start_offset >= 0:
@@ -94,8 +102,9 @@ class Player:
             it = self._messages()
             first = next(it, None)  # opening the bag must not make the first message late
             if first is None:
-                raise BagError(f"{self.path}: no messages to play (topics {self.topics}, "
-                               f"start_offset {self.start_offset} s)")
+                raise BagError(
+                    f"{self.path}: no messages to play (topics {self.topics}, start_offset {self.start_offset} s)"
+                )
             start = time.monotonic()
             next_clock = None
             for m in itertools.chain([first], it):

@@ -38,8 +38,9 @@ def playback_qos(offered, default: QoSProfile) -> QoSProfile:
     every recorded publisher offered (rosbag2's rule: only where they all agree)."""
     from rclpy.qos import DurabilityPolicy
 
-    qos = QoSProfile(history=default.history, depth=default.depth, reliability=default.reliability,
-                     durability=default.durability)
+    qos = QoSProfile(
+        history=default.history, depth=default.depth, reliability=default.reliability, durability=default.durability
+    )
     if offered:
         rel = {p.reliability.name for p in offered}
         dur = {p.durability.name for p in offered}
@@ -55,35 +56,45 @@ class ReplayNode(Node):
         super().__init__("replay", **kwargs)
         d = ParameterDescriptor
         self.declare_parameter("bag", "", d(description="Bag directory to play", read_only=True))
-        self.declare_parameter("rate", 1.0, d(description="Playback rate factor (> 0)",
-                                              read_only=True))
+        self.declare_parameter("rate", 1.0, d(description="Playback rate factor (> 0)", read_only=True))
         self.declare_parameter("loop", False, d(description="Restart at the end", read_only=True))
-        self.declare_parameter("topics", [""], d(
-            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
-            description="Topics to play; [''] = all"))
-        self.declare_parameter("start_offset", 0.0, d(
-            description="Seconds into the bag to start from (>= 0)", read_only=True))
+        self.declare_parameter(
+            "topics",
+            [""],
+            d(type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True, description="Topics to play; [''] = all"),
+        )
+        self.declare_parameter(
+            "start_offset", 0.0, d(description="Seconds into the bag to start from (>= 0)", read_only=True)
+        )
         self.declare_parameter("clock", False, d(description="Publish /clock", read_only=True))
-        self.declare_parameter("clock_period", 0.01, d(
-            description="Bag-time seconds between /clock messages", read_only=True))
-        self.declare_parameter("wait_for_subscribers", 0, d(
-            description="Before playing, wait until every publisher has this many "
-                        "subscriptions (at most wait_timeout s)", read_only=True))
+        self.declare_parameter(
+            "clock_period", 0.01, d(description="Bag-time seconds between /clock messages", read_only=True)
+        )
+        self.declare_parameter(
+            "wait_for_subscribers",
+            0,
+            d(
+                description="Before playing, wait until every publisher has this many "
+                "subscriptions (at most wait_timeout s)",
+                read_only=True,
+            ),
+        )
         self.declare_parameter("wait_timeout", 10.0, d(description="[s]", read_only=True))
-        self.declare_parameter("qos_depth", 1000, d(description="Publisher history depth",
-                                                    read_only=True))
+        self.declare_parameter("qos_depth", 1000, d(description="Publisher history depth", read_only=True))
         self.add_on_set_parameters_callback(
-            lambda ps: SetParametersResult(successful=False,
-                                           reason="replay parameters are fixed at start"))
+            lambda ps: SetParametersResult(successful=False, reason="replay parameters are fixed at start")
+        )
         g = lambda n: self.get_parameter(n).value  # noqa: E731
         bag = g("bag")
         if not bag:
             raise ValueError("parameter 'bag' is required")
-        for name, ok, why in (("rate", g("rate") > 0, "> 0"),
-                              ("start_offset", g("start_offset") >= 0, ">= 0"),
-                              ("clock_period", 1e-4 <= g("clock_period") <= 10, "in [1e-4, 10] s"),
-                              ("wait_for_subscribers", g("wait_for_subscribers") >= 0, ">= 0"),
-                              ("qos_depth", g("qos_depth") >= 1, ">= 1")):
+        for name, ok, why in (
+            ("rate", g("rate") > 0, "> 0"),
+            ("start_offset", g("start_offset") >= 0, ">= 0"),
+            ("clock_period", 1e-4 <= g("clock_period") <= 10, "in [1e-4, 10] s"),
+            ("wait_for_subscribers", g("wait_for_subscribers") >= 0, ">= 0"),
+            ("qos_depth", g("qos_depth") >= 1, ">= 1"),
+        ):
             if not ok:
                 raise ValueError(f"parameter {name} must be {why}")
         topics = [t for t in g("topics") if t] or None
@@ -92,8 +103,7 @@ class ReplayNode(Node):
             unknown = [t for t in topics if t not in available]
             if unknown:
                 raise ValueError(f"topics not in bag {bag}: {unknown} (bag has {sorted(available)})")
-        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=g("qos_depth"),
-                         reliability=ReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=g("qos_depth"), reliability=ReliabilityPolicy.RELIABLE)
         recorded = bag_qos(bag)
         exclude = {"/clock"} if g("clock") else set()
         self._pubs = {}
@@ -101,8 +111,9 @@ class ReplayNode(Node):
             if (topics and topic not in topics) or topic in exclude:
                 continue
             try:
-                self._pubs[topic] = self.create_publisher(message_class(msgtype), topic,
-                                                          playback_qos(recorded.get(topic), qos))
+                self._pubs[topic] = self.create_publisher(
+                    message_class(msgtype), topic, playback_qos(recorded.get(topic), qos)
+                )
             except (ImportError, AttributeError, ValueError) as exc:
                 self.get_logger().warning(f"skipping {topic} [{msgtype}]: {exc}")
                 exclude.add(topic)
@@ -110,15 +121,24 @@ class ReplayNode(Node):
             raise ValueError("nothing to play")
         self._clock_pub = self.create_publisher(Clock, "/clock", qos) if g("clock") else None
         self.stop_event = threading.Event()
-        self.player = Player(bag, self._publish, clock=self._publish_clock if g("clock") else None,
-                             rate=g("rate"), loop=g("loop"), topics=topics, exclude=exclude,
-                             start_offset=g("start_offset"), clock_period=g("clock_period"),
-                             stop_event=self.stop_event)
+        self.player = Player(
+            bag,
+            self._publish,
+            clock=self._publish_clock if g("clock") else None,
+            rate=g("rate"),
+            loop=g("loop"),
+            topics=topics,
+            exclude=exclude,
+            start_offset=g("start_offset"),
+            clock_period=g("clock_period"),
+            stop_event=self.stop_event,
+        )
         self.finished = threading.Event()
         self.error = None
         self._thread = threading.Thread(target=self._play, daemon=True, name="replay")
-        self.get_logger().info(f"playing {bag}: {sorted(self._pubs)} at rate {g('rate')}"
-                               f"{' (loop)' if g('loop') else ''}")
+        self.get_logger().info(
+            f"playing {bag}: {sorted(self._pubs)} at rate {g('rate')}{' (loop)' if g('loop') else ''}"
+        )
 
     def _publish(self, m):
         self._pubs[m.topic].publish(m.data)
@@ -135,17 +155,17 @@ class ReplayNode(Node):
         try:
             n = self.get_parameter("wait_for_subscribers").value
             if n:
-                deadline = self.get_clock().now().nanoseconds + self.get_parameter(
-                    "wait_timeout").value * 1e9
-                while not self.stop_event.is_set() and any(
-                        p.get_subscription_count() < n for p in self._pubs.values()):
+                deadline = self.get_clock().now().nanoseconds + self.get_parameter("wait_timeout").value * 1e9
+                while not self.stop_event.is_set() and any(p.get_subscription_count() < n for p in self._pubs.values()):
                     if self.get_clock().now().nanoseconds > deadline:
                         self.get_logger().warning("not all topics have subscribers; playing anyway")
                         break
                     self.stop_event.wait(0.05)
             st = self.player.run()
-            self.get_logger().info(f"replay done: {st.published} messages, {st.loops} loops, "
-                                   f"{st.late} late (max {st.max_lateness * 1e3:.2f} ms)")
+            self.get_logger().info(
+                f"replay done: {st.published} messages, {st.loops} loops, "
+                f"{st.late} late (max {st.max_lateness * 1e3:.2f} ms)"
+            )
         except BaseException as exc:  # a broken bag ends the replay with a message
             self.error = exc
         finally:

@@ -59,8 +59,18 @@ def run_comparison(out: Path, args) -> dict:
     """flexarm evaluate into OUT; returns {'command', 'rows', 'note'}."""
     from flexarm_planner import evaluate as ev
 
-    base = ["--out", str(out), "--seed", str(args.seed), "--n-random", str(args.n_random),
-            "--settle-s", str(args.settle_s), "--n-modes", str(args.n_modes)]
+    base = [
+        "--out",
+        str(out),
+        "--seed",
+        str(args.seed),
+        "--n-random",
+        str(args.n_random),
+        "--settle-s",
+        str(args.settle_s),
+        "--n-modes",
+        str(args.n_modes),
+    ]
     if args.policy:
         base += ["--policy", str(args.policy)]
     argv = base + ["--combos", COMPARISON_COMBOS]
@@ -98,11 +108,13 @@ def run_uncertainty(out: Path, args) -> dict:
 
     progress("[2/3] uncertainty table: flexarm_control.uncertainty.run (the deployed loop)")
     res = uncertainty.run(levels=levels, params=nominal)
-    rows = [{"uncertainty_pct": int(r["uncertainty_pct"]), "tracking_rmse_deg": float(r["tracking_rmse_deg"])}
-            for r in res]
+    rows = [
+        {"uncertainty_pct": int(r["uncertainty_pct"]), "tracking_rmse_deg": float(r["tracking_rmse_deg"])} for r in res
+    ]
     paras = [" ".join(x.split()) for x in (uncertainty.__doc__ or "").split("\n\n")]
-    scenario = next((x[len("Scenario: "):] for x in paras if x.startswith("Scenario: ")),
-                    "see flexarm_control.uncertainty")
+    scenario = next(
+        (x[len("Scenario: ") :] for x in paras if x.startswith("Scenario: ")), "see flexarm_control.uncertainty"
+    )
     return {"rows": rows, "source": "flexarm_control.uncertainty.run", "moves": scenario}
 
 
@@ -111,16 +123,24 @@ def write_uncertainty(out: Path, res: dict, command: str) -> None:
         w = csv.DictWriter(f, fieldnames=list(res["rows"][0].keys()))
         w.writeheader()
         w.writerows(res["rows"])
-    L = ["# Tracking under parameter uncertainty (simulation)", "",
-         f"Produced by: `{command}`  ", f"Source: {res['source']}; moves: {res['moves']}.", "",
-         "The controller's model parameters [E, I, m, L, M] are all off by the given fraction "
-         "(m through L, ρA held); the plant is nominal. Metric: time-weighted RMSE of θ_d − θ "
-         "over both moves. The paper's column is its rig experiment (CPT).", "",
-         "| uncertainty | ours: tracking RMSE [deg] | paper (rig) [deg] |", "|---|---:|---:|"]
+    L = [
+        "# Tracking under parameter uncertainty (simulation)",
+        "",
+        f"Produced by: `{command}`  ",
+        f"Source: {res['source']}; moves: {res['moves']}.",
+        "",
+        "The controller's model parameters [E, I, m, L, M] are all off by the given fraction "
+        "(m through L, ρA held); the plant is nominal. Metric: time-weighted RMSE of θ_d − θ "
+        "over both moves. The paper's column is its rig experiment (CPT).",
+        "",
+        "| uncertainty | ours: tracking RMSE [deg] | paper (rig) [deg] |",
+        "|---|---:|---:|",
+    ]
     for r in res["rows"]:
         u = r["uncertainty_pct"]
-        L.append(f"| {u:+d} % | {_fmt(r['tracking_rmse_deg'], '.4f')} | "
-                 f"{_fmt(PAPER_UNCERTAINTY_RMSE_DEG.get(u), '.4f')} |")
+        L.append(
+            f"| {u:+d} % | {_fmt(r['tracking_rmse_deg'], '.4f')} | {_fmt(PAPER_UNCERTAINTY_RMSE_DEG.get(u), '.4f')} |"
+        )
     if res.get("note"):
         L += ["", f"Note: {res['note']}"]
     (out / "uncertainty.md").write_text("\n".join(L) + "\n")
@@ -143,11 +163,13 @@ def comparison_summary(rows: list[dict]) -> dict:
             return v[np.isfinite(v)]
 
         mx = np.concatenate([col("max_dyn_deflection_during_mm"), col("max_dyn_deflection_after_mm")])
-        out[combo] = {"n": len(sel),
-                      "raw": float(col("rmse_tip_rate_raw_m_s").mean()),
-                      "dyn": float(col("rmse_tip_rate_dynamic_m_s").mean()),
-                      "max_dyn_mm": float(mx.max()) if mx.size else float("nan"),
-                      "track_deg": float(col("tracking_rmse_deg").mean())}
+        out[combo] = {
+            "n": len(sel),
+            "raw": float(col("rmse_tip_rate_raw_m_s").mean()),
+            "dyn": float(col("rmse_tip_rate_dynamic_m_s").mean()),
+            "max_dyn_mm": float(mx.max()) if mx.size else float("nan"),
+            "track_deg": float(col("tracking_rmse_deg").mean()),
+        }
     return out
 
 
@@ -159,14 +181,12 @@ def plot_comparison(out: Path, summ: dict, unc: dict | None) -> str:
 
     fig, axes = plt.subplots(1, 2 if unc else 1, figsize=(11 if unc else 6, 4))
     axes = np.atleast_1d(axes)
-    combos = [c for c in ("PID+CPT", "PDE+CPT", "PDE+ZVD", "PDE+SAC") if c in summ or
-              c in PAPER_TIP_RATE_RMSE]
+    combos = [c for c in ("PID+CPT", "PDE+CPT", "PDE+ZVD", "PDE+SAC") if c in summ or c in PAPER_TIP_RATE_RMSE]
     x = np.arange(len(combos))
     ax = axes[0]
     ax.bar(x - 0.27, [PAPER_TIP_RATE_RMSE.get(c, np.nan) for c in combos], 0.27, label="paper")
     ax.bar(x, [summ.get(c, {}).get("raw", np.nan) for c in combos], 0.27, label="ours, raw")
-    ax.bar(x + 0.27, [summ.get(c, {}).get("dyn", np.nan) for c in combos], 0.27,
-           label="ours, dynamic")
+    ax.bar(x + 0.27, [summ.get(c, {}).get("dyn", np.nan) for c in combos], 0.27, label="ours, dynamic")
     ax.set_yscale("log")
     ax.set_xticks(x, combos)
     ax.set_ylabel("RMSE ω̇(L) [m/s]")
@@ -176,11 +196,9 @@ def plot_comparison(out: Path, summ: dict, unc: dict | None) -> str:
     if unc:
         ax = axes[1]
         us = [r["uncertainty_pct"] for r in unc["rows"]]
-        ax.plot(us, [PAPER_UNCERTAINTY_RMSE_DEG.get(u, np.nan) for u in us], "o-",
-                label="paper (rig)")
+        ax.plot(us, [PAPER_UNCERTAINTY_RMSE_DEG.get(u, np.nan) for u in us], "o-", label="paper (rig)")
         ax.plot(us, [r["tracking_rmse_deg"] for r in unc["rows"]], "s-", label="ours (sim)")
-        ax.set(xlabel="parameter uncertainty [%]", ylabel="tracking RMSE [deg]",
-               title="Tracking under uncertainty")
+        ax.set(xlabel="parameter uncertainty [%]", ylabel="tracking RMSE [deg]", title="Tracking under uncertainty")
         ax.set_yscale("log")
         ax.legend()
         ax.grid(alpha=0.3)
@@ -190,51 +208,79 @@ def plot_comparison(out: Path, summ: dict, unc: dict | None) -> str:
     return "paper_comparison.png"
 
 
-def write_reproduce_md(out: Path, command: str, comp: dict | None, unc: dict | None,
-                       png: str | None, wall_s: float) -> Path:
-    L = ["# The paper's results, reproduced in simulation", "",
-         f"Produced by: `{command}` ({wall_s:.0f} s wall time on this machine).", "",
-         "Paper: its simulation (MATLAB/Simulink, three modes) for the ω̇(L) RMSEs and the "
-         "1.5 cm bound; its rig experiment for the uncertainty table; its scenario is not stated. "
-         "Ours: the deployed loop in one process (flexarm_control.rig_loop: the lock-step graph's "
-         "configuration, the simulator's sensors on the wire, the drivers' decoding), ideal torque, "
-         "the moves of `flexarm evaluate`; "
-         "nominal plant (the ±10 % perturbed moves are in evaluation.md). "
-         "*raw* = ω̇(L) as simulated; *dynamic* = minus the static-sag rate (docs/analysis.md): compare "
-         "like with like, the paper does not say which it used.", ""]
+def write_reproduce_md(
+    out: Path, command: str, comp: dict | None, unc: dict | None, png: str | None, wall_s: float
+) -> Path:
+    L = [
+        "# The paper's results, reproduced in simulation",
+        "",
+        f"Produced by: `{command}` ({wall_s:.0f} s wall time on this machine).",
+        "",
+        "Paper: its simulation (MATLAB/Simulink, three modes) for the ω̇(L) RMSEs and the "
+        "1.5 cm bound; its rig experiment for the uncertainty table; its scenario is not stated. "
+        "Ours: the deployed loop in one process (flexarm_control.rig_loop: the lock-step graph's "
+        "configuration, the simulator's sensors on the wire, the drivers' decoding), ideal torque, "
+        "the moves of `flexarm evaluate`; "
+        "nominal plant (the ±10 % perturbed moves are in evaluation.md). "
+        "*raw* = ω̇(L) as simulated; *dynamic* = minus the static-sag rate (docs/analysis.md): compare "
+        "like with like, the paper does not say which it used.",
+        "",
+    ]
     if comp is not None:
         summ = comparison_summary(comp["rows"])
-        L += ["## RMSE of ω̇(L,t)", "", f"Command: `{comp['command']}`", "",
-              "| combination | paper [m/s] | ours raw [m/s] | ours dynamic [m/s] | "
-              "max ω_dyn [mm] | tracking RMSE [deg] | moves |", "|---|---:|---:|---:|---:|---:|---:|"]
+        L += [
+            "## RMSE of ω̇(L,t)",
+            "",
+            f"Command: `{comp['command']}`",
+            "",
+            "| combination | paper [m/s] | ours raw [m/s] | ours dynamic [m/s] | "
+            "max ω_dyn [mm] | tracking RMSE [deg] | moves |",
+            "|---|---:|---:|---:|---:|---:|---:|",
+        ]
         for c in ("PID+CPT", "PDE+CPT", "PDE+ZVD", "PDE+SAC"):
             s = summ.get(c)
             p = PAPER_TIP_RATE_RMSE.get(c)
             if s is None:
                 L.append(f"| {c} | {_fmt(p, '.3e')} | not run | not run | | | |")
                 continue
-            L.append(f"| {c} | {_fmt(p, '.3e')} | {_fmt(s['raw'], '.3e')} | {_fmt(s['dyn'], '.3e')} "
-                     f"| {_fmt(s['max_dyn_mm'], '.2f')} | {_fmt(s['track_deg'], '.4f')} | {s['n']} |")
+            L.append(
+                f"| {c} | {_fmt(p, '.3e')} | {_fmt(s['raw'], '.3e')} | {_fmt(s['dyn'], '.3e')} "
+                f"| {_fmt(s['max_dyn_mm'], '.2f')} | {_fmt(s['track_deg'], '.4f')} | {s['n']} |"
+            )
         L.append("")
         if "PDE+SAC" in summ:
             v = summ["PDE+SAC"]["max_dyn_mm"]
-            L += [f"Paper: PDE+SAC keeps the vibration under 15 mm. Ours: max |ω_dyn| = "
-                  f"{_fmt(v, '.2f')} mm → {'holds' if v < 15 else 'does not hold'}.", ""]
+            L += [
+                f"Paper: PDE+SAC keeps the vibration under 15 mm. Ours: max |ω_dyn| = "
+                f"{_fmt(v, '.2f')} mm → {'holds' if v < 15 else 'does not hold'}.",
+                "",
+            ]
         ranking = sorted((s["dyn"], c) for c, s in summ.items() if math.isfinite(s["dyn"]))
-        L += ["Ranking by dynamic ω̇(L) RMSE (lowest first): " +
-              ", ".join(c for _, c in ranking) + ". Paper: PDE+SAC < PID+CPT < PDE+CPT.", ""]
+        L += [
+            "Ranking by dynamic ω̇(L) RMSE (lowest first): "
+            + ", ".join(c for _, c in ranking)
+            + ". Paper: PDE+SAC < PID+CPT < PDE+CPT.",
+            "",
+        ]
         if comp["note"]:
             L += [f"Note: {comp['note']}", ""]
         L += ["Full tables (per move, settling, verdict): [evaluation.md](evaluation.md).", ""]
     if unc is not None:
-        L += ["## Tracking RMSE under parameter uncertainty", "", f"Command: `{command}`", "",
-              "| uncertainty | paper (rig) [deg] | ours (sim) [deg] |", "|---|---:|---:|"]
+        L += [
+            "## Tracking RMSE under parameter uncertainty",
+            "",
+            f"Command: `{command}`",
+            "",
+            "| uncertainty | paper (rig) [deg] | ours (sim) [deg] |",
+            "|---|---:|---:|",
+        ]
         for r in unc["rows"]:
             u = r["uncertainty_pct"]
-            L.append(f"| {u:+d} % | {_fmt(PAPER_UNCERTAINTY_RMSE_DEG.get(u), '.4f')} | "
-                     f"{_fmt(r['tracking_rmse_deg'], '.4f')} |")
-        L += ["", f"Scenario: {unc['moves']}; source {unc['source']}. Details: "
-              "[uncertainty.md](uncertainty.md).", ""]
+            L.append(
+                f"| {u:+d} % | {_fmt(PAPER_UNCERTAINTY_RMSE_DEG.get(u), '.4f')} | "
+                f"{_fmt(r['tracking_rmse_deg'], '.4f')} |"
+            )
+        L += ["", f"Scenario: {unc['moves']}; source {unc['source']}. Details: [uncertainty.md](uncertainty.md).", ""]
         if unc.get("note"):
             L += [f"Note: {unc['note']}", ""]
     if png:
@@ -253,8 +299,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--n-random", type=int, default=4, help="random moves besides raise and lower")
     ap.add_argument("--settle-s", type=float, default=20.0, help="window after each CPT duration [s]")
     ap.add_argument("--n-modes", type=int, default=4)
-    ap.add_argument("--quick", action="store_true",
-                    help="smoke run: no random moves, 2 s settling window (not the published tables)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="smoke run: no random moves, 2 s settling window (not the published tables)",
+    )
     ap.add_argument("--skip-comparison", action="store_true", help="only the uncertainty table")
     ap.add_argument("--skip-uncertainty", action="store_true", help="only the comparison")
     return ap

@@ -27,6 +27,7 @@ would send an INTEGER and be refused); ``status`` prints the latest
 Environment: run inside ``scripts/env.sh`` (loopback DDS, the graph's
 ``ROS_DOMAIN_ID``), e.g. ``scripts/flexarm topic echo /tip_deflection --once``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -62,8 +63,9 @@ class ToolNode:
         self.context = rclpy.Context()
         # Ctrl-C stays a KeyboardInterrupt (a clean exit), not rclpy's shutdown of the context.
         rclpy.init(args=[], context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = Node(f"_{name}_{os.getpid()}", context=self.context, start_parameter_services=False,
-                         enable_rosout=False)
+        self.node = Node(
+            f"_{name}_{os.getpid()}", context=self.context, start_parameter_services=False, enable_rosout=False
+        )
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -114,9 +116,11 @@ class ToolNode:
             return bool(types)
 
         if not self.spin_until(seen, timeout):
-            raise ToolError(f"topic {topic} not on the graph within {timeout:g} s "
-                            f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}; "
-                            f"`flexarm topic list` shows what is)")
+            raise ToolError(
+                f"topic {topic} not on the graph within {timeout:g} s "
+                f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}; "
+                f"`flexarm topic list` shows what is)"
+            )
         return types
 
     def settle_publishers(self, topic: str, timeout: float) -> int:
@@ -130,9 +134,11 @@ class ToolNode:
     def wait_for_node(self, name: str, timeout: float) -> str:
         full = ins.absolute_name(name)
         if not self.spin_until(lambda: full in self.nodes(include_hidden=True), timeout):
-            raise ToolError(f"node {full} not on the graph within {timeout:g} s "
-                            f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}; "
-                            f"`flexarm node list` shows what is)")
+            raise ToolError(
+                f"node {full} not on the graph within {timeout:g} s "
+                f"(ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID', '0')}; "
+                f"`flexarm node list` shows what is)"
+            )
         return full
 
     def call(self, future, timeout: float, what: str):
@@ -143,14 +149,17 @@ class ToolNode:
         return future.result()
 
 
-def subscriber_qos(node, topic: str, reliability: str | None = None, durability: str | None = None,
-                   depth: int = 5):
+def subscriber_qos(node, topic: str, reliability: str | None = None, durability: str | None = None, depth: int = 5):
     """ros2cli's choice: the sensor-data profile, reliable if every publisher is, transient-local
     if every publisher is (so a latched /e_stop is seen); explicit choices win."""
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
-    qos = QoSProfile(history=qos_profile_sensor_data.history, depth=depth,
-                     reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+    qos = QoSProfile(
+        history=qos_profile_sensor_data.history,
+        depth=depth,
+        reliability=ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.VOLATILE,
+    )
     pubs = node.get_publishers_info_by_topic(topic)
     if pubs and all(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs):
         qos.reliability = ReliabilityPolicy.RELIABLE
@@ -217,8 +226,11 @@ def topic_echo(t: ToolNode, a) -> int:
             sub = ins.select_field(msg, a.field)
         except AttributeError as exc:
             raise ToolError(str(exc)) from None
-        print(ins.field_to_text(sub, truncate_length=truncate, no_arr=a.no_arr, no_str=a.no_str,
-                                flow_style=a.flow_style), end="---\n", flush=True)
+        print(
+            ins.field_to_text(sub, truncate_length=truncate, no_arr=a.no_arr, no_str=a.no_str, flow_style=a.flow_style),
+            end="---\n",
+            flush=True,
+        )
         state["n"] += 1
 
     t.node.create_subscription(cls, a.topic, callback, qos)
@@ -237,8 +249,13 @@ def topic_hz(t: ToolNode, a) -> int:
     cls = ins.get_message(_one_type(a.topic, types, a.type))
     window = ins.RateWindow(a.window)
     # Raw bytes: counting needs no decode (a 1 kHz JointState costs a quarter of a core decoded).
-    t.node.create_subscription(cls, a.topic, lambda _data: window.add(time.monotonic_ns()),
-                               subscriber_qos(t.node, a.topic, depth=1000), raw=True)
+    t.node.create_subscription(
+        cls,
+        a.topic,
+        lambda _data: window.add(time.monotonic_ns()),
+        subscriber_qos(t.node, a.topic, depth=1000),
+        raw=True,
+    )
     start = time.monotonic()
     last_print, last_count = start, 0
     try:
@@ -254,8 +271,7 @@ def topic_hz(t: ToolNode, a) -> int:
     except KeyboardInterrupt:
         pass
     if window.stats() is None:
-        print(f"no messages on {a.topic}" + (f" within {a.duration:g} s" if a.duration else ""),
-              file=sys.stderr)
+        print(f"no messages on {a.topic}" + (f" within {a.duration:g} s" if a.duration else ""), file=sys.stderr)
         return 1
     if a.duration is not None:
         print(window.stats().line(), flush=True)
@@ -278,14 +294,29 @@ def node_list(t: ToolNode, a) -> int:
 
 # --------------------------------------------------------------------------- param
 
-TYPE_STRINGS = {0: "not set", 1: "boolean", 2: "integer", 3: "double", 4: "string", 5: "byte array",
-                6: "boolean array", 7: "integer array", 8: "double array", 9: "string array"}
-VALUE_LABELS = {1: ("Boolean value is:", "bool_value"), 2: ("Integer value is:", "integer_value"),
-                3: ("Double value is:", "double_value"), 4: ("String value is:", "string_value"),
-                5: ("Byte values are:", "byte_array_value"), 6: ("Boolean values are:", "bool_array_value"),
-                7: ("Integer values are:", "integer_array_value"),
-                8: ("Double values are:", "double_array_value"),
-                9: ("String values are:", "string_array_value")}
+TYPE_STRINGS = {
+    0: "not set",
+    1: "boolean",
+    2: "integer",
+    3: "double",
+    4: "string",
+    5: "byte array",
+    6: "boolean array",
+    7: "integer array",
+    8: "double array",
+    9: "string array",
+}
+VALUE_LABELS = {
+    1: ("Boolean value is:", "bool_value"),
+    2: ("Integer value is:", "integer_value"),
+    3: ("Double value is:", "double_value"),
+    4: ("String value is:", "string_value"),
+    5: ("Byte values are:", "byte_array_value"),
+    6: ("Boolean values are:", "bool_array_value"),
+    7: ("Integer values are:", "integer_array_value"),
+    8: ("Double values are:", "double_array_value"),
+    9: ("String values are:", "string_array_value"),
+}
 
 
 def _client(t: ToolNode, node_name: str, wait: float):
@@ -313,8 +344,11 @@ def param_list(t: ToolNode, a) -> int:
             print(f"Wait for service timed out waiting for parameter services for node {full}")
             rc = 1 if a.node_name else rc
             continue
-        names = sorted(t.call(client.list_parameters(prefixes=a.param_prefixes or None), a.wait,
-                              f"list_parameters of {full}").result.names)
+        names = sorted(
+            t.call(
+                client.list_parameters(prefixes=a.param_prefixes or None), a.wait, f"list_parameters of {full}"
+            ).result.names
+        )
         if a.filter:
             import re
 
@@ -438,8 +472,9 @@ def status(t: ToolNode, a) -> int:
         print(f"no /diagnostics publisher within {a.wait:g} s", file=sys.stderr)
         return 1
     qos = subscriber_qos(t.node, "/diagnostics", depth=100)
-    t.node.create_subscription(DiagnosticArray, "/diagnostics",
-                               lambda m: collect_status(latest, m, time.monotonic()), qos)
+    t.node.create_subscription(
+        DiagnosticArray, "/diagnostics", lambda m: collect_status(latest, m, time.monotonic()), qos
+    )
     t.spin_for(a.duration)
     if not latest:
         print(f"no /diagnostics message within {a.duration:g} s", file=sys.stderr)
@@ -517,16 +552,27 @@ def lifecycle_set(t: ToolNode, a) -> int:
 
 
 def _common(p: argparse.ArgumentParser, spin: bool = False) -> None:
-    p.add_argument("--wait", type=float, default=DEFAULT_WAIT_S, metavar="S",
-                   help=f"seconds to wait for discovery of the topic or node (default {DEFAULT_WAIT_S:g})")
+    p.add_argument(
+        "--wait",
+        type=float,
+        default=DEFAULT_WAIT_S,
+        metavar="S",
+        help=f"seconds to wait for discovery of the topic or node (default {DEFAULT_WAIT_S:g})",
+    )
     if spin:
-        p.add_argument("--spin-time", type=float, default=1.0, metavar="S",
-                       help="seconds of discovery before listing (default 1; no daemon here)")
+        p.add_argument(
+            "--spin-time",
+            type=float,
+            default=1.0,
+            metavar="S",
+            help="seconds of discovery before listing (default 1; no daemon here)",
+        )
 
 
 def build_topic_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="flexarm topic", description="Topics of the running graph "
-                                 "(ros2 topic on the pip install).")
+    ap = argparse.ArgumentParser(
+        prog="flexarm topic", description="Topics of the running graph (ros2 topic on the pip install)."
+    )
     sub = ap.add_subparsers(dest="verb", required=True, metavar="{list,info,echo,hz}")
     p = sub.add_parser("list", help="names (and types) of the graph's topics")
     p.add_argument("-t", "--show-types", action="store_true", help="also the types")
@@ -543,13 +589,20 @@ def build_topic_parser() -> argparse.ArgumentParser:
     p.add_argument("topic")
     p.add_argument("type", nargs="?", help="message type (default: from the graph)")
     p.add_argument("--once", action="store_true", help="print one message and exit (1 if none in --timeout)")
-    p.add_argument("--timeout", type=float, default=None, metavar="S",
-                   help="stop after S seconds (with --once: default 10)")
+    p.add_argument(
+        "--timeout", type=float, default=None, metavar="S", help="stop after S seconds (with --once: default 10)"
+    )
     p.add_argument("--field", help="only this field, e.g. position or header.stamp")
     p.add_argument("--no-arr", action="store_true", help="arrays as their type and length")
     p.add_argument("--no-str", action="store_true", help="strings as their length")
-    p.add_argument("-l", "--truncate-length", type=int, default=ins.DEFAULT_TRUNCATE_LENGTH, metavar="N",
-                   help=f"cut arrays and strings to N (default {ins.DEFAULT_TRUNCATE_LENGTH})")
+    p.add_argument(
+        "-l",
+        "--truncate-length",
+        type=int,
+        default=ins.DEFAULT_TRUNCATE_LENGTH,
+        metavar="N",
+        help=f"cut arrays and strings to N (default {ins.DEFAULT_TRUNCATE_LENGTH})",
+    )
     p.add_argument("--full-length", "-f", action="store_true", help="do not cut arrays and strings")
     p.add_argument("--flow-style", action="store_true", help="YAML flow style")
     p.add_argument("--qos-reliability", choices=("reliable", "best_effort"))
@@ -560,10 +613,16 @@ def build_topic_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("hz", help="rate of a topic (ros2 topic hz statistics, every second)")
     p.add_argument("topic")
     p.add_argument("type", nargs="?", help="message type (default: from the graph)")
-    p.add_argument("-w", "--window", type=int, default=10000, metavar="N",
-                   help="intervals in the statistics (default 10000)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="stop after S seconds and print the final figures (default: until Ctrl-C)")
+    p.add_argument(
+        "-w", "--window", type=int, default=10000, metavar="N", help="intervals in the statistics (default 10000)"
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S seconds and print the final figures (default: until Ctrl-C)",
+    )
     _common(p)
     p.set_defaults(fn=topic_hz)
     return ap
@@ -581,8 +640,11 @@ def build_node_parser() -> argparse.ArgumentParser:
 
 
 def build_param_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="flexarm param", description="Parameters of running nodes, through "
-                                 "their rcl_interfaces services (ros2 param on the pip install).")
+    ap = argparse.ArgumentParser(
+        prog="flexarm param",
+        description="Parameters of running nodes, through "
+        "their rcl_interfaces services (ros2 param on the pip install).",
+    )
     sub = ap.add_subparsers(dest="verb", required=True, metavar="{list,get,set,describe}")
     p = sub.add_parser("list", help="parameter names of one node or of every node")
     p.add_argument("node_name", nargs="?")
@@ -614,8 +676,11 @@ def build_param_parser() -> argparse.ArgumentParser:
 def build_lifecycle_parser() -> argparse.ArgumentParser:
     from flexarm_bringup.lifecycle import TRANSITIONS
 
-    ap = argparse.ArgumentParser(prog="flexarm lifecycle", description="States of managed (lifecycle) nodes "
-                                 "(ros2 lifecycle on the pip install): the drivers and the controller.")
+    ap = argparse.ArgumentParser(
+        prog="flexarm lifecycle",
+        description="States of managed (lifecycle) nodes "
+        "(ros2 lifecycle on the pip install): the drivers and the controller.",
+    )
     sub = ap.add_subparsers(dest="verb", required=True, metavar="{nodes,get,set}")
     p = sub.add_parser("nodes", help="the graph's managed nodes")
     _common(p, spin=True)
@@ -633,11 +698,19 @@ def build_lifecycle_parser() -> argparse.ArgumentParser:
 
 
 def build_status_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="flexarm status", description="The latest /diagnostics status of "
-                                 "every node (by status name), as a diagnostics monitor shows them. "
-                                 "Exit 0: all OK or WARN; 3: some ERROR or STALE; 1: no diagnostics.")
-    ap.add_argument("--duration", type=float, default=2.5, metavar="S",
-                    help="seconds to listen (default 2.5: the nodes report at 1 Hz)")
+    ap = argparse.ArgumentParser(
+        prog="flexarm status",
+        description="The latest /diagnostics status of "
+        "every node (by status name), as a diagnostics monitor shows them. "
+        "Exit 0: all OK or WARN; 3: some ERROR or STALE; 1: no diagnostics.",
+    )
+    ap.add_argument(
+        "--duration",
+        type=float,
+        default=2.5,
+        metavar="S",
+        help="seconds to listen (default 2.5: the nodes report at 1 Hz)",
+    )
     ap.add_argument("-v", "--verbose", action="store_true", help="also every key/value of each status")
     _common(ap)
     ap.set_defaults(fn=status)

@@ -30,6 +30,7 @@ Open Foxglove (desktop or web), "Open connection" → Foxglove WebSocket →
 loopback only unless ``--host`` says otherwise (it serves the graph's data
 unauthenticated: keep it on loopback or behind an SSH tunnel).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -48,8 +49,7 @@ DERIVED_SCHEMA = {
     "type": "object",
     "title": "flexarm.DynamicTipDeflection",
     "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
-                                                       "nsec": {"type": "integer"}}},
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
         "theta": {"type": "number", "description": "joint angle from /joint_states [rad]"},
         "tip_deflection": {"type": "number", "description": "ω(L) from /tip_deflection [m]"},
         "static": {"type": "number", "description": "static sag ω_s(θ) of the beam model [m]"},
@@ -105,7 +105,7 @@ def arm_points(theta: float, tip_deflection: float, length: float, n: int = 21) 
     for k in range(n):
         x = length * k / (n - 1)
         s = x / length
-        w = tip_deflection * (3 * s * s - s ** 3) / 2
+        w = tip_deflection * (3 * s * s - s**3) / 2
         out.append((x * c - w * s_, x * s_ + w * c))
     return out
 
@@ -138,25 +138,45 @@ def arm_scene(theta: float, tip_deflection: float, length: float, tip_xyz=None, 
 
     ts = Timestamp(sec=stamp_ns // 1_000_000_000, nsec=stamp_ns % 1_000_000_000)
     link, rigid = arm_geometry(theta, tip_deflection, length)
-    lines = [LinePrimitive(points=[Point3(x=x, y=y, z=z) for x, y, z in link],
-                           thickness=0.04, color=Color(r=0.1, g=0.4, b=0.9, a=1.0)),
-             LinePrimitive(points=[Point3(x=x, y=y, z=z) for x, y, z in rigid], thickness=0.01,
-                           color=Color(r=0.5, g=0.5, b=0.5, a=0.6))]
+    lines = [
+        LinePrimitive(
+            points=[Point3(x=x, y=y, z=z) for x, y, z in link], thickness=0.04, color=Color(r=0.1, g=0.4, b=0.9, a=1.0)
+        ),
+        LinePrimitive(
+            points=[Point3(x=x, y=y, z=z) for x, y, z in rigid], thickness=0.01, color=Color(r=0.5, g=0.5, b=0.5, a=0.6)
+        ),
+    ]
     spheres = []
     if tip_xyz is not None:
-        spheres.append(SpherePrimitive(pose=Pose(position=Vector3(x=tip_xyz[0], y=tip_xyz[1], z=tip_xyz[2]),
-                                                 orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
-                                       size=Vector3(x=0.08, y=0.08, z=0.08), color=Color(r=0.9, g=0.2, b=0.1, a=1.0)))
-    return SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id="base_link", id="arm", lines=lines,
-                                             spheres=spheres)])
+        spheres.append(
+            SpherePrimitive(
+                pose=Pose(
+                    position=Vector3(x=tip_xyz[0], y=tip_xyz[1], z=tip_xyz[2]),
+                    orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0),
+                ),
+                size=Vector3(x=0.08, y=0.08, z=0.08),
+                color=Color(r=0.9, g=0.2, b=0.1, a=1.0),
+            )
+        )
+    return SceneUpdate(
+        entities=[SceneEntity(timestamp=ts, frame_id="base_link", id="arm", lines=lines, spheres=spheres)]
+    )
 
 
 class FoxgloveBridge:
     """Graph topics -> Foxglove channels; DDS subscriptions follow the clients' subscriptions."""
 
-    def __init__(self, node, server_context=None, topics: Sequence[str] | None = None,
-                 exclude: str | None = None, max_rate: float = 0.0, derived_rate: float = 100.0,
-                 params_file: str | None = None, log=print):
+    def __init__(
+        self,
+        node,
+        server_context=None,
+        topics: Sequence[str] | None = None,
+        exclude: str | None = None,
+        max_rate: float = 0.0,
+        derived_rate: float = 100.0,
+        params_file: str | None = None,
+        log=print,
+    ):
         self.node = node
         self.context = server_context
         self.only = set(topics) if topics else None
@@ -165,12 +185,12 @@ class FoxgloveBridge:
         self.derived_period_ns = int(1e9 / derived_rate) if derived_rate > 0 else 0
         self.params_file = params_file
         self.log = log
-        self.channels: dict[str, object] = {}     # topic -> foxglove Channel
+        self.channels: dict[str, object] = {}  # topic -> foxglove Channel
         self.types: dict[str, str] = {}
-        self.subs: dict[str, object] = {}         # topic -> rclpy Subscription
+        self.subs: dict[str, object] = {}  # topic -> rclpy Subscription
         self.last_ns: dict[str, int] = {}
         self.sent: dict[str, int] = {}
-        self.skipped: dict[str, str] = {}         # topic -> why it is not advertised
+        self.skipped: dict[str, str] = {}  # topic -> why it is not advertised
         self.derived = None
         self.arm = None
         self._sag = None
@@ -223,8 +243,9 @@ class FoxgloveBridge:
         return new
 
     def _derived_wanted(self) -> bool:
-        return bool((self.derived is not None and self.derived.has_sinks())
-                    or (self.arm is not None and self.arm.has_sinks()))
+        return bool(
+            (self.derived is not None and self.derived.has_sinks()) or (self.arm is not None and self.arm.has_sinks())
+        )
 
     # -- subscriptions ----------------------------------------------------------------
     def _needed_topics(self) -> set[str]:
@@ -248,7 +269,8 @@ class FoxgloveBridge:
                 continue
             qos = subscriber_qos(self.node, topic, depth=100)
             self.subs[topic] = self.node.create_subscription(
-                cls, topic, lambda data, topic=topic: self.on_message(topic, data), qos, raw=True)
+                cls, topic, lambda data, topic=topic: self.on_message(topic, data), qos, raw=True
+            )
         for topic in sorted(set(self.subs) - need):
             self.node.destroy_subscription(self.subs.pop(topic))
 
@@ -285,9 +307,16 @@ class FoxgloveBridge:
         theta, w = float(js.position[0]), float(tip.position[0])
         if self.derived is not None and self.derived.has_sinks():
             s = self._sag(theta)
-            self.derived.log({"timestamp": {"sec": tip.header.stamp.sec, "nsec": tip.header.stamp.nanosec},
-                              "theta": theta, "tip_deflection": w, "static": s, "dynamic": w - s},
-                             log_time=now)
+            self.derived.log(
+                {
+                    "timestamp": {"sec": tip.header.stamp.sec, "nsec": tip.header.stamp.nanosec},
+                    "theta": theta,
+                    "tip_deflection": w,
+                    "static": s,
+                    "dynamic": w - s,
+                },
+                log_time=now,
+            )
             self.sent[DERIVED_TOPIC] = self.sent.get(DERIVED_TOPIC, 0) + 1
         if self.arm is not None and self.arm.has_sinks() and now - self._last_arm_ns >= ARM_PERIOD_NS:
             self._last_arm_ns = now
@@ -302,22 +331,34 @@ class FoxgloveBridge:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="flexarm view", description=__doc__.split("\n\n")[0].split(": ", 1)[-1],
-                                 epilog="Foxglove: open connection -> Foxglove WebSocket -> ws://HOST:PORT; "
-                                        f"layout: {layout_path()}")
-    ap.add_argument("--host", default="127.0.0.1",
-                    help="address to listen on (default 127.0.0.1: this machine only)")
+    ap = argparse.ArgumentParser(
+        prog="flexarm view",
+        description=__doc__.split("\n\n")[0].split(": ", 1)[-1],
+        epilog=f"Foxglove: open connection -> Foxglove WebSocket -> ws://HOST:PORT; layout: {layout_path()}",
+    )
+    ap.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
     ap.add_argument("--port", type=int, default=8765, help="TCP port (default 8765; 0 = any free one)")
     ap.add_argument("--topics", nargs="+", metavar="TOPIC", help="serve only these topics (default: all)")
     ap.add_argument("--exclude", metavar="REGEX", help="do not serve topics matching REGEX")
-    ap.add_argument("--max-rate", type=float, default=0.0, metavar="HZ",
-                    help="at most HZ messages per second per topic (default 0: all)")
-    ap.add_argument("--derived-rate", type=float, default=100.0, metavar="HZ",
-                    help=f"rate of {DERIVED_TOPIC} (default 100 Hz)")
+    ap.add_argument(
+        "--max-rate",
+        type=float,
+        default=0.0,
+        metavar="HZ",
+        help="at most HZ messages per second per topic (default 0: all)",
+    )
+    ap.add_argument(
+        "--derived-rate", type=float, default=100.0, metavar="HZ", help=f"rate of {DERIVED_TOPIC} (default 100 Hz)"
+    )
     ap.add_argument("--params", metavar="YAML", help="arm parameters for the static sag (default: the rig)")
     ap.add_argument("--duration", type=float, metavar="S", help="serve S seconds, then stop (default: until Ctrl-C)")
-    ap.add_argument("--scan-period", type=float, default=1.0, metavar="S",
-                    help="seconds between graph checks for new topics (default 1)")
+    ap.add_argument(
+        "--scan-period",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="seconds between graph checks for new topics (default 1)",
+    )
     return ap
 
 
@@ -331,18 +372,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     from flexarm_bringup.rostools import ToolNode
 
     if a.host not in LOOPBACK:
-        print(f"flexarm view: listening on {a.host}: other hosts can connect and read every topic "
-              "(no authentication)", file=sys.stderr)
+        print(
+            f"flexarm view: listening on {a.host}: other hosts can connect and read every topic (no authentication)",
+            file=sys.stderr,
+        )
     try:
         server = foxglove.start_server(name="flexarm", host=a.host, port=a.port)
     except Exception as exc:
         print(f"flexarm view: cannot listen on {a.host}:{a.port}: {exc}", file=sys.stderr)
         return 1
     t = ToolNode("flexarm_view")
-    bridge = FoxgloveBridge(t.node, topics=a.topics, exclude=a.exclude, max_rate=a.max_rate,
-                            derived_rate=a.derived_rate, params_file=a.params)
-    print(f"flexarm view: serving ws://{a.host}:{server.port} (Foxglove WebSocket); layout {layout_path()}",
-          flush=True)
+    bridge = FoxgloveBridge(
+        t.node,
+        topics=a.topics,
+        exclude=a.exclude,
+        max_rate=a.max_rate,
+        derived_rate=a.derived_rate,
+        params_file=a.params,
+    )
+    print(f"flexarm view: serving ws://{a.host}:{server.port} (Foxglove WebSocket); layout {layout_path()}", flush=True)
     start = time.monotonic()
     from rclpy.executors import ExternalShutdownException
 
@@ -350,6 +398,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise KeyboardInterrupt
 
     import signal
+
     signal.signal(signal.SIGTERM, _stop_on_sigterm)
     next_scan = next_subs = 0.0
     try:
@@ -391,39 +440,80 @@ def build_layout() -> dict:
     import foxglove.layouts as fl
 
     def plot(title, series, **kw):
-        return fl.PlotPanel(title=title, config=fl.PlotConfig(
-            paths=[fl.PlotSeries(value=v, label=lab) for v, lab in series], show_legend=True,
-            legend_display="top", **kw))
+        return fl.PlotPanel(
+            title=title,
+            config=fl.PlotConfig(
+                paths=[fl.PlotSeries(value=v, label=lab) for v, lab in series],
+                show_legend=True,
+                legend_display="top",
+                **kw,
+            ),
+        )
 
-    theta = plot("joint angle [rad]", [
-        ("/joint_states.position[0]", "θ (encoder)"),
-        ("/control/reference.points[0].positions[0]", "θ_d (controller reference)"),
-        ("/target_angle.data", "θ_T (target)"),
-    ])
-    tip = plot("tip deflection [m]", [
-        (f"{DERIVED_TOPIC}.dynamic", "ω_dyn = ω(L) − ω_s(θ)"),
-        ("/tip_deflection.position[0]", "ω(L) (tracker, raw)"),
-    ])
-    torque = plot("torque [N·m]", [
-        ("/torque_command.effort[0]", "τ command"),
-        ("/joint_states.effort[0]", "r·F measured"),
-    ])
-    path = fl.PlotPanel(title="tip path in base_link [m] (the arm's reach)", config=fl.PlotConfig(
-        paths=[fl.PlotSeries(value="/tip_position.point.z", x_value_path="/tip_position.point.x",
-                             label="tip (tracker)")],
-        x_axis_val="custom", show_legend=False))
-    arm = fl.ThreeDeePanel(title="the arm in base_link (x along the link at θ = 0, z up)",
-                           config=fl.ThreeDeeConfig(follow_tf="base_link",
-                                                    topics={ARM_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(
-                                                        visible=True)}))
-    diag = fl.DiagnosticsSummaryPanel(config=fl.DiagnosticsSummaryConfig(topic_to_render="/diagnostics",
-                                                                          sort_by_level=True))
-    layout = fl.Layout(content=fl.SplitContainer(direction="row", items=[
-        fl.SplitItem(proportion=2, content=fl.SplitContainer(direction="column", items=[
-            fl.SplitItem(content=theta), fl.SplitItem(content=tip), fl.SplitItem(content=torque)])),
-        fl.SplitItem(proportion=1, content=fl.SplitContainer(direction="column", items=[
-            fl.SplitItem(content=arm), fl.SplitItem(content=path), fl.SplitItem(content=diag)])),
-    ]))
+    theta = plot(
+        "joint angle [rad]",
+        [
+            ("/joint_states.position[0]", "θ (encoder)"),
+            ("/control/reference.points[0].positions[0]", "θ_d (controller reference)"),
+            ("/target_angle.data", "θ_T (target)"),
+        ],
+    )
+    tip = plot(
+        "tip deflection [m]",
+        [
+            (f"{DERIVED_TOPIC}.dynamic", "ω_dyn = ω(L) − ω_s(θ)"),
+            ("/tip_deflection.position[0]", "ω(L) (tracker, raw)"),
+        ],
+    )
+    torque = plot(
+        "torque [N·m]",
+        [
+            ("/torque_command.effort[0]", "τ command"),
+            ("/joint_states.effort[0]", "r·F measured"),
+        ],
+    )
+    path = fl.PlotPanel(
+        title="tip path in base_link [m] (the arm's reach)",
+        config=fl.PlotConfig(
+            paths=[
+                fl.PlotSeries(
+                    value="/tip_position.point.z", x_value_path="/tip_position.point.x", label="tip (tracker)"
+                )
+            ],
+            x_axis_val="custom",
+            show_legend=False,
+        ),
+    )
+    arm = fl.ThreeDeePanel(
+        title="the arm in base_link (x along the link at θ = 0, z up)",
+        config=fl.ThreeDeeConfig(
+            follow_tf="base_link", topics={ARM_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True)}
+        ),
+    )
+    diag = fl.DiagnosticsSummaryPanel(
+        config=fl.DiagnosticsSummaryConfig(topic_to_render="/diagnostics", sort_by_level=True)
+    )
+    layout = fl.Layout(
+        content=fl.SplitContainer(
+            direction="row",
+            items=[
+                fl.SplitItem(
+                    proportion=2,
+                    content=fl.SplitContainer(
+                        direction="column",
+                        items=[fl.SplitItem(content=theta), fl.SplitItem(content=tip), fl.SplitItem(content=torque)],
+                    ),
+                ),
+                fl.SplitItem(
+                    proportion=1,
+                    content=fl.SplitContainer(
+                        direction="column",
+                        items=[fl.SplitItem(content=arm), fl.SplitItem(content=path), fl.SplitItem(content=diag)],
+                    ),
+                ),
+            ],
+        )
+    )
     return json.loads(layout.to_json())
 
 

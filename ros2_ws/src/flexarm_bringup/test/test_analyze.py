@@ -44,8 +44,7 @@ def signals(t):
     w = static(th) + w_dyn
     wdot = C * np.sin(th) * thdot + wdot_dyn
     tau = 1400.0 * np.cos(th)
-    return dict(th_d=th_d, th=th, thdot=thdot, w=w, wdot=wdot, w_dyn=w_dyn, wdot_dyn=wdot_dyn,
-                tau=tau, e=e)
+    return dict(th_d=th_d, th=th, thdot=thdot, w=w, wdot=wdot, w_dyn=w_dyn, wdot_dyn=wdot_dyn, tau=tau, e=e)
 
 
 def _stamp(ns):
@@ -53,8 +52,14 @@ def _stamp(ns):
     return TS.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
 
 
-def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=False,
-              burst=1, stamp_offset_ns=0, tip_span_s=(0.0, T_END)):
+def write_bag(
+    path,
+    topics=("js", "td", "tq", "tgt", "traj", "valve"),
+    tracker=False,
+    burst=1,
+    stamp_offset_ns=0,
+    tip_span_s=(0.0, T_END),
+):
     """burst=k: messages received in bursts of k ms (all at the end of each burst,
     as a busy subscriber takes them); stamp_offset_ns: header stamps on a clock
     that far from the recorder's."""
@@ -65,13 +70,15 @@ def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=F
     w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     w.open()
     c = {}
-    spec = {"js": ("/joint_states", "sensor_msgs/msg/JointState"),
-            "td": ("/tip_deflection", "sensor_msgs/msg/JointState"),
-            "tq": ("/torque_command", "sensor_msgs/msg/JointState"),   # stamped (the controller's)
-            "tq64": ("/torque_command", LEGACY_COMMAND_TYPE),          # an older bag's command
-            "tgt": ("/target_angle", "std_msgs/msg/Float64"),
-            "traj": ("/desired_trajectory", "trajectory_msgs/msg/JointTrajectory"),
-            "valve": ("/valve_command", "std_msgs/msg/Float64")}
+    spec = {
+        "js": ("/joint_states", "sensor_msgs/msg/JointState"),
+        "td": ("/tip_deflection", "sensor_msgs/msg/JointState"),
+        "tq": ("/torque_command", "sensor_msgs/msg/JointState"),  # stamped (the controller's)
+        "tq64": ("/torque_command", LEGACY_COMMAND_TYPE),  # an older bag's command
+        "tgt": ("/target_angle", "std_msgs/msg/Float64"),
+        "traj": ("/desired_trajectory", "trajectory_msgs/msg/JointTrajectory"),
+        "valve": ("/valve_command", "std_msgs/msg/Float64"),
+    }
     for k in topics:
         c[k] = w.add_connection(*spec[k], typestore=TS)
     if tracker:
@@ -90,31 +97,70 @@ def write_bag(path, topics=("js", "td", "tq", "tgt", "traj", "valve"), tracker=F
         if "traj" in c and i % 100 == 0:
             tt = np.arange(0, 0.101, 0.01)
             pos = signals(ti + tt)["th_d"]
-            pts = [T["trajectory_msgs/msg/JointTrajectoryPoint"](
-                positions=np.array([p]), velocities=np.array([]), accelerations=np.array([]),
-                effort=np.array([]),
-                time_from_start=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=int(round(x * 1e9))))
-                for x, p in zip(tt, pos)]
-            put("traj", ns, T["trajectory_msgs/msg/JointTrajectory"](
-                header=H(stamp=_stamp(stamp_ns), frame_id=""), joint_names=["theta"], points=pts))
+            pts = [
+                T["trajectory_msgs/msg/JointTrajectoryPoint"](
+                    positions=np.array([p]),
+                    velocities=np.array([]),
+                    accelerations=np.array([]),
+                    effort=np.array([]),
+                    time_from_start=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=int(round(x * 1e9))),
+                )
+                for x, p in zip(tt, pos)
+            ]
+            put(
+                "traj",
+                ns,
+                T["trajectory_msgs/msg/JointTrajectory"](
+                    header=H(stamp=_stamp(stamp_ns), frame_id=""), joint_names=["theta"], points=pts
+                ),
+            )
         if "js" in c:
-            put("js", ns, JS(header=H(stamp=_stamp(stamp_ns), frame_id=""), name=["theta"],
-                              position=np.array([S["th"][i]]), velocity=np.array([S["thdot"][i]]),
-                              effort=np.array([S["tau"][i] * 0.5])))
+            put(
+                "js",
+                ns,
+                JS(
+                    header=H(stamp=_stamp(stamp_ns), frame_id=""),
+                    name=["theta"],
+                    position=np.array([S["th"][i]]),
+                    velocity=np.array([S["thdot"][i]]),
+                    effort=np.array([S["tau"][i] * 0.5]),
+                ),
+            )
         if "td" in c and tip_span_s[0] <= ti <= tip_span_s[1]:
-            put("td", ns, JS(header=H(stamp=_stamp(stamp_ns), frame_id=""), name=["tip_deflection"],
-                              position=np.array([S["w"][i]]), velocity=np.array([S["wdot"][i]]),
-                              effort=np.array([])))
+            put(
+                "td",
+                ns,
+                JS(
+                    header=H(stamp=_stamp(stamp_ns), frame_id=""),
+                    name=["tip_deflection"],
+                    position=np.array([S["w"][i]]),
+                    velocity=np.array([S["wdot"][i]]),
+                    effort=np.array([]),
+                ),
+            )
         if "tp" in c:
             L, th, om = 4.5, S["th"][i], S["w"][i]
             # base_link, REP-103: the arm moves in the x-z plane (z up)
-            pt = T["geometry_msgs/msg/Point"](x=L * math.cos(th) - om * math.sin(th), y=0.0,
-                                              z=L * math.sin(th) + om * math.cos(th))
-            put("tp", ns, T["geometry_msgs/msg/PointStamped"](
-                header=H(stamp=_stamp(stamp_ns), frame_id="base_link"), point=pt))
+            pt = T["geometry_msgs/msg/Point"](
+                x=L * math.cos(th) - om * math.sin(th), y=0.0, z=L * math.sin(th) + om * math.cos(th)
+            )
+            put(
+                "tp",
+                ns,
+                T["geometry_msgs/msg/PointStamped"](header=H(stamp=_stamp(stamp_ns), frame_id="base_link"), point=pt),
+            )
         if "tq" in c:
-            put("tq", ns, JS(header=H(stamp=_stamp(stamp_ns), frame_id=""), name=["theta"],
-                              position=np.array([]), velocity=np.array([]), effort=np.array([S["tau"][i]])))
+            put(
+                "tq",
+                ns,
+                JS(
+                    header=H(stamp=_stamp(stamp_ns), frame_id=""),
+                    name=["theta"],
+                    position=np.array([]),
+                    velocity=np.array([]),
+                    effort=np.array([S["tau"][i]]),
+                ),
+            )
         if "tq64" in c:
             put("tq64", ns, F64(data=S["tau"][i]))
         if "valve" in c:
@@ -128,8 +174,8 @@ def expected(t, S):
     band_e = math.radians(0.1)
     motion_end = brentq(lambda s: (THT - TH0) * (1 - s) ** 2 * (1 + 2 * s) - band_e, 0, 1) * DUR
     return {
-        "tip_rate_rmse_dynamic": (B / TAU_W) * math.sqrt(
-            TAU_W / 2 * (1 - math.exp(-2 * (t[-1] - T_MOVE - DUR) / TAU_W)) / span),
+        "tip_rate_rmse_dynamic": (B / TAU_W)
+        * math.sqrt(TAU_W / 2 * (1 - math.exp(-2 * (t[-1] - T_MOVE - DUR) / TAU_W)) / span),
         "max_tip_deflection_dynamic": B,
         # θ dips just below 30° as the error grows faster than θ_d early in the move
         "max_tip_deflection_raw": float(np.max(np.abs(signals(np.linspace(0, T_END, 900001))["w"]))),
@@ -193,8 +239,7 @@ def test_bursty_receive_times_use_header_stamps(tmp_path, offset_ns):
     optionally on another clock (sim time): the header stamps give the true
     signals; receive times alone would not."""
     bag = tmp_path / "bursty"
-    t, S = write_bag(bag, topics=("js", "td", "tq", "tgt", "traj"), burst=10,
-                     stamp_offset_ns=offset_ns)
+    t, S = write_bag(bag, topics=("js", "td", "tq", "tgt", "traj"), burst=10, stamp_offset_ns=offset_ns)
     ex = expected(t, S)
     an = A.analyze_bag(bag, static=static, tip_rate="recorded")
     assert an.bag.time_base.startswith("header stamps")
@@ -219,8 +264,15 @@ def test_cli_writes_report_plots_and_json(full_bag, tmp_path, capsys):
     text = capsys.readouterr().out
     assert "RMSE ω̇(L) dynamic" in text and f"report: {out / 'report.md'}" in text
     md = (out / "report.md").read_text()
-    for needle in ("## Metrics", "## Moves", "theta.png", "tip_deflection.png", "torque.png",
-                   "`/joint_states`", "30.0 → 60.0"):
+    for needle in (
+        "## Metrics",
+        "## Moves",
+        "theta.png",
+        "tip_deflection.png",
+        "torque.png",
+        "`/joint_states`",
+        "30.0 → 60.0",
+    ):
         assert needle in md
     for png in ("theta.png", "tip_deflection.png", "torque.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -255,7 +307,7 @@ def test_torque_command_is_taken_at_its_stamp_and_older_float64_bags_still_read(
         t, S = write_bag(bag, topics=("js", "td", key, "tgt", "traj"), burst=burst)
         an = A.analyze_bag(bag, static=static, tip_rate="recorded")
         assert an.data.torque_source == "/torque_command"
-        assert an.data.torque == pytest.approx(S["tau"][-an.data.t.size:], rel=rel, abs=1e-9), key
+        assert an.data.torque == pytest.approx(S["tau"][-an.data.t.size :], rel=rel, abs=1e-9), key
         assert an.metrics.peak_torque == pytest.approx(expected(t, S)["peak_torque"], rel=1e-9)
 
 

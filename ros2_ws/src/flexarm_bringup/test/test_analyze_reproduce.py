@@ -9,9 +9,15 @@ from flexarm_bringup import reproduce as RP
 
 
 def row(combo, perturbed, raw, dyn, during, after, track):
-    return {"combo": combo, "perturbed": perturbed, "rmse_tip_rate_raw_m_s": raw,
-            "rmse_tip_rate_dynamic_m_s": dyn, "max_dyn_deflection_during_mm": during,
-            "max_dyn_deflection_after_mm": after, "tracking_rmse_deg": track}
+    return {
+        "combo": combo,
+        "perturbed": perturbed,
+        "rmse_tip_rate_raw_m_s": raw,
+        "rmse_tip_rate_dynamic_m_s": dyn,
+        "max_dyn_deflection_during_mm": during,
+        "max_dyn_deflection_after_mm": after,
+        "tracking_rmse_deg": track,
+    }
 
 
 ROWS = [
@@ -33,8 +39,12 @@ def test_summary_uses_nominal_moves_only():
 
 def test_report_puts_paper_beside_ours(tmp_path):
     comp = {"command": "flexarm evaluate --x", "rows": ROWS, "note": ""}
-    unc = {"rows": [{"uncertainty_pct": u, "tracking_rmse_deg": 0.1 + u / 1000}
-                    for u in RP.UNCERTAINTY_LEVELS], "source": "test", "moves": "m", "note": "n"}
+    unc = {
+        "rows": [{"uncertainty_pct": u, "tracking_rmse_deg": 0.1 + u / 1000} for u in RP.UNCERTAINTY_LEVELS],
+        "source": "test",
+        "moves": "m",
+        "note": "n",
+    }
     RP.write_uncertainty(tmp_path, unc, "flexarm reproduce --quick")
     png = RP.plot_comparison(tmp_path, RP.comparison_summary(ROWS), unc)
     md = RP.write_reproduce_md(tmp_path, "flexarm reproduce --quick", comp, unc, png, 1.0).read_text()
@@ -46,8 +56,7 @@ def test_report_puts_paper_beside_ours(tmp_path):
     assert (tmp_path / "paper_comparison.png").read_bytes()[:4] == b"\x89PNG"
     u = (tmp_path / "uncertainty.md").read_text()
     assert "Produced by: `flexarm reproduce --quick`" in u and "| +40 % | 0.1400 | 0.2712 |" in u
-    assert (tmp_path / "uncertainty.csv").read_text().splitlines()[0] == \
-        "uncertainty_pct,tracking_rmse_deg"
+    assert (tmp_path / "uncertainty.csv").read_text().splitlines()[0] == "uncertainty_pct,tracking_rmse_deg"
 
 
 def test_bad_arguments(capsys):

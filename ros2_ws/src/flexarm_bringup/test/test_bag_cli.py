@@ -30,7 +30,8 @@ def test_help_prints_usage_and_starts_nothing(name, capsys):
 
 def test_record_options_become_parameters(tmp_path):
     a = bag_cli.build_record_parser().parse_args(
-        ["-o", str(tmp_path / "b"), "--topics", "/joint_states", "/e_stop", "--compression", "none"])
+        ["-o", str(tmp_path / "b"), "--topics", "/joint_states", "/e_stop", "--compression", "none"]
+    )
     args = bag_cli.record_arguments(a, ["-p", "flush_period:=0.2"])
     assert args[:2] == ["flexarm record", "--ros-args"]
     assert args[args.index("--params-file") + 1].endswith("config/recorder.yaml")
@@ -60,9 +61,24 @@ def test_default_output_is_under_runs_and_ignored():
 
 def test_record_duration_closes_a_compressed_bag(tmp_path):
     bag = tmp_path / "bag"
-    res = subprocess.run([sys.executable, "-m", "flexarm_bringup.cli", "record", "-o", str(bag),
-                          "--topics", "/flexarm_test_nothing", "--duration", "2"],
-                         env=ros_env(), capture_output=True, text=True, timeout=120)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "flexarm_bringup.cli",
+            "record",
+            "-o",
+            str(bag),
+            "--topics",
+            "/flexarm_test_nothing",
+            "--duration",
+            "2",
+        ],
+        env=ros_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert res.returncode == 0, res.stderr
     assert R.bag_is_complete(bag) and "compression zstd" in res.stdout + res.stderr
     assert cli.main(["record", "-o", str(bag)]) == 2  # exists: refused before anything starts
@@ -74,8 +90,7 @@ def _metrics(path: Path, **m):
 
 
 def test_report_compares_analysed_runs(tmp_path, capsys):
-    _metrics(tmp_path / "a_report", max_tip_deflection_dynamic=0.0012, tracking_rmse_deg=0.05,
-             tip_rate_rmse_raw=None)
+    _metrics(tmp_path / "a_report", max_tip_deflection_dynamic=0.0012, tracking_rmse_deg=0.05, tip_rate_rmse_raw=None)
     _metrics(tmp_path / "demo" / "bag_report", max_tip_deflection_dynamic=0.002)
     out = tmp_path / "cmp.md"
     assert cli.main(["report", str(tmp_path / "a"), str(tmp_path / "demo"), "--out", str(out)]) == 0
@@ -95,15 +110,29 @@ def test_replay_uses_the_recorded_qos():
     from flexarm_bringup.replay_node import playback_qos
 
     def q(rel, dur):
-        return Qos(QosHistory.KEEP_LAST, 1, rel, dur, QosTime(0, 0), QosTime(0, 0), QosLiveliness.AUTOMATIC,
-                   QosTime(0, 0), False)
+        return Qos(
+            QosHistory.KEEP_LAST,
+            1,
+            rel,
+            dur,
+            QosTime(0, 0),
+            QosTime(0, 0),
+            QosLiveliness.AUTOMATIC,
+            QosTime(0, 0),
+            False,
+        )
 
     default = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     latched = playback_qos([q(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL)], default)
     assert latched.durability == DurabilityPolicy.TRANSIENT_LOCAL and latched.depth == 1000
     be = playback_qos([q(QosReliability.BEST_EFFORT, QosDurability.VOLATILE)], default)
     assert be.reliability == ReliabilityPolicy.BEST_EFFORT
-    mixed = playback_qos([q(QosReliability.BEST_EFFORT, QosDurability.VOLATILE),
-                          q(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL)], default)
+    mixed = playback_qos(
+        [
+            q(QosReliability.BEST_EFFORT, QosDurability.VOLATILE),
+            q(QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL),
+        ],
+        default,
+    )
     assert mixed.reliability == ReliabilityPolicy.RELIABLE and mixed.durability == DurabilityPolicy.VOLATILE
     assert playback_qos([], default).reliability == ReliabilityPolicy.RELIABLE

@@ -14,8 +14,8 @@ from flexarm_bringup import cli
 def fake_tool(tmp_path, monkeypatch):
     """A real module with a main() that records sys.argv, registered as a subcommand."""
     (tmp_path / "fake_flexarm_tool.py").write_text(
-        "import sys\nseen = []\n"
-        "def main(argv=None):\n    seen.append(list(sys.argv))\n    return 7\n")
+        "import sys\nseen = []\ndef main(argv=None):\n    seen.append(list(sys.argv))\n    return 7\n"
+    )
     monkeypatch.syspath_prepend(str(tmp_path))
     importlib.invalidate_caches()
     monkeypatch.setitem(cli.SUBCOMMANDS, "train", (("no_such_module_x:main", "fake_flexarm_tool:main"), "t"))
@@ -59,12 +59,15 @@ def test_launch_lists_graphs(capsys):
         assert name in out
 
 
-@pytest.mark.parametrize("args, message", [
-    (["launch", "sim_rig", "--duration", "0"], "--duration must be > 0"),
-    (["launch", "sim_rig", "--domain", "999"], "outside 0..232"),
-    (["launch", "sim_rig", "--exclude", "nobody"], "has no node 'nobody'"),
-    (["launch", "sim_rig", "--set", "plant.rate"], "expected node.param=value"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["launch", "sim_rig", "--duration", "0"], "--duration must be > 0"),
+        (["launch", "sim_rig", "--domain", "999"], "outside 0..232"),
+        (["launch", "sim_rig", "--exclude", "nobody"], "has no node 'nobody'"),
+        (["launch", "sim_rig", "--set", "plant.rate"], "expected node.param=value"),
+    ],
+)
 def test_launch_refuses_bad_options(args, message, capsys):
     assert cli.main(args) == 2
     assert message in capsys.readouterr().err

@@ -69,8 +69,9 @@ def test_watch_gives_up_on_a_sustained_ring_after_the_timeout():
 
 
 def run_metrics(t, theta, theta_T, w_dyn):
-    return M.compute_metrics(t, theta, theta_T=theta_T, tip_deflection=static(theta) + w_dyn,
-                             static_tip_deflection=static)
+    return M.compute_metrics(
+        t, theta, theta_T=theta_T, tip_deflection=static(theta) + w_dyn, static_tip_deflection=static
+    )
 
 
 def static(theta):
@@ -143,8 +144,12 @@ def test_cdr_stamp_is_read_from_rclpy_serialized_bytes():
 
 
 def test_cli_rejects_bad_bounds():
-    for argv in (["--max-dynamic-tip-mm", "0"], ["--settle-band-mm", "-1"],
-                 ["--settle-timeout", "nan"], ["--rest-before", "-1"]):
+    for argv in (
+        ["--max-dynamic-tip-mm", "0"],
+        ["--settle-band-mm", "-1"],
+        ["--settle-timeout", "nan"],
+        ["--rest-before", "-1"],
+    ):
         with pytest.raises(SystemExit) as e:
             D.main(argv)
         assert e.value.code == 2
@@ -230,10 +235,10 @@ def test_recorder_losses_are_reported(tmp_path):
     """The recorder's exit line (recorder_node's format) with losses gives a note; a
     clean one or no log gives none."""
     log = tmp_path / "recorder.log"
-    log.write_text("recorder: closed /x/bag: 288776 written, 0 dropped, 34 lost "
-                   "(714 published before subscription)\n")
-    assert D.recorder_losses(log) == ("recorder: 288776 messages written, 0 dropped, 34 lost "
-                                      "(DDS sequence gaps): the bag has gaps there")
+    log.write_text("recorder: closed /x/bag: 288776 written, 0 dropped, 34 lost (714 published before subscription)\n")
+    assert D.recorder_losses(log) == (
+        "recorder: 288776 messages written, 0 dropped, 34 lost (DDS sequence gaps): the bag has gaps there"
+    )
     log.write_text("recorder: closed /x/bag: 10 written, 0 dropped, 0 lost\n")
     assert D.recorder_losses(log) == ""
     assert D.recorder_losses(tmp_path / "absent.log") == ""

@@ -36,22 +36,38 @@ EXPECTED = {
     "sim_pid": [PLANT, *DRIVERS, PID],
     "sim_full": [PLANT, *DRIVERS, PDE, PLANNER, RECORDER],
     "rig": [*DRIVERS, PDE, PLANNER, RECORDER],
-    "sim_hydraulic": [PLANT, *DRIVERS, PDE + ("flexarm_control/config/controller_hydraulic.yaml",),
-                      PLANNER, RECORDER],
+    "sim_hydraulic": [PLANT, *DRIVERS, PDE + ("flexarm_control/config/controller_hydraulic.yaml",), PLANNER, RECORDER],
     # lock-step: the same nodes, lockstep.yaml layered over the timing-relevant ones; the
     # controller and planner get their packages' lockstep profiles
-    "sim_full_lockstep": [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1] + (LOCKSTEP,), DRIVERS[2] + (LOCKSTEP,),
-                          PDE + ("flexarm_control/config/controller_lockstep.yaml",),
-                          PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",), RECORDER + (LOCKSTEP,)],
+    "sim_full_lockstep": [
+        PLANT + (LOCKSTEP,),
+        DRIVERS[0],
+        DRIVERS[1] + (LOCKSTEP,),
+        DRIVERS[2] + (LOCKSTEP,),
+        PDE + ("flexarm_control/config/controller_lockstep.yaml",),
+        PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",),
+        RECORDER + (LOCKSTEP,),
+    ],
     # sim_full_lockstep with the damped PDE profile
-    "sim_damped_lockstep": [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1] + (LOCKSTEP,), DRIVERS[2] + (LOCKSTEP,),
-                            PDE + ("flexarm_control/config/controller_lockstep.yaml",
-                                   "flexarm_control/config/controller_damped.yaml"),
-                            PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",), RECORDER + (LOCKSTEP,)],
+    "sim_damped_lockstep": [
+        PLANT + (LOCKSTEP,),
+        DRIVERS[0],
+        DRIVERS[1] + (LOCKSTEP,),
+        DRIVERS[2] + (LOCKSTEP,),
+        PDE + ("flexarm_control/config/controller_lockstep.yaml", "flexarm_control/config/controller_damped.yaml"),
+        PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",),
+        RECORDER + (LOCKSTEP,),
+    ],
     # sim_full_lockstep with the PID baseline (the parity benchmark's PID runs)
-    "sim_pid_lockstep": [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1] + (LOCKSTEP,), DRIVERS[2] + (LOCKSTEP,),
-                         PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",), RECORDER + (LOCKSTEP,),
-                         PID + ("flexarm_control/config/controller_lockstep.yaml",)],
+    "sim_pid_lockstep": [
+        PLANT + (LOCKSTEP,),
+        DRIVERS[0],
+        DRIVERS[1] + (LOCKSTEP,),
+        DRIVERS[2] + (LOCKSTEP,),
+        PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",),
+        RECORDER + (LOCKSTEP,),
+        PID + ("flexarm_control/config/controller_lockstep.yaml",),
+    ],
 }
 
 
@@ -69,8 +85,11 @@ def test_shipped_graphs_name_the_contract_nodes(name):
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_drivers_and_controllers_are_managed_nodes_in_every_graph(name):
     managed = {n.name for n in g.load_graph(name).nodes if n.lifecycle}
-    want = {n for n in ("can_sensors", "tracker_bridge", "valve_output", "pde_controller", "pid_controller")
-            if n in g.load_graph(name).node_names()}
+    want = {
+        n
+        for n in ("can_sensors", "tracker_bridge", "valve_output", "pde_controller", "pid_controller")
+        if n in g.load_graph(name).node_names()
+    }
     assert managed == want
 
 
@@ -97,28 +116,31 @@ def _write(tmp_path: Path, text: str, name: str = "g") -> str:
     return str(path)
 
 
-@pytest.mark.parametrize("text, message", [
-    ("nodes: []", "has no nodes"),
-    ("[1, 2]", "top level must be a mapping"),
-    ("nodes: {a: 1}", "nodes must be a list"),
-    ("colour: red\nnodes: []", "unknown keys ['colour']"),
-    ("nodes:\n  - {name: a, package: p, executable: e, flavour: x}", "unknown keys ['flavour']"),
-    ("nodes:\n  - {name: 9lives, package: p, executable: e}", "not a valid ROS node name"),
-    ("nodes:\n  - {name: a, package: p}", "needs package and executable"),
-    ("nodes:\n  - {name: a, command: [x], package: p}", "either command or package"),
-    ("nodes:\n  - {name: a, command: []}", "command must not be empty"),
-    ("nodes:\n  - {name: a, command: x}", "command must be a list"),
-    ("nodes:\n  - {name: a, command: [x]}\n  - {name: a, command: [y]}", "duplicate node names ['a']"),
-    ("nodes:\n  - {name: a, command: [x], delay_s: -1}", "delay_s must be a finite number"),
-    ("nodes:\n  - {name: a, command: [x], delay_s: .nan}", "delay_s must be a finite number"),
-    ("nodes:\n  - {name: a, command: [x], required: 'yes'}", "required must be true or false"),
-    ("nodes:\n  - {name: a, command: [x], wait_for: '(unclosed'}", "not a valid regex"),
-    ("nodes:\n  - {name: a, command: [x], overrides: {'bad name': 1}}", "invalid parameter name"),
-    ("nodes:\n  - {name: a, command: [x], overrides: {p: {nested: 1}}}", "is not a ROS parameter value"),
-    ("nodes:\n  - {name: a, command: [x], overrides: {p: [1, 'x']}}", "is not a ROS parameter value"),
-    ("nodes:\n  - {name: a, command: [x], remaps: {a: 3}}", "must map a name to a name"),
-    ("nodes: [\n", "invalid YAML"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("nodes: []", "has no nodes"),
+        ("[1, 2]", "top level must be a mapping"),
+        ("nodes: {a: 1}", "nodes must be a list"),
+        ("colour: red\nnodes: []", "unknown keys ['colour']"),
+        ("nodes:\n  - {name: a, package: p, executable: e, flavour: x}", "unknown keys ['flavour']"),
+        ("nodes:\n  - {name: 9lives, package: p, executable: e}", "not a valid ROS node name"),
+        ("nodes:\n  - {name: a, package: p}", "needs package and executable"),
+        ("nodes:\n  - {name: a, command: [x], package: p}", "either command or package"),
+        ("nodes:\n  - {name: a, command: []}", "command must not be empty"),
+        ("nodes:\n  - {name: a, command: x}", "command must be a list"),
+        ("nodes:\n  - {name: a, command: [x]}\n  - {name: a, command: [y]}", "duplicate node names ['a']"),
+        ("nodes:\n  - {name: a, command: [x], delay_s: -1}", "delay_s must be a finite number"),
+        ("nodes:\n  - {name: a, command: [x], delay_s: .nan}", "delay_s must be a finite number"),
+        ("nodes:\n  - {name: a, command: [x], required: 'yes'}", "required must be true or false"),
+        ("nodes:\n  - {name: a, command: [x], wait_for: '(unclosed'}", "not a valid regex"),
+        ("nodes:\n  - {name: a, command: [x], overrides: {'bad name': 1}}", "invalid parameter name"),
+        ("nodes:\n  - {name: a, command: [x], overrides: {p: {nested: 1}}}", "is not a ROS parameter value"),
+        ("nodes:\n  - {name: a, command: [x], overrides: {p: [1, 'x']}}", "is not a ROS parameter value"),
+        ("nodes:\n  - {name: a, command: [x], remaps: {a: 3}}", "must map a name to a name"),
+        ("nodes: [\n", "invalid YAML"),
+    ],
+)
 def test_malformed_graphs_are_refused_with_a_clear_message(tmp_path, text, message):
     with pytest.raises(g.GraphError) as err:
         g.load_graph(_write(tmp_path, text))
@@ -126,19 +148,27 @@ def test_malformed_graphs_are_refused_with_a_clear_message(tmp_path, text, messa
 
 
 def test_extends_replaces_merges_and_disables(tmp_path):
-    _write(tmp_path, """
+    _write(
+        tmp_path,
+        """
         global_parameters: {use_sim_time: true}
         nodes:
           - {name: a, package: pa, executable: ea, overrides: {x: 1}}
           - {name: b, package: pb, executable: eb}
-    """, "base")
-    child = _write(tmp_path, f"""
-        extends: {tmp_path / 'base.yaml'}
+    """,
+        "base",
+    )
+    child = _write(
+        tmp_path,
+        f"""
+        extends: {tmp_path / "base.yaml"}
         nodes:
           - {{name: a, overrides: {{x: 2}}, required: false}}
           - {{name: b, enabled: false}}
           - {{name: c, command: ["{{python}}", "-V"]}}
-    """, "child")
+    """,
+        "child",
+    )
     graph = g.load_graph(child)
     assert graph.node_names() == ["a", "c"]
     a = graph.node("a")
@@ -156,29 +186,49 @@ def test_extends_cycle_is_refused(tmp_path):
 
 def test_parse_set():
     graph = g.load_graph("sim_full")
-    sets = g.parse_set(["plant.rate_hz=500", "plant.faults.tracker_loss=true", "recorder.output=bags/x",
-                        "sac_planner.gains=[1.0, 2.5]"], graph)
-    assert sets == {"plant": {"rate_hz": 500, "faults.tracker_loss": True},
-                    "recorder": {"output": "bags/x"}, "sac_planner": {"gains": [1.0, 2.5]}}
-    for bad, message in [("plant", "expected node.param=value"), ("plant=1", "expected node.param=value"),
-                         ("nobody.x=1", "no node 'nobody'"), ("plant.x y=1", "invalid parameter name"),
-                         ("plant.x={a: 1}", "not a ROS parameter value"), ("plant.x=[1", "not valid YAML")]:
+    sets = g.parse_set(
+        [
+            "plant.rate_hz=500",
+            "plant.faults.tracker_loss=true",
+            "recorder.output=bags/x",
+            "sac_planner.gains=[1.0, 2.5]",
+        ],
+        graph,
+    )
+    assert sets == {
+        "plant": {"rate_hz": 500, "faults.tracker_loss": True},
+        "recorder": {"output": "bags/x"},
+        "sac_planner": {"gains": [1.0, 2.5]},
+    }
+    for bad, message in [
+        ("plant", "expected node.param=value"),
+        ("plant=1", "expected node.param=value"),
+        ("nobody.x=1", "no node 'nobody'"),
+        ("plant.x y=1", "invalid parameter name"),
+        ("plant.x={a: 1}", "not a ROS parameter value"),
+        ("plant.x=[1", "not valid YAML"),
+    ]:
         with pytest.raises(g.GraphError, match=message.replace("[", r"\[")):
             g.parse_set([bad], graph)
 
 
 ros_scalars = st.one_of(
     st.booleans(),
-    st.integers(min_value=-(2 ** 63), max_value=2 ** 63 - 1),
+    st.integers(min_value=-(2**63), max_value=2**63 - 1),
     st.floats(allow_nan=False, allow_infinity=False),
     st.text(alphabet=st.characters(blacklist_categories=("Cs", "Cc")), max_size=30),
 )
 
 
 @settings(max_examples=300, deadline=None)
-@given(value=st.one_of(ros_scalars, st.lists(st.booleans(), min_size=1, max_size=5),
-                       st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=1, max_size=5),
-                       st.lists(st.text(alphabet="abc xyz:-'\"", max_size=8), min_size=1, max_size=4)))
+@given(
+    value=st.one_of(
+        ros_scalars,
+        st.lists(st.booleans(), min_size=1, max_size=5),
+        st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=1, max_size=5),
+        st.lists(st.text(alphabet="abc xyz:-'\"", max_size=8), min_size=1, max_size=4),
+    )
+)
 def test_parameter_values_survive_the_command_line(value):
     """rcl parses ``-p name:=text`` as YAML: the text we write must read back as the value."""
     text = g.format_parameter_value(value)
@@ -194,9 +244,17 @@ SIM_RIG = g.load_graph("sim_rig")
 
 
 @settings(max_examples=200, deadline=None)
-@given(item=st.one_of(st.text(max_size=40),
-                      st.builds(lambda n, p, v: f"{n}.{p}={v}", st.sampled_from(SIM_RIG.node_names()),
-                                st.from_regex(r"[a-z_][a-z0-9_.]{0,12}", fullmatch=True), st.text(max_size=12))))
+@given(
+    item=st.one_of(
+        st.text(max_size=40),
+        st.builds(
+            lambda n, p, v: f"{n}.{p}={v}",
+            st.sampled_from(SIM_RIG.node_names()),
+            st.from_regex(r"[a-z_][a-z0-9_.]{0,12}", fullmatch=True),
+            st.text(max_size=12),
+        ),
+    )
+)
 def test_parse_set_never_crashes_on_arbitrary_text(item):
     graph = SIM_RIG
     try:
@@ -209,14 +267,16 @@ def test_parse_set_never_crashes_on_arbitrary_text(item):
 
 def test_console_scripts_are_read_statically(tmp_path):
     setup = tmp_path / "setup.py"
-    setup.write_text(textwrap.dedent("""
+    setup.write_text(
+        textwrap.dedent("""
         from setuptools import setup
         raise SystemExit("never executed")
         setup(name="x", entry_points={"console_scripts": [
             "plant = flexarm_sim.plant_node:main",
             "odd=pkg.mod:run",
         ]})
-    """))
+    """)
+    )
     assert g.console_scripts_from_setup(setup) == {"plant": "flexarm_sim.plant_node:main", "odd": "pkg.mod:run"}
 
 
@@ -229,7 +289,8 @@ def _fake_workspace(tmp_path: Path, monkeypatch, scripts: list[str]) -> Path:
     (src / "config").mkdir()
     (src / "config" / "demo.yaml").write_text("/**:\n  ros__parameters: {a: 1}\n")
     (src / "setup.py").write_text(
-        "from setuptools import setup\nsetup(name='demo_pkg', entry_points={'console_scripts': %r})\n" % scripts)
+        "from setuptools import setup\nsetup(name='demo_pkg', entry_points={'console_scripts': %r})\n" % scripts
+    )
     monkeypatch.syspath_prepend(str(src))
     for mod in [m for m in sys.modules if m == "demo_pkg" or m.startswith("demo_pkg.")]:
         monkeypatch.delitem(sys.modules, mod)  # each test has its own tree
@@ -238,8 +299,11 @@ def _fake_workspace(tmp_path: Path, monkeypatch, scripts: list[str]) -> Path:
 
 
 def test_resolve_falls_back_to_entry_point(tmp_path, monkeypatch):
-    _fake_workspace(tmp_path, monkeypatch, ["demo = demo_pkg.node:main", "alt = demo_pkg.node:other",
-                                            "ghost = demo_pkg.missing:main"])
+    _fake_workspace(
+        tmp_path,
+        monkeypatch,
+        ["demo = demo_pkg.node:main", "alt = demo_pkg.node:other", "ghost = demo_pkg.missing:main"],
+    )
     env = {"AMENT_PREFIX_PATH": ""}
     assert g.resolve_executable("demo_pkg", "demo", env, python="py").argv == ("py", "-m", "demo_pkg.node")
     alt = g.resolve_executable("demo_pkg", "alt", env, python="py")
@@ -279,12 +343,15 @@ def test_resolve_prefers_installed_executable_and_share_files(tmp_path, monkeypa
 
 def test_resolve_graph_collects_every_problem(tmp_path, monkeypatch):
     _fake_workspace(tmp_path, monkeypatch, ["demo = demo_pkg.node:main"])
-    path = _write(tmp_path, """
+    path = _write(
+        tmp_path,
+        """
         nodes:
           - {name: good, package: demo_pkg, executable: demo, parameters: [demo_pkg/config/demo.yaml]}
           - {name: bad_exe, package: demo_pkg, executable: nope}
           - {name: bad_file, package: demo_pkg, executable: demo, parameters: [demo_pkg/config/x.yaml]}
-    """)
+    """,
+    )
     graph = g.load_graph(path)
     with pytest.raises(g.GraphError) as err:
         g.resolve_graph(graph, {"AMENT_PREFIX_PATH": ""})
@@ -292,5 +359,12 @@ def test_resolve_graph_collects_every_problem(tmp_path, monkeypatch):
     assert "bad_exe:" in text and "bad_file:" in text and "good:" not in text
     good = g.resolve_node(graph.node("good"), graph, {"AMENT_PREFIX_PATH": ""}, {"a": 5}, python="py")
     assert good.argv[:3] == ("py", "-m", "demo_pkg.node")
-    assert list(good.argv[3:]) == ["--ros-args", "-r", "__node:=good", "--params-file",
-                                   str(good.parameter_files[0]), "-p", "a:=5"]
+    assert list(good.argv[3:]) == [
+        "--ros-args",
+        "-r",
+        "__node:=good",
+        "--params-file",
+        str(good.parameter_files[0]),
+        "-p",
+        "a:=5",
+    ]

@@ -22,16 +22,19 @@ def test_message_yaml_is_ros2cli_block_yaml_in_msg_order():
     m = JointState(name=["theta"], position=[0.5], velocity=[-1.25], effort=[])
     m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id = 12, 34, "base_link"
     text = ins.message_to_yaml(m)
-    assert text == ("header:\n  stamp:\n    sec: 12\n    nanosec: 34\n  frame_id: base_link\n"
-                    "name:\n- theta\nposition:\n- 0.5\nvelocity:\n- -1.25\neffort: []\n")
+    assert text == (
+        "header:\n  stamp:\n    sec: 12\n    nanosec: 34\n  frame_id: base_link\n"
+        "name:\n- theta\nposition:\n- 0.5\nvelocity:\n- -1.25\neffort: []\n"
+    )
     assert list(yaml.safe_load(text)) == ["header", "name", "position", "velocity", "effort"]
     assert ins.message_to_yaml(Float64(data=2.0)) == "data: 2.0\n"
     assert ins.message_to_yaml(Bool(data=True)) == "data: true\n"
 
 
 def test_nested_sequences_truncation_and_no_arr():
-    traj = JointTrajectory(joint_names=["theta"], points=[
-        JointTrajectoryPoint(positions=[float(i) for i in range(200)])])
+    traj = JointTrajectory(
+        joint_names=["theta"], points=[JointTrajectoryPoint(positions=[float(i) for i in range(200)])]
+    )
     d = yaml.safe_load(ins.message_to_yaml(traj))
     pos = d["points"][0]["positions"]
     assert len(pos) == ins.DEFAULT_TRUNCATE_LENGTH + 1 and pos[-1] == "..."
@@ -85,19 +88,34 @@ def test_names_and_hidden():
     assert [ins.level_name(v) for v in (b"\x00", b"\x01", 2, b"\x03")] == ["OK", "WARN", "ERROR", "STALE"]
 
 
-@pytest.mark.parametrize("text, value", [("1000", 1000), ("1.5", 1.5), ("true", True), ("[1, 2]", [1, 2]),
-                                         ("can0", "can0"), ("", ""), ("'7'", "7")])
+@pytest.mark.parametrize(
+    "text, value",
+    [("1000", 1000), ("1.5", 1.5), ("true", True), ("[1, 2]", [1, 2]), ("can0", "can0"), ("", ""), ("'7'", "7")],
+)
 def test_param_value_text(text, value):
     assert rostools.parse_parameter_text(text) == value
 
 
 def test_status_table_keeps_the_latest_per_name():
     latest: dict = {}
-    a = DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.OK, name="flexarm_sim: plant",
-                                                 message="running", hardware_id="bus",
-                                                 values=[KeyValue(key="k", value="v")])])
-    b = DiagnosticArray(status=[DiagnosticStatus(level=DiagnosticStatus.ERROR, name="flexarm_sim: plant",
-                                                 message="broken", hardware_id="bus")])
+    a = DiagnosticArray(
+        status=[
+            DiagnosticStatus(
+                level=DiagnosticStatus.OK,
+                name="flexarm_sim: plant",
+                message="running",
+                hardware_id="bus",
+                values=[KeyValue(key="k", value="v")],
+            )
+        ]
+    )
+    b = DiagnosticArray(
+        status=[
+            DiagnosticStatus(
+                level=DiagnosticStatus.ERROR, name="flexarm_sim: plant", message="broken", hardware_id="bus"
+            )
+        ]
+    )
     rostools.collect_status(latest, a, 1.0)
     rostools.collect_status(latest, b, 2.0)
     lines = rostools.status_table(latest, 3.0, verbose=True)
@@ -105,9 +123,18 @@ def test_status_table_keeps_the_latest_per_name():
     assert "hardware_id: bus" in lines[2]
 
 
-@pytest.mark.parametrize("argv", [["topic", "--help"], ["topic", "echo", "--help"], ["topic", "hz", "--help"],
-                                  ["node", "list", "--help"], ["param", "set", "--help"], ["status", "--help"],
-                                  ["view", "--help"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["topic", "--help"],
+        ["topic", "echo", "--help"],
+        ["topic", "hz", "--help"],
+        ["node", "list", "--help"],
+        ["param", "set", "--help"],
+        ["status", "--help"],
+        ["view", "--help"],
+    ],
+)
 def test_every_tool_has_help(argv, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(argv)
@@ -133,9 +160,16 @@ def test_shipped_layout_is_the_generated_one_and_names_graph_topics():
     shipped = json.loads(view.layout_path().read_text())
     assert shipped == view.build_layout(), "regenerate: python -m flexarm_bringup.view --write-layout"
     text = json.dumps(shipped)
-    for path in ("/joint_states.position[0]", "/control/reference.points[0].positions[0]",
-                 f"{view.DERIVED_TOPIC}.dynamic", "/tip_deflection.position[0]",
-                 "/torque_command.effort[0]", "/tip_position.point.x", "/tip_position.point.z", "/diagnostics"):
+    for path in (
+        "/joint_states.position[0]",
+        "/control/reference.points[0].positions[0]",
+        f"{view.DERIVED_TOPIC}.dynamic",
+        "/tip_deflection.position[0]",
+        "/torque_command.effort[0]",
+        "/tip_position.point.x",
+        "/tip_position.point.z",
+        "/diagnostics",
+    ):
         assert path in text, path
     # every topic the layout plots is one of the contract's or the view's own
     from flexarm_bringup.recorder import INTERFACE_TOPICS
@@ -175,5 +209,6 @@ def test_arm_drawing_is_the_deflected_link_in_base_link():
     assert all(p[1] == 0.0 for p in link + rigid) and link[0] == rigid[0] == (0.0, 0.0, 0.0)
     assert rigid[1] == pytest.approx((4.5 * math.cos(0.3), 0.0, 4.5 * math.sin(0.3)))
     # the tip deflected by ω = -0.1 m along the normal (-sin θ, 0, cos θ)
-    assert link[-1] == pytest.approx((4.5 * math.cos(0.3) + 0.1 * math.sin(0.3), 0.0,
-                                      4.5 * math.sin(0.3) - 0.1 * math.cos(0.3)))
+    assert link[-1] == pytest.approx(
+        (4.5 * math.cos(0.3) + 0.1 * math.sin(0.3), 0.0, 4.5 * math.sin(0.3) - 0.1 * math.cos(0.3))
+    )

@@ -33,9 +33,13 @@ def test_launch_file_reads_its_own_graph(path):
     tree = ast.parse(path.read_text(), filename=str(path))
     imports = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
     assert [(i.module, [a.name for a in i.names]) for i in imports] == [
-        ("flexarm_bringup.launch_support", ["generate_graph_launch_description"])]
-    graph_const = [n for n in tree.body if isinstance(n, ast.Assign)
-                   and [t.id for t in n.targets if isinstance(t, ast.Name)] == ["GRAPH"]]
+        ("flexarm_bringup.launch_support", ["generate_graph_launch_description"])
+    ]
+    graph_const = [
+        n
+        for n in tree.body
+        if isinstance(n, ast.Assign) and [t.id for t in n.targets if isinstance(t, ast.Name)] == ["GRAPH"]
+    ]
     assert len(graph_const) == 1 and graph_const[0].value.value == path.name[: -len(".launch.py")]
     funcs = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description"]
     assert len(funcs) == 1 and not funcs[0].args.args
@@ -73,7 +77,8 @@ def test_overrides_remaps_and_commands_map_to_launch_kwargs(tmp_path, monkeypatc
     monkeypatch.syspath_prepend(str(src))
     importlib.invalidate_caches()
     path = tmp_path / "lg.yaml"
-    path.write_text(textwrap.dedent("""
+    path.write_text(
+        textwrap.dedent("""
         global_parameters: {use_sim_time: true}
         nodes:
           - name: n1
@@ -85,12 +90,17 @@ def test_overrides_remaps_and_commands_map_to_launch_kwargs(tmp_path, monkeypatc
             args: [--verbose]
             env: {X: "1"}
           - {name: helper, command: ["{python}", "-m", "http.server"], delay_s: 2.0, required: false}
-    """))
+    """)
+    )
     n1, helper = launch_node_specs(str(path), env={"AMENT_PREFIX_PATH": ""})
     assert n1.node_kwargs == {
-        "package": "lpkg", "executable": "run", "name": "n1",
+        "package": "lpkg",
+        "executable": "run",
+        "name": "n1",
         "parameters": [str(src / "config" / "p.yaml"), {"use_sim_time": True, "rate_hz": 500.0}],
-        "remappings": [("/a", "/b")], "output": "screen", "arguments": ["--verbose"],
+        "remappings": [("/a", "/b")],
+        "output": "screen",
+        "arguments": ["--verbose"],
         "additional_env": {"X": "1"},
     }
     assert helper.node_kwargs is None and helper.required is False and helper.start_at_s == 2.0

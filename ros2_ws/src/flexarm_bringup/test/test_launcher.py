@@ -23,7 +23,7 @@ import pytest
 from flexarm_bringup import graph as g
 from flexarm_bringup.launcher import GraphLauncher, graph_environment, pick_domain_id
 
-DUMMY = textwrap.dedent(r'''
+DUMMY = textwrap.dedent(r"""
     import os, signal, subprocess, sys, time
     mode = sys.argv[1] if len(sys.argv) > 1 else "run"
     if mode in ("ignore_int", "ignore_all"):
@@ -59,7 +59,7 @@ DUMMY = textwrap.dedent(r'''
         print("argv " + " ".join(sys.argv[2:]), flush=True)
     while True:  # until a signal: _bye, SIGTERM or SIGKILL
         time.sleep(0.05)
-''')
+""")
 
 
 @pytest.fixture
@@ -109,9 +109,11 @@ def run_graph(path: Path, stop_after=None, duration: float = 60.0, sets=None, **
     out = _Out()
     launcher = GraphLauncher(graph, commands, env, out=out, **kwargs)
     if stop_after:
+
         def stopper():
             if out.wait_for(stop_after, timeout=duration):
                 launcher.request_stop("test: expected output seen")
+
         threading.Thread(target=stopper, daemon=True).start()
     rc = launcher.run(duration=duration)
     return rc, out.getvalue(), launcher
@@ -149,11 +151,14 @@ def assert_all_gone(pids, timeout: float = 3.0) -> None:
 
 
 def test_duration_stops_every_node_cleanly_and_prefixes_output(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - {{name: alpha, command: ["{{python}}", "{dummy}"]}}
           - {{name: beta_node, command: ["{{python}}", "{dummy}"]}}
-    """)
+    """,
+    )
     rc, out, launcher = run_graph(path, stop_after=[pid_line("alpha"), pid_line("beta_node")])
     assert rc == 0, out
     assert re.search(r"^\[alpha    \] pid \d+", out, re.M), out
@@ -166,11 +171,14 @@ def test_duration_stops_every_node_cleanly_and_prefixes_output(tmp_path, dummy):
 
 
 def test_each_node_gets_its_own_process_group(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - {{name: one, command: ["{{python}}", "{dummy}"]}}
           - {{name: two, command: ["{{python}}", "{dummy}"]}}
-    """)
+    """,
+    )
     rc, out, _ = run_graph(path, stop_after=[pid_line("one"), pid_line("two")])
     assert rc == 0
     pairs = [(int(a), int(b)) for a, b in re.findall(r"pid (\d+) pgid (\d+)", out)]
@@ -179,11 +187,14 @@ def test_each_node_gets_its_own_process_group(tmp_path, dummy):
 
 
 def test_optional_node_crash_is_reported_and_graph_goes_on(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - {{name: steady, command: ["{{python}}", "{dummy}"]}}
           - {{name: flaky, command: ["{{python}}", "{dummy}", crash], required: false}}
-    """)
+    """,
+    )
     rc, out, launcher = run_graph(path, stop_after=[r"node 'flaky' exited", pid_line("steady")], log_lines=10)
     assert rc == 0, out
     report = re.search(r"node 'flaky' exited with code 3; last 10 lines:\n((?:    .*\n){10})", out)
@@ -197,11 +208,14 @@ def test_optional_node_crash_is_reported_and_graph_goes_on(tmp_path, dummy):
 
 
 def test_required_node_death_stops_graph_with_nonzero_exit(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - {{name: watcher, command: ["{{python}}", "{dummy}"], wait_for: "pid"}}
           - {{name: vital, command: ["{{python}}", "{dummy}", crash], required: true}}
-    """)
+    """,
+    )
     rc, out, launcher = run_graph(path, duration=120.0)
     assert rc == 1, out
     assert "--duration" not in out  # stopped by the crash
@@ -211,13 +225,17 @@ def test_required_node_death_stops_graph_with_nonzero_exit(tmp_path, dummy):
 
 
 def test_escalates_to_sigterm_and_sigkill(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - {{name: deaf_int, command: ["{{python}}", "{dummy}", ignore_int]}}
           - {{name: deaf_all, command: ["{{python}}", "{dummy}", ignore_all]}}
-    """)
-    rc, out, launcher = run_graph(path, stop_after=[pid_line("deaf_int"), pid_line("deaf_all")],
-                                  sigint_timeout=0.5, sigterm_timeout=0.5)
+    """,
+    )
+    rc, out, launcher = run_graph(
+        path, stop_after=[pid_line("deaf_int"), pid_line("deaf_all")], sigint_timeout=0.5, sigterm_timeout=0.5
+    )
     assert rc == 0, out
     assert "SIGTERM to deaf_all, deaf_int" in out or "SIGTERM to deaf_int, deaf_all" in out, out
     assert "SIGKILL to deaf_all" in out, out
@@ -228,10 +246,13 @@ def test_escalates_to_sigterm_and_sigkill(tmp_path, dummy):
 
 
 def test_grandchildren_are_not_left_behind(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - {{name: parent, command: ["{{python}}", "{dummy}", grandchild]}}
-    """)
+    """,
+    )
     rc, out, _ = run_graph(path, stop_after=[r"\] grandchild \d+"], sigint_timeout=0.5, sigterm_timeout=0.5)
     assert rc == 0, out
     grandchildren = pids_in(out, "grandchild")
@@ -240,28 +261,34 @@ def test_grandchildren_are_not_left_behind(tmp_path, dummy):
 
 
 def test_wait_for_orders_the_start(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - name: server
             command: ["{{python}}", "{dummy}", slow_ready]
             wait_for: "ready now"
             wait_timeout_s: 5
           - {{name: client, command: ["{{python}}", "{dummy}"]}}
-    """)
+    """,
+    )
     rc, out, _ = run_graph(path, stop_after=[pid_line("client")])
     assert rc == 0, out
     assert out.index("ready now") < out.index("started 'client'"), out
 
 
 def test_wait_for_timeout_of_required_node_fails(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - name: mute
             command: ["{{python}}", "{dummy}"]
             wait_for: "never printed"
             wait_timeout_s: 0.5
           - {{name: never_started, command: ["{{python}}", "{dummy}"]}}
-    """)
+    """,
+    )
     rc, out, _ = run_graph(path)
     assert rc == 1, out
     assert "printed no line matching /never printed/ within 0.5 s" in out
@@ -270,10 +297,13 @@ def test_wait_for_timeout_of_required_node_fails(tmp_path, dummy):
 
 
 def test_unstartable_command_is_a_crash(tmp_path):
-    path = write_graph(tmp_path, """
+    path = write_graph(
+        tmp_path,
+        """
         nodes:
           - {name: ghost, command: ["/nonexistent/binary"], required: true}
-    """)
+    """,
+    )
     rc, out, launcher = run_graph(path)
     assert rc == 1
     assert launcher.running[0].exit_code == 127
@@ -281,7 +311,9 @@ def test_unstartable_command_is_a_crash(tmp_path):
 
 
 def test_ros_environment_set_and_ros_args(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         global_parameters: {{use_sim_time: false}}
         nodes:
           - name: probe
@@ -290,7 +322,8 @@ def test_ros_environment_set_and_ros_args(tmp_path, dummy):
             overrides: {{rate_hz: 100.0, mode: "true"}}
             remaps: {{/joint_states: /sim/joint_states}}
             env: {{EXTRA: "42"}}
-    """)
+    """,
+    )
     rc, out, _ = run_graph(path, stop_after=[r"\] argv "], sets=["probe.rate_hz=250", "probe.label=arm one"])
     assert rc == 0, out
     assert "env ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in out
@@ -298,22 +331,32 @@ def test_ros_environment_set_and_ros_args(tmp_path, dummy):
     assert re.search(r"env FASTRTPS_DEFAULT_PROFILES_FILE=\S+/config/fastdds_localhost\.xml", out), out
     assert "env EXTRA=42" in out
     argv = re.search(r"argv (.*)", out).group(1)
-    assert ("--ros-args -r __node:=probe -p use_sim_time:=false -p rate_hz:=250 -p mode:='true' "
-            "-p label:=arm one -r /joint_states:=/sim/joint_states") in argv
+    assert (
+        "--ros-args -r __node:=probe -p use_sim_time:=false -p rate_hz:=250 -p mode:='true' "
+        "-p label:=arm one -r /joint_states:=/sim/joint_states"
+    ) in argv
 
 
 def _cli(args, **kwargs):
-    return subprocess.Popen([sys.executable, "-m", "flexarm_bringup.cli", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True, **kwargs)
+    return subprocess.Popen(
+        [sys.executable, "-m", "flexarm_bringup.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        **kwargs,
+    )
 
 
 def test_cli_stops_cleanly_on_sigterm(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - {{name: a, command: ["{{python}}", "{dummy}"]}}
           - {{name: b, command: ["{{python}}", "{dummy}", grandchild]}}
-    """)
+    """,
+    )
     proc = _cli(["launch", str(path), "--domain", "170", "--sigint-timeout", "1", "--sigterm-timeout", "1"])
     try:
         lines = []
@@ -333,10 +376,13 @@ def test_cli_stops_cleanly_on_sigterm(tmp_path, dummy):
 
 
 def test_children_die_with_a_killed_launcher(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - {{name: orphan_candidate, command: ["{{python}}", "{dummy}"]}}
-    """)
+    """,
+    )
     proc = _cli(["launch", str(path)])
     try:
         line = ""
@@ -355,10 +401,13 @@ def test_children_die_with_a_killed_launcher(tmp_path, dummy):
 
 
 def test_cli_bad_graph_exits_2_without_starting(tmp_path):
-    path = write_graph(tmp_path, """
+    path = write_graph(
+        tmp_path,
+        """
         nodes:
           - {name: bad-name, command: [x]}
-    """)
+    """,
+    )
     proc = _cli(["launch", str(path)])
     out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 2
@@ -369,10 +418,13 @@ def test_cli_bad_graph_exits_2_without_starting(tmp_path):
 
 
 def test_cli_set_unknown_node_is_refused(tmp_path, dummy):
-    path = write_graph(tmp_path, f"""
+    path = write_graph(
+        tmp_path,
+        f"""
         nodes:
           - {{name: a, command: ["{{python}}", "{dummy}"]}}
-    """)
+    """,
+    )
     proc = _cli(["launch", str(path), "--set", "zzz.rate=1"])
     out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 2 and "no node 'zzz'" in out

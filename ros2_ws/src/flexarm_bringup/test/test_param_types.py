@@ -12,17 +12,20 @@ from flexarm_bringup import param_types as pt
 from flexarm_bringup.launch_support import launch_node_specs
 
 
-@pytest.mark.parametrize("value, reference, expected", [
-    (1000, 1.0, 1000.0),
-    (4.0, 3, 4),
-    (4.5, 3, 4.5),            # not integral: left for the node to refuse
-    (True, 1.0, True),        # a bool is no number here
-    (7, "can0", "7"),
-    ([1, 2.5], [0.0, 0.0], [1.0, 2.5]),
-    ([1, 2], [0, 0], [1, 2]),
-    ("hydraulic", "torque", "hydraulic"),
-    (1000, None, 1000),
-])
+@pytest.mark.parametrize(
+    "value, reference, expected",
+    [
+        (1000, 1.0, 1000.0),
+        (4.0, 3, 4),
+        (4.5, 3, 4.5),  # not integral: left for the node to refuse
+        (True, 1.0, True),  # a bool is no number here
+        (7, "can0", "7"),
+        ([1, 2.5], [0.0, 0.0], [1.0, 2.5]),
+        ([1, 2], [0, 0], [1, 2]),
+        ("hydraulic", "torque", "hydraulic"),
+        (1000, None, 1000),
+    ],
+)
 def test_coerce(value, reference, expected):
     out = pt.coerce(value, reference)
     assert out == expected and type(out) is type(expected)
@@ -38,8 +41,9 @@ def test_coerce_by_ros_parameter_type():
 
 def test_set_numbers_take_the_declared_type():
     graph = g.load_graph("sim_full")
-    sets = pt.convert_sets(graph, g.parse_set(
-        ["plant.rate_hz=1000", "plant.n_modes=4", "recorder.flush_period=1"], graph))
+    sets = pt.convert_sets(
+        graph, g.parse_set(["plant.rate_hz=1000", "plant.n_modes=4", "recorder.flush_period=1"], graph)
+    )
     assert sets["plant"] == {"rate_hz": 1000.0, "n_modes": 4}
     assert type(sets["plant"]["rate_hz"]) is float and type(sets["plant"]["n_modes"]) is int
     assert type(sets["recorder"]["flush_period"]) is float
@@ -78,19 +82,27 @@ def test_disagreeing_actuator_is_refused_with_the_nodes_named(capsys):
     err = capsys.readouterr().err
     assert "disagree on the actuator mode" in err and "valve_output.mode=torque" in err
     # all three set alike: fine
-    ok = ["--set", "plant.actuator=hydraulic", "--set", "valve_output.mode=hydraulic",
-          "--set", "pde_controller.actuation=hydraulic"]
+    ok = [
+        "--set",
+        "plant.actuator=hydraulic",
+        "--set",
+        "valve_output.mode=hydraulic",
+        "--set",
+        "pde_controller.actuation=hydraulic",
+    ]
     assert cli.main(["launch", "sim_control", "--list", *ok]) == 0
 
 
 def test_ros2_launch_refuses_a_disagreeing_graph(tmp_path):
     f = tmp_path / "bad_hydraulic.yaml"
-    f.write_text(textwrap.dedent("""\
+    f.write_text(
+        textwrap.dedent("""\
         description: hydraulic plant under torque drivers
         extends: sim_control
         nodes:
           - name: plant
             overrides: {actuator: hydraulic}
-        """))
+        """)
+    )
     with pytest.raises(g.GraphError, match="valve_output.mode=torque"):
         launch_node_specs(str(f))

@@ -19,7 +19,10 @@ def test_port_sets_move_plant_and_drivers_together_and_parse_on_each_sim_graph()
         parsed = parse_set(specs, g)  # every node named exists in the graph
         if "plant" in parsed:
             assert parsed["plant"] == {"can.port": 40001, "tracker.port": 40002}
-        for node, key, port in (("can_sensors", "can.port", 40001), ("valve_output", "can.port", 40001),
-                                ("tracker_bridge", "tcp.port", 40002)):
+        for node, key, port in (
+            ("can_sensors", "can.port", 40001),
+            ("valve_output", "can.port", 40001),
+            ("tracker_bridge", "tcp.port", 40002),
+        ):
             if node in g.node_names():
                 assert parsed[node] == {key: port}

@@ -19,11 +19,16 @@ TS = R.typestore()
 
 
 def joint_state(i):
-    JS, H, T = (TS.types[n] for n in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header",
-                                      "builtin_interfaces/msg/Time"))
-    m = JS(header=H(stamp=T(sec=i // 1000, nanosec=(i % 1000) * 1_000_000), frame_id="base_link"),
-           name=["theta"], position=np.array([i * 1e-3]), velocity=np.array([0.5]),
-           effort=np.array([-3.0]))
+    JS, H, T = (
+        TS.types[n] for n in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+    )
+    m = JS(
+        header=H(stamp=T(sec=i // 1000, nanosec=(i % 1000) * 1_000_000), frame_id="base_link"),
+        name=["theta"],
+        position=np.array([i * 1e-3]),
+        velocity=np.array([0.5]),
+        effort=np.array([-3.0]),
+    )
     return TS.serialize_cdr(m, "sensor_msgs/msg/JointState")
 
 
@@ -58,20 +63,29 @@ def test_core_round_trip_every_message_in_order(tmp_path, storage):
     js = [R.deserialize(m) for m in got if m.topic == "/joint_states"]
     assert [round(m.position[0] * 1000) for m in js] == list(range(2500))
     assert js[1234].header.stamp.sec == 1 and js[1234].header.stamp.nanosec == 234_000_000
-    assert R.bag_topics(bag) == {"/joint_states": "sensor_msgs/msg/JointState",
-                                 "/target_angle": "std_msgs/msg/Float64"}
+    assert R.bag_topics(bag) == {"/joint_states": "sensor_msgs/msg/JointState", "/target_angle": "std_msgs/msg/Float64"}
 
 
-@pytest.mark.parametrize("storage, compression, chunks", [("mcap", None, "zstd"), ("mcap", "zstd", "zstd"),
-                                                          ("mcap", "none", ""), ("sqlite3", None, None)])
+@pytest.mark.parametrize(
+    "storage, compression, chunks",
+    [("mcap", None, "zstd"), ("mcap", "zstd", "zstd"), ("mcap", "none", ""), ("sqlite3", None, None)],
+)
 def test_compression_and_qos_in_the_bag(tmp_path, storage, compression, chunks):
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
     bag = tmp_path / "bag"
     rec = R.BagRecorder(bag, storage=storage, flush_period=0.05, compression=compression)
-    latched = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
-                  QosTime(9223372036, 854775807), QosTime(9223372036, 854775807), QosLiveliness.AUTOMATIC,
-                  QosTime(9223372036, 854775807), False)
+    latched = Qos(
+        QosHistory.KEEP_LAST,
+        1,
+        QosReliability.RELIABLE,
+        QosDurability.TRANSIENT_LOCAL,
+        QosTime(9223372036, 854775807),
+        QosTime(9223372036, 854775807),
+        QosLiveliness.AUTOMATIC,
+        QosTime(9223372036, 854775807),
+        False,
+    )
     rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")
     rec.add_topic("/e_stop", "std_msgs/msg/Bool")
     rec.add_topic("/target_angle", "std_msgs/msg/Float64")  # no message: still in the bag
@@ -86,10 +100,8 @@ def test_compression_and_qos_in_the_bag(tmp_path, storage, compression, chunks):
         assert set(R.bag_compression(bag)) == {chunks}
     with Reader(bag) as r:  # rosbags' reader (ros2 bag's format) decodes the chunks
         assert r.message_count == 3001
-        assert {c.topic: c.msgcount for c in r.connections} == {"/joint_states": 3000, "/e_stop": 1,
-                                                                  "/target_angle": 0}
-    assert [round(R.deserialize(m).position[0] * 1000) for m in R.iter_bag(bag, ["/joint_states"])] \
-        == list(range(3000))
+        assert {c.topic: c.msgcount for c in r.connections} == {"/joint_states": 3000, "/e_stop": 1, "/target_angle": 0}
+    assert [round(R.deserialize(m).position[0] * 1000) for m in R.iter_bag(bag, ["/joint_states"])] == list(range(3000))
     qos = R.bag_qos(bag)
     assert qos["/e_stop"] == [latched] and qos["/joint_states"] == []
     meta = (bag / "metadata.yaml").read_text()
@@ -147,6 +159,7 @@ def test_unclosed_bag_readable_and_recoverable(tmp_path, storage, capsys):
     for i in range(1500):
         rec.put("/joint_states", i * 1_000_000, joint_state(i))
     import time
+
     time.sleep(0.4)  # > flush_period: all flushed
     crash = tmp_path / "crash"
     shutil.copytree(bag, crash)  # a snapshot of the disk before close()
@@ -187,6 +200,7 @@ def test_mcap_scanner_never_crashes_on_truncation(tmp_path_factory, cut, junk):
             rec.put("/target_angle", i, f64(float(i)))
             if i % 50 == 0:
                 import time
+
                 time.sleep(0.03)  # several chunks
         rec.close()
     raw = (base / "scan_src.mcap").read_bytes()
@@ -200,21 +214,31 @@ def test_mcap_scanner_never_crashes_on_truncation(tmp_path_factory, cut, junk):
 
 
 def test_node_refuses_invalid_parameters(tmp_path):
-    p = subprocess.run(recorder_argv(tmp_path / "b", "storage:=tape"), capture_output=True,
-                       text=True, timeout=60, env=__import__("test_recorder_helpers").ros_env())
+    p = subprocess.run(
+        recorder_argv(tmp_path / "b", "storage:=tape"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=__import__("test_recorder_helpers").ros_env(),
+    )
     assert p.returncode == 2 and "storage must be one of" in p.stderr
     assert not (tmp_path / "b").exists()
 
 
 def _run_graph(tmp_path, bag, n, rate, params=(), stop_sig=signal.SIGINT):
     # PREFIX-ed topics are outside the interface table: types come from discovery
-    rec = start(recorder_argv(bag, f"topics:=[{PREFIX}/joint_states,{PREFIX}/torque_command]",
-                              *params), tmp_path / "rec.log")
+    rec = start(
+        recorder_argv(bag, f"topics:=[{PREFIX}/joint_states,{PREFIX}/torque_command]", *params), tmp_path / "rec.log"
+    )
     try:
-        assert wait_for_text(tmp_path / "rec.log", "recording", 30, rec), \
-            (tmp_path / "rec.log").read_text()
-        pub = subprocess.run(publisher_argv(n, rate), capture_output=True, text=True, timeout=90,
-                             env=__import__("test_recorder_helpers").ros_env())
+        assert wait_for_text(tmp_path / "rec.log", "recording", 30, rec), (tmp_path / "rec.log").read_text()
+        pub = subprocess.run(
+            publisher_argv(n, rate),
+            capture_output=True,
+            text=True,
+            timeout=90,
+            env=__import__("test_recorder_helpers").ros_env(),
+        )
         assert pub.returncode == 0, pub.stderr
     finally:
         rc = stop(rec, stop_sig)
@@ -250,8 +274,7 @@ def test_node_records_1khz_every_message_or_counts_it(tmp_path, sig):
     qos = R.bag_qos(bag)[f"{PREFIX}/joint_states"]
     assert qos and qos[0].reliability.name == "RELIABLE" and qos[0].durability.name == "VOLATILE"
     # header stamps survive: message i carries i ms
-    assert all(x.header.stamp.sec * 1000 + x.header.stamp.nanosec // 1_000_000 == i
-               for x, i in zip(js, seq))
+    assert all(x.header.stamp.sec * 1000 + x.header.stamp.nanosec // 1_000_000 == i for x, i in zip(js, seq))
     ts = np.array([x.timestamp for x in msgs if x.topic.endswith("/joint_states")]) * 1e-9
     assert np.all(np.diff(ts) >= 0)
     assert ts[-1] - ts[0] >= 0.8 * (seq[-1] - seq[0]) / 1000.0  # ≥ recorded 1 kHz spacing
@@ -260,14 +283,22 @@ def test_node_records_1khz_every_message_or_counts_it(tmp_path, sig):
 def test_node_sigkill_leaves_readable_bag(tmp_path):
     bag = tmp_path / "bag"
     # interface-table names (types known up front), remapped to our PREFIX
-    rec = start(recorder_argv(bag, "topics:=[/joint_states,/torque_command]",
-                              "flush_period:=0.1", "storage:=mcap",
-                              remap=("/joint_states", "/torque_command")), tmp_path / "rec.log")
+    rec = start(
+        recorder_argv(
+            bag,
+            "topics:=[/joint_states,/torque_command]",
+            "flush_period:=0.1",
+            "storage:=mcap",
+            remap=("/joint_states", "/torque_command"),
+        ),
+        tmp_path / "rec.log",
+    )
     try:
         assert wait_for_text(tmp_path / "rec.log", "recording", 30, rec)
         pub = start(publisher_argv(100000, 1000.0), tmp_path / "pub.log")
         assert wait_for_text(tmp_path / "pub.log", "publishing", 30, pub)
         import time
+
         time.sleep(1.5)
         stop(rec, signal.SIGKILL)  # mid-stream
         stop(pub)
@@ -309,13 +340,19 @@ def test_node_follows_the_graphs_type_of_an_interface_topic(tmp_path):
     """/torque_command in the interface table is sensor_msgs/JointState; a graph where it is
     another type (a wrench) is recorded with the graph's type, not silently missed."""
     bag = tmp_path / "bag"
-    rec = start(recorder_argv(bag, "topics:=[/torque_command]", "discovery_period:=0.1",
-                              remap=("/torque_command",)), tmp_path / "rec.log")
+    rec = start(
+        recorder_argv(bag, "topics:=[/torque_command]", "discovery_period:=0.1", remap=("/torque_command",)),
+        tmp_path / "rec.log",
+    )
     try:
         assert wait_for_text(tmp_path / "rec.log", "recording", 30, rec)
-        pub = subprocess.run([sys.executable, "-c", RETYPED_PUBLISHER, f"{PREFIX}/torque_command"],
-                             env=__import__("test_recorder_helpers").ros_env(), capture_output=True,
-                             text=True, timeout=90)
+        pub = subprocess.run(
+            [sys.executable, "-c", RETYPED_PUBLISHER, f"{PREFIX}/torque_command"],
+            env=__import__("test_recorder_helpers").ros_env(),
+            capture_output=True,
+            text=True,
+            timeout=90,
+        )
         assert pub.returncode == 0, pub.stderr
     finally:
         stop(rec)

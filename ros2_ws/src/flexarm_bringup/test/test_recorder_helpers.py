@@ -28,8 +28,7 @@ def ros_env(**extra) -> dict:
     env["PYTHONPATH"] = os.pathsep.join(srcs + [env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     venv = str(REPO / ".venv")
     if venv not in env.get("AMENT_PREFIX_PATH", ""):
-        env["AMENT_PREFIX_PATH"] = os.pathsep.join(
-            [p for p in (env.get("AMENT_PREFIX_PATH"), venv) if p])
+        env["AMENT_PREFIX_PATH"] = os.pathsep.join([p for p in (env.get("AMENT_PREFIX_PATH"), venv) if p])
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(REPO / "config/fastdds_localhost.xml")
     env["ROS_DOMAIN_ID"] = str(_DOMAIN)
@@ -40,16 +39,14 @@ def ros_env(**extra) -> dict:
 
 def apply_ros_env_here() -> None:
     """Confine an in-test rclpy context the same way."""
-    for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID",
-              "AMENT_PREFIX_PATH"):
+    for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID", "AMENT_PREFIX_PATH"):
         os.environ[k] = ros_env()[k]
 
 
 def start(argv, log: Path, **env) -> subprocess.Popen:
     """Start a process in its own process group, output to ``log``."""
     with open(log, "w") as f:  # the child keeps its own copy of the descriptor
-        return subprocess.Popen(argv, env=ros_env(**env), stdout=f, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        return subprocess.Popen(argv, env=ros_env(**env), stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def stop(proc: subprocess.Popen, sig=signal.SIGINT, timeout: float = 20.0) -> int:
@@ -79,8 +76,15 @@ def wait_for_text(log: Path, text: str, timeout: float = 20.0, proc=None) -> boo
 
 
 def recorder_argv(bag: Path, *params: str, remap=()) -> list[str]:
-    argv = [sys.executable, "-m", "flexarm_bringup.recorder_node", "--ros-args",
-            *remap_args(*remap), "-p", f"output:={bag}"]
+    argv = [
+        sys.executable,
+        "-m",
+        "flexarm_bringup.recorder_node",
+        "--ros-args",
+        *remap_args(*remap),
+        "-p",
+        f"output:={bag}",
+    ]
     for p in params:
         argv += ["-p", p]
     return argv

@@ -22,21 +22,25 @@ N = 200
 
 def make_bag(path, storage="mcap"):
     """/joint_states position=i at T0 + i·DT; /target_angle at 0, 0.5 s; written by rosbags."""
-    w = Writer(path, version=9,
-               storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
+    w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
     w.open()
     cj = w.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=TS)
     ct = w.add_connection("/target_angle", "std_msgs/msg/Float64", typestore=TS)
-    JS, H, T = (TS.types[n] for n in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header",
-                                      "builtin_interfaces/msg/Time"))
+    JS, H, T = (
+        TS.types[n] for n in ("sensor_msgs/msg/JointState", "std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+    )
     for i in range(N):
         ts = T0 + i * DT
         if i in (0, 100):
-            w.write(ct, ts, TS.serialize_cdr(TS.types["std_msgs/msg/Float64"](data=i / 100.0),
-                                             "std_msgs/msg/Float64"))
+            w.write(ct, ts, TS.serialize_cdr(TS.types["std_msgs/msg/Float64"](data=i / 100.0), "std_msgs/msg/Float64"))
         sec, ns = divmod(ts, 1_000_000_000)
-        m = JS(header=H(stamp=T(sec=sec, nanosec=ns), frame_id=""), name=["theta"],
-               position=np.array([float(i)]), velocity=np.array([]), effort=np.array([]))
+        m = JS(
+            header=H(stamp=T(sec=sec, nanosec=ns), frame_id=""),
+            name=["theta"],
+            position=np.array([float(i)]),
+            velocity=np.array([]),
+            effort=np.array([]),
+        )
         w.write(cj, ts, TS.serialize_cdr(m, "sensor_msgs/msg/JointState"))
     w.close()
     return path
@@ -61,8 +65,9 @@ def test_player_timing_and_order(bag):
 
 def test_player_filter_offset_clock_loop(bag):
     got, clock = [], []
-    Player(bag, got.append, clock=clock.append, topics=["/joint_states"], start_offset=0.5,
-           rate=4.0, clock_period=0.1).run()
+    Player(
+        bag, got.append, clock=clock.append, topics=["/joint_states"], start_offset=0.5, rate=4.0, clock_period=0.1
+    ).run()
     assert all(m.topic == "/joint_states" for m in got)
     assert [int(R.deserialize(m).position[0]) for m in got] == list(range(100, N))
     # /clock: bag time from the offset on, every 0.1 s of bag time, before the messages it covers
@@ -72,8 +77,7 @@ def test_player_filter_offset_clock_loop(bag):
     # loop: stop after a while; more than one pass, each pass in order
     stop_ev = threading.Event()
     looped = []
-    p = Player(bag, looped.append, loop=True, rate=20.0, topics=["/target_angle"],
-               stop_event=stop_ev)
+    p = Player(bag, looped.append, loop=True, rate=20.0, topics=["/target_angle"], stop_event=stop_ev)
     th = threading.Thread(target=p.run)
     th.start()
     time.sleep(0.4)
@@ -110,8 +114,9 @@ def _collect(node_name, topics_types, until, timeout=40.0):
         node = rclpy.create_node(node_name, context=ctx)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         for t, ty in topics_types.items():
-            node.create_subscription(message_class(ty), t,
-                                     lambda m, t=t: received[t].append((time.monotonic(), m)), qos)
+            node.create_subscription(
+                message_class(ty), t, lambda m, t=t: received[t].append((time.monotonic(), m)), qos
+            )
         ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
         ex.add_node(node)
         yield_ = {"node": node, "executor": ex, "received": received}
@@ -131,17 +136,37 @@ def test_replay_node_feeds_subscriber_the_same_sequence(bag, tmp_path):
     def until(rx, h):
         nonlocal proc
         if proc is None:  # start once our subscriptions exist
-            proc = start([sys.executable, "-m", "flexarm_bringup.replay_node", "--ros-args",
-                          *remap_args("/joint_states", "/target_angle", "/clock"),
-                          "-p", f"bag:={bag}", "-p", "wait_for_subscribers:=1",
-                          "-p", "clock:=true", "-p", "clock_period:=0.05"], log)
+            proc = start(
+                [
+                    sys.executable,
+                    "-m",
+                    "flexarm_bringup.replay_node",
+                    "--ros-args",
+                    *remap_args("/joint_states", "/target_angle", "/clock"),
+                    "-p",
+                    f"bag:={bag}",
+                    "-p",
+                    "wait_for_subscribers:=1",
+                    "-p",
+                    "clock:=true",
+                    "-p",
+                    "clock_period:=0.05",
+                ],
+                log,
+            )
         return proc.poll() is not None and len(rx[f"{PREFIX}/joint_states"]) >= N
 
     try:
-        rx = _collect("replay_probe", {f"{PREFIX}/joint_states": "sensor_msgs/msg/JointState",
-                                       f"{PREFIX}/target_angle": "std_msgs/msg/Float64",
-                                       f"{PREFIX}/clock": "rosgraph_msgs/msg/Clock"}, until)
-        rx = {k[len(PREFIX):]: v for k, v in rx.items()}
+        rx = _collect(
+            "replay_probe",
+            {
+                f"{PREFIX}/joint_states": "sensor_msgs/msg/JointState",
+                f"{PREFIX}/target_angle": "std_msgs/msg/Float64",
+                f"{PREFIX}/clock": "rosgraph_msgs/msg/Clock",
+            },
+            until,
+        )
+        rx = {k[len(PREFIX) :]: v for k, v in rx.items()}
     finally:
         rc = stop(proc) if proc else None
     out = log.read_text()
@@ -149,8 +174,10 @@ def test_replay_node_feeds_subscriber_the_same_sequence(bag, tmp_path):
     assert "replay done: 202 messages" in out
     js = rx["/joint_states"]
     assert [int(m.position[0]) for _, m in js] == list(range(N))
-    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for _, m in js[:2]] == \
-        [divmod(T0, 10**9), divmod(T0 + DT, 10**9)]
+    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for _, m in js[:2]] == [
+        divmod(T0, 10**9),
+        divmod(T0 + DT, 10**9),
+    ]
     assert [m.data for _, m in rx["/target_angle"]] == [0.0, 1.0]
     # Recorded timing at 1x: 0.995 s from first to last. Arrival times also carry
     # the subscriber's own delays (this test process may lag on busy cores), so
@@ -162,10 +189,8 @@ def test_replay_node_feeds_subscriber_the_same_sequence(bag, tmp_path):
 
 
 def test_replay_node_refuses_bad_parameters(bag, tmp_path):
-    for params, msg in ((["rate:=-1.0"], "rate must be"),
-                        (["topics:=[/nope]"], "topics not in bag")):
-        argv = [sys.executable, "-m", "flexarm_bringup.replay_node", "--ros-args",
-                "-p", f"bag:={bag}"]
+    for params, msg in ((["rate:=-1.0"], "rate must be"), (["topics:=[/nope]"], "topics not in bag")):
+        argv = [sys.executable, "-m", "flexarm_bringup.replay_node", "--ros-args", "-p", f"bag:={bag}"]
         for p in params:
             argv += ["-p", p]
         proc = start(argv, tmp_path / "bad.log")
@@ -175,8 +200,21 @@ def test_replay_node_refuses_bad_parameters(bag, tmp_path):
 
 def test_replay_node_loop_stops_on_sigterm(bag, tmp_path):
     log = tmp_path / "loop.log"
-    proc = start([sys.executable, "-m", "flexarm_bringup.replay_node", "--ros-args",
-                  "-p", f"bag:={bag}", "-p", "loop:=true", "-p", "rate:=10.0"], log)
+    proc = start(
+        [
+            sys.executable,
+            "-m",
+            "flexarm_bringup.replay_node",
+            "--ros-args",
+            "-p",
+            f"bag:={bag}",
+            "-p",
+            "loop:=true",
+            "-p",
+            "rate:=10.0",
+        ],
+        log,
+    )
     try:
         assert wait_for_text(log, "playing", 30, proc)
         time.sleep(1.0)

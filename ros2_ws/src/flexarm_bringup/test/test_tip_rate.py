@@ -143,12 +143,13 @@ def write_tip_bag(path, truth=True, observer=True, seed=3):
     w_meas = w + rng.normal(0, SIGMA, t.size)
     wr = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     wr.open()
-    c = {"js": wr.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=TS),
-         "td": wr.add_connection("/tip_deflection", "sensor_msgs/msg/JointState", typestore=TS),
-         "tgt": wr.add_connection("/target_angle", "std_msgs/msg/Float64", typestore=TS)}
+    c = {
+        "js": wr.add_connection("/joint_states", "sensor_msgs/msg/JointState", typestore=TS),
+        "td": wr.add_connection("/tip_deflection", "sensor_msgs/msg/JointState", typestore=TS),
+        "tgt": wr.add_connection("/target_angle", "std_msgs/msg/Float64", typestore=TS),
+    }
     if truth:
-        c["gt"] = wr.add_connection("/sim/ground_truth/tip_deflection", "sensor_msgs/msg/JointState",
-                                    typestore=TS)
+        c["gt"] = wr.add_connection("/sim/ground_truth/tip_deflection", "sensor_msgs/msg/JointState", typestore=TS)
     if observer:
         c["est"] = wr.add_connection("/control/estimate", "sensor_msgs/msg/JointState", typestore=TS)
 
@@ -160,19 +161,53 @@ def write_tip_bag(path, truth=True, observer=True, seed=3):
         hdr = H(stamp=_stamp(ns), frame_id="")
         if i == int(T_MOVE * FS):
             put("tgt", ns, F64(data=TH0 + 1e-4))  # a move, the arm already inside the band
-        put("js", ns, JS(header=hdr, name=["theta"], position=np.array([TH0]),
-                         velocity=np.array([0.0]), effort=np.array([1000.0])))
-        put("td", ns, JS(header=hdr, name=["tip_deflection"], position=np.array([w_meas[i]]),
-                         velocity=np.array([]), effort=np.array([])))
+        put(
+            "js",
+            ns,
+            JS(
+                header=hdr,
+                name=["theta"],
+                position=np.array([TH0]),
+                velocity=np.array([0.0]),
+                effort=np.array([1000.0]),
+            ),
+        )
+        put(
+            "td",
+            ns,
+            JS(
+                header=hdr,
+                name=["tip_deflection"],
+                position=np.array([w_meas[i]]),
+                velocity=np.array([]),
+                effort=np.array([]),
+            ),
+        )
         if truth:
-            put("gt", ns, JS(header=hdr, name=["tip_deflection"], position=np.array([w[i]]),
-                             velocity=np.array([wdot[i]]), effort=np.array([])))
+            put(
+                "gt",
+                ns,
+                JS(
+                    header=hdr,
+                    name=["tip_deflection"],
+                    position=np.array([w[i]]),
+                    velocity=np.array([wdot[i]]),
+                    effort=np.array([]),
+                ),
+            )
         if observer and i % 10 == 0:
             # an observer that is exact but for a known 2 mm/s bias once moving
-            put("est", ns, JS(header=hdr, name=["theta", "tip_deflection"],
-                              position=np.array([TH0, w[i]]),
-                              velocity=np.array([0.0, wdot[i] + (2e-3 if t[i] > T_MOVE else 0.0)]),
-                              effort=np.array([0.0, 0.0])))
+            put(
+                "est",
+                ns,
+                JS(
+                    header=hdr,
+                    name=["theta", "tip_deflection"],
+                    position=np.array([TH0, w[i]]),
+                    velocity=np.array([0.0, wdot[i] + (2e-3 if t[i] > T_MOVE else 0.0)]),
+                    effort=np.array([0.0, 0.0]),
+                ),
+            )
     wr.close()
     return t, w_dyn, wdot
 
@@ -214,8 +249,7 @@ def test_bag_tip_rate_against_the_known_motion(tip_bag):
     # the observer row is read from /control/estimate velocity[1] (100 Hz): its known
     # 2 mm/s bias after the move start is what its error against the truth shows
     obs = tr.row("observer")
-    assert obs.rms_error_vs_truth == pytest.approx(2e-3 * math.sqrt((T_END - T_MOVE) / T_END),
-                                                   rel=0.02)
+    assert obs.rms_error_vs_truth == pytest.approx(2e-3 * math.sqrt((T_END - T_MOVE) / T_END), rel=0.02)
     assert obs.rest_rms_raw < 1e-9
 
 
@@ -225,7 +259,8 @@ def test_tip_rate_choice_and_absent_sources(tip_bag, tmp_path, capsys):
     old = A.analyze_bag(tip_bag, static=static, tip_rate="difference")
     # the sample-to-sample rate carries its 10.6 mm/s of noise in quadrature
     assert old.metrics.tip_rate_rmse_raw == pytest.approx(
-        math.hypot(analytic_rmse(0, T_END - DT), central_difference_noise_rms(SIGMA)), rel=0.02)
+        math.hypot(analytic_rmse(0, T_END - DT), central_difference_noise_rms(SIGMA)), rel=0.02
+    )
     bare = tmp_path / "bare"
     write_tip_bag(bare, truth=False, observer=False)
     an = A.analyze_bag(bare, static=static)
@@ -242,8 +277,13 @@ def test_report_shows_the_estimates_side_by_side(tip_bag, tmp_path, capsys):
     assert "ω̇(L) noise floor at rest" in text and "10 Hz" in text
     md = (out / "report.md").read_text()
     assert "## Tip rate ω̇(L)" in md and "**(metrics)**" in md
-    for label in ("zero-phase low-pass derivative", "sample-to-sample difference",
-                  "/control/estimate", "/sim/ground_truth", "same low-pass derivative"):
+    for label in (
+        "zero-phase low-pass derivative",
+        "sample-to-sample difference",
+        "/control/estimate",
+        "/sim/ground_truth",
+        "same low-pass derivative",
+    ):
         assert label in md
     assert "tip_rate.png" in md and (out / "tip_rate.png").read_bytes()[:4] == b"\x89PNG"
     j = json.loads((out / "metrics.json").read_text())
@@ -267,8 +307,15 @@ def test_gaps_in_tip_deflection_are_filled_from_the_tracker(tmp_path):
     """Samples missing from /tip_deflection (the bridge had no θ in time) but in
     /tip_position: ω from the tracker with the bag's θ, so the run is not cut."""
     T = TS.types
-    H, JS, PS, P = (T[n] for n in ("std_msgs/msg/Header", "sensor_msgs/msg/JointState",
-                                   "geometry_msgs/msg/PointStamped", "geometry_msgs/msg/Point"))
+    H, JS, PS, P = (
+        T[n]
+        for n in (
+            "std_msgs/msg/Header",
+            "sensor_msgs/msg/JointState",
+            "geometry_msgs/msg/PointStamped",
+            "geometry_msgs/msg/Point",
+        )
+    )
     path = tmp_path / "holes"
     t = np.arange(0, 4000) / FS
     th = TH0 + 0.05 * t  # moving: the fill must use θ of the same instant
@@ -281,21 +328,42 @@ def test_gaps_in_tip_deflection_are_filled_from_the_tracker(tmp_path):
     cp = wr.add_connection("/tip_position", "geometry_msgs/msg/PointStamped", typestore=TS)
     holes = np.zeros(t.size, bool)
     for start in range(300, 3800, 400):
-        holes[start:start + 40] = True  # 40 ms holes: longer than the 20 ms gap limit
+        holes[start : start + 40] = True  # 40 ms holes: longer than the 20 ms gap limit
     for i in range(t.size):
         ns = T0_NS + i * 1_000_000
         hdr = H(stamp=_stamp(ns), frame_id="base_link")
-        wr.write(cj, ns, TS.serialize_cdr(JS(header=hdr, name=["theta"], position=np.array([th[i]]),
-                                             velocity=np.array([0.05]), effort=np.array([0.0])),
-                                          "sensor_msgs/msg/JointState"))
+        wr.write(
+            cj,
+            ns,
+            TS.serialize_cdr(
+                JS(
+                    header=hdr,
+                    name=["theta"],
+                    position=np.array([th[i]]),
+                    velocity=np.array([0.05]),
+                    effort=np.array([0.0]),
+                ),
+                "sensor_msgs/msg/JointState",
+            ),
+        )
         if not holes[i]:
-            wr.write(ct, ns, TS.serialize_cdr(JS(header=hdr, name=["tip_deflection"],
-                                                 position=np.array([w[i]]), velocity=np.array([]),
-                                                 effort=np.array([])), "sensor_msgs/msg/JointState"))
-        x = 4.5 * math.cos(th[i]) - w[i] * math.sin(th[i])   # base_link (REP-103): the arm in x-z, z up
+            wr.write(
+                ct,
+                ns,
+                TS.serialize_cdr(
+                    JS(
+                        header=hdr,
+                        name=["tip_deflection"],
+                        position=np.array([w[i]]),
+                        velocity=np.array([]),
+                        effort=np.array([]),
+                    ),
+                    "sensor_msgs/msg/JointState",
+                ),
+            )
+        x = 4.5 * math.cos(th[i]) - w[i] * math.sin(th[i])  # base_link (REP-103): the arm in x-z, z up
         z = 4.5 * math.sin(th[i]) + w[i] * math.cos(th[i])
-        wr.write(cp, ns, TS.serialize_cdr(PS(header=hdr, point=P(x=x, y=0.0, z=z)),
-                                          "geometry_msgs/msg/PointStamped"))
+        wr.write(cp, ns, TS.serialize_cdr(PS(header=hdr, point=P(x=x, y=0.0, z=z)), "geometry_msgs/msg/PointStamped"))
     wr.close()
     an = A.analyze_bag(path, static=static)
     assert an.data.w_source.startswith("/tip_deflection (gaps filled")

@@ -17,6 +17,7 @@ A graph lists the same files (``flexarm_bringup/config/graphs/*.yaml``), so
 ``controller_config("lockstep")`` is what ``sim_full_lockstep``'s controller
 runs (tests/test_config_graph.py checks it over the real parameter services).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -31,59 +32,123 @@ PACKAGE = "flexarm_control"
 PROFILES = ("paper", "hydraulic", "lockstep", "damped")
 
 
-
 def _sources(topic: str, default: str, description: str | None = None):
     """A ``sources.<topic>`` parameter: the node names allowed to publish /<topic>."""
-    return field(default_factory=lambda: [default], metadata={
-        "param": f"sources.{topic}", "read_only": True,
-        "description": description or f"node names allowed to publish /{topic}"})
+    return field(
+        default_factory=lambda: [default],
+        metadata={
+            "param": f"sources.{topic}",
+            "read_only": True,
+            "description": description or f"node names allowed to publish /{topic}",
+        },
+    )
+
 
 @dataclass(frozen=True)
 class ControllerNodeConfig:
     """Settings of the ROS node only (no effect on the control law)."""
 
-    loop_mode: str = field(default="thread", metadata={
-        "description": "thread (perf_counter deadlines) | timer (rclpy) | sensor (one cycle per sample); "
-                       "see controller_node", "read_only": True, "choices": ("thread", "timer", "sensor")})
-    arm_params_file: str = field(default="", metadata={
-        "description": "arm parameter YAML (flexarm_model format); empty: the rig", "read_only": True})
-    trajectory_warn_timeout: float = field(default=0.5, metadata={
-        "description": "no /desired_trajectory for this long (ROS time) after one came -> WARN on /diagnostics "
-                       "(the reference is at rest at the last plan's end)", "unit": "s", "range": (0.01, 3600.0)})
-    aux_decimation: int = field(default=10, metadata={
-        "description": "publish /control/estimate and /control/reference every N cycles (CPU)",
-        "read_only": True, "range": (1, 1000)})
-    executor: str = field(default="events", metadata={
-        "description": "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
-        "read_only": True, "choices": ("events", "single")})
+    loop_mode: str = field(
+        default="thread",
+        metadata={
+            "description": "thread (perf_counter deadlines) | timer (rclpy) | sensor (one cycle per sample); "
+            "see controller_node",
+            "read_only": True,
+            "choices": ("thread", "timer", "sensor"),
+        },
+    )
+    arm_params_file: str = field(
+        default="",
+        metadata={"description": "arm parameter YAML (flexarm_model format); empty: the rig", "read_only": True},
+    )
+    trajectory_warn_timeout: float = field(
+        default=0.5,
+        metadata={
+            "description": "no /desired_trajectory for this long (ROS time) after one came -> WARN on /diagnostics "
+            "(the reference is at rest at the last plan's end)",
+            "unit": "s",
+            "range": (0.01, 3600.0),
+        },
+    )
+    aux_decimation: int = field(
+        default=10,
+        metadata={
+            "description": "publish /control/estimate and /control/reference every N cycles (CPU)",
+            "read_only": True,
+            "range": (1, 1000),
+        },
+    )
+    executor: str = field(
+        default="events",
+        metadata={
+            "description": "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
+            "read_only": True,
+            "choices": ("events", "single"),
+        },
+    )
     # Real time (issue 15): the 1 kHz loop thread (loop_mode thread or sensor) only.
-    realtime_priority: int = field(default=0, metadata={
-        "param": "realtime.priority", "description": "SCHED_FIFO priority of the loop thread (1-99; 0: "
-        "SCHED_OTHER). Needs CAP_SYS_NICE or an rtprio limit; refused with a WARN otherwise",
-        "read_only": True, "range": (0, 99)})
-    realtime_cpus: str = field(default="", metadata={
-        "param": "realtime.cpus", "description": "CPUs for the loop thread, e.g. '1' or '0-1' (empty: any)",
-        "read_only": True})
-    realtime_switch_interval: float = field(default=0.0, metadata={
-        "param": "realtime.switch_interval_ms", "description": "the process's GIL switch interval "
-        "(0: Python's 5 ms): how long the loop waits at most for a thread holding the GIL",
-        "unit": "ms", "read_only": True, "range": (0.0, 100.0)})
-    diagnostics_period: float = field(default=1.0, metadata={
-        "description": "period of /diagnostics", "unit": "s", "read_only": True, "range": (0.05, 60.0)})
-    timing_report: str = field(default="", metadata={
-        "description": "write loop timing statistics (JSON) to this path at shutdown", "read_only": True})
+    realtime_priority: int = field(
+        default=0,
+        metadata={
+            "param": "realtime.priority",
+            "description": "SCHED_FIFO priority of the loop thread (1-99; 0: "
+            "SCHED_OTHER). Needs CAP_SYS_NICE or an rtprio limit; refused with a WARN otherwise",
+            "read_only": True,
+            "range": (0, 99),
+        },
+    )
+    realtime_cpus: str = field(
+        default="",
+        metadata={
+            "param": "realtime.cpus",
+            "description": "CPUs for the loop thread, e.g. '1' or '0-1' (empty: any)",
+            "read_only": True,
+        },
+    )
+    realtime_switch_interval: float = field(
+        default=0.0,
+        metadata={
+            "param": "realtime.switch_interval_ms",
+            "description": "the process's GIL switch interval "
+            "(0: Python's 5 ms): how long the loop waits at most for a thread holding the GIL",
+            "unit": "ms",
+            "read_only": True,
+            "range": (0.0, 100.0),
+        },
+    )
+    diagnostics_period: float = field(
+        default=1.0,
+        metadata={"description": "period of /diagnostics", "unit": "s", "read_only": True, "range": (0.05, 60.0)},
+    )
+    timing_report: str = field(
+        default="",
+        metadata={"description": "write loop timing statistics (JSON) to this path at shutdown", "read_only": True},
+    )
     # Single-source inputs (issue 12): the node names allowed to publish each input.
     sources_joint_states: list = _sources("joint_states", "can_sensors")
     sources_tip_deflection: list = _sources("tip_deflection", "tracker_bridge")
     sources_desired_trajectory: list = _sources("desired_trajectory", "sac_planner")
     sources_e_stop: list = _sources("e_stop", "e_stop", "node names whose /e_stop false may release the e-stop")
-    sources_relock_time: float = field(default=0.5, metadata={
-        "param": "sources.relock_time", "description": "a /joint_states stream that jumped is taken again after "
-        "this long of self-consistent samples", "unit": "s", "range": (0.0, 60.0)})
-    sources_tip_max_lag: float = field(default=0.05, metadata={
-        "param": "sources.tip_max_lag", "description": "a /tip_deflection stamp this far behind the newest "
-        "/joint_states stamp is stale, this far ahead is refused (clock sanity)", "unit": "s",
-        "range": (1e-4, 10.0)})
+    sources_relock_time: float = field(
+        default=0.5,
+        metadata={
+            "param": "sources.relock_time",
+            "description": "a /joint_states stream that jumped is taken again after "
+            "this long of self-consistent samples",
+            "unit": "s",
+            "range": (0.0, 60.0),
+        },
+    )
+    sources_tip_max_lag: float = field(
+        default=0.05,
+        metadata={
+            "param": "sources.tip_max_lag",
+            "description": "a /tip_deflection stamp this far behind the newest "
+            "/joint_states stamp is stale, this far ahead is refused (clock sanity)",
+            "unit": "s",
+            "range": (1e-4, 10.0),
+        },
+    )
 
 
 def node_name(law: str = "pde") -> str:
@@ -101,7 +166,8 @@ def _profiles(profile: str | Iterable[str] | None) -> list[str]:
 def profile_files(profile: str | Iterable[str] | None = None) -> list[Path]:
     """The parameter files a node gets for ``profile``: controller.yaml, then each profile's."""
     return [package_file(PACKAGE, "config/controller.yaml")] + [
-        package_file(PACKAGE, f"config/controller_{n}.yaml") for n in _profiles(profile)]
+        package_file(PACKAGE, f"config/controller_{n}.yaml") for n in _profiles(profile)
+    ]
 
 
 def defaults(law: str = "pde") -> tuple[ControllerConfig, ControllerNodeConfig]:
@@ -120,8 +186,9 @@ def split_parameters(values: Mapping[str, Any], law: str = "pde") -> tuple[Contr
     return core, node
 
 
-def controller_parameters(profile: str | Iterable[str] | None = None, overrides: Mapping[str, Any] | None = None,
-                          *, law: str = "pde") -> dict[str, Any]:
+def controller_parameters(
+    profile: str | Iterable[str] | None = None, overrides: Mapping[str, Any] | None = None, *, law: str = "pde"
+) -> dict[str, Any]:
     """The flat ROS parameter values the node ends up with (defaults, files, overrides)."""
     values = read_params_files(profile_files(profile), node_name(law))
     values.update(overrides or {})
@@ -129,8 +196,13 @@ def controller_parameters(profile: str | Iterable[str] | None = None, overrides:
     return {**to_parameters(core), **to_parameters(node)}
 
 
-def controller_config(profile: str | Iterable[str] | None = None, overrides: Mapping[str, Any] | None = None,
-                      *, law: str = "pde", params=None) -> ControllerConfig:
+def controller_config(
+    profile: str | Iterable[str] | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    law: str = "pde",
+    params=None,
+) -> ControllerConfig:
     """The effective, validated :class:`ControllerConfig` of a controller node started with
     ``profile`` (None | "paper" | "hydraulic" | "lockstep" | several, layered in order) and
     ``overrides`` (flat parameter names, as ``-p name:=value``).
@@ -143,16 +215,26 @@ def controller_config(profile: str | Iterable[str] | None = None, overrides: Map
     core, node = split_parameters(values, law)
     if params is None:
         from flexarm_model.params import load_params
+
         params = load_params(node.arm_params_file or None)
     return core.validate(params)
 
 
-def controller_node_config(profile: str | Iterable[str] | None = None,
-                           overrides: Mapping[str, Any] | None = None, *, law: str = "pde") -> ControllerNodeConfig:
+def controller_node_config(
+    profile: str | Iterable[str] | None = None, overrides: Mapping[str, Any] | None = None, *, law: str = "pde"
+) -> ControllerNodeConfig:
     values = read_params_files(profile_files(profile), node_name(law))
     values.update(overrides or {})
     return split_parameters(values, law)[1]
 
 
-__all__ = ["ControllerNodeConfig", "PROFILES", "controller_config", "controller_node_config",
-           "controller_parameters", "defaults", "profile_files", "split_parameters"]
+__all__ = [
+    "ControllerNodeConfig",
+    "PROFILES",
+    "controller_config",
+    "controller_node_config",
+    "controller_parameters",
+    "defaults",
+    "profile_files",
+    "split_parameters",
+]

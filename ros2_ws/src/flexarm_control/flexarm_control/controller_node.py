@@ -73,8 +73,12 @@ class ConfigError(ValueError):
     pass
 
 
-INPUT_TYPES = {"/joint_states": "sensor_msgs/msg/JointState", "/tip_deflection": "sensor_msgs/msg/JointState",
-               "/desired_trajectory": "trajectory_msgs/msg/JointTrajectory", "/e_stop": "std_msgs/msg/Bool"}
+INPUT_TYPES = {
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/tip_deflection": "sensor_msgs/msg/JointState",
+    "/desired_trajectory": "trajectory_msgs/msg/JointTrajectory",
+    "/e_stop": "std_msgs/msg/Bool",
+}
 
 
 def parse_trajectory(msg):
@@ -151,8 +155,8 @@ class ControllerNode(ManagedNode):
         self._last_out = None
         self._running = True
         self._aux_count = 0
-        self._traj_last_ros = None      # ROS time of the last accepted /desired_trajectory
-        self._refusal_wall = -1e9        # monotonic time of the last refused trajectory
+        self._traj_last_ros = None  # ROS time of the last accepted /desired_trajectory
+        self._refusal_wall = -1e9  # monotonic time of the last refused trajectory
         self._refusal_text = ""
         self._refusal_diag_wall = -1e9
         self._traj_stale = False
@@ -160,8 +164,9 @@ class ControllerNode(ManagedNode):
         self._init_sources()
 
         self.pub_tau = self.create_publisher(JointState, "/torque_command", 10)
-        self.pub_valve = (self.create_publisher(Float64, "/valve_command", 10)
-                          if self.config.actuation == "hydraulic" else None)
+        self.pub_valve = (
+            self.create_publisher(Float64, "/valve_command", 10) if self.config.actuation == "hydraulic" else None
+        )
         self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)
         self.pub_ref = self.create_publisher(JointTrajectory, "/control/reference", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -188,8 +193,12 @@ class ControllerNode(ManagedNode):
             f"estimator={self.config.estimator} loop={mode} at {1.0 / self.dt:.0f} Hz; "
             f"K_p={g.K_p:g} K_d={g.K_d:g} alpha={g.alpha:g} I_m={self.arm_params.I_m:g} kg m^2 "
             f"(sampled-loop bound I_m >= {i_m_min:.1f})"
-            + ("" if self.config.law != "pde" or (self.config.cancel_fraction == 1.0 and self.config.pde_K_i == 0.0)
-               else f"; damped: cancel_fraction={self.config.cancel_fraction:g} K_i={self.config.pde_K_i:g}"))
+            + (
+                ""
+                if self.config.law != "pde" or (self.config.cancel_fraction == 1.0 and self.config.pde_K_i == 0.0)
+                else f"; damped: cancel_fraction={self.config.cancel_fraction:g} K_i={self.config.pde_K_i:g}"
+            )
+        )
         self.autostart()
 
     # ---------------------------------------------------------------- lifecycle
@@ -263,8 +272,10 @@ class ControllerNode(ManagedNode):
         if self._sources.unallowed("/desired_trajectory"):
             # Without a publisher GID the plans cannot be told apart: follow none (the reference
             # comes to rest at the last accepted plan's end).
-            self._trajectory_refused("second publisher on /desired_trajectory: " + "; ".join(
-                line for line in self._sources.foreign if line.startswith("/desired_trajectory")))
+            self._trajectory_refused(
+                "second publisher on /desired_trajectory: "
+                + "; ".join(line for line in self._sources.foreign if line.startswith("/desired_trajectory"))
+            )
             return
         now = self._ros_now()
         try:
@@ -284,8 +295,9 @@ class ControllerNode(ManagedNode):
     def _trajectory_refused(self, why: str) -> None:
         self.timing.count("trajectories_refused")
         self.core.last_trajectory_error = why
-        self.get_logger().warning(f"desired trajectory refused (previous reference kept): {why}",
-                                  throttle_duration_sec=1.0)
+        self.get_logger().warning(
+            f"desired trajectory refused (previous reference kept): {why}", throttle_duration_sec=1.0
+        )
         # Said at once on /diagnostics too (at most 10 Hz: a flood of bad plans is no diagnostics storm).
         t = time.monotonic()
         self._refusal_wall, self._refusal_text = t, why
@@ -296,16 +308,23 @@ class ControllerNode(ManagedNode):
     # ---------------------------------------------------------------- single source, e-stop (issue 12)
     def _init_sources(self) -> None:
         v = self._values
-        self._sources = SourceWatch(self, {"/joint_states": v["sources.joint_states"],
-                                           "/tip_deflection": v["sources.tip_deflection"],
-                                           "/desired_trajectory": v["sources.desired_trajectory"],
-                                           "/e_stop": v["sources.e_stop"]}, INPUT_TYPES)
+        self._sources = SourceWatch(
+            self,
+            {
+                "/joint_states": v["sources.joint_states"],
+                "/tip_deflection": v["sources.tip_deflection"],
+                "/desired_trajectory": v["sources.desired_trajectory"],
+                "/e_stop": v["sources.e_stop"],
+            },
+            INPUT_TYPES,
+        )
         vmax, amax = joint_bounds(self.arm_params, self.config.limits.tau_limit)
-        self._joint_gate = ContinuityGate(vmax, amax, relock_time=v["sources.relock_time"],
-                                          max_gap=self.config.limits.joint_timeout)
+        self._joint_gate = ContinuityGate(
+            vmax, amax, relock_time=v["sources.relock_time"], max_gap=self.config.limits.joint_timeout
+        )
         self._tip_last_stamp = None
         self._e_stop_released_by_source = False
-        self._input_note = ""          # last refused input, for /diagnostics
+        self._input_note = ""  # last refused input, for /diagnostics
         self._input_note_wall = -1e9
         for key in ("joint_states_refused", "tip_deflection_refused", "e_stop_releases_ignored"):
             self.timing.count(key, 0)
@@ -328,8 +347,7 @@ class ControllerNode(ManagedNode):
         self.timing.count(key)
         first = time.monotonic() - self._input_note_wall > 2.0
         self._input_note, self._input_note_wall = f"{key.replace('_refused', '')} refused: {why}", time.monotonic()
-        self.get_logger().warning(f"/{key.replace('_refused', '')} sample refused: {why}",
-                                  throttle_duration_sec=1.0)
+        self.get_logger().warning(f"/{key.replace('_refused', '')} sample refused: {why}", throttle_duration_sec=1.0)
         if first:
             self._publish_diagnostics()
 
@@ -344,8 +362,9 @@ class ControllerNode(ManagedNode):
             if v.relocked:
                 self.get_logger().warning(f"/joint_states: {v.reason}")
             return True
-        extra = (" (" + "; ".join(x for x in self._sources.foreign if x.startswith("/joint_states")) + ")"
-                 if foreign else "")
+        extra = (
+            " (" + "; ".join(x for x in self._sources.foreign if x.startswith("/joint_states")) + ")" if foreign else ""
+        )
         self._refuse_input("joint_states_refused", v.reason + extra)
         return False
 
@@ -354,8 +373,10 @@ class ControllerNode(ManagedNode):
         if stamp <= 0:
             return True  # unstamped (tests): judged on arrival time only
         if self._tip_last_stamp is not None and stamp <= self._tip_last_stamp:
-            self._refuse_input("tip_deflection_refused", f"stamp {stamp:.6f} s not after the last "
-                               f"{self._tip_last_stamp:.6f} s (replay or a second source)")
+            self._refuse_input(
+                "tip_deflection_refused",
+                f"stamp {stamp:.6f} s not after the last {self._tip_last_stamp:.6f} s (replay or a second source)",
+            )
             return False
         joint = self._joint
         if joint is not None and joint[4] > 0 and stamp - joint[4] > self._values["sources.tip_max_lag"]:
@@ -377,7 +398,8 @@ class ControllerNode(ManagedNode):
             self.timing.count("e_stop_releases_ignored")
             self.get_logger().error(
                 f"/e_stop false ignored: it must come from the only /e_stop publisher, "
-                f"{', '.join(self._values['sources.e_stop'])} ({'; '.join(self._sources.foreign) or 'none seen'})")
+                f"{', '.join(self._values['sources.e_stop'])} ({'; '.join(self._sources.foreign) or 'none seen'})"
+            )
             return
         self._e_stop_released_by_source = True
         if self._e_stop:
@@ -389,8 +411,9 @@ class ControllerNode(ManagedNode):
             response.success, response.message = True, "no e-stop to acknowledge"
         elif not self._e_stop_released_by_source:
             response.success = False
-            response.message = (f"refused: the e-stop source ({', '.join(self._values['sources.e_stop'])}) "
-                                "has not released /e_stop")
+            response.message = (
+                f"refused: the e-stop source ({', '.join(self._values['sources.e_stop'])}) has not released /e_stop"
+            )
         elif self._sources.present("/e_stop"):
             response.success = False
             response.message = "refused: a second publisher on /e_stop: " + "; ".join(self._sources.foreign)
@@ -446,8 +469,9 @@ class ControllerNode(ManagedNode):
     def _make_realtime(self) -> None:
         """The loop thread's scheduling (realtime.*), said on the console either way."""
         v = self._values
-        res = make_current_thread_realtime(v["realtime.priority"], self._rt_cpus,
-                                           v["realtime.switch_interval_ms"] * 1e-3)
+        res = make_current_thread_realtime(
+            v["realtime.priority"], self._rt_cpus, v["realtime.switch_interval_ms"] * 1e-3
+        )
         log_lines(self.get_logger(), res.lines("loop thread"))
 
     def _loop_thread(self) -> None:
@@ -521,16 +545,23 @@ class ControllerNode(ManagedNode):
             out = None
         self._publish(out, ros_now)
         t1 = time.perf_counter()
-        self.timing.cycle(t0 if scheduled is None else scheduled, t0, t1,
-                          (t1 - joint[3]) if (joint is not None and joint_new) else None)
+        self.timing.cycle(
+            t0 if scheduled is None else scheduled,
+            t0,
+            t1,
+            (t1 - joint[3]) if (joint is not None and joint_new) else None,
+        )
         # At once on a change of state or of the kind of fault (text before the
         # figures), not on every changing number: no 1 kHz diagnostics storm.
         kinds = tuple(r.split("(")[0] for r in out.reasons) if out is not None else ("exception",)
-        self._traj_stale = (self._traj_last_ros is not None
-                            and ros_now - self._traj_last_ros > self._values["trajectory_warn_timeout"])
+        self._traj_stale = (
+            self._traj_last_ros is not None and ros_now - self._traj_last_ros > self._values["trajectory_warn_timeout"]
+        )
         predicting = bool(out is not None and out.armed and out.estimate is not None and out.estimate.predicting)
-        state = (out.armed if out is not None else False,
-                 kinds + (("trajectory stale",) if self._traj_stale else ()) + (("predicting",) if predicting else ()))
+        state = (
+            out.armed if out is not None else False,
+            kinds + (("trajectory stale",) if self._traj_stale else ()) + (("predicting",) if predicting else ()),
+        )
         if state != (self._last_armed, self._last_reasons):
             self._last_armed, self._last_reasons = state
             self._publish_diagnostics()
@@ -624,8 +655,10 @@ class ControllerNode(ManagedNode):
             if out.estimate is not None and out.estimate.predicting:
                 notes.append(f"tracker beam lost {out.estimate.tip_age:.2f} s: estimator predicting")
             if self._traj_stale:
-                notes.append(f"no /desired_trajectory for {self._ros_now() - self._traj_last_ros:.2f} s: "
-                             f"reference at rest at the last plan's end (theta_d {math.degrees(out.theta_d):.3f} deg)")
+                notes.append(
+                    f"no /desired_trajectory for {self._ros_now() - self._traj_last_ros:.2f} s: "
+                    f"reference at rest at the last plan's end (theta_d {math.degrees(out.theta_d):.3f} deg)"
+                )
             if time.monotonic() - self._refusal_wall < 2.0:
                 notes.append(f"/desired_trajectory refused, previous reference kept: {self._refusal_text}")
             if self._foreign:
@@ -640,21 +673,31 @@ class ControllerNode(ManagedNode):
         s = self.timing.summary()
         kv += [KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in s.items()]
         if out is not None and out.armed:
-            kv += [KeyValue(key="tau_Nm", value=f"{out.tau:.3f}"),
-                   KeyValue(key="e_deg", value=f"{math.degrees(out.e):.5f}"),
-                   KeyValue(key="estimator_predicting", value=str(bool(out.estimate and out.estimate.predicting)))]
-        kv += [KeyValue(key="law", value=self.config.law), KeyValue(key="actuation", value=self.config.actuation),
-               KeyValue(key="estimator", value=self.config.estimator),
-               KeyValue(key="trajectories", value=str(self.core.trajectory_count)),
-               KeyValue(key="trajectories_ignored", value=str(self.core.trajectories_ignored)),
-               KeyValue(key="last_trajectory_error", value=self.core.last_trajectory_error),
-               KeyValue(key="trajectory_age_s", value=(f"{self._ros_now() - self._traj_last_ros:.3f}"
-                                                       if self._traj_last_ros is not None else "-")),
-               KeyValue(key="foreign_publishers", value="; ".join(self._foreign) or "none"),
-               KeyValue(key="second_sources", value="; ".join(self._sources.foreign) or "none"),
-               KeyValue(key="e_stop", value=("engaged" + (", released by its source: acknowledge"
-                                                          if self._e_stop_released_by_source else ""))
-                        if self._e_stop else "clear")]
+            kv += [
+                KeyValue(key="tau_Nm", value=f"{out.tau:.3f}"),
+                KeyValue(key="e_deg", value=f"{math.degrees(out.e):.5f}"),
+                KeyValue(key="estimator_predicting", value=str(bool(out.estimate and out.estimate.predicting))),
+            ]
+        kv += [
+            KeyValue(key="law", value=self.config.law),
+            KeyValue(key="actuation", value=self.config.actuation),
+            KeyValue(key="estimator", value=self.config.estimator),
+            KeyValue(key="trajectories", value=str(self.core.trajectory_count)),
+            KeyValue(key="trajectories_ignored", value=str(self.core.trajectories_ignored)),
+            KeyValue(key="last_trajectory_error", value=self.core.last_trajectory_error),
+            KeyValue(
+                key="trajectory_age_s",
+                value=(f"{self._ros_now() - self._traj_last_ros:.3f}" if self._traj_last_ros is not None else "-"),
+            ),
+            KeyValue(key="foreign_publishers", value="; ".join(self._foreign) or "none"),
+            KeyValue(key="second_sources", value="; ".join(self._sources.foreign) or "none"),
+            KeyValue(
+                key="e_stop",
+                value=("engaged" + (", released by its source: acknowledge" if self._e_stop_released_by_source else ""))
+                if self._e_stop
+                else "clear",
+            ),
+        ]
         st.values = kv
         arr = DiagnosticArray()
         arr.header.stamp = self.get_clock().now().to_msg()

@@ -54,72 +54,155 @@ class ControllerConfig:
     the graph runs). Profiles (config/controller_<name>.yaml, e.g. ``paper``) hold only
     deviations; :func:`flexarm_control.config.controller_config` applies them."""
 
-    law: str = field(default="pde", metadata=_p(
-        "control law: pde (paper eqs. 17-18) | pid (baseline, eq. 29); preset by the executable",
-        read_only=True, choices=LAWS))
-    dt: float = field(default=1e-3, metadata=_p(  # s, nominal cycle
-        "control rate", "Hz", True, param="rate_hz", ros="inverse", range=(10.0, 5000.0)))
+    law: str = field(
+        default="pde",
+        metadata=_p(
+            "control law: pde (paper eqs. 17-18) | pid (baseline, eq. 29); preset by the executable",
+            read_only=True,
+            choices=LAWS,
+        ),
+    )
+    dt: float = field(
+        default=1e-3,
+        metadata=_p(  # s, nominal cycle
+            "control rate", "Hz", True, param="rate_hz", ros="inverse", range=(10.0, 5000.0)
+        ),
+    )
     gains: laws.PDEGains = field(default=laws.PDEGains(), metadata={"prefix": ""})  # K_p, K_d, alpha
-    cancel_fraction: float = field(default=1.0, metadata=_p(
-        "PDE law: share of the dynamic root moment H cancels (1: the paper's eq. 18)", "", True,
-        param="pde.cancel_fraction", range=(0.0, 1.0)))
-    pde_K_i: float = field(default=0.0, metadata=_p(
-        "PDE law: integral gain on the hub error (0: the paper's law)", "N m/(rad s)", True,
-        param="pde.K_i", range=(0.0, 1e7)))
-    pid_K_p: float = field(default=laws.PAPER_PID_K_P, metadata=_p(
-        "PID proportional gain", "N m/rad", param="pid.K_p", range=(0.0, 1e8)))
-    pid_K_i: float = field(default=laws.PAPER_PID_K_I, metadata=_p(
-        "PID integral gain", "N m/(rad s)", param="pid.K_i", range=(0.0, 1e8)))
-    pid_K_d: float = field(default=laws.PAPER_PID_K_D, metadata=_p(
-        "PID derivative gain", "N m s/rad", param="pid.K_d", range=(0.0, 1e8)))
-    actuation: str = field(default="torque", metadata=_p(
-        "torque: ideal-torque plant (/torque_command) | hydraulic: valve via the force loop",
-        read_only=True, choices=ACTUATIONS))
-    estimator: str = field(default="observer", metadata=_p(
-        "observer: modal Kalman filter | tip_mode: static + first mode from the tracker",
-        read_only=True, choices=ESTIMATORS))
+    cancel_fraction: float = field(
+        default=1.0,
+        metadata=_p(
+            "PDE law: share of the dynamic root moment H cancels (1: the paper's eq. 18)",
+            "",
+            True,
+            param="pde.cancel_fraction",
+            range=(0.0, 1.0),
+        ),
+    )
+    pde_K_i: float = field(
+        default=0.0,
+        metadata=_p(
+            "PDE law: integral gain on the hub error (0: the paper's law)",
+            "N m/(rad s)",
+            True,
+            param="pde.K_i",
+            range=(0.0, 1e7),
+        ),
+    )
+    pid_K_p: float = field(
+        default=laws.PAPER_PID_K_P, metadata=_p("PID proportional gain", "N m/rad", param="pid.K_p", range=(0.0, 1e8))
+    )
+    pid_K_i: float = field(
+        default=laws.PAPER_PID_K_I, metadata=_p("PID integral gain", "N m/(rad s)", param="pid.K_i", range=(0.0, 1e8))
+    )
+    pid_K_d: float = field(
+        default=laws.PAPER_PID_K_D, metadata=_p("PID derivative gain", "N m s/rad", param="pid.K_d", range=(0.0, 1e8))
+    )
+    actuation: str = field(
+        default="torque",
+        metadata=_p(
+            "torque: ideal-torque plant (/torque_command) | hydraulic: valve via the force loop",
+            read_only=True,
+            choices=ACTUATIONS,
+        ),
+    )
+    estimator: str = field(
+        default="observer",
+        metadata=_p(
+            "observer: modal Kalman filter | tip_mode: static + first mode from the tracker",
+            read_only=True,
+            choices=ESTIMATORS,
+        ),
+    )
     # Observer: random-walk rate of the hub-torque disturbance state (robustness to model
     # error against torque noise; 0: no disturbance state). Not used by tip_mode.
-    sigma_bias: float = field(default=3e4, metadata=_p(
-        "observer: random-walk rate of the hub-torque disturbance state (0: none)", "N m/sqrt(s)", True,
-        param="estimator.sigma_bias", range=(0.0, 1e7)))
-    root_moment_content: str = field(default="hub_reaction", metadata=_p(
-        "what the root-moment estimate contains (see laws.py)", read_only=True,
-        choices=laws.ROOT_MOMENT_CONTENTS))
+    sigma_bias: float = field(
+        default=3e4,
+        metadata=_p(
+            "observer: random-walk rate of the hub-torque disturbance state (0: none)",
+            "N m/sqrt(s)",
+            True,
+            param="estimator.sigma_bias",
+            range=(0.0, 1e7),
+        ),
+    )
+    root_moment_content: str = field(
+        default="hub_reaction",
+        metadata=_p(
+            "what the root-moment estimate contains (see laws.py)", read_only=True, choices=laws.ROOT_MOMENT_CONTENTS
+        ),
+    )
     # K_d multiplies theta_dot: the encoder's own rate (model-free, what the
     # driver publishes) by default; True uses the observer's.
-    use_estimated_theta_dot: bool = field(default=False, metadata=_p(
-        "feed K_d with the observer's theta_dot instead of the raw one"))
+    use_estimated_theta_dot: bool = field(
+        default=False, metadata=_p("feed K_d with the observer's theta_dot instead of the raw one")
+    )
     n_modes: int = field(default=4, metadata=_p("modes in the estimator's beam model", "", True, range=(1, 10)))
     # Over DDS + CAN to the drive the measured loop delay is several ms (docs/control.md).
-    delay_steps: int = field(default=3, metadata=_p(
-        "sensor-to-actuator delay assumed by the sampled-loop check", "cycles", range=(0, 50)))
-    max_fast_pole_radius: float = field(default=0.9, metadata=_p(
-        "refuse gains whose sampled fast hub pole lies beyond this radius", range=(0.01, 0.999)))
-    linkage_kind: str = field(default="triangle", metadata=_p(
-        "cylinder linkage: triangle (rig) | constant_arm (paper r = 0.29 m)", read_only=True,
-        choices=("triangle", "constant_arm")))
+    delay_steps: int = field(
+        default=3, metadata=_p("sensor-to-actuator delay assumed by the sampled-loop check", "cycles", range=(0, 50))
+    )
+    max_fast_pole_radius: float = field(
+        default=0.9,
+        metadata=_p("refuse gains whose sampled fast hub pole lies beyond this radius", range=(0.01, 0.999)),
+    )
+    linkage_kind: str = field(
+        default="triangle",
+        metadata=_p(
+            "cylinder linkage: triangle (rig) | constant_arm (paper r = 0.29 m)",
+            read_only=True,
+            choices=("triangle", "constant_arm"),
+        ),
+    )
     force_loop: ForceLoopConfig = field(default=ForceLoopConfig(), metadata={"prefix": "force_loop."})
     limits: SafetyLimits = field(default=SafetyLimits(), metadata={"prefix": "safety."})
-    blend_time: float = field(default=0.05, metadata=_p(
-        "replanning blend of the trajectory interpolator", "s", param="interp.blend_time", range=(0.002, 1.0)))
-    stop_time: float = field(default=0.5, metadata=_p(
-        "the reference comes to rest this long after the last knot", "s", param="interp.stop_time",
-        range=(0.01, 10.0)))
+    blend_time: float = field(
+        default=0.05,
+        metadata=_p(
+            "replanning blend of the trajectory interpolator", "s", param="interp.blend_time", range=(0.002, 1.0)
+        ),
+    )
+    stop_time: float = field(
+        default=0.5,
+        metadata=_p(
+            "the reference comes to rest this long after the last knot",
+            "s",
+            param="interp.stop_time",
+            range=(0.01, 10.0),
+        ),
+    )
     # A plan that does not pass through the reference (a late SAC decision) is joined at the
     # first knot a blend reaches within this (the planners' steps of theta_d_dot: 0.87 rad/s^2).
-    blend_max_accel: float = field(default=1.0, metadata=_p(
-        "joining a plan that does not pass through the reference: the blend's peak acceleration",
-        "rad/s^2", param="interp.blend_max_accel", range=(0.01, 1000.0)))
+    blend_max_accel: float = field(
+        default=1.0,
+        metadata=_p(
+            "joining a plan that does not pass through the reference: the blend's peak acceleration",
+            "rad/s^2",
+            param="interp.blend_max_accel",
+            range=(0.01, 1000.0),
+        ),
+    )
     # rad/s: a plan (or the blend to it) faster than this is refused, not followed: a stale
     # stamp or a wild knot would otherwise become a jump of the reference (planners: 5 deg/s).
-    max_reference_speed: float = field(default=math.radians(30.0), metadata=_p(
-        "refuse a /desired_trajectory whose knots, or the blend to its first knot, need a speed beyond "
-        "this (the planners' limit is 5)", "deg/s", param="interp.max_speed_deg_s", ros="deg",
-        range=(0.1, 1000.0)))
-    safe_torque: str = field(default="hold", metadata=_p(  # ideal-torque mode only
-        "ideal-torque safe state: hold (holding torque at the last good angle) | zero",
-        param="safety.safe_torque", choices=("hold", "zero")))
+    max_reference_speed: float = field(
+        default=math.radians(30.0),
+        metadata=_p(
+            "refuse a /desired_trajectory whose knots, or the blend to its first knot, need a speed beyond "
+            "this (the planners' limit is 5)",
+            "deg/s",
+            param="interp.max_speed_deg_s",
+            ros="deg",
+            range=(0.1, 1000.0),
+        ),
+    )
+    safe_torque: str = field(
+        default="hold",
+        metadata=_p(  # ideal-torque mode only
+            "ideal-torque safe state: hold (holding torque at the last good angle) | zero",
+            param="safety.safe_torque",
+            choices=("hold", "zero"),
+        ),
+    )
     # Further estimator keyword arguments (tests, benchmarks); they override sigma_bias.
     estimator_options: dict = field(default_factory=dict, metadata={"ros": False})
 
@@ -156,15 +239,25 @@ class ControllerConfig:
         if not (math.isfinite(self.pde_K_i) and self.pde_K_i >= 0.0):
             raise ValueError(f"pde.K_i = {self.pde_K_i} must be finite and >= 0")
         if self.cancel_fraction < 1.0 and self.root_moment_content != "hub_reaction":
-            raise ValueError("pde.cancel_fraction < 1 needs root_moment_content hub_reaction "
-                             "(the static moment it keeps is the model's hub reaction)")
+            raise ValueError(
+                "pde.cancel_fraction < 1 needs root_moment_content hub_reaction "
+                "(the static moment it keeps is the model's hub reaction)"
+            )
         if self.law == "pde":
             self.gains.validate(params.I_m, self.dt, self.delay_steps, self.max_fast_pole_radius)
             if self.cancel_fraction < 1.0 or self.pde_K_i > 0.0:
                 # The lemmas assume the whole root moment cancelled; this law is certified on
                 # the sampled loop with the link's modes instead (docs/control.md).
-                laws.check_flexible_loop(params, self.gains.K_p, self.gains.K_d, self.pde_K_i,
-                                         self.cancel_fraction, self.dt, self.delay_steps, self.n_modes)
+                laws.check_flexible_loop(
+                    params,
+                    self.gains.K_p,
+                    self.gains.K_d,
+                    self.pde_K_i,
+                    self.cancel_fraction,
+                    self.dt,
+                    self.delay_steps,
+                    self.n_modes,
+                )
         else:
             laws.PIDLaw(self.pid_K_p, self.pid_K_i, self.pid_K_d, self.limits.tau_limit)
         self.force_loop.validate()
@@ -172,7 +265,8 @@ class ControllerConfig:
         # The torque-mode hold is a PD law too: the same lemmas and sampled-loop check.
         try:
             laws.PDEGains(self.limits.hold_K_p, self.limits.hold_K_d, self.gains.alpha).validate(
-                params.I_m, self.dt, self.delay_steps, self.max_fast_pole_radius)
+                params.I_m, self.dt, self.delay_steps, self.max_fast_pole_radius
+            )
         except ValueError as exc:
             raise ValueError(f"safe-hold gains (safety.hold_K_p/K_d): {exc}") from exc
         return self
@@ -197,16 +291,17 @@ class ControllerCore:
     def __init__(self, params, config: ControllerConfig = ControllerConfig()):
         self.params = params
         self.config = config.validate(params)
-        self.geometry = (linkage.DEFAULT_GEOMETRY if config.linkage_kind == "triangle"
-                         else linkage.PAPER_GEOMETRY)
+        self.geometry = linkage.DEFAULT_GEOMETRY if config.linkage_kind == "triangle" else linkage.PAPER_GEOMETRY
         # Holding torque for the safe state and the bumpless start: the
         # controller's own (nominal) model.
         self._model = ArmModel(params, n_modes=config.n_modes, dt=config.dt)
-        self.estimator = make_estimator(config.estimator, params, config.n_modes, config.dt,
-                                        **config.estimator_kwargs())
+        self.estimator = make_estimator(
+            config.estimator, params, config.n_modes, config.dt, **config.estimator_kwargs()
+        )
         lim = config.limits
-        self.interp = TrajectoryInterpolator(config.blend_time, config.stop_time, lim.theta_min, lim.theta_max,
-                                             config.blend_max_accel)
+        self.interp = TrajectoryInterpolator(
+            config.blend_time, config.stop_time, lim.theta_min, lim.theta_max, config.blend_max_accel
+        )
         self.pid = laws.PIDLaw(config.pid_K_p, config.pid_K_i, config.pid_K_d, lim.tau_limit)
         self._pde_integral = laws.PIDLaw(0.0, config.pde_K_i, 0.0, lim.tau_limit)
         self.force_loop = ForceLoop(config.force_loop, self.geometry)
@@ -228,8 +323,7 @@ class ControllerCore:
 
     # -- parameters changed at run time (already validated by the caller) --
     def set_gains(self, gains: laws.PDEGains) -> None:
-        gains.validate(self.params.I_m, self.config.dt, self.config.delay_steps,
-                       self.config.max_fast_pole_radius)
+        gains.validate(self.params.I_m, self.config.dt, self.config.delay_steps, self.config.max_fast_pole_radius)
         self.config = _replace(self.config, gains=gains)
 
     def set_pid_gains(self, K_p: float, K_i: float, K_d: float) -> None:
@@ -256,8 +350,7 @@ class ControllerCore:
             if t_start < stamp0 - _PLAN_EPS:
                 # A message of an older plan (late, or a stale stamp): said, and ignored.
                 self.trajectories_ignored += 1
-                self.last_trajectory_error = (f"older plan (stamp {t_start:.3f} s, current plan {stamp0:.3f} s): "
-                                              "ignored")
+                self.last_trajectory_error = f"older plan (stamp {t_start:.3f} s, current plan {stamp0:.3f} s): ignored"
                 return self.last_trajectory_error
             if abs(t_start - stamp0) <= _PLAN_EPS and t_first <= first0 + _PLAN_EPS:
                 self.trajectories_ignored += 1  # the current plan again (duplicate, reordered)
@@ -294,8 +387,9 @@ class ControllerCore:
         if velocities is not None and len(velocities):
             v = np.asarray(velocities, dtype=float).ravel()
             if v.size == p.size and np.all(np.isfinite(v)) and np.max(np.abs(v)) > vmax:
-                raise TrajectoryError(f"knot velocity {deg(float(np.max(np.abs(v)))):.1f} deg/s beyond "
-                                      f"{deg(vmax):.1f} deg/s")
+                raise TrajectoryError(
+                    f"knot velocity {deg(float(np.max(np.abs(v)))):.1f} deg/s beyond {deg(vmax):.1f} deg/s"
+                )
         if p.size > 1:
             speed = float(np.max(np.abs(np.diff(p) / np.diff(t))))
             if speed > vmax:
@@ -310,7 +404,8 @@ class ControllerCore:
         if speed > vmax:
             raise TrajectoryError(
                 f"joining it needs {deg(speed):.1f} deg/s (theta_d {deg(p_now):.2f} -> {deg(float(p[k])):.2f} deg "
-                f"in {t_first - now:.3f} s; stamp {t_start:.3f} s, now {now:.3f} s) beyond {deg(vmax):.1f} deg/s")
+                f"in {t_first - now:.3f} s; stamp {t_start:.3f} s, now {now:.3f} s) beyond {deg(vmax):.1f} deg/s"
+            )
 
     def reference(self, t: float):
         """(theta_d, theta_d_dot, theta_d_ddot) the interpolator gives at time t [s]."""
@@ -322,8 +417,13 @@ class ControllerCore:
     def status(self) -> dict:
         """The supervisor's verdict for the node's console and diagnostics."""
         st = self.safety.state
-        return {"armed": st.armed, "latched": st.latched, "reasons": list(st.reasons),
-                "fault_count": st.fault_count, "last_fault": self.safety.last_fault}
+        return {
+            "armed": st.armed,
+            "latched": st.latched,
+            "reasons": list(st.reasons),
+            "fault_count": st.fault_count,
+            "last_fault": self.safety.last_fault,
+        }
 
     # -- the cycle --
     def step(self, now: float, joint, tip, e_stop: bool = False, joint_new: bool = True) -> CycleOutput:
@@ -376,12 +476,30 @@ class ControllerCore:
             # Partial cancellation (docs/control.md, profile damped): the static moment and
             # the disturbance state are cancelled, only a share b of the dynamic rest, so the
             # hub's K_d damps the link; the rigid inertia left on the hub is fed forward.
-            rm = float(laws.partially_cancelled_moment(rm, -self._model.holding_torque(theta) + est.hub_disturbance,
-                                                       cfg.cancel_fraction, self.params.rigid_inertia, thdd_d))
+            rm = float(
+                laws.partially_cancelled_moment(
+                    rm,
+                    -self._model.holding_torque(theta) + est.hub_disturbance,
+                    cfg.cancel_fraction,
+                    self.params.rigid_inertia,
+                    thdd_d,
+                )
+            )
         if cfg.law == "pde":
-            tau = float(laws.pde_torque(th_d, thd_d, thdd_d, theta, th_dot_used, rm,
-                                        est.tip_deflection, cfg.gains, self.params,
-                                        root_moment_content=cfg.root_moment_content))
+            tau = float(
+                laws.pde_torque(
+                    th_d,
+                    thd_d,
+                    thdd_d,
+                    theta,
+                    th_dot_used,
+                    rm,
+                    est.tip_deflection,
+                    cfg.gains,
+                    self.params,
+                    root_moment_content=cfg.root_moment_content,
+                )
+            )
             if cfg.pde_K_i > 0.0:
                 if self._bumpless_torque is not None:
                     # Bumpless start: the integral takes up what the nominal static model
@@ -406,8 +524,9 @@ class ControllerCore:
             tau = min(max(tau, -lim.tau_limit), lim.tau_limit)
             if cfg.actuation == "hydraulic":
                 try:
-                    F_meas = (effort if effort is not None and math.isfinite(effort) else tau_applied) \
-                        / float(linkage.moment_arm(theta, self.geometry))
+                    F_meas = (effort if effort is not None and math.isfinite(effort) else tau_applied) / float(
+                        linkage.moment_arm(theta, self.geometry)
+                    )
                     valve = self.force_loop.step(tau, theta, theta_dot, F_meas, cfg.dt)
                     F_d = self.force_loop.force_demand
                 except ValueError as exc:
@@ -452,8 +571,12 @@ class ControllerCore:
             w_val, t_tip = tip[0], tip[1]
             fresh = now - t_tip <= lim.tip_timeout and math.isfinite(w_val)
             sample = tip[2] if len(tip) > 2 else None
-            lagging = (sample is not None and joint_stamp is not None and joint_stamp > 0
-                       and joint_stamp - float(sample) > lim.tip_fuse_lag)
+            lagging = (
+                sample is not None
+                and joint_stamp is not None
+                and joint_stamp > 0
+                and joint_stamp - float(sample) > lim.tip_fuse_lag
+            )
             if fresh and not lagging and (sample is None or sample != self._tip_sample):
                 w = w_val
                 self._tip_sample = sample
@@ -471,8 +594,9 @@ class ControllerCore:
         tau_hold = float(effort) if measured else self._model.holding_torque(theta)
         lim = self.config.limits
         w_rest = tip[0] if tip is not None and now - tip[1] <= lim.tip_timeout and math.isfinite(tip[0]) else None
-        self.estimator.reset(theta, tau_applied, now, holding_torque=tau_hold if measured else None,
-                             tip_deflection=w_rest)
+        self.estimator.reset(
+            theta, tau_applied, now, holding_torque=tau_hold if measured else None, tip_deflection=w_rest
+        )
         self.pid.reset(tau_hold)
         self._pde_integral.reset(0.0)
         self._bumpless_torque = tau_hold if measured else None

@@ -86,8 +86,13 @@ class ModalObserver:
         theta_grid_deg=tuple(range(-10, 101, 10)),
         tip_gate: float = 0.05,
     ):
-        for k, v in dict(sigma_theta=sigma_theta, sigma_tip=sigma_tip, sigma_torque=sigma_torque,
-                         sigma_modal=sigma_modal, tip_gate=tip_gate).items():
+        for k, v in dict(
+            sigma_theta=sigma_theta,
+            sigma_tip=sigma_tip,
+            sigma_torque=sigma_torque,
+            sigma_modal=sigma_modal,
+            tip_gate=tip_gate,
+        ).items():
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"ModalObserver: {k} = {v} must be finite and > 0")
         if not (math.isfinite(sigma_bias) and sigma_bias >= 0):
@@ -99,9 +104,9 @@ class ModalObserver:
         self.N = self.model.N
         self.tip_gate = float(tip_gate)  # m: innovations beyond this are outliers
         self._tip_row = np.zeros(2 * self.N)
-        self._tip_row[1:self.N] = self.model.modes.tip
+        self._tip_row[1 : self.N] = self.model.modes.tip
         self._theta_grid = np.radians(np.asarray(theta_grid_deg, dtype=float))
-        gam = self.model.matrices.step_full[:, 2 * self.N:]  # generalised force -> state, over dt
+        gam = self.model.matrices.step_full[:, 2 * self.N :]  # generalised force -> state, over dt
         W = np.diag([sigma_torque**2] + [sigma_modal**2] * n_modes)
         nx = 2 * self.N
         nz = nx + (1 if self.with_bias else 0)
@@ -172,8 +177,14 @@ class ModalObserver:
     #: without a tip sample at the reset, the first one this soon after it is the tare [s]
     TARE_WINDOW_S = 0.1
 
-    def reset(self, theta: float, tau: float | None = None, t: float | None = None,
-              holding_torque: float | None = None, tip_deflection: float | None = None) -> None:
+    def reset(
+        self,
+        theta: float,
+        tau: float | None = None,
+        t: float | None = None,
+        holding_torque: float | None = None,
+        tip_deflection: float | None = None,
+    ) -> None:
         """Start at rest in the gravity-deflected equilibrium at theta [rad]. Measured at rest:
         ``holding_torque`` [N m] (load cell) starts the disturbance state with what the model
         does not explain of it, ``tip_deflection`` w(L) [m] scales the model's static sag, so a
@@ -200,8 +211,14 @@ class ModalObserver:
         if abs(k - 1.0) <= self.TARE_MAX_GAIN_ERROR:
             self._tip_excess = k - 1.0
 
-    def update(self, theta_meas: float, tau_applied: float, tip_meas: float | None = None,
-               t: float | None = None, n_steps: int = 1) -> Estimate:
+    def update(
+        self,
+        theta_meas: float,
+        tau_applied: float,
+        tip_meas: float | None = None,
+        t: float | None = None,
+        n_steps: int = 1,
+    ) -> Estimate:
         """n_steps x dt: predict with the torque applied over the last step, correct.
 
         n_steps: plant steps since the previous sample (from the sample stamps),
@@ -258,8 +275,16 @@ class ModalObserver:
         self._tau_prev = float(tau_applied)
         o = self.model.outputs(x, tau_applied + self.d)
         age = 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
-        return Estimate(o.theta, o.theta_dot, o.tip_deflection + tip_tare, o.tip_deflection_rate,
-                        o.root_moment + self.d, predicting=not use_tip, tip_age=age, hub_disturbance=self.d)
+        return Estimate(
+            o.theta,
+            o.theta_dot,
+            o.tip_deflection + tip_tare,
+            o.tip_deflection_rate,
+            o.root_moment + self.d,
+            predicting=not use_tip,
+            tip_age=age,
+            hub_disturbance=self.d,
+        )
 
 
 class TipModeReconstruction:
@@ -301,20 +326,32 @@ class TipModeReconstruction:
     def initialised(self) -> bool:
         return self._th_prev is not None
 
-    def reset(self, theta: float, tau: float | None = None, t: float | None = None,
-              holding_torque: float | None = None, tip_deflection: float | None = None) -> None:
+    def reset(
+        self,
+        theta: float,
+        tau: float | None = None,
+        t: float | None = None,
+        holding_torque: float | None = None,
+        tip_deflection: float | None = None,
+    ) -> None:
         self.reset_state()
         self._th_prev = float(theta)
         self._tip_last_t = t
 
-    def update(self, theta_meas: float, tau_applied: float, tip_meas: float | None = None,
-               t: float | None = None, n_steps: int = 1) -> Estimate:
+    def update(
+        self,
+        theta_meas: float,
+        tau_applied: float,
+        tip_meas: float | None = None,
+        t: float | None = None,
+        n_steps: int = 1,
+    ) -> Estimate:
         if not _finite(theta_meas, tau_applied):
             raise ValueError(f"reconstruction input not finite: theta={theta_meas!r}, tau={tau_applied!r}")
         if self._th_prev is None:
             self._th_prev = theta_meas
         n = max(1, int(n_steps))
-        a, dt = self._a ** n, self.dt * n
+        a, dt = self._a**n, self.dt * n
         self._th_rate = a * self._th_rate + (1 - a) * (theta_meas - self._th_prev) / dt
         self._th_prev = theta_meas
         w_static = float(self.model.static_tip_deflection(theta_meas))

@@ -222,8 +222,13 @@ class TrajectoryInterpolator:
         n = tk.size
         i = int(np.searchsorted(tk, now, side="right")) - 1
         if i < 0:
-            same = abs(pos[0] - p0) < _JOIN_TOL[0] and vel[0] == 0.0 and acc[0] == 0.0 \
-                and abs(v0) < _JOIN_TOL[1] and abs(a0) < _JOIN_TOL[2]
+            same = (
+                abs(pos[0] - p0) < _JOIN_TOL[0]
+                and vel[0] == 0.0
+                and acc[0] == 0.0
+                and abs(v0) < _JOIN_TOL[1]
+                and abs(a0) < _JOIN_TOL[2]
+            )
             return 0 if same else None
         if i >= n - 1:
             return None

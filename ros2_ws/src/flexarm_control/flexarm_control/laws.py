@@ -81,13 +81,20 @@ class PDEGains:
     """
 
     # The shipped gains; the paper's (K_d = 15000) are the `paper` profile (flexarm_control.config).
-    K_p: float = field(default=PAPER_K_P, metadata={
-        "description": "PDE proportional gain", "unit": "N m/rad", "range": (0.0, 1e7)})
-    K_d: float = field(default=SHIPPED_K_D, metadata={
-        "description": "PDE derivative gain", "unit": "N m s/rad", "range": (0.0, 1e7)})
-    alpha: float = field(default=DEFAULT_ALPHA, metadata={
-        "description": "Lyapunov cross-term weight (checked, not in the torque)", "unit": "1/s",
-        "range": (0.0, 1.0)})
+    K_p: float = field(
+        default=PAPER_K_P, metadata={"description": "PDE proportional gain", "unit": "N m/rad", "range": (0.0, 1e7)}
+    )
+    K_d: float = field(
+        default=SHIPPED_K_D, metadata={"description": "PDE derivative gain", "unit": "N m s/rad", "range": (0.0, 1e7)}
+    )
+    alpha: float = field(
+        default=DEFAULT_ALPHA,
+        metadata={
+            "description": "Lyapunov cross-term weight (checked, not in the torque)",
+            "unit": "1/s",
+            "range": (0.0, 1.0),
+        },
+    )
 
     def replace(self, **kw) -> "PDEGains":
         return replace(self, **kw)
@@ -105,8 +112,7 @@ class PDEGains:
             # Lemma 2's proof bounds -lambda_3*alpha*I_m*e*e_dot by -lambda*(...)
             # which fails when e*e_dot < 0; V_dot is negative definite exactly
             # when this holds (discriminant of eq. 24's quadratic form).
-            "4*K_p*(K_d - alpha*I_m) > alpha*K_d^2 (V_dot < 0 definite)": 4.0 * Kp * (Kd - a * I_m)
-            > a * Kd * Kd,
+            "4*K_p*(K_d - alpha*I_m) > alpha*K_d^2 (V_dot < 0 definite)": 4.0 * Kp * (Kd - a * I_m) > a * Kd * Kd,
         }
 
     def validate(
@@ -159,7 +165,7 @@ def sampled_closed_loop(K_p: float, K_d: float, I_m: float, dt: float, delay_ste
     n = 2 + d
     M = np.zeros((n, n))
     M[:2, :2] = Ad
-    M[:2, n - 1:n] = -Bd  # the oldest command is the one acting now
+    M[:2, n - 1 : n] = -Bd  # the oldest command is the one acting now
     M[2, :2] = K
     for i in range(1, d):
         M[2 + i, 2 + i - 1] = 1.0
@@ -216,9 +222,7 @@ def min_hub_inertia(
 
     def ok(I_m):
         all_r, fast_r, z_ref = _fast_pole_radii(K_p, K_d, I_m, dt, delay_steps)
-        return all_r.max() < 1.0 and (fast_r.max() if fast_r.size else 0.0) <= max(
-            max_fast_pole_radius, z_ref + 0.02
-        )
+        return all_r.max() < 1.0 and (fast_r.max() if fast_r.size else 0.0) <= max(max_fast_pole_radius, z_ref + 0.02)
 
     lo, hi = 1e-6, 1.0
     while not ok(hi):
@@ -328,8 +332,11 @@ def partially_cancelled_moment(root_moment_est, static_moment, cancel_fraction, 
     Arrays broadcast."""
     b = cancel_fraction
     rm_s = np.asarray(static_moment, dtype=float)
-    return rm_s + b * (np.asarray(root_moment_est, dtype=float) - rm_s) - (1.0 - b) * rigid_inertia * np.asarray(
-        theta_d_ddot, dtype=float)
+    return (
+        rm_s
+        + b * (np.asarray(root_moment_est, dtype=float) - rm_s)
+        - (1.0 - b) * rigid_inertia * np.asarray(theta_d_ddot, dtype=float)
+    )
 
 
 def pde_torque(
@@ -353,8 +360,9 @@ def pde_torque(
     """
     e = np.asarray(theta_d, dtype=float) - np.asarray(theta, dtype=float)
     e_dot = np.asarray(theta_d_dot, dtype=float) - np.asarray(theta_dot, dtype=float)
-    H = pde_H(theta, theta_d_ddot, root_moment_est, tip_deflection, params,
-              beam_weight_in_root_moment, root_moment_content)
+    H = pde_H(
+        theta, theta_d_ddot, root_moment_est, tip_deflection, params, beam_weight_in_root_moment, root_moment_content
+    )
     return gains.K_p * e + gains.K_d * e_dot - H
 
 
@@ -443,9 +451,19 @@ def _linearised(plant_params: Any, ctrl_params: Any, theta: float, dt: float, n_
     return F, G, r_x, r_t, s
 
 
-def flexible_closed_loop(plant_params: Any, ctrl_params: Any, K_p: float, K_d: float, K_i: float,
-                         cancel_fraction: float, dt: float, delay_steps: int, theta: float,
-                         estimate_gain: float = 1.0, n_modes: int = 4) -> np.ndarray:
+def flexible_closed_loop(
+    plant_params: Any,
+    ctrl_params: Any,
+    K_p: float,
+    K_d: float,
+    K_i: float,
+    cancel_fraction: float,
+    dt: float,
+    delay_steps: int,
+    theta: float,
+    estimate_gain: float = 1.0,
+    n_modes: int = 4,
+) -> np.ndarray:
     """Transition matrix of the regulated loop, linearised at rest at ``theta`` [rad].
 
     Plant: the assumed-mode arm of ``plant_params`` (flexarm_model.ArmModel, its flexible
@@ -500,8 +518,16 @@ CERT_THETAS_DEG = (0.0, 45.0, 90.0)
 CERT_MAX_RADIUS = 1.0 - 1e-5  # per cycle: decay faster than ~0.01 1/s
 
 
-def check_flexible_loop(params: Any, K_p: float, K_d: float, K_i: float, cancel_fraction: float,
-                        dt: float, delay_steps: int, n_modes: int = 4) -> float:
+def check_flexible_loop(
+    params: Any,
+    K_p: float,
+    K_d: float,
+    K_i: float,
+    cancel_fraction: float,
+    dt: float,
+    delay_steps: int,
+    n_modes: int = 4,
+) -> float:
     """Refuse a PDE law whose sampled loop with the link's modes is not stable over the
     certificate's cases (:data:`CERT_PLANT_ERRORS` × :data:`CERT_ESTIMATE_GAINS` ×
     :data:`CERT_THETAS_DEG`); returns the largest pole radius. ValueError names the case."""
@@ -512,14 +538,16 @@ def check_flexible_loop(params: Any, K_p: float, K_d: float, K_i: float, cancel_
         plant = perturbed(params, frac) if frac else params
         for g in CERT_ESTIMATE_GAINS:
             for th in CERT_THETAS_DEG:
-                M = flexible_closed_loop(plant, params, K_p, K_d, K_i, cancel_fraction, dt, delay_steps,
-                                         math.radians(th), g, n_modes)
+                M = flexible_closed_loop(
+                    plant, params, K_p, K_d, K_i, cancel_fraction, dt, delay_steps, math.radians(th), g, n_modes
+                )
                 r = float(np.abs(np.linalg.eigvals(M)).max())
                 if not (r < CERT_MAX_RADIUS):
                     raise ValueError(
                         f"PDE law refused: the sampled loop with the link's modes is unstable (pole radius "
                         f"{r:.6f} >= {CERT_MAX_RADIUS}) with the plant's parameters {frac:+.0%} off, the root-"
                         f"moment estimate x{g:g}, at {th:g} deg (K_p={K_p:g}, K_d={K_d:g}, K_i={K_i:g}, "
-                        f"cancel_fraction={cancel_fraction:g}, delay {delay_steps} cycles)")
+                        f"cancel_fraction={cancel_fraction:g}, delay {delay_steps} cycles)"
+                    )
                 worst = max(worst, r)
     return worst

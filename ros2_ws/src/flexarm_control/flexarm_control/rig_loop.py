@@ -22,6 +22,7 @@ acts on tick k's encoder sample within tick k (the plant waits for the
 command), the tracker's ω(L) reaches it one tick later (the bridge waits for
 θ at the line's stamp), a plan a few ms after its tick.
 """
+
 from __future__ import annotations
 
 import collections
@@ -53,30 +54,30 @@ def tip_deflection(x: float, z: float, theta: float) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class LoopDelays:
-    tip_ticks: int = 1              # tracker ω(L): ticks between its sample and the controller using it
-    command_ticks: int = 0          # extra ticks between the command and the drive (0 in lock-step)
+    tip_ticks: int = 1  # tracker ω(L): ticks between its sample and the controller using it
+    command_ticks: int = 0  # extra ticks between the command and the drive (0 in lock-step)
     transport_delay_s: float = 2e-3  # planner tick → controller (/desired_trajectory over DDS)
-    planner_input_ticks: int = 0    # planner sees measurements this many ticks old (lock-step: its own sample)
+    planner_input_ticks: int = 0  # planner sees measurements this many ticks old (lock-step: its own sample)
 
 
 @dataclasses.dataclass
 class LoopResult:
     t: np.ndarray
-    theta: np.ndarray          # true θ [rad]
+    theta: np.ndarray  # true θ [rad]
     theta_dot: np.ndarray
-    theta_d: np.ndarray        # controller reference (θ when not armed)
-    theta_T: np.ndarray        # the active target [rad] (nan before the first)
-    tip_deflection: np.ndarray        # true ω(L) [m]
-    tip_deflection_rate: np.ndarray   # true ω̇(L) [m/s]
-    torque: np.ndarray         # commanded τ [N m]
+    theta_d: np.ndarray  # controller reference (θ when not armed)
+    theta_T: np.ndarray  # the active target [rad] (nan before the first)
+    tip_deflection: np.ndarray  # true ω(L) [m]
+    tip_deflection_rate: np.ndarray  # true ω̇(L) [m/s]
+    torque: np.ndarray  # commanded τ [N m]
     armed: np.ndarray
-    tip_estimate: np.ndarray   # controller's ω̂(L)
-    planner_states: list       # (t, state) whenever the planner's state changed
-    root_moment: np.ndarray = None            # true EI ω''(0) [N m]
+    tip_estimate: np.ndarray  # controller's ω̂(L)
+    planner_states: list  # (t, state) whenever the planner's state changed
+    root_moment: np.ndarray = None  # true EI ω''(0) [N m]
     root_moment_estimate: np.ndarray = None
     tip_rate_estimate: np.ndarray = None
-    predicting: np.ndarray = None             # estimator without tracker data
-    valve: np.ndarray = None                  # spool command
+    predicting: np.ndarray = None  # estimator without tracker data
+    valve: np.ndarray = None  # spool command
 
     # The names of the schedule-driven loop's results (flexarm_control.sim_loop).
     @property
@@ -116,10 +117,20 @@ class LoopResult:
         return math.degrees(float(np.sqrt(np.mean(e * e))))
 
 
-def make_rig_loop(plant_params: ArmParams, controller_params: ArmParams, config: ControllerConfig,
-                  planner=None, theta0: float = 0.0, seed: int = 0, n_modes: int = 4, noise=None,
-                  delays: LoopDelays = LoopDelays(), geometry=None, wire: WireConfig | None = None,
-                  hydraulics=None) -> "RigLoop":
+def make_rig_loop(
+    plant_params: ArmParams,
+    controller_params: ArmParams,
+    config: ControllerConfig,
+    planner=None,
+    theta0: float = 0.0,
+    seed: int = 0,
+    n_modes: int = 4,
+    noise=None,
+    delays: LoopDelays = LoopDelays(),
+    geometry=None,
+    wire: WireConfig | None = None,
+    hydraulics=None,
+) -> "RigLoop":
     """A RigLoop on the simulator's plant (:class:`flexarm_sim.plant.PlantCore`) with the rig's
     wire format and linkage; ``noise=None``: the simulator's sensor noise, ``"ideal"``: none
     (the paper's ideal sensing; the encoder's counts remain)."""
@@ -133,30 +144,47 @@ def make_rig_loop(plant_params: ArmParams, controller_params: ArmParams, config:
     if geometry is None:
         geometry = linkage.DEFAULT_GEOMETRY if config.linkage_kind == "triangle" else linkage.PAPER_GEOMETRY
     kw = {} if hydraulics is None else {"hydraulics": hydraulics}
-    plant = PlantCore(plant_params, actuator=config.actuation, dt=config.dt, n_modes=n_modes, theta0=theta0,
-                      geometry=geometry, wire=wire or WireConfig(), noise=noise, seed=seed, **kw)
+    plant = PlantCore(
+        plant_params,
+        actuator=config.actuation,
+        dt=config.dt,
+        n_modes=n_modes,
+        theta0=theta0,
+        geometry=geometry,
+        wire=wire or WireConfig(),
+        noise=noise,
+        seed=seed,
+        **kw,
+    )
     return RigLoop(plant, controller_params, config, planner, delays)
 
 
 class RigLoop:
     """One simulated rig: plant + drivers' decoding + controller core (+ a planner core)."""
 
-    def __init__(self, plant, controller_params: ArmParams, config: ControllerConfig,
-                 planner=None, delays: LoopDelays = LoopDelays()):
-        self.plant = plant                  # flexarm_sim.plant.PlantCore
+    def __init__(
+        self,
+        plant,
+        controller_params: ArmParams,
+        config: ControllerConfig,
+        planner=None,
+        delays: LoopDelays = LoopDelays(),
+    ):
+        self.plant = plant  # flexarm_sim.plant.PlantCore
         self.wire: WireConfig = plant.wire
         self.ctrl = ControllerCore(controller_params, config)
         if plant.actuator != config.actuation:
-            raise ValueError(f"plant actuator {plant.actuator!r} does not match the controller's actuation "
-                             f"{config.actuation!r}")
+            raise ValueError(
+                f"plant actuator {plant.actuator!r} does not match the controller's actuation {config.actuation!r}"
+            )
         self.planner = planner
         self.delays = delays
         self.dt = plant.dt
         self._counter = 0
         self._force = None
         self._tips = collections.deque()
-        self._tip_latest = None             # newest (ω, t_recv, stamp) the controller has
-        self._plans = collections.deque()   # (arrival time, stamp, t, p, v, a)
+        self._tip_latest = None  # newest (ω, t_recv, stamp) the controller has
+        self._plans = collections.deque()  # (arrival time, stamp, t, p, v, a)
         self._k = 0
         self.theta_T = math.nan
 
@@ -198,8 +226,9 @@ class RigLoop:
             self.plant.on_command_frame(w.torque_id, data, t)
 
     # ----------------------------------------------------------------- the run
-    def run(self, duration_s: float, targets=(), record: bool = True, faults=(), tip_forces=(),
-            payload_steps=()) -> LoopResult:
+    def run(
+        self, duration_s: float, targets=(), record: bool = True, faults=(), tip_forces=(), payload_steps=()
+    ) -> LoopResult:
         """Run ``duration_s``; ``targets``: [(t [s], θ_T [rad]), ...] sent to the planner;
         ``faults``: [(t0, t1, name), ...] plant faults (``flexarm_sim.plant.BOOL_FAULTS``) on in [t0, t1);
         ``tip_forces``: [(t0, t1, F [N]), ...] a tip force (``Disturbances.tip_force``) in [t0, t1);
@@ -208,8 +237,23 @@ class RigLoop:
         pipe = collections.deque()
         targets = sorted(targets)
         ti = 0
-        keys = ("t", "theta", "theta_dot", "theta_d", "theta_T", "w", "wd", "tau", "armed", "we", "rm", "rme",
-                "wde", "pred", "valve")
+        keys = (
+            "t",
+            "theta",
+            "theta_dot",
+            "theta_d",
+            "theta_T",
+            "w",
+            "wd",
+            "tau",
+            "armed",
+            "we",
+            "rm",
+            "rme",
+            "wde",
+            "pred",
+            "valve",
+        )
         rec = {k: np.full(n, np.nan) for k in keys}
         sub = int(round(0.1 / self.dt))
         states = []
@@ -254,8 +298,9 @@ class RigLoop:
                     self.planner.on_tip_deflection(old[2][0], None, old[3])
                 if k % sub == 0:
                     if old[0] is not None:
-                        self.planner.on_joint_state(old[0][0], old[0][1], old[1] if old[1] is not None else math.nan,
-                                                    old[3])
+                        self.planner.on_joint_state(
+                            old[0][0], old[0][1], old[1] if old[1] is not None else math.nan, old[3]
+                        )
                     self.planner.on_torque(self.ctrl.tau_cmd, t)
                     res = self.planner.tick(t)
                     if res.state != last_state:
@@ -263,8 +308,16 @@ class RigLoop:
                         last_state = res.state
                     if res.segment is not None:
                         s = res.segment
-                        self._plans.append((t + self.delays.transport_delay_s, res.stamp_s, s.t, s.theta_d,
-                                            s.theta_d_dot, s.theta_d_ddot))
+                        self._plans.append(
+                            (
+                                t + self.delays.transport_delay_s,
+                                res.stamp_s,
+                                s.t,
+                                s.theta_d,
+                                s.theta_d_dot,
+                                s.theta_d_ddot,
+                            )
+                        )
             while self._plans and self._plans[0][0] <= t + 1e-12:
                 _, stamp, tt, p, v, a = self._plans.popleft()
                 self.ctrl.set_trajectory(stamp, tt, p, v, a, now=t)
@@ -292,9 +345,24 @@ class RigLoop:
                 rec["wde"][i] = est.tip_deflection_rate if est is not None else math.nan
                 rec["pred"][i] = est.predicting if est is not None else True
                 rec["valve"][i] = out.valve
-        return LoopResult(rec["t"], rec["theta"], rec["theta_dot"], rec["theta_d"], rec["theta_T"], rec["w"],
-                          rec["wd"], rec["tau"], rec["armed"].astype(bool), rec["we"], states, rec["rm"],
-                          rec["rme"], rec["wde"], rec["pred"].astype(bool), rec["valve"])
+        return LoopResult(
+            rec["t"],
+            rec["theta"],
+            rec["theta_dot"],
+            rec["theta_d"],
+            rec["theta_T"],
+            rec["w"],
+            rec["wd"],
+            rec["tau"],
+            rec["armed"].astype(bool),
+            rec["we"],
+            states,
+            rec["rm"],
+            rec["rme"],
+            rec["wde"],
+            rec["pred"].astype(bool),
+            rec["valve"],
+        )
 
 
 @dataclasses.dataclass(frozen=True)

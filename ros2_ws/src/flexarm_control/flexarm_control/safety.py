@@ -38,60 +38,158 @@ TRANSIENT = ("/joint_states stale", "no /joint_states received yet")
 @dataclass(frozen=True)
 class SafetyLimits:
     # Parameters safety.<name> (flexarm_driver.config_params); angles in degrees there.
-    joint_timeout: float = field(default=0.05, metadata={  # 50 samples
-        "description": "/joint_states older than this -> safe state", "unit": "s", "range": (1e-4, 10.0)})
-    tip_timeout: float = field(default=0.02, metadata={
-        "description": "tracker older than this -> beam lost, estimator predicts (not a fault)", "unit": "s",
-        "range": (1e-4, 10.0)})
+    joint_timeout: float = field(
+        default=0.05,
+        metadata={  # 50 samples
+            "description": "/joint_states older than this -> safe state",
+            "unit": "s",
+            "range": (1e-4, 10.0),
+        },
+    )
+    tip_timeout: float = field(
+        default=0.02,
+        metadata={
+            "description": "tracker older than this -> beam lost, estimator predicts (not a fault)",
+            "unit": "s",
+            "range": (1e-4, 10.0),
+        },
+    )
     # A tracker sample corrects the observer only while it is this close behind the joint sample
     # of the cycle: an old deflection taken as the present one drives the estimate (and the law's
     # root moment) off on a ringing link (50 ms is 28 deg of the 1.55 Hz mode). Older samples
     # still count as a live beam (no loss warning) until tip_timeout; the observer predicts.
-    tip_fuse_lag: float = field(default=0.005, metadata={
-        "description": "tracker sample stamp at most this far behind the joint sample's -> fused, else the "
-                       "observer predicts", "unit": "s", "range": (1e-4, 10.0)})
-    tip_loss_limit: float = field(default=math.inf, metadata={
-        "description": "beam loss longer than this -> safe state (0: never)", "unit": "s",
-        "range": (0.0, 3600.0), "ros": "zero_is_inf"})
+    tip_fuse_lag: float = field(
+        default=0.005,
+        metadata={
+            "description": "tracker sample stamp at most this far behind the joint sample's -> fused, else the "
+            "observer predicts",
+            "unit": "s",
+            "range": (1e-4, 10.0),
+        },
+    )
+    tip_loss_limit: float = field(
+        default=math.inf,
+        metadata={
+            "description": "beam loss longer than this -> safe state (0: never)",
+            "unit": "s",
+            "range": (0.0, 3600.0),
+            "ros": "zero_is_inf",
+        },
+    )
     # not a fault: the reference comes to rest by itself
     trajectory_timeout: float = field(default=math.inf, metadata={"ros": False})
-    theta_min: float = field(default=0.0, metadata={
-        "param": "theta_min_deg", "ros": "deg", "description": "lower joint limit", "unit": "deg",
-        "range": (-30.0, 120.0)})
-    theta_max: float = field(default=math.pi / 2, metadata={
-        "param": "theta_max_deg", "ros": "deg", "description": "upper joint limit", "unit": "deg",
-        "range": (-30.0, 120.0)})
-    theta_margin: float = field(default=math.radians(2.0), metadata={
-        "param": "theta_margin_deg", "ros": "deg", "description": "tolerance beyond the joint limits before a fault",
-        "unit": "deg", "range": (0.01, 20.0)})
-    tracking_error_limit: float = field(default=math.radians(5.0), metadata={
-        "param": "tracking_error_limit_deg", "ros": "deg", "description": "|theta_d - theta| beyond this -> safe state",
-        "unit": "deg", "range": (0.01, 90.0)})
-    tau_limit: float = field(default=5000.0, metadata={
-        "description": "torque command saturation", "unit": "N m", "range": (1.0, 1e6)})
+    theta_min: float = field(
+        default=0.0,
+        metadata={
+            "param": "theta_min_deg",
+            "ros": "deg",
+            "description": "lower joint limit",
+            "unit": "deg",
+            "range": (-30.0, 120.0),
+        },
+    )
+    theta_max: float = field(
+        default=math.pi / 2,
+        metadata={
+            "param": "theta_max_deg",
+            "ros": "deg",
+            "description": "upper joint limit",
+            "unit": "deg",
+            "range": (-30.0, 120.0),
+        },
+    )
+    theta_margin: float = field(
+        default=math.radians(2.0),
+        metadata={
+            "param": "theta_margin_deg",
+            "ros": "deg",
+            "description": "tolerance beyond the joint limits before a fault",
+            "unit": "deg",
+            "range": (0.01, 20.0),
+        },
+    )
+    tracking_error_limit: float = field(
+        default=math.radians(5.0),
+        metadata={
+            "param": "tracking_error_limit_deg",
+            "ros": "deg",
+            "description": "|theta_d - theta| beyond this -> safe state",
+            "unit": "deg",
+            "range": (0.01, 90.0),
+        },
+    )
+    tau_limit: float = field(
+        default=5000.0, metadata={"description": "torque command saturation", "unit": "N m", "range": (1.0, 1e6)}
+    )
     # --- torque-mode safe hold and e-stop release (issue 12) ---
-    hold_K_p: float = field(default=6000.0, metadata={
-        "description": "torque-mode safe hold: PD gain on the trusted angle (half the law's)", "unit": "N m/rad",
-        "range": (1.0, 1e7)})
-    hold_K_d: float = field(default=3000.0, metadata={
-        "description": "torque-mode safe hold: damping (checked like the law's gains)", "unit": "N m s/rad",
-        "range": (1.0, 1e7)})
-    hold_error_limit: float = field(default=math.radians(1.0), metadata={
-        "param": "hold_error_limit_deg", "ros": "deg", "description": "the hold's P term acts on at most this error",
-        "unit": "deg", "range": (0.01, 30.0)})
-    hold_torque_band: float = field(default=1000.0, metadata={
-        "description": "the hold's PD correction around the feed-forward is clipped to this", "unit": "N m",
-        "range": (1.0, 1e6)})
-    rest_speed: float = field(default=math.radians(0.5), metadata={
-        "param": "rest_speed_deg_s", "ros": "deg", "description": "e-stop release: |theta_dot| below this counts "
-        "as at rest", "unit": "deg/s", "range": (0.001, 90.0)})
-    rest_time: float = field(default=0.5, metadata={
-        "description": "e-stop release: at rest inside the range for this long", "unit": "s",
-        "range": (0.001, 60.0)})
+    hold_K_p: float = field(
+        default=6000.0,
+        metadata={
+            "description": "torque-mode safe hold: PD gain on the trusted angle (half the law's)",
+            "unit": "N m/rad",
+            "range": (1.0, 1e7),
+        },
+    )
+    hold_K_d: float = field(
+        default=3000.0,
+        metadata={
+            "description": "torque-mode safe hold: damping (checked like the law's gains)",
+            "unit": "N m s/rad",
+            "range": (1.0, 1e7),
+        },
+    )
+    hold_error_limit: float = field(
+        default=math.radians(1.0),
+        metadata={
+            "param": "hold_error_limit_deg",
+            "ros": "deg",
+            "description": "the hold's P term acts on at most this error",
+            "unit": "deg",
+            "range": (0.01, 30.0),
+        },
+    )
+    hold_torque_band: float = field(
+        default=1000.0,
+        metadata={
+            "description": "the hold's PD correction around the feed-forward is clipped to this",
+            "unit": "N m",
+            "range": (1.0, 1e6),
+        },
+    )
+    rest_speed: float = field(
+        default=math.radians(0.5),
+        metadata={
+            "param": "rest_speed_deg_s",
+            "ros": "deg",
+            "description": "e-stop release: |theta_dot| below this counts as at rest",
+            "unit": "deg/s",
+            "range": (0.001, 90.0),
+        },
+    )
+    rest_time: float = field(
+        default=0.5,
+        metadata={
+            "description": "e-stop release: at rest inside the range for this long",
+            "unit": "s",
+            "range": (0.001, 60.0),
+        },
+    )
 
     def validate(self) -> "SafetyLimits":
-        for k in ("joint_timeout", "tip_timeout", "tip_fuse_lag", "theta_margin", "tracking_error_limit", "tau_limit",
-                  "hold_K_p", "hold_K_d", "hold_error_limit", "hold_torque_band", "rest_speed", "rest_time"):
+        for k in (
+            "joint_timeout",
+            "tip_timeout",
+            "tip_fuse_lag",
+            "theta_margin",
+            "tracking_error_limit",
+            "tau_limit",
+            "hold_K_p",
+            "hold_K_d",
+            "hold_error_limit",
+            "hold_torque_band",
+            "rest_speed",
+            "rest_time",
+        ):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"safety: {k} = {v} must be finite and > 0")
@@ -151,8 +249,10 @@ class SafetySupervisor:
         if not math.isfinite(e):
             return "tracking error non-finite"
         if abs(e) > self.limits.tracking_error_limit:
-            return (f"tracking error {math.degrees(e):.2f} deg beyond "
-                    f"{math.degrees(self.limits.tracking_error_limit):.2f} deg")
+            return (
+                f"tracking error {math.degrees(e):.2f} deg beyond "
+                f"{math.degrees(self.limits.tracking_error_limit):.2f} deg"
+            )
         return None
 
     def decide(self, faults: list[str], e_stop: bool) -> bool:
@@ -167,8 +267,9 @@ class SafetySupervisor:
             st.armed = False
             if st.armed:
                 st.fault_count += 1 if not latching else 0
-            st.reasons = ([f"latched: {self.last_fault}"] if st.latched and self.last_fault not in faults
-                          else []) + faults
+            st.reasons = (
+                [f"latched: {self.last_fault}"] if st.latched and self.last_fault not in faults else []
+            ) + faults
             self._reset_requested = False if not e_stop else self._reset_requested
             return False
         if st.latched:
@@ -188,13 +289,17 @@ class RestMonitor:
 
     def __init__(self, limits: SafetyLimits):
         self.limits = limits
-        self.since = None      # time from which every sample was at rest and in range
-        self.last = None       # (now, theta, theta_dot) of the newest sample
+        self.since = None  # time from which every sample was at rest and in range
+        self.last = None  # (now, theta, theta_dot) of the newest sample
 
     def update(self, now: float, theta: float, theta_dot: float) -> None:
         lim = self.limits
-        ok = (math.isfinite(theta) and math.isfinite(theta_dot) and abs(theta_dot) < lim.rest_speed
-              and lim.theta_min <= theta <= lim.theta_max)
+        ok = (
+            math.isfinite(theta)
+            and math.isfinite(theta_dot)
+            and abs(theta_dot) < lim.rest_speed
+            and lim.theta_min <= theta <= lim.theta_max
+        )
         if not ok:
             self.since = None
         elif self.since is None:
@@ -208,10 +313,13 @@ class RestMonitor:
             return "no fresh /joint_states sample"
         _, th, thd = self.last
         if not (lim.theta_min <= th <= lim.theta_max):
-            return (f"arm outside its range (theta {math.degrees(th):.2f} deg, range "
-                    f"[{math.degrees(lim.theta_min):.1f}, {math.degrees(lim.theta_max):.1f}] deg)")
+            return (
+                f"arm outside its range (theta {math.degrees(th):.2f} deg, range "
+                f"[{math.degrees(lim.theta_min):.1f}, {math.degrees(lim.theta_max):.1f}] deg)"
+            )
         if self.since is None or now - self.since < lim.rest_time:
-            return (f"arm not at rest (theta_dot {math.degrees(thd):.2f} deg/s; needs < "
-                    f"{math.degrees(lim.rest_speed):.2f} deg/s for {lim.rest_time:.2f} s)")
+            return (
+                f"arm not at rest (theta_dot {math.degrees(thd):.2f} deg/s; needs < "
+                f"{math.degrees(lim.rest_speed):.2f} deg/s for {lim.rest_time:.2f} s)"
+            )
         return ""
-

@@ -24,17 +24,37 @@ def cpt(t, t0, t1, a, b):
     return cubic_trajectory(np.asarray(t, dtype=float) - t0, a, b, t1 - t0)
 
 
-def run_move(plant_params, ctrl_params, config: ControllerConfig, schedule, T: float, theta0: float,
-             noise=None, beam_loss=(), n_modes_plant: int = 4, hydraulic_params=None,
-             command_delay_steps: int = 0, seed: int = 0) -> LoopResult:
+def run_move(
+    plant_params,
+    ctrl_params,
+    config: ControllerConfig,
+    schedule,
+    T: float,
+    theta0: float,
+    noise=None,
+    beam_loss=(),
+    n_modes_plant: int = 4,
+    hydraulic_params=None,
+    command_delay_steps: int = 0,
+    seed: int = 0,
+) -> LoopResult:
     """Simulate T seconds of the loop following schedule(t) -> (θ_d, θ̇_d, θ̈_d).
 
     ``noise``: the simulator's sensor noise (None: its defaults; "ideal": none);
     ``beam_loss``: ((t0, t1), ...) tracker beam interrupts; ``command_delay_steps``:
     ticks between the command and the drive (DDS + CAN on a real-time graph)."""
-    loop = make_rig_loop(plant_params, ctrl_params, config, SchedulePlanner(schedule, T), theta0=theta0,
-                         seed=seed, n_modes=n_modes_plant, noise=noise, hydraulics=hydraulic_params,
-                         delays=LoopDelays(command_ticks=command_delay_steps))
+    loop = make_rig_loop(
+        plant_params,
+        ctrl_params,
+        config,
+        SchedulePlanner(schedule, T),
+        theta0=theta0,
+        seed=seed,
+        n_modes=n_modes_plant,
+        noise=noise,
+        hydraulics=hydraulic_params,
+        delays=LoopDelays(command_ticks=command_delay_steps),
+    )
     return loop.run(T, faults=[(a, b, "tracker_beam_interrupt") for a, b in beam_loss])
 
 

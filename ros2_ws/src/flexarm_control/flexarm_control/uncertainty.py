@@ -10,6 +10,7 @@ its modal observer and the interpolator); only the *controller's* model is mis-s
 L, M all scaled by the same 1 + u (``flexarm_model.params.perturbed``: m = ρAL
 scaled once, so +20 % is a 1.2x longer, 1.2x heavier beam).
 """
+
 from __future__ import annotations
 
 import math
@@ -28,8 +29,13 @@ PARAMS = UNCERTAIN_PARAMS
 SHIPPED_GAINS = PDEGains()
 
 
-def run(levels: Sequence[int] = (-40, -20, 0, 20, 40), params: ArmParams | None = None,
-        gains: PDEGains = SHIPPED_GAINS, which: Iterable[str] = PARAMS, t_move: float = 14.0) -> list[dict]:
+def run(
+    levels: Sequence[int] = (-40, -20, 0, 20, 40),
+    params: ArmParams | None = None,
+    gains: PDEGains = SHIPPED_GAINS,
+    which: Iterable[str] = PARAMS,
+    t_move: float = 14.0,
+) -> list[dict]:
     """One row per level: ``uncertainty_pct``, ``tracking_rmse_deg``, ``max_error_deg``, ``armed_all``."""
     p = params if params is not None else load_params()
     which = tuple(which)
@@ -38,7 +44,13 @@ def run(levels: Sequence[int] = (-40, -20, 0, 20, 40), params: ArmParams | None 
     rows = []
     for lv in levels:
         r = run_move(p, perturbed(p, lv / 100, which), cfg, sched, T, math.radians(10))
-        rows.append({"uncertainty_pct": int(lv), "tracking_rmse_deg": r.rmse_deg(),
-                     "max_error_deg": math.degrees(float(abs(r.e).max())), "armed_all": bool(r.armed.all()),
-                     "paper_rig_rmse_deg": PAPER_RIG_RMSE_DEG.get(int(lv))})
+        rows.append(
+            {
+                "uncertainty_pct": int(lv),
+                "tracking_rmse_deg": r.rmse_deg(),
+                "max_error_deg": math.degrees(float(abs(r.e).max())),
+                "armed_all": bool(r.armed.all()),
+                "paper_rig_rmse_deg": PAPER_RIG_RMSE_DEG.get(int(lv)),
+            }
+        )
     return rows

@@ -33,8 +33,9 @@ def test_saturation_rate_limit_and_anti_windup():
     assert u < 0.0
 
 
-@pytest.mark.parametrize("bad", [dict(force_min=-1.0), dict(k_p=0.0), dict(force_max=-5.0), dict(u_limit=2.0),
-                                 dict(rate_limit=float("nan"))])
+@pytest.mark.parametrize(
+    "bad", [dict(force_min=-1.0), dict(k_p=0.0), dict(force_max=-5.0), dict(u_limit=2.0), dict(rate_limit=float("nan"))]
+)
 def test_config_refused(bad):
     with pytest.raises(ValueError):
         ForceLoopConfig(**bad).validate()

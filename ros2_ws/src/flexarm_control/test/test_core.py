@@ -31,12 +31,15 @@ def test_arms_bumplessly_holding_the_measured_angle():
     assert out.tau == pytest.approx(TAU, rel=1e-3)  # no torque step at start
 
 
-@pytest.mark.parametrize("joint,why", [
-    ((float("nan"), 0.0, TAU, 0.001), "non-finite"),
-    ((TH, float("inf"), TAU, 0.001), "non-finite"),
-    ((math.radians(95), 0.0, TAU, 0.001), "outside"),
-    ((TH, 0.0, float("nan"), 0.001), "load cell"),
-])
+@pytest.mark.parametrize(
+    "joint,why",
+    [
+        ((float("nan"), 0.0, TAU, 0.001), "non-finite"),
+        ((TH, float("inf"), TAU, 0.001), "non-finite"),
+        ((math.radians(95), 0.0, TAU, 0.001), "outside"),
+        ((TH, 0.0, float("nan"), 0.001), "load cell"),
+    ],
+)
 def test_bad_input_gives_safe_state_with_reason(joint, why):
     c = _core()
     out = c.step(0.001, joint, None)
@@ -200,8 +203,13 @@ def test_partial_cancellation_holds_at_rest_as_the_paper_law_does():
         core = ControllerCore(P, ControllerConfig(cancel_fraction=b, estimator="tip_mode"))
         w = float(ArmModel(P, n_modes=4).static_tip_deflection(th))
         for k in range(20):
-            out = core.step(k * 1e-3, (th, 0.0, ArmModel(P).holding_torque(th), k * 1e-3, k * 1e-3),
-                            (w, k * 1e-3, k * 1e-3), False, True)
+            out = core.step(
+                k * 1e-3,
+                (th, 0.0, ArmModel(P).holding_torque(th), k * 1e-3, k * 1e-3),
+                (w, k * 1e-3, k * 1e-3),
+                False,
+                True,
+            )
         torques.append(out.tau)
     assert torques[1] == pytest.approx(torques[0], abs=1.0)
     assert torques[0] == pytest.approx(ArmModel(P).holding_torque(th), rel=1e-3)
@@ -225,8 +233,9 @@ def test_arming_on_a_plant_the_model_gets_wrong_starts_without_a_jolt(law, extra
         t = np.asarray(t, dtype=float)
         return np.full_like(t, th0), np.zeros_like(t), np.zeros_like(t)
 
-    loop = make_rig_loop(plant, P, controller_config(["lockstep"] + extra, law=law), SchedulePlanner(hold, 1.0),
-                         theta0=th0)
+    loop = make_rig_loop(
+        plant, P, controller_config(["lockstep"] + extra, law=law), SchedulePlanner(hold, 1.0), theta0=th0
+    )
     r = loop.run(1.0)
     assert r.armed.all()
     assert r.tau[0] == pytest.approx(true_hold, abs=15.0)  # the load cell's noise

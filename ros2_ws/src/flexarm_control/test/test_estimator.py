@@ -25,8 +25,15 @@ def runs():
     for kind in ("observer", "tip_mode"):
         # the pure modal observer here (no disturbance state): its figures against truth
         opts = {"sigma_bias": 0.0} if kind == "observer" else {}
-        out[kind] = run_move(P, P, ControllerConfig(estimator=kind, estimator_options=opts), sched, T,
-                             math.radians(10), beam_loss=((2.0, 3.5),))
+        out[kind] = run_move(
+            P,
+            P,
+            ControllerConfig(estimator=kind, estimator_options=opts),
+            sched,
+            T,
+            math.radians(10),
+            beam_loss=((2.0, 3.5),),
+        )
     return out
 
 
@@ -49,8 +56,11 @@ def test_observer_tracks_truth_and_predicts_through_beam_loss(runs):
 
 def test_observer_beats_the_simplest_reconstruction(runs):
     o, s = runs["observer"], runs["tip_mode"]
-    for est, true in (("root_moment_est", "root_moment_true"), ("tip_rate_est", "tip_rate_true"),
-                      ("tip_est", "tip_true")):
+    for est, true in (
+        ("root_moment_est", "root_moment_true"),
+        ("tip_rate_est", "tip_rate_true"),
+        ("tip_est", "tip_true"),
+    ):
         assert _rms(getattr(o, est) - getattr(o, true)) < 0.5 * _rms(getattr(s, est) - getattr(s, true))
     assert o.rmse_deg() < s.rmse_deg()
 
@@ -59,8 +69,7 @@ def test_disturbance_state_makes_tracking_robust_to_model_error():
     # controller's model 20 % light in every parameter the paper lists (E, I, m, L, M)
     wrong = P.replace(E=0.8 * P.E, I=0.8 * P.I, rho=0.8 * P.rho, L=0.8 * P.L, M=0.8 * P.M)
     sched, T = cpt_up_down(t_move=4.0, t_rest=0.5, t0=0.3)
-    plain = run_move(P, wrong, ControllerConfig(estimator_options={"sigma_bias": 0.0}), sched, T,
-                     math.radians(10))
+    plain = run_move(P, wrong, ControllerConfig(estimator_options={"sigma_bias": 0.0}), sched, T, math.radians(10))
     robust = run_move(P, wrong, ControllerConfig(), sched, T, math.radians(10))
     assert robust.armed.all()
     assert robust.rmse_deg() < 0.1875

@@ -42,6 +42,7 @@ def _run_planner(it, t_end, f, jitter=0.0, seed=0):
 def test_exact_on_polynomial_and_smooth_on_replans():
     it = TrajectoryInterpolator()
     it.hold(0.2)
+
     def f(t):  # a cubic: quintics reproduce it
         return (0.2 + 0.05 * t**3, 0.15 * t**2, 0.3 * t)
 
@@ -82,12 +83,15 @@ def test_no_acceleration_step_when_trajectory_starts_or_stops():
     assert np.all(np.diff(out[:, 0]) >= -1e-12)  # no overshoot back
 
 
-@pytest.mark.parametrize("times,pos,msg", [
-    ([0.0, 0.1], [0.1, float("nan")], "non-finite"),
-    ([0.1, 0.05], [0.1, 0.2], "strictly increasing"),
-    ([0.0, 0.1], [0.1, 2.0], "joint range"),
-    ([0.0], [0.1, 0.2], "one time per position"),
-])
+@pytest.mark.parametrize(
+    "times,pos,msg",
+    [
+        ([0.0, 0.1], [0.1, float("nan")], "non-finite"),
+        ([0.1, 0.05], [0.1, 0.2], "strictly increasing"),
+        ([0.0, 0.1], [0.1, 2.0], "joint range"),
+        ([0.0], [0.1, 0.2], "one time per position"),
+    ],
+)
 def test_refuses_malformed_and_keeps_previous(times, pos, msg):
     it = TrajectoryInterpolator(theta_min=0.0, theta_max=math.pi / 2)
     it.hold(0.5)
@@ -97,9 +101,14 @@ def test_refuses_malformed_and_keeps_previous(times, pos, msg):
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.lists(st.tuples(st.floats(0.005, 0.2), st.floats(0.0, 1.5), st.floats(-0.2, 0.2),
-                          st.floats(-1.0, 1.0)), min_size=1, max_size=8),
-       st.floats(0.0, 0.15))
+@given(
+    st.lists(
+        st.tuples(st.floats(0.005, 0.2), st.floats(0.0, 1.5), st.floats(-0.2, 0.2), st.floats(-1.0, 1.0)),
+        min_size=1,
+        max_size=8,
+    ),
+    st.floats(0.0, 0.15),
+)
 def test_property_reference_is_C2_and_finite(knots, now):
     it = TrajectoryInterpolator(blend_time=0.02, theta_min=0.0, theta_max=1.6)
     it.hold(0.7)
@@ -112,8 +121,9 @@ def test_property_reference_is_C2_and_finite(knots, now):
     bounds = list(it._starts) + [it._segments[-1].t1]
     eps = 1e-12
     # |jerk| bound of the quintics, for the 2 eps window
-    jerk = max(6 * abs(g.c[3]) + 24 * abs(g.c[4]) * (g.t1 - g.t0) + 60 * abs(g.c[5]) * (g.t1 - g.t0) ** 2
-               for g in it._segments)
+    jerk = max(
+        6 * abs(g.c[3]) + 24 * abs(g.c[4]) * (g.t1 - g.t0) + 60 * abs(g.c[5]) * (g.t1 - g.t0) ** 2 for g in it._segments
+    )
     for tb in bounds[1:]:
         a, b = np.array(it.sample(tb - eps)), np.array(it.sample(tb + eps))
         scale = 1.0 + np.abs(a)

@@ -42,8 +42,15 @@ def test_lemma1_counterexample_when_violated():
 def test_V_dot_formula_matches_closed_loop_derivative():
     # exact closed loop I_m e_ddot = -K_p e - K_d e_dot; V_dot from eq. 24 vs finite difference
     g, I_m = PAPER, 30.0
-    sol = solve_ivp(lambda t, x: [x[1], -(g.K_p * x[0] + g.K_d * x[1]) / I_m], (0, 0.5), [0.02, 0.1],
-                    dense_output=True, rtol=1e-11, atol=1e-14, method="Radau")
+    sol = solve_ivp(
+        lambda t, x: [x[1], -(g.K_p * x[0] + g.K_d * x[1]) / I_m],
+        (0, 0.5),
+        [0.02, 0.1],
+        dense_output=True,
+        rtol=1e-11,
+        atol=1e-14,
+        method="Radau",
+    )
     ts = np.linspace(0.01, 0.49, 50)
     h = 1e-6
     x, xp, xm = sol.sol(ts), sol.sol(ts + h), sol.sol(ts - h)
@@ -63,12 +70,15 @@ def test_lemma2_proof_gap_detected():
         g.validate(I_m, dt=None)
 
 
-@pytest.mark.parametrize("bad,msg", [
-    (dict(alpha=1.2), r"alpha < 1"),
-    (dict(K_d=10.0), r"alpha\*I_m < K_d"),
-    (dict(K_p=-1.0), r"K_p > 0"),
-    (dict(K_p=float("nan")), r"not a finite number"),
-])
+@pytest.mark.parametrize(
+    "bad,msg",
+    [
+        (dict(alpha=1.2), r"alpha < 1"),
+        (dict(K_d=10.0), r"alpha\*I_m < K_d"),
+        (dict(K_p=-1.0), r"K_p > 0"),
+        (dict(K_p=float("nan")), r"not a finite number"),
+    ],
+)
 def test_refusal_names_the_condition(bad, msg):
     with pytest.raises(ValueError, match=msg):
         PDEGains(**bad).validate(30.0)
@@ -118,12 +128,16 @@ def _closed_loop(content, T=3.0, e0_deg=1.0, theta=0.6):
     es, eds = [], []
     for _ in range(int(T / 1e-3)):
         o = m.outputs(x, tau)
-        rm = o.root_moment if content == "hub_reaction" else o.root_moment_modal + (
-            0.5 * P.m * P.g * P.L * math.cos(o.theta) if content == "paper" else 0.0)
+        rm = (
+            o.root_moment
+            if content == "hub_reaction"
+            else o.root_moment_modal + (0.5 * P.m * P.g * P.L * math.cos(o.theta) if content == "paper" else 0.0)
+        )
         es.append(theta - o.theta)
         eds.append(-o.theta_dot)
-        tau = float(pde_torque(theta, 0, 0, o.theta, o.theta_dot, rm, o.tip_deflection, g, P,
-                               root_moment_content=content))
+        tau = float(
+            pde_torque(theta, 0, 0, o.theta, o.theta_dot, rm, o.tip_deflection, g, P, root_moment_content=content)
+        )
         x = m.step(x, tau)
     return np.array(es), np.array(eds), g
 
@@ -152,8 +166,20 @@ def test_wrong_gravity_bookkeeping_leaves_steady_error():
     tau = m.holding_torque(theta)
     for _ in range(8000):
         o = m.outputs(x, tau)
-        tau = float(pde_torque(theta, 0, 0, o.theta, o.theta_dot, o.root_moment, o.tip_deflection,
-                               PAPER, P, root_moment_content="paper"))
+        tau = float(
+            pde_torque(
+                theta,
+                0,
+                0,
+                o.theta,
+                o.theta_dot,
+                o.root_moment,
+                o.tip_deflection,
+                PAPER,
+                P,
+                root_moment_content="paper",
+            )
+        )
         x = m.step(x, tau)
     e_ss = theta - x[0]
     expected = -(0.5 * P.m * P.g * P.L * math.cos(theta) + P.M * P.g * o.tip_deflection * math.sin(theta)) / 12000
@@ -181,6 +207,7 @@ def test_flexible_loop_with_full_cancellation_has_the_hub_poles_of_the_paper_law
     # I_m e'' + K_d e' + K_p e = 0 whatever the link does: its sampled poles (the hub-only
     # model of sampled_closed_loop) are among the flexible loop's.
     from flexarm_model import load_params
+
     rig = load_params()
     z = np.linalg.eigvals(laws.flexible_closed_loop(rig, rig, 12000.0, 3000.0, 0.0, 1.0, 1e-3, 0, math.radians(30)))
     for hub in np.linalg.eigvals(laws.sampled_closed_loop(12000.0, 3000.0, rig.I_m, 1e-3, 0)):
@@ -189,6 +216,7 @@ def test_flexible_loop_with_full_cancellation_has_the_hub_poles_of_the_paper_law
 
 def test_flexible_loop_certificate_passes_the_damped_profile_and_refuses_with_the_reason():
     from flexarm_model import load_params
+
     rig = load_params()
     assert laws.check_flexible_loop(rig, 12000.0, 3000.0, 6000.0, 0.5, 1e-3, 3) < 1.0
     # Nearly full cancellation: a root-moment estimate 20 % high over-cancels and feeds the mode.
@@ -203,8 +231,9 @@ def test_flexible_loop_certificate_passes_the_damped_profile_and_refuses_with_th
 
 def test_partially_cancelled_moment_by_hand():
     from flexarm_control.laws import partially_cancelled_moment
+
     rm, rm_s, J, acc = 1500.0, 1200.0, 400.0, 0.2
-    assert partially_cancelled_moment(rm, rm_s, 1.0, J, acc) == pytest.approx(rm)          # the paper's law
+    assert partially_cancelled_moment(rm, rm_s, 1.0, J, acc) == pytest.approx(rm)  # the paper's law
     assert partially_cancelled_moment(rm, rm_s, 0.0, J, acc) == pytest.approx(rm_s - J * acc)
     assert partially_cancelled_moment(rm, rm_s, 0.5, J, acc) == pytest.approx(1200 + 150 - 40)
     out = partially_cancelled_moment(np.array([rm, rm]), np.array([rm_s, 0.0]), 0.5, J, np.array([acc, 0.0]))

@@ -43,6 +43,7 @@ def test_encoder_step_latches_and_the_hold_keeps_the_trusted_angle():
     # fails the tracking check, so it never becomes the trusted angle.
     def step(t, th):
         return th + math.radians(30.0) if 1.0 <= t < 1.020 else th
+
     th, core = _run(20.0, step)
     assert not core.safety.state.armed and core.safety.state.latched
     assert math.degrees(core._theta_trusted) < 20.05
@@ -54,6 +55,7 @@ def test_hold_is_stable_where_a_constant_torque_runs_away():
     # Case 3: a +6 deg encoder offset for 0.3 s while holding 30 deg latches the tracking error.
     def offset(t, th):
         return th + math.radians(6.0) if 1.0 <= t < 1.3 else th
+
     th, core = _run(30.0, offset)
     assert core.safety.state.latched
     excursion = np.max(np.abs(np.degrees(th[1000:]) - 30.0))

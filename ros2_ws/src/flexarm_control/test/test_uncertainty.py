@@ -1,4 +1,5 @@
 """The uncertainty sweep used by `flexarm reproduce` (the paper's Table "Uncertainties")."""
+
 from flexarm_control.uncertainty import PARAMS, run
 from flexarm_model import load_params
 from flexarm_model.params import perturbed
@@ -17,6 +18,6 @@ def test_the_table_perturbs_each_paper_parameter_once():
 def test_model_error_costs_tracking_but_the_loop_stays_armed():
     nominal, off = run(levels=(0, -40), t_move=6.0)
     assert nominal["armed_all"] and off["armed_all"]
-    assert nominal["tracking_rmse_deg"] < 0.01          # exact model: sub-hundredth of a degree
+    assert nominal["tracking_rmse_deg"] < 0.01  # exact model: sub-hundredth of a degree
     assert off["tracking_rmse_deg"] > 3 * nominal["tracking_rmse_deg"]
-    assert off["tracking_rmse_deg"] < 0.2934            # within the paper's worst rig figure
+    assert off["tracking_rmse_deg"] < 0.2934  # within the paper's worst rig figure

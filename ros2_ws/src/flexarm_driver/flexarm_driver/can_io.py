@@ -53,9 +53,15 @@ class CanLink:
     on_frame(can_id, data: bytes, timestamp: float); on_state(connected: bool, reason: str).
     """
 
-    def __init__(self, values: dict[str, Any], on_frame: Callable[[int, bytes, float], None] | None,
-                 on_state: Callable[[bool, str], None], retry_period: float = 0.5,
-                 silence_timeout: float = 2.0, on_realtime: Callable[[Any], None] | None = None):
+    def __init__(
+        self,
+        values: dict[str, Any],
+        on_frame: Callable[[int, bytes, float], None] | None,
+        on_state: Callable[[bool, str], None],
+        retry_period: float = 0.5,
+        silence_timeout: float = 2.0,
+        on_realtime: Callable[[Any], None] | None = None,
+    ):
         self.values = values
         self.on_frame = on_frame
         self.on_state = on_state

@@ -65,22 +65,46 @@ _V_MAX, _A_MAX = joint_bounds(load_params(), tau_limit=5000.0)
 NODE_PARAMS = [
     Param("joint_name", "theta", "joint name in /joint_states", read_only=True),
     Param("stale_timeout", 0.010, "no valid encoder frame for this long [s] -> stale", lo=1e-3, hi=10.0),
-    Param("load_cell_stale_timeout", 0.010, "no valid load-cell frame for this long [s] -> effort unknown",
-          lo=1e-3, hi=10.0),
+    Param(
+        "load_cell_stale_timeout",
+        0.010,
+        "no valid load-cell frame for this long [s] -> effort unknown",
+        lo=1e-3,
+        hi=10.0,
+    ),
     Param("frozen_frames", 5, "repeated rolling counters before a producer counts as frozen", lo=2, hi=1000),
-    Param("stamp_source", "frame", "header.stamp from the CAN frame timestamp or the receive time",
-          choices=("frame", "receive")),
+    Param(
+        "stamp_source",
+        "frame",
+        "header.stamp from the CAN frame timestamp or the receive time",
+        choices=("frame", "receive"),
+    ),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
     Param("check_period", 0.005, "period of the stale-data check [s]", lo=1e-3, hi=1.0, read_only=True),
     # --- plausibility (issue 12) ---
-    Param("counter_window", 4, "a frame may advance the rolling counter by at most this (lost frames)",
-          lo=1, hi=14),
-    Param("plausibility.max_accel", round(_A_MAX, 1), "hub acceleration bound [rad/s^2] (default: full torque "
-          "plus twice the static root moment on the hub inertia, rig model)", lo=1.0, hi=1e5),
-    Param("plausibility.theta_margin", 2e-4, "position tolerance on top of the model bound [rad] "
-          "(quantisation, noise)", lo=0.0, hi=0.1),
-    Param("plausibility.relock_time", 0.5, "a stream that jumped is taken again after this long of "
-          "self-consistent frames [s]", lo=0.0, hi=60.0),
+    Param("counter_window", 4, "a frame may advance the rolling counter by at most this (lost frames)", lo=1, hi=14),
+    Param(
+        "plausibility.max_accel",
+        round(_A_MAX, 1),
+        "hub acceleration bound [rad/s^2] (default: full torque "
+        "plus twice the static root moment on the hub inertia, rig model)",
+        lo=1.0,
+        hi=1e5,
+    ),
+    Param(
+        "plausibility.theta_margin",
+        2e-4,
+        "position tolerance on top of the model bound [rad] (quantisation, noise)",
+        lo=0.0,
+        hi=0.1,
+    ),
+    Param(
+        "plausibility.relock_time",
+        0.5,
+        "a stream that jumped is taken again after this long of self-consistent frames [s]",
+        lo=0.0,
+        hi=60.0,
+    ),
 ]
 
 
@@ -88,7 +112,7 @@ class _Track:
     """Freshness and counter bookkeeping of one producer."""
 
     def __init__(self):
-        self.last_ok = None      # node-clock time [ns] of the last accepted frame
+        self.last_ok = None  # node-clock time [ns] of the last accepted frame
         self.last_counter = None
         self.repeats = 0
         self.frozen = False
@@ -120,20 +144,26 @@ class CanSensorsNode(ManagedNode):
         self.geometry = linkage_geometry(self.p)
         # Deep history: a slow reliable reader (a loaded bridge) must not lose samples.
         self.pub = self.create_publisher(JointState, "/joint_states", 100)
-        self.diag = Diagnostics(self, "flexarm_driver: can_sensors",
-                                f"{self.p['can.interface']}:{self.p['can.channel']}",
-                                self.p["diagnostics_period"])
+        self.diag = Diagnostics(
+            self,
+            "flexarm_driver: can_sensors",
+            f"{self.p['can.interface']}:{self.p['can.channel']}",
+            self.p["diagnostics_period"],
+        )
         self._lock = threading.Lock()
         self.enc = _Track()
         self.lc = _Track()
         self.enc_window = CounterWindow(self.p["counter_window"])
         self.lc_window = CounterWindow(self.p["counter_window"])
-        self.gate = ContinuityGate(_V_MAX, self.p["plausibility.max_accel"],
-                                   theta_margin=self.p["plausibility.theta_margin"],
-                                   relock_time=self.p["plausibility.relock_time"],
-                                   max_gap=self.p["stale_timeout"])
+        self.gate = ContinuityGate(
+            _V_MAX,
+            self.p["plausibility.max_accel"],
+            theta_margin=self.p["plausibility.theta_margin"],
+            relock_time=self.p["plausibility.relock_time"],
+            max_gap=self.p["stale_timeout"],
+        )
         self.last_ts = {"enc": None, "lc": None}
-        self.last_refusal_ns = None    # node-clock time of the last plausibility refusal
+        self.last_refusal_ns = None  # node-clock time of the last plausibility refusal
         self.last_refusal = ""
         for key in ("encoder_implausible", "counter_out_of_window", "stamp_backwards", "malformed_tokens"):
             self.diag.count(key, 0)
@@ -146,13 +176,18 @@ class CanSensorsNode(ManagedNode):
         self.diag.set("ERROR", "unconfigured (lifecycle): bus closed")
         self.get_logger().info(
             f"can_sensors on {self.p['can.interface']}:{self.p['can.channel']} "
-            f"(encoder 0x{self.wire.encoder_id:x}, load cell 0x{self.wire.load_cell_id:x})")
+            f"(encoder 0x{self.wire.encoder_id:x}, load cell 0x{self.wire.load_cell_id:x})"
+        )
         self._checker.start()
         self.autostart()
 
     def open_hardware(self) -> None:
-        self.link = CanLink(self.p, self._on_frame, self._on_link,
-                            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")))
+        self.link = CanLink(
+            self.p,
+            self._on_frame,
+            self._on_link,
+            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")),
+        )
 
     def close_hardware(self) -> None:
         if self.link is not None:
@@ -223,8 +258,11 @@ class CanSensorsNode(ManagedNode):
             return False
         verdict, _ = win.check(counter)
         if verdict == "out_of_window":
-            self._refuse("counter_out_of_window", f"{which}: counter {counter} after {win.last} "
-                         f"(window {win.window}): replayed or out of order", now)
+            self._refuse(
+                "counter_out_of_window",
+                f"{which}: counter {counter} after {win.last} (window {win.window}): replayed or out of order",
+                now,
+            )
             return False
         return True
 
@@ -278,8 +316,11 @@ class CanSensorsNode(ManagedNode):
             if ts > 0:
                 self.last_ts["enc"] = ts
             self.enc.last_ok = now
-            lc_fresh = (self.force is not None and self.lc.last_ok is not None
-                        and now - self.lc.last_ok <= self.p["load_cell_stale_timeout"] * 1e9)
+            lc_fresh = (
+                self.force is not None
+                and self.lc.last_ok is not None
+                and now - self.lc.last_ok <= self.p["load_cell_stale_timeout"] * 1e9
+            )
             force = self.force if lc_fresh else None
         msg = JointState()
         if self.p["stamp_source"] == "frame" and ts > 0:

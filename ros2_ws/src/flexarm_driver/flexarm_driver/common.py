@@ -34,7 +34,7 @@ class Param:
     lo: float | None = None
     hi: float | None = None
     choices: tuple[str, ...] | None = None
-    read_only: bool = False            # needs a restart to change (bus, ports, ids)
+    read_only: bool = False  # needs a restart to change (bus, ports, ids)
     check: Callable[[Any], str | None] | None = None  # returns an error text or None
 
 
@@ -56,8 +56,9 @@ class ParamError(ValueError):
     """A parameter value was refused (message names the parameter)."""
 
 
-def declare_params(node: Node, params: Sequence[Param],
-                   on_change: Callable[[dict[str, Any]], str | None] | None = None) -> dict[str, Any]:
+def declare_params(
+    node: Node, params: Sequence[Param], on_change: Callable[[dict[str, Any]], str | None] | None = None
+) -> dict[str, Any]:
     """Declare parameters with descriptors, validate them now and on every later set.
 
     Returns the validated values.  Raises ParamError at start on an invalid value;
@@ -107,6 +108,7 @@ def declare_params(node: Node, params: Sequence[Param],
 
 # --- shared parameter groups -----------------------------------------------------------
 
+
 def _pair(value) -> str | None:
     if len(value) != 2 or not all(math.isfinite(v) for v in value):
         return "must be two finite numbers [m]"
@@ -114,14 +116,25 @@ def _pair(value) -> str | None:
 
 
 CAN_PARAMS = [
-    Param("can.interface", "socketcand", "python-can interface: socketcand (simulator), socketcan (rig)",
-          choices=("socketcand", "socketcan", "virtual"), read_only=True),
+    Param(
+        "can.interface",
+        "socketcand",
+        "python-can interface: socketcand (simulator), socketcan (rig)",
+        choices=("socketcand", "socketcan", "virtual"),
+        read_only=True,
+    ),
     Param("can.channel", "can0", "CAN channel (socketcand channel name / SocketCAN device)", read_only=True),
     Param("can.host", "127.0.0.1", "socketcand server host (socketcand interface only)", read_only=True),
-    Param("can.port", 29536, "socketcand server TCP port (socketcand interface only)", lo=1, hi=65535,
-          read_only=True),
-    Param("can.rx_realtime_priority", 0, "SCHED_FIFO priority of the CAN receive thread (1-99; 0: SCHED_OTHER); "
-          "refused with a WARN without CAP_SYS_NICE / an rtprio limit", lo=0, hi=99, read_only=True),
+    Param("can.port", 29536, "socketcand server TCP port (socketcand interface only)", lo=1, hi=65535, read_only=True),
+    Param(
+        "can.rx_realtime_priority",
+        0,
+        "SCHED_FIFO priority of the CAN receive thread (1-99; 0: SCHED_OTHER); "
+        "refused with a WARN without CAP_SYS_NICE / an rtprio limit",
+        lo=0,
+        hi=99,
+        read_only=True,
+    ),
 ]
 
 _W = WireConfig()
@@ -130,10 +143,22 @@ WIRE_PARAMS = [
     Param("wire.load_cell_id", _W.load_cell_id, "CAN id of the load-cell TPDO", lo=0, hi=0x7FF, read_only=True),
     Param("wire.valve_id", _W.valve_id, "CAN id of the valve command RPDO", lo=0, hi=0x7FF, read_only=True),
     Param("wire.torque_id", _W.torque_id, "CAN id of the torque command RPDO", lo=0, hi=0x7FF, read_only=True),
-    Param("wire.encoder_counts_per_rev", _W.encoder_counts_per_rev, "encoder resolution [counts/rev]",
-          lo=2, hi=1 << 30, read_only=True),
-    Param("wire.encoder_zero_offset", _W.encoder_zero_offset, "encoder count at theta = 0",
-          lo=-(1 << 30), hi=1 << 30, read_only=True),
+    Param(
+        "wire.encoder_counts_per_rev",
+        _W.encoder_counts_per_rev,
+        "encoder resolution [counts/rev]",
+        lo=2,
+        hi=1 << 30,
+        read_only=True,
+    ),
+    Param(
+        "wire.encoder_zero_offset",
+        _W.encoder_zero_offset,
+        "encoder count at theta = 0",
+        lo=-(1 << 30),
+        hi=1 << 30,
+        read_only=True,
+    ),
     Param("wire.velocity_lsb", _W.velocity_lsb, "encoder velocity LSB [rad/s]", lo=1e-9, hi=1.0, read_only=True),
     Param("wire.force_lsb", _W.force_lsb, "load-cell LSB [N]", lo=1e-9, hi=1e3, read_only=True),
     Param("wire.torque_lsb", _W.torque_lsb, "torque command LSB [N m]", lo=1e-9, hi=1e3, read_only=True),
@@ -141,14 +166,35 @@ WIRE_PARAMS = [
 
 _G = LinkageGeometry()
 LINKAGE_PARAMS = [
-    Param("linkage.kind", _G.kind, "cylinder linkage: triangle (rig, 0-90 deg) or constant_arm (paper, r = 0.29 m)",
-          choices=("triangle", "constant_arm"), read_only=True),
-    Param("linkage.base_pivot", list(_G.base_pivot), "cylinder base pivot (x, z) in base_link's plane of motion [m]",
-          check=_pair, read_only=True),
-    Param("linkage.link_pivot", list(_G.link_pivot), "rod-eye pivot (along, normal) in the link frame [m]",
-          check=_pair, read_only=True),
-    Param("linkage.constant_arm", _G.constant_arm, "moment arm of the constant_arm linkage [m]",
-          lo=1e-3, hi=10.0, read_only=True),
+    Param(
+        "linkage.kind",
+        _G.kind,
+        "cylinder linkage: triangle (rig, 0-90 deg) or constant_arm (paper, r = 0.29 m)",
+        choices=("triangle", "constant_arm"),
+        read_only=True,
+    ),
+    Param(
+        "linkage.base_pivot",
+        list(_G.base_pivot),
+        "cylinder base pivot (x, z) in base_link's plane of motion [m]",
+        check=_pair,
+        read_only=True,
+    ),
+    Param(
+        "linkage.link_pivot",
+        list(_G.link_pivot),
+        "rod-eye pivot (along, normal) in the link frame [m]",
+        check=_pair,
+        read_only=True,
+    ),
+    Param(
+        "linkage.constant_arm",
+        _G.constant_arm,
+        "moment arm of the constant_arm linkage [m]",
+        lo=1e-3,
+        hi=10.0,
+        read_only=True,
+    ),
     Param("linkage.stroke_max", _G.stroke_max, "cylinder stroke [m]", lo=1e-3, hi=10.0, read_only=True),
     Param("linkage.piston_diameter", _G.piston_diameter, "piston diameter [m]", lo=1e-3, hi=1.0, read_only=True),
 ]
@@ -157,12 +203,21 @@ LINKAGE_PARAMS = [
 # The tracker's pose in base_link (flexarm_driver.extrinsics): the bridge's calibration and the
 # simulated plant's truth, under the same names (their files say "keep equal").
 TRACKER_POSE_PARAMS = [
-    Param("tracker_to_base.translation", [0.0, 0.0, 0.0], "tracker frame origin in base_link [x, y, z] [m] "
-          "(p_base = R(rpy) p_tracker + t)", read_only=True,
-          check=lambda v: _vec3("tracker_to_base.translation", v, "m")),
-    Param("tracker_to_base.rpy", [0.0, 0.0, 0.0], "tracker frame orientation in base_link [roll, pitch, yaw] [rad] "
-          "(R = Rz(yaw) Ry(pitch) Rx(roll), REP-103 / tf2)", read_only=True,
-          check=lambda v: _vec3("tracker_to_base.rpy", v, "rad")),
+    Param(
+        "tracker_to_base.translation",
+        [0.0, 0.0, 0.0],
+        "tracker frame origin in base_link [x, y, z] [m] (p_base = R(rpy) p_tracker + t)",
+        read_only=True,
+        check=lambda v: _vec3("tracker_to_base.translation", v, "m"),
+    ),
+    Param(
+        "tracker_to_base.rpy",
+        [0.0, 0.0, 0.0],
+        "tracker frame orientation in base_link [roll, pitch, yaw] [rad] "
+        "(R = Rz(yaw) Ry(pitch) Rx(roll), REP-103 / tf2)",
+        read_only=True,
+        check=lambda v: _vec3("tracker_to_base.rpy", v, "rad"),
+    ),
 ]
 
 
@@ -176,11 +231,11 @@ def tracker_pose(values: dict[str, Any]) -> TrackerPose:
 
 
 def wire_config(values: dict[str, Any]) -> WireConfig:
-    return WireConfig.from_dict({k[len("wire."):]: v for k, v in values.items() if k.startswith("wire.")})
+    return WireConfig.from_dict({k[len("wire.") :]: v for k, v in values.items() if k.startswith("wire.")})
 
 
 def linkage_geometry(values: dict[str, Any]) -> LinkageGeometry:
-    d = {k[len("linkage."):]: v for k, v in values.items() if k.startswith("linkage.")}
+    d = {k[len("linkage.") :]: v for k, v in values.items() if k.startswith("linkage.")}
     return LinkageGeometry.from_dict(d)
 
 
@@ -196,8 +251,12 @@ def open_bus(values: dict[str, Any]):
 
 # --- diagnostics -------------------------------------------------------------------------
 
-LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR,
-          "STALE": DiagnosticStatus.STALE}
+LEVELS = {
+    "OK": DiagnosticStatus.OK,
+    "WARN": DiagnosticStatus.WARN,
+    "ERROR": DiagnosticStatus.ERROR,
+    "STALE": DiagnosticStatus.STALE,
+}
 
 
 class Diagnostics:
@@ -232,8 +291,9 @@ class Diagnostics:
         with self._lock:
             kv = [KeyValue(key=k, value=str(v)) for k, v in sorted(self.counters.items())]
             kv += [KeyValue(key=k, value=str(v)) for k, v in sorted(self.values.items())]
-        st = DiagnosticStatus(level=LEVELS[self.level], name=self.name, message=self.message,
-                              hardware_id=self.hardware_id, values=kv)
+        st = DiagnosticStatus(
+            level=LEVELS[self.level], name=self.name, message=self.message, hardware_id=self.hardware_id, values=kv
+        )
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.node.get_clock().now().to_msg()
         try:

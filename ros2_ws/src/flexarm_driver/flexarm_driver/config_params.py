@@ -31,6 +31,7 @@ The ROS-free part (:func:`param_specs`, :func:`to_parameters`,
 :func:`declare` and :func:`descriptor` need rclpy (imported when called).
 Lives in flexarm_driver for now: every node package imports it without a cycle.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -68,8 +69,8 @@ ROS_BUILTIN = ("use_sim_time", "start_type_description_service", "qos_overrides"
 @dataclasses.dataclass(frozen=True)
 class ParamSpec:
     name: str
-    path: tuple[str, ...]       # field names from the top-level dataclass down
-    default: Any                # ROS value of the dataclass default
+    path: tuple[str, ...]  # field names from the top-level dataclass down
+    default: Any  # ROS value of the dataclass default
     description: str = ""
     unit: str = ""
     range: tuple | None = None
@@ -129,10 +130,17 @@ def _collect(instance, prefix: str, path: tuple, out: dict) -> None:
             continue
         name = prefix + md.get("param", f.name)
         conv = md.get("ros") if isinstance(md.get("ros"), str) else None
-        spec = ParamSpec(name=name, path=path + (f.name,), default=None, description=md.get("description", ""),
-                         unit=md.get("unit", ""), range=md.get("range"),
-                         choices=tuple(md["choices"]) if "choices" in md else None,
-                         read_only=bool(md.get("read_only", False)), conversion=conv)
+        spec = ParamSpec(
+            name=name,
+            path=path + (f.name,),
+            default=None,
+            description=md.get("description", ""),
+            unit=md.get("unit", ""),
+            range=md.get("range"),
+            choices=tuple(md["choices"]) if "choices" in md else None,
+            read_only=bool(md.get("read_only", False)),
+            conversion=conv,
+        )
         spec = dataclasses.replace(spec, default=spec.to_param(value))
         if name in out:
             raise TypeError(f"two config fields map to parameter {name!r}")
@@ -177,8 +185,9 @@ def _apply(instance, changes: Mapping[tuple, Any]):
 def repeated_defaults(config, values: Mapping[str, Any]) -> dict[str, Any]:
     """The entries of ``values`` that only repeat the config's default (a YAML should hold deviations)."""
     specs = param_specs(config)
-    return {k: v for k, v in values.items() if k in specs and type(v) is type(specs[k].default)
-            and v == specs[k].default}
+    return {
+        k: v for k, v in values.items() if k in specs and type(v) is type(specs[k].default) and v == specs[k].default
+    }
 
 
 # --------------------------------------------------------------------------- parameter files
@@ -229,8 +238,9 @@ def descriptor(spec: ParamSpec):
     if spec.choices is not None:
         d.additional_constraints = "one of: " + ", ".join(spec.choices)
     elif spec.range is not None and isinstance(spec.default, float):
-        d.floating_point_range = [FloatingPointRange(from_value=float(spec.range[0]),
-                                                     to_value=float(spec.range[1]), step=0.0)]
+        d.floating_point_range = [
+            FloatingPointRange(from_value=float(spec.range[0]), to_value=float(spec.range[1]), step=0.0)
+        ]
     elif spec.range is not None and isinstance(spec.default, int) and not isinstance(spec.default, bool):
         d.integer_range = [IntegerRange(from_value=int(spec.range[0]), to_value=int(spec.range[1]), step=1)]
     return d

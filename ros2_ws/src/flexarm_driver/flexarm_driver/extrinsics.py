@@ -43,9 +43,11 @@ def rpy_matrix(roll: float, pitch: float, yaw: float) -> Mat3:
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)
-    return ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
-            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
-            (-sp, cp * sr, cp * cr))
+    return (
+        (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+        (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+        (-sp, cp * sr, cp * cr),
+    )
 
 
 def plane_to_base_link(u: float, v: float) -> Vec3:
@@ -86,21 +88,27 @@ class TrackerPose:
         """A point measured in the tracker frame, in ``base_link``: R p + t."""
         R, t = self._R, self.translation  # type: ignore[attr-defined]
         x, y, z = p
-        return (R[0][0] * x + R[0][1] * y + R[0][2] * z + t[0],
-                R[1][0] * x + R[1][1] * y + R[1][2] * z + t[1],
-                R[2][0] * x + R[2][1] * y + R[2][2] * z + t[2])
+        return (
+            R[0][0] * x + R[0][1] * y + R[0][2] * z + t[0],
+            R[1][0] * x + R[1][1] * y + R[1][2] * z + t[1],
+            R[2][0] * x + R[2][1] * y + R[2][2] * z + t[2],
+        )
 
     def to_tracker(self, p: Sequence[float]) -> Vec3:
         """A point of ``base_link`` in the tracker frame: R^T (p - t)."""
         R, t = self._R, self.translation  # type: ignore[attr-defined]
         x, y, z = p[0] - t[0], p[1] - t[1], p[2] - t[2]
-        return (R[0][0] * x + R[1][0] * y + R[2][0] * z,
-                R[0][1] * x + R[1][1] * y + R[2][1] * z,
-                R[0][2] * x + R[1][2] * y + R[2][2] * z)
+        return (
+            R[0][0] * x + R[1][0] * y + R[2][0] * z,
+            R[0][1] * x + R[1][1] * y + R[2][1] * z,
+            R[0][2] * x + R[1][2] * y + R[2][2] * z,
+        )
 
     def vector_to_tracker(self, v: Sequence[float]) -> Vec3:
         """A displacement of ``base_link`` in the tracker frame: R^T v (no translation)."""
         R = self._R  # type: ignore[attr-defined]
-        return (R[0][0] * v[0] + R[1][0] * v[1] + R[2][0] * v[2],
-                R[0][1] * v[0] + R[1][1] * v[1] + R[2][1] * v[2],
-                R[0][2] * v[0] + R[1][2] * v[1] + R[2][2] * v[2])
+        return (
+            R[0][0] * v[0] + R[1][0] * v[1] + R[2][0] * v[2],
+            R[0][1] * v[0] + R[1][1] * v[1] + R[2][1] * v[2],
+            R[0][2] * v[0] + R[1][2] * v[1] + R[2][2] * v[2],
+        )

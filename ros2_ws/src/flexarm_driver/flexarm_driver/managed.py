@@ -38,9 +38,14 @@ class ManagedNode(LifecycleNode):
         self.active = False
         self.configured = False
         self.declare_parameter(
-            "autostart", False,
-            ParameterDescriptor(description="configure and activate at start (a node run on its own); "
-                                "under flexarm launch the launcher drives the transitions", read_only=True))
+            "autostart",
+            False,
+            ParameterDescriptor(
+                description="configure and activate at start (a node run on its own); "
+                "under flexarm launch the launcher drives the transitions",
+                read_only=True,
+            ),
+        )
         # rclpy 7.1 raises out of the change_state service on a transition the current state
         # does not have (activate while unconfigured): that would end the node's spin. Refuse it.
         svc = getattr(self, "_service_change_state", None)
@@ -55,10 +60,12 @@ class ManagedNode(LifecycleNode):
                 return callback(request, response)
             except (_rclpy.RCLError, RuntimeError) as exc:
                 label = request.transition.label or f"id {request.transition.id}"
-                self.get_logger().error(f"lifecycle transition '{label}' refused in state "
-                                        f"'{self.lifecycle_state}': {exc}".splitlines()[0])
+                self.get_logger().error(
+                    f"lifecycle transition '{label}' refused in state '{self.lifecycle_state}': {exc}".splitlines()[0]
+                )
                 response.success = False
                 return response
+
         return guarded
 
     @property

@@ -27,8 +27,12 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 #: QoS of /e_stop for every publisher and subscriber: reliable, TRANSIENT_LOCAL, depth 1, so a
 #: node that starts (or restarts) after the e-stop was pressed still sees it.
-E_STOP_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+E_STOP_QOS = QoSProfile(
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    history=HistoryPolicy.KEEP_LAST,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
 
 
 def clean_stop(exc: BaseException, context=None) -> bool:
@@ -95,8 +99,9 @@ def changed_foreign_publishers(node, expected: Mapping[str, str], previous: list
     return found
 
 
-def publisher_sources(node, topic: str, allowed: "tuple[str, ...] | list[str]",
-                      type_name: str | None = None) -> tuple[int, list[str]]:
+def publisher_sources(
+    node, topic: str, allowed: "tuple[str, ...] | list[str]", type_name: str | None = None
+) -> tuple[int, list[str]]:
     """(publishers of ``topic`` from an allowed node, lines naming every other publisher).
 
     ``allowed``: node names (without namespace) whose publisher on the topic is the
@@ -131,8 +136,9 @@ class SourceWatch:
     change as errors, and for /diagnostics).
     """
 
-    def __init__(self, node, sources: Mapping[str, "tuple[str, ...] | list[str]"],
-                 types: Mapping[str, str] | None = None):
+    def __init__(
+        self, node, sources: Mapping[str, "tuple[str, ...] | list[str]"], types: Mapping[str, str] | None = None
+    ):
         self.node = node
         self.sources = {t: tuple(a) for t, a in sources.items()}
         self.types = dict(types or {})
@@ -186,8 +192,12 @@ class PolledSubscription:
     def __init__(self, owner, msg_type, topic: str, qos):
         if not hasattr(owner, "_polled_inputs_node"):
             owner._polled_inputs_node = rclpy.create_node(
-                f"{owner.get_name()}_inputs", namespace=owner.get_namespace(), context=owner.context,
-                start_parameter_services=False, enable_rosout=False)
+                f"{owner.get_name()}_inputs",
+                namespace=owner.get_namespace(),
+                context=owner.context,
+                start_parameter_services=False,
+                enable_rosout=False,
+            )
         self.node = owner._polled_inputs_node
         self.topic = topic
         self._sub = self.node.create_subscription(msg_type, topic, lambda _msg: None, qos)

@@ -28,8 +28,9 @@ import math
 from dataclasses import dataclass
 
 
-def joint_bounds(params, tau_limit: float, dynamic_factor: float = 2.0,
-                 end_stop_moment: float = 20000.0) -> tuple[float, float]:
+def joint_bounds(
+    params, tau_limit: float, dynamic_factor: float = 2.0, end_stop_moment: float = 20000.0
+) -> tuple[float, float]:
     """(max hub speed [rad/s], max hub acceleration [rad/s^2]) the arm can reach.
 
     Acceleration: the hub alone (I_m) under the full torque, the root moment
@@ -48,24 +49,31 @@ def joint_bounds(params, tau_limit: float, dynamic_factor: float = 2.0,
 @dataclass
 class GateVerdict:
     ok: bool
-    reason: str = ""     # why refused (or "relocked ...")
+    reason: str = ""  # why refused (or "relocked ...")
     relocked: bool = False
 
 
 class ContinuityGate:
     """Accept a joint sample (t, theta, theta_dot) only if it can follow the last accepted one."""
 
-    def __init__(self, max_speed: float, max_accel: float, theta_margin: float = 2e-4,
-                 speed_margin: float = 0.01, relock_time: float = 0.5, max_gap: float = 0.05):
+    def __init__(
+        self,
+        max_speed: float,
+        max_accel: float,
+        theta_margin: float = 2e-4,
+        speed_margin: float = 0.01,
+        relock_time: float = 0.5,
+        max_gap: float = 0.05,
+    ):
         self.max_speed = max_speed
         self.max_accel = max_accel
         self.theta_margin = theta_margin
         self.speed_margin = speed_margin
         self.relock_time = relock_time
-        self.max_gap = max_gap            # beyond this silence the prediction is no longer tight
-        self.last = None                  # (t, theta, theta_dot) of the last accepted sample
-        self._cand = None                 # (t, theta, theta_dot) last refused sample
-        self._cand_since = None           # stamp from which the refused samples were self-consistent
+        self.max_gap = max_gap  # beyond this silence the prediction is no longer tight
+        self.last = None  # (t, theta, theta_dot) of the last accepted sample
+        self._cand = None  # (t, theta, theta_dot) last refused sample
+        self._cand_since = None  # stamp from which the refused samples were self-consistent
         self.refused = 0
         self.relocks = 0
 
@@ -87,8 +95,10 @@ class ContinuityGate:
         tol = 0.5 * self.max_accel * dt * dt + self.theta_margin
         tol = min(tol, self.max_speed * dt + self.theta_margin)
         if abs(theta - pred) > tol:
-            return (f"step {math.degrees(theta - th0):+.3f} deg in {dt * 1e3:.1f} ms not explained by the "
-                    f"velocity (predicted {math.degrees(pred - th0):+.4f} deg, tolerance {math.degrees(tol):.4f})")
+            return (
+                f"step {math.degrees(theta - th0):+.3f} deg in {dt * 1e3:.1f} ms not explained by the "
+                f"velocity (predicted {math.degrees(pred - th0):+.4f} deg, tolerance {math.degrees(tol):.4f})"
+            )
         return ""
 
     def check(self, t: float, theta: float, theta_dot: float, allow_relock: bool = True) -> GateVerdict:
@@ -122,8 +132,12 @@ class ContinuityGate:
                 step = theta - self.last[1]
                 self.last = (t, theta, theta_dot)
                 self._cand = self._cand_since = None
-                return GateVerdict(True, f"relocked after {self.relock_time:.2f} s of a consistent stream "
-                                         f"{math.degrees(step):+.3f} deg away", relocked=True)
+                return GateVerdict(
+                    True,
+                    f"relocked after {self.relock_time:.2f} s of a consistent stream "
+                    f"{math.degrees(step):+.3f} deg away",
+                    relocked=True,
+                )
         else:
             self._cand_since = t
         self._cand = (t, theta, theta_dot)
@@ -194,9 +208,9 @@ class StreamGate:
         self.relock_after = relock_after
         self.ambiguous_hold = ambiguous_hold
         self.last_key = None
-        self.last_accept = None       # caller's clock [s]
+        self.last_accept = None  # caller's clock [s]
         self.ambiguous_until = -math.inf
-        self._jump = None             # (key before a gap, key after it, when)
+        self._jump = None  # (key before a gap, key after it, when)
         self.dropped = 0
         self.accepted = 0
 
@@ -226,8 +240,9 @@ class StreamGate:
             # stream: it is about to cross it (or did: a repeated key), after which the two
             # could no longer be told apart. Said before that happens.
             self.ambiguous_until = now + self.ambiguous_hold
-            return False, ("another writer's keys run within the window of the locked stream: "
-                           "sources cannot be told apart")
+            return False, (
+                "another writer's keys run within the window of the locked stream: sources cannot be told apart"
+            )
         # Only right after the gap: the wrongly followed writer's successor keys come at once,
         # a slower writer far behind falls into an old gap only by chance.
         if self._jump is not None and self._jump[0] < key < self._jump[1] and now - self._jump[2] < 0.05:
@@ -270,11 +285,17 @@ class RateGate:
                 step = x - self.last[1]
                 self.last = (t, x)
                 self._cand = self._cand_since = None
-                return GateVerdict(True, f"relocked after {self.relock_time:.2f} s of a consistent stream "
-                                         f"{step * 1e3:+.1f} mm away", relocked=True)
+                return GateVerdict(
+                    True,
+                    f"relocked after {self.relock_time:.2f} s of a consistent stream {step * 1e3:+.1f} mm away",
+                    relocked=True,
+                )
         else:
             self._cand_since = t
         self._cand = (t, x)
         dt = t - self.last[0]
-        return GateVerdict(False, f"step {(x - self.last[1]) * 1e3:+.1f} mm in {dt * 1e3:.1f} ms beyond "
-                                  f"{(self.max_rate * dt + self.margin) * 1e3:.2f} mm")
+        return GateVerdict(
+            False,
+            f"step {(x - self.last[1]) * 1e3:+.1f} mm in {dt * 1e3:.1f} ms beyond "
+            f"{(self.max_rate * dt + self.margin) * 1e3:.2f} mm",
+        )

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class RealtimeResult:
-    applied: list          # what took effect, e.g. ["SCHED_FIFO 50", "CPUs {1}"]
-    refused: list          # what did not, with why
+    applied: list  # what took effect, e.g. ["SCHED_FIFO 50", "CPUs {1}"]
+    refused: list  # what did not, with why
 
     def summary(self) -> str:
         parts = []
@@ -52,8 +52,9 @@ def parse_cpus(text: str) -> set[int]:
     return cpus
 
 
-def make_current_thread_realtime(priority: int = 0, cpus: set[int] | frozenset = frozenset(),
-                                 switch_interval_s: float = 0.0) -> RealtimeResult:
+def make_current_thread_realtime(
+    priority: int = 0, cpus: set[int] | frozenset = frozenset(), switch_interval_s: float = 0.0
+) -> RealtimeResult:
     """SCHED_FIFO at ``priority`` (1-99; 0: leave the policy), affinity ``cpus`` (empty: leave it),
     ``sys.setswitchinterval(switch_interval_s)`` (0: leave it) for the calling thread/process."""
     applied, refused = [], []
@@ -74,8 +75,10 @@ def make_current_thread_realtime(priority: int = 0, cpus: set[int] | frozenset =
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
                 applied.append(f"SCHED_FIFO {int(priority)}")
             except PermissionError as exc:
-                refused.append(f"SCHED_FIFO {int(priority)} not permitted ({exc.strerror}): grant CAP_SYS_NICE "
-                               "or an rtprio limit (/etc/security/limits.conf: '<user> - rtprio 60')")
+                refused.append(
+                    f"SCHED_FIFO {int(priority)} not permitted ({exc.strerror}): grant CAP_SYS_NICE "
+                    "or an rtprio limit (/etc/security/limits.conf: '<user> - rtprio 60')"
+                )
             except OSError as exc:
                 refused.append(f"SCHED_FIFO {int(priority)}: {exc}")
     return RealtimeResult(applied, refused)

@@ -19,20 +19,30 @@ from __future__ import annotations
 
 
 class SafeStateLog:
-    def __init__(self, window_s: float = 5.0, burst: int = 3, *,
-                 waiting: str = "not armed yet: {reasons}",
-                 live: str = "armed: the law drives the actuator",
-                 live_again: str = "armed again: the law drives the actuator",
-                 transient: str = "safe state until the inputs recover: {reasons}",
-                 latched: str = "SAFE STATE (latched until ~/reset): {reasons}",
-                 what: str = "safe state"):
+    def __init__(
+        self,
+        window_s: float = 5.0,
+        burst: int = 3,
+        *,
+        waiting: str = "not armed yet: {reasons}",
+        live: str = "armed: the law drives the actuator",
+        live_again: str = "armed again: the law drives the actuator",
+        transient: str = "safe state until the inputs recover: {reasons}",
+        latched: str = "SAFE STATE (latched until ~/reset): {reasons}",
+        what: str = "safe state",
+    ):
         self.window_s = float(window_s)
         self.burst = int(burst)
-        self.texts = {"waiting": waiting, "live": live, "live_again": live_again,
-                      "transient": transient, "latched": latched}
+        self.texts = {
+            "waiting": waiting,
+            "live": live,
+            "live_again": live_again,
+            "transient": transient,
+            "latched": latched,
+        }
         self.what = what
         self._ok = None
-        self._entries = []          # times of the entries within the window
+        self._entries = []  # times of the entries within the window
         self._suppressed = 0
         self._window_start = 0.0
         self._last_reasons = ""
@@ -46,8 +56,13 @@ class SafeStateLog:
     def update(self, now: float, ok: bool, reasons=(), latched: bool = False) -> list[tuple[str, str]]:
         out = []
         if self._suppressed and now - self._window_start >= self.window_s:
-            out.append(("warn", f"{self.what} entered {self._suppressed} more time(s) in the last "
-                                f"{now - self._window_start:.1f} s (flapping); last: {self._last_reasons}"))
+            out.append(
+                (
+                    "warn",
+                    f"{self.what} entered {self._suppressed} more time(s) in the last "
+                    f"{now - self._window_start:.1f} s (flapping); last: {self._last_reasons}",
+                )
+            )
             self._suppressed = 0
             self._window_start = now
         if ok == self._ok:
@@ -56,8 +71,14 @@ class SafeStateLog:
         self._ok = ok
         if ok:
             if not self._suppressed:
-                out.append(("info", self.texts["live" if first or not self.entries_total else "live_again"]
-                            .format(reasons=self._last_reasons)))
+                out.append(
+                    (
+                        "info",
+                        self.texts["live" if first or not self.entries_total else "live_again"].format(
+                            reasons=self._last_reasons
+                        ),
+                    )
+                )
             return out
         text = "; ".join(reasons) or "unknown"
         if first:

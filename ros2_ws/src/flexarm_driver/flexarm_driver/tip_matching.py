@@ -91,8 +91,8 @@ class TipMatcher:
     def __init__(self, history: ThetaHistory, stall_s: float = 1.0):
         self.history = history
         self.stall_s = float(stall_s)
-        self._pending: deque = deque()   # (item, t [s], wall time queued)
-        self._theta_rx = -math.inf       # wall time of the last θ received
+        self._pending: deque = deque()  # (item, t [s], wall time queued)
+        self._theta_rx = -math.inf  # wall time of the last θ received
 
     def __len__(self) -> int:
         return len(self._pending)
@@ -104,8 +104,9 @@ class TipMatcher:
     def add(self, item, t: float, wall: float) -> None:
         self._pending.append((item, t, wall))
 
-    def resolve(self, wall: float, wait: float, max_age: float, max_gap: float,
-                force: bool = False) -> list[tuple[object, float, float | None, str]]:
+    def resolve(
+        self, wall: float, wait: float, max_age: float, max_gap: float, force: bool = False
+    ) -> list[tuple[object, float, float | None, str]]:
         """(item, t, theta, why) of the samples that are done waiting, in order; theta None
         where θ at t cannot be known, ``why`` then says so: "gap" (encoder samples around t
         missing), "evicted" (t older than the history kept), "late" (θ given up on)."""

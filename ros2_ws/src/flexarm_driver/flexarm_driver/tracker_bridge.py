@@ -73,52 +73,110 @@ from .plausibility import RateGate, StreamGate
 from .tip_matching import STAMP_TOLERANCE, ThetaHistory, TipMatcher, tip_deflection  # noqa: F401 (re-exported)
 from .wire import TrackerLineSplitter, TrackerSample, WireFormatError, decode_tracker_line
 
-_BAUDS = {9600: termios.B9600, 19200: termios.B19200, 38400: termios.B38400, 57600: termios.B57600,
-          115200: termios.B115200, 230400: termios.B230400, 460800: termios.B460800,
-          921600: termios.B921600}
+_BAUDS = {
+    9600: termios.B9600,
+    19200: termios.B19200,
+    38400: termios.B38400,
+    57600: termios.B57600,
+    115200: termios.B115200,
+    230400: termios.B230400,
+    460800: termios.B460800,
+    921600: termios.B921600,
+}
 
 NODE_PARAMS = [
     Param("transport", "tcp", "tracker stream transport", choices=("tcp", "serial"), read_only=True),
     Param("tcp.host", "127.0.0.1", "tracker bridge TCP host", read_only=True),
     Param("tcp.port", 29537, "tracker bridge TCP port", lo=1, hi=65535, read_only=True),
     Param("serial.device", "/tmp/flexarm_tracker", "serial device (tty path)", read_only=True),
-    Param("serial.baud", 921600, "serial baud rate", read_only=True,
-          check=lambda v: None if v in _BAUDS else f"serial.baud must be one of {sorted(_BAUDS)}"),
+    Param(
+        "serial.baud",
+        921600,
+        "serial baud rate",
+        read_only=True,
+        check=lambda v: None if v in _BAUDS else f"serial.baud must be one of {sorted(_BAUDS)}",
+    ),
     Param("frame_id", "base_link", "frame of /tip_position", read_only=True),
     *TRACKER_POSE_PARAMS,  # the tracker's pose in base_link: each line is converted with it
     Param("link_length", 4.5, "link length L [m] (plausibility check of the target)", lo=0.1, hi=100.0),
     Param("along_tolerance", 0.10, "allowed |along-link distance - L| of the target [m]", lo=1e-4, hi=10.0),
     Param("theta_max_age", 0.0015, "max extrapolation of theta to the tracker sample time [s]", lo=0.0, hi=1.0),
-    Param("theta_max_gap", 0.0015, "max spacing of the encoder samples theta is interpolated between [s]",
-          lo=1e-4, hi=1.0),
-    Param("theta_wait", 0.100, "how long a tracker sample waits for theta at its time [s]: on the samples' "
-          "stamps while lines come in (theta merely late is not lost), on wall time once theta stops",
-          lo=0.0, hi=1.0),
+    Param(
+        "theta_max_gap", 0.0015, "max spacing of the encoder samples theta is interpolated between [s]", lo=1e-4, hi=1.0
+    ),
+    Param(
+        "theta_wait",
+        0.100,
+        "how long a tracker sample waits for theta at its time [s]: on the samples' "
+        "stamps while lines come in (theta merely late is not lost), on wall time once theta stops",
+        lo=0.0,
+        hi=1.0,
+    ),
     Param("stale_timeout", 0.05, "no valid tracker sample for this long [s] -> stale", lo=1e-3, hi=10.0),
-    Param("rate_filter_hz", 0.0, "cut-off of the omega_dot(L) filter [Hz]; 0 = do not publish a rate",
-          lo=0.0, hi=500.0),
-    Param("stamp_source", "line", "header.stamp from the tracker's sample time or the receive time",
-          choices=("line", "receive")),
+    Param(
+        "rate_filter_hz", 0.0, "cut-off of the omega_dot(L) filter [Hz]; 0 = do not publish a rate", lo=0.0, hi=500.0
+    ),
+    Param(
+        "stamp_source",
+        "line",
+        "header.stamp from the tracker's sample time or the receive time",
+        choices=("line", "receive"),
+    ),
     Param("reconnect_period", 0.5, "retry period after a lost stream [s]", lo=0.01, hi=60.0),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
     # --- plausibility and single source (issue 12) ---
-    Param("max_dynamic_deflection", 0.06, "allowed |omega(L) - static sag at theta| [m] (vibration allowance)",
-          lo=1e-4, hi=10.0),
-    Param("max_deflection_rate", 1.0, "allowed |d omega(L)/dt| between lines [m/s] (first mode 1.55 Hz at "
-          "the allowance: 0.6 m/s)", lo=1e-3, hi=100.0),
-    Param("plausibility.relock_time", 1.0, "a deflection stream that jumped is taken again after this long of "
-          "self-consistent lines [s]", lo=0.0, hi=60.0),
+    Param(
+        "max_dynamic_deflection",
+        0.06,
+        "allowed |omega(L) - static sag at theta| [m] (vibration allowance)",
+        lo=1e-4,
+        hi=10.0,
+    ),
+    Param(
+        "max_deflection_rate",
+        1.0,
+        "allowed |d omega(L)/dt| between lines [m/s] (first mode 1.55 Hz at the allowance: 0.6 m/s)",
+        lo=1e-3,
+        hi=100.0,
+    ),
+    Param(
+        "plausibility.relock_time",
+        1.0,
+        "a deflection stream that jumped is taken again after this long of self-consistent lines [s]",
+        lo=0.0,
+        hi=60.0,
+    ),
     Param("max_sample_age", 0.05, "a line this far [s] behind the newest encoder stamp is stale", lo=1e-3, hi=10.0),
-    Param("max_sample_lead", 1.0, "a line this far [s] ahead of the newest encoder stamp is refused (clock "
-          "sanity; a smaller lead waits for theta, theta_wait)", lo=1e-3, hi=100.0),
-    Param("silence_timeout", 0.03, "no byte for this long [s] on an open connection, on the node's clock and on "
-          "wall time -> reconnect (half-open); several line periods of the stream (1 kHz: 30)", lo=0.005, hi=60.0),
+    Param(
+        "max_sample_lead",
+        1.0,
+        "a line this far [s] ahead of the newest encoder stamp is refused (clock "
+        "sanity; a smaller lead waits for theta, theta_wait)",
+        lo=1e-3,
+        hi=100.0,
+    ),
+    Param(
+        "silence_timeout",
+        0.03,
+        "no byte for this long [s] on an open connection, on the node's clock and on "
+        "wall time -> reconnect (half-open); several line periods of the stream (1 kHz: 30)",
+        lo=0.005,
+        hi=60.0,
+    ),
     Param("drop_window", 0.5, "window of the dropped-line share [s]", lo=0.05, hi=60.0),
     Param("drop_warn_share", 0.05, "share of dropped lines -> WARN", lo=0.0, hi=1.0),
     Param("drop_error_share", 0.5, "share of dropped lines -> ERROR", lo=0.0, hi=1.0),
-    Param("sources.joint_states", ["can_sensors"], "node names allowed to publish /joint_states", read_only=True,
-          check=lambda v: None if isinstance(v, (list, tuple)) and v and all(isinstance(x, str) and x for x in v)
-          else "must be a non-empty list of node names"),
+    Param(
+        "sources.joint_states",
+        ["can_sensors"],
+        "node names allowed to publish /joint_states",
+        read_only=True,
+        check=lambda v: (
+            None
+            if isinstance(v, (list, tuple)) and v and all(isinstance(x, str) and x for x in v)
+            else "must be a non-empty list of node names"
+        ),
+    ),
 ]
 
 
@@ -141,8 +199,9 @@ class LinkSilence:
     def heard(self, ros_s: float, wall_s: float, encoder_s: float | None = None) -> None:
         self._ros, self._wall, self._enc = ros_s, wall_s, encoder_s
 
-    def silent_for(self, ros_s: float, wall_s: float, encoder_s: float | None = None,
-                   line_s: float | None = None) -> tuple[float, float]:
+    def silent_for(
+        self, ros_s: float, wall_s: float, encoder_s: float | None = None, line_s: float | None = None
+    ) -> tuple[float, float]:
         """(silence on the plant's timeline, on the wall clock) [s]."""
         if self._ros is None:
             self.heard(ros_s, wall_s, encoder_s)
@@ -150,8 +209,7 @@ class LinkSilence:
             return encoder_s - line_s, wall_s - self._wall
         return ros_s - self._ros, wall_s - self._wall
 
-    def quiet(self, ros_s: float, wall_s: float, encoder_s: float | None = None,
-              line_s: float | None = None) -> bool:
+    def quiet(self, ros_s: float, wall_s: float, encoder_s: float | None = None, line_s: float | None = None) -> bool:
         r, w = self.silent_for(ros_s, wall_s, encoder_s, line_s)
         return r > self.timeout and w > self.timeout
 
@@ -163,14 +221,18 @@ class TrackerBridgeNode(ManagedNode):
         super().__init__("tracker_bridge", **kwargs)
         self.p = declare_params(self, NODE_PARAMS)
         self.pose = tracker_pose(self.p)  # tracker frame -> base_link (read-only parameters)
-        where = (f"tcp://{self.p['tcp.host']}:{self.p['tcp.port']}" if self.p["transport"] == "tcp"
-                 else f"serial:{self.p['serial.device']}")
+        where = (
+            f"tcp://{self.p['tcp.host']}:{self.p['tcp.port']}"
+            if self.p["transport"] == "tcp"
+            else f"serial:{self.p['serial.device']}"
+        )
         self.diag = Diagnostics(self, "flexarm_driver: tracker_bridge", where, self.p["diagnostics_period"])
         self.pub_pos = self.create_publisher(PointStamped, "/tip_position", 100)
         self.pub_def = self.create_publisher(JointState, "/tip_deflection", 100)
         self.create_subscription(JointState, "/joint_states", self._on_joint_states, 500)
-        self.watch = SourceWatch(self, {"/joint_states": self.p["sources.joint_states"]},
-                                 {"/joint_states": "sensor_msgs/msg/JointState"})
+        self.watch = SourceWatch(
+            self, {"/joint_states": self.p["sources.joint_states"]}, {"/joint_states": "sensor_msgs/msg/JointState"}
+        )
         self.js_gate = StreamGate(1000, relock_after=0.2)
         self._js_ignored_t = None
         # Housekeeping on the wall clock: on sim time (lock-step, many times slower than wall)
@@ -179,22 +241,30 @@ class TrackerBridgeNode(ManagedNode):
         self.create_timer(0.2, self._refresh_sources, clock=self._steady)
         model = ArmModel(load_params(), n_modes=1)
         self._static = model.static_tip_deflection
-        self.rate_gate = RateGate(self.p["max_deflection_rate"], 1e-4, self.p["plausibility.relock_time"],
-                                  self.p["stale_timeout"])
+        self.rate_gate = RateGate(
+            self.p["max_deflection_rate"], 1e-4, self.p["plausibility.relock_time"], self.p["stale_timeout"]
+        )
         self.last_seq = None
         self.last_stamp = None
         self._win = {"t0": time.monotonic(), "lines": 0, "dropped": 0, "why": ""}
-        self._share = (0.0, "")        # dropped share of the last window, main reason
-        self._last_drop = (-1e9, "")   # monotonic time and reason of the last dropped line
+        self._share = (0.0, "")  # dropped share of the last window, main reason
+        self._last_drop = (-1e9, "")  # monotonic time and reason of the last dropped line
         self.diag.values["foreign_publishers"] = "none"
-        for key in ("implausible_lines", "implausible_target", "replayed_lines", "stale_lines", "future_lines",
-                    "silence_reconnects", "ignored_joint_states"):
+        for key in (
+            "implausible_lines",
+            "implausible_target",
+            "replayed_lines",
+            "stale_lines",
+            "future_lines",
+            "silence_reconnects",
+            "ignored_joint_states",
+        ):
             self.diag.count(key, 0)
         self.theta = ThetaHistory(size=2048)  # 2 s at 1 kHz: beyond any lag a line waits out (theta_wait)
-        self.last_ok = None           # node-clock ns of the last valid sample
+        self.last_ok = None  # node-clock ns of the last valid sample
         self.beam_interrupted = False
         self.connected = False
-        self._prev = None             # (stamp, omega) for the rate filter
+        self._prev = None  # (stamp, omega) for the rate filter
         self._tips = TipMatcher(self.theta)  # samples waiting for theta at their stamp
         self._pending_lock = threading.Lock()
         self._rate = 0.0
@@ -248,8 +318,7 @@ class TrackerBridgeNode(ManagedNode):
                 if self._js_ignored_t is None or now - self._js_ignored_t > 1.0:
                     self.watch.refresh()
                     self.diag.values["foreign_publishers"] = "; ".join(self.watch.foreign) or "none"
-                    self.get_logger().error(f"ignoring /joint_states not from {self.p['sources.joint_states']}: "
-                                            f"{why}")
+                    self.get_logger().error(f"ignoring /joint_states not from {self.p['sources.joint_states']}: {why}")
                     self.diag.publish()
                 self._js_ignored_t = now
                 return
@@ -335,15 +404,20 @@ class TrackerBridgeNode(ManagedNode):
                         # descheduled reads what waits for it first.
                         # A new connection has reconnect_period to deliver its first byte (a
                         # stream starting), after that silence_timeout.
-                        silence.timeout = (self.p["silence_timeout"] if got_data else
-                                           max(self.p["silence_timeout"], self.p["reconnect_period"]))
+                        silence.timeout = (
+                            self.p["silence_timeout"]
+                            if got_data
+                            else max(self.p["silence_timeout"], self.p["reconnect_period"])
+                        )
                         now_ros, now_wall, enc = self._ros_now(), time.monotonic(), self.theta.newest()
                         line_s = self.last_stamp if got_data else None
                         if silence.quiet(now_ros, now_wall, enc, line_s):
                             quiet_ros, quiet_wall = silence.silent_for(now_ros, now_wall, enc, line_s)
                             self.diag.count("silence_reconnects")
-                            reason = (f"tracker silent for {quiet_ros:.3f} s ({quiet_wall:.3f} s wall) on an open "
-                                      f"connection: half-open, reconnecting")
+                            reason = (
+                                f"tracker silent for {quiet_ros:.3f} s ({quiet_wall:.3f} s wall) on an open "
+                                f"connection: half-open, reconnecting"
+                            )
                             self.diag.values["last_silence"] = reason
                             self.diag.values["last_silence_ros_s"] = f"{quiet_ros:.6f}"
                             self.diag.values["last_silence_wall_s"] = f"{quiet_wall:.6f}"
@@ -455,9 +529,9 @@ class TrackerBridgeNode(ManagedNode):
         """Publish held samples whose theta is now known; expire the ones that waited too long."""
         # One lock over resolve + publish: both threads resolve, the output stays in order.
         with self._pending_lock:
-            for (s, stamp), t, theta, why in self._tips.resolve(time.monotonic(), self.p["theta_wait"],
-                                                               self.p["theta_max_age"], self.p["theta_max_gap"],
-                                                               force):
+            for (s, stamp), t, theta, why in self._tips.resolve(
+                time.monotonic(), self.p["theta_wait"], self.p["theta_max_age"], self.p["theta_max_gap"], force
+            ):
                 if theta is None:
                     self.diag.count(f"no_theta_{why}")
                 self._deflection(s, stamp, t, theta)
@@ -469,14 +543,20 @@ class TrackerBridgeNode(ManagedNode):
         omega, along = tip_deflection(s.x, s.z, theta)
         if abs(along - self.p["link_length"]) > self.p["along_tolerance"]:
             self.diag.values["last_along"] = f"{along:.4f}"
-            self._drop("implausible_target", f"target {along:.3f} m along the link, not L = "
-                       f"{self.p['link_length']:g} +- {self.p['along_tolerance']:g} m: not the tip (reflector "
-                       "moved, or tracker_to_base wrong)")
+            self._drop(
+                "implausible_target",
+                f"target {along:.3f} m along the link, not L = "
+                f"{self.p['link_length']:g} +- {self.p['along_tolerance']:g} m: not the tip (reflector "
+                "moved, or tracker_to_base wrong)",
+            )
             return
         dyn = omega - float(self._static(theta))
         if abs(dyn) > self.p["max_dynamic_deflection"]:
-            self._drop("implausible_lines", f"deflection {dyn * 1e3:+.1f} mm off the static sag beyond "
-                       f"{self.p['max_dynamic_deflection'] * 1e3:.0f} mm")
+            self._drop(
+                "implausible_lines",
+                f"deflection {dyn * 1e3:+.1f} mm off the static sag beyond "
+                f"{self.p['max_dynamic_deflection'] * 1e3:.0f} mm",
+            )
             return
         v = self.rate_gate.check(t, omega)
         if not v.ok:

@@ -55,24 +55,47 @@ from .safe_state_log import SafeStateLog, log_lines
 from .wire import encode_torque, encode_valve
 
 NODE_PARAMS = [
-    Param("mode", "torque", "which command drives the actuator: hydraulic (/valve_command) or torque "
-          "(/torque_command); must match the plant's actuator", choices=("hydraulic", "torque"),
-          read_only=True),
+    Param(
+        "mode",
+        "torque",
+        "which command drives the actuator: hydraulic (/valve_command) or torque "
+        "(/torque_command); must match the plant's actuator",
+        choices=("hydraulic", "torque"),
+        read_only=True,
+    ),
     Param("command_timeout", 0.020, "no fresh command for this long [s] -> safe state", lo=1e-3, hi=10.0),
     Param("watchdog_period", 0.002, "watchdog check / safe-frame period [s]", lo=5e-4, hi=1.0, read_only=True),
     Param("max_torque", 5000.0, "|torque command| clip [N m]", lo=1.0, hi=1e5),
-    Param("joint_name", "theta", "joint a /torque_command must name (name == [joint_name], one effort)",
-          read_only=True),
+    Param(
+        "joint_name", "theta", "joint a /torque_command must name (name == [joint_name], one effort)", read_only=True
+    ),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
     # --- single source and e-stop (issue 12) ---
-    Param("sources.command", ["pde_controller", "pid_controller"], "node names allowed to publish the command "
-          "topic (one publisher at a time)", read_only=True, check=lambda v: _names(v)),
-    Param("sources.e_stop", ["e_stop"], "node names whose /e_stop false may release the e-stop", read_only=True,
-          check=lambda v: _names(v)),
-    Param("sources.check_period", 0.2, "graph check of the input topics' publishers [s]", lo=0.01, hi=10.0,
-          read_only=True),
-    Param("sources.sequence_window", 200, "publication sequence numbers a command may run ahead of the last "
-          "(lost messages)", lo=1, hi=100000, read_only=True),
+    Param(
+        "sources.command",
+        ["pde_controller", "pid_controller"],
+        "node names allowed to publish the command topic (one publisher at a time)",
+        read_only=True,
+        check=lambda v: _names(v),
+    ),
+    Param(
+        "sources.e_stop",
+        ["e_stop"],
+        "node names whose /e_stop false may release the e-stop",
+        read_only=True,
+        check=lambda v: _names(v),
+    ),
+    Param(
+        "sources.check_period", 0.2, "graph check of the input topics' publishers [s]", lo=0.01, hi=10.0, read_only=True
+    ),
+    Param(
+        "sources.sequence_window",
+        200,
+        "publication sequence numbers a command may run ahead of the last (lost messages)",
+        lo=1,
+        hi=100000,
+        read_only=True,
+    ),
 ]
 
 
@@ -91,26 +114,32 @@ class ValveOutputNode(ManagedNode):
         self.p = declare_params(self, CAN_PARAMS + WIRE_PARAMS + NODE_PARAMS)
         self.wire = wire_config(self.p)
         self.mode = self.p["mode"]
-        self.diag = Diagnostics(self, "flexarm_driver: valve_output",
-                                f"{self.p['can.interface']}:{self.p['can.channel']}",
-                                self.p["diagnostics_period"])
+        self.diag = Diagnostics(
+            self,
+            "flexarm_driver: valve_output",
+            f"{self.p['can.interface']}:{self.p['can.channel']}",
+            self.p["diagnostics_period"],
+        )
         self._lock = threading.Lock()
         self.counter = 0
-        self.last_cmd_ns = None       # node-clock time of the last accepted command
+        self.last_cmd_ns = None  # node-clock time of the last accepted command
         self.e_stop = False
         self.nonfinite = False
-        self._malformed = ""          # why the last torque command was refused (until a good one)
+        self._malformed = ""  # why the last torque command was refused (until a good one)
         self.safe_reason = "no command yet"
         self.connected = False
         self.e_stop_released_by_source = False
         self.cmd_topic = "/valve_command" if self.mode == "hydraulic" else "/torque_command"
-        self.watch = SourceWatch(self, {self.cmd_topic: self.p["sources.command"],
-                                        "/e_stop": self.p["sources.e_stop"]},
-                                 {self.cmd_topic: ("std_msgs/msg/Float64" if self.mode == "hydraulic"
-                                                   else "sensor_msgs/msg/JointState"),
-                                  "/e_stop": "std_msgs/msg/Bool"})
+        self.watch = SourceWatch(
+            self,
+            {self.cmd_topic: self.p["sources.command"], "/e_stop": self.p["sources.e_stop"]},
+            {
+                self.cmd_topic: ("std_msgs/msg/Float64" if self.mode == "hydraulic" else "sensor_msgs/msg/JointState"),
+                "/e_stop": "std_msgs/msg/Bool",
+            },
+        )
         self._watch_t = -1.0
-        self._ignored_t = None         # node-clock time [s] of the last ignored command
+        self._ignored_t = None  # node-clock time [s] of the last ignored command
         self.gate = StreamGate(self.p["sources.sequence_window"], relock_after=self.p["command_timeout"])
         self.diag.values["foreign_publishers"] = "none"
         for key in ("ignored_commands", "ignored_e_stop_releases", "malformed_commands"):
@@ -125,23 +154,31 @@ class ValveOutputNode(ManagedNode):
         # that decides what goes on the bus holds _state_lock, so a check and a command never
         # interleave (a trip sent after the command that made it stale).
         self._state_lock = threading.RLock()
-        self._watchdog_thread = PeriodicThread(self, self.p["watchdog_period"], self._watchdog, "valve-watchdog",
-                                               lock=self._state_lock)
+        self._watchdog_thread = PeriodicThread(
+            self, self.p["watchdog_period"], self._watchdog, "valve-watchdog", lock=self._state_lock
+        )
         self.create_timer(self.p["sources.check_period"], self._refresh_sources)
         self.diag.set("ERROR", "safe state: no command yet")
         # The console's account: each trip and recovery at once, a flapping watchdog summarised.
         self._safe_log = SafeStateLog(
-            what="valve safe state", waiting="valve closed until the first command ({reasons})",
-            live="valve live: forwarding the controller's commands", live_again="valve live again",
+            what="valve safe state",
+            waiting="valve closed until the first command ({reasons})",
+            live="valve live: forwarding the controller's commands",
+            live_again="valve live again",
             transient="valve safe state: {reasons}",
-            latched="VALVE SAFE STATE (released only by the e-stop's source and ~/acknowledge_e_stop): {reasons}")
-        self.get_logger().info(f"valve_output in {self.mode} mode, timeout {self.p['command_timeout']*1e3:.0f} ms")
+            latched="VALVE SAFE STATE (released only by the e-stop's source and ~/acknowledge_e_stop): {reasons}",
+        )
+        self.get_logger().info(f"valve_output in {self.mode} mode, timeout {self.p['command_timeout'] * 1e3:.0f} ms")
         self._watchdog_thread.start()
         self.autostart()
 
     def open_hardware(self) -> None:
-        self.link = CanLink(self.p, None, self._on_link,
-                            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")))
+        self.link = CanLink(
+            self.p,
+            None,
+            self._on_link,
+            on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")),
+        )
 
     def close_hardware(self) -> None:
         if self.link is None:
@@ -245,8 +282,9 @@ class ValveOutputNode(ManagedNode):
             return
         now = self.get_clock().now().nanoseconds * 1e-9
         if self.watch.foreign or (self._ignored_t is not None and now - self._ignored_t < 1.0):
-            self.diag.set("WARN", f"forwarding {self.cmd_topic} from the controller only; ignoring another "
-                          "publisher's commands")
+            self.diag.set(
+                "WARN", f"forwarding {self.cmd_topic} from the controller only; ignoring another publisher's commands"
+            )
         else:
             self.diag.set("OK", f"forwarding {self.cmd_topic}")
 
@@ -264,8 +302,10 @@ class ValveOutputNode(ManagedNode):
             ok, why = self.gate.check(float(seq), now, single)
         if self.gate.ambiguous(now):
             self.diag.count("ignored_commands")
-            self._trip(f"two publishers on {self.cmd_topic} cannot be told apart "
-                       f"({'; '.join(self.watch.foreign) or 'second stream'})")
+            self._trip(
+                f"two publishers on {self.cmd_topic} cannot be told apart "
+                f"({'; '.join(self.watch.foreign) or 'second stream'})"
+            )
             return False
         if not ok:
             self.diag.count("ignored_commands")
@@ -277,8 +317,10 @@ class ValveOutputNode(ManagedNode):
                 self._refresh_sources(force=True)
                 self._forwarding_status()
             if self.watch.foreign:
-                self.get_logger().error(f"ignoring a command not from the configured controller: {why} "
-                                        f"({'; '.join(self.watch.foreign)})", throttle_duration_sec=1.0)
+                self.get_logger().error(
+                    f"ignoring a command not from the configured controller: {why} ({'; '.join(self.watch.foreign)})",
+                    throttle_duration_sec=1.0,
+                )
             return False
         return True
 
@@ -323,13 +365,15 @@ class ValveOutputNode(ManagedNode):
             self.diag.count("ignored_e_stop_releases")
             self.get_logger().error(
                 "/e_stop false ignored: /e_stop must have exactly one publisher, from "
-                f"{', '.join(self.p['sources.e_stop'])} ({'; '.join(self.watch.foreign) or 'none on the graph'})")
+                f"{', '.join(self.p['sources.e_stop'])} ({'; '.join(self.watch.foreign) or 'none on the graph'})"
+            )
             return
         self.e_stop_released_by_source = True
 
     def _e_stop_reason(self) -> str:
-        return "e-stop" + (" released by its source, waiting for ~/acknowledge_e_stop"
-                           if self.e_stop_released_by_source else "")
+        return "e-stop" + (
+            " released by its source, waiting for ~/acknowledge_e_stop" if self.e_stop_released_by_source else ""
+        )
 
     def _on_ack(self, request, response):
         self._refresh_sources()
@@ -337,8 +381,9 @@ class ValveOutputNode(ManagedNode):
             response.success, response.message = True, "no e-stop to acknowledge"
         elif not self.e_stop_released_by_source:
             response.success = False
-            response.message = (f"refused: the e-stop source ({', '.join(self.p['sources.e_stop'])}) has not "
-                                "released /e_stop")
+            response.message = (
+                f"refused: the e-stop source ({', '.join(self.p['sources.e_stop'])}) has not released /e_stop"
+            )
         elif self.watch.present("/e_stop"):
             response.success = False
             response.message = "refused: a second publisher on /e_stop: " + "; ".join(self.watch.foreign)
@@ -354,8 +399,10 @@ class ValveOutputNode(ManagedNode):
 
     def _say(self, live: bool, reason: str = "") -> None:
         # Wall time: flapping is about the console, whatever the clock of the graph.
-        log_lines(self.get_logger(), self._safe_log.update(time.monotonic(), live, [reason] if reason else [],
-                                                           latched=self.e_stop))
+        log_lines(
+            self.get_logger(),
+            self._safe_log.update(time.monotonic(), live, [reason] if reason else [], latched=self.e_stop),
+        )
 
     def _watchdog(self) -> None:
         if self._safe_log.pending:
@@ -372,8 +419,10 @@ class ValveOutputNode(ManagedNode):
         elif self.last_cmd_ns is None:
             self._trip(self.safe_reason or "no fresh command")
         elif now - self.last_cmd_ns > self.p["command_timeout"] * 1e9:
-            self._trip(f"watchdog: no command for {self.p['command_timeout']*1e3:.0f} ms"
-                       + (f" (refused: {self._malformed})" if self._malformed else ""))
+            self._trip(
+                f"watchdog: no command for {self.p['command_timeout'] * 1e3:.0f} ms"
+                + (f" (refused: {self._malformed})" if self._malformed else "")
+            )
 
 
 def torque_command_error(msg, joint_name: str) -> str | None:

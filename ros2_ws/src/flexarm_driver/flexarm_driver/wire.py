@@ -74,9 +74,9 @@ class WireFormatError(ValueError):
 
 
 # Status-byte flags (bits 4..7 of the status byte).
-FLAG_VALID = 0x1       # sensor frames: the measurement is valid
-FLAG_SATURATED = 0x2   # sensor frames: a field was clipped to its range (value not trusted)
-FLAG_ENABLE = 0x1      # command frames: output enabled (0 = device goes to its safe state)
+FLAG_VALID = 0x1  # sensor frames: the measurement is valid
+FLAG_SATURATED = 0x2  # sensor frames: a field was clipped to its range (value not trusted)
+FLAG_ENABLE = 0x1  # command frames: output enabled (0 = device goes to its safe state)
 
 _SENSOR_FLAGS = FLAG_VALID | FLAG_SATURATED
 _COMMAND_FLAGS = FLAG_ENABLE
@@ -140,6 +140,7 @@ class WireConfig:
 
 
 # --- CRC-8/SAE-J1850 ------------------------------------------------------------------
+
 
 def _make_table() -> list[int]:
     table = []
@@ -207,6 +208,7 @@ def _sat(v: float, lo: int, hi: int) -> tuple[int, bool]:
 
 # --- sensor frames -----------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class EncoderSample:
     """Decoded encoder frame: theta [rad], theta_dot [rad/s], raw counts, status."""
@@ -230,8 +232,9 @@ class LoadCellSample:
     saturated: bool
 
 
-def encode_encoder(theta: float, theta_dot: float, counter: int, cfg: WireConfig = WireConfig(),
-                   valid: bool = True) -> bytes:
+def encode_encoder(
+    theta: float, theta_dot: float, counter: int, cfg: WireConfig = WireConfig(), valid: bool = True
+) -> bytes:
     """Encoder frame for theta [rad] (quantised to counts) and theta_dot [rad/s]."""
     counts, sat_p = _sat(theta / cfg.rad_per_count + cfg.encoder_zero_offset, -(1 << 31), (1 << 31) - 1)
     vel, sat_v = _sat(theta_dot / cfg.velocity_lsb, -32768, 32767)
@@ -264,11 +267,17 @@ def encode_load_cell(force: float, counter: int, cfg: WireConfig = WireConfig(),
 def decode_load_cell(can_id: int, data: bytes, cfg: WireConfig = WireConfig()) -> LoadCellSample:
     body, counter, flags = _check_frame(can_id, cfg.load_cell_id, data, 6, _SENSOR_FLAGS)
     raw, _ = struct.unpack("<iB", body)
-    return LoadCellSample(force=raw * cfg.force_lsb, raw=raw, counter=counter,
-                          valid=bool(flags & FLAG_VALID), saturated=bool(flags & FLAG_SATURATED))
+    return LoadCellSample(
+        force=raw * cfg.force_lsb,
+        raw=raw,
+        counter=counter,
+        valid=bool(flags & FLAG_VALID),
+        saturated=bool(flags & FLAG_SATURATED),
+    )
 
 
 # --- command frames ---------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class ValveCommand:
@@ -332,6 +341,7 @@ def decode_torque(can_id: int, data: bytes, cfg: WireConfig = WireConfig()) -> T
 
 
 # --- tracker line -------------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class TrackerSample:

@@ -38,8 +38,11 @@ class InProcessGraph:
         domain = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
-        self.executor = (SingleThreadedExecutor(context=self.ctx) if threads == 1
-                         else MultiThreadedExecutor(num_threads=threads, context=self.ctx))
+        self.executor = (
+            SingleThreadedExecutor(context=self.ctx)
+            if threads == 1
+            else MultiThreadedExecutor(num_threads=threads, context=self.ctx)
+        )
         self.nodes: list = []
         self._stop = threading.Event()
         self._period = spin_period
@@ -79,6 +82,7 @@ def in_process_graph():
     def make(**kwargs) -> InProcessGraph:
         made.append(InProcessGraph(**kwargs))
         return made[-1]
+
     try:
         yield make
     finally:

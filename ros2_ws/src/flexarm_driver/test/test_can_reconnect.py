@@ -22,14 +22,14 @@ class _Socketcand(LoopbackServer):
     """Minimal socketcand server: the handshake python-can expects, then frames on request."""
 
     def __init__(self):
-        self.ready = []          # connections through the handshake, in rawmode
+        self.ready = []  # connections through the handshake, in rawmode
         super().__init__()
 
     def handle(self, c):
         try:
             if not socketcand_handshake(c):
                 return
-            time.sleep(0.05)    # python-can reads each reply on its own
+            time.sleep(0.05)  # python-can reads each reply on its own
             self.ready.append(c)
         except OSError:
             pass
@@ -83,9 +83,16 @@ def sensors(in_process_graph):
     g = in_process_graph()
     server = _Socketcand()
     # stale_timeout 10 s: the frames come when the test writes them, not at 1 kHz.
-    node = g.add(CanSensorsNode(context=g.ctx, parameter_overrides=[
-        Parameter("can.port", value=server.port), Parameter("stale_timeout", value=10.0),
-        Parameter("autostart", value=True)]))
+    node = g.add(
+        CanSensorsNode(
+            context=g.ctx,
+            parameter_overrides=[
+                Parameter("can.port", value=server.port),
+                Parameter("stale_timeout", value=10.0),
+                Parameter("autostart", value=True),
+            ],
+        )
+    )
     try:
         yield node, server
     finally:
@@ -110,7 +117,7 @@ def _served(node, server) -> bool:
             if c.getpeername() == mine:
                 return True
         except OSError:
-            continue    # a connection already gone
+            continue  # a connection already gone
     return False
 
 

@@ -19,13 +19,13 @@ def test_track_counts_losses_and_freezes():
     t = _Track()
     assert t.counter(3, 5) == (True, 0)
     assert t.counter(4, 5) == (True, 0)
-    assert t.counter(7, 5) == (True, 2)          # 5, 6 lost
-    assert t.counter(7, 5) == (False, 0)         # duplicate: dropped
+    assert t.counter(7, 5) == (True, 2)  # 5, 6 lost
+    assert t.counter(7, 5) == (False, 0)  # duplicate: dropped
     for _ in range(3):
         t.counter(7, 5)
-    assert t.frozen                              # 5 identical counters: frozen producer
+    assert t.frozen  # 5 identical counters: frozen producer
     assert t.counter(8, 5) == (True, 0) and not t.frozen
-    assert t.counter(0, 5) == (True, 7)          # wrap-around 8 -> 0 skips 9..15
+    assert t.counter(0, 5) == (True, 7)  # wrap-around 8 -> 0 skips 9..15
 
 
 @given(st.floats(-math.pi, math.pi), st.floats(-0.2, 0.2), st.floats(4.0, 5.0))
@@ -43,16 +43,15 @@ def test_theta_history_interpolates_and_refuses_gaps():
         h.add(k * 1e-3, 0.1 * k, 100.0)
     assert h.at(3e-3, 0.0) == pytest.approx(0.3)
     assert h.at(3.5e-3, 0.0, max_gap=2e-3) == pytest.approx(0.35)
-    assert h.at(-1e-3, 0.0) is None               # before the history
+    assert h.at(-1e-3, 0.0) is None  # before the history
     assert h.at(10e-3, 2e-3) == pytest.approx(0.9 + 100.0 * 1e-3)  # bounded extrapolation
     assert h.at(20e-3, 2e-3) is None
-    h.add(20e-3, 2.0, 0.0)                        # a 11 ms hole (lost samples)
+    h.add(20e-3, 2.0, 0.0)  # a 11 ms hole (lost samples)
     assert h.at(15e-3, 0.0, max_gap=2.5e-3) is None
-    h.add(20e-3, 5.0, 0.0)                        # duplicate stamp: ignored
+    h.add(20e-3, 5.0, 0.0)  # duplicate stamp: ignored
     assert h.at(20e-3, 0.0) == 2.0
-    h.add(1e-3, 7.0, 0.0)                         # time went back (sim restart): fresh history
+    h.add(1e-3, 7.0, 0.0)  # time went back (sim restart): fresh history
     assert h.newest() == 1e-3 and h.at(1e-3, 0.0) == 7.0
-
 
 
 def test_tip_matcher_waits_for_late_theta_on_the_stamps_not_the_wall_clock():
@@ -71,7 +70,7 @@ def test_tip_matcher_waits_for_late_theta_on_the_stamps_not_the_wall_clock():
         else:
             m.add_theta(k * 1e-3, 0.01 * k, 10.0, wall)  # θ̇ = 10 rad/s: exact extrapolation
         out += m.resolve(wall, wait, 1.5e-3, 1.5e-3)
-    out += m.resolve(21.0, wait, 1.5e-3, 1.5e-3)   # the bridge's 10 ms timer, later
+    out += m.resolve(21.0, wait, 1.5e-3, 1.5e-3)  # the bridge's 10 ms timer, later
     # Ticks 0..149 matched exactly, in order; θ stops after tick 149, so the lines after it
     # are given up: 150..(199 - wait) once the lines run `wait` past them, the rest after `stall_s`
     # of wall time; tick 150 extrapolated (1 ms <= max_age), the rest unknown.
@@ -81,22 +80,25 @@ def test_tip_matcher_waits_for_late_theta_on_the_stamps_not_the_wall_clock():
     m2 = TipMatcher(ThetaHistory())
     for k in range(3):
         m2.add_theta(k * 1e-3, 0.0, 0.0, wall=0.0)
-    m2.add("late", 10e-3, wall=0.0)          # beyond θ by 8 ms: waits
+    m2.add("late", 10e-3, wall=0.0)  # beyond θ by 8 ms: waits
     assert m2.resolve(0.05, wait, 1.5e-3, 1.5e-3) == []
-    m2.add("next", 150e-3, wall=0.06)        # the stream moved on 0.14 s: give up (no θ at 10 ms)
+    m2.add("next", 150e-3, wall=0.06)  # the stream moved on 0.14 s: give up (no θ at 10 ms)
     assert m2.resolve(0.06, wait, 1.5e-3, 1.5e-3) == [("late", 10e-3, None, "late")]
     m2.add_theta(3e-3, 0.0, 0.0, wall=0.06)
-    assert m2.resolve(0.10, wait, 1.5e-3, 1.5e-3) == []       # θ still coming: "next" waits
-    assert m2.resolve(0.50, wait, 1.5e-3, 1.5e-3) == []       # both streams still 0.44 s: a pause, waits
+    assert m2.resolve(0.10, wait, 1.5e-3, 1.5e-3) == []  # θ still coming: "next" waits
+    assert m2.resolve(0.50, wait, 1.5e-3, 1.5e-3) == []  # both streams still 0.44 s: a pause, waits
     assert m2.resolve(1.10, wait, 1.5e-3, 1.5e-3) == [("next", 150e-3, None, "late")]  # stood still 1.04 s: flushed
     # Why a sample has no θ: its encoder sample lost ("gap"), or older than the history kept.
     m3 = TipMatcher(ThetaHistory(size=4))
-    for k in (3, 4, 6, 7):                   # 5 lost; 0..2 not kept (size 4)
+    for k in (3, 4, 6, 7):  # 5 lost; 0..2 not kept (size 4)
         m3.add_theta(k * 1e-3, 0.1 * k, 0.0, wall=0.0)
     for k in (1, 4, 5):
         m3.add(k, k * 1e-3, wall=0.0)
-    assert m3.resolve(0.0, wait, 1.5e-3, 1.5e-3) == [(1, 1e-3, None, "evicted"), (4, 4e-3, pytest.approx(0.4), ""),
-                                                     (5, 5e-3, None, "gap")]
+    assert m3.resolve(0.0, wait, 1.5e-3, 1.5e-3) == [
+        (1, 1e-3, None, "evicted"),
+        (4, 4e-3, pytest.approx(0.4), ""),
+        (5, 5e-3, None, "gap"),
+    ]
 
 
 def _run_node(module, *ros_args):
@@ -108,8 +110,9 @@ def _run_node(module, *ros_args):
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(root / "config" / "fastdds_localhost.xml")
     env["ROS_DOMAIN_ID"] = os.environ.get("FLEXARM_TEST_DOMAIN_ID") or str(random.SystemRandom().randint(100, 200))
-    return subprocess.run([sys.executable, "-m", module, "--ros-args", *ros_args], env=env,
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", module, "--ros-args", *ros_args], env=env, capture_output=True, text=True, timeout=120
+    )
 
 
 @pytest.mark.slow

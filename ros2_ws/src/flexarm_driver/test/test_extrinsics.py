@@ -29,8 +29,13 @@ def _rz(a):
 def test_yaw_90_and_a_translation_map_known_points():
     # Turned 90 deg about z: the tracker's x is base_link's y, its y is base_link's -x.
     pose = TrackerPose((1.0, 2.0, 3.0), (0.0, 0.0, math.pi / 2))
-    for p_tracker, p_base in (((0, 0, 0), (1, 2, 3)), ((1, 0, 0), (1, 3, 3)), ((0, 1, 0), (0, 2, 3)),
-                              ((0, 0, 1), (1, 2, 4)), ((2, -1, 0.5), (2, 4, 3.5))):
+    for p_tracker, p_base in (
+        ((0, 0, 0), (1, 2, 3)),
+        ((1, 0, 0), (1, 3, 3)),
+        ((0, 1, 0), (0, 2, 3)),
+        ((0, 0, 1), (1, 2, 4)),
+        ((2, -1, 0.5), (2, 4, 3.5)),
+    ):
         assert pose.to_base(p_tracker) == pytest.approx(p_base, abs=1e-15)
         assert pose.to_tracker(p_base) == pytest.approx(p_tracker, abs=1e-15)
     assert pose.vector_to_tracker((0.0, 1.0, 0.0)) == pytest.approx((1.0, 0.0, 0.0), abs=1e-15)
@@ -55,9 +60,11 @@ def test_rpy_is_rz_ry_rx(roll, pitch, yaw):
 def test_rpy_matches_a_hand_written_matrix():
     # roll 30, pitch 45, yaw 60 deg: Rz(60) Ry(45) Rx(30) multiplied out by hand.
     r2, r3, r6 = math.sqrt(2.0), math.sqrt(3.0), math.sqrt(6.0)
-    ref = [[r2 / 4, r2 / 8 - 3 / 4, r6 / 8 + r3 / 4],
-           [r6 / 4, r6 / 8 + r3 / 4, 3 * r2 / 8 - 1 / 4],
-           [-r2 / 2, r2 / 4, r6 / 4]]
+    ref = [
+        [r2 / 4, r2 / 8 - 3 / 4, r6 / 8 + r3 / 4],
+        [r6 / 4, r6 / 8 + r3 / 4, 3 * r2 / 8 - 1 / 4],
+        [-r2 / 2, r2 / 4, r6 / 4],
+    ]
     got = rpy_matrix(math.radians(30), math.radians(45), math.radians(60))
     assert np.array(got) == pytest.approx(np.array(ref), abs=1e-15)
     assert np.array(got) @ np.array(got).T == pytest.approx(np.eye(3), abs=1e-15)
@@ -92,8 +99,15 @@ def test_the_plane_of_motion_is_x_z_about_minus_y():
 
 
 def test_invalid_poses_are_refused():
-    for bad in ((0.0, 0.0), (0.0, 0.0, 0.0, 0.0), (0.0, math.nan, 0.0), (0.0, math.inf, 0.0), ("a", 0, 0),
-                (True, 0.0, 0.0), 3.0):
+    for bad in (
+        (0.0, 0.0),
+        (0.0, 0.0, 0.0, 0.0),
+        (0.0, math.nan, 0.0),
+        (0.0, math.inf, 0.0),
+        ("a", 0, 0),
+        (True, 0.0, 0.0),
+        3.0,
+    ):
         assert vector3_error(bad, "m"), bad
         with pytest.raises(ValueError, match="tracker_to_base"):
             TrackerPose(bad)
@@ -122,7 +136,8 @@ def test_the_shipped_stand_is_equal_in_both_files_not_identity_and_fits_the_wire
     # the tip over the arm's range (0..90 deg, +-0.3 m deflection) on the wire and back, exactly
     for theta in np.linspace(0.0, math.pi / 2, 19):
         for w in (-0.3, 0.0, 0.3):
-            base = plane_to_base_link(4.5 * math.cos(theta) - w * math.sin(theta),
-                                      4.5 * math.sin(theta) + w * math.cos(theta))
+            base = plane_to_base_link(
+                4.5 * math.cos(theta) - w * math.sin(theta), 4.5 * math.sin(theta) + w * math.cos(theta)
+            )
             s = decode_tracker_line(encode_tracker_line(1, 1.0, pose.to_tracker(base)))
             assert pose.to_base((s.x, s.y, s.z)) == pytest.approx(base, abs=2e-9)

@@ -26,7 +26,7 @@ class _Socketcand(LoopbackServer):
 
     def __init__(self):
         self.clients = 0
-        self.frames = []          # (monotonic, ValveCommand)
+        self.frames = []  # (monotonic, ValveCommand)
         self.lock = threading.Lock()
         super().__init__()
 
@@ -47,14 +47,13 @@ class _Socketcand(LoopbackServer):
                     if can_id == W.valve_id:
                         with self.lock:
                             self.frames.append((time.monotonic(), decode_valve(can_id, data, W)))
-                buf = buf[buf.rfind(b">") + 1:] if b">" in buf else buf
+                buf = buf[buf.rfind(b">") + 1 :] if b">" in buf else buf
         except OSError:
             pass
 
     def since(self, t):
         with self.lock:
             return [f for ts, f in self.frames if ts >= t]
-
 
 
 @pytest.fixture
@@ -65,9 +64,16 @@ def graph(in_process_graph):
 
     g = in_process_graph(threads=3)
     server = _Socketcand()
-    valve = g.add(ValveOutputNode(context=g.ctx, parameter_overrides=[
-        Parameter("can.port", value=server.port), Parameter("mode", value="hydraulic"),
-        Parameter("command_timeout", value=5.0)]))
+    valve = g.add(
+        ValveOutputNode(
+            context=g.ctx,
+            parameter_overrides=[
+                Parameter("can.port", value=server.port),
+                Parameter("mode", value="hydraulic"),
+                Parameter("command_timeout", value=5.0),
+            ],
+        )
+    )
     # The test's own nodes: the command's allowed publisher (sources.command) and a lifecycle client.
     ctrl, client = g.helper("pde_controller"), g.helper("lifecycle_probe")
     try:
@@ -128,6 +134,7 @@ def test_valve_output_lifecycle_over_its_services(graph):
     def forwarded():
         pub.publish(Float64(data=0.4))
         return any(f.enable and abs(f.spool - 0.4) < 1e-4 for f in server.since(t1))
+
     assert _wait(forwarded), "active: the command did not go out"
 
     assert _transition(client, "deactivate")

@@ -51,15 +51,15 @@ def test_a_velocity_that_does_not_match_the_positions_is_refused():
     g = ContinuityGate(VMAX, AMAX)
     for k in range(10):
         assert g.check(k * 1e-3, 0.3, 0.0).ok
-    assert not g.check(0.010, 0.3, 2.0).ok            # 2 rad/s while the position stands still
-    assert not g.check(0.011, 0.3 + 3e-3, 0.0).ok     # moved 0.17 deg in 2 ms with a zero velocity field
+    assert not g.check(0.010, 0.3, 2.0).ok  # 2 rad/s while the position stands still
+    assert not g.check(0.011, 0.3 + 3e-3, 0.0).ok  # moved 0.17 deg in 2 ms with a zero velocity field
 
 
 def test_a_persistent_offset_is_taken_after_relock_time_and_stamps_must_advance():
     g = ContinuityGate(VMAX, AMAX, relock_time=0.5)
     for k in range(10):
         g.check(k * 1e-3, 0.3, 0.0)
-    assert not g.check(0.009, 0.3, 0.0).ok            # same stamp: duplicate / replay
+    assert not g.check(0.009, 0.3, 0.0).ok  # same stamp: duplicate / replay
     off = 0.3 + math.radians(5.0)
     verdicts = [g.check(0.010 + k * 1e-3, off, 0.0) for k in range(600)]
     first_ok = next(i for i, v in enumerate(verdicts) if v.ok)
@@ -71,20 +71,20 @@ def test_counter_window_refuses_replays_and_resyncs_after_a_real_gap():
     for c in range(16):
         assert w.check(c)[0] == "ok"
     assert w.check(15)[0] == "repeat"
-    assert w.check(10)[0] == "out_of_window"           # replayed old frame
-    assert w.check(2) == ("ok", 2)                     # two lost frames
+    assert w.check(10)[0] == "out_of_window"  # replayed old frame
+    assert w.check(2) == ("ok", 2)  # two lost frames
     assert [w.check(c)[0] for c in (9, 10, 11)] == ["out_of_window", "out_of_window", "ok"]
 
 
 def test_stream_gate_follows_one_writer_and_flags_interleaving():
     g = StreamGate(window=200, relock_after=0.5)
-    assert not g.check(1, 0.0, may_lock=False)[0]     # a second publisher present at start: no lock
+    assert not g.check(1, 0.0, may_lock=False)[0]  # a second publisher present at start: no lock
     assert g.check(1000, 0.0, may_lock=True)[0]
     for k in range(1, 50):
         assert g.check(1000 + k, k * 1e-3, may_lock=False)[0]
-    ok, why = g.check(3, 0.05, may_lock=False)         # a rogue writer starting at 1
+    ok, why = g.check(3, 0.05, may_lock=False)  # a rogue writer starting at 1
     assert not ok and not g.ambiguous(0.05)
-    ok, why = g.check(500, 0.051, may_lock=False)      # far behind the locked stream: dropped, no confusion
+    ok, why = g.check(500, 0.051, may_lock=False)  # far behind the locked stream: dropped, no confusion
     assert not ok and not g.ambiguous(0.051)
     # A rogue key that lands just ahead is taken (a gap); the true stream then arrives behind it.
     assert g.check(1060, 0.052, may_lock=False)[0]
@@ -120,5 +120,5 @@ def test_rate_gate_refuses_a_tip_step():
     g = RateGate(1.0, 1e-4, relock_time=1.0, max_gap=0.05)
     for k in range(10):
         assert g.check(k * 1e-3, -0.1).ok
-    assert not g.check(0.010, -0.07).ok                # a 3 cm step in 1 ms
+    assert not g.check(0.010, -0.07).ok  # a 3 cm step in 1 ms
     assert g.check(0.011, -0.1).ok

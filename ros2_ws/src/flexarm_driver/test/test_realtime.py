@@ -57,8 +57,10 @@ def test_switch_interval_is_set_and_restorable():
 
 def test_what_a_node_logs_of_the_result():
     from flexarm_driver.realtime import RealtimeResult
+
     assert RealtimeResult([], []).lines("loop thread") == []
     assert RealtimeResult(["SCHED_FIFO 50"], []).lines("loop thread") == [
-        ("info", "loop thread: real time: SCHED_FIFO 50")]
-    (level, text), = RealtimeResult([], ["SCHED_FIFO 50 not permitted"]).lines("tick loop")
+        ("info", "loop thread: real time: SCHED_FIFO 50")
+    ]
+    ((level, text),) = RealtimeResult([], ["SCHED_FIFO 50 not permitted"]).lines("tick loop")
     assert level == "warn" and text.startswith("tick loop: not applied: SCHED_FIFO 50 not permitted")

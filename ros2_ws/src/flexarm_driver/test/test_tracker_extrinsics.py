@@ -20,13 +20,19 @@ import pytest
 from conftest import LoopbackServer
 from flexarm_driver.wire import encode_tracker_line
 
-L, THETA, OMEGA = 4.5, 0.5, -0.09          # link length [m], hub angle [rad], tip deflection [m]
-T_TRUE, RPY_TRUE = (6.0, -2.5, 0.8), (0.05, -0.03, 2.3)   # the tracker's true pose in base_link
+L, THETA, OMEGA = 4.5, 0.5, -0.09  # link length [m], hub angle [rad], tip deflection [m]
+T_TRUE, RPY_TRUE = (6.0, -2.5, 0.8), (0.05, -0.03, 2.3)  # the tracker's true pose in base_link
 
 
 def _rot(roll, pitch, yaw):
-    cr, sr, cp, sp, cy, sy = (math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-                              math.cos(yaw), math.sin(yaw))
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
@@ -35,8 +41,7 @@ def _rot(roll, pitch, yaw):
 
 # The tip in base_link (REP-103: x along the link at theta = 0, z up; omega along the normal
 # toward increasing theta) and, as the tracker measures it, in its own frame.
-TIP_BASE = np.array([L * math.cos(THETA) - OMEGA * math.sin(THETA), 0.0,
-                     L * math.sin(THETA) + OMEGA * math.cos(THETA)])
+TIP_BASE = np.array([L * math.cos(THETA) - OMEGA * math.sin(THETA), 0.0, L * math.sin(THETA) + OMEGA * math.cos(THETA)])
 TIP_TRACKER = _rot(*RPY_TRUE).T @ (TIP_BASE - np.array(T_TRUE))
 
 
@@ -58,19 +63,29 @@ def run_bridge(in_process_graph):
     def run(translation, rpy, seconds=3.0):
         """Start the bridge with this calibration, stream lines + theta; what came out."""
         g = in_process_graph(spin_period=0.01)
-        node = TrackerBridgeNode(context=g.ctx, parameter_overrides=[
-            Parameter("tcp.port", value=tracker.port), Parameter("autostart", value=True),
-            Parameter("tracker_to_base.translation", value=list(translation)),
-            Parameter("tracker_to_base.rpy", value=list(rpy)),
-            # a starved test process: no silence reconnects, theta may come late
-            Parameter("silence_timeout", value=5.0), Parameter("reconnect_period", value=30.0)])
+        node = TrackerBridgeNode(
+            context=g.ctx,
+            parameter_overrides=[
+                Parameter("tcp.port", value=tracker.port),
+                Parameter("autostart", value=True),
+                Parameter("tracker_to_base.translation", value=list(translation)),
+                Parameter("tracker_to_base.rpy", value=list(rpy)),
+                # a starved test process: no silence reconnects, theta may come late
+                Parameter("silence_timeout", value=5.0),
+                Parameter("reconnect_period", value=30.0),
+            ],
+        )
         g.add(node)
         helper = g.helper("can_sensors")  # the allowed /joint_states source
         out = {"def": [], "pos": [], "diag": []}
         helper.create_subscription(JointState, "/tip_deflection", out["def"].append, 1000)
         helper.create_subscription(PointStamped, "/tip_position", out["pos"].append, 1000)
-        helper.create_subscription(DiagnosticArray, "/diagnostics", lambda m: out["diag"].extend(
-            s for s in m.status if s.name.endswith("tracker_bridge")), 100)
+        helper.create_subscription(
+            DiagnosticArray,
+            "/diagnostics",
+            lambda m: out["diag"].extend(s for s in m.status if s.name.endswith("tracker_bridge")),
+            100,
+        )
         pub = helper.create_publisher(JointState, "/joint_states", 1000)
         end = time.monotonic() + 20
         while not (tracker.socks and node.connected) and time.monotonic() < end:

@@ -19,8 +19,8 @@ from flexarm_driver.wire import encode_tracker_line
 def test_link_silence_needs_both_clocks():
     s = LinkSilence(0.03)
     s.heard(10.0, 100.0)
-    assert not s.quiet(10.0, 101.0)      # sim paused (plant waiting), wall went on: not silent
-    assert not s.quiet(10.5, 100.01)     # sim ahead of a briefly late stream: not silent
+    assert not s.quiet(10.0, 101.0)  # sim paused (plant waiting), wall went on: not silent
+    assert not s.quiet(10.5, 100.01)  # sim ahead of a briefly late stream: not silent
     assert s.quiet(10.031, 100.031)
     assert s.silent_for(10.031, 100.031) == pytest.approx((0.031, 0.031))
     s.heard(10.031, 100.031)
@@ -72,9 +72,17 @@ def bridge(in_process_graph):
         g = in_process_graph()
         # reconnect_period 30 s: a new connection's grace for its first byte, so only a link that
         # delivered and went silent is judged here.
-        node = g.add(TrackerBridgeNode(context=g.ctx, parameter_overrides=[
-            Parameter("tcp.port", value=tracker.port), Parameter("use_sim_time", value=sim_time),
-            Parameter("reconnect_period", value=30.0), Parameter("autostart", value=True)]))
+        node = g.add(
+            TrackerBridgeNode(
+                context=g.ctx,
+                parameter_overrides=[
+                    Parameter("tcp.port", value=tracker.port),
+                    Parameter("use_sim_time", value=sim_time),
+                    Parameter("reconnect_period", value=30.0),
+                    Parameter("autostart", value=True),
+                ],
+            )
+        )
         helper = g.helper("silence_test")
         assert _wait(lambda: tracker.connections == 1 and node.connected)
         return node, helper
@@ -83,6 +91,7 @@ def bridge(in_process_graph):
         yield make, tracker
     finally:
         tracker.close()
+
 
 def _lines(node) -> int:
     return node.diag.counters.get("lines_received", 0)
@@ -134,6 +143,7 @@ def test_on_sim_time_a_paused_plant_is_not_silence(bridge):
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = int(t), int(round((t - int(t)) * 1e9))
         pub.publish(msg)
+
     clock(5.0)
     assert _wait(lambda: node.get_clock().now().nanoseconds == 5_000_000_000)
     tracker.send(100)

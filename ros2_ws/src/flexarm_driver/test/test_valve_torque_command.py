@@ -33,10 +33,18 @@ def valve(in_process_graph):
     g = in_process_graph(spin_period=0.005)
     channel = f"flexarm_valve_test_{os.getpid()}"
     bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    node = g.add(ValveOutputNode(context=g.ctx, parameter_overrides=[
-        Parameter("can.interface", value="virtual"), Parameter("can.channel", value=channel),
-        Parameter("mode", value="torque"), Parameter("command_timeout", value=TIMEOUT),
-        Parameter("autostart", value=True)]))
+    node = g.add(
+        ValveOutputNode(
+            context=g.ctx,
+            parameter_overrides=[
+                Parameter("can.interface", value="virtual"),
+                Parameter("can.channel", value=channel),
+                Parameter("mode", value="torque"),
+                Parameter("command_timeout", value=TIMEOUT),
+                Parameter("autostart", value=True),
+            ],
+        )
+    )
     helper = g.helper("pde_controller")
     stop = threading.Event()
     frames = []  # (monotonic, TorqueCommand)
@@ -47,6 +55,7 @@ def valve(in_process_graph):
             m = bus.recv(timeout=0.05)
             if m is not None and m.arbitration_id == wire.torque_id:
                 frames.append((time.monotonic(), decode_torque(m.arbitration_id, bytes(m.data), wire)))
+
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     try:
@@ -77,6 +86,7 @@ def test_malformed_torque_commands_are_refused_counted_and_time_out(valve):
     def tick():
         if send["msg"] is not None:
             pub.publish(send["msg"]())
+
     helper.create_timer(0.02, tick)
 
     def enabled_with(tau):
@@ -90,10 +100,12 @@ def test_malformed_torque_commands_are_refused_counted_and_time_out(valve):
     send["msg"] = lambda: cmd(1234.5)
     assert _wait(enabled_with(1234.5), 30), (node.diag.message, frames[-1:] if frames else None)
 
-    for label, bad, why in (("wrong joint name", lambda: cmd(1234.5, name=("tip_deflection",)), "name"),
-                            ("two joints", lambda: cmd(effort=[1.0, 2.0], name=("theta", "q1")), "name"),
-                            ("empty effort", lambda: cmd(effort=[]), "0 effort values"),
-                            ("two efforts", lambda: cmd(effort=[1.0, 2.0]), "2 effort values")):
+    for label, bad, why in (
+        ("wrong joint name", lambda: cmd(1234.5, name=("tip_deflection",)), "name"),
+        ("two joints", lambda: cmd(effort=[1.0, 2.0], name=("theta", "q1")), "name"),
+        ("empty effort", lambda: cmd(effort=[]), "0 effort values"),
+        ("two efforts", lambda: cmd(effort=[1.0, 2.0]), "2 effort values"),
+    ):
         n0 = node.diag.counters.get("malformed_commands", 0)
         t0 = time.monotonic()
         send["msg"] = bad

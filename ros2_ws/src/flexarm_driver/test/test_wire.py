@@ -124,13 +124,18 @@ def test_random_frames_never_crash(dec, data, can_id):
 
 def _valid_frames():
     return st.one_of(
-        st.builds(lambda t, c: (decode_encoder, CFG.encoder_id, encode_encoder(t, 0.01, c, CFG)),
-                  st.floats(-3, 3), counters),
-        st.builds(lambda f, c: (decode_load_cell, CFG.load_cell_id, encode_load_cell(f, c, CFG)),
-                  st.floats(-1e4, 1e4), counters),
+        st.builds(
+            lambda t, c: (decode_encoder, CFG.encoder_id, encode_encoder(t, 0.01, c, CFG)), st.floats(-3, 3), counters
+        ),
+        st.builds(
+            lambda f, c: (decode_load_cell, CFG.load_cell_id, encode_load_cell(f, c, CFG)),
+            st.floats(-1e4, 1e4),
+            counters,
+        ),
         st.builds(lambda u, c: (decode_valve, CFG.valve_id, encode_valve(u, c, True, CFG)), st.floats(-1, 1), counters),
-        st.builds(lambda t, c: (decode_torque, CFG.torque_id, encode_torque(t, c, True, CFG)),
-                  st.floats(-1e4, 1e4), counters),
+        st.builds(
+            lambda t, c: (decode_torque, CFG.torque_id, encode_torque(t, c, True, CFG)), st.floats(-1e4, 1e4), counters
+        ),
     )
 
 
@@ -211,9 +216,9 @@ def test_tracker_by_hand_and_beam_interrupt():
 def test_tracker_refuses_hostile_lines():
     good = encode_tracker_line(1, 2.0, (1.0, 2.0, 3.0))
     bad_lines = [
-        good[:-2] + b"\n",                                  # missing CR
-        good.replace(b"*", b"#"),                            # no checksum marker
-        good.replace(b"OK", b"BI"),                          # BI with data (checksum fixed below)
+        good[:-2] + b"\n",  # missing CR
+        good.replace(b"*", b"#"),  # no checksum marker
+        good.replace(b"OK", b"BI"),  # BI with data (checksum fixed below)
         b"$TRK,1,2.0,nan,1,1,OK*00\r\n",
         b"$TRK,1,2.0,1e3,1,1,OK*00\r\n",
         b"$TRK,1,2.0,99.0,1.0,1.0,OK*00\r\n",
@@ -228,7 +233,7 @@ def test_tracker_refuses_hostile_lines():
             cs = 0
             for b in ln[1:star]:
                 cs ^= b
-            ln = ln[: star + 1] + b"%02X" % cs + ln[star + 3:]
+            ln = ln[: star + 1] + b"%02X" % cs + ln[star + 3 :]
         fixed.append(ln)
     for ln in fixed:
         with pytest.raises(WireFormatError):
@@ -255,16 +260,23 @@ def test_tracker_random_bytes_never_crash(data):
 
 
 @settings(max_examples=200)
-@given(st.lists(st.one_of(
-    st.builds(lambda q, x: encode_tracker_line(q, 1.0, (x, 0.5, 0.0)), st.integers(0, 1000), coord),
-    st.binary(max_size=300)), max_size=8), st.integers(1, 64))
+@given(
+    st.lists(
+        st.one_of(
+            st.builds(lambda q, x: encode_tracker_line(q, 1.0, (x, 0.5, 0.0)), st.integers(0, 1000), coord),
+            st.binary(max_size=300),
+        ),
+        max_size=8,
+    ),
+    st.integers(1, 64),
+)
 def test_splitter_on_hostile_stream(chunks, split):
     """Good lines survive arbitrary chunking and interleaved garbage; nothing crashes."""
     stream = b"".join(chunks)
     sp = TrackerLineSplitter()
     lines = []
     for i in range(0, len(stream), split):
-        lines += sp.feed(stream[i:i + split])
+        lines += sp.feed(stream[i : i + split])
     for ln in lines:
         assert len(ln) <= TRACKER_MAX_LINE and ln.endswith(b"\n")
         try:
@@ -279,7 +291,7 @@ def test_splitter_keeps_good_lines():
     b = encode_tracker_line(2, 1.001, None)
     sp = TrackerLineSplitter()
     out = []
-    for byte in (b"junk" + a + b"x" * 500 + b):
+    for byte in b"junk" + a + b"x" * 500 + b:
         out += sp.feed(bytes([byte]))
     decoded = []
     for ln in out:

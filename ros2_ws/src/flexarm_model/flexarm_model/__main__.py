@@ -1,4 +1,5 @@
 """Command line of the beam model: ``python -m flexarm_model {info,simulate}``."""
+
 from __future__ import annotations
 
 import argparse
@@ -28,8 +29,7 @@ def model_report(params_path: str | None, n_modes: int) -> dict:
         "natural_frequencies_hz": [float(v) for v in model.modes.frequencies_hz[:5]],
         "hub_free_frequencies_hz": [float(v) for v in hub_free[:5]],
         "static_tip_deflection_m": float(model.static_tip_deflection(0.0)),
-        "static_root_moment_Nm": float(model.outputs(model.equilibrium(0.0),
-                                                     model.holding_torque(0.0)).root_moment),
+        "static_root_moment_Nm": float(model.outputs(model.equilibrium(0.0), model.holding_torque(0.0)).root_moment),
         "holding_torque_Nm": float(model.holding_torque(0.0)),
         "rigid_inertia_kgm2": float(p.rigid_inertia),
         "hub_inertia_kgm2": float(p.I_m),
@@ -103,11 +103,22 @@ def cmd_simulate(args) -> int:
         w.writerow(["t", "theta", "theta_dot", "tip_deflection", "tip_deflection_rate", "root_moment", "tau"])
         for k in range(0, n + 1, args.every):
             o = model.outputs(X[k], tau_out[k])
-            w.writerow([f"{t[k]:.6f}", f"{o.theta:.9g}", f"{o.theta_dot:.9g}", f"{o.tip_deflection:.9g}",
-                        f"{o.tip_deflection_rate:.9g}", f"{o.root_moment:.9g}", f"{tau_out[k]:.9g}"])
+            w.writerow(
+                [
+                    f"{t[k]:.6f}",
+                    f"{o.theta:.9g}",
+                    f"{o.theta_dot:.9g}",
+                    f"{o.tip_deflection:.9g}",
+                    f"{o.tip_deflection_rate:.9g}",
+                    f"{o.root_moment:.9g}",
+                    f"{tau_out[k]:.9g}",
+                ]
+            )
     last = model.outputs(X[-1], tau_out[-1])
-    print(f"simulated {duration:.3f} s from theta0 = {args.theta0_deg} deg: final theta = "
-          f"{math.degrees(last.theta):.3f} deg, tip deflection = {last.tip_deflection * 1e3:.2f} mm -> {out}")
+    print(
+        f"simulated {duration:.3f} s from theta0 = {args.theta0_deg} deg: final theta = "
+        f"{math.degrees(last.theta):.3f} deg, tip deflection = {last.tip_deflection * 1e3:.2f} mm -> {out}"
+    )
     return 0
 
 

@@ -31,6 +31,7 @@ unconditionally stable, so the 1 ms step is limited by accuracy only.
 Every arm of a :class:`BatchArmModel` has its own parameters; :class:`ArmModel`
 is the single-arm view of the same code.
 """
+
 from __future__ import annotations
 
 import math
@@ -50,15 +51,15 @@ GRAVITY_MODELS = ("physical", "paper")
 class ArmOutputs(NamedTuple):
     """What can be read off a state (arrays for a batch, floats for one arm)."""
 
-    theta: np.ndarray               # θ [rad]
-    theta_dot: np.ndarray           # θ̇ [rad/s]
-    theta_ddot: np.ndarray          # θ̈ [rad/s²] (needs the torque)
-    tip_deflection: np.ndarray      # ω(L) [m]
+    theta: np.ndarray  # θ [rad]
+    theta_dot: np.ndarray  # θ̇ [rad/s]
+    theta_ddot: np.ndarray  # θ̈ [rad/s²] (needs the torque)
+    tip_deflection: np.ndarray  # ω(L) [m]
     tip_deflection_rate: np.ndarray  # ω̇(L) [m/s]
-    root_moment: np.ndarray         # EI ω''(0) [N m], paper sign, force summation
-    root_moment_modal: np.ndarray   # EI Σ φ_i''(0) q_i [N m]
-    tip_x: np.ndarray               # tip position in the plane of motion [m]: along the link at θ = 0
-    tip_y: np.ndarray               # ... and up; in base_link (REP-103, z up) it is (tip_x, 0, tip_y)
+    root_moment: np.ndarray  # EI ω''(0) [N m], paper sign, force summation
+    root_moment_modal: np.ndarray  # EI Σ φ_i''(0) q_i [N m]
+    tip_x: np.ndarray  # tip position in the plane of motion [m]: along the link at θ = 0
+    tip_y: np.ndarray  # ... and up; in base_link (REP-103, z up) it is (tip_x, 0, tip_y)
 
     @property
     def tip_position(self):
@@ -69,20 +70,21 @@ class ArmMatrices(NamedTuple):
     """Everything one arm's dynamics needs, precomputed."""
 
     modes: Modes
-    mass: np.ndarray        # (N, N)
-    stiffness: np.ndarray   # (N, N)
-    damping: np.ndarray     # (N, N)
-    A: np.ndarray           # (2N, 2N) continuous linear part
-    B: np.ndarray           # (2N, N) generalised force -> state rate
-    step_full: np.ndarray   # (2N, 3N) [Φ(dt) | Γ(dt)]
-    step_half: np.ndarray   # (2N, 3N) [Φ(dt/2) | Γ(dt/2)]
-    gravity_theta: float    # g (½ρAL² + ML) [N m]
+    mass: np.ndarray  # (N, N)
+    stiffness: np.ndarray  # (N, N)
+    damping: np.ndarray  # (N, N)
+    A: np.ndarray  # (2N, 2N) continuous linear part
+    B: np.ndarray  # (2N, N) generalised force -> state rate
+    step_full: np.ndarray  # (2N, 3N) [Φ(dt) | Γ(dt)]
+    step_half: np.ndarray  # (2N, 3N) [Φ(dt/2) | Γ(dt/2)]
+    gravity_theta: float  # g (½ρAL² + ML) [N m]
     gravity_modal: np.ndarray  # g c [N per modal unit]
     static_tip_gain: float  # ω(L) at rest = −static_tip_gain · cos θ [m]
 
 
-def arm_matrices(p: ArmParams, n_modes: int = DEFAULT_N_MODES, dt: float = DEFAULT_DT,
-                 gravity: str = "physical") -> ArmMatrices:
+def arm_matrices(
+    p: ArmParams, n_modes: int = DEFAULT_N_MODES, dt: float = DEFAULT_DT, gravity: str = "physical"
+) -> ArmMatrices:
     if gravity not in GRAVITY_MODELS:
         raise ValueError(f"gravity must be one of {GRAVITY_MODELS}, got {gravity!r}")
     if not (math.isfinite(dt) and dt > 0):
@@ -94,7 +96,7 @@ def arm_matrices(p: ArmParams, n_modes: int = DEFAULT_N_MODES, dt: float = DEFAU
     mass[0, 0] = p.I_m + p.rigid_inertia
     mass[0, 1:] = mass[1:, 0] = b
     stiffness = np.zeros((N, N))
-    stiffness[1:, 1:] = np.diag(modes.omega ** 2)
+    stiffness[1:, 1:] = np.diag(modes.omega**2)
     damping = np.zeros((N, N))
     damping[1:, 1:] = np.diag(2.0 * p.zeta * modes.omega)
     minv = np.linalg.inv(mass)
@@ -107,18 +109,24 @@ def arm_matrices(p: ArmParams, n_modes: int = DEFAULT_N_MODES, dt: float = DEFAU
 
     def zoh(h: float) -> np.ndarray:
         aug = np.zeros((3 * N, 3 * N))
-        aug[:2 * N, :2 * N] = A * h
-        aug[:2 * N, 2 * N:] = B * h
-        return expm(aug)[:2 * N, :]
+        aug[: 2 * N, : 2 * N] = A * h
+        aug[: 2 * N, 2 * N :] = B * h
+        return expm(aug)[: 2 * N, :]
 
     c = (modes.rhoA_int if gravity == "physical" else 0.0) + p.M * modes.tip
     gravity_modal = p.g * c
     return ArmMatrices(
-        modes=modes, mass=mass, stiffness=stiffness, damping=damping, A=A, B=B,
-        step_full=zoh(dt), step_half=zoh(dt / 2.0),
-        gravity_theta=p.g * (0.5 * p.rhoA * p.L ** 2 + p.M * p.L),
+        modes=modes,
+        mass=mass,
+        stiffness=stiffness,
+        damping=damping,
+        A=A,
+        B=B,
+        step_full=zoh(dt),
+        step_half=zoh(dt / 2.0),
+        gravity_theta=p.g * (0.5 * p.rhoA * p.L**2 + p.M * p.L),
         gravity_modal=gravity_modal,
-        static_tip_gain=float(np.sum(gravity_modal * modes.tip / modes.omega ** 2)),
+        static_tip_gain=float(np.sum(gravity_modal * modes.tip / modes.omega**2)),
     )
 
 
@@ -130,8 +138,13 @@ class BatchArmModel:
     not validate their inputs (the callers own that).
     """
 
-    def __init__(self, params: Sequence[ArmParams], n_modes: int = DEFAULT_N_MODES,
-                 dt: float = DEFAULT_DT, gravity: str = "physical"):
+    def __init__(
+        self,
+        params: Sequence[ArmParams],
+        n_modes: int = DEFAULT_N_MODES,
+        dt: float = DEFAULT_DT,
+        gravity: str = "physical",
+    ):
         params = list(params)
         if not params:
             raise ValueError("a batch needs at least one arm")
@@ -180,7 +193,7 @@ class BatchArmModel:
         self._I_m[index] = p.I_m
         self._L[index] = p.L
         self._mass[index] = mats.mass
-        self._stiff_diag[index] = mats.modes.omega ** 2
+        self._stiff_diag[index] = mats.modes.omega**2
 
     # --- the dynamics -------------------------------------------------------
     def generalized_forces(self, X: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -196,7 +209,7 @@ class BatchArmModel:
     def derivative(self, X: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """Continuous-time state rate, shape (B, 2N)."""
         f = self.generalized_forces(X, tau)
-        return (np.einsum("bij,bj->bi", self._A, X) + np.einsum("bij,bj->bi", self._B, f))
+        return np.einsum("bij,bj->bi", self._A, X) + np.einsum("bij,bj->bi", self._B, f)
 
     def tip_force_generalized(self, tip_force: np.ndarray) -> np.ndarray:
         """Generalised forces of a force F [N] at the tip, normal to the link (along +ω),
@@ -229,7 +242,7 @@ class BatchArmModel:
         theta = np.broadcast_to(np.asarray(theta, dtype=float), (self.size,))
         X = np.zeros((self.size, self.state_dim))
         X[:, 0] = theta
-        X[:, 1:self.N] = self.static_modal(theta)
+        X[:, 1 : self.N] = self.static_modal(theta)
         return X
 
     def holding_torque(self, theta: np.ndarray) -> np.ndarray:
@@ -238,7 +251,7 @@ class BatchArmModel:
         loops that call it skip the modal sums."""
         theta = np.broadcast_to(np.asarray(theta, dtype=float), (self.size,))
         c = np.cos(theta)
-        return c * (self._g_theta + np.sin(theta) * np.sum(self._g_modal ** 2 / self._stiff_diag, axis=1))
+        return c * (self._g_theta + np.sin(theta) * np.sum(self._g_modal**2 / self._stiff_diag, axis=1))
 
     def static_tip_deflection(self, theta: np.ndarray) -> np.ndarray:
         """ω(L) at rest at θ [m] (negative: the tip sags)."""
@@ -247,18 +260,22 @@ class BatchArmModel:
     # --- outputs ------------------------------------------------------------
     def outputs(self, X: np.ndarray, tau: np.ndarray) -> ArmOutputs:
         N = self.N
-        theta, q, theta_dot, qd = X[:, 0], X[:, 1:N], X[:, N], X[:, N + 1:]
+        theta, q, theta_dot, qd = X[:, 0], X[:, 1:N], X[:, N], X[:, N + 1 :]
         zdd = self.derivative(X, tau)[:, N:]
         theta_ddot = zdd[:, 0]
         w_tip = np.einsum("bi,bi->b", self._tip, q)
         w_tip_rate = np.einsum("bi,bi->b", self._tip, qd)
         c, s = np.cos(theta), np.sin(theta)
         return ArmOutputs(
-            theta=theta.copy(), theta_dot=theta_dot.copy(), theta_ddot=theta_ddot,
-            tip_deflection=w_tip, tip_deflection_rate=w_tip_rate,
+            theta=theta.copy(),
+            theta_dot=theta_dot.copy(),
+            theta_ddot=theta_ddot,
+            tip_deflection=w_tip,
+            tip_deflection_rate=w_tip_rate,
             root_moment=self._I_m * theta_ddot - tau,
             root_moment_modal=np.einsum("bi,bi->b", self._root_curv_EI, q),
-            tip_x=self._L * c - w_tip * s, tip_y=self._L * s + w_tip * c,
+            tip_x=self._L * c - w_tip * s,
+            tip_y=self._L * s + w_tip * c,
         )
 
     def deflection(self, X: np.ndarray, xs: np.ndarray) -> np.ndarray:
@@ -266,7 +283,7 @@ class BatchArmModel:
         xs = np.atleast_1d(np.asarray(xs, dtype=float))
         out = np.empty((X.shape[0], xs.size))
         for i, mats in enumerate(self.matrices):
-            out[i] = X[i, 1:self.N] @ mats.modes.shape(xs)
+            out[i] = X[i, 1 : self.N] @ mats.modes.shape(xs)
         return out
 
     def energy(self, X: np.ndarray) -> np.ndarray:
@@ -286,8 +303,9 @@ class ArmModel:
     States are 1-D arrays of length 2N; torques are floats.
     """
 
-    def __init__(self, params: ArmParams, n_modes: int = DEFAULT_N_MODES,
-                 dt: float = DEFAULT_DT, gravity: str = "physical"):
+    def __init__(
+        self, params: ArmParams, n_modes: int = DEFAULT_N_MODES, dt: float = DEFAULT_DT, gravity: str = "physical"
+    ):
         self._batch = BatchArmModel([params], n_modes, dt, gravity)
         self.params = params
         self.n_modes = self._batch.n_modes
@@ -314,7 +332,7 @@ class ArmModel:
     def _forces(self, x: np.ndarray, tau: float, out: np.ndarray) -> None:
         th = x[0]
         c, s = math.cos(th), math.sin(th)
-        out[0] = tau - self._gt * c + float(self._gm @ x[1:self.N]) * s
+        out[0] = tau - self._gt * c + float(self._gm @ x[1 : self.N]) * s
         out[1:] = -self._gm * c
 
     def _check1(self, x: np.ndarray, tau: float) -> tuple[np.ndarray, float]:
@@ -370,9 +388,17 @@ class ArmModel:
         w_tip = float(self._tip1 @ q)
         theta = float(x[0])
         c, s = math.cos(theta), math.sin(theta)
-        return ArmOutputs(theta, float(x[N]), theta_ddot, w_tip, float(self._tip1 @ x[N + 1:]),
-                          self._Im1 * theta_ddot - tau, float(self._rc1 @ q),
-                          self._L1 * c - w_tip * s, self._L1 * s + w_tip * c)
+        return ArmOutputs(
+            theta,
+            float(x[N]),
+            theta_ddot,
+            w_tip,
+            float(self._tip1 @ x[N + 1 :]),
+            self._Im1 * theta_ddot - tau,
+            float(self._rc1 @ q),
+            self._L1 * c - w_tip * s,
+            self._L1 * s + w_tip * c,
+        )
 
     def deflection(self, x: np.ndarray, xs: np.ndarray) -> np.ndarray:
         return self._batch.deflection(np.asarray(x, float)[None, :], xs)[0]
@@ -389,7 +415,7 @@ class ArmModel:
         X[0] = x0
         b = self._batch
         for k in range(tau.size):
-            X[k + 1] = b.step(X[k:k + 1], tau[k:k + 1])[0]
+            X[k + 1] = b.step(X[k : k + 1], tau[k : k + 1])[0]
         return X
 
 
@@ -411,6 +437,5 @@ def transfer_state(x: np.ndarray, old: "ArmModel", new: "ArmModel") -> np.ndarra
     out = np.zeros(new.state_dim)
     out[0], out[Nn] = x[0], x[No]
     out[1:Nn] = P @ x[1:No]
-    out[Nn + 1:] = P @ x[No + 1:]
+    out[Nn + 1 :] = P @ x[No + 1 :]
     return out
-

@@ -103,8 +103,11 @@ class HydraulicParams:
                 continue
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise HydraulicsError(f"hydraulic parameter {f.name} must be finite, got {v!r}")
-            if v < 0 or (v == 0 and f.name not in ("vapour_pressure", "tank_pressure", "leakage",
-                                                     "coulomb_friction", "viscous_friction")):
+            if v < 0 or (
+                v == 0
+                and f.name
+                not in ("vapour_pressure", "tank_pressure", "leakage", "coulomb_friction", "viscous_friction")
+            ):
                 raise HydraulicsError(f"hydraulic parameter {f.name} must be > 0, got {v!r}")
         if not self.tank_pressure < self.supply_pressure <= self.relief_pressure:
             raise HydraulicsError("need tank_pressure < supply_pressure <= relief_pressure")
@@ -124,16 +127,15 @@ class HydraulicParams:
 
 @dataclass
 class HydraulicState:
-    spool: float = 0.0        # x_v, fraction of full spool stroke [-]
-    spool_rate: float = 0.0   # [1/s]
-    pressure: float = 0.0     # piston-side chamber pressure [Pa, absolute above tank ref]
+    spool: float = 0.0  # x_v, fraction of full spool stroke [-]
+    spool_rate: float = 0.0  # [1/s]
+    pressure: float = 0.0  # piston-side chamber pressure [Pa, absolute above tank ref]
 
 
 class HydraulicActuator:
     """Valve + cylinder + linkage: spool command in, rod force on the link out."""
 
-    def __init__(self, params: HydraulicParams = HydraulicParams(),
-                 geometry: LinkageGeometry = DEFAULT_GEOMETRY):
+    def __init__(self, params: HydraulicParams = HydraulicParams(), geometry: LinkageGeometry = DEFAULT_GEOMETRY):
         self.p = params
         self.g = geometry
         self.area = geometry.piston_area
@@ -176,8 +178,9 @@ class HydraulicActuator:
         p = self.p.tank_pressure + holding_torque / (r * self.area)
         if not (self.p.tank_pressure <= p <= self.p.supply_pressure):
             raise HydraulicsError(
-                f"holding {holding_torque:.0f} N m at theta {theta:.3f} rad needs {p/BAR:.1f} bar, "
-                f"outside [tank, supply]")
+                f"holding {holding_torque:.0f} N m at theta {theta:.3f} rad needs {p / BAR:.1f} bar, "
+                f"outside [tank, supply]"
+            )
         self.state = HydraulicState(spool=0.0, spool_rate=0.0, pressure=p)
         self.last_force = self.rod_force(p, float(stroke(theta, self.g)), 0.0)
 

@@ -184,8 +184,14 @@ class LinkageGeometry:
         for k in ("base_pivot", "link_pivot"):
             if k in kw:
                 kw[k] = tuple(kw[k])
-        for k in ("retracted_length", "stroke_max", "piston_diameter", "rod_diameter",
-                  "constant_arm", "theta_at_retracted"):
+        for k in (
+            "retracted_length",
+            "stroke_max",
+            "piston_diameter",
+            "rod_diameter",
+            "constant_arm",
+            "theta_at_retracted",
+        ):
             if k in kw:
                 kw[k] = float(kw[k])
         return cls(**kw)
@@ -284,8 +290,9 @@ def holding_pressure(theta, holding_torque, geometry: LinkageGeometry = DEFAULT_
     return force_from_torque(theta, holding_torque, geometry) / geometry.piston_area
 
 
-def check_stroke_covers(theta_min: float, theta_max: float,
-                        geometry: LinkageGeometry = DEFAULT_GEOMETRY, n: int = 181) -> None:
+def check_stroke_covers(
+    theta_min: float, theta_max: float, geometry: LinkageGeometry = DEFAULT_GEOMETRY, n: int = 181
+) -> None:
     """Raise LinkageError unless [theta_min, theta_max] stays inside the stroke with r > 0."""
     th = np.linspace(theta_min, theta_max, n)
     s = stroke(th, geometry)
@@ -295,16 +302,20 @@ def check_stroke_covers(theta_min: float, theta_max: float,
     if s.min() < -1e-12 or s.max() > geometry.stroke_max + 1e-12:
         raise LinkageError(
             f"theta range [{math.degrees(theta_min):.1f}, {math.degrees(theta_max):.1f}] deg needs stroke "
-            f"[{s.min()*1e3:.1f}, {s.max()*1e3:.1f}] mm, cylinder has [0, {geometry.stroke_max*1e3:.0f}] mm"
+            f"[{s.min() * 1e3:.1f}, {s.max() * 1e3:.1f}] mm, cylinder has [0, {geometry.stroke_max * 1e3:.0f}] mm"
         )
 
 
-def check_supply_pressure(supply_pressure: float,
-                          holding_torque: Callable[[np.ndarray], np.ndarray],
-                          geometry: LinkageGeometry = DEFAULT_GEOMETRY,
-                          theta_min: float = 0.0, theta_max: float = math.pi / 2,
-                          tank_pressure: float = 0.0, min_margin: float = 1.0,
-                          n: int = 181) -> dict[str, float]:
+def check_supply_pressure(
+    supply_pressure: float,
+    holding_torque: Callable[[np.ndarray], np.ndarray],
+    geometry: LinkageGeometry = DEFAULT_GEOMETRY,
+    theta_min: float = 0.0,
+    theta_max: float = math.pi / 2,
+    tank_pressure: float = 0.0,
+    min_margin: float = 1.0,
+    n: int = 181,
+) -> dict[str, float]:
     """Check that the supply pressure holds the arm at every angle of the range.
 
     holding_torque: callable theta -> static hub torque [N m] (e.g.
@@ -325,7 +336,7 @@ def check_supply_pressure(supply_pressure: float,
     }
     if margin < min_margin:
         raise LinkageError(
-            f"supply {supply_pressure/1e5:.0f} bar does not hold the arm: needs "
-            f"{p_req[i]/1e5:.1f} bar at theta = {math.degrees(th[i]):.1f} deg (margin {margin:.2f} < {min_margin})"
+            f"supply {supply_pressure / 1e5:.0f} bar does not hold the arm: needs "
+            f"{p_req[i] / 1e5:.1f} bar at theta = {math.degrees(th[i]):.1f} deg (margin {margin:.2f} < {min_margin})"
         )
     return out

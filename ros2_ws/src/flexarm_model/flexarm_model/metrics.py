@@ -204,8 +204,12 @@ def dynamic_tip_deflection(theta, tip_deflection, static: StaticDeflection) -> n
 
 
 def dynamic_tip_deflection_rate(
-    t, theta, tip_deflection, static: StaticDeflection,
-    tip_deflection_rate=None, theta_dot=None,
+    t,
+    theta,
+    tip_deflection,
+    static: StaticDeflection,
+    tip_deflection_rate=None,
+    theta_dot=None,
 ) -> np.ndarray:
     """ω̇_dyn [m/s]: ω̇(L) − ω_s'(θ)·θ̇ when ω̇(L) is given (θ̇ from ``theta_dot``
     or differentiated), else the time derivative of ω_dyn (np.gradient)."""
@@ -265,7 +269,10 @@ def segment_moves(t, theta_T, theta=None, tol: float = DEFAULT_TARGET_TOL_RAD) -
         i1 = starts[k + 1] if k + 1 < len(starts) else t.size
         moves.append(
             Move(
-                index=k, i_start=i0, i_end=i1, t_start=float(t[i0]),
+                index=k,
+                i_start=i0,
+                i_end=i1,
+                t_start=float(t[i0]),
                 t_end=float(t[i1 - 1]),
                 theta_from=float(th[i0]) if th is not None else float("nan"),
                 theta_target=float(th_T[i0]),
@@ -275,7 +282,10 @@ def segment_moves(t, theta_T, theta=None, tol: float = DEFAULT_TARGET_TOL_RAD) -
 
 
 def settling_time(
-    t, e_T, omega_dyn=None, t_ref: Optional[float] = None,
+    t,
+    e_T,
+    omega_dyn=None,
+    t_ref: Optional[float] = None,
     band_angle: float = DEFAULT_BAND_ANGLE_RAD,
     band_deflection: float = DEFAULT_BAND_DEFLECTION_M,
 ) -> float:
@@ -341,6 +351,7 @@ class RunMetrics:
 
     def to_dict(self) -> dict:
         d = asdict(self)
+
         # JSON has no NaN: None means "not available".
         def clean(v):
             if isinstance(v, float) and not math.isfinite(v):
@@ -350,6 +361,7 @@ class RunMetrics:
             if isinstance(v, list):
                 return [clean(x) for x in v]
             return v
+
         return clean(d)
 
 
@@ -374,9 +386,14 @@ def compute_metrics(
     n = t.size
     theta = _as_1d("theta", theta, n)
     opt = {}
-    for name, v in (("theta_dot", theta_dot), ("theta_d", theta_d), ("theta_T", theta_T),
-                    ("tip_deflection", tip_deflection),
-                    ("tip_deflection_rate", tip_deflection_rate), ("torque", torque)):
+    for name, v in (
+        ("theta_dot", theta_dot),
+        ("theta_d", theta_d),
+        ("theta_T", theta_T),
+        ("tip_deflection", tip_deflection),
+        ("tip_deflection_rate", tip_deflection_rate),
+        ("torque", torque),
+    ):
         opt[name] = None if v is None else _as_1d(name, v, n)
     m = RunMetrics()
     if n < 2:
@@ -404,8 +421,8 @@ def compute_metrics(
             w_dyn = dynamic_tip_deflection(theta, w, static_tip_deflection)
             m.max_tip_deflection_dynamic = peak_abs(w_dyn)
             wdot_dyn = dynamic_tip_deflection_rate(
-                t, theta, w, static_tip_deflection,
-                tip_deflection_rate=wdot, theta_dot=opt["theta_dot"])
+                t, theta, w, static_tip_deflection, tip_deflection_rate=wdot, theta_dot=opt["theta_dot"]
+            )
             m.tip_rate_rmse_dynamic = time_rmse(t, wdot_dyn)
     if opt["theta_d"] is None:
         m.missing.append("theta_d absent: no tracking metrics")
@@ -432,8 +449,7 @@ def compute_metrics(
         ts = t[sl]
         e_T = opt["theta_T"][sl] - theta[sl]
         wd = None if w_dyn is None else w_dyn[sl]
-        ts_settle = settling_time(ts, e_T, wd, t_ref=mv.t_start,
-                                  band_angle=band_angle, band_deflection=band_deflection)
+        ts_settle = settling_time(ts, e_T, wd, t_ref=mv.t_start, band_angle=band_angle, band_deflection=band_deflection)
         t_motion = float("nan")
         if opt["theta_d"] is not None:
             ok = np.flatnonzero(np.abs(opt["theta_T"][sl] - opt["theta_d"][sl]) <= band_angle)
@@ -443,19 +459,23 @@ def compute_metrics(
             i_mot = mv.i_start + int(np.searchsorted(ts, mv.t_start + t_motion))
         else:
             i_mot = mv.i_end
-        during = peak_abs(w_dyn[mv.i_start:i_mot + 1]) if w_dyn is not None else float("nan")
-        after = (peak_abs(w_dyn[i_mot:mv.i_end])
-                 if w_dyn is not None and i_mot < mv.i_end else float("nan"))
-        m.moves.append(MoveMetrics(
-            index=mv.index, t_start=mv.t_start,
-            theta_from_deg=math.degrees(mv.theta_from),
-            theta_target_deg=math.degrees(mv.theta_target),
-            settling_time=ts_settle, motion_end_time=t_motion,
-            settling_after_motion=(ts_settle - t_motion) if math.isfinite(t_motion) else float("nan"),
-            max_dynamic_deflection_during=during, max_dynamic_deflection_after=after,
-            max_tip_deflection_raw=peak_abs(w[sl]) if w is not None else float("nan"),
-            final_error_deg=math.degrees(abs(e_T[-1])),
-        ))
+        during = peak_abs(w_dyn[mv.i_start : i_mot + 1]) if w_dyn is not None else float("nan")
+        after = peak_abs(w_dyn[i_mot : mv.i_end]) if w_dyn is not None and i_mot < mv.i_end else float("nan")
+        m.moves.append(
+            MoveMetrics(
+                index=mv.index,
+                t_start=mv.t_start,
+                theta_from_deg=math.degrees(mv.theta_from),
+                theta_target_deg=math.degrees(mv.theta_target),
+                settling_time=ts_settle,
+                motion_end_time=t_motion,
+                settling_after_motion=(ts_settle - t_motion) if math.isfinite(t_motion) else float("nan"),
+                max_dynamic_deflection_during=during,
+                max_dynamic_deflection_after=after,
+                max_tip_deflection_raw=peak_abs(w[sl]) if w is not None else float("nan"),
+                final_error_deg=math.degrees(abs(e_T[-1])),
+            )
+        )
         if math.isnan(ts_settle):
             m.n_unsettled += 1
         else:

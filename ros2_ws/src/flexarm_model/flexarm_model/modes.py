@@ -20,6 +20,7 @@ eq. 15 it is C4 = −Ω C2 with Ω at x = L, which is what the bracket of eq. 18
 uses.)  The hyperbolic parts are evaluated in a cancellation-free form so that
 high modes stay accurate.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -38,8 +39,7 @@ _GL_POINTS = 256
 def frequency_function(lam: np.ndarray | float, mu: float) -> np.ndarray:
     """The frequency equation divided by cosh λ (bounded for large λ)."""
     lam = np.asarray(lam, dtype=float)
-    return (1.0 / np.cosh(lam) + np.cos(lam)
-            + mu * lam * (np.cos(lam) * np.tanh(lam) - np.sin(lam)))
+    return 1.0 / np.cosh(lam) + np.cos(lam) + mu * lam * (np.cos(lam) * np.tanh(lam) - np.sin(lam))
 
 
 def paper_frequency_determinant(beta: float, L: float, p: float) -> float:
@@ -47,8 +47,8 @@ def paper_frequency_determinant(beta: float, L: float, p: float) -> float:
     bl = beta * L
     b11 = -math.cos(bl) - math.cosh(bl)
     b12 = -math.sin(bl) - math.sinh(bl)
-    b21 = beta ** 2 * (math.cos(bl) - math.cosh(bl)) + p * beta * (math.sin(bl) - math.sinh(bl))
-    b22 = beta ** 2 * (math.sin(bl) - math.sinh(bl)) - p * beta * (math.cos(bl) + math.cosh(bl))
+    b21 = beta**2 * (math.cos(bl) - math.cosh(bl)) + p * beta * (math.sin(bl) - math.sinh(bl))
+    b22 = beta**2 * (math.sin(bl) - math.sinh(bl)) - p * beta * (math.cos(bl) + math.cosh(bl))
     return b11 * b22 - b12 * b21
 
 
@@ -78,14 +78,14 @@ class Modes:
     """n clamped–tip-mass modes of one link, mass-normalised."""
 
     L: float
-    beta: np.ndarray        # wave numbers β_i [1/m]
-    omega: np.ndarray       # natural frequencies with the hub held fixed [rad/s]
-    amplitude: np.ndarray   # C_i [m / sqrt(kg)] (mass normalisation)
-    sigma: np.ndarray       # σ_i [-]
+    beta: np.ndarray  # wave numbers β_i [1/m]
+    omega: np.ndarray  # natural frequencies with the hub held fixed [rad/s]
+    amplitude: np.ndarray  # C_i [m / sqrt(kg)] (mass normalisation)
+    sigma: np.ndarray  # σ_i [-]
     one_minus_sigma: np.ndarray
-    tip: np.ndarray         # φ_i(L)
+    tip: np.ndarray  # φ_i(L)
     root_curvature: np.ndarray  # φ_i''(0) [1/m^2 per modal unit]
-    rhoA_int: np.ndarray    # ∫ρA φ_i dx
+    rhoA_int: np.ndarray  # ∫ρA φ_i dx
     rhoA_x_int: np.ndarray  # ∫ρA x φ_i dx
 
     @property
@@ -99,13 +99,13 @@ class Modes:
     def shape(self, x: np.ndarray | float, deriv: int = 0) -> np.ndarray:
         """φ_i^(deriv)(x) for every mode: array of shape (n, len(x))."""
         x = np.atleast_1d(np.asarray(x, dtype=float))
-        u = np.outer(self.beta, x)                     # (n, m)
+        u = np.outer(self.beta, x)  # (n, m)
         s, oms = self.sigma[:, None], self.one_minus_sigma[:, None]
         k = int(deriv)
         trig = np.cos(u + k * math.pi / 2) - s * np.sin(u + k * math.pi / 2)
         # −cosh u + σ sinh u = −½ e^u (1−σ) − ½ e^−u (1+σ), differentiated k times
         hyp = -0.5 * np.exp(u) * oms - 0.5 * (-1.0) ** k * np.exp(-u) * (1.0 + s)
-        return (self.amplitude * self.beta ** k)[:, None] * (trig + hyp)
+        return (self.amplitude * self.beta**k)[:, None] * (trig + hyp)
 
 
 def clamped_tip_mass_modes(p: ArmParams, n: int) -> Modes:
@@ -113,25 +113,32 @@ def clamped_tip_mass_modes(p: ArmParams, n: int) -> Modes:
     mu = p.M / p.m
     lam = frequency_roots(mu, n)
     beta = lam / p.L
-    omega = beta ** 2 * math.sqrt(p.EI / p.rhoA)
+    omega = beta**2 * math.sqrt(p.EI / p.rhoA)
     sigma = (np.cos(lam) + np.cosh(lam)) / (np.sin(lam) + np.sinh(lam))
     one_minus_sigma = (np.sin(lam) - np.cos(lam) - np.exp(-lam)) / (np.sin(lam) + np.sinh(lam))
-    unit = Modes(p.L, beta, omega, np.ones(n), sigma, one_minus_sigma,
-                 np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n))
+    unit = Modes(
+        p.L, beta, omega, np.ones(n), sigma, one_minus_sigma, np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    )
     xg, wg = np.polynomial.legendre.leggauss(_GL_POINTS)
     x = 0.5 * p.L * (xg + 1.0)
     w = 0.5 * p.L * wg
     phi = unit.shape(x)
     tip = unit.shape(p.L)[:, 0]
-    norm2 = p.rhoA * (phi ** 2) @ w + p.M * tip ** 2
+    norm2 = p.rhoA * (phi**2) @ w + p.M * tip**2
     # sign chosen so that every mode has a positive tip deflection
     amp = np.sign(tip) / np.sqrt(norm2)
     phi = phi * amp[:, None]
     return Modes(
-        L=p.L, beta=beta, omega=omega, amplitude=amp, sigma=sigma,
-        one_minus_sigma=one_minus_sigma, tip=tip * amp,
+        L=p.L,
+        beta=beta,
+        omega=omega,
+        amplitude=amp,
+        sigma=sigma,
+        one_minus_sigma=one_minus_sigma,
+        tip=tip * amp,
         root_curvature=unit.shape(0.0, 2)[:, 0] * amp,
-        rhoA_int=p.rhoA * phi @ w, rhoA_x_int=p.rhoA * (phi * x) @ w,
+        rhoA_int=p.rhoA * phi @ w,
+        rhoA_x_int=p.rhoA * (phi * x) @ w,
     )
 
 

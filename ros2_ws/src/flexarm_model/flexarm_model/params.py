@@ -3,6 +3,7 @@
 The field names are the paper's symbols (Table "Parameters"); units are SI
 and stated in :data:`FIELDS`.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -55,8 +56,7 @@ class ArmParams:
             try:
                 value = float(raw)
             except (TypeError, ValueError):
-                raise ParameterError(
-                    f"parameter '{name}' ({meaning}, {unit}) must be a number, got {raw!r}") from None
+                raise ParameterError(f"parameter '{name}' ({meaning}, {unit}) must be a number, got {raw!r}") from None
             if not math.isfinite(value):
                 raise ParameterError(f"parameter '{name}' ({meaning}, {unit}) must be finite, got {raw!r}")
             if positive and value <= 0.0:
@@ -68,7 +68,8 @@ class ArmParams:
             raise ParameterError(f"parameter 'zeta' (damping ratio) must be < 1, got {self.zeta}")
         if not self.theta_min < self.theta_max:
             raise ParameterError(
-                f"parameters 'theta_min' < 'theta_max' required, got {self.theta_min} >= {self.theta_max}")
+                f"parameters 'theta_min' < 'theta_max' required, got {self.theta_min} >= {self.theta_max}"
+            )
 
     # Derived quantities, named as in the paper.
     @property
@@ -89,7 +90,7 @@ class ArmParams:
     @property
     def rigid_inertia(self) -> float:
         """Inertia of link plus payload about the joint, rigid [kg m^2] (hub excluded)."""
-        return self.rhoA * self.L ** 3 / 3.0 + self.M * self.L ** 2
+        return self.rhoA * self.L**3 / 3.0 + self.M * self.L**2
 
     def replace(self, **changes: Any) -> "ArmParams":
         """A validated copy with some fields changed."""

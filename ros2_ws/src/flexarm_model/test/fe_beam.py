@@ -6,21 +6,37 @@ turns with the root slope (w = 0, w' = θ: y(x) = xθ + ω(x) in absolute
 coordinates). A point mass M sits on the tip's w. Gravity loads use the
 consistent load vector. Nothing here imports flexarm_model's dynamics.
 """
+
 import numpy as np
 from scipy.linalg import eigh
 
 
 def element_matrices(le, EI, rhoA):
-    k = EI / le ** 3 * np.array([
-        [12, 6 * le, -12, 6 * le],
-        [6 * le, 4 * le ** 2, -6 * le, 2 * le ** 2],
-        [-12, -6 * le, 12, -6 * le],
-        [6 * le, 2 * le ** 2, -6 * le, 4 * le ** 2]])
-    m = rhoA * le / 420 * np.array([
-        [156, 22 * le, 54, -13 * le],
-        [22 * le, 4 * le ** 2, 13 * le, -3 * le ** 2],
-        [54, 13 * le, 156, -22 * le],
-        [-13 * le, -3 * le ** 2, -22 * le, 4 * le ** 2]])
+    k = (
+        EI
+        / le**3
+        * np.array(
+            [
+                [12, 6 * le, -12, 6 * le],
+                [6 * le, 4 * le**2, -6 * le, 2 * le**2],
+                [-12, -6 * le, 12, -6 * le],
+                [6 * le, 2 * le**2, -6 * le, 4 * le**2],
+            ]
+        )
+    )
+    m = (
+        rhoA
+        * le
+        / 420
+        * np.array(
+            [
+                [156, 22 * le, 54, -13 * le],
+                [22 * le, 4 * le**2, 13 * le, -3 * le**2],
+                [54, 13 * le, 156, -22 * le],
+                [-13 * le, -3 * le**2, -22 * le, 4 * le**2],
+            ]
+        )
+    )
     f = rhoA * le / 12 * np.array([6, le, 6, -le])  # per unit g
     return k, m, f
 

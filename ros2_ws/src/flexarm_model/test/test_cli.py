@@ -16,7 +16,7 @@ def test_info_json_has_the_figures(capsys):
     assert rep["natural_frequencies_hz"][0] == pytest.approx(1.5507, rel=1e-3)
     assert rep["static_tip_deflection_m"] == pytest.approx(-0.1167, rel=1e-3)
     assert rep["static_root_moment_Nm"] == pytest.approx(-1416.2, rel=1e-3)
-    assert rep["rigid_inertia_kgm2"] == pytest.approx(7850 * 6.84e-4 * 4.5 ** 3 / 3 + 20 * 4.5 ** 2)
+    assert rep["rigid_inertia_kgm2"] == pytest.approx(7850 * 6.84e-4 * 4.5**3 / 3 + 20 * 4.5**2)
 
 
 def test_info_table_runs_as_module():
@@ -26,6 +26,7 @@ def test_info_table_runs_as_module():
 
 def test_simulate_holds_under_holding_torque_and_moves_under_more(tmp_path):
     from flexarm_model import ArmModel, load_params
+
     hold = ArmModel(load_params()).holding_torque(math.radians(30))
     csv_in = tmp_path / "tau.csv"
     csv_in.write_text(f"t,tau\n0,{hold}\n1.0,{hold + 2000}\n2.0,{hold + 2000}\n")
@@ -38,10 +39,16 @@ def test_simulate_holds_under_holding_torque_and_moves_under_more(tmp_path):
     assert data["theta"][-1] > math.radians(31)
 
 
-@pytest.mark.parametrize("content,msg", [
-    ("time,torque\n0,1\n", "header"), ("t,tau\n0,abc\n", "two numbers"), ("t,tau\n0,1\n0,2\n", "increase"),
-    ("t,tau\n0,nan\n", "non-finite"), ("t,tau\n", "no samples"),
-])
+@pytest.mark.parametrize(
+    "content,msg",
+    [
+        ("time,torque\n0,1\n", "header"),
+        ("t,tau\n0,abc\n", "two numbers"),
+        ("t,tau\n0,1\n0,2\n", "increase"),
+        ("t,tau\n0,nan\n", "non-finite"),
+        ("t,tau\n", "no samples"),
+    ],
+)
 def test_simulate_refuses_bad_csv(tmp_path, capsys, content, msg):
     f = tmp_path / "bad.csv"
     f.write_text(content)

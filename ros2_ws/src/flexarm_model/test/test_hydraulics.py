@@ -108,8 +108,9 @@ def test_rising_pressure_lifts_the_rigid_arm():
 
 def test_supply_covers_the_rig():
     p = HydraulicParams()
-    out = check_supply_pressure(p.supply_pressure, lambda t: 1416.3 * np.cos(t),
-                                tank_pressure=p.tank_pressure, min_margin=2.0)
+    out = check_supply_pressure(
+        p.supply_pressure, lambda t: 1416.3 * np.cos(t), tank_pressure=p.tank_pressure, min_margin=2.0
+    )
     assert out["margin"] > 2.0
 
 

@@ -88,12 +88,13 @@ def test_static_interpolant_matches_function_and_slope():
 def test_compute_metrics_raw_vs_dynamic():
     t, theta, thdot, w, wdot = ramp_run()
     B, Om = 2e-3, 2 * math.pi * 2.0
-    r = M.compute_metrics(t, theta, theta_dot=thdot, tip_deflection=w, tip_deflection_rate=wdot,
-                          static_tip_deflection=static)
+    r = M.compute_metrics(
+        t, theta, theta_dot=thdot, tip_deflection=w, tip_deflection_rate=wdot, static_tip_deflection=static
+    )
     assert r.tip_rate_rmse_dynamic == pytest.approx(B * Om / math.sqrt(2), rel=2e-4)
     assert r.max_tip_deflection_dynamic == pytest.approx(B, rel=1e-6)
     # raw: ∫(a(t) + BΩcosΩt)² = ∫a² + cross + (BΩ)²T/2, evaluated by fine quadrature independently
-    raw_ref = math.sqrt(np.trapezoid(wdot ** 2, t) / t[-1])
+    raw_ref = math.sqrt(np.trapezoid(wdot**2, t) / t[-1])
     assert r.tip_rate_rmse_raw == pytest.approx(raw_ref, rel=1e-9)
     assert r.tip_rate_rmse_raw > r.tip_rate_rmse_dynamic  # the sag rate adds to the raw figure
     assert r.max_tip_deflection_raw == pytest.approx(np.max(np.abs(w)))
@@ -142,8 +143,14 @@ def test_settling_time_exponential_approach():
     be = math.radians(0.1)
     expect_e = tau * math.log(0.5 / be)
     expect_w = tau_w * math.log(B / 1e-3)
-    r = M.compute_metrics(t, theta, theta_T=theta_T, theta_d=np.where(t >= 1.0, 0.5, 0.0),
-                          tip_deflection=static(theta) + w_dyn, static_tip_deflection=static)
+    r = M.compute_metrics(
+        t,
+        theta,
+        theta_T=theta_T,
+        theta_d=np.where(t >= 1.0, 0.5, 0.0),
+        tip_deflection=static(theta) + w_dyn,
+        static_tip_deflection=static,
+    )
     assert r.n_moves == 1 and r.n_unsettled == 0
     assert r.settling_time_max == pytest.approx(max(expect_e, expect_w), abs=2 * dt)
     mv = r.moves[0]

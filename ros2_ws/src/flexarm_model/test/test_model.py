@@ -1,5 +1,6 @@
 """The beam model against independent references (textbook roots, closed-form
 statics, an independent finite-element beam, a tight-tolerance integrator)."""
+
 import math
 import os
 import sys
@@ -31,7 +32,7 @@ def test_tip_mass_frequencies_match_finite_elements():
 
 def test_first_frequency_matches_rayleigh_estimate():
     # Rayleigh with the static cantilever shape: ω² ≈ 3EI / ((M + 33/140 m) L³).
-    f1 = math.sqrt(3 * RIG.EI / ((RIG.M + 33 / 140 * RIG.m) * RIG.L ** 3)) / (2 * math.pi)
+    f1 = math.sqrt(3 * RIG.EI / ((RIG.M + 33 / 140 * RIG.m) * RIG.L**3)) / (2 * math.pi)
     assert clamped_tip_mass_modes(RIG, 1).frequencies_hz[0] == pytest.approx(f1, rel=2e-3)
 
 
@@ -43,7 +44,7 @@ def test_modes_orthonormal_with_tip_mass_and_stiffness_diagonal():
     np.testing.assert_allclose(mass, np.eye(6), atol=1e-10)
     curv = modes.shape(x, 2)
     stiff = RIG.EI * (curv * w) @ curv.T
-    np.testing.assert_allclose(stiff, np.diag(modes.omega ** 2), rtol=1e-8, atol=1e-6 * modes.omega[0] ** 2)
+    np.testing.assert_allclose(stiff, np.diag(modes.omega**2), rtol=1e-8, atol=1e-6 * modes.omega[0] ** 2)
 
 
 def test_mode_shapes_meet_boundary_conditions():
@@ -52,15 +53,14 @@ def test_mode_shapes_meet_boundary_conditions():
     np.testing.assert_allclose(modes.shape(0.0, 1)[:, 0], 0, atol=1e-10)
     np.testing.assert_allclose(modes.shape(RIG.L, 2)[:, 0], 0, atol=1e-8 * np.abs(modes.root_curvature).max())
     # EI φ'''(L) = −M ω² φ(L)
-    np.testing.assert_allclose(RIG.EI * modes.shape(RIG.L, 3)[:, 0], -RIG.M * modes.omega ** 2 * modes.tip,
-                               rtol=1e-7)
+    np.testing.assert_allclose(RIG.EI * modes.shape(RIG.L, 3)[:, 0], -RIG.M * modes.omega**2 * modes.tip, rtol=1e-7)
 
 
 def test_paper_determinant_vanishes_at_our_roots():
     p = RIG.rhoA / RIG.M
     modes = clamped_tip_mass_modes(RIG, 4)
     for beta in modes.beta:
-        scale = math.cosh(beta * RIG.L) ** 2 * beta ** 2 * (beta + p)
+        scale = math.cosh(beta * RIG.L) ** 2 * beta**2 * (beta + p)
         assert abs(paper_frequency_determinant(beta, RIG.L, p)) / scale < 1e-12
 
 
@@ -78,14 +78,14 @@ def test_paper_nu_transformation_slips_are_what_the_docs_say():
 def test_static_deflection_matches_closed_form_and_fe():
     model = ArmModel(RIG, n_modes=6)
     P, w = RIG.M * RIG.g, RIG.rhoA * RIG.g
-    exact = -(P * RIG.L ** 3 / (3 * RIG.EI) + w * RIG.L ** 4 / (8 * RIG.EI))
+    exact = -(P * RIG.L**3 / (3 * RIG.EI) + w * RIG.L**4 / (8 * RIG.EI))
     assert model.static_tip_deflection(0.0) == pytest.approx(exact, rel=1e-4)
     fe_tip, fe_root = fe_beam.clamped_static(RIG.L, RIG.EI, RIG.rhoA, RIG.M, RIG.g)
     assert fe_tip == pytest.approx(exact, rel=1e-6)
     for theta in (0.0, 0.4, 1.2):
         assert model.static_tip_deflection(theta) == pytest.approx(exact * math.cos(theta), rel=1e-4)
     # root moment and holding torque: the whole weight's moment about the joint
-    root_exact = -(P * RIG.L + 0.5 * w * RIG.L ** 2)
+    root_exact = -(P * RIG.L + 0.5 * w * RIG.L**2)
     assert fe_root == pytest.approx(root_exact, rel=1e-6)
     x = model.equilibrium(0.0)
     assert model.outputs(x, model.holding_torque(0.0)).root_moment == pytest.approx(root_exact, rel=1e-9)
@@ -119,7 +119,7 @@ def test_energy_conserved_without_damping():
     e0 = model.energy(x)
     xs = model.simulate(x, np.zeros(30000))  # 30 s, swinging down under gravity
     energies = np.array([model.energy(v) for v in xs[::50]])
-    swing = np.ptp([model.energy(v) - 0.5 * v[model.N:] @ model.matrices.mass @ v[model.N:] for v in xs[::50]])
+    swing = np.ptp([model.energy(v) - 0.5 * v[model.N :] @ model.matrices.mass @ v[model.N :] for v in xs[::50]])
     assert np.abs(energies - e0).max() < 1e-6 * swing
 
 
@@ -142,8 +142,9 @@ def test_integrator_matches_tight_reference():
     X = model.simulate(x0, tau)
     z = x0.copy()
     for k in range(n):  # the reference holds each torque sample for dt too
-        z = solve_ivp(lambda _t, y: model.derivative(y, tau[k]), (0, model.dt), z,
-                      method="DOP853", rtol=1e-11, atol=1e-13).y[:, -1]
+        z = solve_ivp(
+            lambda _t, y: model.derivative(y, tau[k]), (0, model.dt), z, method="DOP853", rtol=1e-11, atol=1e-13
+        ).y[:, -1]
     assert abs(z[0] - X[-1, 0]) < 1e-6
     assert abs(model.outputs(z).tip_deflection - model.outputs(X[-1]).tip_deflection) < 1e-6
 
@@ -156,8 +157,12 @@ def test_convergence_as_modes_are_added():
         tau = np.full(1500, model.holding_torque(0.2) + 800.0)
         xs = model.simulate(x, tau)
         outs = [model.outputs(v, tau[0]) for v in xs[::10]]
-        return (np.array([o.tip_deflection for o in outs]), np.array([o.root_moment for o in outs]),
-                np.array([o.root_moment_modal for o in outs]))
+        return (
+            np.array([o.tip_deflection for o in outs]),
+            np.array([o.root_moment for o in outs]),
+            np.array([o.root_moment_modal for o in outs]),
+        )
+
     ref_tip, ref_root, _ = run(10)
     errs = []
     for n in (1, 2, 4, 6):
@@ -187,10 +192,17 @@ def test_batch_matches_single_arms():
     np.testing.assert_allclose(batch.holding_torque(0.0)[1], ArmModel(RIG, 3).holding_torque(0.0))
 
 
-@pytest.mark.parametrize("field,value,match", [
-    ("E", -1.0, "'E'"), ("L", 0.0, "'L'"), ("M", float("nan"), "'M'"), ("I_m", "heavy", "'I_m'"),
-    ("zeta", 1.5, "'zeta'"), ("theta_max", -1.0, "theta_min"),
-])
+@pytest.mark.parametrize(
+    "field,value,match",
+    [
+        ("E", -1.0, "'E'"),
+        ("L", 0.0, "'L'"),
+        ("M", float("nan"), "'M'"),
+        ("I_m", "heavy", "'I_m'"),
+        ("zeta", 1.5, "'zeta'"),
+        ("theta_max", -1.0, "theta_min"),
+    ],
+)
 def test_bad_parameters_are_refused_with_the_field_named(field, value, match):
     with pytest.raises(ParameterError, match=match):
         RIG.replace(**{field: value})
@@ -226,8 +238,8 @@ def test_tip_force_static_deflection_matches_cantilever_formula():
     gen = model._batch.tip_force_generalized(np.array([F]))[0]
     assert gen[0] == pytest.approx(F * RIG.L)  # the moment about the hub
     modes = model.modes
-    w_tip = float(np.sum(modes.tip * gen[1:] / modes.omega ** 2))
-    assert w_tip == pytest.approx(F * RIG.L ** 3 / (3 * RIG.EI), rel=3e-3)
+    w_tip = float(np.sum(modes.tip * gen[1:] / modes.omega**2))
+    assert w_tip == pytest.approx(F * RIG.L**3 / (3 * RIG.EI), rel=3e-3)
 
 
 def test_tip_force_pushes_the_tip_and_zero_force_is_the_plain_step():
@@ -245,9 +257,10 @@ def test_tip_force_pushes_the_tip_and_zero_force_is_the_plain_step():
 
 def test_transfer_state_keeps_the_shape_and_is_the_identity_on_the_same_model():
     from flexarm_model.arm import transfer_state
+
     a = ArmModel(RIG, n_modes=4)
     x = a.equilibrium(0.4)
-    x[a.N + 1:] = [0.01, -0.002, 0.001, 0.0]  # some modal velocity
+    x[a.N + 1 :] = [0.01, -0.002, 0.001, 0.0]  # some modal velocity
     np.testing.assert_allclose(transfer_state(x, a, a), x, atol=1e-9)  # the modes are mass-orthonormal
     b = ArmModel(RIG.replace(M=RIG.M + 10.0), n_modes=4)
     y = transfer_state(x, a, b)

@@ -1,4 +1,5 @@
 """flexarm_model.params.perturbed: the one perturbation of the uncertainty table."""
+
 import pytest
 
 from flexarm_model.params import ArmParams, ParameterError, perturbed
@@ -31,8 +32,13 @@ def test_minus_40_percent_and_single_quantities():
 
 
 def test_refusals():
-    for which, why in ((["m", "rhoA"], "not both"), (["m", "rho"], "not both"), (["EI", "E"], "not both"),
-                       (["q"], "cannot perturb"), (["E", "E"], "twice")):
+    for which, why in (
+        (["m", "rhoA"], "not both"),
+        (["m", "rho"], "not both"),
+        (["EI", "E"], "not both"),
+        (["q"], "cannot perturb"),
+        (["E", "E"], "twice"),
+    ):
         with pytest.raises(ParameterError, match=why):
             perturbed(P, 0.1, which)
     with pytest.raises(ParameterError, match="> -1"):

@@ -21,6 +21,7 @@ no estimator; θ_d is handed over per 1 ms sample (no interpolator, no plan
 contract); no delays. The controller uses the *nominal* parameters even when the
 plant's are perturbed (domain randomisation, robustness runs), as on the rig.
 """
+
 from __future__ import annotations
 
 from typing import Sequence
@@ -39,9 +40,15 @@ CONTROLLERS = tuple(CONTROLLER_PROFILES)
 class BatchClosedLoop:
     """B arms with their own (possibly perturbed) parameters under one control law."""
 
-    def __init__(self, plant_params: Sequence[ArmParams], controller_params: ArmParams,
-                 controller: str = "pde", n_modes: int = 3, dt_s: float = 1e-3,
-                 profile: str | Sequence[str] | None = "lockstep") -> None:
+    def __init__(
+        self,
+        plant_params: Sequence[ArmParams],
+        controller_params: ArmParams,
+        controller: str = "pde",
+        n_modes: int = 3,
+        dt_s: float = 1e-3,
+        profile: str | Sequence[str] | None = "lockstep",
+    ) -> None:
         from flexarm_control.config import controller_config
 
         if controller not in CONTROLLERS:
@@ -59,13 +66,19 @@ class BatchClosedLoop:
         profiles = ([profile] if isinstance(profile, str) else list(profile or [])) + list(extra)
         self.config = controller_config(profiles, law=law, params=controller_params)
         self.gains = self.config.gains.validate(controller_params.I_m, dt=dt_s)
-        self.pid = (PIDLaw(self.config.pid_K_p, self.config.pid_K_i, self.config.pid_K_d, batch=self.B)
-                    if law == "pid" else None)
+        self.pid = (
+            PIDLaw(self.config.pid_K_p, self.config.pid_K_i, self.config.pid_K_d, batch=self.B)
+            if law == "pid"
+            else None
+        )
         self.cancel_fraction = float(self.config.cancel_fraction) if law == "pde" else 1.0
-        self.pde_integral = (PIDLaw(0.0, self.config.pde_K_i, 0.0, self.config.limits.tau_limit, batch=self.B)
-                             if law == "pde" and self.config.pde_K_i > 0.0 else None)
+        self.pde_integral = (
+            PIDLaw(0.0, self.config.pde_K_i, 0.0, self.config.limits.tau_limit, batch=self.B)
+            if law == "pde" and self.config.pde_K_i > 0.0
+            else None
+        )
         self.X = self.batch.equilibrium(np.full(self.B, np.pi / 4))
-        self.tau = self.batch.holding_torque(self.X[:, 0])   # torque held over the last step [N m]
+        self.tau = self.batch.holding_torque(self.X[:, 0])  # torque held over the last step [N m]
 
     # ------------------------------------------------------------------ arms
     def set_params(self, index: int, p: ArmParams) -> None:
@@ -101,10 +114,10 @@ class BatchClosedLoop:
         p = self.controller_params
         rm = o.root_moment
         if self.cancel_fraction < 1.0:
-            rm = partially_cancelled_moment(rm, -self._nominal.holding_torque(o.theta),
-                                            self.cancel_fraction, p.rigid_inertia, theta_d_ddot)
-        return pde_torque(theta_d, theta_d_dot, theta_d_ddot, o.theta, o.theta_dot, rm, o.tip_deflection,
-                          self.gains, p)
+            rm = partially_cancelled_moment(
+                rm, -self._nominal.holding_torque(o.theta), self.cancel_fraction, p.rigid_inertia, theta_d_ddot
+            )
+        return pde_torque(theta_d, theta_d_dot, theta_d_ddot, o.theta, o.theta_dot, rm, o.tip_deflection, self.gains, p)
 
     def _preload_integral(self) -> np.ndarray:
         """Bumpless start at rest (as ControllerCore arms): the integral's share of the torque
@@ -117,8 +130,14 @@ class BatchClosedLoop:
     def outputs(self):
         return self.batch.outputs(self.X, self.tau)
 
-    def advance(self, theta_d: np.ndarray, theta_d_dot: np.ndarray, theta_d_ddot: np.ndarray,
-                record: bool = False, tail: int = 0) -> dict:
+    def advance(
+        self,
+        theta_d: np.ndarray,
+        theta_d_dot: np.ndarray,
+        theta_d_ddot: np.ndarray,
+        record: bool = False,
+        tail: int = 0,
+    ) -> dict:
         """Run K samples; θ_d arrays have shape (B, K). Returns the final outputs
         (and, with ``record``, (B, K) logs of every sample before its step; with ``tail`` = n,
         ``tail_tip_deflection``: ω(L) of the last n samples, the final one included, (B, n)).
@@ -131,8 +150,14 @@ class BatchClosedLoop:
         th_max = np.full(self.B, -np.inf)
         n_tail = min(int(tail), K + 1)
         tail_w = np.empty((self.B, n_tail)) if n_tail else None
-        logs = {k: np.empty((self.B, K)) for k in ("theta", "theta_dot", "tip_deflection",
-                                                    "tip_deflection_rate", "torque", "root_moment")} if record else None
+        logs = (
+            {
+                k: np.empty((self.B, K))
+                for k in ("theta", "theta_dot", "tip_deflection", "tip_deflection_rate", "torque", "root_moment")
+            }
+            if record
+            else None
+        )
         for k in range(K):
             o = self.batch.outputs(self.X, self.tau)
             if self.law == "pde":
@@ -157,8 +182,12 @@ class BatchClosedLoop:
             self.X = self.batch.step(self.X, tau)
         finite = np.all(np.isfinite(self.X), axis=1) & np.isfinite(self.tau)
         o = self.batch.outputs(self.X, self.tau)
-        out = {"outputs": o, "theta_min": np.minimum(th_min, o.theta), "theta_max": np.maximum(th_max, o.theta),
-               "finite": finite}
+        out = {
+            "outputs": o,
+            "theta_min": np.minimum(th_min, o.theta),
+            "theta_max": np.maximum(th_max, o.theta),
+            "finite": finite,
+        }
         if record:
             out["logs"] = logs
         if n_tail:

@@ -1,4 +1,5 @@
 """Training configuration files (ROS params format: ``/**:`` → ``ros__parameters:``)."""
+
 from __future__ import annotations
 
 import copy
@@ -19,6 +20,7 @@ def package_config_dir() -> Path:
             return cand
     try:
         from ament_index_python.packages import get_package_share_directory
+
         return Path(get_package_share_directory("flexarm_planner")) / "config"
     except Exception:
         return Path(str(resources.files("flexarm_planner"))) / "config"
@@ -71,39 +73,90 @@ class PlannerConfig:
     parameters are derived from these fields (flexarm_driver.config_params); YAML files
     hold only deviations (config/planner.yaml, profiles config/planner_<name>.yaml)."""
 
-    planner: str = dataclasses.field(default="sac", metadata={
-        "description": "planner: sac | cpt | zv | zvd (changed only while no move is running)",
-        "choices": ("cpt", "zv", "zvd", "sac")})
-    policy_path: str = dataclasses.field(default="", metadata={
-        "description": "stem or .onnx/.json of the exported policy; '' = the shipped policy", "read_only": True})
-    backend: str = dataclasses.field(default="auto", metadata={
-        "description": "policy runtime: auto (onnxruntime, else torch) | onnxruntime | torch", "read_only": True,
-        "choices": ("auto", "onnxruntime", "torch")})
-    params_file: str = dataclasses.field(default="", metadata={
-        "description": "arm parameters for shaper tuning; '' = the rig (flexarm_model)", "read_only": True})
-    shaper_mode: str = dataclasses.field(default="clamped", metadata={
-        "description": "mode the ZV/ZVD shapers are tuned to: clamped | pinned", "read_only": True,
-        "choices": ("clamped", "pinned")})
-    rate_hz: float = dataclasses.field(default=10.0, metadata={
-        "description": "planner rate; the policy was trained at 10 Hz", "unit": "Hz", "read_only": True,
-        "range": (1.0, 50.0)})
-    n_points: int = dataclasses.field(default=10, metadata={
-        "description": "trajectory points per interval (plus the start point)", "read_only": True,
-        "range": (1, 1000)})
-    tick_source: str = dataclasses.field(default="timer", metadata={
-        "description": "timer: a rate_hz timer on the node's clock | sensor: tick on the /joint_states sample "
-                       "whose stamp reaches the next 1/rate_hz (lock-step: the plan is decided on the sample "
-                       "at its own instant, however late the process wakes)", "read_only": True,
-        "choices": ("timer", "sensor")})
-    stale_timeout_s: float = dataclasses.field(default=0.5, metadata={
-        "description": "an input older than this holds theta_d", "unit": "s", "range": (0.01, 10.0)})
-    plan_lead_s: float = dataclasses.field(default=0.5, metadata={
-        "description": "cpt/zv/zvd: a plan starts this long after its first message, so that a message up to "
-                       "this late still joins it exactly (docs/CONTRACTS.md)", "unit": "s", "read_only": True,
-        "range": (0.0, 10.0)})
-    theta_dot_max_deg_s: float = dataclasses.field(default=5.0, metadata={
-        "description": "maximum desired joint speed (<= 5: the policy's training limit)", "unit": "deg/s",
-        "read_only": True, "range": (0.1, 5.0)})
+    planner: str = dataclasses.field(
+        default="sac",
+        metadata={
+            "description": "planner: sac | cpt | zv | zvd (changed only while no move is running)",
+            "choices": ("cpt", "zv", "zvd", "sac"),
+        },
+    )
+    policy_path: str = dataclasses.field(
+        default="",
+        metadata={
+            "description": "stem or .onnx/.json of the exported policy; '' = the shipped policy",
+            "read_only": True,
+        },
+    )
+    backend: str = dataclasses.field(
+        default="auto",
+        metadata={
+            "description": "policy runtime: auto (onnxruntime, else torch) | onnxruntime | torch",
+            "read_only": True,
+            "choices": ("auto", "onnxruntime", "torch"),
+        },
+    )
+    params_file: str = dataclasses.field(
+        default="",
+        metadata={"description": "arm parameters for shaper tuning; '' = the rig (flexarm_model)", "read_only": True},
+    )
+    shaper_mode: str = dataclasses.field(
+        default="clamped",
+        metadata={
+            "description": "mode the ZV/ZVD shapers are tuned to: clamped | pinned",
+            "read_only": True,
+            "choices": ("clamped", "pinned"),
+        },
+    )
+    rate_hz: float = dataclasses.field(
+        default=10.0,
+        metadata={
+            "description": "planner rate; the policy was trained at 10 Hz",
+            "unit": "Hz",
+            "read_only": True,
+            "range": (1.0, 50.0),
+        },
+    )
+    n_points: int = dataclasses.field(
+        default=10,
+        metadata={
+            "description": "trajectory points per interval (plus the start point)",
+            "read_only": True,
+            "range": (1, 1000),
+        },
+    )
+    tick_source: str = dataclasses.field(
+        default="timer",
+        metadata={
+            "description": "timer: a rate_hz timer on the node's clock | sensor: tick on the /joint_states sample "
+            "whose stamp reaches the next 1/rate_hz (lock-step: the plan is decided on the sample "
+            "at its own instant, however late the process wakes)",
+            "read_only": True,
+            "choices": ("timer", "sensor"),
+        },
+    )
+    stale_timeout_s: float = dataclasses.field(
+        default=0.5,
+        metadata={"description": "an input older than this holds theta_d", "unit": "s", "range": (0.01, 10.0)},
+    )
+    plan_lead_s: float = dataclasses.field(
+        default=0.5,
+        metadata={
+            "description": "cpt/zv/zvd: a plan starts this long after its first message, so that a message up to "
+            "this late still joins it exactly (docs/CONTRACTS.md)",
+            "unit": "s",
+            "read_only": True,
+            "range": (0.0, 10.0),
+        },
+    )
+    theta_dot_max_deg_s: float = dataclasses.field(
+        default=5.0,
+        metadata={
+            "description": "maximum desired joint speed (<= 5: the policy's training limit)",
+            "unit": "deg/s",
+            "read_only": True,
+            "range": (0.1, 5.0),
+        },
+    )
 
     def validate(self) -> "PlannerConfig":
         """Cross-parameter checks (each value's own range is checked on the way in)."""
@@ -120,11 +173,13 @@ def planner_profile_files(profile: str | Sequence[str] | None = None) -> list[Pa
         if n not in PROFILES:
             raise ValueError(f"unknown planner profile {n!r}; known: {', '.join(PROFILES)}")
     return [package_file(PACKAGE, "config/planner.yaml")] + [
-        package_file(PACKAGE, f"config/planner_{n}.yaml") for n in names]
+        package_file(PACKAGE, f"config/planner_{n}.yaml") for n in names
+    ]
 
 
-def planner_config(profile: str | Sequence[str] | None = None,
-                   overrides: Mapping[str, Any] | None = None) -> PlannerConfig:
+def planner_config(
+    profile: str | Sequence[str] | None = None, overrides: Mapping[str, Any] | None = None
+) -> PlannerConfig:
     """The effective, validated :class:`PlannerConfig` of a planner node started with
     ``profile`` (None | "lockstep" | several, layered in order) and ``overrides`` (flat
     parameter names); ValueError says why a configuration would be refused."""

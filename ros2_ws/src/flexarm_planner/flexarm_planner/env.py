@@ -51,6 +51,7 @@ Seeding: arm i of a VecEnv seeded with s draws from ``np.random.default_rng(s + 
 exactly as a single :class:`FlexArmEnv` seeded with s + i, so the two agree
 step by step (tested).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -83,9 +84,9 @@ RANDOMISED = ("L", "M", "I_m", "rho", "E")
 class EnvConfig:
     """Environment settings (``env:`` section of the training config)."""
 
-    n_modes: int = 3                 # the paper simulates three modes
-    plant_dt_s: float = 1e-3         # 1 kHz controller and plant step
-    planner_dt_s: float = 0.1        # 10 Hz decisions
+    n_modes: int = 3  # the paper simulates three modes
+    plant_dt_s: float = 1e-3  # 1 kHz controller and plant step
+    planner_dt_s: float = 0.1  # 10 Hz decisions
     max_episode_steps: int = 300
     theta_dot_max_deg_s: float = 5.0
     theta_min_deg: float = 0.0
@@ -100,19 +101,19 @@ class EnvConfig:
     reach_theta_dot_deg_s: float = 0.1
     reach_omega_dot_cm_s: float = 1.0
     reach_tip_deflection_mm: float = 1.0
-    action_hold: str = "foh"          # foh (ours) | zoh (the paper)
+    action_hold: str = "foh"  # foh (ours) | zoh (the paper)
     w_theta_d_ddot_per_deg_s2: float = -2e-3  # ours; 0 = the paper's reward
     randomise_fraction: float = 0.1
     controller: str = "pde"
     # The controller's gains: its config profile (flexarm_control.config), "lockstep" = what the
     # graph and `flexarm evaluate` run; "paper" = the paper's printed gains.
     controller_profile: str = "lockstep"
-    params_file: str = ""            # "" = the rig (flexarm_model/config/rig.yaml)
+    params_file: str = ""  # "" = the rig (flexarm_model/config/rig.yaml)
     # The task (ours, docs/planner.md): "velocity" = the paper's (the action is θ̇_d);
     # "residual_zvd" = the action is a bounded residual rate added to the ZVD-shaped CPT.
     task: str = "velocity"
-    residual_scale_deg_s: float = 1.0   # |δθ̇| bound of the residual task
-    w_residual_per_deg_s: float = 0.0   # residual task: price on |δθ̇| (0 = none)
+    residual_scale_deg_s: float = 1.0  # |δθ̇| bound of the residual task
+    w_residual_per_deg_s: float = 0.0  # residual task: price on |δθ̇| (0 = none)
     # Sensing as the deployed planner sees it (ours): per episode a factor u in [0, max] on the
     # simulator's sensor noise (flexarm_sim SensorNoise: tracker, encoder rate), the tip rate
     # then fitted over observation.TIP_RATE_WINDOW_S as planner_core does; 0 = ideal sensing.
@@ -123,15 +124,18 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "n_modes": self.n_modes >= 1, "plant_dt_s": self.plant_dt_s > 0,
+            "n_modes": self.n_modes >= 1,
+            "plant_dt_s": self.plant_dt_s > 0,
             "planner_dt_s": self.planner_dt_s >= self.plant_dt_s,
             "max_episode_steps": self.max_episode_steps >= 1,
             "theta_dot_max_deg_s": self.theta_dot_max_deg_s > 0,
             "theta range": 0 <= self.theta_min_deg < self.theta_max_deg <= 90,
             "min_move_deg": 0 <= self.min_move_deg < self.theta_max_deg - self.theta_min_deg,
             "randomise_fraction": 0 <= self.randomise_fraction < 0.5,
-            "reach thresholds": min(self.reach_e_T_deg, self.reach_theta_dot_deg_s, self.reach_omega_dot_cm_s,
-                                    self.reach_tip_deflection_mm) > 0,
+            "reach thresholds": min(
+                self.reach_e_T_deg, self.reach_theta_dot_deg_s, self.reach_omega_dot_cm_s, self.reach_tip_deflection_mm
+            )
+            > 0,
             "action_hold": self.action_hold in ACTION_HOLDS,
             "w_theta_d_ddot_per_deg_s2": self.w_theta_d_ddot_per_deg_s2 <= 0,
             "controller": self.controller in CONTROLLERS,
@@ -181,15 +185,21 @@ class _ArmTask:
         self.cfg = cfg
         self.n = n
         self.nominal = nominal_params(cfg)
-        self.loop = BatchClosedLoop([self.nominal] * n, self.nominal, controller=cfg.controller,
-                                    n_modes=cfg.n_modes, dt_s=cfg.plant_dt_s,
-                                    profile=["lockstep"] + (["paper"] if cfg.controller_profile == "paper" else []))
+        self.loop = BatchClosedLoop(
+            [self.nominal] * n,
+            self.nominal,
+            controller=cfg.controller,
+            n_modes=cfg.n_modes,
+            dt_s=cfg.plant_dt_s,
+            profile=["lockstep"] + (["paper"] if cfg.controller_profile == "paper" else []),
+        )
         self.rngs = [np.random.default_rng() for _ in range(n)]
         self.theta_T = np.zeros(n)
         self.theta_d = np.zeros(n)
-        self.theta_d_dot = np.zeros(n)   # last command [rad/s] (the ramp's start with foh)
-        self.reach = ReachBand(cfg.reach_e_T_deg, cfg.reach_theta_dot_deg_s, cfg.reach_omega_dot_cm_s,
-                               cfg.reach_tip_deflection_mm)
+        self.theta_d_dot = np.zeros(n)  # last command [rad/s] (the ramp's start with foh)
+        self.reach = ReachBand(
+            cfg.reach_e_T_deg, cfg.reach_theta_dot_deg_s, cfg.reach_omega_dot_cm_s, cfg.reach_tip_deflection_mm
+        )
         self.steps = np.zeros(n, dtype=np.int64)
         self.static_gain = self.loop.static_tip_gain()
         self.lo = math.radians(cfg.theta_min_deg)
@@ -203,7 +213,7 @@ class _ArmTask:
         self.noise_factor = np.zeros(n)
         self.n_fit = max(2, int(round(obsmod.TIP_RATE_WINDOW_S / cfg.plant_dt_s)))
         self._fit_t = np.arange(self.n_fit) * cfg.plant_dt_s
-        self._tail = None                 # (B, n_fit) ω(L) samples behind the last observation
+        self._tail = None  # (B, n_fit) ω(L) samples behind the last observation
         self._latency = 0
         self._noise_rng = np.random.default_rng()
         # Residual task: the ZVD-shaped CPT each arm follows (the shaper tuned to the nominal
@@ -213,10 +223,10 @@ class _ArmTask:
         w, z = first_mode(self.nominal, "clamped")
         self.shaper = InputShaper.design("zvd", w, z)
         self.ref_theta0 = np.zeros(n)
-        self.ref_T = np.ones(n)           # the CPT's duration [s]
-        self.t_move = np.zeros(n)         # time since the episode's start [s]
-        self.offset = np.zeros(n)         # δθ [rad]
-        self.r_prev = np.zeros(n)         # δθ̇ [rad/s]
+        self.ref_T = np.ones(n)  # the CPT's duration [s]
+        self.t_move = np.zeros(n)  # time since the episode's start [s]
+        self.offset = np.zeros(n)  # δθ [rad]
+        self.r_prev = np.zeros(n)  # δθ̇ [rad/s]
 
     def seed_arm(self, i: int, seed: int | None) -> None:
         self.rngs[i] = np.random.default_rng(seed)
@@ -262,8 +272,9 @@ class _ArmTask:
         ((n,) or (n, K)); the same sum of delayed CPTs as planners.ShapedCubicPlanner."""
         t = np.asarray(t, dtype=float)
         shape = (self.n,) + (1,) * (t.ndim - 1)
-        return shaped_cubic(t, self.ref_theta0.reshape(shape), self.theta_T.reshape(shape),
-                            self.ref_T.reshape(shape), self.shaper)
+        return shaped_cubic(
+            t, self.ref_theta0.reshape(shape), self.theta_T.reshape(shape), self.ref_T.reshape(shape), self.shaper
+        )
 
     def reference_time_to_go(self) -> np.ndarray:
         return np.maximum(self.ref_T + self.shaper.duration_s - self.t_move, 0.0)
@@ -286,8 +297,15 @@ class _ArmTask:
         raw = obsmod.build_state(self.theta_T, o.theta, thd, self.loop.tau, w, wd)
         if self.residual:
             ref, ref_v, ref_a = self.reference(self.t_move)
-            raw = np.concatenate([raw, np.stack([ref - o.theta, ref_v, ref_a, self.offset, self.r_prev,
-                                                 self.reference_time_to_go()], axis=-1)], axis=-1)
+            raw = np.concatenate(
+                [
+                    raw,
+                    np.stack(
+                        [ref - o.theta, ref_v, ref_a, self.offset, self.r_prev, self.reference_time_to_go()], axis=-1
+                    ),
+                ],
+                axis=-1,
+            )
         return obsmod.normalise(raw, self.cfg.task)
 
     def dynamic_rate(self, o) -> np.ndarray:
@@ -301,10 +319,15 @@ class _ArmTask:
         cfg = self.cfg
         if not self.residual:
             v = self.theta_dot_max * a
-            theta_d, vel, acc = velocity_hold(self.theta_d[:, None], self.theta_d_dot[:, None], v[:, None],
-                                              self._tau_axis[None, :], cfg.planner_dt_s, cfg.action_hold)
-            end = velocity_hold(self.theta_d, self.theta_d_dot, v, cfg.planner_dt_s, cfg.planner_dt_s,
-                                cfg.action_hold)
+            theta_d, vel, acc = velocity_hold(
+                self.theta_d[:, None],
+                self.theta_d_dot[:, None],
+                v[:, None],
+                self._tau_axis[None, :],
+                cfg.planner_dt_s,
+                cfg.action_hold,
+            )
+            end = velocity_hold(self.theta_d, self.theta_d_dot, v, cfg.planner_dt_s, cfg.planner_dt_s, cfg.action_hold)
             price = np.degrees(np.abs(v - self.theta_d_dot)) / cfg.planner_dt_s
             return theta_d, vel, acc, (end[0], end[1], None, v), price
         # residual: θ_d = θ_ref + δθ; δθ̇ ramps (foh) or holds (zoh) to r, where r is bounded so
@@ -313,12 +336,17 @@ class _ArmTask:
         ref_end = self.reference(self.t_move + cfg.planner_dt_s)
         r = np.clip(r, -self.theta_dot_max - ref_end[1], self.theta_dot_max - ref_end[1])
         ref, ref_v, ref_a = self.reference(self.t_move[:, None] + self._tau_axis[None, :])
-        dp, dv, da = velocity_hold(self.offset[:, None], self.r_prev[:, None], r[:, None], self._tau_axis[None, :],
-                                   cfg.planner_dt_s, cfg.action_hold)
+        dp, dv, da = velocity_hold(
+            self.offset[:, None],
+            self.r_prev[:, None],
+            r[:, None],
+            self._tau_axis[None, :],
+            cfg.planner_dt_s,
+            cfg.action_hold,
+        )
         end = velocity_hold(self.offset, self.r_prev, r, cfg.planner_dt_s, cfg.planner_dt_s, cfg.action_hold)
         price = np.degrees(np.abs(r - self.r_prev)) / cfg.planner_dt_s
-        return (ref + dp, ref_v + dv, ref_a + da, (ref_end[0] + end[0], ref_end[1] + end[1], end[0], end[1]),
-                price)
+        return (ref + dp, ref_v + dv, ref_a + da, (ref_end[0] + end[0], ref_end[1] + end[1], end[0], end[1]), price)
 
     def step(self, actions: np.ndarray):
         cfg = self.cfg
@@ -326,22 +354,25 @@ class _ArmTask:
         a = np.where(np.isfinite(a), a, 0.0)  # a NaN action holds θ_d (SB3 never sends one)
         theta_d, vel, acc, end, theta_d_ddot_deg_s2 = self._plan(a)
         K = theta_d.shape[1]
-        self.theta_d, self.theta_d_dot = end[0], end[1]     # at the interval's end
+        self.theta_d, self.theta_d_dot = end[0], end[1]  # at the interval's end
         if self.residual:
             self.offset, self.r_prev = end[2], end[3]
             self.t_move = self.t_move + cfg.planner_dt_s
         # The next decision's observation is taken `latency` samples before its interval starts.
         lat = self._latency
         tail = self.n_fit if cfg.sensor_noise_max > 0 else 0
-        res = self.loop.advance(theta_d[:, :K - lat], vel[:, :K - lat], acc[:, :K - lat], tail=tail)
+        res = self.loop.advance(theta_d[:, : K - lat], vel[:, : K - lat], acc[:, : K - lat], tail=tail)
         if tail:
             self._tail = res["tail_tip_deflection"]
         obs = self.observe(res["outputs"])
         if lat:
-            res2 = self.loop.advance(theta_d[:, K - lat:], vel[:, K - lat:], acc[:, K - lat:])
-            res = {"outputs": res2["outputs"], "theta_min": np.minimum(res["theta_min"], res2["theta_min"]),
-                   "theta_max": np.maximum(res["theta_max"], res2["theta_max"]),
-                   "finite": res["finite"] & res2["finite"]}
+            res2 = self.loop.advance(theta_d[:, K - lat :], vel[:, K - lat :], acc[:, K - lat :])
+            res = {
+                "outputs": res2["outputs"],
+                "theta_min": np.minimum(res["theta_min"], res2["theta_min"]),
+                "theta_max": np.maximum(res["theta_max"], res2["theta_max"]),
+                "finite": res["finite"] & res2["finite"],
+            }
         self.steps += 1
         o = res["outputs"]
         e_T_deg = np.degrees(self.theta_T - o.theta)
@@ -354,11 +385,15 @@ class _ArmTask:
         if self.residual:
             # The move is over when the reference is (θ_d then holds θ_T + δθ, inside the band).
             reached &= self.reference_time_to_go() <= 1e-9
-        reward = (cfg.w_e_per_deg * np.abs(e_T_deg) + cfg.w_theta_dot_per_deg_s * np.abs(theta_dot_deg_s)
-                  + cfg.w_omega_dot_per_cm_s * np.abs(omega_dot_cm_s)
-                  + cfg.w_theta_d_ddot_per_deg_s2 * theta_d_ddot_deg_s2
-                  + (cfg.w_residual_per_deg_s * np.degrees(np.abs(self.r_prev)) if self.residual else 0.0)
-                  + np.where(reached, cfg.r_reach, 0.0) + np.where(failed, cfg.r_failure, 0.0))
+        reward = (
+            cfg.w_e_per_deg * np.abs(e_T_deg)
+            + cfg.w_theta_dot_per_deg_s * np.abs(theta_dot_deg_s)
+            + cfg.w_omega_dot_per_cm_s * np.abs(omega_dot_cm_s)
+            + cfg.w_theta_d_ddot_per_deg_s2 * theta_d_ddot_deg_s2
+            + (cfg.w_residual_per_deg_s * np.degrees(np.abs(self.r_prev)) if self.residual else 0.0)
+            + np.where(reached, cfg.r_reach, 0.0)
+            + np.where(failed, cfg.r_failure, 0.0)
+        )
         reward = np.where(np.isfinite(reward), reward, cfg.r_failure)
         terminated = reached | failed
         truncated = (self.steps >= cfg.max_episode_steps) & ~terminated
@@ -396,8 +431,13 @@ class FlexArmEnv(gym.Env):
 
     def step(self, action):
         obs, r, term, trunc, info = self.task.step(np.asarray(action, dtype=float).reshape(1))
-        return (obs[0], float(r[0]), bool(term[0]), bool(trunc[0]),
-                {k: (bool(v[0]) if v.dtype == bool else float(v[0])) for k, v in info.items()})
+        return (
+            obs[0],
+            float(r[0]),
+            bool(term[0]),
+            bool(trunc[0]),
+            {k: (bool(v[0]) if v.dtype == bool else float(v[0])) for k, v in info.items()},
+        )
 
 
 class FlexArmVecEnv(VecEnv):

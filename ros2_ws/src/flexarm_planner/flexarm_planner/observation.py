@@ -15,14 +15,14 @@ scales rather than running statistics (VecNormalize), so the normalisation
 is a constant of the shipped policy, baked into the ONNX graph, identical in
 training, evaluation and the node, and not drifting with the data.
 """
+
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
-STATE_NAMES = ("e_T_rad", "theta_rad", "theta_dot_rad_s", "torque_N_m",
-               "tip_deflection_m", "tip_deflection_rate_m_s")
+STATE_NAMES = ("e_T_rad", "theta_rad", "theta_dot_rad_s", "torque_N_m", "tip_deflection_m", "tip_deflection_rate_m_s")
 
 #: centre of each state component (θ around mid-range; τ around the mid-range
 #: holding torque; ω(L) around the mid-range static deflection ≈ −0.117·cos 45° m)
@@ -33,13 +33,20 @@ SCALE = np.array([math.pi / 2, math.pi / 4, math.radians(5.0), 1000.0, 0.05, 0.0
 CLIP = 10.0
 
 TASKS = ("velocity", "residual_zvd")
-RESIDUAL_NAMES = ("theta_ref_error_rad", "theta_ref_dot_rad_s", "theta_ref_ddot_rad_s2", "residual_offset_rad",
-                  "residual_rate_rad_s", "reference_time_to_go_s")
+RESIDUAL_NAMES = (
+    "theta_ref_error_rad",
+    "theta_ref_dot_rad_s",
+    "theta_ref_ddot_rad_s2",
+    "residual_offset_rad",
+    "residual_rate_rad_s",
+    "reference_time_to_go_s",
+)
 #: 0.5° of reference error, 5 deg/s, 5 deg/s² (a 2° move's CPT peaks at 12), 2° of offset,
 #: 1 deg/s of residual rate, 10 s to go
 RESIDUAL_OFFSET = np.zeros(len(RESIDUAL_NAMES))
-RESIDUAL_SCALE = np.array([math.radians(0.5), math.radians(5.0), math.radians(5.0), math.radians(2.0),
-                           math.radians(1.0), 10.0])
+RESIDUAL_SCALE = np.array(
+    [math.radians(0.5), math.radians(5.0), math.radians(5.0), math.radians(2.0), math.radians(1.0), 10.0]
+)
 
 
 def spec(task: str = "velocity") -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
@@ -47,18 +54,28 @@ def spec(task: str = "velocity") -> tuple[tuple[str, ...], np.ndarray, np.ndarra
     if task == "velocity":
         return STATE_NAMES, OFFSET, SCALE
     if task == "residual_zvd":
-        return (STATE_NAMES + RESIDUAL_NAMES, np.concatenate([OFFSET, RESIDUAL_OFFSET]),
-                np.concatenate([SCALE, RESIDUAL_SCALE]))
+        return (
+            STATE_NAMES + RESIDUAL_NAMES,
+            np.concatenate([OFFSET, RESIDUAL_OFFSET]),
+            np.concatenate([SCALE, RESIDUAL_SCALE]),
+        )
     raise ValueError(f"unknown task {task!r}; one of {TASKS}")
 
 
 def build_state(theta_T, theta, theta_dot, torque, tip_deflection, tip_deflection_rate) -> np.ndarray:
     """Raw s_t; broadcasts over arrays (last axis = the 6 components)."""
     theta = np.asarray(theta, dtype=float)
-    return np.stack(np.broadcast_arrays(
-        np.asarray(theta_T, dtype=float) - theta, theta, np.asarray(theta_dot, dtype=float),
-        np.asarray(torque, dtype=float), np.asarray(tip_deflection, dtype=float),
-        np.asarray(tip_deflection_rate, dtype=float)), axis=-1)
+    return np.stack(
+        np.broadcast_arrays(
+            np.asarray(theta_T, dtype=float) - theta,
+            theta,
+            np.asarray(theta_dot, dtype=float),
+            np.asarray(torque, dtype=float),
+            np.asarray(tip_deflection, dtype=float),
+            np.asarray(tip_deflection_rate, dtype=float),
+        ),
+        axis=-1,
+    )
 
 
 def normalise(state: np.ndarray, task: str = "velocity") -> np.ndarray:
@@ -69,8 +86,14 @@ def normalise(state: np.ndarray, task: str = "velocity") -> np.ndarray:
 
 def normalisation_metadata(task: str = "velocity") -> dict:
     names, offset, scale = spec(task)
-    return {"task": task, "state_names": list(names), "offset": offset.tolist(), "scale": scale.tolist(),
-            "clip": CLIP, "formula": "clip((s - offset) / scale, -clip, clip)"}
+    return {
+        "task": task,
+        "state_names": list(names),
+        "offset": offset.tolist(),
+        "scale": scale.tolist(),
+        "clip": CLIP,
+        "formula": "clip((s - offset) / scale, -clip, clip)",
+    }
 
 
 #: window of the tip-rate fit when /tip_deflection carries no rate [s]: the slope of a

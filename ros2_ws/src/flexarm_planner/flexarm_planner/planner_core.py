@@ -22,6 +22,7 @@ calls this; the tests drive it directly.
   reference where it is and reports an error, it never extrapolates. Before
   the first joint state it returns nothing (there is no safe angle to hold yet).
 """
+
 from __future__ import annotations
 
 import collections
@@ -66,12 +67,12 @@ class _Sample:
 
 @dataclasses.dataclass(frozen=True)
 class TickResult:
-    segment: Segment | None   # knots; ``segment.t`` relative to stamp_s [s]
-    state: str            # waiting | idle | moving | settled | holding
-    level: int            # OK / WARN / ERROR
+    segment: Segment | None  # knots; ``segment.t`` relative to stamp_s [s]
+    state: str  # waiting | idle | moving | settled | holding
+    level: int  # OK / WARN / ERROR
     message: str
     stamp_s: float = math.nan  # the plan's time base [s, the caller's clock]
-    n_interval: int = 0   # the first n knots are the interval decided now; the rest is look-ahead
+    n_interval: int = 0  # the first n knots are the interval decided now; the rest is look-ahead
 
     @property
     def interval(self) -> Segment | None:
@@ -86,10 +87,18 @@ class TickResult:
 class PlannerCore:
     """State machine of the planner node (ROS-free)."""
 
-    def __init__(self, kind: str, params=None, policy: Callable | None = None, stale_timeout_s: float = 0.5,
-                 dt_s: float = PLANNER_DT_S, n_points: int = 10,
-                 theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S, shaper_mode: str = "clamped",
-                 plan_lead_s: float = 0.5) -> None:
+    def __init__(
+        self,
+        kind: str,
+        params=None,
+        policy: Callable | None = None,
+        stale_timeout_s: float = 0.5,
+        dt_s: float = PLANNER_DT_S,
+        n_points: int = 10,
+        theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S,
+        shaper_mode: str = "clamped",
+        plan_lead_s: float = 0.5,
+    ) -> None:
         if not (math.isfinite(stale_timeout_s) and stale_timeout_s > 0):
             raise PlannerError(f"stale_timeout_s must be > 0, got {stale_timeout_s}")
         if not (math.isfinite(plan_lead_s) and 0.0 <= plan_lead_s <= 10.0):
@@ -101,21 +110,27 @@ class PlannerCore:
         self.stale_timeout_s = float(stale_timeout_s)
         self.dt_s = float(dt_s)
         self.n_points = int(n_points)
-        self._make_planner = lambda: make_planner(self.kind, params=params, policy=policy, shaper_mode=shaper_mode,
-                                                  dt_s=dt_s, n_samples=n_points,
-                                                  theta_dot_max_rad_s=theta_dot_max_rad_s)
+        self._make_planner = lambda: make_planner(
+            self.kind,
+            params=params,
+            policy=policy,
+            shaper_mode=shaper_mode,
+            dt_s=dt_s,
+            n_samples=n_points,
+            theta_dot_max_rad_s=theta_dot_max_rad_s,
+        )
         self.planner: Planner = self._make_planner()
         # Open-loop plans chain: a target that comes during a move is queued and starts,
         # at rest, where the current plan ends (offsets on the chain's time base).
         self._offset_s = 0.0
         self._queued: Planner | None = None
-        self.joint: _Sample | None = None    # (θ, θ̇, effort)
-        self.tip: _Sample | None = None      # (ω(L), ω̇(L))
-        self.torque: _Sample | None = None   # (τ,)
+        self.joint: _Sample | None = None  # (θ, θ̇, effort)
+        self.tip: _Sample | None = None  # (ω(L), ω̇(L))
+        self.torque: _Sample | None = None  # (τ,)
         # Recent (t, ω(L)) for the fitted rate when /tip_deflection carries none.
         self._tip_hist: collections.deque = collections.deque(maxlen=256)
         self._tip_rate_fitted = False
-        self.theta_hold = float("nan")       # θ_d when not moving [rad]
+        self.theta_hold = float("nan")  # θ_d when not moving [rad]
         self.theta_T = float("nan")
         self.moving = False
         self.dropped = collections.Counter()
@@ -145,13 +160,13 @@ class PlannerCore:
             self.dropped["tip_deflection"] += 1
             return False
         if self._tip_hist and t_s < self._tip_hist[-1][0] - 1.0:
-            self._tip_hist.clear()   # time jumped back (a restarted sim clock): a new series
+            self._tip_hist.clear()  # time jumped back (a restarted sim clock): a new series
         if not self._tip_hist or t_s > self._tip_hist[-1][0]:
             self._tip_hist.append((float(t_s), w))
         elif t_s == self._tip_hist[-1][0]:
-            self._tip_hist[-1] = (float(t_s), w)   # the same instant again (a burst timed on receipt)
+            self._tip_hist[-1] = (float(t_s), w)  # the same instant again (a burst timed on receipt)
         else:
-            return True   # older than the newest (reordered): neither fitted nor the latest
+            return True  # older than the newest (reordered): neither fitted nor the latest
         self._tip_rate_fitted = rate is None or not math.isfinite(float(rate))
         # No rate in the message: fitted when the observation is formed (tip_rate()).
         self.tip = _Sample((w, math.nan if self._tip_rate_fitted else float(rate)), t_s)
@@ -165,6 +180,7 @@ class PlannerCore:
         if not self._tip_rate_fitted:
             return self.tip.value[1]
         from .observation import TIP_RATE_WINDOW_S, fitted_rate
+
         t_last = self._tip_hist[-1][0]
         pts = [p for p in self._tip_hist if p[0] >= t_last - TIP_RATE_WINDOW_S + 1e-9]
         if len(pts) < 2:
@@ -204,8 +220,10 @@ class PlannerCore:
             nxt.reset(self.planner.theta_T, target, self._observation())
             self._queued = nxt
             self.theta_T = target
-            return True, (f"move to {math.degrees(target):.2f} deg queued: starts when the move to "
-                          f"{math.degrees(self.planner.theta_T):.2f} deg ends")
+            return True, (
+                f"move to {math.degrees(target):.2f} deg queued: starts when the move to "
+                f"{math.degrees(self.planner.theta_T):.2f} deg ends"
+            )
         start = self.current_theta_d()
         self.planner.reset(start, target, self._observation())
         self._offset_s, self._queued = 0.0, None
@@ -213,8 +231,7 @@ class PlannerCore:
         self.moving = True
         self._interrupted = False
         self.plan_stamp_s = math.nan  # a new plan: its time base is set by the next tick
-        return True, (f"move {math.degrees(start):.2f} deg -> {math.degrees(target):.2f} deg "
-                      f"with planner {self.kind}")
+        return True, (f"move {math.degrees(start):.2f} deg -> {math.degrees(target):.2f} deg with planner {self.kind}")
 
     def current_theta_d(self) -> float:
         if self.moving and self.kind == "sac":
@@ -260,10 +277,15 @@ class PlannerCore:
             self._interrupted = True
             if self.kind == "sac":
                 self.planner.last_theta_d_dot = 0.0  # the hold stopped the reference
-            return self._hold(now_s, "holding", ERROR,
-                              f"input(s) stale or missing: {', '.join(stale)} "
-                              f"(> {self.stale_timeout_s:g} s): holding theta_d at "
-                              f"{math.degrees(self.theta_hold):.3f} deg", new=True)
+            return self._hold(
+                now_s,
+                "holding",
+                ERROR,
+                f"input(s) stale or missing: {', '.join(stale)} "
+                f"(> {self.stale_timeout_s:g} s): holding theta_d at "
+                f"{math.degrees(self.theta_hold):.3f} deg",
+                new=True,
+            )
         if self._interrupted:
             # After a hold mid-move the plan restarts from where θ_d stopped (a new plan).
             self._interrupted = False
@@ -289,9 +311,15 @@ class PlannerCore:
             if self._queued is not None:
                 nxt = self._shifted(self._queued.knots_from(0.0), self._offset_s + self.planner.total_duration_s)
                 keep = nxt.t > seg.t[-1] + 1e-9
-                seg = Segment(*(np.concatenate([a, b[keep]]) for a, b in
-                                zip((seg.t, seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot),
-                                    (nxt.t, nxt.theta_d, nxt.theta_d_dot, nxt.theta_d_ddot))))
+                seg = Segment(
+                    *(
+                        np.concatenate([a, b[keep]])
+                        for a, b in zip(
+                            (seg.t, seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot),
+                            (nxt.t, nxt.theta_d, nxt.theta_d_dot, nxt.theta_d_ddot),
+                        )
+                    )
+                )
             self.theta_hold = float(self.planner.sample(np.array([max(t_local, 0.0)]))[0][0])
         except PlannerError as exc:
             self._interrupted = True
@@ -301,10 +329,12 @@ class PlannerCore:
             self.moving = False
             # Later holds re-send the plan's last knot: the same curve, no new plan.
             self.theta_hold, self.hold_t_s = self.theta_T, float(seg.t[-1])
-            return TickResult(seg, "settled", OK, f"move done at {math.degrees(self.theta_T):.2f} deg",
-                              self.plan_stamp_s, seg.t.size)
-        return TickResult(seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg",
-                          self.plan_stamp_s, seg.t.size)
+            return TickResult(
+                seg, "settled", OK, f"move done at {math.degrees(self.theta_T):.2f} deg", self.plan_stamp_s, seg.t.size
+            )
+        return TickResult(
+            seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg", self.plan_stamp_s, seg.t.size
+        )
 
     @staticmethod
     def _shifted(seg: Segment, offset_s: float) -> Segment:
@@ -327,18 +357,26 @@ class PlannerCore:
         n_interval = seg.t.size
         self.theta_hold = float(seg.theta_d[-1])
         if cont is not None:
-            seg = Segment(*(np.concatenate([a, b]) for a, b in
-                            zip((seg.t, seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot),
-                                (cont.t, cont.theta_d, cont.theta_d_dot, cont.theta_d_ddot))))
+            seg = Segment(
+                *(
+                    np.concatenate([a, b])
+                    for a, b in zip(
+                        (seg.t, seg.theta_d, seg.theta_d_dot, seg.theta_d_ddot),
+                        (cont.t, cont.theta_d, cont.theta_d_dot, cont.theta_d_ddot),
+                    )
+                )
+            )
         if self.planner.done():
             # SAC ends inside its reach band, where θ_d already holds (jumping to θ_T
             # would step the reference).
             self.moving = False
             self.hold_t_s = float(seg.t[-1])
-            return TickResult(seg, "settled", OK, f"move done at {math.degrees(self.theta_T):.2f} deg",
-                              self.plan_stamp_s, n_interval)
-        return TickResult(seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg",
-                          self.plan_stamp_s, n_interval)
+            return TickResult(
+                seg, "settled", OK, f"move done at {math.degrees(self.theta_T):.2f} deg", self.plan_stamp_s, n_interval
+            )
+        return TickResult(
+            seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg", self.plan_stamp_s, n_interval
+        )
 
     def latency_percentiles_us(self) -> tuple[float, float]:
         if not self.latencies_s:

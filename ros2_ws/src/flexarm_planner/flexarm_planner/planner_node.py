@@ -9,6 +9,7 @@ refusal or a fault). Parameter ``planner``: ``sac`` (the exported ONNX policy,
 onnxruntime with torch as fallback), ``cpt``, ``zv`` or ``zvd``. The logic
 lives in :class:`flexarm_planner.planner_core.PlannerCore`.
 """
+
 from __future__ import annotations
 
 import math
@@ -33,9 +34,12 @@ from .planners import PlannerError
 from .policy import PolicyLoadError
 
 NODE_NAME = "sac_planner"
-INPUT_TYPES = {"/joint_states": "sensor_msgs/msg/JointState", "/tip_deflection": "sensor_msgs/msg/JointState",
-               "/torque_command": "sensor_msgs/msg/JointState",
-               "/target_angle": "std_msgs/msg/Float64"}
+INPUT_TYPES = {
+    "/joint_states": "sensor_msgs/msg/JointState",
+    "/tip_deflection": "sensor_msgs/msg/JointState",
+    "/torque_command": "sensor_msgs/msg/JointState",
+    "/target_angle": "std_msgs/msg/Float64",
+}
 
 
 def _validate(name: str, value) -> str | None:
@@ -65,6 +69,7 @@ class SacPlannerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         from flexarm_model import load_params
+
         self.arm_params = load_params(values["params_file"] or None)
         self.rate_hz = float(values["rate_hz"])
         self.policy = None
@@ -73,8 +78,12 @@ class SacPlannerNode(Node):
         self.core = self._make_core(values["planner"], values)
 
         qos_sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
-        qos_cmd = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                             durability=DurabilityPolicy.VOLATILE)
+        qos_cmd = QoSProfile(
+            depth=10,
+            reliability=ReliabilityPolicy.RELIABLE,
+            history=HistoryPolicy.KEEP_LAST,
+            durability=DurabilityPolicy.VOLATILE,
+        )
         # Sensors: best effort accepts both reliable and best-effort publishers.
         self.tick_source = values["tick_source"]
         # On the timer the 1 kHz inputs are read at each tick (the newest joint state and
@@ -82,14 +91,18 @@ class SacPlannerNode(Node):
         # 3000 (flexarm_driver.node_support.PolledSubscription). Ticking on the sensor, the
         # joint states come by callback.
         self._polled: list[tuple[PolledSubscription, object]] = []
-        inputs = (("/joint_states", self._on_joint_states, 1), ("/tip_deflection", self._on_tip, 20),
-                  ("/torque_command", self._on_torque, 1))
+        inputs = (
+            ("/joint_states", self._on_joint_states, 1),
+            ("/tip_deflection", self._on_tip, 20),
+            ("/torque_command", self._on_torque, 1),
+        )
         for topic, handler, depth in inputs:
             if self.tick_source == "sensor" and topic == "/joint_states":
                 self.create_subscription(JointState, topic, handler, qos_sensor)
             else:
-                qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
-                                 history=HistoryPolicy.KEEP_LAST)
+                qos = QoSProfile(
+                    depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST
+                )
                 self._polled.append((PolledSubscription(self, JointState, topic, qos), handler))
         self.create_subscription(Float64, "/target_angle", self._on_target, qos_cmd)
         self.pub_traj = self.create_publisher(JointTrajectory, "/desired_trajectory", qos_cmd)
@@ -102,8 +115,7 @@ class SacPlannerNode(Node):
         # A wrong-type publisher on an input never matches in DDS: look for one on the graph.
         self.foreign: list[str] = []
         self.create_timer(1.0, self._check_foreign_publishers)
-        self.get_logger().info(
-            f"planner '{self.core.kind}' at {self.rate_hz:g} Hz (policy backend: {self.backend})")
+        self.get_logger().info(f"planner '{self.core.kind}' at {self.rate_hz:g} Hz (policy backend: {self.backend})")
 
     def destroy_node(self):
         PolledSubscription.destroy(self)
@@ -113,6 +125,7 @@ class SacPlannerNode(Node):
     def _load_policy(self):
         if self.policy is None:
             from .policy import default_policy_stem, load_policy
+
             path, backend = self._policy_args
             stem = Path(path) if path else default_policy_stem()
             self.policy = load_policy(stem, backend)
@@ -121,11 +134,17 @@ class SacPlannerNode(Node):
 
     def _make_core(self, kind: str, values: dict) -> PlannerCore:
         policy = self._load_policy() if kind == "sac" else None
-        return PlannerCore(kind, params=self.arm_params, policy=policy,
-                           stale_timeout_s=float(values["stale_timeout_s"]), dt_s=1.0 / float(values["rate_hz"]),
-                           n_points=int(values["n_points"]),
-                           theta_dot_max_rad_s=math.radians(float(values["theta_dot_max_deg_s"])),
-                           shaper_mode=values["shaper_mode"], plan_lead_s=float(values["plan_lead_s"]))
+        return PlannerCore(
+            kind,
+            params=self.arm_params,
+            policy=policy,
+            stale_timeout_s=float(values["stale_timeout_s"]),
+            dt_s=1.0 / float(values["rate_hz"]),
+            n_points=int(values["n_points"]),
+            theta_dot_max_rad_s=math.radians(float(values["theta_dot_max_deg_s"])),
+            shaper_mode=values["shaper_mode"],
+            plan_lead_s=float(values["plan_lead_s"]),
+        )
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         for prm in params:
@@ -136,18 +155,29 @@ class SacPlannerNode(Node):
                 if prm.value == "sac" and abs(self.rate_hz - 10.0) > 1e-9:
                     return SetParametersResult(successful=False, reason="planner 'sac' needs rate_hz = 10")
                 if self.core.moving:
-                    return SetParametersResult(successful=False,
-                                               reason="planner cannot change while a move is running")
+                    return SetParametersResult(successful=False, reason="planner cannot change while a move is running")
                 try:
-                    values = {n: self.get_parameter(n).value for n in
-                              ("stale_timeout_s", "rate_hz", "n_points", "theta_dot_max_deg_s", "shaper_mode",
-                               "plan_lead_s")}
+                    values = {
+                        n: self.get_parameter(n).value
+                        for n in (
+                            "stale_timeout_s",
+                            "rate_hz",
+                            "n_points",
+                            "theta_dot_max_deg_s",
+                            "shaper_mode",
+                            "plan_lead_s",
+                        )
+                    }
                     new = self._make_core(prm.value, values)
                 except Exception as exc:  # a missing policy must refuse the change, not kill the node
                     return SetParametersResult(successful=False, reason=f"cannot switch to {prm.value}: {exc}")
                 # Carry the measurements and the held angle over.
-                new.joint, new.tip, new.torque, new.theta_hold = (self.core.joint, self.core.tip,
-                                                                  self.core.torque, self.core.theta_hold)
+                new.joint, new.tip, new.torque, new.theta_hold = (
+                    self.core.joint,
+                    self.core.tip,
+                    self.core.torque,
+                    self.core.theta_hold,
+                )
                 self.core = new
                 self.get_logger().info(f"planner switched to '{prm.value}'")
             if prm.name == "stale_timeout_s":
@@ -247,12 +277,15 @@ class SacPlannerNode(Node):
         st.message = text
         p50, p99 = self.core.latency_percentiles_us()
         kv = {
-            "planner": self.core.kind, "backend": self.backend, "state": res.state if res else "starting",
+            "planner": self.core.kind,
+            "backend": self.backend,
+            "state": res.state if res else "starting",
             "theta_T_deg": f"{math.degrees(self.core.theta_T):.3f}",
             "theta_d_deg": f"{math.degrees(self.core.current_theta_d()):.3f}",
             "last_refusal": self.core.last_refusal or "-",
             "dropped_inputs": ", ".join(f"{k}={v}" for k, v in self.core.dropped.items()) or "0",
-            "step_latency_p50_us": f"{p50:.1f}", "step_latency_p99_us": f"{p99:.1f}",
+            "step_latency_p50_us": f"{p50:.1f}",
+            "step_latency_p99_us": f"{p99:.1f}",
             "foreign_publishers": "; ".join(self.foreign) or "none",
         }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
@@ -271,6 +304,7 @@ def main(args=None) -> None:
     except (ValueError, PlannerError, PolicyLoadError) as exc:
         # Refused configuration: say why and exit non-zero (no traceback).
         import sys
+
         print(f"{NODE_NAME}: {exc}", file=sys.stderr)
         if node is not None:
             node.destroy_node()

@@ -33,6 +33,7 @@ Planners:
   the arm is inside the reach band (:class:`ReachBand`, the env's terminal
   test): θ_d then holds.
 """
+
 from __future__ import annotations
 
 import abc
@@ -63,15 +64,16 @@ class Observation:
     planner forms from its target.
     """
 
-    theta: float = float("nan")                 # θ [rad]
-    theta_dot: float = float("nan")             # θ̇ [rad/s]
-    torque: float = float("nan")                # τ, hub torque [N m]
-    tip_deflection: float = float("nan")        # ω(L) [m]
-    tip_deflection_rate: float = float("nan")   # ω̇(L) [m/s]
+    theta: float = float("nan")  # θ [rad]
+    theta_dot: float = float("nan")  # θ̇ [rad/s]
+    torque: float = float("nan")  # τ, hub torque [N m]
+    tip_deflection: float = float("nan")  # ω(L) [m]
+    tip_deflection_rate: float = float("nan")  # ω̇(L) [m/s]
 
     def as_array(self) -> np.ndarray:
-        return np.array([self.theta, self.theta_dot, self.torque,
-                         self.tip_deflection, self.tip_deflection_rate], dtype=float)
+        return np.array(
+            [self.theta, self.theta_dot, self.torque, self.tip_deflection, self.tip_deflection_rate], dtype=float
+        )
 
     def is_finite(self) -> bool:
         return bool(np.all(np.isfinite(self.as_array())))
@@ -81,9 +83,9 @@ class Observation:
 class Segment:
     """The desired trajectory over one planner interval."""
 
-    t: np.ndarray             # time since reset [s]
-    theta_d: np.ndarray       # [rad]
-    theta_d_dot: np.ndarray   # [rad/s]
+    t: np.ndarray  # time since reset [s]
+    theta_d: np.ndarray  # [rad]
+    theta_d_dot: np.ndarray  # [rad/s]
     theta_d_ddot: np.ndarray  # [rad/s^2]
 
 
@@ -102,7 +104,8 @@ def validate_angle(name: str, value: float, lo: float = THETA_MIN_RAD, hi: float
     if not lo <= v <= hi:
         raise PlannerError(
             f"{name} = {v:.6g} rad ({math.degrees(v):.3f} deg) is outside "
-            f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg")
+            f"[{math.degrees(lo):.1f}, {math.degrees(hi):.1f}] deg"
+        )
     return v
 
 
@@ -145,10 +148,12 @@ class ReachBand:
 
     def holds(self, e_T_rad, theta_dot_rad_s, omega_dyn_m, omega_dot_dyn_m_s):
         """Elementwise: inside the band (arrays or floats)."""
-        return ((np.abs(np.degrees(e_T_rad)) < self.e_T_deg)
-                & (np.abs(np.degrees(theta_dot_rad_s)) < self.theta_dot_deg_s)
-                & (np.abs(100.0 * np.asarray(omega_dot_dyn_m_s)) < self.omega_dot_cm_s)
-                & (np.abs(1000.0 * np.asarray(omega_dyn_m)) < self.tip_deflection_mm))
+        return (
+            (np.abs(np.degrees(e_T_rad)) < self.e_T_deg)
+            & (np.abs(np.degrees(theta_dot_rad_s)) < self.theta_dot_deg_s)
+            & (np.abs(100.0 * np.asarray(omega_dot_dyn_m_s)) < self.omega_dot_cm_s)
+            & (np.abs(1000.0 * np.asarray(omega_dyn_m)) < self.tip_deflection_mm)
+        )
 
 
 class Planner(abc.ABC):
@@ -156,8 +161,9 @@ class Planner(abc.ABC):
 
     name = "planner"
 
-    def __init__(self, dt_s: float = PLANNER_DT_S, n_samples: int = 10,
-                 theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S) -> None:
+    def __init__(
+        self, dt_s: float = PLANNER_DT_S, n_samples: int = 10, theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S
+    ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise PlannerError(f"dt_s must be > 0, got {dt_s}")
         if int(n_samples) < 1:
@@ -167,7 +173,7 @@ class Planner(abc.ABC):
         self.dt_s = float(dt_s)
         self.n_samples = int(n_samples)
         self.theta_dot_max_rad_s = float(theta_dot_max_rad_s)
-        self.t_s = 0.0              # time since reset at the start of the next interval
+        self.t_s = 0.0  # time since reset at the start of the next interval
         self.theta0 = float("nan")
         self.theta_T = float("nan")
         self.active = False
@@ -195,8 +201,7 @@ class Planner(abc.ABC):
         return seg
 
     @abc.abstractmethod
-    def _step(self, observation: Observation | None) -> Segment:
-        ...
+    def _step(self, observation: Observation | None) -> Segment: ...
 
     @abc.abstractmethod
     def done(self) -> bool:
@@ -211,8 +216,10 @@ class Planner(abc.ABC):
 
 # --------------------------------------------------------------------------- CPT
 
-def cubic_duration_s(delta_rad: float, theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S,
-                     min_duration_s: float = 1.0) -> float:
+
+def cubic_duration_s(
+    delta_rad: float, theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S, min_duration_s: float = 1.0
+) -> float:
     """Duration of the CPT whose peak speed 1.5·|Δ|/T equals θ̇_max."""
     return max(1.5 * abs(delta_rad) / theta_dot_max_rad_s, min_duration_s)
 
@@ -230,8 +237,7 @@ class CubicPlanner(Planner):
         self.duration_s = float("nan")
 
     def _reset(self, observation: Observation | None) -> None:
-        self.duration_s = cubic_duration_s(self.theta_T - self.theta0, self.theta_dot_max_rad_s,
-                                           self.min_duration_s)
+        self.duration_s = cubic_duration_s(self.theta_T - self.theta0, self.theta_dot_max_rad_s, self.min_duration_s)
 
     def sample(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """θ_d, θ̇_d, θ̈_d at times t since reset."""
@@ -272,6 +278,7 @@ class CubicPlanner(Planner):
 
 # ------------------------------------------------------------------ input shaping
 
+
 @dataclasses.dataclass(frozen=True)
 class InputShaper:
     """Impulse sequence (amplitudes sum to 1) at times ``times_s``."""
@@ -299,9 +306,9 @@ class InputShaper:
             raise PlannerError(f"shaper frequency must be > 0 rad/s, got {omega_n_rad_s}")
         if not (math.isfinite(zeta) and 0 <= zeta < 1):
             raise PlannerError(f"shaper damping ratio must be in [0, 1), got {zeta}")
-        wd = omega_n_rad_s * math.sqrt(1.0 - zeta ** 2)
+        wd = omega_n_rad_s * math.sqrt(1.0 - zeta**2)
         half = math.pi / wd
-        K = math.exp(-zeta * math.pi / math.sqrt(1.0 - zeta ** 2))
+        K = math.exp(-zeta * math.pi / math.sqrt(1.0 - zeta**2))
         if kind == "zv":
             a = np.array([1.0, K]) / (1.0 + K)
             t = np.array([0.0, half])
@@ -315,7 +322,7 @@ class InputShaper:
     def residual_vibration(self, omega_rad_s: float, zeta: float | None = None) -> float:
         """Residual vibration ratio V(ω) of the shaper on a mode (1 = unshaped)."""
         z = self.zeta if zeta is None else zeta
-        wd = omega_rad_s * math.sqrt(1.0 - z ** 2)
+        wd = omega_rad_s * math.sqrt(1.0 - z**2)
         tn = self.times_s[-1]
         w = self.amplitudes * np.exp(-z * omega_rad_s * (tn - self.times_s))
         return float(math.hypot(np.sum(w * np.cos(wd * self.times_s)), np.sum(w * np.sin(wd * self.times_s))))
@@ -367,6 +374,7 @@ def first_mode(params, mode: str = "clamped") -> tuple[float, float]:
     the hub inertia, for reference.
     """
     from flexarm_model.modes import clamped_tip_mass_modes
+
     modes = clamped_tip_mass_modes(params, 1)
     if mode == "clamped":
         return float(modes.omega[0]), float(params.zeta)
@@ -377,11 +385,12 @@ def first_mode(params, mode: str = "clamped") -> tuple[float, float]:
         b = float(modes.rhoA_x_int[0] + params.M * params.L * modes.tip[0])
         w1 = float(modes.omega[0])
         # det(K − λ M) = 0 with K = diag(0, w1²): λ = w1² J / (J − b²)
-        return math.sqrt(w1 ** 2 * J / (J - b * b)), float(params.zeta)
+        return math.sqrt(w1**2 * J / (J - b * b)), float(params.zeta)
     raise PlannerError(f"unknown mode {mode!r} (clamped or pinned)")
 
 
 # -------------------------------------------------------------------------- SAC
+
 
 class SACPlanner(Planner):
     """Runs a trained policy: θ̇_d = θ̇_max·a each interval (``action_hold``), θ_d = ∫θ̇_d.
@@ -400,10 +409,18 @@ class SACPlanner(Planner):
 
     name = "sac"
 
-    def __init__(self, policy: Callable[[np.ndarray], np.ndarray], action_hold: str = "zoh",
-                 reach: ReachBand | None = None, static_tip_gain_m: float = 0.0,
-                 lookahead_s: float = 0.5, task: str = "velocity", reference: InputShaper | None = None,
-                 residual_max_rad_s: float = math.radians(1.0), **kw) -> None:
+    def __init__(
+        self,
+        policy: Callable[[np.ndarray], np.ndarray],
+        action_hold: str = "zoh",
+        reach: ReachBand | None = None,
+        static_tip_gain_m: float = 0.0,
+        lookahead_s: float = 0.5,
+        task: str = "velocity",
+        reference: InputShaper | None = None,
+        residual_max_rad_s: float = math.radians(1.0),
+        **kw,
+    ) -> None:
         super().__init__(**kw)
         if not (math.isfinite(lookahead_s) and lookahead_s >= 0):
             raise PlannerError(f"lookahead_s must be >= 0, got {lookahead_s}")
@@ -428,9 +445,9 @@ class SACPlanner(Planner):
         self.theta_d = float("nan")
         self.last_theta_d_dot = 0.0
         self.reached = False
-        self.ref_duration_s = float("nan")   # the reference CPT's duration
-        self.offset = 0.0                    # δθ [rad]
-        self.residual_rate = 0.0             # δθ̇, last command [rad/s]
+        self.ref_duration_s = float("nan")  # the reference CPT's duration
+        self.offset = 0.0  # δθ [rad]
+        self.residual_rate = 0.0  # δθ̇, last command [rad/s]
 
     def _reset(self, observation: Observation | None) -> None:
         # θ_d starts at θ0: the measured angle at rest (as in training) or, when
@@ -450,6 +467,7 @@ class SACPlanner(Planner):
     def state(self, observation: Observation) -> np.ndarray:
         """The raw policy input for this decision (the task's state, observation module)."""
         from .observation import build_state
+
         o = observation
         s = build_state(self.theta_T, o.theta, o.theta_dot, o.torque, o.tip_deflection, o.tip_deflection_rate)
         if self.task == "residual_zvd":
@@ -481,7 +499,7 @@ class SACPlanner(Planner):
         if self.task == "residual_zvd" and not self.reached:
             # As the training env: r bounded, and |θ̇_ref + r| ≤ θ̇_max at the interval's end.
             r = min(max(self._decide(observation), -self.residual_max_rad_s), self.residual_max_rad_s)
-            ref, ref_v, ref_a = self.reference_at(self.t_s + tau)   # tau ends at dt: the decision's end
+            ref, ref_v, ref_a = self.reference_at(self.t_s + tau)  # tau ends at dt: the decision's end
             r = min(max(r, -self.theta_dot_max_rad_s - ref_v[-1]), self.theta_dot_max_rad_s - ref_v[-1])
             dp, dv, da = velocity_hold(self.offset, self.residual_rate, r, tau, self.dt_s, self.action_hold)
             pos, vel, acc = ref + dp, ref_v + dv, ref_a + da
@@ -539,22 +557,31 @@ def sac_settings_from_policy(policy) -> dict:
         "task": str(meta.get("task") or env.get("task") or "velocity"),
         "residual_max_rad_s": math.radians(float(env.get("residual_scale_deg_s", 1.0))),
         "action_hold": env.get("action_hold", "zoh"),
-        "reach": ReachBand(e_T_deg=float(env.get("reach_e_T_deg", 0.1)),
-                           theta_dot_deg_s=float(env.get("reach_theta_dot_deg_s", 0.1)),
-                           omega_dot_cm_s=float(env.get("reach_omega_dot_cm_s", 0.1)),
-                           tip_deflection_mm=float(env.get("reach_tip_deflection_mm", math.inf))),
+        "reach": ReachBand(
+            e_T_deg=float(env.get("reach_e_T_deg", 0.1)),
+            theta_dot_deg_s=float(env.get("reach_theta_dot_deg_s", 0.1)),
+            omega_dot_cm_s=float(env.get("reach_omega_dot_cm_s", 0.1)),
+            tip_deflection_mm=float(env.get("reach_tip_deflection_mm", math.inf)),
+        ),
     }
 
 
 def static_tip_gain(params, n_modes: int = 3) -> float:
     """g_s [m] of the static sag ω_s(θ) = −g_s cos θ (flexarm_model)."""
     from flexarm_model import ArmModel
+
     return float(ArmModel(params, n_modes=n_modes).matrices.static_tip_gain)
 
 
-def make_planner(kind: str, params=None, policy=None, shaper_mode: str = "clamped",
-                 shaper_omega_rad_s: float | None = None, shaper_zeta: float | None = None,
-                 **kw) -> Planner:
+def make_planner(
+    kind: str,
+    params=None,
+    policy=None,
+    shaper_mode: str = "clamped",
+    shaper_omega_rad_s: float | None = None,
+    shaper_zeta: float | None = None,
+    **kw,
+) -> Planner:
     """Build a planner by name: ``cpt``, ``zv``, ``zvd`` or ``sac``.
 
     The shapers are tuned from ``params`` (an ``ArmParams``) via

@@ -17,6 +17,7 @@ Files of a shipped policy (``policies/<name>.*``): ``.onnx`` (the graph),
 ``.pt`` (the same weights for the torch fallback), ``.json`` (metadata:
 architecture, normalisation, command, seed, commit, config).
 """
+
 from __future__ import annotations
 
 import json
@@ -38,11 +39,16 @@ class PolicyLoadError(RuntimeError):
 
 def _torch():
     import torch
+
     return torch
 
 
-def build_deployed_actor(net_arch: Sequence[int], activation: str = "relu",
-                         theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S, task: str = "velocity"):
+def build_deployed_actor(
+    net_arch: Sequence[int],
+    activation: str = "relu",
+    theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S,
+    task: str = "velocity",
+):
     """A torch module with the deployed structure (weights uninitialised). ``theta_dot_max_rad_s``
     scales the output (the residual's bound for ``task: residual_zvd``)."""
     torch = _torch()
@@ -92,20 +98,37 @@ def export_onnx(deployed, path: Path) -> str:
     weights inside the one .onnx file. Returns the exporter used.
     """
     import warnings
+
     torch = _torch()
     dummy = torch.zeros(1, int(deployed.offset.shape[0]), dtype=torch.float32)
     try:
-        torch.onnx.export(deployed, (dummy,), str(path), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-                          dynamic_shapes={"state": {0: torch.export.Dim("batch")}}, dynamo=True,
-                          external_data=False, verbose=False)
+        torch.onnx.export(
+            deployed,
+            (dummy,),
+            str(path),
+            input_names=[INPUT_NAME],
+            output_names=[OUTPUT_NAME],
+            dynamic_shapes={"state": {0: torch.export.Dim("batch")}},
+            dynamo=True,
+            external_data=False,
+            verbose=False,
+        )
         return "dynamo"
     except Exception as exc:  # exporter internals raise many types; the fallback is checked by parity
         warnings.warn(f"dynamo ONNX export failed ({exc}); using the TorchScript exporter", stacklevel=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(deployed, (dummy,), str(path), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-                          dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
-                          opset_version=17, dynamo=False, external_data=False)
+        torch.onnx.export(
+            deployed,
+            (dummy,),
+            str(path),
+            input_names=[INPUT_NAME],
+            output_names=[OUTPUT_NAME],
+            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            opset_version=17,
+            dynamo=False,
+            external_data=False,
+        )
     return "torchscript"
 
 
@@ -118,18 +141,32 @@ def save_policy(deployed, net_arch, activation: str, stem: Path, metadata: dict)
     torch.save(deployed.state_dict(), stem.with_suffix(".pt"))
     meta = dict(metadata)
     names = obsmod.spec(deployed.task)[0]
-    meta.update({
-        "onnx": stem.with_suffix(".onnx").name, "torch_state_dict": stem.with_suffix(".pt").name,
-        "input": {"name": INPUT_NAME, "shape": ["batch", len(names)], "dtype": "float32",
-                  "units": "SI, radians: " + ", ".join(names)},
-        "output": {"name": OUTPUT_NAME, "shape": ["batch", 1], "units": "rad/s",
-                   "meaning": "theta_d_dot" if deployed.task == "velocity" else "residual rate added to the ZVD "
-                                                                                 "reference's theta_d_dot"},
-        "task": deployed.task,
-        "net_arch": list(net_arch), "activation": activation, "onnx_exporter": exporter,
-        "theta_dot_max_rad_s": float(deployed.theta_dot_max),
-        "normalisation": obsmod.normalisation_metadata(deployed.task),
-    })
+    meta.update(
+        {
+            "onnx": stem.with_suffix(".onnx").name,
+            "torch_state_dict": stem.with_suffix(".pt").name,
+            "input": {
+                "name": INPUT_NAME,
+                "shape": ["batch", len(names)],
+                "dtype": "float32",
+                "units": "SI, radians: " + ", ".join(names),
+            },
+            "output": {
+                "name": OUTPUT_NAME,
+                "shape": ["batch", 1],
+                "units": "rad/s",
+                "meaning": "theta_d_dot"
+                if deployed.task == "velocity"
+                else "residual rate added to the ZVD reference's theta_d_dot",
+            },
+            "task": deployed.task,
+            "net_arch": list(net_arch),
+            "activation": activation,
+            "onnx_exporter": exporter,
+            "theta_dot_max_rad_s": float(deployed.theta_dot_max),
+            "normalisation": obsmod.normalisation_metadata(deployed.task),
+        }
+    )
     stem.with_suffix(".json").write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
     return meta
 
@@ -141,12 +178,12 @@ class OnnxPolicy:
 
     def __init__(self, onnx_path: Path, threads: int = 1, width: int = len(obsmod.STATE_NAMES)) -> None:
         import onnxruntime as ort
+
         so = ort.SessionOptions()
         so.intra_op_num_threads = int(threads)
         so.inter_op_num_threads = 1
         try:
-            self.session = ort.InferenceSession(str(onnx_path), sess_options=so,
-                                                providers=["CPUExecutionProvider"])
+            self.session = ort.InferenceSession(str(onnx_path), sess_options=so, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types
             raise PolicyLoadError(f"cannot load ONNX policy {onnx_path}: {exc}") from exc
         inputs = self.session.get_inputs()
@@ -168,9 +205,12 @@ class TorchPolicy:
         torch = _torch()
         if threads:
             torch.set_num_threads(int(threads))
-        self.module = build_deployed_actor(metadata["net_arch"], metadata.get("activation", "relu"),
-                                           metadata.get("theta_dot_max_rad_s", THETA_DOT_MAX_RAD_S),
-                                           policy_task(metadata))
+        self.module = build_deployed_actor(
+            metadata["net_arch"],
+            metadata.get("activation", "relu"),
+            metadata.get("theta_dot_max_rad_s", THETA_DOT_MAX_RAD_S),
+            policy_task(metadata),
+        )
         try:
             self.module.load_state_dict(torch.load(str(pt_path), map_location="cpu", weights_only=True))
         except Exception as exc:
@@ -197,8 +237,12 @@ def load_metadata(stem_or_file: Path) -> tuple[Path, dict]:
         _, offset, scale = obsmod.spec(policy_task(meta))
     except ValueError as exc:
         raise PolicyLoadError(f"{meta_path}: {exc}") from None
-    if (np.shape(norm.get("offset", [])) != offset.shape or not np.allclose(norm.get("offset", []), offset)
-            or np.shape(norm.get("scale", [])) != scale.shape or not np.allclose(norm.get("scale", []), scale)):
+    if (
+        np.shape(norm.get("offset", [])) != offset.shape
+        or not np.allclose(norm.get("offset", []), offset)
+        or np.shape(norm.get("scale", [])) != scale.shape
+        or not np.allclose(norm.get("scale", []), scale)
+    ):
         raise PolicyLoadError(f"{meta_path}: normalisation differs from this code's observation module")
     return stem, meta
 
@@ -237,6 +281,7 @@ def default_policy_stem() -> Path:
             return cand
     try:  # installed by colcon: share/flexarm_planner/policies
         from ament_index_python.packages import get_package_share_directory
+
         return Path(get_package_share_directory("flexarm_planner")) / "policies" / "sac_policy"
     except Exception:
         return here.parent / "policies" / "sac_policy"

@@ -16,6 +16,7 @@ inside (:mod:`flexarm_planner.policy`); ONNX and torch must agree on 1000
 random states (max |Δ| printed and stored in the metadata) or the command
 fails.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -63,17 +64,27 @@ def apply_overrides(cfg: dict, items: list[str]) -> dict:
 
 
 #: What a training run imports (a policy's commit is "-dirty" if these differ from HEAD).
-TRAINING_SOURCES = ("ros2_ws/src/flexarm_planner/flexarm_planner", "ros2_ws/src/flexarm_planner/config",
-                    "ros2_ws/src/flexarm_model/flexarm_model", "ros2_ws/src/flexarm_control/flexarm_control/laws.py")
+TRAINING_SOURCES = (
+    "ros2_ws/src/flexarm_planner/flexarm_planner",
+    "ros2_ws/src/flexarm_planner/config",
+    "ros2_ws/src/flexarm_model/flexarm_model",
+    "ros2_ws/src/flexarm_control/flexarm_control/laws.py",
+)
 
 
 def git_commit(repo_dir: Path) -> str:
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo_dir, capture_output=True, text=True,
-                              timeout=10).stdout.strip()
+        head = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=repo_dir, capture_output=True, text=True, timeout=10
+        ).stdout.strip()
         # Dirty only if what training runs differs from HEAD (others may be editing nodes meanwhile).
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *TRAINING_SOURCES],
-                               cwd=repo_dir, capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", *TRAINING_SOURCES],
+            cwd=repo_dir,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        ).stdout.strip()
         return (head or "unknown") + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
@@ -111,8 +122,16 @@ def _callbacks():
             for info in self.locals.get("infos", []):
                 ep = info.get("episode")
                 if ep:
-                    self._csv.writerow([self.num_timesteps, round(time.monotonic() - self._t0, 2), ep["r"], ep["l"],
-                                        int(info.get("is_success", False)), int(info.get("failed", False))])
+                    self._csv.writerow(
+                        [
+                            self.num_timesteps,
+                            round(time.monotonic() - self._t0, 2),
+                            ep["r"],
+                            ep["l"],
+                            int(info.get("is_success", False)),
+                            int(info.get("failed", False)),
+                        ]
+                    )
                     self.recent = (self.recent + [ep["r"]])[-50:]
             if self.num_timesteps - self._last_ckpt >= self.checkpoint_every:
                 self.save_checkpoint()
@@ -128,8 +147,10 @@ def _callbacks():
             eta = (self.total - done) / rate if rate > 0 else float("inf")
             bar = "#" * int(30 * frac)
             mean = f"{np.mean(self.recent):9.1f}" if self.recent else "      n/a"
-            sys.stderr.write(f"\r[{bar:<30}] {done:>9}/{self.total} {100 * frac:5.1f}% "
-                             f"{rate:7.0f} steps/s  ETA {eta / 60:6.1f} min  ep_return(50) {mean}")
+            sys.stderr.write(
+                f"\r[{bar:<30}] {done:>9}/{self.total} {100 * frac:5.1f}% "
+                f"{rate:7.0f} steps/s  ETA {eta / 60:6.1f} min  ep_return(50) {mean}"
+            )
             sys.stderr.flush()
 
         def save_checkpoint(self) -> None:
@@ -142,9 +163,15 @@ def _callbacks():
             self.model.save_replay_buffer(ck / "tmp_replay.pkl")
             os.replace(ck / "tmp_model.zip", ck / "model.zip")
             os.replace(ck / "tmp_replay.pkl", ck / "replay.pkl")
-            (ck / "state.json").write_text(json.dumps({"num_timesteps": int(self.num_timesteps),
-                                                       "saved_at": time.strftime("%Y-%m-%dT%H:%M:%SZ",
-                                                                                 time.gmtime())}) + "\n")
+            (ck / "state.json").write_text(
+                json.dumps(
+                    {
+                        "num_timesteps": int(self.num_timesteps),
+                        "saved_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                    }
+                )
+                + "\n"
+            )
             self._last_ckpt = self.num_timesteps
 
         def _on_training_end(self) -> None:
@@ -158,8 +185,10 @@ def _callbacks():
 
 def plot_learning_curve(episodes_csv: Path, png: Path, title: str = "") -> None:
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     rows = list(csv.DictReader(open(episodes_csv)))
     fig, ax = plt.subplots(figsize=(7, 4))
     if rows:
@@ -168,11 +197,11 @@ def plot_learning_curve(episodes_csv: Path, png: Path, title: str = "") -> None:
         ax.plot(t, r, ".", ms=2, alpha=0.3, label="episode return")
         w = max(1, min(100, len(r) // 10))
         if len(r) >= w:
-            ax.plot(t[w - 1:], np.convolve(r, np.ones(w) / w, mode="valid"), "-", lw=2, label=f"mean of {w}")
+            ax.plot(t[w - 1 :], np.convolve(r, np.ones(w) / w, mode="valid"), "-", lw=2, label=f"mean of {w}")
         reached = np.array([int(r["reached"]) for r in rows])
         ax2 = ax.twinx()
         if len(reached) >= w:
-            ax2.plot(t[w - 1:], np.convolve(reached, np.ones(w) / w, mode="valid"), "g-", lw=1, label="reach rate")
+            ax2.plot(t[w - 1 :], np.convolve(reached, np.ones(w) / w, mode="valid"), "g-", lw=1, label="reach rate")
         ax2.set_ylabel("reach rate")
         ax2.set_ylim(0, 1)
     ax.set_xlabel("environment steps (transitions)")
@@ -187,11 +216,13 @@ def plot_learning_curve(episodes_csv: Path, png: Path, title: str = "") -> None:
 def export_policy(model, stem: Path, metadata: dict) -> dict:
     """ONNX + torch weights + metadata; fails if ONNX and torch disagree on 1000 states."""
     from .policy import deployed_actor_from_sac, parity, save_policy
+
     env = (metadata.get("config") or {}).get("env") or {}
     task = str(env.get("task", "velocity"))
     # The output's scale: θ̇_max (the paper's task) or the residual's bound.
-    scale_deg_s = float(env.get("residual_scale_deg_s", 1.0) if task == "residual_zvd"
-                        else env.get("theta_dot_max_deg_s", 5.0))
+    scale_deg_s = float(
+        env.get("residual_scale_deg_s", 1.0) if task == "residual_zvd" else env.get("theta_dot_max_deg_s", 5.0)
+    )
     deployed, net_arch, act = deployed_actor_from_sac(model, math.radians(scale_deg_s), task)
     meta = save_policy(deployed, net_arch, act, stem, metadata)
     err = parity(deployed, stem.with_suffix(".onnx"), n=1000, seed=1)
@@ -214,8 +245,9 @@ def demonstration_action(obs: np.ndarray, T_s: np.ndarray, rate: np.ndarray) -> 
     (``train.demonstrations``) so the critic sees the reach bonus from the start.
     """
     from . import observation as obsmod
+
     raw = np.asarray(obs, dtype=float) * obsmod.SCALE + obsmod.OFFSET
-    vmax = obsmod.SCALE[2]          # θ̇ is normalised by θ̇_max
+    vmax = obsmod.SCALE[2]  # θ̇ is normalised by θ̇_max
     a_prev = np.clip(raw[:, 2] / vmax, -1.0, 1.0)
     want = np.clip(raw[:, 0] / (T_s * vmax), -1.0, 1.0)
     return np.clip(a_prev + np.clip(want - a_prev, -rate, rate), -1.0, 1.0)
@@ -250,21 +282,39 @@ def prefill_with_demonstrations(model, env, n_transitions: int, seed: int) -> di
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="flexarm train", description=__doc__.split("\n\n")[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--config", type=Path, default=None,
-                    help="training config (ROS params YAML; default: the package's config/sac_paper.yaml)")
+    ap = argparse.ArgumentParser(
+        prog="flexarm train", description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="training config (ROS params YAML; default: the package's config/sac_paper.yaml)",
+    )
     ap.add_argument("--total-steps", type=int, default=None, help="total environment transitions (default: config)")
     ap.add_argument("--seed", type=int, default=None, help="seed of SB3, torch and the environments (default: config)")
     ap.add_argument("--out", type=Path, default=Path("runs/sac"), help="run directory")
     ap.add_argument("--n-envs", type=int, default=None, help="arms stepped together (default: config)")
     ap.add_argument("--resume", action="store_true", help="continue from <out>/checkpoints")
-    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                    help="override a config value, e.g. --set sac.gradient_steps=1 (repeatable)")
-    ap.add_argument("--policy-out", type=Path, default=None,
-                    help="stem of the exported policy files (default: <out>/policy/sac_policy)")
-    ap.add_argument("--reset-buffer", action="store_true",
-                    help="with --resume: keep the networks, start an empty replay buffer (after a reward change)")
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override a config value, e.g. --set sac.gradient_steps=1 (repeatable)",
+    )
+    ap.add_argument(
+        "--policy-out",
+        type=Path,
+        default=None,
+        help="stem of the exported policy files (default: <out>/policy/sac_policy)",
+    )
+    ap.add_argument(
+        "--reset-buffer",
+        action="store_true",
+        help="with --resume: keep the networks, start an empty replay buffer (after a reward change)",
+    )
     ap.add_argument("--buffer-size", type=int, default=None, help="replay buffer size (default: config)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     return ap
@@ -328,22 +378,29 @@ def main(argv: list[str] | None = None) -> int:
             n_demo = int(tr.get("demonstrations", 0))
             if n_demo > 0:
                 demo = prefill_with_demonstrations(model, env, n_demo, seed + done)
-                print(f"flexarm train: replay buffer reset and seeded with {demo['transitions']} demonstration "
-                      f"transitions ({demo['episodes']} episodes, {demo['reached']} reached)", file=sys.stderr)
+                print(
+                    f"flexarm train: replay buffer reset and seeded with {demo['transitions']} demonstration "
+                    f"transitions ({demo['episodes']} episodes, {demo['reached']} reached)",
+                    file=sys.stderr,
+                )
                 env.seed(seed + 100003 * (1 + done // 1000) + 1)
         else:
             model.load_replay_buffer(ck / "replay.pkl")
         print(f"flexarm train: resumed at {model.num_timesteps} steps from {ck}", file=sys.stderr)
     else:
         env = FlexArmVecEnv(n_envs, env_cfg, seed=seed)
-        model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": net_arch}, seed=seed, device="cpu", verbose=0,
-                    **sac_cfg)
+        model = SAC(
+            "MlpPolicy", env, policy_kwargs={"net_arch": net_arch}, seed=seed, device="cpu", verbose=0, **sac_cfg
+        )
         n_demo = int(tr.get("demonstrations", 0))
         if n_demo > 0:
             demo = prefill_with_demonstrations(model, env, n_demo, seed)
-            print(f"flexarm train: replay buffer seeded with {demo['transitions']} demonstration transitions "
-                  f"({demo['episodes']} episodes, {demo['reached']} reached)", file=sys.stderr)
-            env.seed(seed + 1)   # SB3's own episodes then start from fresh streams
+            print(
+                f"flexarm train: replay buffer seeded with {demo['transitions']} demonstration transitions "
+                f"({demo['episodes']} episodes, {demo['reached']} reached)",
+                file=sys.stderr,
+            )
+            env.seed(seed + 1)  # SB3's own episodes then start from fresh streams
     model.set_logger(configure(str(out), ["csv"]))
 
     remaining = max(total - int(model.num_timesteps), 0)
@@ -352,13 +409,18 @@ def main(argv: list[str] | None = None) -> int:
 
     def _stop(signum, frame):  # finish the current step, checkpoint, export
         cb.stop_requested = True
+
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     t0 = time.monotonic()
     n0 = int(model.num_timesteps)
     try:
         if remaining > 0:
-            model.learn(total_timesteps=remaining, callback=cb, reset_num_timesteps=not resuming,
-                        log_interval=max(1, int(tr.get("log_interval_episodes", 20))))
+            model.learn(
+                total_timesteps=remaining,
+                callback=cb,
+                reset_num_timesteps=not resuming,
+                log_interval=max(1, int(tr.get("log_interval_episodes", 20))),
+            )
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -367,9 +429,11 @@ def main(argv: list[str] | None = None) -> int:
         cb.save_checkpoint()
     model.logger.close()
     steps = int(model.num_timesteps)
-    print(f"flexarm train: {steps} steps ({steps - n0} this run in {wall:.0f} s, "
-          f"{(steps - n0) / max(wall, 1e-9):.0f} steps/s){' - stopped by signal' if cb.stop_requested else ''}",
-          file=sys.stderr)
+    print(
+        f"flexarm train: {steps} steps ({steps - n0} this run in {wall:.0f} s, "
+        f"{(steps - n0) / max(wall, 1e-9):.0f} steps/s){' - stopped by signal' if cb.stop_requested else ''}",
+        file=sys.stderr,
+    )
 
     repo = Path(__file__).resolve().parents[4]
     stem = args.policy_out or (out / "policy" / "sac_policy")
@@ -379,8 +443,9 @@ def main(argv: list[str] | None = None) -> int:
     history = json.loads(hist_path.read_text()) if hist_path.exists() else []
     exported_by = command
     if steps > n0 or not history:
-        history.append({"command": command, "from_timesteps": n0, "to_timesteps": steps, "config": cfg,
-                        "wall_s": round(wall, 1)})
+        history.append(
+            {"command": command, "from_timesteps": n0, "to_timesteps": steps, "config": cfg, "wall_s": round(wall, 1)}
+        )
         hist_path.write_text(json.dumps(history, indent=2) + "\n")
     else:
         # Nothing trained (a checkpoint exported as it is): the policy's command is the
@@ -388,10 +453,17 @@ def main(argv: list[str] | None = None) -> int:
         command = history[-1]["command"]
         total = int(history[-1]["config"]["train"]["total_steps"])
     meta = {
-        "command": command, "exported_by": exported_by, "history": history,
-        "seed": seed, "commit": git_commit(repo), "config": cfg, "total_timesteps": steps,
-        "complete": steps >= total, "train_wall_s_last_run": round(wall, 1),
-        "torch_version": torch.__version__, "trained_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "command": command,
+        "exported_by": exported_by,
+        "history": history,
+        "seed": seed,
+        "commit": git_commit(repo),
+        "config": cfg,
+        "total_timesteps": steps,
+        "complete": steps >= total,
+        "train_wall_s_last_run": round(wall, 1),
+        "torch_version": torch.__version__,
+        "trained_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "learning_curve": "learning_curve.png",
     }
     try:
@@ -400,12 +472,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"flexarm train: {exc}", file=sys.stderr)
         return 1
     if (out / "episodes.csv").exists():
-        plot_learning_curve(out / "episodes.csv", Path(stem).parent / "learning_curve.png",
-                            f"SAC, seed {seed}, {steps} steps")
+        plot_learning_curve(
+            out / "episodes.csv", Path(stem).parent / "learning_curve.png", f"SAC, seed {seed}, {steps} steps"
+        )
         if Path(stem).parent != out:
             plot_learning_curve(out / "episodes.csv", out / "learning_curve.png", f"SAC, seed {seed}, {steps} steps")
-    print(f"flexarm train: policy {Path(stem).with_suffix('.onnx')} "
-          f"(ONNX/torch parity {meta['onnx_torch_parity_max_abs_rad_s']:.2e} rad/s on 1000 states)", file=sys.stderr)
+    print(
+        f"flexarm train: policy {Path(stem).with_suffix('.onnx')} "
+        f"(ONNX/torch parity {meta['onnx_torch_parity_max_abs_rad_s']:.2e} rad/s on 1000 states)",
+        file=sys.stderr,
+    )
     return 0
 
 

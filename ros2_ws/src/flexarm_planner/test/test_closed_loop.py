@@ -1,4 +1,5 @@
 """The batched training loop under the damped PDE law against the deployed loop's behaviour."""
+
 import math
 
 import numpy as np
@@ -29,7 +30,7 @@ def test_damped_law_rings_a_move_down_where_the_papers_law_keeps_ringing():
     plants = [nominal, nominal.scaled(E=0.9, M=1.1)]
     pde, _ = _ring_after("pde", plants)
     damped, theta_end = _ring_after("pde_damped", plants)
-    assert np.all(pde > 1e-3)              # > 1 mm 7 s after the move
+    assert np.all(pde > 1e-3)  # > 1 mm 7 s after the move
     assert np.all(damped < 0.05 * pde)
     # the integral removes the static error the nominal model leaves on the perturbed plant
     np.testing.assert_allclose(theta_end, math.radians(40.0), atol=math.radians(0.01))

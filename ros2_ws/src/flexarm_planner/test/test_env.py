@@ -1,4 +1,5 @@
 """The training environment: API, batched == single, reward and termination by hand."""
+
 import math
 
 import numpy as np
@@ -60,12 +61,18 @@ def test_reward_terms_by_hand_and_holding_still_at_target_reaches():
     e_deg = math.degrees(env.task.theta_T[0] - o.theta[0])
     gain = ArmModel(load_params(), n_modes=2).matrices.static_tip_gain
     wdyn = o.tip_deflection_rate[0] - gain * math.sin(o.theta[0]) * o.theta_dot[0]
-    expected = (-5e-3 * abs(e_deg) - 1e-3 * abs(math.degrees(o.theta_dot[0])) - 0.3 * abs(wdyn) + 200.0)
+    expected = -5e-3 * abs(e_deg) - 1e-3 * abs(math.degrees(o.theta_dot[0])) - 0.3 * abs(wdyn) + 200.0
     assert term and not trunc and info["reached"]
     assert r == pytest.approx(expected, rel=1e-9)
     # the observation is the normalised raw state
-    raw = obsmod.build_state(env.task.theta_T[0], o.theta[0], o.theta_dot[0], env.task.loop.tau[0],
-                             o.tip_deflection[0], o.tip_deflection_rate[0])
+    raw = obsmod.build_state(
+        env.task.theta_T[0],
+        o.theta[0],
+        o.theta_dot[0],
+        env.task.loop.tau[0],
+        o.tip_deflection[0],
+        o.tip_deflection_rate[0],
+    )
     np.testing.assert_allclose(obs, obsmod.normalise(raw), atol=1e-6)
 
 
@@ -74,7 +81,7 @@ def test_leaving_the_range_fails_with_penalty():
     env.reset(seed=0, options={"theta0": math.radians(0.2), "theta_T": math.radians(45.0)})
     total, term, info = 0.0, False, {}
     for _ in range(20):
-        _, r, term, trunc, info = env.step(-np.ones(1, dtype=np.float32))   # full speed down
+        _, r, term, trunc, info = env.step(-np.ones(1, dtype=np.float32))  # full speed down
         total += r
         if term:
             break
@@ -158,9 +165,19 @@ def test_residual_task_planner_sees_and_plans_what_the_env_trained_on():
         return np.array([[math.radians(1.0) * actions[len(seen) - 1]]], np.float32)
 
     class _P:
-        metadata = {"config": {"env": {"task": "residual_zvd", "residual_scale_deg_s": 1.0, "action_hold": "foh",
-                                       "reach_e_T_deg": 0.1, "reach_theta_dot_deg_s": 0.1,
-                                       "reach_omega_dot_cm_s": 1.0, "reach_tip_deflection_mm": 1.0}}}
+        metadata = {
+            "config": {
+                "env": {
+                    "task": "residual_zvd",
+                    "residual_scale_deg_s": 1.0,
+                    "action_hold": "foh",
+                    "reach_e_T_deg": 0.1,
+                    "reach_theta_dot_deg_s": 0.1,
+                    "reach_omega_dot_cm_s": 1.0,
+                    "reach_tip_deflection_mm": 1.0,
+                }
+            }
+        }
 
         def __call__(self, s):
             return policy(s)
@@ -169,8 +186,9 @@ def test_residual_task_planner_sees_and_plans_what_the_env_trained_on():
     pl.reset(math.radians(20.0), math.radians(32.0))
     for a in actions:
         o = env.task.loop.outputs()
-        ob = Observation(o.theta[0], o.theta_dot[0], env.task.loop.tau[0], o.tip_deflection[0],
-                         o.tip_deflection_rate[0])
+        ob = Observation(
+            o.theta[0], o.theta_dot[0], env.task.loop.tau[0], o.tip_deflection[0], o.tip_deflection_rate[0]
+        )
         seg = pl.step(ob)
         np.testing.assert_allclose(obsmod.normalise(seen[-1], "residual_zvd"), obs, atol=1e-5)
         obs, *_ = env.step(np.array([a], np.float32))
@@ -185,6 +203,7 @@ def _zvd_by_hand(t, theta0, theta_T, params):
     import math
 
     from flexarm_model.modes import clamped_tip_mass_modes
+
     w = float(clamped_tip_mass_modes(params, 1).omega[0])
     z = float(params.zeta)
     K = math.exp(-z * math.pi / math.sqrt(1 - z * z))
@@ -193,28 +212,31 @@ def _zvd_by_hand(t, theta0, theta_T, params):
     out = np.zeros_like(t)
     for a, tk in zip(np.array([1.0, 2 * K, K * K]) / (1 + K) ** 2, (0.0, half, 2 * half)):
         s = np.clip((t - tk) / T, 0.0, 1.0)
-        out += a * (theta0 + (theta_T - theta0) * (3 * s * s - 2 * s ** 3))
+        out += a * (theta0 + (theta_T - theta0) * (3 * s * s - 2 * s**3))
     return out
 
 
 def test_residual_task_with_zero_action_is_the_zvd_reference_and_reaches_after_it():
     import math
+
     env = FlexArmEnv({"task": "residual_zvd", "controller": "pde_damped", "randomise_fraction": 0.0})
     th0, thT = math.radians(30.0), math.radians(42.0)
     env.reset(seed=1, options={"theta0": th0, "theta_T": thT})
     t_ref_end = 1.5 * 12.0 / 5.0 + env.task.shaper.duration_s
     for k in range(1, 120):
         _, r, term, trunc, info = env.step(np.array([0.0], np.float32))
-        assert env.task.theta_d[0] == pytest.approx(_zvd_by_hand(np.array([0.1 * k]), th0, thT,
-                                                                 env.task.nominal)[0], abs=1e-9)
+        assert env.task.theta_d[0] == pytest.approx(
+            _zvd_by_hand(np.array([0.1 * k]), th0, thT, env.task.nominal)[0], abs=1e-9
+        )
         if term:
             break
     assert info["reached"] and not info["failed"]
-    assert 0.1 * k >= t_ref_end - 1e-9           # the move is over only when the reference is
+    assert 0.1 * k >= t_ref_end - 1e-9  # the move is over only when the reference is
 
 
 def test_residual_command_is_bounded_and_the_total_speed_stays_within_theta_dot_max():
     import math
+
     env = FlexArmVecEnv(8, {"task": "residual_zvd", "controller": "pde_damped"}, seed=3)
     env.reset()
     rng = np.random.default_rng(0)
@@ -222,13 +244,14 @@ def test_residual_command_is_bounded_and_the_total_speed_stays_within_theta_dot_
     for _ in range(60):
         env.step(rng.choice([-1.0, 1.0], size=(8, 1)).astype(np.float32))
         assert np.all(np.abs(env.task.r_prev) <= math.radians(1.0) + 1e-12)
-        assert np.all(np.abs(env.task.theta_d_dot) <= vmax + 1e-9)   # at each decision
+        assert np.all(np.abs(env.task.theta_d_dot) <= vmax + 1e-9)  # at each decision
 
 
 def test_sensed_tip_rate_is_the_fitted_one_and_close_to_the_truth():
     # Sensor noise on (up to 2x the simulator's): the policy's ω̇(L) is the 20 ms fit of noisy
     # samples, within ~0.2 cm/s of the true rate at the window's centre; ideal sensing gives the truth.
     import math
+
     cfg = {"task": "residual_zvd", "controller": "pde", "sensor_noise_max": 2.0, "randomise_fraction": 0.0}
     env = FlexArmVecEnv(16, cfg, seed=2)
     env.reset()
@@ -239,7 +262,7 @@ def test_sensed_tip_rate_is_the_fitted_one_and_close_to_the_truth():
         o = env.task.loop.outputs()
         errs.append(raw - o.tip_deflection_rate)
     errs = np.concatenate(errs)
-    assert np.sqrt(np.mean(errs ** 2)) < 3e-3          # lag of 10 ms on a ring of cm/s plus noise
+    assert np.sqrt(np.mean(errs**2)) < 3e-3  # lag of 10 ms on a ring of cm/s plus noise
     assert math.isfinite(float(np.mean(errs)))
     ideal = FlexArmVecEnv(4, {**cfg, "sensor_noise_max": 0.0}, seed=2)
     ideal.reset()

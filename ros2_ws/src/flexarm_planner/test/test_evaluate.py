@@ -1,4 +1,5 @@
 """``flexarm evaluate`` end to end on a reduced move set, with the shipped policy."""
+
 import csv
 import math
 
@@ -22,8 +23,7 @@ def test_cases_are_seeded_and_cover_raise_lower_random():
 @pytest.mark.slow
 def test_evaluate_writes_table_and_shaping_beats_cpt(tmp_path):
     # The deployed loop (flexarm_control.rig_loop) on one 30 deg move, nominal and perturbed.
-    rc = main(["--pairs", "10:40", "--settle-s", "3", "--combos", "pid+cpt,pde+cpt,pde+zvd",
-               "--out", str(tmp_path)])
+    rc = main(["--pairs", "10:40", "--settle-s", "3", "--combos", "pid+cpt,pde+cpt,pde+zvd", "--out", str(tmp_path)])
     assert rc == 0
     rows = list(csv.DictReader(open(tmp_path / "evaluation.csv")))
     assert {r["combo"] for r in rows} == {"PID+CPT", "PDE+CPT", "PDE+ZVD"}
@@ -33,7 +33,7 @@ def test_evaluate_writes_table_and_shaping_beats_cpt(tmp_path):
     by = {(r["combo"], r["case"]): r for r in rows}
     cpt = float(by[("PDE+CPT", "raise 10->40")]["max_dyn_deflection_after_mm"])
     zvd = float(by[("PDE+ZVD", "raise 10->40")]["max_dyn_deflection_after_mm"])
-    assert zvd < 0.7 * cpt            # input shaping leaves less residual vibration than the CPT
+    assert zvd < 0.7 * cpt  # input shaping leaves less residual vibration than the CPT
     assert float(by[("PDE+CPT", "raise 10->40")]["tracking_rmse_deg"]) < 0.05
     assert float(by[("PDE+ZVD", "raise 10->40")]["final_error_deg"]) < 0.1
 
@@ -41,30 +41,45 @@ def test_evaluate_writes_table_and_shaping_beats_cpt(tmp_path):
 def test_verdict_logic():
     def row(combo, case, rmse, settle, during=2.0):
         ctrl, planner = combo.lower().split("+")
-        return {"combo": combo, "controller": ctrl, "planner": planner, "case": case,
-                "rmse_tip_rate_dynamic_m_s": rmse, "settling_time_s": settle, "max_dyn_deflection_during_mm": during}
-    rows = [row("PDE_DAMPED+SAC", "a", 1e-4, 10.0), row("PDE_DAMPED+CPT", "a", 1e-3, 12.0),
-            row("PDE_DAMPED+ZVD", "a", 2e-4, 11.0), row("PID+CPT", "a", 5e-4, 12.0),
-            row("PDE_DAMPED+SAC", "b", 3e-4, 10.0), row("PDE_DAMPED+CPT", "b", 1e-3, 12.0),
-            row("PDE_DAMPED+ZVD", "b", 2e-4, 11.0), row("PID+CPT", "b", 5e-4, 12.0)]
+        return {
+            "combo": combo,
+            "controller": ctrl,
+            "planner": planner,
+            "case": case,
+            "rmse_tip_rate_dynamic_m_s": rmse,
+            "settling_time_s": settle,
+            "max_dyn_deflection_during_mm": during,
+        }
+
+    rows = [
+        row("PDE_DAMPED+SAC", "a", 1e-4, 10.0),
+        row("PDE_DAMPED+CPT", "a", 1e-3, 12.0),
+        row("PDE_DAMPED+ZVD", "a", 2e-4, 11.0),
+        row("PID+CPT", "a", 5e-4, 12.0),
+        row("PDE_DAMPED+SAC", "b", 3e-4, 10.0),
+        row("PDE_DAMPED+CPT", "b", 1e-3, 12.0),
+        row("PDE_DAMPED+ZVD", "b", 2e-4, 11.0),
+        row("PID+CPT", "b", 5e-4, 12.0),
+    ]
     ok, text = verdict(rows)
-    assert ok and "1/2 moves (target: half)" in text    # ZVD is better on b: half is enough
-    rows[0]["settling_time_s"] = 11.5          # later than ZVD on a too: 0/2
+    assert ok and "1/2 moves (target: half)" in text  # ZVD is better on b: half is enough
+    rows[0]["settling_time_s"] = 11.5  # later than ZVD on a too: 0/2
     assert not verdict(rows)[0]
     rows[0]["settling_time_s"] = 10.0
-    rows[3]["rmse_tip_rate_dynamic_m_s"] = 5e-5   # PID+CPT better on one move
+    rows[3]["rmse_tip_rate_dynamic_m_s"] = 5e-5  # PID+CPT better on one move
     assert not verdict(rows)[0]
     rows[3]["rmse_tip_rate_dynamic_m_s"] = 5e-4
-    rows[4]["max_dyn_deflection_during_mm"] = 15.5   # rings 15.5 mm during a move
+    rows[4]["max_dyn_deflection_during_mm"] = 15.5  # rings 15.5 mm during a move
     assert not verdict(rows)[0]
     rows[4]["max_dyn_deflection_during_mm"] = 2.0
     rows[0]["settling_time_s"] = float("nan")  # never settles: not as good as ZVD there
     assert not verdict(rows)[0]
-    assert not verdict([r for r in rows if r["planner"] != "sac"])[0]   # no SAC run: nothing met
+    assert not verdict([r for r in rows if r["planner"] != "sac"])[0]  # no SAC run: nothing met
 
 
 def test_fixed_move_sets_are_seeded_distinct_and_span_2_to_85_deg():
     from flexarm_planner.evaluate import build_spread_cases
+
     p = load_params()
     held, val = build_spread_cases(p, 7, 12), build_spread_cases(p, 11, 4)
     assert len(held) == 24 and len(val) == 8

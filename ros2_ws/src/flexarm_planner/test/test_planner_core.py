@@ -1,4 +1,5 @@
 """The planner node's core: refusal of bad targets, staleness, holding."""
+
 import math
 
 import numpy as np
@@ -91,9 +92,9 @@ def test_stale_inputs_hold_theta_d_and_report_error():
     assert r2.level == ERROR and "tip_deflection" in r2.message and r2.state == "holding"
     assert np.all(r2.segment.theta_d == pytest.approx(i1.theta_d[-1]))
     assert np.all(r2.segment.theta_d_dot == 0.0)
-    assert r2.stamp_s == 0.9 and r2.segment.t[0] == 0.0   # a new plan: stop here, from now
+    assert r2.stamp_s == 0.9 and r2.segment.t[0] == 0.0  # a new plan: stop here, from now
     _feed(c, 1.0)
-    r3 = c.tick(1.0)                          # fresh again: a new plan from where it held
+    r3 = c.tick(1.0)  # fresh again: a new plan from where it held
     assert r3.level == OK and r3.segment.theta_d[0] == pytest.approx(i1.theta_d[-1])
     assert r3.stamp_s == 1.0
 
@@ -118,13 +119,13 @@ def test_fitted_tip_rate_survives_repeated_reordered_and_sparse_samples():
     c = _core("sac", lambda s: np.zeros((1, 1), np.float32))
     for k in range(10):
         c.on_tip_deflection(0.001 * k, None, 1.0 + 1e-3 * k)
-    c.on_tip_deflection(0.009, None, 1.009)       # the same instant again (a burst on receipt)
-    c.on_tip_deflection(0.5, None, 1.002)         # reordered: older than the newest, not fitted
+    c.on_tip_deflection(0.009, None, 1.009)  # the same instant again (a burst on receipt)
+    c.on_tip_deflection(0.5, None, 1.002)  # reordered: older than the newest, not fitted
     assert c.tip_rate() == pytest.approx(1.0)
     s = _core("sac", lambda s: np.zeros((1, 1), np.float32))
     s.on_tip_deflection(0.0, None, 1.0)
     assert math.isnan(s.tip_rate())
-    s.on_tip_deflection(0.01, None, 1.05)         # 50 ms apart: outside the window, still a rate
+    s.on_tip_deflection(0.01, None, 1.05)  # 50 ms apart: outside the window, still a rate
     assert s.tip_rate() == pytest.approx(0.2)
 
 
@@ -156,8 +157,9 @@ def test_any_float_target_is_either_a_valid_move_or_refused(x):
     ok, _ = c.request_target(x, 0.0)
     assert ok == (math.isfinite(x) and 0.0 <= x <= math.pi / 2)
     r = c.tick(0.0)
-    assert np.all(np.isfinite(r.segment.theta_d)) and np.all((r.segment.theta_d >= 0) &
-                                                              (r.segment.theta_d <= math.pi / 2))
+    assert np.all(np.isfinite(r.segment.theta_d)) and np.all(
+        (r.segment.theta_d >= 0) & (r.segment.theta_d <= math.pi / 2)
+    )
 
 
 def test_the_same_target_again_mid_move_does_not_restart_the_move():
@@ -169,7 +171,7 @@ def test_the_same_target_again_mid_move_does_not_restart_the_move():
     for k in range(1, 40):
         _feed(c, 0.1 * k, math.radians(10.0))
         res.append(c.tick(0.1 * k))
-    ok, msg = c.request_target(math.radians(60.0), 4.0)     # a client retrying
+    ok, msg = c.request_target(math.radians(60.0), 4.0)  # a client retrying
     assert ok and "already moving" in msg
     _feed(c, 4.0, math.radians(10.0))
     nxt = c.tick(4.0)
@@ -178,22 +180,25 @@ def test_the_same_target_again_mid_move_does_not_restart_the_move():
     old = res[-1].segment
     common = np.isin(np.round(old.t, 9), np.round(nxt.segment.t, 9))
     assert common.sum() > 10
-    assert np.allclose(old.theta_d[common], nxt.segment.theta_d[np.isin(np.round(nxt.segment.t, 9),
-                                                                         np.round(old.t, 9))])
+    assert np.allclose(
+        old.theta_d[common], nxt.segment.theta_d[np.isin(np.round(nxt.segment.t, 9), np.round(old.t, 9))]
+    )
 
 
 def test_sample_time_is_the_stamp_unless_missing_or_ahead():
     from flexarm_planner.planner_core import sample_time
-    assert sample_time(10.001, 10.2) == 10.001       # late in arriving: still its own time
-    assert sample_time(0.0, 10.2) == 10.2            # unstamped: on receipt
-    assert sample_time(11.0, 10.2) == 10.2           # from the future: on receipt
-    assert sample_time(10.22, 10.2) == 10.22         # within the clock tolerance
+
+    assert sample_time(10.001, 10.2) == 10.001  # late in arriving: still its own time
+    assert sample_time(0.0, 10.2) == 10.2  # unstamped: on receipt
+    assert sample_time(11.0, 10.2) == 10.2  # from the future: on receipt
+    assert sample_time(10.22, 10.2) == 10.22  # within the clock tolerance
 
 
 def test_tip_rate_from_stamps_survives_a_burst():
     # Ten tracker samples 1 ms apart drained at one receive instant: differenced on their stamps
     # the rate is right; on the receive time every difference would be 0/0.
     from flexarm_planner.planner_core import PlannerCore, sample_time
+
     core = PlannerCore("cpt")
     for k in range(10):
         core.on_tip_deflection(-0.1 + 0.2e-3 * k, None, sample_time(5.0 + 1e-3 * k, 5.02))

@@ -1,4 +1,5 @@
 """CPT and ZV/ZVD shapers against independent references."""
+
 import math
 
 import numpy as np
@@ -28,15 +29,17 @@ def _run(planner, theta0, theta_T, extra_s=5.0):
     while planner.t_s < planner.total_duration_s + extra_s:
         segs.append(planner.step())
     t = np.concatenate([s.t[:-1] for s in segs])
-    return (t, *(np.concatenate([getattr(s, k)[:-1] for s in segs]) for k in ("theta_d", "theta_d_dot",
-                                                                               "theta_d_ddot")))
+    return (
+        t,
+        *(np.concatenate([getattr(s, k)[:-1] for s in segs]) for k in ("theta_d", "theta_d_dot", "theta_d_ddot")),
+    )
 
 
 def test_cpt_endpoints_speed_and_duration():
     p = CubicPlanner(n_samples=100)
     a, b = math.radians(10), math.radians(80)
     t, th, v, acc = _run(p, a, b)
-    T = 1.5 * (b - a) / THETA_DOT_MAX_RAD_S   # 21 s for 70 deg at 5 deg/s
+    T = 1.5 * (b - a) / THETA_DOT_MAX_RAD_S  # 21 s for 70 deg at 5 deg/s
     assert p.duration_s == pytest.approx(T) and T == pytest.approx(21.0)
     assert th[0] == pytest.approx(a) and th[-1] == pytest.approx(b)
     assert np.max(np.abs(v)) == pytest.approx(THETA_DOT_MAX_RAD_S, rel=1e-4)
@@ -80,11 +83,18 @@ def test_shaper_amplitudes_and_times():
 def _sdof_residual(acc_fn, T_end, w, z):
     """Independent reference: damped oscillator x'' + 2zw x' + w^2 x = -a(t) (a base-acceleration),
     integrated by scipy; returns the residual amplitude after T_end."""
-    sol = solve_ivp(lambda t, y: [y[1], -2 * z * w * y[1] - w * w * y[0] - acc_fn(t)], (0, T_end + 6.0),
-                    [0.0, 0.0], max_step=2e-3, rtol=1e-9, atol=1e-12, dense_output=True)
+    sol = solve_ivp(
+        lambda t, y: [y[1], -2 * z * w * y[1] - w * w * y[0] - acc_fn(t)],
+        (0, T_end + 6.0),
+        [0.0, 0.0],
+        max_step=2e-3,
+        rtol=1e-9,
+        atol=1e-12,
+        dense_output=True,
+    )
     tt = np.linspace(T_end + 1.0, T_end + 6.0, 4000)
     x, xd = sol.sol(tt)
-    return float(np.max(np.sqrt(x ** 2 + (xd / w) ** 2) * np.exp(z * w * (tt - tt[0]))))
+    return float(np.max(np.sqrt(x**2 + (xd / w) ** 2) * np.exp(z * w * (tt - tt[0]))))
 
 
 @pytest.mark.parametrize("kind", ["zv", "zvd"])
@@ -97,8 +107,8 @@ def test_shaped_cpt_cancels_residual_vibration_of_the_tuned_mode(kind):
     sh.reset(a, b)
     r_cpt = _sdof_residual(lambda t: float(cpt.sample(np.array([t]))[2][0]), cpt.total_duration_s, w, z)
     r_sh = _sdof_residual(lambda t: float(sh.sample(np.array([t]))[2][0]), sh.total_duration_s, w, z)
-    assert r_cpt > 1e-5                # the plain cubic leaves vibration (its acceleration jumps)
-    assert r_sh < 0.02 * r_cpt         # the shaper removes it
+    assert r_cpt > 1e-5  # the plain cubic leaves vibration (its acceleration jumps)
+    assert r_sh < 0.02 * r_cpt  # the shaper removes it
 
 
 def test_shaped_respects_speed_limit_and_range():
@@ -115,11 +125,11 @@ def test_first_mode_is_the_clamped_tip_mass_mode():
     p = load_params()
     w, z = first_mode(p, "clamped")
     # textbook: cantilever with tip mass, Rayleigh estimate k = 3EI/L^3, m_eff = M + 0.2357 m
-    w_rayleigh = math.sqrt(3 * p.EI / p.L ** 3 / (p.M + 0.2357 * p.m))
+    w_rayleigh = math.sqrt(3 * p.EI / p.L**3 / (p.M + 0.2357 * p.m))
     assert w == pytest.approx(w_rayleigh, rel=0.02)
     assert z == p.zeta
     wp, _ = first_mode(p, "pinned")
-    assert wp > w                      # a free hub stiffens the first mode
+    assert wp > w  # a free hub stiffens the first mode
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf"), -0.01, math.pi / 2 + 1e-6, "abc", None])
@@ -129,8 +139,7 @@ def test_validate_angle_refuses(bad):
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5), st.none(),
-                 st.integers(-10, 10)))
+@given(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=5), st.none(), st.integers(-10, 10)))
 def test_validate_angle_never_crashes_and_only_accepts_the_range(x):
     try:
         v = validate_angle("target", x)
@@ -142,6 +151,7 @@ def test_validate_angle_never_crashes_and_only_accepts_the_range(x):
 def test_sac_planner_integrates_velocity_and_clips_range():
     const = lambda s: np.array([[THETA_DOT_MAX_RAD_S]], dtype=np.float32)  # noqa: E731  always full speed up
     from flexarm_planner.planners import Observation
+
     p = SACPlanner(const, n_samples=10)
     p.reset(math.radians(89.8), math.radians(90))
     obs = Observation(math.radians(89.8), 0.0, 100.0, -0.01, 0.0)

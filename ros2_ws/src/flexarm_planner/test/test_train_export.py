@@ -1,4 +1,5 @@
 """Training smoke test (real SB3 SAC, real torch), ONNX export and parity, resume."""
+
 import csv
 import json
 import math
@@ -12,10 +13,25 @@ from flexarm_planner.train import main as train_main
 
 pytestmark = pytest.mark.slow  # real SB3 training / real processes
 
-SMALL = ["--n-envs", "2", "--buffer-size", "2000", "--no-progress",
-         "--set", "env.n_modes=2", "--set", "sac.learning_starts=50", "--set", "sac.net_arch=[32, 32]",
-         "--set", "sac.gradient_steps=1", "--set", "train.checkpoint_every=100",
-         "--set", "env.max_episode_steps=40"]
+SMALL = [
+    "--n-envs",
+    "2",
+    "--buffer-size",
+    "2000",
+    "--no-progress",
+    "--set",
+    "env.n_modes=2",
+    "--set",
+    "sac.learning_starts=50",
+    "--set",
+    "sac.net_arch=[32, 32]",
+    "--set",
+    "sac.gradient_steps=1",
+    "--set",
+    "train.checkpoint_every=100",
+    "--set",
+    "env.max_episode_steps=40",
+]
 
 
 @pytest.fixture(scope="module")
@@ -49,11 +65,12 @@ def test_onnx_equals_torch_on_1000_random_states_and_bounds(trained):
     a, b = onnx(s), torch_p(s)
     assert a.shape == (1000, 1)
     np.testing.assert_allclose(a, b, atol=1e-5, rtol=0)
-    assert np.all(np.abs(a) <= math.radians(5.0) * (1 + 1e-6))   # tanh squashing + scaling inside
+    assert np.all(np.abs(a) <= math.radians(5.0) * (1 + 1e-6))  # tanh squashing + scaling inside
 
 
 def test_exported_policy_matches_sb3_deterministic_action(trained):
     from stable_baselines3 import SAC
+
     model = SAC.load(trained / "checkpoints" / "model.zip", device="cpu")
     rng = np.random.default_rng(5)
     raw = obsmod.OFFSET + obsmod.SCALE * rng.uniform(-1, 1, size=(200, 6))
@@ -64,6 +81,7 @@ def test_exported_policy_matches_sb3_deterministic_action(trained):
 
 def test_resume_continues_to_the_new_total(trained, tmp_path):
     import shutil
+
     run = tmp_path / "run"
     shutil.copytree(trained, run)
     rc = train_main(["--total-steps", "400", "--seed", "7", "--out", str(run), "--resume", *SMALL])
@@ -87,6 +105,7 @@ def test_missing_policy_is_a_clear_error(tmp_path):
 def test_demonstration_action_by_hand():
     from flexarm_planner import observation as obsmod
     from flexarm_planner.train import demonstration_action
+
     vmax = math.radians(5.0)
     # e_T = +10°, at rest: the command may only rise by `rate` this step
     s = obsmod.normalise(obsmod.build_state(math.radians(40.0), math.radians(30.0), 0.0, 1000.0, -0.1, 0.0))
@@ -101,11 +120,20 @@ def test_replay_buffer_prefill_with_demonstrations():
 
     from flexarm_planner.env import EnvConfig, FlexArmVecEnv
     from flexarm_planner.train import prefill_with_demonstrations
+
     env = FlexArmVecEnv(4, EnvConfig(n_modes=2, max_episode_steps=60), seed=3)
-    model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [16, 16]}, seed=0, device="cpu", buffer_size=2000,
-                learning_starts=10, batch_size=16)
+    model = SAC(
+        "MlpPolicy",
+        env,
+        policy_kwargs={"net_arch": [16, 16]},
+        seed=0,
+        device="cpu",
+        buffer_size=2000,
+        learning_starts=10,
+        batch_size=16,
+    )
     info = prefill_with_demonstrations(model, env, 400, seed=0)
-    assert info["transitions"] == 400 and model.replay_buffer.size() == 100   # rows of 4 arms
+    assert info["transitions"] == 400 and model.replay_buffer.size() == 100  # rows of 4 arms
     assert info["episodes"] >= 4
     rb = model.replay_buffer
     acts = rb.actions[:100]
@@ -113,4 +141,4 @@ def test_replay_buffer_prefill_with_demonstrations():
     # consecutive commands of one arm differ by at most the largest rate (0.1) plus noise
     steps = np.abs(np.diff(acts[:, 0, 0]))
     assert np.percentile(steps, 90) < 0.2
-    model.learn(total_timesteps=40)   # trains on top of the demonstrations
+    model.learn(total_timesteps=40)  # trains on top of the demonstrations

@@ -7,6 +7,7 @@ them. The reference the controller builds is compared, at every 1 ms, with
 the ideal plan: the planner's own closed-form θ_d(t) (CPT, ZVD), or, for SAC,
 the reference built from the same decisions delivered on time.
 """
+
 import math
 
 import numpy as np
@@ -66,7 +67,7 @@ def _reference(events, t_end):
         while j < len(events) and events[j][0] <= t:
             _, (_, stamp, tt, p, v, a) = events[j]
             err = ctrl.set_trajectory(stamp, tt, p, v, a, now=t)
-            assert err == "" or err.startswith("older plan"), err   # a late message of the idle hold
+            assert err == "" or err.startswith("older plan"), err  # a late message of the idle hold
             j += 1
         ref[k] = ctrl.reference(t)
     return ref, ctrl
@@ -84,7 +85,7 @@ def test_open_loop_plan_is_followed_exactly_despite_delay_loss_duplication_reord
     on_time, _ = _reference([(m[0], m) for m in msgs], t_end)
     # What the transport did changes nothing: the same reference as with every message on time.
     assert np.abs(ref - on_time).max() < 1e-9
-    assert ctrl.trajectories_ignored > 0   # duplicates and reordered messages were seen, and ignored
+    assert ctrl.trajectories_ignored > 0  # duplicates and reordered messages were seen, and ignored
     # And that reference is the plan: the planner's closed form on the plan's time base.
     stamp = msgs[1][1]
     assert stamp == pytest.approx(0.1 + core.plan_lead_s)
@@ -113,7 +114,7 @@ def test_sac_decisions_late_lost_duplicated_stay_close_and_smooth():
     def run(events_of):
         k_of.clear()
         core = PlannerCore("sac", params=P, policy=policy, stale_timeout_s=0.5)
-        core.planner.reach = core.planner.reach.__class__(e_T_deg=-1.0)   # never "reached": decide all along
+        core.planner.reach = core.planner.reach.__class__(e_T_deg=-1.0)  # never "reached": decide all along
         msgs = _messages(core, 8.0)
         return _reference(events_of(msgs), 8.0)[0]
 
@@ -127,8 +128,10 @@ def test_sac_decisions_late_lost_duplicated_stay_close_and_smooth():
         # Never a stop-and-restart of the reference: a late decision is joined within the
         # controller's blend_max_accel (1 rad/s^2), or the decisions' own θ̈_d if larger.
         assert np.abs(ref[:, 2]).max() <= 1.05 * max(1.0, np.abs(ideal[:, 2]).max())
-        print(f"SAC: max deviation {math.degrees(dev):.3f} deg, peak acc {np.abs(ref[:, 2]).max():.2f} "
-              f"(on time {np.abs(ideal[:, 2]).max():.2f}) rad/s^2")
+        print(
+            f"SAC: max deviation {math.degrees(dev):.3f} deg, peak acc {np.abs(ref[:, 2]).max():.2f} "
+            f"(on time {np.abs(ideal[:, 2]).max():.2f}) rad/s^2"
+        )
     # Stated bound (docs/CONTRACTS.md): a decision that is late follows the continuation of
     # the last one; with delays up to 300 ms and 20 % loss, and commands sweeping +-5 deg/s
     # every 4 s (far harder than a trained policy), the reference stays within 1.5 deg.
@@ -137,18 +140,20 @@ def test_sac_decisions_late_lost_duplicated_stay_close_and_smooth():
 
 def test_a_target_during_an_open_loop_move_follows_on_at_rest_without_a_blend():
     from flexarm_planner.planners import make_planner
+
     theta_2 = math.radians(25.0)
     core = PlannerCore("zvd", params=P, stale_timeout_s=0.5)
     msgs = _messages(core, 20.0, targets={1: THETA_T, 30: theta_2})
-    assert len({m[1] for m in msgs[1:]}) == 1          # one plan: the second move is chained onto it
+    assert len({m[1] for m in msgs[1:]}) == 1  # one plan: the second move is chained onto it
     ref, _ = _reference(_deliver(msgs, np.random.default_rng(5)), 20.0)
     first, second = (make_planner("zvd", params=P) for _ in range(2))
     first.reset(THETA0, THETA_T)
     second.reset(THETA_T, theta_2)
     stamp, T1 = msgs[1][1], first.total_duration_s
     t = np.arange(ref.shape[0]) * DT
-    plan = np.where(t - stamp < T1, first.sample(np.maximum(t - stamp, 0.0))[0],
-                    second.sample(np.maximum(t - stamp - T1, 0.0))[0])
+    plan = np.where(
+        t - stamp < T1, first.sample(np.maximum(t - stamp, 0.0))[0], second.sample(np.maximum(t - stamp - T1, 0.0))[0]
+    )
     assert np.abs(ref[:, 0] - plan).max() < 1e-8
     assert np.abs(ref[:, 2]).max() <= 1.05 * max(np.abs(first.sample(t)[2]).max(), np.abs(second.sample(t)[2]).max())
     assert ref[-1, 0] == pytest.approx(theta_2, abs=1e-9)

@@ -50,17 +50,17 @@ ACTUATORS = ("torque", "hydraulic")
 
 #: Faults that can be switched at run time (plant parameters ``fault.<name>``).
 BOOL_FAULTS = (
-    "encoder_dropout",        # encoder sends nothing
-    "encoder_frozen",         # encoder repeats its last frame (counter included)
+    "encoder_dropout",  # encoder sends nothing
+    "encoder_frozen",  # encoder repeats its last frame (counter included)
     "load_cell_dropout",
     "load_cell_frozen",
     "tracker_beam_interrupt",  # tracker sends BI lines (no position)
-    "tracker_dropout",         # tracker sends nothing
-    "valve_stuck",             # spool frozen where it is (hydraulic) / torque frozen (torque)
+    "tracker_dropout",  # tracker sends nothing
+    "valve_stuck",  # spool frozen where it is (hydraulic) / torque frozen (torque)
 )
 RATE_FAULTS = (
     "can_corrupt_rate",  # probability a sensor frame has one bit flipped (fails its CRC)
-    "can_loss_rate",     # probability a sensor frame is lost
+    "can_loss_rate",  # probability a sensor frame is lost
 )
 
 
@@ -68,10 +68,10 @@ RATE_FAULTS = (
 class SensorNoise:
     """Standard deviations of the sensor noise (before quantisation on the wire)."""
 
-    encoder: float = 0.0          # [rad]: an absolute encoder's error is its quantisation
+    encoder: float = 0.0  # [rad]: an absolute encoder's error is its quantisation
     encoder_velocity: float = 2e-4  # [rad/s]
-    force: float = 5.0            # [N]: U9B 20 kN class 0.1 % -> ~20 N, amplifier-filtered
-    tracker: float = 1.5e-5       # [m]: AT960 MPE +-15 um + 6 um/m (dynamic mode)
+    force: float = 5.0  # [N]: U9B 20 kN class 0.1 % -> ~20 N, amplifier-filtered
+    tracker: float = 1.5e-5  # [m]: AT960 MPE +-15 um + 6 um/m (dynamic mode)
 
 
 @dataclass
@@ -123,11 +123,11 @@ class Truth:
     theta_dot: float
     tip_deflection: float
     tip_deflection_rate: float
-    tip_x: float            # tip in the plane of motion [m]: along the link at theta = 0 (base_link x)
-    tip_y: float            # ... and up (base_link z): base_link (tip_x, 0, tip_y)
-    torque: float           # true hub torque acting now (applied over the step that just ended) [N m]
-    root_moment: float      # EI w''(0) [N m]
-    rod_force: float        # force the rod puts on the link now [N] (what the load cell reads)
+    tip_x: float  # tip in the plane of motion [m]: along the link at theta = 0 (base_link x)
+    tip_y: float  # ... and up (base_link z): base_link (tip_x, 0, tip_y)
+    torque: float  # true hub torque acting now (applied over the step that just ended) [N m]
+    root_moment: float  # EI w''(0) [N m]
+    rod_force: float  # force the rod puts on the link now [N] (what the load cell reads)
     spool: float
     chamber_pressure: float
     tip_force: float = 0.0  # external tip force acting over the step that just ended [N]
@@ -143,7 +143,7 @@ class PlantStats:
     lost_frames: int = 0
     corrupted_frames: int = 0
     endstop_ticks: int = 0
-    drive_locks: int = 0   # torque drive: times the hydraulic lock engaged after a command
+    drive_locks: int = 0  # torque drive: times the hydraulic lock engaged after a command
 
 
 class HydraulicLock:
@@ -170,8 +170,9 @@ class HydraulicLock:
     actuator mode has it).
     """
 
-    def __init__(self, model: ArmModel, geometry: LinkageGeometry, hydraulics: HydraulicParams,
-                 damping_ratio: float = 0.3):
+    def __init__(
+        self, model: ArmModel, geometry: LinkageGeometry, hydraulics: HydraulicParams, damping_ratio: float = 0.3
+    ):
         self.model = model
         self.geometry = geometry
         self.hydraulics = hydraulics
@@ -210,12 +211,24 @@ class HydraulicLock:
 
 
 class PlantCore:
-    def __init__(self, arm: ArmParams, actuator: str = "torque", dt: float = 1e-3, n_modes: int = 4,
-                 theta0: float = 0.0, geometry: LinkageGeometry = LinkageGeometry(),
-                 hydraulics: HydraulicParams = HydraulicParams(), wire: WireConfig = WireConfig(),
-                 noise: SensorNoise = SensorNoise(), device_timeout: float = 0.05, seed: int = 0,
-                 gravity: str = "physical", hold_until_first_command: bool = True,
-                 wall_watchdog: bool = False, tracker_pose: TrackerPose = TrackerPose()):
+    def __init__(
+        self,
+        arm: ArmParams,
+        actuator: str = "torque",
+        dt: float = 1e-3,
+        n_modes: int = 4,
+        theta0: float = 0.0,
+        geometry: LinkageGeometry = LinkageGeometry(),
+        hydraulics: HydraulicParams = HydraulicParams(),
+        wire: WireConfig = WireConfig(),
+        noise: SensorNoise = SensorNoise(),
+        device_timeout: float = 0.05,
+        seed: int = 0,
+        gravity: str = "physical",
+        hold_until_first_command: bool = True,
+        wall_watchdog: bool = False,
+        tracker_pose: TrackerPose = TrackerPose(),
+    ):
         if actuator not in ACTUATORS:
             raise ValueError(f"actuator must be one of {ACTUATORS}, got {actuator!r}")
         if not (arm.theta_min <= theta0 <= arm.theta_max):
@@ -308,7 +321,8 @@ class PlantCore:
             if self.command_t is None or not self.enabled:
                 return 0.0, False
             silent = t - self.command_t > self.device_timeout or (
-                self.wall_watchdog and time.monotonic() - self.command_wall > self.device_timeout)
+                self.wall_watchdog and time.monotonic() - self.command_wall > self.device_timeout
+            )
             if silent:
                 if self.enabled:
                     self.stats.device_timeouts += 1
@@ -320,13 +334,21 @@ class PlantCore:
     def truth(self) -> Truth:
         o = self.model.outputs(self.x, self.torque)
         return Truth(
-            t=self.t, x=self.x.copy(), theta=o.theta, theta_dot=o.theta_dot,
-            tip_deflection=o.tip_deflection, tip_deflection_rate=o.tip_deflection_rate,
-            tip_x=o.tip_x, tip_y=o.tip_y, torque=self.torque, root_moment=o.root_moment,
+            t=self.t,
+            x=self.x.copy(),
+            theta=o.theta,
+            theta_dot=o.theta_dot,
+            tip_deflection=o.tip_deflection,
+            tip_deflection_rate=o.tip_deflection_rate,
+            tip_x=o.tip_x,
+            tip_y=o.tip_y,
+            torque=self.torque,
+            root_moment=o.root_moment,
             rod_force=self.rod_force,
             spool=self.hyd.state.spool if self.hyd else 0.0,
             chamber_pressure=self.hyd.state.pressure if self.hyd else 0.0,
-            tip_force=self._tip_force, payload=self.model.params.M,
+            tip_force=self._tip_force,
+            payload=self.model.params.M,
         )
 
     def _frame(self, key: str, can_id: int, make) -> tuple[int, bytes] | None:
@@ -386,8 +408,9 @@ class PlantCore:
             else:
                 e = n.tracker * z[3:6]  # in the tracker's frame
                 p = self.tracker_pose.to_tracker(plane_to_base_link(tr.tip_x, tr.tip_y))
-                line = encode_tracker_line(self.tracker_seq, max(t, 0.0),
-                                           (p[0] + float(e[0]), p[1] + float(e[1]), p[2] + float(e[2])))
+                line = encode_tracker_line(
+                    self.tracker_seq, max(t, 0.0), (p[0] + float(e[0]), p[1] + float(e[1]), p[2] + float(e[2]))
+                )
         return frames, line, tr
 
     def advance(self, t: float) -> None:
@@ -425,8 +448,7 @@ class PlantCore:
         if err:
             raise ValueError(err)
         M = self.arm_params.M + float(change)
-        new = ArmModel(self.arm_params.replace(M=M), n_modes=self.model.n_modes, dt=self.dt,
-                       gravity=self.model.gravity)
+        new = ArmModel(self.arm_params.replace(M=M), n_modes=self.model.n_modes, dt=self.dt, gravity=self.model.gravity)
         self.x = transfer_state(self.x, self.model, new)
         self.model = new
         self.lock.model = new

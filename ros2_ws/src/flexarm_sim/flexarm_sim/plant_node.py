@@ -57,35 +57,89 @@ from .tracker_server import TrackerPty, TrackerTcpServer
 _HYD = HydraulicParams()
 
 NODE_PARAMS = [
-    Param("actuator", "torque", "actuator mode: torque (ideal, the paper's) or hydraulic (valve + cylinder)",
-          choices=ACTUATORS, read_only=True),
-    Param("timing", "realtime", "realtime (perf_counter deadlines) or lockstep (publishes /clock)",
-          choices=("realtime", "lockstep"), read_only=True),
+    Param(
+        "actuator",
+        "torque",
+        "actuator mode: torque (ideal, the paper's) or hydraulic (valve + cylinder)",
+        choices=ACTUATORS,
+        read_only=True,
+    ),
+    Param(
+        "timing",
+        "realtime",
+        "realtime (perf_counter deadlines) or lockstep (publishes /clock)",
+        choices=("realtime", "lockstep"),
+        read_only=True,
+    ),
     Param("rate_hz", 1000.0, "plant and sensor rate [Hz]", lo=10.0, hi=5000.0, read_only=True),
     Param("n_modes", 4, "number of assumed modes", lo=1, hi=10, read_only=True),
-    Param("theta0", 0.0, "initial angle [rad] (starts at rest in the gravity-deflected equilibrium)",
-          lo=0.0, hi=math.pi / 2, read_only=True),
+    Param(
+        "theta0",
+        0.0,
+        "initial angle [rad] (starts at rest in the gravity-deflected equilibrium)",
+        lo=0.0,
+        hi=math.pi / 2,
+        read_only=True,
+    ),
     Param("arm_params_file", "", "ArmParams YAML (empty = the rig, flexarm_model/config/rig.yaml)", read_only=True),
     Param("seed", 0, "noise / fault RNG seed", lo=0, hi=2**31 - 1, read_only=True),
-    Param("hold_until_first_command", True, "torque drive: start with its hydraulic lock engaged at theta0 (the "
-          "static torque) until the first enabled command frame (false: no torque before it)", read_only=True),
-    Param("realtime.priority", 0, "SCHED_FIFO priority of the tick loop (1-99; 0: SCHED_OTHER); refused with a "
-          "WARN without CAP_SYS_NICE / an rtprio limit", lo=0, hi=99, read_only=True),
-    Param("realtime.switch_interval_ms", 0.0, "the process's GIL switch interval (0: Python's 5 ms)", lo=0.0,
-          hi=100.0, read_only=True),
-    Param("lockstep_timeout", 1.0, "lock-step: wall seconds to wait for a command before stepping anyway",
-          lo=1e-3, hi=60.0),
-    Param("device_timeout", 0.05, "drive electronics' own watchdog: no command frame for this long [s] -> safe "
-          "(lock-step: of sim time or of wall time, sim time standing still without commands)", lo=1e-3, hi=10.0),
-    Param("can.host", "127.0.0.1", "socketcand server bind address (loopback only)", read_only=True,
-          check=lambda v: None if v.startswith("127.") else "can.host must be a loopback address"),
+    Param(
+        "hold_until_first_command",
+        True,
+        "torque drive: start with its hydraulic lock engaged at theta0 (the "
+        "static torque) until the first enabled command frame (false: no torque before it)",
+        read_only=True,
+    ),
+    Param(
+        "realtime.priority",
+        0,
+        "SCHED_FIFO priority of the tick loop (1-99; 0: SCHED_OTHER); refused with a "
+        "WARN without CAP_SYS_NICE / an rtprio limit",
+        lo=0,
+        hi=99,
+        read_only=True,
+    ),
+    Param(
+        "realtime.switch_interval_ms",
+        0.0,
+        "the process's GIL switch interval (0: Python's 5 ms)",
+        lo=0.0,
+        hi=100.0,
+        read_only=True,
+    ),
+    Param(
+        "lockstep_timeout",
+        1.0,
+        "lock-step: wall seconds to wait for a command before stepping anyway",
+        lo=1e-3,
+        hi=60.0,
+    ),
+    Param(
+        "device_timeout",
+        0.05,
+        "drive electronics' own watchdog: no command frame for this long [s] -> safe "
+        "(lock-step: of sim time or of wall time, sim time standing still without commands)",
+        lo=1e-3,
+        hi=10.0,
+    ),
+    Param(
+        "can.host",
+        "127.0.0.1",
+        "socketcand server bind address (loopback only)",
+        read_only=True,
+        check=lambda v: None if v.startswith("127.") else "can.host must be a loopback address",
+    ),
     Param("can.port", 29536, "socketcand server TCP port", lo=0, hi=65535, read_only=True),
     Param("can.channel", "can0", "channel name the socketcand server offers", read_only=True),
-    Param("tracker.host", "127.0.0.1", "tracker TCP bind address (loopback only)", read_only=True,
-          check=lambda v: None if v.startswith("127.") else "tracker.host must be a loopback address"),
+    Param(
+        "tracker.host",
+        "127.0.0.1",
+        "tracker TCP bind address (loopback only)",
+        read_only=True,
+        check=lambda v: None if v.startswith("127.") else "tracker.host must be a loopback address",
+    ),
     Param("tracker.port", 29537, "tracker TCP port", lo=0, hi=65535, read_only=True),
-    Param("tracker.serial_link", "", "path of a symlink to the tracker pty (empty = no serial line)",
-          read_only=True),
+    Param("tracker.serial_link", "", "path of a symlink to the tracker pty (empty = no serial line)", read_only=True),
     Param("tracker.decimation", 1, "tracker line every N ticks", lo=1, hi=1000, read_only=True),
     Param("latency.encoder", 0.0003, "encoder sample-to-wire latency [s] (realtime timing)", lo=0.0, hi=0.1),
     Param("latency.load_cell", 0.0005, "load-cell latency [s] (amplifier filter + PDO)", lo=0.0, hi=0.1),
@@ -94,12 +148,23 @@ NODE_PARAMS = [
     Param("noise.encoder_velocity", 2e-4, "encoder velocity noise std [rad/s]", lo=0.0, hi=1.0),
     Param("noise.force", 5.0, "load-cell noise std [N]", lo=0.0, hi=1000.0),
     Param("noise.tracker", 1.5e-5, "tracker noise std per axis [m]", lo=0.0, hi=0.01),
-    Param("ground_truth.decimation", 1, "ground-truth joint_states/tip_deflection every N ticks",
-          lo=1, hi=1000, read_only=True),
-    Param("ground_truth.full_decimation", 10, "ground-truth state/actuator/tip_position every N ticks",
-          lo=1, hi=10000, read_only=True),
-    Param("hydraulics.supply_pressure", _HYD.supply_pressure, "supply pressure [Pa]", lo=1e5, hi=4e7,
-          read_only=True),
+    Param(
+        "ground_truth.decimation",
+        1,
+        "ground-truth joint_states/tip_deflection every N ticks",
+        lo=1,
+        hi=1000,
+        read_only=True,
+    ),
+    Param(
+        "ground_truth.full_decimation",
+        10,
+        "ground-truth state/actuator/tip_position every N ticks",
+        lo=1,
+        hi=10000,
+        read_only=True,
+    ),
+    Param("hydraulics.supply_pressure", _HYD.supply_pressure, "supply pressure [Pa]", lo=1e5, hi=4e7, read_only=True),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
 ]
 FAULT_PARAMS = [Param(f"fault.{n}", False, f"fault: {n.replace('_', ' ')}") for n in BOOL_FAULTS] + [
@@ -109,10 +174,20 @@ FAULT_PARAMS = [Param(f"fault.{n}", False, f"fault: {n.replace('_', ' ')}") for 
 # at the next tick (duration 0: until set back to 0; > 0: an impulse of force x duration).
 DISTURBANCE_PARAMS = [
     Param("disturbance.tip_force", 0.0, "force at the tip normal to the link, + lifting [N]", lo=-5000.0, hi=5000.0),
-    Param("disturbance.tip_force_duration", 0.0, "how long the tip force acts, plant time; 0: until reset [s]",
-          lo=0.0, hi=3600.0),
-    Param("disturbance.payload_change", 0.0, "added to the arm file's payload M from the next tick (a payload "
-          "step; the payload stays >= 0) [kg]", lo=-1000.0, hi=1000.0),
+    Param(
+        "disturbance.tip_force_duration",
+        0.0,
+        "how long the tip force acts, plant time; 0: until reset [s]",
+        lo=0.0,
+        hi=3600.0,
+    ),
+    Param(
+        "disturbance.payload_change",
+        0.0,
+        "added to the arm file's payload M from the next tick (a payload step; the payload stays >= 0) [kg]",
+        lo=-1000.0,
+        hi=1000.0,
+    ),
 ]
 
 
@@ -125,8 +200,11 @@ def _stamp(msg, t: float) -> None:
 class PlantNode(Node):
     def __init__(self, **kwargs):
         super().__init__("plant", **kwargs)
-        self.p = declare_params(self, WIRE_PARAMS + LINKAGE_PARAMS + TRACKER_POSE_PARAMS + NODE_PARAMS + FAULT_PARAMS
-                                + DISTURBANCE_PARAMS, on_change=self._on_params)
+        self.p = declare_params(
+            self,
+            WIRE_PARAMS + LINKAGE_PARAMS + TRACKER_POSE_PARAMS + NODE_PARAMS + FAULT_PARAMS + DISTURBANCE_PARAMS,
+            on_change=self._on_params,
+        )
         p = self.p
         try:
             arm = load_params(p["arm_params_file"] or None)
@@ -137,20 +215,39 @@ class PlantNode(Node):
             raise ParamError(str(exc)) from exc
         self.dt = 1.0 / p["rate_hz"]
         self.core = PlantCore(
-            arm, actuator=p["actuator"], dt=self.dt, n_modes=p["n_modes"], theta0=p["theta0"],
-            geometry=geometry, hydraulics=hyd, wire=wire_config(p),
-            noise=SensorNoise(encoder=p["noise.encoder"], encoder_velocity=p["noise.encoder_velocity"],
-                              force=p["noise.force"], tracker=p["noise.tracker"]),
-            device_timeout=p["device_timeout"], seed=p["seed"],
-            hold_until_first_command=p["hold_until_first_command"], wall_watchdog=p["timing"] == "lockstep",
-            tracker_pose=pose)
+            arm,
+            actuator=p["actuator"],
+            dt=self.dt,
+            n_modes=p["n_modes"],
+            theta0=p["theta0"],
+            geometry=geometry,
+            hydraulics=hyd,
+            wire=wire_config(p),
+            noise=SensorNoise(
+                encoder=p["noise.encoder"],
+                encoder_velocity=p["noise.encoder_velocity"],
+                force=p["noise.force"],
+                tracker=p["noise.tracker"],
+            ),
+            device_timeout=p["device_timeout"],
+            seed=p["seed"],
+            hold_until_first_command=p["hold_until_first_command"],
+            wall_watchdog=p["timing"] == "lockstep",
+            tracker_pose=pose,
+        )
         self._apply_faults(p)
         if p["actuator"] == "hydraulic":
             # Refuse a rig that cannot hold itself or reach its range.
             try:
                 check_stroke_covers(arm.theta_min, arm.theta_max, geometry)
-                check_supply_pressure(hyd.supply_pressure, lambda th: [self.core.model.holding_torque(t) for t in th],
-                                      geometry, arm.theta_min, arm.theta_max, hyd.tank_pressure)
+                check_supply_pressure(
+                    hyd.supply_pressure,
+                    lambda th: [self.core.model.holding_torque(t) for t in th],
+                    geometry,
+                    arm.theta_min,
+                    arm.theta_max,
+                    hyd.tank_pressure,
+                )
             except LinkageError as exc:
                 raise ParamError(f"hydraulic actuator: {exc}") from exc
         self.lockstep = p["timing"] == "lockstep"
@@ -161,16 +258,18 @@ class PlantNode(Node):
         self.pub_gt_act = self.create_publisher(JointState, "/sim/ground_truth/actuator", 100)
         self.pub_gt_pos = self.create_publisher(PointStamped, "/sim/ground_truth/tip_position", 100)
         self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lockstep else None
-        self.diag = Diagnostics(self, "flexarm_sim: plant", f"socketcand 127.0.0.1:{p['can.port']}",
-                                p["diagnostics_period"])
+        self.diag = Diagnostics(
+            self, "flexarm_sim: plant", f"socketcand 127.0.0.1:{p['can.port']}", p["diagnostics_period"]
+        )
         self.n_modes = self.core.model.n_modes
         if p["disturbance.tip_force"] or p["disturbance.payload_change"]:  # set at launch
             err = self._apply_disturbance(p)
             if err:
                 raise ParamError(err)
         # Wire servers.
-        self.bus = SocketcandServer(on_frame=self._on_can, host=p["can.host"], port=p["can.port"],
-                                    channel=p["can.channel"]).start()
+        self.bus = SocketcandServer(
+            on_frame=self._on_can, host=p["can.host"], port=p["can.port"], channel=p["can.channel"]
+        ).start()
         self.tracker_tcp = TrackerTcpServer(p["tracker.host"], p["tracker.port"])
         self.tracker_pty = TrackerPty(p["tracker.serial_link"] or None) if p["tracker.serial_link"] else None
         self.overruns = 0
@@ -185,7 +284,8 @@ class PlantNode(Node):
         self.get_logger().info(
             f"plant up: {p['actuator']} actuator, {p['timing']} at {p['rate_hz']:.0f} Hz, "
             f"theta0 {p['theta0']:.3f} rad; socketcand 127.0.0.1:{self.bus.port} channel {p['can.channel']}, "
-            f"tracker tcp 127.0.0.1:{self.tracker_tcp.port}{pty}")
+            f"tracker tcp 127.0.0.1:{self.tracker_tcp.port}{pty}"
+        )
 
     def close(self) -> None:
         self._running = False
@@ -256,8 +356,9 @@ class PlantNode(Node):
 
     # --- loop -------------------------------------------------------------------------------------
     def _loop(self) -> None:
-        res = make_current_thread_realtime(self.p["realtime.priority"],
-                                           switch_interval_s=self.p["realtime.switch_interval_ms"] * 1e-3)
+        res = make_current_thread_realtime(
+            self.p["realtime.priority"], switch_interval_s=self.p["realtime.switch_interval_ms"] * 1e-3
+        )
         log_lines(self.get_logger(), res.lines("tick loop"))
         try:
             self._run()
@@ -271,9 +372,12 @@ class PlantNode(Node):
     def _run(self) -> None:
         p = self.p
         dt = self.dt
-        gt_dec, full_dec, trk_dec = (p["ground_truth.decimation"], p["ground_truth.full_decimation"],
-                                     p["tracker.decimation"])
-        pending: list = []   # heap of (due perf_counter, seq, kind, payload)
+        gt_dec, full_dec, trk_dec = (
+            p["ground_truth.decimation"],
+            p["ground_truth.full_decimation"],
+            p["tracker.decimation"],
+        )
+        pending: list = []  # heap of (due perf_counter, seq, kind, payload)
         seq = itertools.count()
         k = 0
         self._t_now = 0.0
@@ -305,8 +409,10 @@ class PlantNode(Node):
                     self._send_line(line)
             else:
                 tick_perf = sample_perf
-                lat = {self.core.wire.encoder_id: p["latency.encoder"],
-                       self.core.wire.load_cell_id: p["latency.load_cell"]}
+                lat = {
+                    self.core.wire.encoder_id: p["latency.encoder"],
+                    self.core.wire.load_cell_id: p["latency.load_cell"],
+                }
                 for cid, data in frames:
                     heapq.heappush(pending, (tick_perf + lat.get(cid, 0.0), next(seq), "can", (cid, data, t)))
                 if line:
@@ -373,13 +479,20 @@ class PlantNode(Node):
         st.header = js.header
         st.name = ["theta"] + [f"q{i + 1}" for i in range(n)]
         st.position = [float(v) for v in tr.x[: n + 1]]
-        st.velocity = [float(v) for v in tr.x[n + 1:]]
+        st.velocity = [float(v) for v in tr.x[n + 1 :]]
         self.pub_gt_state.publish(st)
         act = JointState()
         act.header = js.header
         act.name = ["torque", "root_moment", "rod_force", "spool", "chamber_pressure", "tip_force", "payload"]
-        act.position = [tr.torque, tr.root_moment, tr.rod_force, tr.spool, tr.chamber_pressure, tr.tip_force,
-                        tr.payload]
+        act.position = [
+            tr.torque,
+            tr.root_moment,
+            tr.rod_force,
+            tr.spool,
+            tr.chamber_pressure,
+            tr.tip_force,
+            tr.payload,
+        ]
         self.pub_gt_act.publish(act)
         pos = PointStamped()
         pos.header = js.header
@@ -389,17 +502,27 @@ class PlantNode(Node):
     def _diag_values(self) -> None:
         s = self.core.stats
         v = self.diag.values
-        v.update(ticks=str(s.ticks), overruns=str(self.overruns), max_lag_ms=f"{self.max_lag * 1e3:.3f}",
-                 lockstep_timeouts=str(self.lockstep_timeouts), command_frames=str(s.command_frames),
-                 bad_command_frames=str(s.bad_command_frames), device_timeouts=str(s.device_timeouts),
-                 lost_frames=str(s.lost_frames), corrupted_frames=str(s.corrupted_frames),
-                 bus_clients=str(self.bus.stats.clients), bus_bad_commands=str(self.bus.stats.bad_commands),
-                 tracker_clients=str(self.tracker_tcp.clients), faults=",".join(self.core.faults.active()) or "none",
-                 drive_locks=str(s.drive_locks))
+        v.update(
+            ticks=str(s.ticks),
+            overruns=str(self.overruns),
+            max_lag_ms=f"{self.max_lag * 1e3:.3f}",
+            lockstep_timeouts=str(self.lockstep_timeouts),
+            command_frames=str(s.command_frames),
+            bad_command_frames=str(s.bad_command_frames),
+            device_timeouts=str(s.device_timeouts),
+            lost_frames=str(s.lost_frames),
+            corrupted_frames=str(s.corrupted_frames),
+            bus_clients=str(self.bus.stats.clients),
+            bus_bad_commands=str(self.bus.stats.bad_commands),
+            tracker_clients=str(self.tracker_tcp.clients),
+            faults=",".join(self.core.faults.active()) or "none",
+            drive_locks=str(s.drive_locks),
+        )
         if self.core.actuator == "torque":
             lock = self.core.lock
-            v["drive_lock"] = (f"engaged at {math.degrees(lock.theta):.3f} deg, {lock.tau:.1f} N m"
-                               if lock.engaged else "released")
+            v["drive_lock"] = (
+                f"engaged at {math.degrees(lock.theta):.3f} deg, {lock.tau:.1f} N m" if lock.engaged else "released"
+            )
         if self._error is not None:
             self.diag.set("ERROR", f"plant loop died: {self._error!r}")
             raise SystemExit(1)

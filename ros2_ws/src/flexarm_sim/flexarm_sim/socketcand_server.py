@@ -106,7 +106,7 @@ class _Client:
     sock: socket.socket
     addr: tuple
     fd: int = -1
-    state: str = "hello"          # hello -> open -> raw
+    state: str = "hello"  # hello -> open -> raw
     raw_since: float = 0.0
     inbuf: bytearray = field(default_factory=bytearray)
     outbuf: bytearray = field(default_factory=bytearray)
@@ -114,9 +114,9 @@ class _Client:
 
 @dataclass
 class BusStats:
-    rx_frames: int = 0       # frames received from clients
-    tx_frames: int = 0       # frames sent to clients (per client)
-    bad_commands: int = 0    # malformed client input
+    rx_frames: int = 0  # frames received from clients
+    tx_frames: int = 0  # frames sent to clients (per client)
+    bad_commands: int = 0  # malformed client input
     dropped_clients: int = 0
     clients: int = 0
 
@@ -128,8 +128,13 @@ class SocketcandServer:
     well-formed frame a client sends.
     """
 
-    def __init__(self, on_frame: Callable[[int, bytes, bool], None] | None = None,
-                 host: str = "127.0.0.1", port: int = 29536, channel: str = "can0"):
+    def __init__(
+        self,
+        on_frame: Callable[[int, bytes, bool], None] | None = None,
+        host: str = "127.0.0.1",
+        port: int = 29536,
+        channel: str = "can0",
+    ):
         if not host.startswith("127."):
             # The simulated bus is for this machine only (no traffic off loopback).
             raise ValueError(f"socketcand server binds to loopback only, got {host!r}")
@@ -182,8 +187,9 @@ class SocketcandServer:
             pass
 
     # --- plant side ------------------------------------------------------------------
-    def send_frame(self, can_id: int, data: bytes, timestamp: float, extended: bool = False,
-                   exclude: socket.socket | None = None) -> int:
+    def send_frame(
+        self, can_id: int, data: bytes, timestamp: float, extended: bool = False, exclude: socket.socket | None = None
+    ) -> int:
         """Broadcast a frame to every rawmode client; returns how many got it.
 
         Never blocks: output a client cannot take now is buffered and flushed by the
@@ -328,8 +334,8 @@ class SocketcandServer:
                 return
             if c.inbuf[:start].strip():
                 self.stats.bad_commands += 1
-            raw = bytes(c.inbuf[start:end + 1])
-            del c.inbuf[:end + 1]
+            raw = bytes(c.inbuf[start : end + 1])
+            del c.inbuf[: end + 1]
             self._command(c, raw)
 
     def _command(self, c: _Client, raw: bytes) -> None:

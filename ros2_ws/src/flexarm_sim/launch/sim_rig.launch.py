@@ -19,11 +19,19 @@ def generate_launch_description():
     plant_yaml = os.path.join(get_package_share_directory("flexarm_sim"), "config", "plant.yaml")
     drivers = os.path.join(get_package_share_directory("flexarm_driver"), "launch", "drivers.launch.py")
     actuator = LaunchConfiguration("actuator")
-    return LaunchDescription([
-        DeclareLaunchArgument("actuator", default_value="torque", description="torque | hydraulic"),
-        DeclareLaunchArgument("timing", default_value="realtime", description="realtime | lockstep"),
-        Node(package="flexarm_sim", executable="plant", name="plant", output="screen",
-             parameters=[plant_yaml, {"actuator": actuator, "timing": LaunchConfiguration("timing")}]),
-        IncludeLaunchDescription(PythonLaunchDescriptionSource(drivers),
-                                 launch_arguments={"valve_mode": actuator}.items()),
-    ])
+    return LaunchDescription(
+        [
+            DeclareLaunchArgument("actuator", default_value="torque", description="torque | hydraulic"),
+            DeclareLaunchArgument("timing", default_value="realtime", description="realtime | lockstep"),
+            Node(
+                package="flexarm_sim",
+                executable="plant",
+                name="plant",
+                output="screen",
+                parameters=[plant_yaml, {"actuator": actuator, "timing": LaunchConfiguration("timing")}],
+            ),
+            IncludeLaunchDescription(
+                PythonLaunchDescriptionSource(drivers), launch_arguments={"valve_mode": actuator}.items()
+            ),
+        ]
+    )

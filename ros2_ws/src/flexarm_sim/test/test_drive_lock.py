@@ -90,17 +90,20 @@ def _run_then_stop(theta0_deg: float, speed_deg_s: float, t_stop: float, how: st
     return core, at_stop, tau_last, np.array(ths), np.array(thds)
 
 
-@pytest.mark.parametrize("case", [
-    ("hold, disabled frame", 20.0, 0.0, 3.0, "disabled_frame", 6.0, None),
-    ("hold, drive watchdog", 20.0, 0.0, 3.0, "watchdog", 6.0, None),
-    ("move 5 deg/s, disabled frame", 20.0, 5.0, 2.0, "disabled_frame", 12.0, None),
-    ("move 5 deg/s, drive watchdog", 20.0, 5.0, 2.0, "watchdog", 12.0, None),
-    ("move near 0 deg, down at 5 deg/s", 3.0, -5.0, 0.5, "disabled_frame", 12.0, None),
-    # Near 90 deg gravity barely loads the cylinder (120 N m at 85 deg) and the column is soft
-    # (k 3e4 N m/rad): the stop compresses the oil, the rebound empties it (the oil cannot pull)
-    # and the arm coasts up until gravity stops it. The spring bound does not apply; stated: 2 deg.
-    ("move near 90 deg, down at 5 deg/s", 89.0, -5.0, 0.8, "disabled_frame", 20.0, 2.0),
-])
+@pytest.mark.parametrize(
+    "case",
+    [
+        ("hold, disabled frame", 20.0, 0.0, 3.0, "disabled_frame", 6.0, None),
+        ("hold, drive watchdog", 20.0, 0.0, 3.0, "watchdog", 6.0, None),
+        ("move 5 deg/s, disabled frame", 20.0, 5.0, 2.0, "disabled_frame", 12.0, None),
+        ("move 5 deg/s, drive watchdog", 20.0, 5.0, 2.0, "watchdog", 12.0, None),
+        ("move near 0 deg, down at 5 deg/s", 3.0, -5.0, 0.5, "disabled_frame", 12.0, None),
+        # Near 90 deg gravity barely loads the cylinder (120 N m at 85 deg) and the column is soft
+        # (k 3e4 N m/rad): the stop compresses the oil, the rebound empties it (the oil cannot pull)
+        # and the arm coasts up until gravity stops it. The spring bound does not apply; stated: 2 deg.
+        ("move near 90 deg, down at 5 deg/s", 89.0, -5.0, 0.8, "disabled_frame", 20.0, 2.0),
+    ],
+)
 def test_a_stopped_drive_holds_the_arm_near_the_lock_angle_and_it_comes_to_rest(case):
     name, theta0_deg, speed, t_stop, how, t_end, stated = case
     core, at_stop, tau_last, ths, thds = _run_then_stop(theta0_deg, speed, t_stop, how, t_end)
@@ -119,12 +122,14 @@ def test_a_stopped_drive_holds_the_arm_near_the_lock_angle_and_it_comes_to_rest(
     J = p.I_m + p.rigid_inertia
     dtau = tau_last - core.model.holding_torque(theta_lock)
     bound = 2 * abs(dtau) / k + abs(theta_dot_lock) * math.sqrt(J / k)
-    after = ths[int(round(t_lock / DT)):]
+    after = ths[int(round(t_lock / DT)) :]
     excursion = float(np.max(np.abs(after - theta_lock)))
-    print(f"{name}: lock at {math.degrees(theta_lock):.3f} deg, {math.degrees(theta_dot_lock):.2f} deg/s, "
-          f"dtau {dtau:.1f} N m, k {k:.3g} N m/rad: excursion {math.degrees(excursion):.4f} deg "
-          f"(bound {math.degrees(bound):.4f}), final {math.degrees(ths[-1] - theta_lock):+.4f} deg, "
-          f"last-s max speed {math.degrees(np.max(np.abs(thds[-1000:]))):.3f} deg/s")
+    print(
+        f"{name}: lock at {math.degrees(theta_lock):.3f} deg, {math.degrees(theta_dot_lock):.2f} deg/s, "
+        f"dtau {dtau:.1f} N m, k {k:.3g} N m/rad: excursion {math.degrees(excursion):.4f} deg "
+        f"(bound {math.degrees(bound):.4f}), final {math.degrees(ths[-1] - theta_lock):+.4f} deg, "
+        f"last-s max speed {math.degrees(np.max(np.abs(thds[-1000:]))):.3f} deg/s"
+    )
     if stated is None:
         assert excursion <= bound + math.radians(0.01)
         assert excursion < math.radians(1.0)  # issue 12's target
@@ -195,6 +200,7 @@ def test_lockstep_drive_watchdog_counts_wall_silence(monkeypatch):
     # Lock-step: the plant steps a tick without a command only after lockstep_timeout of wall
     # time, and sim time barely moves; the drive's watchdog then judges the wall silence.
     import flexarm_sim.plant as plant_mod
+
     wall = [100.0]
     monkeypatch.setattr(plant_mod.time, "monotonic", lambda: wall[0])
     p = load_params()
@@ -202,10 +208,10 @@ def test_lockstep_drive_watchdog_counts_wall_silence(monkeypatch):
         core = PlantCore(p, theta0=0.4, noise=QUIET, device_timeout=0.5, wall_watchdog=wall_watchdog)
         core.on_command_frame(W.torque_id, encode_torque(core.tau_hold0, 1, True, W), 0.0)
         core.advance(0.0)
-        wall[0] += 0.4           # a slow command: no trip
+        wall[0] += 0.4  # a slow command: no trip
         core.advance(0.001)
         assert not core.lock.engaged
-        wall[0] += 0.7           # 1.1 s of wall since the last command, 2 ms of sim
+        wall[0] += 0.7  # 1.1 s of wall since the last command, 2 ms of sim
         core.advance(0.002)
         assert core.stats.device_timeouts == locks and core.lock.engaged == bool(locks)
 
@@ -216,14 +222,17 @@ def test_the_oil_pushes_it_cannot_pull():
     # pushed down hard it stops at the relief setting.
     from flexarm_model.hydraulics import HydraulicParams
     from flexarm_model.linkage import moment_arm as arm
+
     h = HydraulicParams()
     core = PlantCore(load_params(), theta0=math.radians(88.0), noise=QUIET)
     lock = core.lock
     r = float(arm(lock.theta))
-    assert lock.torque(lock.theta + 0.1, 0.0) == pytest.approx((h.vapour_pressure - h.tank_pressure) * 9.621e-4 * r,
-                                                               rel=1e-3)
-    assert lock.torque(lock.theta - 0.5, 0.0) == pytest.approx((h.relief_pressure - h.tank_pressure) * 9.621e-4 * r,
-                                                               rel=1e-3)
+    assert lock.torque(lock.theta + 0.1, 0.0) == pytest.approx(
+        (h.vapour_pressure - h.tank_pressure) * 9.621e-4 * r, rel=1e-3
+    )
+    assert lock.torque(lock.theta - 0.5, 0.0) == pytest.approx(
+        (h.relief_pressure - h.tank_pressure) * 9.621e-4 * r, rel=1e-3
+    )
     core.x[core.model.N] = math.radians(10.0)
     taus = []
     for k in range(300):

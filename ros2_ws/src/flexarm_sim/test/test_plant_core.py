@@ -62,8 +62,9 @@ def test_tracker_line_is_in_the_tracker_frame():
 
     # A tracker at (1, 2, 3) m in base_link, turned 90 deg about z: its x axis is base_link's y,
     # its y axis base_link's -x. So base (X, 0, Z) is, in its frame, (-2, 1 - X, Z - 3).
-    core = PlantCore(load_params(), theta0=0.4, noise=QUIET,
-                     tracker_pose=TrackerPose((1.0, 2.0, 3.0), (0.0, 0.0, math.pi / 2)))
+    core = PlantCore(
+        load_params(), theta0=0.4, noise=QUIET, tracker_pose=TrackerPose((1.0, 2.0, 3.0), (0.0, 0.0, math.pi / 2))
+    )
     _, line, tr = _frames(core, 0.5)
     s = decode_tracker_line(line)
     assert (s.x, s.y, s.z) == pytest.approx((-2.0, 1.0 - tr.tip_x, tr.tip_y - 3.0), abs=2e-9)
@@ -133,8 +134,12 @@ def test_faults_at_the_wire():
 
 
 def test_noise_statistics():
-    core = PlantCore(load_params(), theta0=0.3, seed=1,
-                     noise=SensorNoise(encoder=0.0, encoder_velocity=2e-4, force=5.0, tracker=1.5e-5))
+    core = PlantCore(
+        load_params(),
+        theta0=0.3,
+        seed=1,
+        noise=SensorNoise(encoder=0.0, encoder_velocity=2e-4, force=5.0, tracker=1.5e-5),
+    )
     f, e = [], []
     for k in range(2000):
         fr, line, tr = _frames(core, k * 1e-3)

@@ -35,8 +35,10 @@ def _free_port():
 
 def _env(domain):
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(p) for p in sorted(SRC.iterdir()) if (p / "package.xml").exists()]
-                                        + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(p) for p in sorted(SRC.iterdir()) if (p / "package.xml").exists()]
+        + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
+    )
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
@@ -53,16 +55,28 @@ def plant(tmp_path):
     over.write_text(
         "plant:\n  ros__parameters:\n"
         f"    timing: lockstep\n    can.port: {port}\n    tracker.port: 0\n    theta0: 0.7\n"
-        "    lockstep_timeout: 30.0\n    seed: 5\n")
+        "    lockstep_timeout: 30.0\n    seed: 5\n"
+    )
     domain = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
     env = _env(domain)
     # Output to a file: a pipe nobody drains could fill and block the plant.
     log = open(tmp_path / "plant.log", "w")
     p = subprocess.Popen(
-        [sys.executable, "-m", "flexarm_sim.plant_node", "--ros-args",
-         "--params-file", str(SRC / "flexarm_sim" / "config" / "plant.yaml"),
-         "--params-file", str(over)],
-        env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        [
+            sys.executable,
+            "-m",
+            "flexarm_sim.plant_node",
+            "--ros-args",
+            "--params-file",
+            str(SRC / "flexarm_sim" / "config" / "plant.yaml"),
+            "--params-file",
+            str(over),
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     p.log_path = tmp_path / "plant.log"
     try:
         yield p, port, domain
@@ -108,8 +122,9 @@ def test_lockstep_ticks_only_on_commands(plant):
         tau_hold = model.holding_torque(0.7)
         # Tick 0 went out before we connected: a first (holding) command releases tick 1.
         time.sleep(0.2)
-        bus.send(can.Message(arbitration_id=W.torque_id, data=encode_torque(tau_hold, 15, True, W),
-                             is_extended_id=False))
+        bus.send(
+            can.Message(arbitration_id=W.torque_id, data=encode_torque(tau_hold, 15, True, W), is_extended_id=False)
+        )
         first = _next_encoder(bus)
         assert first is not None, proc.log_path.read_text()[-3000:]
         k0 = round(first.timestamp * 1000)
@@ -130,8 +145,11 @@ def test_lockstep_ticks_only_on_commands(plant):
         taus = tau_hold + 150.0 * np.sin(np.arange(150) * 0.05)
         thetas = []
         for k, tau in enumerate(taus):
-            bus.send(can.Message(arbitration_id=W.torque_id, data=encode_torque(float(tau), k % 16, True, W),
-                                 is_extended_id=False))
+            bus.send(
+                can.Message(
+                    arbitration_id=W.torque_id, data=encode_torque(float(tau), k % 16, True, W), is_extended_id=False
+                )
+            )
             m = _next_encoder(bus)
             assert m is not None, f"no frame after command {k}"
             assert round(m.timestamp * 1000) == k0 + k + 1  # stamped (k0+k+1) * dt
@@ -158,15 +176,15 @@ def _check_clock(bus, domain, tau):
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
     clocks = []
-    node.create_subscription(Clock, "/clock", lambda m: clocks.append(m.clock.sec + m.clock.nanosec * 1e-9),
-                             QoSProfile(depth=100))
+    node.create_subscription(
+        Clock, "/clock", lambda m: clocks.append(m.clock.sec + m.clock.nanosec * 1e-9), QoSProfile(depth=100)
+    )
     try:
         frames = []
         end = time.monotonic() + 30
         while time.monotonic() < end and not (clocks and frames and abs(clocks[-1] - frames[-1]) < 1e-6):
             # Each command releases one tick; keep going until discovery lets /clock through.
-            bus.send(can.Message(arbitration_id=W.torque_id, data=encode_torque(tau, 3, True, W),
-                                 is_extended_id=False))
+            bus.send(can.Message(arbitration_id=W.torque_id, data=encode_torque(tau, 3, True, W), is_extended_id=False))
             m = _next_encoder(bus)
             assert m is not None
             frames.append(m.timestamp)

@@ -87,8 +87,7 @@ def test_hostile_client_does_not_hurt_the_bus(server):
         assert s.recv(64) == b"< ok >"
         s.sendall(b"< rawmode >")
         assert s.recv(64) == b"< ok >"
-        s.sendall(b"garbage < send 999 1 1 > < send 12 9 1 > < send 123 2 1 > " + b"x" * 500
-                  + b"< send 123 1 ff >")
+        s.sendall(b"garbage < send 999 1 1 > < send 12 9 1 > < send 123 2 1 > " + b"x" * 500 + b"< send 123 1 ff >")
         assert _wait(lambda: server.got)
         assert server.got == [(0x123, b"\xff", False)]  # 3 hex digits: standard id
         assert server.stats.bad_commands >= 4
@@ -120,8 +119,15 @@ def test_dead_client_is_dropped(server):
 def test_parse_send_examples():
     assert parse_send("< send 181 2 a b >") == (0x181, b"\x0a\x0b", False)
     assert parse_send("< send 00000181 0 >") == (0x181, b"", True)
-    for bad in ("< send 800 0 >", "< send 181 2 a >", "< send 181 9 1 2 3 4 5 6 7 8 9 >",
-                "< send 181 1 100 >", "<send 181 1 1>", "< send 3FFFFFFFF 0 >", "< frame 181 1 >"):
+    for bad in (
+        "< send 800 0 >",
+        "< send 181 2 a >",
+        "< send 181 9 1 2 3 4 5 6 7 8 9 >",
+        "< send 181 1 100 >",
+        "<send 181 1 1>",
+        "< send 3FFFFFFFF 0 >",
+        "< frame 181 1 >",
+    ):
         with pytest.raises(SocketcandError):
             parse_send(bad)
 
@@ -131,8 +137,8 @@ def test_parse_send_examples():
 def test_send_round_trip_python_can_format(can_id, data):
     # Exactly the string python-can's client writes.
     from can.interfaces.socketcand.socketcand import convert_can_message_to_ascii_message
-    text = convert_can_message_to_ascii_message(
-        can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+    text = convert_can_message_to_ascii_message(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
     assert parse_send(text) == (can_id, data, False)
 
 
@@ -140,6 +146,7 @@ def test_send_round_trip_python_can_format(can_id, data):
 @given(st.integers(0, 0x7FF), st.binary(max_size=8), st.floats(0, 1e9))
 def test_frame_format_parsed_by_python_can(can_id, data, ts):
     from can.interfaces.socketcand.socketcand import convert_ascii_message_to_can_message
+
     m = convert_ascii_message_to_can_message(format_frame(can_id, data, ts).decode())
     assert m.arbitration_id == can_id and bytes(m.data) == data and not m.is_extended_id
     assert m.timestamp == pytest.approx(ts, abs=1e-6)

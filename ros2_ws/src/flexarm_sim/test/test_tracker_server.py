@@ -40,7 +40,9 @@ def test_tcp_broadcast_to_clients():
                     return s.recv(4096)
                 except socket.timeout:
                     return b""
+
             return f
+
         for s in (a, b):
             got = _read_lines(reader(s), 20)
             assert [g.seq for g in got] == list(range(20))
