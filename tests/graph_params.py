@@ -30,7 +30,7 @@ ROS_BUILTIN = (
     "start_type_description_service",
     "qos_overrides",
     "autostart",
-)  # how a managed node is driven (flexarm_driver.managed), not its configuration
+)  # how a managed node is driven (flexarm_node.managed), not its configuration
 
 
 def start_graph_node(processes, graph: str, node: str):

@@ -889,7 +889,7 @@ def test_e_stop_sequence(rig):
     from std_msgs.msg import Bool
     from std_srvs.srv import Trigger
 
-    from flexarm_driver.node_support import E_STOP_QOS
+    from flexarm_node.node_support import E_STOP_QOS
 
     probe = rig["probe"]
     c = Case(probe, "e_stop_sequence")

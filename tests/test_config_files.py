@@ -22,7 +22,7 @@ from flexarm_bringup.effective import effective_config
 from flexarm_bringup.graph import available_graphs, load_graph, node_parameters
 from flexarm_control import config as CC
 from flexarm_control.core import ControllerConfig
-from flexarm_driver.config_params import (
+from flexarm_node.config_params import (
     ConfigError,
     from_parameters,
     param_specs,

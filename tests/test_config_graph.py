@@ -16,7 +16,7 @@ GOLDEN = json.loads((REPO_ROOT / "tests" / "data" / "graph_parameters.json").rea
 
 def _expected(graph: str, node: str) -> dict:
     from flexarm_control.config import controller_parameters
-    from flexarm_driver.config_params import to_parameters
+    from flexarm_node.config_params import to_parameters
     from flexarm_planner.config import planner_config
 
     if node == "sac_planner":

@@ -17,6 +17,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>flexarm_model</exec_depend>
+  <exec_depend>flexarm_node</exec_depend>
   <exec_depend>flexarm_driver</exec_depend>
   <exec_depend>flexarm_control</exec_depend>
   <exec_depend>flexarm_planner</exec_depend>

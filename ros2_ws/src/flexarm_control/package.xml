@@ -16,6 +16,7 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>flexarm_model</exec_depend>
+  <exec_depend>flexarm_node</exec_depend>
   <exec_depend>flexarm_driver</exec_depend>
   <exec_depend>flexarm_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

@@ -13,7 +13,7 @@
   <exec_depend>trajectory_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>flexarm_model</exec_depend>
-  <exec_depend>flexarm_driver</exec_depend>
+  <exec_depend>flexarm_node</exec_depend>
   <exec_depend>flexarm_control</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-torch</exec_depend>

@@ -15,6 +15,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>python3-can</exec_depend>
   <exec_depend>flexarm_model</exec_depend>
+  <exec_depend>flexarm_node</exec_depend>
   <exec_depend>flexarm_driver</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

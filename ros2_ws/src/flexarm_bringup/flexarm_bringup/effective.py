@@ -28,7 +28,7 @@ def effective_config(graph: str, node: str, overrides: Mapping[str, Any] | None 
         core, nc = split_parameters(values, "pid" if spec.executable == "pid_controller" else "pde")
         return core.validate(load_params(nc.arm_params_file or None))
     if spec.package == "flexarm_planner":
-        from flexarm_driver.config_params import from_parameters
+        from flexarm_node.config_params import from_parameters
         from flexarm_planner.config import PlannerConfig
 
         return from_parameters(PlannerConfig(), values).validate()

@@ -552,7 +552,7 @@ def node_parameters(
 ) -> dict[str, Any]:
     """The parameter values a graph's node gets from its files and ``-p`` arguments, resolved
     as rcl does (its name's and ``/**`` sections, later wins); unset ones keep the node's defaults."""
-    from flexarm_driver.config_params import read_params_files
+    from flexarm_node.config_params import read_params_files
 
     g = load_graph(graph, env) if isinstance(graph, str) else graph
     spec = g.node(node)

@@ -15,9 +15,9 @@ Where the declared type comes from, for a graph's node, without starting it
 (:func:`declared_values`): the values the graph's parameter files and
 overrides give the node (the node accepts them, so they have its declared
 types); for a name not there, the node's own parameter table, read from its
-executable's module (module-level lists of ``flexarm_driver.common.Param`` and
+executable's module (module-level lists of ``flexarm_node.params.Param`` and
 the config dataclasses whose fields carry parameter metadata, see
-``flexarm_driver.config_params``). A parameter found in neither is passed as
+``flexarm_node.config_params``). A parameter found in neither is passed as
 parsed.
 
 Actuator mode. The plant's ``actuator``, the valve driver's ``mode`` and the
@@ -140,7 +140,7 @@ def _module_table(module_name: str) -> tuple[tuple[str, Any], ...]:
                 table.setdefault(p.name, p.default)
         elif _config_dataclass(value):
             try:
-                from flexarm_driver.config_params import param_specs
+                from flexarm_node.config_params import param_specs
 
                 for name, spec in param_specs(value).items():
                     table.setdefault(name, spec.default)

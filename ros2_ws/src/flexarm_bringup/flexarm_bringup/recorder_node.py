@@ -37,7 +37,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from flexarm_bringup.recorder import COMPRESSIONS, INTERFACE_TOPICS, STORAGES, BagError, BagRecorder
-from flexarm_driver.node_support import clean_stop
+from flexarm_node.node_support import clean_stop
 
 # Parameters fixed once the bag is open (changing them needs a new bag).
 _STATIC = ("topics", "output", "storage", "compression", "queue_size", "qos_depth", "qos_reliability", "executor")
@@ -427,7 +427,7 @@ def main(args=None):
         print(f"recorder: {exc}", file=sys.stderr)
         rc = 2
     except BaseException as exc:
-        # rclpy 7.1 stop race once the context is down: a clean stop (flexarm_driver.node_support).
+        # rclpy 7.1 stop race once the context is down: a clean stop (flexarm_node.node_support).
         if not clean_stop(exc):
             raise
     finally:

@@ -30,7 +30,7 @@ from rosgraph_msgs.msg import Clock
 from flexarm_bringup.recorder import BagError, bag_qos, bag_topics
 from flexarm_bringup.recorder_node import message_class
 from flexarm_bringup.replay import Player
-from flexarm_driver.node_support import clean_stop
+from flexarm_node.node_support import clean_stop
 
 
 def playback_qos(offered, default: QoSProfile) -> QoSProfile:
@@ -198,7 +198,7 @@ def main(args=None):
         print(f"replay: {exc}", file=sys.stderr)
         rc = 2
     except BaseException as exc:
-        # rclpy 7.1 stop race once the context is down: a clean stop (flexarm_driver.node_support).
+        # rclpy 7.1 stop race once the context is down: a clean stop (flexarm_node.node_support).
         if not clean_stop(exc):
             raise
     finally:

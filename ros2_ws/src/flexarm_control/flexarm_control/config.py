@@ -3,7 +3,7 @@
 Defaults live in the dataclasses (:class:`~flexarm_control.core.ControllerConfig`
 and its parts, :class:`ControllerNodeConfig` for the node-only settings); they
 are the shipped values. The node's ROS parameters are derived from them
-(``flexarm_driver.config_params``). YAML files hold only deviations:
+(``flexarm_node.config_params``). YAML files hold only deviations:
 
 * ``config/controller.yaml`` — the file every graph passes (the rig's own
   deviations; none today);
@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from flexarm_driver.config_params import from_parameters, package_file, param_specs, read_params_files, to_parameters
+from flexarm_node.config_params import from_parameters, package_file, param_specs, read_params_files, to_parameters
 
 from .core import ControllerConfig
 

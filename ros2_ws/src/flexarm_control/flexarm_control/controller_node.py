@@ -55,13 +55,13 @@ from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from flexarm_driver.config_params import declare
-from flexarm_driver.managed import ManagedNode
-from flexarm_driver.node_support import E_STOP_QOS, SourceWatch, changed_foreign_publishers, clean_stop
 from flexarm_driver.plausibility import ContinuityGate, joint_bounds
-from flexarm_driver.realtime import make_current_thread_realtime, parse_cpus
-from flexarm_driver.safe_state_log import SafeStateLog, log_lines
 from flexarm_model.params import load_params
+from flexarm_node.config_params import declare
+from flexarm_node.managed import ManagedNode
+from flexarm_node.node_support import E_STOP_QOS, SourceWatch, changed_foreign_publishers, clean_stop
+from flexarm_node.realtime import make_current_thread_realtime, parse_cpus
+from flexarm_node.safe_state_log import SafeStateLog, log_lines
 
 from . import laws
 from .config import ControllerNodeConfig, defaults, split_parameters
@@ -115,7 +115,7 @@ def build_config(values: dict, law: str = "pde") -> tuple[ControllerConfig, Cont
     """(core config, node config) from flat parameter values; ConfigError says why.
 
     The parameters, their ranges and defaults are the config dataclasses' fields
-    (flexarm_driver.config_params): there is no table here."""
+    (flexarm_node.config_params): there is no table here."""
     try:
         return split_parameters(values, law)
     except ValueError as exc:
@@ -123,7 +123,7 @@ def build_config(values: dict, law: str = "pde") -> tuple[ControllerConfig, Cont
 
 
 class ControllerNode(ManagedNode):
-    """Lifecycle (flexarm_driver.managed): the loop runs while active; inactive, no command
+    """Lifecycle (flexarm_node.managed): the loop runs while active; inactive, no command
     goes out and the valve driver's watchdog takes the valve to its safe state."""
 
     def __init__(self, law_default: str = "pde", node_name: str = "pde_controller", **kwargs):
@@ -742,7 +742,7 @@ def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:
             code = 2
     except BaseException as exc:
         # rclpy 7.1 stop race (RuntimeError from take_message once the context is down):
-        # a clean stop; anything else propagates (flexarm_driver.node_support).
+        # a clean stop; anything else propagates (flexarm_node.node_support).
         if not clean_stop(exc):
             raise
     finally:

@@ -44,7 +44,7 @@ ESTIMATORS = ("observer", "tip_mode")
 
 
 def _p(description, unit="", read_only=False, **kw):
-    """Field metadata of a ROS parameter (flexarm_driver.config_params derives the node's from it)."""
+    """Field metadata of a ROS parameter (flexarm_node.config_params derives the node's from it)."""
     return {"description": description, "unit": unit, "read_only": read_only, **kw}
 
 

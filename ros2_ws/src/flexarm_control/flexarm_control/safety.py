@@ -37,7 +37,7 @@ TRANSIENT = ("/joint_states stale", "no /joint_states received yet")
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    # Parameters safety.<name> (flexarm_driver.config_params); angles in degrees there.
+    # Parameters safety.<name> (flexarm_node.config_params); angles in degrees there.
     joint_timeout: float = field(
         default=0.05,
         metadata={  # 50 samples

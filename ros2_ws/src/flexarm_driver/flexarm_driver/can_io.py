@@ -129,7 +129,7 @@ class CanLink:
 
         priority = int(self.values.get("can.rx_realtime_priority", 0) or 0)
         if priority > 0:
-            from .realtime import make_current_thread_realtime
+            from flexarm_node.realtime import make_current_thread_realtime
 
             res = make_current_thread_realtime(priority)
             if self._on_realtime is not None:

@@ -1,7 +1,7 @@
 """CAN sensors node: encoder + load cell -> /joint_states (theta, theta_dot, r(theta) F).
 
 Run: ``ros2 run flexarm_driver can_sensors`` or ``python -m flexarm_driver.can_sensors``
-(``--ros-args --params-file config/driver.yaml``). A managed node (flexarm_driver.managed):
+(``--ros-args --params-file config/driver.yaml``). A managed node (flexarm_node.managed):
 configure opens the bus, activate starts /joint_states; ``autostart:=true`` does both at start.
 
 One JointState per encoder frame (1 kHz on the rig), stamped with the frame's
@@ -39,25 +39,17 @@ from sensor_msgs.msg import JointState
 
 from flexarm_model import load_params
 from flexarm_model.linkage import moment_arm
+from flexarm_node.diagnostics import Diagnostics
+from flexarm_node.managed import ManagedNode
+from flexarm_node.node_support import PeriodicThread
+from flexarm_node.params import Param, declare_params
+from flexarm_node.run import run_node, safe_publish
+from flexarm_node.safe_state_log import log_lines
 
 from . import can_io
 from .can_io import CanLink
-from .common import (
-    CAN_PARAMS,
-    LINKAGE_PARAMS,
-    WIRE_PARAMS,
-    Diagnostics,
-    Param,
-    declare_params,
-    linkage_geometry,
-    run_node,
-    safe_publish,
-    wire_config,
-)
-from .managed import ManagedNode
-from .node_support import PeriodicThread
+from .common import CAN_PARAMS, LINKAGE_PARAMS, WIRE_PARAMS, linkage_geometry, wire_config
 from .plausibility import ContinuityGate, CounterWindow, joint_bounds
-from .safe_state_log import log_lines
 from .wire import WireFormatError, decode_encoder, decode_load_cell
 
 _V_MAX, _A_MAX = joint_bounds(load_params(), tau_limit=5000.0)
@@ -135,7 +127,7 @@ class _Track:
 
 
 class CanSensorsNode(ManagedNode):
-    """Lifecycle (flexarm_driver.managed): configure opens the bus, activate publishes."""
+    """Lifecycle (flexarm_node.managed): configure opens the bus, activate publishes."""
 
     def __init__(self, **kwargs):
         super().__init__("can_sensors", **kwargs)

@@ -1,110 +1,19 @@
-"""Shared plumbing of the driver (and plant) nodes: parameters, CAN bus, diagnostics, main().
+"""The drivers' (and the simulated plant's) shared parameter groups: CAN bus, wire format,
+linkage geometry, tracker pose, and the objects built from them.
 
-Plain helpers around rclpy; the node modules stay thin.
+Generic node plumbing (Param, diagnostics, main()) is flexarm_node's.
 """
 
 from __future__ import annotations
 
 import math
-import sys
-import threading
-from dataclasses import dataclass
-from typing import Any, Callable, Sequence
-
-import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.clock import Clock, ClockType
-from rclpy.node import Node
+from typing import Any
 
 from flexarm_model.linkage import LinkageGeometry
+from flexarm_node.params import Param
 
 from .extrinsics import TrackerPose, vector3_error
-from .node_support import clean_stop
 from .wire import WireConfig
-
-
-@dataclass(frozen=True)
-class Param:
-    """One declared parameter: name, default, description, optional range/choices."""
-
-    name: str
-    default: Any
-    description: str
-    lo: float | None = None
-    hi: float | None = None
-    choices: tuple[str, ...] | None = None
-    read_only: bool = False  # needs a restart to change (bus, ports, ids)
-    check: Callable[[Any], str | None] | None = None  # returns an error text or None
-
-
-def _check_value(p: Param, value: Any) -> str | None:
-    if p.choices is not None and value not in p.choices:
-        return f"{p.name} must be one of {list(p.choices)}, got {value!r}"
-    if isinstance(value, float) and not math.isfinite(value):
-        return f"{p.name} must be finite, got {value!r}"
-    if p.lo is not None and isinstance(value, (int, float)) and value < p.lo:
-        return f"{p.name} must be >= {p.lo}, got {value!r}"
-    if p.hi is not None and isinstance(value, (int, float)) and value > p.hi:
-        return f"{p.name} must be <= {p.hi}, got {value!r}"
-    if p.check is not None:
-        return p.check(value)
-    return None
-
-
-class ParamError(ValueError):
-    """A parameter value was refused (message names the parameter)."""
-
-
-def declare_params(
-    node: Node, params: Sequence[Param], on_change: Callable[[dict[str, Any]], str | None] | None = None
-) -> dict[str, Any]:
-    """Declare parameters with descriptors, validate them now and on every later set.
-
-    Returns the validated values.  Raises ParamError at start on an invalid value;
-    later invalid sets are refused by the on-set-parameters callback with the reason.
-    ``on_change`` (optional) sees the new values of an accepted set and may still
-    veto it by returning an error text.
-    """
-    table = {p.name: p for p in params}
-    values: dict[str, Any] = {}
-    for p in params:
-        d = ParameterDescriptor(description=p.description, read_only=p.read_only)
-        if p.lo is not None and p.hi is not None and isinstance(p.default, float):
-            d.floating_point_range = [FloatingPointRange(from_value=float(p.lo), to_value=float(p.hi), step=0.0)]
-        elif p.lo is not None and p.hi is not None and isinstance(p.default, int) and not isinstance(p.default, bool):
-            d.integer_range = [IntegerRange(from_value=int(p.lo), to_value=int(p.hi), step=0)]
-        if p.choices is not None:
-            d.additional_constraints = f"one of {list(p.choices)}"
-        try:
-            v = node.declare_parameter(p.name, p.default, d).value
-        except Exception as exc:  # rclpy raises on out-of-range or wrongly typed overrides
-            raise ParamError(f"parameter {p.name}: {exc}") from exc
-        err = _check_value(p, v)
-        if err:
-            raise ParamError(err)
-        values[p.name] = v
-
-    def _on_set(changes) -> SetParametersResult:
-        new = {}
-        for c in changes:
-            p = table.get(c.name)
-            if p is None:
-                continue  # e.g. use_sim_time: rclpy's own
-            err = _check_value(p, c.value)
-            if err:
-                return SetParametersResult(successful=False, reason=err)
-            new[c.name] = c.value
-        if on_change is not None and new:
-            err = on_change(new)
-            if err:
-                return SetParametersResult(successful=False, reason=err)
-        values.update(new)
-        return SetParametersResult(successful=True)
-
-    node.add_on_set_parameters_callback(_on_set)
-    return values
-
 
 # --- shared parameter groups -----------------------------------------------------------
 
@@ -247,93 +156,3 @@ def open_bus(values: dict[str, Any]):
     if values["can.interface"] == "socketcand":
         kw.update(host=values["can.host"], port=int(values["can.port"]), tcp_tune=True)
     return can.Bus(**kw)
-
-
-# --- diagnostics -------------------------------------------------------------------------
-
-LEVELS = {
-    "OK": DiagnosticStatus.OK,
-    "WARN": DiagnosticStatus.WARN,
-    "ERROR": DiagnosticStatus.ERROR,
-    "STALE": DiagnosticStatus.STALE,
-}
-
-
-class Diagnostics:
-    """One DiagnosticStatus per node on /diagnostics: periodic, and at once on a change."""
-
-    def __init__(self, node: Node, name: str, hardware_id: str, period: float = 1.0):
-        self.node = node
-        self.name = name
-        self.hardware_id = hardware_id
-        self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.level = "OK"
-        self.message = "starting"
-        self.counters: dict[str, int] = {}
-        self.values: dict[str, str] = {}
-        self._lock = threading.Lock()
-        # The period on the wall clock even for a node on sim time: a lock-step graph runs sim
-        # time many times slower than wall, and /diagnostics would fall silent for seconds.
-        self.timer = node.create_timer(period, self.publish, clock=Clock(clock_type=ClockType.STEADY_TIME))
-
-    def count(self, key: str, n: int = 1) -> None:
-        with self._lock:
-            self.counters[key] = self.counters.get(key, 0) + n
-
-    def set(self, level: str, message: str) -> None:
-        """Change the level/message; publishes at once when it changes."""
-        changed = (level, message) != (self.level, self.message)
-        self.level, self.message = level, message
-        if changed:
-            self.publish()
-
-    def publish(self) -> None:
-        with self._lock:
-            kv = [KeyValue(key=k, value=str(v)) for k, v in sorted(self.counters.items())]
-            kv += [KeyValue(key=k, value=str(v)) for k, v in sorted(self.values.items())]
-        st = DiagnosticStatus(
-            level=LEVELS[self.level], name=self.name, message=self.message, hardware_id=self.hardware_id, values=kv
-        )
-        arr = DiagnosticArray(status=[st])
-        arr.header.stamp = self.node.get_clock().now().to_msg()
-        try:
-            self.pub.publish(arr)
-        except Exception:  # context shutting down
-            pass
-
-
-def safe_publish(node: Node, pub, msg) -> bool:
-    """Publish from a non-executor thread; False (no exception) once the context is shut down."""
-    try:
-        pub.publish(msg)
-        return True
-    except Exception:
-        if node.context.ok():
-            raise
-        return False
-
-
-def run_node(factory: Callable[[], Node], args=None) -> int:
-    """main() of every node: init, spin, clean exit on SIGINT/SIGTERM; 2 on a refused config."""
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = factory()
-        rclpy.spin(node)
-    except ParamError as exc:
-        print(f"[ERROR] invalid parameter: {exc}", file=sys.stderr, flush=True)
-        code = 2
-    except BaseException as exc:
-        # A signal can shut the context down between two executor calls (rclpy then
-        # raises RCLError / RuntimeError instead of ExternalShutdownException): clean stop.
-        if not clean_stop(exc):
-            raise
-    finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code

@@ -65,10 +65,13 @@ from sensor_msgs.msg import JointState
 
 from flexarm_model import load_params
 from flexarm_model.arm import ArmModel
+from flexarm_node.diagnostics import Diagnostics
+from flexarm_node.managed import ManagedNode
+from flexarm_node.node_support import SourceWatch
+from flexarm_node.params import Param, declare_params
+from flexarm_node.run import run_node, safe_publish
 
-from .common import TRACKER_POSE_PARAMS, Diagnostics, Param, declare_params, run_node, safe_publish, tracker_pose
-from .managed import ManagedNode
-from .node_support import SourceWatch
+from .common import TRACKER_POSE_PARAMS, tracker_pose
 from .plausibility import RateGate, StreamGate
 from .tip_matching import STAMP_TOLERANCE, ThetaHistory, TipMatcher, tip_deflection  # noqa: F401 (re-exported)
 from .wire import TrackerLineSplitter, TrackerSample, WireFormatError, decode_tracker_line
@@ -215,7 +218,7 @@ class LinkSilence:
 
 
 class TrackerBridgeNode(ManagedNode):
-    """Lifecycle (flexarm_driver.managed): configure opens the stream, activate publishes."""
+    """Lifecycle (flexarm_node.managed): configure opens the stream, activate publishes."""
 
     def __init__(self, **kwargs):
         super().__init__("tracker_bridge", **kwargs)

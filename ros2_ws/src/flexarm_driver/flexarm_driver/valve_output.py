@@ -46,12 +46,16 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
+from flexarm_node.diagnostics import Diagnostics
+from flexarm_node.managed import ManagedNode
+from flexarm_node.node_support import E_STOP_QOS, PeriodicThread, SourceWatch
+from flexarm_node.params import Param, declare_params
+from flexarm_node.run import run_node
+from flexarm_node.safe_state_log import SafeStateLog, log_lines
+
 from .can_io import CanLink
-from .common import CAN_PARAMS, WIRE_PARAMS, Diagnostics, Param, declare_params, run_node, wire_config
-from .managed import ManagedNode
-from .node_support import E_STOP_QOS, PeriodicThread, SourceWatch
+from .common import CAN_PARAMS, WIRE_PARAMS, wire_config
 from .plausibility import StreamGate
-from .safe_state_log import SafeStateLog, log_lines
 from .wire import encode_torque, encode_valve
 
 NODE_PARAMS = [
@@ -106,7 +110,7 @@ def _names(v) -> str | None:
 
 
 class ValveOutputNode(ManagedNode):
-    """Lifecycle (flexarm_driver.managed): configure opens the bus (safe frames from then on),
+    """Lifecycle (flexarm_node.managed): configure opens the bus (safe frames from then on),
     activate forwards commands, deactivate is the safe state at once."""
 
     def __init__(self, **kwargs):

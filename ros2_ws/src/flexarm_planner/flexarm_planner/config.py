@@ -70,7 +70,7 @@ NODE_NAME = "sac_planner"
 @dataclasses.dataclass(frozen=True)
 class PlannerConfig:
     """The planner node's settings; the defaults are the shipped values. The node's ROS
-    parameters are derived from these fields (flexarm_driver.config_params); YAML files
+    parameters are derived from these fields (flexarm_node.config_params); YAML files
     hold only deviations (config/planner.yaml, profiles config/planner_<name>.yaml)."""
 
     planner: str = dataclasses.field(
@@ -166,7 +166,7 @@ class PlannerConfig:
 
 
 def planner_profile_files(profile: str | Sequence[str] | None = None) -> list[Path]:
-    from flexarm_driver.config_params import package_file
+    from flexarm_node.config_params import package_file
 
     names = [] if profile is None else [profile] if isinstance(profile, str) else list(profile)
     for n in names:
@@ -183,7 +183,7 @@ def planner_config(
     """The effective, validated :class:`PlannerConfig` of a planner node started with
     ``profile`` (None | "lockstep" | several, layered in order) and ``overrides`` (flat
     parameter names); ValueError says why a configuration would be refused."""
-    from flexarm_driver.config_params import from_parameters, read_params_files
+    from flexarm_node.config_params import from_parameters, read_params_files
 
     values = read_params_files(planner_profile_files(profile), NODE_NAME)
     values.update(overrides or {})

@@ -25,8 +25,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from flexarm_driver.config_params import declare, from_parameters
-from flexarm_driver.node_support import PolledSubscription, changed_foreign_publishers, clean_stop
+from flexarm_node.config_params import declare, from_parameters
+from flexarm_node.node_support import PolledSubscription, changed_foreign_publishers, clean_stop
 
 from .config import PlannerConfig
 from .planner_core import ERROR, OK, WARN, PlannerCore, sample_time
@@ -88,7 +88,7 @@ class SacPlannerNode(Node):
         self.tick_source = values["tick_source"]
         # On the timer the 1 kHz inputs are read at each tick (the newest joint state and
         # command, every tip sample since the last): the node wakes 10 times a second, not
-        # 3000 (flexarm_driver.node_support.PolledSubscription). Ticking on the sensor, the
+        # 3000 (flexarm_node.node_support.PolledSubscription). Ticking on the sensor, the
         # joint states come by callback.
         self._polled: list[tuple[PolledSubscription, object]] = []
         inputs = (
@@ -313,7 +313,7 @@ def main(args=None) -> None:
         raise SystemExit(2) from None
     except BaseException as exc:
         # rclpy 7.1 stop race (RuntimeError from take_message once the context is down):
-        # a clean stop; anything else propagates (flexarm_driver.node_support).
+        # a clean stop; anything else propagates (flexarm_node.node_support).
         if not clean_stop(exc):
             raise
     finally:

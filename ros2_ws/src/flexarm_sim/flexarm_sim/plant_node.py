@@ -34,21 +34,19 @@ from flexarm_driver.common import (
     LINKAGE_PARAMS,
     TRACKER_POSE_PARAMS,
     WIRE_PARAMS,
-    Diagnostics,
-    Param,
-    ParamError,
-    declare_params,
     linkage_geometry,
-    run_node,
     tracker_pose,
     wire_config,
 )
 from flexarm_driver.extrinsics import plane_to_base_link
-from flexarm_driver.realtime import make_current_thread_realtime
-from flexarm_driver.safe_state_log import log_lines
 from flexarm_model import load_params
 from flexarm_model.hydraulics import HydraulicParams
 from flexarm_model.linkage import LinkageError, check_stroke_covers, check_supply_pressure
+from flexarm_node.diagnostics import Diagnostics
+from flexarm_node.params import Param, ParamError, declare_params
+from flexarm_node.realtime import make_current_thread_realtime
+from flexarm_node.run import run_node
+from flexarm_node.safe_state_log import log_lines
 
 from .plant import ACTUATORS, BOOL_FAULTS, RATE_FAULTS, PlantCore, SensorNoise
 from .socketcand_server import SocketcandServer

@@ -1,6 +1,6 @@
 """The console's account of the safe state: entries said at once, flapping summarised."""
 
-from flexarm_driver.safe_state_log import SafeStateLog
+from flexarm_node.safe_state_log import SafeStateLog
 
 
 def test_entries_and_rearming_are_said_at_once_with_their_level():

@@ -6,7 +6,7 @@ import threading
 
 import pytest
 
-from flexarm_driver.realtime import make_current_thread_realtime, parse_cpus
+from flexarm_node.realtime import make_current_thread_realtime, parse_cpus
 
 
 def test_cpu_lists():
@@ -56,7 +56,7 @@ def test_switch_interval_is_set_and_restorable():
 
 
 def test_what_a_node_logs_of_the_result():
-    from flexarm_driver.realtime import RealtimeResult
+    from flexarm_node.realtime import RealtimeResult
 
     assert RealtimeResult([], []).lines("loop thread") == []
     assert RealtimeResult(["SCHED_FIFO 50"], []).lines("loop thread") == [
