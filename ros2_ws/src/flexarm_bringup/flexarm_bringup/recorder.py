@@ -40,18 +40,11 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from flexarm_node import topics
+
 # The interface table of docs/CONTRACTS.md: what the recorder takes by default.
-INTERFACE_TOPICS: dict[str, str] = {
-    "/joint_states": "sensor_msgs/msg/JointState",
-    "/tip_position": "geometry_msgs/msg/PointStamped",
-    "/tip_deflection": "sensor_msgs/msg/JointState",
-    "/target_angle": "std_msgs/msg/Float64",
-    "/desired_trajectory": "trajectory_msgs/msg/JointTrajectory",
-    "/torque_command": "sensor_msgs/msg/JointState",  # stamped: name [theta], effort [tau]
-    "/valve_command": "std_msgs/msg/Float64",
-    "/e_stop": "std_msgs/msg/Bool",
-    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
-}
+#: name -> type of the interface topics (the contract's home: flexarm_node.topics)
+INTERFACE_TOPICS: dict[str, str] = topics.types(*topics.INTERFACE)
 
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 #: chunk compression of mcap bags: zstd by default (benchmarks/bench_recorder.py --compression:

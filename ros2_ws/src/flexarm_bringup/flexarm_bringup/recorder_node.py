@@ -37,6 +37,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from flexarm_bringup.recorder import COMPRESSIONS, INTERFACE_TOPICS, STORAGES, BagError, BagRecorder
+from flexarm_node import topics
 from flexarm_node.node_support import clean_stop
 
 # Parameters fixed once the bag is open (changing them needs a new bag).
@@ -190,7 +191,7 @@ class RecorderNode(Node):
         self._last_seq: dict[str, int] = {}
         self._reported = (0, 0)
         self._last_diag = 0.0
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
         self._subscribe_known()
         self._discovery_timer = self.create_timer(self.get_parameter("discovery_period").value, self._discover)
         self._diag_timer = self.create_timer(0.1, self._diag_tick)

@@ -57,6 +57,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from flexarm_driver.plausibility import ContinuityGate, joint_bounds
 from flexarm_model.params import load_params
+from flexarm_node import topics
 from flexarm_node.config_params import declare
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import E_STOP_QOS, SourceWatch, changed_foreign_publishers, clean_stop
@@ -73,12 +74,7 @@ class ConfigError(ValueError):
     pass
 
 
-INPUT_TYPES = {
-    "/joint_states": "sensor_msgs/msg/JointState",
-    "/tip_deflection": "sensor_msgs/msg/JointState",
-    "/desired_trajectory": "trajectory_msgs/msg/JointTrajectory",
-    "/e_stop": "std_msgs/msg/Bool",
-}
+INPUT_TYPES = topics.types(topics.JOINT_STATES, topics.TIP_DEFLECTION, topics.DESIRED_TRAJECTORY, topics.E_STOP)
 
 
 def parse_trajectory(msg):
@@ -163,21 +159,23 @@ class ControllerNode(ManagedNode):
         self._foreign = []
         self._init_sources()
 
-        self.pub_tau = self.create_publisher(JointState, "/torque_command", 10)
+        self.pub_tau = self.create_publisher(JointState, topics.TORQUE_COMMAND.name, 10)
         self.pub_valve = (
-            self.create_publisher(Float64, "/valve_command", 10) if self.config.actuation == "hydraulic" else None
+            self.create_publisher(Float64, topics.VALVE_COMMAND.name, 10)
+            if self.config.actuation == "hydraulic"
+            else None
         )
         self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)
         self.pub_ref = self.create_publisher(JointTrajectory, "/control/reference", 10)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
         self._cycle_event = threading.Event()
         mode = self._values["loop_mode"]
         self._rt_cpus = parse_cpus(self._values["realtime.cpus"])  # ValueError: refused configuration
-        self.create_subscription(JointState, "/joint_states", self._on_joint_states, qos_profile_sensor_data)
-        self.create_subscription(JointState, "/tip_deflection", self._on_tip, qos_profile_sensor_data)
+        self.create_subscription(JointState, topics.JOINT_STATES.name, self._on_joint_states, qos_profile_sensor_data)
+        self.create_subscription(JointState, topics.TIP_DEFLECTION.name, self._on_tip, qos_profile_sensor_data)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-        self.create_subscription(JointTrajectory, "/desired_trajectory", self._on_trajectory, reliable)
-        self.create_subscription(Bool, "/e_stop", self._on_e_stop, E_STOP_QOS)
+        self.create_subscription(JointTrajectory, topics.DESIRED_TRAJECTORY.name, self._on_trajectory, reliable)
+        self.create_subscription(Bool, topics.E_STOP.name, self._on_e_stop, E_STOP_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack_e_stop)
         self.create_timer(0.2, self._refresh_sources)

@@ -39,6 +39,7 @@ from sensor_msgs.msg import JointState
 
 from flexarm_model import load_params
 from flexarm_model.linkage import moment_arm
+from flexarm_node import topics
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import PeriodicThread
@@ -135,7 +136,7 @@ class CanSensorsNode(ManagedNode):
         self.wire = wire_config(self.p)
         self.geometry = linkage_geometry(self.p)
         # Deep history: a slow reliable reader (a loaded bridge) must not lose samples.
-        self.pub = self.create_publisher(JointState, "/joint_states", 100)
+        self.pub = self.create_publisher(JointState, topics.JOINT_STATES.name, 100)
         self.diag = Diagnostics(
             self,
             "flexarm_driver: can_sensors",

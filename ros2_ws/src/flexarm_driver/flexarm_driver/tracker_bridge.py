@@ -65,6 +65,7 @@ from sensor_msgs.msg import JointState
 
 from flexarm_model import load_params
 from flexarm_model.arm import ArmModel
+from flexarm_node import topics
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import SourceWatch
@@ -230,9 +231,9 @@ class TrackerBridgeNode(ManagedNode):
             else f"serial:{self.p['serial.device']}"
         )
         self.diag = Diagnostics(self, "flexarm_driver: tracker_bridge", where, self.p["diagnostics_period"])
-        self.pub_pos = self.create_publisher(PointStamped, "/tip_position", 100)
-        self.pub_def = self.create_publisher(JointState, "/tip_deflection", 100)
-        self.create_subscription(JointState, "/joint_states", self._on_joint_states, 500)
+        self.pub_pos = self.create_publisher(PointStamped, topics.TIP_POSITION.name, 100)
+        self.pub_def = self.create_publisher(JointState, topics.TIP_DEFLECTION.name, 100)
+        self.create_subscription(JointState, topics.JOINT_STATES.name, self._on_joint_states, 500)
         self.watch = SourceWatch(
             self, {"/joint_states": self.p["sources.joint_states"]}, {"/joint_states": "sensor_msgs/msg/JointState"}
         )

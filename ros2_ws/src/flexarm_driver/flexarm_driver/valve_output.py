@@ -46,6 +46,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 
+from flexarm_node import topics
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import E_STOP_QOS, PeriodicThread, SourceWatch
@@ -149,9 +150,9 @@ class ValveOutputNode(ManagedNode):
         for key in ("ignored_commands", "ignored_e_stop_releases", "malformed_commands"):
             self.diag.count(key, 0)
         self.link: CanLink | None = None
-        self.create_subscription(Float64, "/valve_command", self._on_valve, 10)
-        self.create_subscription(JointState, "/torque_command", self._on_torque, 10)
-        self.create_subscription(Bool, "/e_stop", self._on_estop, E_STOP_QOS)
+        self.create_subscription(Float64, topics.VALVE_COMMAND.name, self._on_valve, 10)
+        self.create_subscription(JointState, topics.TORQUE_COMMAND.name, self._on_torque, 10)
+        self.create_subscription(Bool, topics.E_STOP.name, self._on_estop, E_STOP_QOS)
         self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack)
         # The watchdog on a thread of its own (wall clock): as an executor timer, each of its
         # 500 checks a second cost a whole rclpy executor wake, a quarter of a core. Everything

@@ -8,6 +8,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
+from . import topics
+
 LEVELS = {
     "OK": DiagnosticStatus.OK,
     "WARN": DiagnosticStatus.WARN,
@@ -23,7 +25,7 @@ class Diagnostics:
         self.node = node
         self.name = name
         self.hardware_id = hardware_id
-        self.pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
         self.level = "OK"
         self.message = "starting"
         self.counters: dict[str, int] = {}

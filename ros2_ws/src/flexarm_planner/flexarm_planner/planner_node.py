@@ -25,6 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from flexarm_node import topics
 from flexarm_node.config_params import declare, from_parameters
 from flexarm_node.node_support import PolledSubscription, changed_foreign_publishers, clean_stop
 
@@ -34,12 +35,7 @@ from .planners import PlannerError
 from .policy import PolicyLoadError
 
 NODE_NAME = "sac_planner"
-INPUT_TYPES = {
-    "/joint_states": "sensor_msgs/msg/JointState",
-    "/tip_deflection": "sensor_msgs/msg/JointState",
-    "/torque_command": "sensor_msgs/msg/JointState",
-    "/target_angle": "std_msgs/msg/Float64",
-}
+INPUT_TYPES = topics.types(topics.JOINT_STATES, topics.TIP_DEFLECTION, topics.TORQUE_COMMAND, topics.TARGET_ANGLE)
 
 
 def _validate(name: str, value) -> str | None:
@@ -92,21 +88,21 @@ class SacPlannerNode(Node):
         # joint states come by callback.
         self._polled: list[tuple[PolledSubscription, object]] = []
         inputs = (
-            ("/joint_states", self._on_joint_states, 1),
-            ("/tip_deflection", self._on_tip, 20),
-            ("/torque_command", self._on_torque, 1),
+            (topics.JOINT_STATES.name, self._on_joint_states, 1),
+            (topics.TIP_DEFLECTION.name, self._on_tip, 20),
+            (topics.TORQUE_COMMAND.name, self._on_torque, 1),
         )
         for topic, handler, depth in inputs:
-            if self.tick_source == "sensor" and topic == "/joint_states":
+            if self.tick_source == "sensor" and topic == topics.JOINT_STATES.name:
                 self.create_subscription(JointState, topic, handler, qos_sensor)
             else:
                 qos = QoSProfile(
                     depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST
                 )
                 self._polled.append((PolledSubscription(self, JointState, topic, qos), handler))
-        self.create_subscription(Float64, "/target_angle", self._on_target, qos_cmd)
-        self.pub_traj = self.create_publisher(JointTrajectory, "/desired_trajectory", qos_cmd)
-        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(Float64, topics.TARGET_ANGLE.name, self._on_target, qos_cmd)
+        self.pub_traj = self.create_publisher(JointTrajectory, topics.DESIRED_TRAJECTORY.name, qos_cmd)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
         self.last = None
         self._tick_index = None  # sensor ticks: index of the last period ticked
         if self.tick_source == "timer":

@@ -42,6 +42,7 @@ from flexarm_driver.extrinsics import plane_to_base_link
 from flexarm_model import load_params
 from flexarm_model.hydraulics import HydraulicParams
 from flexarm_model.linkage import LinkageError, check_stroke_covers, check_supply_pressure
+from flexarm_node import topics
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.params import Param, ParamError, declare_params
 from flexarm_node.realtime import make_current_thread_realtime
@@ -255,7 +256,7 @@ class PlantNode(Node):
         self.pub_gt_state = self.create_publisher(JointState, "/sim/ground_truth/state", 100)
         self.pub_gt_act = self.create_publisher(JointState, "/sim/ground_truth/actuator", 100)
         self.pub_gt_pos = self.create_publisher(PointStamped, "/sim/ground_truth/tip_position", 100)
-        self.pub_clock = self.create_publisher(Clock, "/clock", 10) if self.lockstep else None
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK.name, 10) if self.lockstep else None
         self.diag = Diagnostics(
             self, "flexarm_sim: plant", f"socketcand 127.0.0.1:{p['can.port']}", p["diagnostics_period"]
         )

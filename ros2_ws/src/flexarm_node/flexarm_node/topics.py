@@ -1,0 +1,46 @@
+"""The topic contract: every interface topic's name and message type, in one place.
+
+docs/CONTRACTS.md ("Topics") says what each carries; tests/test_topic_contract.py checks that
+its table and this one agree. Node inputs (the foreign-publisher checks), the recorder's
+default list and its type table derive from here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    type: str  # ROS 2 type name, e.g. "sensor_msgs/msg/JointState"
+
+
+JOINT_STATES = Topic("/joint_states", "sensor_msgs/msg/JointState")
+TIP_POSITION = Topic("/tip_position", "geometry_msgs/msg/PointStamped")
+TIP_DEFLECTION = Topic("/tip_deflection", "sensor_msgs/msg/JointState")
+TARGET_ANGLE = Topic("/target_angle", "std_msgs/msg/Float64")
+DESIRED_TRAJECTORY = Topic("/desired_trajectory", "trajectory_msgs/msg/JointTrajectory")
+TORQUE_COMMAND = Topic("/torque_command", "sensor_msgs/msg/JointState")  # stamped: name [theta], effort [tau]
+VALVE_COMMAND = Topic("/valve_command", "std_msgs/msg/Float64")
+E_STOP = Topic("/e_stop", "std_msgs/msg/Bool")
+DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")
+CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock")
+
+#: the interface between the rig's nodes, in the order of docs/CONTRACTS.md; what a bag records
+INTERFACE = (
+    JOINT_STATES,
+    TIP_POSITION,
+    TIP_DEFLECTION,
+    TARGET_ANGLE,
+    DESIRED_TRAJECTORY,
+    TORQUE_COMMAND,
+    VALVE_COMMAND,
+    E_STOP,
+    DIAGNOSTICS,
+)
+
+
+def types(*topics: Topic) -> dict[str, str]:
+    """name -> type of ``topics`` (e.g. a node's inputs, for the foreign-publisher check)."""
+    return {t.name: t.type for t in topics}
