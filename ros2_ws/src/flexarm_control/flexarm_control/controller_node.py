@@ -292,7 +292,7 @@ class ControllerNode(ManagedNode):
 
     def _trajectory_refused(self, why: str) -> None:
         self.timing.count("trajectories_refused")
-        self.core.last_trajectory_error = why
+        self.core.note_refused_trajectory(why)
         self.get_logger().warning(
             f"desired trajectory refused (previous reference kept): {why}", throttle_duration_sec=1.0
         )
@@ -442,21 +442,11 @@ class ControllerNode(ManagedNode):
             new[p.name] = p.value
         try:
             cfg = build_config(new, self._law)[0].validate(self.arm_params)
+            with self._lock:
+                self.core.configure(cfg)  # gains, limits and loop tuning apply from the next cycle
+                self.config = cfg
         except ValueError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        with self._lock:
-            old = self.config
-            self.config = cfg
-            # Core config: gains, limits and loop tuning apply from the next cycle.
-            self.core.config = cfg
-            self.core.safety.limits = cfg.limits
-            self.core.force_loop.config = cfg.force_loop
-            self.core.interp.blend_time = cfg.blend_time
-            self.core.interp.stop_time = cfg.stop_time
-            self.core.interp.theta_min = cfg.limits.theta_min
-            self.core.interp.theta_max = cfg.limits.theta_max
-            if (cfg.pid_K_p, cfg.pid_K_i, cfg.pid_K_d) != (old.pid_K_p, old.pid_K_i, old.pid_K_d):
-                self.core.set_pid_gains(cfg.pid_K_p, cfg.pid_K_i, cfg.pid_K_d)
         self._values = new
         return SetParametersResult(successful=True)
 
@@ -593,7 +583,7 @@ class ControllerNode(ManagedNode):
         self._last_out = out
         if self.pub_valve is not None:
             self.pub_valve.publish(Float64(data=float(valve)))
-        if out is not None and not out.armed and self.core._theta_trusted is None:
+        if out is not None and not out.armed and not self.core.status()["has_trusted_angle"]:
             return  # never had a good sample: no torque to hold with, say nothing rather than 0
         cmd = JointState()  # stamped with the cycle's ROS time: analysis measures sensor -> command latency
         cmd.header.stamp = Time(nanoseconds=int(round(ros_now * 1e9))).to_msg()
@@ -636,6 +626,7 @@ class ControllerNode(ManagedNode):
 
     def _publish_diagnostics(self) -> None:
         out = self._last_out
+        core_status = self.core.status()
         st = DiagnosticStatus()
         st.name = f"flexarm_control: {self.get_name()}"
         st.hardware_id = "flexarm"
@@ -680,9 +671,9 @@ class ControllerNode(ManagedNode):
             KeyValue(key="law", value=self.config.law),
             KeyValue(key="actuation", value=self.config.actuation),
             KeyValue(key="estimator", value=self.config.estimator),
-            KeyValue(key="trajectories", value=str(self.core.trajectory_count)),
-            KeyValue(key="trajectories_ignored", value=str(self.core.trajectories_ignored)),
-            KeyValue(key="last_trajectory_error", value=self.core.last_trajectory_error),
+            KeyValue(key="trajectories", value=str(core_status["trajectory_count"])),
+            KeyValue(key="trajectories_ignored", value=str(core_status["trajectories_ignored"])),
+            KeyValue(key="last_trajectory_error", value=core_status["last_trajectory_error"]),
             KeyValue(
                 key="trajectory_age_s",
                 value=(f"{self._ros_now() - self._traj_last_ros:.3f}" if self._traj_last_ros is not None else "-"),

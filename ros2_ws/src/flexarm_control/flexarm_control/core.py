@@ -407,6 +407,10 @@ class ControllerCore:
                 f"in {t_first - now:.3f} s; stamp {t_start:.3f} s, now {now:.3f} s) beyond {deg(vmax):.1f} deg/s"
             )
 
+    def note_refused_trajectory(self, why: str) -> None:
+        """A plan refused before it reached the core (e.g. a malformed message): said in status()."""
+        self.last_trajectory_error = str(why)
+
     def reference(self, t: float):
         """(theta_d, theta_d_dot, theta_d_ddot) the interpolator gives at time t [s]."""
         return self.interp.sample(t)
@@ -414,8 +418,28 @@ class ControllerCore:
     def request_reset(self) -> None:
         self.safety.request_reset()
 
+    def configure(self, config: ControllerConfig) -> None:
+        """A new configuration at run time (a parameter set): validated, then gains, limits and
+        loop tuning apply from the next cycle. Settings fixed at start-up (law, actuation,
+        estimator, dt, model) must be unchanged; ValueError says which changed or why refused."""
+        config = config.validate(self.params)
+        fixed = ("law", "actuation", "estimator", "dt", "n_modes", "linkage_kind")
+        changed = [k for k in fixed if getattr(config, k) != getattr(self.config, k)]
+        if changed:
+            raise ValueError(f"{', '.join(changed)} cannot change while running")
+        old = self.config
+        self.config = config
+        self.safety.limits = config.limits
+        self.force_loop.config = config.force_loop
+        self.interp.blend_time = config.blend_time
+        self.interp.stop_time = config.stop_time
+        self.interp.theta_min = config.limits.theta_min
+        self.interp.theta_max = config.limits.theta_max
+        if (config.pid_K_p, config.pid_K_i, config.pid_K_d) != (old.pid_K_p, old.pid_K_i, old.pid_K_d):
+            self.set_pid_gains(config.pid_K_p, config.pid_K_i, config.pid_K_d)
+
     def status(self) -> dict:
-        """The supervisor's verdict for the node's console and diagnostics."""
+        """The supervisor's verdict and the plan bookkeeping, for the node's console and diagnostics."""
         st = self.safety.state
         return {
             "armed": st.armed,
@@ -423,6 +447,11 @@ class ControllerCore:
             "reasons": list(st.reasons),
             "fault_count": st.fault_count,
             "last_fault": self.safety.last_fault,
+            # False until a sample passed every check: there is no angle to hold at yet
+            "has_trusted_angle": self._theta_trusted is not None,
+            "trajectory_count": self.trajectory_count,
+            "trajectories_ignored": self.trajectories_ignored,
+            "last_trajectory_error": self.last_trajectory_error,
         }
 
     # -- the cycle --

@@ -242,3 +242,20 @@ def test_arming_on_a_plant_the_model_gets_wrong_starts_without_a_jolt(law, extra
     assert np.abs(np.degrees(r.theta - th0)).max() < 0.01
     gain = ArmModel(plant, n_modes=4).matrices.static_tip_gain
     assert np.abs(r.tip_deflection + gain * np.cos(r.theta)).max() < 0.5e-3
+
+
+def test_configure_applies_tuning_at_run_time_and_refuses_start_up_settings():
+    import dataclasses
+
+    c = _core()
+    cfg = c.config
+    tighter = dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, tau_limit=2000.0), blend_time=0.2)
+    c.configure(tighter)
+    assert c.status()["armed"] and c.config.limits.tau_limit == 2000.0
+    out = c.step(0.002, (TH, 0.0, TAU, 0.002), (M.static_tip_deflection(TH), 0.002))
+    assert abs(out.tau) <= 2000.0 + 1e-9
+    with pytest.raises(ValueError, match="law"):
+        c.configure(dataclasses.replace(cfg, law="pid"))
+    with pytest.raises(ValueError):
+        c.configure(dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, tau_limit=-1.0)))
+    assert c.config.limits.tau_limit == 2000.0  # a refused set leaves the running config
