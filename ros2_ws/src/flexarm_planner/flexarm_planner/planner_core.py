@@ -378,6 +378,39 @@ class PlannerCore:
             seg, "moving", OK, f"moving to {math.degrees(self.theta_T):.2f} deg", self.plan_stamp_s, n_interval
         )
 
+    def count_dropped(self, topic: str) -> None:
+        """A message of ``topic`` the node could not parse (said in status())."""
+        self.dropped[topic] += 1
+
+    def take_over(self, previous: "PlannerCore") -> None:
+        """Start where ``previous`` (a core of another planner, being replaced at rest) stands:
+        its latest measurements and the angle it holds."""
+        if previous.moving:
+            raise ValueError("a planner cannot be replaced while a move is running")
+        self.joint, self.tip, self.torque = previous.joint, previous.tip, previous.torque
+        self.theta_hold = previous.theta_hold
+
+    def configure(self, *, stale_timeout_s: float | None = None) -> None:
+        """Settings that may change at run time (the node's parameter set)."""
+        if stale_timeout_s is not None:
+            if not (math.isfinite(stale_timeout_s) and stale_timeout_s > 0):
+                raise ValueError(f"stale_timeout_s = {stale_timeout_s} s must be finite and > 0")
+            self.stale_timeout_s = float(stale_timeout_s)
+
+    def status(self) -> dict:
+        """What the node reports on /diagnostics."""
+        p50, p99 = self.latency_percentiles_us()
+        return {
+            "planner": self.kind,
+            "moving": self.moving,
+            "theta_T": self.theta_T,
+            "theta_d": self.current_theta_d(),
+            "last_refusal": self.last_refusal,
+            "dropped": dict(self.dropped),
+            "step_latency_p50_us": p50,
+            "step_latency_p99_us": p99,
+        }
+
     def latency_percentiles_us(self) -> tuple[float, float]:
         if not self.latencies_s:
             return math.nan, math.nan

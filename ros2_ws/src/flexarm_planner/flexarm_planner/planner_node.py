@@ -150,7 +150,7 @@ class SacPlannerNode(Node):
             if prm.name == "planner" and prm.value != self.core.kind:
                 if prm.value == "sac" and abs(self.rate_hz - 10.0) > 1e-9:
                     return SetParametersResult(successful=False, reason="planner 'sac' needs rate_hz = 10")
-                if self.core.moving:
+                if self.core.status()["moving"]:
                     return SetParametersResult(successful=False, reason="planner cannot change while a move is running")
                 try:
                     values = {
@@ -167,17 +167,11 @@ class SacPlannerNode(Node):
                     new = self._make_core(prm.value, values)
                 except Exception as exc:  # a missing policy must refuse the change, not kill the node
                     return SetParametersResult(successful=False, reason=f"cannot switch to {prm.value}: {exc}")
-                # Carry the measurements and the held angle over.
-                new.joint, new.tip, new.torque, new.theta_hold = (
-                    self.core.joint,
-                    self.core.tip,
-                    self.core.torque,
-                    self.core.theta_hold,
-                )
+                new.take_over(self.core)
                 self.core = new
                 self.get_logger().info(f"planner switched to '{prm.value}'")
             if prm.name == "stale_timeout_s":
-                self.core.stale_timeout_s = float(prm.value)
+                self.core.configure(stale_timeout_s=float(prm.value))
         return SetParametersResult(successful=True)
 
     # -------------------------------------------------------------- inputs
@@ -191,7 +185,7 @@ class SacPlannerNode(Node):
             theta_dot = msg.velocity[i] if len(msg.velocity) > i else math.nan
             effort = msg.effort[i] if len(msg.effort) > i else math.nan
         except (ValueError, IndexError):
-            self.core.dropped["joint_states"] += 1
+            self.core.count_dropped("joint_states")
             return
         stamp = _stamp_s(msg)
         self.core.on_joint_state(theta, theta_dot, effort, sample_time(stamp, self._now()))
@@ -203,7 +197,7 @@ class SacPlannerNode(Node):
 
     def _on_tip(self, msg: JointState) -> None:
         if not msg.position:
-            self.core.dropped["tip_deflection"] += 1
+            self.core.count_dropped("tip_deflection")
             return
         rate = msg.velocity[0] if msg.velocity else None
         self.core.on_tip_deflection(msg.position[0], rate, sample_time(_stamp_s(msg), self._now()))
@@ -211,7 +205,7 @@ class SacPlannerNode(Node):
     def _on_torque(self, msg: JointState) -> None:
         # The controller's command: name ['theta'], effort [tau], stamped with its cycle time.
         if list(msg.name) != ["theta"] or len(msg.effort) != 1:
-            self.core.dropped["torque_command"] += 1
+            self.core.count_dropped("torque_command")
             return
         self.core.on_torque(msg.effort[0], sample_time(_stamp_s(msg), self._now()))
 
@@ -271,17 +265,17 @@ class SacPlannerNode(Node):
             text += "; wrong-type publisher(s): " + "; ".join(self.foreign)
         st.level = bytes([{OK: 0, WARN: 1, ERROR: 2}[lvl]])
         st.message = text
-        p50, p99 = self.core.latency_percentiles_us()
+        cs = self.core.status()
         kv = {
-            "planner": self.core.kind,
+            "planner": cs["planner"],
             "backend": self.backend,
             "state": res.state if res else "starting",
-            "theta_T_deg": f"{math.degrees(self.core.theta_T):.3f}",
-            "theta_d_deg": f"{math.degrees(self.core.current_theta_d()):.3f}",
-            "last_refusal": self.core.last_refusal or "-",
-            "dropped_inputs": ", ".join(f"{k}={v}" for k, v in self.core.dropped.items()) or "0",
-            "step_latency_p50_us": f"{p50:.1f}",
-            "step_latency_p99_us": f"{p99:.1f}",
+            "theta_T_deg": f"{math.degrees(cs['theta_T']):.3f}",
+            "theta_d_deg": f"{math.degrees(cs['theta_d']):.3f}",
+            "last_refusal": cs["last_refusal"] or "-",
+            "dropped_inputs": ", ".join(f"{k}={v}" for k, v in cs["dropped"].items()) or "0",
+            "step_latency_p50_us": f"{cs['step_latency_p50_us']:.1f}",
+            "step_latency_p99_us": f"{cs['step_latency_p99_us']:.1f}",
             "foreign_publishers": "; ".join(self.foreign) or "none",
         }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]

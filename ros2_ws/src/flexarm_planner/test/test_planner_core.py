@@ -203,3 +203,22 @@ def test_tip_rate_from_stamps_survives_a_burst():
     for k in range(10):
         core.on_tip_deflection(-0.1 + 0.2e-3 * k, None, sample_time(5.0 + 1e-3 * k, 5.02))
     assert core.tip_rate() == pytest.approx(0.2, rel=1e-6)  # m/s
+
+
+def test_a_new_core_takes_over_the_measurements_and_the_held_angle_at_rest_only():
+    old = _core("cpt")
+    old.on_joint_state(0.4, 0.0, 100.0, 0.0)
+    old.tick(0.0)
+    new = _core("zvd")
+    new.take_over(old)
+    assert new.tick(0.1).state == old.tick(0.1).state
+    assert new.status()["theta_d"] == pytest.approx(old.status()["theta_d"])
+    ok, _ = old.request_target(0.6, 0.2)
+    old.tick(0.2)
+    assert ok and old.status()["moving"]
+    with pytest.raises(ValueError, match="while a move"):
+        _core("zvd").take_over(old)
+    with pytest.raises(ValueError, match="stale_timeout_s"):
+        new.configure(stale_timeout_s=float("nan"))
+    new.count_dropped("joint_states")
+    assert new.status()["dropped"] == {"joint_states": 1}
