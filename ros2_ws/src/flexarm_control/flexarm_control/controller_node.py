@@ -48,6 +48,7 @@ import rclpy
 import rclpy.executors
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.time import Time
 from sensor_msgs.msg import JointState
@@ -60,8 +61,9 @@ from flexarm_model.params import load_params
 from flexarm_node import topics
 from flexarm_node.config_params import declare
 from flexarm_node.managed import ManagedNode
-from flexarm_node.node_support import E_STOP_QOS, SourceWatch, changed_foreign_publishers, clean_stop
+from flexarm_node.node_support import E_STOP_QOS, SourceWatch, changed_foreign_publishers
 from flexarm_node.realtime import make_current_thread_realtime, parse_cpus
+from flexarm_node.run import run_node
 from flexarm_node.safe_state_log import SafeStateLog, log_lines
 
 from . import laws
@@ -703,45 +705,22 @@ class ControllerNode(ManagedNode):
                 json.dump(self.timing.report(), f, indent=1)
 
 
-def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:
-    # rclpy's default signal handlers turn SIGINT and SIGTERM into a context
-    # shutdown: spin() returns (ExternalShutdownException) and close() runs.
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    executor = None
-    try:
-        node = ControllerNode(law_default=law, node_name=node_name)
-        if node._values["executor"] == "events":
-            from rclpy.experimental import EventsExecutor
+def _executor(node):
+    if node._values["executor"] == "events":
+        from rclpy.experimental import EventsExecutor
 
-            executor = EventsExecutor(context=node.context)
-        else:
-            executor = rclpy.executors.SingleThreadedExecutor(context=node.context)
-        executor.add_node(node)
-        # spin_once with a timeout (not spin()): returns to check the context,
-        # so SIGINT/SIGTERM (rclpy's handlers shut the context down) end the loop.
-        while rclpy.ok(context=node.context):
-            executor.spin_once(timeout_sec=0.2)
-    except ValueError as exc:
-        if not rclpy.ok():
-            pass  # a stop race that happens to raise ValueError: clean stop
-        else:
-            print(f"[ERROR] {node_name}: refused configuration: {exc}", file=sys.stderr, flush=True)
-            code = 2
-    except BaseException as exc:
-        # rclpy 7.1 stop race (RuntimeError from take_message once the context is down):
-        # a clean stop; anything else propagates (flexarm_node.node_support).
-        if not clean_stop(exc):
-            raise
-    finally:
-        if node is not None:
-            node.close()
-            if executor is not None:
-                executor.shutdown(timeout_sec=1.0)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+        return EventsExecutor(context=node.context)
+    return rclpy.executors.SingleThreadedExecutor(context=node.context)
+
+
+def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:
+    return run_node(
+        lambda: ControllerNode(law_default=law, node_name=node_name),
+        args,
+        executor=_executor,
+        refused=(ValueError, ParameterException),
+        refusal_text=lambda exc: f"[ERROR] {node_name}: refused configuration: {exc}",
+    )
 
 
 def main_pde(args=None) -> int:

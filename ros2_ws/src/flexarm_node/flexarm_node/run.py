@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import sys
-from typing import Callable
+from typing import Any, Callable
 
 import rclpy
 from rclpy.node import Node
@@ -23,17 +23,42 @@ def safe_publish(node: Node, pub, msg) -> bool:
         return False
 
 
-def run_node(factory: Callable[[], Node], args=None) -> int:
-    """main() of every node: init, spin, clean exit on SIGINT/SIGTERM; 2 on a refused config."""
+def _invalid_parameter(exc: BaseException) -> str:
+    return f"[ERROR] invalid parameter: {exc}"
+
+
+def run_node(
+    factory: Callable[[], Node],
+    args=None,
+    *,
+    executor: Callable[[Node], Any] | None = None,
+    refused: tuple[type[BaseException], ...] = (ParamError,),
+    refusal_text: Callable[[BaseException], str] = _invalid_parameter,
+) -> int:
+    """main() of every node: init, spin, clean exit on SIGINT/SIGTERM; 2 on a refused config.
+
+    ``executor``: builds the node's executor (e.g. from one of its parameters); it is spun
+    with a timeout so a signal (rclpy's handlers shut the context down) ends the loop.
+    ``refused``: the exceptions that mean "configuration refused" (said with
+    ``refusal_text``, exit 2) rather than a crash."""
     rclpy.init(args=args)
     node = None
+    ex = None
     code = 0
     try:
         node = factory()
-        rclpy.spin(node)
-    except ParamError as exc:
-        print(f"[ERROR] invalid parameter: {exc}", file=sys.stderr, flush=True)
-        code = 2
+        if executor is None:
+            rclpy.spin(node)
+        else:
+            ex = executor(node)
+            ex.add_node(node)
+            while rclpy.ok(context=node.context):
+                ex.spin_once(timeout_sec=0.2)
+    except refused as exc:
+        if rclpy.ok():
+            print(refusal_text(exc), file=sys.stderr, flush=True)
+            code = 2
+        # else: the stop race raised one of them once the context was down: a clean stop
     except BaseException as exc:
         # A signal can shut the context down between two executor calls (rclpy then
         # raises RCLError / RuntimeError instead of ExternalShutdownException): clean stop.
@@ -44,6 +69,8 @@ def run_node(factory: Callable[[], Node], args=None) -> int:
             close = getattr(node, "close", None)
             if close is not None:
                 close()
+            if ex is not None:
+                ex.shutdown(timeout_sec=1.0)
             node.destroy_node()
         rclpy.try_shutdown()
     return code

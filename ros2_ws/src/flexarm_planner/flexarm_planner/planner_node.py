@@ -15,10 +15,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import rclpy
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -27,7 +27,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from flexarm_node import topics
 from flexarm_node.config_params import declare, from_parameters
-from flexarm_node.node_support import PolledSubscription, changed_foreign_publishers, clean_stop
+from flexarm_node.node_support import PolledSubscription, changed_foreign_publishers
+from flexarm_node.run import run_node
 
 from .config import PlannerConfig
 from .planner_core import ERROR, OK, WARN, PlannerCore, sample_time
@@ -285,32 +286,14 @@ class SacPlannerNode(Node):
         self.pub_diag.publish(arr)
 
 
-def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SacPlannerNode()
-        rclpy.spin(node)
-    except (ValueError, PlannerError, PolicyLoadError) as exc:
-        # Refused configuration: say why and exit non-zero (no traceback).
-        import sys
-
-        print(f"{NODE_NAME}: {exc}", file=sys.stderr)
-        if node is not None:
-            node.destroy_node()
-            node = None
-        rclpy.try_shutdown()
-        raise SystemExit(2) from None
-    except BaseException as exc:
-        # rclpy 7.1 stop race (RuntimeError from take_message once the context is down):
-        # a clean stop; anything else propagates (flexarm_node.node_support).
-        if not clean_stop(exc):
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+def main(args=None) -> int:
+    return run_node(
+        SacPlannerNode,
+        args,
+        refused=(ValueError, ParameterException, PlannerError, PolicyLoadError),
+        refusal_text=lambda exc: f"{NODE_NAME}: {exc}",
+    )
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
