@@ -171,9 +171,10 @@ class ModalObserver:
         return self.x is not None
 
     #: the tare needs this much modelled sag to read a gain off [m], and accepts a gain error up to
-    #: this (a larger one is a sensor fault or a wrong model, left to the gate and the supervisor)
+    #: this: ±10 % on L, E, M, rho gives +68 % / -42 % of sag at the most (a larger error is a sensor
+    #: fault or a wrong model, left to the gate and the supervisor)
     TARE_MIN_SAG_M = 0.02
-    TARE_MAX_GAIN_ERROR = 0.3
+    TARE_MAX_GAIN_ERROR = 0.8
     #: without a tip sample at the reset, the first one this soon after it is the tare [s]
     TARE_WINDOW_S = 0.1
 

@@ -112,12 +112,14 @@ def test_unknown_estimator_refused():
         TipModeReconstruction(P, rate_cutoff_hz=-1)
 
 
-def test_observer_reset_at_rest_takes_the_measured_torque_and_sag_as_the_model_error():
-    # At rest on a plant 10 % softer and heavier than the model, the measured holding torque
-    # and sag are the plant model's own; the observer, told them at reset, reads no motion:
-    # its root moment is the hub reaction that holds the arm (-torque) and its tip the sag.
+@pytest.mark.parametrize("factors", [{"E": 0.9, "M": 1.1}, {"L": 1.1, "E": 0.9}, {"L": 0.9, "rho": 0.9}])
+def test_observer_reset_at_rest_takes_the_measured_torque_and_sag_as_the_model_error(factors):
+    # At rest on a plant up to 10 % off in each parameter (the sag then differs by -31..+52 %),
+    # the measured holding torque and sag are the plant model's own; the observer, told them at
+    # reset, reads no motion: its root moment is the hub reaction that holds the arm (-torque)
+    # and its tip the sag.
     th = math.radians(20.0)
-    plant = ArmModel(P.scaled(E=0.9, M=1.1), n_modes=4)
+    plant = ArmModel(P.scaled(**factors), n_modes=4)
     tau, w = plant.holding_torque(th), float(plant.static_tip_deflection(th))
     obs = ModalObserver(P, n_modes=4, sigma_bias=0.0)
     obs.reset(th, tau, 0.0, holding_torque=tau)
