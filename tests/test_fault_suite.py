@@ -449,7 +449,6 @@ def test_corrupt_can_burst_is_dropped_and_ridden_through(rig):
     )
 
 
-@pytest.mark.timeout(900)
 def _said_since(graph, node: str, pattern: str, t0: float) -> bool:
     """A console line of ``node`` matching ``pattern`` logged at or after t0 (wall, rcutils' stamp)."""
     rx = re.compile(pattern)
@@ -460,6 +459,7 @@ def _said_since(graph, node: str, pattern: str, t0: float) -> bool:
     return False
 
 
+@pytest.mark.timeout(900)
 def test_encoder_dropout_closes_the_loop_safely_and_rearms(rig):
     probe, graph = rig["probe"], rig["graph"]
     said_safe = r"WARN.*safe state until the inputs recover: /joint_states stale"

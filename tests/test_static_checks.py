@@ -6,6 +6,7 @@ shellcheck and hadolint come from PyPI wheels that carry the binaries
 
 from __future__ import annotations
 
+import ast
 import re
 import subprocess
 import sys
@@ -52,6 +53,26 @@ def test_ruff_lint():
         timeout=120,
     )
     assert res.returncode == 0, res.stdout + res.stderr
+
+
+def _test_files() -> list[Path]:
+    return sorted((REPO_ROOT / "tests").glob("test_*.py")) + sorted(
+        (REPO_ROOT / "ros2_ws" / "src").glob("*/test/test_*.py")
+    )
+
+
+def test_pytest_marks_sit_on_tests():
+    """A @pytest.mark on a helper does nothing, silently: the test below it runs without its mark
+    (a timeout of 900 s becomes the default 180 s)."""
+    misplaced = []
+    for path in _test_files():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) or node.name.startswith("test"):
+                continue
+            for dec in node.decorator_list:
+                if "pytest.mark." in ast.unparse(dec):
+                    misplaced.append(f"{path.relative_to(REPO_ROOT)}:{node.lineno} {node.name}")
+    assert not misplaced, misplaced
 
 
 def test_ruff_format():
