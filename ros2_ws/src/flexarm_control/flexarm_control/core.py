@@ -492,7 +492,7 @@ class ControllerCore:
         if not self.safety.decide([], e_stop):
             return self._safe_output(now, joint)
         if not self._was_armed:
-            self._arm(theta, effort, tau_applied, tip, now)
+            self._arm(theta, theta_dot, effort, tau_applied, tip, now)
             self._last_stamp = stamp
             est = self._estimate(theta, tau_applied, tip, now, 1, stamp)
         self._last_est = est
@@ -614,17 +614,25 @@ class ControllerCore:
             est = dataclasses.replace(est, predicting=False, tip_age=max(now - tip[1], 0.0))
         return est
 
-    def _arm(self, theta, effort, tau_applied, tip, now):
+    def _arm(self, theta, theta_dot, effort, tau_applied, tip, now):
         """(Re)start bumplessly holding the measured angle."""
         self.interp.hold(theta)
         # Start from the torque that holds the arm: the load cell's (effort) when it reads one,
         # else the nominal model's holding torque.
-        measured = effort is not None and math.isfinite(effort)
-        tau_hold = float(effort) if measured else self._model.holding_torque(theta)
         lim = self.config.limits
+        # Only a sample at rest tells the model's error apart from motion: a re-arm mid-move
+        # (after a sensor gap) starts from the model and keeps what the estimator learnt at rest.
+        at_rest = math.isfinite(theta_dot) and abs(theta_dot) < lim.rest_speed
+        measured = at_rest and effort is not None and math.isfinite(effort)
+        tau_hold = float(effort) if measured else self._model.holding_torque(theta)
         w_rest = tip[0] if tip is not None and now - tip[1] <= lim.tip_timeout and math.isfinite(tip[0]) else None
         self.estimator.reset(
-            theta, tau_applied, now, holding_torque=tau_hold if measured else None, tip_deflection=w_rest
+            theta,
+            tau_applied,
+            now,
+            holding_torque=tau_hold if measured else None,
+            tip_deflection=w_rest,
+            at_rest=at_rest,
         )
         self.pid.reset(tau_hold)
         self._pde_integral.reset(0.0)

@@ -185,22 +185,27 @@ class ModalObserver:
         t: float | None = None,
         holding_torque: float | None = None,
         tip_deflection: float | None = None,
+        at_rest: bool = True,
     ) -> None:
-        """Start at rest in the gravity-deflected equilibrium at theta [rad]. Measured at rest:
+        """Start in the gravity-deflected equilibrium at theta [rad]. Measured at rest:
         ``holding_torque`` [N m] (load cell) starts the disturbance state with what the model
-        does not explain of it, ``tip_deflection`` w(L) [m] scales the model's static sag, so a
-        model error (a heavier payload, a softer link) does not read as motion."""
+        does not explain of it, ``tip_deflection`` w(L) [m] (or the first tip sample within
+        TARE_WINDOW_S) scales the model's static sag, so a model error (a heavier payload, a
+        softer link) does not read as motion. ``at_rest`` False (a re-arm mid-move): both would
+        read the motion as model error, so neither is taken and the last tare's gain stays (it
+        is the plant's, not the motion's)."""
         if not math.isfinite(theta):
             raise ValueError(f"observer reset with non-finite theta {theta!r}")
         self.x = self.model.equilibrium(theta)
         self.d = 0.0
-        if holding_torque is not None and math.isfinite(holding_torque):
+        if at_rest and holding_torque is not None and math.isfinite(holding_torque):
             self.d = float(self.model.holding_torque(theta)) - float(holding_torque)
         self._tau_prev = self.model.holding_torque(theta) if tau is None or not math.isfinite(tau) else float(tau)
         self._tip_last_t = t
-        self._tip_excess = 0.0
-        self._tare_by = None if t is None else t + self.TARE_WINDOW_S
-        if tip_deflection is not None and math.isfinite(tip_deflection):
+        if at_rest:
+            self._tip_excess = 0.0
+        self._tare_by = None if (t is None or not at_rest) else t + self.TARE_WINDOW_S
+        if at_rest and tip_deflection is not None and math.isfinite(tip_deflection):
             self._tare(theta, tip_deflection)
 
     def _tare(self, theta: float, tip_deflection: float) -> None:
@@ -334,6 +339,7 @@ class TipModeReconstruction:
         t: float | None = None,
         holding_torque: float | None = None,
         tip_deflection: float | None = None,
+        at_rest: bool = True,
     ) -> None:
         self.reset_state()
         self._th_prev = float(theta)

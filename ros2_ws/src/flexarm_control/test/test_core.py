@@ -244,6 +244,36 @@ def test_arming_on_a_plant_the_model_gets_wrong_starts_without_a_jolt(law, extra
     assert np.abs(r.tip_deflection + gain * np.cos(r.theta)).max() < 0.5e-3
 
 
+def test_a_re_arm_mid_move_after_an_encoder_gap_ends_where_an_unbroken_move_ends():
+    # The encoder falls silent mid-move: safe state, then a re-arm on the first fresh sample
+    # while the arm still moves. The load cell's torque then carries the motion's inertia and
+    # the tip its ring: taken as the model's error (as at rest) they biased the observer's root
+    # moment and the paper's law ended the move 0.056 deg short here (1.2 deg over the lock-step
+    # graph, where the arm is at full speed when the samples return).
+    from flexarm_control.config import controller_config
+    from flexarm_control.rig_loop import SchedulePlanner, make_rig_loop
+
+    th0, th_T, T = math.radians(25.0), math.radians(10.0), 4.5
+
+    def cpt(t):
+        t = np.asarray(t, dtype=float)
+        s, d = np.clip(t / T, 0.0, 1.0), th_T - th0
+        moving = t < T
+        return th0 + d * (3 * s**2 - 2 * s**3), d * (6 * s - 6 * s**2) / T * moving, d * (6 - 12 * s) / T**2 * moving
+
+    def final_error_deg(faults):
+        loop = make_rig_loop(P, P, controller_config(["lockstep"], law="pde"), SchedulePlanner(cpt, 12.0), theta0=th0)
+        r = loop.run(12.0, faults=faults)
+        return r, math.degrees(r.theta[-1] - th_T)
+
+    _, unbroken = final_error_deg(())
+    r, broken = final_error_deg([(2.0, 2.7, "encoder_dropout")])
+    gap = ~r.armed
+    assert gap.any() and r.armed[-1]  # it went safe and re-armed by itself
+    assert np.degrees(np.abs(r.theta_dot[np.argmax(r.armed & (r.t > 2.5))])) > 0.5  # re-armed moving
+    assert abs(broken - unbroken) < 0.01, (broken, unbroken)
+
+
 def test_configure_applies_tuning_at_run_time_and_refuses_start_up_settings():
     import dataclasses
 
