@@ -6,6 +6,7 @@ import sys
 from typing import Any, Callable
 
 import rclpy
+import rclpy.executors
 from rclpy.node import Node
 
 from .node_support import clean_stop
@@ -25,6 +26,20 @@ def safe_publish(node: Node, pub, msg) -> bool:
 
 def _invalid_parameter(exc: BaseException) -> str:
     return f"[ERROR] invalid parameter: {exc}"
+
+
+EXECUTORS = ("single", "events")
+
+
+def make_executor(kind: str, context):
+    """``single``: SingleThreadedExecutor; ``events``: rclpy's EventsExecutor (a tenth of the CPU)."""
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    if kind != "single":
+        raise ValueError(f"executor {kind!r} not one of {EXECUTORS}")
+    return rclpy.executors.SingleThreadedExecutor(context=context)
 
 
 def run_node(

@@ -1,0 +1,132 @@
+"""A fixed-rate control loop for a node: the thread, timer or sensor-clocked schedule of one cycle.
+
+Modes (a node's read-only ``loop_mode``):
+
+* ``thread``: a dedicated thread on ``time.perf_counter`` deadlines (rclpy timers jitter with
+  the executor's load; benchmarks/bench_control_timing.py);
+* ``timer``: an rclpy wall timer in the executor (kept for comparison);
+* ``sensor``: one cycle per :meth:`ControlLoop.wake` (the node calls it on each new sample,
+  so the sensor stream clocks the loop, as in lock-step simulation), with a watchdog cycle
+  when no sample came for half the stale timeout, so a dead sensor still ends in the safe
+  state.
+
+The loop threads take the real-time scheduling asked for (:mod:`flexarm_node.realtime`) and
+say on the console what took effect. Late and missed periods are counted in the node's
+timing statistics (``count(key)`` and ``missed``), never caught up in a burst.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+import rclpy
+
+from .realtime import make_current_thread_realtime
+from .safe_state_log import log_lines
+
+MODES = ("thread", "timer", "sensor")
+
+
+class ControlLoop:
+    def __init__(
+        self,
+        node,
+        cycle: Callable[[float | None], None],
+        dt: float,
+        mode: str,
+        timing,
+        watchdog_period: Callable[[], float],
+        realtime: tuple[int, set, float] = (0, set(), 0.0),
+    ):
+        """``cycle(scheduled)``: one control cycle (``scheduled``: its deadline on perf_counter,
+        None when unscheduled); ``timing``: counts ``late_cycles``, ``watchdog_cycles`` and
+        ``missed``; ``watchdog_period()``: the sensor mode's longest wait [s], read each time
+        (it may change at run time); ``realtime``: (SCHED_FIFO priority, CPUs, switch interval [s])."""
+        if mode not in MODES:
+            raise ValueError(f"loop_mode {mode!r} not one of {MODES}")
+        self._node, self._cycle, self.dt, self.mode = node, cycle, float(dt), mode
+        self._timing, self._watchdog_period, self._realtime = timing, watchdog_period, realtime
+        self._event = threading.Event()
+        self._running = False
+        self._thread = None
+        self._timer = None
+
+    def start(self) -> None:
+        self._running = True
+        if self.mode == "timer":
+            self._timer = self._node.create_timer(self.dt, self._cycle)
+            return
+        target = self._deadline_loop if self.mode == "thread" else self._sensor_loop
+        name = "control_1khz" if self.mode == "thread" else "control_sensor"
+        self._thread = threading.Thread(target=target, name=name, daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._running = False
+        self._event.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+        self._thread = None
+        if self._timer is not None:
+            try:
+                self._node.destroy_timer(self._timer)
+            except Exception:  # noqa: BLE001 - the context already down at the process's end
+                pass
+            self._timer = None
+
+    def wake(self) -> None:
+        """A new sample: the sensor-clocked mode runs a cycle on it."""
+        if self.mode == "sensor":
+            self._event.set()
+
+    def _alive(self) -> bool:
+        return self._running and rclpy.ok(context=self._node.context)
+
+    def _run_cycle(self, scheduled: float | None) -> bool:
+        """One cycle; False if the loop should end (shutdown raced the cycle)."""
+        try:
+            self._cycle(scheduled)
+        except Exception as exc:  # noqa: BLE001 - shutdown races (context gone) end the loop
+            if not self._alive():
+                return False
+            self._node.get_logger().error(f"control cycle failed: {exc!r}", throttle_duration_sec=1.0)
+        return True
+
+    def _make_realtime(self) -> None:
+        priority, cpus, switch_s = self._realtime
+        log_lines(self._node.get_logger(), make_current_thread_realtime(priority, cpus, switch_s).lines("loop thread"))
+
+    def _deadline_loop(self) -> None:
+        self._make_realtime()
+        dt = self.dt
+        next_t = time.perf_counter() + dt
+        while self._alive():
+            now = time.perf_counter()
+            if now < next_t:
+                time.sleep(next_t - now)
+            late = time.perf_counter() - next_t
+            if late > 0.5 * dt:
+                # Started over half a period late (the sample it acts on is that much older).
+                self._timing.count("late_cycles")
+            if late > dt:
+                missed = int(late // dt)  # whole periods overrun: counted, not caught up
+                self._timing.missed += missed
+                next_t += missed * dt
+            if not self._run_cycle(next_t):
+                return
+            next_t += dt
+
+    def _sensor_loop(self) -> None:
+        self._make_realtime()
+        while self._alive():
+            # Half the stale timeout: a single lost sample gets a cycle on the last one while it
+            # is still fresh (the command stream, and in lock-step the plant, go on); samples
+            # that stay away are stale at the next watchdog cycle, and the cycle goes safe.
+            got = self._event.wait(self._watchdog_period())
+            self._event.clear()
+            if not self._run_cycle(None):
+                return
+            if not got:
+                self._timing.count("watchdog_cycles")

@@ -1,0 +1,96 @@
+"""ControlLoop on a real rclpy node: one cycle per sample in sensor mode, watchdog cycles when the
+samples stop, overruns counted as missed periods, a failing cycle logged and the loop going on."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import pytest
+import rclpy
+
+from flexarm_node.loop import ControlLoop
+
+
+class Counts:
+    def __init__(self):
+        self.counts, self.missed = {}, 0
+
+    def count(self, key, n=1):
+        self.counts[key] = self.counts.get(key, 0) + n
+
+
+@pytest.fixture
+def node():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
+    n = rclpy.create_node("loop_test", context=ctx, start_parameter_services=False)
+    yield n
+    n.destroy_node()
+    rclpy.shutdown(context=ctx)
+
+
+def _wait(predicate, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not predicate():
+        time.sleep(0.005)
+    return predicate()
+
+
+def test_sensor_mode_runs_a_cycle_per_sample_and_watchdog_cycles_without_samples(node):
+    timing, cycles = Counts(), []
+    done = threading.Event()
+
+    def cycle(scheduled):
+        cycles.append(scheduled)
+        done.set()
+
+    loop = ControlLoop(node, cycle, 1e-3, "sensor", timing, lambda: 3600.0)  # no watchdog in this part
+    loop.start()
+    try:
+        for k in range(5):
+            done.clear()
+            loop.wake()
+            assert done.wait(5.0), f"no cycle for sample {k}"
+        assert len(cycles) == 5 and all(s is None for s in cycles)
+        assert timing.counts.get("watchdog_cycles", 0) == 0
+    finally:
+        loop.stop()
+    cycles.clear()
+    fast = ControlLoop(node, cycle, 1e-3, "sensor", timing, lambda: 0.01)
+    fast.start()
+    try:
+        assert _wait(lambda: timing.counts.get("watchdog_cycles", 0) >= 3)
+    finally:
+        fast.stop()
+    assert len(cycles) >= 3
+
+
+def test_deadline_mode_counts_overruns_as_missed_periods_and_survives_a_failing_cycle(node):
+    timing, n = Counts(), [0]
+
+    def cycle(scheduled):
+        n[0] += 1
+        assert scheduled is not None
+        if n[0] == 3:
+            time.sleep(0.02)  # 20 periods overrun
+        if n[0] == 5:
+            raise RuntimeError("a bug in the cycle")
+
+    loop = ControlLoop(node, cycle, 1e-3, "thread", timing, lambda: 0.25)
+    loop.start()
+    try:
+        assert _wait(lambda: n[0] >= 20)
+    finally:
+        loop.stop()
+    assert timing.missed >= 10  # whole periods skipped, not caught up in a burst
+    assert timing.counts.get("late_cycles", 0) >= 1
+    stopped = n[0]
+    time.sleep(0.05)
+    assert n[0] == stopped  # stop() ended the thread
+
+
+def test_unknown_mode_is_refused(node):
+    with pytest.raises(ValueError, match="loop_mode"):
+        ControlLoop(node, lambda s: None, 1e-3, "fast", Counts(), lambda: 0.25)
