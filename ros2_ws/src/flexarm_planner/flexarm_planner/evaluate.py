@@ -488,6 +488,16 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _shown_path(path) -> str:
+    """A path as the page shows it: relative to the working directory when inside it (the repo),
+    so that a results file does not carry the machine's layout."""
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(p)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.n_random < 0 or not (args.settle_s > 0) or args.n_modes < 1 or args.jobs < 1:
@@ -528,7 +538,7 @@ def main(argv: list[str] | None = None) -> int:
         except PolicyLoadError as exc:
             print(f"flexarm evaluate: {exc}", file=sys.stderr)
             return 1
-        policy_name = str(stem)
+        policy_name = _shown_path(stem)
         policy_info = (
             f"{policy.backend}, {meta.get('total_timesteps', '?')} training steps, seed "
             f"{meta.get('seed', '?')}, commit {meta.get('commit', '?')}"
