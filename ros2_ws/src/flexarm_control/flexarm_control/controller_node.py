@@ -39,13 +39,16 @@ from flexarm_node.realtime import parse_cpus
 from flexarm_node.run import make_executor, run_node
 
 from . import messages
-from .config import defaults, split_parameters
-from .core import ControllerCore
+from .config import ControllerNodeConfig, defaults, split_parameters
+from .core import ControllerConfig, ControllerCore
 from .input_guard import INPUT_TYPES, InputGuard, LatestSamples
 from .status import StateReport, TrajectoryWatch, controller_status, startup_line
 from .timing import TimingStats
 
 __all__ = ["INPUT_TYPES", "ControllerNode", "main", "main_pde", "main_pid"]
+
+#: the config dataclasses this node's parameters come from (flexarm_bringup.param_types reads them)
+PARAMETER_CONFIGS = (ControllerConfig, ControllerNodeConfig)
 
 
 class ControllerNode(ManagedNode):
