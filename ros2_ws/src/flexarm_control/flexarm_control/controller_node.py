@@ -13,9 +13,7 @@ Staleness is judged on the monotonic clock, so a dead peer is caught even when R
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import sys
 import threading
 import time
@@ -34,7 +32,7 @@ from flexarm_node import topics
 from flexarm_node.config_params import declare
 from flexarm_node.loop import ControlLoop
 from flexarm_node.managed import ManagedNode
-from flexarm_node.node_support import E_STOP_QOS, changed_foreign_publishers
+from flexarm_node.node_support import E_STOP_QOS
 from flexarm_node.realtime import parse_cpus
 from flexarm_node.run import make_executor, run_node
 
@@ -72,9 +70,8 @@ class ControllerNode(ManagedNode):
         self.timing.count("late_cycles", 0)  # on /diagnostics from the start, 0 until seen
         self.samples = LatestSamples(self.timing)
         self.report = StateReport()
-        self._last_out, self._aux_count, self._wrong_type = None, 0, []
+        self._last_out, self._aux_count = None, 0
         self.trajectory = TrajectoryWatch(v["trajectory_warn_timeout"])
-        self._refusal_diag_wall = -1e9
         self.guard = InputGuard(self, v, self.arm_params, self.config.limits, self.timing, self._publish_diagnostics)
         self.loop = ControlLoop(
             self,
@@ -101,8 +98,7 @@ class ControllerNode(ManagedNode):
         self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack_e_stop)
         self.create_timer(0.2, self.guard.refresh)
         self.create_timer(v["diagnostics_period"], self._publish_diagnostics)
-        # A wrong-type publisher on an input never matches in DDS: look for one on the graph.
-        self.create_timer(1.0, self._check_wrong_type_publishers)
+        self.create_timer(1.0, self.guard.check_wrong_type)
         self.get_logger().info(startup_line(node_name, self.config, self.arm_params, v["loop_mode"]))
         self.autostart()
 
@@ -159,13 +155,10 @@ class ControllerNode(ManagedNode):
     def _trajectory_refused(self, why: str) -> None:
         self.timing.count("trajectories_refused")
         self.core.note_refused_trajectory(why)
-        self.trajectory.refused(why)
         self.get_logger().warning(
             f"desired trajectory refused (previous reference kept): {why}", throttle_duration_sec=1.0
         )
-        # Said at once on /diagnostics too (at most 10 Hz: a flood of bad plans is no diagnostics storm).
-        if time.monotonic() - self._refusal_diag_wall > 0.1:
-            self._refusal_diag_wall = time.monotonic()
+        if self.trajectory.refused(why):  # said at once on /diagnostics too
             self._publish_diagnostics()
 
     def _on_ack_e_stop(self, request, response):
@@ -236,12 +229,6 @@ class ControllerNode(ManagedNode):
         self.pub_ref.publish(messages.reference(stamp, out, tau))
 
     # ---------------------------------------------------------------- diagnostics
-    def _check_wrong_type_publishers(self) -> None:
-        found = changed_foreign_publishers(self, INPUT_TYPES, self._wrong_type)
-        if found is not None:
-            self._wrong_type = found
-            self._publish_diagnostics()
-
     def _publish_diagnostics(self) -> None:
         st = controller_status(
             self.get_name(),
@@ -254,7 +241,6 @@ class ControllerNode(ManagedNode):
             self.trajectory,
             self._ros_now(),
             self.guard,
-            self._wrong_type,
         )
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -263,11 +249,8 @@ class ControllerNode(ManagedNode):
 
     def close(self) -> None:
         self.loop.stop()
-        path = self._values.get("timing_report")
-        if path:
-            os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-            with open(path, "w") as f:
-                json.dump(self.timing.report(), f, indent=1)
+        if self._values.get("timing_report"):
+            self.timing.write_report(self._values["timing_report"])
 
 
 def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:

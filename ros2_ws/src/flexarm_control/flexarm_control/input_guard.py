@@ -15,7 +15,7 @@ import time
 
 from flexarm_driver.plausibility import ContinuityGate, joint_bounds
 from flexarm_node import topics
-from flexarm_node.node_support import SourceWatch
+from flexarm_node.node_support import SourceWatch, changed_foreign_publishers
 
 INPUT_TYPES = topics.types(topics.JOINT_STATES, topics.TIP_DEFLECTION, topics.DESIRED_TRAJECTORY, topics.E_STOP)
 NOTE_S = 2.0  # a refused input stays on /diagnostics this long [s, wall]
@@ -40,12 +40,21 @@ class InputGuard:
         self.e_stop = False
         self.e_stop_released_by_source = False
         self._note, self._note_wall = "", -1e9
+        self.wrong_type: list[str] = []  # publishers of another type on an input (they never match in DDS)
         for key in ("joint_states_refused", "tip_deflection_refused", "e_stop_releases_ignored"):
             timing.count(key, 0)
 
     # ---------------------------------------------------------------- sources
     def refresh(self) -> None:
         if self.sources.refresh():
+            self._on_change()
+
+    def check_wrong_type(self) -> None:
+        """Look for a wrong-type publisher on an input (a timer, 1 Hz): it never matches in DDS,
+        so only the graph shows it."""
+        found = changed_foreign_publishers(self._node, INPUT_TYPES, self.wrong_type)
+        if found is not None:
+            self.wrong_type = found
             self._on_change()
 
     def _foreign_on(self, topic: str) -> str:

@@ -16,6 +16,7 @@ from flexarm_node.safe_state_log import SafeStateLog, log_lines
 from . import laws
 
 REFUSAL_NOTE_S = 2.0  # a refused plan stays on /diagnostics this long [s, wall]
+REFUSAL_DIAG_S = 0.1  # a refusal goes to /diagnostics at once at most this often [s, wall]
 
 
 class TrajectoryWatch:
@@ -26,13 +27,20 @@ class TrajectoryWatch:
         self.last_ros = None
         self.refusal_wall, self.refusal_text = -1e9, ""
         self.stale = False
+        self._refusal_said = -1e9
 
     def accepted(self, ros_now: float) -> None:
         if ros_now > 0.0:  # sim time before the first /clock is 0: no age to judge from yet
             self.last_ros = ros_now
 
-    def refused(self, why: str) -> None:
+    def refused(self, why: str) -> bool:
+        """True if /diagnostics should say it now (at most 10 Hz: a flood of bad plans is no
+        diagnostics storm)."""
         self.refusal_wall, self.refusal_text = time.monotonic(), why
+        if self.refusal_wall - self._refusal_said <= REFUSAL_DIAG_S:
+            return False
+        self._refusal_said = self.refusal_wall
+        return True
 
     def update(self, ros_now: float) -> bool:
         self.stale = self.last_ros is not None and ros_now - self.last_ros > self.warn_timeout_s
@@ -64,7 +72,6 @@ def controller_status(
     trajectory: TrajectoryWatch,
     ros_now: float,
     guard,
-    wrong_type: list[str],
 ) -> DiagnosticStatus:
     """``lifecycle``: None when active, else the state's name; ``out``: the last cycle's output
     (None: no cycle yet, or it failed: ``failed``); ``guard``: the InputGuard."""
@@ -79,8 +86,8 @@ def controller_status(
         if out.estimate is not None and out.estimate.predicting:
             notes.append(f"tracker beam lost {out.estimate.tip_age:.2f} s: estimator predicting")
         notes += trajectory.notes(ros_now, out.theta_d)
-        if wrong_type:
-            notes.append("wrong-type publisher(s): " + "; ".join(wrong_type))
+        if guard.wrong_type:
+            notes.append("wrong-type publisher(s): " + "; ".join(guard.wrong_type))
         notes += guard.notes()
         st.level = DiagnosticStatus.WARN if notes else DiagnosticStatus.OK
         st.message = "; ".join(["armed"] + notes)
@@ -102,7 +109,7 @@ def controller_status(
         "trajectories_ignored": str(core_status["trajectories_ignored"]),
         "last_trajectory_error": core_status["last_trajectory_error"],
         "trajectory_age_s": trajectory.age_text(ros_now),
-        "foreign_publishers": "; ".join(wrong_type) or "none",
+        "foreign_publishers": "; ".join(guard.wrong_type) or "none",
         "second_sources": "; ".join(guard.sources.foreign) or "none",
         "e_stop": guard.e_stop_text(),
     }
@@ -122,6 +129,8 @@ class StateReport:
 
     @property
     def failed(self) -> bool:
+        """The last cycle ended unarmed: with no output (the node's out None), its cycle failed;
+        before the first cycle, False ("starting")."""
         return self.last[0] is False
 
     def update(self, out, trajectory_stale: bool, core_status, logger) -> bool:

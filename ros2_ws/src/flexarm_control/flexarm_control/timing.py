@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import time
 from collections import Counter
@@ -88,6 +89,12 @@ class TimingStats:
         for k, v in self.counters.items():
             out[k] = v
         return out
+
+    def write_report(self, path: str) -> None:
+        """The whole-run report as JSON at ``path`` (its folder made if missing)."""
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        with open(path, "w") as f:
+            json.dump(self.report(), f, indent=1)
 
     def report(self) -> dict:
         """The whole run (seconds -> ms), for benchmarks."""
