@@ -99,6 +99,17 @@ def rig(ros_env, ros_domain_id, tmp_path_factory):
             120,
             "the planner to publish",
         )
+        # Every case measures from the probe's own samples: its subscriptions must deliver first
+        # (on a slow machine they match after the controller arms; the first case then saw no
+        # ground truth at its start).
+        measured = (
+            "/joint_states",
+            "/tip_deflection",
+            "/torque_command",
+            "/sim/ground_truth/joint_states",
+            "/sim/ground_truth/tip_deflection",
+        )
+        probe.wait(lambda: all(probe.count(t) > 10 for t in measured), 120, "the probe's sensor samples")
         yield {"group": group, "graph": graph, "probe": probe, "domain": ros_domain_id}
     finally:
         try:
