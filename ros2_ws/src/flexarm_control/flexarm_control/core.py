@@ -617,11 +617,10 @@ class ControllerCore:
     def _arm(self, theta, theta_dot, effort, tau_applied, tip, now):
         """(Re)start bumplessly holding the measured angle."""
         self.interp.hold(theta)
-        # Start from the torque that holds the arm: the load cell's (effort) when it reads one,
-        # else the nominal model's holding torque.
+        # Start from the torque that holds the arm: the load cell's (effort) when it reads one at
+        # rest, else the nominal model's. Only a sample at rest tells the model's error apart from
+        # motion: a re-arm mid-move (after a sensor gap) keeps what the estimator learnt at rest.
         lim = self.config.limits
-        # Only a sample at rest tells the model's error apart from motion: a re-arm mid-move
-        # (after a sensor gap) starts from the model and keeps what the estimator learnt at rest.
         at_rest = math.isfinite(theta_dot) and abs(theta_dot) < lim.rest_speed
         measured = at_rest and effort is not None and math.isfinite(effort)
         tau_hold = float(effort) if measured else self._model.holding_torque(theta)

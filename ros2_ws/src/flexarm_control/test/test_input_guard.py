@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -16,6 +17,8 @@ from flexarm_control.input_guard import InputGuard, LatestSamples
 from flexarm_model.params import ArmParams
 from flexarm_node.config_params import to_parameters
 from flexarm_node.node_support import E_STOP_QOS
+
+REPO_ROOT = Path(__file__).resolve().parents[4]
 
 
 class Counts:
@@ -28,6 +31,9 @@ class Counts:
 
 @pytest.fixture
 def graph():
+    # Loopback only, whoever runs the file (as the driver package's InProcessGraph does).
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(REPO_ROOT / "config" / "fastdds_localhost.xml"))
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     nodes = []

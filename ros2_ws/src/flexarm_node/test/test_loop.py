@@ -6,11 +6,14 @@ from __future__ import annotations
 import os
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import rclpy
 
 from flexarm_node.loop import ControlLoop
+
+REPO_ROOT = Path(__file__).resolve().parents[4]
 
 
 class Counts:
@@ -23,6 +26,9 @@ class Counts:
 
 @pytest.fixture
 def node():
+    # Loopback only, whoever runs the file (as the driver package's InProcessGraph does).
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(REPO_ROOT / "config" / "fastdds_localhost.xml"))
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
     n = rclpy.create_node("loop_test", context=ctx, start_parameter_services=False)
