@@ -28,4 +28,4 @@
     diagnostics_period: 1.0    # s between /diagnostics reports (immediately when a loss count grows)
     discovery_period: 0.5      # s between graph checks for topics not subscribed yet
     drain_timeout: 3.0         # s at most, after SIGINT/SIGTERM, to take what DDS already holds
-    executor: single_threaded  # single_threaded (counts DDS sequence gaps) | events (less CPU, no gap count)
+    executor: events           # events (a fraction of the CPU per message) | single_threaded

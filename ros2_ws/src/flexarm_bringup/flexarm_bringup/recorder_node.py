@@ -32,13 +32,14 @@ from pathlib import Path
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
 from flexarm_bringup.recorder import COMPRESSIONS, INTERFACE_TOPICS, STORAGES, BagError, BagRecorder
 from flexarm_node import topics
-from flexarm_node.node_support import clean_stop
+from flexarm_node.node_support import clean_stop, subscribe_with_info
 
 # Parameters fixed once the bag is open (changing them needs a new bag).
 _STATIC = ("topics", "output", "storage", "compression", "queue_size", "qos_depth", "qos_reliability", "executor")
@@ -143,10 +144,10 @@ class RecorderNode(Node):
         )
         self.declare_parameter(
             "executor",
-            "single_threaded",
+            "events",
             d(
-                description="single_threaded (counts DDS sequence gaps) or events "
-                "(rclpy.experimental.EventsExecutor: less CPU, no gap count)",
+                description="events (rclpy.experimental.EventsExecutor: a fraction of the CPU "
+                "per message) or single_threaded",
                 read_only=True,
             ),
         )
@@ -180,6 +181,7 @@ class RecorderNode(Node):
         )
         self._qos_taken: set[str] = set()
         self._retyped: set[str] = set()
+        self._retype_pending: dict[str, type] = {}  # topic -> message class, subscribed at the next tick
         # Checks of the subscribed topics' publisher types go on until every topic has a
         # publisher, or for this many discovery periods (60 s at the default 0.5 s) after the rest.
         self._type_checks = 120
@@ -241,17 +243,10 @@ class RecorderNode(Node):
     def _subscribe_with(self, topic: str, cls) -> None:
         self.lost[topic] = 0
 
-        if self.get_parameter("executor").value == "events":
-            # rclpy 7.1's EventsExecutor fails on callbacks taking MessageInfo
-            # ("SystemError: null argument"), so no sequence-gap count there.
-            def cb(data, topic=topic):
-                self._on_message(topic, data, None)
-        else:
+        def cb(data, info, topic=topic):
+            self._on_message(topic, data, info)
 
-            def cb(data, info, topic=topic):
-                self._on_message(topic, data, info)
-
-        self._subs[topic] = self.create_subscription(cls, topic, cb, self._qos_for(topic), raw=True)
+        self._subs[topic] = subscribe_with_info(self, cls, topic, cb, self._qos_for(topic), raw=True)
 
     def _subscribe_known(self) -> None:
         for topic in list(self._wanted):
@@ -289,13 +284,26 @@ class RecorderNode(Node):
             self.get_logger().warning(
                 f"{topic}: its publishers' type is {new}, not the interface table's; recording it as {new}"
             )
-            self._subscribe_with(topic, cls)
+            # Subscribed again at the next discovery tick: the EventsExecutor lets go of the
+            # old subscription only once this callback has returned, and until then the topic
+            # cannot take a subscription of another type.
+            self._retype_pending[topic] = cls
         return settled
 
+    def _subscribe_retyped(self) -> None:
+        for topic, cls in list(self._retype_pending.items()):
+            try:
+                self._subscribe_with(topic, cls)
+            except RCLError as exc:
+                self.get_logger().warning(f"{topic}: not subscribed again yet ({exc}); retrying")
+                continue
+            del self._retype_pending[topic]
+
     def _discover(self) -> None:
-        settled = self._check_types()
+        self._subscribe_retyped()
+        settled = self._check_types() and not self._retype_pending
         graph = dict(self.get_topic_names_and_types())
-        missing = [t for t in self._wanted if t not in self._subs]
+        missing = [t for t in self._wanted if t not in self._subs and t not in self._retype_pending]
         if not missing:
             self._type_checks -= 1
             if settled or self._type_checks <= 0:
@@ -360,7 +368,7 @@ class RecorderNode(Node):
                     value=f"{s.received}/{s.written}/{s.dropped}/{self.lost.get(topic, 0)}",
                 )
             )
-        missing = [t for t in self._wanted if t not in self._subs]
+        missing = [t for t in self._wanted if t not in self._subs and t not in self._retype_pending]
         if missing:
             vals.append(KeyValue(key="waiting for publishers", value=" ".join(missing)))
         st.values = vals

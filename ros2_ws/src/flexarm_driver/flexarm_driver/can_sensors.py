@@ -44,18 +44,19 @@ from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import PeriodicThread
 from flexarm_node.params import Param, declare_params
-from flexarm_node.run import run_node, safe_publish
+from flexarm_node.run import EXECUTOR_PARAM, executor_from_param, run_node, safe_publish
 from flexarm_node.safe_state_log import log_lines
 
 from . import can_io
 from .can_io import CanLink
 from .common import CAN_PARAMS, LINKAGE_PARAMS, WIRE_PARAMS, linkage_geometry, wire_config
-from .plausibility import ContinuityGate, CounterWindow, joint_bounds
+from .plausibility import ContinuityGate, CounterWindow, ReadLateness, joint_bounds
 from .wire import WireFormatError, decode_encoder, decode_load_cell
 
 _V_MAX, _A_MAX = joint_bounds(load_params(), tau_limit=5000.0)
 
 NODE_PARAMS = [
+    EXECUTOR_PARAM,
     Param("joint_name", "theta", "joint name in /joint_states", read_only=True),
     Param("stale_timeout", 0.010, "no valid encoder frame for this long [s] -> stale", lo=1e-3, hi=10.0),
     Param(
@@ -71,6 +72,15 @@ NODE_PARAMS = [
         "frame",
         "header.stamp from the CAN frame timestamp or the receive time",
         choices=("frame", "receive"),
+    ),
+    Param(
+        "max_frame_age",
+        0.010,
+        "an encoder frame read later than this [s] (its stamp-to-read delay above the stream's "
+        "floor, plausibility.ReadLateness) is counted late and not published: a reader that fell "
+        "behind catches up on fresh samples instead of feeding the loop old ones; 0 disables",
+        lo=0.0,
+        hi=10.0,
     ),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
     Param("check_period", 0.005, "period of the stale-data check [s]", lo=1e-3, hi=1.0, read_only=True),
@@ -158,7 +168,15 @@ class CanSensorsNode(ManagedNode):
         self.last_ts = {"enc": None, "lc": None}
         self.last_refusal_ns = None  # node-clock time of the last plausibility refusal
         self.last_refusal = ""
-        for key in ("encoder_implausible", "counter_out_of_window", "stamp_backwards", "malformed_tokens"):
+        self.last_late_ns = None  # node-clock time of the last frame withheld as late
+        self.enc_lateness = ReadLateness()
+        for key in (
+            "encoder_implausible",
+            "counter_out_of_window",
+            "stamp_backwards",
+            "malformed_tokens",
+            "late_frames",
+        ):
             self.diag.count(key, 0)
         self.force = None
         self.enc_stale = True
@@ -213,6 +231,7 @@ class CanSensorsNode(ManagedNode):
                 self.lc_window = CounterWindow(self.p["counter_window"])
                 for track in (self.enc, self.lc):
                     track.last_counter, track.repeats, track.frozen = None, 0, False
+                self.enc_lateness.reset()
             self.get_logger().info("CAN link up")
 
     def _now_ns(self) -> int:
@@ -308,6 +327,22 @@ class CanSensorsNode(ManagedNode):
                 self.diag.values["last_relock"] = v.reason
             if ts > 0:
                 self.last_ts["enc"] = ts
+            max_age = self.p["max_frame_age"]
+            late = self.enc_lateness.update(ts, now * 1e-9) if ts > 0 else 0.0
+            if max_age > 0 and late > max_age:
+                # Read late (this reader fell behind: a backlog in the socket): the stream's
+                # bookkeeping follows it, but a sample this old would only destabilise the
+                # loop. Withheld frames leave the stream stale until fresh ones arrive again.
+                age_ms = late * 1e3
+                self.diag.count("late_frames")
+                self.diag.values["last_late_frame_ms"] = round(age_ms, 1)
+                self.last_late_ns = now
+                self.get_logger().warning(
+                    f"encoder frames read {age_ms:.0f} ms late (> {max_age * 1e3:g} ms; "
+                    "this reader fell behind): withheld",
+                    throttle_duration_sec=5.0,
+                )
+                return
             self.enc.last_ok = now
             lc_fresh = (
                 self.force is not None
@@ -360,6 +395,8 @@ class CanSensorsNode(ManagedNode):
         if frozen:
             self.diag.set("ERROR", "encoder frozen (rolling counter stuck): /joint_states withheld")
         elif stale:
+            late = self.last_late_ns is not None and now - self.last_late_ns < 1e9
+            why = " (frames read late)" if late and not why else why
             self.diag.set("ERROR", f"encoder stale: /joint_states withheld{why}")
         elif refusing:
             self.diag.set("WARN", f"implausible frames dropped{why}")
@@ -372,7 +409,7 @@ class CanSensorsNode(ManagedNode):
 
 
 def main(args=None):
-    return run_node(CanSensorsNode, args)
+    return run_node(CanSensorsNode, args, executor=executor_from_param)
 
 
 if __name__ == "__main__":

@@ -299,3 +299,37 @@ class RateGate:
             f"step {(x - self.last[1]) * 1e3:+.1f} mm in {dt * 1e3:.1f} ms beyond "
             f"{(self.max_rate * dt + self.margin) * 1e3:.2f} mm",
         )
+
+
+class ReadLateness:
+    """How late a stamped stream is being read, without trusting the two clocks to agree.
+
+    A frame's stamp comes from the sender's clock (the socketcand host's, the plant's world),
+    its reading from this node's. Their difference is transport delay plus an unknown clock
+    offset; its floor (the least difference seen, allowed to rise ``drift`` seconds per
+    second so clock drift and a new offset are followed) is the delay of a reader keeping up.
+    Lateness is the difference above that floor: a reader that fell behind (a backlog in the
+    socket) reads frames late by the backlog, whatever the clocks say. :meth:`reset` on a new
+    connection (a new sender clock).
+    """
+
+    def __init__(self, drift: float = 1e-3):
+        self.drift = float(drift)
+        self._floor: float | None = None
+        self._t_floor = 0.0
+
+    def reset(self) -> None:
+        self._floor = None
+
+    def update(self, stamp: float, now: float) -> float:
+        """Lateness [s] (>= 0) of a frame stamped ``stamp`` read at ``now`` (both seconds)."""
+        offset = now - stamp
+        if self._floor is None:
+            self._floor, self._t_floor = offset, now
+            return 0.0
+        floor = self._floor + self.drift * max(now - self._t_floor, 0.0)
+        if offset <= floor:
+            self._floor, self._t_floor = offset, now
+            return 0.0
+        self._floor, self._t_floor = floor, now
+        return offset - floor

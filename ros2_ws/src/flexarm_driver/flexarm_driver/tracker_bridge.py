@@ -68,9 +68,9 @@ from flexarm_model.arm import ArmModel
 from flexarm_node import topics
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
-from flexarm_node.node_support import SourceWatch
+from flexarm_node.node_support import SourceWatch, subscribe_with_info
 from flexarm_node.params import Param, declare_params
-from flexarm_node.run import run_node, safe_publish
+from flexarm_node.run import EXECUTOR_PARAM, executor_from_param, run_node, safe_publish
 
 from .common import TRACKER_POSE_PARAMS, tracker_pose
 from .plausibility import RateGate, StreamGate
@@ -89,6 +89,7 @@ _BAUDS = {
 }
 
 NODE_PARAMS = [
+    EXECUTOR_PARAM,
     Param("transport", "tcp", "tracker stream transport", choices=("tcp", "serial"), read_only=True),
     Param("tcp.host", "127.0.0.1", "tracker bridge TCP host", read_only=True),
     Param("tcp.port", 29537, "tracker bridge TCP port", lo=1, hi=65535, read_only=True),
@@ -233,7 +234,7 @@ class TrackerBridgeNode(ManagedNode):
         self.diag = Diagnostics(self, "flexarm_driver: tracker_bridge", where, self.p["diagnostics_period"])
         self.pub_pos = self.create_publisher(PointStamped, topics.TIP_POSITION.name, 100)
         self.pub_def = self.create_publisher(JointState, topics.TIP_DEFLECTION.name, 100)
-        self.create_subscription(JointState, topics.JOINT_STATES.name, self._on_joint_states, 500)
+        subscribe_with_info(self, JointState, topics.JOINT_STATES.name, self._on_joint_states, 500)
         self.watch = SourceWatch(
             self, {"/joint_states": self.p["sources.joint_states"]}, {"/joint_states": "sensor_msgs/msg/JointState"}
         )
@@ -620,7 +621,7 @@ class TrackerBridgeNode(ManagedNode):
 
 
 def main(args=None):
-    return run_node(TrackerBridgeNode, args)
+    return run_node(TrackerBridgeNode, args, executor=executor_from_param)
 
 
 if __name__ == "__main__":

@@ -49,9 +49,9 @@ from std_srvs.srv import Trigger
 from flexarm_node import topics
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
-from flexarm_node.node_support import E_STOP_QOS, PeriodicThread, SourceWatch
+from flexarm_node.node_support import E_STOP_QOS, PeriodicThread, SourceWatch, subscribe_with_info
 from flexarm_node.params import Param, declare_params
-from flexarm_node.run import run_node
+from flexarm_node.run import EXECUTOR_PARAM, executor_from_param, run_node
 from flexarm_node.safe_state_log import SafeStateLog, log_lines
 
 from .can_io import CanLink
@@ -60,6 +60,7 @@ from .plausibility import StreamGate
 from .wire import encode_torque, encode_valve
 
 NODE_PARAMS = [
+    EXECUTOR_PARAM,
     Param(
         "mode",
         "torque",
@@ -150,9 +151,9 @@ class ValveOutputNode(ManagedNode):
         for key in ("ignored_commands", "ignored_e_stop_releases", "malformed_commands"):
             self.diag.count(key, 0)
         self.link: CanLink | None = None
-        self.create_subscription(Float64, topics.VALVE_COMMAND.name, self._on_valve, 10)
-        self.create_subscription(JointState, topics.TORQUE_COMMAND.name, self._on_torque, 10)
-        self.create_subscription(Bool, topics.E_STOP.name, self._on_estop, E_STOP_QOS)
+        subscribe_with_info(self, Float64, topics.VALVE_COMMAND.name, self._on_valve, 10)
+        subscribe_with_info(self, JointState, topics.TORQUE_COMMAND.name, self._on_torque, 10)
+        subscribe_with_info(self, Bool, topics.E_STOP.name, self._on_estop, E_STOP_QOS)
         self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack)
         # The watchdog on a thread of its own (wall clock): as an executor timer, each of its
         # 500 checks a second cost a whole rclpy executor wake, a quarter of a core. Everything
@@ -440,7 +441,7 @@ def torque_command_error(msg, joint_name: str) -> str | None:
 
 
 def main(args=None):
-    return run_node(ValveOutputNode, args)
+    return run_node(ValveOutputNode, args, executor=executor_from_param)
 
 
 if __name__ == "__main__":

@@ -144,3 +144,31 @@ def test_frames_of_a_new_connection_are_taken_at_once_and_old_ones_refused(senso
     server.frame(32, 1.005)
     assert _wait(lambda: node.diag.counters["stamp_backwards"] == 1), node.diag.counters
     assert _published(node) == 25
+
+
+def test_a_reader_that_fell_behind_withholds_the_backlog_and_takes_fresh_frames_again(sensors):
+    """Frames stamped on the sender's own clock (here 1000 s behind this node's: the check must
+    not trust the clocks to agree). Twenty arrive as sent; then a burst whose stamps run 50 ms
+    behind their arrival (a backlog in the socket) is withheld as late, not handed to the loop;
+    frames as sent are published again."""
+    node, server = sensors
+    assert _wait(lambda: _served(node, server))
+    offset = -1000.0
+    t0 = time.time()
+    for k in range(20):
+        server.frame(k, t0 + offset + 1e-3 * k)
+        time.sleep(1e-3)
+    assert _wait(lambda: _published(node) == 20), node.diag.counters
+    late0 = node.diag.counters.get("late_frames", 0)
+    # A backlog: the stream goes on at 1 kHz, but its next 30 frames reach the reader only
+    # 80 ms later, at once (each at least 50 ms after its stamp).
+    time.sleep(0.080)
+    for k in range(20, 50):
+        server.frame(k, t0 + offset + 1e-3 * k)
+    assert _wait(lambda: node.diag.counters.get("late_frames", 0) - late0 == 30), node.diag.counters
+    assert _published(node) == 20
+    # The reader caught up: frames as sent are taken again.
+    for k in range(50, 60):
+        server.frame(k, time.time() + offset)
+        time.sleep(1e-3)
+    assert _wait(lambda: _published(node) == 30), node.diag.counters

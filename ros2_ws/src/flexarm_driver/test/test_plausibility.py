@@ -3,8 +3,9 @@
 import math
 
 import numpy as np
+import pytest
 
-from flexarm_driver.plausibility import ContinuityGate, CounterWindow, RateGate, StreamGate, joint_bounds
+from flexarm_driver.plausibility import ContinuityGate, CounterWindow, RateGate, ReadLateness, StreamGate, joint_bounds
 from flexarm_model import load_params
 
 P = load_params()
@@ -122,3 +123,31 @@ def test_rate_gate_refuses_a_tip_step():
         assert g.check(k * 1e-3, -0.1).ok
     assert not g.check(0.010, -0.07).ok  # a 3 cm step in 1 ms
     assert g.check(0.011, -0.1).ok
+
+
+def test_read_lateness_is_the_delay_above_the_streams_floor_whatever_the_clock_offset():
+    # A sender 1000 s behind this clock, 0.3 ms of transport: frames read as sent are on time.
+    r = ReadLateness(drift=1e-3)
+    for k in range(100):
+        assert r.update(stamp=k * 1e-3 - 1000.0, now=k * 1e-3 + 0.0003) == pytest.approx(0.0, abs=1e-12)
+    # The reader stalls: frames 100..139 (stamped 0.100..0.139 s) are all read at 0.1393 s,
+    # frame j 39 - j ms later than one read as sent.
+    now = 0.1393
+    lates = [r.update(stamp=(100 + j) * 1e-3 - 1000.0, now=now) for j in range(40)]
+    # The floor rose by at most drift * 40 ms = 40 us meanwhile.
+    for j, late in enumerate(lates):
+        assert late == pytest.approx(0.039 - 1e-3 * j, abs=5e-5)
+    # Caught up: on time again at once.
+    assert r.update(stamp=0.140 - 1000.0, now=0.140 + 0.0003) == pytest.approx(0.0, abs=5e-5)
+
+
+def test_read_lateness_follows_a_slow_clock_drift_and_a_reset_takes_a_new_offset():
+    r = ReadLateness(drift=1e-3)
+    # The sender's clock runs 100 ppm slow: the offset grows 0.1 ms per second, under the
+    # allowed 1 ms/s, so nothing counts late over 100 s of samples.
+    worst = max(r.update(stamp=t * (1 - 1e-4), now=t) for t in [i * 0.01 for i in range(10000)])
+    assert worst < 1e-6
+    # A new connection to a sender with another clock: after reset, no lateness from the jump.
+    r.reset()
+    assert r.update(stamp=5.0, now=100.0 + 12.0) == 0.0
+    assert r.update(stamp=5.001, now=112.0011) == pytest.approx(0.0001, abs=2e-6)  # less the drift allowance

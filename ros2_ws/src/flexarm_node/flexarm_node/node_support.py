@@ -10,8 +10,8 @@
   node's input topics never matches in DDS, so its messages silently never
   arrive. The graph still lists it: this names it, for /diagnostics.
 
-Lives in flexarm_driver because every node package can import it without a
-dependency cycle (flexarm_driver depends only on flexarm_model).
+* :func:`subscribe_with_info`: a subscription whose callback gets the message and its
+  MessageInfo under every executor.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from typing import Mapping
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
 
 #: QoS of /e_stop for every publisher and subscriber: reliable, TRANSIENT_LOCAL, depth 1, so a
 #: node that starts (or restarts) after the e-stop was pressed still sees it.
@@ -176,6 +177,25 @@ class SourceWatch:
         """True if a publisher from a node not in the allowed list is on ``topic`` (a second
         publisher from an allowed node, configured on purpose, does not count)."""
         return any(line.startswith(topic + ":") and "a second publisher from" not in line for line in self.foreign)
+
+
+def subscribe_with_info(node, msg_type, topic: str, callback, qos, **kwargs):
+    """``node.create_subscription`` for a ``callback(msg, info)`` that works under every executor.
+
+    rclpy 7.1's SingleThreadedExecutor calls such a callback with two arguments, its
+    EventsExecutor with one ``(msg, info)`` tuple (a two-argument callback there ends the
+    spin with "SystemError: null argument to internal routine"). The trampoline takes
+    either; ``info`` is the dict with ``publication_sequence_number``, the source checks'
+    and the recorder's gap count's input."""
+
+    def deliver(*args):
+        msg, info = args if len(args) == 2 else args[0]
+        return callback(msg, info)
+
+    sub = node.create_subscription(msg_type, topic, deliver, qos, **kwargs)
+    # ``deliver`` binds one argument, so rclpy typed it MessageOnly: ask for the info.
+    sub._callback_type = Subscription.CallbackType.WithMessageInfo
+    return sub
 
 
 class PolledSubscription:

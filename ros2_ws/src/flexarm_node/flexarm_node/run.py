@@ -10,7 +10,7 @@ import rclpy.executors
 from rclpy.node import Node
 
 from .node_support import clean_stop
-from .params import ParamError
+from .params import Param, ParamError
 
 
 def safe_publish(node: Node, pub, msg) -> bool:
@@ -29,6 +29,22 @@ def _invalid_parameter(exc: BaseException) -> str:
 
 
 EXECUTORS = ("single", "events")
+
+# A node's executor as a parameter (the drivers and the plant). A 1 kHz subscription costs
+# about half a core under SingleThreadedExecutor, a seventh under EventsExecutor (rclpy 7.1,
+# benchmarks/bench_realtime.py).
+EXECUTOR_PARAM = Param(
+    "executor",
+    "events",
+    "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: SingleThreadedExecutor",
+    choices=EXECUTORS,
+    read_only=True,
+)
+
+
+def executor_from_param(node):
+    """The executor named by a node's ``executor`` parameter (``node.p``, EXECUTOR_PARAM)."""
+    return make_executor(node.p["executor"], node.context)
 
 
 def make_executor(kind: str, context):

@@ -46,7 +46,7 @@ from flexarm_node import topics
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.params import Param, ParamError, declare_params
 from flexarm_node.realtime import make_current_thread_realtime
-from flexarm_node.run import run_node
+from flexarm_node.run import EXECUTOR_PARAM, executor_from_param, run_node
 from flexarm_node.safe_state_log import log_lines
 
 from .plant import ACTUATORS, BOOL_FAULTS, RATE_FAULTS, PlantCore, SensorNoise
@@ -56,6 +56,7 @@ from .tracker_server import TrackerPty, TrackerTcpServer
 _HYD = HydraulicParams()
 
 NODE_PARAMS = [
+    EXECUTOR_PARAM,
     Param(
         "actuator",
         "torque",
@@ -536,7 +537,7 @@ def _stamp_clock(clk: Clock, t: float) -> None:
 
 
 def main(args=None):
-    return run_node(PlantNode, args)
+    return run_node(PlantNode, args, executor=executor_from_param)
 
 
 if __name__ == "__main__":
