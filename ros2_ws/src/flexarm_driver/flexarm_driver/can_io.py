@@ -47,10 +47,15 @@ def _tolerant_socketcand_parser() -> None:
     sc.convert_ascii_message_to_can_message = tolerant
 
 
+DRAIN_PERIOD = 0.005  # [s] between batches of a send-only link's receive side
+DRAIN_MAX = 10_000  # frames per batch at most (a flood must not starve the loop's checks)
+
+
 class CanLink:
     """Open the bus from the can.* parameters, call on_frame for each frame, reconnect.
 
-    on_frame(can_id, data: bytes, timestamp: float); on_state(connected: bool, reason: str).
+    on_frame(can_id, data: bytes, timestamp: float), or None for a link that only sends (its
+    receive side is drained in batches); on_state(connected: bool, reason: str).
     """
 
     def __init__(
@@ -152,7 +157,7 @@ class CanLink:
                 self._drop(reason)
                 continue
             try:
-                msg = self._bus.recv(timeout=0.1)
+                msg = self._bus.recv(timeout=0.1) if self.on_frame is not None else self._drain()
             except (can.CanError, OSError, AttributeError) as exc:
                 self._drop(f"receive failed: {exc}")
                 continue
@@ -173,6 +178,19 @@ class CanLink:
                 self.on_frame(-1, b"", msg.timestamp)  # counted as foreign by the caller
                 continue
             self.on_frame(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+
+    def _drain(self):
+        """For a link that only sends (the valve driver): the bus's traffic, which it ignores, is
+        taken every DRAIN_PERIOD in one batch instead of one wake per frame (the sensors' 2 kHz
+        cost the valve driver a tenth of a core). Returns the last frame, or None if none came."""
+        time.sleep(DRAIN_PERIOD)
+        last = None
+        for _ in range(DRAIN_MAX):
+            msg = self._bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            last = msg
+        return last
 
 
 def _peer_closed(bus) -> bool:

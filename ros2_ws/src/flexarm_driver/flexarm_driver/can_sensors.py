@@ -328,7 +328,8 @@ class CanSensorsNode(ManagedNode):
             if ts > 0:
                 self.last_ts["enc"] = ts
             max_age = self.p["max_frame_age"]
-            late = self.enc_lateness.update(ts, now * 1e-9) if ts > 0 else 0.0
+            # now == 0: sim time before the first /clock (lock-step), no time base to judge by.
+            late = self.enc_lateness.update(ts, now * 1e-9) if ts > 0 and now > 0 else 0.0
             if max_age > 0 and late > max_age:
                 # Read late (this reader fell behind: a backlog in the socket): the stream's
                 # bookkeeping follows it, but a sample this old would only destabilise the

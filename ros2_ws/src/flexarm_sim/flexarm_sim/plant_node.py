@@ -29,6 +29,7 @@ from geometry_msgs.msg import PointStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 
 from flexarm_driver.common import (
     LINKAGE_PARAMS,
@@ -191,10 +192,10 @@ DISTURBANCE_PARAMS = [
 ]
 
 
-def _stamp(msg, t: float) -> None:
+def _stamp_header(header: Header, t: float) -> None:
     sec = math.floor(t)
-    msg.header.stamp.sec = int(sec)
-    msg.header.stamp.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
+    header.stamp.sec = int(sec)
+    header.stamp.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
 
 
 class PlantNode(Node):
@@ -256,6 +257,7 @@ class PlantNode(Node):
         self.pub_gt_tip = self.create_publisher(JointState, "/sim/ground_truth/tip_deflection", 100)
         self.pub_gt_state = self.create_publisher(JointState, "/sim/ground_truth/state", 100)
         self.pub_gt_act = self.create_publisher(JointState, "/sim/ground_truth/actuator", 100)
+        self._truth_listened: set = set()  # ground-truth publishers with a subscriber (_refresh_truth_listeners)
         self.pub_gt_pos = self.create_publisher(PointStamped, "/sim/ground_truth/tip_position", 100)
         self.pub_clock = self.create_publisher(Clock, topics.CLOCK.name, 10) if self.lockstep else None
         self.diag = Diagnostics(
@@ -417,7 +419,9 @@ class PlantNode(Node):
                     heapq.heappush(pending, (tick_perf + lat.get(cid, 0.0), next(seq), "can", (cid, data, t)))
                 if line:
                     heapq.heappush(pending, (tick_perf + p["latency.tracker"], next(seq), "trk", line))
-            if k % gt_dec == 0:
+            if k % 50 == 0:
+                self._refresh_truth_listeners()
+            if k % gt_dec == 0 and self._truth_listened:
                 self._publish_truth(truth, full=(k % full_dec == 0))
             if self.lockstep:
                 if not self.core.new_command.wait(p["lockstep_timeout"]):
@@ -457,47 +461,49 @@ class PlantNode(Node):
         if self.tracker_pty:
             self.tracker_pty.send(line)
 
+    def _refresh_truth_listeners(self) -> None:
+        """Which ground-truth topics have a subscriber (checked every 50 ticks): building and
+        publishing five messages a tick that nobody reads was a third of the tick loop's CPU."""
+        pubs = (self.pub_gt_js, self.pub_gt_tip, self.pub_gt_state, self.pub_gt_act, self.pub_gt_pos)
+        self._truth_listened = {p for p in pubs if p.get_subscription_count() > 0}
+
     def _publish_truth(self, tr, full: bool) -> None:
-        js = JointState()
-        _stamp(js, tr.t)
-        js.header.frame_id = "base_link"
-        js.name = ["theta"]
-        js.position = [tr.theta]
-        js.velocity = [tr.theta_dot]
-        js.effort = [tr.torque]
-        self.pub_gt_js.publish(js)
-        tip = JointState()
-        tip.header = js.header
-        tip.name = ["tip_deflection"]
-        tip.position = [tr.tip_deflection]
-        tip.velocity = [tr.tip_deflection_rate]
-        self.pub_gt_tip.publish(tip)
+        listened = self._truth_listened
+        header = Header(frame_id="base_link")
+        _stamp_header(header, tr.t)
+        if self.pub_gt_js in listened:
+            js = JointState(header=header, name=["theta"])
+            js.position, js.velocity, js.effort = [tr.theta], [tr.theta_dot], [tr.torque]
+            self.pub_gt_js.publish(js)
+        if self.pub_gt_tip in listened:
+            tip = JointState(header=header, name=["tip_deflection"])
+            tip.position, tip.velocity = [tr.tip_deflection], [tr.tip_deflection_rate]
+            self.pub_gt_tip.publish(tip)
         if not full:
             return
-        n = self.n_modes
-        st = JointState()
-        st.header = js.header
-        st.name = ["theta"] + [f"q{i + 1}" for i in range(n)]
-        st.position = [float(v) for v in tr.x[: n + 1]]
-        st.velocity = [float(v) for v in tr.x[n + 1 :]]
-        self.pub_gt_state.publish(st)
-        act = JointState()
-        act.header = js.header
-        act.name = ["torque", "root_moment", "rod_force", "spool", "chamber_pressure", "tip_force", "payload"]
-        act.position = [
-            tr.torque,
-            tr.root_moment,
-            tr.rod_force,
-            tr.spool,
-            tr.chamber_pressure,
-            tr.tip_force,
-            tr.payload,
-        ]
-        self.pub_gt_act.publish(act)
-        pos = PointStamped()
-        pos.header = js.header
-        pos.point.x, pos.point.y, pos.point.z = plane_to_base_link(tr.tip_x, tr.tip_y)  # REP-103: (x, 0, z)
-        self.pub_gt_pos.publish(pos)
+        if self.pub_gt_state in listened:
+            n = self.n_modes
+            st = JointState(header=header, name=["theta"] + [f"q{i + 1}" for i in range(n)])
+            st.position = [float(v) for v in tr.x[: n + 1]]
+            st.velocity = [float(v) for v in tr.x[n + 1 :]]
+            self.pub_gt_state.publish(st)
+        if self.pub_gt_act in listened:
+            act = JointState(header=header)
+            act.name = ["torque", "root_moment", "rod_force", "spool", "chamber_pressure", "tip_force", "payload"]
+            act.position = [
+                tr.torque,
+                tr.root_moment,
+                tr.rod_force,
+                tr.spool,
+                tr.chamber_pressure,
+                tr.tip_force,
+                tr.payload,
+            ]
+            self.pub_gt_act.publish(act)
+        if self.pub_gt_pos in listened:
+            pos = PointStamped(header=header)
+            pos.point.x, pos.point.y, pos.point.z = plane_to_base_link(tr.tip_x, tr.tip_y)  # REP-103: (x, 0, z)
+            self.pub_gt_pos.publish(pos)
 
     def _diag_values(self) -> None:
         s = self.core.stats

@@ -1,0 +1,343 @@
+"""Benchmark: the whole simulated rig in real time on this machine, beside a bare SCHED_FIFO loop.
+
+Starts a graph (default ``sim_full``: plant in real time, three drivers, the 1 kHz controller, the
+planner, the recorder) with the project's launcher, sends a fixed sequence of moves on
+``/target_angle``, and measures over ``--duration`` seconds:
+
+* the CPU of every node's process group (from /proc) and of the whole graph, in % of one core;
+* the controller's own timing report (period error, periods > 1.5 ms, sensor -> command latency
+  in the node, missed cycles) and its /diagnostics (armed or safe, per 1 s window);
+* the plant's overruns (a tick > 1 ms late) and resyncs;
+* in the same window, a bare 1 kHz ``time.perf_counter`` deadline loop under SCHED_FIFO 50 (the
+  issue's reference: what this OS gives a loop that does nothing);
+* safe-state entries and the console's safe-state lines, moves sent and settled.
+
+The probe listens to /diagnostics only (1 Hz per node, and at once on a change of state): it
+adds no reader to a 1 kHz topic. ``--rt`` runs the plant's tick loop, the controller's loop and
+the drivers' CAN receive threads under SCHED_FIFO (realtime.*, can.rx_realtime_priority).
+
+Run:  .venv/bin/python benchmarks/bench_realtime.py --duration 120 --planner zvd
+      .venv/bin/python benchmarks/bench_realtime.py --duration 120 --planner sac --rt
+Writes benchmarks/results/realtime.json (one entry per --label, default <graph>-<planner>[-rt]).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from procstat import ProcSampler
+
+from flexarm_bringup.ports import free_port
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results" / "realtime.json"
+CONTROLLER = "flexarm_control: pde_controller"
+PLANT = "flexarm_sim: plant"
+PLANNER = "sac_planner: planner"
+TARGETS_DEG = (60.0, 10.0, 45.0, 20.0, 70.0, 5.0, 35.0)
+
+BARE_LOOP = r"""
+import json, os, sys, time
+dur = float(sys.argv[1])
+out = {"scheduler": "SCHED_OTHER"}
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+    out["scheduler"] = "SCHED_FIFO 50"
+except (PermissionError, AttributeError, OSError) as exc:
+    out["refused"] = str(exc)
+dt = 1e-3
+t0 = time.perf_counter()
+nxt, last, errs, over = t0 + dt, None, [], 0
+while True:
+    now = time.perf_counter()
+    if now >= nxt:
+        if last is not None:
+            p = now - last
+            errs.append(abs(p - dt))
+            over += p > 1.5 * dt
+        last = now
+        nxt += dt
+        if nxt < now:
+            nxt = now + dt
+        if now - t0 > dur:
+            break
+    else:
+        time.sleep(max(nxt - now - 5e-5, 0.0))
+errs.sort()
+out.update(periods=len(errs), periods_over_1p5ms=over,
+           period_error_ms={"p50": errs[len(errs) // 2] * 1e3, "p99": errs[int(len(errs) * 0.99)] * 1e3,
+                            "max": errs[-1] * 1e3})
+print(json.dumps(out))
+"""
+
+
+class DiagProbe:
+    """/diagnostics only, and the /target_angle publisher."""
+
+    def __init__(self, domain: int):
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.experimental import EventsExecutor
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from std_msgs.msg import Float64
+
+        self._Float64 = Float64
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("bench_realtime", context=self.context)
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.latest: dict[str, dict] = {}
+        self.window_on = False
+        self.levels: dict[str, list[str]] = {}
+        self.error_entries: dict[str, int] = {}
+        self.ctrl_windows: list[dict] = []
+        self._prev: dict[str, str] = {}
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        self.pub_target = self.node.create_publisher(Float64, "/target_angle", qos)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
+
+    def _on_diag(self, msg) -> None:
+        for s in msg.status:
+            level = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}.get(
+                s.level[0] if isinstance(s.level, (bytes, bytearray)) else int(s.level), "?"
+            )
+            values = {kv.key: kv.value for kv in s.values}
+            self.latest[s.name] = {"level": level, "message": s.message, "t": time.monotonic(), **values}
+            prev, self._prev[s.name] = self._prev.get(s.name), level
+            if not self.window_on:
+                continue
+            self.levels.setdefault(s.name, []).append(level)
+            if level == "ERROR" and prev != "ERROR":
+                self.error_entries[s.name] = self.error_entries.get(s.name, 0) + 1
+            if s.name == CONTROLLER:
+                self.ctrl_windows.append(values)
+
+    def value(self, name: str, key: str, default=math.nan) -> float:
+        try:
+            return float(self.latest.get(name, {}).get(key, default))
+        except ValueError:
+            return default
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
+
+    def close(self) -> None:
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+        except Exception:  # noqa: BLE001 - shutting down anyway
+            pass
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def _moves(probe: DiagProbe, t_end: float, settle_timeout: float) -> list[dict]:
+    """Send TARGETS_DEG in turn: the next once the planner holds the target and the controller's
+    tracking error is under 0.5 deg in two reports running, or after settle_timeout."""
+    out = []
+    k = 0
+    while time.monotonic() < t_end - 5.0:
+        target = TARGETS_DEG[k % len(TARGETS_DEG)]
+        k += 1
+        probe.pub_target.publish(probe._Float64(data=math.radians(target)))
+        t0, good, settled = time.monotonic(), 0, False
+        while time.monotonic() - t0 < settle_timeout and time.monotonic() < t_end:
+            probe.spin(0.5)
+            theta_t = probe.value(PLANNER, "theta_T_deg")
+            theta_d = probe.value(PLANNER, "theta_d_deg")
+            e = probe.value(CONTROLLER, "e_deg")
+            ok = abs(theta_t - target) < 0.01 and abs(theta_d - target) < 0.01 and abs(e) < 0.5
+            good = good + 1 if ok else 0
+            if good >= 2:
+                settled = True
+                break
+        out.append({"target_deg": target, "settled": settled, "seconds": round(time.monotonic() - t0, 1)})
+    return out
+
+
+def run(args) -> dict:
+    from flexarm_bringup import graph as g
+    from flexarm_bringup.launcher import GraphLauncher, graph_environment, pick_domain_id
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench_realtime_"))
+    run_dir = args.run_dir or tmp
+    domain = pick_domain_id(None, {})
+    env = graph_environment(domain)
+    os.environ.update(
+        {k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE") if k in env}
+    )
+    can_port, trk_port = free_port(), free_port()
+    report = run_dir / "controller_timing.json"
+    sets: dict[str, dict] = {
+        "plant": {"can.port": can_port, "tracker.port": trk_port},
+        "can_sensors": {"can.port": can_port},
+        "valve_output": {"can.port": can_port},
+        "tracker_bridge": {"tcp.port": trk_port},
+        "pde_controller": {"timing_report": str(report)},
+        "sac_planner": {"planner": args.planner},
+        "recorder": {"output": str(run_dir / "bag")},
+    }
+    if args.rt:
+        rt = {"realtime.priority": 50, "realtime.switch_interval_ms": 0.5}
+        sets["plant"].update({"realtime.priority": 60, "realtime.switch_interval_ms": 0.5})
+        sets["pde_controller"].update(rt)
+        sets["can_sensors"]["can.rx_realtime_priority"] = 55
+        sets["valve_output"]["can.rx_realtime_priority"] = 55
+    graph = g.load_graph(args.graph)
+    names = {spec.name for spec in graph.nodes}
+    commands = g.resolve_graph(graph, env, {k: v for k, v in sets.items() if k in names})
+
+    probe = DiagProbe(domain)
+    log = open(run_dir / "launch.log", "w", encoding="utf-8")
+    launcher = GraphLauncher(graph, commands, env, out=log, log_dir=run_dir / "logs")
+    rc: dict = {}
+    th = threading.Thread(target=lambda: rc.__setitem__("rc", launcher.run(duration=None)), daemon=True)
+    th.start()
+    result: dict = {
+        "graph": args.graph,
+        "planner": args.planner,
+        "realtime_scheduling": bool(args.rt),
+        "duration_s": args.duration,
+        "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "cpu_count": os.cpu_count(),
+        "loadavg_before": [round(x, 2) for x in os.getloadavg()],
+    }
+    try:
+        t_up = time.monotonic()
+        while time.monotonic() - t_up < args.start_timeout and not launcher.stop_event.is_set():
+            probe.spin(0.2)
+            if "theta_T_deg" in probe.latest.get(PLANNER, {}) and CONTROLLER in probe.latest:
+                break
+        probe.spin(args.warmup)
+        ctrl = probe.latest.get(CONTROLLER, {})
+        result["controller_at_window_start"] = {"level": ctrl.get("level"), "message": ctrl.get("message")}
+        groups = {r.command.spec.name: r.popen.pid for r in launcher.running if r.popen is not None}
+        sampler = ProcSampler()
+        bare = subprocess.Popen(
+            [sys.executable, "-c", BARE_LOOP, str(args.duration)], stdout=subprocess.PIPE, text=True
+        )
+        s0, w0 = sampler.sample(groups, {}), time.monotonic()
+        plant0 = {k: probe.value(PLANT, k) for k in ("overruns", "resyncs", "ticks")}
+        probe.window_on = True
+        result["moves"] = _moves(probe, w0 + args.duration, args.settle_timeout)
+        probe.spin(max(w0 + args.duration - time.monotonic(), 0.0))
+        s1, w1 = sampler.sample(groups, {}), time.monotonic()
+        probe.window_on = False
+        plant1 = {k: probe.value(PLANT, k) for k in ("overruns", "resyncs", "ticks")}
+        bare_out, _ = bare.communicate(timeout=60)
+        result["bare_loop"] = json.loads(bare_out)
+        span = w1 - w0
+        cpu = {n: round(100.0 * (s1[n][1] - s0[n][1]) / span, 1) for n in groups if n in s0 and n in s1}
+        result["cpu_percent_of_a_core"] = dict(sorted(cpu.items(), key=lambda kv: -kv[1]))
+        result["graph_cpu_cores"] = round(sum(cpu.values()) / 100.0, 3)
+        result["plant"] = {k: plant1[k] - plant0[k] for k in plant0}
+        result["plant"]["tick_rate_hz"] = round(result["plant"]["ticks"] / span, 1)
+        result["safe_state_entries"] = probe.error_entries
+        levels = probe.levels.get(CONTROLLER, [])
+        result["controller_reports"] = {lv: levels.count(lv) for lv in sorted(set(levels))}
+    finally:
+        launcher.request_stop("benchmark window over")
+        th.join(timeout=90)
+        probe.close()
+        log.close()
+    text = (run_dir / "launch.log").read_text(errors="replace")
+    result["console"] = {
+        "safe_state_latched": text.count("SAFE STATE"),
+        "safe_state_transient": text.count("safe state until"),
+        "valve_trips": text.count("valve safe state: watchdog"),
+        "late_encoder_frames_lines": text.count("encoder frames read"),
+        "launcher_summary": [line for line in text.splitlines() if "[launch" in line][-1:],
+    }
+    if report.exists():
+        result["controller_timing"] = json.loads(report.read_text())
+    result["run_dir"] = str(run_dir)
+    result["targets"] = _verdicts(result)
+    return result
+
+
+def _verdicts(r: dict) -> dict:
+    t = r.get("controller_timing", {})
+    bare = r.get("bare_loop", {})
+    out = {}
+    if t and bare:
+        # Per second: the controller's report spans its whole run, the bare loop the window.
+        c_rate = t.get("period_over_1p5dt", math.nan) / max(t.get("duration_s", math.nan), 1e-9)
+        b_rate = bare.get("periods_over_1p5ms", math.nan) / max(r["duration_s"], 1e-9)
+        out["controller: no more periods > 1.5 ms than the bare loop"] = {
+            "controller_per_s": round(c_rate, 2),
+            "bare_per_s": round(b_rate, 2),
+            "met": bool(c_rate <= b_rate),
+        }
+        p99 = t["period_error_ms"]["p99"]
+        out["controller period error p99 [ms]"] = {"value": round(p99, 3), "target": 0.3, "met": bool(p99 < 0.3)}
+        lat = t["latency_ms"]["p99"]
+        out["controller sensor -> command latency p99 [ms]"] = {
+            "value": round(lat, 3),
+            "target": 1.0,
+            "met": bool(lat < 1.0),
+        }
+    if "graph_cpu_cores" in r:
+        out["whole graph CPU [cores]"] = {
+            "value": r["graph_cpu_cores"],
+            "target": 1.2,
+            "met": bool(r["graph_cpu_cores"] < 1.2),
+        }
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--graph", default="sim_full")
+    ap.add_argument("--planner", default="zvd", choices=("zvd", "zv", "cpt", "sac"))
+    ap.add_argument("--duration", type=float, default=120.0, help="measurement window [s]")
+    ap.add_argument("--warmup", type=float, default=10.0, help="after the graph is up, before the window [s]")
+    ap.add_argument("--settle-timeout", type=float, default=30.0, help="per move [s]")
+    ap.add_argument("--start-timeout", type=float, default=90.0)
+    ap.add_argument("--rt", action="store_true", help="SCHED_FIFO for the plant, the controller loop, CAN rx")
+    ap.add_argument("--label", default=None, help="key in the results file (default <graph>-<planner>[-rt])")
+    ap.add_argument("--run-dir", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args()
+    if args.run_dir:
+        args.run_dir.mkdir(parents=True, exist_ok=True)
+    label = args.label or f"{args.graph}-{args.planner}" + ("-rt" if args.rt else "")
+    r = run(args)
+    data = json.loads(args.out.read_text()) if args.out.exists() else {}
+    data[label] = r
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(data, indent=1))
+    print(f"\n{label}: graph {r['graph_cpu_cores'] if 'graph_cpu_cores' in r else '?'} cores")
+    for name, pct in r.get("cpu_percent_of_a_core", {}).items():
+        print(f"  {name:16s} {pct:6.1f} %")
+    print(f"  plant: {r.get('plant')}")
+    print(f"  bare loop: {r.get('bare_loop')}")
+    t = r.get("controller_timing", {})
+    if t:
+        print(
+            f"  controller: cycles {t['cycles']} missed {t['missed_cycles']} > 1.5 ms {t['period_over_1p5dt']} "
+            f"period error p99 {t['period_error_ms']['p99']:.3f} ms, latency p99 {t['latency_ms']['p99']:.3f} ms"
+        )
+    print(f"  controller reports {r.get('controller_reports')}, safe-state entries {r.get('safe_state_entries')}")
+    print(f"  console {r.get('console')}")
+    print(f"  moves {sum(m['settled'] for m in r.get('moves', []))}/{len(r.get('moves', []))} settled")
+    for name, v in r.get("targets", {}).items():
+        print(f"  target {name}: {v}")
+    print(f"wrote {args.out} [{label}]")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
