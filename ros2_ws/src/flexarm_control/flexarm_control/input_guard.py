@@ -15,7 +15,7 @@ import time
 
 from flexarm_driver.plausibility import ContinuityGate, joint_bounds
 from flexarm_node import topics
-from flexarm_node.node_support import SourceWatch, changed_foreign_publishers
+from flexarm_node.node_support import LogThrottle, SourceWatch, changed_foreign_publishers
 
 INPUT_TYPES = topics.types(topics.JOINT_STATES, topics.TIP_DEFLECTION, topics.DESIRED_TRAJECTORY, topics.E_STOP)
 NOTE_S = 2.0  # a refused input stays on /diagnostics this long [s, wall]
@@ -27,6 +27,7 @@ class InputGuard:
         ``on_change()``: publish /diagnostics now (a new refusal, a source seen or gone)."""
         self._node, self._values, self._timing, self._on_change = node, values, timing, on_change
         self._log = node.get_logger()
+        self._say = LogThrottle(1.0)  # refusal lines: at most one a second per kind
         self.sources = SourceWatch(
             node,
             {t: values[f"sources.{t.strip('/')}"] for t in INPUT_TYPES},
@@ -72,7 +73,8 @@ class InputGuard:
         first = time.monotonic() - self._note_wall > NOTE_S
         topic = key.replace("_refused", "")
         self._note, self._note_wall = f"{topic} refused: {why}", time.monotonic()
-        self._log.warning(f"/{topic} sample refused: {why}", throttle_duration_sec=1.0)
+        if self._say(key):
+            self._log.warning(f"/{topic} sample refused: {why}")
         if first:
             self._on_change()
 

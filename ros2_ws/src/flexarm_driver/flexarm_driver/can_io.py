@@ -49,13 +49,15 @@ def _tolerant_socketcand_parser() -> None:
 
 DRAIN_PERIOD = 0.005  # [s] between batches of a send-only link's receive side
 DRAIN_MAX = 10_000  # frames per batch at most (a flood must not starve the loop's checks)
+BATCH_MAX = 256  # frames handed to on_frames at once at most
 
 
 class CanLink:
     """Open the bus from the can.* parameters, call on_frame for each frame, reconnect.
 
     on_frame(can_id, data: bytes, timestamp: float), or None for a link that only sends (its
-    receive side is drained in batches); on_state(connected: bool, reason: str).
+    receive side is drained in batches); on_frames([(can_id, data, timestamp), ...]), if given,
+    instead takes each frame with those already waiting behind it; on_state(connected, reason).
     """
 
     def __init__(
@@ -66,9 +68,11 @@ class CanLink:
         retry_period: float = 0.5,
         silence_timeout: float = 2.0,
         on_realtime: Callable[[Any], None] | None = None,
+        on_frames: Callable[[list[tuple[int, bytes, float]]], None] | None = None,
     ):
         self.values = values
         self.on_frame = on_frame
+        self.on_frames = on_frames
         self.on_state = on_state
         self.retry_period = retry_period
         self.silence_timeout = silence_timeout
@@ -174,10 +178,18 @@ class CanLink:
             last_rx = now
             if self.on_frame is None:
                 continue
-            if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-                self.on_frame(-1, b"", msg.timestamp)  # counted as foreign by the caller
+            if self.on_frames is None:
+                self.on_frame(*_frame(msg))
                 continue
-            self.on_frame(msg.arbitration_id, bytes(msg.data), msg.timestamp)
+            # The frames already waiting behind this one, in one batch: a reader that fell
+            # behind hands its owner the backlog at once (the owner may skip all but the newest).
+            batch = [_frame(msg)]
+            while len(batch) < BATCH_MAX:
+                more = self._bus.recv(timeout=0.0)
+                if more is None:
+                    break
+                batch.append(_frame(more))
+            self.on_frames(batch)
 
     def _drain(self):
         """For a link that only sends (the valve driver): the bus's traffic, which it ignores, is
@@ -191,6 +203,13 @@ class CanLink:
                 break
             last = msg
         return last
+
+
+def _frame(msg) -> tuple[int, bytes, float]:
+    """(can_id, data, timestamp); id -1 for an error, remote or extended frame (counted as foreign)."""
+    if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+        return -1, b"", msg.timestamp
+    return msg.arbitration_id, bytes(msg.data), msg.timestamp
 
 
 def _peer_closed(bus) -> bool:

@@ -42,7 +42,7 @@ from flexarm_model.linkage import moment_arm
 from flexarm_node import topics
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
-from flexarm_node.node_support import PeriodicThread
+from flexarm_node.node_support import LogThrottle, PeriodicThread
 from flexarm_node.params import Param, declare_params
 from flexarm_node.run import EXECUTOR_PARAM, executor_from_param, run_node, safe_publish
 from flexarm_node.safe_state_log import log_lines
@@ -170,12 +170,14 @@ class CanSensorsNode(ManagedNode):
         self.last_refusal = ""
         self.last_late_ns = None  # node-clock time of the last frame withheld as late
         self.enc_lateness = ReadLateness()
+        self._say = LogThrottle(5.0)  # per-frame console lines (node_support.LogThrottle)
         for key in (
             "encoder_implausible",
             "counter_out_of_window",
             "stamp_backwards",
             "malformed_tokens",
             "late_frames",
+            "encoder_superseded",
         ):
             self.diag.count(key, 0)
         self.force = None
@@ -198,6 +200,7 @@ class CanSensorsNode(ManagedNode):
             self._on_frame,
             self._on_link,
             on_realtime=lambda res: log_lines(self.get_logger(), res.lines("CAN receive thread")),
+            on_frames=self._on_frames,
         )
 
     def close_hardware(self) -> None:
@@ -237,13 +240,22 @@ class CanSensorsNode(ManagedNode):
     def _now_ns(self) -> int:
         return self.get_clock().now().nanoseconds
 
-    def _on_frame(self, can_id: int, data: bytes, ts: float) -> None:
+    def _on_frames(self, frames: list[tuple[int, bytes, float]]) -> None:
+        """A batch the bus had waiting: every frame checked, only the newest encoder sample
+        published (the older ones are already superseded: a loop fed them would act on the
+        past, and publishing each costs what made the reader fall behind)."""
+        enc = self.wire.encoder_id
+        newest = max((i for i, f in enumerate(frames) if f[0] == enc), default=-1)
+        for i, (can_id, data, ts) in enumerate(frames):
+            self._on_frame(can_id, data, ts, publish=i == newest or can_id != enc)
+
+    def _on_frame(self, can_id: int, data: bytes, ts: float, publish: bool = True) -> None:
         now = self._now_ns()
         w = self.wire
         try:
             if can_id == w.encoder_id:
                 s = decode_encoder(can_id, data, w)
-                self._encoder(s, ts, now)
+                self._encoder(s, ts, now, publish)
             elif can_id == w.load_cell_id:
                 s = decode_load_cell(can_id, data, w)
                 self._load_cell(s, now, ts)
@@ -301,7 +313,7 @@ class CanSensorsNode(ManagedNode):
             self.force = s.force
             self.lc.last_ok = now
 
-    def _encoder(self, s, ts: float, now: int) -> None:
+    def _encoder(self, s, ts: float, now: int, publish: bool = True) -> None:
         fr = self.p["frozen_frames"]
         with self._lock:
             if not self._order_ok("enc", self.enc_window, s.counter, ts, now):
@@ -338,13 +350,16 @@ class CanSensorsNode(ManagedNode):
                 self.diag.count("late_frames")
                 self.diag.values["last_late_frame_ms"] = round(age_ms, 1)
                 self.last_late_ns = now
-                self.get_logger().warning(
-                    f"encoder frames read {age_ms:.0f} ms late (> {max_age * 1e3:g} ms; "
-                    "this reader fell behind): withheld",
-                    throttle_duration_sec=5.0,
-                )
+                if self._say("late"):
+                    self.get_logger().warning(
+                        f"encoder frames read {age_ms:.0f} ms late (> {max_age * 1e3:g} ms; "
+                        "this reader fell behind): withheld"
+                    )
                 return
             self.enc.last_ok = now
+            if not publish:
+                self.diag.count("encoder_superseded")
+                return
             lc_fresh = (
                 self.force is not None
                 and self.lc.last_ok is not None

@@ -49,7 +49,7 @@ from std_srvs.srv import Trigger
 from flexarm_node import topics
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
-from flexarm_node.node_support import E_STOP_QOS, PeriodicThread, SourceWatch, subscribe_with_info
+from flexarm_node.node_support import E_STOP_QOS, LogThrottle, PeriodicThread, SourceWatch, subscribe_with_info
 from flexarm_node.params import Param, declare_params
 from flexarm_node.run import EXECUTOR_PARAM, executor_from_param, run_node
 from flexarm_node.safe_state_log import SafeStateLog, log_lines
@@ -159,6 +159,7 @@ class ValveOutputNode(ManagedNode):
         # 500 checks a second cost a whole rclpy executor wake, a quarter of a core. Everything
         # that decides what goes on the bus holds _state_lock, so a check and a command never
         # interleave (a trip sent after the command that made it stale).
+        self._throttle = LogThrottle(1.0)  # per-message error lines: at most one a second per kind
         self._state_lock = threading.RLock()
         self._watchdog_thread = PeriodicThread(
             self, self.p["watchdog_period"], self._watchdog, "valve-watchdog", lock=self._state_lock
@@ -322,10 +323,9 @@ class ValveOutputNode(ManagedNode):
                 # Said at once (not at the next graph check): the level turns WARN below.
                 self._refresh_sources(force=True)
                 self._forwarding_status()
-            if self.watch.foreign:
+            if self.watch.foreign and self._throttle("ignored"):
                 self.get_logger().error(
-                    f"ignoring a command not from the configured controller: {why} ({'; '.join(self.watch.foreign)})",
-                    throttle_duration_sec=1.0,
+                    f"ignoring a command not from the configured controller: {why} ({'; '.join(self.watch.foreign)})"
                 )
             return False
         return True
@@ -349,7 +349,8 @@ class ValveOutputNode(ManagedNode):
             self.diag.count("malformed_commands")
             self.diag.values["last_malformed_command"] = why
             self._malformed = why
-            self.get_logger().error(f"refusing /torque_command: {why}", throttle_duration_sec=1.0)
+            if self._throttle("malformed"):
+                self.get_logger().error(f"refusing /torque_command: {why}")
             return
         self._malformed = ""
         # A non-finite effort goes on as a non-finite command: safe state at once, as ever.

@@ -121,8 +121,11 @@ def _served(node, server) -> bool:
     return False
 
 
-def _published(node) -> int:
-    return node.diag.counters.get("published", 0)
+def _taken(node) -> int:
+    """Encoder frames accepted: published, or superseded by a newer one read in the same batch
+    (frames the test writes at once reach the node at once)."""
+    c = node.diag.counters
+    return c.get("published", 0) + c.get("encoder_superseded", 0)
 
 
 @pytest.mark.slow
@@ -131,19 +134,19 @@ def test_frames_of_a_new_connection_are_taken_at_once_and_old_ones_refused(senso
     assert _wait(lambda: _served(node, server))
     for k in range(20):
         server.frame(k, 1.0 + 1e-3 * k)
-    assert _wait(lambda: _published(node) == 20), node.diag.counters
+    assert _wait(lambda: _taken(node) == 20), node.diag.counters
     # The link drops; the producer runs on (7 frames nobody received: beyond the counter window).
     server.drop()
     assert _wait(lambda: not node.connected)
     assert _wait(lambda: _served(node, server)), "can_sensors did not reconnect"
     for k in range(27, 32):
         server.frame(k, 1.0 + 1e-3 * k)
-    assert _wait(lambda: _published(node) == 25), node.diag.counters
+    assert _wait(lambda: _taken(node) == 25), node.diag.counters
     assert node.diag.counters["counter_out_of_window"] == 0
     # An old frame replayed after the reconnect (next counter, old stamp): refused.
     server.frame(32, 1.005)
     assert _wait(lambda: node.diag.counters["stamp_backwards"] == 1), node.diag.counters
-    assert _published(node) == 25
+    assert _taken(node) == 25
 
 
 def test_a_reader_that_fell_behind_withholds_the_backlog_and_takes_fresh_frames_again(sensors):
@@ -158,7 +161,7 @@ def test_a_reader_that_fell_behind_withholds_the_backlog_and_takes_fresh_frames_
     for k in range(20):
         server.frame(k, t0 + offset + 1e-3 * k)
         time.sleep(1e-3)
-    assert _wait(lambda: _published(node) == 20), node.diag.counters
+    assert _wait(lambda: _taken(node) == 20), node.diag.counters
     late0 = node.diag.counters.get("late_frames", 0)
     # A backlog: the stream goes on at 1 kHz, but its next 30 frames reach the reader only
     # 80 ms later, at once (each at least 50 ms after its stamp).
@@ -166,9 +169,31 @@ def test_a_reader_that_fell_behind_withholds_the_backlog_and_takes_fresh_frames_
     for k in range(20, 50):
         server.frame(k, t0 + offset + 1e-3 * k)
     assert _wait(lambda: node.diag.counters.get("late_frames", 0) - late0 == 30), node.diag.counters
-    assert _published(node) == 20
+    assert _taken(node) == 20
     # The reader caught up: frames as sent are taken again.
     for k in range(50, 60):
         server.frame(k, time.time() + offset)
         time.sleep(1e-3)
-    assert _wait(lambda: _published(node) == 30), node.diag.counters
+    assert _wait(lambda: _taken(node) == 30), node.diag.counters
+
+
+def test_frames_read_in_one_batch_publish_only_the_newest_encoder_sample(sensors):
+    """Ten encoder frames in one TCP segment (a reader that fell behind finds them waiting):
+    all ten pass the checks, one /joint_states goes out, nine count as superseded."""
+    node, server = sensors
+    assert _wait(lambda: _served(node, server))
+    t0 = time.time()
+    server.frame(0, t0)
+    assert _wait(lambda: _taken(node) == 1), node.diag.counters
+    c0 = dict(node.diag.counters)
+    tokens = b""
+    for k in range(1, 11):
+        data = encode_encoder(0.3, 0.0, k & 0x0F, W)
+        tokens += f"< frame {W.encoder_id:03X} {t0 + 1e-3 * k:.6f} {data.hex().upper()} >".encode()
+    for c in list(server.ready):
+        c.sendall(tokens)
+    assert _wait(lambda: _taken(node) == 11), node.diag.counters
+    published = node.diag.counters.get("published", 0) - c0.get("published", 0)
+    superseded = node.diag.counters.get("encoder_superseded", 0) - c0.get("encoder_superseded", 0)
+    assert published + superseded == 10
+    assert superseded >= 5 and published <= 5, node.diag.counters

@@ -12,6 +12,7 @@
 
 * :func:`subscribe_with_info`: a subscription whose callback gets the message and its
   MessageInfo under every executor.
+* :class:`LogThrottle`: throttling decided before the logger is called.
 """
 
 from __future__ import annotations
@@ -196,6 +197,27 @@ def subscribe_with_info(node, msg_type, topic: str, callback, qos, **kwargs):
     # ``deliver`` binds one argument, so rclpy typed it MessageOnly: ask for the info.
     sub._callback_type = Subscription.CallbackType.WithMessageInfo
     return sub
+
+
+class LogThrottle:
+    """At most one line per ``period`` seconds per key, decided before the logger is called.
+
+    rclpy's own ``throttle_duration_sec`` finds its caller with ``inspect`` on every call, about
+    half a millisecond: on a per-message path (a refused 1 kHz stream, frames read late) that
+    is half a core, and a node that falls behind falls further."""
+
+    def __init__(self, period: float = 1.0):
+        self.period = float(period)
+        self._last: dict[str, float] = {}
+
+    def __call__(self, key: str = "") -> bool:
+        """True if a line for ``key`` may go out now (and counts it as said)."""
+        now = time.monotonic()
+        last = self._last.get(key)
+        if last is not None and now - last < self.period:
+            return False
+        self._last[key] = now
+        return True
 
 
 class PolledSubscription:

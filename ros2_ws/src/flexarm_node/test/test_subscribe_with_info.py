@@ -88,3 +88,17 @@ def test_a_plain_two_argument_callback_is_what_the_events_executor_cannot_run(ct
     finally:
         ex.shutdown(timeout_sec=1.0)
         node.destroy_node()
+
+
+def test_log_throttle_lets_one_line_per_key_and_period_through(monkeypatch):
+    from flexarm_node import node_support
+
+    now = [100.0]
+    monkeypatch.setattr(node_support.time, "monotonic", lambda: now[0])
+    say = node_support.LogThrottle(1.0)
+    assert say("a") and not say("a")
+    assert say("b")  # another kind has its own budget
+    now[0] += 0.999
+    assert not say("a")
+    now[0] += 0.002
+    assert say("a") and not say("a")
