@@ -120,6 +120,16 @@ class ControllerNodeConfig:
         default=1.0,
         metadata={"description": "period of /diagnostics", "unit": "s", "read_only": True, "range": (0.05, 60.0)},
     )
+    loop_max_late_fraction: float = field(
+        default=0.1,
+        metadata={
+            "param": "loop.max_late_fraction",
+            "description": "safe state (not armed) while more than this fraction of the last 200 periods "
+            "ran over 1.5 ms (thread and timer loops; timing.LoopHealth); 1 disables",
+            "read_only": True,
+            "range": (0.001, 1.0),
+        },
+    )
     timing_report: str = field(
         default="",
         metadata={"description": "write loop timing statistics (JSON) to this path at shutdown", "read_only": True},

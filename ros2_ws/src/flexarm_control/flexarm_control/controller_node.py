@@ -41,7 +41,7 @@ from .config import ControllerNodeConfig, defaults, split_parameters
 from .core import ControllerConfig, ControllerCore
 from .input_guard import INPUT_TYPES, InputGuard, LatestSamples
 from .status import StateReport, TrajectoryWatch, controller_status, startup_line
-from .timing import TimingStats
+from .timing import LoopHealth, TimingStats
 
 __all__ = ["INPUT_TYPES", "ControllerNode", "main", "main_pde", "main_pid"]
 
@@ -69,6 +69,9 @@ class ControllerNode(ManagedNode):
         self.timing = TimingStats(self.config.dt, keep_run=bool(v.get("timing_report")))
         self.timing.count("late_cycles", 0)  # on /diagnostics from the start, 0 until seen
         self.samples = LatestSamples(self.timing)
+        # A sample-clocked loop (lock-step) has no wall-clock rate to hold.
+        late_bound = 1.0 if v["loop_mode"] == "sensor" else v["loop.max_late_fraction"]
+        self.health = LoopHealth(self.config.dt, late_bound)
         self.report = StateReport()
         self._last_out, self._aux_count = None, 0
         self.trajectory = TrajectoryWatch(v["trajectory_warn_timeout"])
@@ -89,8 +92,8 @@ class ControllerNode(ManagedNode):
         self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)
         self.pub_ref = self.create_publisher(JointTrajectory, "/control/reference", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
-        self.create_subscription(JointState, topics.JOINT_STATES.name, self._on_joint_states, qos_profile_sensor_data)
-        self.create_subscription(JointState, topics.TIP_DEFLECTION.name, self._on_tip, qos_profile_sensor_data)
+        self.loop.subscribe(JointState, topics.JOINT_STATES.name, self._on_joint_states, qos_profile_sensor_data)
+        self.loop.subscribe(JointState, topics.TIP_DEFLECTION.name, self._on_tip, qos_profile_sensor_data)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         self.create_subscription(JointTrajectory, topics.DESIRED_TRAJECTORY.name, self._on_trajectory, reliable)
         self.create_subscription(Bool, topics.E_STOP.name, lambda m: self.guard.on_e_stop(bool(m.data)), E_STOP_QOS)
@@ -197,9 +200,10 @@ class ControllerNode(ManagedNode):
     def _cycle(self, scheduled: float | None = None) -> None:
         t0, ros_now = time.perf_counter(), self._ros_now()
         joint, tip, joint_new, t_recv = self.samples.take(t0, ros_now)
+        self.health.update(t0)
         try:
             with self._lock:
-                out = self.core.step(ros_now, joint, tip, self.guard.e_stop, joint_new)
+                out = self.core.step(ros_now, joint, tip, self.guard.e_stop, joint_new, self.health.fault())
         except Exception as exc:  # noqa: BLE001 - never leave the valve open on a bug
             self.get_logger().error(f"control cycle failed: {exc!r}", throttle_duration_sec=1.0)
             out = None

@@ -455,7 +455,9 @@ class ControllerCore:
         }
 
     # -- the cycle --
-    def step(self, now: float, joint, tip, e_stop: bool = False, joint_new: bool = True) -> CycleOutput:
+    def step(
+        self, now: float, joint, tip, e_stop: bool = False, joint_new: bool = True, loop_fault: str = ""
+    ) -> CycleOutput:
         """One control cycle.
 
         now: controller clock [s] (same clock as trajectory times and the
@@ -463,7 +465,8 @@ class ControllerCore:
         measured torque [N m] or None, t_recv [s][, sensor stamp [s]]) or None;
         the stamp (if given) sets how many model steps the estimator takes. tip: (w(L) [m],
         t_recv [s]) or None. joint_new: False when no new encoder sample came
-        since the last cycle (the estimator then only predicts).
+        since the last cycle (the estimator then only predicts). loop_fault: the loop's own
+        timing fault (timing.LoopHealth), a transient reason for the safe state.
         """
         cfg = self.config
         self._e_stop_hold = bool(e_stop)
@@ -471,6 +474,8 @@ class ControllerCore:
         if joint is not None and joint_new:
             self.rest.update(now, joint[0], joint[1])
         faults = self.safety.input_faults(now, joint, e_stop)
+        if loop_fault:
+            faults.append(loop_fault)
         if not faults and cfg.actuation == "hydraulic" and joint[2] is None:
             faults = ["load-cell torque missing from /joint_states (effort empty): no force loop feedback"]
         if not faults:

@@ -21,8 +21,8 @@ are healthy again; it then re-arms holding the measured angle. The e-stop is
 engaged by any ``/e_stop`` true and released only after its configured source
 published false and ``~/acknowledge_e_stop`` was called with the arm at rest
 (``|theta_dot| < rest_speed`` for ``rest_time``) inside its range.
-Exception: a stale or missing sensor stream (``TRANSIENT``) is a gap, not a
-verdict on the arm: the valve stays closed while it lasts and the controller
+Exception: a stale or missing sensor stream, or a loop that does not hold its rate
+(``TRANSIENT``), is a gap, not a verdict on the arm: the valve stays closed while it lasts and the controller
 re-arms by itself, holding the measured angle, once fresh samples return.
 """
 
@@ -32,7 +32,7 @@ import math
 from dataclasses import dataclass, field
 
 # Faults that clear themselves when the condition goes away (see module docstring).
-TRANSIENT = ("/joint_states stale", "no /joint_states received yet")
+TRANSIENT = ("/joint_states stale", "no /joint_states received yet", "loop timing")
 
 
 @dataclass(frozen=True)

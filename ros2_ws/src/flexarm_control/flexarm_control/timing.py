@@ -127,3 +127,60 @@ class TimingStats:
             },
             "counters": dict(self.counters),
         }
+
+
+class LoopHealth:
+    """Whether the loop holds its rate well enough to drive the arm (ROS-free).
+
+    A period counts late when it started more than half a period after the one before should
+    have (a whole skipped period is late too). Over the last ``window`` cycles, a late fraction
+    above ``max_late_fraction`` is a fault; it clears only after ``recover_cycles`` cycles in a
+    row with that fraction under a fifth of the bound, so a marginal machine does not arm and
+    disarm the law by turns. :meth:`fault` is the text for the safe state ("" when healthy).
+    """
+
+    def __init__(self, dt: float, max_late_fraction: float = 0.1, window: int = 200, recover_cycles: int = 1000):
+        self.dt, self.bound = float(dt), float(max_late_fraction)
+        self.window, self.recover_cycles = int(window), int(recover_cycles)
+        self._late: list[bool] = []
+        self._n_late = 0
+        self._prev = None
+        self._faulted = False
+        self._clean = 0
+        self._fraction = 0.0
+
+    def update(self, start: float) -> None:
+        """A cycle started at ``start`` (perf_counter seconds)."""
+        if self._prev is not None:
+            late = start - self._prev > 1.5 * self.dt
+            self._late.append(late)
+            self._n_late += late
+            if len(self._late) > self.window:
+                self._n_late -= self._late.pop(0)
+            self._fraction = self._n_late / len(self._late)
+            if len(self._late) >= self.window and self._fraction > self.bound:
+                self._faulted, self._clean = True, 0
+            elif self._faulted:
+                self._clean = self._clean + 1 if self._fraction < 0.2 * self.bound else 0
+                if self._clean >= self.recover_cycles:
+                    self._faulted = False
+        self._prev = start
+
+    @property
+    def late_fraction(self) -> float:
+        """Fraction of the last ``window`` periods that ran late (for /diagnostics)."""
+        return self._fraction
+
+    def fault(self) -> str:
+        """A fixed text per state (no figures: a changing reason would send /diagnostics at
+        every cycle). Until the window has filled, the rate is not known yet: not armed."""
+        if self.bound >= 1.0:
+            return ""
+        if len(self._late) < self.window:
+            return f"loop timing: measuring the loop's rate (first {self.window} periods)"
+        if not self._faulted:
+            return ""
+        return (
+            f"loop timing: over {100 * self.bound:g} % of the last {self.window} periods ran over "
+            f"{1.5 * self.dt * 1e3:g} ms: this machine does not hold the loop's rate"
+        )

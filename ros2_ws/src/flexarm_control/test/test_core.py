@@ -63,6 +63,18 @@ def test_stale_stream_closes_valve_and_rearms_when_fresh():
     assert out.armed and out.theta_d == pytest.approx(TH + 0.01)
 
 
+def test_a_loop_timing_fault_holds_the_arm_safe_without_latching():
+    """The node's LoopHealth fault: not armed while it lasts (the console's reason), armed again
+    holding the measured angle once it clears; never a latch needing a reset."""
+    c = _core()
+    why = "loop timing: 20 % of the last 200 periods over 1.5 ms (> 10 %)"
+    out = c.step(0.001, (TH, 0.0, TAU, 0.001), None, loop_fault=why)
+    assert not out.armed and out.reasons == [why]
+    assert not c.safety.state.latched
+    out = c.step(0.002, (TH + 0.002, 0.0, TAU, 0.002), None)
+    assert out.armed and out.theta_d == pytest.approx(TH + 0.002)
+
+
 def test_sample_stamps_drive_the_estimator_clock():
     # (theta, theta_dot, effort, t_recv, stamp): a sample 3 ms after the last one
     # advances the estimator 3 steps; the output stays finite and armed.

@@ -2,7 +2,7 @@
 
 import pytest
 
-from flexarm_control.timing import TimingStats
+from flexarm_control.timing import LoopHealth, TimingStats
 
 
 def _run(stats: TimingStats, n: int = 2000):
@@ -33,3 +33,41 @@ def test_run_samples_kept_only_with_keep_run():
     assert rep["latency_ms"]["samples"] == 2000 and rep["cycles"] == 2000
     assert rep["period_over_1p5dt"] == 0
     assert rep["latency_ms"]["p50"] == pytest.approx(0.3)
+
+
+def _feed(h: LoopHealth, periods):
+    t = 0.0
+    h.update(t)
+    for p in periods:
+        t += p
+        h.update(t)
+
+
+def test_loop_health_faults_over_the_late_bound_and_recovers_only_after_a_clean_stretch():
+    h = LoopHealth(1e-3, max_late_fraction=0.1, window=200, recover_cycles=1000)
+    _feed(h, [1e-3] * 100)
+    assert "measuring" in h.fault()  # the rate is not known before the window has filled
+    _feed(h, [1e-3] * 400)
+    assert h.fault() == ""
+    # Every fifth period 2 ms (over 1.5 ms): 20 % late over the window, twice the bound.
+    _feed(h, [1e-3, 1e-3, 1e-3, 1e-3, 2e-3] * 60)
+    assert h.late_fraction == pytest.approx(0.2) and "over 10 %" in h.fault()
+    # Clean again: the window must drain under 2 % (200 cycles) and then stay clean 1000 cycles.
+    _feed(h, [1e-3] * 1000)
+    assert h.fault() != ""
+    _feed(h, [1e-3] * 300)
+    assert h.fault() == ""
+
+
+def test_loop_health_takes_a_skipped_period_as_late_and_ignores_jitter_under_half_a_period():
+    h = LoopHealth(1e-3, max_late_fraction=0.1, window=100, recover_cycles=10)
+    _feed(h, [1.4e-3, 0.6e-3] * 200)  # 0.4 ms of jitter either way: never late
+    assert h.fault() == ""
+    _feed(h, [1e-3] * 85 + [3e-3] * 15)  # 15 whole skipped periods in the last 100
+    assert h.fault() != ""
+
+
+def test_loop_health_at_bound_one_never_faults():
+    h = LoopHealth(1e-3, max_late_fraction=1.0, window=10)
+    _feed(h, [5e-3] * 100)
+    assert h.fault() == ""

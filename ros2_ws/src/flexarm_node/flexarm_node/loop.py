@@ -10,6 +10,12 @@ Modes (a node's read-only ``loop_mode``):
   when no sample came for half the stale timeout, so a dead sensor still ends in the safe
   state.
 
+Inputs (:meth:`ControlLoop.subscribe`): in ``sensor`` mode a subscription whose samples clock
+the loop; otherwise taken at the start of each cycle, in the loop's own thread, as a
+ros2_control controller manager reads its hardware before the update: the executor never
+wakes for a 1 kHz input (a wake costs a tenth of a core per topic) and its thread never holds
+the GIL the loop waits for.
+
 The loop threads take the real-time scheduling asked for (:mod:`flexarm_node.realtime`) and
 say on the console what took effect. Late and missed periods are counted in the node's
 timing statistics (``count(key)`` and ``missed``), never caught up in a burst.
@@ -23,6 +29,7 @@ from typing import Callable
 
 import rclpy
 
+from .node_support import PolledSubscription
 from .realtime import make_current_thread_realtime
 from .safe_state_log import log_lines
 
@@ -49,6 +56,7 @@ class ControlLoop:
         self._node, self._cycle, self.dt, self.mode = node, cycle, float(dt), mode
         self._timing, self._watchdog_period, self._realtime = timing, watchdog_period, realtime
         self._event = threading.Event()
+        self._inputs: list[tuple[PolledSubscription, Callable]] = []
         self._running = False
         self._thread = None
         self._timer = None
@@ -56,7 +64,7 @@ class ControlLoop:
     def start(self) -> None:
         self._running = True
         if self.mode == "timer":
-            self._timer = self._node.create_timer(self.dt, self._cycle)
+            self._timer = self._node.create_timer(self.dt, lambda: self._run_cycle(None))
             return
         target = self._deadline_loop if self.mode == "thread" else self._sensor_loop
         name = "control_1khz" if self.mode == "thread" else "control_sensor"
@@ -76,6 +84,20 @@ class ControlLoop:
                 pass
             self._timer = None
 
+    def subscribe(self, msg_type, topic: str, callback: Callable, qos):
+        """An input of the loop, ``callback(msg)`` per message (module docstring)."""
+        if self.mode == "sensor":
+            return self._node.create_subscription(msg_type, topic, callback, qos)
+        polled = PolledSubscription(self._node, msg_type, topic, qos)
+        self._inputs.append((polled, callback))
+        return polled
+
+    def take_inputs(self) -> None:
+        """The polled inputs' new messages, oldest first, handed to their callbacks."""
+        for polled, callback in self._inputs:
+            for msg in polled.take_all():
+                callback(msg)
+
     def wake(self) -> None:
         """A new sample: the sensor-clocked mode runs a cycle on it."""
         if self.mode == "sensor":
@@ -87,6 +109,7 @@ class ControlLoop:
     def _run_cycle(self, scheduled: float | None) -> bool:
         """One cycle; False if the loop should end (shutdown raced the cycle)."""
         try:
+            self.take_inputs()
             self._cycle(scheduled)
         except Exception as exc:  # noqa: BLE001 - shutdown races (context gone) end the loop
             if not self._alive():

@@ -100,3 +100,25 @@ def test_deadline_mode_counts_overruns_as_missed_periods_and_survives_a_failing_
 def test_unknown_mode_is_refused(node):
     with pytest.raises(ValueError, match="loop_mode"):
         ControlLoop(node, lambda s: None, 1e-3, "fast", Counts(), lambda: 0.25)
+
+
+def test_thread_mode_takes_its_inputs_in_the_loop_thread_with_no_executor(node):
+    """An input of a thread-mode loop is read at the start of each cycle, in the loop's thread:
+    nothing spins this node, and every message still arrives, in order."""
+    from std_msgs.msg import Float64
+
+    timing, got = Counts(), []
+    loop = ControlLoop(node, lambda scheduled: None, 1e-3, "thread", timing, lambda: 3600.0)
+    loop.subscribe(Float64, "/loop_input", lambda m: got.append((m.data, threading.current_thread().name)), 10)
+    pub = node.create_publisher(Float64, "/loop_input", 10)
+    assert _wait(lambda: pub.get_subscription_count() > 0)
+    loop.start()
+    try:
+        for k in range(5):
+            pub.publish(Float64(data=float(k)))
+            time.sleep(0.005)
+        assert _wait(lambda: len(got) == 5)
+    finally:
+        loop.stop()
+    assert [d for d, _ in got] == [0.0, 1.0, 2.0, 3.0, 4.0]
+    assert {name for _, name in got} == {"control_1khz"}
