@@ -219,7 +219,8 @@ def run(args) -> dict:
         t_up = time.monotonic()
         while time.monotonic() - t_up < args.start_timeout and not launcher.stop_event.is_set():
             probe.spin(0.2)
-            if "theta_T_deg" in probe.latest.get(PLANNER, {}) and CONTROLLER in probe.latest:
+            planner_up = "sac_planner" not in names or "theta_T_deg" in probe.latest.get(PLANNER, {})
+            if planner_up and CONTROLLER in probe.latest:
                 break
         probe.spin(args.warmup)
         ctrl = probe.latest.get(CONTROLLER, {})
@@ -232,7 +233,7 @@ def run(args) -> dict:
         s0, w0 = sampler.sample(groups, {}), time.monotonic()
         plant0 = {k: probe.value(PLANT, k) for k in ("overruns", "resyncs", "ticks")}
         probe.window_on = True
-        result["moves"] = _moves(probe, w0 + args.duration, args.settle_timeout)
+        result["moves"] = _moves(probe, w0 + args.duration, args.settle_timeout) if "sac_planner" in names else []
         probe.spin(max(w0 + args.duration - time.monotonic(), 0.0))
         s1, w1 = sampler.sample(groups, {}), time.monotonic()
         probe.window_on = False
