@@ -12,11 +12,6 @@ plant:
     # The drive's own watchdog, here on wall time too: a tick stepped after lockstep_timeout
     # without a command finds the drive safe (locked), as the rig's valve is after 50 ms.
     device_timeout: 0.5
-can_sensors:
-  ros__parameters:
-    # Frames are stamped in sim time, read on the wall clock: the plant paused for a command
-    # is not a reader that fell behind, and nothing is read late in lock-step.
-    max_frame_age: 0.0
 valve_output:
   ros__parameters:
     # Wall clock: in lock-step a scheduling stall is not a dead controller (sim time stands

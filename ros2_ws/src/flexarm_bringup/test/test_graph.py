@@ -41,7 +41,7 @@ EXPECTED = {
     # controller and planner get their packages' lockstep profiles
     "sim_full_lockstep": [
         PLANT + (LOCKSTEP,),
-        DRIVERS[0] + (LOCKSTEP,),
+        DRIVERS[0],
         DRIVERS[1] + (LOCKSTEP,),
         DRIVERS[2] + (LOCKSTEP,),
         PDE + ("flexarm_control/config/controller_lockstep.yaml",),
@@ -51,7 +51,7 @@ EXPECTED = {
     # sim_full_lockstep with the damped PDE profile
     "sim_damped_lockstep": [
         PLANT + (LOCKSTEP,),
-        DRIVERS[0] + (LOCKSTEP,),
+        DRIVERS[0],
         DRIVERS[1] + (LOCKSTEP,),
         DRIVERS[2] + (LOCKSTEP,),
         PDE + ("flexarm_control/config/controller_lockstep.yaml", "flexarm_control/config/controller_damped.yaml"),
@@ -61,7 +61,7 @@ EXPECTED = {
     # sim_full_lockstep with the PID baseline (the parity benchmark's PID runs)
     "sim_pid_lockstep": [
         PLANT + (LOCKSTEP,),
-        DRIVERS[0] + (LOCKSTEP,),
+        DRIVERS[0],
         DRIVERS[1] + (LOCKSTEP,),
         DRIVERS[2] + (LOCKSTEP,),
         PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",),

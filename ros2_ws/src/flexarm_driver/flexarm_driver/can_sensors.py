@@ -111,6 +111,9 @@ NODE_PARAMS = [
 ]
 
 
+SAME_CLOCK_S = 60.0  # frame stamps this close to the node's clock are taken to be on it
+
+
 class _Track:
     """Freshness and counter bookkeeping of one producer."""
 
@@ -340,8 +343,10 @@ class CanSensorsNode(ManagedNode):
             if ts > 0:
                 self.last_ts["enc"] = ts
             max_age = self.p["max_frame_age"]
-            # now == 0: sim time before the first /clock (lock-step), no time base to judge by.
-            late = self.enc_lateness.update(ts, now * 1e-9) if ts > 0 and now > 0 else 0.0
+            # Judged only when the stamps run on a clock near this node's (within a minute):
+            # sim-time stamps read on a wall clock (lock-step) have no lateness to judge.
+            judged = ts > 0 and abs(now * 1e-9 - ts) < SAME_CLOCK_S
+            late = self.enc_lateness.update(ts, now * 1e-9) if judged else 0.0
             if max_age > 0 and late > max_age:
                 # Read late (this reader fell behind: a backlog in the socket): the stream's
                 # bookkeeping follows it, but a sample this old would only destabilise the

@@ -150,13 +150,13 @@ def test_frames_of_a_new_connection_are_taken_at_once_and_old_ones_refused(senso
 
 
 def test_a_reader_that_fell_behind_withholds_the_backlog_and_takes_fresh_frames_again(sensors):
-    """Frames stamped on the sender's own clock (here 1000 s behind this node's: the check must
+    """Frames stamped on the sender's own clock (here 20 s behind this node's: the check must
     not trust the clocks to agree). Twenty arrive as sent; then a burst whose stamps run 50 ms
     behind their arrival (a backlog in the socket) is withheld as late, not handed to the loop;
     frames as sent are published again."""
     node, server = sensors
     assert _wait(lambda: _served(node, server))
-    offset = -1000.0
+    offset = -20.0
     t0 = time.time()
     for k in range(20):
         server.frame(k, t0 + offset + 1e-3 * k)

@@ -5,8 +5,6 @@ extends: sim_full
 nodes:
   - name: plant
     parameters: [flexarm_sim/config/plant.yaml, flexarm_bringup/config/lockstep.yaml]
-  - name: can_sensors
-    parameters: [flexarm_driver/config/driver.yaml, flexarm_bringup/config/lockstep.yaml]
   - name: tracker_bridge
     parameters: [flexarm_driver/config/driver.yaml, flexarm_bringup/config/lockstep.yaml]
   - name: valve_output
