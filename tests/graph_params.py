@@ -49,13 +49,22 @@ def read_parameters(ros_node, probe, node: str, timeout: float = 60.0) -> dict:
     assert ros_node.spin_until(lambda: lst.service_is_ready() and get.service_is_ready(), timeout=timeout), (
         f"/{node} parameter services not up"
     )
-    fut = lst.call_async(ListParameters.Request())
-    assert ros_node.spin_until(fut.done, timeout=30)
-    names = sorted(n for n in fut.result().result.names if not n.startswith(ROS_BUILTIN))
-    fut = get.call_async(GetParameters.Request(names=names))
-    assert ros_node.spin_until(fut.done, timeout=30)
+
+    def call(client, request):
+        # A response can be lost when the server's reply writer has not matched this client's
+        # reader yet (the server logs "failed to send response (timeout)"): ask again.
+        for _ in range(3):
+            fut = client.call_async(request)
+            if ros_node.spin_until(fut.done, timeout=10):
+                return fut.result()
+            client.remove_pending_request(fut)
+        raise AssertionError(f"/{node}: no reply to {type(request).__name__} in 3 tries")
+
+    listed = call(lst, ListParameters.Request())
+    names = sorted(n for n in listed.result.names if not n.startswith(ROS_BUILTIN))
+    got = call(get, GetParameters.Request(names=names))
     out = {}
-    for n, v in zip(names, fut.result().values):
+    for n, v in zip(names, got.values):
         val = parameter_value_to_python(v)
         out[n] = list(val) if isinstance(val, (list, tuple)) else val
     probe.destroy_client(lst)
