@@ -32,7 +32,7 @@ EXECUTORS = ("single", "events")
 
 # A node's executor as a parameter (the drivers and the plant). A 1 kHz subscription costs
 # about half a core under SingleThreadedExecutor, a seventh under EventsExecutor (rclpy 7.1,
-# benchmarks/bench_realtime.py).
+# measured alone, one publisher and one subscriber: docs/realtime.md).
 EXECUTOR_PARAM = Param(
     "executor",
     "events",
