@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections import Counter
+from collections import Counter, deque
 
 import numpy as np
 
@@ -142,7 +142,7 @@ class LoopHealth:
     def __init__(self, dt: float, max_late_fraction: float = 0.1, window: int = 200, recover_cycles: int = 1000):
         self.dt, self.bound = float(dt), float(max_late_fraction)
         self.window, self.recover_cycles = int(window), int(recover_cycles)
-        self._late: list[bool] = []
+        self._late: deque[bool] = deque()
         self._n_late = 0
         self._prev = None
         self._faulted = False
@@ -156,7 +156,7 @@ class LoopHealth:
             self._late.append(late)
             self._n_late += late
             if len(self._late) > self.window:
-                self._n_late -= self._late.pop(0)
+                self._n_late -= self._late.popleft()
             self._fraction = self._n_late / len(self._late)
             if len(self._late) >= self.window and self._fraction > self.bound:
                 self._faulted, self._clean = True, 0
@@ -168,7 +168,7 @@ class LoopHealth:
 
     @property
     def late_fraction(self) -> float:
-        """Fraction of the last ``window`` periods that ran late (for /diagnostics)."""
+        """Fraction of the last ``window`` periods that ran late."""
         return self._fraction
 
     def fault(self) -> str:

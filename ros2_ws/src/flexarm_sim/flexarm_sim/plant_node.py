@@ -192,10 +192,11 @@ DISTURBANCE_PARAMS = [
 ]
 
 
-def _stamp_header(header: Header, t: float) -> None:
+def _set_time(stamp, t: float) -> None:
+    """A builtin_interfaces/Time from seconds (the header stamps and /clock)."""
     sec = math.floor(t)
-    header.stamp.sec = int(sec)
-    header.stamp.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
+    stamp.sec = int(sec)
+    stamp.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
 
 
 class PlantNode(Node):
@@ -403,7 +404,7 @@ class PlantNode(Node):
             if self.lockstep:
                 self.core.new_command.clear()
                 clk = Clock()
-                _stamp_clock(clk, t)
+                _set_time(clk.clock, t)
                 self.pub_clock.publish(clk)
                 for cid, data in frames:
                     self.bus.send_frame(cid, data, t)
@@ -470,7 +471,7 @@ class PlantNode(Node):
     def _publish_truth(self, tr, full: bool) -> None:
         listened = self._truth_listened
         header = Header(frame_id="base_link")
-        _stamp_header(header, tr.t)
+        _set_time(header.stamp, tr.t)
         if self.pub_gt_js in listened:
             js = JointState(header=header, name=["theta"])
             js.position, js.velocity, js.effort = [tr.theta], [tr.theta_dot], [tr.torque]
@@ -534,12 +535,6 @@ class PlantNode(Node):
             raise SystemExit(1)
         if self.diag.level == "OK" and self.diag.message == "starting":
             self.diag.set("OK", "running")
-
-
-def _stamp_clock(clk: Clock, t: float) -> None:
-    sec = math.floor(t)
-    clk.clock.sec = int(sec)
-    clk.clock.nanosec = min(int(round((t - sec) * 1e9)), 999_999_999)
 
 
 def main(args=None):
