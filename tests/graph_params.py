@@ -8,8 +8,9 @@ import math
 from flexarm_bringup.graph import load_graph, resolve_node
 
 #: (graph, node) pairs whose effective parameters the config tests pin: every shipped graph's
-#: controller and planner. tests/data/graph_parameters.json holds what they ran before the
-#: parameters were derived from the dataclasses (read from the running nodes of commit fc55383).
+#: controller and planner. tests/data/graph_parameters.json holds what they run (first read from
+#: the running nodes of commit fc55383; changed since only on purpose: the real-time graphs'
+#: profiles damped + realtime, loop.max_late_fraction 0.25, benchmarks/bench_loop_timing.py).
 GRAPH_NODES = (
     ("sim_full_lockstep", "pde_controller"),
     ("sim_full_lockstep", "sac_planner"),
@@ -23,7 +24,14 @@ GRAPH_NODES = (
     ("rig", "sac_planner"),
 )
 #: graph -> the controller profile(s) its parameter files amount to
-GRAPH_PROFILE = {"sim_full_lockstep": "lockstep", "sim_hydraulic": "hydraulic"}
+GRAPH_PROFILE = {
+    "sim_full_lockstep": "lockstep",
+    "sim_hydraulic": "hydraulic",
+    "sim_full": ["damped", "realtime"],
+    "sim_control": ["damped", "realtime"],
+    "rig": ["damped", "realtime"],
+    "sim_pid": "realtime",
+}
 #: ROS' own parameters, not the node's configuration
 ROS_BUILTIN = (
     "use_sim_time",

@@ -29,7 +29,7 @@ from flexarm_node.config_params import from_parameters, package_file, param_spec
 from .core import ControllerConfig
 
 PACKAGE = "flexarm_control"
-PROFILES = ("paper", "hydraulic", "lockstep", "damped")
+PROFILES = ("paper", "hydraulic", "lockstep", "damped", "realtime")
 
 
 def _sources(topic: str, default: str, description: str | None = None):
@@ -120,8 +120,10 @@ class ControllerNodeConfig:
         default=1.0,
         metadata={"description": "period of /diagnostics", "unit": "s", "read_only": True, "range": (0.05, 60.0)},
     )
+    # The real-time graphs' controller (profiles damped + realtime) held with 30 % of its cycles
+    # not run (benchmarks/bench_loop_timing.py): 0.25 leaves a margin for late periods in bursts.
     loop_max_late_fraction: float = field(
-        default=0.1,
+        default=0.25,
         metadata={
             "param": "loop.max_late_fraction",
             "description": "safe state (not armed) while more than this fraction of the last 200 periods "

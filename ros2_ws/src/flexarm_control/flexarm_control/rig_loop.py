@@ -58,6 +58,34 @@ class LoopDelays:
     command_ticks: int = 0  # extra ticks between the command and the drive (0 in lock-step)
     transport_delay_s: float = 2e-3  # planner tick → controller (/desired_trajectory over DDS)
     planner_input_ticks: int = 0  # planner sees measurements this many ticks old (lock-step: its own sample)
+    joint_ticks: int = 0  # encoder + load-cell sample: ticks between the plant's sample and the controller
+    # Share of cycles in which no new joint sample reaches the controller (it holds the last one,
+    # ``joint_new`` False); the next cycle that gets one gets the newest, the ones between are
+    # superseded, as can_sensors does with a backlog. 0 in lock-step.
+    missed_sample_fraction: float = 0.0
+    # Share of ticks in which the controller does not run at all (a late cycle: the drive keeps
+    # the last command); the timing check (timing.LoopHealth) bounds it on the graph.
+    late_cycle_fraction: float = 0.0
+    seed: int = 0  # of the missed-sample and late-cycle draws
+
+    @classmethod
+    def realtime_graph(cls) -> "LoopDelays":
+        """The sample timing the real-time graph showed (sim_control at 1 kHz on 2 cores, the
+        controller's own trace over 8400 cycles): joint samples 1.8 ms old at the median, 25 %
+        of cycles without a new one (stamp gaps of 2-8 ms), the command acting ~1 ms after the
+        cycle; docs/realtime.md."""
+        return cls(tip_ticks=3, command_ticks=1, joint_ticks=2, missed_sample_fraction=0.25)
+
+    def validate(self) -> "LoopDelays":
+        for name in ("tip_ticks", "command_ticks", "planner_input_ticks", "joint_ticks"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and 0 <= v <= 1000):
+                raise ValueError(f"LoopDelays.{name} = {v!r} must be an integer in [0, 1000]")
+        for name in ("missed_sample_fraction", "late_cycle_fraction"):
+            v = getattr(self, name)
+            if not (0.0 <= v < 1.0):
+                raise ValueError(f"LoopDelays.{name} = {v} must be in [0, 1)")
+        return self
 
 
 @dataclasses.dataclass
@@ -178,7 +206,10 @@ class RigLoop:
                 f"plant actuator {plant.actuator!r} does not match the controller's actuation {config.actuation!r}"
             )
         self.planner = planner
-        self.delays = delays
+        self.delays = delays.validate()
+        self._joints = collections.deque()  # (joint tuple, tick time) on their way to the controller
+        self._joint_latest = None
+        self._miss = np.random.default_rng(delays.seed)
         self.dt = plant.dt
         self._counter = 0
         self._force = None
@@ -225,6 +256,27 @@ class RigLoop:
             data = encode_torque(out.tau, self._counter, True, w)
             self.plant.on_command_frame(w.torque_id, data, t)
 
+    def _joint_for_controller(self, joint, effort, t):
+        """(joint tuple, joint_new) the controller gets at tick t: the sample of ``joint_ticks``
+        ago, or in a missed cycle the one it already has (received when it came)."""
+        d = self.delays
+        if d.joint_ticks == 0 and d.missed_sample_fraction == 0.0:
+            return ((joint[0], joint[1], effort, t, t) if joint is not None else None), joint is not None
+        self._joints.append(((joint[0], joint[1], effort) if joint is not None else None, t))
+        if d.missed_sample_fraction > 0.0 and self._miss.random() < d.missed_sample_fraction:
+            ready = None
+        else:
+            ready = None
+            while len(self._joints) > d.joint_ticks:
+                sample, ts = self._joints.popleft()
+                if sample is not None:
+                    ready = (sample, ts)
+        if ready is not None:
+            (theta, theta_dot, eff), ts = ready
+            self._joint_latest = (theta, theta_dot, eff, t, ts)
+            return self._joint_latest, True
+        return self._joint_latest, False
+
     # ----------------------------------------------------------------- the run
     def run(
         self, duration_s: float, targets=(), record: bool = True, faults=(), tip_forces=(), payload_steps=()
@@ -259,6 +311,7 @@ class RigLoop:
         states = []
         last_state = None
         hist = collections.deque(maxlen=self.delays.planner_input_ticks + 1)
+        out = None
         for i in range(n):
             k = self._k
             t = k * self.dt
@@ -321,9 +374,14 @@ class RigLoop:
             while self._plans and self._plans[0][0] <= t + 1e-12:
                 _, stamp, tt, p, v, a = self._plans.popleft()
                 self.ctrl.set_trajectory(stamp, tt, p, v, a, now=t)
-            j = (joint[0], joint[1], effort, t, t) if joint is not None else None
-            out = self.ctrl.step(t, j, tip_for_ctrl, False, joint is not None)
-            pipe.append(out)
+            j, joint_new = self._joint_for_controller(joint, effort, t)
+            late = self.delays.late_cycle_fraction > 0.0 and self._miss.random() < self.delays.late_cycle_fraction
+            if not late or out is None:
+                out = self.ctrl.step(t, j, tip_for_ctrl, False, joint_new)
+                # As the node: before a first good sample there is no torque to hold with, and
+                # nothing is sent (the drive keeps what it holds).
+                if out.armed or self.ctrl.status()["has_trusted_angle"]:
+                    pipe.append(out)
             if len(pipe) > self.delays.command_ticks:
                 self._send(pipe.popleft(), t)
             self.plant.advance(t)

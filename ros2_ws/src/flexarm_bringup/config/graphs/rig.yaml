@@ -25,7 +25,8 @@ nodes:
     package: flexarm_control
     executable: pde_controller
     lifecycle: true
-    parameters: [flexarm_control/config/controller.yaml]
+    parameters: [flexarm_control/config/controller.yaml, flexarm_control/config/controller_damped.yaml,
+                 flexarm_control/config/controller_realtime.yaml]
     required: true
   - name: sac_planner
     package: flexarm_planner

@@ -8,5 +8,5 @@ nodes:
     package: flexarm_control
     executable: pid_controller
     lifecycle: true
-    parameters: [flexarm_control/config/controller.yaml]
+    parameters: [flexarm_control/config/controller.yaml, flexarm_control/config/controller_realtime.yaml]
     required: true
