@@ -11,8 +11,10 @@ handed to the core as the planner's would be), with the sample timing of
 * ``lockstep``: one cycle per plant tick on that tick's sample (the lock-step graph);
 * ``realtime``: what the real-time graph showed (``LoopDelays.realtime_graph``: joint samples
   2 ticks old, 25 % of cycles without a new one, the command a tick late, the tracker 3);
-* ``realtime+lateN``: that, and N % of the controller's cycles not run at all (a late period:
+* ``realtime+late30``: that, and 30 % of the controller's cycles not run at all (a late period:
   the drive keeps the last command), the share ``loop.max_late_fraction`` bounds on the graph;
+* ``sim_full``: the heavier timing of the whole graph (planner and recorder too) on this machine,
+  and ``sim_full+late55`` beyond it (55 % of the cycles late, the command 2 ticks late);
 
 against plants at nominal and with every parameter of the uncertainty set at -20 % / +20 %
 (``flexarm_model.params.perturbed``; the controller keeps the nominal model).
@@ -55,11 +57,20 @@ CONTROLLERS = {
     "pid, the paper's gains (shipped default)": ("pid", [], {}),
     "pid + realtime (sim_pid)": ("pid", ["realtime"], {}),
 }
+#: sim_full's own timing (the controller's trace over 10 500 cycles of `flexarm launch sim_full`,
+#: no moves): samples 2.6 ms old at the median (p95 7.7 ms), 38 % of cycles without one, 27 % of
+#: its periods over 1.5 ms (windows of 200: median 27 %, max 48 %), runs of 1.3 late ticks
+SIM_FULL = LoopDelays(
+    tip_ticks=4, command_ticks=1, joint_ticks=3, missed_sample_fraction=0.38, late_cycle_fraction=0.27
+)
 TIMINGS = {
     "lockstep": LoopDelays(),
     "realtime": LoopDelays.realtime_graph(),
-    "realtime+late10": dataclasses.replace(LoopDelays.realtime_graph(), late_cycle_fraction=0.1),
     "realtime+late30": dataclasses.replace(LoopDelays.realtime_graph(), late_cycle_fraction=0.3),
+    "sim_full": SIM_FULL,
+    "sim_full+late55": dataclasses.replace(
+        SIM_FULL, command_ticks=2, missed_sample_fraction=0.45, late_cycle_fraction=0.55
+    ),
 }
 PLANTS = {"nominal": 0.0, "-20 %": -0.2, "+20 %": 0.2}
 

@@ -9,3 +9,7 @@
   ros__parameters:
     pde.cancel_fraction: 0.5
     pde.K_i: 6000.0
+    # The bound of the loop-timing safe state (thread and timer loops): this law, with profile
+    # realtime's estimator, held with 55 % of its cycles late and 45 % without a new sample
+    # (benchmarks/bench_loop_timing.py, sim_full+late55; the PID of profile realtime did not).
+    loop.max_late_fraction: 0.5

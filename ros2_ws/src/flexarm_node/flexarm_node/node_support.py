@@ -136,10 +136,22 @@ class SourceWatch:
     re-reads the graph; :meth:`may_lock` says whether exactly one allowed publisher,
     and no other, is on the topic; :attr:`foreign` names the others (logged once per
     change as errors, and for /diagnostics).
+
+    A publisher whose node has no name yet (its endpoint discovered before the ROS graph
+    information, the normal order at every start) counts as a second source at once (no lock,
+    its messages ignored) but is logged only once it stays unnamed for ``unnamed_grace_s``: at
+    start-up the expected source is such a publisher for a fraction of a second, and an ERROR
+    line for it at every start would be a false alarm.
     """
 
+    UNNAMED = "a node not discovered yet"
+
     def __init__(
-        self, node, sources: Mapping[str, "tuple[str, ...] | list[str]"], types: Mapping[str, str] | None = None
+        self,
+        node,
+        sources: Mapping[str, "tuple[str, ...] | list[str]"],
+        types: Mapping[str, str] | None = None,
+        unnamed_grace_s: float = 2.0,
     ):
         self.node = node
         self.sources = {t: tuple(a) for t, a in sources.items()}
@@ -147,6 +159,9 @@ class SourceWatch:
         self._single = {t: False for t in self.sources}
         self.foreign: list[str] = []
         self.changed = False
+        self.unnamed_grace_s = float(unnamed_grace_s)
+        self._unnamed_since: dict[str, float] = {}
+        self._said: set[str] = set()  # the lines logged as second sources (and not gone since)
 
     def refresh(self) -> bool:
         """Re-read the graph; True when the list of foreign publishers changed."""
@@ -156,16 +171,20 @@ class SourceWatch:
             self._single[topic] = ok == 1 and not other
             found += other
         found = sorted(set(found))
-        if found == self.foreign:
-            return False
-        for line in found:
-            if line not in self.foreign:
-                self.node.get_logger().error(f"second source on an input topic (its messages are ignored): {line}")
-        for line in self.foreign:
-            if line not in found:
-                self.node.get_logger().info(f"second source gone: {line}")
+        now = time.monotonic()
+        self._unnamed_since = {line: self._unnamed_since.get(line, now) for line in found if self.UNNAMED in line}
+        said = {line for line in found if line not in self._unnamed_since or self._said_unnamed(line, now)}
+        changed = found != self.foreign
+        for line in sorted(said - self._said):
+            self.node.get_logger().error(f"second source on an input topic (its messages are ignored): {line}")
+        for line in sorted(self._said - set(found)):
+            self.node.get_logger().info(f"second source gone: {line}")
+        self._said = said
         self.foreign = found
-        return True
+        return changed
+
+    def _said_unnamed(self, line: str, now: float) -> bool:
+        return now - self._unnamed_since[line] >= self.unnamed_grace_s
 
     def may_lock(self, topic: str) -> bool:
         return self._single.get(topic, False)
