@@ -14,7 +14,8 @@ planner, the recorder) with the project's launcher, sends a fixed sequence of mo
 
 The probe listens to /diagnostics only (1 Hz per node, and at once on a change of state): it
 adds no reader to a 1 kHz topic. ``--rt`` runs the plant's tick loop, the controller's loop and
-the drivers' CAN receive threads under SCHED_FIFO (realtime.*, can.rx_realtime_priority).
+the drivers' CAN receive threads and the valve driver's command thread under SCHED_FIFO
+(realtime.*, can.rx_realtime_priority).
 
 Run:  .venv/bin/python benchmarks/bench_realtime.py --duration 120 --planner zvd
       .venv/bin/python benchmarks/bench_realtime.py --duration 120 --planner sac --rt
@@ -196,6 +197,7 @@ def run(args) -> dict:
         sets["pde_controller"].update(rt)
         sets["can_sensors"]["can.rx_realtime_priority"] = 55
         sets["valve_output"]["can.rx_realtime_priority"] = 55
+        sets["valve_output"]["realtime.priority"] = 52  # its command thread
     graph = g.load_graph(args.graph)
     names = {spec.name for spec in graph.nodes}
     commands = g.resolve_graph(graph, env, {k: v for k, v in sets.items() if k in names})

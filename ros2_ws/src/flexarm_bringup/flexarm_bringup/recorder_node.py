@@ -128,7 +128,10 @@ class RecorderNode(Node):
         self.declare_parameter(
             "qos_reliability",
             "auto",
-            d(description="auto (best_effort if a publisher is), reliable or best_effort", read_only=True),
+            d(
+                description="auto (best_effort for the 1 kHz streams and if a publisher is), reliable or best_effort",
+                read_only=True,
+            ),
         )
         self.declare_parameter("diagnostics_period", 1.0, d(description="[s]"))
         self.declare_parameter(
@@ -222,8 +225,14 @@ class RecorderNode(Node):
         if mode == "best_effort":
             rel = ReliabilityPolicy.BEST_EFFORT
         elif mode == "auto":
-            # A reliable subscription never matches a best-effort publisher.
-            if any(
+            # The contract's 1 kHz streams best effort (topics.reader_qos: a reliable reader costs
+            # each writer ~30 us a message; the deep queue absorbs stalls, gaps are counted by
+            # sequence number). Elsewhere as the publishers: a reliable subscription never
+            # matches a best-effort publisher.
+            contract = topics.by_name(topic)
+            if contract is not None and contract.stream:
+                rel = ReliabilityPolicy.BEST_EFFORT
+            elif any(
                 i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
                 for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))
             ):

@@ -26,16 +26,22 @@ DRIVERS = [
 ]
 PDE = ("pde_controller", "flexarm_control", "pde_controller", "flexarm_control/config/controller.yaml")
 PID = ("pid_controller", "flexarm_control", "pid_controller", "flexarm_control/config/controller.yaml")
+# the wall-clock graphs' controller profiles (docs/results/loop_timing.md)
+REALTIME_PDE = PDE + (
+    "flexarm_control/config/controller_damped.yaml",
+    "flexarm_control/config/controller_realtime.yaml",
+)
+REALTIME_PID = PID + ("flexarm_control/config/controller_realtime.yaml",)
 PLANNER = ("sac_planner", "flexarm_planner", "sac_planner", "flexarm_planner/config/planner.yaml")
 LOCKSTEP = "flexarm_bringup/config/lockstep.yaml"
 RECORDER = ("recorder", "flexarm_bringup", "recorder", "flexarm_bringup/config/recorder.yaml")
 
 EXPECTED = {
     "sim_rig": [PLANT, *DRIVERS],
-    "sim_control": [PLANT, *DRIVERS, PDE],
-    "sim_pid": [PLANT, *DRIVERS, PID],
-    "sim_full": [PLANT, *DRIVERS, PDE, PLANNER, RECORDER],
-    "rig": [*DRIVERS, PDE, PLANNER, RECORDER],
+    "sim_control": [PLANT, *DRIVERS, REALTIME_PDE],
+    "sim_pid": [PLANT, *DRIVERS, REALTIME_PID],
+    "sim_full": [PLANT, *DRIVERS, REALTIME_PDE, PLANNER, RECORDER],
+    "rig": [*DRIVERS, REALTIME_PDE, PLANNER, RECORDER],
     "sim_hydraulic": [PLANT, *DRIVERS, PDE + ("flexarm_control/config/controller_hydraulic.yaml",), PLANNER, RECORDER],
     # lock-step: the same nodes, lockstep.yaml layered over the timing-relevant ones; the
     # controller and planner get their packages' lockstep profiles

@@ -135,8 +135,9 @@ class LoopHealth:
     A period counts late when it started more than half a period after the one before should
     have (a whole skipped period is late too). Over the last ``window`` cycles, a late fraction
     above ``max_late_fraction`` is a fault; it clears only after ``recover_cycles`` cycles in a
-    row with that fraction under a fifth of the bound, so a marginal machine does not arm and
-    disarm the law by turns. :meth:`fault` is the text for the safe state ("" when healthy).
+    row with that fraction under half the bound, so a marginal machine does not arm and disarm
+    the law by turns, while a loop late less often than that, which the law is measured to
+    hold (benchmarks/bench_loop_timing.py), does re-arm. :meth:`fault` is the text for the safe state ("" when healthy).
     """
 
     def __init__(self, dt: float, max_late_fraction: float = 0.1, window: int = 200, recover_cycles: int = 1000):
@@ -161,7 +162,7 @@ class LoopHealth:
             if len(self._late) >= self.window and self._fraction > self.bound:
                 self._faulted, self._clean = True, 0
             elif self._faulted:
-                self._clean = self._clean + 1 if self._fraction < 0.2 * self.bound else 0
+                self._clean = self._clean + 1 if self._fraction < 0.5 * self.bound else 0
                 if self._clean >= self.recover_cycles:
                     self._faulted = False
         self._prev = start

@@ -52,7 +52,7 @@ def test_loop_health_faults_over_the_late_bound_and_recovers_only_after_a_clean_
     # Every fifth period 2 ms (over 1.5 ms): 20 % late over the window, twice the bound.
     _feed(h, [1e-3, 1e-3, 1e-3, 1e-3, 2e-3] * 60)
     assert h.late_fraction == pytest.approx(0.2) and "over 10 %" in h.fault()
-    # Clean again: the window must drain under 2 % (200 cycles) and then stay clean 1000 cycles.
+    # Clean again: the window must drain under 5 % (half the bound) and then stay clean 1000 cycles.
     _feed(h, [1e-3] * 1000)
     assert h.fault() != ""
     _feed(h, [1e-3] * 300)

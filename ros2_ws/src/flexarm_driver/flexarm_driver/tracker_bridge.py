@@ -234,7 +234,13 @@ class TrackerBridgeNode(ManagedNode):
         self.diag = Diagnostics(self, "flexarm_driver: tracker_bridge", where, self.p["diagnostics_period"])
         self.pub_pos = self.create_publisher(PointStamped, topics.TIP_POSITION.name, 100)
         self.pub_def = self.create_publisher(JointState, topics.TIP_DEFLECTION.name, 100)
-        subscribe_with_info(self, JointState, topics.JOINT_STATES.name, self._on_joint_states, 500)
+        subscribe_with_info(
+            self,
+            JointState,
+            topics.JOINT_STATES.name,
+            self._on_joint_states,
+            topics.reader_qos(topics.JOINT_STATES, 500),
+        )
         self.watch = SourceWatch(
             self, {"/joint_states": self.p["sources.joint_states"]}, {"/joint_states": "sensor_msgs/msg/JointState"}
         )

@@ -51,6 +51,7 @@ from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import E_STOP_QOS, LogThrottle, PeriodicThread, SourceWatch, subscribe_with_info
 from flexarm_node.params import Param, declare_params
+from flexarm_node.realtime import make_current_thread_realtime
 from flexarm_node.run import EXECUTOR_PARAM, executor_from_param, run_node
 from flexarm_node.safe_state_log import SafeStateLog, log_lines
 
@@ -76,6 +77,18 @@ NODE_PARAMS = [
         "joint_name", "theta", "joint a /torque_command must name (name == [joint_name], one effort)", read_only=True
     ),
     Param("diagnostics_period", 1.0, "period of /diagnostics [s]", lo=0.05, hi=60.0, read_only=True),
+    # The command path (subscription -> CAN frame) runs on the executor's thread: with the loop
+    # and the plant under SCHED_FIFO and this thread not, commands reach the drive late in
+    # bursts (docs/realtime.md).
+    Param(
+        "realtime.priority",
+        0,
+        "SCHED_FIFO priority of the thread that takes the commands and sends them (the executor's; "
+        "1-99; 0: SCHED_OTHER); refused with a WARN without CAP_SYS_NICE / an rtprio limit",
+        lo=0,
+        hi=99,
+        read_only=True,
+    ),
     # --- single source and e-stop (issue 12) ---
     Param(
         "sources.command",
@@ -151,8 +164,12 @@ class ValveOutputNode(ManagedNode):
         for key in ("ignored_commands", "ignored_e_stop_releases", "malformed_commands"):
             self.diag.count(key, 0)
         self.link: CanLink | None = None
-        subscribe_with_info(self, Float64, topics.VALVE_COMMAND.name, self._on_valve, 10)
-        subscribe_with_info(self, JointState, topics.TORQUE_COMMAND.name, self._on_torque, 10)
+        subscribe_with_info(
+            self, Float64, topics.VALVE_COMMAND.name, self._on_valve, topics.reader_qos(topics.VALVE_COMMAND, 10)
+        )
+        subscribe_with_info(
+            self, JointState, topics.TORQUE_COMMAND.name, self._on_torque, topics.reader_qos(topics.TORQUE_COMMAND, 10)
+        )
         subscribe_with_info(self, Bool, topics.E_STOP.name, self._on_estop, E_STOP_QOS)
         self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack)
         # The watchdog on a thread of its own (wall clock): as an executor timer, each of its
@@ -441,8 +458,16 @@ def torque_command_error(msg, joint_name: str) -> str | None:
     return None
 
 
+def _executor(node):
+    # Called on the thread that then spins it: that thread takes the commands.
+    if node.p["realtime.priority"] > 0:
+        res = make_current_thread_realtime(node.p["realtime.priority"])
+        log_lines(node.get_logger(), res.lines("command thread"))
+    return executor_from_param(node)
+
+
 def main(args=None):
-    return run_node(ValveOutputNode, args, executor=executor_from_param)
+    return run_node(ValveOutputNode, args, executor=_executor)
 
 
 if __name__ == "__main__":

@@ -9,20 +9,27 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
 
 @dataclass(frozen=True)
 class Topic:
     name: str
     type: str  # ROS 2 type name, e.g. "sensor_msgs/msg/JointState"
+    # A 1 kHz stream: published reliable (every subscriber matches, ``ros2 topic echo`` too), read
+    # best effort by the graph's own nodes (reader_qos): a lost sample is superseded within a
+    # millisecond, and each reliable reader costs its writer about 30 us a message (rclpy 7.1,
+    # Fast DDS 2.14, docs/realtime.md).
+    stream: bool = False
 
 
-JOINT_STATES = Topic("/joint_states", "sensor_msgs/msg/JointState")
-TIP_POSITION = Topic("/tip_position", "geometry_msgs/msg/PointStamped")
-TIP_DEFLECTION = Topic("/tip_deflection", "sensor_msgs/msg/JointState")
+JOINT_STATES = Topic("/joint_states", "sensor_msgs/msg/JointState", stream=True)
+TIP_POSITION = Topic("/tip_position", "geometry_msgs/msg/PointStamped", stream=True)
+TIP_DEFLECTION = Topic("/tip_deflection", "sensor_msgs/msg/JointState", stream=True)
 TARGET_ANGLE = Topic("/target_angle", "std_msgs/msg/Float64")
 DESIRED_TRAJECTORY = Topic("/desired_trajectory", "trajectory_msgs/msg/JointTrajectory")
-TORQUE_COMMAND = Topic("/torque_command", "sensor_msgs/msg/JointState")  # stamped: name [theta], effort [tau]
-VALVE_COMMAND = Topic("/valve_command", "std_msgs/msg/Float64")
+TORQUE_COMMAND = Topic("/torque_command", "sensor_msgs/msg/JointState", stream=True)  # name [theta], effort [tau]
+VALVE_COMMAND = Topic("/valve_command", "std_msgs/msg/Float64", stream=True)
 E_STOP = Topic("/e_stop", "std_msgs/msg/Bool")
 DIAGNOSTICS = Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray")
 CLOCK = Topic("/clock", "rosgraph_msgs/msg/Clock")
@@ -44,3 +51,15 @@ INTERFACE = (
 def types(*topics: Topic) -> dict[str, str]:
     """name -> type of ``topics`` (e.g. a node's inputs, for the foreign-publisher check)."""
     return {t.name: t.type for t in topics}
+
+
+def reader_qos(topic: Topic, depth: int) -> QoSProfile:
+    """What the graph's nodes subscribe ``topic`` with: best effort for a stream, else reliable
+    (keep last ``depth`` either way)."""
+    rel = ReliabilityPolicy.BEST_EFFORT if topic.stream else ReliabilityPolicy.RELIABLE
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=rel)
+
+
+def by_name(name: str) -> Topic | None:
+    """The contract's entry for a topic name, or None."""
+    return next((t for t in INTERFACE if t.name == name), None)
