@@ -226,9 +226,9 @@ class RecorderNode(Node):
             rel = ReliabilityPolicy.BEST_EFFORT
         elif mode == "auto":
             # The contract's 1 kHz streams best effort (topics.reader_qos: a reliable reader costs
-            # each writer ~30 us a message; the deep queue absorbs stalls, gaps are counted by
-            # sequence number). Elsewhere as the publishers: a reliable subscription never
-            # matches a best-effort publisher.
+            # its writer more; the deep queue absorbs stalls, gaps are counted by sequence
+            # number). Elsewhere as the publishers: a reliable subscription never matches a
+            # best-effort publisher.
             contract = topics.by_name(topic)
             if contract is not None and contract.stream:
                 rel = ReliabilityPolicy.BEST_EFFORT

@@ -18,8 +18,8 @@ class Topic:
     type: str  # ROS 2 type name, e.g. "sensor_msgs/msg/JointState"
     # A 1 kHz stream: published reliable (every subscriber matches, ``ros2 topic echo`` too), read
     # best effort by the graph's own nodes (reader_qos): a lost sample is superseded within a
-    # millisecond, and each reliable reader costs its writer about 30 us a message (rclpy 7.1,
-    # Fast DDS 2.14, docs/realtime.md).
+    # millisecond, and a reliable reader costs its writer more (benchmarks/bench_dds_publish.py:
+    # 124 us a publish to two reliable readers, 89 us to two best-effort ones).
     stream: bool = False
 
 
