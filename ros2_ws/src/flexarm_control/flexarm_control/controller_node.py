@@ -21,7 +21,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
@@ -92,8 +92,9 @@ class ControllerNode(ManagedNode):
         self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)
         self.pub_ref = self.create_publisher(JointTrajectory, "/control/reference", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
-        self.loop.subscribe(JointState, topics.JOINT_STATES.name, self._on_joint_states, qos_profile_sensor_data)
-        self.loop.subscribe(JointState, topics.TIP_DEFLECTION.name, self._on_tip, qos_profile_sensor_data)
+        qos_in = topics.reader_qos(topics.JOINT_STATES, 5)  # the contract's streams: best effort
+        self.loop.subscribe(JointState, topics.JOINT_STATES.name, self._on_joint_states, qos_in)
+        self.loop.subscribe(JointState, topics.TIP_DEFLECTION.name, self._on_tip, qos_in)
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         self.create_subscription(JointTrajectory, topics.DESIRED_TRAJECTORY.name, self._on_trajectory, reliable)
         self.create_subscription(Bool, topics.E_STOP.name, lambda m: self.guard.on_e_stop(bool(m.data)), E_STOP_QOS)
@@ -240,7 +241,7 @@ class ControllerNode(ManagedNode):
             self._last_out,
             self.report.failed,
             self.core.status(),
-            self.timing.summary(),
+            {**self.timing.summary(), "loop_late_fraction": round(self.health.late_fraction, 4)},
             self.config,
             self.trajectory,
             self._ros_now(),
