@@ -597,6 +597,14 @@ class TrackerBridgeNode(ManagedNode):
             self.diag.count("published")
 
     def _check(self) -> None:
+        try:
+            self._check_stream()
+        except Exception:
+            if self.context.ok():
+                raise
+            # A stop shut the context down under the timer (its publishers are gone): not a fault.
+
+    def _check_stream(self) -> None:
         self._resolve_pending()
         w = self._win
         if time.monotonic() - w["t0"] >= self.p["drop_window"]:
