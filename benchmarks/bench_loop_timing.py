@@ -56,6 +56,7 @@ CONTROLLERS = {
     "pde damped + realtime (real-time graphs)": ("pde", ["damped", "realtime"], {}),
     "pid, the paper's gains (shipped default)": ("pid", [], {}),
     "pid + realtime (sim_pid)": ("pid", ["realtime"], {}),
+    "pde, hydraulic actuation, profile hydraulic (sim_hydraulic)": ("pde", ["hydraulic"], {}),
 }
 #: sim_full's own timing (the controller's trace over 10 500 cycles of `flexarm launch sim_full`,
 #: no moves): samples 2.6 ms old at the median (p95 7.7 ms), 38 % of cycles without one, 27 % of
