@@ -874,6 +874,14 @@ def main() -> int:
         t_end = time.monotonic() + args.warmup
         while time.monotonic() < t_end and not stop.is_set():
             node.spin_once(0.02)
+        # A transient safe state (the loop's timing on a loaded machine) may clear: wait for the
+        # controller to be armed, up to --start-timeout; a latched one will not clear.
+        t_arm = time.monotonic()
+        while not stop.is_set() and time.monotonic() - t_arm < args.start_timeout:
+            ctrl = node.diag_latest.get(CONTROLLER, {})
+            if ctrl.get("level") in ("OK", "WARN") or "latched" in str(ctrl.get("message")):
+                break
+            node.spin_once(0.02)
         ctrl = node.diag_latest.get(CONTROLLER, {})
         result["controller_at_window_start"] = {"level": ctrl.get("level"), "message": ctrl.get("message")}
         if ctrl.get("level") not in ("OK", "WARN"):

@@ -24,7 +24,7 @@
     flush_period: 0.5          # s between flushes to disk: at most this much is lost to a crash
     queue_size: 200000         # writer queue [messages]; when full, messages are counted as dropped
     qos_depth: 10000           # subscription history [messages]: absorbs executor stalls of ~10 s at 1 kHz
-    qos_reliability: auto      # auto (best_effort for the 1 kHz streams and where a publisher is) | reliable | best_effort
+    qos_reliability: auto      # auto (best_effort if any publisher is) | reliable | best_effort
     diagnostics_period: 1.0    # s between /diagnostics reports (immediately when a loss count grows)
     discovery_period: 0.5      # s between graph checks for topics not subscribed yet
     drain_timeout: 3.0         # s at most, after SIGINT/SIGTERM, to take what DDS already holds

@@ -225,14 +225,11 @@ class RecorderNode(Node):
         if mode == "best_effort":
             rel = ReliabilityPolicy.BEST_EFFORT
         elif mode == "auto":
-            # The contract's 1 kHz streams best effort (topics.reader_qos: a reliable reader costs
-            # its writer more; the deep queue absorbs stalls, gaps are counted by sequence
-            # number). Elsewhere as the publishers: a reliable subscription never matches a
-            # best-effort publisher.
-            contract = topics.by_name(topic)
-            if contract is not None and contract.stream:
-                rel = ReliabilityPolicy.BEST_EFFORT
-            elif any(
+            # As the publishers (a reliable subscription never matches a best-effort one). Not
+            # the graph's best-effort reading of the 1 kHz streams (topics.reader_qos): a bag
+            # must lose nothing: under load (bench_soak's start on sim_full) a best-effort reader
+            # lost 522 messages in 2 minutes; a reliable one has the writers' history to recover.
+            if any(
                 i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
                 for i in self.get_publishers_info_by_topic(self.resolve_topic_name(topic))
             ):
