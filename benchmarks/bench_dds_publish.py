@@ -7,8 +7,9 @@ A reliable publisher (as every flexarm publisher is) sends a 1 kHz JointState (t
 /joint_states shape) for ``--seconds``; ``--readers`` subscriber processes (EventsExecutor)
 read it reliable, best effort, or there are none. Figures: the mean time inside
 ``Publisher.publish`` (stamping included), the publishing process's CPU share, and what each
-reader received. The project's DDS environment (scripts/env.sh: loopback profile, a domain of
-its own). Writes ``benchmarks/results/dds_publish.json``.
+reader received. DDS stays on loopback: the launcher's environment (loopback profile,
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a random domain of its own), which the readers inherit.
+Writes ``benchmarks/results/dds_publish.json``.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import subprocess
 import sys
 import time
@@ -75,6 +77,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/dds_publish.json"))
     args = ap.parse_args(argv)
 
+    from flexarm_bringup.launcher import graph_environment
+
+    env = graph_environment(random.SystemRandom().randint(100, 200))  # loopback-only DDS
+    os.environ.update(
+        {k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID")}
+    )
     import rclpy
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState

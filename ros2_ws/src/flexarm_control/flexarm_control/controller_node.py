@@ -92,9 +92,8 @@ class ControllerNode(ManagedNode):
         self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)
         self.pub_ref = self.create_publisher(JointTrajectory, "/control/reference", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
-        qos_in = topics.reader_qos(topics.JOINT_STATES, 5)  # the contract's streams: best effort
-        self.loop.subscribe(JointState, topics.JOINT_STATES.name, self._on_joint_states, qos_in)
-        self.loop.subscribe(JointState, topics.TIP_DEFLECTION.name, self._on_tip, qos_in)
+        for topic, on_sample in ((topics.JOINT_STATES, self._on_joint_states), (topics.TIP_DEFLECTION, self._on_tip)):
+            self.loop.subscribe(JointState, topic.name, on_sample, topics.reader_qos(topic, 5))
         reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
         self.create_subscription(JointTrajectory, topics.DESIRED_TRAJECTORY.name, self._on_trajectory, reliable)
         self.create_subscription(Bool, topics.E_STOP.name, lambda m: self.guard.on_e_stop(bool(m.data)), E_STOP_QOS)

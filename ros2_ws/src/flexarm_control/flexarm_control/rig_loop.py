@@ -263,10 +263,8 @@ class RigLoop:
         if d.joint_ticks == 0 and d.missed_sample_fraction == 0.0:
             return ((joint[0], joint[1], effort, t, t) if joint is not None else None), joint is not None
         self._joints.append(((joint[0], joint[1], effort) if joint is not None else None, t))
-        if d.missed_sample_fraction > 0.0 and self._miss.random() < d.missed_sample_fraction:
-            ready = None
-        else:
-            ready = None
+        ready = None
+        if not (d.missed_sample_fraction > 0.0 and self._miss.random() < d.missed_sample_fraction):
             while len(self._joints) > d.joint_ticks:
                 sample, ts = self._joints.popleft()
                 if sample is not None:

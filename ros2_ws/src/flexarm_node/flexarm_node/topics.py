@@ -58,8 +58,3 @@ def reader_qos(topic: Topic, depth: int) -> QoSProfile:
     (keep last ``depth`` either way)."""
     rel = ReliabilityPolicy.BEST_EFFORT if topic.stream else ReliabilityPolicy.RELIABLE
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=rel)
-
-
-def by_name(name: str) -> Topic | None:
-    """The contract's entry for a topic name, or None."""
-    return next((t for t in INTERFACE if t.name == name), None)
