@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from flexarm_node.config_params import from_parameters, package_file, param_specs, read_params_files, to_parameters
+from flexarm_node.realtime import RealtimeConfig
 
 from .core import ControllerConfig
 
@@ -61,6 +62,14 @@ class ControllerNodeConfig:
         default="",
         metadata={"description": "arm parameter YAML (flexarm_model format); empty: the rig", "read_only": True},
     )
+    hardware_file: str = field(
+        default="",
+        metadata={
+            "description": "hardware description YAML (flexarm_driver.hardware: the linkage the force loop "
+            "divides by); empty: the shipped flexarm_driver/config/hardware.yaml",
+            "read_only": True,
+        },
+    )
     trajectory_warn_timeout: float = field(
         default=0.5,
         metadata={
@@ -86,36 +95,8 @@ class ControllerNodeConfig:
             "choices": ("events", "single"),
         },
     )
-    # Real time (issue 15): the 1 kHz loop thread (loop_mode thread or sensor) only.
-    realtime_priority: int = field(
-        default=0,
-        metadata={
-            "param": "realtime.priority",
-            "description": "SCHED_FIFO priority of the loop thread (1-99; 0: "
-            "SCHED_OTHER). Needs CAP_SYS_NICE or an rtprio limit; refused with a WARN otherwise",
-            "read_only": True,
-            "range": (0, 99),
-        },
-    )
-    realtime_cpus: str = field(
-        default="",
-        metadata={
-            "param": "realtime.cpus",
-            "description": "CPUs for the loop thread, e.g. '1' or '0-1' (empty: any)",
-            "read_only": True,
-        },
-    )
-    realtime_switch_interval: float = field(
-        default=0.0,
-        metadata={
-            "param": "realtime.switch_interval_ms",
-            "description": "the process's GIL switch interval "
-            "(0: Python's 5 ms): how long the loop waits at most for a thread holding the GIL",
-            "unit": "ms",
-            "read_only": True,
-            "range": (0.0, 100.0),
-        },
-    )
+    # The 1 kHz loop thread (loop_mode thread or sensor) only.
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     diagnostics_period: float = field(
         default=1.0,
         metadata={"description": "period of /diagnostics", "unit": "s", "read_only": True, "range": (0.05, 60.0)},

@@ -27,13 +27,13 @@ from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
+from flexarm_driver.hardware import load_hardware
 from flexarm_model.params import load_params
 from flexarm_node import topics
 from flexarm_node.config_params import declare
 from flexarm_node.loop import ControlLoop
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import E_STOP_QOS
-from flexarm_node.realtime import parse_cpus
 from flexarm_node.run import make_executor, run_node
 
 from . import messages
@@ -62,7 +62,8 @@ class ControllerNode(ManagedNode):
         self.config, self.node_config = split_parameters(v, law_default)
         self.arm_params = load_params(self.node_config.arm_params_file or None)
         self.config = self.config.validate(self.arm_params)
-        self.core = ControllerCore(self.arm_params, self.config)
+        linkage = load_hardware(self.node_config.hardware_file).linkage
+        self.core = ControllerCore(self.arm_params, self.config, linkage)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._lock = threading.Lock()
         # The whole-run samples only when a report will be written (they cost ~80 MB per 10 min).
@@ -83,7 +84,7 @@ class ControllerNode(ManagedNode):
             v["loop_mode"],
             self.timing,
             lambda: 0.5 * self.config.limits.joint_timeout,
-            (v["realtime.priority"], parse_cpus(v["realtime.cpus"]), v["realtime.switch_interval_ms"] * 1e-3),
+            self.node_config.realtime,
         )
 
         self.pub_tau = self.create_publisher(JointState, topics.TORQUE_COMMAND.name, 10)

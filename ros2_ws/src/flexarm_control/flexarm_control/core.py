@@ -146,14 +146,6 @@ class ControllerConfig:
         default=0.9,
         metadata=_p("refuse gains whose sampled fast hub pole lies beyond this radius", range=(0.01, 0.999)),
     )
-    linkage_kind: str = field(
-        default="triangle",
-        metadata=_p(
-            "cylinder linkage: triangle (rig) | constant_arm (paper r = 0.29 m)",
-            read_only=True,
-            choices=("triangle", "constant_arm"),
-        ),
-    )
     force_loop: ForceLoopConfig = field(default=ForceLoopConfig(), metadata={"prefix": "force_loop."})
     limits: SafetyLimits = field(default=SafetyLimits(), metadata={"prefix": "safety."})
     blend_time: float = field(
@@ -222,8 +214,6 @@ class ControllerConfig:
             raise ValueError(f"root_moment_content must be one of {laws.ROOT_MOMENT_CONTENTS}")
         if self.safe_torque not in ("hold", "zero"):
             raise ValueError("safe_torque must be 'hold' or 'zero'")
-        if self.linkage_kind not in ("triangle", "constant_arm"):
-            raise ValueError("linkage_kind must be 'triangle' or 'constant_arm'")
         if not (math.isfinite(self.dt) and 1e-5 <= self.dt <= 0.1):
             raise ValueError(f"dt = {self.dt} s outside [1e-5, 0.1]")
         if not (isinstance(self.n_modes, int) and 1 <= self.n_modes <= 10):
@@ -288,10 +278,14 @@ class CycleOutput:
 
 
 class ControllerCore:
-    def __init__(self, params, config: ControllerConfig = ControllerConfig()):
+    def __init__(
+        self, params, config: ControllerConfig = ControllerConfig(), geometry: linkage.LinkageGeometry | None = None
+    ):
+        """``geometry``: the cylinder linkage of the hardware description (flexarm_driver.hardware;
+        None: the rig's, flexarm_model.linkage.DEFAULT_GEOMETRY), the force loop's r(theta)."""
         self.params = params
         self.config = config.validate(params)
-        self.geometry = linkage.DEFAULT_GEOMETRY if config.linkage_kind == "triangle" else linkage.PAPER_GEOMETRY
+        self.geometry = geometry if geometry is not None else linkage.DEFAULT_GEOMETRY
         # Holding torque for the safe state and the bumpless start: the
         # controller's own (nominal) model.
         self._model = ArmModel(params, n_modes=config.n_modes, dt=config.dt)
@@ -423,7 +417,7 @@ class ControllerCore:
         loop tuning apply from the next cycle. Settings fixed at start-up (law, actuation,
         estimator, dt, model) must be unchanged; ValueError says which changed or why refused."""
         config = config.validate(self.params)
-        fixed = ("law", "actuation", "estimator", "dt", "n_modes", "linkage_kind")
+        fixed = ("law", "actuation", "estimator", "dt", "n_modes")
         changed = [k for k in fixed if getattr(config, k) != getattr(self.config, k)]
         if changed:
             raise ValueError(f"{', '.join(changed)} cannot change while running")

@@ -155,22 +155,22 @@ def make_rig_loop(
     n_modes: int = 4,
     noise=None,
     delays: LoopDelays = LoopDelays(),
-    geometry=None,
-    wire: WireConfig | None = None,
+    hardware=None,
     hydraulics=None,
 ) -> "RigLoop":
-    """A RigLoop on the simulator's plant (:class:`flexarm_sim.plant.PlantCore`) with the rig's
-    wire format and linkage; ``noise=None``: the simulator's sensor noise, ``"ideal"``: none
-    (the paper's ideal sensing; the encoder's counts remain)."""
-    from flexarm_model import linkage
+    """A RigLoop on the simulator's plant (:class:`flexarm_sim.plant.PlantCore`) with the
+    hardware description (flexarm_driver.hardware; None: the shipped file) for the plant, the
+    drivers' decoding and the controller's linkage, as the graph loads it; ``noise=None``: the
+    simulator's sensor noise, ``"ideal"``: none (the paper's ideal sensing; the encoder's counts remain)."""
+    from flexarm_driver.hardware import load_hardware
     from flexarm_sim.plant import PlantCore, SensorNoise
 
     if noise is None:
         noise = SensorNoise()
     elif noise == "ideal":
         noise = SensorNoise(encoder=0.0, encoder_velocity=0.0, force=0.0, tracker=0.0)
-    if geometry is None:
-        geometry = linkage.DEFAULT_GEOMETRY if config.linkage_kind == "triangle" else linkage.PAPER_GEOMETRY
+    if hardware is None:
+        hardware = load_hardware()
     kw = {} if hydraulics is None else {"hydraulics": hydraulics}
     plant = PlantCore(
         plant_params,
@@ -178,8 +178,8 @@ def make_rig_loop(
         dt=config.dt,
         n_modes=n_modes,
         theta0=theta0,
-        geometry=geometry,
-        wire=wire or WireConfig(),
+        geometry=hardware.linkage,
+        wire=hardware.wire,
         noise=noise,
         seed=seed,
         **kw,
@@ -200,7 +200,7 @@ class RigLoop:
     ):
         self.plant = plant  # flexarm_sim.plant.PlantCore
         self.wire: WireConfig = plant.wire
-        self.ctrl = ControllerCore(controller_params, config)
+        self.ctrl = ControllerCore(controller_params, config, plant.geometry)
         if plant.actuator != config.actuation:
             raise ValueError(
                 f"plant actuator {plant.actuator!r} does not match the controller's actuation {config.actuation!r}"

@@ -29,7 +29,8 @@ The ROS-free part (:func:`param_specs`, :func:`to_parameters`,
 :func:`from_parameters`, :func:`read_params_files`) serves the plain-Python
 ``*_config()`` functions that give the evaluation the values the graph runs;
 :func:`declare` and :func:`descriptor` need rclpy (imported when called).
-Lives in flexarm_driver for now: every node package imports it without a cycle.
+A vector field (a tuple default) is a double array parameter of that length.
+:class:`BoundConfig` binds a config to a node: declared, checked at start and on every set.
 """
 
 from __future__ import annotations
@@ -78,10 +79,17 @@ class ParamSpec:
     read_only: bool = False
     conversion: str | None = None
 
+    @property
+    def ros_default(self):
+        """The default as rclpy declares it (a vector as a list)."""
+        return list(self.default) if isinstance(self.default, tuple) else self.default
+
     def to_field(self, value):
         return CONVERSIONS[self.conversion][0](value) if self.conversion else value
 
     def to_param(self, value):
+        if isinstance(value, tuple):
+            return [float(v) for v in value]  # rclpy declares a list of floats as a double array
         return CONVERSIONS[self.conversion][1](value) if self.conversion else value
 
     def check(self, value) -> Any:
@@ -100,6 +108,14 @@ class ParamSpec:
         elif isinstance(d, str):
             if not isinstance(value, str):
                 raise ConfigError(f"{self.name} must be a string, got {value!r}")
+        elif isinstance(d, tuple):  # a fixed-length vector of numbers (a double array parameter)
+            try:
+                value = tuple(float(v) for v in value)
+            except (TypeError, ValueError):
+                raise ConfigError(f"{self.name} must be {len(d)} numbers, got {value!r}") from None
+            if len(value) != len(d) or not all(math.isfinite(v) for v in value):
+                raise ConfigError(f"{self.name} must be {len(d)} finite numbers, got {list(value)}")
+            return value
         if self.choices is not None and value not in self.choices:
             raise ConfigError(f"{self.name} must be one of {list(self.choices)}, got {value!r}")
         if self.range is not None and not (math.isfinite(float(value)) and self.range[0] <= value <= self.range[1]):
@@ -141,7 +157,7 @@ def _collect(instance, prefix: str, path: tuple, out: dict) -> None:
             read_only=bool(md.get("read_only", False)),
             conversion=conv,
         )
-        spec = dataclasses.replace(spec, default=spec.to_param(value))
+        spec = dataclasses.replace(spec, default=value if isinstance(value, tuple) else spec.to_param(value))
         if name in out:
             raise TypeError(f"two config fields map to parameter {name!r}")
         out[name] = spec
@@ -149,7 +165,7 @@ def _collect(instance, prefix: str, path: tuple, out: dict) -> None:
 
 def to_parameters(config) -> dict[str, Any]:
     """The flat ROS parameter values of a config instance."""
-    return {name: s.default for name, s in param_specs(config).items()}
+    return {name: s.ros_default for name, s in param_specs(config).items()}
 
 
 def from_parameters(base, values: Mapping[str, Any], *, ignore: Iterable[str] = ()) -> Any:
@@ -251,7 +267,7 @@ def declare(node, config) -> dict[str, Any]:
     on an rclpy node; returns {name: value} as given at start-up (not yet checked)."""
     values = {}
     for name, spec in param_specs(config).items():
-        node.declare_parameter(name, spec.default, descriptor(spec))
+        node.declare_parameter(name, spec.ros_default, descriptor(spec))
         values[name] = node.get_parameter(name).value
     return values
 
@@ -273,3 +289,34 @@ def package_file(package: str, relpath: str) -> Path:
         if cand.is_file():
             return cand
     raise ConfigError(f"{package}/{relpath} not found (neither in a sourced share nor in the sources)")
+
+
+class BoundConfig:
+    """A config dataclass bound to a node's parameters: declared from it, checked into it at
+    start (ConfigError / ValueError: the node refuses to start) and on every later set (an
+    invalid set is refused with the reason). ``config`` is always the accepted value;
+    ``on_change(new_config)`` may veto a set by returning an error text."""
+
+    def __init__(self, node, base, on_change: Callable[[Any], str | None] | None = None):
+        from rcl_interfaces.msg import SetParametersResult
+
+        self._result = SetParametersResult
+        self._base, self._on_change = base, on_change
+        self.values = declare(node, base)
+        self.config = from_parameters(base, self.values)
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, params):
+        changed = {p.name: p.value for p in params if p.name in self.values}
+        if not changed:
+            return self._result(successful=True)
+        new = {**self.values, **changed}
+        try:
+            cfg = from_parameters(self._base, new)
+        except ValueError as exc:
+            return self._result(successful=False, reason=str(exc))
+        err = self._on_change(cfg) if self._on_change is not None else None
+        if err:
+            return self._result(successful=False, reason=err)
+        self.values, self.config = new, cfg
+        return self._result(successful=True)

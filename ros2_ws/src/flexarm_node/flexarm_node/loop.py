@@ -30,7 +30,7 @@ from typing import Callable
 import rclpy
 
 from .node_support import PolledSubscription
-from .realtime import make_current_thread_realtime
+from .realtime import RealtimeConfig
 from .safe_state_log import log_lines
 
 MODES = ("thread", "timer", "sensor")
@@ -45,12 +45,12 @@ class ControlLoop:
         mode: str,
         timing,
         watchdog_period: Callable[[], float],
-        realtime: tuple[int, set, float] = (0, set(), 0.0),
+        realtime: RealtimeConfig = RealtimeConfig(),
     ):
         """``cycle(scheduled)``: one control cycle (``scheduled``: its deadline on perf_counter,
         None when unscheduled); ``timing``: counts ``late_cycles``, ``watchdog_cycles`` and
         ``missed``; ``watchdog_period()``: the sensor mode's longest wait [s], read each time
-        (it may change at run time); ``realtime``: (SCHED_FIFO priority, CPUs, switch interval [s])."""
+        (it may change at run time); ``realtime``: the loop thread's scheduling."""
         if mode not in MODES:
             raise ValueError(f"loop_mode {mode!r} not one of {MODES}")
         self._node, self._cycle, self.dt, self.mode = node, cycle, float(dt), mode
@@ -118,8 +118,7 @@ class ControlLoop:
         return True
 
     def _make_realtime(self) -> None:
-        priority, cpus, switch_s = self._realtime
-        log_lines(self._node.get_logger(), make_current_thread_realtime(priority, cpus, switch_s).lines("loop thread"))
+        log_lines(self._node.get_logger(), self._realtime.apply().lines("loop thread"))
 
     def _deadline_loop(self) -> None:
         self._make_realtime()
