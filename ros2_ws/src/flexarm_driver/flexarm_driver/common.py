@@ -7,6 +7,7 @@ Generic node plumbing (Param, diagnostics, main()) is flexarm_node's.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from typing import Any
 
 from flexarm_model.linkage import LinkageGeometry
@@ -15,7 +16,64 @@ from flexarm_node.params import Param
 from .extrinsics import TrackerPose, vector3_error
 from .wire import WireConfig
 
-# --- shared parameter groups -----------------------------------------------------------
+# --- shared config groups (config dataclasses: flexarm_node.config_params derives the parameters)
+
+
+@dataclass(frozen=True)
+class CanBusConfig:
+    """The ``can.*`` parameters: which CAN bus a driver opens (python-can)."""
+
+    interface: str = field(
+        default="socketcand",
+        metadata={
+            "description": "python-can interface: socketcand (simulator), socketcan (rig)",
+            "choices": ("socketcand", "socketcan", "virtual"),
+            "read_only": True,
+        },
+    )
+    channel: str = field(
+        default="can0",
+        metadata={"description": "CAN channel (socketcand channel name / SocketCAN device)", "read_only": True},
+    )
+    host: str = field(
+        default="127.0.0.1", metadata={"description": "socketcand server host (socketcand only)", "read_only": True}
+    )
+    port: int = field(
+        default=29536,
+        metadata={
+            "description": "socketcand server TCP port (socketcand only)",
+            "range": (1, 65535),
+            "read_only": True,
+        },
+    )
+    rx_realtime_priority: int = field(
+        default=0,
+        metadata={
+            "description": "SCHED_FIFO priority of the CAN receive thread (1-99; 0: SCHED_OTHER); "
+            "refused with a WARN without CAP_SYS_NICE / an rtprio limit",
+            "range": (0, 99),
+            "read_only": True,
+        },
+    )
+
+    def open(self):
+        """Open the bus (python-can)."""
+        import can
+
+        kw: dict[str, Any] = {"interface": self.interface, "channel": self.channel}
+        if self.interface == "socketcand":
+            kw.update(host=self.host, port=int(self.port), tcp_tune=True)
+        return can.Bus(**kw)
+
+
+HARDWARE_FILE_METADATA = {
+    "description": "hardware description YAML (flexarm_driver.hardware: CAN ids, scaling, linkage); "
+    "empty: the shipped flexarm_driver/config/hardware.yaml",
+    "read_only": True,
+}
+
+
+# --- shared parameter groups (Param tables; being replaced by the config groups above) ----
 
 
 def _pair(value) -> str | None:

@@ -20,7 +20,7 @@ of where the simulated tracker stands).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 __all__ = ["rpy_matrix", "TrackerPose", "vector3_error", "plane_to_base_link"]
@@ -60,8 +60,23 @@ def plane_to_base_link(u: float, v: float) -> Vec3:
 class TrackerPose:
     """The tracker frame's pose in ``base_link`` (identity by default)."""
 
-    translation: Vec3 = (0.0, 0.0, 0.0)
-    rpy: Vec3 = (0.0, 0.0, 0.0)
+    translation: Vec3 = field(
+        default=(0.0, 0.0, 0.0),
+        metadata={
+            "description": "tracker frame origin in base_link [x, y, z] (p_base = R(rpy) p_tracker + t)",
+            "unit": "m",
+            "read_only": True,
+        },
+    )
+    rpy: Vec3 = field(
+        default=(0.0, 0.0, 0.0),
+        metadata={
+            "description": "tracker frame orientation in base_link [roll, pitch, yaw] "
+            "(R = Rz(yaw) Ry(pitch) Rx(roll), REP-103 / tf2)",
+            "unit": "rad",
+            "read_only": True,
+        },
+    )
 
     def __post_init__(self) -> None:
         for name, unit in (("translation", "m"), ("rpy", "rad")):
