@@ -1,19 +1,17 @@
 """The 1 kHz controller node (PDE law or PID baseline), a thin shell over ControllerCore.
 
-Subscribes ``/joint_states`` (theta, theta_dot, effort = load-cell torque), ``/tip_deflection``
-(w(L)), ``/desired_trajectory``, ``/e_stop``; publishes ``/torque_command``, ``/valve_command``
-(hydraulic mode), ``/control/estimate``, ``/control/reference`` (messages.py says what each
-holds) and ``/diagnostics`` (status.py: 1 Hz and at once on a change of state).
-
-The loop (``loop_mode``: thread, timer or sensor) is flexarm_node.loop's; the input
-supervision (one source per input, the sample gates, the e-stop) is input_guard.py's.
-Staleness is judged on the monotonic clock, so a dead peer is caught even when ROS time
-(sim time) stops; trajectories use ROS time.
+Subscribes ``/joint_states`` (theta, theta_dot, effort = load-cell torque), ``/tip_deflection`` (w(L)),
+``/desired_trajectory``, ``/e_stop``; publishes ``/torque_command``, ``/valve_command`` (hydraulic mode),
+``/control/estimate``, ``/control/reference`` (messages.py says what each holds) and ``/diagnostics``
+(status.py: 1 Hz and at once on a change of state). The loop (``loop_mode``: thread, timer or sensor)
+is flexarm_node.loop's; the input supervision (one source per input, the sample gates, the e-stop) is
+input_guard.py's. Staleness is judged on the monotonic clock, so a dead peer is caught even when ROS
+time (sim time) stops; trajectories use ROS time.
 """
 
 from __future__ import annotations
 
-import math
+import functools
 import sys
 import threading
 import time
@@ -21,7 +19,6 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.exceptions import ParameterException
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool, Float64
 from std_srvs.srv import Trigger
@@ -77,15 +74,9 @@ class ControllerNode(ManagedNode):
         self._last_out, self._aux_count = None, 0
         self.trajectory = TrajectoryWatch(v["trajectory_warn_timeout"])
         self.guard = InputGuard(self, v, self.arm_params, self.config.limits, self.timing, self._publish_diagnostics)
-        self.loop = ControlLoop(
-            self,
-            self._cycle,
-            self.config.dt,
-            v["loop_mode"],
-            self.timing,
-            lambda: 0.5 * self.config.limits.joint_timeout,
-            self.node_config.realtime,
-        )
+        watchdog_period = lambda: 0.5 * self.config.limits.joint_timeout  # noqa: E731 - limits change at run time
+        loop_args = (self.config.dt, v["loop_mode"], self.timing, watchdog_period, self.node_config.realtime)
+        self.loop = ControlLoop(self, self._cycle, *loop_args)
 
         self.pub_tau = self.create_publisher(JointState, topics.TORQUE_COMMAND.name, 10)
         hydraulic = self.config.actuation == "hydraulic"
@@ -93,10 +84,11 @@ class ControllerNode(ManagedNode):
         self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)
         self.pub_ref = self.create_publisher(JointTrajectory, "/control/reference", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
-        for topic, on_sample in ((topics.JOINT_STATES, self._on_joint_states), (topics.TIP_DEFLECTION, self._on_tip)):
-            self.loop.subscribe(JointState, topic.name, on_sample, topics.reader_qos(topic, 5))
-        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-        self.create_subscription(JointTrajectory, topics.DESIRED_TRAJECTORY.name, self._on_trajectory, reliable)
+        for topic, take in ((topics.JOINT_STATES, self._on_joint_states), (topics.TIP_DEFLECTION, self.guard.take_tip)):
+            qos = topics.reader_qos(topic, 5)
+            self.loop.subscribe(JointState, topic.name, lambda m, f=take: f(m, self.samples), qos)
+        plan_qos = topics.reader_qos(topics.DESIRED_TRAJECTORY, 10)
+        self.create_subscription(JointTrajectory, topics.DESIRED_TRAJECTORY.name, self._on_trajectory, plan_qos)
         self.create_subscription(Bool, topics.E_STOP.name, lambda m: self.guard.on_e_stop(bool(m.data)), E_STOP_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/acknowledge_e_stop", self._on_ack_e_stop)
@@ -115,29 +107,9 @@ class ControllerNode(ManagedNode):
         self._publish_diagnostics()
 
     # ---------------------------------------------------------------- inputs
-    def _on_joint_states(self, msg: JointState) -> None:
-        t = time.perf_counter()
-        try:
-            theta, theta_dot, effort = messages.joint_sample(msg)
-        except ValueError:
-            self.timing.count("joint_states_malformed")
-            return  # no update: staleness catches a stream of malformed samples
-        stamp = messages.stamp_s(msg.header)
-        if self.guard.joint_ok(stamp if stamp > 0 else t, theta, theta_dot):
-            self.samples.put_joint(theta, theta_dot, effort, t, stamp)
+    def _on_joint_states(self, msg: JointState, samples) -> None:
+        if self.guard.take_joint(msg, samples):
             self.loop.wake()
-
-    def _on_tip(self, msg: JointState) -> None:
-        t = time.perf_counter()
-        try:
-            w = messages.tip_sample(msg)
-        except ValueError:
-            self.timing.count("tip_deflection_malformed")
-            return
-        stamp = messages.stamp_s(msg.header)
-        joint = self.samples.joint
-        if self.guard.tip_ok(stamp, joint[4] if joint is not None else None) and math.isfinite(w):
-            self.samples.put_tip(w, t, stamp)
 
     def _on_trajectory(self, msg: JointTrajectory) -> None:
         why = self.guard.trajectory_refusal()
@@ -166,14 +138,14 @@ class ControllerNode(ManagedNode):
             self._publish_diagnostics()
 
     def _on_ack_e_stop(self, request, response):
-        def core_verdict():
-            with self._lock:
-                return self.core.acknowledge_e_stop(self._ros_now())
-
-        response.success, response.message = self.guard.acknowledge_e_stop(core_verdict)
+        response.success, response.message = self.guard.acknowledge_e_stop(self._core_acknowledge_e_stop)
         self.get_logger().warning(f"acknowledge_e_stop: {response.message}")
         self._publish_diagnostics()
         return response
+
+    def _core_acknowledge_e_stop(self):
+        with self._lock:
+            return self.core.acknowledge_e_stop(self._ros_now())
 
     def _on_reset(self, request, response):
         self.core.request_reset()
@@ -215,13 +187,12 @@ class ControllerNode(ManagedNode):
             self._publish_diagnostics()
 
     def _publish(self, out, ros_now) -> None:
-        tau, valve = (self.core.tau_cmd, 0.0) if out is None else (out.tau, out.valve)
-        tau, valve = (x if math.isfinite(x) else 0.0 for x in (tau, valve))
+        tau, valve = self.core.command(out)
         self._last_out = out
         if self.pub_valve is not None:
             self.pub_valve.publish(Float64(data=float(valve)))
-        if out is not None and not out.armed and not self.core.status()["has_trusted_angle"]:
-            return  # never had a good sample: no torque to hold with, say nothing rather than 0
+        if tau is None:
+            return
         self.pub_tau.publish(messages.torque_command(ros_now, tau))
         if out is None or not out.armed:
             return
@@ -268,12 +239,8 @@ def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:
     )
 
 
-def main_pde(args=None) -> int:
-    return main(args, "pde", "pde_controller")
-
-
-def main_pid(args=None) -> int:
-    return main(args, "pid", "pid_controller")
+main_pde = functools.partial(main, law="pde", node_name="pde_controller")
+main_pid = functools.partial(main, law="pid", node_name="pid_controller")
 
 
 if __name__ == "__main__":

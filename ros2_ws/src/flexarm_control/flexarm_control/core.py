@@ -448,6 +448,16 @@ class ControllerCore:
             "last_trajectory_error": self.last_trajectory_error,
         }
 
+    def command(self, out: CycleOutput | None) -> tuple[float | None, float]:
+        """(torque to send, valve) for a cycle's output; ``out`` None: the cycle failed (the last
+        torque, valve closed). Torque None: send nothing, as before a first good sample there is
+        no angle to hold at (the drive keeps what it holds). Never a non-finite number."""
+        tau, valve = (self.tau_cmd, 0.0) if out is None else (out.tau, out.valve)
+        tau, valve = (x if math.isfinite(x) else 0.0 for x in (tau, valve))
+        if out is not None and not out.armed and self._theta_trusted is None:
+            return None, valve
+        return tau, valve
+
     # -- the cycle --
     def step(
         self, now: float, joint, tip, e_stop: bool = False, joint_new: bool = True, loop_fault: str = ""

@@ -17,6 +17,8 @@ from flexarm_driver.plausibility import ContinuityGate, joint_bounds
 from flexarm_node import topics
 from flexarm_node.node_support import LogThrottle, SourceWatch, changed_foreign_publishers
 
+from . import messages
+
 INPUT_TYPES = topics.types(topics.JOINT_STATES, topics.TIP_DEFLECTION, topics.DESIRED_TRAJECTORY, topics.E_STOP)
 NOTE_S = 2.0  # a refused input stays on /diagnostics this long [s, wall]
 
@@ -77,6 +79,34 @@ class InputGuard:
             self._log.warning(f"/{topic} sample refused: {why}")
         if first:
             self._on_change()
+
+    # ---------------------------------------------------------------- sample intake
+    def take_joint(self, msg, samples: "LatestSamples") -> bool:
+        """A /joint_states message into ``samples`` if it parses and passes the gate (True: new sample)."""
+        t = time.perf_counter()
+        try:
+            theta, theta_dot, effort = messages.joint_sample(msg)
+        except ValueError:
+            self._timing.count("joint_states_malformed")
+            return False  # no update: staleness catches a stream of malformed samples
+        stamp = messages.stamp_s(msg.header)
+        if not self.joint_ok(stamp if stamp > 0 else t, theta, theta_dot):
+            return False
+        samples.put_joint(theta, theta_dot, effort, t, stamp)
+        return True
+
+    def take_tip(self, msg, samples: "LatestSamples") -> None:
+        """A /tip_deflection message into ``samples`` if it parses, is finite and in stamp order."""
+        t = time.perf_counter()
+        try:
+            w = messages.tip_sample(msg)
+        except ValueError:
+            self._timing.count("tip_deflection_malformed")
+            return
+        stamp = messages.stamp_s(msg.header)
+        joint = samples.joint
+        if self.tip_ok(stamp, joint[4] if joint is not None else None) and math.isfinite(w):
+            samples.put_tip(w, t, stamp)
 
     # ---------------------------------------------------------------- sample gates
     def joint_ok(self, t: float, theta: float, theta_dot: float) -> bool:

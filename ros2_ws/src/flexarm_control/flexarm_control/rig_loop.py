@@ -376,9 +376,7 @@ class RigLoop:
             late = self.delays.late_cycle_fraction > 0.0 and self._miss.random() < self.delays.late_cycle_fraction
             if not late or out is None:
                 out = self.ctrl.step(t, j, tip_for_ctrl, False, joint_new)
-                # As the node: before a first good sample there is no torque to hold with, and
-                # nothing is sent (the drive keeps what it holds).
-                if out.armed or self.ctrl.status()["has_trusted_angle"]:
+                if self.ctrl.command(out)[0] is not None:  # what the node sends
                     pipe.append(out)
             if len(pipe) > self.delays.command_ticks:
                 self._send(pipe.popleft(), t)
