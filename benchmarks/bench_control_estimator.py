@@ -1,6 +1,6 @@
 """Estimator comparison: modal Kalman observer vs the simplest reconstruction.
 
-In-process closed loop (flexarm_control.sim_loop; flexarm_model plant, 4 modes,
+In-process closed loop (flexarm_experiments.sim_loop; flexarm_model plant, 4 modes,
 ideal torque; sensors: 18-bit encoder, 2 N m load-cell noise, 50 um tracker
 noise) under the PDE law, CPT 10 -> 80 -> 10 deg, with a 2 s tracker beam loss
 in the middle of the up move. Figures: RMS error of the root moment, of w(L)
@@ -22,7 +22,7 @@ import numpy as np
 
 from flexarm_control.core import ControllerConfig
 from flexarm_control.laws import PDEGains
-from flexarm_control.sim_loop import cpt_up_down, run_move
+from flexarm_experiments.sim_loop import cpt_up_down, run_move
 from flexarm_model.params import load_params
 
 

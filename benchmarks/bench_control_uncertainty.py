@@ -2,7 +2,7 @@
 
 The paper's Table "Uncertainties": RMSE of theta for -40/-20/0/+20/+40 % error
 in [E, I, m, L, M] (measured on the rig with a CPT move). Here: in-process
-simulation (flexarm_control.sim_loop: flexarm_model plant with nominal
+simulation (flexarm_experiments.sim_loop: flexarm_model plant with nominal
 parameters, sensors with quantisation and noise, the full ControllerCore with
 its observer and the 10 Hz -> 1 kHz interpolator), the *controller's* model
 perturbed (flexarm_model.params.perturbed: with m and L both off by u, m = rho A L
@@ -22,9 +22,9 @@ import time
 from pathlib import Path
 
 from flexarm_control.config import controller_config
-from flexarm_control.sim_loop import cpt_up_down, run_move
-from flexarm_control.uncertainty import PAPER_RIG_RMSE_DEG as PAPER
-from flexarm_control.uncertainty import PARAMS
+from flexarm_experiments.sim_loop import cpt_up_down, run_move
+from flexarm_experiments.uncertainty import PAPER_RIG_RMSE_DEG as PAPER
+from flexarm_experiments.uncertainty import PARAMS
 from flexarm_model.params import load_params, perturbed
 
 LEVELS = (-40, -20, 0, 20, 40)

@@ -3,7 +3,7 @@
 
     python benchmarks/bench_disturbance.py [--quick] [--out FILE] [--md FILE]
 
-Each case runs :mod:`flexarm_control.rig_loop` (the simulated plant on the wire with its
+Each case runs :mod:`flexarm_experiments.rig_loop` (the simulated plant on the wire with its
 sensor noise, the drivers' decoding, ControllerCore with the lock-step graph's configuration)
 with a tip force from the plant's ``Disturbances`` (ground truth):
 
@@ -53,10 +53,10 @@ WINDOW_S = 30.0  # after the disturbance
 
 def run_case(job) -> dict:
     law, disturbance, plant_name = job
-    from flexarm_control.rig_loop import SchedulePlanner, make_rig_loop
+    from flexarm_experiments.evaluate import TARGET_AT_S, loop_configs
+    from flexarm_experiments.rig_loop import SchedulePlanner, make_rig_loop
     from flexarm_model import load_params
     from flexarm_model.params import perturbed
-    from flexarm_planner.evaluate import TARGET_AT_S, loop_configs
     from flexarm_planner.planner_core import PlannerCore
     from flexarm_planner.planners import cubic_duration_s, static_tip_gain
 
@@ -129,7 +129,7 @@ def write_md(path: Path, cases: list[dict], command: str) -> None:
         "",
         f"Produced by: `{command}`; the JSON is `benchmarks/results/disturbance.json`.",
         "",
-        "Deployed loop in one process (`flexarm_control.rig_loop`, graph sim_full_lockstep's controller "
+        "Deployed loop in one process (`flexarm_experiments.rig_loop`, graph sim_full_lockstep's controller "
         "configuration, the simulator's sensor noise); the controller always has the nominal model. "
         f"Tip impulse {IMPULSE[0]:g} N × {IMPULSE[1] * 1e3:g} ms normal to the link, at hold {HOLD_DEG:g}° "
         f"or mid-move (CPT 10° → 80°); step: {STEP_FORCE:g} N sustained; payload step +{PAYLOAD_STEP_KG:g} kg at hold "

@@ -9,7 +9,7 @@ controller's gains (profile ``lockstep``) but simplifies the loop the graph runs
 the plant's own root moment (ideal sensing: no estimator, no sensor noise or
 quantisation), θ_d handed over per 1 ms sample (no interpolator, no plan
 contract), no delays. This runs the same moves through it (with the shipped and
-with the paper's gains) and through :mod:`flexarm_control.rig_loop` (the deployed
+with the paper's gains) and through :mod:`flexarm_experiments.rig_loop` (the deployed
 loop, graph ``sim_full_lockstep``'s configuration) and writes each metric to
 ``benchmarks/results/loop_simplifications.json``.
 """
@@ -41,7 +41,7 @@ KEYS = (
 
 def batched_run(planner: str, case, P, settle_s: float, profile: str = "lockstep") -> dict:
     """The move through BatchClosedLoop, as the training environment drives it."""
-    from flexarm_planner import evaluate as ev
+    from flexarm_experiments import evaluate as ev
     from flexarm_planner.closed_loop import BatchClosedLoop
     from flexarm_planner.planners import cubic_duration_s, make_planner
 
@@ -81,8 +81,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
+    from flexarm_experiments import evaluate as ev
     from flexarm_model import load_params
-    from flexarm_planner import evaluate as ev
 
     P = load_params()
     rows = []
@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     res = {
         "command": "python benchmarks/bench_loop_simplifications.py",
         "settle_s": SETTLE_S,
-        "columns": "deployed = flexarm_control.rig_loop (sim_full_lockstep configuration), "
+        "columns": "deployed = flexarm_experiments.rig_loop (sim_full_lockstep configuration), "
         "batched = flexarm_planner.closed_loop.BatchClosedLoop as flexarm train uses it "
         "(lockstep gains), "
         "batched_paper_gains = the same with the paper's printed gains (training config sac_paper.yaml)",

@@ -3,7 +3,7 @@
 
     python benchmarks/bench_loop_timing.py [--quick] [--out FILE] [--md FILE]
 
-Each case runs :mod:`flexarm_control.rig_loop` (the simulated plant on the wire with its sensor
+Each case runs :mod:`flexarm_experiments.rig_loop` (the simulated plant on the wire with its sensor
 noise, the drivers' decoding, ControllerCore) starting at rest at 0 deg (the range limit, where
 the graphs start), arming there and following a CPT 0 -> 45 deg in 4 s from t = 1 s (the plan
 handed to the core as the planner's would be), with the sample timing of
@@ -39,8 +39,8 @@ from pathlib import Path
 import numpy as np
 
 from flexarm_control.config import controller_config
-from flexarm_control.rig_loop import LoopDelays, SchedulePlanner, make_rig_loop
-from flexarm_control.sim_loop import cpt
+from flexarm_experiments.rig_loop import LoopDelays, SchedulePlanner, make_rig_loop
+from flexarm_experiments.sim_loop import cpt
 from flexarm_model.params import load_params, perturbed
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,10 +10,10 @@ evaluation's raise 10°→80° and lower 80°→10°, nominal plant):
   the plant starting at θ0, the planner set, the ground truth recorded; one
   target on /target_angle; run until the evaluation's window has passed in
   sim time; metrics from the bag's /sim/ground_truth (the true tip);
-* in-process: ``flexarm_planner.evaluate.run_case`` (flexarm_control.rig_loop)
+* in-process: ``flexarm_experiments.evaluate.run_case`` (flexarm_experiments.rig_loop)
   with the same configuration, plant seed and window.
 
-Both through ``flexarm_planner.evaluate.run_metrics`` (one definition).
+Both through ``flexarm_experiments.evaluate.run_metrics`` (one definition).
 Parity holds when the max dynamic tip deflection agrees within 10 % or
 0.5 mm (whichever is larger) and the settling time within 0.5 s. Writes
 ``benchmarks/results/parity.json``; ``--quick`` runs PDE+ZVD on 10°→30° only.
@@ -135,8 +135,8 @@ def graph_run(
     from trajectory_msgs.msg import JointTrajectory
 
     from flexarm_bringup.launcher import pick_domain_id
+    from flexarm_experiments import evaluate as ev
     from flexarm_model import load_params
-    from flexarm_planner import evaluate as ev
 
     graph = GRAPHS[controller]
     domain = pick_domain_id(None, {})
@@ -265,7 +265,7 @@ def write_markdown(res: dict, path: Path) -> None:
         "Graph: `flexarm launch sim_full_lockstep` (`sim_pid_lockstep` for PID, `sim_damped_lockstep` for "
         "PDE_DAMPED), seven processes over DDS, "
         "CAN through socketcand, the tracker over TCP; metrics from the recorded /sim/ground_truth. "
-        "In-process: `flexarm_planner.evaluate.run_case` (flexarm_control.rig_loop) with the same "
+        "In-process: `flexarm_experiments.evaluate.run_case` (flexarm_experiments.rig_loop) with the same "
         f"configuration and window (target at 0.5 s, plan lead, CPT duration + {res['settle_s']:g} s). "
         f"Parity: {res['tolerance']}. Nominal plant, ground truth on both sides.",
         "",
@@ -318,8 +318,8 @@ def main(argv=None) -> int:
     # This process's own rclpy client stays on loopback too (the launcher confines the graph).
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
+    from flexarm_experiments import evaluate as ev
     from flexarm_model import load_params
-    from flexarm_planner import evaluate as ev
 
     combos = [("pde", "zvd")] if args.quick else list(COMBOS)
     if args.combos:

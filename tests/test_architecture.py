@@ -17,13 +17,16 @@ FLOORS = {
     "flexarm_sim": 3,
     "flexarm_control": 4,
     "flexarm_planner": 5,
-    "flexarm_bringup": 6,
+    "flexarm_experiments": 6,
+    "flexarm_bringup": 7,
 }
 #: what a package above the drivers may take from flexarm_driver: the hardware's formats and
 #: gates, never node plumbing (that is flexarm_node's)
 DRIVER_MODULES_ALLOWED = {
-    "flexarm_sim": {"wire", "extrinsics", "common"},  # the plant emulates the rig's wire and its parameters
-    "flexarm_control": {"wire", "tip_matching", "plausibility"},
+    # the plant emulates the rig's wire, its hardware description and its parameters
+    "flexarm_sim": {"wire", "extrinsics", "common", "hardware"},
+    "flexarm_control": {"plausibility", "hardware"},  # the sample gates; the linkage the force loop divides by
+    "flexarm_experiments": {"wire", "tip_matching", "hardware"},  # the in-process loop decodes as the drivers do
 }
 
 

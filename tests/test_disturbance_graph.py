@@ -4,7 +4,7 @@ down as the in-process loop says it does.
 The whole graph (plant, drivers, pde_controller with the ``damped`` profile's settings, planner,
 recorder) holds at 45 deg; the probe sets the plant's ``disturbance.*`` parameters (a 10 N s
 tip impulse, as benchmarks/bench_disturbance.py); the ground truth gives the dynamic tip
-deflection. The same impulse at the same sim time through flexarm_control.rig_loop is the
+deflection. The same impulse at the same sim time through flexarm_experiments.rig_loop is the
 reference: settling within 0.5 s of it and the max within max(10 %, 0.5 mm) (the parity
 benchmark's tolerances).
 """
@@ -44,7 +44,7 @@ def _settling(t, w_dyn, t_dist):
 
 def _in_process(t_dist: float):
     from flexarm_control.config import controller_config
-    from flexarm_control.rig_loop import SchedulePlanner, make_rig_loop
+    from flexarm_experiments.rig_loop import SchedulePlanner, make_rig_loop
     from flexarm_model import load_params
 
     rig = load_params()

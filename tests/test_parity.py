@@ -3,7 +3,7 @@ loop on one move, through benchmarks/bench_parity.py's own functions.
 
 PDE+ZVD 10° -> 30°, nominal plant: the graph (seven processes, real DDS, socketcand
 CAN and the tracker's TCP line, the ground truth recorded into a rosbag2 file) and
-``flexarm_planner.evaluate.run_case`` (flexarm_control.rig_loop) give the same max
+``flexarm_experiments.evaluate.run_case`` (flexarm_experiments.rig_loop) give the same max
 dynamic tip deflection during and after the move, within max(10 %, 0.5 mm).
 """
 
@@ -22,8 +22,8 @@ import bench_parity as bp  # noqa: E402
 @pytest.mark.slow
 @pytest.mark.timeout(600)  # the lock-step move runs at a fraction of real time on a loaded machine
 def test_graph_and_in_process_loop_ring_alike(tmp_path):
+    from flexarm_experiments import evaluate as ev
     from flexarm_model import load_params
-    from flexarm_planner import evaluate as ev
 
     P = load_params()
     case = ev.Case("10->30", "raise", math.radians(10), math.radians(30), False, P, {})

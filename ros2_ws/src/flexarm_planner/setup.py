@@ -29,7 +29,6 @@ setup(
         "console_scripts": [
             "sac_planner = flexarm_planner.planner_node:main",
             "flexarm_train = flexarm_planner.train:main",
-            "flexarm_evaluate = flexarm_planner.evaluate:main",
         ],
     },
 )

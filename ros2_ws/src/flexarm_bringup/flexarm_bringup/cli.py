@@ -2,9 +2,10 @@
 
     flexarm launch <graph> [--duration S] [--set node.param=value] [--domain N] [--list]
     flexarm demo                 raise and lower the simulated arm, analyse (falls back to what exists)
-    flexarm train / evaluate     flexarm_planner.train / flexarm_planner.evaluate
+    flexarm train / evaluate     flexarm_planner.train / flexarm_experiments.evaluate
     flexarm record / replay      record a rosbag2 / play one (flexarm_bringup.bag_cli)
-    flexarm analyze / report / reproduce   flexarm_bringup.analyze / report / reproduce
+    flexarm analyze / report     flexarm_bringup.analyze / report
+    flexarm reproduce            flexarm_experiments.reproduce
     flexarm topic | node | param | status | lifecycle  the graph tools of the ros2 CLI (flexarm_bringup.rostools)
     flexarm view                 live Foxglove WebSocket server of the graph (flexarm_bringup.view)
 
@@ -26,12 +27,12 @@ SUBCOMMANDS: dict[str, tuple[tuple[str, ...], str]] = {
     "launch": (("flexarm_bringup.cli:launch_main",), "start, supervise and stop a node graph"),
     "demo": (("flexarm_bringup.demo:main",), "run the demo (sim rig, raise and lower, analyse)"),
     "train": (("flexarm_planner.train:main",), "train the SAC planner"),
-    "evaluate": (("flexarm_planner.evaluate:main",), "evaluate planners/controllers in simulation"),
+    "evaluate": (("flexarm_experiments.evaluate:main",), "evaluate planners/controllers in simulation"),
     "record": (("flexarm_bringup.bag_cli:record_main",), "record topics to a rosbag2 (mcap, zstd chunks)"),
     "replay": (("flexarm_bringup.bag_cli:replay_main",), "replay a rosbag2"),
     "analyze": (("flexarm_bringup.analyze:main",), "metrics and plots from bags"),
     "report": (("flexarm_bringup.report:main",), "compare analysed runs in one table"),
-    "reproduce": (("flexarm_bringup.reproduce:main",), "reproduce the paper's results"),
+    "reproduce": (("flexarm_experiments.reproduce:main",), "reproduce the paper's results"),
     "topic": (("flexarm_bringup.rostools:topic_main",), "list | info | echo | hz: topics of the running graph"),
     "node": (("flexarm_bringup.rostools:node_main",), "list: nodes of the running graph"),
     "param": (("flexarm_bringup.rostools:param_main",), "list | get | set | describe: parameters of a node"),

@@ -7,7 +7,7 @@ import pytest
 
 from flexarm_control.core import ControllerConfig, ControllerCore
 from flexarm_control.laws import PDEGains
-from flexarm_control.sim_loop import cpt_up_down, run_move
+from flexarm_experiments.sim_loop import cpt_up_down, run_move
 from flexarm_model.arm import ArmModel
 from flexarm_model.params import ArmParams
 
@@ -170,7 +170,7 @@ def test_damped_profile_rings_down_a_tip_impulse_much_faster_than_the_paper_law(
     # leaves the link to its 1 % structural damping; the damped profile lets half of it act on
     # the hub (docs/control.md).
     from flexarm_control.config import controller_config
-    from flexarm_control.rig_loop import SchedulePlanner, make_rig_loop
+    from flexarm_experiments.rig_loop import SchedulePlanner, make_rig_loop
     from flexarm_model import load_params
 
     rig = load_params()
@@ -234,7 +234,7 @@ def test_arming_on_a_plant_the_model_gets_wrong_starts_without_a_jolt(law, extra
     # from the load cell's torque and the tracker's sag at rest keeps the arm where it was;
     # arming from the model's holding torque dropped it 0.2 deg and rang the tip 9 mm.
     from flexarm_control.config import controller_config
-    from flexarm_control.rig_loop import SchedulePlanner, make_rig_loop
+    from flexarm_experiments.rig_loop import SchedulePlanner, make_rig_loop
 
     th0 = math.radians(10.0)
     plant = P.scaled(E=0.9, M=1.1)
@@ -263,7 +263,7 @@ def test_a_re_arm_mid_move_after_an_encoder_gap_ends_where_an_unbroken_move_ends
     # moment and the paper's law ended the move 0.056 deg short here (1.2 deg over the lock-step
     # graph, where the arm is at full speed when the samples return).
     from flexarm_control.config import controller_config
-    from flexarm_control.rig_loop import SchedulePlanner, make_rig_loop
+    from flexarm_experiments.rig_loop import SchedulePlanner, make_rig_loop
 
     th0, th_T, T = math.radians(25.0), math.radians(10.0), 4.5
 

@@ -7,7 +7,7 @@ import pytest
 
 from flexarm_control.core import ControllerConfig
 from flexarm_control.estimator import ModalObserver, TipModeReconstruction, make_estimator
-from flexarm_control.sim_loop import cpt_up_down, run_move
+from flexarm_experiments.sim_loop import cpt_up_down, run_move
 from flexarm_model.arm import ArmModel
 from flexarm_model.params import ArmParams
 

@@ -18,7 +18,7 @@ def _move_samples():
     encoder reports it: quantised angle, noisy velocity, 1 ms stamps."""
     from flexarm_control.core import ControllerConfig
     from flexarm_control.laws import PDEGains
-    from flexarm_control.sim_loop import cpt_up_down, run_move
+    from flexarm_experiments.sim_loop import cpt_up_down, run_move
 
     sched, T = cpt_up_down(t_move=5.0, t_rest=0.5, t0=0.3)
     r = run_move(P, P, ControllerConfig(gains=PDEGains(K_d=3000.0)), sched, T, math.radians(10))

@@ -14,7 +14,7 @@ paper's printed gains). ``pde_damped`` is the PDE law with the controller profil
 ``damped`` (partial cancellation and an integral on the hub error,
 :func:`flexarm_control.laws.partially_cancelled_moment`, the function ControllerCore runs).
 What batching leaves out of the deployed loop
-(:mod:`flexarm_control.rig_loop`), measured by ``benchmarks/bench_loop_simplifications.py``:
+(:mod:`flexarm_experiments.rig_loop`), measured by ``benchmarks/bench_loop_simplifications.py``:
 the root moment EI ω''(0) fed to the PDE law is the plant's own (force summation,
 :class:`flexarm_model.ArmOutputs`.root_moment) at the sample, i.e. ideal sensing,
 no estimator; θ_d is handed over per 1 ms sample (no interpolator, no plan

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from flexarm_bringup import reproduce as RP
+from flexarm_experiments import reproduce as RP
 
 
 def row(combo, perturbed, raw, dyn, during, after, track):

@@ -1,6 +1,6 @@
 """The uncertainty sweep used by `flexarm reproduce` (the paper's Table "Uncertainties")."""
 
-from flexarm_control.uncertainty import PARAMS, run
+from flexarm_experiments.uncertainty import PARAMS, run
 from flexarm_model import load_params
 from flexarm_model.params import perturbed
 

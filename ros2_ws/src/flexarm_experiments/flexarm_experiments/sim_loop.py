@@ -1,6 +1,6 @@
 """A fixed reference through the deployed loop: the controller's tests and benchmarks.
 
-``run_move`` drives :class:`flexarm_control.rig_loop.RigLoop` (the one
+``run_move`` drives :class:`flexarm_experiments.rig_loop.RigLoop` (the one
 in-process loop: the simulated plant on the wire with its sensor noise, the
 drivers' decoding, ControllerCore) with a reference θ_d(t) given as a
 schedule, published as one plan on the trajectory contract, instead of a
@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
+from flexarm_control.core import ControllerConfig
 from flexarm_model.trajectory import cubic_trajectory
 
-from .core import ControllerConfig
 from .rig_loop import LoopDelays, LoopResult, SchedulePlanner, make_rig_loop
 
 

@@ -31,6 +31,7 @@ import math
 
 import numpy as np
 
+from flexarm_control.core import ControllerConfig, ControllerCore
 from flexarm_driver.tip_matching import tip_deflection as bridge_tip_deflection
 from flexarm_driver.wire import (
     WireConfig,
@@ -43,8 +44,6 @@ from flexarm_driver.wire import (
 )
 from flexarm_model import ArmParams
 from flexarm_model.linkage import moment_arm
-
-from .core import ControllerConfig, ControllerCore
 
 
 def tip_deflection(x: float, z: float, theta: float) -> float:
@@ -107,7 +106,7 @@ class LoopResult:
     predicting: np.ndarray = None  # estimator without tracker data
     valve: np.ndarray = None  # spool command
 
-    # The names of the schedule-driven loop's results (flexarm_control.sim_loop).
+    # The names of the schedule-driven loop's results (flexarm_experiments.sim_loop).
     @property
     def tau(self):
         return self.torque

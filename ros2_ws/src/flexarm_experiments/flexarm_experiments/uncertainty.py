@@ -3,7 +3,7 @@
 ``benchmarks/bench_control_uncertainty.py``.
 
 Scenario: CPT 10° → 80° → 10° (14 s per direction, 1 s rests) on the nominal
-plant, ideal torque, 1 ms, in the deployed loop (:mod:`flexarm_control.rig_loop`:
+plant, ideal torque, 1 ms, in the deployed loop (:mod:`flexarm_experiments.rig_loop`:
 the simulator's sensors on the wire, 18-bit encoder, load-cell and tracker noise,
 the drivers' decoding, the full ControllerCore with the shipped configuration,
 its modal observer and the interpolator); only the *controller's* model is mis-set: E, I, m,
@@ -16,10 +16,10 @@ from __future__ import annotations
 import math
 from typing import Iterable, Sequence
 
+from flexarm_control.core import ControllerConfig
+from flexarm_control.laws import PDEGains
 from flexarm_model.params import UNCERTAIN_PARAMS, ArmParams, load_params, perturbed
 
-from .core import ControllerConfig
-from .laws import PDEGains
 from .sim_loop import cpt_up_down, run_move
 
 PAPER_RIG_RMSE_DEG = {-40: 0.2934, -20: 0.2257, 0: 0.1875, 20: 0.2041, 40: 0.2712}

@@ -5,13 +5,13 @@
 Three steps, progress on stderr:
 
 1. Simulation comparison PID+CPT, PDE+CPT, PDE+SAC (+ PDE+ZVD, the industrial
-   reference): runs ``flexarm evaluate`` (flexarm_planner.evaluate, the
+   reference): runs ``flexarm evaluate`` (flexarm_experiments.evaluate, the
    planner engineer's) into OUT (evaluation.md/.csv). If no trained SAC
    policy is available, the other three run and the report says so.
 2. Uncertainty table (paper, Table "Uncertainties"): PDE controller + CPT on
    the nominal plant, the controller's model parameters [E, I, m, L, M] all
    scaled by 1+u for u ∈ {−40, −20, 0, +20, +40} %, m through L (ρA held, as
-   m = ρAL), in the deployed loop (``flexarm_control.uncertainty.run``).
+   m = ρAL), in the deployed loop (``flexarm_experiments.uncertainty.run``).
    Writes uncertainty.md/.csv/.png.
 3. reproduce.md + paper_comparison.png: our figures beside the paper's, each
    table naming the command that produced it and the metric it uses (the
@@ -57,7 +57,7 @@ def _fmt(v, spec):
 
 def run_comparison(out: Path, args) -> dict:
     """flexarm evaluate into OUT; returns {'command', 'rows', 'note'}."""
-    from flexarm_planner import evaluate as ev
+    from flexarm_experiments import evaluate as ev
 
     base = [
         "--out",
@@ -104,18 +104,18 @@ def run_uncertainty(out: Path, args) -> dict:
 
     nominal = load_params(args.params) if args.params else load_params()
     levels = list(UNCERTAINTY_LEVELS)
-    from flexarm_control import uncertainty
+    from flexarm_experiments import uncertainty
 
-    progress("[2/3] uncertainty table: flexarm_control.uncertainty.run (the deployed loop)")
+    progress("[2/3] uncertainty table: flexarm_experiments.uncertainty.run (the deployed loop)")
     res = uncertainty.run(levels=levels, params=nominal)
     rows = [
         {"uncertainty_pct": int(r["uncertainty_pct"]), "tracking_rmse_deg": float(r["tracking_rmse_deg"])} for r in res
     ]
     paras = [" ".join(x.split()) for x in (uncertainty.__doc__ or "").split("\n\n")]
     scenario = next(
-        (x[len("Scenario: ") :] for x in paras if x.startswith("Scenario: ")), "see flexarm_control.uncertainty"
+        (x[len("Scenario: ") :] for x in paras if x.startswith("Scenario: ")), "see flexarm_experiments.uncertainty"
     )
-    return {"rows": rows, "source": "flexarm_control.uncertainty.run", "moves": scenario}
+    return {"rows": rows, "source": "flexarm_experiments.uncertainty.run", "moves": scenario}
 
 
 def write_uncertainty(out: Path, res: dict, command: str) -> None:
@@ -218,7 +218,7 @@ def write_reproduce_md(
         "",
         "Paper: its simulation (MATLAB/Simulink, three modes) for the ω̇(L) RMSEs and the "
         "1.5 cm bound; its rig experiment for the uncertainty table; its scenario is not stated. "
-        "Ours: the deployed loop in one process (flexarm_control.rig_loop: the lock-step graph's "
+        "Ours: the deployed loop in one process (flexarm_experiments.rig_loop: the lock-step graph's "
         "configuration, the simulator's sensors on the wire, the drivers' decoding), ideal torque, "
         "the moves of `flexarm evaluate`; "
         "nominal plant (the ±10 % perturbed moves are in evaluation.md). "

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from flexarm_control.config import controller_config
-from flexarm_control.rig_loop import LoopDelays, RigLoop, SchedulePlanner, make_rig_loop
-from flexarm_control.sim_loop import cpt
+from flexarm_experiments.rig_loop import LoopDelays, RigLoop, SchedulePlanner, make_rig_loop
+from flexarm_experiments.sim_loop import cpt
 from flexarm_model.params import load_params, perturbed
 
 P = load_params()

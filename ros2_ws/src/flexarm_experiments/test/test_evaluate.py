@@ -5,8 +5,8 @@ import math
 
 import pytest
 
+from flexarm_experiments.evaluate import build_cases, main, verdict
 from flexarm_model import load_params
-from flexarm_planner.evaluate import build_cases, main, verdict
 
 
 def test_cases_are_seeded_and_cover_raise_lower_random():
@@ -22,7 +22,7 @@ def test_cases_are_seeded_and_cover_raise_lower_random():
 
 @pytest.mark.slow
 def test_evaluate_writes_table_and_shaping_beats_cpt(tmp_path):
-    # The deployed loop (flexarm_control.rig_loop) on one 30 deg move, nominal and perturbed.
+    # The deployed loop (flexarm_experiments.rig_loop) on one 30 deg move, nominal and perturbed.
     rc = main(["--pairs", "10:40", "--settle-s", "3", "--combos", "pid+cpt,pde+cpt,pde+zvd", "--out", str(tmp_path)])
     assert rc == 0
     rows = list(csv.DictReader(open(tmp_path / "evaluation.csv")))
@@ -78,7 +78,7 @@ def test_verdict_logic():
 
 
 def test_fixed_move_sets_are_seeded_distinct_and_span_2_to_85_deg():
-    from flexarm_planner.evaluate import build_spread_cases
+    from flexarm_experiments.evaluate import build_spread_cases
 
     p = load_params()
     held, val = build_spread_cases(p, 7, 12), build_spread_cases(p, 11, 4)

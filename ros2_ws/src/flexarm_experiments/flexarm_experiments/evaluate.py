@@ -7,7 +7,7 @@ Combinations: PID+CPT, PDE+CPT, PDE+ZV, PDE+ZVD, PDE+SAC. Moves: 10°→80°
 ``--pairs``, each on the nominal plant and on a plant whose L, M, I_m, ρ (ρA),
 E (EI) are perturbed by seeded uniform ±10 % factors (the controllers keep the
 nominal values). Every run is the deployed loop in one process
-(:mod:`flexarm_control.rig_loop`: plant on the wire, the drivers' decoding,
+(:mod:`flexarm_experiments.rig_loop`: plant on the wire, the drivers' decoding,
 ControllerCore, PlannerCore), configured as the graph ``sim_full_lockstep``
 (``--profile paper``: the paper's printed gains and ideal sensing). Each run
 lasts the plan lead plus the CPT duration 1.5·|Δ|/θ̇_max plus ``--settle-s``
@@ -35,11 +35,10 @@ import numpy as np
 
 from flexarm_model import ArmParams, load_params
 from flexarm_model import metrics as fm
-
-from .closed_loop import CONTROLLER_PROFILES
-from .env import RANDOMISED
-from .planner_core import PlannerCore
-from .planners import cubic_duration_s, static_tip_gain
+from flexarm_planner.closed_loop import CONTROLLER_PROFILES
+from flexarm_planner.env import RANDOMISED
+from flexarm_planner.planner_core import PlannerCore
+from flexarm_planner.planners import cubic_duration_s, static_tip_gain
 
 COMBOS = (
     ("pid", "cpt"),
@@ -147,10 +146,10 @@ def run_case(
     n_modes: int = 4,
     seed: int = 0,
 ) -> dict:
-    """One move in the unified loop (:mod:`flexarm_control.rig_loop`): the plant on the wire,
+    """One move in the unified loop (:mod:`flexarm_experiments.rig_loop`): the plant on the wire,
     the drivers' decoding, ControllerCore and PlannerCore with the graph's configuration
     (``profile``: see :func:`loop_configs`). Returns the run's logs."""
-    from flexarm_control.rig_loop import make_rig_loop
+    from flexarm_experiments.rig_loop import make_rig_loop
 
     ctrl_cfg, planner_kw, noise = loop_configs(controller, profile)
     core = PlannerCore(planner, params=nominal, policy=policy, **planner_kw)
@@ -183,8 +182,7 @@ def loop_configs(controller: str, profile: str | None = None):
     demo runs: the controller and planner ``lockstep`` profiles); ``"paper"``: on top, the
     paper's printed gains (controller profile ``paper``) and ideal sensing (its tables)."""
     from flexarm_control.config import controller_config
-
-    from .config import planner_config
+    from flexarm_planner.config import planner_config
 
     if controller not in CONTROLLERS:
         raise ValueError(f"unknown controller {controller!r}; known: {', '.join(CONTROLLERS)}")
@@ -207,7 +205,7 @@ def _run_job(job):
     controller, planner, case, nominal, settle_s, profile, policy_stem, backend, n_modes = job
     policy = None
     if planner == "sac":
-        from .policy import load_policy
+        from flexarm_planner.policy import load_policy
 
         policy = load_policy(policy_stem, backend)
     return run_metrics(run_case(controller, planner, case, nominal, settle_s, profile, policy, n_modes))
@@ -393,7 +391,7 @@ def write_outputs(rows, summary, out_dir: Path, command: str, meta: dict, note: 
         "",
         f"Produced by: `{command}`",
         "",
-        f"Loop: the deployed loop in one process (`flexarm_control.rig_loop`: the simulated plant, "
+        f"Loop: the deployed loop in one process (`flexarm_experiments.rig_loop`: the simulated plant, "
         f"{meta['n_modes']} modes, on the wire with {meta['sensing']}; the drivers' decoding; ControllerCore "
         f"and PlannerCore with the configuration of {meta['config']}; lock-step delays). "
         f"{meta['n_cases']} moves ({meta['n_moves']} angle pairs, each nominal and ±10 % perturbed plant, seed "
@@ -529,7 +527,7 @@ def main(argv: list[str] | None = None) -> int:
         cases = build_cases(nominal, args.seed, args.n_random, pairs=pairs)
     policy, policy_info, policy_name = None, "not used", "-"
     if any(p == "sac" for _, p in combos):
-        from .policy import PolicyLoadError, default_policy_stem, load_metadata, load_policy
+        from flexarm_planner.policy import PolicyLoadError, default_policy_stem, load_metadata, load_policy
 
         stem = args.policy or default_policy_stem()
         try:
