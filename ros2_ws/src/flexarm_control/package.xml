@@ -18,7 +18,6 @@
   <exec_depend>flexarm_model</exec_depend>
   <exec_depend>flexarm_node</exec_depend>
   <exec_depend>flexarm_driver</exec_depend>
-  <exec_depend>flexarm_sim</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
