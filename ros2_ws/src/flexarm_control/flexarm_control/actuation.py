@@ -27,49 +27,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flexarm_model import linkage
+from flexarm_node.config_params import param
 
 
 @dataclass(frozen=True)
 class ForceLoopConfig:
     # Parameters force_loop.<name>; the valve/cylinder constants below are not parameters.
-    k_p: float = field(
-        default=2e-4,
-        metadata={  # spool per newton of force error
-            "description": "force loop P gain",
-            "unit": "1/N",
-            "range": (1e-9, 1.0),
-        },
-    )
-    k_i: float = field(
-        default=2e-3, metadata={"description": "force loop I gain", "unit": "1/(N s)", "range": (0.0, 10.0)}
-    )
-    k_v: float = field(
-        default=3.4,
-        metadata={  # A_p / (Q_N sqrt(2)) at p ~ p_s/2
-            "description": "rod-speed feedforward",
-            "unit": "s/m",
-            "range": (0.0, 100.0),
-        },
-    )
-    force_min: float = field(
-        default=0.0, metadata={"description": "minimum rod force (push only: >= 0)", "unit": "N", "range": (0.0, 1e5)}
-    )
-    force_max: float = field(
-        default=12000.0,
-        metadata={  # ~ supply pressure x piston area
-            "description": "maximum rod force",
-            "unit": "N",
-            "range": (1.0, 1e6),
-        },
-    )
-    rate_limit: float = field(
-        default=200.0,
-        metadata={  # full travel in 10 ms at most
-            "description": "spool command rate limit",
-            "unit": "1/s",
-            "range": (1.0, 1e5),
-        },
-    )
+    # spool per newton of force error
+    k_p: float = param(2e-4, "force loop P gain", "1/N", range=(1e-9, 1.0))
+    k_i: float = param(2e-3, "force loop I gain", "1/(N s)", range=(0.0, 10.0))
+    # A_p / (Q_N sqrt(2)) at p ~ p_s/2
+    k_v: float = param(3.4, "rod-speed feedforward", "s/m", range=(0.0, 100.0))
+    force_min: float = param(0.0, "minimum rod force (push only: >= 0)", "N", range=(0.0, 1e5))
+    # ~ supply pressure x piston area
+    force_max: float = param(12000.0, "maximum rod force", "N", range=(1.0, 1e6))
+    # full travel in 10 ms at most
+    rate_limit: float = param(200.0, "spool command rate limit", "1/s", range=(1.0, 1e5))
     tracking_time: float = field(default=0.05, metadata={"ros": False})  # s, anti-windup time constant
     u_limit: float = field(default=1.0, metadata={"ros": False})  # spool command saturation (+-10 V)
     # Flow linearisation: the valve's flow goes with sqrt of the metering-edge drop

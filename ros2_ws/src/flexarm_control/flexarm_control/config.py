@@ -24,7 +24,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
-from flexarm_node.config_params import from_parameters, package_file, param_specs, read_params_files, to_parameters
+from flexarm_node.config_params import (
+    from_parameters,
+    package_file,
+    param,
+    param_specs,
+    read_params_files,
+    to_parameters,
+)
 from flexarm_node.realtime import RealtimeConfig
 
 from .core import ControllerConfig
@@ -35,13 +42,11 @@ PROFILES = ("paper", "hydraulic", "lockstep", "damped", "realtime")
 
 def _sources(topic: str, default: str, description: str | None = None):
     """A ``sources.<topic>`` parameter: the node names allowed to publish /<topic>."""
-    return field(
+    return param(
+        description=description or f"node names allowed to publish /{topic}",
         default_factory=lambda: [default],
-        metadata={
-            "param": f"sources.{topic}",
-            "read_only": True,
-            "description": description or f"node names allowed to publish /{topic}",
-        },
+        name=f"sources.{topic}",
+        read_only=True,
     )
 
 
@@ -49,98 +54,70 @@ def _sources(topic: str, default: str, description: str | None = None):
 class ControllerNodeConfig:
     """Settings of the ROS node only (no effect on the control law)."""
 
-    loop_mode: str = field(
-        default="thread",
-        metadata={
-            "description": "thread (perf_counter deadlines) | timer (rclpy) | sensor (one cycle per sample); "
-            "see controller_node",
-            "read_only": True,
-            "choices": ("thread", "timer", "sensor"),
-        },
+    loop_mode: str = param(
+        "thread",
+        "thread (perf_counter deadlines) | timer (rclpy) | sensor (one cycle per sample); see controller_node",
+        read_only=True,
+        choices=("thread", "timer", "sensor"),
     )
-    arm_params_file: str = field(
-        default="",
-        metadata={"description": "arm parameter YAML (flexarm_model format); empty: the rig", "read_only": True},
+    arm_params_file: str = param("", "arm parameter YAML (flexarm_model format); empty: the rig", read_only=True)
+    hardware_file: str = param(
+        "",
+        "hardware description YAML (flexarm_driver.hardware: the linkage the "
+        "force loop divides by); empty: the shipped "
+        "flexarm_driver/config/hardware.yaml",
+        read_only=True,
     )
-    hardware_file: str = field(
-        default="",
-        metadata={
-            "description": "hardware description YAML (flexarm_driver.hardware: the linkage the force loop "
-            "divides by); empty: the shipped flexarm_driver/config/hardware.yaml",
-            "read_only": True,
-        },
+    trajectory_warn_timeout: float = param(
+        0.5,
+        "no /desired_trajectory for this long (ROS time) after one came -> WARN "
+        "on /diagnostics (the reference is at rest at the last plan's end)",
+        "s",
+        range=(0.01, 3600.0),
     )
-    trajectory_warn_timeout: float = field(
-        default=0.5,
-        metadata={
-            "description": "no /desired_trajectory for this long (ROS time) after one came -> WARN on /diagnostics "
-            "(the reference is at rest at the last plan's end)",
-            "unit": "s",
-            "range": (0.01, 3600.0),
-        },
+    aux_decimation: int = param(
+        10, "publish /control/estimate and /control/reference every N cycles (CPU)", read_only=True, range=(1, 1000)
     )
-    aux_decimation: int = field(
-        default=10,
-        metadata={
-            "description": "publish /control/estimate and /control/reference every N cycles (CPU)",
-            "read_only": True,
-            "range": (1, 1000),
-        },
-    )
-    executor: str = field(
-        default="events",
-        metadata={
-            "description": "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
-            "read_only": True,
-            "choices": ("events", "single"),
-        },
+    executor: str = param(
+        "events",
+        "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
+        read_only=True,
+        choices=("events", "single"),
     )
     # The 1 kHz loop thread (loop_mode thread or sensor) only.
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
-    diagnostics_period: float = field(
-        default=1.0,
-        metadata={"description": "period of /diagnostics", "unit": "s", "read_only": True, "range": (0.05, 60.0)},
-    )
+    diagnostics_period: float = param(1.0, "period of /diagnostics", "s", read_only=True, range=(0.05, 60.0))
     # The real-time graphs' controller (profiles damped + realtime) held with 30 % of its cycles
     # not run (benchmarks/bench_loop_timing.py): 0.25 leaves a margin for late periods in bursts.
-    loop_max_late_fraction: float = field(
-        default=0.25,
-        metadata={
-            "param": "loop.max_late_fraction",
-            "description": "safe state (not armed) while more than this fraction of the last 200 periods "
-            "ran over 1.5 ms (thread and timer loops; timing.LoopHealth); 1 disables",
-            "read_only": True,
-            "range": (0.001, 1.0),
-        },
+    loop_max_late_fraction: float = param(
+        0.25,
+        "safe state (not armed) while more than this fraction of the last 200 "
+        "periods ran over 1.5 ms (thread and timer loops; timing.LoopHealth); 1 "
+        "disables",
+        name="loop.max_late_fraction",
+        read_only=True,
+        range=(0.001, 1.0),
     )
-    timing_report: str = field(
-        default="",
-        metadata={"description": "write loop timing statistics (JSON) to this path at shutdown", "read_only": True},
-    )
+    timing_report: str = param("", "write loop timing statistics (JSON) to this path at shutdown", read_only=True)
     # Single-source inputs (issue 12): the node names allowed to publish each input.
     sources_joint_states: list = _sources("joint_states", "can_sensors")
     sources_tip_deflection: list = _sources("tip_deflection", "tracker_bridge")
     sources_desired_trajectory: list = _sources("desired_trajectory", "sac_planner")
     sources_e_stop: list = _sources("e_stop", "e_stop", "node names whose /e_stop false may release the e-stop")
-    sources_relock_time: float = field(
-        default=0.5,
-        metadata={
-            "param": "sources.relock_time",
-            "description": "a /joint_states stream that jumped is taken again after "
-            "this long of self-consistent samples",
-            "unit": "s",
-            "range": (0.0, 60.0),
-        },
+    sources_relock_time: float = param(
+        0.5,
+        "a /joint_states stream that jumped is taken again after this long of self-consistent samples",
+        "s",
+        name="sources.relock_time",
+        range=(0.0, 60.0),
     )
-    sources_tip_max_lag: float = field(
-        default=0.05,
-        metadata={
-            "param": "sources.tip_max_lag",
-            "description": "a /tip_deflection stamp this far behind the newest "
-            "/joint_states stamp is stale, this far ahead is refused (clock sanity)",
-            "unit": "s",
-            "range": (1e-4, 10.0),
-        },
+    sources_tip_max_lag: float = param(
+        0.05,
+        "a /tip_deflection stamp this far behind the newest /joint_states stamp "
+        "is stale, this far ahead is refused (clock sanity)",
+        "s",
+        name="sources.tip_max_lag",
+        range=(1e-4, 10.0),
     )
 
 

@@ -30,6 +30,7 @@ import numpy as np
 
 from flexarm_model import linkage
 from flexarm_model.arm import ArmModel
+from flexarm_node.config_params import param
 
 from . import laws
 from .actuation import ForceLoop, ForceLoopConfig
@@ -43,157 +44,114 @@ ACTUATIONS = ("torque", "hydraulic")
 ESTIMATORS = ("observer", "tip_mode")
 
 
-def _p(description, unit="", read_only=False, **kw):
-    """Field metadata of a ROS parameter (flexarm_node.config_params derives the node's from it)."""
-    return {"description": description, "unit": unit, "read_only": read_only, **kw}
-
-
 @dataclass(frozen=True)
 class ControllerConfig:
     """Everything the controller core runs with; the defaults are the SHIPPED values (what
     the graph runs). Profiles (config/controller_<name>.yaml, e.g. ``paper``) hold only
     deviations; :func:`flexarm_control.config.controller_config` applies them."""
 
-    law: str = field(
-        default="pde",
-        metadata=_p(
-            "control law: pde (paper eqs. 17-18) | pid (baseline, eq. 29); preset by the executable",
-            read_only=True,
-            choices=LAWS,
-        ),
+    law: str = param(
+        "pde",
+        "control law: pde (paper eqs. 17-18) | pid (baseline, eq. 29); preset by the executable",
+        read_only=True,
+        choices=LAWS,
     )
-    dt: float = field(
-        default=1e-3,
-        metadata=_p(  # s, nominal cycle
-            "control rate", "Hz", True, param="rate_hz", ros="inverse", range=(10.0, 5000.0)
-        ),
-    )
+    # s, nominal cycle
+    dt: float = param(1e-3, "control rate", "Hz", name="rate_hz", read_only=True, ros="inverse", range=(10.0, 5000.0))
     gains: laws.PDEGains = field(default=laws.PDEGains(), metadata={"prefix": ""})  # K_p, K_d, alpha
-    cancel_fraction: float = field(
-        default=1.0,
-        metadata=_p(
-            "PDE law: share of the dynamic root moment H cancels (1: the paper's eq. 18)",
-            "",
-            True,
-            param="pde.cancel_fraction",
-            range=(0.0, 1.0),
-        ),
+    cancel_fraction: float = param(
+        1.0,
+        "PDE law: share of the dynamic root moment H cancels (1: the paper's eq. 18)",
+        name="pde.cancel_fraction",
+        read_only=True,
+        range=(0.0, 1.0),
     )
-    pde_K_i: float = field(
-        default=0.0,
-        metadata=_p(
-            "PDE law: integral gain on the hub error (0: the paper's law)",
-            "N m/(rad s)",
-            True,
-            param="pde.K_i",
-            range=(0.0, 1e7),
-        ),
+    pde_K_i: float = param(
+        0.0,
+        "PDE law: integral gain on the hub error (0: the paper's law)",
+        "N m/(rad s)",
+        name="pde.K_i",
+        read_only=True,
+        range=(0.0, 1e7),
     )
-    pid_K_p: float = field(
-        default=laws.PAPER_PID_K_P, metadata=_p("PID proportional gain", "N m/rad", param="pid.K_p", range=(0.0, 1e8))
+    pid_K_p: float = param(laws.PAPER_PID_K_P, "PID proportional gain", "N m/rad", name="pid.K_p", range=(0.0, 1e8))
+    pid_K_i: float = param(laws.PAPER_PID_K_I, "PID integral gain", "N m/(rad s)", name="pid.K_i", range=(0.0, 1e8))
+    pid_K_d: float = param(laws.PAPER_PID_K_D, "PID derivative gain", "N m s/rad", name="pid.K_d", range=(0.0, 1e8))
+    actuation: str = param(
+        "torque",
+        "torque: ideal-torque plant (/torque_command) | hydraulic: valve via the force loop",
+        read_only=True,
+        choices=ACTUATIONS,
     )
-    pid_K_i: float = field(
-        default=laws.PAPER_PID_K_I, metadata=_p("PID integral gain", "N m/(rad s)", param="pid.K_i", range=(0.0, 1e8))
-    )
-    pid_K_d: float = field(
-        default=laws.PAPER_PID_K_D, metadata=_p("PID derivative gain", "N m s/rad", param="pid.K_d", range=(0.0, 1e8))
-    )
-    actuation: str = field(
-        default="torque",
-        metadata=_p(
-            "torque: ideal-torque plant (/torque_command) | hydraulic: valve via the force loop",
-            read_only=True,
-            choices=ACTUATIONS,
-        ),
-    )
-    estimator: str = field(
-        default="observer",
-        metadata=_p(
-            "observer: modal Kalman filter | tip_mode: static + first mode from the tracker",
-            read_only=True,
-            choices=ESTIMATORS,
-        ),
+    estimator: str = param(
+        "observer",
+        "observer: modal Kalman filter | tip_mode: static + first mode from the tracker",
+        read_only=True,
+        choices=ESTIMATORS,
     )
     # Observer: random-walk rate of the hub-torque disturbance state (robustness to model
     # error against torque noise; 0: no disturbance state). Not used by tip_mode.
-    sigma_bias: float = field(
-        default=3e4,
-        metadata=_p(
-            "observer: random-walk rate of the hub-torque disturbance state (0: none)",
-            "N m/sqrt(s)",
-            True,
-            param="estimator.sigma_bias",
-            range=(0.0, 1e7),
-        ),
+    sigma_bias: float = param(
+        3e4,
+        "observer: random-walk rate of the hub-torque disturbance state (0: none)",
+        "N m/sqrt(s)",
+        name="estimator.sigma_bias",
+        read_only=True,
+        range=(0.0, 1e7),
     )
-    root_moment_content: str = field(
-        default="hub_reaction",
-        metadata=_p(
-            "what the root-moment estimate contains (see laws.py)", read_only=True, choices=laws.ROOT_MOMENT_CONTENTS
-        ),
+    root_moment_content: str = param(
+        "hub_reaction",
+        "what the root-moment estimate contains (see laws.py)",
+        read_only=True,
+        choices=laws.ROOT_MOMENT_CONTENTS,
     )
     # K_d multiplies theta_dot: the encoder's own rate (model-free, what the
     # driver publishes) by default; True uses the observer's.
-    use_estimated_theta_dot: bool = field(
-        default=False, metadata=_p("feed K_d with the observer's theta_dot instead of the raw one")
-    )
-    n_modes: int = field(default=4, metadata=_p("modes in the estimator's beam model", "", True, range=(1, 10)))
+    use_estimated_theta_dot: bool = param(False, "feed K_d with the observer's theta_dot instead of the raw one")
+    n_modes: int = param(4, "modes in the estimator's beam model", read_only=True, range=(1, 10))
     # Over DDS + CAN to the drive the measured loop delay is several ms (docs/control.md).
-    delay_steps: int = field(
-        default=3, metadata=_p("sensor-to-actuator delay assumed by the sampled-loop check", "cycles", range=(0, 50))
-    )
-    max_fast_pole_radius: float = field(
-        default=0.9,
-        metadata=_p("refuse gains whose sampled fast hub pole lies beyond this radius", range=(0.01, 0.999)),
+    delay_steps: int = param(3, "sensor-to-actuator delay assumed by the sampled-loop check", "cycles", range=(0, 50))
+    max_fast_pole_radius: float = param(
+        0.9, "refuse gains whose sampled fast hub pole lies beyond this radius", range=(0.01, 0.999)
     )
     force_loop: ForceLoopConfig = field(default=ForceLoopConfig(), metadata={"prefix": "force_loop."})
     limits: SafetyLimits = field(default=SafetyLimits(), metadata={"prefix": "safety."})
-    blend_time: float = field(
-        default=0.05,
-        metadata=_p(
-            "replanning blend of the trajectory interpolator", "s", param="interp.blend_time", range=(0.002, 1.0)
-        ),
+    blend_time: float = param(
+        0.05, "replanning blend of the trajectory interpolator", "s", name="interp.blend_time", range=(0.002, 1.0)
     )
-    stop_time: float = field(
-        default=0.5,
-        metadata=_p(
-            "the reference comes to rest this long after the last knot",
-            "s",
-            param="interp.stop_time",
-            range=(0.01, 10.0),
-        ),
+    stop_time: float = param(
+        0.5,
+        "the reference comes to rest this long after the last knot",
+        "s",
+        name="interp.stop_time",
+        range=(0.01, 10.0),
     )
     # A plan that does not pass through the reference (a late SAC decision) is joined at the
     # first knot a blend reaches within this (the planners' steps of theta_d_dot: 0.87 rad/s^2).
-    blend_max_accel: float = field(
-        default=1.0,
-        metadata=_p(
-            "joining a plan that does not pass through the reference: the blend's peak acceleration",
-            "rad/s^2",
-            param="interp.blend_max_accel",
-            range=(0.01, 1000.0),
-        ),
+    blend_max_accel: float = param(
+        1.0,
+        "joining a plan that does not pass through the reference: the blend's peak acceleration",
+        "rad/s^2",
+        name="interp.blend_max_accel",
+        range=(0.01, 1000.0),
     )
     # rad/s: a plan (or the blend to it) faster than this is refused, not followed: a stale
     # stamp or a wild knot would otherwise become a jump of the reference (planners: 5 deg/s).
-    max_reference_speed: float = field(
-        default=math.radians(30.0),
-        metadata=_p(
-            "refuse a /desired_trajectory whose knots, or the blend to its first knot, need a speed beyond "
-            "this (the planners' limit is 5)",
-            "deg/s",
-            param="interp.max_speed_deg_s",
-            ros="deg",
-            range=(0.1, 1000.0),
-        ),
+    max_reference_speed: float = param(
+        math.radians(30.0),
+        "refuse a /desired_trajectory whose knots, or the blend to its first "
+        "knot, need a speed beyond this (the planners' limit is 5)",
+        "deg/s",
+        name="interp.max_speed_deg_s",
+        ros="deg",
+        range=(0.1, 1000.0),
     )
-    safe_torque: str = field(
-        default="hold",
-        metadata=_p(  # ideal-torque mode only
-            "ideal-torque safe state: hold (holding torque at the last good angle) | zero",
-            param="safety.safe_torque",
-            choices=("hold", "zero"),
-        ),
+    # ideal-torque mode only
+    safe_torque: str = param(
+        "hold",
+        "ideal-torque safe state: hold (holding torque at the last good angle) | zero",
+        name="safety.safe_torque",
+        choices=("hold", "zero"),
     )
     # Further estimator keyword arguments (tests, benchmarks); they override sigma_bias.
     estimator_options: dict = field(default_factory=dict, metadata={"ros": False})

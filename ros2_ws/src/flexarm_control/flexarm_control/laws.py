@@ -39,10 +39,12 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+
+from flexarm_node.config_params import param
 
 G_DEFAULT = 9.81  # m/s^2, used when the params object carries no g
 
@@ -81,19 +83,10 @@ class PDEGains:
     """
 
     # The shipped gains; the paper's (K_d = 15000) are the `paper` profile (flexarm_control.config).
-    K_p: float = field(
-        default=PAPER_K_P, metadata={"description": "PDE proportional gain", "unit": "N m/rad", "range": (0.0, 1e7)}
-    )
-    K_d: float = field(
-        default=SHIPPED_K_D, metadata={"description": "PDE derivative gain", "unit": "N m s/rad", "range": (0.0, 1e7)}
-    )
-    alpha: float = field(
-        default=DEFAULT_ALPHA,
-        metadata={
-            "description": "Lyapunov cross-term weight (checked, not in the torque)",
-            "unit": "1/s",
-            "range": (0.0, 1.0),
-        },
+    K_p: float = param(PAPER_K_P, "PDE proportional gain", "N m/rad", range=(0.0, 1e7))
+    K_d: float = param(SHIPPED_K_D, "PDE derivative gain", "N m s/rad", range=(0.0, 1e7))
+    alpha: float = param(
+        DEFAULT_ALPHA, "Lyapunov cross-term weight (checked, not in the torque)", "1/s", range=(0.0, 1.0)
     )
 
     def replace(self, **kw) -> "PDEGains":

@@ -31,6 +31,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from flexarm_node.config_params import param
+
 # Faults that clear themselves when the condition goes away (see module docstring).
 TRANSIENT = ("/joint_states stale", "no /joint_states received yet", "loop timing")
 
@@ -38,142 +40,74 @@ TRANSIENT = ("/joint_states stale", "no /joint_states received yet", "loop timin
 @dataclass(frozen=True)
 class SafetyLimits:
     # Parameters safety.<name> (flexarm_node.config_params); angles in degrees there.
-    joint_timeout: float = field(
-        default=0.05,
-        metadata={  # 50 samples
-            "description": "/joint_states older than this -> safe state",
-            "unit": "s",
-            "range": (1e-4, 10.0),
-        },
-    )
-    tip_timeout: float = field(
-        default=0.02,
-        metadata={
-            "description": "tracker older than this -> beam lost, estimator predicts (not a fault)",
-            "unit": "s",
-            "range": (1e-4, 10.0),
-        },
+    # 50 samples
+    joint_timeout: float = param(0.05, "/joint_states older than this -> safe state", "s", range=(1e-4, 10.0))
+    tip_timeout: float = param(
+        0.02, "tracker older than this -> beam lost, estimator predicts (not a fault)", "s", range=(1e-4, 10.0)
     )
     # A tracker sample corrects the observer only while it is this close behind the joint sample
     # of the cycle: an old deflection taken as the present one drives the estimate (and the law's
     # root moment) off on a ringing link (50 ms is 28 deg of the 1.55 Hz mode). Older samples
     # still count as a live beam (no loss warning) until tip_timeout; the observer predicts.
-    tip_fuse_lag: float = field(
-        default=0.005,
-        metadata={
-            "description": "tracker sample stamp at most this far behind the joint sample's -> fused, else the "
-            "observer predicts",
-            "unit": "s",
-            "range": (1e-4, 10.0),
-        },
+    tip_fuse_lag: float = param(
+        0.005,
+        "tracker sample stamp at most this far behind the joint sample's -> fused, else the observer predicts",
+        "s",
+        range=(1e-4, 10.0),
     )
-    tip_loss_limit: float = field(
-        default=math.inf,
-        metadata={
-            "description": "beam loss longer than this -> safe state (0: never)",
-            "unit": "s",
-            "range": (0.0, 3600.0),
-            "ros": "zero_is_inf",
-        },
+    tip_loss_limit: float = param(
+        math.inf, "beam loss longer than this -> safe state (0: never)", "s", range=(0.0, 3600.0), ros="zero_is_inf"
     )
     # not a fault: the reference comes to rest by itself
     trajectory_timeout: float = field(default=math.inf, metadata={"ros": False})
-    theta_min: float = field(
-        default=0.0,
-        metadata={
-            "param": "theta_min_deg",
-            "ros": "deg",
-            "description": "lower joint limit",
-            "unit": "deg",
-            "range": (-30.0, 120.0),
-        },
+    theta_min: float = param(0.0, "lower joint limit", "deg", name="theta_min_deg", ros="deg", range=(-30.0, 120.0))
+    theta_max: float = param(
+        math.pi / 2, "upper joint limit", "deg", name="theta_max_deg", ros="deg", range=(-30.0, 120.0)
     )
-    theta_max: float = field(
-        default=math.pi / 2,
-        metadata={
-            "param": "theta_max_deg",
-            "ros": "deg",
-            "description": "upper joint limit",
-            "unit": "deg",
-            "range": (-30.0, 120.0),
-        },
+    theta_margin: float = param(
+        math.radians(2.0),
+        "tolerance beyond the joint limits before a fault",
+        "deg",
+        name="theta_margin_deg",
+        ros="deg",
+        range=(0.01, 20.0),
     )
-    theta_margin: float = field(
-        default=math.radians(2.0),
-        metadata={
-            "param": "theta_margin_deg",
-            "ros": "deg",
-            "description": "tolerance beyond the joint limits before a fault",
-            "unit": "deg",
-            "range": (0.01, 20.0),
-        },
+    tracking_error_limit: float = param(
+        math.radians(5.0),
+        "|theta_d - theta| beyond this -> safe state",
+        "deg",
+        name="tracking_error_limit_deg",
+        ros="deg",
+        range=(0.01, 90.0),
     )
-    tracking_error_limit: float = field(
-        default=math.radians(5.0),
-        metadata={
-            "param": "tracking_error_limit_deg",
-            "ros": "deg",
-            "description": "|theta_d - theta| beyond this -> safe state",
-            "unit": "deg",
-            "range": (0.01, 90.0),
-        },
-    )
-    tau_limit: float = field(
-        default=5000.0, metadata={"description": "torque command saturation", "unit": "N m", "range": (1.0, 1e6)}
-    )
+    tau_limit: float = param(5000.0, "torque command saturation", "N m", range=(1.0, 1e6))
     # --- torque-mode safe hold and e-stop release (issue 12) ---
-    hold_K_p: float = field(
-        default=6000.0,
-        metadata={
-            "description": "torque-mode safe hold: PD gain on the trusted angle (half the law's)",
-            "unit": "N m/rad",
-            "range": (1.0, 1e7),
-        },
+    hold_K_p: float = param(
+        6000.0, "torque-mode safe hold: PD gain on the trusted angle (half the law's)", "N m/rad", range=(1.0, 1e7)
     )
-    hold_K_d: float = field(
-        default=3000.0,
-        metadata={
-            "description": "torque-mode safe hold: damping (checked like the law's gains)",
-            "unit": "N m s/rad",
-            "range": (1.0, 1e7),
-        },
+    hold_K_d: float = param(
+        3000.0, "torque-mode safe hold: damping (checked like the law's gains)", "N m s/rad", range=(1.0, 1e7)
     )
-    hold_error_limit: float = field(
-        default=math.radians(1.0),
-        metadata={
-            "param": "hold_error_limit_deg",
-            "ros": "deg",
-            "description": "the hold's P term acts on at most this error",
-            "unit": "deg",
-            "range": (0.01, 30.0),
-        },
+    hold_error_limit: float = param(
+        math.radians(1.0),
+        "the hold's P term acts on at most this error",
+        "deg",
+        name="hold_error_limit_deg",
+        ros="deg",
+        range=(0.01, 30.0),
     )
-    hold_torque_band: float = field(
-        default=1000.0,
-        metadata={
-            "description": "the hold's PD correction around the feed-forward is clipped to this",
-            "unit": "N m",
-            "range": (1.0, 1e6),
-        },
+    hold_torque_band: float = param(
+        1000.0, "the hold's PD correction around the feed-forward is clipped to this", "N m", range=(1.0, 1e6)
     )
-    rest_speed: float = field(
-        default=math.radians(0.5),
-        metadata={
-            "param": "rest_speed_deg_s",
-            "ros": "deg",
-            "description": "e-stop release: |theta_dot| below this counts as at rest",
-            "unit": "deg/s",
-            "range": (0.001, 90.0),
-        },
+    rest_speed: float = param(
+        math.radians(0.5),
+        "e-stop release: |theta_dot| below this counts as at rest",
+        "deg/s",
+        name="rest_speed_deg_s",
+        ros="deg",
+        range=(0.001, 90.0),
     )
-    rest_time: float = field(
-        default=0.5,
-        metadata={
-            "description": "e-stop release: at rest inside the range for this long",
-            "unit": "s",
-            "range": (0.001, 60.0),
-        },
-    )
+    rest_time: float = param(0.5, "e-stop release: at rest inside the range for this long", "s", range=(0.001, 60.0))
 
     def validate(self) -> "SafetyLimits":
         for k in (

@@ -7,10 +7,11 @@ Generic node plumbing (Param, diagnostics, main()) is flexarm_node's.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from flexarm_model.linkage import LinkageGeometry
+from flexarm_node.config_params import param
 from flexarm_node.params import Param
 
 from .extrinsics import TrackerPose, vector3_error
@@ -23,37 +24,21 @@ from .wire import WireConfig
 class CanBusConfig:
     """The ``can.*`` parameters: which CAN bus a driver opens (python-can)."""
 
-    interface: str = field(
-        default="socketcand",
-        metadata={
-            "description": "python-can interface: socketcand (simulator), socketcan (rig)",
-            "choices": ("socketcand", "socketcan", "virtual"),
-            "read_only": True,
-        },
+    interface: str = param(
+        "socketcand",
+        "python-can interface: socketcand (simulator), socketcan (rig)",
+        choices=("socketcand", "socketcan", "virtual"),
+        read_only=True,
     )
-    channel: str = field(
-        default="can0",
-        metadata={"description": "CAN channel (socketcand channel name / SocketCAN device)", "read_only": True},
-    )
-    host: str = field(
-        default="127.0.0.1", metadata={"description": "socketcand server host (socketcand only)", "read_only": True}
-    )
-    port: int = field(
-        default=29536,
-        metadata={
-            "description": "socketcand server TCP port (socketcand only)",
-            "range": (1, 65535),
-            "read_only": True,
-        },
-    )
-    rx_realtime_priority: int = field(
-        default=0,
-        metadata={
-            "description": "SCHED_FIFO priority of the CAN receive thread (1-99; 0: SCHED_OTHER); "
-            "refused with a WARN without CAP_SYS_NICE / an rtprio limit",
-            "range": (0, 99),
-            "read_only": True,
-        },
+    channel: str = param("can0", "CAN channel (socketcand channel name / SocketCAN device)", read_only=True)
+    host: str = param("127.0.0.1", "socketcand server host (socketcand only)", read_only=True)
+    port: int = param(29536, "socketcand server TCP port (socketcand only)", range=(1, 65535), read_only=True)
+    rx_realtime_priority: int = param(
+        0,
+        "SCHED_FIFO priority of the CAN receive thread (1-99; 0: SCHED_OTHER); "
+        "refused with a WARN without CAP_SYS_NICE / an rtprio limit",
+        range=(0, 99),
+        read_only=True,
     )
 
     def open(self):

@@ -20,8 +20,10 @@ of where the simulated tracker stands).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Sequence
+
+from flexarm_node.config_params import param
 
 __all__ = ["rpy_matrix", "TrackerPose", "vector3_error", "plane_to_base_link"]
 
@@ -60,22 +62,17 @@ def plane_to_base_link(u: float, v: float) -> Vec3:
 class TrackerPose:
     """The tracker frame's pose in ``base_link`` (identity by default)."""
 
-    translation: Vec3 = field(
-        default=(0.0, 0.0, 0.0),
-        metadata={
-            "description": "tracker frame origin in base_link [x, y, z] (p_base = R(rpy) p_tracker + t)",
-            "unit": "m",
-            "read_only": True,
-        },
+    translation: Vec3 = param(
+        (0.0, 0.0, 0.0),
+        "tracker frame origin in base_link [x, y, z] (p_base = R(rpy) p_tracker + t)",
+        "m",
+        read_only=True,
     )
-    rpy: Vec3 = field(
-        default=(0.0, 0.0, 0.0),
-        metadata={
-            "description": "tracker frame orientation in base_link [roll, pitch, yaw] "
-            "(R = Rz(yaw) Ry(pitch) Rx(roll), REP-103 / tf2)",
-            "unit": "rad",
-            "read_only": True,
-        },
+    rpy: Vec3 = param(
+        (0.0, 0.0, 0.0),
+        "tracker frame orientation in base_link [roll, pitch, yaw] (R = Rz(yaw) Ry(pitch) Rx(roll), REP-103 / tf2)",
+        "rad",
+        read_only=True,
     )
 
     def __post_init__(self) -> None:

@@ -44,6 +44,25 @@ from typing import Any, Callable, Iterable, Mapping
 import yaml
 
 
+def param(
+    default: Any = dataclasses.MISSING,
+    description: str = "",
+    unit: str = "",
+    *,
+    name: str | None = None,
+    default_factory: Any = dataclasses.MISSING,
+    **metadata,
+) -> Any:
+    """A config field that is a ROS parameter: ``param(6000.0, "hold gain", "N m/rad", range=(1.0, 1e7))``.
+
+    ``name``: the parameter's name when it is not the field's (metadata ``param``); the other
+    keywords are the metadata keys above (range, choices, read_only, ros, prefix)."""
+    md = {"description": description, "unit": unit, **metadata}
+    if name is not None:
+        md["param"] = name
+    return dataclasses.field(default=default, default_factory=default_factory, metadata=md)
+
+
 class ConfigError(ValueError):
     """A parameter value refused; the message names the parameter and why."""
 

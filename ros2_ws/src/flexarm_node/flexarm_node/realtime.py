@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+
+from .config_params import param
 
 
 @dataclass(frozen=True)
@@ -25,28 +27,22 @@ class RealtimeConfig:
     the scheduling of its time-critical thread (the controller's loop, the valve's command
     thread, the plant's tick thread)."""
 
-    priority: int = field(
-        default=0,
-        metadata={
-            "description": "SCHED_FIFO priority of the node's time-critical thread (1-99; 0: SCHED_OTHER). "
-            "Needs CAP_SYS_NICE or an rtprio limit; refused with a WARN otherwise",
-            "read_only": True,
-            "range": (0, 99),
-        },
+    priority: int = param(
+        0,
+        "SCHED_FIFO priority of the node's time-critical thread (1-99; 0: "
+        "SCHED_OTHER). Needs CAP_SYS_NICE or an rtprio limit; refused with a "
+        "WARN otherwise",
+        read_only=True,
+        range=(0, 99),
     )
-    cpus: str = field(
-        default="",
-        metadata={"description": "CPUs for that thread, e.g. '1' or '0-1' (empty: any)", "read_only": True},
-    )
-    switch_interval_ms: float = field(
-        default=0.0,
-        metadata={
-            "description": "the process's GIL switch interval (0: Python's 5 ms): how long the thread "
-            "waits at most for another holding the GIL",
-            "unit": "ms",
-            "read_only": True,
-            "range": (0.0, 100.0),
-        },
+    cpus: str = param("", "CPUs for that thread, e.g. '1' or '0-1' (empty: any)", read_only=True)
+    switch_interval_ms: float = param(
+        0.0,
+        "the process's GIL switch interval (0: Python's 5 ms): how long the "
+        "thread waits at most for another holding the GIL",
+        "ms",
+        read_only=True,
+        range=(0.0, 100.0),
     )
 
     def __post_init__(self) -> None:
