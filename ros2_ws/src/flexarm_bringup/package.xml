@@ -22,6 +22,7 @@
   <exec_depend>flexarm_control</exec_depend>
   <exec_depend>flexarm_planner</exec_depend>
   <exec_depend>flexarm_sim</exec_depend>
+  <exec_depend>flexarm_experiments</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- launch/*.launch.py on a full ROS 2 install; `flexarm launch` needs neither -->

@@ -21,7 +21,7 @@ setup(
     zip_safe=True,
     maintainer="flexarm developers",
     maintainer_email="dev@flexarm.local",
-    description="Launch files, graph configs, the flexarm command (launcher, recorder, replay, analysis, reproduce).",
+    description="Launch files, graph configs, the flexarm command (launcher, recorder, replay, analysis).",
     license="Apache-2.0",
     extras_require={"test": ["pytest"]},
     entry_points={
