@@ -25,7 +25,7 @@ for pkg in ("flexarm_bringup", "flexarm_model"):
 def write_bag(path, seconds):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from flexarm_bringup.recorder import typestore
+    from flexarm_bringup.bag_reader import typestore
 
     ts = typestore()
     T = ts.types

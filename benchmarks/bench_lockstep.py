@@ -49,7 +49,7 @@ def cpu_seconds(pid: int) -> float:
 
 def joint_stamps(bag: Path) -> list[float]:
     """Sim-time stamps [s] of the /joint_states samples in the bag."""
-    from flexarm_bringup.recorder import deserialize, iter_bag
+    from flexarm_bringup.bag_reader import deserialize, iter_bag
 
     return [(lambda s: s.sec + 1e-9 * s.nanosec)(deserialize(m).header.stamp) for m in iter_bag(bag, ["/joint_states"])]
 

@@ -61,7 +61,7 @@ def cpu_seconds(pid):
 
 
 def run(executor, seconds, rate, tmp):
-    from flexarm_bringup.recorder import deserialize, iter_bag
+    from flexarm_bringup.bag_reader import deserialize, iter_bag
 
     env = dict(
         os.environ,

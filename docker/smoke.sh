@@ -66,6 +66,6 @@ grep -q "/joint_states" "$OUT/ros2_bag_info.txt" || fail "ros2 bag info on the r
 flexarm record -o "$OUT/flexarm_bag" --duration "$SECONDS_RECORD" || fail "flexarm record"
 ros2 bag info "$OUT/flexarm_bag" | tee "$OUT/flexarm_bag_info.txt"
 grep -Eq "Messages: +[1-9]" "$OUT/flexarm_bag_info.txt" || fail "ros2 bag info on flexarm's zstd bag"
-python3 -m flexarm_bringup.recorder info "$OUT/flexarm_bag" | head -n 3
+python3 -m flexarm_bringup.bag_cli info "$OUT/flexarm_bag" | head -n 3
 
 log "all steps passed"

@@ -2,7 +2,7 @@
 # ROS 2 params file; override on the command line with -p name:=value.
 /**:
   ros__parameters:
-    # The interface table of docs/CONTRACTS.md (types: flexarm_bringup.recorder.INTERFACE_TOPICS;
+    # The interface table of docs/CONTRACTS.md (types: flexarm_bringup.recorder_core.INTERFACE_TOPICS;
     # /torque_command is sensor_msgs/JointState, stamped). Topics outside the table are
     # subscribed once a publisher shows their type on the graph, e.g. add
     # /sim/ground_truth/... topics here to record the plant's truth.

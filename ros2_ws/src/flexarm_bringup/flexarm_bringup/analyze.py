@@ -60,7 +60,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from flexarm_bringup.recorder import BagError, deserialize, iter_bag
+from flexarm_bringup.bag_reader import BagError, deserialize, iter_bag
 from flexarm_model import metrics as M
 
 TOPICS = {

@@ -1,8 +1,10 @@
-"""``flexarm record`` and ``flexarm replay``: command-line front ends of the recorder and replay nodes.
+"""``flexarm record`` and ``flexarm replay``: command-line front ends of the recorder and replay nodes;
+``python -m flexarm_bringup.bag_cli info|recover BAG``: inspect a bag, or rewrite a crash-cut one.
 
     flexarm record [-o DIR] [--topics /a /b] [--storage mcap|sqlite3] [--compression auto|zstd|none]
                    [--duration S] [--ros-args ...]
     flexarm replay BAG [--rate R] [--loop] [--topics /a /b] [--start-offset S] [--clock] [--ros-args ...]
+    python -m flexarm_bringup.bag_cli info|recover BAG
 
 Options become the nodes' ROS parameters (``flexarm_bringup.recorder_node``,
 ``flexarm_bringup.replay_node``; their docs say what each does); anything after
@@ -193,3 +195,57 @@ def replay_main(argv: Sequence[str] | None = None) -> int:
     from flexarm_bringup import replay_node
 
     return int(replay_node.main(args=replay_arguments(a, ros_args)) or 0)
+
+
+# --------------------------------------------------------------------------- info / recover
+
+
+def _offered(profiles) -> str:
+    if not profiles:
+        return ""
+    return (
+        " (offered: " + "; ".join(f"{p.reliability.name.lower()}, {p.durability.name.lower()}" for p in profiles) + ")"
+    )
+
+
+def bag_main(argv: Sequence[str] | None = None) -> int:
+    """``info``: what a bag holds (clean or crash-cut); ``recover``: rewrite a crash-cut bag as a
+    clean one (the original kept as BAG.crashed)."""
+    from flexarm_bringup.bag_reader import BagError, bag_compression, bag_is_complete, bag_qos, iter_bag
+    from flexarm_bringup.bag_writer import recover_bag
+
+    ap = argparse.ArgumentParser(
+        prog="python -m flexarm_bringup.bag_cli", description="inspect or recover a rosbag2 (clean or crash-cut)"
+    )
+    ap.add_argument("action", choices=("info", "recover"))
+    ap.add_argument("bag")
+    a = ap.parse_args(argv)
+    try:
+        if a.action == "recover":
+            r = recover_bag(a.bag)
+            print(f"recovered {r['messages']} messages into {a.bag} (original: {r['original']})")
+            for t, n in sorted(r["topics"].items()):
+                print(f"  {t}: {n}")
+            return 0
+        counts: dict[str, list] = {}
+        for m in iter_bag(a.bag):
+            c = counts.setdefault(m.topic, [m.msgtype, 0, m.timestamp, m.timestamp])
+            c[1] += 1
+            c[3] = m.timestamp
+        state = "complete" if bag_is_complete(a.bag) else "no metadata.yaml (crash-cut?)"
+        chunks = bag_compression(a.bag)
+        comp = (
+            ", chunks: " + ", ".join(f"{n} {c or 'uncompressed'}" for c, n in sorted(chunks.items())) if chunks else ""
+        )
+        print(f"{a.bag}: {state}, {sum(c[1] for c in counts.values())} messages{comp}")
+        qos = bag_qos(a.bag)
+        for t, (ty, n, t0, t1) in sorted(counts.items()):
+            print(f"  {t} [{ty}]: {n} messages over {(t1 - t0) * 1e-9:.3f} s{_offered(qos.get(t))}")
+        return 0
+    except BagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(bag_main())

@@ -539,7 +539,7 @@ def stage_graph(
     if not ok:
         return GraphRun("skipped", f"{graph} graph not complete yet:\n" + why)
     from flexarm_bringup.launcher import pick_domain_id
-    from flexarm_bringup.recorder import INTERFACE_TOPICS
+    from flexarm_bringup.recorder_core import INTERFACE_TOPICS
 
     planner, planner_note = choose_planner(planner)
     _say(planner_note)
@@ -678,7 +678,7 @@ def stage_analyze(bag: Optional[Path], criterion: SettleCriterion):
     if not _module_exists("flexarm_bringup.analyze"):
         return "skipped", "flexarm analyze not available yet", None
     from flexarm_bringup import analyze as A
-    from flexarm_bringup.recorder import BagError
+    from flexarm_bringup.bag_reader import BagError
 
     argv = [
         str(bag),

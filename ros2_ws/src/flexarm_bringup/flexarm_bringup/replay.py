@@ -1,7 +1,7 @@
 """Bag playback core (ROS-free): messages of a bag at their recorded timing.
 
 :class:`Player` walks a bag (clean or crash-cut, via
-:func:`flexarm_bringup.recorder.iter_bag`) and calls ``publish(msg)`` for each
+:func:`flexarm_bringup.bag_reader.iter_bag`) and calls ``publish(msg)`` for each
 message when its time comes: message k of the selection is due
 ``(t_k − t_0)/rate`` seconds after playback start, where t_0 is the bag's start
 time plus ``start_offset``. ``clock(ns)`` is called with the bag time every
@@ -21,22 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Optional
 
-from flexarm_bringup.recorder import BagError, BagMessage, bag_is_complete, iter_bag
-
-
-def bag_start_ns(path) -> int:
-    """Start time of a bag [ns] (metadata, or the first message of a crash-cut bag)."""
-    path = Path(path)
-    if bag_is_complete(path):
-        from rosbags.rosbag2 import Reader
-
-        with Reader(path) as r:
-            if r.message_count == 0:
-                raise BagError(f"{path}: bag is empty")
-            return int(r.start_time)
-    for m in iter_bag(path):
-        return m.timestamp
-    raise BagError(f"{path}: bag is empty")
+from flexarm_bringup.bag_reader import BagError, BagMessage, bag_start_ns, iter_bag
 
 
 @dataclass

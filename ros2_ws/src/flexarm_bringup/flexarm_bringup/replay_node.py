@@ -27,7 +27,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
-from flexarm_bringup.recorder import BagError, bag_qos, bag_topics
+from flexarm_bringup.bag_reader import BagError, bag_qos, bag_topics
 from flexarm_bringup.recorder_node import message_class
 from flexarm_bringup.replay import Player
 from flexarm_node.node_support import clean_stop

@@ -73,7 +73,7 @@ def layout_path() -> Path:
 
 def ros2msg_schema(msgtype: str) -> bytes:
     """The ``ros2msg`` definition of a type (main text, then ``MSG:`` blocks), as in MCAP."""
-    from flexarm_bringup.recorder import typestore
+    from flexarm_bringup.bag_reader import typestore
 
     text, _ = typestore().generate_msgdef(msgtype, ros_version=2)
     return text.encode()

@@ -10,7 +10,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from scipy.optimize import brentq
 
 from flexarm_bringup import analyze as A
-from flexarm_bringup import recorder as R
+from flexarm_bringup import bag_reader as R
 
 TS = R.typestore()
 C = 0.117  # m: synthetic static sag ω_s(θ) = −C cos θ

@@ -11,8 +11,8 @@ import pytest
 from test_recorder_helpers import ros_env
 
 from flexarm_bringup import bag_cli, cli, report
-from flexarm_bringup import recorder as R
-from flexarm_bringup.recorder_node import default_output
+from flexarm_bringup import bag_reader as R
+from flexarm_bringup.recorder_core import default_output
 
 REPO = Path(__file__).resolve().parents[4]
 

@@ -11,7 +11,8 @@ from rosbags.rosbag2 import Reader
 from test_analyze import write_bag
 
 from flexarm_bringup import analyze as A
-from flexarm_bringup import recorder as R
+from flexarm_bringup import bag_reader as R
+from flexarm_bringup import bag_writer as W
 from flexarm_bringup.replay import Player
 
 
@@ -21,7 +22,7 @@ def bags(tmp_path_factory):
     plain = d / "plain"
     write_bag(plain)
     zstd = d / "zstd"
-    rec = R.BagRecorder(zstd, flush_period=0.05, compression="zstd")
+    rec = W.BagRecorder(zstd, flush_period=0.05, compression="zstd")
     for topic, msgtype in R.bag_topics(plain).items():
         rec.add_topic(topic, msgtype)
     for m in R.iter_bag(plain):

@@ -172,7 +172,7 @@ def test_shipped_layout_is_the_generated_one_and_names_graph_topics():
     ):
         assert path in text, path
     # every topic the layout plots is one of the contract's or the view's own
-    from flexarm_bringup.recorder import INTERFACE_TOPICS
+    from flexarm_bringup.recorder_core import INTERFACE_TOPICS
 
     known = set(INTERFACE_TOPICS) | {"/control/reference", view.DERIVED_TOPIC, view.ARM_TOPIC}
     assert view.ARM_TOPIC in text

@@ -13,7 +13,9 @@ from hypothesis import strategies as st
 from rosbags.rosbag2 import Reader
 from test_recorder_helpers import PREFIX, publisher_argv, recorder_argv, start, stop, wait_for_text
 
-from flexarm_bringup import recorder as R
+from flexarm_bringup import bag_reader as R
+from flexarm_bringup import bag_writer as W
+from flexarm_bringup.bag_cli import bag_main
 
 TS = R.typestore()
 
@@ -39,7 +41,7 @@ def f64(x):
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_core_round_trip_every_message_in_order(tmp_path, storage):
     bag = tmp_path / "bag"
-    rec = R.BagRecorder(bag, storage=storage, flush_period=0.05)
+    rec = W.BagRecorder(bag, storage=storage, flush_period=0.05)
     rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")
     rec.add_topic("/target_angle", "std_msgs/msg/Float64")
     rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")  # idempotent
@@ -74,7 +76,7 @@ def test_compression_and_qos_in_the_bag(tmp_path, storage, compression, chunks):
     from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 
     bag = tmp_path / "bag"
-    rec = R.BagRecorder(bag, storage=storage, flush_period=0.05, compression=compression)
+    rec = W.BagRecorder(bag, storage=storage, flush_period=0.05, compression=compression)
     latched = Qos(
         QosHistory.KEEP_LAST,
         1,
@@ -112,7 +114,7 @@ def test_compressed_bag_is_smaller_and_bad_options_refused(tmp_path):
     sizes = {}
     for comp in ("zstd", "none"):
         bag = tmp_path / comp
-        rec = R.BagRecorder(bag, flush_period=0.05, compression=comp)
+        rec = W.BagRecorder(bag, flush_period=0.05, compression=comp)
         rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")
         for i in range(5000):
             rec.put("/joint_states", i * 1_000_000, joint_state(i))
@@ -120,18 +122,18 @@ def test_compressed_bag_is_smaller_and_bad_options_refused(tmp_path):
         sizes[comp] = sum(f.stat().st_size for f in bag.glob("*.mcap"))
     assert sizes["zstd"] < 0.5 * sizes["none"], sizes
     with pytest.raises(ValueError, match="sqlite3"):
-        R.BagRecorder(tmp_path / "s", storage="sqlite3", compression="zstd")
+        W.BagRecorder(tmp_path / "s", storage="sqlite3", compression="zstd")
     with pytest.raises(ValueError, match="compression"):
-        R.BagRecorder(tmp_path / "s", compression="lz4")
+        W.BagRecorder(tmp_path / "s", compression="lz4")
 
 
 def test_refuses_existing_bag_bad_storage_and_unknown_type(tmp_path):
     (tmp_path / "exists").mkdir()
     with pytest.raises(R.BagError, match="already exists"):
-        R.BagRecorder(tmp_path / "exists")
+        W.BagRecorder(tmp_path / "exists")
     with pytest.raises(ValueError):
-        R.BagRecorder(tmp_path / "b1", storage="rosbag1")
-    rec = R.BagRecorder(tmp_path / "b2")
+        W.BagRecorder(tmp_path / "b1", storage="rosbag1")
+    rec = W.BagRecorder(tmp_path / "b2")
     with pytest.raises(R.BagError, match="cannot record"):
         rec.add_topic("/x", "no_pkg/msg/Nothing")
     with pytest.raises(R.BagError, match="not registered"):
@@ -140,7 +142,7 @@ def test_refuses_existing_bag_bad_storage_and_unknown_type(tmp_path):
 
 
 def test_full_queue_counts_drops(tmp_path):
-    rec = R.BagRecorder(tmp_path / "b", queue_size=1, flush_period=10.0)
+    rec = W.BagRecorder(tmp_path / "b", queue_size=1, flush_period=10.0)
     rec.add_topic("/target_angle", "std_msgs/msg/Float64")
     results = [rec.put("/target_angle", i, f64(float(i))) for i in range(20000)]
     rec.close()
@@ -154,7 +156,7 @@ def test_full_queue_counts_drops(tmp_path):
 def test_unclosed_bag_readable_and_recoverable(tmp_path, storage, capsys):
     """What a crash leaves: the files as they are on disk mid-recording."""
     bag = tmp_path / "live"
-    rec = R.BagRecorder(bag, storage=storage, flush_period=0.05)
+    rec = W.BagRecorder(bag, storage=storage, flush_period=0.05)
     rec.add_topic("/joint_states", "sensor_msgs/msg/JointState")
     for i in range(1500):
         rec.put("/joint_states", i * 1_000_000, joint_state(i))
@@ -171,11 +173,11 @@ def test_unclosed_bag_readable_and_recoverable(tmp_path, storage, capsys):
             f.write(b"\x06\xff\xff\x00\x00\x00\x00\x00\x00partial")
     got = [R.deserialize(m).position[0] for m in R.iter_bag(crash)]
     assert np.allclose(got, np.arange(1500) * 1e-3)
-    assert R.main(["info", str(crash)]) == 0
+    assert bag_main(["info", str(crash)]) == 0
     assert "crash-cut" in capsys.readouterr().out
     if storage == "mcap":  # the crash-cut chunks were zstd: the scanner decoded them
         assert set(R.bag_compression(crash)) == {"zstd"}
-    info = R.recover_bag(crash)
+    info = W.recover_bag(crash)
     assert info["messages"] == 1500 and R.bag_is_complete(crash)
     if storage == "mcap":
         assert set(R.bag_compression(crash)) == {"zstd"}
@@ -183,8 +185,8 @@ def test_unclosed_bag_readable_and_recoverable(tmp_path, storage, capsys):
         assert r.message_count == 1500
     assert (tmp_path / "crash.crashed").is_dir()
     with pytest.raises(R.BagError, match="nothing to recover"):
-        R.recover_bag(crash)
-    assert R.main(["recover", str(crash)]) == 2
+        W.recover_bag(crash)
+    assert bag_main(["recover", str(crash)]) == 2
 
 
 @settings(max_examples=60, deadline=None)
@@ -194,7 +196,7 @@ def test_mcap_scanner_never_crashes_on_truncation(tmp_path_factory, cut, junk):
     messages or fails with BagError, never another exception."""
     base = tmp_path_factory.getbasetemp() / "scan_src"
     if not base.exists():
-        rec = R.BagRecorder(base, flush_period=0.01)
+        rec = W.BagRecorder(base, flush_period=0.01)
         rec.add_topic("/target_angle", "std_msgs/msg/Float64")
         for i in range(300):
             rec.put("/target_angle", i, f64(float(i)))
@@ -308,7 +310,7 @@ def test_node_sigkill_leaves_readable_bag(tmp_path):
     vals = [int(R.deserialize(m).position[0]) for m in R.iter_bag(bag, ["/joint_states"])]
     # everything up to the last flush, in order, without gaps
     assert len(vals) > 500 and vals == list(range(vals[0], vals[0] + len(vals)))
-    assert R.recover_bag(bag)["messages"] >= len(vals)
+    assert W.recover_bag(bag)["messages"] >= len(vals)
     with Reader(bag) as r:
         assert r.message_count >= len(vals)
 

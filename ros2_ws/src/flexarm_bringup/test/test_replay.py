@@ -11,7 +11,7 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from test_recorder_helpers import PREFIX, apply_ros_env_here, remap_args, start, stop, wait_for_text
 
-from flexarm_bringup import recorder as R
+from flexarm_bringup import bag_reader as R
 from flexarm_bringup.replay import Player
 
 TS = R.typestore()

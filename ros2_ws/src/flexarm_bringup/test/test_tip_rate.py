@@ -17,7 +17,7 @@ import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from flexarm_bringup import analyze as A
-from flexarm_bringup import recorder as R
+from flexarm_bringup import bag_reader as R
 
 TS = R.typestore()
 FS = 1000.0

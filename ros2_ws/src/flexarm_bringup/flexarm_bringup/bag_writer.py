@@ -1,5 +1,4 @@
-"""rosbag2 recording core (ROS-free): a writer thread over ``rosbags``, crash
-recovery, and one reader for clean and crash-cut bags.
+"""Writing a rosbag2 (ROS-free): the recorder's writer thread over ``rosbags``, and crash recovery.
 
 - :class:`BagRecorder` takes serialized CDR messages from any thread
   (``put`` never blocks: a full queue counts a drop per topic) and writes them
@@ -16,9 +15,9 @@ recovery, and one reader for clean and crash-cut bags.
   does this at ``close()`` (1 MiB chunks / one transaction), so without it a
   crash would lose everything.
 - A bag cut short by a crash (SIGKILL, power loss) has no ``metadata.yaml``
-  and, for mcap, no summary/footer. :func:`iter_bag` reads it anyway, up to the
-  last complete chunk / commit, and :func:`recover_bag` rewrites it as a
-  clean bag (the original directory is kept as ``<bag>.crashed``).
+  and, for mcap, no summary/footer; :mod:`flexarm_bringup.bag_reader` reads it
+  anyway, and :func:`recover_bag` rewrites it as a clean bag (the original
+  directory is kept as ``<bag>.crashed``).
 
 The pinned rosbags (0.11.9) internals used: ``Writer.storage`` with
 ``McapWriter.close_chunk()/.bio`` and ``Sqlite3Writer.conn``.
@@ -28,23 +27,16 @@ from __future__ import annotations
 
 import queue
 import shutil
-import sqlite3
-import struct
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Optional, Sequence
+from typing import Optional
 
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from flexarm_node import topics
-
-# The interface table of docs/CONTRACTS.md: what the recorder takes by default.
-#: name -> type of the interface topics (the contract's home: flexarm_node.topics)
-INTERFACE_TOPICS: dict[str, str] = topics.types(*topics.INTERFACE)
+from flexarm_bringup.bag_reader import BagError, bag_is_complete, data_files, iter_bag, typestore
 
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 #: chunk compression of mcap bags: zstd by default (benchmarks/bench_recorder.py --compression:
@@ -79,19 +71,12 @@ def qos_from_rclpy(profile) -> Qos:
     )
 
 
-_TYPESTORE = None
-
-
-def typestore():
-    """The ROS 2 Jazzy type store (cached), plus types registered from bags."""
-    global _TYPESTORE
-    if _TYPESTORE is None:
-        _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-    return _TYPESTORE
-
-
-class BagError(RuntimeError):
-    """A bag that cannot be written or read (with the reason)."""
+def _open_writer(path: Path, storage: str, compression: str) -> Writer:
+    writer = Writer(path, version=9, storage_plugin=STORAGES[storage])
+    if compression == "zstd":
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    writer.open()
+    return writer
 
 
 @dataclass
@@ -100,14 +85,6 @@ class TopicStats:
     received: int = 0
     written: int = 0
     dropped: int = 0  # queue full: the writer thread fell behind
-
-
-@dataclass
-class BagMessage:
-    topic: str
-    msgtype: str
-    timestamp: int  # ns, receive time on the recorder's clock
-    data: bytes  # CDR
 
 
 class BagRecorder:
@@ -286,10 +263,7 @@ class BagRecorder:
 
     def _run(self, ready) -> None:
         try:
-            writer = Writer(self.path, version=9, storage_plugin=STORAGES[self.storage])
-            if self.compression == "zstd":
-                writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-            writer.open()
+            writer = _open_writer(self.path, self.storage, self.compression)
             if self.compression == "zstd":
                 self._time_compressor(writer.storage)
         except BaseException as exc:
@@ -352,265 +326,13 @@ class BagRecorder:
             raise BagError(f"bag writer failed: {self._error}") from self._error
 
 
-# ------------------------------------------------------------------ reading
-
-
-def _u16(b, o):
-    return struct.unpack_from("<H", b, o)[0], o + 2
-
-
-def _u32(b, o):
-    return struct.unpack_from("<I", b, o)[0], o + 4
-
-
-def _u64(b, o):
-    return struct.unpack_from("<Q", b, o)[0], o + 8
-
-
-def _str(b, o):
-    n, o = _u32(b, o)
-    if o + n > len(b):
-        raise ValueError("string past record end")
-    return bytes(b[o : o + n]).decode(), o + n
-
-
-_MCAP_MAGIC = b"\x89MCAP0\r\n"
-
-
-def _register_schema(msgtype: str, encoding: str, text: str) -> None:
-    """Make a type from a bag's schema known to the type store if it is not."""
-    ts = typestore()
-    if msgtype in ts.fielddefs or encoding != "ros2msg":
-        return
-    # MCAP ros2msg: main definition, then "====\nMSG: pkg/msg/Name\n..." blocks.
-    parts = [p for p in text.split("\n" + "=" * 80 + "\n")]
-    types = dict(get_types_from_msg(parts[0], msgtype))
-    for p in parts[1:]:
-        head, _, body = p.partition("\n")
-        name = head.removeprefix("MSG: ").strip()
-        if "/msg/" not in name and name.count("/") == 1:
-            name = name.replace("/", "/msg/")
-        types.update(get_types_from_msg(body, name))
-    ts.register(types)
-
-
-def _scan_mcap(path: Path) -> Iterator[BagMessage]:
-    """Messages of an mcap file in file order, tolerant of a cut-off end: stops at
-    the first incomplete top-level record (what a crash leaves)."""
-    data = path.read_bytes()
-    if not data.startswith(_MCAP_MAGIC):
-        raise BagError(f"{path}: not an mcap file")
-    schemas: dict[int, tuple[str, str, str]] = {}
-    channels: dict[int, tuple[str, str]] = {}
-
-    def records(buf, o, end):
-        while o + 9 <= end:
-            op = buf[o]
-            n = struct.unpack_from("<Q", buf, o + 1)[0]
-            if o + 9 + n > end:
-                return  # cut short: everything before is intact
-            yield op, memoryview(buf)[o + 9 : o + 9 + n]
-            o += 9 + n
-
-    def handle(op, rec):
-        if op == 0x03:
-            sid, o = _u16(rec, 0)
-            name, o = _str(rec, o)
-            enc, o = _str(rec, o)
-            n, o = _u32(rec, o)
-            schemas[sid] = (name, enc, bytes(rec[o : o + n]).decode())
-        elif op == 0x04:
-            cid, o = _u16(rec, 0)
-            sid, o = _u16(rec, o)
-            topic, o = _str(rec, o)
-            name, enc, text = schemas.get(sid, ("", "", ""))
-            if name:
-                _register_schema(name, enc, text)
-            channels[cid] = (topic, name)
-        elif op == 0x05:
-            cid, o = _u16(rec, 0)
-            _, o = _u32(rec, o)
-            log_time, o = _u64(rec, o)
-            topic, name = channels.get(cid, (None, None))
-            if topic is None:
-                raise BagError(f"{path}: message on unknown channel {cid}")
-            return BagMessage(topic, name, log_time, bytes(rec[o + 8 :]))
-        return None
-
-    # A chunk's messages are released only once the message-index records that
-    # follow it (written right after it, before the flush) confirm every
-    # (channel, log time): rosbags writes no chunk CRC, and a tail that was cut
-    # or zero-filled must not pass as data.
-    pending: list[BagMessage] = []
-    pending_keys: list[tuple[int, int]] = []
-    indexed: list[tuple[int, int]] = []
-
-    def release():
-        nonlocal pending, pending_keys, indexed
-        ok = sorted(pending_keys) == sorted(indexed)
-        out = pending if ok else None
-        pending, pending_keys, indexed = [], [], []
-        return out
-
-    o = len(_MCAP_MAGIC)
-    for op, rec in records(data, o, len(data)):
-        if op == 0x07:
-            cid, p = _u16(rec, 0)
-            n, p = _u32(rec, p)
-            if p + n > len(rec) or n % 16:
-                return
-            for k in range(n // 16):
-                indexed.append((cid, struct.unpack_from("<Q", rec, p + 16 * k)[0]))
-            continue
-        if pending or indexed:
-            ok = release()
-            if ok is None:
-                return  # index and chunk disagree: the valid data ends here
-            yield from ok
-        if op == 0x06:
-            _, p = _u64(rec, 0)
-            _, p = _u64(rec, p)
-            usize, p = _u64(rec, p)
-            crc, p = _u32(rec, p)
-            comp, p = _str(rec, p)
-            csize, p = _u64(rec, p)
-            payload = bytes(rec[p : p + csize])
-            if comp:  # chunks compressed elsewhere (lz4/zstd): rosbags checks size and crc
-                from rosbags.rosbag2.storage_mcap import decompress
-
-                try:
-                    payload = decompress(payload, comp, usize, crc)
-                except Exception as exc:
-                    raise BagError(f"{path}: chunk not decodable: {exc}") from exc
-            for iop, irec in records(payload, 0, len(payload)):
-                m = handle(iop, irec)
-                if m is not None:
-                    pending.append(m)
-                    pending_keys.append((struct.unpack_from("<H", irec, 0)[0], m.timestamp))
-        elif op in (0x0F, 0x02):  # data end / footer: the summary follows
-            return
-        else:
-            m = handle(op, rec)
-            if m is not None:
-                yield m
-    # End of file: a last chunk counts only if its index made it to disk.
-    if pending or indexed:
-        ok = release()
-        if ok is not None:
-            yield from ok
-
-
-def _scan_sqlite(path: Path) -> Iterator[BagMessage]:
-    """Messages of a rosbag2 sqlite3 file (committed rows only), by timestamp."""
-    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
-    try:
-        topics = {r[0]: (r[1], r[2]) for r in con.execute("SELECT id, name, type FROM topics")}
-        for tid, ts, data in con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp, id"):
-            name, msgtype = topics[tid]
-            yield BagMessage(name, msgtype, int(ts), bytes(data))
-    finally:
-        con.close()
-
-
-def _data_files(path: Path) -> list[Path]:
-    files = sorted(path.glob("*.mcap")) + sorted(path.glob("*.db3"))
-    if not files:
-        raise BagError(f"{path}: no .mcap or .db3 file in the bag directory")
-    return files
-
-
-def bag_is_complete(path) -> bool:
-    return (Path(path) / "metadata.yaml").is_file()
-
-
-def iter_bag(path, topics: Optional[Sequence[str]] = None) -> Iterator[BagMessage]:
-    """All messages of a bag in timestamp order (raw CDR), clean or crash-cut.
-
-    A clean bag is read with rosbags' reader; one without metadata.yaml by
-    scanning its data files directly (see module doc).
-    """
-    path = Path(path)
-    if not path.is_dir():
-        raise BagError(f"{path}: not a bag directory")
-    want = None if topics is None else set(topics)
-    if bag_is_complete(path):
-        from rosbags.rosbag2 import Reader
-
-        try:
-            with Reader(path) as reader:
-                conns = [c for c in reader.connections if want is None or c.topic in want]
-                for c in reader.connections:
-                    if c.msgtype not in typestore().fielddefs and c.msgdef.data:
-                        _register_schema(c.msgtype, "ros2msg", c.msgdef.data)
-                for c, ts, data in reader.messages(connections=conns):
-                    yield BagMessage(c.topic, c.msgtype, ts, bytes(data))
-        except BagError:
-            raise
-        except Exception as exc:
-            raise BagError(f"{path}: cannot read bag: {exc}") from exc
-        return
-    msgs = []
-    for f in _data_files(path):
-        scan = _scan_mcap(f) if f.suffix == ".mcap" else _scan_sqlite(f)
-        try:
-            msgs.extend(m for m in scan if want is None or m.topic in want)
-        except (ValueError, struct.error, sqlite3.DatabaseError) as exc:
-            raise BagError(f"{f}: unreadable ({exc})") from exc
-    msgs.sort(key=lambda m: m.timestamp)  # stable: keeps file order on equal stamps
-    yield from msgs
-
-
-def bag_topics(path) -> dict[str, str]:
-    """topic → type of a bag (clean or crash-cut)."""
-    path = Path(path)
-    if bag_is_complete(path):
-        from rosbags.rosbag2 import Reader
-
-        with Reader(path) as reader:
-            return {c.topic: c.msgtype for c in reader.connections}
-    return {m.topic: m.msgtype for m in iter_bag(path)}
-
-
-def bag_qos(path) -> dict[str, list]:
-    """topic -> the offered QoS profiles (rosbags ``Qos``) recorded in a clean bag's metadata
-    ({} for a crash-cut bag or topics recorded without them)."""
-    path = Path(path)
-    if not bag_is_complete(path):
-        return {}
-    from rosbags.rosbag2 import Reader
-
-    with Reader(path) as reader:
-        return {c.topic: list(getattr(c.ext, "offered_qos_profiles", []) or []) for c in reader.connections}
-
-
-def bag_compression(path) -> dict[str, int]:
-    """Chunk compression -> count of chunks, of the mcap files of a bag ({'': n} uncompressed)."""
-    out: dict[str, int] = {}
-    for f in sorted(Path(path).glob("*.mcap")):
-        data = f.read_bytes()
-        o = len(_MCAP_MAGIC)
-        while o + 9 <= len(data):
-            op = data[o]
-            n = struct.unpack_from("<Q", data, o + 1)[0]
-            if o + 9 + n > len(data):
-                break
-            if op == 0x06:
-                rec = data[o + 9 : o + 9 + n]
-                comp, _ = _str(rec, 28)
-                out[comp] = out.get(comp, 0) + 1
-            elif op in (0x0F, 0x02):
-                break
-            o += 9 + n
-    return out
-
-
 def recover_bag(path, storage: Optional[str] = None, compression: Optional[str] = None) -> dict:
     """Rewrite a crash-cut bag as a clean one in place; the original directory is
     kept as ``<bag>.crashed``. Returns {'messages': n, 'topics': {...}}."""
     path = Path(path)
     if bag_is_complete(path):
         raise BagError(f"{path} has metadata.yaml: nothing to recover")
-    files = _data_files(path)
+    files = data_files(path)
     if storage is None:
         storage = "mcap" if files[0].suffix == ".mcap" else "sqlite3"
     msgs = list(iter_bag(path))
@@ -619,10 +341,7 @@ def recover_bag(path, storage: Optional[str] = None, compression: Optional[str] 
         raise BagError(f"{crashed} exists; move it away first")
     path.rename(crashed)
     try:
-        w = Writer(path, version=9, storage_plugin=STORAGES[storage])
-        if (compression or (DEFAULT_COMPRESSION if storage == "mcap" else "none")) == "zstd":
-            w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        w.open()
+        w = _open_writer(path, storage, compression or (DEFAULT_COMPRESSION if storage == "mcap" else "none"))
         conns = {}
         counts: dict[str, int] = {}
         for m in msgs:
@@ -637,61 +356,3 @@ def recover_bag(path, storage: Optional[str] = None, compression: Optional[str] 
         crashed.rename(path)
         raise
     return {"messages": len(msgs), "topics": counts, "original": str(crashed)}
-
-
-def deserialize(msg: BagMessage):
-    """Decode a message's CDR with rosbags (no rclpy needed)."""
-    return typestore().deserialize_cdr(msg.data, msg.msgtype)
-
-
-def main(argv=None) -> int:
-    """``python -m flexarm_bringup.recorder info|recover BAG``: inspect a bag, or
-    rewrite a crash-cut one as a clean bag (the original kept as BAG.crashed)."""
-    import argparse
-    import sys
-
-    ap = argparse.ArgumentParser(
-        prog="python -m flexarm_bringup.recorder", description="inspect or recover a rosbag2 (clean or crash-cut)"
-    )
-    ap.add_argument("action", choices=("info", "recover"))
-    ap.add_argument("bag")
-    a = ap.parse_args(argv)
-    try:
-        if a.action == "recover":
-            r = recover_bag(a.bag)
-            print(f"recovered {r['messages']} messages into {a.bag} (original: {r['original']})")
-            for t, n in sorted(r["topics"].items()):
-                print(f"  {t}: {n}")
-            return 0
-        counts: dict[str, list] = {}
-        for m in iter_bag(a.bag):
-            c = counts.setdefault(m.topic, [m.msgtype, 0, m.timestamp, m.timestamp])
-            c[1] += 1
-            c[3] = m.timestamp
-        state = "complete" if bag_is_complete(a.bag) else "no metadata.yaml (crash-cut?)"
-        chunks = bag_compression(a.bag)
-        comp = (
-            ", chunks: " + ", ".join(f"{n} {c or 'uncompressed'}" for c, n in sorted(chunks.items())) if chunks else ""
-        )
-        print(f"{a.bag}: {state}, {sum(c[1] for c in counts.values())} messages{comp}")
-        qos = bag_qos(a.bag)
-        for t, (ty, n, t0, t1) in sorted(counts.items()):
-            offered = qos.get(t) or []
-            q = (
-                (
-                    " (offered: "
-                    + "; ".join(f"{p.reliability.name.lower()}, {p.durability.name.lower()}" for p in offered)
-                    + ")"
-                )
-                if offered
-                else ""
-            )
-            print(f"  {t} [{ty}]: {n} messages over {(t1 - t0) * 1e-9:.3f} s{q}")
-        return 0
-    except BagError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
