@@ -392,6 +392,15 @@ def first_mode(params, mode: str = "clamped") -> tuple[float, float]:
 # -------------------------------------------------------------------------- SAC
 
 
+def residual_command(rate, a, residual_max: float, increment: float = 0.0):
+    """The residual task's δθ̇ for action(s) ``a`` in [-1, 1] [rad/s]: ``residual_max``·a, or with
+    ``increment`` > 0 the last rate changed by at most ``increment``; within ±``residual_max``
+    either way. One function for the training env and the planner."""
+    if increment > 0:
+        return np.clip(rate + increment * np.asarray(a), -residual_max, residual_max)
+    return residual_max * np.asarray(a)
+
+
 class SACPlanner(Planner):
     """Runs a trained policy: θ̇_d = θ̇_max·a each interval (``action_hold``), θ_d = ∫θ̇_d.
 
@@ -419,6 +428,7 @@ class SACPlanner(Planner):
         task: str = "velocity",
         reference: InputShaper | None = None,
         residual_max_rad_s: float = math.radians(1.0),
+        residual_increment_rad_s: float = 0.0,
         **kw,
     ) -> None:
         super().__init__(**kw)
@@ -442,6 +452,9 @@ class SACPlanner(Planner):
         self.task = task
         self.reference = reference
         self.residual_max_rad_s = float(residual_max_rad_s)
+        if not (math.isfinite(residual_increment_rad_s) and 0 <= residual_increment_rad_s <= residual_max_rad_s):
+            raise PlannerError(f"residual_increment_rad_s must be in [0, residual max], got {residual_increment_rad_s}")
+        self.residual_increment_rad_s = float(residual_increment_rad_s)
         self.theta_d = float("nan")
         self.last_theta_d_dot = 0.0
         self.reached = False
@@ -498,7 +511,11 @@ class SACPlanner(Planner):
         tau = np.linspace(0.0, self.dt_s, self.n_samples + 1)
         if self.task == "residual_zvd" and not self.reached:
             # As the training env: r bounded, and |θ̇_ref + r| ≤ θ̇_max at the interval's end.
-            r = min(max(self._decide(observation), -self.residual_max_rad_s), self.residual_max_rad_s)
+            # The policy's output is scaled to its action's bound (the residual or its increment).
+            inc = self.residual_increment_rad_s
+            bound = inc if inc > 0 else self.residual_max_rad_s
+            a = min(max(self._decide(observation) / bound, -1.0), 1.0)
+            r = float(residual_command(self.residual_rate, a, self.residual_max_rad_s, inc))
             ref, ref_v, ref_a = self.reference_at(self.t_s + tau)  # tau ends at dt: the decision's end
             r = min(max(r, -self.theta_dot_max_rad_s - ref_v[-1]), self.theta_dot_max_rad_s - ref_v[-1])
             dp, dv, da = velocity_hold(self.offset, self.residual_rate, r, tau, self.dt_s, self.action_hold)
@@ -556,6 +573,7 @@ def sac_settings_from_policy(policy) -> dict:
     return {
         "task": str(meta.get("task") or env.get("task") or "velocity"),
         "residual_max_rad_s": math.radians(float(env.get("residual_scale_deg_s", 1.0))),
+        "residual_increment_rad_s": math.radians(float(env.get("residual_increment_deg_s", 0.0))),
         "action_hold": env.get("action_hold", "zoh"),
         "reach": ReachBand(
             e_T_deg=float(env.get("reach_e_T_deg", 0.1)),

@@ -219,10 +219,11 @@ def export_policy(model, stem: Path, metadata: dict) -> dict:
 
     env = (metadata.get("config") or {}).get("env") or {}
     task = str(env.get("task", "velocity"))
-    # The output's scale: θ̇_max (the paper's task) or the residual's bound.
-    scale_deg_s = float(
-        env.get("residual_scale_deg_s", 1.0) if task == "residual_zvd" else env.get("theta_dot_max_deg_s", 5.0)
-    )
+    # The output's scale: θ̇_max (the paper's task), the residual's bound or its increment's.
+    if task == "residual_zvd":
+        scale_deg_s = float(env.get("residual_increment_deg_s", 0.0)) or float(env.get("residual_scale_deg_s", 1.0))
+    else:
+        scale_deg_s = float(env.get("theta_dot_max_deg_s", 5.0))
     deployed, net_arch, act = deployed_actor_from_sac(model, math.radians(scale_deg_s), task)
     meta = save_policy(deployed, net_arch, act, stem, metadata)
     err = parity(deployed, stem.with_suffix(".onnx"), n=1000, seed=1)

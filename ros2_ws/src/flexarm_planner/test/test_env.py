@@ -147,7 +147,8 @@ def test_smooth_scripted_policy_earns_more_and_reaches():
     assert smooth_ret.mean() > jerky_ret.mean() + 100.0
 
 
-def test_residual_task_planner_sees_and_plans_what_the_env_trained_on():
+@pytest.mark.parametrize("increment_deg_s", [0.0, 0.25])
+def test_residual_task_planner_sees_and_plans_what_the_env_trained_on(increment_deg_s):
     # The residual task has two implementations of its step (the batched env, SACPlanner);
     # fed the same measurements and residual commands they must give the same state and θ_d.
     import math
@@ -155,6 +156,8 @@ def test_residual_task_planner_sees_and_plans_what_the_env_trained_on():
     from flexarm_planner.planners import Observation, make_planner
 
     cfg = {"task": "residual_zvd", "controller": "pde_damped", "randomise_fraction": 0.0}
+    cfg["residual_increment_deg_s"] = increment_deg_s
+    scale = math.radians(increment_deg_s or 1.0)  # the exported policy's output scale
     env = FlexArmEnv(cfg)
     obs, _ = env.reset(seed=5, options={"theta0": math.radians(20.0), "theta_T": math.radians(32.0)})
     actions = np.concatenate([np.linspace(0.0, 1.0, 8), np.full(10, -0.6), np.linspace(-0.6, 0.3, 20)])
@@ -162,7 +165,7 @@ def test_residual_task_planner_sees_and_plans_what_the_env_trained_on():
 
     def policy(state):
         seen.append(np.asarray(state, float)[0])
-        return np.array([[math.radians(1.0) * actions[len(seen) - 1]]], np.float32)
+        return np.array([[scale * actions[len(seen) - 1]]], np.float32)
 
     class _P:
         metadata = {
@@ -170,6 +173,7 @@ def test_residual_task_planner_sees_and_plans_what_the_env_trained_on():
                 "env": {
                     "task": "residual_zvd",
                     "residual_scale_deg_s": 1.0,
+                    "residual_increment_deg_s": increment_deg_s,
                     "action_hold": "foh",
                     "reach_e_T_deg": 0.1,
                     "reach_theta_dot_deg_s": 0.1,
@@ -193,7 +197,8 @@ def test_residual_task_planner_sees_and_plans_what_the_env_trained_on():
         np.testing.assert_allclose(obsmod.normalise(seen[-1], "residual_zvd"), obs, atol=1e-5)
         obs, *_ = env.step(np.array([a], np.float32))
         assert seg.theta_d[-1] == pytest.approx(env.task.theta_d[0], abs=1e-9)
-        assert seg.theta_d_dot[-1] == pytest.approx(env.task.theta_d_dot[0], abs=1e-9)
+        # the policy's output is float32: its rounding accumulates in the increment's sum
+        assert seg.theta_d_dot[-1] == pytest.approx(env.task.theta_d_dot[0], abs=1e-8)
     assert len(seen) == len(actions)
 
 
@@ -245,6 +250,30 @@ def test_residual_command_is_bounded_and_the_total_speed_stays_within_theta_dot_
         env.step(rng.choice([-1.0, 1.0], size=(8, 1)).astype(np.float32))
         assert np.all(np.abs(env.task.r_prev) <= math.radians(1.0) + 1e-12)
         assert np.all(np.abs(env.task.theta_d_dot) <= vmax + 1e-9)  # at each decision
+
+
+def test_residual_increment_changes_the_residual_by_at_most_its_bound_per_decision():
+    import math
+
+    inc, rmax = math.radians(0.2), math.radians(1.0)
+    cfg = {"task": "residual_zvd", "controller": "pde_damped", "residual_increment_deg_s": 0.2}
+    env = FlexArmVecEnv(8, cfg, seed=4)
+    env.reset()
+    rng = np.random.default_rng(1)
+    prev = env.task.r_prev.copy()
+    for _ in range(40):
+        env.step(rng.uniform(-1.0, 1.0, size=(8, 1)).astype(np.float32))
+        assert np.all(np.abs(env.task.r_prev - prev) <= inc + 1e-12)
+        assert np.all(np.abs(env.task.r_prev) <= rmax + 1e-12)
+        prev = env.task.r_prev.copy()
+    # a held full action ramps the residual by the increment each decision, up to its bound
+    one = FlexArmEnv({**cfg, "randomise_fraction": 0.0})
+    one.reset(seed=2, options={"theta0": math.radians(60.0), "theta_T": math.radians(20.0)})
+    rates = []
+    for _ in range(7):
+        one.step(np.array([1.0], np.float32))
+        rates.append(float(one.task.r_prev[0]))
+    np.testing.assert_allclose(rates, np.minimum(inc * np.arange(1, 8), rmax), atol=1e-12)
 
 
 def test_sensed_tip_rate_is_the_fitted_one_and_close_to_the_truth():
