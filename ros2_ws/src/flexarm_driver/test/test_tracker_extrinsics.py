@@ -73,6 +73,7 @@ def run_bridge(in_process_graph):
                 # a starved test process: no silence reconnects, theta may come late
                 Parameter("silence_timeout", value=5.0),
                 Parameter("reconnect_period", value=30.0),
+                Parameter("theta_wait", value=1.0),
             ],
         )
         g.add(node)
@@ -123,7 +124,7 @@ def test_matching_extrinsics_give_the_tip_in_base_link_and_its_deflection(run_br
         assert (m.point.x, m.point.y, m.point.z) == pytest.approx(tuple(TIP_BASE), abs=1e-8)
     for m in out["def"]:
         assert list(m.name) == ["tip_deflection"] and m.position[0] == pytest.approx(OMEGA, abs=1e-8)
-    assert node.diag.counters.get("implausible_target", 0) == 0
+    assert node.status()["counters"].get("implausible_target", 0) == 0
 
 
 @pytest.mark.slow
@@ -132,7 +133,8 @@ def test_a_wrong_tracker_pose_is_refused_by_the_along_link_check(run_bridge):
     rpy = (RPY_TRUE[0], RPY_TRUE[1], RPY_TRUE[2] + math.radians(10.0))
     node, out, sent = run_bridge(T_TRUE, rpy)
     assert out["def"] == [], f"{len(out['def'])} deflections published from a wrong frame"
-    assert node.diag.counters["implausible_target"] > 0.5 * sent, (node.diag.counters, sent)
+    counters = node.status()["counters"]
+    assert counters["implausible_target"] > 0.5 * sent, (counters, sent)
     # /diagnostics says why: counted, the reason, the level
     last = out["diag"][-1]
     values = {kv.key: kv.value for kv in last.values}

@@ -12,7 +12,7 @@ import pytest
 
 from conftest import LoopbackServer
 from conftest import wait_until as _wait
-from flexarm_driver.tracker_bridge import LinkSilence
+from flexarm_driver.tracker_core import LinkSilence
 from flexarm_driver.wire import encode_tracker_line
 
 
@@ -68,7 +68,7 @@ def bridge(in_process_graph):
 
     tracker = _Tracker()
 
-    def make(sim_time: bool):
+    def make(sim_time: bool, silence_timeout: float = 0.03):
         g = in_process_graph()
         # reconnect_period 30 s: a new connection's grace for its first byte, so only a link that
         # delivered and went silent is judged here.
@@ -79,6 +79,7 @@ def bridge(in_process_graph):
                     Parameter("tcp.port", value=tracker.port),
                     Parameter("use_sim_time", value=sim_time),
                     Parameter("reconnect_period", value=30.0),
+                    Parameter("silence_timeout", value=silence_timeout),
                     Parameter("autostart", value=True),
                 ],
             )
@@ -93,12 +94,17 @@ def bridge(in_process_graph):
         tracker.close()
 
 
+def _counters(node) -> dict:
+    return node.status()["counters"]
+
+
 def _lines(node) -> int:
-    return node.diag.counters.get("lines_received", 0)
+    return _counters(node).get("lines_received", 0)
 
 
 def _silence(node) -> tuple[float, float]:
-    return tuple(float(node.diag.values[f"last_silence_{k}_s"]) for k in ("ros", "wall"))
+    values = node.status()["values"]
+    return tuple(float(values[f"last_silence_{k}_s"]) for k in ("ros", "wall"))
 
 
 @pytest.mark.slow
@@ -107,28 +113,30 @@ def test_half_open_link_is_reconnected_on_wall_time(bridge):
     node, _ = make(sim_time=False)  # the rig: the node's clock is wall time
     tracker.send(100)
     assert _wait(lambda: tracker.connections >= 2), "never reconnected"
-    assert node.diag.counters["silence_reconnects"] == 1 and _lines(node) == 100
-    timeout = node.p["silence_timeout"]
+    assert _counters(node)["silence_reconnects"] == 1 and _lines(node) == 100
+    timeout = node.cfg.silence_timeout
     assert all(v > timeout for v in _silence(node)), _silence(node)
-    assert "half-open" in node.diag.values["last_silence"]
+    assert "half-open" in node.status()["values"]["last_silence"]
 
 
 @pytest.mark.slow
 def test_a_descheduled_reader_with_bytes_waiting_does_not_reconnect(bridge):
     make, tracker = bridge
-    node, _ = make(sim_time=False)
-    timeout = node.p["silence_timeout"]
-    # Stop the reader thread inside its first line (its publish queue's lock) for ten silence
-    # timeouts while 1000 more lines wait in the socket: it must read them all before it may
-    # judge silence (the old check, before the read, reconnected here and dropped them).
-    with node._pending_lock:
-        tracker.send(1)
-        assert _wait(lambda: _lines(node) == 1)
+    # a timeout long enough for this test to take the core's lock before it runs out
+    node, _ = make(sim_time=False, silence_timeout=0.3)
+    tracker.send(1)
+    assert _wait(lambda: _lines(node) == 1)
+    # Stop the reader thread after a read that found no byte (it waits for the core's lock to
+    # say so) for three silence timeouts while 1000 lines arrive in the socket: that empty
+    # read is judged on when it happened, and the reader reads the lines before it may judge
+    # silence again (judged on when the lock came free, it would reconnect and drop them).
+    with node.lock:
+        time.sleep(0.05)  # the reader's next read finds nothing and blocks on the lock
         tracker.send(1000)
-        time.sleep(10 * timeout)
+        time.sleep(3 * node.cfg.silence_timeout)
     # Then the tracker is silent for real: one reconnect, after every line was read.
     assert _wait(lambda: tracker.connections >= 2), "never reconnected"
-    assert node.diag.counters["silence_reconnects"] == 1 and _lines(node) == 1001
+    assert _counters(node)["silence_reconnects"] == 1 and _lines(node) == 1001
 
 
 @pytest.mark.slow
@@ -149,10 +157,10 @@ def test_on_sim_time_a_paused_plant_is_not_silence(bridge):
     tracker.send(100)
     assert _wait(lambda: _lines(node) == 100)
     # The plant pauses (sim time stands still) and sends nothing for 20 silence timeouts of wall.
-    time.sleep(20 * node.p["silence_timeout"])
-    assert tracker.connections == 1 and node.diag.counters["silence_reconnects"] == 0
+    time.sleep(20 * node.cfg.silence_timeout)
+    assert tracker.connections == 1 and _counters(node)["silence_reconnects"] == 0
     # Sim time goes on 40 ms (> silence_timeout) with nothing on the link: half-open.
     clock(5.04)
     assert _wait(lambda: tracker.connections >= 2), "never reconnected"
     ros_s, wall_s = _silence(node)
-    assert ros_s == pytest.approx(0.04, abs=1e-6) and wall_s >= 20 * node.p["silence_timeout"]
+    assert ros_s == pytest.approx(0.04, abs=1e-6) and wall_s >= 20 * node.cfg.silence_timeout
