@@ -7,19 +7,8 @@
     can.channel: can0
     can.host: 127.0.0.1
     can.port: 29536
-    # Wire formats (docs/wire_format.md): keep equal to the plant's.
-    wire.encoder_id: 385        # 0x181
-    wire.load_cell_id: 386      # 0x182
-    wire.valve_id: 528          # 0x210
-    wire.torque_id: 529         # 0x211
-    wire.encoder_counts_per_rev: 262144
-    wire.encoder_zero_offset: 0
-    wire.velocity_lsb: 0.0001
-    wire.force_lsb: 0.1
-    wire.torque_lsb: 0.001
-    linkage.kind: triangle
-    linkage.base_pivot: [0.29, -0.50]
-    linkage.link_pivot: [0.24, 0.0]
+    # CAN ids, scaling and the linkage: the hardware description, parameter hardware_file
+    # (empty: flexarm_driver/config/hardware.yaml).
     # Where the laser tracker stands in base_link (tracker_bridge converts each line with it;
     # docs/wire_format.md): keep equal to the plant's (flexarm_sim/config/plant.yaml), the
     # simulated tracker's true pose. Not identity on purpose: every graph run exercises the

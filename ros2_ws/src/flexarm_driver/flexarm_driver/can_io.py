@@ -10,7 +10,10 @@ import logging
 import socket
 import threading
 import time
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
+
+if TYPE_CHECKING:
+    from .common import CanBusConfig
 
 log = logging.getLogger(__name__)
 # python-can's socketcand client warns on every TCP read that splits a frame (normal
@@ -53,16 +56,16 @@ BATCH_MAX = 256  # frames handed to on_frames at once at most
 
 
 class CanLink:
-    """Open the bus from the can.* parameters, call on_frame for each frame, reconnect.
+    """Open the bus ``bus`` (the can.* parameters), call on_frame for each frame, reconnect.
 
-    on_frame(can_id, data: bytes, timestamp: float), or None for a link that only sends (its
-    receive side is drained in batches); on_frames([(can_id, data, timestamp), ...]), if given,
-    instead takes each frame with those already waiting behind it; on_state(connected, reason).
+    on_frame(can_id, data: bytes, timestamp: float); on_frames([(can_id, data, timestamp), ...]),
+    if given, instead takes each frame with those already waiting behind it; both None: a link
+    that only sends (its receive side is drained in batches); on_state(connected, reason).
     """
 
     def __init__(
         self,
-        values: dict[str, Any],
+        bus: CanBusConfig,
         on_frame: Callable[[int, bytes, float], None] | None,
         on_state: Callable[[bool, str], None],
         retry_period: float = 0.5,
@@ -70,9 +73,10 @@ class CanLink:
         on_realtime: Callable[[Any], None] | None = None,
         on_frames: Callable[[list[tuple[int, bytes, float]]], None] | None = None,
     ):
-        self.values = values
+        self.bus_config = bus
         self.on_frame = on_frame
         self.on_frames = on_frames
+        self._receives = on_frame is not None or on_frames is not None
         self.on_state = on_state
         self.retry_period = retry_period
         self.silence_timeout = silence_timeout
@@ -123,20 +127,18 @@ class CanLink:
                 self.on_state(False, reason)
 
     def _open(self):
-        from .common import open_bus
-
-        v = self.values
+        b = self.bus_config
         _tolerant_socketcand_parser()
-        if v["can.interface"] == "socketcand":
+        if b.interface == "socketcand":
             # Probe first: python-can's client retries connect() in a busy loop for 10 s.
-            with socket.create_connection((v["can.host"], int(v["can.port"])), timeout=0.5):
+            with socket.create_connection((b.host, int(b.port)), timeout=0.5):
                 pass
-        return open_bus(v)
+        return b.open()
 
     def _run(self) -> None:
         import can
 
-        priority = int(self.values.get("can.rx_realtime_priority", 0) or 0)
+        priority = int(self.bus_config.rx_realtime_priority)
         if priority > 0:
             from flexarm_node.realtime import make_current_thread_realtime
 
@@ -161,7 +163,7 @@ class CanLink:
                 self._drop(reason)
                 continue
             try:
-                msg = self._bus.recv(timeout=0.1) if self.on_frame is not None else self._drain()
+                msg = self._bus.recv(timeout=0.1) if self._receives else self._drain()
             except (can.CanError, OSError, AttributeError) as exc:
                 self._drop(f"receive failed: {exc}")
                 continue
@@ -169,14 +171,14 @@ class CanLink:
             if msg is None:
                 # python-can's socketcand client reads a closed peer as "no frame", so a
                 # silent bus (the plant emits 3 kHz of sensor frames) means a dead peer.
-                if self.values["can.interface"] == "socketcand":
+                if self.bus_config.interface == "socketcand":
                     if _peer_closed(self._bus):
                         self._drop("socketcand server closed the connection")
                     elif now - last_rx > self.silence_timeout:
                         self._drop(f"no frames for {self.silence_timeout:.1f} s: peer dead?")
                 continue
             last_rx = now
-            if self.on_frame is None:
+            if not self._receives:
                 continue
             if self.on_frames is None:
                 self.on_frame(*_frame(msg))

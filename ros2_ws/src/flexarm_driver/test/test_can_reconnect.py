@@ -137,7 +137,7 @@ def test_frames_of_a_new_connection_are_taken_at_once_and_old_ones_refused(senso
     assert _wait(lambda: _taken(node) == 20), node.diag.counters
     # The link drops; the producer runs on (7 frames nobody received: beyond the counter window).
     server.drop()
-    assert _wait(lambda: not node.connected)
+    assert _wait(lambda: not node.link.connected)
     assert _wait(lambda: _served(node, server)), "can_sensors did not reconnect"
     for k in range(27, 32):
         server.frame(k, 1.0 + 1e-3 * k)

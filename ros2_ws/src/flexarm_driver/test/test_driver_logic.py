@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from flexarm_driver.can_sensors import _Track
+from flexarm_driver.can_sensors_core import _Track
 from flexarm_driver.tip_matching import ThetaHistory, TipMatcher, tip_deflection
 
 
@@ -123,6 +123,6 @@ def test_nodes_refuse_invalid_parameters_at_start():
     assert r.returncode == 2 and "stale_timeout" in r.stderr
     # the tracker's pose: three finite numbers each (a pair, or a NaN, is refused with its name)
     r = _run_node("flexarm_driver.tracker_bridge", "-p", "tracker_to_base.translation:=[1.0, 2.0]")
-    assert r.returncode == 2 and "tracker_to_base.translation must be three finite numbers" in r.stderr, r.stderr
+    assert r.returncode == 2 and "tracker_to_base.translation must be 3 finite numbers" in r.stderr, r.stderr
     r = _run_node("flexarm_driver.tracker_bridge", "-p", "tracker_to_base.rpy:=[0.0, .nan, 0.0]")
-    assert r.returncode == 2 and "tracker_to_base.rpy must be three finite numbers" in r.stderr, r.stderr
+    assert r.returncode == 2 and "tracker_to_base.rpy must be 3 finite numbers" in r.stderr, r.stderr
