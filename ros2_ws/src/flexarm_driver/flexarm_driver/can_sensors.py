@@ -22,7 +22,7 @@ from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 
 from flexarm_node import topics
-from flexarm_node.config_params import BoundConfig
+from flexarm_node.config_params import BoundConfig, param
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import LogThrottle, PeriodicThread
@@ -39,31 +39,17 @@ from .hardware import load_hardware
 class CanSensorsNodeConfig:
     """Every parameter of the node: the bus, the hardware description, the node's own, the checks'."""
 
-    executor: str = field(
-        default="events",
-        metadata={
-            "description": "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: "
-            "SingleThreadedExecutor",
-            "choices": ("single", "events"),
-            "read_only": True,
-        },
+    executor: str = param(
+        "events",
+        "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: SingleThreadedExecutor",
+        choices=("single", "events"),
+        read_only=True,
     )
     can: common.CanBusConfig = field(default_factory=common.CanBusConfig)
     hardware_file: str = field(default="", metadata=common.HARDWARE_FILE_METADATA)
-    joint_name: str = field(default="theta", metadata={"description": "joint name in /joint_states", "read_only": True})
-    diagnostics_period: float = field(
-        default=1.0,
-        metadata={"description": "period of /diagnostics", "unit": "s", "range": (0.05, 60.0), "read_only": True},
-    )
-    check_period: float = field(
-        default=0.005,
-        metadata={
-            "description": "period of the stale-data check",
-            "unit": "s",
-            "range": (1e-3, 1.0),
-            "read_only": True,
-        },
-    )
+    joint_name: str = param("theta", "joint name in /joint_states", read_only=True)
+    diagnostics_period: float = param(1.0, "period of /diagnostics", "s", range=(0.05, 60.0), read_only=True)
+    check_period: float = param(0.005, "period of the stale-data check", "s", range=(1e-3, 1.0), read_only=True)
     checks: CanSensorsConfig = field(default_factory=CanSensorsConfig, metadata={"prefix": ""})
 
 

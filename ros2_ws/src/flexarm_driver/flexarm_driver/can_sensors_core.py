@@ -32,10 +32,11 @@ the encoder is stale because of it):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from flexarm_model import load_params
 from flexarm_model.linkage import moment_arm
+from flexarm_node.config_params import param
 
 from .hardware import HardwareDescription
 from .plausibility import ContinuityGate, CounterWindow, ReadLateness, joint_bounds
@@ -50,73 +51,46 @@ SAME_CLOCK_S = 60.0  # frame stamps this close to the node's clock are taken to 
 class CanSensorsConfig:
     """The frame checks' settings (every one may change at run time)."""
 
-    stale_timeout: float = field(
-        default=0.010,
-        metadata={"description": "no valid encoder frame for this long -> stale", "unit": "s", "range": (1e-3, 10.0)},
+    stale_timeout: float = param(0.010, "no valid encoder frame for this long -> stale", "s", range=(1e-3, 10.0))
+    load_cell_stale_timeout: float = param(
+        0.010, "no valid load-cell frame for this long -> effort unknown", "s", range=(1e-3, 10.0)
     )
-    load_cell_stale_timeout: float = field(
-        default=0.010,
-        metadata={
-            "description": "no valid load-cell frame for this long -> effort unknown",
-            "unit": "s",
-            "range": (1e-3, 10.0),
-        },
+    frozen_frames: int = param(5, "repeated rolling counters before a producer counts as frozen", range=(2, 1000))
+    stamp_source: str = param(
+        "frame", "header.stamp from the CAN frame timestamp or the receive time", choices=("frame", "receive")
     )
-    frozen_frames: int = field(
-        default=5,
-        metadata={"description": "repeated rolling counters before a producer counts as frozen", "range": (2, 1000)},
+    max_frame_age: float = param(
+        0.010,
+        "an encoder frame read later than this (its stamp-to-read delay above "
+        "the stream's floor, plausibility.ReadLateness) is counted late and not "
+        "published: a reader that fell behind catches up on fresh samples "
+        "instead of feeding the loop old ones; 0 disables",
+        "s",
+        range=(0.0, 10.0),
     )
-    stamp_source: str = field(
-        default="frame",
-        metadata={
-            "description": "header.stamp from the CAN frame timestamp or the receive time",
-            "choices": ("frame", "receive"),
-        },
+    counter_window: int = param(
+        4, "a frame may advance the rolling counter by at most this (lost frames)", range=(1, 14)
     )
-    max_frame_age: float = field(
-        default=0.010,
-        metadata={
-            "description": "an encoder frame read later than this (its stamp-to-read delay above the stream's "
-            "floor, plausibility.ReadLateness) is counted late and not published: a reader that fell behind "
-            "catches up on fresh samples instead of feeding the loop old ones; 0 disables",
-            "unit": "s",
-            "range": (0.0, 10.0),
-        },
+    max_accel: float = param(
+        round(_A_MAX, 1),
+        "hub acceleration bound (default: full torque plus twice the static root moment on the hub inertia, rig model)",
+        "rad/s^2",
+        name="plausibility.max_accel",
+        range=(1.0, 1e5),
     )
-    counter_window: int = field(
-        default=4,
-        metadata={
-            "description": "a frame may advance the rolling counter by at most this (lost frames)",
-            "range": (1, 14),
-        },
+    theta_margin: float = param(
+        2e-4,
+        "position tolerance on top of the model bound (quantisation, noise)",
+        "rad",
+        name="plausibility.theta_margin",
+        range=(0.0, 0.1),
     )
-    max_accel: float = field(
-        default=round(_A_MAX, 1),
-        metadata={
-            "param": "plausibility.max_accel",
-            "description": "hub acceleration bound (default: full torque plus twice the static root moment "
-            "on the hub inertia, rig model)",
-            "unit": "rad/s^2",
-            "range": (1.0, 1e5),
-        },
-    )
-    theta_margin: float = field(
-        default=2e-4,
-        metadata={
-            "param": "plausibility.theta_margin",
-            "description": "position tolerance on top of the model bound (quantisation, noise)",
-            "unit": "rad",
-            "range": (0.0, 0.1),
-        },
-    )
-    relock_time: float = field(
-        default=0.5,
-        metadata={
-            "param": "plausibility.relock_time",
-            "description": "a stream that jumped is taken again after this long of self-consistent frames",
-            "unit": "s",
-            "range": (0.0, 60.0),
-        },
+    relock_time: float = param(
+        0.5,
+        "a stream that jumped is taken again after this long of self-consistent frames",
+        "s",
+        name="plausibility.relock_time",
+        range=(0.0, 60.0),
     )
 
 

@@ -28,7 +28,7 @@ from std_srvs.srv import Trigger
 
 from flexarm_node import realtime as rt
 from flexarm_node import topics
-from flexarm_node.config_params import BoundConfig
+from flexarm_node.config_params import BoundConfig, param
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import E_STOP_QOS, LogThrottle, PeriodicThread, SourceWatch, subscribe_with_info
@@ -47,43 +47,27 @@ __all__ = ["E_STOP_QOS", "PARAMETER_CONFIGS", "ValveOutputNode", "ValveOutputNod
 class ValveOutputNodeConfig:
     """Every parameter of the node: the bus, the hardware description, the node's own, the core's."""
 
-    executor: str = field(
-        default="events",
-        metadata={
-            "description": "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: "
-            "SingleThreadedExecutor",
-            "choices": ("single", "events"),
-            "read_only": True,
-        },
+    executor: str = param(
+        "events",
+        "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: SingleThreadedExecutor",
+        choices=("single", "events"),
+        read_only=True,
     )
     can: common.CanBusConfig = field(default_factory=common.CanBusConfig)
     hardware_file: str = field(default="", metadata=common.HARDWARE_FILE_METADATA)
-    watchdog_period: float = field(
-        default=0.002,
-        metadata={
-            "description": "watchdog check / safe-frame period",
-            "unit": "s",
-            "range": (5e-4, 1.0),
-            "read_only": True,
-        },
-    )
-    diagnostics_period: float = field(
-        default=1.0,
-        metadata={"description": "period of /diagnostics", "unit": "s", "range": (0.05, 60.0), "read_only": True},
-    )
+    watchdog_period: float = param(0.002, "watchdog check / safe-frame period", "s", range=(5e-4, 1.0), read_only=True)
+    diagnostics_period: float = param(1.0, "period of /diagnostics", "s", range=(0.05, 60.0), read_only=True)
     # The command path (subscription -> CAN frame) runs on the executor's thread: with the loop
     # and the plant under SCHED_FIFO and this thread not, commands reach the drive late in
     # bursts (docs/realtime.md).
     realtime: rt.RealtimeConfig = field(default_factory=rt.RealtimeConfig)
-    sources_check_period: float = field(
-        default=0.2,
-        metadata={
-            "param": "sources.check_period",
-            "description": "graph check of the input topics' publishers",
-            "unit": "s",
-            "range": (0.01, 10.0),
-            "read_only": True,
-        },
+    sources_check_period: float = param(
+        0.2,
+        "graph check of the input topics' publishers",
+        "s",
+        name="sources.check_period",
+        range=(0.01, 10.0),
+        read_only=True,
     )
     valve: ValveOutputConfig = field(default_factory=ValveOutputConfig, metadata={"prefix": ""})
 

@@ -34,9 +34,10 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Protocol
 
+from flexarm_node.config_params import param
 from flexarm_node.safe_state_log import SafeStateLog
 
 from .plausibility import StreamGate
@@ -45,39 +46,25 @@ from .wire import WireConfig, encode_torque, encode_valve
 E_STOP_TOPIC = "/e_stop"
 
 
-def _sources(param: str, default: list, description: str):
-    return field(
-        default_factory=lambda: list(default),
-        metadata={"param": param, "description": description, "read_only": True},
-    )
+def _sources(name: str, default: list, description: str):
+    return param(description=description, default_factory=lambda: list(default), name=name, read_only=True)
 
 
 @dataclass(frozen=True)
 class ValveOutputConfig:
     """The command path's settings (command_timeout and max_torque may change at run time)."""
 
-    mode: str = field(
-        default="torque",
-        metadata={
-            "description": "which command drives the actuator: hydraulic (/valve_command) or torque "
-            "(/torque_command); must match the plant's actuator",
-            "choices": ("hydraulic", "torque"),
-            "read_only": True,
-        },
+    mode: str = param(
+        "torque",
+        "which command drives the actuator: hydraulic (/valve_command) or "
+        "torque (/torque_command); must match the plant's actuator",
+        choices=("hydraulic", "torque"),
+        read_only=True,
     )
-    command_timeout: float = field(
-        default=0.020,
-        metadata={"description": "no fresh command for this long -> safe state", "unit": "s", "range": (1e-3, 10.0)},
-    )
-    max_torque: float = field(
-        default=5000.0, metadata={"description": "|torque command| clip", "unit": "N m", "range": (1.0, 1e5)}
-    )
-    joint_name: str = field(
-        default="theta",
-        metadata={
-            "description": "joint a /torque_command must name (name == [joint_name], one effort)",
-            "read_only": True,
-        },
+    command_timeout: float = param(0.020, "no fresh command for this long -> safe state", "s", range=(1e-3, 10.0))
+    max_torque: float = param(5000.0, "|torque command| clip", "N m", range=(1.0, 1e5))
+    joint_name: str = param(
+        "theta", "joint a /torque_command must name (name == [joint_name], one effort)", read_only=True
     )
     sources_command: list = _sources(
         "sources.command",
@@ -87,14 +74,12 @@ class ValveOutputConfig:
     sources_e_stop: list = _sources(
         "sources.e_stop", ["e_stop"], "node names whose /e_stop false may release the e-stop"
     )
-    sequence_window: int = field(
-        default=200,
-        metadata={
-            "param": "sources.sequence_window",
-            "description": "publication sequence numbers a command may run ahead of the last (lost messages)",
-            "range": (1, 100000),
-            "read_only": True,
-        },
+    sequence_window: int = param(
+        200,
+        "publication sequence numbers a command may run ahead of the last (lost messages)",
+        name="sources.sequence_window",
+        range=(1, 100000),
+        read_only=True,
     )
 
     def __post_init__(self) -> None:
