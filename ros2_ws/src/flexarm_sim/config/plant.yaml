@@ -2,16 +2,9 @@
 # by its parameter descriptor (see docs/sim.md) and validated at start and at run time.
 /**:
   ros__parameters:
-    # Wire formats and linkage: keep equal to flexarm_driver/config/driver.yaml
-    # (the defaults of flexarm_driver.wire.WireConfig / flexarm_model.linkage).
-    wire.encoder_id: 385        # 0x181
-    wire.load_cell_id: 386      # 0x182
-    wire.valve_id: 528          # 0x210
-    wire.torque_id: 529         # 0x211
-    wire.encoder_counts_per_rev: 262144
-    linkage.kind: triangle
-    linkage.base_pivot: [0.29, -0.50]
-    linkage.link_pivot: [0.24, 0.0]
+    # Wire ids, scaling and the linkage: the hardware description the drivers load too
+    # (empty: flexarm_driver/config/hardware.yaml).
+    hardware_file: ""
     # The simulated tracker's pose in base_link (the tip goes out in its frame): keep equal to
     # flexarm_driver/config/driver.yaml (the bridge's calibration). Floats only.
     tracker_to_base.translation: [6.0, -2.5, 0.8]   # [m]

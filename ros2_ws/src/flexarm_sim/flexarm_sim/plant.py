@@ -3,9 +3,10 @@
 :class:`PlantCore` owns one :class:`flexarm_model.ArmModel`, the actuator (ideal
 torque or :class:`flexarm_model.hydraulics.HydraulicActuator`), the emulated devices
 (encoder, load cell, tracker, valve/torque drive electronics) and the faults.  Each
-tick the node calls :meth:`sample` (sensor frames and tracker line for the current
-state), then :meth:`advance` (one step with the command the drive holds).  Command
-frames from the bus go to :meth:`on_command_frame` (any thread).
+tick its user (flexarm_sim.rig.PlantRig, the in-process rig loop) calls :meth:`sample`
+(sensor frames and tracker line for the current state), then :meth:`advance` (one step
+with the command the drive holds).  Command frames from the bus go to
+:meth:`on_command_frame` (any thread); run-time settings to :meth:`configure`.
 
 Time ``t`` is whatever clock the node runs on (wall time in real time, sim time in
 lock-step); frames carry it as their sample time.
@@ -27,7 +28,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -64,14 +65,22 @@ RATE_FAULTS = (
 )
 
 
+def _std(description: str, unit: str, hi: float) -> dict:
+    return {"description": description, "unit": unit, "range": (0.0, hi)}
+
+
 @dataclass
 class SensorNoise:
-    """Standard deviations of the sensor noise (before quantisation on the wire)."""
+    """Standard deviations of the sensor noise (before quantisation on the wire); the plant
+    node's ``noise.*`` parameters (flexarm_sim.config)."""
 
-    encoder: float = 0.0  # [rad]: an absolute encoder's error is its quantisation
-    encoder_velocity: float = 2e-4  # [rad/s]
-    force: float = 5.0  # [N]: U9B 20 kN class 0.1 % -> ~20 N, amplifier-filtered
-    tracker: float = 1.5e-5  # [m]: AT960 MPE +-15 um + 6 um/m (dynamic mode)
+    # An absolute encoder's error is its quantisation.
+    encoder: float = field(default=0.0, metadata=_std("encoder noise std (quantisation is on the wire)", "rad", 0.1))
+    encoder_velocity: float = field(default=2e-4, metadata=_std("encoder velocity noise std", "rad/s", 1.0))
+    # U9B 20 kN class 0.1 % -> ~20 N, amplifier-filtered.
+    force: float = field(default=5.0, metadata=_std("load-cell noise std", "N", 1000.0))
+    # AT960 MPE +-15 um + 6 um/m (dynamic mode).
+    tracker: float = field(default=1.5e-5, metadata=_std("tracker noise std per axis", "m", 0.01))
 
 
 @dataclass
@@ -285,6 +294,64 @@ class PlantCore:
         self.t = 0.0
         self._noise_block = np.empty((0, 6))
         self._noise_i = 0
+
+    # --- run-time settings and status -------------------------------------------------------
+    def configure(
+        self,
+        *,
+        faults=None,
+        disturbances: Disturbances | None = None,
+        noise: SensorNoise | None = None,
+        device_timeout: float | None = None,
+    ) -> None:
+        """Change what may change at run time (None: keep). ``faults``: any object with the
+        fields of :class:`Faults` (e.g. flexarm_sim.config.FaultConfig); each applies from the
+        next :meth:`sample` / :meth:`advance`."""
+        if disturbances is not None:
+            err = self.payload_change_error(disturbances.payload_change)
+            if err:
+                raise ValueError(err)
+            self.disturbances = Disturbances(**{f.name: getattr(disturbances, f.name) for f in fields(Disturbances)})
+        if faults is not None:
+            self.faults = Faults(**{f.name: getattr(faults, f.name) for f in fields(Faults)})
+        if noise is not None:
+            self.noise = SensorNoise(**{f.name: getattr(noise, f.name) for f in fields(SensorNoise)})
+        if device_timeout is not None:
+            self.device_timeout = float(device_timeout)
+
+    def status(self) -> dict:
+        """Counters and state for /diagnostics (plain values)."""
+        s = self.stats
+        out = {
+            "ticks": s.ticks,
+            "command_frames": s.command_frames,
+            "bad_command_frames": s.bad_command_frames,
+            "device_timeouts": s.device_timeouts,
+            "lost_frames": s.lost_frames,
+            "corrupted_frames": s.corrupted_frames,
+            "drive_locks": s.drive_locks,
+            "faults": self.faults.active(),
+            "disturbances": self.disturbances.active(),
+        }
+        if self.actuator == "torque":
+            lock = self.lock
+            out["drive_lock"] = (
+                f"engaged at {math.degrees(lock.theta):.3f} deg, {lock.tau:.1f} N m" if lock.engaged else "released"
+            )
+        return out
+
+    def expect_command(self) -> None:
+        """Lock-step: from now on :meth:`wait_for_command` waits for a new command frame."""
+        self.new_command.clear()
+
+    def wait_for_command(self, timeout: float) -> bool:
+        """Lock-step: wait up to ``timeout`` wall seconds for a command frame since
+        :meth:`expect_command`; False on timeout."""
+        return self.new_command.wait(timeout)
+
+    def release_waiters(self) -> None:
+        """Stop a :meth:`wait_for_command` now (shutting down)."""
+        self.new_command.set()
 
     # --- commands from the bus ----------------------------------------------------------
     def on_command_frame(self, can_id: int, data: bytes, t: float) -> bool:

@@ -198,3 +198,26 @@ def _check_clock(bus, domain, tau):
         ex.shutdown()
         node.destroy_node()
         ctx.try_shutdown()
+
+
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ("can.host:=10.0.0.1", "can.host must be a loopback address"),
+        ("hardware_file:=/nonexistent/hardware.yaml", "cannot read hardware description"),
+        ("disturbance.payload_change:=-1000.0", "disturbance.payload_change"),
+    ],
+)
+def test_an_invalid_start_value_is_refused_with_one_line_and_exit_2(override, words):
+    env = _env(int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200)))
+    res = subprocess.run(
+        [sys.executable, "-m", "flexarm_sim.plant_node", "--ros-args", "-p", "can.port:=0", "-p", "tracker.port:=0"]
+        + ["-p", override],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and words in lines[0], res.stderr
