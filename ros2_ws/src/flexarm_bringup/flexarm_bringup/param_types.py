@@ -15,9 +15,8 @@ Where the declared type comes from, for a graph's node, without starting it
 (:func:`declared_values`): the values the graph's parameter files and
 overrides give the node (the node accepts them, so they have its declared
 types); for a name not there, the node's own parameter table, read from its
-executable's module (module-level lists of ``flexarm_node.params.Param`` and
-the config dataclasses whose fields carry parameter metadata, see
-``flexarm_node.config_params``). A parameter found in neither is passed as
+executable's module (the config dataclasses whose fields carry parameter
+metadata, see ``flexarm_node.config_params``). A parameter found in neither is passed as
 parsed.
 
 Actuator mode. The plant's ``actuator``, the valve driver's ``mode`` and the
@@ -111,10 +110,6 @@ def coerce(value, reference):
 # --------------------------------------------------------------------------- declared tables
 
 
-def _param_like(x) -> bool:
-    return hasattr(x, "name") and hasattr(x, "default") and isinstance(x.name, str)
-
-
 def _config_dataclass(x) -> bool:
     if not (isinstance(x, type) and dataclasses.is_dataclass(x)):
         return False
@@ -135,10 +130,7 @@ def _module_table(module_name: str) -> tuple[tuple[str, Any], ...]:
         return ()
     table: dict[str, Any] = {}
     for value in list(vars(mod).values()):
-        if isinstance(value, (list, tuple)) and value and all(_param_like(p) for p in value):
-            for p in value:
-                table.setdefault(p.name, p.default)
-        elif _config_dataclass(value):
+        if _config_dataclass(value):
             try:
                 from flexarm_node.config_params import param_specs
 

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 from flexarm_node.config_params import (
+    executor_param,
     from_parameters,
     package_file,
     param,
@@ -78,12 +79,7 @@ class ControllerNodeConfig:
     aux_decimation: int = param(
         10, "publish /control/estimate and /control/reference every N cycles (CPU)", read_only=True, range=(1, 1000)
     )
-    executor: str = param(
-        "events",
-        "events: rclpy EventsExecutor (a tenth of the CPU) | single: SingleThreadedExecutor",
-        read_only=True,
-        choices=("events", "single"),
-    )
+    executor: str = executor_param()
     # The 1 kHz loop thread (loop_mode thread or sensor) only.
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     diagnostics_period: float = param(1.0, "period of /diagnostics", "s", read_only=True, range=(0.05, 60.0))

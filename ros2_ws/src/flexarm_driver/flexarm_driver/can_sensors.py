@@ -22,7 +22,7 @@ from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 
 from flexarm_node import topics
-from flexarm_node.config_params import BoundConfig, param
+from flexarm_node.config_params import BoundConfig, executor_param, param
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import LogThrottle, PeriodicThread
@@ -39,12 +39,7 @@ from .hardware import load_hardware
 class CanSensorsNodeConfig:
     """Every parameter of the node: the bus, the hardware description, the node's own, the checks'."""
 
-    executor: str = param(
-        "events",
-        "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: SingleThreadedExecutor",
-        choices=("single", "events"),
-        read_only=True,
-    )
+    executor: str = executor_param()
     can: common.CanBusConfig = field(default_factory=common.CanBusConfig)
     hardware_file: str = field(default="", metadata=common.HARDWARE_FILE_METADATA)
     joint_name: str = param("theta", "joint name in /joint_states", read_only=True)

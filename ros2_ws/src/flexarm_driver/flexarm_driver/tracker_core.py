@@ -54,7 +54,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
-from flexarm_node.config_params import param
+from flexarm_node.config_params import executor_param, param
 
 from .extrinsics import TrackerPose
 from .plausibility import RateGate, StreamGate
@@ -105,12 +105,7 @@ class TrackerSerialConfig:
 class TrackerBridgeConfig:
     """The bridge's parameters (flexarm_node.config_params: each field is one, nested ones prefixed)."""
 
-    executor: str = param(
-        "events",
-        "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: SingleThreadedExecutor",
-        choices=("single", "events"),
-        read_only=True,
-    )
+    executor: str = executor_param()
     transport: str = param("tcp", "tracker stream transport", choices=("tcp", "serial"), read_only=True)
     tcp: TrackerTcpConfig = field(default_factory=TrackerTcpConfig)
     serial: TrackerSerialConfig = field(default_factory=TrackerSerialConfig)

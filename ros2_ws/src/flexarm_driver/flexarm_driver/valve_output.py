@@ -28,7 +28,7 @@ from std_srvs.srv import Trigger
 
 from flexarm_node import realtime as rt
 from flexarm_node import topics
-from flexarm_node.config_params import BoundConfig, param
+from flexarm_node.config_params import BoundConfig, executor_param, param
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import E_STOP_QOS, LogThrottle, PeriodicThread, SourceWatch, subscribe_with_info
@@ -47,12 +47,7 @@ __all__ = ["E_STOP_QOS", "PARAMETER_CONFIGS", "ValveOutputNode", "ValveOutputNod
 class ValveOutputNodeConfig:
     """Every parameter of the node: the bus, the hardware description, the node's own, the core's."""
 
-    executor: str = param(
-        "events",
-        "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: SingleThreadedExecutor",
-        choices=("single", "events"),
-        read_only=True,
-    )
+    executor: str = executor_param()
     can: common.CanBusConfig = field(default_factory=common.CanBusConfig)
     hardware_file: str = field(default="", metadata=common.HARDWARE_FILE_METADATA)
     watchdog_period: float = param(0.002, "watchdog check / safe-frame period", "s", range=(5e-4, 1.0), read_only=True)

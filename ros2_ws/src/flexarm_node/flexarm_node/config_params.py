@@ -63,6 +63,21 @@ def param(
     return dataclasses.field(default=default, default_factory=default_factory, metadata=md)
 
 
+#: a node's ``executor`` parameter: its choices (flexarm_node.run.make_executor builds them)
+EXECUTORS = ("single", "events")
+
+
+def executor_param() -> Any:
+    """The ``executor`` field of a node's config. A 1 kHz subscription costs about half a core
+    under SingleThreadedExecutor, a seventh under EventsExecutor (rclpy 7.1, docs/realtime.md)."""
+    return param(
+        "events",
+        "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: SingleThreadedExecutor",
+        choices=EXECUTORS,
+        read_only=True,
+    )
+
+
 class ConfigError(ValueError):
     """A parameter value refused; the message names the parameter and why."""
 

@@ -9,8 +9,8 @@ import rclpy
 import rclpy.executors
 from rclpy.node import Node
 
+from .config_params import EXECUTORS, ConfigError
 from .node_support import clean_stop
-from .params import Param, ParamError
 
 
 def safe_publish(node: Node, pub, msg) -> bool:
@@ -26,25 +26,6 @@ def safe_publish(node: Node, pub, msg) -> bool:
 
 def _invalid_parameter(exc: BaseException) -> str:
     return f"[ERROR] invalid parameter: {exc}"
-
-
-EXECUTORS = ("single", "events")
-
-# A node's executor as a parameter (the drivers and the plant). A 1 kHz subscription costs
-# about half a core under SingleThreadedExecutor, a seventh under EventsExecutor (rclpy 7.1,
-# measured alone, one publisher and one subscriber: docs/realtime.md).
-EXECUTOR_PARAM = Param(
-    "executor",
-    "events",
-    "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: SingleThreadedExecutor",
-    choices=EXECUTORS,
-    read_only=True,
-)
-
-
-def executor_from_param(node):
-    """The executor named by a node's ``executor`` parameter (``node.p``, EXECUTOR_PARAM)."""
-    return make_executor(node.p["executor"], node.context)
 
 
 def make_executor(kind: str, context):
@@ -63,7 +44,7 @@ def run_node(
     args=None,
     *,
     executor: Callable[[Node], Any] | None = None,
-    refused: tuple[type[BaseException], ...] = (ParamError,),
+    refused: tuple[type[BaseException], ...] = (ConfigError,),
     refusal_text: Callable[[BaseException], str] = _invalid_parameter,
 ) -> int:
     """main() of every node: init, spin, clean exit on SIGINT/SIGTERM; 2 on a refused config.

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from flexarm_driver.common import HARDWARE_FILE_METADATA
 from flexarm_driver.extrinsics import TrackerPose
 from flexarm_model.hydraulics import HydraulicParams
+from flexarm_node.config_params import executor_param
 from flexarm_node.realtime import RealtimeConfig
 
 from .plant import ACTUATORS, BOOL_FAULTS, RATE_FAULTS, SensorNoise
@@ -137,13 +138,7 @@ class DisturbanceConfig:
 class PlantConfig:
     """Every parameter of the plant node."""
 
-    executor: str = field(
-        default="events",
-        metadata=_ro(
-            "events: rclpy EventsExecutor (a fraction of the CPU per message) | single: SingleThreadedExecutor",
-            choices=("events", "single"),
-        ),
-    )
+    executor: str = executor_param()
     actuator: str = field(
         default="torque",
         metadata=_ro("actuator mode: torque (ideal, the paper's) or hydraulic (valve + cylinder)", choices=ACTUATORS),
