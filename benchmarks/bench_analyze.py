@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-for pkg in ("flexarm_bringup", "flexarm_model"):
+for pkg in ("flexarm_bag", "flexarm_tools", "flexarm_bringup", "flexarm_model"):
     sys.path.insert(0, str(ROOT / "ros2_ws/src" / pkg))
 
 
 def write_bag(path, seconds):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from flexarm_bringup.bag_reader import typestore
+    from flexarm_bag.bag_reader import typestore
 
     ts = typestore()
     T = ts.types
@@ -127,8 +127,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=60.0)
     a = ap.parse_args()
-    from flexarm_bringup import analyze as A
-    from flexarm_bringup.report import write_report
+    from flexarm_tools import analyze as A
+    from flexarm_tools.report import write_report
 
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "bag"

@@ -35,7 +35,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / "flexarm_bringup"))
+for _pkg in ("flexarm_bringup", "flexarm_bag", "flexarm_tools"):
+    sys.path.insert(0, str(ROOT / "ros2_ws" / "src" / _pkg))
 OUT = ROOT / "benchmarks" / "results" / "lockstep.json"
 NODES = ("plant", "can_sensors", "tracker_bridge", "valve_output", "pde_controller", "sac_planner", "recorder")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -49,7 +50,7 @@ def cpu_seconds(pid: int) -> float:
 
 def joint_stamps(bag: Path) -> list[float]:
     """Sim-time stamps [s] of the /joint_states samples in the bag."""
-    from flexarm_bringup.bag_reader import deserialize, iter_bag
+    from flexarm_bag.bag_reader import deserialize, iter_bag
 
     return [(lambda s: s.sec + 1e-9 * s.nanosec)(deserialize(m).header.stamp) for m in iter_bag(bag, ["/joint_states"])]
 
@@ -61,7 +62,7 @@ def run(graph: str, duration: float, sets: list[str], domain: int, exclude: list
     argv = [
         sys.executable,
         "-m",
-        "flexarm_bringup.cli",
+        "flexarm_tools.cli",
         "launch",
         graph,
         "--domain",

@@ -148,7 +148,7 @@ def graph_run(
     cmd = [
         sys.executable,
         "-m",
-        "flexarm_bringup.cli",
+        "flexarm_tools.cli",
         "launch",
         graph,
         "--domain",

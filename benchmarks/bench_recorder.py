@@ -61,7 +61,7 @@ def cpu_seconds(pid):
 
 
 def run(executor, seconds, rate, tmp):
-    from flexarm_bringup.bag_reader import deserialize, iter_bag
+    from flexarm_bag.bag_reader import deserialize, iter_bag
 
     env = dict(
         os.environ,
@@ -75,7 +75,7 @@ def run(executor, seconds, rate, tmp):
         [
             sys.executable,
             "-m",
-            "flexarm_bringup.recorder_node",
+            "flexarm_bag.recorder_node",
             "--ros-args",
             "-p",
             f"output:={bag}",

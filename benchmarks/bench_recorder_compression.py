@@ -59,7 +59,7 @@ def end_to_end(compression: str, seconds: float, rate: float, tmp: Path, tag: st
         [
             sys.executable,
             "-m",
-            "flexarm_bringup.recorder_node",
+            "flexarm_bag.recorder_node",
             "--ros-args",
             "-p",
             f"output:={bag}",
@@ -81,7 +81,7 @@ def end_to_end(compression: str, seconds: float, rate: float, tmp: Path, tag: st
     finally:
         rec.send_signal(signal.SIGINT)
         _, err = rec.communicate(timeout=60)
-    from flexarm_bringup.bag_reader import bag_compression, iter_bag
+    from flexarm_bag.bag_reader import bag_compression, iter_bag
 
     recorded = sum(1 for _ in iter_bag(bag))
     import re
@@ -108,7 +108,7 @@ def end_to_end(compression: str, seconds: float, rate: float, tmp: Path, tag: st
 def isolated(bag: Path, tmp: Path, repeats: int) -> dict:
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
-    from flexarm_bringup.bag_reader import iter_bag, typestore
+    from flexarm_bag.bag_reader import iter_bag, typestore
 
     msgs = list(iter_bag(bag))
     out = {}

@@ -49,7 +49,7 @@ retry 90 timeout 20 ros2 topic echo /tip_deflection --once >"$OUT/echo_ros2.txt"
     || { tail -n 40 "$OUT/launch.log" >&2; fail "ros2 topic echo /tip_deflection --once"; }
 grep -q "tip_deflection" "$OUT/echo_ros2.txt" || fail "no tip_deflection message"
 log "2. ros2 topic echo /tip_deflection --once: ok"
-flexarm() { python3 -m flexarm_bringup.cli "$@"; }
+flexarm() { python3 -m flexarm_tools.cli "$@"; }
 flexarm topic echo /tip_deflection --once --wait 30 >"$OUT/echo_flexarm.txt" || fail "flexarm topic echo"
 flexarm topic hz /joint_states --duration 3 --wait 30 | tail -n 2 || fail "flexarm topic hz"
 flexarm param get plant rate_hz --wait 30 || fail "flexarm param get"
@@ -66,6 +66,6 @@ grep -q "/joint_states" "$OUT/ros2_bag_info.txt" || fail "ros2 bag info on the r
 flexarm record -o "$OUT/flexarm_bag" --duration "$SECONDS_RECORD" || fail "flexarm record"
 ros2 bag info "$OUT/flexarm_bag" | tee "$OUT/flexarm_bag_info.txt"
 grep -Eq "Messages: +[1-9]" "$OUT/flexarm_bag_info.txt" || fail "ros2 bag info on flexarm's zstd bag"
-python3 -m flexarm_bringup.bag_cli info "$OUT/flexarm_bag" | head -n 3
+python3 -m flexarm_tools.bag_cli info "$OUT/flexarm_bag" | head -n 3
 
 log "all steps passed"

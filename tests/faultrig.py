@@ -439,7 +439,7 @@ class Graph:
         argv = [
             sys.executable,
             "-m",
-            "flexarm_bringup.cli",
+            "flexarm_tools.cli",
             "launch",
             str(self.graph_file),
             "--domain",

@@ -18,7 +18,9 @@ FLOORS = {
     "flexarm_control": 4,
     "flexarm_planner": 5,
     "flexarm_experiments": 6,
-    "flexarm_bringup": 7,
+    "flexarm_bag": 2,  # rosbag2 I/O: rclpy, message types and flexarm_node only
+    "flexarm_bringup": 7,  # launch tooling
+    "flexarm_tools": 8,  # the flexarm command
 }
 #: what a package above the drivers may take from flexarm_driver: the hardware's formats and
 #: gates, never node plumbing (that is flexarm_node's)

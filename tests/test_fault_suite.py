@@ -552,7 +552,7 @@ def test_bag_holds_every_message_and_no_nan_anywhere(rig):
 
 
 def _bag_messages(bag):
-    from flexarm_bringup.bag_reader import deserialize, iter_bag
+    from flexarm_bag.bag_reader import deserialize, iter_bag
 
     out: dict[str, list] = {}
     for m in iter_bag(bag):
@@ -805,7 +805,7 @@ def test_controller_killed_mid_move_valve_watchdog_goes_safe(ros_env, ros_domain
         time.sleep(1.5)  # > recorder flush_period (0.5 s): what came before the fault is on disk
         graph.kill("recorder")
         probe.wait(lambda: not graph.alive("recorder"), 10, "the recorder to die")
-        from flexarm_bringup.bag_reader import bag_is_complete
+        from flexarm_bag.bag_reader import bag_is_complete
 
         assert not bag_is_complete(graph.bag)
         _check_bag(probe, graph.bag, r.t_inject_sim)

@@ -38,7 +38,7 @@ def sim_rig(ros_env):
         f"tracker_bridge.tcp.port={trk}",
     ]
     group = ProcessGroup(ros_env)
-    argv = [sys.executable, "-m", "flexarm_bringup.cli", "launch", "sim_rig", "--duration", "600"]
+    argv = [sys.executable, "-m", "flexarm_tools.cli", "launch", "sim_rig", "--duration", "600"]
     for s in sets:
         argv += ["--set", s]
     launch = group.start(argv, name="sim_rig")
@@ -55,7 +55,7 @@ def sim_rig(ros_env):
 
 def tool(ros_env, *args, timeout=120) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "flexarm_bringup.cli", *args],
+        [sys.executable, "-m", "flexarm_tools.cli", *args],
         env=ros_env,
         capture_output=True,
         text=True,
@@ -193,7 +193,7 @@ async def _foxglove_client(port: int, want: set[str], n_each: int, timeout: floa
 
 
 def test_view_streams_topics_with_ros2msg_schemas(sim_rig, ros_env, processes):
-    view = processes.start([sys.executable, "-m", "flexarm_bringup.cli", "view", "--port", "0"], name="view")
+    view = processes.start([sys.executable, "-m", "flexarm_tools.cli", "view", "--port", "0"], name="view")
     port = int(view.wait_for_line(r"serving ws://127\.0\.0\.1:(\d+)", timeout=60).group(1))
     view.wait_for_line(r"channel /tip_deflection", timeout=60)
     out = asyncio.run(

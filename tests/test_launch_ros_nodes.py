@@ -57,7 +57,7 @@ def test_launched_ros_node_is_reachable_and_stops_cleanly(tmp_path, processes, r
         [
             sys.executable,
             "-m",
-            "flexarm_bringup.cli",
+            "flexarm_tools.cli",
             "launch",
             str(tmp_path / "g.yaml"),
             "--domain",

@@ -26,9 +26,9 @@ def test_the_documented_table_is_the_contract():
 
 
 def test_the_recorder_records_the_interface_by_default():
-    from flexarm_bringup.recorder_core import INTERFACE_TOPICS
+    from flexarm_bag.recorder_core import INTERFACE_TOPICS
 
-    cfg = yaml.safe_load((ROOT / "ros2_ws/src/flexarm_bringup/config/recorder.yaml").read_text())
+    cfg = yaml.safe_load((ROOT / "ros2_ws/src/flexarm_bag/config/recorder.yaml").read_text())
     listed = cfg["/**"]["ros__parameters"]["topics"]
     assert listed == [t.name for t in topics.INTERFACE]
     assert INTERFACE_TOPICS == topics.types(*topics.INTERFACE)

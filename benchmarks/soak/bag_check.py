@@ -1,5 +1,5 @@
 """The soak's bag against what the benchmark received: counts, order, finiteness, the recorder's own
-counts; read with the project's bag reader (flexarm_bringup.bag_reader)."""
+counts; read with the project's bag reader (flexarm_bag.bag_reader)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flexarm_bringup.bag_reader import (
+from flexarm_bag.bag_reader import (
     FAST_DECODERS,
     BagError,
     bag_info,

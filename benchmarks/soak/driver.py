@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from procstat import ProcSampler
 
-from flexarm_bringup.bag_reader import header_stamp_ns
+from flexarm_bag.bag_reader import header_stamp_ns
 
 STAMPED = ("/joint_states", "/tip_position", "/tip_deflection")  # compared by header stamp
 BY_RECEIVE = (

@@ -3,7 +3,7 @@
 <package format="3">
   <name>flexarm_bringup</name>
   <version>0.1.0</version>
-  <description>Launch files, graph configs, the flexarm command (launcher, recorder, replay, analysis, reproduce).</description>
+  <description>Launch tooling: the graphs (config/graphs), launch files, the launcher and lifecycle client, effective configuration, parameter typing.</description>
   <maintainer email="dev@flexarm.local">flexarm developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -22,9 +22,8 @@
   <exec_depend>flexarm_control</exec_depend>
   <exec_depend>flexarm_planner</exec_depend>
   <exec_depend>flexarm_sim</exec_depend>
-  <exec_depend>flexarm_experiments</exec_depend>
+  <exec_depend>flexarm_bag</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-matplotlib</exec_depend>
   <!-- launch/*.launch.py on a full ROS 2 install; `flexarm launch` needs neither -->
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>

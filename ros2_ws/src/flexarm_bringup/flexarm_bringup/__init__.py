@@ -1,1 +1,1 @@
-"""Launch files, graph configs, the flexarm command (launcher, recorder, replay, analysis, reproduce)."""
+"""Launch tooling: the graphs, the launcher (`flexarm launch`), the lifecycle client, effective configuration."""

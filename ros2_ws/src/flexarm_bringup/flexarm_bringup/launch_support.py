@@ -93,7 +93,7 @@ def launch_node_specs(
 
 
 def loopback_profile() -> Path | None:
-    from flexarm_bringup.launcher import repo_root
+    from flexarm_node.config_params import repo_root
 
     root = repo_root()
     return root / "config" / "fastdds_localhost.xml" if root is not None else None

@@ -40,6 +40,7 @@ from typing import IO, Mapping, Sequence
 
 from flexarm_bringup.dds_shm import clean_stale_segments
 from flexarm_bringup.graph import Graph, NodeCommand
+from flexarm_node.config_params import repo_root
 
 _PR_SET_PDEATHSIG = 1
 try:  # looked up once here: the child between fork and exec must not dlopen
@@ -63,16 +64,6 @@ def _signal_name(code: int | None) -> str:
         except ValueError:
             return str(code)
     return str(code)
-
-
-def repo_root() -> Path | None:
-    root = os.environ.get("FLEXARM_ROOT")
-    if root and (Path(root) / "config" / "fastdds_localhost.xml").is_file():
-        return Path(root)
-    for parent in Path(__file__).resolve().parents:
-        if (parent / "config" / "fastdds_localhost.xml").is_file() and (parent / "ros2_ws").is_dir():
-            return parent
-    return None
 
 
 def pick_domain_id(explicit: int | None, env: Mapping[str, str]) -> int:

@@ -34,7 +34,7 @@ REALTIME_PDE = PDE + (
 REALTIME_PID = PID + ("flexarm_control/config/controller_realtime.yaml",)
 PLANNER = ("sac_planner", "flexarm_planner", "sac_planner", "flexarm_planner/config/planner.yaml")
 LOCKSTEP = "flexarm_bringup/config/lockstep.yaml"
-RECORDER = ("recorder", "flexarm_bringup", "recorder", "flexarm_bringup/config/recorder.yaml")
+RECORDER = ("recorder", "flexarm_bag", "recorder", "flexarm_bag/config/recorder.yaml")
 
 EXPECTED = {
     "sim_rig": [PLANT, *DRIVERS],

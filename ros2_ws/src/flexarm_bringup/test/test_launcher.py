@@ -339,7 +339,7 @@ def test_ros_environment_set_and_ros_args(tmp_path, dummy):
 
 def _cli(args, **kwargs):
     return subprocess.Popen(
-        [sys.executable, "-m", "flexarm_bringup.cli", *args],
+        [sys.executable, "-m", "flexarm_tools.cli", *args],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,

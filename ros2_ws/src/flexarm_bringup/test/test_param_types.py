@@ -6,10 +6,10 @@ import textwrap
 
 import pytest
 
-from flexarm_bringup import cli
 from flexarm_bringup import graph as g
 from flexarm_bringup import param_types as pt
 from flexarm_bringup.launch_support import launch_node_specs
+from flexarm_tools import cli
 
 
 @pytest.mark.parametrize(

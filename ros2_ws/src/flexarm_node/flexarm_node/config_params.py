@@ -306,6 +306,19 @@ def declare(node, config) -> dict[str, Any]:
     return values
 
 
+def repo_root() -> Path | None:
+    """The flexarm checkout this code runs from (FLEXARM_ROOT, else a parent of this file), or None."""
+    import os
+
+    root = os.environ.get("FLEXARM_ROOT")
+    if root and (Path(root) / "config" / "fastdds_localhost.xml").is_file():
+        return Path(root)
+    for parent in Path(__file__).resolve().parents:
+        if (parent / "config" / "fastdds_localhost.xml").is_file() and (parent / "ros2_ws").is_dir():
+            return parent
+    return None
+
+
 def package_file(package: str, relpath: str) -> Path:
     """``<package>/<relpath>`` where a graph finds it: the package share of a sourced
     prefix (AMENT_PREFIX_PATH), else the package's source tree."""

@@ -34,7 +34,7 @@ nodes:
     parameters: [flexarm_planner/config/planner.yaml]
     required: true
   - name: recorder
-    package: flexarm_bringup
+    package: flexarm_bag
     executable: recorder
-    parameters: [flexarm_bringup/config/recorder.yaml]
+    parameters: [flexarm_bag/config/recorder.yaml]
     required: false

@@ -11,7 +11,7 @@ nodes:
     required: true
   # Losing the recorder must not stop the arm mid-move: reported, not required.
   - name: recorder
-    package: flexarm_bringup
+    package: flexarm_bag
     executable: recorder
-    parameters: [flexarm_bringup/config/recorder.yaml]
+    parameters: [flexarm_bag/config/recorder.yaml]
     required: false

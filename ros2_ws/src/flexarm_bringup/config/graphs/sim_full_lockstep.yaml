@@ -14,4 +14,4 @@ nodes:
   - name: sac_planner
     parameters: [flexarm_planner/config/planner.yaml, flexarm_planner/config/planner_lockstep.yaml]
   - name: recorder
-    parameters: [flexarm_bringup/config/recorder.yaml, flexarm_bringup/config/lockstep.yaml]
+    parameters: [flexarm_bag/config/recorder.yaml, flexarm_bringup/config/lockstep.yaml]

@@ -1,0 +1,30 @@
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "flexarm_bag"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        (os.path.join("share", package_name, "config"), glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="flexarm developers",
+    maintainer_email="dev@flexarm.local",
+    description="rosbag2 I/O of the graph: recorder node, bag reader and writer, replay.",
+    license="Apache-2.0",
+    extras_require={"test": ["pytest"]},
+    entry_points={
+        "console_scripts": [
+            "recorder = flexarm_bag.recorder_node:main",
+            "replay = flexarm_bag.replay_node:main",
+        ],
+    },
+)

@@ -1,7 +1,0 @@
-"""``python -m flexarm_bringup ...`` is the ``flexarm`` command."""
-
-import sys
-
-from flexarm_bringup.cli import main
-
-sys.exit(main())
