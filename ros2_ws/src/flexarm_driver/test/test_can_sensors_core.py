@@ -8,6 +8,7 @@ import math
 import struct
 
 import pytest
+from wire_reference import bitwise_crc8, frame
 
 from flexarm_driver.can_sensors_core import CanSensorsConfig, CanSensorsCore
 from flexarm_driver.hardware import HardwareDescription, load_hardware
@@ -18,32 +19,18 @@ MS = 1_000_000  # ns
 T0 = 1_000.0  # [s] first frame stamp; the node clock runs on the same time base here
 
 
-def crc8(data: bytes) -> int:
-    """CRC-8/SAE-J1850, bit by bit: poly 0x1D, init 0xFF, xorout 0xFF."""
-    c = 0xFF
-    for b in data:
-        c ^= b
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1D) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-    return c ^ 0xFF
-
-
 def test_crc_reference():
-    assert crc8(b"123456789") == 0x4B  # the catalogue's check value
+    assert bitwise_crc8(b"123456789") == 0x4B  # the catalogue's check value
 
 
-def _frame(can_id: int, body: bytes) -> bytes:
-    return body + bytes([crc8(struct.pack("<H", can_id) + body)])
-
-
-def enc_frame(counts: int, vel_raw: int, counter: int, valid: bool = True) -> bytes:
+def encframe(counts: int, vel_raw: int, counter: int, valid: bool = True) -> bytes:
     """int32 counts, int16 velocity [1e-4 rad/s], status (counter | VALID << 4), CRC."""
-    return _frame(ENC, struct.pack("<ihB", counts, vel_raw, counter | (0x10 if valid else 0)))
+    return frame(ENC, struct.pack("<ihB", counts, vel_raw, counter | (0x10 if valid else 0)))
 
 
-def lc_frame(raw: int, counter: int, valid: bool = True) -> bytes:
+def lcframe(raw: int, counter: int, valid: bool = True) -> bytes:
     """int32 force [0.1 N], status, CRC."""
-    return _frame(LC, struct.pack("<iB", raw, counter | (0x10 if valid else 0)))
+    return frame(LC, struct.pack("<iB", raw, counter | (0x10 if valid else 0)))
 
 
 RAD_PER_COUNT = 2 * math.pi / 2**18
@@ -71,7 +58,7 @@ def test_encoder_and_load_cell_frames_give_theta_theta_dot_and_hub_torque():
     core = _core()
     counts, vel = 20_000, 1234  # 0.4794 rad, 0.1234 rad/s
     ts = T0
-    out = core.update(_ns(ts), [(LC, lc_frame(15_000, 0), ts), (ENC, enc_frame(counts, vel, 0), ts)])
+    out = core.update(_ns(ts), [(LC, lcframe(15_000, 0), ts), (ENC, encframe(counts, vel, 0), ts)])
     assert len(out) == 1
     s = out[0]
     assert s.theta == pytest.approx(counts * RAD_PER_COUNT, abs=1e-12)
@@ -88,18 +75,18 @@ def test_effort_with_the_papers_constant_arm():
     core = CanSensorsCore(hw)
     core.set_lifecycle(True, True)
     core.link_changed(True, "connected")
-    out = core.update(_ns(T0), [(LC, lc_frame(-2000, 3), T0), (ENC, enc_frame(5000, 0, 3), T0)])
+    out = core.update(_ns(T0), [(LC, lcframe(-2000, 3), T0), (ENC, encframe(5000, 0, 3), T0)])
     assert out[0].effort == pytest.approx(0.29 * -200.0)
 
 
 def test_effort_empty_without_a_fresh_valid_load_cell():
     core = _core(load_cell_stale_timeout=0.005)
     ts = T0
-    out = core.update(_ns(ts), [(LC, lc_frame(1000, 0, valid=False), ts), (ENC, enc_frame(0, 0, 0), ts)])
+    out = core.update(_ns(ts), [(LC, lcframe(1000, 0, valid=False), ts), (ENC, encframe(0, 0, 0), ts)])
     assert out[0].effort is None and core.status()["counters"]["load_cell_invalid"] == 1
-    core.update(_ns(ts + 1e-3), [(LC, lc_frame(1000, 1), ts + 1e-3)])
+    core.update(_ns(ts + 1e-3), [(LC, lcframe(1000, 1), ts + 1e-3)])
     # 6 ms later the load cell's last frame is older than its 5 ms timeout: effort withheld.
-    out = core.update(_ns(ts + 7e-3), [(ENC, enc_frame(0, 0, 1), ts + 7e-3)])
+    out = core.update(_ns(ts + 7e-3), [(ENC, encframe(0, 0, 1), ts + 7e-3)])
     assert out[0].effort is None
     core.check(_ns(ts + 7e-3))
     assert core.status()["level"] == "WARN" and "load cell stale" in core.status()["message"]
@@ -109,38 +96,38 @@ def test_counter_replays_and_duplicates_are_refused_and_counted():
     core = _core()
     published = 0
     for k in range(4):
-        published += len(core.update(_ns(T0 + k * 1e-3), [(ENC, enc_frame(0, 0, k), T0 + k * 1e-3)]))
+        published += len(core.update(_ns(T0 + k * 1e-3), [(ENC, encframe(0, 0, k), T0 + k * 1e-3)]))
     assert published == 4
     # A duplicate (same counter, same stamp) is no new sample; a replay of counters 0 and 1
     # (behind the last, with new stamps) is out of the window: 2 refusals.
     t = T0 + 4e-3
-    assert core.update(_ns(t), [(ENC, enc_frame(0, 0, 3), T0 + 3e-3)]) == []
-    assert core.update(_ns(t), [(ENC, enc_frame(0, 0, 0), t)]) == []
-    assert core.update(_ns(t + 1e-3), [(ENC, enc_frame(0, 0, 1), t + 1e-3)]) == []
+    assert core.update(_ns(t), [(ENC, encframe(0, 0, 3), T0 + 3e-3)]) == []
+    assert core.update(_ns(t), [(ENC, encframe(0, 0, 0), t)]) == []
+    assert core.update(_ns(t + 1e-3), [(ENC, encframe(0, 0, 1), t + 1e-3)]) == []
     c = core.status()["counters"]
     assert c["counter_out_of_window"] == 2 and c["published"] == 4
     # Two lost frames (counter 3 -> 6) are taken and counted as lost.
-    assert len(core.update(_ns(t + 2e-3), [(ENC, enc_frame(0, 0, 6), t + 2e-3)])) == 1
+    assert len(core.update(_ns(t + 2e-3), [(ENC, encframe(0, 0, 6), t + 2e-3)])) == 1
     assert core.status()["counters"]["encoder_lost_frames"] == 2
 
 
 def test_a_frozen_encoder_is_withheld_and_said():
     core = _core(frozen_frames=5)
-    core.update(_ns(T0), [(ENC, enc_frame(0, 0, 7), T0)])
+    core.update(_ns(T0), [(ENC, encframe(0, 0, 7), T0)])
     for k in range(1, 5):  # counter 7 four more times: five in all
-        assert core.update(_ns(T0 + k * 1e-3), [(ENC, enc_frame(0, 0, 7), T0 + k * 1e-3)]) == []
+        assert core.update(_ns(T0 + k * 1e-3), [(ENC, encframe(0, 0, 7), T0 + k * 1e-3)]) == []
     core.check(_ns(T0 + 5e-3))
     st = core.status()
     assert st["level"] == "ERROR" and st["message"].startswith("encoder frozen")
     assert st["counters"]["encoder_frozen_frames"] == 1  # the fifth repeat froze it
-    assert len(core.update(_ns(T0 + 6e-3), [(ENC, enc_frame(0, 0, 8), T0 + 6e-3)])) == 1  # moves again
+    assert len(core.update(_ns(T0 + 6e-3), [(ENC, encframe(0, 0, 8), T0 + 6e-3)])) == 1  # moves again
 
 
 def test_a_frame_stamped_before_the_last_accepted_one_is_refused():
     core = _core()
-    core.update(_ns(T0), [(ENC, enc_frame(0, 0, 0), T0)])
-    core.update(_ns(T0 + 1e-3), [(ENC, enc_frame(0, 0, 1), T0 + 1e-3)])
-    assert core.update(_ns(T0 + 2e-3), [(ENC, enc_frame(0, 0, 2), T0 + 0.5e-3)]) == []
+    core.update(_ns(T0), [(ENC, encframe(0, 0, 0), T0)])
+    core.update(_ns(T0 + 1e-3), [(ENC, encframe(0, 0, 1), T0 + 1e-3)])
+    assert core.update(_ns(T0 + 2e-3), [(ENC, encframe(0, 0, 2), T0 + 0.5e-3)]) == []
     st = core.status()
     assert st["counters"]["stamp_backwards"] == 1 and "not after" in st["values"]["last_refused_frame"]
     core.check(_ns(T0 + 2e-3))
@@ -149,19 +136,19 @@ def test_a_frame_stamped_before_the_last_accepted_one_is_refused():
 
 def test_a_step_the_arm_cannot_make_is_refused():
     core = _core()
-    core.update(_ns(T0), [(ENC, enc_frame(0, 0, 0), T0)])
+    core.update(_ns(T0), [(ENC, encframe(0, 0, 0), T0)])
     # 1 deg in 1 ms at rest: the bound is 0.5 * 928 rad/s^2 * (1 ms)^2 + 2e-4 rad = 0.038 deg.
     step = round(math.radians(1.0) / RAD_PER_COUNT)
-    assert core.update(_ns(T0 + 1e-3), [(ENC, enc_frame(step, 0, 1), T0 + 1e-3)]) == []
+    assert core.update(_ns(T0 + 1e-3), [(ENC, encframe(step, 0, 1), T0 + 1e-3)]) == []
     # 0.01 deg is within it
     small = round(math.radians(0.01) / RAD_PER_COUNT)
-    assert len(core.update(_ns(T0 + 2e-3), [(ENC, enc_frame(small, 0, 2), T0 + 2e-3)])) == 1
+    assert len(core.update(_ns(T0 + 2e-3), [(ENC, encframe(small, 0, 2), T0 + 2e-3)])) == 1
     assert core.status()["counters"]["encoder_implausible"] == 1
 
 
 def test_only_the_newest_encoder_frame_of_a_batch_is_published():
     core = _core()
-    batch = [(ENC, enc_frame(0, 0, k), T0 + k * 1e-3) for k in range(10)]
+    batch = [(ENC, encframe(0, 0, k), T0 + k * 1e-3) for k in range(10)]
     out = core.update(_ns(T0 + 9e-3), batch)
     assert [s.stamp_ns for s in out] == [_ns(T0 + 9e-3)]
     c = core.status()["counters"]
@@ -171,9 +158,9 @@ def test_only_the_newest_encoder_frame_of_a_batch_is_published():
 def test_frames_read_late_are_withheld():
     core = _core(max_frame_age=0.010)
     for k in range(5):  # read 0.2 ms after their stamps: the stream's floor
-        core.update(_ns(T0 + k * 1e-3 + 2e-4), [(ENC, enc_frame(0, 0, k), T0 + k * 1e-3)])
+        core.update(_ns(T0 + k * 1e-3 + 2e-4), [(ENC, encframe(0, 0, k), T0 + k * 1e-3)])
     # The next 3 reach the reader 50 ms after their stamps (a backlog): withheld, not published.
-    late = [core.update(_ns(T0 + 0.055), [(ENC, enc_frame(0, 0, k), T0 + k * 1e-3)]) for k in range(5, 8)]
+    late = [core.update(_ns(T0 + 0.055), [(ENC, encframe(0, 0, k), T0 + k * 1e-3)]) for k in range(5, 8)]
     assert late == [[], [], []]
     st = core.status()
     assert st["counters"]["late_frames"] == 3 and st["values"]["last_late_frame_ms"] > 40
@@ -184,7 +171,7 @@ def test_frames_read_late_are_withheld():
 
 def test_stale_encoder_is_an_error_and_counted_once_per_event():
     core = _core(stale_timeout=0.010)
-    core.update(_ns(T0), [(LC, lc_frame(0, 0), T0), (ENC, enc_frame(0, 0, 0), T0)])
+    core.update(_ns(T0), [(LC, lcframe(0, 0), T0), (ENC, encframe(0, 0, 0), T0)])
     core.check(_ns(T0 + 0.005))
     assert core.status()["level"] == "OK"
     for dt in (0.011, 0.020, 0.030):
@@ -196,7 +183,7 @@ def test_stale_encoder_is_an_error_and_counted_once_per_event():
 
 def test_malformed_foreign_and_command_frames():
     core = _core()
-    bad = bytearray(enc_frame(0, 0, 0))
+    bad = bytearray(encframe(0, 0, 0))
     bad[0] ^= 0x01  # one bit: the CRC catches it
     core.update(_ns(T0), [(ENC, bytes(bad), T0), (0x123, b"\x00", T0), (VALVE, b"\x00\x00\x00\x00", T0)])
     st = core.status()
@@ -212,7 +199,7 @@ def test_lifecycle_and_link():
     core.set_lifecycle(bus_open=True, active=False)
     assert core.link_changed(True, "connected") == "up"
     # Inactive: the stream is followed, nothing published.
-    assert core.update(_ns(T0), [(ENC, enc_frame(0, 0, 0), T0)]) == []
+    assert core.update(_ns(T0), [(ENC, encframe(0, 0, 0), T0)]) == []
     core.check(_ns(T0))
     assert core.status()["message"] == "inactive (lifecycle): /joint_states withheld"
     core.set_lifecycle(bus_open=True, active=True)
@@ -222,8 +209,8 @@ def test_lifecycle_and_link():
     # A new connection: the producer ran on (counter 0 -> 9, beyond the window) and is taken at
     # once; a frame with an old stamp is still refused.
     assert core.link_changed(True, "connected") == "up"
-    assert len(core.update(_ns(T0 + 0.5), [(ENC, enc_frame(0, 0, 9), T0 + 0.5)])) == 1
-    assert core.update(_ns(T0 + 0.6), [(ENC, enc_frame(0, 0, 10), T0 + 0.2)]) == []
+    assert len(core.update(_ns(T0 + 0.5), [(ENC, encframe(0, 0, 9), T0 + 0.5)])) == 1
+    assert core.update(_ns(T0 + 0.6), [(ENC, encframe(0, 0, 10), T0 + 0.2)]) == []
     assert core.status()["counters"]["counter_out_of_window"] == 0
     assert core.status()["counters"]["stamp_backwards"] == 1
 
@@ -231,7 +218,7 @@ def test_lifecycle_and_link():
 def test_receive_stamps_and_run_time_configure():
     core = _core(stamp_source="receive")
     now = _ns(T0) + 123
-    assert core.update(now, [(ENC, enc_frame(0, 0, 0), T0)])[0].stamp_ns == now
+    assert core.update(now, [(ENC, encframe(0, 0, 0), T0)])[0].stamp_ns == now
     core.configure(dataclasses.replace(CanSensorsConfig(), stale_timeout=1.0))
     core.check(now + _ns(0.5))
     assert core.status()["level"] != "ERROR"  # 0.5 s without a frame is fresh under a 1 s timeout

@@ -9,6 +9,7 @@ import math
 import struct
 
 import pytest
+from wire_reference import frame
 
 from flexarm_driver.valve_output_core import ValveOutputConfig, ValveOutputCore
 from flexarm_driver.wire import WireConfig
@@ -18,30 +19,16 @@ MS = 1_000_000  # ns
 ENABLE = 0x10  # status bit 4
 
 
-def crc8(data: bytes) -> int:
-    """CRC-8/SAE-J1850, bit by bit: poly 0x1D, init 0xFF, xorout 0xFF (check '123456789' -> 0x4B)."""
-    c = 0xFF
-    for b in data:
-        c ^= b
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1D) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-    return c ^ 0xFF
-
-
-def _frame(can_id: int, body: bytes) -> bytes:
-    return body + bytes([crc8(struct.pack("<H", can_id) + body)])
-
-
-def valve_frame(spool: float, counter: int, enable: bool) -> tuple[int, bytes]:
+def valveframe(spool: float, counter: int, enable: bool) -> tuple[int, bytes]:
     """int16 spool * 32767, status (counter | ENABLE), CRC."""
     raw = round(spool * 32767) if enable else 0
-    return VALVE, _frame(VALVE, struct.pack("<hB", raw, counter | (ENABLE if enable else 0)))
+    return VALVE, frame(VALVE, struct.pack("<hB", raw, counter | (ENABLE if enable else 0)))
 
 
-def torque_frame(tau: float, counter: int, enable: bool) -> tuple[int, bytes]:
+def torqueframe(tau: float, counter: int, enable: bool) -> tuple[int, bytes]:
     """int32 tau / 1e-3 N m, status, CRC."""
     raw = round(tau / 1e-3) if enable else 0
-    return TORQUE, _frame(TORQUE, struct.pack("<iB", raw, counter | (ENABLE if enable else 0)))
+    return TORQUE, frame(TORQUE, struct.pack("<iB", raw, counter | (ENABLE if enable else 0)))
 
 
 class Sources:
@@ -88,26 +75,26 @@ def _counter(frame) -> int:
     return frame[1][-2] & 0x0F
 
 
-def test_a_valve_command_goes_out_as_the_valve_frame():
+def test_a_valve_command_goes_out_as_the_valveframe():
     core, bus, _ = _core("hydraulic")
     core.valve_command(0, 0.4, seq=1)
     (frame,) = bus.frames
-    assert frame == valve_frame(0.4, _counter(frame), True)
+    assert frame == valveframe(0.4, _counter(frame), True)
     assert core.status()["level"] == "OK" and core.status()["message"] == "forwarding /valve_command"
     # The next command carries the next rolling counter (mod 16).
     for k in range(20):
         core.valve_command((k + 1) * MS, -0.25, seq=k + 2)
     counters = [_counter(f) for f in bus.frames]
     assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:]))
-    assert bus.frames[-1] == valve_frame(-0.25, counters[-1], True)
+    assert bus.frames[-1] == valveframe(-0.25, counters[-1], True)
 
 
 def test_a_torque_command_goes_out_as_the_torque_frame_and_is_clipped():
     core, bus, _ = _core("torque", max_torque=5000.0)
     core.torque_command(0, ["theta"], [1234.5], seq=1)
-    assert bus.frames[-1] == torque_frame(1234.5, _counter(bus.frames[-1]), True)
+    assert bus.frames[-1] == torqueframe(1234.5, _counter(bus.frames[-1]), True)
     core.torque_command(MS, ["theta"], [-7000.0], seq=2)
-    assert bus.frames[-1] == torque_frame(-5000.0, _counter(bus.frames[-1]), True)
+    assert bus.frames[-1] == torqueframe(-5000.0, _counter(bus.frames[-1]), True)
     assert core.status()["counters"]["clipped_commands"] == 1
     assert core.status()["values"]["last_command"] == "-5000 N m"
     # A valve command in torque mode is no command for this drive.
@@ -123,7 +110,7 @@ def test_the_watchdog_goes_safe_after_command_timeout_and_sends_safe_frames_whil
         core.watchdog(t * MS)
     assert len(bus.frames) == n and core.status()["level"] == "OK"
     core.watchdog(22 * MS)
-    assert bus.frames[-1] == valve_frame(0.0, _counter(bus.frames[-1]), False)
+    assert bus.frames[-1] == valveframe(0.0, _counter(bus.frames[-1]), False)
     st = core.status()
     assert st["level"] == "ERROR" and st["message"] == "safe state: watchdog: no command for 20 ms"
     assert st["counters"]["trips"] == 1
@@ -131,7 +118,7 @@ def test_the_watchdog_goes_safe_after_command_timeout_and_sends_safe_frames_whil
         core.watchdog(t * MS)
     assert len(bus.frames) == n + 4 and not any(f[1][-2] & ENABLE for f in bus.frames[n:])
     core.valve_command(30 * MS, 0.1, seq=2)  # a fresh command: live again
-    assert bus.frames[-1] == valve_frame(0.1, _counter(bus.frames[-1]), True)
+    assert bus.frames[-1] == valveframe(0.1, _counter(bus.frames[-1]), True)
     assert core.status()["level"] == "OK"
 
 
@@ -139,7 +126,7 @@ def test_a_non_finite_command_trips_at_once():
     core, bus, _ = _core("torque")
     core.torque_command(0, ["theta"], [10.0], seq=1)
     core.torque_command(MS, ["theta"], [math.nan], seq=2)
-    assert bus.frames[-1] == torque_frame(0.0, _counter(bus.frames[-1]), False)
+    assert bus.frames[-1] == torqueframe(0.0, _counter(bus.frames[-1]), False)
     assert "non-finite" in core.status()["message"] and core.status()["counters"]["nonfinite_commands"] == 1
     core.watchdog(2 * MS)
     assert core.status()["message"] == "safe state: non-finite command"
@@ -165,7 +152,7 @@ def test_e_stop_latches_until_its_source_released_it_and_it_was_acknowledged():
     core, bus, sources = _core("hydraulic")
     core.valve_command(0, 0.4, seq=1)
     core.e_stop_message(True)
-    assert bus.frames[-1] == valve_frame(0.0, _counter(bus.frames[-1]), False)
+    assert bus.frames[-1] == valveframe(0.0, _counter(bus.frames[-1]), False)
     assert core.status()["message"] == "safe state: e-stop"
     core.valve_command(MS, 0.4, seq=2)
     assert not bus.frames[-1][1][-2] & ENABLE  # commands refused while latched
@@ -183,7 +170,7 @@ def test_e_stop_latches_until_its_source_released_it_and_it_was_acknowledged():
     core.watchdog(3 * MS)  # released, but no command since: still safe
     assert not bus.frames[-1][1][-2] & ENABLE
     core.valve_command(4 * MS, 0.3, seq=3)
-    assert bus.frames[-1] == valve_frame(0.3, _counter(bus.frames[-1]), True)
+    assert bus.frames[-1] == valveframe(0.3, _counter(bus.frames[-1]), True)
 
 
 def test_another_writers_commands_are_ignored():
@@ -198,7 +185,7 @@ def test_another_writers_commands_are_ignored():
     st = core.status()
     assert st["counters"]["ignored_commands"] == 1 and st["values"]["foreign_publishers"].startswith("/valve_command")
     core.valve_command(5 * MS, 0.2, seq=4)  # the controller's stream goes on, with a WARN
-    assert bus.frames[-1] == valve_frame(0.2, _counter(bus.frames[-1]), True)
+    assert bus.frames[-1] == valveframe(0.2, _counter(bus.frames[-1]), True)
     assert core.status()["level"] == "WARN"
 
 

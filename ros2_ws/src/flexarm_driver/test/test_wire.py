@@ -6,6 +6,7 @@ import struct
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from wire_reference import bitwise_crc8
 
 from flexarm_driver import wire
 from flexarm_driver.wire import (
@@ -30,16 +31,6 @@ CFG = WireConfig()
 counters = st.integers(0, 15)
 
 
-def _bitwise_crc8(data: bytes) -> int:
-    """Independent reference: the bit-serial CRC-8/SAE-J1850 (no table)."""
-    c = 0xFF
-    for b in data:
-        c ^= b
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1D) & 0xFF if c & 0x80 else (c << 1) & 0xFF
-    return c ^ 0xFF
-
-
 def test_crc_check_value():
     # Catalogue check value of CRC-8/SAE-J1850 for "123456789".
     assert crc8_sae_j1850(b"123456789") == 0x4B
@@ -47,7 +38,7 @@ def test_crc_check_value():
 
 @given(st.binary(max_size=16))
 def test_crc_matches_bitwise(data):
-    assert crc8_sae_j1850(data) == _bitwise_crc8(data)
+    assert crc8_sae_j1850(data) == bitwise_crc8(data)
 
 
 def test_encoder_layout_by_hand():
@@ -55,7 +46,7 @@ def test_encoder_layout_by_hand():
     th = 1000 * 2 * math.pi / (1 << 18)
     f = encode_encoder(th, -5e-4, 3, CFG)
     assert f[:7] == struct.pack("<ihB", 1000, -5, 0x13)
-    assert f[7] == _bitwise_crc8(b"\x81\x01" + f[:7])
+    assert f[7] == bitwise_crc8(b"\x81\x01" + f[:7])
     s = decode_encoder(0x181, f, CFG)
     assert s.counts == 1000 and s.counter == 3 and s.valid and not s.saturated
     assert s.theta == pytest.approx(th) and s.theta_dot == pytest.approx(-5e-4)
@@ -118,7 +109,7 @@ def test_random_frames_never_crash(dec, data, can_id):
         return
     # Anything accepted is well-formed: right id, length and CRC.
     assert can_id == good_id and len(data) == dlc
-    assert data[-1] == _bitwise_crc8(struct.pack("<H", can_id) + data[:-1])
+    assert data[-1] == bitwise_crc8(struct.pack("<H", can_id) + data[:-1])
     assert out.counter == data[-2] & 0x0F
 
 
