@@ -25,7 +25,7 @@ from rclpy.exceptions import ParameterException
 from sensor_msgs.msg import JointState
 
 from flexarm_node import topics
-from flexarm_node.config_params import BoundConfig, from_parameters
+from flexarm_node.config_params import BoundConfig
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import SourceWatch, subscribe_with_info
@@ -124,11 +124,6 @@ class TrackerBridgeNode(ManagedNode):
         return self._bound.config
 
     @property
-    def p(self) -> dict:
-        """The accepted parameter values by name."""
-        return self._bound.values
-
-    @property
     def connected(self) -> bool:
         return self.status()["connected"]
 
@@ -218,8 +213,7 @@ class TrackerBridgeNode(ManagedNode):
             self._js_ignored_t = now
 
     def _open(self):
-        # From the parameter values by name: flexarm_sim's pty test opens with a stand-in node.
-        return open_stream(from_parameters(TrackerBridgeConfig(), self.p))
+        return open_stream(self.cfg)
 
     def _read(self, sock, fd) -> bytes | None:
         """Bytes that arrived within one poll period; None if none did, b"" if the TCP peer closed."""

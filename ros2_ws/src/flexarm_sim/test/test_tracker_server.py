@@ -3,10 +3,11 @@
 import os
 import socket
 import time
-import types
 
-from flexarm_driver.tracker_bridge import TrackerBridgeNode
+from flexarm_driver.tracker_bridge import open_stream
+from flexarm_driver.tracker_core import TrackerBridgeConfig
 from flexarm_driver.wire import TrackerLineSplitter, decode_tracker_line, encode_tracker_line
+from flexarm_node.config_params import from_parameters
 from flexarm_sim.tracker_server import TrackerPty, TrackerTcpServer
 
 
@@ -61,8 +62,10 @@ def test_serial_line_through_pty(tmp_path):
     try:
         assert os.path.islink(link)
         # The bridge's own tty setup (raw 8N1, VMIN 0 / VTIME 1) on the pty slave.
-        fake = types.SimpleNamespace(p={"transport": "serial", "serial.device": link, "serial.baud": 921600})
-        sock, fd = TrackerBridgeNode._open(fake)
+        cfg = from_parameters(
+            TrackerBridgeConfig(), {"transport": "serial", "serial.device": link, "serial.baud": 921600}
+        )
+        sock, fd = open_stream(cfg)
         assert sock is None
         try:
             for k in range(10):
