@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import signal
 import sys
 import threading
 import time
@@ -36,13 +35,13 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from flexarm_bag.bag_reader import BagError
 from flexarm_bag.recorder_core import INTERFACE_TOPICS, RecorderConfig, RecorderCore
 from flexarm_node import topics
 from flexarm_node.config_params import BoundConfig, ConfigError
 from flexarm_node.node_support import clean_stop, subscribe_with_info
+from flexarm_node.run import init_with_stop_event
 
 PARAMETER_CONFIGS = (RecorderConfig,)
 _LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
@@ -243,12 +242,7 @@ def _spin(node: RecorderNode, stop: threading.Event) -> int:
 
 
 def main(args=None):
-    # Our own SIGINT/SIGTERM handling: the loop must exit and close the bag
-    # (EventsExecutor ignores rclpy's SIGTERM handling).
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = init_with_stop_event(args)  # the loop must exit and close the bag
     node = None
     rc = 0
     try:

@@ -16,7 +16,6 @@ TRANSIENT_LOCAL), RELIABLE/VOLATILE where the bag has none, as ``ros2 bag play``
 
 from __future__ import annotations
 
-import signal
 import sys
 import threading
 
@@ -24,13 +23,13 @@ import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from flexarm_bag.bag_reader import BagError, bag_qos, bag_topics
 from flexarm_bag.recorder_node import message_class
 from flexarm_bag.replay import Player
 from flexarm_node.node_support import clean_stop
+from flexarm_node.run import init_with_stop_event
 
 
 def playback_qos(offered, default: QoSProfile) -> QoSProfile:
@@ -173,10 +172,7 @@ class ReplayNode(Node):
 
 
 def main(args=None):
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = init_with_stop_event(args)
     node = None
     rc = 0
     try:

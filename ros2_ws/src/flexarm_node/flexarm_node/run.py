@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 from typing import Any, Callable
 
 import rclpy
@@ -11,6 +13,19 @@ from rclpy.node import Node
 
 from .config_params import EXECUTORS, ConfigError
 from .node_support import clean_stop
+
+
+def init_with_stop_event(args=None) -> threading.Event:
+    """rclpy.init without rclpy's signal handlers: SIGINT/SIGTERM set the returned event, for a
+    node whose own loop must end in order (the recorder closes its bag; EventsExecutor ignores
+    rclpy's SIGTERM handling)."""
+    from rclpy.signals import SignalHandlerOptions
+
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
 
 
 def safe_publish(node: Node, pub, msg) -> bool:
