@@ -316,9 +316,10 @@ def _replay_mutator(n_frames: int, lag: int, log: list, first: dict, probe):
     return m, left
 
 
-def _line_mutator(n_lines: int, change, log: list, first: dict, probe):
+def _line_mutator(n_lines: int, change, log: list, first: dict, probe, window_s: float = math.inf):
     """Rewrite the next n valid tracker lines: change(sample) -> [(seq, stamp, (x, y, z)), ...] (the
-    first item of the list is the line itself, further items are added lines), checksum valid."""
+    first item of the list is the line itself, further items are added lines), checksum valid;
+    at most those within ``window_s`` of the first altered line's stamp."""
     from flexarm_driver.wire import WireFormatError, decode_tracker_line, encode_tracker_line
 
     left = [n_lines]
@@ -331,6 +332,9 @@ def _line_mutator(n_lines: int, change, log: list, first: dict, probe):
         except WireFormatError:
             return [tok]
         if not s.beam_ok:
+            return [tok]
+        if log and s.stamp - log[0] > window_s:
+            left[0] = 0
             return [tok]
         left[0] -= 1
         out = change(s)
@@ -703,12 +707,23 @@ def test_can_link_drop_recovers_by_itself(rig):
 # --------------------------------------------------------------------------- tracker man in the middle
 
 
-def _tracker_case(rig, name: str, change, n_lines: int, react_match, counter_keys, how, behaviour, expect_refused: int):
+def _tracker_case(
+    rig,
+    name: str,
+    change,
+    n_lines: int,
+    react_match,
+    counter_keys,
+    how,
+    behaviour,
+    expect_refused: int,
+    window_s: float = math.inf,
+):
     probe, graph = rig["probe"], rig["graph"]
     c = Case(probe, name)
     log: list = []
     first: dict = {}
-    mut, left = _line_mutator(n_lines, change, log, first, probe)
+    mut, left = _line_mutator(n_lines, change, log, first, probe, window_s)
     graph.trk_proxy.mutate = mut
     try:
         probe.wait(lambda: log, 30, "the first altered line")
@@ -729,7 +744,8 @@ def _tracker_case(rig, name: str, change, n_lines: int, react_match, counter_key
     r = c.measure()
     r["recovery_wall_s"] = round(recovery, 3)
     cnt = c.counters("tracker_bridge", counter_keys)
-    assert sum(int(cnt[k]) for k in counter_keys) >= expect_refused, cnt
+    # every altered line but a few at the edges (fewer than asked when the window ended them)
+    assert sum(int(cnt[k]) for k in counter_keys) >= min(expect_refused, len(log) - 5), (cnt, len(log))
     assert recovery < RECOVERY_MAX, recovery
     _assert_targets(r)
     _record(name, r, counters=cnt, how=how, behaviour=behaviour)
@@ -763,6 +779,10 @@ def test_tracker_bias_3cm_is_refused(rig):
         "tracker MITM: 150 lines biased 3 cm across the link",
         "refused (a 3 cm step in one line is beyond the beam's rate); the controller predicts",
         145,
+        # A bias held longer than plausibility.relock_time (0.5 s of line stamps) is a new stream
+        # the gate takes again, by design; 150 lines are 0.45 s at the plant's rate, more when a
+        # loaded bridge makes the plant drop lines, so the burst is bounded in time too.
+        window_s=0.3,
     )
 
 
