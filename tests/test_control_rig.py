@@ -140,11 +140,15 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
         d.message for d in diags[-3:]
     ]
     n_diag_before = len(diags)
-    t0 = node.get_clock().now().nanoseconds * 1e-9 + 1.0
-    t_end = t0 + 2 * T_MOVE + T_REST
+    # The move starts 1 s after the first plan goes out (on the probe's own clock), so the first
+    # plans hold the start angle however late a loaded machine runs the probe's timer.
+    start: list = []
 
     def publish():
         now = node.get_clock().now().nanoseconds * 1e-9
+        if not start:
+            start.append(now + 1.0)
+        t0 = start[0]
         msg = JointTrajectory()
         msg.header.stamp = node.get_clock().now().to_msg()
         msg.joint_names = ["theta"]
@@ -158,7 +162,13 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
 
     node.create_timer(0.1, publish)
     # sim time: however slowly the machine runs it (wall timeout generous)
-    ros_node.spin_until(lambda: node.get_clock().now().nanoseconds * 1e-9 > t_end + 1.0, timeout=480)
+    ros_node.spin_until(
+        lambda: bool(start) and node.get_clock().now().nanoseconds * 1e-9 > start[0] + 2 * T_MOVE + T_REST + 1.0,
+        timeout=480,
+    )
+    assert start, "no plan was published"
+    t0 = start[0]
+    t_end = t0 + 2 * T_MOVE + T_REST
 
     s = np.array([x for x in samples if t0 <= x[0] <= t_end + 1.0])
     assert s.shape[0] > 0.5 * (t_end + 1.0 - t0) * 1000, "lost most of /joint_states"
