@@ -45,6 +45,18 @@ def write_bag(path, seconds):
             "std_msgs/msg/Float64",
         )
     )
+
+    def joint_state(hdr, name: str, position=(), velocity=(), effort=()) -> bytes:
+        """A one-joint sensor_msgs/JointState, CDR (empty arrays where not given)."""
+        msg = JS(
+            header=hdr,
+            name=[name],
+            position=np.array(position, dtype=float),
+            velocity=np.array(velocity, dtype=float),
+            effort=np.array(effort, dtype=float),
+        )
+        return ts.serialize_cdr(msg, "sensor_msgs/msg/JointState")
+
     n = int(seconds * 1000)
     t = np.arange(n) / 1000.0
     half = seconds / 2
@@ -77,48 +89,9 @@ def write_bag(path, seconds):
                     "trajectory_msgs/msg/JointTrajectory",
                 ),
             )
-        w.write(
-            cj,
-            ns,
-            ts.serialize_cdr(
-                JS(
-                    header=hdr,
-                    name=["theta"],
-                    position=np.array([th[i]]),
-                    velocity=np.array([0.0]),
-                    effort=np.array([0.0]),
-                ),
-                "sensor_msgs/msg/JointState",
-            ),
-        )
-        w.write(
-            cd,
-            ns,
-            ts.serialize_cdr(
-                JS(
-                    header=hdr,
-                    name=["tip_deflection"],
-                    position=np.array([-0.117 * math.cos(th[i])]),
-                    velocity=np.array([]),
-                    effort=np.array([]),
-                ),
-                "sensor_msgs/msg/JointState",
-            ),
-        )
-        w.write(
-            cq,
-            ns,
-            ts.serialize_cdr(
-                JS(
-                    header=hdr,
-                    name=["theta"],
-                    position=np.array([]),
-                    velocity=np.array([]),
-                    effort=np.array([1000.0 * math.cos(th[i])]),
-                ),
-                "sensor_msgs/msg/JointState",
-            ),
-        )
+        w.write(cj, ns, joint_state(hdr, "theta", position=[th[i]], velocity=[0.0], effort=[0.0]))
+        w.write(cd, ns, joint_state(hdr, "tip_deflection", position=[-0.117 * math.cos(th[i])]))
+        w.write(cq, ns, joint_state(hdr, "theta", effort=[1000.0 * math.cos(th[i])]))
     w.close()
     return 3 * n + n // 100 + 2
 

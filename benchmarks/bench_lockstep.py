@@ -56,24 +56,13 @@ def joint_stamps(bag: Path) -> list[float]:
 
 
 def run(graph: str, duration: float, sets: list[str], domain: int, exclude: list[str] = ()) -> dict:
+    from flexarm_tools.demo import launch_argv
+
     tmp = Path(tempfile.mkdtemp(prefix="bench_lockstep_"))
     bag = tmp / "bag"
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
-    argv = [
-        sys.executable,
-        "-m",
-        "flexarm_tools.cli",
-        "launch",
-        graph,
-        "--domain",
-        str(domain),
-        "--log-dir",
-        str(tmp / "logs"),
-        "--set",
-        f"recorder.output={bag}",
-        *[a for s in sets for a in ("--set", s)],
-        *[a for n in exclude for a in ("--exclude", n)],
-    ]
+    argv = launch_argv(graph, domain, tmp / "logs", f"recorder.output={bag}", *sets)
+    argv += [a for n in exclude for a in ("--exclude", n)]
     proc = subprocess.Popen(
         argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, start_new_session=True
     )

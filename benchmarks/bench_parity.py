@@ -137,6 +137,7 @@ def graph_run(
     from flexarm_bringup.launcher import pick_domain_id
     from flexarm_experiments import evaluate as ev
     from flexarm_model import load_params
+    from flexarm_tools.demo import launch_argv
 
     graph = GRAPHS[controller]
     domain = pick_domain_id(None, {})
@@ -145,33 +146,24 @@ def graph_run(
         "[/joint_states,/tip_deflection,/target_angle,/desired_trajectory,/torque_command,"
         "/sim/ground_truth/joint_states,/sim/ground_truth/tip_deflection]"
     )
-    cmd = [
-        sys.executable,
-        "-m",
-        "flexarm_tools.cli",
-        "launch",
+    cmd = launch_argv(
         graph,
-        "--domain",
-        str(domain),
-        "--duration",
-        "3600",
-        "--log-dir",
+        domain,
         str(bag) + "_logs",
-        "--set",
         f"plant.theta0={math.radians(theta0)!r}",
-        "--set",
         f"sac_planner.planner={planner}",
-        "--set",
         f"recorder.output={bag}",
-        "--set",
         f"recorder.topics={topics}",
-    ]
+        duration=3600,
+    )
     if policy_path is not None:
         cmd += ["--set", f"sac_planner.policy_path={policy_path}"]
-    # Ports of this run's own: other graphs (tests, a demo) may run on the machine.
+    # Ports of this run's own: other graphs (tests, a demo) may run on the machine. Only the
+    # graph's nodes: launch refuses a --set for a node it does not have.
+    from flexarm_bringup.graph import load_graph
     from flexarm_bringup.ports import wire_port_sets
 
-    for spec in wire_port_sets():
+    for spec in wire_port_sets(nodes=load_graph(graph).node_names()):
         cmd += ["--set", spec]
     launch = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     ctx = rclpy.Context()

@@ -52,6 +52,7 @@ for i in range(N):
 time.sleep(1.0)
 n.destroy_node(); rclpy.shutdown()
 """
+TOPICS = "[/joint_states,/tip_deflection,/torque_command,/valve_command]"  # what PUBLISHER sends
 
 
 def cpu_seconds(pid):
@@ -60,43 +61,39 @@ def cpu_seconds(pid):
     return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def run(executor, seconds, rate, tmp):
-    from flexarm_bag.bag_reader import deserialize, iter_bag
-
+def record_stream(bag: Path, seconds: float, rate: float, settle_s: float, **params: str):
+    """The recorder node (a process of its own, ``-p name:=value`` for each of ``params``) records
+    PUBLISHER's stream (``seconds`` at ``rate`` per topic, ``settle_s`` after the recorder starts)
+    into ``bag``; then SIGINT. Returns (messages per topic, the recorder's CPU [s] and the wall
+    time [s] over the publishing window, its stderr, its exit code)."""
     env = dict(
         os.environ,
         ROS_DOMAIN_ID=str(random.randint(100, 200)),
         ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
         FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / "config/fastdds_localhost.xml"),
     )
-    bag = Path(tmp) / f"bag_{executor}"
-    topics = "[/joint_states,/tip_deflection,/torque_command,/valve_command]"
-    rec = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "flexarm_bag.recorder_node",
-            "--ros-args",
-            "-p",
-            f"output:={bag}",
-            "-p",
-            f"executor:={executor}",
-            "-p",
-            f"topics:={topics}",
-        ],
-        env=env,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    argv = [sys.executable, "-m", "flexarm_bag.recorder_node", "--ros-args", "-p", f"output:={bag}"]
+    for name, value in params.items():
+        argv += ["-p", f"{name}:={value}"]
+    rec = subprocess.Popen(argv, env=env, stderr=subprocess.PIPE, text=True)
     n = int(seconds * rate)
     try:
-        time.sleep(1.0)
+        time.sleep(settle_s)
         c0, w0 = cpu_seconds(rec.pid), time.monotonic()
         subprocess.run([sys.executable, "-c", PUBLISHER, str(n), str(rate)], env=env, check=True, timeout=seconds + 60)
-        cpu = (cpu_seconds(rec.pid) - c0) / (time.monotonic() - w0)
+        cpu, wall = cpu_seconds(rec.pid) - c0, time.monotonic() - w0
     finally:
         rec.send_signal(signal.SIGINT)
         _, err = rec.communicate(timeout=60)
+    return n, cpu, wall, err, rec.returncode
+
+
+def run(executor, seconds, rate, tmp):
+    from flexarm_bag.bag_reader import deserialize, iter_bag
+
+    bag = Path(tmp) / f"bag_{executor}"
+    n, cpu_s, wall_s, err, returncode = record_stream(bag, seconds, rate, 1.0, executor=executor, topics=TOPICS)
+    cpu = cpu_s / wall_s
     counts, ok = {}, True
     for m in iter_bag(bag):
         v = deserialize(m)
@@ -120,7 +117,7 @@ def run(executor, seconds, rate, tmp):
         "all_in_order_complete": bool(ok and len(counts) == 4),
         "recorder_cpu_fraction": round(cpu, 3),
         "bag_bytes": size,
-        "recorder_exit": rec.returncode,
+        "recorder_exit": returncode,
         "recorder_summary": err.strip().splitlines()[-1],
     }
 

@@ -29,10 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
-import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -42,45 +39,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "ros2_ws/src/flexarm_bringup"))
 
-from bench_recorder import PUBLISHER, cpu_seconds  # noqa: E402
-
-TOPICS = "[/joint_states,/tip_deflection,/torque_command,/valve_command]"
+from bench_recorder import TOPICS, record_stream  # noqa: E402
 
 
 def end_to_end(compression: str, seconds: float, rate: float, tmp: Path, tag: str) -> dict:
-    env = dict(
-        os.environ,
-        ROS_DOMAIN_ID=str(random.randint(100, 200)),
-        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-        FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / "config/fastdds_localhost.xml"),
-    )
     bag = tmp / f"bag_{compression}_{tag}"
-    rec = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "flexarm_bag.recorder_node",
-            "--ros-args",
-            "-p",
-            f"output:={bag}",
-            "-p",
-            f"compression:={compression}",
-            "-p",
-            f"topics:={TOPICS}",
-        ],
-        env=env,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    n = int(seconds * rate)
-    try:
-        time.sleep(1.5)
-        c0, w0 = cpu_seconds(rec.pid), time.monotonic()
-        subprocess.run([sys.executable, "-c", PUBLISHER, str(n), str(rate)], env=env, check=True, timeout=seconds + 60)
-        cpu, wall = cpu_seconds(rec.pid) - c0, time.monotonic() - w0
-    finally:
-        rec.send_signal(signal.SIGINT)
-        _, err = rec.communicate(timeout=60)
+    n, cpu, wall, err, returncode = record_stream(bag, seconds, rate, 1.5, compression=compression, topics=TOPICS)
     from flexarm_bag.bag_reader import bag_compression, iter_bag
 
     recorded = sum(1 for _ in iter_bag(bag))
@@ -99,7 +63,7 @@ def end_to_end(compression: str, seconds: float, rate: float, tmp: Path, tag: st
         "cpu_us_per_message": round(cpu / (4 * n) * 1e6, 2),
         "bag_bytes": sum(f.stat().st_size for f in bag.iterdir()),
         "chunks": bag_compression(bag),
-        "recorder_exit": rec.returncode,
+        "recorder_exit": returncode,
         "recorder_summary": err.strip().splitlines()[-1] if err.strip() else "",
         "bag": str(bag),
     }

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from probe_node import ProbeNode, diag_level, events_or_single_threaded
 from procstat import ProcSampler
 
 from flexarm_bag.bag_reader import header_stamp_ns
@@ -31,7 +32,6 @@ BY_RECEIVE = (
     "/e_stop",
     "/diagnostics",
 )  # no per-sample stamp: compared by receive time
-LEVELS = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}
 CONTROLLER = "flexarm_control: pde_controller"
 PLANT = "flexarm_sim: plant"
 PLANNER = "sac_planner: planner"
@@ -48,16 +48,14 @@ CONTROLLER_WINDOW_KEYS = (
 THIS_PROCESS = "bench_soak (this process)"
 
 
-class SoakNode:
+class SoakNode(ProbeNode):
     """Subscribers that measure, the random-target driver, and the bookkeeping of both."""
 
     def __init__(self, domain: int, lockstep: bool, args):
-        import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PointStamped
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rclpy.serialization import deserialize_message
-        from rclpy.signals import SignalHandlerOptions
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
         from std_msgs.msg import Bool, Float64
@@ -67,22 +65,9 @@ class SoakNode:
         self.lockstep = lockstep
         self._deserialize = deserialize_message
         self._JointState = JointState
-        self._Float64 = Float64
-        self.context = rclpy.Context()
-        # Our own SIGINT handling (main): end the soak early but still write results.
-        rclpy.init(context=self.context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("bench_soak", context=self.context)
         # The events executor costs a fraction of the default one per message (docs/control.md):
         # this process must not be what limits the figures.
-        try:
-            from rclpy.experimental import EventsExecutor
-
-            self.executor = EventsExecutor(context=self.context)
-        except ImportError:
-            from rclpy.executors import SingleThreadedExecutor
-
-            self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("bench_soak", domain, events_or_single_threaded())
 
         # Reliable like every publisher of the graph (and the recorder's auto choice);
         # deep history so a stall of this process does not lose samples.
@@ -116,11 +101,6 @@ class SoakNode:
         self.diag_received: dict[str, float] = {}  # monotonic arrival of each node's latest status
         self._diag_prev_level: dict[str, str] = {}
         self.ctrl_windows: dict[str, list[float]] = {k: [] for k in CONTROLLER_WINDOW_KEYS}
-        self.pub_target = self.node.create_publisher(
-            Float64,
-            "/target_angle",
-            QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST),
-        )
 
         n = self.node
         n.create_subscription(JointState, "/joint_states", self._on_joint_states, qos, raw=True)
@@ -218,7 +198,7 @@ class SoakNode:
         self.recv["/diagnostics"].append(self.recorder_clock_ns(time.time()))
         self._count("/diagnostics")
         for s in msg.status:
-            level = LEVELS.get(s.level[0] if isinstance(s.level, (bytes, bytearray)) else int(s.level), "?")
+            level = diag_level(s)
             values = {kv.key: kv.value for kv in s.values}
             self.diag_latest[s.name] = {"level": level, "message": s.message, **values}
             self.diag_received[s.name] = time.monotonic()
@@ -243,20 +223,9 @@ class SoakNode:
                     if math.isfinite(v):
                         self.ctrl_windows[k].append(v)
 
-    # --- driving ----------------------------------------------------------------------
-    def publish_target(self, theta_T: float) -> None:
-        self.pub_target.publish(self._Float64(data=float(theta_T)))
-
+    # --- driving (publish_target, close: ProbeNode) -----------------------------------
     def spin_once(self, timeout: float = 0.01) -> None:
         self.executor.spin_once(timeout_sec=timeout)
-
-    def close(self) -> None:
-        try:
-            self.executor.shutdown(timeout_sec=1.0)
-        except Exception:  # noqa: BLE001 - shutting down anyway
-            pass
-        self.node.destroy_node()
-        self.context.try_shutdown()
 
 
 class Mover:

@@ -40,8 +40,8 @@ from flexarm_bag.bag_reader import BagError
 from flexarm_bag.recorder_core import INTERFACE_TOPICS, RecorderConfig, RecorderCore
 from flexarm_node import topics
 from flexarm_node.config_params import BoundConfig, ConfigError
-from flexarm_node.node_support import clean_stop, subscribe_with_info
-from flexarm_node.run import init_with_stop_event
+from flexarm_node.node_support import subscribe_with_info
+from flexarm_node.run import run_until_stopped
 
 PARAMETER_CONFIGS = (RecorderConfig,)
 _LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN, "ERROR": DiagnosticStatus.ERROR}
@@ -241,43 +241,36 @@ def _spin(node: RecorderNode, stop: threading.Event) -> int:
     return 0
 
 
-def main(args=None):
-    stop = init_with_stop_event(args)  # the loop must exit and close the bag
-    node = None
-    rc = 0
+def _refusal(exc: BaseException) -> str:
+    return f"recorder: invalid parameter: {exc}" if isinstance(exc, ConfigError) else f"recorder: {exc}"
+
+
+def _close(node: RecorderNode, rc: int) -> int:
+    """Close the bag and say what it holds; 3 if anything was dropped or lost, 1 if closing failed."""
     try:
-        node = RecorderNode()
-        rc = _spin(node, stop)
-    except (ValueError, BagError, ParameterException) as exc:  # ConfigError is a ValueError
+        tot = node.close()
         print(
-            f"recorder: invalid parameter: {exc}" if isinstance(exc, ConfigError) else f"recorder: {exc}",
+            f"recorder: closed {node.core.bag_path}: {tot['written']} written, "
+            f"{tot['dropped']} dropped, {tot['lost']} lost "
+            f"({tot['before_subscription']} published before subscription); "
+            f"compression {tot['compression']}, "
+            f"{tot['compression_cpu_s']:.4f} s CPU compressing",
             file=sys.stderr,
         )
-        rc = 2
-    except BaseException as exc:
-        # rclpy 7.1 stop race once the context is down: a clean stop (flexarm_node.node_support).
-        if not clean_stop(exc):
-            raise
-    finally:
-        if node is not None:
-            try:
-                tot = node.close()
-                print(
-                    f"recorder: closed {node.core.bag_path}: {tot['written']} written, "
-                    f"{tot['dropped']} dropped, {tot['lost']} lost "
-                    f"({tot['before_subscription']} published before subscription); "
-                    f"compression {tot['compression']}, "
-                    f"{tot['compression_cpu_s']:.4f} s CPU compressing",
-                    file=sys.stderr,
-                )
-                if tot["dropped"] or tot["lost"]:
-                    rc = rc or 3
-            except BagError as exc:
-                print(f"recorder: {exc}", file=sys.stderr)
-                rc = 1
-            node.destroy_node()
-        rclpy.try_shutdown()
+        if tot["dropped"] or tot["lost"]:
+            rc = rc or 3
+    except BagError as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        rc = 1
+    node.destroy_node()
     return rc
+
+
+def main(args=None):
+    # Own signal handling: the loop must exit and close the bag. ConfigError is a ValueError.
+    return run_until_stopped(
+        RecorderNode, _spin, _close, args, refused=(ValueError, BagError, ParameterException), refusal_text=_refusal
+    )
 
 
 if __name__ == "__main__":

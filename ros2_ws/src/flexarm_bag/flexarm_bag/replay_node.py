@@ -28,8 +28,7 @@ from rosgraph_msgs.msg import Clock
 from flexarm_bag.bag_reader import BagError, bag_qos, bag_topics
 from flexarm_bag.recorder_node import message_class
 from flexarm_bag.replay import Player
-from flexarm_node.node_support import clean_stop
-from flexarm_node.run import init_with_stop_event
+from flexarm_node.run import run_until_stopped
 
 
 def playback_qos(offered, default: QoSProfile) -> QoSProfile:
@@ -171,39 +170,34 @@ class ReplayNode(Node):
             self.finished.set()
 
 
-def main(args=None):
-    stop = init_with_stop_event(args)
-    node = None
-    rc = 0
-    try:
-        node = ReplayNode()
-        node.start()
-        executor = rclpy.executors.SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop.is_set() and not node.finished.is_set() and rclpy.ok():
+def _spin(node: ReplayNode, stop: threading.Event) -> int:
+    node.start()
+    executor = rclpy.executors.SingleThreadedExecutor()
+    executor.add_node(node)
+    while not stop.is_set() and not node.finished.is_set() and rclpy.ok():
+        executor.spin_once(timeout_sec=0.05)
+    if node.finished.is_set():
+        # Let reliable DDS deliver the tail before the publishers go away.
+        end = node.get_clock().now().nanoseconds + 500_000_000
+        while not stop.is_set() and node.get_clock().now().nanoseconds < end:
             executor.spin_once(timeout_sec=0.05)
-        if node.finished.is_set():
-            # Let reliable DDS deliver the tail before the publishers go away.
-            end = node.get_clock().now().nanoseconds + 500_000_000
-            while not stop.is_set() and node.get_clock().now().nanoseconds < end:
-                executor.spin_once(timeout_sec=0.05)
-        if node.error is not None:
-            print(f"replay: {node.error}", file=sys.stderr)
-            rc = 1
-    except (ValueError, BagError) as exc:
-        print(f"replay: {exc}", file=sys.stderr)
-        rc = 2
-    except BaseException as exc:
-        # rclpy 7.1 stop race once the context is down: a clean stop (flexarm_node.node_support).
-        if not clean_stop(exc):
-            raise
-    finally:
-        if node is not None:
-            node.stop_event.set()
-            node.finished.wait(5.0)
-            node.destroy_node()
-        rclpy.try_shutdown()
+    if node.error is not None:
+        print(f"replay: {node.error}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _close(node: ReplayNode, rc: int) -> int:
+    node.stop_event.set()
+    node.finished.wait(5.0)
+    node.destroy_node()
     return rc
+
+
+def main(args=None):
+    return run_until_stopped(
+        ReplayNode, _spin, _close, args, refused=(ValueError, BagError), refusal_text=lambda exc: f"replay: {exc}"
+    )
 
 
 if __name__ == "__main__":

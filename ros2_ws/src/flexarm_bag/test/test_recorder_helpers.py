@@ -75,19 +75,20 @@ def wait_for_text(log: Path, text: str, timeout: float = 20.0, proc=None) -> boo
     return False
 
 
-def recorder_argv(bag: Path, *params: str, remap=()) -> list[str]:
-    argv = [
-        sys.executable,
-        "-m",
-        "flexarm_bag.recorder_node",
-        "--ros-args",
-        *remap_args(*remap),
-        "-p",
-        f"output:={bag}",
-    ]
+def node_argv(module: str, *params: str, remap=()) -> list[str]:
+    """``python -m module --ros-args``, the ``remap`` topics PREFIX-ed, then ``-p`` each of ``params``."""
+    argv = [sys.executable, "-m", module, "--ros-args", *remap_args(*remap)]
     for p in params:
         argv += ["-p", p]
     return argv
+
+
+def recorder_argv(bag: Path, *params: str, remap=()) -> list[str]:
+    return node_argv("flexarm_bag.recorder_node", f"output:={bag}", *params, remap=remap)
+
+
+def replay_argv(bag: Path, *params: str, remap=()) -> list[str]:
+    return node_argv("flexarm_bag.replay_node", f"bag:={bag}", *params, remap=remap)
 
 
 # A publisher of numbered messages: PREFIX/joint_states (JointState, position = i,

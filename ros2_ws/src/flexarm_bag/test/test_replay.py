@@ -2,14 +2,13 @@
 real subscriber over DDS the recorded sequence (and /clock)."""
 
 import signal
-import sys
 import threading
 import time
 
 import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
-from test_recorder_helpers import PREFIX, apply_ros_env_here, remap_args, start, stop, wait_for_text
+from test_recorder_helpers import PREFIX, apply_ros_env_here, replay_argv, start, stop, wait_for_text
 
 from flexarm_bag import bag_reader as R
 from flexarm_bag.replay import Player
@@ -137,21 +136,13 @@ def test_replay_node_feeds_subscriber_the_same_sequence(bag, tmp_path):
         nonlocal proc
         if proc is None:  # start once our subscriptions exist
             proc = start(
-                [
-                    sys.executable,
-                    "-m",
-                    "flexarm_bag.replay_node",
-                    "--ros-args",
-                    *remap_args("/joint_states", "/target_angle", "/clock"),
-                    "-p",
-                    f"bag:={bag}",
-                    "-p",
+                replay_argv(
+                    bag,
                     "wait_for_subscribers:=1",
-                    "-p",
                     "clock:=true",
-                    "-p",
                     "clock_period:=0.05",
-                ],
+                    remap=("/joint_states", "/target_angle", "/clock"),
+                ),
                 log,
             )
         return proc.poll() is not None and len(rx[f"{PREFIX}/joint_states"]) >= N
@@ -190,31 +181,14 @@ def test_replay_node_feeds_subscriber_the_same_sequence(bag, tmp_path):
 
 def test_replay_node_refuses_bad_parameters(bag, tmp_path):
     for params, msg in ((["rate:=-1.0"], "rate must be"), (["topics:=[/nope]"], "topics not in bag")):
-        argv = [sys.executable, "-m", "flexarm_bag.replay_node", "--ros-args", "-p", f"bag:={bag}"]
-        for p in params:
-            argv += ["-p", p]
-        proc = start(argv, tmp_path / "bad.log")
+        proc = start(replay_argv(bag, *params), tmp_path / "bad.log")
         assert proc.wait(60) == 2
         assert msg in (tmp_path / "bad.log").read_text()
 
 
 def test_replay_node_loop_stops_on_sigterm(bag, tmp_path):
     log = tmp_path / "loop.log"
-    proc = start(
-        [
-            sys.executable,
-            "-m",
-            "flexarm_bag.replay_node",
-            "--ros-args",
-            "-p",
-            f"bag:={bag}",
-            "-p",
-            "loop:=true",
-            "-p",
-            "rate:=10.0",
-        ],
-        log,
-    )
+    proc = start(replay_argv(bag, "loop:=true", "rate:=10.0"), log)
     try:
         assert wait_for_text(log, "playing", 30, proc)
         time.sleep(1.0)

@@ -54,6 +54,39 @@ def make_executor(kind: str, context):
     return rclpy.executors.SingleThreadedExecutor(context=context)
 
 
+def _run(
+    factory: Callable[[], Node],
+    spin: Callable[[Node], int],
+    close: Callable[[Node, int], int],
+    refused: tuple[type[BaseException], ...],
+    refusal_text: Callable[[BaseException], str | None],
+) -> int:
+    """The body of every node's main() once rclpy is up: build the node, ``spin`` it (its exit
+    code), a ``refused`` exception said with ``refusal_text`` (exit 2; None: say nothing, keep the
+    code), the stop race a clean stop; ``close(node, code)`` once the node exists gives the final
+    code; rclpy shut down last."""
+    node = None
+    code = 0
+    try:
+        node = factory()
+        code = spin(node)
+    except refused as exc:
+        text = refusal_text(exc)
+        if text is not None:
+            print(text, file=sys.stderr, flush=True)
+            code = 2
+    except BaseException as exc:
+        # A signal can shut the context down between two executor calls (rclpy then
+        # raises RCLError / RuntimeError instead of ExternalShutdownException): clean stop.
+        if not clean_stop(exc):
+            raise
+    finally:
+        if node is not None:
+            code = close(node, code)
+        rclpy.try_shutdown()
+    return code
+
+
 def run_node(
     factory: Callable[[], Node],
     args=None,
@@ -69,11 +102,10 @@ def run_node(
     ``refused``: the exceptions that mean "configuration refused" (said with
     ``refusal_text``, exit 2) rather than a crash."""
     rclpy.init(args=args)
-    node = None
     ex = None
-    code = 0
-    try:
-        node = factory()
+
+    def spin(node: Node) -> int:
+        nonlocal ex
         if executor is None:
             rclpy.spin(node)
         else:
@@ -81,23 +113,37 @@ def run_node(
             ex.add_node(node)
             while rclpy.ok(context=node.context):
                 ex.spin_once(timeout_sec=0.2)
-    except refused as exc:
-        if rclpy.ok():
-            print(refusal_text(exc), file=sys.stderr, flush=True)
-            code = 2
-        # else: the stop race raised one of them once the context was down: a clean stop
-    except BaseException as exc:
-        # A signal can shut the context down between two executor calls (rclpy then
-        # raises RCLError / RuntimeError instead of ExternalShutdownException): clean stop.
-        if not clean_stop(exc):
-            raise
-    finally:
-        if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
-            if ex is not None:
-                ex.shutdown(timeout_sec=1.0)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+        return 0
+
+    def close(node: Node, code: int) -> int:
+        close_node = getattr(node, "close", None)
+        if close_node is not None:
+            close_node()
+        if ex is not None:
+            ex.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        return code
+
+    def said_if_up(exc: BaseException) -> str | None:
+        # Once the context is down, the stop race raised one of them: a clean stop, not a refusal.
+        return refusal_text(exc) if rclpy.ok() else None
+
+    return _run(factory, spin, close, refused, said_if_up)
+
+
+def run_until_stopped(
+    factory: Callable[[], Node],
+    spin: Callable[[Node, threading.Event], int],
+    close: Callable[[Node, int], int],
+    args=None,
+    *,
+    refused: tuple[type[BaseException], ...],
+    refusal_text: Callable[[BaseException], str],
+) -> int:
+    """main() of a node whose own loop must end in order (the recorder closes its bag, replay
+    lets DDS deliver its tail): :func:`init_with_stop_event`, then ``spin(node, stop)`` until the
+    event is set (its return value is the exit code); ``refused`` exceptions are said with
+    ``refusal_text`` (exit 2); ``close(node, code)`` runs once the node exists, whatever happened,
+    and returns the final exit code."""
+    stop = init_with_stop_event(args)
+    return _run(factory, lambda node: spin(node, stop), close, refused, refusal_text)

@@ -280,17 +280,6 @@ class MoveWatch:
 # ------------------------------------------------------------------ live monitor (rclpy)
 
 
-def cdr_header_stamp_ns(raw: bytes) -> int:
-    """The header stamp of a serialized stamped message (std_msgs/Header first),
-    read from its CDR bytes without deserializing: 4-byte encapsulation, then
-    int32 sec and uint32 nanosec in the encapsulation's byte order."""
-    if len(raw) < 12:
-        raise ValueError("too short for a CDR header stamp")
-    order = "<" if raw[1] & 1 else ">"
-    sec, nsec = struct.unpack_from(order + "iI", raw, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 class _DemoNode:
     """An rclpy node that sends /target_angle targets and follows the arm live.
 
@@ -309,7 +298,10 @@ class _DemoNode:
         from std_msgs.msg import Float64
         from trajectory_msgs.msg import JointTrajectory
 
+        from flexarm_bag.bag_reader import header_stamp_ns
+
         self._deserialize = deserialize_message
+        self._stamp_ns = header_stamp_ns  # read from the CDR bytes, without deserializing
         self._JointState = JointState
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
@@ -339,8 +331,8 @@ class _DemoNode:
 
     def _key(self, raw: bytes) -> Optional[int]:
         try:
-            k = round(cdr_header_stamp_ns(raw) / 1e6)  # the sample's ms
-        except (ValueError, struct.error):
+            k = round(self._stamp_ns(raw) / 1e6)  # the sample's ms
+        except (IndexError, struct.error):  # too short for a CDR header stamp
             return None
         return k if k % self.decimation == 0 else None
 
@@ -524,6 +516,25 @@ def live_metrics(samples, static, criterion: SettleCriterion) -> Optional[M.RunM
     )
 
 
+def launch_argv(
+    graph: str,
+    domain: int,
+    log_dir: Path,
+    *sets: str,
+    duration: Optional[float] = None,
+    python: str = sys.executable,
+) -> list[str]:
+    """``flexarm launch GRAPH`` as a process of its own: its ROS domain, log directory, the
+    ``--set node.param=value`` overrides ``sets`` and, if given, a ``--duration`` [s]."""
+    argv = [python, "-m", "flexarm_tools.cli", "launch", graph, "--domain", str(domain)]
+    if duration is not None:
+        argv += ["--duration", f"{duration:g}"]
+    argv += ["--log-dir", str(log_dir)]
+    for s in sets:
+        argv += ["--set", s]
+    return argv
+
+
 def stage_graph(
     out_dir: Path,
     targets_deg: Sequence[float],
@@ -551,25 +562,16 @@ def stage_graph(
     bag = out_dir / "bag"
     duration = 10.0 + move_timeout * (len(targets_deg) + (1 if rest_before > 0 else 0))
     topics = list(INTERFACE_TOPICS) + list(EXTRA_RECORDED_TOPICS)
-    cmd = [
-        python,
-        "-m",
-        "flexarm_tools.cli",
-        "launch",
+    cmd = launch_argv(
         graph,
-        "--domain",
-        str(domain),
-        "--duration",
-        f"{duration:g}",
-        "--log-dir",
-        str(out_dir / "logs"),
-        "--set",
+        domain,
+        out_dir / "logs",
         f"recorder.output={bag}",
-        "--set",
         f"sac_planner.planner={planner}",
-        "--set",
         "recorder.topics=[" + ", ".join(topics) + "]",
-    ]
+        duration=duration,
+        python=python,
+    )
     if graph.startswith("sim_"):
         from flexarm_bringup.graph import load_graph
         from flexarm_bringup.ports import wire_port_sets

@@ -129,8 +129,13 @@ def test_verdict_counts_moves():
 
 
 def test_cdr_stamp_is_read_from_rclpy_serialized_bytes():
+    # The live monitor keys samples by flexarm_bag.bag_reader.header_stamp_ns of the raw bytes.
+    import struct
+
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
+
+    from flexarm_bag.bag_reader import header_stamp_ns
 
     for sec, nsec in ((0, 0), (12, 345_000_000), (1_797_475_306, 999_999_999)):
         m = JointState()
@@ -138,9 +143,9 @@ def test_cdr_stamp_is_read_from_rclpy_serialized_bytes():
         m.header.frame_id = "base_link"
         m.name = ["theta"]
         m.position = [0.5]
-        assert D.cdr_header_stamp_ns(serialize_message(m)) == sec * 10**9 + nsec
-    with pytest.raises(ValueError):
-        D.cdr_header_stamp_ns(b"\x00\x01\x00\x00")
+        assert header_stamp_ns(serialize_message(m)) == sec * 10**9 + nsec
+    with pytest.raises(struct.error):  # what the monitor's _key takes as "no sample"
+        header_stamp_ns(b"\x00\x01\x00\x00")
 
 
 def test_cli_rejects_bad_bounds():
