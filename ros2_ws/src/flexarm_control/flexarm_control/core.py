@@ -36,7 +36,7 @@ from . import laws
 from .actuation import ForceLoop, ForceLoopConfig
 from .estimator import make_estimator
 from .interpolator import TrajectoryError, TrajectoryInterpolator
-from .safety import RestMonitor, SafetyLimits, SafetySupervisor
+from .safety import RestMonitor, SafetyLimits, SafetySupervisor, deg_param
 
 LAWS = ("pde", "pid")
 _PLAN_EPS = 1e-6  # s: stamps of one plan compare equal within this
@@ -137,13 +137,12 @@ class ControllerConfig:
     )
     # rad/s: a plan (or the blend to it) faster than this is refused, not followed: a stale
     # stamp or a wild knot would otherwise become a jump of the reference (planners: 5 deg/s).
-    max_reference_speed: float = param(
-        math.radians(30.0),
+    max_reference_speed: float = deg_param(
+        30.0,
         "refuse a /desired_trajectory whose knots, or the blend to its first "
         "knot, need a speed beyond this (the planners' limit is 5)",
         "deg/s",
         name="interp.max_speed_deg_s",
-        ros="deg",
         range=(0.1, 1000.0),
     )
     # ideal-torque mode only

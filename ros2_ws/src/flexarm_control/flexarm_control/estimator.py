@@ -55,7 +55,55 @@ def _finite(*vals) -> bool:
     return all(math.isfinite(v) for v in vals)
 
 
-class ModalObserver:
+class _Estimator:
+    """The interface both estimators share: the arguments and the input check are written here,
+    what each one does with them in its ``_reset`` and ``_update``."""
+
+    #: what a refused input's message calls the estimator
+    _NAME = "estimator"
+
+    def reset(
+        self,
+        theta: float,
+        tau: float | None = None,
+        t: float | None = None,
+        holding_torque: float | None = None,
+        tip_deflection: float | None = None,
+        at_rest: bool = True,
+    ) -> None:
+        """Start at theta [rad] (time t [s], torque tau [N m]); ``holding_torque`` [N m] and
+        ``tip_deflection`` w(L) [m] as measured, ``at_rest``: whether the arm is (see each
+        estimator's ``_reset`` for what it takes of them)."""
+        self._reset(theta, tau, t, holding_torque, tip_deflection, at_rest)
+
+    def update(
+        self,
+        theta_meas: float,
+        tau_applied: float,
+        tip_meas: float | None = None,
+        t: float | None = None,
+        n_steps: int = 1,
+    ) -> Estimate:
+        """n_steps x dt: predict with the torque applied over the last step, correct.
+
+        n_steps: plant steps since the previous sample (from the sample stamps),
+        so a late or skipped cycle does not slow the model's clock down.
+
+        theta_meas [rad]; tau_applied [N m] (load cell r F, or the commanded
+        torque in ideal-torque mode); tip_meas w(L) [m] or None during a beam
+        loss. Raises ValueError on non-finite theta/tau (a non-finite tip
+        sample counts as a loss).
+        """
+        if not _finite(theta_meas, tau_applied):
+            raise ValueError(f"{self._NAME} input not finite: theta={theta_meas!r}, tau={tau_applied!r}")
+        return self._update(theta_meas, tau_applied, tip_meas, t, max(1, int(n_steps)))
+
+    def _tip_age(self, use_tip: bool, t: float | None) -> float:
+        """Estimate.tip_age: 0 when this cycle used a tracker sample (or there is no clock)."""
+        return 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
+
+
+class ModalObserver(_Estimator):
     """Steady-state Kalman filter on the assumed-mode beam model at dt.
 
     Noise figures (standard deviations) set the gains: ``sigma_theta`` encoder
@@ -178,15 +226,9 @@ class ModalObserver:
     #: without a tip sample at the reset, the first one this soon after it is the tare [s]
     TARE_WINDOW_S = 0.1
 
-    def reset(
-        self,
-        theta: float,
-        tau: float | None = None,
-        t: float | None = None,
-        holding_torque: float | None = None,
-        tip_deflection: float | None = None,
-        at_rest: bool = True,
-    ) -> None:
+    _NAME = "observer"
+
+    def _reset(self, theta, tau, t, holding_torque, tip_deflection, at_rest) -> None:
         """Start in the gravity-deflected equilibrium at theta [rad]. Measured at rest:
         ``holding_torque`` [N m] (load cell) starts the disturbance state with what the model
         does not explain of it, ``tip_deflection`` w(L) [m] (or the first tip sample within
@@ -217,26 +259,7 @@ class ModalObserver:
         if abs(k - 1.0) <= self.TARE_MAX_GAIN_ERROR:
             self._tip_excess = k - 1.0
 
-    def update(
-        self,
-        theta_meas: float,
-        tau_applied: float,
-        tip_meas: float | None = None,
-        t: float | None = None,
-        n_steps: int = 1,
-    ) -> Estimate:
-        """n_steps x dt: predict with the torque applied over the last step, correct.
-
-        n_steps: plant steps since the previous sample (from the sample stamps),
-        so a late or skipped cycle does not slow the model's clock down.
-
-        theta_meas [rad]; tau_applied [N m] (load cell r F, or the commanded
-        torque in ideal-torque mode); tip_meas w(L) [m] or None during a beam
-        loss. Raises ValueError on non-finite theta/tau (a non-finite tip
-        sample counts as a loss).
-        """
-        if not _finite(theta_meas, tau_applied):
-            raise ValueError(f"observer input not finite: theta={theta_meas!r}, tau={tau_applied!r}")
+    def _update(self, theta_meas, tau_applied, tip_meas, t, n_steps) -> Estimate:
         if self.x is None:
             self.reset(theta_meas, tau_applied, t)
         # One designed predict/correct step per plant step: after a gap of n steps
@@ -257,7 +280,7 @@ class ModalObserver:
         K_full = self._gain(self._K_full, theta_meas) if use_tip else None
         K_theta = None if use_tip else self._gain(self._K_theta, theta_meas)
         nx = x.size
-        for _ in range(max(1, int(n_steps))):
+        for _ in range(n_steps):
             x = self.model.step(x, tau_applied + self.d)
             if use_tip:
                 innov_tip = tip_meas - float(self._tip_row @ x)
@@ -280,7 +303,6 @@ class ModalObserver:
         self.x = x
         self._tau_prev = float(tau_applied)
         o = self.model.outputs(x, tau_applied + self.d)
-        age = 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
         return Estimate(
             o.theta,
             o.theta_dot,
@@ -288,12 +310,12 @@ class ModalObserver:
             o.tip_deflection_rate,
             o.root_moment + self.d,
             predicting=not use_tip,
-            tip_age=age,
+            tip_age=self._tip_age(use_tip, t),
             hub_disturbance=self.d,
         )
 
 
-class TipModeReconstruction:
+class TipModeReconstruction(_Estimator):
     """Static gravity part + first mode read off the tracker (the simplest way).
 
     root_moment = RM_static(theta) + kappa * (w(L) - w_static(theta)), with
@@ -332,33 +354,18 @@ class TipModeReconstruction:
     def initialised(self) -> bool:
         return self._th_prev is not None
 
-    def reset(
-        self,
-        theta: float,
-        tau: float | None = None,
-        t: float | None = None,
-        holding_torque: float | None = None,
-        tip_deflection: float | None = None,
-        at_rest: bool = True,
-    ) -> None:
+    _NAME = "reconstruction"
+
+    def _reset(self, theta, tau, t, holding_torque, tip_deflection, at_rest) -> None:
+        # The measurements at rest are not taken: the static part is the model's at each cycle's angle.
         self.reset_state()
         self._th_prev = float(theta)
         self._tip_last_t = t
 
-    def update(
-        self,
-        theta_meas: float,
-        tau_applied: float,
-        tip_meas: float | None = None,
-        t: float | None = None,
-        n_steps: int = 1,
-    ) -> Estimate:
-        if not _finite(theta_meas, tau_applied):
-            raise ValueError(f"reconstruction input not finite: theta={theta_meas!r}, tau={tau_applied!r}")
+    def _update(self, theta_meas, tau_applied, tip_meas, t, n_steps) -> Estimate:
         if self._th_prev is None:
             self._th_prev = theta_meas
-        n = max(1, int(n_steps))
-        a, dt = self._a**n, self.dt * n
+        a, dt = self._a**n_steps, self.dt * n_steps
         self._th_rate = a * self._th_rate + (1 - a) * (theta_meas - self._th_prev) / dt
         self._th_prev = theta_meas
         w_static = float(self.model.static_tip_deflection(theta_meas))
@@ -375,8 +382,9 @@ class TipModeReconstruction:
             self._w_prev = None
         w = w_static + self._w_dyn
         rm = -self.model.holding_torque(theta_meas) + self.kappa * self._w_dyn
-        age = 0.0 if use_tip or t is None or self._tip_last_t is None else float(t - self._tip_last_t)
-        return Estimate(theta_meas, self._th_rate, w, self._w_rate, rm, predicting=not use_tip, tip_age=age)
+        return Estimate(
+            theta_meas, self._th_rate, w, self._w_rate, rm, predicting=not use_tip, tip_age=self._tip_age(use_tip, t)
+        )
 
 
 def make_estimator(kind: str, params, n_modes: int = 4, dt: float = 1e-3, **kw):

@@ -37,6 +37,12 @@ from flexarm_node.config_params import param
 TRANSIENT = ("/joint_states stale", "no /joint_states received yet", "loop timing")
 
 
+def deg_param(default_deg: float, description: str, unit: str = "deg", *, name: str, **metadata):
+    """A field in radians whose ROS parameter ``name`` is in degrees: the default and the range
+    are given in the parameter's unit, so the unit shown and the conversion cannot disagree."""
+    return param(math.radians(default_deg), description, unit, name=name, ros="deg", **metadata)
+
+
 @dataclass(frozen=True)
 class SafetyLimits:
     # Parameters safety.<name> (flexarm_node.config_params); angles in degrees there.
@@ -60,25 +66,13 @@ class SafetyLimits:
     )
     # not a fault: the reference comes to rest by itself
     trajectory_timeout: float = field(default=math.inf, metadata={"ros": False})
-    theta_min: float = param(0.0, "lower joint limit", "deg", name="theta_min_deg", ros="deg", range=(-30.0, 120.0))
-    theta_max: float = param(
-        math.pi / 2, "upper joint limit", "deg", name="theta_max_deg", ros="deg", range=(-30.0, 120.0)
+    theta_min: float = deg_param(0.0, "lower joint limit", name="theta_min_deg", range=(-30.0, 120.0))
+    theta_max: float = deg_param(90.0, "upper joint limit", name="theta_max_deg", range=(-30.0, 120.0))
+    theta_margin: float = deg_param(
+        2.0, "tolerance beyond the joint limits before a fault", name="theta_margin_deg", range=(0.01, 20.0)
     )
-    theta_margin: float = param(
-        math.radians(2.0),
-        "tolerance beyond the joint limits before a fault",
-        "deg",
-        name="theta_margin_deg",
-        ros="deg",
-        range=(0.01, 20.0),
-    )
-    tracking_error_limit: float = param(
-        math.radians(5.0),
-        "|theta_d - theta| beyond this -> safe state",
-        "deg",
-        name="tracking_error_limit_deg",
-        ros="deg",
-        range=(0.01, 90.0),
+    tracking_error_limit: float = deg_param(
+        5.0, "|theta_d - theta| beyond this -> safe state", name="tracking_error_limit_deg", range=(0.01, 90.0)
     )
     tau_limit: float = param(5000.0, "torque command saturation", "N m", range=(1.0, 1e6))
     # --- torque-mode safe hold and e-stop release (issue 12) ---
@@ -88,23 +82,17 @@ class SafetyLimits:
     hold_K_d: float = param(
         3000.0, "torque-mode safe hold: damping (checked like the law's gains)", "N m s/rad", range=(1.0, 1e7)
     )
-    hold_error_limit: float = param(
-        math.radians(1.0),
-        "the hold's P term acts on at most this error",
-        "deg",
-        name="hold_error_limit_deg",
-        ros="deg",
-        range=(0.01, 30.0),
+    hold_error_limit: float = deg_param(
+        1.0, "the hold's P term acts on at most this error", name="hold_error_limit_deg", range=(0.01, 30.0)
     )
     hold_torque_band: float = param(
         1000.0, "the hold's PD correction around the feed-forward is clipped to this", "N m", range=(1.0, 1e6)
     )
-    rest_speed: float = param(
-        math.radians(0.5),
+    rest_speed: float = deg_param(
+        0.5,
         "e-stop release: |theta_dot| below this counts as at rest",
         "deg/s",
         name="rest_speed_deg_s",
-        ros="deg",
         range=(0.001, 90.0),
     )
     rest_time: float = param(0.5, "e-stop release: at rest inside the range for this long", "s", range=(0.001, 60.0))

@@ -44,31 +44,10 @@ from .tracker_core import (
     TrackerBridgeCore,
     TrackerOutputs,
 )
+from .tracker_stream import open_stream
 
 #: the config dataclasses this node's parameters come from (flexarm_bringup.param_types reads them)
 PARAMETER_CONFIGS = (TrackerBridgeConfig,)
-
-
-def open_stream(cfg: TrackerBridgeConfig):
-    """(socket, None) for TCP or (None, fd) for a serial tty set raw 8N1."""
-    if cfg.transport == "tcp":
-        s = socket.create_connection((cfg.tcp.host, int(cfg.tcp.port)), timeout=1.0)
-        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        return s, None
-    fd = os.open(cfg.serial.device, os.O_RDONLY | os.O_NOCTTY)
-    try:
-        attrs = termios.tcgetattr(fd)
-        # raw 8N1, non-blocking reads (VMIN 0, VTIME 0): waiting is select()'s, to the poll period
-        attrs[0] = attrs[1] = attrs[3] = 0
-        attrs[2] = termios.CS8 | termios.CREAD | termios.CLOCAL
-        attrs[4] = attrs[5] = getattr(termios, f"B{cfg.serial.baud}")
-        attrs[6][termios.VMIN] = 0
-        attrs[6][termios.VTIME] = 0
-        termios.tcsetattr(fd, termios.TCSANOW, attrs)
-    except termios.error:
-        os.close(fd)
-        raise
-    return None, fd
 
 
 class _CoreDiagnostics(Diagnostics):

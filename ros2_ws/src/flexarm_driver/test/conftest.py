@@ -24,7 +24,8 @@ def wait_until(pred, timeout: float = 20.0, poll: float = 0.005) -> bool:
 
 
 class InProcessGraph:
-    """rclpy context + executor thread; ``add(node)`` spins a node, ``helper(name)`` makes one.
+    """rclpy context + executor thread; ``add(node)`` spins a node, ``helper(name)`` makes one,
+    ``start(NodeClass, params)`` one of the package's.
 
     Every node added is closed (``close()`` if it has one) and destroyed at the end."""
 
@@ -61,6 +62,13 @@ class InProcessGraph:
 
     def helper(self, name: str, **kwargs):
         return self.add(self._rclpy.create_node(name, context=self.ctx, **kwargs))
+
+    def start(self, node_class, params: dict):
+        """A node of the package in this graph, its parameters ({name: value}) overridden."""
+        from rclpy.parameter import Parameter
+
+        overrides = [Parameter(name, value=value) for name, value in params.items()]
+        return self.add(node_class(context=self.ctx, parameter_overrides=overrides))
 
     def close(self) -> None:
         self._stop.set()

@@ -76,23 +76,12 @@ class _Socketcand(LoopbackServer):
 
 @pytest.fixture
 def sensors(in_process_graph):
-    from rclpy.parameter import Parameter
-
     from flexarm_driver.can_sensors import CanSensorsNode
 
     g = in_process_graph()
     server = _Socketcand()
     # stale_timeout 10 s: the frames come when the test writes them, not at 1 kHz.
-    node = g.add(
-        CanSensorsNode(
-            context=g.ctx,
-            parameter_overrides=[
-                Parameter("can.port", value=server.port),
-                Parameter("stale_timeout", value=10.0),
-                Parameter("autostart", value=True),
-            ],
-        )
-    )
+    node = g.start(CanSensorsNode, {"can.port": server.port, "stale_timeout": 10.0, "autostart": True})
     try:
         yield node, server
     finally:

@@ -58,22 +58,11 @@ class _Socketcand(LoopbackServer):
 
 @pytest.fixture
 def graph(in_process_graph):
-    from rclpy.parameter import Parameter
-
     from flexarm_driver.valve_output import ValveOutputNode
 
     g = in_process_graph(threads=3)
     server = _Socketcand()
-    valve = g.add(
-        ValveOutputNode(
-            context=g.ctx,
-            parameter_overrides=[
-                Parameter("can.port", value=server.port),
-                Parameter("mode", value="hydraulic"),
-                Parameter("command_timeout", value=5.0),
-            ],
-        )
-    )
+    valve = g.start(ValveOutputNode, {"can.port": server.port, "mode": "hydraulic", "command_timeout": 5.0})
     # The test's own nodes: the command's allowed publisher (sources.command) and a lifecycle client.
     ctrl, client = g.helper("pde_controller"), g.helper("lifecycle_probe")
     try:

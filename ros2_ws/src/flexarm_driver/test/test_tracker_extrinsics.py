@@ -53,7 +53,6 @@ class _Tracker(LoopbackServer):
 def run_bridge(in_process_graph):
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PointStamped
-    from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
     from flexarm_driver.tracker_bridge import TrackerBridgeNode
@@ -63,20 +62,19 @@ def run_bridge(in_process_graph):
     def run(translation, rpy, seconds=3.0):
         """Start the bridge with this calibration, stream lines + theta; what came out."""
         g = in_process_graph(spin_period=0.01)
-        node = TrackerBridgeNode(
-            context=g.ctx,
-            parameter_overrides=[
-                Parameter("tcp.port", value=tracker.port),
-                Parameter("autostart", value=True),
-                Parameter("tracker_to_base.translation", value=list(translation)),
-                Parameter("tracker_to_base.rpy", value=list(rpy)),
+        node = g.start(
+            TrackerBridgeNode,
+            {
+                "tcp.port": tracker.port,
+                "autostart": True,
+                "tracker_to_base.translation": list(translation),
+                "tracker_to_base.rpy": list(rpy),
                 # a starved test process: no silence reconnects, theta may come late
-                Parameter("silence_timeout", value=5.0),
-                Parameter("reconnect_period", value=30.0),
-                Parameter("theta_wait", value=1.0),
-            ],
+                "silence_timeout": 5.0,
+                "reconnect_period": 30.0,
+                "theta_wait": 1.0,
+            },
         )
-        g.add(node)
         helper = g.helper("can_sensors")  # the allowed /joint_states source
         out = {"def": [], "pos": [], "diag": []}
         helper.create_subscription(JointState, "/tip_deflection", out["def"].append, 1000)

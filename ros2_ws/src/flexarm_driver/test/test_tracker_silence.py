@@ -62,8 +62,6 @@ class _Tracker(LoopbackServer):
 
 @pytest.fixture
 def bridge(in_process_graph):
-    from rclpy.parameter import Parameter
-
     from flexarm_driver.tracker_bridge import TrackerBridgeNode
 
     tracker = _Tracker()
@@ -72,17 +70,15 @@ def bridge(in_process_graph):
         g = in_process_graph()
         # reconnect_period 30 s: a new connection's grace for its first byte, so only a link that
         # delivered and went silent is judged here.
-        node = g.add(
-            TrackerBridgeNode(
-                context=g.ctx,
-                parameter_overrides=[
-                    Parameter("tcp.port", value=tracker.port),
-                    Parameter("use_sim_time", value=sim_time),
-                    Parameter("reconnect_period", value=30.0),
-                    Parameter("silence_timeout", value=silence_timeout),
-                    Parameter("autostart", value=True),
-                ],
-            )
+        node = g.start(
+            TrackerBridgeNode,
+            {
+                "tcp.port": tracker.port,
+                "use_sim_time": sim_time,
+                "reconnect_period": 30.0,
+                "silence_timeout": silence_timeout,
+                "autostart": True,
+            },
         )
         helper = g.helper("silence_test")
         assert _wait(lambda: tracker.connections == 1 and node.connected)

@@ -26,24 +26,21 @@ TIMEOUT = 0.3  # command_timeout [s]: generous on 2 shared cores
 @pytest.fixture
 def valve(in_process_graph):
     import can
-    from rclpy.parameter import Parameter
 
     from flexarm_driver.valve_output import ValveOutputNode
 
     g = in_process_graph(spin_period=0.005)
     channel = f"flexarm_valve_test_{os.getpid()}"
     bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    node = g.add(
-        ValveOutputNode(
-            context=g.ctx,
-            parameter_overrides=[
-                Parameter("can.interface", value="virtual"),
-                Parameter("can.channel", value=channel),
-                Parameter("mode", value="torque"),
-                Parameter("command_timeout", value=TIMEOUT),
-                Parameter("autostart", value=True),
-            ],
-        )
+    node = g.start(
+        ValveOutputNode,
+        {
+            "can.interface": "virtual",
+            "can.channel": channel,
+            "mode": "torque",
+            "command_timeout": TIMEOUT,
+            "autostart": True,
+        },
     )
     helper = g.helper("pde_controller")
     stop = threading.Event()
