@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from flexarm_bringup import graph as g
 from flexarm_bringup.launcher import GraphLauncher, graph_environment, pick_domain_id
@@ -69,9 +70,15 @@ def dummy(tmp_path) -> Path:
     return path
 
 
-def write_graph(tmp_path: Path, nodes: str, name: str = "test_graph") -> Path:
+def dummy_node(dummy: Path, name: str, mode: str | None = None, **fields) -> dict:
+    """A graph node that runs the dummy in ``mode`` (None: until stopped); ``fields``: its other graph keys."""
+    return {"name": name, "command": ["{python}", str(dummy), *([mode] if mode else [])], **fields}
+
+
+def write_graph(tmp_path: Path, nodes: list[dict], name: str = "test_graph", **top) -> Path:
+    """A graph file of ``nodes``; ``top``: other top-level keys (global_parameters)."""
     path = tmp_path / f"{name}.yaml"
-    path.write_text(textwrap.dedent(nodes))
+    path.write_text(yaml.safe_dump({**top, "nodes": nodes}, sort_keys=False))
     return path
 
 
@@ -151,14 +158,7 @@ def assert_all_gone(pids, timeout: float = 3.0) -> None:
 
 
 def test_duration_stops_every_node_cleanly_and_prefixes_output(tmp_path, dummy):
-    path = write_graph(
-        tmp_path,
-        f"""
-        nodes:
-          - {{name: alpha, command: ["{{python}}", "{dummy}"]}}
-          - {{name: beta_node, command: ["{{python}}", "{dummy}"]}}
-    """,
-    )
+    path = write_graph(tmp_path, [dummy_node(dummy, "alpha"), dummy_node(dummy, "beta_node")])
     rc, out, launcher = run_graph(path, stop_after=[pid_line("alpha"), pid_line("beta_node")])
     assert rc == 0, out
     assert re.search(r"^\[alpha    \] pid \d+", out, re.M), out
@@ -171,14 +171,7 @@ def test_duration_stops_every_node_cleanly_and_prefixes_output(tmp_path, dummy):
 
 
 def test_each_node_gets_its_own_process_group(tmp_path, dummy):
-    path = write_graph(
-        tmp_path,
-        f"""
-        nodes:
-          - {{name: one, command: ["{{python}}", "{dummy}"]}}
-          - {{name: two, command: ["{{python}}", "{dummy}"]}}
-    """,
-    )
+    path = write_graph(tmp_path, [dummy_node(dummy, "one"), dummy_node(dummy, "two")])
     rc, out, _ = run_graph(path, stop_after=[pid_line("one"), pid_line("two")])
     assert rc == 0
     pairs = [(int(a), int(b)) for a, b in re.findall(r"pid (\d+) pgid (\d+)", out)]
@@ -187,14 +180,7 @@ def test_each_node_gets_its_own_process_group(tmp_path, dummy):
 
 
 def test_optional_node_crash_is_reported_and_graph_goes_on(tmp_path, dummy):
-    path = write_graph(
-        tmp_path,
-        f"""
-        nodes:
-          - {{name: steady, command: ["{{python}}", "{dummy}"]}}
-          - {{name: flaky, command: ["{{python}}", "{dummy}", crash], required: false}}
-    """,
-    )
+    path = write_graph(tmp_path, [dummy_node(dummy, "steady"), dummy_node(dummy, "flaky", "crash", required=False)])
     rc, out, launcher = run_graph(path, stop_after=[r"node 'flaky' exited", pid_line("steady")], log_lines=10)
     assert rc == 0, out
     report = re.search(r"node 'flaky' exited with code 3; last 10 lines:\n((?:    .*\n){10})", out)
@@ -209,12 +195,7 @@ def test_optional_node_crash_is_reported_and_graph_goes_on(tmp_path, dummy):
 
 def test_required_node_death_stops_graph_with_nonzero_exit(tmp_path, dummy):
     path = write_graph(
-        tmp_path,
-        f"""
-        nodes:
-          - {{name: watcher, command: ["{{python}}", "{dummy}"], wait_for: "pid"}}
-          - {{name: vital, command: ["{{python}}", "{dummy}", crash], required: true}}
-    """,
+        tmp_path, [dummy_node(dummy, "watcher", wait_for="pid"), dummy_node(dummy, "vital", "crash", required=True)]
     )
     rc, out, launcher = run_graph(path, duration=120.0)
     assert rc == 1, out
@@ -226,12 +207,7 @@ def test_required_node_death_stops_graph_with_nonzero_exit(tmp_path, dummy):
 
 def test_escalates_to_sigterm_and_sigkill(tmp_path, dummy):
     path = write_graph(
-        tmp_path,
-        f"""
-        nodes:
-          - {{name: deaf_int, command: ["{{python}}", "{dummy}", ignore_int]}}
-          - {{name: deaf_all, command: ["{{python}}", "{dummy}", ignore_all]}}
-    """,
+        tmp_path, [dummy_node(dummy, "deaf_int", "ignore_int"), dummy_node(dummy, "deaf_all", "ignore_all")]
     )
     rc, out, launcher = run_graph(
         path, stop_after=[pid_line("deaf_int"), pid_line("deaf_all")], sigint_timeout=0.5, sigterm_timeout=0.5
@@ -246,13 +222,7 @@ def test_escalates_to_sigterm_and_sigkill(tmp_path, dummy):
 
 
 def test_grandchildren_are_not_left_behind(tmp_path, dummy):
-    path = write_graph(
-        tmp_path,
-        f"""
-        nodes:
-          - {{name: parent, command: ["{{python}}", "{dummy}", grandchild]}}
-    """,
-    )
+    path = write_graph(tmp_path, [dummy_node(dummy, "parent", "grandchild")])
     rc, out, _ = run_graph(path, stop_after=[r"\] grandchild \d+"], sigint_timeout=0.5, sigterm_timeout=0.5)
     assert rc == 0, out
     grandchildren = pids_in(out, "grandchild")
@@ -263,14 +233,10 @@ def test_grandchildren_are_not_left_behind(tmp_path, dummy):
 def test_wait_for_orders_the_start(tmp_path, dummy):
     path = write_graph(
         tmp_path,
-        f"""
-        nodes:
-          - name: server
-            command: ["{{python}}", "{dummy}", slow_ready]
-            wait_for: "ready now"
-            wait_timeout_s: 5
-          - {{name: client, command: ["{{python}}", "{dummy}"]}}
-    """,
+        [
+            dummy_node(dummy, "server", "slow_ready", wait_for="ready now", wait_timeout_s=5),
+            dummy_node(dummy, "client"),
+        ],
     )
     rc, out, _ = run_graph(path, stop_after=[pid_line("client")])
     assert rc == 0, out
@@ -280,14 +246,7 @@ def test_wait_for_orders_the_start(tmp_path, dummy):
 def test_wait_for_timeout_of_required_node_fails(tmp_path, dummy):
     path = write_graph(
         tmp_path,
-        f"""
-        nodes:
-          - name: mute
-            command: ["{{python}}", "{dummy}"]
-            wait_for: "never printed"
-            wait_timeout_s: 0.5
-          - {{name: never_started, command: ["{{python}}", "{dummy}"]}}
-    """,
+        [dummy_node(dummy, "mute", wait_for="never printed", wait_timeout_s=0.5), dummy_node(dummy, "never_started")],
     )
     rc, out, _ = run_graph(path)
     assert rc == 1, out
@@ -297,13 +256,7 @@ def test_wait_for_timeout_of_required_node_fails(tmp_path, dummy):
 
 
 def test_unstartable_command_is_a_crash(tmp_path):
-    path = write_graph(
-        tmp_path,
-        """
-        nodes:
-          - {name: ghost, command: ["/nonexistent/binary"], required: true}
-    """,
-    )
+    path = write_graph(tmp_path, [{"name": "ghost", "command": ["/nonexistent/binary"], "required": True}])
     rc, out, launcher = run_graph(path)
     assert rc == 1
     assert launcher.running[0].exit_code == 127
@@ -313,16 +266,18 @@ def test_unstartable_command_is_a_crash(tmp_path):
 def test_ros_environment_set_and_ros_args(tmp_path, dummy):
     path = write_graph(
         tmp_path,
-        f"""
-        global_parameters: {{use_sim_time: false}}
-        nodes:
-          - name: probe
-            command: ["{{python}}", "{dummy}", env]
-            ros: true
-            overrides: {{rate_hz: 100.0, mode: "true"}}
-            remaps: {{/joint_states: /sim/joint_states}}
-            env: {{EXTRA: "42"}}
-    """,
+        [
+            dummy_node(
+                dummy,
+                "probe",
+                "env",
+                ros=True,
+                overrides={"rate_hz": 100.0, "mode": "true"},
+                remaps={"/joint_states": "/sim/joint_states"},
+                env={"EXTRA": "42"},
+            )
+        ],
+        global_parameters={"use_sim_time": False},
     )
     rc, out, _ = run_graph(path, stop_after=[r"\] argv "], sets=["probe.rate_hz=250", "probe.label=arm one"])
     assert rc == 0, out
@@ -349,14 +304,7 @@ def _cli(args, **kwargs):
 
 
 def test_cli_stops_cleanly_on_sigterm(tmp_path, dummy):
-    path = write_graph(
-        tmp_path,
-        f"""
-        nodes:
-          - {{name: a, command: ["{{python}}", "{dummy}"]}}
-          - {{name: b, command: ["{{python}}", "{dummy}", grandchild]}}
-    """,
-    )
+    path = write_graph(tmp_path, [dummy_node(dummy, "a"), dummy_node(dummy, "b", "grandchild")])
     proc = _cli(["launch", str(path), "--domain", "170", "--sigint-timeout", "1", "--sigterm-timeout", "1"])
     try:
         lines = []
@@ -376,13 +324,7 @@ def test_cli_stops_cleanly_on_sigterm(tmp_path, dummy):
 
 
 def test_children_die_with_a_killed_launcher(tmp_path, dummy):
-    path = write_graph(
-        tmp_path,
-        f"""
-        nodes:
-          - {{name: orphan_candidate, command: ["{{python}}", "{dummy}"]}}
-    """,
-    )
+    path = write_graph(tmp_path, [dummy_node(dummy, "orphan_candidate")])
     proc = _cli(["launch", str(path)])
     try:
         line = ""
@@ -401,13 +343,7 @@ def test_children_die_with_a_killed_launcher(tmp_path, dummy):
 
 
 def test_cli_bad_graph_exits_2_without_starting(tmp_path):
-    path = write_graph(
-        tmp_path,
-        """
-        nodes:
-          - {name: bad-name, command: [x]}
-    """,
-    )
+    path = write_graph(tmp_path, [{"name": "bad-name", "command": ["x"]}])
     proc = _cli(["launch", str(path)])
     out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 2
@@ -418,13 +354,7 @@ def test_cli_bad_graph_exits_2_without_starting(tmp_path):
 
 
 def test_cli_set_unknown_node_is_refused(tmp_path, dummy):
-    path = write_graph(
-        tmp_path,
-        f"""
-        nodes:
-          - {{name: a, command: ["{{python}}", "{dummy}"]}}
-    """,
-    )
+    path = write_graph(tmp_path, [dummy_node(dummy, "a")])
     proc = _cli(["launch", str(path), "--set", "zzz.rate=1"])
     out, _ = proc.communicate(timeout=20)
     assert proc.returncode == 2 and "no node 'zzz'" in out

@@ -33,6 +33,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -118,6 +119,19 @@ def run_uncertainty(out: Path, args) -> dict:
     return {"rows": rows, "source": "flexarm_experiments.uncertainty.run", "moves": scenario}
 
 
+def uncertainty_table(rows: list[dict], columns: Sequence[tuple[str, str]]) -> list[str]:
+    """The sweep's rows as Markdown table lines: the uncertainty, then ``columns``, each
+    ``(heading, "ours" | "paper")``: our tracking RMSE or the paper's rig figure [deg]."""
+    cells = {
+        "ours": lambda r: _fmt(r["tracking_rmse_deg"], ".4f"),
+        "paper": lambda r: _fmt(PAPER_UNCERTAINTY_RMSE_DEG.get(r["uncertainty_pct"]), ".4f"),
+    }
+    lines = ["| uncertainty | " + " | ".join(h for h, _ in columns) + " |", "|---|" + "---:|" * len(columns)]
+    for r in rows:
+        lines.append(f"| {r['uncertainty_pct']:+d} % | " + " | ".join(cells[c](r) for _, c in columns) + " |")
+    return lines
+
+
 def write_uncertainty(out: Path, res: dict, command: str) -> None:
     with open(out / "uncertainty.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(res["rows"][0].keys()))
@@ -133,14 +147,8 @@ def write_uncertainty(out: Path, res: dict, command: str) -> None:
         "(m through L, ρA held); the plant is nominal. Metric: time-weighted RMSE of θ_d − θ "
         "over both moves. The paper's column is its rig experiment (CPT).",
         "",
-        "| uncertainty | ours: tracking RMSE [deg] | paper (rig) [deg] |",
-        "|---|---:|---:|",
+        *uncertainty_table(res["rows"], [("ours: tracking RMSE [deg]", "ours"), ("paper (rig) [deg]", "paper")]),
     ]
-    for r in res["rows"]:
-        u = r["uncertainty_pct"]
-        L.append(
-            f"| {u:+d} % | {_fmt(r['tracking_rmse_deg'], '.4f')} | {_fmt(PAPER_UNCERTAINTY_RMSE_DEG.get(u), '.4f')} |"
-        )
     if res.get("note"):
         L += ["", f"Note: {res['note']}"]
     (out / "uncertainty.md").write_text("\n".join(L) + "\n")
@@ -271,15 +279,8 @@ def write_reproduce_md(
             "",
             f"Command: `{command}`",
             "",
-            "| uncertainty | paper (rig) [deg] | ours (sim) [deg] |",
-            "|---|---:|---:|",
+            *uncertainty_table(unc["rows"], [("paper (rig) [deg]", "paper"), ("ours (sim) [deg]", "ours")]),
         ]
-        for r in unc["rows"]:
-            u = r["uncertainty_pct"]
-            L.append(
-                f"| {u:+d} % | {_fmt(PAPER_UNCERTAINTY_RMSE_DEG.get(u), '.4f')} | "
-                f"{_fmt(r['tracking_rmse_deg'], '.4f')} |"
-            )
         L += ["", f"Scenario: {unc['moves']}; source {unc['source']}. Details: [uncertainty.md](uncertainty.md).", ""]
         if unc.get("note"):
             L += [f"Note: {unc['note']}", ""]

@@ -87,6 +87,11 @@ class LoopDelays:
         return self
 
 
+def _alias(field: str) -> property:
+    """A read-only second name for the result field ``field``."""
+    return property(lambda self: getattr(self, field))
+
+
 @dataclasses.dataclass
 class LoopResult:
     t: np.ndarray
@@ -107,33 +112,13 @@ class LoopResult:
     valve: np.ndarray = None  # spool command
 
     # The names of the schedule-driven loop's results (flexarm_experiments.sim_loop).
-    @property
-    def tau(self):
-        return self.torque
-
-    @property
-    def tip_true(self):
-        return self.tip_deflection
-
-    @property
-    def tip_est(self):
-        return self.tip_estimate
-
-    @property
-    def root_moment_true(self):
-        return self.root_moment
-
-    @property
-    def root_moment_est(self):
-        return self.root_moment_estimate
-
-    @property
-    def tip_rate_true(self):
-        return self.tip_deflection_rate
-
-    @property
-    def tip_rate_est(self):
-        return self.tip_rate_estimate
+    tau = _alias("torque")
+    tip_true = _alias("tip_deflection")
+    tip_est = _alias("tip_estimate")
+    root_moment_true = _alias("root_moment")
+    root_moment_est = _alias("root_moment_estimate")
+    tip_rate_true = _alias("tip_deflection_rate")
+    tip_rate_est = _alias("tip_rate_estimate")
 
     @property
     def e(self):

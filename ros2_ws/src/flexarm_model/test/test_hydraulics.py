@@ -114,13 +114,13 @@ def test_supply_covers_the_rig():
     assert out["margin"] > 2.0
 
 
+@pytest.mark.parametrize("bad", [{"supply_pressure": -1.0}, {"bulk_modulus": float("nan")}, {"substeps": 0}])
+def test_invalid_params_are_refused(bad):
+    with pytest.raises(HydraulicsError):
+        HydraulicParams(**bad)
+
+
 def test_param_validation():
-    with pytest.raises(HydraulicsError):
-        HydraulicParams(supply_pressure=-1.0)
-    with pytest.raises(HydraulicsError):
-        HydraulicParams(bulk_modulus=float("nan"))
-    with pytest.raises(HydraulicsError):
-        HydraulicParams(substeps=0)
     with pytest.raises(HydraulicsError):
         HydraulicParams.from_dict({"suply_pressure": 1e7})
     assert HydraulicParams.from_dict({"substeps": 20}).substeps == 20

@@ -137,11 +137,11 @@ def test_from_dict_and_validation():
     assert LinkageGeometry.from_dict({"kind": "constant_arm"}).kind == "constant_arm"
     with pytest.raises(LinkageError, match="unknown"):
         LinkageGeometry.from_dict({"base_pivt": [0, 0]})
+
+
+@pytest.mark.parametrize(
+    "bad", [{"kind": "cam"}, {"stroke_max": -1.0}, {"piston_diameter": float("nan")}, {"rod_diameter": 0.04}]
+)
+def test_invalid_geometry_is_refused(bad):
     with pytest.raises(LinkageError):
-        LinkageGeometry(kind="cam")
-    with pytest.raises(LinkageError):
-        LinkageGeometry(stroke_max=-1.0)
-    with pytest.raises(LinkageError):
-        LinkageGeometry(piston_diameter=float("nan"))
-    with pytest.raises(LinkageError):
-        LinkageGeometry(rod_diameter=0.04)
+        LinkageGeometry(**bad)

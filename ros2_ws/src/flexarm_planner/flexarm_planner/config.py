@@ -10,6 +10,8 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
+from flexarm_node.config_params import from_parameters, package_file, param, read_params_files
+
 SECTIONS = ("sac", "env", "train")
 
 
@@ -73,89 +75,52 @@ class PlannerConfig:
     parameters are derived from these fields (flexarm_node.config_params); YAML files
     hold only deviations (config/planner.yaml, profiles config/planner_<name>.yaml)."""
 
-    planner: str = dataclasses.field(
-        default="sac",
-        metadata={
-            "description": "planner: sac | cpt | zv | zvd (changed only while no move is running)",
-            "choices": ("cpt", "zv", "zvd", "sac"),
-        },
+    planner: str = param(
+        "sac",
+        "planner: sac | cpt | zv | zvd (changed only while no move is running)",
+        choices=("cpt", "zv", "zvd", "sac"),
     )
-    policy_path: str = dataclasses.field(
-        default="",
-        metadata={
-            "description": "stem or .onnx/.json of the exported policy; '' = the shipped policy",
-            "read_only": True,
-        },
+    policy_path: str = param("", "stem or .onnx/.json of the exported policy; '' = the shipped policy", read_only=True)
+    backend: str = param(
+        "auto",
+        "policy runtime: auto (onnxruntime, else torch) | onnxruntime | torch",
+        read_only=True,
+        choices=("auto", "onnxruntime", "torch"),
     )
-    backend: str = dataclasses.field(
-        default="auto",
-        metadata={
-            "description": "policy runtime: auto (onnxruntime, else torch) | onnxruntime | torch",
-            "read_only": True,
-            "choices": ("auto", "onnxruntime", "torch"),
-        },
+    params_file: str = param("", "arm parameters for shaper tuning; '' = the rig (flexarm_model)", read_only=True)
+    shaper_mode: str = param(
+        "clamped",
+        "mode the ZV/ZVD shapers are tuned to: clamped | pinned",
+        read_only=True,
+        choices=("clamped", "pinned"),
     )
-    params_file: str = dataclasses.field(
-        default="",
-        metadata={"description": "arm parameters for shaper tuning; '' = the rig (flexarm_model)", "read_only": True},
+    rate_hz: float = param(
+        10.0, "planner rate; the policy was trained at 10 Hz", "Hz", read_only=True, range=(1.0, 50.0)
     )
-    shaper_mode: str = dataclasses.field(
-        default="clamped",
-        metadata={
-            "description": "mode the ZV/ZVD shapers are tuned to: clamped | pinned",
-            "read_only": True,
-            "choices": ("clamped", "pinned"),
-        },
+    n_points: int = param(10, "trajectory points per interval (plus the start point)", read_only=True, range=(1, 1000))
+    tick_source: str = param(
+        "timer",
+        "timer: a rate_hz timer on the node's clock | sensor: tick on the /joint_states sample "
+        "whose stamp reaches the next 1/rate_hz (lock-step: the plan is decided on the sample "
+        "at its own instant, however late the process wakes)",
+        read_only=True,
+        choices=("timer", "sensor"),
     )
-    rate_hz: float = dataclasses.field(
-        default=10.0,
-        metadata={
-            "description": "planner rate; the policy was trained at 10 Hz",
-            "unit": "Hz",
-            "read_only": True,
-            "range": (1.0, 50.0),
-        },
+    stale_timeout_s: float = param(0.5, "an input older than this holds theta_d", "s", range=(0.01, 10.0))
+    plan_lead_s: float = param(
+        0.5,
+        "cpt/zv/zvd: a plan starts this long after its first message, so that a message up to "
+        "this late still joins it exactly (docs/CONTRACTS.md)",
+        "s",
+        read_only=True,
+        range=(0.0, 10.0),
     )
-    n_points: int = dataclasses.field(
-        default=10,
-        metadata={
-            "description": "trajectory points per interval (plus the start point)",
-            "read_only": True,
-            "range": (1, 1000),
-        },
-    )
-    tick_source: str = dataclasses.field(
-        default="timer",
-        metadata={
-            "description": "timer: a rate_hz timer on the node's clock | sensor: tick on the /joint_states sample "
-            "whose stamp reaches the next 1/rate_hz (lock-step: the plan is decided on the sample "
-            "at its own instant, however late the process wakes)",
-            "read_only": True,
-            "choices": ("timer", "sensor"),
-        },
-    )
-    stale_timeout_s: float = dataclasses.field(
-        default=0.5,
-        metadata={"description": "an input older than this holds theta_d", "unit": "s", "range": (0.01, 10.0)},
-    )
-    plan_lead_s: float = dataclasses.field(
-        default=0.5,
-        metadata={
-            "description": "cpt/zv/zvd: a plan starts this long after its first message, so that a message up to "
-            "this late still joins it exactly (docs/CONTRACTS.md)",
-            "unit": "s",
-            "read_only": True,
-            "range": (0.0, 10.0),
-        },
-    )
-    theta_dot_max_deg_s: float = dataclasses.field(
-        default=5.0,
-        metadata={
-            "description": "maximum desired joint speed (<= 5: the policy's training limit)",
-            "unit": "deg/s",
-            "read_only": True,
-            "range": (0.1, 5.0),
-        },
+    theta_dot_max_deg_s: float = param(
+        5.0,
+        "maximum desired joint speed (<= 5: the policy's training limit)",
+        "deg/s",
+        read_only=True,
+        range=(0.1, 5.0),
     )
 
     def validate(self) -> "PlannerConfig":
@@ -166,8 +131,6 @@ class PlannerConfig:
 
 
 def planner_profile_files(profile: str | Sequence[str] | None = None) -> list[Path]:
-    from flexarm_node.config_params import package_file
-
     names = [] if profile is None else [profile] if isinstance(profile, str) else list(profile)
     for n in names:
         if n not in PROFILES:
@@ -183,8 +146,6 @@ def planner_config(
     """The effective, validated :class:`PlannerConfig` of a planner node started with
     ``profile`` (None | "lockstep" | several, layered in order) and ``overrides`` (flat
     parameter names); ValueError says why a configuration would be refused."""
-    from flexarm_node.config_params import from_parameters, read_params_files
-
     values = read_params_files(planner_profile_files(profile), NODE_NAME)
     values.update(overrides or {})
     return from_parameters(PlannerConfig(), values).validate()

@@ -325,16 +325,7 @@ class _ArmTask:
         cfg = self.cfg
         if not self.residual:
             v = self.theta_dot_max * a
-            theta_d, vel, acc = velocity_hold(
-                self.theta_d[:, None],
-                self.theta_d_dot[:, None],
-                v[:, None],
-                self._tau_axis[None, :],
-                cfg.planner_dt_s,
-                cfg.action_hold,
-            )
-            end = velocity_hold(self.theta_d, self.theta_d_dot, v, cfg.planner_dt_s, cfg.planner_dt_s, cfg.action_hold)
-            price = np.degrees(np.abs(v - self.theta_d_dot)) / cfg.planner_dt_s
+            (theta_d, vel, acc), end, price = self._hold(self.theta_d, self.theta_d_dot, v)
             return theta_d, vel, acc, (end[0], end[1], None, v), price
         # residual: θ_d = θ_ref + δθ; δθ̇ ramps (foh) or holds (zoh) to r, where r is bounded so
         # that |θ̇_ref + r| ≤ θ̇_max at the interval's end (the reference alone never exceeds it).
@@ -342,17 +333,19 @@ class _ArmTask:
         ref_end = self.reference(self.t_move + cfg.planner_dt_s)
         r = np.clip(r, -self.theta_dot_max - ref_end[1], self.theta_dot_max - ref_end[1])
         ref, ref_v, ref_a = self.reference(self.t_move[:, None] + self._tau_axis[None, :])
-        dp, dv, da = velocity_hold(
-            self.offset[:, None],
-            self.r_prev[:, None],
-            r[:, None],
-            self._tau_axis[None, :],
-            cfg.planner_dt_s,
-            cfg.action_hold,
-        )
-        end = velocity_hold(self.offset, self.r_prev, r, cfg.planner_dt_s, cfg.planner_dt_s, cfg.action_hold)
-        price = np.degrees(np.abs(r - self.r_prev)) / cfg.planner_dt_s
+        (dp, dv, da), end, price = self._hold(self.offset, self.r_prev, r)
         return (ref + dp, ref_v + dv, ref_a + da, (ref_end[0] + end[0], ref_end[1] + end[1], end[0], end[1]), price)
+
+    def _hold(self, start: np.ndarray, v_prev: np.ndarray, v: np.ndarray):
+        """The velocity command ``v`` held (cfg.action_hold) from ``start``, ``v_prev`` over this
+        interval: (position, rate, acceleration) (n, K) on the substep axis, the same at the
+        interval's end (n,), and |Δ command|/dt [deg/s²]."""
+        cfg = self.cfg
+        profile = velocity_hold(
+            start[:, None], v_prev[:, None], v[:, None], self._tau_axis[None, :], cfg.planner_dt_s, cfg.action_hold
+        )
+        end = velocity_hold(start, v_prev, v, cfg.planner_dt_s, cfg.planner_dt_s, cfg.action_hold)
+        return profile, end, np.degrees(np.abs(v - v_prev)) / cfg.planner_dt_s
 
     def step(self, actions: np.ndarray):
         cfg = self.cfg

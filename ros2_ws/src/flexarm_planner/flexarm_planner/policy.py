@@ -101,34 +101,27 @@ def export_onnx(deployed, path: Path) -> str:
 
     torch = _torch()
     dummy = torch.zeros(1, int(deployed.offset.shape[0]), dtype=torch.float32)
-    try:
+
+    def export(**exporter_options) -> None:
+        # both exporters: the same module, example input, file and tensor names, weights inside
         torch.onnx.export(
             deployed,
             (dummy,),
             str(path),
             input_names=[INPUT_NAME],
             output_names=[OUTPUT_NAME],
-            dynamic_shapes={"state": {0: torch.export.Dim("batch")}},
-            dynamo=True,
             external_data=False,
-            verbose=False,
+            **exporter_options,
         )
+
+    try:
+        export(dynamic_shapes={"state": {0: torch.export.Dim("batch")}}, dynamo=True, verbose=False)
         return "dynamo"
     except Exception as exc:  # exporter internals raise many types; the fallback is checked by parity
         warnings.warn(f"dynamo ONNX export failed ({exc}); using the TorchScript exporter", stacklevel=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(
-            deployed,
-            (dummy,),
-            str(path),
-            input_names=[INPUT_NAME],
-            output_names=[OUTPUT_NAME],
-            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
-            opset_version=17,
-            dynamo=False,
-            external_data=False,
-        )
+        export(dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}, opset_version=17, dynamo=False)
     return "torchscript"
 
 

@@ -31,10 +31,11 @@ Environment: run inside ``scripts/env.sh`` (loopback DDS, the graph's
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import yaml
 
@@ -569,131 +570,120 @@ def _common(p: argparse.ArgumentParser, spin: bool = False) -> None:
         )
 
 
+def _tool_parser(prog: str, description: str, metavar: str):
+    """``flexarm <tool> VERB ...``: the parser and the subparsers that :func:`_verb` adds the verbs to."""
+    ap = argparse.ArgumentParser(prog=prog, description=description)
+    return ap, ap.add_subparsers(dest="verb", required=True, metavar=metavar)
+
+
+@contextlib.contextmanager
+def _verb(sub, name: str, fn: Callable, help: str, spin: bool = False) -> Iterator[argparse.ArgumentParser]:
+    """A verb's parser: the ``with`` block adds the verb's own arguments, then the common options follow
+    and ``fn`` is what it runs."""
+    p = sub.add_parser(name, help=help)
+    yield p
+    _common(p, spin=spin)
+    p.set_defaults(fn=fn)
+
+
 def build_topic_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="flexarm topic", description="Topics of the running graph (ros2 topic on the pip install)."
+    ap, sub = _tool_parser(
+        "flexarm topic", "Topics of the running graph (ros2 topic on the pip install).", "{list,info,echo,hz}"
     )
-    sub = ap.add_subparsers(dest="verb", required=True, metavar="{list,info,echo,hz}")
-    p = sub.add_parser("list", help="names (and types) of the graph's topics")
-    p.add_argument("-t", "--show-types", action="store_true", help="also the types")
-    p.add_argument("-c", "--count-topics", action="store_true", help="only how many")
-    p.add_argument("--include-hidden-topics", action="store_true")
-    _common(p, spin=True)
-    p.set_defaults(fn=topic_list)
-    p = sub.add_parser("info", help="type, publishers and subscribers of a topic")
-    p.add_argument("topic")
-    p.add_argument("-v", "--verbose", action="store_true", help="every endpoint with node, GID and QoS")
-    _common(p)
-    p.set_defaults(fn=topic_info)
-    p = sub.add_parser("echo", help="print a topic's messages as YAML")
-    p.add_argument("topic")
-    p.add_argument("type", nargs="?", help="message type (default: from the graph)")
-    p.add_argument("--once", action="store_true", help="print one message and exit (1 if none in --timeout)")
-    p.add_argument(
-        "--timeout", type=float, default=None, metavar="S", help="stop after S seconds (with --once: default 10)"
-    )
-    p.add_argument("--field", help="only this field, e.g. position or header.stamp")
-    p.add_argument("--no-arr", action="store_true", help="arrays as their type and length")
-    p.add_argument("--no-str", action="store_true", help="strings as their length")
-    p.add_argument(
-        "-l",
-        "--truncate-length",
-        type=int,
-        default=ins.DEFAULT_TRUNCATE_LENGTH,
-        metavar="N",
-        help=f"cut arrays and strings to N (default {ins.DEFAULT_TRUNCATE_LENGTH})",
-    )
-    p.add_argument("--full-length", "-f", action="store_true", help="do not cut arrays and strings")
-    p.add_argument("--flow-style", action="store_true", help="YAML flow style")
-    p.add_argument("--qos-reliability", choices=("reliable", "best_effort"))
-    p.add_argument("--qos-durability", choices=("volatile", "transient_local"))
-    p.add_argument("--qos-depth", type=int, default=5, metavar="N")
-    _common(p)
-    p.set_defaults(fn=topic_echo)
-    p = sub.add_parser("hz", help="rate of a topic (ros2 topic hz statistics, every second)")
-    p.add_argument("topic")
-    p.add_argument("type", nargs="?", help="message type (default: from the graph)")
-    p.add_argument(
-        "-w", "--window", type=int, default=10000, metavar="N", help="intervals in the statistics (default 10000)"
-    )
-    p.add_argument(
-        "--duration",
-        type=float,
-        default=None,
-        metavar="S",
-        help="stop after S seconds and print the final figures (default: until Ctrl-C)",
-    )
-    _common(p)
-    p.set_defaults(fn=topic_hz)
+    with _verb(sub, "list", topic_list, "names (and types) of the graph's topics", spin=True) as p:
+        p.add_argument("-t", "--show-types", action="store_true", help="also the types")
+        p.add_argument("-c", "--count-topics", action="store_true", help="only how many")
+        p.add_argument("--include-hidden-topics", action="store_true")
+    with _verb(sub, "info", topic_info, "type, publishers and subscribers of a topic") as p:
+        p.add_argument("topic")
+        p.add_argument("-v", "--verbose", action="store_true", help="every endpoint with node, GID and QoS")
+    with _verb(sub, "echo", topic_echo, "print a topic's messages as YAML") as p:
+        p.add_argument("topic")
+        p.add_argument("type", nargs="?", help="message type (default: from the graph)")
+        p.add_argument("--once", action="store_true", help="print one message and exit (1 if none in --timeout)")
+        p.add_argument(
+            "--timeout", type=float, default=None, metavar="S", help="stop after S seconds (with --once: default 10)"
+        )
+        p.add_argument("--field", help="only this field, e.g. position or header.stamp")
+        p.add_argument("--no-arr", action="store_true", help="arrays as their type and length")
+        p.add_argument("--no-str", action="store_true", help="strings as their length")
+        p.add_argument(
+            "-l",
+            "--truncate-length",
+            type=int,
+            default=ins.DEFAULT_TRUNCATE_LENGTH,
+            metavar="N",
+            help=f"cut arrays and strings to N (default {ins.DEFAULT_TRUNCATE_LENGTH})",
+        )
+        p.add_argument("--full-length", "-f", action="store_true", help="do not cut arrays and strings")
+        p.add_argument("--flow-style", action="store_true", help="YAML flow style")
+        p.add_argument("--qos-reliability", choices=("reliable", "best_effort"))
+        p.add_argument("--qos-durability", choices=("volatile", "transient_local"))
+        p.add_argument("--qos-depth", type=int, default=5, metavar="N")
+    with _verb(sub, "hz", topic_hz, "rate of a topic (ros2 topic hz statistics, every second)") as p:
+        p.add_argument("topic")
+        p.add_argument("type", nargs="?", help="message type (default: from the graph)")
+        p.add_argument(
+            "-w", "--window", type=int, default=10000, metavar="N", help="intervals in the statistics (default 10000)"
+        )
+        p.add_argument(
+            "--duration",
+            type=float,
+            default=None,
+            metavar="S",
+            help="stop after S seconds and print the final figures (default: until Ctrl-C)",
+        )
     return ap
 
 
 def build_node_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="flexarm node", description="Nodes of the running graph.")
-    sub = ap.add_subparsers(dest="verb", required=True, metavar="{list}")
-    p = sub.add_parser("list", help="full names of the graph's nodes")
-    p.add_argument("-a", "--all", action="store_true", help="hidden nodes too")
-    p.add_argument("-c", "--count-nodes", action="store_true", help="only how many")
-    _common(p, spin=True)
-    p.set_defaults(fn=node_list)
+    ap, sub = _tool_parser("flexarm node", "Nodes of the running graph.", "{list}")
+    with _verb(sub, "list", node_list, "full names of the graph's nodes", spin=True) as p:
+        p.add_argument("-a", "--all", action="store_true", help="hidden nodes too")
+        p.add_argument("-c", "--count-nodes", action="store_true", help="only how many")
     return ap
 
 
 def build_param_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="flexarm param",
-        description="Parameters of running nodes, through "
-        "their rcl_interfaces services (ros2 param on the pip install).",
+    ap, sub = _tool_parser(
+        "flexarm param",
+        "Parameters of running nodes, through their rcl_interfaces services (ros2 param on the pip install).",
+        "{list,get,set,describe}",
     )
-    sub = ap.add_subparsers(dest="verb", required=True, metavar="{list,get,set,describe}")
-    p = sub.add_parser("list", help="parameter names of one node or of every node")
-    p.add_argument("node_name", nargs="?")
-    p.add_argument("--param-prefixes", nargs="+", default=[])
-    p.add_argument("--param-type", action="store_true", help="also each parameter's type")
-    p.add_argument("--filter", metavar="REGEX", help="only names matching REGEX")
-    _common(p, spin=True)
-    p.set_defaults(fn=param_list)
-    p = sub.add_parser("get", help="a parameter's value")
-    p.add_argument("node_name")
-    p.add_argument("parameter_name")
-    p.add_argument("--hide-type", action="store_true", help="only the value")
-    _common(p)
-    p.set_defaults(fn=param_get)
-    p = sub.add_parser("set", help="set a parameter (a number takes the declared type)")
-    p.add_argument("node_name")
-    p.add_argument("parameter_name")
-    p.add_argument("value", help="YAML: 1.5, 1000, true, text, [1, 2]")
-    _common(p)
-    p.set_defaults(fn=param_set)
-    p = sub.add_parser("describe", help="type, description and constraints of parameters")
-    p.add_argument("node_name")
-    p.add_argument("parameter_names", nargs="+")
-    _common(p)
-    p.set_defaults(fn=param_describe)
+    with _verb(sub, "list", param_list, "parameter names of one node or of every node", spin=True) as p:
+        p.add_argument("node_name", nargs="?")
+        p.add_argument("--param-prefixes", nargs="+", default=[])
+        p.add_argument("--param-type", action="store_true", help="also each parameter's type")
+        p.add_argument("--filter", metavar="REGEX", help="only names matching REGEX")
+    with _verb(sub, "get", param_get, "a parameter's value") as p:
+        p.add_argument("node_name")
+        p.add_argument("parameter_name")
+        p.add_argument("--hide-type", action="store_true", help="only the value")
+    with _verb(sub, "set", param_set, "set a parameter (a number takes the declared type)") as p:
+        p.add_argument("node_name")
+        p.add_argument("parameter_name")
+        p.add_argument("value", help="YAML: 1.5, 1000, true, text, [1, 2]")
+    with _verb(sub, "describe", param_describe, "type, description and constraints of parameters") as p:
+        p.add_argument("node_name")
+        p.add_argument("parameter_names", nargs="+")
     return ap
 
 
 def build_lifecycle_parser() -> argparse.ArgumentParser:
     from flexarm_bringup.lifecycle import TRANSITIONS
 
-    ap = argparse.ArgumentParser(
-        prog="flexarm lifecycle",
-        description="States of managed (lifecycle) nodes "
-        "(ros2 lifecycle on the pip install): the drivers and the controller.",
+    ap, sub = _tool_parser(
+        "flexarm lifecycle",
+        "States of managed (lifecycle) nodes (ros2 lifecycle on the pip install): the drivers and the controller.",
+        "{nodes,get,set}",
     )
-    sub = ap.add_subparsers(dest="verb", required=True, metavar="{nodes,get,set}")
-    p = sub.add_parser("nodes", help="the graph's managed nodes")
-    _common(p, spin=True)
-    p.set_defaults(fn=lifecycle_nodes)
-    p = sub.add_parser("get", help="a node's current state")
-    p.add_argument("node_name")
-    _common(p)
-    p.set_defaults(fn=lifecycle_get)
-    p = sub.add_parser("set", help="ask a node for a transition")
-    p.add_argument("node_name")
-    p.add_argument("transition", choices=TRANSITIONS)
-    _common(p)
-    p.set_defaults(fn=lifecycle_set)
+    with _verb(sub, "nodes", lifecycle_nodes, "the graph's managed nodes", spin=True):
+        pass  # no arguments of its own
+    with _verb(sub, "get", lifecycle_get, "a node's current state") as p:
+        p.add_argument("node_name")
+    with _verb(sub, "set", lifecycle_set, "ask a node for a transition") as p:
+        p.add_argument("node_name")
+        p.add_argument("transition", choices=TRANSITIONS)
     return ap
 
 

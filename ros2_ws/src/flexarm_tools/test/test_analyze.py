@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 from scipy.optimize import brentq
+from synthetic_bag import TS, header, joint_state, write_message
 
-from flexarm_bag import bag_reader as R
 from flexarm_tools import analyze as A
 
-TS = R.typestore()
 C = 0.117  # m: synthetic static sag ω_s(θ) = −C cos θ
 T_END, RATE = 9.0, 1000
 LEGACY_COMMAND_TYPE = "std_msgs/msg/Float64"  # the unstamped command older bags hold
@@ -47,11 +46,6 @@ def signals(t):
     return dict(th_d=th_d, th=th, thdot=thdot, w=w, wdot=wdot, w_dyn=w_dyn, wdot_dyn=wdot_dyn, tau=tau, e=e)
 
 
-def _stamp(ns):
-    sec, nsec = divmod(int(ns), 10**9)
-    return TS.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
-
-
 def write_bag(
     path,
     topics=("js", "td", "tq", "tgt", "traj", "valve"),
@@ -66,7 +60,6 @@ def write_bag(
     t = np.arange(0, int(T_END * RATE)) / RATE
     S = signals(t)
     T = TS.types
-    H = T["std_msgs/msg/Header"]
     w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     w.open()
     c = {}
@@ -85,12 +78,12 @@ def write_bag(
         c["tp"] = w.add_connection("/tip_position", "geometry_msgs/msg/PointStamped", typestore=TS)
 
     def put(k, ns, msg):
-        w.write(c[k], ns, TS.serialize_cdr(msg, msg.__msgtype__))
+        write_message(w, c[k], ns, msg)
 
     F64 = T["std_msgs/msg/Float64"]
-    JS = T["sensor_msgs/msg/JointState"]
     for i, ti in enumerate(t):
         stamp_ns = T0_NS + i * 1_000_000 + stamp_offset_ns
+        hdr = header(stamp_ns)
         ns = T0_NS + ((i // burst) * burst + burst - 1) * 1_000_000 + (i % burst) * 1000
         if "tgt" in c and i == int(T_MOVE * RATE):
             put("tgt", ns, F64(data=THT))
@@ -107,60 +100,20 @@ def write_bag(
                 )
                 for x, p in zip(tt, pos)
             ]
-            put(
-                "traj",
-                ns,
-                T["trajectory_msgs/msg/JointTrajectory"](
-                    header=H(stamp=_stamp(stamp_ns), frame_id=""), joint_names=["theta"], points=pts
-                ),
-            )
+            put("traj", ns, T["trajectory_msgs/msg/JointTrajectory"](header=hdr, joint_names=["theta"], points=pts))
         if "js" in c:
-            put(
-                "js",
-                ns,
-                JS(
-                    header=H(stamp=_stamp(stamp_ns), frame_id=""),
-                    name=["theta"],
-                    position=np.array([S["th"][i]]),
-                    velocity=np.array([S["thdot"][i]]),
-                    effort=np.array([S["tau"][i] * 0.5]),
-                ),
-            )
+            put("js", ns, joint_state(hdr, ["theta"], [S["th"][i]], [S["thdot"][i]], [S["tau"][i] * 0.5]))
         if "td" in c and tip_span_s[0] <= ti <= tip_span_s[1]:
-            put(
-                "td",
-                ns,
-                JS(
-                    header=H(stamp=_stamp(stamp_ns), frame_id=""),
-                    name=["tip_deflection"],
-                    position=np.array([S["w"][i]]),
-                    velocity=np.array([S["wdot"][i]]),
-                    effort=np.array([]),
-                ),
-            )
+            put("td", ns, joint_state(hdr, ["tip_deflection"], [S["w"][i]], [S["wdot"][i]]))
         if "tp" in c:
             L, th, om = 4.5, S["th"][i], S["w"][i]
             # base_link, REP-103: the arm moves in the x-z plane (z up)
             pt = T["geometry_msgs/msg/Point"](
                 x=L * math.cos(th) - om * math.sin(th), y=0.0, z=L * math.sin(th) + om * math.cos(th)
             )
-            put(
-                "tp",
-                ns,
-                T["geometry_msgs/msg/PointStamped"](header=H(stamp=_stamp(stamp_ns), frame_id="base_link"), point=pt),
-            )
+            put("tp", ns, T["geometry_msgs/msg/PointStamped"](header=header(stamp_ns, "base_link"), point=pt))
         if "tq" in c:
-            put(
-                "tq",
-                ns,
-                JS(
-                    header=H(stamp=_stamp(stamp_ns), frame_id=""),
-                    name=["theta"],
-                    position=np.array([]),
-                    velocity=np.array([]),
-                    effort=np.array([S["tau"][i]]),
-                ),
-            )
+            put("tq", ns, joint_state(hdr, ["theta"], effort=[S["tau"][i]]))
         if "tq64" in c:
             put("tq64", ns, F64(data=S["tau"][i]))
         if "valve" in c:

@@ -15,11 +15,10 @@ import math
 import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
+from synthetic_bag import TS, header, joint_state, write_message
 
-from flexarm_bag import bag_reader as R
 from flexarm_tools import analyze as A
 
-TS = R.typestore()
 FS = 1000.0
 DT = 1.0 / FS
 
@@ -128,14 +127,8 @@ def tip(t):
     return w, wdot
 
 
-def _stamp(ns):
-    sec, nsec = divmod(int(ns), 10**9)
-    return TS.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
-
-
 def write_tip_bag(path, truth=True, observer=True, seed=3):
-    T = TS.types
-    H, JS, F64 = T["std_msgs/msg/Header"], T["sensor_msgs/msg/JointState"], T["std_msgs/msg/Float64"]
+    F64 = TS.types["std_msgs/msg/Float64"]
     rng = np.random.default_rng(seed)
     t = np.arange(0, int(T_END * FS)) / FS
     w_dyn, wdot = tip(t)
@@ -154,59 +147,22 @@ def write_tip_bag(path, truth=True, observer=True, seed=3):
         c["est"] = wr.add_connection("/control/estimate", "sensor_msgs/msg/JointState", typestore=TS)
 
     def put(k, ns, msg):
-        wr.write(c[k], ns, TS.serialize_cdr(msg, msg.__msgtype__))
+        write_message(wr, c[k], ns, msg)
 
     for i in range(t.size):
         ns = T0_NS + i * 1_000_000
-        hdr = H(stamp=_stamp(ns), frame_id="")
+        hdr = header(ns)
         if i == int(T_MOVE * FS):
             put("tgt", ns, F64(data=TH0 + 1e-4))  # a move, the arm already inside the band
-        put(
-            "js",
-            ns,
-            JS(
-                header=hdr,
-                name=["theta"],
-                position=np.array([TH0]),
-                velocity=np.array([0.0]),
-                effort=np.array([1000.0]),
-            ),
-        )
-        put(
-            "td",
-            ns,
-            JS(
-                header=hdr,
-                name=["tip_deflection"],
-                position=np.array([w_meas[i]]),
-                velocity=np.array([]),
-                effort=np.array([]),
-            ),
-        )
+        put("js", ns, joint_state(hdr, ["theta"], [TH0], [0.0], [1000.0]))
+        put("td", ns, joint_state(hdr, ["tip_deflection"], [w_meas[i]]))
         if truth:
-            put(
-                "gt",
-                ns,
-                JS(
-                    header=hdr,
-                    name=["tip_deflection"],
-                    position=np.array([w[i]]),
-                    velocity=np.array([wdot[i]]),
-                    effort=np.array([]),
-                ),
-            )
+            put("gt", ns, joint_state(hdr, ["tip_deflection"], [w[i]], [wdot[i]]))
         if observer and i % 10 == 0:
             # an observer that is exact but for a known 2 mm/s bias once moving
+            bias = 2e-3 if t[i] > T_MOVE else 0.0
             put(
-                "est",
-                ns,
-                JS(
-                    header=hdr,
-                    name=["theta", "tip_deflection"],
-                    position=np.array([TH0, w[i]]),
-                    velocity=np.array([0.0, wdot[i] + (2e-3 if t[i] > T_MOVE else 0.0)]),
-                    effort=np.array([0.0, 0.0]),
-                ),
+                "est", ns, joint_state(hdr, ["theta", "tip_deflection"], [TH0, w[i]], [0.0, wdot[i] + bias], [0.0, 0.0])
             )
     wr.close()
     return t, w_dyn, wdot
@@ -306,16 +262,7 @@ def test_rest_window_given_and_absent(tip_bag, tmp_path):
 def test_gaps_in_tip_deflection_are_filled_from_the_tracker(tmp_path):
     """Samples missing from /tip_deflection (the bridge had no θ in time) but in
     /tip_position: ω from the tracker with the bag's θ, so the run is not cut."""
-    T = TS.types
-    H, JS, PS, P = (
-        T[n]
-        for n in (
-            "std_msgs/msg/Header",
-            "sensor_msgs/msg/JointState",
-            "geometry_msgs/msg/PointStamped",
-            "geometry_msgs/msg/Point",
-        )
-    )
+    PS, P = TS.types["geometry_msgs/msg/PointStamped"], TS.types["geometry_msgs/msg/Point"]
     path = tmp_path / "holes"
     t = np.arange(0, 4000) / FS
     th = TH0 + 0.05 * t  # moving: the fill must use θ of the same instant
@@ -331,39 +278,13 @@ def test_gaps_in_tip_deflection_are_filled_from_the_tracker(tmp_path):
         holes[start : start + 40] = True  # 40 ms holes: longer than the 20 ms gap limit
     for i in range(t.size):
         ns = T0_NS + i * 1_000_000
-        hdr = H(stamp=_stamp(ns), frame_id="base_link")
-        wr.write(
-            cj,
-            ns,
-            TS.serialize_cdr(
-                JS(
-                    header=hdr,
-                    name=["theta"],
-                    position=np.array([th[i]]),
-                    velocity=np.array([0.05]),
-                    effort=np.array([0.0]),
-                ),
-                "sensor_msgs/msg/JointState",
-            ),
-        )
+        hdr = header(ns, "base_link")
+        write_message(wr, cj, ns, joint_state(hdr, ["theta"], [th[i]], [0.05], [0.0]))
         if not holes[i]:
-            wr.write(
-                ct,
-                ns,
-                TS.serialize_cdr(
-                    JS(
-                        header=hdr,
-                        name=["tip_deflection"],
-                        position=np.array([w[i]]),
-                        velocity=np.array([]),
-                        effort=np.array([]),
-                    ),
-                    "sensor_msgs/msg/JointState",
-                ),
-            )
+            write_message(wr, ct, ns, joint_state(hdr, ["tip_deflection"], [w[i]]))
         x = 4.5 * math.cos(th[i]) - w[i] * math.sin(th[i])  # base_link (REP-103): the arm in x-z, z up
         z = 4.5 * math.sin(th[i]) + w[i] * math.cos(th[i])
-        wr.write(cp, ns, TS.serialize_cdr(PS(header=hdr, point=P(x=x, y=0.0, z=z)), "geometry_msgs/msg/PointStamped"))
+        write_message(wr, cp, ns, PS(header=hdr, point=P(x=x, y=0.0, z=z)))
     wr.close()
     an = A.analyze_bag(path, static=static)
     assert an.data.w_source.startswith("/tip_deflection (gaps filled")
