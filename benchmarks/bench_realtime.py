@@ -36,13 +36,15 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from probe_node import ProbeNode, diag_level
 from procstat import ProcSampler
 
-from flexarm_bringup.ports import free_port
+from flexarm_bringup.ports import wire_port_sets
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "realtime.json"
-CONTROLLER = "flexarm_control: pde_controller"
+#: the controller's node: the rig process (graphs *_process) where the graph has one
+CONTROLLER_NODES = ("rig_controller", "pde_controller")
 PLANT = "flexarm_sim: plant"
 PLANNER = "sac_planner: planner"
 TARGETS_DEG = (60.0, 10.0, 45.0, 20.0, 70.0, 5.0, 35.0)
@@ -82,38 +84,26 @@ print(json.dumps(out))
 """
 
 
-class DiagProbe:
+class DiagProbe(ProbeNode):
     """/diagnostics only, and the /target_angle publisher."""
 
-    def __init__(self, domain: int):
-        import rclpy
+    def __init__(self, domain: int, controller: str):
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.experimental import EventsExecutor
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from rclpy.signals import SignalHandlerOptions
-        from std_msgs.msg import Float64
 
-        self._Float64 = Float64
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = rclpy.create_node("bench_realtime", context=self.context)
-        self.executor = EventsExecutor(context=self.context)
-        self.executor.add_node(self.node)
+        super().__init__("bench_realtime", domain, EventsExecutor)
+        self.controller = f"flexarm_control: {controller}"
         self.latest: dict[str, dict] = {}
         self.window_on = False
         self.levels: dict[str, list[str]] = {}
         self.error_entries: dict[str, int] = {}
         self.ctrl_windows: list[dict] = []
         self._prev: dict[str, str] = {}
-        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-        self.pub_target = self.node.create_publisher(Float64, "/target_angle", qos)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 100)
 
     def _on_diag(self, msg) -> None:
         for s in msg.status:
-            level = {0: "OK", 1: "WARN", 2: "ERROR", 3: "STALE"}.get(
-                s.level[0] if isinstance(s.level, (bytes, bytearray)) else int(s.level), "?"
-            )
+            level = diag_level(s)
             values = {kv.key: kv.value for kv in s.values}
             self.latest[s.name] = {"level": level, "message": s.message, "t": time.monotonic(), **values}
             prev, self._prev[s.name] = self._prev.get(s.name), level
@@ -122,7 +112,7 @@ class DiagProbe:
             self.levels.setdefault(s.name, []).append(level)
             if level == "ERROR" and prev != "ERROR":
                 self.error_entries[s.name] = self.error_entries.get(s.name, 0) + 1
-            if s.name == CONTROLLER:
+            if s.name == self.controller:
                 self.ctrl_windows.append(values)
 
     def value(self, name: str, key: str, default=math.nan) -> float:
@@ -136,14 +126,6 @@ class DiagProbe:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
 
-    def close(self) -> None:
-        try:
-            self.executor.shutdown(timeout_sec=1.0)
-        except Exception:  # noqa: BLE001 - shutting down anyway
-            pass
-        self.node.destroy_node()
-        self.context.try_shutdown()
-
 
 def _moves(probe: DiagProbe, t_end: float, settle_timeout: float) -> list[dict]:
     """Send TARGETS_DEG in turn: the next once the planner holds the target and the controller's
@@ -153,13 +135,13 @@ def _moves(probe: DiagProbe, t_end: float, settle_timeout: float) -> list[dict]:
     while time.monotonic() < t_end - 5.0:
         target = TARGETS_DEG[k % len(TARGETS_DEG)]
         k += 1
-        probe.pub_target.publish(probe._Float64(data=math.radians(target)))
+        probe.publish_target(math.radians(target))
         t0, good, settled = time.monotonic(), 0, False
         while time.monotonic() - t0 < settle_timeout and time.monotonic() < t_end:
             probe.spin(0.5)
             theta_t = probe.value(PLANNER, "theta_T_deg")
             theta_d = probe.value(PLANNER, "theta_d_deg")
-            e = probe.value(CONTROLLER, "e_deg")
+            e = probe.value(probe.controller, "e_deg")
             ok = abs(theta_t - target) < 0.01 and abs(theta_d - target) < 0.01 and abs(e) < 0.5
             good = good + 1 if ok else 0
             if good >= 2:
@@ -180,29 +162,30 @@ def run(args) -> dict:
     os.environ.update(
         {k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE") if k in env}
     )
-    can_port, trk_port = free_port(), free_port()
+    graph = g.load_graph(args.graph)
+    names = {spec.name for spec in graph.nodes}
+    controller = next(n for n in CONTROLLER_NODES if n in names)
     report = run_dir / "controller_timing.json"
     sets: dict[str, dict] = {
-        "plant": {"can.port": can_port, "tracker.port": trk_port},
-        "can_sensors": {"can.port": can_port},
-        "valve_output": {"can.port": can_port},
-        "tracker_bridge": {"tcp.port": trk_port},
-        "pde_controller": {"timing_report": str(report)},
-        "sac_planner": {"planner": args.planner},
-        "recorder": {"output": str(run_dir / "bag")},
+        n: {} for n in ("plant", "can_sensors", "valve_output", "tracker_bridge", "rig_controller", controller)
     }
+    for spec in wire_port_sets(nodes=names):
+        node, rest = spec.split(".", 1)
+        key, value = rest.split("=", 1)
+        sets[node][key] = int(value)
+    sets[controller]["timing_report"] = str(report)
+    sets["sac_planner"] = {"planner": args.planner}
+    sets["recorder"] = {"output": str(run_dir / "bag")}
     if args.rt:
         rt = {"realtime.priority": 50, "realtime.switch_interval_ms": 0.5}
         sets["plant"].update({"realtime.priority": 60, "realtime.switch_interval_ms": 0.5})
-        sets["pde_controller"].update(rt)
+        sets[controller].update(rt)
         sets["can_sensors"]["can.rx_realtime_priority"] = 55
         sets["valve_output"]["can.rx_realtime_priority"] = 55
         sets["valve_output"]["realtime.priority"] = 52  # its command thread
-    graph = g.load_graph(args.graph)
-    names = {spec.name for spec in graph.nodes}
     commands = g.resolve_graph(graph, env, {k: v for k, v in sets.items() if k in names})
 
-    probe = DiagProbe(domain)
+    probe = DiagProbe(domain, controller)
     log = open(run_dir / "launch.log", "w", encoding="utf-8")
     launcher = GraphLauncher(graph, commands, env, out=log, log_dir=run_dir / "logs")
     rc: dict = {}
@@ -222,10 +205,10 @@ def run(args) -> dict:
         while time.monotonic() - t_up < args.start_timeout and not launcher.stop_event.is_set():
             probe.spin(0.2)
             planner_up = "sac_planner" not in names or "theta_T_deg" in probe.latest.get(PLANNER, {})
-            if planner_up and CONTROLLER in probe.latest:
+            if planner_up and probe.controller in probe.latest:
                 break
         probe.spin(args.warmup)
-        ctrl = probe.latest.get(CONTROLLER, {})
+        ctrl = probe.latest.get(probe.controller, {})
         result["controller_at_window_start"] = {"level": ctrl.get("level"), "message": ctrl.get("message")}
         groups = {r.command.spec.name: r.popen.pid for r in launcher.running if r.popen is not None}
         sampler = ProcSampler()
@@ -249,7 +232,7 @@ def run(args) -> dict:
         result["plant"] = {k: plant1[k] - plant0[k] for k in plant0}
         result["plant"]["tick_rate_hz"] = round(result["plant"]["ticks"] / span, 1)
         result["safe_state_entries"] = probe.error_entries
-        levels = probe.levels.get(CONTROLLER, [])
+        levels = probe.levels.get(probe.controller, [])
         result["controller_reports"] = {lv: levels.count(lv) for lv in sorted(set(levels))}
     finally:
         launcher.request_stop("benchmark window over")

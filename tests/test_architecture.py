@@ -27,7 +27,9 @@ FLOORS = {
 DRIVER_MODULES_ALLOWED = {
     # the plant emulates the rig's wire, its hardware description and its parameters
     "flexarm_sim": {"wire", "extrinsics", "common", "hardware"},
-    "flexarm_control": {"plausibility", "hardware"},  # the sample gates; the linkage the force loop divides by
+    # the sample gates; the linkage the force loop divides by; the hardware interface the rig
+    # process (rig_node) reads and writes in its loop, as ros2_control's controller manager does
+    "flexarm_control": {"plausibility", "hardware", "rig_hardware"},
     "flexarm_experiments": {"wire", "tip_matching", "hardware"},  # the in-process loop decodes as the drivers do
 }
 

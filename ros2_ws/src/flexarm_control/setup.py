@@ -26,6 +26,8 @@ setup(
         "console_scripts": [
             "pde_controller = flexarm_control.controller_node:main_pde",
             "pid_controller = flexarm_control.controller_node:main_pid",
+            "rig_controller = flexarm_control.rig_node:main",
+            "rig_pid_controller = flexarm_control.rig_node:main_pid",
         ],
     },
 )

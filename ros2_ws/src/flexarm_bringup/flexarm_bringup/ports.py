@@ -33,6 +33,8 @@ def wire_port_sets(
         f"can_sensors.can.port={can_port}",
         f"valve_output.can.port={can_port}",
         f"tracker_bridge.tcp.port={tracker_port}",
+        f"rig_controller.can.port={can_port}",
+        f"rig_controller.tracker.tcp.port={tracker_port}",
     ]
     keep = None if nodes is None else set(nodes)
     return [s for s in specs if keep is None or s.split(".", 1)[0] in keep]

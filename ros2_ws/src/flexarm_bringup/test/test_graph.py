@@ -32,9 +32,17 @@ REALTIME_PDE = PDE + (
     "flexarm_control/config/controller_realtime.yaml",
 )
 REALTIME_PID = PID + ("flexarm_control/config/controller_realtime.yaml",)
+# the rig process: the drivers and the PDE controller in one node (flexarm_control rig_node)
+RIG_PROCESS = ("rig_controller", "flexarm_control", "rig_controller", *REALTIME_PDE[3:])
 PLANNER = ("sac_planner", "flexarm_planner", "sac_planner", "flexarm_planner/config/planner.yaml")
 LOCKSTEP = "flexarm_bringup/config/lockstep.yaml"
 RECORDER = ("recorder", "flexarm_bag", "recorder", "flexarm_bag/config/recorder.yaml")
+# lock-step: lockstep.yaml layered over the timing-relevant nodes; the controller and planner
+# get their packages' lockstep profiles
+LOCKSTEP_RIG = [PLANT + (LOCKSTEP,), DRIVERS[0], DRIVERS[1] + (LOCKSTEP,), DRIVERS[2] + (LOCKSTEP,)]
+LOCKSTEP_CONTROLLER = "flexarm_control/config/controller_lockstep.yaml"
+LOCKSTEP_PLANNER = PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",)
+LOCKSTEP_RECORDER = RECORDER + (LOCKSTEP,)
 
 EXPECTED = {
     "sim_rig": [PLANT, *DRIVERS],
@@ -43,37 +51,25 @@ EXPECTED = {
     "sim_full": [PLANT, *DRIVERS, REALTIME_PDE, PLANNER, RECORDER],
     "rig": [*DRIVERS, REALTIME_PDE, PLANNER, RECORDER],
     "sim_hydraulic": [PLANT, *DRIVERS, PDE + ("flexarm_control/config/controller_hydraulic.yaml",), PLANNER, RECORDER],
-    # lock-step: the same nodes, lockstep.yaml layered over the timing-relevant ones; the
-    # controller and planner get their packages' lockstep profiles
-    "sim_full_lockstep": [
-        PLANT + (LOCKSTEP,),
-        DRIVERS[0],
-        DRIVERS[1] + (LOCKSTEP,),
-        DRIVERS[2] + (LOCKSTEP,),
-        PDE + ("flexarm_control/config/controller_lockstep.yaml",),
-        PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",),
-        RECORDER + (LOCKSTEP,),
-    ],
+    # sim_full with the lock-step profiles above
+    "sim_full_lockstep": [*LOCKSTEP_RIG, PDE + (LOCKSTEP_CONTROLLER,), LOCKSTEP_PLANNER, LOCKSTEP_RECORDER],
     # sim_full_lockstep with the damped PDE profile
     "sim_damped_lockstep": [
+        *LOCKSTEP_RIG,
+        PDE + (LOCKSTEP_CONTROLLER, "flexarm_control/config/controller_damped.yaml"),
+        LOCKSTEP_PLANNER,
+        LOCKSTEP_RECORDER,
+    ],
+    "sim_process": [PLANT, PLANNER, RECORDER, RIG_PROCESS],
+    "rig_process": [PLANNER, RECORDER, RIG_PROCESS],
+    "sim_process_lockstep": [
         PLANT + (LOCKSTEP,),
-        DRIVERS[0],
-        DRIVERS[1] + (LOCKSTEP,),
-        DRIVERS[2] + (LOCKSTEP,),
-        PDE + ("flexarm_control/config/controller_lockstep.yaml", "flexarm_control/config/controller_damped.yaml"),
-        PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",),
-        RECORDER + (LOCKSTEP,),
+        LOCKSTEP_PLANNER,
+        LOCKSTEP_RECORDER,
+        RIG_PROCESS[:4] + (LOCKSTEP_CONTROLLER,),
     ],
     # sim_full_lockstep with the PID baseline (the parity benchmark's PID runs)
-    "sim_pid_lockstep": [
-        PLANT + (LOCKSTEP,),
-        DRIVERS[0],
-        DRIVERS[1] + (LOCKSTEP,),
-        DRIVERS[2] + (LOCKSTEP,),
-        PLANNER + ("flexarm_planner/config/planner_lockstep.yaml",),
-        RECORDER + (LOCKSTEP,),
-        PID + ("flexarm_control/config/controller_lockstep.yaml",),
-    ],
+    "sim_pid_lockstep": [*LOCKSTEP_RIG, LOCKSTEP_PLANNER, LOCKSTEP_RECORDER, PID + (LOCKSTEP_CONTROLLER,)],
 }
 
 
@@ -93,7 +89,7 @@ def test_drivers_and_controllers_are_managed_nodes_in_every_graph(name):
     managed = {n.name for n in g.load_graph(name).nodes if n.lifecycle}
     want = {
         n
-        for n in ("can_sensors", "tracker_bridge", "valve_output", "pde_controller", "pid_controller")
+        for n in ("can_sensors", "tracker_bridge", "valve_output", "pde_controller", "pid_controller", "rig_controller")
         if n in g.load_graph(name).node_names()
     }
     assert managed == want

@@ -13,7 +13,7 @@ def test_free_port_can_be_bound_on_loopback():
 
 
 def test_port_sets_move_plant_and_drivers_together_and_parse_on_each_sim_graph():
-    for name in ("sim_full_lockstep", "sim_full", "sim_pid_lockstep", "sim_control"):
+    for name in ("sim_full_lockstep", "sim_full", "sim_pid_lockstep", "sim_control", "sim_process"):
         g = load_graph(name)
         specs = wire_port_sets(40001, 40002, nodes=g.node_names())
         parsed = parse_set(specs, g)  # every node named exists in the graph
@@ -26,3 +26,5 @@ def test_port_sets_move_plant_and_drivers_together_and_parse_on_each_sim_graph()
         ):
             if node in g.node_names():
                 assert parsed[node] == {key: port}
+        if "rig_controller" in g.node_names():  # the rig process opens both links itself
+            assert parsed["rig_controller"] == {"can.port": 40001, "tracker.tcp.port": 40002}

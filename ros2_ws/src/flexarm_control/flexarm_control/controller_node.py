@@ -1,13 +1,10 @@
 """The 1 kHz controller node (PDE law or PID baseline), a thin shell over ControllerCore.
 
 Subscribes ``/joint_states`` (theta, theta_dot, effort = load-cell torque), ``/tip_deflection`` (w(L)),
-``/desired_trajectory``, ``/e_stop``; publishes ``/torque_command``, ``/valve_command`` (hydraulic mode),
-``/control/estimate``, ``/control/reference`` (messages.py says what each holds) and ``/diagnostics``
-(status.py: 1 Hz and at once on a change of state). The loop (``loop_mode``: thread, timer or sensor)
-is flexarm_node.loop's; the input supervision (one source per input, the sample gates, the e-stop) is
-input_guard.py's. Staleness is judged on the monotonic clock, so a dead peer is caught even when ROS
-time (sim time) stops; trajectories use ROS time.
-"""
+``/desired_trajectory``, ``/e_stop``; publishes ``/torque_command``, ``/valve_command`` (hydraulic),
+``/control/estimate``, ``/control/reference`` (messages.py) and ``/diagnostics`` (status.py). The loop
+is flexarm_node.loop's, the input supervision input_guard.py's. Staleness is judged on the monotonic
+clock (a dead peer is caught even when sim time stops); trajectories use ROS time."""
 
 from __future__ import annotations
 
@@ -50,10 +47,11 @@ class ControllerNode(ManagedNode):
     """Lifecycle (flexarm_node.managed): the loop runs while active; inactive, no command
     goes out and the valve driver's watchdog takes the valve to its safe state."""
 
-    def __init__(self, law_default: str = "pde", node_name: str = "pde_controller", **kwargs):
+    def __init__(self, law_default: str = "pde", node_name: str = "pde_controller", node_defaults=None, **kwargs):
         super().__init__(node_name, **kwargs)
         self._law = law_default
         core0, node0 = defaults(law_default)
+        node0 = node_defaults or node0  # a subclass's own defaults (rig_node.py: its own sources)
         v = self._values = {**declare(self, core0), **declare(self, node0)}
         # An invalid start-up configuration raises ValueError with the reason (main() exits 2).
         self.config, self.node_config = split_parameters(v, law_default)
@@ -70,23 +68,17 @@ class ControllerNode(ManagedNode):
         # A sample-clocked loop (lock-step) has no wall-clock rate to hold.
         late_bound = 1.0 if v["loop_mode"] == "sensor" else v["loop.max_late_fraction"]
         self.health = LoopHealth(self.config.dt, late_bound)
-        self.report = StateReport()
-        self._last_out, self._aux_count = None, 0
+        self.report, self._last_out, self._aux_count = StateReport(), None, 0
         self.trajectory = TrajectoryWatch(v["trajectory_warn_timeout"])
         self.guard = InputGuard(self, v, self.arm_params, self.config.limits, self.timing, self._publish_diagnostics)
         watchdog_period = lambda: 0.5 * self.config.limits.joint_timeout  # noqa: E731 - limits change at run time
         loop_args = (self.config.dt, v["loop_mode"], self.timing, watchdog_period, self.node_config.realtime)
         self.loop = ControlLoop(self, self._cycle, *loop_args)
 
-        self.pub_tau = self.create_publisher(JointState, topics.TORQUE_COMMAND.name, 10)
-        hydraulic = self.config.actuation == "hydraulic"
-        self.pub_valve = self.create_publisher(Float64, topics.VALVE_COMMAND.name, 10) if hydraulic else None
+        self._open_io()
         self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)
         self.pub_ref = self.create_publisher(JointTrajectory, "/control/reference", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
-        for topic, take in ((topics.JOINT_STATES, self._on_joint_states), (topics.TIP_DEFLECTION, self.guard.take_tip)):
-            qos = topics.reader_qos(topic, 5)
-            self.loop.subscribe(JointState, topic.name, lambda m, f=take: f(m, self.samples), qos)
         plan_qos = topics.reader_qos(topics.DESIRED_TRAJECTORY, 10)
         self.create_subscription(JointTrajectory, topics.DESIRED_TRAJECTORY.name, self._on_trajectory, plan_qos)
         self.create_subscription(Bool, topics.E_STOP.name, lambda m: self.guard.on_e_stop(bool(m.data)), E_STOP_QOS)
@@ -106,7 +98,24 @@ class ControllerNode(ManagedNode):
             self.get_logger().warning("inactive: no commands (the valve driver's watchdog takes the valve safe)")
         self._publish_diagnostics()
 
-    # ---------------------------------------------------------------- inputs
+    def _open_io(self) -> None:
+        """Sensor inputs and command output: the drivers' topics (rig_node.py: the hardware itself)."""
+        self.pub_tau = self.create_publisher(JointState, topics.TORQUE_COMMAND.name, 10)
+        hydraulic = self.config.actuation == "hydraulic"
+        self.pub_valve = self.create_publisher(Float64, topics.VALVE_COMMAND.name, 10) if hydraulic else None
+        for topic, take in ((topics.JOINT_STATES, self._on_joint_states), (topics.TIP_DEFLECTION, self.guard.take_tip)):
+            qos = topics.reader_qos(topic, 5)
+            self.loop.subscribe(JointState, topic.name, lambda m, f=take: f(m, self.samples), qos)
+
+    def _read_inputs(self, t0: float) -> None:  # the loop takes the subscriptions before the cycle
+        pass
+
+    def _send(self, tau: float | None, valve: float, ros_now: float) -> None:
+        if self.pub_valve is not None:
+            self.pub_valve.publish(Float64(data=float(valve)))
+        if tau is not None:
+            self.pub_tau.publish(messages.torque_command(ros_now, tau))
+
     def _on_joint_states(self, msg: JointState, samples) -> None:
         if self.guard.take_joint(msg, samples):
             self.loop.wake()
@@ -132,7 +141,7 @@ class ControllerNode(ManagedNode):
         self.timing.count("trajectories_refused")
         self.core.note_refused_trajectory(why)
         self.get_logger().warning(
-            f"desired trajectory refused (previous reference kept): {why}", throttle_duration_sec=1.0
+            f"desired trajectory refused (previous reference kept): {why}", throttle_duration_sec=1
         )
         if self.trajectory.refused(why):  # said at once on /diagnostics too
             self._publish_diagnostics()
@@ -149,8 +158,7 @@ class ControllerNode(ManagedNode):
 
     def _on_reset(self, request, response):
         self.core.request_reset()
-        response.success = True
-        response.message = "reset requested: re-arms on the next healthy cycle, holding the measured angle"
+        response.success, response.message = True, "reset requested: re-arms holding the measured angle"
         return response
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -166,12 +174,12 @@ class ControllerNode(ManagedNode):
         self._values = new
         return SetParametersResult(successful=True)
 
-    # ---------------------------------------------------------------- cycle
     def _ros_now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _cycle(self, scheduled: float | None = None) -> None:
         t0, ros_now = time.perf_counter(), self._ros_now()
+        self._read_inputs(t0)
         joint, tip, joint_new, t_recv = self.samples.take(t0, ros_now)
         self.health.update(t0)
         try:
@@ -189,12 +197,8 @@ class ControllerNode(ManagedNode):
     def _publish(self, out, ros_now) -> None:
         tau, valve = self.core.command(out)
         self._last_out = out
-        if self.pub_valve is not None:
-            self.pub_valve.publish(Float64(data=float(valve)))
-        if tau is None:
-            return
-        self.pub_tau.publish(messages.torque_command(ros_now, tau))
-        if out is None or not out.armed:
+        self._send(tau, valve, ros_now)
+        if tau is None or out is None or not out.armed:
             return
         self._aux_count += 1
         if self._aux_count % self._values["aux_decimation"]:
@@ -204,7 +208,6 @@ class ControllerNode(ManagedNode):
             self.pub_est.publish(messages.estimate(stamp, out.estimate))
         self.pub_ref.publish(messages.reference(stamp, out, tau))
 
-    # ---------------------------------------------------------------- diagnostics
     def _publish_diagnostics(self) -> None:
         st = controller_status(
             self.get_name(),
@@ -229,9 +232,9 @@ class ControllerNode(ManagedNode):
             self.timing.write_report(self._values["timing_report"])
 
 
-def main(args=None, law: str = "pde", node_name: str = "pde_controller") -> int:
+def main(args=None, law: str = "pde", node_name: str = "pde_controller", node_class=None) -> int:
     return run_node(
-        lambda: ControllerNode(law_default=law, node_name=node_name),
+        lambda: (node_class or ControllerNode)(law_default=law, node_name=node_name),
         args,
         executor=lambda node: make_executor(node.node_config.executor, node.context),
         refused=(ValueError, ParameterException),

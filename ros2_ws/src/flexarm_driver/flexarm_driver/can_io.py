@@ -127,13 +127,7 @@ class CanLink:
                 self.on_state(False, reason)
 
     def _open(self):
-        b = self.bus_config
-        _tolerant_socketcand_parser()
-        if b.interface == "socketcand":
-            # Probe first: python-can's client retries connect() in a busy loop for 10 s.
-            with socket.create_connection((b.host, int(b.port)), timeout=0.5):
-                pass
-        return b.open()
+        return open_bus(self.bus_config)
 
     def _run(self) -> None:
         import can
@@ -172,7 +166,7 @@ class CanLink:
                 # python-can's socketcand client reads a closed peer as "no frame", so a
                 # silent bus (the plant emits 3 kHz of sensor frames) means a dead peer.
                 if self.bus_config.interface == "socketcand":
-                    if _peer_closed(self._bus):
+                    if peer_closed(self._bus):
                         self._drop("socketcand server closed the connection")
                     elif now - last_rx > self.silence_timeout:
                         self._drop(f"no frames for {self.silence_timeout:.1f} s: peer dead?")
@@ -181,16 +175,16 @@ class CanLink:
             if not self._receives:
                 continue
             if self.on_frames is None:
-                self.on_frame(*_frame(msg))
+                self.on_frame(*frame_tuple(msg))
                 continue
             # The frames already waiting behind this one, in one batch: a reader that fell
             # behind hands its owner the backlog at once (the owner may skip all but the newest).
-            batch = [_frame(msg)]
+            batch = [frame_tuple(msg)]
             while len(batch) < BATCH_MAX:
                 more = self._bus.recv(timeout=0.0)
                 if more is None:
                     break
-                batch.append(_frame(more))
+                batch.append(frame_tuple(more))
             self.on_frames(batch)
 
     def _drain(self):
@@ -207,14 +201,24 @@ class CanLink:
         return last
 
 
-def _frame(msg) -> tuple[int, bytes, float]:
+def open_bus(b: CanBusConfig):
+    """The bus the can.* parameters name (python-can), with the simulator's tolerant parser."""
+    _tolerant_socketcand_parser()
+    if b.interface == "socketcand":
+        # Probe first: python-can's client retries connect() in a busy loop for 10 s.
+        with socket.create_connection((b.host, int(b.port)), timeout=0.5):
+            pass
+    return b.open()
+
+
+def frame_tuple(msg) -> tuple[int, bytes, float]:
     """(can_id, data, timestamp); id -1 for an error, remote or extended frame (counted as foreign)."""
     if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
         return -1, b"", msg.timestamp
     return msg.arbitration_id, bytes(msg.data), msg.timestamp
 
 
-def _peer_closed(bus) -> bool:
+def peer_closed(bus) -> bool:
     """True if the socketcand TCP peer has closed (a peek reads EOF).
 
     python-can keeps the socket private; without it, fall back to the silence timeout.

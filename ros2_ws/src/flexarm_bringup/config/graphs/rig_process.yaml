@@ -1,0 +1,19 @@
+# The real rig (no plant) with the drivers and the PDE controller in one process: rig_controller
+# (flexarm_control/rig_node.py) reads the CAN bus and the tracker and writes the valve in its loop
+# thread, with the drivers' settings from flexarm_driver/config/driver.yaml (parameter
+# drivers_files). Set the CAN interface, the tracker address and the DDS range deliberately
+# (docs/rig.md) before the first move; `rig` keeps each driver a process of its own.
+description: real rig (no plant) - rig process (drivers + PDE controller in one loop), SAC planner, recorder
+extends: rig
+nodes:
+  - {name: can_sensors, enabled: false}
+  - {name: tracker_bridge, enabled: false}
+  - {name: valve_output, enabled: false}
+  - {name: pde_controller, enabled: false}
+  - name: rig_controller
+    package: flexarm_control
+    executable: rig_controller
+    lifecycle: true
+    parameters: [flexarm_control/config/controller.yaml, flexarm_control/config/controller_damped.yaml,
+                 flexarm_control/config/controller_realtime.yaml]
+    required: true

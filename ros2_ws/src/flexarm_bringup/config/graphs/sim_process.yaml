@@ -1,0 +1,20 @@
+# sim_full with the drivers and the PDE controller in one process: rig_controller
+# (flexarm_control/rig_node.py) reads the CAN sensors and the tracker and writes the valve in its
+# own loop thread, as ros2_control's controller manager does, and publishes /joint_states,
+# /tip_deflection, /tip_position and /torque_command for the planner and the recorder.
+# Start: `flexarm launch sim_process`; send a target on /target_angle (std_msgs/Float64, rad).
+description: plant + rig process (drivers and PDE controller in one loop) + SAC planner + recorder
+extends: sim_full
+nodes:
+  - {name: can_sensors, enabled: false}
+  - {name: tracker_bridge, enabled: false}
+  - {name: valve_output, enabled: false}
+  - {name: pde_controller, enabled: false}
+  - name: rig_controller
+    package: flexarm_control
+    executable: rig_controller
+    lifecycle: true
+    parameters: [flexarm_control/config/controller.yaml,
+                 flexarm_control/config/controller_damped.yaml, flexarm_control/config/controller_realtime.yaml]
+    required: true
+    delay_s: 1.0
