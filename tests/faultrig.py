@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import array
 import collections
+import contextlib
 import dataclasses
 import math
 import os
@@ -26,8 +27,10 @@ import socket
 import sys
 import threading
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
+import pytest
 import yaml
 
 from flexarm_bringup.ports import free_port
@@ -45,6 +48,25 @@ def update_results(update) -> None:
     update(doc)
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+
+
+def results_writer(measured, update):
+    """A module fixture (autouse) for a suite's part of RESULTS: after the module's tests, if
+    ``measured`` holds anything, ``update(doc)`` writes it (update_results). Assign it to a name."""
+
+    @pytest.fixture(scope="module", autouse=True)
+    def _write_results():
+        """Writes this module's part of benchmarks/results/faults.json after its tests."""
+        yield
+        if measured:
+            update_results(update)
+
+    return _write_results
+
+
+def utc_now() -> str:
+    """The ``updated`` stamp of a RESULTS part."""
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def stamp_s(stamp) -> float:
@@ -300,6 +322,27 @@ class Probe:
             last[d.name.rsplit(":", 1)[-1].strip()] = d.message[:90]
         return "; ".join(f"{k}: {v}" for k, v in last.items()) or "none"
 
+    def wait_sim(self, dt: float, timeout: float, what: str) -> None:
+        """More than dt [s] of sim time from now (lock-step: as fast as the plant steps)."""
+        t = self.now()
+        self.wait(lambda: self.now() - t > dt, timeout, what)
+
+    def wait_armed(self, timeout: float = 180.0) -> Diag:
+        """The controller's first 'armed' /diagnostics: it runs on the live sensor stream."""
+        return self.wait(
+            lambda: next((d for d in self.diags if controller_diag(d) and d.message.startswith("armed")), None),
+            timeout,
+            "the controller to arm on the live sensor stream",
+        )
+
+    def wait_planning(self, timeout: float = 120.0) -> None:
+        """The planner publishes and has matched the probe's /target_angle: targets can be sent."""
+        self.wait(
+            lambda: self.count("/desired_trajectory") > 0 and self.pub_target.get_subscription_count() > 0,
+            timeout,
+            "the planner to publish",
+        )
+
     def wait_diag(self, since_wall: float, match, timeout: float, what: str) -> Diag:
         def find():
             for d in self.diags_since(since_wall):
@@ -325,13 +368,7 @@ class Probe:
             raise AssertionError(f"/{node_name}/set_parameters not available")
         req = self._SetParameters.Request()
         req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-        future = client.call_async(req)
-        end = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < end:
-            time.sleep(0.005)  # the probe's thread spins the response in
-        if not future.done():
-            raise AssertionError(f"/{node_name}/set_parameters: no response within {timeout} s")
-        return list(future.result().results)
+        return list(self._call(client, req, timeout, f"/{node_name}/set_parameters").results)
 
     def get_parameters(self, node_name: str, names: list[str], timeout: float = 30.0) -> dict:
         """GetParameters on /<node>/get_parameters: name -> Python value."""
@@ -345,13 +382,19 @@ class Probe:
             self._param_clients[key] = client
         if not client.wait_for_service(timeout_sec=timeout):
             raise AssertionError(f"/{node_name}/get_parameters not available")
-        future = client.call_async(GetParameters.Request(names=list(names)))
+        res = self._call(client, GetParameters.Request(names=list(names)), timeout, f"/{node_name}/get_parameters")
+        return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
+
+    @staticmethod
+    def _call(client, request, timeout: float, service: str):
+        """The response of ``service`` to request, within timeout [s]."""
+        future = client.call_async(request)
         end = time.monotonic() + timeout
         while not future.done() and time.monotonic() < end:
-            time.sleep(0.005)
+            time.sleep(0.005)  # the probe's thread spins the response in
         if not future.done():
-            raise AssertionError(f"/{node_name}/get_parameters: no response within {timeout} s")
-        return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
+            raise AssertionError(f"{service}: no response within {timeout} s")
+        return future.result()
 
     def inject(self, fault: str, values: dict) -> Reaction:
         """Set plant fault parameters now; the Reaction's clocks start here."""
@@ -479,6 +522,37 @@ class Graph:
         path = self.tmp / "logs" / f"{name}.log"
         return path.read_text(errors="replace") if path.exists() else ""
 
+    def close_proxies(self) -> None:
+        for p in (self.can_proxy, self.valve_proxy, self.trk_proxy):
+            if p is not None:
+                p.close()
+
+
+@contextlib.contextmanager
+def running_graph(group, tmp: Path, domain_id: int, topics: tuple[str, ...], tail_lines: int = 40, **graph_kw):
+    """The graph (``Graph(group, tmp, domain_id, **graph_kw)``) and a probe of ``topics``, entered once
+    the controller has armed on the live sensor stream and the planner publishes: what every suite
+    starts from. Yields (graph, probe, the controller's 'armed' diagnostic). On exit, or if they never
+    get there: the probe closed, every process of the group stopped (and the graph's proxies), each
+    process's last ``tail_lines`` lines printed: what a failed suite is read from."""
+    graph = Graph(group, tmp, domain_id, **graph_kw)
+    probe = Probe(domain_id, topics=topics)
+    try:
+        try:
+            armed = probe.wait_armed()
+        except AssertionError as exc:
+            raise AssertionError(f"{exc}; launcher: {' | '.join(graph.launcher.tail(8).splitlines())}") from None
+        probe.wait_planning()
+        yield graph, probe, armed
+    finally:
+        try:
+            probe.close()
+        finally:
+            group.stop_all()
+            graph.close_proxies()
+            for proc in group.procs:
+                print(f"----- {proc.name} (exit {proc.returncode}) last output -----\n{proc.tail(tail_lines)}")
+
 
 def shipped_tracker_pose():
     """The tracker's pose in base_link the graph runs with: the plant's truth (plant.yaml), equal to
@@ -580,10 +654,7 @@ class TokenProxy:
     def close(self) -> None:
         self._stop.set()
         for s in [self._srv, *self._socks]:
-            try:
-                s.close()
-            except OSError:
-                pass
+            _close_quietly(s)
 
     def cut(self) -> None:
         """Drop the link: refuse new connections and close every current one, both ends (the
@@ -633,10 +704,7 @@ class TokenProxy:
                 s.shutdown(socket.SHUT_RDWR)
             except OSError:
                 pass
-            try:
-                s.close()
-            except OSError:
-                pass
+            _close_quietly(s)
 
     def _pump_up(self, client, up) -> None:
         try:
@@ -673,6 +741,14 @@ class TokenProxy:
         except OSError:
             pass
         self._close_pair(up, client)
+
+
+def _close_quietly(sock) -> None:
+    """Close a socket the other end (or a cut) may have closed already."""
+    try:
+        sock.close()
+    except OSError:
+        pass
 
 
 _FRAME_RE = re.compile(rb"\s*< frame ([0-9A-Fa-f]+) ([0-9.]+) ([0-9A-Fa-f]*) >")

@@ -25,7 +25,6 @@ import collections
 import math
 import os
 import time
-from datetime import datetime, timezone
 
 import numpy as np
 import pytest
@@ -57,24 +56,19 @@ TOPICS = (
 _results: dict[str, dict] = {}
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _write_results():
-    yield
-    if not _results:
-        return
+def _update_results(doc: dict) -> None:
+    adv = doc.setdefault("adversarial", {})
+    adv.setdefault("cases", {}).update(_results)
+    adv["command"] = COMMAND
+    adv["updated"] = fr.utc_now()
+    adv["load_average_1min"] = round(os.getloadavg()[0], 2)
+    adv["graph"] = (
+        "sim_full_lockstep (ideal-torque plant), planner zvd, theta0 20 deg; can_sensors and "
+        "tracker_bridge behind loopback TCP proxies, valve_output behind a pass-through one"
+    )
 
-    def update(doc: dict) -> None:
-        adv = doc.setdefault("adversarial", {})
-        adv.setdefault("cases", {}).update(_results)
-        adv["command"] = COMMAND
-        adv["updated"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-        adv["load_average_1min"] = round(os.getloadavg()[0], 2)
-        adv["graph"] = (
-            "sim_full_lockstep (ideal-torque plant), planner zvd, theta0 20 deg; can_sensors and "
-            "tracker_bridge behind loopback TCP proxies, valve_output behind a pass-through one"
-        )
 
-    fr.update_results(update)
+_write_results = fr.results_writer(_results, _update_results)
 
 
 # --------------------------------------------------------------------------- the graph
@@ -83,22 +77,15 @@ def _write_results():
 @pytest.fixture(scope="module")
 def rig(ros_env, ros_domain_id, tmp_path_factory):
     group = ProcessGroup(ros_env)
-    graph = fr.Graph(group, tmp_path_factory.mktemp("adversarial"), ros_domain_id, theta0_deg=THETA0, proxies=True)
-    probe = fr.Probe(ros_domain_id, topics=TOPICS)
-    try:
-        try:
-            probe.wait(
-                lambda: any(fr.controller_diag(d) and d.message.startswith("armed") for d in probe.diags),
-                180,
-                "the controller to arm on the live sensor stream",
-            )
-        except AssertionError as exc:
-            raise AssertionError(f"{exc}; launcher: {' | '.join(graph.launcher.tail(8).splitlines())}") from None
-        probe.wait(
-            lambda: probe.count("/desired_trajectory") > 0 and probe.pub_target.get_subscription_count() > 0,
-            120,
-            "the planner to publish",
-        )
+    with fr.running_graph(
+        group,
+        tmp_path_factory.mktemp("adversarial"),
+        ros_domain_id,
+        TOPICS,
+        tail_lines=30,
+        theta0_deg=THETA0,
+        proxies=True,
+    ) as (graph, probe, _):
         # Every case measures from the probe's own samples: its subscriptions must deliver first
         # (on a slow machine they match after the controller arms; the first case then saw no
         # ground truth at its start).
@@ -111,15 +98,6 @@ def rig(ros_env, ros_domain_id, tmp_path_factory):
         )
         probe.wait(lambda: all(probe.count(t) > 10 for t in measured), 120, "the probe's sensor samples")
         yield {"group": group, "graph": graph, "probe": probe, "domain": ros_domain_id}
-    finally:
-        try:
-            probe.close()
-        finally:
-            group.stop_all()
-            for p in (graph.can_proxy, graph.valve_proxy, graph.trk_proxy):
-                p.close()
-            for proc in group.procs:
-                print(f"----- {proc.name} (exit {proc.returncode}) last output -----\n{proc.tail(30)}")
 
 
 # --------------------------------------------------------------------------- measuring
@@ -251,6 +229,21 @@ def _diag_of(node: str):
     return lambda d: d.name.endswith(node)
 
 
+def _wait_in_service(probe, since_wall: float) -> tuple[fr.Diag, fr.Diag]:
+    """After a safe state: the controller armed again and valve_output forwarding again, both said
+    after since_wall (wall s); their diagnostics (armed, forwarding)."""
+    armed = probe.wait_diag(
+        since_wall, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30, "the controller to re-arm"
+    )
+    fwd = probe.wait_diag(
+        since_wall,
+        lambda d: d.name.endswith("valve_output") and d.message.startswith("forwarding"),
+        30,
+        "valve_output to forward again",
+    )
+    return armed, fwd
+
+
 def _start_move(probe, target_deg: float) -> None:
     target = math.radians(target_deg)
     for _ in range(3):
@@ -344,6 +337,23 @@ def _line_mutator(n_lines: int, change, log: list, first: dict, probe, window_s:
         return [encode_tracker_line(*o) for o in out]
 
     return m, left
+
+
+def _run_mutator(c: Case, proxy, make_mutator, items: str, label: str, match) -> list:
+    """Rewrite what ``proxy`` carries with ``make_mutator(log, first) -> (mutate, left)`` until its
+    items have passed; the reaction ``label`` is timed from the first altered item on the wire.
+    Returns the log (the altered items' stamps)."""
+    log: list = []
+    first: dict = {}
+    mutate, left = make_mutator(log, first)
+    proxy.mutate = mutate
+    try:
+        c.probe.wait(lambda: log, 30, f"the first of the {items}")
+        c.react(label, match, since_wall=first["wall"], since_sim=first["sim"])
+        c.probe.wait(lambda: left[0] <= 0, 180, f"the {items} to pass")
+    finally:
+        proxy.mutate = None
+    return log
 
 
 def _across(theta: float, d: float):
@@ -480,24 +490,18 @@ def _encoder_step_case(rig, name: str, step_deg: float, n_frames: int, move_to: 
     probe, graph = rig["probe"], rig["graph"]
     if move_to is not None:
         _start_move(probe, move_to)
-        t = probe.now()
-        probe.wait(lambda: probe.now() - t > 0.5, 120, "0.5 s into the move")
+        probe.wait_sim(0.5, 120, "0.5 s into the move")
     c = Case(probe, name)
-    log: list = []
-    first: dict = {}
-    mut, left = _encoder_mutator(n_frames, lambda s: (s.theta + math.radians(step_deg), s.theta_dot), log, first, probe)
-    graph.can_proxy.mutate = mut
-    try:
-        probe.wait(lambda: log, 30, "the first altered frame")
-        c.react(
-            "can_sensors names it",
-            lambda d: d.name.endswith("can_sensors") and "encoder_implausible" in d.message,
-            since_wall=first["wall"],
-            since_sim=first["sim"],
-        )
-        probe.wait(lambda: left[0] <= 0, 180, "the mutated frames to pass")
-    finally:
-        graph.can_proxy.mutate = None
+    log = _run_mutator(
+        c,
+        graph.can_proxy,
+        lambda log, first: _encoder_mutator(
+            n_frames, lambda s: (s.theta + math.radians(step_deg), s.theta_dot), log, first, probe
+        ),
+        "altered frames",
+        "can_sensors names it",
+        lambda d: d.name.endswith("can_sensors") and "encoder_implausible" in d.message,
+    )
     t_clear = time.monotonic()
     probe.wait(
         lambda: (
@@ -546,24 +550,16 @@ def test_replayed_encoder_frames_are_refused(rig):
     probe, graph = rig["probe"], rig["graph"]
     # Still in (the end of) the 20 -> 30 deg move of the previous case.
     c = Case(probe, "encoder_replay_move")
-    log: list = []
-    first: dict = {}
-    mut, left = _replay_mutator(200, 30, log, first, probe)
-    graph.can_proxy.mutate = mut
-    try:
-        probe.wait(lambda: log, 30, "the first replayed frame")
-        c.react(
-            "can_sensors names it",
-            lambda d: (
-                d.name.endswith("can_sensors")
-                and ("counter_out_of_window" in d.message or "stamp_backwards" in d.message)
-            ),
-            since_wall=first["wall"],
-            since_sim=first["sim"],
-        )
-        probe.wait(lambda: left[0] <= 0, 180, "the replayed frames to pass")
-    finally:
-        graph.can_proxy.mutate = None
+    _run_mutator(
+        c,
+        graph.can_proxy,
+        lambda log, first: _replay_mutator(200, 30, log, first, probe),
+        "replayed frames",
+        "can_sensors names it",
+        lambda d: (
+            d.name.endswith("can_sensors") and ("counter_out_of_window" in d.message or "stamp_backwards" in d.message)
+        ),
+    )
     r = c.measure()
     cnt = c.counters("can_sensors", ("counter_out_of_window", "stamp_backwards", "encoder_implausible"))
     refused = sum(int(v) for v in cnt.values())
@@ -659,15 +655,7 @@ def test_can_link_drop_recovers_by_itself(rig):
             px.restore()
     probe.wait(lambda: probe.count("/joint_states") > js_down, 30, "/joint_states again")
     t_data = time.monotonic()
-    armed = probe.wait_diag(
-        t_avail, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30, "the controller armed again"
-    )
-    fwd = probe.wait_diag(
-        t_avail,
-        lambda d: d.name.endswith("valve_output") and d.message.startswith("forwarding"),
-        30,
-        "valve_output forwarding again",
-    )
+    armed, fwd = _wait_in_service(probe, t_avail)
     recovery = max(t_data, armed.wall) - t_avail
     print(
         f"can_link_drop: data after {t_data - t_avail:.3f} s, armed after {armed.wall - t_avail:.3f} s, "
@@ -712,25 +700,24 @@ def _tracker_case(
     name: str,
     change,
     n_lines: int,
-    react_match,
-    counter_keys,
+    counter: str,
     how,
     behaviour,
     expect_refused: int,
     window_s: float = math.inf,
 ):
+    """The tracker MITM rewrites n_lines lines with change; tracker_bridge names its ``counter`` (the
+    lines it refused for that reason) and counts at least expect_refused of them."""
     probe, graph = rig["probe"], rig["graph"]
     c = Case(probe, name)
-    log: list = []
-    first: dict = {}
-    mut, left = _line_mutator(n_lines, change, log, first, probe, window_s)
-    graph.trk_proxy.mutate = mut
-    try:
-        probe.wait(lambda: log, 30, "the first altered line")
-        c.react("tracker_bridge names it", react_match, since_wall=first["wall"], since_sim=first["sim"])
-        probe.wait(lambda: left[0] <= 0, 180, "the mutated lines to pass")
-    finally:
-        graph.trk_proxy.mutate = None
+    log = _run_mutator(
+        c,
+        graph.trk_proxy,
+        lambda log, first: _line_mutator(n_lines, change, log, first, probe, window_s),
+        "altered lines",
+        "tracker_bridge names it",
+        lambda d: d.name.endswith("tracker_bridge") and counter in d.message,
+    )
     t_clear = time.monotonic()
     probe.wait(
         lambda: any(
@@ -743,42 +730,48 @@ def _tracker_case(
     recovery = time.monotonic() - t_clear
     r = c.measure()
     r["recovery_wall_s"] = round(recovery, 3)
-    cnt = c.counters("tracker_bridge", counter_keys)
+    cnt = c.counters("tracker_bridge", (counter,))
     # every altered line but a few at the edges (fewer than asked when the window ended them)
-    assert sum(int(cnt[k]) for k in counter_keys) >= min(expect_refused, len(log) - 5), (cnt, len(log))
+    assert int(cnt[counter]) >= min(expect_refused, len(log) - 5), (cnt, len(log))
     assert recovery < RECOVERY_MAX, recovery
     _assert_targets(r)
     _record(name, r, counters=cnt, how=how, behaviour=behaviour)
     return r
 
 
-def test_tracker_line_off_the_link_is_refused(rig):
-    dx, dy, dz = _across(rig["probe"].truth_theta(), 1.0)
-    _tracker_case(
+def _tracker_shift_case(rig, name: str, d_m: float, how: str, behaviour: str, **kw):
+    """150 tracker lines moved d_m metres across the link (valid checksum): refused as implausible."""
+    dx, dy, dz = _across(rig["probe"].truth_theta(), d_m)
+    return _tracker_case(
         rig,
-        "tracker_off_link_1m",
+        name,
         lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z + dz))],
         150,
-        lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
-        ("implausible_lines",),
+        "implausible_lines",
+        how,
+        behaviour,
+        145,
+        **kw,
+    )
+
+
+def test_tracker_line_off_the_link_is_refused(rig):
+    _tracker_shift_case(
+        rig,
+        "tracker_off_link_1m",
+        1.0,
         "tracker MITM: 150 lines moved 1 m across the link (valid checksum)",
         "refused (deflection beyond the model's sag + allowance); ERROR by the dropped share",
-        145,
     )
 
 
 def test_tracker_bias_3cm_is_refused(rig):
-    dx, dy, dz = _across(rig["probe"].truth_theta(), 0.03)
-    _tracker_case(
+    _tracker_shift_case(
         rig,
         "tracker_bias_3cm",
-        lambda s: [(s.seq, s.stamp, (s.x + dx, s.y + dy, s.z + dz))],
-        150,
-        lambda d: d.name.endswith("tracker_bridge") and "implausible_lines" in d.message,
-        ("implausible_lines",),
+        0.03,
         "tracker MITM: 150 lines biased 3 cm across the link",
         "refused (a 3 cm step in one line is beyond the beam's rate); the controller predicts",
-        145,
         # A bias held longer than plausibility.relock_time (0.5 s of line stamps) is a new stream
         # the gate takes again, by design; 150 lines are 0.45 s at the plant's rate, more when a
         # loaded bridge makes the plant drop lines, so the burst is bounded in time too.
@@ -801,8 +794,7 @@ def test_replayed_tracker_lines_are_refused(rig):
         "tracker_replay",
         replay,
         200,
-        lambda d: d.name.endswith("tracker_bridge") and "replayed_lines" in d.message,
-        ("replayed_lines",),
+        "replayed_lines",
         "tracker MITM: after each of lines 51..200, the line from 50 before (old seq and stamp)",
         "refused by sequence number",
         145,
@@ -1020,15 +1012,7 @@ def test_e_stop_sequence(rig):
         steps["controller_ack_refused_last" if not res.success else "controller_ack"] = res.message
     steps["controller_ack_after_sim_s"] = round(probe.now() - t_sim_ack, 3)
     assert controller_acked, steps
-    armed = probe.wait_diag(
-        t_ack, lambda d: fr.controller_diag(d) and d.message.startswith("armed"), 30, "the controller to re-arm"
-    )
-    fwd = probe.wait_diag(
-        t_ack,
-        lambda d: d.name.endswith("valve_output") and d.message.startswith("forwarding"),
-        30,
-        "valve_output to forward again",
-    )
+    armed, fwd = _wait_in_service(probe, t_ack)
     steps["controller_rearmed"] = f"armed {armed.wall - t_ack:.3f} s wall after the acknowledgements"
     steps["valve_forwarding"] = f"{fwd.message} {fwd.wall - t_ack:.3f} s wall after the acknowledgements"
     released = probe.wait_diag(

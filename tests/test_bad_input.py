@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import time
-from datetime import datetime, timezone
 
 import pytest
 
@@ -24,22 +23,17 @@ pytestmark = [pytest.mark.slow]
 _refusals: list[dict] = []  # what each refusal said, for the table of docs/faults.md
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _write_results():
-    yield
-    if not _refusals:
-        return
+def _update_results(doc: dict) -> None:
+    old = {r["input"]: r for r in doc.get("bad_input", {}).get("refusals", [])}
+    old.update({r["input"]: r for r in _refusals})  # a partial run (-k) updates its own rows only
+    doc["bad_input"] = {
+        "command": ".venv/bin/python -m pytest tests/test_bad_input.py -s",
+        "updated": fr.utc_now(),
+        "refusals": list(old.values()),
+    }
 
-    def update(doc: dict) -> None:
-        old = {r["input"]: r for r in doc.get("bad_input", {}).get("refusals", [])}
-        old.update({r["input"]: r for r in _refusals})  # a partial run (-k) updates its own rows only
-        doc["bad_input"] = {
-            "command": ".venv/bin/python -m pytest tests/test_bad_input.py -s",
-            "updated": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-            "refusals": list(old.values()),
-        }
 
-    fr.update_results(update)
+_write_results = fr.results_writer(_refusals, _update_results)
 
 
 THETA0_DEG = 20.0
@@ -48,29 +42,15 @@ STILL_RAD = math.radians(0.02)  # "nothing moves": the true theta stays within t
 
 @pytest.fixture(scope="module")
 def rig(ros_env, ros_domain_id, tmp_path_factory):
-    group = ProcessGroup(ros_env)
-    graph = fr.Graph(group, tmp_path_factory.mktemp("bad_input"), ros_domain_id, theta0_deg=THETA0_DEG)
-    probe = fr.Probe(ros_domain_id, topics=("/desired_trajectory", "/diagnostics", "/sim/ground_truth/joint_states"))
-    try:
-        armed = probe.wait(
-            lambda: next((d for d in probe.diags if fr.controller_diag(d) and d.message.startswith("armed")), None),
-            180,
-            "the controller to arm",
-        )
-        probe.wait(
-            lambda: probe.count("/desired_trajectory") > 0 and probe.pub_target.get_subscription_count() > 0,
-            120,
-            "the planner to publish",
-        )
+    with fr.running_graph(
+        ProcessGroup(ros_env),
+        tmp_path_factory.mktemp("bad_input"),
+        ros_domain_id,
+        ("/desired_trajectory", "/diagnostics", "/sim/ground_truth/joint_states"),
+        theta0_deg=THETA0_DEG,
+    ) as (graph, probe, armed):
         probe.wait(lambda: probe.count("/sim/ground_truth/joint_states") > 0, 60, "ground truth")
         yield {"graph": graph, "probe": probe, "theta0": probe.truth_theta(), "armed_wall": armed.wall}
-    finally:
-        try:
-            probe.close()
-        finally:
-            group.stop_all()
-            for proc in group.procs:
-                print(f"----- {proc.name} (exit {proc.returncode}) last output -----\n{proc.tail(40)}")
 
 
 def _assert_still(rig, since_index: int = 0) -> None:
@@ -120,8 +100,7 @@ def test_bad_target_angle_refused_nothing_moves(rig, value, why):
     assert "nothing moves" in d.message
     _refusals.append({"input": f"/target_angle = {value!r} rad", "refused_by": "sac_planner", "said": d.message})
     # /desired_trajectory unchanged: the planner goes on holding the start angle.
-    t_sim = probe.now()
-    probe.wait(lambda: probe.now() - t_sim > 0.5, 60, "0.5 s sim after the refusal")
+    probe.wait_sim(0.5, 60, "0.5 s sim after the refusal")
     after = probe.snapshot("/desired_trajectory", n_traj)
     assert len(after) >= 3
     for _, _, tr in after:

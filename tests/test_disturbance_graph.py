@@ -75,11 +75,7 @@ def test_tip_impulse_over_ros_rings_down_as_in_process(ros_env, ros_domain_id, t
         ),
     )
     try:
-        armed = probe.wait(
-            lambda: next((d for d in probe.diags if fr.controller_diag(d) and d.message.startswith("armed")), None),
-            180,
-            "the controller to arm",
-        )
+        armed = probe.wait_armed()
         got = probe.get_parameters("pde_controller", list(DAMPED))
         assert got == DAMPED, got
         t_armed = probe.now()

@@ -25,12 +25,12 @@ controller kill (whose recorder is SIGKILLed: the crash-cut bag is read).
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import math
 import os
 import re
 import time
-from datetime import datetime, timezone
 
 import numpy as np
 import pytest
@@ -95,20 +95,15 @@ def _record(r: fr.Reaction, behaviour: str, **extra) -> None:
         assert -0.002 <= r.sim_s <= b["sim"], f"{r.fault}: reaction {r.sim_s:.3f} s sim, bound {b['sim']} s"
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _write_results():
-    yield
-    if not _measured:
-        return
+def _update_results(doc: dict) -> None:
+    doc.setdefault("faults", {}).update(_measured)
+    doc["command"] = ".venv/bin/python -m pytest tests/test_fault_suite.py -s"
+    doc["updated"] = fr.utc_now()
+    doc["load_average_1min"] = round(os.getloadavg()[0], 2)
+    doc["graph"] = "sim_full_lockstep (ideal-torque plant), planner zvd, moves 10 <-> 25 deg"
 
-    def update(doc: dict) -> None:
-        doc.setdefault("faults", {}).update(_measured)
-        doc["command"] = ".venv/bin/python -m pytest tests/test_fault_suite.py -s"
-        doc["updated"] = datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-        doc["load_average_1min"] = round(os.getloadavg()[0], 2)
-        doc["graph"] = "sim_full_lockstep (ideal-torque plant), planner zvd, moves 10 <-> 25 deg"
 
-    fr.update_results(update)
+_write_results = fr.results_writer(_measured, _update_results)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -129,34 +124,23 @@ PROBE_TOPICS = (
 )
 
 
-def _start_graph(ros_env, ros_domain_id, tmp, **kw):
-    group = ProcessGroup(ros_env)
-    graph = fr.Graph(group, tmp, ros_domain_id, **kw)
-    probe = fr.Probe(ros_domain_id, topics=PROBE_TOPICS)
-    try:
-        probe.wait(
-            lambda: any(fr.controller_diag(d) and d.message.startswith("armed") for d in probe.diags),
-            180,
-            "the controller to arm on the live sensor stream",
-        )
-        probe.wait(
-            lambda: probe.count("/desired_trajectory") > 0 and probe.pub_target.get_subscription_count() > 0,
-            120,
-            "the planner to publish",
-        )
-    except BaseException:
-        _close(probe, group)
-        raise
-    return group, graph, probe
+@contextlib.contextmanager
+def _graph(ros_env, ros_domain_id, tmp):
+    """A ready graph of its own and its probe (faultrig.running_graph): (graph, probe)."""
+    with fr.running_graph(ProcessGroup(ros_env), tmp, ros_domain_id, PROBE_TOPICS) as (graph, probe, _):
+        yield graph, probe
 
 
-def _close(probe, group) -> None:
-    try:
-        probe.close()
-    finally:
-        group.stop_all()
-        for proc in group.procs:
-            print(f"----- {proc.name} (exit {proc.returncode}) last output -----\n{proc.tail(40)}")
+def _wait_stamped(probe, topic: str, t_s: float, timeout: float, what: str) -> None:
+    """A ``topic`` sample stamped at t_s [s] or later (judged on stamps: the probe's backlog lags the
+    plant under load; the newest 50 samples are looked at)."""
+    probe.wait(
+        lambda: any(
+            fr.stamp_s(x.header.stamp) >= t_s for _, _, x in probe.snapshot(topic, max(probe.count(topic) - 50, 0))
+        ),
+        timeout,
+        what,
+    )
 
 
 def _safe_states(probe, since_wall: float) -> list[fr.Diag]:
@@ -212,6 +196,15 @@ def _tracking_rmse_deg(probe, t0_sim: float, t1_sim: float) -> float:
     return math.degrees(float(np.sqrt(np.mean(np.square(err)))))
 
 
+def _tracked_within_spec(rig, m: dict, t_end: float, r: fr.Reaction) -> float:
+    """The move ``m`` (to t_end, sim s) tracked within the paper's RMSE through the fault ``r``,
+    which the bag check covers from then on; returns the RMSE [deg]."""
+    rmse = _tracking_rmse_deg(rig["probe"], m["sim"], t_end)
+    assert rmse < PAPER_RMSE_DEG
+    rig["faults"].append((r.fault, r.t_inject_sim))
+    return rmse
+
+
 def _counter(probe, node: str, key: str, since_wall: float) -> int:
     """The newest value of a node's /diagnostics counter received after since_wall (0 if none yet)."""
     ds = [d for d in probe.diags_since(since_wall) if d.name.endswith(node) and key in d.values]
@@ -230,12 +223,15 @@ def _first_diag(probe, r: fr.Reaction, match, timeout: float, what: str) -> fr.D
 
 @pytest.fixture(scope="module")
 def rig(ros_env, ros_domain_id, tmp_path_factory):
-    group, graph, probe = _start_graph(ros_env, ros_domain_id, tmp_path_factory.mktemp("faults_sensor"))
-    state = {"group": group, "graph": graph, "probe": probe, "faults": []}
-    try:
-        yield state
-    finally:
-        _close(probe, group)
+    with _graph(ros_env, ros_domain_id, tmp_path_factory.mktemp("faults_sensor")) as (graph, probe):
+        yield {"graph": graph, "probe": probe, "faults": []}
+
+
+@pytest.fixture
+def own_graph(ros_env, ros_domain_id, tmp_path):
+    """A fresh graph of the test's own (a process kill is for good): (graph, probe)."""
+    with _graph(ros_env, ros_domain_id, tmp_path) as graph_probe:
+        yield graph_probe
 
 
 @pytest.mark.timeout(900)
@@ -288,8 +284,7 @@ def test_tracker_beam_interrupt_is_ridden_through_on_the_observer(rig):
     assert 0.0 <= r_ctrl.sim_s <= BOUNDS["tracker_beam_interrupt"]["sim"], r_ctrl.sim_s
     assert r_ctrl.wall_s <= BOUNDS["tracker_beam_interrupt"]["wall"], r_ctrl.wall_s
     # Keep the beam off for 0.5 s of sim time, mid-move.
-    t_sim_on = probe.now()
-    probe.wait(lambda: probe.now() - t_sim_on > 0.5, 60, "0.5 s sim of beam interrupt")
+    probe.wait_sim(0.5, 60, "0.5 s sim of beam interrupt")
     clear = probe.inject("clear", {"fault.tracker_beam_interrupt": False})
     t_end = _wait_settled(probe, m)
     # Judged on stamps against the plant's fault ticks (the probe lags the plant under load):
@@ -319,9 +314,7 @@ def test_tracker_beam_interrupt_is_ridden_through_on_the_observer(rig):
         (d.stamp, d.values.get("estimator_predicting")) for d in pred
     ]
     assert not _safe_states(probe, m["wall"]), _safe_states(probe, m["wall"])[0].message
-    rmse = _tracking_rmse_deg(probe, m["sim"], t_end)
-    assert rmse < PAPER_RMSE_DEG
-    rig["faults"].append(("tracker_beam_interrupt", r.t_inject_sim))
+    rmse = _tracked_within_spec(rig, m, t_end, r)
     _record(
         r,
         "graceful continuation: the observer predicts (controller WARN 'estimator predicting', "
@@ -348,8 +341,7 @@ def test_frozen_load_cell_withholds_the_effort_and_the_move_goes_on(rig):
         "can_sensors WARN load cell frozen",
     )
     assert d.level == 1, d
-    t_sim = probe.now()
-    probe.wait(lambda: probe.now() - t_sim > 0.5, 60, "0.5 s sim with a frozen load cell")
+    probe.wait_sim(0.5, 60, "0.5 s sim with a frozen load cell")
     clear = probe.inject("clear", {"fault.load_cell_frozen": False})
     t_end = _wait_settled(probe, m)
     # From the 5th repeated frame on (frozen_frames; 10 ticks allowed), no effort: duplicates are
@@ -364,9 +356,7 @@ def test_frozen_load_cell_withholds_the_effort_and_the_move_goes_on(rig):
     with_effort = [js for js in during if len(js.effort)]
     assert not with_effort, f"{len(with_effort)} of {len(during)} /joint_states carry an effort while frozen"
     assert not _safe_states(probe, m["wall"]), _safe_states(probe, m["wall"])[0].message
-    rmse = _tracking_rmse_deg(probe, m["sim"], t_end)
-    assert rmse < PAPER_RMSE_DEG
-    rig["faults"].append(("load_cell_frozen", r.t_inject_sim))
+    rmse = _tracked_within_spec(rig, m, t_end, r)
     _record(
         r,
         "graceful continuation in torque mode: effort withheld (empty) while frozen, the controller uses "
@@ -384,8 +374,7 @@ def test_corrupt_can_burst_is_dropped_and_ridden_through(rig):
     bad0 = _counter(probe, "can_sensors", "bad_frames", 0.0)
     corrupted0 = _counter(probe, "plant", "corrupted_frames", 0.0)
     r = probe.inject("can_corrupt_burst", {"fault.can_corrupt_rate": 0.02})
-    t_sim = probe.now()
-    probe.wait(lambda: probe.now() - t_sim > 0.4, 120, "0.4 s sim of corrupt frames")
+    probe.wait_sim(0.4, 120, "0.4 s sim of corrupt frames")
     clear = probe.inject("clear", {"fault.can_corrupt_rate": 0.0})
     _first_diag(
         probe,
@@ -432,9 +421,7 @@ def test_corrupt_can_burst_is_dropped_and_ridden_through(rig):
     assert all("/joint_states stale" in d.message and "latched" not in d.message for d in safe), [
         d.message for d in safe
     ]
-    rmse = _tracking_rmse_deg(probe, m["sim"], t_end)
-    assert rmse < PAPER_RMSE_DEG
-    rig["faults"].append(("can_corrupt_burst", r.t_inject_sim))
+    rmse = _tracked_within_spec(rig, m, t_end, r)
     _record(
         r,
         "bad frames CRC-rejected and counted, never published; each lost encoder sample is a 1 ms gap "
@@ -560,6 +547,12 @@ def _bag_messages(bag):
     return out
 
 
+def _recorder_dropped_lost(status: fr.Diag, topic: str) -> int:
+    """The messages of ``topic`` the recorder said (its /diagnostics status) it dropped or lost."""
+    counts = status.values.get(f"{topic} received/written/dropped/lost", "0/0/0/0").split("/")
+    return int(counts[2]) + int(counts[3])
+
+
 def _check_bag(probe, bag, t_fault: float, slack_frac: float = 0.01, slack_min: int = 3) -> dict:
     """Every stamped message the probe got up to t_fault is in the bag (but the last in-flight few);
     no NaN on any recorded topic; the probe's own data has no NaN either."""
@@ -577,8 +570,7 @@ def _check_bag(probe, bag, t_fault: float, slack_frac: float = 0.01, slack_min: 
         # Best-effort sensor topics can lose a sample on the way to the recorder under load; the
         # recorder counts every such loss (DDS sequence gaps) and says so on /diagnostics. So the bag
         # must hold every message but those it reported lost or dropped (and the last in-flight few).
-        counts = rec[-1].values.get(f"{topic} received/written/dropped/lost", "0/0/0/0").split("/")
-        accounted = int(counts[2]) + int(counts[3])
+        accounted = _recorder_dropped_lost(rec[-1], topic)
         report[topic] = {
             "probe": len(probe_keys),
             "bag": len(bag_keys),
@@ -619,8 +611,7 @@ def _check_bag(probe, bag, t_fault: float, slack_frac: float = 0.01, slack_min: 
         cp = collections.Counter(v for s, v in got[i0:] if s <= t_fault)
         cb = collections.Counter(bag_vals)
         missing = sum(max(0, n - cb[v]) for v, n in cp.items())
-        counts = rec[-1].values.get(f"{topic} received/written/dropped/lost", "0/0/0/0").split("/")
-        accounted = int(counts[2]) + int(counts[3])
+        accounted = _recorder_dropped_lost(rec[-1], topic)
         report[topic] = {
             "probe": sum(cp.values()),
             "bag": sum(cb.values()),
@@ -642,172 +633,155 @@ def _check_bag(probe, bag, t_fault: float, slack_frac: float = 0.01, slack_min: 
 # --------------------------------------------------------------------------- process kills
 
 
-@pytest.mark.timeout(900)
-def test_planner_killed_mid_move_controller_comes_to_rest(ros_env, ros_domain_id, tmp_path):
-    group, graph, probe = _start_graph(ros_env, ros_domain_id, tmp_path)
-    try:
-        m = _start_move(probe, THETA_B)
-        _wait_fraction(probe, m, 0.4)
-        r = fr.Reaction("planner_killed", time.monotonic(), probe.now())
-        graph.kill("sac_planner")
-        d = _first_diag(
-            probe,
-            r,
-            lambda d: fr.controller_diag(d) and "no /desired_trajectory" in d.message,
-            120,
-            "controller WARN no /desired_trajectory",
-        )
-        assert d.level == 1 and d.message.startswith("armed"), d.message
-        # Judged on stamps (the probe's /joint_states backlog lags the plant under load): the last plan
-        # the planner sent (it carries the whole rest of the move: the controller follows it to its
-        # end), and /joint_states from 2 to 2.5 s of sim time after that end.
-        last_plan = max(
-            enumerate(m_ for _, _, m_ in probe.snapshot("/desired_trajectory")),
-            key=lambda im: (fr.stamp_s(im[1].header.stamp), im[0]),
-        )[1]
-        end = last_plan.points[-1].time_from_start
-        t_plan = fr.stamp_s(last_plan.header.stamp) + end.sec + 1e-9 * end.nanosec
-        probe.wait(
-            lambda: any(
-                fr.stamp_s(x.header.stamp) >= t_plan + 2.5
-                for _, _, x in probe.snapshot("/joint_states", max(probe.count("/joint_states") - 50, 0))
-            ),
-            120,
-            "/joint_states 2.5 s sim after the last plan's end",
-        )
-        theta_kill = last_plan.points[-1].positions[0]
-        # Sim reaction from the last plan message the probe received (a plan's stamp is its time base).
-        r.t_tick = max(sim for sim, _, _ in probe.snapshot("/desired_trajectory"))
-        r.react(d, r.what)
-        js = sorted(
-            (
-                x
-                for _, _, x in probe.snapshot("/joint_states")
-                if t_plan + 2.0 <= fr.stamp_s(x.header.stamp) <= t_plan + 2.5
-            ),
-            key=lambda x: fr.stamp_s(x.header.stamp),
-        )
-        assert len(js) > 300
-        theta_end = js[-1].position[0]
-        # At rest at the last plan's end (the move completes on the plan the controller holds);
-        # no runaway.
-        assert abs(theta_end - theta_kill) < math.radians(2.0), math.degrees(theta_end - theta_kill)
-        # At rest: no drift over the last 0.5 s (the hub still rings a little with the beam's first mode).
-        drift = abs(js[-1].position[0] - js[0].position[0])
-        peak = max(abs(x.velocity[0]) for x in js)
-        print(
-            f"planner killed: at rest {math.degrees(theta_end - theta_kill):.3f} deg past the last plan's end; "
-            f"2-2.5 s after: drift {math.degrees(drift):.4f} deg, peak speed {math.degrees(peak):.3f} deg/s"
-        )
-        # Bounded, not running away: every sample 2-2.5 s after the last plan within 2 deg of its end and
-        # slower than the planner ever asks (5 deg/s); what remains is the beam's ringing after the stop.
-        assert all(abs(x.position[0] - theta_kill) < math.radians(2.0) for x in js)
-        assert peak < math.radians(5.0), "faster than the planner ever asked (5 deg/s)"
-        # No fault of the arm: at most the transient '/joint_states stale' (a DDS stall after the
-        # SIGKILL of a participant can hold the lock-step loop for joint_timeout of wall time; seen
-        # once in four runs), which re-arms by itself; the controller is armed at the end.
-        safe = _safe_states(probe, m["wall"])
-        assert all("/joint_states stale" in x.message and "latched" not in x.message for x in safe), [
-            x.message for x in safe
-        ]
-        last = [x for x in probe.diags if fr.controller_diag(x)][-1]
-        assert last.message.startswith("armed"), last.message
-        assert not graph.alive("sac_planner") and graph.alive("pde_controller")
-        _record(
-            r,
-            "graceful: the controller stays armed, its reference comes to rest at the last plan's end "
-            "(interp.stop_time), WARN 'no /desired_trajectory for ...'; no runaway",
-            rest_past_last_plan_end_deg=round(math.degrees(theta_end - theta_kill), 4),
-            drift_last_half_s_deg=round(math.degrees(drift), 5),
-            peak_speed_last_half_s_deg_s=round(math.degrees(peak), 4),
-            transient_stale_safe_states=len(safe),
-        )
-        time.sleep(0.5)
-        graph.stop()
-        _check_bag(probe, graph.bag, r.t_inject_sim)
-    finally:
-        _close(probe, group)
+def _kill_mid_move(graph, probe, node: str, fault: str) -> tuple[dict, fr.Reaction]:
+    """Kill ``node`` 40 % into the move to THETA_B: the move's start and the Reaction, whose clocks
+    start at the kill."""
+    m = _start_move(probe, THETA_B)
+    _wait_fraction(probe, m, 0.4)
+    r = fr.Reaction(fault, time.monotonic(), probe.now())
+    graph.kill(node)
+    return m, r
 
 
 @pytest.mark.timeout(900)
-def test_controller_killed_mid_move_valve_watchdog_goes_safe(ros_env, ros_domain_id, tmp_path):
-    group, graph, probe = _start_graph(ros_env, ros_domain_id, tmp_path)
-    try:
-        m = _start_move(probe, THETA_B)
-        _wait_fraction(probe, m, 0.4)
-        r = fr.Reaction("controller_killed", time.monotonic(), probe.now())
-        graph.kill("pde_controller")
-        d = _first_diag(
-            probe,
-            r,
-            lambda d: d.name.endswith("valve_output") and "watchdog" in d.message,
-            60,
-            "valve_output ERROR safe state: watchdog",
-        )
-        assert d.level == 2 and d.message.startswith("safe state"), d.message
-        # The drive gets disabled frames from then on: the plant's torque drive locks as the rig's
-        # closed valve does (trapped oil at the torque of that instant, about the angle it locked).
-        # In lock-step the plant hardly steps between the kill and the watchdog (no command frames).
-        # Judged on stamps (the probe's ground-truth backlog lags the plant under load).
-        gt = "/sim/ground_truth/joint_states"
-        probe.wait(
-            lambda: any(
-                fr.stamp_s(x.header.stamp) >= r.t_inject_sim + 2.0
-                for _, _, x in probe.snapshot(gt, max(probe.count(gt) - 50, 0))
-            ),
-            240,
-            "2 s sim of the plant",
-        )
-        truth = sorted(
-            (x for _, _, x in probe.snapshot("/sim/ground_truth/joint_states")),
-            key=lambda x: fr.stamp_s(x.header.stamp),
-        )
-        assert all(all(math.isfinite(v) for v in (*x.position, *x.velocity, *x.effort)) for x in truth)
-        before = [x for x in truth if fr.stamp_s(x.header.stamp) <= r.t_inject_sim]
-        theta_fault = before[-1].position[0]  # the true arm when the controller died
-        after = [x for x in truth if fr.stamp_s(x.header.stamp) > r.t_inject_sim]
-        assert len(after) > 1500
-        dev = [math.degrees(x.position[0] - theta_fault) for x in after]
-        # Held near where the fault began (issue 12: within 1 deg), never at an end stop (they sit
-        # 2 deg outside [0, 90] deg), the hub torque the trapped oil's (push-only cylinder: > 0).
-        assert max(abs(v) for v in dev) < 1.0, (min(dev), max(dev))
-        assert all(0.0 < math.degrees(x.position[0]) < 90.0 for x in after)
-        assert all(x.effort[0] > 0.0 for x in after), min(x.effort[0] for x in after)
-        # The plant says its drive locked (its 1 s diagnostics).
-        lock = probe.wait_diag(
-            d.wall,
-            lambda x: x.name.endswith("plant") and x.values.get("drive_lock", "").startswith("engaged"),
-            30,
-            "the plant's drive lock",
-        )
-        assert int(lock.values["drive_locks"]) >= 1, lock.values
-        assert graph.alive("valve_output") and not graph.alive("pde_controller")
-        # The console said it (issue 15: faults visible).
-        assert _said_since(
-            graph, "valve_output", r"WARN.*valve safe state: watchdog: no command", r.t_inject_realtime
-        ), graph.node_log("valve_output")[-3000:]
-        tail = [x.position[0] for x in after[-500:]]
-        _record(
-            r,
-            "valve_output watchdog: safe state (drive disabled / spool 0) within command_timeout, "
-            "ERROR 'safe state: watchdog: no command for 2000 ms' (lock-step); ideal-torque sim: "
-            "the disabled drive locks (trapped oil), the arm is held where it was",
-            theta_at_fault_deg=round(math.degrees(theta_fault), 3),
-            excursion_after_deg=round(max(abs(v) for v in dev), 4),
-            theta_range_after_deg=[
-                round(math.degrees(theta_fault) + min(dev), 3),
-                round(math.degrees(theta_fault) + max(dev), 3),
-            ],
-            last_500_ticks_span_deg=round(math.degrees(max(tail) - min(tail)), 4),
-            plant_drive_lock=lock.values["drive_lock"],
-        )
-        # The recorder dies too (SIGKILL): the crash-cut bag still holds everything up to the fault.
-        time.sleep(1.5)  # > recorder flush_period (0.5 s): what came before the fault is on disk
-        graph.kill("recorder")
-        probe.wait(lambda: not graph.alive("recorder"), 10, "the recorder to die")
-        from flexarm_bag.bag_reader import bag_is_complete
+def test_planner_killed_mid_move_controller_comes_to_rest(own_graph):
+    graph, probe = own_graph
+    m, r = _kill_mid_move(graph, probe, "sac_planner", "planner_killed")
+    d = _first_diag(
+        probe,
+        r,
+        lambda d: fr.controller_diag(d) and "no /desired_trajectory" in d.message,
+        120,
+        "controller WARN no /desired_trajectory",
+    )
+    assert d.level == 1 and d.message.startswith("armed"), d.message
+    # Judged on stamps (the probe's /joint_states backlog lags the plant under load): the last plan
+    # the planner sent (it carries the whole rest of the move: the controller follows it to its
+    # end), and /joint_states from 2 to 2.5 s of sim time after that end.
+    last_plan = max(
+        enumerate(m_ for _, _, m_ in probe.snapshot("/desired_trajectory")),
+        key=lambda im: (fr.stamp_s(im[1].header.stamp), im[0]),
+    )[1]
+    end = last_plan.points[-1].time_from_start
+    t_plan = fr.stamp_s(last_plan.header.stamp) + end.sec + 1e-9 * end.nanosec
+    _wait_stamped(probe, "/joint_states", t_plan + 2.5, 120, "/joint_states 2.5 s sim after the last plan's end")
+    theta_kill = last_plan.points[-1].positions[0]
+    # Sim reaction from the last plan message the probe received (a plan's stamp is its time base).
+    r.t_tick = max(sim for sim, _, _ in probe.snapshot("/desired_trajectory"))
+    r.react(d, r.what)
+    js = sorted(
+        (
+            x
+            for _, _, x in probe.snapshot("/joint_states")
+            if t_plan + 2.0 <= fr.stamp_s(x.header.stamp) <= t_plan + 2.5
+        ),
+        key=lambda x: fr.stamp_s(x.header.stamp),
+    )
+    assert len(js) > 300
+    theta_end = js[-1].position[0]
+    # At rest at the last plan's end (the move completes on the plan the controller holds);
+    # no runaway.
+    assert abs(theta_end - theta_kill) < math.radians(2.0), math.degrees(theta_end - theta_kill)
+    # At rest: no drift over the last 0.5 s (the hub still rings a little with the beam's first mode).
+    drift = abs(js[-1].position[0] - js[0].position[0])
+    peak = max(abs(x.velocity[0]) for x in js)
+    print(
+        f"planner killed: at rest {math.degrees(theta_end - theta_kill):.3f} deg past the last plan's end; "
+        f"2-2.5 s after: drift {math.degrees(drift):.4f} deg, peak speed {math.degrees(peak):.3f} deg/s"
+    )
+    # Bounded, not running away: every sample 2-2.5 s after the last plan within 2 deg of its end and
+    # slower than the planner ever asks (5 deg/s); what remains is the beam's ringing after the stop.
+    assert all(abs(x.position[0] - theta_kill) < math.radians(2.0) for x in js)
+    assert peak < math.radians(5.0), "faster than the planner ever asked (5 deg/s)"
+    # No fault of the arm: at most the transient '/joint_states stale' (a DDS stall after the
+    # SIGKILL of a participant can hold the lock-step loop for joint_timeout of wall time; seen
+    # once in four runs), which re-arms by itself; the controller is armed at the end.
+    safe = _safe_states(probe, m["wall"])
+    assert all("/joint_states stale" in x.message and "latched" not in x.message for x in safe), [
+        x.message for x in safe
+    ]
+    last = [x for x in probe.diags if fr.controller_diag(x)][-1]
+    assert last.message.startswith("armed"), last.message
+    assert not graph.alive("sac_planner") and graph.alive("pde_controller")
+    _record(
+        r,
+        "graceful: the controller stays armed, its reference comes to rest at the last plan's end "
+        "(interp.stop_time), WARN 'no /desired_trajectory for ...'; no runaway",
+        rest_past_last_plan_end_deg=round(math.degrees(theta_end - theta_kill), 4),
+        drift_last_half_s_deg=round(math.degrees(drift), 5),
+        peak_speed_last_half_s_deg_s=round(math.degrees(peak), 4),
+        transient_stale_safe_states=len(safe),
+    )
+    time.sleep(0.5)
+    graph.stop()
+    _check_bag(probe, graph.bag, r.t_inject_sim)
 
-        assert not bag_is_complete(graph.bag)
-        _check_bag(probe, graph.bag, r.t_inject_sim)
-    finally:
-        _close(probe, group)
+
+@pytest.mark.timeout(900)
+def test_controller_killed_mid_move_valve_watchdog_goes_safe(own_graph):
+    graph, probe = own_graph
+    m, r = _kill_mid_move(graph, probe, "pde_controller", "controller_killed")
+    d = _first_diag(
+        probe,
+        r,
+        lambda d: d.name.endswith("valve_output") and "watchdog" in d.message,
+        60,
+        "valve_output ERROR safe state: watchdog",
+    )
+    assert d.level == 2 and d.message.startswith("safe state"), d.message
+    # The drive gets disabled frames from then on: the plant's torque drive locks as the rig's
+    # closed valve does (trapped oil at the torque of that instant, about the angle it locked).
+    # In lock-step the plant hardly steps between the kill and the watchdog (no command frames).
+    # Judged on stamps (the probe's ground-truth backlog lags the plant under load).
+    _wait_stamped(probe, "/sim/ground_truth/joint_states", r.t_inject_sim + 2.0, 240, "2 s sim of the plant")
+    truth = sorted(
+        (x for _, _, x in probe.snapshot("/sim/ground_truth/joint_states")),
+        key=lambda x: fr.stamp_s(x.header.stamp),
+    )
+    assert all(all(math.isfinite(v) for v in (*x.position, *x.velocity, *x.effort)) for x in truth)
+    before = [x for x in truth if fr.stamp_s(x.header.stamp) <= r.t_inject_sim]
+    theta_fault = before[-1].position[0]  # the true arm when the controller died
+    after = [x for x in truth if fr.stamp_s(x.header.stamp) > r.t_inject_sim]
+    assert len(after) > 1500
+    dev = [math.degrees(x.position[0] - theta_fault) for x in after]
+    # Held near where the fault began (issue 12: within 1 deg), never at an end stop (they sit
+    # 2 deg outside [0, 90] deg), the hub torque the trapped oil's (push-only cylinder: > 0).
+    assert max(abs(v) for v in dev) < 1.0, (min(dev), max(dev))
+    assert all(0.0 < math.degrees(x.position[0]) < 90.0 for x in after)
+    assert all(x.effort[0] > 0.0 for x in after), min(x.effort[0] for x in after)
+    # The plant says its drive locked (its 1 s diagnostics).
+    lock = probe.wait_diag(
+        d.wall,
+        lambda x: x.name.endswith("plant") and x.values.get("drive_lock", "").startswith("engaged"),
+        30,
+        "the plant's drive lock",
+    )
+    assert int(lock.values["drive_locks"]) >= 1, lock.values
+    assert graph.alive("valve_output") and not graph.alive("pde_controller")
+    # The console said it (issue 15: faults visible).
+    assert _said_since(graph, "valve_output", r"WARN.*valve safe state: watchdog: no command", r.t_inject_realtime), (
+        graph.node_log("valve_output")[-3000:]
+    )
+    tail = [x.position[0] for x in after[-500:]]
+    _record(
+        r,
+        "valve_output watchdog: safe state (drive disabled / spool 0) within command_timeout, "
+        "ERROR 'safe state: watchdog: no command for 2000 ms' (lock-step); ideal-torque sim: "
+        "the disabled drive locks (trapped oil), the arm is held where it was",
+        theta_at_fault_deg=round(math.degrees(theta_fault), 3),
+        excursion_after_deg=round(max(abs(v) for v in dev), 4),
+        theta_range_after_deg=[
+            round(math.degrees(theta_fault) + min(dev), 3),
+            round(math.degrees(theta_fault) + max(dev), 3),
+        ],
+        last_500_ticks_span_deg=round(math.degrees(max(tail) - min(tail)), 4),
+        plant_drive_lock=lock.values["drive_lock"],
+    )
+    # The recorder dies too (SIGKILL): the crash-cut bag still holds everything up to the fault.
+    time.sleep(1.5)  # > recorder flush_period (0.5 s): what came before the fault is on disk
+    graph.kill("recorder")
+    probe.wait(lambda: not graph.alive("recorder"), 10, "the recorder to die")
+    from flexarm_bag.bag_reader import bag_is_complete
+
+    assert not bag_is_complete(graph.bag)
+    _check_bag(probe, graph.bag, r.t_inject_sim)

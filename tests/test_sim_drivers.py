@@ -111,6 +111,13 @@ def _t(msg) -> float:
     return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
 
 
+def _stamp_matched(received, truth) -> list[tuple]:
+    """(message, the ground truth of its stamp) for each received (wall, message) whose stamp the
+    truth holds (the truth is decimated, and a loaded test process drops some)."""
+    by_stamp = {round(_t(g), 6): g for g in truth}
+    return [(m, by_stamp[k]) for _, m in received if (k := round(_t(m), 6)) in by_stamp]
+
+
 @pytest.mark.slow
 def test_plant_and_drivers(processes, ros_node, tmp_path, request):
     from diagnostic_msgs.msg import DiagnosticArray
@@ -243,16 +250,9 @@ def test_plant_and_drivers(processes, ros_node, tmp_path, request):
         lambda: rx["gt_tip"] and _t(rx["gt_tip"][-1]) > t_tip and _t(rx["gt_js"][-1]) > t_js, timeout=30
     )
     alive()
-    gt_list = rx["gt_js"]
-    gt = {round(_t(m), 6): m for m in gt_list}
-    gt_tip = {round(_t(m), 6): m for m in rx["gt_tip"]}
-    n_js = n_eff = 0
-    for _, m in rx["js"]:
-        key = round(_t(m), 6)
-        g = gt.get(key)
-        if g is None:
-            continue
-        n_js += 1
+    js_matched = _stamp_matched(rx["js"], rx["gt_js"])
+    n_eff = 0
+    for m, g in js_matched:
         assert m.name == ["theta"]
         assert abs(m.position[0] - g.position[0]) <= 0.5 * COUNT + 1e-12
         assert abs(m.velocity[0] - g.velocity[0]) <= 6 * SIGMA_V + 0.5e-4
@@ -264,15 +264,13 @@ def test_plant_and_drivers(processes, ros_node, tmp_path, request):
             # by theta_dot * dt since (matters only at large torques and speeds).
             zoh = abs(g.effort[0]) * abs(r - float(moment_arm(th - thd * 1e-3))) / r
             assert abs(m.effort[0] - g.effort[0]) <= r * (6 * SIGMA_F + 0.05) + zoh + 0.5, (m.effort[0], g.effort[0])
+    n_js = len(js_matched)
     assert n_js > 100 and n_eff > 0.8 * n_js, (n_js, n_eff, len(rx["js"]), len(rx["gt_js"]))
-    n_tip = 0
-    for _, m in rx["tip"]:
-        g = gt_tip.get(round(_t(m), 6))
-        if g is None:
-            continue
-        n_tip += 1
+    tip_matched = _stamp_matched(rx["tip"], rx["gt_tip"])
+    for m, g in tip_matched:
         assert m.name == ["tip_deflection"] and list(m.velocity) == []
         assert abs(m.position[0] - g.position[0]) <= 4.5 * 0.5 * COUNT + 6 * SIGMA_TRK * math.sqrt(2)
+    n_tip = len(tip_matched)
     assert n_tip > 50, (
         n_tip,
         len(rx["tip"]),
@@ -299,13 +297,10 @@ def test_plant_and_drivers(processes, ros_node, tmp_path, request):
     assert set_plant(fault__can_corrupt_rate=0.0) == [True]
     t_js = _t(rx["js"][-1][1])
     assert ros_node.spin_until(lambda: _t(rx["gt_js"][-1]) > t_js, timeout=30)
-    gt = {round(_t(m), 6): m for m in rx["gt_js"]}
-    checked = 0
-    for _, m in rx["js"][n0:]:
-        g = gt.get(round(_t(m), 6))
-        if g is not None:
-            checked += 1
-            assert abs(m.position[0] - g.position[0]) <= 0.5 * COUNT + 1e-12
+    burst_matched = _stamp_matched(rx["js"][n0:], rx["gt_js"])
+    for m, g in burst_matched:
+        assert abs(m.position[0] - g.position[0]) <= 0.5 * COUNT + 1e-12
+    checked = len(burst_matched)
     assert checked > 5, checked  # (truth is decimated and a loaded test process drops some)
     # An invalid fault value is refused by the plant's parameter validation.
     assert set_plant(fault__can_loss_rate=2.0) == [False]
@@ -323,17 +318,14 @@ def test_plant_and_drivers(processes, ros_node, tmp_path, request):
     assert ros_node.spin_until(lambda: len(rx["pos"]) > 300, timeout=30)  # truth every 10 ticks: 30 to match
     t_pos = _t(rx["pos"][-1][1])
     assert ros_node.spin_until(lambda: rx["gt_pos"] and _t(rx["gt_pos"][-1]) > t_pos, timeout=30)
-    gt_pos = {round(_t(m), 6): m.point for m in rx["gt_pos"]}
-    n_pos = 0
-    for _, m in rx["pos"]:
-        g = gt_pos.get(round(_t(m), 6))
-        if g is None:
-            continue
-        n_pos += 1
+    pos_matched = _stamp_matched(rx["pos"], rx["gt_pos"])
+    for m, truth in pos_matched:
+        g = truth.point
         assert m.header.frame_id == "base_link" and g.y == 0.0
         err = (m.point.x - g.x, m.point.y - g.y, m.point.z - g.z)
         assert max(map(abs, err)) <= 6 * SIGMA_TRK + 1e-8, err  # tracker noise (rotated: same per axis)
         assert 4.0 < math.hypot(g.x, g.z) < 4.6 and g.z > 0.0  # the tip, up at THETA0
+    n_pos = len(pos_matched)
     assert n_pos > 10, (n_pos, len(rx["pos"]), len(rx["gt_pos"]))
     # 3. Beam interrupt: flagged on /diagnostics, nothing published meanwhile.  The
     # plant's world clock never runs ahead of the wall clock, so anything stamped after
