@@ -36,6 +36,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+import yaml
 from probe_node import ProbeNode, diag_level
 from procstat import ProcSampler
 
@@ -180,9 +181,15 @@ def run(args) -> dict:
         rt = {"realtime.priority": 50, "realtime.switch_interval_ms": 0.5}
         sets["plant"].update({"realtime.priority": 60, "realtime.switch_interval_ms": 0.5})
         sets[controller].update(rt)
+        if controller == "rig_controller":  # its executor, checks and DDS threads below the loop
+            sets[controller]["other_threads_priority"] = 40
         sets["can_sensors"]["can.rx_realtime_priority"] = 55
         sets["valve_output"]["can.rx_realtime_priority"] = 55
         sets["valve_output"]["realtime.priority"] = 52  # its command thread
+    for spec in args.set:  # --set NODE.PARAM=VALUE (YAML value), as `flexarm launch`
+        node, rest = spec.split(".", 1)
+        key, value = rest.split("=", 1)
+        sets.setdefault(node, {})[key] = yaml.safe_load(value)
     commands = g.resolve_graph(graph, env, {k: v for k, v in sets.items() if k in names})
 
     probe = DiagProbe(domain, controller)
@@ -195,6 +202,7 @@ def run(args) -> dict:
         "graph": args.graph,
         "planner": args.planner,
         "realtime_scheduling": bool(args.rt),
+        "sets": args.set,
         "duration_s": args.duration,
         "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "cpu_count": os.cpu_count(),
@@ -293,6 +301,7 @@ def main() -> int:
     ap.add_argument("--settle-timeout", type=float, default=30.0, help="per move [s]")
     ap.add_argument("--start-timeout", type=float, default=90.0)
     ap.add_argument("--rt", action="store_true", help="SCHED_FIFO for the plant, the controller loop, CAN rx")
+    ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="a node's parameter")
     ap.add_argument("--label", default=None, help="key in the results file (default <graph>-<planner>[-rt])")
     ap.add_argument("--run-dir", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=RESULTS)

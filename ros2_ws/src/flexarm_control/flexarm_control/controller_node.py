@@ -72,8 +72,8 @@ class ControllerNode(ManagedNode):
         self.trajectory = TrajectoryWatch(v["trajectory_warn_timeout"])
         self.guard = InputGuard(self, v, self.arm_params, self.config.limits, self.timing, self._publish_diagnostics)
         watchdog_period = lambda: 0.5 * self.config.limits.joint_timeout  # noqa: E731 - limits change at run time
-        loop_args = (self.config.dt, v["loop_mode"], self.timing, watchdog_period, self.node_config.realtime)
-        self.loop = ControlLoop(self, self._cycle, *loop_args)
+        self._loop_args = (self.config.dt, v["loop_mode"], self.timing, watchdog_period, self.node_config.realtime)
+        self.loop = ControlLoop(self, self._cycle, *self._loop_args)
 
         self._open_io()
         self.pub_est = self.create_publisher(JointState, "/control/estimate", 10)

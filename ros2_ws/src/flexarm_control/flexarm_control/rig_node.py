@@ -18,7 +18,6 @@ import dataclasses
 import functools
 import math
 import sys
-import threading
 import time
 from dataclasses import dataclass
 
@@ -31,13 +30,16 @@ from flexarm_driver.rig_hardware import RigHardware, RigHardwareConfig, RigSampl
 from flexarm_node import topics
 from flexarm_node.config_params import BoundConfig, param
 from flexarm_node.diagnostics import Diagnostics
+from flexarm_node.loop import ControlLoop
 from flexarm_node.node_support import E_STOP_QOS, LogThrottle, PeriodicThread, SourceWatch
+from flexarm_node.realtime import make_other_threads_realtime
 from flexarm_node.safe_state_log import log_lines
 
 from . import controller_node, messages
 from .config import ControllerNodeConfig
 from .controller_node import ControllerNode
 from .core import ControllerConfig
+from .timing import LoopHealth
 
 SAME_CLOCK_S = 0.1  # a sample stamped this close before the read is on the node's clock: its age counts
 
@@ -52,6 +54,14 @@ class RigNodeConfig:
         "the valve; sections /**, can_sensors, tracker_bridge, valve_output), each a path or "
         "<package>/<path>",
         default_factory=lambda: ["flexarm_driver/config/driver.yaml"],
+        read_only=True,
+    )
+    other_threads_priority: int = param(
+        0,
+        "SCHED_FIFO priority (1-99, below realtime.priority) of the process's other threads while the "
+        "loop is active (executor, checks, DDS): one holding the GIL the loop waits for is then not "
+        "preempted by the rest of the machine; 0: SCHED_OTHER",
+        range=(0, 99),
         read_only=True,
     )
     state_decimation: int = param(
@@ -115,9 +125,14 @@ class RigControllerNode(ControllerNode):
         }
         self._checker = PeriodicThread(self, hw_cfg.check_period, self._check, "rig-check")
         self._checker.start()
-        if self.loop.mode == "sensor":  # clocked by the sensor frames (lock-step): woken when they come
-            self._read_done = threading.Event()
-            threading.Thread(target=self._wake_on_frames, name="rig-frames", daemon=True).start()
+        if self.loop.mode == "sensor":
+            # Clocked by the sensor frames: the loop thread waits on the bus itself, one cycle per
+            # arrival (lock-step; in real time, the encoder's 1 kHz is the clock, as a SYNC).
+            self.loop = ControlLoop(
+                self, self._cycle, *self._loop_args, wait_for_sample=lambda timeout: self.hw.wait_for_sample(timeout)
+            )
+            if not self.get_parameter("use_sim_time").value:  # a wall-clock rate to hold after all
+                self.health = LoopHealth(self.config.dt, self._values["loop.max_late_fraction"])
 
     def _on_hw_config(self, cfg) -> None:
         self.hw.configure(cfg)
@@ -131,6 +146,12 @@ class RigControllerNode(ControllerNode):
     def on_active_changed(self, active: bool) -> None:
         self.hw.set_active(active)
         super().on_active_changed(active)
+        if active:  # after the loop thread took its own priority
+            self._other_threads_realtime()
+
+    def _other_threads_realtime(self) -> None:
+        res = make_other_threads_realtime(self.rig.config.other_threads_priority)
+        log_lines(self.get_logger(), res.lines("the rig process's other threads"))
 
     def _read_inputs(self, t0: float) -> None:
         now_ns = self.get_clock().now().nanoseconds
@@ -148,15 +169,6 @@ class RigControllerNode(ControllerNode):
             stamp = d.stamp_ns * 1e-9
             if self.guard.tip_ok(stamp, joint[4] if joint is not None else None) and math.isfinite(d.omega):
                 self.samples.put_tip(d.omega, t0, stamp)
-        if self.loop.mode == "sensor":
-            self._read_done.set()
-
-    def _wake_on_frames(self) -> None:
-        while self.context.ok():
-            if self.hw.wait_readable(0.05):
-                self._read_done.clear()
-                self.loop.wake()
-                self._read_done.wait(0.05)  # the cycle took them (or the next wait finds them still there)
 
     def _send(self, tau: float | None, valve: float, ros_now: float) -> None:
         now_ns = self.get_clock().now().nanoseconds
@@ -204,6 +216,8 @@ class RigControllerNode(ControllerNode):
         log = self.hw.take_log()
         log_lines(self.get_logger(), [(lvl, text) for lvl, text, key in log if not key or self._throttle(key)])
         self._n_checks = getattr(self, "_n_checks", 0) + 1
+        if self._n_checks % 1000 == 0 and self.rig.config.other_threads_priority and self.active:
+            make_other_threads_realtime(self.rig.config.other_threads_priority)  # threads started since
         if self._n_checks % 10:
             return  # /diagnostics from the parts at a tenth of the check rate (a change is said within 50 ms)
         for part, st in self.hw.status().items():

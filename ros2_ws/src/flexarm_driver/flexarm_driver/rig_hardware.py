@@ -179,6 +179,8 @@ class RigHardware:
         self._retry_tracker_now = False
         self._nothing_t = 0.0
         self._seq = 0
+        self._pending = RigSamples()  # tip samples given by the tracker core, for the next read
+        self._early: list[tuple[int, bytes, float]] = []  # frames a wait for a sample took off the bus
         self._opened = self._active = False
         self._stop = threading.Event()
         self._connector: threading.Thread | None = None
@@ -227,16 +229,17 @@ class RigHardware:
 
     # ------------------------------------------------------------------ the loop's calls
     def read(self, now_ns: int, wall: float) -> RigSamples:
-        """Everything that arrived since the last read, through the drivers' checks (non-blocking)."""
-        out = RigSamples()
+        """Everything that arrived since the last read, through the drivers' checks (non-blocking);
+        tip samples the checks thread resolved meanwhile included."""
         with self._lock:
             frames = self._read_bus(wall)
-            if frames:
-                out.joints = self.sensors.update(now_ns, frames)
+            joints = self.sensors.update(now_ns, frames) if frames else []
             now = Now(now_ns, wall)
-            for s in out.joints:  # theta for the tracker's samples, as its /joint_states input
-                self._collect(self._tracker_event(TrackerJoint(s.stamp_ns * 1e-9, s.theta, s.theta_dot), now), out)
-            self._read_tracker(now, out)
+            for s in joints:  # theta for the tracker's samples, as its /joint_states input
+                self._tracker_event(TrackerJoint(s.stamp_ns * 1e-9, s.theta, s.theta_dot), now)
+            self._read_tracker(now)
+            out, self._pending = self._pending, RigSamples()
+        out.joints = joints
         return out
 
     def write(self, now_ns: int, command: float) -> None:
@@ -248,22 +251,39 @@ class RigHardware:
             else:
                 self.valve.valve_command(now_ns, command, self._seq)
 
-    def wait_readable(self, timeout: float) -> bool:
-        """Wait until sensor frames can be read (True) or ``timeout`` [s] passed: a loop clocked
-        by the sensor stream (lock-step) waits here instead of on a period."""
-        bus = self._bus
-        if bus is None:
-            self._stop.wait(timeout)
-            return False
-        if getattr(bus, "_SocketCanDaemonBus__message_buffer", None):
-            return True  # frames python-can has parsed already
-        sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
-        try:
-            fd = sock if sock is not None else bus.fileno()
-            return bool(select.select([fd], [], [], timeout)[0])
-        except (OSError, ValueError, NotImplementedError):
-            self._stop.wait(min(timeout, 1e-3))
-            return True
+    def wait_for_sample(self, timeout: float) -> bool:
+        """Wait until an encoder frame has arrived (True; it and the frames before it are taken
+        by the next read) or ``timeout`` [s] passed: a loop clocked by the encoder (lock-step, or
+        the encoder's 1 kHz as the rig's SYNC) waits here instead of on a period."""
+        import can
+
+        end = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                bus = self._bus if self._bus_failed is None else None
+                try:
+                    while bus is not None and len(self._early) < self.cfg.max_frames_per_read:
+                        msg = bus.recv(timeout=0.0)
+                        if msg is None:
+                            break
+                        self._early.append(can_io.frame_tuple(msg))
+                        if self._early[-1][0] == self.wire.encoder_id:
+                            return True
+                except (can.CanError, OSError, AttributeError):
+                    return True  # the read says what failed
+                if len(self._early) >= self.cfg.max_frames_per_read:
+                    return True
+            remaining = end - time.monotonic()
+            if remaining <= 0:
+                return False
+            sock = getattr(bus, "_SocketCanDaemonBus__socket", None) if bus is not None else None
+            if sock is None:
+                self._stop.wait(min(remaining, 1e-3 if bus is not None else 0.01))
+                continue
+            try:
+                select.select([sock], [], [], remaining)
+            except (OSError, ValueError):
+                self._stop.wait(min(remaining, 1e-3))
 
     def e_stop(self, pressed: bool) -> None:
         with self._lock:
@@ -317,7 +337,7 @@ class RigHardware:
     def _read_bus(self, wall: float) -> list[tuple[int, bytes, float]]:
         import can
 
-        bus, frames = self._bus, []
+        bus, frames, self._early = self._bus, self._early, []
         if bus is None:
             return frames
         if self._bus_failed:
@@ -355,19 +375,18 @@ class RigHardware:
             self.valve.link_changed(False, reason)
 
     # ------------------------------------------------------------------ tracker
-    def _tracker_event(self, event, now: Now | None = None):
+    def _tracker_event(self, event, now: Now | None = None) -> None:
+        """One event into the tracker core; its tip samples wait for the next read."""
         if now is None:
             now = Now(self._clock_ns(), time.monotonic())
-        return self.tracker.update(now, event)
-
-    def _collect(self, res, out: RigSamples) -> None:
-        out.positions += res.positions
-        out.deflections += res.deflections
+        res = self.tracker.update(now, event)
+        self._pending.positions += res.positions
+        self._pending.deflections += res.deflections
         if res.reconnect:
             self._retry_tracker_now = res.retry_at_once
             self._drop_tracker(res.reconnect)
 
-    def _read_tracker(self, now: Now, out: RigSamples) -> None:
+    def _read_tracker(self, now: Now) -> None:
         sock, fd = self._sock, self._fd
         if sock is None and fd is None:
             return
@@ -386,10 +405,10 @@ class RigHardware:
             return self._drop_tracker(f"tracker stream lost: {exc}")
         if chunk is not None:
             self._nothing_t = now.wall
-            self._collect(self._tracker_event(Received(chunk), now), out)
+            self._tracker_event(Received(chunk), now)
         elif now.wall - self._nothing_t >= TRACKER_POLL_S:
             self._nothing_t = now.wall
-            self._collect(self._tracker_event(NothingReceived(), now), out)
+            self._tracker_event(NothingReceived(), now)
 
     def _drop_tracker(self, reason: str) -> None:
         sock, fd, self._sock, self._fd = self._sock, self._fd, None, None

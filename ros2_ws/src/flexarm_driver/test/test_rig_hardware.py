@@ -220,3 +220,17 @@ def test_threads_calling_read_write_and_check_interleave_safely(rig):
         stop.set()
         th.join()
     assert hw.status()["valve"]["counters"].get("frames_failed", 0) == 0
+
+
+def test_a_loop_clocked_by_the_encoder_waits_for_its_frame(rig):
+    hw, bus, _ = rig
+    t0 = time.monotonic()
+    assert not hw.wait_for_sample(0.05) and time.monotonic() - t0 >= 0.045  # nothing came
+    t = time.time()
+    bus.frames((LC, lcframe(1000.0, 1), t))
+    assert not hw.wait_for_sample(0.1)  # a load-cell frame alone is not the clock
+    bus.frames((ENC, encframe(0.4, 0.0, 1), t))
+    assert hw.wait_for_sample(5.0)
+    r = hw.read(time.time_ns(), time.monotonic())  # the frames the wait took are the read's
+    assert [s.theta for s in r.joints] == [pytest.approx(0.4, abs=RAD_PER_COUNT)]
+    assert r.joints[0].effort is not None  # with the load cell that came before it

@@ -46,15 +46,19 @@ class ControlLoop:
         timing,
         watchdog_period: Callable[[], float],
         realtime: RealtimeConfig = RealtimeConfig(),
+        wait_for_sample: Callable[[float], bool] | None = None,
     ):
         """``cycle(scheduled)``: one control cycle (``scheduled``: its deadline on perf_counter,
         None when unscheduled); ``timing``: counts ``late_cycles``, ``watchdog_cycles`` and
         ``missed``; ``watchdog_period()``: the sensor mode's longest wait [s], read each time
-        (it may change at run time); ``realtime``: the loop thread's scheduling."""
+        (it may change at run time); ``realtime``: the loop thread's scheduling;
+        ``wait_for_sample(timeout) -> bool``: in sensor mode, how the loop thread waits for a
+        sample itself (a node that reads its hardware in the cycle) instead of :meth:`wake`."""
         if mode not in MODES:
             raise ValueError(f"loop_mode {mode!r} not one of {MODES}")
         self._node, self._cycle, self.dt, self.mode = node, cycle, float(dt), mode
         self._timing, self._watchdog_period, self._realtime = timing, watchdog_period, realtime
+        self._wait = wait_for_sample
         self._event = threading.Event()
         self._inputs: list[tuple[PolledSubscription, Callable]] = []
         self._running = False
@@ -146,8 +150,11 @@ class ControlLoop:
             # Half the stale timeout: a single lost sample gets a cycle on the last one while it
             # is still fresh (the command stream, and in lock-step the plant, go on); samples
             # that stay away are stale at the next watchdog cycle, and the cycle goes safe.
-            got = self._event.wait(self._watchdog_period())
-            self._event.clear()
+            if self._wait is not None:
+                got = self._wait(self._watchdog_period())
+            else:
+                got = self._event.wait(self._watchdog_period())
+                self._event.clear()
             if not self._run_cycle(None):
                 return
             if not got:

@@ -116,3 +116,33 @@ def make_current_thread_realtime(
             except OSError as exc:
                 refused.append(f"SCHED_FIFO {int(priority)}: {exc}")
     return RealtimeResult(applied, refused)
+
+
+def make_other_threads_realtime(priority: int) -> RealtimeResult:
+    """SCHED_FIFO at ``priority`` for every thread of this process still under SCHED_OTHER (the
+    executor, the checks, the DDS middleware's threads; Linux: /proc/self/task).
+
+    Why: a loop thread under SCHED_FIFO still waits for the GIL, and a SCHED_OTHER thread of its
+    process that holds it can be preempted by any other process on the machine while the loop
+    waits (priority inversion). Put below the loop's priority, they only run when the loop
+    sleeps or waits for them. Threads started later need another call (it only adds)."""
+    if priority <= 0:
+        return RealtimeResult([], [])
+    if not hasattr(os, "SCHED_FIFO") or not os.path.isdir("/proc/self/task"):
+        return RealtimeResult([], ["the other threads under SCHED_FIFO: not on this OS"])
+    done, refused = 0, []
+    for name in os.listdir("/proc/self/task"):
+        tid = int(name)
+        try:
+            if os.sched_getscheduler(tid) != os.SCHED_OTHER:
+                continue
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
+            done += 1
+        except ProcessLookupError:
+            continue  # ended meanwhile
+        except PermissionError as exc:
+            return RealtimeResult([], [f"the other threads under SCHED_FIFO {priority} not permitted ({exc.strerror})"])
+        except OSError as exc:
+            refused.append(f"thread {tid}: {exc}")
+    applied = [f"{done} other thread(s) SCHED_FIFO {int(priority)}"] if done else []
+    return RealtimeResult(applied, refused)

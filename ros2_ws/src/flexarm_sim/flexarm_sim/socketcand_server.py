@@ -203,18 +203,19 @@ class SocketcandServer:
             for c in list(self._clients.values()):
                 if c.state != "raw" or now < c.raw_since or c.sock is exclude:
                     continue
-                if c.outbuf:
-                    c.outbuf += msg
-                else:
-                    try:
-                        sent = c.sock.send(msg)
-                    except BlockingIOError:
-                        sent = 0
-                    except OSError:
-                        self._close(c)
-                        continue
-                    if sent < len(msg):
-                        c.outbuf += msg[sent:]
+                # A backlog is sent from here too, not only by the server thread: a bus delivers
+                # each frame when it is sent, and under load the server thread (not the real-time
+                # tick loop) can run seldom, which held every later frame back by tens of ms.
+                out = c.outbuf + msg if c.outbuf else msg
+                try:
+                    sent = c.sock.send(out)
+                except BlockingIOError:
+                    sent = 0
+                except OSError:
+                    self._close(c)
+                    continue
+                if sent < len(out) or c.outbuf:
+                    c.outbuf = bytearray(out[sent:])
                 if c.outbuf:
                     need_wake = True
                     if len(c.outbuf) > MAX_OUTBUF:

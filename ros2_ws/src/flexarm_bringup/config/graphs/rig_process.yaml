@@ -16,4 +16,7 @@ nodes:
     lifecycle: true
     parameters: [flexarm_control/config/controller.yaml, flexarm_control/config/controller_damped.yaml,
                  flexarm_control/config/controller_realtime.yaml]
+    # The topics' copies at 100 Hz (the loop takes every 1 kHz sample): at 1 kHz they and the
+    # recorder's share of them cost the graph 0.4 of a core (docs/realtime.md, the rig process).
+    overrides: {state_decimation: 10}
     required: true
