@@ -180,9 +180,9 @@ def run(args) -> dict:
     if args.rt:
         rt = {"realtime.priority": 50, "realtime.switch_interval_ms": 0.5}
         sets["plant"].update({"realtime.priority": 60, "realtime.switch_interval_ms": 0.5})
-        sets[controller].update(rt)
-        if controller == "rig_controller":  # its executor, checks and DDS threads below the loop
-            sets[controller]["other_threads_priority"] = 40
+        # The processes' other threads (executor, DDS) below their loops: no GIL priority inversion.
+        sets[controller].update(rt, **{"realtime.other_threads_priority": 40})
+        sets["plant"]["realtime.other_threads_priority"] = 45
         sets["can_sensors"]["can.rx_realtime_priority"] = 55
         sets["valve_output"]["can.rx_realtime_priority"] = 55
         sets["valve_output"]["realtime.priority"] = 52  # its command thread

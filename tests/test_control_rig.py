@@ -1,11 +1,11 @@
 """The PDE controller against the simulated rig, over real DDS and the emulated CAN bus.
 
-Processes: flexarm_sim plant (ideal-torque drive, lock-step timing), the three drivers
-(CAN sensors, tracker bridge, valve output) and flexarm_control's
-pde_controller. The test plays the planner: a CPT move 10 deg -> 80 deg and
-back, published as /desired_trajectory at 10 Hz, and checks the tracking RMSE
-of theta (from /joint_states) against the paper's nominal 0.1875 deg, plus
-what the controller says on /diagnostics and /control/estimate.
+Processes: flexarm_sim plant (ideal-torque drive, lock-step timing), and either the three
+drivers (CAN sensors, tracker bridge, valve output) and flexarm_control's pde_controller, or
+the rig process (rig_controller: the drivers and the controller in one loop). The test plays
+the planner: a CPT move 10 deg -> 80 deg and back, published as /desired_trajectory at 10 Hz,
+and checks the tracking RMSE of theta (from /joint_states) against the paper's nominal
+0.1875 deg, plus what the controller says on /diagnostics and /control/estimate.
 
 Why lock-step: on 2 shared cores a Python 1 kHz loop over DDS + CAN sees
 10-40 ms stalls, which no controller of this plant survives (see
@@ -38,6 +38,17 @@ T_REST = 1.0
 PAPER_RMSE_DEG = 0.1875
 
 
+CONTROLLER_OVERRIDES = {
+    # 2 shared, busy cores: a 20 ms scheduling stall is not a dead sensor here.
+    "safety.joint_timeout": 0.5,
+    "safety.tip_timeout": 0.2,
+    "loop_mode": "sensor",
+    "use_sim_time": True,
+    # the probe is the planner here (single-source rule)
+    "sources.desired_trajectory": ["control_rig_probe"],
+}
+
+
 def _overrides(tmp_path: Path) -> Path:
     can_port, trk_port = free_port(), free_port()
     doc = {
@@ -54,15 +65,14 @@ def _overrides(tmp_path: Path) -> Path:
         "can_sensors": {"ros__parameters": {"can.port": can_port}},
         "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 0.5}},
         "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
-        # 2 shared, busy cores: a 20 ms scheduling stall is not a dead sensor here.
-        "pde_controller": {
+        "pde_controller": {"ros__parameters": CONTROLLER_OVERRIDES},
+        # The rig process: the same controller, the drivers' settings as theirs above.
+        "rig_controller": {
             "ros__parameters": {
-                "safety.joint_timeout": 0.5,
-                "safety.tip_timeout": 0.2,
-                "loop_mode": "sensor",
-                "use_sim_time": True,
-                # the probe is the planner here (single-source rule)
-                "sources.desired_trajectory": ["control_rig_probe"],
+                **CONTROLLER_OVERRIDES,
+                "can.port": can_port,
+                "tracker.tcp.port": trk_port,
+                "valve.command_timeout": 0.5,
             }
         },
     }
@@ -91,21 +101,8 @@ def _stamp(msg) -> float:
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(600)
-def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
-    from builtin_interfaces.msg import Duration
-    from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.parameter import Parameter
-    from rclpy.qos import qos_profile_sensor_data
-    from sensor_msgs.msg import JointState
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
-
-    over = _overrides(tmp_path)
-    plant = processes.start_module(
-        "flexarm_sim.plant_node", name="plant", ros_args=["--params-file", str(PLANT_YAML), "--params-file", str(over)]
-    )
-    plant.wait_for_line(r"plant up", timeout=60)
+def _start_drivers_and_controller(processes, over: Path) -> str:
+    """The three drivers and pde_controller, each a process; returns the controller's name."""
     for n in ("can_sensors", "tracker_bridge", "valve_output"):
         processes.start_module(
             f"flexarm_driver.{n}",
@@ -118,6 +115,37 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
         ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over), "-p", "autostart:=true"],
     )
     ctrl.wait_for_line(r"law=pde", timeout=60)
+    return "pde_controller"
+
+
+def _start_rig_process(processes, over: Path) -> str:
+    """rig_controller: the drivers and the controller in one process (flexarm_control.rig_node)."""
+    ctrl = processes.start_module(
+        "flexarm_control.rig_node",
+        name="rig_controller",
+        ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over), "-p", "autostart:=true"],
+    )
+    ctrl.wait_for_line(r"law=pde", timeout=60)
+    return "rig_controller"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+@pytest.mark.parametrize("start", [_start_drivers_and_controller, _start_rig_process], ids=["drivers", "rig_process"])
+def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path, start):
+    from builtin_interfaces.msg import Duration
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import Parameter
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    over = _overrides(tmp_path)
+    plant = processes.start_module(
+        "flexarm_sim.plant_node", name="plant", ros_args=["--params-file", str(PLANT_YAML), "--params-file", str(over)]
+    )
+    plant.wait_for_line(r"plant up", timeout=60)
+    controller = start(processes, over)
 
     node = ros_node("control_rig_probe", parameter_overrides=[Parameter("use_sim_time", Parameter.Type.BOOL, True)])
     samples = []  # (stamp, theta)
@@ -130,7 +158,7 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path):
     node.create_subscription(
         DiagnosticArray,
         "/diagnostics",
-        lambda m: diags.extend(s for s in m.status if s.name.endswith("pde_controller")),
+        lambda m: diags.extend(s for s in m.status if s.name == f"flexarm_control: {controller}"),
         10,
     )
     pub = node.create_publisher(JointTrajectory, "/desired_trajectory", 10)

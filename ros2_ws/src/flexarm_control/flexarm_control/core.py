@@ -232,6 +232,7 @@ class CycleOutput:
     e_dot: float = math.nan
     estimate: object = None  # estimator.Estimate or None
     force_demand: float = math.nan  # N
+    released: bool = False  # the hold ran blind too long: send nothing, the drive locks
 
 
 class ControllerCore:
@@ -261,6 +262,7 @@ class ControllerCore:
         self.tau_cmd = 0.0  # last torque command actually output
         self._theta_trusted = None
         self._e_stop_hold = False
+        self._blind_since = None  # time the safe hold last had no fresh sample since (None: it has one)
         self._was_armed = False
         self._bumpless_torque = None  # measured torque to start from at the first armed cycle
         self._pending_traj = None
@@ -411,7 +413,7 @@ class ControllerCore:
         no angle to hold at (the drive keeps what it holds). Never a non-finite number."""
         tau, valve = (self.tau_cmd, 0.0) if out is None else (out.tau, out.valve)
         tau, valve = (x if math.isfinite(x) else 0.0 for x in (tau, valve))
-        if out is not None and not out.armed and self._theta_trusted is None:
+        if out is not None and not out.armed and (self._theta_trusted is None or out.released):
             return None, valve
         return tau, valve
 
@@ -582,6 +584,7 @@ class ControllerCore:
 
     def _arm(self, theta, theta_dot, effort, tau_applied, tip, now):
         """(Re)start bumplessly holding the measured angle."""
+        self._blind_since = None
         self.interp.hold(theta)
         # Start from the torque that holds the arm: the load cell's (effort) when it reads one at
         # rest, else the nominal model's. Only a sample at rest tells the model's error apart from
@@ -638,9 +641,14 @@ class ControllerCore:
         self._was_armed = False
         self.force_loop.reset(0.0)
         lim = self.config.limits
-        tau = 0.0
+        tau, released = 0.0, False
         if self.config.safe_torque == "hold" and self._theta_trusted is not None:
             sample = self._hold_sample(now, joint) if now is not None else None
+            if sample is not None or now is None:
+                self._blind_since = None
+            elif self._blind_since is None:
+                self._blind_since = now
+            released = self._blind_since is not None and now - self._blind_since > lim.hold_blind_time
             if self._e_stop_hold and sample is not None and abs(sample[1]) < 4.0 * lim.rest_speed:
                 # E-stop (the operator's act, not a doubt about the sensors): hold where the arm
                 # came to rest, so that a released valve does not drive it back to where the stop
@@ -661,7 +669,10 @@ class ControllerCore:
         if not math.isfinite(tau):
             tau = 0.0
         self.tau_cmd = tau
-        return CycleOutput(tau, 0.0, False, list(self.safety.state.reasons))
+        reasons = list(self.safety.state.reasons)
+        if released:
+            reasons.append(f"no fresh sample for {lim.hold_blind_time:g} s: the hold is released to the drive's lock")
+        return CycleOutput(tau, 0.0, False, reasons, released=released)
 
 
 def _replace(cfg, **kw):

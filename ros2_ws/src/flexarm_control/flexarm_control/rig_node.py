@@ -56,14 +56,6 @@ class RigNodeConfig:
         default_factory=lambda: ["flexarm_driver/config/driver.yaml"],
         read_only=True,
     )
-    other_threads_priority: int = param(
-        0,
-        "SCHED_FIFO priority (1-99, below realtime.priority) of the process's other threads while the "
-        "loop is active (executor, checks, DDS): one holding the GIL the loop waits for is then not "
-        "preempted by the rest of the machine; 0: SCHED_OTHER",
-        range=(0, 99),
-        read_only=True,
-    )
     state_decimation: int = param(
         1,
         "publish every n-th sample of /joint_states, /tip_deflection, /tip_position and every n-th "
@@ -146,12 +138,6 @@ class RigControllerNode(ControllerNode):
     def on_active_changed(self, active: bool) -> None:
         self.hw.set_active(active)
         super().on_active_changed(active)
-        if active:  # after the loop thread took its own priority
-            self._other_threads_realtime()
-
-    def _other_threads_realtime(self) -> None:
-        res = make_other_threads_realtime(self.rig.config.other_threads_priority)
-        log_lines(self.get_logger(), res.lines("the rig process's other threads"))
 
     def _read_inputs(self, t0: float) -> None:
         now_ns = self.get_clock().now().nanoseconds
@@ -216,8 +202,9 @@ class RigControllerNode(ControllerNode):
         log = self.hw.take_log()
         log_lines(self.get_logger(), [(lvl, text) for lvl, text, key in log if not key or self._throttle(key)])
         self._n_checks = getattr(self, "_n_checks", 0) + 1
-        if self._n_checks % 1000 == 0 and self.rig.config.other_threads_priority and self.active:
-            make_other_threads_realtime(self.rig.config.other_threads_priority)  # threads started since
+        other = self.node_config.realtime.other_threads_priority
+        if self._n_checks % 1000 == 0 and other and self.active:
+            make_other_threads_realtime(other)  # threads started since the loop's start
         if self._n_checks % 10:
             return  # /diagnostics from the parts at a tenth of the check rate (a change is said within 50 ms)
         for part, st in self.hw.status().items():

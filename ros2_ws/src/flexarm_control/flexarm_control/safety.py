@@ -12,7 +12,10 @@ balanced at (issue 12: 30 deg -> the 90 deg stop in 3.2 s). The torque-mode
 hold (``safe_torque = "hold"``) is therefore a conservative PD on the last
 *trusted* angle (the last sample that passed every check of an armed cycle)
 with the model's holding torque there as feed-forward, on fresh, finite,
-in-range samples only; without such a sample, the feed-forward alone.
+in-range samples only; without such a sample, the feed-forward alone, for at most
+``hold_blind_time``: then no command goes out, so that the drive's own watchdog locks the hub
+(the closed valve) until fresh samples return (a sensor stream withheld for 16 s once ran the
+feed-forward alone from 7 deg to the 90 deg stop).
 ``"zero"`` lets the arm fall and exists only for benches.
 
 Faults latch: once in the safe state the controller stays there until a reset
@@ -88,6 +91,14 @@ class SafetyLimits:
     hold_torque_band: float = param(
         1000.0, "the hold's PD correction around the feed-forward is clipped to this", "N m", range=(1.0, 1e6)
     )
+    hold_blind_time: float = param(
+        0.2,
+        "torque-mode safe hold without a fresh sample (the feed-forward alone runs the arm away): after "
+        "this long no command goes out and the drive's watchdog locks it (the closed valve) until "
+        "fresh samples return",
+        "s",
+        range=(0.001, 60.0),
+    )
     rest_speed: float = deg_param(
         0.5,
         "e-stop release: |theta_dot| below this counts as at rest",
@@ -109,6 +120,7 @@ class SafetyLimits:
             "hold_K_d",
             "hold_error_limit",
             "hold_torque_band",
+            "hold_blind_time",
             "rest_speed",
             "rest_time",
         ):

@@ -273,8 +273,15 @@ def test_a_re_arm_mid_move_after_an_encoder_gap_ends_where_an_unbroken_move_ends
         moving = t < T
         return th0 + d * (3 * s**2 - 2 * s**3), d * (6 * s - 6 * s**2) / T * moving, d * (6 - 12 * s) / T**2 * moving
 
+    import dataclasses
+
+    cfg = controller_config(["lockstep"], law="pde")
+    # The hold keeps commanding through the gap (not released to the drive's lock, which would
+    # stop the arm): the re-arm is then on a moving arm, the case this test is about.
+    cfg = dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, hold_blind_time=5.0))
+
     def final_error_deg(faults):
-        loop = make_rig_loop(P, P, controller_config(["lockstep"], law="pde"), SchedulePlanner(cpt, 12.0), theta0=th0)
+        loop = make_rig_loop(P, P, cfg, SchedulePlanner(cpt, 12.0), theta0=th0)
         r = loop.run(12.0, faults=faults)
         return r, math.degrees(r.theta[-1] - th_T)
 

@@ -88,3 +88,31 @@ def test_e_stop_acknowledgement_needs_the_arm_at_rest_in_range():
         t += DT
         core2.step(t, (math.radians(-1.5), 0.0, None, t, t), None, e_stop=True)
     assert "outside its range" in core2.acknowledge_e_stop(t)
+
+
+def test_a_hold_without_fresh_samples_is_released_to_the_drive_lock():
+    """The feed-forward alone runs the arm away: after hold_blind_time without a fresh sample the
+    core sends nothing (the drive's watchdog locks it); fresh samples again: it re-arms."""
+    core = ControllerCore(P, ControllerConfig(gains=PDEGains(K_d=3000.0)))
+    th0 = math.radians(20.0)
+    t = 0.0
+    for _ in range(300):  # armed on fresh samples
+        t += DT
+        out = core.step(t, (th0, 0.0, None, t, t), None)
+    assert out.armed and core.command(out)[0] is not None
+    t_last = t
+    sent = []
+    while t < t_last + 0.5:  # the encoder falls silent: the last sample ages
+        t += DT
+        out = core.step(t, (th0, 0.0, None, t_last, t_last), None)
+        sent.append((t - t_last, core.command(out)[0]))
+    blind = core.config.limits.hold_blind_time
+    timeout = core.config.limits.joint_timeout
+    # safe state once the sample is stale, the feed-forward for hold_blind_time, then nothing
+    assert all(tau is not None for age, tau in sent if age < timeout + blind - 2 * DT)
+    assert all(tau is None for age, tau in sent if age > timeout + blind + 2 * DT)
+    assert any("released to the drive's lock" in r for r in out.reasons)
+    for _ in range(2000):  # fresh samples again: it re-arms by itself and commands
+        t += DT
+        out = core.step(t, (th0, 0.0, None, t, t), None)
+    assert out.armed and core.command(out)[0] is not None

@@ -36,6 +36,14 @@ class RealtimeConfig:
         range=(0, 99),
     )
     cpus: str = param("", "CPUs for that thread, e.g. '1' or '0-1' (empty: any)", read_only=True)
+    other_threads_priority: int = param(
+        0,
+        "SCHED_FIFO priority (1-99, below priority) of the process's other threads once that thread "
+        "runs (executor, checks, DDS): one holding the GIL it waits for is then not preempted by the "
+        "rest of the machine; 0: leave them SCHED_OTHER",
+        read_only=True,
+        range=(0, 99),
+    )
     switch_interval_ms: float = param(
         0.0,
         "the process's GIL switch interval (0: Python's 5 ms): how long the "
@@ -49,8 +57,10 @@ class RealtimeConfig:
         parse_cpus(self.cpus)  # ValueError on a bad CPU list, at start
 
     def apply(self) -> RealtimeResult:
-        """Apply to the calling thread (and the process's switch interval)."""
-        return make_current_thread_realtime(self.priority, parse_cpus(self.cpus), self.switch_interval_ms * 1e-3)
+        """Apply to the calling thread (and the process's switch interval and other threads)."""
+        res = make_current_thread_realtime(self.priority, parse_cpus(self.cpus), self.switch_interval_ms * 1e-3)
+        others = make_other_threads_realtime(self.other_threads_priority)
+        return RealtimeResult(res.applied + others.applied, res.refused + others.refused)
 
 
 @dataclass(frozen=True)

@@ -64,3 +64,40 @@ def test_what_a_node_logs_of_the_result():
     ]
     ((level, text),) = RealtimeResult([], ["SCHED_FIFO 50 not permitted"]).lines("tick loop")
     assert level == "warn" and text.startswith("tick loop: not applied: SCHED_FIFO 50 not permitted")
+
+
+OTHER_THREADS = r"""
+import json, os, threading
+from flexarm_node.realtime import make_other_threads_realtime
+stop = threading.Event()
+threads = [threading.Thread(target=stop.wait) for _ in range(2)]
+for t in threads:
+    t.start()
+os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(7))  # the loop thread, already real time
+res = make_other_threads_realtime(5)
+out = {"applied": res.applied, "refused": res.refused,
+       "others": [(os.sched_getscheduler(t.native_id), os.sched_getparam(t.native_id).sched_priority) for t in threads],
+       "caller": os.sched_getparam(0).sched_priority}
+stop.set()
+print(json.dumps(out))
+"""
+
+
+def test_the_other_threads_go_below_the_loop_or_the_refusal_is_said():
+    """In a process of its own: the threads it changes stay changed."""
+    import json
+    import subprocess
+
+    probe = subprocess.run(
+        [sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"]
+    )
+    fifo_ok = probe.returncode == 0
+    if not fifo_ok:
+        pytest.skip("SCHED_FIFO not permitted here: nothing to change")
+    r = subprocess.run([sys.executable, "-c", OTHER_THREADS], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["refused"] == []
+    assert out["others"] == [[os.SCHED_FIFO, 5], [os.SCHED_FIFO, 5]]  # every SCHED_OTHER thread
+    assert out["caller"] == 7  # a thread already real time is left as it is
+    assert out["applied"] and out["applied"][0].endswith("SCHED_FIFO 5")
