@@ -101,6 +101,16 @@ def _stamp(msg) -> float:
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
+def _start_controller(processes, over: Path, module: str, name: str) -> str:
+    ctrl = processes.start_module(
+        module,
+        name=name,
+        ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over), "-p", "autostart:=true"],
+    )
+    ctrl.wait_for_line(r"law=pde", timeout=60)
+    return name
+
+
 def _start_drivers_and_controller(processes, over: Path) -> str:
     """The three drivers and pde_controller, each a process; returns the controller's name."""
     for n in ("can_sensors", "tracker_bridge", "valve_output"):
@@ -109,24 +119,12 @@ def _start_drivers_and_controller(processes, over: Path) -> str:
             name=n,
             ros_args=["--params-file", str(DRIVER_YAML), "--params-file", str(over), "-p", "autostart:=true"],
         )  # managed nodes, no launcher here
-    ctrl = processes.start_module(
-        "flexarm_control.pde_controller",
-        name="pde_controller",
-        ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over), "-p", "autostart:=true"],
-    )
-    ctrl.wait_for_line(r"law=pde", timeout=60)
-    return "pde_controller"
+    return _start_controller(processes, over, "flexarm_control.pde_controller", "pde_controller")
 
 
 def _start_rig_process(processes, over: Path) -> str:
     """rig_controller: the drivers and the controller in one process (flexarm_control.rig_node)."""
-    ctrl = processes.start_module(
-        "flexarm_control.rig_node",
-        name="rig_controller",
-        ros_args=["--params-file", str(CONTROLLER_YAML), "--params-file", str(over), "-p", "autostart:=true"],
-    )
-    ctrl.wait_for_line(r"law=pde", timeout=60)
-    return "rig_controller"
+    return _start_controller(processes, over, "flexarm_control.rig_node", "rig_controller")
 
 
 @pytest.mark.slow

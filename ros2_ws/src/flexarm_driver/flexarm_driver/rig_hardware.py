@@ -5,7 +5,7 @@ of each cycle and :meth:`RigHardware.write` with its command, so no sample and n
 crosses a process or a DDS topic on the way (every 1 kHz hop cost a Python process about
 0.1 ms of CPU: docs/realtime.md). The same checks as the three driver nodes, from the same
 cores: the CAN sensors' (:class:`CanSensorsCore`), the tracker bridge's
-(:class:`TrackerBridgeCore`) and the valve's (:class:`ValveOutputCore`, its watchdog included).
+(:class:`~flexarm_driver.tracker_core.TrackerBridgeCore`) and the valve's (:class:`ValveOutputCore`, its watchdog included).
 
 One CAN connection carries the sensor frames in and the command frames out. Reads never
 block: the bus and the tracker stream are polled; connecting and reconnecting happen in a
@@ -28,23 +28,10 @@ from typing import Callable
 from flexarm_node.config_params import param
 
 from . import can_io
+from . import tracker_core as trk
 from .can_sensors_core import CanSensorsConfig, CanSensorsCore, JointSample
 from .common import CanBusConfig
 from .hardware import HardwareDescription
-from .tracker_core import JointSample as TrackerJoint
-from .tracker_core import (
-    Lifecycle,
-    LinkDown,
-    LinkUp,
-    NothingReceived,
-    Now,
-    Received,
-    Tick,
-    TipDeflection,
-    TipPosition,
-    TrackerBridgeConfig,
-    TrackerBridgeCore,
-)
 from .tracker_stream import open_stream
 from .valve_output_core import Sources, ValveOutputConfig, ValveOutputCore
 
@@ -60,7 +47,7 @@ class RigHardwareConfig:
 
     can: CanBusConfig = field(default_factory=CanBusConfig)
     sensors: CanSensorsConfig = field(default_factory=CanSensorsConfig)
-    tracker: TrackerBridgeConfig = field(default_factory=TrackerBridgeConfig)
+    tracker: trk.TrackerBridgeConfig = field(default_factory=trk.TrackerBridgeConfig)
     valve: ValveOutputConfig = field(default_factory=ValveOutputConfig)
     check_period: float = param(
         0.002,
@@ -104,7 +91,7 @@ def load_driver_settings(paths=()) -> RigHardwareConfig:
     return RigHardwareConfig(
         can=sensors.can,
         sensors=sensors.checks,
-        tracker=node_config(TrackerBridgeConfig(), "tracker_bridge"),
+        tracker=node_config(trk.TrackerBridgeConfig(), "tracker_bridge"),
         valve=valve.valve,
         check_period=valve.watchdog_period,
     )
@@ -116,8 +103,8 @@ class RigSamples:
     deflections, in the order they came."""
 
     joints: list[JointSample] = field(default_factory=list)
-    positions: list[TipPosition] = field(default_factory=list)
-    deflections: list[TipDeflection] = field(default_factory=list)
+    positions: list[trk.TipPosition] = field(default_factory=list)
+    deflections: list[trk.TipDeflection] = field(default_factory=list)
 
 
 class LocalCommandSource:
@@ -141,7 +128,7 @@ class LocalCommandSource:
         self._graph.refresh(force)
 
 
-def _open_tracker(cfg: TrackerBridgeConfig):
+def _open_tracker(cfg: trk.TrackerBridgeConfig):
     """(socket, None) or (None, fd), as the bridge opens them; a socket non-blocking (a tty
     reads without waiting already: VMIN 0, VTIME 0)."""
     sock, fd = open_stream(cfg)
@@ -168,7 +155,7 @@ class RigHardware:
         self._clock_ns = clock_ns
         self._lock = threading.RLock()
         self.sensors = CanSensorsCore(hardware, cfg.sensors)
-        self.tracker = TrackerBridgeCore(cfg.tracker, static_sag)
+        self.tracker = trk.TrackerBridgeCore(cfg.tracker, static_sag)
         self.valve = ValveOutputCore(
             hardware.wire, cfg.valve, self._send, LocalCommandSource(cfg.valve.command_topic, e_stop_sources)
         )
@@ -200,7 +187,7 @@ class RigHardware:
             self._opened = True
             self.sensors.set_lifecycle(bus_open=True, active=self._active)
             self.valve.set_bus(True)
-            self._tracker_event(Lifecycle(opened=True, active=self._active))
+            self._tracker_event(trk.Lifecycle(opened=True, active=self._active))
         self._stop.clear()
         self._connector = threading.Thread(target=self._connect_loop, name="rig-connect", daemon=True)
         self._connector.start()
@@ -210,7 +197,7 @@ class RigHardware:
             self._active = active
             self.sensors.set_lifecycle(bus_open=self._opened, active=active)
             self.valve.set_active(active)
-            self._tracker_event(Lifecycle(opened=self._opened, active=active))
+            self._tracker_event(trk.Lifecycle(opened=self._opened, active=active))
 
     def close(self) -> None:
         """Safe frames out, then every connection closed."""
@@ -225,7 +212,7 @@ class RigHardware:
             self._opened = False
             self.sensors.set_lifecycle(bus_open=False, active=self._active)
             self.valve.set_bus(False)
-            self._tracker_event(Lifecycle(opened=False, active=self._active))
+            self._tracker_event(trk.Lifecycle(opened=False, active=self._active))
 
     # ------------------------------------------------------------------ the loop's calls
     def read(self, now_ns: int, wall: float) -> RigSamples:
@@ -234,9 +221,9 @@ class RigHardware:
         with self._lock:
             frames = self._read_bus(wall)
             joints = self.sensors.update(now_ns, frames) if frames else []
-            now = Now(now_ns, wall)
+            now = trk.Now(now_ns, wall)
             for s in joints:  # theta for the tracker's samples, as its /joint_states input
-                self._tracker_event(TrackerJoint(s.stamp_ns * 1e-9, s.theta, s.theta_dot), now)
+                self._tracker_event(trk.JointSample(s.stamp_ns * 1e-9, s.theta, s.theta_dot), now)
             self._read_tracker(now)
             out, self._pending = self._pending, RigSamples()
         out.joints = joints
@@ -299,7 +286,7 @@ class RigHardware:
         with self._lock:
             self.valve.watchdog(now_ns)
             self.sensors.check(now_ns, can_io.MALFORMED_TOKENS[0])
-            self._tracker_event(Tick(), Now(now_ns, wall))
+            self._tracker_event(trk.Tick(), trk.Now(now_ns, wall))
 
     def status(self) -> dict[str, dict]:
         """Each driver core's status (level, message, counters, values), by part."""
@@ -375,10 +362,10 @@ class RigHardware:
             self.valve.link_changed(False, reason)
 
     # ------------------------------------------------------------------ tracker
-    def _tracker_event(self, event, now: Now | None = None) -> None:
+    def _tracker_event(self, event, now: trk.Now | None = None) -> None:
         """One event into the tracker core; its tip samples wait for the next read."""
         if now is None:
-            now = Now(self._clock_ns(), time.monotonic())
+            now = trk.Now(self._clock_ns(), time.monotonic())
         res = self.tracker.update(now, event)
         self._pending.positions += res.positions
         self._pending.deflections += res.deflections
@@ -386,7 +373,7 @@ class RigHardware:
             self._retry_tracker_now = res.retry_at_once
             self._drop_tracker(res.reconnect)
 
-    def _read_tracker(self, now: Now) -> None:
+    def _read_tracker(self, now: trk.Now) -> None:
         sock, fd = self._sock, self._fd
         if sock is None and fd is None:
             return
@@ -405,10 +392,10 @@ class RigHardware:
             return self._drop_tracker(f"tracker stream lost: {exc}")
         if chunk is not None:
             self._nothing_t = now.wall
-            self._tracker_event(Received(chunk), now)
+            self._tracker_event(trk.Received(chunk), now)
         elif now.wall - self._nothing_t >= TRACKER_POLL_S:
             self._nothing_t = now.wall
-            self._tracker_event(NothingReceived(), now)
+            self._tracker_event(trk.NothingReceived(), now)
 
     def _drop_tracker(self, reason: str) -> None:
         sock, fd, self._sock, self._fd = self._sock, self._fd, None, None
@@ -418,7 +405,7 @@ class RigHardware:
             sock.close()
         if fd is not None:
             os.close(fd)
-        self._tracker_event(LinkDown(reason))
+        self._tracker_event(trk.LinkDown(reason))
 
     # ------------------------------------------------------------------ connecting
     def _connect_loop(self) -> None:
@@ -455,9 +442,9 @@ class RigHardware:
             sock, fd = _open_tracker(self.cfg.tracker)
         except (OSError, termios.error) as exc:
             with self._lock:
-                self._tracker_event(LinkDown(f"tracker stream unavailable: {exc}"))
+                self._tracker_event(trk.LinkDown(f"tracker stream unavailable: {exc}"))
             return
         with self._lock:
             self._sock, self._fd = sock, fd
             self._nothing_t = time.monotonic()
-            self._tracker_event(LinkUp())
+            self._tracker_event(trk.LinkUp())

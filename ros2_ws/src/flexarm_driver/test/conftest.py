@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import threading
 import time
 from pathlib import Path
@@ -144,3 +145,48 @@ def socketcand_handshake(conn) -> bool:
             return False
         conn.sendall(b"< ok >")
     return True
+
+
+class SocketcandDevice(LoopbackServer):
+    """A socketcand server standing in for the bus's devices: the handshake python-can expects,
+    then every ``< send >`` a client makes kept as (monotonic time, can_id, data), and sensor
+    frames sent to every client on request (:meth:`frames`)."""
+
+    _SEND = re.compile(rb"< send ([0-9A-Fa-f]+) ([0-9A-Fa-f]+) ?([0-9A-Fa-f ]*)>")
+
+    def __init__(self):
+        self.ready: list = []  # connections through the handshake
+        self.clients = 0
+        self.sent: list[tuple[float, int, bytes]] = []
+        self.lock = threading.Lock()
+        super().__init__()
+
+    def handle(self, c) -> None:
+        try:
+            if not socketcand_handshake(c):
+                return
+            self.clients += 1
+            self.ready.append(c)
+            buf = b""
+            while True:
+                chunk = c.recv(4096)
+                if not chunk:
+                    return
+                buf += chunk
+                for m in self._SEND.finditer(buf):
+                    frame = (time.monotonic(), int(m[1], 16), bytes(int(x, 16) for x in m[3].split()))
+                    with self.lock:
+                        self.sent.append(frame)
+                buf = buf[buf.rfind(b">") + 1 :] if b">" in buf else buf
+        except OSError:
+            pass
+
+    def sent_since(self, t: float, can_id: int) -> list[bytes]:
+        with self.lock:
+            return [d for ts, i, d in self.sent if ts >= t and i == can_id]
+
+    def frames(self, *frames: tuple[int, bytes, float]) -> None:
+        """(can_id, data, timestamp) frames to every client, as the bus delivers them."""
+        tokens = b"".join(f"< frame {i:03X} {ts:.6f} {d.hex().upper()} >".encode() for i, d, ts in frames)
+        for c in list(self.ready):
+            c.sendall(tokens)

@@ -6,54 +6,22 @@ activate: a command goes out enabled; deactivate: disabled frames at once, comma
 a transition the state does not have (activate while unconfigured) is refused, the node lives on.
 """
 
-import re
-import threading
 import time
 
 import pytest
 
-from conftest import LoopbackServer, socketcand_handshake
+from conftest import SocketcandDevice
 from conftest import wait_until as _wait
 from flexarm_driver.wire import WireConfig, decode_valve
 
 W = WireConfig()
-# python-can's client: "< send <id hex> <dlc hex> <bytes hex, no padding> >"
-_FRAME = re.compile(rb"< send ([0-9A-Fa-f]+) ([0-9A-Fa-f]+) ([0-9A-Fa-f ]*)>")
 
 
-class _Socketcand(LoopbackServer):
-    """socketcand server that records the frames its clients send."""
-
-    def __init__(self):
-        self.clients = 0
-        self.frames = []  # (monotonic, ValveCommand)
-        self.lock = threading.Lock()
-        super().__init__()
-
-    def handle(self, c):
-        try:
-            if not socketcand_handshake(c):
-                return
-            self.clients += 1
-            buf = b""
-            while True:
-                chunk = c.recv(4096)
-                if not chunk:
-                    return
-                buf += chunk
-                for m in _FRAME.finditer(buf):
-                    can_id = int(m.group(1), 16)
-                    data = bytes(int(x, 16) for x in m.group(3).split())
-                    if can_id == W.valve_id:
-                        with self.lock:
-                            self.frames.append((time.monotonic(), decode_valve(can_id, data, W)))
-                buf = buf[buf.rfind(b">") + 1 :] if b">" in buf else buf
-        except OSError:
-            pass
+class _Socketcand(SocketcandDevice):
+    """The valve's side of the bus: the frames valve_output sends, decoded."""
 
     def since(self, t):
-        with self.lock:
-            return [f for ts, f in self.frames if ts >= t]
+        return [decode_valve(W.valve_id, d, W) for d in self.sent_since(t, W.valve_id)]
 
 
 @pytest.fixture

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 import struct
 import threading
 import time
@@ -17,7 +16,7 @@ import pytest
 from test_tracker_core import line, tip_base
 from wire_reference import bitwise_crc8, frame
 
-from conftest import LoopbackServer, socketcand_handshake, wait_until
+from conftest import LoopbackServer, SocketcandDevice, wait_until
 from flexarm_driver.extrinsics import TrackerPose
 from flexarm_driver.hardware import load_hardware
 from flexarm_driver.rig_hardware import RigHardware, load_driver_settings
@@ -28,43 +27,14 @@ TORQUE_LSB = 1e-3  # [N m]
 L_M = 4.5  # link length [m]
 
 
-class Socketcand(LoopbackServer):
-    """The handshake python-can expects; sensor frames on request; every ``< send >`` kept."""
-
-    def __init__(self):
-        self.ready, self.sent = [], []
-        super().__init__()
-
-    def handle(self, c):
-        try:
-            if not socketcand_handshake(c):
-                return
-            self.ready.append(c)
-            buf = b""
-            while True:
-                data = c.recv(4096)
-                if not data:
-                    return
-                buf += data
-                for m in re.finditer(rb"< send ([0-9A-F]+) ([0-9A-F]+) ?([0-9a-f ]*) >", buf):
-                    self.sent.append((int(m[1], 16), bytes(int(x, 16) for x in m[3].split())))
-                buf = buf[buf.rfind(b">") + 1 :]
-        except OSError:
-            pass
-
-    def frames(self, *frames: tuple[int, bytes, float]) -> None:
-        tokens = b"".join(f"< frame {i:03X} {ts:.6f} {d.hex().upper()} >".encode() for i, d, ts in frames)
-        for c in list(self.ready):
-            c.sendall(tokens)
-
+class Socketcand(SocketcandDevice):
     def torque_frames(self) -> list[tuple[float, bool]]:
         """(torque [N m], enable) of every torque frame received, decoded by hand."""
         out = []
-        for can_id, data in self.sent:
-            if can_id == TORQUE:
-                assert len(data) == 6 and data[5] == bitwise_crc8(struct.pack("<H", TORQUE) + data[:5])
-                raw, status = struct.unpack("<iB", data[:5])
-                out.append((raw * TORQUE_LSB, bool(status & 0x10)))
+        for data in self.sent_since(0.0, TORQUE):
+            assert len(data) == 6 and data[5] == bitwise_crc8(struct.pack("<H", TORQUE) + data[:5])
+            raw, status = struct.unpack("<iB", data[:5])
+            out.append((raw * TORQUE_LSB, bool(status & 0x10)))
         return out
 
 
