@@ -68,7 +68,8 @@ class RigNodeConfig:
 #: the config dataclasses this node's parameters come from (flexarm_bringup.param_types reads them)
 PARAMETER_CONFIGS = (ControllerConfig, ControllerNodeConfig, RigNodeConfig, RigHardwareConfig)
 
-_PARTS = {"can_sensors": "can", "tracker": "tracker", "valve": "valve"}
+#: the hardware parts, each a DiagnosticStatus of its own ("rig_controller: can_sensors", ...)
+_PARTS = ("can_sensors", "tracker", "valve")
 
 
 def _stamp(header, ns: int) -> None:
@@ -106,7 +107,7 @@ class RigControllerNode(ControllerNode):
         self.pub_tau = self.create_publisher(JointState, topics.TORQUE_COMMAND.name, 10)
         self.pub_valve = None
         self.create_subscription(Bool, topics.E_STOP.name, lambda m: self.hw.e_stop(bool(m.data)), E_STOP_QOS)
-        self._batch, self._n_sent = RigSamples(), 0
+        self._batch = RigSamples()
         self._n = dict.fromkeys(("joint", "tip", "pos"), 0)
         self._throttle = LogThrottle(5.0)
         self._joint_name, self._frame_id = valve.joint_name, hw_cfg.tracker.frame_id
