@@ -17,6 +17,7 @@ message is real, only wall-clock speed is taken out of the test.
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -65,11 +66,11 @@ def _overrides(tmp_path: Path) -> Path:
         "can_sensors": {"ros__parameters": {"can.port": can_port}},
         "valve_output": {"ros__parameters": {"can.port": can_port, "command_timeout": 0.5}},
         "tracker_bridge": {"ros__parameters": {"tcp.port": trk_port}},
-        "pde_controller": {"ros__parameters": CONTROLLER_OVERRIDES},
+        "pde_controller": {"ros__parameters": copy.deepcopy(CONTROLLER_OVERRIDES)},  # no YAML aliases
         # The rig process: the same controller, the drivers' settings as theirs above.
         "rig_controller": {
             "ros__parameters": {
-                **CONTROLLER_OVERRIDES,
+                **copy.deepcopy(CONTROLLER_OVERRIDES),
                 "can.port": can_port,
                 "tracker.tcp.port": trk_port,
                 "valve.command_timeout": 0.5,

@@ -5,7 +5,8 @@ of each cycle and :meth:`RigHardware.write` with its command, so no sample and n
 crosses a process or a DDS topic on the way (every 1 kHz hop cost a Python process about
 0.1 ms of CPU: docs/realtime.md). The same checks as the three driver nodes, from the same
 cores: the CAN sensors' (:class:`CanSensorsCore`), the tracker bridge's
-(:class:`~flexarm_driver.tracker_core.TrackerBridgeCore`) and the valve's (:class:`ValveOutputCore`, its watchdog included).
+(:class:`~flexarm_driver.tracker_core.TrackerBridgeCore`) and the valve's
+(:class:`ValveOutputCore`, its watchdog included).
 
 One CAN connection carries the sensor frames in and the command frames out. Reads never
 block: the bus and the tracker stream are polled; connecting and reconnecting happen in a
@@ -140,7 +141,10 @@ def _open_tracker(cfg: trk.TrackerBridgeConfig):
 class RigHardware:
     """read / write / check from the caller's threads; one lock keeps the cores' calls in order.
 
-    Times: ``now_ns`` the node's clock (sim time in lock-step), ``wall`` time.monotonic().
+    Times: ``now_ns`` the node's clock (sim time in lock-step), ``wall`` time.monotonic(). Each core
+    keeps the clock its driver node runs on: the tracker's the node's (the bridge is on sim time in
+    lock-step), the sensors' and the valve's the wall clock (``time.time_ns``: their freshness and
+    watchdog are about the wire, which a paused simulation does not pause).
     """
 
     def __init__(
@@ -220,7 +224,7 @@ class RigHardware:
         tip samples the checks thread resolved meanwhile included."""
         with self._lock:
             frames = self._read_bus(wall)
-            joints = self.sensors.update(now_ns, frames) if frames else []
+            joints = self.sensors.update(time.time_ns(), frames) if frames else []
             now = trk.Now(now_ns, wall)
             for s in joints:  # theta for the tracker's samples, as its /joint_states input
                 self._tracker_event(trk.JointSample(s.stamp_ns * 1e-9, s.theta, s.theta_dot), now)
@@ -234,9 +238,9 @@ class RigHardware:
         with self._lock:
             self._seq += 1
             if self.valve.cfg.mode == "torque":
-                self.valve.torque_command(now_ns, [self.valve.cfg.joint_name], [command], self._seq)
+                self.valve.torque_command(time.time_ns(), [self.valve.cfg.joint_name], [command], self._seq)
             else:
-                self.valve.valve_command(now_ns, command, self._seq)
+                self.valve.valve_command(time.time_ns(), command, self._seq)
 
     def wait_for_sample(self, timeout: float) -> bool:
         """Wait until an encoder frame has arrived (True; it and the frames before it are taken
@@ -284,8 +288,8 @@ class RigHardware:
         """The periodic checks (every few ms, from a thread other than the loop's): the valve
         watchdog, stale sensors, the tracker's waiting samples and drop window."""
         with self._lock:
-            self.valve.watchdog(now_ns)
-            self.sensors.check(now_ns, can_io.MALFORMED_TOKENS[0])
+            self.valve.watchdog(time.time_ns())
+            self.sensors.check(time.time_ns(), can_io.MALFORMED_TOKENS[0])
             self._tracker_event(trk.Tick(), trk.Now(now_ns, wall))
 
     def status(self) -> dict[str, dict]:
