@@ -179,7 +179,11 @@ def test_cpt_move_tracks_below_paper_rmse(processes, ros_node, tmp_path, start):
         msg = JointTrajectory()
         msg.header.stamp = node.get_clock().now().to_msg()
         msg.joint_names = ["theta"]
-        for k in range(11):  # 0.2 s ahead every 20 ms: robust to a late message
+        # The rest of the move every 20 ms (at least 0.2 s): a probe timer that a loaded machine
+        # runs late must not leave the reference at rest mid-move (the next plan would then be
+        # refused as unreachable, and every one after it: seen in CI with the rig process).
+        horizon = max(0.2, t0 + 2 * T_MOVE + T_REST + 0.5 - now)
+        for k in range(int(horizon / 0.02) + 1):
             dt = 0.02 * k
             p, v, a = _cpt(now + dt, t0)
             pt = JointTrajectoryPoint(positions=[p], velocities=[v], accelerations=[a])
