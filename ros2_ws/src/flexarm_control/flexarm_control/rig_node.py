@@ -116,6 +116,7 @@ class RigControllerNode(ControllerNode):
             part: Diagnostics(self, f"{self.get_name()}: {part}", where, self.node_config.diagnostics_period)
             for part in _PARTS
         }
+        self._n_checks = 0
         self._checker = PeriodicThread(self, hw_cfg.check_period, self._check, "rig-check")
         self._checker.start()
         if self.loop.mode == "sensor":
@@ -202,7 +203,7 @@ class RigControllerNode(ControllerNode):
         self.hw.check(self.get_clock().now().nanoseconds, time.monotonic())
         log = self.hw.take_log()
         log_lines(self.get_logger(), [(lvl, text) for lvl, text, key in log if not key or self._throttle(key)])
-        self._n_checks = getattr(self, "_n_checks", 0) + 1
+        self._n_checks += 1
         other = self.node_config.realtime.other_threads_priority
         if self._n_checks % 1000 == 0 and other and self.active:
             make_other_threads_realtime(other)  # threads started since the loop's start

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import can
+
 from flexarm_node.config_params import param
 
 from . import can_io
@@ -246,8 +248,6 @@ class RigHardware:
         """Wait until an encoder frame has arrived (True; it and the frames before it are taken
         by the next read) or ``timeout`` [s] passed: a loop clocked by the encoder (lock-step, or
         the encoder's 1 kHz as the rig's SYNC) waits here instead of on a period."""
-        import can
-
         end = time.monotonic() + timeout
         while True:
             with self._lock:
@@ -313,8 +313,6 @@ class RigHardware:
 
     # ------------------------------------------------------------------ CAN
     def _send(self, can_id: int, data: bytes) -> bool:
-        import can
-
         bus = self._bus
         if bus is None:
             return False
@@ -326,8 +324,6 @@ class RigHardware:
             return False
 
     def _read_bus(self, wall: float) -> list[tuple[int, bytes, float]]:
-        import can
-
         bus, frames, self._early = self._bus, self._early, []
         if bus is None:
             return frames
@@ -427,8 +423,6 @@ class RigHardware:
             self._stop.wait(0.02)
 
     def _connect_bus(self) -> None:
-        import can
-
         try:
             bus = can_io.open_bus(self.cfg.can)
         except (OSError, can.CanError, TimeoutError, ValueError) as exc:
