@@ -10,8 +10,21 @@
   Selected by FASTRTPS_DEFAULT_PROFILES_FILE (scripts/env.sh sets it); the
   participant profile below is the default one, so every node picks it up.
   tests/test_dds_loopback.py proves that every UDP socket stays on 127.0.0.1.
+
+  Fast DDS's own warnings and errors go to stderr (its default consumer writes
+  them to stdout, into the output of `flexarm topic echo` and `param get`).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <log>
+    <use_default>FALSE</use_default>
+    <consumer>
+      <class>StdoutErrConsumer</class>
+      <property>
+        <name>stderr_threshold</name>
+        <value>Log::Kind::Info</value>
+      </property>
+    </consumer>
+  </log>
   <profiles>
     <transport_descriptors>
       <transport_descriptor>

@@ -129,3 +129,37 @@ def test_without_profile_rtps_ports_listen_on_all_interfaces(processes, ros_doma
     wildcard = [s for s in sockets if s[1] == "0.0.0.0" and s[2] in dds_ports]
     if not wildcard:
         pytest.fail(f"expected RTPS ports on 0.0.0.0 without the profile, got {sockets}")
+
+
+def test_fast_dds_errors_go_to_stderr_not_into_a_tools_stdout(ros_env):
+    """A shared-memory port held by another participant makes Fast DDS log an error; with the
+    profile it reaches stderr, so a tool's stdout (`flexarm param get`, `topic echo`) stays parseable."""
+    import fcntl
+    import os
+    import subprocess
+
+    held = []
+    try:
+        for port in range(7000, 7012):  # the SHM transport's first port numbers, held as a live participant does
+            path = f"/dev/shm/fastrtps_port{port}_el"
+            created = not os.path.exists(path)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:  # a live participant's: it is held already
+                os.close(fd)
+                continue
+            held.append((fd, path, created))
+        code = (
+            "import rclpy; rclpy.init(); n = rclpy.create_node('dds_log_probe'); "
+            "print('value: 1.0', flush=True); n.destroy_node(); rclpy.shutdown()"
+        )
+        res = subprocess.run([sys.executable, "-c", code], env=ros_env, capture_output=True, text=True, timeout=60)
+    finally:
+        for fd, path, created in held:
+            os.close(fd)
+            if created:
+                Path(path).unlink(missing_ok=True)
+    assert res.returncode == 0, res.stderr
+    assert "Failed init_port" in res.stderr, "the held ports did not make Fast DDS log an error"
+    assert res.stdout == "value: 1.0\n", res.stdout
