@@ -269,8 +269,9 @@ class PlannerCore:
         stale = self._stale(now_s)
         if stale:
             self.theta_hold = self.current_theta_d()
-            if self.kind != "sac" and math.isfinite(self.plan_stamp_s):
-                # Where the reference is now (not at the last tick): no step back.
+            if self.kind != "sac" and math.isfinite(self.plan_stamp_s) and not self._interrupted:
+                # Where the reference is now (not at the last tick): no step back. Only on the
+                # first stale tick: from then on plan_stamp_s is the hold's, not the plan's.
                 t_local = float(now_s) - self.plan_stamp_s - self._offset_s
                 t_local = min(max(t_local, 0.0), self.planner.total_duration_s)
                 self.theta_hold = float(self.planner.sample(np.array([t_local]))[0][0])

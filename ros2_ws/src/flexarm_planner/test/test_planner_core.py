@@ -222,3 +222,30 @@ def test_a_new_core_takes_over_the_measurements_and_the_held_angle_at_rest_only(
         new.configure(stale_timeout_s=float("nan"))
     new.count_dropped("joint_states")
     assert new.status()["dropped"] == {"joint_states": 1}
+
+
+@pytest.mark.parametrize("kind", ["cpt", "zvd"])
+def test_a_long_stale_spell_mid_move_holds_where_the_reference_stopped(kind):
+    # The held angle is the plan's value when the inputs went stale, on every stale tick
+    # (not the plan re-sampled on the hold's time base: it read the plan's start, 0.3 rad
+    # back, and the controller refused the recovered plan as unreachable).
+    c = _core(kind)
+    _feed(c, 0.0, theta=0.5)
+    assert c.request_target(1.0, 0.0)[0]
+    t = 0.0
+    for _ in range(40):  # 4 s into the move
+        _feed(c, t)
+        r = c.tick(t)
+        t = round(t + 0.1, 10)
+    t_stale = t + 0.6  # the first tick with the inputs stale: the reference ran on until then
+    expected = float(c.planner.sample(np.array([t_stale - r.stamp_s]))[0][0])
+    assert 0.6 < expected < 0.95  # well away from the start (0.5) and the target
+    held = []
+    for k in range(10):  # no input for 1.6 s: stale from the first tick past 0.5 s
+        r = c.tick(t_stale + 0.1 * k)
+        assert r.state == "holding" and r.level == ERROR
+        held.append(r.segment.theta_d[0])
+    assert held == pytest.approx([expected] * 10, abs=1e-9)
+    _feed(c, t + 1.7)
+    r = c.tick(t + 1.7)  # fresh again: a new plan from the held angle
+    assert r.state == "moving" and r.segment.theta_d[0] == pytest.approx(expected, abs=1e-9)
