@@ -106,28 +106,26 @@ def _target_args(tmp: str, python: str) -> list[str]:
     return args
 
 
+def _dry_install(
+    tmp: Path, name: str, lines: list[str], python: str, *extra: str
+) -> tuple[subprocess.CompletedProcess, list[dict]]:
+    """pip's dry-run install of the requirement ``lines`` for ``python`` (target and files
+    named ``name`` under ``tmp``); pip's result and its report's installs ([] if it failed)."""
+    req, report = tmp / f"{name}.txt", tmp / f"{name}.json"
+    req.write_text("\n".join(lines) + "\n")
+    res = _pip(["install", *_target_args(str(tmp / name), python), *extra, "--report", str(report), "-r", str(req)])
+    return res, (json.loads(report.read_text())["install"] if res.returncode == 0 else [])
+
+
 def resolve(reqs: list[str], python: str = IMAGE_PYTHON, numpy: str = IMAGE_NUMPY) -> dict:
     """Resolve the image's pip set; returns {'ok': bool, 'installs': {name: version}, 'log': str}."""
     main = [r for r in reqs if not any(r.lower().startswith(s.lower()) for s in SEPARATE)]
     sep = [r for r in reqs if r not in main]
     out: dict = {"python": python, "numpy": numpy, "checks": []}
     with tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / "req.txt").write_text("\n".join(main + [f"numpy=={numpy}"]) + "\n")
-        res = _pip(
-            [
-                "install",
-                *_target_args(str(Path(tmp) / "t"), python),
-                "--report",
-                str(Path(tmp) / "report.json"),
-                "-r",
-                str(Path(tmp) / "req.txt"),
-            ]
-        )
+        res, report = _dry_install(Path(tmp), "req", main + [f"numpy=={numpy}"], python)
         ok = res.returncode == 0
-        installs = {}
-        if ok:
-            rep = json.loads((Path(tmp) / "report.json").read_text())
-            installs = {i["metadata"]["name"]: i["metadata"]["version"] for i in rep["install"]}
+        installs = {i["metadata"]["name"]: i["metadata"]["version"] for i in report}
         out["checks"].append(
             {
                 "what": f"{len(main)} pins + numpy=={numpy}, with dependencies, cp{python}",
@@ -136,23 +134,11 @@ def resolve(reqs: list[str], python: str = IMAGE_PYTHON, numpy: str = IMAGE_NUMP
             }
         )
         for r in sep:
-            (Path(tmp) / "sep.txt").write_text(r + "\n")
-            res = _pip(
-                [
-                    "install",
-                    *_target_args(str(Path(tmp) / "s"), python),
-                    "--no-deps",
-                    "--report",
-                    str(Path(tmp) / "sep.json"),
-                    "-r",
-                    str(Path(tmp) / "sep.txt"),
-                ]
-            )
+            res, report = _dry_install(Path(tmp), "sep", [r], python, "--no-deps")
             ok = res.returncode == 0
             problems = []
             if ok:
-                rep = json.loads((Path(tmp) / "sep.json").read_text())
-                meta = rep["install"][0]["metadata"]
+                meta = report[0]["metadata"]
                 installs[meta["name"]] = meta["version"]
                 problems = check_requires(
                     meta.get("requires_dist") or [],

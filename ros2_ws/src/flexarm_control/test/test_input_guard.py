@@ -14,19 +14,12 @@ from std_msgs.msg import Bool
 
 from flexarm_control.config import defaults
 from flexarm_control.input_guard import InputGuard, LatestSamples
+from flexarm_control.timing import TimingStats
 from flexarm_model.params import ArmParams
 from flexarm_node.config_params import to_parameters
 from flexarm_node.node_support import E_STOP_QOS
 
 REPO_ROOT = Path(__file__).resolve().parents[4]
-
-
-class Counts:
-    def __init__(self):
-        self.counts = {}
-
-    def count(self, key, n=1):
-        self.counts[key] = self.counts.get(key, 0) + n
 
 
 @pytest.fixture
@@ -52,7 +45,8 @@ def graph():
 def _guard(node):
     core, node_cfg = defaults("pde")
     values = {**to_parameters(core), **to_parameters(node_cfg)}
-    timing, changes = Counts(), []
+    # The counters the node hands the guard (controller_node: its TimingStats).
+    timing, changes = TimingStats(core.dt, keep_run=False), []
     guard = InputGuard(node, values, ArmParams(), core.limits, timing, lambda: changes.append(1))
     return guard, timing, changes
 
@@ -62,7 +56,7 @@ def test_e_stop_engages_from_anyone_and_releases_only_from_its_source_and_an_ack
     guard.on_e_stop(True)
     assert guard.e_stop and guard.e_stop_text() == "engaged"
     guard.on_e_stop(False)  # nobody publishes /e_stop: not its source
-    assert guard.e_stop and timing.counts["e_stop_releases_ignored"] == 1
+    assert guard.e_stop and timing.counters["e_stop_releases_ignored"] == 1
     ok, why = guard.acknowledge_e_stop(lambda: "")
     assert not ok and "has not released" in why
 
@@ -89,7 +83,7 @@ def test_tip_samples_in_stamp_order_and_not_ahead_of_the_joint_stream(graph):
     assert not guard.tip_ok(10.001, 10.002)  # the same stamp again: a replay or a second source
     assert not guard.tip_ok(10.500, 10.002)  # 0.5 s ahead of /joint_states
     assert guard.tip_ok(10.003, 10.003)
-    assert timing.counts["tip_deflection_refused"] == 2
+    assert timing.counters["tip_deflection_refused"] == 2
     assert changes == [1]  # /diagnostics at once on the first refusal, not on every one
     assert any(n.startswith("tip_deflection refused") for n in guard.notes())
     assert guard.tip_ok(0.0, None)  # unstamped: judged on arrival only
@@ -100,12 +94,12 @@ def test_joint_gate_drops_a_jump_and_passes_non_finite_samples_to_the_core(graph
     for k in range(20):
         assert guard.joint_ok(1.0 + 1e-3 * k, 0.5, 0.0)
     assert not guard.joint_ok(1.020, 0.9, 0.0)  # 23 deg in 1 ms
-    assert timing.counts["joint_states_refused"] == 1
+    assert timing.counters["joint_states_refused"] == 1
     assert guard.joint_ok(1.021, math.nan, 0.0)  # the core latches on it, with the reason
 
 
 def test_latest_samples_count_the_overwritten_and_date_a_lagging_tip_by_its_stamp():
-    timing = Counts()
+    timing = TimingStats(1e-3, keep_run=False)
     s = LatestSamples(timing)
     assert s.take(1.0, 100.0) == (None, None, False, None)
     s.put_joint(0.5, 0.0, 1400.0, 0.990, 50.0)
@@ -116,5 +110,5 @@ def test_latest_samples_count_the_overwritten_and_date_a_lagging_tip_by_its_stam
         s.put_joint(0.5, 0.0, 1400.0, 1.001 + 1e-3 * k, 50.001 + 1e-3 * k)
     s.put_tip(-0.1, 1.004, 49.994)  # arrived now, taken 10 ms before the newest joint sample
     joint, tip, new, _ = s.take(1.005, 100.005)
-    assert new and timing.counts["samples_skipped"] == 3
+    assert new and timing.counters["samples_skipped"] == 3
     assert tip[1] == pytest.approx(100.005 - (1.005 - (1.004 - 0.010)))

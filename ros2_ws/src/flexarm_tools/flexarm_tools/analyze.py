@@ -901,15 +901,24 @@ class AnalyzeError(ValueError):
     """A bad option value (exit 2, like a bad bag)."""
 
 
+def not_positive(args: argparse.Namespace, names: tuple[str, ...]) -> Optional[str]:
+    """The first option of ``names`` (argparse dests) whose value is not finite and > 0, as its
+    flag (``--band-angle-deg``); None if all are. For analyze's and the demo's option checks."""
+    for name in names:
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            return f"--{name.replace('_', '-')}"
+    return None
+
+
 def run(argv=None):
     """``flexarm analyze`` without the exit code: parse ``argv``, analyse, write the
     report, print the summary (or JSON); returns (Analysis, report path). Raises
     AnalyzeError (bad option) or BagError (bad bag). Used by main() and the demo."""
     a = build_parser().parse_args(argv)
-    for name in ("band_deflection", "band_angle_deg", "rate_bandwidth_hz"):
-        v = getattr(a, name)
-        if not (math.isfinite(v) and v > 0):
-            raise AnalyzeError(f"--{name.replace('_', '-')} must be > 0")
+    bad = not_positive(a, ("band_deflection", "band_angle_deg", "rate_bandwidth_hz"))
+    if bad:
+        raise AnalyzeError(f"{bad} must be > 0")
     if a.rest_window is not None and not (a.rest_window[1] > a.rest_window[0]):
         raise AnalyzeError("--rest-window needs T1 > T0")
     an = analyze_bag(

@@ -62,16 +62,22 @@ def _stop_after(seconds: float | None) -> None:
     t.start()
 
 
+def _node_parser(prog: str, description: str, node: str, example: str) -> argparse.ArgumentParser:
+    """The parser of a verb that runs ``node``: its epilog says the ``--ros-args`` tail goes there."""
+    epilog = f"Anything after --ros-args goes to the {node} node, e.g. --ros-args {example}."
+    return argparse.ArgumentParser(prog=prog, description=description, epilog=epilog)
+
+
 # --------------------------------------------------------------------------- record
 
 
 def build_record_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="flexarm record",
-        description="Record topics of the running graph to a rosbag2 (mcap, zstd "
+    ap = _node_parser(
+        "flexarm record",
+        "Record topics of the running graph to a rosbag2 (mcap, zstd "
         "chunks; readable by ros2 bag, rosbags, flexarm analyze). Stop with Ctrl-C.",
-        epilog="Anything after --ros-args goes to the recorder node, e.g. --ros-args -p flush_period:=0.2 "
-        "-p use_sim_time:=true.",
+        "recorder",
+        "-p flush_period:=0.2 -p use_sim_time:=true",
     )
     ap.add_argument(
         "-o",
@@ -142,12 +148,12 @@ def record_main(argv: Sequence[str] | None = None) -> int:
 
 
 def build_replay_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="flexarm replay",
-        description="Publish a bag's messages with their recorded timing and QoS "
+    ap = _node_parser(
+        "flexarm replay",
+        "Publish a bag's messages with their recorded timing and QoS "
         "(like ros2 bag play; mcap or sqlite3, compressed or not, crash-cut too).",
-        epilog="Anything after --ros-args goes to the replay node, e.g. --ros-args -r "
-        "/joint_states:=/replay/joint_states.",
+        "replay",
+        "-r /joint_states:=/replay/joint_states",
     )
     ap.add_argument("bag", help="bag directory")
     ap.add_argument("-r", "--rate", type=_positive, default=1.0, help="playback rate factor (default 1)")

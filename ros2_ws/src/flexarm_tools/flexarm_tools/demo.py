@@ -849,18 +849,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.error(f"target {t} deg outside the arm's range [0, 90]")
     if not (0.0 <= args.theta0_deg <= 90.0):
         ap.error("--theta0-deg outside [0, 90]")
-    for name in (
-        "max_dynamic_tip_mm",
-        "settle_band_mm",
-        "settle_band_deg",
-        "settle_hold",
-        "settle_timeout",
-        "progress_period",
-        "move_timeout",
-    ):
-        v = getattr(args, name)
-        if not (math.isfinite(v) and v > 0):
-            ap.error(f"--{name.replace('_', '-')} must be > 0")
+    from flexarm_tools.analyze import not_positive
+
+    bad = not_positive(
+        args,
+        (
+            "max_dynamic_tip_mm",
+            "settle_band_mm",
+            "settle_band_deg",
+            "settle_hold",
+            "settle_timeout",
+            "progress_period",
+            "move_timeout",
+        ),
+    )
+    if bad:
+        ap.error(f"{bad} must be > 0")
     if not (math.isfinite(args.rest_before) and args.rest_before >= 0):
         ap.error("--rest-before must be >= 0")
     criterion = SettleCriterion(
