@@ -153,6 +153,7 @@ class CanSensorsCore:
                 "stamp_backwards",
                 "malformed_tokens",
                 "late_frames",
+                "stamp_clock_steps",
                 "encoder_superseded",
             ),
             0,
@@ -314,7 +315,13 @@ class CanSensorsCore:
         # Judged only when the stamps run on a clock near this node's (within a minute):
         # sim-time stamps read on a wall clock (lock-step) have no lateness to judge.
         judged = ts > 0 and abs(now * 1e-9 - ts) < SAME_CLOCK_S
+        steps = self.enc_lateness.steps
         late = self.enc_lateness.update(ts, now * 1e-9) if judged else 0.0
+        if self.enc_lateness.steps != steps:
+            self._count("stamp_clock_steps")
+            self._log.append(
+                ("warn", "encoder stamps stepped against this clock: lateness judged from the new offset", "clock_step")
+            )
         if cfg.max_frame_age > 0 and late > cfg.max_frame_age:
             # Read late (this reader fell behind: a backlog in the socket): the stream's
             # bookkeeping follows it, but a sample this old would only destabilise the loop.

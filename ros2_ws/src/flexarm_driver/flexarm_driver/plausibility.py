@@ -307,19 +307,30 @@ class ReadLateness:
     A frame's stamp comes from the sender's clock (the socketcand host's, the plant's world),
     its reading from this node's. Their difference is transport delay plus an unknown clock
     offset; its floor (the least difference seen, allowed to rise ``drift`` seconds per
-    second so clock drift and a new offset are followed) is the delay of a reader keeping up.
-    Lateness is the difference above that floor: a reader that fell behind (a backlog in the
-    socket) reads frames late by the backlog, whatever the clocks say. :meth:`reset` on a new
-    connection (a new sender clock).
+    second so clock drift is followed) is the delay of a reader keeping up. Lateness is the
+    difference above that floor: a reader that fell behind (a backlog in the socket) reads
+    frames late by the backlog, whatever the clocks say. :meth:`reset` on a new connection
+    (a new sender clock).
+
+    The offset can also step (the sender's or this host's clock set, a stray stamp), which
+    the floor must not follow at the drift's pace (a 30 ms step withheld 30 s of frames):
+
+    * a difference more than ``jump`` below the floor is taken as the new floor only once
+      the differences have stayed that low for ``settle`` seconds (one stray stamp is not);
+    * lateness above ``jump`` that persists for ``rebase`` seconds is a step too: a backlog
+      drains within a few reads of a reader that keeps reading; the floor moves to the least
+      difference of that spell. ``steps`` counts both.
     """
 
-    def __init__(self, drift: float = 1e-3):
-        self.drift = float(drift)
-        self._floor: float | None = None
-        self._t_floor = 0.0
+    def __init__(self, drift: float = 1e-3, jump: float = 5e-3, settle: float = 0.05, rebase: float = 0.25):
+        self.drift, self.jump, self.settle, self.rebase = float(drift), float(jump), float(settle), float(rebase)
+        self.steps = 0
+        self.reset()
 
     def reset(self) -> None:
-        self._floor = None
+        self._floor: float | None = None
+        self._t_floor = 0.0
+        self._spell: tuple[bool, float, float] | None = None  # (below?, since [s], least difference)
 
     def update(self, stamp: float, now: float) -> float:
         """Lateness [s] (>= 0) of a frame stamped ``stamp`` read at ``now`` (both seconds)."""
@@ -328,8 +339,25 @@ class ReadLateness:
             self._floor, self._t_floor = offset, now
             return 0.0
         floor = self._floor + self.drift * max(now - self._t_floor, 0.0)
+        self._t_floor = now
+        below, above = offset < floor - self.jump, offset > floor + self.jump
+        if not (below or above):
+            self._spell = None
+        else:
+            spell = self._spell
+            if spell is None or spell[0] != below:
+                spell = (below, now, offset)
+            spell = (below, spell[1], min(spell[2], offset))
+            if now - spell[1] >= (self.settle if below else self.rebase):
+                self.steps += 1
+                self._floor, self._spell = spell[2], None
+                return max(offset - spell[2], 0.0)
+            self._spell = spell
+            if below:  # not the floor yet: on time
+                self._floor = floor
+                return 0.0
         if offset <= floor:
-            self._floor, self._t_floor = offset, now
+            self._floor = offset
             return 0.0
-        self._floor, self._t_floor = floor, now
+        self._floor = floor
         return offset - floor

@@ -151,3 +151,40 @@ def test_read_lateness_follows_a_slow_clock_drift_and_a_reset_takes_a_new_offset
     r.reset()
     assert r.update(stamp=5.0, now=100.0 + 12.0) == 0.0
     assert r.update(stamp=5.001, now=112.0011) == pytest.approx(0.0001, abs=2e-6)  # less the drift allowance
+
+
+def _stream(r, t0, n, offset, period=1e-3):
+    """n frames, one per period from t0, each read ``offset`` after its stamp: their lateness."""
+    return [r.update(stamp=t0 + k * period, now=t0 + k * period + offset) for k in range(n)]
+
+
+def test_read_lateness_ignores_one_stray_stamp_ahead():
+    r = ReadLateness()
+    assert max(_stream(r, 0.0, 100, 0.0012)) == pytest.approx(0.0, abs=1e-9)
+    assert r.update(stamp=0.100 + 0.030, now=0.1002) == 0.0  # stamped 30 ms ahead of its stream
+    # The stream as before: on time (the stray stamp lowered the floor by 30 ms in the old
+    # rule, and the next 30 s of frames read as late by what was left of it).
+    assert max(_stream(r, 0.101, 500, 0.0012)) < 1e-6
+    assert r.steps == 0
+
+
+def test_read_lateness_follows_a_step_of_the_offset_within_its_rebase_time():
+    r = ReadLateness(rebase=0.25)
+    _stream(r, 0.0, 100, 0.0012)
+    # The sender's clock set 30 ms back (or this host's forward): every frame now reads 30 ms
+    # "late", though the reader keeps up. Late for the rebase time, then on time again.
+    lates = _stream(r, 0.1, 1000, 0.0312)
+    late_for = sum(x > 0.010 for x in lates) * 1e-3
+    assert 0.2 <= late_for <= 0.26 and r.steps == 1
+    assert max(lates[300:]) < 1e-6
+    # A backlog after the step is still seen at its size.
+    assert r.update(stamp=1.2, now=1.2 + 0.0312 + 0.020) == pytest.approx(0.020, abs=2e-4)  # less 0.1 s of drift
+
+
+def test_read_lateness_takes_a_step_ahead_once_it_holds_and_then_judges_against_it():
+    r = ReadLateness(settle=0.05)
+    _stream(r, 0.0, 100, 0.0312)
+    # Stamps 30 ms ahead from now on (the sender's clock set forward): on time at once.
+    assert max(_stream(r, 0.1, 200, 0.0012)) == 0.0 and r.steps == 1
+    # A 20 ms backlog is 20 ms late against the new floor (not hidden by the old 30 ms).
+    assert r.update(stamp=0.3, now=0.3 + 0.0012 + 0.020) == pytest.approx(0.020, abs=1e-4)
