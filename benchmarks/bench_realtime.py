@@ -37,15 +37,12 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import yaml
+from graph_sets import bench_sets, controller_of
 from probe_node import ProbeNode, diag_level
 from procstat import ProcSampler
 
-from flexarm_bringup.ports import wire_port_sets
-
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "realtime.json"
-#: the controller's node: the rig process (graphs *_process) where the graph has one
-CONTROLLER_NODES = ("rig_controller", "pde_controller")
 PLANT = "flexarm_sim: plant"
 PLANNER = "sac_planner: planner"
 TARGETS_DEG = (60.0, 10.0, 45.0, 20.0, 70.0, 5.0, 35.0)
@@ -165,27 +162,12 @@ def run(args) -> dict:
     )
     graph = g.load_graph(args.graph)
     names = {spec.name for spec in graph.nodes}
-    controller = next(n for n in CONTROLLER_NODES if n in names)
+    controller = controller_of(names)
     report = run_dir / "controller_timing.json"
-    sets: dict[str, dict] = {
-        n: {} for n in ("plant", "can_sensors", "valve_output", "tracker_bridge", "rig_controller", controller)
-    }
-    for spec in wire_port_sets(nodes=names):
-        node, rest = spec.split(".", 1)
-        key, value = rest.split("=", 1)
-        sets[node][key] = int(value)
+    sets = bench_sets(names, args.rt)
     sets[controller]["timing_report"] = str(report)
     sets["sac_planner"] = {"planner": args.planner}
     sets["recorder"] = {"output": str(run_dir / "bag")}
-    if args.rt:
-        rt = {"realtime.priority": 50, "realtime.switch_interval_ms": 0.5}
-        sets["plant"].update({"realtime.priority": 60, "realtime.switch_interval_ms": 0.5})
-        # The processes' other threads (executor, DDS) below their loops: no GIL priority inversion.
-        sets[controller].update(rt, **{"realtime.other_threads_priority": 40})
-        sets["plant"]["realtime.other_threads_priority"] = 45
-        sets["can_sensors"]["can.rx_realtime_priority"] = 55
-        sets["valve_output"]["can.rx_realtime_priority"] = 55
-        sets["valve_output"]["realtime.priority"] = 52  # its command thread
     for spec in args.set:  # --set NODE.PARAM=VALUE (YAML value), as `flexarm launch`
         node, rest = spec.split(".", 1)
         key, value = rest.split("=", 1)

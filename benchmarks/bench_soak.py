@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Soak benchmark: the whole simulated graph under seeded random moves, for 30 minutes.
 
-    .venv/bin/python benchmarks/bench_soak.py [--graph sim_full|sim_full_lockstep]
+    .venv/bin/python benchmarks/bench_soak.py [--graph sim_full|sim_full_lockstep|sim_process|...] [--rt]
         [--duration 1800] [--seed 0] [--planner zvd|zv|cpt|sac] [--out benchmarks/results/soak.json]
 
 Starts the graph (plant, can_sensors, tracker_bridge, valve_output, pde_controller,
@@ -42,15 +42,14 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
+from graph_sets import bench_sets
 from soak.bag_check import bag_result
 from soak.driver import run_session
 from soak.report import add_results, machine_info, print_summary
 
-from flexarm_bringup.ports import free_port
-
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "soak.json"
-GRAPHS = ("sim_full", "sim_full_lockstep")
+GRAPHS = ("sim_full", "sim_full_lockstep", "sim_process", "sim_process_lockstep")
 
 
 def parse_args(argv=None):
@@ -59,7 +58,14 @@ def parse_args(argv=None):
         "--graph",
         choices=GRAPHS,
         default="sim_full",
-        help="sim_full: plant in real time at 1 kHz (default); sim_full_lockstep: lock-step on /clock",
+        help="sim_full: plant in real time at 1 kHz (default); *_lockstep: lock-step on /clock; "
+        "sim_process*: the drivers and the controller in one process (rig_controller)",
+    )
+    ap.add_argument(
+        "--rt",
+        action="store_true",
+        help="SCHED_FIFO for the plant's tick loop, the controller's loop and the drivers' threads "
+        "(as bench_realtime.py --rt)",
     )
     ap.add_argument("--duration", type=float, default=1800.0, help="measurement window [s] (default 1800)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the targets and of the plant's noise")
@@ -97,7 +103,7 @@ def parse_args(argv=None):
         ap.error("--settle-tol-deg in (0, 10), --settle-hold >= 0, --min-step-deg in [0, 45)")
     if args.sample_period < 1 or args.progress_period < 1:
         ap.error("--sample-period and --progress-period must be >= 1 s")
-    lockstep = args.graph == "sim_full_lockstep"
+    lockstep = args.graph.endswith("_lockstep")
     if args.move_timeout is None:
         args.move_timeout = 240.0 if lockstep else 60.0
     if args.mem_warmup is None:
@@ -123,27 +129,22 @@ def main(argv=None) -> int:
             if k in env
         }
     )
-    can_port, trk_port = free_port(), free_port()
-    sets = {
-        "plant": {"can.port": can_port, "tracker.port": trk_port, "seed": args.seed},
-        "can_sensors": {"can.port": can_port},
-        "valve_output": {"can.port": can_port},
-        "tracker_bridge": {"tcp.port": trk_port},
-        "sac_planner": {"planner": args.planner},
-        "recorder": {"output": str(bag)},
-    }
     try:
         graph = g.load_graph(args.graph)
+        sets = bench_sets(graph.node_names(), args.rt)
+        sets["plant"]["seed"] = args.seed
+        sets["sac_planner"] = {"planner": args.planner}
+        sets["recorder"] = {"output": str(bag)}
         commands = g.resolve_graph(graph, env, sets)
     except (g.GraphError, ValueError) as exc:
         print(f"bench_soak: {exc}", file=sys.stderr)
         return 2
-
     machine = machine_info()
     result: dict = {
         "benchmark": "soak",
         "complete": False,
         "graph": args.graph,
+        "realtime_scheduling": bool(args.rt),
         "planner": args.planner,
         "seed": args.seed,
         "duration_requested_s": args.duration,

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from graph_sets import controller_diag_name
 from probe_node import ProbeNode, diag_level, events_or_single_threaded
 from procstat import ProcSampler
 
@@ -32,7 +33,6 @@ BY_RECEIVE = (
     "/e_stop",
     "/diagnostics",
 )  # no per-sample stamp: compared by receive time
-CONTROLLER = "flexarm_control: pde_controller"
 PLANT = "flexarm_sim: plant"
 PLANNER = "sac_planner: planner"
 RECORDER = "flexarm recorder"
@@ -51,7 +51,7 @@ THIS_PROCESS = "bench_soak (this process)"
 class SoakNode(ProbeNode):
     """Subscribers that measure, the random-target driver, and the bookkeeping of both."""
 
-    def __init__(self, domain: int, lockstep: bool, args):
+    def __init__(self, domain: int, lockstep: bool, args, controller: str):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PointStamped
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -63,6 +63,7 @@ class SoakNode(ProbeNode):
 
         self.args = args
         self.lockstep = lockstep
+        self.controller = controller  # its /diagnostics name
         self._deserialize = deserialize_message
         self._JointState = JointState
         # The events executor costs a fraction of the default one per message (docs/control.md):
@@ -214,7 +215,7 @@ class SoakNode(ProbeNode):
                 kind = re.sub(r"\(.*?\)|[-+]?\d+(\.\d+)?", "#", s.message)[:120]
                 self.diag_messages[s.name][kind] += 1
                 self.diag_examples[s.name].setdefault(kind, s.message[:300])
-            if s.name == CONTROLLER:
+            if s.name == self.controller:
                 for k in CONTROLLER_WINDOW_KEYS:
                     try:
                         v = float(values[k])
@@ -363,7 +364,7 @@ def _take_sample(sampler: ProcSampler, groups: dict, s: Session, t: float) -> No
 def _progress(s: Session, args, elapsed: float, dt: float, last: collections.Counter) -> None:
     node = s.node
     rate = lambda t: (node.counts_window[t] - last[t]) / dt if dt > 0 else 0.0  # noqa: E731
-    pl, ct = node.diag_latest.get(PLANT, {}), node.diag_latest.get(CONTROLLER, {})
+    pl, ct = node.diag_latest.get(PLANT, {}), node.diag_latest.get(node.controller, {})
     ms = s.mover.summary()
     rss = sum(v[-1][0] for k, v in s.series.items() if v and not k.startswith("bench") and math.isfinite(v[-1][0]))
     print(
@@ -383,7 +384,7 @@ def run_session(args, graph, commands, env, domain: int, run_dir: Path, bag: Pat
     early by a signal, why it ended)."""
     from flexarm_bringup.launcher import GraphLauncher
 
-    lockstep = args.graph == "sim_full_lockstep"
+    lockstep = args.graph.endswith("_lockstep")
 
     stop = threading.Event()
     why = {"reason": ""}
@@ -398,7 +399,7 @@ def run_session(args, graph, commands, env, domain: int, run_dir: Path, bag: Pat
         signal.signal(sig, on_signal)
 
     # Subscribed before the graph starts, so this process sees the same stream as the recorder.
-    node = SoakNode(domain, lockstep, args)
+    node = SoakNode(domain, lockstep, args, controller_diag_name(graph.node_names()))
     s = Session(node=node, mover=Mover(node, args.seed, args), launch_rc={})
     launch_log = open(run_dir / "launch.log", "w", encoding="utf-8")
     launcher = GraphLauncher(graph, commands, env, out=launch_log, log_dir=run_dir / "logs")
@@ -501,7 +502,7 @@ def _wait_until_up(node: SoakNode, launcher, args, stop: threading.Event, why: d
             and node.theta is not None
             and node.counts_total["/torque_command"] > 100
             and node.pub_target.get_subscription_count() > 0
-            and node.diag_latest.get(CONTROLLER, {}).get("level") in ("OK", "WARN")
+            and node.diag_latest.get(node.controller, {}).get("level") in ("OK", "WARN")
         ):
             break
     if not node.planner_ready or node.theta is None:
@@ -517,11 +518,11 @@ def _wait_until_up(node: SoakNode, launcher, args, stop: threading.Event, why: d
     # controller to be armed, up to --start-timeout; a latched one will not clear.
     t_arm = time.monotonic()
     while not stop.is_set() and time.monotonic() - t_arm < args.start_timeout:
-        ctrl = node.diag_latest.get(CONTROLLER, {})
+        ctrl = node.diag_latest.get(node.controller, {})
         if ctrl.get("level") in ("OK", "WARN") or "latched" in str(ctrl.get("message")):
             break
         node.spin_once(0.02)
-    ctrl = node.diag_latest.get(CONTROLLER, {})
+    ctrl = node.diag_latest.get(node.controller, {})
     result["controller_at_window_start"] = {"level": ctrl.get("level"), "message": ctrl.get("message")}
     if ctrl.get("level") not in ("OK", "WARN"):
         # A soak of an arm lying in the safe state measures nothing: say so at once.

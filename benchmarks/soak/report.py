@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .driver import BY_RECEIVE, CONTROLLER, PLANT, STAMPED, Session
+from .driver import BY_RECEIVE, PLANT, STAMPED, Session
 
 ROOT = Path(__file__).resolve().parents[2]
 # Integer diagnostics values that are not counters (no window delta).
@@ -116,9 +116,10 @@ def add_results(result: dict, s: Session, args, machine: dict, stopped: bool, wh
         }
         for name in sorted(set(node.diag_levels) | set(s.diag_end))
     }
-    valve = next((v for k, v in result["diagnostics"].items() if "valve_output" in k), {})
+    # The valve driver: its own node, or the rig process's part (rig_controller: valve).
+    valve = next((v for k, v in result["diagnostics"].items() if k.endswith(("valve_output", ": valve"))), {})
     result["safe_state"] = {
-        "controller_entries_into_safe_state": node.diag_error_entries[CONTROLLER],
+        "controller_entries_into_safe_state": node.diag_error_entries[node.controller],
         "valve_output_trips": valve.get("counters_delta", {}).get("trips"),
         "error_entries_all_nodes": sum(node.diag_error_entries.values()),
     }
@@ -150,7 +151,7 @@ def _plant(pl0: dict, pl1: dict, window_s: float) -> dict:
 
 
 def _controller(s: Session, window_s: float) -> dict:
-    c0, c1 = s.diag_start.get(CONTROLLER, {}), s.diag_end.get(CONTROLLER, {})
+    c0, c1 = s.diag_start.get(s.node.controller, {}), s.diag_end.get(s.node.controller, {})
     ctrl_d = _counter_deltas(c0, c1)
     return {
         "cycles": ctrl_d.get("cycles"),
