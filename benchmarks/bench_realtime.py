@@ -12,6 +12,10 @@ planner, the recorder) with the project's launcher, sends a fixed sequence of mo
   issue's reference: what this OS gives a loop that does nothing);
 * safe-state entries and the console's safe-state lines, moves sent and settled.
 
+With ``--standin`` a graph without a plant (``rig_process``: the rig deployment) reads
+``benchmarks/rig_standin.py``: the rig's bus and tracker, the arm at rest, no physics; no moves
+(nothing moves the arm), its CPU reported beside the graph's.
+
 The probe listens to /diagnostics only (1 Hz per node, and at once on a change of state): it
 adds no reader to a 1 kHz topic. ``--rt`` runs the plant's tick loop, the controller's loop and
 the drivers' CAN receive threads and the valve driver's command thread under SCHED_FIFO
@@ -19,6 +23,7 @@ the drivers' CAN receive threads and the valve driver's command thread under SCH
 
 Run:  .venv/bin/python benchmarks/bench_realtime.py --duration 120 --planner zvd
       .venv/bin/python benchmarks/bench_realtime.py --duration 120 --planner sac --rt
+      .venv/bin/python benchmarks/bench_realtime.py --graph rig_process --standin --rt   # the rig, no plant
 Writes benchmarks/results/realtime.json (one entry per --label, default <graph>-<planner>[-rt]).
 """
 
@@ -174,6 +179,23 @@ def run(args) -> dict:
         sets.setdefault(node, {})[key] = yaml.safe_load(value)
     commands = g.resolve_graph(graph, env, {k: v for k, v in sets.items() if k in names})
 
+    standin = None
+    if args.standin:
+        if "plant" in names:
+            raise SystemExit(f"--standin is for a graph without a plant; {args.graph} has one")
+        # The rig's devices on the controller's link ports, up before the graph connects.
+        standin = subprocess.Popen(
+            [sys.executable, str(ROOT / "benchmarks" / "rig_standin.py"),
+             "--can-port", str(sets[controller]["can.port"]),
+             "--tracker-port", str(sets[controller]["tracker.tcp.port"]),
+             "--rt-priority", str(60 if args.rt else 0)],  # as the plant's tick loop
+            stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        ready = standin.stdout.readline()
+        if not ready.startswith("READY"):
+            standin.kill()
+            raise SystemExit(f"rig_standin did not start: {ready!r}")
+
     probe = DiagProbe(domain, controller)
     log = open(run_dir / "launch.log", "w", encoding="utf-8")
     launcher = GraphLauncher(graph, commands, env, out=log, log_dir=run_dir / "logs")
@@ -186,6 +208,8 @@ def run(args) -> dict:
         "realtime_scheduling": bool(args.rt),
         "sets": args.set,
         "duration_s": args.duration,
+        "graph_nodes": sorted(names),
+        "rig_standin": bool(args.standin),
         "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "cpu_count": os.cpu_count(),
         "loadavg_before": [round(x, 2) for x in os.getloadavg()],
@@ -201,16 +225,19 @@ def run(args) -> dict:
         ctrl = probe.latest.get(probe.controller, {})
         result["controller_at_window_start"] = {"level": ctrl.get("level"), "message": ctrl.get("message")}
         groups = {r.command.spec.name: r.popen.pid for r in launcher.running if r.popen is not None}
+        others = {"rig_standin": standin.pid} if standin else {}
         sampler = ProcSampler()
         bare = subprocess.Popen(
             [sys.executable, "-c", BARE_LOOP, str(args.duration)], stdout=subprocess.PIPE, text=True
         )
-        s0, w0 = sampler.sample(groups, {}), time.monotonic()
+        s0, w0 = sampler.sample(groups, others), time.monotonic()
         plant0 = {k: probe.value(PLANT, k) for k in ("overruns", "resyncs", "ticks")}
         probe.window_on = True
-        result["moves"] = _moves(probe, w0 + args.duration, args.settle_timeout) if "sac_planner" in names else []
+        # No plant, no motion: the stand-in's arm rests where it is, the controller holds it.
+        movable = "sac_planner" in names and "plant" in names
+        result["moves"] = _moves(probe, w0 + args.duration, args.settle_timeout) if movable else []
         probe.spin(max(w0 + args.duration - time.monotonic(), 0.0))
-        s1, w1 = sampler.sample(groups, {}), time.monotonic()
+        s1, w1 = sampler.sample(groups, others), time.monotonic()
         probe.window_on = False
         plant1 = {k: probe.value(PLANT, k) for k in ("overruns", "resyncs", "ticks")}
         bare_out, _ = bare.communicate(timeout=60)
@@ -219,8 +246,12 @@ def run(args) -> dict:
         cpu = {n: round(100.0 * (s1[n][1] - s0[n][1]) / span, 1) for n in groups if n in s0 and n in s1}
         result["cpu_percent_of_a_core"] = dict(sorted(cpu.items(), key=lambda kv: -kv[1]))
         result["graph_cpu_cores"] = round(sum(cpu.values()) / 100.0, 3)
-        result["plant"] = {k: plant1[k] - plant0[k] for k in plant0}
-        result["plant"]["tick_rate_hz"] = round(result["plant"]["ticks"] / span, 1)
+        for name in others:  # the hardware's work on the rig: beside the graph, not in it
+            if name in s0 and name in s1:
+                result[f"{name}_cpu_percent_of_a_core"] = round(100.0 * (s1[name][1] - s0[name][1]) / span, 1)
+        if "plant" in names:
+            result["plant"] = {k: plant1[k] - plant0[k] for k in plant0}
+            result["plant"]["tick_rate_hz"] = round(result["plant"]["ticks"] / span, 1)
         result["safe_state_entries"] = probe.error_entries
         levels = probe.levels.get(probe.controller, [])
         result["controller_reports"] = {lv: levels.count(lv) for lv in sorted(set(levels))}
@@ -229,6 +260,10 @@ def run(args) -> dict:
         th.join(timeout=90)
         probe.close()
         log.close()
+        if standin is not None:
+            standin.terminate()
+            out, _ = standin.communicate(timeout=30)
+            result["rig_standin"] = out.strip().splitlines()[-1:] if out else []
     text = (run_dir / "launch.log").read_text(errors="replace")
     result["console"] = {
         "safe_state_latched": text.count("SAFE STATE"),
@@ -258,7 +293,8 @@ def _verdicts(r: dict) -> dict:
             "met": bool(c_rate <= b_rate),
         }
         p99 = t["period_error_ms"]["p99"]
-        out["controller period error p99 [ms]"] = {"value": round(p99, 3), "target": 0.3, "met": bool(p99 < 0.3)}
+        target = 0.3 if "plant" in r.get("graph_nodes", ["plant"]) else 0.2  # the rig deployment's is tighter
+        out["controller period error p99 [ms]"] = {"value": round(p99, 3), "target": target, "met": bool(p99 < target)}
         lat = t["latency_ms"]["p99"]
         out["controller sensor -> command latency p99 [ms]"] = {
             "value": round(lat, 3),
@@ -282,6 +318,11 @@ def main() -> int:
     ap.add_argument("--warmup", type=float, default=10.0, help="after the graph is up, before the window [s]")
     ap.add_argument("--settle-timeout", type=float, default=30.0, help="per move [s]")
     ap.add_argument("--start-timeout", type=float, default=90.0)
+    ap.add_argument(
+        "--standin",
+        action="store_true",
+        help="a graph without a plant (rig_process, rig): serve its CAN bus and tracker from benchmarks/rig_standin.py",
+    )
     ap.add_argument("--rt", action="store_true", help="SCHED_FIFO for the plant, the controller loop, CAN rx")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="a node's parameter")
     ap.add_argument("--label", default=None, help="key in the results file (default <graph>-<planner>[-rt])")
@@ -300,6 +341,8 @@ def main() -> int:
     for name, pct in r.get("cpu_percent_of_a_core", {}).items():
         print(f"  {name:16s} {pct:6.1f} %")
     print(f"  plant: {r.get('plant')}")
+    if "rig_standin_cpu_percent_of_a_core" in r:
+        print(f"  rig_standin (beside the graph): {r['rig_standin_cpu_percent_of_a_core']} % {r.get('rig_standin')}")
     print(f"  bare loop: {r.get('bare_loop')}")
     t = r.get("controller_timing", {})
     if t:
