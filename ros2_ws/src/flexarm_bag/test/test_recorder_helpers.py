@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+from flexarm_node.loopback import loopback_env
+
 PKG = Path(__file__).resolve().parents[1]
 REPO = PKG.parents[2]
 _DOMAIN = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID", random.randint(100, 200)))
@@ -29,12 +31,9 @@ def ros_env(**extra) -> dict:
     venv = str(REPO / ".venv")
     if venv not in env.get("AMENT_PREFIX_PATH", ""):
         env["AMENT_PREFIX_PATH"] = os.pathsep.join([p for p in (env.get("AMENT_PREFIX_PATH"), venv) if p])
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(REPO / "config/fastdds_localhost.xml")
-    env["ROS_DOMAIN_ID"] = str(_DOMAIN)
     env["PYTHONUNBUFFERED"] = "1"
     env.update(extra)
-    return env
+    return loopback_env(env, _DOMAIN)
 
 
 def apply_ros_env_here() -> None:

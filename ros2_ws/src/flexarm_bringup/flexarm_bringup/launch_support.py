@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from flexarm_bringup import graph as g
+from flexarm_node.loopback import loopback_profile
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,13 +91,6 @@ def launch_node_specs(
     if problems:
         raise g.GraphError(f"graph '{graph.name}':\n" + "\n".join(problems))
     return specs
-
-
-def loopback_profile() -> Path | None:
-    from flexarm_node.config_params import repo_root
-
-    root = repo_root()
-    return root / "config" / "fastdds_localhost.xml" if root is not None else None
 
 
 def generate_graph_launch_description(graph_name: str):  # pragma: no cover - needs a full ROS 2 install

@@ -41,6 +41,7 @@ from typing import IO, Mapping, Sequence
 from flexarm_bringup.dds_shm import clean_stale_segments
 from flexarm_bringup.graph import Graph, NodeCommand
 from flexarm_node.config_params import repo_root
+from flexarm_node.loopback import loopback_env, loopback_profile
 
 _PR_SET_PDEATHSIG = 1
 try:  # looked up once here: the child between fork and exec must not dlopen
@@ -87,11 +88,8 @@ def graph_environment(domain_id: int, base: Mapping[str, str] | None = None) -> 
     env = dict(os.environ if base is None else base)
     root = repo_root()
     if env.get("FLEXARM_DDS_NETWORK", "0") != "1":
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        env.pop("ROS_LOCALHOST_ONLY", None)
-        if root is not None:
-            env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(root / "config" / "fastdds_localhost.xml")
-        elif "FASTRTPS_DEFAULT_PROFILES_FILE" not in env:
+        env = loopback_env(env)
+        if loopback_profile() is None and "FASTRTPS_DEFAULT_PROFILES_FILE" not in env:
             print(
                 "flexarm launch: warning: config/fastdds_localhost.xml not found; "
                 "DDS relies on ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST alone",

@@ -4,9 +4,7 @@ acknowledgement, the tip stamp gate, the joint continuity gate, the cycle's view
 from __future__ import annotations
 
 import math
-import os
 import time
-from pathlib import Path
 
 import pytest
 import rclpy
@@ -17,29 +15,23 @@ from flexarm_control.input_guard import InputGuard, LatestSamples
 from flexarm_control.timing import TimingStats
 from flexarm_model.params import ArmParams
 from flexarm_node.config_params import to_parameters
+from flexarm_node.loopback import loopback_context
 from flexarm_node.node_support import E_STOP_QOS
-
-REPO_ROOT = Path(__file__).resolve().parents[4]
 
 
 @pytest.fixture
 def graph():
-    # Loopback only, whoever runs the file (as the driver package's InProcessGraph does).
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(REPO_ROOT / "config" / "fastdds_localhost.xml"))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
-    nodes = []
+    with loopback_context() as ctx:
+        nodes = []
 
-    def make(name):
-        n = rclpy.create_node(name, context=ctx, start_parameter_services=False)
-        nodes.append(n)
-        return n
+        def make(name):
+            n = rclpy.create_node(name, context=ctx, start_parameter_services=False)
+            nodes.append(n)
+            return n
 
-    yield make
-    for n in nodes:
-        n.destroy_node()
-    rclpy.shutdown(context=ctx)
+        yield make
+        for n in nodes:
+            n.destroy_node()
 
 
 def _guard(node):

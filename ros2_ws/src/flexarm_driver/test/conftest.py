@@ -34,8 +34,9 @@ class InProcessGraph:
         import rclpy
         from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
 
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-        os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(ROOT / "config" / "fastdds_localhost.xml"))
+        from flexarm_node.loopback import confine_this_process
+
+        confine_this_process()
         self._rclpy = rclpy
         domain = int(os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
         self.ctx = rclpy.Context()

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from flexarm_driver.can_sensors_core import _Track
 from flexarm_driver.tip_matching import ThetaHistory, TipMatcher, tip_deflection
+from flexarm_node.loopback import loopback_env
 
 
 def test_track_counts_losses_and_freezes():
@@ -107,9 +108,7 @@ def _run_node(module, *ros_args):
     src = root / "ros2_ws" / "src"
     env["PYTHONPATH"] = os.pathsep.join(str(p) for p in sorted(src.iterdir()) if (p / "package.xml").exists())
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(root / "config" / "fastdds_localhost.xml")
-    env["ROS_DOMAIN_ID"] = os.environ.get("FLEXARM_TEST_DOMAIN_ID") or str(random.SystemRandom().randint(100, 200))
+    env = loopback_env(env, os.environ.get("FLEXARM_TEST_DOMAIN_ID") or random.SystemRandom().randint(100, 200))
     return subprocess.run(
         [sys.executable, "-m", module, "--ros-args", *ros_args], env=env, capture_output=True, text=True, timeout=120
     )

@@ -5,30 +5,23 @@ around (rclpy 7.1 ends that spin with a SystemError)."""
 
 from __future__ import annotations
 
-import os
 import random
 import time
-from pathlib import Path
 
 import pytest
 import rclpy
 from std_msgs.msg import Float64
 
+from flexarm_node.loopback import loopback_context
 from flexarm_node.node_support import subscribe_with_info
 from flexarm_node.run import EXECUTORS, make_executor
-
-REPO_ROOT = Path(__file__).resolve().parents[4]
 
 
 @pytest.fixture
 def ctx():
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(REPO_ROOT / "config" / "fastdds_localhost.xml"))
-    c = rclpy.Context()
     # A domain of its own: the publisher's sequence numbers start at 1 with nobody else on it.
-    rclpy.init(context=c, domain_id=random.randint(150, 230))
-    yield c
-    rclpy.shutdown(context=c)
+    with loopback_context(random.randint(150, 230)) as c:
+        yield c
 
 
 def _deliver(ctx, kind, callback, n=5):

@@ -21,6 +21,7 @@ import pytest
 
 from flexarm_driver.wire import WireConfig, decode_encoder, encode_torque
 from flexarm_model import ArmModel, load_params
+from flexarm_node.loopback import confine_this_process, loopback_env
 
 W = WireConfig()
 ROOT = Path(__file__).resolve().parents[4]
@@ -40,11 +41,8 @@ def _env(domain):
         + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else [])
     )
     env.setdefault("AMENT_PREFIX_PATH", sys.prefix)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
-    env["ROS_DOMAIN_ID"] = str(domain)
     env["PYTHONUNBUFFERED"] = "1"
-    return env
+    return loopback_env(env, domain)
 
 
 @pytest.fixture
@@ -170,6 +168,7 @@ def _check_clock(bus, domain, tau):
     from rclpy.qos import QoSProfile
     from rosgraph_msgs.msg import Clock
 
+    confine_this_process()
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("clock_probe", context=ctx)
