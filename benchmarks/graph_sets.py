@@ -38,7 +38,9 @@ def bench_sets(names: Iterable[str], rt: bool) -> dict[str, dict]:
         loop = {"realtime.priority": 50, "realtime.switch_interval_ms": 0.5}
         wanted = {
             "plant": {**loop, "realtime.priority": 60, "realtime.other_threads_priority": 45},
-            controller: {**loop, "realtime.other_threads_priority": 40},
+            # The loop waits up to a switch interval for the GIL its other threads hold: 0.5 ms gave the
+            # rig deployment a p99 period error of 0.23-0.27 ms, 0.1 ms 0.12 ms (docs/realtime.md).
+            controller: {**loop, "realtime.switch_interval_ms": 0.1, "realtime.other_threads_priority": 40},
             "can_sensors": {"can.rx_realtime_priority": 55},
             "valve_output": {"can.rx_realtime_priority": 55, "realtime.priority": 52},
         }

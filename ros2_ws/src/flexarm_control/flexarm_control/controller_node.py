@@ -65,8 +65,7 @@ class ControllerNode(ManagedNode):
         self.timing = TimingStats(self.config.dt, keep_run=bool(v.get("timing_report")))
         self.timing.count("late_cycles", 0)  # on /diagnostics from the start, 0 until seen
         self.samples = LatestSamples(self.timing)
-        # A sample-clocked loop (lock-step) has no wall-clock rate to hold.
-        late_bound = 1.0 if v["loop_mode"] == "sensor" else v["loop.max_late_fraction"]
+        late_bound = 1.0 if v["loop_mode"] == "sensor" else v["loop.max_late_fraction"]  # sensor: no rate to hold
         self.health = LoopHealth(self.config.dt, late_bound)
         self.report, self._last_out, self._aux_count = StateReport(), None, 0
         self.trajectory = TrajectoryWatch(v["trajectory_warn_timeout"])
@@ -110,11 +109,12 @@ class ControllerNode(ManagedNode):
     def _read_inputs(self, t0: float) -> None:  # the loop takes the subscriptions before the cycle
         pass
 
-    def _send(self, tau: float | None, valve: float, ros_now: float) -> None:
+    def _send(self, tau: float | None, valve: float, ros_now: float) -> float:  # returns when it left
         if self.pub_valve is not None:
             self.pub_valve.publish(Float64(data=float(valve)))
         if tau is not None:
             self.pub_tau.publish(messages.torque_command(ros_now, tau))
+        return time.perf_counter()
 
     def _on_joint_states(self, msg: JointState, samples) -> None:
         if self.guard.take_joint(msg, samples):
@@ -189,15 +189,15 @@ class ControllerNode(ManagedNode):
             self.get_logger().error(f"control cycle failed: {exc!r}", throttle_duration_sec=1.0)
             out = None
         self._publish(out, ros_now)
-        t1 = time.perf_counter()
-        self.timing.cycle(t0 if scheduled is None else scheduled, t0, t1, None if t_recv is None else t1 - t_recv)
+        latency = None if t_recv is None else self._t_command - t_recv  # to the command, not the copies after it
+        self.timing.cycle(t0 if scheduled is None else scheduled, t0, time.perf_counter(), latency)
         if self.report.update(out, self.trajectory.update(ros_now), self.core.status, self.get_logger()):
             self._publish_diagnostics()
 
     def _publish(self, out, ros_now) -> None:
         tau, valve = self.core.command(out)
         self._last_out = out
-        self._send(tau, valve, ros_now)
+        self._t_command = self._send(tau, valve, ros_now)
         if tau is None or out is None or not out.armed:
             return
         self._aux_count += 1

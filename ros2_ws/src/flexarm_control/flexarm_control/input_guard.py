@@ -204,6 +204,7 @@ class LatestSamples:
         self.tip = None  # (w, t_recv perf_counter, stamp_s)
         self._seq, self._seq_used = 0, -1
         timing.count("samples_skipped", 0)
+        timing.count("cycles_without_new_joint_sample", 0)
 
     def put_joint(self, theta, theta_dot, effort, t_recv, stamp) -> None:
         self.joint = (theta, theta_dot, effort, t_recv, stamp)
@@ -224,6 +225,8 @@ class LatestSamples:
                 self._timing.count("samples_skipped", seq - self._seq_used - 1)
             self._seq_used = seq
             j = (joint[0], joint[1], joint[2], ros_now - (t0 - joint[3]), joint[4] if joint[4] > 0 else None)
+        if not new:
+            self._timing.count("cycles_without_new_joint_sample")
         # The sample's stamp identifies it: the estimator takes each tracker sample once.
         tp = (tip[0], ros_now - (t0 - _tip_taken(tip, joint)), tip[2]) if tip is not None else None
         return j, tp, new, (joint[3] if new else None)

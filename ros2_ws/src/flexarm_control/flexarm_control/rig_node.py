@@ -30,7 +30,7 @@ from flexarm_driver.rig_hardware import RigHardware, RigHardwareConfig, RigSampl
 from flexarm_node import topics
 from flexarm_node.config_params import BoundConfig, param
 from flexarm_node.diagnostics import Diagnostics
-from flexarm_node.loop import ControlLoop
+from flexarm_node.loop import ControlLoop, SamplePhase
 from flexarm_node.node_support import E_STOP_QOS, LogThrottle, PeriodicThread, SourceWatch
 from flexarm_node.realtime import make_other_threads_realtime
 from flexarm_node.safe_state_log import log_lines
@@ -61,6 +61,17 @@ class RigNodeConfig:
         "publish every n-th sample of /joint_states, /tip_deflection, /tip_position and every n-th "
         "/torque_command (the recorder's and the planner's copy; the loop uses every sample)",
         range=(1, 1000),
+        read_only=True,
+    )
+    loop_phase_step: float = param(
+        0.0,
+        "loop_mode thread: lock the loop's deadlines on to the encoder's frames (flexarm_node.loop.SamplePhase: "
+        "they creep 1 us a cycle earlier, and a cycle that finds no new frame moves them this much later), so "
+        "a cycle starts just after a frame came; 0: free-running deadlines, a cycle reads a frame up to a "
+        "period after it came",
+        "s",
+        name="loop.phase_step",
+        range=(0.0, 5e-4),
         read_only=True,
     )
 
@@ -119,6 +130,10 @@ class RigControllerNode(ControllerNode):
         self._n_checks = 0
         self._checker = PeriodicThread(self, hw_cfg.check_period, self._check, "rig-check")
         self._checker.start()
+        self.phase = None
+        if self.loop.mode == "thread" and cfg.loop_phase_step > 0:
+            self.phase = SamplePhase(step=cfg.loop_phase_step)
+            self.loop = ControlLoop(self, self._cycle, *self._loop_args, phase=self.phase)
         if self.loop.mode == "sensor":
             # Clocked by the sensor frames: the loop thread waits on the bus itself, one cycle per
             # arrival (lock-step; in real time, the encoder's 1 kHz is the clock, as a SYNC).
@@ -144,6 +159,8 @@ class RigControllerNode(ControllerNode):
     def _read_inputs(self, t0: float) -> None:
         now_ns = self.get_clock().now().nanoseconds
         self._batch = batch = self.hw.read(now_ns, time.monotonic())
+        if self.phase is not None:
+            self.phase.note(bool(batch.joints))
         for s in batch.joints:
             stamp = s.stamp_ns * 1e-9
             if self.guard.joint_ok(stamp, s.theta, s.theta_dot):
@@ -158,16 +175,18 @@ class RigControllerNode(ControllerNode):
             if self.guard.tip_ok(stamp, joint[4] if joint is not None else None) and math.isfinite(d.omega):
                 self.samples.put_tip(d.omega, t0, stamp)
 
-    def _send(self, tau: float | None, valve: float, ros_now: float) -> None:
+    def _send(self, tau: float | None, valve: float, ros_now: float) -> float:
         now_ns = self.get_clock().now().nanoseconds
         if self.config.actuation == "hydraulic":
             self.hw.write(now_ns, valve)
         elif tau is not None:
             self.hw.write(now_ns, tau)
+        t_command = time.perf_counter()
         # The copies for the rest of the graph go out after the command.
         self._publish_states(self._batch)
         if tau is not None and self._every("tau"):
             self.pub_tau.publish(messages.torque_command(ros_now, tau))
+        return t_command
 
     def _every(self, key: str) -> bool:
         n = self._n.get(key, 0)

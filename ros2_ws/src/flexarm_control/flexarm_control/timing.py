@@ -20,7 +20,7 @@ class TimingStats:
     """Per-cycle figures; a window for /diagnostics and the whole run for the report.
 
     period error = (start_k - start_{k-1}) - dt; wake-up lateness = start -
-    deadline (thread mode); latency = command published - the encoder sample
+    deadline (thread mode); latency = command sent (before the copies for the graph) - the encoder sample
     it used arrived in the node (None when the cycle reused an old sample);
     missed = deadlines skipped because a cycle overran whole periods.
     ``keep_run``: also keep every cycle (up to 10 min) for :meth:`report`; off,

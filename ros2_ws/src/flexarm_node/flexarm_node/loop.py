@@ -3,7 +3,8 @@
 Modes (a node's read-only ``loop_mode``):
 
 * ``thread``: a dedicated thread on ``time.perf_counter`` deadlines (rclpy timers jitter with
-  the executor's load; benchmarks/bench_control_timing.py);
+  the executor's load; benchmarks/bench_control_timing.py), optionally locked on to the
+  sensor's stream (:class:`SamplePhase`);
 * ``timer``: an rclpy wall timer in the executor (kept for comparison);
 * ``sensor``: one cycle per :meth:`ControlLoop.wake` (the node calls it on each new sample,
   so the sensor stream clocks the loop, as in lock-step simulation), with a watchdog cycle
@@ -36,6 +37,46 @@ from .safe_state_log import log_lines
 MODES = ("thread", "timer", "sensor")
 
 
+class SamplePhase:
+    """Locks a deadline loop on to a sensor's sample stream, as a fieldbus device locks on to the
+    master's SYNC (EtherCAT distributed clocks): free-running, a cycle reads a sample anywhere up
+    to a period after it came, and that wait adds to the sample -> command latency.
+
+    Fed once a cycle (:meth:`note`) with whether the cycle found a new sample. A cycle cannot
+    tell how long ago its sample came, only that it came, so the deadlines creep ``creep``
+    earlier each cycle that found one, and a cycle that found none (it started before the
+    arrival) moves them ``step`` later, at most ``slew`` a cycle (the period error the lock may
+    add). The cycles settle just after the arrivals: a cycle in about ``step / creep`` finds no
+    sample and reuses the last one; the wait after an arrival is about ``step`` at the most, plus
+    the arrivals' jitter. A stream that stops (``max_misses`` cycles running without a sample)
+    leaves the phase where it is. ROS-free."""
+
+    def __init__(self, step: float = 1e-4, creep: float = 1e-6, slew: float = 2e-5, max_misses: int = 3):
+        self.step, self.creep, self.slew, self.max_misses = step, creep, slew, max_misses
+        self._owed = 0.0  # how much later the deadlines still move [s] (negative: earlier)
+        self._misses = 0
+        self.cycles = self.cycles_without_sample = 0
+
+    def note(self, new_sample: bool) -> None:
+        self.cycles += 1
+        if new_sample:
+            self._misses = 0
+            self._owed -= self.creep
+            return
+        self.cycles_without_sample += 1
+        self._misses += 1
+        if self._misses == 1:
+            self._owed += self.step
+        elif self._misses > self.max_misses:
+            self._owed = 0.0  # no stream to lock on to
+
+    def correction(self) -> float:
+        """How much earlier the next deadline comes [s] (negative: later); takes it from what is owed."""
+        later = max(-self.slew, min(self.slew, self._owed))
+        self._owed -= later
+        return -later
+
+
 class ControlLoop:
     def __init__(
         self,
@@ -47,18 +88,20 @@ class ControlLoop:
         watchdog_period: Callable[[], float],
         realtime: RealtimeConfig = RealtimeConfig(),
         wait_for_sample: Callable[[float], bool] | None = None,
+        phase: SamplePhase | None = None,
     ):
         """``cycle(scheduled)``: one control cycle (``scheduled``: its deadline on perf_counter,
         None when unscheduled); ``timing``: counts ``late_cycles``, ``watchdog_cycles`` and
         ``missed``; ``watchdog_period()``: the sensor mode's longest wait [s], read each time
         (it may change at run time); ``realtime``: the loop thread's scheduling;
         ``wait_for_sample(timeout) -> bool``: in sensor mode, how the loop thread waits for a
-        sample itself (a node that reads its hardware in the cycle) instead of :meth:`wake`."""
+        sample itself (a node that reads its hardware in the cycle) instead of :meth:`wake`;
+        ``phase``: in thread mode, the sample stream the deadlines lock on to (the cycle feeds it)."""
         if mode not in MODES:
             raise ValueError(f"loop_mode {mode!r} not one of {MODES}")
         self._node, self._cycle, self.dt, self.mode = node, cycle, float(dt), mode
         self._timing, self._watchdog_period, self._realtime = timing, watchdog_period, realtime
-        self._wait = wait_for_sample
+        self._wait, self._phase = wait_for_sample, phase
         self._event = threading.Event()
         self._inputs: list[tuple[PolledSubscription, Callable]] = []
         self._running = False
@@ -142,7 +185,7 @@ class ControlLoop:
                 next_t += missed * dt
             if not self._run_cycle(next_t):
                 return
-            next_t += dt
+            next_t += dt if self._phase is None else dt - self._phase.correction()
 
     def _sensor_loop(self) -> None:
         self._make_realtime()

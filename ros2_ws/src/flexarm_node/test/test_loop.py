@@ -3,17 +3,15 @@ samples stop, overruns counted as missed periods, a failing cycle logged and the
 
 from __future__ import annotations
 
-import os
 import threading
 import time
-from pathlib import Path
 
+import numpy as np
 import pytest
 import rclpy
 
-from flexarm_node.loop import ControlLoop
-
-REPO_ROOT = Path(__file__).resolve().parents[4]
+from flexarm_node.loop import ControlLoop, SamplePhase
+from flexarm_node.loopback import loopback_context
 
 
 class Counts:
@@ -26,15 +24,10 @@ class Counts:
 
 @pytest.fixture
 def node():
-    # Loopback only, whoever runs the file (as the driver package's InProcessGraph does).
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(REPO_ROOT / "config" / "fastdds_localhost.xml"))
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=int(os.environ.get("ROS_DOMAIN_ID", "0")))
-    n = rclpy.create_node("loop_test", context=ctx, start_parameter_services=False)
-    yield n
-    n.destroy_node()
-    rclpy.shutdown(context=ctx)
+    with loopback_context() as ctx:
+        n = rclpy.create_node("loop_test", context=ctx, start_parameter_services=False)
+        yield n
+        n.destroy_node()
 
 
 def _wait(predicate, timeout=10.0):
@@ -122,3 +115,47 @@ def test_thread_mode_takes_its_inputs_in_the_loop_thread_with_no_executor(node):
         loop.stop()
     assert [d for d, _ in got] == [0.0, 1.0, 2.0, 3.0, 4.0]
     assert {name for _, name in got} == {"control_1khz"}
+
+
+def _run_against_a_stream(phase, start, cycles=3000, dt=1e-3, delay=3e-4, jitter=5e-5, seed=1):
+    """A deadline loop's cycle starts against a 1 kHz sample stream (sample k stamped k dt,
+    arriving ``delay`` + U(0, jitter) later): per cycle that read a new sample, the wait after
+    its arrival; the periods; how many cycles found none."""
+    rng = np.random.default_rng(seed)
+    arrivals = np.arange(cycles + 10) * dt + delay + rng.uniform(0, jitter, cycles + 10)
+    next_t, taken, waits, periods, last, without = start, -1, [], [], None, []
+    for _ in range(cycles):
+        k = int(np.searchsorted(arrivals, next_t)) - 1  # the newest sample arrived by now
+        new = k > taken
+        if phase is not None:
+            phase.note(new)
+        without.append(not new)
+        if new:
+            waits.append(next_t - arrivals[k])
+            taken = k
+        if last is not None:
+            periods.append(next_t - last)
+        last = next_t
+        next_t += dt if phase is None else dt - phase.correction()
+    return np.array(waits), np.array(periods), np.array(without)
+
+
+@pytest.mark.parametrize("start", [0.1e-3, 0.35e-3, 0.9e-3])
+def test_the_sample_phase_locks_the_deadlines_on_to_the_stream_just_after_each_arrival(start):
+    free, _, _ = _run_against_a_stream(None, start)
+    waits, periods, without = _run_against_a_stream(SamplePhase(step=1e-4, creep=1e-6), start)
+    settled = waits[-1000:]  # from any phase within 1 ms / creep = 1000 cycles
+    assert np.percentile(settled, 99) < 1e-4 + 5e-5 + 2e-5  # the step, the arrivals' jitter, a slew
+    assert without[-1500:].mean() < 0.02  # about creep / step of the cycles reuse the last sample
+    assert np.all(np.abs(periods - 1e-3) <= 2e-5 + 1e-12)  # the lock bends a period by 2 % at most
+    if start < 0.3e-3 or start > 0.4e-3:  # free-running away from the arrivals, the wait stays
+        assert np.median(free) > 2.5e-4 > np.median(settled)
+
+
+def test_a_stream_that_stops_leaves_the_phase_alone():
+    p = SamplePhase(step=1e-4, slew=2e-5, max_misses=3)
+    p.note(False)  # one miss: the next deadlines come later, a slew at a time
+    assert p.correction() == -2e-5
+    for _ in range(4):
+        p.note(False)
+    assert p.correction() == 0.0 and p.cycles_without_sample == 5

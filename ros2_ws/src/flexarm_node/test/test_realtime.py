@@ -101,3 +101,22 @@ def test_the_other_threads_go_below_the_loop_or_the_refusal_is_said():
     assert out["others"] == [[os.SCHED_FIFO, 5], [os.SCHED_FIFO, 5]]  # every SCHED_OTHER thread
     assert out["caller"] == 7  # a thread already real time is left as it is
     assert out["applied"] and out["applied"][0].endswith("SCHED_FIFO 5")
+
+
+def test_the_start_up_heap_is_frozen_so_a_full_collection_skips_it():
+    import gc
+
+    from flexarm_node.realtime import RealtimeConfig
+
+    heap = [[i] for i in range(50_000)]  # containers the collector would scan on every full pass
+    try:
+        res = RealtimeConfig(freeze_gc=True).apply()
+        # Frozen objects sit in the permanent generation, which no collection scans (Python's gc docs).
+        assert gc.get_freeze_count() >= len(heap)
+        assert any(line.startswith("GC: ") and "frozen" in line for line in res.applied)
+        gc.unfreeze()
+        assert RealtimeConfig(freeze_gc=False).apply().applied == []
+        assert gc.get_freeze_count() == 0
+    finally:
+        gc.unfreeze()
+        del heap

@@ -18,6 +18,8 @@ nodes:
                  flexarm_control/config/controller_damped.yaml, flexarm_control/config/controller_realtime.yaml]
     # The topics' copies at 100 Hz (the loop takes every 1 kHz sample): at 1 kHz they and the
     # recorder's share of them cost the graph 0.4 of a core (docs/realtime.md, the rig process).
-    overrides: {state_decimation: 10}
+    # The loop's deadlines locked on to the encoder's frames: a cycle starts just after one came
+    # (sample -> command latency p99 1.24 -> 0.86 ms in the rig deployment, docs/realtime.md).
+    overrides: {state_decimation: 10, loop.phase_step: 1.0e-4}
     required: true
     delay_s: 1.0
