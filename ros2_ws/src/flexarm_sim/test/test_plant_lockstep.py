@@ -118,8 +118,11 @@ def test_lockstep_ticks_only_on_commands(plant):
         p = load_params()
         model = ArmModel(p)
         tau_hold = model.holding_torque(0.7)
-        # Tick 0 went out before we connected: a first (holding) command releases tick 1.
-        time.sleep(0.2)
+        # Tick 0 goes out once the plant's loop starts, before or after we connected: taken
+        # here if it came. A first (holding) command then releases tick 1.
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            bus.recv(timeout=0.05)
         bus.send(
             can.Message(arbitration_id=W.torque_id, data=encode_torque(tau_hold, 15, True, W), is_extended_id=False)
         )
