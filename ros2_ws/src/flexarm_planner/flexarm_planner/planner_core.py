@@ -98,8 +98,6 @@ class PlannerCore:
         theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S,
         shaper_mode: str = "clamped",
         plan_lead_s: float = 0.5,
-        replan_error_rad: float = math.radians(5.0),
-        replan_after_s: float = 1.0,
     ) -> None:
         if not (math.isfinite(stale_timeout_s) and stale_timeout_s > 0):
             raise PlannerError(f"stale_timeout_s must be > 0, got {stale_timeout_s}")
@@ -143,12 +141,6 @@ class PlannerCore:
         self.hold_t_s = 0.0
         self._interrupted = False
         self.latencies_s: collections.deque = collections.deque(maxlen=200)
-        # An open-loop plan the arm stopped following (the controller held after a safe state
-        # mid-move and re-armed where the arm was): the rest of it cannot be joined, so after
-        # this long this far off it, a new plan from the measured angle.
-        self.replan_error_rad, self.replan_after_s = float(replan_error_rad), float(replan_after_s)
-        self._off_plan_since = math.nan
-        self.replans = 0
 
     # ----------------------------------------------------------------- inputs
     def on_joint_state(self, theta: float, theta_dot: float, effort: float, t_s: float) -> bool:
@@ -295,10 +287,6 @@ class PlannerCore:
                 f"{math.degrees(self.theta_hold):.3f} deg",
                 new=True,
             )
-        if self._arm_left_the_plan(now_s):
-            self.theta_hold = min(max(self.joint.value[0], 0.0), math.pi / 2)
-            self._interrupted, self._off_plan_since = True, math.nan
-            self.replans += 1
         if self._interrupted:
             # After a hold mid-move the plan restarts from where θ_d stopped (a new plan).
             self._interrupted = False
@@ -307,21 +295,6 @@ class PlannerCore:
         if self.kind == "sac":
             return self._tick_sac(now_s)
         return self._tick_open_loop(now_s)
-
-    def _arm_left_the_plan(self, now_s: float) -> bool:
-        """True once the measured θ has been over replan_error_rad off the open-loop plan's θ_d
-        for replan_after_s."""
-        if self.kind == "sac" or self._interrupted or not math.isfinite(self.plan_stamp_s) or self.joint is None:
-            self._off_plan_since = math.nan
-            return False
-        t_local = min(max(float(now_s) - self.plan_stamp_s - self._offset_s, 0.0), self.planner.total_duration_s)
-        theta_d = float(self.planner.sample(np.array([t_local]))[0][0])
-        if abs(self.joint.value[0] - theta_d) <= self.replan_error_rad:
-            self._off_plan_since = math.nan
-            return False
-        if not math.isfinite(self._off_plan_since):
-            self._off_plan_since = float(now_s)
-        return float(now_s) - self._off_plan_since >= self.replan_after_s
 
     def _tick_open_loop(self, now_s: float) -> TickResult:
         """CPT / ZV / ZVD: the whole rest of the plan (and of a queued move), on the plan's
@@ -435,7 +408,6 @@ class PlannerCore:
             "theta_d": self.current_theta_d(),
             "last_refusal": self.last_refusal,
             "dropped": dict(self.dropped),
-            "replans": self.replans,
             "step_latency_p50_us": p50,
             "step_latency_p99_us": p99,
         }

@@ -275,7 +275,6 @@ class SacPlannerNode(Node):
             "theta_d_deg": f"{math.degrees(cs['theta_d']):.3f}",
             "last_refusal": cs["last_refusal"] or "-",
             "dropped_inputs": ", ".join(f"{k}={v}" for k, v in cs["dropped"].items()) or "0",
-            "replans_arm_off_plan": str(cs["replans"]),
             "step_latency_p50_us": f"{cs['step_latency_p50_us']:.1f}",
             "step_latency_p99_us": f"{cs['step_latency_p99_us']:.1f}",
             "foreign_publishers": "; ".join(self.foreign) or "none",

@@ -25,14 +25,6 @@ def _feed(c, t, theta=0.5):
     c.on_torque(800.0, t)
 
 
-def _on_plan(c, t):
-    """θ of an arm that follows the current open-loop plan exactly."""
-    if not math.isfinite(c.plan_stamp_s):
-        return c.theta_hold
-    t_local = min(max(t - c.plan_stamp_s - c._offset_s, 0.0), c.planner.total_duration_s)
-    return float(c.planner.sample(np.array([t_local]))[0][0])
-
-
 def test_waits_for_joint_states_and_refuses_targets_before():
     c = _core()
     assert c.tick(0.0).segment is None
@@ -241,8 +233,8 @@ def test_a_long_stale_spell_mid_move_holds_where_the_reference_stopped(kind):
     _feed(c, 0.0, theta=0.5)
     assert c.request_target(1.0, 0.0)[0]
     t = 0.0
-    for _ in range(40):  # 4 s into the move, the arm on the plan
-        _feed(c, t, theta=_on_plan(c, t))
+    for _ in range(40):  # 4 s into the move
+        _feed(c, t)
         r = c.tick(t)
         t = round(t + 0.1, 10)
     t_stale = t + 0.6  # the first tick with the inputs stale: the reference ran on until then
@@ -257,44 +249,3 @@ def test_a_long_stale_spell_mid_move_holds_where_the_reference_stopped(kind):
     _feed(c, t + 1.7)
     r = c.tick(t + 1.7)  # fresh again: a new plan from the held angle
     assert r.state == "moving" and r.segment.theta_d[0] == pytest.approx(expected, abs=1e-9)
-
-
-@pytest.mark.parametrize("kind", ["cpt", "zvd"])
-def test_an_arm_that_stopped_following_the_plan_gets_a_new_one_from_where_it_is(kind):
-    # The controller held after a transient safe state mid-move and re-armed where the arm was:
-    # the plan's rest cannot be joined (it refused each publication as too fast), so the planner
-    # re-plans from the measured angle once the arm has stayed 5 deg off it for 1 s.
-    c = _core(kind)
-    _feed(c, 0.0, theta=0.5)
-    assert c.request_target(1.0, 0.0)[0]
-    t, stuck = 0.0, 0.55
-    for _ in range(20):  # following the plan: never re-planned
-        _feed(c, t, theta=_on_plan(c, t))
-        assert c.tick(t).state == "moving"
-        t = round(t + 0.1, 10)
-    assert c.replans == 0
-    first_stamp = c.plan_stamp_s
-    states = []
-    for _ in range(40):  # the arm stays at 0.55 rad while the plan runs on
-        _feed(c, t, theta=stuck)
-        states.append((c.tick(t), t))
-        t = round(t + 0.1, 10)
-    assert c.replans >= 1
-    r, t_r = next((r, tt) for r, tt in states if r.stamp_s != first_stamp)
-    assert r.state == "moving" and r.segment.theta_d[0] == pytest.approx(stuck, abs=1e-9)
-    assert r.stamp_s >= t_r  # a plan from now on (its lead), not the old time base
-    # Off by more than 5 deg for at least 1 s before it.
-    off = [tt for rr, tt in states if rr.stamp_s == first_stamp]
-    assert off and t_r - off[0] >= 1.0 - 1e-9
-
-
-def test_a_lagging_arm_within_the_bound_keeps_its_plan():
-    c = _core("zvd")
-    _feed(c, 0.0, theta=0.5)
-    assert c.request_target(1.0, 0.0)[0]
-    t = 0.0
-    for _ in range(60):  # 4 deg behind the plan throughout
-        _feed(c, t, theta=max(_on_plan(c, t) - np.radians(4.0), 0.5))
-        c.tick(t)
-        t = round(t + 0.1, 10)
-    assert c.replans == 0
