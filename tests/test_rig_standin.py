@@ -31,6 +31,10 @@ def test_the_standin_sends_the_rigs_frames_for_the_arm_at_rest_and_takes_command
         bus = can.Bus(interface="socketcand", channel="can0", host="127.0.0.1", port=can_port)
         trk = socket.create_connection(("127.0.0.1", trk_port), timeout=10)
         try:
+            for k in range(5):  # plant.yaml's actuator: the hub drive; taken while we read
+                bus.send(
+                    can.Message(arbitration_id=W.torque_id, data=encode_torque(0.0, k, True, W), is_extended_id=False)
+                )
             enc, forces = [], []
             end = time.monotonic() + 20
             while len(enc) < 300 and time.monotonic() < end:
@@ -41,13 +45,10 @@ def test_the_standin_sends_the_rigs_frames_for_the_arm_at_rest_and_takes_command
                     enc.append((m.timestamp, decode_encoder(m.arbitration_id, bytes(m.data), W)))
                 elif m.arbitration_id == W.load_cell_id:
                     forces.append(decode_load_cell(m.arbitration_id, bytes(m.data), W).force)
-            for k in range(5):  # plant.yaml's actuator: the hub drive
-                bus.send(
-                    can.Message(arbitration_id=W.torque_id, data=encode_torque(0.0, k, True, W), is_extended_id=False)
-                )
             buf = b""
             while buf.count(b"\n") < 12 and time.monotonic() < end:
                 buf += trk.recv(4096)
+            time.sleep(1.0)  # a loaded machine: the server thread takes the commands late
         finally:
             bus.shutdown()
             trk.close()
