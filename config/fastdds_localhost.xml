@@ -40,6 +40,11 @@
       <transport_descriptor>
         <transport_id>flexarm_shm</transport_id>
         <type>SHM</type>
+        <!-- A reader process descheduled for tens of ms on two loaded cores must not lose the
+             1 kHz streams: each participant's segment holds 4 MB of samples (default 512 KB) and
+             its listening port 4096 of them (default 512, about 0.1 s of the graph's traffic). -->
+        <segment_size>4194304</segment_size>
+        <port_queue_capacity>4096</port_queue_capacity>
       </transport_descriptor>
     </transport_descriptors>
 
