@@ -64,12 +64,12 @@ class ControllerNode(ManagedNode):
         # The whole-run samples only when a report will be written (they cost ~80 MB per 10 min).
         self.timing = TimingStats(self.config.dt, keep_run=bool(v.get("timing_report")))
         self.timing.count("late_cycles", 0)  # on /diagnostics from the start, 0 until seen
-        self.samples = LatestSamples(self.timing)
-        late_bound = 1.0 if v["loop_mode"] == "sensor" else v["loop.max_late_fraction"]  # sensor: no rate to hold
-        self.health = LoopHealth(self.config.dt, late_bound)
+        self.samples = LatestSamples(self.timing)  # below: in sensor mode no rate to hold (late bound 1)
+        self.health = LoopHealth(self.config.dt, 1.0 if v["loop_mode"] == "sensor" else v["loop.max_late_fraction"])
         self.report, self._last_out, self._aux_count = StateReport(), None, 0
         self.trajectory = TrajectoryWatch(v["trajectory_warn_timeout"])
-        self.guard = InputGuard(self, v, self.arm_params, self.config.limits, self.timing, self._publish_diagnostics)
+        say_now = lambda: self.loop.defer(self._publish_diagnostics)  # noqa: E731 - off the loop thread
+        self.guard = InputGuard(self, v, self.arm_params, self.config.limits, self.timing, say_now)
         watchdog_period = lambda: 0.5 * self.config.limits.joint_timeout  # noqa: E731 - limits change at run time
         self._loop_args = (self.config.dt, v["loop_mode"], self.timing, watchdog_period, self.node_config.realtime)
         self.loop = ControlLoop(self, self._cycle, *self._loop_args)
@@ -192,7 +192,7 @@ class ControllerNode(ManagedNode):
         latency = None if t_recv is None else self._t_command - t_recv  # to the command, not the copies after it
         self.timing.cycle(t0 if scheduled is None else scheduled, t0, time.perf_counter(), latency)
         if self.report.update(out, self.trajectory.update(ros_now), self.core.status, self.get_logger()):
-            self._publish_diagnostics()
+            self.loop.defer(self._publish_diagnostics)
 
     def _publish(self, out, ros_now) -> None:
         tau, valve = self.core.command(out)
@@ -205,8 +205,8 @@ class ControllerNode(ManagedNode):
             return
         stamp = self.get_clock().now().to_msg()
         if out.estimate is not None:
-            self.pub_est.publish(messages.estimate(stamp, out.estimate))
-        self.pub_ref.publish(messages.reference(stamp, out, tau))
+            self.loop.publish(self.pub_est, messages.estimate(stamp, out.estimate))
+        self.loop.publish(self.pub_ref, messages.reference(stamp, out, tau))
 
     def _publish_diagnostics(self) -> None:
         st = controller_status(

@@ -185,7 +185,7 @@ class RigControllerNode(ControllerNode):
         # The copies for the rest of the graph go out after the command.
         self._publish_states(self._batch)
         if tau is not None and self._every("tau"):
-            self.pub_tau.publish(messages.torque_command(ros_now, tau))
+            self.loop.publish(self.pub_tau, messages.torque_command(ros_now, tau))
         return t_command
 
     def _every(self, key: str) -> bool:
@@ -200,7 +200,7 @@ class RigControllerNode(ControllerNode):
                 msg = JointState(name=[name], position=[s.theta], velocity=[s.theta_dot])
                 msg.effort = [s.effort] if s.effort is not None else []
                 _stamp(msg.header, s.stamp_ns)
-                self.pub_js.publish(msg)
+                self.loop.publish(self.pub_js, msg)
         frame = self._frame_id
         for d in batch.deflections:
             if self._every("tip"):
@@ -208,14 +208,14 @@ class RigControllerNode(ControllerNode):
                 msg.velocity = [d.rate] if d.rate is not None else []
                 msg.header.frame_id = frame
                 _stamp(msg.header, d.stamp_ns)
-                self.pub_def.publish(msg)
+                self.loop.publish(self.pub_def, msg)
         for p in batch.positions:
             if self._every("pos"):
                 msg = PointStamped()
                 msg.header.frame_id = frame
                 _stamp(msg.header, p.stamp_ns)
                 msg.point.x, msg.point.y, msg.point.z = p.x, p.y, p.z
-                self.pub_pos.publish(msg)
+                self.loop.publish(self.pub_pos, msg)
 
     # ---------------------------------------------------------------- checks and e-stop
     def _check(self) -> None:

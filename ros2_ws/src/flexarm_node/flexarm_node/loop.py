@@ -17,6 +17,10 @@ ros2_control controller manager reads its hardware before the update: the execut
 wakes for a 1 kHz input (a wake costs a tenth of a core per topic) and its thread never holds
 the GIL the loop waits for.
 
+Outputs other than the command (:meth:`ControlLoop.publish`, :meth:`ControlLoop.defer`) go
+through a :class:`~flexarm_node.publish_queue.PublishQueue` while a loop thread runs: a DDS
+publish that blocks holds that thread, not the loop.
+
 The loop threads take the real-time scheduling asked for (:mod:`flexarm_node.realtime`) and
 say on the console what took effect. Late and missed periods are counted in the node's
 timing statistics (``count(key)`` and ``missed``), never caught up in a burst.
@@ -31,7 +35,8 @@ from typing import Callable
 import rclpy
 
 from .node_support import PolledSubscription
-from .realtime import RealtimeConfig
+from .publish_queue import PublishQueue
+from .realtime import RealtimeConfig, StallDump
 from .safe_state_log import log_lines
 
 MODES = ("thread", "timer", "sensor")
@@ -107,6 +112,8 @@ class ControlLoop:
         self._running = False
         self._thread = None
         self._timer = None
+        self._out = PublishQueue(node, name="control_publish")
+        timing.count("publish_queue_dropped", 0)
 
     def start(self) -> None:
         self._running = True
@@ -115,6 +122,7 @@ class ControlLoop:
             return
         target = self._deadline_loop if self.mode == "thread" else self._sensor_loop
         name = "control_1khz" if self.mode == "thread" else "control_sensor"
+        self._out.start()
         self._thread = threading.Thread(target=target, name=name, daemon=True)
         self._thread.start()
 
@@ -124,12 +132,23 @@ class ControlLoop:
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=1.0)
         self._thread = None
+        self._out.stop()
         if self._timer is not None:
             try:
                 self._node.destroy_timer(self._timer)
             except Exception:  # noqa: BLE001 - the context already down at the process's end
                 pass
             self._timer = None
+
+    def publish(self, publisher, msg) -> None:
+        """An output that is not the command: queued for the publish thread while a loop thread
+        runs (a full queue drops it, counted as ``publish_queue_dropped``), else published now."""
+        if not self._out.publish(publisher, msg):
+            self._timing.count("publish_queue_dropped")
+
+    def defer(self, fn: Callable[[], None]) -> None:
+        """``fn()`` on the publish thread while a loop thread runs (coalesced), else now."""
+        self._out.call(fn)
 
     def subscribe(self, msg_type, topic: str, callback: Callable, qos):
         """An input of the loop, ``callback(msg)`` per message (module docstring)."""
@@ -171,7 +190,9 @@ class ControlLoop:
         self._make_realtime()
         dt = self.dt
         next_t = time.perf_counter() + dt
+        stall = StallDump(self._realtime.stall_dump_ms * 1e-3)
         while self._alive():
+            stall.kick()
             now = time.perf_counter()
             if now < next_t:
                 time.sleep(next_t - now)
@@ -184,12 +205,15 @@ class ControlLoop:
                 self._timing.missed += missed
                 next_t += missed * dt
             if not self._run_cycle(next_t):
-                return
+                break
             next_t += dt if self._phase is None else dt - self._phase.correction()
+        stall.cancel()
 
     def _sensor_loop(self) -> None:
         self._make_realtime()
+        stall = StallDump(self._realtime.stall_dump_ms * 1e-3)
         while self._alive():
+            stall.kick()
             # Half the stale timeout: a single lost sample gets a cycle on the last one while it
             # is still fresh (the command stream, and in lock-step the plant, go on); samples
             # that stay away are stale at the next watchdog cycle, and the cycle goes safe.
@@ -199,6 +223,7 @@ class ControlLoop:
                 got = self._event.wait(self._watchdog_period())
                 self._event.clear()
             if not self._run_cycle(None):
-                return
+                break
             if not got:
                 self._timing.count("watchdog_cycles")
+        stall.cancel()

@@ -14,6 +14,7 @@ as a rig PC gets from /etc/security/limits.conf) it says so and the loop runs as
 
 from __future__ import annotations
 
+import faulthandler
 import gc
 import os
 import sys
@@ -63,6 +64,16 @@ class RealtimeConfig:
         read_only=True,
     )
 
+    stall_dump_ms: float = param(
+        0.0,
+        "diagnosis: when the time-critical thread does not come round for this long, every thread's Python "
+        "stack goes to stderr (faulthandler; it shows what held the loop, e.g. a publish holding the GIL); "
+        "0: off",
+        "ms",
+        read_only=True,
+        range=(0.0, 10000.0),
+    )
+
     def __post_init__(self) -> None:
         parse_cpus(self.cpus)  # ValueError on a bad CPU list, at start
 
@@ -72,6 +83,23 @@ class RealtimeConfig:
         others = make_other_threads_realtime(self.other_threads_priority)
         frozen = [freeze_start_up_heap()] if self.freeze_gc else []
         return RealtimeResult(res.applied + others.applied + frozen, res.refused + others.refused)
+
+
+class StallDump:
+    """``realtime.stall_dump_ms``: :meth:`kick` once per round of the loop; a round that takes
+    longer than ``after_s`` gets every thread's stack on stderr, from faulthandler's own C thread
+    (it needs no GIL, so it catches a thread that holds it). ``after_s`` 0: does nothing."""
+
+    def __init__(self, after_s: float):
+        self.after_s = float(after_s)
+
+    def kick(self) -> None:
+        if self.after_s > 0:
+            faulthandler.dump_traceback_later(self.after_s, file=sys.stderr)
+
+    def cancel(self) -> None:
+        if self.after_s > 0:
+            faulthandler.cancel_dump_traceback_later()
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ from flexarm_driver.extrinsics import plane_to_base_link
 from flexarm_node import topics
 from flexarm_node.config_params import BoundConfig
 from flexarm_node.diagnostics import Diagnostics
+from flexarm_node.realtime import StallDump
 from flexarm_node.run import make_executor, run_node
 from flexarm_node.safe_state_log import log_lines
 
@@ -118,7 +119,9 @@ class PlantNode(Node):
         rig, dt = self.rig, self.rig.dt
         k, skipped = 0, 0.0
         t0_perf, t0_wall = time.perf_counter(), time.time()
+        stall = StallDump(self.cfg.realtime.stall_dump_ms * 1e-3)
         while self._running:
+            stall.kick()
             # Realtime: tick k happens at t0 + k dt (+ resync skips), so samples stay dt apart in
             # their stamps; if the plant runs late its frames leave late, which the receivers
             # see as latency (and /diagnostics as lag).
@@ -151,6 +154,7 @@ class PlantNode(Node):
                     time.sleep(max(min(next_tick, due if due is not None else next_tick) - now, 0.0))
                 skipped += rig.note_lag(time.perf_counter() - next_tick)
             k += 1
+        stall.cancel()
 
     # --- ground truth ---------------------------------------------------------------------------
     def _refresh_truth_listeners(self) -> None:

@@ -21,5 +21,9 @@ nodes:
     # The loop's deadlines locked on to the encoder's frames: a cycle starts just after one came
     # (sample -> command latency p99 1.24 -> 0.86 ms in the rig deployment, docs/realtime.md).
     overrides: {state_decimation: 10, loop.phase_step: 1.0e-4}
+    # rclpy's publish holds the GIL while Fast DDS sends; a synchronous send to a reader just
+    # discovered blocked 325 ms at start-up (the whole process: the loop, the sensors stale, the
+    # valve tripped). Asynchronous, a publish only queues: the command leaves on CAN, not DDS.
+    env: {RMW_FASTRTPS_PUBLICATION_MODE: ASYNCHRONOUS}
     required: true
     delay_s: 1.0
