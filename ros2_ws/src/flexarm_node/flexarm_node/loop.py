@@ -60,15 +60,14 @@ class SamplePhase:
         self.step, self.creep, self.slew, self.max_misses = step, creep, slew, max_misses
         self._owed = 0.0  # how much later the deadlines still move [s] (negative: earlier)
         self._misses = 0
-        self.cycles = self.cycles_without_sample = 0
 
     def note(self, new_sample: bool) -> None:
-        self.cycles += 1
+        """Whether this cycle found a new sample (the node counts those without one:
+        ``cycles_without_new_joint_sample``)."""
         if new_sample:
             self._misses = 0
             self._owed -= self.creep
             return
-        self.cycles_without_sample += 1
         self._misses += 1
         if self._misses == 1:
             self._owed += self.step

@@ -158,4 +158,6 @@ def test_a_stream_that_stops_leaves_the_phase_alone():
     assert p.correction() == -2e-5
     for _ in range(4):
         p.note(False)
-    assert p.correction() == 0.0 and p.cycles_without_sample == 5
+    assert p.correction() == 0.0
+    p.note(False)
+    assert p.correction() == 0.0  # still no stream: nothing owed
