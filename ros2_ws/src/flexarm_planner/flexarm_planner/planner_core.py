@@ -21,6 +21,11 @@ calls this; the tests drive it directly.
   last value, zero velocity and acceleration): a planner in doubt stops the
   reference where it is and reports an error, it never extrapolates. Before
   the first joint state it returns nothing (there is no safe angle to hold yet).
+* An open-loop move the arm stopped following (over ``OFF_PLAN_RAD`` off the plan for
+  ``OFF_PLAN_S`` of sample time: the controller held it in a safe state or an e-stop) ends
+  there, said as an error: θ_d holds where the arm is until the next target. Its rest cannot
+  be joined (the controller refuses a plan it would need a jump to follow), and resuming it
+  by itself once the controller re-arms would start a motion nobody asked for.
 """
 
 from __future__ import annotations
@@ -49,6 +54,9 @@ OK, WARN, ERROR = 0, 1, 2
 
 #: a sample stamped further ahead of the node's clock than this is timed on receipt instead
 MAX_STAMP_AHEAD_S = 0.05
+#: an open-loop move ends when the arm stays this far off its plan for this long (the controller's
+#: tracking error in a move is under 1 deg, docs/control.md; a safe state mid-move leaves it tens)
+OFF_PLAN_RAD, OFF_PLAN_S = math.radians(5.0), 1.0
 
 
 def sample_time(stamp_s: float, now_s: float, max_ahead_s: float = MAX_STAMP_AHEAD_S) -> float:
@@ -98,6 +106,8 @@ class PlannerCore:
         theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S,
         shaper_mode: str = "clamped",
         plan_lead_s: float = 0.5,
+        off_plan_rad: float = OFF_PLAN_RAD,
+        off_plan_s: float = OFF_PLAN_S,
     ) -> None:
         if not (math.isfinite(stale_timeout_s) and stale_timeout_s > 0):
             raise PlannerError(f"stale_timeout_s must be > 0, got {stale_timeout_s}")
@@ -141,6 +151,9 @@ class PlannerCore:
         self.hold_t_s = 0.0
         self._interrupted = False
         self.latencies_s: collections.deque = collections.deque(maxlen=200)
+        self.off_plan_rad, self.off_plan_s = float(off_plan_rad), float(off_plan_s)
+        self._off_plan_since = math.nan  # stamp of the first sample of the current spell off the plan
+        self.moves_ended_off_plan = 0
 
     # ----------------------------------------------------------------- inputs
     def on_joint_state(self, theta: float, theta_dot: float, effort: float, t_s: float) -> bool:
@@ -294,7 +307,44 @@ class PlannerCore:
             self.plan_stamp_s, self._offset_s, self._queued = math.nan, 0.0, None
         if self.kind == "sac":
             return self._tick_sac(now_s)
+        off = self._arm_off_the_plan()
+        if off is not None:
+            return self._end_move_off_plan(now_s, off)
         return self._tick_open_loop(now_s)
+
+    def _arm_off_the_plan(self) -> float | None:
+        """How far [rad] the measured θ is off the open-loop plan once it has stayed over
+        ``off_plan_rad`` off it for ``off_plan_s`` of sample time, else None. Compared where θ_d
+        was at the sample's own stamp: a sample that waited in a queue is not a lag of the arm."""
+        j = self.joint
+        if j is None or not math.isfinite(self.plan_stamp_s):
+            self._off_plan_since = math.nan
+            return None
+        t_local = min(max(j.t_s - self.plan_stamp_s - self._offset_s, 0.0), self.planner.total_duration_s)
+        off = abs(j.value[0] - float(self.planner.sample(np.array([t_local]))[0][0]))
+        if not off > self.off_plan_rad:
+            self._off_plan_since = math.nan
+            return None
+        if not math.isfinite(self._off_plan_since):
+            self._off_plan_since = j.t_s
+        return off if j.t_s - self._off_plan_since >= self.off_plan_s else None
+
+    def _end_move_off_plan(self, now_s: float, off: float) -> TickResult:
+        """The arm stopped following the plan (the controller held it: a safe state, an e-stop):
+        the rest of the plan cannot be joined from there, and resuming the move by itself once the
+        controller re-arms would start a motion nobody asked for. The move ends; θ_d holds where
+        the arm is until the next target."""
+        deg = math.degrees
+        theta = min(max(self.joint.value[0], 0.0), math.pi / 2)
+        text = (
+            f"move to {deg(self.theta_T):.2f} deg ended at {deg(theta):.2f} deg: the arm stayed over "
+            f"{deg(self.off_plan_rad):g} deg off the plan for {self.off_plan_s:g} s ({deg(off):.1f} deg; the "
+            "controller held it: a safe state or an e-stop); holding there, send the target again"
+        )
+        self.theta_hold, self.moving, self._queued, self._off_plan_since = theta, False, None, math.nan
+        self.moves_ended_off_plan += 1
+        self.last_refusal = text
+        return self._hold(now_s, "holding", ERROR, text, new=True)
 
     def _tick_open_loop(self, now_s: float) -> TickResult:
         """CPT / ZV / ZVD: the whole rest of the plan (and of a queued move), on the plan's
@@ -407,6 +457,7 @@ class PlannerCore:
             "theta_T": self.theta_T,
             "theta_d": self.current_theta_d(),
             "last_refusal": self.last_refusal,
+            "moves_ended_off_plan": self.moves_ended_off_plan,
             "dropped": dict(self.dropped),
             "step_latency_p50_us": p50,
             "step_latency_p99_us": p99,

@@ -25,6 +25,14 @@ def _feed(c, t, theta=0.5):
     c.on_torque(800.0, t)
 
 
+def _on_plan(c, t):
+    """θ of an arm that follows the current open-loop plan exactly, at sample time t."""
+    if not math.isfinite(c.plan_stamp_s):
+        return c.theta_hold
+    t_local = min(max(t - c.plan_stamp_s - c._offset_s, 0.0), c.planner.total_duration_s)
+    return float(c.planner.sample(np.array([t_local]))[0][0])
+
+
 def test_waits_for_joint_states_and_refuses_targets_before():
     c = _core()
     assert c.tick(0.0).segment is None
@@ -69,7 +77,7 @@ def test_good_move_reaches_target_then_idles():
     assert c.request_target(0.6, 0.0)[0]
     t, last = 0.0, None
     for _ in range(200):
-        _feed(c, t)
+        _feed(c, t, theta=_on_plan(c, t))
         last = c.tick(t)
         t += 0.1
         if last.state == "settled":
@@ -169,11 +177,11 @@ def test_the_same_target_again_mid_move_does_not_restart_the_move():
     assert ok
     res = []
     for k in range(1, 40):
-        _feed(c, 0.1 * k, math.radians(10.0))
+        _feed(c, 0.1 * k, _on_plan(c, 0.1 * k))
         res.append(c.tick(0.1 * k))
     ok, msg = c.request_target(math.radians(60.0), 4.0)  # a client retrying
     assert ok and "already moving" in msg
-    _feed(c, 4.0, math.radians(10.0))
+    _feed(c, 4.0, _on_plan(c, 4.0))
     nxt = c.tick(4.0)
     # the plan goes on: same time base, and its knots are the old plan's (no re-plan from rest)
     assert nxt.stamp_s == res[-1].stamp_s == res[0].stamp_s
@@ -233,8 +241,8 @@ def test_a_long_stale_spell_mid_move_holds_where_the_reference_stopped(kind):
     _feed(c, 0.0, theta=0.5)
     assert c.request_target(1.0, 0.0)[0]
     t = 0.0
-    for _ in range(40):  # 4 s into the move
-        _feed(c, t)
+    for _ in range(40):  # 4 s into the move, the arm on the plan
+        _feed(c, t, theta=_on_plan(c, t))
         r = c.tick(t)
         t = round(t + 0.1, 10)
     t_stale = t + 0.6  # the first tick with the inputs stale: the reference ran on until then
@@ -249,3 +257,60 @@ def test_a_long_stale_spell_mid_move_holds_where_the_reference_stopped(kind):
     _feed(c, t + 1.7)
     r = c.tick(t + 1.7)  # fresh again: a new plan from the held angle
     assert r.state == "moving" and r.segment.theta_d[0] == pytest.approx(expected, abs=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["cpt", "zvd"])
+def test_a_move_the_arm_stopped_following_ends_and_holds_where_the_arm_is(kind):
+    # The controller held after a safe state mid-move (it re-arms where the arm is): the rest of
+    # the plan cannot be joined, and the move must not resume by itself once it re-arms.
+    c = _core(kind)
+    _feed(c, 0.0, theta=0.5)
+    assert c.request_target(1.0, 0.0)[0]
+    t = 0.0
+    for _ in range(20):  # 2 s on the plan
+        _feed(c, t, theta=_on_plan(c, t))
+        assert c.tick(t).state == "moving"
+        t = round(t + 0.1, 10)
+    stuck = _on_plan(c, t)
+    assert 0.5 < stuck < 1.0
+    results, off_at = [], {}
+    for _ in range(40):  # the arm stays while the plan runs on
+        if c.moving:
+            off_at[t] = abs(_on_plan(c, t) - stuck)  # how far off the plan it is at t
+        _feed(c, t, theta=stuck)
+        results.append((t, c.tick(t)))
+        t = round(t + 0.1, 10)
+    ended = [(tt, r) for tt, r in results if r.level == ERROR]
+    assert len(ended) == 1, [r.message for _, r in results]
+    t_end, r = ended[0]
+    assert r.state == "holding" and "ended at" in r.message and "send the target again" in r.message
+    assert r.segment.theta_d == pytest.approx([stuck]) and r.segment.theta_d_dot == pytest.approx([0.0])
+    assert r.stamp_s == pytest.approx(t_end)  # a new plan from now: the hold
+    # It waited for the arm to stay 5 deg off for 1 s of sample time.
+    first_off = min(tt for tt, off in off_at.items() if off > math.radians(5.0))
+    assert t_end - first_off >= 1.0 - 1e-9
+    after = [rr for tt, rr in results if tt > t_end]
+    assert after and all(rr.state == "idle" and rr.segment.theta_d == pytest.approx([stuck]) for rr in after)
+    assert not c.moving and c.status()["moves_ended_off_plan"] == 1 and "ended at" in c.status()["last_refusal"]
+    # The next target starts from where the arm is.
+    ok, text = c.request_target(0.3, t)
+    assert ok and f"{math.degrees(stuck):.2f} deg -> " in text
+
+
+@pytest.mark.parametrize("kind", ["cpt", "zvd"])
+def test_samples_that_waited_in_a_queue_are_no_arm_off_the_plan(kind):
+    # Under load the planner reads /joint_states 0.4 s late: compared with θ_d now, an arm on
+    # the plan would look 10 deg behind at 25 deg/s. Compared at each sample's stamp it is on it.
+    c = _core(kind)
+    _feed(c, 0.0, theta=0.5)
+    assert c.request_target(1.2, 0.0)[0]
+    t, lag, last = 0.0, 0.4, None
+    for _ in range(400):
+        ts = max(t - lag, 0.0)
+        _feed(c, ts, theta=_on_plan(c, ts))
+        last = c.tick(t)
+        assert last.level != ERROR, last.message
+        t = round(t + 0.1, 10)
+        if last.state == "settled":
+            break
+    assert last.state == "settled" and c.status()["moves_ended_off_plan"] == 0

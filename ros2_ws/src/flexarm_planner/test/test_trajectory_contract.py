@@ -76,7 +76,8 @@ def _reference(events, t_end):
 @pytest.mark.parametrize("kind", ["cpt", "zvd"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_open_loop_plan_is_followed_exactly_despite_delay_loss_duplication_reordering(kind, seed):
-    core = PlannerCore(kind, params=P, stale_timeout_s=0.5)
+    # The messages' contract alone: no arm follows the plan here, so none can leave it.
+    core = PlannerCore(kind, params=P, stale_timeout_s=0.5, off_plan_rad=math.inf)
     t_end = 1.5 * abs(THETA_T - THETA0) / THETA_DOT_MAX_RAD_S + 3.0
     msgs = _messages(core, t_end)
     events = _deliver(msgs, np.random.default_rng(seed))
@@ -142,7 +143,7 @@ def test_a_target_during_an_open_loop_move_follows_on_at_rest_without_a_blend():
     from flexarm_planner.planners import make_planner
 
     theta_2 = math.radians(25.0)
-    core = PlannerCore("zvd", params=P, stale_timeout_s=0.5)
+    core = PlannerCore("zvd", params=P, stale_timeout_s=0.5, off_plan_rad=math.inf)  # no arm here
     msgs = _messages(core, 20.0, targets={1: THETA_T, 30: theta_2})
     assert len({m[1] for m in msgs[1:]}) == 1  # one plan: the second move is chained onto it
     ref, _ = _reference(_deliver(msgs, np.random.default_rng(5)), 20.0)
