@@ -66,6 +66,12 @@ WS_SRC = REPO_ROOT / "ros2_ws" / "src"
 WS_INSTALL = REPO_ROOT / "ros2_ws" / "install"
 FASTDDS_PROFILE = REPO_ROOT / "config" / "fastdds_localhost.xml"
 
+for _p in sorted(str(p) for p in WS_SRC.glob("*") if (p / "package.xml").is_file()):
+    if _p not in sys.path:
+        sys.path.insert(0, _p)
+
+from flexarm_node.loopback import confine_this_process, loopback_env  # noqa: E402 - needs the paths above
+
 # Time allowed for each escalation step when stopping a process group.
 SIGINT_GRACE_S = 5.0
 SIGTERM_GRACE_S = 3.0
@@ -108,10 +114,7 @@ def flexarm_ros_env(domain_id: int, base: Mapping[str, str] | None = None) -> di
     if venv_prefix not in ament.split(os.pathsep):
         ament = ament + os.pathsep + venv_prefix if ament else venv_prefix
     env["AMENT_PREFIX_PATH"] = ament
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
-    env["ROS_DOMAIN_ID"] = str(domain_id)
-    env.pop("ROS_LOCALHOST_ONLY", None)  # deprecated; would override the range with a warning
+    env = loopback_env(env, domain_id)
     env.pop("ROS_STATIC_PEERS", None)
     env["PYTHONUNBUFFERED"] = "1"
     env["FLEXARM_ROOT"] = str(REPO_ROOT)
@@ -120,18 +123,8 @@ def flexarm_ros_env(domain_id: int, base: Mapping[str, str] | None = None) -> di
 
 _DOMAIN_ID = _session_domain_id()
 # Confine the pytest process itself, before any test imports rclpy.
-os.environ.update(
-    {
-        k: v
-        for k, v in flexarm_ros_env(_DOMAIN_ID).items()
-        if k
-        in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID", "AMENT_PREFIX_PATH")
-    }
-)
-os.environ.pop("ROS_LOCALHOST_ONLY", None)
-for _p in sorted(str(p) for p in WS_SRC.glob("*") if (p / "package.xml").is_file()):
-    if _p not in sys.path:
-        sys.path.insert(0, _p)
+confine_this_process(_DOMAIN_ID)
+os.environ["AMENT_PREFIX_PATH"] = flexarm_ros_env(_DOMAIN_ID)["AMENT_PREFIX_PATH"]
 
 
 def pytest_report_header(config):

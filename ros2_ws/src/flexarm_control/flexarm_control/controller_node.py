@@ -28,7 +28,7 @@ from flexarm_node.config_params import declare
 from flexarm_node.loop import ControlLoop
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import E_STOP_QOS
-from flexarm_node.run import make_executor, run_node
+from flexarm_node.run import run_node
 
 from . import messages
 from .config import ControllerNodeConfig, defaults, split_parameters
@@ -55,6 +55,7 @@ class ControllerNode(ManagedNode):
         v = self._values = {**declare(self, core0), **declare(self, node0)}
         # An invalid start-up configuration raises ValueError with the reason (main() exits 2).
         self.config, self.node_config = split_parameters(v, law_default)
+        self.executor_kind = self.node_config.executor  # read-only: run_node spins this executor
         self.arm_params = load_params(self.node_config.arm_params_file or None)
         self.config = self.config.validate(self.arm_params)
         linkage = load_hardware(self.node_config.hardware_file).linkage
@@ -236,7 +237,6 @@ def main(args=None, law: str = "pde", node_name: str = "pde_controller", node_cl
     return run_node(
         lambda: (node_class or ControllerNode)(law_default=law, node_name=node_name),
         args,
-        executor=lambda node: make_executor(node.node_config.executor, node.context),
         refused=(ValueError, ParameterException),
         refusal_text=lambda exc: f"[ERROR] {node_name}: refused configuration: {exc}",
     )

@@ -26,7 +26,7 @@ from flexarm_node.config_params import BoundConfig, executor_param, param
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import LogThrottle, PeriodicThread
-from flexarm_node.run import make_executor, run_node, safe_publish
+from flexarm_node.run import run_node, safe_publish
 from flexarm_node.safe_state_log import log_lines
 
 from . import can_io, common
@@ -58,6 +58,7 @@ class CanSensorsNode(ManagedNode):
     def __init__(self, **kwargs):
         super().__init__("can_sensors", **kwargs)
         self.params = BoundConfig(self, CanSensorsNodeConfig(), on_change=self._on_config)
+        self.executor_kind = self.params.config.executor  # read-only: run_node spins this executor
         cfg = self.params.config
         hardware = load_hardware(cfg.hardware_file)  # HardwareError (a ValueError): refused at start
         self._lock = threading.Lock()  # the bus thread, the check thread and parameter sets share the core
@@ -164,7 +165,6 @@ def main(args=None):
     return run_node(
         CanSensorsNode,
         args,
-        executor=lambda node: make_executor(node.params.config.executor, node.context),
         refused=(ValueError, ParameterException),
     )
 

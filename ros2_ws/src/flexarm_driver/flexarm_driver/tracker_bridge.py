@@ -29,7 +29,7 @@ from flexarm_node.config_params import BoundConfig
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.managed import ManagedNode
 from flexarm_node.node_support import SourceWatch, subscribe_with_info
-from flexarm_node.run import make_executor, run_node, safe_publish
+from flexarm_node.run import run_node, safe_publish
 
 from .tracker_core import (
     JointSample,
@@ -72,6 +72,7 @@ class TrackerBridgeNode(ManagedNode):
         # An invalid start-up value raises ConfigError / ValueError: run_node refuses (exit 2).
         self._bound = BoundConfig(self, TrackerBridgeConfig(), on_change=self._on_config)
         cfg = self.cfg
+        self.executor_kind = cfg.executor  # read-only: run_node spins this executor
         self.lock = threading.Lock()  # the core, from the reader thread and the executor's callbacks
         self.core = TrackerBridgeCore(cfg)
         where = f"tcp://{cfg.tcp.host}:{cfg.tcp.port}" if cfg.transport == "tcp" else f"serial:{cfg.serial.device}"
@@ -253,7 +254,6 @@ def main(args=None):
     return run_node(
         TrackerBridgeNode,
         args,
-        executor=lambda node: make_executor(node.cfg.executor, node.context),
         refused=(ValueError, ParameterException),
     )
 

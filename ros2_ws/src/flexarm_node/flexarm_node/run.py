@@ -97,8 +97,10 @@ def run_node(
 ) -> int:
     """main() of every node: init, spin, clean exit on SIGINT/SIGTERM; 2 on a refused config.
 
-    ``executor``: builds the node's executor (e.g. from one of its parameters); it is spun
-    with a timeout so a signal (rclpy's handlers shut the context down) ends the loop.
+    ``executor``: builds the node's executor; without it, a node with an ``executor_kind``
+    attribute (its read-only ``executor`` parameter: ``single`` | ``events``) gets that one
+    (:func:`make_executor`), any other ``rclpy.spin``. An executor is spun with a timeout so a
+    signal (rclpy's handlers shut the context down) ends the loop.
     ``refused``: the exceptions that mean "configuration refused" (said with
     ``refusal_text``, exit 2) rather than a crash."""
     rclpy.init(args=args)
@@ -106,10 +108,13 @@ def run_node(
 
     def spin(node: Node) -> int:
         nonlocal ex
-        if executor is None:
+        build = executor
+        if build is None and getattr(node, "executor_kind", None):
+            build = lambda n: make_executor(n.executor_kind, n.context)  # noqa: E731
+        if build is None:
             rclpy.spin(node)
         else:
-            ex = executor(node)
+            ex = build(node)
             ex.add_node(node)
             while rclpy.ok(context=node.context):
                 ex.spin_once(timeout_sec=0.2)

@@ -39,7 +39,7 @@ from flexarm_node import topics
 from flexarm_node.config_params import BoundConfig
 from flexarm_node.diagnostics import Diagnostics
 from flexarm_node.realtime import StallDump
-from flexarm_node.run import make_executor, run_node
+from flexarm_node.run import run_node
 from flexarm_node.safe_state_log import log_lines
 
 from .config import PlantConfig
@@ -64,6 +64,7 @@ class PlantNode(Node):
         # Invalid start-up values raise ValueError / ParameterException: main() exits 2.
         self.params = BoundConfig(self, PlantConfig(), on_change=self._check)
         cfg = self.cfg = self.params.config
+        self.executor_kind = cfg.executor  # read-only: run_node spins this executor
         self.rig = PlantRig(cfg, log=self._log)
         self.lockstep = cfg.lockstep
         truth = ("joint_states", "tip_deflection", "state", "actuator")
@@ -210,7 +211,6 @@ def main(args=None):
     return run_node(
         PlantNode,
         args,
-        executor=lambda node: make_executor(node.cfg.executor, node.context),
         refused=(ValueError, ParameterException),
     )
 
