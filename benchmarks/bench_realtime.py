@@ -16,6 +16,11 @@ With ``--standin`` a graph without a plant (``rig_process``: the rig deployment)
 ``benchmarks/rig_standin.py``: the rig's bus and tracker, the arm at rest, no physics; no moves
 (nothing moves the arm), its CPU reported beside the graph's.
 
+``--joiners N`` starts N short-lived DDS participants spread over the window, each a node that
+reads /joint_states and /diagnostics for 3 s, as an operator's ``flexarm topic echo`` on the
+running rig does, and counts the console's stall lines (late encoder frames, transient safe
+states, valve trips) from the first joiner on.
+
 The probe listens to /diagnostics only (1 Hz per node, and at once on a change of state): it
 adds no reader to a 1 kHz topic. ``--rt`` runs the plant's tick loop, the controller's loop and
 the drivers' CAN receive threads and the valve driver's command thread under SCHED_FIFO
@@ -24,6 +29,7 @@ the drivers' CAN receive threads and the valve driver's command thread under SCH
 Run:  .venv/bin/python benchmarks/bench_realtime.py --duration 120 --planner zvd
       .venv/bin/python benchmarks/bench_realtime.py --duration 120 --planner sac --rt
       .venv/bin/python benchmarks/bench_realtime.py --graph rig_process --standin --rt   # the rig, no plant
+      .venv/bin/python benchmarks/bench_realtime.py --graph sim_process --rt --joiners 4  # tools joining mid-run
 Writes benchmarks/results/realtime.json (one entry per --label, default <graph>-<planner>[-rt]).
 """
 
@@ -154,6 +160,52 @@ def _moves(probe: DiagProbe, t_end: float, settle_timeout: float) -> list[dict]:
     return out
 
 
+JOINER = r"""
+import sys, time
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState
+from flexarm_node.loopback import loopback_context
+got = [0, 0]
+with loopback_context() as ctx:
+    node = rclpy.create_node(sys.argv[1], context=ctx)
+    node.create_subscription(JointState, "/joint_states", lambda m: got.__setitem__(0, got[0] + 1), 10)
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: got.__setitem__(1, got[1] + 1), 10)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.1)
+print(got[0], got[1])
+"""
+
+
+def _joiners(n: int, t_start: float, span: float, env: dict, out: list) -> None:
+    """N joiners at t_start + (k + 1) span / (N + 1) (monotonic): (wall start, messages read)."""
+    for k in range(n):
+        time.sleep(max(t_start + (k + 1) * span / (n + 1) - time.monotonic(), 0.0))
+        wall = time.time()
+        res = subprocess.run(
+            [sys.executable, "-c", JOINER, f"bench_joiner_{k}"], env=env, capture_output=True, text=True, timeout=60
+        )
+        counts = [int(x) for x in res.stdout.split()[:2]] if res.returncode == 0 else None
+        out.append({"wall_start": round(wall, 3), "joint_states_and_diagnostics_read": counts})
+
+
+def _stall_lines_since(text: str, wall: float) -> dict:
+    """The console's stall lines stamped after ``wall`` (ROS time of the lines: wall clock here)."""
+    import re
+
+    keys = {"encoder frames read": 0, "safe state until": 0, "valve safe state: watchdog": 0}
+    for line in text.splitlines():
+        m = re.search(r"\] \[(\d+\.\d+)\] \[", line)
+        if m and float(m.group(1)) >= wall:
+            for key in keys:
+                keys[key] += key in line
+    return keys
+
+
 def run(args) -> dict:
     from flexarm_bringup import graph as g
     from flexarm_bringup.launcher import GraphLauncher, graph_environment, pick_domain_id
@@ -233,6 +285,10 @@ def run(args) -> dict:
         s0, w0 = sampler.sample(groups, others), time.monotonic()
         plant0 = {k: probe.value(PLANT, k) for k in ("overruns", "resyncs", "ticks")}
         probe.window_on = True
+        joined: list = []
+        joiners = threading.Thread(target=_joiners, args=(args.joiners, w0, args.duration, env, joined), daemon=True)
+        if args.joiners:
+            joiners.start()
         # No plant, no motion: the stand-in's arm rests where it is, the controller holds it.
         movable = "sac_planner" in names and "plant" in names
         result["moves"] = _moves(probe, w0 + args.duration, args.settle_timeout) if movable else []
@@ -241,6 +297,9 @@ def run(args) -> dict:
         probe.window_on = False
         plant1 = {k: probe.value(PLANT, k) for k in ("overruns", "resyncs", "ticks")}
         bare_out, _ = bare.communicate(timeout=60)
+        if args.joiners:
+            joiners.join(timeout=120)
+            result["joiners"] = joined
         result["bare_loop"] = json.loads(bare_out)
         span = w1 - w0
         cpu = {n: round(100.0 * (s1[n][1] - s0[n][1]) / span, 1) for n in groups if n in s0 and n in s1}
@@ -272,6 +331,8 @@ def run(args) -> dict:
         "late_encoder_frames_lines": text.count("encoder frames read"),
         "launcher_summary": [line for line in text.splitlines() if "[launch" in line][-1:],
     }
+    if result.get("joiners"):
+        result["stall_lines_from_the_first_joiner"] = _stall_lines_since(text, result["joiners"][0]["wall_start"])
     if report.exists():
         result["controller_timing"] = json.loads(report.read_text())
     result["run_dir"] = str(run_dir)
@@ -324,6 +385,7 @@ def main() -> int:
         help="a graph without a plant (rig_process, rig): serve its CAN bus and tracker from benchmarks/rig_standin.py",
     )
     ap.add_argument("--rt", action="store_true", help="SCHED_FIFO for the plant, the controller loop, CAN rx")
+    ap.add_argument("--joiners", type=int, default=0, help="DDS participants joining during the window")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE", help="a node's parameter")
     ap.add_argument("--label", default=None, help="key in the results file (default <graph>-<planner>[-rt])")
     ap.add_argument("--run-dir", type=Path, default=None)
@@ -352,6 +414,8 @@ def main() -> int:
         )
     print(f"  controller reports {r.get('controller_reports')}, safe-state entries {r.get('safe_state_entries')}")
     print(f"  console {r.get('console')}")
+    if r.get("joiners"):
+        print(f"  joiners {r['joiners']}; stall lines from the first on {r.get('stall_lines_from_the_first_joiner')}")
     print(f"  moves {sum(m['settled'] for m in r.get('moves', []))}/{len(r.get('moves', []))} settled")
     for name, v in r.get("targets", {}).items():
         print(f"  target {name}: {v}")
