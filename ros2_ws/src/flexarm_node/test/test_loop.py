@@ -8,33 +8,10 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 
+from conftest import Counts
+from conftest import wait_until as _wait
 from flexarm_node.loop import ControlLoop, SamplePhase
-from flexarm_node.loopback import loopback_context
-
-
-class Counts:
-    def __init__(self):
-        self.counts, self.missed = {}, 0
-
-    def count(self, key, n=1):
-        self.counts[key] = self.counts.get(key, 0) + n
-
-
-@pytest.fixture
-def node():
-    with loopback_context() as ctx:
-        n = rclpy.create_node("loop_test", context=ctx, start_parameter_services=False)
-        yield n
-        n.destroy_node()
-
-
-def _wait(predicate, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not predicate():
-        time.sleep(0.005)
-    return predicate()
 
 
 def test_sensor_mode_runs_a_cycle_per_sample_and_watchdog_cycles_without_samples(node):

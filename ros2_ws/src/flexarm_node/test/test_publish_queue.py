@@ -10,12 +10,12 @@ import threading
 import time
 
 import pytest
-import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Int64
 
+from conftest import Counts
+from conftest import wait_until as _wait
 from flexarm_node.loop import ControlLoop
-from flexarm_node.loopback import loopback_context
 from flexarm_node.publish_queue import PublishQueue
 
 
@@ -29,29 +29,6 @@ class BlockingPublisher:
         self.entered.set()
         self.release.wait(10.0)
         self.got.append(msg)
-
-
-class Counts:
-    def __init__(self):
-        self.counts, self.missed = {}, 0
-
-    def count(self, key, n=1):
-        self.counts[key] = self.counts.get(key, 0) + n
-
-
-@pytest.fixture
-def node():
-    with loopback_context() as ctx:
-        n = rclpy.create_node("publish_queue_test", context=ctx, start_parameter_services=False)
-        yield n
-        n.destroy_node()
-
-
-def _wait(predicate, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not predicate():
-        time.sleep(0.002)
-    return predicate()
 
 
 def test_a_blocked_publish_holds_the_worker_not_the_caller_and_order_is_kept(node):
