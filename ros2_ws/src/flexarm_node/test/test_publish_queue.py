@@ -163,3 +163,41 @@ def test_stall_dump_prints_the_stack_of_the_thread_that_held_the_loop():
     assert out.returncode == 0, out.stderr
     assert out.stderr.count("Timeout (0:00:00.050000)!") == 1, out.stderr
     assert "held_here" in out.stderr
+
+
+def test_a_gil_free_publish_delivers_the_same_message_over_dds(node):
+    """GilFreePublisher: serialized by rclpy, sent by rcl through ctypes (the GIL let go for the
+    call): a subscriber gets the message a plain publish would have given, field for field."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from flexarm_node.gil_free_publish import GilFreePublisher
+
+    got = []
+    sub = node.create_subscription(DiagnosticArray, "/pq_gil_free", got.append, 10)
+    pub = node.create_publisher(DiagnosticArray, "/pq_gil_free", 10)
+    fast = GilFreePublisher(pub)
+    assert _wait(lambda: pub.get_subscription_count() >= 1)
+    sent = DiagnosticArray(
+        status=[
+            DiagnosticStatus(
+                level=b"\x01",
+                name="rig: valve",
+                message="safe state: watchdog",
+                values=[KeyValue(key="trips", value="3")],
+            )
+        ]  # fmt: skip
+    )
+    sent.header.stamp.sec, sent.header.stamp.nanosec, sent.header.frame_id = 12, 345, "base_link"
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        end = time.monotonic() + 10.0
+        while time.monotonic() < end and not got:
+            fast.publish(sent)
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.remove_node(node)
+        node.destroy_subscription(sub)
+    assert got and got[0] == sent
+    with pytest.raises(TypeError):
+        fast.publish(Int64(data=1))  # the publisher's own type only, as rclpy's publish
