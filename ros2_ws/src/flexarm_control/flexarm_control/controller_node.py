@@ -224,7 +224,7 @@ class ControllerNode(ManagedNode):
         )
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.get_clock().now().to_msg()
-        self.loop.publish(self.pub_diag, arr)  # while the loop runs: from its publish thread, outside the GIL
+        self.pub_diag.publish(arr)
         self.timing.reset_window()
 
     def close(self) -> None:

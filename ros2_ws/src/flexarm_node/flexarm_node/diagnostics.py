@@ -9,7 +9,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from . import topics
-from .gil_free_publish import gil_free_publish
 
 LEVELS = {
     "OK": DiagnosticStatus.OK,
@@ -27,8 +26,6 @@ class Diagnostics:
         self.name = name
         self.hardware_id = hardware_id
         self.pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name, 10)
-        # Published from checks threads too: the send outside the GIL, so a blocked one holds only them.
-        self._send = gil_free_publish(self.pub, node.get_logger())
         self.level = "OK"
         self.message = "starting"
         self.counters: dict[str, int] = {}
@@ -59,6 +56,6 @@ class Diagnostics:
         arr = DiagnosticArray(status=[st])
         arr.header.stamp = self.node.get_clock().now().to_msg()
         try:
-            self._send(arr)
+            self.pub.publish(arr)
         except Exception:  # context shutting down
             pass

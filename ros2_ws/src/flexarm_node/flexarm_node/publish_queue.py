@@ -5,9 +5,7 @@ A DDS publish can block: at start-up a writer matching the readers of a node jus
 held the controller's loop thread 325 ms in ``publish(/diagnostics)`` (faulthandler dump of
 ``bench_realtime --graph sim_process --rt``), the sensors went stale and the valve tripped.
 The command itself still leaves from the loop (it is the loop's output); the copies for the
-recorder and the planner, the estimate, the reference and /diagnostics go through here, and
-the worker sends each outside the GIL (:mod:`flexarm_node.gil_free_publish`): rclpy's own publish
-holds it, so a send that blocks would still stop every thread of the process.
+recorder and the planner, the estimate, the reference and /diagnostics go through here.
 
 :meth:`PublishQueue.publish` appends to a bounded FIFO (order kept per publisher); a worker
 thread drains it every ``period`` seconds. A full queue drops the new message and counts it
@@ -21,8 +19,6 @@ import collections
 import threading
 from typing import Callable
 
-from .gil_free_publish import gil_free_publish
-
 
 class PublishQueue:
     def __init__(self, node, capacity: int = 4096, period: float = 0.002, name: str = "publish_queue"):
@@ -34,7 +30,6 @@ class PublishQueue:
         self._calls_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._senders: dict = {}  # publisher -> its publish, the send outside the GIL
         self.dropped = 0
         self.published = 0
         self.max_depth = 0
@@ -97,10 +92,7 @@ class PublishQueue:
         try:
             while queue:
                 publisher, msg = queue.popleft()
-                send = self._senders.get(publisher)
-                if send is None:
-                    send = self._senders[publisher] = gil_free_publish(publisher, self._node.get_logger())
-                send(msg)
+                publisher.publish(msg)
                 self.published += 1
             if self._calls:
                 with self._calls_lock:
