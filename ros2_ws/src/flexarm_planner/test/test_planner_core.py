@@ -33,6 +33,21 @@ def _on_plan(c, t):
     return float(c.planner.sample(np.array([t_local]))[0][0])
 
 
+def _move_on_plan(kind, ticks, target=1.0):
+    """A core moving from 0.5 rad to ``target``, ``ticks`` ticks (0.1 s each) in with the arm on
+    the plan: (core, the next tick's time, the last tick's result)."""
+    c = _core(kind)
+    _feed(c, 0.0, theta=0.5)
+    assert c.request_target(target, 0.0)[0]
+    t, r = 0.0, None
+    for _ in range(ticks):
+        _feed(c, t, theta=_on_plan(c, t))
+        r = c.tick(t)
+        assert r.state == "moving"
+        t = round(t + 0.1, 10)
+    return c, t, r
+
+
 def test_waits_for_joint_states_and_refuses_targets_before():
     c = _core()
     assert c.tick(0.0).segment is None
@@ -237,14 +252,7 @@ def test_a_long_stale_spell_mid_move_holds_where_the_reference_stopped(kind):
     # The held angle is the plan's value when the inputs went stale, on every stale tick
     # (not the plan re-sampled on the hold's time base: it read the plan's start, 0.3 rad
     # back, and the controller refused the recovered plan as unreachable).
-    c = _core(kind)
-    _feed(c, 0.0, theta=0.5)
-    assert c.request_target(1.0, 0.0)[0]
-    t = 0.0
-    for _ in range(40):  # 4 s into the move, the arm on the plan
-        _feed(c, t, theta=_on_plan(c, t))
-        r = c.tick(t)
-        t = round(t + 0.1, 10)
+    c, t, r = _move_on_plan(kind, 40)  # 4 s into the move, the arm on the plan
     t_stale = t + 0.6  # the first tick with the inputs stale: the reference ran on until then
     expected = float(c.planner.sample(np.array([t_stale - r.stamp_s]))[0][0])
     assert 0.6 < expected < 0.95  # well away from the start (0.5) and the target
@@ -263,14 +271,7 @@ def test_a_long_stale_spell_mid_move_holds_where_the_reference_stopped(kind):
 def test_a_move_the_arm_stopped_following_ends_and_holds_where_the_arm_is(kind):
     # The controller held after a safe state mid-move (it re-arms where the arm is): the rest of
     # the plan cannot be joined, and the move must not resume by itself once it re-arms.
-    c = _core(kind)
-    _feed(c, 0.0, theta=0.5)
-    assert c.request_target(1.0, 0.0)[0]
-    t = 0.0
-    for _ in range(20):  # 2 s on the plan
-        _feed(c, t, theta=_on_plan(c, t))
-        assert c.tick(t).state == "moving"
-        t = round(t + 0.1, 10)
+    c, t, _ = _move_on_plan(kind, 20)  # 2 s on the plan
     stuck = _on_plan(c, t)
     assert 0.5 < stuck < 1.0
     results, off_at = [], {}
