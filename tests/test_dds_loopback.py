@@ -78,6 +78,22 @@ def _dds_ports(domain_id: int) -> range:
     return range(base, base + 250)
 
 
+def _participant_ports(sockets, dds_ports: range) -> set[int]:
+    """The well-known ports of the participant whose unicast pair is bound on loopback.
+
+    RTPS 9.6.1.1: multicast discovery PB+DG*d, user multicast +1; for participant p,
+    unicast discovery +10+PG*p and user unicast +11+PG*p (PG = 2).
+    """
+    base = dds_ports.start
+    loopback = {port for _, addr, port in sockets if ipaddress.ip_address(addr).is_loopback and port in dds_ports}
+    ports = set()
+    for port in loopback:
+        offset = port - base
+        if offset >= 10 and offset % 2 == 0 and port + 1 in loopback:
+            ports |= {base, base + 1, port, port + 1}
+    return ports
+
+
 def _start_probe(processes, role, env=None):
     return processes.start([sys.executable, "-c", PROBE, role], name=f"probe_{role}", env=env)
 
@@ -102,13 +118,18 @@ def test_every_listening_socket_is_on_loopback(processes, ros_domain_id):
         assert not [s for s in sockets if s[0] == "udp6"], f"{proc.name}: IPv6 sockets {sockets}"
         on_dds_ports = [s for s in sockets if s[2] in dds_ports]
         assert on_dds_ports, f"{proc.name}: no socket on the domain's RTPS ports {dds_ports}: {sockets}"
+        well_known = _participant_ports(sockets, dds_ports)
+        assert well_known, f"{proc.name}: no unicast RTPS port pair on loopback: {sockets}"
         for _, addr, port in sockets:
             ip = ipaddress.ip_address(addr)
             assert not ip.is_multicast, f"{proc.name}: multicast socket {addr}:{port}"
             if ip.is_loopback:
                 continue
-            # Anything off loopback must be a send-only socket of rmw's extra transport.
-            assert port not in dds_ports, f"{proc.name}: RTPS port {port} bound to {addr}: {sockets}"
+            # Anything off loopback must be a send-only socket of rmw's extra transport. Its port is
+            # ephemeral, and the domain's 250 RTPS ports lie inside the ephemeral range, so it may
+            # fall among them by chance (CI: 0.0.0.0:48834 in 48650..48899): only this participant's
+            # own well-known ports say that DDS listens off loopback.
+            assert port not in well_known, f"{proc.name}: RTPS port {port} bound to {addr}: {sockets}"
             assert port in ephemeral, f"{proc.name}: fixed port {addr}:{port} off loopback: {sockets}"
             assert addr == "0.0.0.0" or addr in local_addrs, f"{proc.name}: unexpected {addr}:{port}"
         off_loopback = [s for s in sockets if not ipaddress.ip_address(s[1]).is_loopback]
@@ -163,3 +184,19 @@ def test_fast_dds_errors_go_to_stderr_not_into_a_tools_stdout(ros_env):
     assert res.returncode == 0, res.stderr
     assert "Failed init_port" in res.stderr, "the held ports did not make Fast DDS log an error"
     assert res.stdout == "value: 1.0\n", res.stdout
+
+
+def test_participant_ports_from_the_loopback_unicast_pair():
+    # Sockets as CI saw them (domain 165): the wildcard send socket fell inside the RTPS range.
+    sockets = [
+        ("udp", "0.0.0.0", 48834),
+        ("udp", "127.0.0.1", 7001),
+        ("udp", "127.0.0.1", 39821),
+        ("udp", "127.0.0.1", 48662),
+        ("udp", "127.0.0.1", 48663),
+        ("udp", "192.0.2.2", 46638),
+    ]
+    dds = _dds_ports(165)
+    assert _participant_ports(sockets, dds) == {48650, 48651, 48662, 48663}
+    # The same pair on the wildcard address is not confined: no loopback pair is found.
+    assert _participant_ports([("udp", "0.0.0.0", 48662), ("udp", "0.0.0.0", 48663)], dds) == set()
