@@ -272,8 +272,19 @@ class CubicPlanner(Planner):
         bp = np.concatenate([bp - _BREAK_S, bp + _BREAK_S])
         grid = grid[np.all(np.abs(grid[:, None] - bp[None, :]) > 1.5 * _BREAK_S, axis=1)]
         t = np.unique(np.round(np.concatenate([[0.0], grid, bp, [t_end]]), 9))
-        t = t[(t >= k0 * self.dt_s - 1e-9) & (t <= t_end + 1e-9)]
-        return Segment(t, *self.sample(t))
+        t = t[t <= t_end + 1e-9]
+        # From the last knot at or before the grid's first: a grid point between a breakpoint's
+        # two knots was dropped, and a message that starts after ``now`` is blended into, not
+        # followed (the interpolator follows a plan exactly only from a knot it has passed).
+        first = max(int(np.searchsorted(t, k0 * self.dt_s + 1e-9, side="right")) - 1, 0)
+        t = t[first:]
+        pos, vel, acc = self.sample(t)
+        # The last knot is the plan at rest. Rounded to the ns, the end time can fall inside the
+        # last cubic, whose θ̈_d there is −6Δ/T²·A: the controller's stop segment beyond the last
+        # knot then starts with that acceleration and θ_d dips past θ_T (9 mdeg on a 7° ZVD move).
+        if t[-1] >= t_end - 1e-9:
+            pos[-1], vel[-1], acc[-1] = self.theta_T, 0.0, 0.0
+        return Segment(t, pos, vel, acc)
 
 
 # ------------------------------------------------------------------ input shaping

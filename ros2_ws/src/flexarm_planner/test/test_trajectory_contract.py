@@ -23,13 +23,13 @@ DT = 1e-3
 THETA0, THETA_T = math.radians(10.0), math.radians(40.0)
 
 
-def _messages(core: PlannerCore, t_end: float, theta_of_t=None, targets=None):
+def _messages(core: PlannerCore, t_end: float, theta_of_t=None, targets=None, theta0=THETA0):
     """Tick the planner at 10 Hz until t_end: [(publish time, stamp, t, p, v, a)]."""
     targets = {1: THETA_T} if targets is None else targets
     out = []
     for k in range(int(round(t_end / 0.1))):
         now = 0.1 * k
-        th = THETA0 if theta_of_t is None else theta_of_t(now)
+        th = theta0 if theta_of_t is None else theta_of_t(now)
         core.on_joint_state(th, 0.0, 800.0, now)
         core.on_tip_deflection(-0.08, 0.0, now)
         core.on_torque(800.0, now)
@@ -54,10 +54,10 @@ def _deliver(msgs, rng, delay_max=0.3, drop=0.2, dup=0.2):
     return events
 
 
-def _reference(events, t_end):
+def _reference(events, t_end, theta0=THETA0):
     """The controller's θ_d, θ̇_d, θ̈_d at 1 ms with messages applied at their arrival."""
     ctrl = ControllerCore(P, ControllerConfig())
-    out = ctrl.step(0.0, (THETA0, 0.0, None, 0.0), None)  # arms, holding the measured angle
+    out = ctrl.step(0.0, (theta0, 0.0, None, 0.0), None)  # arms, holding the measured angle
     assert out.armed
     n = int(round(t_end / DT))
     ref = np.empty((n, 3))
@@ -73,17 +73,20 @@ def _reference(events, t_end):
     return ref, ctrl
 
 
+# 40 -> 47 deg: the plan's end time, rounded to the ns, falls inside the last cubic (where θ̈_d
+# is not zero); the reference must still stop at θ_T, not dip past it on the way to rest.
 @pytest.mark.parametrize("kind", ["cpt", "zvd"])
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_open_loop_plan_is_followed_exactly_despite_delay_loss_duplication_reordering(kind, seed):
+@pytest.mark.parametrize(("seed", "move_deg"), [(0, (10.0, 40.0)), (1, (10.0, 40.0)), (2, (40.0, 47.0))])
+def test_open_loop_plan_is_followed_exactly_despite_delay_loss_duplication_reordering(kind, seed, move_deg):
     # The messages' contract alone: no arm follows the plan here, so none can leave it.
+    theta0, theta_T = (math.radians(x) for x in move_deg)
     core = PlannerCore(kind, params=P, stale_timeout_s=0.5, off_plan_rad=math.inf)
-    t_end = 1.5 * abs(THETA_T - THETA0) / THETA_DOT_MAX_RAD_S + 3.0
-    msgs = _messages(core, t_end)
+    t_end = 1.5 * abs(theta_T - theta0) / THETA_DOT_MAX_RAD_S + 3.0
+    msgs = _messages(core, t_end, targets={1: theta_T}, theta0=theta0)
     events = _deliver(msgs, np.random.default_rng(seed))
     assert any(e2[1][0] < e1[1][0] for e1, e2 in zip(events, events[1:])), "no reordering drawn"
-    ref, ctrl = _reference(events, t_end)
-    on_time, _ = _reference([(m[0], m) for m in msgs], t_end)
+    ref, ctrl = _reference(events, t_end, theta0)
+    on_time, _ = _reference([(m[0], m) for m in msgs], t_end, theta0)
     # What the transport did changes nothing: the same reference as with every message on time.
     assert np.abs(ref - on_time).max() < 1e-9
     assert ctrl.trajectories_ignored > 0  # duplicates and reordered messages were seen, and ignored
@@ -100,7 +103,7 @@ def test_open_loop_plan_is_followed_exactly_despite_delay_loss_duplication_reord
     assert np.abs(ref[:, 1] - plan[:, 1]).max() < 1e-5
     peak = np.abs(plan[:, 2]).max()
     assert np.abs(ref[:, 2]).max() <= 1.01 * peak
-    assert ref[-1, 0] == pytest.approx(THETA_T, abs=1e-9) and ref[-1, 1] == 0.0
+    assert ref[-1, 0] == pytest.approx(theta_T, abs=1e-9) and ref[-1, 1] == 0.0
 
 
 def test_sac_decisions_late_lost_duplicated_stay_close_and_smooth():
