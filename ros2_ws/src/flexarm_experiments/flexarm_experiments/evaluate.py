@@ -202,12 +202,14 @@ def loop_configs(controller: str, profile: str | None = None):
 
 
 def _run_job(job):
-    controller, planner, case, nominal, settle_s, profile, policy_stem, backend, n_modes = job
+    controller, planner, case, nominal, settle_s, profile, policy_stem, backend, n_modes, residual_off = job
     policy = None
     if planner == "sac":
-        from flexarm_planner.policy import load_policy
+        from flexarm_planner.policy import ResidualOff, load_policy
 
         policy = load_policy(policy_stem, backend)
+        if residual_off:
+            policy = ResidualOff(policy)
     return run_metrics(run_case(controller, planner, case, nominal, settle_s, profile, policy, n_modes))
 
 
@@ -221,10 +223,14 @@ def simulate(
     backend: str = "auto",
     n_modes: int = 4,
     jobs: int = 1,
+    residual_off: bool = False,
 ) -> list[dict]:
-    """Metrics rows for every (controller, planner) × case, ``jobs`` processes at once."""
+    """Metrics rows for every (controller, planner) × case, ``jobs`` processes at once
+    (``residual_off``: the SAC planner's residual policy replaced by zero, policy.ResidualOff)."""
     work = [
-        (c, p, case, nominal, settle_s, profile, policy_stem, backend, n_modes) for c, p in combos for case in cases
+        (c, p, case, nominal, settle_s, profile, policy_stem, backend, n_modes, residual_off)
+        for c, p in combos
+        for case in cases
     ]
     if jobs <= 1:
         return [_run_job(w) for w in work]
@@ -483,6 +489,12 @@ def build_parser() -> argparse.ArgumentParser:
         "validation: the tuning set of the ablation (4 sizes 2-85 deg, seed 11, 8 moves)",
     )
     ap.add_argument("--jobs", type=int, default=2, help="processes (these machines have 2 cores)")
+    ap.add_argument(
+        "--residual-off",
+        action="store_true",
+        help="SAC with a residual policy: its output replaced by zero, so the planner follows its ZVD "
+        "reference alone (the ablation's control: what the learned residual adds)",
+    )
     return ap
 
 
@@ -527,12 +539,20 @@ def main(argv: list[str] | None = None) -> int:
         cases = build_cases(nominal, args.seed, args.n_random, pairs=pairs)
     policy, policy_info, policy_name = None, "not used", "-"
     if any(p == "sac" for _, p in combos):
-        from flexarm_planner.policy import PolicyLoadError, default_policy_stem, load_metadata, load_policy
+        from flexarm_planner.policy import (
+            PolicyLoadError,
+            ResidualOff,
+            default_policy_stem,
+            load_metadata,
+            load_policy,
+        )
 
         stem = args.policy or default_policy_stem()
         try:
             policy = load_policy(stem, args.backend)
             _, meta = load_metadata(stem)
+            if args.residual_off:
+                policy = ResidualOff(policy)
         except PolicyLoadError as exc:
             print(f"flexarm evaluate: {exc}", file=sys.stderr)
             return 1
@@ -552,6 +572,7 @@ def main(argv: list[str] | None = None) -> int:
         args.backend,
         args.n_modes,
         args.jobs,
+        args.residual_off,
     )
     print(f"flexarm evaluate: {len(rows)} runs done ({time.monotonic() - t0:.0f} s)", file=sys.stderr)
     summary = summarise(rows)

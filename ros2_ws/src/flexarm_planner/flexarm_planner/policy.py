@@ -266,6 +266,22 @@ def load_policy(stem_or_file: Path, backend: str = "auto", threads: int = 1):
     raise PolicyLoadError(f"unknown backend {backend!r} (auto, onnxruntime, torch); {errors}")
 
 
+class ResidualOff:
+    """A residual-task policy with its output replaced by zero: the SAC planner then follows its
+    ZVD reference alone. The ablation's control (what the learned residual adds), not a planner
+    to ship."""
+
+    def __init__(self, policy) -> None:
+        meta = getattr(policy, "metadata", None) or {}
+        if policy_task(meta) != "residual_zvd":
+            raise PolicyLoadError(f"residual off: the policy's task is {policy_task(meta)!r}, not residual_zvd")
+        self.metadata = meta
+        self.backend = f"{policy.backend}, residual off"
+
+    def __call__(self, state: np.ndarray) -> np.ndarray:
+        return np.zeros((np.atleast_2d(state).shape[0], 1), dtype=np.float32)
+
+
 def default_policy_stem() -> Path:
     """The policy shipped with the package (``policies/sac_policy.*``)."""
     here = Path(__file__).resolve().parent

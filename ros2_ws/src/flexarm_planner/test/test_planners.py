@@ -165,3 +165,35 @@ def test_sac_planner_integrates_velocity_and_clips_range():
     bad.reset(0.5, 0.6)
     with pytest.raises(PlannerError):
         bad.step(obs)
+
+
+def test_residual_off_plans_the_zvd_reference_and_refuses_the_paper_task():
+    # The ablation's control (flexarm evaluate --residual-off): the shipped residual policy with its
+    # output zeroed must plan the ZVD-shaped CPT written out here, sum_k A_k theta_cpt(t - t_k).
+    from flexarm_planner.planners import Observation
+    from flexarm_planner.policy import PolicyLoadError, ResidualOff, default_policy_stem, load_policy
+
+    params = load_params()
+    policy = ResidualOff(load_policy(default_policy_stem()))
+    p = make_planner("sac", params=params, policy=policy)
+    theta0, theta_T = math.radians(40.0), math.radians(47.0)
+    p.reset(theta0, theta_T)
+    w, z = first_mode(params, "clamped")
+    K = math.exp(-z * math.pi / math.sqrt(1 - z * z))
+    half = math.pi / (w * math.sqrt(1 - z * z))
+    T = 1.5 * (theta_T - theta0) / THETA_DOT_MAX_RAD_S
+
+    def zvd(t):
+        out = 0.0
+        for a, tk in zip(np.array([1.0, 2 * K, K * K]) / (1 + K) ** 2, (0.0, half, 2 * half)):
+            s = np.clip((t - tk) / T, 0.0, 1.0)
+            out = out + a * (theta0 + (theta_T - theta0) * (3 * s**2 - 2 * s**3))
+        return out
+
+    far = Observation(theta0, 0.0, 800.0, -0.08, 0.0)  # never inside the reach band: the planner keeps planning
+    for _ in range(int(np.ceil((T + 2 * half) / 0.1))):
+        seg = p.step(far)
+        np.testing.assert_allclose(seg.theta_d, zvd(seg.t), atol=1e-12)
+    velocity_task = type("P", (), {"metadata": {"task": "velocity"}, "backend": "x"})()
+    with pytest.raises(PolicyLoadError, match="residual_zvd"):
+        ResidualOff(velocity_task)
