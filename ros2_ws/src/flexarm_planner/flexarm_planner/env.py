@@ -118,6 +118,8 @@ class EnvConfig:
     # Residual task: > 0 makes the action a change of δθ̇, at most this per decision (smooth by
     # construction: a noisy policy cannot step the residual); 0: the action is δθ̇ itself.
     residual_increment_deg_s: float = 0.0
+    # Residual task: |action| up to this is a zero residual (planners.residual_command); 0: none.
+    residual_deadband: float = 0.0
     # Sensing as the deployed planner sees it (ours): per episode a factor u in [0, max] on the
     # simulator's sensor noise (flexarm_sim SensorNoise: tracker, encoder rate), the tip rate
     # then fitted over observation.TIP_RATE_WINDOW_S as planner_core does; 0 = ideal sensing.
@@ -147,6 +149,7 @@ class EnvConfig:
             "residual_scale_deg_s": 0 < self.residual_scale_deg_s <= self.theta_dot_max_deg_s,
             "w_residual_per_deg_s": self.w_residual_per_deg_s <= 0,
             "residual_increment_deg_s": 0 <= self.residual_increment_deg_s <= self.residual_scale_deg_s,
+            "residual_deadband": 0 <= self.residual_deadband < 1,
             "sensor_noise_max": 0 <= self.sensor_noise_max <= 10,
             "latency_max_samples": 0 <= self.latency_max_samples < self.planner_dt_s / self.plant_dt_s,
             "controller_profile": self.controller_profile in ("lockstep", "paper"),
@@ -329,7 +332,7 @@ class _ArmTask:
             return theta_d, vel, acc, (end[0], end[1], None, v), price
         # residual: θ_d = θ_ref + δθ; δθ̇ ramps (foh) or holds (zoh) to r, where r is bounded so
         # that |θ̇_ref + r| ≤ θ̇_max at the interval's end (the reference alone never exceeds it).
-        r = residual_command(self.r_prev, a, self.residual_max, self.residual_increment)
+        r = residual_command(self.r_prev, a, self.residual_max, self.residual_increment, self.cfg.residual_deadband)
         ref_end = self.reference(self.t_move + cfg.planner_dt_s)
         r = np.clip(r, -self.theta_dot_max - ref_end[1], self.theta_dot_max - ref_end[1])
         ref, ref_v, ref_a = self.reference(self.t_move[:, None] + self._tau_axis[None, :])

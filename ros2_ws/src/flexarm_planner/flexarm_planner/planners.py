@@ -403,13 +403,18 @@ def first_mode(params, mode: str = "clamped") -> tuple[float, float]:
 # -------------------------------------------------------------------------- SAC
 
 
-def residual_command(rate, a, residual_max: float, increment: float = 0.0):
+def residual_command(rate, a, residual_max: float, increment: float = 0.0, deadband: float = 0.0):
     """The residual task's δθ̇ for action(s) ``a`` in [-1, 1] [rad/s]: ``residual_max``·a, or with
     ``increment`` > 0 the last rate changed by at most ``increment``; within ±``residual_max``
-    either way. One function for the training env and the planner."""
+    either way. ``deadband`` in [0, 1): |a| up to it means zero, beyond it the rest is rescaled to
+    the full range (a policy must commit to act; a small drift of its output changes nothing).
+    One function for the training env and the planner."""
+    a = np.asarray(a, dtype=float)
+    if deadband > 0:
+        a = np.sign(a) * np.maximum(np.abs(a) - deadband, 0.0) / (1.0 - deadband)
     if increment > 0:
-        return np.clip(rate + increment * np.asarray(a), -residual_max, residual_max)
-    return residual_max * np.asarray(a)
+        return np.clip(rate + increment * a, -residual_max, residual_max)
+    return residual_max * a
 
 
 class SACPlanner(Planner):
@@ -440,6 +445,7 @@ class SACPlanner(Planner):
         reference: InputShaper | None = None,
         residual_max_rad_s: float = math.radians(1.0),
         residual_increment_rad_s: float = 0.0,
+        residual_deadband: float = 0.0,
         **kw,
     ) -> None:
         super().__init__(**kw)
@@ -466,6 +472,9 @@ class SACPlanner(Planner):
         if not (math.isfinite(residual_increment_rad_s) and 0 <= residual_increment_rad_s <= residual_max_rad_s):
             raise PlannerError(f"residual_increment_rad_s must be in [0, residual max], got {residual_increment_rad_s}")
         self.residual_increment_rad_s = float(residual_increment_rad_s)
+        if not (math.isfinite(residual_deadband) and 0 <= residual_deadband < 1):
+            raise PlannerError(f"residual_deadband must be in [0, 1), got {residual_deadband}")
+        self.residual_deadband = float(residual_deadband)
         self.theta_d = float("nan")
         self.last_theta_d_dot = 0.0
         self.reached = False
@@ -526,7 +535,7 @@ class SACPlanner(Planner):
             inc = self.residual_increment_rad_s
             bound = inc if inc > 0 else self.residual_max_rad_s
             a = min(max(self._decide(observation) / bound, -1.0), 1.0)
-            r = float(residual_command(self.residual_rate, a, self.residual_max_rad_s, inc))
+            r = float(residual_command(self.residual_rate, a, self.residual_max_rad_s, inc, self.residual_deadband))
             ref, ref_v, ref_a = self.reference_at(self.t_s + tau)  # tau ends at dt: the decision's end
             r = min(max(r, -self.theta_dot_max_rad_s - ref_v[-1]), self.theta_dot_max_rad_s - ref_v[-1])
             dp, dv, da = velocity_hold(self.offset, self.residual_rate, r, tau, self.dt_s, self.action_hold)
@@ -585,6 +594,7 @@ def sac_settings_from_policy(policy) -> dict:
         "task": str(meta.get("task") or env.get("task") or "velocity"),
         "residual_max_rad_s": math.radians(float(env.get("residual_scale_deg_s", 1.0))),
         "residual_increment_rad_s": math.radians(float(env.get("residual_increment_deg_s", 0.0))),
+        "residual_deadband": float(env.get("residual_deadband", 0.0)),
         "action_hold": env.get("action_hold", "zoh"),
         "reach": ReachBand(
             e_T_deg=float(env.get("reach_e_T_deg", 0.1)),

@@ -147,8 +147,8 @@ def test_smooth_scripted_policy_earns_more_and_reaches():
     assert smooth_ret.mean() > jerky_ret.mean() + 100.0
 
 
-@pytest.mark.parametrize("increment_deg_s", [0.0, 0.25])
-def test_residual_task_planner_sees_and_plans_what_the_env_trained_on(increment_deg_s):
+@pytest.mark.parametrize(("increment_deg_s", "deadband"), [(0.0, 0.0), (0.25, 0.0), (0.0, 0.3)])
+def test_residual_task_planner_sees_and_plans_what_the_env_trained_on(increment_deg_s, deadband):
     # The residual task has two implementations of its step (the batched env, SACPlanner);
     # fed the same measurements and residual commands they must give the same state and θ_d.
     import math
@@ -157,6 +157,7 @@ def test_residual_task_planner_sees_and_plans_what_the_env_trained_on(increment_
 
     cfg = {"task": "residual_zvd", "controller": "pde_damped", "randomise_fraction": 0.0}
     cfg["residual_increment_deg_s"] = increment_deg_s
+    cfg["residual_deadband"] = deadband
     scale = math.radians(increment_deg_s or 1.0)  # the exported policy's output scale
     env = FlexArmEnv(cfg)
     obs, _ = env.reset(seed=5, options={"theta0": math.radians(20.0), "theta_T": math.radians(32.0)})
@@ -174,6 +175,7 @@ def test_residual_task_planner_sees_and_plans_what_the_env_trained_on(increment_
                     "task": "residual_zvd",
                     "residual_scale_deg_s": 1.0,
                     "residual_increment_deg_s": increment_deg_s,
+                    "residual_deadband": deadband,
                     "action_hold": "foh",
                     "reach_e_T_deg": 0.1,
                     "reach_theta_dot_deg_s": 0.1,
@@ -250,6 +252,25 @@ def test_residual_command_is_bounded_and_the_total_speed_stays_within_theta_dot_
         env.step(rng.choice([-1.0, 1.0], size=(8, 1)).astype(np.float32))
         assert np.all(np.abs(env.task.r_prev) <= math.radians(1.0) + 1e-12)
         assert np.all(np.abs(env.task.theta_d_dot) <= vmax + 1e-9)  # at each decision
+
+
+def test_residual_deadband_zeroes_small_actions_and_keeps_the_full_range():
+    import math
+
+    from flexarm_planner.planners import residual_command
+
+    rmax = math.radians(1.0)
+    a = np.array([-1.0, -0.6, -0.2, -0.1, 0.0, 0.05, 0.2, 0.6, 1.0])
+    # deadband 0.2: (|a| - 0.2) / 0.8 with the sign of a, zero inside
+    want = np.array([-1.0, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 1.0]) * rmax
+    np.testing.assert_allclose(residual_command(0.0, a, rmax, 0.0, 0.2), want, atol=1e-15)
+    np.testing.assert_allclose(residual_command(0.0, a, rmax, 0.0, 0.0), a * rmax, atol=1e-15)
+    # with an increment the dead band applies to the change
+    np.testing.assert_allclose(
+        residual_command(0.1, a, rmax, 0.05, 0.2), np.clip(0.1 + 0.05 * want / rmax, -rmax, rmax)
+    )
+    with pytest.raises(ValueError, match="residual_deadband"):
+        FlexArmEnv({"task": "residual_zvd", "residual_deadband": 1.0})
 
 
 def test_residual_increment_changes_the_residual_by_at_most_its_bound_per_decision():
