@@ -109,7 +109,12 @@ def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planne
             q = again.step(obs).theta_d
             return pos.shape == q.shape and np.ptp(q) > 1e-9 and np.max(np.abs(pos - q)) < 1e-6
     else:
-        ok = lambda m: m.points[-1].positions[0] > 0.5 + 1e-5 and m.points[-1].velocities[0] > 0  # noqa: E731
+        # The whole plan (docs/CONTRACTS.md): knots that head up to the target and end at rest there.
+        def ok(m):
+            last = m.points[-1]
+            rising = max(p.velocities[0] for p in m.points) > 0
+            return len(m.points) > 1 and rising and last.positions[0] == pytest.approx(0.8) and last.velocities[0] == 0
+
     deadline = time.monotonic() + 10
     moved = False
     while time.monotonic() < deadline and not moved:
