@@ -147,6 +147,27 @@ def _safe_states(probe, since_wall: float) -> list[fr.Diag]:
     return [d for d in probe.diags_since(since_wall) if fr.controller_diag(d) and d.message.startswith("safe state")]
 
 
+def _diag_sim(d: fr.Diag) -> float:
+    """A diagnostic's sim time: its stamp (the node's clock, sim time in lock-step), else when the probe got it."""
+    return d.stamp if math.isfinite(d.stamp) else d.sim
+
+
+def _rest_reference(probe, since_wall: float, t_plan_end: float, theta_plan_end: float) -> tuple[float, str]:
+    """Where the arm should come to rest after the planner died: the last plan's end, unless the
+    controller went safe before that end; it then re-arms holding the measured angle (safety.py),
+    so the arm rests at the angle measured when it re-armed. (angle [rad], which)"""
+    ctrl = [d for d in probe.diags_since(since_wall) if fr.controller_diag(d)]
+    safe_before_end = [d for d in ctrl if d.message.startswith("safe state") and _diag_sim(d) < t_plan_end]
+    if not safe_before_end:
+        return theta_plan_end, "the last plan's end"
+    t_safe = _diag_sim(safe_before_end[-1])
+    rearm = next((d for d in ctrl if d.message.startswith("armed") and _diag_sim(d) > t_safe), None)
+    assert rearm is not None, f"no re-arm after the safe state at {t_safe:.3f} s sim"
+    t_rearm = _diag_sim(rearm)
+    js = min(probe.snapshot("/joint_states"), key=lambda x: abs(fr.stamp_s(x[2].header.stamp) - t_rearm))[2]
+    return js.position[0], f"re-armed at {t_rearm:.3f} s sim, before the last plan's end {t_plan_end:.3f} s"
+
+
 def _start_move(probe, target_deg: float) -> dict:
     """Send a target once the planner is idle; returns the move's start (wall, sim, theta)."""
     target = math.radians(target_deg)
@@ -679,19 +700,20 @@ def test_planner_killed_mid_move_controller_comes_to_rest(own_graph):
     )
     assert len(js) > 300
     theta_end = js[-1].position[0]
-    # At rest at the last plan's end (the move completes on the plan the controller holds);
-    # no runaway.
-    assert abs(theta_end - theta_kill) < math.radians(2.0), math.degrees(theta_end - theta_kill)
+    theta_rest, why = _rest_reference(probe, m["wall"], t_plan, theta_kill)
+    # At rest at the last plan's end (the move completes on the plan the controller holds), or
+    # where it re-armed after a transient safe state before that end; no runaway.
+    assert abs(theta_end - theta_rest) < math.radians(2.0), (why, math.degrees(theta_end - theta_rest))
     # At rest: no drift over the last 0.5 s (the hub still rings a little with the beam's first mode).
     drift = abs(js[-1].position[0] - js[0].position[0])
     peak = max(abs(x.velocity[0]) for x in js)
     print(
-        f"planner killed: at rest {math.degrees(theta_end - theta_kill):.3f} deg past the last plan's end; "
+        f"planner killed: at rest {math.degrees(theta_end - theta_rest):.3f} deg past {why}; "
         f"2-2.5 s after: drift {math.degrees(drift):.4f} deg, peak speed {math.degrees(peak):.3f} deg/s"
     )
-    # Bounded, not running away: every sample 2-2.5 s after the last plan within 2 deg of its end and
-    # slower than the planner ever asks (5 deg/s); what remains is the beam's ringing after the stop.
-    assert all(abs(x.position[0] - theta_kill) < math.radians(2.0) for x in js)
+    # Bounded, not running away: every sample 2-2.5 s after the last plan within 2 deg of where it
+    # rests and slower than the planner ever asks (5 deg/s); what remains is the beam's ringing.
+    assert all(abs(x.position[0] - theta_rest) < math.radians(2.0) for x in js)
     assert peak < math.radians(5.0), "faster than the planner ever asked (5 deg/s)"
     # No fault of the arm: at most the transient '/joint_states stale' (a DDS stall after the
     # SIGKILL of a participant can hold the lock-step loop for joint_timeout of wall time; seen
@@ -707,7 +729,8 @@ def test_planner_killed_mid_move_controller_comes_to_rest(own_graph):
         r,
         "graceful: the controller stays armed, its reference comes to rest at the last plan's end "
         "(interp.stop_time), WARN 'no /desired_trajectory for ...'; no runaway",
-        rest_past_last_plan_end_deg=round(math.degrees(theta_end - theta_kill), 4),
+        rest_past_reference_deg=round(math.degrees(theta_end - theta_rest), 4),
+        rest_reference=why,
         drift_last_half_s_deg=round(math.degrees(drift), 5),
         peak_speed_last_half_s_deg_s=round(math.degrees(peak), 4),
         transient_stale_safe_states=len(safe),
