@@ -36,6 +36,7 @@ def test_graph_and_in_process_loop_ring_alike(tmp_path):
         f"in-process {inproc['max_dyn_deflection_during_mm']:.2f}/{inproc['max_dyn_deflection_after_mm']:.2f} mm "
         f"(during/after); settling {graph['settling_time_s']:.2f} / {inproc['settling_time_s']:.2f} s"
     )
+    print(msg)
     assert ok["during_ok"] and ok["after_ok"], msg
     # Both reach the target and the dynamic tip stays inside the demo's bound.
     assert graph["final_error_deg"] < 0.1 and inproc["final_error_deg"] < 0.1, msg
