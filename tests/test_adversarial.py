@@ -244,6 +244,10 @@ def _wait_in_service(probe, since_wall: float) -> tuple[fr.Diag, fr.Diag]:
     return armed, fwd
 
 
+def _planner_names(d, who: str) -> bool:
+    return d.name.endswith("planner") and who in d.values.get("second_sources", "")
+
+
 def _start_move(probe, target_deg: float) -> None:
     target = math.radians(target_deg)
     for _ in range(3):
@@ -464,8 +468,26 @@ def test_rogue_joint_states_are_ignored(rig):
         time.sleep(2.0)
         cnt = c.counters("pde_controller", ("joint_states_refused", "second_sources"))
         cnt.update(c.counters("tracker_bridge", ("ignored_joint_states",)))
+        # The planner cannot tell the rogue's samples from the sensors' either: it names it and
+        # takes no target while it is there (the arm stays, judged below with the rest).
+        named = probe.wait_diag(c.t0_wall, lambda d: _planner_names(d, "rogue"), 30, "the planner names it")
+        t_target = time.monotonic()
+        probe.send_target(math.radians(25.0))
+        refused = probe.wait_diag(
+            t_target,
+            lambda d: d.name.endswith("planner") and d.level == 2 and "refused target: a second source" in d.message,
+            30,
+            "the planner refuses the target",
+        )
     finally:
         rogue.close()
+    t_gone = time.monotonic()
+    probe.wait_diag(
+        t_gone,
+        lambda d: d.name.endswith("planner") and d.values.get("second_sources") == "none",
+        30,
+        "the planner to drop it",
+    )
     r = c.measure()
     assert int(cnt["joint_states_refused"]) > 50 and int(cnt["ignored_joint_states"]) > 50, cnt
     # The probe hears the rogue too: judge /joint_states by what the consumers did with it.
@@ -479,7 +501,10 @@ def test_rogue_joint_states_are_ignored(rig):
         how="rogue node: /joint_states theta 22 deg (arm at 20), stamped with sim time, 200 Hz for 2 s wall",
         counters=cnt,
         behaviour="controller drops samples that do not follow the encoder stream (continuity gate on "
-        "stamps, position, velocity) and names the second source; tracker_bridge drops them by sequence",
+        "stamps, position, velocity) and names the second source; tracker_bridge drops them by sequence; "
+        "the planner names it and refuses targets while it is there",
+        planner_named_s=round(named.wall - c.t0_wall, 3),
+        planner_refusal=refused.message,
     )
 
 

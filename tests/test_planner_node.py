@@ -47,6 +47,12 @@ def _probe(ros_node):
     return node, got, pub_target
 
 
+#: the probe stands in for the sensors and the controller (the planner's single-source check)
+PROBE_SOURCES = [
+    x for t in ("joint_states", "tip_deflection", "torque_command") for x in ("-p", f"sources.{t}:=[planner_probe]")
+]
+
+
 def _wait_traj(ros_node, got, n, timeout=20.0):
     k = len(got["traj"])
     assert ros_node.spin_until(lambda: len(got["traj"]) >= k + n, timeout), "no /desired_trajectory"
@@ -60,7 +66,7 @@ def test_refuses_bad_targets_and_moves_on_a_good_one(processes, ros_node, planne
     if planner == "sac":
         assert POLICY.with_suffix(".onnx").exists(), "the shipped policy is missing"
     proc = processes.start_module(
-        "flexarm_planner.planner_node", name="sac_planner", ros_args=["-p", f"planner:={planner}"]
+        "flexarm_planner.planner_node", name="sac_planner", ros_args=["-p", f"planner:={planner}", *PROBE_SOURCES]
     )
     proc.wait_for_line(r"planner '%s' at 10 Hz" % planner, timeout=30)
     node, got, pub_target = _probe(ros_node)
@@ -157,4 +163,39 @@ def test_runtime_parameter_changes_validated(processes, ros_node):
     r = set_param("planner", "zvd")
     assert r.successful
     proc.wait_for_line(r"planner switched to 'zvd'", timeout=10)
+    assert proc.stop() == 0
+
+
+def test_no_move_starts_while_a_second_source_is_on_joint_states(processes, ros_node):
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64
+
+    proc = processes.start_module(
+        "flexarm_planner.planner_node", name="sac_planner", ros_args=["-p", "planner:=zvd", *PROBE_SOURCES]
+    )
+    proc.wait_for_line(r"planner 'zvd' at 10 Hz", timeout=30)
+    node, got, pub_target = _probe(ros_node)
+    _wait_traj(ros_node, got, 3)
+    assert ros_node.spin_until(lambda: pub_target.get_subscription_count() > 0, 10)
+    rogue = ros_node("rogue_sensor")
+    pub_rogue = rogue.create_publisher(JointState, "/joint_states", 10)
+    proc.wait_for_line(r"second source on an input topic \(no move starts while it is there\).*rogue_sensor", 20)
+
+    def diag(pred):
+        return [st for a in got["diag"] for st in a.status if st.name.endswith("planner") and pred(st)]
+
+    assert ros_node.spin_until(
+        lambda: diag(lambda st: "rogue_sensor" in dict((kv.key, kv.value) for kv in st.values)["second_sources"]), 10
+    )
+    pub_target.publish(Float64(data=0.8))
+    proc.wait_for_line(r"refused target: a second source on an input .*rogue_sensor.*nothing moves", 20)
+    # The reference stays where it held.
+    for _ in range(5):
+        last = _wait_traj(ros_node, got, 1)
+        assert len(last.points) == 1 and last.points[0].positions[0] == pytest.approx(0.5)
+    rogue.destroy_publisher(pub_rogue)
+    proc.wait_for_line(r"second source gone: .*rogue_sensor", 20)
+    ros_node.spin_for(1.5)  # the planner's check runs once a second
+    pub_target.publish(Float64(data=0.8))
+    proc.wait_for_line(r"move 28.65 deg -> 45.84 deg with planner zvd", 20)
     assert proc.stop() == 0

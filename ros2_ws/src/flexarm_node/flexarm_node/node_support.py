@@ -152,8 +152,10 @@ class SourceWatch:
         sources: Mapping[str, "tuple[str, ...] | list[str]"],
         types: Mapping[str, str] | None = None,
         unnamed_grace_s: float = 2.0,
+        consequence: str = "its messages are ignored",
     ):
         self.node = node
+        self.consequence = consequence  # what the node does about one, for the console line
         self.sources = {t: tuple(a) for t, a in sources.items()}
         self.types = dict(types or {})
         self._single = {t: False for t in self.sources}
@@ -176,7 +178,7 @@ class SourceWatch:
         said = {line for line in found if line not in self._unnamed_since or self._said_unnamed(line, now)}
         changed = found != self.foreign
         for line in sorted(said - self._said):
-            self.node.get_logger().error(f"second source on an input topic (its messages are ignored): {line}")
+            self.node.get_logger().error(f"second source on an input topic ({self.consequence}): {line}")
         for line in sorted(self._said - set(found)):
             self.node.get_logger().info(f"second source gone: {line}")
         self._said = said
@@ -188,6 +190,12 @@ class SourceWatch:
 
     def may_lock(self, topic: str) -> bool:
         return self._single.get(topic, False)
+
+    @property
+    def confirmed(self) -> list[str]:
+        """The other publishers that were said on the console: named ones, and unnamed ones that
+        stayed so for ``unnamed_grace_s`` (not yet the expected source at a start)."""
+        return sorted(self._said)
 
     def present(self, topic: str) -> bool:
         """True if a publisher other than the one allowed is on ``topic``."""

@@ -26,6 +26,10 @@ calls this; the tests drive it directly.
   there, said as an error: θ_d holds where the arm is until the next target. Its rest cannot
   be joined (the controller refuses a plan it would need a jump to follow), and resuming it
   by itself once the controller re-arms would start a motion nobody asked for.
+* ``second_sources`` (the node's graph check, :meth:`configure`): while a publisher other than
+  the allowed one is on a measured input, its samples cannot be told from the sensors'. No
+  target is taken; a SAC move holds (it decides on the measurements); an open-loop move goes on
+  along its plan, which needs no measurement, and is not ended as "off the plan".
 """
 
 from __future__ import annotations
@@ -154,6 +158,7 @@ class PlannerCore:
         self.off_plan_rad, self.off_plan_s = float(off_plan_rad), float(off_plan_s)
         self._off_plan_since = math.nan  # stamp of the first sample of the current spell off the plan
         self.moves_ended_off_plan = 0
+        self.second_sources = ""  # publishers on a measured input other than the allowed ones
 
     # ----------------------------------------------------------------- inputs
     def on_joint_state(self, theta: float, theta_dot: float, effort: float, t_s: float) -> bool:
@@ -222,6 +227,12 @@ class PlannerCore:
         if not math.isfinite(self.theta_hold) or self.joint is None:
             self.last_refusal = "refused target: no /joint_states received yet; nothing moves"
             return False, self.last_refusal
+        if self.second_sources:
+            self.last_refusal = (
+                f"refused target: a second source on an input ({self.second_sources}): its samples cannot be "
+                "told from the sensors'; nothing moves"
+            )
+            return False, self.last_refusal
         if self.moving and target == self.theta_T:
             # The same target again (a client retrying): restarting the move would
             # re-plan from rest at the current θ_d, a velocity step of the reference.
@@ -256,7 +267,10 @@ class PlannerCore:
         need = {"joint_states": self.joint}
         if self.kind == "sac":
             need.update({"tip_deflection": self.tip, "torque_command": self.torque})
-        return [name for name, s in need.items() if s is None or now_s - s.t_s > self.stale_timeout_s]
+        stale = [name for name, s in need.items() if s is None or now_s - s.t_s > self.stale_timeout_s]
+        if self.kind == "sac" and self.second_sources:
+            stale.append(f"a second source ({self.second_sources})")
+        return stale
 
     def _observation(self) -> Observation:
         j = self.joint.value if self.joint else (math.nan,) * 3
@@ -317,8 +331,8 @@ class PlannerCore:
         ``off_plan_rad`` off it for ``off_plan_s`` of sample time, else None. Compared where θ_d
         was at the sample's own stamp: a sample that waited in a queue is not a lag of the arm."""
         j = self.joint
-        if j is None or not math.isfinite(self.plan_stamp_s):
-            self._off_plan_since = math.nan
+        if j is None or not math.isfinite(self.plan_stamp_s) or self.second_sources:
+            self._off_plan_since = math.nan  # a second source's samples say nothing of the arm
             return None
         t_local = min(max(j.t_s - self.plan_stamp_s - self._offset_s, 0.0), self.planner.total_duration_s)
         off = abs(j.value[0] - float(self.planner.sample(np.array([t_local]))[0][0]))
@@ -435,14 +449,17 @@ class PlannerCore:
 
     def take_over(self, previous: "PlannerCore") -> None:
         """Start where ``previous`` (a core of another planner, being replaced at rest) stands:
-        its latest measurements and the angle it holds."""
+        its latest measurements, the angle it holds and the second sources it knows of."""
         if previous.moving:
             raise ValueError("a planner cannot be replaced while a move is running")
         self.joint, self.tip, self.torque = previous.joint, previous.tip, previous.torque
-        self.theta_hold = previous.theta_hold
+        self.theta_hold, self.second_sources = previous.theta_hold, previous.second_sources
 
-    def configure(self, *, stale_timeout_s: float | None = None) -> None:
-        """Settings that may change at run time (the node's parameter set)."""
+    def configure(self, *, stale_timeout_s: float | None = None, second_sources: str | None = None) -> None:
+        """Settings that may change at run time (the node's parameter set; ``second_sources``: the
+        graph check's lines naming publishers other than the allowed ones, "" for none)."""
+        if second_sources is not None:
+            self.second_sources = str(second_sources)
         if stale_timeout_s is not None:
             if not (math.isfinite(stale_timeout_s) and stale_timeout_s > 0):
                 raise ValueError(f"stale_timeout_s = {stale_timeout_s} s must be finite and > 0")
@@ -458,6 +475,7 @@ class PlannerCore:
             "theta_d": self.current_theta_d(),
             "last_refusal": self.last_refusal,
             "moves_ended_off_plan": self.moves_ended_off_plan,
+            "second_sources": self.second_sources,
             "dropped": dict(self.dropped),
             "step_latency_p50_us": p50,
             "step_latency_p99_us": p99,

@@ -27,7 +27,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from flexarm_node import topics
 from flexarm_node.config_params import declare, from_parameters
-from flexarm_node.node_support import PolledSubscription, changed_foreign_publishers
+from flexarm_node.node_support import PolledSubscription, SourceWatch, changed_foreign_publishers
 from flexarm_node.run import run_node
 
 from .config import PlannerConfig
@@ -37,6 +37,8 @@ from .policy import PolicyLoadError
 
 NODE_NAME = "sac_planner"
 INPUT_TYPES = topics.types(topics.JOINT_STATES, topics.TIP_DEFLECTION, topics.TORQUE_COMMAND, topics.TARGET_ANGLE)
+MEASURED = topics.types(topics.JOINT_STATES, topics.TIP_DEFLECTION, topics.TORQUE_COMMAND)
+CORE_SETTINGS = ("stale_timeout_s", "rate_hz", "n_points", "theta_dot_max_deg_s", "shaper_mode", "plan_lead_s")
 
 
 def _validate(name: str, value) -> str | None:
@@ -109,8 +111,11 @@ class SacPlannerNode(Node):
         if self.tick_source == "timer":
             self.create_timer(1.0 / self.rate_hz, self._tick)
         self.create_timer(1.0, self._publish_diagnostics)
-        # A wrong-type publisher on an input never matches in DDS: look for one on the graph.
+        # A wrong-type publisher on an input never matches in DDS: look for one on the graph. A
+        # second publisher of the right type does match: while one is there no move starts.
         self.foreign: list[str] = []
+        sources = {t: values[f"sources.{t.strip('/')}"] for t in MEASURED}
+        self.sources = SourceWatch(self, sources, MEASURED, consequence="no move starts while it is there")
         self.create_timer(1.0, self._check_foreign_publishers)
         self.get_logger().info(f"planner '{self.core.kind}' at {self.rate_hz:g} Hz (policy backend: {self.backend})")
 
@@ -154,18 +159,7 @@ class SacPlannerNode(Node):
                 if self.core.status()["moving"]:
                     return SetParametersResult(successful=False, reason="planner cannot change while a move is running")
                 try:
-                    values = {
-                        n: self.get_parameter(n).value
-                        for n in (
-                            "stale_timeout_s",
-                            "rate_hz",
-                            "n_points",
-                            "theta_dot_max_deg_s",
-                            "shaper_mode",
-                            "plan_lead_s",
-                        )
-                    }
-                    new = self._make_core(prm.value, values)
+                    new = self._make_core(prm.value, {n: self.get_parameter(n).value for n in CORE_SETTINGS})
                 except Exception as exc:  # a missing policy must refuse the change, not kill the node
                     return SetParametersResult(successful=False, reason=f"cannot switch to {prm.value}: {exc}")
                 new.take_over(self.core)
@@ -253,20 +247,25 @@ class SacPlannerNode(Node):
             self.foreign = found
             if found:
                 self._publish_diagnostics(WARN, "wrong-type publisher(s): " + "; ".join(found))
+        self.sources.refresh()
+        second = "; ".join(self.sources.confirmed)
+        if second != self.core.second_sources:
+            self.core.configure(second_sources=second)
+            self._publish_diagnostics(WARN if second else None, f"second source(s): {second}" if second else None)
 
     def _publish_diagnostics(self, level: int | None = None, message: str | None = None) -> None:
-        st = DiagnosticStatus()
-        st.name = f"{self.get_name()}: planner"
-        st.hardware_id = "flexarm"
-        res = self.last
+        st = DiagnosticStatus(name=f"{self.get_name()}: planner", hardware_id="flexarm")
+        res, cs = self.last, self.core.status()
         lvl = level if level is not None else (res.level if res else WARN)
         text = message or (res.message if res else "starting")
-        if self.foreign and message is None:
-            lvl = max(lvl, WARN)
-            text += "; wrong-type publisher(s): " + "; ".join(self.foreign)
+        for what, lines in (
+            ("wrong-type publisher(s)", "; ".join(self.foreign)),
+            ("second source(s)", cs["second_sources"]),
+        ):
+            if lines and message is None:
+                lvl, text = max(lvl, WARN), f"{text}; {what}: {lines}"
         st.level = bytes([{OK: 0, WARN: 1, ERROR: 2}[lvl]])
         st.message = text
-        cs = self.core.status()
         kv = {
             "planner": cs["planner"],
             "backend": self.backend,
@@ -278,6 +277,7 @@ class SacPlannerNode(Node):
             "step_latency_p50_us": f"{cs['step_latency_p50_us']:.1f}",
             "step_latency_p99_us": f"{cs['step_latency_p99_us']:.1f}",
             "foreign_publishers": "; ".join(self.foreign) or "none",
+            "second_sources": cs["second_sources"] or "none",
         }
         st.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
         arr = DiagnosticArray()

@@ -315,3 +315,50 @@ def test_samples_that_waited_in_a_queue_are_no_arm_off_the_plan(kind):
         if last.state == "settled":
             break
     assert last.state == "settled" and c.status()["moves_ended_off_plan"] == 0
+
+
+SECOND = "/joint_states: sensor_msgs/msg/JointState from /rogue (allowed: can_sensors)"
+
+
+@pytest.mark.parametrize("kind", ["cpt", "zvd", "sac"])
+def test_no_target_is_taken_while_a_second_source_is_on_an_input(kind):
+    policy = (lambda s: np.zeros((1, 1), np.float32)) if kind == "sac" else None
+    c = _core(kind, policy)
+    _feed(c, 0.0, theta=0.5)
+    c.configure(second_sources=SECOND)
+    ok, msg = c.request_target(0.8, 0.0)
+    assert not ok and "second source" in msg and "/rogue" in msg and "nothing moves" in msg
+    r = c.tick(0.1)
+    assert r.state == "idle" and r.segment.theta_d == pytest.approx([0.5])
+    assert c.status()["second_sources"] == SECOND
+    c.configure(second_sources="")  # gone from the graph: targets are taken again
+    assert c.request_target(0.8, 0.2)[0]
+
+
+@pytest.mark.parametrize("kind", ["cpt", "zvd"])
+def test_an_open_loop_move_goes_on_along_its_plan_while_a_second_source_is_there(kind):
+    # A rogue stream 10 deg away from the arm for 3 s: without the check the move would end
+    # "off the plan" and hold at the rogue's angle. The plan needs no measurement: it goes on.
+    c, t, _ = _move_on_plan(kind, 20)
+    c.configure(second_sources=SECOND)
+    for _ in range(30):
+        _feed(c, t, theta=_on_plan(c, t) + math.radians(10.0))
+        r = c.tick(t)
+        assert r.level != ERROR and r.state in ("moving", "settled"), r.message
+        t = round(t + 0.1, 10)
+    assert c.moving or r.state == "settled"
+    assert c.status()["moves_ended_off_plan"] == 0
+
+
+def test_a_sac_move_holds_while_a_second_source_is_there():
+    c = _core("sac", lambda s: np.full((1, 1), 0.5, np.float32))
+    _feed(c, 0.0, theta=0.5)
+    assert c.request_target(1.0, 0.0)[0]
+    for k in range(5):
+        _feed(c, 0.1 * k, theta=0.5)
+        assert c.tick(0.1 * k).state == "moving"
+    c.configure(second_sources=SECOND)
+    _feed(c, 0.5, theta=0.5)
+    r = c.tick(0.5)
+    assert r.state == "holding" and r.level == ERROR and "second source" in r.message
+    assert r.segment.theta_d_dot == pytest.approx([0.0])

@@ -25,3 +25,9 @@ nodes:
     # reader just discovered held the whole process 325 ms): the command leaves on CAN, not DDS.
     env: {RMW_FASTRTPS_PUBLICATION_MODE: ASYNCHRONOUS}
     required: true
+  # The planner's measured inputs come from the rig process (planner_node's single-source check).
+  - name: sac_planner
+    overrides:
+      sources.joint_states: [rig_controller]
+      sources.tip_deflection: [rig_controller]
+      sources.torque_command: [rig_controller]

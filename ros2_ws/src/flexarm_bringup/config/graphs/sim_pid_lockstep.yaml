@@ -11,3 +11,6 @@ nodes:
     lifecycle: true
     parameters: [flexarm_control/config/controller.yaml, flexarm_control/config/controller_lockstep.yaml]
     required: true
+  # The planner's /torque_command input comes from the PID controller (single-source check).
+  - name: sac_planner
+    overrides: {sources.torque_command: [pid_controller]}

@@ -27,3 +27,9 @@ nodes:
     env: {RMW_FASTRTPS_PUBLICATION_MODE: ASYNCHRONOUS}
     required: true
     delay_s: 1.0
+  # The planner's measured inputs come from the rig process (planner_node's single-source check).
+  - name: sac_planner
+    overrides:
+      sources.joint_states: [rig_controller]
+      sources.tip_deflection: [rig_controller]
+      sources.torque_command: [rig_controller]
