@@ -244,6 +244,17 @@ def _wait_in_service(probe, since_wall: float) -> tuple[fr.Diag, fr.Diag]:
     return armed, fwd
 
 
+def _wait_at_rest(probe, timeout: float = 60.0) -> None:
+    """The true hub slower than 0.1 deg/s over the last 500 ground-truth samples."""
+    topic = "/sim/ground_truth/joint_states"
+
+    def still():
+        xs = probe.snapshot(topic, max(probe.count(topic) - 500, 0))
+        return len(xs) >= 500 and max(abs(m.velocity[0]) for _, _, m in xs) < math.radians(0.1)
+
+    probe.wait(still, timeout, "the arm at rest before the case")
+
+
 def _planner_names(d, who: str) -> bool:
     return d.name.endswith("planner") and who in d.values.get("second_sources", "")
 
@@ -940,6 +951,10 @@ def test_e_stop_sequence(rig):
     from flexarm_node.node_support import E_STOP_QOS
 
     probe = rig["probe"]
+    # Earlier cases can leave the arm settling back onto the planner's hold (a re-arm holds the
+    # measured angle, the next hold message moves the reference back): start the case at rest,
+    # or that return counts in its excursion (CI: from 29.72 deg at 1.1 deg/s, 1.58 deg).
+    _wait_at_rest(probe)
     c = Case(probe, "e_stop_sequence")
     panel = fr.RogueNode(rig["domain"], "e_stop")  # the configured e-stop source
     src = panel.node.create_publisher(Bool, "/e_stop", E_STOP_QOS)
