@@ -31,6 +31,7 @@ from flexarm_node.config_params import (
     param,
     param_specs,
     read_params_files,
+    sources_param,
     to_parameters,
 )
 from flexarm_node.realtime import RealtimeConfig
@@ -39,16 +40,6 @@ from .core import ControllerConfig
 
 PACKAGE = "flexarm_control"
 PROFILES = ("paper", "hydraulic", "lockstep", "damped", "realtime")
-
-
-def _sources(topic: str, default: str, description: str | None = None):
-    """A ``sources.<topic>`` parameter: the node names allowed to publish /<topic>."""
-    return param(
-        description=description or f"node names allowed to publish /{topic}",
-        default_factory=lambda: [default],
-        name=f"sources.{topic}",
-        read_only=True,
-    )
 
 
 @dataclass(frozen=True)
@@ -96,10 +87,10 @@ class ControllerNodeConfig:
     )
     timing_report: str = param("", "write loop timing statistics (JSON) to this path at shutdown", read_only=True)
     # Single-source inputs (issue 12): the node names allowed to publish each input.
-    sources_joint_states: list = _sources("joint_states", "can_sensors")
-    sources_tip_deflection: list = _sources("tip_deflection", "tracker_bridge")
-    sources_desired_trajectory: list = _sources("desired_trajectory", "sac_planner")
-    sources_e_stop: list = _sources("e_stop", "e_stop", "node names whose /e_stop false may release the e-stop")
+    sources_joint_states: list = sources_param("joint_states", "can_sensors")
+    sources_tip_deflection: list = sources_param("tip_deflection", "tracker_bridge")
+    sources_desired_trajectory: list = sources_param("desired_trajectory", "sac_planner")
+    sources_e_stop: list = sources_param("e_stop", "e_stop", "node names whose /e_stop false may release the e-stop")
     sources_relock_time: float = param(
         0.5,
         "a /joint_states stream that jumped is taken again after this long of self-consistent samples",

@@ -54,7 +54,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Callable
 
-from flexarm_node.config_params import executor_param, param
+from flexarm_node.config_params import check_node_names, executor_param, param, sources_param
 
 from .extrinsics import TrackerPose
 from .plausibility import RateGate, StreamGate
@@ -171,17 +171,10 @@ class TrackerBridgeConfig:
     drop_window: float = param(0.5, "window of the dropped-line share", "s", range=(0.05, 60.0))
     drop_warn_share: float = param(0.05, "share of dropped lines -> WARN", "", range=(0.0, 1.0))
     drop_error_share: float = param(0.5, "share of dropped lines -> ERROR", "", range=(0.0, 1.0))
-    sources_joint_states: list = param(
-        description="node names allowed to publish /joint_states",
-        name="sources.joint_states",
-        default_factory=lambda: ["can_sensors"],
-        read_only=True,
-    )
+    sources_joint_states: list = sources_param("joint_states", "can_sensors")
 
     def __post_init__(self) -> None:
-        v = self.sources_joint_states
-        if not (isinstance(v, (list, tuple)) and v and all(isinstance(x, str) and x for x in v)):
-            raise ValueError(f"sources.joint_states must be a non-empty list of node names, got {v!r}")
+        check_node_names("sources.joint_states", self.sources_joint_states)
 
 
 # --------------------------------------------------------------------------- events

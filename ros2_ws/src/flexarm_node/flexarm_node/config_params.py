@@ -63,6 +63,23 @@ def param(
     return dataclasses.field(default=default, default_factory=default_factory, metadata=md)
 
 
+def sources_param(topic: str, default: str, description: str | None = None) -> Any:
+    """A read-only ``sources.<topic>`` parameter: the node names allowed to publish /<topic>
+    (the single-source rule, docs/rig.md)."""
+    return param(
+        description=description or f"node names allowed to publish /{topic}",
+        default_factory=lambda: [default],
+        name=f"sources.{topic}",
+        read_only=True,
+    )
+
+
+def check_node_names(name: str, value) -> None:
+    """A ``sources.*`` value must be a non-empty list of node names."""
+    if not (isinstance(value, (list, tuple)) and value and all(isinstance(x, str) and x for x in value)):
+        raise ValueError(f"{name} must be a non-empty list of node names, got {value!r}")
+
+
 #: a node's ``executor`` parameter: its choices (flexarm_node.run.make_executor builds them)
 EXECUTORS = ("single", "events")
 

@@ -10,7 +10,14 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
-from flexarm_node.config_params import from_parameters, package_file, param, read_params_files
+from flexarm_node.config_params import (
+    check_node_names,
+    from_parameters,
+    package_file,
+    param,
+    read_params_files,
+    sources_param,
+)
 
 SECTIONS = ("sac", "env", "train")
 
@@ -125,31 +132,14 @@ class PlannerConfig:
 
     # One allowed publisher per measured input (docs/rig.md): with a second one on the graph its
     # samples cannot be told from the sensors', so no move starts (planner_core.second_sources).
-    sources_joint_states: list = param(
-        description="node names allowed to publish /joint_states",
-        default_factory=lambda: ["can_sensors"],
-        name="sources.joint_states",
-        read_only=True,
-    )
-    sources_tip_deflection: list = param(
-        description="node names allowed to publish /tip_deflection",
-        default_factory=lambda: ["tracker_bridge"],
-        name="sources.tip_deflection",
-        read_only=True,
-    )
-    sources_torque_command: list = param(
-        description="node names allowed to publish /torque_command",
-        default_factory=lambda: ["pde_controller"],
-        name="sources.torque_command",
-        read_only=True,
-    )
+    sources_joint_states: list = sources_param("joint_states", "can_sensors")
+    sources_tip_deflection: list = sources_param("tip_deflection", "tracker_bridge")
+    sources_torque_command: list = sources_param("torque_command", "pde_controller")
 
     def validate(self) -> "PlannerConfig":
         """Cross-parameter checks (each value's own range is checked on the way in)."""
         for name in ("sources_joint_states", "sources_tip_deflection", "sources_torque_command"):
-            v = getattr(self, name)
-            if not (isinstance(v, (list, tuple)) and v and all(isinstance(x, str) and x for x in v)):
-                raise ValueError(f"{name.replace('_', '.', 1)} must be a non-empty list of node names, got {v!r}")
+            check_node_names(name.replace("_", ".", 1), getattr(self, name))
         if self.planner == "sac" and abs(self.rate_hz - 10.0) > 1e-9:
             raise ValueError(f"planner 'sac' runs at the 10 Hz it was trained at, got rate_hz={self.rate_hz}")
         return self
