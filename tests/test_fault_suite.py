@@ -156,11 +156,11 @@ def _rest_reference(probe, since_wall: float, t_plan_end: float, theta_plan_end:
     """Where the arm should come to rest after the planner died: the last plan's end, unless the
     controller went safe before that end; it then re-arms holding the measured angle (safety.py),
     so the arm rests at the angle measured when it re-armed. (angle [rad], which)"""
-    ctrl = [d for d in probe.diags_since(since_wall) if fr.controller_diag(d)]
-    safe_before_end = [d for d in ctrl if d.message.startswith("safe state") and _diag_sim(d) < t_plan_end]
+    safe_before_end = [d for d in _safe_states(probe, since_wall) if _diag_sim(d) < t_plan_end]
     if not safe_before_end:
         return theta_plan_end, "the last plan's end"
     t_safe = _diag_sim(safe_before_end[-1])
+    ctrl = (d for d in probe.diags_since(since_wall) if fr.controller_diag(d))
     rearm = next((d for d in ctrl if d.message.startswith("armed") and _diag_sim(d) > t_safe), None)
     assert rearm is not None, f"no re-arm after the safe state at {t_safe:.3f} s sim"
     t_rearm = _diag_sim(rearm)
