@@ -267,10 +267,7 @@ class PlannerCore:
         need = {"joint_states": self.joint}
         if self.kind == "sac":
             need.update({"tip_deflection": self.tip, "torque_command": self.torque})
-        stale = [name for name, s in need.items() if s is None or now_s - s.t_s > self.stale_timeout_s]
-        if self.kind == "sac" and self.second_sources:
-            stale.append(f"a second source ({self.second_sources})")
-        return stale
+        return [name for name, s in need.items() if s is None or now_s - s.t_s > self.stale_timeout_s]
 
     def _observation(self) -> Observation:
         j = self.joint.value if self.joint else (math.nan,) * 3
@@ -294,7 +291,9 @@ class PlannerCore:
         if not self.moving:
             return self._hold(now_s, "idle", OK, "holding; no target", new=False)
         stale = self._stale(now_s)
-        if stale:
+        # SAC decides on the measurements: with a second source on an input it holds as on stale ones.
+        second = self.second_sources if self.kind == "sac" else ""
+        if stale or second:
             self.theta_hold = self.current_theta_d()
             if self.kind != "sac" and math.isfinite(self.plan_stamp_s) and not self._interrupted:
                 # Where the reference is now (not at the last tick): no step back. Only on the
@@ -309,9 +308,11 @@ class PlannerCore:
                 now_s,
                 "holding",
                 ERROR,
-                f"input(s) stale or missing: {', '.join(stale)} "
-                f"(> {self.stale_timeout_s:g} s): holding theta_d at "
-                f"{math.degrees(self.theta_hold):.3f} deg",
+                "; ".join(
+                    ([f"input(s) stale or missing: {', '.join(stale)} (> {self.stale_timeout_s:g} s)"] if stale else [])
+                    + ([f"a second source on an input ({second})"] if second else [])
+                )
+                + f": holding theta_d at {math.degrees(self.theta_hold):.3f} deg",
                 new=True,
             )
         if self._interrupted:
