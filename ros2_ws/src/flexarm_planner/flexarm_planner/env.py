@@ -79,6 +79,7 @@ from .planners import (
 )
 
 RANDOMISED = ("L", "M", "I_m", "rho", "E")
+MOVE_SIZES = ("uniform", "log_uniform")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,6 +94,12 @@ class EnvConfig:
     theta_min_deg: float = 0.0
     theta_max_deg: float = 90.0
     min_move_deg: float = 1.0
+    # How a move is drawn (ours): "uniform" = θ(0) and θ_T uniform (the paper); "log_uniform" =
+    # its size log-uniform over [min_move_deg, the range], a random direction, θ(0) uniform where
+    # it fits. Uniform ends give few small moves, and a small move's episode is short, so they
+    # are ~1 % of the transitions, yet they ring the most (a 2° move's cubic has 16× the peak
+    # acceleration of an 85° one).
+    move_sizes: str = "uniform"
     w_e_per_deg: float = -5e-3
     w_theta_dot_per_deg_s: float = -1e-3
     w_omega_dot_per_cm_s: float = -0.003  # = paper's -0.3 per m/s
@@ -137,6 +144,7 @@ class EnvConfig:
             "theta_dot_max_deg_s": self.theta_dot_max_deg_s > 0,
             "theta range": 0 <= self.theta_min_deg < self.theta_max_deg <= 90,
             "min_move_deg": 0 <= self.min_move_deg < self.theta_max_deg - self.theta_min_deg,
+            "move_sizes": self.move_sizes in MOVE_SIZES and (self.move_sizes == "uniform" or self.min_move_deg > 0),
             "randomise_fraction": 0 <= self.randomise_fraction < 0.5,
             "reach thresholds": min(
                 self.reach_e_T_deg, self.reach_theta_dot_deg_s, self.reach_omega_dot_cm_s, self.reach_tip_deflection_mm
@@ -172,6 +180,19 @@ class EnvConfig:
         if unknown:
             raise ValueError(f"unknown env config key(s) {sorted(unknown)}")
         return cls(**d)
+
+
+def draw_move(rng: np.random.Generator, lo: float, hi: float, min_move: float, sizes: str) -> tuple[float, float]:
+    """(θ(0), θ_T) [rad] of one episode (``EnvConfig.move_sizes``)."""
+    if sizes == "log_uniform":
+        size = math.exp(rng.uniform(math.log(min_move), math.log(hi - lo)))
+        theta0 = rng.uniform(lo, hi - size)
+        return (theta0, theta0 + size) if rng.uniform() < 0.5 else (theta0 + size, theta0)
+    theta0 = rng.uniform(lo, hi)
+    theta_T = rng.uniform(lo, hi)
+    while abs(theta_T - theta0) < min_move:
+        theta_T = rng.uniform(lo, hi)
+    return theta0, theta_T
 
 
 def nominal_params(cfg: EnvConfig) -> ArmParams:
@@ -250,10 +271,7 @@ class _ArmTask:
         p = randomise_params(self.nominal, rng, cfg.randomise_fraction) if cfg.randomise_fraction > 0 else self.nominal
         if "params" in options:
             p = options["params"]
-        theta0 = rng.uniform(self.lo, self.hi)
-        theta_T = rng.uniform(self.lo, self.hi)
-        while abs(theta_T - theta0) < math.radians(cfg.min_move_deg):
-            theta_T = rng.uniform(self.lo, self.hi)
+        theta0, theta_T = draw_move(rng, self.lo, self.hi, math.radians(cfg.min_move_deg), cfg.move_sizes)
         # Drawn only when used, so the paper's task keeps its random streams.
         if cfg.sensor_noise_max > 0:
             self.noise_factor[i] = rng.uniform(0.0, cfg.sensor_noise_max)

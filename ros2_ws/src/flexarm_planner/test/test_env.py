@@ -8,7 +8,7 @@ from stable_baselines3.common.env_checker import check_env
 
 from flexarm_model import ArmModel, load_params
 from flexarm_planner import observation as obsmod
-from flexarm_planner.env import EnvConfig, FlexArmEnv, FlexArmVecEnv, randomise_params
+from flexarm_planner.env import EnvConfig, FlexArmEnv, FlexArmVecEnv, draw_move, randomise_params
 
 FAST = {"n_modes": 2}
 
@@ -319,3 +319,32 @@ def test_sensed_tip_rate_is_the_fitted_one_and_close_to_the_truth():
     obs, *_ = ideal.step(np.zeros((4, 1), np.float32))
     o = ideal.task.loop.outputs()
     np.testing.assert_allclose(obs[:, 5] * obsmod.SCALE[5] + obsmod.OFFSET[5], o.tip_deflection_rate, atol=1e-6)
+
+
+def test_log_uniform_move_sizes_follow_their_distribution_and_stay_in_range():
+    lo, hi, d_min = 0.0, math.radians(90.0), math.radians(2.0)
+    rng = np.random.default_rng(5)
+    moves = np.array([draw_move(rng, lo, hi, d_min, "log_uniform") for _ in range(4000)])
+    assert np.all((moves >= lo) & (moves <= hi))
+    size = np.abs(moves[:, 1] - moves[:, 0])
+    assert size.min() >= d_min - 1e-12
+    # P(size <= x) = ln(x / d_min) / ln(range / d_min): a third of the moves are under 7.1 deg
+    for x_deg in (4.0, 10.0, 30.0):
+        expected = math.log(math.radians(x_deg) / d_min) / math.log(hi / d_min)
+        assert abs(np.mean(size <= math.radians(x_deg)) - expected) < 0.03
+    assert abs(np.mean(moves[:, 1] > moves[:, 0]) - 0.5) < 0.03
+    # uniform ends (the paper) put far fewer moves under 10 deg
+    uni = np.array([draw_move(rng, lo, hi, d_min, "uniform") for _ in range(4000)])
+    assert np.mean(np.abs(uni[:, 1] - uni[:, 0]) <= math.radians(10.0)) < 0.2
+
+
+def test_log_uniform_episode_draws_its_move_from_the_env_rng():
+    cfg = dict(FAST, move_sizes="log_uniform", min_move_deg=2.0)
+    a, b = FlexArmEnv(cfg), FlexArmEnv(cfg)
+    a.reset(seed=9)
+    b.reset(seed=9)
+    assert a.task.theta_T[0] == b.task.theta_T[0] and a.task.ref_theta0[0] == b.task.ref_theta0[0]
+    with pytest.raises(ValueError, match="move_sizes"):
+        EnvConfig(move_sizes="gaussian")
+    with pytest.raises(ValueError, match="move_sizes"):
+        EnvConfig(move_sizes="log_uniform", min_move_deg=0.0)
