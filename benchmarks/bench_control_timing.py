@@ -32,16 +32,14 @@ from pathlib import Path
 import yaml
 
 from flexarm_bringup.ports import free_port
+from flexarm_node.loopback import loopback_env
 
 ROOT = Path(__file__).resolve().parent.parent
 SRC = ROOT / "ros2_ws" / "src"
 
 
 def _env():
-    env = dict(os.environ)
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
-    env["ROS_DOMAIN_ID"] = str(random.randint(100, 200))
+    env = loopback_env(domain_id=random.randint(100, 200))
     env["PYTHONPATH"] = ":".join(str(p) for p in sorted(SRC.iterdir()) if p.is_dir()) + (
         ":" + env["PYTHONPATH"] if env.get("PYTHONPATH") else ""
     )

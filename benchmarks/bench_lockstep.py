@@ -60,7 +60,9 @@ def run(graph: str, duration: float, sets: list[str], domain: int, exclude: list
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_lockstep_"))
     bag = tmp / "bag"
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PYTHONUNBUFFERED="1")
+    from flexarm_node.loopback import loopback_env
+
+    env = dict(loopback_env(), PYTHONUNBUFFERED="1")
     argv = launch_argv(graph, domain, tmp / "logs", f"recorder.output={bag}", *sets)
     argv += [a for n in exclude for a in ("--exclude", n)]
     proc = subprocess.Popen(

@@ -308,8 +308,9 @@ def main(argv=None) -> int:
         print(f"wrote {args.md}")
         return 0
     # This process's own rclpy client stays on loopback too (the launcher confines the graph).
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds_localhost.xml")
+    from flexarm_node.loopback import confine_this_process
+
+    confine_this_process()
     from flexarm_experiments import evaluate as ev
     from flexarm_model import load_params
 

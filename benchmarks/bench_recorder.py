@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "ros2_ws/src/flexarm_bringup"))
 
 PUBLISHER = r"""
 import sys, time, rclpy
@@ -66,12 +65,9 @@ def record_stream(bag: Path, seconds: float, rate: float, settle_s: float, **par
     PUBLISHER's stream (``seconds`` at ``rate`` per topic, ``settle_s`` after the recorder starts)
     into ``bag``; then SIGINT. Returns (messages per topic, the recorder's CPU [s] and the wall
     time [s] over the publishing window, its stderr, its exit code)."""
-    env = dict(
-        os.environ,
-        ROS_DOMAIN_ID=str(random.randint(100, 200)),
-        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-        FASTRTPS_DEFAULT_PROFILES_FILE=str(ROOT / "config/fastdds_localhost.xml"),
-    )
+    from flexarm_node.loopback import loopback_env
+
+    env = loopback_env(domain_id=random.randint(100, 200))
     argv = [sys.executable, "-m", "flexarm_bag.recorder_node", "--ros-args", "-p", f"output:={bag}"]
     for name, value in params.items():
         argv += ["-p", f"{name}:={value}"]

@@ -8,16 +8,11 @@ one graph's links to free ports.
 
 from __future__ import annotations
 
-import socket
 from typing import Iterable
 
+from flexarm_node.loopback import free_port
 
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port free on ``host`` now (the OS picks it; a race with another binder is possible
-    but unlikely, and the plant then fails loudly at bind)."""
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
+__all__ = ["free_port", "wire_port_sets"]
 
 
 def wire_port_sets(

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import socket
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
@@ -32,6 +33,14 @@ def loopback_env(base: Mapping[str, str] | None = None, domain_id: int | None = 
     if domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(int(domain_id))
     return env
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free on ``host`` now (the OS picks it; a race with another binder is possible
+    but unlikely, and the plant then fails loudly at bind)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
 
 
 def confine_this_process(domain_id: int | None = None) -> None:

@@ -21,17 +21,11 @@ import pytest
 
 from flexarm_driver.wire import WireConfig, decode_encoder, encode_torque
 from flexarm_model import ArmModel, load_params
-from flexarm_node.loopback import confine_this_process, loopback_env
+from flexarm_node.loopback import confine_this_process, free_port, loopback_env
 
 W = WireConfig()
 ROOT = Path(__file__).resolve().parents[4]
 SRC = ROOT / "ros2_ws" / "src"
-
-
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _env(domain):
@@ -47,7 +41,7 @@ def _env(domain):
 
 @pytest.fixture
 def plant(tmp_path):
-    port = _free_port()
+    port = free_port()
     over = tmp_path / "lockstep.yaml"
     # A node section in a later params file is what overrides the shipped plant.yaml.
     over.write_text(
