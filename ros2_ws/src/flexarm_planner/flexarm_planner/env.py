@@ -80,6 +80,7 @@ from .planners import (
 
 RANDOMISED = ("L", "M", "I_m", "rho", "E")
 MOVE_SIZES = ("uniform", "log_uniform")
+VIBRATION_MEASURES = ("sample", "interval_rms")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,6 +104,10 @@ class EnvConfig:
     w_e_per_deg: float = -5e-3
     w_theta_dot_per_deg_s: float = -1e-3
     w_omega_dot_per_cm_s: float = -0.003  # = paper's -0.3 per m/s
+    # What W_ω̇ prices (ours): "sample" = |ω̇_dyn(L)| at the decision (the paper's state); with
+    # "interval_rms" the RMS of ω̇_dyn(L) over the step's 1 ms samples, what the evaluation's
+    # RMSE integrates. One sample in 100 of a 2-15 Hz ring is an aliased, noisy price.
+    vibration_measure: str = "sample"
     r_reach: float = 200.0
     r_failure: float = -200.0
     reach_e_T_deg: float = 0.1
@@ -144,6 +149,7 @@ class EnvConfig:
             "theta_dot_max_deg_s": self.theta_dot_max_deg_s > 0,
             "theta range": 0 <= self.theta_min_deg < self.theta_max_deg <= 90,
             "min_move_deg": 0 <= self.min_move_deg < self.theta_max_deg - self.theta_min_deg,
+            "vibration_measure": self.vibration_measure in VIBRATION_MEASURES,
             "move_sizes": self.move_sizes in MOVE_SIZES and (self.move_sizes == "uniform" or self.min_move_deg > 0),
             "randomise_fraction": 0 <= self.randomise_fraction < 0.5,
             "reach thresholds": min(
@@ -339,6 +345,10 @@ class _ArmTask:
         """ω̇_dyn = ω̇(L) − ω_s'(θ)θ̇ with ω_s = −g_s cos θ [m/s]."""
         return o.tip_deflection_rate - self.static_gain * np.sin(o.theta) * o.theta_dot
 
+    def _dynamic_rate_logs(self, logs: dict) -> np.ndarray:
+        """ω̇_dyn (B, K) of a recorded interval (``BatchClosedLoop.advance(record=True)``)."""
+        return logs["tip_deflection_rate"] - self.static_gain[:, None] * np.sin(logs["theta"]) * logs["theta_dot"]
+
     # ------------------------------------------------------------------ step
     def _plan(self, a: np.ndarray):
         """θ_d, θ̇_d, θ̈_d (n, K) of this interval for the actions, the interval's end state, and
@@ -381,12 +391,17 @@ class _ArmTask:
         # The next decision's observation is taken `latency` samples before its interval starts.
         lat = self._latency
         tail = self.n_fit if cfg.sensor_noise_max > 0 else 0
-        res = self.loop.advance(theta_d[:, : K - lat], vel[:, : K - lat], acc[:, : K - lat], tail=tail)
+        record = cfg.vibration_measure == "interval_rms"
+        res = self.loop.advance(theta_d[:, : K - lat], vel[:, : K - lat], acc[:, : K - lat], record=record, tail=tail)
         if tail:
             self._tail = res["tail_tip_deflection"]
         obs = self.observe(res["outputs"])
+        if record:
+            sq = np.sum(self._dynamic_rate_logs(res["logs"]) ** 2, axis=1)
         if lat:
-            res2 = self.loop.advance(theta_d[:, K - lat :], vel[:, K - lat :], acc[:, K - lat :])
+            res2 = self.loop.advance(theta_d[:, K - lat :], vel[:, K - lat :], acc[:, K - lat :], record=record)
+            if record:
+                sq = sq + np.sum(self._dynamic_rate_logs(res2["logs"]) ** 2, axis=1)
             res = {
                 "outputs": res2["outputs"],
                 "theta_min": np.minimum(res["theta_min"], res2["theta_min"]),
@@ -399,6 +414,7 @@ class _ArmTask:
         theta_dot_deg_s = np.degrees(o.theta_dot)
         omega_dot_dyn = self.dynamic_rate(o)
         omega_dot_cm_s = 100.0 * omega_dot_dyn
+        vibration_cm_s = 100.0 * np.sqrt(sq / K) if record else np.abs(omega_dot_cm_s)
         omega_dyn = o.tip_deflection + self.static_gain * np.cos(o.theta)
         failed = (res["theta_min"] < self.lo) | (res["theta_max"] > self.hi) | ~res["finite"]
         reached = self.reach.holds(self.theta_T - o.theta, o.theta_dot, omega_dyn, omega_dot_dyn) & ~failed
@@ -408,7 +424,7 @@ class _ArmTask:
         reward = (
             cfg.w_e_per_deg * np.abs(e_T_deg)
             + cfg.w_theta_dot_per_deg_s * np.abs(theta_dot_deg_s)
-            + cfg.w_omega_dot_per_cm_s * np.abs(omega_dot_cm_s)
+            + cfg.w_omega_dot_per_cm_s * vibration_cm_s
             + cfg.w_theta_d_ddot_per_deg_s2 * theta_d_ddot_deg_s2
             + (cfg.w_residual_per_deg_s * np.degrees(np.abs(self.r_prev)) if self.residual else 0.0)
             + np.where(reached, cfg.r_reach, 0.0)

@@ -348,3 +348,30 @@ def test_log_uniform_episode_draws_its_move_from_the_env_rng():
         EnvConfig(move_sizes="gaussian")
     with pytest.raises(ValueError, match="move_sizes"):
         EnvConfig(move_sizes="log_uniform", min_move_deg=0.0)
+
+
+def test_interval_rms_vibration_price_is_the_rms_over_the_step_samples():
+    weights = dict(n_modes=2, randomise_fraction=0.0, w_e_per_deg=0.0, w_theta_dot_per_deg_s=0.0)
+    weights.update(w_theta_d_ddot_per_deg_s2=0.0, w_omega_dot_per_cm_s=-1.0)
+    a_env = FlexArmEnv(dict(weights, vibration_measure="interval_rms"))
+    b_env = FlexArmEnv(weights)
+    opts = {"theta0": math.radians(20.0), "theta_T": math.radians(60.0)}
+    a_env.reset(seed=0, options=opts)
+    b_env.reset(seed=0, options=opts)
+    gain = ArmModel(load_params(), n_modes=2).matrices.static_tip_gain
+    action = np.ones(1, dtype=np.float32)
+    # the same interval by hand, one 1 ms sample at a time, on the twin
+    theta_d, vel, acc, _, _ = b_env.task._plan(action.astype(float))
+    rates = []
+    for k in range(theta_d.shape[1]):
+        o = b_env.task.loop.outputs()
+        rates.append(o.tip_deflection_rate[0] - gain * math.sin(o.theta[0]) * o.theta_dot[0])
+        b_env.task.loop.advance(theta_d[:, k : k + 1], vel[:, k : k + 1], acc[:, k : k + 1])
+    rms_cm_s = 100.0 * math.sqrt(np.mean(np.square(rates)))
+    _, r, term, _, info = a_env.step(action)
+    assert not term
+    assert r == pytest.approx(-rms_cm_s, rel=1e-9)
+    # the decision sample alone is another figure (the paper's state)
+    assert abs(info["omega_dot_dyn_cm_s"]) != pytest.approx(rms_cm_s, rel=0.05)
+    with pytest.raises(ValueError, match="vibration_measure"):
+        EnvConfig(vibration_measure="peak")
