@@ -1,7 +1,7 @@
 """How much a residual on the ZVD reference could buy at all: the best open-loop residual of one
 move, searched with the plant known exactly, against the zero residual (the ZVD reference).
 
-    python benchmarks/residual_headroom.py [--moves 11.3:13.3,48.4:41.5] [--generations 40]
+    python benchmarks/residual_headroom.py [--moves 11.3:13.3,48.4:41.5] [--generations 40] [--budget]
 
 The residual task's loop (``flexarm_planner.env``, ``config/sac_residual.yaml``: the damped law
 with the shipped gains, 10 Hz decisions ramped in between, |δθ̇| ≤ 1 deg/s) on the nominal
@@ -11,6 +11,11 @@ interval_rms``) plus a price that brings δθ back to zero by the end. The searc
 cross-entropy method over the residual's actions during the reference (64 candidates a
 generation, the 8 best refit); what it finds is an upper bound of nothing and a lower bound of
 what a residual can do here: a policy sees neither the plant nor the whole move ahead.
+
+Beside it, where ZVD's ring is (``--budget``, the validation moves in the deployed loop of
+``flexarm evaluate``, the damped law): its dynamic ω̇ RMSE, the floor (the same window with the
+arm holding still at the move's start: the sensor noise through the controller), the share of
+the squared rate in the first 3 s, and the spectrum's shares by band.
 
 Prints the figures and writes benchmarks/results/residual_headroom.json.
 """
@@ -104,6 +109,53 @@ def headroom(theta0_deg: float, theta_T_deg: float, horizon_s: float, generation
     }
 
 
+BANDS_HZ = ((0.0, 1.0), (1.0, 2.2), (2.2, 5.0), (5.0, 8.0), (8.0, 15.0), (15.0, 500.0))
+
+
+def ring_budget() -> list[dict]:
+    """ZVD's ring on the validation moves against the floor of the same loop at rest."""
+    from flexarm_experiments import evaluate as ev
+    from flexarm_experiments.rig_loop import make_rig_loop
+    from flexarm_model import load_params
+    from flexarm_planner.planner_core import PlannerCore
+
+    nominal = load_params()
+    seed, n_pairs = ev._FIXED_SETS["validation"]
+    ctrl, planner_kw, noise = ev.loop_configs("pde_damped")
+    rows = []
+    for case in ev.build_spread_cases(nominal, seed=seed, n_pairs=n_pairs):
+        run = ev.run_case("pde_damped", "zvd", case, nominal, 20.0)
+        t, th = run["t"], run["theta"]
+        rate = run["tip_deflection_rate"] - run["static_gain"] * np.sin(th) * run["theta_dot"]
+        power = np.abs(np.fft.rfft(rate)) ** 2
+        f = np.fft.rfftfreq(t.size, t[1] - t[0])
+        core = PlannerCore("zvd", params=nominal, **planner_kw)
+        loop = make_rig_loop(case.params, nominal, ctrl, core, theta0=case.theta0, seed=0, n_modes=4, noise=noise)
+        rest = loop.run(float(t[-1] - t[0]), targets=[])
+        rest_run = dict(run, t=rest.t, theta=rest.theta, theta_dot=rest.theta_dot, theta_d=rest.theta_d)
+        rest_run.update(theta_T=rest.theta_T, tip_deflection=rest.tip_deflection, torque=rest.torque)
+        rest_run["tip_deflection_rate"] = rest.tip_deflection_rate
+        rows.append(
+            {
+                "case": case.name,
+                "zvd_rmse_mm_s": 1e3 * ev.run_metrics(run)["rmse_tip_rate_dynamic_m_s"],
+                "floor_rmse_mm_s": 1e3 * ev.run_metrics(rest_run)["rmse_tip_rate_dynamic_m_s"],
+                "share_first_3_s": float(np.sum(rate[t < 3.0] ** 2) / np.sum(rate**2)),
+                "band_shares": {
+                    f"{lo:g}-{hi:g} Hz": float(power[(f >= lo) & (f < hi)].sum() / power.sum()) for lo, hi in BANDS_HZ
+                },
+            }
+        )
+        r = rows[-1]
+        print(
+            f"{case.name}: ZVD {r['zvd_rmse_mm_s']:.2f} mm/s, at rest {r['floor_rmse_mm_s']:.2f}, "
+            f"{100 * r['share_first_3_s']:.0f} % in the first 3 s, "
+            + ", ".join(f"{k} {100 * v:.0f} %" for k, v in r["band_shares"].items()),
+            flush=True,
+        )
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument(
@@ -112,10 +164,12 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon-s", type=float, default=3.0)
     ap.add_argument("--generations", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--budget", action="store_true", help="also ZVD's ring against the floor on the validation moves")
     ap.add_argument("--out", type=Path, default=RESULTS)
     a = ap.parse_args(argv)
     rows = []
     t0 = time.perf_counter()
+    budget = ring_budget() if a.budget else None
     for item in a.moves.split(","):
         th0, thT = (float(x) for x in item.split(":"))
         row = headroom(th0, thT, a.horizon_s, a.generations, a.seed)
@@ -133,6 +187,7 @@ def main(argv=None) -> int:
         "seed": a.seed,
         "wall_s": round(time.perf_counter() - t0, 1),
         "rows": rows,
+        "ring_budget": budget,
     }
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(out, indent=2) + "\n")

@@ -97,9 +97,9 @@ class EnvConfig:
     min_move_deg: float = 1.0
     # How a move is drawn (ours): "uniform" = θ(0) and θ_T uniform (the paper); "log_uniform" =
     # its size log-uniform over [min_move_deg, the range], a random direction, θ(0) uniform where
-    # it fits. Uniform ends give few small moves, and a small move's episode is short, so they
-    # are ~1 % of the transitions, yet they ring the most (a 2° move's cubic has 16× the peak
-    # acceleration of an 85° one).
+    # it fits. Uniform ends give few small moves, and a small move's episode is short: moves
+    # under 5° are ~1 % of the transitions, yet they ring the most (a 2° move's cubic has 42×
+    # the peak acceleration of an 85° one).
     move_sizes: str = "uniform"
     w_e_per_deg: float = -5e-3
     w_theta_dot_per_deg_s: float = -1e-3
