@@ -341,13 +341,14 @@ class _ArmTask:
             )
         return obsmod.normalise(raw, self.cfg.task)
 
-    def dynamic_rate(self, o) -> np.ndarray:
-        """ω̇_dyn = ω̇(L) − ω_s'(θ)θ̇ with ω_s = −g_s cos θ [m/s]."""
-        return o.tip_deflection_rate - self.static_gain * np.sin(o.theta) * o.theta_dot
+    def dynamic_rate(self, tip_deflection_rate, theta, theta_dot) -> np.ndarray:
+        """ω̇_dyn = ω̇(L) − ω_s'(θ)θ̇ with ω_s = −g_s cos θ [m/s], per arm: (B,) samples or a
+        recorded interval's (B, K) logs (``BatchClosedLoop.advance(record=True)``)."""
+        gain = self.static_gain.reshape((-1,) + (1,) * (np.ndim(theta) - 1))
+        return tip_deflection_rate - gain * np.sin(theta) * theta_dot
 
-    def _dynamic_rate_logs(self, logs: dict) -> np.ndarray:
-        """ω̇_dyn (B, K) of a recorded interval (``BatchClosedLoop.advance(record=True)``)."""
-        return logs["tip_deflection_rate"] - self.static_gain[:, None] * np.sin(logs["theta"]) * logs["theta_dot"]
+    def _interval_rate(self, logs: dict) -> np.ndarray:
+        return self.dynamic_rate(logs["tip_deflection_rate"], logs["theta"], logs["theta_dot"])
 
     # ------------------------------------------------------------------ step
     def _plan(self, a: np.ndarray):
@@ -397,11 +398,11 @@ class _ArmTask:
             self._tail = res["tail_tip_deflection"]
         obs = self.observe(res["outputs"])
         if record:
-            sq = np.sum(self._dynamic_rate_logs(res["logs"]) ** 2, axis=1)
+            sq = np.sum(self._interval_rate(res["logs"]) ** 2, axis=1)
         if lat:
             res2 = self.loop.advance(theta_d[:, K - lat :], vel[:, K - lat :], acc[:, K - lat :], record=record)
             if record:
-                sq = sq + np.sum(self._dynamic_rate_logs(res2["logs"]) ** 2, axis=1)
+                sq = sq + np.sum(self._interval_rate(res2["logs"]) ** 2, axis=1)
             res = {
                 "outputs": res2["outputs"],
                 "theta_min": np.minimum(res["theta_min"], res2["theta_min"]),
@@ -412,7 +413,7 @@ class _ArmTask:
         o = res["outputs"]
         e_T_deg = np.degrees(self.theta_T - o.theta)
         theta_dot_deg_s = np.degrees(o.theta_dot)
-        omega_dot_dyn = self.dynamic_rate(o)
+        omega_dot_dyn = self.dynamic_rate(o.tip_deflection_rate, o.theta, o.theta_dot)
         omega_dot_cm_s = 100.0 * omega_dot_dyn
         vibration_cm_s = 100.0 * np.sqrt(sq / K) if record else np.abs(omega_dot_cm_s)
         omega_dyn = o.tip_deflection + self.static_gain * np.cos(o.theta)
