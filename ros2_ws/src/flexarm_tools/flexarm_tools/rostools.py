@@ -18,7 +18,9 @@ services (``AsyncParameterClient``). The tool's own node is hidden
 (``_flexarm_cli_<pid>``) and offers no parameter services.
 
 Differences from ros2cli: no daemon (each call waits for discovery, up to
-``--wait`` seconds, 5 by default, for the topic or node it needs); ``echo
+``--wait`` seconds, 5 by default, for the topic or node it needs, and for a
+publisher of the topic: ``topic info`` of a topic nobody publishes takes the
+whole wait); ``echo
 --once`` and ``hz`` exit 1 when nothing arrives within ``--timeout`` /
 ``--duration``; ``param set`` converts a number to the parameter's declared
 type (``param set /plant rate_hz 1000`` sets the DOUBLE 1000.0, where ros2cli
@@ -197,7 +199,9 @@ def topic_list(t: ToolNode, a) -> int:
 
 def topic_info(t: ToolNode, a) -> int:
     types = t.wait_for_topic(a.topic, a.wait)
-    t.settle_publishers(a.topic, min(a.wait, 2.0))
+    # The whole --wait, not a shorter cap: a loaded box showed a subscriber first and its
+    # publisher more than 2 s later. A topic without publishers costs the full wait.
+    t.settle_publishers(a.topic, a.wait)
     end = "\n\n" if a.verbose else "\n"
     print(f"Type: {types[0] if len(types) == 1 else types}", end=end)
     print(f"Publisher count: {t.node.count_publishers(a.topic)}", end=end)
