@@ -62,16 +62,17 @@ import numpy as np
 
 from flexarm_bag.bag_reader import BagError, deserialize, iter_bag
 from flexarm_model import metrics as M
+from flexarm_node import topics as T
 
 TOPICS = {
-    "/joint_states": "θ, θ̇ (and measured torque)",
-    "/tip_deflection": "ω(L), ω̇(L)",
-    "/tip_position": "tracker tip position (fallback for ω(L))",
-    "/target_angle": "θ_T (move segmentation, settling time)",
-    "/desired_trajectory": "θ_d (tracking RMSE, motion end)",
-    "/torque_command": "commanded torque τ",
-    "/valve_command": "valve command (plot)",
-    "/e_stop": "e-stop events (plot)",
+    T.JOINT_STATES.name: "θ, θ̇ (and measured torque)",
+    T.TIP_DEFLECTION.name: "ω(L), ω̇(L)",
+    T.TIP_POSITION.name: "tracker tip position (fallback for ω(L))",
+    T.TARGET_ANGLE.name: "θ_T (move segmentation, settling time)",
+    T.DESIRED_TRAJECTORY.name: "θ_d (tracking RMSE, motion end)",
+    T.TORQUE_COMMAND.name: "commanded torque τ",
+    T.VALVE_COMMAND.name: "valve command (plot)",
+    T.E_STOP.name: "e-stop events (plot)",
 }
 
 # Recorded when present, never named as missing (rig bags have none of them):
@@ -139,10 +140,10 @@ def _first(seq, default=float("nan")):
 
 
 STAMPED = (
-    "/joint_states",
-    "/tip_deflection",
-    "/tip_position",
-    "/torque_command",
+    T.JOINT_STATES.name,
+    T.TIP_DEFLECTION.name,
+    T.TIP_POSITION.name,
+    T.TORQUE_COMMAND.name,
     "/control/estimate",
     "/sim/ground_truth/tip_deflection",
     "/sim/ground_truth/joint_states",
@@ -214,7 +215,7 @@ def _extract(topic: str, msg, t0: int):
             float(msg.position[i]) if i < len(msg.position) else math.nan,
             float(msg.velocity[i]) if i < len(msg.velocity) else math.nan,
         )
-    if topic in ("/joint_states", "/sim/ground_truth/joint_states"):
+    if topic in (T.JOINT_STATES.name, "/sim/ground_truth/joint_states"):
         names = list(msg.name)
         i = names.index("theta") if "theta" in names else (0 if len(names) <= 1 else None)
         if i is None or i >= len(msg.position):
@@ -225,11 +226,11 @@ def _extract(topic: str, msg, t0: int):
             float(msg.velocity[i]) if i < len(msg.velocity) else math.nan,
             float(msg.effort[i]) if i < len(msg.effort) else math.nan,
         )
-    if topic in ("/tip_deflection", "/sim/ground_truth/tip_deflection"):
+    if topic in (T.TIP_DEFLECTION.name, "/sim/ground_truth/tip_deflection"):
         return (stamp(msg.header), _first(msg.position), _first(msg.velocity))
-    if topic == "/tip_position":  # base_link: the plane of motion is x-z
+    if topic == T.TIP_POSITION.name:  # base_link: the plane of motion is x-z
         return (stamp(msg.header), float(msg.point.x), float(msg.point.z))
-    if topic == "/torque_command":
+    if topic == T.TORQUE_COMMAND.name:
         if not hasattr(msg, "effort"):  # an older bag: std_msgs/Float64, no stamp
             return (math.nan, float(msg.data))
         names = list(msg.name)
@@ -237,9 +238,9 @@ def _extract(topic: str, msg, t0: int):
         if i is None or i >= len(msg.effort):
             return None
         return (stamp(msg.header), float(msg.effort[i]))
-    if topic == "/e_stop":
+    if topic == T.E_STOP.name:
         return (float(bool(msg.data)),)
-    if topic == "/desired_trajectory":
+    if topic == T.DESIRED_TRAJECTORY.name:
         tt, pp = [], []
         for p in msg.points:
             if len(p.positions):
@@ -291,17 +292,17 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
     # (sim time vs wall time) are mapped onto it by a least-squares line.
     to_t = _stamp_axis(d, rows, time_base)
 
-    if rows["/joint_states"]:
-        a = _sorted_unique(np.array(to_t("/joint_states"), dtype=float))
+    if rows[T.JOINT_STATES.name]:
+        a = _sorted_unique(np.array(to_t(T.JOINT_STATES.name), dtype=float))
         d.joint = Series(a[:, 0], {"theta": a[:, 1], "theta_dot": a[:, 2], "effort": a[:, 3]})
-    if rows["/tip_deflection"]:
-        a = _sorted_unique(np.array(to_t("/tip_deflection"), dtype=float))
+    if rows[T.TIP_DEFLECTION.name]:
+        a = _sorted_unique(np.array(to_t(T.TIP_DEFLECTION.name), dtype=float))
         d.tip_deflection = Series(a[:, 0], {"w": a[:, 1], "wdot": a[:, 2]})
-    if rows["/tip_position"]:
-        a = _sorted_unique(np.array(to_t("/tip_position"), dtype=float))
+    if rows[T.TIP_POSITION.name]:
+        a = _sorted_unique(np.array(to_t(T.TIP_POSITION.name), dtype=float))
         d.tip_position = Series(a[:, 0], {"x": a[:, 1], "z": a[:, 2]})
-    if rows["/torque_command"]:
-        a = _sorted_unique(np.array(to_t("/torque_command"), dtype=float))
+    if rows[T.TORQUE_COMMAND.name]:
+        a = _sorted_unique(np.array(to_t(T.TORQUE_COMMAND.name), dtype=float))
         d.torque_cmd = Series(a[:, 0], {"v": a[:, 1]})
     for key, topic, names in (
         ("estimate", "/control/estimate", ("w", "wdot")),
@@ -311,12 +312,12 @@ def load_bag(path, t_start: Optional[float] = None, t_end: Optional[float] = Non
         if rows[topic]:
             a = _sorted_unique(np.array(to_t(topic), dtype=float))
             setattr(d, key, Series(a[:, 0], {n: a[:, i + 1] for i, n in enumerate(names)}))
-    for key, topic in (("target", "/target_angle"), ("valve", "/valve_command"), ("e_stop", "/e_stop")):
+    for key, topic in (("target", T.TARGET_ANGLE.name), ("valve", T.VALVE_COMMAND.name), ("e_stop", T.E_STOP.name)):
         if rows[topic]:
             a = np.array(rows[topic], dtype=float)
             setattr(d, key, Series(a[:, 0], {"v": a[:, 1]}))
     shifted = 0
-    for t, rel, tt, pp in rows["/desired_trajectory"]:
+    for t, rel, tt, pp in rows[T.DESIRED_TRAJECTORY.name]:
         # A plan's stamp is its own time base (docs/CONTRACTS.md), on the planner's clock,
         # the clock of the other header stamps: legitimately far from its receive time.
         start = d.stamp_map(rel) if d.stamp_map is not None else rel
@@ -486,7 +487,7 @@ def align(d: BagData, tip_rate: str = "smooth", rate_bandwidth_hz: float = DEFAU
     if d.tip_deflection is not None:
         t_w, w_src = d.tip_deflection.t, d.tip_deflection.v["w"]
         wd = d.tip_deflection.v["wdot"]
-        w_source = "/tip_deflection"
+        w_source = T.TIP_DEFLECTION.name
         if d.tip_position is not None:
             # Samples the bridge did not publish (no θ in time) but the tracker gave:
             # ω from /tip_position with the bag's θ of the same instant, so that a
@@ -553,7 +554,7 @@ def align(d: BagData, tip_rate: str = "smooth", rate_bandwidth_hz: float = DEFAU
     theta_T = _hold(d.target.t, d.target.v["v"], t) if d.target is not None else None
     theta_d = desired_on(d, t)
     if d.torque_cmd is not None:
-        tau, src = _hold(d.torque_cmd.t, d.torque_cmd.v["v"], t), "/torque_command"
+        tau, src = _hold(d.torque_cmd.t, d.torque_cmd.v["v"], t), T.TORQUE_COMMAND.name
     elif np.isfinite(effort).any():
         tau, src = effort, "/joint_states effort (measured)"
         d.notes.append("/torque_command absent: torque metrics use the measured effort")
@@ -752,9 +753,9 @@ def analyze_bag(
     missing = [
         f"{topic} absent: no {what}"
         for topic, what in TOPICS.items()
-        if topic not in d.counts and topic not in ("/tip_position", "/e_stop")
+        if topic not in d.counts and topic not in (T.TIP_POSITION.name, T.E_STOP.name)
     ]
-    if "/tip_deflection" not in d.counts and "/tip_position" not in d.counts:
+    if T.TIP_DEFLECTION.name not in d.counts and T.TIP_POSITION.name not in d.counts:
         missing.append("neither /tip_deflection nor /tip_position: no vibration metrics")
     rates = tip_rates(a, static, m.moves, rest_window) if a.rates else None
     return Analysis(d, a, m, src, missing + d.notes + m.missing, static, rates)

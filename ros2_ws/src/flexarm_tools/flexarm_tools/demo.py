@@ -299,6 +299,7 @@ class _DemoNode:
         from trajectory_msgs.msg import JointTrajectory
 
         from flexarm_bag.bag_reader import header_stamp_ns
+        from flexarm_node import topics as T
 
         self._deserialize = deserialize_message
         self._stamp_ns = header_stamp_ns  # read from the CDR bytes, without deserializing
@@ -306,7 +307,7 @@ class _DemoNode:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node("flexarm_demo", context=self.context)
-        self.pub = self.node.create_publisher(Float64, prefix + "/target_angle", 10)
+        self.pub = self.node.create_publisher(Float64, prefix + T.TARGET_ANGLE.name, 10)
         self.static = static
         self.decimation = max(1, int(decimation))
         self.theta: Optional[float] = None
@@ -317,14 +318,14 @@ class _DemoNode:
         self.theta_T = math.nan
         self.watch: Optional[MoveWatch] = None
         qos = qos_profile_sensor_data
-        self.node.create_subscription(JointState, prefix + "/joint_states", self._on_joint_states, qos, raw=True)
-        self.node.create_subscription(JointState, prefix + "/tip_deflection", self._on_tip, qos, raw=True)
+        self.node.create_subscription(JointState, prefix + T.JOINT_STATES.name, self._on_joint_states, qos, raw=True)
+        self.node.create_subscription(JointState, prefix + T.TIP_DEFLECTION.name, self._on_tip, qos, raw=True)
         # The planner publishes /desired_trajectory only once it has fresh inputs:
         # its first message says it is ready for a target.
         self.theta_d: Optional[float] = None
         # depth 1: only the newest plan matters (a queue of 10 read by a busy executor
         # was up to a second old and made a moving plan look as if it had not started)
-        self.node.create_subscription(JointTrajectory, prefix + "/desired_trajectory", self._on_trajectory, 1)
+        self.node.create_subscription(JointTrajectory, prefix + T.DESIRED_TRAJECTORY.name, self._on_trajectory, 1)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._Float64 = Float64

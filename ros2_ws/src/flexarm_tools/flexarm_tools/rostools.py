@@ -469,16 +469,18 @@ def status_table(latest: dict, now: float, verbose: bool = False) -> list[str]:
 def status(t: ToolNode, a) -> int:
     from diagnostic_msgs.msg import DiagnosticArray
 
+    from flexarm_node.topics import DIAGNOSTICS
+
     latest: dict = {}
     try:
-        t.wait_for_topic("/diagnostics", a.wait)
-        t.settle_publishers("/diagnostics", a.wait)
+        t.wait_for_topic(DIAGNOSTICS.name, a.wait)
+        t.settle_publishers(DIAGNOSTICS.name, a.wait)
     except ToolError:
         print(f"no /diagnostics publisher within {a.wait:g} s", file=sys.stderr)
         return 1
-    qos = subscriber_qos(t.node, "/diagnostics", depth=100)
+    qos = subscriber_qos(t.node, DIAGNOSTICS.name, depth=100)
     t.node.create_subscription(
-        DiagnosticArray, "/diagnostics", lambda m: collect_status(latest, m, time.monotonic()), qos
+        DiagnosticArray, DIAGNOSTICS.name, lambda m: collect_status(latest, m, time.monotonic()), qos
     )
     t.spin_for(a.duration)
     if not latest:

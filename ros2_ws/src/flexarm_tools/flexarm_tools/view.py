@@ -42,6 +42,8 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from flexarm_node import topics as T
+
 DERIVED_TOPIC = "/flexarm/dynamic_tip_deflection"
 ARM_TOPIC = "/flexarm/arm"
 ARM_PERIOD_NS = 1_000_000_000 // 30
@@ -251,9 +253,9 @@ class FoxgloveBridge:
     def _needed_topics(self) -> set[str]:
         need = {t for t, ch in self.channels.items() if ch.has_sinks()}
         if self._derived_wanted():
-            need |= {t for t in ("/joint_states", "/tip_deflection") if t in self.channels}
-        if self.arm is not None and self.arm.has_sinks() and "/tip_position" in self.channels:
-            need.add("/tip_position")
+            need |= {t for t in (T.JOINT_STATES.name, T.TIP_DEFLECTION.name) if t in self.channels}
+        if self.arm is not None and self.arm.has_sinks() and T.TIP_POSITION.name in self.channels:
+            need.add(T.TIP_POSITION.name)
         return need
 
     def update_subscriptions(self) -> None:
@@ -276,11 +278,11 @@ class FoxgloveBridge:
 
     def on_message(self, topic: str, data: bytes) -> None:
         now = time.time_ns()
-        if topic == "/joint_states":
+        if topic == T.JOINT_STATES.name:
             self._theta_raw = data
-        elif topic == "/tip_position":
+        elif topic == T.TIP_POSITION.name:
             self._tip_pos_raw = data
-        elif topic == "/tip_deflection" and self._derived_wanted():
+        elif topic == T.TIP_DEFLECTION.name and self._derived_wanted():
             self._derive(data, now)
         ch = self.channels.get(topic)
         if ch is None or not ch.has_sinks():
@@ -491,7 +493,7 @@ def build_layout() -> dict:
         ),
     )
     diag = fl.DiagnosticsSummaryPanel(
-        config=fl.DiagnosticsSummaryConfig(topic_to_render="/diagnostics", sort_by_level=True)
+        config=fl.DiagnosticsSummaryConfig(topic_to_render=T.DIAGNOSTICS.name, sort_by_level=True)
     )
     layout = fl.Layout(
         content=fl.SplitContainer(
