@@ -134,8 +134,11 @@ class EnvConfig:
     residual_deadband: float = 0.0
     # Sensing as the deployed planner sees it (ours): per episode a factor u in [0, max] on the
     # simulator's sensor noise (flexarm_sim SensorNoise: tracker, encoder rate), the tip rate
-    # then fitted over observation.TIP_RATE_WINDOW_S as planner_core does; 0 = ideal sensing.
+    # then fitted over tip_rate_window_s as planner_core does; 0 = ideal sensing.
     sensor_noise_max: float = 0.0
+    # Window of that fit [s] (ours): the policy's metadata carries it and the node fits over the
+    # same. 20 ms: ±0.6 mm/s of noise at the tracker's 15 µm, 10 ms late; 80 ms: 8x less, 40 ms late.
+    tip_rate_window_s: float = obsmod.TIP_RATE_WINDOW_S
     # Decision latency (ours): each step the observation is taken this many 1 ms samples
     # before the decision's interval starts, uniform in [0, max].
     latency_max_samples: int = 0
@@ -167,6 +170,10 @@ class EnvConfig:
             "sensor_noise_max": 0 <= self.sensor_noise_max <= 10,
             "latency_max_samples": 0 <= self.latency_max_samples < self.planner_dt_s / self.plant_dt_s,
             "controller_profile": self.controller_profile in ("lockstep", "paper"),
+            # whole samples, at least two, all inside one interval after the latency
+            "tip_rate_window_s": 2 * self.plant_dt_s
+            <= self.tip_rate_window_s
+            <= (self.planner_dt_s / self.plant_dt_s - self.latency_max_samples) * self.plant_dt_s + 1e-12,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -246,7 +253,7 @@ class _ArmTask:
         noise = SensorNoise()
         self.sigma_tip_m, self.sigma_theta_dot = float(noise.tracker), float(noise.encoder_velocity)
         self.noise_factor = np.zeros(n)
-        self.n_fit = max(2, int(round(obsmod.TIP_RATE_WINDOW_S / cfg.plant_dt_s)))
+        self.n_fit = max(2, int(round(cfg.tip_rate_window_s / cfg.plant_dt_s)))
         self._fit_t = np.arange(self.n_fit) * cfg.plant_dt_s
         self._tail = None  # (B, n_fit) ω(L) samples behind the last observation
         self._latency = 0

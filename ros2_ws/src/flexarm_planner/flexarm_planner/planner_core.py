@@ -192,15 +192,15 @@ class PlannerCore:
 
     def tip_rate(self) -> float:
         """ω̇(L) for the observation: the message's, or the slope of a least-squares line through
-        the samples of the last ``observation.TIP_RATE_WINDOW_S`` (what the training env does)."""
+        the samples of the planner's ``tip_rate_window_s`` (a SAC policy's: what its training env did)."""
         if self.tip is None:
             return math.nan
         if not self._tip_rate_fitted:
             return self.tip.value[1]
-        from .observation import TIP_RATE_WINDOW_S, fitted_rate
+        from .observation import fitted_rate
 
         t_last = self._tip_hist[-1][0]
-        pts = [p for p in self._tip_hist if p[0] >= t_last - TIP_RATE_WINDOW_S + 1e-9]
+        pts = [p for p in self._tip_hist if p[0] >= t_last - self.planner.tip_rate_window_s + 1e-9]
         if len(pts) < 2:
             # Sparse samples: the last two, however far apart (the staleness check bounds them).
             pts = list(self._tip_hist)[-2:]

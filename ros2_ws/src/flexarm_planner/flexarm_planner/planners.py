@@ -45,6 +45,8 @@ import numpy as np
 
 from flexarm_model.trajectory import cubic_trajectory  # noqa: F401  (the one CPT; re-exported)
 
+from .observation import TIP_RATE_WINDOW_S
+
 #: Planner interval [s] (10 Hz, paper Table "Parameters of the DRL agent").
 PLANNER_DT_S = 0.1
 #: Maximum desired joint speed [rad/s] (paper: 5 deg/s).
@@ -160,6 +162,8 @@ class Planner(abc.ABC):
     """One interface for every planner (see the module docstring)."""
 
     name = "planner"
+    #: the window of the tip-rate fit of the planner's observation [s] (a SAC policy's own)
+    tip_rate_window_s = TIP_RATE_WINDOW_S
 
     def __init__(
         self, dt_s: float = PLANNER_DT_S, n_samples: int = 10, theta_dot_max_rad_s: float = THETA_DOT_MAX_RAD_S
@@ -446,9 +450,13 @@ class SACPlanner(Planner):
         residual_max_rad_s: float = math.radians(1.0),
         residual_increment_rad_s: float = 0.0,
         residual_deadband: float = 0.0,
+        tip_rate_window_s: float = TIP_RATE_WINDOW_S,
         **kw,
     ) -> None:
         super().__init__(**kw)
+        if not (math.isfinite(tip_rate_window_s) and tip_rate_window_s > 0):
+            raise PlannerError(f"tip_rate_window_s must be > 0, got {tip_rate_window_s}")
+        self.tip_rate_window_s = float(tip_rate_window_s)
         if not (math.isfinite(lookahead_s) and lookahead_s >= 0):
             raise PlannerError(f"lookahead_s must be >= 0, got {lookahead_s}")
         self.lookahead_s = float(lookahead_s)
@@ -596,6 +604,7 @@ def sac_settings_from_policy(policy) -> dict:
         "residual_increment_rad_s": math.radians(float(env.get("residual_increment_deg_s", 0.0))),
         "residual_deadband": float(env.get("residual_deadband", 0.0)),
         "action_hold": env.get("action_hold", "zoh"),
+        "tip_rate_window_s": float(env.get("tip_rate_window_s", TIP_RATE_WINDOW_S)),
         "reach": ReachBand(
             e_T_deg=float(env.get("reach_e_T_deg", 0.1)),
             theta_dot_deg_s=float(env.get("reach_theta_dot_deg_s", 0.1)),

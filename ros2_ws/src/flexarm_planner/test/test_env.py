@@ -375,3 +375,25 @@ def test_interval_rms_vibration_price_is_the_rms_over_the_step_samples():
     assert abs(info["omega_dot_dyn_cm_s"]) != pytest.approx(rms_cm_s, rel=0.05)
     with pytest.raises(ValueError, match="vibration_measure"):
         EnvConfig(vibration_measure="peak")
+
+
+def test_tip_rate_window_sets_the_fit_and_its_noise():
+    # The slope of a least-squares line through n samples 1 ms apart with white noise σ has the
+    # standard deviation σ / (dt √(n(n²−1)/12)): 20 samples give 0.58 mm/s per 15 µm, 80 give 0.073.
+    import math
+
+    cfg = {"task": "residual_zvd", "controller": "pde", "sensor_noise_max": 1.0, "randomise_fraction": 0.0}
+    for window, n in ((0.02, 20), (0.08, 80)):
+        env = FlexArmVecEnv(64, {**cfg, "tip_rate_window_s": window}, seed=4)
+        env.reset()
+        assert env.task.n_fit == n
+        env.task.noise_factor[:] = 1.0
+        env.task._tail = np.zeros((64, n))  # the arm's tip held at a still ω = 0
+        o = env.task.loop.outputs()
+        rates = np.concatenate([env.task._sensed(o)[1] for _ in range(20)])
+        expected = env.task.sigma_tip_m / (1e-3 * math.sqrt(n * (n * n - 1) / 12))
+        assert np.std(rates) == pytest.approx(expected, rel=0.08)
+    with pytest.raises(ValueError, match="tip_rate_window_s"):
+        EnvConfig(tip_rate_window_s=0.1, latency_max_samples=3)  # 100 samples, 97 left after the latency
+    with pytest.raises(ValueError, match="tip_rate_window_s"):
+        EnvConfig(tip_rate_window_s=0.001)

@@ -362,3 +362,23 @@ def test_a_sac_move_holds_while_a_second_source_is_there():
     r = c.tick(0.5)
     assert r.state == "holding" and r.level == ERROR and "second source" in r.message
     assert r.segment.theta_d_dot == pytest.approx([0.0])
+
+
+def test_fitted_tip_rate_uses_the_policys_window():
+    # A ramp of 0.2 m/s for 60 ms, then flat for 40 ms: a 20 ms fit sees only the flat part; the
+    # window of a policy trained with 80 ms (its metadata) fits the last 80 samples, as np.polyfit does.
+    class _Policy:
+        def __init__(self, window):
+            self.metadata = {"config": {"env": {"task": "velocity", "tip_rate_window_s": window}}}
+
+        def __call__(self, s):
+            return np.zeros((1, 1), np.float32)
+
+    t = 1.0 + 1e-3 * np.arange(100)
+    w = 0.2 * np.minimum(t - t[0], 0.06)
+    for window, n in ((0.02, 20), (0.08, 80)):
+        c = _core("sac", _Policy(window))
+        for k in range(t.size):
+            c.on_tip_deflection(w[k], None, t[k])
+        assert c.tip_rate() == pytest.approx(np.polyfit(t[-n:], w[-n:], 1)[0], abs=1e-9)
+    assert _core("sac", lambda s: np.zeros((1, 1), np.float32)).planner.tip_rate_window_s == 0.02  # older policies
