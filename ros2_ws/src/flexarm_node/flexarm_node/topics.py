@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-
 
 @dataclass(frozen=True)
 class Topic:
@@ -53,8 +51,11 @@ def types(*topics: Topic) -> dict[str, str]:
     return {t.name: t.type for t in topics}
 
 
-def reader_qos(topic: Topic, depth: int) -> QoSProfile:
+def reader_qos(topic: Topic, depth: int):
     """What the graph's nodes subscribe ``topic`` with: best effort for a stream, else reliable
-    (keep last ``depth`` either way)."""
+    (keep last ``depth`` either way). rclpy is imported here, not above: the names alone serve
+    tools without a ROS graph (bag analysis)."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
     rel = ReliabilityPolicy.BEST_EFFORT if topic.stream else ReliabilityPolicy.RELIABLE
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=int(depth), reliability=rel)
