@@ -41,7 +41,11 @@ COMMAND = ".venv/bin/python -m pytest tests/test_adversarial.py -s"
 JOINT_ERR_MAX = 1e-4  # rad: 4 encoder LSB
 TIP_ERR_MAX = 2e-3  # m: tracker noise + theta interpolation, far below the faults (mm to m)
 EXCURSION_MAX = 1.0  # deg (issue 12 target)
-RECOVERY_MAX = 2.0  # wall s: every link recovers by itself once the input is good (issue 12)
+# s: every link recovers by itself once the input is good (issue 12). On sim time, the lock-step
+# graph's clock (a loaded machine stretches wall time, not the graph's: 1.3 s of sim took 12.7 s
+# of wall with two busy processes beside the suite); the CAN link drop, whose reconnects and drive
+# watchdog run on wall time, on wall time.
+RECOVERY_MAX = 2.0
 TOPICS = (
     "/joint_states",
     "/tip_deflection",
@@ -223,6 +227,13 @@ def _assert_targets(r: dict, excursion: float = EXCURSION_MAX, joint: bool = Tru
         assert r["joint_stamps_backwards"] == 0, r
     if tip:
         assert r["tip_max_error_mm"] < TIP_ERR_MAX * 1e3, r
+
+
+def _recovery(probe, predicate, what: str) -> tuple[float, float]:
+    """(wall s, sim s) from now until ``predicate`` holds (at most 60 s wall)."""
+    t_wall, t_sim = time.monotonic(), probe.now()
+    probe.wait(predicate, 60, what)
+    return time.monotonic() - t_wall, probe.now() - t_sim
 
 
 def _diag_of(node: str):
@@ -538,22 +549,20 @@ def _encoder_step_case(rig, name: str, step_deg: float, n_frames: int, move_to: 
         "can_sensors names it",
         lambda d: d.name.endswith("can_sensors") and "encoder_implausible" in d.message,
     )
-    t_clear = time.monotonic()
-    probe.wait(
+    wall, sim = _recovery(
+        probe,
         lambda: (
             probe.count("/joint_states") > c.n0["/joint_states"]
             and fr.stamp_s(probe.snapshot("/joint_states", probe.count("/joint_states") - 1)[0][2].header.stamp)
             > log[-1]
         ),
-        60,
         "good /joint_states again",
     )
-    recovery = time.monotonic() - t_clear
     r = c.measure(settle_sim=0.5)
     cnt = c.counters("can_sensors", ("encoder_implausible", "bad_frames"))
-    r["recovery_wall_s"] = round(recovery, 3)
+    r["recovery_wall_s"], r["recovery_sim_s"] = round(wall, 3), round(sim, 3)
     assert int(cnt["encoder_implausible"]) >= n_frames, cnt
-    assert recovery < RECOVERY_MAX, recovery
+    assert sim < RECOVERY_MAX, r
     return c, r, cnt
 
 
@@ -754,22 +763,20 @@ def _tracker_case(
         "tracker_bridge names it",
         lambda d: d.name.endswith("tracker_bridge") and counter in d.message,
     )
-    t_clear = time.monotonic()
-    probe.wait(
+    wall, sim = _recovery(
+        probe,
         lambda: any(
             fr.stamp_s(m.header.stamp) > log[-1]
             for _, _, m in probe.snapshot("/tip_deflection", max(probe.count("/tip_deflection") - 5, 0))
         ),
-        60,
         "good /tip_deflection again",
     )
-    recovery = time.monotonic() - t_clear
     r = c.measure()
-    r["recovery_wall_s"] = round(recovery, 3)
+    r["recovery_wall_s"], r["recovery_sim_s"] = round(wall, 3), round(sim, 3)
     cnt = c.counters("tracker_bridge", (counter,))
     # every altered line but a few at the edges (fewer than asked when the window ended them)
     assert int(cnt[counter]) >= min(expect_refused, len(log) - 5), (cnt, len(log))
-    assert recovery < RECOVERY_MAX, recovery
+    assert sim < RECOVERY_MAX, r
     _assert_targets(r)
     _record(name, r, counters=cnt, how=how, behaviour=behaviour)
     return r
@@ -866,21 +873,19 @@ def test_delayed_tracker_stream_is_stale_by_stamp(rig):
         probe.wait(lambda: n[0] > 350, 180, "350 delayed lines")
     finally:
         graph.trk_proxy.mutate = None
-    t_clear = time.monotonic()
-    probe.wait(
+    wall, sim = _recovery(
+        probe,
         lambda: (
             any(True for _ in probe.snapshot("/tip_deflection", probe.count("/tip_deflection") - 1))
             and probe.count("/tip_deflection") > c.n0["/tip_deflection"] + 10
         ),
-        60,
         "/tip_deflection again",
     )
-    recovery = time.monotonic() - t_clear
     r = c.measure()
-    r["recovery_wall_s"] = round(recovery, 3)
+    r["recovery_wall_s"], r["recovery_sim_s"] = round(wall, 3), round(sim, 3)
     cnt = c.counters("tracker_bridge", ("stale_lines",))
     assert int(cnt["stale_lines"]) > 100, cnt
-    assert recovery < RECOVERY_MAX, recovery
+    assert sim < RECOVERY_MAX, r
     _assert_targets(r)
     _record(
         "tracker_delayed",
@@ -910,22 +915,20 @@ def test_half_open_tracker_link_is_reconnected(rig):
         time.sleep(1.0)
     finally:
         graph.trk_proxy.hold = False
-    t_clear = time.monotonic()
     n = probe.count("/tip_deflection")
-    probe.wait(lambda: probe.count("/tip_deflection") > n + 10, 60, "/tip_deflection again")
-    recovery = time.monotonic() - t_clear
+    wall, sim = _recovery(probe, lambda: probe.count("/tip_deflection") > n + 10, "/tip_deflection again")
     # Back on a live link: no further silence reconnects (no flapping).
     mid = c.counters("tracker_bridge", ("silence_reconnects",))
     r = c.measure(settle_sim=0.5)
     after = c.counters("tracker_bridge", ("silence_reconnects",))
-    r["recovery_wall_s"] = round(recovery, 3)
+    r["recovery_wall_s"], r["recovery_sim_s"] = round(wall, 3), round(sim, 3)
     r["reconnects"] = graph.trk_proxy.connections - conns
     r["silence_reconnects"] = {
         "before": before["silence_reconnects"],
         "after_recovery": mid["silence_reconnects"],
         "end": after["silence_reconnects"],
     }
-    assert recovery < RECOVERY_MAX, recovery
+    assert sim < RECOVERY_MAX, r
     # Named within 50 ms of sim time (issue 12): silence_timeout 0.03 s on sim and wall time.
     assert c.reactions["tracker_bridge reconnects"]["sim_s"] <= 0.05, c.reactions
     assert after["silence_reconnects"] == mid["silence_reconnects"], r["silence_reconnects"]
