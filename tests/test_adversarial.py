@@ -255,8 +255,10 @@ def _wait_in_service(probe, since_wall: float) -> tuple[fr.Diag, fr.Diag]:
     return armed, fwd
 
 
-def _wait_at_rest(probe, timeout: float = 60.0) -> None:
-    """The true hub slower than 0.1 deg/s over the last 500 ground-truth samples."""
+def _wait_at_rest(probe, timeout: float = 180.0) -> None:
+    """The true hub slower than 0.1 deg/s over the last 500 ground-truth samples. The timeout is
+    wall time for a settling that runs on sim time: the lock-step graph runs at about 0.06x real
+    time here, so 60 s of wall (a CI timeout once) is only 3-4 s of sim."""
     topic = "/sim/ground_truth/joint_states"
 
     def still():
